@@ -1,0 +1,187 @@
+"""Batched rigid-body motion on plain arrays.
+
+Poses are homogeneous matrices of shape (..., 4, 4); twists are (..., 6) ordered (v, ω) =
+(vx, vy, vz, wx, wy, wz). Compose with `@`. Functions validate nothing: they sit on the hot path,
+and the boundary (`poses`, `spec`) checks what users write. Rotation conversions go through
+`scipy.spatial.transform.Rotation`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.spatial.transform import Rotation
+
+Array = NDArray[np.float64]
+
+
+def from_rt(R: ArrayLike, t: ArrayLike) -> Array:
+    """Pose from rotation (..., 3, 3) and translation (..., 3)."""
+    R = np.asarray(R, dtype=float)
+    t = np.asarray(t, dtype=float)
+    shape = np.broadcast_shapes(R.shape[:-2], t.shape[:-1])
+    T = np.zeros((*shape, 4, 4))
+    T[..., :3, :3] = R
+    T[..., :3, 3] = t
+    T[..., 3, 3] = 1.0
+    return T
+
+
+def trans(x: ArrayLike = 0.0, y: ArrayLike = 0.0, z: ArrayLike = 0.0) -> Array:
+    """Pure translation; arguments broadcast to a batch."""
+    t = np.stack(np.broadcast_arrays(*(np.asarray(c, dtype=float) for c in (x, y, z))), -1)
+    return from_rt(np.eye(3), t)
+
+
+def _rot(axis: str, theta: ArrayLike) -> Array:
+    theta = np.asarray(theta, dtype=float)
+    R = Rotation.from_euler(axis, theta.reshape(-1)).as_matrix().reshape(*theta.shape, 3, 3)
+    return from_rt(R, np.zeros(3))
+
+
+def rx(theta: ArrayLike) -> Array:
+    """Rotation about x by theta (rad)."""
+    return _rot("x", theta)
+
+
+def ry(theta: ArrayLike) -> Array:
+    """Rotation about y by theta (rad)."""
+    return _rot("y", theta)
+
+
+def rz(theta: ArrayLike) -> Array:
+    """Rotation about z by theta (rad)."""
+    return _rot("z", theta)
+
+
+def rpy(roll: ArrayLike, pitch: ArrayLike, yaw: ArrayLike) -> Array:
+    """Roll-pitch-yaw rotation R = Rz(yaw) Ry(pitch) Rx(roll), the toolbox's default order."""
+    r, p, y = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in (roll, pitch, yaw)))
+    angles = np.stack([y, p, r], -1).reshape(-1, 3)
+    R = Rotation.from_euler("ZYX", angles).as_matrix().reshape(*r.shape, 3, 3)
+    return from_rt(R, np.zeros(3))
+
+
+def angle_axis(theta: ArrayLike, axis: ArrayLike) -> Array:
+    """Rotation by theta (rad) about a (not necessarily unit) axis (..., 3)."""
+    axis = np.asarray(axis, dtype=float)
+    axis = axis / np.linalg.norm(axis, axis=-1, keepdims=True)
+    rv = np.asarray(theta, dtype=float)[..., None] * axis
+    R = Rotation.from_rotvec(rv.reshape(-1, 3)).as_matrix().reshape(*rv.shape[:-1], 3, 3)
+    return from_rt(R, np.zeros(3))
+
+
+def inv(T: ArrayLike) -> Array:
+    """Inverse of a rigid motion, exploiting R^-1 = R^T."""
+    T = np.asarray(T, dtype=float)
+    Rt = np.swapaxes(T[..., :3, :3], -1, -2)
+    return from_rt(Rt, -(Rt @ T[..., :3, 3:4])[..., 0])
+
+
+def skew(w: ArrayLike) -> Array:
+    """Skew-symmetric matrices (..., 3, 3) of vectors (..., 3): skew(a) @ b = a × b."""
+    w = np.asarray(w, dtype=float)
+    S = np.zeros((*w.shape[:-1], 3, 3))
+    S[..., 0, 1], S[..., 0, 2] = -w[..., 2], w[..., 1]
+    S[..., 1, 0], S[..., 1, 2] = w[..., 2], -w[..., 0]
+    S[..., 2, 0], S[..., 2, 1] = -w[..., 1], w[..., 0]
+    return S
+
+
+def _rotation_coefficients(theta: Array) -> tuple[Array, Array, Array]:
+    """sin(θ)/θ, (1-cos θ)/θ², (θ - sin θ)/θ³, with Taylor series near θ = 0 (via `where`)."""
+    small = theta < 1e-4
+    t = np.where(small, 1.0, theta)
+    t2 = theta * theta
+    a = np.where(small, 1 - t2 / 6, np.sin(t) / t)
+    b = np.where(small, 0.5 - t2 / 24, (1 - np.cos(t)) / (t * t))
+    c = np.where(small, 1 / 6 - t2 / 120, (t - np.sin(t)) / (t * t * t))
+    return a, b, c
+
+
+def exp(twist: ArrayLike) -> Array:
+    """SE(3) exponential of a twist (..., 6) = (v, ω): the motion of a unit-time constant velocity."""
+    twist = np.asarray(twist, dtype=float)
+    v, w = twist[..., :3], twist[..., 3:]
+    theta = np.linalg.norm(w, axis=-1)
+    a, b, c = _rotation_coefficients(theta)
+    K = skew(w)
+    K2 = K @ K
+    eye = np.eye(3)
+    R = eye + a[..., None, None] * K + b[..., None, None] * K2
+    V = eye + b[..., None, None] * K + c[..., None, None] * K2
+    return from_rt(R, (V @ v[..., None])[..., 0])
+
+
+def log(T: ArrayLike) -> Array:
+    """SE(3) logarithm: the twist (..., 6) whose exponential is T (rotation angle in [0, π])."""
+    T = np.asarray(T, dtype=float)
+    batch = T.shape[:-2]
+    w = Rotation.from_matrix(T[..., :3, :3].reshape(-1, 3, 3)).as_rotvec().reshape(*batch, 3)
+    theta = np.linalg.norm(w, axis=-1)
+    a, b, _ = _rotation_coefficients(theta)
+    # V^-1 = I - K/2 + (1 - a / (2 b)) / θ² K², with its series 1/12 near zero
+    small = theta < 1e-4
+    t = np.where(small, 1.0, theta)
+    d = np.where(small, 1 / 12 + theta**2 / 720, (1 - a / (2 * b)) / (t * t))
+    K = skew(w)
+    Vinv = np.eye(3) - 0.5 * K + d[..., None, None] * (K @ K)
+    v = (Vinv @ T[..., :3, 3:4])[..., 0]
+    return np.concatenate([v, w], axis=-1)
+
+
+def trnorm(T: ArrayLike) -> Array:
+    """Project onto SE(3) as the toolbox's `trnorm` does: n = o × a, o = a × n, columns unit."""
+    T = np.asarray(T, dtype=float)
+    o, a = T[..., :3, 1], T[..., :3, 2]
+    n = np.cross(o, a)
+    o = np.cross(a, n)
+    R = np.stack([n, o, a], axis=-1)
+    R = R / np.linalg.norm(R, axis=-2, keepdims=True)
+    return from_rt(R, T[..., :3, 3])
+
+
+def delta(twist: ArrayLike) -> Array:
+    """The toolbox's first-order update `delta2tr`: trnorm(I + [skew(ω) v; 0 0]) ."""
+    twist = np.asarray(twist, dtype=float)
+    T = from_rt(np.eye(3) + skew(twist[..., 3:]), twist[..., :3])
+    return trnorm(T)
+
+
+def interp(T: ArrayLike, s: ArrayLike) -> Array:
+    """A fraction s of the motion T from the identity: translation s·t, rotation slerp(I, R, s).
+
+    This is the toolbox's `SE3.interp(s)` (translation and rotation interpolated apart), which PBVS
+    uses to move a fraction λ of the way to the goal each step.
+    """
+    T = np.asarray(T, dtype=float)
+    s = np.asarray(s, dtype=float)
+    batch = T.shape[:-2]
+    w = Rotation.from_matrix(T[..., :3, :3].reshape(-1, 3, 3)).as_rotvec().reshape(*batch, 3)
+    ws = s[..., None] * w
+    R = Rotation.from_rotvec(ws.reshape(-1, 3)).as_matrix().reshape(*ws.shape[:-1], 3, 3)
+    return from_rt(R, s[..., None] * T[..., :3, 3])
+
+
+def to_xyzrpy(T: ArrayLike) -> Array:
+    """(..., 6) translation and roll-pitch-yaw (R = Rz(yaw) Ry(pitch) Rx(roll))."""
+    T = np.asarray(T, dtype=float)
+    batch = T.shape[:-2]
+    ypr = Rotation.from_matrix(T[..., :3, :3].reshape(-1, 3, 3)).as_euler("ZYX")
+    rpy_ = ypr[:, ::-1].reshape(*batch, 3)
+    return np.concatenate([T[..., :3, 3], rpy_], axis=-1)
+
+
+def from_xyzrpy(x: ArrayLike) -> Array:
+    """Inverse of `to_xyzrpy`."""
+    x = np.asarray(x, dtype=float)
+    T = rpy(x[..., 3], x[..., 4], x[..., 5])
+    T[..., :3, 3] = x[..., :3]
+    return T
+
+
+def rotation_angle(T: ArrayLike) -> Array:
+    """Angle (rad, in [0, π]) of the rotation part, from the trace (clipped for round-off)."""
+    T = np.asarray(T, dtype=float)
+    c = (np.trace(T[..., :3, :3], axis1=-2, axis2=-1) - 1) / 2
+    return np.arccos(np.clip(c, -1.0, 1.0))
