@@ -1,0 +1,164 @@
+"""The central-projection camera of the chapter, batched.
+
+Points are rows: world points P (N, 3) or (B, N, 3); a camera pose T_w_c (4, 4) or (B, 4, 4) is
+the camera in the world. Pixel coordinates (u, v) have their origin at the top-left corner; the
+camera frame is x right, y down, z along the optical axis.
+
+Every intrinsic may be a scalar or an array of shape (B,): a batch of episodes may sweep the focal
+length or principal point, and the kernels broadcast one camera per episode.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from vsexp import se3
+
+Array = NDArray[np.float64]
+
+
+def _col(x: Array) -> Array:
+    """Give a per-episode (B,) intrinsic a trailing axis so it broadcasts over points."""
+    return x[..., None] if np.ndim(x) else x
+
+
+@dataclass(frozen=True)
+class CentralCamera:
+    """Pinhole camera: focal length f (m), square pixels of side rho (m), image size, principal point.
+
+    `CentralCamera()` is the chapter's default camera: f = 8 mm, 10 µm pixels, 1024 × 1024,
+    principal point at the image centre (512, 512).
+    """
+
+    f: ArrayLike = 8e-3
+    rho: ArrayLike = 10e-6
+    resolution: tuple[ArrayLike, ArrayLike] = (1024, 1024)
+    pp: tuple[ArrayLike, ArrayLike] | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "f", np.asarray(self.f, dtype=float))
+        object.__setattr__(self, "rho", np.asarray(self.rho, dtype=float))
+        w, h = (np.asarray(r, dtype=float) for r in self.resolution)
+        object.__setattr__(self, "resolution", (w, h))
+        if self.pp is None:
+            object.__setattr__(self, "pp", (w / 2, h / 2))
+        else:
+            object.__setattr__(self, "pp", tuple(np.asarray(c, dtype=float) for c in self.pp))
+
+    # --- intrinsics ------------------------------------------------------------------------
+    @property
+    def fpix(self) -> Array:
+        """Focal length in pixels, f' = f / rho."""
+        return self.f / self.rho
+
+    @property
+    def u0(self) -> Array:
+        return self.pp[0]
+
+    @property
+    def v0(self) -> Array:
+        return self.pp[1]
+
+    @property
+    def width(self) -> Array:
+        return self.resolution[0]
+
+    @property
+    def height(self) -> Array:
+        return self.resolution[1]
+
+    @property
+    def K(self) -> Array:
+        """Intrinsic matrix (3, 3), or (B, 3, 3) for a batched camera."""
+        fp, u0, v0 = np.broadcast_arrays(self.fpix, self.u0, self.v0)
+        K = np.zeros((*fp.shape, 3, 3))
+        K[..., 0, 0] = fp
+        K[..., 1, 1] = fp
+        K[..., 0, 2] = u0
+        K[..., 1, 2] = v0
+        K[..., 2, 2] = 1.0
+        return K
+
+    # --- projection ------------------------------------------------------------------------
+    def project(self, P: ArrayLike, pose: ArrayLike | None = None) -> tuple[Array, NDArray]:
+        """Pixel coordinates (..., N, 2) of world points P and whether each is visible.
+
+        Visible means in front of the camera (Z > 0) and inside the image bounds. `pose` is the
+        camera pose in the world, T_w_c; by default the camera is at the world origin.
+        """
+        P = np.asarray(P, dtype=float)
+        if pose is not None:
+            T_c_w = se3.inv(pose)
+            P = P @ np.swapaxes(T_c_w[..., :3, :3], -1, -2) + T_c_w[..., None, :3, 3]
+        return self.project_camera(P)
+
+    def project_camera(self, P_c: Array) -> tuple[Array, NDArray]:
+        """Project points already in the camera frame (..., N, 3); see `project`."""
+        Z = P_c[..., 2]
+        uv = self.normalized_to_pixel(P_c[..., :2] / Z[..., None])
+        return uv, (Z > 0) & self.inside(uv)
+
+    def inside(self, uv: Array) -> NDArray:
+        """Whether pixel coordinates (..., N, 2) fall inside the image [0, W] × [0, H]."""
+        u, v = uv[..., 0], uv[..., 1]
+        return (u >= 0) & (u <= _col(self.width)) & (v >= 0) & (v <= _col(self.height))
+
+    def normalized(self, uv: ArrayLike) -> Array:
+        """Normalised image-plane coordinates (x, y) = ((u - u0) / f', (v - v0) / f')."""
+        uv = np.asarray(uv, dtype=float)
+        fp = _col(self.fpix)
+        x = (uv[..., 0] - _col(self.u0)) / fp
+        y = (uv[..., 1] - _col(self.v0)) / fp
+        return np.stack([x, y], axis=-1)
+
+    def normalized_to_pixel(self, xy: Array) -> Array:
+        """Inverse of `normalized`."""
+        fp = _col(self.fpix)
+        return np.stack([fp * xy[..., 0] + _col(self.u0), fp * xy[..., 1] + _col(self.v0)], -1)
+
+    # --- image motion ----------------------------------------------------------------------
+    def visjac_p(self, uv: ArrayLike, Z: ArrayLike) -> Array:
+        """Interaction matrix of point features in pixels (Eq. 15.6, corrected in seed/README).
+
+        uv: (N, 2) or (B, N, 2) pixels; Z: a scalar, (N,), or (B, N) depths. Returns (2N, 6) or
+        (B, 2N, 6), rows ordered u1, v1, u2, v2, ... to match the flattened feature vector.
+        """
+        uv = np.asarray(uv, dtype=float)
+        if uv.ndim == 1:
+            uv = uv[None]
+        inv_z = 1.0 / np.broadcast_to(np.asarray(Z, dtype=float), uv.shape[:-1])
+        return point_jacobian(uv, inv_z, self.fpix, self.u0, self.v0)
+
+    def flowfield(self, v: ArrayLike, n: int = 9, Z: float = 2.0) -> tuple[Array, Array]:
+        """Image velocities for camera velocity v (6,) at an n × n grid of image points (Fig. 15.7).
+
+        The grid spans the image; every point is at depth Z (a fronto-parallel plane). Returns the
+        grid points (n², 2) and their image velocities (n², 2), in pixels per unit time.
+        """
+        u = np.linspace(0, float(self.width), n + 2)[1:-1]
+        vv = np.linspace(0, float(self.height), n + 2)[1:-1]
+        uu, vg = np.meshgrid(u, vv)
+        uv = np.stack([uu.ravel(), vg.ravel()], axis=-1)
+        J = self.visjac_p(uv, Z)
+        duv = (J @ np.asarray(v, dtype=float)).reshape(-1, 2)
+        return uv, duv
+
+
+def point_jacobian(uv: Array, inv_z: Array, fpix: ArrayLike, u0: ArrayLike, v0: ArrayLike) -> Array:
+    """Batched Eq. 15.6 from pixels (..., N, 2), inverse depths (..., N) and intrinsics.
+
+    Intrinsics are scalars or (B,) arrays. Written with inverse depth so that a depth estimator
+    can start from "no information" (1/Z = 0) without dividing by zero.
+    """
+    fp = _col(np.asarray(fpix, dtype=float))
+    ub = uv[..., 0] - _col(np.asarray(u0, dtype=float))
+    vb = uv[..., 1] - _col(np.asarray(v0, dtype=float))
+    zero = np.zeros_like(ub)
+    uvf = ub * vb / fp
+    row_u = [-fp * inv_z + zero, zero, ub * inv_z, uvf, -(fp * fp + ub * ub) / fp, vb]
+    row_v = [zero, -fp * inv_z + zero, vb * inv_z, (fp * fp + vb * vb) / fp, -uvf, -ub]
+    J = np.stack([np.stack(row_u, -1), np.stack(row_v, -1)], axis=-2)  # (..., N, 2, 6)
+    return J.reshape(*J.shape[:-3], -1, 6)

@@ -1,0 +1,19 @@
+"""Image features: each type measures s from the observed target points, gives its interaction
+matrix L (ds/dt = L v) and the error s* - s.
+
+Every feature offers the same small contract, so the control laws and the engine never name a
+feature type:
+
+- `size`: the length m of its feature vector;
+- `measure(obs, cam)`: s (B, m) from an `Observation` and the controller's camera model;
+- `depth_true(obs)` / `depth_constant(Z)`: the 3-D information its interaction matrix needs;
+- `interaction(s, depth, cam)`: L (B, m, 6);
+- `error(s_star, s)`: (B, m), a subtraction unless the geometry needs more (angles wrap).
+"""
+
+from vsexp.features.base import Feature, Observation, Stack
+from vsexp.features.ellipses import EllipseFeature
+from vsexp.features.lines import LineFeature
+from vsexp.features.points import PointFeature
+
+__all__ = ["EllipseFeature", "Feature", "LineFeature", "Observation", "PointFeature", "Stack"]

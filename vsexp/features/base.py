@@ -1,0 +1,77 @@
+"""What every feature type sees, and how several are stacked into one task."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from vsexp.camera import CentralCamera
+
+Array = NDArray[np.float64]
+
+
+@dataclass
+class Observation:
+    """One step's view of the target, batched over episodes.
+
+    uv: measured pixel coordinates of the target points (B, N, 2), noise included;
+    P_c: true target points in the camera frame (B, N, 3);
+    plane_c: the target's plane (a, b, c, d) in the camera frame (B, 4), or None if not planar.
+    """
+
+    uv: Array
+    P_c: Array
+    plane_c: Array | None
+
+
+class Feature(Protocol):
+    """The contract of a feature type (see `vsexp.features`)."""
+
+    size: int
+
+    def measure(self, obs: Observation, cam: CentralCamera) -> Array: ...
+
+    def depth_true(self, obs: Observation) -> Any: ...
+
+    def depth_constant(self, Z: Array) -> Any: ...
+
+    def interaction(self, s: Array, depth: Any, cam: CentralCamera) -> Array: ...
+
+    def error(self, s_star: Array, s: Array) -> Array: ...
+
+
+def plane_inverse_depth(plane_c: Array) -> Array:
+    """(α, β, γ) with 1/Z = αx + βy + γ on the plane aX + bY + cZ + d = 0: (B, 4) -> (B, 3)."""
+    return -plane_c[..., :3] / plane_c[..., 3:4]
+
+
+class Stack:
+    """Several features servoed together: vectors and interaction matrices are stacked."""
+
+    def __init__(self, features: list[Feature]):
+        self.features = features
+        self.sizes = [f.size for f in features]
+        self.size = sum(self.sizes)
+
+    def _split(self, s: Array) -> list[Array]:
+        return np.split(s, np.cumsum(self.sizes)[:-1], axis=-1)
+
+    def measure(self, obs: Observation, cam: CentralCamera) -> Array:
+        return np.concatenate([f.measure(obs, cam) for f in self.features], axis=-1)
+
+    def depth_true(self, obs: Observation) -> list:
+        return [f.depth_true(obs) for f in self.features]
+
+    def depth_constant(self, Z: Array) -> list:
+        return [f.depth_constant(Z) for f in self.features]
+
+    def interaction(self, s: Array, depth: list, cam: CentralCamera) -> Array:
+        parts = zip(self.features, self._split(s), depth, strict=True)
+        return np.concatenate([f.interaction(si, d, cam) for f, si, d in parts], axis=-2)
+
+    def error(self, s_star: Array, s: Array) -> Array:
+        parts = zip(self.features, self._split(s_star), self._split(s), strict=True)
+        return np.concatenate([f.error(a, b) for f, a, b in parts], axis=-1)

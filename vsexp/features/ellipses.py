@@ -1,0 +1,87 @@
+"""Ellipse features: the conic fitted to the image of a circle (Sect. 15.3.2, Eq. 15.15).
+
+Parameterisation, in normalised image coordinates (the chapter's):
+x² + E1 y² - 2 E2 xy + 2 E3 x + 2 E4 y + E5 = 0, fitted by least squares to the projected
+boundary points. The circle lies in a plane on which 1/Z = αx + βy + γ.
+
+Interaction matrix: every point x of the conic moves with Eq. 15.3 and stays on the moving conic,
+so a(x)·Ė = -∇F(x)·ẋ for all x on it, where a(x) = (y², -2xy, 2x, 2y, 1) = ∂F/∂E. The five
+columns of a(x) are independent on a non-degenerate conic, so Ė follows exactly from a small
+least-squares solve over points sampled around the current ellipse. This is exact (the residual
+is round-off) and sidesteps the sign conventions that garble the printed closed form; the tests
+check it against central differences of `measure`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from vsexp.camera import CentralCamera, point_jacobian
+from vsexp.features.base import Observation, plane_inverse_depth
+
+Array = NDArray[np.float64]
+
+_SAMPLES = 8
+
+
+def _monomials(xy: Array) -> Array:
+    x, y = xy[..., 0], xy[..., 1]
+    return np.stack([y * y, -2 * x * y, 2 * x, 2 * y, np.ones_like(x)], axis=-1)
+
+
+def fit_conic(xy: Array) -> Array:
+    """Least-squares conic E (B, 5) through normalised points (B, n, 2), n >= 5."""
+    A = _monomials(xy)
+    b = -xy[..., 0] ** 2
+    AtA = np.swapaxes(A, -1, -2) @ A
+    return np.linalg.solve(AtA, (np.swapaxes(A, -1, -2) @ b[..., None]))[..., 0]
+
+
+def sample_conic(E: Array, n: int = _SAMPLES) -> Array:
+    """n points (B, n, 2) spread around the ellipse E (B, 5)."""
+    E1, E2, E3, E4, E5 = np.moveaxis(E, -1, 0)
+    A = np.stack([np.stack([np.ones_like(E1), -E2], -1), np.stack([-E2, E1], -1)], -2)
+    centre = -np.linalg.solve(A, np.stack([E3, E4], -1)[..., None])[..., 0]
+    k = np.einsum("bi,bij,bj->b", centre, A, centre) - E5
+    lam, Q = np.linalg.eigh(A)
+    phi = np.arange(n) * 2 * np.pi / n
+    circle = np.stack([np.cos(phi), np.sin(phi)], -1)  # (n, 2)
+    radii = np.sqrt(np.abs(k)[:, None] / lam)  # (B, 2)
+    return centre[:, None, :] + (circle[None] * radii[:, None, :]) @ np.swapaxes(Q, -1, -2)
+
+
+class EllipseFeature:
+    """s = (E1, ..., E5) of the ellipse through the target points `index` (all by default)."""
+
+    size = 5
+
+    def __init__(self, n_points: int, index: list[int] | None = None):
+        self.index = np.arange(n_points) if index is None else np.asarray(index)
+
+    def measure(self, obs: Observation, cam: CentralCamera) -> Array:
+        return fit_conic(cam.normalized(obs.uv[:, self.index]))
+
+    def depth_true(self, obs: Observation) -> Array:
+        if obs.plane_c is None:
+            raise ValueError("ellipse features need a planar target")
+        return plane_inverse_depth(obs.plane_c)
+
+    def depth_constant(self, Z: Array) -> Array:
+        Z = np.asarray(Z, dtype=float).reshape(len(Z), -1)[:, 0]
+        return np.stack([np.zeros_like(Z), np.zeros_like(Z), 1.0 / Z], axis=-1)
+
+    def interaction(self, s: Array, depth: Array, cam: CentralCamera) -> Array:
+        xy = sample_conic(s)  # (B, K, 2)
+        E1, E2, E3, E4 = (s[:, i, None] for i in range(4))
+        x, y = xy[..., 0], xy[..., 1]
+        grad = np.stack([2 * (x - E2 * y + E3), 2 * (E1 * y - E2 * x + E4)], -1)  # (B, K, 2)
+        inv_z = depth[:, None, 0] * x + depth[:, None, 1] * y + depth[:, None, 2]
+        Lx = point_jacobian(xy, inv_z, 1.0, 0.0, 0.0).reshape(*x.shape, 2, 6)
+        rhs = -np.einsum("bki,bkij->bkj", grad, Lx)  # (B, K, 6)
+        A = _monomials(xy)  # (B, K, 5)
+        At = np.swapaxes(A, -1, -2)
+        return np.linalg.solve(At @ A, At @ rhs)
+
+    def error(self, s_star: Array, s: Array) -> Array:
+        return s_star - s

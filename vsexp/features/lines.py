@@ -1,0 +1,76 @@
+"""Line features: (θ, ρ) of image lines through pairs of target points (Sect. 15.3.1).
+
+Parameterisation, in normalised image coordinates: the line is x cos θ + y sin θ = ρ, with the
+normal (cos θ, sin θ) pointing to the left of the direction from the first point to the second,
+so θ is continuous while the points keep their order. The 3-D line lies in a plane
+aX + bY + cZ + d = 0 (d ≠ 0), on which 1/Z = αx + βy + γ with (α, β, γ) = -(a, b, c)/d.
+
+Interaction matrix, derived by requiring every point x = ρn + s t of the image line (t the
+direction) to move with Eq. 15.3 and stay on the moving line; with
+λ_θ = β cos θ - α sin θ and λ_ρ = αρ cos θ + βρ sin θ + γ:
+
+    θ̇ = [ λ_θ cos θ,  λ_θ sin θ, -λ_θ ρ, -ρ cos θ,        -ρ sin θ,        -1 ] v
+    ρ̇ = [-λ_ρ cos θ, -λ_ρ sin θ,  λ_ρ ρ, (1 + ρ²) sin θ, -(1 + ρ²) cos θ,  0 ] v
+
+The tests check it against central differences of `measure`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from vsexp.camera import CentralCamera
+from vsexp.features.base import Observation, plane_inverse_depth
+
+Array = NDArray[np.float64]
+
+
+def wrap(angle: Array) -> Array:
+    """Wrap angles to [-π, π)."""
+    return (angle + np.pi) % (2 * np.pi) - np.pi
+
+
+class LineFeature:
+    """s = (θ1, ρ1, θ2, ρ2, ...) for lines through the point pairs `pairs` (n, 2)."""
+
+    def __init__(self, pairs: Array):
+        self.pairs = np.asarray(pairs)
+        self.size = 2 * len(self.pairs)
+
+    def measure(self, obs: Observation, cam: CentralCamera) -> Array:
+        xy = cam.normalized(obs.uv)
+        p1, p2 = xy[:, self.pairs[:, 0]], xy[:, self.pairs[:, 1]]
+        d = p2 - p1
+        theta = np.arctan2(d[..., 0], -d[..., 1])
+        rho = p1[..., 0] * np.cos(theta) + p1[..., 1] * np.sin(theta)
+        return np.stack([theta, rho], axis=-1).reshape(len(xy), -1)
+
+    def depth_true(self, obs: Observation) -> Array:
+        if obs.plane_c is None:
+            raise ValueError("line features need a planar target")
+        abg = plane_inverse_depth(obs.plane_c)
+        return np.repeat(abg[:, None, :], len(self.pairs), axis=1)
+
+    def depth_constant(self, Z: Array) -> Array:
+        Z = np.asarray(Z, dtype=float).reshape(len(Z), -1)[:, :1]
+        abg = np.concatenate([np.zeros((len(Z), 2)), 1.0 / Z], axis=-1)
+        return np.repeat(abg[:, None, :], len(self.pairs), axis=1)
+
+    def interaction(self, s: Array, depth: Array, cam: CentralCamera) -> Array:
+        tr = s.reshape(len(s), -1, 2)
+        theta, rho = tr[..., 0], tr[..., 1]
+        c, sn = np.cos(theta), np.sin(theta)
+        al, be, ga = depth[..., 0], depth[..., 1], depth[..., 2]
+        lt = be * c - al * sn
+        lr = al * rho * c + be * rho * sn + ga
+        z = np.zeros_like(theta)
+        row_t = [lt * c, lt * sn, -lt * rho, -rho * c, -rho * sn, z - 1]
+        row_r = [-lr * c, -lr * sn, lr * rho, (1 + rho**2) * sn, -(1 + rho**2) * c, z]
+        L = np.stack([np.stack(row_t, -1), np.stack(row_r, -1)], axis=-2)
+        return L.reshape(len(s), -1, 6)
+
+    def error(self, s_star: Array, s: Array) -> Array:
+        e = s_star - s
+        e[:, 0::2] = wrap(e[:, 0::2])
+        return e

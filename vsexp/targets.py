@@ -1,0 +1,59 @@
+"""Goal geometry: world points of the objects the camera servoes on.
+
+All constructors return points as rows (N, 3) in the world frame. A `pose` places the object
+(its own frame is centred on it, lying in its xy-plane).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+Array = NDArray[np.float64]
+
+
+def _place(P: Array, pose: ArrayLike | None) -> Array:
+    if pose is None:
+        return P
+    T = np.asarray(pose, dtype=float)
+    return P @ T[:3, :3].T + T[:3, 3]
+
+
+def mkgrid(n: int, side: float, pose: ArrayLike | None = None) -> Array:
+    """An n × n grid of points spanning a square of the given side, in the object's xy-plane.
+
+    Points are ordered as the toolbox orders `mkgrid(2, s)`: (-,-), (-,+), (+,+), (+,-) for n = 2,
+    so that consecutive points go round the square.
+    """
+    c = np.linspace(-side / 2, side / 2, n)
+    if n == 2:
+        xy = np.array([[c[0], c[0]], [c[0], c[1]], [c[1], c[1]], [c[1], c[0]]])
+    else:
+        X, Y = np.meshgrid(c, c, indexing="ij")
+        xy = np.stack([X.ravel(), Y.ravel()], axis=-1)
+    P = np.column_stack([xy, np.zeros(len(xy))])
+    return _place(P, pose)
+
+
+def circle(centre: ArrayLike, radius: float, n: int, pose: ArrayLike | None = None) -> Array:
+    """n points equally spaced on a circle of the given radius, in a plane z = centre[2]."""
+    theta = np.arange(n) * 2 * np.pi / n
+    c = np.asarray(centre, dtype=float)
+    P = np.column_stack([c[0] + radius * np.cos(theta), c[1] + radius * np.sin(theta),
+                         np.full(n, c[2])])
+    return _place(P, pose)
+
+
+def line_pairs(n_points: int) -> Array:
+    """Index pairs (n, 2) of the lines through consecutive points of a closed set: 0-1, 1-2, ..."""
+    i = np.arange(n_points)
+    return np.stack([i, (i + 1) % n_points], axis=-1)
+
+
+def plane_of(P: ArrayLike) -> Array:
+    """Plane (a, b, c, d) with aX + bY + cZ + d = 0 best fitting points (N, 3), normal unit."""
+    P = np.asarray(P, dtype=float)
+    centroid = P.mean(axis=0)
+    _, _, Vt = np.linalg.svd(P - centroid)
+    normal = Vt[-1]
+    return np.append(normal, -normal @ centroid)
