@@ -1,0 +1,368 @@
+"""Generators for the data figures of chapter 15 (Figs. 15.4-15.15), one function a figure.
+
+Each generator takes the loaded experiments it registered for and returns a matplotlib figure
+laid out like the book's: the same panels, lettered (a), (b), ... Data come from stored traces;
+geometry that was never a simulation output (target points, the desired camera, the lines
+through points) is rebuilt from the experiment's resolved parameters, for drawing only.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+from matplotlib.figure import Figure, SubFigure
+
+from vsexp import se3
+from vsexp.errors import VsexpError
+from vsexp.report import draw
+from vsexp.report.data import Experiment, Trace
+from vsexp.report.registry import register
+
+PBVS = "ch15_pbvs"
+FLOW = "ch15_flowfield"
+IBVS = "ch15_ibvs"
+DEPTH = "ch15_ibvs_depth"
+DEPTHEST = "ch15_ibvs_depthest"
+PBVS_WIDE = "ch15_pbvs_wide"
+IBVS_WIDE = "ch15_ibvs_wide"
+ROTATION = "ch15_ibvs_rotation"
+LINES = "ch15_ibvs_lines"
+ELLIPSE = "ch15_ibvs_ellipse"
+
+PANEL_W, PANEL_H = 3.6, 3.2  # inches: one book panel, readable at print size
+
+
+# --- small helpers ---------------------------------------------------------------------------
+
+def _snap(tr: Trace) -> int:
+    """The step shown in 'snapshot' figures: a fifth of the way through the run."""
+    return max(0, min(len(tr) - 1, len(tr) // 5))
+
+
+def _pose_series(exp: Experiment, ep: int, tr: Trace) -> tuple[np.ndarray, ...]:
+    """Camera pose over time, starting from the initial pose at t = 0 (trace poses are after
+    each step's motion, so step k's pose is time k + 1)."""
+    x0 = se3.to_xyzrpy(exp.pose("initial.pose", ep))
+    t = np.r_[0, tr.step + 1]
+    xyz = np.vstack([x0[:3], tr.xyz])
+    rpy = np.vstack([x0[3:], tr.rpy])
+    # Unwrap so a yaw that crosses ±π reads as the smooth rotation it is.
+    rpy = np.unwrap(rpy, axis=0)
+    return t, xyz, rpy
+
+
+def _half_fov(exp: Experiment, ep: int | None = None) -> tuple[float, float]:
+    cam = exp.camera(ep)
+    w, h = exp.image_size(ep)
+    return float(w / 2 / cam.fpix), float(h / 2 / cam.fpix)
+
+
+def _paths_panel(ax, exp: Experiment, ep: int, tr: Trace, letter: str, title: str,
+                 grow: bool = False) -> None:
+    """Image-plane feature paths with ○ initial and ☆ desired, bounds outlined."""
+    w, h = exp.image_size(ep)
+    pstar = exp.pstar(ep)
+    draw.image_plane(ax, w, h, title, extent=np.vstack([tr.uv.reshape(-1, 2), pstar])
+                     if grow else None)
+    draw.feature_paths(ax, tr.uv, pstar)
+    draw.panel_label(ax, letter)
+    ax.legend(loc="best")
+
+
+def _pose_panels(sub: SubFigure, exp: Experiment, ep: int, tr: Trace, letter: str,
+                 title: str | None = None) -> None:
+    """The book's `plot_camera`: position over orientation, sharing the time axis."""
+    ax_pos, ax_rot = sub.subplots(2, 1, sharex=True)
+    t, xyz, rpy = _pose_series(exp, ep, tr)
+    draw.camera_pose(ax_pos, ax_rot, t, xyz, rpy)
+    draw.panel_label(ax_pos, letter)
+    if title:
+        ax_pos.set_title(title)
+
+
+def _floats(x) -> np.ndarray:
+    if isinstance(x, str):
+        x = json.loads(x)
+    return np.asarray(x, dtype=float).ravel()
+
+
+def _find(exp: Experiment, **want) -> int:
+    """The one episode whose parameters (dotted keys spelt a__b) are numerically `want`."""
+    found = []
+    for ep in exp.runs["episode_id"]:
+        ok = True
+        for raw, target in want.items():
+            try:
+                have = _floats(exp.value(raw.replace("__", "."), int(ep)))
+            except (TypeError, ValueError):
+                ok = False
+                break
+            t = np.asarray(target, dtype=float).ravel()
+            ok = have.shape == t.shape and bool(np.allclose(have, t, rtol=1e-6, atol=1e-12))
+            if not ok:
+                break
+        if ok:
+            found.append(int(ep))
+    if len(found) != 1:
+        raise VsexpError(f"experiment {exp.name!r}: expected one episode with {want}, found "
+                         f"{len(found)}; rerun it from its experiment file")
+    return found[0]
+
+
+def _find_rotation(exp: Experiment, angle: float) -> int:
+    """The episode whose initial pose is rotated by `angle` (rad) about the optical axis."""
+    for ep in exp.runs["episode_id"]:
+        if abs(float(se3.rotation_angle(exp.pose("initial.pose", int(ep)))) - angle) < 1e-6:
+            return int(ep)
+    raise VsexpError(f"experiment {exp.name!r} has no episode starting at a rotation of "
+                     f"{angle:.4g} rad; rerun it from its experiment file")
+
+
+# --- PBVS: Figs. 15.4, 15.5 ------------------------------------------------------------------
+
+@register("fig15_4", "Snapshot of the PBVS simulation: (a) an external view showing the camera "
+          "pose and the features; (b) the camera view of the features on the image plane.",
+          needs=(PBVS,))
+def fig15_4(pbvs: Experiment) -> Figure:
+    ep = pbvs.only_episode()
+    tr = pbvs.trace(ep)
+    k = _snap(tr)
+    _, xyz, rpy = _pose_series(pbvs, ep, tr)
+    fig = draw.new_figure(2 * PANEL_W + 0.4, PANEL_H + 0.4)
+    ax3 = fig.add_subplot(1, 2, 1, projection="3d")
+    # xyz[k] is the pose at time k (index 0 is the initial pose): where step k's image is taken.
+    draw.world_view(ax3, pbvs.target_points(ep), xyz, rpy, min(k, len(xyz) - 1),
+                    _half_fov(pbvs, ep))
+    draw.panel_label(ax3, "a")
+    ax = fig.add_subplot(1, 2, 2)
+    w, h = pbvs.image_size(ep)
+    draw.image_plane(ax, w, h, f"camera view at step {k}")
+    for i in range(tr.uv.shape[1]):
+        ax.plot(tr.uv[: k + 1, i, 0], tr.uv[: k + 1, i, 1], color=draw.point_color(i), lw=0.8,
+                alpha=0.6)
+    draw.polygon(ax, tr.uv[k], "tab:red", label="current features")
+    ax.plot(tr.uv[k, :, 0], tr.uv[k, :, 1], "o", color="tab:red", ms=5)
+    draw.desired_markers(ax, pbvs.pstar(ep))
+    draw.panel_label(ax, "b")
+    ax.legend(loc="best")
+    return fig
+
+
+@register("fig15_5", "Results of PBVS simulation: (a) image-plane feature motion, ○ initial and "
+          "☆ desired feature location; (b) Cartesian velocity; (c) camera pose.", needs=(PBVS,))
+def fig15_5(pbvs: Experiment) -> Figure:
+    ep = pbvs.only_episode()
+    tr = pbvs.trace(ep)
+    fig = draw.new_figure(3 * PANEL_W, PANEL_H + 0.3)
+    subs = fig.subfigures(1, 3)
+    _paths_panel(subs[0].subplots(), pbvs, ep, tr, "a", "image-plane feature motion")
+    ax = subs[1].subplots()
+    draw.velocity(ax, tr.step, tr.vel)
+    draw.panel_label(ax, "b")
+    _pose_panels(subs[2], pbvs, ep, tr, "c")
+    return fig
+
+
+# --- IBVS: Figs. 15.6, 15.8 ------------------------------------------------------------------
+
+@register("fig15_6", "Two views of a square goal object: the blue shape is the desired view, "
+          "the red shape the initial view; ○ features move to ☆ along the arrows.",
+          needs=(IBVS,))
+def fig15_6(ibvs: Experiment) -> Figure:
+    ep = ibvs.only_episode()
+    tr = ibvs.trace(ep)
+    w, h = ibvs.image_size(ep)
+    pstar = ibvs.pstar(ep)
+    fig = draw.new_figure(PANEL_W + 0.6, PANEL_H + 0.6)
+    ax = fig.add_subplot()
+    draw.image_plane(ax, w, h)
+    draw.polygon(ax, tr.uv[0], "tab:red", label="initial view")
+    draw.polygon(ax, pstar, "tab:blue", label="desired view")
+    for p, q in zip(tr.uv[0], pstar, strict=True):
+        ax.annotate("", xy=q, xytext=p, arrowprops={"arrowstyle": "->", "color": "0.3",
+                                                     "lw": 1.0, "shrinkA": 5, "shrinkB": 7})
+    draw.initial_markers(ax, tr.uv[0])
+    draw.desired_markers(ax, pstar)
+    ax.legend(loc="lower right")
+    return fig
+
+
+@register("fig15_8", "Results of IBVS simulation: (a) image-plane feature motion, ○ initial and "
+          "☆ desired position; (b) spatial velocity components; (c) camera pose; (d) image "
+          "Jacobian condition number.", needs=(IBVS,))
+def fig15_8(ibvs: Experiment) -> Figure:
+    ep = ibvs.only_episode()
+    tr = ibvs.trace(ep)
+    fig = draw.new_figure(2 * PANEL_W + 0.4, 2 * PANEL_H + 0.4)
+    subs = fig.subfigures(2, 2)
+    _paths_panel(subs[0, 0].subplots(), ibvs, ep, tr, "a", "image-plane feature motion")
+    ax = subs[0, 1].subplots()
+    draw.velocity(ax, tr.step, tr.vel)
+    draw.panel_label(ax, "b")
+    _pose_panels(subs[1, 0], ibvs, ep, tr, "c")
+    ax = subs[1, 1].subplots()
+    draw.condition(ax, tr.step, tr.jcond)
+    draw.panel_label(ax, "d")
+    return fig
+
+
+# --- flow fields: Fig. 15.7 a-f ----------------------------------------------------------------
+
+FLOW_PANELS = {
+    "a": ((1, 0, 0, 0, 0, 0), 8e-3, "x-axis translation"),
+    "b": ((0, 0, 0, 0, 1, 0), 8e-3, "y-axis rotation, f = 8 mm"),
+    "c": ((0, 0, 0, 0, 1, 0), 20e-3, "y-axis rotation, f = 20 mm"),
+    "d": ((0, 0, 0, 0, 1, 0), 4e-3, "y-axis rotation, f = 4 mm"),
+    "e": ((0, 0, 1, 0, 0, 0), 8e-3, "z-axis translation"),
+    "f": ((0, 0, 0, 0, 0, 1), 8e-3, "z-axis rotation"),
+}
+
+
+def _flow_figure(flow: Experiment, letter: str) -> Figure:
+    velocity, f, title = FLOW_PANELS[letter]
+    ep = _find(flow, controller__velocity=velocity, camera__f=f)
+    tr = flow.trace(ep)
+    uv = tr.uv[0]
+    m = len(uv)
+    duv = np.stack([tr.s[0, :m], tr.s[0, m: 2 * m]], axis=-1)
+    w, h = flow.image_size(ep)
+    fig = draw.new_figure(PANEL_W + 0.3, PANEL_H + 0.4)
+    ax = fig.add_subplot()
+    draw.flow(ax, uv, duv, w, h, title)
+    draw.panel_label(ax, letter)
+    return fig
+
+
+def _register_flow(letter: str) -> None:
+    _, _, title = FLOW_PANELS[letter]
+    register(f"fig15_7{letter}", f"Image-plane velocity vectors for a canonic camera velocity, "
+             f"world points in a fronto-parallel plane: ({letter}) {title}. Vectors are "
+             f"normalised within the plot.", needs=(FLOW,))(
+        lambda flow, _letter=letter: _flow_figure(flow, _letter))
+
+
+for _letter in FLOW_PANELS:
+    _register_flow(_letter)
+
+
+# --- depth: Figs. 15.10, 15.11 ---------------------------------------------------------------
+
+@register("fig15_10", "IBVS with constant estimates of point depth: (a, b) image and camera "
+          "motion for Z = 1; (c, d) image and camera motion for Z = 10.", needs=(DEPTH,))
+def fig15_10(depth: Experiment) -> Figure:
+    fig = draw.new_figure(2 * PANEL_W + 0.4, 2 * PANEL_H + 0.6)
+    subs = fig.subfigures(2, 2)
+    for row, (z, letters) in enumerate(((1.0, "ab"), (10.0, "cd"))):
+        ep = _find(depth, controller__depth=z)
+        tr = depth.trace(ep)
+        _paths_panel(subs[row, 0].subplots(), depth, ep, tr, letters[0],
+                     f"image-plane motion, Z = {z:g} m", grow=True)
+        _pose_panels(subs[row, 1], depth, ep, tr, letters[1], f"camera motion, Z = {z:g} m")
+    return fig
+
+
+@register("fig15_11", "IBVS with the online depth estimator: (a) feature paths; (b) estimated "
+          "(dashed) and true (solid) depth for all four points.", needs=(DEPTHEST,))
+def fig15_11(est: Experiment) -> Figure:
+    ep = est.only_episode()
+    tr = est.trace(ep)
+    fig = draw.new_figure(2 * PANEL_W + 0.3, PANEL_H + 0.3)
+    a, b = fig.subplots(1, 2)
+    _paths_panel(a, est, ep, tr, "a", "feature paths", grow=True)
+    draw.depths(b, tr.step, tr.z_true, tr.z_est)
+    draw.panel_label(b, "b")
+    return fig
+
+
+# --- performance issues: Figs. 15.12, 15.13 --------------------------------------------------
+
+@register("fig15_12", "Image-plane feature paths from SE3(-2.1, 0, -3)·Rz(5π/4) for (a) PBVS, "
+          "whose features leave the image, and (b) IBVS, whose features stay in it.",
+          needs=(PBVS_WIDE, IBVS_WIDE))
+def fig15_12(pbvs: Experiment, ibvs: Experiment) -> Figure:
+    fig = draw.new_figure(2 * PANEL_W + 0.3, PANEL_H + 0.5)
+    a, b = fig.subplots(1, 2)
+    for ax, exp, letter, title in ((a, pbvs, "a", "PBVS"), (b, ibvs, "b", "IBVS")):
+        ep = exp.only_episode()
+        _paths_panel(ax, exp, ep, exp.trace(ep), letter, title, grow=True)
+    return fig
+
+
+@register("fig15_13", "IBVS for pure goal rotation about the optical axis: (a, b) camera "
+          "position and orientation for a rotation of 1 rad; (c, d) for a rotation of π rad.",
+          needs=(ROTATION,))
+def fig15_13(rot: Experiment) -> Figure:
+    fig = draw.new_figure(2 * PANEL_W + 0.4, 2 * PANEL_H + 0.4)
+    axes = fig.subplots(2, 2)
+    for row, (angle, label, letters) in enumerate(((1.0, "1 rad", "ab"),
+                                                   (np.pi, "π rad", "cd"))):
+        ep = _find_rotation(rot, angle)
+        tr = rot.trace(ep)
+        t, xyz, rpy = _pose_series(rot, ep, tr)
+        ax_pos, ax_rot = axes[row]
+        draw.camera_pose(ax_pos, ax_rot, t, xyz, rpy)
+        ax_pos.tick_params(labelbottom=True)
+        ax_pos.set_xlabel(draw.STEP_LABEL)
+        ax_pos.set_title(f"camera position, rotation {label}")
+        ax_rot.set_title(f"camera orientation, rotation {label}")
+        draw.panel_label(ax_pos, letters[0])
+        draw.panel_label(ax_rot, letters[1])
+    return fig
+
+
+# --- other features: Figs. 15.14, 15.15 ------------------------------------------------------
+
+@register("fig15_14", "IBVS using line features: the image plane showing the three current "
+          "lines (solid) and the desired lines (dashed).", needs=(LINES,))
+def fig15_14(lines: Experiment) -> Figure:
+    from vsexp.targets import line_pairs
+
+    ep = lines.only_episode()
+    tr = lines.trace(ep)
+    k = _snap(tr)
+    w, h = lines.image_size(ep)
+    pstar = lines.pstar(ep)
+    fig = draw.new_figure(PANEL_W + 0.6, PANEL_H + 0.6)
+    ax = fig.add_subplot()
+    draw.image_plane(ax, w, h, f"current lines at step {k}")
+    pairs = line_pairs(tr.uv.shape[1])
+    for j, (i0, i1) in enumerate(pairs):
+        c = draw.point_color(j)
+        draw.image_line(ax, tr.uv[0, i0], tr.uv[0, i1], w, h, "0.7", "-",
+                        "initial lines" if j == 0 else None)
+        draw.image_line(ax, tr.uv[k, i0], tr.uv[k, i1], w, h, c, "-",
+                        "current lines" if j == 0 else None)
+        draw.image_line(ax, pstar[i0], pstar[i1], w, h, c, "--",
+                        "desired lines" if j == 0 else None)
+    ax.legend(loc="lower right")
+    return fig
+
+
+@register("fig15_15", "IBVS using an ellipse feature and one point: (a) the image plane showing "
+          "the current points (solid) and the demanded ones (*); (b) a world view showing the "
+          "points and the camera.", needs=(ELLIPSE,))
+def fig15_15(ell: Experiment) -> Figure:
+    ep = ell.only_episode()
+    tr = ell.trace(ep)
+    k = _snap(tr)
+    w, h = ell.image_size(ep)
+    pstar = ell.pstar(ep)
+    fig = draw.new_figure(2 * PANEL_W + 0.4, PANEL_H + 0.4)
+    ax = fig.add_subplot(1, 2, 1)
+    draw.image_plane(ax, w, h, f"image plane at step {k}")
+    draw.polygon(ax, tr.uv[0], "0.7", label="initial points", lw=1.0)
+    draw.polygon(ax, tr.uv[k], "tab:blue", label="current points")
+    ax.plot(tr.uv[k, :, 0], tr.uv[k, :, 1], "o", color="tab:blue", ms=3.5)
+    ax.plot(tr.uv[k, 0, 0], tr.uv[k, 0, 1], "s", mfc="none", mec="tab:red", ms=8,
+            label="point feature")
+    ax.plot(pstar[:, 0], pstar[:, 1], "*", color="black", ms=8, linestyle="none",
+            label="demanded (*)")
+    draw.panel_label(ax, "a")
+    ax.legend(loc="lower right")
+    ax3 = fig.add_subplot(1, 2, 2, projection="3d")
+    _, xyz, rpy = _pose_series(ell, ep, tr)
+    draw.world_view(ax3, ell.target_points(ep), xyz, rpy, min(k, len(xyz) - 1),
+                    _half_fov(ell, ep))
+    draw.panel_label(ax3, "b")
+    return fig

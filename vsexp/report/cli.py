@@ -1,0 +1,61 @@
+"""`vsexp report`: draw the chapter's figures from stored results and write the HTML page.
+
+A thin click command: parse, call `vsexp.report.render` and `page.write`, print. It is attached
+to the main group in `vsexp/cli.py` with `main.add_command(report)`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from vsexp.errors import VsexpError
+
+EPILOG = """\b
+Examples:
+  vsexp report --all                 every figure, then results/index.html
+  vsexp report 15.5 fig15_8          two figures
+  vsexp report 15.7 --format svg     all six panels of Fig. 15.7 as SVG
+"""
+
+
+@click.command("report", epilog=EPILOG)
+@click.argument("names", nargs=-1)
+@click.option("--all", "all_", is_flag=True, help="Draw every registered figure.")
+@click.option("--format", "fmt", type=click.Choice(["png", "svg", "pdf"]), default="png",
+              show_default=True, help="File format of the figures.")
+@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Folder for the figures  [default: RESULTS/figures]")
+@click.option("--results", type=click.Path(file_okay=False, path_type=Path),
+              default=Path("results"), show_default=True, help="The result database.")
+@click.option("--index/--no-index", default=None,
+              help="Write RESULTS/index.html  [default: with --all]")
+@click.option("--list", "list_", is_flag=True, help="List the figures and what they need.")
+def report(names: tuple[str, ...], all_: bool, fmt: str, out: Path | None, results: Path,
+           index: bool | None, list_: bool) -> None:
+    """Draw figures NAME... (fig15_5, 15.5, 15.7 for all its panels) from stored results.
+
+    Figures are drawn only from what `vsexp run` stored; a figure whose experiment is missing
+    or incomplete is reported with the command that produces it, and the exit code is 2.
+    """
+    from vsexp import report as rep
+    from vsexp.report import page
+
+    if list_:
+        for n in rep.names():
+            click.echo(f"{n:10s} {', '.join(rep.REGISTRY[n].needs)}")
+        return
+    if not names and not all_:
+        raise click.UsageError("name at least one figure, or use --all (see --list)")
+    chosen = rep.names() if all_ else rep.resolve(list(names))
+    out = out if out is not None else results / "figures"
+    done = rep.render(chosen, out, fmt, results)
+    for path in done.written:
+        click.echo(f"wrote {path}")
+    if index if index is not None else all_:
+        click.echo(f"wrote {page.write(results, out, fmt)}")
+    if done.failed:
+        lines = [f"  {n}: {why}" for n, why in done.failed.items()]
+        raise VsexpError(f"{len(done.failed)} of {len(chosen)} figures not drawn:\n"
+                         + "\n".join(lines))

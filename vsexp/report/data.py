@@ -1,0 +1,264 @@
+"""Stored results as the figure generators need them: one experiment, its episodes, their traces.
+
+This module only reads the result database (through `vsexp.store`) and reshapes it: the long-form
+trace rows of one episode become arrays over steps, and an episode's parameters are its swept
+columns over the experiment's resolved spec. It checks that what a figure needs is there and
+complete, and says which command to run when it is not. It never simulates.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from vsexp.errors import VsexpError
+
+POSE_COLUMNS = ("x", "y", "z", "roll", "pitch", "yaw")
+VEL_COLUMNS = ("vx", "vy", "vz", "wx", "wy", "wz")
+
+
+@dataclass(frozen=True)
+class Trace:
+    """One episode's recorded history; axis 0 is the recorded step.
+
+    uv is measured at the start of each step; pose (position, rpy) is after that step's motion.
+    """
+
+    step: np.ndarray  # (K,)
+    uv: np.ndarray  # (K, N, 2) pixels
+    vel: np.ndarray  # (K, 6) commanded spatial velocity
+    xyz: np.ndarray  # (K, 3) camera position in the world (m)
+    rpy: np.ndarray  # (K, 3) roll, pitch, yaw (rad)
+    enorm: np.ndarray  # (K,)
+    jcond: np.ndarray  # (K,)
+    z_true: np.ndarray  # (K, N) m
+    z_est: np.ndarray  # (K, N) m
+    s: np.ndarray  # (K, m) feature vector
+
+    def __len__(self) -> int:
+        return len(self.step)
+
+
+def _stack(column: pd.Series) -> np.ndarray:
+    """A column of equal-length lists as a (K, n) float array (NaN where a row is empty)."""
+    rows = [np.asarray(x if x is not None else [], dtype=float) for x in column]
+    n = max((len(r) for r in rows), default=0)
+    out = np.full((len(rows), n), np.nan)
+    for k, r in enumerate(rows):
+        out[k, : len(r)] = r
+    return out
+
+
+def trace_from_frame(frame: pd.DataFrame) -> Trace:
+    """Build a Trace from the trace rows of one episode (any order)."""
+    f = frame.sort_values("step")
+    u, v = _stack(f["u"]), _stack(f["v"])
+    return Trace(
+        step=f["step"].to_numpy(dtype=int),
+        uv=np.stack([u, v], axis=-1),
+        vel=f[list(VEL_COLUMNS)].to_numpy(dtype=float),
+        xyz=f[["x", "y", "z"]].to_numpy(dtype=float),
+        rpy=f[["roll", "pitch", "yaw"]].to_numpy(dtype=float),
+        enorm=f["enorm"].to_numpy(dtype=float),
+        jcond=f["jcond"].to_numpy(dtype=float),
+        z_true=_stack(f["z_true"]),
+        z_est=_stack(f["z_est"]),
+        s=_stack(f["s"]),
+    )
+
+
+def _get(tree: dict, dotted: str) -> Any:
+    node: Any = tree
+    for part in dotted.split("."):
+        if not isinstance(node, dict) or part not in node:
+            raise KeyError(dotted)
+        node = node[part]
+    return node
+
+
+@dataclass
+class Experiment:
+    """One stored experiment: its manifest, one row per episode, and the per-step traces."""
+
+    name: str
+    manifest: dict
+    runs: pd.DataFrame
+    traces: pd.DataFrame
+
+    @property
+    def spec(self) -> dict:
+        """The resolved experiment (nested tables, defaults filled in)."""
+        return self.manifest.get("resolved") or {}
+
+    @property
+    def description(self) -> str:
+        return str(self.spec.get("description", "")).strip()
+
+    def value(self, key: str, episode: int | None = None) -> Any:
+        """Parameter `key` (dotted) of an episode: its swept column, else the resolved spec."""
+        if episode is not None and key in self.runs.columns:
+            row = self.runs.loc[self.runs["episode_id"] == episode]
+            if len(row):
+                return row.iloc[0][key]
+        try:
+            return _get(self.spec, key)
+        except KeyError:
+            from vsexp.params import PARAMS
+
+            if key in PARAMS:
+                return PARAMS[key].default
+            raise VsexpError(f"experiment {self.name!r} has no parameter {key!r}") from None
+
+    def episode(self, **where: Any) -> int:
+        """The id of the one episode whose columns equal `where` (dotted keys as `a__b`)."""
+        rows = self.runs
+        for raw, want in where.items():
+            key = raw.replace("__", ".")
+            if key not in rows.columns:
+                raise VsexpError(
+                    f"experiment {self.name!r} has no swept column {key!r} "
+                    f"(columns: {', '.join(map(str, rows.columns))})")
+            col = rows[key]
+            if isinstance(want, float):
+                mask = np.isclose(pd.to_numeric(col, errors="coerce"), want)
+            elif isinstance(want, list | tuple):
+                mask = col.map(lambda x, w=want: _same(x, w))
+            else:
+                mask = col.astype(str) == str(want)
+            rows = rows[np.asarray(mask, dtype=bool)]
+        if len(rows) != 1:
+            raise VsexpError(
+                f"experiment {self.name!r}: expected one episode with {where}, found {len(rows)}; "
+                f"rerun it with `vsexp run` from its experiment file")
+        return int(rows.iloc[0]["episode_id"])
+
+    def only_episode(self) -> int:
+        """The id of the experiment's single episode."""
+        if len(self.runs) != 1:
+            raise VsexpError(f"experiment {self.name!r}: expected one episode, "
+                             f"found {len(self.runs)}")
+        return int(self.runs.iloc[0]["episode_id"])
+
+    def run(self, episode: int) -> pd.Series:
+        """The summary row of an episode."""
+        return self.runs.loc[self.runs["episode_id"] == episode].iloc[0]
+
+    def trace(self, episode: int) -> Trace:
+        """The recorded history of an episode; an error if it was not recorded."""
+        rows = self.traces.loc[self.traces["episode_id"] == episode]
+        if rows.empty:
+            raise VsexpError(
+                f"experiment {self.name!r} has no trace for episode {episode}: the figure needs "
+                f'[record] history = "full"; set it in the experiment file and rerun with --force')
+        return trace_from_frame(rows)
+
+    def camera(self, episode: int | None = None):
+        """The true camera of an episode, rebuilt from its parameters (for drawing only)."""
+        from vsexp.camera import CentralCamera
+
+        w = int(self.value("camera.width", episode))
+        h = int(self.value("camera.height", episode))
+        u0, v0 = self.value("camera.u0", episode), self.value("camera.v0", episode)
+        pp = None if u0 is None or v0 is None or _isnan(u0) or _isnan(v0) else (u0, v0)
+        return CentralCamera(f=float(self.value("camera.f", episode)),
+                             rho=float(self.value("camera.rho", episode)),
+                             resolution=(w, h), pp=pp)
+
+    def image_size(self, episode: int | None = None) -> tuple[int, int]:
+        return int(self.value("camera.width", episode)), int(self.value("camera.height", episode))
+
+    def pose(self, key: str, episode: int | None = None) -> np.ndarray:
+        """A pose parameter (initial.pose, target.pose, ...) as a 4 × 4 matrix."""
+        from vsexp.poses import parse_pose
+
+        value = self.value(key, episode)
+        if value is None:
+            raise VsexpError(f"experiment {self.name!r} does not set {key}")
+        if isinstance(value, str):
+            return np.asarray(parse_pose(value), dtype=float)
+        return np.asarray(value, dtype=float).reshape(4, 4)
+
+    def target_points(self, episode: int | None = None) -> np.ndarray:
+        """World points (N, 3) of the goal object, from the target parameters."""
+        from vsexp import targets
+
+        kind = self.value("target.type", episode)
+        pose = self.pose("target.pose", episode)
+        if kind == "grid":
+            return targets.mkgrid(int(self.value("target.n", episode)),
+                                  float(self.value("target.side", episode)), pose=pose)
+        if kind == "circle":
+            return targets.circle([0.0, 0.0, 0.0], float(self.value("target.radius", episode)),
+                                  int(self.value("target.n", episode)), pose=pose)
+        pts = np.asarray(self.value("target.points", episode), dtype=float)
+        return pts @ pose[:3, :3].T + pose[:3, 3]
+
+    def pstar(self, episode: int | None = None) -> np.ndarray:
+        """Desired image points (N, 2): `desired.pstar` if given, else the goal projected from
+        the desired camera pose (Cd_T_G), which is what the controller computed its s* from."""
+        value = self.value("desired.pstar", episode)
+        if value is not None and not (np.isscalar(value) and _isnan(value)):
+            return np.asarray(value, dtype=float).reshape(-1, 2)
+        uv, _ = self.camera(episode).project(self.target_points(episode),
+                                             pose=self.desired_camera(episode))
+        return np.asarray(uv, dtype=float)
+
+    def desired_camera(self, episode: int | None = None) -> np.ndarray:
+        """World pose of the camera at the goal: T_w_g @ inv(Cd_T_G), Cd_T_G default SE3(0,0,1)."""
+        from vsexp import se3
+
+        cd_t_g = (self.pose("desired.pose", episode) if self.value("desired.pose", episode)
+                  else se3.trans(0, 0, 1))
+        return self.pose("target.pose", episode) @ se3.inv(cd_t_g)
+
+
+def _isnan(x: Any) -> bool:
+    try:
+        return bool(np.isnan(x))
+    except (TypeError, ValueError):
+        return False
+
+
+def _same(x: Any, want: Any) -> bool:
+    try:
+        return bool(np.allclose(np.asarray(x, dtype=float), np.asarray(want, dtype=float)))
+    except (TypeError, ValueError):
+        return False
+
+
+def load(name: str, results: Path) -> Experiment:
+    """Load one stored experiment, or fail saying how to produce it.
+
+    Missing folder, a run still in progress or chunks that failed are all errors: a figure from
+    part of a sweep would look plausible and be wrong.
+    """
+    from vsexp import store
+
+    st = store.Store(results, name)
+    manifest = st.read_manifest()
+    if manifest is None:
+        raise VsexpError(
+            f"no stored results for experiment {name!r} in {results}/: run "
+            f"`vsexp run experiments/chapter/{name.removeprefix('ch15_')}.toml` first")
+    states = chunk_states(manifest)
+    bad = [s for s in states if s != "done"]
+    if not states or bad:
+        raise VsexpError(
+            f"results for experiment {name!r} are incomplete ({len(bad)} of {len(states)} chunks "
+            f"not done): rerun `vsexp run` on its experiment file to finish them")
+    runs, traces = store.load(name, results=results)
+    if runs.empty or ("status" in runs.columns and (runs["status"] == "error").any()):
+        raise VsexpError(f"experiment {name!r} has no episodes or episodes that failed with an "
+                         f"error; rerun it with `vsexp run` to retry them")
+    return Experiment(name, manifest, runs, traces)
+
+
+def chunk_states(manifest: dict) -> list[str]:
+    """The state of every chunk recorded in a manifest ("done", "failed", ...)."""
+    chunks = manifest.get("chunks") or {}
+    items = chunks.values() if isinstance(chunks, dict) else chunks
+    return [str(c.get("state") if isinstance(c, dict) else c) for c in items]

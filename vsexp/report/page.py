@@ -1,0 +1,212 @@
+"""`results/index.html`: one self-contained page over every stored experiment and its figures.
+
+Per experiment: its description, the experiment file as written, a summary table computed from
+the result database, its expectations re-checked against the stored runs, and the figures drawn
+from it, embedded as base64 so the page opens anywhere without a network or the folder beside it.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from vsexp.report import registry
+
+MIME = {"png": "image/png", "svg": "image/svg+xml", "pdf": "application/pdf"}
+
+CSS = """
+body{font-family:system-ui,-apple-system,Segoe UI,Helvetica,Arial,sans-serif;margin:0 auto;
+max-width:1180px;padding:1.5em;color:#222;line-height:1.45}
+h1{font-size:1.6em;margin-bottom:.2em} h2{font-size:1.25em;border-bottom:2px solid #ddd;
+padding-bottom:.2em;margin-top:2.2em} h3{font-size:1.02em;margin:1.2em 0 .4em}
+pre{background:#f6f8fa;border:1px solid #e3e6ea;padding:.7em;overflow:auto;font-size:.82em}
+table{border-collapse:collapse;font-size:.85em;margin:.4em 0} th,td{border:1px solid #d0d4d9;
+padding:.25em .55em;text-align:right} th{background:#f0f2f5} td.l,th.l{text-align:left}
+.pass{color:#176f2c;font-weight:600} .fail{color:#b3261e;font-weight:600}
+.missing{color:#8a5a00} figure{margin:1em 0} figure img{max-width:100%;border:1px solid #eee}
+figcaption{font-size:.88em;color:#444;margin-top:.3em} nav a{margin-right:.8em}
+details summary{cursor:pointer;color:#245;margin:.4em 0}
+.desc{white-space:pre-wrap}
+"""
+
+SUMMARY_METRICS = ("steps", "final_err_px", "pose_err_t", "pose_err_r", "retreat",
+                   "max_jcond")
+RUN_COLUMNS = {"episode_id", "seed", "group", "status", "steps", "final_enorm", "final_err_px",
+               "pose_err_t", "pose_err_r", "path_length", "retreat", "min_depth", "max_jcond",
+               "first_left_image", "message", "error"}
+
+
+def _fmt(x: Any) -> str:
+    if isinstance(x, float | np.floating):
+        if not np.isfinite(x):
+            return "–" if np.isnan(x) else str(x)
+        return f"{x:.4g}"
+    return html.escape(str(x))
+
+
+def swept_columns(runs: pd.DataFrame) -> list[str]:
+    """The swept parameter columns of a runs table (dotted keys), in stored order."""
+    return [c for c in runs.columns if c not in RUN_COLUMNS and "." in c]
+
+
+def summary(runs: pd.DataFrame) -> pd.DataFrame:
+    """One row per combination of swept values: episode count, status counts, metric medians.
+
+    Columns that vary only because of `repeats` (the seed) are not grouped on.
+    """
+    keys = [c for c in swept_columns(runs) if runs[c].astype(str).nunique() > 1]
+    frame = runs.copy()
+    for k in keys:
+        frame[k] = frame[k].astype(str)
+    groups = frame.groupby(keys, sort=False, dropna=False) if keys else [((), frame)]
+    rows = []
+    for key, g in groups:
+        key = key if isinstance(key, tuple) else (key,)
+        row: dict[str, Any] = dict(zip(keys, key, strict=True))
+        row["episodes"] = len(g)
+        row["converged"] = float((g["status"] == "converged").mean())
+        others = g.loc[g["status"] != "converged", "status"].value_counts()
+        row["other status"] = ", ".join(f"{s} ×{n}" for s, n in others.items()) or "–"
+        for m in SUMMARY_METRICS:
+            if m in g.columns:
+                row[f"median {m}"] = float(pd.to_numeric(g[m], errors="coerce").median())
+        if "first_left_image" in g.columns:
+            row["left image"] = int((g["first_left_image"] >= 0).sum())
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def table_html(df: pd.DataFrame, left: tuple[str, ...] = ()) -> str:
+    """A DataFrame as a plain HTML table, text columns left-aligned."""
+    head = "".join(f'<th class="{"l" if c in left else ""}">{html.escape(str(c))}</th>'
+                   for c in df.columns)
+    body = []
+    for _, r in df.iterrows():
+        cells = "".join(f'<td class="{"l" if c in left else ""}">{_fmt(r[c])}</td>'
+                        for c in df.columns)
+        body.append(f"<tr>{cells}</tr>")
+    return f"<table><thead><tr>{head}</tr></thead><tbody>{''.join(body)}</tbody></table>"
+
+
+def expectations_html(manifest: dict, runs: pd.DataFrame) -> str:
+    """The experiment's [expect] table re-checked on the stored runs, each outcome marked."""
+    expect = (manifest.get("resolved") or {}).get("expect")
+    if not expect:
+        return "<p>No expectations.</p>"
+    try:
+        from vsexp import expect as expect_mod
+
+        outcomes = expect_mod.check(expect, runs)
+    except Exception as e:  # a broken expectation must not hide the rest of the page
+        return f'<p class="fail">Could not check expectations: {html.escape(str(e))}</p>'
+    items = []
+    for o in outcomes:
+        ok = bool(getattr(o, "ok", getattr(o, "passed", False)))
+        text = getattr(o, "message", None) or getattr(o, "text", None) or str(o)
+        mark = '<span class="pass">held</span>' if ok else '<span class="fail">FAILED</span>'
+        items.append(f"<li>{mark} — {html.escape(str(text))}</li>")
+    held = sum(bool(getattr(o, "ok", getattr(o, "passed", False))) for o in outcomes)
+    return f"<p>{held} of {len(outcomes)} held.</p><ul>{''.join(items)}</ul>"
+
+
+def source_text(manifest: dict) -> str:
+    """The experiment file as written, from the manifest (falls back to the resolved spec)."""
+    for key in ("source", "written", "toml", "experiment_text", "text"):
+        value = manifest.get(key)
+        if isinstance(value, str) and value.strip():
+            return value
+        if isinstance(value, dict):
+            for sub in ("text", "toml", "source"):
+                if isinstance(value.get(sub), str):
+                    return value[sub]
+    return json.dumps(manifest.get("resolved", {}), indent=2)
+
+
+def figure_html(path: Path, caption: str) -> str:
+    """One figure embedded as base64 (PNG, SVG) or linked (PDF), with its caption."""
+    fmt = path.suffix.lstrip(".")
+    if fmt == "pdf":
+        body = f'<a href="{html.escape(path.name)}">{html.escape(path.name)}</a>'
+    else:
+        data = base64.b64encode(path.read_bytes()).decode()
+        body = f'<img alt="{html.escape(path.stem)}" src="data:{MIME[fmt]};base64,{data}">'
+    title = path.stem.replace("fig15_", "Fig. 15.")
+    return (f"<figure>{body}<figcaption><b>{html.escape(title)}</b> "
+            f"{html.escape(caption)}</figcaption></figure>")
+
+
+def _order(names: list[str]) -> list[str]:
+    """Chapter experiments in the order of their first figure, then the rest by name."""
+    first: dict[str, int] = {}
+    for i, fig in enumerate(registry.names()):
+        for need in registry.REGISTRY[fig].needs:
+            first.setdefault(need, i)
+    return sorted(names, key=lambda n: (first.get(n, 10**6), n))
+
+
+def build(results: Path, figures: Path, fmt: str = "png") -> str:
+    """The whole page as a string, from every experiment stored under `results`."""
+    from vsexp import store
+
+    stored = dict(store.list_experiments(results))
+    wanted = {n for f in registry.names() for n in registry.REGISTRY[f].needs}
+    names = _order(sorted(set(stored) | wanted))
+    nav = " ".join(f'<a href="#{html.escape(n)}">{html.escape(n)}</a>' for n in names)
+    parts = [f"<!doctype html><html lang='en'><head><meta charset='utf-8'>"
+             f"<title>vsexp: chapter 15 figures</title><style>{CSS}</style></head><body>",
+             "<h1>vsexp: the figures of chapter 15, from stored results</h1>",
+             "<p>Every figure below was drawn by <code>vsexp report</code> from the Parquet "
+             "results of the experiment beside it; nothing here was re-simulated.</p>",
+             f"<nav>{nav}</nav>"]
+    for name in names:
+        parts.append(_experiment_html(results, figures, fmt, name, stored.get(name)))
+    parts.append("</body></html>")
+    return "\n".join(parts)
+
+
+def _experiment_html(results: Path, figures: Path, fmt: str, name: str,
+                     manifest: dict | None) -> str:
+    out = [f'<h2 id="{html.escape(name)}">{html.escape(name)}</h2>']
+    if manifest is None:
+        stem = name.removeprefix("ch15_")
+        out.append(f'<p class="missing">Not run yet: <code>vsexp run '
+                   f'experiments/chapter/{html.escape(stem)}.toml</code></p>')
+        return "\n".join(out)
+    from vsexp import store
+
+    resolved = manifest.get("resolved") or {}
+    out.append(f'<p class="desc">{html.escape(str(resolved.get("description", "")).strip())}</p>')
+    runs, _ = store.load(name, results=results)
+    out.append("<h3>Summary</h3>")
+    out.append(table_html(summary(runs), left=(*swept_columns(runs), "other status"))
+               if not runs.empty else "<p>No episodes stored.</p>")
+    out.append("<h3>Expectations</h3>")
+    out.append(expectations_html(manifest, runs))
+    out.append("<details><summary>Experiment file</summary>"
+               f"<pre>{html.escape(source_text(manifest))}</pre></details>")
+    figs = registry.for_experiment(name)
+    if figs:
+        out.append("<h3>Figures</h3>")
+    for fig in figs:
+        path = figures / f"{fig}.{fmt}"
+        if path.exists():
+            out.append(figure_html(path, registry.REGISTRY[fig].caption))
+        else:
+            out.append(f'<p class="missing">{fig}: not drawn yet (<code>vsexp report '
+                       f"{fig}</code>)</p>")
+    return "\n".join(out)
+
+
+def write(results: Path, figures: Path, fmt: str = "png") -> Path:
+    """Write `results/index.html` atomically and return its path."""
+    from vsexp.store import write_bytes_atomic
+
+    target = Path(results) / "index.html"
+    write_bytes_atomic(target, build(Path(results), Path(figures), fmt).encode())
+    return target
