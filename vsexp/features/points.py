@@ -14,16 +14,20 @@ Array = NDArray[np.float64]
 class PointFeature:
     """s = (u1, v1, u2, v2, ...) in pixels for the target points `index` (all by default).
 
-    Its depth information is one inverse depth per point (B, n): inverse, so that "no idea yet"
-    (1/Z = 0) is representable.
+    With `normalized=True` the coordinates are normalised image-plane ones (Eq. 15.3), the units
+    to stack with ellipse parameters. Its depth information is one inverse depth per point
+    (B, n): inverse, so that "no idea yet" (1/Z = 0) is representable.
     """
 
-    def __init__(self, n_points: int, index: list[int] | None = None):
+    def __init__(self, n_points: int, index: list[int] | None = None, normalized: bool = False):
         self.index = np.arange(n_points) if index is None else np.asarray(index)
         self.size = 2 * len(self.index)
+        self.normalized = normalized
 
     def measure(self, obs: Observation, cam: CentralCamera) -> Array:
         uv = obs.uv[:, self.index]
+        if self.normalized:
+            uv = cam.normalized(uv)
         return uv.reshape(len(uv), -1)
 
     def depth_true(self, obs: Observation) -> Array:
@@ -36,6 +40,8 @@ class PointFeature:
 
     def interaction(self, s: Array, depth: Array, cam: CentralCamera) -> Array:
         uv = s.reshape(len(s), -1, 2)
+        if self.normalized:
+            return point_jacobian(uv, depth, 1.0, 0.0, 0.0)
         return point_jacobian(uv, depth, cam.fpix, cam.u0, cam.v0)
 
     def error(self, s_star: Array, s: Array) -> Array:

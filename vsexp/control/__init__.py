@@ -1,0 +1,1 @@
+"""Control laws: IBVS velocity from stacked features, PBVS from estimated pose, depth handling."""

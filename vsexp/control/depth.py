@@ -1,0 +1,35 @@
+"""Online depth estimation for point features (Eq. 15.13).
+
+From consecutive measurements: the observed flow p(k) - p(k-1) minus the flow that the commanded
+rotation explains (derotation) is the translational flow (1/Z) J_t v, with J_t the first three
+columns of Eq. 15.6 times Z. Each point's 1/Z follows by least squares over its two rows.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from vsexp.camera import point_jacobian
+
+Array = NDArray[np.float64]
+
+
+def estimate_inverse_depth(uv_prev: Array, uv: Array, v_prev: Array, fpix: Array, u0: Array,
+                           v0: Array, inv_z_prev: Array) -> Array:
+    """New per-point inverse depths (B, N); where an estimate is unusable, the previous value.
+
+    uv_prev, uv: (B, N, 2) pixels at steps k-1 and k; v_prev: (B, 6) velocity applied between
+    them. An estimate is rejected when it is not finite or not positive (a point behind the
+    camera), or when the translation gives no depth information (zero translational flow).
+    """
+    J1 = point_jacobian(uv_prev, np.ones(uv.shape[:-1]), fpix, u0, v0).reshape(*uv.shape, 6)
+    Jt, Jw = J1[..., :3], J1[..., 3:]
+    a = Jt @ v_prev[:, None, :3, None]  # (B, N, 2, 1): flow per unit inverse depth
+    b = (uv - uv_prev)[..., None] - Jw @ v_prev[:, None, 3:, None]
+    num = np.sum(a * b, axis=(-2, -1))
+    den = np.sum(a * a, axis=(-2, -1))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        theta = num / den
+    ok = np.isfinite(theta) & (theta > 0) & (den > 1e-12)
+    return np.where(ok, theta, inv_z_prev)

@@ -1,0 +1,348 @@
+"""The vectorised servo loop: B episodes step in lock-step on arrays with the episode axis first.
+
+Each step measures the target through the true camera (plus each episode's own pixel noise),
+checks the termination conditions, computes the commanded velocity with the controller's camera
+model, and moves the camera. Episodes that finish leave the working set (their final state is
+written out), so the cost of a step follows the episodes still running; nothing branches on one
+episode's values, and no failure raises: it ends that episode with a status.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from vsexp import rng, se3
+from vsexp.camera import CentralCamera
+from vsexp.control.depth import estimate_inverse_depth
+from vsexp.control.pbvs import pbvs_motion, refine_pose, solvepnp
+from vsexp.control.solve import condition_number, pinv, pinv_apply
+from vsexp.features.base import Observation, Stack
+
+Array = NDArray[np.float64]
+
+STATUSES = ("running", "converged", "max_iter", "diverged", "behind_camera", "left_image",
+            "singular")
+RUNNING, CONVERGED, MAX_ITER, DIVERGED, BEHIND, LEFT, SINGULAR = range(len(STATUSES))
+
+_NOISE_STREAM = 1
+
+
+@dataclass(frozen=True)
+class Task:
+    """What a batch shares: the control law and the structure of its features.
+
+    law: "ibvs" or "pbvs"; features: the stacked IBVS features (None for PBVS);
+    depth: "true", "constant" or "estimate"; jacobian: "current", "desired", "second_order" or
+    "mean"; motion: "exp" or "delta"; fov: "ignore" or "fail"; record_every: 0 for no history,
+    k to keep every k-th step (and each episode's last).
+    """
+
+    law: str = "ibvs"
+    features: Stack | None = None
+    depth: str = "true"
+    jacobian: str = "current"
+    motion: str = "exp"
+    fov: str = "ignore"
+    record_every: int = 0
+
+
+@dataclass
+class Episodes:
+    """Per-episode numbers, all with the episode axis first (B, ...).
+
+    P_w: target points in the world (B, N, 3); plane_w: their plane (B, 4) or None;
+    T0: initial camera poses T_w_c; cam / cam_model: the true and the controller's cameras;
+    gain (B, 6); depth: constant depths (B, N); depth0: initial guess for estimation (B,);
+    s_star: desired features (IBVS); T_w_goal: the desired camera pose in the world, NaN where
+    unknown; T_cd_g: desired goal pose seen from the camera (PBVS); uv_star: desired target
+    projections (B, N, 2); seeds: uint64 (B,); P_g: target points in the goal's own frame
+    (B, N, 3), the model PBVS estimates the goal's pose from.
+    """
+
+    P_w: Array
+    T0: Array
+    cam: CentralCamera
+    cam_model: CentralCamera
+    gain: Array
+    vmax: Array
+    eterm: Array
+    niter: NDArray[np.int64]
+    sigma: Array
+    seeds: NDArray[np.uint64]
+    cond_limit: Array
+    diverge_limit: Array
+    uv_star: Array
+    T_w_goal: Array
+    plane_w: Array | None = None
+    depth: Array | None = None
+    depth0: Array | None = None
+    s_star: Array | None = None
+    T_cd_g: Array | None = None
+    P_g: Array | None = None
+
+    @property
+    def size(self) -> int:
+        return len(self.T0)
+
+
+@dataclass
+class History:
+    """Recorded steps in long form: row r belongs to episode `episode[r]` at step `step[r]`."""
+
+    episode: list = field(default_factory=list)
+    step: list = field(default_factory=list)
+    columns: dict = field(default_factory=dict)
+
+    def add(self, idx: NDArray, k: int, **values: Array) -> None:
+        self.episode.append(idx)
+        self.step.append(np.full(len(idx), k))
+        for name, value in values.items():
+            self.columns.setdefault(name, []).append(value)
+
+    def arrays(self) -> dict[str, NDArray]:
+        """Rows sorted by (episode, step)."""
+        if not self.episode:
+            return {}
+        ep, st = np.concatenate(self.episode), np.concatenate(self.step)
+        order = np.lexsort((st, ep))
+        out = {"episode": ep[order], "step": st[order]}
+        out.update({k: np.concatenate(v)[order] for k, v in self.columns.items()})
+        return out
+
+
+@dataclass
+class EngineResult:
+    """One summary value per episode (arrays of shape (B,)) plus the recorded history."""
+
+    status: NDArray[np.int64]
+    steps: NDArray[np.int64]
+    final_enorm: Array
+    final_err_px: Array
+    pose: Array
+    pose_err_t: Array
+    pose_err_r: Array
+    path_length: Array
+    retreat: Array
+    min_depth: Array
+    max_jcond: Array
+    first_left_image: NDArray[np.int64]
+    history: dict[str, NDArray]
+
+    @property
+    def status_names(self) -> list[str]:
+        return [STATUSES[s] for s in self.status]
+
+
+def _take_camera(cam: CentralCamera, idx: NDArray) -> CentralCamera:
+    def t(x):
+        return x[idx] if np.ndim(x) else x
+
+    return CentralCamera(t(cam.f), t(cam.rho), (t(cam.width), t(cam.height)),
+                         (t(cam.u0), t(cam.v0)))
+
+
+def _batched(cam: CentralCamera, B: int) -> CentralCamera:
+    def b(x):
+        return np.broadcast_to(np.asarray(x, dtype=float), (B,)).copy()
+
+    return CentralCamera(b(cam.f), b(cam.rho), (b(cam.width), b(cam.height)),
+                         (b(cam.u0), b(cam.v0)))
+
+
+def _to_camera(T_w_c: Array, X_w: Array) -> Array:
+    """World points (B, N, 3) in the camera frames of poses (B, 4, 4)."""
+    R, t = T_w_c[:, :3, :3], T_w_c[:, :3, 3]
+    return (X_w - t[:, None, :]) @ R
+
+
+def _plane_in_camera(plane_w: Array, T_w_c: Array) -> Array:
+    """Plane (B, 4) from world to camera coordinates: n_c = Rᵀ n, d_c = d + n · t."""
+    n_w, d_w = plane_w[:, :3], plane_w[:, 3]
+    n_c = np.einsum("bji,bj->bi", T_w_c[:, :3, :3], n_w)
+    return np.concatenate([n_c, (d_w + np.einsum("bi,bi->b", n_w, T_w_c[:, :3, 3]))[:, None]], 1)
+
+
+def observe(ep: Episodes, T_w_c: Array, idx: NDArray, k: int, noisy: bool) -> Observation:
+    """What the true camera sees of the target at step k for the episodes `idx`."""
+    P_c = _to_camera(T_w_c, ep.P_w[idx])
+    uv, _ = _take_camera(ep.cam, idx).project_camera(P_c)
+    if noisy:
+        noise = rng.normal(ep.seeds[idx], k, uv.shape[1:], stream=_NOISE_STREAM)
+        uv = uv + ep.sigma[idx, None, None] * noise
+    plane = None if ep.plane_w is None else _plane_in_camera(ep.plane_w[idx], T_w_c)
+    return Observation(uv, P_c, plane)
+
+
+def desired_depth(task: Task, ep: Episodes) -> list | None:
+    """Depth information for the Jacobian at the desired features (None when unused)."""
+    if task.law != "ibvs" or task.jacobian == "current":
+        return None
+    if task.depth == "constant":
+        return task.features.depth_constant(ep.depth)
+    known = np.all(np.isfinite(ep.T_w_goal), axis=(1, 2))
+    T_goal = np.where(known[:, None, None], ep.T_w_goal, ep.T0)
+    obs = observe(ep, T_goal, np.arange(ep.size), 0, noisy=False)
+    return task.features.depth_true(obs)
+
+
+def simulate(task: Task, ep: Episodes) -> EngineResult:
+    """Run every episode to its end; see the module docstring."""
+    B, N = ep.size, ep.P_w.shape[1]
+    cam_model = _batched(ep.cam_model, B)
+    cam = _batched(ep.cam, B)
+    ep.cam, ep.cam_model = cam, cam_model
+    noisy = bool(np.any(ep.sigma > 0))
+    niter_max = int(ep.niter.max())
+
+    # outputs, per episode
+    status = np.zeros(B, dtype=np.int64)
+    steps = np.zeros(B, dtype=np.int64)
+    final_enorm = np.full(B, np.nan)
+    final_err = np.full(B, np.nan)
+    pose_out = ep.T0.copy()
+    path = np.zeros(B)
+    retreat = np.zeros(B)
+    min_depth = np.full(B, np.inf)
+    max_jcond = np.full(B, np.nan)
+    first_left = np.full(B, -1, dtype=np.int64)
+    history = History()
+    centroid_w = ep.P_w.mean(axis=1)
+    z0 = _to_camera(ep.T0, centroid_w[:, None])[:, 0, 2]
+    L_star = pinv_star = None
+    if task.law == "ibvs" and task.jacobian != "current":
+        L_star = task.features.interaction(ep.s_star, desired_depth(task, ep), cam_model)
+        if task.jacobian == "second_order":
+            pinv_star, _ = pinv(L_star)
+
+    # working set: the episodes still running
+    idx = np.arange(B)
+    T = ep.T0.copy()
+    inv_z = None
+    if task.depth == "estimate":
+        inv_z = np.broadcast_to(1.0 / ep.depth0[:, None], (B, N)).copy()
+    uv_prev = v_prev = T_c_g = None
+
+    for k in range(niter_max + 1):
+        obs = observe(ep, T, idx, k, noisy)
+        cm = _take_camera(cam_model, idx)
+        Z = obs.P_c[..., 2]
+        uv_true, visible = _take_camera(cam, idx).project_camera(obs.P_c)
+        err_px = np.max(np.linalg.norm(uv_true - ep.uv_star[idx], axis=-1), axis=-1)
+        min_depth[idx] = np.minimum(min_depth[idx], Z.min(axis=1))
+        left = ~np.all(visible, axis=1)
+        first_left[idx] = np.where(left & (first_left[idx] < 0), k, first_left[idx])
+        retreat[idx] = np.maximum(retreat[idx], _to_camera(T, centroid_w[idx, None])[:, 0, 2]
+                                  - z0[idx])
+
+        # the error: features (IBVS) or remaining motion (PBVS)
+        if task.law == "ibvs":
+            s = task.features.measure(obs, cm)
+            e = task.features.error(ep.s_star[idx], s)
+            enorm = np.linalg.norm(e, axis=1)
+        else:
+            P_g = ep.P_g[idx]
+            T_c_g = (solvepnp(P_g, obs.uv, cm.K) if k == 0 else
+                     refine_pose(T_c_g, P_g, obs.uv, cm))
+            motion, xi = pbvs_motion(T_c_g, ep.T_cd_g[idx], ep.gain[idx, 0])
+            enorm = np.linalg.norm(xi, axis=1)
+
+        # which episodes end before moving
+        end = np.zeros(len(idx), dtype=np.int64)
+        end = np.where(k >= ep.niter[idx], MAX_ITER, end)
+        end = np.where(enorm < ep.eterm[idx], CONVERGED, end)
+        if task.fov == "fail":
+            end = np.where(left, LEFT, end)
+        end = np.where(~np.isfinite(enorm), DIVERGED, end)
+        end = np.where(np.any(Z <= 0, axis=1), BEHIND, end)
+
+        # the commanded velocity
+        record = task.record_every > 0 and (k % task.record_every == 0 or np.any(end))
+        jcond = np.full(len(idx), np.nan)
+        if task.law == "ibvs":
+            depth = _depth_for_jacobian(task, ep, obs, idx, inv_z)
+            L = task.features.interaction(s, depth, cm) if task.jacobian != "desired" else None
+            v, ratio = _ibvs_velocity(task, L, L_star, pinv_star, idx, e)
+            v = ep.gain[idx] * v
+            if record or k == 0:
+                jcond = condition_number(L if L is not None else L_star[idx])
+                max_jcond[idx] = np.fmax(max_jcond[idx], jcond)
+            singular = ~(ratio > ep.cond_limit[idx] ** -2) | ~np.all(np.isfinite(v), axis=1)
+            singular |= jcond > ep.cond_limit[idx]
+        else:
+            v = se3.log(motion)
+            singular = ~np.all(np.isfinite(v), axis=1)
+        speed = np.linalg.norm(v, axis=1)
+        v = v * np.minimum(1.0, ep.vmax[idx] / np.where(speed > 0, speed, 1.0))[:, None]
+        end = np.where((end == RUNNING) & singular, SINGULAR, end)
+        moving = end == RUNNING
+        v = np.where(moving[:, None], v, 0.0)
+
+        # move
+        if task.law == "pbvs" and task.motion == "exp":
+            D = np.where(moving[:, None, None], motion, np.eye(4))
+        else:
+            D = se3.exp(v) if task.motion == "exp" else se3.delta(v)
+        T_next = T @ D
+        if task.depth == "estimate":
+            if uv_prev is not None:
+                inv_z = estimate_inverse_depth(uv_prev, obs.uv, v_prev, cm.fpix, cm.u0, cm.v0,
+                                               inv_z)
+            uv_prev, v_prev = obs.uv, v
+        dist = np.linalg.norm(T_next[:, :3, 3] - centroid_w[idx], axis=1)
+        end = np.where(moving & ~(dist < ep.diverge_limit[idx]), DIVERGED, end)
+        if record:
+            z_est = 1.0 / inv_z if inv_z is not None else np.full_like(Z, np.nan)
+            history.add(idx, k, uv=obs.uv, pose=T_next, vel=v, enorm=enorm, jcond=jcond,
+                        z_true=Z, z_est=z_est, s=s if task.law == "ibvs" else xi)
+        path[idx] += np.linalg.norm(T_next[:, :3, 3] - T[:, :3, 3], axis=1)
+        T = T_next
+
+        done = end != RUNNING
+        if np.any(done):
+            d = idx[done]
+            status[d], steps[d] = end[done], k
+            final_enorm[d], final_err[d], pose_out[d] = enorm[done], err_px[done], T[done]
+            keep = ~done
+            idx, T = idx[keep], T[keep]
+            if inv_z is not None:
+                inv_z, uv_prev, v_prev = inv_z[keep], uv_prev[keep], v_prev[keep]
+            if T_c_g is not None:
+                T_c_g = T_c_g[keep]
+        if len(idx) == 0:
+            break
+
+    pose_err_t, pose_err_r = _pose_error(pose_out, ep.T_w_goal)
+    return EngineResult(status, steps, final_enorm, final_err, pose_out, pose_err_t, pose_err_r,
+                        path, retreat, min_depth, max_jcond, first_left, history.arrays())
+
+
+def _depth_for_jacobian(task: Task, ep: Episodes, obs: Observation, idx: NDArray, inv_z):
+    if task.depth == "true":
+        return task.features.depth_true(obs)
+    if task.depth == "estimate":
+        return inv_z
+    return task.features.depth_constant(ep.depth[idx])
+
+
+def _ibvs_velocity(task: Task, L, L_star, pinv_star, idx: NDArray, e: Array):
+    """pinv(J) e for the Jacobian choice, before the gain, and the conditioning indicator."""
+    if task.jacobian == "current":
+        return pinv_apply(L, e)
+    if task.jacobian == "desired":
+        return pinv_apply(L_star[idx], e)
+    if task.jacobian == "mean":
+        return pinv_apply(0.5 * (L + L_star[idx]), e)
+    v, ratio = pinv_apply(L, e)
+    v_star = (pinv_star[idx] @ e[..., None])[..., 0]
+    return 0.5 * (v + v_star), ratio
+
+
+def _pose_error(T: Array, T_goal: Array) -> tuple[Array, Array]:
+    """Translation (m) and rotation (rad) distance between final and desired camera poses."""
+    dt = np.linalg.norm(T[:, :3, 3] - T_goal[:, :3, 3], axis=1)
+    R_err = np.swapaxes(T_goal[:, :3, :3], -1, -2) @ T[:, :3, :3]
+    c = (np.trace(R_err, axis1=-2, axis2=-1) - 1) / 2
+    return dt, np.arccos(np.clip(c, -1, 1))

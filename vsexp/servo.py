@@ -1,0 +1,261 @@
+"""A notebook API that reads like the chapter: `IBVS(cam, pose0=..., pstar=...).run()`.
+
+Each constructor assembles a `Task` (structure) and `Episodes` (numbers) for the engine. A pose0
+of shape (B, 4, 4) runs B episodes at once, and every result field gains a leading B axis.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+from numpy.typing import ArrayLike, NDArray
+
+from vsexp import se3, targets
+from vsexp.camera import CentralCamera
+from vsexp.control.pbvs import solvepnp
+from vsexp.engine import STATUSES, EngineResult, Episodes, Task, simulate
+from vsexp.features import EllipseFeature, LineFeature, PointFeature, Stack
+
+Array = NDArray[np.float64]
+
+
+@dataclass
+class Result:
+    """What `.run()` returns: status, steps, final pose and the per-step history.
+
+    history holds p (K, N, 2) measured at the start of each step, pose (K, 4, 4) after the step's
+    motion, vel (K, 6), enorm (K,), jcond (K,), z_true and z_est (K, N), s (K, m) — each with a
+    leading B axis (and NaN-padded to a common K) when the run was batched.
+    """
+
+    engine: EngineResult
+    batched: bool
+
+    def _pick(self, a):
+        return a if self.batched else a[0]
+
+    @property
+    def status(self):
+        names = np.array(self.engine.status_names)
+        return names if self.batched else str(names[0])
+
+    @property
+    def steps(self):
+        return self._pick(self.engine.steps)
+
+    @property
+    def pose(self):
+        return self._pick(self.engine.pose)
+
+    @property
+    def summary(self) -> pd.DataFrame:
+        e = self.engine
+        return pd.DataFrame({
+            "status": e.status_names, "steps": e.steps, "final_enorm": e.final_enorm,
+            "final_err_px": e.final_err_px, "pose_err_t": e.pose_err_t,
+            "pose_err_r": e.pose_err_r, "path_length": e.path_length, "retreat": e.retreat,
+            "min_depth": e.min_depth, "max_jcond": e.max_jcond,
+            "first_left_image": e.first_left_image})
+
+    @property
+    def history(self) -> dict[str, Array]:
+        h = self.engine.history
+        if not h:
+            return {}
+        B = len(self.engine.steps)
+        K = int(h["step"].max()) + 1
+        rows = {"p": "uv", "pose": "pose", "vel": "vel", "enorm": "enorm", "jcond": "jcond",
+                "z_true": "z_true", "z_est": "z_est", "s": "s"}
+        steps = np.unique(h["step"])
+        pos = np.searchsorted(steps, h["step"])
+        out = {}
+        for name, col in rows.items():
+            a = np.full((B, len(steps), *h[col].shape[1:]), np.nan)
+            a[h["episode"], pos] = h[col]
+            out[name] = a if self.batched else a[0]
+        out["step"] = steps if K else steps
+        return out
+
+    def to_dataframe(self) -> pd.DataFrame:
+        """The history in long form: one row per (episode, recorded step)."""
+        return history_frame(self.engine.history)
+
+
+def history_frame(h: dict[str, NDArray]) -> pd.DataFrame:
+    """Long-form table of a history: scalars as columns, per-point values as lists."""
+    cols = ["episode", "step", "enorm", "jcond", "vx", "vy", "vz", "wx", "wy", "wz",
+            "x", "y", "z", "roll", "pitch", "yaw", "u", "v", "z_true", "z_est", "s"]
+    if not h:
+        return pd.DataFrame({c: [] for c in cols})
+    xyzrpy = se3.to_xyzrpy(h["pose"])
+    data = {"episode": h["episode"], "step": h["step"], "enorm": h["enorm"],
+            "jcond": h["jcond"]}
+    for i, name in enumerate(["vx", "vy", "vz", "wx", "wy", "wz"]):
+        data[name] = h["vel"][:, i]
+    for i, name in enumerate(["x", "y", "z", "roll", "pitch", "yaw"]):
+        data[name] = xyzrpy[:, i]
+    data["u"] = list(h["uv"][..., 0])
+    data["v"] = list(h["uv"][..., 1])
+    for name in ("z_true", "z_est", "s"):
+        data[name] = list(h[name])
+    return pd.DataFrame(data)
+
+
+def _batch_poses(pose0: ArrayLike) -> tuple[Array, bool]:
+    T = np.asarray(pose0, dtype=float)
+    return (T, True) if T.ndim == 3 else (T[None], False)
+
+
+def _per_episode(value, B: int, width: int | None = None) -> Array:
+    a = np.asarray(value, dtype=float)
+    if width is None:
+        return np.broadcast_to(a, (B,)).copy() if a.ndim <= 1 and a.size <= 1 else \
+            np.broadcast_to(a, (B,)).copy()
+    if a.ndim == 0:
+        a = np.full(width, float(a))
+    return np.broadcast_to(a, (B, width)).copy()
+
+
+class Servo:
+    """A configured set of episodes; `.run()` simulates them."""
+
+    def __init__(self, task: Task, episodes: Episodes, batched: bool):
+        self.task, self.episodes, self.batched = task, episodes, batched
+
+    def run(self) -> Result:
+        return Result(simulate(self.task, self.episodes), self.batched)
+
+
+def build(law: str, cam: CentralCamera, P_g: ArrayLike, pose0: ArrayLike, *,
+          target_pose: ArrayLike | None = None, posef: ArrayLike | None = None,
+          pstar: ArrayLike | None = None, gain=None, depth=None, depth0=1.0,
+          eterm=None, niter=200, jacobian: str = "current", vmax=np.inf, motion: str = "exp",
+          fov: str = "ignore", noise=0.0, model: CentralCamera | None = None, seed=0,
+          record: str | int = "full", cond_limit=1e8, diverge_limit=1e3) -> Servo:
+    """Assemble any controller; the named constructors below fix `law` and the features.
+
+    law: "ibvs", "pbvs", "ibvs_lines" or "ibvs_ellipse". P_g: target points (N, 3) or (B, N, 3)
+    in the goal frame, placed in the world by target_pose (default identity). posef: desired
+    pose of the goal seen from the camera, Cd_T_G (default SE3(0, 0, 1)). Every numeric argument
+    may be per episode (a leading B axis).
+    """
+    T0, batched = _batch_poses(pose0)
+    B = len(T0)
+    P_g = np.broadcast_to(np.asarray(P_g, dtype=float), (B, *np.shape(P_g)[-2:])).copy()
+    N = P_g.shape[1]
+    T_w_g = np.broadcast_to(np.eye(4) if target_pose is None else np.asarray(target_pose, float),
+                            (B, 4, 4)).copy()
+    P_w = P_g @ np.swapaxes(T_w_g[:, :3, :3], -1, -2) + T_w_g[:, None, :3, 3]
+    plane_g = targets.plane_of(P_g[0]) if N >= 3 else None
+    plane_w = None
+    if plane_g is not None and np.linalg.matrix_rank(P_g[0] - P_g[0].mean(0), tol=1e-9) <= 2:
+        n_w = np.einsum("bij,j->bi", T_w_g[:, :3, :3], plane_g[:3])
+        plane_w = np.concatenate([n_w, (plane_g[3] - np.einsum("bi,bi->b", n_w,
+                                                               T_w_g[:, :3, 3]))[:, None]], 1)
+    model = cam if model is None else model
+    ctrl = law if law == "pbvs" else "ibvs"
+    if gain is None:
+        gain = 0.05 if law == "pbvs" else 0.08
+    if eterm is None:
+        eterm = {"ibvs": 0.5, "pbvs": 1e-3}.get(law, 1e-4)
+    features = {
+        "ibvs": lambda: Stack([PointFeature(N)]),
+        "ibvs_lines": lambda: Stack([LineFeature(targets.line_pairs(N))]),
+        "ibvs_ellipse": lambda: Stack([EllipseFeature(N), PointFeature(N, [0], normalized=True)]),
+        "pbvs": lambda: None,
+    }[law]()
+    depth_mode = "true" if depth is None or (isinstance(depth, str) and depth == "true") else \
+        "estimate" if isinstance(depth, str) and depth == "estimate" else "constant"
+    depth_values = None
+    if depth_mode == "constant":
+        d = np.asarray(depth, dtype=float)
+        depth_values = np.broadcast_to(d if d.ndim == 2 or (d.ndim == 1 and d.size == N and not
+                                                             batched) else
+                                       (d[:, None] if d.ndim == 1 else d), (B, N)).copy()
+    record_every = {"none": 0, "full": 1}.get(record, record) if isinstance(record, str) else \
+        int(record)
+    task = Task(law=ctrl, features=features, depth=depth_mode, jacobian=jacobian, motion=motion,
+                fov=fov, record_every=record_every)
+
+    # the goal: desired camera pose in the world and the desired view of the target
+    cam_b = cam
+    if pstar is not None:
+        uv_star = np.broadcast_to(np.asarray(pstar, dtype=float), (B, N, 2)).copy()
+        Kb = np.broadcast_to(CentralCamera(cam.f, cam.rho, cam.resolution, cam.pp).K, (B, 3, 3))
+        T_c_w = solvepnp(P_w, uv_star, Kb)
+        T_w_goal = se3.inv(T_c_w)
+        T_cd_g = T_c_w @ T_w_g
+    else:
+        T_cd_g = np.broadcast_to(se3.trans(0, 0, 1) if posef is None else
+                                 np.asarray(posef, float), (B, 4, 4)).copy()
+        T_w_goal = T_w_g @ se3.inv(T_cd_g)
+        P_cd = (P_w - T_w_goal[:, None, :3, 3]) @ T_w_goal[:, :3, :3]
+        uv_star = cam_b.project_camera(P_cd)[0]
+    ep = Episodes(
+        P_w=P_w, P_g=P_g, plane_w=plane_w, T0=T0, cam=cam, cam_model=model,
+        gain=_per_episode(gain, B, 6), vmax=_per_episode(vmax, B), eterm=_per_episode(eterm, B),
+        niter=np.broadcast_to(np.asarray(niter, dtype=np.int64), (B,)).copy(),
+        sigma=_per_episode(noise, B),
+        seeds=np.broadcast_to(np.asarray(seed, dtype=np.uint64), (B,)).copy(),
+        cond_limit=_per_episode(cond_limit, B), diverge_limit=_per_episode(diverge_limit, B),
+        uv_star=uv_star, T_w_goal=T_w_goal, T_cd_g=T_cd_g, depth=depth_values,
+        depth0=_per_episode(depth0, B))
+    if features is not None:
+        from vsexp.engine import observe
+
+        obs = observe(ep, T_w_goal, np.arange(B), 0, noisy=False)
+        obs.uv = uv_star
+        ep.s_star = features.measure(obs, _fill_camera(model, B))
+    return Servo(task, ep, batched)
+
+
+def _fill_camera(cam: CentralCamera, B: int) -> CentralCamera:
+    from vsexp.engine import _batched
+
+    return _batched(cam, B)
+
+
+def IBVS(cam: CentralCamera, P: ArrayLike | None = None, pose0: ArrayLike | None = None,
+         pstar: ArrayLike | None = None, **options) -> Servo:
+    """Point-feature IBVS (Eq. 15.11). Defaults are the chapter's: the 0.5 m square at Z = 0,
+    pose0 = SE3(1,1,-3)·Rz(0.6), p* the 400 × 400 square about the principal point, gain 0.08,
+    eterm 0.5 px, the true depth (pass depth=3.0 for a constant, or "estimate")."""
+    P = targets.mkgrid(2, 0.5) if P is None else P
+    pose0 = se3.trans(1, 1, -3) @ se3.rz(0.6) if pose0 is None else pose0
+    if pstar is None and options.get("posef") is None:
+        pstar = np.asarray(cam.pp, dtype=float) + 200 * np.array([[-1, -1], [-1, 1], [1, 1],
+                                                                 [1, -1]])
+    return build("ibvs", cam, P, pose0, pstar=pstar, **options)
+
+
+def PBVS(cam: CentralCamera, P: ArrayLike | None = None, pose0: ArrayLike | None = None,
+         posef: ArrayLike | None = None, **options) -> Servo:
+    """PBVS (Sect. 15.1): defaults as the chapter's example, gain 0.05, Cd_T_G = SE3(0, 0, 1)."""
+    P = targets.mkgrid(2, 0.5) if P is None else P
+    pose0 = se3.trans(1, 1, -3) @ se3.rz(0.6) if pose0 is None else pose0
+    return build("pbvs", cam, P, pose0, posef=posef, **options)
+
+
+def IBVSLines(cam: CentralCamera, P: ArrayLike | None = None, pose0: ArrayLike | None = None,
+              posef: ArrayLike | None = None, **options) -> Servo:
+    """IBVS on the lines through consecutive target points (the `IBVS_l` example: three points
+    of a circle of radius 0.5 in the plane Z = 3, so three lines)."""
+    P = targets.circle([0, 0, 0], 0.5, 3) if P is None else P
+    options.setdefault("target_pose", se3.trans(0, 0, 3))
+    pose0 = se3.trans(0.5, 0.4, -1) @ se3.rz(0.4) if pose0 is None else pose0
+    return build("ibvs_lines", cam, P, pose0, posef=posef, **options)
+
+
+def IBVSEllipse(cam: CentralCamera, P: ArrayLike | None = None, pose0: ArrayLike | None = None,
+                posef: ArrayLike | None = None, **options) -> Servo:
+    """IBVS on the ellipse fitted to the image of a circle, stacked with its first point (the
+    `IBVS_e` example: 10 points on a circle of radius 0.5 in the plane Z = 3)."""
+    P = targets.circle([0, 0, 0], 0.5, 10) if P is None else P
+    options.setdefault("target_pose", se3.trans(0, 0, 3))
+    pose0 = se3.trans(0.5, 0.4, -1) @ se3.rz(0.4) if pose0 is None else pose0
+    return build("ibvs_ellipse", cam, P, pose0, posef=posef, **options)
+
+
+__all__ = ["IBVS", "PBVS", "STATUSES", "IBVSEllipse", "IBVSLines", "Result", "Servo", "build"]
