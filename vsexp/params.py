@@ -60,7 +60,7 @@ PARAMS: dict[str, Param] = {
            exclusive_minimum=True),
         _p("target.radius", "float", 0.5, "circle radius (m)", minimum=0, exclusive_minimum=True),
         _p("target.points", "points", None, "explicit world points (N, 3) for type 'points'",
-           structural=True),
+           structural=True, extra={"columns": 3}),
         _p("target.pose", "pose", "SE3()", "pose of the goal in the world"),
         # --- the control law
         _p("controller.type", "str", "ibvs", "control law and feature type",
@@ -98,7 +98,7 @@ PARAMS: dict[str, Param] = {
            "desired pose of the goal seen from the camera (Cd_T_G); default SE3(0,0,1)"),
         _p("desired.pstar", "points", None,
            "desired image points (N, 2) in pixels, points IBVS only; overrides desired.pose",
-           structural=True),
+           structural=True, extra={"columns": 2}),
         # --- measurement
         _p("noise.sigma", "float", 0.0, "Gaussian pixel noise standard deviation (px)", minimum=0),
         # --- what is kept
