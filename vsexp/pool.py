@@ -1,0 +1,171 @@
+"""A local process pool that survives its workers dying.
+
+`concurrent.futures.ProcessPoolExecutor` marks the whole pool broken when one worker dies, and every
+pending task fails with it. Here each worker has its own pipe and runs one task at a time, so the
+parent always knows which task a dead worker held: that task alone is reported as failed, a fresh
+worker takes the dead one's place, and the other tasks go on.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing as mp
+import os
+import signal
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass
+from multiprocessing.connection import Connection, wait
+from typing import Any
+
+_POLL_S = 1.0
+
+
+@dataclass
+class TaskFailed:
+    """What the pool yields for a task whose worker died before answering."""
+
+    message: str
+
+
+def _worker_main(conn: Connection, fn: Callable[[Any], Any]) -> None:
+    """Run tasks from `conn` until told to stop or the parent goes away."""
+    # Ctrl-C reaches the whole process group; the parent decides what to stop.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    parent = os.getppid()
+    while True:
+        try:
+            if not conn.poll(_POLL_S):
+                if os.getppid() != parent:
+                    return
+                continue
+            msg = conn.recv()
+        except (EOFError, OSError):
+            return
+        if msg is None:
+            return
+        key, payload = msg
+        result = fn(payload)
+        try:
+            conn.send((key, result))
+        except (BrokenPipeError, OSError):
+            return
+
+
+def _describe_exit(code: int | None) -> str:
+    if code is None:
+        return "worker process stopped answering"
+    if code < 0:
+        try:
+            name = signal.Signals(-code).name
+        except ValueError:
+            name = f"signal {-code}"
+        return f"worker process killed by {name}"
+    return f"worker process exited with code {code}"
+
+
+class _Worker:
+    def __init__(self, ctx: Any, fn: Callable[[Any], Any]) -> None:
+        self.conn, child = ctx.Pipe()
+        self.proc = ctx.Process(target=_worker_main, args=(child, fn), daemon=True)
+        self.proc.start()
+        child.close()
+        self.key: Any = None
+
+    def stop(self) -> None:
+        with contextlib.suppress(OSError):
+            self.conn.send(None)
+        self.proc.join(timeout=2)
+        if self.proc.is_alive():
+            self.proc.kill()
+            self.proc.join()
+        self.conn.close()
+
+
+class SupervisedPool:
+    """`workers` processes running `fn(payload)`; `fn` must be a module-level function.
+
+    Processes come from the "forkserver" start method, which forks them from a clean server that
+    has already imported `preload`: workers start fast and do not inherit the parent's threads.
+    """
+
+    def __init__(self, workers: int, fn: Callable[[Any], Any],
+                 preload: tuple[str, ...] = ()) -> None:
+        method = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
+        self._ctx = mp.get_context(method)
+        if method == "forkserver" and preload:
+            self._ctx.set_forkserver_preload(list(preload))
+        self._fn = fn
+        self._workers = [_Worker(self._ctx, fn) for _ in range(max(1, workers))]
+
+    def run(self, tasks: Iterable[tuple[Any, Any]]) -> Iterator[tuple[Any, Any]]:
+        """Yield (key, result) for every (key, payload) of `tasks` as each finishes, in any order.
+
+        `tasks` is consumed lazily, one task each time a worker is free. A task whose worker dies
+        yields a `TaskFailed` result; the worker is replaced and the rest go on.
+        """
+        pending = iter(tasks)
+        exhausted = False
+        busy: dict[Connection, _Worker] = {}
+
+        def feed(w: _Worker) -> None:
+            nonlocal exhausted
+            if exhausted:
+                return
+            try:
+                key, payload = next(pending)
+            except StopIteration:
+                exhausted = True
+                return
+            w.key = key
+            w.conn.send((key, payload))
+            busy[w.conn] = w
+
+        for w in self._workers:
+            feed(w)
+        while busy:
+            sentinels = {w.proc.sentinel: w for w in busy.values()}
+            ready = wait([*busy, *sentinels])
+            done: list[_Worker] = []
+            for obj in ready:
+                w = busy.get(obj) if isinstance(obj, Connection) else sentinels.get(obj)
+                if w is None or w in done:
+                    continue
+                try:
+                    if w.conn.poll():
+                        _, result = w.conn.recv()
+                        done.append(w)
+                        yield w.key, result
+                        continue
+                except (EOFError, OSError):
+                    pass
+                w.proc.join(timeout=5)
+                done.append(w)
+                yield w.key, TaskFailed(_describe_exit(w.proc.exitcode))
+            for w in done:
+                del busy[w.conn]
+                if not w.proc.is_alive():
+                    w.conn.close()
+                    i = self._workers.index(w)
+                    w = self._workers[i] = _Worker(self._ctx, self._fn)
+                feed(w)
+
+    def close(self) -> None:
+        for w in self._workers:
+            w.stop()
+        self._workers = []
+
+    def terminate(self) -> None:
+        for w in self._workers:
+            w.proc.kill()
+            w.proc.join()
+            w.conn.close()
+        self._workers = []
+
+    def __enter__(self) -> SupervisedPool:
+        return self
+
+    def __exit__(self, exc_type: object, *rest: object) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.terminate()
