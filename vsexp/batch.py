@@ -1,0 +1,167 @@
+"""From resolved parameter dicts to one engine batch, and back to tables.
+
+`run_chunk` is what a worker process runs: the runner hands it episodes (each a full dict of
+`vsexp.params` keys) and their seeds; it builds per-episode arrays, runs the engine once per
+distinct structure (depth mode, feature layout), and returns one summary row per episode, in
+input order, plus the recorded history in long form.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from vsexp import targets
+from vsexp.camera import CentralCamera
+from vsexp.params import DEFAULT_ETERM, DEFAULT_GAIN, defaults
+from vsexp.poses import parse_pose
+from vsexp.servo import build, history_frame
+
+RUN_COLUMNS = ("status", "steps", "final_enorm", "final_err_px", "pose_err_t", "pose_err_r",
+               "path_length", "retreat", "min_depth", "max_jcond", "first_left_image")
+
+
+@dataclass
+class ChunkResult:
+    """runs: one row per episode (input order); traces: the history, `episode` = input position."""
+
+    runs: pd.DataFrame
+    traces: pd.DataFrame
+
+
+def _poses(values: Sequence[Any], key: str) -> np.ndarray:
+    """Parse poses, each distinct written form once (sweeps repeat them)."""
+    cache: dict[str, np.ndarray] = {}
+    out = np.empty((len(values), 4, 4))
+    for i, v in enumerate(values):
+        k = repr(v)
+        if k not in cache:
+            cache[k] = parse_pose(v, key=key)
+        out[i] = cache[k]
+    return out
+
+
+def _column(eps: list[dict], key: str, fallback: Any = None) -> np.ndarray:
+    return np.array([fallback if e[key] is None else e[key] for e in eps], dtype=float)
+
+
+def _structure(e: dict) -> tuple:
+    d = e["controller.depth"]
+    mode = d if isinstance(d, str) else "constant"
+    return (e["controller.type"], e["target.type"], e["target.n"], mode, e["controller.jacobian"],
+            e["controller.motion"], e["controller.fov"], str(e["record.history"]),
+            e["desired.pstar"] is None, e["controller.grid"])
+
+
+def _cameras(eps: list[dict]) -> tuple[CentralCamera, CentralCamera]:
+    f = _column(eps, "camera.f")
+    rho = _column(eps, "camera.rho")
+    w, h = _column(eps, "camera.width"), _column(eps, "camera.height")
+    u0, v0 = _column(eps, "camera.u0", np.nan), _column(eps, "camera.v0", np.nan)
+    u0, v0 = np.where(np.isnan(u0), w / 2, u0), np.where(np.isnan(v0), h / 2, v0)
+    cam = CentralCamera(f, rho, (w, h), (u0, v0))
+    mf, mu, mv = (_column(eps, k, np.nan) for k in ("model.f", "model.u0", "model.v0"))
+    model = CentralCamera(np.where(np.isnan(mf), f, mf), rho, (w, h),
+                          (np.where(np.isnan(mu), u0, mu), np.where(np.isnan(mv), v0, mv)))
+    return cam, model
+
+
+def _target_points(eps: list[dict]) -> np.ndarray:
+    """Target points in the goal frame, (B, N, 3)."""
+    e0 = eps[0]
+    kind, n = e0["target.type"], e0["target.n"]
+    if kind == "grid":
+        return targets.mkgrid(n, 1.0)[None] * _column(eps, "target.side")[:, None, None]
+    if kind == "circle":
+        return targets.circle([0, 0, 0], 1.0, n)[None] * _column(eps, "target.radius")[:, None,
+                                                                                          None]
+    return np.broadcast_to(np.asarray(e0["target.points"], float),
+                           (len(eps), len(e0["target.points"]), 3)).copy()
+
+
+def _depth(eps: list[dict], n_points: int):
+    d = eps[0]["controller.depth"]
+    if isinstance(d, str):
+        return d
+    return np.array([np.broadcast_to(np.asarray(e["controller.depth"], float), (n_points,))
+                     for e in eps])
+
+
+def _gain(eps: list[dict], law: str) -> np.ndarray:
+    g = [DEFAULT_GAIN[law] if e["controller.gain"] is None else e["controller.gain"] for e in eps]
+    return np.array([np.broadcast_to(np.asarray(x, float), (6,)) for x in g])
+
+
+def _run_structure(eps: list[dict], seeds: np.ndarray) -> tuple[pd.DataFrame, pd.DataFrame]:
+    e0 = eps[0]
+    law = e0["controller.type"]
+    cam, model = _cameras(eps)
+    if law == "flowfield":
+        return _flowfield(eps, cam)
+    P_g = _target_points(eps)
+    eterm = np.array([DEFAULT_ETERM[law] if e["controller.eterm"] is None else
+                      e["controller.eterm"] for e in eps], dtype=float)
+    posef = None
+    if e0["desired.pstar"] is None:
+        posef = _poses([e["desired.pose"] or "SE3(0,0,1)" for e in eps], "desired.pose")
+    history = e0["record.history"]
+    servo = build(
+        law, cam, P_g, _poses([e["initial.pose"] for e in eps], "initial.pose"),
+        target_pose=_poses([e["target.pose"] for e in eps], "target.pose"), posef=posef,
+        pstar=e0["desired.pstar"], gain=_gain(eps, law), depth=_depth(eps, P_g.shape[1]),
+        depth0=_column(eps, "controller.depth0"), eterm=eterm,
+        niter=np.array([e["controller.niter"] for e in eps]),
+        jacobian=e0["controller.jacobian"], vmax=_column(eps, "controller.vmax"),
+        motion=e0["controller.motion"], fov=e0["controller.fov"], noise=_column(eps, "noise.sigma"),
+        model=model, seed=seeds, record=history, cond_limit=_column(eps, "controller.cond_limit"),
+        diverge_limit=_column(eps, "controller.diverge_limit"))
+    servo.batched = True
+    result = servo.run()
+    return result.summary, history_frame(result.engine.history)
+
+
+def _flowfield(eps: list[dict], cam: CentralCamera) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Fig. 15.7's data: image velocities of a grid of points for each episode's camera velocity."""
+    rows = []
+    for i, e in enumerate(eps):
+        c = CentralCamera(cam.f[i], cam.rho[i], (cam.width[i], cam.height[i]),
+                          (cam.u0[i], cam.v0[i]))
+        depth = e["controller.depth"]
+        Z = 2.0 if isinstance(depth, str) else float(np.mean(depth))
+        uv, duv = c.flowfield(e["controller.velocity"], n=e["controller.grid"], Z=Z)
+        rows.append({"episode": i, "step": 0, "u": uv[:, 0], "v": uv[:, 1],
+                     "s": np.concatenate([duv[:, 0], duv[:, 1]])})
+    runs = pd.DataFrame({"status": ["converged"] * len(eps), "steps": 0})
+    for col in RUN_COLUMNS[2:]:
+        runs[col] = -1 if col == "first_left_image" else np.nan
+    return runs, pd.DataFrame(rows)
+
+
+def run_chunk(episodes: list[dict[str, Any]], seeds: Sequence[int]) -> ChunkResult:
+    """Simulate a chunk of episodes; see the module docstring."""
+    full = [{**defaults(), **e} for e in episodes]
+    seeds = np.asarray(seeds, dtype=np.uint64)
+    groups: dict[tuple, list[int]] = {}
+    for i, e in enumerate(full):
+        groups.setdefault(_structure(e), []).append(i)
+    runs = [None] * len(full)
+    traces = []
+    for members in groups.values():
+        r, t = _run_structure([full[i] for i in members], seeds[members])
+        for j, i in enumerate(members):
+            runs[i] = r.iloc[j]
+        if len(t):
+            t["episode"] = np.asarray(members)[t["episode"].to_numpy()]
+            traces.append(t)
+    runs_df = pd.DataFrame(runs).reset_index(drop=True)[list(RUN_COLUMNS)]
+    runs_df["steps"] = runs_df["steps"].astype(np.int64)
+    runs_df["first_left_image"] = runs_df["first_left_image"].astype(np.int64)
+    if traces:
+        traces_df = pd.concat(traces).sort_values(["episode", "step"], kind="stable")
+    else:
+        traces_df = history_frame({})
+    return ChunkResult(runs_df, traces_df.reset_index(drop=True))
