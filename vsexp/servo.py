@@ -109,12 +109,13 @@ def _batch_poses(pose0: ArrayLike) -> tuple[Array, bool]:
 
 
 def _per_episode(value, B: int, width: int | None = None) -> Array:
+    """A scalar or (B,) value as (B,); with `width`, a vector of that length (shared) or a
+    (B,) / (B, width) array as (B, width)."""
     a = np.asarray(value, dtype=float)
     if width is None:
-        return np.broadcast_to(a, (B,)).copy() if a.ndim <= 1 and a.size <= 1 else \
-            np.broadcast_to(a, (B,)).copy()
-    if a.ndim == 0:
-        a = np.full(width, float(a))
+        return np.broadcast_to(a, (B,)).copy()
+    if a.ndim == 1 and len(a) != width:
+        a = a[:, None]
     return np.broadcast_to(a, (B, width)).copy()
 
 

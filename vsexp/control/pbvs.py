@@ -22,13 +22,18 @@ Array = NDArray[np.float64]
 def solvepnp(P_g: Array, uv: Array, K: Array) -> Array:
     """OpenCV's iterative PnP for each episode: T_c_g (B, 4, 4) from P_g (B, N, 3), uv (B, N, 2).
 
-    A per-episode loop: used only to initialise an episode, never inside the servo loop.
+    A per-episode loop: used only to initialise an episode, never inside the servo loop. Where
+    OpenCV cannot solve (degenerate geometry), that episode's pose is NaN rather than an error.
     """
-    T = np.empty((len(uv), 4, 4))
+    T = np.full((len(uv), 4, 4), np.nan)
     for i in range(len(uv)):
-        ok, rvec, tvec = cv2.solvePnP(P_g[i], uv[i], K[i], None, flags=cv2.SOLVEPNP_ITERATIVE)
-        R = cv2.Rodrigues(rvec)[0] if ok else np.full((3, 3), np.nan)
-        T[i] = se3.from_rt(R, tvec[:, 0] if ok else np.full(3, np.nan))
+        try:
+            ok, rvec, tvec = cv2.solvePnP(P_g[i], uv[i], K[i], None,
+                                          flags=cv2.SOLVEPNP_ITERATIVE)
+        except cv2.error:
+            continue
+        if ok:
+            T[i] = se3.from_rt(cv2.Rodrigues(rvec)[0], tvec[:, 0])
     return T
 
 

@@ -1,0 +1,169 @@
+"""The engine on real runs: the chapter's claims, every status, batch = one-by-one, determinism."""
+
+import numpy as np
+import pytest
+
+from vsexp import se3, targets
+from vsexp.camera import CentralCamera
+from vsexp.servo import IBVS, PBVS, IBVSEllipse, IBVSLines
+
+cam = CentralCamera()
+START = se3.trans(1, 1, -3) @ se3.rz(0.6)
+HARD = se3.trans(-2.1, 0, -3) @ se3.rz(5 * np.pi / 4)
+
+
+def _path_deviation(p):
+    """Largest distance (px) of each point's image path from its start-to-end chord."""
+    out = []
+    for j in range(p.shape[1]):
+        a, b = p[0, j], p[-1, j]
+        d = b - a
+        n = np.array([-d[1], d[0]]) / np.linalg.norm(d)
+        out.append(np.max(np.abs((p[:, j] - a) @ n)))
+    return max(out)
+
+
+def _overshoot(result):
+    """Largest excursion (m) of the camera position beyond its final value, any axis."""
+    pos = result.history["pose"][:, :3, 3]
+    fin, start = result.pose[:3, 3], START[:3, 3]
+    return max(np.max((pos[:, i] - fin[i]) * np.sign(fin[i] - start[i])) for i in range(3))
+
+
+def test_nominal_ibvs_converges_with_nearly_straight_feature_paths():
+    r = IBVS(cam).run()
+    assert r.status == "converged"
+    p = r.history["p"]
+    travel = np.linalg.norm(p[-1] - p[0], axis=-1).min()
+    assert _path_deviation(p) < 0.05 * travel
+    assert r.summary.pose_err_t[0] < 1e-2
+    assert r.history["jcond"][-1] < r.history["jcond"][0]  # better conditioned as it converges
+
+
+def test_depth_1_slower_and_depth_10_overshoots():
+    true, z1, z10 = (IBVS(cam, depth=d).run() for d in (None, 1.0, 10.0))
+    assert all(r.status == "converged" for r in (true, z1, z10))
+    assert z1.steps > true.steps
+    assert _overshoot(z10) > 0.1 > _overshoot(true) + 0.09
+    assert _path_deviation(z1.history["p"]) > 3 * _path_deviation(true.history["p"])
+
+
+def test_depth_estimator_tracks_true_depth():
+    r = IBVS(cam, depth="estimate", depth0=1.0).run()
+    assert r.status == "converged"
+    z_est, z_true = r.history["z_est"], r.history["z_true"]
+    np.testing.assert_allclose(z_est[-5:], z_true[-5:], rtol=0.05)
+    assert np.all(np.isfinite(z_est)) and np.all(z_est > 0)
+
+
+def test_pbvs_loses_features_and_ibvs_keeps_them():
+    pbvs = PBVS(cam, pose0=HARD).run()
+    ibvs = IBVS(cam, pose0=HARD).run()
+    assert pbvs.summary.first_left_image[0] >= 0
+    assert ibvs.status == "converged" and ibvs.summary.first_left_image[0] == -1
+
+
+def test_pbvs_nominal_converges_to_desired_pose():
+    r = PBVS(cam).run()
+    assert r.status == "converged"
+    np.testing.assert_allclose(r.pose[:3, 3], [0, 0, -1], atol=0.01)
+
+
+def test_rotation_about_optical_axis_retreat_and_run_away():
+    one = IBVS(cam, pose0=se3.trans(0, 0, -1) @ se3.rz(1)).run()
+    assert one.status == "converged" and one.summary.retreat[0] > 0.1
+    pi = IBVS(cam, pose0=se3.trans(0, 0, -1) @ se3.rz(np.pi), niter=10).run()
+    z = pi.history["pose"][:, 2, 3]
+    assert pi.status == "max_iter" and np.all(np.diff(z[:-1]) < 0) and z[-1] < -10
+    assert IBVS(cam, pose0=se3.trans(0, 0, -1) @ se3.rz(np.pi)).run().status == "diverged"
+
+
+@pytest.mark.parametrize("jac", ["current", "desired", "second_order", "mean"])
+def test_every_jacobian_choice_converges(jac):
+    r = IBVS(cam, jacobian=jac).run()
+    assert r.status == "converged" and r.summary.pose_err_t[0] < 1e-2
+
+
+def test_lines_and_ellipse_converge_to_desired_pose():
+    for servo in (IBVSLines(cam), IBVSEllipse(cam)):
+        r = servo.run()
+        assert r.status == "converged"
+        assert r.summary.pose_err_t[0] < 1e-2 and r.summary.pose_err_r[0] < 1e-2
+
+
+def test_velocity_limit_and_delta_motion():
+    r = IBVS(cam, vmax=0.02).run()
+    assert r.status == "converged"
+    assert np.linalg.norm(r.history["vel"], axis=1).max() <= 0.02 + 1e-12
+    d = IBVS(cam, motion="delta").run()
+    assert d.status == "converged" and abs(d.steps - IBVS(cam).run().steps) <= 3
+
+
+def test_calibration_error_moves_pbvs_final_pose_but_not_ibvs():
+    model = CentralCamera(f=8.8e-3, pp=(530, 500))
+    good, bad = IBVS(cam).run(), IBVS(cam, model=model).run()
+    # IBVS servoes to p* as measured by the true camera: same final pose, another path
+    assert bad.status == "converged" and bad.summary.pose_err_t[0] < 1e-2
+    assert bad.steps != good.steps
+    good, bad = PBVS(cam).run(), PBVS(cam, model=model).run()
+    assert bad.status == "converged"
+    assert bad.summary.pose_err_t[0] > 10 * good.summary.pose_err_t[0] + 0.05
+
+
+@pytest.mark.parametrize("case, status", [
+    ({}, "converged"),
+    ({"niter": 5}, "max_iter"),
+    ({"pose0": se3.trans(0, 0, -1) @ se3.rz(np.pi)}, "diverged"),
+    ({"pose0": se3.trans(0, 0, 1)}, "behind_camera"),
+    ({"pose0": HARD, "fov": "fail", "law": "pbvs"}, "left_image"),
+    ({"cond_limit": 50.0}, "singular"),
+    ({"P": np.array([[-0.3, 0, 0], [-0.1, 0, 0], [0.1, 0, 0.0], [0.3, 0, 0]]),
+      "pstar": [[272, 512], [432, 512], [592, 512], [752, 512]]}, "singular"),
+])
+def test_every_status_on_a_case_built_for_it(case, status):
+    case = dict(case)
+    ctor = PBVS if case.pop("law", "ibvs") == "pbvs" else IBVS
+    assert ctor(cam, **case).run().status == status
+
+
+def test_batch_equals_one_by_one_with_per_episode_parameters():
+    rng = np.random.default_rng(0)
+    B = 7
+    poses = START @ se3.exp(rng.normal(scale=0.1, size=(B, 6)))
+    gains = rng.uniform(0.05, 0.15, B)
+    depths = rng.uniform(2, 5, B)
+    noise = rng.uniform(0, 1, B)
+    seeds = np.arange(B, dtype=np.uint64) + 11
+    niter = np.array([200, 50, 200, 200, 30, 200, 200])
+    batch = IBVS(cam, pose0=poses, gain=gains, depth=depths, noise=noise, seed=seeds,
+                 niter=niter).run()
+    for i in range(B):
+        one = IBVS(cam, pose0=poses[i], gain=gains[i], depth=depths[i], noise=noise[i],
+                   seed=seeds[i], niter=niter[i]).run()
+        assert one.status == batch.status[i] and one.steps == batch.steps[i]
+        np.testing.assert_allclose(one.pose, batch.pose[i], rtol=0, atol=1e-12)
+        k = one.history["p"].shape[0]
+        np.testing.assert_allclose(one.history["p"], batch.history["p"][i, :k], atol=1e-9)
+
+
+def test_determinism_and_noise_depends_on_seed():
+    a = IBVS(cam, noise=0.5, seed=3).run()
+    b = IBVS(cam, noise=0.5, seed=3).run()
+    c = IBVS(cam, noise=0.5, seed=4).run()
+    np.testing.assert_array_equal(a.history["p"], b.history["p"])
+    assert not np.array_equal(a.history["p"][:5], c.history["p"][:5])
+
+
+def test_ellipse_needs_five_dof_without_point():
+    # a circle's ellipse has rank 5 at most: its interaction matrix alone cannot fix 6 dof
+    from vsexp.engine import _plane_in_camera, _to_camera
+    from vsexp.features import EllipseFeature, Observation
+
+    P = targets.circle([0, 0, 3], 0.5, 10)
+    T = se3.trans(0.2, -0.1, 0) @ se3.rpy(0.1, 0.2, 0)
+    P_c = _to_camera(T[None], P[None])
+    obs = Observation(cam.project_camera(P_c)[0], P_c,
+                      _plane_in_camera(targets.plane_of(P)[None], T[None]))
+    f = EllipseFeature(10)
+    L = f.interaction(f.measure(obs, cam), f.depth_true(obs), cam)
+    assert np.linalg.matrix_rank(L[0], tol=1e-8) == 5
