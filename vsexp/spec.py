@@ -1,0 +1,476 @@
+"""Load and validate an experiment file: TOML in, a checked `Experiment` out.
+
+Layout of a file::
+
+    name = "ibvs-gain"            # default: the file's stem; letters, digits, '_', '-', '.'
+    description = "..."
+    seed = 0                      # master seed: every episode's seed derives from it
+    [camera]  [model]  [target]  [controller]  [initial]  [desired]  [noise]  [record]
+    ...                           # the dotted keys of `vsexp.params.PARAMS`, e.g. controller.gain
+    [sweep]                       # see `vsexp.sweep`
+    [expect]                      # see `vsexp.expect`
+
+`--set key=value` overrides (`load_experiment(path, overrides)`) take a dotted key (a base key such
+as `controller.gain`, `seed`, `sweep.repeats`, `sweep.grid.noise.sigma`, `expect.median_steps.max`)
+and a TOML value (`0.1`, `[1, 2]`, `{min = 0.9}`); anything that is not valid TOML is taken as a
+bare string, so `--set initial.pose=SE3(0,0,-2)` works unquoted.
+
+Everything is checked before anything runs, against the single schema `PARAMS`: unknown keys (with
+a did-you-mean), wrong types, impossible values, poses that do not parse, settings that do not fit
+together (desired image points for a control law that has none), target points behind the camera at
+the initial pose of any episode. Each mistake raises one `SpecError` naming the file (or `--set`),
+the key path and what was expected.
+"""
+
+from __future__ import annotations
+
+import difflib
+import hashlib
+import json
+import math
+import re
+import tomllib
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from vsexp import targets
+from vsexp.errors import Source, SpecError
+from vsexp.params import PARAMS
+from vsexp.poses import format_pose, parse_pose
+
+if TYPE_CHECKING:
+    from vsexp.expect import Expect
+    from vsexp.sweep import Sweep
+
+# Used for spec_hash when the package does not define vsexp.ENGINE_VERSION.
+FALLBACK_ENGINE_VERSION = "0"
+
+TOP_KEYS = ("name", "description", "seed")
+SECTIONS = tuple(dict.fromkeys(k.split(".", 1)[0] for k in PARAMS))
+_NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,99}$")
+_WORDS = {"depth": ("true", "estimate"), "history": ("none", "full")}
+_DEFAULT_DESIRED = "SE3(0,0,1)"
+_MAX_FILE = 1 << 20  # an experiment file is a page of text; refuse anything absurd
+
+
+def suggest(word: str, candidates: Iterable[str]) -> str:
+    """' (did you mean X?)' for the closest candidate, or '' when none is close."""
+    close = difflib.get_close_matches(word, list(candidates), n=1, cutoff=0.6)
+    return f" (did you mean '{close[0]}'?)" if close else ""
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool)
+
+
+def _show(v: Any) -> str:
+    text = json.dumps(v, default=str) if not isinstance(v, str) else repr(v)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+# --------------------------------------------------------------------------- values, one key
+
+
+def _check_bounds(key: str, x: float, src: Source, what: str = "") -> None:
+    p = PARAMS[key]
+    if math.isnan(x):
+        raise src.error(key, f"{what}got NaN; expected a number")
+    if p.minimum is not None:
+        if p.exclusive_minimum and not x > p.minimum:
+            raise src.error(key, f"{what}got {x:g}; expected a number > {p.minimum:g}")
+        if not p.exclusive_minimum and not x >= p.minimum:
+            raise src.error(key, f"{what}got {x:g}; expected a number >= {p.minimum:g}")
+
+
+def _positive_numbers(key: str, v: Any, src: Source, what: str, strict: bool) -> list[float]:
+    if not isinstance(v, list) or not v or not all(_is_number(x) for x in v):
+        raise src.error(key, f"got {_show(v)}; expected {what}")
+    out = [float(x) for x in v]
+    if not all(math.isfinite(x) and (x > 0 if strict else x >= 0) for x in out):
+        raise src.error(key, f"got {_show(v)}; expected {what}")
+    return out
+
+
+def check_value(key: str, value: Any, src: Source) -> Any:
+    """The value of `key` validated against its PARAMS kind and bounds, in canonical Python form.
+
+    Numbers become float (int kinds stay int), `depth = true` becomes "true", poses are checked but
+    returned as written. Raises SpecError (via `src`) on any mismatch.
+    """
+    p = PARAMS[key]
+    kind = p.kind
+    if value is None:
+        if p.default is None:
+            return None
+        raise src.error(key, "expected a value")
+    if kind == "float":
+        if not _is_number(value):
+            raise src.error(key, f"got {_show(value)}; expected a number")
+        _check_bounds(key, float(value), src)
+        return float(value)
+    if kind == "int":
+        if isinstance(value, float) and value.is_integer():
+            value = int(value)
+        if not isinstance(value, int) or isinstance(value, bool):
+            raise src.error(key, f"got {_show(value)}; expected an integer")
+        _check_bounds(key, value, src)
+        return value
+    if kind == "str":
+        if not isinstance(value, str) or value not in p.choices:
+            hint = suggest(value, p.choices) if isinstance(value, str) else ""
+            raise src.error(key, f"got {_show(value)}{hint}; expected one of "
+                            + ", ".join(f"'{c}'" for c in p.choices))
+        return value
+    if kind == "floats":
+        n = p.length
+        want = f"a list of {n} numbers" if n else "a list of numbers"
+        if (not isinstance(value, list) or (n is not None and len(value) != n)
+                or not all(_is_number(x) and math.isfinite(x) for x in value)):
+            raise src.error(key, f"got {_show(value)}; expected {want}")
+        return [float(x) for x in value]
+    if kind == "pose":
+        parse_pose(value, file=src.file_for(key), key=key)
+        return value
+    if kind == "points":
+        return _check_points(key, value, src)
+    if kind == "depth":
+        if value is True:
+            return "true"
+        if isinstance(value, str) and value in _WORDS["depth"]:
+            return value
+        if _is_number(value):
+            if not (math.isfinite(value) and value > 0):
+                raise src.error(key, f"got {value:g}; expected a depth > 0 (m)")
+            return float(value)
+        if isinstance(value, list):
+            return _positive_numbers(key, value, src, "one depth > 0 per target point", True)
+        raise src.error(key, f"got {_show(value)}; expected 'true', 'estimate', a depth > 0 (m) "
+                        "or a list with one depth a point")
+    if kind == "gain":
+        if _is_number(value):
+            if not (math.isfinite(value) and value > 0):
+                raise src.error(key, f"got {value:g}; expected a gain > 0")
+            return float(value)
+        if isinstance(value, list) and len(value) == 6:
+            return _positive_numbers(key, value, src, "six gains >= 0", False)
+        raise src.error(key, f"got {_show(value)}; expected a gain > 0 or a list of six gains")
+    if kind == "history":
+        if isinstance(value, str) and value in _WORDS["history"]:
+            return value
+        if isinstance(value, int) and not isinstance(value, bool) and value >= 1:
+            return value
+        hint = suggest(value, _WORDS["history"]) if isinstance(value, str) else ""
+        raise src.error(key, f"got {_show(value)}{hint}; expected 'none', 'full' or a positive "
+                        "integer (record every k-th step)")
+    raise src.error(key, f"PARAMS kind {kind!r} is unknown to spec")  # a schema bug, not input
+
+
+def _check_points(key: str, value: Any, src: Source) -> list[list[float]]:
+    cols = PARAMS[key].extra.get("columns")
+    want = f"a list of [{', '.join('xyz'[:cols] if cols == 3 else 'uv')}] rows" if cols else \
+        "a list of rows of numbers"
+    if not isinstance(value, list) or not value:
+        raise src.error(key, f"got {_show(value)}; expected {want}")
+    for i, row in enumerate(value):
+        if (not isinstance(row, list) or (cols is not None and len(row) != cols)
+                or not all(_is_number(x) and math.isfinite(x) for x in row)):
+            raise src.error(key, f"row {i} is {_show(row)}; expected {want}")
+    return [[float(x) for x in row] for row in value]
+
+
+def canonical(key: str, value: Any) -> Any:
+    """A checked value in the one form used for hashing and tables (a pose as `format_pose`)."""
+    if value is not None and PARAMS[key].kind == "pose":
+        return format_pose(parse_pose(value, key=key))
+    return value
+
+
+def decode_cell(key: str, cell: Any) -> Any:
+    """Inverse of `vsexp.sweep`'s cell encoding: the parameter value stored in a table cell.
+
+    Mixed or list-valued columns hold JSON text; a kind's own words ('true', 'full') stay strings.
+    """
+    if isinstance(cell, np.generic):
+        cell = cell.item()
+    kind = PARAMS[key].kind
+    if isinstance(cell, str) and kind in ("depth", "history", "gain", "floats", "points"):
+        if cell in _WORDS.get(kind, ()):
+            return cell
+        return json.loads(cell)
+    if kind == "float" and cell is not None:
+        return float(cell)
+    return cell
+
+
+# --------------------------------------------------------------------------- file structure
+
+
+def flatten(table: Mapping[str, Any], prefix: str, src: Source, where: str) -> dict[str, Any]:
+    """Dotted PARAMS keys -> values from nested tables, accepting `[a] b = 1` and `"a.b" = 1`.
+
+    A path stops at the first PARAMS key (so a pose table stays whole); an unknown path is an
+    error with a did-you-mean. `where` is the key path prefix used in messages.
+    """
+    out: dict[str, Any] = {}
+    for k, v in table.items():
+        path = f"{prefix}.{k}" if prefix else str(k)
+        full = f"{where}.{path}" if where else path
+        if path in PARAMS:
+            out[path] = v
+        elif isinstance(v, Mapping) and any(p.startswith(path + ".") for p in PARAMS):
+            out.update(flatten(v, path, src, where))
+        else:
+            raise src.error(full, "unknown key" + suggest(path, PARAMS) + "; see vsexp.params "
+                            "for the keys an experiment may set")
+    return out
+
+
+def _parse_override(text: str) -> tuple[str, Any]:
+    key, eq, raw = text.partition("=")
+    key = key.strip()
+    if not eq or not key or not re.fullmatch(r"[A-Za-z0-9_.\-]+", key):
+        raise SpecError("--set", key or None, f"got {text!r}; expected key=value, for example "
+                        "controller.gain=0.1")
+    raw = raw.strip()
+    try:
+        parsed = tomllib.loads(f"v = {raw}")
+        value = parsed["v"] if list(parsed) == ["v"] else raw
+    except tomllib.TOMLDecodeError:
+        value = raw
+    return key, value
+
+
+def _read(path: Path) -> tuple[str, dict[str, Any]]:
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise SpecError(path, None, "no such experiment file") from None
+    except IsADirectoryError:
+        raise SpecError(path, None, "is a directory; expected an experiment .toml file") from None
+    except OSError as e:
+        raise SpecError(path, None, f"cannot read: {e.strerror}") from None
+    if len(data) > _MAX_FILE:
+        raise SpecError(path, None, f"larger than {_MAX_FILE} bytes; not an experiment file")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError:
+        raise SpecError(path, None, "not UTF-8 text; expected a TOML file") from None
+    try:
+        return text, tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise SpecError(path, None, f"TOML syntax error: {e}") from None
+
+
+# --------------------------------------------------------------------------- the experiment
+
+
+@dataclass(frozen=True, eq=False)
+class Experiment:
+    """A validated experiment: base parameters, sweep and expectations, plus its identity."""
+
+    name: str
+    description: str
+    path: Path
+    text: str
+    base: dict[str, Any]
+    sweep: Sweep
+    expect: Expect
+    seed: int
+    spec_hash: str = ""
+    overrides: tuple[str, ...] = ()
+    source: Source = field(default_factory=lambda: Source("<spec>"))
+
+    def resolved(self) -> dict[str, Any]:
+        """JSON-able resolved spec: every key with its value (defaults filled, poses canonical)."""
+        return {
+            "name": self.name,
+            "description": self.description,
+            "seed": self.seed,
+            "base": {k: _jsonable(canonical(k, v)) for k, v in self.base.items()},
+            "sweep": _jsonable(self.sweep.resolved()),
+            "expect": _jsonable(self.expect.resolved()),
+        }
+
+
+def _jsonable(v: Any) -> Any:
+    """Non-finite floats as strings ('inf'), so the result is strict JSON."""
+    if isinstance(v, float) and not math.isfinite(v):
+        return str(v)
+    if isinstance(v, Mapping):
+        return {str(k): _jsonable(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_jsonable(x) for x in v]
+    return v
+
+
+def canonical_json(obj: Any) -> str:
+    """Deterministic JSON text (sorted keys, no spaces) for hashing."""
+    return json.dumps(_jsonable(obj), sort_keys=True, separators=(",", ":"), ensure_ascii=True)
+
+
+def compute_hash(resolved: Mapping[str, Any]) -> str:
+    """sha256 of what decides the results: seed, base values, sweep and the engine version.
+
+    Name, description and [expect] are left out: editing them changes no stored number, so it
+    must not force a rerun.
+    """
+    import vsexp
+
+    version = getattr(vsexp, "ENGINE_VERSION", FALLBACK_ENGINE_VERSION)
+    payload = {k: resolved[k] for k in ("seed", "base", "sweep")} | {"engine_version": version}
+    return hashlib.sha256(canonical_json(payload).encode()).hexdigest()
+
+
+def _check_top(raw: Mapping[str, Any], path: Path, src: Source) -> tuple[str, str, int]:
+    name = raw.get("name", path.stem)
+    if not isinstance(name, str) or not _NAME_RE.match(name):
+        origin = "" if "name" in raw else " (from the file name; set name = \"...\")"
+        raise src.error("name", f"got {_show(name)}{origin}; expected 1-100 letters, digits, "
+                        "'_', '-' or '.', starting with a letter or digit")
+    description = raw.get("description", "")
+    if not isinstance(description, str):
+        raise src.error("description", f"got {_show(description)}; expected a string")
+    seed = raw.get("seed", 0)
+    if not isinstance(seed, int) or isinstance(seed, bool) or not 0 <= seed < 2**63:
+        raise src.error("seed", f"got {_show(seed)}; expected an integer in [0, 2**63)")
+    return name, description, seed
+
+
+def load_experiment(path: str | Path, overrides: Sequence[str] = ()) -> Experiment:
+    """Read, override and validate an experiment file; raise SpecError on the first mistake."""
+    from vsexp import expect as expect_mod
+    from vsexp import sweep as sweep_mod  # these import spec: imported here to avoid a cycle
+
+    path = Path(path)
+    text, raw = _read(path)
+    parsed = [_parse_override(o) for o in overrides]
+    src = Source(path, {k for k, _ in parsed})
+
+    top: dict[str, Any] = {}
+    given: dict[str, Any] = {}
+    sweep_raw: dict[str, Any] = {}
+    expect_raw: dict[str, Any] = {}
+    for k, v in raw.items():
+        if k in TOP_KEYS:
+            top[k] = v
+        elif k in ("sweep", "expect") and not isinstance(v, Mapping):
+            raise src.error(k, f"got {_show(v)}; expected a table [{k}]")
+        elif k == "sweep":
+            sweep_raw = v
+        elif k == "expect":
+            expect_raw = v
+        elif k in SECTIONS and isinstance(v, Mapping):
+            given.update(flatten(v, k, src, ""))
+        else:
+            known = (*TOP_KEYS, *SECTIONS, "sweep", "expect")
+            what = "a table" if k in SECTIONS else "a known top-level key or table"
+            raise src.error(k, f"unknown or misplaced key{suggest(k, known)}; expected {what}: "
+                            + ", ".join(known))
+    sweep_flat = sweep_mod.flatten_sweep(sweep_raw, src) if "sweep" in raw else None
+    expect_flat = expect_mod.flatten_expect(expect_raw, src)
+
+    for key, value in parsed:
+        if key in TOP_KEYS:
+            top[key] = value
+        elif key in PARAMS:
+            given[key] = value
+        elif key == "sweep" or key.startswith("sweep."):
+            sweep_flat = sweep_mod.apply_override(sweep_flat, key, value, src)
+        elif key == "expect" or key.startswith("expect."):
+            expect_mod.apply_override(expect_flat, key, value, src)
+        else:
+            known = (*TOP_KEYS, *PARAMS)
+            raise SpecError("--set", key, "unknown key" + suggest(key, known) + "; expected a "
+                            "parameter key, name, seed, sweep.<...> or expect.<...>")
+
+    name, description, seed = _check_top(top, path, src)
+    base = {k: p.default for k, p in PARAMS.items()}
+    for k, v in given.items():
+        base[k] = check_value(k, v, src)
+    sweep = sweep_mod.parse_sweep(sweep_flat, src)
+    expect = expect_mod.parse_expect(expect_flat, src, sweep)
+
+    exp = Experiment(name=name, description=description, path=path, text=text, base=base,
+                     sweep=sweep, expect=expect, seed=seed, overrides=tuple(overrides), source=src)
+    object.__setattr__(exp, "spec_hash", compute_hash(exp.resolved()))
+    sweep_mod.validate_episodes(exp)
+    return exp
+
+
+# --------------------------------------------------------------------------- episode checks
+
+
+def n_target_points(params: Mapping[str, Any]) -> int:
+    """Number of goal points of a parameter set."""
+    t = params["target.type"]
+    if t == "grid":
+        return int(params["target.n"]) ** 2
+    if t == "circle":
+        return int(params["target.n"])
+    return len(params["target.points"] or ())
+
+
+def goal_points(params: Mapping[str, Any], pose: np.ndarray | None = None) -> np.ndarray:
+    """Goal points (N, 3) placed by `pose` (None: in the goal's own frame)."""
+    t = params["target.type"]
+    if t == "grid":
+        return targets.mkgrid(int(params["target.n"]), float(params["target.side"]), pose)
+    if t == "circle":
+        return targets.circle((0.0, 0.0, 0.0), float(params["target.radius"]),
+                              int(params["target.n"]), pose)
+    P = np.asarray(params["target.points"], dtype=float).reshape(-1, 3)
+    return P  # explicit points are world points already
+
+
+def check_combination(params: Mapping[str, Any], src: Source, episode: str = "",
+                      keys: Iterable[str] = ()) -> None:
+    """Settings that must agree with each other, for one parameter set.
+
+    `episode` names the episode in messages when the set comes from a sweep; `keys` are the swept
+    keys, used to blame the sweep rather than the base value.
+    """
+    swept = set(keys)
+    at = f" (episode {episode})" if episode else ""
+
+    def err(key: str, message: str) -> SpecError:
+        shown = f"sweep.{key}" if key in swept else key
+        return src.error(shown, message + at)
+
+    ctype, ttype = params["controller.type"], params["target.type"]
+    if ttype == "points" and params["target.points"] is None:
+        raise err("target.points", "target.type = 'points' needs target.points, a list of "
+                  "[x, y, z] rows")
+    if ttype != "points" and params["target.points"] is not None:
+        raise err("target.points", f"only used with target.type = 'points', not '{ttype}'")
+    n = n_target_points(params)
+    if params["desired.pstar"] is not None:
+        if ctype != "ibvs":
+            raise err("desired.pstar", f"desired image points need controller.type = 'ibvs', "
+                      f"not '{ctype}'; give desired.pose instead")
+        if len(params["desired.pstar"]) != n:
+            raise err("desired.pstar", f"{len(params['desired.pstar'])} points given; expected "
+                      f"{n}, one per target point")
+    depth = params["controller.depth"]
+    if isinstance(depth, list) and len(depth) != n:
+        raise err("controller.depth", f"{len(depth)} depths given; expected {n}, one per target "
+                  "point")
+    gain = params["controller.gain"]
+    if isinstance(gain, list) and not any(g > 0 for g in gain):
+        raise err("controller.gain", "all six gains are zero; expected at least one > 0")
+    if ctype != "flowfield" and params["desired.pstar"] is None:
+        desired = parse_pose(params["desired.pose"] or _DEFAULT_DESIRED)
+        Z = goal_points(params, desired)[:, 2]
+        if np.any(Z <= 0):
+            raise err("desired.pose", f"goal point {int(np.argmax(Z <= 0))} is behind the camera "
+                      f"at the desired pose (Z = {Z.min():.3g} m); expected all Z > 0")
+
+
+def depths_in_camera(points_w: np.ndarray, T_w_c: np.ndarray) -> np.ndarray:
+    """Z (M, N) of world points (M, N, 3) or (N, 3) in the frames of cameras T_w_c (M, 4, 4)."""
+    R, t = T_w_c[:, :3, :3], T_w_c[:, :3, 3]
+    P = np.broadcast_to(points_w, (len(T_w_c), *np.shape(points_w)[-2:]))
+    return np.einsum("mk,mnk->mn", R[:, :, 2], P - t[:, None, :])
