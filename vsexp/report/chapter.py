@@ -40,13 +40,20 @@ def _snap(tr: Trace) -> int:
     return max(0, min(len(tr) - 1, len(tr) // 5))
 
 
+def _moved(exp: Experiment, ep: int, tr: Trace) -> np.ndarray:
+    """Mask of the trace rows whose step moved the camera: all but the final measurement an
+    episode records when it stops (step == steps), which commands no motion."""
+    return tr.step < int(exp.run(ep)["steps"])
+
+
 def _pose_series(exp: Experiment, ep: int, tr: Trace) -> tuple[np.ndarray, ...]:
     """Camera pose over time, starting from the initial pose at t = 0 (trace poses are after
     each step's motion, so step k's pose is time k + 1)."""
     x0 = se3.to_xyzrpy(exp.pose("initial.pose", ep))
-    t = np.r_[0, tr.step + 1]
-    xyz = np.vstack([x0[:3], tr.xyz])
-    rpy = np.vstack([x0[3:], tr.rpy])
+    m = _moved(exp, ep, tr)
+    t = np.r_[0, tr.step[m] + 1]
+    xyz = np.vstack([x0[:3], tr.xyz[m]])
+    rpy = np.vstack([x0[3:], tr.rpy[m]])
     # Unwrap so a yaw that crosses ±π reads as the smooth rotation it is.
     rpy = np.unwrap(rpy, axis=0)
     return t, xyz, rpy
@@ -67,7 +74,7 @@ def _paths_panel(ax, exp: Experiment, ep: int, tr: Trace, letter: str, title: st
                      if grow else None)
     draw.feature_paths(ax, tr.uv, pstar)
     draw.panel_label(ax, letter)
-    ax.legend(loc="best")
+    draw.image_legend(ax)
 
 
 def _pose_panels(sub: SubFigure, exp: Experiment, ep: int, tr: Trace, letter: str,
@@ -145,7 +152,7 @@ def fig15_4(pbvs: Experiment) -> Figure:
     ax.plot(tr.uv[k, :, 0], tr.uv[k, :, 1], "o", color="tab:red", ms=5)
     draw.desired_markers(ax, pbvs.pstar(ep))
     draw.panel_label(ax, "b")
-    ax.legend(loc="best")
+    draw.image_legend(ax)
     return fig
 
 
@@ -158,7 +165,8 @@ def fig15_5(pbvs: Experiment) -> Figure:
     subs = fig.subfigures(1, 3)
     _paths_panel(subs[0].subplots(), pbvs, ep, tr, "a", "image-plane feature motion")
     ax = subs[1].subplots()
-    draw.velocity(ax, tr.step, tr.vel)
+    m = _moved(pbvs, ep, tr)
+    draw.velocity(ax, tr.step[m], tr.vel[m])
     draw.panel_label(ax, "b")
     _pose_panels(subs[2], pbvs, ep, tr, "c")
     return fig
@@ -184,7 +192,7 @@ def fig15_6(ibvs: Experiment) -> Figure:
                                                      "lw": 1.0, "shrinkA": 5, "shrinkB": 7})
     draw.initial_markers(ax, tr.uv[0])
     draw.desired_markers(ax, pstar)
-    ax.legend(loc="lower right")
+    draw.image_legend(ax)
     return fig
 
 
@@ -198,11 +206,12 @@ def fig15_8(ibvs: Experiment) -> Figure:
     subs = fig.subfigures(2, 2)
     _paths_panel(subs[0, 0].subplots(), ibvs, ep, tr, "a", "image-plane feature motion")
     ax = subs[0, 1].subplots()
-    draw.velocity(ax, tr.step, tr.vel)
+    m = _moved(ibvs, ep, tr)
+    draw.velocity(ax, tr.step[m], tr.vel[m])
     draw.panel_label(ax, "b")
     _pose_panels(subs[1, 0], ibvs, ep, tr, "c")
     ax = subs[1, 1].subplots()
-    draw.condition(ax, tr.step, tr.jcond)
+    draw.condition(ax, tr.step[m], tr.jcond[m])
     draw.panel_label(ax, "d")
     return fig
 
@@ -335,7 +344,7 @@ def fig15_14(lines: Experiment) -> Figure:
                         "current lines" if j == 0 else None)
         draw.image_line(ax, pstar[i0], pstar[i1], w, h, c, "--",
                         "desired lines" if j == 0 else None)
-    ax.legend(loc="lower right")
+    draw.image_legend(ax)
     return fig
 
 
@@ -359,7 +368,7 @@ def fig15_15(ell: Experiment) -> Figure:
     ax.plot(pstar[:, 0], pstar[:, 1], "*", color="black", ms=8, linestyle="none",
             label="demanded (*)")
     draw.panel_label(ax, "a")
-    ax.legend(loc="lower right")
+    draw.image_legend(ax)
     ax3 = fig.add_subplot(1, 2, 2, projection="3d")
     _, xyz, rpy = _pose_series(ell, ep, tr)
     draw.world_view(ax3, ell.target_points(ep), xyz, rpy, min(k, len(xyz) - 1),

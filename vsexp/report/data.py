@@ -53,6 +53,12 @@ def _stack(column: pd.Series) -> np.ndarray:
     return out
 
 
+def _scalars(frame: pd.DataFrame, names: tuple[str, ...]) -> np.ndarray:
+    """Columns `names` as a (K, n) float array; NaN for a column a trace did not record."""
+    return np.column_stack([frame[c].to_numpy(dtype=float) if c in frame
+                            else np.full(len(frame), np.nan) for c in names])
+
+
 def trace_from_frame(frame: pd.DataFrame) -> Trace:
     """Build a Trace from the trace rows of one episode (any order)."""
     f = frame.sort_values("step")
@@ -60,24 +66,15 @@ def trace_from_frame(frame: pd.DataFrame) -> Trace:
     return Trace(
         step=f["step"].to_numpy(dtype=int),
         uv=np.stack([u, v], axis=-1),
-        vel=f[list(VEL_COLUMNS)].to_numpy(dtype=float),
-        xyz=f[["x", "y", "z"]].to_numpy(dtype=float),
-        rpy=f[["roll", "pitch", "yaw"]].to_numpy(dtype=float),
-        enorm=f["enorm"].to_numpy(dtype=float),
-        jcond=f["jcond"].to_numpy(dtype=float),
-        z_true=_stack(f["z_true"]),
-        z_est=_stack(f["z_est"]),
-        s=_stack(f["s"]),
+        vel=_scalars(f, VEL_COLUMNS),
+        xyz=_scalars(f, ("x", "y", "z")),
+        rpy=_scalars(f, ("roll", "pitch", "yaw")),
+        enorm=_scalars(f, ("enorm",))[:, 0],
+        jcond=_scalars(f, ("jcond",))[:, 0],
+        z_true=_stack(f["z_true"]) if "z_true" in f else np.full(u.shape, np.nan),
+        z_est=_stack(f["z_est"]) if "z_est" in f else np.full(u.shape, np.nan),
+        s=_stack(f["s"]) if "s" in f else np.zeros((len(f), 0)),
     )
-
-
-def _get(tree: dict, dotted: str) -> Any:
-    node: Any = tree
-    for part in dotted.split("."):
-        if not isinstance(node, dict) or part not in node:
-            raise KeyError(dotted)
-        node = node[part]
-    return node
 
 
 @dataclass
@@ -96,22 +93,24 @@ class Experiment:
 
     @property
     def description(self) -> str:
-        return str(self.spec.get("description", "")).strip()
+        return str(self.manifest.get("description") or self.spec.get("description", "")).strip()
 
     def value(self, key: str, episode: int | None = None) -> Any:
-        """Parameter `key` (dotted) of an episode: its swept column, else the resolved spec."""
+        """Parameter `key` (dotted) of an episode: its swept column, else the resolved base."""
         if episode is not None and key in self.runs.columns:
             row = self.runs.loc[self.runs["episode_id"] == episode]
             if len(row):
-                return row.iloc[0][key]
-        try:
-            return _get(self.spec, key)
-        except KeyError:
-            from vsexp.params import PARAMS
+                from vsexp.spec import decode_cell
 
-            if key in PARAMS:
-                return PARAMS[key].default
-            raise VsexpError(f"experiment {self.name!r} has no parameter {key!r}") from None
+                return decode_cell(key, row.iloc[0][key])
+        base = self.spec.get("base") or {}
+        if key in base:
+            return base[key]
+        from vsexp.params import PARAMS
+
+        if key in PARAMS:
+            return PARAMS[key].default
+        raise VsexpError(f"experiment {self.name!r} has no parameter {key!r}")
 
     def episode(self, **where: Any) -> int:
         """The id of the one episode whose columns equal `where` (dotted keys as `a__b`)."""

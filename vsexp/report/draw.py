@@ -74,6 +74,14 @@ def image_plane(ax: Axes, width: int, height: int, title: str | None = None,
         ax.set_title(title)
 
 
+def image_legend(ax: Axes) -> None:
+    """Legend of an image-plane panel, below the axes so it never hides a feature."""
+    handles, labels = ax.get_legend_handles_labels()
+    ax.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, -0.17),
+              ncol=min(3, max(1, len(labels))), frameon=False, handlelength=1.6,
+              columnspacing=1.0)
+
+
 def feature_paths(ax: Axes, uv: np.ndarray, pstar: np.ndarray | None = None,
                   linestyle: str = "-", label: str | None = "feature path") -> None:
     """Draw each point's image path, ○ where it starts and ☆ at its desired position.
@@ -247,6 +255,7 @@ def world_axes(ax: Axes, limits: Sequence[float] | None = None) -> None:
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_zlabel("z (m)")
+    ax.locator_params(nbins=5)
     if limits is not None:
         ax.set_xlim(limits[0], limits[1])
         ax.set_ylim(limits[2], limits[3])
@@ -267,18 +276,22 @@ def world_view(ax: Axes, points: np.ndarray, xyz: np.ndarray, rpy: np.ndarray,
         loop = pts[np.r_[order, order[:1]]]
         ax.plot(loop[:, 0], loop[:, 1], loop[:, 2], color="black", lw=0.8)
     ax.plot(xyz[:, 0], xyz[:, 1], xyz[:, 2], color="tab:gray", lw=1.0, label="camera path")
-    frustum(ax, xyz[0], rpy[0], half_fov, "tab:red", label="initial camera")
-    frustum(ax, xyz[snap], rpy[snap], half_fov, "tab:blue", label=f"camera at step {snap}")
-    world_axes(ax)
     everything = np.vstack([pts, xyz])
     lo, hi = everything.min(axis=0), everything.max(axis=0)
     mid, half = (lo + hi) / 2, max(np.max(hi - lo) / 2, 0.5) * 1.1
+    size = 0.25 * half
+    frustum(ax, xyz[0], rpy[0], half_fov, "tab:red", depth=size, label="initial camera")
+    frustum(ax, xyz[snap], rpy[snap], half_fov, "tab:blue", depth=size,
+            label=f"camera at step {snap}")
+    world_axes(ax)
     ax.set_xlim(mid[0] - half, mid[0] + half)
     ax.set_ylim(mid[1] - half, mid[1] + half)
     ax.set_zlim(mid[2] - half, mid[2] + half)
-    # Look from behind and above the start, z (the optical direction) into the page-ish.
-    ax.view_init(elev=-150, azim=-60)
-    ax.legend(loc="upper left", fontsize=7)
+    # The cameras look along +z at the target: draw z increasing downward so they look down.
+    ax.invert_zaxis()
+    ax.view_init(elev=22, azim=-55)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.02), ncol=2, frameon=False,
+              fontsize=7)
 
 
 def new_figure(width: float, height: float) -> Figure:

@@ -35,13 +35,6 @@ details summary{cursor:pointer;color:#245;margin:.4em 0}
 .desc{white-space:pre-wrap}
 """
 
-SUMMARY_METRICS = ("steps", "final_err_px", "pose_err_t", "pose_err_r", "retreat",
-                   "max_jcond")
-RUN_COLUMNS = {"episode_id", "seed", "group", "status", "steps", "final_enorm", "final_err_px",
-               "pose_err_t", "pose_err_r", "path_length", "retreat", "min_depth", "max_jcond",
-               "first_left_image", "message", "error"}
-
-
 def _fmt(x: Any) -> str:
     if isinstance(x, float | np.floating):
         if not np.isfinite(x):
@@ -50,36 +43,18 @@ def _fmt(x: Any) -> str:
     return html.escape(str(x))
 
 
-def swept_columns(runs: pd.DataFrame) -> list[str]:
-    """The swept parameter columns of a runs table (dotted keys), in stored order."""
-    return [c for c in runs.columns if c not in RUN_COLUMNS and "." in c]
+def summary(runs: pd.DataFrame, swept: list[str]) -> pd.DataFrame:
+    """`vsexp show`'s summary (one row per setting of the swept parameters), plus how many
+    episodes had a feature leave the image and the largest camera retreat."""
+    from vsexp.summary import group_columns, summarize
 
-
-def summary(runs: pd.DataFrame) -> pd.DataFrame:
-    """One row per combination of swept values: episode count, status counts, metric medians.
-
-    Columns that vary only because of `repeats` (the seed) are not grouped on.
-    """
-    keys = [c for c in swept_columns(runs) if runs[c].astype(str).nunique() > 1]
-    frame = runs.copy()
-    for k in keys:
-        frame[k] = frame[k].astype(str)
-    groups = frame.groupby(keys, sort=False, dropna=False) if keys else [((), frame)]
-    rows = []
-    for key, g in groups:
-        key = key if isinstance(key, tuple) else (key,)
-        row: dict[str, Any] = dict(zip(keys, key, strict=True))
-        row["episodes"] = len(g)
-        row["converged"] = float((g["status"] == "converged").mean())
-        others = g.loc[g["status"] != "converged", "status"].value_counts()
-        row["other status"] = ", ".join(f"{s} ×{n}" for s, n in others.items()) or "–"
-        for m in SUMMARY_METRICS:
-            if m in g.columns:
-                row[f"median {m}"] = float(pd.to_numeric(g[m], errors="coerce").median())
-        if "first_left_image" in g.columns:
-            row["left image"] = int((g["first_left_image"] >= 0).sum())
-        rows.append(row)
-    return pd.DataFrame(rows)
+    by = group_columns(runs, swept)
+    table = summarize(runs, by)
+    frame = runs.assign(_left=(runs["first_left_image"] >= 0).astype(int))
+    keys = by if by else [pd.Series("all", index=frame.index, name="episodes")]
+    extra = frame.groupby(keys, sort=True, dropna=False).agg(
+        left_image=("_left", "sum"), retreat_max=("retreat", "max")).reset_index(drop=True)
+    return pd.concat([table.reset_index(drop=True), extra], axis=1)
 
 
 def table_html(df: pd.DataFrame, left: tuple[str, ...] = ()) -> str:
@@ -96,7 +71,7 @@ def table_html(df: pd.DataFrame, left: tuple[str, ...] = ()) -> str:
 
 def expectations_html(manifest: dict, runs: pd.DataFrame) -> str:
     """The experiment's [expect] table re-checked on the stored runs, each outcome marked."""
-    expect = (manifest.get("resolved") or {}).get("expect")
+    expect = manifest.get("expect") or (manifest.get("resolved") or {}).get("expect")
     if not expect:
         return "<p>No expectations.</p>"
     try:
@@ -117,14 +92,9 @@ def expectations_html(manifest: dict, runs: pd.DataFrame) -> str:
 
 def source_text(manifest: dict) -> str:
     """The experiment file as written, from the manifest (falls back to the resolved spec)."""
-    for key in ("source", "written", "toml", "experiment_text", "text"):
-        value = manifest.get(key)
-        if isinstance(value, str) and value.strip():
-            return value
-        if isinstance(value, dict):
-            for sub in ("text", "toml", "source"):
-                if isinstance(value.get(sub), str):
-                    return value[sub]
+    text = manifest.get("experiment_text")
+    if isinstance(text, str) and text.strip():
+        return text
     return json.dumps(manifest.get("resolved", {}), indent=2)
 
 
@@ -180,11 +150,16 @@ def _experiment_html(results: Path, figures: Path, fmt: str, name: str,
         return "\n".join(out)
     from vsexp import store
 
-    resolved = manifest.get("resolved") or {}
-    out.append(f'<p class="desc">{html.escape(str(resolved.get("description", "")).strip())}</p>')
+    desc = manifest.get("description") or (manifest.get("resolved") or {}).get("description")
+    out.append(f'<p class="desc">{html.escape(str(desc or "").strip())}</p>')
+    if manifest.get("experiment_file"):
+        out.append(f"<p>File: <code>{html.escape(str(manifest['experiment_file']))}</code>; "
+                   f"state: {html.escape(str(manifest.get('state', '?')))}; "
+                   f"episodes: {manifest.get('episodes', '?')}</p>")
     runs, _ = store.load(name, results=results)
     out.append("<h3>Summary</h3>")
-    out.append(table_html(summary(runs), left=(*swept_columns(runs), "other status"))
+    swept = list(manifest.get("swept") or [])
+    out.append(table_html(summary(runs, swept), left=tuple(swept))
                if not runs.empty else "<p>No episodes stored.</p>")
     out.append("<h3>Expectations</h3>")
     out.append(expectations_html(manifest, runs))
