@@ -26,6 +26,7 @@ from __future__ import annotations
 import ast
 import difflib
 import math
+import warnings
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -339,7 +340,15 @@ def format_pose(T: ArrayLike) -> str:
 
 def format_poses(T: ArrayLike) -> list[str]:
     """`format_pose` of every pose in a batch (B, 4, 4), converting the angles in one call."""
-    return [_format_row(x) for x in se3.to_xyzrpy(np.asarray(T, dtype=float).reshape(-1, 4, 4))]
+    return [_format_row(x) for x in _xyzrpy(np.asarray(T, dtype=float).reshape(-1, 4, 4))]
+
+
+def _xyzrpy(T: Array) -> Array:
+    # At pitch = ±pi/2 roll and yaw are not unique; scipy warns and picks roll = 0, which still
+    # composes to the same matrix, so the warning says nothing a pose's reader needs.
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", "Gimbal lock", UserWarning)
+        return se3.to_xyzrpy(T)
 
 
 def pose_to_xyzrpy(T: ArrayLike) -> Array:
@@ -347,4 +356,4 @@ def pose_to_xyzrpy(T: ArrayLike) -> Array:
     T = np.asarray(T, dtype=float)
     if T.shape != (4, 4):
         raise ValueError(f"pose_to_xyzrpy: expected a (4, 4) matrix, got shape {T.shape}")
-    return se3.to_xyzrpy(T)
+    return _xyzrpy(T)
