@@ -40,8 +40,8 @@ from vsexp.sweep import Sweep, id_text
 
 STATUSES = ("converged", "max_iter", "diverged", "behind_camera", "left_image", "singular",
             "error")
-METRIC_COLUMNS = ("steps", "final_enorm", "pose_err_t", "pose_err_r", "retreat", "path_length",
-                  "first_left_image", "max_jcond")
+METRIC_COLUMNS = ("steps", "final_enorm", "final_err_px", "pose_err_t", "pose_err_r",
+                  "path_length", "retreat", "min_depth", "max_jcond", "first_left_image")
 AGGREGATES = ("mean", "median", "min", "max", "std")
 SHORTCUTS = {"converged_fraction": "fraction_status.converged", "median_steps": "median.steps"}
 BOUND_FIELDS = ("min", "max", "by", "status")
@@ -116,13 +116,14 @@ def apply_override(flat: dict[str, Any], key: str, value: Any, src: Source) -> N
             raise SpecError("--set", key, f"expect.{head} is not a table")
         table[last] = value
     else:
-        raise SpecError("--set", key, f"{metric_problem(rest)}; expected expect.<metric>, "
+        problem = metric_problem(head) if last in BOUND_FIELDS and head else metric_problem(rest)
+        raise SpecError("--set", key, f"{problem}; expected expect.<metric>, "
                         "expect.<metric>.<min|max|by|status> or expect.compare")
 
 
 def _number(v: Any, where: str, src: Source, field: str) -> float:
     if not isinstance(v, int | float) or isinstance(v, bool) or math.isnan(v):
-        raise src.error(where, f"{field} = {v!r}; expected a number")
+        raise src.error(f"{where}.{field}", f"got {v!r}; expected a number")
     return float(v)
 
 

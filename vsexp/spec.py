@@ -365,11 +365,16 @@ def load_experiment(path: str | Path, overrides: Sequence[str] = ()) -> Experime
             expect_raw = v
         elif k in SECTIONS and isinstance(v, Mapping):
             given.update(flatten(v, k, src, ""))
+        elif k in PARAMS:  # a quoted dotted key at the top: "camera.f" = 0.008
+            given[k] = v
+        elif k in SECTIONS:
+            raise src.error(k, f"got {_show(v)}; expected a table [{k}] of "
+                            + ", ".join(p.split(".", 1)[1] for p in PARAMS if
+                                        p.startswith(k + ".")))
         else:
             known = (*TOP_KEYS, *SECTIONS, "sweep", "expect")
-            what = "a table" if k in SECTIONS else "a known top-level key or table"
-            raise src.error(k, f"unknown or misplaced key{suggest(k, known)}; expected {what}: "
-                            + ", ".join(known))
+            raise src.error(k, f"unknown key{suggest(k, known)}; expected a known top-level key "
+                            "or table: " + ", ".join(known))
     sweep_flat = sweep_mod.flatten_sweep(sweep_raw, src) if "sweep" in raw else None
     expect_flat = expect_mod.flatten_expect(expect_raw, src)
 
@@ -415,7 +420,9 @@ def n_target_points(params: Mapping[str, Any]) -> int:
 
 
 def goal_points(params: Mapping[str, Any], pose: np.ndarray | None = None) -> np.ndarray:
-    """Goal points (N, 3) placed by `pose` (None: in the goal's own frame)."""
+    """Goal points (N, 3) placed by `pose` (None: in the goal's own frame), as the engine does:
+    grid and circle centred on the goal frame's origin in its xy-plane, explicit points as given
+    in the goal frame."""
     t = params["target.type"]
     if t == "grid":
         return targets.mkgrid(int(params["target.n"]), float(params["target.side"]), pose)
@@ -423,7 +430,10 @@ def goal_points(params: Mapping[str, Any], pose: np.ndarray | None = None) -> np
         return targets.circle((0.0, 0.0, 0.0), float(params["target.radius"]),
                               int(params["target.n"]), pose)
     P = np.asarray(params["target.points"], dtype=float).reshape(-1, 3)
-    return P  # explicit points are world points already
+    if pose is None:
+        return P
+    T = np.asarray(pose, dtype=float)
+    return P @ T[:3, :3].T + T[:3, 3]
 
 
 def check_combination(params: Mapping[str, Any], src: Source, episode: str = "",
@@ -436,28 +446,30 @@ def check_combination(params: Mapping[str, Any], src: Source, episode: str = "",
     swept = set(keys)
     at = f" (episode {episode})" if episode else ""
 
-    def err(key: str, message: str) -> SpecError:
-        shown = f"sweep.{key}" if key in swept else key
-        return src.error(shown, message + at)
+    def err(key: str, message: str, *causes: str) -> SpecError:
+        """Blame the first swept key among the causes (a sweep made the clash), else `key`."""
+        culprit = next((k for k in (key, *causes) if k in swept), key)
+        return src.error(f"sweep.{culprit}" if culprit in swept else culprit, message + at)
 
     ctype, ttype = params["controller.type"], params["target.type"]
     if ttype == "points" and params["target.points"] is None:
         raise err("target.points", "target.type = 'points' needs target.points, a list of "
-                  "[x, y, z] rows")
+                  "[x, y, z] rows", "target.type")
     if ttype != "points" and params["target.points"] is not None:
-        raise err("target.points", f"only used with target.type = 'points', not '{ttype}'")
+        raise err("target.points", f"only used with target.type = 'points', not '{ttype}'",
+                  "target.type")
     n = n_target_points(params)
     if params["desired.pstar"] is not None:
         if ctype != "ibvs":
             raise err("desired.pstar", f"desired image points need controller.type = 'ibvs', "
-                      f"not '{ctype}'; give desired.pose instead")
+                      f"not '{ctype}'; give desired.pose instead", "controller.type")
         if len(params["desired.pstar"]) != n:
             raise err("desired.pstar", f"{len(params['desired.pstar'])} points given; expected "
-                      f"{n}, one per target point")
+                      f"{n}, one per target point", "target.n", "target.points", "target.type")
     depth = params["controller.depth"]
     if isinstance(depth, list) and len(depth) != n:
         raise err("controller.depth", f"{len(depth)} depths given; expected {n}, one per target "
-                  "point")
+                  "point", "target.n", "target.points", "target.type")
     gain = params["controller.gain"]
     if isinstance(gain, list) and not any(g > 0 for g in gain):
         raise err("controller.gain", "all six gains are zero; expected at least one > 0")
@@ -466,7 +478,8 @@ def check_combination(params: Mapping[str, Any], src: Source, episode: str = "",
         Z = goal_points(params, desired)[:, 2]
         if np.any(Z <= 0):
             raise err("desired.pose", f"goal point {int(np.argmax(Z <= 0))} is behind the camera "
-                      f"at the desired pose (Z = {Z.min():.3g} m); expected all Z > 0")
+                      f"at the desired pose (Z = {Z.min():.3g} m); expected all Z > 0",
+                      "target.points", "target.side", "target.radius")
 
 
 def depths_in_camera(points_w: np.ndarray, T_w_c: np.ndarray) -> np.ndarray:

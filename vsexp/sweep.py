@@ -550,12 +550,9 @@ def validate_episodes(exp: Experiment) -> None:
     groups = t.groupby(tkeys, sort=False).indices if tkeys else {(): np.arange(len(t))}
     for _, where in groups.items():
         params = episode_params(exp, t.iloc[where[0]])
-        if params["target.type"] == "points":
-            P = goal_points(params)[None]
-        else:
-            local = goal_points(params)
-            G = T_goal[where] if T_goal is not None else parse_pose(params["target.pose"])[None]
-            P = np.einsum("bij,nj->bni", G[:, :3, :3], local) + G[:, None, :3, 3]
+        local = goal_points(params)
+        G = T_goal[where] if T_goal is not None else parse_pose(params["target.pose"])[None]
+        P = np.einsum("bij,nj->bni", G[:, :3, :3], local) + G[:, None, :3, 3]
         Z = depths_in_camera(P, T_init[where])
         if "controller.type" in swept:
             Z[(t["controller.type"].to_numpy()[where] == "flowfield")] = 1.0
