@@ -1,0 +1,215 @@
+"""Expectations: parsing forms, metrics, groups, comparisons and the printed numbers."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from vsexp.batch import RUN_COLUMNS
+from vsexp.errors import VsexpError
+from vsexp.expect import (
+    METRIC_COLUMNS,
+    STATUSES,
+    Check,
+    Expect,
+    check,
+    format_outcomes,
+    is_metric,
+    metric_value,
+)
+from vsexp.spec import load_experiment
+from vsexp.sweep import expand
+
+SWEEP = """
+[sweep.grid]
+"controller.depth" = ["true", 1.0, 10.0]
+"noise.sigma" = [0.0, 1.0]
+[sweep]
+repeats = 4
+"""
+
+
+def load(tmp_path: Path, text: str, name: str = "e.toml", overrides: tuple[str, ...] = ()):
+    p = tmp_path / name
+    p.write_text(text)
+    return load_experiment(p, overrides)
+
+
+def runs_for(exp, steps: dict, status: str = "converged") -> pd.DataFrame:
+    """A runs table over the experiment's episodes: steps by depth, all with one status."""
+    t = expand(exp)
+    t["status"] = status
+    t["steps"] = t["controller.depth"].map(steps).astype(int)
+    t["retreat"] = np.where(t["controller.depth"] == "10.0", 0.3, 0.0)
+    t["final_enorm"] = 0.1
+    return t
+
+
+def test_columns_and_statuses_match_the_engine() -> None:
+    assert set(METRIC_COLUMNS) == set(RUN_COLUMNS) - {"status"}
+    assert "converged" in STATUSES and "left_image" in STATUSES
+
+
+def test_metric_names() -> None:
+    for ok in ("converged_fraction", "median_steps", "count", "fraction_status.left_image",
+               "max.retreat", "median.final_enorm", "p90.steps", "p5.pose_err_t", "std.steps"):
+        assert is_metric(ok), ok
+    for bad in ("converged", "p101.steps", "median.stepz", "fraction_status.lost", "avg.steps"):
+        assert not is_metric(bad), bad
+
+
+def test_quoted_and_nested_forms_agree(tmp_path: Path) -> None:
+    a = load(tmp_path, '[expect]\n"max.retreat" = { min = 0.1 }\n'
+             '"fraction_status.left_image" = { max = 0 }\n', "a.toml")
+    b = load(tmp_path, "[expect]\nmax.retreat = { min = 0.1 }\n"
+             "[expect.fraction_status]\nleft_image = { max = 0 }\n", "b.toml")
+    assert a.expect == b.expect
+    assert a.expect.checks == (Check("max.retreat", min=0.1),
+                               Check("fraction_status.left_image", max=0.0))
+
+
+def test_bounds_are_inclusive(tmp_path: Path) -> None:
+    exp = load(tmp_path, SWEEP + """
+[expect]
+converged_fraction = { min = 1.0 }
+median_steps = { max = 60 }
+count = { min = 24, max = 24 }
+""")
+    runs = runs_for(exp, {"true": 40, "1.0": 60, "10.0": 80})
+    out = check(exp.expect, runs)
+    assert [(o.name, o.value, o.ok) for o in out] == [
+        ("converged_fraction", 1.0, True), ("median_steps", 60.0, True), ("count", 24.0, True)]
+    assert out[0].bound == ">= 1" and out[1].bound == "<= 60" and out[2].bound == "in [24, 24]"
+    runs.loc[runs.index[0], "status"] = "max_iter"
+    out = check(exp.expect, runs)
+    assert not out[0].ok and out[0].value == pytest.approx(23 / 24)
+
+
+def test_by_holds_in_every_group(tmp_path: Path) -> None:
+    exp = load(tmp_path, SWEEP + """
+[expect]
+median_steps = { max = 70, by = "controller.depth" }
+"max.retreat" = { min = 0.2, by = ["controller.depth", "noise.sigma"] }
+""")
+    out = check(exp.expect, runs_for(exp, {"true": 40, "1.0": 60, "10.0": 80}))
+    steps = {o.group: (o.value, o.ok) for o in out if o.name == "median_steps"}
+    assert steps == {"controller.depth=true": (40.0, True), "controller.depth=1": (60.0, True),
+                     "controller.depth=10": (80.0, False)}
+    retreat = [o for o in out if o.name == "max.retreat"]
+    assert len(retreat) == 6
+    assert {o.group for o in retreat if o.ok} == {"controller.depth=10,noise.sigma=0",
+                                                  "controller.depth=10,noise.sigma=1"}
+
+
+def test_status_filter_and_fraction_status(tmp_path: Path) -> None:
+    exp = load(tmp_path, SWEEP + """
+[expect]
+"median.steps" = { max = 50, status = "converged" }
+"fraction_status.left_image" = { min = 0.25, max = 0.25 }
+""")
+    runs = runs_for(exp, {"true": 40, "1.0": 40, "10.0": 40})
+    lost = runs["noise.sigma"] == 1.0
+    lost &= runs["episode_id"].str.contains("rep=0|rep=1")
+    runs.loc[lost, "status"] = "left_image"
+    runs.loc[lost, "steps"] = 200  # ignored: not converged
+    out = check(exp.expect, runs)
+    assert out[0].name == "median.steps [status=converged]" and out[0].ok
+    assert out[0].value == 40.0
+    assert out[1].value == pytest.approx(0.25) and out[1].ok
+
+
+def test_compare_increasing_and_decreasing(tmp_path: Path) -> None:
+    exp = load(tmp_path, SWEEP + """
+[[expect.compare]]
+by = "controller.depth"
+metric = "median_steps"
+increasing = ["true", 1.0]
+[[expect.compare]]
+by = "controller.depth"
+metric = "median_steps"
+decreasing = [10.0, 1.0, "true"]
+[[expect.compare]]
+by = "noise.sigma"
+metric = "max.retreat"
+order = [0, 1]
+""")
+    assert [c.increasing for c in exp.expect.compares] == [True, False, True]
+    out = check(exp.expect, runs_for(exp, {"true": 40, "1.0": 60, "10.0": 80}))
+    assert out[0].value == (40.0, 60.0) and out[0].ok and out[0].group == "true < 1"
+    assert out[1].value == (80.0, 60.0, 40.0) and out[1].ok and out[1].group == "10 > 1 > true"
+    assert not out[2].ok  # retreat is the same for both noise levels: not strictly increasing
+    out = check(exp.expect, runs_for(exp, {"true": 60, "1.0": 60, "10.0": 80}))
+    assert not out[0].ok  # equal is not strictly less
+    assert out[1].ok is False
+
+
+def test_compare_matches_numeric_columns_and_linspace_values(tmp_path: Path) -> None:
+    exp = load(tmp_path, """
+[sweep.grid]
+"noise.sigma" = { linspace = [0, 0.3, 4] }
+[[expect.compare]]
+by = "noise.sigma"
+metric = "median.final_enorm"
+increasing = [0.0, 0.1, 0.2, 0.3]
+""")
+    t = expand(exp)
+    t["status"] = "converged"
+    t["final_enorm"] = t["noise.sigma"] * 2
+    (o,) = check(exp.expect, t)
+    assert o.ok and o.value == pytest.approx((0.0, 0.2, 0.4, 0.6))
+
+
+def test_empty_group_is_nan_and_fails(tmp_path: Path) -> None:
+    exp = load(tmp_path, SWEEP + '[expect]\n"median.steps" = { max = 100, status = "diverged" }\n')
+    (o,) = check(exp.expect, runs_for(exp, {"true": 1, "1.0": 1, "10.0": 1}))
+    assert math.isnan(o.value) and not o.ok
+    assert "nan" in format_outcomes([o])
+
+
+def test_missing_column_is_a_clean_error() -> None:
+    with pytest.raises(VsexpError, match="max_jcond"):
+        check(Expect(checks=(Check("max.max_jcond", max=1e6),)),
+              pd.DataFrame({"status": ["converged"]}))
+
+
+def test_metric_value_aggregates() -> None:
+    runs = pd.DataFrame({"status": ["converged"] * 10, "steps": np.arange(1, 11)})
+    assert metric_value("median_steps", runs) == 5.5
+    assert metric_value("p90.steps", runs) == pytest.approx(9.1)
+    assert metric_value("mean.steps", runs) == 5.5
+    assert metric_value("min.steps", runs) == 1 and metric_value("max.steps", runs) == 10
+    assert metric_value("count", runs.iloc[:0]) == 0
+    assert math.isnan(metric_value("converged_fraction", runs.iloc[:0]))
+
+
+def test_format_outcomes_prints_numbers(tmp_path: Path) -> None:
+    exp = load(tmp_path, SWEEP + """
+[expect]
+converged_fraction = { min = 0.99 }
+median_steps = { max = 50, by = "controller.depth" }
+[[expect.compare]]
+by = "controller.depth"
+metric = "median_steps"
+increasing = ["true", 1.0]
+""")
+    text = format_outcomes(check(exp.expect, runs_for(exp, {"true": 40, "1.0": 60, "10.0": 80})))
+    lines = text.splitlines()
+    assert lines[0] == "ok    converged_fraction = 1  (expected >= 0.99)"
+    assert "FAIL  median_steps [controller.depth=1] = 60  (expected <= 50)" in lines
+    assert "ok    median_steps along controller.depth [true < 1] = (40, 60)  (expected " \
+           "increasing)" in lines
+    assert lines[-1] == "3 of 5 expectations hold, 2 failed"
+
+
+def test_expect_overrides(tmp_path: Path) -> None:
+    exp = load(tmp_path, SWEEP + "[expect]\nmedian_steps = { max = 50 }\n",
+               overrides=("expect.median_steps.max=90", "expect.p90.steps={max = 120}",
+                          "expect.median_steps.by=controller.depth"))
+    checks = {c.name: c for c in exp.expect.checks}
+    assert checks["median_steps"] == Check("median_steps", max=90.0, by=("controller.depth",))
+    assert checks["p90.steps"].max == 120.0
+    assert len(exp.expect) == 2
