@@ -18,6 +18,8 @@ from multiprocessing.connection import Connection, wait
 from typing import Any
 
 _POLL_S = 1.0
+# One engine process a core: BLAS thread pools in each worker would only fight over the cores.
+_WORKER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
 @dataclass
@@ -81,6 +83,35 @@ class _Worker:
         self.conn.close()
 
 
+def _context(preload: tuple[str, ...]) -> Any:
+    """The "forkserver" context (spawn where there is none), its server preloading `preload`."""
+    if "forkserver" not in mp.get_all_start_methods():
+        return mp.get_context("spawn")
+    ctx = mp.get_context("forkserver")
+    if preload:
+        ctx.set_forkserver_preload(list(preload))
+    return ctx
+
+
+def warm_up(preload: tuple[str, ...] = ()) -> None:
+    """Start the fork server now, so its imports of `preload` overlap the caller's own work."""
+    ctx = _context(preload)
+    if ctx.get_start_method() != "forkserver":
+        return
+    from multiprocessing import forkserver
+
+    saved = {k: os.environ.get(k) for k in _WORKER_ENV}
+    os.environ.update({k: os.environ.get(k) or v for k, v in _WORKER_ENV.items()})
+    try:
+        forkserver.ensure_running()
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
 class SupervisedPool:
     """`workers` processes running `fn(payload)`; `fn` must be a module-level function.
 
@@ -90,10 +121,8 @@ class SupervisedPool:
 
     def __init__(self, workers: int, fn: Callable[[Any], Any],
                  preload: tuple[str, ...] = ()) -> None:
-        method = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
-        self._ctx = mp.get_context(method)
-        if method == "forkserver" and preload:
-            self._ctx.set_forkserver_preload(list(preload))
+        warm_up(preload)
+        self._ctx = _context(preload)
         self._fn = fn
         self._workers = [_Worker(self._ctx, fn) for _ in range(max(1, workers))]
 
@@ -117,8 +146,9 @@ class SupervisedPool:
                 exhausted = True
                 return
             w.key = key
-            w.conn.send((key, payload))
             busy[w.conn] = w
+            with contextlib.suppress(OSError):  # a worker dead already: its sentinel says so
+                w.conn.send((key, payload))
 
         for w in self._workers:
             feed(w)
