@@ -1,0 +1,563 @@
+"""Run an experiment's episodes in chunks on worker processes, storing each chunk as it finishes.
+
+The episode table from `sweep.expand` is split by structural group and cut into chunks of at most
+`chunk_size` episodes, in episode order. A chunk is one `batch.run_chunk` call in a worker; its
+id (`<group ordinal>-<chunk ordinal>`) depends only on the table, the chunk size and `--limit`,
+never on the number of workers or the executor, so a later run can tell which chunks are stored.
+
+Each episode draws from its own seed, so stored rows do not depend on how episodes were batched,
+which worker ran them, or where a run was interrupted and resumed. A failure in one chunk (an
+exception, or its worker process dying) marks that chunk's episodes `error` and the others go on.
+"""
+
+from __future__ import annotations
+
+import os
+import shlex
+import socket
+import subprocess
+import sys
+import time
+import traceback
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+
+import vsexp
+from vsexp import store as st
+from vsexp.errors import VsexpError
+from vsexp.progress import Progress
+
+DEFAULT_CHUNK_SIZE = 1024
+KEY_COLUMNS = ("episode_id", "episode_index", "seed", "group")
+FAULT_ENV = "VSEXP_TEST_FAULT"
+"""Test-only fault injection: "kill:<chunk id>" makes the worker running that chunk exit at once
+(as if killed), "raise:<chunk id>" makes that chunk raise. Read by the parent when it builds
+tasks and carried in the task, so it reaches workers started before it was set."""
+
+_PACKAGES = ("numpy", "scipy", "pandas", "pyarrow", "click", "duckdb", "dask", "distributed")
+
+
+@dataclass(frozen=True)
+class Chunk:
+    """One engine batch: positions `rows` of the episode table, all of one structural group."""
+
+    id: str
+    group: str
+    rows: np.ndarray
+
+    @property
+    def size(self) -> int:
+        return len(self.rows)
+
+
+@dataclass
+class Plan:
+    """What a run of an experiment would do, worked out without running anything."""
+
+    exp: Any
+    store: st.Store
+    episodes: pd.DataFrame
+    total_episodes: int
+    swept: list[str]
+    chunks: list[Chunk]
+    chunk_size: int
+    limit: int | None
+    manifest: dict[str, Any] | None
+    conflict: str | None
+    stored: set[str] = field(default_factory=set)
+    failed: set[str] = field(default_factory=set)
+
+    @property
+    def groups(self) -> int:
+        return len({c.group for c in self.chunks})
+
+    def todo(self, force: bool = False) -> list[Chunk]:
+        """Chunks a run would compute: all of them afresh, else those not stored."""
+        if force or self.conflict:
+            return list(self.chunks)
+        return [c for c in self.chunks if c.id not in self.stored]
+
+
+@dataclass
+class ChunkTask:
+    """Everything a worker needs to run one chunk; plain data, picklable."""
+
+    chunk_id: str
+    exp: Any
+    frame: pd.DataFrame
+    encoded: pd.DataFrame
+    schema: pa.Schema
+    fault: str | None = None
+
+
+@dataclass
+class ChunkOutput:
+    """A worker's answer: the chunk's runs and traces tables, or what went wrong."""
+
+    chunk_id: str
+    runs: pa.Table | None = None
+    traces: pa.Table | None = None
+    seconds: float = 0.0
+    error: str | None = None
+    detail: str | None = None
+
+
+@dataclass
+class RunResult:
+    """What a run did, for the summary line and the exit code."""
+
+    store: st.Store
+    episodes: int
+    skipped: int
+    ran: int
+    failed: list[tuple[str, str]]
+    seconds: float
+
+    @property
+    def ok(self) -> bool:
+        return not self.failed
+
+
+# --- planning -------------------------------------------------------------------------------------
+
+
+def subset(n: int, limit: int | None) -> np.ndarray:
+    """Positions of a deterministic subset of `limit` episodes spread evenly over `n`."""
+    if limit is None or limit >= n:
+        return np.arange(n)
+    if limit < 1:
+        raise VsexpError(f"--limit must be at least 1 (got {limit})")
+    return (np.arange(limit) * n) // limit
+
+
+def make_chunks(episodes: pd.DataFrame, chunk_size: int) -> list[Chunk]:
+    """Cut the episode table into chunks: groups in order of first appearance, episodes in table
+    order within a group, at most `chunk_size` each."""
+    if chunk_size < 1:
+        raise VsexpError(f"--chunk-size must be at least 1 (got {chunk_size})")
+    codes, uniques = pd.factorize(episodes["group"], sort=False)
+    chunks = []
+    for gi, g in enumerate(uniques):
+        rows = np.flatnonzero(codes == gi)
+        for k, start in enumerate(range(0, len(rows), chunk_size)):
+            chunks.append(Chunk(f"{gi:03d}-{k:05d}", str(g), rows[start:start + chunk_size]))
+    return chunks
+
+
+def make_plan(exp: Any, results: str | Path = "results", chunk_size: int | None = None,
+              limit: int | None = None) -> Plan:
+    """Expand `exp` and compare with what `results` holds for it."""
+    from vsexp.sweep import expand
+
+    table = expand(exp)
+    total = len(table)
+    if total == 0:
+        raise VsexpError(f"{exp.path}: the sweep has no episodes")
+    table.insert(1, "episode_index", np.arange(total, dtype=np.int64))
+    episodes = table.iloc[subset(total, limit)].reset_index(drop=True)
+    swept = list(exp.sweep.swept_keys())
+    store = st.Store(results, exp.name)
+    manifest = store.read_manifest()
+    stored_layout = (manifest or {}).get("layout", {})
+    if chunk_size is None:
+        chunk_size = int(stored_layout.get("chunk_size", DEFAULT_CHUNK_SIZE))
+    chunks = make_chunks(episodes, chunk_size)
+    plan = Plan(exp, store, episodes, total, swept, chunks, chunk_size, limit, manifest, None)
+    if manifest is None:
+        return plan
+    plan.conflict = _conflict(manifest, plan)
+    if plan.conflict is None:
+        on_disk = store.part_ids("runs")
+        traces_on_disk = store.part_ids("traces")
+        for cid, info in manifest.get("chunks", {}).items():
+            if info.get("state") == "done" and cid in on_disk and (
+                    not info.get("traces") or cid in traces_on_disk):
+                plan.stored.add(cid)
+            elif info.get("state") == "error":
+                plan.failed.add(cid)
+    return plan
+
+
+def _conflict(manifest: dict[str, Any], plan: Plan) -> str | None:
+    """Why stored results cannot be resumed by this plan, or None if they can."""
+    if manifest.get("spec_hash") != plan.exp.spec_hash:
+        if manifest.get("engine_version") != vsexp.ENGINE_VERSION:
+            return (f"results were made by engine version {manifest.get('engine_version')}, "
+                    f"this is version {vsexp.ENGINE_VERSION}")
+        return (f"the experiment changed since its results were stored (spec hash "
+                f"{str(manifest.get('spec_hash'))[:12]} -> {plan.exp.spec_hash[:12]})")
+    layout = manifest.get("layout", {})
+    if layout.get("chunk_size") != plan.chunk_size or layout.get("limit") != plan.limit:
+        return (f"results were stored with --chunk-size {layout.get('chunk_size')} and --limit "
+                f"{layout.get('limit')}, this run asks for --chunk-size {plan.chunk_size} and "
+                f"--limit {plan.limit}")
+    return None
+
+
+def describe(plan: Plan, force: bool = False) -> str:
+    """One sentence saying what a run of `plan` will do."""
+    todo = plan.todo(force)
+    n_todo = sum(c.size for c in todo)
+    if plan.manifest is None:
+        return (f"new run: {len(plan.episodes)} episodes in {len(plan.chunks)} chunks "
+                f"({plan.groups} groups)")
+    if force:
+        return (f"--force: discarding stored results, running all {len(plan.episodes)} episodes "
+                f"in {len(plan.chunks)} chunks")
+    if not todo:
+        return f"nothing to do: all {len(plan.chunks)} chunks are stored"
+    rerun = len([c for c in todo if c.id in plan.failed])
+    return (f"resuming: {len(plan.stored)} of {len(plan.chunks)} chunks stored, running "
+            f"{len(todo)} ({n_todo} episodes" + (f", {rerun} that failed before" if rerun else "")
+            + ")")
+
+
+def estimate_bytes(plan: Plan) -> tuple[int, int]:
+    """Rough sizes (runs, traces upper bound) in bytes of the complete stored output."""
+    n = len(plan.episodes)
+    runs = n * (16 * (len(plan.swept) + 16))
+    sizes = [p.stat().st_size for p in (plan.store.root / "runs").glob("*.parquet")]
+    stored_rows = sum(c.size for c in plan.chunks if c.id in plan.stored)
+    if sizes and stored_rows:
+        runs = int(sum(sizes) / stored_rows * n)
+    history = str(_value(plan, "record.history"))
+    if history == "none":
+        return runs, 0
+    niter = int(_value(plan, "controller.niter", reduce=max))
+    steps = niter if history == "full" else -(-niter // max(1, int(float(history))))
+    points = _points(plan)
+    per_step = 8 * (2 + len(st.TRACE_SCALARS) + 6 * points) + 40
+    return runs, n * steps * per_step
+
+
+def _value(plan: Plan, key: str, reduce: Callable = lambda v: v[0]) -> Any:
+    """A parameter's value: from the sweep if swept (reduced over episodes), else the base."""
+    if key in plan.episodes.columns:
+        from vsexp.spec import decode_cell
+
+        return reduce([decode_cell(key, v) for v in plan.episodes[key]])
+    return plan.exp.base[key]
+
+
+def _points(plan: Plan) -> int:
+    from vsexp.spec import n_target_points
+
+    keys = ("target.type", "target.n", "target.points")
+    return n_target_points({k: _value(plan, k, reduce=max) for k in keys})
+
+
+def stored_experiment(manifest: dict[str, Any]) -> Any:
+    """The experiment a manifest was run from, rebuilt from the file text and overrides it keeps
+    (so `vsexp check` judges stored results by the expectations they were run with)."""
+    import tempfile
+
+    from vsexp.spec import load_experiment
+
+    name = Path(str(manifest.get("experiment_file") or "experiment.toml")).name
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / name
+        path.write_text(str(manifest.get("experiment_text", "")))
+        try:
+            return load_experiment(path, manifest.get("overrides", []))
+        except VsexpError as e:
+            raise VsexpError(f"the experiment stored in the manifest of {manifest.get('name')} "
+                             f"no longer loads: {e}") from None
+
+
+# --- the worker side ------------------------------------------------------------------------------
+
+
+def execute_chunk(task: ChunkTask) -> ChunkOutput:
+    """Run one chunk through the engine and build its tables; never raises (errors are returned).
+
+    Runs in a worker process.
+    """
+    t0 = time.perf_counter()
+    try:
+        if task.fault == f"kill:{task.chunk_id}":
+            os._exit(70)
+        if task.fault == f"raise:{task.chunk_id}":
+            raise RuntimeError(f"fault injected by {FAULT_ENV}")
+        from vsexp.batch import run_chunk
+        from vsexp.sweep import episode_params
+
+        records = task.frame.to_dict("records")
+        params = [episode_params(task.exp, r) for r in records]
+        seeds = [int(s) for s in task.frame["seed"]]
+        result = run_chunk(params, seeds)
+        runs = _runs_table(task, result.runs)
+        traces = _traces_table(task, result.traces)
+    except Exception as e:
+        return ChunkOutput(task.chunk_id, seconds=time.perf_counter() - t0,
+                           error=f"{type(e).__name__}: {e}", detail=traceback.format_exc())
+    return ChunkOutput(task.chunk_id, runs, traces, time.perf_counter() - t0)
+
+
+def _runs_table(task: ChunkTask, metrics: pd.DataFrame) -> pa.Table:
+    if len(metrics) != len(task.encoded):
+        raise RuntimeError(f"engine returned {len(metrics)} rows for {len(task.encoded)} episodes")
+    df = task.encoded.reset_index(drop=True)
+    metrics = metrics.reset_index(drop=True)
+    names = [n for n, _ in st.RUN_METRICS if n != "message"]
+    missing = [n for n in names if n not in metrics.columns]
+    if missing:
+        raise RuntimeError(f"engine summary lacks columns {missing}")
+    df = pd.concat([df, metrics[names]], axis=1)
+    df["message"] = None
+    return pa.Table.from_pandas(df[task.schema.names], schema=task.schema, preserve_index=False)
+
+
+def _traces_table(task: ChunkTask, traces: pd.DataFrame) -> pa.Table | None:
+    if traces is None or len(traces) == 0:
+        return None
+    schema = st.traces_schema()
+    ids = task.frame["episode_id"].to_numpy(dtype=object)
+    df = traces.reset_index(drop=True)
+    df["episode_id"] = ids[df["episode"].to_numpy(dtype=np.int64)]
+    return pa.Table.from_pandas(df[schema.names], schema=schema, preserve_index=False)
+
+
+def _error_table(task: ChunkTask, message: str) -> pa.Table:
+    """A runs part for a failed chunk: its episodes with status `error` and the message."""
+    df = task.encoded.reset_index(drop=True).copy()
+    for name, _ in st.RUN_METRICS:
+        df[name] = None
+    df["status"] = "error"
+    df["message"] = message
+    return pa.Table.from_pandas(df[task.schema.names], schema=task.schema, preserve_index=False)
+
+
+# --- executors ------------------------------------------------------------------------------------
+
+
+WORKER_MODULES = ("vsexp.runner", "vsexp.batch")
+
+
+def warm_up() -> None:
+    """Start the local pool's fork server early, so its imports overlap loading the experiment."""
+    from vsexp.pool import warm_up as start
+
+    start(WORKER_MODULES)
+
+
+def _local_outputs(tasks: Iterator[ChunkTask], workers: int) -> Iterator[ChunkOutput]:
+    from vsexp.pool import SupervisedPool, TaskFailed
+
+    with SupervisedPool(workers, execute_chunk, preload=WORKER_MODULES) as pool:
+        for cid, out in pool.run((t.chunk_id, t) for t in tasks):
+            yield ChunkOutput(cid, error=out.message) if isinstance(out, TaskFailed) else out
+
+
+def _dask_outputs(tasks: Iterator[ChunkTask], workers: int,
+                  scheduler: str | None) -> Iterator[ChunkOutput]:
+    try:
+        import logging
+
+        from distributed import Client, LocalCluster, as_completed
+    except ImportError:
+        raise VsexpError("--executor dask needs Dask: pip install 'vsexp[dask]'") from None
+    cluster = None
+    try:
+        if scheduler:
+            client = Client(scheduler, timeout="20s")
+        else:
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                   dashboard_address=None, silence_logs=logging.ERROR)
+            client = Client(cluster)
+    except OSError as e:
+        raise VsexpError(f"cannot reach the Dask scheduler {scheduler}: {e}") from None
+    try:
+        futures = {client.submit(execute_chunk, t, pure=False, key=f"vsexp-{t.chunk_id}-"
+                                 f"{os.getpid()}-{time.time_ns()}"): t.chunk_id for t in tasks}
+        for fut in as_completed(futures):
+            try:
+                yield fut.result()
+            except Exception as e:  # a worker died or the cluster went away
+                yield ChunkOutput(futures[fut], error=f"{type(e).__name__}: {e}")
+            fut.release()
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+# --- the run --------------------------------------------------------------------------------------
+
+
+def run(plan: Plan, *, workers: int = 1, executor: str = "local", scheduler: str | None = None,
+        force: bool = False, progress: Progress | None = None,
+        say: Callable[[str], None] = lambda s: None) -> RunResult:
+    """Run the chunks `plan` still needs and store each as it finishes; resume by default.
+
+    Refuses if the stored results belong to another version of the experiment (unless `force`,
+    which discards them), or if another run holds the experiment's lock.
+    """
+    if executor not in ("local", "dask"):
+        raise VsexpError(f"--executor must be 'local' or 'dask' (got {executor!r})")
+    if workers < 1:
+        raise VsexpError(f"--workers must be at least 1 (got {workers})")
+    t0 = time.perf_counter()
+    store = plan.store
+    with store.lock():
+        # Plan again under the lock: another run may have stored chunks since `plan` was made.
+        plan = make_plan(plan.exp, store.root.parent, plan.chunk_size, plan.limit)
+        if plan.conflict and not force:
+            raise VsexpError(f"{store.root}: {plan.conflict}; rerun with --force to discard the "
+                             "stored results and start afresh")
+        if force or plan.manifest is None or plan.conflict is not None:
+            store.clear()
+            manifest = _new_manifest(plan)
+        else:
+            manifest = plan.manifest
+        say(describe(plan, force))
+        todo = plan.todo(force)
+        store.tidy(keep=plan.stored)
+        for c in todo:
+            manifest["chunks"][c.id].update(state="pending", message=None)
+        session = {"command": shlex.join(sys.argv), "host": socket.gethostname(),
+                   "pid": os.getpid(), "executor": executor, "workers": workers,
+                   "started": _now(), "ended": None, "ran": 0, "failed": 0}
+        manifest.setdefault("sessions", []).append(session)
+        manifest["state"] = "running"
+        store.write_manifest(manifest)
+
+        failed: list[tuple[str, str]] = []
+        ran = 0
+        skipped = len(plan.episodes) - sum(c.size for c in todo)
+        if progress is not None:
+            progress.start(len(plan.episodes), skipped)
+        tasks = _Tasks(plan, todo)
+        outputs = (_local_outputs(tasks.each(), workers) if executor == "local"
+                   else _dask_outputs(tasks.each(), workers, scheduler))
+        try:
+            for out in outputs:
+                chunk = tasks.chunks[out.chunk_id]
+                entry = manifest["chunks"][out.chunk_id]
+                if out.error is None:
+                    meta = _part_meta(plan, out.chunk_id)
+                    store.write_part("runs", out.chunk_id, st.with_metadata(out.runs, meta))
+                    if out.traces is not None:
+                        store.write_part("traces", out.chunk_id,
+                                         st.with_metadata(out.traces, meta))
+                    else:
+                        store.remove_part("traces", out.chunk_id)
+                    entry.update(state="done", message=None, traces=out.traces is not None,
+                                 seconds=round(out.seconds, 3))
+                    ran += chunk.size
+                else:
+                    table = _error_table(tasks.get(out.chunk_id), out.error)
+                    store.write_part("runs", out.chunk_id,
+                                     st.with_metadata(table, _part_meta(plan, out.chunk_id)))
+                    store.remove_part("traces", out.chunk_id)
+                    entry.update(state="error", message=out.error, detail=out.detail,
+                                 traces=False)
+                    failed.append((out.chunk_id, out.error))
+                    say(f"chunk {out.chunk_id} failed ({chunk.size} episodes): {out.error}")
+                session.update(ran=ran, failed=len(failed))
+                store.write_manifest(manifest)
+                if progress is not None:
+                    progress.advance(chunk.size)
+        finally:
+            if progress is not None:
+                progress.close()
+            states = [e["state"] for e in manifest["chunks"].values()]
+            manifest["state"] = ("complete" if all(s == "done" for s in states) else
+                                 "failed" if "error" in states else "partial")
+            session["ended"] = manifest["ended"] = _now()
+            store.write_manifest(manifest)
+    return RunResult(store, len(plan.episodes), skipped, ran, failed, time.perf_counter() - t0)
+
+
+class _Tasks:
+    """Builds each chunk's task when an executor asks for it (so a pool starts work at once)."""
+
+    def __init__(self, plan: Plan, chunks: Sequence[Chunk]) -> None:
+        self.plan = plan
+        self.chunks = {c.id: c for c in chunks}
+        types = st.swept_types(plan.episodes, plan.swept)
+        self.schema = st.runs_schema(types)
+        self.encoded = st.encode_swept(plan.episodes, types)
+        self.fault = os.environ.get(FAULT_ENV) or None
+
+    def get(self, chunk_id: str) -> ChunkTask:
+        rows = self.chunks[chunk_id].rows
+        return ChunkTask(chunk_id, self.plan.exp, self.plan.episodes.iloc[rows],
+                         self.encoded.iloc[rows], self.schema, self.fault)
+
+    def each(self) -> Iterator[ChunkTask]:
+        for cid in self.chunks:
+            yield self.get(cid)
+
+
+def _part_meta(plan: Plan, chunk_id: str) -> dict[str, Any]:
+    return {"experiment": plan.exp.name, "chunk": chunk_id, "spec_hash": plan.exp.spec_hash,
+            "vsexp_version": vsexp.__version__,
+            "engine_version": vsexp.ENGINE_VERSION, "master_seed": plan.exp.seed}
+
+
+def _new_manifest(plan: Plan) -> dict[str, Any]:
+    exp = plan.exp
+    return {
+        "schema_version": st.SCHEMA_VERSION,
+        "name": exp.name,
+        "description": exp.description,
+        "experiment_file": str(exp.path),
+        "experiment_text": exp.text,
+        "overrides": list(exp.overrides),
+        "resolved": exp.resolved(),
+        "expect": exp.expect.resolved(),
+        "spec_hash": exp.spec_hash,
+        "engine_version": vsexp.ENGINE_VERSION,
+        "vsexp_version": vsexp.__version__,
+        "master_seed": exp.seed,
+        "git": _git_state(),
+        "packages": _package_versions(),
+        "python": sys.version.split()[0],
+        "host": socket.gethostname(),
+        "started": _now(),
+        "ended": None,
+        "state": "running",
+        "episodes": len(plan.episodes),
+        "total_episodes": plan.total_episodes,
+        "swept": plan.swept,
+        "layout": {"chunk_size": plan.chunk_size, "limit": plan.limit},
+        "chunks": {c.id: {"group": c.group, "episodes": c.size,
+                          "first_index": int(plan.episodes["episode_index"].iloc[c.rows[0]]),
+                          "last_index": int(plan.episodes["episode_index"].iloc[c.rows[-1]]),
+                          "state": "pending", "message": None}
+                   for c in plan.chunks},
+    }
+
+
+def _now() -> str:
+    return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+
+
+def _git_state() -> dict[str, Any]:
+    """The commit of the vsexp source tree and whether it has uncommitted changes."""
+    src = Path(vsexp.__file__).resolve().parent
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=src, capture_output=True,
+                                text=True, timeout=5, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=src,
+                               capture_output=True, text=True, timeout=5, check=True).stdout
+    except (OSError, subprocess.SubprocessError):
+        return {"commit": None, "dirty": None}
+    return {"commit": commit, "dirty": bool(dirty.strip())}
+
+
+def _package_versions() -> dict[str, str | None]:
+    out: dict[str, str | None] = {}
+    for name in _PACKAGES:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = None
+    return out
