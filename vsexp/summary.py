@@ -1,0 +1,41 @@
+"""Summary tables of stored runs: how each setting of the swept parameters fared.
+
+Used by `vsexp show`; plain pandas on the runs table, one row per combination of the grouping
+columns.
+"""
+
+from __future__ import annotations
+
+import pandas as pd
+
+# Swept columns that only tell repetitions apart: grouping by them would give one row per episode.
+REPEAT_COLUMNS = ("repeat", "repeats", "rep")
+
+
+def group_columns(runs: pd.DataFrame, swept: list[str]) -> list[str]:
+    """The swept columns to group a summary by: those with more than one value, bar repeats."""
+    return [c for c in swept
+            if c in runs.columns and c not in REPEAT_COLUMNS and runs[c].nunique(dropna=False) > 1]
+
+
+def summarize(runs: pd.DataFrame, by: list[str]) -> pd.DataFrame:
+    """Per group: episodes, converged fraction, median and p90 steps, median final errors, errors.
+
+    `by` empty gives one row for the whole table.
+    """
+    df = runs.copy()
+    df["_converged"] = (df["status"] == "converged").astype(float)
+    df["_error"] = (df["status"] == "error").astype(int)
+    keys = by if by else [pd.Series("all", index=df.index, name="episodes")]
+    grouped = df.groupby(keys, sort=True, dropna=False)
+    out = pd.DataFrame({
+        "n": grouped.size(),
+        "converged": grouped["_converged"].mean().round(3),
+        "steps_med": grouped["steps"].median(),
+        "steps_p90": grouped["steps"].quantile(0.9),
+        "err_px_med": grouped["final_err_px"].median(),
+        "pose_t_med": grouped["pose_err_t"].median(),
+        "pose_r_med": grouped["pose_err_r"].median(),
+        "errors": grouped["_error"].sum(),
+    })
+    return out.reset_index()
