@@ -1,0 +1,352 @@
+"""The `vsexp` command line: thin click commands that parse, call the library and print.
+
+Exit codes: 0 success; 1 a run or a check found failures (chunks in error, expectations not met);
+2 bad input (a `VsexpError`: printed as one line, no traceback); 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+import click
+
+from vsexp.errors import VsexpError
+
+RESULTS_OPTION = click.option(
+    "--results", type=click.Path(file_okay=False, path_type=Path), default=Path("results"),
+    show_default=True, help="The result database (one folder per experiment).")
+
+
+# Commands defined in other modules, loaded only when named (the report imports matplotlib):
+# name -> (module, attribute, file that must exist for the command to be offered).
+_PLUGINS = {"report": ("vsexp.report.cli", "report", Path(__file__).parent / "report" / "cli.py")}
+
+
+class _Main(click.Group):
+    """The command group: the one place that turns a `VsexpError` into a message and exit 2, and
+    the loader of commands kept in other modules (`_PLUGINS`)."""
+
+    def invoke(self, ctx: click.Context) -> Any:
+        try:
+            return super().invoke(ctx)
+        except VsexpError as e:
+            click.echo(f"error: {e}", err=True)
+            ctx.exit(2)
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        extra = [n for n, (_, _, f) in _PLUGINS.items() if f.exists()]
+        return sorted({*super().list_commands(ctx), *extra})
+
+    def get_command(self, ctx: click.Context, name: str) -> click.Command | None:
+        cmd = super().get_command(ctx, name)
+        if cmd is None and name in _PLUGINS and _PLUGINS[name][2].exists():
+            import importlib
+
+            module, attr, _ = _PLUGINS[name]
+            cmd = getattr(importlib.import_module(module), attr)
+            self.add_command(cmd, name)
+        return cmd
+
+
+@click.group(cls=_Main, context_settings={"help_option_names": ["-h", "--help"]},
+             epilog="""\b
+Examples:
+  vsexp plan experiments/smoke/ibvs_nominal.toml
+  vsexp run experiments/smoke/ibvs_nominal.toml --workers 2
+  vsexp ls
+  vsexp show smoke_ibvs_nominal
+  vsexp query "SELECT experiment, status, count(*) FROM runs GROUP BY ALL"
+""")
+@click.version_option(package_name="vsexp")
+def main() -> None:
+    """Visual-servo experiments: run TOML sweeps in parallel into a Parquet result database."""
+
+
+def _cpus() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:
+        return os.cpu_count() or 1
+
+
+def _load(experiment: Path, overrides: tuple[str, ...]) -> Any:
+    from vsexp.spec import load_experiment
+
+    return load_experiment(experiment, list(overrides))
+
+
+def _expectations(expect: Any, runs: Any) -> bool:
+    """Check `expect` against `runs`, print the outcome; True if every expectation holds."""
+    from vsexp.expect import check, format_outcomes
+
+    if not len(expect):
+        return True
+    outcomes = check(expect, runs)
+    text = format_outcomes(outcomes)
+    if text:
+        click.echo(text)
+    return all(o.ok for o in outcomes)
+
+
+# --- run ------------------------------------------------------------------------------------------
+
+
+@main.command(epilog="""\b
+Examples:
+  vsexp run experiments/smoke/ibvs_depth.toml
+  vsexp run sweep.toml --workers 8 --set controller.gain=0.1 --set noise.sigma=0.5
+  vsexp run sweep.toml --limit 20 --quiet          a quick deterministic subset
+  vsexp run sweep.toml --executor dask --scheduler tcp://10.0.0.5:8786
+  vsexp run sweep.toml --force                     discard stored results, start afresh
+
+Running again resumes: chunks already stored are skipped, failed ones rerun.
+""")
+@click.argument("experiment", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.option("--workers", "-w", type=click.IntRange(min=1), default=None,
+              help="Worker processes  [default: the CPUs available]")
+@click.option("--executor", type=click.Choice(["local", "dask"]), default="local",
+              show_default=True, help="Local process pool, or Dask distributed.")
+@click.option("--scheduler", metavar="ADDRESS", default=None,
+              help="Dask scheduler to connect to (implies --executor dask); without it a "
+                   "LocalCluster is started.")
+@click.option("--set", "overrides", metavar="KEY=VALUE", multiple=True,
+              help="Override one experiment setting (repeatable).")
+@RESULTS_OPTION
+@click.option("--limit", type=click.IntRange(min=1), default=None,
+              help="Run only N episodes, spread evenly over the sweep (deterministic).")
+@click.option("--chunk-size", type=click.IntRange(min=1), default=None,
+              help="Episodes per engine batch  [default: as stored, else 1024]")
+@click.option("--force", is_flag=True, help="Discard stored results of this experiment first.")
+@click.option("--quiet", "-q", is_flag=True, help="No progress display.")
+def run(experiment: Path, workers: int | None, executor: str, scheduler: str | None,
+        overrides: tuple[str, ...], results: Path, limit: int | None, chunk_size: int | None,
+        force: bool, quiet: bool) -> None:
+    """Run EXPERIMENT (a TOML file), store its results, then check its [expect] table."""
+    from vsexp import runner
+    from vsexp.progress import Progress
+
+    if scheduler:
+        executor = "dask"
+    if executor == "local":
+        runner.warm_up()
+    exp = _load(experiment, overrides)
+    plan = runner.make_plan(exp, results, chunk_size, limit)
+    try:
+        res = runner.run(plan, workers=workers or _cpus(), executor=executor,
+                         scheduler=scheduler, force=force, progress=Progress(quiet=quiet),
+                         say=click.echo)
+    except KeyboardInterrupt:
+        click.echo("interrupted: what finished is stored; run again to resume", err=True)
+        sys.exit(130)
+    click.echo(f"{exp.name}: {res.ran} episodes run, {res.skipped} already stored, "
+               f"{len(res.failed)} chunks failed, {res.seconds:.1f} s -> {res.store.root}")
+    for cid, msg in res.failed:
+        click.echo(f"  chunk {cid}: {msg}")
+    met = _expectations(exp.expect, res.store.load_runs())
+    if res.failed or not met:
+        sys.exit(1)
+
+
+# --- plan -----------------------------------------------------------------------------------------
+
+
+def _flatten(tree: Any, prefix: str = "") -> dict[str, Any]:
+    if not isinstance(tree, dict):
+        return {prefix: tree}
+    out: dict[str, Any] = {}
+    for k, v in tree.items():
+        key = f"{prefix}.{k}" if prefix else str(k)
+        if isinstance(v, dict) and v:
+            out.update(_flatten(v, key))
+        else:
+            out[key] = v
+    return out
+
+
+def _size(n: float) -> str:
+    for unit in ("B", "kB", "MB", "GB"):
+        if n < 1000:
+            return f"{n:.0f} {unit}"
+        n /= 1000
+    return f"{n:.0f} TB"
+
+
+@main.command(epilog="""\b
+Examples:
+  vsexp plan experiments/smoke/ibvs_depth.toml
+  vsexp plan sweep.toml --set noise.sigma=1 --limit 100
+""")
+@click.argument("experiment", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.option("--set", "overrides", metavar="KEY=VALUE", multiple=True,
+              help="Override one experiment setting (repeatable).")
+@RESULTS_OPTION
+@click.option("--limit", type=click.IntRange(min=1), default=None,
+              help="Plan only N episodes, as `run --limit` would.")
+@click.option("--chunk-size", type=click.IntRange(min=1), default=None,
+              help="Episodes per engine batch  [default: as stored, else 1024]")
+def plan(experiment: Path, overrides: tuple[str, ...], results: Path, limit: int | None,
+         chunk_size: int | None) -> None:
+    """Show what `vsexp run EXPERIMENT` would do, without running anything."""
+    from vsexp import runner
+
+    exp = _load(experiment, overrides)
+    p = runner.make_plan(exp, results, chunk_size, limit)
+    click.echo(f"experiment {exp.name}: {' '.join(str(exp.description or '').split())}")
+    click.echo(f"file {exp.path}  spec hash {exp.spec_hash[:16]}")
+    click.echo("resolved:")
+    for k, v in _flatten(exp.resolved()).items():
+        click.echo(f"  {k} = {json.dumps(v, default=str)}")
+    for k in p.swept:
+        click.echo(f"swept {k}: {p.episodes[k].astype(str).nunique()} values")
+    click.echo(f"episodes {len(p.episodes)}" + (f" (of {p.total_episodes}, --limit {limit})"
+                                                 if len(p.episodes) < p.total_episodes else ""))
+    click.echo(f"groups {p.groups}, chunks {len(p.chunks)} of at most {p.chunk_size} episodes")
+    if p.conflict:
+        click.echo(f"stored results cannot be resumed: {p.conflict} (run would need --force)")
+    else:
+        click.echo(f"stored {len(p.stored)} of {len(p.chunks)} chunks, failed {len(p.failed)}")
+        click.echo(f"run would do: {runner.describe(p)}")
+    runs_b, traces_b = runner.estimate_bytes(p)
+    click.echo(f"output about {_size(runs_b)} of runs"
+               + (f", at most {_size(traces_b)} of traces" if traces_b else ", no traces"))
+
+
+# --- ls, show, check ------------------------------------------------------------------------------
+
+
+def _state(name: str, manifest: dict[str, Any], results: Path) -> str:
+    from vsexp import store
+
+    holder = store.Store(results, name).lock().holder()
+    if holder is not None:
+        return f"running (pid {holder.get('pid')})"
+    return str(manifest.get("state", "?"))
+
+
+@main.command("ls", epilog="""\b
+Example:
+  vsexp ls --results results
+""")
+@RESULTS_OPTION
+def ls(results: Path) -> None:
+    """List stored experiments: episodes stored, chunks by state, and the run state."""
+    from vsexp import store
+
+    found = store.list_experiments(results)
+    if not found:
+        click.echo(f"no experiments in {results}/")
+        return
+    rows = []
+    for name, m in found:
+        if m is None:
+            rows.append((name, "?", "?", "unreadable manifest", ""))
+            continue
+        chunks = m.get("chunks", {}).values()
+        done = sum(c["episodes"] for c in chunks if c.get("state") == "done")
+        n_err = sum(1 for c in chunks if c.get("state") == "error")
+        rows.append((name, f"{done}/{m.get('episodes', '?')}",
+                     f"{len(chunks)}" + (f" ({n_err} failed)" if n_err else ""),
+                     _state(name, m, results), m.get("ended") or ""))
+    header = ("experiment", "episodes", "chunks", "state", "ended")
+    widths = [max(len(str(r[i])) for r in [header, *rows]) for i in range(len(header))]
+    for r in [header, *rows]:
+        click.echo("  ".join(str(x).ljust(w) for x, w in zip(r, widths, strict=True)).rstrip())
+
+
+def _stored(name: str, results: Path) -> tuple[dict[str, Any], Any]:
+    from vsexp import store
+
+    s = store.Store(results, name)
+    manifest = s.read_manifest()
+    if manifest is None:
+        raise VsexpError(f"no experiment {name!r} in {results}/ (see `vsexp ls`)")
+    return manifest, s.load_runs()
+
+
+@main.command(epilog="""\b
+Examples:
+  vsexp show smoke_ibvs_depth
+  vsexp show smoke_ibvs_depth --by controller.depth
+""")
+@click.argument("name")
+@RESULTS_OPTION
+@click.option("--by", multiple=True, metavar="COLUMN",
+              help="Group the summary by these columns  [default: the swept parameters]")
+def show(name: str, results: Path, by: tuple[str, ...]) -> None:
+    """Show stored experiment NAME and a summary table per setting of its swept parameters."""
+    from vsexp.summary import group_columns, summarize
+
+    m, runs = _stored(name, results)
+    click.echo(f"experiment {name}: {' '.join(str(m.get('description') or '').split())}")
+    git = m.get("git") or {}
+    click.echo(f"file {m.get('experiment_file')}  spec hash {str(m.get('spec_hash'))[:16]}  "
+               f"vsexp {m.get('vsexp_version')}  engine {m.get('engine_version')}  "
+               f"git {str(git.get('commit'))[:10]}{' (dirty)' if git.get('dirty') else ''}")
+    click.echo(f"state {_state(name, m, results)}  started {m.get('started')}  "
+               f"ended {m.get('ended')}  episodes {len(runs)}/{m.get('episodes')}")
+    if runs.empty:
+        click.echo("no episodes stored yet")
+        return
+    cols = list(by) if by else group_columns(runs, m.get("swept", []))
+    unknown = [c for c in cols if c not in runs.columns]
+    if unknown:
+        raise VsexpError(f"--by {unknown[0]!r}: no such column (columns: "
+                         f"{', '.join(map(str, runs.columns))})")
+    click.echo(summarize(runs, cols).to_string(index=False))
+
+
+@main.command(epilog="""\b
+Example:
+  vsexp check smoke_ibvs_nominal      exit 1 if an expectation fails
+""")
+@click.argument("name")
+@RESULTS_OPTION
+def check(name: str, results: Path) -> None:
+    """Check the [expect] table of stored experiment NAME against its stored results."""
+    from vsexp.runner import stored_experiment
+
+    m, runs = _stored(name, results)
+    exp = stored_experiment(m)
+    if not len(exp.expect):
+        click.echo(f"{name}: no [expect] table")
+        return
+    if m.get("state") != "complete":
+        click.echo(f"note: {name} is {m.get('state')}; checking the {len(runs)} episodes stored")
+    if not _expectations(exp.expect, runs):
+        sys.exit(1)
+
+
+# --- query ----------------------------------------------------------------------------------------
+
+
+@main.command(epilog="""\b
+Views: runs (one row per episode) and traces (one row per recorded step), both
+with an `experiment` column; quote dotted parameter names: "controller.depth".
+Examples:
+  vsexp query "SELECT experiment, status, count(*) AS n FROM runs GROUP BY ALL"
+  vsexp query "SELECT \\"controller.depth\\", median(steps) FROM runs GROUP BY 1" --format csv
+  vsexp query "SELECT * FROM traces WHERE episode_id = 0 ORDER BY step" --format json
+""")
+@click.argument("sql")
+@RESULTS_OPTION
+@click.option("--format", "fmt", type=click.Choice(["table", "csv", "json"]), default="table",
+              show_default=True, help="Output format.")
+def query(sql: str, results: Path, fmt: str) -> None:
+    """Run SQL over the runs and traces of every stored experiment (DuckDB, in place)."""
+    from vsexp.query import query as run_query
+
+    df = run_query(sql, results)
+    if fmt == "csv":
+        click.echo(df.to_csv(index=False), nl=False)
+    elif fmt == "json":
+        click.echo(df.to_json(orient="records", default_handler=str))
+    else:
+        click.echo(df.to_string(index=False) if len(df.columns) else "(no columns)")
+
+
+if __name__ == "__main__":
+    main()
