@@ -16,7 +16,7 @@ from matplotlib.figure import Figure, SubFigure
 from vsexp import se3
 from vsexp.errors import VsexpError
 from vsexp.report import draw
-from vsexp.report.data import Experiment, Trace
+from vsexp.report.data import EpisodeId, Experiment, Trace
 from vsexp.report.registry import register
 
 PBVS = "ch15_pbvs"
@@ -40,13 +40,13 @@ def _snap(tr: Trace) -> int:
     return max(0, min(len(tr) - 1, len(tr) // 5))
 
 
-def _moved(exp: Experiment, ep: int, tr: Trace) -> np.ndarray:
+def _moved(exp: Experiment, ep: EpisodeId, tr: Trace) -> np.ndarray:
     """Mask of the trace rows whose step moved the camera: all but the final measurement an
     episode records when it stops (step == steps), which commands no motion."""
     return tr.step < int(exp.run(ep)["steps"])
 
 
-def _pose_series(exp: Experiment, ep: int, tr: Trace) -> tuple[np.ndarray, ...]:
+def _pose_series(exp: Experiment, ep: EpisodeId, tr: Trace) -> tuple[np.ndarray, ...]:
     """Camera pose over time, starting from the initial pose at t = 0 (trace poses are after
     each step's motion, so step k's pose is time k + 1)."""
     x0 = se3.to_xyzrpy(exp.pose("initial.pose", ep))
@@ -59,13 +59,13 @@ def _pose_series(exp: Experiment, ep: int, tr: Trace) -> tuple[np.ndarray, ...]:
     return t, xyz, rpy
 
 
-def _half_fov(exp: Experiment, ep: int | None = None) -> tuple[float, float]:
+def _half_fov(exp: Experiment, ep: EpisodeId | None = None) -> tuple[float, float]:
     cam = exp.camera(ep)
     w, h = exp.image_size(ep)
     return float(w / 2 / cam.fpix), float(h / 2 / cam.fpix)
 
 
-def _paths_panel(ax, exp: Experiment, ep: int, tr: Trace, letter: str, title: str,
+def _paths_panel(ax, exp: Experiment, ep: EpisodeId, tr: Trace, letter: str, title: str,
                  grow: bool = False) -> None:
     """Image-plane feature paths with ○ initial and ☆ desired, bounds outlined."""
     w, h = exp.image_size(ep)
@@ -77,7 +77,7 @@ def _paths_panel(ax, exp: Experiment, ep: int, tr: Trace, letter: str, title: st
     draw.image_legend(ax)
 
 
-def _pose_panels(sub: SubFigure, exp: Experiment, ep: int, tr: Trace, letter: str,
+def _pose_panels(sub: SubFigure, exp: Experiment, ep: EpisodeId, tr: Trace, letter: str,
                  title: str | None = None) -> None:
     """The book's `plot_camera`: position over orientation, sharing the time axis."""
     ax_pos, ax_rot = sub.subplots(2, 1, sharex=True)
@@ -94,14 +94,14 @@ def _floats(x) -> np.ndarray:
     return np.asarray(x, dtype=float).ravel()
 
 
-def _find(exp: Experiment, **want) -> int:
+def _find(exp: Experiment, **want) -> EpisodeId:
     """The one episode whose parameters (dotted keys spelt a__b) are numerically `want`."""
     found = []
     for ep in exp.runs["episode_id"]:
         ok = True
         for raw, target in want.items():
             try:
-                have = _floats(exp.value(raw.replace("__", "."), int(ep)))
+                have = _floats(exp.value(raw.replace("__", "."), ep))
             except (TypeError, ValueError):
                 ok = False
                 break
@@ -110,18 +110,18 @@ def _find(exp: Experiment, **want) -> int:
             if not ok:
                 break
         if ok:
-            found.append(int(ep))
+            found.append(ep)
     if len(found) != 1:
         raise VsexpError(f"experiment {exp.name!r}: expected one episode with {want}, found "
                          f"{len(found)}; rerun it from its experiment file")
     return found[0]
 
 
-def _find_rotation(exp: Experiment, angle: float) -> int:
+def _find_rotation(exp: Experiment, angle: float) -> EpisodeId:
     """The episode whose initial pose is rotated by `angle` (rad) about the optical axis."""
     for ep in exp.runs["episode_id"]:
-        if abs(float(se3.rotation_angle(exp.pose("initial.pose", int(ep)))) - angle) < 1e-6:
-            return int(ep)
+        if abs(float(se3.rotation_angle(exp.pose("initial.pose", ep))) - angle) < 1e-6:
+            return ep
     raise VsexpError(f"experiment {exp.name!r} has no episode starting at a rotation of "
                      f"{angle:.4g} rad; rerun it from its experiment file")
 

@@ -56,6 +56,9 @@ def report(names: tuple[str, ...], all_: bool, fmt: str, out: Path | None, resul
     if index if index is not None else all_:
         click.echo(f"wrote {page.write(results, out, fmt)}")
     if done.failed:
-        lines = [f"  {n}: {why}" for n, why in done.failed.items()]
+        by_reason: dict[str, list[str]] = {}
+        for n, why in done.failed.items():
+            by_reason.setdefault(why, []).append(n)
+        lines = [f"  {', '.join(ns)}: {why}" for why, ns in by_reason.items()]
         raise VsexpError(f"{len(done.failed)} of {len(chosen)} figures not drawn:\n"
                          + "\n".join(lines))

@@ -17,6 +17,8 @@ import pandas as pd
 
 from vsexp.errors import VsexpError
 
+EpisodeId = str  # the sweep's readable identity, e.g. "controller.depth=1.0,rep=0"
+
 POSE_COLUMNS = ("x", "y", "z", "roll", "pitch", "yaw")
 VEL_COLUMNS = ("vx", "vy", "vz", "wx", "wy", "wz")
 
@@ -95,7 +97,7 @@ class Experiment:
     def description(self) -> str:
         return str(self.manifest.get("description") or self.spec.get("description", "")).strip()
 
-    def value(self, key: str, episode: int | None = None) -> Any:
+    def value(self, key: str, episode: EpisodeId | None = None) -> Any:
         """Parameter `key` (dotted) of an episode: its swept column, else the resolved base."""
         if episode is not None and key in self.runs.columns:
             row = self.runs.loc[self.runs["episode_id"] == episode]
@@ -112,7 +114,7 @@ class Experiment:
             return PARAMS[key].default
         raise VsexpError(f"experiment {self.name!r} has no parameter {key!r}")
 
-    def episode(self, **where: Any) -> int:
+    def episode(self, **where: Any) -> EpisodeId:
         """The id of the one episode whose columns equal `where` (dotted keys as `a__b`)."""
         rows = self.runs
         for raw, want in where.items():
@@ -133,20 +135,20 @@ class Experiment:
             raise VsexpError(
                 f"experiment {self.name!r}: expected one episode with {where}, found {len(rows)}; "
                 f"rerun it with `vsexp run` from its experiment file")
-        return int(rows.iloc[0]["episode_id"])
+        return rows.iloc[0]["episode_id"]
 
-    def only_episode(self) -> int:
+    def only_episode(self) -> EpisodeId:
         """The id of the experiment's single episode."""
         if len(self.runs) != 1:
             raise VsexpError(f"experiment {self.name!r}: expected one episode, "
                              f"found {len(self.runs)}")
-        return int(self.runs.iloc[0]["episode_id"])
+        return self.runs.iloc[0]["episode_id"]
 
-    def run(self, episode: int) -> pd.Series:
+    def run(self, episode: EpisodeId) -> pd.Series:
         """The summary row of an episode."""
         return self.runs.loc[self.runs["episode_id"] == episode].iloc[0]
 
-    def trace(self, episode: int) -> Trace:
+    def trace(self, episode: EpisodeId) -> Trace:
         """The recorded history of an episode; an error if it was not recorded."""
         rows = self.traces.loc[self.traces["episode_id"] == episode]
         if rows.empty:
@@ -155,7 +157,7 @@ class Experiment:
                 f'[record] history = "full"; set it in the experiment file and rerun with --force')
         return trace_from_frame(rows)
 
-    def camera(self, episode: int | None = None):
+    def camera(self, episode: EpisodeId | None = None):
         """The true camera of an episode, rebuilt from its parameters (for drawing only)."""
         from vsexp.camera import CentralCamera
 
@@ -167,10 +169,10 @@ class Experiment:
                              rho=float(self.value("camera.rho", episode)),
                              resolution=(w, h), pp=pp)
 
-    def image_size(self, episode: int | None = None) -> tuple[int, int]:
+    def image_size(self, episode: EpisodeId | None = None) -> tuple[int, int]:
         return int(self.value("camera.width", episode)), int(self.value("camera.height", episode))
 
-    def pose(self, key: str, episode: int | None = None) -> np.ndarray:
+    def pose(self, key: str, episode: EpisodeId | None = None) -> np.ndarray:
         """A pose parameter (initial.pose, target.pose, ...) as a 4 × 4 matrix."""
         from vsexp.poses import parse_pose
 
@@ -181,7 +183,7 @@ class Experiment:
             return np.asarray(parse_pose(value), dtype=float)
         return np.asarray(value, dtype=float).reshape(4, 4)
 
-    def target_points(self, episode: int | None = None) -> np.ndarray:
+    def target_points(self, episode: EpisodeId | None = None) -> np.ndarray:
         """World points (N, 3) of the goal object, from the target parameters."""
         from vsexp import targets
 
@@ -196,7 +198,7 @@ class Experiment:
         pts = np.asarray(self.value("target.points", episode), dtype=float)
         return pts @ pose[:3, :3].T + pose[:3, 3]
 
-    def pstar(self, episode: int | None = None) -> np.ndarray:
+    def pstar(self, episode: EpisodeId | None = None) -> np.ndarray:
         """Desired image points (N, 2): `desired.pstar` if given, else the goal projected from
         the desired camera pose (Cd_T_G), which is what the controller computed its s* from."""
         value = self.value("desired.pstar", episode)
@@ -206,7 +208,7 @@ class Experiment:
                                              pose=self.desired_camera(episode))
         return np.asarray(uv, dtype=float)
 
-    def desired_camera(self, episode: int | None = None) -> np.ndarray:
+    def desired_camera(self, episode: EpisodeId | None = None) -> np.ndarray:
         """World pose of the camera at the goal: T_w_g @ inv(Cd_T_G), Cd_T_G default SE3(0,0,1)."""
         from vsexp import se3
 
@@ -243,12 +245,19 @@ def load(name: str, results: Path) -> Experiment:
         raise VsexpError(
             f"no stored results for experiment {name!r} in {results}/: run "
             f"`vsexp run experiments/chapter/{name.removeprefix('ch15_')}.toml` first")
+    where = manifest.get("experiment_file") or "its experiment file"
     states = chunk_states(manifest)
     bad = [s for s in states if s != "done"]
     if not states or bad:
+        errors = sorted({str(c.get("message")) for c in (manifest.get("chunks") or {}).values()
+                         if isinstance(c, dict) and c.get("state") == "error"})
+        why = f"; failed with: {'; '.join(errors)}" if errors else ""
         raise VsexpError(
             f"results for experiment {name!r} are incomplete ({len(bad)} of {len(states)} chunks "
-            f"not done): rerun `vsexp run` on its experiment file to finish them")
+            f"not done{why}): rerun `vsexp run {where}` to finish them")
+    if manifest.get("layout", {}).get("limit"):
+        raise VsexpError(f"results for experiment {name!r} are a --limit subset: rerun "
+                         f"`vsexp run {where}` without --limit (add --force)")
     runs, traces = store.load(name, results=results)
     if runs.empty or ("status" in runs.columns and (runs["status"] == "error").any()):
         raise VsexpError(f"experiment {name!r} has no episodes or episodes that failed with an "

@@ -90,8 +90,9 @@ def feature_paths(ax: Axes, uv: np.ndarray, pstar: np.ndarray | None = None,
     """
     uv = np.asarray(uv, dtype=float)
     for i in range(uv.shape[1]):
-        ax.plot(uv[:, i, 0], uv[:, i, 1], linestyle, color=point_color(i), lw=1.2,
-                label=label if i == 0 else None, zorder=2)
+        ax.plot(uv[:, i, 0], uv[:, i, 1], linestyle, color=point_color(i), lw=1.2, zorder=2)
+    if label:  # one neutral legend entry for the paths of all the points
+        ax.plot([], [], linestyle, color="0.35", lw=1.2, label=label)
     initial_markers(ax, uv[0])
     if pstar is not None:
         desired_markers(ax, pstar)

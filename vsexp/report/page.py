@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from vsexp.errors import VsexpError
 from vsexp.report import registry
 
 MIME = {"png": "image/png", "svg": "image/svg+xml", "pdf": "application/pdf"}
@@ -69,25 +70,48 @@ def table_html(df: pd.DataFrame, left: tuple[str, ...] = ()) -> str:
     return f"<table><thead><tr>{head}</tr></thead><tbody>{''.join(body)}</tbody></table>"
 
 
+def stored_expect(manifest: dict):
+    """The manifest's resolved [expect] table as a `vsexp.expect.Expect`, or None if empty."""
+    from vsexp import expect as ex
+
+    raw = manifest.get("expect") or (manifest.get("resolved") or {}).get("expect")
+    if not raw:
+        return None
+    if isinstance(raw, ex.Expect):
+        return raw
+    if hasattr(ex.Expect, "from_resolved"):
+        return ex.Expect.from_resolved(raw)
+    checks = tuple(ex.Check(name=c["name"], min=c.get("min"), max=c.get("max"),
+                            by=tuple(c.get("by") or ()), status=c.get("status"))
+                   for c in raw.get("checks", []))
+    compares = tuple(ex.Compare(metric=c["metric"], by=c["by"], values=tuple(c["values"]),
+                                increasing=bool(c.get("increasing", True)),
+                                status=c.get("status"))
+                     for c in raw.get("compare", []))
+    return ex.Expect(checks, compares) if checks or compares else None
+
+
 def expectations_html(manifest: dict, runs: pd.DataFrame) -> str:
     """The experiment's [expect] table re-checked on the stored runs, each outcome marked."""
-    expect = manifest.get("expect") or (manifest.get("resolved") or {}).get("expect")
-    if not expect:
-        return "<p>No expectations.</p>"
-    try:
-        from vsexp import expect as expect_mod
+    from vsexp import expect as ex
 
-        outcomes = expect_mod.check(expect, runs)
-    except Exception as e:  # a broken expectation must not hide the rest of the page
+    try:
+        expect = stored_expect(manifest)
+        if expect is None:
+            return "<p>No expectations.</p>"
+        outcomes = ex.check(expect, runs)
+    except (VsexpError, KeyError, TypeError, ValueError) as e:
         return f'<p class="fail">Could not check expectations: {html.escape(str(e))}</p>'
     items = []
     for o in outcomes:
-        ok = bool(getattr(o, "ok", getattr(o, "passed", False)))
-        text = getattr(o, "message", None) or getattr(o, "text", None) or str(o)
-        mark = '<span class="pass">held</span>' if ok else '<span class="fail">FAILED</span>'
-        items.append(f"<li>{mark} — {html.escape(str(text))}</li>")
-    held = sum(bool(getattr(o, "ok", getattr(o, "passed", False))) for o in outcomes)
-    return f"<p>{held} of {len(outcomes)} held.</p><ul>{''.join(items)}</ul>"
+        line = ex.format_outcomes([o]).splitlines()[0]
+        text = line.split(None, 1)[1] if " " in line else line
+        mark = '<span class="pass">held</span>' if o.ok else '<span class="fail">FAILED</span>'
+        items.append(f"<li>{mark} — <code>{html.escape(text)}</code></li>")
+    held = sum(o.ok for o in outcomes)
+    cls = "pass" if held == len(outcomes) else "fail"
+    return (f'<p class="{cls}">{held} of {len(outcomes)} expectations hold.</p>'
+            f"<ul>{''.join(items)}</ul>")
 
 
 def source_text(manifest: dict) -> str:
