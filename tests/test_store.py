@@ -19,8 +19,8 @@ from vsexp.errors import VsexpError
 def _runs_table(ids: list[int], swept: dict | None = None) -> pa.Table:
     swept = swept or {}
     types = {k: pa.float64() for k in swept}
-    df = pd.DataFrame({"episode_id": ids, "seed": [i + 100 for i in ids], "group": "g",
-                       **swept})
+    df = pd.DataFrame({"episode_id": [f"rep={i}" for i in ids], "episode_index": ids,
+                       "seed": [i + 100 for i in ids], "group": "g", **swept})
     for name, _ in st.RUN_METRICS:
         df[name] = None
     df["status"] = "converged"
@@ -44,7 +44,7 @@ def test_load_sorts_parts_and_reads_older_parts_with_fewer_columns(tmp_path):
     s.write_part("runs", "000-00000", _runs_table([0, 1]))  # an older part: no swept column
     s.write_manifest({"name": "exp"})
     runs, traces = st.load("exp", results=tmp_path)
-    assert list(runs["episode_id"]) == [0, 1, 2, 3]
+    assert list(runs["episode_index"]) == [0, 1, 2, 3]
     assert runs["controller.gain"].isna().tolist() == [True, True, False, False]
     assert list(traces.columns) == st.traces_schema().names and traces.empty
 

@@ -4,8 +4,9 @@ Layout of `results/<experiment>/`:
 
 - `manifest.json`: what was run (the experiment as written and resolved, hashes, versions, git
   commit, host, command line, times) and the state of every chunk;
-- `runs/<chunk>.parquet`: one row per episode (episode_id, seed, group, each swept parameter as
-  its own column, the summary metrics, and `message` for episodes whose chunk failed);
+- `runs/<chunk>.parquet`: one row per episode (episode_id, episode_index (its row in the full
+  sweep table), seed, group, each swept parameter as its own column, the summary metrics, and
+  `message` for episodes whose chunk failed);
 - `traces/<chunk>.parquet`: the per-step history in long form, keyed by episode_id and step;
 - `.lock`: present while a run writes the folder.
 
@@ -42,7 +43,8 @@ METADATA_KEY = b"vsexp"
 
 # Columns every runs part starts with, then the swept parameters, then these metrics.
 RUN_KEYS: list[tuple[str, pa.DataType]] = [
-    ("episode_id", pa.int64()),
+    ("episode_id", pa.string()),
+    ("episode_index", pa.int64()),
     ("seed", pa.uint64()),
     ("group", pa.string()),
 ]
@@ -69,7 +71,7 @@ _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 
 def traces_schema() -> pa.Schema:
     """The declared schema of a traces part."""
-    fields = [pa.field("episode_id", pa.int64()), pa.field("step", pa.int64())]
+    fields = [pa.field("episode_id", pa.string()), pa.field("step", pa.int64())]
     fields += [pa.field(c, pa.float64()) for c in TRACE_SCALARS]
     fields += [pa.field(c, pa.list_(pa.float64())) for c in TRACE_LISTS]
     return pa.schema(fields)
@@ -271,28 +273,36 @@ class Store:
         return ExperimentLock(self.root / ".lock")
 
     def load_runs(self) -> pd.DataFrame:
-        return _read_parts(self.root / "runs", ["episode_id"])
+        """Every stored episode, in sweep-table order."""
+        df = _read_parts(self.root / "runs")
+        if df.empty:
+            return df
+        return df.sort_values("episode_index", kind="stable", ignore_index=True)
 
-    def load_traces(self) -> pd.DataFrame:
-        df = _read_parts(self.root / "traces", ["episode_id", "step"])
-        if df.empty and not len(df.columns):
-            return traces_schema().empty_table().to_pandas()
-        return df
+    def load_traces(self, runs: pd.DataFrame | None = None) -> pd.DataFrame:
+        """Every stored step, ordered as the episodes of `runs` (loaded if not given), then step."""
+        df = _read_parts(self.root / "traces")
+        if df.empty:
+            return traces_schema().empty_table().to_pandas() if not len(df.columns) else df
+        runs = self.load_runs() if runs is None else runs
+        position = dict(zip(runs["episode_id"], runs["episode_index"], strict=True))
+        df["_order"] = df["episode_id"].map(position)
+        df = df.sort_values(["_order", "episode_id", "step"], kind="stable", ignore_index=True)
+        return df.drop(columns="_order")
 
 
-def _read_parts(folder: Path, order: list[str]) -> pd.DataFrame:
-    """All parts of one folder as one DataFrame sorted by `order` (older parts lack new columns)."""
+def _read_parts(folder: Path) -> pd.DataFrame:
+    """All parts of one folder as one DataFrame (older parts lack newer columns: NaN there)."""
     files = sorted(folder.glob("*.parquet")) if folder.is_dir() else []
     if not files:
         return pd.DataFrame()
     frames = [pq.read_table(f).to_pandas() for f in files]
-    df = pd.concat(frames, ignore_index=True) if len(frames) > 1 else frames[0]
-    return df.sort_values(order, kind="stable", ignore_index=True)
+    return pd.concat(frames, ignore_index=True) if len(frames) > 1 else frames[0]
 
 
 def load(name: str, results: str | Path = "results") -> tuple[pd.DataFrame, pd.DataFrame]:
     """The stored runs (one row per episode) and traces (one row per recorded step) of experiment
-    `name`, as pandas DataFrames sorted by episode_id (and step); for notebooks.
+    `name`, as pandas DataFrames in sweep-table order (and step order); for notebooks.
 
     >>> runs, traces = load("ibvs_depth")          # doctest: +SKIP
     >>> runs.groupby("controller.depth").steps.median()  # doctest: +SKIP
@@ -300,7 +310,8 @@ def load(name: str, results: str | Path = "results") -> tuple[pd.DataFrame, pd.D
     store = Store(results, name)
     if not store.exists():
         raise VsexpError(f"no experiment {name!r} in {results}/ (see `vsexp ls`)")
-    return store.load_runs(), store.load_traces()
+    runs = store.load_runs()
+    return runs, store.load_traces(runs)
 
 
 def list_experiments(results: str | Path) -> list[tuple[str, dict[str, Any] | None]]:
