@@ -27,7 +27,7 @@ def _col(x: Array) -> Array:
 
 @dataclass(frozen=True)
 class CentralCamera:
-    """Pinhole camera: focal length f (m), square pixels of side rho (m), image size, principal point.
+    """Pinhole camera: focal length f (m), square pixels of side rho (m), size, principal point.
 
     `CentralCamera()` is the chapter's default camera: f = 8 mm, 10 µm pixels, 1024 × 1024,
     principal point at the image centre (512, 512).
@@ -129,8 +129,12 @@ class CentralCamera:
         uv = np.asarray(uv, dtype=float)
         if uv.ndim == 1:
             uv = uv[None]
+        single = uv.ndim == 2
+        if single:
+            uv = uv[None]
         inv_z = 1.0 / np.broadcast_to(np.asarray(Z, dtype=float), uv.shape[:-1])
-        return point_jacobian(uv, inv_z, self.fpix, self.u0, self.v0)
+        J = point_jacobian(uv, inv_z, self.fpix, self.u0, self.v0)
+        return J[0] if single else J
 
     def flowfield(self, v: ArrayLike, n: int = 9, Z: float = 2.0) -> tuple[Array, Array]:
         """Image velocities for camera velocity v (6,) at an n × n grid of image points (Fig. 15.7).
@@ -147,18 +151,33 @@ class CentralCamera:
         return uv, duv
 
 
-def point_jacobian(uv: Array, inv_z: Array, fpix: ArrayLike, u0: ArrayLike, v0: ArrayLike) -> Array:
-    """Batched Eq. 15.6 from pixels (..., N, 2), inverse depths (..., N) and intrinsics.
+def point_jacobian(uv: Array, inv_z: Array, fpix: ArrayLike, u0: ArrayLike,
+                   v0: ArrayLike) -> Array:
+    """Batched Eq. 15.6 from pixels (B, N, 2), inverse depths (B, N) and intrinsics.
 
     Intrinsics are scalars or (B,) arrays. Written with inverse depth so that a depth estimator
-    can start from "no information" (1/Z = 0) without dividing by zero.
+    can start from "no information" (1/Z = 0) without dividing by zero. Returns (B, 2N, 6)
+    (rows u1, v1, u2, v2, ...). The values are stored column-major over the episode axis (a
+    transposed view of a (6, 2N, B) buffer) because the solver reduces over rows per column pair:
+    the layout is an implementation detail, the shape and values are the contract.
     """
-    fp = _col(np.asarray(fpix, dtype=float))
-    ub = uv[..., 0] - _col(np.asarray(u0, dtype=float))
-    vb = uv[..., 1] - _col(np.asarray(v0, dtype=float))
-    zero = np.zeros_like(ub)
+    B, N = uv.shape[0], uv.shape[1]
+    fp = np.broadcast_to(np.asarray(fpix, dtype=float), (B,))
+    ub = (uv[..., 0] - _col(np.asarray(u0, dtype=float))).T  # (N, B)
+    vb = (uv[..., 1] - _col(np.asarray(v0, dtype=float))).T
+    iz = np.broadcast_to(inv_z, (B, N)).T
+    buf = np.empty((6, N, 2, B))
     uvf = ub * vb / fp
-    row_u = [-fp * inv_z + zero, zero, ub * inv_z, uvf, -(fp * fp + ub * ub) / fp, vb]
-    row_v = [zero, -fp * inv_z + zero, vb * inv_z, (fp * fp + vb * vb) / fp, -uvf, -ub]
-    J = np.stack([np.stack(row_u, -1), np.stack(row_v, -1)], axis=-2)  # (..., N, 2, 6)
-    return J.reshape(*J.shape[:-3], -1, 6)
+    buf[0, :, 0] = -fp * iz
+    buf[0, :, 1] = 0.0
+    buf[1, :, 0] = 0.0
+    buf[1, :, 1] = buf[0, :, 0]
+    buf[2, :, 0] = ub * iz
+    buf[2, :, 1] = vb * iz
+    buf[3, :, 0] = uvf
+    buf[3, :, 1] = fp + vb * vb / fp
+    buf[4, :, 0] = -(fp + ub * ub / fp)
+    buf[4, :, 1] = -uvf
+    buf[5, :, 0] = vb
+    buf[5, :, 1] = -ub
+    return buf.reshape(6, 2 * N, B).transpose(2, 1, 0)

@@ -165,15 +165,22 @@ def _plane_in_camera(plane_w: Array, T_w_c: Array) -> Array:
     return np.concatenate([n_c, (d_w + np.einsum("bi,bi->b", n_w, T_w_c[:, :3, 3]))[:, None]], 1)
 
 
-def observe(ep: Episodes, T_w_c: Array, idx: NDArray, k: int, noisy: bool) -> Observation:
-    """What the true camera sees of the target at step k for the episodes `idx`."""
+def observe(ep: Episodes, T_w_c: Array, idx: NDArray, k: int, noisy: bool,
+            with_plane: bool = True) -> tuple[Observation, Array, NDArray]:
+    """What the true camera sees of the target at step k for the episodes `idx`.
+
+    Returns the observation (noisy pixels), the noise-free pixels and their visibility.
+    """
     P_c = _to_camera(T_w_c, ep.P_w[idx])
-    uv, _ = _take_camera(ep.cam, idx).project_camera(P_c)
+    uv_true, visible = _take_camera(ep.cam, idx).project_camera(P_c)
+    uv = uv_true
     if noisy:
         noise = rng.normal(ep.seeds[idx], k, uv.shape[1:], stream=_NOISE_STREAM)
         uv = uv + ep.sigma[idx, None, None] * noise
-    plane = None if ep.plane_w is None else _plane_in_camera(ep.plane_w[idx], T_w_c)
-    return Observation(uv, P_c, plane)
+    plane = None
+    if with_plane and ep.plane_w is not None:
+        plane = _plane_in_camera(ep.plane_w[idx], T_w_c)
+    return Observation(uv, P_c, plane), uv_true, visible
 
 
 def desired_depth(task: Task, ep: Episodes) -> list | None:
@@ -184,8 +191,12 @@ def desired_depth(task: Task, ep: Episodes) -> list | None:
         return task.features.depth_constant(ep.depth)
     known = np.all(np.isfinite(ep.T_w_goal), axis=(1, 2))
     T_goal = np.where(known[:, None, None], ep.T_w_goal, ep.T0)
-    obs = observe(ep, T_goal, np.arange(ep.size), 0, noisy=False)
-    return task.features.depth_true(obs)
+    return task.features.depth_true(observe(ep, T_goal, np.arange(ep.size), 0, False)[0])
+
+
+def _norm(x: Array) -> Array:
+    """Euclidean norm over the last axis (einsum: a third of np.linalg.norm's cost here)."""
+    return np.sqrt(np.einsum("...i,...i->...", x, x))
 
 
 def simulate(task: Task, ep: Episodes) -> EngineResult:
@@ -195,6 +206,8 @@ def simulate(task: Task, ep: Episodes) -> EngineResult:
     cam = _batched(ep.cam, B)
     ep.cam, ep.cam_model = cam, cam_model
     noisy = bool(np.any(ep.sigma > 0))
+    limit_speed = bool(np.any(np.isfinite(ep.vmax)))
+    with_plane = task.law == "ibvs" and task.features.uses_plane
     niter_max = int(ep.niter.max())
 
     # outputs, per episode
@@ -226,37 +239,34 @@ def simulate(task: Task, ep: Episodes) -> EngineResult:
     uv_prev = v_prev = T_c_g = None
 
     for k in range(niter_max + 1):
-        obs = observe(ep, T, idx, k, noisy)
+        obs, uv_true, visible = observe(ep, T, idx, k, noisy, with_plane)
         cm = _take_camera(cam_model, idx)
         Z = obs.P_c[..., 2]
-        uv_true, visible = _take_camera(cam, idx).project_camera(obs.P_c)
-        err_px = np.max(np.linalg.norm(uv_true - ep.uv_star[idx], axis=-1), axis=-1)
         min_depth[idx] = np.minimum(min_depth[idx], Z.min(axis=1))
         left = ~np.all(visible, axis=1)
         first_left[idx] = np.where(left & (first_left[idx] < 0), k, first_left[idx])
-        retreat[idx] = np.maximum(retreat[idx], _to_camera(T, centroid_w[idx, None])[:, 0, 2]
-                                  - z0[idx])
+        z_goal = _to_camera(T, centroid_w[idx, None])[:, 0, 2]
+        retreat[idx] = np.maximum(retreat[idx], z_goal - z0[idx])
 
         # the error: features (IBVS) or remaining motion (PBVS)
         if task.law == "ibvs":
             s = task.features.measure(obs, cm)
             e = task.features.error(ep.s_star[idx], s)
-            enorm = np.linalg.norm(e, axis=1)
+            enorm = _norm(e)
         else:
             P_g = ep.P_g[idx]
             T_c_g = (solvepnp(P_g, obs.uv, cm.K) if k == 0 else
                      refine_pose(T_c_g, P_g, obs.uv, cm))
             motion, xi = pbvs_motion(T_c_g, ep.T_cd_g[idx], ep.gain[idx, 0])
-            enorm = np.linalg.norm(xi, axis=1)
+            enorm = _norm(xi)
 
         # which episodes end before moving
-        end = np.zeros(len(idx), dtype=np.int64)
-        end = np.where(k >= ep.niter[idx], MAX_ITER, end)
-        end = np.where(enorm < ep.eterm[idx], CONVERGED, end)
+        end = np.where(k >= ep.niter[idx], MAX_ITER, RUNNING)
+        end[enorm < ep.eterm[idx]] = CONVERGED
         if task.fov == "fail":
-            end = np.where(left, LEFT, end)
-        end = np.where(~np.isfinite(enorm), DIVERGED, end)
-        end = np.where(np.any(Z <= 0, axis=1), BEHIND, end)
+            end[left] = LEFT
+        end[~np.isfinite(enorm)] = DIVERGED
+        end[np.any(Z <= 0, axis=1)] = BEHIND
 
         # the commanded velocity
         record = task.record_every > 0 and (k % task.record_every == 0 or np.any(end))
@@ -265,20 +275,22 @@ def simulate(task: Task, ep: Episodes) -> EngineResult:
             depth = _depth_for_jacobian(task, ep, obs, idx, inv_z)
             L = task.features.interaction(s, depth, cm) if task.jacobian != "desired" else None
             v, ratio = _ibvs_velocity(task, L, L_star, pinv_star, idx, e)
-            v = ep.gain[idx] * v
+            v *= ep.gain[idx]
+            singular = ~(ratio > ep.cond_limit[idx] ** -2)
             if record or k == 0:
                 jcond = condition_number(L if L is not None else L_star[idx])
                 max_jcond[idx] = np.fmax(max_jcond[idx], jcond)
-            singular = ~(ratio > ep.cond_limit[idx] ** -2) | ~np.all(np.isfinite(v), axis=1)
-            singular |= jcond > ep.cond_limit[idx]
+                singular |= jcond > ep.cond_limit[idx]
         else:
             v = se3.log(motion)
-            singular = ~np.all(np.isfinite(v), axis=1)
-        speed = np.linalg.norm(v, axis=1)
-        v = v * np.minimum(1.0, ep.vmax[idx] / np.where(speed > 0, speed, 1.0))[:, None]
-        end = np.where((end == RUNNING) & singular, SINGULAR, end)
+            singular = np.zeros(len(idx), dtype=bool)
+        singular |= ~np.isfinite(v).all(axis=1)
+        if limit_speed:
+            speed = _norm(v)
+            v *= np.minimum(1.0, ep.vmax[idx] / np.where(speed > 0, speed, 1.0))[:, None]
+        end[(end == RUNNING) & singular] = SINGULAR
         moving = end == RUNNING
-        v = np.where(moving[:, None], v, 0.0)
+        v[~moving] = 0.0
 
         # move
         if task.law == "pbvs" and task.motion == "exp":
@@ -291,20 +303,21 @@ def simulate(task: Task, ep: Episodes) -> EngineResult:
                 inv_z = estimate_inverse_depth(uv_prev, obs.uv, v_prev, cm.fpix, cm.u0, cm.v0,
                                                inv_z)
             uv_prev, v_prev = obs.uv, v
-        dist = np.linalg.norm(T_next[:, :3, 3] - centroid_w[idx], axis=1)
-        end = np.where(moving & ~(dist < ep.diverge_limit[idx]), DIVERGED, end)
+        end[moving & ~(_norm(T_next[:, :3, 3] - centroid_w[idx]) < ep.diverge_limit[idx])] = \
+            DIVERGED
         if record:
             z_est = 1.0 / inv_z if inv_z is not None else np.full_like(Z, np.nan)
             history.add(idx, k, uv=obs.uv, pose=T_next, vel=v, enorm=enorm, jcond=jcond,
                         z_true=Z, z_est=z_est, s=s if task.law == "ibvs" else xi)
-        path[idx] += np.linalg.norm(T_next[:, :3, 3] - T[:, :3, 3], axis=1)
+        path[idx] += _norm(T_next[:, :3, 3] - T[:, :3, 3])
         T = T_next
 
         done = end != RUNNING
         if np.any(done):
             d = idx[done]
             status[d], steps[d] = end[done], k
-            final_enorm[d], final_err[d], pose_out[d] = enorm[done], err_px[done], T[done]
+            final_enorm[d], pose_out[d] = enorm[done], T[done]
+            final_err[d] = np.max(_norm(uv_true[done] - ep.uv_star[d]), axis=-1)
             keep = ~done
             idx, T = idx[keep], T[keep]
             if inv_z is not None:

@@ -100,17 +100,20 @@ def _rotation_coefficients(theta: Array) -> tuple[Array, Array, Array]:
 
 
 def exp(twist: ArrayLike) -> Array:
-    """SE(3) exponential of a twist (..., 6) = (v, ω): the motion of a unit-time constant velocity."""
+    """SE(3) exponential of a twist (..., 6) = (v, ω): the motion of a unit-time constant velocity.
+
+    R = exp([ω]×) through scipy; t = V v with V v = v + b ω × v + c ω × (ω × v), the closed form
+    of the left Jacobian applied to v (cheaper than forming V for a batch).
+    """
     twist = np.asarray(twist, dtype=float)
+    batch = twist.shape[:-1]
     v, w = twist[..., :3], twist[..., 3:]
-    theta = np.linalg.norm(w, axis=-1)
-    a, b, c = _rotation_coefficients(theta)
-    K = skew(w)
-    K2 = K @ K
-    eye = np.eye(3)
-    R = eye + a[..., None, None] * K + b[..., None, None] * K2
-    V = eye + b[..., None, None] * K + c[..., None, None] * K2
-    return from_rt(R, (V @ v[..., None])[..., 0])
+    theta = np.sqrt(np.einsum("...i,...i->...", w, w))
+    _, b, c = _rotation_coefficients(theta)
+    wv = np.cross(w, v)
+    t = v + b[..., None] * wv + c[..., None] * np.cross(w, wv)
+    R = Rotation.from_rotvec(w.reshape(-1, 3)).as_matrix().reshape(*batch, 3, 3)
+    return from_rt(R, t)
 
 
 def log(T: ArrayLike) -> Array:

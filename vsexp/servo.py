@@ -65,7 +65,6 @@ class Result:
         if not h:
             return {}
         B = len(self.engine.steps)
-        K = int(h["step"].max()) + 1
         rows = {"p": "uv", "pose": "pose", "vel": "vel", "enorm": "enorm", "jcond": "jcond",
                 "z_true": "z_true", "z_est": "z_est", "s": "s"}
         steps = np.unique(h["step"])
@@ -75,7 +74,7 @@ class Result:
             a = np.full((B, len(steps), *h[col].shape[1:]), np.nan)
             a[h["episode"], pos] = h[col]
             out[name] = a if self.batched else a[0]
-        out["step"] = steps if K else steps
+        out["step"] = steps
         return out
 
     def to_dataframe(self) -> pd.DataFrame:
@@ -206,7 +205,7 @@ def build(law: str, cam: CentralCamera, P_g: ArrayLike, pose0: ArrayLike, *,
     if features is not None:
         from vsexp.engine import observe
 
-        obs = observe(ep, T_w_goal, np.arange(B), 0, noisy=False)
+        obs = observe(ep, T_w_goal, np.arange(B), 0, noisy=False)[0]
         obs.uv = uv_star
         ep.s_star = features.measure(obs, _fill_camera(model, B))
     return Servo(task, ep, batched)

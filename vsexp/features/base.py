@@ -55,6 +55,7 @@ class Stack:
         self.features = features
         self.sizes = [f.size for f in features]
         self.size = sum(self.sizes)
+        self.uses_plane = any(getattr(f, "uses_plane", False) for f in features)
 
     def _split(self, s: Array) -> list[Array]:
         return np.split(s, np.cumsum(self.sizes)[:-1], axis=-1)
@@ -69,6 +70,8 @@ class Stack:
         return [f.depth_constant(Z) for f in self.features]
 
     def interaction(self, s: Array, depth: list, cam: CentralCamera) -> Array:
+        if len(self.features) == 1:  # keep the feature's memory layout (see point_jacobian)
+            return self.features[0].interaction(s, depth[0], cam)
         parts = zip(self.features, self._split(s), depth, strict=True)
         return np.concatenate([f.interaction(si, d, cam) for f, si, d in parts], axis=-2)
 

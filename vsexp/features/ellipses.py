@@ -55,6 +55,7 @@ class EllipseFeature:
     """s = (E1, ..., E5) of the ellipse through the target points `index` (all by default)."""
 
     size = 5
+    uses_plane = True  # its depth information is the plane of the circle
 
     def __init__(self, n_points: int, index: list[int] | None = None):
         self.index = np.arange(n_points) if index is None else np.asarray(index)

@@ -34,6 +34,8 @@ def wrap(angle: Array) -> Array:
 class LineFeature:
     """s = (θ1, ρ1, θ2, ρ2, ...) for lines through the point pairs `pairs` (n, 2)."""
 
+    uses_plane = True  # its depth information is the plane of the target
+
     def __init__(self, pairs: Array):
         self.pairs = np.asarray(pairs)
         self.size = 2 * len(self.pairs)
