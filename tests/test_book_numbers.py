@@ -67,3 +67,34 @@ def test_flowfield_x_translation_moves_points_left():
     assert uv.shape == duv.shape == (81, 2)
     assert np.all(duv[:, 0] < 0)
     np.testing.assert_allclose(duv[:, 1], 0, atol=1e-12)
+
+
+def test_top_level_api_and_batched_projection():
+    import vsexp
+    from vsexp import targets
+
+    c = vsexp.CentralCamera()
+    P = targets.mkgrid(2, 0.5)
+    poses = np.stack([se3.trans(0, 0, -3), se3.trans(0.1, 0, -3)])
+    uv, vis = c.project(P, pose=poses)
+    assert uv.shape == (2, 4, 2) and vis.all()
+    np.testing.assert_allclose(uv[1], c.project(P, pose=poses[1])[0])
+    uvb, _ = c.project(np.broadcast_to(P, (2, 4, 3)), pose=poses)
+    np.testing.assert_array_equal(uv, uvb)
+    J = c.visjac_p(uv, np.full((2, 4), 3.0))
+    assert J.shape == (2, 8, 6)
+    np.testing.assert_allclose(J[0], c.visjac_p(uv[0], 3.0))
+    np.testing.assert_allclose(c.normalized(c.project(P, pose=poses[0])[0]),
+                               P[:, :2] / 3.0, atol=1e-12)
+
+
+def test_flowfield_y_rotation_resembles_x_translation_more_at_long_focal_length():
+    def mismatch(f):
+        c = CentralCamera(f=f)
+        _, a = c.flowfield([1, 0, 0, 0, 0, 0], Z=1.0)
+        _, b = c.flowfield([0, 0, 0, 0, 1, 0], Z=1.0)
+        a = a / np.linalg.norm(a, axis=1, keepdims=True)
+        b = b / np.linalg.norm(b, axis=1, keepdims=True)
+        return np.max(np.linalg.norm(a - b, axis=1))
+
+    assert mismatch(20e-3) < mismatch(8e-3) < mismatch(4e-3)

@@ -1,11 +1,34 @@
 """vsexp: visual servo experiments.
 
 A vectorised IBVS/PBVS engine (chapter 15 of *Robotics, Vision and Control*), declarative TOML
-sweeps run in parallel worker processes, and a Parquet result database.
+sweeps run in parallel worker processes, and a Parquet result database. The names below are
+imported on first use, so `import vsexp` (and the CLI) stays quick and free of import cycles.
 """
+
+from importlib import import_module
+from typing import Any
 
 __version__ = "0.1.0"
 
 # Bump when a change alters the numbers the engine produces for a given spec: stored results with
 # another engine version are not mixed with new ones.
 ENGINE_VERSION = "1"
+
+_LAZY = {
+    "CentralCamera": "vsexp.camera",
+    "IBVS": "vsexp.servo",
+    "PBVS": "vsexp.servo",
+    "IBVSLines": "vsexp.servo",
+    "IBVSEllipse": "vsexp.servo",
+    "mkgrid": "vsexp.targets",
+    "circle": "vsexp.targets",
+    "load": "vsexp.store",
+}
+
+__all__ = ["ENGINE_VERSION", "__version__", *_LAZY]
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        return getattr(import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'vsexp' has no attribute {name!r}")

@@ -1,0 +1,40 @@
+# vsexp: every target installs what it needs into .venv first.
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+RESULTS ?= results
+
+.PHONY: install test lint bench figures clean
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[test]'
+	touch $(STAMP)
+
+install: $(STAMP)
+
+## test: lint, then the whole suite (engine, store, runner with real workers, Dask, report)
+test: $(STAMP)
+	$(BIN)/ruff check vsexp tests bench
+	$(BIN)/python -m pytest -q
+
+lint: $(STAMP)
+	$(BIN)/ruff check vsexp tests bench
+
+## bench: engine throughput against a plain-loop baseline, then the runner's overhead
+bench: $(STAMP)
+	$(BIN)/python bench/bench_engine.py
+	@if [ -f bench/bench_runner.py ]; then $(BIN)/python bench/bench_runner.py; fi
+
+## figures: run every chapter experiment (resuming what is stored) and rebuild the report
+figures: $(STAMP)
+	@for f in experiments/chapter/*.toml; do \
+		$(BIN)/vsexp run "$$f" --results $(RESULTS) --workers 2 --quiet || exit $$?; \
+	done
+	$(BIN)/vsexp report --all --results $(RESULTS)
+	@echo "Open $(RESULTS)/index.html"
+
+clean:
+	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache
