@@ -257,3 +257,12 @@ def test_sweep_only_validates_every_episode(tmp_path: Path) -> None:
         load_experiment(write(tmp_path, text))
     assert info.value.key == "sweep.grid.initial.pose"
     assert "episode initial.pose=SE3(0,0,0.5),rep=0" in str(info.value)
+
+
+def test_infinite_limits_only_where_meaningful(tmp_path: Path) -> None:
+    exp = load_experiment(write(tmp_path, "[controller]\nvmax = inf\ncond_limit = inf\n"))
+    assert exp.base["controller.vmax"] == float("inf") == exp.base["controller.cond_limit"]
+    with pytest.raises(SpecError, match=r"controller\.niter: got inf; expected an integer"):
+        load_experiment(write(tmp_path, "[controller]\nniter = inf\n"))
+    with pytest.raises(SpecError, match=r"target\.side: got inf; expected a finite number"):
+        load_experiment(write(tmp_path, "[target]\nside = inf\n"))

@@ -68,7 +68,13 @@ def _is_number(v: Any) -> bool:
 
 
 def _show(v: Any) -> str:
-    text = json.dumps(v, default=str) if not isinstance(v, str) else repr(v)
+    """A value as a message quotes it: strings quoted, booleans as TOML writes them."""
+    if isinstance(v, bool):
+        text = "true" if v else "false"
+    elif isinstance(v, str | int | float):
+        text = repr(v)
+    else:
+        text = json.dumps(v, default=str)
     return text if len(text) <= 60 else text[:57] + "..."
 
 
@@ -110,6 +116,8 @@ def check_value(key: str, value: Any, src: Source) -> Any:
     if kind == "float":
         if not _is_number(value):
             raise src.error(key, f"got {_show(value)}; expected a number")
+        if math.isinf(value) and not (value > 0 and p.extra.get("allow_inf")):
+            raise src.error(key, f"got {value}; expected a finite number")
         _check_bounds(key, float(value), src)
         return float(value)
     if kind == "int":
@@ -392,12 +400,19 @@ def load_experiment(path: str | Path, overrides: Sequence[str] = ()) -> Experime
             raise SpecError("--set", key, "unknown key" + suggest(key, known) + "; expected a "
                             "parameter key, name, seed, sweep.<...> or expect.<...>")
 
+    for key, _ in parsed:  # `sweep.<key>` is the grid axis: blame --set for its errors too
+        if key.removeprefix("sweep.") in PARAMS:
+            src.overridden.add("sweep.grid." + key.removeprefix("sweep."))
     name, description, seed = _check_top(top, path, src)
     base = {k: p.default for k, p in PARAMS.items()}
     for k, v in given.items():
         base[k] = check_value(k, v, src)
     sweep = sweep_mod.parse_sweep(sweep_flat, src)
     expect = expect_mod.parse_expect(expect_flat, src, sweep)
+    for key, _ in parsed:  # a swept key's base value is never used: the override would be lost
+        if key in sweep.swept_keys():
+            raise SpecError("--set", key, "this key is swept, so a base value has no effect; "
+                            f"override the sweep instead (--set sweep.<block>.{key}=[...])")
 
     exp = Experiment(name=name, description=description, path=path, text=text, base=base,
                      sweep=sweep, expect=expect, seed=seed, overrides=tuple(overrides), source=src)
