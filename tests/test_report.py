@@ -1,0 +1,400 @@
+"""`vsexp report` on real stored results: the chapter's experiments, their figures and the page.
+
+The chapter experiments are small (one to six episodes each), so the session fixture runs every
+one of them through the CLI into a temporary result database, exactly as `make figures` does, and
+each run's exit code checks its [expect] table. The figure tests then inspect the matplotlib
+objects each generator returns (panels, artists, labels), and the CLI tests the files and the
+errors a user sees when results are missing, partial or lack a history.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from matplotlib.lines import Line2D
+from matplotlib.patches import Rectangle
+
+from vsexp.cli import main
+from vsexp.errors import VsexpError
+from vsexp.report import REGISTRY, data, names, page, resolve
+
+CHAPTER = Path(__file__).resolve().parent.parent / "experiments" / "chapter"
+TOMLS = sorted(CHAPTER.glob("*.toml"))
+NEEDED = sorted({n for f in REGISTRY.values() for n in f.needs})
+
+
+def _cli(*args: str):
+    return CliRunner().invoke(main, list(args), catch_exceptions=False)
+
+
+@pytest.fixture(scope="session")
+def chapter_runs(tmp_path_factory) -> tuple[Path, dict[str, str]]:
+    """Every chapter experiment run into one result database: (folder, {file: failure})."""
+    root = tmp_path_factory.mktemp("results")
+    failures = {}
+    for toml in TOMLS:
+        r = _cli("run", str(toml), "--results", str(root), "--workers", "1", "--quiet")
+        if r.exit_code != 0:
+            failures[toml.name] = f"exit {r.exit_code}:\n{r.output}"
+    return root, failures
+
+
+@pytest.fixture(scope="session")
+def results(chapter_runs) -> Path:
+    return chapter_runs[0]
+
+
+@pytest.fixture(scope="session")
+def loaded(results) -> dict[str, data.Experiment | VsexpError]:
+    out: dict[str, data.Experiment | VsexpError] = {}
+    for n in NEEDED:
+        try:
+            out[n] = data.load(n, results)
+        except VsexpError as e:
+            out[n] = e
+    return out
+
+
+def _draw(name: str, loaded: dict[str, data.Experiment | VsexpError]):
+    spec = REGISTRY[name]
+    exps = [loaded[n] for n in spec.needs]
+    for e in exps:
+        if isinstance(e, VsexpError):
+            pytest.fail(f"{name}: {e}")
+    return spec.draw(*exps)
+
+
+def _axes2d(fig):
+    return [ax for ax in fig.get_axes() if ax.name != "3d"]
+
+
+def _image_axes(fig):
+    return [ax for ax in _axes2d(fig) if ax.get_xlabel() == "u (pixels)"]
+
+
+def _has_bounds(ax, width=1024, height=1024) -> bool:
+    return any(isinstance(p, Rectangle) and p.get_width() == width and p.get_height() == height
+               for p in ax.patches)
+
+
+def _markers(ax, marker: str) -> int:
+    """Number of points drawn with `marker` and no connecting line."""
+    return sum(len(ln.get_xdata()) for ln in ax.lines
+               if ln.get_marker() == marker and ln.get_linestyle() in ("None", "none", ""))
+
+
+def _legend(ax) -> list[str]:
+    leg = ax.get_legend()
+    return [t.get_text() for t in leg.get_texts()] if leg else []
+
+
+def _panel_letters(fig) -> list[str]:
+    return sorted(ax.get_title(loc="left") for ax in fig.get_axes() if ax.get_title(loc="left"))
+
+
+# --- the experiments ---------------------------------------------------------------------------
+
+def test_every_needed_experiment_has_a_file_named_after_it():
+    stems = {p.stem for p in TOMLS}
+    assert {n.removeprefix("ch15_") for n in NEEDED} <= stems
+    for p in TOMLS:
+        text = p.read_text()
+        assert re.search(r'^name = "ch15_', text, re.M), p.name
+        assert "[expect]" in text, f"{p.name} has no expectations"
+        assert "Fig. 15." in text, f"{p.name} does not say which figure it rebuilds"
+
+
+def test_chapter_experiments_meet_their_expectations(chapter_runs):
+    _, failures = chapter_runs
+    assert not failures, "\n".join(f"{k} {v}" for k, v in failures.items())
+
+
+def test_chapter_experiments_ran_complete(results):
+    for name in NEEDED:
+        m = json.loads((results / name / "manifest.json").read_text())
+        assert m["state"] == "complete", name
+
+
+def test_chapter_claims_hold_in_the_stored_runs(loaded):
+    """The claims the figures illustrate, read back from the stored runs."""
+    pbvs_wide = loaded["ch15_pbvs_wide"].runs.iloc[0]
+    ibvs_wide = loaded["ch15_ibvs_wide"].runs.iloc[0]
+    assert pbvs_wide.first_left_image >= 0 and ibvs_wide.first_left_image == -1
+    depth = loaded["ch15_ibvs_depth"]
+    z1, z10 = (depth.run(depth.episode(controller__depth=z)) for z in (1.0, 10.0))
+    assert z1.final_enorm > 5 * z10.final_enorm  # Z = 1 "much slower" than Z = 10
+    rot = loaded["ch15_ibvs_rotation"].runs.sort_values("retreat")
+    assert list(rot.status) == ["converged", "max_iter"]
+    assert 0.05 < rot.retreat.iloc[0] < 1.0 and rot.retreat.iloc[1] > 5.0
+
+
+# --- registry ------------------------------------------------------------------------------
+
+def test_registry_names_every_chapter_figure_in_order():
+    assert names() == ["fig15_4", "fig15_5", "fig15_6", "fig15_7a", "fig15_7b", "fig15_7c",
+                       "fig15_7d", "fig15_7e", "fig15_7f", "fig15_8", "fig15_10", "fig15_11",
+                       "fig15_12", "fig15_13", "fig15_14", "fig15_15"]
+    for spec in REGISTRY.values():
+        assert spec.caption and spec.needs
+
+
+def test_resolve_accepts_book_numbers_and_figure_groups():
+    assert resolve(["15.5"]) == ["fig15_5"]
+    assert resolve(["fig15_8.png", "15.5"]) == ["fig15_8", "fig15_5"]
+    assert resolve(["15.7"]) == [f"fig15_7{c}" for c in "abcdef"]
+    with pytest.raises(VsexpError, match=r"unknown figure '15\.9'"):
+        resolve(["15.9"])
+
+
+# --- each generator --------------------------------------------------------------------------
+
+def test_fig15_4_world_view_and_camera_view(loaded):
+    fig = _draw("fig15_4", loaded)
+    ax3 = [ax for ax in fig.get_axes() if ax.name == "3d"]
+    assert len(ax3) == 1 and ax3[0].get_zlabel() == "z (m)"
+    assert {"target points", "initial camera", "camera path"} <= set(_legend(ax3[0]))
+    (img,) = _image_axes(fig)
+    assert _has_bounds(img) and _markers(img, "*") == 4
+    assert img.get_ylim()[0] > img.get_ylim()[1]  # v grows downward, as the camera sees it
+    assert _panel_letters(fig) == ["(a)", "(b)"]
+
+
+def test_fig15_5_pbvs_paths_velocity_pose(loaded):
+    fig = _draw("fig15_5", loaded)
+    (img,) = _image_axes(fig)
+    assert _has_bounds(img)
+    assert _markers(img, "o") == 4 and _markers(img, "*") == 4
+    assert {"initial ○", "desired ☆", "image bounds"} <= set(_legend(img))
+    ylabels = [ax.get_ylabel() for ax in _axes2d(fig)]
+    assert ylabels == ["v (pixels)", "velocity (m/step, rad/step)", "position (m)",
+                       "orientation (rad)"]
+    vel = _axes2d(fig)[1]
+    assert len(vel.lines) == 6 and _legend(vel)[0] == "$v_x$"
+    assert _panel_letters(fig) == ["(a)", "(b)", "(c)"]
+    # The paths end at the desired positions: PBVS converged onto them.
+    paths = [ln for ln in img.lines if len(ln.get_xdata()) > 10]
+    assert len(paths) == 4
+    ends = np.array([[ln.get_xdata()[-1], ln.get_ydata()[-1]] for ln in paths])
+    pstar = loaded["ch15_pbvs"].pstar()
+    assert np.abs(np.sort(ends, axis=0) - np.sort(pstar, axis=0)).max() < 2.0
+
+
+def test_fig15_6_initial_red_desired_blue_with_arrows(loaded):
+    fig = _draw("fig15_6", loaded)
+    (ax,) = _image_axes(fig)
+    colours = {ln.get_label(): ln.get_color() for ln in ax.lines}
+    assert colours["initial view"] == "tab:red" and colours["desired view"] == "tab:blue"
+    assert len([t for t in ax.texts if t.arrow_patch is not None]) == 4
+    assert _markers(ax, "o") == 4 and _markers(ax, "*") == 4 and _has_bounds(ax)
+
+
+@pytest.mark.parametrize("letter", list("abcdef"))
+def test_fig15_7_flow_fields(loaded, letter):
+    fig = _draw(f"fig15_7{letter}", loaded)
+    (ax,) = _image_axes(fig)
+    assert _has_bounds(ax) and ax.get_title(loc="left") == f"({letter})"
+    (quiver,) = ax.collections
+    U, V = quiver.U, quiver.V
+    assert len(U) == 81  # a 9 x 9 grid
+    if letter == "a":  # moving the camera right moves every point left
+        assert np.all(U < 0) and np.allclose(V, 0)
+    if letter == "e":  # z translation radiates from the principal point
+        uv = quiver.get_offsets()
+        radial = (uv[:, 0] - 512) * U + (uv[:, 1] - 512) * V
+        assert np.all(radial >= -1e-9)
+
+
+def test_fig15_7c_long_focal_length_flow_is_nearly_translation(loaded):
+    """Column five tends to a multiple of column one as f grows: c is closer to a than d."""
+    def direction(letter):
+        (ax,) = _image_axes(_draw(f"fig15_7{letter}", loaded))
+        q = ax.collections[0]
+        d = np.stack([q.U, q.V], axis=1)
+        return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+    a = direction("a")
+    assert np.abs(direction("c") - a).max() < np.abs(direction("d") - a).max()
+
+
+def test_fig15_8_four_panels(loaded):
+    fig = _draw("fig15_8", loaded)
+    assert _panel_letters(fig) == ["(a)", "(b)", "(c)", "(d)"]
+    labels = [ax.get_ylabel() for ax in _axes2d(fig)]
+    assert labels == ["v (pixels)", "velocity (m/step, rad/step)", "position (m)",
+                      "orientation (rad)", "Jacobian condition number"]
+    cond = _axes2d(fig)[-1].lines[0].get_ydata()
+    assert cond[-1] < cond[0]  # "decreases over the motion"
+
+
+def test_fig15_10_depth_1_and_10(loaded):
+    fig = _draw("fig15_10", loaded)
+    imgs = _image_axes(fig)
+    assert [ax.get_title() for ax in imgs] == ["image-plane motion, Z = 1 m",
+                                               "image-plane motion, Z = 10 m"]
+    assert all(_has_bounds(ax) and _markers(ax, "o") == 4 for ax in imgs)
+    assert _panel_letters(fig) == ["(a)", "(b)", "(c)", "(d)"]
+
+
+def test_fig15_11_estimated_dashed_true_solid(loaded):
+    fig = _draw("fig15_11", loaded)
+    ax = _axes2d(fig)[-1]
+    assert ax.get_ylabel() == "depth (m)"
+    solid = [ln for ln in ax.lines if ln.get_linestyle() == "-"]
+    dashed = [ln for ln in ax.lines if ln.get_linestyle() == "--"]
+    assert len(solid) == 4 and len(dashed) == 4
+    assert {"true depth", "estimated depth"} <= set(_legend(ax))
+    true_end = np.array([ln.get_ydata()[-1] for ln in solid])
+    est_end = np.array([ln.get_ydata()[-1] for ln in dashed])
+    assert np.allclose(est_end, true_end, rtol=0.05)  # the estimate tracks the true depth
+
+
+def test_fig15_12_pbvs_leaves_the_image_ibvs_does_not(loaded):
+    fig = _draw("fig15_12", loaded)
+    a, b = _image_axes(fig)
+    assert (a.get_title(), b.get_title()) == ("PBVS", "IBVS")
+
+    def outside(ax):
+        pts = np.concatenate([np.c_[ln.get_xdata(), ln.get_ydata()] for ln in ax.lines
+                              if ln.get_linestyle() == "-" and len(ln.get_xdata()) > 10])
+        return np.any((pts < 0) | (pts > 1024))
+
+    assert outside(a) and not outside(b)
+    assert a.get_ylim()[0] > 1024  # the view grew to show where the features went
+
+
+def test_fig15_13_retreat_and_run_away(loaded):
+    fig = _draw("fig15_13", loaded)
+    axes = _axes2d(fig)
+    assert _panel_letters(fig) == ["(a)", "(b)", "(c)", "(d)"]
+    z_1rad = next(ln for ln in axes[0].lines if ln.get_label() == "z").get_ydata()
+    z_pi = next(ln for ln in axes[2].lines if ln.get_label() == "z").get_ydata()
+    assert z_1rad.min() < z_1rad[0] - 0.05 and abs(z_1rad[-1] - z_1rad[0]) < 0.01
+    assert np.all(np.diff(z_pi) < 0) and z_pi[-1] < -5
+
+
+def test_fig15_14_current_solid_desired_dashed(loaded):
+    fig = _draw("fig15_14", loaded)
+    (ax,) = _image_axes(fig)
+    dashed = [ln for ln in ax.lines if ln.get_linestyle() == "--"]
+    current = [ln for ln in ax.lines if ln.get_linestyle() == "-" and ln.get_color() != "0.7"]
+    assert len(dashed) == 3 and len(current) == 3
+    assert {"current lines", "desired lines"} <= set(_legend(ax)) and _has_bounds(ax)
+
+
+def test_fig15_15_image_plane_and_world_view(loaded):
+    fig = _draw("fig15_15", loaded)
+    (img,) = _image_axes(fig)
+    assert _markers(img, "*") == 10 and "demanded (*)" in _legend(img)
+    ax3 = [ax for ax in fig.get_axes() if ax.name == "3d"]
+    assert len(ax3) == 1
+    assert _panel_letters(fig) == ["(a)", "(b)"]
+
+
+def test_line_clipping_stays_inside_the_image():
+    from matplotlib.figure import Figure
+
+    from vsexp.report.draw import image_line
+
+    ax = Figure().add_subplot()
+    image_line(ax, np.array([100.0, 100.0]), np.array([200.0, 150.0]), 1024, 1024, "k")
+    (ln,) = ax.lines
+    xy = np.c_[ln.get_xdata(), ln.get_ydata()]
+    assert np.all((xy >= -1e-9) & (xy <= 1024 + 1e-9))
+    assert isinstance(ln, Line2D) and np.ptp(xy[:, 0]) > 1000  # spans the image
+
+
+# --- the command and the page ----------------------------------------------------------------
+
+def test_report_all_writes_every_figure_and_the_page(results, tmp_path):
+    out = tmp_path / "figs"
+    r = _cli("report", "--all", "--results", str(results), "--out", str(out))
+    assert r.exit_code == 0, r.output
+    for n in names():
+        f = out / f"{n}.png"
+        assert f.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", n
+    index = (results / "index.html").read_text()
+    assert f"wrote {results / 'index.html'}" in r.output
+    for n in NEEDED:
+        assert f'<h2 id="{n}">' in index
+    assert index.count("data:image/png;base64,") == len(names())
+    assert "FAILED" not in index and "Could not check" not in index
+    assert "expectations hold" in index and "Experiment file" in index
+    assert not re.search(r"(src|href)=[\"']https?:", index)  # no network
+
+
+def test_report_svg_of_one_figure_group(results, tmp_path):
+    r = _cli("report", "15.7", "--format", "svg", "--results", str(results),
+             "--out", str(tmp_path))
+    assert r.exit_code == 0, r.output
+    assert sorted(p.name for p in tmp_path.iterdir()) == [f"fig15_7{c}.svg" for c in "abcdef"]
+    assert (tmp_path / "fig15_7a.svg").read_text().lstrip().startswith("<?xml")
+
+
+def test_same_results_give_identical_files(results, tmp_path):
+    for d in ("one", "two"):
+        assert _cli("report", "15.5", "--results", str(results), "--out",
+                    str(tmp_path / d)).exit_code == 0
+    one, two = (tmp_path / d / "fig15_5.png" for d in ("one", "two"))
+    assert one.read_bytes() == two.read_bytes()
+
+
+def test_missing_results_give_a_clear_error(tmp_path):
+    r = _cli("report", "15.5", "--results", str(tmp_path), "--out", str(tmp_path / "f"))
+    assert r.exit_code == 2
+    assert "no stored results for experiment 'ch15_pbvs'" in r.output
+    assert "vsexp run experiments/chapter/pbvs.toml" in r.output
+    assert "Traceback" not in r.output
+    assert not (tmp_path / "f" / "fig15_5.png").exists()
+
+
+def test_incomplete_results_give_a_clear_error(results, tmp_path):
+    copy = tmp_path / "res"
+    shutil.copytree(results / "ch15_ibvs", copy / "ch15_ibvs")
+    mpath = copy / "ch15_ibvs" / "manifest.json"
+    m = json.loads(mpath.read_text())
+    for c in m["chunks"].values():
+        c["state"] = "pending"
+    m["state"] = "partial"
+    mpath.write_text(json.dumps(m))
+    r = _cli("report", "fig15_8", "--results", str(copy), "--out", str(tmp_path / "f"))
+    assert r.exit_code == 2
+    assert "results for experiment 'ch15_ibvs' are incomplete (1 of 1 chunks not done" in r.output
+    assert re.search(r"vsexp run \S*experiments/chapter/ibvs.toml", r.output)
+
+
+def test_results_without_history_say_how_to_record_it(tmp_path):
+    res = tmp_path / "res"
+    r = _cli("run", str(CHAPTER / "ibvs.toml"), "--results", str(res), "--workers", "1",
+             "--quiet", "--set", "record.history=none")
+    assert r.exit_code == 0, r.output
+    r = _cli("report", "15.6", "--results", str(res), "--out", str(tmp_path / "f"))
+    assert r.exit_code == 2
+    assert 'history = "full"' in r.output and "ch15_ibvs" in r.output
+
+
+def test_limited_runs_are_refused(tmp_path):
+    res = tmp_path / "res"
+    r = _cli("run", str(CHAPTER / "ibvs_depth.toml"), "--results", str(res), "--workers", "1",
+             "--quiet", "--limit", "1")
+    assert r.exit_code in (0, 1), r.output  # a comparison needs both depths: it may fail
+    r = _cli("report", "15.10", "--results", str(res), "--out", str(tmp_path / "f"))
+    assert r.exit_code == 2 and "--limit subset" in r.output
+
+
+def test_report_needs_a_name_or_all(tmp_path):
+    r = _cli("report", "--results", str(tmp_path))
+    assert r.exit_code == 2 and "--all" in r.output
+    r = _cli("report", "--list")
+    assert r.exit_code == 0 and "fig15_12   ch15_pbvs_wide, ch15_ibvs_wide" in r.output
+    assert "Examples" in _cli("report", "--help").output
+
+
+def test_page_marks_missing_experiments(tmp_path):
+    html = page.build(tmp_path, tmp_path / "figures")
+    assert "Not run yet: <code>vsexp run experiments/chapter/pbvs.toml</code>" in html
