@@ -1,0 +1,74 @@
+"""Shared by the runner, resume, Dask and CLI tests: small real experiments and result readers."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pandas as pd
+
+from vsexp import store
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# 16 episodes in 2 structural groups (the Jacobian choice), with pixel noise (so every episode's
+# seed matters) and every 4th step recorded (so traces are stored too).
+SWEEP = """\
+name = "{name}"
+description = "runner test sweep"
+seed = 11
+
+[controller]
+type = "ibvs"
+niter = {niter}
+eterm = {eterm}
+
+[noise]
+sigma = 0.3
+
+[record]
+history = 4
+
+[sweep]
+repeats = {repeats}
+
+[sweep.grid]
+"controller.jacobian" = ["current", "mean"]
+"controller.gain" = [0.06, 0.1]
+"""
+
+
+def write_sweep(folder: Path, name: str = "t_sweep", niter: int = 40, repeats: int = 4,
+                eterm: float = 0.5) -> Path:
+    """Write the test sweep (2 x 2 x `repeats` episodes) to `folder`/`name`.toml."""
+    path = folder / f"{name}.toml"
+    path.write_text(SWEEP.format(name=name, niter=niter, repeats=repeats, eterm=eterm))
+    return path
+
+
+def frames(results: Path, name: str) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """The stored runs and traces of one experiment."""
+    return store.load(name, results=results)
+
+
+def assert_same_results(a: tuple[pd.DataFrame, pd.DataFrame],
+                        b: tuple[pd.DataFrame, pd.DataFrame]) -> None:
+    """Exactly the same rows and values (runs and traces)."""
+    for x, y in zip(a, b, strict=True):
+        pd.testing.assert_frame_equal(x.reset_index(drop=True), y.reset_index(drop=True),
+                                      check_exact=True)
+
+
+def cli_env(**extra: str) -> dict[str, str]:
+    """Environment for a `python -m vsexp.cli` subprocess that imports this checkout."""
+    env = dict(os.environ, **extra)
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+    return env
+
+
+def cli_process(args: list[str], **extra: str) -> subprocess.Popen:
+    """Start `vsexp ARGS` in a subprocess."""
+    return subprocess.Popen([sys.executable, "-m", "vsexp.cli", *args], env=cli_env(**extra),
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)

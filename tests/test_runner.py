@@ -1,0 +1,149 @@
+"""The runner with the real engine, real worker processes and real Parquet parts."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from runner_helpers import assert_same_results, frames, write_sweep
+
+from vsexp import runner, store
+from vsexp.errors import VsexpError
+from vsexp.spec import load_experiment
+
+
+def _run(path, results, *, workers=1, chunk_size=None, limit=None, force=False,
+         overrides=(), executor="local"):
+    exp = load_experiment(path, list(overrides))
+    plan = runner.make_plan(exp, results, chunk_size, limit)
+    said: list[str] = []
+    res = runner.run(plan, workers=workers, executor=executor, force=force, say=said.append)
+    return res, said
+
+
+@pytest.fixture(scope="module")
+def sweep(tmp_path_factory):
+    return write_sweep(tmp_path_factory.mktemp("exp"))
+
+
+@pytest.fixture(scope="module")
+def baseline(sweep, tmp_path_factory):
+    """One uninterrupted run: one worker, one chunk a group."""
+    results = tmp_path_factory.mktemp("baseline")
+    res, _ = _run(sweep, results, workers=1, chunk_size=16)
+    assert res.ok and res.ran == 16
+    return frames(results, "t_sweep")
+
+
+def test_chunks_are_cut_per_group_with_ids_independent_of_workers(sweep, tmp_path):
+    plan = runner.make_plan(load_experiment(sweep), tmp_path, chunk_size=3)
+    assert [c.id for c in plan.chunks] == ["000-00000", "000-00001", "000-00002",
+                                           "001-00000", "001-00001", "001-00002"]
+    assert [c.size for c in plan.chunks] == [3, 3, 2, 3, 3, 2]
+    rows = np.concatenate([c.rows for c in plan.chunks])
+    assert sorted(rows) == list(range(16))
+    for c in plan.chunks:
+        assert plan.episodes["group"].iloc[c.rows].nunique() == 1
+
+
+def test_same_rows_for_any_number_of_workers_and_chunk_size(sweep, baseline, tmp_path):
+    res, said = _run(sweep, tmp_path, workers=2, chunk_size=3)
+    assert res.ok and said == ["new run: 16 episodes in 6 chunks (2 groups)"]
+    got = frames(tmp_path, "t_sweep")
+    assert_same_results(got, baseline)
+    runs, traces = got
+    assert {"controller.jacobian", "controller.gain", "seed", "group", "status"} <= set(runs)
+    assert len(traces) and set(traces["episode_id"]) == set(runs["episode_id"])
+    assert runs["seed"].nunique() == 16
+
+
+def test_parts_carry_versioned_metadata_and_manifest_records_the_run(sweep, tmp_path):
+    _run(sweep, tmp_path, workers=1, chunk_size=8)
+    s = store.Store(tmp_path, "t_sweep")
+    meta = store.part_metadata(s.part_path("runs", "000-00000"))
+    exp = load_experiment(sweep)
+    assert meta["schema_version"] == store.SCHEMA_VERSION
+    assert meta["spec_hash"] == exp.spec_hash and meta["master_seed"] == 11
+    m = json.loads(s.manifest_path.read_text())
+    assert m["state"] == "complete" and m["experiment_text"] == sweep.read_text()
+    assert m["resolved"] == json.loads(json.dumps(exp.resolved()))
+    assert {"commit", "dirty"} <= set(m["git"]) and m["packages"]["numpy"]
+    assert m["sessions"][0]["ran"] == 16 and m["sessions"][0]["ended"]
+    assert {c["state"] for c in m["chunks"].values()} == {"done"}
+    assert not (s.root / ".lock").exists()
+
+
+def test_an_exception_marks_its_chunk_and_a_rerun_retries_only_it(sweep, baseline, tmp_path,
+                                                                  monkeypatch):
+    monkeypatch.setenv(runner.FAULT_ENV, "raise:000-00001")
+    res, _ = _run(sweep, tmp_path, workers=2, chunk_size=3)
+    assert [cid for cid, _ in res.failed] == ["000-00001"] and res.ran == 13
+    runs, _ = frames(tmp_path, "t_sweep")
+    bad = runs[runs["status"] == "error"]
+    assert len(bad) == 3 and bad["message"].str.contains("fault injected").all()
+    assert bad["steps"].isna().all()
+    m = store.Store(tmp_path, "t_sweep").read_manifest()
+    assert m["state"] == "failed" and m["chunks"]["000-00001"]["state"] == "error"
+
+    monkeypatch.delenv(runner.FAULT_ENV)
+    res, said = _run(sweep, tmp_path, workers=2)
+    assert res.ok and res.ran == 3 and res.skipped == 13
+    assert said == ["resuming: 5 of 6 chunks stored, running 1 (3 episodes, 1 that failed before)"]
+    assert_same_results(frames(tmp_path, "t_sweep"), baseline)
+
+
+def test_a_worker_killed_inside_a_chunk_is_recorded_and_the_rest_completes(
+        sweep, baseline, tmp_path, monkeypatch):
+    monkeypatch.setenv(runner.FAULT_ENV, "kill:001-00000")
+    res, _ = _run(sweep, tmp_path, workers=2, chunk_size=3)
+    assert res.failed == [("001-00000", "worker process exited with code 70")]
+    assert res.ran == 13
+    runs, _ = frames(tmp_path, "t_sweep")
+    ok = runs["status"] != "error"
+    assert (~ok).sum() == 3
+    # error rows make the integer columns nullable (float) in pandas: compare the others as ints
+    got = runs[ok].astype({"steps": "int64", "first_left_image": "int64"})
+    want = baseline[0][baseline[0]["episode_id"].isin(got["episode_id"])]
+    assert_same_results((got, got.iloc[:0]), (want, want.iloc[:0]))
+
+
+def test_limit_runs_an_evenly_spread_deterministic_subset(sweep, baseline, tmp_path):
+    res, _ = _run(sweep, tmp_path, workers=1, limit=5)
+    assert res.ok and res.episodes == 5
+    runs, _ = frames(tmp_path, "t_sweep")
+    assert list(runs["episode_index"]) == [0, 3, 6, 9, 12]
+    want = baseline[0].iloc[[0, 3, 6, 9, 12]].reset_index(drop=True)
+    assert_same_results((runs, runs.iloc[:0]), (want, want.iloc[:0]))
+
+
+def test_a_changed_spec_is_refused_unless_forced(sweep, tmp_path):
+    _run(sweep, tmp_path, workers=1, chunk_size=3)
+    with pytest.raises(VsexpError, match=r"the experiment changed .* --force"):
+        _run(sweep, tmp_path, overrides=["noise.sigma=0.1"])
+    res, said = _run(sweep, tmp_path, overrides=["noise.sigma=0.1"], force=True, chunk_size=8)
+    assert res.ok and res.ran == 16 and said[0].startswith("--force: discarding")
+    s = store.Store(tmp_path, "t_sweep")
+    assert s.read_manifest()["spec_hash"] == load_experiment(sweep, ["noise.sigma=0.1"]).spec_hash
+    assert s.part_ids("runs") == s.part_ids("traces") == {"000-00000", "001-00000"}
+
+
+def test_another_layout_is_refused_unless_forced(sweep, tmp_path):
+    _run(sweep, tmp_path, workers=1, chunk_size=3)
+    with pytest.raises(VsexpError, match=r"--chunk-size 3 .* --chunk-size 5"):
+        _run(sweep, tmp_path, chunk_size=5)
+    with pytest.raises(VsexpError, match=r"--limit None.*--limit 4"):
+        _run(sweep, tmp_path, limit=4)
+    res, said = _run(sweep, tmp_path)  # no --chunk-size: the stored one
+    assert res.ran == 0 and said == ["nothing to do: all 6 chunks are stored"]
+
+
+def test_bad_runner_options_are_clean_errors(sweep, tmp_path):
+    exp = load_experiment(sweep)
+    with pytest.raises(VsexpError, match="--chunk-size must be at least 1"):
+        runner.make_plan(exp, tmp_path, chunk_size=0)
+    plan = runner.make_plan(exp, tmp_path)
+    with pytest.raises(VsexpError, match="--workers"):
+        runner.run(plan, workers=0)
+    with pytest.raises(VsexpError, match="--executor"):
+        runner.run(plan, executor="slurm")
