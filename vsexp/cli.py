@@ -281,6 +281,10 @@ def show(name: str, results: Path, by: tuple[str, ...]) -> None:
     from vsexp.summary import group_columns, summarize
 
     m, runs = _stored(name, results)
+    unknown = [c for c in by if c not in runs.columns]
+    if unknown:
+        raise VsexpError(f"--by {unknown[0]!r}: no such column (columns: "
+                         f"{', '.join(map(str, runs.columns))})")
     click.echo(f"experiment {name}: {' '.join(str(m.get('description') or '').split())}")
     git = m.get("git") or {}
     click.echo(f"file {m.get('experiment_file')}  spec hash {str(m.get('spec_hash'))[:16]}  "
@@ -292,10 +296,6 @@ def show(name: str, results: Path, by: tuple[str, ...]) -> None:
         click.echo("no episodes stored yet")
         return
     cols = list(by) if by else group_columns(runs, m.get("swept", []))
-    unknown = [c for c in cols if c not in runs.columns]
-    if unknown:
-        raise VsexpError(f"--by {unknown[0]!r}: no such column (columns: "
-                         f"{', '.join(map(str, runs.columns))})")
     click.echo(summarize(runs, cols).to_string(index=False))
 
 
