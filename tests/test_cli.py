@@ -1,0 +1,184 @@
+"""The command line through click's CliRunner: the smoke experiments on two workers, every command,
+its help, and clean one-line errors with exit code 2."""
+
+from __future__ import annotations
+
+import io
+import json
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+from runner_helpers import ROOT
+
+from vsexp.cli import main
+from vsexp.progress import Progress
+
+SMOKE = sorted((ROOT / "experiments" / "smoke").glob("*.toml"))
+COMMANDS = ["run", "plan", "ls", "show", "query", "check"]
+
+
+def _invoke(*args: str):
+    return CliRunner().invoke(main, [str(a) for a in args])
+
+
+@pytest.fixture(scope="module")
+def results(tmp_path_factory) -> Path:
+    """The smoke experiments, each run through the CLI on two workers."""
+    out = tmp_path_factory.mktemp("results")
+    for path in SMOKE:
+        r = _invoke("run", path, "--results", out, "--workers", 2)
+        assert r.exit_code == 0, r.output
+        assert "expectations hold" in r.output and "FAIL" not in r.output
+    return out
+
+
+def test_smoke_experiments_exist_and_carry_expectations():
+    assert len(SMOKE) >= 3
+    for path in SMOKE:
+        assert "[expect]" in path.read_text()
+
+
+def test_run_prints_the_plan_progress_and_summary(results):
+    r = _invoke("run", SMOKE[0], "--results", results)
+    assert r.exit_code == 0, r.output
+    assert "nothing to do: all 1 chunks are stored" in r.output
+    assert "0 episodes run, 6 already stored, 0 chunks failed" in r.output
+
+
+def test_run_progress_is_plain_lines_off_a_terminal(tmp_path):
+    r = _invoke("run", SMOKE[0], "--results", tmp_path, "-w", 1)
+    assert r.exit_code == 0, r.output
+    assert "6/6 episodes (100%)" in r.output and "\r" not in r.output
+    r = _invoke("run", SMOKE[0], "--results", tmp_path, "--force", "--quiet")
+    assert "episodes (100%)" not in r.output
+
+
+def test_failed_expectation_exits_1_with_the_numbers(results):
+    nominal = ROOT / "experiments" / "smoke" / "ibvs_nominal.toml"
+    r = _invoke("run", nominal, "--results", results, "--set", "expect.median_steps.max=3")
+    assert r.exit_code == 1
+    assert "FAIL  median_steps = 89  (expected <= 3)" in r.output, r.output
+    assert "1 failed" in r.output
+
+
+def test_plan_shows_episodes_chunks_stored_and_size(results):
+    r = _invoke("plan", ROOT / "experiments" / "smoke" / "ibvs_depth.toml", "--results", results)
+    assert r.exit_code == 0, r.output
+    for text in ("experiment smoke_ibvs_depth", "controller.depth", "episodes 6",
+                 "groups 1, chunks 1", "stored 1 of 1 chunks", "nothing to do", "output about"):
+        assert text in r.output
+    r = _invoke("plan", ROOT / "experiments" / "smoke" / "ibvs_depth.toml", "--results", results,
+                "--set", "noise.sigma=1")
+    assert "cannot be resumed" in r.output and "--force" in r.output
+
+
+def test_ls_lists_experiments_with_counts_and_state(results, tmp_path):
+    r = _invoke("ls", "--results", results)
+    assert r.exit_code == 0
+    lines = r.output.splitlines()
+    assert lines[0].split() == ["experiment", "episodes", "chunks", "state", "ended"]
+    assert any(ln.startswith("smoke_ibvs_depth") and "6/6" in ln and "complete" in ln
+               for ln in lines)
+    assert "no experiments" in _invoke("ls", "--results", tmp_path).output
+
+
+def test_show_summarises_by_the_swept_parameters(results):
+    r = _invoke("show", "smoke_ibvs_depth", "--results", results)
+    assert r.exit_code == 0, r.output
+    header = next(ln for ln in r.output.splitlines() if "steps_med" in ln).split()
+    assert header[:4] == ["controller.depth", "n", "converged", "steps_med"]
+    assert "steps_p90" in header and "err_px_med" in header
+    r = _invoke("show", "smoke_ibvs_depth", "--results", results, "--by", "status")
+    assert r.exit_code == 0 and "converged" in r.output
+
+
+def test_check_passes_on_stored_results(results):
+    r = _invoke("check", "smoke_ibvs_depth", "--results", results)
+    assert r.exit_code == 0, r.output
+    assert "median_steps along controller.depth" in r.output and "3 of 3" in r.output
+
+
+def test_query_in_three_formats(results):
+    sql = "SELECT experiment, count(*) AS n FROM runs GROUP BY experiment ORDER BY experiment"
+    table = _invoke("query", sql, "--results", results)
+    assert table.exit_code == 0 and "smoke_pbvs_nominal" in table.output
+    csv = _invoke("query", sql, "--results", results, "--format", "csv")
+    assert csv.output.splitlines()[0] == "experiment,n"
+    rows = json.loads(_invoke("query", sql, "--results", results, "--format", "json").output)
+    assert {r["experiment"]: r["n"] for r in rows} == {p: 6 for p in (
+        "smoke_ibvs_depth", "smoke_ibvs_nominal", "smoke_pbvs_nominal")}
+    r = _invoke("query", 'SELECT "controller.depth", median(steps) AS m FROM runs WHERE '
+                "experiment = 'smoke_ibvs_depth' GROUP BY 1 ORDER BY 2", "--results", results,
+                "--format", "json")
+    assert [d["controller.depth"] for d in json.loads(r.output)] == ["true", "1.0"]
+    r = _invoke("query", "SELECT count(*) AS n FROM traces", "--results", results, "--format",
+                "csv")
+    assert r.exit_code == 0 and r.output.splitlines() == ["n", "0"]
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_every_command_has_help_with_examples(command):
+    r = _invoke(command, "--help")
+    assert r.exit_code == 0 and "Example" in r.output and "Usage: main " + command in r.output
+
+
+def test_main_help_lists_the_commands():
+    r = _invoke("--help")
+    assert r.exit_code == 0
+    for command in COMMANDS:
+        assert f"  {command} " in r.output
+
+
+def _bad_toml(tmp_path: Path) -> Path:
+    p = tmp_path / "bad.toml"
+    p.write_text('name = "bad"\n[controller]\ntype = "ibvs"\ngian = 0.1\n')
+    return p
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["run", "{bad}"], "bad.toml: controller.gian: unknown key (did you mean 'controller.gain'?)"),
+    (["run", "{smoke}", "--set", "controller.gain=-1"], "controller.gain"),
+    (["run", "{smoke}", "--set", "nonsense"], "--set: nonsense: got 'nonsense'; expected"),
+    (["plan", "{bad}"], "unknown key"),
+    (["show", "nope"], "no experiment 'nope'"),
+    (["check", "nope"], "no experiment 'nope'"),
+    (["query", "SELECT nope FROM runs"], "query failed: Binder Error"),
+    (["show", "smoke_ibvs_depth", "--by", "nope"], "--by 'nope': no such column"),
+    (["show", "../etc"], "invalid experiment name"),
+])
+def test_bad_input_is_one_line_and_exit_2(results, tmp_path, args, message):
+    subs = {"{bad}": str(_bad_toml(tmp_path)), "{smoke}": str(SMOKE[0])}
+    r = _invoke(*[subs.get(a, a) for a in args], "--results", results)
+    assert r.exit_code == 2, r.output
+    assert "Traceback" not in r.output
+    lines = r.output.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0], r.output
+
+
+@pytest.mark.parametrize("args", [
+    ["run", "missing.toml"],
+    ["run", "{smoke}", "--workers", "0"],
+    ["run", "{smoke}", "--executor", "slurm"],
+    ["run", "{smoke}", "--limit", "0"],
+    ["query", "SELECT 1", "--format", "xml"],
+])
+def test_bad_options_are_usage_errors_with_exit_2(args):
+    r = _invoke(*[str(SMOKE[0]) if a == "{smoke}" else a for a in args])
+    assert r.exit_code == 2 and "Traceback" not in r.output and "Error" in r.output
+
+
+def test_progress_redraws_one_line_on_a_terminal_and_is_silent_when_quiet():
+    tty = io.StringIO()
+    p = Progress(tty, tty=True)
+    p.start(10, skipped=2)
+    p.advance(4)
+    p.close()
+    assert tty.getvalue().startswith("\r[") and "6/10 episodes (60%)" in tty.getvalue()
+    assert "left" in tty.getvalue() and tty.getvalue().endswith("\n")
+    quiet = io.StringIO()
+    q = Progress(quiet, quiet=True, tty=True)
+    q.start(10)
+    q.advance(10)
+    q.close()
+    assert quiet.getvalue() == ""
