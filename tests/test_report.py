@@ -134,6 +134,28 @@ def test_chapter_claims_hold_in_the_stored_runs(loaded):
     assert 0.05 < rot.retreat.iloc[0] < 1.0 and rot.retreat.iloc[1] > 5.0
 
 
+def _bend(exp: data.Experiment, ep: str) -> np.ndarray:
+    """Per point: largest distance of its image path from the straight chord, over the chord."""
+    uv = exp.trace(ep).uv
+    a, d = uv[0], uv[-1] - uv[0]
+    length = np.linalg.norm(d, axis=1)
+    normal = np.stack([-d[:, 1], d[:, 0]], axis=1) / length[:, None]
+    return np.abs(np.einsum("kni,ni->kn", uv - a, normal)).max(axis=0) / length
+
+
+def test_ibvs_paths_are_nearly_straight_pbvs_and_wrong_depths_curve(loaded):
+    """Figs. 15.5, 15.8, 15.10, 15.12: "an almost straight-line path in the image" for IBVS,
+    "a curved path" for PBVS, and "no longer straight" with a wrong constant depth."""
+    ibvs, pbvs, depth = loaded["ch15_ibvs"], loaded["ch15_pbvs"], loaded["ch15_ibvs_depth"]
+    straight = _bend(ibvs, ibvs.only_episode())
+    assert straight.max() < 0.1
+    assert _bend(pbvs, pbvs.only_episode()).min() > straight.max()
+    for z in (1.0, 10.0):
+        assert _bend(depth, depth.episode(controller__depth=z)).max() > 2 * straight.max()
+    wide = loaded["ch15_ibvs_wide"]
+    assert _bend(wide, wide.only_episode()).max() < 0.02  # tiny gain: straight lines
+
+
 # --- registry ------------------------------------------------------------------------------
 
 def test_registry_names_every_chapter_figure_in_order():
