@@ -401,7 +401,7 @@ def load_experiment(path: str | Path, overrides: Sequence[str] = ()) -> Experime
                             "parameter key, name, seed, sweep.<...> or expect.<...>")
 
     for key, _ in parsed:  # `sweep.<key>` is the grid axis: blame --set for its errors too
-        if key.removeprefix("sweep.") in PARAMS:
+        if key.startswith("sweep.") and key.removeprefix("sweep.") in PARAMS:
             src.overridden.add("sweep.grid." + key.removeprefix("sweep."))
     name, description, seed = _check_top(top, path, src)
     base = {k: p.default for k, p in PARAMS.items()}

@@ -534,11 +534,11 @@ def validate_episodes(exp: Experiment) -> None:
         try:
             check_combination(params, exp.source, row["episode_id"] if varying else "",
                               [k for k in swept if k in varying])
-        except SpecError as e:
+        except SpecError as e:  # name the block of a swept culprit: sweep.grid.<key>
             key = e.key
             if key and key.startswith("sweep."):
                 key = "sweep." + names[key.removeprefix("sweep.")]
-            raise SpecError(e.file, key, e.message) from None
+            raise exp.source.error(key, e.message) from None
 
     if exp.base["controller.type"] == "flowfield" and "controller.type" not in swept:
         return
