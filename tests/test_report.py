@@ -347,6 +347,7 @@ def test_report_all_writes_every_figure_and_the_page(results, tmp_path):
     assert index.count("data:image/png;base64,") == len(names())
     assert "FAILED" not in index and "Could not check" not in index
     assert "expectations hold" in index and "Experiment file" in index
+    assert "<h2>Figures</h2>" in index and "not drawn" not in index
     assert not re.search(r"(src|href)=[\"']https?:", index)  # no network
 
 

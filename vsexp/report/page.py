@@ -157,11 +157,30 @@ def build(results: Path, figures: Path, fmt: str = "png") -> str:
              "<h1>vsexp: the figures of chapter 15, from stored results</h1>",
              "<p>Every figure below was drawn by <code>vsexp report</code> from the Parquet "
              "results of the experiment beside it; nothing here was re-simulated.</p>",
-             f"<nav>{nav}</nav>"]
+             f"<nav>{nav}</nav>", _overview(figures, fmt, stored)]
     for name in names:
         parts.append(_experiment_html(results, figures, fmt, name, stored.get(name)))
     parts.append("</body></html>")
     return "\n".join(parts)
+
+
+def _overview(figures: Path, fmt: str, stored: dict) -> str:
+    """A table of every chapter figure: what it shows, the experiment(s) it comes from, and
+    whether it has been drawn."""
+    rows = []
+    for fig in registry.names():
+        spec = registry.REGISTRY[fig]
+        links = ", ".join(f'<a href="#{html.escape(n)}">{html.escape(n)}</a>'
+                          + ("" if n in stored else ' <span class="missing">(not run)</span>')
+                          for n in spec.needs)
+        drawn = (figures / f"{fig}.{fmt}").exists()
+        state = "drawn" if drawn else '<span class="missing">not drawn</span>'
+        title = fig.replace("fig15_", "Fig. 15.")
+        rows.append(f'<tr><td class="l">{title}</td><td class="l">{html.escape(spec.caption)}'
+                    f'</td><td class="l">{links}</td><td class="l">{state}</td></tr>')
+    return ("<h2>Figures</h2><table><thead><tr><th class='l'>figure</th><th class='l'>shows"
+            "</th><th class='l'>experiment</th><th class='l'>state</th></tr></thead><tbody>"
+            + "".join(rows) + "</tbody></table>")
 
 
 def _experiment_html(results: Path, figures: Path, fmt: str, name: str,
