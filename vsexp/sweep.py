@@ -21,7 +21,7 @@ Syntax (the `[sweep]` table of an experiment file; keys are `vsexp.params` keys,
     "controller.gain" = { uniform = [0.02, 0.2] }      # uniform on [a, b]
     "noise.sigma" = { normal = [1.0, 0.2] }           # mean, standard deviation
     "camera.f" = { loguniform = [4e-3, 16e-3] }       # log-uniform on [a, b], 0 < a
-    "controller.jacobian" = { choice = ["current", "mean"] }   # equally likely values
+    "controller.jacobian" = { choice = ["current", "mean"] }   # equally likely (repeat to weight)
     "initial.pose" = { perturb = "SE3(1,1,-3)*SE3.Rz(0.6)", translation = 0.2, rotation = 0.1 }
 
 The blocks combine as a product: grid (product of its axes) x zip x random (count rows) x
@@ -131,8 +131,8 @@ def flatten_sweep(raw: Mapping[str, Any], src: Source) -> dict[str, Any]:
             body = dict(v)
             if k == "random" and "count" in body:
                 out["random_count"] = body.pop("count")
-            items = flatten(body, "", src, f"sweep.{k}")
-            out[k].update(items)
+            for key, spec in flatten(body, "", src, f"sweep.{k}").items():
+                _put(out, k, key, spec, src, f"sweep.{k}.{key}")
         elif k in PARAMS or (isinstance(v, Mapping) and any(p.startswith(f"{k}.") for p in PARAMS)
                              and not _is_axis_spec(v)):
             for key, spec in flatten({k: v}, "", src, "sweep").items():
@@ -263,7 +263,10 @@ def _distribution(key: str, spec: Any, src: Source, where: str) -> dict[str, Any
     if dist == "perturb":
         if kind != "pose":
             raise src.error(where, f"perturb applies to poses; '{key}' is a {kind}")
-        centre = canonical(key, check_value(key, spec["perturb"], Source(src.file_for(where))))
+        try:
+            centre = canonical(key, check_value(key, spec["perturb"], src))
+        except SpecError as e:
+            raise src.error(where, f"perturb: {e.message}") from None
         spreads = {}
         for s in ("translation", "rotation"):
             x = spec.get(s, 0.0)
