@@ -523,6 +523,10 @@ def validate_episodes(exp: Experiment) -> None:
     point in front of the camera at every episode's initial pose. Raises SpecError."""
     ex = _expand(exp)
     t = ex.table
+    dup = t["episode_id"].duplicated()
+    if dup.any():  # values that differ only beyond the 12 digits an id keeps
+        raise exp.source.error("sweep", f"two episodes share the id {t['episode_id'][dup].iloc[0]}"
+                               "; expected values that differ within 12 significant digits")
     _check_draws(exp, ex.draws)
     swept = exp.sweep.swept_keys()
     block = {k: "grid" for k in exp.sweep.grid} | {k: "zip" for k in exp.sweep.zip} | {
