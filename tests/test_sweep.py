@@ -242,3 +242,29 @@ def test_expansion_is_deterministic(tmp_path: Path) -> None:
     a = expand(load(tmp_path, BRIEF, name="a.toml"))
     b = expand(load(tmp_path, BRIEF, name="b.toml"))
     pd.testing.assert_frame_equal(a, b)
+
+
+def test_brief_blocks_verbatim(tmp_path: Path) -> None:
+    """The syntax examples of the design brief, as written (random keys in a file of their own,
+    since a key may be swept by one block only)."""
+    products = load(tmp_path, """
+[sweep]
+repeats = 3                      # same parameters, different seeds
+[sweep.grid]                     # Cartesian product
+"controller.gain" = [0.04, 0.08, 0.16]
+"noise.sigma" = { linspace = [0, 2, 5] }      # also logspace = [a, b, n] (exponents like numpy)
+[sweep.zip]                      # paired axes, equal lengths
+"controller.depth" = [1.0, 3.0, 10.0]
+"controller.eterm" = [0.5, 0.5, 1.0]
+""", name="p.toml")
+    assert len(expand(products)) == 3 * 5 * 3 * 3
+    random = load(tmp_path, """
+[sweep.random]                   # random sampling, count and distributions, seeded by master seed
+count = 100
+"controller.gain" = { uniform = [0.02, 0.2] }
+"noise.sigma" = { normal = [1.0, 0.2] }
+"initial.pose" = { perturb = "SE3(1,1,-3)*SE3.Rz(0.6)", translation = 0.2, rotation = 0.1 }
+""", name="r.toml")
+    t = expand(random)
+    assert len(t) == 100 and t["controller.gain"].between(0.02, 0.2).all()
+    assert t["initial.pose"].str.startswith("SE3(").all() and t["initial.pose"].nunique() == 100
