@@ -232,8 +232,11 @@ def flatten(table: Mapping[str, Any], prefix: str, src: Source, where: str) -> d
         elif isinstance(v, Mapping) and any(p.startswith(path + ".") for p in PARAMS):
             out.update(flatten(v, path, src, where))
         else:
-            raise src.error(full, "unknown key" + suggest(path, PARAMS) + "; see vsexp.params "
-                            "for the keys an experiment may set")
+            section = path.split(".", 1)[0]
+            keys = [p.split(".", 1)[1] for p in PARAMS if p.startswith(section + ".")]
+            known = f"; keys of [{section}]: " + ", ".join(keys) if keys else \
+                "; expected a parameter key such as controller.gain"
+            raise src.error(full, "unknown key" + suggest(path, PARAMS) + known)
     return out
 
 
