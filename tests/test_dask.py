@@ -22,17 +22,16 @@ def sweep(tmp_path_factory):
 @pytest.fixture(scope="module")
 def baseline(sweep, tmp_path_factory):
     results = tmp_path_factory.mktemp("local")
-    res = runner.run(runner.make_plan(load_experiment(sweep), results, 16), workers=1)
+    res = runner.run(load_experiment(sweep), results, chunk_size=16)
     assert res.ok
     return frames(results, "t_sweep")
 
 
 def test_dask_local_cluster_stores_the_rows_of_the_local_pool(sweep, baseline, tmp_path):
-    plan = runner.make_plan(load_experiment(sweep), tmp_path, chunk_size=5)
-    res = runner.run(plan, workers=2, executor="dask")
+    res = runner.run(load_experiment(sweep), tmp_path, chunk_size=5, workers=2, executor="dask")
     assert res.ok and res.ran == 16
     assert_same_results(frames(tmp_path, "t_sweep"), baseline)
-    session = plan.store.read_manifest()["sessions"][-1]
+    session = res.store.read_manifest()["sessions"][-1]
     assert session["executor"] == "dask" and session["workers"] == 2
 
 
@@ -42,13 +41,13 @@ def test_dask_scheduler_failure_isolated_then_resumed_by_the_local_pool(sweep, b
                                        dashboard_address=None, silence_logs=logging.ERROR)
     try:
         monkeypatch.setenv(runner.FAULT_ENV, "raise:001-00001")
-        plan = runner.make_plan(load_experiment(sweep), tmp_path, chunk_size=3)
-        res = runner.run(plan, executor="dask", scheduler=cluster.scheduler_address)
+        res = runner.run(load_experiment(sweep), tmp_path, chunk_size=3, executor="dask",
+                         scheduler=cluster.scheduler_address)
         assert [cid for cid, _ in res.failed] == ["001-00001"] and res.ran == 13
         assert "fault injected" in res.failed[0][1]
     finally:
         cluster.close()
     monkeypatch.delenv(runner.FAULT_ENV)
-    res = runner.run(runner.make_plan(load_experiment(sweep), tmp_path), workers=2)
+    res = runner.run(load_experiment(sweep), tmp_path, workers=2)
     assert res.ok and res.ran == 3
     assert_same_results(frames(tmp_path, "t_sweep"), baseline)

@@ -16,9 +16,9 @@ from vsexp.spec import load_experiment
 def _run(path, results, *, workers=1, chunk_size=None, limit=None, force=False,
          overrides=(), executor="local"):
     exp = load_experiment(path, list(overrides))
-    plan = runner.make_plan(exp, results, chunk_size, limit)
     said: list[str] = []
-    res = runner.run(plan, workers=workers, executor=executor, force=force, say=said.append)
+    res = runner.run(exp, results, chunk_size=chunk_size, limit=limit, workers=workers,
+                     executor=executor, force=force, say=said.append)
     return res, said
 
 
@@ -142,8 +142,7 @@ def test_bad_runner_options_are_clean_errors(sweep, tmp_path):
     exp = load_experiment(sweep)
     with pytest.raises(VsexpError, match="--chunk-size must be at least 1"):
         runner.make_plan(exp, tmp_path, chunk_size=0)
-    plan = runner.make_plan(exp, tmp_path)
     with pytest.raises(VsexpError, match="--workers"):
-        runner.run(plan, workers=0)
+        runner.run(exp, tmp_path, workers=0)
     with pytest.raises(VsexpError, match="--executor"):
-        runner.run(plan, executor="slurm")
+        runner.run(exp, tmp_path, executor="slurm")

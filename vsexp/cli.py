@@ -126,19 +126,20 @@ def run(experiment: Path, workers: int | None, executor: str, scheduler: str | N
         overrides: tuple[str, ...], results: Path, limit: int | None, chunk_size: int | None,
         force: bool, quiet: bool) -> None:
     """Run EXPERIMENT (a TOML file), store its results, then check its [expect] table."""
+    if scheduler:
+        executor = "dask"
+    if executor == "local":  # the workers' imports then overlap this process's own
+        from vsexp.pool import warm_up
+
+        warm_up()
     from vsexp import runner
     from vsexp.progress import Progress
 
-    if scheduler:
-        executor = "dask"
-    if executor == "local":
-        runner.warm_up()
     exp = _load(experiment, overrides)
-    plan = runner.make_plan(exp, results, chunk_size, limit)
     try:
-        res = runner.run(plan, workers=workers or _cpus(), executor=executor,
-                         scheduler=scheduler, force=force, progress=Progress(quiet=quiet),
-                         say=click.echo)
+        res = runner.run(exp, results, chunk_size=chunk_size, limit=limit,
+                         workers=workers or _cpus(), executor=executor, scheduler=scheduler,
+                         force=force, progress=Progress(quiet=quiet), say=click.echo)
     except KeyboardInterrupt:
         click.echo("interrupted: what finished is stored; run again to resume", err=True)
         sys.exit(130)

@@ -18,6 +18,8 @@ from multiprocessing.connection import Connection, wait
 from typing import Any
 
 _POLL_S = 1.0
+VSEXP_WORKER_MODULES = ("vsexp.runner", "vsexp.batch")
+"""What vsexp's workers import; the fork server imports it once so every worker starts warm."""
 # One engine process a core: BLAS thread pools in each worker would only fight over the cores.
 _WORKER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
@@ -83,7 +85,7 @@ class _Worker:
         self.conn.close()
 
 
-def _context(preload: tuple[str, ...]) -> Any:
+def _context(preload: tuple[str, ...] = VSEXP_WORKER_MODULES) -> Any:
     """The "forkserver" context (spawn where there is none), its server preloading `preload`."""
     if "forkserver" not in mp.get_all_start_methods():
         return mp.get_context("spawn")
@@ -93,7 +95,7 @@ def _context(preload: tuple[str, ...]) -> Any:
     return ctx
 
 
-def warm_up(preload: tuple[str, ...] = ()) -> None:
+def warm_up(preload: tuple[str, ...] = VSEXP_WORKER_MODULES) -> None:
     """Start the fork server now, so its imports of `preload` overlap the caller's own work."""
     ctx = _context(preload)
     if ctx.get_start_method() != "forkserver":
@@ -120,7 +122,7 @@ class SupervisedPool:
     """
 
     def __init__(self, workers: int, fn: Callable[[Any], Any],
-                 preload: tuple[str, ...] = ()) -> None:
+                 preload: tuple[str, ...] = VSEXP_WORKER_MODULES) -> None:
         warm_up(preload)
         self._ctx = _context(preload)
         self._fn = fn

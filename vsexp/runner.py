@@ -337,20 +337,10 @@ def _error_table(task: ChunkTask, message: str) -> pa.Table:
 # --- executors ------------------------------------------------------------------------------------
 
 
-WORKER_MODULES = ("vsexp.runner", "vsexp.batch")
-
-
-def warm_up() -> None:
-    """Start the local pool's fork server early, so its imports overlap loading the experiment."""
-    from vsexp.pool import warm_up as start
-
-    start(WORKER_MODULES)
-
-
 def _local_outputs(tasks: Iterator[ChunkTask], workers: int) -> Iterator[ChunkOutput]:
     from vsexp.pool import SupervisedPool, TaskFailed
 
-    with SupervisedPool(workers, execute_chunk, preload=WORKER_MODULES) as pool:
+    with SupervisedPool(workers, execute_chunk) as pool:
         for cid, out in pool.run((t.chunk_id, t) for t in tasks):
             yield ChunkOutput(cid, error=out.message) if isinstance(out, TaskFailed) else out
 
@@ -391,23 +381,26 @@ def _dask_outputs(tasks: Iterator[ChunkTask], workers: int,
 # --- the run --------------------------------------------------------------------------------------
 
 
-def run(plan: Plan, *, workers: int = 1, executor: str = "local", scheduler: str | None = None,
-        force: bool = False, progress: Progress | None = None,
+def run(exp: Any, results: str | Path = "results", *, chunk_size: int | None = None,
+        limit: int | None = None, workers: int = 1, executor: str = "local",
+        scheduler: str | None = None, force: bool = False, progress: Progress | None = None,
         say: Callable[[str], None] = lambda s: None) -> RunResult:
-    """Run the chunks `plan` still needs and store each as it finishes; resume by default.
+    """Run the chunks of `exp` not yet stored under `results`, storing each as it finishes.
 
-    Refuses if the stored results belong to another version of the experiment (unless `force`,
-    which discards them), or if another run holds the experiment's lock.
+    Resumes by default. Refuses if the stored results belong to another version of the
+    experiment or another chunk layout (unless `force`, which discards them), or if another run
+    holds the experiment's lock. Planning happens under the lock, so two runs never race.
+    Scripts that call this must guard their top level with `if __name__ == "__main__":`, as
+    worker processes import the main module.
     """
     if executor not in ("local", "dask"):
         raise VsexpError(f"--executor must be 'local' or 'dask' (got {executor!r})")
     if workers < 1:
         raise VsexpError(f"--workers must be at least 1 (got {workers})")
     t0 = time.perf_counter()
-    store = plan.store
+    store = st.Store(results, exp.name)
     with store.lock():
-        # Plan again under the lock: another run may have stored chunks since `plan` was made.
-        plan = make_plan(plan.exp, store.root.parent, plan.chunk_size, plan.limit)
+        plan = make_plan(exp, results, chunk_size, limit)
         if plan.conflict and not force:
             raise VsexpError(f"{store.root}: {plan.conflict}; rerun with --force to discard the "
                              "stored results and start afresh")
