@@ -131,8 +131,8 @@ def figure_html(path: Path, caption: str) -> str:
         data = base64.b64encode(path.read_bytes()).decode()
         body = f'<img alt="{html.escape(path.stem)}" src="data:{MIME[fmt]};base64,{data}">'
     title = path.stem.replace("fig15_", "Fig. 15.")
-    return (f"<figure>{body}<figcaption><b>{html.escape(title)}</b> "
-            f"{html.escape(caption)}</figcaption></figure>")
+    return (f'<figure id="{html.escape(path.stem)}">{body}<figcaption>'
+            f"<b>{html.escape(title)}</b> {html.escape(caption)}</figcaption></figure>")
 
 
 def _order(names: list[str]) -> list[str]:
@@ -158,8 +158,9 @@ def build(results: Path, figures: Path, fmt: str = "png") -> str:
              "<p>Every figure below was drawn by <code>vsexp report</code> from the Parquet "
              "results of the experiment beside it; nothing here was re-simulated.</p>",
              f"<nav>{nav}</nav>", _overview(figures, fmt, stored)]
+    shown: set[str] = set()  # a figure drawn from two experiments is embedded once
     for name in names:
-        parts.append(_experiment_html(results, figures, fmt, name, stored.get(name)))
+        parts.append(_experiment_html(results, figures, fmt, name, stored.get(name), shown))
     parts.append("</body></html>")
     return "\n".join(parts)
 
@@ -184,7 +185,7 @@ def _overview(figures: Path, fmt: str, stored: dict) -> str:
 
 
 def _experiment_html(results: Path, figures: Path, fmt: str, name: str,
-                     manifest: dict | None) -> str:
+                     manifest: dict | None, shown: set[str]) -> str:
     out = [f'<h2 id="{html.escape(name)}">{html.escape(name)}</h2>']
     if manifest is None:
         stem = name.removeprefix("ch15_")
@@ -214,7 +215,12 @@ def _experiment_html(results: Path, figures: Path, fmt: str, name: str,
     for fig in figs:
         path = figures / f"{fig}.{fmt}"
         if path.exists():
-            out.append(figure_html(path, registry.REGISTRY[fig].caption))
+            if fig in shown:
+                out.append(f'<p>{fig.replace("fig15_", "Fig. 15.")}: see <a href="#{fig}">'
+                           "above</a>.</p>")
+            else:
+                out.append(figure_html(path, registry.REGISTRY[fig].caption))
+                shown.add(fig)
         else:
             out.append(f'<p class="missing">{fig}: not drawn yet (<code>vsexp report '
                        f"{fig}</code>)</p>")
