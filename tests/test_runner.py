@@ -122,7 +122,7 @@ def test_a_changed_spec_is_refused_unless_forced(sweep, tmp_path):
     with pytest.raises(VsexpError, match=r"the experiment changed .* --force"):
         _run(sweep, tmp_path, overrides=["noise.sigma=0.1"])
     res, said = _run(sweep, tmp_path, overrides=["noise.sigma=0.1"], force=True, chunk_size=8)
-    assert res.ok and res.ran == 16 and said[0].startswith("--force: discarding")
+    assert res.ok and res.ran == 16 and said[0].startswith("--force: discarded stored results; 16")
     s = store.Store(tmp_path, "t_sweep")
     assert s.read_manifest()["spec_hash"] == load_experiment(sweep, ["noise.sigma=0.1"]).spec_hash
     assert s.part_ids("runs") == s.part_ids("traces") == {"000-00000", "001-00000"}

@@ -12,6 +12,7 @@ exception, or its worker process dying) marks that chunk's episodes `error` and 
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shlex
 import socket
@@ -78,9 +79,9 @@ class Plan:
     def groups(self) -> int:
         return len({c.group for c in self.chunks})
 
-    def todo(self, force: bool = False) -> list[Chunk]:
-        """Chunks a run would compute: all of them afresh, else those not stored."""
-        if force or self.conflict:
+    def todo(self) -> list[Chunk]:
+        """Chunks a run would compute: those not stored (all of them if none can be reused)."""
+        if self.conflict:
             return list(self.chunks)
         return [c for c in self.chunks if c.id not in self.stored]
 
@@ -201,16 +202,14 @@ def _conflict(manifest: dict[str, Any], plan: Plan) -> str | None:
     return None
 
 
-def describe(plan: Plan, force: bool = False) -> str:
-    """One sentence saying what a run of `plan` will do."""
-    todo = plan.todo(force)
+def describe(plan: Plan, discarding: bool = False) -> str:
+    """One sentence saying what a run of `plan` will do (`discarding`: --force removed results)."""
+    todo = plan.todo()
     n_todo = sum(c.size for c in todo)
-    if plan.manifest is None:
-        return (f"new run: {len(plan.episodes)} episodes in {len(plan.chunks)} chunks "
+    if plan.manifest is None or plan.conflict:
+        head = "--force: discarded stored results; " if discarding else "new run: "
+        return (f"{head}{len(plan.episodes)} episodes in {len(plan.chunks)} chunks "
                 f"({plan.groups} groups)")
-    if force:
-        return (f"--force: discarding stored results, running all {len(plan.episodes)} episodes "
-                f"in {len(plan.chunks)} chunks")
     if not todo:
         return f"nothing to do: all {len(plan.chunks)} chunks are stored"
     rerun = len([c for c in todo if c.id in plan.failed])
@@ -400,17 +399,16 @@ def run(exp: Any, results: str | Path = "results", *, chunk_size: int | None = N
     t0 = time.perf_counter()
     store = st.Store(results, exp.name)
     with store.lock():
+        discarding = force and store.root.exists() and any(store.root.iterdir())
+        if force:  # before planning, so even an unreadable manifest can be started afresh
+            store.clear()
         plan = make_plan(exp, results, chunk_size, limit)
-        if plan.conflict and not force:
+        if plan.conflict:
             raise VsexpError(f"{store.root}: {plan.conflict}; rerun with --force to discard the "
                              "stored results and start afresh")
-        if force or plan.manifest is None or plan.conflict is not None:
-            store.clear()
-            manifest = _new_manifest(plan)
-        else:
-            manifest = plan.manifest
-        say(describe(plan, force))
-        todo = plan.todo(force)
+        manifest = plan.manifest or _new_manifest(plan)
+        say(describe(plan, discarding))
+        todo = plan.todo()
         store.tidy(keep=plan.stored)
         for c in todo:
             manifest["chunks"][c.id].update(state="pending", message=None)
@@ -430,33 +428,19 @@ def run(exp: Any, results: str | Path = "results", *, chunk_size: int | None = N
         outputs = (_local_outputs(tasks.each(), workers) if executor == "local"
                    else _dask_outputs(tasks.each(), workers, scheduler))
         try:
-            for out in outputs:
-                chunk = tasks.chunks[out.chunk_id]
-                entry = manifest["chunks"][out.chunk_id]
-                if out.error is None:
-                    meta = _part_meta(plan, out.chunk_id)
-                    store.write_part("runs", out.chunk_id, st.with_metadata(out.runs, meta))
-                    if out.traces is not None:
-                        store.write_part("traces", out.chunk_id,
-                                         st.with_metadata(out.traces, meta))
+            with contextlib.closing(outputs):
+                for out in outputs:
+                    size = tasks.chunks[out.chunk_id].size
+                    _store_output(store, plan, manifest["chunks"][out.chunk_id], tasks, out)
+                    if out.error is None:
+                        ran += size
                     else:
-                        store.remove_part("traces", out.chunk_id)
-                    entry.update(state="done", message=None, traces=out.traces is not None,
-                                 seconds=round(out.seconds, 3))
-                    ran += chunk.size
-                else:
-                    table = _error_table(tasks.get(out.chunk_id), out.error)
-                    store.write_part("runs", out.chunk_id,
-                                     st.with_metadata(table, _part_meta(plan, out.chunk_id)))
-                    store.remove_part("traces", out.chunk_id)
-                    entry.update(state="error", message=out.error, detail=out.detail,
-                                 traces=False)
-                    failed.append((out.chunk_id, out.error))
-                    say(f"chunk {out.chunk_id} failed ({chunk.size} episodes): {out.error}")
-                session.update(ran=ran, failed=len(failed))
-                store.write_manifest(manifest)
-                if progress is not None:
-                    progress.advance(chunk.size)
+                        failed.append((out.chunk_id, out.error))
+                        say(f"chunk {out.chunk_id} failed ({size} episodes): {out.error}")
+                    session.update(ran=ran, failed=len(failed))
+                    store.write_manifest(manifest)
+                    if progress is not None:
+                        progress.advance(size)
         finally:
             if progress is not None:
                 progress.close()
@@ -466,6 +450,26 @@ def run(exp: Any, results: str | Path = "results", *, chunk_size: int | None = N
             session["ended"] = manifest["ended"] = _now()
             store.write_manifest(manifest)
     return RunResult(store, len(plan.episodes), skipped, ran, failed, time.perf_counter() - t0)
+
+
+def _store_output(store: st.Store, plan: Plan, entry: dict[str, Any], tasks: _Tasks,
+                  out: ChunkOutput) -> None:
+    """Write one chunk's parts (or, for a failed chunk, its episodes marked `error`) and update
+    its manifest entry; the caller then writes the manifest."""
+    meta = _part_meta(plan, out.chunk_id)
+    if out.error is None:
+        store.write_part("runs", out.chunk_id, st.with_metadata(out.runs, meta))
+        if out.traces is not None:
+            store.write_part("traces", out.chunk_id, st.with_metadata(out.traces, meta))
+        else:
+            store.remove_part("traces", out.chunk_id)
+        entry.update(state="done", message=None, traces=out.traces is not None,
+                     seconds=round(out.seconds, 3))
+    else:
+        table = _error_table(tasks.get(out.chunk_id), out.error)
+        store.write_part("runs", out.chunk_id, st.with_metadata(table, meta))
+        store.remove_part("traces", out.chunk_id)
+        entry.update(state="error", message=out.error, detail=out.detail, traces=False)
 
 
 class _Tasks:
