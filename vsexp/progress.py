@@ -35,6 +35,8 @@ class Progress:
         """Begin counting `total` episodes of which `skipped` are already stored."""
         self.total, self.skipped, self.done = total, skipped, skipped
         self.t0 = self.last = time.perf_counter()
+        if self.tty and not self.quiet:
+            self._draw()
 
     def line(self) -> str:
         """The current state as text: done/total, rate and time left."""
@@ -47,6 +49,12 @@ class Progress:
         return (f"{self.done}/{self.total} episodes ({pct:.0f}%)  {rate:,.0f} episodes/s  "
                 f"elapsed {_clock(elapsed)}  left {eta}")
 
+    def _draw(self) -> None:
+        filled = int(self.width * self.done / self.total) if self.total else self.width
+        bar = "#" * filled + "." * (self.width - filled)
+        self.stream.write(f"\r[{bar}] {self.line()}\x1b[K")
+        self.stream.flush()
+
     def advance(self, n: int) -> None:
         """Count `n` more finished episodes."""
         self.done += n
@@ -54,10 +62,7 @@ class Progress:
             return
         now = time.perf_counter()
         if self.tty:
-            filled = int(self.width * self.done / self.total) if self.total else self.width
-            bar = "#" * filled + "." * (self.width - filled)
-            self.stream.write(f"\r[{bar}] {self.line()}\x1b[K")
-            self.stream.flush()
+            self._draw()
         elif now - self.last >= self.every_s or self.done >= self.total:
             self.stream.write(self.line() + "\n")
             self.stream.flush()
@@ -65,6 +70,6 @@ class Progress:
 
     def close(self) -> None:
         """End the redrawn line on a terminal."""
-        if self.tty and not self.quiet and self.done > self.skipped:
+        if self.tty and not self.quiet:
             self.stream.write("\n")
             self.stream.flush()
