@@ -1,0 +1,155 @@
+"""Runner benchmark: what running a sweep through `vsexp run` costs on top of the engine itself.
+
+A 10,000-episode point-IBVS sweep (random starts around the chapter's, 4 points, true depth, 200
+steps each since eterm = 0, summary only) is run, all in this one invocation:
+
+1. by the engine alone: `batch.run_chunk` on the same episodes in the same 1024-episode chunks, in
+   one plain process, timing only the engine calls;
+2. by the engine alone in two plain processes at once, each on half the chunks: the most any
+   two-worker runner could reach on this machine;
+3. end to end through the CLI (`python -m vsexp.cli run ... --force --quiet`, a fresh process:
+   start-up, planning, worker pool, Parquet parts, manifest, [expect]) on 1 and on 2 workers.
+
+It prints throughput in episode-steps per second and the ratios; the machine is shared, so only
+ratios measured in the same run mean anything. Usage: `python bench/bench_runner.py [--episodes N]
+[--repeats R]`; the folder `bench/out/` holds the experiment file and the results.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+CHUNK = 1024
+NITER = 200
+
+EXPERIMENT = """\
+name = "bench_runner"
+description = "Runner benchmark: point IBVS from random starts, {niter} steps, summary only."
+seed = 7
+
+[controller]
+type = "ibvs"
+eterm = 0.0
+niter = {niter}
+
+[sweep.random]
+count = {episodes}
+"initial.pose" = {{ perturb = "SE3(1,1,-3)*SE3.Rz(0.6)", translation = 0.2, rotation = 0.1 }}
+"""
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (str(ROOT), env.get("PYTHONPATH")) if p)
+    return env
+
+
+def engine_part(path: Path, part: int, parts: int) -> None:
+    """Child mode: run chunks part, part + parts, ... through the engine; print engine seconds."""
+    from vsexp.batch import run_chunk
+    from vsexp.spec import load_experiment
+    from vsexp.sweep import episode_params, expand
+
+    exp = load_experiment(path)
+    table = expand(exp)
+    records = table.to_dict("records")
+    seeds = [int(s) for s in table["seed"]]
+    starts = list(range(0, len(records), CHUNK))[part::parts]
+    chunks = [([episode_params(exp, r) for r in records[s:s + CHUNK]], seeds[s:s + CHUNK])
+              for s in starts]
+    steps = 0
+    t0 = time.perf_counter()
+    for params, sd in chunks:
+        steps += int(run_chunk(params, sd).runs["steps"].sum())
+    print(f"{time.perf_counter() - t0:.6f} {steps}")
+
+
+def engine_alone(path: Path, parts: int) -> tuple[float, int]:
+    """Seconds (the slowest process) and episode-steps of `parts` plain engine processes at once."""
+    procs = [subprocess.Popen([sys.executable, __file__, "--engine-part", f"{i}/{parts}",
+                               str(path)], stdout=subprocess.PIPE, text=True, env=_env())
+             for i in range(parts)]
+    outs = [p.communicate()[0].split() for p in procs]
+    if any(p.returncode for p in procs):
+        raise SystemExit("an engine process failed")
+    return max(float(o[0]) for o in outs), sum(int(o[1]) for o in outs)
+
+
+def through_cli(path: Path, results: Path, workers: int) -> float:
+    """Wall seconds of one fresh `vsexp run` process, from its start to its exit."""
+    cmd = [sys.executable, "-m", "vsexp.cli", "run", str(path), "--results", str(results),
+           "--workers", str(workers), "--chunk-size", str(CHUNK), "--force", "--quiet"]
+    t0 = time.perf_counter()
+    done = subprocess.run(cmd, env=_env(), capture_output=True, text=True)
+    seconds = time.perf_counter() - t0
+    if done.returncode:
+        raise SystemExit(f"vsexp run failed:\n{done.stdout}{done.stderr}")
+    return seconds
+
+
+def stored_steps(results: Path) -> int:
+    sys.path.insert(0, str(ROOT))
+    from vsexp import store
+
+    runs, _ = store.load("bench_runner", results=results)
+    return int(runs["steps"].sum())
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--episodes", type=int, default=10_000)
+    ap.add_argument("--repeats", type=int, default=1, help="best of R for every measurement")
+    ap.add_argument("--engine-part", default=None, help=argparse.SUPPRESS)
+    ap.add_argument("experiment", nargs="?", help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.engine_part:
+        part, parts = (int(x) for x in args.engine_part.split("/"))
+        engine_part(Path(args.experiment), part, parts)
+        return
+
+    out = HERE / "out"
+    out.mkdir(exist_ok=True)
+    path = out / "bench_runner.toml"
+    path.write_text(EXPERIMENT.format(episodes=args.episodes, niter=NITER))
+    results = out / "results"
+    best: dict[str, float] = {}
+    steps = 0
+    for _ in range(args.repeats):
+        for key, fn in [("engine1", lambda: engine_alone(path, 1)),
+                        ("engine2", lambda: engine_alone(path, 2)),
+                        ("cli1", lambda: through_cli(path, results, 1)),
+                        ("cli2", lambda: through_cli(path, results, 2))]:
+            got = fn()
+            seconds = got[0] if isinstance(got, tuple) else got
+            if isinstance(got, tuple):
+                steps = got[1]
+            best[key] = min(best.get(key, float("inf")), seconds)
+    assert stored_steps(results) == steps, "the CLI stored other results than the engine ran"
+
+    e1, e2, c1, c2 = best["engine1"], best["engine2"], best["cli1"], best["cli2"]
+    rate = steps / 1e6
+    print(f"runner benchmark: {args.episodes} point-IBVS episodes, {steps:,} episode-steps, "
+          f"chunks of {CHUNK}, best of {args.repeats}, {os.cpu_count()} CPUs")
+    print(f"  engine alone, 1 process      {e1:7.2f} s  {rate / e1:6.3f} M episode-steps/s")
+    print(f"  engine alone, 2 processes    {e2:7.2f} s  {rate / e2:6.3f} M episode-steps/s  "
+          f"(machine's 2-process speed-up {e1 / e2:.2f}x)")
+    print(f"  vsexp run, 1 worker          {c1:7.2f} s  {rate / c1:6.3f} M episode-steps/s  "
+          f"(runner cost {c1 / e1 - 1:+.1%} of engine time)")
+    print(f"  vsexp run, 2 workers         {c2:7.2f} s  {rate / c2:6.3f} M episode-steps/s  "
+          f"(runner cost {c2 / e2 - 1:+.1%} of 2-process engine time)")
+    print(f"  2 workers / 1 worker         {c1 / c2:7.2f}x throughput (target >= 1.7; the "
+          f"machine's ceiling here {e1 / e2:.2f}x)")
+    print(f"  target: runner cost < 15% of engine time: 1 worker "
+          f"{'met' if c1 / e1 - 1 < 0.15 else 'MISSED'}, 2 workers "
+          f"{'met' if c2 / e2 - 1 < 0.15 else 'MISSED'}")
+
+
+if __name__ == "__main__":
+    main()
