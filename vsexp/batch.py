@@ -138,7 +138,12 @@ def _flowfield(eps: list[dict], cam: CentralCamera) -> tuple[pd.DataFrame, pd.Da
     runs = pd.DataFrame({"status": ["converged"] * len(eps), "steps": 0})
     for col in RUN_COLUMNS[2:]:
         runs[col] = -1 if col == "first_left_image" else np.nan
-    return runs, pd.DataFrame(rows)
+    traces = pd.DataFrame(rows).reindex(columns=history_frame({}).columns)
+    for col in ("z_true", "z_est"):
+        traces[col] = [np.full(len(r["u"]), np.nan) for r in rows]
+    for col in traces.columns.difference(["episode", "step", "u", "v", "s", "z_true", "z_est"]):
+        traces[col] = np.nan
+    return runs, traces
 
 
 def run_chunk(episodes: list[dict[str, Any]], seeds: Sequence[int]) -> ChunkResult:
