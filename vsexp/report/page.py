@@ -71,24 +71,11 @@ def table_html(df: pd.DataFrame, left: tuple[str, ...] = ()) -> str:
 
 
 def stored_expect(manifest: dict):
-    """The manifest's resolved [expect] table as a `vsexp.expect.Expect`, or None if empty."""
-    from vsexp import expect as ex
+    """The [expect] table the stored results were run with (as `vsexp check` judges them)."""
+    from vsexp.runner import stored_experiment
 
-    raw = manifest.get("expect") or (manifest.get("resolved") or {}).get("expect")
-    if not raw:
-        return None
-    if isinstance(raw, ex.Expect):
-        return raw
-    if hasattr(ex.Expect, "from_resolved"):
-        return ex.Expect.from_resolved(raw)
-    checks = tuple(ex.Check(name=c["name"], min=c.get("min"), max=c.get("max"),
-                            by=tuple(c.get("by") or ()), status=c.get("status"))
-                   for c in raw.get("checks", []))
-    compares = tuple(ex.Compare(metric=c["metric"], by=c["by"], values=tuple(c["values"]),
-                                increasing=bool(c.get("increasing", True)),
-                                status=c.get("status"))
-                     for c in raw.get("compare", []))
-    return ex.Expect(checks, compares) if checks or compares else None
+    expect = stored_experiment(manifest).expect
+    return expect if len(expect) else None
 
 
 def expectations_html(manifest: dict, runs: pd.DataFrame) -> str:
