@@ -267,8 +267,9 @@ def test_fig15_11_estimated_dashed_true_solid(loaded):
     fig = _draw("fig15_11", loaded)
     ax = _axes2d(fig)[-1]
     assert ax.get_ylabel() == "depth (m)"
-    solid = [ln for ln in ax.lines if ln.get_linestyle() == "-"]
-    dashed = [ln for ln in ax.lines if ln.get_linestyle() == "--"]
+    drawn = [ln for ln in ax.lines if len(ln.get_xdata())]
+    solid = [ln for ln in drawn if ln.get_linestyle() == "-"]
+    dashed = [ln for ln in drawn if ln.get_linestyle() == "--"]
     assert len(solid) == 4 and len(dashed) == 4
     assert {"true depth", "estimated depth"} <= set(_legend(ax))
     true_end = np.array([ln.get_ydata()[-1] for ln in solid])

@@ -280,6 +280,7 @@ def fig15_11(est: Experiment) -> Figure:
     a, b = fig.subplots(1, 2)
     _paths_panel(a, est, ep, tr, "a", "feature paths", grow=True)
     draw.depths(b, tr.step, tr.z_true, tr.z_est)
+    b.set_title("depth of each point")
     draw.panel_label(b, "b")
     return fig
 

@@ -193,10 +193,11 @@ def condition(ax: Axes, t: np.ndarray, jcond: np.ndarray) -> None:
 def depths(ax: Axes, t: np.ndarray, z_true: np.ndarray, z_est: np.ndarray) -> None:
     """Plot true (solid) and estimated (dashed) depth of each point (K, N) against time."""
     for i in range(z_true.shape[1]):
-        ax.plot(t, z_true[:, i], "-", color=point_color(i),
-                label="true depth" if i == 0 else None)
-        ax.plot(t, z_est[:, i], "--", color=point_color(i),
-                label="estimated depth" if i == 0 else None)
+        ax.plot(t, z_true[:, i], "-", color=point_color(i))
+        ax.plot(t, z_est[:, i], "--", color=point_color(i))
+    # Neutral legend entries: the colours are the points, the line styles the quantities.
+    ax.plot([], [], "-", color="0.35", label="true depth")
+    ax.plot([], [], "--", color="0.35", label="estimated depth")
     ax.set_xlabel(STEP_LABEL)
     ax.set_ylabel("depth (m)")
     ax.legend(loc="best")
