@@ -175,15 +175,20 @@ def make_plan(exp: Any, results: str | Path = "results", chunk_size: int | None 
         return plan
     plan.conflict = _conflict(manifest, plan)
     if plan.conflict is None:
-        on_disk = store.part_ids("runs")
-        traces_on_disk = store.part_ids("traces")
-        for cid, info in manifest.get("chunks", {}).items():
-            if info.get("state") == "done" and cid in on_disk and (
-                    not info.get("traces") or cid in traces_on_disk):
+        for cid, info in manifest["chunks"].items():
+            if info.get("state") == "done" and _part_ok(plan, cid, "runs") and (
+                    not info.get("traces") or _part_ok(plan, cid, "traces")):
                 plan.stored.add(cid)
             elif info.get("state") == "error":
                 plan.failed.add(cid)
     return plan
+
+
+def _part_ok(plan: Plan, chunk_id: str, kind: str) -> bool:
+    """Whether a stored part is a readable part of this chunk of this experiment version (a part
+    that is missing, damaged or from elsewhere is computed again, not trusted)."""
+    meta = st.part_metadata(plan.store.part_path(kind, chunk_id))
+    return meta.get("chunk") == chunk_id and meta.get("spec_hash") == plan.exp.spec_hash
 
 
 def _conflict(manifest: dict[str, Any], plan: Plan) -> str | None:
@@ -199,6 +204,9 @@ def _conflict(manifest: dict[str, Any], plan: Plan) -> str | None:
         return (f"results were stored with --chunk-size {layout.get('chunk_size')} and --limit "
                 f"{layout.get('limit')}, this run asks for --chunk-size {plan.chunk_size} and "
                 f"--limit {plan.limit}")
+    chunks = manifest.get("chunks")
+    if not isinstance(chunks, dict) or set(chunks) != {c.id for c in plan.chunks}:
+        return "the manifest's chunks do not match the experiment's (was it edited?)"
     return None
 
 

@@ -149,9 +149,12 @@ def with_metadata(table: pa.Table, meta: dict[str, Any]) -> pa.Table:
 
 
 def part_metadata(path: str | Path) -> dict[str, Any]:
-    """The vsexp metadata stored in one Parquet part."""
-    raw = pq.read_schema(path).metadata or {}
-    return json.loads(raw.get(METADATA_KEY, b"{}"))
+    """The vsexp metadata stored in one Parquet part; {} if the file is not a readable part."""
+    try:
+        raw = pq.read_schema(path).metadata or {}
+        return json.loads(raw.get(METADATA_KEY, b"{}"))
+    except (OSError, pa.ArrowException, ValueError):
+        return {}
 
 
 def experiment_dir(results: str | Path, name: str) -> Path:
@@ -296,7 +299,13 @@ def _read_parts(folder: Path) -> pd.DataFrame:
     files = sorted(folder.glob("*.parquet")) if folder.is_dir() else []
     if not files:
         return pd.DataFrame()
-    frames = [pq.read_table(f).to_pandas() for f in files]
+    frames = []
+    for f in files:
+        try:
+            frames.append(pq.read_table(f).to_pandas())
+        except (OSError, pa.ArrowException) as e:
+            raise VsexpError(f"{f}: not a readable Parquet part ({' '.join(str(e).split())}); "
+                             "run the experiment again to replace it") from None
     return pd.concat(frames, ignore_index=True) if len(frames) > 1 else frames[0]
 
 
