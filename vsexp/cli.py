@@ -27,14 +27,19 @@ _PLUGINS = {"report": ("vsexp.report.cli", "report", Path(__file__).parent / "re
 
 
 class _Main(click.Group):
-    """The command group: the one place that turns a `VsexpError` into a message and exit 2, and
-    the loader of commands kept in other modules (`_PLUGINS`)."""
+    """The command group: the one place that turns a `VsexpError` (or an OSError from the file
+    system) into a one-line message and exit 2, and the loader of commands kept in other modules
+    (`_PLUGINS`)."""
 
     def invoke(self, ctx: click.Context) -> Any:
         try:
             return super().invoke(ctx)
         except VsexpError as e:
             click.echo(f"error: {e}", err=True)
+            ctx.exit(2)
+        except OSError as e:  # a results folder that cannot be written, a full disk
+            where = f"{e.filename}: " if e.filename else ""
+            click.echo(f"error: {where}{e.strerror or e}", err=True)
             ctx.exit(2)
 
     def list_commands(self, ctx: click.Context) -> list[str]:
@@ -210,6 +215,8 @@ def plan(experiment: Path, overrides: tuple[str, ...], results: Path, limit: int
         click.echo(f"stored results cannot be resumed: {p.conflict} (run would need --force)")
     else:
         click.echo(f"stored {len(p.stored)} of {len(p.chunks)} chunks, failed {len(p.failed)}")
+        for cid in sorted(p.failed):
+            click.echo(f"  failed {cid}: {p.manifest['chunks'][cid].get('message')}")
         click.echo(f"run would do: {runner.describe(p)}")
     runs_b, traces_b = runner.estimate_bytes(p)
     click.echo(f"output about {_size(runs_b)} of runs"
