@@ -182,3 +182,17 @@ def test_progress_redraws_one_line_on_a_terminal_and_is_silent_when_quiet():
     q.advance(10)
     q.close()
     assert quiet.getvalue() == ""
+
+
+def test_damaged_results_and_unwritable_folders_are_one_line_errors(tmp_path):
+    results = tmp_path / "results"
+    assert _invoke("run", SMOKE[0], "--results", results, "-q").exit_code == 0
+    name = next(results.iterdir()).name
+    next((results / name / "runs").glob("*.parquet")).write_bytes(b"garbage")
+    r = _invoke("show", name, "--results", results)
+    assert r.exit_code == 2 and "not a readable Parquet part" in r.output
+    assert len(r.output.strip().splitlines()) == 1
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    r = _invoke("run", SMOKE[0], "--results", blocker / "results", "-q")
+    assert r.exit_code == 2 and r.output.startswith("error: ") and "Traceback" not in r.output

@@ -146,3 +146,23 @@ def test_bad_runner_options_are_clean_errors(sweep, tmp_path):
         runner.run(exp, tmp_path, workers=0)
     with pytest.raises(VsexpError, match="--executor"):
         runner.run(exp, tmp_path, executor="slurm")
+
+
+def test_a_damaged_or_foreign_part_is_computed_again(sweep, baseline, tmp_path):
+    _run(sweep, tmp_path, workers=1, chunk_size=4)
+    s = store.Store(tmp_path, "t_sweep")
+    s.part_path("runs", "000-00001").write_bytes(b"not parquet")
+    s.part_path("traces", "001-00000").unlink()
+    res, said = _run(sweep, tmp_path, workers=2)
+    assert said == ["resuming: 2 of 4 chunks stored, running 2 (8 episodes)"] and res.ok
+    assert_same_results(frames(tmp_path, "t_sweep"), baseline)
+
+
+def test_an_edited_manifest_is_not_trusted(sweep, tmp_path):
+    _run(sweep, tmp_path, workers=1, chunk_size=8)
+    s = store.Store(tmp_path, "t_sweep")
+    m = s.read_manifest()
+    del m["chunks"]["000-00000"]
+    s.write_manifest(m)
+    with pytest.raises(VsexpError, match="chunks do not match"):
+        _run(sweep, tmp_path)
