@@ -64,3 +64,23 @@ def test_sigkill_halfway_then_resume_gives_the_rows_of_an_uninterrupted_run(tmp_
     folder = results / "t_resume"
     assert not list(folder.rglob("*.tmp")) and not (folder / ".lock").exists()
     assert len(list((folder / "runs").glob("*.parquet"))) == N_CHUNKS
+
+
+def test_ctrl_c_stops_cleanly_records_a_partial_run_and_releases_the_lock(tmp_path):
+    path = write_sweep(tmp_path, name="t_int", niter=60, repeats=8, eterm=0.0)
+    results = tmp_path / "results"
+    manifest = results / "t_int" / "manifest.json"
+    args = ["run", str(path), "--results", str(results), "-w", "1", "-q", "--chunk-size", "2"]
+    proc = cli_process(args)
+    deadline = time.monotonic() + 60
+    while _done(manifest)[0] < 1:
+        assert proc.poll() is None and time.monotonic() < deadline
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGINT)
+    out = proc.communicate(timeout=30)[0]
+    assert proc.returncode == 130, out
+    assert "interrupted: what finished is stored; run again to resume" in out
+    assert "Traceback" not in out
+    done, state = _done(manifest)
+    assert state == "partial" and done < N_CHUNKS
+    assert not (results / "t_int" / ".lock").exists()
