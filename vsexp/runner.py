@@ -80,9 +80,7 @@ class Plan:
         return len({c.group for c in self.chunks})
 
     def todo(self) -> list[Chunk]:
-        """Chunks a run would compute: those not stored (all of them if none can be reused)."""
-        if self.conflict:
-            return list(self.chunks)
+        """Chunks a run would compute: those not stored."""
         return [c for c in self.chunks if c.id not in self.stored]
 
 
@@ -214,7 +212,7 @@ def describe(plan: Plan, discarding: bool = False) -> str:
     """One sentence saying what a run of `plan` will do (`discarding`: --force removed results)."""
     todo = plan.todo()
     n_todo = sum(c.size for c in todo)
-    if plan.manifest is None or plan.conflict:
+    if plan.manifest is None:
         head = "--force: discarded stored results; " if discarding else "new run: "
         return (f"{head}{len(plan.episodes)} episodes in {len(plan.chunks)} chunks "
                 f"({plan.groups} groups)")
@@ -333,7 +331,7 @@ def _traces_table(task: ChunkTask, traces: pd.DataFrame) -> pa.Table | None:
 
 def _error_table(task: ChunkTask, message: str) -> pa.Table:
     """A runs part for a failed chunk: its episodes with status `error` and the message."""
-    df = task.encoded.reset_index(drop=True).copy()
+    df = task.encoded.reset_index(drop=True)
     for name, _ in st.RUN_METRICS:
         df[name] = None
     df["status"] = "error"
@@ -407,7 +405,7 @@ def run(exp: Any, results: str | Path = "results", *, chunk_size: int | None = N
     t0 = time.perf_counter()
     store = st.Store(results, exp.name)
     with store.lock():
-        discarding = force and store.root.exists() and any(store.root.iterdir())
+        discarding = force and store.exists()
         if force:  # before planning, so even an unreadable manifest can be started afresh
             store.clear()
         plan = make_plan(exp, results, chunk_size, limit)
