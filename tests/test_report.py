@@ -20,6 +20,7 @@ from click.testing import CliRunner
 from matplotlib.lines import Line2D
 from matplotlib.patches import Rectangle
 
+from vsexp import se3
 from vsexp.cli import main
 from vsexp.errors import VsexpError
 from vsexp.report import REGISTRY, data, names, page, resolve
@@ -154,6 +155,22 @@ def test_ibvs_paths_are_nearly_straight_pbvs_and_wrong_depths_curve(loaded):
         assert _bend(depth, depth.episode(controller__depth=z)).max() > 2 * straight.max()
     wide = loaded["ch15_ibvs_wide"]
     assert _bend(wide, wide.only_episode()).max() < 0.02  # tiny gain: straight lines
+
+
+def test_target_at_z3_would_not_reproduce_the_chapter(tmp_path):
+    """Why the experiments put the target at Z = 0 (seed/README): at the text's Z = 3 no PBVS
+    feature leaves the image in Fig. 15.12a and the 1 rad run of Fig. 15.13 does not retreat."""
+    res = tmp_path / "z3"
+    for toml in ("pbvs_wide.toml", "ibvs_rotation.toml"):
+        r = _cli("run", str(CHAPTER / toml), "--results", str(res), "--workers", "1", "--quiet",
+                 "--set", "target.pose=SE3(0,0,3)")
+        assert r.exit_code == 1 and "FAIL" in r.output, r.output  # the chapter's claims fail
+    pbvs = data.load("ch15_pbvs_wide", res).runs.iloc[0]
+    assert pbvs.first_left_image == -1
+    rot = data.load("ch15_ibvs_rotation", res)
+    one_rad = next(ep for ep in rot.runs.episode_id
+                   if abs(float(se3.rotation_angle(rot.pose("initial.pose", ep))) - 1) < 1e-9)
+    assert rot.run(one_rad).retreat == 0.0
 
 
 # --- registry ------------------------------------------------------------------------------
