@@ -157,6 +157,24 @@ def test_ibvs_paths_are_nearly_straight_pbvs_and_wrong_depths_curve(loaded):
     assert _bend(wide, wide.only_episode()).max() < 0.02  # tiny gain: straight lines
 
 
+def _heading(exp: data.Experiment, k: int) -> np.ndarray:
+    """Per point: cosine between step k's image motion and the direction to its goal."""
+    ep = exp.only_episode()
+    uv, goal = exp.trace(ep).uv, exp.pstar(ep)
+    d, g = uv[k + 1] - uv[k], goal - uv[k]
+    return (d * g).sum(axis=1) / np.linalg.norm(d, axis=1) / np.linalg.norm(g, axis=1)
+
+
+def test_depth_estimate_rises_fast_and_features_first_go_astray(loaded):
+    """Fig. 15.11: the estimate "has risen rapidly and then tracked the actual goal depth", and
+    "the features initially move in the wrong direction"; with the true depth they do not."""
+    est = loaded["ch15_ibvs_depthest"]
+    tr = est.trace(est.only_episode())
+    assert np.all(tr.z_est[0] < 0.5 * tr.z_true[0]) and np.all(tr.z_est[1] > 0.8 * tr.z_true[1])
+    assert _heading(est, 0).min() < 0  # a feature first moves away from its goal
+    assert _heading(loaded["ch15_ibvs"], 0).min() > 0.8
+
+
 def test_target_at_z3_would_not_reproduce_the_chapter(tmp_path):
     """Why the experiments put the target at Z = 0 (seed/README): at the text's Z = 3 no PBVS
     feature leaves the image in Fig. 15.12a and the 1 rad run of Fig. 15.13 does not retreat."""
