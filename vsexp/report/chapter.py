@@ -8,9 +8,8 @@ through points) is rebuilt from the experiment's resolved parameters, for drawin
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
+from matplotlib.axes import Axes
 from matplotlib.figure import Figure, SubFigure
 
 from vsexp import se3
@@ -65,7 +64,7 @@ def _half_fov(exp: Experiment, ep: EpisodeId | None = None) -> tuple[float, floa
     return float(w / 2 / cam.fpix), float(h / 2 / cam.fpix)
 
 
-def _paths_panel(ax, exp: Experiment, ep: EpisodeId, tr: Trace, letter: str, title: str,
+def _paths_panel(ax: Axes, exp: Experiment, ep: EpisodeId, tr: Trace, letter: str, title: str,
                  grow: bool = False) -> None:
     """Image-plane feature paths with ○ initial and ☆ desired, bounds outlined."""
     w, h = exp.image_size(ep)
@@ -86,35 +85,6 @@ def _pose_panels(sub: SubFigure, exp: Experiment, ep: EpisodeId, tr: Trace, lett
     draw.panel_label(ax_pos, letter)
     if title:
         ax_pos.set_title(title)
-
-
-def _floats(x) -> np.ndarray:
-    if isinstance(x, str):
-        x = json.loads(x)
-    return np.asarray(x, dtype=float).ravel()
-
-
-def _find(exp: Experiment, **want) -> EpisodeId:
-    """The one episode whose parameters (dotted keys spelt a__b) are numerically `want`."""
-    found = []
-    for ep in exp.runs["episode_id"]:
-        ok = True
-        for raw, target in want.items():
-            try:
-                have = _floats(exp.value(raw.replace("__", "."), ep))
-            except (TypeError, ValueError):
-                ok = False
-                break
-            t = np.asarray(target, dtype=float).ravel()
-            ok = have.shape == t.shape and bool(np.allclose(have, t, rtol=1e-6, atol=1e-12))
-            if not ok:
-                break
-        if ok:
-            found.append(ep)
-    if len(found) != 1:
-        raise VsexpError(f"experiment {exp.name!r}: expected one episode with {want}, found "
-                         f"{len(found)}; rerun it from its experiment file")
-    return found[0]
 
 
 def _find_rotation(exp: Experiment, angle: float) -> EpisodeId:
@@ -230,7 +200,7 @@ FLOW_PANELS = {
 
 def _flow_figure(flow: Experiment, letter: str) -> Figure:
     velocity, f, title = FLOW_PANELS[letter]
-    ep = _find(flow, controller__velocity=velocity, camera__f=f)
+    ep = flow.episode(controller__velocity=velocity, camera__f=f)
     tr = flow.trace(ep)
     uv = tr.uv[0]
     m = len(uv)
@@ -263,7 +233,7 @@ def fig15_10(depth: Experiment) -> Figure:
     fig = draw.new_figure(2 * PANEL_W + 0.4, 2 * PANEL_H + 0.6)
     subs = fig.subfigures(2, 2)
     for row, (z, letters) in enumerate(((1.0, "ab"), (10.0, "cd"))):
-        ep = _find(depth, controller__depth=z)
+        ep = depth.episode(controller__depth=z)
         tr = depth.trace(ep)
         _paths_panel(subs[row, 0].subplots(), depth, ep, tr, letters[0],
                      f"image-plane motion, Z = {z:g} m", grow=True)

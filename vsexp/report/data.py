@@ -115,27 +115,19 @@ class Experiment:
         raise VsexpError(f"experiment {self.name!r} has no parameter {key!r}")
 
     def episode(self, **where: Any) -> EpisodeId:
-        """The id of the one episode whose columns equal `where` (dotted keys as `a__b`)."""
-        rows = self.runs
-        for raw, want in where.items():
-            key = raw.replace("__", ".")
-            if key not in rows.columns:
-                raise VsexpError(
-                    f"experiment {self.name!r} has no swept column {key!r} "
-                    f"(columns: {', '.join(map(str, rows.columns))})")
-            col = rows[key]
-            if isinstance(want, float):
-                mask = np.isclose(pd.to_numeric(col, errors="coerce"), want)
-            elif isinstance(want, list | tuple):
-                mask = col.map(lambda x, w=want: _same(x, w))
-            else:
-                mask = col.astype(str) == str(want)
-            rows = rows[np.asarray(mask, dtype=bool)]
-        if len(rows) != 1:
+        """The id of the one episode whose parameters equal `where` (dotted keys spelt `a__b`).
+
+        Values compare numerically (lists element-wise), else as text, so a sweep stored as
+        JSON text or as numbers is found the same way.
+        """
+        found = [ep for ep in self.runs["episode_id"]
+                 if all(_same(self.value(raw.replace("__", "."), ep), want)
+                        for raw, want in where.items())]
+        if len(found) != 1:
             raise VsexpError(
-                f"experiment {self.name!r}: expected one episode with {where}, found {len(rows)}; "
-                f"rerun it with `vsexp run` from its experiment file")
-        return rows.iloc[0]["episode_id"]
+                f"experiment {self.name!r}: expected one episode with {where}, found "
+                f"{len(found)}; rerun it with `vsexp run` from its experiment file")
+        return found[0]
 
     def only_episode(self) -> EpisodeId:
         """The id of the experiment's single episode."""
@@ -225,10 +217,14 @@ def _isnan(x: Any) -> bool:
 
 
 def _same(x: Any, want: Any) -> bool:
+    """Whether a stored parameter value equals `want`: numerically if both are numbers or
+    lists of numbers of one shape, else as text."""
     try:
-        return bool(np.allclose(np.asarray(x, dtype=float), np.asarray(want, dtype=float)))
+        a = np.asarray(x, dtype=float)
+        b = np.asarray(want, dtype=float)
     except (TypeError, ValueError):
-        return False
+        return str(x) == str(want)
+    return a.shape == b.shape and bool(np.allclose(a, b, rtol=1e-9, atol=1e-12))
 
 
 def load(name: str, results: Path) -> Experiment:
