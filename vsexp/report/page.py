@@ -36,7 +36,9 @@ details summary{cursor:pointer;color:#245;margin:.4em 0}
 .desc{white-space:pre-wrap}
 """
 
+
 def _fmt(x: Any) -> str:
+    """A table cell: numbers to 4 significant digits, NaN as a dash, text escaped."""
     if isinstance(x, float | np.floating):
         if not np.isfinite(x):
             return "–" if np.isnan(x) else str(x)
@@ -70,7 +72,7 @@ def table_html(df: pd.DataFrame, left: tuple[str, ...] = ()) -> str:
     return f"<table><thead><tr>{head}</tr></thead><tbody>{''.join(body)}</tbody></table>"
 
 
-def stored_expect(manifest: dict):
+def stored_expect(manifest: dict) -> Any:
     """The [expect] table the stored results were run with (as `vsexp check` judges them)."""
     from vsexp.runner import stored_experiment
 
