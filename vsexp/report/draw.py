@@ -13,7 +13,8 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
-from scipy.spatial.transform import Rotation
+
+from vsexp import se3
 
 STYLE: dict[str, object] = {
     "font.size": 9,
@@ -224,20 +225,14 @@ def flow(ax: Axes, uv: np.ndarray, duv: np.ndarray, width: int, height: int,
     ax.plot(uv[:, 0], uv[:, 1], ".", color="black", ms=3, zorder=4, label="world point")
 
 
-def rotation_matrix(rpy: np.ndarray) -> np.ndarray:
-    """R = Rz(yaw) Ry(pitch) Rx(roll) for angles (..., 3) ordered roll, pitch, yaw."""
-    rpy = np.asarray(rpy, dtype=float)
-    return Rotation.from_euler("ZYX", rpy[..., ::-1].reshape(-1, 3)).as_matrix().reshape(
-        (*rpy.shape[:-1], 3, 3))
-
-
 def frustum(ax: Axes, position: np.ndarray, rpy: np.ndarray, half_fov: tuple[float, float],
             color: str, depth: float = 0.4, label: str | None = None) -> None:
     """Draw a camera in a 3-D axes as a pyramid from its centre along its optical axis (z).
 
     half_fov: tangents of the half field of view in x and y, from the camera intrinsics.
     """
-    R = rotation_matrix(rpy)
+    r, p, y = np.asarray(rpy, dtype=float)
+    R = se3.rpy(r, p, y)[:3, :3]
     c = np.asarray(position, dtype=float)
     tx, ty = half_fov
     corners = np.array([[-tx, -ty, 1], [tx, -ty, 1], [tx, ty, 1], [-tx, ty, 1]]) * depth
