@@ -118,6 +118,7 @@ def fig15_4(pbvs: Experiment) -> Figure:
     for i in range(tr.uv.shape[1]):
         ax.plot(tr.uv[: k + 1, i, 0], tr.uv[: k + 1, i, 1], color=draw.point_color(i), lw=0.8,
                 alpha=0.6)
+    ax.plot([], [], color="0.5", lw=0.8, label="paths so far")
     draw.polygon(ax, tr.uv[k], "tab:red", label="current features")
     ax.plot(tr.uv[k, :, 0], tr.uv[k, :, 1], "o", color="tab:red", ms=5)
     draw.desired_markers(ax, pbvs.pstar(ep))
