@@ -11,8 +11,9 @@ steps each since eterm = 0, summary only) is run, all in this one invocation:
    start-up, planning, worker pool, Parquet parts, manifest, [expect]) on 1 and on 2 workers.
 
 It prints throughput in episode-steps per second and the ratios; the machine is shared, so only
-ratios measured in the same run mean anything. Usage: `python bench/bench_runner.py [--episodes N]
-[--repeats R]`; the folder `bench/out/` holds the experiment file and the results.
+ratios measured in the same run mean anything: the four kinds run in interleaved rounds and the
+best of each is kept. Usage: `python bench/bench_runner.py [--episodes N] [--repeats R]`; the
+folder `bench/out/` holds the experiment file and the results.
 """
 
 from __future__ import annotations
@@ -105,7 +106,7 @@ def stored_steps(results: Path) -> int:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--episodes", type=int, default=10_000)
-    ap.add_argument("--repeats", type=int, default=1, help="best of R for every measurement")
+    ap.add_argument("--repeats", type=int, default=3, help="best of R for every measurement")
     ap.add_argument("--engine-part", default=None, help=argparse.SUPPRESS)
     ap.add_argument("experiment", nargs="?", help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -119,24 +120,22 @@ def main() -> None:
     path = out / "bench_runner.toml"
     path.write_text(EXPERIMENT.format(episodes=args.episodes, niter=NITER))
     results = out / "results"
-    best: dict[str, float] = {}
+    samples: dict[str, list[float]] = {"engine1": [], "engine2": [], "cli1": [], "cli2": []}
     steps = 0
-    for _ in range(args.repeats):
-        for key, fn in [("engine1", lambda: engine_alone(path, 1)),
-                        ("engine2", lambda: engine_alone(path, 2)),
-                        ("cli1", lambda: through_cli(path, results, 1)),
-                        ("cli2", lambda: through_cli(path, results, 2))]:
-            got = fn()
-            seconds = got[0] if isinstance(got, tuple) else got
-            if isinstance(got, tuple):
-                steps = got[1]
-            best[key] = min(best.get(key, float("inf")), seconds)
+    for _ in range(args.repeats):  # interleaved rounds: a burst of load hits every kind alike
+        for parts in (1, 2):
+            seconds, steps = engine_alone(path, parts)
+            samples[f"engine{parts}"].append(seconds)
+            samples[f"cli{parts}"].append(through_cli(path, results, parts))
     assert stored_steps(results) == steps, "the CLI stored other results than the engine ran"
+    best = {k: min(v) for k, v in samples.items()}
+    spread = max(max(v) / min(v) for v in samples.values())
 
     e1, e2, c1, c2 = best["engine1"], best["engine2"], best["cli1"], best["cli2"]
     rate = steps / 1e6
     print(f"runner benchmark: {args.episodes} point-IBVS episodes, {steps:,} episode-steps, "
-          f"chunks of {CHUNK}, best of {args.repeats}, {os.cpu_count()} CPUs")
+          f"chunks of {CHUNK}, best of {args.repeats} (slowest/fastest of a kind up to "
+          f"{spread:.2f}x), {os.cpu_count()} CPUs")
     print(f"  engine alone, 1 process      {e1:7.2f} s  {rate / e1:6.3f} M episode-steps/s")
     print(f"  engine alone, 2 processes    {e2:7.2f} s  {rate / e2:6.3f} M episode-steps/s  "
           f"(machine's 2-process speed-up {e1 / e2:.2f}x)")
