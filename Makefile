@@ -28,13 +28,16 @@ bench: $(STAMP)
 	$(BIN)/python bench/bench_engine.py
 	@if [ -f bench/bench_runner.py ]; then $(BIN)/python bench/bench_runner.py; fi
 
-## figures: run every chapter experiment (resuming what is stored) and rebuild the report
+## figures: run every chapter experiment (resuming what is stored) and rebuild the report;
+## the page is built even if one experiment fails, and the exit code then says so
 figures: $(STAMP)
-	@for f in experiments/chapter/*.toml; do \
-		$(BIN)/vsexp run "$$f" --results $(RESULTS) --workers 2 --quiet || exit $$?; \
-	done
-	$(BIN)/vsexp report --all --results $(RESULTS)
-	@echo "Open $(RESULTS)/index.html"
+	@status=0; \
+	for f in experiments/chapter/*.toml; do \
+		$(BIN)/vsexp run "$$f" --results $(RESULTS) --workers 2 --quiet || { echo "FAILED: $$f"; status=1; }; \
+	done; \
+	$(BIN)/vsexp report --all --results $(RESULTS) || status=1; \
+	echo "The chapter's figures: file://$(CURDIR)/$(RESULTS)/index.html"; \
+	exit $$status
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache
