@@ -1,5 +1,5 @@
 """The Dask executor on a real two-worker LocalCluster of processes: same rows as the local pool,
-failures isolated to their chunk, and resume across executors."""
+an exception or a killed worker isolated to its chunk, and resume across executors."""
 
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ from vsexp import runner
 from vsexp.spec import load_experiment
 
 distributed = pytest.importorskip("distributed")
+dask = pytest.importorskip("dask")
 
 
 @pytest.fixture(scope="module")
@@ -35,19 +36,25 @@ def test_dask_local_cluster_stores_the_rows_of_the_local_pool(sweep, baseline, t
     assert session["executor"] == "dask" and session["workers"] == 2
 
 
-def test_dask_scheduler_failure_isolated_then_resumed_by_the_local_pool(sweep, baseline,
+def test_dask_exception_and_killed_worker_isolated_then_resumed_by_the_local_pool(sweep, baseline,
                                                                         tmp_path, monkeypatch):
-    cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                       dashboard_address=None, silence_logs=logging.ERROR)
+    # a task whose worker dies is not retried: it fails at once (and so may a task queued on the
+    # same worker; the next run reruns whatever failed)
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
+        cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                           dashboard_address=None, silence_logs=logging.ERROR)
     try:
-        monkeypatch.setenv(runner.FAULT_ENV, "raise:001-00001")
+        monkeypatch.setenv(runner.FAULT_ENV, "raise:001-00001,kill:000-00000")
         res = runner.run(load_experiment(sweep), tmp_path, chunk_size=3, executor="dask",
                          scheduler=cluster.scheduler_address)
-        assert [cid for cid, _ in res.failed] == ["001-00001"] and res.ran == 13
-        assert "fault injected" in res.failed[0][1]
+        failed = dict(res.failed)
+        assert "fault injected" in failed["001-00001"]
+        assert "KilledWorker" in failed["000-00000"]
+        sizes = {c: e["episodes"] for c, e in res.store.read_manifest()["chunks"].items()}
+        assert len(failed) < 6 and res.ran == 16 - sum(sizes[c] for c in failed)
     finally:
         cluster.close()
     monkeypatch.delenv(runner.FAULT_ENV)
-    res = runner.run(load_experiment(sweep), tmp_path, workers=2)
-    assert res.ok and res.ran == 3
+    again = runner.run(load_experiment(sweep), tmp_path, workers=2)
+    assert again.ok and again.ran == 16 - res.ran
     assert_same_results(frames(tmp_path, "t_sweep"), baseline)

@@ -38,9 +38,9 @@ from vsexp.progress import Progress
 DEFAULT_CHUNK_SIZE = 1024
 KEY_COLUMNS = ("episode_id", "episode_index", "seed", "group")
 FAULT_ENV = "VSEXP_TEST_FAULT"
-"""Test-only fault injection: "kill:<chunk id>" makes the worker running that chunk exit at once
-(as if killed), "raise:<chunk id>" makes that chunk raise. Read by the parent when it builds
-tasks and carried in the task, so it reaches workers started before it was set."""
+"""Test-only fault injection, a comma-separated list: "kill:<chunk id>" makes the worker running
+that chunk exit at once (as if killed), "raise:<chunk id>" makes that chunk raise. Read by the
+parent when it builds tasks and carried in the task, so it reaches workers started before."""
 
 _PACKAGES = ("numpy", "scipy", "pandas", "pyarrow", "click", "duckdb", "dask", "distributed")
 
@@ -286,9 +286,10 @@ def execute_chunk(task: ChunkTask) -> ChunkOutput:
     """
     t0 = time.perf_counter()
     try:
-        if task.fault == f"kill:{task.chunk_id}":
+        faults = (task.fault or "").split(",")
+        if f"kill:{task.chunk_id}" in faults:
             os._exit(70)
-        if task.fault == f"raise:{task.chunk_id}":
+        if f"raise:{task.chunk_id}" in faults:
             raise RuntimeError(f"fault injected by {FAULT_ENV}")
         from vsexp.batch import run_chunk
         from vsexp.sweep import episode_params
