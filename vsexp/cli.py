@@ -232,7 +232,8 @@ def _state(name: str, manifest: dict[str, Any], results: Path) -> str:
     holder = store.Store(results, name).lock().holder()
     if holder is not None:
         return f"running (pid {holder.get('pid')})"
-    return str(manifest.get("state", "?"))
+    state = str(manifest.get("state", "?"))
+    return "interrupted" if state == "running" else state  # its run died without finishing
 
 
 @main.command("ls", epilog="""\b
