@@ -37,6 +37,9 @@ class _Main(click.Group):
         except VsexpError as e:
             click.echo(f"error: {e}", err=True)
             ctx.exit(2)
+        except BrokenPipeError:  # `vsexp ... | head`: the reader left; stop quietly
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            ctx.exit(1)
         except OSError as e:  # a results folder that cannot be written, a full disk
             where = f"{e.filename}: " if e.filename else ""
             click.echo(f"error: {where}{e.strerror or e}", err=True)
@@ -338,7 +341,7 @@ with an `experiment` column; quote dotted parameter names: "controller.depth".
 Examples:
   vsexp query "SELECT experiment, status, count(*) AS n FROM runs GROUP BY ALL"
   vsexp query "SELECT \\"controller.depth\\", median(steps) FROM runs GROUP BY 1" --format csv
-  vsexp query "SELECT * FROM traces WHERE episode_id = 0 ORDER BY step" --format json
+  vsexp query "SELECT step, enorm FROM traces WHERE episode_id = 'rep=0' ORDER BY step"
 """)
 @click.argument("sql")
 @RESULTS_OPTION
