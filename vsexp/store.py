@@ -86,22 +86,20 @@ def runs_schema(swept: dict[str, pa.DataType]) -> pa.Schema:
 
 
 def swept_types(episodes: pd.DataFrame, keys: list[str]) -> dict[str, pa.DataType]:
-    """One Arrow type per swept column, decided once from the whole episode table.
+    """One Arrow type per swept column, decided once from the whole episode table's dtypes.
 
     Deciding from the whole table (not per chunk) keeps every part of an experiment on one schema.
-    Numbers become float64 (int64 if all are integers), booleans bool, and anything else (strings,
-    lists, poses) a string; `encode_swept` writes non-scalars as JSON.
+    Boolean, integer and float columns keep their kind; anything else (strings, lists, poses) is a
+    string, and `encode_swept` writes non-strings as JSON.
     """
     types: dict[str, pa.DataType] = {}
     for k in keys:
-        vals = list(episodes[k])
-        if vals and all(isinstance(v, bool | np.bool_) for v in vals):
+        col = episodes[k]
+        if pd.api.types.is_bool_dtype(col):
             types[k] = pa.bool_()
-        elif vals and all(isinstance(v, int | np.integer) and not isinstance(v, bool)
-                          for v in vals):
+        elif pd.api.types.is_integer_dtype(col):
             types[k] = pa.int64()
-        elif vals and all(isinstance(v, int | float | np.integer | np.floating)
-                          and not isinstance(v, bool) for v in vals):
+        elif pd.api.types.is_float_dtype(col):
             types[k] = pa.float64()
         else:
             types[k] = pa.string()
