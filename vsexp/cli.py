@@ -19,6 +19,14 @@ from vsexp.errors import VsexpError
 RESULTS_OPTION = click.option(
     "--results", type=click.Path(file_okay=False, path_type=Path), default=Path("results"),
     show_default=True, help="The result database (one folder per experiment).")
+EXPERIMENT_ARGUMENT = click.argument(
+    "experiment", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+SET_OPTION = click.option("--set", "overrides", metavar="KEY=VALUE", multiple=True,
+                          help="Override one experiment setting (repeatable).")
+LIMIT_OPTION = click.option("--limit", type=click.IntRange(min=1), default=None,
+                            help="Only N episodes, spread evenly over the sweep (deterministic).")
+CHUNK_SIZE_OPTION = click.option("--chunk-size", type=click.IntRange(min=1), default=None,
+                                 help="Episodes per engine batch  [default: as stored, else 1024]")
 
 
 # Commands defined in other modules, loaded only when named (the report imports matplotlib):
@@ -113,7 +121,7 @@ Examples:
 
 Running again resumes: chunks already stored are skipped, failed ones rerun.
 """)
-@click.argument("experiment", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@EXPERIMENT_ARGUMENT
 @click.option("--workers", "-w", type=click.IntRange(min=1), default=None,
               help="Worker processes  [default: the CPUs available]")
 @click.option("--executor", type=click.Choice(["local", "dask"]), default="local",
@@ -121,13 +129,10 @@ Running again resumes: chunks already stored are skipped, failed ones rerun.
 @click.option("--scheduler", metavar="ADDRESS", default=None,
               help="Dask scheduler to connect to (implies --executor dask); without it a "
                    "LocalCluster is started.")
-@click.option("--set", "overrides", metavar="KEY=VALUE", multiple=True,
-              help="Override one experiment setting (repeatable).")
+@SET_OPTION
 @RESULTS_OPTION
-@click.option("--limit", type=click.IntRange(min=1), default=None,
-              help="Run only N episodes, spread evenly over the sweep (deterministic).")
-@click.option("--chunk-size", type=click.IntRange(min=1), default=None,
-              help="Episodes per engine batch  [default: as stored, else 1024]")
+@LIMIT_OPTION
+@CHUNK_SIZE_OPTION
 @click.option("--force", is_flag=True, help="Discard stored results of this experiment first.")
 @click.option("--quiet", "-q", is_flag=True, help="No progress display.")
 def run(experiment: Path, workers: int | None, executor: str, scheduler: str | None,
@@ -189,14 +194,11 @@ Examples:
   vsexp plan experiments/smoke/ibvs_depth.toml
   vsexp plan sweep.toml --set noise.sigma=1 --limit 100
 """)
-@click.argument("experiment", type=click.Path(exists=True, dir_okay=False, path_type=Path))
-@click.option("--set", "overrides", metavar="KEY=VALUE", multiple=True,
-              help="Override one experiment setting (repeatable).")
+@EXPERIMENT_ARGUMENT
+@SET_OPTION
 @RESULTS_OPTION
-@click.option("--limit", type=click.IntRange(min=1), default=None,
-              help="Plan only N episodes, as `run --limit` would.")
-@click.option("--chunk-size", type=click.IntRange(min=1), default=None,
-              help="Episodes per engine batch  [default: as stored, else 1024]")
+@LIMIT_OPTION
+@CHUNK_SIZE_OPTION
 def plan(experiment: Path, overrides: tuple[str, ...], results: Path, limit: int | None,
          chunk_size: int | None) -> None:
     """Show what `vsexp run EXPERIMENT` would do, without running anything."""
