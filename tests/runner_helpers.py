@@ -48,6 +48,17 @@ def write_sweep(folder: Path, name: str = "t_sweep", niter: int = 40, repeats: i
     return path
 
 
+def baseline_frames(sweep: Path, results: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """The rows of one uninterrupted run of `sweep` (one worker, one chunk a group)."""
+    from vsexp import runner
+    from vsexp.spec import load_experiment
+
+    exp = load_experiment(sweep)
+    res = runner.run(exp, results, chunk_size=16, workers=1)
+    assert res.ok and res.ran == 16
+    return frames(results, exp.name)
+
+
 def frames(results: Path, name: str) -> tuple[pd.DataFrame, pd.DataFrame]:
     """The stored runs and traces of one experiment."""
     return store.load(name, results=results)

@@ -6,7 +6,7 @@ from __future__ import annotations
 import logging
 
 import pytest
-from runner_helpers import assert_same_results, frames, write_sweep
+from runner_helpers import assert_same_results, baseline_frames, frames, write_sweep
 
 from vsexp import runner
 from vsexp.spec import load_experiment
@@ -22,10 +22,7 @@ def sweep(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def baseline(sweep, tmp_path_factory):
-    results = tmp_path_factory.mktemp("local")
-    res = runner.run(load_experiment(sweep), results, chunk_size=16)
-    assert res.ok
-    return frames(results, "t_sweep")
+    return baseline_frames(sweep, tmp_path_factory.mktemp("baseline"))
 
 
 def test_dask_local_cluster_stores_the_rows_of_the_local_pool(sweep, baseline, tmp_path):

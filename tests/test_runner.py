@@ -6,7 +6,7 @@ import json
 
 import numpy as np
 import pytest
-from runner_helpers import assert_same_results, frames, write_sweep
+from runner_helpers import assert_same_results, baseline_frames, frames, write_sweep
 
 from vsexp import runner, store
 from vsexp.errors import VsexpError
@@ -29,11 +29,7 @@ def sweep(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def baseline(sweep, tmp_path_factory):
-    """One uninterrupted run: one worker, one chunk a group."""
-    results = tmp_path_factory.mktemp("baseline")
-    res, _ = _run(sweep, results, workers=1, chunk_size=16)
-    assert res.ok and res.ran == 16
-    return frames(results, "t_sweep")
+    return baseline_frames(sweep, tmp_path_factory.mktemp("baseline"))
 
 
 def test_chunks_are_cut_per_group_with_ids_independent_of_workers(sweep, tmp_path):
