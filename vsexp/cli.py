@@ -289,7 +289,8 @@ Examples:
 @click.argument("name")
 @RESULTS_OPTION
 @click.option("--by", multiple=True, metavar="COLUMN",
-              help="Group the summary by these columns  [default: the swept parameters]")
+              help="Group the summary by these columns  [default: the parameters swept over "
+                   "a finite set of values]")
 def show(name: str, results: Path, by: tuple[str, ...]) -> None:
     """Show stored experiment NAME and a summary table per setting of its swept parameters."""
     from vsexp.summary import group_columns, summarize
@@ -309,7 +310,7 @@ def show(name: str, results: Path, by: tuple[str, ...]) -> None:
     if runs.empty:
         click.echo("no episodes stored yet")
         return
-    cols = list(by) if by else group_columns(runs, m.get("swept", []))
+    cols = list(by) if by else group_columns(runs, m.get("group_by", m.get("swept", [])))
     click.echo(summarize(runs, cols).to_string(index=False))
 
 

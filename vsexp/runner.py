@@ -531,6 +531,8 @@ def _new_manifest(plan: Plan) -> dict[str, Any]:
         "episodes": len(plan.episodes),
         "total_episodes": plan.total_episodes,
         "swept": plan.swept,
+        # swept keys with a finite set of values (grid, zip, choice): what summaries group by
+        "group_by": [k for k in plan.swept if exp.sweep.values_of(k) is not None],
         "layout": {"chunk_size": plan.chunk_size, "limit": plan.limit},
         "chunks": {c.id: {"group": c.group, "episodes": c.size,
                           "first_index": int(plan.episodes["episode_index"].iloc[c.rows[0]]),

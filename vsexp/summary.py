@@ -8,14 +8,10 @@ from __future__ import annotations
 
 import pandas as pd
 
-# Swept columns that only tell repetitions apart: grouping by them would give one row per episode.
-REPEAT_COLUMNS = ("repeat", "repeats", "rep")
 
-
-def group_columns(runs: pd.DataFrame, swept: list[str]) -> list[str]:
-    """The swept columns to group a summary by: those with more than one value, bar repeats."""
-    return [c for c in swept
-            if c in runs.columns and c not in REPEAT_COLUMNS and runs[c].nunique(dropna=False) > 1]
+def group_columns(runs: pd.DataFrame, keys: list[str]) -> list[str]:
+    """The columns of `keys` (swept over finite sets of values) that vary in `runs`."""
+    return [c for c in keys if c in runs.columns and runs[c].nunique(dropna=False) > 1]
 
 
 def summarize(runs: pd.DataFrame, by: list[str]) -> pd.DataFrame:
