@@ -91,6 +91,9 @@ def test_show_summarises_by_the_swept_parameters(results):
     assert "steps_p90" in header and "err_px_med" in header
     r = _invoke("show", "smoke_ibvs_depth", "--results", results, "--by", "status")
     assert r.exit_code == 0 and "converged" in r.output
+    # random starts are not a grouping: one row for the whole experiment
+    r = _invoke("show", "smoke_ibvs_nominal", "--results", results)
+    assert r.output.splitlines()[-1].split()[:3] == ["all", "6", "1.0"], r.output
 
 
 def test_check_passes_on_stored_results(results):
