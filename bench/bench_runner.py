@@ -19,6 +19,7 @@ folder `bench/out/` holds the experiment file and the results.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import subprocess
 import sys
@@ -83,8 +84,9 @@ def engine_alone(path: Path, parts: int) -> tuple[float, int]:
     return max(float(o[0]) for o in outs), sum(int(o[1]) for o in outs)
 
 
-def through_cli(path: Path, results: Path, workers: int) -> float:
-    """Wall seconds of one fresh `vsexp run` process, from its start to its exit."""
+def through_cli(path: Path, results: Path, workers: int) -> tuple[float, float]:
+    """Wall seconds of one fresh `vsexp run` process, from its start to its exit, and the sum of
+    its chunks' seconds inside the workers (engine plus the worker's own table building)."""
     cmd = [sys.executable, "-m", "vsexp.cli", "run", str(path), "--results", str(results),
            "--workers", str(workers), "--chunk-size", str(CHUNK), "--force", "--quiet"]
     t0 = time.perf_counter()
@@ -92,7 +94,8 @@ def through_cli(path: Path, results: Path, workers: int) -> float:
     seconds = time.perf_counter() - t0
     if done.returncode:
         raise SystemExit(f"vsexp run failed:\n{done.stdout}{done.stderr}")
-    return seconds
+    manifest = json.loads((results / "bench_runner" / "manifest.json").read_text())
+    return seconds, sum(c["seconds"] for c in manifest["chunks"].values())
 
 
 def stored_steps(results: Path) -> int:
@@ -121,12 +124,16 @@ def main() -> None:
     path.write_text(EXPERIMENT.format(episodes=args.episodes, niter=NITER))
     results = out / "results"
     samples: dict[str, list[float]] = {"engine1": [], "engine2": [], "cli1": [], "cli2": []}
+    in_workers: list[float] = []
     steps = 0
     for _ in range(args.repeats):  # interleaved rounds: a burst of load hits every kind alike
         for parts in (1, 2):
             seconds, steps = engine_alone(path, parts)
             samples[f"engine{parts}"].append(seconds)
-            samples[f"cli{parts}"].append(through_cli(path, results, parts))
+            wall, chunks = through_cli(path, results, parts)
+            samples[f"cli{parts}"].append(wall)
+            if parts == 1:
+                in_workers.append(chunks)
     assert stored_steps(results) == steps, "the CLI stored other results than the engine ran"
     best = {k: min(v) for k, v in samples.items()}
     spread = max(max(v) / min(v) for v in samples.values())
@@ -139,8 +146,12 @@ def main() -> None:
     print(f"  engine alone, 1 process      {e1:7.2f} s  {rate / e1:6.3f} M episode-steps/s")
     print(f"  engine alone, 2 processes    {e2:7.2f} s  {rate / e2:6.3f} M episode-steps/s  "
           f"(machine's 2-process speed-up {e1 / e2:.2f}x)")
+    w1 = min(in_workers)
     print(f"  vsexp run, 1 worker          {c1:7.2f} s  {rate / c1:6.3f} M episode-steps/s  "
           f"(runner cost {c1 / e1 - 1:+.1%} of engine time)")
+    print(f"    of which inside the worker {w1:7.2f} s  ({w1 / e1 - 1:+.1%} of engine time); the "
+          f"rest, {c1 - w1:.2f} s, is start-up (imports, loading, expanding the sweep), "
+          "storing and shutdown")
     print(f"  vsexp run, 2 workers         {c2:7.2f} s  {rate / c2:6.3f} M episode-steps/s  "
           f"(runner cost {c2 / e2 - 1:+.1%} of 2-process engine time)")
     print(f"  2 workers / 1 worker         {c1 / c2:7.2f}x throughput (target >= 1.7; the "
