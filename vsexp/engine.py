@@ -9,7 +9,7 @@ episode's values, and no failure raises: it ends that episode with a status.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -152,10 +152,28 @@ def _batched(cam: CentralCamera, B: int) -> CentralCamera:
                          (b(cam.u0), b(cam.v0)))
 
 
+def _subset(ep: Episodes, keep: NDArray) -> Episodes:
+    """The episodes selected by `keep`, every per-episode array indexed once."""
+    values = {}
+    for f in fields(ep):
+        v = getattr(ep, f.name)
+        if isinstance(v, CentralCamera):
+            v = _take_camera(v, keep)
+        elif v is not None:
+            v = v[keep]
+        values[f.name] = v
+    return Episodes(**values)
+
+
 def _to_camera(T_w_c: Array, X_w: Array) -> Array:
     """World points (B, N, 3) in the camera frames of poses (B, 4, 4)."""
     R, t = T_w_c[:, :3, :3], T_w_c[:, :3, 3]
     return (X_w - t[:, None, :]) @ R
+
+
+def _depth_along_axis(T_w_c: Array, X_w: Array) -> Array:
+    """Z in the camera frame (B,) of one world point per episode (B, 3)."""
+    return np.einsum("bi,bi->b", X_w - T_w_c[:, :3, 3], T_w_c[:, :3, 2])
 
 
 def _plane_in_camera(plane_w: Array, T_w_c: Array) -> Array:
@@ -165,21 +183,21 @@ def _plane_in_camera(plane_w: Array, T_w_c: Array) -> Array:
     return np.concatenate([n_c, (d_w + np.einsum("bi,bi->b", n_w, T_w_c[:, :3, 3]))[:, None]], 1)
 
 
-def observe(ep: Episodes, T_w_c: Array, idx: NDArray, k: int, noisy: bool,
+def observe(ep: Episodes, T_w_c: Array, k: int, noisy: bool,
             with_plane: bool = True) -> tuple[Observation, Array, NDArray]:
-    """What the true camera sees of the target at step k for the episodes `idx`.
+    """What the true camera sees of the target at step k, for every episode of `ep`.
 
     Returns the observation (noisy pixels), the noise-free pixels and their visibility.
     """
-    P_c = _to_camera(T_w_c, ep.P_w[idx])
-    uv_true, visible = _take_camera(ep.cam, idx).project_camera(P_c)
+    P_c = _to_camera(T_w_c, ep.P_w)
+    uv_true, visible = ep.cam.project_camera(P_c)
     uv = uv_true
     if noisy:
-        noise = rng.normal(ep.seeds[idx], k, uv.shape[1:], stream=_NOISE_STREAM)
-        uv = uv + ep.sigma[idx, None, None] * noise
+        noise = rng.normal(ep.seeds, k, uv.shape[1:], stream=_NOISE_STREAM)
+        uv = uv + ep.sigma[:, None, None] * noise
     plane = None
     if with_plane and ep.plane_w is not None:
-        plane = _plane_in_camera(ep.plane_w[idx], T_w_c)
+        plane = _plane_in_camera(ep.plane_w, T_w_c)
     return Observation(uv, P_c, plane), uv_true, visible
 
 
@@ -191,7 +209,7 @@ def desired_depth(task: Task, ep: Episodes) -> list | None:
         return task.features.depth_constant(ep.depth)
     known = np.all(np.isfinite(ep.T_w_goal), axis=(1, 2))
     T_goal = np.where(known[:, None, None], ep.T_w_goal, ep.T0)
-    return task.features.depth_true(observe(ep, T_goal, np.arange(ep.size), 0, False)[0])
+    return task.features.depth_true(observe(ep, T_goal, 0, False)[0])
 
 
 def _norm(x: Array) -> Array:
@@ -202,67 +220,59 @@ def _norm(x: Array) -> Array:
 def simulate(task: Task, ep: Episodes) -> EngineResult:
     """Run every episode to its end; see the module docstring."""
     B, N = ep.size, ep.P_w.shape[1]
-    cam_model = _batched(ep.cam_model, B)
-    cam = _batched(ep.cam, B)
-    ep.cam, ep.cam_model = cam, cam_model
+    ep = replace(ep, cam=_batched(ep.cam, B), cam_model=_batched(ep.cam_model, B))
     noisy = bool(np.any(ep.sigma > 0))
     limit_speed = bool(np.any(np.isfinite(ep.vmax)))
     with_plane = task.law == "ibvs" and task.features.uses_plane
     niter_max = int(ep.niter.max())
-
-    # outputs, per episode
-    status = np.zeros(B, dtype=np.int64)
-    steps = np.zeros(B, dtype=np.int64)
-    final_enorm = np.full(B, np.nan)
-    final_err = np.full(B, np.nan)
+    out = {name: np.full(B, fill, dtype=type(fill)) for name, fill in [
+        ("status", 0), ("steps", 0), ("final_enorm", np.nan), ("final_err_px", np.nan),
+        ("path_length", 0.0), ("retreat", 0.0), ("min_depth", np.inf), ("max_jcond", np.nan),
+        ("first_left_image", -1)]}
     pose_out = ep.T0.copy()
-    path = np.zeros(B)
-    retreat = np.zeros(B)
-    min_depth = np.full(B, np.inf)
-    max_jcond = np.full(B, np.nan)
-    first_left = np.full(B, -1, dtype=np.int64)
     history = History()
-    centroid_w = ep.P_w.mean(axis=1)
-    z0 = _to_camera(ep.T0, centroid_w[:, None])[:, 0, 2]
-    L_star = pinv_star = None
-    if task.law == "ibvs" and task.jacobian != "current":
-        L_star = task.features.interaction(ep.s_star, desired_depth(task, ep), cam_model)
-        if task.jacobian == "second_order":
-            pinv_star, _ = pinv(L_star)
 
-    # working set: the episodes still running
+    # the running episodes: their parameters `w` and their state `st`, both indexed afresh only
+    # when some episodes finish
     idx = np.arange(B)
-    T = ep.T0.copy()
-    inv_z = None
+    centroid = ep.P_w.mean(axis=1)
+    st: dict[str, Array] = {
+        "T": ep.T0.copy(), "centroid": centroid, "z0": _depth_along_axis(ep.T0, centroid),
+        **{k: out[k].copy() for k in ("path_length", "retreat", "min_depth", "max_jcond",
+                                      "first_left_image")}}
+    if task.law == "ibvs" and task.jacobian != "current":
+        st["L_star"] = task.features.interaction(ep.s_star, desired_depth(task, ep), ep.cam_model)
+        if task.jacobian == "second_order":
+            st["pinv_star"] = pinv(st["L_star"])[0]
     if task.depth == "estimate":
-        inv_z = np.broadcast_to(1.0 / ep.depth0[:, None], (B, N)).copy()
-    uv_prev = v_prev = T_c_g = None
+        st["inv_z"] = np.broadcast_to(1.0 / ep.depth0[:, None], (B, N)).copy()
+    w = ep
 
     for k in range(niter_max + 1):
-        obs, uv_true, visible = observe(ep, T, idx, k, noisy, with_plane)
-        cm = _take_camera(cam_model, idx)
+        T = st["T"]
+        obs, uv_true, visible = observe(w, T, k, noisy, with_plane)
+        cm = w.cam_model
         Z = obs.P_c[..., 2]
-        min_depth[idx] = np.minimum(min_depth[idx], Z.min(axis=1))
+        np.minimum(st["min_depth"], Z.min(axis=1), out=st["min_depth"])
         left = ~np.all(visible, axis=1)
-        first_left[idx] = np.where(left & (first_left[idx] < 0), k, first_left[idx])
-        z_goal = _to_camera(T, centroid_w[idx, None])[:, 0, 2]
-        retreat[idx] = np.maximum(retreat[idx], z_goal - z0[idx])
+        st["first_left_image"][left & (st["first_left_image"] < 0)] = k
+        np.maximum(st["retreat"], _depth_along_axis(T, st["centroid"]) - st["z0"],
+                   out=st["retreat"])
 
         # the error: features (IBVS) or remaining motion (PBVS)
         if task.law == "ibvs":
             s = task.features.measure(obs, cm)
-            e = task.features.error(ep.s_star[idx], s)
+            e = task.features.error(w.s_star, s)
             enorm = _norm(e)
         else:
-            P_g = ep.P_g[idx]
-            T_c_g = (solvepnp(P_g, obs.uv, cm.K) if k == 0 else
-                     refine_pose(T_c_g, P_g, obs.uv, cm))
-            motion, xi = pbvs_motion(T_c_g, ep.T_cd_g[idx], ep.gain[idx, 0])
+            st["T_c_g"] = (solvepnp(w.P_g, obs.uv, cm.K) if k == 0 else
+                           refine_pose(st["T_c_g"], w.P_g, obs.uv, cm))
+            motion, xi = pbvs_motion(st["T_c_g"], w.T_cd_g, w.gain[:, 0])
             enorm = _norm(xi)
 
         # which episodes end before moving
-        end = np.where(k >= ep.niter[idx], MAX_ITER, RUNNING)
-        end[enorm < ep.eterm[idx]] = CONVERGED
+        end = np.where(k >= w.niter, MAX_ITER, RUNNING)
+        end[enorm < w.eterm] = CONVERGED
         if task.fov == "fail":
             end[left] = LEFT
         end[~np.isfinite(enorm)] = DIVERGED
@@ -272,22 +282,22 @@ def simulate(task: Task, ep: Episodes) -> EngineResult:
         record = task.record_every > 0 and (k % task.record_every == 0 or np.any(end))
         jcond = np.full(len(idx), np.nan)
         if task.law == "ibvs":
-            depth = _depth_for_jacobian(task, ep, obs, idx, inv_z)
+            depth = _depth_for_jacobian(task, w, obs, st.get("inv_z"))
             L = task.features.interaction(s, depth, cm) if task.jacobian != "desired" else None
-            v, ratio = _ibvs_velocity(task, L, L_star, pinv_star, idx, e)
-            v *= ep.gain[idx]
-            singular = ~(ratio > ep.cond_limit[idx] ** -2)
+            v, ratio = _ibvs_velocity(task, L, st.get("L_star"), st.get("pinv_star"), e)
+            v *= w.gain
+            singular = ~(ratio > w.cond_limit ** -2)
             if record or k == 0:
-                jcond = condition_number(L if L is not None else L_star[idx])
-                max_jcond[idx] = np.fmax(max_jcond[idx], jcond)
-                singular |= jcond > ep.cond_limit[idx]
+                jcond = condition_number(L if L is not None else st["L_star"])
+                np.fmax(st["max_jcond"], jcond, out=st["max_jcond"])
+                singular |= jcond > w.cond_limit
         else:
             v = se3.log(motion)
             singular = np.zeros(len(idx), dtype=bool)
         singular |= ~np.isfinite(v).all(axis=1)
         if limit_speed:
             speed = _norm(v)
-            v *= np.minimum(1.0, ep.vmax[idx] / np.where(speed > 0, speed, 1.0))[:, None]
+            v *= np.minimum(1.0, w.vmax / np.where(speed > 0, speed, 1.0))[:, None]
         end[(end == RUNNING) & singular] = SINGULAR
         moving = end == RUNNING
         v[~moving] = 0.0
@@ -299,58 +309,58 @@ def simulate(task: Task, ep: Episodes) -> EngineResult:
             D = se3.exp(v) if task.motion == "exp" else se3.delta(v)
         T_next = T @ D
         if task.depth == "estimate":
-            if uv_prev is not None:
-                inv_z = estimate_inverse_depth(uv_prev, obs.uv, v_prev, cm.fpix, cm.u0, cm.v0,
-                                               inv_z)
-            uv_prev, v_prev = obs.uv, v
-        end[moving & ~(_norm(T_next[:, :3, 3] - centroid_w[idx]) < ep.diverge_limit[idx])] = \
-            DIVERGED
+            if "uv_prev" in st:
+                st["inv_z"] = estimate_inverse_depth(st["uv_prev"], obs.uv, st["v_prev"],
+                                                     cm.fpix, cm.u0, cm.v0, st["inv_z"])
+            st["uv_prev"], st["v_prev"] = obs.uv, v
+        far = ~(_norm(T_next[:, :3, 3] - st["centroid"]) < w.diverge_limit)
+        end[moving & far] = DIVERGED
         if record:
-            z_est = 1.0 / inv_z if inv_z is not None else np.full_like(Z, np.nan)
+            z_est = 1.0 / st["inv_z"] if "inv_z" in st else np.full_like(Z, np.nan)
             history.add(idx, k, uv=obs.uv, pose=T_next, vel=v, enorm=enorm, jcond=jcond,
                         z_true=Z, z_est=z_est, s=s if task.law == "ibvs" else xi)
-        path[idx] += _norm(T_next[:, :3, 3] - T[:, :3, 3])
-        T = T_next
+        st["path_length"] += _norm(T_next[:, :3, 3] - T[:, :3, 3])
+        st["T"] = T_next
 
         done = end != RUNNING
         if np.any(done):
             d = idx[done]
-            status[d], steps[d] = end[done], k
-            final_enorm[d], pose_out[d] = enorm[done], T[done]
-            final_err[d] = np.max(_norm(uv_true[done] - ep.uv_star[d]), axis=-1)
+            out["status"][d], out["steps"][d], out["final_enorm"][d] = end[done], k, enorm[done]
+            out["final_err_px"][d] = np.max(_norm(uv_true[done] - w.uv_star[done]), axis=-1)
+            for name in ("path_length", "retreat", "min_depth", "max_jcond", "first_left_image"):
+                out[name][d] = st[name][done]
+            pose_out[d] = T_next[done]
             keep = ~done
-            idx, T = idx[keep], T[keep]
-            if inv_z is not None:
-                inv_z, uv_prev, v_prev = inv_z[keep], uv_prev[keep], v_prev[keep]
-            if T_c_g is not None:
-                T_c_g = T_c_g[keep]
+            idx, w = idx[keep], _subset(w, keep)
+            st = {name: value[keep] for name, value in st.items()}
         if len(idx) == 0:
             break
 
     pose_err_t, pose_err_r = _pose_error(pose_out, ep.T_w_goal)
-    return EngineResult(status, steps, final_enorm, final_err, pose_out, pose_err_t, pose_err_r,
-                        path, retreat, min_depth, max_jcond, first_left, history.arrays())
+    return EngineResult(out["status"], out["steps"], out["final_enorm"], out["final_err_px"],
+                        pose_out, pose_err_t, pose_err_r, out["path_length"], out["retreat"],
+                        out["min_depth"], out["max_jcond"], out["first_left_image"],
+                        history.arrays())
 
 
-def _depth_for_jacobian(task: Task, ep: Episodes, obs: Observation, idx: NDArray, inv_z):
+def _depth_for_jacobian(task: Task, ep: Episodes, obs: Observation, inv_z: Array | None):
     if task.depth == "true":
         return task.features.depth_true(obs)
     if task.depth == "estimate":
         return inv_z
-    return task.features.depth_constant(ep.depth[idx])
+    return task.features.depth_constant(ep.depth)
 
 
-def _ibvs_velocity(task: Task, L, L_star, pinv_star, idx: NDArray, e: Array):
+def _ibvs_velocity(task: Task, L, L_star, pinv_star, e: Array) -> tuple[Array, Array]:
     """pinv(J) e for the Jacobian choice, before the gain, and the conditioning indicator."""
     if task.jacobian == "current":
         return pinv_apply(L, e)
     if task.jacobian == "desired":
-        return pinv_apply(L_star[idx], e)
+        return pinv_apply(L_star, e)
     if task.jacobian == "mean":
-        return pinv_apply(0.5 * (L + L_star[idx]), e)
+        return pinv_apply(0.5 * (L + L_star), e)
     v, ratio = pinv_apply(L, e)
-    v_star = (pinv_star[idx] @ e[..., None])[..., 0]
-    return 0.5 * (v + v_star), ratio
+    return 0.5 * (v + (pinv_star @ e[..., None])[..., 0]), ratio
 
 
 def _pose_error(T: Array, T_goal: Array) -> tuple[Array, Array]:

@@ -6,7 +6,7 @@ of shape (B, 4, 4) runs B episodes at once, and every result field gains a leadi
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pandas as pd
@@ -205,7 +205,7 @@ def build(law: str, cam: CentralCamera, P_g: ArrayLike, pose0: ArrayLike, *,
     if features is not None:
         from vsexp.engine import observe
 
-        obs = observe(ep, T_w_goal, np.arange(B), 0, noisy=False)[0]
+        obs = observe(replace(ep, cam=_fill_camera(cam, B)), T_w_goal, 0, noisy=False)[0]
         obs.uv = uv_star
         ep.s_star = features.measure(obs, _fill_camera(model, B))
     return Servo(task, ep, batched)
