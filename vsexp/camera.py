@@ -116,8 +116,10 @@ class CentralCamera:
 
     def normalized_to_pixel(self, xy: Array) -> Array:
         """Inverse of `normalized`."""
-        fp = _col(self.fpix)
-        return np.stack([fp * xy[..., 0] + _col(self.u0), fp * xy[..., 1] + _col(self.v0)], -1)
+        pp = np.stack(np.broadcast_arrays(self.u0, self.v0), axis=-1)
+        if pp.ndim > 1:  # one camera per episode: (B, 2) -> (B, 1, 2) against (B, N, 2)
+            pp = pp[:, None, :]
+        return xy * _col(_col(self.fpix)) + pp
 
     # --- image motion ----------------------------------------------------------------------
     def visjac_p(self, uv: ArrayLike, Z: ArrayLike) -> Array:

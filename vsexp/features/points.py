@@ -20,8 +20,11 @@ class PointFeature:
     """
 
     def __init__(self, n_points: int, index: list[int] | None = None, normalized: bool = False):
-        self.index = np.arange(n_points) if index is None else np.asarray(index)
-        self.size = 2 * len(self.index)
+        # a slice when every point is used: a view, not a copy, on the hot path
+        self.index = slice(None) if index is None else np.asarray(index)
+        n = n_points if index is None else len(self.index)
+        self.size = 2 * n
+        self.n = n
         self.normalized = normalized
 
     def measure(self, obs: Observation, cam: CentralCamera) -> Array:
@@ -36,7 +39,7 @@ class PointFeature:
     def depth_constant(self, Z: Array) -> Array:
         Z = np.asarray(Z, dtype=float)
         Z = Z[:, None] if Z.ndim == 1 else Z[:, self.index]
-        return np.broadcast_to(1.0 / Z, (len(Z), len(self.index))).copy()
+        return np.broadcast_to(1.0 / Z, (len(Z), self.n)).copy()
 
     def interaction(self, s: Array, depth: Array, cam: CentralCamera) -> Array:
         uv = s.reshape(len(s), -1, 2)
