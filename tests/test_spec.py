@@ -226,14 +226,15 @@ def test_chapter_experiments_load(tmp_path: Path) -> None:
 
 
 def test_behind_camera_for_circle_and_points(tmp_path: Path) -> None:
-    text = '[target]\ntype = "circle"\npose = "SE3(0,0,3)"\n[initial]\npose = "SE3(0,0,4)"\n'
+    text = ('[target]\ntype = "circle"\nn = 4\npose = "SE3(0,0,3)"\n[initial]\n'
+            'pose = "SE3(0,0,4)"\n')
     with pytest.raises(SpecError, match="behind the camera"):
         load_experiment(write(tmp_path, text))
-    text = '[target]\ntype = "points"\npoints = [[0,0,0], [0,0,-5]]\n'
-    with pytest.raises(SpecError, match=r"desired.pose: goal point 1 is behind.*Z = -4 m"):
+    text = '[target]\ntype = "points"\npoints = [[0,0,0], [0.1,0,0], [0,0,-5]]\n'
+    with pytest.raises(SpecError, match=r"desired.pose: goal point 2 is behind.*Z = -4 m"):
         load_experiment(write(tmp_path, text))
     text += '[desired]\npose = "SE3(0,0,10)"\n'
-    with pytest.raises(SpecError, match=r"initial.pose: goal point 1 is behind.*Z = -2 m"):
+    with pytest.raises(SpecError, match=r"initial.pose: goal point 2 is behind.*Z = -2 m"):
         load_experiment(write(tmp_path, text))
 
 

@@ -313,12 +313,13 @@ def parse_pose(value: Any, *, file: object = None, key: str | None = None) -> Ar
 
 
 def _num(x: float) -> str:
-    """A number rounded to _DIGITS decimals, written without trailing zeros ('-0' as '0')."""
-    s = f"{round(float(x), _DIGITS):.{_DIGITS}f}".rstrip("0").rstrip(".")
+    """A number (a Python float: numpy scalars are many times slower here) rounded to _DIGITS
+    decimals, written without trailing zeros ('-0' as '0')."""
+    s = f"{x:.{_DIGITS}f}".rstrip("0").rstrip(".")
     return "0" if s in ("-0", "") else s
 
 
-def _format_row(x: Array) -> str:
+def _format_row(x: list[float]) -> str:
     t = [_num(v) for v in x[:3]]
     r = [_num(v) for v in x[3:]]
     parts = []
@@ -335,12 +336,13 @@ def format_pose(T: ArrayLike) -> str:
     A zero translation or rotation is left out ("SE3.RPY(...)", "SE3(...)"), the identity is
     "SE3()". Numbers are rounded to 12 decimals; `parse_pose` reads the string back within 1e-9.
     """
-    return _format_row(pose_to_xyzrpy(T))
+    return _format_row(np.round(pose_to_xyzrpy(T), _DIGITS).tolist())
 
 
 def format_poses(T: ArrayLike) -> list[str]:
     """`format_pose` of every pose in a batch (B, 4, 4), converting the angles in one call."""
-    return [_format_row(x) for x in _xyzrpy(np.asarray(T, dtype=float).reshape(-1, 4, 4))]
+    rows = np.round(_xyzrpy(np.asarray(T, dtype=float).reshape(-1, 4, 4)), _DIGITS).tolist()
+    return [_format_row(x) for x in rows]
 
 
 def _xyzrpy(T: Array) -> Array:

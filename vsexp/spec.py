@@ -279,6 +279,13 @@ def _read(path: Path) -> tuple[str, dict[str, Any]]:
 # --------------------------------------------------------------------------- the experiment
 
 
+class _Memo(dict):
+    """A per-object memo that is not shipped to worker processes (it pickles empty)."""
+
+    def __reduce__(self):
+        return (_Memo, ())
+
+
 @dataclass(frozen=True, eq=False)
 class Experiment:
     """A validated experiment: base parameters, sweep and expectations, plus its identity."""
@@ -294,6 +301,8 @@ class Experiment:
     spec_hash: str = ""
     overrides: tuple[str, ...] = ()
     source: Source = field(default_factory=lambda: Source("<spec>"))
+    # the expanded sweep, computed once (validation, planning and running all need it)
+    cache: dict[str, Any] = field(default_factory=lambda: _Memo(), repr=False)
 
     def resolved(self) -> dict[str, Any]:
         """JSON-able resolved spec: every key with its value (defaults filled, poses canonical)."""
@@ -484,7 +493,23 @@ def check_combination(params: Mapping[str, Any], src: Source, episode: str = "",
         if len(params["desired.pstar"]) != n:
             raise err("desired.pstar", f"{len(params['desired.pstar'])} points given; expected "
                       f"{n}, one per target point", "target.n", "target.points", "target.type")
+    need = {"ibvs_ellipse": (5, "an ellipse is fitted to at least 5 boundary points"),
+            "ibvs_lines": (3, "three lines, through consecutive target points, fix the pose"),
+            "ibvs": (3, "three points fix the pose"), "pbvs": (4, "pose estimation needs 4")}
+    if ctype in need and n < need[ctype][0]:
+        raise err("target.n", f"controller.type = '{ctype}' needs at least {need[ctype][0]} "
+                  f"target points ({need[ctype][1]}); the target has {n}", "controller.type",
+                  "target.type", "target.points")
+    if ctype in ("ibvs_ellipse", "ibvs_lines") and ttype == "points":
+        P = np.asarray(params["target.points"], dtype=float)
+        if np.linalg.svd(P - P.mean(0), compute_uv=False)[-1] > 1e-9 * np.abs(P).max():
+            raise err("target.points", f"controller.type = '{ctype}' needs a planar target "
+                      "(its interaction matrix uses the target's plane)", "controller.type")
     depth = params["controller.depth"]
+    if ctype in ("ibvs_ellipse", "ibvs_lines", "pbvs") and depth == "estimate":
+        raise err("controller.depth", "depth = 'estimate' is the point-feature estimator "
+                  f"(Eq. 15.13); controller.type = '{ctype}' takes 'true' or a constant",
+                  "controller.type")
     if isinstance(depth, list) and len(depth) != n:
         raise err("controller.depth", f"{len(depth)} depths given; expected {n}, one per target "
                   "point", "target.n", "target.points", "target.type")

@@ -396,6 +396,13 @@ class _Expansion:
 
 
 def _expand(exp: Experiment) -> _Expansion:
+    """The expansion of `exp`, computed once per Experiment (it is immutable)."""
+    if "expansion" not in exp.cache:
+        exp.cache["expansion"] = _compute_expansion(exp)
+    return exp.cache["expansion"]
+
+
+def _compute_expansion(exp: Experiment) -> _Expansion:
     sw = exp.sweep
     # blocks of the product: per block its size, and per key (cells, id texts or None, poses)
     sizes: list[int] = []
@@ -476,7 +483,7 @@ def _groups(exp: Experiment, columns: dict[str, np.ndarray], n: int) -> np.ndarr
 
 def expand(exp: Experiment) -> pd.DataFrame:
     """The episode table of an experiment (module docstring), in deterministic row order."""
-    return _expand(exp).table
+    return _expand(exp).table.copy()
 
 
 def episode_params(exp: Experiment, row: Mapping[str, Any]) -> dict[str, Any]:

@@ -18,6 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vsexp.camera import CentralCamera, point_jacobian
+from vsexp.control.solve import pinv, pinv_apply
 from vsexp.features.base import Observation, plane_inverse_depth
 
 Array = NDArray[np.float64]
@@ -31,24 +32,26 @@ def _monomials(xy: Array) -> Array:
 
 
 def fit_conic(xy: Array) -> Array:
-    """Least-squares conic E (B, 5) through normalised points (B, n, 2), n >= 5."""
-    A = _monomials(xy)
-    b = -xy[..., 0] ** 2
-    AtA = np.swapaxes(A, -1, -2) @ A
-    return np.linalg.solve(AtA, (np.swapaxes(A, -1, -2) @ b[..., None]))[..., 0]
+    """Least-squares conic E (B, 5) through normalised points (B, n, 2), n >= 5; NaN for an
+    episode whose points do not determine one (never an exception)."""
+    return pinv_apply(_monomials(xy), -xy[..., 0] ** 2)[0]
 
 
 def sample_conic(E: Array, n: int = _SAMPLES) -> Array:
-    """n points (B, n, 2) spread around the ellipse E (B, 5)."""
+    """n points (B, n, 2) spread around the ellipse E (B, 5); NaN where E is not an ellipse."""
+    ok = np.all(np.isfinite(E), axis=-1) & (E[..., 0] - E[..., 1] ** 2 > 0)
+    E = np.where(ok[:, None], E, [1.0, 0, 0, 0, -1.0])  # stand-in unit circle, masked below
     E1, E2, E3, E4, E5 = np.moveaxis(E, -1, 0)
     A = np.stack([np.stack([np.ones_like(E1), -E2], -1), np.stack([-E2, E1], -1)], -2)
-    centre = -np.linalg.solve(A, np.stack([E3, E4], -1)[..., None])[..., 0]
+    det = E1 - E2 * E2
+    centre = -np.stack([E1 * E3 + E2 * E4, E2 * E3 + E4], -1) / det[:, None]
     k = np.einsum("bi,bij,bj->b", centre, A, centre) - E5
     lam, Q = np.linalg.eigh(A)
     phi = np.arange(n) * 2 * np.pi / n
     circle = np.stack([np.cos(phi), np.sin(phi)], -1)  # (n, 2)
     radii = np.sqrt(np.abs(k)[:, None] / lam)  # (B, 2)
-    return centre[:, None, :] + (circle[None] * radii[:, None, :]) @ np.swapaxes(Q, -1, -2)
+    points = centre[:, None, :] + (circle[None] * radii[:, None, :]) @ np.swapaxes(Q, -1, -2)
+    return np.where(ok[:, None, None], points, np.nan)
 
 
 class EllipseFeature:
@@ -80,9 +83,7 @@ class EllipseFeature:
         inv_z = depth[:, None, 0] * x + depth[:, None, 1] * y + depth[:, None, 2]
         Lx = point_jacobian(xy, inv_z, 1.0, 0.0, 0.0).reshape(*x.shape, 2, 6)
         rhs = -np.einsum("bki,bkij->bkj", grad, Lx)  # (B, K, 6)
-        A = _monomials(xy)  # (B, K, 5)
-        At = np.swapaxes(A, -1, -2)
-        return np.linalg.solve(At @ A, At @ rhs)
+        return pinv(_monomials(xy))[0] @ rhs  # (B, 5, K) @ (B, K, 6)
 
     def error(self, s_star: Array, s: Array) -> Array:
         return s_star - s
