@@ -5,24 +5,12 @@ from __future__ import annotations
 
 import logging
 
-import pytest
-from runner_helpers import assert_same_results, baseline_frames, frames, write_sweep
+import dask
+import distributed
+from runner_helpers import assert_same_results, frames
 
 from vsexp import runner
 from vsexp.spec import load_experiment
-
-distributed = pytest.importorskip("distributed")
-dask = pytest.importorskip("dask")
-
-
-@pytest.fixture(scope="module")
-def sweep(tmp_path_factory):
-    return write_sweep(tmp_path_factory.mktemp("exp"))
-
-
-@pytest.fixture(scope="module")
-def baseline(sweep, tmp_path_factory):
-    return baseline_frames(sweep, tmp_path_factory.mktemp("baseline"))
 
 
 def test_dask_local_cluster_stores_the_rows_of_the_local_pool(sweep, baseline, tmp_path):

@@ -6,7 +6,7 @@ import json
 
 import numpy as np
 import pytest
-from runner_helpers import assert_same_results, baseline_frames, frames, write_sweep
+from runner_helpers import assert_same_results, frames
 
 from vsexp import runner, store
 from vsexp.errors import VsexpError
@@ -20,16 +20,6 @@ def _run(path, results, *, workers=1, chunk_size=None, limit=None, force=False,
     res = runner.run(exp, results, chunk_size=chunk_size, limit=limit, workers=workers,
                      executor=executor, force=force, say=said.append)
     return res, said
-
-
-@pytest.fixture(scope="module")
-def sweep(tmp_path_factory):
-    return write_sweep(tmp_path_factory.mktemp("exp"))
-
-
-@pytest.fixture(scope="module")
-def baseline(sweep, tmp_path_factory):
-    return baseline_frames(sweep, tmp_path_factory.mktemp("baseline"))
 
 
 def test_chunks_are_cut_per_group_with_ids_independent_of_workers(sweep, tmp_path):
