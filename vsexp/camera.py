@@ -48,6 +48,22 @@ class CentralCamera:
         else:
             object.__setattr__(self, "pp", tuple(np.asarray(c, dtype=float) for c in self.pp))
 
+    def batch(self, B: int) -> CentralCamera:
+        """The same camera once per episode: every intrinsic an array of shape (B,)."""
+        def b(x):
+            return np.broadcast_to(np.asarray(x, dtype=float), (B,)).copy()
+
+        return CentralCamera(b(self.f), b(self.rho), (b(self.width), b(self.height)),
+                             (b(self.u0), b(self.v0)))
+
+    def take(self, idx: NDArray) -> CentralCamera:
+        """The cameras of the episodes `idx` of a batched camera."""
+        def t(x):
+            return x[idx] if np.ndim(x) else x
+
+        return CentralCamera(t(self.f), t(self.rho), (t(self.width), t(self.height)),
+                             (t(self.u0), t(self.v0)))
+
     # --- intrinsics ------------------------------------------------------------------------
     @property
     def fpix(self) -> Array:

@@ -136,29 +136,13 @@ class EngineResult:
         return [STATUSES[s] for s in self.status]
 
 
-def _take_camera(cam: CentralCamera, idx: NDArray) -> CentralCamera:
-    def t(x):
-        return x[idx] if np.ndim(x) else x
-
-    return CentralCamera(t(cam.f), t(cam.rho), (t(cam.width), t(cam.height)),
-                         (t(cam.u0), t(cam.v0)))
-
-
-def _batched(cam: CentralCamera, B: int) -> CentralCamera:
-    def b(x):
-        return np.broadcast_to(np.asarray(x, dtype=float), (B,)).copy()
-
-    return CentralCamera(b(cam.f), b(cam.rho), (b(cam.width), b(cam.height)),
-                         (b(cam.u0), b(cam.v0)))
-
-
 def _subset(ep: Episodes, keep: NDArray) -> Episodes:
     """The episodes selected by `keep`, every per-episode array indexed once."""
     values = {}
     for f in fields(ep):
         v = getattr(ep, f.name)
         if isinstance(v, CentralCamera):
-            v = _take_camera(v, keep)
+            v = v.take(keep)
         elif v is not None:
             v = v[keep]
         values[f.name] = v
@@ -220,7 +204,7 @@ def _norm(x: Array) -> Array:
 def simulate(task: Task, ep: Episodes) -> EngineResult:
     """Run every episode to its end; see the module docstring."""
     B, N = ep.size, ep.P_w.shape[1]
-    ep = replace(ep, cam=_batched(ep.cam, B), cam_model=_batched(ep.cam_model, B))
+    ep = replace(ep, cam=ep.cam.batch(B), cam_model=ep.cam_model.batch(B))
     noisy = bool(np.any(ep.sigma > 0))
     limit_speed = bool(np.any(np.isfinite(ep.vmax)))
     with_plane = task.law == "ibvs" and task.features.uses_plane

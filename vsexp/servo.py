@@ -6,7 +6,7 @@ of shape (B, 4, 4) runs B episodes at once, and every result field gains a leadi
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
@@ -15,7 +15,7 @@ from numpy.typing import ArrayLike, NDArray
 from vsexp import se3, targets
 from vsexp.camera import CentralCamera
 from vsexp.control.pbvs import solvepnp
-from vsexp.engine import STATUSES, EngineResult, Episodes, Task, simulate
+from vsexp.engine import STATUSES, EngineResult, Episodes, Task, observe, simulate
 from vsexp.features import EllipseFeature, LineFeature, PointFeature, Stack
 
 Array = NDArray[np.float64]
@@ -128,6 +128,37 @@ class Servo:
         return Result(simulate(self.task, self.episodes), self.batched)
 
 
+def _depth_setting(depth, B: int, N: int, batched: bool) -> tuple[str, Array | None]:
+    """The depth mode ("true", "estimate", "constant") and, for a constant, depths (B, N).
+
+    A constant may be a scalar, one per point (N,) for a single episode, one per episode (B,)
+    for a batch, or (B, N).
+    """
+    if depth is None or (isinstance(depth, str) and depth == "true"):
+        return "true", None
+    if isinstance(depth, str):
+        return depth, None
+    d = np.asarray(depth, dtype=float)
+    if d.ndim == 1 and batched:
+        d = d[:, None]
+    return "constant", np.broadcast_to(d, (B, N)).copy()
+
+
+def _record_every(record: str | int) -> int:
+    return {"none": 0, "full": 1}[record] if isinstance(record, str) else int(record)
+
+
+def _features(law: str, N: int) -> Stack | None:
+    """The stacked features of each IBVS variant (None for PBVS)."""
+    if law == "ibvs":
+        return Stack([PointFeature(N)])
+    if law == "ibvs_lines":
+        return Stack([LineFeature(targets.line_pairs(N))])
+    if law == "ibvs_ellipse":  # as the chapter's IBVS_e: the ellipse and its first point
+        return Stack([EllipseFeature(N), PointFeature(N, [0], normalized=True)])
+    return None
+
+
 def build(law: str, cam: CentralCamera, P_g: ArrayLike, pose0: ArrayLike, *,
           target_pose: ArrayLike | None = None, posef: ArrayLike | None = None,
           pstar: ArrayLike | None = None, gain=None, depth=None, depth0=1.0,
@@ -138,8 +169,9 @@ def build(law: str, cam: CentralCamera, P_g: ArrayLike, pose0: ArrayLike, *,
 
     law: "ibvs", "pbvs", "ibvs_lines" or "ibvs_ellipse". P_g: target points (N, 3) or (B, N, 3)
     in the goal frame, placed in the world by target_pose (default identity). posef: desired
-    pose of the goal seen from the camera, Cd_T_G (default SE3(0, 0, 1)). Every numeric argument
-    may be per episode (a leading B axis).
+    pose of the goal seen from the camera, Cd_T_G (default SE3(0, 0, 1)); pstar instead gives
+    the desired image points (point IBVS). Every numeric argument may be per episode (a leading
+    B axis); a 6-vector gain is the diagonal gain of every episode.
     """
     T0, batched = _batch_poses(pose0)
     B = len(T0)
@@ -148,53 +180,33 @@ def build(law: str, cam: CentralCamera, P_g: ArrayLike, pose0: ArrayLike, *,
     T_w_g = np.broadcast_to(np.eye(4) if target_pose is None else np.asarray(target_pose, float),
                             (B, 4, 4)).copy()
     P_w = P_g @ np.swapaxes(T_w_g[:, :3, :3], -1, -2) + T_w_g[:, None, :3, 3]
-    plane_g = targets.plane_of(P_g[0]) if N >= 3 else None
     plane_w = None
-    if plane_g is not None and np.linalg.matrix_rank(P_g[0] - P_g[0].mean(0), tol=1e-9) <= 2:
-        n_w = np.einsum("bij,j->bi", T_w_g[:, :3, :3], plane_g[:3])
-        plane_w = np.concatenate([n_w, (plane_g[3] - np.einsum("bi,bi->b", n_w,
-                                                               T_w_g[:, :3, 3]))[:, None]], 1)
+    if targets.is_planar(P_g[0]):
+        plane_g = targets.plane_of(P_g[0])
+        n_w = T_w_g[:, :3, :3] @ plane_g[:3]
+        plane_w = np.column_stack([n_w, plane_g[3] - np.einsum("bi,bi->b", n_w, T_w_g[:, :3, 3])])
     model = cam if model is None else model
-    ctrl = law if law == "pbvs" else "ibvs"
+    features = _features(law, N)
+    depth_mode, depth_values = _depth_setting(depth, B, N, batched)
+    task = Task(law="pbvs" if law == "pbvs" else "ibvs", features=features, depth=depth_mode,
+                jacobian=jacobian, motion=motion, fov=fov, record_every=_record_every(record))
     if gain is None:
         gain = 0.05 if law == "pbvs" else 0.08
     if eterm is None:
         eterm = {"ibvs": 0.5, "pbvs": 1e-3}.get(law, 1e-4)
-    features = {
-        "ibvs": lambda: Stack([PointFeature(N)]),
-        "ibvs_lines": lambda: Stack([LineFeature(targets.line_pairs(N))]),
-        "ibvs_ellipse": lambda: Stack([EllipseFeature(N), PointFeature(N, [0], normalized=True)]),
-        "pbvs": lambda: None,
-    }[law]()
-    depth_mode = "true" if depth is None or (isinstance(depth, str) and depth == "true") else \
-        "estimate" if isinstance(depth, str) and depth == "estimate" else "constant"
-    depth_values = None
-    if depth_mode == "constant":
-        d = np.asarray(depth, dtype=float)
-        depth_values = np.broadcast_to(d if d.ndim == 2 or (d.ndim == 1 and d.size == N and not
-                                                             batched) else
-                                       (d[:, None] if d.ndim == 1 else d), (B, N)).copy()
-    record_every = {"none": 0, "full": 1}.get(record, record) if isinstance(record, str) else \
-        int(record)
-    task = Task(law=ctrl, features=features, depth=depth_mode, jacobian=jacobian, motion=motion,
-                fov=fov, record_every=record_every)
 
-    # the goal: desired camera pose in the world and the desired view of the target
-    cam_b = cam
+    # the goal: the desired camera pose in the world and the desired view of the target
     if pstar is not None:
         uv_star = np.broadcast_to(np.asarray(pstar, dtype=float), (B, N, 2)).copy()
-        Kb = np.broadcast_to(CentralCamera(cam.f, cam.rho, cam.resolution, cam.pp).K, (B, 3, 3))
-        T_c_w = solvepnp(P_w, uv_star, Kb)
-        T_w_goal = se3.inv(T_c_w)
-        T_cd_g = T_c_w @ T_w_g
+        T_c_w = solvepnp(P_w, uv_star, np.broadcast_to(cam.K, (B, 3, 3)))
+        T_w_goal, T_cd_g = se3.inv(T_c_w), T_c_w @ T_w_g
     else:
         T_cd_g = np.broadcast_to(se3.trans(0, 0, 1) if posef is None else
                                  np.asarray(posef, float), (B, 4, 4)).copy()
         T_w_goal = T_w_g @ se3.inv(T_cd_g)
-        P_cd = (P_w - T_w_goal[:, None, :3, 3]) @ T_w_goal[:, :3, :3]
-        uv_star = cam_b.project_camera(P_cd)[0]
+        uv_star = cam.project(P_w, pose=T_w_goal)[0]
     ep = Episodes(
-        P_w=P_w, P_g=P_g, plane_w=plane_w, T0=T0, cam=cam, cam_model=model,
+        P_w=P_w, P_g=P_g, plane_w=plane_w, T0=T0, cam=cam.batch(B), cam_model=model.batch(B),
         gain=_per_episode(gain, B, 6), vmax=_per_episode(vmax, B), eterm=_per_episode(eterm, B),
         niter=np.broadcast_to(np.asarray(niter, dtype=np.int64), (B,)).copy(),
         sigma=_per_episode(noise, B),
@@ -203,18 +215,10 @@ def build(law: str, cam: CentralCamera, P_g: ArrayLike, pose0: ArrayLike, *,
         uv_star=uv_star, T_w_goal=T_w_goal, T_cd_g=T_cd_g, depth=depth_values,
         depth0=_per_episode(depth0, B))
     if features is not None:
-        from vsexp.engine import observe
-
-        obs = observe(replace(ep, cam=_fill_camera(cam, B)), T_w_goal, 0, noisy=False)[0]
-        obs.uv = uv_star
-        ep.s_star = features.measure(obs, _fill_camera(model, B))
+        obs = observe(ep, T_w_goal, 0, noisy=False)[0]
+        obs.uv = uv_star  # the desired view is the desired image, as given or projected
+        ep.s_star = features.measure(obs, ep.cam_model)
     return Servo(task, ep, batched)
-
-
-def _fill_camera(cam: CentralCamera, B: int) -> CentralCamera:
-    from vsexp.engine import _batched
-
-    return _batched(cam, B)
 
 
 def IBVS(cam: CentralCamera, P: ArrayLike | None = None, pose0: ArrayLike | None = None,

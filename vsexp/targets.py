@@ -50,6 +50,15 @@ def line_pairs(n_points: int) -> Array:
     return np.stack([i, (i + 1) % n_points], axis=-1)
 
 
+def is_planar(P: ArrayLike, tol: float = 1e-9) -> bool:
+    """Whether points (N, 3), N >= 3 and not all on a line, lie in one plane."""
+    P = np.asarray(P, dtype=float)
+    if len(P) < 3:
+        return False
+    sv = np.linalg.svd(P - P.mean(axis=0), compute_uv=False)
+    return bool(sv[1] > tol * max(sv[0], 1.0) and sv[2] <= tol * max(sv[0], 1.0))
+
+
 def plane_of(P: ArrayLike) -> Array:
     """Plane (a, b, c, d) with aX + bY + cZ + d = 0 best fitting points (N, 3), normal unit."""
     P = np.asarray(P, dtype=float)
