@@ -167,3 +167,16 @@ def test_ellipse_needs_five_dof_without_point():
     f = EllipseFeature(10)
     L = f.interaction(f.measure(obs, cam), f.depth_true(obs), cam)
     assert np.linalg.matrix_rank(L[0], tol=1e-8) == 5
+
+
+def test_failing_episodes_never_stop_the_batch():
+    # behind the camera, a degenerate ellipse view, wild noise: each ends with a status, and the
+    # good episode in the same batch still converges as it does alone
+    poses = np.stack([START, se3.trans(0, 0, 1), se3.trans(0, 0, -0.01), se3.trans(50, 0, -3)])
+    for ctor in (IBVS, PBVS, IBVSLines, IBVSEllipse):
+        r = ctor(cam, pose0=poses, record="none").run()
+        assert r.status[0] == "converged"
+        assert r.steps[0] == ctor(cam, pose0=poses[0], record="none").run().steps
+    noisy = PBVS(cam, pose0=poses, noise=50.0).run()
+    assert set(noisy.status) <= {"max_iter", "behind_camera", "diverged", "singular"}
+    assert IBVSEllipse(cam, pose0=se3.trans(0, 0, 1)).run().status == "singular"  # rank 3 + 2

@@ -15,6 +15,19 @@ from scipy.spatial.transform import Rotation
 Array = NDArray[np.float64]
 
 
+def _from_matrix(R: Array) -> Rotation:
+    """scipy Rotation of matrices (M, 3, 3); a non-finite matrix (a failed episode) becomes
+    the identity here, and callers put NaN back with `_finite`, so one bad episode never stops
+    the batch (scipy's SVD raises on NaN)."""
+    finite = np.all(np.isfinite(R), axis=(-2, -1))
+    return Rotation.from_matrix(np.where(finite[:, None, None], R, np.eye(3)))
+
+
+def _finite(x: Array, R: Array) -> Array:
+    """x (..., k) with NaN where the rotation R (..., 3, 3) it came from was not finite."""
+    return np.where(np.all(np.isfinite(R), axis=(-2, -1))[..., None], x, np.nan)
+
+
 def from_rt(R: ArrayLike, t: ArrayLike) -> Array:
     """Pose from rotation (..., 3, 3) and translation (..., 3)."""
     R = np.asarray(R, dtype=float)
@@ -120,7 +133,9 @@ def log(T: ArrayLike) -> Array:
     """SE(3) logarithm: the twist (..., 6) whose exponential is T (rotation angle in [0, π])."""
     T = np.asarray(T, dtype=float)
     batch = T.shape[:-2]
-    w = Rotation.from_matrix(T[..., :3, :3].reshape(-1, 3, 3)).as_rotvec().reshape(*batch, 3)
+    R = T[..., :3, :3]
+    w = _from_matrix(R.reshape(-1, 3, 3)).as_rotvec().reshape(*batch, 3)
+    w = _finite(w, R)
     theta = np.linalg.norm(w, axis=-1)
     a, b, _ = _rotation_coefficients(theta)
     # V^-1 = I - K/2 + (1 - a / (2 b)) / θ² K², with its series 1/12 near zero
@@ -160,7 +175,8 @@ def interp(T: ArrayLike, s: ArrayLike) -> Array:
     T = np.asarray(T, dtype=float)
     s = np.asarray(s, dtype=float)
     batch = T.shape[:-2]
-    w = Rotation.from_matrix(T[..., :3, :3].reshape(-1, 3, 3)).as_rotvec().reshape(*batch, 3)
+    R = T[..., :3, :3]
+    w = _finite(_from_matrix(R.reshape(-1, 3, 3)).as_rotvec().reshape(*batch, 3), R)
     ws = s[..., None] * w
     R = Rotation.from_rotvec(ws.reshape(-1, 3)).as_matrix().reshape(*ws.shape[:-1], 3, 3)
     return from_rt(R, s[..., None] * T[..., :3, 3])
@@ -170,8 +186,9 @@ def to_xyzrpy(T: ArrayLike) -> Array:
     """(..., 6) translation and roll-pitch-yaw (R = Rz(yaw) Ry(pitch) Rx(roll))."""
     T = np.asarray(T, dtype=float)
     batch = T.shape[:-2]
-    ypr = Rotation.from_matrix(T[..., :3, :3].reshape(-1, 3, 3)).as_euler("ZYX")
-    rpy_ = ypr[:, ::-1].reshape(*batch, 3)
+    R = T[..., :3, :3]
+    ypr = _from_matrix(R.reshape(-1, 3, 3)).as_euler("ZYX")
+    rpy_ = _finite(ypr[:, ::-1].reshape(*batch, 3), R)
     return np.concatenate([T[..., :3, 3], rpy_], axis=-1)
 
 
