@@ -8,7 +8,6 @@ step starts from OpenCV's `solvePnP`, the reference estimator). The camera then 
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 from numpy.typing import NDArray
 
@@ -25,6 +24,8 @@ def solvepnp(P_g: Array, uv: Array, K: Array) -> Array:
     A per-episode loop: used only to initialise an episode, never inside the servo loop. Where
     OpenCV cannot solve (degenerate geometry), that episode's pose is NaN rather than an error.
     """
+    import cv2  # here, not at the top: most sweeps never estimate a pose, and it costs start-up
+
     T = np.full((len(uv), 4, 4), np.nan)
     for i in range(len(uv)):
         try:
