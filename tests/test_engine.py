@@ -180,3 +180,23 @@ def test_failing_episodes_never_stop_the_batch():
     noisy = PBVS(cam, pose0=poses, noise=50.0).run()
     assert set(noisy.status) <= {"max_iter", "behind_camera", "diverged", "singular"}
     assert IBVSEllipse(cam, pose0=se3.trans(0, 0, 1)).run().status == "singular"  # rank 3 + 2
+
+
+@pytest.mark.parametrize("ctor", [IBVS, PBVS, IBVSLines, IBVSEllipse])
+def test_results_are_bit_identical_whatever_else_shares_the_batch(ctor):
+    # numpy's reductions change summation order with array shape; the engine must not, or an
+    # episode's numbers would depend on the chunk it was run in
+    rng = np.random.default_rng(5)
+    B = 24
+    base = START if ctor in (IBVS, PBVS) else se3.trans(0.5, 0.4, -1) @ se3.rz(0.4)
+    poses = base @ se3.exp(rng.normal(scale=0.05, size=(B, 6)))
+    seeds = np.arange(B, dtype=np.uint64)
+    batch = ctor(cam, pose0=poses, noise=0.2, seed=seeds, record="none").run().summary
+    for i in range(0, B, 5):
+        part = ctor(cam, pose0=poses[i : i + 5], noise=0.2, seed=seeds[i : i + 5],
+                    record="none").run().summary
+        pd_equal = batch.iloc[i : i + 5].reset_index(drop=True).equals(part)
+        assert pd_equal, f"episodes {i}..{i + 4} differ when run in another batch"
+    for i in (0, 7):
+        one = ctor(cam, pose0=poses[i], noise=0.2, seed=seeds[i], record="none").run().summary
+        assert batch.iloc[[i]].reset_index(drop=True).equals(one)

@@ -18,7 +18,7 @@ from vsexp import rng, se3
 from vsexp.camera import CentralCamera
 from vsexp.control.depth import estimate_inverse_depth
 from vsexp.control.pbvs import pbvs_motion, refine_pose, solvepnp
-from vsexp.control.solve import condition_number, pinv, pinv_apply
+from vsexp.control.solve import condition_number, pinv, pinv_apply, rowsum
 from vsexp.features.base import Observation, Stack
 
 Array = NDArray[np.float64]
@@ -197,8 +197,8 @@ def desired_depth(task: Task, ep: Episodes) -> list | None:
 
 
 def _norm(x: Array) -> Array:
-    """Euclidean norm over the last axis (einsum: a third of np.linalg.norm's cost here)."""
-    return np.sqrt(np.einsum("...i,...i->...", x, x))
+    """Euclidean norm over the last axis, summed in a fixed order (see `solve.rowsum`)."""
+    return np.sqrt(rowsum(np.moveaxis(x * x, -1, 0)))
 
 
 def simulate(task: Task, ep: Episodes) -> EngineResult:

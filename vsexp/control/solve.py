@@ -57,9 +57,23 @@ def _ldl(M: list[list[Array]], rhs: list[Array]) -> tuple[list[Array], Array]:
     return x, ratio
 
 
+def rowsum(X: Array) -> Array:
+    """Σ over the first axis of X (m, ...), added strictly in order.
+
+    numpy's own reductions switch between sequential and pairwise summation with the array's
+    shape and layout, so an episode's sum (to the last bit) would depend on how many other
+    episodes share its batch; adding rows in a fixed order keeps results identical for any
+    batch, chunk size or worker count.
+    """
+    acc = X[0].copy()
+    for row in X[1:]:
+        acc += row
+    return acc
+
+
 def _gram(R: Array) -> list[list[Array]]:
     """Lower triangle of the Gram matrix of rows R (n, m, B): G_ij = Σ_m R_i R_j, each (B,)."""
-    return [[(R[i] * R[j]).sum(0) if j <= i else None for j in range(len(R))]
+    return [[rowsum(R[i] * R[j]) if j <= i else None for j in range(len(R))]
             for i in range(len(R))]
 
 
@@ -74,7 +88,7 @@ def pinv_apply(J: Array, e: Array) -> tuple[Array, Array]:
     C = _columns(J)
     E = np.ascontiguousarray(e.T)
     if J.shape[-2] >= J.shape[-1]:
-        x, ratio = _ldl(_gram(C), [(c * E).sum(0) for c in C])
+        x, ratio = _ldl(_gram(C), [rowsum(c * E) for c in C])
         return np.stack(x, axis=-1), ratio
     R = C.transpose(1, 0, 2)  # rows of J: (m, 6, B)
     y, ratio = _ldl(_gram(R), list(E))

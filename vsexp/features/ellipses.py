@@ -38,19 +38,26 @@ def fit_conic(xy: Array) -> Array:
 
 
 def sample_conic(E: Array, n: int = _SAMPLES) -> Array:
-    """n points (B, n, 2) spread around the ellipse E (B, 5); NaN where E is not an ellipse."""
+    """n points (B, n, 2) spread around the ellipse E (B, 5); NaN where E is not an ellipse.
+
+    Closed-form, elementwise geometry (centre, axis angle, semi-axes) rather than batched
+    `eigh`/`matmul`, whose rounding varies with the batch size.
+    """
     ok = np.all(np.isfinite(E), axis=-1) & (E[..., 0] - E[..., 1] ** 2 > 0)
     E = np.where(ok[:, None], E, [1.0, 0, 0, 0, -1.0])  # stand-in unit circle, masked below
-    E1, E2, E3, E4, E5 = np.moveaxis(E, -1, 0)
-    A = np.stack([np.stack([np.ones_like(E1), -E2], -1), np.stack([-E2, E1], -1)], -2)
+    E1, E2, E3, E4, E5 = (E[:, i, None] for i in range(5))
+    # the quadratic part [[1, -E2], [-E2, E1]]: centre, then the axes by a rotation of phi
     det = E1 - E2 * E2
-    centre = -np.stack([E1 * E3 + E2 * E4, E2 * E3 + E4], -1) / det[:, None]
-    k = np.einsum("bi,bij,bj->b", centre, A, centre) - E5
-    lam, Q = np.linalg.eigh(A)
-    phi = np.arange(n) * 2 * np.pi / n
-    circle = np.stack([np.cos(phi), np.sin(phi)], -1)  # (n, 2)
-    radii = np.sqrt(np.abs(k)[:, None] / lam)  # (B, 2)
-    points = centre[:, None, :] + (circle[None] * radii[:, None, :]) @ np.swapaxes(Q, -1, -2)
+    cx, cy = -(E1 * E3 + E2 * E4) / det, -(E2 * E3 + E4) / det
+    k = cx * cx + E1 * cy * cy - 2 * E2 * cx * cy - E5
+    phi = 0.5 * np.arctan2(-2 * E2, 1 - E1)
+    c, s = np.cos(phi), np.sin(phi)
+    lam_a = c * c + E1 * s * s - 2 * E2 * c * s
+    lam_b = s * s + E1 * c * c + 2 * E2 * c * s
+    ra, rb = np.sqrt(np.abs(k) / lam_a), np.sqrt(np.abs(k) / lam_b)
+    psi = np.arange(n) * 2 * np.pi / n
+    a, b = ra * np.cos(psi), rb * np.sin(psi)  # (B, n)
+    points = np.stack([cx + a * c - b * s, cy + a * s + b * c], axis=-1)
     return np.where(ok[:, None, None], points, np.nan)
 
 
