@@ -118,7 +118,7 @@ def test_another_layout_is_refused_unless_forced(sweep, tmp_path):
     _run(sweep, tmp_path, workers=1, chunk_size=3)
     with pytest.raises(VsexpError, match=r"--chunk-size 3 .* --chunk-size 5"):
         _run(sweep, tmp_path, chunk_size=5)
-    with pytest.raises(VsexpError, match=r"--limit None.*--limit 4"):
+    with pytest.raises(VsexpError, match=r"no --limit.*--limit 4"):
         _run(sweep, tmp_path, limit=4)
     res, said = _run(sweep, tmp_path)  # no --chunk-size: the stored one
     assert res.ran == 0 and said == ["nothing to do: all 6 chunks are stored"]

@@ -268,3 +268,20 @@ count = 100
     t = expand(random)
     assert len(t) == 100 and t["controller.gain"].between(0.02, 0.2).all()
     assert t["initial.pose"].str.startswith("SE3(").all() and t["initial.pose"].nunique() == 100
+
+
+def test_random_starts_behind_the_target_are_episodes_not_errors(tmp_path):
+    # a wide random spread may put a few starts behind the target: the sweep runs, and those
+    # episodes end as behind_camera at step 0 (an explicit pose behind it is still refused)
+    from vsexp.batch import run_chunk
+
+    path = tmp_path / "wide.toml"
+    path.write_text('[sweep.random]\ncount = 40\n"initial.pose" = { perturb = "SE3(0,0,-0.1)", '
+                    'translation = 0.5 }\n[controller]\nniter = 3\n')
+    exp = load_experiment(path)
+    table = expand(exp)
+    runs = run_chunk([episode_params(exp, r) for _, r in table.iterrows()],
+                     table["seed"].tolist()).runs
+    behind = runs["status"] == "behind_camera"
+    assert 0 < behind.sum() < len(runs)
+    assert (runs.loc[behind, "steps"] == 0).all()

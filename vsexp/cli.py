@@ -241,6 +241,13 @@ def _state(name: str, manifest: dict[str, Any], results: Path) -> str:
     return "interrupted" if state == "running" else state  # its run died without finishing
 
 
+def _require_database(results: Path) -> None:
+    """A results folder that does not exist is a typo more often than an empty database."""
+    if not results.is_dir():
+        raise VsexpError(f"{results}: no result database here (no such folder); `vsexp run` "
+                         "creates it, or pass --results DIR")
+
+
 @main.command("ls", epilog="""\b
 Example:
   vsexp ls --results results
@@ -250,6 +257,7 @@ def ls(results: Path) -> None:
     """List stored experiments: episodes stored, chunks by state, and the run state."""
     from vsexp import store
 
+    _require_database(results)
     found = store.list_experiments(results)
     if not found:
         click.echo(f"no experiments in {results}/")
@@ -277,7 +285,12 @@ def _stored(name: str, results: Path) -> tuple[dict[str, Any], Any]:
     s = store.Store(results, name)
     manifest = s.read_manifest()
     if manifest is None:
-        raise VsexpError(f"no experiment {name!r} in {results}/ (see `vsexp ls`)")
+        import difflib
+
+        names = [n for n, _ in store.list_experiments(results)] if results.is_dir() else []
+        close = difflib.get_close_matches(name, names, n=1)
+        hint = f"; did you mean {close[0]!r}?" if close else " (see `vsexp ls`)"
+        raise VsexpError(f"no experiment {name!r} in {results}/{hint}")
     return manifest, s.load_runs()
 
 
@@ -305,6 +318,8 @@ def show(name: str, results: Path, by: tuple[str, ...]) -> None:
     click.echo(f"file {m.get('experiment_file')}  spec hash {str(m.get('spec_hash'))[:16]}  "
                f"vsexp {m.get('vsexp_version')}  engine {m.get('engine_version')}  "
                f"git {str(git.get('commit'))[:10]}{' (dirty)' if git.get('dirty') else ''}")
+    if m.get("overrides"):
+        click.echo("run with " + " ".join(f"--set {x}" for x in m["overrides"]))
     click.echo(f"state {_state(name, m, results)}  started {m.get('started')}  "
                f"ended {m.get('ended')}  episodes {len(runs)}/{m.get('episodes')}")
     if runs.empty:
@@ -354,6 +369,7 @@ def query(sql: str, results: Path, fmt: str) -> None:
     """Run SQL over the runs and traces of every stored experiment (DuckDB, in place)."""
     from vsexp.query import query as run_query
 
+    _require_database(results)
     df = run_query(sql, results)
     if fmt == "csv":
         click.echo(df.to_csv(index=False), nl=False)

@@ -195,13 +195,20 @@ def _conflict(manifest: dict[str, Any], plan: Plan) -> str | None:
         if manifest.get("engine_version") != vsexp.ENGINE_VERSION:
             return (f"results were made by engine version {manifest.get('engine_version')}, "
                     f"this is version {vsexp.ENGINE_VERSION}")
+        stored = manifest.get("overrides") or []
+        if list(stored) != list(plan.exp.overrides):
+            return (f"the experiment changed since its results were stored: they were run "
+                    f"with {_overrides(stored)}, this run has {_overrides(plan.exp.overrides)}")
         return (f"the experiment changed since its results were stored (spec hash "
                 f"{str(manifest.get('spec_hash'))[:12]} -> {plan.exp.spec_hash[:12]})")
     layout = manifest.get("layout", {})
     if layout.get("chunk_size") != plan.chunk_size or layout.get("limit") != plan.limit:
-        return (f"results were stored with --chunk-size {layout.get('chunk_size')} and --limit "
-                f"{layout.get('limit')}, this run asks for --chunk-size {plan.chunk_size} and "
-                f"--limit {plan.limit}")
+        def limit(n: object) -> str:
+            return "no --limit" if n is None else f"--limit {n}"
+
+        return (f"results were stored with --chunk-size {layout.get('chunk_size')} and "
+                f"{limit(layout.get('limit'))}, this run asks for --chunk-size {plan.chunk_size} "
+                f"and {limit(plan.limit)}")
     chunks = manifest.get("chunks")
     if not isinstance(chunks, dict) or set(chunks) != {c.id for c in plan.chunks}:
         return "the manifest's chunks do not match the experiment's (was it edited?)"
@@ -274,6 +281,10 @@ def stored_experiment(manifest: dict[str, Any]) -> Any:
         except VsexpError as e:
             raise VsexpError(f"the experiment stored in the manifest of {manifest.get('name')} "
                              f"no longer loads: {e}") from None
+
+
+def _overrides(sets: Sequence[str]) -> str:
+    return " ".join(f"--set {x}" for x in sets) if sets else "no --set"
 
 
 # --- the worker side ------------------------------------------------------------------------------

@@ -557,6 +557,7 @@ def validate_episodes(exp: Experiment) -> None:
     if exp.base["controller.type"] == "flowfield" and "controller.type" not in swept:
         return
     T_init = ex.poses.get("initial.pose")
+    random_poses = any(k in exp.sweep.random for k in ("initial.pose", "target.pose"))
     if T_init is None:
         T_init = np.broadcast_to(parse_pose(exp.base["initial.pose"]), (len(t), 4, 4))
     T_goal = ex.poses.get("target.pose")
@@ -571,6 +572,9 @@ def validate_episodes(exp: Experiment) -> None:
         if "controller.type" in swept:
             Z[(t["controller.type"].to_numpy()[where] == "flowfield")] = 1.0
         bad = Z <= 0
+        if random_poses:  # a wide random spread may put a few starts behind the target: those
+            # episodes end as behind_camera at step 0 instead of refusing the whole sweep
+            bad &= False
         if bad.any():
             m, pt = np.argwhere(bad)[0]
             culprit = next((k for k in ("initial.pose", "target.pose") if k in swept), None)
