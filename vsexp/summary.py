@@ -20,10 +20,12 @@ def summarize(runs: pd.DataFrame, by: list[str]) -> pd.DataFrame:
     `by` empty gives one row for the whole table.
     """
     df = runs.copy()
+    if "episode_index" in df.columns:  # groups in the sweep's own order, not as sorted text
+        df = df.sort_values("episode_index", kind="stable")
     df["_converged"] = (df["status"] == "converged").astype(float)
     df["_error"] = (df["status"] == "error").astype(int)
     keys = by if by else [pd.Series("all", index=df.index, name="episodes")]
-    grouped = df.groupby(keys, sort=True, dropna=False)
+    grouped = df.groupby(keys, sort=False, dropna=False)
     out = pd.DataFrame({
         "n": grouped.size(),
         "converged": grouped["_converged"].mean().round(3),
