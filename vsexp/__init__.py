@@ -20,6 +20,7 @@ _LAZY = {
     "PBVS": "vsexp.servo",
     "IBVSLines": "vsexp.servo",
     "IBVSEllipse": "vsexp.servo",
+    "IBVSPhotometric": "vsexp.servo",
     "mkgrid": "vsexp.targets",
     "circle": "vsexp.targets",
     "load": "vsexp.store",

@@ -54,7 +54,9 @@ def _structure(e: dict) -> tuple:
     mode = d if isinstance(d, str) else "constant"
     return (e["controller.type"], e["target.type"], e["target.n"], mode, e["controller.jacobian"],
             e["controller.motion"], e["controller.fov"], str(e["record.history"]),
-            e["desired.pstar"] is None, e["controller.grid"])
+            e["desired.pstar"] is None, e["controller.grid"],
+            *(e[k] for k in ("photometric.grid", "photometric.region", "photometric.sigma",
+                             "photometric.texture")))
 
 
 def _cameras(eps: list[dict]) -> tuple[CentralCamera, CentralCamera]:
@@ -96,6 +98,15 @@ def _gain(eps: list[dict], law: str) -> np.ndarray:
     return np.array([np.broadcast_to(np.asarray(x, float), (6,)) for x in g])
 
 
+def _photometric(eps: list[dict]) -> dict | None:
+    """The photometric feature's settings: all structural, so one batch shares them."""
+    e0 = eps[0]
+    if e0["controller.type"] != "ibvs_photometric":
+        return None
+    return {"n": e0["photometric.grid"], "region": e0["photometric.region"],
+            "sigma": e0["photometric.sigma"], "texture": e0["photometric.texture"]}
+
+
 def _run_structure(eps: list[dict], seeds: np.ndarray) -> tuple[pd.DataFrame, pd.DataFrame]:
     e0 = eps[0]
     law = e0["controller.type"]
@@ -118,7 +129,7 @@ def _run_structure(eps: list[dict], seeds: np.ndarray) -> tuple[pd.DataFrame, pd
         jacobian=e0["controller.jacobian"], vmax=_column(eps, "controller.vmax"),
         motion=e0["controller.motion"], fov=e0["controller.fov"], noise=_column(eps, "noise.sigma"),
         model=model, seed=seeds, record=history, cond_limit=_column(eps, "controller.cond_limit"),
-        diverge_limit=_column(eps, "controller.diverge_limit"))
+        diverge_limit=_column(eps, "controller.diverge_limit"), photometric=_photometric(eps))
     servo.batched = True
     result = servo.run()
     return result.summary, history_frame(result.engine.history)

@@ -59,7 +59,8 @@ class Episodes:
     s_star: desired features (IBVS); T_w_goal: the desired camera pose in the world, NaN where
     unknown; T_cd_g: desired goal pose seen from the camera (PBVS); uv_star: desired target
     projections (B, N, 2); seeds: uint64 (B,); P_g: target points in the goal's own frame
-    (B, N, 3), the model PBVS estimates the goal's pose from.
+    (B, N, 3), the model PBVS estimates the goal's pose from; T_w_g: the goal's pose in the world
+    (B, 4, 4), for features that render it.
     """
 
     P_w: Array
@@ -82,6 +83,7 @@ class Episodes:
     s_star: Array | None = None
     T_cd_g: Array | None = None
     P_g: Array | None = None
+    T_w_g: Array | None = None
 
     @property
     def size(self) -> int:
@@ -167,8 +169,8 @@ def _plane_in_camera(plane_w: Array, T_w_c: Array) -> Array:
     return np.concatenate([n_c, (d_w + np.einsum("bi,bi->b", n_w, T_w_c[:, :3, 3]))[:, None]], 1)
 
 
-def observe(ep: Episodes, T_w_c: Array, k: int, noisy: bool,
-            with_plane: bool = True) -> tuple[Observation, Array, NDArray]:
+def observe(ep: Episodes, T_w_c: Array, k: int, noisy: bool, with_plane: bool = True,
+            with_image: bool = True) -> tuple[Observation, Array, NDArray]:
     """What the true camera sees of the target at step k, for every episode of `ep`.
 
     Returns the observation (noisy pixels), the noise-free pixels and their visibility.
@@ -182,7 +184,10 @@ def observe(ep: Episodes, T_w_c: Array, k: int, noisy: bool,
     plane = None
     if with_plane and ep.plane_w is not None:
         plane = _plane_in_camera(ep.plane_w, T_w_c)
-    return Observation(uv, P_c, plane), uv_true, visible
+    obs = Observation(uv, P_c, plane)
+    if with_image and ep.T_w_g is not None:
+        obs.T_c_g, obs.cam = se3.inv(T_w_c) @ ep.T_w_g, ep.cam
+    return obs, uv_true, visible
 
 
 def desired_depth(task: Task, ep: Episodes) -> list | None:
@@ -208,6 +213,7 @@ def simulate(task: Task, ep: Episodes) -> EngineResult:
     noisy = bool(np.any(ep.sigma > 0))
     limit_speed = bool(np.any(np.isfinite(ep.vmax)))
     with_plane = task.law == "ibvs" and task.features.uses_plane
+    with_image = task.law == "ibvs" and task.features.uses_image
     niter_max = int(ep.niter.max())
     out = {name: np.full(B, fill, dtype=type(fill)) for name, fill in [
         ("status", 0), ("steps", 0), ("final_enorm", np.nan), ("final_err_px", np.nan),
@@ -234,7 +240,7 @@ def simulate(task: Task, ep: Episodes) -> EngineResult:
 
     for k in range(niter_max + 1):
         T = st["T"]
-        obs, uv_true, visible = observe(w, T, k, noisy, with_plane)
+        obs, uv_true, visible = observe(w, T, k, noisy, with_plane, with_image)
         cm = w.cam_model
         Z = obs.P_c[..., 2]
         np.minimum(st["min_depth"], Z.min(axis=1), out=st["min_depth"])

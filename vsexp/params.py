@@ -64,7 +64,8 @@ PARAMS: dict[str, Param] = {
         _p("target.pose", "pose", "SE3()", "pose of the goal in the world"),
         # --- the control law
         _p("controller.type", "str", "ibvs", "control law and feature type",
-           choices=("ibvs", "pbvs", "ibvs_lines", "ibvs_ellipse", "flowfield"), structural=True),
+           choices=("ibvs", "pbvs", "ibvs_lines", "ibvs_ellipse", "ibvs_photometric",
+                    "flowfield"), structural=True),
         _p("controller.gain", "gain", None,
            "gain lambda: a number or six diagonal values; default 0.08 (IBVS), 0.05 (PBVS)"),
         _p("controller.depth", "depth", "true",
@@ -92,6 +93,16 @@ PARAMS: dict[str, Param] = {
            "flowfield: the camera velocity (vx, vy, vz, wx, wy, wz)", length=6),
         _p("controller.grid", "int", 9, "flowfield: grid points per image side", minimum=2,
            structural=True),
+        # --- photometric features (controller.type = "ibvs_photometric")
+        _p("photometric.grid", "int", 24, "pixels per side of the sampled intensity grid",
+           minimum=4, structural=True),
+        _p("photometric.region", "float", 0.5, "fraction of the image side the grid spans",
+           minimum=0, exclusive_minimum=True, structural=True),
+        _p("photometric.sigma", "float", 1.0,
+           "derivative-of-Gaussian sigma (grid samples) for image gradients; 0: central "
+           "differences", minimum=0, structural=True),
+        _p("photometric.texture", "int", 0, "seed of the procedural texture on the target plane",
+           minimum=0, structural=True),
         # --- start and goal
         _p("initial.pose", "pose", "SE3(1,1,-3)*SE3.Rz(0.6)", "initial camera pose in the world"),
         _p("desired.pose", "pose", None,
@@ -109,10 +120,10 @@ PARAMS: dict[str, Param] = {
 
 STRUCTURAL_KEYS: tuple[str, ...] = tuple(k for k, p in PARAMS.items() if p.structural)
 
-DEFAULT_GAIN = {"ibvs": 0.08, "ibvs_lines": 0.08, "ibvs_ellipse": 0.08, "pbvs": 0.05,
-                "flowfield": 0.0}
-DEFAULT_ETERM = {"ibvs": 0.5, "ibvs_lines": 1e-4, "ibvs_ellipse": 1e-4, "pbvs": 1e-3,
-                 "flowfield": 0.0}
+DEFAULT_GAIN = {"ibvs": 0.08, "ibvs_lines": 0.08, "ibvs_ellipse": 0.08, "ibvs_photometric": 0.3,
+                "pbvs": 0.05, "flowfield": 0.0}
+DEFAULT_ETERM = {"ibvs": 0.5, "ibvs_lines": 1e-4, "ibvs_ellipse": 1e-4, "ibvs_photometric": 1e-3,
+                 "pbvs": 1e-3, "flowfield": 0.0}
 
 
 def defaults() -> dict[str, Any]:

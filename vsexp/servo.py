@@ -16,7 +16,7 @@ from vsexp import se3, targets
 from vsexp.camera import CentralCamera
 from vsexp.control.pbvs import solvepnp
 from vsexp.engine import STATUSES, EngineResult, Episodes, Task, observe, simulate
-from vsexp.features import EllipseFeature, LineFeature, PointFeature, Stack
+from vsexp.features import EllipseFeature, LineFeature, PhotometricFeature, PointFeature, Stack
 
 Array = NDArray[np.float64]
 
@@ -148,8 +148,10 @@ def _record_every(record: str | int) -> int:
     return {"none": 0, "full": 1}[record] if isinstance(record, str) else int(record)
 
 
-def _features(law: str, N: int) -> Stack | None:
+def _features(law: str, N: int, photometric: dict | None = None) -> Stack | None:
     """The stacked features of each IBVS variant (None for PBVS)."""
+    if law == "ibvs_photometric":
+        return Stack([PhotometricFeature(**(photometric or {}))])
     if law == "ibvs":
         return Stack([PointFeature(N)])
     if law == "ibvs_lines":
@@ -164,10 +166,12 @@ def build(law: str, cam: CentralCamera, P_g: ArrayLike, pose0: ArrayLike, *,
           pstar: ArrayLike | None = None, gain=None, depth=None, depth0=1.0,
           eterm=None, niter=200, jacobian: str = "current", vmax=np.inf, motion: str = "exp",
           fov: str = "ignore", noise=0.0, model: CentralCamera | None = None, seed=0,
-          record: str | int = "full", cond_limit=1e8, diverge_limit=1e3) -> Servo:
+          record: str | int = "full", cond_limit=1e8, diverge_limit=1e3,
+          photometric: dict | None = None) -> Servo:
     """Assemble any controller; the named constructors below fix `law` and the features.
 
-    law: "ibvs", "pbvs", "ibvs_lines" or "ibvs_ellipse". P_g: target points (N, 3) or (B, N, 3)
+    law: "ibvs", "pbvs", "ibvs_lines", "ibvs_ellipse" or "ibvs_photometric" (photometric: the
+    keyword arguments of `PhotometricFeature`). P_g: target points (N, 3) or (B, N, 3)
     in the goal frame, placed in the world by target_pose (default identity). posef: desired
     pose of the goal seen from the camera, Cd_T_G (default SE3(0, 0, 1)); pstar instead gives
     the desired image points (point IBVS). Every numeric argument may be per episode (a leading
@@ -186,14 +190,14 @@ def build(law: str, cam: CentralCamera, P_g: ArrayLike, pose0: ArrayLike, *,
         n_w = T_w_g[:, :3, :3] @ plane_g[:3]
         plane_w = np.column_stack([n_w, plane_g[3] - np.einsum("bi,bi->b", n_w, T_w_g[:, :3, 3])])
     model = cam if model is None else model
-    features = _features(law, N)
+    features = _features(law, N, photometric)
     depth_mode, depth_values = _depth_setting(depth, B, N, batched)
     task = Task(law="pbvs" if law == "pbvs" else "ibvs", features=features, depth=depth_mode,
                 jacobian=jacobian, motion=motion, fov=fov, record_every=_record_every(record))
     if gain is None:
         gain = 0.05 if law == "pbvs" else 0.08
     if eterm is None:
-        eterm = {"ibvs": 0.5, "pbvs": 1e-3}.get(law, 1e-4)
+        eterm = {"ibvs": 0.5, "pbvs": 1e-3, "ibvs_photometric": 1e-3}.get(law, 1e-4)
 
     # the goal: the desired camera pose in the world and the desired view of the target
     if pstar is not None:
@@ -213,7 +217,7 @@ def build(law: str, cam: CentralCamera, P_g: ArrayLike, pose0: ArrayLike, *,
         seeds=np.broadcast_to(np.asarray(seed, dtype=np.uint64), (B,)).copy(),
         cond_limit=_per_episode(cond_limit, B), diverge_limit=_per_episode(diverge_limit, B),
         uv_star=uv_star, T_w_goal=T_w_goal, T_cd_g=T_cd_g, depth=depth_values,
-        depth0=_per_episode(depth0, B))
+        depth0=_per_episode(depth0, B), T_w_g=T_w_g)
     if features is not None:
         obs = observe(ep, T_w_goal, 0, noisy=False)[0]
         obs.uv = uv_star  # the desired view is the desired image, as given or projected
@@ -262,4 +266,20 @@ def IBVSEllipse(cam: CentralCamera, P: ArrayLike | None = None, pose0: ArrayLike
     return build("ibvs_ellipse", cam, P, pose0, posef=posef, **options)
 
 
-__all__ = ["IBVS", "PBVS", "STATUSES", "IBVSEllipse", "IBVSLines", "Result", "Servo", "build"]
+def IBVSPhotometric(cam: CentralCamera, P: ArrayLike | None = None,
+                    pose0: ArrayLike | None = None, posef: ArrayLike | None = None, *,
+                    grid: int = 24, region: float = 0.5, sigma: float = 1.0, texture: int = 0,
+                    **options) -> Servo:
+    """Photometric IBVS (Sect. 15.3.3): the intensities of a textured plane at a grid of
+    pixels. The plane is the target's (default the 0.5 m square at Z = 0, whose corners serve
+    the summary metrics); the desired view is from posef (default SE3(0, 0, 1))."""
+    P = targets.mkgrid(2, 0.5) if P is None else P
+    pose0 = se3.trans(0.05, -0.05, -1.1) @ se3.rz(0.1) if pose0 is None else pose0
+    options.setdefault("gain", 0.3)
+    return build("ibvs_photometric", cam, P, pose0, posef=posef,
+                 photometric={"n": grid, "region": region, "sigma": sigma, "texture": texture},
+                 **options)
+
+
+__all__ = ["IBVS", "PBVS", "STATUSES", "IBVSEllipse", "IBVSLines", "IBVSPhotometric", "Result",
+           "Servo", "build"]

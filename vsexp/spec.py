@@ -500,13 +500,14 @@ def check_combination(params: Mapping[str, Any], src: Source, episode: str = "",
         raise err("target.n", f"controller.type = '{ctype}' needs at least {need[ctype][0]} "
                   f"target points ({need[ctype][1]}); the target has {n}", "controller.type",
                   "target.type", "target.points")
-    if ctype in ("ibvs_ellipse", "ibvs_lines") and ttype == "points":
+    if ctype in ("ibvs_ellipse", "ibvs_lines", "ibvs_photometric") and ttype == "points":
         P = np.asarray(params["target.points"], dtype=float)
         if np.linalg.svd(P - P.mean(0), compute_uv=False)[-1] > 1e-9 * np.abs(P).max():
             raise err("target.points", f"controller.type = '{ctype}' needs a planar target "
                       "(its interaction matrix uses the target's plane)", "controller.type")
     depth = params["controller.depth"]
-    if ctype in ("ibvs_ellipse", "ibvs_lines", "pbvs") and depth == "estimate":
+    if ctype in ("ibvs_ellipse", "ibvs_lines", "ibvs_photometric", "pbvs") and \
+            depth == "estimate":
         raise err("controller.depth", "depth = 'estimate' is the point-feature estimator "
                   f"(Eq. 15.13); controller.type = '{ctype}' takes 'true' or a constant",
                   "controller.type")

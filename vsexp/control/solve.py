@@ -57,14 +57,20 @@ def _ldl(M: list[list[Array]], rhs: list[Array]) -> tuple[list[Array], Array]:
     return x, ratio
 
 
-def rowsum(X: Array) -> Array:
-    """Σ over the first axis of X (m, ...), added strictly in order.
+_LONG = 32  # sums over more terms than this reduce along a contiguous last axis
 
-    numpy's own reductions switch between sequential and pairwise summation with the array's
-    shape and layout, so an episode's sum (to the last bit) would depend on how many other
-    episodes share its batch; adding rows in a fixed order keeps results identical for any
-    batch, chunk size or worker count.
+
+def rowsum(X: Array) -> Array:
+    """Σ over the first axis of X (m, ...), in an order that depends on m alone.
+
+    numpy's reductions switch between sequential and pairwise summation with the array's shape
+    and layout, so an episode's sum (to the last bit) would depend on how many other episodes
+    share its batch. Short sums add rows strictly in order; long ones (photometric features)
+    move the summed axis last and contiguous, where numpy always sums pairwise per episode.
+    Either way results are identical for any batch, chunk size or worker count.
     """
+    if len(X) > _LONG:
+        return np.ascontiguousarray(np.moveaxis(X, 0, -1)).sum(axis=-1)
     acc = X[0].copy()
     for row in X[1:]:
         acc += row

@@ -14,6 +14,8 @@ feature type:
 from vsexp.features.base import Feature, Observation, Stack
 from vsexp.features.ellipses import EllipseFeature
 from vsexp.features.lines import LineFeature
+from vsexp.features.photometric import PhotometricFeature
 from vsexp.features.points import PointFeature
 
-__all__ = ["EllipseFeature", "Feature", "LineFeature", "Observation", "PointFeature", "Stack"]
+__all__ = ["EllipseFeature", "Feature", "LineFeature", "Observation", "PhotometricFeature",
+           "PointFeature", "Stack"]

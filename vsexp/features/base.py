@@ -19,12 +19,16 @@ class Observation:
 
     uv: measured pixel coordinates of the target points (B, N, 2), noise included;
     P_c: true target points in the camera frame (B, N, 3);
-    plane_c: the target's plane (a, b, c, d) in the camera frame (B, 4), or None if not planar.
+    plane_c: the target's plane (a, b, c, d) in the camera frame (B, 4), or None if not planar;
+    T_c_g, cam: the goal's pose in the camera frame (B, 4, 4) and the true camera, for features
+    that render what the camera sees (photometric); None otherwise.
     """
 
     uv: Array
     P_c: Array
     plane_c: Array | None
+    T_c_g: Array | None = None
+    cam: CentralCamera | None = None
 
 
 class Feature(Protocol):
@@ -56,6 +60,7 @@ class Stack:
         self.sizes = [f.size for f in features]
         self.size = sum(self.sizes)
         self.uses_plane = any(getattr(f, "uses_plane", False) for f in features)
+        self.uses_image = any(getattr(f, "uses_image", False) for f in features)
 
     def _split(self, s: Array) -> list[Array]:
         return np.split(s, np.cumsum(self.sizes)[:-1], axis=-1)

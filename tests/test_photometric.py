@@ -1,0 +1,74 @@
+"""Photometric features: the interaction matrix against central differences of the rendered
+image, zero error at the goal, convergence, batch independence, and the exercise's experiment."""
+
+from pathlib import Path
+
+import numpy as np
+from click.testing import CliRunner
+
+from vsexp import se3
+from vsexp.camera import CentralCamera
+from vsexp.cli import main
+from vsexp.engine import observe
+from vsexp.servo import IBVSPhotometric
+
+cam = CentralCamera()
+START = se3.trans(0.05, -0.03, -1.2) @ se3.rpy(0.05, -0.04, 0.1)
+
+
+def _column_errors(n: int, sigma: float) -> np.ndarray:
+    servo = IBVSPhotometric(cam, grid=n, sigma=sigma, pose0=START)
+    ep, f = servo.episodes, servo.task.features
+
+    def measure(T):
+        obs = observe(ep, T, 0, False)[0]
+        return f.measure(obs, ep.cam_model), obs
+
+    s, obs = measure(ep.T0)
+    L = f.interaction(s, f.depth_true(obs), ep.cam_model)
+    fd = np.empty_like(L)
+    h = 1e-6
+    for j in range(6):
+        d = np.zeros(6)
+        d[j] = h
+        fd[..., j] = (measure(ep.T0 @ se3.exp(d))[0] - measure(ep.T0 @ se3.exp(-d))[0]) / (2 * h)
+    return (np.linalg.norm(L - fd, axis=1) / np.linalg.norm(fd, axis=1))[0]
+
+
+def test_interaction_tends_to_central_differences_as_the_image_is_sampled_finer():
+    # the gradient is estimated from the image itself, so L is exact only in the limit; with
+    # central differences its error falls with the square of the sample spacing
+    coarse, fine = _column_errors(48, 0.0), _column_errors(96, 0.0)
+    assert np.all(coarse < 0.06) and np.all(fine < 0.02)
+    assert np.all(fine < coarse / 2.5)
+
+
+def test_zero_error_at_goal_and_convergence_from_a_small_offset():
+    at_goal = IBVSPhotometric(cam, pose0=se3.trans(0, 0, -1)).run()
+    assert at_goal.status == "converged" and at_goal.steps == 0
+    r = IBVSPhotometric(cam, pose0=START).run()
+    assert r.status == "converged"
+    assert r.summary.pose_err_t[0] < 1e-3 and r.summary.pose_err_r[0] < 1e-3
+    assert r.history["s"].shape[-1] == 24 * 24
+
+
+def test_constant_depth_and_kernel_width_still_converge():
+    for options in ({"depth": 1.0}, {"sigma": 2.0}, {"sigma": 0.0}):
+        assert IBVSPhotometric(cam, pose0=START, **options).run().status == "converged"
+
+
+def test_batch_of_photometric_episodes_equals_one_by_one():
+    rng = np.random.default_rng(2)
+    poses = se3.trans(0, 0, -1) @ se3.exp(rng.normal(scale=0.03, size=(6, 6)))
+    batch = IBVSPhotometric(cam, pose0=poses, record="none").run().summary
+    for i in (0, 4):
+        one = IBVSPhotometric(cam, pose0=poses[i], record="none").run().summary
+        assert batch.iloc[[i]].reset_index(drop=True).equals(one)
+
+
+def test_exercise_10_experiment_runs_through_the_cli_and_meets_its_expectations(tmp_path):
+    path = Path(__file__).parent.parent / "experiments" / "exercises" / "ex10_photometric.toml"
+    result = CliRunner().invoke(main, ["run", str(path),
+                                       "--results", str(tmp_path), "--workers", "1", "--quiet"])
+    assert result.exit_code == 0, result.output
+    assert "7 of 7 expectations hold" in result.output

@@ -1,0 +1,117 @@
+"""Photometric features: the image intensities themselves (Sect. 15.3.3, exercise 10).
+
+The goal is a textured plane (the target's plane; the texture is a smooth procedural pattern in
+the goal frame, `Texture`). The feature vector is the intensity at an n × n grid of pixels
+covering the centre of the image, rendered through the true camera by intersecting each
+pixel's ray with the plane: no correspondence is needed.
+
+Interaction matrix (Collewet et al. 2008; brightness constancy, I(x(t), t) constant for a scene
+point): İ = -∇I · ẋ, so each row is L_I = -(∂I/∂x L_x + ∂I/∂y L_y), with L_x, L_y the rows of
+Eq. 15.3 at that pixel and 1/Z from the plane. The gradient is estimated from the measured
+image itself, as a real system must: derivative-of-Gaussian filtering with `sigma` (in grid
+samples; 0 for plain central differences). The tests bound its difference from central
+differences of `measure`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import ndimage
+
+from vsexp.camera import CentralCamera, point_jacobian
+from vsexp.features.base import Observation, plane_inverse_depth
+
+Array = NDArray[np.float64]
+
+
+class Texture:
+    """I(X, Y) = 0.5 + Σ_k a_k cos(2π f_k · (X, Y) + φ_k) on the goal plane (metres), in [0, 1].
+
+    Six components with spatial frequencies of 1 to 4 cycles per metre and random directions,
+    drawn from `seed`: smooth enough for gradients, rich enough to fix all six degrees of freedom.
+    """
+
+    def __init__(self, seed: int = 0, components: int = 6):
+        r = np.random.default_rng(seed)
+        angle = r.uniform(0, np.pi, components)
+        freq = r.uniform(1.0, 4.0, components)
+        self.k = 2 * np.pi * freq[:, None] * np.stack([np.cos(angle), np.sin(angle)], -1)
+        self.phase = r.uniform(0, 2 * np.pi, components)
+        amp = r.uniform(0.5, 1.0, components)
+        self.amp = 0.5 * amp / amp.sum()
+
+    def __call__(self, X: Array, Y: Array) -> Array:
+        arg = X[..., None] * self.k[:, 0] + Y[..., None] * self.k[:, 1] + self.phase
+        return 0.5 + np.sum(self.amp * np.cos(arg), axis=-1)
+
+
+class PhotometricFeature:
+    """s = intensities (B, n²) at an n × n pixel grid spanning `region` of the image's centre."""
+
+    uses_plane = True  # its depth information is the plane of the texture
+    uses_image = True  # it needs the goal's pose to render what the camera sees
+
+    def __init__(self, n: int = 24, region: float = 0.5, sigma: float = 1.0, texture: int = 0):
+        self.n, self.region, self.sigma = n, region, sigma
+        self.size = n * n
+        self.texture = Texture(texture)
+        self._fraction = 0.5 + region * (np.arange(n) / (n - 1) - 0.5)
+
+    def pixels(self, cam: CentralCamera) -> Array:
+        """The sample grid in pixels (B, n², 2), row-major (v slowest), for a batched camera."""
+        W = np.broadcast_to(cam.width, np.shape(cam.f))[..., None, None]
+        H = np.broadcast_to(cam.height, np.shape(cam.f))[..., None, None]
+        u = W * self._fraction[None, None, :]
+        v = H * self._fraction[None, :, None]
+        u, v = np.broadcast_arrays(u, v)
+        return np.stack([u, v], -1).reshape(*u.shape[:-2], -1, 2)
+
+    def measure(self, obs: Observation, cam: CentralCamera) -> Array:
+        """Render the plane through the true camera `obs.cam` (not the controller's model)."""
+        xy = obs.cam.normalized(self.pixels(obs.cam))  # (B, M, 2)
+        n_c, d_c = obs.plane_c[:, None, :3], obs.plane_c[:, None, 3]
+        ray = np.concatenate([xy, np.ones_like(xy[..., :1])], -1)
+        denom = np.sum(ray * n_c, axis=-1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            lam = -d_c / denom
+        P_c = lam[..., None] * ray
+        R, t = obs.T_c_g[:, :3, :3], obs.T_c_g[:, :3, 3]
+        P_g = (P_c - t[:, None, :]) @ R  # goal-frame coordinates of what each pixel sees
+        image = self.texture(P_g[..., 0], P_g[..., 1])
+        return np.where(lam > 0, image, np.nan)
+
+    def depth_true(self, obs: Observation) -> Array:
+        return plane_inverse_depth(obs.plane_c)
+
+    def depth_constant(self, Z: Array) -> Array:
+        Z = np.asarray(Z, dtype=float).reshape(len(Z), -1)[:, 0]
+        return np.stack([np.zeros_like(Z), np.zeros_like(Z), 1.0 / Z], axis=-1)
+
+    def gradient(self, s: Array, cam: CentralCamera) -> Array:
+        """∂I/∂(x, y) in normalised coordinates (B, M, 2), estimated from the image s alone."""
+        img = s.reshape(len(s), self.n, self.n)
+        if self.sigma > 0:
+            g_v = ndimage.gaussian_filter(img, (0, self.sigma, self.sigma), order=(0, 1, 0),
+                                          mode="nearest")
+            g_u = ndimage.gaussian_filter(img, (0, self.sigma, self.sigma), order=(0, 0, 1),
+                                          mode="nearest")
+        else:
+            g_v, g_u = np.gradient(img, axis=(1, 2))
+        step_u = self.region * np.broadcast_to(cam.width, np.shape(cam.f)) / (self.n - 1)
+        step_v = self.region * np.broadcast_to(cam.height, np.shape(cam.f)) / (self.n - 1)
+        fp = np.broadcast_to(cam.fpix, np.shape(cam.f))
+        gx = g_u.reshape(len(s), -1) * (fp / step_u)[..., None]
+        gy = g_v.reshape(len(s), -1) * (fp / step_v)[..., None]
+        return np.stack([gx, gy], -1)
+
+    def interaction(self, s: Array, depth: Array, cam: CentralCamera) -> Array:
+        xy = cam.normalized(self.pixels(cam))
+        inv_z = (depth[:, None, 0] * xy[..., 0] + depth[:, None, 1] * xy[..., 1]
+                 + depth[:, None, 2])
+        Lx = point_jacobian(xy, inv_z, 1.0, 0.0, 0.0).reshape(*xy.shape[:-1], 2, 6)
+        g = self.gradient(s, cam)
+        return -(g[..., 0, None] * Lx[..., 0, :] + g[..., 1, None] * Lx[..., 1, :])
+
+    def error(self, s_star: Array, s: Array) -> Array:
+        return s_star - s
