@@ -267,3 +267,11 @@ def test_infinite_limits_only_where_meaningful(tmp_path: Path) -> None:
         load_experiment(write(tmp_path, "[controller]\nniter = inf\n"))
     with pytest.raises(SpecError, match=r"target\.side: got inf; expected a finite number"):
         load_experiment(write(tmp_path, "[target]\nside = inf\n"))
+
+
+def test_hash_leaves_defaults_out_so_new_settings_keep_stored_hashes(tmp_path: Path) -> None:
+    plain = load_experiment(write(tmp_path, "[controller]\ngain = 0.1\n", "a.toml"))
+    explicit = load_experiment(write(tmp_path, "[controller]\ngain = 0.1\nniter = 200\n"
+                                     "[photometric]\ngrid = 24\n", "b.toml"))
+    changed = load_experiment(write(tmp_path, "[controller]\ngain = 0.1\nniter = 201\n", "c.toml"))
+    assert plain.spec_hash == explicit.spec_hash != changed.spec_hash

@@ -10,8 +10,9 @@ from typing import Any
 
 __version__ = "0.1.0"
 
-# Bump when a change alters the numbers the engine produces for a given spec: stored results with
-# another engine version are not mixed with new ones.
+# Bump when a change alters the numbers the engine produces for a given spec, or changes a
+# setting's default (spec hashes leave defaults out): stored results with another engine
+# version are not mixed with new ones.
 ENGINE_VERSION = "1"
 
 _LAZY = {

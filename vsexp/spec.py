@@ -336,12 +336,17 @@ def compute_hash(resolved: Mapping[str, Any]) -> str:
     """sha256 of what decides the results: seed, base values, sweep and the engine version.
 
     Name, description and [expect] are left out: editing them changes no stored number, so it
-    must not force a rerun.
+    must not force a rerun. Base values equal to their defaults are left out too, so a release
+    that adds a setting keeps every stored experiment's hash; a release that changes a default
+    bumps `vsexp.ENGINE_VERSION` instead.
     """
     import vsexp
 
     version = getattr(vsexp, "ENGINE_VERSION", FALLBACK_ENGINE_VERSION)
-    payload = {k: resolved[k] for k in ("seed", "base", "sweep")} | {"engine_version": version}
+    defaults = {k: _jsonable(canonical(k, p.default)) for k, p in PARAMS.items()}
+    base = {k: v for k, v in resolved["base"].items() if defaults.get(k, object()) != v}
+    payload = {"seed": resolved["seed"], "base": base, "sweep": resolved["sweep"],
+               "engine_version": version}
     return hashlib.sha256(canonical_json(payload).encode()).hexdigest()
 
 
