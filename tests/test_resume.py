@@ -24,8 +24,9 @@ def _done(manifest_path) -> tuple[int, str]:
 
 
 def test_sigkill_halfway_then_resume_gives_the_rows_of_an_uninterrupted_run(tmp_path):
-    # 32 episodes that all run 60 steps (eterm 0), two episodes a chunk: 16 chunks
-    path = write_sweep(tmp_path, name="t_resume", niter=60, repeats=8, eterm=0.0)
+    # 32 episodes that all run 300 steps (eterm 0), two episodes a chunk: 16 chunks, each long
+    # enough that the checks below finish well before the last chunk does
+    path = write_sweep(tmp_path, name="t_resume", niter=300, repeats=8, eterm=0.0)
     cli = CliRunner()
     whole = tmp_path / "whole"
     r = cli.invoke(main, ["run", str(path), "--results", str(whole), "-w", "2", "-q",
