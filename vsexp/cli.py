@@ -238,7 +238,11 @@ def _state(name: str, manifest: dict[str, Any], results: Path) -> str:
     if holder is not None:
         return f"running (pid {holder.get('pid')})"
     state = str(manifest.get("state", "?"))
-    return "interrupted" if state == "running" else state  # its run died without finishing
+    state = "interrupted" if state == "running" else state  # its run died without finishing
+    limit = (manifest.get("layout") or {}).get("limit")
+    if limit is not None:  # a --limit subset: say so, it is not the whole sweep
+        state += f" (--limit {limit} of {manifest.get('total_episodes', '?')})"
+    return state
 
 
 def _require_database(results: Path) -> None:
