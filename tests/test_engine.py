@@ -156,14 +156,14 @@ def test_determinism_and_noise_depends_on_seed():
 
 def test_ellipse_needs_five_dof_without_point():
     # a circle's ellipse has rank 5 at most: its interaction matrix alone cannot fix 6 dof
-    from vsexp.engine import _plane_in_camera, _to_camera
+    from vsexp.engine import _to_camera
     from vsexp.features import EllipseFeature, Observation
 
     P = targets.circle([0, 0, 3], 0.5, 10)
     T = se3.trans(0.2, -0.1, 0) @ se3.rpy(0.1, 0.2, 0)
     P_c = _to_camera(T[None], P[None])
     obs = Observation(cam.project_camera(P_c)[0], P_c,
-                      _plane_in_camera(targets.plane_of(P)[None], T[None]))
+                      targets.transform_plane(targets.plane_of(P), se3.inv(T[None])))
     f = EllipseFeature(10)
     L = f.interaction(f.measure(obs, cam), f.depth_true(obs), cam)
     assert np.linalg.matrix_rank(L[0], tol=1e-8) == 5

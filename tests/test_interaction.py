@@ -6,7 +6,7 @@ import pytest
 
 from vsexp import se3, targets
 from vsexp.camera import CentralCamera
-from vsexp.engine import _plane_in_camera, _to_camera
+from vsexp.engine import _to_camera
 from vsexp.features import EllipseFeature, LineFeature, Observation, PointFeature, Stack
 
 cam = CentralCamera()
@@ -16,8 +16,7 @@ rng = np.random.default_rng(7)
 def _observe(T_w_c, P_w, plane_w):
     P_c = _to_camera(T_w_c, np.broadcast_to(P_w, (len(T_w_c), *P_w.shape)))
     uv, _ = cam.project_camera(P_c)
-    return Observation(uv, P_c, _plane_in_camera(np.broadcast_to(plane_w, (len(T_w_c), 4)),
-                                                 T_w_c))
+    return Observation(uv, P_c, targets.transform_plane(plane_w, se3.inv(T_w_c)))
 
 
 CASES = {
@@ -76,3 +75,12 @@ def test_line_angle_error_wraps():
     a = np.array([[np.pi - 0.01, 0.2, 0, 0, 0, 0]])
     b = np.array([[-np.pi + 0.01, 0.2, 0, 0, 0, 0]])
     np.testing.assert_allclose(f.error(a, b)[0, 0], -0.02, atol=1e-12)
+
+
+def test_transform_plane_keeps_its_points_on_it():
+    P_b = targets.circle([0.1, -0.2, 3], 0.5, 7)
+    T_a_b = se3.exp(rng.normal(size=(5, 6)))
+    plane_a = targets.transform_plane(targets.plane_of(P_b), T_a_b)
+    P_a = P_b @ np.swapaxes(T_a_b[:, :3, :3], -1, -2) + T_a_b[:, None, :3, 3]
+    np.testing.assert_allclose(np.einsum("bni,bi->bn", P_a, plane_a[:, :3]) + plane_a[:, 3:],
+                               0, atol=1e-12)

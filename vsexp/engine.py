@@ -20,6 +20,7 @@ from vsexp.control.depth import estimate_inverse_depth
 from vsexp.control.pbvs import pbvs_motion, refine_pose, solvepnp
 from vsexp.control.solve import condition_number, pinv, pinv_apply, rowsum
 from vsexp.features.base import Observation, Stack
+from vsexp.targets import transform_plane
 
 Array = NDArray[np.float64]
 
@@ -162,13 +163,6 @@ def _depth_along_axis(T_w_c: Array, X_w: Array) -> Array:
     return np.einsum("bi,bi->b", X_w - T_w_c[:, :3, 3], T_w_c[:, :3, 2])
 
 
-def _plane_in_camera(plane_w: Array, T_w_c: Array) -> Array:
-    """Plane (B, 4) from world to camera coordinates: n_c = Rᵀ n, d_c = d + n · t."""
-    n_w, d_w = plane_w[:, :3], plane_w[:, 3]
-    n_c = np.einsum("bji,bj->bi", T_w_c[:, :3, :3], n_w)
-    return np.concatenate([n_c, (d_w + np.einsum("bi,bi->b", n_w, T_w_c[:, :3, 3]))[:, None]], 1)
-
-
 def observe(ep: Episodes, T_w_c: Array, k: int, noisy: bool, with_plane: bool = True,
             with_image: bool = True) -> tuple[Observation, Array, NDArray]:
     """What the true camera sees of the target at step k, for every episode of `ep`.
@@ -181,12 +175,15 @@ def observe(ep: Episodes, T_w_c: Array, k: int, noisy: bool, with_plane: bool = 
     if noisy:
         noise = rng.normal(ep.seeds, k, uv.shape[1:], stream=_NOISE_STREAM)
         uv = uv + ep.sigma[:, None, None] * noise
-    plane = None
-    if with_plane and ep.plane_w is not None:
-        plane = _plane_in_camera(ep.plane_w, T_w_c)
-    obs = Observation(uv, P_c, plane)
-    if with_image and ep.T_w_g is not None:
-        obs.T_c_g, obs.cam = se3.inv(T_w_c) @ ep.T_w_g, ep.cam
+    obs = Observation(uv, P_c, None)
+    with_plane &= ep.plane_w is not None
+    with_image &= ep.T_w_g is not None
+    if with_plane or with_image:
+        T_c_w = se3.inv(T_w_c)
+        if with_plane:
+            obs.plane_c = transform_plane(ep.plane_w, T_c_w)
+        if with_image:
+            obs.T_c_g, obs.cam = T_c_w @ ep.T_w_g, ep.cam
     return obs, uv_true, visible
 
 
@@ -356,6 +353,4 @@ def _ibvs_velocity(task: Task, L, L_star, pinv_star, e: Array) -> tuple[Array, A
 def _pose_error(T: Array, T_goal: Array) -> tuple[Array, Array]:
     """Translation (m) and rotation (rad) distance between final and desired camera poses."""
     dt = np.linalg.norm(T[:, :3, 3] - T_goal[:, :3, 3], axis=1)
-    R_err = np.swapaxes(T_goal[:, :3, :3], -1, -2) @ T[:, :3, :3]
-    c = (np.trace(R_err, axis1=-2, axis2=-1) - 1) / 2
-    return dt, np.arccos(np.clip(c, -1, 1))
+    return dt, se3.rotation_angle(se3.inv(T_goal) @ T)

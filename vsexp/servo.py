@@ -7,6 +7,7 @@ of shape (B, 4, 4) runs B episodes at once, and every result field gains a leadi
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import pandas as pd
@@ -17,6 +18,7 @@ from vsexp.camera import CentralCamera
 from vsexp.control.pbvs import solvepnp
 from vsexp.engine import STATUSES, EngineResult, Episodes, Task, observe, simulate
 from vsexp.features import EllipseFeature, LineFeature, PhotometricFeature, PointFeature, Stack
+from vsexp.params import DEFAULT_ETERM, DEFAULT_GAIN
 
 Array = NDArray[np.float64]
 
@@ -59,7 +61,7 @@ class Result:
             "min_depth": e.min_depth, "max_jcond": e.max_jcond,
             "first_left_image": e.first_left_image})
 
-    @property
+    @cached_property
     def history(self) -> dict[str, Array]:
         h = self.engine.history
         if not h:
@@ -186,18 +188,14 @@ def build(law: str, cam: CentralCamera, P_g: ArrayLike, pose0: ArrayLike, *,
     P_w = P_g @ np.swapaxes(T_w_g[:, :3, :3], -1, -2) + T_w_g[:, None, :3, 3]
     plane_w = None
     if targets.is_planar(P_g[0]):
-        plane_g = targets.plane_of(P_g[0])
-        n_w = T_w_g[:, :3, :3] @ plane_g[:3]
-        plane_w = np.column_stack([n_w, plane_g[3] - np.einsum("bi,bi->b", n_w, T_w_g[:, :3, 3])])
+        plane_w = targets.transform_plane(targets.plane_of(P_g[0]), T_w_g)
     model = cam if model is None else model
     features = _features(law, N, photometric)
     depth_mode, depth_values = _depth_setting(depth, B, N, batched)
     task = Task(law="pbvs" if law == "pbvs" else "ibvs", features=features, depth=depth_mode,
                 jacobian=jacobian, motion=motion, fov=fov, record_every=_record_every(record))
-    if gain is None:
-        gain = 0.05 if law == "pbvs" else 0.08
-    if eterm is None:
-        eterm = {"ibvs": 0.5, "pbvs": 1e-3, "ibvs_photometric": 1e-3}.get(law, 1e-4)
+    gain = DEFAULT_GAIN[law] if gain is None else gain
+    eterm = DEFAULT_ETERM[law] if eterm is None else eterm
 
     # the goal: the desired camera pose in the world and the desired view of the target
     if pstar is not None:
@@ -275,7 +273,6 @@ def IBVSPhotometric(cam: CentralCamera, P: ArrayLike | None = None,
     the summary metrics); the desired view is from posef (default SE3(0, 0, 1))."""
     P = targets.mkgrid(2, 0.5) if P is None else P
     pose0 = se3.trans(0.05, -0.05, -1.1) @ se3.rz(0.1) if pose0 is None else pose0
-    options.setdefault("gain", 0.3)
     return build("ibvs_photometric", cam, P, pose0, posef=posef,
                  photometric={"n": grid, "region": region, "sigma": sigma, "texture": texture},
                  **options)

@@ -59,6 +59,15 @@ def is_planar(P: ArrayLike, tol: float = 1e-9) -> bool:
     return bool(sv[1] > tol * max(sv[0], 1.0) and sv[2] <= tol * max(sv[0], 1.0))
 
 
+def transform_plane(plane: ArrayLike, T: ArrayLike) -> Array:
+    """A plane (..., 4) = (a, b, c, d) given in frame B, expressed in frame A, where T (..., 4, 4)
+    is B's pose in A: n_A = R n_B, d_A = d_B - n_A · t."""
+    plane, T = np.asarray(plane, dtype=float), np.asarray(T, dtype=float)
+    n = np.einsum("...ij,...j->...i", T[..., :3, :3], plane[..., :3])
+    d = plane[..., 3] - np.einsum("...i,...i->...", n, T[..., :3, 3])
+    return np.concatenate([n, d[..., None]], axis=-1)
+
+
 def plane_of(P: ArrayLike) -> Array:
     """Plane (a, b, c, d) with aX + bY + cZ + d = 0 best fitting points (N, 3), normal unit."""
     P = np.asarray(P, dtype=float)
