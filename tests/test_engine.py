@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from vsexp import se3, targets
-from vsexp.camera import CentralCamera
+from vsexp.camera import CentralCamera, to_camera
 from vsexp.servo import IBVS, PBVS, IBVSEllipse, IBVSLines
 
 cam = CentralCamera()
@@ -156,12 +156,11 @@ def test_determinism_and_noise_depends_on_seed():
 
 def test_ellipse_needs_five_dof_without_point():
     # a circle's ellipse has rank 5 at most: its interaction matrix alone cannot fix 6 dof
-    from vsexp.engine import _to_camera
     from vsexp.features import EllipseFeature, Observation
 
     P = targets.circle([0, 0, 3], 0.5, 10)
     T = se3.trans(0.2, -0.1, 0) @ se3.rpy(0.1, 0.2, 0)
-    P_c = _to_camera(T[None], P[None])
+    P_c = to_camera(T[None], P[None])
     obs = Observation(cam.project_camera(P_c)[0], P_c,
                       targets.transform_plane(targets.plane_of(P), se3.inv(T[None])))
     f = EllipseFeature(10)

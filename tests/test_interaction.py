@@ -5,8 +5,7 @@ import numpy as np
 import pytest
 
 from vsexp import se3, targets
-from vsexp.camera import CentralCamera
-from vsexp.engine import _to_camera
+from vsexp.camera import CentralCamera, to_camera
 from vsexp.features import EllipseFeature, LineFeature, Observation, PointFeature, Stack
 
 cam = CentralCamera()
@@ -14,7 +13,7 @@ rng = np.random.default_rng(7)
 
 
 def _observe(T_w_c, P_w, plane_w):
-    P_c = _to_camera(T_w_c, np.broadcast_to(P_w, (len(T_w_c), *P_w.shape)))
+    P_c = to_camera(T_w_c, np.broadcast_to(P_w, (len(T_w_c), *P_w.shape)))
     uv, _ = cam.project_camera(P_c)
     return Observation(uv, P_c, targets.transform_plane(plane_w, se3.inv(T_w_c)))
 

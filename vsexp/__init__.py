@@ -13,7 +13,7 @@ __version__ = "0.1.0"
 # Bump when a change alters the numbers the engine produces for a given spec, or changes a
 # setting's default (spec hashes leave defaults out): stored results with another engine
 # version are not mixed with new ones.
-ENGINE_VERSION = "1"
+ENGINE_VERSION = "2"
 
 _LAZY = {
     "CentralCamera": "vsexp.camera",

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from vsexp import se3
+from vsexp.control import kernels
 
 Array = NDArray[np.float64]
 
@@ -106,10 +106,7 @@ class CentralCamera:
         camera pose in the world, T_w_c; by default the camera is at the world origin.
         """
         P = np.asarray(P, dtype=float)
-        if pose is not None:
-            T_c_w = se3.inv(pose)
-            P = P @ np.swapaxes(T_c_w[..., :3, :3], -1, -2) + T_c_w[..., None, :3, 3]
-        return self.project_camera(P)
+        return self.project_camera(P if pose is None else to_camera(pose, P))
 
     def project_camera(self, P_c: Array) -> tuple[Array, NDArray]:
         """Project points already in the camera frame (..., N, 3); see `project`."""
@@ -169,6 +166,12 @@ class CentralCamera:
         return uv, duv
 
 
+def to_camera(T_w_c: ArrayLike, P_w: ArrayLike) -> Array:
+    """World points (..., N, 3) in the frame of the camera at pose T_w_c (..., 4, 4)."""
+    T_w_c = np.asarray(T_w_c, dtype=float)
+    return (np.asarray(P_w, dtype=float) - T_w_c[..., None, :3, 3]) @ T_w_c[..., :3, :3]
+
+
 def point_jacobian(uv: Array, inv_z: Array, fpix: ArrayLike, u0: ArrayLike,
                    v0: ArrayLike) -> Array:
     """Batched Eq. 15.6 from pixels (B, N, 2), inverse depths (B, N) and intrinsics.
@@ -179,23 +182,13 @@ def point_jacobian(uv: Array, inv_z: Array, fpix: ArrayLike, u0: ArrayLike,
     transposed view of a (6, 2N, B) buffer) because the solver reduces over rows per column pair:
     the layout is an implementation detail, the shape and values are the contract.
     """
+    uv = kernels.c_array(uv)
     B, N = uv.shape[0], uv.shape[1]
-    fp = np.broadcast_to(np.asarray(fpix, dtype=float), (B,))
-    ub = (uv[..., 0] - _col(np.asarray(u0, dtype=float))).T  # (N, B)
-    vb = (uv[..., 1] - _col(np.asarray(v0, dtype=float))).T
-    iz = np.broadcast_to(inv_z, (B, N)).T
+
+    def per_episode(x: ArrayLike, shape: tuple[int, ...]) -> Array:
+        return kernels.c_array(np.broadcast_to(np.asarray(x, dtype=float), shape))
+
     buf = np.empty((6, N, 2, B))
-    uvf = ub * vb / fp
-    buf[0, :, 0] = -fp * iz
-    buf[0, :, 1] = 0.0
-    buf[1, :, 0] = 0.0
-    buf[1, :, 1] = buf[0, :, 0]
-    buf[2, :, 0] = ub * iz
-    buf[2, :, 1] = vb * iz
-    buf[3, :, 0] = uvf
-    buf[3, :, 1] = fp + vb * vb / fp
-    buf[4, :, 0] = -(fp + ub * ub / fp)
-    buf[4, :, 1] = -uvf
-    buf[5, :, 0] = vb
-    buf[5, :, 1] = -ub
+    kernels.point_jacobian(uv, per_episode(inv_z, (B, N)), per_episode(fpix, (B,)),
+                           per_episode(u0, (B,)), per_episode(v0, (B,)), buf)
     return buf.reshape(6, 2 * N, B).transpose(2, 1, 0)

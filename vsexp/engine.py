@@ -10,12 +10,14 @@ episode's values, and no failure raises: it ends that episode with a status.
 from __future__ import annotations
 
 from dataclasses import dataclass, field, fields, replace
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
 
 from vsexp import rng, se3
 from vsexp.camera import CentralCamera
+from vsexp.control import kernels
 from vsexp.control.depth import estimate_inverse_depth
 from vsexp.control.pbvs import pbvs_motion, refine_pose, solvepnp
 from vsexp.control.solve import condition_number, pinv, pinv_apply, rowsum
@@ -152,10 +154,25 @@ def _subset(ep: Episodes, keep: NDArray) -> Episodes:
     return Episodes(**values)
 
 
-def _to_camera(T_w_c: Array, X_w: Array) -> Array:
-    """World points (B, N, 3) in the camera frames of poses (B, 4, 4)."""
-    R, t = T_w_c[:, :3, :3], T_w_c[:, :3, 3]
-    return (X_w - t[:, None, :]) @ R
+class View(NamedTuple):
+    """What the true camera sees of the target points, noise-free: pixels (B, N, 2), and per
+    episode the smallest depth and whether every point is visible (in front, inside the image)."""
+
+    uv: Array
+    zmin: Array
+    all_visible: NDArray
+
+
+def _view(cam: CentralCamera, T_w_c: Array, X_w: Array) -> tuple[Array, View]:
+    """World points (B, N, 3) seen by batched cameras at poses (B, 4, 4): the camera-frame
+    points and the `View` (`CentralCamera.project`'s arithmetic, in one compiled pass)."""
+    B, N = X_w.shape[:2]
+    P_c, uv = np.empty((B, N, 3)), np.empty((B, N, 2))
+    zmin, all_visible = np.empty(B), np.empty(B, dtype=bool)
+    c = kernels.c_array
+    kernels.view_points(c(T_w_c), c(X_w), c(cam.fpix), c(cam.u0), c(cam.v0), c(cam.width),
+                        c(cam.height), P_c, uv, zmin, all_visible)
+    return P_c, View(uv, zmin, all_visible)
 
 
 def _depth_along_axis(T_w_c: Array, X_w: Array) -> Array:
@@ -164,14 +181,13 @@ def _depth_along_axis(T_w_c: Array, X_w: Array) -> Array:
 
 
 def observe(ep: Episodes, T_w_c: Array, k: int, noisy: bool, with_plane: bool = True,
-            with_image: bool = True) -> tuple[Observation, Array, NDArray]:
+            with_image: bool = True) -> tuple[Observation, View]:
     """What the true camera sees of the target at step k, for every episode of `ep`.
 
-    Returns the observation (noisy pixels), the noise-free pixels and their visibility.
+    Returns the observation (noisy pixels) and the noise-free `View`.
     """
-    P_c = _to_camera(T_w_c, ep.P_w)
-    uv_true, visible = ep.cam.project_camera(P_c)
-    uv = uv_true
+    P_c, view = _view(ep.cam, T_w_c, ep.P_w)
+    uv = view.uv
     if noisy:
         noise = rng.normal(ep.seeds, k, uv.shape[1:], stream=_NOISE_STREAM)
         uv = uv + ep.sigma[:, None, None] * noise
@@ -184,7 +200,7 @@ def observe(ep: Episodes, T_w_c: Array, k: int, noisy: bool, with_plane: bool = 
             obs.plane_c = transform_plane(ep.plane_w, T_c_w)
         if with_image:
             obs.T_c_g, obs.cam = T_c_w @ ep.T_w_g, ep.cam
-    return obs, uv_true, visible
+    return obs, view
 
 
 def desired_depth(task: Task, ep: Episodes) -> list | None:
@@ -237,11 +253,11 @@ def simulate(task: Task, ep: Episodes) -> EngineResult:
 
     for k in range(niter_max + 1):
         T = st["T"]
-        obs, uv_true, visible = observe(w, T, k, noisy, with_plane, with_image)
+        obs, view = observe(w, T, k, noisy, with_plane, with_image)
         cm = w.cam_model
         Z = obs.P_c[..., 2]
-        np.minimum(st["min_depth"], Z.min(axis=1), out=st["min_depth"])
-        left = ~np.all(visible, axis=1)
+        np.minimum(st["min_depth"], view.zmin, out=st["min_depth"])
+        left = ~view.all_visible
         st["first_left_image"][left & (st["first_left_image"] < 0)] = k
         np.maximum(st["retreat"], _depth_along_axis(T, st["centroid"]) - st["z0"],
                    out=st["retreat"])
@@ -263,7 +279,7 @@ def simulate(task: Task, ep: Episodes) -> EngineResult:
         if task.fov == "fail":
             end[left] = LEFT
         end[~np.isfinite(enorm)] = DIVERGED
-        end[np.any(Z <= 0, axis=1)] = BEHIND
+        end[~(view.zmin > 0)] = BEHIND
 
         # the commanded velocity
         record = task.record_every > 0 and (k % task.record_every == 0 or np.any(end))
@@ -291,10 +307,12 @@ def simulate(task: Task, ep: Episodes) -> EngineResult:
 
         # move
         if task.law == "pbvs" and task.motion == "exp":
-            D = np.where(moving[:, None, None], motion, np.eye(4))
+            T_next = T @ np.where(moving[:, None, None], motion, np.eye(4))
+        elif task.motion == "exp":
+            T_next = np.empty_like(T)
+            kernels.compose_exp(kernels.c_array(T), kernels.c_array(v), T_next)
         else:
-            D = se3.exp(v) if task.motion == "exp" else se3.delta(v)
-        T_next = T @ D
+            T_next = T @ se3.delta(v)
         if task.depth == "estimate":
             if "uv_prev" in st:
                 st["inv_z"] = estimate_inverse_depth(st["uv_prev"], obs.uv, st["v_prev"],
@@ -313,7 +331,7 @@ def simulate(task: Task, ep: Episodes) -> EngineResult:
         if np.any(done):
             d = idx[done]
             out["status"][d], out["steps"][d], out["final_enorm"][d] = end[done], k, enorm[done]
-            out["final_err_px"][d] = np.max(_norm(uv_true[done] - w.uv_star[done]), axis=-1)
+            out["final_err_px"][d] = np.max(_norm(view.uv[done] - w.uv_star[done]), axis=-1)
             for name in ("path_length", "retreat", "min_depth", "max_jcond", "first_left_image"):
                 out[name][d] = st[name][done]
             pose_out[d] = T_next[done]

@@ -102,31 +102,44 @@ def skew(w: ArrayLike) -> Array:
 
 
 def _rotation_coefficients(theta: Array) -> tuple[Array, Array, Array]:
-    """sin(θ)/θ, (1-cos θ)/θ², (θ - sin θ)/θ³, with Taylor series near θ = 0 (via `where`)."""
+    """sin(θ)/θ, (1-cos θ)/θ², (θ - sin θ)/θ³, with Taylor series near θ = 0."""
+    theta = np.asarray(theta, dtype=float)
     small = theta < 1e-4
     t = np.where(small, 1.0, theta)
-    t2 = theta * theta
-    a = np.where(small, 1 - t2 / 6, np.sin(t) / t)
-    b = np.where(small, 0.5 - t2 / 24, (1 - np.cos(t)) / (t * t))
-    c = np.where(small, 1 / 6 - t2 / 120, (t - np.sin(t)) / (t * t * t))
+    sin, cos, t2 = np.sin(t), np.cos(t), t * t
+    a, b, c = sin / t, (1.0 - cos) / t2, (t - sin) / (t2 * t)
+    if np.any(small):
+        s2 = theta * theta
+        a = np.where(small, 1 - s2 / 6, a)
+        b = np.where(small, 0.5 - s2 / 24, b)
+        c = np.where(small, 1 / 6 - s2 / 120, c)
     return a, b, c
 
 
 def exp(twist: ArrayLike) -> Array:
     """SE(3) exponential of a twist (..., 6) = (v, ω): the motion of a unit-time constant velocity.
 
-    R = exp([ω]×) through scipy; t = V v with V v = v + b ω × v + c ω × (ω × v), the closed form
-    of the left Jacobian applied to v (cheaper than forming V for a batch).
+    R = I + a K + b K² (Rodrigues, K = [ω]×) and t = v + b ω × v + c ω × (ω × v) (the left
+    Jacobian applied to v), written entry by entry on contiguous episode vectors: this runs
+    every servo step, where scipy's quaternion round trip and 3 × 3 matmuls cost several times
+    more.
     """
     twist = np.asarray(twist, dtype=float)
     batch = twist.shape[:-1]
-    v, w = twist[..., :3], twist[..., 3:]
-    theta = np.sqrt(np.einsum("...i,...i->...", w, w))
-    _, b, c = _rotation_coefficients(theta)
-    wv = np.cross(w, v)
-    t = v + b[..., None] * wv + c[..., None] * np.cross(w, wv)
-    R = Rotation.from_rotvec(w.reshape(-1, 3)).as_matrix().reshape(*batch, 3, 3)
-    return from_rt(R, t)
+    vx, vy, vz, wx, wy, wz = np.ascontiguousarray(twist.reshape(-1, 6).T)
+    xx, yy, zz = wx * wx, wy * wy, wz * wz
+    a, b, c = _rotation_coefficients(np.sqrt(xx + yy + zz))
+    xy, xz, yz = b * wx * wy, b * wx * wz, b * wy * wz
+    ax, ay, az = a * wx, a * wy, a * wz
+    # ω × v and ω × (ω × v)
+    px, py, pz = wy * vz - wz * vy, wz * vx - wx * vz, wx * vy - wy * vx
+    qx, qy, qz = wy * pz - wz * py, wz * px - wx * pz, wx * py - wy * px
+    T = np.empty((4, 4, len(vx)))
+    T[0] = 1.0 - b * (yy + zz), xy - az, xz + ay, vx + b * px + c * qx
+    T[1] = xy + az, 1.0 - b * (xx + zz), yz - ax, vy + b * py + c * qy
+    T[2] = xz - ay, yz + ax, 1.0 - b * (xx + yy), vz + b * pz + c * qz
+    T[3, :3], T[3, 3] = 0.0, 1.0
+    return np.ascontiguousarray(T.transpose(2, 0, 1)).reshape(*batch, 4, 4)
 
 
 def log(T: ArrayLike) -> Array:

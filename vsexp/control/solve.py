@@ -1,16 +1,17 @@
 """Batched least-squares velocity solves that never raise.
 
 `np.linalg.solve` and `cholesky` raise for the whole batch when one matrix is singular; a batch of
-episodes must instead carry on and mark that one episode. These kernels factor many small
-symmetric systems at once: the loops run over the (fixed, small) matrix size and every operation
-is a vector operation over the episode axis, laid out contiguously (numpy's batched matmul on
-6 × 6 matrices is several times slower than this).
+episodes must instead carry on and mark that one episode. These solves factor many small
+symmetric systems at once with the compiled kernels of `vsexp.control.kernels`, the episode axis
+last and contiguous.
 """
 
 from __future__ import annotations
 
 import numpy as np
 from numpy.typing import NDArray
+
+from vsexp.control import kernels
 
 Array = NDArray[np.float64]
 
@@ -19,42 +20,6 @@ def _columns(J: Array) -> Array:
     """J (B, m, n) as contiguous (n, m, B): free when J is a transposed view of such a buffer."""
     C = J.transpose(2, 1, 0)
     return C if C.flags.c_contiguous else np.ascontiguousarray(C)
-
-
-def _ldl(M: list[list[Array]], rhs: list[Array]) -> tuple[list[Array], Array]:
-    """Solve with the LDLᵀ factors of M (lower triangle, entries (B,)); rhs entries (B,) or
-    (k, B). Returns the solution entries and min pivot / max diagonal (≤ 0: singular)."""
-    n = len(rhs)
-    L: list[list[Array]] = [[None] * n for _ in range(n)]
-    LD: list[list[Array]] = [[None] * n for _ in range(n)]
-    D: list[Array] = []
-    for j in range(n):
-        s = M[j][j].copy()
-        for k in range(j):
-            s -= LD[j][k] * L[j][k]
-        D.append(s)
-        inv = 1.0 / np.where(s > 0, s, np.nan)
-        for i in range(j + 1, n):
-            t = M[i][j].copy()
-            for k in range(j):
-                t -= LD[i][k] * L[j][k]
-            LD[i][j] = t
-            L[i][j] = t * inv
-    y: list[Array] = []
-    for i in range(n):
-        t = rhs[i].copy()
-        for k in range(i):
-            t -= L[i][k] * y[k]
-        y.append(t)
-    x: list[Array] = [None] * n
-    for i in reversed(range(n)):
-        t = y[i] / np.where(D[i] > 0, D[i], np.nan)
-        for k in range(i + 1, n):
-            t -= L[k][i] * x[k]
-        x[i] = t
-    scale = np.maximum.reduce([M[i][i] for i in range(n)])
-    ratio = np.minimum.reduce(D) / np.where(scale > 0, scale, np.nan)
-    return x, ratio
 
 
 _LONG = 32  # sums over more terms than this reduce along a contiguous last axis
@@ -77,43 +42,35 @@ def rowsum(X: Array) -> Array:
     return acc
 
 
-def _gram(R: Array) -> list[list[Array]]:
-    """Lower triangle of the Gram matrix of rows R (n, m, B): G_ij = Σ_m R_i R_j, each (B,)."""
-    return [[rowsum(R[i] * R[j]) if j <= i else None for j in range(len(R))]
-            for i in range(len(R))]
-
-
 def pinv_apply(J: Array, e: Array) -> tuple[Array, Array]:
     """pinv(J) @ e for a batch J (B, m, 6), e (B, m), and the conditioning indicator.
 
     Tall or square J (m ≥ 6): normal equations (Jᵀ J) x = Jᵀ e. Wide J (m < 6, rank at most m):
     the minimum-norm solution Jᵀ (J Jᵀ)⁻¹ e. The indicator is the smallest LDLᵀ pivot over the
-    largest diagonal entry: of the order of 1/cond(J)², non-positive when singular (and then
-    the solution is NaN for that episode, never an exception).
+    largest diagonal entry: of the order of 1/cond(J)², non-positive or NaN when singular (and
+    then the solution is NaN for that episode, never an exception).
     """
-    C = _columns(J)
-    E = np.ascontiguousarray(e.T)
+    C = _columns(J)  # (6, m, B)
+    E = np.ascontiguousarray(e.T)[None]  # (1, m, B)
     if J.shape[-2] >= J.shape[-1]:
-        x, ratio = _ldl(_gram(C), [rowsum(c * E) for c in C])
-        return np.stack(x, axis=-1), ratio
+        x, ratio = kernels.normal_solve(C, kernels.products(C, E))
+        return x[:, 0].T, ratio
     R = C.transpose(1, 0, 2)  # rows of J: (m, 6, B)
-    y, ratio = _ldl(_gram(R), list(E))
-    return np.stack([sum(C[i, a] * y[a] for a in range(len(y))) for i in range(len(C))], -1), \
-        ratio
+    y, ratio = kernels.normal_solve(R, E.transpose(1, 0, 2))  # (J Jᵀ) y = e
+    return kernels.products(C, y.transpose(1, 0, 2))[:, 0].T, ratio
 
 
 def pinv(J: Array) -> tuple[Array, Array]:
     """Batched pseudo-inverse (B, 6, m) of full-rank J (B, m, 6) and the conditioning indicator."""
     C = _columns(J)
-    m, n = J.shape[-2], J.shape[-1]
+    m, n, B = J.shape[-2], J.shape[-1], J.shape[0]
     if m >= n:
-        x, ratio = _ldl(_gram(C), list(C))  # solves (JᵀJ) X = Jᵀ, entries (m, B)
-        return np.stack(x, axis=0).transpose(2, 0, 1), ratio
+        X, ratio = kernels.normal_solve(C, C)  # (JᵀJ) X = Jᵀ: (n, m, B)
+        return X.transpose(2, 0, 1), ratio
     R = C.transpose(1, 0, 2)
-    eye = np.broadcast_to(np.eye(m)[:, :, None], (m, m, J.shape[0]))
-    y, ratio = _ldl(_gram(R), list(eye))  # (J Jᵀ) Y = I, entries (m, B)
-    Y = np.stack(y, axis=0)  # (m, m, B)
-    return np.einsum("imb,mkb->bik", C, Y), ratio
+    eye = np.broadcast_to(np.eye(m)[:, :, None], (m, m, B))
+    Y, ratio = kernels.normal_solve(R, eye)  # (J Jᵀ) Y = I: (m, m, B)
+    return kernels.products(C, Y).transpose(2, 0, 1), ratio
 
 
 def condition_number(J: Array) -> Array:

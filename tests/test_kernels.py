@@ -1,0 +1,64 @@
+"""The compiled kernels against the numpy formulas they fuse, on random batches."""
+
+import numpy as np
+
+from vsexp import se3
+from vsexp.camera import CentralCamera, to_camera
+from vsexp.control import kernels
+from vsexp.control.solve import pinv, pinv_apply
+from vsexp.engine import _view
+
+rng = np.random.default_rng(3)
+
+
+def test_view_points_is_the_cameras_projection():
+    B, N = 64, 5
+    cam = CentralCamera(f=rng.uniform(4e-3, 9e-3, B), pp=(rng.uniform(400, 600, B), 512.0))
+    T = se3.trans(0, 0, -2) @ se3.exp(rng.normal(scale=0.3, size=(B, 6)))
+    P = rng.normal(scale=0.5, size=(B, N, 3))
+    P[:3, 0, 2] = -5.0  # a few points behind the camera
+    P_c, view = _view(cam.batch(B), T, P)
+    uv, visible = cam.project(P, pose=T)
+    np.testing.assert_allclose(P_c, to_camera(T, P), rtol=0, atol=1e-14)
+    np.testing.assert_allclose(view.uv, uv, rtol=1e-13)
+    np.testing.assert_array_equal(view.all_visible, visible.all(axis=1))
+    np.testing.assert_array_equal(view.zmin, P_c[..., 2].min(axis=1))
+    assert not view.all_visible[:3].any() and (view.zmin[:3] < 0).all()
+
+
+def test_compose_exp_is_pose_times_exponential():
+    B = 200
+    T = se3.exp(rng.normal(size=(B, 6)))
+    v = rng.normal(size=(B, 6)) * np.logspace(-8, 0, B)[:, None]  # through the series branch
+    out = np.empty_like(T)
+    kernels.compose_exp(T, v, out)
+    np.testing.assert_allclose(out, T @ se3.exp(v), rtol=0, atol=1e-14)
+
+
+def test_solves_match_lstsq_and_pinv():
+    for m in (8, 12, 4):  # tall, taller, wide (minimum-norm)
+        J = rng.normal(size=(50, m, 6))
+        e = rng.normal(size=(50, m))
+        x, ratio = pinv_apply(J, e)
+        ref = np.stack([np.linalg.pinv(j) @ ei for j, ei in zip(J, e, strict=True)])
+        np.testing.assert_allclose(x, ref, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(pinv(J)[0], np.linalg.pinv(J), rtol=1e-9, atol=1e-12)
+        assert (ratio > 0).all()
+
+
+def test_a_singular_system_gives_nan_and_a_non_positive_ratio_not_an_exception():
+    J = rng.normal(size=(3, 8, 6))
+    J[1, :, 2] = J[1, :, 0]  # rank 5
+    J[2] = np.nan
+    x, ratio = pinv_apply(J, rng.normal(size=(3, 8)))
+    assert np.isfinite(x[0]).all() and ratio[0] > 0
+    assert not ratio[1] > 1e-12 and not ratio[2] > 0
+    assert np.isnan(x[2]).all()
+
+
+def test_solve_of_one_episode_is_bit_identical_inside_any_batch():
+    J = rng.normal(size=(300, 8, 6))
+    e = rng.normal(size=(300, 8))
+    x, _ = pinv_apply(J, e)
+    for b in (0, 1, 255, 256, 299):  # across the kernels' tile boundary
+        np.testing.assert_array_equal(pinv_apply(J[b:b + 1], e[b:b + 1])[0][0], x[b])

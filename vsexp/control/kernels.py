@@ -1,0 +1,206 @@
+"""Compiled kernels for the batched solves every servo step makes (numba, compiled on import).
+
+numpy pays for every elementwise pass through memory: the normal equations of a batch of small
+systems are hundreds of passes over the episode axis (see `make bench`). These kernels make one
+pass per matrix entry instead, with the episode axis last and innermost, so the compiler
+vectorises across episodes. Every episode's arithmetic is the same sequence of operations
+whatever else shares its batch (sums run in a fixed order, no fast-math reassociation), which
+keeps results identical for any batch, chunk size or worker count.
+
+Signatures are given so that compilation happens at import, cached on disk after the first
+time: a worker forked from an importing process starts with the kernels ready.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+_TILE = 256  # episodes per pass: the working set of one tile stays in the L1/L2 caches
+_A3 = numba.float64[:, :, ::1]
+_A2 = numba.float64[:, ::1]
+_A1 = numba.float64[::1]
+_OPTS = {"cache": True, "nogil": True, "boundscheck": False, "error_model": "numpy"}
+
+
+@numba.njit(numba.void(_A3, _A3, numba.boolean, _A3), **_OPTS)
+def cross_sums(X, Y, lower, out):
+    """out[i, j] = Σ_k X[i, k] Y[j, k] over the episode axis (last); X (n, m, B), Y (p, m, B).
+
+    With `lower` only j ≤ i is computed (a Gram matrix's lower triangle; X is Y).
+    """
+    n, m, B = X.shape
+    p = Y.shape[0]
+    for b0 in range(0, B, _TILE):
+        b1 = min(B, b0 + _TILE)
+        for i in range(n):
+            for j in range(i + 1 if lower else p):
+                o = out[i, j, b0:b1]
+                o[:] = 0.0
+                for k in range(m):
+                    x, y = X[i, k, b0:b1], Y[j, k, b0:b1]
+                    for b in range(b1 - b0):
+                        o[b] += x[b] * y[b]
+
+
+@numba.njit(numba.void(_A3, _A3, _A3, _A1), **_OPTS)
+def ldl_solve(G, R, X, ratio):
+    """Solve G X = R for every episode by LDLᵀ; G (n, n, B) (lower triangle read, and
+    overwritten by the factors), R and X (n, k, B). `ratio` (B,) receives the smallest pivot over
+    the largest diagonal entry (≤ 0 or NaN: singular, and that episode's X is NaN)."""
+    n, k, B = R.shape
+    for b0 in range(0, B, _TILE):
+        b1 = min(B, b0 + _TILE)
+        nb = b1 - b0
+        # the diagonal's largest entry, before it is overwritten, scales the smallest pivot
+        scale = np.empty(nb)
+        lo = np.empty(nb)
+        scale[:] = G[0, 0, b0:b1]
+        for i in range(1, n):
+            g = G[i, i, b0:b1]
+            for b in range(nb):
+                scale[b] = max(scale[b], g[b])
+        lo[:] = np.inf
+        for j in range(n):
+            d = G[j, j, b0:b1]
+            for q in range(j):
+                gjq, dq = G[j, q, b0:b1], G[q, q, b0:b1]
+                for b in range(nb):
+                    d[b] -= gjq[b] * gjq[b] * dq[b]
+            for b in range(nb):
+                lo[b] = min(lo[b], d[b])
+                if not d[b] > 0.0:
+                    d[b] = np.nan
+            for i in range(j + 1, n):
+                gij = G[i, j, b0:b1]
+                for q in range(j):
+                    giq, gjq, dq = G[i, q, b0:b1], G[j, q, b0:b1], G[q, q, b0:b1]
+                    for b in range(nb):
+                        gij[b] -= giq[b] * dq[b] * gjq[b]
+                for b in range(nb):
+                    gij[b] /= d[b]
+        for b in range(nb):
+            ratio[b0 + b] = lo[b] / scale[b] if scale[b] > 0.0 else np.nan
+        # forward (L y = R), diagonal, backward (Lᵀ x = y), one right-hand side at a time
+        for c in range(k):
+            for i in range(n):
+                x = X[i, c, b0:b1]
+                x[:] = R[i, c, b0:b1]
+                for q in range(i):
+                    giq, xq = G[i, q, b0:b1], X[q, c, b0:b1]
+                    for b in range(nb):
+                        x[b] -= giq[b] * xq[b]
+            for i in range(n):
+                x, d = X[i, c, b0:b1], G[i, i, b0:b1]
+                for b in range(nb):
+                    x[b] /= d[b]
+            for i in range(n - 1, -1, -1):
+                x = X[i, c, b0:b1]
+                for q in range(i + 1, n):
+                    gqi, xq = G[q, i, b0:b1], X[q, c, b0:b1]
+                    for b in range(nb):
+                        x[b] -= gqi[b] * xq[b]
+
+
+def c_array(x: np.ndarray) -> np.ndarray:
+    """x as the kernels take it: float64, C-contiguous, writeable (copied only if it is not)."""
+    return np.require(x, np.float64, ("C", "W"))
+
+
+def normal_solve(C: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Solve (C Cᵀ) X = R per episode: C (n, m, B) rows of the system, R (n, k, B).
+
+    Returns X (n, k, B) and the conditioning ratio (B,) of `ldl_solve`.
+    """
+    C = c_array(C)
+    n, _, B = C.shape
+    G = np.empty((n, n, B))
+    cross_sums(C, C, True, G)
+    X = np.empty((n, R.shape[1], B))
+    ratio = np.empty(B)
+    ldl_solve(G, c_array(R), X, ratio)
+    return X, ratio
+
+
+def products(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    """Σ_k X[i, k] Y[j, k] per episode: X (n, m, B), Y (p, m, B) -> (n, p, B)."""
+    X, Y = c_array(X), c_array(Y)
+    out = np.empty((X.shape[0], Y.shape[0], X.shape[2]))
+    cross_sums(X, Y, False, out)
+    return out
+
+
+@numba.njit(numba.void(_A3, _A3, _A1, _A1, _A1, _A1, _A1, _A3, _A3, _A1, numba.boolean[::1]),
+            **_OPTS)
+def view_points(T_w_c, P_w, fpix, u0, v0, width, height, P_c, uv, zmin, all_visible):
+    """Points P_w (B, N, 3) seen from camera poses T_w_c (B, 4, 4) through each episode's
+    pinhole camera: P_c (B, N, 3) in the camera frame, pixels uv (B, N, 2), and per episode the
+    smallest depth and whether every point is visible (in front of the camera and inside
+    [0, W] × [0, H]). The arithmetic of `CentralCamera.project`."""
+    B, N, _ = P_w.shape
+    for b in range(B):
+        zmin[b] = np.inf
+        all_visible[b] = True
+        for n in range(N):
+            d0 = P_w[b, n, 0] - T_w_c[b, 0, 3]
+            d1 = P_w[b, n, 1] - T_w_c[b, 1, 3]
+            d2 = P_w[b, n, 2] - T_w_c[b, 2, 3]
+            for j in range(3):  # (X - t) @ R
+                P_c[b, n, j] = d0 * T_w_c[b, 0, j] + d1 * T_w_c[b, 1, j] + d2 * T_w_c[b, 2, j]
+            Z = P_c[b, n, 2]
+            u = P_c[b, n, 0] / Z * fpix[b] + u0[b]
+            v = P_c[b, n, 1] / Z * fpix[b] + v0[b]
+            uv[b, n, 0], uv[b, n, 1] = u, v
+            all_visible[b] &= Z > 0 and u >= 0 and u <= width[b] and v >= 0 and v <= height[b]
+            zmin[b] = min(zmin[b], Z)
+
+
+@numba.njit(numba.void(_A3, _A2, _A1, _A1, _A1, numba.float64[:, :, :, ::1]), **_OPTS)
+def point_jacobian(uv, inv_z, fpix, u0, v0, out):
+    """Eq. 15.6 for pixels uv (B, N, 2) and inverse depths (B, N) into out (6, N, 2, B): column c
+    of the rows (u_n, v_n) of each episode, the episode axis last (see `camera.point_jacobian`)."""
+    B, N, _ = uv.shape
+    for n in range(N):
+        for b in range(B):
+            fp, iz = fpix[b], inv_z[b, n]
+            u, v = uv[b, n, 0] - u0[b], uv[b, n, 1] - v0[b]
+            uvf = u * v / fp
+            out[0, n, 0, b], out[0, n, 1, b] = -fp * iz, 0.0
+            out[1, n, 0, b], out[1, n, 1, b] = 0.0, -fp * iz
+            out[2, n, 0, b], out[2, n, 1, b] = u * iz, v * iz
+            out[3, n, 0, b], out[3, n, 1, b] = uvf, fp + v * v / fp
+            out[4, n, 0, b], out[4, n, 1, b] = -(fp + u * u / fp), -uvf
+            out[5, n, 0, b], out[5, n, 1, b] = v, -u
+
+
+@numba.njit(numba.void(_A3, _A2, _A3), **_OPTS)
+def compose_exp(T, twist, out):
+    """out = T @ exp(twist) per episode: T (B, 4, 4), twist (B, 6) = (v, ω); the formulas of
+    `se3.exp` (Rodrigues, and the left Jacobian applied to v) fused with the product."""
+    B = T.shape[0]
+    D = np.empty((3, 4))
+    for b in range(B):
+        vx, vy, vz, wx, wy, wz = twist[b, 0], twist[b, 1], twist[b, 2], twist[b, 3], \
+            twist[b, 4], twist[b, 5]
+        xx, yy, zz = wx * wx, wy * wy, wz * wz
+        th = np.sqrt(xx + yy + zz)
+        if th < 1e-4:
+            t2 = th * th
+            a, c1, c2 = 1 - t2 / 6, 0.5 - t2 / 24, 1 / 6 - t2 / 120
+        else:
+            s, co, t2 = np.sin(th), np.cos(th), th * th
+            a, c1, c2 = s / th, (1.0 - co) / t2, (th - s) / (t2 * th)
+        xy, xz, yz = c1 * wx * wy, c1 * wx * wz, c1 * wy * wz
+        ax, ay, az = a * wx, a * wy, a * wz
+        px, py, pz = wy * vz - wz * vy, wz * vx - wx * vz, wx * vy - wy * vx
+        qx, qy, qz = wy * pz - wz * py, wz * px - wx * pz, wx * py - wy * px
+        D[0, 0], D[0, 1], D[0, 2] = 1.0 - c1 * (yy + zz), xy - az, xz + ay
+        D[1, 0], D[1, 1], D[1, 2] = xy + az, 1.0 - c1 * (xx + zz), yz - ax
+        D[2, 0], D[2, 1], D[2, 2] = xz - ay, yz + ax, 1.0 - c1 * (xx + yy)
+        D[0, 3], D[1, 3], D[2, 3] = vx + c1 * px + c2 * qx, vy + c1 * py + c2 * qy, \
+            vz + c1 * pz + c2 * qz
+        for i in range(3):
+            for j in range(4):
+                out[b, i, j] = T[b, i, 0] * D[0, j] + T[b, i, 1] * D[1, j] + T[b, i, 2] * D[2, j]
+            out[b, i, 3] += T[b, i, 3]
+        out[b, 3, 0], out[b, 3, 1], out[b, 3, 2], out[b, 3, 3] = 0.0, 0.0, 0.0, 1.0
