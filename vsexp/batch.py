@@ -18,7 +18,7 @@ import pandas as pd
 from vsexp import targets
 from vsexp.camera import CentralCamera
 from vsexp.params import DEFAULT_ETERM, DEFAULT_GAIN, defaults
-from vsexp.poses import parse_pose
+from vsexp.poses import parse_poses
 from vsexp.servo import build, history_frame
 
 RUN_COLUMNS = ("status", "steps", "final_enorm", "final_err_px", "pose_err_t", "pose_err_r",
@@ -34,15 +34,7 @@ class ChunkResult:
 
 
 def _poses(values: Sequence[Any], key: str) -> np.ndarray:
-    """Parse poses, each distinct written form once (sweeps repeat them)."""
-    cache: dict[str, np.ndarray] = {}
-    out = np.empty((len(values), 4, 4))
-    for i, v in enumerate(values):
-        k = repr(v)
-        if k not in cache:
-            cache[k] = parse_pose(v, key=key)
-        out[i] = cache[k]
-    return out
+    return parse_poses(values, key=key)
 
 
 def _column(eps: list[dict], key: str, fallback: Any = None) -> np.ndarray:
@@ -164,16 +156,17 @@ def run_chunk(episodes: list[dict[str, Any]], seeds: Sequence[int]) -> ChunkResu
     groups: dict[tuple, list[int]] = {}
     for i, e in enumerate(full):
         groups.setdefault(_structure(e), []).append(i)
-    runs = [None] * len(full)
-    traces = []
+    runs, order, traces = [], [], []
     for members in groups.values():
         r, t = _run_structure([full[i] for i in members], seeds[members])
-        for j, i in enumerate(members):
-            runs[i] = r.iloc[j]
+        runs.append(r[list(RUN_COLUMNS)].reset_index(drop=True))
+        order.extend(members)
         if len(t):
             t["episode"] = np.asarray(members)[t["episode"].to_numpy()]
             traces.append(t)
-    runs_df = pd.DataFrame(runs).reset_index(drop=True)[list(RUN_COLUMNS)]
+    # back to input order: row j of the concatenation is episode order[j]
+    runs_df = pd.concat(runs, ignore_index=True).iloc[np.argsort(order, kind="stable")]
+    runs_df = runs_df.reset_index(drop=True)
     runs_df["steps"] = runs_df["steps"].astype(np.int64)
     runs_df["first_left_image"] = runs_df["first_left_image"].astype(np.int64)
     if traces:

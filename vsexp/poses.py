@@ -26,8 +26,9 @@ from __future__ import annotations
 import ast
 import difflib
 import math
+import re
 import warnings
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -310,6 +311,35 @@ def parse_pose(value: Any, *, file: object = None, key: str | None = None) -> Ar
     if not np.all(np.isfinite(T)):
         raise SpecError(file, key, f"pose {value!r} is not finite")
     return np.array(T, dtype=float)
+
+
+_THREE = r"(-?\d+(?:\.\d+)?),(-?\d+(?:\.\d+)?),(-?\d+(?:\.\d+)?)"
+_CANONICAL = re.compile(rf"SE3\({_THREE}\)\*SE3\.RPY\({_THREE}\)")  # format_pose's full form
+
+
+def parse_poses(values: Sequence[Any], *, key: str | None = None) -> Array:
+    """`parse_pose` of every value, (n, 4, 4), each distinct value parsed once.
+
+    The canonical strings `format_pose` writes (what sweep tables hold, a different one per
+    episode in a random sweep) are read with one pattern and converted in one call: the same
+    matrices, without interpreting thousands of expressions one at a time.
+    """
+    out = np.empty((len(values), 4, 4))
+    canonical: dict[str, list[int]] = {}
+    parsed: dict[str, Array] = {}
+    for i, v in enumerate(values):
+        if isinstance(v, str) and _CANONICAL.fullmatch(v):
+            canonical.setdefault(v, []).append(i)
+        else:
+            k = repr(v)
+            if k not in parsed:
+                parsed[k] = parse_pose(v, key=key)
+            out[i] = parsed[k]
+    if canonical:
+        x = np.array([_CANONICAL.fullmatch(v).groups() for v in canonical], dtype=float)
+        for T, rows in zip(se3.from_xyzrpy(x), canonical.values(), strict=True):
+            out[rows] = T
+    return out
 
 
 def _num(x: float) -> str:

@@ -104,7 +104,10 @@ def ldl_solve(G, R, X, ratio):
 
 def c_array(x: np.ndarray) -> np.ndarray:
     """x as the kernels take it: float64, C-contiguous, writeable (copied only if it is not)."""
-    return np.require(x, np.float64, ("C", "W"))
+    if isinstance(x, np.ndarray) and x.dtype == np.float64 and x.flags.c_contiguous \
+            and x.flags.writeable:
+        return x
+    return np.array(x, dtype=np.float64, order="C")
 
 
 def normal_solve(C: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -81,5 +81,7 @@ class Stack:
         return np.concatenate([f.interaction(si, d, cam) for f, si, d in parts], axis=-2)
 
     def error(self, s_star: Array, s: Array) -> Array:
+        if len(self.features) == 1:
+            return self.features[0].error(s_star, s)
         parts = zip(self.features, self._split(s_star), self._split(s), strict=True)
         return np.concatenate([f.error(a, b) for f, a, b in parts], axis=-1)
