@@ -73,15 +73,20 @@ def engine_part(path: Path, part: int, parts: int) -> None:
     print(f"{time.perf_counter() - t0:.6f} {steps}")
 
 
-def engine_alone(path: Path, parts: int) -> tuple[float, int]:
-    """Seconds (the slowest process) and episode-steps of `parts` plain engine processes at once."""
+def engine_alone(path: Path, parts: int) -> tuple[float, float, int]:
+    """`parts` plain engine processes at once: the engine seconds (the slowest process), the wall
+    seconds from their start to their exit (Python, imports, loading the experiment, building
+    the episodes and the engine: what running the engine without vsexp run costs), and the
+    episode-steps."""
+    t0 = time.perf_counter()
     procs = [subprocess.Popen([sys.executable, __file__, "--engine-part", f"{i}/{parts}",
                                str(path)], stdout=subprocess.PIPE, text=True, env=_env())
              for i in range(parts)]
     outs = [p.communicate()[0].split() for p in procs]
+    wall = time.perf_counter() - t0
     if any(p.returncode for p in procs):
         raise SystemExit("an engine process failed")
-    return max(float(o[0]) for o in outs), sum(int(o[1]) for o in outs)
+    return max(float(o[0]) for o in outs), wall, sum(int(o[1]) for o in outs)
 
 
 def through_cli(path: Path, results: Path, workers: int) -> tuple[float, float]:
@@ -89,11 +94,15 @@ def through_cli(path: Path, results: Path, workers: int) -> tuple[float, float]:
     its chunks' seconds inside the workers (engine plus the worker's own table building)."""
     cmd = [sys.executable, "-m", "vsexp.cli", "run", str(path), "--results", str(results),
            "--workers", str(workers), "--chunk-size", str(CHUNK), "--force", "--quiet"]
-    t0 = time.perf_counter()
-    done = subprocess.run(cmd, env=_env(), capture_output=True, text=True)
-    seconds = time.perf_counter() - t0
-    if done.returncode:
-        raise SystemExit(f"vsexp run failed:\n{done.stdout}{done.stderr}")
+    # output to a file, not a pipe: the time is the command's, until its process exits (the
+    # fork server winding down after it would hold a pipe open a little longer)
+    with open(path.parent / "cli.log", "w+") as log:
+        t0 = time.perf_counter()
+        done = subprocess.run(cmd, env=_env(), stdout=log, stderr=subprocess.STDOUT)
+        seconds = time.perf_counter() - t0
+        log.seek(0)
+        if done.returncode:
+            raise SystemExit(f"vsexp run failed:\n{log.read()}")
     manifest = json.loads((results / "bench_runner" / "manifest.json").read_text())
     return seconds, sum(c["seconds"] for c in manifest["chunks"].values())
 
@@ -123,13 +132,15 @@ def main() -> None:
     path = out / "bench_runner.toml"
     path.write_text(EXPERIMENT.format(episodes=args.episodes, niter=NITER))
     results = out / "results"
-    samples: dict[str, list[float]] = {"engine1": [], "engine2": [], "cli1": [], "cli2": []}
+    samples: dict[str, list[float]] = {"engine1": [], "engine2": [], "cli1": [], "cli2": [],
+                                       "process1": [], "process2": []}
     in_workers: list[float] = []
     steps = 0
     for _ in range(args.repeats):  # interleaved rounds: a burst of load hits every kind alike
         for parts in (1, 2):
-            seconds, steps = engine_alone(path, parts)
+            seconds, wall, steps = engine_alone(path, parts)
             samples[f"engine{parts}"].append(seconds)
+            samples[f"process{parts}"].append(wall)
             wall, chunks = through_cli(path, results, parts)
             samples[f"cli{parts}"].append(wall)
             if parts == 1:
@@ -139,27 +150,31 @@ def main() -> None:
     spread = max(max(v) / min(v) for v in samples.values())
 
     e1, e2, c1, c2 = best["engine1"], best["engine2"], best["cli1"], best["cli2"]
+    p1, p2 = best["process1"], best["process2"]
     rate = steps / 1e6
     print(f"runner benchmark: {args.episodes} point-IBVS episodes, {steps:,} episode-steps, "
           f"chunks of {CHUNK}, best of {args.repeats} (slowest/fastest of a kind up to "
           f"{spread:.2f}x), {os.cpu_count()} CPUs")
-    print(f"  engine alone, 1 process      {e1:7.2f} s  {rate / e1:6.3f} M episode-steps/s")
+    print(f"  engine alone, 1 process      {e1:7.2f} s  {rate / e1:6.3f} M episode-steps/s; the "
+          f"whole process {p1:.2f} s (its start-up: {p1 - e1:.2f} s)")
     print(f"  engine alone, 2 processes    {e2:7.2f} s  {rate / e2:6.3f} M episode-steps/s  "
-          f"(machine's 2-process speed-up {e1 / e2:.2f}x)")
+          f"(machine's 2-process speed-up {e1 / e2:.2f}x); whole processes {p2:.2f} s")
     w1 = min(in_workers)
-    print(f"  vsexp run, 1 worker          {c1:7.2f} s  {rate / c1:6.3f} M episode-steps/s  "
-          f"(runner cost {c1 / e1 - 1:+.1%} of engine time)")
-    print(f"    of which inside the worker {w1:7.2f} s  ({w1 / e1 - 1:+.1%} of engine time); the "
-          f"rest, {c1 - w1:.2f} s, is start-up (imports, loading, expanding the sweep), "
-          "storing and shutdown")
-    print(f"  vsexp run, 2 workers         {c2:7.2f} s  {rate / c2:6.3f} M episode-steps/s  "
-          f"(runner cost {c2 / e2 - 1:+.1%} of 2-process engine time)")
+    print(f"  vsexp run, 1 worker          {c1:7.2f} s  {rate / c1:6.3f} M episode-steps/s")
+    print(f"    runner cost: {c1 / e1 - 1:+.1%} of engine time, {c1 / p1 - 1:+.1%} of the "
+          f"engine's whole process")
+    print(f"    inside the worker {w1:.2f} s ({w1 / e1 - 1:+.1%} of engine time); the rest, "
+          f"{c1 - w1:.2f} s, is start-up (Python, imports, loading and expanding the sweep, "
+          "the worker's start), storing and shutdown")
+    print(f"  vsexp run, 2 workers         {c2:7.2f} s  {rate / c2:6.3f} M episode-steps/s")
+    print(f"    runner cost: {c2 / e2 - 1:+.1%} of 2-process engine time, {c2 / p2 - 1:+.1%} of "
+          "the engine's whole processes")
     print(f"  2 workers / 1 worker         {c1 / c2:7.2f}x throughput (target >= 1.7; the "
-          f"machine's ceiling here {e1 / e2:.2f}x)")
-    print(f"  target: runner cost < 15% of engine time: 1 worker "
-          f"{'met' if c1 / e1 - 1 < 0.15 else 'MISSED'}, 2 workers "
-          f"{'met' if c2 / e2 - 1 < 0.15 else 'MISSED'}")
-
+          f"machine's ceiling here {e1 / e2:.2f}x, {p1 / p2:.2f}x for whole processes)")
+    for label, base1, base2 in (("engine time", e1, e2), ("whole engine processes", p1, p2)):
+        print(f"  target runner cost < 15% of {label}: 1 worker "
+              f"{'met' if c1 / base1 - 1 < 0.15 else 'MISSED'}, 2 workers "
+              f"{'met' if c2 / base2 - 1 < 0.15 else 'MISSED'}")
 
 if __name__ == "__main__":
     main()

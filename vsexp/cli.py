@@ -160,7 +160,7 @@ def run(experiment: Path, workers: int | None, executor: str, scheduler: str | N
                f"{len(res.failed)} chunks failed, {res.seconds:.1f} s -> {res.store.root}")
     for cid, msg in res.failed:
         click.echo(f"  chunk {cid}: {msg}")
-    met = _expectations(exp.expect, res.store.load_runs())
+    met = not len(exp.expect) or _expectations(exp.expect, res.store.load_runs())
     if res.failed or not met:
         sys.exit(1)
 
