@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from vsexp import se3
+from vsexp import se3, targets
 from vsexp.camera import CentralCamera
 from vsexp.servo import IBVS, PBVS, IBVSEllipse, IBVSLines
 
@@ -78,6 +78,12 @@ LAWS = {
 }
 
 
+def points(n: int):
+    """Point IBVS on an n × n grid of the chapter's 0.5 m square, goal 1 m in front."""
+    return lambda B: IBVS(cam, P=targets.mkgrid(n, 0.5), pose0=_poses(B),
+                          posef=se3.trans(0, 0, 1), record="none")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--quick", action="store_true", help="smaller sizes, for a smoke run")
@@ -88,14 +94,19 @@ def main() -> None:
     t, n = baseline()
     base = n / t
     print(f"baseline: plain one-episode loop, point IBVS: {base:,.0f} episode-steps/s")
-    print(f"{'law':8} {'B':>6} {'episode-steps/s':>16} {'x baseline':>11} {'us/ep-step':>11}")
+    print(f"{'law':10} {'B':>6} {'episode-steps/s':>16} {'x baseline':>11} {'us/ep-step':>11}")
     for B in sizes:
         t, n = measure(LAWS["ibvs"], B, repeat)
-        print(f"{'ibvs':8} {B:>6} {n / t:>16,.0f} {n / t / base:>11.1f} {1e6 * t / n:>11.3f}")
+        print(f"{'ibvs':10} {B:>6} {n / t:>16,.0f} {n / t / base:>11.1f} {1e6 * t / n:>11.3f}")
     for law in ("pbvs", "lines", "ellipse"):
         B = 256 if args.quick else 1024
         t, n = measure(LAWS[law], B, repeat)
-        print(f"{law:8} {B:>6} {n / t:>16,.0f} {n / t / base:>11.1f} {1e6 * t / n:>11.3f}")
+        print(f"{law:10} {B:>6} {n / t:>16,.0f} {n / t / base:>11.1f} {1e6 * t / n:>11.3f}")
+    B = 256 if args.quick else 1024
+    for n in (2, 4, 8):  # cost against the number of features (2 per point)
+        t, r = measure(points(n), B, repeat)
+        print(f"{f'ibvs {n * n}pt':10} {B:>6} {r / t:>16,.0f} {r / t / base:>11.1f} "
+              f"{1e6 * t / r:>11.3f}")
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"peak resident memory: {peak:,.0f} MiB")
 

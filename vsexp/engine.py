@@ -270,7 +270,7 @@ def simulate(task: Task, ep: Episodes) -> EngineResult:
         else:
             st["T_c_g"] = (solvepnp(w.P_g, obs.uv, cm.K) if k == 0 else
                            refine_pose(st["T_c_g"], w.P_g, obs.uv, cm))
-            motion, xi = pbvs_motion(st["T_c_g"], w.T_cd_g, w.gain[:, 0])
+            motion, xi, v_pbvs = pbvs_motion(st["T_c_g"], w.T_cd_g, w.gain[:, 0])
             enorm = _norm(xi)
 
         # which episodes end before moving
@@ -295,7 +295,7 @@ def simulate(task: Task, ep: Episodes) -> EngineResult:
                 np.fmax(st["max_jcond"], jcond, out=st["max_jcond"])
                 singular |= jcond > w.cond_limit
         else:
-            v = se3.log(motion)
+            v = v_pbvs
             singular = np.zeros(len(idx), dtype=bool)
         singular |= ~np.isfinite(v).all(axis=1)
         if limit_speed:

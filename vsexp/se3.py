@@ -142,13 +142,13 @@ def exp(twist: ArrayLike) -> Array:
     return np.ascontiguousarray(T.transpose(2, 0, 1)).reshape(*batch, 4, 4)
 
 
-def log(T: ArrayLike) -> Array:
-    """SE(3) logarithm: the twist (..., 6) whose exponential is T (rotation angle in [0, π])."""
+def log(T: ArrayLike, w: ArrayLike | None = None) -> Array:
+    """SE(3) logarithm: the twist (..., 6) whose exponential is T (rotation angle in [0, π]).
+
+    `w`, if given, is T's rotation vector already known (`rotvec(T)`).
+    """
     T = np.asarray(T, dtype=float)
-    batch = T.shape[:-2]
-    R = T[..., :3, :3]
-    w = _from_matrix(R.reshape(-1, 3, 3)).as_rotvec().reshape(*batch, 3)
-    w = _finite(w, R)
+    w = rotvec(T) if w is None else np.asarray(w, dtype=float)
     theta = np.linalg.norm(w, axis=-1)
     a, b, _ = _rotation_coefficients(theta)
     # V^-1 = I - K/2 + (1 - a / (2 b)) / θ² K², with its series 1/12 near zero
@@ -179,20 +179,27 @@ def delta(twist: ArrayLike) -> Array:
     return trnorm(T)
 
 
-def interp(T: ArrayLike, s: ArrayLike) -> Array:
+def rotvec(T: ArrayLike) -> Array:
+    """Rotation vector (..., 3) of the rotation part of poses (..., 4, 4) (angle in [0, π]);
+    NaN where the rotation is not finite."""
+    T = np.asarray(T, dtype=float)
+    R = T[..., :3, :3]
+    return _finite(_from_matrix(R.reshape(-1, 3, 3)).as_rotvec().reshape(*T.shape[:-2], 3), R)
+
+
+def interp(T: ArrayLike, s: ArrayLike, w: ArrayLike | None = None) -> Array:
     """A fraction s of the motion T from the identity: translation s·t, rotation slerp(I, R, s).
 
     This is the toolbox's `SE3.interp(s)` (translation and rotation interpolated apart), which PBVS
-    uses to move a fraction λ of the way to the goal each step.
+    uses to move a fraction λ of the way to the goal each step. `w`, if given, is `rotvec(T)`
+    already computed (PBVS needs it for the log too).
     """
     T = np.asarray(T, dtype=float)
-    s = np.asarray(s, dtype=float)
-    batch = T.shape[:-2]
-    R = T[..., :3, :3]
-    w = _finite(_from_matrix(R.reshape(-1, 3, 3)).as_rotvec().reshape(*batch, 3), R)
-    ws = s[..., None] * w
-    R = Rotation.from_rotvec(ws.reshape(-1, 3)).as_matrix().reshape(*ws.shape[:-1], 3, 3)
-    return from_rt(R, s[..., None] * T[..., :3, 3])
+    s = np.asarray(s, dtype=float)[..., None]
+    w = rotvec(T) if w is None else np.asarray(w, dtype=float)
+    rotation = exp(np.concatenate([np.zeros_like(w), s * w], axis=-1))
+    rotation[..., :3, 3] = s * T[..., :3, 3]
+    return rotation
 
 
 def to_xyzrpy(T: ArrayLike) -> Array:

@@ -53,10 +53,15 @@ def refine_pose(T_c_g: Array, P_g: Array, uv: Array, cam: CentralCamera, iters: 
     return T_c_g
 
 
-def pbvs_motion(T_c_g: Array, T_cd_g: Array, gain: Array) -> tuple[Array, Array]:
-    """The step's camera motion (B, 4, 4) and the remaining-motion twist ξ_Δ (B, 6).
+def pbvs_motion(T_c_g: Array, T_cd_g: Array, gain: Array) -> tuple[Array, Array, Array]:
+    """The step's camera motion (B, 4, 4), the remaining-motion twist ξ_Δ (B, 6), and the
+    motion's own twist (the commanded velocity over one step).
 
-    gain (B,) is the fraction λ of the remaining motion taken this step.
+    gain (B,) is the fraction λ of the remaining motion taken this step: the motion turns by
+    λ times ξ_Δ's rotation vector, which both twists reuse instead of converting again.
     """
     T_delta = T_c_g @ se3.inv(T_cd_g)
-    return se3.interp(T_delta, gain), se3.log(T_delta)
+    xi = se3.log(T_delta)
+    w = gain[:, None] * xi[:, 3:]
+    motion = se3.interp(T_delta, gain, w=xi[:, 3:])
+    return motion, xi, se3.log(motion, w=w)
