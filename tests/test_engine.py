@@ -181,21 +181,60 @@ def test_failing_episodes_never_stop_the_batch():
     assert IBVSEllipse(cam, pose0=se3.trans(0, 0, 1)).run().status == "singular"  # rank 3 + 2
 
 
-@pytest.mark.parametrize("ctor", [IBVS, PBVS, IBVSLines, IBVSEllipse])
-def test_results_are_bit_identical_whatever_else_shares_the_batch(ctor):
-    # numpy's reductions change summation order with array shape; the engine must not, or an
-    # episode's numbers would depend on the chunk it was run in
+BATCH_CASES = {
+    "ibvs": (IBVS, {}),
+    "ibvs_estimate": (IBVS, {"depth": "estimate"}),
+    "ibvs_second_order": (IBVS, {"jacobian": "second_order", "depth": 2.0}),
+    "ibvs_mean_delta_vmax": (IBVS, {"jacobian": "mean", "motion": "delta", "vmax": 0.05}),
+    "ibvs_desired": (IBVS, {"jacobian": "desired"}),
+    "pbvs": (PBVS, {}),
+    "pbvs_delta_gain_above_1": (PBVS, {"motion": "delta", "gain": 1.2}),
+    "lines": (IBVSLines, {}),
+    "ellipse": (IBVSEllipse, {}),
+}
+
+
+@pytest.mark.parametrize("case", BATCH_CASES)
+def test_results_are_bit_identical_whatever_else_shares_the_batch(case):
+    # an episode's numbers must not depend on the chunk it runs in: numpy's reductions and
+    # matmul change their summation with the array's shape, and the compiled kernels work in
+    # tiles of 256 episodes, so B = 300 is cut across both
+    ctor, options = BATCH_CASES[case]
     rng = np.random.default_rng(5)
-    B = 24
+    B = 300
     base = START if ctor in (IBVS, PBVS) else se3.trans(0.5, 0.4, -1) @ se3.rz(0.4)
     poses = base @ se3.exp(rng.normal(scale=0.05, size=(B, 6)))
     seeds = np.arange(B, dtype=np.uint64)
-    batch = ctor(cam, pose0=poses, noise=0.2, seed=seeds, record="none").run().summary
-    for i in range(0, B, 5):
-        part = ctor(cam, pose0=poses[i : i + 5], noise=0.2, seed=seeds[i : i + 5],
-                    record="none").run().summary
-        pd_equal = batch.iloc[i : i + 5].reset_index(drop=True).equals(part)
-        assert pd_equal, f"episodes {i}..{i + 4} differ when run in another batch"
-    for i in (0, 7):
-        one = ctor(cam, pose0=poses[i], noise=0.2, seed=seeds[i], record="none").run().summary
-        assert batch.iloc[[i]].reset_index(drop=True).equals(one)
+
+    def run(rows):
+        return ctor(cam, pose0=poses[rows], noise=0.2, seed=seeds[rows], record="none",
+                    **options).run().summary
+
+    batch = run(slice(None))
+    for i in range(0, B, 60):
+        part = run(slice(i, i + 60))
+        assert batch.iloc[i : i + 60].reset_index(drop=True).equals(part), \
+            f"episodes {i}..{i + 59} differ when run in another batch"
+    for i in (0, 7, 255, 256, 299):
+        assert batch.iloc[[i]].reset_index(drop=True).equals(run([i])), f"episode {i} differs"
+
+
+def test_pbvs_velocity_is_the_log_of_its_motion_for_any_gain():
+    # pbvs_motion reuses the remaining motion's rotation vector; past a turn of pi (gain > 1)
+    # the motion's own rotation vector is the folded one
+    from vsexp.control.pbvs import pbvs_motion
+
+    angles = np.array([0.3, 1.0, 2.5, 3.0, 2.5, 0.0])
+    gains = np.array([0.05, 1.0, 1.5, 1.2, 1.0, 0.5])
+    T_c_g = se3.trans(0.1, -0.2, 1.5) @ se3.angle_axis(angles, [0.2, -0.5, 1.0])
+    motion, xi, v = pbvs_motion(T_c_g, np.broadcast_to(se3.trans(0, 0, 1), (6, 4, 4)), gains)
+    np.testing.assert_allclose(v, se3.log(motion), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(xi, se3.log(T_c_g @ se3.inv(se3.trans(0, 0, 1))), atol=1e-15)
+
+
+def test_vmax_limits_pbvs_too():
+    free = PBVS(cam).run()
+    slow = PBVS(cam, vmax=0.02).run()
+    assert np.linalg.norm(free.history["vel"], axis=1).max() > 0.02
+    assert np.linalg.norm(slow.history["vel"], axis=1).max() <= 0.02 + 1e-12
+    assert slow.steps > free.steps

@@ -62,3 +62,47 @@ def test_solve_of_one_episode_is_bit_identical_inside_any_batch():
     x, _ = pinv_apply(J, e)
     for b in (0, 1, 255, 256, 299):  # across the kernels' tile boundary
         np.testing.assert_array_equal(pinv_apply(J[b:b + 1], e[b:b + 1])[0][0], x[b])
+
+
+def _square() -> np.ndarray:
+    return np.array([[-0.25, -0.25, 0], [-0.25, 0.25, 0], [0.25, 0.25, 0], [0.25, -0.25, 0.0]])
+
+
+def test_a_nan_anywhere_makes_the_ratio_nan():
+    J = rng.normal(size=(4, 8, 6))
+    J[1, :, 3] = np.nan  # a whole column
+    J[2, 5, 4] = np.nan  # one entry
+    J[3, 0, 0] = np.nan  # the first diagonal entry of the Gram matrix
+    x, ratio = pinv_apply(J, rng.normal(size=(4, 8)))
+    assert ratio[0] > 0 and np.isfinite(x[0]).all()
+    assert np.isnan(ratio[1:]).all() and np.isnan(x[1:]).all()
+
+
+def test_view_points_zmin_is_nan_for_a_nan_point():
+    cam = CentralCamera().batch(2)
+    P = np.broadcast_to(_square(), (2, 4, 3)).copy()
+    P[1, 2, 0] = np.nan
+    _, view = _view(cam, np.broadcast_to(se3.trans(0, 0, -2), (2, 4, 4)).copy(), P)
+    assert view.zmin[0] == 2.0 and np.isnan(view.zmin[1])
+    assert view.all_visible[0] and not view.all_visible[1]
+
+
+def test_kernels_are_bit_identical_across_their_tile_boundary():
+    B = 600  # tiles of 256
+    T = se3.trans(0, 0, -2) @ se3.exp(rng.normal(scale=0.2, size=(B, 6)))
+    v = rng.normal(scale=0.1, size=(B, 6))
+    P = rng.normal(scale=0.3, size=(B, 5, 3))
+    cam = CentralCamera().batch(B)
+    out = np.empty_like(T)
+    kernels.compose_exp(T, v, out)
+    P_c, view = _view(cam, T, P)
+    J = rng.normal(size=(B, 4, 6))  # wide: the minimum-norm branch
+    Jp = pinv(J)[0]
+    for b in (0, 255, 256, 511, 512, 599):
+        one = np.empty((1, 4, 4))
+        kernels.compose_exp(T[b:b + 1], v[b:b + 1], one)
+        np.testing.assert_array_equal(one[0], out[b])
+        P_c1, view1 = _view(cam.take(np.array([b])), T[b:b + 1], P[b:b + 1])
+        np.testing.assert_array_equal(P_c1[0], P_c[b])
+        np.testing.assert_array_equal(view1.uv[0], view.uv[b])
+        np.testing.assert_array_equal(pinv(J[b:b + 1])[0][0], Jp[b])

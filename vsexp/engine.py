@@ -279,7 +279,7 @@ def simulate(task: Task, ep: Episodes) -> EngineResult:
         if task.fov == "fail":
             end[left] = LEFT
         end[~np.isfinite(enorm)] = DIVERGED
-        end[~(view.zmin > 0)] = BEHIND
+        end[view.zmin <= 0] = BEHIND  # (a NaN depth is no evidence: that episode diverged)
 
         # the commanded velocity
         record = task.record_every > 0 and (k % task.record_every == 0 or np.any(end))
@@ -298,18 +298,25 @@ def simulate(task: Task, ep: Episodes) -> EngineResult:
             v = v_pbvs
             singular = np.zeros(len(idx), dtype=bool)
         singular |= ~np.isfinite(v).all(axis=1)
+        clipped = None
         if limit_speed:
             speed = _norm(v)
-            v *= np.minimum(1.0, w.vmax / np.where(speed > 0, speed, 1.0))[:, None]
+            scale = np.minimum(1.0, w.vmax / np.where(speed > 0, speed, 1.0))
+            v *= scale[:, None]
+            clipped = scale < 1.0
         end[(end == RUNNING) & singular] = SINGULAR
         moving = end == RUNNING
         v[~moving] = 0.0
 
         # move
         if task.law == "pbvs" and task.motion == "exp":
-            T_next = T @ np.where(moving[:, None, None], motion, np.eye(4))
+            D = np.where(moving[:, None, None], motion, np.eye(4))
+            if clipped is not None and np.any(clipped & moving):  # vmax: the slowed motion
+                slow = clipped & moving
+                D[slow] = se3.exp(v[slow])
+            T_next = T @ D
         elif task.motion == "exp":
-            T_next = np.empty_like(T)
+            T_next = np.empty(T.shape)
             kernels.compose_exp(kernels.c_array(T), kernels.c_array(v), T_next)
         else:
             T_next = T @ se3.delta(v)
@@ -351,8 +358,8 @@ def simulate(task: Task, ep: Episodes) -> EngineResult:
 def _depth_for_jacobian(task: Task, ep: Episodes, obs: Observation, inv_z: Array | None):
     if task.depth == "true":
         return task.features.depth_true(obs)
-    if task.depth == "estimate":
-        return inv_z
+    if task.depth == "estimate":  # the point-feature estimator: one feature, its 1/Z (B, N)
+        return [inv_z]
     return task.features.depth_constant(ep.depth)
 
 
@@ -365,7 +372,8 @@ def _ibvs_velocity(task: Task, L, L_star, pinv_star, e: Array) -> tuple[Array, A
     if task.jacobian == "mean":
         return pinv_apply(0.5 * (L + L_star), e)
     v, ratio = pinv_apply(L, e)
-    return 0.5 * (v + (pinv_star @ e[..., None])[..., 0]), ratio
+    v_star = kernels.products(pinv_star.transpose(1, 2, 0), e.T[None])[:, 0].T
+    return 0.5 * (v + v_star), ratio
 
 
 def _pose_error(T: Array, T_goal: Array) -> tuple[Array, Array]:

@@ -298,7 +298,8 @@ def parse_pose(value: Any, *, file: object = None, key: str | None = None) -> Ar
     """
     try:
         if isinstance(value, str):
-            T = _parse_string(value)
+            with np.errstate(all="ignore"):  # a non-finite result is refused just below
+                T = _parse_string(value)
         elif isinstance(value, Mapping):
             T = _parse_table(value)
         elif isinstance(value, list | tuple | np.ndarray):
@@ -313,7 +314,8 @@ def parse_pose(value: Any, *, file: object = None, key: str | None = None) -> Ar
     return np.array(T, dtype=float)
 
 
-_THREE = r"(-?\d+(?:\.\d+)?),(-?\d+(?:\.\d+)?),(-?\d+(?:\.\d+)?)"
+_LITERAL = r"-?(?:0|[1-9][0-9]*)(?:\.[0-9]+)?"  # a Python number literal, ASCII digits only
+_THREE = rf"({_LITERAL}),({_LITERAL}),({_LITERAL})"
 _CANONICAL = re.compile(rf"SE3\({_THREE}\)\*SE3\.RPY\({_THREE}\)")  # format_pose's full form
 
 
@@ -321,24 +323,31 @@ def parse_poses(values: Sequence[Any], *, key: str | None = None) -> Array:
     """`parse_pose` of every value, (n, 4, 4), each distinct value parsed once.
 
     The canonical strings `format_pose` writes (what sweep tables hold, a different one per
-    episode in a random sweep) are read with one pattern and converted in one call: the same
-    matrices, without interpreting thousands of expressions one at a time.
+    episode in a random sweep) are read with one pattern and evaluated together, as the same
+    product `SE3(x,y,z) * SE3.RPY(r,p,y)` `parse_pose` evaluates: the same matrices, without
+    interpreting thousands of expressions one at a time. Anything else, or anything the
+    pattern admits that does not convert to finite numbers, goes through `parse_pose`.
     """
     out = np.empty((len(values), 4, 4))
     canonical: dict[str, list[int]] = {}
+    for i, v in enumerate(values):
+        if isinstance(v, str) and len(v) <= _MAX_TEXT and _CANONICAL.fullmatch(v):
+            canonical.setdefault(v, []).append(i)
+    if canonical:
+        x = np.array([_CANONICAL.fullmatch(v).groups() for v in canonical], dtype=float)
+        finite = np.all(np.isfinite(x), axis=1)
+        if not finite.all():  # a number too long for a float: parse_pose says so
+            parse_pose(list(canonical)[int(np.argmin(finite))], key=key)
+        T = se3.trans(x[:, 0], x[:, 1], x[:, 2]) @ se3.rpy(x[:, 3], x[:, 4], x[:, 5])
+        for Ti, rows in zip(T, canonical.values(), strict=True):
+            out[rows] = Ti
     parsed: dict[str, Array] = {}
     for i, v in enumerate(values):
-        if isinstance(v, str) and _CANONICAL.fullmatch(v):
-            canonical.setdefault(v, []).append(i)
-        else:
+        if not (isinstance(v, str) and v in canonical):
             k = repr(v)
             if k not in parsed:
                 parsed[k] = parse_pose(v, key=key)
             out[i] = parsed[k]
-    if canonical:
-        x = np.array([_CANONICAL.fullmatch(v).groups() for v in canonical], dtype=float)
-        for T, rows in zip(se3.from_xyzrpy(x), canonical.values(), strict=True):
-            out[rows] = T
     return out
 
 

@@ -24,11 +24,14 @@ def estimate_inverse_depth(uv_prev: Array, uv: Array, v_prev: Array, fpix: Array
     camera), or when the translation gives no depth information (zero translational flow).
     """
     J1 = point_jacobian(uv_prev, np.ones(uv.shape[:-1]), fpix, u0, v0).reshape(*uv.shape, 6)
-    Jt, Jw = J1[..., :3], J1[..., 3:]
-    a = Jt @ v_prev[:, None, :3, None]  # (B, N, 2, 1): flow per unit inverse depth
-    b = (uv - uv_prev)[..., None] - Jw @ v_prev[:, None, 3:, None]
-    num = np.sum(a * b, axis=(-2, -1))
-    den = np.sum(a * a, axis=(-2, -1))
+    v = v_prev[:, None, None, :]  # against J1 (B, N, 2, 6)
+    # written out term by term (not matmul, whose summation path changes with the batch shape),
+    # so an episode's estimate is the same bits in any batch
+    a = J1[..., 0] * v[..., 0] + J1[..., 1] * v[..., 1] + J1[..., 2] * v[..., 2]
+    b = (uv - uv_prev) - (J1[..., 3] * v[..., 3] + J1[..., 4] * v[..., 4]
+                          + J1[..., 5] * v[..., 5])
+    num = a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1]
+    den = a[..., 0] * a[..., 0] + a[..., 1] * a[..., 1]
     with np.errstate(divide="ignore", invalid="ignore"):
         theta = num / den
     ok = np.isfinite(theta) & (theta > 0) & (den > 1e-12)

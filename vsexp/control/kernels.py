@@ -20,10 +20,21 @@ _TILE = 256  # episodes per pass: the working set of one tile stays in the L1/L2
 _A3 = numba.float64[:, :, ::1]
 _A2 = numba.float64[:, ::1]
 _A1 = numba.float64[::1]
-_OPTS = {"cache": True, "nogil": True, "boundscheck": False, "error_model": "numpy"}
+_OPTS = {"nogil": True, "boundscheck": False, "error_model": "numpy"}
 
 
-@numba.njit(numba.void(_A3, _A3, numba.boolean, _A3), **_OPTS)
+def _compile(signature):
+    """numba.njit with `signature`, cached on disk; compiled afresh each time where no cache
+    location is writable (a read-only install without a writable home)."""
+    def wrap(fn):
+        try:
+            return numba.njit(signature, cache=True, **_OPTS)(fn)
+        except RuntimeError:  # numba: "cannot cache function ...: no locator available"
+            return numba.njit(signature, cache=False, **_OPTS)(fn)
+    return wrap
+
+
+@_compile(numba.void(_A3, _A3, numba.boolean, _A3))
 def cross_sums(X, Y, lower, out):
     """out[i, j] = Σ_k X[i, k] Y[j, k] over the episode axis (last); X (n, m, B), Y (p, m, B).
 
@@ -43,7 +54,7 @@ def cross_sums(X, Y, lower, out):
                         o[b] += x[b] * y[b]
 
 
-@numba.njit(numba.void(_A3, _A3, _A3, _A1), **_OPTS)
+@_compile(numba.void(_A3, _A3, _A3, _A1))
 def ldl_solve(G, R, X, ratio):
     """Solve G X = R for every episode by LDLᵀ; G (n, n, B) (lower triangle read, and
     overwritten by the factors), R and X (n, k, B). `ratio` (B,) receives the smallest pivot over
@@ -55,11 +66,13 @@ def ldl_solve(G, R, X, ratio):
         # the diagonal's largest entry, before it is overwritten, scales the smallest pivot
         scale = np.empty(nb)
         lo = np.empty(nb)
+        # NaN-propagating extremes (numba's min and max, like Python's, skip a NaN argument)
         scale[:] = G[0, 0, b0:b1]
         for i in range(1, n):
             g = G[i, i, b0:b1]
             for b in range(nb):
-                scale[b] = max(scale[b], g[b])
+                if not g[b] <= scale[b] and scale[b] == scale[b]:
+                    scale[b] = g[b]
         lo[:] = np.inf
         for j in range(n):
             d = G[j, j, b0:b1]
@@ -68,7 +81,8 @@ def ldl_solve(G, R, X, ratio):
                 for b in range(nb):
                     d[b] -= gjq[b] * gjq[b] * dq[b]
             for b in range(nb):
-                lo[b] = min(lo[b], d[b])
+                if not d[b] >= lo[b] and lo[b] == lo[b]:
+                    lo[b] = d[b]
                 if not d[b] > 0.0:
                     d[b] = np.nan
             for i in range(j + 1, n):
@@ -80,7 +94,7 @@ def ldl_solve(G, R, X, ratio):
                 for b in range(nb):
                     gij[b] /= d[b]
         for b in range(nb):
-            ratio[b0 + b] = lo[b] / scale[b] if scale[b] > 0.0 else np.nan
+            ratio[b0 + b] = lo[b] / scale[b] if scale[b] > 0.0 else np.nan  # NaN stays NaN
         # forward (L y = R), diagonal, backward (Lᵀ x = y), one right-hand side at a time
         for c in range(k):
             for i in range(n):
@@ -133,15 +147,14 @@ def products(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
     return out
 
 
-@numba.njit(numba.void(_A3, _A3, _A1, _A1, _A1, _A1, _A1, _A3, _A3, _A1, numba.boolean[::1]),
-            **_OPTS)
+@_compile(numba.void(_A3, _A3, _A1, _A1, _A1, _A1, _A1, _A3, _A3, _A1, numba.boolean[::1]))
 def view_points(T_w_c, P_w, fpix, u0, v0, width, height, P_c, uv, zmin, all_visible):
     """Points P_w (B, N, 3) seen from camera poses T_w_c (B, 4, 4) through each episode's
     pinhole camera: P_c (B, N, 3) in the camera frame, pixels uv (B, N, 2), and per episode the
     smallest depth and whether every point is visible (in front of the camera and inside
     [0, W] × [0, H]). The arithmetic of `CentralCamera.project`."""
     B, N, _ = P_w.shape
-    for b in range(B):
+    for b in range(B):  # a NaN depth makes zmin NaN (as numpy's min would)
         zmin[b] = np.inf
         all_visible[b] = True
         for n in range(N):
@@ -155,10 +168,11 @@ def view_points(T_w_c, P_w, fpix, u0, v0, width, height, P_c, uv, zmin, all_visi
             v = P_c[b, n, 1] / Z * fpix[b] + v0[b]
             uv[b, n, 0], uv[b, n, 1] = u, v
             all_visible[b] &= Z > 0 and u >= 0 and u <= width[b] and v >= 0 and v <= height[b]
-            zmin[b] = min(zmin[b], Z)
+            if not zmin[b] <= Z and zmin[b] == zmin[b]:
+                zmin[b] = Z
 
 
-@numba.njit(numba.void(_A3, _A2, _A1, _A1, _A1, numba.float64[:, :, :, ::1]), **_OPTS)
+@_compile(numba.void(_A3, _A2, _A1, _A1, _A1, numba.float64[:, :, :, ::1]))
 def point_jacobian(uv, inv_z, fpix, u0, v0, out):
     """Eq. 15.6 for pixels uv (B, N, 2) and inverse depths (B, N) into out (6, N, 2, B): column c
     of the rows (u_n, v_n) of each episode, the episode axis last (see `camera.point_jacobian`)."""
@@ -176,7 +190,7 @@ def point_jacobian(uv, inv_z, fpix, u0, v0, out):
             out[5, n, 0, b], out[5, n, 1, b] = v, -u
 
 
-@numba.njit(numba.void(_A3, _A2, _A3), **_OPTS)
+@_compile(numba.void(_A3, _A2, _A3))
 def compose_exp(T, twist, out):
     """out = T @ exp(twist) per episode: T (B, 4, 4), twist (B, 6) = (v, ω); the formulas of
     `se3.exp` (Rodrigues, and the left Jacobian applied to v) fused with the product."""

@@ -58,10 +58,14 @@ def pbvs_motion(T_c_g: Array, T_cd_g: Array, gain: Array) -> tuple[Array, Array,
     motion's own twist (the commanded velocity over one step).
 
     gain (B,) is the fraction λ of the remaining motion taken this step: the motion turns by
-    λ times ξ_Δ's rotation vector, which both twists reuse instead of converting again.
+    λ times ξ_Δ's rotation vector, which both twists reuse instead of converting again (where
+    that turn exceeds π, λ > 1, the motion's own rotation vector is the folded one, converted).
     """
     T_delta = T_c_g @ se3.inv(T_cd_g)
     xi = se3.log(T_delta)
-    w = gain[:, None] * xi[:, 3:]
     motion = se3.interp(T_delta, gain, w=xi[:, 3:])
+    w = gain[:, None] * xi[:, 3:]
+    folded = gain * np.sqrt(np.sum(xi[:, 3:] ** 2, axis=1)) > np.pi
+    if np.any(folded):
+        w[folded] = se3.rotvec(motion[folded])
     return motion, xi, se3.log(motion, w=w)

@@ -70,7 +70,7 @@ def pinv(J: Array) -> tuple[Array, Array]:
     R = C.transpose(1, 0, 2)
     eye = np.broadcast_to(np.eye(m)[:, :, None], (m, m, B))
     Y, ratio = kernels.normal_solve(R, eye)  # (J Jᵀ) Y = I: (m, m, B)
-    return kernels.products(C, Y).transpose(2, 0, 1), ratio
+    return kernels.products(C, Y.transpose(1, 0, 2)).transpose(2, 0, 1), ratio  # Jᵀ Y
 
 
 def condition_number(J: Array) -> Array:
