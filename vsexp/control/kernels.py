@@ -34,18 +34,15 @@ def _compile(signature):
     return wrap
 
 
-@_compile(numba.void(_A3, _A3, numba.boolean, _A3))
-def cross_sums(X, Y, lower, out):
-    """out[i, j] = Σ_k X[i, k] Y[j, k] over the episode axis (last); X (n, m, B), Y (p, m, B).
-
-    With `lower` only j ≤ i is computed (a Gram matrix's lower triangle; X is Y).
-    """
+@_compile(numba.void(_A3, _A3, _A3))
+def cross_sums(X, Y, out):
+    """out[i, j] = Σ_k X[i, k] Y[j, k] over the episode axis (last); X (n, m, B), Y (p, m, B)."""
     n, m, B = X.shape
     p = Y.shape[0]
     for b0 in range(0, B, _TILE):
         b1 = min(B, b0 + _TILE)
         for i in range(n):
-            for j in range(i + 1 if lower else p):
+            for j in range(p):
                 o = out[i, j, b0:b1]
                 o[:] = 0.0
                 for k in range(m):
@@ -54,66 +51,100 @@ def cross_sums(X, Y, lower, out):
                         o[b] += x[b] * y[b]
 
 
-@_compile(numba.void(_A3, _A3, _A3, _A1))
-def ldl_solve(G, R, X, ratio):
-    """Solve G X = R for every episode by LDLᵀ; G (n, n, B) (lower triangle read, and
-    overwritten by the factors), R and X (n, k, B). `ratio` (B,) receives the smallest pivot over
+@numba.njit(**_OPTS)
+def _ldl_tile(G, R, X, ratio):
+    """Solve G X = R by LDLᵀ for the nb episodes of one tile: G (n, n, nb) (lower triangle read,
+    overwritten by the factors), R and X (n, k, nb); ratio (nb,) receives the smallest pivot over
     the largest diagonal entry (≤ 0 or NaN: singular, and that episode's X is NaN)."""
-    n, k, B = R.shape
+    n, k, nb = R.shape
+    # NaN-propagating extremes (numba's min and max, like Python's, skip a NaN argument)
+    scale = np.empty(nb)
+    lo = np.empty(nb)
+    scale[:] = G[0, 0]
+    for i in range(1, n):
+        g = G[i, i]
+        for b in range(nb):
+            if not scale[b] >= g[b] and scale[b] == scale[b]:
+                scale[b] = g[b]
+    lo[:] = np.inf
+    for j in range(n):
+        d = G[j, j]
+        for q in range(j):
+            gjq, dq = G[j, q], G[q, q]
+            for b in range(nb):
+                d[b] -= gjq[b] * gjq[b] * dq[b]
+        for b in range(nb):
+            if not lo[b] <= d[b] and lo[b] == lo[b]:
+                lo[b] = d[b]
+            if not d[b] > 0.0:
+                d[b] = np.nan
+        for i in range(j + 1, n):
+            gij = G[i, j]
+            for q in range(j):
+                giq, gjq, dq = G[i, q], G[j, q], G[q, q]
+                for b in range(nb):
+                    gij[b] -= giq[b] * dq[b] * gjq[b]
+            for b in range(nb):
+                gij[b] /= d[b]
+    for b in range(nb):
+        ratio[b] = lo[b] / scale[b] if scale[b] > 0.0 else np.nan  # NaN stays NaN
+    # forward (L y = R), diagonal, backward (Lᵀ x = y), one right-hand side at a time
+    for c in range(k):
+        for i in range(n):
+            x = X[i, c]
+            x[:] = R[i, c]
+            for q in range(i):
+                giq, xq = G[i, q], X[q, c]
+                for b in range(nb):
+                    x[b] -= giq[b] * xq[b]
+        for i in range(n):
+            x, d = X[i, c], G[i, i]
+            for b in range(nb):
+                x[b] /= d[b]
+        for i in range(n - 1, -1, -1):
+            x = X[i, c]
+            for q in range(i + 1, n):
+                gqi, xq = G[q, i], X[q, c]
+                for b in range(nb):
+                    x[b] -= gqi[b] * xq[b]
+
+
+@_compile(numba.void(_A3, _A3, numba.boolean, _A3, _A1))
+def solve_normal(C, R, rhs_of_rows, X, ratio):
+    """Solve (C Cᵀ) X = R' per episode by LDLᵀ, tile by tile with the tile's system in cache.
+
+    C (n, m, B) holds the rows of the system. With `rhs_of_rows`, R (k, m, B) and the right-hand
+    sides are R' = C Rᵀ (the normal equations' Jᵀ e); otherwise R (n, k, B) is R' itself.
+    X (n, k, B) receives the solutions, ratio (B,) the conditioning indicator of `_ldl_tile`.
+    """
+    n, m, B = C.shape
+    k = X.shape[1]
     for b0 in range(0, B, _TILE):
         b1 = min(B, b0 + _TILE)
         nb = b1 - b0
-        # the diagonal's largest entry, before it is overwritten, scales the smallest pivot
-        scale = np.empty(nb)
-        lo = np.empty(nb)
-        # NaN-propagating extremes (numba's min and max, like Python's, skip a NaN argument)
-        scale[:] = G[0, 0, b0:b1]
-        for i in range(1, n):
-            g = G[i, i, b0:b1]
-            for b in range(nb):
-                if not g[b] <= scale[b] and scale[b] == scale[b]:
-                    scale[b] = g[b]
-        lo[:] = np.inf
-        for j in range(n):
-            d = G[j, j, b0:b1]
-            for q in range(j):
-                gjq, dq = G[j, q, b0:b1], G[q, q, b0:b1]
-                for b in range(nb):
-                    d[b] -= gjq[b] * gjq[b] * dq[b]
-            for b in range(nb):
-                if not d[b] >= lo[b] and lo[b] == lo[b]:
-                    lo[b] = d[b]
-                if not d[b] > 0.0:
-                    d[b] = np.nan
-            for i in range(j + 1, n):
-                gij = G[i, j, b0:b1]
-                for q in range(j):
-                    giq, gjq, dq = G[i, q, b0:b1], G[j, q, b0:b1], G[q, q, b0:b1]
+        G, Rt, Xt, rt = np.empty((n, n, nb)), np.empty((n, k, nb)), np.empty((n, k, nb)), \
+            np.empty(nb)
+        for i in range(n):
+            for j in range(i + 1):
+                g = G[i, j]
+                g[:] = 0.0
+                for q in range(m):
+                    x, y = C[i, q, b0:b1], C[j, q, b0:b1]
                     for b in range(nb):
-                        gij[b] -= giq[b] * dq[b] * gjq[b]
-                for b in range(nb):
-                    gij[b] /= d[b]
-        for b in range(nb):
-            ratio[b0 + b] = lo[b] / scale[b] if scale[b] > 0.0 else np.nan  # NaN stays NaN
-        # forward (L y = R), diagonal, backward (Lᵀ x = y), one right-hand side at a time
-        for c in range(k):
-            for i in range(n):
-                x = X[i, c, b0:b1]
-                x[:] = R[i, c, b0:b1]
-                for q in range(i):
-                    giq, xq = G[i, q, b0:b1], X[q, c, b0:b1]
-                    for b in range(nb):
-                        x[b] -= giq[b] * xq[b]
-            for i in range(n):
-                x, d = X[i, c, b0:b1], G[i, i, b0:b1]
-                for b in range(nb):
-                    x[b] /= d[b]
-            for i in range(n - 1, -1, -1):
-                x = X[i, c, b0:b1]
-                for q in range(i + 1, n):
-                    gqi, xq = G[q, i, b0:b1], X[q, c, b0:b1]
-                    for b in range(nb):
-                        x[b] -= gqi[b] * xq[b]
+                        g[b] += x[b] * y[b]
+            for c in range(k):
+                r = Rt[i, c]
+                if rhs_of_rows:
+                    r[:] = 0.0
+                    for q in range(m):
+                        x, y = C[i, q, b0:b1], R[c, q, b0:b1]
+                        for b in range(nb):
+                            r[b] += x[b] * y[b]
+                else:
+                    r[:] = R[i, c, b0:b1]
+        _ldl_tile(G, Rt, Xt, rt)
+        X[:, :, b0:b1] = Xt
+        ratio[b0:b1] = rt
 
 
 def c_array(x: np.ndarray) -> np.ndarray:
@@ -124,18 +155,16 @@ def c_array(x: np.ndarray) -> np.ndarray:
     return np.array(x, dtype=np.float64, order="C")
 
 
-def normal_solve(C: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Solve (C Cᵀ) X = R per episode: C (n, m, B) rows of the system, R (n, k, B).
-
-    Returns X (n, k, B) and the conditioning ratio (B,) of `ldl_solve`.
-    """
-    C = c_array(C)
+def normal_solve(C: np.ndarray, R: np.ndarray, rhs_of_rows: bool = False
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Solve (C Cᵀ) X = R' per episode: C (n, m, B) rows of the system; R' = R (n, k, B), or
+    with `rhs_of_rows` R' = C Rᵀ for R (k, m, B). Returns X (n, k, B) and the conditioning
+    ratio (B,) (see `_ldl_tile`)."""
+    C, R = c_array(C), c_array(R)
     n, _, B = C.shape
-    G = np.empty((n, n, B))
-    cross_sums(C, C, True, G)
-    X = np.empty((n, R.shape[1], B))
+    X = np.empty((n, R.shape[0] if rhs_of_rows else R.shape[1], B))
     ratio = np.empty(B)
-    ldl_solve(G, c_array(R), X, ratio)
+    solve_normal(C, R, rhs_of_rows, X, ratio)
     return X, ratio
 
 
@@ -143,7 +172,7 @@ def products(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
     """Σ_k X[i, k] Y[j, k] per episode: X (n, m, B), Y (p, m, B) -> (n, p, B)."""
     X, Y = c_array(X), c_array(Y)
     out = np.empty((X.shape[0], Y.shape[0], X.shape[2]))
-    cross_sums(X, Y, False, out)
+    cross_sums(X, Y, out)
     return out
 
 

@@ -53,7 +53,7 @@ def pinv_apply(J: Array, e: Array) -> tuple[Array, Array]:
     C = _columns(J)  # (6, m, B)
     E = np.ascontiguousarray(e.T)[None]  # (1, m, B)
     if J.shape[-2] >= J.shape[-1]:
-        x, ratio = kernels.normal_solve(C, kernels.products(C, E))
+        x, ratio = kernels.normal_solve(C, E, rhs_of_rows=True)
         return x[:, 0].T, ratio
     R = C.transpose(1, 0, 2)  # rows of J: (m, 6, B)
     y, ratio = kernels.normal_solve(R, E.transpose(1, 0, 2))  # (J Jᵀ) y = e
