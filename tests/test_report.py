@@ -227,7 +227,7 @@ def test_fig15_5_pbvs_paths_velocity_pose(loaded):
     (img,) = _image_axes(fig)
     assert _has_bounds(img)
     assert _markers(img, "o") == 4 and _markers(img, "*") == 4
-    assert {"initial ○", "desired ☆", "image bounds"} <= set(_legend(img))
+    assert {"initial", "desired", "image bounds"} <= set(_legend(img))
     ylabels = [ax.get_ylabel() for ax in _axes2d(fig)]
     assert ylabels == ["v (pixels)", "velocity (m/step, rad/step)", "position (m)",
                        "orientation (rad)"]

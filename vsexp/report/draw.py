@@ -99,14 +99,14 @@ def feature_paths(ax: Axes, uv: np.ndarray, pstar: np.ndarray | None = None,
         desired_markers(ax, pstar)
 
 
-def initial_markers(ax: Axes, uv0: np.ndarray, label: str = "initial ○") -> None:
+def initial_markers(ax: Axes, uv0: np.ndarray, label: str = "initial") -> None:
     """Mark initial feature positions (N, 2) with hollow circles."""
     uv0 = np.asarray(uv0, dtype=float).reshape(-1, 2)
     ax.plot(uv0[:, 0], uv0[:, 1], "o", ms=7, mfc="none", mec="black", mew=1.2,
             linestyle="none", label=label, zorder=4)
 
 
-def desired_markers(ax: Axes, pstar: np.ndarray, label: str = "desired ☆") -> None:
+def desired_markers(ax: Axes, pstar: np.ndarray, label: str = "desired") -> None:
     """Mark desired feature positions (N, 2) with hollow stars."""
     pstar = np.asarray(pstar, dtype=float).reshape(-1, 2)
     ax.plot(pstar[:, 0], pstar[:, 1], "*", ms=11, mfc="none", mec="black", mew=1.0,
