@@ -1,11 +1,12 @@
-"""Compiled kernels for the batched solves every servo step makes (numba, compiled on import).
+"""Compiled kernels for the servo loop's hot path (numba, compiled on import).
 
-numpy pays for every elementwise pass through memory: the normal equations of a batch of small
-systems are hundreds of passes over the episode axis (see `make bench`). These kernels make one
-pass per matrix entry instead, with the episode axis last and innermost, so the compiler
-vectorises across episodes. Every episode's arithmetic is the same sequence of operations
-whatever else shares its batch (sums run in a fixed order, no fast-math reassociation), which
-keeps results identical for any batch, chunk size or worker count.
+The velocity solve, the projection of the target points, the point Jacobian and the pose
+update. numpy pays for every elementwise pass through memory: the normal equations of a batch
+of small systems are hundreds of passes over the episode axis (see `make bench`). These kernels
+make one pass per matrix entry instead; where the episode axis is last, it is innermost, so
+the compiler vectorises across episodes. Every episode's arithmetic is the same sequence of
+operations whatever else shares its batch (sums run in a fixed order, no fast-math
+reassociation), which keeps results identical for any batch, chunk size or worker count.
 
 Signatures are given so that compilation happens at import, cached on disk after the first
 time: a worker forked from an importing process starts with the kernels ready.
