@@ -31,6 +31,7 @@ def test_same_matrices_as_parse_pose_bit_for_bit():
     "SE3(" + "9" * 400 + ".0,0,0)*SE3.RPY(0,0,0)",  # not finite
     "SE3(1,0,0)*SE3.RPY(0,0,0" + " " * 2000 + ")",  # too long
     "SE3(1,0)*SE3.RPY(0,0,0)",
+    "SE3(" + "9" * 400 + ",0,0)",  # an integer too large for a float
 ])
 def test_what_parse_pose_refuses_is_refused(bad):
     with pytest.raises(SpecError):

@@ -150,7 +150,12 @@ def _eval(node: ast.AST) -> Any:
     if isinstance(node, ast.Constant):
         if isinstance(node.value, bool) or not isinstance(node.value, int | float | str):
             raise _PoseSyntaxError(f"unexpected constant {node.value!r}")
-        return node.value if isinstance(node.value, str) else float(node.value)
+        if isinstance(node.value, str):
+            return node.value
+        try:
+            return float(node.value)
+        except OverflowError:
+            raise _PoseSyntaxError(f"number too large: {str(node.value)[:20]}...") from None
     if isinstance(node, ast.Name):
         if node.id in _NAMES:
             return _NAMES[node.id]
