@@ -33,10 +33,6 @@ class ChunkResult:
     traces: pd.DataFrame
 
 
-def _poses(values: Sequence[Any], key: str) -> np.ndarray:
-    return parse_poses(values, key=key)
-
-
 def _column(eps: list[dict], key: str, fallback: Any = None) -> np.ndarray:
     return np.array([fallback if e[key] is None else e[key] for e in eps], dtype=float)
 
@@ -110,11 +106,11 @@ def _run_structure(eps: list[dict], seeds: np.ndarray) -> tuple[pd.DataFrame, pd
                       e["controller.eterm"] for e in eps], dtype=float)
     posef = None
     if e0["desired.pstar"] is None:
-        posef = _poses([e["desired.pose"] or "SE3(0,0,1)" for e in eps], "desired.pose")
+        posef = parse_poses([e["desired.pose"] or "SE3(0,0,1)" for e in eps], key="desired.pose")
     history = e0["record.history"]
     servo = build(
-        law, cam, P_g, _poses([e["initial.pose"] for e in eps], "initial.pose"),
-        target_pose=_poses([e["target.pose"] for e in eps], "target.pose"), posef=posef,
+        law, cam, P_g, parse_poses([e["initial.pose"] for e in eps], key="initial.pose"),
+        target_pose=parse_poses([e["target.pose"] for e in eps], key="target.pose"), posef=posef,
         pstar=e0["desired.pstar"], gain=_gain(eps, law), depth=_depth(eps, P_g.shape[1]),
         depth0=_column(eps, "controller.depth0"), eterm=eterm,
         niter=np.array([e["controller.niter"] for e in eps]),

@@ -311,7 +311,7 @@ def simulate(task: Task, ep: Episodes) -> EngineResult:
         # move
         if task.law == "pbvs" and task.motion == "exp":
             D = np.where(moving[:, None, None], motion, np.eye(4))
-            if clipped is not None and np.any(clipped & moving):  # vmax: the slowed motion
+            if clipped is not None:  # vmax: the slowed motion where the speed was clipped
                 slow = clipped & moving
                 D[slow] = se3.exp(v[slow])
             T_next = T @ D
