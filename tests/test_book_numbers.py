@@ -1,4 +1,4 @@
-"""The chapter's printed numbers (seed/README.md) for the default camera."""
+"""The chapter's printed numbers (Sects. 15.2.1-15.2.2, Eq. 15.6) for the default camera."""
 
 import numpy as np
 import pytest

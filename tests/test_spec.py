@@ -179,7 +179,7 @@ def test_hash_tracks_results_only(tmp_path: Path, monkeypatch: pytest.MonkeyPatc
     # description and expectations do not change stored numbers
     edited = 'description = "x"\n' + base + "[expect]\nconverged_fraction = {min = 0.5}\n"
     assert load_experiment(write(tmp_path, edited)).spec_hash == h
-    # a value, the seed, the sweep, the engine version do
+    # a value, the master seed, the sweep, the engine version do
     assert load_experiment(write(tmp_path, base), ["controller.gain=0.1"]).spec_hash != h
     assert load_experiment(write(tmp_path, base), ["seed=1"]).spec_hash != h
     assert load_experiment(write(tmp_path, base), ["sweep.repeats=2"]).spec_hash != h

@@ -136,7 +136,7 @@ class CentralCamera:
 
     # --- image motion ----------------------------------------------------------------------
     def visjac_p(self, uv: ArrayLike, Z: ArrayLike) -> Array:
-        """Interaction matrix of point features in pixels (Eq. 15.6, corrected in seed/README).
+        """Interaction matrix of point features in pixels (Eq. 15.6, see docs/errata.md).
 
         uv: (N, 2) or (B, N, 2) pixels; Z: a scalar, (N,), or (B, N) depths. Returns (2N, 6) or
         (B, 2N, 6), rows ordered u1, v1, u2, v2, ... to match the flattened feature vector.
