@@ -166,17 +166,50 @@ def _heading(exp: data.Experiment, k: int) -> np.ndarray:
 
 
 def test_depth_estimate_rises_fast_and_features_first_go_astray(loaded):
-    """Fig. 15.11: the estimate "has risen rapidly and then tracked the actual goal depth", and
-    "the features initially move in the wrong direction"; with the true depth they do not."""
+    """Fig. 15.11: the estimate "was initially zero ... but it has risen rapidly and then
+    tracked the actual goal depth", and "the features initially move in the wrong direction";
+    with the true depth they do not."""
     est = loaded["ch15_ibvs_depthest"]
     tr = est.trace(est.only_episode())
-    assert np.all(tr.z_est[0] < 0.5 * tr.z_true[0]) and np.all(tr.z_est[1] > 0.8 * tr.z_true[1])
+    depth0 = est.value("controller.depth0")
+    assert np.all(tr.z_est[0] == depth0)  # starts where configured ...
+    assert np.all(tr.z_est[0] < 0.05 * tr.z_true[0])  # ... which is near the text's zero
+    assert np.all(tr.z_est[8] > 0.8 * tr.z_true[8])  # risen within a few steps
+    rel = np.abs(tr.z_est[15:] / tr.z_true[15:] - 1)
+    assert rel.max() < 0.03  # and tracks the true depth from then on
     assert _heading(est, 0).min() < 0  # a feature first moves away from its goal
     assert _heading(loaded["ch15_ibvs"], 0).min() > 0.8
 
 
+@pytest.mark.parametrize("depth0", [0.1, 0.3, 1.0, 10.0])
+def test_depth_estimator_starts_where_configured_and_tracks(depth0):
+    """From any positive start, small or large, the estimate is the configured depth at step 0,
+    within 20% of the truth by step 10 and within 3% from step 20 to convergence."""
+    from vsexp import IBVS, CentralCamera
+    from vsexp.targets import mkgrid
+
+    r = IBVS(CentralCamera(), pose0=se3.trans(1, 1, -3) @ se3.rz(0.6), P=mkgrid(2, 0.5),
+             pstar=[[312, 312], [312, 712], [712, 712], [712, 312]], depth="estimate",
+             depth0=depth0, motion="delta").run()
+    z_est, z_true = r.history["z_est"], r.history["z_true"]
+    assert r.status == "converged"
+    assert np.all(z_est[0] == depth0)
+    assert np.all(np.abs(z_est[10] / z_true[10] - 1) < 0.2)
+    assert np.abs(z_est[20:] / z_true[20:] - 1).max() < 0.03
+
+
+@pytest.mark.parametrize("value", ["0", "inf"])
+def test_depth_zero_or_infinite_start_is_refused(tmp_path, value):
+    """Neither form of the text's zero can start the estimator (docs/errata.md): depth 0 and
+    inverse depth 0 are refused in one line naming the key, and nothing is stored."""
+    r = _cli("run", str(CHAPTER / "ibvs_depthest.toml"), "--results", str(tmp_path),
+             "--quiet", "--set", f"controller.depth0={value}")
+    assert r.exit_code == 2 and "controller.depth0" in r.output, r.output
+    assert "Traceback" not in r.output and not (tmp_path / "ch15_ibvs_depthest").exists()
+
+
 def test_target_at_z3_would_not_reproduce_the_chapter(tmp_path):
-    """Why the experiments put the target at Z = 0 (seed/README): at the text's Z = 3 no PBVS
+    """Why the experiments put the target at Z = 0 (docs/errata.md): at the text's Z = 3 no PBVS
     feature leaves the image in Fig. 15.12a and the 1 rad run of Fig. 15.13 does not retreat."""
     res = tmp_path / "z3"
     for toml in ("pbvs_wide.toml", "ibvs_rotation.toml"):
@@ -298,18 +331,34 @@ def test_fig15_10_depth_1_and_10(loaded):
     assert _panel_letters(fig) == ["(a)", "(b)", "(c)", "(d)"]
 
 
-def test_fig15_11_estimated_dashed_true_solid(loaded):
+def test_fig15_11_estimate_and_truth_apart_at_print_size(loaded):
+    """Truth thin black solid on top; estimates thick dashed, one colour per point, the colour
+    of that point's path in panel a; a legend names both; the start is marked."""
+    from matplotlib.colors import to_rgba
+
     fig = _draw("fig15_11", loaded)
-    ax = _axes2d(fig)[-1]
+    paths, ax = _axes2d(fig)
     assert ax.get_ylabel() == "depth (m)"
     drawn = [ln for ln in ax.lines if len(ln.get_xdata())]
     solid = [ln for ln in drawn if ln.get_linestyle() == "-"]
     dashed = [ln for ln in drawn if ln.get_linestyle() == "--"]
     assert len(solid) == 4 and len(dashed) == 4
-    assert {"true depth", "estimated depth"} <= set(_legend(ax))
+    assert {to_rgba(ln.get_color()) for ln in solid} == {to_rgba("black")}
+    assert min(ln.get_linewidth() for ln in dashed) >= 2.5 * max(ln.get_linewidth()
+                                                                   for ln in solid)
+    assert min(ln.get_zorder() for ln in solid) > max(ln.get_zorder() for ln in dashed)
+    path_colors = [to_rgba(ln.get_color()) for ln in paths.lines
+                   if ln.get_linestyle() == "-" and len(ln.get_xdata()) > 10]
+    assert [to_rgba(ln.get_color()) for ln in dashed] == path_colors
+    assert len(set(path_colors)) == 4
+    assert _legend(ax) == ["estimate, point 1", "estimate, point 2", "estimate, point 3",
+                           "estimate, point 4", "true depth"]
+    assert sorted(t.get_text() for t in paths.texts) == ["1", "2", "3", "4"]
+    assert [t.get_text() for t in ax.texts] == ["estimate starts at 0.1 m"]
     true_end = np.array([ln.get_ydata()[-1] for ln in solid])
     est_end = np.array([ln.get_ydata()[-1] for ln in dashed])
     assert np.allclose(est_end, true_end, rtol=0.05)  # the estimate tracks the true depth
+    assert "initially zero" in REGISTRY["fig15_11"].caption
 
 
 def test_fig15_12_pbvs_leaves_the_image_ibvs_does_not(loaded):
@@ -326,12 +375,52 @@ def test_fig15_12_pbvs_leaves_the_image_ibvs_does_not(loaded):
     assert a.get_ylim()[0] > 1024  # the view grew to show where the features went
 
 
-def test_fig15_13_retreat_and_run_away(loaded):
+def _distance_to_line(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distance of point p (2,) from the lines through a and b (N, 2) each."""
+    d = (b - a) / np.linalg.norm(b - a, axis=1, keepdims=True)
+    r = p - a
+    return np.abs(r[:, 0] * d[:, 1] - r[:, 1] * d[:, 0])
+
+
+def test_fig15_13_image_paths_beside_camera_pose(loaded):
+    """The book's layout: (a) image-plane paths and (b) camera pose for 1 rad, (c) and (d) for
+    π rad. At π rad the paths all pass through the principal point, which is marked; the
+    camera retreats at 1 rad and comes back, and at π rad runs away."""
     fig = _draw("fig15_13", loaded)
-    axes = _axes2d(fig)
     assert _panel_letters(fig) == ["(a)", "(b)", "(c)", "(d)"]
-    z_1rad = next(ln for ln in axes[0].lines if ln.get_label() == "z").get_ydata()
-    z_pi = next(ln for ln in axes[2].lines if ln.get_label() == "z").get_ydata()
+    axes = _axes2d(fig)
+    assert [ax.get_ylabel() for ax in axes] == ["v (pixels)", "position (m)",
+                                                "orientation (rad)"] * 2
+    img_1, pos_1, _, img_pi, pos_pi, _ = axes
+    assert img_1.get_title() == "image plane, 1 rad"
+    assert img_pi.get_title() == "image plane, π rad"
+    assert [ax.get_title() for ax in (pos_1, pos_pi)] == ["camera pose, 1 rad",
+                                                          "camera pose, π rad"]
+    for img in (img_1, img_pi):
+        pp = [ln for ln in img.lines if ln.get_label() == "principal point"]
+        assert len(pp) == 1 and pp[0].get_marker() == "+"
+        assert (pp[0].get_xdata()[0], pp[0].get_ydata()[0]) == (512, 512)
+        assert "principal point" in _legend(img) and _has_bounds(img)
+        assert _markers(img, "o") == 4 and _markers(img, "*") == 4
+
+    def paths(img):
+        return [np.c_[ln.get_xdata(), ln.get_ydata()] for ln in img.lines
+                if ln.get_linestyle() == "-" and len(ln.get_xdata()) > 5]
+
+    centre = np.array([512.0, 512.0])
+    pi_paths = paths(img_pi)
+    assert len(pi_paths) == 4
+    start = np.array([p[0] for p in pi_paths])
+    end = np.array([p[-1] for p in pi_paths])
+    # straight lines through the principal point, travelled towards it
+    assert np.all(_distance_to_line(centre, start, end) < 2.0)
+    assert np.all(np.linalg.norm(end - centre, axis=1) < np.linalg.norm(start - centre, axis=1))
+    one_paths = paths(img_1)
+    assert len(one_paths) == 4  # 1 rad: the paths miss the principal point by far
+    assert np.all(_distance_to_line(centre, np.array([p[0] for p in one_paths]),
+                                    np.array([p[-1] for p in one_paths])) > 50)
+    z_1rad = next(ln for ln in pos_1.lines if ln.get_label() == "z").get_ydata()
+    z_pi = next(ln for ln in pos_pi.lines if ln.get_label() == "z").get_ydata()
     assert z_1rad.min() < z_1rad[0] - 0.05 and abs(z_1rad[-1] - z_1rad[0]) < 0.01
     assert np.all(np.diff(z_pi) < 0) and z_pi[-1] < -5
 
@@ -410,6 +499,39 @@ def test_missing_results_give_a_clear_error(tmp_path):
     assert "vsexp run experiments/chapter/pbvs.toml" in r.output
     assert "Traceback" not in r.output
     assert not (tmp_path / "f" / "fig15_5.png").exists()
+
+
+def test_missing_results_name_a_file_that_exists_from_any_folder(tmp_path, monkeypatch):
+    """Run from a folder outside the repository, the suggested command names the shipped
+    experiment file by a path that works from there (absolute), not the repository path."""
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    r = _cli("report", "15.13", "--results", str(tmp_path / "r"), "--out", str(tmp_path / "f"))
+    assert r.exit_code == 2
+    suggested = re.search(r"`vsexp run (\S+)`", r.output).group(1)
+    assert Path(suggested).is_absolute() and Path(suggested).is_file()
+    assert Path(suggested) == CHAPTER / "ibvs_rotation.toml"
+    monkeypatch.chdir(CHAPTER.parent)  # from experiments/: relative to it
+    r = _cli("report", "15.13", "--results", str(tmp_path / "r"), "--out", str(tmp_path / "f"))
+    assert "`vsexp run chapter/ibvs_rotation.toml`" in r.output
+
+
+def test_incomplete_results_name_a_file_that_exists_from_here(results, tmp_path, monkeypatch):
+    """A run started with a relative path, reported on from elsewhere: the message's path
+    leads to the file from where the user now stands."""
+    copy = tmp_path / "res"
+    shutil.copytree(results / "ch15_ibvs", copy / "ch15_ibvs")
+    mpath = copy / "ch15_ibvs" / "manifest.json"
+    m = json.loads(mpath.read_text())
+    m["experiment_file"] = "experiments/chapter/ibvs.toml"
+    next(iter(m["chunks"].values()))["state"] = "pending"
+    mpath.write_text(json.dumps(m))
+    monkeypatch.chdir(tmp_path)
+    r = _cli("report", "fig15_8", "--results", str(copy), "--out", str(tmp_path / "f"))
+    assert r.exit_code == 2
+    suggested = re.search(r"rerun `vsexp run (\S+)`", r.output).group(1)
+    assert Path(suggested) == CHAPTER / "ibvs.toml"
 
 
 def test_incomplete_results_give_a_clear_error(results, tmp_path):

@@ -242,15 +242,26 @@ def fig15_10(depth: Experiment) -> Figure:
     return fig
 
 
-@register("fig15_11", "IBVS with the online depth estimator: (a) feature paths; (b) estimated "
-          "(dashed) and true (solid) depth for all four points.", needs=(DEPTHEST,))
+@register("fig15_11", "IBVS with the online depth estimator (Eq. 15.13): (a) feature paths, "
+          "numbered; (b) estimated (thick dashed, in the colour of each point's path) and true "
+          "(thin black) depth of the four points. The text's estimate \"was initially zero\": "
+          "zero itself cannot start the estimator. A depth of 0 makes the Jacobian's "
+          "translational columns (f/Z) infinite; an inverse depth of 0 removes them, so the "
+          "camera only rotates and Eq. 15.13 never sees translational flow to estimate from. "
+          "Any positive start works, however small: the run starts at the value marked in (b) "
+          "(docs/errata.md).", needs=(DEPTHEST,))
 def fig15_11(est: Experiment) -> Figure:
     ep = est.only_episode()
     tr = est.trace(ep)
-    fig = draw.new_figure(2 * PANEL_W + 0.3, PANEL_H + 0.3)
+    fig = draw.new_figure(2 * PANEL_W + 0.3, PANEL_H + 0.5)
     a, b = fig.subplots(1, 2)
     _paths_panel(a, est, ep, tr, "a", "feature paths", grow=True)
+    draw.point_numbers(a, tr.uv[0])
     draw.depths(b, tr.step, tr.z_true, tr.z_est)
+    z0 = float(est.value("controller.depth0", ep))
+    b.annotate(f"estimate starts at {z0:g} m", (tr.step[0], z0), xytext=(30, 4),
+               textcoords="offset points", fontsize=7.5, va="bottom",
+               arrowprops={"arrowstyle": "->", "lw": 0.8})
     b.set_title("depth of each point")
     draw.panel_label(b, "b")
     return fig
@@ -270,25 +281,25 @@ def fig15_12(pbvs: Experiment, ibvs: Experiment) -> Figure:
     return fig
 
 
-@register("fig15_13", "IBVS for pure goal rotation about the optical axis: (a, b) camera "
-          "position and orientation for a rotation of 1 rad; (c, d) for a rotation of π rad.",
-          needs=(ROTATION,))
+@register("fig15_13", "IBVS for pure goal rotation about the optical axis: (a, b) for a "
+          "rotation of 1 rad, (c, d) for π rad; (a, c) image-plane feature paths, with the "
+          "principal point marked +; (b, d) camera position and orientation. At 1 rad the "
+          "camera retreats along its optical axis and comes back; at π rad every path runs "
+          "straight through the principal point, a singularity, and the camera heads for "
+          "negative infinity (each point's goal is the opposite corner of the square, so there "
+          "○ and ☆ coincide).", needs=(ROTATION,))
 def fig15_13(rot: Experiment) -> Figure:
-    fig = draw.new_figure(2 * PANEL_W + 0.4, 2 * PANEL_H + 0.4)
-    axes = fig.subplots(2, 2)
+    fig = draw.new_figure(2 * PANEL_W + 0.4, 2 * PANEL_H + 0.9)
+    subs = fig.subfigures(2, 2)
     for row, (angle, label, letters) in enumerate(((1.0, "1 rad", "ab"),
                                                    (np.pi, "π rad", "cd"))):
         ep = _find_rotation(rot, angle)
         tr = rot.trace(ep)
-        t, xyz, rpy = _pose_series(rot, ep, tr)
-        ax_pos, ax_rot = axes[row]
-        draw.camera_pose(ax_pos, ax_rot, t, xyz, rpy)
-        ax_pos.tick_params(labelbottom=True)
-        ax_pos.set_xlabel(draw.STEP_LABEL)
-        ax_pos.set_title(f"camera position, rotation {label}")
-        ax_rot.set_title(f"camera orientation, rotation {label}")
-        draw.panel_label(ax_pos, letters[0])
-        draw.panel_label(ax_rot, letters[1])
+        ax = subs[row, 0].subplots()
+        cam = rot.camera(ep)
+        draw.principal_point(ax, float(cam.u0), float(cam.v0))
+        _paths_panel(ax, rot, ep, tr, letters[0], f"image plane, {label}")
+        _pose_panels(subs[row, 1], rot, ep, tr, letters[1], f"camera pose, {label}")
     return fig
 
 

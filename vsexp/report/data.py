@@ -240,8 +240,8 @@ def load(name: str, results: Path) -> Experiment:
     if manifest is None:
         raise VsexpError(
             f"no stored results for experiment {name!r} in {results}/: run "
-            f"`vsexp run experiments/chapter/{name.removeprefix('ch15_')}.toml` first")
-    where = manifest.get("experiment_file") or "its experiment file"
+            f"`vsexp run {experiment_file(name)}` first")
+    where = experiment_file(name, manifest.get("experiment_file"))
     states = chunk_states(manifest)
     bad = [s for s in states if s != "done"]
     if not states or bad:
@@ -259,6 +259,28 @@ def load(name: str, results: Path) -> Experiment:
         raise VsexpError(f"experiment {name!r} has no episodes or episodes that failed with an "
                          f"error; rerun it with `vsexp run` to retry them")
     return Experiment(name, manifest, runs, traces)
+
+
+def experiment_file(name: str, recorded: str | None = None) -> str:
+    """A path to experiment `name`'s file that works from the current directory.
+
+    `recorded` is the path the run was started with (its manifest's `experiment_file`): kept if
+    it still leads to a file from here. Otherwise the chapter file shipped beside the package
+    (`experiments/chapter/<name without ch15_>.toml`), relative to the current directory when
+    it lies below it, else absolute; the bare repository path if neither exists.
+    """
+    if recorded and Path(recorded).is_file():
+        return recorded
+    import vsexp
+
+    stem = name.removeprefix("ch15_")
+    shipped = Path(vsexp.__file__).resolve().parents[1] / "experiments" / "chapter" / f"{stem}.toml"
+    if not shipped.is_file():
+        return recorded or f"experiments/chapter/{stem}.toml"
+    try:
+        return str(shipped.relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(shipped)
 
 
 def chunk_states(manifest: dict) -> list[str]:

@@ -192,16 +192,35 @@ def condition(ax: Axes, t: np.ndarray, jcond: np.ndarray) -> None:
 
 
 def depths(ax: Axes, t: np.ndarray, z_true: np.ndarray, z_est: np.ndarray) -> None:
-    """Plot true (solid) and estimated (dashed) depth of each point (K, N) against time."""
+    """Plot true and estimated depth of each point (K, N) against time, apart at print size.
+
+    The truth is a thin black line, drawn on top; each estimate a thick dashed line in its
+    point's colour (the colour of its path in the image panels), so where an estimate tracks
+    the truth both stay visible.
+    """
     for i in range(z_true.shape[1]):
-        ax.plot(t, z_true[:, i], "-", color=point_color(i))
-        ax.plot(t, z_est[:, i], "--", color=point_color(i))
-    # Neutral legend entries: the colours are the points, the line styles the quantities.
-    ax.plot([], [], "-", color="0.35", label="true depth")
-    ax.plot([], [], "--", color="0.35", label="estimated depth")
+        ax.plot(t, z_est[:, i], "--", color=point_color(i), lw=2.4, zorder=2,
+                label=f"estimate, point {i + 1}")
+    for i in range(z_true.shape[1]):
+        ax.plot(t, z_true[:, i], "-", color="black", lw=0.8, zorder=3,
+                label="true depth" if i == 0 else "_nolegend_")
     ax.set_xlabel(STEP_LABEL)
     ax.set_ylabel("depth (m)")
     ax.legend(loc="best")
+
+
+def point_numbers(ax: Axes, uv0: np.ndarray) -> None:
+    """Number the points 1..N beside their initial positions (N, 2), in their colours, so a
+    panel that plots per-point quantities can name them."""
+    for i, (u, v) in enumerate(np.asarray(uv0, dtype=float).reshape(-1, 2)):
+        ax.annotate(str(i + 1), (u, v), xytext=(6, 6), textcoords="offset points",
+                    color=point_color(i), fontsize=8, fontweight="bold", zorder=5)
+
+
+def principal_point(ax: Axes, u0: float, v0: float) -> None:
+    """Mark the principal point (u0, v0) with a plus sign."""
+    ax.plot([u0], [v0], "+", ms=12, mew=1.6, color="black", linestyle="none",
+            label="principal point", zorder=5)
 
 
 def flow(ax: Axes, uv: np.ndarray, duv: np.ndarray, width: int, height: int,
