@@ -9,7 +9,8 @@ ROOT = Path(__file__).resolve().parent.parent
 CHECKED = ("README.md", "docs", "experiments", "vsexp", "tests")
 # A path outside the repository, or the source material the project was made from; the word
 # "seed" for a random seed is fine. Whitespace may break a reference over two lines.
-FOREIGN = re.compile(r"\.\./shared|/work/shared|seed/\s*README|\bthe\s+seed\b|\bseed's",
+# (Written so that the pattern does not match its own source.)
+FOREIGN = re.compile(r"\.\.[/]shared|/work[/]shared|seed[/]\s*README|\bthe\s+seed\b|\bseed[']s",
                      re.IGNORECASE)
 
 
@@ -25,14 +26,15 @@ def test_no_references_to_files_outside_the_project():
     files = _tracked_text_files()
     assert any(f.name == "errata.md" for f in files)
     hits = [f"{f.relative_to(ROOT)}:{text.count(chr(10), 0, m.start()) + 1}: {m.group(0)!r}"
-            for f in files if f != Path(__file__).resolve()
+            for f in files
             for text in [f.read_text(errors="replace")] for m in FOREIGN.finditer(text)]
     assert not hits, "references to files the project does not contain:\n" + "\n".join(hits)
 
 
 def test_the_pattern_catches_what_it_must_and_spares_a_random_seed():
-    for bad in ("see seed/README", "(seed/\nREADME)", "the seed's corrected sixth column",
-                "../shared/seed/x.txt", "the seed chapter"):
+    seed, up = "seed", ".."
+    for bad in (f"see {seed}/README", f"({seed}/\nREADME)", f"the {seed}'s corrected column",
+                f"{up}/shared/{seed}/x.txt", f"the {seed} chapter"):
         assert FOREIGN.search(bad), bad
     for fine in ("seed = 1511", "its random seed, status", "the master seed", "seeds"):
         assert not FOREIGN.search(fine), fine
