@@ -59,6 +59,7 @@ def test_a_start_at_inverse_depth_zero_cannot_servo():
     singular, where the chapter's run would need translation."""
     from vsexp import IBVS
 
-    r = IBVS(cam, depth="estimate", depth0=np.inf).run()
+    with np.errstate(divide="ignore"):  # the recorded depth of that start is 1/0 = inf
+        r = IBVS(cam, depth="estimate", depth0=np.inf).run()
     assert (r.status, r.steps) == ("singular", 0)
     assert IBVS(cam, depth="estimate", depth0=0.1).run().status == "converged"
