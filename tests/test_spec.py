@@ -239,8 +239,12 @@ def test_behind_camera_for_circle_and_points(tmp_path: Path) -> None:
 
 
 def test_flowfield_skips_the_geometry_check(tmp_path: Path) -> None:
-    text = '[controller]\ntype = "flowfield"\n[initial]\npose = "SE3(0,0,3)"\n'
-    assert load_experiment(write(tmp_path, text)).base["controller.type"] == "flowfield"
+    """A flowfield episode has no start pose: ibvs episodes beside it are checked, it is not."""
+    text = ('[sweep.zip]\n"controller.type" = ["flowfield", "ibvs"]\n'
+            '"initial.pose" = ["SE3(0,0,3)", "SE3(0,0,-3)"]\n')
+    assert len(load_experiment(write(tmp_path, text)).sweep) == 2
+    with pytest.raises(SpecError, match="behind the camera"):
+        load_experiment(write(tmp_path, text.replace("SE3(0,0,-3)", "SE3(0,0,4)")))
 
 
 def test_spec_error_is_picklable() -> None:
@@ -272,6 +276,6 @@ def test_infinite_limits_only_where_meaningful(tmp_path: Path) -> None:
 def test_hash_leaves_defaults_out_so_new_settings_keep_stored_hashes(tmp_path: Path) -> None:
     plain = load_experiment(write(tmp_path, "[controller]\ngain = 0.1\n", "a.toml"))
     explicit = load_experiment(write(tmp_path, "[controller]\ngain = 0.1\nniter = 200\n"
-                                     "[photometric]\ngrid = 24\n", "b.toml"))
+                                     "[camera]\nwidth = 1024\n", "b.toml"))
     changed = load_experiment(write(tmp_path, "[controller]\ngain = 0.1\nniter = 201\n", "c.toml"))
     assert plain.spec_hash == explicit.spec_hash != changed.spec_hash

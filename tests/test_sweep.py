@@ -30,7 +30,7 @@ repeats = 3
 "controller.eterm" = [0.5, 0.5, 1.0]
 [sweep.random]
 count = 100
-"controller.depth0" = { uniform = [0.5, 2.0] }
+"controller.vmax" = { uniform = [0.5, 2.0] }
 "camera.f" = { normal = [0.008, 0.0002] }
 "initial.pose" = { perturb = "SE3(1,1,-3)*SE3.Rz(0.6)", translation = 0.2, rotation = 0.1 }
 """
@@ -52,7 +52,7 @@ def test_brief_example_shape_and_columns(brief) -> None:
     exp, t = brief
     assert len(t) == len(exp.sweep) == 3 * 5 * 3 * 100 * 3
     assert list(t.columns) == ["episode_id", "seed", "group", "controller.gain", "noise.sigma",
-                               "controller.depth", "controller.eterm", "controller.depth0",
+                               "controller.depth", "controller.eterm", "controller.vmax",
                                "camera.f", "initial.pose"]
     assert t["seed"].dtype == np.uint64
     assert t["controller.gain"].dtype == np.float64
@@ -132,9 +132,9 @@ def test_shorthand_axis_under_sweep(tmp_path: Path) -> None:
 
 def test_random_draws(brief) -> None:
     _, t = brief
-    draws = t.drop_duplicates(["controller.depth0"])
+    draws = t.drop_duplicates(["controller.vmax"])
     assert len(draws) == 100  # 100 draws, shared by every grid point and repeat
-    assert t["controller.depth0"].between(0.5, 2.0).all()
+    assert t["controller.vmax"].between(0.5, 2.0).all()
     # the same draw index carries the same values wherever it appears
     by_draw = t.assign(draw=t["episode_id"].str.extract(r"draw=(\d+)")[0])
     assert (by_draw.groupby("draw")["camera.f"].nunique() == 1).all()

@@ -1,8 +1,22 @@
 """The engine's parameter table: every setting an experiment can fix or sweep.
 
-One declaration serves three readers: `spec` validates a TOML file and `--set` overrides against
+One declaration serves four readers: `spec` validates a TOML file and `--set` overrides against
 it, `sweep` knows which keys are structural (shared by a batch) and which may differ per episode,
-and `batch` fills in defaults before building engine arrays. Keys are dotted TOML paths.
+`batch` fills in defaults before building engine arrays, and `spec.check_unused` refuses a setting
+that no episode reads (`used_by`, `used_when`: read off `batch`, `servo` and `engine`). Keys are
+dotted TOML paths.
+
+Conventions a user must otherwise guess (also in `vsexp --help` and the README):
+
+- A camera pose (`initial.pose`) is world-from-camera, T_w_c; `target.pose` is world-from-goal,
+  T_w_g.
+- `desired.pose` is not a camera pose: it is the goal seen from the desired camera, Cd_T_G, so
+  the default SE3(0,0,1) puts the goal 1 m straight ahead. World-from-camera thinking
+  (SE3(0,0,-1), "the camera 1 m behind the goal") puts the goal behind the camera.
+- `controller.eterm` is in the units of the law's error: pixels for point IBVS (the norm of the
+  measured, noisy, feature error over all 2N coordinates); for PBVS the norm of the
+  remaining-motion twist log(C_T_G · Cd_T_G⁻¹), metres and radians in one 6-vector, not pixels;
+  for lines, ellipses and intensities the norm of their own feature vectors.
 """
 
 from __future__ import annotations
@@ -16,9 +30,19 @@ from typing import Any
 # "gain" (a positive number or a list of six), "history" ("none", "full" or a positive int).
 
 
+CONTROLLER_TYPES = ("ibvs", "pbvs", "ibvs_lines", "ibvs_ellipse", "ibvs_photometric", "flowfield")
+SERVO_TYPES = CONTROLLER_TYPES[:-1]  # every law that servoes: all but flowfield
+IBVS_TYPES = tuple(t for t in SERVO_TYPES if t.startswith("ibvs"))
+
+
 @dataclass(frozen=True)
 class Param:
-    """One experiment setting: its kind, default, admissible values and role in batching."""
+    """One experiment setting: its kind, default, admissible values and role in batching.
+
+    used_by: the controller types whose episodes read the setting; used_when: other keys and the
+    values they must take for it to be read (None: the key left unset), e.g. controller.depth0
+    only with controller.depth = 'estimate'.
+    """
 
     key: str
     kind: str
@@ -30,11 +54,16 @@ class Param:
     exclusive_minimum: bool = False
     length: int | None = None
     extra: dict = field(default_factory=dict)
+    used_by: tuple[str, ...] = CONTROLLER_TYPES
+    used_when: dict[str, tuple[Any, ...]] = field(default_factory=dict)
 
 
 def _p(*args, **kwargs) -> Param:
     return Param(*args, **kwargs)
 
+
+_SERVO = {"used_by": SERVO_TYPES}  # read by every servoing law, not by flowfield
+_IBVS = {"used_by": IBVS_TYPES}
 
 PARAMS: dict[str, Param] = {
     p.key: p
@@ -48,73 +77,87 @@ PARAMS: dict[str, Param] = {
         _p("camera.v0", "float", None, "principal point v (px); default image centre"),
         # --- the controller's model of the camera (calibration error); None = the true value
         _p("model.f", "float", None, "controller's focal length (m)", minimum=0,
-           exclusive_minimum=True),
-        _p("model.u0", "float", None, "controller's principal point u (px)"),
-        _p("model.v0", "float", None, "controller's principal point v (px)"),
+           exclusive_minimum=True, **_SERVO),
+        _p("model.u0", "float", None, "controller's principal point u (px)", **_SERVO),
+        _p("model.v0", "float", None, "controller's principal point v (px)", **_SERVO),
         # --- the goal object
         _p("target.type", "str", "grid", "goal geometry", choices=("grid", "circle", "points"),
-           structural=True),
+           structural=True, **_SERVO),
         _p("target.n", "int", 2, "grid: n x n points; circle: n boundary points", minimum=1,
-           structural=True),
+           structural=True, **_SERVO, used_when={"target.type": ("grid", "circle")}),
         _p("target.side", "float", 0.5, "grid side length (m)", minimum=0,
-           exclusive_minimum=True),
-        _p("target.radius", "float", 0.5, "circle radius (m)", minimum=0, exclusive_minimum=True),
-        _p("target.points", "points", None, "explicit world points (N, 3) for type 'points'",
-           structural=True, extra={"columns": 3}),
-        _p("target.pose", "pose", "SE3()", "pose of the goal in the world"),
+           exclusive_minimum=True, **_SERVO, used_when={"target.type": ("grid",)}),
+        _p("target.radius", "float", 0.5, "circle radius (m)", minimum=0, exclusive_minimum=True,
+           **_SERVO, used_when={"target.type": ("circle",)}),
+        _p("target.points", "points", None, "explicit points (N, 3) in the goal frame",
+           structural=True, extra={"columns": 3}, **_SERVO,
+           used_when={"target.type": ("points",)}),
+        _p("target.pose", "pose", "SE3()", "pose of the goal in the world, world-from-goal T_w_g",
+           **_SERVO),
         # --- the control law
         _p("controller.type", "str", "ibvs", "control law and feature type",
-           choices=("ibvs", "pbvs", "ibvs_lines", "ibvs_ellipse", "ibvs_photometric",
-                    "flowfield"), structural=True),
+           choices=CONTROLLER_TYPES, structural=True),
         _p("controller.gain", "gain", None,
-           "gain lambda: a number or six diagonal values; default 0.08 (IBVS), 0.05 (PBVS)"),
+           "gain lambda: a number or six diagonal values; default 0.08 (IBVS), 0.05 (PBVS)",
+           **_SERVO),
         _p("controller.depth", "depth", "true",
-           "depth for the Jacobian: 'true', a constant (or one a point), or 'estimate'"),
+           "depth for the Jacobian: 'true', a constant (or one a point), or 'estimate'; "
+           "flowfield: the plane's depth (a constant; default 2 m)",
+           used_by=(*IBVS_TYPES, "flowfield")),
         _p("controller.depth0", "float", 1.0, "initial depth guess for 'estimate' (m)",
-           minimum=0, exclusive_minimum=True),
+           minimum=0, exclusive_minimum=True, used_by=("ibvs",),
+           used_when={"controller.depth": ("estimate",)}),
         _p("controller.jacobian", "str", "current", "where the interaction matrix is evaluated",
-           choices=("current", "desired", "second_order", "mean"), structural=True),
+           choices=("current", "desired", "second_order", "mean"), structural=True, **_IBVS),
         _p("controller.vmax", "float", float("inf"), "largest norm of the commanded velocity",
-           minimum=0, exclusive_minimum=True, extra={"allow_inf": True}),
+           minimum=0, exclusive_minimum=True, extra={"allow_inf": True}, **_SERVO),
         _p("controller.eterm", "float", None,
-           "stop when the feature error norm falls below this; default 0.5 px (IBVS), "
-           "1e-3 (PBVS: norm of the remaining motion twist)", minimum=0),
-        _p("controller.niter", "int", 200, "largest number of steps", minimum=1),
+           "stop when the measured error norm (noise included) falls below this; default "
+           "0.5 px (point IBVS: pixels), 1e-3 (PBVS: norm of the remaining-motion twist, m and "
+           "rad, not pixels)", minimum=0, **_SERVO),
+        _p("controller.niter", "int", 200, "largest number of steps", minimum=1, **_SERVO),
         _p("controller.motion", "str", "exp", "pose update: SE(3) exponential or first-order delta",
-           choices=("exp", "delta"), structural=True),
-        _p("controller.fov", "str", "ignore", "when features leave the image: compute on, or fail",
-           choices=("ignore", "fail"), structural=True),
+           choices=("exp", "delta"), structural=True, **_SERVO),
+        _p("controller.fov", "str", "ignore",
+           "a target point outside the image: 'ignore' computes on (even from step 0: vsexp "
+           "plan counts such starts), 'fail' ends the episode as left_image",
+           choices=("ignore", "fail"), structural=True, **_SERVO),
         _p("controller.cond_limit", "float", 1e8, "Jacobian condition number deemed singular",
-           minimum=1, extra={"allow_inf": True}),
+           minimum=1, extra={"allow_inf": True}, **_IBVS),
         _p("controller.diverge_limit", "float", 1e3,
            "distance from the goal (m) beyond which an episode has diverged", minimum=0,
-           exclusive_minimum=True, extra={"allow_inf": True}),
+           exclusive_minimum=True, extra={"allow_inf": True}, **_SERVO),
         _p("controller.velocity", "floats", [1.0, 0, 0, 0, 0, 0],
-           "flowfield: the camera velocity (vx, vy, vz, wx, wy, wz)", length=6),
+           "flowfield: the camera velocity (vx, vy, vz, wx, wy, wz)", length=6,
+           used_by=("flowfield",)),
         _p("controller.grid", "int", 9, "flowfield: grid points per image side", minimum=2,
-           structural=True),
+           structural=True, used_by=("flowfield",)),
         # --- photometric features (controller.type = "ibvs_photometric")
         _p("photometric.grid", "int", 24, "pixels per side of the sampled intensity grid",
-           minimum=4, structural=True),
+           minimum=4, structural=True, used_by=("ibvs_photometric",)),
         _p("photometric.region", "float", 0.5, "fraction of the image side the grid spans",
-           minimum=0, exclusive_minimum=True, structural=True),
+           minimum=0, exclusive_minimum=True, structural=True, used_by=("ibvs_photometric",)),
         _p("photometric.sigma", "float", 1.0,
            "derivative-of-Gaussian sigma (grid samples) for image gradients; 0: central "
-           "differences", minimum=0, structural=True),
+           "differences", minimum=0, structural=True, used_by=("ibvs_photometric",)),
         _p("photometric.texture", "int", 0, "seed of the procedural texture on the target plane",
-           minimum=0, structural=True),
+           minimum=0, structural=True, used_by=("ibvs_photometric",)),
         # --- start and goal
-        _p("initial.pose", "pose", "SE3(1,1,-3)*SE3.Rz(0.6)", "initial camera pose in the world"),
+        _p("initial.pose", "pose", "SE3(1,1,-3)*SE3.Rz(0.6)",
+           "initial camera pose, world-from-camera T_w_c", **_SERVO),
         _p("desired.pose", "pose", None,
-           "desired pose of the goal seen from the camera (Cd_T_G); default SE3(0,0,1)"),
+           "the goal seen from the desired camera, Cd_T_G (not a world-from-camera pose); "
+           "default SE3(0,0,1): the goal 1 m ahead", **_SERVO,
+           used_when={"desired.pstar": (None,)}),
         _p("desired.pstar", "points", None,
-           "desired image points (N, 2) in pixels, points IBVS only; overrides desired.pose",
-           structural=True, extra={"columns": 2}),
+           "desired image points (N, 2) in pixels, points IBVS only; instead of desired.pose",
+           structural=True, extra={"columns": 2}, used_by=("ibvs",)),
         # --- measurement
-        _p("noise.sigma", "float", 0.0, "Gaussian pixel noise standard deviation (px)", minimum=0),
+        _p("noise.sigma", "float", 0.0, "Gaussian pixel noise standard deviation (px)", minimum=0,
+           **_SERVO),
         # --- what is kept
         _p("record.history", "history", "none", "per-step history: 'none', 'full' or every k-th",
-           structural=True),
+           structural=True, **_SERVO),
     ]
 }
 

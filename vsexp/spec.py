@@ -435,6 +435,7 @@ def load_experiment(path: str | Path, overrides: Sequence[str] = ()) -> Experime
                      sweep=sweep, expect=expect, seed=seed, overrides=tuple(overrides), source=src)
     object.__setattr__(exp, "spec_hash", compute_hash(exp.resolved()))
     sweep_mod.validate_episodes(exp)
+    check_unused(exp, given)
     return exp
 
 
@@ -536,3 +537,74 @@ def depths_in_camera(points_w: np.ndarray, T_w_c: np.ndarray) -> np.ndarray:
     R, t = T_w_c[:, :3, :3], T_w_c[:, :3, 3]
     P = np.broadcast_to(points_w, (len(T_w_c), *np.shape(points_w)[-2:]))
     return np.einsum("mk,mnk->mn", R[:, :, 2], P - t[:, None, :])
+
+
+# --------------------------------------------------------------------------- unused settings
+
+
+def _where(key: str, values: Sequence[Any], swept: bool) -> str:
+    """How a message states the values a key takes: `k = 'v'`, `k unset` or, swept,
+    `k takes 'a', 'b' here`."""
+    if not swept:
+        return f"{key} unset" if values[0] is None else f"{key} = {_show(values[0])}"
+    shown = [_show(v) for v in values[:4]] + (["..."] if len(values) > 4 else [])
+    return f"{key} takes {', '.join(shown)} here"
+
+
+def _needs(key: str, values: Sequence[Any]) -> str:
+    """How a message states a `used_when` condition: `k = 'a'`, `k in 'a', 'b'`, `k unset`."""
+    if list(values) == [None]:
+        return f"{key} unset"
+    if len(values) == 1:
+        return f"{key} = {_show(values[0])}"
+    return f"{key} in " + ", ".join(_show(v) for v in values)
+
+
+def check_unused(exp: Experiment, given: Iterable[str]) -> None:
+    """Refuse a setting the experiment gives (in the file, by --set or as a swept key) that no
+    episode reads, by its `PARAMS` entry's `used_by` and `used_when` (`vsexp.params`).
+
+    A swept controller.type (or a swept condition key) makes a setting fine as soon as one
+    episode reads it. Vectorised over the episode table, which is consulted only when a key the
+    rules read is swept. Raises SpecError naming the key, the controller type and what to do.
+    """
+    import pandas as pd
+
+    from vsexp.sweep import expand
+
+    sw = exp.sweep
+    block = {k: b for b in ("grid", "zip", "random") for k in getattr(sw, b)}
+    rule_keys = {"controller.type", *(c for p in PARAMS.values() for c in p.used_when)}
+    varying = [k for k in rule_keys if k in block]
+    table = expand(exp)[varying] if varying else pd.DataFrame(index=[0])
+
+    def column(key: str) -> pd.Series:
+        if key in block:
+            return table[key]
+        return pd.Series([exp.base[key]] * len(table), index=table.index, dtype=object)
+
+    def values(key: str, rows: pd.Series) -> list[Any]:
+        return [decode_cell(key, v) if key in block else v for v in pd.unique(column(key)[rows])]
+
+    everywhere = pd.Series(True, index=table.index)
+    for key in dict.fromkeys([*given, *block]):
+        p = PARAMS[key]
+        name = f"sweep.{block[key]}.{key}" if key in block else key
+        typed = column("controller.type").isin(p.used_by)
+        if not typed.any():
+            types = values("controller.type", everywhere)
+            raise exp.source.error(
+                name, f"not used by {_where('controller.type', types, 'controller.type' in block)}"
+                f" (used by {', '.join(p.used_by)}); remove it")
+        reads = typed.copy()
+        for cond, admissible in p.used_when.items():
+            ok = column(cond).isin(admissible)
+            if not (typed & ok).any():
+                raise exp.source.error(
+                    name, f"not used with {_where(cond, values(cond, typed), cond in block)} "
+                    f"(used only with {_needs(cond, admissible)}); remove it")
+            reads &= ok
+        if not reads.any():
+            needs = " and ".join(_needs(c, a) for c, a in p.used_when.items())
+            raise exp.source.error(name, f"no episode reads it (used only by {', '.join(p.used_by)}"
+                                   f" with {needs}); remove it")
