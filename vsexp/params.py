@@ -172,3 +172,10 @@ DEFAULT_ETERM = {"ibvs": 0.5, "ibvs_lines": 1e-4, "ibvs_ellipse": 1e-4, "ibvs_ph
 def defaults() -> dict[str, Any]:
     """Every key with its default value."""
     return {k: p.default for k, p in PARAMS.items()}
+
+
+def reads(key: str, values: dict[str, Any]) -> bool:
+    """Whether an episode with these parameter values reads `key` (its `used_by`, `used_when`)."""
+    p = PARAMS[key]
+    return values["controller.type"] in p.used_by and all(
+        values[k] in admissible for k, admissible in p.used_when.items())

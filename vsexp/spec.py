@@ -584,7 +584,9 @@ def check_unused(exp: Experiment, given: Iterable[str]) -> None:
         return pd.Series([exp.base[key]] * len(table), index=table.index, dtype=object)
 
     def values(key: str, rows: pd.Series) -> list[Any]:
-        return [decode_cell(key, v) if key in block else v for v in pd.unique(column(key)[rows])]
+        if key not in block:
+            return [exp.base[key]]
+        return [decode_cell(key, v) for v in pd.unique(table.loc[rows, key])]
 
     everywhere = pd.Series(True, index=table.index)
     for key in dict.fromkeys([*given, *block]):

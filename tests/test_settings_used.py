@@ -1,0 +1,171 @@
+"""Settings no episode reads are refused, and the table that says so (`Param.used_by`,
+`Param.used_when`) is true to the engine: a setting it calls unread changes no result."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from vsexp.batch import run_chunk
+from vsexp.errors import Source, SpecError
+from vsexp.params import CONTROLLER_TYPES, PARAMS, defaults, reads
+from vsexp.spec import check_value, load_experiment
+
+EXPERIMENTS = sorted((Path(__file__).parent.parent / "experiments").glob("*/*.toml"))
+
+# one working episode per controller type (and point IBVS with desired image points), short
+SETUPS = {
+    "ibvs": {},
+    "ibvs_pstar": {"desired.pstar": [[412, 412], [412, 612], [612, 612], [612, 412]]},
+    "pbvs": {"controller.type": "pbvs"},
+    "ibvs_lines": {"controller.type": "ibvs_lines", "target.type": "circle", "target.n": 3,
+                   "target.pose": "SE3(0,0,3)", "initial.pose": "SE3(0.5,0.4,-1)*SE3.Rz(0.4)"},
+    "ibvs_ellipse": {"controller.type": "ibvs_ellipse", "target.type": "circle", "target.n": 10,
+                     "target.pose": "SE3(0,0,3)",
+                     "initial.pose": "SE3(0.5,0.4,-1)*SE3.Rz(0.4)"},
+    "ibvs_photometric": {"controller.type": "ibvs_photometric", "photometric.grid": 8,
+                         "initial.pose": "SE3(0.05,-0.05,-1.1)*SE3.Rz(0.1)"},
+    "flowfield": {"controller.type": "flowfield"},
+}
+# another valid value of every key, different enough to change a result that reads it
+OTHER = {
+    "camera.f": 9e-3, "camera.rho": 11e-6, "camera.width": 1000, "camera.height": 1000,
+    "camera.u0": 500.0, "camera.v0": 520.0, "model.f": 9e-3, "model.u0": 520.0,
+    "model.v0": 500.0, "target.type": "circle", "target.n": 3, "target.side": 0.6,
+    "target.radius": 0.6, "target.points": [[0, 0, 0], [0.5, 0, 0], [0, 0.5, 0], [0.5, 0.5, 0]],
+    "target.pose": "SE3(0.1,0,0)", "controller.type": "pbvs", "controller.gain": 0.2,
+    "controller.depth": 2.0, "controller.depth0": 3.0, "controller.jacobian": "mean",
+    "controller.vmax": 0.01, "controller.eterm": 50.0, "controller.niter": 3,
+    "controller.motion": "delta", "controller.fov": "fail", "controller.cond_limit": 1.0,
+    "controller.diverge_limit": 0.5, "controller.velocity": [0, 0, 1.0, 0, 0, 0],
+    "controller.grid": 5, "photometric.grid": 6, "photometric.region": 0.3,
+    "photometric.sigma": 0.0, "photometric.texture": 3, "initial.pose": "SE3(1,0,-2)",
+    "desired.pose": "SE3(0,0,2)", "desired.pstar": [[400, 400], [400, 600], [600, 600],
+                                                    [600, 400]],
+    "noise.sigma": 2.0, "record.history": "full",
+}
+
+
+def write(tmp_path: Path, text: str, name: str = "exp.toml") -> Path:
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def _results(params: dict) -> pd.DataFrame:
+    """The episode's summary row and its full trace in one table, every value as its bytes."""
+    out = run_chunk([params], [7])
+    both = pd.concat([out.runs, out.traces], keys=["runs", "traces"])
+    return both.map(lambda x: np.asarray(x).tobytes() if not isinstance(x, str) else x)
+
+
+def test_every_key_declares_who_reads_it() -> None:
+    src = Source("params.py")
+    for key, p in PARAMS.items():
+        assert p.used_by and set(p.used_by) <= set(CONTROLLER_TYPES), key
+        for cond, admissible in p.used_when.items():
+            assert cond in PARAMS and cond != key, key
+            for v in admissible:  # each admissible value is one the condition key can take
+                assert (v is None and PARAMS[cond].default is None) or \
+                    check_value(cond, v, src) == v, (key, cond, v)
+    assert set(OTHER) == set(PARAMS)  # the test below can change every key
+
+
+@pytest.mark.parametrize("setup", SETUPS, ids=list(SETUPS))
+def test_a_setting_declared_unread_changes_no_result(setup: str) -> None:
+    """Run the real engine with each unread key changed: the results are identical."""
+    base = {**defaults(), "controller.niter": 4, "record.history": "full", **SETUPS[setup]}
+    reference = _results(base)
+    # desired.pstar outside point IBVS never reaches the engine: check_combination refuses it
+    unread = [k for k in PARAMS if not reads(k, base) and k not in ("controller.type",
+                                                                   "desired.pstar")]
+    assert unread  # every setup leaves some keys unread
+    for key in unread:
+        changed = _results({**base, key: OTHER[key]})
+        pd.testing.assert_frame_equal(changed, reference, obj=f"{setup} with {key} changed")
+
+
+def test_declared_table_matches_the_messages_examples() -> None:
+    ibvs, pbvs = {**defaults()}, {**defaults(), "controller.type": "pbvs"}
+    flow = {**defaults(), "controller.type": "flowfield"}
+    assert reads("controller.jacobian", ibvs) and not reads("controller.jacobian", pbvs)
+    assert not reads("photometric.grid", ibvs)
+    assert reads("photometric.grid", {**ibvs, "controller.type": "ibvs_photometric"})
+    assert reads("noise.sigma", {**ibvs, "controller.type": "ibvs_photometric"})
+    assert not reads("noise.sigma", flow) and not reads("model.f", flow)
+    assert reads("controller.velocity", flow) and not reads("controller.velocity", ibvs)
+    assert not reads("controller.depth0", ibvs)
+    assert reads("controller.depth0", {**ibvs, "controller.depth": "estimate"})
+    assert not reads("desired.pose", {**ibvs, "desired.pstar": [[0, 0]] * 4})
+
+
+@pytest.mark.parametrize("text, overrides, message", [
+    ('[controller]\ntype = "pbvs"\njacobian = "mean"\n', [],
+     "controller.jacobian: not used by controller.type = 'pbvs' (used by ibvs, ibvs_lines, "
+     "ibvs_ellipse, ibvs_photometric); remove it"),
+    ("[photometric]\ngrid = 16\n", [],
+     "photometric.grid: not used by controller.type = 'ibvs' (used by ibvs_photometric)"),
+    ('[controller]\ntype = "flowfield"\n[noise]\nsigma = 1.0\n', [],
+     "noise.sigma: not used by controller.type = 'flowfield'"),
+    ("[controller]\nvelocity = [0, 0, 1, 0, 0, 0]\n", [],
+     "controller.velocity: not used by controller.type = 'ibvs' (used by flowfield)"),
+    ("[controller]\ndepth0 = 2.0\n", [],
+     "controller.depth0: not used with controller.depth = 'true' (used only with "
+     "controller.depth = 'estimate'); remove it"),
+    ('[controller]\ntype = "flowfield"\n[model]\nf = 0.009\n', [],
+     "model.f: not used by controller.type = 'flowfield'"),
+    ('[controller]\ntype = "pbvs"\n', ["controller.jacobian=current"],  # even the default
+     "--set: controller.jacobian: not used by controller.type = 'pbvs'"),
+    ('[controller]\ntype = "pbvs"\n[sweep.grid]\n"controller.cond_limit" = [1e4, 1e8]\n', [],
+     "sweep.grid.controller.cond_limit: not used by controller.type = 'pbvs'"),
+    ('[controller]\njacobian = "mean"\n', ['sweep.grid.controller.type=["pbvs", "flowfield"]'],
+     "controller.jacobian: not used by controller.type takes 'pbvs', 'flowfield' here"),
+    ('[desired]\npose = "SE3(0,0,2)"\npstar = [[412, 412], [412, 612], [612, 612], [612, 412]]\n',
+     [], "desired.pose: not used with desired.pstar = [[412.0, 412.0]"),
+    ('[target]\ntype = "circle"\nn = 4\nside = 0.3\n', [],
+     "target.side: not used with target.type = 'circle' (used only with target.type = 'grid')"),
+    ('[target]\ntype = "points"\nn = 4\npoints = [[0,0,0], [0.5,0,0], [0,0.5,0]]\n', [],
+     "target.n: not used with target.type = 'points' (used only with target.type in 'grid', "
+     "'circle')"),
+    ('[controller]\ndepth0 = 2.0\n[sweep.grid]\n"controller.depth" = [1.0, 2.0]\n', [],
+     "controller.depth0: not used with controller.depth takes 1.0, 2.0 here"),
+    ('[controller]\ntype = "flowfield"\n[sweep.random]\ncount = 3\n'
+     '"initial.pose" = { perturb = "SE3(0,0,-2)", translation = 0.1 }\n', [],
+     "sweep.random.initial.pose: not used by controller.type = 'flowfield'"),
+])
+def test_unread_setting_is_refused(tmp_path: Path, text: str, overrides: list[str],
+                                   message: str) -> None:
+    path = write(tmp_path, text)
+    with pytest.raises(SpecError) as info:
+        load_experiment(path, overrides)
+    assert message in str(info.value), str(info.value)
+    assert str(info.value).startswith(f"{info.value.file}: ")
+
+
+@pytest.mark.parametrize("text", [
+    # the type is swept: a setting some episodes read is fine
+    '[controller]\njacobian = "mean"\n[sweep.grid]\n"controller.type" = ["ibvs", "pbvs"]\n',
+    '[controller]\ntype = "pbvs"\n[sweep.grid]\n"controller.jacobian" = ["current", "mean"]\n'
+    '"controller.type" = ["ibvs", "pbvs"]\n',
+    # a condition key is swept: depth0 is read by the 'estimate' episodes
+    '[controller]\ndepth0 = 2.0\n[sweep.grid]\n"controller.depth" = ["true", "estimate"]\n',
+    '[sweep.zip]\n"controller.depth" = ["true", "estimate"]\n"controller.depth0" = [1.0, 2.0]\n',
+    '[sweep.random]\ncount = 4\n"controller.type" = { choice = ["ibvs", "pbvs"] }\n'
+    '[controller]\njacobian = "mean"\n',
+    # explicit defaults the law reads
+    '[controller]\ntype = "pbvs"\nvmax = inf\nmotion = "exp"\n[noise]\nsigma = 0.0\n',
+    '[controller]\ntype = "ibvs_photometric"\n[photometric]\ngrid = 16\n[noise]\nsigma = 1.0\n'
+    '[initial]\npose = "SE3(0.05,-0.05,-1.1)*SE3.Rz(0.1)"\n',
+    '[controller]\ntype = "flowfield"\ndepth = 3.0\ngrid = 5\n[camera]\nf = 0.004\n',
+])
+def test_setting_read_by_some_episode_is_accepted(tmp_path: Path, text: str) -> None:
+    load_experiment(write(tmp_path, text))
+
+
+@pytest.mark.parametrize("path", EXPERIMENTS, ids=[f"{p.parent.name}/{p.stem}" for p in
+                                                   EXPERIMENTS])
+def test_every_shipped_experiment_sets_only_what_it_reads(path: Path) -> None:
+    load_experiment(path)
