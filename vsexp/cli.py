@@ -76,6 +76,28 @@ Examples:
   vsexp ls
   vsexp show smoke_ibvs_nominal
   vsexp query "SELECT experiment, status, count(*) FROM runs GROUP BY ALL"
+
+\b
+Conventions (`vsexp plan FILE` shows every setting with its meaning):
+  units       metres, radians, pixels; one step is one unit of time
+  poses       initial.pose is the camera, world-from-camera (T_w_c); target.pose is
+              the goal, world-from-goal (T_w_g)
+  desired     desired.pose is the goal seen from the desired camera (Cd_T_G), not a
+              camera pose: the default SE3(0,0,1) puts the goal 1 m ahead, while
+              SE3(0,0,-1) puts it behind the camera
+  eterm       in the units of the law's error: point IBVS, pixels (the norm of the
+              measured, noisy error: keep it above the noise floor sigma*chi_m,
+              `vsexp plan` warns); PBVS, the norm of the remaining-motion twist
+              (m and rad), not pixels
+  perturb     [sweep.random] key = {perturb = POSE, translation = t, rotation = r}:
+              the origin moves by an offset uniform in the ball of radius t (m, world
+              frame), then the pose turns about its own origin by an angle uniform in
+              [0, r] (rad) about an axis uniform on the sphere
+  fov         controller.fov = "ignore" (the default) lets an episode start and run
+              with target points outside the image; "fail" ends it as left_image;
+              `vsexp plan` counts such starts
+  unread      a setting no episode reads (controller.jacobian with pbvs, photometric.*
+              with points) is refused, even at its default value
 """)
 @click.version_option(package_name="vsexp")
 def main() -> None:
@@ -189,10 +211,29 @@ def _size(n: float) -> str:
     return f"{n:.0f} TB"
 
 
+def _meaning(exp: Any, key: str, value: Any) -> str:
+    """The comment `plan` writes beside a resolved line: a parameter's doc (and 'not read by'
+    where the experiment's controller type ignores it), or what a perturb distribution draws."""
+    from vsexp.params import PARAMS, PERTURB_DOC, reads
+
+    if key.startswith("sweep.random.") and key.endswith(".dist") and value == "perturb":
+        return PERTURB_DOC
+    name = key.removeprefix("base.")
+    if not key.startswith("base.") or name not in PARAMS:
+        return ""
+    rule_keys = ("controller.type", *PARAMS[name].used_when)  # when swept, see check_unused
+    if not any(k in exp.sweep.swept_keys() for k in rule_keys) and not reads(name, exp.base):
+        return f"(not read here) {PARAMS[name].doc}"
+    return PARAMS[name].doc
+
+
 @main.command(epilog="""\b
 Examples:
   vsexp plan experiments/smoke/ibvs_depth.toml
   vsexp plan sweep.toml --set noise.sigma=1 --limit 100
+
+Each resolved setting is followed by its meaning; warnings say where eterm is below the
+noise floor (point IBVS) and how many episodes start with target points outside the image.
 """)
 @EXPERIMENT_ARGUMENT
 @SET_OPTION
@@ -203,14 +244,18 @@ def plan(experiment: Path, overrides: tuple[str, ...], results: Path, limit: int
          chunk_size: int | None) -> None:
     """Show what `vsexp run EXPERIMENT` would do, without running anything."""
     from vsexp import runner
+    from vsexp.advice import advise
 
     exp = _load(experiment, overrides)
     p = runner.make_plan(exp, results, chunk_size, limit)
     click.echo(f"experiment {exp.name}: {' '.join(str(exp.description or '').split())}")
     click.echo(f"file {exp.path}  spec hash {exp.spec_hash[:16]}")
     click.echo("resolved:")
-    for k, v in _flatten(exp.resolved()).items():
-        click.echo(f"  {k} = {json.dumps(v, default=str)}")
+    lines = [(f"  {k} = {json.dumps(v, default=str)}", _meaning(exp, k, v))
+             for k, v in _flatten(exp.resolved()).items()]
+    width = max(len(text) for text, doc in lines if doc)
+    for text, doc in lines:
+        click.echo(f"{text.ljust(width)}  # {doc}" if doc else text)
     for k in p.swept:
         click.echo(f"swept {k}: {p.episodes[k].astype(str).nunique()} values")
     click.echo(f"episodes {len(p.episodes)}" + (f" (of {p.total_episodes}, --limit {limit})"
@@ -226,6 +271,8 @@ def plan(experiment: Path, overrides: tuple[str, ...], results: Path, limit: int
     runs_b, traces_b = runner.estimate_bytes(p)
     click.echo(f"output about {_size(runs_b)} of runs"
                + (f", at most {_size(traces_b)} of traces" if traces_b else ", no traces"))
+    for warning in advise(exp, p.episodes):
+        click.echo(f"warning: {warning}")
 
 
 # --- ls, show, check ------------------------------------------------------------------------------

@@ -179,3 +179,10 @@ def reads(key: str, values: dict[str, Any]) -> bool:
     p = PARAMS[key]
     return values["controller.type"] in p.used_by and all(
         values[k] in admissible for k, admissible in p.used_when.items())
+
+
+# What `[sweep.random] key = { perturb = POSE, translation = t, rotation = r }` draws, as `vsexp
+# plan` and `vsexp --help` say it (the code is `vsexp.sweep`'s `_draw`).
+PERTURB_DOC = ("perturb: the pose's origin moves by an offset uniform in the ball of radius "
+               "translation (m, world frame); the pose then turns about its own origin by an "
+               "angle uniform in [0, rotation] (rad) about an axis uniform on the sphere")

@@ -528,7 +528,9 @@ def check_combination(params: Mapping[str, Any], src: Source, episode: str = "",
         Z = goal_points(params, desired)[:, 2]
         if np.any(Z <= 0):
             raise err("desired.pose", f"goal point {int(np.argmax(Z <= 0))} is behind the camera "
-                      f"at the desired pose (Z = {Z.min():.3g} m); expected all Z > 0",
+                      f"at the desired pose (Z = {Z.min():.3g} m); expected all Z > 0: "
+                      "desired.pose is the goal seen from the desired camera (Cd_T_G), not a "
+                      "world-from-camera pose; SE3(0,0,1) puts the goal 1 m ahead",
                       "target.points", "target.side", "target.radius")
 
 
