@@ -212,8 +212,8 @@ def _size(n: float) -> str:
 
 
 def _meaning(exp: Any, key: str, value: Any) -> str:
-    """The comment `plan` writes beside a resolved line: a parameter's doc (and 'not read by'
-    where the experiment's controller type ignores it), or what a perturb distribution draws."""
+    """The comment `plan` writes beside a resolved line: a parameter's doc, marked '(not read
+    here)' where no episode reads the setting, or what a perturb distribution draws."""
     from vsexp.params import PARAMS, PERTURB_DOC, reads
 
     if key.startswith("sweep.random.") and key.endswith(".dist") and value == "perturb":
