@@ -20,7 +20,7 @@ from click.testing import CliRunner
 from matplotlib.lines import Line2D
 from matplotlib.patches import Rectangle
 
-from vsexp import se3
+from vsexp import se3, store
 from vsexp.cli import main
 from vsexp.errors import VsexpError
 from vsexp.report import REGISTRY, data, names, page, resolve
@@ -457,3 +457,50 @@ def test_report_needs_a_name_or_all(tmp_path):
 def test_page_marks_missing_experiments(tmp_path):
     html = page.build(tmp_path, tmp_path / "figures")
     assert "Not run yet: <code>vsexp run experiments/chapter/pbvs.toml</code>" in html
+
+
+DEPTH_SWEEP = """
+name = "depth_unsorted"
+description = "Depths in an order that is not sorted."
+seed = 2
+
+[target]
+type = "grid"
+n = 2
+side = 0.5
+pose = "SE3()"
+
+[controller]
+type = "ibvs"
+niter = 60
+motion = "delta"
+
+[initial]
+pose = "SE3(0,0,-1)*SE3.Rz(1)"
+
+[desired]
+pstar = [[312, 312], [312, 712], [712, 712], [712, 312]]
+
+[sweep.grid]
+"controller.depth" = ["true", 1.0, 10.0]
+"""
+
+
+def test_page_summary_rows_hold_their_own_groups_numbers(tmp_path):
+    """Each row's numbers come from that row's episodes, whatever the sweep's order."""
+    toml = tmp_path / "depth_unsorted.toml"
+    toml.write_text(DEPTH_SWEEP)
+    res = tmp_path / "res"
+    r = _cli("run", str(toml), "--results", str(res), "--workers", "1", "--quiet")
+    assert r.exit_code == 0, r.output
+    runs, _ = store.load("depth_unsorted", results=res)
+    table = page.summary(runs, ["controller.depth"])
+    assert list(table["controller.depth"]) == ["true", "1.0", "10.0"]  # the sweep's order
+    retreats = runs.groupby("controller.depth")["retreat"].max()
+    assert retreats.nunique() == 3  # the test can tell the rows apart
+    for _, row in table.iterrows():
+        mine = runs[runs["controller.depth"] == row["controller.depth"]]
+        assert row["retreat_max"] == mine["retreat"].max(), row["controller.depth"]
+        assert row["min_depth"] == mine["min_depth"].min()
+        assert row["n_left_image"] == (mine["first_left_image"] >= 0).sum()
+        assert row["steps_med"] == mine["steps"].median()

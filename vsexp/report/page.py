@@ -27,7 +27,8 @@ max-width:1180px;padding:1.5em;color:#222;line-height:1.45}
 h1{font-size:1.6em;margin-bottom:.2em} h2{font-size:1.25em;border-bottom:2px solid #ddd;
 padding-bottom:.2em;margin-top:2.2em} h3{font-size:1.02em;margin:1.2em 0 .4em}
 pre{background:#f6f8fa;border:1px solid #e3e6ea;padding:.7em;overflow:auto;font-size:.82em}
-table{border-collapse:collapse;font-size:.85em;margin:.4em 0} th,td{border:1px solid #d0d4d9;
+.tbl{max-width:100%;overflow-x:auto;margin:.4em 0}
+table{border-collapse:collapse;font-size:.85em} th,td{border:1px solid #d0d4d9;
 padding:.25em .55em;text-align:right} th{background:#f0f2f5} td.l,th.l{text-align:left}
 .pass{color:#176f2c;font-weight:600} .fail{color:#b3261e;font-weight:600}
 .missing{color:#8a5a00} figure{margin:1em 0} figure img{max-width:100%;border:1px solid #eee}
@@ -47,17 +48,11 @@ def _fmt(x: Any) -> str:
 
 
 def summary(runs: pd.DataFrame, swept: list[str]) -> pd.DataFrame:
-    """`vsexp show`'s summary (one row per setting of the swept parameters), plus how many
-    episodes had a feature leave the image and the largest camera retreat."""
+    """`vsexp show`'s summary: one row per setting of the swept parameters (one group-by, so
+    every number sits in its own group's row)."""
     from vsexp.summary import group_columns, summarize
 
-    by = group_columns(runs, swept)
-    table = summarize(runs, by)
-    frame = runs.assign(_left=(runs["first_left_image"] >= 0).astype(int))
-    keys = by if by else [pd.Series("all", index=frame.index, name="episodes")]
-    extra = frame.groupby(keys, sort=True, dropna=False).agg(
-        left_image=("_left", "sum"), retreat_max=("retreat", "max")).reset_index(drop=True)
-    return pd.concat([table.reset_index(drop=True), extra], axis=1)
+    return summarize(runs, group_columns(runs, swept))
 
 
 def table_html(df: pd.DataFrame, left: tuple[str, ...] = ()) -> str:
@@ -69,7 +64,8 @@ def table_html(df: pd.DataFrame, left: tuple[str, ...] = ()) -> str:
         cells = "".join(f'<td class="{"l" if c in left else ""}">{_fmt(r[c])}</td>'
                         for c in df.columns)
         body.append(f"<tr>{cells}</tr>")
-    return f"<table><thead><tr>{head}</tr></thead><tbody>{''.join(body)}</tbody></table>"
+    return (f'<div class="tbl"><table><thead><tr>{head}</tr></thead>'
+            f"<tbody>{''.join(body)}</tbody></table></div>")
 
 
 def stored_expect(manifest: dict) -> Any:
