@@ -31,7 +31,9 @@ CHUNK_SIZE_OPTION = click.option("--chunk-size", type=click.IntRange(min=1), def
 
 # Commands defined in other modules, loaded only when named (the report imports matplotlib):
 # name -> (module, attribute, file that must exist for the command to be offered).
-_PLUGINS = {"report": ("vsexp.report.cli", "report", Path(__file__).parent / "report" / "cli.py")}
+_PLUGINS = {"report": ("vsexp.report.cli", "report", Path(__file__).parent / "report" / "cli.py"),
+            "plot": ("vsexp.report.plot_cli", "plot",
+                     Path(__file__).parent / "report" / "plot_cli.py")}
 
 
 class _Main(click.Group):

@@ -303,6 +303,7 @@ class Experiment:
     source: Source = field(default_factory=lambda: Source("<spec>"))
     # the expanded sweep, computed once (validation, planning and running all need it)
     cache: dict[str, Any] = field(default_factory=lambda: _Memo(), repr=False)
+    report: Any = None  # the [report] table (`vsexp.plotspec.Report`), None when not given
 
     def resolved(self) -> dict[str, Any]:
         """JSON-able resolved spec: every key with its value (defaults filled, poses canonical)."""
@@ -313,6 +314,7 @@ class Experiment:
             "base": {k: _jsonable(canonical(k, v)) for k, v in self.base.items()},
             "sweep": _jsonable(self.sweep.resolved()),
             "expect": _jsonable(self.expect.resolved()),
+            **({"report": self.report.resolved()} if self.report is not None else {}),
         }
 
 
@@ -380,6 +382,8 @@ def load_experiment(path: str | Path, overrides: Sequence[str] = ()) -> Experime
     sweep_raw: dict[str, Any] = {}
     expect_raw: dict[str, Any] = {}
     for k, v in raw.items():
+        if k == "report":  # the figures a study wants: vsexp.plotspec
+            continue
         if k in TOP_KEYS:
             top[k] = v
         elif k in ("sweep", "expect") and not isinstance(v, Mapping):
@@ -397,7 +401,7 @@ def load_experiment(path: str | Path, overrides: Sequence[str] = ()) -> Experime
                             + ", ".join(p.split(".", 1)[1] for p in PARAMS if
                                         p.startswith(k + ".")))
         else:
-            known = (*TOP_KEYS, *SECTIONS, "sweep", "expect")
+            known = (*TOP_KEYS, *SECTIONS, "sweep", "expect", "report")
             raise src.error(k, f"unknown key{suggest(k, known)}; expected a known top-level key "
                             "or table: " + ", ".join(known))
     sweep_flat = sweep_mod.flatten_sweep(sweep_raw, src) if "sweep" in raw else None
@@ -431,8 +435,12 @@ def load_experiment(path: str | Path, overrides: Sequence[str] = ()) -> Experime
             raise SpecError("--set", key, "this key is swept, so a base value has no effect; "
                             f"override the sweep instead (--set sweep.<block>.{key}=[...])")
 
+    from vsexp.plotspec import parse_report
+
+    report = parse_report(raw["report"], src, sweep) if "report" in raw else None
     exp = Experiment(name=name, description=description, path=path, text=text, base=base,
-                     sweep=sweep, expect=expect, seed=seed, overrides=tuple(overrides), source=src)
+                     sweep=sweep, expect=expect, seed=seed, overrides=tuple(overrides), source=src,
+                     report=report)
     object.__setattr__(exp, "spec_hash", compute_hash(exp.resolved()))
     sweep_mod.validate_episodes(exp)
     return exp

@@ -1,4 +1,4 @@
-"""`vsexp report`: draw the chapter's figures from stored results and write the HTML page.
+"""`vsexp report`: draw figures from stored results and write the HTML page.
 
 A thin click command: parse, call `vsexp.report.render` and `page.write`, print. It is attached
 to the main group in `vsexp/cli.py` with `main.add_command(report)`.
@@ -17,6 +17,9 @@ Examples:
   vsexp report --all                 every figure, then results/index.html
   vsexp report 15.5 fig15_8          two figures
   vsexp report 15.7 --format svg     all six panels of Fig. 15.7 as SVG
+  vsexp report my_sweep              the figures of any stored experiment
+  vsexp report my_sweep --episode "controller.gain=0.1,rep=0"
+  vsexp report my_sweep --where "status = 'max_iter'"   the chapter's panels per episode
 """
 
 
@@ -32,9 +35,14 @@ Examples:
 @click.option("--index/--no-index", default=None,
               help="Write RESULTS/index.html  [default: with --all]")
 @click.option("--list", "list_", is_flag=True, help="List the figures and what they need.")
+@click.option("--episode", "episodes", multiple=True, metavar="ID",
+              help="Draw the chapter's panels for this episode of the named experiment.")
+@click.option("--where", metavar="SQL", default=None,
+              help="Draw the chapter's panels for the episodes satisfying this SQL condition.")
 def report(names: tuple[str, ...], all_: bool, fmt: str, out: Path | None, results: Path,
-           index: bool | None, list_: bool) -> None:
-    """Draw figures NAME... (fig15_5, 15.5, 15.7 for all its panels) from stored results.
+           index: bool | None, list_: bool, episodes: tuple[str, ...], where: str | None) -> None:
+    """Draw figures NAME... (fig15_5, 15.5, 15.7 for all its panels, or a stored experiment's
+    name for its figures: its [report] table, else chosen from its sweep) from stored results.
 
     Figures are drawn only from what `vsexp run` stored; a figure whose experiment is missing
     or incomplete is reported with the command that produces it, and the exit code is 2.
@@ -48,9 +56,22 @@ def report(names: tuple[str, ...], all_: bool, fmt: str, out: Path | None, resul
         return
     if not names and not all_:
         raise click.UsageError("name at least one figure, or use --all (see --list)")
-    chosen = rep.names() if all_ else rep.resolve(list(names))
+    from vsexp.report.render import Rendered, render_experiment, split_names
+
+    chosen, experiments = split_names(list(names), all_, results)
+    if (episodes or where) and (chosen or len(experiments) != 1):
+        raise VsexpError("--episode and --where need exactly one experiment name")
     out = out if out is not None else results / "figures"
-    done = rep.render(chosen, out, fmt, results)
+    done = rep.render(chosen, out, fmt, results) if chosen else Rendered()
+    for name in experiments:
+        try:
+            one = render_experiment(name, out, fmt, results, episodes, where)
+        except VsexpError as e:
+            if len(experiments) == 1 and not chosen:
+                raise
+            one = Rendered(failed={name: str(e)})
+        done.written += one.written
+        done.failed.update(one.failed)
     for path in done.written:
         click.echo(f"wrote {path}")
     if index if index is not None else all_:
@@ -60,5 +81,6 @@ def report(names: tuple[str, ...], all_: bool, fmt: str, out: Path | None, resul
         for n, why in done.failed.items():
             by_reason.setdefault(why, []).append(n)
         lines = [f"  {', '.join(ns)}: {why}" for why, ns in by_reason.items()]
-        raise VsexpError(f"{len(done.failed)} of {len(chosen)} figures not drawn:\n"
+        total = len(done.written) + len(done.failed)
+        raise VsexpError(f"{len(done.failed)} of {total} figures not drawn:\n"
                          + "\n".join(lines))

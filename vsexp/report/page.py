@@ -35,6 +35,7 @@ padding:.25em .55em;text-align:right} th{background:#f0f2f5} td.l,th.l{text-alig
 figcaption{font-size:.88em;color:#444;margin-top:.3em} nav a{margin-right:.8em}
 details summary{cursor:pointer;color:#245;margin:.4em 0}
 .desc{white-space:pre-wrap}
+h1.part{font-size:1.45em;margin-top:2em;color:#245;border-bottom:3px solid #245}
 """
 
 
@@ -107,8 +108,9 @@ def source_text(manifest: dict) -> str:
     return json.dumps(manifest.get("resolved", {}), indent=2)
 
 
-def figure_html(path: Path, caption: str) -> str:
-    """One figure embedded as base64 (PNG, SVG) or linked (PDF), with its caption."""
+def figure_html(path: Path, caption: str, anchor: str | None = None) -> str:
+    """One figure embedded as base64 (PNG, SVG) or linked (PDF), with its caption; `anchor`
+    is its element id (default: the file's stem)."""
     fmt = path.suffix.lstrip(".")
     if fmt == "pdf":
         body = f'<a href="{html.escape(path.name)}">{html.escape(path.name)}</a>'
@@ -116,7 +118,7 @@ def figure_html(path: Path, caption: str) -> str:
         data = base64.b64encode(path.read_bytes()).decode()
         body = f'<img alt="{html.escape(path.stem)}" src="data:{MIME[fmt]};base64,{data}">'
     title = path.stem.replace("fig15_", "Fig. 15.")
-    return (f'<figure id="{html.escape(path.stem)}">{body}<figcaption>'
+    return (f'<figure id="{html.escape(anchor or path.stem)}">{body}<figcaption>'
             f"<b>{html.escape(title)}</b> {html.escape(caption)}</figcaption></figure>")
 
 
@@ -129,23 +131,48 @@ def _order(names: list[str]) -> list[str]:
     return sorted(names, key=lambda n: (first.get(n, 10**6), n))
 
 
+PARTS = (("chapter", "The chapter's experiments"), ("exercises", "Exercise studies"),
+         ("own", "Your experiments"))
+
+
+def part_of(name: str, manifest: dict | None) -> str:
+    """Which part of the page an experiment belongs to: the chapter's (a registered figure
+    needs it), an exercise study (its file lies under experiments/exercises/, or its name starts
+    with 'ex'), or the user's own."""
+    if name in {n for f in registry.REGISTRY.values() for n in f.needs} or \
+            name.startswith("ch15_"):
+        return "chapter"
+    where = str((manifest or {}).get("experiment_file") or "").replace("\\", "/")
+    if "experiments/exercises/" in where or name.startswith("ex"):
+        return "exercises"
+    return "own"
+
+
 def build(results: Path, figures: Path, fmt: str = "png") -> str:
-    """The whole page as a string, from every experiment stored under `results`."""
+    """The whole page as a string, from every experiment stored under `results`: the chapter's
+    experiments first, then the exercise studies, then the user's own, each in its section."""
     from vsexp import store
 
-    stored = dict(store.list_experiments(results))
+    stored = dict(store.list_experiments(results)) if Path(results).is_dir() else {}
     wanted = {n for f in registry.names() for n in registry.REGISTRY[f].needs}
     names = _order(sorted(set(stored) | wanted))
-    nav = " ".join(f'<a href="#{html.escape(n)}">{html.escape(n)}</a>' for n in names)
+    groups = {key: [n for n in names if part_of(n, stored.get(n)) == key] for key, _ in PARTS}
+    nav = "".join(f"<p><b>{title}:</b> " + " ".join(
+        f'<a href="#{html.escape(n)}">{html.escape(n)}</a>' for n in groups[key]) + "</p>"
+        for key, title in PARTS if groups[key])
     parts = [f"<!doctype html><html lang='en'><head><meta charset='utf-8'>"
-             f"<title>vsexp: chapter 15 figures</title><style>{CSS}</style></head><body>",
-             "<h1>vsexp: the figures of chapter 15, from stored results</h1>",
+             f"<title>vsexp: stored experiments</title><style>{CSS}</style></head><body>",
+             "<h1>vsexp: the chapter's figures and every stored experiment</h1>",
              "<p>Every figure below was drawn by <code>vsexp report</code> from the Parquet "
              "results of the experiment beside it; nothing here was re-simulated.</p>",
              f"<nav>{nav}</nav>", _overview(figures, fmt, stored)]
     shown: set[str] = set()  # a figure drawn from two experiments is embedded once
-    for name in names:
-        parts.append(_experiment_html(results, figures, fmt, name, stored.get(name), shown))
+    for key, title in PARTS:
+        if not groups[key]:
+            continue
+        parts.append(f'<h1 class="part" id="part-{key}">{html.escape(title)}</h1>')
+        for name in groups[key]:
+            parts.append(_experiment_html(results, figures, fmt, name, stored.get(name), shown))
     parts.append("</body></html>")
     return "\n".join(parts)
 
@@ -164,9 +191,9 @@ def _overview(figures: Path, fmt: str, stored: dict) -> str:
         title = fig.replace("fig15_", "Fig. 15.")
         rows.append(f'<tr><td class="l">{title}</td><td class="l">{html.escape(spec.caption)}'
                     f'</td><td class="l">{links}</td><td class="l">{state}</td></tr>')
-    return ("<h2>Figures</h2><table><thead><tr><th class='l'>figure</th><th class='l'>shows"
-            "</th><th class='l'>experiment</th><th class='l'>state</th></tr></thead><tbody>"
-            + "".join(rows) + "</tbody></table>")
+    return ("<h2>Figures</h2><div class='tbl'><table><thead><tr><th class='l'>figure</th>"
+            "<th class='l'>shows</th><th class='l'>experiment</th><th class='l'>state</th></tr>"
+            "</thead><tbody>" + "".join(rows) + "</tbody></table></div>")
 
 
 def _experiment_html(results: Path, figures: Path, fmt: str, name: str,
@@ -187,7 +214,7 @@ def _experiment_html(results: Path, figures: Path, fmt: str, name: str,
                    f"episodes: {manifest.get('episodes', '?')}</p>")
     runs, _ = store.load(name, results=results)
     out.append("<h3>Summary</h3>")
-    swept = list(manifest.get("swept") or [])
+    swept = list(manifest.get("group_by", manifest.get("swept")) or [])
     out.append(table_html(summary(runs, swept), left=tuple(swept))
                if not runs.empty else "<p>No episodes stored.</p>")
     out.append("<h3>Expectations</h3>")
@@ -195,8 +222,10 @@ def _experiment_html(results: Path, figures: Path, fmt: str, name: str,
     out.append("<details><summary>Experiment file</summary>"
                f"<pre>{html.escape(source_text(manifest))}</pre></details>")
     figs = registry.for_experiment(name)
-    if figs:
-        out.append("<h3>Figures</h3>")
+    if not figs:
+        out.append(_plots_html(figures / name, fmt, name))
+        return "\n".join(out)
+    out.append("<h3>Figures</h3>")
     for fig in figs:
         path = figures / f"{fig}.{fmt}"
         if path.exists():
@@ -210,6 +239,19 @@ def _experiment_html(results: Path, figures: Path, fmt: str, name: str,
             out.append(f'<p class="missing">{fig}: not drawn yet (<code>vsexp report '
                        f"{fig}</code>)</p>")
     return "\n".join(out)
+
+
+def _plots_html(folder: Path, fmt: str, name: str) -> str:
+    """The figures `vsexp report NAME` drew into `folder`, in the order of its listing."""
+    from vsexp.report.render import read_listing
+
+    listed = [(folder / f"{stem}.{fmt}", title) for stem, title in read_listing(folder)]
+    listed = [(p, t) for p, t in listed if p.exists()]
+    if not listed:
+        return (f'<h3>Figures</h3><p class="missing">No figures drawn yet (<code>vsexp report '
+                f"{html.escape(name)}</code>)</p>")
+    return "<h3>Figures</h3>" + "".join(figure_html(p, t, f"{name}-{p.stem}")
+                                     for p, t in listed)
 
 
 def write(results: Path, figures: Path, fmt: str = "png") -> Path:

@@ -1,13 +1,16 @@
-"""Drawing registered figures to files: load what each needs once, draw, save, close.
+"""Drawing figures to files: the chapter's registered figures, and any experiment's plots.
 
 Kept apart from the generators so that loading, error collection and file writing are the same
-for every figure, and a failure in one figure leaves the others drawn.
+for every figure, and a failure in one figure leaves the others drawn. A chapter figure goes to
+`out/<figure>.<fmt>`; the plots of any other experiment (its `[report]` table, else the figures
+chosen from its sweep's shape) to `out/<experiment>/<plot>.<fmt>`.
 """
 
 from __future__ import annotations
 
+import json
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import matplotlib as mpl
@@ -34,8 +37,7 @@ def render(names: list[str], out: Path, fmt: str = "png",
     Missing or incomplete results do not stop the other figures; they are collected in
     `Rendered.failed` so the caller can report them all at once.
     """
-    if fmt not in FORMATS:
-        raise VsexpError(f"unknown figure format {fmt!r}: expected one of {', '.join(FORMATS)}")
+    check_format(fmt)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     loaded: dict[str, data.Experiment | VsexpError] = {}
@@ -55,15 +57,142 @@ def render(names: list[str], out: Path, fmt: str = "png",
                     raise got
                 exps.append(got)
             with mpl.rc_context(draw.STYLE):
-                fig = spec.draw(*exps)
-                path = out / f"{name}.{fmt}"
-                tmp = path.with_name(f".{path.name}.tmp")
-                fig.savefig(tmp, format=fmt, metadata=_metadata(fmt))
-                os.replace(tmp, path)
+                path = save(spec.draw(*exps), out / f"{name}.{fmt}", fmt)
             done.written.append(path)
         except VsexpError as e:
             done.failed[name] = str(e)
     return done
+
+
+def save(fig, path: Path, fmt: str) -> Path:
+    """Write a figure atomically (a reader never sees half a file) and return its path."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    fig.savefig(tmp, format=fmt, metadata=_metadata(fmt))
+    os.replace(tmp, path)
+    return path
+
+
+def chapter_experiments() -> set[str]:
+    """The experiments the chapter's registered figures are drawn from."""
+    return {n for spec in REGISTRY.values() for n in spec.needs}
+
+
+def check_format(fmt: str) -> None:
+    if fmt not in FORMATS:
+        raise VsexpError(f"unknown figure format {fmt!r}: expected one of {', '.join(FORMATS)}")
+
+
+def experiment_plots(exp: data.Experiment, frame) -> list:
+    """The plots of an experiment: its stored [report] table, plus (or else) the automatic
+    ones; each checked against the columns the stored runs have."""
+    from vsexp import plotspec
+    from vsexp.report import auto
+    from vsexp.report.frame import columns_of, sql_types
+
+    report = plotspec.from_resolved(exp.spec)
+    plots = list(report.plots) if report is not None else []
+    if report is None or report.auto:
+        plots += auto.choose(frame, exp.manifest)
+    columns = columns_of(frame, list(exp.manifest.get("swept") or []))
+    named = []
+    for i, p in enumerate(plots):
+        plotspec.check_columns(p, columns, f"{exp.name}: report.plot[{i}]",
+                               types=sql_types(frame))
+        named.append(p if p.name else replace(p, name=f"plot{i + 1}_{p.kind}"))
+    return named
+
+
+def render_experiment(name: str, out: Path, fmt: str = "png", results: Path = Path("results"),
+                      episodes: tuple[str, ...] = (), where: str | None = None) -> Rendered:
+    """Draw an experiment's plots into `out/<name>/`, or with `episodes`/`where` the chapter's
+    panels for those episodes (one figure each, `episode_<id>`).
+
+    Drawing the plots replaces the folder's earlier figures, so the page shows the current set.
+    """
+    from vsexp.report import plots as pl
+    from vsexp.report.frame import plot_frame
+
+    check_format(fmt)
+    exp = data.load(name, Path(results))
+    frame = plot_frame(exp.runs, exp.manifest)
+    folder = Path(out) / name
+    done = Rendered()
+    if episodes or where:
+        known = set(frame["episode_id"])
+        for ep in episodes:
+            if ep not in known:
+                raise VsexpError(f"experiment {name!r} has no episode {ep!r} (ids look like "
+                                 f"{frame['episode_id'].iloc[0]!r}; see `vsexp query`)")
+        chosen = list(dict.fromkeys([*episodes, *(pl.chosen_episodes(frame, where)
+                                                  if where else [])]))
+        for ep in chosen:
+            with mpl.rc_context(draw.STYLE):
+                fig = pl.episode_figure(exp, ep)
+                stem = "episode_" + "".join(c if c.isalnum() or c in "=.-" else "_" for c in ep)
+                done.written.append(save(fig, folder / f"{stem[:120]}.{fmt}", fmt))
+        return done
+    plots = experiment_plots(exp, frame)
+    if folder.is_dir():
+        for old in folder.iterdir():
+            if old.suffix.lstrip(".") in FORMATS:
+                old.unlink()
+    listing = []
+    for p in plots:
+        try:
+            with mpl.rc_context(draw.STYLE):
+                fig = pl.draw_plot(p, frame, exp)
+                done.written.append(save(fig, folder / f"{p.name}.{fmt}", fmt))
+            listing.append([p.name, p.title or pl.default_title(p)])
+        except VsexpError as e:
+            done.failed[f"{name}/{p.name}"] = str(e)
+    from vsexp.store import write_bytes_atomic
+
+    write_bytes_atomic(folder / LISTING, json.dumps(listing, indent=1).encode())
+    return done
+
+
+LISTING = "figures.json"  # [[stem, title], ...] of the plots drawn into a folder, in order
+
+
+def read_listing(folder: Path) -> list[tuple[str, str]]:
+    """The (stem, title) pairs `render_experiment` wrote, else the folder's figures by name."""
+    try:
+        return [(str(a), str(b)) for a, b in json.loads((folder / LISTING).read_text())]
+    except (OSError, ValueError, TypeError):
+        if not folder.is_dir():
+            return []
+        return [(p.stem, p.stem) for p in sorted(folder.iterdir())
+                if p.suffix.lstrip(".") in FORMATS]
+
+
+def split_names(requested: list[str], all_: bool, results: Path) -> tuple[list[str], list[str]]:
+    """Requested names as (chapter figures, other experiments). A chapter experiment's name
+    means its figures; `all_` means every figure and every other stored experiment."""
+    from vsexp import store
+    from vsexp.report.registry import for_experiment, names, resolve
+
+    chapter = chapter_experiments()
+    stored = [n for n, m in store.list_experiments(results) if m is not None] \
+        if Path(results).is_dir() else []
+    if all_:
+        return names(), [n for n in stored if n not in chapter]
+    figs: list[str] = []
+    exps: list[str] = []
+    for raw in requested:
+        if raw in chapter:
+            figs += [f for f in for_experiment(raw) if f not in figs]
+        elif raw in stored:
+            exps.append(raw)
+        else:
+            try:
+                figs += [f for f in resolve([raw]) if f not in figs]
+            except VsexpError:
+                from vsexp.spec import suggest
+
+                raise VsexpError(f"{raw!r} is neither a figure (see --list) nor an experiment "
+                                 f"stored in {results}/{suggest(raw, stored)}") from None
+    return figs, exps
 
 
 def _metadata(fmt: str) -> dict | None:

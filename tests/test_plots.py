@@ -1,0 +1,372 @@
+"""Plots of any experiment: real sweeps run through the CLI, then `vsexp report` and `vsexp plot`.
+
+The figures' content is checked through matplotlib's artists (lines, labels, axis ranges,
+heatmap cells) against numbers computed here from the stored runs.
+"""
+
+from __future__ import annotations
+
+import json
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from matplotlib.collections import PolyCollection
+
+from vsexp import plotspec, store
+from vsexp.cli import main
+from vsexp.errors import VsexpError
+from vsexp.report import data, page
+from vsexp.report.frame import plot_frame, select
+from vsexp.report.plots import draw_plot, episode_figure
+from vsexp.report.render import experiment_plots
+
+ROOT = Path(__file__).resolve().parent.parent
+CHAUMETTE = ROOT / "experiments" / "exercises" / "chaumette_rotation.toml"
+
+GRID = """
+name = "plots_grid"
+description = "Gain (in unsorted order) against Jacobian, noisy repeats."
+seed = 7
+
+[controller]
+type = "ibvs"
+niter = 120
+
+[initial]
+pose = "SE3(0.3,0.2,-2.5)*SE3.Rz(0.4)"
+
+[noise]
+sigma = 0.5
+
+[record]
+history = "full"
+
+[sweep.grid]
+"controller.gain" = [0.16, 0.04, 0.08]
+"controller.jacobian" = ["current", "desired"]
+
+[sweep]
+repeats = 3
+"""
+
+RANDOM = """
+name = "plots_random"
+description = "Random starts around a pose."
+seed = 8
+
+[controller]
+type = "ibvs"
+niter = 60
+
+[sweep.random]
+count = 24
+"initial.pose" = { perturb = "SE3(0.2,0.2,-2)*SE3.Rz(0.3)", translation = 0.4, rotation = 0.5 }
+"""
+
+
+def _cli(*args: object):
+    return CliRunner().invoke(main, [str(a) for a in args], catch_exceptions=False)
+
+
+@pytest.fixture(scope="module")
+def results(tmp_path_factory) -> Path:
+    """The grid, the random starts and the Chaumette study, run into one result database."""
+    root = tmp_path_factory.mktemp("plots")
+    for text in (GRID, RANDOM):
+        name = text.split('"')[1]
+        toml = root / f"{name}.toml"
+        toml.write_text(text)
+        r = _cli("run", toml, "--results", root / "res", "--workers", "1", "--quiet")
+        assert r.exit_code == 0, r.output
+    r = _cli("run", CHAUMETTE, "--results", root / "res", "--workers", "1", "--quiet")
+    assert r.exit_code in (0, 1), r.output  # the study's expectations are judged elsewhere
+    return root / "res"
+
+
+def _loaded(results: Path, name: str):
+    exp = data.load(name, results)
+    return exp, plot_frame(exp.runs, exp.manifest)
+
+
+def _plots(results: Path, name: str) -> dict:
+    exp, frame = _loaded(results, name)
+    return {p.name: (p, draw_plot(p, frame, exp)) for p in experiment_plots(exp, frame)}
+
+
+def _visible(fig):
+    return [ax for ax in fig.get_axes() if ax.get_visible() and ax.get_label() != "<colorbar>"]
+
+
+def _legend_texts(fig) -> list[str]:
+    return [t.get_text() for leg in fig.legends for t in leg.get_texts()]
+
+
+# --- vsexp report NAME: figures from the sweep's shape -----------------------------------------
+
+def test_report_draws_any_experiment_from_its_sweeps_shape(results, tmp_path):
+    r = _cli("report", "plots_grid", "--results", results, "--out", tmp_path)
+    assert r.exit_code == 0, r.output
+    folder = tmp_path / "plots_grid"
+    names = [stem for stem, _ in json.loads((folder / "figures.json").read_text())]
+    assert names == ["status_by_controller_gain", "status_by_controller_jacobian",
+                     "metrics_by_controller_gain",
+                     "heatmap_controller_gain_controller_jacobian"]
+    for n in names:
+        assert (folder / f"{n}.png").read_bytes()[:4] == b"\x89PNG"
+        assert f"wrote {folder / n}.png" in r.output
+
+
+def test_band_plot_draws_the_stored_medians_one_line_per_hue(results):
+    p, fig = _plots(results, "plots_grid")["metrics_by_controller_gain"]
+    runs = store.load("plots_grid", results=results)[0]
+    axes = _visible(fig)
+    assert [ax.get_ylabel() for ax in axes] == [
+        "steps (median, 10–90 %)", "final feature error (px) (median, 10–90 %)",
+        "final position error (m) (median, 10–90 %)", "camera retreat (m) (median, 10–90 %)"]
+    assert _legend_texts(fig) == ["current", "desired"]
+    colours = None
+    for ax, metric in zip(axes, p.y, strict=True):
+        assert ax.get_xlabel() == "controller.gain"
+        assert len(ax.lines) == 2  # one per Jacobian
+        assert len([c for c in ax.collections if isinstance(c, PolyCollection)]) == 2  # bands
+        mine = [ln.get_color() for ln in ax.lines]
+        colours = colours or mine
+        assert mine == colours  # the same Jacobian keeps its colour in every panel
+        for ln, jac in zip(ax.lines, ["current", "desired"], strict=True):
+            want = runs[runs["controller.jacobian"] == jac].groupby("controller.gain")[metric]
+            assert list(ln.get_xdata()) == [0.04, 0.08, 0.16]  # numeric axis, ascending
+            np.testing.assert_allclose(ln.get_ydata(), want.median().sort_index().to_numpy())
+        lo, hi = ax.get_xlim()
+        assert lo < 0.04 and hi > 0.16
+
+
+def test_heatmap_cells_equal_the_stored_numbers(results):
+    p, fig = _plots(results, "plots_grid")["heatmap_controller_gain_controller_jacobian"]
+    runs = store.load("plots_grid", results=results)[0]
+    axes = [ax for ax in _visible(fig) if ax.images]
+    assert len(axes) == 2 and p.z == ("converged", "steps")
+    for ax, z in zip(axes, p.z, strict=True):
+        cells = np.asarray(ax.images[0].get_array())
+        for i, jac in enumerate(["current", "desired"]):
+            for j, gain in enumerate([0.04, 0.08, 0.16]):
+                sub = runs[(runs["controller.jacobian"] == jac) & (runs["controller.gain"] == gain)]
+                want = (sub["status"] == "converged").mean() if z == "converged" else \
+                    sub["steps"].median()
+                assert cells[i, j] == pytest.approx(want)
+        assert [t.get_text() for t in ax.get_xticklabels()] == ["0.04", "0.08", "0.16"]
+        assert [t.get_text() for t in ax.get_yticklabels()] == ["current", "desired"]
+
+
+def test_status_bars_stack_to_one_per_value(results):
+    _, fig = _plots(results, "plots_grid")["status_by_controller_jacobian"]
+    (ax,) = _visible(fig)
+    heights = np.zeros(2)
+    for bar in ax.patches:
+        heights[round(bar.get_x() + bar.get_width() / 2)] += bar.get_height()
+    np.testing.assert_allclose(heights, 1.0)
+    assert ax.get_ylim() == (0.0, 1.0) and ax.get_ylabel() == "fraction of episodes"
+    assert set(_legend_texts(fig)) <= set(plotspec.STATUSES)
+
+
+def test_random_starts_give_a_convergence_domain(results, tmp_path):
+    plots = _plots(results, "plots_random")
+    assert "domain_initial_pose" in plots
+    p, fig = plots["domain_initial_pose"]
+    runs = store.load("plots_random", results=results)[0]
+    assert p.x == ("initial.pose.x", "initial.pose.z", "initial.pose.pitch")
+    assert p.y == ("initial.pose.y", "initial.pose.roll", "initial.pose.yaw")
+    axes = _visible(fig)
+    assert [ax.get_xlabel() for ax in axes] == ["initial.pose.x (m)", "initial.pose.z (m)",
+                                                "initial.pose.pitch (rad)"]
+    dots = sum(len(c.get_offsets()) for c in axes[0].collections)
+    assert dots == len(runs)
+    assert set(_legend_texts(fig)) == set(runs["status"])
+    # the parts come from the stored canonical pose strings
+    from vsexp.poses import parse_pose, pose_to_xyzrpy
+
+    _, frame = _loaded(results, "plots_random")
+    row = frame.iloc[5]
+    np.testing.assert_allclose(pose_to_xyzrpy(parse_pose(row["initial.pose"]))[:3],
+                               [row["initial.pose.x"], row["initial.pose.y"],
+                                row["initial.pose.z"]])
+
+
+# --- the [report] table ------------------------------------------------------------------------
+
+def test_report_table_of_the_chaumette_study(results, tmp_path):
+    r = _cli("report", "ex_chaumette_rotation", "--results", results, "--out", tmp_path,
+             "--format", "svg")
+    assert r.exit_code == 0, r.output
+    listing = json.loads((tmp_path / "ex_chaumette_rotation" / "figures.json").read_text())
+    assert [n for n, _ in listing] == ["outcome", "metrics", "heatmap", "paths_pi", "view3d_3pi4"]
+    assert (tmp_path / "ex_chaumette_rotation" / "heatmap.svg").read_text().lstrip()\
+        .startswith("<?xml")
+    plots = _plots(results, "ex_chaumette_rotation")
+    runs = _loaded(results, "ex_chaumette_rotation")[1]
+    yaws = sorted(runs["initial.pose.yaw"].round(12).unique())
+    np.testing.assert_allclose(yaws, np.linspace(0, np.pi, 9), atol=1e-9)  # pi stays +pi
+    _, fig = plots["paths_pi"]
+    assert len(fig.subfigs) == 3  # the three Jacobians at a rotation of pi
+    for sub in fig.subfigs:
+        (ax,) = sub.get_axes()
+        assert ax.get_xlabel() == "u (pixels)" and len(ax.lines) >= 4
+    _, fig = plots["heatmap"]
+    ax = next(a for a in fig.get_axes() if a.images)
+    cells = np.asarray(ax.images[0].get_array())
+    for i, jac in enumerate(["current", "desired", "mean"]):
+        sub = runs[runs["controller.jacobian"] == jac].sort_values("initial.pose.yaw")
+        np.testing.assert_allclose(cells[i], (sub["status"] == "converged").to_numpy(float))
+
+
+def _experiment(tmp_path: Path, report: str) -> Path:
+    toml = tmp_path / "bad.toml"
+    toml.write_text(GRID.replace('name = "plots_grid"', 'name = "bad"') + textwrap.dedent(report))
+    return toml
+
+
+@pytest.mark.parametrize(("report", "message"), [
+    ('[[report.plot]]\nkind = "band"\nx = "controller.gain"\ny = "stesp"\n',
+     "report.plot[0].y: no column 'stesp' (did you mean 'steps'?)"),
+    ('[[report.plot]]\nkind = "line"\nx = "initial.pose.yew"\ny = "steps"\n',
+     "report.plot[0].x: no column 'initial.pose.yew' (did you mean 'initial.pose.yaw'?)"),
+    ('[[report.plot]]\nkind = "bar"\nx = "controller.gain"\n',
+     "report.plot[0].kind: got 'bar' (did you mean 'bars'?)"),
+    ('[[report.plot]]\nkind = "band"\nx = "controller.gain"\ny = "steps"\ncolour = "x"\n',
+     "report.plot[0].colour: unknown field"),
+    ('[[report.plot]]\nkind = "band"\nx = "controller.gain"\ny = "steps"\nhue = "noise.sigma"\n',
+     "report.plot[0].hue: no column 'noise.sigma'"),
+    ('[[report.plot]]\nkind = "band"\nx = "controller.gain"\ny = "steps"\n'
+     'where = "gain > 0.1"\n', "report.plot[0].where: Binder Error"),
+    ('[[report.plot]]\nkind = "heatmap"\nx = "controller.gain"\n', "a heatmap plot needs y"),
+    ("[report]\nplots = []\n", "report.plots: unknown key (did you mean 'plot'?)"),
+])
+def test_a_plot_naming_a_missing_column_is_a_spec_error_before_anything_runs(
+        tmp_path, report, message):
+    toml = _experiment(tmp_path, report)
+    for args in (["plan"], ["run", "--quiet"]):
+        r = _cli(*args, toml, "--results", tmp_path / "res")
+        assert r.exit_code == 2, r.output
+        assert message in r.output and str(toml) in r.output
+        assert len(r.output.strip().splitlines()) == 1 and "Traceback" not in r.output
+    assert not (tmp_path / "res").exists()
+
+
+def test_report_table_is_stored_in_the_manifest(results):
+    m = json.loads((results / "ex_chaumette_rotation" / "manifest.json").read_text())
+    stored = m["resolved"]["report"]
+    assert stored["auto"] is False
+    assert stored["plot"][2] == {"kind": "heatmap", "x": ["initial.pose.yaw"],
+                                 "y": ["controller.jacobian"], "z": ["converged", "retreat"],
+                                 "title": "Converged fraction and retreat (m) over rotation "
+                                          "and Jacobian", "name": "heatmap"}
+    assert plotspec.from_resolved(m["resolved"]).plots[2].z == ("converged", "retreat")
+
+
+# --- vsexp plot ----------------------------------------------------------------------------------
+
+def test_plot_command_draws_one_figure_and_says_where(results, tmp_path):
+    r = _cli("plot", "plots_grid", "--x", "controller.gain", "--y", "steps", "--hue",
+             "controller.jacobian", "--results", results)
+    assert r.exit_code == 0, r.output
+    path = results / "plots" / "plots_grid" / "band_steps_by_controller-gain.png"
+    assert r.output.strip() == f"wrote {path}" and path.read_bytes()[:4] == b"\x89PNG"
+    out = tmp_path / "one.pdf"
+    r = _cli("plot", "plots_grid", "--x", "controller.jacobian", "--y", "status", "--results",
+             results, "--out", out)
+    assert r.exit_code == 0 and out.read_bytes()[:5] == b"%PDF-"
+    r = _cli("plot", "plots_grid", "--x", "controller.gain", "--y", "steps", "--format", "svg",
+             "--where", '"controller.jacobian" = \'desired\'', "--results", results,
+             "--out", tmp_path / "d.svg")
+    assert r.exit_code == 0 and (tmp_path / "d.svg").read_text().lstrip().startswith("<?xml")
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["--x", "controller.gian", "--y", "steps"], "--x: no column 'controller.gian' (did you "
+                                                  "mean 'controller.gain'?)"),
+    (["--x", "controller.gain", "--y", "steps", "--where", "nope = 1"], "--where: Binder Error"),
+    (["--x", "controller.gain", "--kind", "heatmap"], "--y: a heatmap plot needs y"),
+])
+def test_plot_command_refuses_bad_columns_in_one_line(results, args, message):
+    r = _cli("plot", "plots_grid", *args, "--results", results)
+    assert r.exit_code == 2, r.output
+    assert message in r.output and len(r.output.strip().splitlines()) == 1
+
+
+def test_where_filters_the_plotted_runs(results):
+    exp, frame = _loaded(results, "plots_grid")
+    p = plotspec.parse_plot({"kind": "line", "x": "controller.gain", "y": "steps",
+                             "hue": "controller.jacobian",
+                             "where": '"controller.jacobian" = \'desired\' AND '
+                                      '"controller.gain" > 0.05'}, "plot")
+    (ax,) = _visible(draw_plot(p, frame, exp))
+    (ln,) = ax.lines
+    assert list(ln.get_xdata()) == [0.08, 0.16]
+
+
+def test_where_cannot_reach_files(results):
+    _, frame = _loaded(results, "plots_grid")
+    with pytest.raises(VsexpError, match="disabled"):
+        select(frame, "EXISTS (SELECT * FROM read_csv('/etc/hostname'))")
+
+
+# --- chosen episodes -----------------------------------------------------------------------------
+
+def test_report_episode_draws_the_chapters_panels(results, tmp_path):
+    exp, frame = _loaded(results, "plots_grid")
+    ep = frame["episode_id"].iloc[4]
+    r = _cli("report", "plots_grid", "--episode", ep, "--results", results, "--out", tmp_path)
+    assert r.exit_code == 0, r.output
+    (png,) = (tmp_path / "plots_grid").glob("episode_*.png")
+    assert f"wrote {png}" in r.output
+    fig = episode_figure(exp, ep)
+    labels = [ax.get_ylabel() for ax in fig.get_axes()]
+    assert labels == ["v (pixels)", "velocity (m/step, rad/step)", "position (m)",
+                      "orientation (rad)", "Jacobian condition number", "y (m)",
+                      "feature error norm (law units)"]
+    assert any(ax.name == "3d" for ax in fig.get_axes())
+    tr = exp.trace(ep)
+    vel_ax = fig.get_axes()[1]
+    assert len(vel_ax.lines) == 6 and len(vel_ax.lines[0].get_xdata()) == int(
+        exp.run(ep)["steps"])
+    np.testing.assert_allclose(fig.get_axes()[4].lines[0].get_ydata(), tr.jcond)
+    r = _cli("report", "plots_grid", "--where", "status = 'converged' AND steps < 40",
+             "--results", results, "--out", tmp_path / "w")
+    n = int(((frame["status"] == "converged") & (frame["steps"] < 40)).sum())
+    assert r.exit_code == (0 if n else 2), r.output
+    assert len(list((tmp_path / "w" / "plots_grid").glob("episode_*.png"))) == min(n, 6)
+    r = _cli("report", "plots_grid", "--episode", "nope", "--results", results)
+    assert r.exit_code == 2 and "has no episode 'nope'" in r.output
+
+
+# --- show and the page ---------------------------------------------------------------------------
+
+def test_show_has_status_fractions_retreat_and_depth(results):
+    r = _cli("show", "plots_random", "--results", results)
+    header = next(ln for ln in r.output.splitlines() if "steps_med" in ln).split()
+    runs = store.load("plots_random", results=results)[0]
+    for s in set(runs["status"]):
+        assert s in header
+    assert {"retreat_max", "min_depth", "n_left_image"} <= set(header)
+    r = _cli("show", "plots_grid", "--by", "controller.jacobian", "--results", results)
+    rows = r.output.splitlines()[-2:]
+    assert [ln.split()[0] for ln in rows] == ["current", "desired"]
+
+
+def test_page_has_a_section_per_experiment_in_order(results, tmp_path):
+    figs = tmp_path / "figs"
+    for name in ("plots_grid", "plots_random", "ex_chaumette_rotation"):
+        assert _cli("report", name, "--results", results, "--out", figs).exit_code == 0
+    html = page.build(results, figs)
+    at = {n: html.index(f'<h2 id="{n}">') for n in ("ch15_pbvs", "ex_chaumette_rotation",
+                                                    "plots_grid", "plots_random")}
+    assert at["ch15_pbvs"] < at["ex_chaumette_rotation"] < at["plots_grid"] < at["plots_random"]
+    assert html.index('id="part-exercises"') < at["ex_chaumette_rotation"]
+    assert html.index('id="part-own"') < at["plots_grid"]
+    grid = html[at["plots_grid"]:at["plots_random"]]
+    assert "Gain (in unsorted order)" in grid and "<h3>Expectations</h3>" in grid
+    assert grid.count("data:image/png;base64,") == 4
+    assert grid.count('<div class="tbl"><table>') == 1
+    assert 'id="plots_grid-heatmap_controller_gain_controller_jacobian"' in grid

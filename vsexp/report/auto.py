@@ -1,0 +1,82 @@
+"""The figures chosen from a sweep's shape, for an experiment that lists none (`[report]`).
+
+- status fractions against each swept axis (bars);
+- medians with 10-90 % bands of steps, final feature error, final pose error and retreat
+  against each numeric axis, one line per value of a second axis (band);
+- for two swept axes, heatmaps of the converged fraction and the median steps;
+- for random starts, a convergence domain: the varying parts of the initial pose as axes,
+  one dot per episode coloured by status (scatter).
+
+An axis is a swept key with a finite set of values that varies in the runs. A swept pose whose
+values differ in one part only (a rotation angle) is plotted by that part, a number.
+"""
+
+from __future__ import annotations
+
+import pandas as pd
+
+from vsexp.plotspec import POSE_PARTS, Plot, pose_keys
+from vsexp.report.frame import is_numeric
+
+BAND_METRICS = ("steps", "final_err_px", "pose_err_t", "retreat")
+MAX_HUE_VALUES = 10
+
+
+def _varying_parts(frame: pd.DataFrame, key: str) -> list[str]:
+    cols = [f"{key}.{p}" for p in POSE_PARTS]
+    return [c for c in cols if c in frame and frame[c].round(9).nunique() > 1]
+
+
+def axes(frame: pd.DataFrame, manifest: dict) -> list[str]:
+    """The finite swept axes that vary, a pose replaced by its one varying part."""
+    finite = manifest.get("group_by", manifest.get("swept", []))
+    out = []
+    for k in finite:
+        if k not in frame or frame[k].nunique() < 2:
+            continue
+        if k in pose_keys():
+            parts = _varying_parts(frame, k)
+            out.append(parts[0] if len(parts) == 1 else k)
+        else:
+            out.append(k)
+    return out
+
+
+def _name(text: str) -> str:
+    return "".join(c if c.isalnum() else "_" for c in text).strip("_")
+
+
+def choose(frame: pd.DataFrame, manifest: dict) -> list[Plot]:
+    """The plots for this experiment's sweep shape, each with a file name."""
+    ax = axes(frame, manifest)
+    plots = [Plot("bars", x=(a,), y=("status",), name=f"status_by_{_name(a)}",
+                  title=f"Episode outcomes against {a}") for a in ax]
+    for a in ax:
+        if not is_numeric(frame, a):
+            continue
+        others = [b for b in ax if b != a and frame[b].nunique() <= MAX_HUE_VALUES]
+        hue = others[0] if others else None
+        ys = tuple(m for m in BAND_METRICS if m in frame and frame[m].notna().any())
+        plots.append(Plot("band", x=(a,), y=ys, hue=hue, name=f"metrics_by_{_name(a)}",
+                          title=f"Medians and 10–90 % bands against {a}"
+                          + (f", one line per {hue}" if hue else "")))
+    if len(ax) >= 2:
+        x, y = (ax[0], ax[1]) if is_numeric(frame, ax[0]) else (ax[1], ax[0])
+        plots.append(Plot("heatmap", x=(x,), y=(y,), z=("converged", "steps"),
+                          name=f"heatmap_{_name(x)}_{_name(y)}",
+                          title=f"Converged fraction and median steps over {x} and {y}"))
+    swept = manifest.get("swept", [])
+    finite = set(manifest.get("group_by", swept))
+    for k in swept:
+        if k in finite or k not in pose_keys():
+            continue
+        parts = _varying_parts(frame, k)
+        if len(parts) >= 2:
+            pairs = list(zip(parts[0::2], parts[1::2], strict=False))
+            if len(parts) % 2:
+                pairs.append((parts[-2], parts[-1]))
+            plots.append(Plot("scatter", x=tuple(p[0] for p in pairs),
+                              y=tuple(p[1] for p in pairs), hue="status",
+                              name=f"domain_{_name(k)}",
+                              title=f"Convergence domain: random {k}, by status"))
+    return plots

@@ -1,0 +1,158 @@
+"""The runs table as plots read it: pose parts as columns, values in sweep order, SQL filters.
+
+`plot_frame` adds the six parts of every pose setting (`initial.pose.yaw`, ...) decomposed from
+the stored canonical pose strings where the runs table has no such column; `select` applies a
+user's SQL condition with DuckDB confined to the one DataFrame (in memory, no file or network
+access); `label` gives each column an axis label with its unit.
+"""
+
+from __future__ import annotations
+
+import re
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from vsexp.errors import VsexpError
+from vsexp.plotspec import METRICS, POSE_PARTS, STATUSES, pose_keys
+
+METRIC_LABELS = {
+    "steps": "steps",
+    "final_enorm": "final feature error (law units)",
+    "final_err_px": "final feature error (px)",
+    "pose_err_t": "final position error (m)",
+    "pose_err_r": "final orientation error (rad)",
+    "path_length": "camera path length (m)",
+    "retreat": "camera retreat (m)",
+    "min_depth": "smallest point depth (m)",
+    "max_jcond": "largest Jacobian condition number",
+    "first_left_image": "first step a point left the image",
+    "status": "fraction of episodes",
+}
+UNITS = ("m", "px", "rad", "steps")  # what a parameter's doc may end with, in parentheses
+PART_UNITS = {"x": "m", "y": "m", "z": "m", "roll": "rad", "pitch": "rad", "yaw": "rad"}
+STATUS_COLORS = {"converged": "tab:green", "max_iter": "tab:orange", "diverged": "tab:red",
+                 "behind_camera": "tab:purple", "left_image": "tab:blue",
+                 "singular": "tab:brown", "error": "tab:gray"}
+
+
+def label(column: str) -> str:
+    """An axis label for a column, with its unit: metrics, pose parts, parameters."""
+    if column in METRIC_LABELS:
+        return METRIC_LABELS[column]
+    if column in STATUSES:
+        return f"fraction {column}"
+    head, _, part = column.rpartition(".")
+    if part in PART_UNITS and head in pose_keys():
+        return f"{column} ({PART_UNITS[part]})"
+    from vsexp.params import PARAMS
+
+    p = PARAMS.get(column)
+    if p is not None:
+        unit = re.search(r"\(([^()]+)\)\s*$", p.doc)
+        if unit and unit.group(1) in UNITS:
+            return f"{column} ({unit.group(1)})"
+    return column
+
+
+def _parts(values: pd.Series) -> np.ndarray:
+    """(n, 6) translation and roll-pitch-yaw of canonical pose strings (each parsed once)."""
+    from vsexp.poses import parse_pose, pose_to_xyzrpy
+
+    cache: dict[Any, np.ndarray] = {}
+    out = np.full((len(values), 6), np.nan)
+    for i, v in enumerate(values):
+        if v is None or (isinstance(v, float) and np.isnan(v)):
+            continue
+        if v not in cache:
+            cache[v] = pose_to_xyzrpy(parse_pose(v))
+        out[i] = cache[v]
+    # roll and yaw in (-pi, pi]: a rotation of pi, rounded in its stored text, is +pi
+    for j in (3, 5):
+        out[:, j] = np.where(out[:, j] <= -np.pi + 1e-9, out[:, j] + 2 * np.pi, out[:, j])
+    return out
+
+
+def plot_frame(runs: pd.DataFrame, manifest: dict) -> pd.DataFrame:
+    """`runs` in sweep order with `<pose key>.<part>` columns for every pose setting.
+
+    Stored part columns are kept; the others come from the swept pose column, else from the
+    experiment's base value (a constant).
+    """
+    df = runs.copy()
+    if "episode_index" in df.columns:
+        df = df.sort_values("episode_index", kind="stable").reset_index(drop=True)
+    base = (manifest.get("resolved") or {}).get("base") or {}
+    for key in pose_keys():
+        wanted = [f"{key}.{p}" for p in POSE_PARTS]
+        if all(c in df.columns for c in wanted):
+            continue
+        if key in df.columns:
+            parts = _parts(df[key])
+        elif base.get(key) is not None:
+            parts = np.tile(_parts(pd.Series([base[key]]))[0], (len(df), 1))
+        else:
+            continue
+        for j, c in enumerate(wanted):
+            if c not in df.columns:
+                df[c] = parts[:, j]
+    return df
+
+
+def order(frame: pd.DataFrame, column: str) -> list[Any]:
+    """The distinct values of a column: numbers ascending, anything else in sweep order."""
+    values = frame[column].drop_duplicates().tolist()
+    if is_numeric(frame, column):
+        return sorted(values, key=float)
+    return values
+
+
+def is_numeric(frame: pd.DataFrame, column: str) -> bool:
+    """Whether a column holds numbers (booleans are categories)."""
+    col = frame[column]
+    return pd.api.types.is_numeric_dtype(col) and not pd.api.types.is_bool_dtype(col)
+
+
+def select(frame: pd.DataFrame, where: str | None) -> pd.DataFrame:
+    """The rows of `frame` that satisfy the SQL condition `where` (all rows for None).
+
+    DuckDB sees only this DataFrame, as the table `runs`, in an in-memory connection with
+    external access disabled: a condition cannot read files or reach the network.
+    """
+    if not where:
+        return frame
+    import duckdb
+
+    scalar = [c for c in frame.columns
+              if not frame[c].map(lambda v: isinstance(v, list | tuple | np.ndarray)).any()]
+    view = frame[scalar].assign(_row=np.arange(len(frame)))
+    con = duckdb.connect(":memory:", config={"enable_external_access": False})
+    try:
+        con.register("runs", view)
+        rows = con.execute(f"SELECT _row FROM runs WHERE ({where})").fetchnumpy()["_row"]
+    except duckdb.Error as e:
+        raise VsexpError(f"--where {where!r}: {' '.join(str(e).split())}") from None
+    finally:
+        con.close()
+    return frame.iloc[np.sort(np.asarray(rows, dtype=int))]
+
+
+def sql_types(frame: pd.DataFrame) -> dict[str, str]:
+    """DuckDB type per column, for checking a `where` condition without the data."""
+    def one(c: str) -> str:
+        if pd.api.types.is_bool_dtype(frame[c]):
+            return "BOOLEAN"
+        return "DOUBLE" if is_numeric(frame, c) else "VARCHAR"
+
+    return {c: one(c) for c in frame.columns}
+
+
+def columns_of(frame: pd.DataFrame, swept: list[str]) -> list[str]:
+    """The columns a plot of this experiment may name (known ones that the frame has)."""
+    from vsexp.plotspec import known_columns
+
+    return [c for c in known_columns(swept) if c in frame.columns]
+
+
+__all__ = ["METRICS", "label", "order", "plot_frame", "select"]
