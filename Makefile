@@ -15,9 +15,20 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
-## test: lint, then the whole suite (engine, store, runner with real workers, Dask, report)
+## test: lint, then the whole suite (engine, store, runner with real workers, Dask, report,
+## the page in headless Chromium, which is installed from the Debian packages where missing)
 test: $(STAMP)
 	$(BIN)/ruff check vsexp tests bench
+	@command -v chromium >/dev/null || command -v chromium-browser >/dev/null || \
+	if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+		echo "installing chromium (the page's browser test needs it)"; \
+		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq \
+			--no-install-recommends chromium; \
+	else \
+		echo "chromium is missing and cannot be installed here (needs root and apt-get):"; \
+		echo "  run 'sudo apt-get install chromium' (or make test as root); the browser test"; \
+		echo "  tests/test_page_browser.py fails without it"; \
+	fi
 	$(BIN)/python -m pytest -q
 
 lint: $(STAMP)

@@ -370,3 +370,17 @@ def test_page_has_a_section_per_experiment_in_order(results, tmp_path):
     assert grid.count("data:image/png;base64,") == 4
     assert grid.count('<div class="tbl"><table>') == 1
     assert 'id="plots_grid-heatmap_controller_gain_controller_jacobian"' in grid
+
+
+def test_readme_report_table_fits_the_readme_experiment(tmp_path):
+    import re
+
+    from vsexp.spec import load_experiment
+
+    blocks = re.findall(r"```toml\n(.*?)```", (ROOT / "README.md").read_text(), flags=re.S)
+    report = next(b for b in blocks if "[[report.plot]]" in b)
+    toml = tmp_path / "gain_noise.toml"
+    toml.write_text(blocks[0] + "\n" + report)
+    exp = load_experiment(toml)
+    assert [p.kind for p in exp.report.plots] == ["band", "heatmap"]
+    assert exp.resolved()["report"]["plot"][0]["hue"] == "noise.sigma"
