@@ -82,7 +82,7 @@ def results(tmp_path_factory) -> Path:
         r = _cli("run", toml, "--results", root / "res", "--workers", "1", "--quiet")
         assert r.exit_code == 0, r.output
     r = _cli("run", CHAUMETTE, "--results", root / "res", "--workers", "1", "--quiet")
-    assert r.exit_code in (0, 1), r.output  # the study's expectations are judged elsewhere
+    assert r.exit_code == 0, r.output  # and the study's [expect] table holds
     return root / "res"
 
 

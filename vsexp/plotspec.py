@@ -197,14 +197,15 @@ def where_problem(condition: str, columns: list[str], types: Mapping[str, str]) 
 
 def sweep_types(sweep: Any) -> dict[str, str]:
     """DuckDB column types of the swept keys: DOUBLE where every listed value is a number."""
+    from vsexp.params import PARAMS
+
     out = {}
     for k in sweep.swept_keys():
         values = sweep.values_of(k)
         numeric = values is None or all(isinstance(v, int | float) and not isinstance(v, bool)
                                         for v in values)
-        from vsexp.params import PARAMS
-
-        out[k] = "DOUBLE" if numeric and PARAMS[k].kind != "pose" else "VARCHAR"
+        is_pose = k in PARAMS and PARAMS[k].kind == "pose"  # a pose part (x.yaw) is a number
+        out[k] = "DOUBLE" if numeric and not is_pose else "VARCHAR"
     return out
 
 

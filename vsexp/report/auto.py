@@ -39,7 +39,7 @@ def axes(frame: pd.DataFrame, manifest: dict) -> list[str]:
             out.append(parts[0] if len(parts) == 1 else k)
         else:
             out.append(k)
-    return out
+    return list(dict.fromkeys(out))  # a pose part swept itself and found in its pose: once
 
 
 def _name(text: str) -> str:
