@@ -384,3 +384,27 @@ def test_readme_report_table_fits_the_readme_experiment(tmp_path):
     exp = load_experiment(toml)
     assert [p.kind for p in exp.report.plots] == ["band", "heatmap"]
     assert exp.resolved()["report"]["plot"][0]["hue"] == "noise.sigma"
+
+
+def test_loading_an_experiment_with_a_report_table_imports_no_matplotlib():
+    import subprocess
+    import sys
+
+    code = ("import sys; from vsexp.spec import load_experiment; "
+            f"e = load_experiment({str(CHAUMETTE)!r}); "
+            "assert len(e.report.plots) == 5; print('matplotlib' in sys.modules)")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          check=True)
+    assert done.stdout.strip() == "False"
+
+
+def test_episode_panels_of_a_chapter_experiment(tmp_path):
+    res = tmp_path / "res"
+    r = _cli("run", ROOT / "experiments" / "chapter" / "ibvs_rotation.toml", "--results", res,
+             "--workers", "1", "--quiet")
+    assert r.exit_code == 0, r.output
+    r = _cli("report", "ch15_ibvs_rotation", "--where", "status = 'max_iter'", "--results", res)
+    assert r.exit_code == 0, r.output
+    assert len(list((res / "figures" / "ch15_ibvs_rotation").glob("episode_*.png"))) == 1
+    r = _cli("report", "ch15_ibvs_rotation", "ch15_ibvs", "--where", "true", "--results", res)
+    assert r.exit_code == 2 and "exactly one experiment" in r.output

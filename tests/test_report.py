@@ -504,3 +504,15 @@ def test_page_summary_rows_hold_their_own_groups_numbers(tmp_path):
         assert row["min_depth"] == mine["min_depth"].min()
         assert row["n_left_image"] == (mine["first_left_image"] >= 0).sum()
         assert row["steps_med"] == mine["steps"].median()
+
+
+def test_page_links_pdf_figures_relative_to_itself(tmp_path):
+    res = tmp_path / "res"
+    r = _cli("run", str(CHAPTER / "ibvs_rotation.toml"), "--results", str(res), "--workers", "1",
+             "--quiet")
+    assert r.exit_code == 0, r.output
+    r = _cli("report", "15.13", "--format", "pdf", "--index", "--results", str(res))
+    assert r.exit_code == 0, r.output
+    html = (res / "index.html").read_text()
+    href = re.search(r'<a href="([^"]+\.pdf)">', html).group(1)
+    assert (res / href).is_file() and href == "figures/fig15_13.pdf"

@@ -58,9 +58,12 @@ def report(names: tuple[str, ...], all_: bool, fmt: str, out: Path | None, resul
         raise click.UsageError("name at least one figure, or use --all (see --list)")
     from vsexp.report.render import Rendered, render_experiment, split_names
 
-    chosen, experiments = split_names(list(names), all_, results)
-    if (episodes or where) and (chosen or len(experiments) != 1):
-        raise VsexpError("--episode and --where need exactly one experiment name")
+    if episodes or where:  # the chapter's panels for chosen episodes of one experiment
+        if all_ or len(names) != 1:
+            raise VsexpError("--episode and --where need exactly one experiment name")
+        chosen, experiments = [], list(names)
+    else:
+        chosen, experiments = split_names(list(names), all_, results)
     out = out if out is not None else results / "figures"
     done = rep.render(chosen, out, fmt, results) if chosen else Rendered()
     for name in experiments:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import base64
 import html
 import json
+import os
 from pathlib import Path
 from typing import Any
 
@@ -108,12 +109,14 @@ def source_text(manifest: dict) -> str:
     return json.dumps(manifest.get("resolved", {}), indent=2)
 
 
-def figure_html(path: Path, caption: str, anchor: str | None = None) -> str:
-    """One figure embedded as base64 (PNG, SVG) or linked (PDF), with its caption; `anchor`
-    is its element id (default: the file's stem)."""
+def figure_html(path: Path, caption: str, anchor: str | None = None,
+                page_dir: Path | None = None) -> str:
+    """One figure embedded as base64 (PNG, SVG) or linked (PDF, relative to `page_dir`, the
+    page's folder), with its caption; `anchor` is its element id (default: the file's stem)."""
     fmt = path.suffix.lstrip(".")
     if fmt == "pdf":
-        body = f'<a href="{html.escape(path.name)}">{html.escape(path.name)}</a>'
+        href = os.path.relpath(path, page_dir) if page_dir is not None else path.name
+        body = f'<a href="{html.escape(href)}">{html.escape(path.name)}</a>'
     else:
         data = base64.b64encode(path.read_bytes()).decode()
         body = f'<img alt="{html.escape(path.stem)}" src="data:{MIME[fmt]};base64,{data}">'
@@ -223,7 +226,7 @@ def _experiment_html(results: Path, figures: Path, fmt: str, name: str,
                f"<pre>{html.escape(source_text(manifest))}</pre></details>")
     figs = registry.for_experiment(name)
     if not figs:
-        out.append(_plots_html(figures / name, fmt, name))
+        out.append(_plots_html(figures / name, fmt, name, results))
         return "\n".join(out)
     out.append("<h3>Figures</h3>")
     for fig in figs:
@@ -233,7 +236,8 @@ def _experiment_html(results: Path, figures: Path, fmt: str, name: str,
                 out.append(f'<p>{fig.replace("fig15_", "Fig. 15.")}: see <a href="#{fig}">'
                            "above</a>.</p>")
             else:
-                out.append(figure_html(path, registry.REGISTRY[fig].caption))
+                out.append(figure_html(path, registry.REGISTRY[fig].caption,
+                                       page_dir=results))
                 shown.add(fig)
         else:
             out.append(f'<p class="missing">{fig}: not drawn yet (<code>vsexp report '
@@ -241,7 +245,7 @@ def _experiment_html(results: Path, figures: Path, fmt: str, name: str,
     return "\n".join(out)
 
 
-def _plots_html(folder: Path, fmt: str, name: str) -> str:
+def _plots_html(folder: Path, fmt: str, name: str, page_dir: Path) -> str:
     """The figures `vsexp report NAME` drew into `folder`, in the order of its listing."""
     from vsexp.report.render import read_listing
 
@@ -250,7 +254,7 @@ def _plots_html(folder: Path, fmt: str, name: str) -> str:
     if not listed:
         return (f'<h3>Figures</h3><p class="missing">No figures drawn yet (<code>vsexp report '
                 f"{html.escape(name)}</code>)</p>")
-    return "<h3>Figures</h3>" + "".join(figure_html(p, t, f"{name}-{p.stem}")
+    return "<h3>Figures</h3>" + "".join(figure_html(p, t, f"{name}-{p.stem}", page_dir)
                                      for p, t in listed)
 
 

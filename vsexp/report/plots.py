@@ -27,6 +27,9 @@ PANEL_W, PANEL_H = 3.6, 2.9  # inches: readable at print size
 PALETTE = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown",
            "tab:pink", "tab:gray", "tab:olive", "tab:cyan")
 LOG_METRICS = ("final_enorm", "final_err_px", "pose_err_t", "pose_err_r", "max_jcond")
+EPISODE_TITLES = {"paths": "Image-plane feature paths", "pose": "Camera pose",
+                  "velocity": "Camera velocity", "condition": "Jacobian condition number",
+                  "view3d": "Camera path in 3-D"}
 MAX_HUES = 12  # more distinct values than this are coloured on a continuous scale
 
 
@@ -314,7 +317,7 @@ def default_title(plot: Plot) -> str:
     if plot.kind == "heatmap":
         return f"{', '.join(plot.z)} over {plot.x[0]} and {plot.y[0]}"
     if plot.kind in EPISODE_KINDS:
-        return f"{plot.kind} of chosen episodes"
+        return f"{EPISODE_TITLES[plot.kind]} of the chosen episodes"
     what = "status" if plot.y == ("status",) else ", ".join(plot.y)
     return f"{what} against {', '.join(dict.fromkeys(plot.x))}"
 
