@@ -29,6 +29,14 @@ def _runs_table(ids: list[int], swept: dict | None = None) -> pa.Table:
     return pa.Table.from_pandas(df[schema.names], schema=schema, preserve_index=False)
 
 
+def _manifest(chunks: dict[str, int], state: str = "done") -> dict:
+    """The smallest valid manifest recording these chunks (id -> episodes), all in `state`."""
+    return {"name": "exp", "spec_hash": "h", "state": "complete", "episodes": sum(chunks.values()),
+            "layout": {"chunk_size": 2, "limit": None},
+            "chunks": {c: {"state": state, "episodes": n, "traces": False}
+                       for c, n in chunks.items()}}
+
+
 def test_part_written_atomically_with_metadata(tmp_path):
     s = st.Store(tmp_path, "exp")
     path = s.write_part("runs", "000-00000", st.with_metadata(_runs_table([0, 1]), {"x": 1}))
@@ -42,7 +50,7 @@ def test_load_sorts_parts_and_reads_older_parts_with_fewer_columns(tmp_path):
     s = st.Store(tmp_path, "exp")
     s.write_part("runs", "000-00001", _runs_table([2, 3], {"controller.gain": [0.1, 0.2]}))
     s.write_part("runs", "000-00000", _runs_table([0, 1]))  # an older part: no swept column
-    s.write_manifest({"name": "exp"})
+    s.write_manifest(_manifest({"000-00000": 2, "000-00001": 2}))
     runs, traces = st.load("exp", results=tmp_path)
     assert list(runs["episode_index"]) == [0, 1, 2, 3]
     assert runs["controller.gain"].isna().tolist() == [True, True, False, False]

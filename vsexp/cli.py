@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import sys
 from pathlib import Path
 from typing import Any
@@ -16,8 +17,19 @@ import click
 
 from vsexp.errors import VsexpError
 
+
+class _ResultsPath(click.Path):
+    """A results folder: an empty value (an unset variable) is refused, not read as the current
+    folder."""
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Any:
+        if isinstance(value, str) and not value.strip():
+            self.fail("must not be empty (use '.' for the current folder)", param, ctx)
+        return super().convert(value, param, ctx)
+
+
 RESULTS_OPTION = click.option(
-    "--results", type=click.Path(file_okay=False, path_type=Path), default=Path("results"),
+    "--results", type=_ResultsPath(file_okay=False, path_type=Path), default=Path("results"),
     show_default=True, help="The result database (one folder per experiment).")
 EXPERIMENT_ARGUMENT = click.argument(
     "experiment", type=click.Path(exists=True, dir_okay=False, path_type=Path))
@@ -102,7 +114,7 @@ def _expectations(expect: Any, runs: Any) -> bool:
     if not len(expect):
         return True
     outcomes = check(expect, runs)
-    text = format_outcomes(outcomes)
+    text = _printable(format_outcomes(outcomes), lines=True)
     if text:
         click.echo(text)
     return all(o.ok for o in outcomes)
@@ -221,7 +233,7 @@ def plan(experiment: Path, overrides: tuple[str, ...], results: Path, limit: int
     else:
         click.echo(f"stored {len(p.stored)} of {len(p.chunks)} chunks, failed {len(p.failed)}")
         for cid in sorted(p.failed):
-            click.echo(f"  failed {cid}: {p.manifest['chunks'][cid].get('message')}")
+            click.echo(f"  failed {cid}: {_printable(p.manifest['chunks'][cid].get('message'))}")
         click.echo(f"run would do: {runner.describe(p)}")
     runs_b, traces_b = runner.estimate_bytes(p)
     click.echo(f"output about {_size(runs_b)} of runs"
@@ -230,14 +242,25 @@ def plan(experiment: Path, overrides: tuple[str, ...], results: Path, limit: int
 
 # --- ls, show, check ------------------------------------------------------------------------------
 
+_CONTROL = re.compile("[\x00-\x08\x0b-\x1f\x7f-\x9f\u200e\u200f\u202a-\u202e\u2066-\u2069]")
+
+
+def _printable(text: object, lines: bool = False) -> str:
+    """Stored text made safe for a terminal: control characters (escape sequences, carriage
+    returns, bell, bidirectional overrides) removed; on one line unless `lines`."""
+    s = str(text)
+    if not lines:
+        s = s.replace("\t", " ").replace("\n", " ")
+    return _CONTROL.sub("", s)
+
 
 def _state(name: str, manifest: dict[str, Any], results: Path) -> str:
     from vsexp import store
 
     holder = store.Store(results, name).lock().holder()
     if holder is not None:
-        return f"running (pid {holder.get('pid')})"
-    state = str(manifest.get("state", "?"))
+        return f"running (pid {holder['pid']})" if holder else "running"
+    state = _printable(manifest.get("state", "?"))
     state = "interrupted" if state == "running" else state  # its run died without finishing
     limit = (manifest.get("layout") or {}).get("limit")
     if limit is not None:  # a --limit subset: say so, it is not the whole sweep
@@ -262,25 +285,30 @@ def ls(results: Path) -> None:
     from vsexp import store
 
     _require_database(results)
-    found = store.list_experiments(results)
+    found = store.scan(results)
     if not found:
         click.echo(f"no experiments in {results}/")
         return
     rows = []
-    for name, m in found:
+    for name, m, _ in found:
         if m is None:
-            rows.append((name, "?", "?", "unreadable manifest", ""))
+            rows.append((_printable(name), "?", "?", "damaged", ""))
             continue
-        chunks = m.get("chunks", {}).values()
-        done = sum(c["episodes"] for c in chunks if c.get("state") == "done")
-        n_err = sum(1 for c in chunks if c.get("state") == "error")
-        rows.append((name, f"{done}/{m.get('episodes', '?')}",
+        chunks = m["chunks"].values()
+        done = sum(c["episodes"] for c in chunks if c["state"] == "done")
+        n_err = sum(1 for c in chunks if c["state"] == "error")
+        rows.append((name, f"{done}/{m['episodes']}",
                      f"{len(chunks)}" + (f" ({n_err} failed)" if n_err else ""),
-                     _state(name, m, results), m.get("ended") or ""))
+                     _state(name, m, results), _printable(m.get("ended") or "")))
     header = ("experiment", "episodes", "chunks", "state", "ended")
     widths = [max(len(str(r[i])) for r in [header, *rows]) for i in range(len(header))]
     for r in [header, *rows]:
         click.echo("  ".join(str(x).ljust(w) for x, w in zip(r, widths, strict=True)).rstrip())
+    problems = [p for _, _, p in found if p is not None]
+    for p in problems:  # a damaged store: one line each, naming the file, and exit 2
+        click.echo(f"error: {_printable(p)}", err=True)
+    if problems:
+        sys.exit(2)
 
 
 def _stored(name: str, results: Path) -> tuple[dict[str, Any], Any]:
@@ -295,7 +323,7 @@ def _stored(name: str, results: Path) -> tuple[dict[str, Any], Any]:
         close = difflib.get_close_matches(name, names, n=1)
         hint = f"; did you mean {close[0]!r}?" if close else " (see `vsexp ls`)"
         raise VsexpError(f"no experiment {name!r} in {results}/{hint}")
-    return manifest, s.load_runs()
+    return manifest, s.load_runs(manifest)
 
 
 @main.command(epilog="""\b
@@ -317,20 +345,22 @@ def show(name: str, results: Path, by: tuple[str, ...]) -> None:
     if unknown:
         raise VsexpError(f"--by {unknown[0]!r}: no such column (columns: "
                          f"{', '.join(map(str, runs.columns))})")
-    click.echo(f"experiment {name}: {' '.join(str(m.get('description') or '').split())}")
+    description = " ".join(_printable(m.get("description") or "").split())
+    click.echo(f"experiment {name}: {description}")
     git = m.get("git") or {}
-    click.echo(f"file {m.get('experiment_file')}  spec hash {str(m.get('spec_hash'))[:16]}  "
-               f"vsexp {m.get('vsexp_version')}  engine {m.get('engine_version')}  "
-               f"git {str(git.get('commit'))[:10]}{' (dirty)' if git.get('dirty') else ''}")
+    click.echo(_printable(
+        f"file {m.get('experiment_file')}  spec hash {str(m.get('spec_hash'))[:16]}  "
+        f"vsexp {m.get('vsexp_version')}  engine {m.get('engine_version')}  "
+        f"git {str(git.get('commit'))[:10]}{' (dirty)' if git.get('dirty') else ''}"))
     if m.get("overrides"):
-        click.echo("run with " + " ".join(f"--set {x}" for x in m["overrides"]))
-    click.echo(f"state {_state(name, m, results)}  started {m.get('started')}  "
-               f"ended {m.get('ended')}  episodes {len(runs)}/{m.get('episodes')}")
+        click.echo(_printable("run with " + " ".join(f"--set {x}" for x in m["overrides"])))
+    click.echo(f"state {_state(name, m, results)}  started {_printable(m.get('started'))}  "
+               f"ended {_printable(m.get('ended'))}  episodes {len(runs)}/{m['episodes']}")
     if runs.empty:
         click.echo("no episodes stored yet")
         return
     cols = list(by) if by else group_columns(runs, m.get("group_by", m.get("swept", [])))
-    click.echo(summarize(runs, cols).to_string(index=False))
+    click.echo(_printable(summarize(runs, cols).to_string(index=False), lines=True))
 
 
 @main.command(epilog="""\b
@@ -348,8 +378,9 @@ def check(name: str, results: Path) -> None:
     if not len(exp.expect):
         click.echo(f"{name}: no [expect] table")
         return
-    if m.get("state") != "complete":
-        click.echo(f"note: {name} is {m.get('state')}; checking the {len(runs)} episodes stored")
+    if m["state"] != "complete":
+        click.echo(f"note: {name} is {_printable(m['state'])}; checking the {len(runs)} episodes "
+                   "stored")
     if not _expectations(exp.expect, runs):
         sys.exit(1)
 
@@ -363,18 +394,24 @@ with an `experiment` column; quote dotted parameter names: "controller.depth".
 Examples:
   vsexp query "SELECT experiment, status, count(*) AS n FROM runs GROUP BY ALL"
   vsexp query "SELECT \\"controller.depth\\", median(steps) FROM runs GROUP BY 1" --format csv
-  vsexp query "SELECT step, enorm FROM traces WHERE episode_id = 'rep=0' ORDER BY step"
+  vsexp query "SELECT step, enorm FROM traces WHERE experiment = 'ch15_ibvs'
+               AND episode_id = 'rep=0' ORDER BY step"
+
+The views hold exactly what each manifest records. DuckDB may read nothing else and write
+nothing: no COPY ... TO, read_text, ATTACH or extensions, unless --unsafe.
 """)
 @click.argument("sql")
 @RESULTS_OPTION
 @click.option("--format", "fmt", type=click.Choice(["table", "csv", "json"]), default="table",
               show_default=True, help="Output format.")
-def query(sql: str, results: Path, fmt: str) -> None:
+@click.option("--unsafe", is_flag=True,
+              help="The full DuckDB engine: it may then read and write any file you can.")
+def query(sql: str, results: Path, fmt: str, unsafe: bool) -> None:
     """Run SQL over the runs and traces of every stored experiment (DuckDB, in place)."""
     from vsexp.query import query as run_query
 
     _require_database(results)
-    df = run_query(sql, results)
+    df = run_query(sql, results, unsafe=unsafe)
     if fmt == "csv":
         click.echo(df.to_csv(index=False), nl=False)
     elif fmt == "json":
