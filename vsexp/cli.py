@@ -374,7 +374,10 @@ def check(name: str, results: Path) -> None:
     from vsexp.runner import stored_experiment
 
     m, runs = _stored(name, results)
-    exp = stored_experiment(m)
+    try:
+        exp = stored_experiment(m)
+    except VsexpError as e:  # its message quotes stored text
+        raise VsexpError(_printable(e)) from None
     if not len(exp.expect):
         click.echo(f"{name}: no [expect] table")
         return

@@ -287,9 +287,10 @@ PART_METADATA = _record({}, {
 
 
 def _why(e: BaseException) -> str:
-    if isinstance(e, OSError) and e.strerror:
-        return e.strerror
-    return " ".join(str(e).split()) or type(e).__name__
+    """What went wrong, short: the system's words for an errno (Arrow's included)."""
+    text = " ".join(str(e.strerror if isinstance(e, OSError) and e.strerror else e).split())
+    errno = re.search(r"\[errno (\d+)\]", text)
+    return os.strerror(int(errno[1])) if errno else text or type(e).__name__
 
 
 def no_link(path: Path) -> Path:
