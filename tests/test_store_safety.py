@@ -409,9 +409,15 @@ def test_stored_text_is_printed_without_control_characters(stored, copy):
     path.write_text(json.dumps(m))
     outputs = [_cli(*args, "--results", copy).output for args in
                (["ls"], ["show", NAME], ["check", NAME], ["plan", stored[0]])]
+    m["spec_hash"] = "changed"  # plan and run then quote the stored overrides
+    path.write_text(json.dumps(m))
+    outputs += [_cli(*args).output for args in
+                (["plan", stored[0], "--results", copy], _run_args(stored, copy))]
     for out in outputs:
         assert not any(c in out for c in "\x1b\x07\r\x9b\u202e"), repr(out)
     assert "red" in outputs[1] and "failed 000-00000: ]0;owned[2J[31mred1m" in outputs[3]
+    for i in (1, 4, 5):  # show, plan and run (a conflict) quote the overrides
+        assert "--set ]0;owned[2J[31mred1m" in outputs[i], outputs[i]
 
 
 # --- issue 8: the query example -------------------------------------------------------------------
@@ -429,3 +435,20 @@ def test_the_traces_example_of_query_help_reads_one_experiment(tmp_path):
     r = _cli("query", sql, "--results", results, "--format", "csv")
     steps = len(st.load("ch15_ibvs", results=results)[1])
     assert r.exit_code == 0 and len(r.output.splitlines()) == steps + 1 > 2, r.output
+
+
+def test_a_fifo_in_place_of_a_stored_file_is_never_opened(stored, copy):
+    """Reading a FIFO blocks until someone writes to it: the store refuses to open one."""
+    part = copy / NAME / "runs" / "000-00001.parquet"
+    part.unlink()
+    os.mkfifo(part)
+    r = _cli("plan", stored[0], "--results", copy)
+    assert r.exit_code == 0 and "stored 7 of 8 chunks" in r.output, r.output
+    _one_error_line(_cli("show", NAME, "--results", copy), str(part))
+    lock = copy / NAME / ".lock"
+    os.mkfifo(lock)
+    assert "running" in _cli("ls", "--results", copy).output
+    manifest = copy / NAME / "manifest.json"
+    manifest.unlink()
+    os.mkfifo(manifest)
+    _one_error_line(_cli("show", NAME, "--results", copy), str(manifest), "not a regular file")

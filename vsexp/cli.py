@@ -54,8 +54,8 @@ class _Main(click.Group):
     def invoke(self, ctx: click.Context) -> Any:
         try:
             return super().invoke(ctx)
-        except VsexpError as e:
-            click.echo(f"error: {e}", err=True)
+        except VsexpError as e:  # its message may quote stored text
+            click.echo(f"error: {_printable(e, lines=True)}", err=True)
             ctx.exit(2)
         except BrokenPipeError:  # `vsexp ... | head`: the reader left; stop quietly
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
@@ -229,7 +229,8 @@ def plan(experiment: Path, overrides: tuple[str, ...], results: Path, limit: int
                                                  if len(p.episodes) < p.total_episodes else ""))
     click.echo(f"groups {p.groups}, chunks {len(p.chunks)} of at most {p.chunk_size} episodes")
     if p.conflict:
-        click.echo(f"stored results cannot be resumed: {p.conflict} (run would need --force)")
+        why = _printable(p.conflict)  # it quotes the stored manifest
+        click.echo(f"stored results cannot be resumed: {why} (run would need --force)")
     else:
         click.echo(f"stored {len(p.stored)} of {len(p.chunks)} chunks, failed {len(p.failed)}")
         for cid in sorted(p.failed):
@@ -374,16 +375,13 @@ def check(name: str, results: Path) -> None:
     from vsexp.runner import stored_experiment
 
     m, runs = _stored(name, results)
-    try:
-        exp = stored_experiment(m)
-    except VsexpError as e:  # its message quotes stored text
-        raise VsexpError(_printable(e)) from None
+    exp = stored_experiment(m)
     if not len(exp.expect):
         click.echo(f"{name}: no [expect] table")
         return
     if m["state"] != "complete":
-        click.echo(f"note: {name} is {_printable(m['state'])}; checking the {len(runs)} episodes "
-                   "stored")
+        click.echo(f"note: {name} is {_state(name, m, results)}; checking the {len(runs)} "
+                   "episodes stored")
     if not _expectations(exp.expect, runs):
         sys.exit(1)
 

@@ -29,6 +29,7 @@ import math
 import os
 import re
 import socket
+import stat
 import sys
 import time
 from collections.abc import Callable
@@ -168,6 +169,8 @@ def part_metadata(path: str | Path) -> dict[str, Any]:
     is not a readable part or its metadata is not of that shape (the runner then computes the
     chunk again)."""
     try:
+        if not _regular(Path(path)):
+            return {}
         raw = pq.read_schema(path).metadata or {}
         meta = json.loads(raw.get(METADATA_KEY, b"{}"))
         PART_METADATA(meta, "")
@@ -293,6 +296,12 @@ def _why(e: BaseException) -> str:
     return os.strerror(int(errno[1])) if errno else text or type(e).__name__
 
 
+def _regular(path: Path) -> bool:
+    """Whether `path` is a regular file (FileNotFoundError if it does not exist): a FIFO or a
+    device is never opened, since reading one can block or never end."""
+    return stat.S_ISREG(path.stat().st_mode)
+
+
 def no_link(path: Path) -> Path:
     """`path`, refused if it is a symbolic link: the store never follows one inside an experiment
     folder (a link could make it read, write or delete files anywhere)."""
@@ -396,6 +405,8 @@ class Store:
         no_link(self.root)
         no_link(path)
         try:
+            if not _regular(path):
+                raise self._damaged("not a regular file")
             with open(path, "rb") as f:
                 data = f.read(MANIFEST_LIMIT + 1)
         except FileNotFoundError:
@@ -601,8 +612,8 @@ def _pid_alive(pid: int) -> bool:
     except PermissionError:
         return True
     with contextlib.suppress(OSError, IndexError):
-        stat = Path(f"/proc/{pid}/stat").read_text()
-        return stat[stat.rindex(")") + 2] != "Z"
+        text = Path(f"/proc/{pid}/stat").read_text()
+        return text[text.rindex(")") + 2] != "Z"
     return True
 
 
@@ -636,6 +647,8 @@ class ExperimentLock:
     def _read(self) -> dict[str, Any] | str | None:
         """The holder ({pid, host, since}), None if there is no lock, or why it is unreadable."""
         try:
+            if not _regular(self.path):
+                return "not a regular file"
             with open(self.path, "rb") as f:
                 data = f.read(4096)
         except FileNotFoundError:
@@ -699,8 +712,13 @@ class ExperimentLock:
                 if why is None:
                     raise self._refusal(info)
                 self.say(f"note: taking over the stale lock {self.path}: {why}")
-                with contextlib.suppress(FileNotFoundError):
+                try:
                     self.path.unlink()
+                except FileNotFoundError:
+                    pass
+                except OSError as e:
+                    raise VsexpError(f"{self.path}: cannot remove the stale lock "
+                                     f"({_why(e)})") from None
         finally:
             with contextlib.suppress(FileNotFoundError):
                 tmp.unlink()
