@@ -245,7 +245,7 @@ def _map_of(shape: Shape, keys: re.Pattern[str] | None = None) -> Shape:
         if not isinstance(v, dict):
             raise _ShapeError(at, f"expected an object, got {_got(v)}")
         for k, x in v.items():
-            if keys is not None and not keys.match(k):
+            if keys is not None and not keys.fullmatch(k):
                 raise _ShapeError(at, f"unexpected key {k!r}")
             shape(x, f"{at}.{k}" if at else k)
     return check
@@ -391,7 +391,7 @@ class Store:
 
     def part_path(self, kind: str, chunk_id: str) -> Path:
         """Where the `kind` ("runs" or "traces") part of one chunk lives (checked: no links)."""
-        if not CHUNK_ID.match(chunk_id):
+        if not CHUNK_ID.fullmatch(chunk_id):
             raise ValueError(f"not a chunk id: {chunk_id!r}")
         return no_link(self.folder(kind) / f"{chunk_id}.parquet")
 
@@ -455,7 +455,7 @@ class Store:
     def part_ids(self, kind: str) -> set[str]:
         """Chunk ids that have a `kind` part on disk."""
         return {p.name.removesuffix(".parquet") for p in self._files(kind)
-                if _PART_FILE.match(p.name)}
+                if _PART_FILE.fullmatch(p.name)}
 
     def parts(self, kind: str, manifest: dict[str, Any]) -> list[Path]:
         """Exactly the `kind` parts `manifest` records, in chunk order: runs of chunks `done` or
@@ -480,8 +480,8 @@ class Store:
         files named as vsexp names them)."""
         for kind in KINDS:
             for p in self._files(kind):
-                if _PART_TMP.match(p.name) or (
-                        _PART_FILE.match(p.name) and p.name.removesuffix(".parquet") not in keep):
+                part = _PART_FILE.fullmatch(p.name)
+                if _PART_TMP.fullmatch(p.name) or (part and p.stem not in keep):
                     p.unlink()
         self._remove_root_temporaries()
 
@@ -489,8 +489,8 @@ class Store:
         if not no_link(self.root).is_dir():
             return
         for p in self.root.iterdir():
-            lock_tmp = _LOCK_TMP.match(p.name)
-            if _MANIFEST_TMP.match(p.name) or (lock_tmp and not _pid_alive(int(lock_tmp[1]))):
+            lock_tmp = _LOCK_TMP.fullmatch(p.name)
+            if _MANIFEST_TMP.fullmatch(p.name) or (lock_tmp and not _pid_alive(int(lock_tmp[1]))):
                 p.unlink()
 
     def clear(self) -> None:
@@ -498,7 +498,7 @@ class Store:
         names them; the lock stays."""
         for kind in KINDS:
             for p in self._files(kind):
-                if _PART_FILE.match(p.name) or _PART_TMP.match(p.name):
+                if _PART_FILE.fullmatch(p.name) or _PART_TMP.fullmatch(p.name):
                     p.unlink()
         self._remove_root_temporaries()
         with contextlib.suppress(FileNotFoundError):
