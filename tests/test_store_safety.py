@@ -187,6 +187,9 @@ def test_a_file_named_with_glob_characters_is_not_expanded(copy):
     shutil.copy(runs / "000-00001.parquet", runs / "[0]*.parquet")
     assert _count(copy) == 16
     assert len(st.load(NAME, results=copy)[0]) == 16
+    odd = copy.parent / "r[1]*?"  # glob characters in the results folder's own path
+    shutil.copytree(copy, odd)
+    assert _count(odd) == 16
 
 
 # --- 5. the manifest is the truth -----------------------------------------------------------------
