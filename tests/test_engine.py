@@ -189,6 +189,8 @@ BATCH_CASES = {
     "ibvs_desired": (IBVS, {"jacobian": "desired"}),
     "pbvs": (PBVS, {}),
     "pbvs_delta_gain_above_1": (PBVS, {"motion": "delta", "gain": 1.2}),
+    "pbvs_gain_0.9": (PBVS, {"gain": 0.9}),
+    "pbvs_gain_1_noisy_refits": (PBVS, {"gain": 1.0, "noise": 30.0}),
     "lines": (IBVSLines, {}),
     "ellipse": (IBVSEllipse, {}),
 }
@@ -207,8 +209,8 @@ def test_results_are_bit_identical_whatever_else_shares_the_batch(case):
     seeds = np.arange(B, dtype=np.uint64)
 
     def run(rows):
-        return ctor(cam, pose0=poses[rows], noise=0.2, seed=seeds[rows], record="none",
-                    **options).run().summary
+        return ctor(cam, pose0=poses[rows], seed=seeds[rows], record="none",
+                    **{"noise": 0.2, **options}).run().summary
 
     batch = run(slice(None))
     for i in range(0, B, 60):
@@ -238,3 +240,102 @@ def test_vmax_limits_pbvs_too():
     assert np.linalg.norm(free.history["vel"], axis=1).max() > 0.02
     assert np.linalg.norm(slow.history["vel"], axis=1).max() <= 0.02 + 1e-12
     assert slow.steps > free.steps
+
+
+# --------------------------------------------------------------------------- PBVS estimation
+
+
+@pytest.mark.parametrize("gain", [0.5, 0.9, 1.0])
+def test_pbvs_converges_for_any_gain_in_0_1(gain):
+    # the chapter's lambda is any fraction in (0, 1]; lambda = 1 moves all the way at once
+    r = PBVS(cam, gain=gain).run()
+    assert r.status == "converged"
+    np.testing.assert_allclose(r.pose[:3, 3], [0, 0, -1], atol=0.01)
+    if gain == 1.0:
+        assert r.steps <= 2
+
+
+def test_pbvs_tracking_recovers_from_a_stale_estimate():
+    # the step-0 estimate used as the prediction at the goal view: Gauss-Newton alone wanders
+    # off, so the residual check solves afresh (solvePnP from scratch is exact)
+    from vsexp.control.pbvs import solvepnp, track_pose
+
+    P_g = targets.mkgrid(2, 0.5)[None]
+    T_goal, T_start = se3.trans(0, 0, -1)[None], START[None]
+    uv_start = cam.project(P_g, pose=T_start)[0]
+    uv_goal = cam.project(P_g, pose=T_goal)[0]
+    stale = solvepnp(P_g, uv_start, cam.K[None])
+    model = cam.batch(1)
+    T = track_pose(stale, P_g, uv_goal, model, model.K, np.zeros(1))
+    np.testing.assert_allclose(T[0], se3.inv(T_goal[0]), atol=1e-9)
+
+
+def test_pbvs_traces_hold_the_estimated_camera_pose():
+    exact = PBVS(cam).run()
+    np.testing.assert_allclose(exact.history["pose_est"], exact.history["pose"], atol=1e-6)
+    noisy = PBVS(cam, noise=1.0, niter=40).run()
+    t_err = np.linalg.norm(noisy.history["pose_est"][:, :3, 3] - noisy.history["pose"][:, :3, 3],
+                           axis=1)
+    assert np.all(t_err > 0) and t_err.max() < 0.3  # the estimation error, visible and small
+    frame = noisy.to_dataframe()
+    est = ["est_x", "est_y", "est_z", "est_roll", "est_pitch", "est_yaw"]
+    true = ["x", "y", "z", "roll", "pitch", "yaw"]
+    err = frame[est].to_numpy() - frame[true].to_numpy()
+    np.testing.assert_allclose(np.abs(err[:, :3]).max(axis=1),
+                               np.abs(noisy.history["pose_est"][:, :3, 3]
+                                      - noisy.history["pose"][:, :3, 3]).max(axis=1))
+    assert IBVS(cam, niter=3).run().to_dataframe()[est].isna().all().all()
+
+
+def test_pbvs_estimated_pose_reaches_the_trace_store(tmp_path):
+    from click.testing import CliRunner
+
+    from vsexp.cli import main
+    from vsexp.store import load
+
+    path = tmp_path / "pbvs_est.toml"
+    path.write_text('name = "pbvs_est"\n[controller]\ntype = "pbvs"\nniter = 20\n'
+                    '[noise]\nsigma = 0.5\n[record]\nhistory = "full"\n')
+    out = CliRunner().invoke(main, ["run", str(path), "--results", str(tmp_path / "r"),
+                                    "--workers", "1", "--quiet"])
+    assert out.exit_code == 0, out.output
+    _, traces = load("pbvs_est", results=tmp_path / "r")
+    gap = (traces["est_x"] - traces["x"]).abs()
+    assert len(traces) == 21 and gap.notna().all() and 0 < gap.max() < 0.2
+
+
+# --------------------------------------------------------------------------- final errors
+
+
+def _err_at(pose, P_w, uv_star):
+    return np.max(np.linalg.norm(cam.project(P_w, pose=pose)[0] - uv_star, axis=-1))
+
+
+def test_final_err_px_is_the_true_projection_at_the_final_pose():
+    P_w = targets.mkgrid(2, 0.5)
+    uv_star = 512 + 200 * np.array([[-1, -1], [-1, 1], [1, 1], [1, -1]])
+    # an episode that ends after a last big move (diverged), and one under heavy noise
+    for r in (IBVS(cam, pose0=se3.trans(0, 0, -1) @ se3.rz(np.pi), diverge_limit=20.0).run(),
+              IBVS(cam, noise=3.0, niter=30).run()):
+        assert r.summary.final_err_px[0] == pytest.approx(_err_at(r.pose, P_w, uv_star),
+                                                          rel=1e-9)
+    assert r.summary.final_enorm[0] > 3.0  # the measured error: noise included
+
+
+# --------------------------------------------------------------------------- warnings
+
+
+@pytest.mark.parametrize("ctor, options, status", [
+    (IBVS, {"noise": 1e300}, "diverged"),
+    (IBVS, {"motion": "delta", "gain": 1e300, "diverge_limit": np.inf}, "diverged"),
+    (PBVS, {"gain": 1e300, "diverge_limit": np.inf}, "singular"),
+    (IBVSEllipse, {"model": CentralCamera(f=1e-300)}, "diverged"),
+])
+def test_extreme_values_end_with_a_status_and_no_warning(ctor, options, status):
+    import warnings
+
+    before = np.geterr()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert ctor(cam, **options).run().status == status
+    assert np.geterr() == before  # silenced for the run alone

@@ -72,3 +72,31 @@ def test_exercise_10_experiment_runs_through_the_cli_and_meets_its_expectations(
                                        "--results", str(tmp_path), "--workers", "1", "--quiet"])
     assert result.exit_code == 0, result.output
     assert "7 of 7 expectations hold" in result.output
+
+
+def test_noise_goes_on_the_grey_levels_seeded_per_episode():
+    # noise.sigma is in grey levels of an 8-bit image: it must change what is measured
+    clean = IBVSPhotometric(cam, pose0=START, niter=15).run()
+    noisy = IBVSPhotometric(cam, pose0=START, niter=15, noise=2.0, seed=3).run()
+    grey = (noisy.history["s"][0] - clean.history["s"][0]) * 255
+    assert 1.5 < grey.std() < 2.5 and abs(grey.mean()) < 0.3
+    assert not np.array_equal(noisy.history["pose"], clean.history["pose"])
+    again = IBVSPhotometric(cam, pose0=START, niter=15, noise=2.0, seed=3).run()
+    other = IBVSPhotometric(cam, pose0=START, niter=15, noise=2.0, seed=4).run()
+    np.testing.assert_array_equal(again.history["s"], noisy.history["s"])
+    assert not np.array_equal(other.history["s"], noisy.history["s"])
+
+
+def test_noisy_photometric_episodes_are_bit_identical_in_any_batch():
+    rng = np.random.default_rng(4)
+    poses = se3.trans(0, 0, -1) @ se3.exp(rng.normal(scale=0.03, size=(5, 6)))
+    seeds = np.arange(5, dtype=np.uint64) + 7
+    sigma = np.array([0.0, 1.0, 2.0, 3.0, 2.0])
+
+    def run(rows):
+        return IBVSPhotometric(cam, pose0=poses[rows], seed=seeds[rows], noise=sigma[rows],
+                               niter=30, record="none").run().summary
+
+    batch = run(slice(None))
+    assert batch.iloc[[2]].reset_index(drop=True).equals(run([2]))
+    assert batch.iloc[3:].reset_index(drop=True).equals(run(slice(3, None)))

@@ -19,7 +19,7 @@ from vsexp import rng, se3
 from vsexp.camera import CentralCamera
 from vsexp.control import kernels
 from vsexp.control.depth import estimate_inverse_depth
-from vsexp.control.pbvs import pbvs_motion, refine_pose, solvepnp
+from vsexp.control.pbvs import pbvs_motion, solvepnp, track_pose
 from vsexp.control.solve import condition_number, pinv, pinv_apply, rowsum
 from vsexp.features.base import Observation, Stack
 from vsexp.targets import transform_plane
@@ -30,7 +30,8 @@ STATUSES = ("running", "converged", "max_iter", "diverged", "behind_camera", "le
             "singular")
 RUNNING, CONVERGED, MAX_ITER, DIVERGED, BEHIND, LEFT, SINGULAR = range(len(STATUSES))
 
-_NOISE_STREAM = 1
+_NOISE_STREAM = 1  # pixel noise on the target points
+_IMAGE_NOISE_STREAM = 2  # noise on what rendering features measure (grey levels)
 
 
 @dataclass(frozen=True)
@@ -120,7 +121,14 @@ class History:
 
 @dataclass
 class EngineResult:
-    """One summary value per episode (arrays of shape (B,)) plus the recorded history."""
+    """One summary value per episode (arrays of shape (B,)) plus the recorded history.
+
+    final_enorm is the law's own error norm as the stopping rule saw it at the last step: the
+    measured features (noise included) for IBVS, the estimated remaining motion for PBVS.
+    final_err_px is noise-free, from the true projection of the target points at the final pose
+    (after the last step's motion): the largest distance (px) of a point from its desired image
+    position, so episodes with and without noise compare on the same footing.
+    """
 
     status: NDArray[np.int64]
     steps: NDArray[np.int64]
@@ -184,22 +192,30 @@ def observe(ep: Episodes, T_w_c: Array, k: int, noisy: bool, with_plane: bool = 
             with_image: bool = True) -> tuple[Observation, View]:
     """What the true camera sees of the target at step k, for every episode of `ep`.
 
-    Returns the observation (noisy pixels) and the noise-free `View`.
+    Returns the observation and the noise-free `View`. With `noisy`, each episode's noise
+    (σ = `ep.sigma`, its own seeded stream) goes on what the features measure: the target
+    points' pixels, or, for a feature that renders the image (`with_image`), its grey levels
+    (`Observation.noise`).
     """
     P_c, view = _view(ep.cam, T_w_c, ep.P_w)
     uv = view.uv
-    if noisy:
+    with_image &= ep.T_w_g is not None
+    if noisy and not with_image:
         noise = rng.normal(ep.seeds, k, uv.shape[1:], stream=_NOISE_STREAM)
         uv = uv + ep.sigma[:, None, None] * noise
     obs = Observation(uv, P_c, None)
     with_plane &= ep.plane_w is not None
-    with_image &= ep.T_w_g is not None
     if with_plane or with_image:
         T_c_w = se3.inv(T_w_c)
         if with_plane:
             obs.plane_c = transform_plane(ep.plane_w, T_c_w)
         if with_image:
             obs.T_c_g, obs.cam = T_c_w @ ep.T_w_g, ep.cam
+            if noisy:
+                def draw(shape, seeds=ep.seeds, sigma=ep.sigma):
+                    scale = sigma.reshape(-1, *([1] * len(shape)))
+                    return scale * rng.normal(seeds, k, shape, stream=_IMAGE_NOISE_STREAM)
+                obs.noise = draw
     return obs, view
 
 
@@ -220,7 +236,18 @@ def _norm(x: Array) -> Array:
 
 
 def simulate(task: Task, ep: Episodes) -> EngineResult:
-    """Run every episode to its end; see the module docstring."""
+    """Run every episode to its end; see the module docstring.
+
+    Floating-point overflow and invalid operations are silenced here, for the run alone: an
+    episode driven to extreme numbers (a gain of 1e300, noise of 1e300 px) gets non-finite
+    values, and those end it with a status (`diverged`, `singular`, `behind_camera`) rather
+    than printing numpy's warnings.
+    """
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        return _simulate(task, ep)
+
+
+def _simulate(task: Task, ep: Episodes) -> EngineResult:
     B, N = ep.size, ep.P_w.shape[1]
     ep = replace(ep, cam=ep.cam.batch(B), cam_model=ep.cam_model.batch(B))
     noisy = bool(np.any(ep.sigma > 0))
@@ -268,9 +295,9 @@ def simulate(task: Task, ep: Episodes) -> EngineResult:
             e = task.features.error(w.s_star, s)
             enorm = _norm(e)
         else:
-            st["T_c_g"] = (solvepnp(w.P_g, obs.uv, cm.K) if k == 0 else
-                           refine_pose(st["T_c_g"], w.P_g, obs.uv, cm))
-            motion, xi, v_pbvs = pbvs_motion(st["T_c_g"], w.T_cd_g, w.gain[:, 0])
+            T_c_g = (solvepnp(w.P_g, obs.uv, cm.K) if k == 0 else  # "T_c_g": the prediction
+                     track_pose(st["T_c_g"], w.P_g, obs.uv, cm, cm.K, w.sigma))
+            motion, xi, v_pbvs = pbvs_motion(T_c_g, w.T_cd_g, w.gain[:, 0])
             enorm = _norm(xi)
 
         # which episodes end before moving
@@ -309,12 +336,17 @@ def simulate(task: Task, ep: Episodes) -> EngineResult:
         v[~moving] = 0.0
 
         # move
-        if task.law == "pbvs" and task.motion == "exp":
-            D = np.where(moving[:, None, None], motion, np.eye(4))
-            if clipped is not None:  # vmax: the slowed motion where the speed was clipped
-                slow = clipped & moving
-                D[slow] = se3.exp(v[slow])
+        if task.law == "pbvs":
+            if task.motion == "exp":
+                D = np.where(moving[:, None, None], motion, np.eye(4))
+                if clipped is not None:  # vmax: the slowed motion where the speed was clipped
+                    slow = clipped & moving
+                    D[slow] = se3.exp(v[slow])
+            else:
+                D = se3.delta(v)
             T_next = T @ D
+            # the estimate carried through the commanded motion: next step's prediction
+            st["T_c_g"] = se3.inv(D) @ T_c_g
         elif task.motion == "exp":
             T_next = np.empty(T.shape)
             kernels.compose_exp(kernels.c_array(T), kernels.c_array(v), T_next)
@@ -329,8 +361,11 @@ def simulate(task: Task, ep: Episodes) -> EngineResult:
         end[moving & far] = DIVERGED
         if record:
             z_est = 1.0 / st["inv_z"] if "inv_z" in st else np.full_like(Z, np.nan)
-            history.add(idx, k, uv=obs.uv, pose=T_next, vel=v, enorm=enorm, jcond=jcond,
-                        z_true=Z, z_est=z_est, s=s if task.law == "ibvs" else xi)
+            # PBVS: the camera pose its estimate implies after the motion, T_w_g · (ᶜT̂_G)⁻¹
+            pose_est = (w.T_w_g @ se3.inv(st["T_c_g"]) if task.law == "pbvs" else
+                        np.full_like(T_next, np.nan))
+            history.add(idx, k, uv=obs.uv, pose=T_next, pose_est=pose_est, vel=v, enorm=enorm,
+                        jcond=jcond, z_true=Z, z_est=z_est, s=s if task.law == "ibvs" else xi)
         st["path_length"] += _norm(T_next[:, :3, 3] - T[:, :3, 3])
         st["T"] = T_next
 
@@ -338,7 +373,6 @@ def simulate(task: Task, ep: Episodes) -> EngineResult:
         if np.any(done):
             d = idx[done]
             out["status"][d], out["steps"][d], out["final_enorm"][d] = end[done], k, enorm[done]
-            out["final_err_px"][d] = np.max(_norm(view.uv[done] - w.uv_star[done]), axis=-1)
             for name in ("path_length", "retreat", "min_depth", "max_jcond", "first_left_image"):
                 out[name][d] = st[name][done]
             pose_out[d] = T_next[done]
@@ -348,6 +382,9 @@ def simulate(task: Task, ep: Episodes) -> EngineResult:
         if len(idx) == 0:
             break
 
+    # the true, noise-free projection at the final pose (after the last step's motion)
+    final_uv = _view(ep.cam, pose_out, ep.P_w)[1].uv
+    out["final_err_px"] = np.max(_norm(final_uv - ep.uv_star), axis=-1)
     pose_err_t, pose_err_r = _pose_error(pose_out, ep.T_w_goal)
     return EngineResult(out["status"], out["steps"], out["final_enorm"], out["final_err_px"],
                         pose_out, pose_err_t, pose_err_r, out["path_length"], out["retreat"],

@@ -17,10 +17,78 @@ from vsexp import se3, targets
 from vsexp.camera import CentralCamera
 from vsexp.control.pbvs import solvepnp
 from vsexp.engine import STATUSES, EngineResult, Episodes, Task, observe, simulate
+from vsexp.errors import Source, SpecError, VsexpError
 from vsexp.features import EllipseFeature, LineFeature, PhotometricFeature, PointFeature, Stack
+from vsexp.laws import depth_problem
 from vsexp.params import DEFAULT_ETERM, DEFAULT_GAIN
+from vsexp.spec import check_value
 
 Array = NDArray[np.float64]
+
+
+class ArgumentError(VsexpError, ValueError):
+    """An argument of the Python API that an experiment file would be refused for: the message
+    names the argument, the experiment key it stands for, and the spec's own words."""
+
+    def __init__(self, argument: str, key: str, message: str):
+        self.argument, self.key, self.message = argument, key, message
+        super().__init__(f"{argument} ({key}): {message}")
+
+
+_API = Source("<api>")
+
+
+def _check_one(argument: str, key: str, value) -> None:
+    """Validate a Python value as the spec validates `key`, or raise ArgumentError."""
+    try:
+        check_value(key, value, _API)
+    except SpecError as e:
+        raise ArgumentError(argument, key, e.message) from None
+
+
+def _check(argument: str, key: str, values: ArrayLike) -> None:
+    """Validate every distinct value of an argument (scalar or per episode) as the spec validates
+    `key`; raise ArgumentError with the spec's message on the first it refuses."""
+    for value in np.unique(np.asarray(values)).tolist():
+        _check_one(argument, key, value)
+
+
+def _check_settings(law: str, N: int, *, gain, depth, depth0, eterm, niter, jacobian, vmax,
+                    motion, fov, noise, record, cond_limit, diverge_limit, pstar) -> None:
+    """Refuse what `vsexp.spec` refuses for the same settings, with its messages."""
+    for argument, key, value in [
+            ("niter", "controller.niter", niter), ("noise", "noise.sigma", noise),
+            ("eterm", "controller.eterm", eterm), ("vmax", "controller.vmax", vmax),
+            ("depth0", "controller.depth0", depth0), ("jacobian", "controller.jacobian", jacobian),
+            ("motion", "controller.motion", motion), ("fov", "controller.fov", fov),
+            ("record", "record.history", record), ("cond_limit", "controller.cond_limit",
+                                                    cond_limit),
+            ("diverge_limit", "controller.diverge_limit", diverge_limit)]:
+        _check(argument, key, value)
+    g = np.asarray(gain, dtype=float)
+    if g.shape[-1:] == (6,):  # six diagonal gains (per episode): the spec's list form
+        for row in np.unique(g.reshape(-1, 6), axis=0).tolist():
+            _check_one("gain", "controller.gain", row)
+            if not any(x > 0 for x in row):
+                raise ArgumentError("gain", "controller.gain",
+                                    "all six gains are zero; expected at least one > 0")
+    else:
+        _check("gain", "controller.gain", g)
+    if isinstance(depth, str):
+        _check("depth", "controller.depth", depth)
+    elif depth is not None:
+        _check("depth", "controller.depth", np.asarray(depth, dtype=float))
+    if problem := depth_problem(law, depth):
+        raise ArgumentError("depth", "controller.depth", problem)
+    if pstar is not None:
+        if law != "ibvs":
+            raise ArgumentError("pstar", "desired.pstar", "desired image points need "
+                                f"controller.type = 'ibvs', not '{law}'; give desired.pose "
+                                "instead")
+        n_star = np.shape(pstar)[-2] if np.ndim(pstar) >= 2 else 0
+        if np.shape(pstar)[-1:] != (2,) or n_star != N:
+            raise ArgumentError("pstar", "desired.pstar", f"{n_star} points given; expected "
+                                f"{N}, one per target point")
 
 
 @dataclass
@@ -28,8 +96,10 @@ class Result:
     """What `.run()` returns: status, steps, final pose and the per-step history.
 
     history holds p (K, N, 2) measured at the start of each step, pose (K, 4, 4) after the step's
-    motion, vel (K, 6), enorm (K,), jcond (K,), z_true and z_est (K, N), s (K, m) — each with a
-    leading B axis (and NaN-padded to a common K) when the run was batched.
+    motion, pose_est (K, 4, 4) the camera pose that PBVS's estimate implies after the same motion
+    (NaN for IBVS; `pose_est - pose` is the estimation error), vel (K, 6), enorm (K,), jcond (K,),
+    z_true and z_est (K, N), s (K, m) — each with a leading B axis (and NaN-padded to a common
+    K) when the run was batched.
     """
 
     engine: EngineResult
@@ -67,8 +137,8 @@ class Result:
         if not h:
             return {}
         B = len(self.engine.steps)
-        rows = {"p": "uv", "pose": "pose", "vel": "vel", "enorm": "enorm", "jcond": "jcond",
-                "z_true": "z_true", "z_est": "z_est", "s": "s"}
+        rows = {"p": "uv", "pose": "pose", "pose_est": "pose_est", "vel": "vel", "enorm": "enorm",
+                "jcond": "jcond", "z_true": "z_true", "z_est": "z_est", "s": "s"}
         steps = np.unique(h["step"])
         pos = np.searchsorted(steps, h["step"])
         out = {}
@@ -84,10 +154,20 @@ class Result:
         return history_frame(self.engine.history)
 
 
+POSE_COLUMNS = ("x", "y", "z", "roll", "pitch", "yaw")
+ESTIMATE_COLUMNS = tuple(f"est_{c}" for c in POSE_COLUMNS)
+
+
 def history_frame(h: dict[str, NDArray]) -> pd.DataFrame:
-    """Long-form table of a history: scalars as columns, per-point values as lists."""
+    """Long-form table of a history: scalars as columns, per-point values as lists.
+
+    x … yaw are the camera pose after the step's motion (world-from-camera, `se3.to_xyzrpy`);
+    est_x … est_yaw, PBVS only (NaN otherwise), are the camera pose that the step's estimate of
+    the goal's pose implies after the same motion, T_w_g · (ᶜT̂_G)⁻¹ · D: in one row,
+    est_x − x … is the pose estimation error of that step.
+    """
     cols = ["episode", "step", "enorm", "jcond", "vx", "vy", "vz", "wx", "wy", "wz",
-            "x", "y", "z", "roll", "pitch", "yaw", "u", "v", "z_true", "z_est", "s"]
+            *POSE_COLUMNS, *ESTIMATE_COLUMNS, "u", "v", "z_true", "z_est", "s"]
     if not h:
         return pd.DataFrame({c: [] for c in cols})
     xyzrpy = se3.to_xyzrpy(h["pose"])
@@ -95,8 +175,11 @@ def history_frame(h: dict[str, NDArray]) -> pd.DataFrame:
             "jcond": h["jcond"]}
     for i, name in enumerate(["vx", "vy", "vz", "wx", "wy", "wz"]):
         data[name] = h["vel"][:, i]
-    for i, name in enumerate(["x", "y", "z", "roll", "pitch", "yaw"]):
+    estimate = se3.to_xyzrpy(h["pose_est"])
+    for i, name in enumerate(POSE_COLUMNS):
         data[name] = xyzrpy[:, i]
+    for i, name in enumerate(ESTIMATE_COLUMNS):
+        data[name] = estimate[:, i]
     data["u"] = list(h["uv"][..., 0])
     data["v"] = list(h["uv"][..., 1])
     for name in ("z_true", "z_est", "s"):
@@ -183,19 +266,27 @@ def build(law: str, cam: CentralCamera, P_g: ArrayLike, pose0: ArrayLike, *,
     B = len(T0)
     P_g = np.broadcast_to(np.asarray(P_g, dtype=float), (B, *np.shape(P_g)[-2:])).copy()
     N = P_g.shape[1]
+    gain = DEFAULT_GAIN[law] if gain is None else gain
+    eterm = DEFAULT_ETERM[law] if eterm is None else eterm
+    _check_settings(law, N, gain=gain, depth=depth, depth0=depth0, eterm=eterm, niter=niter,
+                    jacobian=jacobian, vmax=vmax, motion=motion, fov=fov, noise=noise,
+                    record=record, cond_limit=cond_limit, diverge_limit=diverge_limit,
+                    pstar=pstar)
     T_w_g = np.broadcast_to(np.eye(4) if target_pose is None else np.asarray(target_pose, float),
                             (B, 4, 4)).copy()
     P_w = P_g @ np.swapaxes(T_w_g[:, :3, :3], -1, -2) + T_w_g[:, None, :3, 3]
-    plane_w = None
-    if targets.is_planar(P_g[0]):
-        plane_w = targets.transform_plane(targets.plane_of(P_g[0]), T_w_g)
     model = cam if model is None else model
     features = _features(law, N, photometric)
+    # each episode's own plane: a non-finite target ends only its own episode (NaN plane)
+    planes = targets.planes_of(P_g)
+    if features is not None and features.uses_plane and \
+            np.any(np.isnan(planes[:, 0]) & np.all(np.isfinite(P_g), axis=(1, 2))):
+        raise ArgumentError("P", "target.points", f"controller.type = '{law}' needs a planar "
+                            "target (its interaction matrix uses the target's plane)")
+    plane_w = None if np.all(np.isnan(planes)) else targets.transform_plane(planes, T_w_g)
     depth_mode, depth_values = _depth_setting(depth, B, N, batched)
     task = Task(law="pbvs" if law == "pbvs" else "ibvs", features=features, depth=depth_mode,
                 jacobian=jacobian, motion=motion, fov=fov, record_every=_record_every(record))
-    gain = DEFAULT_GAIN[law] if gain is None else gain
-    eterm = DEFAULT_ETERM[law] if eterm is None else eterm
 
     # the goal: the desired camera pose in the world and the desired view of the target
     if pstar is not None:
@@ -219,7 +310,8 @@ def build(law: str, cam: CentralCamera, P_g: ArrayLike, pose0: ArrayLike, *,
     if features is not None:
         obs = observe(ep, T_w_goal, 0, noisy=False)[0]
         obs.uv = uv_star  # the desired view is the desired image, as given or projected
-        ep.s_star = features.measure(obs, ep.cam_model)
+        with np.errstate(over="ignore", invalid="ignore"):  # non-finite: the episode's status
+            ep.s_star = features.measure(obs, ep.cam_model)
     return Servo(task, ep, batched)
 
 
@@ -231,6 +323,11 @@ def IBVS(cam: CentralCamera, P: ArrayLike | None = None, pose0: ArrayLike | None
     P = targets.mkgrid(2, 0.5) if P is None else P
     pose0 = se3.trans(1, 1, -3) @ se3.rz(0.6) if pose0 is None else pose0
     if pstar is None and options.get("posef") is None:
+        n = np.shape(P)[-2]
+        if n != 4:
+            raise ArgumentError("pstar", "desired.pstar", f"4 points given; expected {n}, one "
+                                "per target point (the default pstar is the chapter's 4-point "
+                                "square: give pstar, or posef for the desired view)")
         pstar = np.asarray(cam.pp, dtype=float) + 200 * np.array([[-1, -1], [-1, 1], [1, 1],
                                                                  [1, -1]])
     return build("ibvs", cam, P, pose0, pstar=pstar, **options)
@@ -278,5 +375,5 @@ def IBVSPhotometric(cam: CentralCamera, P: ArrayLike | None = None,
                  **options)
 
 
-__all__ = ["IBVS", "PBVS", "STATUSES", "IBVSEllipse", "IBVSLines", "IBVSPhotometric", "Result",
-           "Servo", "build"]
+__all__ = ["IBVS", "PBVS", "STATUSES", "ArgumentError", "IBVSEllipse", "IBVSLines",
+           "IBVSPhotometric", "Result", "Servo", "build"]

@@ -39,6 +39,7 @@ import numpy as np
 
 from vsexp import targets
 from vsexp.errors import Source, SpecError
+from vsexp.laws import depth_problem
 from vsexp.params import PARAMS
 from vsexp.poses import format_pose, parse_pose
 
@@ -511,11 +512,8 @@ def check_combination(params: Mapping[str, Any], src: Source, episode: str = "",
             raise err("target.points", f"controller.type = '{ctype}' needs a planar target "
                       "(its interaction matrix uses the target's plane)", "controller.type")
     depth = params["controller.depth"]
-    if ctype in ("ibvs_ellipse", "ibvs_lines", "ibvs_photometric", "pbvs") and \
-            depth == "estimate":
-        raise err("controller.depth", "depth = 'estimate' is the point-feature estimator "
-                  f"(Eq. 15.13); controller.type = '{ctype}' takes 'true' or a constant",
-                  "controller.type")
+    if problem := depth_problem(ctype, depth):
+        raise err("controller.depth", problem, "controller.type")
     if isinstance(depth, list) and len(depth) != n:
         raise err("controller.depth", f"{len(depth)} depths given; expected {n}, one per target "
                   "point", "target.n", "target.points", "target.type")

@@ -63,7 +63,8 @@ RUN_METRICS: list[tuple[str, pa.DataType]] = [
     ("message", pa.string()),
 ]
 TRACE_SCALARS = ("enorm", "jcond", "vx", "vy", "vz", "wx", "wy", "wz",
-                 "x", "y", "z", "roll", "pitch", "yaw")
+                 "x", "y", "z", "roll", "pitch", "yaw",
+                 "est_x", "est_y", "est_z", "est_roll", "est_pitch", "est_yaw")
 TRACE_LISTS = ("u", "v", "z_true", "z_est", "s")
 
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")

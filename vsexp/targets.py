@@ -75,3 +75,21 @@ def plane_of(P: ArrayLike) -> Array:
     _, _, Vt = np.linalg.svd(P - centroid)
     normal = Vt[-1]
     return np.append(normal, -normal @ centroid)
+
+
+def planes_of(P: ArrayLike, tol: float = 1e-9) -> Array:
+    """The plane (a, b, c, d) of each point set (B, N, 3), as `plane_of` fits it: (B, 4), NaN
+    where a set is not planar (`is_planar`) or holds a non-finite point, so that one episode's
+    target never decides another's."""
+    P = np.asarray(P, dtype=float)
+    B, N = P.shape[:2]
+    finite = np.all(np.isfinite(P), axis=(1, 2))
+    Q = np.where(finite[:, None, None], P, 0.0)  # a stand-in for the SVD, masked below
+    centroid = Q.mean(axis=1)
+    _, sv, Vt = np.linalg.svd(Q - centroid[:, None], full_matrices=True)
+    sv = np.concatenate([sv, np.zeros((B, 3 - sv.shape[1]))], axis=1)  # N < 3: zeros
+    scale = tol * np.maximum(sv[:, 0], 1.0)
+    ok = finite & (N >= 3) & (sv[:, 1] > scale) & (sv[:, 2] <= scale)
+    n = Vt[:, -1]
+    d = -(n[:, 0] * centroid[:, 0] + n[:, 1] * centroid[:, 1] + n[:, 2] * centroid[:, 2])
+    return np.where(ok[:, None], np.concatenate([n, d[:, None]], axis=1), np.nan)

@@ -1,9 +1,12 @@
 """Position-based visual servoing (Sect. 15.1): batched pose estimation and the fractional move.
 
-The goal's pose relative to the camera is estimated from the observed points every step by
-Gauss–Newton on the reprojection error, warm-started from the previous step's estimate (the first
-step starts from OpenCV's `solvePnP`, the reference estimator). The camera then moves a fraction
-λ of the remaining motion ξ_Δ = ᶜξ_G ⊖ ᶜ*ξ_G, by SE(3) interpolation.
+The goal's pose relative to the camera is estimated from the observed points every step. The
+first step solves from scratch with OpenCV's `solvePnP` (the reference estimator); later steps
+track: the previous estimate is carried through the step's own commanded camera motion
+(ᶜT_G ← D⁻¹ · ᶜT_G for a camera motion D), refined by Gauss–Newton on the reprojection error,
+and solved afresh by `solvePnP` wherever the refined pose still explains the points poorly (see
+`refit_threshold`). The camera then moves a fraction λ ∈ (0, 1] of the remaining motion
+ξ_Δ = ᶜξ_G ⊖ ᶜ*ξ_G, by SE(3) interpolation; λ = 1 arrives in one step.
 """
 
 from __future__ import annotations
@@ -13,9 +16,15 @@ from numpy.typing import NDArray
 
 from vsexp import se3
 from vsexp.camera import CentralCamera, point_jacobian
-from vsexp.control.solve import pinv_apply
+from vsexp.control.solve import pinv_apply, rowsum
 
 Array = NDArray[np.float64]
+
+REFIT_PX = 1.0
+"""Reprojection residual (RMS per image coordinate, px) above which, without noise, a tracked
+estimate is re-solved from scratch: far above round-off, far below what a wrong pose leaves."""
+REFIT_SIGMAS = 3.0
+"""Noise allowance of the threshold, in pixel-noise standard deviations (see `refit_threshold`)."""
 
 
 def solvepnp(P_g: Array, uv: Array, K: Array) -> Array:
@@ -51,6 +60,50 @@ def refine_pose(T_c_g: Array, P_g: Array, uv: Array, cam: CentralCamera, iters: 
         delta, _ = pinv_apply(J, (uv - uv_hat).reshape(len(uv), -1))
         T_c_g = se3.exp(-delta) @ T_c_g
     return T_c_g
+
+
+def reprojection_rms(T_c_g: Array, P_g: Array, uv: Array, cam: CentralCamera) -> Array:
+    """RMS over the 2N image coordinates (px, (B,)) of uv (B, N, 2) minus the projection of the
+    goal points P_g (B, N, 3) at the estimates T_c_g (B, 4, 4); NaN where the pose is not finite
+    or a point falls behind the estimated camera."""
+    P_c = P_g @ np.swapaxes(T_c_g[:, :3, :3], -1, -2) + T_c_g[:, None, :3, 3]
+    with np.errstate(divide="ignore", invalid="ignore"):  # behind or at the camera: NaN below
+        d = uv - cam.project_camera(P_c)[0]
+    sq = rowsum(np.moveaxis((d * d).reshape(len(d), -1), -1, 0))  # fixed summation order
+    return np.where(np.all(P_c[..., 2] > 0, axis=-1), np.sqrt(sq / d[0].size), np.nan)
+
+
+def refit_threshold(sigma: Array) -> Array:
+    """REFIT_PX + REFIT_SIGMAS · σ (px, (B,)) for pixel noise σ (B,).
+
+    At the true pose the residuals are the noise, so the RMS of the 2N coordinates is about σ,
+    and the least-squares pose absorbs 6 of them: σ·sqrt(1 − 3/N) is expected. An RMS above
+    3σ has a chance below e⁻³⁶ for N = 4 (χ² with 2N − 6 degrees of freedom), so it flags a
+    tracked estimate caught in a wrong minimum, not noise.
+    """
+    return REFIT_PX + REFIT_SIGMAS * sigma
+
+
+def track_pose(T_pred: Array, P_g: Array, uv: Array, cam: CentralCamera, K: Array,
+               sigma: Array) -> Array:
+    """This step's estimates T_c_g (B, 4, 4) from predictions T_pred (the previous estimates
+    carried through the commanded motion): Gauss–Newton refined, and re-solved by `solvepnp`
+    where the residual exceeds `refit_threshold(sigma)` (the better of the two is kept).
+
+    K (B, 3, 3) is the controller's intrinsic matrix of `cam`. Each episode's result depends on
+    its own numbers alone (the fallback is decided per episode).
+    """
+    T = refine_pose(T_pred, P_g, uv, cam)
+    residual = reprojection_rms(T, P_g, uv, cam)
+    refit = ~(residual <= refit_threshold(sigma))
+    if np.any(refit):
+        T_new = solvepnp(P_g[refit], uv[refit], K[refit])
+        r_new = reprojection_rms(T_new, P_g[refit], uv[refit], cam.take(refit))
+        better = ~(residual[refit] <= r_new)  # a NaN residual is never the better one
+        sub = T[refit]
+        sub[better] = T_new[better]
+        T[refit] = sub
+    return T
 
 
 def pbvs_motion(T_c_g: Array, T_cd_g: Array, gain: Array) -> tuple[Array, Array, Array]:

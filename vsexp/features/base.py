@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -22,6 +23,10 @@ class Observation:
     plane_c: the target's plane (a, b, c, d) in the camera frame (B, 4), or None if not planar;
     T_c_g, cam: the goal's pose in the camera frame (B, 4, 4) and the true camera, for features
     that render what the camera sees (photometric); None otherwise.
+    noise: for those rendering features, this step's measurement noise: noise(shape) gives
+    (B, *shape) deviates of standard deviation σ (each episode's `noise.sigma`, its own seeded
+    stream), which the feature adds to what it measures in its own units; None when noise-free.
+    Their uv are then noise-free (they are not what such a feature measures).
     """
 
     uv: Array
@@ -29,6 +34,7 @@ class Observation:
     plane_c: Array | None
     T_c_g: Array | None = None
     cam: CentralCamera | None = None
+    noise: Callable[[tuple[int, ...]], Array] | None = None
 
 
 class Feature(Protocol):

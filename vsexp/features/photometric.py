@@ -11,6 +11,10 @@ Eq. 15.3 at that pixel and 1/Z from the plane. The gradient is estimated from th
 image itself, as a real system must: derivative-of-Gaussian filtering with `sigma` (in grid
 samples; 0 for plain central differences). The tests bound its difference from central
 differences of `measure`.
+
+Noise: intensities lie in [0, 1]; pixel noise σ (`noise.sigma`) is read in grey levels of an
+8-bit image, so each sampled intensity gets Gaussian noise of standard deviation σ / 255, drawn
+per episode and step (the same draws in any batch).
 """
 
 from __future__ import annotations
@@ -46,6 +50,10 @@ class Texture:
         return 0.5 + np.sum(self.amp * np.cos(arg), axis=-1)
 
 
+GREY_LEVEL = 1.0 / 255.0
+"""One grey level of an 8-bit image in intensity units: the unit of σ for intensities."""
+
+
 class PhotometricFeature:
     """s = intensities (B, n²) at an n × n pixel grid spanning `region` of the image's centre."""
 
@@ -68,7 +76,8 @@ class PhotometricFeature:
         return np.stack([u, v], -1).reshape(*u.shape[:-2], -1, 2)
 
     def measure(self, obs: Observation, cam: CentralCamera) -> Array:
-        """Render the plane through the true camera `obs.cam` (not the controller's model)."""
+        """Render the plane through the true camera `obs.cam` (not the controller's model), plus
+        `obs.noise` in grey levels."""
         xy = obs.cam.normalized(self.pixels(obs.cam))  # (B, M, 2)
         n_c, d_c = obs.plane_c[:, None, :3], obs.plane_c[:, None, 3]
         ray = np.concatenate([xy, np.ones_like(xy[..., :1])], -1)
@@ -79,6 +88,8 @@ class PhotometricFeature:
         R, t = obs.T_c_g[:, :3, :3], obs.T_c_g[:, :3, 3]
         P_g = (P_c - t[:, None, :]) @ R  # goal-frame coordinates of what each pixel sees
         image = self.texture(P_g[..., 0], P_g[..., 1])
+        if obs.noise is not None:
+            image = image + GREY_LEVEL * obs.noise(image.shape[1:])
         return np.where(lam > 0, image, np.nan)
 
     def depth_true(self, obs: Observation) -> Array:
