@@ -45,6 +45,13 @@ def _spec_message(tmp_path, text: str, overrides: list[str]) -> str:
     (PBVS, {"depth": "estimate"}, '[controller]\ntype = "pbvs"\n', ["controller.depth=estimate"]),
     (IBVSPhotometric, {"depth": "estimate"}, '[controller]\ntype = "ibvs_photometric"\n',
      ["controller.depth=estimate"]),
+    (PBVS, {"P": targets.mkgrid(2, 0.5)[:3]}, '[controller]\ntype = "pbvs"\n[target]\n'
+     'type = "points"\npoints = [[-0.25, -0.25, 0], [-0.25, 0.25, 0], [0.25, 0.25, 0]]\n', []),
+    (IBVSEllipse, {"P": targets.circle([0, 0, 0], 0.5, 4)}, '[controller]\n'
+     'type = "ibvs_ellipse"\n[target]\ntype = "circle"\nn = 4\n', []),
+    (IBVSLines, {"P": [[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1.0]]}, '[controller]\n'
+     'type = "ibvs_lines"\n[target]\ntype = "points"\n'
+     'points = [[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]]\n', []),
 ])
 def test_the_api_refuses_what_the_spec_refuses_with_its_message(tmp_path, ctor, kwargs, toml,
                                                                 overrides):

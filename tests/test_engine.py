@@ -266,7 +266,7 @@ def test_pbvs_tracking_recovers_from_a_stale_estimate():
     uv_goal = cam.project(P_g, pose=T_goal)[0]
     stale = solvepnp(P_g, uv_start, cam.K[None])
     model = cam.batch(1)
-    T = track_pose(stale, P_g, uv_goal, model, model.K, np.zeros(1))
+    T = track_pose(stale, P_g, uv_goal, model, np.zeros(1))
     np.testing.assert_allclose(T[0], se3.inv(T_goal[0]), atol=1e-9)
 
 

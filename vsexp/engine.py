@@ -1,6 +1,6 @@
 """The vectorised servo loop: B episodes step in lock-step on arrays with the episode axis first.
 
-Each step measures the target through the true camera (plus each episode's own pixel noise),
+Each step measures the target through the true camera (plus each episode's own noise),
 checks the termination conditions, computes the commanded velocity with the controller's camera
 model, and moves the camera. Episodes that finish leave the working set (their final state is
 written out), so the cost of a step follows the episodes still running; nothing branches on one
@@ -295,8 +295,9 @@ def _simulate(task: Task, ep: Episodes) -> EngineResult:
             e = task.features.error(w.s_star, s)
             enorm = _norm(e)
         else:
-            T_c_g = (solvepnp(w.P_g, obs.uv, cm.K) if k == 0 else  # "T_c_g": the prediction
-                     track_pose(st["T_c_g"], w.P_g, obs.uv, cm, cm.K, w.sigma))
+            # st["T_c_g"] is last step's estimate carried through last step's motion
+            T_c_g = (solvepnp(w.P_g, obs.uv, cm.K) if k == 0 else
+                     track_pose(st["T_c_g"], w.P_g, obs.uv, cm, w.sigma))
             motion, xi, v_pbvs = pbvs_motion(T_c_g, w.T_cd_g, w.gain[:, 0])
             enorm = _norm(xi)
 

@@ -19,7 +19,7 @@ from vsexp.control.pbvs import solvepnp
 from vsexp.engine import STATUSES, EngineResult, Episodes, Task, observe, simulate
 from vsexp.errors import Source, SpecError, VsexpError
 from vsexp.features import EllipseFeature, LineFeature, PhotometricFeature, PointFeature, Stack
-from vsexp.laws import depth_problem
+from vsexp.laws import depth_problem, points_problem
 from vsexp.params import DEFAULT_ETERM, DEFAULT_GAIN
 from vsexp.spec import check_value
 
@@ -80,6 +80,8 @@ def _check_settings(law: str, N: int, *, gain, depth, depth0, eterm, niter, jaco
         _check("depth", "controller.depth", np.asarray(depth, dtype=float))
     if problem := depth_problem(law, depth):
         raise ArgumentError("depth", "controller.depth", problem)
+    if problem := points_problem(law, N):
+        raise ArgumentError("P", "target.points", problem)
     if pstar is not None:
         if law != "ibvs":
             raise ArgumentError("pstar", "desired.pstar", "desired image points need "

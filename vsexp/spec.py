@@ -39,7 +39,7 @@ import numpy as np
 
 from vsexp import targets
 from vsexp.errors import Source, SpecError
-from vsexp.laws import depth_problem
+from vsexp.laws import depth_problem, points_problem
 from vsexp.params import PARAMS
 from vsexp.poses import format_pose, parse_pose
 
@@ -499,13 +499,8 @@ def check_combination(params: Mapping[str, Any], src: Source, episode: str = "",
         if len(params["desired.pstar"]) != n:
             raise err("desired.pstar", f"{len(params['desired.pstar'])} points given; expected "
                       f"{n}, one per target point", "target.n", "target.points", "target.type")
-    need = {"ibvs_ellipse": (5, "an ellipse is fitted to at least 5 boundary points"),
-            "ibvs_lines": (3, "three lines, through consecutive target points, fix the pose"),
-            "ibvs": (3, "three points fix the pose"), "pbvs": (4, "pose estimation needs 4")}
-    if ctype in need and n < need[ctype][0]:
-        raise err("target.n", f"controller.type = '{ctype}' needs at least {need[ctype][0]} "
-                  f"target points ({need[ctype][1]}); the target has {n}", "controller.type",
-                  "target.type", "target.points")
+    if problem := points_problem(ctype, n):
+        raise err("target.n", problem, "controller.type", "target.type", "target.points")
     if ctype in ("ibvs_ellipse", "ibvs_lines", "ibvs_photometric") and ttype == "points":
         P = np.asarray(params["target.points"], dtype=float)
         if np.linalg.svd(P - P.mean(0), compute_uv=False)[-1] > 1e-9 * np.abs(P).max():

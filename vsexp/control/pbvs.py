@@ -84,21 +84,22 @@ def refit_threshold(sigma: Array) -> Array:
     return REFIT_PX + REFIT_SIGMAS * sigma
 
 
-def track_pose(T_pred: Array, P_g: Array, uv: Array, cam: CentralCamera, K: Array,
+def track_pose(T_pred: Array, P_g: Array, uv: Array, cam: CentralCamera,
                sigma: Array) -> Array:
     """This step's estimates T_c_g (B, 4, 4) from predictions T_pred (the previous estimates
     carried through the commanded motion): Gauss–Newton refined, and re-solved by `solvepnp`
     where the residual exceeds `refit_threshold(sigma)` (the better of the two is kept).
 
-    K (B, 3, 3) is the controller's intrinsic matrix of `cam`. Each episode's result depends on
-    its own numbers alone (the fallback is decided per episode).
+    cam is the controller's (batched) camera model. Each episode's result depends on its own
+    numbers alone (the fallback is decided per episode).
     """
     T = refine_pose(T_pred, P_g, uv, cam)
     residual = reprojection_rms(T, P_g, uv, cam)
     refit = ~(residual <= refit_threshold(sigma))
     if np.any(refit):
-        T_new = solvepnp(P_g[refit], uv[refit], K[refit])
-        r_new = reprojection_rms(T_new, P_g[refit], uv[refit], cam.take(refit))
+        model = cam.take(refit)
+        T_new = solvepnp(P_g[refit], uv[refit], model.K)
+        r_new = reprojection_rms(T_new, P_g[refit], uv[refit], model)
         better = ~(residual[refit] <= r_new)  # a NaN residual is never the better one
         sub = T[refit]
         sub[better] = T_new[better]
