@@ -47,30 +47,42 @@ def solvepnp(P_g: Array, uv: Array, K: Array) -> Array:
     return T
 
 
-def refine_pose(T_c_g: Array, P_g: Array, uv: Array, cam: CentralCamera, iters: int = 3) -> Array:
-    """Gauss–Newton steps on the reprojection error from the estimates T_c_g (B, 4, 4).
-
-    Moving the camera by δ changes the predicted projections by J δ (Eq. 15.6), and the camera
-    moving by δ maps the goal pose to exp(-δ) T_c_g.
-    """
-    for _ in range(iters):
-        P_c = P_g @ np.swapaxes(T_c_g[:, :3, :3], -1, -2) + T_c_g[:, None, :3, 3]
-        uv_hat, _ = cam.project_camera(P_c)
-        J = point_jacobian(uv_hat, 1.0 / P_c[..., 2], cam.fpix, cam.u0, cam.v0)
-        delta, _ = pinv_apply(J, (uv - uv_hat).reshape(len(uv), -1))
-        T_c_g = se3.exp(-delta) @ T_c_g
-    return T_c_g
+def _reproject(T_c_g: Array, P_g: Array, uv: Array, cam: CentralCamera
+               ) -> tuple[Array, Array, Array]:
+    """The goal points in the estimated camera frames (B, N, 3), their projections (B, N, 2), and
+    the reprojection RMS (B,) of `reprojection_rms`."""
+    P_c = P_g @ np.swapaxes(T_c_g[:, :3, :3], -1, -2) + T_c_g[:, None, :3, 3]
+    with np.errstate(divide="ignore", invalid="ignore"):  # behind or at the camera: NaN below
+        uv_hat = cam.project_camera(P_c)[0]
+    d = uv - uv_hat
+    sq = rowsum(np.moveaxis((d * d).reshape(len(d), -1), -1, 0))  # fixed summation order
+    rms = np.where(np.all(P_c[..., 2] > 0, axis=-1), np.sqrt(sq / d[0].size), np.nan)
+    return P_c, uv_hat, rms
 
 
 def reprojection_rms(T_c_g: Array, P_g: Array, uv: Array, cam: CentralCamera) -> Array:
     """RMS over the 2N image coordinates (px, (B,)) of uv (B, N, 2) minus the projection of the
     goal points P_g (B, N, 3) at the estimates T_c_g (B, 4, 4); NaN where the pose is not finite
     or a point falls behind the estimated camera."""
-    P_c = P_g @ np.swapaxes(T_c_g[:, :3, :3], -1, -2) + T_c_g[:, None, :3, 3]
-    with np.errstate(divide="ignore", invalid="ignore"):  # behind or at the camera: NaN below
-        d = uv - cam.project_camera(P_c)[0]
-    sq = rowsum(np.moveaxis((d * d).reshape(len(d), -1), -1, 0))  # fixed summation order
-    return np.where(np.all(P_c[..., 2] > 0, axis=-1), np.sqrt(sq / d[0].size), np.nan)
+    return _reproject(T_c_g, P_g, uv, cam)[2]
+
+
+def refine_pose(T_c_g: Array, P_g: Array, uv: Array, cam: CentralCamera, iters: int = 2
+                ) -> tuple[Array, Array]:
+    """Gauss–Newton steps on the reprojection error from the estimates T_c_g (B, 4, 4); returns
+    the refined estimates and their `reprojection_rms` (B,).
+
+    Moving the camera by δ changes the predicted projections by J δ (Eq. 15.6), and the camera
+    moving by δ maps the goal pose to exp(-δ) T_c_g. From a prediction through the commanded
+    motion the start is close, and two steps reach round-off (convergence is quadratic).
+    """
+    P_c, uv_hat, rms = _reproject(T_c_g, P_g, uv, cam)
+    for _ in range(iters):
+        J = point_jacobian(uv_hat, 1.0 / P_c[..., 2], cam.fpix, cam.u0, cam.v0)
+        delta, _ = pinv_apply(J, (uv - uv_hat).reshape(len(uv), -1))
+        T_c_g = se3.exp(-delta) @ T_c_g
+        P_c, uv_hat, rms = _reproject(T_c_g, P_g, uv, cam)
+    return T_c_g, rms
 
 
 def refit_threshold(sigma: Array) -> Array:
@@ -93,8 +105,7 @@ def track_pose(T_pred: Array, P_g: Array, uv: Array, cam: CentralCamera,
     cam is the controller's (batched) camera model. Each episode's result depends on its own
     numbers alone (the fallback is decided per episode).
     """
-    T = refine_pose(T_pred, P_g, uv, cam)
-    residual = reprojection_rms(T, P_g, uv, cam)
+    T, residual = refine_pose(T_pred, P_g, uv, cam)
     refit = ~(residual <= refit_threshold(sigma))
     if np.any(refit):
         model = cam.take(refit)
