@@ -263,6 +263,10 @@ def build(law: str, cam: CentralCamera, P_g: ArrayLike, pose0: ArrayLike, *,
     pose of the goal seen from the camera, Cd_T_G (default SE3(0, 0, 1)); pstar instead gives
     the desired image points (point IBVS). Every numeric argument may be per episode (a leading
     B axis); a 6-vector gain is the diagonal gain of every episode.
+
+    Raises ArgumentError (a ValueError) for a setting that an experiment file would be refused
+    for, with the spec's message. Whatever it accepts, one episode's numbers decide that episode
+    alone: a non-finite target point ends its own episode (`diverged`), never the batch.
     """
     T0, batched = _batch_poses(pose0)
     B = len(T0)
@@ -369,7 +373,9 @@ def IBVSPhotometric(cam: CentralCamera, P: ArrayLike | None = None,
                     **options) -> Servo:
     """Photometric IBVS (Sect. 15.3.3): the intensities of a textured plane at a grid of
     pixels. The plane is the target's (default the 0.5 m square at Z = 0, whose corners serve
-    the summary metrics); the desired view is from posef (default SE3(0, 0, 1))."""
+    the summary metrics); the desired view is from posef (default SE3(0, 0, 1)). `noise` is
+    the standard deviation of the intensities' noise in grey levels of an 8-bit image (the
+    intensities span [0, 1], so σ = 1 is 1/255)."""
     P = targets.mkgrid(2, 0.5) if P is None else P
     pose0 = se3.trans(0.05, -0.05, -1.1) @ se3.rz(0.1) if pose0 is None else pose0
     return build("ibvs_photometric", cam, P, pose0, posef=posef,
