@@ -13,7 +13,9 @@ __version__ = "0.1.0"
 # Bump when a change alters the numbers the engine produces for a given spec, or changes a
 # setting's default (spec hashes leave defaults out): stored results with another engine
 # version are not mixed with new ones.
-ENGINE_VERSION = "2"
+ENGINE_VERSION = "3"
+# 3: PBVS carries its pose estimate through each step's motion (any gain in (0, 1] converges);
+#    photometric noise on grey levels; per-episode target planes; final_err_px at the final pose.
 
 _LAZY = {
     "CentralCamera": "vsexp.camera",

@@ -43,7 +43,7 @@ import pyarrow.parquet as pq
 
 from vsexp.errors import VsexpError
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 """Version of the runs and traces schemas; bump when adding columns (never remove or retype)."""
 
 METADATA_KEY = b"vsexp"
