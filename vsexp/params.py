@@ -153,7 +153,9 @@ PARAMS: dict[str, Param] = {
            "desired image points (N, 2) in pixels, points IBVS only; instead of desired.pose",
            structural=True, extra={"columns": 2}, used_by=("ibvs",)),
         # --- measurement
-        _p("noise.sigma", "float", 0.0, "Gaussian pixel noise standard deviation (px)", minimum=0,
+        _p("noise.sigma", "float", 0.0,
+           "Gaussian measurement noise standard deviation (px; for photometric features, grey "
+           "levels of an 8-bit image)", minimum=0,
            **_SERVO),
         # --- what is kept
         _p("record.history", "history", "none", "per-step history: 'none', 'full' or every k-th",
