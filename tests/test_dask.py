@@ -3,7 +3,10 @@ an exception or a killed worker isolated to its chunk, and resume across executo
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import socket
+import warnings
 
 import dask
 import distributed
@@ -14,7 +17,15 @@ from vsexp.spec import load_experiment
 
 
 def test_dask_local_cluster_stores_the_rows_of_the_local_pool(sweep, baseline, tmp_path):
-    res = runner.run(load_experiment(sweep), tmp_path, chunk_size=5, workers=2, executor="dask")
+    # the cluster takes no fixed port: with 8787 (Dask's default) taken, there is no warning
+    with socket.socket() as taken, warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        with contextlib.suppress(OSError):  # if it is taken already, all the better
+            taken.bind(("127.0.0.1", 8787))
+            taken.listen()
+        res = runner.run(load_experiment(sweep), tmp_path, chunk_size=5, workers=2,
+                         executor="dask")
+    assert not [w for w in caught if "already in use" in str(w.message)]
     assert res.ok and res.ran == 16
     assert_same_results(frames(tmp_path, "t_sweep"), baseline)
     session = res.store.read_manifest()["sessions"][-1]

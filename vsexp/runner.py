@@ -362,37 +362,82 @@ def _local_outputs(tasks: Iterator[ChunkTask], workers: int) -> Iterator[ChunkOu
             yield ChunkOutput(cid, error=out.message) if isinstance(out, TaskFailed) else out
 
 
-def _dask_outputs(tasks: Iterator[ChunkTask], workers: int,
-                  scheduler: str | None) -> Iterator[ChunkOutput]:
+DASK_TIMEOUT_ENV = "VSEXP_DASK_TIMEOUT"
+DEFAULT_DASK_TIMEOUT = 10.0
+"""Seconds to wait for a Dask scheduler to answer: a reachable one answers in milliseconds, so a
+longer wait only delays the message; `VSEXP_DASK_TIMEOUT` sets another value."""
+
+
+@contextlib.contextmanager
+def _dask_client(workers: int, scheduler: str | None) -> Iterator[Any]:
+    """A Dask client of `scheduler`, or of a LocalCluster of `workers` processes; closed (and the
+    cluster stopped) on exit. Connects at once, so a run can fail before it writes anything."""
     try:
         import logging
 
-        from distributed import Client, LocalCluster, as_completed
+        from distributed import Client, LocalCluster
     except ImportError:
         raise VsexpError("--executor dask needs Dask: pip install 'vsexp[dask]'") from None
     cluster = None
+    if scheduler:
+        timeout = _dask_timeout()
+        try:
+            client = Client(scheduler, timeout=timeout)
+        except ValueError as e:  # not an address
+            raise VsexpError(f"--scheduler {scheduler}: {e}") from None
+        except OSError as e:
+            raise VsexpError(f"cannot reach the Dask scheduler {scheduler} within {timeout:g} s "
+                             f"({_os_reason(e)}); is `dask scheduler` running there? "
+                             f"({DASK_TIMEOUT_ENV} sets the wait)") from None
+    else:
+        # no dashboard; the scheduler's HTTP server on any free loopback port, not on 8787
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                               dashboard_address=None, silence_logs=logging.ERROR,
+                               scheduler_kwargs={"dashboard_address": "127.0.0.1:0"})
+        client = Client(cluster)
     try:
-        if scheduler:
-            client = Client(scheduler, timeout="20s")
-        else:
-            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=None, silence_logs=logging.ERROR)
-            client = Client(cluster)
-    except OSError as e:
-        raise VsexpError(f"cannot reach the Dask scheduler {scheduler}: {e}") from None
-    try:
-        futures = {client.submit(execute_chunk, t, pure=False, key=f"vsexp-{t.chunk_id}-"
-                                 f"{os.getpid()}-{time.time_ns()}"): t.chunk_id for t in tasks}
-        for fut in as_completed(futures):
-            try:
-                yield fut.result()
-            except Exception as e:  # a worker died or the cluster went away
-                yield ChunkOutput(futures[fut], error=f"{type(e).__name__}: {e}")
-            fut.release()
+        yield client
     finally:
-        client.close()
+        client.close(timeout=DEFAULT_DASK_TIMEOUT)
         if cluster is not None:
-            cluster.close()
+            cluster.close(timeout=DEFAULT_DASK_TIMEOUT)
+
+
+def _os_reason(e: BaseException | None) -> str:
+    """The first system error message in the chain of `e` (Dask wraps them in a timeout)."""
+    while e is not None:
+        if isinstance(e, OSError) and e.strerror:
+            return e.strerror
+        e = e.__cause__ or e.__context__
+    return "no answer"
+
+
+def _dask_timeout() -> float:
+    raw = os.environ.get(DASK_TIMEOUT_ENV)
+    if raw is None:
+        return DEFAULT_DASK_TIMEOUT
+    try:
+        value = float(raw)
+    except ValueError:
+        value = float("nan")
+    if not 0 < value < float("inf"):
+        raise VsexpError(f"{DASK_TIMEOUT_ENV}={raw!r}: expected a number of seconds above 0")
+    return value
+
+
+def _dask_outputs(tasks: Iterator[ChunkTask], client: Any) -> Iterator[ChunkOutput]:
+    """Each chunk's output as it finishes on the cluster of `client`; a chunk whose worker died
+    (once more than Dask's `allowed-failures` allow) or whose cluster went away is an error."""
+    from distributed import as_completed
+
+    futures = {client.submit(execute_chunk, t, pure=False, key=f"vsexp-{t.chunk_id}-"
+                             f"{os.getpid()}-{time.time_ns()}"): t.chunk_id for t in tasks}
+    for fut in as_completed(futures):
+        try:
+            yield fut.result()
+        except Exception as e:  # a worker died or the cluster went away
+            yield ChunkOutput(futures[fut], error=f"{type(e).__name__}: {e}")
+        fut.release()
 
 
 # --- the run --------------------------------------------------------------------------------------
@@ -416,7 +461,8 @@ def run(exp: Any, results: str | Path = "results", *, chunk_size: int | None = N
         raise VsexpError(f"--workers must be at least 1 (got {workers})")
     t0 = time.perf_counter()
     store = st.Store(results, exp.name)
-    with store.lock():
+    dask = _dask_client(workers, scheduler) if executor == "dask" else contextlib.nullcontext()
+    with dask as client, store.lock():  # connect first: an unreachable scheduler writes nothing
         discarding = force and store.exists()
         if force:  # before planning, so even an unreadable manifest can be started afresh
             store.clear()
@@ -444,7 +490,7 @@ def run(exp: Any, results: str | Path = "results", *, chunk_size: int | None = N
             progress.start(len(plan.episodes), skipped)
         tasks = _Tasks(plan, todo)
         outputs = (_local_outputs(tasks.each(), workers) if executor == "local"
-                   else _dask_outputs(tasks.each(), workers, scheduler))
+                   else _dask_outputs(tasks.each(), client))
         try:
             with contextlib.closing(outputs):
                 for out in outputs:
