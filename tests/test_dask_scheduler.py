@@ -87,8 +87,11 @@ def dask_cluster(logs: Path, **env: str) -> Iterator[Cluster]:
     finally:
         if client is not None:
             client.close(timeout=10)
-        for proc in reversed(procs):
-            _kill(proc)
+        for proc in procs:  # every group first, so that one slow exit cannot spare another
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGKILL)
+        for proc in procs:
+            proc.wait(timeout=30)
 
 
 def _run(args: list[str], **env: str) -> tuple[int, str, float]:
@@ -300,3 +303,15 @@ def test_the_wait_for_an_unreachable_scheduler_is_the_stated_timeout(sweep, tmp_
                    scheduler=f"tcp://127.0.0.1:{_free_port()}")
     assert 1 <= time.monotonic() - t0 < 6
     assert not list(tmp_path.iterdir())
+
+
+def test_force_with_an_unreachable_scheduler_discards_nothing(sweep, tmp_path, monkeypatch):
+    # --force clears the stored results under the lock, so the scheduler must answer first
+    stored = runner.run(load_experiment(sweep), tmp_path, workers=1)
+    assert stored.ok
+    before = _tree(tmp_path)
+    monkeypatch.setenv(runner.DASK_TIMEOUT_ENV, "1")
+    with pytest.raises(VsexpError, match="cannot reach the Dask scheduler"):
+        runner.run(load_experiment(sweep), tmp_path, executor="dask", force=True,
+                   scheduler=f"tcp://127.0.0.1:{_free_port()}")
+    assert _tree(tmp_path) == before
