@@ -236,6 +236,44 @@ def test_worker_sigkilled_mid_chunk_then_resume_gives_the_uninterrupted_rows(
     assert_same_results(frames(results, "t_kill"), whole)
 
 
+def test_scheduler_killed_mid_run_fails_the_rest_in_one_line_each_then_resumes(long_sweep,
+                                                                             tmp_path):
+    path, whole = long_sweep
+    results = tmp_path / "r"
+    args = ["run", str(path), "--results", str(results), "-q", "--chunk-size", "2"]
+    with dask_cluster(tmp_path / "logs") as cluster:
+        proc = cli_process([*args, "--scheduler", cluster.address])
+        try:
+            deadline = time.monotonic() + RUN_TIMEOUT
+            while sum(e["state"] == "done"
+                      for e in _manifest(results, "t_kill")["chunks"].values()) < 2:
+                assert proc.poll() is None, proc.communicate()[0]
+                assert time.monotonic() < deadline, "the run did not get going"
+                time.sleep(0.02)
+            os.killpg(cluster.groups[0], signal.SIGKILL)  # the scheduler
+            t0 = time.monotonic()
+            out = proc.communicate(timeout=RUN_TIMEOUT)[0]
+            seconds = time.monotonic() - t0
+        finally:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 1, out
+    assert seconds < runner.DEFAULT_DASK_TIMEOUT + 30
+    manifest = _manifest(results, "t_kill")
+    failed = [e["message"] for e in manifest["chunks"].values() if e["state"] == "error"]
+    assert manifest["state"] == "failed" and 1 <= len(failed) <= 14
+    # pending chunks are cancelled as the connection is lost (one being fetched at that moment
+    # fails with the closed connection instead); each says why in one line
+    assert all("\n" not in m for m in failed), failed
+    assert any("scheduler-connection-lost" in m for m in failed), failed
+    # what it will do, the summary, and one line per failed chunk (as it fails, and at the end)
+    assert "Traceback" not in out and len(out.splitlines()) == 2 + 2 * len(failed), out
+
+    again = runner.run(load_experiment(path), results, workers=2)
+    assert again.ok and again.ran == 2 * len(failed)
+    assert_same_results(frames(results, "t_kill"), whole)
+
+
 # --- an unreachable scheduler --------------------------------------------------------------------
 
 

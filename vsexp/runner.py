@@ -395,12 +395,17 @@ def _dask_client(workers: int, scheduler: str | None) -> Iterator[Any]:
                                dashboard_address=None, silence_logs=logging.ERROR,
                                scheduler_kwargs={"dashboard_address": "127.0.0.1:0"})
         client = Client(cluster)
+    # a lost scheduler is reported per chunk (`_dask_outputs`), not by the client's tracebacks
+    client_log = logging.getLogger("distributed.client")
+    level = client_log.level
+    client_log.setLevel(logging.CRITICAL)
     try:
         yield client
     finally:
         client.close(timeout=DEFAULT_DASK_TIMEOUT)
         if cluster is not None:
             cluster.close(timeout=DEFAULT_DASK_TIMEOUT)
+        client_log.setLevel(level)
 
 
 def _os_reason(e: BaseException | None) -> str:
@@ -435,8 +440,10 @@ def _dask_outputs(tasks: Iterator[ChunkTask], client: Any) -> Iterator[ChunkOutp
     for fut in as_completed(futures):
         try:
             yield fut.result()
-        except Exception as e:  # a worker died or the cluster went away
-            yield ChunkOutput(futures[fut], error=f"{type(e).__name__}: {e}")
+        except Exception as e:  # a worker died or the cluster went away: one line, then detail
+            text = str(e).strip()
+            yield ChunkOutput(futures[fut], error=f"{type(e).__name__}: {text.splitlines()[0]}"
+                              if text else type(e).__name__, detail=text or None)
         fut.release()
 
 
