@@ -55,11 +55,19 @@ def test_an_estimate_behind_the_camera_is_rejected():
 
 
 def test_a_start_at_inverse_depth_zero_cannot_servo():
-    """Started from 1/Z = 0 the Jacobian's translational columns vanish: the first step is
-    singular, where the chapter's run would need translation."""
-    from vsexp import IBVS
+    """Started from 1/Z = 0 the Jacobian's translational columns vanish: the stack has rank 3,
+    so no translation can be commanded, where the chapter's run needs it. The API therefore
+    refuses that start (and a depth of 0) with the spec's message, and a small depth works."""
+    import pytest
 
-    with np.errstate(divide="ignore"):  # the recorded depth of that start is 1/0 = inf
-        r = IBVS(cam, depth="estimate", depth0=np.inf).run()
-    assert (r.status, r.steps) == ("singular", 0)
+    from vsexp import IBVS
+    from vsexp.errors import VsexpError
+
+    uv, _ = cam.project(P_W, pose=np.eye(4))
+    J = cam.visjac_p(np.asarray(uv, dtype=float), np.inf)
+    assert np.array_equal(J[:, :3], np.zeros((8, 3)))
+    assert np.linalg.matrix_rank(J) == 3
+    for start, expected in ((np.inf, "expected a finite number"), (0.0, "expected a number > 0")):
+        with pytest.raises(VsexpError, match=expected):
+            IBVS(cam, depth="estimate", depth0=start)
     assert IBVS(cam, depth="estimate", depth0=0.1).run().status == "converged"

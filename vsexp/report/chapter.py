@@ -247,7 +247,7 @@ def fig15_10(depth: Experiment) -> Figure:
           "(thin black) depth of the four points. The text's estimate \"was initially zero\": "
           "zero itself cannot start the estimator. A depth of 0 makes the Jacobian's "
           "translational columns (f/Z) infinite; an inverse depth of 0 removes them, so no "
-          "translation can be commanded (the step is singular) and Eq. 15.13 never sees the "
+          "translation can be commanded (the stacked Jacobian has rank 3) and Eq. 15.13 never sees the "
           "translational flow it estimates from. A positive start works, and the run starts "
           "near zero, at the value marked in (b) (docs/errata.md).", needs=(DEPTHEST,))
 def fig15_11(est: Experiment) -> Figure:
