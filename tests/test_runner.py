@@ -3,22 +3,28 @@
 from __future__ import annotations
 
 import json
+import multiprocessing as mp
+import time
 
 import numpy as np
 import pytest
-from runner_helpers import assert_same_results, frames
+from click.testing import CliRunner
+from runner_helpers import assert_same_results, cli_process, frames
 
 from vsexp import runner, store
+from vsexp.cli import main
 from vsexp.errors import VsexpError
+from vsexp.progress import Progress
 from vsexp.spec import load_experiment
 
 
 def _run(path, results, *, workers=1, chunk_size=None, limit=None, force=False,
-         overrides=(), executor="local"):
+         overrides=(), executor="local", chunk_timeout=None):
     exp = load_experiment(path, list(overrides))
     said: list[str] = []
     res = runner.run(exp, results, chunk_size=chunk_size, limit=limit, workers=workers,
-                     executor=executor, force=force, say=said.append)
+                     executor=executor, force=force, say=said.append,
+                     chunk_timeout=chunk_timeout)
     return res, said
 
 
@@ -152,3 +158,104 @@ def test_an_edited_manifest_is_not_trusted(sweep, tmp_path):
     s.write_manifest(m)
     with pytest.raises(VsexpError, match="chunks do not match"):
         _run(sweep, tmp_path)
+
+
+class _CountWorkers(Progress):
+    """Progress that also counts the worker processes alive while chunks finish."""
+
+    def __init__(self) -> None:
+        super().__init__(quiet=True)
+        self.workers: set[int] = set()
+
+    def advance(self, n: int) -> None:
+        super().advance(n)
+        self.workers |= {p.pid for p in mp.active_children()}
+
+
+def test_no_more_workers_start_than_there_are_chunks_to_run(sweep, tmp_path):
+    exp = load_experiment(sweep)
+    counted = _CountWorkers()
+    res = runner.run(exp, tmp_path, chunk_size=8, workers=min(6, runner.max_workers()),
+                     progress=counted)
+    assert res.ok and res.ran == 16
+    assert len(counted.workers) == 2  # two chunks: two workers, not six
+    m = store.Store(tmp_path, "t_sweep").read_manifest()
+    assert m["sessions"][-1]["workers"] == 2
+
+
+def test_a_worker_count_above_the_limit_is_refused_in_one_line(sweep, tmp_path):
+    most = runner.max_workers()
+    with pytest.raises(VsexpError, match=rf"--workers must be between 1 and {most} \("):
+        runner.run(load_experiment(sweep), tmp_path, workers=most + 1)
+    for count in (str(most + 1), str(10**30)):
+        r = CliRunner().invoke(main, ["run", str(sweep), "--results", str(tmp_path), "-q",
+                                      "--workers", count])
+        assert r.exit_code == 2, r.output
+        assert r.output.strip().splitlines() == [
+            f"error: --workers must be between 1 and {most} ({runner.WORKERS_PER_CPU} x the "
+            f"{most // runner.WORKERS_PER_CPU} CPUs available) (got {count})"]
+    assert not (tmp_path / "t_sweep").exists()
+
+
+def test_a_stopped_worker_times_its_chunk_out_and_the_run_goes_on(sweep, baseline, tmp_path,
+                                                                  monkeypatch):
+    monkeypatch.setenv(runner.FAULT_ENV, "stop:000-00001")
+    t0 = time.monotonic()
+    res, _ = _run(sweep, tmp_path, workers=2, chunk_size=3, chunk_timeout=3)
+    assert time.monotonic() - t0 < 60
+    assert res.failed == [("000-00001", "worker timed out after 3 s")] and res.ran == 13
+    assert not mp.active_children()  # the stopped worker was killed and reaped
+    m = store.Store(tmp_path, "t_sweep").read_manifest()
+    assert m["state"] == "failed"
+    assert m["chunks"]["000-00001"] | {"state": "error"} == m["chunks"]["000-00001"]
+    assert m["chunks"]["000-00001"]["message"] == "worker timed out after 3 s"
+
+    monkeypatch.delenv(runner.FAULT_ENV)
+    res, _ = _run(sweep, tmp_path, workers=2)
+    assert res.ok and res.ran == 3
+    assert_same_results(frames(tmp_path, "t_sweep"), baseline)
+
+
+def test_the_default_chunk_timeout_grows_with_the_chunk_from_a_floor(sweep, tmp_path):
+    plan = runner.make_plan(load_experiment(sweep), tmp_path, chunk_size=8)
+    assert [runner.default_chunk_timeout(plan, c) for c in plan.chunks] == [300.0, 300.0]
+    exp = load_experiment(sweep, ["controller.niter=100000"])
+    plan = runner.make_plan(exp, tmp_path, chunk_size=8)
+    step = runner.STEP_BOUND_S + runner.STEP_BOUND_PER_VALUE_S * 2 * 4  # 4 points
+    assert runner.default_chunk_timeout(plan, plan.chunks[0]) == pytest.approx(8 * 1e5 * step)
+
+
+def test_a_bad_chunk_timeout_is_refused(sweep, tmp_path):
+    for bad in (0, -1, float("inf"), float("nan")):
+        with pytest.raises(VsexpError, match="--chunk-timeout must be a positive number"):
+            runner.run(load_experiment(sweep), tmp_path, chunk_timeout=bad)
+    r = CliRunner().invoke(main, ["run", str(sweep), "--results", str(tmp_path),
+                                  "--chunk-timeout", "0"])
+    assert r.exit_code == 2 and "--chunk-timeout" in r.output
+
+
+def test_numpy_warnings_of_extreme_values_are_one_line_each(sweep, tmp_path):
+    proc = cli_process(["run", str(sweep), "--results", str(tmp_path), "-q", "-w", "1",
+                        "--set", "noise.sigma=1e200"])
+    out = proc.communicate(timeout=300)[0]
+    assert proc.returncode == 0, out
+    notes = [line for line in out.splitlines() if line.startswith("note: numpy warned")]
+    assert notes == ["note: numpy warned in chunk 000-00000: "
+                     "RuntimeWarning: overflow encountered in multiply"]
+    rest = [line for line in out.splitlines() if line not in notes]
+    assert len(rest) == 2 and "Warning" not in "".join(rest)  # "new run: ..." and the summary
+
+
+def test_check_of_a_stored_experiment_that_no_longer_loads_names_the_stored_file(sweep,
+                                                                                tmp_path):
+    _run(sweep, tmp_path, chunk_size=16)
+    s = store.Store(tmp_path, "t_sweep")
+    m = s.read_manifest()
+    m["experiment_text"] += "\n[camera]\nbogus = 1\n"
+    s.write_manifest(m)
+    r = CliRunner().invoke(main, ["check", "t_sweep", "--results", str(tmp_path)])
+    assert r.exit_code == 2
+    line, = r.output.strip().splitlines()
+    assert line.startswith("error: the experiment stored in the manifest of t_sweep no longer "
+                           f"loads: {sweep} (as stored): ")
+    assert "bogus" in line and "/tmp/tmp" not in line

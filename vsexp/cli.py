@@ -1,14 +1,18 @@
 """The `vsexp` command line: thin click commands that parse, call the library and print.
 
 Exit codes: 0 success; 1 a run or a check found failures (chunks in error, expectations not met);
-2 bad input (a `VsexpError`: printed as one line, no traceback); 130 interrupted.
+2 bad input (a `VsexpError`: printed as one line, no traceback); 130 interrupted (Ctrl-C, at any
+moment from the start of the command to its exit: one line, no traceback).
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import signal
 import sys
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -34,14 +38,58 @@ CHUNK_SIZE_OPTION = click.option("--chunk-size", type=click.IntRange(min=1), def
 _PLUGINS = {"report": ("vsexp.report.cli", "report", Path(__file__).parent / "report" / "cli.py")}
 
 
+def _interrupt_once(signum: int, frame: Any) -> None:
+    """The program's SIGINT handler: the first Ctrl-C raises KeyboardInterrupt; later ones are
+    ignored, so the clean-up it starts (stopping workers, recording the run) runs to its end."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    raise KeyboardInterrupt
+
+
+def _interrupted_late(signum: int, frame: Any) -> None:
+    """SIGINT once the command is done: end at once, as interrupted."""
+    os.write(2, b"interrupted\n")
+    os._exit(130)
+
+
+def _exit_status(code: Any) -> int:
+    """The process exit status of a SystemExit's code (a text is printed, and means 1)."""
+    if code is None or isinstance(code, int):
+        return int(code or 0)
+    click.echo(str(code), err=True)
+    return 1
+
+
 class _Main(click.Group):
     """The command group: the one place that turns a `VsexpError` (or an OSError from the file
-    system) into a one-line message and exit 2, and the loader of commands kept in other modules
-    (`_PLUGINS`)."""
+    system) into a one-line message and exit 2, and Ctrl-C into one line and exit 130; and the
+    loader of commands kept in other modules (`_PLUGINS`)."""
+
+    def main(self, args: Any = None, *rest: Any, **kwargs: Any) -> Any:
+        """As click's, and, when this is the program itself (arguments from the command line,
+        in the main thread), the owner of SIGINT from here to the end: a Ctrl-C at any moment
+        gives one line and exit 130, never click's `Aborted!`, a traceback, or death by the
+        signal while Python shuts down (the process exits as soon as the command is done)."""
+        run = super().main
+        if args is not None or threading.current_thread() is not threading.main_thread():
+            return run(args, *rest, **kwargs)
+        signal.signal(signal.SIGINT, _interrupt_once)
+        try:
+            run(args, *rest, **kwargs)
+            status = 0
+        except SystemExit as e:
+            status = _exit_status(e.code)
+        signal.signal(signal.SIGINT, _interrupted_late)
+        for stream in (sys.stdout, sys.stderr):
+            with contextlib.suppress(OSError, ValueError):  # a closed pipe: nothing more to say
+                stream.flush()
+        os._exit(status)
 
     def invoke(self, ctx: click.Context) -> Any:
         try:
             return super().invoke(ctx)
+        except KeyboardInterrupt:
+            click.echo("interrupted", err=True)
+            ctx.exit(130)
         except VsexpError as e:
             click.echo(f"error: {e}", err=True)
             ctx.exit(2)
@@ -134,33 +182,44 @@ Running again resumes: chunks already stored are skipped, failed ones rerun.
 @LIMIT_OPTION
 @CHUNK_SIZE_OPTION
 @click.option("--force", is_flag=True, help="Discard stored results of this experiment first.")
+@click.option("--chunk-timeout", type=click.FloatRange(min=0, min_open=True, max=1e9),
+              default=None, metavar="SECONDS",
+              help="Mark a chunk `error` when its worker is still busy after SECONDS (stopped or "
+                   "hung), kill that worker and go on (local executor)  [default: the chunk's "
+                   "episodes x its niter x 5 ms (more for many features), at least 300 s]")
 @click.option("--quiet", "-q", is_flag=True, help="No progress display.")
 def run(experiment: Path, workers: int | None, executor: str, scheduler: str | None,
         overrides: tuple[str, ...], results: Path, limit: int | None, chunk_size: int | None,
-        force: bool, quiet: bool) -> None:
-    """Run EXPERIMENT (a TOML file), store its results, then check its [expect] table."""
+        force: bool, chunk_timeout: float | None, quiet: bool) -> None:
+    """Run EXPERIMENT (a TOML file), store its results, then check its [expect] table.
+
+    --workers is at most 4 x the CPUs available, and no more workers start than there are
+    chunks to run. Ctrl-C stops the run (exit 130): what finished is stored, the manifest says
+    `interrupted`, and running again resumes.
+    """
     if scheduler:
         executor = "dask"
-    if executor == "local":  # the workers' imports then overlap this process's own
-        from vsexp.pool import warm_up
-
-        warm_up()
-    from vsexp import runner
-    from vsexp.progress import Progress
-
-    exp = _load(experiment, overrides)
     try:
+        if executor == "local":  # the workers' imports then overlap this process's own
+            from vsexp.pool import warm_up
+
+            warm_up()
+        from vsexp import runner
+        from vsexp.progress import Progress
+
+        exp = _load(experiment, overrides)
         res = runner.run(exp, results, chunk_size=chunk_size, limit=limit,
                          workers=workers or _cpus(), executor=executor, scheduler=scheduler,
-                         force=force, progress=Progress(quiet=quiet), say=click.echo)
+                         force=force, progress=Progress(quiet=quiet), say=click.echo,
+                         chunk_timeout=chunk_timeout)
+        click.echo(f"{exp.name}: {res.ran} episodes run, {res.skipped} already stored, "
+                   f"{len(res.failed)} chunks failed, {res.seconds:.1f} s -> {res.store.root}")
+        for cid, msg in res.failed:
+            click.echo(f"  chunk {cid}: {msg}")
+        met = not len(exp.expect) or _expectations(exp.expect, res.store.load_runs())
     except KeyboardInterrupt:
         click.echo("interrupted: what finished is stored; run again to resume", err=True)
         sys.exit(130)
-    click.echo(f"{exp.name}: {res.ran} episodes run, {res.skipped} already stored, "
-               f"{len(res.failed)} chunks failed, {res.seconds:.1f} s -> {res.store.root}")
-    for cid, msg in res.failed:
-        click.echo(f"  chunk {cid}: {msg}")
-    met = not len(exp.expect) or _expectations(exp.expect, res.store.load_runs())
     if res.failed or not met:
         sys.exit(1)
 

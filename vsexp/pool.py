@@ -3,7 +3,13 @@
 `concurrent.futures.ProcessPoolExecutor` marks the whole pool broken when one worker dies, and every
 pending task fails with it. Here each worker has its own pipe and runs one task at a time, so the
 parent always knows which task a dead worker held: that task alone is reported as failed, a fresh
-worker takes the dead one's place, and the other tasks go on.
+worker takes the dead one's place, and the other tasks go on. A task may carry a time limit: a
+worker still busy with it when the limit passes (stopped, hung, or just too slow) is killed and
+replaced the same way, so one stuck process never holds up the run.
+
+Workers ignore SIGINT (Ctrl-C reaches the whole process group; the parent decides what to stop),
+and so does the fork server, from its start: it inherits SIG_IGN, so a Ctrl-C while it imports
+the engine prints no traceback there.
 """
 
 from __future__ import annotations
@@ -12,6 +18,8 @@ import contextlib
 import multiprocessing as mp
 import os
 import signal
+import threading
+import time
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from multiprocessing.connection import Connection, wait
@@ -55,6 +63,10 @@ def _worker_main(conn: Connection, fn: Callable[[Any], Any]) -> None:
             return
 
 
+def _seconds(s: float | None) -> str:
+    return f"{s:.0f}" if s is not None and s >= 10 else f"{s:g}"
+
+
 def _describe_exit(code: int | None) -> str:
     if code is None:
         return "worker process stopped answering"
@@ -71,9 +83,20 @@ class _Worker:
     def __init__(self, ctx: Any, fn: Callable[[Any], Any]) -> None:
         self.conn, child = ctx.Pipe()
         self.proc = ctx.Process(target=_worker_main, args=(child, fn), daemon=True)
-        self.proc.start()
+        spawn = ctx.get_start_method() == "spawn"  # forkserver children inherit the server's
+        with _sigint_ignored() if spawn else contextlib.nullcontext():
+            self.proc.start()
         child.close()
         self.key: Any = None
+        self.limit: float | None = None  # the current task's time limit (s) and its deadline
+        self.deadline = float("inf")
+
+    def give(self, key: Any, payload: Any, limit: float | None) -> None:
+        """Send one task, with its time limit in seconds (None: no limit)."""
+        self.key, self.limit = key, limit
+        self.deadline = time.monotonic() + limit if limit is not None else float("inf")
+        with contextlib.suppress(OSError):  # a worker dead already: its sentinel says so
+            self.conn.send((key, payload))
 
     def stop(self) -> None:
         with contextlib.suppress(OSError):
@@ -83,6 +106,25 @@ class _Worker:
             self.proc.kill()
             self.proc.join()
         self.conn.close()
+
+
+@contextlib.contextmanager
+def _sigint_ignored() -> Iterator[None]:
+    """Start processes in here to have them ignore SIGINT from their first instruction: they
+    inherit SIG_IGN (and Python installs its KeyboardInterrupt handler only where SIGINT is not
+    ignored). This thread holds a Ctrl-C back meanwhile (blocked, not lost) and gets it after;
+    keep it short, as another thread of this process could receive the signal and drop it."""
+    if threading.current_thread() is not threading.main_thread() or not hasattr(
+            signal, "pthread_sigmask"):
+        yield
+        return
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    saved = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, saved)
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
 
 
 def _context(preload: tuple[str, ...] = VSEXP_WORKER_MODULES) -> Any:
@@ -105,7 +147,8 @@ def warm_up(preload: tuple[str, ...] = VSEXP_WORKER_MODULES) -> None:
     saved = {k: os.environ.get(k) for k in _WORKER_ENV}
     os.environ.update({k: os.environ.get(k) or v for k, v in _WORKER_ENV.items()})
     try:
-        forkserver.ensure_running()
+        with _sigint_ignored():
+            forkserver.ensure_running()
     finally:
         for k, v in saved.items():
             if v is None:
@@ -128,11 +171,13 @@ class SupervisedPool:
         self._fn = fn
         self._workers = [_Worker(self._ctx, fn) for _ in range(max(1, workers))]
 
-    def run(self, tasks: Iterable[tuple[Any, Any]]) -> Iterator[tuple[Any, Any]]:
+    def run(self, tasks: Iterable[tuple[Any, Any]],
+            limit: Callable[[Any], float | None] | None = None) -> Iterator[tuple[Any, Any]]:
         """Yield (key, result) for every (key, payload) of `tasks` as each finishes, in any order.
 
-        `tasks` is consumed lazily, one task each time a worker is free. A task whose worker dies
-        yields a `TaskFailed` result; the worker is replaced and the rest go on.
+        `tasks` is consumed lazily, one task each time a worker is free. A task whose worker dies,
+        or is still busy `limit(key)` seconds after the task was sent (None: no limit), yields a
+        `TaskFailed` result; the worker is killed if need be and replaced, and the rest go on.
         """
         pending = iter(tasks)
         exhausted = False
@@ -147,16 +192,16 @@ class SupervisedPool:
             except StopIteration:
                 exhausted = True
                 return
-            w.key = key
             busy[w.conn] = w
-            with contextlib.suppress(OSError):  # a worker dead already: its sentinel says so
-                w.conn.send((key, payload))
+            w.give(key, payload, limit(key) if limit is not None else None)
 
         for w in self._workers:
             feed(w)
         while busy:
             sentinels = {w.proc.sentinel: w for w in busy.values()}
-            ready = wait([*busy, *sentinels])
+            first = min(w.deadline for w in busy.values())
+            ready = wait([*busy, *sentinels],
+                         None if first == float("inf") else max(0.0, first - time.monotonic()))
             done: list[_Worker] = []
             for obj in ready:
                 w = busy.get(obj) if isinstance(obj, Connection) else sentinels.get(obj)
@@ -173,6 +218,14 @@ class SupervisedPool:
                 w.proc.join(timeout=5)
                 done.append(w)
                 yield w.key, TaskFailed(_describe_exit(w.proc.exitcode))
+            now = time.monotonic()
+            for w in [w for w in busy.values() if w.deadline <= now and w not in done]:
+                if w.conn.poll():  # it answered just in time: the next wait picks it up
+                    continue
+                w.proc.kill()  # SIGKILL ends a stopped process too
+                w.proc.join()
+                done.append(w)
+                yield w.key, TaskFailed(f"worker timed out after {_seconds(w.limit)} s")
             for w in done:
                 del busy[w.conn]
                 if not w.proc.is_alive():

@@ -7,7 +7,8 @@ never on the number of workers or the executor, so a later run can tell which ch
 
 Each episode draws from its own seed, so stored rows do not depend on how episodes were batched,
 which worker ran them, or where a run was interrupted and resumed. A failure in one chunk (an
-exception, or its worker process dying) marks that chunk's episodes `error` and the others go on.
+exception, its worker process dying, or its worker still busy when the chunk's time limit passes)
+marks that chunk's episodes `error` and the others go on.
 """
 
 from __future__ import annotations
@@ -15,11 +16,13 @@ from __future__ import annotations
 import contextlib
 import os
 import shlex
+import signal
 import socket
 import subprocess
 import sys
 import time
 import traceback
+import warnings
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from importlib import metadata
@@ -39,8 +42,20 @@ DEFAULT_CHUNK_SIZE = 1024
 KEY_COLUMNS = ("episode_id", "episode_index", "seed", "group")
 FAULT_ENV = "VSEXP_TEST_FAULT"
 """Test-only fault injection, a comma-separated list: "kill:<chunk id>" makes the worker running
-that chunk exit at once (as if killed), "raise:<chunk id>" makes that chunk raise. Read by the
-parent when it builds tasks and carried in the task, so it reaches workers started before."""
+that chunk exit at once (as if killed), "raise:<chunk id>" makes that chunk raise, "stop:<chunk
+id>" makes its worker stop itself with SIGSTOP (as if stopped from outside). Read by the parent
+when it builds tasks and carried in the task, so it reaches workers started before."""
+
+WORKERS_PER_CPU = 4
+"""--workers may be at most this many times the CPUs available: more only adds processes that
+fight over the cores (and each holds the engine in memory)."""
+CHUNK_TIMEOUT_FLOOR_S = 300.0
+"""The shortest default time limit of a chunk: covers a worker's start-up on a loaded machine."""
+STEP_BOUND_S = 5e-3
+STEP_BOUND_PER_VALUE_S = 1e-5
+"""A generous bound on one episode-step's time: STEP_BOUND_S, plus STEP_BOUND_PER_VALUE_S for
+each feature value (photometric features have thousands). The engine takes 1-300 us per
+episode-step for point features and about 4 ms for 64 x 64 photometric ones at B = 1."""
 
 _PACKAGES = ("numpy", "scipy", "pandas", "pyarrow", "click", "duckdb", "dask", "distributed")
 
@@ -106,6 +121,8 @@ class ChunkOutput:
     seconds: float = 0.0
     error: str | None = None
     detail: str | None = None
+    warnings: list[str] = field(default_factory=list)
+    """numpy's warnings while the engine ran, one line each, once per distinct text."""
 
 
 @dataclass
@@ -279,8 +296,10 @@ def stored_experiment(manifest: dict[str, Any]) -> Any:
         try:
             return load_experiment(path, manifest.get("overrides", []))
         except VsexpError as e:
+            # the message names the temporary copy, gone once this returns: name the stored one
+            where = f"{manifest.get('experiment_file') or name} (as stored)"
             raise VsexpError(f"the experiment stored in the manifest of {manifest.get('name')} "
-                             f"no longer loads: {e}") from None
+                             f"no longer loads: {str(e).replace(str(path), where)}") from None
 
 
 def _overrides(sets: Sequence[str]) -> str:
@@ -300,6 +319,8 @@ def execute_chunk(task: ChunkTask) -> ChunkOutput:
         faults = (task.fault or "").split(",")
         if f"kill:{task.chunk_id}" in faults:
             os._exit(70)
+        if f"stop:{task.chunk_id}" in faults:
+            os.kill(os.getpid(), signal.SIGSTOP)
         if f"raise:{task.chunk_id}" in faults:
             raise RuntimeError(f"fault injected by {FAULT_ENV}")
         from vsexp.batch import run_chunk
@@ -308,13 +329,18 @@ def execute_chunk(task: ChunkTask) -> ChunkOutput:
         records = task.frame.to_dict("records")
         params = [episode_params(task.exp, r) for r in records]
         seeds = [int(s) for s in task.frame["seed"]]
-        result = run_chunk(params, seeds)
+        # extreme but valid settings overflow in numpy: the parent reports each warning in one
+        # line, rather than the worker printing it with its source line
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", RuntimeWarning)
+            result = run_chunk(params, seeds)
         runs = _runs_table(task, result.runs)
         traces = _traces_table(task, result.traces)
     except Exception as e:
         return ChunkOutput(task.chunk_id, seconds=time.perf_counter() - t0,
                            error=f"{type(e).__name__}: {e}", detail=traceback.format_exc())
-    return ChunkOutput(task.chunk_id, runs, traces, time.perf_counter() - t0)
+    said = list(dict.fromkeys(f"{w.category.__name__}: {w.message}" for w in caught))
+    return ChunkOutput(task.chunk_id, runs, traces, time.perf_counter() - t0, warnings=said)
 
 
 def _runs_table(task: ChunkTask, metrics: pd.DataFrame) -> pa.Table:
@@ -354,11 +380,12 @@ def _error_table(task: ChunkTask, message: str) -> pa.Table:
 # --- executors ------------------------------------------------------------------------------------
 
 
-def _local_outputs(tasks: Iterator[ChunkTask], workers: int) -> Iterator[ChunkOutput]:
+def _local_outputs(tasks: Iterator[ChunkTask], workers: int,
+                   limit: Callable[[str], float | None] | None = None) -> Iterator[ChunkOutput]:
     from vsexp.pool import SupervisedPool, TaskFailed
 
     with SupervisedPool(workers, execute_chunk) as pool:
-        for cid, out in pool.run((t.chunk_id, t) for t in tasks):
+        for cid, out in pool.run(((t.chunk_id, t) for t in tasks), limit):
             yield ChunkOutput(cid, error=out.message) if isinstance(out, TaskFailed) else out
 
 
@@ -401,8 +428,14 @@ def _dask_outputs(tasks: Iterator[ChunkTask], workers: int,
 def run(exp: Any, results: str | Path = "results", *, chunk_size: int | None = None,
         limit: int | None = None, workers: int = 1, executor: str = "local",
         scheduler: str | None = None, force: bool = False, progress: Progress | None = None,
-        say: Callable[[str], None] = lambda s: None) -> RunResult:
+        say: Callable[[str], None] = lambda s: None,
+        chunk_timeout: float | None = None) -> RunResult:
     """Run the chunks of `exp` not yet stored under `results`, storing each as it finishes.
+
+    `workers` processes at most, and no more than there are chunks to run. A chunk still running
+    after `chunk_timeout` seconds (default: `default_chunk_timeout`, from its size) is marked
+    `error` and its worker killed and replaced (local executor). Ctrl-C stops the run: the
+    manifest then says `interrupted`, and what finished is stored.
 
     Resumes by default. Refuses if the stored results belong to another version of the
     experiment or another chunk layout (unless `force`, which discards them), or if another run
@@ -412,8 +445,13 @@ def run(exp: Any, results: str | Path = "results", *, chunk_size: int | None = N
     """
     if executor not in ("local", "dask"):
         raise VsexpError(f"--executor must be 'local' or 'dask' (got {executor!r})")
-    if workers < 1:
-        raise VsexpError(f"--workers must be at least 1 (got {workers})")
+    most = max_workers()
+    if not 1 <= workers <= most:
+        raise VsexpError(f"--workers must be between 1 and {most} ({WORKERS_PER_CPU} x the "
+                         f"{most // WORKERS_PER_CPU} CPUs available) (got {workers})")
+    if chunk_timeout is not None and not 0 < chunk_timeout < float("inf"):
+        raise VsexpError(f"--chunk-timeout must be a positive number of seconds "
+                         f"(got {chunk_timeout})")
     t0 = time.perf_counter()
     store = st.Store(results, exp.name)
     with store.lock():
@@ -430,22 +468,31 @@ def run(exp: Any, results: str | Path = "results", *, chunk_size: int | None = N
         store.tidy(keep=plan.stored)
         for c in todo:
             manifest["chunks"][c.id].update(state="pending", message=None)
+        workers = min(workers, len(todo))
         session = {"command": shlex.join(sys.argv), "host": socket.gethostname(),
                    "pid": os.getpid(), "executor": executor, "workers": workers,
                    "started": _now(), "ended": None, "ran": 0, "failed": 0}
         manifest.setdefault("sessions", []).append(session)
         manifest["state"] = "running"
-        store.write_manifest(manifest)
+        manifest.pop("message", None)
 
         failed: list[tuple[str, str]] = []
         ran = 0
         skipped = len(plan.episodes) - sum(c.size for c in todo)
-        if progress is not None:
-            progress.start(len(plan.episodes), skipped)
-        tasks = _Tasks(plan, todo)
-        outputs = (_local_outputs(tasks.each(), workers) if executor == "local"
-                   else _dask_outputs(tasks.each(), workers, scheduler))
+        warned: set[str] = set()
+        stopped_by: BaseException | None = None
         try:
+            store.write_manifest(manifest)
+            if progress is not None:
+                progress.start(len(plan.episodes), skipped)
+            tasks = _Tasks(plan, todo)
+            if not todo:
+                outputs: Iterator[ChunkOutput] = (o for o in ())
+            elif executor == "local":
+                limits = {c.id: chunk_timeout or default_chunk_timeout(plan, c) for c in todo}
+                outputs = _local_outputs(tasks.each(), workers, limits.get)
+            else:
+                outputs = _dask_outputs(tasks.each(), workers, scheduler)
             with contextlib.closing(outputs):
                 for out in outputs:
                     size = tasks.chunks[out.chunk_id].size
@@ -455,19 +502,93 @@ def run(exp: Any, results: str | Path = "results", *, chunk_size: int | None = N
                     else:
                         failed.append((out.chunk_id, out.error))
                         say(f"chunk {out.chunk_id} failed ({size} episodes): {out.error}")
+                    for w in out.warnings:
+                        if w not in warned:
+                            warned.add(w)
+                            say(f"note: numpy warned in chunk {out.chunk_id}: {w}")
                     session.update(ran=ran, failed=len(failed))
                     store.write_manifest(manifest)
                     if progress is not None:
                         progress.advance(size)
+        except BaseException as e:
+            stopped_by = e
+            raise
         finally:
             if progress is not None:
                 progress.close()
             states = [e["state"] for e in manifest["chunks"].values()]
-            manifest["state"] = ("complete" if all(s == "done" for s in states) else
-                                 "failed" if "error" in states else "partial")
+            if isinstance(stopped_by, KeyboardInterrupt):
+                manifest["state"] = "interrupted"
+            elif stopped_by is not None:
+                manifest["state"] = "failed"
+                manifest["message"] = f"the run stopped: {type(stopped_by).__name__}: {stopped_by}"
+            else:
+                manifest["state"] = ("complete" if all(s == "done" for s in states) else
+                                     "failed" if "error" in states else "partial")
             session["ended"] = manifest["ended"] = _now()
-            store.write_manifest(manifest)
+            # on a full disk, the error that stopped the run is the one to report
+            with contextlib.suppress(*((OSError,) if stopped_by is not None else ())):
+                _write_last_manifest(store, manifest)
     return RunResult(store, len(plan.episodes), skipped, ran, failed, time.perf_counter() - t0)
+
+
+def _write_last_manifest(store: st.Store, manifest: dict[str, Any]) -> None:
+    """Write the manifest that ends a run. Where that fails (a full disk), the manifest on disk,
+    which says `running`, is made to say `failed` in place: overwriting the same bytes needs no
+    new space. The write's error is raised either way."""
+    try:
+        store.write_manifest(manifest)
+    except OSError:
+        with contextlib.suppress(OSError):
+            _mark_failed_in_place(store.manifest_path)
+        raise
+
+
+def _mark_failed_in_place(path: Path) -> None:
+    """Overwrite the top-level `"state": "running"` of the manifest at `path` with `"failed" `
+    (same length; the manifest is written with an indent of 2, so the top level is unique)."""
+    key = b'\n  "state": '
+    with open(path, "r+b") as f:
+        data = f.read()
+        at = data.find(key + b'"running"')
+        if at < 0:
+            return
+        f.seek(at + len(key))
+        f.write(b'"failed" ')
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def max_workers() -> int:
+    """The most worker processes a run may ask for: WORKERS_PER_CPU a CPU available."""
+    try:
+        cpus = len(os.sched_getaffinity(0))
+    except AttributeError:
+        cpus = os.cpu_count() or 1
+    return WORKERS_PER_CPU * cpus
+
+
+def default_chunk_timeout(plan: Plan, chunk: Chunk) -> float:
+    """A generous time limit in seconds for one chunk: its episodes x the most steps any of them
+    may take x a bound on one episode-step (which grows with the feature values), at least
+    CHUNK_TIMEOUT_FLOOR_S."""
+    from vsexp.spec import decode_cell, n_target_points
+
+    rows = plan.episodes.iloc[chunk.rows]
+
+    def values(key: str) -> list[Any]:
+        if key in rows.columns:
+            return [decode_cell(key, v) for v in rows[key]]
+        return [plan.exp.base[key]]
+
+    niter = max(int(n) for n in values("controller.niter"))
+    keys = ("target.type", "target.n", "target.points")
+    points = n_target_points({k: values(k)[0] for k in keys})
+    feature_values = 2 * points
+    if "ibvs_photometric" in values("controller.type"):
+        feature_values = max(feature_values, max(int(g) for g in values("photometric.grid")) ** 2)
+    step = STEP_BOUND_S + STEP_BOUND_PER_VALUE_S * feature_values
+    return max(CHUNK_TIMEOUT_FLOOR_S, chunk.size * niter * step)
 
 
 def _store_output(store: st.Store, plan: Plan, entry: dict[str, Any], tasks: _Tasks,
@@ -557,13 +678,17 @@ def _now() -> str:
     return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
 
 
-def _git_state() -> dict[str, Any]:
-    """The commit of the vsexp source tree and whether it has uncommitted changes."""
-    src = Path(vsexp.__file__).resolve().parent
+def _git_state(src: Path | None = None) -> dict[str, Any]:
+    """The commit of the vsexp source tree (or of `src`) and whether it has uncommitted changes,
+    read without writing anything in the checkout."""
+    src = Path(vsexp.__file__).resolve().parent if src is None else src
+    # --no-optional-locks: `git status` refreshes the index, which takes .git/index.lock (and can
+    # make a git command of the user's fail meanwhile); reading must not write there
+    git = ["git", "--no-optional-locks"]
     try:
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=src, capture_output=True,
+        commit = subprocess.run([*git, "rev-parse", "HEAD"], cwd=src, capture_output=True,
                                 text=True, timeout=5, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=src,
+        dirty = subprocess.run([*git, "status", "--porcelain", "--untracked-files=no"], cwd=src,
                                capture_output=True, text=True, timeout=5, check=True).stdout
     except (OSError, subprocess.SubprocessError):
         return {"commit": None, "dirty": None}

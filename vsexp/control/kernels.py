@@ -9,10 +9,16 @@ operations whatever else shares its batch (sums run in a fixed order, no fast-ma
 reassociation), which keeps results identical for any batch, chunk size or worker count.
 
 Signatures are given so that compilation happens at import, cached on disk after the first
-time: a worker forked from an importing process starts with the kernels ready.
+time: a worker forked from an importing process starts with the kernels ready. The cache lives
+in the user's cache folder, `$XDG_CACHE_HOME/vsexp/numba` (`~/.cache/vsexp/numba`), or in
+`NUMBA_CACHE_DIR` where that is set; never inside the installed package. Every process that
+imports this module (the fork server, Dask workers) chooses it the same way, before compiling.
 """
 
 from __future__ import annotations
+
+import os
+import tempfile
 
 import numba
 import numpy as np
@@ -24,12 +30,35 @@ _A1 = numba.float64[::1]
 _OPTS = {"nogil": True, "boundscheck": False, "error_model": "numpy"}
 
 
+def _cache_dir() -> str | None:
+    """The folder numba caches the kernels in, made ready for it: `NUMBA_CACHE_DIR` if set, else
+    the user's cache folder; None where that cannot be written (then nothing is cached, rather
+    than numba's fallback into the package's own `__pycache__`)."""
+    path = numba.config.CACHE_DIR
+    if not path:
+        base = os.environ.get("XDG_CACHE_HOME", "")
+        if not os.path.isabs(base):  # the XDG rule: a relative value is ignored
+            base = os.path.join(os.path.expanduser("~"), ".cache")
+        path = os.path.join(base, "vsexp", "numba")
+    try:
+        os.makedirs(path, exist_ok=True)
+        with tempfile.TemporaryFile(dir=path):
+            pass
+    except OSError:
+        return None
+    numba.config.CACHE_DIR = path  # read by numba's cache locator when each kernel compiles
+    return path
+
+
+_CACHE = _cache_dir() is not None
+
+
 def _compile(signature):
-    """numba.njit with `signature`, cached on disk; compiled afresh each time where no cache
-    location is writable (a read-only install without a writable home)."""
+    """numba.njit with `signature`, cached on disk in `_cache_dir()`; compiled afresh each time
+    where no cache location is writable (a read-only install without a writable home)."""
     def wrap(fn):
         try:
-            return numba.njit(signature, cache=True, **_OPTS)(fn)
+            return numba.njit(signature, cache=_CACHE, **_OPTS)(fn)
         except RuntimeError:  # numba: "cannot cache function ...: no locator available"
             return numba.njit(signature, cache=False, **_OPTS)(fn)
     return wrap
