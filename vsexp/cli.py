@@ -7,6 +7,9 @@ moment from the start of the command to its exit: one line, no traceback).
 
 from __future__ import annotations
 
+from vsexp import interrupts  # first: Ctrl-C while the rest imports is one line, exit 130
+
+# isort: split
 import contextlib
 import json
 import os
@@ -38,19 +41,6 @@ CHUNK_SIZE_OPTION = click.option("--chunk-size", type=click.IntRange(min=1), def
 _PLUGINS = {"report": ("vsexp.report.cli", "report", Path(__file__).parent / "report" / "cli.py")}
 
 
-def _interrupt_once(signum: int, frame: Any) -> None:
-    """The program's SIGINT handler: the first Ctrl-C raises KeyboardInterrupt; later ones are
-    ignored, so the clean-up it starts (stopping workers, recording the run) runs to its end."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    raise KeyboardInterrupt
-
-
-def _interrupted_late(signum: int, frame: Any) -> None:
-    """SIGINT once the command is done: end at once, as interrupted."""
-    os.write(2, b"interrupted\n")
-    os._exit(130)
-
-
 def _exit_status(code: Any) -> int:
     """The process exit status of a SystemExit's code (a text is printed, and means 1)."""
     if code is None or isinstance(code, int):
@@ -65,20 +55,21 @@ class _Main(click.Group):
     loader of commands kept in other modules (`_PLUGINS`)."""
 
     def main(self, args: Any = None, *rest: Any, **kwargs: Any) -> Any:
-        """As click's, and, when this is the program itself (arguments from the command line,
-        in the main thread), the owner of SIGINT from here to the end: a Ctrl-C at any moment
+        """As click's, and, when this is the program itself (`interrupts.is_program`, arguments
+        from the command line), the owner of SIGINT from here to the end: a Ctrl-C at any moment
         gives one line and exit 130, never click's `Aborted!`, a traceback, or death by the
         signal while Python shuts down (the process exits as soon as the command is done)."""
         run = super().main
-        if args is not None or threading.current_thread() is not threading.main_thread():
+        if (args is not None or not interrupts.is_program()
+                or threading.current_thread() is not threading.main_thread()):
             return run(args, *rest, **kwargs)
-        signal.signal(signal.SIGINT, _interrupt_once)
+        signal.signal(signal.SIGINT, interrupts.interrupt_once)
         try:
             run(args, *rest, **kwargs)
             status = 0
         except SystemExit as e:
             status = _exit_status(e.code)
-        signal.signal(signal.SIGINT, _interrupted_late)
+        signal.signal(signal.SIGINT, interrupts.interrupted_now)
         for stream in (sys.stdout, sys.stderr):
             with contextlib.suppress(OSError, ValueError):  # a closed pipe: nothing more to say
                 stream.flush()
