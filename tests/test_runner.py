@@ -22,9 +22,9 @@ def _run(path, results, *, workers=1, chunk_size=None, limit=None, force=False,
          overrides=(), executor="local", chunk_timeout=None):
     exp = load_experiment(path, list(overrides))
     said: list[str] = []
+    extra = {} if chunk_timeout is None else {"chunk_timeout": chunk_timeout}
     res = runner.run(exp, results, chunk_size=chunk_size, limit=limit, workers=workers,
-                     executor=executor, force=force, say=said.append,
-                     chunk_timeout=chunk_timeout)
+                     executor=executor, force=force, say=said.append, **extra)
     return res, said
 
 
@@ -175,10 +175,9 @@ class _CountWorkers(Progress):
 def test_no_more_workers_start_than_there_are_chunks_to_run(sweep, tmp_path):
     exp = load_experiment(sweep)
     counted = _CountWorkers()
-    res = runner.run(exp, tmp_path, chunk_size=8, workers=min(6, runner.max_workers()),
-                     progress=counted)
+    res = runner.run(exp, tmp_path, chunk_size=8, workers=3, progress=counted)
     assert res.ok and res.ran == 16
-    assert len(counted.workers) == 2  # two chunks: two workers, not six
+    assert len(counted.workers) == 2  # two chunks: two workers, not three
     m = store.Store(tmp_path, "t_sweep").read_manifest()
     assert m["sessions"][-1]["workers"] == 2
 

@@ -127,24 +127,37 @@ def test_ctrl_c_in_the_middle_of_the_run(run_args, group):
 
 
 @pytest.mark.parametrize("group", [True, False], ids=["group", "parent"])
-@pytest.mark.parametrize("moment", ["stored", "recorded"])
-def test_ctrl_c_after_the_last_chunk(run_args, group, moment):
+def test_ctrl_c_after_the_last_chunk_is_stored(run_args, group):
     args, manifest = run_args
-    path = Path(args[1])  # an [expect] table: some work after the last chunk
-    path.write_text(path.read_text() + "\n[expect]\nconverged_fraction = { max = 1 }\n")
     proc = _start(args)
-    if moment == "stored":  # the last chunk is stored, the run's end not yet recorded
-        _wait_for(lambda: _done(manifest) == N_CHUNKS, proc)
-    else:  # the run is recorded complete: checking [expect], or exiting
-        _wait_for(lambda: (_manifest(manifest) or {}).get("state") == "complete", proc)
+    _wait_for(lambda: _done(manifest) == N_CHUNKS, proc)  # the run's end not yet recorded
     _interrupt(proc, group)
-    out = proc.communicate(timeout=60)[0]
-    lines = out.strip().splitlines()
-    assert "Traceback" not in out and "Aborted" not in out, out
-    # all chunks are stored; the run had still to record its end, check [expect] and exit
-    assert proc.returncode == 130 and lines[-1] in (INTERRUPTED, "interrupted"), out
+    lines = _assert_clean_exit(proc)
+    assert lines[0].startswith("new run:") and len(lines) == 2
+    # all chunks are stored: the manifest says so, and that the run was cut short, unless the
+    # Ctrl-C came after it recorded the run's end
     assert _manifest(manifest)["state"] in ("interrupted", "complete")
-    assert not _session(proc.pid)
+
+
+@pytest.mark.parametrize("group", [True, False], ids=["group", "parent"])
+def test_ctrl_c_after_the_run_while_it_checks_and_exits(run_args, group):
+    args, manifest = run_args
+    path = Path(args[1])  # an [expect] table: some work after the summary line
+    path.write_text(path.read_text() + "\n[expect]\nconverged_fraction = { max = 1 }\n")
+    for _ in range(5):  # until a Ctrl-C lands before the process is gone
+        proc = _start([*args, "--force"])
+        seen = [proc.stdout.readline() for _ in range(2)]
+        assert seen[1].startswith("t_sig: 32 episodes run"), seen
+        _interrupt(proc, group)
+        rest = proc.communicate(timeout=60)[0]
+        if proc.returncode == 0:  # it had already finished: try again
+            continue
+        assert proc.returncode == 130, "".join(seen) + rest
+        assert rest.strip() in (INTERRUPTED, "interrupted"), rest
+        assert _manifest(manifest)["state"] == "complete"
+        assert not _session(proc.pid)
+        return
+    pytest.fail("no Ctrl-C landed before the run exited")
 
 
 def test_a_worker_stopped_from_outside_times_out_and_the_run_finishes(run_args):
