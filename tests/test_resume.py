@@ -67,7 +67,7 @@ def test_sigkill_halfway_then_resume_gives_the_rows_of_an_uninterrupted_run(tmp_
     assert len(list((folder / "runs").glob("*.parquet"))) == N_CHUNKS
 
 
-def test_ctrl_c_stops_cleanly_records_a_partial_run_and_releases_the_lock(tmp_path):
+def test_ctrl_c_stops_cleanly_records_an_interrupted_run_and_releases_the_lock(tmp_path):
     path = write_sweep(tmp_path, name="t_int", niter=60, repeats=8, eterm=0.0)
     results = tmp_path / "results"
     manifest = results / "t_int" / "manifest.json"
@@ -83,5 +83,5 @@ def test_ctrl_c_stops_cleanly_records_a_partial_run_and_releases_the_lock(tmp_pa
     assert "interrupted: what finished is stored; run again to resume" in out
     assert "Traceback" not in out
     done, state = _done(manifest)
-    assert state == "partial" and done < N_CHUNKS
+    assert state == "interrupted" and done < N_CHUNKS
     assert not (results / "t_int" / ".lock").exists()

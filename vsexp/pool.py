@@ -220,7 +220,10 @@ class SupervisedPool:
                 yield w.key, TaskFailed(_describe_exit(w.proc.exitcode))
             now = time.monotonic()
             for w in [w for w in busy.values() if w.deadline <= now and w not in done]:
-                if w.conn.poll():  # it answered just in time: the next wait picks it up
+                try:
+                    if w.conn.poll():  # it answered just in time: the next wait picks it up
+                        continue
+                except (EOFError, OSError):  # it died just now: the next wait says so
                     continue
                 w.proc.kill()  # SIGKILL ends a stopped process too
                 w.proc.join()
