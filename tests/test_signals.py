@@ -176,3 +176,29 @@ def test_a_worker_stopped_from_outside_times_out_and_the_run_finishes(run_args):
     assert m["state"] == "failed" and _done(manifest) == N_CHUNKS - 1
     assert f"chunk {next(iter(errors))}: worker timed out after 5 s" in out
     assert not _session(proc.pid)  # the stopped worker was killed, and the others ended
+
+
+# Sends this process a real SIGINT at the moment the fork server is spawned (inside the window in
+# which the parent ignores SIGINT so that the server inherits SIG_IGN), and says whether it came.
+WINDOW = """
+import os, signal, sys
+got = []
+signal.signal(signal.SIGINT, lambda *a: got.append("SIGINT"))
+
+def at_spawn(frame, event, arg):
+    if (event == "call" and frame.f_code.co_name == "spawnv_passfds"
+            and "forkserver" in " ".join(map(str, frame.f_locals.get("args", ())))):
+        os.kill(os.getpid(), signal.SIGINT)
+
+from vsexp import pool
+sys.setprofile(at_spawn)
+pool.warm_up(())
+sys.setprofile(None)
+print(got, signal.getsignal(signal.SIGINT) is not signal.SIG_IGN)
+"""
+
+
+def test_a_ctrl_c_while_the_fork_server_starts_reaches_the_parent_afterwards():
+    out = subprocess.run([sys.executable, "-c", WINDOW], env=cli_env(), capture_output=True,
+                         text=True, timeout=120)
+    assert out.stdout.strip() == "['SIGINT'] True", out.stdout + out.stderr

@@ -142,8 +142,10 @@ def warm_up(preload: tuple[str, ...] = VSEXP_WORKER_MODULES) -> None:
     ctx = _context(preload)
     if ctx.get_start_method() != "forkserver":
         return
-    from multiprocessing import forkserver
+    from multiprocessing import forkserver, resource_tracker
 
+    # first, and outside `_sigint_ignored`: starting it unblocks SIGINT, which would then be lost
+    resource_tracker.ensure_running()
     saved = {k: os.environ.get(k) for k in _WORKER_ENV}
     os.environ.update({k: os.environ.get(k) or v for k, v in _WORKER_ENV.items()})
     try:
