@@ -137,6 +137,9 @@ def _context(preload: tuple[str, ...] = VSEXP_WORKER_MODULES) -> Any:
     return ctx
 
 
+_warmed_in: int | None = None  # the process that started the fork server through `warm_up`
+
+
 def warm_up(preload: tuple[str, ...] = VSEXP_WORKER_MODULES) -> None:
     """Start the fork server now, so its imports of `preload` overlap the caller's own work."""
     ctx = _context(preload)
@@ -144,6 +147,10 @@ def warm_up(preload: tuple[str, ...] = VSEXP_WORKER_MODULES) -> None:
         return
     from multiprocessing import forkserver, resource_tracker
 
+    global _warmed_in
+    if _warmed_in == os.getpid():  # started here already: no SIGINT window again
+        forkserver.ensure_running()
+        return
     # first, and outside `_sigint_ignored`: starting it unblocks SIGINT, which would then be lost
     resource_tracker.ensure_running()
     saved = {k: os.environ.get(k) for k in _WORKER_ENV}
@@ -151,6 +158,7 @@ def warm_up(preload: tuple[str, ...] = VSEXP_WORKER_MODULES) -> None:
     try:
         with _sigint_ignored():
             forkserver.ensure_running()
+        _warmed_in = os.getpid()
     finally:
         for k, v in saved.items():
             if v is None:
