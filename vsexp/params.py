@@ -30,6 +30,7 @@ class Param:
     exclusive_minimum: bool = False
     length: int | None = None
     extra: dict = field(default_factory=dict)
+    maximum: float | None = None
 
 
 def _p(*args, **kwargs) -> Param:
@@ -42,8 +43,8 @@ PARAMS: dict[str, Param] = {
         # --- the true camera (what produces the measurements)
         _p("camera.f", "float", 8e-3, "focal length (m)", minimum=0, exclusive_minimum=True),
         _p("camera.rho", "float", 10e-6, "pixel pitch (m)", minimum=0, exclusive_minimum=True),
-        _p("camera.width", "int", 1024, "image width (px)", minimum=1),
-        _p("camera.height", "int", 1024, "image height (px)", minimum=1),
+        _p("camera.width", "int", 1024, "image width (px)", minimum=1, maximum=65536),
+        _p("camera.height", "int", 1024, "image height (px)", minimum=1, maximum=65536),
         _p("camera.u0", "float", None, "principal point u (px); default image centre"),
         _p("camera.v0", "float", None, "principal point v (px); default image centre"),
         # --- the controller's model of the camera (calibration error); None = the true value
@@ -55,7 +56,7 @@ PARAMS: dict[str, Param] = {
         _p("target.type", "str", "grid", "goal geometry", choices=("grid", "circle", "points"),
            structural=True),
         _p("target.n", "int", 2, "grid: n x n points; circle: n boundary points", minimum=1,
-           structural=True),
+           maximum=1000, structural=True),
         _p("target.side", "float", 0.5, "grid side length (m)", minimum=0,
            exclusive_minimum=True),
         _p("target.radius", "float", 0.5, "circle radius (m)", minimum=0, exclusive_minimum=True),
@@ -79,7 +80,8 @@ PARAMS: dict[str, Param] = {
         _p("controller.eterm", "float", None,
            "stop when the feature error norm falls below this; default 0.5 px (IBVS), "
            "1e-3 (PBVS: norm of the remaining motion twist)", minimum=0),
-        _p("controller.niter", "int", 200, "largest number of steps", minimum=1),
+        _p("controller.niter", "int", 200, "largest number of steps", minimum=1,
+           maximum=10_000_000),
         _p("controller.motion", "str", "exp", "pose update: SE(3) exponential or first-order delta",
            choices=("exp", "delta"), structural=True),
         _p("controller.fov", "str", "ignore", "when features leave the image: compute on, or fail",
@@ -92,10 +94,10 @@ PARAMS: dict[str, Param] = {
         _p("controller.velocity", "floats", [1.0, 0, 0, 0, 0, 0],
            "flowfield: the camera velocity (vx, vy, vz, wx, wy, wz)", length=6),
         _p("controller.grid", "int", 9, "flowfield: grid points per image side", minimum=2,
-           structural=True),
+           maximum=1000, structural=True),
         # --- photometric features (controller.type = "ibvs_photometric")
         _p("photometric.grid", "int", 24, "pixels per side of the sampled intensity grid",
-           minimum=4, structural=True),
+           minimum=4, maximum=1000, structural=True),
         _p("photometric.region", "float", 0.5, "fraction of the image side the grid spans",
            minimum=0, exclusive_minimum=True, structural=True),
         _p("photometric.sigma", "float", 1.0,

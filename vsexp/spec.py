@@ -28,7 +28,9 @@ import difflib
 import hashlib
 import json
 import math
+import os
 import re
+import stat
 import tomllib
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -55,6 +57,8 @@ _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,99}$")
 _WORDS = {"depth": ("true", "estimate"), "history": ("none", "full")}
 _DEFAULT_DESIRED = "SE3(0,0,1)"
 _MAX_FILE = 1 << 20  # an experiment file is a page of text; refuse anything absurd
+MAX_DISTANCE = 1e6  # m: the farthest a pose may be from the world origin (beyond, it is a typo)
+_INT64 = (-(1 << 63), (1 << 63) - 1)  # the range of an int kind: sweep tables store int64
 
 
 def suggest(word: str, candidates: Iterable[str]) -> str:
@@ -85,6 +89,8 @@ def _check_bounds(key: str, x: float, src: Source, what: str = "") -> None:
     p = PARAMS[key]
     if math.isnan(x):
         raise src.error(key, f"{what}got NaN; expected a number")
+    if p.maximum is not None and not x <= p.maximum:
+        raise src.error(key, f"{what}got {x:g}; expected a number <= {p.maximum:g}")
     if p.minimum is not None:
         if p.exclusive_minimum and not x > p.minimum:
             raise src.error(key, f"{what}got {x:g}; expected a number > {p.minimum:g}")
@@ -125,6 +131,9 @@ def check_value(key: str, value: Any, src: Source) -> Any:
             value = int(value)
         if not isinstance(value, int) or isinstance(value, bool):
             raise src.error(key, f"got {_show(value)}; expected an integer")
+        if not _INT64[0] <= value <= _INT64[1]:  # stored as int64; a float would overflow too
+            hi = f"{p.maximum:g}" if p.maximum is not None else f"{_INT64[1]} (int64)"
+            raise src.error(key, f"got {_show(value)}; expected an integer <= {hi}")
         _check_bounds(key, value, src)
         return value
     if kind == "str":
@@ -141,7 +150,10 @@ def check_value(key: str, value: Any, src: Source) -> Any:
             raise src.error(key, f"got {_show(value)}; expected {want}")
         return [float(x) for x in value]
     if kind == "pose":
-        parse_pose(value, file=src.file_for(key), key=key)
+        t = parse_pose(value, file=src.file_for(key), key=key)[:3, 3]
+        if not float(np.linalg.norm(t)) <= MAX_DISTANCE:
+            raise src.error(key, f"pose {_show(value)} is {float(np.linalg.norm(t)):.3g} m from "
+                            f"the origin; expected a pose within {MAX_DISTANCE:g} m")
         return value
     if kind == "points":
         return _check_points(key, value, src)
@@ -169,11 +181,11 @@ def check_value(key: str, value: Any, src: Source) -> Any:
     if kind == "history":
         if isinstance(value, str) and value in _WORDS["history"]:
             return value
-        if isinstance(value, int) and not isinstance(value, bool) and value >= 1:
+        if isinstance(value, int) and not isinstance(value, bool) and 1 <= value <= _INT64[1]:
             return value
         hint = suggest(value, _WORDS["history"]) if isinstance(value, str) else ""
         raise src.error(key, f"got {_show(value)}{hint}; expected 'none', 'full' or a positive "
-                        "integer (record every k-th step)")
+                        f"integer <= {_INT64[1]} (record every k-th step)")
     raise src.error(key, f"PARAMS kind {kind!r} is unknown to spec")  # a schema bug, not input
 
 
@@ -256,8 +268,27 @@ def _parse_override(text: str) -> tuple[str, Any]:
 
 
 def _read(path: Path) -> tuple[str, dict[str, Any]]:
+    """Text and TOML of an experiment file: a regular file of at most `_MAX_FILE` bytes.
+
+    The file is checked with `os.stat` before it is opened, opened without blocking (a FIFO
+    swapped in afterwards does not hang) and read to at most one byte past the limit, so a device
+    such as /dev/zero or a huge file costs nothing.
+    """
     try:
-        data = path.read_bytes()
+        info = os.stat(path)
+        if stat.S_ISDIR(info.st_mode):
+            raise SpecError(path, None, "is a directory; expected an experiment .toml file")
+        if not stat.S_ISREG(info.st_mode):
+            raise SpecError(path, None, "not a regular file (a device, FIFO or socket); expected "
+                            "an experiment .toml file")
+        if info.st_size > _MAX_FILE:
+            raise SpecError(path, None, f"larger than {_MAX_FILE} bytes; not an experiment file")
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
+        with os.fdopen(fd, "rb") as f:
+            if not stat.S_ISREG(os.fstat(f.fileno()).st_mode):  # replaced since the stat
+                raise SpecError(path, None, "not a regular file; expected an experiment .toml "
+                                "file")
+            data = f.read(_MAX_FILE + 1)
     except FileNotFoundError:
         raise SpecError(path, None, "no such experiment file") from None
     except IsADirectoryError:

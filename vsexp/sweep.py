@@ -62,6 +62,7 @@ from vsexp.errors import Source, SpecError
 from vsexp.params import PARAMS, STRUCTURAL_KEYS
 from vsexp.poses import format_poses, parse_pose
 from vsexp.spec import (
+    MAX_DISTANCE,
     Experiment,
     canonical,
     canonical_json,
@@ -234,7 +235,7 @@ def _pair(args: Any, where: str, src: Source, what: str) -> tuple[float, float]:
     if (not isinstance(args, list) or len(args) != 2
             or not all(isinstance(a, int | float) and not isinstance(a, bool)
                        and math.isfinite(a) for a in args)):
-        raise src.error(where, f"got {args!r}; expected {what}")
+        raise src.error(where, f"got {args!r}; expected {what} (finite numbers)")
     return float(args[0]), float(args[1])
 
 
@@ -268,11 +269,16 @@ def _distribution(key: str, spec: Any, src: Source, where: str) -> dict[str, Any
         except SpecError as e:
             raise src.error(where, f"perturb: {e.message}") from None
         spreads = {}
-        for s in ("translation", "rotation"):
+        for s, top, unit in (("translation", MAX_DISTANCE, "m"), ("rotation", 2 * math.pi, "rad")):
             x = spec.get(s, 0.0)
-            if not isinstance(x, int | float) or isinstance(x, bool) or not 0 <= x < math.inf:
-                raise src.error(where, f"{s} = {x!r}; expected a number >= 0")
+            if not isinstance(x, int | float) or isinstance(x, bool) or not 0 <= x <= top:
+                raise src.error(where, f"{s} = {x!r}; expected a number in [0, {top:g}] ({unit})")
             spreads[s] = float(x)
+        # every pose it can draw lies within `translation` of the centre: the pose key's bound
+        reach = float(np.linalg.norm(parse_pose(centre)[:3, 3])) + spreads["translation"]
+        if reach > MAX_DISTANCE:
+            raise src.error(where, f"perturb can draw poses {reach:.3g} m from the origin; "
+                            f"expected every pose within {MAX_DISTANCE:g} m: reduce translation")
         return {"dist": "perturb", "perturb": centre, **spreads}
     if kind not in _NUMERIC_KINDS:
         raise src.error(where, f"{dist} draws real numbers; '{key}' is a {kind}: use choice")
@@ -285,6 +291,23 @@ def _distribution(key: str, spec: Any, src: Source, where: str) -> dict[str, Any
         raise src.error(where, f"loguniform = [{a:g}, {b:g}]; expected 0 < low")
     if dist == "normal" and not b >= 0:
         raise src.error(where, f"normal = [{a:g}, {b:g}]; expected std >= 0")
+    # what the distribution can produce must be a value of the key: the ends of a uniform or
+    # log-uniform range (the low end can be drawn), the mean of a normal; `_check_draws` then
+    # checks every draw, which a normal's tails need
+    ends = {"uniform": ("low", a, "high", b), "loguniform": ("low", a, "high", b),
+            "normal": ("mean", a)}[dist]
+    for name, x in zip(ends[::2], ends[1::2], strict=True):
+        try:
+            check_value(key, x, src)
+        except SpecError as e:
+            raise src.error(where, f"{dist} {name}: {e.message}") from None
+    with np.errstate(over="ignore"):
+        span = np.float64(b) - np.float64(a) if dist == "uniform" else np.float64(b)
+        if dist == "loguniform":
+            span = np.log(np.float64(b)) - np.log(np.float64(a))
+    if not np.isfinite(span):
+        raise src.error(where, f"{dist} = [{a:g}, {b:g}]; expected a range whose width is a "
+                        "finite number")
     return {"dist": dist, dist: [a, b]}
 
 
@@ -504,14 +527,18 @@ def _check_draws(exp: Experiment, draws: dict[str, np.ndarray]) -> None:
             continue
         p = PARAMS[k]
         x = np.asarray(x, dtype=float)
+        bad = ~np.isfinite(x)
+        want = []
         if p.kind in ("depth", "gain"):
-            bad = ~(x > 0)
-            want = "> 0"
+            bad |= ~(x > 0)
+            want.append("> 0")
         elif p.minimum is not None:
-            bad = ~(x > p.minimum) if p.exclusive_minimum else ~(x >= p.minimum)
-            want = f"{'>' if p.exclusive_minimum else '>='} {p.minimum:g}"
-        else:
-            continue
+            bad |= ~(x > p.minimum) if p.exclusive_minimum else ~(x >= p.minimum)
+            want.append(f"{'>' if p.exclusive_minimum else '>='} {p.minimum:g}")
+        if p.maximum is not None:
+            bad |= ~(x <= p.maximum)
+            want.append(f"<= {p.maximum:g}")
+        want = " and ".join([*want, "finite"])
         if bad.any():
             raise exp.source.error(
                 f"sweep.random.{k}",

@@ -1,0 +1,144 @@
+"""Inputs that would exhaust the machine or fail only at run time are refused before anything runs:
+devices and FIFOs as experiment files, enormous sweeps, oversized integers, unbounded perturbations
+and trace volumes (issue 9, items 8, 10, 12 and 13)."""
+
+from __future__ import annotations
+
+import os
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+from runner_helpers import cli_env
+
+from vsexp.cli import main
+from vsexp.errors import SpecError
+from vsexp.spec import load_experiment
+
+
+def _cli(*args: object):
+    return CliRunner().invoke(main, [str(a) for a in args])
+
+
+def _plan_process(path: Path, timeout: float = 60) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "vsexp.cli", "plan", str(path)], env=cli_env(),
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def _load(tmp_path: Path, text: str, overrides: tuple[str, ...] = ()):
+    p = tmp_path / "e.toml"
+    p.write_text(text)
+    return load_experiment(p, list(overrides))
+
+
+def _refused(tmp_path: Path, text: str, *needles: str, overrides: tuple[str, ...] = ()) -> str:
+    with pytest.raises(SpecError) as e:
+        _load(tmp_path, text, overrides)
+    msg = str(e.value)
+    for n in needles:
+        assert n in msg, msg
+    return msg
+
+
+# --------------------------------------------------------------------------- item 8: the file
+
+
+def test_dev_zero_is_refused_at_once_without_reading_it():
+    t0 = time.perf_counter()
+    r = _plan_process(Path("/dev/zero"), timeout=30)
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert "not a regular file" in r.stderr and "Traceback" not in r.stderr
+    assert time.perf_counter() - t0 < 20
+
+
+def test_a_fifo_is_refused_without_hanging(tmp_path):
+    fifo = tmp_path / "e.toml"
+    os.mkfifo(fifo)
+    r = _plan_process(fifo, timeout=30)  # before the fix this blocked in open() forever
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert "not a regular file" in r.stderr and str(fifo) in r.stderr
+
+
+def test_a_huge_file_is_refused_by_its_size(tmp_path):
+    big = tmp_path / "big.toml"
+    with open(big, "wb") as f:
+        f.truncate(1 << 34)  # sparse: 16 GiB on paper, nothing on disk
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    r = _cli("plan", big)
+    assert r.exit_code == 2 and "larger than" in r.output, r.output
+    assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before < 100_000  # kB
+
+
+# --------------------------------------------------------------------------- item 12: integers
+
+HUGE = "99999999999999999999999"
+
+
+@pytest.mark.parametrize("text", [
+    f'[sweep.grid]\n"camera.width" = [1024, {HUGE}]\n',
+    f"[camera]\nwidth = {HUGE}\n",
+    f'[sweep.zip]\n"camera.width" = [1024, {HUGE}]\n"camera.height" = [1024, 512]\n',
+    f'[sweep.random]\ncount = 3\n"camera.width" = {{ choice = [1024, {HUGE}] }}\n',
+    f"[record]\nhistory = {HUGE}\n",
+])
+def test_an_integer_beyond_int64_is_refused_swept_or_set(tmp_path, text):
+    _refused(tmp_path, text, "integer <=", HUGE[:20])
+
+
+def test_an_oversized_integer_on_the_command_line_is_refused(tmp_path):
+    _refused(tmp_path, "", "--set", "expected an integer <=",
+             overrides=(f"photometric.texture={HUGE}",))
+
+
+def test_int_settings_have_a_stated_maximum(tmp_path):
+    _refused(tmp_path, "[camera]\nwidth = 100000\n", "camera.width", "expected a number <= 65536")
+    _refused(tmp_path, "[controller]\nniter = 100000000\n", "controller.niter", "<= 1e+07")
+    _refused(tmp_path, '[sweep.grid]\n"target.n" = [2, 5000]\n', "sweep.grid.target.n",
+             "value 1", "<= 1000")
+    r = _cli("plan", _write(tmp_path, f'[sweep.grid]\n"camera.width" = [1024, {HUGE}]\n'))
+    assert r.exit_code == 2 and "Traceback" not in r.output and "OverflowError" not in r.output
+
+
+def _write(tmp_path: Path, text: str, name: str = "e.toml") -> Path:
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+# --------------------------------------------------------------------------- item 13: perturb
+
+
+def test_perturb_with_an_absurd_translation_is_refused_at_plan_time(tmp_path):
+    text = ('[sweep.random]\ncount = 4\n"initial.pose" = { perturb = "SE3(1,1,-3)", '
+            "translation = 1e300 }\n")
+    r = _cli("plan", _write(tmp_path, text))
+    assert r.exit_code == 2, r.output
+    assert "sweep.random.initial.pose" in r.output and "translation" in r.output
+
+
+def test_perturb_is_bounded_by_the_pose_keys_own_bound(tmp_path):
+    ok = ('[sweep.random]\ncount = 4\n"initial.pose" = { perturb = "SE3(1,1,-3)", '
+          "translation = 0.2, rotation = 3.0 }\n")
+    _load(tmp_path, ok)
+    _refused(tmp_path, ok.replace("rotation = 3.0", "rotation = 1e300"), "rotation",
+             "sweep.random.initial.pose")
+    far = ('[sweep.random]\ncount = 4\n"target.pose" = { perturb = "SE3(0,0,2e6)", '
+           "translation = 0.1 }\n")
+    _refused(tmp_path, far, "sweep.random.target.pose")
+    _refused(tmp_path, '[target]\npose = "SE3(0,0,2e6)"\n', "target.pose")  # the same bound
+
+
+@pytest.mark.parametrize(("key", "dist", "needle"), [
+    ("camera.f", "normal = [1.0, 1e308]", "finite"),
+    ("camera.u0", "normal = [1e308, 1e308]", "finite"),
+    ("camera.u0", "uniform = [-1e308, 1e308]", "finite"),
+    ("camera.f", "uniform = [0.0, 0.01]", "> 0"),  # 0 itself can be drawn; camera.f is > 0
+    ("camera.f", "loguniform = [1e-3, 1e309]", "finite"),
+])
+def test_every_distribution_stays_within_the_keys_bounds(tmp_path, key, dist, needle):
+    text = f'[sweep.random]\ncount = 50\n"{key}" = {{ {dist} }}\n'
+    _refused(tmp_path, text, f"sweep.random.{key}", needle)
