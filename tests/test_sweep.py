@@ -117,7 +117,8 @@ def test_ranges(tmp_path: Path) -> None:
     exp = load(tmp_path, '[sweep.grid]\n"camera.f" = { logspace = [-3, -2, 3] }\n'
                '"controller.niter" = { linspace = [100, 300, 3] }\n')
     assert exp.sweep.grid["camera.f"] == pytest.approx([1e-3, 10**-2.5, 1e-2])
-    assert exp.sweep.grid["controller.niter"] == [100, 200, 300]
+    assert exp.sweep.values_of("controller.niter") == [100, 200, 300]
+    assert exp.resolved()["sweep"]["grid"]["controller.niter"] == [100, 200, 300]
     t = expand(exp)
     assert t["controller.niter"].dtype == np.int64 and len(t) == 9
 

@@ -212,7 +212,7 @@ def plan(experiment: Path, overrides: tuple[str, ...], results: Path, limit: int
     for k, v in _flatten(exp.resolved()).items():
         click.echo(f"  {k} = {json.dumps(v, default=str)}")
     for k in p.swept:
-        click.echo(f"swept {k}: {p.episodes[k].astype(str).nunique()} values")
+        click.echo(f"swept {k}: {p.episodes[k].nunique()} values")
     click.echo(f"episodes {len(p.episodes)}" + (f" (of {p.total_episodes}, --limit {limit})"
                                                  if len(p.episodes) < p.total_episodes else ""))
     click.echo(f"groups {p.groups}, chunks {len(p.chunks)} of at most {p.chunk_size} episodes")

@@ -13,8 +13,10 @@ Accepted forms (angles in radians unless a unit says otherwise):
   rotation by `a` about the axis `v`; `.inv()` inverts. Numbers may be arithmetic with `pi`
   (`5*pi/4`, `-pi/2`, `2**0.5`). The string is parsed with `ast` against a whitelist of nodes and
   evaluated by a small interpreter: nothing a user writes is ever executed by Python.
-- a table `{t = [x, y, z], rpy = [roll, pitch, yaw]}` (both optional), or
-  `{t = [x, y, z], axis = [ax, ay, az], angle = a}`; add `unit = "deg"` for degrees.
+- a table of parts `{x = 0, y = 0, z = -1, roll = 0, pitch = 0, yaw = 0.6}`, the pose
+  `SE3(x,y,z) * SE3.RPY(roll,pitch,yaw)` (the same matrix, to the bit, as that string), or
+  `{t = [x, y, z], rpy = [roll, pitch, yaw]}`, or `{t = [x, y, z], axis = [ax, ay, az],
+  angle = a}`; every field is optional (a missing part is zero); add `unit = "deg"` for degrees.
 - a 4x4 nested list (or array), checked to be a rigid motion.
 
 `format_pose` writes the canonical string `SE3(x,y,z)*SE3.RPY(r,p,y)`, which `parse_pose` reads
@@ -43,10 +45,12 @@ _MAX_TEXT = 2000  # longest pose string accepted: a pose is a handful of factors
 _DIGITS = 12  # decimals kept by format_pose: exact to 5e-13, far inside the 1e-9 promise
 _EXPECTED = (
     "expected a product like \"SE3(1,1,-3)*SE3.Rz(0.6)\", a table "
-    "{t = [x,y,z], rpy = [r,p,y]} or {t = [...], axis = [...], angle = a}, or a 4x4 matrix"
+    "{x = 0, y = 0, z = -1, roll = 0, pitch = 0, yaw = 0.6}, {t = [x,y,z], rpy = [r,p,y]} or "
+    "{t = [...], axis = [...], angle = a}, or a 4x4 matrix"
 )
 _NAMES = {"pi": math.pi, "tau": math.tau}
-_TABLE_KEYS = ("t", "rpy", "axis", "angle", "unit")
+POSE_PARTS = ("x", "y", "z", "roll", "pitch", "yaw")  # a pose as SE3(x,y,z) * SE3.RPY(r,p,y)
+_TABLE_KEYS = (*POSE_PARTS, "t", "rpy", "axis", "angle", "unit")
 
 
 class _PoseSyntaxError(Exception):
@@ -253,12 +257,14 @@ def _parse_table(table: Mapping[str, Any]) -> Array:
         if k not in _TABLE_KEYS:
             close = difflib.get_close_matches(str(k), _TABLE_KEYS, n=1)
             hint = f" (did you mean '{close[0]}'?)" if close else ""
-            raise _PoseSyntaxError(f"unknown pose field '{k}'{hint}; fields: t, rpy, axis, angle, "
-                                   "unit")
+            raise _PoseSyntaxError(f"unknown pose field '{k}'{hint}; fields: "
+                                   + ", ".join(_TABLE_KEYS))
     unit = table.get("unit", "rad")
     if unit not in ("rad", "deg"):
         raise _PoseSyntaxError(f"unit must be 'rad' or 'deg', not {unit!r}")
     k = math.pi / 180 if unit == "deg" else 1.0
+    if any(p in table for p in POSE_PARTS):
+        return _parse_parts(table, k)
     t = _vector(table, "t") if "t" in table else np.zeros(3)
     if "rpy" in table and ("axis" in table or "angle" in table):
         raise _PoseSyntaxError("give either rpy or axis and angle, not both")
@@ -277,6 +283,42 @@ def _parse_table(table: Mapping[str, Any]) -> Array:
         R = np.eye(4)
     R[:3, 3] = t
     return R
+
+
+def _parse_parts(table: Mapping[str, Any], k: float) -> Array:
+    """{x, y, z, roll, pitch, yaw} (missing parts zero): SE3(x,y,z) * SE3.RPY(r,p,y), computed
+    as the string form computes it, so both give the same bits."""
+    clash = [f for f in ("t", "rpy", "axis", "angle") if f in table]
+    if clash:
+        raise _PoseSyntaxError(f"give the parts x, y, z, roll, pitch, yaw or '{clash[0]}', not "
+                               "both")
+    x = []
+    for p in POSE_PARTS:
+        v = table.get(p, 0.0)
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            raise _PoseSyntaxError(f"'{p}' must be a number")
+        x.append(float(v))
+    return _c_se3(x[:3]) @ _c_rpy([x[3] * k, x[4] * k, x[5] * k])
+
+
+def with_parts(T: ArrayLike, parts: Mapping[int, ArrayLike]) -> Array:
+    """Poses (B, 4, 4) with some parts replaced: each pose written as its parts
+    (x, y, z, roll, pitch, yaw; `pose_to_xyzrpy`), part i set to `parts[i]` (scalar or (B,)),
+    and composed again as SE3(x,y,z) * SE3.RPY(r,p,y).
+
+    This is what a pose key's part keys (`initial.pose.yaw`) mean: the parts not given keep the
+    base pose's values. Roll-pitch-yaw is not unique at pitch = +-pi/2; there the base pose's
+    roll is 0 and its yaw carries the whole rotation about z.
+    """
+    T = np.asarray(T, dtype=float)
+    x = _xyzrpy(T.reshape(-1, 4, 4))
+    n = max([len(x), *(np.size(v) for v in parts.values())])
+    x = np.array(np.broadcast_to(x, (n, 6)))
+    for i, v in parts.items():
+        x[:, i] = v
+    out = se3.trans(x[:, 0], x[:, 1], x[:, 2]) @ se3.rpy(x[:, 3], x[:, 4], x[:, 5])
+    single = T.ndim == 2 and all(np.ndim(v) == 0 for v in parts.values())
+    return out[0] if single else out
 
 
 def _check_matrix(value: Any) -> Array:

@@ -153,15 +153,14 @@ def make_chunks(episodes: pd.DataFrame, chunk_size: int) -> list[Chunk]:
 def make_plan(exp: Any, results: str | Path = "results", chunk_size: int | None = None,
               limit: int | None = None) -> Plan:
     """Expand `exp` and compare with what `results` holds for it."""
-    from vsexp.sweep import expand
+    from vsexp.sweep import expansion
 
-    table = expand(exp)
-    total = len(table)
+    ex = expansion(exp)  # rows are made a chunk at a time (`_Tasks`): none are made here
+    total = len(ex)
     if total == 0:
         raise VsexpError(f"{exp.path}: the sweep has no episodes")
-    table.insert(1, "episode_index", np.arange(total, dtype=np.int64))
-    episodes = table.iloc[subset(total, limit)].reset_index(drop=True)
-    swept = list(exp.sweep.swept_keys())
+    episodes = ex.frame(subset(total, limit))
+    swept = list(exp.sweep.columns())
     store = st.Store(results, exp.name)
     manifest = store.read_manifest()
     stored_layout = (manifest or {}).get("layout", {})
@@ -491,20 +490,24 @@ def _store_output(store: st.Store, plan: Plan, entry: dict[str, Any], tasks: _Ta
 
 
 class _Tasks:
-    """Builds each chunk's task when an executor asks for it (so a pool starts work at once)."""
+    """Builds each chunk's task when an executor asks for it (so a pool starts work at once);
+    a chunk's rows (ids, seeds, parameters) are made only then."""
 
     def __init__(self, plan: Plan, chunks: Sequence[Chunk]) -> None:
+        from vsexp.sweep import expansion
+
         self.plan = plan
         self.chunks = {c.id: c for c in chunks}
-        types = st.swept_types(plan.episodes, plan.swept)
-        self.schema = st.runs_schema(types)
-        self.encoded = st.encode_swept(plan.episodes, types)
+        self.types = st.swept_types(plan.episodes, plan.swept)
+        self.schema = st.runs_schema(self.types)
+        self.expansion = expansion(plan.exp)
         self.fault = os.environ.get(FAULT_ENV) or None
 
     def get(self, chunk_id: str) -> ChunkTask:
         rows = self.chunks[chunk_id].rows
-        return ChunkTask(chunk_id, self.plan.exp, self.plan.episodes.iloc[rows],
-                         self.encoded.iloc[rows], self.schema, self.fault)
+        frame = self.expansion.rows(self.plan.episodes["episode_index"].to_numpy()[rows])
+        return ChunkTask(chunk_id, self.plan.exp, frame, st.encode_swept(frame, self.types),
+                         self.schema, self.fault)
 
     def each(self) -> Iterator[ChunkTask]:
         for cid in self.chunks:

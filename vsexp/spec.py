@@ -41,8 +41,8 @@ import numpy as np
 
 from vsexp import targets
 from vsexp.errors import Source, SpecError
-from vsexp.params import PARAMS
-from vsexp.poses import format_pose, parse_pose
+from vsexp.params import PARAMS, Param
+from vsexp.poses import POSE_PARTS, format_pose, parse_pose, with_parts
 
 if TYPE_CHECKING:
     from vsexp.expect import Expect
@@ -57,8 +57,50 @@ _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,99}$")
 _WORDS = {"depth": ("true", "estimate"), "history": ("none", "full")}
 _DEFAULT_DESIRED = "SE3(0,0,1)"
 _MAX_FILE = 1 << 20  # an experiment file is a page of text; refuse anything absurd
-MAX_DISTANCE = 1e6  # m: the farthest a pose may be from the world origin (beyond, it is a typo)
+MAX_DISTANCE = 1e6  # m: the largest |x|, |y|, |z| of a pose (beyond, it is a typo)
 _INT64 = (-(1 << 63), (1 << 63) - 1)  # the range of an int kind: sweep tables store int64
+
+
+_ANGLE_LIMIT = 4 * math.pi  # rad: the largest roll, pitch or yaw a pose part may be given
+# The parts of every pose setting, keys of their own (`initial.pose.yaw`): derived from the pose
+# kinds of PARAMS, so a pose setting added there has parts too. A part replaces that part of the
+# pose's base value written as x, y, z, roll, pitch, yaw (`poses.with_parts`).
+PART_PARAMS: dict[str, Param] = {
+    f"{k}.{part}": Param(f"{k}.{part}", "float", None, f"{part} of {k} "
+                         + ("(m)" if i < 3 else "(rad, SE3.RPY)"),
+                         minimum=-(MAX_DISTANCE if i < 3 else _ANGLE_LIMIT),
+                         maximum=MAX_DISTANCE if i < 3 else _ANGLE_LIMIT)
+    for k, p in PARAMS.items() if p.kind == "pose" for i, part in enumerate(POSE_PARTS)}
+KEYS = (*PARAMS, *PART_PARAMS)  # every key a file, a sweep or --set may give
+
+
+def param(key: str) -> Param:
+    """The declaration of a key: a PARAMS entry or a pose part."""
+    return PARAMS[key] if key in PARAMS else PART_PARAMS[key]
+
+
+def pose_part(key: str) -> tuple[str, int] | None:
+    """(pose key, part index) of a part key such as `initial.pose.yaw`, None for other keys."""
+    if key not in PART_PARAMS:
+        return None
+    pose, _, part = key.rpartition(".")
+    return pose, POSE_PARTS.index(part)
+
+
+def apply_parts(values: dict[str, Any]) -> dict[str, Any]:
+    """`values` with its part keys folded into their poses (each pose's canonical string).
+
+    `initial.pose = "SE3(1,1,-3)*SE3.Rz(0.6)"` with `initial.pose.z = -2` is that pose written
+    as x, y, z, roll, pitch, yaw with z replaced: SE3(1,1,-2)*SE3.RPY(0,0,0.6).
+    """
+    parts: dict[str, dict[int, float]] = {}
+    for k in [k for k in values if k in PART_PARAMS]:
+        pose, i = pose_part(k)
+        parts.setdefault(pose, {})[i] = float(values.pop(k))
+    for pose, given in parts.items():
+        T = parse_pose(values.get(pose) or _DEFAULT_DESIRED, key=pose)
+        values[pose] = format_pose(with_parts(T, given))
+    return values
 
 
 def suggest(word: str, candidates: Iterable[str]) -> str:
@@ -86,7 +128,7 @@ def _show(v: Any) -> str:
 
 
 def _check_bounds(key: str, x: float, src: Source, what: str = "") -> None:
-    p = PARAMS[key]
+    p = param(key)
     if math.isnan(x):
         raise src.error(key, f"{what}got NaN; expected a number")
     if p.maximum is not None and not x <= p.maximum:
@@ -113,7 +155,7 @@ def check_value(key: str, value: Any, src: Source) -> Any:
     Numbers become float (int kinds stay int), `depth = true` becomes "true", poses are checked but
     returned as written. Raises SpecError (via `src`) on any mismatch.
     """
-    p = PARAMS[key]
+    p = param(key)
     kind = p.kind
     if value is None:
         if p.default is None:
@@ -151,9 +193,10 @@ def check_value(key: str, value: Any, src: Source) -> Any:
         return [float(x) for x in value]
     if kind == "pose":
         t = parse_pose(value, file=src.file_for(key), key=key)[:3, 3]
-        if not float(np.linalg.norm(t)) <= MAX_DISTANCE:
-            raise src.error(key, f"pose {_show(value)} is {float(np.linalg.norm(t)):.3g} m from "
-                            f"the origin; expected a pose within {MAX_DISTANCE:g} m")
+        if not float(np.abs(t).max()) <= MAX_DISTANCE:
+            raise src.error(key, f"pose {_show(value)} is {float(np.abs(t).max()):.3g} m from "
+                            f"the origin along an axis; expected x, y, z within "
+                            f"+-{MAX_DISTANCE:g} m")
         return value
     if kind == "points":
         return _check_points(key, value, src)
@@ -204,7 +247,7 @@ def _check_points(key: str, value: Any, src: Source) -> list[list[float]]:
 
 def canonical(key: str, value: Any) -> Any:
     """A checked value in the one form used for hashing and tables (a pose as `format_pose`)."""
-    if value is not None and PARAMS[key].kind == "pose":
+    if value is not None and param(key).kind == "pose":
         return format_pose(parse_pose(value, key=key))
     return value
 
@@ -216,7 +259,7 @@ def decode_cell(key: str, cell: Any) -> Any:
     """
     if isinstance(cell, np.generic):
         cell = cell.item()
-    kind = PARAMS[key].kind
+    kind = param(key).kind
     if isinstance(cell, str) and kind in ("depth", "history", "gain", "floats", "points"):
         if cell in _WORDS.get(kind, ()):
             return cell
@@ -239,7 +282,7 @@ def flatten(table: Mapping[str, Any], prefix: str, src: Source, where: str) -> d
     for k, v in table.items():
         path = f"{prefix}.{k}" if prefix else str(k)
         full = f"{where}.{path}" if where else path
-        if path in PARAMS:
+        if path in PARAMS or path in PART_PARAMS:
             out[path] = v
         elif isinstance(v, Mapping) and any(p.startswith(path + ".") for p in PARAMS):
             out.update(flatten(v, path, src, where))
@@ -248,7 +291,7 @@ def flatten(table: Mapping[str, Any], prefix: str, src: Source, where: str) -> d
             keys = [p.split(".", 1)[1] for p in PARAMS if p.startswith(section + ".")]
             known = f"; keys of [{section}]: " + ", ".join(keys) if keys else \
                 "; expected a parameter key such as controller.gain"
-            raise src.error(full, "unknown key" + suggest(path, PARAMS) + known)
+            raise src.error(full, "unknown key" + suggest(path, KEYS) + known)
     return out
 
 
@@ -381,6 +424,14 @@ def compute_hash(resolved: Mapping[str, Any]) -> str:
     return hashlib.sha256(canonical_json(payload).encode()).hexdigest()
 
 
+def _fold_parts(base: dict[str, Any], src: Source) -> None:
+    """Fold the base values' pose parts into their poses, and check the poses that result."""
+    keys = [k for k in base if k in PART_PARAMS]
+    apply_parts(base)
+    for pose in dict.fromkeys(pose_part(k)[0] for k in keys):
+        check_value(pose, base[pose], src)
+
+
 def _check_top(raw: Mapping[str, Any], path: Path, src: Source) -> tuple[str, str, int]:
     name = raw.get("name", path.stem)
     if not isinstance(name, str) or not _NAME_RE.match(name):
@@ -421,7 +472,7 @@ def load_experiment(path: str | Path, overrides: Sequence[str] = ()) -> Experime
             expect_raw = v
         elif k in SECTIONS and isinstance(v, Mapping):
             given.update(flatten(v, k, src, ""))
-        elif k in PARAMS:  # a quoted dotted key at the top: "camera.f" = 0.008
+        elif k in KEYS:  # a quoted dotted key at the top: "camera.f" = 0.008
             given[k] = v
         elif k in SECTIONS:
             raise src.error(k, f"got {_show(v)}; expected a table [{k}] of "
@@ -437,24 +488,25 @@ def load_experiment(path: str | Path, overrides: Sequence[str] = ()) -> Experime
     for key, value in parsed:
         if key in TOP_KEYS:
             top[key] = value
-        elif key in PARAMS:
+        elif key in KEYS:
             given[key] = value
         elif key == "sweep" or key.startswith("sweep."):
             sweep_flat = sweep_mod.apply_override(sweep_flat, key, value, src)
         elif key == "expect" or key.startswith("expect."):
             expect_mod.apply_override(expect_flat, key, value, src)
         else:
-            known = (*TOP_KEYS, *PARAMS)
+            known = (*TOP_KEYS, *KEYS)
             raise SpecError("--set", key, "unknown key" + suggest(key, known) + "; expected a "
                             "parameter key, name, seed, sweep.<...> or expect.<...>")
 
     for key, _ in parsed:  # `sweep.<key>` is the grid axis: blame --set for its errors too
-        if key.startswith("sweep.") and key.removeprefix("sweep.") in PARAMS:
+        if key.startswith("sweep.") and key.removeprefix("sweep.") in KEYS:
             src.overridden.add("sweep.grid." + key.removeprefix("sweep."))
     name, description, seed = _check_top(top, path, src)
     base = {k: p.default for k, p in PARAMS.items()}
     for k, v in given.items():
         base[k] = check_value(k, v, src)
+    _fold_parts(base, src)
     sweep = sweep_mod.parse_sweep(sweep_flat, src)
     expect = expect_mod.parse_expect(expect_flat, src, sweep)
     for key, _ in parsed:  # a swept key's base value is never used: the override would be lost

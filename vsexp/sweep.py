@@ -50,7 +50,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -60,9 +60,12 @@ import pandas as pd
 from vsexp import se3
 from vsexp.errors import Source, SpecError
 from vsexp.params import PARAMS, STRUCTURAL_KEYS
-from vsexp.poses import format_poses, parse_pose
+from vsexp.poses import format_poses, parse_pose, parse_poses, with_parts
 from vsexp.spec import (
+    _DEFAULT_DESIRED,
+    KEYS,
     MAX_DISTANCE,
+    PART_PARAMS,
     Experiment,
     canonical,
     canonical_json,
@@ -72,6 +75,8 @@ from vsexp.spec import (
     depths_in_camera,
     flatten,
     goal_points,
+    param,
+    pose_part,
     suggest,
 )
 
@@ -79,22 +84,32 @@ BLOCKS = ("repeats", "grid", "zip", "random")
 RANGES = ("linspace", "logspace")
 DISTRIBUTIONS = ("uniform", "normal", "loguniform", "choice", "perturb")
 _MAX_EPISODES = 10_000_000
+_INLINE = 10_000  # a range with more values is resolved (and hashed) as written, not expanded
 _NUMERIC_KINDS = ("float", "depth", "gain")  # kinds a continuous distribution may draw
 
 
 @dataclass(frozen=True, eq=False)
 class Sweep:
-    """A parsed, validated `[sweep]`: values of the grid and zip axes, random distributions."""
+    """A parsed, validated `[sweep]`: values of the grid and zip axes (lists, or numpy arrays for
+    ranges), random distributions."""
 
     repeats: int = 1
-    grid: dict[str, list[Any]] = field(default_factory=dict)
-    zip: dict[str, list[Any]] = field(default_factory=dict)
+    grid: dict[str, Any] = field(default_factory=dict)
+    zip: dict[str, Any] = field(default_factory=dict)
     count: int = 0
     random: dict[str, dict[str, Any]] = field(default_factory=dict)
+    ranges: dict[str, dict[str, Any]] = field(default_factory=dict)  # axes written as ranges
 
     def swept_keys(self) -> list[str]:
         """Swept parameter keys in order: grid, zip, random."""
         return [*self.grid, *self.zip, *self.random]
+
+    def columns(self) -> list[str]:
+        """The episode table's parameter columns: the swept keys, then each pose whose parts
+        are swept (its canonical value, built from the parts) when the pose itself is not."""
+        swept = self.swept_keys()
+        poses = [pose_part(k)[0] for k in swept if k in PART_PARAMS]
+        return [*swept, *(p for p in dict.fromkeys(poses) if p not in swept)]
 
     def __len__(self) -> int:
         n = math.prod(len(v) for v in self.grid.values()) * self.repeats
@@ -104,17 +119,27 @@ class Sweep:
     def values_of(self, key: str) -> list[Any] | None:
         """The finite set of values a key takes (grid, zip or `choice`), None if continuous."""
         if key in self.grid:
-            return self.grid[key]
+            return _as_list(self.grid[key])
         if key in self.zip:
-            return self.zip[key]
+            return _as_list(self.zip[key])
         if key in self.random and self.random[key]["dist"] == "choice":
             return self.random[key]["values"]
         return None
 
     def resolved(self) -> dict[str, Any]:
-        """JSON-able form: expanded axis values, distributions with canonical poses."""
+        """JSON-able form: expanded axis values (a range of more than `_INLINE` values as
+        written), distributions with canonical poses."""
+        def axes(block: dict[str, Any]) -> dict[str, Any]:
+            return {k: self.ranges[k] if k in self.ranges and len(v) > _INLINE else _as_list(v)
+                    for k, v in block.items()}
+
         random = {"count": self.count, **self.random} if self.random else {}
-        return {"repeats": self.repeats, "grid": self.grid, "zip": self.zip, "random": random}
+        return {"repeats": self.repeats, "grid": axes(self.grid), "zip": axes(self.zip),
+                "random": random}
+
+
+def _as_list(values: Any) -> list[Any]:
+    return values.tolist() if isinstance(values, np.ndarray) else values
 
 
 # --------------------------------------------------------------------------- parsing
@@ -134,12 +159,12 @@ def flatten_sweep(raw: Mapping[str, Any], src: Source) -> dict[str, Any]:
                 out["random_count"] = body.pop("count")
             for key, spec in flatten(body, "", src, f"sweep.{k}").items():
                 _put(out, k, key, spec, src, f"sweep.{k}.{key}")
-        elif k in PARAMS or (isinstance(v, Mapping) and any(p.startswith(f"{k}.") for p in PARAMS)
-                             and not _is_axis_spec(v)):
+        elif k in KEYS or (isinstance(v, Mapping) and any(p.startswith(f"{k}.") for p in PARAMS)
+                           and not _is_axis_spec(v)):
             for key, spec in flatten({k: v}, "", src, "sweep").items():
                 _put(out, "grid", key, spec, src, f"sweep.{key}")
         else:
-            raise src.error(f"sweep.{k}", "unknown key" + suggest(k, (*BLOCKS, *PARAMS))
+            raise src.error(f"sweep.{k}", "unknown key" + suggest(k, (*BLOCKS, *KEYS))
                             + "; expected repeats, grid, zip, random or a parameter key")
     return out
 
@@ -162,14 +187,14 @@ def apply_override(flat: dict[str, Any] | None, key: str, value: Any, src: Sourc
         flat["repeats"] = value
     elif rest == "random.count":
         flat["random_count"] = value
-    elif rest.split(".", 1)[0] in ("grid", "zip", "random") and rest.split(".", 1)[-1] in PARAMS:
-        block, param = rest.split(".", 1)
-        flat[block][param] = value
-    elif rest in PARAMS:
+    elif rest.split(".", 1)[0] in ("grid", "zip", "random") and rest.split(".", 1)[-1] in KEYS:
+        block, key = rest.split(".", 1)
+        flat[block][key] = value
+    elif rest in KEYS:
         flat["grid"][rest] = value
     else:
         options = ["sweep.repeats", "sweep.random.count",
-                   *(f"sweep.{b}.{p}" for b in ("grid", "zip", "random") for p in PARAMS)]
+                   *(f"sweep.{b}.{p}" for b in ("grid", "zip", "random") for p in KEYS)]
         raise SpecError("--set", key, "unknown sweep key" + suggest(key, options)
                         + "; expected sweep.repeats, sweep.random.count or "
                         "sweep.<grid|zip|random>.<parameter key>")
@@ -178,7 +203,8 @@ def apply_override(flat: dict[str, Any] | None, key: str, value: Any, src: Sourc
 
 def _int(v: Any, where: str, src: Source, what: str, lo: int = 1) -> int:
     if not isinstance(v, int) or isinstance(v, bool) or v < lo or v > _MAX_EPISODES:
-        raise src.error(where, f"got {v!r}; expected {what}")
+        raise src.error(where, f"got {v!r}; expected {what} (a sweep has at most "
+                        f"{_MAX_EPISODES:,} episodes)")
     return v
 
 
@@ -193,42 +219,99 @@ def _checked(key: str, values: list[Any], where: str, src: Source) -> list[Any]:
     return out
 
 
-def _axis(key: str, spec: Any, src: Source, where: str, distinct: bool = True) -> list[Any]:
-    """Values of one grid or zip axis: a list, or {linspace|logspace = [a, b, n]}.
-
-    Grid values must be distinct (a repeated value would repeat an episode id); zip axes may
-    repeat values as long as the paired rows differ.
-    """
+def _range(key: str, spec: Any, src: Source, where: str) -> tuple[str, float, float, int] | None:
+    """(name, start, stop, n) of a {linspace|logspace = [a, b, n]} axis, None for a list; its size
+    is known before any value is made."""
     if isinstance(spec, list):
         if not spec:
             raise src.error(where, "empty list; expected at least one value")
-        values = spec
-    elif isinstance(spec, Mapping) and len(spec) == 1 and next(iter(spec)) in RANGES:
+        return None
+    if isinstance(spec, Mapping) and len(spec) == 1 and next(iter(spec)) in RANGES:
         name, args = next(iter(spec.items()))
         if (not isinstance(args, list) or len(args) != 3
                 or not all(isinstance(a, int | float) and not isinstance(a, bool) for a in args)
                 or not isinstance(args[2], int) or not 1 <= args[2] <= _MAX_EPISODES
                 or not all(math.isfinite(a) for a in args)):
-            raise src.error(where, f"got {name} = {args!r}; expected {name} = [start, stop, n] "
-                            "with n a positive integer")
-        fn = np.linspace if name == "linspace" else np.logspace
-        values = [float(x) for x in fn(args[0], args[1], args[2])]
-        if PARAMS[key].kind == "int":
-            if not all(x.is_integer() for x in values):
-                raise src.error(where, f"{name} gives non-integer values for an integer key; "
-                                "expected an explicit list")
-            values = [int(x) for x in values]
+            raise src.error(where, f"got {name} = {_short(args)}; expected {name} = [start, stop, "
+                            f"n] with n a positive integer, at most {_MAX_EPISODES:,}")
+        return name, float(args[0]), float(args[1]), int(args[2])
+    raise src.error(where, f"got {_short(spec)}; expected a list of values or "
+                    "{linspace = [a, b, n]} / {logspace = [a, b, n]}"
+                    + (suggest(str(next(iter(spec))), RANGES) if isinstance(spec, Mapping)
+                       and spec else ""))
+
+
+def _short(v: Any) -> str:
+    text = repr(v)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _size(key: str, spec: Any, src: Source, where: str) -> int:
+    r = _range(key, spec, src, where)
+    return len(spec) if r is None else r[3]
+
+
+def _numeric(key: str, x: np.ndarray, where: str, src: Source) -> np.ndarray:
+    """A range's values checked for `key` all at once (the checks `check_value` makes of one);
+    int kinds become int64. Raises on the first bad value, naming its index."""
+    kind = param(key).kind
+    if kind == "int":
+        bad = ~np.isfinite(x) | (x != np.round(x))
+        if bad.any():
+            raise src.error(where, "the range gives non-integer values for an integer key; "
+                            "expected an explicit list")
+    if kind in ("float", "int"):
+        p = param(key)
+        bad = ~np.isfinite(x)
+        if p.minimum is not None:
+            bad |= ~(x > p.minimum) if p.exclusive_minimum else ~(x >= p.minimum)
+        if p.maximum is not None:
+            bad |= ~(x <= p.maximum)
+    elif kind in ("depth", "gain"):
+        bad = ~(np.isfinite(x) & (x > 0))
     else:
-        raise src.error(where, f"got {spec!r}; expected a list of values or "
-                        "{linspace = [a, b, n]} / {logspace = [a, b, n]}"
-                        + (suggest(next(iter(spec)), RANGES) if isinstance(spec, Mapping)
-                           and spec else ""))
-    values = _checked(key, values, where, src)
+        return None
+    if bad.any():  # check_value says what is wrong with the first culprit
+        i = int(np.argmax(bad))
+        _checked(key, [int(x[i]) if kind == "int" else float(x[i])], f"{where}", src)
+        raise src.error(where, f"value {i}: {x[i]:g} is out of range")  # not reached
+    return x.astype(np.int64) if kind == "int" else x
+
+
+def _axis(key: str, spec: Any, src: Source, where: str, distinct: bool = True) -> Any:
+    """Values of one grid or zip axis: a list, or {linspace|logspace = [a, b, n]} (a numpy array,
+    checked all at once, so a range of millions of values costs little).
+
+    Grid values must be distinct (a repeated value would repeat an episode id); zip axes may
+    repeat values as long as the paired rows differ.
+    """
+    r = _range(key, spec, src, where)
+    if r is not None:
+        name, a, b, n = r
+        x = (np.linspace if name == "linspace" else np.logspace)(a, b, n)
+        values = _numeric(key, x, where, src)
+        if values is None:  # a range for a non-numeric key: check_value explains
+            values = _checked(key, [float(v) for v in x[:1]], where, src)
+    else:
+        values = _checked(key, spec, where, src)
+    if distinct:
+        _distinct(values, where, src)
+    return values
+
+
+def _distinct(values: Any, where: str, src: Source) -> None:
+    """Distinct values (ids that would still collide are found by `validate_episodes`)."""
+    if isinstance(values, np.ndarray):
+        s = np.sort(values)
+        same = np.flatnonzero(s[1:] == s[:-1])
+        if len(same):
+            raise src.error(where, f"value {id_text(s[same[0]].item())} appears twice; expected "
+                            "distinct values")
+        return
     seen = [canonical_json(v) for v in values]
-    if distinct and len(set(seen)) != len(seen):
+    if len(set(seen)) != len(seen):
         dup = next(v for v in seen if seen.count(v) > 1)
         raise src.error(where, f"value {dup} appears twice; expected distinct values")
-    return values
 
 
 def _pair(args: Any, where: str, src: Source, what: str) -> tuple[float, float]:
@@ -255,7 +338,7 @@ def _distribution(key: str, spec: Any, src: Source, where: str) -> dict[str, Any
     if extra:
         raise src.error(where, f"unexpected field '{extra[0]}'" + suggest(extra[0], allowed)
                         + f" for {dist}; fields: " + ", ".join(sorted(allowed)))
-    kind = PARAMS[key].kind
+    kind = param(key).kind
     if dist == "choice":
         values = spec["choice"]
         if not isinstance(values, list) or not values:
@@ -312,32 +395,53 @@ def _distribution(key: str, spec: Any, src: Source, where: str) -> dict[str, Any
 
 
 def parse_sweep(flat: dict[str, Any] | None, src: Source) -> Sweep:
-    """Validate a flattened sweep (`flatten_sweep`); None (no [sweep]) is one episode."""
+    """Validate a flattened sweep (`flatten_sweep`); None (no [sweep]) is one episode.
+
+    The number of episodes is checked first, from the sizes of the axes as written (a range's
+    size is its third number), before any value is made or checked.
+    """
     if flat is None:
         return Sweep()
     repeats = _int(flat.get("repeats", 1), "sweep.repeats", src, "a positive integer")
-    grid = {k: _axis(k, v, src, f"sweep.grid.{k}") for k, v in flat["grid"].items()}
-    zipped = {k: _axis(k, v, src, f"sweep.zip.{k}", False) for k, v in flat["zip"].items()}
-    if zipped:
-        first, n = next(iter(zipped)), len(next(iter(zipped.values())))
-        for k, v in zipped.items():
-            if len(v) != n:
-                raise src.error(f"sweep.zip.{k}", f"{len(v)} values; expected {n}, as many as "
+    sizes = {f"grid.{k}": _size(k, v, src, f"sweep.grid.{k}") for k, v in flat["grid"].items()}
+    zip_sizes = {k: _size(k, v, src, f"sweep.zip.{k}") for k, v in flat["zip"].items()}
+    if zip_sizes:
+        first, n = next(iter(zip_sizes.items()))
+        for k, m in zip_sizes.items():
+            if m != n:
+                raise src.error(f"sweep.zip.{k}", f"{m} values; expected {n}, as many as "
                                 f"sweep.zip.{first} (zip pairs the axes value by value)")
-        rows = [canonical_json(t) for t in zip(*zipped.values(), strict=True)]
-        if len(set(rows)) != len(rows):
-            raise src.error("sweep.zip", "two positions pair the same values; expected "
-                            "distinct combinations")
-    random = {k: _distribution(k, v, src, f"sweep.random.{k}") for k, v in flat["random"].items()}
+        sizes["zip"] = n
     count = 0
-    if random or "random_count" in flat:
+    if flat["random"] or "random_count" in flat:
         if "random_count" not in flat:
             raise src.error("sweep.random.count", "missing; expected the number of draws")
         count = _int(flat["random_count"], "sweep.random.count", src, "a positive integer")
-        if not random:
+        if not flat["random"]:
             raise src.error("sweep.random", "count without distributions; expected at least one "
                             "key = {uniform|normal|loguniform|choice|perturb = ...} (use "
                             "sweep.repeats for identical episodes)")
+        sizes["random.count"] = count
+    sizes["repeats"] = repeats
+    total = math.prod(sizes.values())
+    if total > _MAX_EPISODES:
+        shown = " x ".join(f"{n:,} ({k})" for k, n in sizes.items() if n > 1)
+        raise src.error("sweep", f"{total:,} episodes ({shown}); expected at most "
+                        f"{_MAX_EPISODES:,} episodes")
+
+    grid = {k: _axis(k, v, src, f"sweep.grid.{k}") for k, v in flat["grid"].items()}
+    zipped = {k: _axis(k, v, src, f"sweep.zip.{k}", False) for k, v in flat["zip"].items()}
+    if zipped:
+        cols = list(zipped.values())
+        if all(isinstance(c, np.ndarray) for c in cols):
+            distinct = len(np.unique(np.stack(cols, axis=1), axis=0)) == len(cols[0])
+        else:
+            rows = [canonical_json([_plain(c[i]) for c in cols]) for i in range(len(cols[0]))]
+            distinct = len(set(rows)) == len(rows)
+        if not distinct:
+            raise src.error("sweep.zip", "two positions pair the same values; expected "
+                            "distinct combinations")
+    random = {k: _distribution(k, v, src, f"sweep.random.{k}") for k, v in flat["random"].items()}
     blocks = {"grid": grid, "zip": zipped, "random": random}
     seen: dict[str, str] = {}
     for b, axes in blocks.items():
@@ -349,10 +453,14 @@ def parse_sweep(flat: dict[str, Any] | None, src: Source) -> Sweep:
     if not seen and "repeats" not in flat:
         raise src.error("sweep", "empty sweep; expected repeats, a grid, zip or random axis "
                         "(or remove [sweep] for a single episode)")
-    sweep = Sweep(repeats=repeats, grid=grid, zip=zipped, count=count, random=random)
-    if len(sweep) > _MAX_EPISODES:
-        raise src.error("sweep", f"{len(sweep)} episodes; expected at most {_MAX_EPISODES}")
-    return sweep
+    ranges = {k: dict(v) for b in ("grid", "zip") for k, v in flat[b].items()
+              if isinstance(v, Mapping)}
+    return Sweep(repeats=repeats, grid=grid, zip=zipped, count=count, random=random,
+                 ranges=ranges)
+
+
+def _plain(v: Any) -> Any:
+    return v.item() if isinstance(v, np.generic) else v
 
 
 # --------------------------------------------------------------------------- expansion
@@ -367,9 +475,11 @@ def id_text(v: Any) -> str:
     return str(v)
 
 
-def _column(key: str, values: list[Any]) -> np.ndarray:
+def _column(key: str, values: Any) -> np.ndarray:
     """Cells of one column for the distinct values of an axis (see module docstring)."""
-    kind = PARAMS[key].kind
+    if isinstance(values, np.ndarray):
+        return values
+    kind = param(key).kind
     if kind == "int":
         return np.array(values, dtype=np.int64)
     if all(isinstance(v, float) for v in values):
@@ -385,20 +495,21 @@ def _rng(seed: int, key: str) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence(entropy=seed, spawn_key=(tag,)))
 
 
-def _draw(key: str, d: dict[str, Any], n: int, seed: int) -> tuple[np.ndarray, Any]:
-    """n draws of one random key: (cells, pose matrices (n, 4, 4) or None)."""
+def _draw(key: str, d: dict[str, Any], n: int, seed: int) -> np.ndarray:
+    """The cells of n draws of one random key."""
     rng = _rng(seed, key)
     dist = d["dist"]
-    if dist == "uniform":
-        return rng.uniform(*d["uniform"], size=n), None
-    if dist == "normal":
-        return rng.normal(*d["normal"], size=n), None
-    if dist == "loguniform":
-        lo, hi = np.log(d["loguniform"])
-        return np.exp(rng.uniform(lo, hi, size=n)), None
+    with np.errstate(over="ignore", invalid="ignore"):  # `_check_draws` refuses non-finite draws
+        if dist == "uniform":
+            return rng.uniform(*d["uniform"], size=n)
+        if dist == "normal":
+            return rng.normal(*d["normal"], size=n)
+        if dist == "loguniform":
+            lo, hi = np.log(d["loguniform"])
+            return np.exp(rng.uniform(lo, hi, size=n))
     if dist == "choice":
         idx = rng.integers(len(d["values"]), size=n)
-        return _column(key, d["values"])[idx], None
+        return _column(key, d["values"])[idx]
     T0 = parse_pose(d["perturb"])
     direction = rng.normal(size=(n, 3))
     direction /= np.maximum(np.linalg.norm(direction, axis=1, keepdims=True), 1e-300)
@@ -408,112 +519,213 @@ def _draw(key: str, d: dict[str, Any], n: int, seed: int) -> tuple[np.ndarray, A
     angle = rng.uniform(0.0, d["rotation"], size=n)
     T = T0 @ se3.angle_axis(angle, axis)
     T[:, :3, 3] = T0[:3, 3] + offset
-    return np.array(format_poses(T), dtype=object), T
+    return np.array(format_poses(T), dtype=object)
 
 
 @dataclass
-class _Expansion:
-    table: pd.DataFrame
-    poses: dict[str, np.ndarray]  # swept pose keys: matrices (B, 4, 4), row-aligned
-    draws: dict[str, np.ndarray]  # random keys: the raw draws, row-aligned
+class _Block:
+    """One factor of the sweep's product: `size` items, and per key one cell per item."""
+
+    name: str  # "grid", "zip", "random" or "repeats"
+    size: int
+    cells: dict[str, np.ndarray]
+    named: bool  # its keys' values appear in episode ids (grid and zip)
 
 
-def _expand(exp: Experiment) -> _Expansion:
-    """The expansion of `exp`, computed once per Experiment (it is immutable)."""
+class Expansion:
+    """The episode table of an experiment, without making it: rows are computed when asked for.
+
+    Row r takes item (r // stride_j) % size_j of block j (grid axes in order, the zip block,
+    the random block, repeats; the last varies fastest). The sweep's product is never expanded
+    into Python objects: `frame` gives parameter columns as numpy arrays (a string column holds
+    references to its block's few strings), `rows` gives the full rows of some episodes, with
+    their ids and seeds, for one chunk at a time.
+    """
+
+    def __init__(self, exp: Experiment) -> None:
+        sw = exp.sweep
+        self.exp = exp
+        self.blocks: list[_Block] = [_Block("grid", len(v), {k: _column(k, v)}, True)
+                                     for k, v in sw.grid.items()]
+        if sw.zip:
+            self.blocks.append(_Block("zip", len(next(iter(sw.zip.values()))),
+                                      {k: _column(k, v) for k, v in sw.zip.items()}, True))
+        if sw.random:
+            self.blocks.append(_Block("random", sw.count, {
+                k: _draw(k, d, sw.count, exp.seed) for k, d in sw.random.items()}, False))
+        self.blocks.append(_Block("repeats", sw.repeats, {}, False))
+        sizes = [b.size for b in self.blocks]
+        self.n = math.prod(sizes)
+        self.strides = [math.prod(sizes[j + 1:]) for j in range(len(sizes))]
+        self.where = {k: j for j, b in enumerate(self.blocks) for k in b.cells}
+        self.swept = sw.swept_keys()
+        self.columns = sw.columns()
+        self.derived = [k for k in self.columns if k not in self.where]  # poses built of parts
+        self._matrices: dict[str, np.ndarray] = {}
+        self._group_labels: np.ndarray | None = None
+        self._group_codes: np.ndarray | None = None
+
+    def __len__(self) -> int:
+        return self.n
+
+    def items(self, j: int, pos: np.ndarray) -> np.ndarray:
+        """Item of block j at each row position."""
+        return (pos // self.strides[j]) % self.blocks[j].size
+
+    def block_of(self, key: str) -> _Block:
+        return self.blocks[self.where[key]]
+
+    def cells(self, key: str, pos: np.ndarray) -> np.ndarray:
+        """The column `key` at row positions `pos`."""
+        if key in self.where:
+            j = self.where[key]
+            return self.blocks[j].cells[key][self.items(j, pos)]
+        return self._pose_of_parts(key, pos)
+
+    def _pose_of_parts(self, pose: str, pos: np.ndarray) -> np.ndarray:
+        """Canonical strings of a pose built from its swept parts (`spec.apply_parts`)."""
+        T, inverse = self._parts_poses(pose, pos)
+        return np.array(format_poses(T), dtype=object)[inverse]
+
+    def _parts_poses(self, pose: str, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(T (m, 4, 4), inverse): the pose built from its parts at rows `pos` is T[inverse],
+        each distinct combination of the items involved composed once."""
+        parts = {k: pose_part(k)[1] for k in self.swept if k in PART_PARAMS
+                 and pose_part(k)[0] == pose}
+        js = sorted({self.where[k] for k in parts} | ({self.where[pose]} if pose in self.where
+                                                      else set()))
+        code = np.zeros(len(pos), dtype=np.int64)
+        for j in js:
+            code = code * self.blocks[j].size + self.items(j, pos)
+        uniq, inverse = np.unique(code, return_inverse=True)
+        rep = np.zeros(len(uniq), dtype=np.int64)  # a row position for each combination
+        rest = uniq.copy()
+        for j in reversed(js):
+            rep += (rest % self.blocks[j].size) * self.strides[j]
+            rest //= self.blocks[j].size
+        base = self.exp.base[pose] or _DEFAULT_DESIRED
+        T = self.matrices(pose, rep) if pose in self.where else parse_pose(base)
+        values = {i: self.cells(k, rep).astype(float) for k, i in parts.items()}
+        return with_parts(T, values).reshape(-1, 4, 4), inverse.reshape(-1)
+
+    def matrices(self, pose: str, pos: np.ndarray) -> np.ndarray:
+        """The pose column `pose` at rows `pos` as matrices (len(pos), 4, 4); each block item is
+        parsed once."""
+        if pose in self.where:
+            j = self.where[pose]
+            if pose not in self._matrices:
+                self._matrices[pose] = parse_poses(self.blocks[j].cells[pose], key=pose)
+            return self._matrices[pose][self.items(j, pos)]
+        if pose in self.derived:
+            T, inverse = self._parts_poses(pose, pos)
+            return T[inverse]
+        return np.broadcast_to(parse_pose(self.exp.base[pose] or _DEFAULT_DESIRED),
+                               (len(pos), 4, 4))
+
+    def groups(self) -> tuple[np.ndarray, np.ndarray]:
+        """(labels, codes): the structural group of every row as codes into labels."""
+        if self._group_codes is None:
+            self._group_labels, self._group_codes = self._groups()
+        return self._group_labels, self._group_codes
+
+    def _groups(self) -> tuple[np.ndarray, np.ndarray]:
+        exp = self.exp
+        swept = [k for k in STRUCTURAL_KEYS if k in self.where]
+
+        def digest(values: dict[str, Any]) -> str:
+            payload = {k: canonical(k, values.get(k, exp.base[k])) for k in STRUCTURAL_KEYS}
+            return hashlib.sha256(canonical_json(payload).encode()).hexdigest()[:10]
+
+        if not swept:
+            return np.array([digest({})], dtype=object), np.zeros(self.n, dtype=np.int64)
+        js = sorted({self.where[k] for k in swept})
+        code = np.zeros(self.n, dtype=np.int64)
+        for j in js:  # per block: items with the same structural values share a code
+            keys = [k for k in swept if self.where[k] == j]
+            frame = pd.DataFrame({k: self.blocks[j].cells[k] for k in keys})
+            item_codes, uniq = pd.MultiIndex.from_frame(frame).factorize()
+            code = code * len(uniq) + item_codes[self.items(j, np.arange(self.n))]
+        codes, _ = pd.factorize(code, sort=False)  # groups in order of first appearance
+        first_rows = pd.Series(np.arange(self.n)).groupby(codes, sort=True).first().to_numpy()
+        labels = []
+        for r in first_rows:
+            values = {k: decode_cell(k, self.cells(k, np.array([r]))[0]) for k in swept}
+            labels.append(digest(values))
+        return np.array(labels, dtype=object), codes
+
+    def ids(self, pos: np.ndarray) -> np.ndarray:
+        """Episode ids (module docstring) at row positions `pos`."""
+        pieces: list[tuple[str, np.ndarray]] = []
+        for j, b in enumerate(self.blocks):
+            it = self.items(j, pos)
+            if b.named:
+                for k in b.cells:
+                    values = self._values(k)
+                    pieces.append((k, np.array([f"{k}={id_text(_plain(values[i]))}"
+                                                for i in it], dtype=object)))
+        out = [p for _, p in sorted(pieces, key=lambda p: p[0])]
+        for j, b in enumerate(self.blocks):
+            if b.name in ("random", "repeats"):
+                word = "draw" if b.name == "random" else "rep"
+                out.append(np.array([f"{word}={i}" for i in self.items(j, pos)], dtype=object))
+        ids = out[0]
+        for p in out[1:]:
+            ids = ids + "," + p
+        return ids
+
+    def _values(self, key: str) -> Any:
+        sw = self.exp.sweep
+        return sw.grid[key] if key in sw.grid else sw.zip[key]
+
+    def seeds(self, ids: np.ndarray) -> np.ndarray:
+        """Per-episode seeds: a hash of the master seed and the episode id."""
+        seed = self.exp.seed
+        return np.array([int.from_bytes(hashlib.blake2b(f"{seed}|{i}".encode(),
+                                                        digest_size=8).digest(), "little")
+                         for i in ids], dtype=np.uint64)
+
+    def frame(self, pos: np.ndarray) -> pd.DataFrame:
+        """The plan's view of rows `pos`: episode_index, group and the parameter columns."""
+        labels, codes = self.groups()
+        data = {"episode_index": pos.astype(np.int64), "group": labels[codes[pos]]}
+        return pd.DataFrame({**data, **{k: self.cells(k, pos) for k in self.columns}})
+
+    def rows(self, pos: np.ndarray, index: bool = True) -> pd.DataFrame:
+        """Full rows at positions `pos`: episode_id, [episode_index,] seed, group, parameters."""
+        pos = np.asarray(pos, dtype=np.int64)
+        ids = self.ids(pos)
+        frame = self.frame(pos)
+        frame.insert(0, "episode_id", ids)
+        frame.insert(2 if index else 1, "seed", self.seeds(ids))
+        if not index:
+            frame = frame.drop(columns="episode_index")
+        for k in ("episode_id", "group", *self.columns):  # text columns as str: Parquet-friendly
+            if frame[k].dtype == object:
+                frame[k] = frame[k].astype(str)
+        return frame
+
+
+def expansion(exp: Experiment) -> Expansion:
+    """The expansion of `exp`, made once per Experiment (it is immutable)."""
     if "expansion" not in exp.cache:
-        exp.cache["expansion"] = _compute_expansion(exp)
+        exp.cache["expansion"] = Expansion(exp)
     return exp.cache["expansion"]
 
 
-def _compute_expansion(exp: Experiment) -> _Expansion:
-    sw = exp.sweep
-    # blocks of the product: per block its size, and per key (cells, id texts or None, poses)
-    sizes: list[int] = []
-    blocks: list[dict[str, tuple[np.ndarray, np.ndarray | None, np.ndarray | None]]] = []
-
-    def axis(key: str, values: list[Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-        texts = np.array([f"{key}={id_text(v)}" for v in values], dtype=object)
-        poses = np.stack([parse_pose(v) for v in values]) if PARAMS[key].kind == "pose" else None
-        return _column(key, values), texts, poses
-
-    for key, values in sw.grid.items():
-        sizes.append(len(values))
-        blocks.append({key: axis(key, values)})
-    if sw.zip:
-        sizes.append(len(next(iter(sw.zip.values()))))
-        blocks.append({k: axis(k, v) for k, v in sw.zip.items()})
-    j_random = None
-    if sw.random:
-        j_random = len(blocks)
-        sizes.append(sw.count)
-        block = {}
-        for k, d in sw.random.items():
-            cells, T = _draw(k, d, sw.count, exp.seed)
-            if T is None and PARAMS[k].kind == "pose":  # a choice among poses
-                T = np.stack([parse_pose(c) for c in cells])
-            block[k] = (cells, None, T)
-        blocks.append(block)
-    sizes.append(sw.repeats)
-
-    idx = np.indices(sizes).reshape(len(sizes), -1)  # row r takes item idx[j, r] of block j
-    columns: dict[str, np.ndarray] = {}
-    poses: dict[str, np.ndarray] = {}
-    named: list[tuple[str, np.ndarray]] = []
-    for j, block in enumerate(blocks):
-        for k, (cells, texts, T) in block.items():
-            columns[k] = cells[idx[j]]
-            if texts is not None:
-                named.append((k, texts[idx[j]]))
-            if T is not None:
-                poses[k] = T[idx[j]]
-    draws = {k: columns[k] for k in sw.random}
-
-    pieces = [t for _, t in sorted(named, key=lambda p: p[0])]
-    if j_random is not None:
-        pieces.append(np.array([f"draw={i}" for i in range(sw.count)], dtype=object)[idx[j_random]])
-    pieces.append(np.array([f"rep={i}" for i in range(sw.repeats)], dtype=object)[idx[-1]])
-    ids = pieces[0]
-    for p in pieces[1:]:
-        ids = ids + "," + p
-
-    seeds = np.array([int.from_bytes(hashlib.blake2b(f"{exp.seed}|{i}".encode(),
-                                                     digest_size=8).digest(), "little")
-                      for i in ids], dtype=np.uint64)
-    table = pd.DataFrame({"episode_id": ids, "seed": seeds,
-                          "group": _groups(exp, columns, len(ids)), **columns})
-    for k in ("episode_id", "group", *columns):  # text columns as strings: Parquet-friendly
-        if table[k].dtype == object:
-            table[k] = table[k].astype(str)
-    return _Expansion(table, poses, draws)
-
-
-def _groups(exp: Experiment, columns: dict[str, np.ndarray], n: int) -> np.ndarray:
-    """Short hash of the structural values of every row, computed once per distinct combination."""
-    swept = [k for k in STRUCTURAL_KEYS if k in columns]
-
-    def digest(values: dict[str, Any]) -> str:
-        payload = {k: canonical(k, values.get(k, exp.base[k])) for k in STRUCTURAL_KEYS}
-        return hashlib.sha256(canonical_json(payload).encode()).hexdigest()[:10]
-
-    if not swept:
-        return np.full(n, digest({}), dtype=object)
-    frame = pd.DataFrame({k: columns[k] for k in swept})
-    codes, uniques = pd.MultiIndex.from_frame(frame).factorize()
-    labels = [digest({k: decode_cell(k, v) for k, v in zip(swept, u, strict=True)})
-              for u in uniques]
-    return np.array(labels, dtype=object)[codes]
-
-
 def expand(exp: Experiment) -> pd.DataFrame:
-    """The episode table of an experiment (module docstring), in deterministic row order."""
-    return _expand(exp).table.copy()
+    """The whole episode table of an experiment (module docstring), in deterministic row order:
+    for tests and small sweeps; the runner asks `expansion(exp)` for one chunk at a time."""
+    ex = expansion(exp)
+    return ex.rows(np.arange(len(ex)), index=False)
 
 
 def episode_params(exp: Experiment, row: Mapping[str, Any]) -> dict[str, Any]:
-    """Every PARAMS key for one episode: the base values with the row's swept values decoded."""
+    """Every PARAMS key for one episode: the base values with the row's parameter columns decoded
+    (a pose whose parts are swept has its own column, the pose built of them)."""
     params = dict(exp.base)
-    for k in exp.sweep.swept_keys():
-        params[k] = decode_cell(k, row[k])
+    for k in exp.sweep.columns():
+        if k in PARAMS:
+            params[k] = decode_cell(k, row[k])
     return params
 
 
@@ -525,7 +737,7 @@ def _check_draws(exp: Experiment, draws: dict[str, np.ndarray]) -> None:
     for k, x in draws.items():
         if exp.sweep.random[k]["dist"] in ("choice", "perturb"):
             continue
-        p = PARAMS[k]
+        p = param(k)
         x = np.asarray(x, dtype=float)
         bad = ~np.isfinite(x)
         want = []
@@ -550,65 +762,143 @@ _COMBINATION_KEYS = ("controller.type", "target.type", "target.n", "target.side"
                      "target.radius", "target.points", "desired.pstar", "desired.pose",
                      "controller.depth", "controller.gain")
 _TARGET_KEYS = ("target.type", "target.n", "target.side", "target.radius", "target.points")
+_BATCH = 8192  # combinations checked at once: bounds the memory of the checks
+# keys whose numbers all behave alike in check_combination (only 'estimate', a list's length or
+# all-zero gains matter there; check_value has checked each number)
+_ANY_NUMBER = ("controller.gain", "controller.depth")
+
+
+def _check_ids(ex: Expansion) -> None:
+    """No two episodes share an id: within each named block, no two items write the same text
+    (ids are the product of the blocks' texts)."""
+    for j, b in enumerate(ex.blocks):
+        if not b.named:
+            continue
+        values = [ex._values(k) for k in b.cells]
+        if len(values) == 1 and isinstance(values[0], np.ndarray):
+            x = values[0]
+            order = np.argsort(x, kind="stable")
+            s = x[order]
+            near = np.flatnonzero(np.abs(np.diff(s)) <= 1e-11 * np.maximum(np.abs(s[:-1]),
+                                                                           np.abs(s[1:])))
+            pair = next((i for i in near if id_text(_plain(s[i])) == id_text(_plain(s[i + 1]))),
+                        None)
+            dup = None if pair is None else int(max(order[pair], order[pair + 1]))
+        elif b.size <= 200_000:  # a long zip of ranges: its values are distinct (parse_sweep)
+            texts = [",".join(id_text(_plain(v[i])) for v in values) for i in range(b.size)]
+            first: dict[str, int] = {}
+            dup = next((i for i, t in enumerate(texts) if first.setdefault(t, i) != i), None)
+        else:
+            dup = None
+        if dup is not None:
+            eid = ex.ids(np.array([dup * ex.strides[j]]))[0]
+            raise ex.exp.source.error("sweep", f"two episodes share the id {eid}; expected "
+                                      "values that differ within 12 significant digits")
+
+
+def _combinations(ex: Expansion, keys: list[str]) -> Iterator[np.ndarray]:
+    """Row positions, in batches, of one row for each distinct combination of the values of
+    `keys` (parameter columns; a pose built of parts counts with its parts)."""
+    involved: dict[int, list[str]] = {}
+    for k in keys:
+        cols = [k] if k in ex.where else []
+        if k in ex.derived:
+            cols += [p for p in ex.swept if p in PART_PARAMS and pose_part(p)[0] == k]
+        for c in cols:
+            involved.setdefault(ex.where[c], []).append(c)
+    reps = []  # per block: the first item of each distinct combination of its keys
+    js = sorted(involved)
+    for j in js:
+        cells = ex.blocks[j].cells
+        sig = pd.DataFrame({c: (np.zeros(ex.blocks[j].size) if c in _ANY_NUMBER
+                                and cells[c].dtype.kind == "f" else cells[c])
+                            for c in involved[j]})
+        if any(c in _ANY_NUMBER and cells[c].dtype == object for c in involved[j]):
+            for c in involved[j]:  # numbers written as JSON text in a mixed column
+                if c in _ANY_NUMBER and cells[c].dtype == object:
+                    sig[c] = [v if not _is_number_text(v) else "0" for v in cells[c]]
+        reps.append(np.flatnonzero(~sig.duplicated().to_numpy()))
+    sizes = [len(r) for r in reps]
+    total = math.prod(sizes)
+    for start in range(0, total, _BATCH):
+        flat = np.arange(start, min(total, start + _BATCH))
+        pos = np.zeros(len(flat), dtype=np.int64)
+        for j, r, idx in zip(js, reps, np.unravel_index(flat, sizes) if js else (), strict=True):
+            pos += r[idx] * ex.strides[j]
+        yield pos
+
+
+def _is_number_text(v: str) -> bool:
+    try:
+        return isinstance(json.loads(v), int | float)
+    except ValueError:
+        return False
 
 
 def validate_episodes(exp: Experiment) -> None:
-    """Checks that need the expanded sweep: draws in bounds, settings that agree, and every goal
-    point in front of the camera at every episode's initial pose. Raises SpecError."""
-    ex = _expand(exp)
-    t = ex.table
-    dup = t["episode_id"].duplicated()
-    if dup.any():  # values that differ only beyond the 12 digits an id keeps
-        raise exp.source.error("sweep", f"two episodes share the id {t['episode_id'][dup].iloc[0]}"
-                               "; expected values that differ within 12 significant digits")
-    _check_draws(exp, ex.draws)
-    swept = exp.sweep.swept_keys()
-    block = {k: "grid" for k in exp.sweep.grid} | {k: "zip" for k in exp.sweep.zip} | {
-        k: "random" for k in exp.sweep.random}
-    names = {k: f"{block[k]}.{k}" for k in swept}
-    continuous = {k for k, d in exp.sweep.random.items() if d["dist"] in
+    """Checks that need the expanded sweep: ids distinct, draws in bounds, settings that agree,
+    and every goal point in front of the camera at every episode's initial pose; each made once
+    per distinct combination of the values it reads, never per row. Raises SpecError."""
+    ex = expansion(exp)
+    _check_ids(ex)
+    _check_draws(exp, {k: ex.block_of(k).cells[k] for k in exp.sweep.random})
+    sw = exp.sweep
+    block = {k: "grid" for k in sw.grid} | {k: "zip" for k in sw.zip} | {
+        k: "random" for k in sw.random}
+    names = {k: f"{block[k]}.{k}" for k in ex.swept}
+    for pose in ex.derived:  # blame a pose built of parts on its first swept part
+        names[pose] = names[next(p for p in ex.swept if p in PART_PARAMS
+                                 and pose_part(p)[0] == pose)]
+    continuous = {k for k, d in sw.random.items() if d["dist"] in
                   ("uniform", "normal", "loguniform")}
-    varying = [k for k in _COMBINATION_KEYS if k in swept and k not in continuous]
-    rows = t.drop_duplicates(varying) if varying else t.iloc[:1]
-    for _, row in rows.iterrows():
-        params = episode_params(exp, row)
-        try:
-            check_combination(params, exp.source, row["episode_id"] if varying else "",
-                              [k for k in swept if k in varying])
-        except SpecError as e:  # name the block of a swept culprit: sweep.grid.<key>
-            key = e.key
-            if key and key.startswith("sweep."):
-                key = "sweep." + names[key.removeprefix("sweep.")]
-            raise exp.source.error(key, e.message) from None
+    varying = [k for k in _COMBINATION_KEYS if k in ex.columns and k not in continuous]
+    for pos in _combinations(ex, varying):
+        frame = ex.rows(pos) if varying else None
+        for r in range(len(pos)):
+            params = episode_params(exp, frame.iloc[r]) if varying else dict(exp.base)
+            try:
+                check_combination(params, exp.source, frame["episode_id"].iloc[r] if varying
+                                  else "", [k for k in ex.columns if k in varying])
+            except SpecError as e:  # name the block of a swept culprit: sweep.grid.<key>
+                key = e.key
+                if key and key.startswith("sweep."):
+                    key = "sweep." + names[key.removeprefix("sweep.")]
+                raise exp.source.error(key, e.message) from None
+    _check_in_front(ex, names)
 
-    if exp.base["controller.type"] == "flowfield" and "controller.type" not in swept:
+
+def _check_in_front(ex: Expansion, names: dict[str, str]) -> None:
+    """Every goal point in front of the camera at every episode's initial pose."""
+    exp = ex.exp
+    if exp.base["controller.type"] == "flowfield" and "controller.type" not in ex.columns:
         return
-    T_init = ex.poses.get("initial.pose")
-    random_poses = any(k in exp.sweep.random for k in ("initial.pose", "target.pose"))
-    if T_init is None:
-        T_init = np.broadcast_to(parse_pose(exp.base["initial.pose"]), (len(t), 4, 4))
-    T_goal = ex.poses.get("target.pose")
-    tkeys = [k for k in _TARGET_KEYS if k in swept]
-    groups = t.groupby(tkeys, sort=False).indices if tkeys else {(): np.arange(len(t))}
-    for _, where in groups.items():
-        params = episode_params(exp, t.iloc[where[0]])
-        local = goal_points(params)
-        G = T_goal[where] if T_goal is not None else parse_pose(params["target.pose"])[None]
-        P = np.einsum("bij,nj->bni", G[:, :3, :3], local) + G[:, None, :3, 3]
-        Z = depths_in_camera(P, T_init[where])
-        if "controller.type" in swept:
-            Z[(t["controller.type"].to_numpy()[where] == "flowfield")] = 1.0
-        bad = Z <= 0
-        if random_poses:  # a wide random spread may put a few starts behind the target: those
-            # episodes end as behind_camera at step 0 instead of refusing the whole sweep
-            bad &= False
-        if bad.any():
-            m, pt = np.argwhere(bad)[0]
-            culprit = next((k for k in ("initial.pose", "target.pose") if k in swept), None)
-            key = f"sweep.{names[culprit]}" if culprit else "initial.pose"
-            eid = t["episode_id"].iloc[where[m]]
-            at = f" (episode {eid})" if swept else ""
-            raise exp.source.error(key, f"goal point {pt} is behind the camera at the initial "
-                                   f"pose (Z = {Z[m, pt]:.3g} m in the camera frame){at}; "
-                                   "expected every point in front (Z > 0)")
-
+    poses = ("initial.pose", "target.pose")
+    if any(k in poses or (k in PART_PARAMS and pose_part(k)[0] in poses)
+           for k in exp.sweep.random):
+        return  # a wide random spread may put a few starts behind the target: those episodes
+        # end as behind_camera at step 0 instead of refusing the whole sweep
+    keys = [k for k in (*poses, *_TARGET_KEYS, "controller.type") if k in ex.columns]
+    tkeys = [k for k in _TARGET_KEYS if k in ex.columns]
+    for pos in _combinations(ex, keys):
+        frame = ex.frame(pos)
+        T_init = ex.matrices("initial.pose", pos)
+        T_goal = ex.matrices("target.pose", pos)
+        groups = frame.groupby(tkeys, sort=False).indices if tkeys else {(): np.arange(len(pos))}
+        for where in groups.values():
+            params = episode_params(exp, frame.iloc[where[0]])
+            local = goal_points(params)
+            G = T_goal[where]
+            P = np.einsum("bij,nj->bni", G[:, :3, :3], local) + G[:, None, :3, 3]
+            Z = depths_in_camera(P, T_init[where])
+            if "controller.type" in ex.columns:
+                Z[(frame["controller.type"].to_numpy()[where] == "flowfield")] = 1.0
+            bad = Z <= 0
+            if bad.any():
+                m, pt = np.argwhere(bad)[0]
+                culprit = next((k for k in poses if k in ex.columns), None)
+                key = f"sweep.{names[culprit]}" if culprit else "initial.pose"
+                eid = ex.ids(pos[where[m:m + 1]])[0] if ex.swept else ""
+                at = f" (episode {eid})" if ex.swept else ""
+                raise exp.source.error(key, f"goal point {pt} is behind the camera at the "
+                                       f"initial pose (Z = {Z[m, pt]:.3g} m in the camera "
+                                       f"frame){at}; expected every point in front (Z > 0)")
