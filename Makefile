@@ -23,10 +23,12 @@ test: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check vsexp tests bench
 
-## bench: engine throughput against a plain-loop baseline, then the runner's overhead
+## bench: engine throughput against a plain-loop baseline, the runner's overhead, and the
+## time and memory of planning sweeps of 10^6 and 10^7 episodes
 bench: $(STAMP)
 	$(BIN)/python bench/bench_engine.py
 	@if [ -f bench/bench_runner.py ]; then $(BIN)/python bench/bench_runner.py; fi
+	$(BIN)/python bench/bench_plan.py
 
 ## figures: run every chapter experiment (resuming what is stored) and rebuild the report;
 ## the page is built even if one experiment fails, and the exit code then says so

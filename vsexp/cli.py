@@ -21,6 +21,9 @@ RESULTS_OPTION = click.option(
     show_default=True, help="The result database (one folder per experiment).")
 EXPERIMENT_ARGUMENT = click.argument(
     "experiment", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+MAX_TRACE_OPTION = click.option(
+    "--max-trace-gb", type=click.FloatRange(min=0), default=50.0, show_default=True,
+    help="Refuse a run whose stored traces could exceed this many GB.")
 SET_OPTION = click.option("--set", "overrides", metavar="KEY=VALUE", multiple=True,
                           help="Override one experiment setting (repeatable).")
 LIMIT_OPTION = click.option("--limit", type=click.IntRange(min=1), default=None,
@@ -135,9 +138,10 @@ Running again resumes: chunks already stored are skipped, failed ones rerun.
 @CHUNK_SIZE_OPTION
 @click.option("--force", is_flag=True, help="Discard stored results of this experiment first.")
 @click.option("--quiet", "-q", is_flag=True, help="No progress display.")
+@MAX_TRACE_OPTION
 def run(experiment: Path, workers: int | None, executor: str, scheduler: str | None,
         overrides: tuple[str, ...], results: Path, limit: int | None, chunk_size: int | None,
-        force: bool, quiet: bool) -> None:
+        force: bool, quiet: bool, max_trace_gb: float) -> None:
     """Run EXPERIMENT (a TOML file), store its results, then check its [expect] table."""
     if scheduler:
         executor = "dask"
@@ -152,7 +156,8 @@ def run(experiment: Path, workers: int | None, executor: str, scheduler: str | N
     try:
         res = runner.run(exp, results, chunk_size=chunk_size, limit=limit,
                          workers=workers or _cpus(), executor=executor, scheduler=scheduler,
-                         force=force, progress=Progress(quiet=quiet), say=click.echo)
+                         force=force, progress=Progress(quiet=quiet), say=click.echo,
+                         max_trace_gb=max_trace_gb)
     except KeyboardInterrupt:
         click.echo("interrupted: what finished is stored; run again to resume", err=True)
         sys.exit(130)
@@ -199,20 +204,21 @@ Examples:
 @RESULTS_OPTION
 @LIMIT_OPTION
 @CHUNK_SIZE_OPTION
+@MAX_TRACE_OPTION
 def plan(experiment: Path, overrides: tuple[str, ...], results: Path, limit: int | None,
-         chunk_size: int | None) -> None:
+         chunk_size: int | None, max_trace_gb: float) -> None:
     """Show what `vsexp run EXPERIMENT` would do, without running anything."""
     from vsexp import runner
 
     exp = _load(experiment, overrides)
-    p = runner.make_plan(exp, results, chunk_size, limit)
+    p = runner.make_plan(exp, results, chunk_size, limit, max_trace_gb)
     click.echo(f"experiment {exp.name}: {' '.join(str(exp.description or '').split())}")
     click.echo(f"file {exp.path}  spec hash {exp.spec_hash[:16]}")
     click.echo("resolved:")
     for k, v in _flatten(exp.resolved()).items():
         click.echo(f"  {k} = {json.dumps(v, default=str)}")
     for k in p.swept:
-        click.echo(f"swept {k}: {p.episodes[k].nunique()} values")
+        click.echo(f"swept {k}: {p.n_values(k)} values")
     click.echo(f"episodes {len(p.episodes)}" + (f" (of {p.total_episodes}, --limit {limit})"
                                                  if len(p.episodes) < p.total_episodes else ""))
     click.echo(f"groups {p.groups}, chunks {len(p.chunks)} of at most {p.chunk_size} episodes")

@@ -36,6 +36,7 @@ from vsexp.errors import VsexpError
 from vsexp.progress import Progress
 
 DEFAULT_CHUNK_SIZE = 1024
+DEFAULT_MAX_TRACE_GB = 50.0  # a plan whose traces could exceed this is refused (--max-trace-gb)
 KEY_COLUMNS = ("episode_id", "episode_index", "seed", "group")
 FAULT_ENV = "VSEXP_TEST_FAULT"
 """Test-only fault injection, a comma-separated list: "kill:<chunk id>" makes the worker running
@@ -78,6 +79,14 @@ class Plan:
     @property
     def groups(self) -> int:
         return len({c.group for c in self.chunks})
+
+    def n_values(self, key: str) -> int:
+        """How many distinct values a parameter column takes in this plan (sorting, which is
+        much faster than hashing millions of floats)."""
+        col = self.episodes[key]
+        if isinstance(col.dtype, pd.CategoricalDtype):
+            return int(col.nunique())
+        return len(np.unique(col.to_numpy()))
 
     def todo(self) -> list[Chunk]:
         """Chunks a run would compute: those not stored."""
@@ -151,8 +160,9 @@ def make_chunks(episodes: pd.DataFrame, chunk_size: int) -> list[Chunk]:
 
 
 def make_plan(exp: Any, results: str | Path = "results", chunk_size: int | None = None,
-              limit: int | None = None) -> Plan:
-    """Expand `exp` and compare with what `results` holds for it."""
+              limit: int | None = None, max_trace_gb: float = DEFAULT_MAX_TRACE_GB) -> Plan:
+    """Expand `exp` and compare with what `results` holds for it. Refuses a plan whose traces
+    could take more than `max_trace_gb` GB (`estimate_bytes`)."""
     from vsexp.sweep import expansion
 
     ex = expansion(exp)  # rows are made a chunk at a time (`_Tasks`): none are made here
@@ -168,6 +178,7 @@ def make_plan(exp: Any, results: str | Path = "results", chunk_size: int | None 
         chunk_size = int(stored_layout.get("chunk_size", DEFAULT_CHUNK_SIZE))
     chunks = make_chunks(episodes, chunk_size)
     plan = Plan(exp, store, episodes, total, swept, chunks, chunk_size, limit, manifest, None)
+    _check_traces(plan, max_trace_gb)
     if manifest is None:
         return plan
     plan.conflict = _conflict(manifest, plan)
@@ -179,6 +190,15 @@ def make_plan(exp: Any, results: str | Path = "results", chunk_size: int | None 
             elif info.get("state") == "error":
                 plan.failed.add(cid)
     return plan
+
+
+def _check_traces(plan: Plan, max_trace_gb: float) -> None:
+    traces = estimate_bytes(plan)[1]
+    if traces > max_trace_gb * 1e9:
+        raise VsexpError(f"{plan.exp.path}: the traces of this run could take "
+                         f"{traces / 1e9:,.0f} GB, more than the limit of {max_trace_gb:g} GB; "
+                         "record fewer steps ([record] history = k, or 'none'), run a --limit "
+                         "subset, or raise the limit with --max-trace-gb")
 
 
 def _part_ok(plan: Plan, chunk_id: str, kind: str) -> bool:
@@ -253,7 +273,7 @@ def _value(plan: Plan, key: str, reduce: Callable = lambda v: v[0]) -> Any:
     if key in plan.episodes.columns:
         from vsexp.spec import decode_cell
 
-        return reduce([decode_cell(key, v) for v in plan.episodes[key]])
+        return reduce([decode_cell(key, v) for v in pd.unique(plan.episodes[key])])
     return plan.exp.base[key]
 
 
@@ -400,7 +420,8 @@ def _dask_outputs(tasks: Iterator[ChunkTask], workers: int,
 def run(exp: Any, results: str | Path = "results", *, chunk_size: int | None = None,
         limit: int | None = None, workers: int = 1, executor: str = "local",
         scheduler: str | None = None, force: bool = False, progress: Progress | None = None,
-        say: Callable[[str], None] = lambda s: None) -> RunResult:
+        say: Callable[[str], None] = lambda s: None,
+        max_trace_gb: float = DEFAULT_MAX_TRACE_GB) -> RunResult:
     """Run the chunks of `exp` not yet stored under `results`, storing each as it finishes.
 
     Resumes by default. Refuses if the stored results belong to another version of the
@@ -419,7 +440,7 @@ def run(exp: Any, results: str | Path = "results", *, chunk_size: int | None = N
         discarding = force and store.exists()
         if force:  # before planning, so even an unreadable manifest can be started afresh
             store.clear()
-        plan = make_plan(exp, results, chunk_size, limit)
+        plan = make_plan(exp, results, chunk_size, limit, max_trace_gb)
         if plan.conflict:
             raise VsexpError(f"{store.root}: {plan.conflict}; rerun with --force to discard the "
                              "stored results and start afresh")

@@ -302,7 +302,7 @@ def _axis(key: str, spec: Any, src: Source, where: str, distinct: bool = True) -
 def _distinct(values: Any, where: str, src: Source) -> None:
     """Distinct values (ids that would still collide are found by `validate_episodes`)."""
     if isinstance(values, np.ndarray):
-        s = np.sort(values)
+        s = _sorted(values)[1]
         same = np.flatnonzero(s[1:] == s[:-1])
         if len(same):
             raise src.error(where, f"value {id_text(s[same[0]].item())} appears twice; expected "
@@ -312,6 +312,17 @@ def _distinct(values: Any, where: str, src: Source) -> None:
     if len(set(seen)) != len(seen):
         dup = next(v for v in seen if seen.count(v) > 1)
         raise src.error(where, f"value {dup} appears twice; expected distinct values")
+
+
+def _sorted(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(order, x[order]) ascending; a range is monotonic already, so it is not sorted again."""
+    d = np.diff(x)
+    if (d >= 0).all():
+        return np.arange(len(x)), x
+    if (d <= 0).all():
+        return np.arange(len(x))[::-1], x[::-1]
+    order = np.argsort(x, kind="stable")
+    return order, x[order]
 
 
 def _pair(args: Any, where: str, src: Source, what: str) -> tuple[float, float]:
@@ -562,6 +573,7 @@ class Expansion:
         self.columns = sw.columns()
         self.derived = [k for k in self.columns if k not in self.where]  # poses built of parts
         self._matrices: dict[str, np.ndarray] = {}
+        self._codes: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         self._group_labels: np.ndarray | None = None
         self._group_codes: np.ndarray | None = None
 
@@ -684,17 +696,41 @@ class Expansion:
                                                         digest_size=8).digest(), "little")
                          for i in ids], dtype=np.uint64)
 
-    def frame(self, pos: np.ndarray) -> pd.DataFrame:
-        """The plan's view of rows `pos`: episode_index, group and the parameter columns."""
+    def frame(self, pos: np.ndarray, categorical: bool = True) -> pd.DataFrame:
+        """The plan's view of rows `pos`: episode_index, group and the parameter columns.
+
+        Text columns are categorical (codes into the block's strings): a plan of millions of
+        episodes then holds no per-row Python objects; `categorical=False` gives plain objects.
+        """
         labels, codes = self.groups()
-        data = {"episode_index": pos.astype(np.int64), "group": labels[codes[pos]]}
-        return pd.DataFrame({**data, **{k: self.cells(k, pos) for k in self.columns}})
+        pos = np.asarray(pos, dtype=np.int64)
+        data = {"episode_index": pos, "group": _text(labels, codes[pos], categorical)}
+        for k in self.columns:
+            if k in self.where and self.block_of(k).cells[k].dtype == object:
+                j = self.where[k]
+                uniq, inverse = self._categories(k)
+                data[k] = _text(uniq, inverse[self.items(j, pos)], categorical)
+            elif k in self.derived:
+                T, inverse = self._parts_poses(k, pos)
+                uniq, codes = np.unique(np.array(format_poses(T), dtype=str), return_inverse=True)
+                data[k] = _text(uniq.astype(object), codes.reshape(-1)[inverse], categorical)
+            else:
+                data[k] = self.cells(k, pos)
+        return pd.DataFrame(data)
+
+    def _categories(self, key: str) -> tuple[np.ndarray, np.ndarray]:
+        """(distinct strings, code of each item) of a text column's block cells."""
+        if key not in self._codes:
+            cells = self.block_of(key).cells[key]
+            uniq, inverse = np.unique(cells.astype(str), return_inverse=True)
+            self._codes[key] = (uniq.astype(object), inverse.reshape(-1))
+        return self._codes[key]
 
     def rows(self, pos: np.ndarray, index: bool = True) -> pd.DataFrame:
         """Full rows at positions `pos`: episode_id, [episode_index,] seed, group, parameters."""
         pos = np.asarray(pos, dtype=np.int64)
         ids = self.ids(pos)
-        frame = self.frame(pos)
+        frame = self.frame(pos, categorical=False)
         frame.insert(0, "episode_id", ids)
         frame.insert(2 if index else 1, "seed", self.seeds(ids))
         if not index:
@@ -703,6 +739,10 @@ class Expansion:
             if frame[k].dtype == object:
                 frame[k] = frame[k].astype(str)
         return frame
+
+
+def _text(values: np.ndarray, codes: np.ndarray, categorical: bool) -> Any:
+    return pd.Categorical.from_codes(codes, values) if categorical else values[codes]
 
 
 def expansion(exp: Experiment) -> Expansion:
@@ -777,8 +817,7 @@ def _check_ids(ex: Expansion) -> None:
         values = [ex._values(k) for k in b.cells]
         if len(values) == 1 and isinstance(values[0], np.ndarray):
             x = values[0]
-            order = np.argsort(x, kind="stable")
-            s = x[order]
+            order, s = _sorted(x)
             near = np.flatnonzero(np.abs(np.diff(s)) <= 1e-11 * np.maximum(np.abs(s[:-1]),
                                                                            np.abs(s[1:])))
             pair = next((i for i in near if id_text(_plain(s[i])) == id_text(_plain(s[i + 1]))),
