@@ -142,3 +142,89 @@ def test_perturb_is_bounded_by_the_pose_keys_own_bound(tmp_path):
 def test_every_distribution_stays_within_the_keys_bounds(tmp_path, key, dist, needle):
     text = f'[sweep.random]\ncount = 50\n"{key}" = {{ {dist} }}\n'
     _refused(tmp_path, text, f"sweep.random.{key}", needle)
+
+
+# --------------------------------------------------------------------------- item 10: sweeps
+
+
+def _plan_usage(path: Path, *extra: str) -> tuple[int, str, float, float]:
+    """(exit code, stderr, seconds, peak RSS in MiB) of one `vsexp plan` process."""
+    t0 = time.perf_counter()
+    proc = subprocess.Popen([sys.executable, "-m", "vsexp.cli", "plan", str(path), *extra],
+                            env=cli_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    _, status, usage = os.wait4(proc.pid, 0)
+    err = proc.stderr.read().decode()
+    proc.stderr.close()
+    return os.waitstatus_to_exitcode(status), err, time.perf_counter() - t0, usage.ru_maxrss / 1024
+
+
+def test_the_episode_count_is_checked_before_any_axis_is_made(tmp_path):
+    path = _write(tmp_path, '[sweep.grid]\n"controller.gain" = { linspace = [0.01, 0.2, 10000000] }'
+                  '\n"noise.sigma" = { linspace = [0, 1, 10000000] }\n')
+    code, err, seconds, mib = _plan_usage(path)
+    assert code == 2 and "100,000,000,000,000 episodes" in err, err
+    assert "expected at most 10,000,000 episodes" in err
+    assert seconds < 20 and mib < 400  # before: 74 s and 2.2 GB
+
+
+def test_too_many_repeats_say_the_limit(tmp_path):
+    msg = _refused(tmp_path, "[sweep]\nrepeats = 100000000\n", "sweep.repeats")
+    assert "at most 10,000,000 episodes" in msg
+    msg = _refused(tmp_path, '[sweep]\nrepeats = 1000\n[sweep.random]\ncount = 100000\n'
+                   '"noise.sigma" = { uniform = [0, 1] }\n', "sweep:")
+    assert "100,000,000 episodes" in msg and "at most 10,000,000 episodes" in msg
+
+
+def test_a_million_gains_plan_quickly_in_bounded_memory(tmp_path):
+    path = _write(tmp_path, '[sweep.grid]\n"controller.gain" = { linspace = [0.01, 0.2, 1000000] '
+                  '}\n')
+    code, err, seconds, mib = _plan_usage(path, "--results", str(tmp_path / "r"))
+    assert code == 0, err
+    assert seconds < 60 and mib < 1000  # before: one check_combination per row, minutes
+
+
+def test_settings_are_checked_once_per_distinct_combination(tmp_path, monkeypatch):
+    import vsexp.sweep as sweep_mod
+
+    calls = []
+    real = sweep_mod.check_combination
+    monkeypatch.setattr(sweep_mod, "check_combination", lambda *a, **k: (calls.append(1),
+                                                                          real(*a, **k)))
+    exp = _load(tmp_path, '[sweep]\nrepeats = 10\n[sweep.grid]\n"controller.gain" = '
+                '{ linspace = [0.01, 0.2, 100000] }\n"controller.depth" = [1.0, 2.0, "true"]\n'
+                '"target.n" = [2, 3]\n')
+    assert len(exp.sweep) == 6_000_000
+    assert len(calls) == 2 * 2  # target.n x (a number, 'true'): every gain behaves alike
+
+
+def test_the_plan_holds_no_per_row_python_objects(tmp_path):
+    from vsexp import runner
+
+    exp = _load(tmp_path, '[sweep]\nrepeats = 1000\n[sweep.grid]\n"controller.jacobian" = '
+                '["current", "mean"]\n"controller.depth" = [1.0, "true"]\n'
+                '"initial.pose" = ["SE3(1,1,-3)", "SE3(0,0,-2)"]\n')
+    p = runner.make_plan(exp, tmp_path / "r")
+    assert len(p.episodes) == 8000
+    for name, col in p.episodes.items():
+        assert col.dtype != object, name  # numbers, or codes into a few strings
+    assert p.n_values("initial.pose") == 2 and p.episodes["group"].nunique() == 2
+
+
+def test_a_big_range_is_resolved_as_written(tmp_path):
+    exp = _load(tmp_path, '[sweep.grid]\n"controller.gain" = { linspace = [0.01, 0.2, 200000] }\n')
+    assert exp.resolved()["sweep"]["grid"]["controller.gain"] == {"linspace": [0.01, 0.2, 200000]}
+    small = _load(tmp_path, '[sweep.grid]\n"controller.gain" = { linspace = [0.01, 0.2, 3] }\n')
+    assert small.resolved()["sweep"]["grid"]["controller.gain"] == [0.01, 0.105, 0.2]
+
+
+def test_a_plan_whose_traces_exceed_the_limit_is_refused(tmp_path):
+    path = _write(tmp_path, '[controller]\nniter = 10000000\n[record]\nhistory = "full"\n'
+                  "[sweep]\nrepeats = 100\n")
+    r = _cli("plan", path, "--results", tmp_path / "r")
+    assert r.exit_code == 2 and "more than the limit of 50 GB" in r.output, r.output
+    assert "--max-trace-gb" in r.output
+    r = _cli("plan", path, "--results", tmp_path / "r", "--max-trace-gb", 1e6)
+    assert r.exit_code == 0 and "of traces" in r.output, r.output
+    r = _cli("run", path, "--results", tmp_path / "r")
+    assert r.exit_code == 2 and "more than the limit" in r.output
+    assert not list((tmp_path / "r").rglob("*.json")) + list((tmp_path / "r").rglob("*.parquet"))

@@ -869,9 +869,10 @@ def _combinations(ex: Expansion, keys: list[str]) -> Iterator[np.ndarray]:
 
 def _is_number_text(v: str) -> bool:
     try:
-        return isinstance(json.loads(v), int | float)
+        x = json.loads(v)
     except ValueError:
         return False
+    return isinstance(x, int | float) and not isinstance(x, bool)
 
 
 def validate_episodes(exp: Experiment) -> None:
