@@ -480,7 +480,8 @@ def load_experiment(path: str | Path, overrides: Sequence[str] = ()) -> Experime
                                         p.startswith(k + ".")))
         else:
             known = (*TOP_KEYS, *SECTIONS, "sweep", "expect")
-            raise src.error(k, f"unknown key{suggest(k, known)}; expected a known top-level key "
+            hint = suggest(k, KEYS if "." in k else known)  # "initial.pose.yew" = ...
+            raise src.error(k, f"unknown key{hint}; expected a known top-level key "
                             "or table: " + ", ".join(known))
     sweep_flat = sweep_mod.flatten_sweep(sweep_raw, src) if "sweep" in raw else None
     expect_flat = expect_mod.flatten_expect(expect_raw, src)

@@ -571,7 +571,9 @@ class Expansion:
         self.where = {k: j for j, b in enumerate(self.blocks) for k in b.cells}
         self.swept = sw.swept_keys()
         self.columns = sw.columns()
-        self.derived = [k for k in self.columns if k not in self.where]  # poses built of parts
+        # poses built of their swept parts (and of their own swept values, if swept too)
+        self.derived = list(dict.fromkeys(pose_part(k)[0] for k in self.swept
+                                          if k in PART_PARAMS))
         self._matrices: dict[str, np.ndarray] = {}
         self._codes: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         self._group_labels: np.ndarray | None = None
@@ -589,10 +591,10 @@ class Expansion:
 
     def cells(self, key: str, pos: np.ndarray) -> np.ndarray:
         """The column `key` at row positions `pos`."""
-        if key in self.where:
-            j = self.where[key]
-            return self.blocks[j].cells[key][self.items(j, pos)]
-        return self._pose_of_parts(key, pos)
+        if key in self.derived:
+            return self._pose_of_parts(key, pos)
+        j = self.where[key]
+        return self.blocks[j].cells[key][self.items(j, pos)]
 
     def _pose_of_parts(self, pose: str, pos: np.ndarray) -> np.ndarray:
         """Canonical strings of a pose built from its swept parts (`spec.apply_parts`)."""
@@ -616,23 +618,27 @@ class Expansion:
             rep += (rest % self.blocks[j].size) * self.strides[j]
             rest //= self.blocks[j].size
         base = self.exp.base[pose] or _DEFAULT_DESIRED
-        T = self.matrices(pose, rep) if pose in self.where else parse_pose(base)
+        T = self._swept_matrices(pose, rep) if pose in self.where else parse_pose(base)
         values = {i: self.cells(k, rep).astype(float) for k, i in parts.items()}
         return with_parts(T, values).reshape(-1, 4, 4), inverse.reshape(-1)
 
     def matrices(self, pose: str, pos: np.ndarray) -> np.ndarray:
         """The pose column `pose` at rows `pos` as matrices (len(pos), 4, 4); each block item is
         parsed once."""
-        if pose in self.where:
-            j = self.where[pose]
-            if pose not in self._matrices:
-                self._matrices[pose] = parse_poses(self.blocks[j].cells[pose], key=pose)
-            return self._matrices[pose][self.items(j, pos)]
         if pose in self.derived:
             T, inverse = self._parts_poses(pose, pos)
             return T[inverse]
+        if pose in self.where:
+            return self._swept_matrices(pose, pos)
         return np.broadcast_to(parse_pose(self.exp.base[pose] or _DEFAULT_DESIRED),
                                (len(pos), 4, 4))
+
+    def _swept_matrices(self, pose: str, pos: np.ndarray) -> np.ndarray:
+        """A swept pose's own values (before its parts) at rows `pos`, each item parsed once."""
+        j = self.where[pose]
+        if pose not in self._matrices:
+            self._matrices[pose] = parse_poses(self.blocks[j].cells[pose], key=pose)
+        return self._matrices[pose][self.items(j, pos)]
 
     def groups(self) -> tuple[np.ndarray, np.ndarray]:
         """(labels, codes): the structural group of every row as codes into labels."""
@@ -706,14 +712,14 @@ class Expansion:
         pos = np.asarray(pos, dtype=np.int64)
         data = {"episode_index": pos, "group": _text(labels, codes[pos], categorical)}
         for k in self.columns:
-            if k in self.where and self.block_of(k).cells[k].dtype == object:
-                j = self.where[k]
-                uniq, inverse = self._categories(k)
-                data[k] = _text(uniq, inverse[self.items(j, pos)], categorical)
-            elif k in self.derived:
+            if k in self.derived:
                 T, inverse = self._parts_poses(k, pos)
                 uniq, codes = np.unique(np.array(format_poses(T), dtype=str), return_inverse=True)
                 data[k] = _text(uniq.astype(object), codes.reshape(-1)[inverse], categorical)
+            elif k in self.where and self.block_of(k).cells[k].dtype == object:
+                j = self.where[k]
+                uniq, inverse = self._categories(k)
+                data[k] = _text(uniq, inverse[self.items(j, pos)], categorical)
             else:
                 data[k] = self.cells(k, pos)
         return pd.DataFrame(data)
@@ -886,7 +892,7 @@ def validate_episodes(exp: Experiment) -> None:
     block = {k: "grid" for k in sw.grid} | {k: "zip" for k in sw.zip} | {
         k: "random" for k in sw.random}
     names = {k: f"{block[k]}.{k}" for k in ex.swept}
-    for pose in ex.derived:  # blame a pose built of parts on its first swept part
+    for pose in (p for p in ex.derived if p not in names):  # blame its first swept part
         names[pose] = names[next(p for p in ex.swept if p in PART_PARAMS
                                  and pose_part(p)[0] == pose)]
     continuous = {k for k, d in sw.random.items() if d["dist"] in
