@@ -142,6 +142,8 @@ def test_a_swept_pose_and_its_swept_parts_combine(tmp_path):
     ('[sweep.random]\ncount = 3\n"desired.pose.x" = { perturb = "SE3()" }\n', (),
      ("perturb applies to poses",)),
     ("", ("initial.pose.x=2e6",), ("initial.pose.x", "<= 1e+06")),
+    ('[sweep.grid]\n"initial.pose" = ["SE3(1,1,-3)", "SE3(0,0,-2)"]\n', ("initial.pose.z=-2",),
+     ("--set", "initial.pose is swept", "sweep initial.pose.z beside it")),
 ])
 def test_bad_parts_are_refused_with_a_clear_line(tmp_path, text, sets, needles):
     with pytest.raises(SpecError) as e:

@@ -432,6 +432,14 @@ def _fold_parts(base: dict[str, Any], src: Source) -> None:
         check_value(pose, base[pose], src)
 
 
+def _check_parts_unswept(given: Mapping[str, Any], sweep: Sweep, src: Source) -> None:
+    """A base part of a swept pose would be folded into a base value that is never used."""
+    for k in given:
+        if k in PART_PARAMS and pose_part(k)[0] in sweep.swept_keys():
+            raise src.error(k, f"{pose_part(k)[0]} is swept, so a base value of its part has no "
+                            f"effect; sweep {k} beside it instead")
+
+
 def _check_top(raw: Mapping[str, Any], path: Path, src: Source) -> tuple[str, str, int]:
     name = raw.get("name", path.stem)
     if not isinstance(name, str) or not _NAME_RE.match(name):
@@ -514,6 +522,7 @@ def load_experiment(path: str | Path, overrides: Sequence[str] = ()) -> Experime
         if key in sweep.swept_keys():
             raise SpecError("--set", key, "this key is swept, so a base value has no effect; "
                             f"override the sweep instead (--set sweep.<block>.{key}=[...])")
+    _check_parts_unswept(given, sweep, src)
 
     exp = Experiment(name=name, description=description, path=path, text=text, base=base,
                      sweep=sweep, expect=expect, seed=seed, overrides=tuple(overrides), source=src)
