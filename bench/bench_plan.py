@@ -2,13 +2,12 @@
 
 Sweeps of 10^6 and 10^7 episodes, each written two ways: a linspace of gains (one axis of n
 values, checked and hashed without materialising n Python objects) and a 10-value grid with
-n/10 repeats. Each `vsexp plan` runs in its own process; its peak RSS comes from wait4.
+n/10 repeats. Each `vsexp plan` runs in its own process, which reports its own peak RSS.
 Target (issue 9, item 10): 10^7 episodes in under 30 s and under 2 GB.
 """
 
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
 import tempfile
@@ -23,18 +22,28 @@ SHAPES = {
 }
 
 
+# The child reports its own peak resident memory (VmHWM: the process image after exec).
+_PEAK = ("import atexit, sys\n"
+         "def peak():\n"
+         "    kb = [l.split()[1] for l in open('/proc/self/status') if l.startswith('VmHWM')]\n"
+         "    sys.stderr.write(f'\\nVmHWM {kb[0]}\\n')\n"
+         "atexit.register(peak)\n"
+         "from vsexp.cli import main\n"
+         "sys.argv = ['vsexp', *sys.argv[1:]]\n"
+         "main()\n")
+
+
 def plan(path: Path, results: Path) -> tuple[float, float, int]:
     """(seconds, peak RSS in MiB, exit code) of one `vsexp plan` process."""
     t0 = time.perf_counter()
-    proc = subprocess.Popen([sys.executable, "-m", "vsexp.cli", "plan", str(path), "--results",
-                             str(results)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    _, status, usage = os.wait4(proc.pid, 0)
+    r = subprocess.run([sys.executable, "-c", _PEAK, "plan", str(path), "--results",
+                        str(results)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                       text=True)
     seconds = time.perf_counter() - t0
-    proc.returncode = os.waitstatus_to_exitcode(status)
-    if proc.returncode:
-        print(proc.stderr.read().decode(), file=sys.stderr)
-    proc.stderr.close()
-    return seconds, usage.ru_maxrss / 1024, proc.returncode
+    err, _, kb = r.stderr.rpartition("VmHWM ")
+    if r.returncode:
+        print(err, file=sys.stderr)
+    return seconds, int(kb.split()[0]) / 1024, r.returncode
 
 
 def main() -> int:

@@ -147,15 +147,26 @@ def test_every_distribution_stays_within_the_keys_bounds(tmp_path, key, dist, ne
 # --------------------------------------------------------------------------- item 10: sweeps
 
 
+# The child reports its own peak (VmHWM belongs to the process image after exec; ru_maxrss from
+# wait4 would include the memory of this test process, which the child starts as a copy of).
+_PEAK = ("import atexit, sys\n"
+         "def peak():\n"
+         "    kb = [l.split()[1] for l in open('/proc/self/status') if l.startswith('VmHWM')]\n"
+         "    sys.stderr.write(f'\\nVmHWM {kb[0]}\\n')\n"
+         "atexit.register(peak)\n"
+         "from vsexp.cli import main\n"
+         "sys.argv = ['vsexp', *sys.argv[1:]]\n"
+         "main()\n")
+
+
 def _plan_usage(path: Path, *extra: str) -> tuple[int, str, float, float]:
     """(exit code, stderr, seconds, peak RSS in MiB) of one `vsexp plan` process."""
     t0 = time.perf_counter()
-    proc = subprocess.Popen([sys.executable, "-m", "vsexp.cli", "plan", str(path), *extra],
-                            env=cli_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    _, status, usage = os.wait4(proc.pid, 0)
-    err = proc.stderr.read().decode()
-    proc.stderr.close()
-    return os.waitstatus_to_exitcode(status), err, time.perf_counter() - t0, usage.ru_maxrss / 1024
+    r = subprocess.run([sys.executable, "-c", _PEAK, "plan", str(path), *extra], env=cli_env(),
+                       stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, timeout=900)
+    seconds = time.perf_counter() - t0
+    kb = int(r.stderr.rsplit("VmHWM ", 1)[1].split()[0])
+    return r.returncode, r.stderr, seconds, kb / 1024
 
 
 def test_the_episode_count_is_checked_before_any_axis_is_made(tmp_path):

@@ -11,6 +11,7 @@ Syntax (the `[sweep]` table of an experiment file; keys are `vsexp.params` keys,
     "noise.sigma" = { linspace = [0, 2, 5] }          # numpy.linspace(0, 2, 5)
     "camera.f" = { logspace = [-3, -2, 3] }           # numpy.logspace: exponents of 10
     "initial.pose" = ["SE3(1,1,-3)*SE3.Rz(0.6)", { t = [0, 0, -2] }]
+    "initial.pose.yaw" = { linspace = [0, 3.1, 9] }  # a part of a pose (spec.PART_PARAMS)
 
     [sweep.zip]                      # paired axes: value i of each goes together; equal lengths
     "controller.depth" = [1.0, 3.0, 10.0]
@@ -25,7 +26,11 @@ Syntax (the `[sweep]` table of an experiment file; keys are `vsexp.params` keys,
     "initial.pose" = { perturb = "SE3(1,1,-3)*SE3.Rz(0.6)", translation = 0.2, rotation = 0.1 }
 
 The blocks combine as a product: grid (product of its axes) x zip x random (count rows) x
-repeats. A key may be swept by one block only. `perturb` moves the pose's origin by an offset drawn
+repeats, at most 10,000,000 episodes, counted from the sizes as written (a range's size is its third
+number) before any value is made. A key may be swept by one block only. A part of a pose
+(`initial.pose.x` ... `.yaw`) is a float key: each episode's pose is its base value (or its own
+swept value) written as x, y, z, roll, pitch, yaw with the swept parts replaced
+(`poses.with_parts`). `perturb` moves the pose's origin by an offset drawn
 uniformly in a ball of radius `translation` (m, world frame) and rotates it about its own origin by
 an angle drawn uniformly in [0, rotation] (rad) about an axis drawn uniformly on the sphere. Each
 random key draws from its own stream (master seed and key name), so adding a key leaves the others'
@@ -42,7 +47,13 @@ The table (`expand`) has columns `episode_id`, `seed`, `group` and one per swept
   can share a vectorised batch.
 - swept columns: numbers as numbers; poses as `poses.format_pose` strings; a column mixing strings
   and numbers (`controller.depth = ["true", 1.0]`) or holding lists stores JSON text ("1.0",
-  "[0.1, ...]") beside the kind's own words ("true"). `episode_params` decodes them.
+  "[0.1, ...]") beside the kind's own words ("true"). `episode_params` decodes them. A pose with
+  swept parts has a column of its own beside theirs: the pose the episode starts from.
+
+The table is never made whole for a run: `Expansion` gives the plan numpy columns (text as codes
+into the few strings of an axis) and one chunk's full rows, ids and seeds, when the chunk is sent.
+`validate_episodes` checks each distinct combination of the values a check reads, in batches,
+never each row.
 """
 
 from __future__ import annotations
