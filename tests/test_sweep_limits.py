@@ -89,6 +89,13 @@ def test_an_integer_beyond_int64_is_refused_swept_or_set(tmp_path, text):
     _refused(tmp_path, text, "integer <=", HUGE[:20])
 
 
+def test_a_range_of_integers_stays_within_int64_and_the_keys_bounds(tmp_path):
+    _refused(tmp_path, '[sweep.grid]\n"photometric.texture" = { linspace = [0, 1e30, 3] }\n',
+             "sweep.grid.photometric.texture", "value 1", "integer <=")
+    _refused(tmp_path, '[sweep.grid]\n"camera.width" = { linspace = [1024, 1e6, 2] }\n',
+             "sweep.grid.camera.width", "value 1", "<= 65536")
+
+
 def test_an_oversized_integer_on_the_command_line_is_refused(tmp_path):
     _refused(tmp_path, "", "--set", "expected an integer <=",
              overrides=(f"photometric.texture={HUGE}",))

@@ -282,10 +282,16 @@ def _numeric(key: str, x: np.ndarray, where: str, src: Source) -> np.ndarray:
         bad = ~(np.isfinite(x) & (x > 0))
     else:
         return None
+    if kind == "int":
+        bad |= ~(np.abs(x) < 2.0**63)  # int64, whatever the key's own bounds
     if bad.any():  # check_value says what is wrong with the first culprit
         i = int(np.argmax(bad))
-        _checked(key, [int(x[i]) if kind == "int" else float(x[i])], f"{where}", src)
-        raise src.error(where, f"value {i}: {x[i]:g} is out of range")  # not reached
+        try:
+            check_value(key, int(x[i]) if kind == "int" and np.isfinite(x[i]) else float(x[i]),
+                        src)
+        except SpecError as e:
+            raise src.error(where, f"value {i}: {e.message}") from None
+        raise src.error(where, f"value {i}: {x[i]:g} is out of range")
     return x.astype(np.int64) if kind == "int" else x
 
 
