@@ -18,7 +18,7 @@ from vsexp.cli import main
 from vsexp.errors import SpecError
 from vsexp.params import PARAMS
 from vsexp.poses import format_pose, parse_pose
-from vsexp.spec import PART_PARAMS, load_experiment
+from vsexp.spec import load_experiment
 
 HEAD = 'name = "{name}"\nseed = 3\n[controller]\nniter = 25\n[initial]\npose = "{pose}"\n'
 METRICS = ["status", "steps", "final_enorm", "final_err_px", "pose_err_t", "pose_err_r",
@@ -47,6 +47,8 @@ def _load(tmp_path: Path, text: str, sets: tuple[str, ...] = ()):
 
 
 def test_every_pose_setting_has_parts_derived_from_the_schema():
+    from vsexp.spec import PART_PARAMS
+
     poses = [k for k, p in PARAMS.items() if p.kind == "pose"]
     assert {"initial.pose", "desired.pose", "target.pose"} <= set(poses)
     assert set(PART_PARAMS) == {f"{k}.{p}" for k in poses
