@@ -61,7 +61,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -536,8 +536,7 @@ def _draw(key: str, d: dict[str, Any], n: int, seed: int) -> np.ndarray:
             lo, hi = np.log(d["loguniform"])
             return np.exp(rng.uniform(lo, hi, size=n))
     if dist == "choice":
-        idx = rng.integers(len(d["values"]), size=n)
-        return _column(key, d["values"])[idx]
+        return _column(key, d["values"])[_choice(key, d, n, seed)]
     T0 = parse_pose(d["perturb"])
     direction = rng.normal(size=(n, 3))
     direction /= np.maximum(np.linalg.norm(direction, axis=1, keepdims=True), 1e-300)
@@ -548,6 +547,11 @@ def _draw(key: str, d: dict[str, Any], n: int, seed: int) -> np.ndarray:
     T = T0 @ se3.angle_axis(angle, axis)
     T[:, :3, 3] = T0[:3, 3] + offset
     return np.array(format_poses(T), dtype=object)
+
+
+def _choice(key: str, d: dict[str, Any], n: int, seed: int) -> np.ndarray:
+    """The positions in `d["values"]` of n draws of a choice."""
+    return _rng(seed, key).integers(len(d["values"]), size=n)
 
 
 @dataclass
@@ -578,9 +582,17 @@ class Expansion:
         if sw.zip:
             self.blocks.append(_Block("zip", len(next(iter(sw.zip.values()))),
                                       {k: _column(k, v) for k, v in sw.zip.items()}, True))
+        self._codes: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         if sw.random:
-            self.blocks.append(_Block("random", sw.count, {
-                k: _draw(k, d, sw.count, exp.seed) for k, d in sw.random.items()}, False))
+            cells = {}
+            for k, d in sw.random.items():
+                cells[k] = _draw(k, d, sw.count, exp.seed)
+                if d["dist"] == "choice":  # codes from the few values, not from the draws
+                    values = _column(k, d["values"])
+                    vcodes, uniq = pd.factorize(values)
+                    self._codes[k] = (np.asarray(uniq), vcodes[_choice(k, d, sw.count,
+                                                                       exp.seed)])
+            self.blocks.append(_Block("random", sw.count, cells, False))
         self.blocks.append(_Block("repeats", sw.repeats, {}, False))
         sizes = [b.size for b in self.blocks]
         self.n = math.prod(sizes)
@@ -592,7 +604,6 @@ class Expansion:
         self.derived = list(dict.fromkeys(pose_part(k)[0] for k in self.swept
                                           if k in PART_PARAMS))
         self._matrices: dict[str, np.ndarray] = {}
-        self._codes: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         self._group_labels: np.ndarray | None = None
         self._group_codes: np.ndarray | None = None
 
@@ -676,10 +687,9 @@ class Expansion:
         js = sorted({self.where[k] for k in swept})
         code = np.zeros(self.n, dtype=np.int64)
         for j in js:  # per block: items with the same structural values share a code
-            keys = [k for k in swept if self.where[k] == j]
-            frame = pd.DataFrame({k: self.blocks[j].cells[k] for k in keys})
-            item_codes, uniq = pd.MultiIndex.from_frame(frame).factorize()
-            code = code * len(uniq) + item_codes[self.items(j, np.arange(self.n))]
+            item_codes = self.item_codes(j, [k for k in swept if self.where[k] == j])
+            code = code * (int(item_codes.max()) + 1) + item_codes[self.items(j, np.arange(
+                self.n))]
         codes, _ = pd.factorize(code, sort=False)  # groups in order of first appearance
         first_rows = pd.Series(np.arange(self.n)).groupby(codes, sort=True).first().to_numpy()
         labels = []
@@ -742,12 +752,24 @@ class Expansion:
         return pd.DataFrame(data)
 
     def _categories(self, key: str) -> tuple[np.ndarray, np.ndarray]:
-        """(distinct strings, code of each item) of a text column's block cells."""
+        """(distinct values, code of each item) of a column's block cells."""
         if key not in self._codes:
-            cells = self.block_of(key).cells[key]
-            uniq, inverse = np.unique(cells.astype(str), return_inverse=True)
-            self._codes[key] = (uniq.astype(object), inverse.reshape(-1))
+            codes, uniq = pd.factorize(self.block_of(key).cells[key])
+            self._codes[key] = (np.asarray(uniq), codes)
         return self._codes[key]
+
+    def item_codes(self, j: int, keys: list[str],
+                   same: Callable[[str, np.ndarray], np.ndarray] | None = None) -> np.ndarray:
+        """A code per item of block j, equal for items whose values of `keys` are equal;
+        `same(key, values)` may map a key's distinct values to coarser ones first."""
+        code = np.zeros(self.blocks[j].size, dtype=np.int64)
+        for k in keys:
+            values, codes = self._categories(k)
+            if same is not None:
+                coarse, values = pd.factorize(same(k, values))
+                codes = coarse[codes]
+            code, _ = pd.factorize(code * max(1, len(values)) + codes)
+        return code
 
     def rows(self, pos: np.ndarray, index: bool = True) -> pd.DataFrame:
         """Full rows at positions `pos`: episode_id, [episode_index,] seed, group, parameters."""
@@ -871,15 +893,8 @@ def _combinations(ex: Expansion, keys: list[str]) -> Iterator[np.ndarray]:
     reps = []  # per block: the first item of each distinct combination of its keys
     js = sorted(involved)
     for j in js:
-        cells = ex.blocks[j].cells
-        sig = pd.DataFrame({c: (np.zeros(ex.blocks[j].size) if c in _ANY_NUMBER
-                                and cells[c].dtype.kind == "f" else cells[c])
-                            for c in involved[j]})
-        if any(c in _ANY_NUMBER and cells[c].dtype == object for c in involved[j]):
-            for c in involved[j]:  # numbers written as JSON text in a mixed column
-                if c in _ANY_NUMBER and cells[c].dtype == object:
-                    sig[c] = [v if not _is_number_text(v) else "0" for v in cells[c]]
-        reps.append(np.flatnonzero(~sig.duplicated().to_numpy()))
+        codes = ex.item_codes(j, involved[j], _coarse)
+        reps.append(np.sort(np.unique(codes, return_index=True)[1]))
     sizes = [len(r) for r in reps]
     total = math.prod(sizes)
     for start in range(0, total, _BATCH):
@@ -888,6 +903,16 @@ def _combinations(ex: Expansion, keys: list[str]) -> Iterator[np.ndarray]:
         for j, r, idx in zip(js, reps, np.unravel_index(flat, sizes) if js else (), strict=True):
             pos += r[idx] * ex.strides[j]
         yield pos
+
+
+def _coarse(key: str, values: np.ndarray) -> np.ndarray:
+    """Distinct values of a key as check_combination tells them apart: any number is alike."""
+    if key not in _ANY_NUMBER:
+        return values
+    if values.dtype.kind == "f":
+        return np.zeros(len(values))
+    return np.array(["0" if isinstance(v, float) or _is_number_text(v) else v for v in values],
+                    dtype=object)
 
 
 def _is_number_text(v: str) -> bool:
