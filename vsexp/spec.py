@@ -15,6 +15,11 @@ as `controller.gain`, `seed`, `sweep.repeats`, `sweep.grid.noise.sigma`, `expect
 and a TOML value (`0.1`, `[1, 2]`, `{min = 0.9}`); anything that is not valid TOML is taken as a
 bare string, so `--set initial.pose=SE3(0,0,-2)` works unquoted.
 
+Every pose setting also has six part keys, derived from the pose kinds of `PARAMS`
+(`PART_PARAMS`: `initial.pose.x`, `.y`, `.z`, `.roll`, `.pitch`, `.yaw`), to set (`--set
+initial.pose.z=-2`, `"initial.pose.z" = -2`) or sweep: a part replaces that part of the pose's
+base value written as x, y, z, roll, pitch, yaw (`apply_parts`).
+
 Everything is checked before anything runs, against the single schema `PARAMS`: unknown keys (with
 a did-you-mean), wrong types, impossible values, poses that do not parse, settings that do not fit
 together (desired image points for a control law that has none), target points behind the camera at
