@@ -162,6 +162,16 @@ def start_view(exp: Experiment, table: pd.DataFrame) -> tuple[np.ndarray, np.nda
     return outside, behind
 
 
+def _episode_id(exp: Experiment, table: pd.DataFrame, row: int) -> str:
+    """The id of row `row` of `table`: its own column, or made from its episode_index (a plan's
+    table makes ids a chunk at a time)."""
+    if "episode_id" in table:
+        return str(table["episode_id"].iloc[row])
+    from vsexp.sweep import expansion
+
+    return str(expansion(exp).ids(table["episode_index"].to_numpy()[[row]])[0])
+
+
 def starts_outside_image(exp: Experiment, table: pd.DataFrame) -> list[str]:
     """Warnings for episodes that start with a target point outside the image or behind the
     camera (module docstring); a random start may do either without any other notice."""
@@ -170,7 +180,7 @@ def starts_outside_image(exp: Experiment, table: pd.DataFrame) -> list[str]:
     n, notes = len(table), []
     ignored = outside & (fov == "ignore")
     if ignored.any():
-        first = table["episode_id"].iloc[int(np.argmax(ignored))]
+        first = _episode_id(exp, table, int(np.argmax(ignored)))
         notes.append(f"{_count(int(ignored.sum()), n)} start with a target point outside the "
                      f"image (first: {first}) and controller.fov = 'ignore': they servo on points "
                      "no real camera would see; set controller.fov = 'fail' to end them as "

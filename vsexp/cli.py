@@ -40,6 +40,9 @@ RESULTS_OPTION = click.option(
     show_default=True, help="The result database (one folder per experiment).")
 EXPERIMENT_ARGUMENT = click.argument(
     "experiment", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+MAX_TRACE_OPTION = click.option(
+    "--max-trace-gb", type=click.FloatRange(min=0), default=50.0, show_default=True,
+    help="Refuse a run whose stored traces could exceed this many GB.")
 SET_OPTION = click.option("--set", "overrides", metavar="KEY=VALUE", multiple=True,
                           help="Override one experiment setting (repeatable).")
 LIMIT_OPTION = click.option("--limit", type=click.IntRange(min=1), default=None,
@@ -215,9 +218,10 @@ Running again resumes: chunks already stored are skipped, failed ones rerun.
                    "hung), kill that worker and go on (local executor)  [default: the chunk's "
                    "episodes x its niter x 5 ms (more for many features), at least 300 s]")
 @click.option("--quiet", "-q", is_flag=True, help="No progress display.")
+@MAX_TRACE_OPTION
 def run(experiment: Path, workers: int | None, executor: str, scheduler: str | None,
         overrides: tuple[str, ...], results: Path, limit: int | None, chunk_size: int | None,
-        force: bool, chunk_timeout: float | None, quiet: bool) -> None:
+        force: bool, chunk_timeout: float | None, quiet: bool, max_trace_gb: float) -> None:
     """Run EXPERIMENT (a TOML file), store its results, then check its [expect] table.
 
     --workers is at most 4 x the CPUs available, and no more workers start than there are
@@ -238,7 +242,7 @@ def run(experiment: Path, workers: int | None, executor: str, scheduler: str | N
         res = runner.run(exp, results, chunk_size=chunk_size, limit=limit,
                          workers=workers or _cpus(), executor=executor, scheduler=scheduler,
                          force=force, progress=Progress(quiet=quiet), say=click.echo,
-                         chunk_timeout=chunk_timeout)
+                         chunk_timeout=chunk_timeout, max_trace_gb=max_trace_gb)
         click.echo(f"{exp.name}: {res.ran} episodes run, {res.skipped} already stored, "
                    f"{len(res.failed)} chunks failed, {res.seconds:.1f} s -> {res.store.root}")
         for cid, msg in res.failed:
@@ -304,14 +308,15 @@ noise floor (point IBVS) and how many episodes start with target points outside 
 @RESULTS_OPTION
 @LIMIT_OPTION
 @CHUNK_SIZE_OPTION
+@MAX_TRACE_OPTION
 def plan(experiment: Path, overrides: tuple[str, ...], results: Path, limit: int | None,
-         chunk_size: int | None) -> None:
+         chunk_size: int | None, max_trace_gb: float) -> None:
     """Show what `vsexp run EXPERIMENT` would do, without running anything."""
     from vsexp import runner
     from vsexp.advice import advise
 
     exp = _load(experiment, overrides)
-    p = runner.make_plan(exp, results, chunk_size, limit)
+    p = runner.make_plan(exp, results, chunk_size, limit, max_trace_gb)
     click.echo(f"experiment {exp.name}: {' '.join(str(exp.description or '').split())}")
     click.echo(f"file {exp.path}  spec hash {exp.spec_hash[:16]}")
     click.echo("resolved:")
@@ -321,7 +326,7 @@ def plan(experiment: Path, overrides: tuple[str, ...], results: Path, limit: int
     for text, doc in lines:
         click.echo(f"{text.ljust(width)}  # {doc}" if doc else text)
     for k in p.swept:
-        click.echo(f"swept {k}: {p.episodes[k].astype(str).nunique()} values")
+        click.echo(f"swept {k}: {p.n_values(k)} values")
     click.echo(f"episodes {len(p.episodes)}" + (f" (of {p.total_episodes}, --limit {limit})"
                                                  if len(p.episodes) < p.total_episodes else ""))
     click.echo(f"groups {p.groups}, chunks {len(p.chunks)} of at most {p.chunk_size} episodes")

@@ -15,6 +15,11 @@ as `controller.gain`, `seed`, `sweep.repeats`, `sweep.grid.noise.sigma`, `expect
 and a TOML value (`0.1`, `[1, 2]`, `{min = 0.9}`); anything that is not valid TOML is taken as a
 bare string, so `--set initial.pose=SE3(0,0,-2)` works unquoted.
 
+Every pose setting also has six part keys, derived from the pose kinds of `PARAMS`
+(`PART_PARAMS`: `initial.pose.x`, `.y`, `.z`, `.roll`, `.pitch`, `.yaw`), to set (`--set
+initial.pose.z=-2`, `"initial.pose.z" = -2`) or sweep: a part replaces that part of the pose's
+base value written as x, y, z, roll, pitch, yaw (`apply_parts`).
+
 Everything is checked before anything runs, against the single schema `PARAMS`: unknown keys (with
 a did-you-mean), wrong types, impossible values, poses that do not parse, settings that do not fit
 together (desired image points for a control law that has none), target points behind the camera at
@@ -28,7 +33,9 @@ import difflib
 import hashlib
 import json
 import math
+import os
 import re
+import stat
 import tomllib
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -40,8 +47,8 @@ import numpy as np
 from vsexp import targets
 from vsexp.errors import Source, SpecError
 from vsexp.laws import depth_problem, points_problem
-from vsexp.params import PARAMS
-from vsexp.poses import format_pose, parse_pose
+from vsexp.params import PARAMS, Param
+from vsexp.poses import POSE_PARTS, format_pose, parse_pose, with_parts
 
 if TYPE_CHECKING:
     from vsexp.expect import Expect
@@ -56,6 +63,50 @@ _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,99}$")
 _WORDS = {"depth": ("true", "estimate"), "history": ("none", "full")}
 _DEFAULT_DESIRED = "SE3(0,0,1)"
 _MAX_FILE = 1 << 20  # an experiment file is a page of text; refuse anything absurd
+MAX_DISTANCE = 1e6  # m: the largest |x|, |y|, |z| of a pose (beyond, it is a typo)
+_INT64 = (-(1 << 63), (1 << 63) - 1)  # the range of an int kind: sweep tables store int64
+
+
+_ANGLE_LIMIT = 4 * math.pi  # rad: the largest roll, pitch or yaw a pose part may be given
+# The parts of every pose setting, keys of their own (`initial.pose.yaw`): derived from the pose
+# kinds of PARAMS, so a pose setting added there has parts too. A part replaces that part of the
+# pose's base value written as x, y, z, roll, pitch, yaw (`poses.with_parts`).
+PART_PARAMS: dict[str, Param] = {
+    f"{k}.{part}": Param(f"{k}.{part}", "float", None, f"{part} of {k} "
+                         + ("(m)" if i < 3 else "(rad, SE3.RPY)"),
+                         minimum=-(MAX_DISTANCE if i < 3 else _ANGLE_LIMIT),
+                         maximum=MAX_DISTANCE if i < 3 else _ANGLE_LIMIT)
+    for k, p in PARAMS.items() if p.kind == "pose" for i, part in enumerate(POSE_PARTS)}
+KEYS = (*PARAMS, *PART_PARAMS)  # every key a file, a sweep or --set may give
+
+
+def param(key: str) -> Param:
+    """The declaration of a key: a PARAMS entry or a pose part."""
+    return PARAMS[key] if key in PARAMS else PART_PARAMS[key]
+
+
+def pose_part(key: str) -> tuple[str, int] | None:
+    """(pose key, part index) of a part key such as `initial.pose.yaw`, None for other keys."""
+    if key not in PART_PARAMS:
+        return None
+    pose, _, part = key.rpartition(".")
+    return pose, POSE_PARTS.index(part)
+
+
+def apply_parts(values: dict[str, Any]) -> dict[str, Any]:
+    """`values` with its part keys folded into their poses (each pose's canonical string).
+
+    `initial.pose = "SE3(1,1,-3)*SE3.Rz(0.6)"` with `initial.pose.z = -2` is that pose written
+    as x, y, z, roll, pitch, yaw with z replaced: SE3(1,1,-2)*SE3.RPY(0,0,0.6).
+    """
+    parts: dict[str, dict[int, float]] = {}
+    for k in [k for k in values if k in PART_PARAMS]:
+        pose, i = pose_part(k)
+        parts.setdefault(pose, {})[i] = float(values.pop(k))
+    for pose, given in parts.items():
+        T = parse_pose(values.get(pose) or _DEFAULT_DESIRED, key=pose)
+        values[pose] = format_pose(with_parts(T, given))
+    return values
 
 
 def suggest(word: str, candidates: Iterable[str]) -> str:
@@ -83,9 +134,11 @@ def _show(v: Any) -> str:
 
 
 def _check_bounds(key: str, x: float, src: Source, what: str = "") -> None:
-    p = PARAMS[key]
+    p = param(key)
     if math.isnan(x):
         raise src.error(key, f"{what}got NaN; expected a number")
+    if p.maximum is not None and not x <= p.maximum:
+        raise src.error(key, f"{what}got {x:g}; expected a number <= {p.maximum:g}")
     if p.minimum is not None:
         if p.exclusive_minimum and not x > p.minimum:
             raise src.error(key, f"{what}got {x:g}; expected a number > {p.minimum:g}")
@@ -108,7 +161,7 @@ def check_value(key: str, value: Any, src: Source) -> Any:
     Numbers become float (int kinds stay int), `depth = true` becomes "true", poses are checked but
     returned as written. Raises SpecError (via `src`) on any mismatch.
     """
-    p = PARAMS[key]
+    p = param(key)
     kind = p.kind
     if value is None:
         if p.default is None:
@@ -126,6 +179,9 @@ def check_value(key: str, value: Any, src: Source) -> Any:
             value = int(value)
         if not isinstance(value, int) or isinstance(value, bool):
             raise src.error(key, f"got {_show(value)}; expected an integer")
+        if not _INT64[0] <= value <= _INT64[1]:  # stored as int64; a float would overflow too
+            hi = f"{p.maximum:g}" if p.maximum is not None else f"{_INT64[1]} (int64)"
+            raise src.error(key, f"got {_show(value)}; expected an integer <= {hi}")
         _check_bounds(key, value, src)
         return value
     if kind == "str":
@@ -142,7 +198,11 @@ def check_value(key: str, value: Any, src: Source) -> Any:
             raise src.error(key, f"got {_show(value)}; expected {want}")
         return [float(x) for x in value]
     if kind == "pose":
-        parse_pose(value, file=src.file_for(key), key=key)
+        t = parse_pose(value, file=src.file_for(key), key=key)[:3, 3]
+        if not float(np.abs(t).max()) <= MAX_DISTANCE:
+            raise src.error(key, f"pose {_show(value)} is {float(np.abs(t).max()):.3g} m from "
+                            f"the origin along an axis; expected x, y, z within "
+                            f"+-{MAX_DISTANCE:g} m")
         return value
     if kind == "points":
         return _check_points(key, value, src)
@@ -170,11 +230,11 @@ def check_value(key: str, value: Any, src: Source) -> Any:
     if kind == "history":
         if isinstance(value, str) and value in _WORDS["history"]:
             return value
-        if isinstance(value, int) and not isinstance(value, bool) and value >= 1:
+        if isinstance(value, int) and not isinstance(value, bool) and 1 <= value <= _INT64[1]:
             return value
         hint = suggest(value, _WORDS["history"]) if isinstance(value, str) else ""
         raise src.error(key, f"got {_show(value)}{hint}; expected 'none', 'full' or a positive "
-                        "integer (record every k-th step)")
+                        f"integer <= {_INT64[1]} (record every k-th step)")
     raise src.error(key, f"PARAMS kind {kind!r} is unknown to spec")  # a schema bug, not input
 
 
@@ -193,7 +253,7 @@ def _check_points(key: str, value: Any, src: Source) -> list[list[float]]:
 
 def canonical(key: str, value: Any) -> Any:
     """A checked value in the one form used for hashing and tables (a pose as `format_pose`)."""
-    if value is not None and PARAMS[key].kind == "pose":
+    if value is not None and param(key).kind == "pose":
         return format_pose(parse_pose(value, key=key))
     return value
 
@@ -205,7 +265,7 @@ def decode_cell(key: str, cell: Any) -> Any:
     """
     if isinstance(cell, np.generic):
         cell = cell.item()
-    kind = PARAMS[key].kind
+    kind = param(key).kind
     if isinstance(cell, str) and kind in ("depth", "history", "gain", "floats", "points"):
         if cell in _WORDS.get(kind, ()):
             return cell
@@ -228,7 +288,7 @@ def flatten(table: Mapping[str, Any], prefix: str, src: Source, where: str) -> d
     for k, v in table.items():
         path = f"{prefix}.{k}" if prefix else str(k)
         full = f"{where}.{path}" if where else path
-        if path in PARAMS:
+        if path in PARAMS or path in PART_PARAMS:
             out[path] = v
         elif isinstance(v, Mapping) and any(p.startswith(path + ".") for p in PARAMS):
             out.update(flatten(v, path, src, where))
@@ -237,7 +297,7 @@ def flatten(table: Mapping[str, Any], prefix: str, src: Source, where: str) -> d
             keys = [p.split(".", 1)[1] for p in PARAMS if p.startswith(section + ".")]
             known = f"; keys of [{section}]: " + ", ".join(keys) if keys else \
                 "; expected a parameter key such as controller.gain"
-            raise src.error(full, "unknown key" + suggest(path, PARAMS) + known)
+            raise src.error(full, "unknown key" + suggest(path, KEYS) + known)
     return out
 
 
@@ -257,8 +317,27 @@ def _parse_override(text: str) -> tuple[str, Any]:
 
 
 def _read(path: Path) -> tuple[str, dict[str, Any]]:
+    """Text and TOML of an experiment file: a regular file of at most `_MAX_FILE` bytes.
+
+    The file is checked with `os.stat` before it is opened, opened without blocking (a FIFO
+    swapped in afterwards does not hang) and read to at most one byte past the limit, so a device
+    such as /dev/zero or a huge file costs nothing.
+    """
     try:
-        data = path.read_bytes()
+        info = os.stat(path)
+        if stat.S_ISDIR(info.st_mode):
+            raise SpecError(path, None, "is a directory; expected an experiment .toml file")
+        if not stat.S_ISREG(info.st_mode):
+            raise SpecError(path, None, "not a regular file (a device, FIFO or socket); expected "
+                            "an experiment .toml file")
+        if info.st_size > _MAX_FILE:
+            raise SpecError(path, None, f"larger than {_MAX_FILE} bytes; not an experiment file")
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
+        with os.fdopen(fd, "rb") as f:
+            if not stat.S_ISREG(os.fstat(f.fileno()).st_mode):  # replaced since the stat
+                raise SpecError(path, None, "not a regular file; expected an experiment .toml "
+                                "file")
+            data = f.read(_MAX_FILE + 1)
     except FileNotFoundError:
         raise SpecError(path, None, "no such experiment file") from None
     except IsADirectoryError:
@@ -353,6 +432,22 @@ def compute_hash(resolved: Mapping[str, Any]) -> str:
     return hashlib.sha256(canonical_json(payload).encode()).hexdigest()
 
 
+def _fold_parts(base: dict[str, Any], src: Source) -> None:
+    """Fold the base values' pose parts into their poses, and check the poses that result."""
+    keys = [k for k in base if k in PART_PARAMS]
+    apply_parts(base)
+    for pose in dict.fromkeys(pose_part(k)[0] for k in keys):
+        check_value(pose, base[pose], src)
+
+
+def _check_parts_unswept(given: Mapping[str, Any], sweep: Sweep, src: Source) -> None:
+    """A base part of a swept pose would be folded into a base value that is never used."""
+    for k in given:
+        if k in PART_PARAMS and pose_part(k)[0] in sweep.swept_keys():
+            raise src.error(k, f"{pose_part(k)[0]} is swept, so a base value of its part has no "
+                            f"effect; sweep {k} beside it instead")
+
+
 def _check_top(raw: Mapping[str, Any], path: Path, src: Source) -> tuple[str, str, int]:
     name = raw.get("name", path.stem)
     if not isinstance(name, str) or not _NAME_RE.match(name):
@@ -395,7 +490,7 @@ def load_experiment(path: str | Path, overrides: Sequence[str] = ()) -> Experime
             expect_raw = v
         elif k in SECTIONS and isinstance(v, Mapping):
             given.update(flatten(v, k, src, ""))
-        elif k in PARAMS:  # a quoted dotted key at the top: "camera.f" = 0.008
+        elif k in KEYS:  # a quoted dotted key at the top: "camera.f" = 0.008
             given[k] = v
         elif k in SECTIONS:
             raise src.error(k, f"got {_show(v)}; expected a table [{k}] of "
@@ -403,7 +498,8 @@ def load_experiment(path: str | Path, overrides: Sequence[str] = ()) -> Experime
                                         p.startswith(k + ".")))
         else:
             known = (*TOP_KEYS, *SECTIONS, "sweep", "expect", "report")
-            raise src.error(k, f"unknown key{suggest(k, known)}; expected a known top-level key "
+            hint = suggest(k, KEYS if "." in k else known)  # "initial.pose.yew" = ...
+            raise src.error(k, f"unknown key{hint}; expected a known top-level key "
                             "or table: " + ", ".join(known))
     sweep_flat = sweep_mod.flatten_sweep(sweep_raw, src) if "sweep" in raw else None
     expect_flat = expect_mod.flatten_expect(expect_raw, src)
@@ -411,30 +507,32 @@ def load_experiment(path: str | Path, overrides: Sequence[str] = ()) -> Experime
     for key, value in parsed:
         if key in TOP_KEYS:
             top[key] = value
-        elif key in PARAMS:
+        elif key in KEYS:
             given[key] = value
         elif key == "sweep" or key.startswith("sweep."):
             sweep_flat = sweep_mod.apply_override(sweep_flat, key, value, src)
         elif key == "expect" or key.startswith("expect."):
             expect_mod.apply_override(expect_flat, key, value, src)
         else:
-            known = (*TOP_KEYS, *PARAMS)
+            known = (*TOP_KEYS, *KEYS)
             raise SpecError("--set", key, "unknown key" + suggest(key, known) + "; expected a "
                             "parameter key, name, seed, sweep.<...> or expect.<...>")
 
     for key, _ in parsed:  # `sweep.<key>` is the grid axis: blame --set for its errors too
-        if key.startswith("sweep.") and key.removeprefix("sweep.") in PARAMS:
+        if key.startswith("sweep.") and key.removeprefix("sweep.") in KEYS:
             src.overridden.add("sweep.grid." + key.removeprefix("sweep."))
     name, description, seed = _check_top(top, path, src)
     base = {k: p.default for k, p in PARAMS.items()}
     for k, v in given.items():
         base[k] = check_value(k, v, src)
+    _fold_parts(base, src)
     sweep = sweep_mod.parse_sweep(sweep_flat, src)
     expect = expect_mod.parse_expect(expect_flat, src, sweep)
     for key, _ in parsed:  # a swept key's base value is never used: the override would be lost
         if key in sweep.swept_keys():
             raise SpecError("--set", key, "this key is swept, so a base value has no effect; "
                             f"override the sweep instead (--set sweep.<block>.{key}=[...])")
+    _check_parts_unswept(given, sweep, src)
 
     from vsexp.plotspec import parse_report
 
@@ -563,6 +661,26 @@ def _needs(key: str, values: Sequence[Any]) -> str:
     return f"{key} in " + ", ".join(_show(v) for v in values)
 
 
+def _combinations(exp: Experiment, keys: list[str]) -> Any:
+    """The distinct combinations of swept `keys` that the episodes take, one row each.
+
+    The sweep is a product of blocks (`vsexp.sweep.Expansion`), so the combinations are the
+    product of each block's distinct rows over its own keys: never the whole episode table.
+    """
+    import pandas as pd
+
+    from vsexp.sweep import expansion
+
+    ex = expansion(exp)
+    table = pd.DataFrame(index=[0])
+    for j in sorted({ex.where[k] for k in keys}):
+        own = [k for k in keys if ex.where[k] == j]
+        rows = pd.DataFrame({k: ex.blocks[j].cells[k] for k in own})
+        rows = rows.loc[~rows.astype(str).duplicated()]  # cells may be lists: compare as text
+        table = table.merge(rows.reset_index(drop=True), how="cross")
+    return table
+
+
 def check_unused(exp: Experiment, given: Iterable[str]) -> None:
     """Refuse a setting the experiment gives (in the file, by --set or as a swept key) that no
     episode reads, by its `PARAMS` entry's `used_by` and `used_when` (`vsexp.params`).
@@ -573,13 +691,11 @@ def check_unused(exp: Experiment, given: Iterable[str]) -> None:
     """
     import pandas as pd
 
-    from vsexp.sweep import expand
-
     sw = exp.sweep
     block = {k: b for b in ("grid", "zip", "random") for k in getattr(sw, b)}
     rule_keys = {"controller.type", *(c for p in PARAMS.values() for c in p.used_when)}
-    varying = [k for k in rule_keys if k in block]
-    table = expand(exp)[varying] if varying else pd.DataFrame(index=[0])
+    varying = sorted(k for k in rule_keys if k in block)
+    table = _combinations(exp, varying) if varying else pd.DataFrame(index=[0])
 
     def column(key: str) -> pd.Series:
         if key in block:
@@ -593,7 +709,8 @@ def check_unused(exp: Experiment, given: Iterable[str]) -> None:
 
     everywhere = pd.Series(True, index=table.index)
     for key in dict.fromkeys([*given, *block]):
-        p = PARAMS[key]
+        part = pose_part(key)  # a pose's part is read where its pose is
+        p = PARAMS[part[0] if part else key]
         name = f"sweep.{block[key]}.{key}" if key in block else key
         typed = column("controller.type").isin(p.used_by)
         if not typed.any():
