@@ -10,7 +10,7 @@ import pandas as pd
 import pytest
 
 from vsexp.batch import RUN_COLUMNS
-from vsexp.errors import VsexpError
+from vsexp.errors import SpecError, VsexpError
 from vsexp.expect import (
     METRIC_COLUMNS,
     STATUSES,
@@ -20,6 +20,7 @@ from vsexp.expect import (
     format_outcomes,
     is_metric,
     metric_value,
+    sentences,
 )
 from vsexp.spec import load_experiment
 from vsexp.sweep import expand
@@ -213,3 +214,90 @@ def test_expect_overrides(tmp_path: Path) -> None:
     assert checks["median_steps"] == Check("median_steps", max=90.0, by=("controller.depth",))
     assert checks["p90.steps"].max == 120.0
     assert len(exp.expect) == 2
+
+
+CLAIMS = SWEEP + """
+[expect]
+converged_fraction = { min = 0.99, claim = "IBVS converges whatever the depth" }
+median_steps = { max = 70, by = "controller.depth", claim = "a wrong depth slows it down" }
+"max.retreat" = { max = 0.5, status = "converged" }
+[[expect.compare]]
+by = "controller.depth"
+metric = "median_steps"
+increasing = ["true", 1.0, 10.0]
+claim = "the further the depth is from the truth, the slower"
+"""
+
+
+def test_claims_are_kept_in_the_resolved_expect(tmp_path: Path) -> None:
+    exp = load(tmp_path, CLAIMS)
+    checks = exp.resolved()["expect"]["checks"]
+    assert [c["claim"] for c in checks] == ["IBVS converges whatever the depth",
+                                            "a wrong depth slows it down", ""]
+    assert exp.resolved()["expect"]["compare"][0]["claim"] == \
+        "the further the depth is from the truth, the slower"
+    plain = load(tmp_path, CLAIMS.replace(', claim = "IBVS converges whatever the depth"', ""),
+                 "plain.toml")
+    assert plain.spec_hash == exp.spec_hash  # a claim is prose: no rerun when it is edited
+
+
+def test_claim_overrides(tmp_path: Path) -> None:
+    exp = load(tmp_path, CLAIMS, overrides=("expect.converged_fraction.claim=it always converges",))
+    assert exp.expect.checks[0].claim == "it always converges"
+
+
+@pytest.mark.parametrize("claim", ["converges in 2 steps", "error below 0.5 px",
+                                   "about 1e-3 rad", "steps grow as 1/λ", "10⁴ starts"])
+def test_a_claim_with_a_number_is_refused(tmp_path: Path, claim: str) -> None:
+    for text in (SWEEP + f'[expect]\nconverged_fraction = {{ min = 0.9, claim = "{claim}" }}\n',
+                 SWEEP + '[[expect.compare]]\nby = "controller.depth"\nmetric = "median_steps"\n'
+                 f'increasing = ["true", 1.0]\nclaim = "{claim}"\n'):
+        with pytest.raises(SpecError, match="must not hard-code a result") as e:
+            load(tmp_path, text)
+        assert e.value.key.endswith(".claim")
+
+
+@pytest.mark.parametrize("claim", ["", "   ", 3, ["a"]])
+def test_a_claim_must_be_words(tmp_path: Path, claim) -> None:
+    text = SWEEP + "[expect]\nconverged_fraction = { min = 0.9, claim = %s }\n" % (
+        f'"{claim}"' if isinstance(claim, str) else claim)
+    with pytest.raises(SpecError, match="expected a sentence in words"):
+        load(tmp_path, text)
+
+
+def test_sentences_state_claim_values_bound_and_verdict(tmp_path: Path) -> None:
+    exp = load(tmp_path, CLAIMS)
+    runs = runs_for(exp, {"true": 40, "1.0": 60, "10.0": 80})
+    runs.loc[runs.index[0], "status"] = "max_iter"
+    said = sentences(check(exp.expect, runs))
+    assert said == [
+        "IBVS converges whatever the depth: converged fraction 0.96 (expected ≥ 0.99) — "
+        "does not hold.",
+        "A wrong depth slows it down: median steps 60 at controller.depth=1, 80 at "
+        "controller.depth=10, 40 at controller.depth=true (expected ≤ 70 in each group) — does "
+        "not hold at controller.depth=10.",
+        "Largest camera retreat (m) over converged episodes 0.3 (expected ≤ 0.5) — holds.",
+        "The further the depth is from the truth, the slower: median steps 40 at "
+        "controller.depth=true, 60 at controller.depth=1, 80 at controller.depth=10 (expected "
+        "increasing in that order) — holds.",
+    ]
+
+
+def test_sentences_follow_the_stored_numbers(tmp_path: Path) -> None:
+    """The same expectations over other results say other numbers and another verdict."""
+    exp = load(tmp_path, CLAIMS)
+    said = sentences(check(exp.expect, runs_for(exp, {"true": 30, "1.0": 20, "10.0": 25})))
+    assert said[0].endswith("converged fraction 1.00 (expected ≥ 0.99) — holds.")
+    assert "median steps 20 at controller.depth=1, 25 at controller.depth=10, 30 at " \
+           "controller.depth=true (expected ≤ 70 in each group) — holds." in said[1]
+    assert said[3].endswith("(expected increasing in that order) — does not hold.")
+
+
+def test_sentence_for_an_empty_group_and_percentiles(tmp_path: Path) -> None:
+    exp = load(tmp_path, SWEEP + '[expect]\n"p90.steps" = { max = 100, status = "diverged" }\n'
+               '"fraction_status.left_image" = { max = 0 }\n"mean.final_enorm" = { max = 1 }\n')
+    said = sentences(check(exp.expect, runs_for(exp, {"true": 1, "1.0": 1, "10.0": 1})))
+    assert said[0] == ("90th percentile of steps over diverged episodes undefined (no episodes) "
+                       "(expected ≤ 100) — does not hold.")
+    assert said[1] == "Fraction ending left_image 0.00 (expected ≤ 0) — holds."
+    assert said[2] == "Mean final feature-error norm 0.1 (expected ≤ 1) — holds."

@@ -10,17 +10,24 @@ Syntax (the `[expect]` table; a metric name may be quoted or written as nested t
     "median.final_enorm" = { max = 1, by = "controller.depth" }   # must hold in every group
     "p90.steps" = { max = 150, status = "converged" }             # only converged episodes
     count = { min = 10 }                            # number of episodes
+    "max.pose_err_t" = { max = 0.01, claim = "IBVS ends at the desired pose" }
 
     [[expect.compare]]               # the metric along a swept key's values, in a given order
     by = "controller.depth"
     metric = "median_steps"
     increasing = ["true", 1.0]       # strictly: median_steps(depth true) < median_steps(depth 1)
     # decreasing = [...] for the reverse; `order` is accepted as a synonym of `increasing`
+    claim = "an underestimated depth slows convergence"
 
 Aggregates: mean, median, min, max, std and pNN (a percentile, p90 = the 90th). Metric columns:
 `METRIC_COLUMNS`; statuses: `STATUSES`. Bounds are inclusive (`min <= value <= max`). A metric
 over no episodes is NaN and fails. `by` (a key or a list of keys) must name keys swept over a finite
 set of values (grid, zip or a random `choice`); `check` evaluates the metric in each group.
+
+`claim` (optional, on a bound or a comparison) says in words what the expectation stands for.
+It may hold no digit: the numbers come from the stored results, never from the prose, so a claim
+cannot go stale when a result changes. `sentences` renders each expectation's outcome as one
+sentence: the claim, the measured value(s) per group, the bound, and whether it holds.
 """
 
 from __future__ import annotations
@@ -44,8 +51,8 @@ METRIC_COLUMNS = ("steps", "final_enorm", "final_err_px", "pose_err_t", "pose_er
                   "path_length", "retreat", "min_depth", "max_jcond", "first_left_image")
 AGGREGATES = ("mean", "median", "min", "max", "std")
 SHORTCUTS = {"converged_fraction": "fraction_status.converged", "median_steps": "median.steps"}
-BOUND_FIELDS = ("min", "max", "by", "status")
-COMPARE_FIELDS = ("by", "metric", "increasing", "decreasing", "order", "status")
+BOUND_FIELDS = ("min", "max", "by", "status", "claim")
+COMPARE_FIELDS = ("by", "metric", "increasing", "decreasing", "order", "status", "claim")
 _PERCENTILE = re.compile(r"^p(100|[1-9]?[0-9])$")
 
 
@@ -147,6 +154,20 @@ def _group_key(v: Any, where: str, src: Source, sweep: Sweep) -> str:
     return v
 
 
+def _claim(v: Any, where: str, src: Source) -> str:
+    """A claim's text: a non-empty string holding no digit (results come from the runs)."""
+    if v is None:
+        return ""
+    if not isinstance(v, str) or not v.strip():
+        raise src.error(f"{where}.claim", f"got {v!r}; expected a sentence in words")
+    number = next((w for w in v.split() if any(ch.isdigit() for ch in w)), None)
+    if number:
+        raise src.error(f"{where}.claim", f"holds the number {number!r}; a claim must "
+                        "not hard-code a result (the sentence states the measured value and the "
+                        "bound itself): say it in words and put the number in min/max")
+    return " ".join(v.split())
+
+
 @dataclass(frozen=True)
 class Check:
     """One bounded metric, over all episodes or in every group of `by`."""
@@ -156,6 +177,7 @@ class Check:
     max: float | None = None
     by: tuple[str, ...] = ()
     status: str | None = None
+    claim: str = ""
 
     def bound(self) -> str:
         """The bound as text: '>= 0.99', '<= 100' or 'in [a, b]'."""
@@ -173,6 +195,7 @@ class Compare:
     values: tuple[Any, ...]
     increasing: bool = True
     status: str | None = None
+    claim: str = ""
 
 
 @dataclass(frozen=True)
@@ -189,9 +212,10 @@ class Expect:
         """JSON-able form."""
         return {
             "checks": [{"name": c.name, "min": c.min, "max": c.max, "by": list(c.by),
-                        "status": c.status} for c in self.checks],
+                        "status": c.status, "claim": c.claim} for c in self.checks],
             "compare": [{"metric": c.metric, "by": c.by, "values": list(c.values),
-                         "increasing": c.increasing, "status": c.status} for c in self.compares],
+                         "increasing": c.increasing, "status": c.status, "claim": c.claim}
+                        for c in self.compares],
         }
 
 
@@ -209,7 +233,7 @@ def _parse_check(name: str, table: Any, src: Source, sweep: Sweep) -> Check:
     for k in table:
         if k not in BOUND_FIELDS:
             raise src.error(f"{where}.{k}", "unknown field" + suggest(k, BOUND_FIELDS)
-                            + "; expected min, max, by or status")
+                            + "; expected min, max, by, status or claim")
     lo = _number(table["min"], where, src, "min") if "min" in table else None
     hi = _number(table["max"], where, src, "max") if "max" in table else None
     if lo is None and hi is None:
@@ -221,7 +245,8 @@ def _parse_check(name: str, table: Any, src: Source, sweep: Sweep) -> Check:
     if not isinstance(by, list | tuple):
         raise src.error(f"{where}.by", f"got {by!r}; expected a swept key or a list of them")
     by = tuple(_group_key(b, f"{where}.by", src, sweep) for b in by)
-    return Check(name, lo, hi, by, _status(table.get("status"), f"{where}.status", src))
+    return Check(name, lo, hi, by, _status(table.get("status"), f"{where}.status", src),
+                 _claim(table.get("claim"), where, src))
 
 
 def _parse_compare(i: int, table: Any, src: Source, sweep: Sweep) -> Compare:
@@ -232,7 +257,7 @@ def _parse_compare(i: int, table: Any, src: Source, sweep: Sweep) -> Compare:
     for k in table:
         if k not in COMPARE_FIELDS:
             raise src.error(f"{where}.{k}", "unknown field" + suggest(k, COMPARE_FIELDS)
-                            + "; expected by, metric, increasing or decreasing, status")
+                            + "; expected by, metric, increasing or decreasing, status, claim")
     if "by" not in table or "metric" not in table:
         missing = "by" if "by" not in table else "metric"
         raise src.error(f"{where}.{missing}", "missing; a comparison needs by, metric and "
@@ -263,7 +288,8 @@ def _parse_compare(i: int, table: Any, src: Source, sweep: Sweep) -> Compare:
                             + ", ".join(id_text(s) for s in swept))
         matched.append(hit)
     return Compare(metric, by, tuple(matched), d != "decreasing",
-                   _status(table.get("status"), f"{where}.status", src))
+                   _status(table.get("status"), f"{where}.status", src),
+                   _claim(table.get("claim"), where, src))
 
 
 def parse_expect(flat: Mapping[str, Any], src: Source, sweep: Sweep) -> Expect:
@@ -283,13 +309,24 @@ def parse_expect(flat: Mapping[str, Any], src: Source, sweep: Sweep) -> Expect:
 
 @dataclass(frozen=True)
 class Outcome:
-    """The result of one expectation in one group: the measured value against its bound."""
+    """The result of one expectation in one group: the measured value against its bound.
+
+    `expectation` numbers the expectation within its [expect] table (checks, then comparisons),
+    so the outcomes of one expectation's groups can be told apart from the next one's; `metric`
+    and `status` are the expectation's own (`name` adds the status filter for display); `labels`
+    name a comparison's values, one `key=value` per entry of `value`.
+    """
 
     name: str
     group: str
     value: float | tuple[float, ...]
     bound: str
     ok: bool
+    claim: str = ""
+    metric: str = ""
+    status: str | None = None
+    expectation: int = 0
+    labels: tuple[str, ...] = ()
 
 
 def metric_value(name: str, runs: pd.DataFrame) -> float:
@@ -339,14 +376,15 @@ def _within(c: Check, v: float) -> bool:
 def check(expect: Expect, runs: pd.DataFrame) -> list[Outcome]:
     """Evaluate every expectation on a runs table; one Outcome per check and group."""
     out: list[Outcome] = []
-    for c in expect.checks:
+    for i, c in enumerate(expect.checks):
+        tag = {"claim": c.claim, "metric": c.name, "status": c.status, "expectation": i}
         _need(runs, ["status", *_columns_of(c.name), *c.by] if c.status else
               [*_columns_of(c.name), *c.by])
         rows = runs[runs["status"] == c.status] if c.status else runs
         name = c.name + (f" [status={c.status}]" if c.status else "")
         if not c.by:
             v = metric_value(c.name, rows)
-            out.append(Outcome(name, "", v, c.bound(), _within(c, v)))
+            out.append(Outcome(name, "", v, c.bound(), _within(c, v), **tag))
             continue
         for values, part in runs.groupby(list(c.by), sort=True, dropna=False):
             values = values if isinstance(values, tuple) else (values,)
@@ -354,8 +392,8 @@ def check(expect: Expect, runs: pd.DataFrame) -> list[Outcome]:
                              for k, x in zip(c.by, values, strict=True))
             sub = part[part["status"] == c.status] if c.status else part
             v = metric_value(c.name, sub)
-            out.append(Outcome(name, label, v, c.bound(), _within(c, v)))
-    for c in expect.compares:
+            out.append(Outcome(name, label, v, c.bound(), _within(c, v), **tag))
+    for i, c in enumerate(expect.compares, start=len(expect.checks)):
         _need(runs, ["status", *_columns_of(c.metric), c.by] if c.status else
               [*_columns_of(c.metric), c.by])
         rows = runs[runs["status"] == c.status] if c.status else runs
@@ -367,7 +405,9 @@ def check(expect: Expect, runs: pd.DataFrame) -> list[Outcome]:
         sign = " < " if c.increasing else " > "
         name = f"{c.metric} along {c.by}" + (f" [status={c.status}]" if c.status else "")
         out.append(Outcome(name, sign.join(id_text(v) for v in c.values), vals,
-                           "increasing" if c.increasing else "decreasing", ok))
+                           "increasing" if c.increasing else "decreasing", ok, c.claim,
+                           c.metric, c.status, i,
+                           tuple(f"{c.by}={id_text(v)}" for v in c.values)))
     return out
 
 
@@ -388,3 +428,90 @@ def format_outcomes(outcomes: Sequence[Outcome]) -> str:
     lines.append(f"{len(outcomes) - failed} of {len(outcomes)} expectations hold"
                  + (f", {failed} failed" if failed else ""))
     return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- sentences
+
+_AGGREGATE_WORDS = {"mean": "mean", "median": "median", "min": "smallest", "max": "largest",
+                    "std": "standard deviation of"}
+_COLUMN_WORDS = {
+    "steps": "steps", "final_enorm": "final feature-error norm",
+    "final_err_px": "final pixel error (px)", "pose_err_t": "final position error (m)",
+    "pose_err_r": "final rotation error (rad)", "path_length": "camera path length (m)",
+    "retreat": "camera retreat (m)", "min_depth": "point depth (m)",
+    "max_jcond": "Jacobian condition number", "first_left_image": "first step out of the image",
+}
+
+
+def metric_words(name: str) -> str:
+    """A metric's name in words: 'converged fraction', 'median steps', '90th percentile of ...'."""
+    name = SHORTCUTS.get(name, name)
+    if name == "count":
+        return "episodes"
+    head, _, tail = name.partition(".")
+    if head == "fraction_status":
+        return "converged fraction" if tail == "converged" else f"fraction ending {tail}"
+    column = _COLUMN_WORDS.get(tail, tail)
+    if _PERCENTILE.match(head):
+        n = int(head[1:])
+        suffix = "th" if 10 <= n % 100 <= 20 else {1: "st", 2: "nd", 3: "rd"}.get(n % 10, "th")
+        return f"{n}{suffix} percentile of {column}"
+    return f"{_AGGREGATE_WORDS.get(head, head)} {column}"
+
+
+def _measured(v: float, metric: str) -> str:
+    """A measured value as a reader wants it: fractions to two places, counts whole, else 3 s.f."""
+    if math.isnan(v):
+        return "undefined (no episodes)"
+    if SHORTCUTS.get(metric, metric).startswith("fraction_status."):
+        return f"{v:.2f}"
+    if v == int(v) and abs(v) < 1e15:
+        return f"{int(v)}"
+    return f"{v:.3g}"
+
+
+def _bound_words(bound: str) -> str:
+    return bound.replace(">= ", "≥ ").replace("<= ", "≤ ")
+
+
+def _sentence(group: Sequence[Outcome]) -> str:
+    """One expectation's outcomes (one per group, or one comparison) as one sentence."""
+    first = group[0]
+    what = metric_words(first.metric or first.name)
+    if first.status:
+        what += f" over {first.status} episodes"
+    if isinstance(first.value, tuple):
+        parts = ", ".join(f"{_measured(v, first.metric)} at {label}"
+                          for v, label in zip(first.value, first.labels, strict=True))
+        expected = f"expected {first.bound} in that order"
+    else:
+        parts = ", ".join(_measured(o.value, first.metric) + (f" at {o.group}" if o.group
+                                                             else "") for o in group)
+        expected = f"expected {_bound_words(first.bound)}" + (" in each group"
+                                                              if len(group) > 1 else "")
+    failed = [o.group for o in group if not o.ok]
+    verdict = "holds" if not failed else "does not hold"
+    if failed and len(group) > 1:
+        verdict += " at " + ", ".join(failed)
+    text = f"{what} {parts} ({expected}) — {verdict}."
+    if first.claim:
+        text = f"{first.claim}: {text}"
+    return text[0].upper() + text[1:]
+
+
+def sentences(outcomes: Sequence[Outcome]) -> list[str]:
+    """One sentence per expectation, from the outcomes `check` returns (in their order).
+
+    Each sentence is the expectation's claim (if it has one), the measured value in every group
+    (or along a comparison's values), the bound, and "holds" or "does not hold" (naming the
+    groups where it fails), e.g. "Current Jacobian fails at π: converged fraction 0.00 at
+    initial.pose.yaw=3.14 (expected ≤ 0.1) — holds." Every number comes from `outcomes`.
+    """
+    groups: list[list[Outcome]] = []
+    for o in outcomes:
+        if groups and groups[-1][0].expectation == o.expectation and \
+                groups[-1][0].name == o.name and not isinstance(o.value, tuple):
+            groups[-1].append(o)
+        else:
+            groups.append([o])
+    return [_sentence(g) for g in groups]
