@@ -301,3 +301,49 @@ def test_sentence_for_an_empty_group_and_percentiles(tmp_path: Path) -> None:
                        "(expected ≤ 100) — does not hold.")
     assert said[1] == "Fraction ending left_image 0.00 (expected ≤ 0) — holds."
     assert said[2] == "Mean final feature-error norm 0.1 (expected ≤ 1) — holds."
+
+
+def test_where_restricts_and_a_list_bounds_one_metric_twice(tmp_path: Path) -> None:
+    exp = load(tmp_path, SWEEP + """
+[expect]
+median_steps = [
+    { max = 45, where = { "controller.depth" = "true" }, claim = "the true depth is quickest" },
+    { min = 60, where = { "controller.depth" = [1.0, 10.0] }, by = "noise.sigma" },
+]
+[[expect.compare]]
+by = "controller.depth"
+metric = "median_steps"
+increasing = [1.0, 10.0]
+where = { noise = { sigma = 1.0 } }
+""")
+    a, b = exp.expect.checks
+    assert a.where == (("controller.depth", ("true",)),)
+    assert b.where == (("controller.depth", (1.0, 10.0)),) and b.by == ("noise.sigma",)
+    assert exp.expect.compares[0].where == (("noise.sigma", (1.0,)),)
+    assert exp.resolved()["expect"]["checks"][1]["where"] == {"controller.depth": [1.0, 10.0]}
+    runs = runs_for(exp, {"true": 40, "1.0": 60, "10.0": 80})
+    runs.loc[(runs["noise.sigma"] == 0.0) & (runs["controller.depth"] != "true"), "steps"] = 50
+    out = check(exp.expect, runs)
+    assert [(o.group, o.value, o.ok) for o in out[:3]] == [
+        ("", 40.0, True), ("noise.sigma=0", 50.0, False), ("noise.sigma=1", 70.0, True)]
+    assert out[0].name == "median_steps [where controller.depth=true]"
+    assert out[3].value == (60.0, 80.0) and out[3].ok
+    said = sentences(out)
+    assert said[0] == ("The true depth is quickest: median steps 40 at controller.depth=true "
+                       "(expected ≤ 45) — holds.")
+    assert said[1] == ("Median steps (controller.depth=1 or 10) 50 at noise.sigma=0, 70 at "
+                       "noise.sigma=1 (expected ≥ 60 in each group) — does not hold at "
+                       "noise.sigma=0.")
+    assert said[2].startswith("Median steps (noise.sigma=1) 60 at controller.depth=1, 80 at ")
+
+
+@pytest.mark.parametrize("where, message", [
+    ('{ "controller.depth" = 3.0 }', "not among the swept values of controller.depth"),
+    ('{ "controller.gain" = 0.1 }', "is not a swept key"),
+    ("[1]", "expected a table of swept keys"),
+    ('{ "controller.depth" = [] }', "expected a value or a list of values"),
+])
+def test_where_names_swept_values(tmp_path: Path, where: str, message: str) -> None:
+    with pytest.raises(SpecError, match=message) as e:
+        load(tmp_path, SWEEP + f"[expect]\nmedian_steps = {{ max = 1, where = {where} }}\n")
+    assert e.value.key.startswith("expect.median_steps.where")

@@ -10,6 +10,10 @@ Syntax (the `[expect]` table; a metric name may be quoted or written as nested t
     "median.final_enorm" = { max = 1, by = "controller.depth" }   # must hold in every group
     "p90.steps" = { max = 150, status = "converged" }             # only converged episodes
     count = { min = 10 }                            # number of episodes
+    converged_fraction = [                          # a list: several bounds on one metric
+        { min = 0.99, where = { "controller.gain" = [0.04, 0.08] } },   # only these episodes
+        { max = 0.01, where = { "controller.gain" = 2.5 } },
+    ]
     "max.pose_err_t" = { max = 0.01, claim = "IBVS ends at the desired pose" }
 
     [[expect.compare]]               # the metric along a swept key's values, in a given order
@@ -24,6 +28,8 @@ Aggregates: mean, median, min, max, std and pNN (a percentile, p90 = the 90th). 
 over no episodes is NaN and fails. `by` (a key or a list of keys) must name keys swept over a finite
 set of values (grid, zip or a random `choice`); `check` evaluates the metric in each group.
 
+`where` (on a bound or a comparison) keeps only the episodes whose swept keys take the listed
+values (a value or a list of values per key; keys swept over a finite set, as for `by`).
 `claim` (optional, on a bound or a comparison) says in words what the expectation stands for.
 It may hold no digit: the numbers come from the stored results, never from the prose, so a claim
 cannot go stale when a result changes. `sentences` renders each expectation's outcome as one
@@ -51,8 +57,9 @@ METRIC_COLUMNS = ("steps", "final_enorm", "final_err_px", "pose_err_t", "pose_er
                   "path_length", "retreat", "min_depth", "max_jcond", "first_left_image")
 AGGREGATES = ("mean", "median", "min", "max", "std")
 SHORTCUTS = {"converged_fraction": "fraction_status.converged", "median_steps": "median.steps"}
-BOUND_FIELDS = ("min", "max", "by", "status", "claim")
-COMPARE_FIELDS = ("by", "metric", "increasing", "decreasing", "order", "status", "claim")
+BOUND_FIELDS = ("min", "max", "by", "status", "where", "claim")
+COMPARE_FIELDS = ("by", "metric", "increasing", "decreasing", "order", "status", "where",
+                  "claim")
 _PERCENTILE = re.compile(r"^p(100|[1-9]?[0-9])$")
 
 
@@ -154,6 +161,55 @@ def _group_key(v: Any, where: str, src: Source, sweep: Sweep) -> str:
     return v
 
 
+def _swept_value(key: str, v: Any, j: int, where: str, src: Source, sweep: Sweep) -> Any:
+    """The swept value of `key` that `v` (as written in the file) names."""
+    try:
+        cv = canonical(key, check_value(key, v, src))
+    except SpecError as e:
+        raise src.error(where, f"value {j}: {e.message}") from None
+    swept = sweep.values_of(key) or []
+    hit = next((s for s in swept if _same(s, cv)), None)
+    if hit is None:
+        raise src.error(where, f"value {v!r} is not among the swept values of {key}: "
+                        + ", ".join(id_text(s) for s in swept))
+    return hit
+
+
+def _where(v: Any, where: str, src: Source, sweep: Sweep) -> tuple[tuple[str, tuple], ...]:
+    """`where = {key = value or [values]}` as ((key, (swept values...)), ...), keys sorted."""
+    if v is None:
+        return ()
+    if not isinstance(v, Mapping) or not v:
+        raise src.error(f"{where}.where", f"got {v!r}; expected a table of swept keys and their "
+                        'values, such as { "controller.gain" = [0.04, 0.08] }')
+    flat: dict[str, Any] = {}
+
+    def walk(table: Mapping[str, Any], prefix: str) -> None:
+        for k, x in table.items():
+            path = f"{prefix}.{k}" if prefix else str(k)
+            if isinstance(x, Mapping) and path not in sweep.swept_keys():
+                walk(x, path)
+            else:
+                flat[path] = x
+
+    walk(v, "")
+    out = []
+    for key in sorted(flat):
+        here = f"{where}.where.{key}"
+        _group_key(key, here, src, sweep)
+        values = flat[key] if isinstance(flat[key], list) else [flat[key]]
+        if not values:
+            raise src.error(here, "got []; expected a value or a list of values")
+        out.append((key, tuple(_swept_value(key, x, j, here, src, sweep)
+                               for j, x in enumerate(values))))
+    return tuple(out)
+
+
+def where_text(where: Sequence[tuple[str, tuple]]) -> str:
+    """'controller.gain=1' or 'controller.gain=1.5 or 2, noise.sigma=0'."""
+    return ", ".join(f"{k}=" + " or ".join(id_text(x) for x in vs) for k, vs in where)
+
+
 def _claim(v: Any, where: str, src: Source) -> str:
     """A claim's text: a non-empty string holding no digit (results come from the runs)."""
     if v is None:
@@ -178,6 +234,7 @@ class Check:
     by: tuple[str, ...] = ()
     status: str | None = None
     claim: str = ""
+    where: tuple[tuple[str, tuple], ...] = ()
 
     def bound(self) -> str:
         """The bound as text: '>= 0.99', '<= 100' or 'in [a, b]'."""
@@ -196,6 +253,7 @@ class Compare:
     increasing: bool = True
     status: str | None = None
     claim: str = ""
+    where: tuple[tuple[str, tuple], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -212,9 +270,11 @@ class Expect:
         """JSON-able form."""
         return {
             "checks": [{"name": c.name, "min": c.min, "max": c.max, "by": list(c.by),
-                        "status": c.status, "claim": c.claim} for c in self.checks],
+                        "status": c.status, "where": {k: list(v) for k, v in c.where},
+                        "claim": c.claim} for c in self.checks],
             "compare": [{"metric": c.metric, "by": c.by, "values": list(c.values),
-                         "increasing": c.increasing, "status": c.status, "claim": c.claim}
+                         "increasing": c.increasing, "status": c.status,
+                         "where": {k: list(v) for k, v in c.where}, "claim": c.claim}
                         for c in self.compares],
         }
 
@@ -225,15 +285,15 @@ def _same(a: Any, b: Any) -> bool:
     return canonical_json(a) == canonical_json(b)
 
 
-def _parse_check(name: str, table: Any, src: Source, sweep: Sweep) -> Check:
-    where = f"expect.{name}"
+def _parse_check(name: str, table: Any, src: Source, sweep: Sweep, where: str = "") -> Check:
+    where = where or f"expect.{name}"
     if not isinstance(table, Mapping):
         raise src.error(where, f"got {table!r}; expected a table such as {{min = 0.9}} or "
                         "{max = 100}")
     for k in table:
         if k not in BOUND_FIELDS:
             raise src.error(f"{where}.{k}", "unknown field" + suggest(k, BOUND_FIELDS)
-                            + "; expected min, max, by, status or claim")
+                            + "; expected min, max, by, status, where or claim")
     lo = _number(table["min"], where, src, "min") if "min" in table else None
     hi = _number(table["max"], where, src, "max") if "max" in table else None
     if lo is None and hi is None:
@@ -246,7 +306,8 @@ def _parse_check(name: str, table: Any, src: Source, sweep: Sweep) -> Check:
         raise src.error(f"{where}.by", f"got {by!r}; expected a swept key or a list of them")
     by = tuple(_group_key(b, f"{where}.by", src, sweep) for b in by)
     return Check(name, lo, hi, by, _status(table.get("status"), f"{where}.status", src),
-                 _claim(table.get("claim"), where, src))
+                 _claim(table.get("claim"), where, src),
+                 _where(table.get("where"), where, src, sweep))
 
 
 def _parse_compare(i: int, table: Any, src: Source, sweep: Sweep) -> Compare:
@@ -257,7 +318,8 @@ def _parse_compare(i: int, table: Any, src: Source, sweep: Sweep) -> Compare:
     for k in table:
         if k not in COMPARE_FIELDS:
             raise src.error(f"{where}.{k}", "unknown field" + suggest(k, COMPARE_FIELDS)
-                            + "; expected by, metric, increasing or decreasing, status, claim")
+                            + "; expected by, metric, increasing or decreasing, status, where, "
+                            "claim")
     if "by" not in table or "metric" not in table:
         missing = "by" if "by" not in table else "metric"
         raise src.error(f"{where}.{missing}", "missing; a comparison needs by, metric and "
@@ -275,26 +337,19 @@ def _parse_compare(i: int, table: Any, src: Source, sweep: Sweep) -> Compare:
     if not isinstance(values, list) or len(values) < 2:
         raise src.error(f"{where}.{d}", f"got {values!r}; expected a list of at least two values "
                         f"of {by}")
-    swept = sweep.values_of(by) or []
-    matched = []
-    for j, v in enumerate(values):
-        try:
-            cv = canonical(by, check_value(by, v, src))
-        except SpecError as e:
-            raise src.error(f"{where}.{d}", f"value {j}: {e.message}") from None
-        hit = next((s for s in swept if _same(s, cv)), None)
-        if hit is None:
-            raise src.error(f"{where}.{d}", f"value {v!r} is not among the swept values of {by}: "
-                            + ", ".join(id_text(s) for s in swept))
-        matched.append(hit)
+    matched = [_swept_value(by, v, j, f"{where}.{d}", src, sweep) for j, v in enumerate(values)]
     return Compare(metric, by, tuple(matched), d != "decreasing",
                    _status(table.get("status"), f"{where}.status", src),
-                   _claim(table.get("claim"), where, src))
+                   _claim(table.get("claim"), where, src),
+                   _where(table.get("where"), where, src, sweep))
 
 
 def parse_expect(flat: Mapping[str, Any], src: Source, sweep: Sweep) -> Expect:
     """Validate a flattened [expect] (`flatten_expect`) against the experiment's sweep."""
-    checks = tuple(_parse_check(n, t, src, sweep) for n, t in flat["metrics"].items())
+    checks = tuple(
+        _parse_check(n, t, src, sweep, f"expect.{n}[{i}]" if isinstance(ts, list) else "")
+        for n, ts in flat["metrics"].items()
+        for i, t in enumerate(ts if isinstance(ts, list) else [ts]))
     compare = flat["compare"]
     if isinstance(compare, Mapping):
         compare = [compare]
@@ -313,8 +368,9 @@ class Outcome:
 
     `expectation` numbers the expectation within its [expect] table (checks, then comparisons),
     so the outcomes of one expectation's groups can be told apart from the next one's; `metric`
-    and `status` are the expectation's own (`name` adds the status filter for display); `labels`
-    name a comparison's values, one `key=value` per entry of `value`.
+    and `status` are the expectation's own (`name` adds the filters for display); `labels`
+    name a comparison's values, one `key=value` per entry of `value`; `where` the episodes the
+    expectation was restricted to (`where_text`), empty for all.
     """
 
     name: str
@@ -327,6 +383,7 @@ class Outcome:
     status: str | None = None
     expectation: int = 0
     labels: tuple[str, ...] = ()
+    where: str = ""
 
 
 def metric_value(name: str, runs: pd.DataFrame) -> float:
@@ -368,6 +425,17 @@ def _matches(key: str, cells: pd.Series, value: Any) -> np.ndarray:
     return cells.map(decoded).to_numpy(dtype=bool)
 
 
+def _restrict(runs: pd.DataFrame, where: Sequence[tuple[str, tuple]]) -> pd.DataFrame:
+    """The rows whose every `where` key takes one of its listed values."""
+    keep = np.ones(len(runs), dtype=bool)
+    for key, values in where:
+        hit = np.zeros(len(runs), dtype=bool)
+        for v in values:
+            hit |= _matches(key, runs[key], v)
+        keep &= hit
+    return runs[keep]
+
+
 def _within(c: Check, v: float) -> bool:
     return (not math.isnan(v) and (c.min is None or v >= c.min)
             and (c.max is None or v <= c.max))
@@ -377,16 +445,20 @@ def check(expect: Expect, runs: pd.DataFrame) -> list[Outcome]:
     """Evaluate every expectation on a runs table; one Outcome per check and group."""
     out: list[Outcome] = []
     for i, c in enumerate(expect.checks):
-        tag = {"claim": c.claim, "metric": c.name, "status": c.status, "expectation": i}
-        _need(runs, ["status", *_columns_of(c.name), *c.by] if c.status else
-              [*_columns_of(c.name), *c.by])
-        rows = runs[runs["status"] == c.status] if c.status else runs
-        name = c.name + (f" [status={c.status}]" if c.status else "")
+        kept = where_text(c.where)
+        tag = {"claim": c.claim, "metric": c.name, "status": c.status, "expectation": i,
+               "where": kept}
+        _need(runs, [*(["status"] if c.status else []), *_columns_of(c.name), *c.by,
+                     *(k for k, _ in c.where)])
+        chosen = _restrict(runs, c.where)
+        rows = chosen[chosen["status"] == c.status] if c.status else chosen
+        name = c.name + (f" [status={c.status}]" if c.status else "") + (
+            f" [where {kept}]" if kept else "")
         if not c.by:
             v = metric_value(c.name, rows)
             out.append(Outcome(name, "", v, c.bound(), _within(c, v), **tag))
             continue
-        for values, part in runs.groupby(list(c.by), sort=True, dropna=False):
+        for values, part in chosen.groupby(list(c.by), sort=True, dropna=False):
             values = values if isinstance(values, tuple) else (values,)
             label = ",".join(f"{k}={id_text(decode_cell(k, x))}"
                              for k, x in zip(c.by, values, strict=True))
@@ -394,20 +466,23 @@ def check(expect: Expect, runs: pd.DataFrame) -> list[Outcome]:
             v = metric_value(c.name, sub)
             out.append(Outcome(name, label, v, c.bound(), _within(c, v), **tag))
     for i, c in enumerate(expect.compares, start=len(expect.checks)):
-        _need(runs, ["status", *_columns_of(c.metric), c.by] if c.status else
-              [*_columns_of(c.metric), c.by])
-        rows = runs[runs["status"] == c.status] if c.status else runs
+        _need(runs, [*(["status"] if c.status else []), *_columns_of(c.metric), c.by,
+                     *(k for k, _ in c.where)])
+        rows = _restrict(runs, c.where)
+        rows = rows[rows["status"] == c.status] if c.status else rows
+        kept = where_text(c.where)
         vals = tuple(metric_value(c.metric, rows[_matches(c.by, rows[c.by], v)])
                      for v in c.values)
         a = np.array(vals)
         steps = np.diff(a) if c.increasing else -np.diff(a)
         ok = bool(np.all(steps > 0)) and not np.isnan(a).any()
         sign = " < " if c.increasing else " > "
-        name = f"{c.metric} along {c.by}" + (f" [status={c.status}]" if c.status else "")
+        name = f"{c.metric} along {c.by}" + (f" [status={c.status}]" if c.status else "") + (
+            f" [where {kept}]" if kept else "")
         out.append(Outcome(name, sign.join(id_text(v) for v in c.values), vals,
                            "increasing" if c.increasing else "decreasing", ok, c.claim,
                            c.metric, c.status, i,
-                           tuple(f"{c.by}={id_text(v)}" for v in c.values)))
+                           tuple(f"{c.by}={id_text(v)}" for v in c.values), kept))
     return out
 
 
@@ -480,13 +555,16 @@ def _sentence(group: Sequence[Outcome]) -> str:
     what = metric_words(first.metric or first.name)
     if first.status:
         what += f" over {first.status} episodes"
+    if first.where and (first.group or isinstance(first.value, tuple)):
+        what += f" ({first.where})"
     if isinstance(first.value, tuple):
         parts = ", ".join(f"{_measured(v, first.metric)} at {label}"
                           for v, label in zip(first.value, first.labels, strict=True))
         expected = f"expected {first.bound} in that order"
     else:
-        parts = ", ".join(_measured(o.value, first.metric) + (f" at {o.group}" if o.group
-                                                             else "") for o in group)
+        parts = ", ".join(_measured(o.value, first.metric) + (f" at {o.group or o.where}" if
+                                                             o.group or o.where else "")
+                          for o in group)
         expected = f"expected {_bound_words(first.bound)}" + (" in each group"
                                                               if len(group) > 1 else "")
     failed = [o.group for o in group if not o.ok]
