@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 RESULTS ?= results
 
-.PHONY: install test lint bench figures clean
+.PHONY: install test lint bench figures studies clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -37,6 +37,17 @@ figures: $(STAMP)
 	done; \
 	$(BIN)/vsexp report --all --results $(RESULTS) || status=1; \
 	echo "The chapter's figures: file://$(CURDIR)/$(RESULTS)/index.html"; \
+	exit $$status
+
+## studies: run every exercise study (resuming what is stored), then rebuild the report;
+## like figures, the page is built even if one study fails, and the exit code then says so
+studies: $(STAMP)
+	@status=0; \
+	for f in experiments/exercises/*.toml; do \
+		$(BIN)/vsexp run "$$f" --results $(RESULTS) --workers 2 --quiet || { echo "FAILED: $$f"; status=1; }; \
+	done; \
+	$(BIN)/vsexp report --all --results $(RESULTS) || status=1; \
+	echo "The studies: file://$(CURDIR)/$(RESULTS)/index.html"; \
 	exit $$status
 
 clean:

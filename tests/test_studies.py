@@ -1,0 +1,82 @@
+"""The exercise studies (experiments/exercises/): every file loads, states its answer as claimed
+expectations, and runs through the real CLI on a small `--limit` subset; where a study's answer
+holds on that subset too, its expectations must hold there (`make studies` runs them whole)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+from runner_helpers import ROOT
+
+from vsexp.cli import main
+from vsexp.spec import load_experiment
+
+STUDIES = sorted((ROOT / "experiments" / "exercises").glob("*.toml"))
+LIMIT = 12
+# files another part of the project owns: they must load and carry expectations, and will take
+# claims when their owners add them
+NOT_YET_CLAIMED = {"ex10_photometric", "chaumette_rotation"}
+# studies whose answer is structural, so it holds on the small subset as on the whole sweep:
+# every start ends at the same compromise (4f, 4g), IBVS ignores the calibration error (4h), the
+# gain's stable range and the diagonal gains (4a), the velocity limit (4b), the ellipse (9a), and
+# the Gans et al. tasks, whose ideal and calibration runs are whole at this size
+HOLD_ON_SUBSET = {"ex4a_ibvs_gain", "ex4b_ibvs_vmax", "ex4f_rectangle", "ex4g_unreachable",
+                  "ex4h_ibvs_calibration", "ex9a_ellipse", "gans2003_ideal",
+                  "gans2003_calibration"}
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory) -> dict[str, tuple[int, str, Path]]:
+    """Every study run once through the CLI on its `--limit` subset: exit code, output, results."""
+    out = tmp_path_factory.mktemp("studies")
+    done = {}
+    for path in STUDIES:
+        r = CliRunner().invoke(main, ["run", str(path), "--results", str(out), "--limit",
+                                      str(LIMIT), "--workers", "1", "--quiet"])
+        done[path.stem] = (r.exit_code, r.output, out)
+    return done
+
+
+def test_the_studies_exist() -> None:
+    names = {p.stem for p in STUDIES}
+    for need in ("ex1a_pbvs_params", "ex1c_pbvs_calibration", "ex4a_ibvs_gain", "ex4b_ibvs_vmax",
+                 "ex4c_ibvs_noise", "ex4d_ibvs_domain", "ex4f_rectangle", "ex4g_unreachable",
+                 "ex4h_ibvs_calibration", "ex4i_second_order", "ex8_lines", "ex9a_ellipse",
+                 "gans2003_ideal"):
+        assert need in names, need
+    assert HOLD_ON_SUBSET <= names
+
+
+@pytest.mark.parametrize("path", STUDIES, ids=[p.stem for p in STUDIES])
+def test_each_study_loads_with_claimed_expectations(path: Path) -> None:
+    exp = load_experiment(path)
+    assert exp.name == path.stem
+    assert len(exp.expect) > 0, "a study encodes its answer in [expect]"
+    assert exp.description.strip()
+    if path.stem in NOT_YET_CLAIMED:
+        return
+    unclaimed = [c.name for c in exp.expect.checks if not c.claim] + \
+        [c.metric for c in exp.expect.compares if not c.claim]
+    assert not unclaimed, f"expectations without a claim: {unclaimed}"
+    if path.stem.startswith("ex"):  # the exercise is cited by number in the description
+        number = path.stem.split("_")[0].removeprefix("ex")
+        assert f"Exercise {number}" in exp.description
+
+
+def test_each_study_runs_through_the_cli(runs) -> None:
+    for name, (code, output, results) in runs.items():
+        assert code in (0, 1), f"{name}: exit {code}\n{output}"
+        assert f"{LIMIT} episodes run, 0 already stored, 0 chunks failed" in output, output
+        assert "expectations hold" in output, f"{name}: no expectations checked\n{output}"
+        manifest = json.loads((results / name / "manifest.json").read_text())
+        claims = [c["claim"] for c in manifest["resolved"]["expect"]["checks"]]
+        assert name in NOT_YET_CLAIMED or all(claims), f"{name}: the manifest lost a claim"
+
+
+@pytest.mark.parametrize("name", sorted(HOLD_ON_SUBSET))
+def test_the_answer_holds_on_the_subset(runs, name: str) -> None:
+    code, output, _ = runs[name]
+    assert code == 0 and "FAIL" not in output, output
