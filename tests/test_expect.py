@@ -347,3 +347,13 @@ def test_where_names_swept_values(tmp_path: Path, where: str, message: str) -> N
     with pytest.raises(SpecError, match=message) as e:
         load(tmp_path, SWEEP + f"[expect]\nmedian_steps = {{ max = 1, where = {where} }}\n")
     assert e.value.key.startswith("expect.median_steps.where")
+
+
+def test_sentence_leaves_out_a_where_its_groups_already_name(tmp_path: Path) -> None:
+    exp = load(tmp_path, SWEEP + """
+[expect]
+"max.steps" = { max = 70, where = { "controller.depth" = ["true", 1.0] }, by = "controller.depth" }
+""")
+    (said,) = sentences(check(exp.expect, runs_for(exp, {"true": 40, "1.0": 60, "10.0": 80})))
+    assert said == ("Most steps 60 at controller.depth=1, 40 at controller.depth=true (expected "
+                    "≤ 70 in each group) — holds.")

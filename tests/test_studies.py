@@ -47,7 +47,7 @@ def test_the_studies_exist() -> None:
                  "ex4h_ibvs_calibration", "ex4i_second_order", "ex8_lines", "ex9a_ellipse",
                  "gans2003_ideal"):
         assert need in names, need
-    assert HOLD_ON_SUBSET <= names
+    assert names >= HOLD_ON_SUBSET
 
 
 @pytest.mark.parametrize("path", STUDIES, ids=[p.stem for p in STUDIES])

@@ -370,7 +370,8 @@ class Outcome:
     so the outcomes of one expectation's groups can be told apart from the next one's; `metric`
     and `status` are the expectation's own (`name` adds the filters for display); `labels`
     name a comparison's values, one `key=value` per entry of `value`; `where` the episodes the
-    expectation was restricted to (`where_text`), empty for all.
+    expectation was restricted to (`where_text`), empty for all, and `where_keys` their keys;
+    `by` the keys that split a bound into groups.
     """
 
     name: str
@@ -384,6 +385,8 @@ class Outcome:
     expectation: int = 0
     labels: tuple[str, ...] = ()
     where: str = ""
+    where_keys: tuple[str, ...] = ()
+    by: tuple[str, ...] = ()
 
 
 def metric_value(name: str, runs: pd.DataFrame) -> float:
@@ -447,7 +450,7 @@ def check(expect: Expect, runs: pd.DataFrame) -> list[Outcome]:
     for i, c in enumerate(expect.checks):
         kept = where_text(c.where)
         tag = {"claim": c.claim, "metric": c.name, "status": c.status, "expectation": i,
-               "where": kept}
+               "where": kept, "where_keys": tuple(k for k, _ in c.where), "by": c.by}
         _need(runs, [*(["status"] if c.status else []), *_columns_of(c.name), *c.by,
                      *(k for k, _ in c.where)])
         chosen = _restrict(runs, c.where)
@@ -482,7 +485,8 @@ def check(expect: Expect, runs: pd.DataFrame) -> list[Outcome]:
         out.append(Outcome(name, sign.join(id_text(v) for v in c.values), vals,
                            "increasing" if c.increasing else "decreasing", ok, c.claim,
                            c.metric, c.status, i,
-                           tuple(f"{c.by}={id_text(v)}" for v in c.values), kept))
+                           tuple(f"{c.by}={id_text(v)}" for v in c.values), kept,
+                           tuple(k for k, _ in c.where), (c.by,)))
     return out
 
 
@@ -527,6 +531,8 @@ def metric_words(name: str) -> str:
     if head == "fraction_status":
         return "converged fraction" if tail == "converged" else f"fraction ending {tail}"
     column = _COLUMN_WORDS.get(tail, tail)
+    if tail == "steps" and head in ("min", "max"):
+        return "fewest steps" if head == "min" else "most steps"
     if _PERCENTILE.match(head):
         n = int(head[1:])
         suffix = "th" if 10 <= n % 100 <= 20 else {1: "st", 2: "nd", 3: "rd"}.get(n % 10, "th")
@@ -555,8 +561,9 @@ def _sentence(group: Sequence[Outcome]) -> str:
     what = metric_words(first.metric or first.name)
     if first.status:
         what += f" over {first.status} episodes"
-    if first.where and (first.group or isinstance(first.value, tuple)):
-        what += f" ({first.where})"
+    grouped = bool(first.group) or isinstance(first.value, tuple)
+    if first.where and grouped and not set(first.where_keys) <= set(first.by):
+        what += f" ({first.where})"  # the groups' labels do not already say it
     if isinstance(first.value, tuple):
         parts = ", ".join(f"{_measured(v, first.metric)} at {label}"
                           for v, label in zip(first.value, first.labels, strict=True))
