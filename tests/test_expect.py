@@ -357,3 +357,13 @@ def test_sentence_leaves_out_a_where_its_groups_already_name(tmp_path: Path) -> 
     (said,) = sentences(check(exp.expect, runs_for(exp, {"true": 40, "1.0": 60, "10.0": 80})))
     assert said == ("Most steps 60 at controller.depth=1, 40 at controller.depth=true (expected "
                     "≤ 70 in each group) — holds.")
+
+
+def test_groups_over_no_episodes_still_give_a_failing_outcome(tmp_path: Path) -> None:
+    exp = load(tmp_path, SWEEP + '[expect]\nmedian_steps = { max = 9, by = "noise.sigma", '
+               'where = { "controller.depth" = 10.0 } }\n')
+    runs = runs_for(exp, {"true": 1, "1.0": 1, "10.0": 1})
+    (o,) = check(exp.expect, runs[runs["controller.depth"] != "10.0"])
+    assert math.isnan(o.value) and not o.ok
+    assert sentences([o]) == ["Median steps undefined (no episodes) at controller.depth=10 "
+                              "(expected ≤ 9) — does not hold."]

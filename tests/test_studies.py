@@ -11,6 +11,7 @@ import pytest
 from click.testing import CliRunner
 from runner_helpers import ROOT
 
+from vsexp import expect, store
 from vsexp.cli import main
 from vsexp.spec import load_experiment
 
@@ -80,3 +81,17 @@ def test_each_study_runs_through_the_cli(runs) -> None:
 def test_the_answer_holds_on_the_subset(runs, name: str) -> None:
     code, output, _ = runs[name]
     assert code == 0 and "FAIL" not in output, output
+
+
+def test_each_study_answers_in_sentences_from_its_stored_numbers(runs) -> None:
+    """What the page states: one sentence per expectation, its claim and its verdict."""
+    for path in STUDIES:
+        exp = load_experiment(path)
+        stored = store.Store(runs[path.stem][2], path.stem).load_runs()
+        said = expect.sentences(expect.check(exp.expect, stored))
+        assert len(said) == len(exp.expect), path.stem
+        claims = [c.claim for c in (*exp.expect.checks, *exp.expect.compares)]
+        for sentence, claim in zip(said, claims, strict=True):
+            assert sentence.endswith(("— holds.", "does not hold.")) or " — does not hold at " \
+                in sentence, sentence
+            assert not claim or sentence.startswith(claim[0].upper() + claim[1:] + ": ")

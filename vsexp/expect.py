@@ -457,7 +457,7 @@ def check(expect: Expect, runs: pd.DataFrame) -> list[Outcome]:
         rows = chosen[chosen["status"] == c.status] if c.status else chosen
         name = c.name + (f" [status={c.status}]" if c.status else "") + (
             f" [where {kept}]" if kept else "")
-        if not c.by:
+        if not c.by or chosen.empty:  # no episodes to group: one NaN outcome, which fails
             v = metric_value(c.name, rows)
             out.append(Outcome(name, "", v, c.bound(), _within(c, v), **tag))
             continue
