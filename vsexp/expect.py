@@ -29,7 +29,8 @@ over no episodes is NaN and fails. `by` (a key or a list of keys) must name keys
 set of values (grid, zip or a random `choice`); `check` evaluates the metric in each group.
 
 `where` (on a bound or a comparison) keeps only the episodes whose swept keys take the listed
-values (a value or a list of values per key; keys swept over a finite set, as for `by`).
+values (a value or a list of values per key; keys swept over a finite set, as for `by`; a list
+always lists values, so a list-valued setting such as a diagonal gain is wrapped: [[...]]).
 `claim` (optional, on a bound or a comparison) says in words what the expectation stands for.
 It may hold no digit: the numbers come from the stored results, never from the prose, so a claim
 cannot go stale when a result changes. `sentences` renders each expectation's outcome as one
