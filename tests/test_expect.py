@@ -10,7 +10,7 @@ import pandas as pd
 import pytest
 
 from vsexp.batch import RUN_COLUMNS
-from vsexp.errors import VsexpError
+from vsexp.errors import SpecError, VsexpError
 from vsexp.expect import (
     METRIC_COLUMNS,
     STATUSES,
@@ -20,6 +20,7 @@ from vsexp.expect import (
     format_outcomes,
     is_metric,
     metric_value,
+    sentences,
 )
 from vsexp.spec import load_experiment
 from vsexp.sweep import expand
@@ -213,3 +214,156 @@ def test_expect_overrides(tmp_path: Path) -> None:
     assert checks["median_steps"] == Check("median_steps", max=90.0, by=("controller.depth",))
     assert checks["p90.steps"].max == 120.0
     assert len(exp.expect) == 2
+
+
+CLAIMS = SWEEP + """
+[expect]
+converged_fraction = { min = 0.99, claim = "IBVS converges whatever the depth" }
+median_steps = { max = 70, by = "controller.depth", claim = "a wrong depth slows it down" }
+"max.retreat" = { max = 0.5, status = "converged" }
+[[expect.compare]]
+by = "controller.depth"
+metric = "median_steps"
+increasing = ["true", 1.0, 10.0]
+claim = "the further the depth is from the truth, the slower"
+"""
+
+
+def test_claims_are_kept_in_the_resolved_expect(tmp_path: Path) -> None:
+    exp = load(tmp_path, CLAIMS)
+    checks = exp.resolved()["expect"]["checks"]
+    assert [c["claim"] for c in checks] == ["IBVS converges whatever the depth",
+                                            "a wrong depth slows it down", ""]
+    assert exp.resolved()["expect"]["compare"][0]["claim"] == \
+        "the further the depth is from the truth, the slower"
+    plain = load(tmp_path, CLAIMS.replace(', claim = "IBVS converges whatever the depth"', ""),
+                 "plain.toml")
+    assert plain.spec_hash == exp.spec_hash  # a claim is prose: no rerun when it is edited
+
+
+def test_claim_overrides(tmp_path: Path) -> None:
+    exp = load(tmp_path, CLAIMS, overrides=("expect.converged_fraction.claim=it always converges",))
+    assert exp.expect.checks[0].claim == "it always converges"
+
+
+@pytest.mark.parametrize("claim", ["converges in 2 steps", "error below 0.5 px",
+                                   "about 1e-3 rad", "steps grow as 1/λ", "10⁴ starts"])
+def test_a_claim_with_a_number_is_refused(tmp_path: Path, claim: str) -> None:
+    for text in (SWEEP + f'[expect]\nconverged_fraction = {{ min = 0.9, claim = "{claim}" }}\n',
+                 SWEEP + '[[expect.compare]]\nby = "controller.depth"\nmetric = "median_steps"\n'
+                 f'increasing = ["true", 1.0]\nclaim = "{claim}"\n'):
+        with pytest.raises(SpecError, match="must not hard-code a result") as e:
+            load(tmp_path, text)
+        assert e.value.key.endswith(".claim")
+
+
+@pytest.mark.parametrize("claim", ["", "   ", 3, ["a"]])
+def test_a_claim_must_be_words(tmp_path: Path, claim) -> None:
+    text = SWEEP + "[expect]\nconverged_fraction = { min = 0.9, claim = %s }\n" % (
+        f'"{claim}"' if isinstance(claim, str) else claim)
+    with pytest.raises(SpecError, match="expected a sentence in words"):
+        load(tmp_path, text)
+
+
+def test_sentences_state_claim_values_bound_and_verdict(tmp_path: Path) -> None:
+    exp = load(tmp_path, CLAIMS)
+    runs = runs_for(exp, {"true": 40, "1.0": 60, "10.0": 80})
+    runs.loc[runs.index[0], "status"] = "max_iter"
+    said = sentences(check(exp.expect, runs))
+    assert said == [
+        "IBVS converges whatever the depth: converged fraction 0.96 (expected ≥ 0.99) — "
+        "does not hold.",
+        "A wrong depth slows it down: median steps 60 at controller.depth=1, 80 at "
+        "controller.depth=10, 40 at controller.depth=true (expected ≤ 70 in each group) — does "
+        "not hold at controller.depth=10.",
+        "Largest camera retreat (m) over converged episodes 0.3 (expected ≤ 0.5) — holds.",
+        "The further the depth is from the truth, the slower: median steps 40 at "
+        "controller.depth=true, 60 at controller.depth=1, 80 at controller.depth=10 (expected "
+        "increasing in that order) — holds.",
+    ]
+
+
+def test_sentences_follow_the_stored_numbers(tmp_path: Path) -> None:
+    """The same expectations over other results say other numbers and another verdict."""
+    exp = load(tmp_path, CLAIMS)
+    said = sentences(check(exp.expect, runs_for(exp, {"true": 30, "1.0": 20, "10.0": 25})))
+    assert said[0].endswith("converged fraction 1.00 (expected ≥ 0.99) — holds.")
+    assert "median steps 20 at controller.depth=1, 25 at controller.depth=10, 30 at " \
+           "controller.depth=true (expected ≤ 70 in each group) — holds." in said[1]
+    assert said[3].endswith("(expected increasing in that order) — does not hold.")
+
+
+def test_sentence_for_an_empty_group_and_percentiles(tmp_path: Path) -> None:
+    exp = load(tmp_path, SWEEP + '[expect]\n"p90.steps" = { max = 100, status = "diverged" }\n'
+               '"fraction_status.left_image" = { max = 0 }\n"mean.final_enorm" = { max = 1 }\n')
+    said = sentences(check(exp.expect, runs_for(exp, {"true": 1, "1.0": 1, "10.0": 1})))
+    assert said[0] == ("90th percentile of steps over diverged episodes undefined (no episodes) "
+                       "(expected ≤ 100) — does not hold.")
+    assert said[1] == "Fraction ending left_image 0.00 (expected ≤ 0) — holds."
+    assert said[2] == "Mean final feature-error norm 0.1 (expected ≤ 1) — holds."
+
+
+def test_where_restricts_and_a_list_bounds_one_metric_twice(tmp_path: Path) -> None:
+    exp = load(tmp_path, SWEEP + """
+[expect]
+median_steps = [
+    { max = 45, where = { "controller.depth" = "true" }, claim = "the true depth is quickest" },
+    { min = 60, where = { "controller.depth" = [1.0, 10.0] }, by = "noise.sigma" },
+]
+[[expect.compare]]
+by = "controller.depth"
+metric = "median_steps"
+increasing = [1.0, 10.0]
+where = { noise = { sigma = 1.0 } }
+""")
+    a, b = exp.expect.checks
+    assert a.where == (("controller.depth", ("true",)),)
+    assert b.where == (("controller.depth", (1.0, 10.0)),) and b.by == ("noise.sigma",)
+    assert exp.expect.compares[0].where == (("noise.sigma", (1.0,)),)
+    assert exp.resolved()["expect"]["checks"][1]["where"] == {"controller.depth": [1.0, 10.0]}
+    runs = runs_for(exp, {"true": 40, "1.0": 60, "10.0": 80})
+    runs.loc[(runs["noise.sigma"] == 0.0) & (runs["controller.depth"] != "true"), "steps"] = 50
+    out = check(exp.expect, runs)
+    assert [(o.group, o.value, o.ok) for o in out[:3]] == [
+        ("", 40.0, True), ("noise.sigma=0", 50.0, False), ("noise.sigma=1", 70.0, True)]
+    assert out[0].name == "median_steps [where controller.depth=true]"
+    assert out[3].value == (60.0, 80.0) and out[3].ok
+    said = sentences(out)
+    assert said[0] == ("The true depth is quickest: median steps 40 at controller.depth=true "
+                       "(expected ≤ 45) — holds.")
+    assert said[1] == ("Median steps (controller.depth=1 or 10) 50 at noise.sigma=0, 70 at "
+                       "noise.sigma=1 (expected ≥ 60 in each group) — does not hold at "
+                       "noise.sigma=0.")
+    assert said[2].startswith("Median steps (noise.sigma=1) 60 at controller.depth=1, 80 at ")
+
+
+@pytest.mark.parametrize("where, message", [
+    ('{ "controller.depth" = 3.0 }', "not among the swept values of controller.depth"),
+    ('{ "controller.gain" = 0.1 }', "is not a swept key"),
+    ("[1]", "expected a table of swept keys"),
+    ('{ "controller.depth" = [] }', "expected a value or a list of values"),
+])
+def test_where_names_swept_values(tmp_path: Path, where: str, message: str) -> None:
+    with pytest.raises(SpecError, match=message) as e:
+        load(tmp_path, SWEEP + f"[expect]\nmedian_steps = {{ max = 1, where = {where} }}\n")
+    assert e.value.key.startswith("expect.median_steps.where")
+
+
+def test_sentence_leaves_out_a_where_its_groups_already_name(tmp_path: Path) -> None:
+    exp = load(tmp_path, SWEEP + """
+[expect]
+"max.steps" = { max = 70, where = { "controller.depth" = ["true", 1.0] }, by = "controller.depth" }
+""")
+    (said,) = sentences(check(exp.expect, runs_for(exp, {"true": 40, "1.0": 60, "10.0": 80})))
+    assert said == ("Most steps 60 at controller.depth=1, 40 at controller.depth=true (expected "
+                    "≤ 70 in each group) — holds.")
+
+
+def test_groups_over_no_episodes_still_give_a_failing_outcome(tmp_path: Path) -> None:
+    exp = load(tmp_path, SWEEP + '[expect]\nmedian_steps = { max = 9, by = "noise.sigma", '
+               'where = { "controller.depth" = 10.0 } }\n')
+    runs = runs_for(exp, {"true": 1, "1.0": 1, "10.0": 1})
+    (o,) = check(exp.expect, runs[runs["controller.depth"] != "10.0"])
+    assert math.isnan(o.value) and not o.ok
+    assert sentences([o]) == ["Median steps undefined (no episodes) at controller.depth=10 "
+                              "(expected ≤ 9) — does not hold."]
