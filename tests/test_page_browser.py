@@ -88,7 +88,7 @@ def test_page_in_chromium_loads_every_figure_and_clips_no_table(tmp_path):
                  ROOT / "experiments" / "exercises" / "chaumette_rotation.toml", own):
         r = _cli("run", toml, "--results", res, "--workers", "1", "--quiet")
         assert r.exit_code == 0, r.output
-    r = _cli("report", "ch15_ibvs_rotation", "ex_chaumette_rotation", "my_gains", "--index",
+    r = _cli("report", "ch15_ibvs_rotation", "chaumette_rotation", "my_gains", "--index",
              "--results", res)
     assert r.exit_code == 0, r.output
     html = (res / "index.html").read_text()

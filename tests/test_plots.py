@@ -197,15 +197,15 @@ def test_random_starts_give_a_convergence_domain(results, tmp_path):
 # --- the [report] table ------------------------------------------------------------------------
 
 def test_report_table_of_the_chaumette_study(results, tmp_path):
-    r = _cli("report", "ex_chaumette_rotation", "--results", results, "--out", tmp_path,
+    r = _cli("report", "chaumette_rotation", "--results", results, "--out", tmp_path,
              "--format", "svg")
     assert r.exit_code == 0, r.output
-    listing = json.loads((tmp_path / "ex_chaumette_rotation" / "figures.json").read_text())
+    listing = json.loads((tmp_path / "chaumette_rotation" / "figures.json").read_text())
     assert [n for n, _ in listing] == ["outcome", "metrics", "heatmap", "paths_pi", "view3d_3pi4"]
-    assert (tmp_path / "ex_chaumette_rotation" / "heatmap.svg").read_text().lstrip()\
+    assert (tmp_path / "chaumette_rotation" / "heatmap.svg").read_text().lstrip()\
         .startswith("<?xml")
-    plots = _plots(results, "ex_chaumette_rotation")
-    runs = _loaded(results, "ex_chaumette_rotation")[1]
+    plots = _plots(results, "chaumette_rotation")
+    runs = _loaded(results, "chaumette_rotation")[1]
     yaws = sorted(runs["initial.pose.yaw"].round(12).unique())
     np.testing.assert_allclose(yaws, np.linspace(0, np.pi, 9), atol=1e-9)  # pi stays +pi
     _, fig = plots["paths_pi"]
@@ -255,7 +255,7 @@ def test_a_plot_naming_a_missing_column_is_a_spec_error_before_anything_runs(
 
 
 def test_report_table_is_stored_in_the_manifest(results):
-    m = json.loads((results / "ex_chaumette_rotation" / "manifest.json").read_text())
+    m = json.loads((results / "chaumette_rotation" / "manifest.json").read_text())
     stored = m["resolved"]["report"]
     assert stored["auto"] is False
     assert stored["plot"][2] == {"kind": "heatmap", "x": ["initial.pose.yaw"],
@@ -357,13 +357,13 @@ def test_show_has_status_fractions_retreat_and_depth(results):
 
 def test_page_has_a_section_per_experiment_in_order(results, tmp_path):
     figs = tmp_path / "figs"
-    for name in ("plots_grid", "plots_random", "ex_chaumette_rotation"):
+    for name in ("plots_grid", "plots_random", "chaumette_rotation"):
         assert _cli("report", name, "--results", results, "--out", figs).exit_code == 0
     html = page.build(results, figs)
-    at = {n: html.index(f'<h2 id="{n}">') for n in ("ch15_pbvs", "ex_chaumette_rotation",
+    at = {n: html.index(f'<h2 id="{n}">') for n in ("ch15_pbvs", "chaumette_rotation",
                                                     "plots_grid", "plots_random")}
-    assert at["ch15_pbvs"] < at["ex_chaumette_rotation"] < at["plots_grid"] < at["plots_random"]
-    assert html.index('id="part-exercises"') < at["ex_chaumette_rotation"]
+    assert at["ch15_pbvs"] < at["chaumette_rotation"] < at["plots_grid"] < at["plots_random"]
+    assert html.index('id="part-exercises"') < at["chaumette_rotation"]
     assert html.index('id="part-own"') < at["plots_grid"]
     grid = html[at["plots_grid"]:at["plots_random"]]
     assert "Gain (in unsorted order)" in grid and "<h3>Expectations</h3>" in grid

@@ -19,7 +19,7 @@ STUDIES = sorted((ROOT / "experiments" / "exercises").glob("*.toml"))
 LIMIT = 12
 # files another part of the project owns: they must load and carry expectations, and will take
 # claims when their owners add them
-NOT_YET_CLAIMED = {"ex10_photometric", "chaumette_rotation"}
+NOT_YET_CLAIMED = {"ex10_photometric"}
 # studies whose answer is structural, so it holds on the small subset as on the whole sweep:
 # every start ends at the same compromise (4f, 4g), IBVS ignores the calibration error (4h), the
 # gain's stable range and the diagonal gains (4a), the velocity limit (4b), the ellipse (9a), and
