@@ -16,6 +16,7 @@ SCRIPT = """
 import json, sys
 from pathlib import Path
 from vsexp import runner
+from vsexp.errors import VsexpError
 from vsexp.progress import Progress
 from vsexp.spec import load_experiment
 
@@ -40,8 +41,8 @@ if __name__ == "__main__":  # worker processes import this module
     try:
         runner.run(exp, results, chunk_size=2, workers=1,
                    progress=FillTheDisk(results / "filler"))
-    except OSError as e:
-        print("stopped by", e.errno)
+    except VsexpError as e:  # the store names the file it could not write
+        print("stopped by", "ENOSPC" if "No space left on device" in str(e) else e)
     print(json.dumps(json.loads((results / exp.name / "manifest.json").read_text())))
     (results / "filler").unlink()
     res = runner.run(exp, results, workers=1)
@@ -63,7 +64,7 @@ def test_a_full_disk_leaves_the_manifest_saying_the_run_failed(tmp_path):
                          env=cli_env(), capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
     stopped, manifest, resumed = out.stdout.strip().splitlines()
-    assert stopped == "stopped by 28"  # ENOSPC
+    assert stopped == "stopped by ENOSPC"
     m = json.loads(manifest)
     assert m["state"] == "failed"  # not "running": the last write failed, the mark did not
     done = sum(c["state"] == "done" for c in m["chunks"].values())

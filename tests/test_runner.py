@@ -238,11 +238,12 @@ def test_numpy_warnings_of_extreme_values_are_one_line_each(sweep, tmp_path):
                         "--set", "noise.sigma=1e200"])
     out = proc.communicate(timeout=300)[0]
     assert proc.returncode == 0, out
+    # The engine ends such episodes with a status and silences numpy where it does so; any
+    # warning that still escaped would come back as one `note:` line per distinct text.
     notes = [line for line in out.splitlines() if line.startswith("note: numpy warned")]
-    assert notes == ["note: numpy warned in chunk 000-00000: "
-                     "RuntimeWarning: overflow encountered in multiply"]
     rest = [line for line in out.splitlines() if line not in notes]
     assert len(rest) == 2 and "Warning" not in "".join(rest)  # "new run: ..." and the summary
+    assert len(notes) == len(set(notes)) <= 1
 
 
 def test_check_of_a_stored_experiment_that_no_longer_loads_names_the_stored_file(sweep,

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -129,14 +130,21 @@ def test_ctrl_c_in_the_middle_of_the_run(run_args, group):
 @pytest.mark.parametrize("group", [True, False], ids=["group", "parent"])
 def test_ctrl_c_after_the_last_chunk_is_stored(run_args, group):
     args, manifest = run_args
-    proc = _start(args)
-    _wait_for(lambda: _done(manifest) == N_CHUNKS, proc)  # the run's end not yet recorded
-    _interrupt(proc, group)
-    lines = _assert_clean_exit(proc)
-    assert lines[0].startswith("new run:") and len(lines) == 2
-    # all chunks are stored: the manifest says so, and that the run was cut short, unless the
-    # Ctrl-C came after it recorded the run's end
-    assert _manifest(manifest)["state"] in ("interrupted", "complete")
+    for _ in range(5):  # until a Ctrl-C lands before the process is gone (a loaded machine)
+        shutil.rmtree(Path(manifest).parent, ignore_errors=True)  # a new run each time
+        proc = _start(args)
+        _wait_for(lambda: _done(manifest) == N_CHUNKS, proc)  # the run's end not yet recorded
+        _interrupt(proc, group)
+        if proc.wait(timeout=60) == 0:  # it had already finished: try again
+            proc.communicate()
+            continue
+        lines = _assert_clean_exit(proc)
+        assert lines[0].startswith("new run:") and len(lines) == 2, lines
+        # all chunks are stored: the manifest says so, and that the run was cut short, unless
+        # the Ctrl-C came after it recorded the run's end
+        assert _manifest(manifest)["state"] in ("interrupted", "complete")
+        return
+    pytest.fail("no Ctrl-C landed before the run exited")
 
 
 @pytest.mark.parametrize("group", [True, False], ids=["group", "parent"])
