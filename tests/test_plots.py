@@ -408,3 +408,20 @@ def test_episode_panels_of_a_chapter_experiment(tmp_path):
     assert len(list((res / "figures" / "ch15_ibvs_rotation").glob("episode_*.png"))) == 1
     r = _cli("report", "ch15_ibvs_rotation", "ch15_ibvs", "--where", "true", "--results", res)
     assert r.exit_code == 2 and "exactly one experiment" in r.output
+
+
+@pytest.mark.parametrize("args", [["--help"], ["report", "--help"], ["plot", "--help"]])
+def test_help_imports_no_plotting_or_data_library(args):
+    """`vsexp --help` lists the plugin commands (report, plot) without loading what they draw
+    with: the package `vsexp.report` registers the chapter's figures only when asked."""
+    import subprocess
+    import sys
+
+    code = (f"import sys; sys.argv = ['vsexp', *{args!r}]\n"
+            "from vsexp.cli import main\n"
+            "try:\n    main()\nexcept SystemExit:\n    pass\n"
+            "print(sorted(m for m in ('matplotlib', 'pandas', 'duckdb') if m in sys.modules))")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          check=True)
+    assert "Usage:" in done.stdout
+    assert done.stdout.strip().splitlines()[-1] == "[]"

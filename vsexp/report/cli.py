@@ -47,17 +47,15 @@ def report(names: tuple[str, ...], all_: bool, fmt: str, out: Path | None, resul
     Figures are drawn only from what `vsexp run` stored; a figure whose experiment is missing
     or incomplete is reported with the command that produces it, and the exit code is 2.
     """
-    from vsexp import report as rep
-    from vsexp.report import page
+    from vsexp.report import page, registry
+    from vsexp.report.render import Rendered, render, render_experiment, split_names
 
     if list_:
-        for n in rep.names():
-            click.echo(f"{n:10s} {', '.join(rep.REGISTRY[n].needs)}")
+        for n in registry.names():
+            click.echo(f"{n:10s} {', '.join(registry.REGISTRY[n].needs)}")
         return
     if not names and not all_:
         raise click.UsageError("name at least one figure, or use --all (see --list)")
-    from vsexp.report.render import Rendered, render_experiment, split_names
-
     if episodes or where:  # the chapter's panels for chosen episodes of one experiment
         if all_ or len(names) != 1:
             raise VsexpError("--episode and --where need exactly one experiment name")
@@ -65,7 +63,7 @@ def report(names: tuple[str, ...], all_: bool, fmt: str, out: Path | None, resul
     else:
         chosen, experiments = split_names(list(names), all_, results)
     out = out if out is not None else results / "figures"
-    done = rep.render(chosen, out, fmt, results) if chosen else Rendered()
+    done = render(chosen, out, fmt, results) if chosen else Rendered()
     for name in experiments:
         try:
             one = render_experiment(name, out, fmt, results, episodes, where)

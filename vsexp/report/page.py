@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 
 from vsexp.errors import VsexpError
-from vsexp.report import registry
+from vsexp.report import chapter, registry  # noqa: F401  (chapter registers its figures)
 
 MIME = {"png": "image/png", "svg": "image/svg+xml", "pdf": "application/pdf"}
 

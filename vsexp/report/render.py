@@ -16,7 +16,7 @@ from pathlib import Path
 import matplotlib as mpl
 
 from vsexp.errors import VsexpError
-from vsexp.report import data, draw
+from vsexp.report import chapter, data, draw  # noqa: F401  (chapter registers its figures)
 from vsexp.report.registry import REGISTRY
 
 FORMATS = ("png", "svg", "pdf")
@@ -172,15 +172,15 @@ def split_names(requested: list[str], all_: bool, results: Path) -> tuple[list[s
     from vsexp import store
     from vsexp.report.registry import for_experiment, names, resolve
 
-    chapter = chapter_experiments()
+    chapter_names = chapter_experiments()
     stored = [n for n, m in store.list_experiments(results) if m is not None] \
         if Path(results).is_dir() else []
     if all_:
-        return names(), [n for n in stored if n not in chapter]
+        return names(), [n for n in stored if n not in chapter_names]
     figs: list[str] = []
     exps: list[str] = []
     for raw in requested:
-        if raw in chapter:
+        if raw in chapter_names:
             figs += [f for f in for_experiment(raw) if f not in figs]
         elif raw in stored:
             exps.append(raw)
