@@ -39,31 +39,6 @@ def _snap(tr: Trace) -> int:
     return max(0, min(len(tr) - 1, len(tr) // 5))
 
 
-def _moved(exp: Experiment, ep: EpisodeId, tr: Trace) -> np.ndarray:
-    """Mask of the trace rows whose step moved the camera: all but the final measurement an
-    episode records when it stops (step == steps), which commands no motion."""
-    return tr.step < int(exp.run(ep)["steps"])
-
-
-def _pose_series(exp: Experiment, ep: EpisodeId, tr: Trace) -> tuple[np.ndarray, ...]:
-    """Camera pose over time, starting from the initial pose at t = 0 (trace poses are after
-    each step's motion, so step k's pose is time k + 1)."""
-    x0 = se3.to_xyzrpy(exp.pose("initial.pose", ep))
-    m = _moved(exp, ep, tr)
-    t = np.r_[0, tr.step[m] + 1]
-    xyz = np.vstack([x0[:3], tr.xyz[m]])
-    rpy = np.vstack([x0[3:], tr.rpy[m]])
-    # Unwrap so a yaw that crosses ±π reads as the smooth rotation it is.
-    rpy = np.unwrap(rpy, axis=0)
-    return t, xyz, rpy
-
-
-def _half_fov(exp: Experiment, ep: EpisodeId | None = None) -> tuple[float, float]:
-    cam = exp.camera(ep)
-    w, h = exp.image_size(ep)
-    return float(w / 2 / cam.fpix), float(h / 2 / cam.fpix)
-
-
 def _paths_panel(ax: Axes, exp: Experiment, ep: EpisodeId, tr: Trace, letter: str, title: str,
                  grow: bool = False) -> None:
     """Image-plane feature paths with ○ initial and ☆ desired, bounds outlined."""
@@ -80,7 +55,7 @@ def _pose_panels(sub: SubFigure, exp: Experiment, ep: EpisodeId, tr: Trace, lett
                  title: str | None = None) -> None:
     """The book's `plot_camera`: position over orientation, sharing the time axis."""
     ax_pos, ax_rot = sub.subplots(2, 1, sharex=True)
-    t, xyz, rpy = _pose_series(exp, ep, tr)
+    t, xyz, rpy = exp.pose_series(ep, tr)
     draw.camera_pose(ax_pos, ax_rot, t, xyz, rpy)
     draw.panel_label(ax_pos, letter)
     if title:
@@ -105,12 +80,12 @@ def fig15_4(pbvs: Experiment) -> Figure:
     ep = pbvs.only_episode()
     tr = pbvs.trace(ep)
     k = _snap(tr)
-    _, xyz, rpy = _pose_series(pbvs, ep, tr)
+    _, xyz, rpy = pbvs.pose_series(ep, tr)
     fig = draw.new_figure(2 * PANEL_W + 0.4, PANEL_H + 0.4)
     ax3 = fig.add_subplot(1, 2, 1, projection="3d")
     # xyz[k] is the pose at time k (index 0 is the initial pose): where step k's image is taken.
     draw.world_view(ax3, pbvs.target_points(ep), xyz, rpy, min(k, len(xyz) - 1),
-                    _half_fov(pbvs, ep))
+                    pbvs.half_fov(ep))
     draw.panel_label(ax3, "a")
     ax = fig.add_subplot(1, 2, 2)
     w, h = pbvs.image_size(ep)
@@ -136,7 +111,7 @@ def fig15_5(pbvs: Experiment) -> Figure:
     subs = fig.subfigures(1, 3)
     _paths_panel(subs[0].subplots(), pbvs, ep, tr, "a", "image-plane feature motion")
     ax = subs[1].subplots()
-    m = _moved(pbvs, ep, tr)
+    m = pbvs.moved(ep, tr)
     draw.velocity(ax, tr.step[m], tr.vel[m])
     draw.panel_label(ax, "b")
     _pose_panels(subs[2], pbvs, ep, tr, "c")
@@ -177,7 +152,7 @@ def fig15_8(ibvs: Experiment) -> Figure:
     subs = fig.subfigures(2, 2)
     _paths_panel(subs[0, 0].subplots(), ibvs, ep, tr, "a", "image-plane feature motion")
     ax = subs[0, 1].subplots()
-    m = _moved(ibvs, ep, tr)
+    m = ibvs.moved(ep, tr)
     draw.velocity(ax, tr.step[m], tr.vel[m])
     draw.panel_label(ax, "b")
     _pose_panels(subs[1, 0], ibvs, ep, tr, "c")
@@ -353,8 +328,8 @@ def fig15_15(ell: Experiment) -> Figure:
     draw.panel_label(ax, "a")
     draw.image_legend(ax)
     ax3 = fig.add_subplot(1, 2, 2, projection="3d")
-    _, xyz, rpy = _pose_series(ell, ep, tr)
+    _, xyz, rpy = ell.pose_series(ep, tr)
     draw.world_view(ax3, ell.target_points(ep), xyz, rpy, min(k, len(xyz) - 1),
-                    _half_fov(ell, ep))
+                    ell.half_fov(ep))
     draw.panel_label(ax3, "b")
     return fig

@@ -164,6 +164,31 @@ class Experiment:
     def image_size(self, episode: EpisodeId | None = None) -> tuple[int, int]:
         return int(self.value("camera.width", episode)), int(self.value("camera.height", episode))
 
+    def half_fov(self, episode: EpisodeId | None = None) -> tuple[float, float]:
+        """Half the image's width and height on the normalised image plane (tan of the half
+        field of view), for drawing the camera's frustum."""
+        cam = self.camera(episode)
+        w, h = self.image_size(episode)
+        return float(w / 2 / cam.fpix), float(h / 2 / cam.fpix)
+
+    def moved(self, episode: EpisodeId, tr: Trace) -> np.ndarray:
+        """Mask (K,) of the trace rows whose step moved the camera: all but the final
+        measurement an episode records when it stops (step == steps), which commands none."""
+        return tr.step < int(self.run(episode)["steps"])
+
+    def pose_series(self, episode: EpisodeId, tr: Trace) -> tuple[np.ndarray, ...]:
+        """Time (T,), camera position (T, 3) and unwrapped roll-pitch-yaw (T, 3) from the
+        initial pose at t = 0 on (trace poses are after each step's motion, so step k's pose is
+        time k + 1); unwrapped so a yaw crossing ±π reads as the smooth rotation it is."""
+        from vsexp import se3
+
+        x0 = se3.to_xyzrpy(self.pose("initial.pose", episode))
+        m = self.moved(episode, tr)
+        t = np.r_[0, tr.step[m] + 1]
+        xyz = np.vstack([x0[:3], tr.xyz[m]])
+        rpy = np.unwrap(np.vstack([x0[3:], tr.rpy[m]]), axis=0)
+        return t, xyz, rpy
+
     def pose(self, key: str, episode: EpisodeId | None = None) -> np.ndarray:
         """A pose parameter (initial.pose, target.pose, ...) as a 4 × 4 matrix."""
         from vsexp.poses import parse_pose

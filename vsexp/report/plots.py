@@ -16,11 +16,10 @@ import pandas as pd
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
-from vsexp import se3
 from vsexp.errors import VsexpError
 from vsexp.plotspec import EPISODE_KINDS, MAX_EPISODES, STATUSES, Plot
 from vsexp.report import draw
-from vsexp.report.data import EpisodeId, Experiment, Trace
+from vsexp.report.data import EpisodeId, Experiment
 from vsexp.report.frame import STATUS_COLORS, is_numeric, label, order, select
 
 PANEL_W, PANEL_H = 3.6, 2.9  # inches: readable at print size
@@ -186,21 +185,10 @@ def scatter(ax: Axes, df: pd.DataFrame, frame: pd.DataFrame, x: str, y: str,
 
 # --- episodes --------------------------------------------------------------------------------
 
-def pose_series(exp: Experiment, ep: EpisodeId, tr: Trace) -> tuple[np.ndarray, ...]:
-    """Time, camera position (K, 3) and unwrapped roll-pitch-yaw (K, 3) from the initial pose
-    on (trace poses are after each step's motion; the final measurement commands none)."""
-    x0 = se3.to_xyzrpy(exp.pose("initial.pose", ep))
-    moved = tr.step < int(exp.run(ep)["steps"])
-    t = np.r_[0, tr.step[moved] + 1]
-    xyz = np.vstack([x0[:3], tr.xyz[moved]])
-    rpy = np.unwrap(np.vstack([x0[3:], tr.rpy[moved]]), axis=0)
-    return t, xyz, rpy
-
-
 def episode_panel(sub: Any, kind: str, exp: Experiment, ep: EpisodeId) -> list[Axes]:
     """Draw one chapter panel of an episode on a (sub)figure; return its axes."""
     tr = exp.trace(ep)
-    moved = tr.step < int(exp.run(ep)["steps"])
+    moved = exp.moved(ep, tr)
     if kind == "paths":
         ax = sub.add_subplot()
         w, h = exp.image_size(ep)
@@ -217,17 +205,14 @@ def episode_panel(sub: Any, kind: str, exp: Experiment, ep: EpisodeId) -> list[A
         ax = sub.add_subplot()
         draw.condition(ax, tr.step, tr.jcond)
         return [ax]
-    t, xyz, rpy = pose_series(exp, ep, tr)
+    t, xyz, rpy = exp.pose_series(ep, tr)
     if kind == "pose":
         a, b = sub.subplots(2, 1, sharex=True)
         draw.camera_pose(a, b, t, xyz, rpy)
         return [a, b]
     if kind == "view3d":
         ax = sub.add_subplot(projection="3d")
-        cam = exp.camera(ep)
-        w, h = exp.image_size(ep)
-        half = (float(w / 2 / cam.fpix), float(h / 2 / cam.fpix))
-        draw.world_view(ax, exp.target_points(ep), xyz, rpy, len(t) - 1, half)
+        draw.world_view(ax, exp.target_points(ep), xyz, rpy, len(t) - 1, exp.half_fov(ep))
         return [ax]
     if kind == "error":
         ax = sub.add_subplot()
