@@ -425,3 +425,13 @@ def test_help_imports_no_plotting_or_data_library(args):
                           check=True)
     assert "Usage:" in done.stdout
     assert done.stdout.strip().splitlines()[-1] == "[]"
+
+
+def test_the_light_column_lists_agree_with_the_runs_table():
+    """plotspec keeps its own metric and status lists (it must not import pandas); they are the
+    ones `vsexp.expect` checks, the batch writes and `vsexp show` reports."""
+    from vsexp import batch, engine, expect, summary
+
+    assert plotspec.METRICS == expect.METRIC_COLUMNS == batch.RUN_COLUMNS[1:]
+    assert plotspec.STATUSES == expect.STATUSES == summary.STATUSES
+    assert set(plotspec.STATUSES) == {*engine.STATUSES[1:], "error"}

@@ -9,8 +9,7 @@ from __future__ import annotations
 
 import pandas as pd
 
-STATUSES = ("converged", "max_iter", "diverged", "behind_camera", "left_image", "singular",
-            "error")
+from vsexp.plotspec import STATUSES
 
 
 def group_columns(runs: pd.DataFrame, keys: list[str]) -> list[str]:
