@@ -35,15 +35,13 @@ from vsexp.sweep import episode_params
 
 FLOOR_QUANTILE = 0.05  # eterm below σ·chi.ppf(FLOOR_QUANTILE, m): a step at the goal rarely stops
 SAFE_QUANTILE = 0.95  # the eterm suggested instead: a step at the goal stops with 95 % chance
-_GROUP_KEYS = ("controller.type", "controller.fov", "target.type", "target.n", "target.points")
 
 
 def _groups(exp: Experiment, table: pd.DataFrame) -> Iterator[tuple[dict[str, Any], np.ndarray]]:
-    """(parameters of the group's first episode, row positions) for each combination of the
-    swept structural keys that decide a group's feature layout."""
-    keys = [k for k in _GROUP_KEYS if k in exp.sweep.swept_keys()]
-    groups = table.groupby(keys, sort=False).indices if keys else {(): np.arange(len(table))}
-    for where in groups.values():
+    """(parameters of the group's first episode, row positions) for each structural group (the
+    table's `group` column, `vsexp.sweep`): its episodes share the controller type, the fov rule
+    and the target's layout."""
+    for where in table.groupby("group", sort=False).indices.values():
         yield episode_params(exp, table.iloc[where[0]]), np.asarray(where)
 
 
