@@ -242,6 +242,9 @@ def _experiment(tmp_path: Path, report: str) -> Path:
      'where = "gain > 0.1"\n', "report.plot[0].where: Binder Error"),
     ('[[report.plot]]\nkind = "heatmap"\nx = "controller.gain"\n', "a heatmap plot needs y"),
     ("[report]\nplots = []\n", "report.plots: unknown key (did you mean 'plot'?)"),
+    ('[[report.plot]]\nkind = "line"\nx = "controller.gain"\ny = "desired.pose.z"\n',
+     "report.plot[0].y: no column 'desired.pose.z': desired.pose is not set in this "
+     "experiment"),
 ])
 def test_a_plot_naming_a_missing_column_is_a_spec_error_before_anything_runs(
         tmp_path, report, message):

@@ -97,10 +97,28 @@ def pose_keys() -> list[str]:
     return [k for k, p in PARAMS.items() if p.kind == "pose"]
 
 
-def known_columns(swept: Iterable[str]) -> list[str]:
-    """The columns a plot may name: swept keys, pose parts, metrics and status."""
-    parts = [f"{k}.{p}" for k in pose_keys() for p in POSE_PARTS]
+def known_columns(swept: Iterable[str], base: Mapping[str, Any] | None = None) -> list[str]:
+    """The columns a plot may name: swept keys, pose parts, metrics and status.
+
+    base: the experiment's base values; a pose setting neither swept nor set there
+    (desired.pose with its default None) has no parts, as `report.frame.plot_frame` gives none.
+    """
+    swept = list(swept)
+    poses = [k for k in pose_keys() if base is None or k in swept or base.get(k) is not None]
+    parts = [f"{k}.{p}" for k in poses for p in POSE_PARTS]
     return list(dict.fromkeys([*swept, *parts, *METRICS, "status"]))
+
+
+def _unknown(column: str, known: list[str]) -> str:
+    """Why a plot may not name `column`, with a did-you-mean."""
+    from vsexp.spec import suggest
+
+    head, _, part = column.rpartition(".")
+    if part in POSE_PARTS and head in pose_keys():
+        return (f"no column {column!r}: {head} is not set in this experiment, nor swept, so it "
+                "has no parts to plot")
+    return (f"no column {column!r}{suggest(column, known)}; expected a swept key, a pose part "
+            "(initial.pose.yaw), a metric (" + ", ".join(METRICS) + ") or status")
 
 
 def _names(v: Any, where: str, field: str, src: Source | None) -> tuple[str, ...]:
@@ -160,17 +178,13 @@ def check_columns(plot: Plot, columns: Iterable[str], where: str, src: Source | 
 
     types: DuckDB type per column for the `where` check (default DOUBLE, status VARCHAR).
     """
-    from vsexp.spec import suggest
-
     known = list(columns)
     named = [("x", c) for c in plot.x] + [("y", c) for c in plot.y if c != "status"]
     named += [("z", c) for c in plot.z if c not in STATUSES]
     named += [(f, getattr(plot, f)) for f in ("hue", "facet") if getattr(plot, f)]
     for field, c in named:
         if c not in known:
-            raise _error(src, f"{where}.{field}", f"no column {c!r}{suggest(c, known)}; "
-                         "expected a swept key, a pose part (initial.pose.yaw), a metric ("
-                         + ", ".join(METRICS) + ") or status")
+            raise _error(src, f"{where}.{field}", _unknown(c, known))
     if plot.where:
         problem = where_problem(plot.where, known, types or {})
         if problem:
@@ -212,8 +226,10 @@ def sweep_types(sweep: Any) -> dict[str, str]:
     return out
 
 
-def parse_report(raw: Any, src: Source, sweep: Any) -> Report:
-    """The `[report]` table of an experiment file, checked against the sweep's columns."""
+def parse_report(raw: Any, src: Source, sweep: Any,
+                 base: Mapping[str, Any] | None = None) -> Report:
+    """The `[report]` table of an experiment file, checked against the sweep's columns (and,
+    given the base values, the pose settings that are set)."""
     if raw is None:
         return Report()
     if not isinstance(raw, Mapping):
@@ -233,7 +249,7 @@ def parse_report(raw: Any, src: Source, sweep: Any) -> Report:
     auto = raw.get("auto", not plots_raw)
     if not isinstance(auto, bool):
         raise src.error("report.auto", f"got {auto!r}; expected true or false")
-    columns = known_columns(sweep.swept_keys())
+    columns = known_columns(sweep.swept_keys(), base)
     types = sweep_types(sweep)
     plots = []
     for i, t in enumerate(plots_raw):

@@ -437,7 +437,7 @@ def load_experiment(path: str | Path, overrides: Sequence[str] = ()) -> Experime
 
     from vsexp.plotspec import parse_report
 
-    report = parse_report(raw["report"], src, sweep) if "report" in raw else None
+    report = parse_report(raw["report"], src, sweep, base) if "report" in raw else None
     exp = Experiment(name=name, description=description, path=path, text=text, base=base,
                      sweep=sweep, expect=expect, seed=seed, overrides=tuple(overrides), source=src,
                      report=report)
