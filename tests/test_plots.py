@@ -438,3 +438,19 @@ def test_the_light_column_lists_agree_with_the_runs_table():
     assert plotspec.METRICS == expect.METRIC_COLUMNS == batch.RUN_COLUMNS[1:]
     assert plotspec.STATUSES == expect.STATUSES == summary.STATUSES
     assert set(plotspec.STATUSES) == {*engine.STATUSES[1:], "error"}
+
+
+def test_report_of_an_experiment_with_nothing_swept_says_why_it_drew_nothing(tmp_path):
+    toml = tmp_path / "single.toml"
+    toml.write_text('name = "single"\ndescription = "One episode."\nseed = 1\n'
+                    '[controller]\ntype = "ibvs"\nniter = 40\n')
+    res = tmp_path / "res"
+    assert _cli("run", toml, "--results", res, "--workers", "1", "--quiet").exit_code == 0
+    r = _cli("report", "single", "--results", res)
+    assert r.exit_code == 0, r.output
+    assert r.output.strip() == ("single: no figures: nothing varies in its sweep; list the "
+                                "plots it needs in [[report.plot]], or draw its episodes with "
+                                "--episode ID or --where SQL")
+    html = page.build(res, res / "figures")
+    section = html[html.index('<h2 id="single">'):]
+    assert "nothing varies in its sweep" in section and "not drawn yet" not in section

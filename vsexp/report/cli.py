@@ -73,8 +73,11 @@ def report(names: tuple[str, ...], all_: bool, fmt: str, out: Path | None, resul
             one = Rendered(failed={name: str(e)})
         done.written += one.written
         done.failed.update(one.failed)
+        done.notes += one.notes
     for path in done.written:
         click.echo(f"wrote {path}")
+    for note in done.notes:
+        click.echo(note)
     if index if index is not None else all_:
         click.echo(f"wrote {page.write(results, out, fmt)}")
     if done.failed:

@@ -247,9 +247,12 @@ def _experiment_html(results: Path, figures: Path, fmt: str, name: str,
 
 def _plots_html(folder: Path, fmt: str, name: str, page_dir: Path) -> str:
     """The figures `vsexp report NAME` drew into `folder`, in the order of its listing."""
-    from vsexp.report.render import read_listing
+    from vsexp.report.render import LISTING, NOTHING_TO_PLOT, read_listing
 
-    listed = [(folder / f"{stem}.{fmt}", title) for stem, title in read_listing(folder)]
+    drawn = read_listing(folder)
+    if not drawn and (folder / LISTING).is_file():  # drawn, and there was nothing to plot
+        return f'<h3>Figures</h3><p class="missing">{html.escape(NOTHING_TO_PLOT)}</p>'
+    listed = [(folder / f"{stem}.{fmt}", title) for stem, title in drawn]
     listed = [(p, t) for p, t in listed if p.exists()]
     if not listed:
         return (f'<h3>Figures</h3><p class="missing">No figures drawn yet (<code>vsexp report '

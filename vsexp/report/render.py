@@ -24,10 +24,16 @@ FORMATS = ("png", "svg", "pdf")
 
 @dataclass
 class Rendered:
-    """What a render call produced: files written and, per figure that could not be, why."""
+    """What a render call produced: files written, per figure that could not be, why, and
+    notes for the user (an experiment that has nothing to plot)."""
 
     written: list[Path] = field(default_factory=list)
     failed: dict[str, str] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
+
+
+NOTHING_TO_PLOT = ("no figures: nothing varies in its sweep; list the plots it needs in "
+                   "[[report.plot]], or draw its episodes with --episode ID or --where SQL")
 
 
 def render(names: list[str], out: Path, fmt: str = "png",
@@ -133,6 +139,8 @@ def render_experiment(name: str, out: Path, fmt: str = "png", results: Path = Pa
                 done.written.append(save(fig, folder / f"{stem[:120]}.{fmt}", fmt))
         return done
     plots = experiment_plots(exp, frame)
+    if not plots:
+        done.notes.append(f"{name}: {NOTHING_TO_PLOT}")
     if folder.is_dir():
         for old in folder.iterdir():
             if old.suffix.lstrip(".") in FORMATS:
