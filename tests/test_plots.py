@@ -291,11 +291,21 @@ def test_plot_command_draws_one_figure_and_says_where(results, tmp_path):
                                                   "mean 'controller.gain'?)"),
     (["--x", "controller.gain", "--y", "steps", "--where", "nope = 1"], "--where: Binder Error"),
     (["--x", "controller.gain", "--kind", "heatmap"], "--y: a heatmap plot needs y"),
+    (["--x", "controller.gain", "--y", "steps", "--out", "a.jpg"],
+     "--out: got 'a.jpg'; expected a file name ending in .png, .svg or .pdf"),
+    (["--x", "controller.gain", "--y", "steps", "--out", "a.png", "--format", "pdf"],
+     "--out: got 'a.png'; expected a file name ending in .pdf (--format pdf)"),
+    (["nope"], "no stored results for experiment 'nope' in"),
 ])
-def test_plot_command_refuses_bad_columns_in_one_line(results, args, message):
-    r = _cli("plot", "plots_grid", *args, "--results", results)
+def test_plot_command_refuses_bad_columns_in_one_line(results, args, message, tmp_path,
+                                                     monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    name = ["plots_grid"] if args[0].startswith("--") else []
+    r = _cli("plot", *name, *args, "--results", results)
     assert r.exit_code == 2, r.output
     assert message in r.output and len(r.output.strip().splitlines()) == 1
+    assert not list(Path.cwd().glob("a.*")), "nothing written"
+    assert "experiments/chapter/nope.toml" not in r.output  # no path that does not exist
 
 
 def test_where_filters_the_plotted_runs(results):

@@ -263,10 +263,18 @@ def load(name: str, results: Path) -> Experiment:
     st = store.Store(results, name)
     manifest = st.read_manifest()
     if manifest is None:
-        raise VsexpError(
-            f"no stored results for experiment {name!r} in {results}/: run "
-            f"`vsexp run {experiment_file(name)}` first")
-    where = experiment_file(name, manifest.get("experiment_file"))
+        file = experiment_file(name)
+        if file is not None:
+            raise VsexpError(f"no stored results for experiment {name!r} in {results}/: run "
+                             f"`vsexp run {file}` first")
+        from vsexp.spec import suggest
+
+        stored = [n for n, _ in store.list_experiments(results)] if Path(results).is_dir() \
+            else []
+        raise VsexpError(f"no stored results for experiment {name!r} in {results}/"
+                         f"{suggest(name, stored)}: run its experiment file with `vsexp run "
+                         "FILE.toml` first (`vsexp ls` lists what is stored)")
+    where = experiment_file(name, manifest.get("experiment_file")) or "its experiment file"
     states = chunk_states(manifest)
     bad = [s for s in states if s != "done"]
     if not states or bad:
@@ -286,15 +294,18 @@ def load(name: str, results: Path) -> Experiment:
     return Experiment(name, manifest, runs, traces)
 
 
-def experiment_file(name: str, recorded: str | None = None) -> str:
-    """A path to experiment `name`'s file that works from the current directory.
+def experiment_file(name: str, recorded: str | None = None) -> str | None:
+    """A path to experiment `name`'s file that works from the current directory, or None.
 
     `recorded` is the path the run was started with (its manifest's `experiment_file`): kept if
-    it still leads to a file from here. Otherwise the chapter file shipped beside the package
-    (`experiments/chapter/<name without ch15_>.toml`), relative to the current directory when
-    it lies below it, else absolute; the bare repository path if neither exists.
+    it still leads to a file from here. Otherwise, for a chapter experiment (`ch15_*`), the file
+    shipped beside the package (`experiments/chapter/<name without ch15_>.toml`), relative to
+    the current directory when it lies below it, else absolute. Failing both, `recorded`, or the
+    bare repository path of a chapter experiment; None for any other name.
     """
     if recorded and Path(recorded).is_file():
+        return recorded
+    if not name.startswith("ch15_"):
         return recorded
     import vsexp
 

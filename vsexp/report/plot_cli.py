@@ -55,7 +55,7 @@ def _stem(kind: str, x: tuple[str, ...], y: tuple[str, ...]) -> str:
               help="Plot kind  [default: band for a numeric x, else bars]")
 @click.option("--title", default=None, help="Figure title.")
 @click.option("--format", "fmt", type=click.Choice(["png", "svg", "pdf"]), default=None,
-              help="File format  [default: from --out, else png]")
+              help="File format  [default: from --out's suffix, else png]")
 @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="The file to write  [default: RESULTS/plots/NAME/KIND_Y_by_X.png]")
 @click.option("--results", type=click.Path(file_okay=False, path_type=Path),
@@ -72,8 +72,13 @@ def plot(name: str, x: tuple[str, ...], y: tuple[str, ...], hue: str | None,
     from vsexp.report.plots import draw_plot
     from vsexp.report.render import FORMATS, save
 
-    if out is not None and fmt is None and out.suffix.lstrip(".") in FORMATS:
-        fmt = out.suffix.lstrip(".")
+    if out is not None:
+        suffix = out.suffix.lstrip(".").lower()
+        if suffix not in FORMATS or fmt not in (None, suffix):
+            wanted = f".{fmt} (--format {fmt})" if fmt else ", ".join(
+                f".{f}" for f in FORMATS[:-1]) + f" or .{FORMATS[-1]}"
+            raise VsexpError(f"--out: got {str(out)!r}; expected a file name ending in {wanted}")
+        fmt = suffix
     fmt = fmt or "png"
     exp = data.load(name, results)
     frame = plot_frame(exp.runs, exp.manifest)
