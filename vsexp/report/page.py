@@ -18,7 +18,8 @@ import numpy as np
 import pandas as pd
 
 from vsexp.errors import VsexpError
-from vsexp.report import chapter, registry  # noqa: F401  (chapter registers its figures)
+from vsexp.report import registry
+from vsexp.report.render import LISTING, NOTHING_TO_PLOT, chapter_experiments, read_listing
 
 MIME = {"png": "image/png", "svg": "image/svg+xml", "pdf": "application/pdf"}
 
@@ -142,8 +143,7 @@ def part_of(name: str, manifest: dict | None) -> str:
     """Which part of the page an experiment belongs to: the chapter's (a registered figure
     needs it), an exercise study (its file lies under experiments/exercises/, or its name starts
     with 'ex'), or the user's own."""
-    if name in {n for f in registry.REGISTRY.values() for n in f.needs} or \
-            name.startswith("ch15_"):
+    if name in chapter_experiments() or name.startswith("ch15_"):
         return "chapter"
     where = str((manifest or {}).get("experiment_file") or "").replace("\\", "/")
     if "experiments/exercises/" in where or name.startswith("ex"):
@@ -157,8 +157,7 @@ def build(results: Path, figures: Path, fmt: str = "png") -> str:
     from vsexp import store
 
     stored = dict(store.list_experiments(results)) if Path(results).is_dir() else {}
-    wanted = {n for f in registry.names() for n in registry.REGISTRY[f].needs}
-    names = _order(sorted(set(stored) | wanted))
+    names = _order(sorted(set(stored) | chapter_experiments()))
     groups = {key: [n for n in names if part_of(n, stored.get(n)) == key] for key, _ in PARTS}
     nav = "".join(f"<p><b>{title}:</b> " + " ".join(
         f'<a href="#{html.escape(n)}">{html.escape(n)}</a>' for n in groups[key]) + "</p>"
@@ -247,8 +246,6 @@ def _experiment_html(results: Path, figures: Path, fmt: str, name: str,
 
 def _plots_html(folder: Path, fmt: str, name: str, page_dir: Path) -> str:
     """The figures `vsexp report NAME` drew into `folder`, in the order of its listing."""
-    from vsexp.report.render import LISTING, NOTHING_TO_PLOT, read_listing
-
     drawn = read_listing(folder)
     if not drawn and (folder / LISTING).is_file():  # drawn, and there was nothing to plot
         return f'<h3>Figures</h3><p class="missing">{html.escape(NOTHING_TO_PLOT)}</p>'
