@@ -137,6 +137,8 @@ def test_plan_prints_meanings_and_warnings(tmp_path: Path) -> None:
     lines = {line.split(" = ")[0].strip(): line for line in out.splitlines() if " = " in line}
     assert "Cd_T_G (not a world-from-camera pose)" in lines["base.desired.pose"]
     assert "world-from-camera T_w_c" in lines["base.initial.pose"]
+    assert "(swept: this base value is not used)" in lines["base.initial.pose"]
+    assert "(swept" not in lines["base.controller.eterm"]
     assert "PBVS: norm of the remaining-motion twist" in lines["base.controller.eterm"]
     assert "(not read here)" in lines["base.controller.velocity"]
     assert "(not read here)" not in lines["base.controller.jacobian"]

@@ -214,8 +214,9 @@ def _size(n: float) -> str:
 
 
 def _meaning(exp: Any, key: str, value: Any) -> str:
-    """The comment `plan` writes beside a resolved line: a parameter's doc, marked '(not read
-    here)' where no episode reads the setting, or what a perturb distribution draws."""
+    """The comment `plan` writes beside a resolved line: a parameter's doc, marked '(swept:
+    ...)' where the sweep sets it instead, '(not read here)' where no episode reads it, or what
+    a perturb distribution draws."""
     from vsexp.params import PARAMS, PERTURB_DOC, reads
 
     if key.startswith("sweep.random.") and key.endswith(".dist") and value == "perturb":
@@ -223,6 +224,8 @@ def _meaning(exp: Any, key: str, value: Any) -> str:
     name = key.removeprefix("base.")
     if not key.startswith("base.") or name not in PARAMS:
         return ""
+    if name in exp.sweep.swept_keys():
+        return f"(swept: this base value is not used) {PARAMS[name].doc}"
     rule_keys = ("controller.type", *PARAMS[name].used_when)  # when swept, see check_unused
     if not any(k in exp.sweep.swept_keys() for k in rule_keys) and not reads(name, exp.base):
         return f"(not read here) {PARAMS[name].doc}"
