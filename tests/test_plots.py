@@ -158,6 +158,8 @@ def test_heatmap_cells_equal_the_stored_numbers(results):
                 assert cells[i, j] == pytest.approx(want)
         assert [t.get_text() for t in ax.get_xticklabels()] == ["0.04", "0.08", "0.16"]
         assert [t.get_text() for t in ax.get_yticklabels()] == ["current", "desired"]
+    bars = [a.get_ylabel() for a in fig.get_axes() if a.get_label() == "<colorbar>"]
+    assert bars == ["fraction converged", "steps (median)"]  # the cells are medians
 
 
 def test_status_bars_stack_to_one_per_value(results):

@@ -113,6 +113,7 @@ def bars(ax: Axes, df: pd.DataFrame, frame: pd.DataFrame, x: str, y: str,
     side by side per hue value."""
     values = order(frame, x)
     at = np.arange(len(values), dtype=float)
+    ax.set_axisbelow(True)  # the grid behind the bars, not across them
     if y == "status":
         present = [s for s in STATUSES if (frame["status"] == s).any()]
         bottom = np.zeros(len(values))
@@ -165,7 +166,7 @@ def heatmap(ax: Axes, df: pd.DataFrame, frame: pd.DataFrame, x: str, y: str, z: 
         cell = "–" if not np.isfinite(v) else "0" if abs(v) < 1e-9 else f"{v:.2g}"
         ax.text(c, r, cell, ha="center", va="center", fontsize=size,
                 color="white" if np.isfinite(v) and v < mid else "black")
-    ax.figure.colorbar(im, ax=ax, label=label(z) if not fraction else f"fraction {z}")
+    ax.figure.colorbar(im, ax=ax, label=f"fraction {z}" if fraction else f"{label(z)} (median)")
 
 
 def scatter(ax: Axes, df: pd.DataFrame, frame: pd.DataFrame, x: str, y: str,
