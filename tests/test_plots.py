@@ -244,6 +244,9 @@ def _experiment(tmp_path: Path, report: str) -> Path:
      'where = "gain > 0.1"\n', "report.plot[0].where: Binder Error"),
     ('[[report.plot]]\nkind = "heatmap"\nx = "controller.gain"\n', "a heatmap plot needs y"),
     ("[report]\nplots = []\n", "report.plots: unknown key (did you mean 'plot'?)"),
+    ('[[report.plot]]\nkind = "line"\nx = "controller.gain"\ny = "steps"\nname = "a"\n'
+     '[[report.plot]]\nkind = "bars"\nx = "controller.gain"\nname = "a"\n',
+     "report.plot[1].name: got 'a', the name of report.plot[0]; expected a name of its own"),
     ('[[report.plot]]\nkind = "line"\nx = "controller.gain"\ny = "desired.pose.z"\n',
      "report.plot[0].y: no column 'desired.pose.z': desired.pose is not set in this "
      "experiment"),

@@ -251,11 +251,15 @@ def parse_report(raw: Any, src: Source, sweep: Any,
         raise src.error("report.auto", f"got {auto!r}; expected true or false")
     columns = known_columns(sweep.swept_keys(), base)
     types = sweep_types(sweep)
-    plots = []
+    plots: list[Plot] = []
     for i, t in enumerate(plots_raw):
         where = f"report.plot[{i}]"
         p = parse_plot(t, where, src)
         check_columns(p, columns, where, src, types)
+        twin = next((j for j, q in enumerate(plots) if p.name and q.name == p.name), None)
+        if twin is not None:  # one file each: the second would overwrite the first
+            raise src.error(f"{where}.name", f"got {p.name!r}, the name of report.plot[{twin}]; "
+                            "expected a name of its own")
         plots.append(p)
     return Report(tuple(plots), auto)
 
