@@ -15,7 +15,7 @@ import numpy as np
 import pandas as pd
 
 from vsexp.errors import VsexpError
-from vsexp.plotspec import METRICS, POSE_PARTS, STATUSES, pose_keys
+from vsexp.plotspec import POSE_PARTS, STATUSES, pose_keys
 
 METRIC_LABELS = {
     "steps": "steps",
@@ -159,5 +159,3 @@ def columns_of(frame: pd.DataFrame, swept: list[str]) -> list[str]:
 
     return [c for c in known_columns(swept) if c in frame.columns]
 
-
-__all__ = ["METRICS", "label", "order", "plot_frame", "select"]
