@@ -158,4 +158,3 @@ def columns_of(frame: pd.DataFrame, swept: list[str]) -> list[str]:
     from vsexp.plotspec import known_columns
 
     return [c for c in known_columns(swept) if c in frame.columns]
-
