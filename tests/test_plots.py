@@ -247,6 +247,8 @@ def _experiment(tmp_path: Path, report: str) -> Path:
     ('[[report.plot]]\nkind = "line"\nx = "controller.gain"\ny = "steps"\nname = "a"\n'
      '[[report.plot]]\nkind = "bars"\nx = "controller.gain"\nname = "a"\n',
      "report.plot[1].name: got 'a', the name of report.plot[0]; expected a name of its own"),
+    ('[[report.plot]]\nkind = "band"\nx = "controller.gain"\ny = "controller.jacobian"\n',
+     "report.plot[0].y: got 'controller.jacobian'; a band plot draws medians of a number"),
     ('[[report.plot]]\nkind = "line"\nx = "controller.gain"\ny = "desired.pose.z"\n',
      "report.plot[0].y: no column 'desired.pose.z': desired.pose is not set in this "
      "experiment"),
@@ -301,6 +303,14 @@ def test_plot_command_draws_one_figure_and_says_where(results, tmp_path):
     (["--x", "controller.gain", "--y", "steps", "--out", "a.png", "--format", "pdf"],
      "--out: got 'a.png'; expected a file name ending in .pdf (--format pdf)"),
     (["nope"], "no stored results for experiment 'nope' in"),
+    (["--x", "controller.gain", "--y", "status", "--kind", "line"],
+     "--y: got 'status'; a line plot draws medians of a number: a metric, a pose part or a "
+     "numeric swept key (the status fractions: kind = 'bars', y = 'status')"),
+    (["--x", "controller.gain", "--y", "controller.jacobian"],
+     "--y: got 'controller.jacobian'; a band plot draws medians of a number"),
+    (["--x", "controller.gain", "--y", "controller.jacobian", "--kind", "heatmap", "--z",
+      "status"], "--z: got 'status'; a heatmap's cells are a status (its fraction) or the "
+                 "median of a number"),
 ])
 def test_plot_command_refuses_bad_columns_in_one_line(results, args, message, tmp_path,
                                                      monkeypatch):

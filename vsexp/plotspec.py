@@ -176,7 +176,9 @@ def check_columns(plot: Plot, columns: Iterable[str], where: str, src: Source | 
                   types: Mapping[str, str] | None = None) -> None:
     """Every column `plot` names is in `columns`; its `where` binds against them (DuckDB).
 
-    types: DuckDB type per column for the `where` check (default DOUBLE, status VARCHAR).
+    types: DuckDB type per column (default DOUBLE, status VARCHAR), for the `where` check and
+    for the quantities that are medians (y of line, band and bars, a heatmap's z), which must be
+    numbers (DOUBLE).
     """
     known = list(columns)
     named = [("x", c) for c in plot.x] + [("y", c) for c in plot.y if c != "status"]
@@ -185,6 +187,22 @@ def check_columns(plot: Plot, columns: Iterable[str], where: str, src: Source | 
     for field, c in named:
         if c not in known:
             raise _error(src, f"{where}.{field}", _unknown(c, known))
+    kinds = types or {}
+
+    def numeric(c: str) -> bool:
+        return kinds.get(c, "VARCHAR" if c == "status" else "DOUBLE") == "DOUBLE"
+
+    number = "a metric, a pose part or a numeric swept key"
+    if plot.kind in ("line", "band", "bars"):
+        for c in plot.y:
+            if not numeric(c) and not (plot.kind == "bars" and c == "status"):
+                raise _error(src, f"{where}.y", f"got {c!r}; a {plot.kind} plot draws medians "
+                             f"of a number: {number} (the status fractions: kind = 'bars', "
+                             "y = 'status')")
+    for c in plot.z:
+        if c not in STATUSES and not numeric(c):
+            raise _error(src, f"{where}.z", f"got {c!r}; a heatmap's cells are a status (its "
+                         f"fraction) or the median of a number: {number}")
     if plot.where:
         problem = where_problem(plot.where, known, types or {})
         if problem:
