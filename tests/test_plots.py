@@ -367,6 +367,12 @@ def test_report_episode_draws_the_chapters_panels(results, tmp_path):
     assert len(list((tmp_path / "w" / "plots_grid").glob("episode_*.png"))) == min(n, 6)
     r = _cli("report", "plots_grid", "--episode", "nope", "--results", results)
     assert r.exit_code == 2 and "has no episode 'nope'" in r.output
+    # drawing the experiment's plots again replaces those, and keeps the episode's figure
+    stale = tmp_path / "plots_grid" / "status_by_controller_gain.svg"
+    assert _cli("report", "plots_grid", "--format", "svg", "--results", results, "--out",
+                tmp_path).exit_code == 0 and stale.exists()
+    assert _cli("report", "plots_grid", "--results", results, "--out", tmp_path).exit_code == 0
+    assert not stale.exists() and png.exists()
 
 
 # --- show and the page ---------------------------------------------------------------------------

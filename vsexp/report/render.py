@@ -114,7 +114,8 @@ def render_experiment(name: str, out: Path, fmt: str = "png", results: Path = Pa
     """Draw an experiment's plots into `out/<name>/`, or with `episodes`/`where` the chapter's
     panels for those episodes (one figure each, `episode_<id>`).
 
-    Drawing the plots replaces the folder's earlier figures, so the page shows the current set.
+    Drawing the plots replaces the plots drawn there before (those its listing names, in any
+    format), so a renamed or dropped plot leaves no stale file; `--episode` figures stay.
     """
     from vsexp.report import plots as pl
     from vsexp.report.frame import plot_frame
@@ -141,10 +142,10 @@ def render_experiment(name: str, out: Path, fmt: str = "png", results: Path = Pa
     plots = experiment_plots(exp, frame)
     if not plots:
         done.notes.append(f"{name}: {NOTHING_TO_PLOT}")
-    if folder.is_dir():
-        for old in folder.iterdir():
-            if old.suffix.lstrip(".") in FORMATS:
-                old.unlink()
+    if (folder / LISTING).is_file():  # the plots drawn last time (episode figures stay)
+        for stem, _ in read_listing(folder):
+            for f in FORMATS:
+                (folder / f"{stem}.{f}").unlink(missing_ok=True)
     listing = []
     for p in plots:
         try:
