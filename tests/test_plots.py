@@ -178,11 +178,14 @@ def test_random_starts_give_a_convergence_domain(results, tmp_path):
     assert "domain_initial_pose" in plots
     p, fig = plots["domain_initial_pose"]
     runs = store.load("plots_random", results=results)[0]
-    assert p.x == ("initial.pose.x", "initial.pose.z", "initial.pose.pitch")
-    assert p.y == ("initial.pose.y", "initial.pose.roll", "initial.pose.yaw")
+    # translations against translations, angles against angles: no panel mixes m and rad
+    assert p.x == ("initial.pose.x", "initial.pose.y", "initial.pose.roll", "initial.pose.pitch")
+    assert p.y == ("initial.pose.y", "initial.pose.z", "initial.pose.pitch", "initial.pose.yaw")
     axes = _visible(fig)
-    assert [ax.get_xlabel() for ax in axes] == ["initial.pose.x (m)", "initial.pose.z (m)",
-                                                "initial.pose.pitch (rad)"]
+    assert [(ax.get_xlabel(), ax.get_ylabel()) for ax in axes] == [
+        ("initial.pose.x (m)", "initial.pose.y (m)"), ("initial.pose.y (m)", "initial.pose.z (m)"),
+        ("initial.pose.roll (rad)", "initial.pose.pitch (rad)"),
+        ("initial.pose.pitch (rad)", "initial.pose.yaw (rad)")]
     dots = sum(len(c.get_offsets()) for c in axes[0].collections)
     assert dots == len(runs)
     assert set(_legend_texts(fig)) == set(runs["status"])

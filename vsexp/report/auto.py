@@ -13,6 +13,8 @@ values differ in one part only (a rotation angle) is plotted by that part, a num
 
 from __future__ import annotations
 
+from itertools import pairwise
+
 import pandas as pd
 
 from vsexp.plotspec import POSE_PARTS, Plot, pose_keys
@@ -40,6 +42,20 @@ def axes(frame: pd.DataFrame, manifest: dict) -> list[str]:
         else:
             out.append(k)
     return list(dict.fromkeys(out))  # a pose part swept itself and found in its pose: once
+
+
+def _domain_pairs(parts: list[str]) -> list[tuple[str, str]]:
+    """The (x, y) panels of a convergence domain over varying pose parts: each translation
+    against the next, each angle against the next (x-y, y-z; roll-pitch, pitch-yaw), and a lone
+    part of one kind against the first of the other, so no panel mixes metres with radians
+    unless it must."""
+    t = [p for p in parts if p.rsplit(".", 1)[1] in ("x", "y", "z")]
+    r = [p for p in parts if p not in t]
+    pairs = [*pairwise(t), *pairwise(r)]
+    lone, other = (t, r) if len(t) == 1 else (r, t)
+    if len(lone) == 1 and other:
+        pairs.append((lone[0], other[0]) if lone is t else (other[0], lone[0]))
+    return pairs
 
 
 def _name(text: str) -> str:
@@ -70,11 +86,8 @@ def choose(frame: pd.DataFrame, manifest: dict) -> list[Plot]:
     for k in swept:
         if k in finite or k not in pose_keys():
             continue
-        parts = _varying_parts(frame, k)
-        if len(parts) >= 2:
-            pairs = list(zip(parts[0::2], parts[1::2], strict=False))
-            if len(parts) % 2:
-                pairs.append((parts[-2], parts[-1]))
+        pairs = _domain_pairs(_varying_parts(frame, k))
+        if pairs:
             plots.append(Plot("scatter", x=tuple(p[0] for p in pairs),
                               y=tuple(p[1] for p in pairs), hue="status",
                               name=f"domain_{_name(k)}",
