@@ -248,7 +248,8 @@ def _short(ep: str, n: int = 44) -> str:
 # --- figures ---------------------------------------------------------------------------------
 
 def _grid(n: int) -> tuple[int, int]:
-    cols = min(3, n)
+    """(rows, columns) for n panels: up to three a row, four as two by two (no empty cells)."""
+    cols = 2 if n == 4 else min(3, n)
     return math.ceil(n / cols), cols
 
 
