@@ -488,3 +488,12 @@ def test_report_of_an_experiment_with_nothing_swept_says_why_it_drew_nothing(tmp
     html = page.build(res, res / "figures")
     section = html[html.index('<h2 id="single">'):]
     assert "nothing varies in its sweep" in section and "not drawn yet" not in section
+
+
+@pytest.mark.parametrize(("name", "file", "part"), [
+    ("ex_chaumette_rotation", None, "exercises"), ("ex10_photometric", None, "exercises"),
+    ("my_study", "/home/u/vsexp/experiments/exercises/my_study.toml", "exercises"),
+    ("explore_gains", "explore.toml", "own"), ("example", None, "own"),
+    ("ch15_ibvs", None, "chapter")])
+def test_page_parts_by_file_or_exercise_name(name, file, part):
+    assert page.part_of(name, {"experiment_file": file}) == part

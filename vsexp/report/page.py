@@ -11,6 +11,7 @@ import base64
 import html
 import json
 import os
+import re
 from pathlib import Path
 from typing import Any
 
@@ -135,18 +136,19 @@ def _order(names: list[str]) -> list[str]:
     return sorted(names, key=lambda n: (first.get(n, 10**6), n))
 
 
+EXERCISE_NAME = re.compile(r"ex\d*_")  # ex_chaumette_rotation, ex10_photometric
 PARTS = (("chapter", "The chapter's experiments"), ("exercises", "Exercise studies"),
          ("own", "Your experiments"))
 
 
 def part_of(name: str, manifest: dict | None) -> str:
     """Which part of the page an experiment belongs to: the chapter's (a registered figure
-    needs it), an exercise study (its file lies under experiments/exercises/, or its name starts
-    with 'ex'), or the user's own."""
+    needs it), an exercise study (its file lies under experiments/exercises/, or its name is
+    `ex_...` or `exN_...`, as the shipped ones are), or the user's own (`explore_gains` too)."""
     if name in chapter_experiments() or name.startswith("ch15_"):
         return "chapter"
     where = str((manifest or {}).get("experiment_file") or "").replace("\\", "/")
-    if "experiments/exercises/" in where or name.startswith("ex"):
+    if "experiments/exercises/" in where or EXERCISE_NAME.match(name):
         return "exercises"
     return "own"
 
