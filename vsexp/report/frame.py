@@ -129,8 +129,8 @@ def select(frame: pd.DataFrame, where: str | None) -> pd.DataFrame:
         return frame
     import duckdb
 
-    scalar = [c for c in frame.columns
-              if not frame[c].map(lambda v: isinstance(v, list | tuple | np.ndarray)).any()]
+    scalar = [c for c in frame.columns if frame[c].dtype != object  # only text can hold lists
+              or not frame[c].map(lambda v: isinstance(v, list | tuple | np.ndarray)).any()]
     view = frame[scalar].assign(_row=np.arange(len(frame)))
     con = duckdb.connect(":memory:", config={"enable_external_access": False})
     try:
