@@ -123,9 +123,10 @@ def test_band_plot_draws_the_stored_medians_one_line_per_hue(results):
     p, fig = _plots(results, "plots_grid")["metrics_by_controller_gain"]
     runs = store.load("plots_grid", results=results)[0]
     axes = _visible(fig)
+    assert runs["retreat"].nunique() == 1  # no episode retreats: a flat panel would say nothing
     assert [ax.get_ylabel() for ax in axes] == [
         "steps (median, 10–90 %)", "final feature error (px) (median, 10–90 %)",
-        "final position error (m) (median, 10–90 %)", "camera retreat (m) (median, 10–90 %)"]
+        "final position error (m) (median, 10–90 %)"]
     assert _legend_texts(fig) == ["current", "desired"]
     colours = None
     for ax, metric in zip(axes, p.y, strict=True):

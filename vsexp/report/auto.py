@@ -2,7 +2,8 @@
 
 - status fractions against each swept axis (bars);
 - medians with 10-90 % bands of steps, final feature error, final pose error and retreat
-  against each numeric axis, one line per value of a second axis (band);
+  against each numeric axis, one line per value of a second axis (band); a metric that is the
+  same in every episode (no retreat anywhere, no known pose) gets no panel;
 - for two swept axes, heatmaps of the converged fraction and the median steps;
 - for random starts, a convergence domain: the varying parts of the initial pose as axes,
   one dot per episode coloured by status (scatter).
@@ -72,7 +73,7 @@ def choose(frame: pd.DataFrame, manifest: dict) -> list[Plot]:
             continue
         others = [b for b in ax if b != a and frame[b].nunique() <= MAX_HUE_VALUES]
         hue = others[0] if others else None
-        ys = tuple(m for m in BAND_METRICS if m in frame and frame[m].notna().any())
+        ys = tuple(m for m in BAND_METRICS if m in frame and frame[m].nunique() > 1)
         plots.append(Plot("band", x=(a,), y=ys, hue=hue, name=f"metrics_by_{_name(a)}",
                           title=f"Medians and 10–90 % bands against {a}"
                           + (f", one line per {hue}" if hue else "")))
