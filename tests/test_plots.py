@@ -498,3 +498,15 @@ def test_report_of_an_experiment_with_nothing_swept_says_why_it_drew_nothing(tmp
     ("ch15_ibvs", None, "chapter")])
 def test_page_parts_by_file_or_exercise_name(name, file, part):
     assert page.part_of(name, {"experiment_file": file}) == part
+
+
+def test_report_of_a_sweep_whose_metrics_never_change_draws_its_outcomes(tmp_path):
+    """A flow field sweep: every episode has steps = 0 and no errors or retreat to plot."""
+    toml = tmp_path / "ff.toml"
+    toml.write_text('name = "ff"\ndescription = "Flow fields."\nseed = 1\n'
+                    '[controller]\ntype = "flowfield"\n[sweep.grid]\n"controller.grid" = [5, 9]\n')
+    res = tmp_path / "res"
+    assert _cli("run", toml, "--results", res, "--workers", "1", "--quiet").exit_code == 0
+    r = _cli("report", "ff", "--results", res)
+    assert r.exit_code == 0, r.output
+    assert r.output.strip() == f"wrote {res / 'figures' / 'ff' / 'status_by_controller_grid.png'}"

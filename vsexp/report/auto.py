@@ -74,6 +74,8 @@ def choose(frame: pd.DataFrame, manifest: dict) -> list[Plot]:
         others = [b for b in ax if b != a and frame[b].nunique() <= MAX_HUE_VALUES]
         hue = others[0] if others else None
         ys = tuple(m for m in BAND_METRICS if m in frame and frame[m].nunique() > 1)
+        if not ys:
+            continue
         plots.append(Plot("band", x=(a,), y=ys, hue=hue, name=f"metrics_by_{_name(a)}",
                           title=f"Medians and 10–90 % bands against {a}"
                           + (f", one line per {hue}" if hue else "")))
