@@ -510,3 +510,5 @@ def test_report_of_a_sweep_whose_metrics_never_change_draws_its_outcomes(tmp_pat
     r = _cli("report", "ff", "--results", res)
     assert r.exit_code == 0, r.output
     assert r.output.strip() == f"wrote {res / 'figures' / 'ff' / 'status_by_controller_grid.png'}"
+    r = _cli("plot", "ff", "--kind", "paths", "--results", res)  # no goal, no paths to draw
+    assert r.exit_code == 2 and "is a flow field, which does not servo" in r.output, r.output

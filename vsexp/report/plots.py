@@ -188,6 +188,9 @@ def scatter(ax: Axes, df: pd.DataFrame, frame: pd.DataFrame, x: str, y: str,
 
 def episode_panel(sub: Any, kind: str, exp: Experiment, ep: EpisodeId) -> list[Axes]:
     """Draw one chapter panel of an episode on a (sub)figure; return its axes."""
+    if exp.value("controller.type", ep) == "flowfield":
+        raise VsexpError(f"episode {ep} of {exp.name!r} is a flow field, which does not servo: "
+                         f"it has no {kind} panel (the chapter's flow fields: vsexp report 15.7)")
     tr = exp.trace(ep)
     moved = exp.moved(ep, tr)
     if kind == "paths":
