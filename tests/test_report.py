@@ -423,6 +423,11 @@ def test_fig15_13_image_paths_beside_camera_pose(loaded):
     z_pi = next(ln for ln in pos_pi.lines if ln.get_label() == "z").get_ydata()
     assert z_1rad.min() < z_1rad[0] - 0.05 and abs(z_1rad[-1] - z_1rad[0]) < 0.01
     assert np.all(np.diff(z_pi) < 0) and z_pi[-1] < -5
+    # the orientation panels read as their titles: a yaw of 1 rad, and of +π (not −π)
+    rot_1, rot_pi = axes[2], axes[5]
+    yaw = {ax: next(ln for ln in ax.lines if ln.get_label() == "yaw").get_ydata()
+           for ax in (rot_1, rot_pi)}
+    assert yaw[rot_1][0] == pytest.approx(1.0) and yaw[rot_pi][0] == pytest.approx(np.pi)
 
 
 def test_fig15_14_current_solid_desired_dashed(loaded):

@@ -183,6 +183,7 @@ class Experiment:
         from vsexp import se3
 
         x0 = se3.to_xyzrpy(self.pose("initial.pose", episode))
+        x0[3:] = closed_pi(x0[3:])
         m = self.moved(episode, tr)
         t = np.r_[0, tr.step[m] + 1]
         xyz = np.vstack([x0[:3], tr.xyz[m]])
@@ -232,6 +233,13 @@ class Experiment:
         cd_t_g = (self.pose("desired.pose", episode) if self.value("desired.pose", episode)
                   else se3.trans(0, 0, 1))
         return self.pose("target.pose", episode) @ se3.inv(cd_t_g)
+
+
+def closed_pi(angles: np.ndarray) -> np.ndarray:
+    """Angles (...,) of to_xyzrpy, with −π (to 1e-9) read as +π: a rotation of π, rounded in
+    its stored text, lands on either side, and a figure labelled "π rad" should show +π."""
+    a = np.asarray(angles, dtype=float)
+    return np.where(a <= -np.pi + 1e-9, a + 2 * np.pi, a)
 
 
 def _isnan(x: Any) -> bool:

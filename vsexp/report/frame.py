@@ -16,6 +16,7 @@ import pandas as pd
 
 from vsexp.errors import VsexpError
 from vsexp.plotspec import POSE_PARTS, STATUSES, pose_keys
+from vsexp.report.data import closed_pi
 
 METRIC_LABELS = {
     "steps": "steps",
@@ -73,9 +74,7 @@ def _parts(values: pd.Series) -> np.ndarray:
         with warnings.catch_warnings():  # gimbal lock: scipy picks roll = 0, the same matrix
             warnings.filterwarnings("ignore", "Gimbal lock", UserWarning)
             out[present] = se3.to_xyzrpy(parse_poses(values[present].tolist()))
-    # roll and yaw in (-pi, pi]: a rotation of pi, rounded in its stored text, is +pi
-    for j in (3, 5):
-        out[:, j] = np.where(out[:, j] <= -np.pi + 1e-9, out[:, j] + 2 * np.pi, out[:, j])
+    out[:, [3, 5]] = closed_pi(out[:, [3, 5]])  # roll and yaw in (-pi, pi]
     return out
 
 
