@@ -123,9 +123,10 @@ def test_band_plot_draws_the_stored_medians_one_line_per_hue(results):
     p, fig = _plots(results, "plots_grid")["metrics_by_controller_gain"]
     runs = store.load("plots_grid", results=results)[0]
     axes = _visible(fig)
+    assert runs["retreat"].nunique() == 1  # no episode retreats: a flat panel would say nothing
     assert [ax.get_ylabel() for ax in axes] == [
         "steps (median, 10–90 %)", "final feature error (px) (median, 10–90 %)",
-        "final position error (m) (median, 10–90 %)", "camera retreat (m) (median, 10–90 %)"]
+        "final position error (m) (median, 10–90 %)"]
     assert _legend_texts(fig) == ["current", "desired"]
     colours = None
     for ax, metric in zip(axes, p.y, strict=True):
@@ -158,6 +159,8 @@ def test_heatmap_cells_equal_the_stored_numbers(results):
                 assert cells[i, j] == pytest.approx(want)
         assert [t.get_text() for t in ax.get_xticklabels()] == ["0.04", "0.08", "0.16"]
         assert [t.get_text() for t in ax.get_yticklabels()] == ["current", "desired"]
+    bars = [a.get_ylabel() for a in fig.get_axes() if a.get_label() == "<colorbar>"]
+    assert bars == ["fraction converged", "steps (median)"]  # the cells are medians
 
 
 def test_status_bars_stack_to_one_per_value(results):
@@ -176,11 +179,14 @@ def test_random_starts_give_a_convergence_domain(results, tmp_path):
     assert "domain_initial_pose" in plots
     p, fig = plots["domain_initial_pose"]
     runs = store.load("plots_random", results=results)[0]
-    assert p.x == ("initial.pose.x", "initial.pose.z", "initial.pose.pitch")
-    assert p.y == ("initial.pose.y", "initial.pose.roll", "initial.pose.yaw")
+    # translations against translations, angles against angles: no panel mixes m and rad
+    assert p.x == ("initial.pose.x", "initial.pose.y", "initial.pose.roll", "initial.pose.pitch")
+    assert p.y == ("initial.pose.y", "initial.pose.z", "initial.pose.pitch", "initial.pose.yaw")
     axes = _visible(fig)
-    assert [ax.get_xlabel() for ax in axes] == ["initial.pose.x (m)", "initial.pose.z (m)",
-                                                "initial.pose.pitch (rad)"]
+    assert [(ax.get_xlabel(), ax.get_ylabel()) for ax in axes] == [
+        ("initial.pose.x (m)", "initial.pose.y (m)"), ("initial.pose.y (m)", "initial.pose.z (m)"),
+        ("initial.pose.roll (rad)", "initial.pose.pitch (rad)"),
+        ("initial.pose.pitch (rad)", "initial.pose.yaw (rad)")]
     dots = sum(len(c.get_offsets()) for c in axes[0].collections)
     assert dots == len(runs)
     assert set(_legend_texts(fig)) == set(runs["status"])
@@ -242,6 +248,14 @@ def _experiment(tmp_path: Path, report: str) -> Path:
      'where = "gain > 0.1"\n', "report.plot[0].where: Binder Error"),
     ('[[report.plot]]\nkind = "heatmap"\nx = "controller.gain"\n', "a heatmap plot needs y"),
     ("[report]\nplots = []\n", "report.plots: unknown key (did you mean 'plot'?)"),
+    ('[[report.plot]]\nkind = "line"\nx = "controller.gain"\ny = "steps"\nname = "a"\n'
+     '[[report.plot]]\nkind = "bars"\nx = "controller.gain"\nname = "a"\n',
+     "report.plot[1].name: got 'a', the name of report.plot[0]; expected a name of its own"),
+    ('[[report.plot]]\nkind = "band"\nx = "controller.gain"\ny = "controller.jacobian"\n',
+     "report.plot[0].y: got 'controller.jacobian'; a band plot draws medians of a number"),
+    ('[[report.plot]]\nkind = "line"\nx = "controller.gain"\ny = "desired.pose.z"\n',
+     "report.plot[0].y: no column 'desired.pose.z': desired.pose is not set in this "
+     "experiment"),
 ])
 def test_a_plot_naming_a_missing_column_is_a_spec_error_before_anything_runs(
         tmp_path, report, message):
@@ -288,11 +302,29 @@ def test_plot_command_draws_one_figure_and_says_where(results, tmp_path):
                                                   "mean 'controller.gain'?)"),
     (["--x", "controller.gain", "--y", "steps", "--where", "nope = 1"], "--where: Binder Error"),
     (["--x", "controller.gain", "--kind", "heatmap"], "--y: a heatmap plot needs y"),
+    (["--x", "controller.gain", "--y", "steps", "--out", "a.jpg"],
+     "--out: got 'a.jpg'; expected a file name ending in .png, .svg or .pdf"),
+    (["--x", "controller.gain", "--y", "steps", "--out", "a.png", "--format", "pdf"],
+     "--out: got 'a.png'; expected a file name ending in .pdf (--format pdf)"),
+    (["nope"], "no stored results for experiment 'nope' in"),
+    (["--x", "controller.gain", "--y", "status", "--kind", "line"],
+     "--y: got 'status'; a line plot draws medians of a number: a metric, a pose part or a "
+     "numeric swept key (the status fractions: kind = 'bars', y = 'status')"),
+    (["--x", "controller.gain", "--y", "controller.jacobian"],
+     "--y: got 'controller.jacobian'; a band plot draws medians of a number"),
+    (["--x", "controller.gain", "--y", "controller.jacobian", "--kind", "heatmap", "--z",
+      "status"], "--z: got 'status'; a heatmap's cells are a status (its fraction) or the "
+                 "median of a number"),
 ])
-def test_plot_command_refuses_bad_columns_in_one_line(results, args, message):
-    r = _cli("plot", "plots_grid", *args, "--results", results)
+def test_plot_command_refuses_bad_columns_in_one_line(results, args, message, tmp_path,
+                                                     monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    name = ["plots_grid"] if args[0].startswith("--") else []
+    r = _cli("plot", *name, *args, "--results", results)
     assert r.exit_code == 2, r.output
     assert message in r.output and len(r.output.strip().splitlines()) == 1
+    assert not list(Path.cwd().glob("a.*")), "nothing written"
+    assert "experiments/chapter/nope.toml" not in r.output  # no path that does not exist
 
 
 def test_where_filters_the_plotted_runs(results):
@@ -339,6 +371,12 @@ def test_report_episode_draws_the_chapters_panels(results, tmp_path):
     assert len(list((tmp_path / "w" / "plots_grid").glob("episode_*.png"))) == min(n, 6)
     r = _cli("report", "plots_grid", "--episode", "nope", "--results", results)
     assert r.exit_code == 2 and "has no episode 'nope'" in r.output
+    # drawing the experiment's plots again replaces those, and keeps the episode's figure
+    stale = tmp_path / "plots_grid" / "status_by_controller_gain.svg"
+    assert _cli("report", "plots_grid", "--format", "svg", "--results", results, "--out",
+                tmp_path).exit_code == 0 and stale.exists()
+    assert _cli("report", "plots_grid", "--results", results, "--out", tmp_path).exit_code == 0
+    assert not stale.exists() and png.exists()
 
 
 # --- show and the page ---------------------------------------------------------------------------
@@ -408,3 +446,69 @@ def test_episode_panels_of_a_chapter_experiment(tmp_path):
     assert len(list((res / "figures" / "ch15_ibvs_rotation").glob("episode_*.png"))) == 1
     r = _cli("report", "ch15_ibvs_rotation", "ch15_ibvs", "--where", "true", "--results", res)
     assert r.exit_code == 2 and "exactly one experiment" in r.output
+
+
+@pytest.mark.parametrize("args", [["--help"], ["report", "--help"], ["plot", "--help"]])
+def test_help_imports_no_plotting_or_data_library(args):
+    """`vsexp --help` lists the plugin commands (report, plot) without loading what they draw
+    with: the package `vsexp.report` registers the chapter's figures only when asked."""
+    import subprocess
+    import sys
+
+    code = (f"import sys; sys.argv = ['vsexp', *{args!r}]\n"
+            "from vsexp.cli import main\n"
+            "try:\n    main()\nexcept SystemExit:\n    pass\n"
+            "print(sorted(m for m in ('matplotlib', 'pandas', 'duckdb') if m in sys.modules))")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          check=True)
+    assert "Usage:" in done.stdout
+    assert done.stdout.strip().splitlines()[-1] == "[]"
+
+
+def test_the_light_column_lists_agree_with_the_runs_table():
+    """plotspec keeps its own metric and status lists (it must not import pandas); they are the
+    ones `vsexp.expect` checks, the batch writes and `vsexp show` reports."""
+    from vsexp import batch, engine, expect, summary
+
+    assert plotspec.METRICS == expect.METRIC_COLUMNS == batch.RUN_COLUMNS[1:]
+    assert plotspec.STATUSES == expect.STATUSES == summary.STATUSES
+    assert set(plotspec.STATUSES) == {*engine.STATUSES[1:], "error"}
+
+
+def test_report_of_an_experiment_with_nothing_swept_says_why_it_drew_nothing(tmp_path):
+    toml = tmp_path / "single.toml"
+    toml.write_text('name = "single"\ndescription = "One episode."\nseed = 1\n'
+                    '[controller]\ntype = "ibvs"\nniter = 40\n')
+    res = tmp_path / "res"
+    assert _cli("run", toml, "--results", res, "--workers", "1", "--quiet").exit_code == 0
+    r = _cli("report", "single", "--results", res)
+    assert r.exit_code == 0, r.output
+    assert r.output.strip() == ("single: no figures: nothing varies in its sweep; list the "
+                                "plots it needs in [[report.plot]], or draw its episodes with "
+                                "--episode ID or --where SQL")
+    html = page.build(res, res / "figures")
+    section = html[html.index('<h2 id="single">'):]
+    assert "nothing varies in its sweep" in section and "not drawn yet" not in section
+
+
+@pytest.mark.parametrize(("name", "file", "part"), [
+    ("ex_chaumette_rotation", None, "exercises"), ("ex10_photometric", None, "exercises"),
+    ("my_study", "/home/u/vsexp/experiments/exercises/my_study.toml", "exercises"),
+    ("explore_gains", "explore.toml", "own"), ("example", None, "own"),
+    ("ch15_ibvs", None, "chapter")])
+def test_page_parts_by_file_or_exercise_name(name, file, part):
+    assert page.part_of(name, {"experiment_file": file}) == part
+
+
+def test_report_of_a_sweep_whose_metrics_never_change_draws_its_outcomes(tmp_path):
+    """A flow field sweep: every episode has steps = 0 and no errors or retreat to plot."""
+    toml = tmp_path / "ff.toml"
+    toml.write_text('name = "ff"\ndescription = "Flow fields."\nseed = 1\n'
+                    '[controller]\ntype = "flowfield"\n[sweep.grid]\n"controller.grid" = [5, 9]\n')
+    res = tmp_path / "res"
+    assert _cli("run", toml, "--results", res, "--workers", "1", "--quiet").exit_code == 0
+    r = _cli("report", "ff", "--results", res)
+    assert r.exit_code == 0, r.output
+    assert r.output.strip() == f"wrote {res / 'figures' / 'ff' / 'status_by_controller_grid.png'}"
+    r = _cli("plot", "ff", "--kind", "paths", "--results", res)  # no goal, no paths to draw
+    assert r.exit_code == 2 and "is a flow field, which does not servo" in r.output, r.output

@@ -43,6 +43,9 @@ KINDS = RUN_KINDS + EPISODE_KINDS
 FIELDS = ("kind", "x", "y", "z", "hue", "facet", "where", "title", "name")
 POSE_PARTS = ("x", "y", "z", "roll", "pitch", "yaw")
 MAX_EPISODES = 6
+# The runs table's metric columns and statuses, here because this module must stay light (it is
+# read on every load, and by `vsexp plot --help`); `vsexp.expect` holds the same two lists, and
+# tests/test_plots.py checks that the copies agree with it and with the store's schema.
 METRICS = ("steps", "final_enorm", "final_err_px", "pose_err_t", "pose_err_r", "path_length",
            "retreat", "min_depth", "max_jcond", "first_left_image")
 STATUSES = ("converged", "max_iter", "diverged", "behind_camera", "left_image", "singular",
@@ -94,10 +97,28 @@ def pose_keys() -> list[str]:
     return [k for k, p in PARAMS.items() if p.kind == "pose"]
 
 
-def known_columns(swept: Iterable[str]) -> list[str]:
-    """The columns a plot may name: swept keys, pose parts, metrics and status."""
-    parts = [f"{k}.{p}" for k in pose_keys() for p in POSE_PARTS]
+def known_columns(swept: Iterable[str], base: Mapping[str, Any] | None = None) -> list[str]:
+    """The columns a plot may name: swept keys, pose parts, metrics and status.
+
+    base: the experiment's base values; a pose setting neither swept nor set there
+    (desired.pose with its default None) has no parts, as `report.frame.plot_frame` gives none.
+    """
+    swept = list(swept)
+    poses = [k for k in pose_keys() if base is None or k in swept or base.get(k) is not None]
+    parts = [f"{k}.{p}" for k in poses for p in POSE_PARTS]
     return list(dict.fromkeys([*swept, *parts, *METRICS, "status"]))
+
+
+def _unknown(column: str, known: list[str]) -> str:
+    """Why a plot may not name `column`, with a did-you-mean."""
+    from vsexp.spec import suggest
+
+    head, _, part = column.rpartition(".")
+    if part in POSE_PARTS and head in pose_keys():
+        return (f"no column {column!r}: {head} is not set in this experiment, nor swept, so it "
+                "has no parts to plot")
+    return (f"no column {column!r}{suggest(column, known)}; expected a swept key, a pose part "
+            "(initial.pose.yaw), a metric (" + ", ".join(METRICS) + ") or status")
 
 
 def _names(v: Any, where: str, field: str, src: Source | None) -> tuple[str, ...]:
@@ -155,19 +176,33 @@ def check_columns(plot: Plot, columns: Iterable[str], where: str, src: Source | 
                   types: Mapping[str, str] | None = None) -> None:
     """Every column `plot` names is in `columns`; its `where` binds against them (DuckDB).
 
-    types: DuckDB type per column for the `where` check (default DOUBLE, status VARCHAR).
+    types: DuckDB type per column (default DOUBLE, status VARCHAR), for the `where` check and
+    for the quantities that are medians (y of line, band and bars, a heatmap's z), which must be
+    numbers (DOUBLE).
     """
-    from vsexp.spec import suggest
-
     known = list(columns)
     named = [("x", c) for c in plot.x] + [("y", c) for c in plot.y if c != "status"]
     named += [("z", c) for c in plot.z if c not in STATUSES]
     named += [(f, getattr(plot, f)) for f in ("hue", "facet") if getattr(plot, f)]
     for field, c in named:
         if c not in known:
-            raise _error(src, f"{where}.{field}", f"no column {c!r}{suggest(c, known)}; "
-                         "expected a swept key, a pose part (initial.pose.yaw), a metric ("
-                         + ", ".join(METRICS) + ") or status")
+            raise _error(src, f"{where}.{field}", _unknown(c, known))
+    kinds = types or {}
+
+    def numeric(c: str) -> bool:
+        return kinds.get(c, "VARCHAR" if c == "status" else "DOUBLE") == "DOUBLE"
+
+    number = "a metric, a pose part or a numeric swept key"
+    if plot.kind in ("line", "band", "bars"):
+        for c in plot.y:
+            if not numeric(c) and not (plot.kind == "bars" and c == "status"):
+                raise _error(src, f"{where}.y", f"got {c!r}; a {plot.kind} plot draws medians "
+                             f"of a number: {number} (the status fractions: kind = 'bars', "
+                             "y = 'status')")
+    for c in plot.z:
+        if c not in STATUSES and not numeric(c):
+            raise _error(src, f"{where}.z", f"got {c!r}; a heatmap's cells are a status (its "
+                         f"fraction) or the median of a number: {number}")
     if plot.where:
         problem = where_problem(plot.where, known, types or {})
         if problem:
@@ -209,8 +244,10 @@ def sweep_types(sweep: Any) -> dict[str, str]:
     return out
 
 
-def parse_report(raw: Any, src: Source, sweep: Any) -> Report:
-    """The `[report]` table of an experiment file, checked against the sweep's columns."""
+def parse_report(raw: Any, src: Source, sweep: Any,
+                 base: Mapping[str, Any] | None = None) -> Report:
+    """The `[report]` table of an experiment file, checked against the sweep's columns (and,
+    given the base values, the pose settings that are set)."""
     if raw is None:
         return Report()
     if not isinstance(raw, Mapping):
@@ -230,13 +267,17 @@ def parse_report(raw: Any, src: Source, sweep: Any) -> Report:
     auto = raw.get("auto", not plots_raw)
     if not isinstance(auto, bool):
         raise src.error("report.auto", f"got {auto!r}; expected true or false")
-    columns = known_columns(sweep.swept_keys())
+    columns = known_columns(sweep.swept_keys(), base)
     types = sweep_types(sweep)
-    plots = []
+    plots: list[Plot] = []
     for i, t in enumerate(plots_raw):
         where = f"report.plot[{i}]"
         p = parse_plot(t, where, src)
         check_columns(p, columns, where, src, types)
+        twin = next((j for j, q in enumerate(plots) if p.name and q.name == p.name), None)
+        if twin is not None:  # one file each: the second would overwrite the first
+            raise src.error(f"{where}.name", f"got {p.name!r}, the name of report.plot[{twin}]; "
+                            "expected a name of its own")
         plots.append(p)
     return Report(tuple(plots), auto)
 

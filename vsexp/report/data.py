@@ -164,6 +164,32 @@ class Experiment:
     def image_size(self, episode: EpisodeId | None = None) -> tuple[int, int]:
         return int(self.value("camera.width", episode)), int(self.value("camera.height", episode))
 
+    def half_fov(self, episode: EpisodeId | None = None) -> tuple[float, float]:
+        """Half the image's width and height on the normalised image plane (tan of the half
+        field of view), for drawing the camera's frustum."""
+        cam = self.camera(episode)
+        w, h = self.image_size(episode)
+        return float(w / 2 / cam.fpix), float(h / 2 / cam.fpix)
+
+    def moved(self, episode: EpisodeId, tr: Trace) -> np.ndarray:
+        """Mask (K,) of the trace rows whose step moved the camera: all but the final
+        measurement an episode records when it stops (step == steps), which commands none."""
+        return tr.step < int(self.run(episode)["steps"])
+
+    def pose_series(self, episode: EpisodeId, tr: Trace) -> tuple[np.ndarray, ...]:
+        """Time (T,), camera position (T, 3) and unwrapped roll-pitch-yaw (T, 3) from the
+        initial pose at t = 0 on (trace poses are after each step's motion, so step k's pose is
+        time k + 1); unwrapped so a yaw crossing ±π reads as the smooth rotation it is."""
+        from vsexp import se3
+
+        x0 = se3.to_xyzrpy(self.pose("initial.pose", episode))
+        x0[3:] = closed_pi(x0[3:])
+        m = self.moved(episode, tr)
+        t = np.r_[0, tr.step[m] + 1]
+        xyz = np.vstack([x0[:3], tr.xyz[m]])
+        rpy = np.unwrap(np.vstack([x0[3:], tr.rpy[m]]), axis=0)
+        return t, xyz, rpy
+
     def pose(self, key: str, episode: EpisodeId | None = None) -> np.ndarray:
         """A pose parameter (initial.pose, target.pose, ...) as a 4 × 4 matrix."""
         from vsexp.poses import parse_pose
@@ -209,6 +235,13 @@ class Experiment:
         return self.pose("target.pose", episode) @ se3.inv(cd_t_g)
 
 
+def closed_pi(angles: np.ndarray) -> np.ndarray:
+    """Angles (...,) of to_xyzrpy, with −π (to 1e-9) read as +π: a rotation of π, rounded in
+    its stored text, lands on either side, and a figure labelled "π rad" should show +π."""
+    a = np.asarray(angles, dtype=float)
+    return np.where(a <= -np.pi + 1e-9, a + 2 * np.pi, a)
+
+
 def _isnan(x: Any) -> bool:
     try:
         return bool(np.isnan(x))
@@ -238,10 +271,18 @@ def load(name: str, results: Path) -> Experiment:
     st = store.Store(results, name)
     manifest = st.read_manifest()
     if manifest is None:
-        raise VsexpError(
-            f"no stored results for experiment {name!r} in {results}/: run "
-            f"`vsexp run {experiment_file(name)}` first")
-    where = experiment_file(name, manifest.get("experiment_file"))
+        file = experiment_file(name)
+        if file is not None:
+            raise VsexpError(f"no stored results for experiment {name!r} in {results}/: run "
+                             f"`vsexp run {file}` first")
+        from vsexp.spec import suggest
+
+        stored = [n for n, _ in store.list_experiments(results)] if Path(results).is_dir() \
+            else []
+        raise VsexpError(f"no stored results for experiment {name!r} in {results}/"
+                         f"{suggest(name, stored)}: run its experiment file with `vsexp run "
+                         "FILE.toml` first (`vsexp ls` lists what is stored)")
+    where = experiment_file(name, manifest.get("experiment_file")) or "its experiment file"
     states = chunk_states(manifest)
     bad = [s for s in states if s != "done"]
     if not states or bad:
@@ -261,15 +302,18 @@ def load(name: str, results: Path) -> Experiment:
     return Experiment(name, manifest, runs, traces)
 
 
-def experiment_file(name: str, recorded: str | None = None) -> str:
-    """A path to experiment `name`'s file that works from the current directory.
+def experiment_file(name: str, recorded: str | None = None) -> str | None:
+    """A path to experiment `name`'s file that works from the current directory, or None.
 
     `recorded` is the path the run was started with (its manifest's `experiment_file`): kept if
-    it still leads to a file from here. Otherwise the chapter file shipped beside the package
-    (`experiments/chapter/<name without ch15_>.toml`), relative to the current directory when
-    it lies below it, else absolute; the bare repository path if neither exists.
+    it still leads to a file from here. Otherwise, for a chapter experiment (`ch15_*`), the file
+    shipped beside the package (`experiments/chapter/<name without ch15_>.toml`), relative to
+    the current directory when it lies below it, else absolute. Failing both, `recorded`, or the
+    bare repository path of a chapter experiment; None for any other name.
     """
     if recorded and Path(recorded).is_file():
+        return recorded
+    if not name.startswith("ch15_"):
         return recorded
     import vsexp
 

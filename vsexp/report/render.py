@@ -16,7 +16,7 @@ from pathlib import Path
 import matplotlib as mpl
 
 from vsexp.errors import VsexpError
-from vsexp.report import data, draw
+from vsexp.report import chapter, data, draw  # noqa: F401  (chapter registers its figures)
 from vsexp.report.registry import REGISTRY
 
 FORMATS = ("png", "svg", "pdf")
@@ -24,10 +24,16 @@ FORMATS = ("png", "svg", "pdf")
 
 @dataclass
 class Rendered:
-    """What a render call produced: files written and, per figure that could not be, why."""
+    """What a render call produced: files written, per figure that could not be, why, and
+    notes for the user (an experiment that has nothing to plot)."""
 
     written: list[Path] = field(default_factory=list)
     failed: dict[str, str] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
+
+
+NOTHING_TO_PLOT = ("no figures: nothing varies in its sweep; list the plots it needs in "
+                   "[[report.plot]], or draw its episodes with --episode ID or --where SQL")
 
 
 def render(names: list[str], out: Path, fmt: str = "png",
@@ -108,7 +114,8 @@ def render_experiment(name: str, out: Path, fmt: str = "png", results: Path = Pa
     """Draw an experiment's plots into `out/<name>/`, or with `episodes`/`where` the chapter's
     panels for those episodes (one figure each, `episode_<id>`).
 
-    Drawing the plots replaces the folder's earlier figures, so the page shows the current set.
+    Drawing the plots replaces the plots drawn there before (those its listing names, in any
+    format), so a renamed or dropped plot leaves no stale file; `--episode` figures stay.
     """
     from vsexp.report import plots as pl
     from vsexp.report.frame import plot_frame
@@ -133,10 +140,12 @@ def render_experiment(name: str, out: Path, fmt: str = "png", results: Path = Pa
                 done.written.append(save(fig, folder / f"{stem[:120]}.{fmt}", fmt))
         return done
     plots = experiment_plots(exp, frame)
-    if folder.is_dir():
-        for old in folder.iterdir():
-            if old.suffix.lstrip(".") in FORMATS:
-                old.unlink()
+    if not plots:
+        done.notes.append(f"{name}: {NOTHING_TO_PLOT}")
+    if (folder / LISTING).is_file():  # the plots drawn last time (episode figures stay)
+        for stem, _ in read_listing(folder):
+            for f in FORMATS:
+                (folder / f"{stem}.{f}").unlink(missing_ok=True)
     listing = []
     for p in plots:
         try:
@@ -172,15 +181,15 @@ def split_names(requested: list[str], all_: bool, results: Path) -> tuple[list[s
     from vsexp import store
     from vsexp.report.registry import for_experiment, names, resolve
 
-    chapter = chapter_experiments()
+    chapter_names = chapter_experiments()
     stored = [n for n, m in store.list_experiments(results) if m is not None] \
         if Path(results).is_dir() else []
     if all_:
-        return names(), [n for n in stored if n not in chapter]
+        return names(), [n for n in stored if n not in chapter_names]
     figs: list[str] = []
     exps: list[str] = []
     for raw in requested:
-        if raw in chapter:
+        if raw in chapter_names:
             figs += [f for f in for_experiment(raw) if f not in figs]
         elif raw in stored:
             exps.append(raw)
