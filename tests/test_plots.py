@@ -455,9 +455,9 @@ def test_help_imports_no_plotting_or_data_library(args):
     import subprocess
     import sys
 
-    code = (f"import sys; sys.argv = ['vsexp', *{args!r}]\n"
-            "from vsexp.cli import main\n"
-            "try:\n    main()\nexcept SystemExit:\n    pass\n"
+    code = ("import sys\n"
+            "from vsexp.cli import main\n"  # args given: main returns instead of os._exit
+            f"try:\n    main({args!r}, prog_name='vsexp')\nexcept SystemExit:\n    pass\n"
             "print(sorted(m for m in ('matplotlib', 'pandas', 'duckdb') if m in sys.modules))")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           check=True)
