@@ -410,6 +410,27 @@ def test_page_has_a_section_per_experiment_in_order(results, tmp_path):
     assert 'id="plots_grid-heatmap_controller_gain_controller_jacobian"' in grid
 
 
+def test_a_study_section_answers_in_sentences_from_its_stored_numbers(results, tmp_path):
+    """The Chaumette study's claims come back on the page as sentences whose numbers are the
+    stored runs' (`expect.sentences` of the outcomes re-checked there); an experiment without
+    claims has no such answer."""
+    from vsexp import expect, store
+
+    html = page.build(results, tmp_path / "figs")
+    at = html.index('<h2 id="chaumette_rotation">')
+    section = html[at:html.index("<h2 ", at + 1)]
+    stored = store.Store(results, "chaumette_rotation")
+    manifest, runs = stored.read_manifest(), stored.load_runs()
+    said = expect.sentences(expect.check(page.stored_expect(manifest), runs))
+    assert len(said) == 6 and all(s.endswith("— holds.") for s in said)
+    assert "<h3>What the stored numbers show</h3>" in section
+    for sentence in said:
+        assert page.html.escape(sentence) in section
+    assert said[0].startswith("The current Jacobian fails at a half turn: ")
+    grid = html[html.index('<h2 id="plots_grid">'):]
+    assert "What the stored numbers show" not in grid.split("<h2 ", 2)[1]
+
+
 def test_readme_report_table_fits_the_readme_experiment(tmp_path):
     import re
 

@@ -99,8 +99,20 @@ def expectations_html(manifest: dict, runs: pd.DataFrame) -> str:
         items.append(f"<li>{mark} — <code>{html.escape(text)}</code></li>")
     held = sum(o.ok for o in outcomes)
     cls = "pass" if held == len(outcomes) else "fail"
-    return (f'<p class="{cls}">{held} of {len(outcomes)} expectations hold.</p>'
+    return (answer_html(outcomes)
+            + f'<p class="{cls}">{held} of {len(outcomes)} expectations hold.</p>'
             f"<ul>{''.join(items)}</ul>")
+
+
+def answer_html(outcomes: list) -> str:
+    """A study's answer: one sentence per expectation, its claim and the stored numbers
+    (`vsexp.expect.sentences`), where the expectations make claims; '' where none does."""
+    from vsexp import expect as ex
+
+    if not any(o.claim for o in outcomes):
+        return ""
+    said = "".join(f"<li>{html.escape(s)}</li>" for s in ex.sentences(outcomes))
+    return f'<h3>What the stored numbers show</h3><ul class="answer">{said}</ul>'
 
 
 def source_text(manifest: dict) -> str:
