@@ -143,7 +143,9 @@ def test_force_and_resume_remove_only_files_vsexp_wrote(stored, copy):
 
 
 @pytest.mark.parametrize("command", [["run", "{sweep}"], ["plan", "{sweep}"], ["ls"],
-                                     ["show", NAME], ["check", NAME], ["query", "SELECT 1"]])
+                                     ["show", NAME], ["check", NAME], ["query", "SELECT 1"],
+                                     ["report", NAME], ["plot", NAME, "--x", "rep", "--y",
+                                                        "steps"]])
 def test_an_empty_results_folder_is_refused(stored, tmp_path, monkeypatch, command):
     monkeypatch.chdir(tmp_path)
     r = _cli(*[str(stored[0]) if a == "{sweep}" else a for a in command], "--results", "")

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import click
 
+from vsexp.cli import RESULTS_OPTION
 from vsexp.errors import VsexpError
 
 EPILOG = """\b
@@ -30,8 +31,7 @@ Examples:
               show_default=True, help="File format of the figures.")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Folder for the figures  [default: RESULTS/figures]")
-@click.option("--results", type=click.Path(file_okay=False, path_type=Path),
-              default=Path("results"), show_default=True, help="The result database.")
+@RESULTS_OPTION
 @click.option("--index/--no-index", default=None,
               help="Write RESULTS/index.html  [default: with --all]")
 @click.option("--list", "list_", is_flag=True, help="List the figures and what they need.")

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import click
 
+from vsexp.cli import RESULTS_OPTION
 from vsexp.errors import SpecError, VsexpError
 from vsexp.plotspec import KINDS
 
@@ -58,8 +59,7 @@ def _stem(kind: str, x: tuple[str, ...], y: tuple[str, ...]) -> str:
               help="File format  [default: from --out's suffix, else png]")
 @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="The file to write  [default: RESULTS/plots/NAME/KIND_Y_by_X.png]")
-@click.option("--results", type=click.Path(file_okay=False, path_type=Path),
-              default=Path("results"), show_default=True, help="The result database.")
+@RESULTS_OPTION
 def plot(name: str, x: tuple[str, ...], y: tuple[str, ...], hue: str | None,
          facet: str | None, z: tuple[str, ...], where: str | None, kind: str | None,
          title: str | None, fmt: str | None, out: Path | None, results: Path) -> None:
