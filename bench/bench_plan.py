@@ -29,8 +29,7 @@ _PEAK = ("import atexit, sys\n"
          "    sys.stderr.write(f'\\nVmHWM {kb[0]}\\n')\n"
          "atexit.register(peak)\n"
          "from vsexp.cli import main\n"
-         "sys.argv = ['vsexp', *sys.argv[1:]]\n"
-         "main()\n")
+         "main(sys.argv[1:], prog_name='vsexp')\n")  # args given: exits through atexit
 
 
 def plan(path: Path, results: Path) -> tuple[float, float, int]:

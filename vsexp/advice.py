@@ -37,19 +37,26 @@ FLOOR_QUANTILE = 0.05  # eterm below σ·chi.ppf(FLOOR_QUANTILE, m): a step at t
 SAFE_QUANTILE = 0.95  # the eterm suggested instead: a step at the goal stops with 95 % chance
 
 
+BATCH = 1 << 16
+"""Episodes per array pass: a plan of 10^7 episodes then holds a few batches' poses and points
+at a time, never all of them."""
+
+
 def _groups(exp: Experiment, table: pd.DataFrame) -> Iterator[tuple[dict[str, Any], np.ndarray]]:
     """(parameters of the group's first episode, row positions) for each structural group (the
-    table's `group` column, `vsexp.sweep`): its episodes share the controller type, the fov rule
-    and the target's layout."""
-    for where in table.groupby("group", sort=False).indices.values():
-        yield episode_params(exp, table.iloc[where[0]]), np.asarray(where)
+    table's `group` column, `vsexp.sweep`), in batches of at most `BATCH` rows: its episodes
+    share the controller type, the fov rule and the target's layout."""
+    for where in table.groupby("group", sort=False, observed=True).indices.values():
+        params = episode_params(exp, table.iloc[where[0]])
+        for start in range(0, len(where), BATCH):
+            yield params, np.asarray(where[start:start + BATCH])
 
 
 def _numbers(exp: Experiment, table: pd.DataFrame, where: np.ndarray, key: str,
              fallback: float = np.nan) -> np.ndarray:
     """Per-episode values (len(where),) of a numeric key; `fallback` where it is unset."""
     if key in exp.sweep.swept_keys():
-        return table[key].to_numpy(dtype=float)[where]
+        return table[key].iloc[where].to_numpy(dtype=float)
     base = exp.base[key]
     return np.full(len(where), fallback if base is None else float(base))
 
@@ -57,7 +64,7 @@ def _numbers(exp: Experiment, table: pd.DataFrame, where: np.ndarray, key: str,
 def _poses(exp: Experiment, table: pd.DataFrame, where: np.ndarray, key: str) -> np.ndarray:
     """Per-episode pose matrices (len(where), 4, 4) of a pose key."""
     if key in exp.sweep.swept_keys():
-        return parse_poses(table[key].to_numpy()[where].tolist(), key=key)
+        return parse_poses(table[key].iloc[where].tolist(), key=key)
     return np.broadcast_to(parse_pose(exp.base[key], key=key), (len(where), 4, 4))
 
 
