@@ -15,7 +15,8 @@ __version__ = "0.1.0"
 # version are not mixed with new ones.
 ENGINE_VERSION = "3"
 # 3: PBVS carries its pose estimate through each step's motion (any gain in (0, 1] converges);
-#    photometric noise on grey levels; per-episode target planes; final_err_px at the final pose.
+#    photometric noise on grey levels; per-episode target planes; final_err_px at the final pose;
+#    max_jcond of the matrix the law inverts (the mean one for jacobian = "mean").
 
 _LAZY = {
     "CentralCamera": "vsexp.camera",

@@ -319,7 +319,7 @@ def _simulate(task: Task, ep: Episodes) -> EngineResult:
             v *= w.gain
             singular = ~(ratio > w.cond_limit ** -2)
             if record or k == 0:
-                jcond = condition_number(L if L is not None else st["L_star"])
+                jcond = condition_number(_jacobian_used(task, L, st.get("L_star")))
                 np.fmax(st["max_jcond"], jcond, out=st["max_jcond"])
                 singular |= jcond > w.cond_limit
         else:
@@ -399,6 +399,17 @@ def _depth_for_jacobian(task: Task, ep: Episodes, obs: Observation, inv_z: Array
     if task.depth == "estimate":  # the point-feature estimator: one feature, its 1/Z (B, N)
         return [inv_z]
     return task.features.depth_constant(ep.depth)
+
+
+def _jacobian_used(task: Task, L, L_star) -> Array:
+    """The interaction matrix (B, m, 6) the law inverts this step, whose condition number the
+    summary reports: the current or the desired one, the mean of the two for "mean", and the
+    current one for "second_order" (the desired one's pseudo-inverse is fixed for the episode)."""
+    if task.jacobian == "desired":
+        return L_star
+    if task.jacobian == "mean":
+        return 0.5 * (L + L_star)
+    return L
 
 
 def _ibvs_velocity(task: Task, L, L_star, pinv_star, e: Array) -> tuple[Array, Array]:
