@@ -160,7 +160,6 @@ def test_bad_input_is_one_line_and_exit_2(results, tmp_path, args, message):
 
 
 @pytest.mark.parametrize("args", [
-    ["run", "missing.toml"],
     ["run", "{smoke}", "--workers", "0"],
     ["run", "{smoke}", "--executor", "slurm"],
     ["run", "{smoke}", "--limit", "0"],
@@ -199,3 +198,12 @@ def test_damaged_results_and_unwritable_folders_are_one_line_errors(tmp_path):
     blocker.write_text("")
     r = _invoke("run", SMOKE[0], "--results", blocker / "results", "-q")
     assert r.exit_code == 2 and r.output.startswith("error: ") and "Traceback" not in r.output
+
+
+@pytest.mark.parametrize("command", ["run", "plan"])
+def test_a_missing_experiment_file_is_one_line(tmp_path, command):
+    r = CliRunner().invoke(main, [command, str(tmp_path / "nosuch.toml"), "--results",
+                                  str(tmp_path)])
+    assert r.exit_code == 2
+    assert r.output.strip().splitlines() == [f"error: {tmp_path / 'nosuch.toml'}: no such "
+                                             "experiment file"]

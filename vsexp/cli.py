@@ -38,8 +38,8 @@ class _ResultsPath(click.Path):
 RESULTS_OPTION = click.option(
     "--results", type=_ResultsPath(file_okay=False, path_type=Path), default=Path("results"),
     show_default=True, help="The result database (one folder per experiment).")
-EXPERIMENT_ARGUMENT = click.argument(
-    "experiment", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+EXPERIMENT_ARGUMENT = click.argument(  # checked by the spec: a missing file is one line, exit 2
+    "experiment", type=click.Path(path_type=Path))
 MAX_TRACE_OPTION = click.option(
     "--max-trace-gb", type=click.FloatRange(min=0), default=50.0, show_default=True,
     help="Refuse a run whose stored traces could exceed this many GB.")
