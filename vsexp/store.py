@@ -566,7 +566,7 @@ def load(name: str, results: str | Path = "results") -> tuple[pd.DataFrame, pd.D
     `name`, as pandas DataFrames in sweep-table order (and step order); for notebooks. Exactly
     what the manifest records.
 
-    >>> runs, traces = load("ibvs_depth")          # doctest: +SKIP
+    >>> runs, traces = load("ch15_ibvs_depth")     # doctest: +SKIP
     >>> runs.groupby("controller.depth").steps.median()  # doctest: +SKIP
     """
     store = Store(results, name)
