@@ -18,7 +18,7 @@ from matplotlib.collections import PolyCollection
 from vsexp import plotspec, store
 from vsexp.cli import main
 from vsexp.errors import VsexpError
-from vsexp.report import data, page
+from vsexp.report import data, page, plots
 from vsexp.report.frame import plot_frame, select
 from vsexp.report.plots import draw_plot, episode_figure
 from vsexp.report.render import experiment_plots
@@ -127,9 +127,19 @@ def test_band_plot_draws_the_stored_medians_one_line_per_hue(results):
     assert [ax.get_ylabel() for ax in axes] == [
         "steps (median, 10–90 %)", "final feature error (px) (median, 10–90 %)",
         "final position error (m) (median, 10–90 %)"]
-    assert _legend_texts(fig) == ["current", "desired"]
+    unconverged = runs.groupby(["controller.jacobian", "controller.gain"])["status"].apply(
+        lambda s: (s != "converged").any())
+    assert unconverged.any()  # some medians include episodes that did not converge ...
+    assert _legend_texts(fig) == ["current", "desired", plots.UNCONVERGED]  # ... and say so
     colours = None
     for ax, metric in zip(axes, p.y, strict=True):
+        hollow = np.concatenate([c.get_offsets() for c in ax.collections
+                                 if not isinstance(c, PolyCollection)
+                                 and len(c.get_offsets())])
+        want_hollow = [(g, runs[(runs["controller.jacobian"] == j)
+                                & (runs["controller.gain"] == g)][metric].median())
+                       for (j, g), bad in unconverged.items() if bad]
+        np.testing.assert_allclose(sorted(map(tuple, hollow)), sorted(want_hollow))
         assert ax.get_xlabel() == "controller.gain"
         assert len(ax.lines) == 2  # one per Jacobian
         assert len([c for c in ax.collections if isinstance(c, PolyCollection)]) == 2  # bands

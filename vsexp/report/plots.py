@@ -84,12 +84,29 @@ def _log_if_wide(ax: Axes, y: str, values: np.ndarray) -> None:
         ax.set_yscale("log")
 
 
+UNCONVERGED = "hollow: not every episode converged"
+
+
+def _mark_unconverged(ax: Axes, g: pd.DataFrame, x: str, keys: list[Any], xs: np.ndarray,
+                      med: np.ndarray, color: str) -> bool:
+    """Hollow markers on the medians (len(keys),) whose episodes did not all converge, so that a
+    diverged or singular episode's steps or error do not read as a good result; True if any."""
+    if "status" not in g:
+        return False
+    done = g["status"].eq("converged").groupby(g[x], sort=False).mean()
+    some = np.array([done.get(k, 1.0) < 1.0 for k in keys], dtype=bool)
+    if some.any():
+        ax.scatter(xs[some], med[some], s=40, facecolors="white", edgecolors=color,
+                   linewidths=1.4, zorder=3)
+    return bool(some.any())
+
+
 def lines(ax: Axes, df: pd.DataFrame, frame: pd.DataFrame, x: str, y: str, hue: str | None,
           band: bool) -> None:
     """Median of y per x value, one line per hue value; `band` shades the 10-90 % range."""
     pos, numeric = _positions(frame, x)
     cmap = colors(frame, hue)
-    drawn = []
+    drawn, mixed = [], False
     for v, g in _groups(df, frame, hue):
         stats = g.groupby(x, sort=False)[y].quantile([0.1, 0.5, 0.9]).unstack()
         keys = [k for k in pos if k in stats.index]
@@ -99,7 +116,11 @@ def lines(ax: Axes, df: pd.DataFrame, frame: pd.DataFrame, x: str, y: str, hue: 
         ax.plot(xs, q[:, 1], "-o", ms=3.5, color=color, label=None if v is None else text(v))
         if band:
             ax.fill_between(xs, q[:, 0], q[:, 2], color=color, alpha=0.18, lw=0)
+        mixed |= _mark_unconverged(ax, g, x, keys, xs, q[:, 1], color)
         drawn.append(q)
+    if mixed:  # one legend entry says what the hollow markers mean
+        ax.scatter([], [], s=40, facecolors="white", edgecolors="0.3", linewidths=1.4,
+                   label=UNCONVERGED)
     _categories(ax, pos, numeric)
     ax.set_xlabel(label(x))
     ax.set_ylabel(label(y) + (" (median, 10–90 %)" if band else " (median)"))
