@@ -84,7 +84,7 @@ def _log_if_wide(ax: Axes, y: str, values: np.ndarray) -> None:
         ax.set_yscale("log")
 
 
-UNCONVERGED = "hollow: not every episode converged"
+UNCONVERGED = "not all converged"
 
 
 def _mark_unconverged(ax: Axes, g: pd.DataFrame, x: str, keys: list[Any], xs: np.ndarray,
