@@ -66,7 +66,9 @@ def test_noise_floor_counts_only_the_episodes_below_it(tmp_path: Path) -> None:
     assert f"Raise controller.eterm to {0.5 * chi.ppf(0.95, 8):.3g} px" in warning
     assert "fixed controller.niter" in warning
     # above the floor, another law, or no noise: nothing to say
-    for extra in ("controller.eterm=2.0", "controller.type=pbvs", "sweep.grid.noise.sigma=[0]"):
+    # (eterm = 0: a fixed niter, chosen on purpose)
+    for extra in ("controller.eterm=2.0", "controller.eterm=0", "controller.type=pbvs",
+                  "sweep.grid.noise.sigma=[0]"):
         exp = load_experiment(write(tmp_path, text), [extra])
         assert noise_floor(exp, expand(exp)) == [], extra
 

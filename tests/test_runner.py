@@ -241,7 +241,9 @@ def test_numpy_warnings_of_extreme_values_are_one_line_each(sweep, tmp_path):
     # The engine ends such episodes with a status and silences numpy where it does so; any
     # warning that still escaped would come back as one `note:` line per distinct text.
     notes = [line for line in out.splitlines() if line.startswith("note: numpy warned")]
-    rest = [line for line in out.splitlines() if line not in notes]
+    advice = [line for line in out.splitlines() if line.startswith("warning: ")]
+    assert [a.split(" is below")[0] for a in advice] == ["warning: controller.eterm"]  # plan's
+    rest = [line for line in out.splitlines() if line not in notes + advice]
     assert len(rest) == 2 and "Warning" not in "".join(rest)  # "new run: ..." and the summary
     assert len(notes) == len(set(notes)) <= 1
 

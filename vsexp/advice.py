@@ -98,7 +98,8 @@ def noise_floor(exp: Experiment, table: pd.DataFrame) -> list[str]:
         sigma = _numbers(exp, table, where, "noise.sigma")
         eterm = _numbers(exp, table, where, "controller.eterm", DEFAULT_ETERM["ibvs"])
         niter = _numbers(exp, table, where, "controller.niter")
-        low = (sigma > 0) & (eterm < sigma * chi.ppf(FLOOR_QUANTILE, m))
+        # eterm = 0 is a deliberate fixed niter: nothing to warn about
+        low = (sigma > 0) & (eterm > 0) & (eterm < sigma * chi.ppf(FLOOR_QUANTILE, m))
         if not low.any():
             continue
         affected += int(low.sum())

@@ -535,6 +535,11 @@ def run(exp: Any, results: str | Path = "results", *, chunk_size: int | None = N
         if plan.conflict:
             raise VsexpError(f"{store.root}: {plan.conflict}; rerun with --force to discard the "
                              "stored results and start afresh")
+        if plan.manifest is None:  # a new run: what `vsexp plan` would have warned about
+            from vsexp.advice import advise
+
+            for warning in advise(exp, plan.episodes):
+                say(f"warning: {warning}")
         manifest = plan.manifest or _new_manifest(plan)
         say(describe(plan, discarding))
         todo = plan.todo()
