@@ -153,3 +153,11 @@ def test_bad_parts_are_refused_with_a_clear_line(tmp_path, text, sets, needles):
     for n in needles:
         assert n in str(e.value), str(e.value)
     assert "\n" not in str(e.value)
+
+
+def test_an_unquoted_part_key_in_a_sweep_says_to_quote_it(tmp_path):
+    """`initial.pose.yaw = [...]` unquoted is TOML for a table {yaw = [...]} under initial.pose."""
+    path = tmp_path / "unquoted.toml"
+    path.write_text("[sweep.grid]\ninitial.pose.yaw = [0, 1]\n")
+    with pytest.raises(SpecError, match=r'quote the dotted key: "initial\.pose\.yaw"'):
+        load_experiment(path)

@@ -246,6 +246,11 @@ def _range(key: str, spec: Any, src: Source, where: str) -> tuple[str, float, fl
             raise src.error(where, f"got {name} = {_short(args)}; expected {name} = [start, stop, "
                             f"n] with n a positive integer, at most {_MAX_EPISODES:,}")
         return name, float(args[0]), float(args[1]), int(args[2])
+    parts = [f"{key}.{p}" for p in spec if f"{key}.{p}" in PART_PARAMS] \
+        if isinstance(spec, Mapping) else []
+    if parts:  # `initial.pose.yaw = [...]` unquoted is TOML for a table {yaw = [...]}
+        raise src.error(where, f"got {_short(spec)}; to sweep a part of a pose, quote the dotted "
+                        f'key: "{parts[0]}" = [...]')
     raise src.error(where, f"got {_short(spec)}; expected a list of values or "
                     "{linspace = [a, b, n]} / {logspace = [a, b, n]}"
                     + (suggest(str(next(iter(spec))), RANGES) if isinstance(spec, Mapping)
