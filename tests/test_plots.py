@@ -543,3 +543,13 @@ def test_report_of_a_sweep_whose_metrics_never_change_draws_its_outcomes(tmp_pat
     assert r.output.strip() == f"wrote {res / 'figures' / 'ff' / 'status_by_controller_grid.png'}"
     r = _cli("plot", "ff", "--kind", "paths", "--results", res)  # no goal, no paths to draw
     assert r.exit_code == 2 and "is a flow field, which does not servo" in r.output, r.output
+
+
+def test_axis_labels_carry_the_parameters_units():
+    """Units come from the parameter docs, also where the doc says more after the unit."""
+    from vsexp.report.frame import label
+
+    assert label("noise.sigma") == "noise.sigma (px)"  # "(px; for photometric features, ...)"
+    assert label("camera.f") == "camera.f (m)"
+    assert label("initial.pose.yaw") == "initial.pose.yaw (rad)"
+    assert label("controller.gain") == "controller.gain"  # no unit

@@ -51,8 +51,8 @@ def label(column: str) -> str:
 
     p = PARAMS.get(column)
     if p is not None:
-        unit = re.search(r"\(([^()]+)\)\s*$", p.doc)
-        if unit and unit.group(1) in UNITS:
+        unit = re.search(r"\((" + "|".join(UNITS) + r")[;,)]", p.doc)  # "(px; ...)" too
+        if unit:
             return f"{column} ({unit.group(1)})"
     return column
 
