@@ -167,6 +167,8 @@ def test_heatmap_cells_equal_the_stored_numbers(results):
                 want = (sub["status"] == "converged").mean() if z == "converged" else \
                     sub["steps"].median()
                 assert cells[i, j] == pytest.approx(want)
+                if z == "steps" and want >= 10:  # written as the number of steps it is
+                    assert f"{want:.0f}" in [t.get_text() for t in ax.texts]
         assert [t.get_text() for t in ax.get_xticklabels()] == ["0.04", "0.08", "0.16"]
         assert [t.get_text() for t in ax.get_yticklabels()] == ["current", "desired"]
     bars = [a.get_ylabel() for a in fig.get_axes() if a.get_label() == "<colorbar>"]

@@ -184,7 +184,8 @@ def heatmap(ax: Axes, df: pd.DataFrame, frame: pd.DataFrame, x: str, y: str, z: 
     mid = (finite.min() + finite.max()) / 2 if len(finite) else 0
     size = 7 if len(xs) <= 6 else 6
     for (r, c), v in np.ndenumerate(grid):
-        cell = "–" if not np.isfinite(v) else "0" if abs(v) < 1e-9 else f"{v:.2g}"
+        cell = ("–" if not np.isfinite(v) else "0" if abs(v) < 1e-9
+                else f"{v:.0f}" if 10 <= abs(v) < 1e5 else f"{v:.2g}")  # 145, not 1.4e+02
         ax.text(c, r, cell, ha="center", va="center", fontsize=size,
                 color="white" if np.isfinite(v) and v < mid else "black")
     ax.figure.colorbar(im, ax=ax, label=f"fraction {z}" if fraction else f"{label(z)} (median)")
