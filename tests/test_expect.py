@@ -367,3 +367,19 @@ def test_groups_over_no_episodes_still_give_a_failing_outcome(tmp_path: Path) ->
     assert math.isnan(o.value) and not o.ok
     assert sentences([o]) == ["Median steps undefined (no episodes) at controller.depth=10 "
                               "(expected ≤ 9) — does not hold."]
+
+
+def test_sentence_for_an_infinite_metric(tmp_path: Path) -> None:
+    # a singular Jacobian's condition number is inf: the sentence says so (int(inf) raised)
+    exp = load(tmp_path, SWEEP + '[expect]\n"max.max_jcond" = { max = 1e6 }\n')
+    runs = runs_for(exp, {"true": 1, "1.0": 1, "10.0": 1})
+    runs["max_jcond"] = np.where(runs["controller.depth"] == "10.0", np.inf, 10.0)
+    (said,) = sentences(check(exp.expect, runs))
+    assert said == ("Largest Jacobian condition number inf (expected ≤ 1e+06) — does not hold.")
+
+
+def test_an_empty_list_of_bounds_is_refused(tmp_path: Path) -> None:
+    # `converged_fraction = []` expected nothing, and so could never fail
+    with pytest.raises(SpecError, match="empty list") as e:
+        load(tmp_path, SWEEP + "[expect]\nconverged_fraction = []\n")
+    assert e.value.key == "expect.converged_fraction"

@@ -347,6 +347,10 @@ def _parse_compare(i: int, table: Any, src: Source, sweep: Sweep) -> Compare:
 
 def parse_expect(flat: Mapping[str, Any], src: Source, sweep: Sweep) -> Expect:
     """Validate a flattened [expect] (`flatten_expect`) against the experiment's sweep."""
+    for n, ts in flat["metrics"].items():
+        if isinstance(ts, list) and not ts:
+            raise src.error(f"expect.{n}", "empty list; expected a bound such as {min = 0.9} "
+                            "or a list of them")
     checks = tuple(
         _parse_check(n, t, src, sweep, f"expect.{n}[{i}]" if isinstance(ts, list) else "")
         for n, ts in flat["metrics"].items()
@@ -547,7 +551,7 @@ def _measured(v: float, metric: str) -> str:
         return "undefined (no episodes)"
     if SHORTCUTS.get(metric, metric).startswith("fraction_status."):
         return f"{v:.2f}"
-    if v == int(v) and abs(v) < 1e15:
+    if abs(v) < 1e15 and v == int(v):  # inf (a singular Jacobian's condition) is not a count
         return f"{int(v)}"
     return f"{v:.3g}"
 
