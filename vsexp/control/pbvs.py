@@ -30,8 +30,9 @@ REFIT_SIGMAS = 3.0
 def solvepnp(P_g: Array, uv: Array, K: Array) -> Array:
     """OpenCV's iterative PnP for each episode: T_c_g (B, 4, 4) from P_g (B, N, 3), uv (B, N, 2).
 
-    A per-episode loop: used only to initialise an episode, never inside the servo loop. Where
-    OpenCV cannot solve (degenerate geometry), that episode's pose is NaN rather than an error.
+    A per-episode loop: used to initialise an episode, and in the servo loop only for the
+    episodes `track_pose` re-solves. Where OpenCV cannot solve (degenerate geometry), that
+    episode's pose is NaN rather than an error.
     """
     import cv2  # here, not at the top: most sweeps never estimate a pose, and it costs start-up
 
