@@ -351,3 +351,25 @@ def test_max_jcond_is_that_of_the_matrix_the_law_inverts():
     current = IBVS(cam, pose0=pose0, pstar=pstar, jacobian="current").run()
     assert mean.status == "singular" and mean.summary["max_jcond"].iloc[0] > 1e12
     assert current.status == "converged" and current.summary["max_jcond"].iloc[0] < 1e3
+
+
+def test_pbvs_tracking_keeps_a_finite_estimate_over_a_failed_refit():
+    """Where the refined estimate's residual is finite but the fresh PnP solution puts a point
+    behind its camera (a NaN residual), the refined estimate is kept (the better of the two)."""
+    from vsexp.control import pbvs
+
+    B = 400
+    rng = np.random.default_rng(0)
+    P_g = np.broadcast_to(targets.mkgrid(2, 0.5), (B, 4, 3)).copy()
+    T_true = np.broadcast_to(se3.trans(0, 0, 1), (B, 4, 4)).copy()
+    uv0, _ = cam.project(targets.mkgrid(2, 0.5), pose=se3.inv(se3.trans(0, 0, 1)))
+    uv = np.asarray(uv0, dtype=float)[None] + rng.normal(0, 200, (B, 4, 2))  # wild measurements
+    refined, residual = pbvs.refine_pose(T_true, P_g, uv, cam)
+    fresh = pbvs.reprojection_rms(pbvs.solvepnp(P_g, uv, np.broadcast_to(cam.K, (B, 3, 3))),
+                                  P_g, uv, cam)
+    case = np.isfinite(residual) & np.isnan(fresh)
+    assert case.sum() > 10  # the situation arises
+    out = pbvs.track_pose(T_true, P_g, uv, CentralCamera(np.full(B, 8e-3)), np.zeros(B))
+    np.testing.assert_array_equal(out[case], refined[case])
+    kept = pbvs.reprojection_rms(out, P_g, uv, cam)
+    assert np.all(np.isfinite(kept[np.isfinite(residual) | np.isfinite(fresh)]))

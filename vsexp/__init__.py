@@ -16,7 +16,8 @@ __version__ = "0.1.0"
 ENGINE_VERSION = "3"
 # 3: PBVS carries its pose estimate through each step's motion (any gain in (0, 1] converges);
 #    photometric noise on grey levels; per-episode target planes; final_err_px at the final pose;
-#    max_jcond of the matrix the law inverts (the mean one for jacobian = "mean").
+#    max_jcond of the matrix the law inverts (the mean one for jacobian = "mean"); a PnP refit
+#    replaces a finite estimate only when its residual is smaller.
 
 _LAZY = {
     "CentralCamera": "vsexp.camera",

@@ -112,7 +112,8 @@ def track_pose(T_pred: Array, P_g: Array, uv: Array, cam: CentralCamera,
         model = cam.take(refit)
         T_new = solvepnp(P_g[refit], uv[refit], model.K)
         r_new = reprojection_rms(T_new, P_g[refit], uv[refit], model)
-        better = ~(residual[refit] <= r_new)  # a NaN residual is never the better one
+        old = residual[refit]
+        better = np.isnan(old) | (r_new < old)  # a NaN residual is never the better one
         sub = T[refit]
         sub[better] = T_new[better]
         T[refit] = sub
