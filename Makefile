@@ -49,7 +49,7 @@ figures: $(STAMP)
 		$(BIN)/vsexp run "$$f" --results $(RESULTS) --workers 2 --quiet || { echo "FAILED: $$f"; status=1; }; \
 	done; \
 	$(BIN)/vsexp report --all --results $(RESULTS) || status=1; \
-	echo "The chapter's figures: file://$(CURDIR)/$(RESULTS)/index.html"; \
+	echo "The chapter's figures: file://$(abspath $(RESULTS))/index.html"; \
 	exit $$status
 
 ## studies: run every exercise study (resuming what is stored), then rebuild the report;
@@ -60,7 +60,7 @@ studies: $(STAMP)
 		$(BIN)/vsexp run "$$f" --results $(RESULTS) --workers 2 --quiet || { echo "FAILED: $$f"; status=1; }; \
 	done; \
 	$(BIN)/vsexp report --all --results $(RESULTS) || status=1; \
-	echo "The studies: file://$(CURDIR)/$(RESULTS)/index.html"; \
+	echo "The studies: file://$(abspath $(RESULTS))/index.html"; \
 	exit $$status
 
 clean:
