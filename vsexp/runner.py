@@ -285,12 +285,15 @@ def estimate_bytes(plan: Plan) -> tuple[int, int]:
     return runs, n * steps * per_step
 
 
-def _value(plan: Plan, key: str, reduce: Callable = lambda v: v[0]) -> Any:
-    """A parameter's value: from the sweep if swept (reduced over episodes), else the base."""
-    if key in plan.episodes.columns:
+def _value(plan: Plan, key: str, reduce: Callable = lambda v: v[0],
+           rows: pd.DataFrame | None = None) -> Any:
+    """A parameter's value over `rows` (default: the plan's episodes): from the sweep if swept
+    (`reduce` over its distinct values, in order), else the base."""
+    table = plan.episodes if rows is None else rows
+    if key in table.columns:
         from vsexp.spec import decode_cell
 
-        return reduce([decode_cell(key, v) for v in pd.unique(plan.episodes[key])])
+        return reduce([decode_cell(key, v) for v in pd.unique(table[key])])
     return plan.exp.base[key]
 
 
@@ -650,21 +653,15 @@ def default_chunk_timeout(plan: Plan, chunk: Chunk) -> float:
     """A generous time limit in seconds for one chunk: its episodes x the most steps any of them
     may take x a bound on one episode-step (which grows with the feature values), at least
     CHUNK_TIMEOUT_FLOOR_S."""
-    from vsexp.spec import decode_cell, n_target_points
+    from vsexp.spec import n_target_points
 
     rows = plan.episodes.iloc[chunk.rows]
-
-    def values(key: str) -> list[Any]:
-        if key in rows.columns:
-            return [decode_cell(key, v) for v in rows[key]]
-        return [plan.exp.base[key]]
-
-    niter = max(int(n) for n in values("controller.niter"))
+    niter = int(_value(plan, "controller.niter", max, rows))
     keys = ("target.type", "target.n", "target.points")
-    points = n_target_points({k: values(k)[0] for k in keys})
+    points = n_target_points({k: _value(plan, k, rows=rows) for k in keys})
     feature_values = 2 * points
-    if "ibvs_photometric" in values("controller.type"):
-        feature_values = max(feature_values, max(int(g) for g in values("photometric.grid")) ** 2)
+    if "ibvs_photometric" in _value(plan, "controller.type", list, rows):
+        feature_values = max(feature_values, int(_value(plan, "photometric.grid", max, rows)) ** 2)
     step = STEP_BOUND_S + STEP_BOUND_PER_VALUE_S * feature_values
     return max(CHUNK_TIMEOUT_FLOOR_S, chunk.size * niter * step)
 
