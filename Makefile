@@ -41,27 +41,26 @@ bench: $(STAMP)
 	@if [ -f bench/bench_runner.py ]; then $(BIN)/python bench/bench_runner.py; fi
 	$(BIN)/python bench/bench_plan.py
 
-## figures: run every chapter experiment (resuming what is stored) and rebuild the report;
-## the page is built even if one experiment fails, and the exit code then says so
-figures: $(STAMP)
+# Run every experiment of folder $(1), resuming what is stored, then rebuild the report; the page
+# is built even if one experiment fails, and the exit code then says so. $(2) names the page.
+define run_folder
 	@status=0; \
-	for f in experiments/chapter/*.toml; do \
+	for f in $(1)/*.toml; do \
 		$(BIN)/vsexp run "$$f" --results $(RESULTS) --workers 2 --quiet || { echo "FAILED: $$f"; status=1; }; \
 	done; \
 	$(BIN)/vsexp report --all --results $(RESULTS) || status=1; \
-	echo "The chapter's figures: file://$(abspath $(RESULTS))/index.html"; \
+	echo "$(2): file://$(abspath $(RESULTS))/index.html"; \
 	exit $$status
+endef
 
-## studies: run every exercise study (resuming what is stored), then rebuild the report;
-## like figures, the page is built even if one study fails, and the exit code then says so
-studies: $(STAMP)
-	@status=0; \
-	for f in experiments/exercises/*.toml; do \
-		$(BIN)/vsexp run "$$f" --results $(RESULTS) --workers 2 --quiet || { echo "FAILED: $$f"; status=1; }; \
-	done; \
-	$(BIN)/vsexp report --all --results $(RESULTS) || status=1; \
-	echo "The studies: file://$(abspath $(RESULTS))/index.html"; \
-	exit $$status
+## figures: run every chapter experiment and rebuild the report
+figures: $(STAMP)
+	$(call run_folder,experiments/chapter,The chapter's figures)
+
+## studies: the chapter's experiments first (they share the page, which needs them), then every
+## exercise study, and rebuild the report
+studies: figures
+	$(call run_folder,experiments/exercises,The studies)
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache
