@@ -10,6 +10,7 @@ import warnings
 
 import dask
 import distributed
+from faults import faulty
 from runner_helpers import assert_same_results, frames
 
 from vsexp import runner
@@ -33,16 +34,16 @@ def test_dask_local_cluster_stores_the_rows_of_the_local_pool(sweep, baseline, t
 
 
 def test_dask_exception_and_killed_worker_isolated_then_resumed_by_the_local_pool(sweep, baseline,
-                                                                        tmp_path, monkeypatch):
+                                                                        tmp_path):
     # a task whose worker dies is not retried: it fails at once (and so may a task queued on the
     # same worker; the next run reruns whatever failed)
     with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
         cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                                            dashboard_address=None, silence_logs=logging.ERROR)
     try:
-        monkeypatch.setenv(runner.FAULT_ENV, "raise:001-00001,kill:000-00000")
         res = runner.run(load_experiment(sweep), tmp_path, chunk_size=3, executor="dask",
-                         scheduler=cluster.scheduler_address)
+                         scheduler=cluster.scheduler_address,
+                         worker=faulty(raise_=["001-00001"], kill=["000-00000"]))
         failed = dict(res.failed)
         assert "fault injected" in failed["001-00001"]
         assert "KilledWorker" in failed["000-00000"]
@@ -50,7 +51,6 @@ def test_dask_exception_and_killed_worker_isolated_then_resumed_by_the_local_poo
         assert len(failed) < 6 and res.ran == 16 - sum(sizes[c] for c in failed)
     finally:
         cluster.close()
-    monkeypatch.delenv(runner.FAULT_ENV)
     again = runner.run(load_experiment(sweep), tmp_path, workers=2)
     assert again.ok and again.ran == 16 - res.ran
     assert_same_results(frames(tmp_path, "t_sweep"), baseline)

@@ -22,6 +22,7 @@ from pathlib import Path
 import distributed
 import psutil
 import pytest
+from faults import faulty
 from runner_helpers import ROOT, assert_same_results, cli_process, frames, write_sweep
 
 from vsexp import runner
@@ -278,12 +279,11 @@ def test_scheduler_killed_mid_run_fails_the_rest_in_one_line_each_then_resumes(l
 
 
 def test_unreachable_scheduler_one_line_exit_2_and_the_stored_experiment_untouched(
-        sweep, tmp_path, monkeypatch):
+        sweep, tmp_path):
     # a stored experiment with a failed chunk, which a run that went ahead would rewrite
     results = tmp_path / "r"
-    monkeypatch.setenv(runner.FAULT_ENV, "raise:000-00001")
-    stored = runner.run(load_experiment(sweep), results, chunk_size=5, workers=1)
-    monkeypatch.delenv(runner.FAULT_ENV)
+    stored = runner.run(load_experiment(sweep), results, chunk_size=5, workers=1,
+                        worker=faulty(raise_=["000-00001"]))
     assert [c for c, _ in stored.failed] == ["000-00001"]
     before = _tree(results)
 

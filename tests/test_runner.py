@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 import json
+import re
 import multiprocessing as mp
 import time
+from pathlib import Path
 
+import faults
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from faults import faulty
 from runner_helpers import assert_same_results, cli_process, frames
 
 from vsexp import runner, store
@@ -19,10 +23,12 @@ from vsexp.spec import load_experiment
 
 
 def _run(path, results, *, workers=1, chunk_size=None, limit=None, force=False,
-         overrides=(), executor="local", chunk_timeout=None):
+         overrides=(), executor="local", chunk_timeout=None, worker=None):
     exp = load_experiment(path, list(overrides))
     said: list[str] = []
     extra = {} if chunk_timeout is None else {"chunk_timeout": chunk_timeout}
+    if worker is not None:
+        extra["worker"] = worker
     res = runner.run(exp, results, chunk_size=chunk_size, limit=limit, workers=workers,
                      executor=executor, force=force, say=said.append, **extra)
     return res, said
@@ -66,10 +72,8 @@ def test_parts_carry_versioned_metadata_and_manifest_records_the_run(sweep, tmp_
     assert not (s.root / ".lock").exists()
 
 
-def test_an_exception_marks_its_chunk_and_a_rerun_retries_only_it(sweep, baseline, tmp_path,
-                                                                  monkeypatch):
-    monkeypatch.setenv(runner.FAULT_ENV, "raise:000-00001")
-    res, _ = _run(sweep, tmp_path, workers=2, chunk_size=3)
+def test_an_exception_marks_its_chunk_and_a_rerun_retries_only_it(sweep, baseline, tmp_path):
+    res, _ = _run(sweep, tmp_path, workers=2, chunk_size=3, worker=faulty(raise_=["000-00001"]))
     assert [cid for cid, _ in res.failed] == ["000-00001"] and res.ran == 13
     runs, _ = frames(tmp_path, "t_sweep")
     bad = runs[runs["status"] == "error"]
@@ -77,8 +81,9 @@ def test_an_exception_marks_its_chunk_and_a_rerun_retries_only_it(sweep, baselin
     assert bad["steps"].isna().all()
     m = store.Store(tmp_path, "t_sweep").read_manifest()
     assert m["state"] == "failed" and m["chunks"]["000-00001"]["state"] == "error"
+    assert m["chunks"]["000-00001"]["message"] == f"RuntimeError: {faults.MESSAGE}"
+    assert "Traceback" in m["chunks"]["000-00001"]["detail"]
 
-    monkeypatch.delenv(runner.FAULT_ENV)
     res, said = _run(sweep, tmp_path, workers=2)
     assert res.ok and res.ran == 3 and res.skipped == 13
     assert said == ["resuming: 5 of 6 chunks stored, running 1 (3 episodes, 1 that failed before)"]
@@ -86,10 +91,10 @@ def test_an_exception_marks_its_chunk_and_a_rerun_retries_only_it(sweep, baselin
 
 
 def test_a_worker_killed_inside_a_chunk_is_recorded_and_the_rest_completes(
-        sweep, baseline, tmp_path, monkeypatch):
-    monkeypatch.setenv(runner.FAULT_ENV, "kill:001-00000")
-    res, _ = _run(sweep, tmp_path, workers=2, chunk_size=3)
+        sweep, baseline, tmp_path):
+    res, _ = _run(sweep, tmp_path, workers=2, chunk_size=3, worker=faulty(kill=["001-00000"]))
     assert res.failed == [("001-00000", "worker process exited with code 70")]
+    assert faults.KILLED_EXIT_CODE == 70
     assert res.ran == 13
     runs, _ = frames(tmp_path, "t_sweep")
     ok = runs["status"] != "error"
@@ -196,11 +201,10 @@ def test_a_worker_count_above_the_limit_is_refused_in_one_line(sweep, tmp_path):
     assert not (tmp_path / "t_sweep").exists()
 
 
-def test_a_stopped_worker_times_its_chunk_out_and_the_run_goes_on(sweep, baseline, tmp_path,
-                                                                  monkeypatch):
-    monkeypatch.setenv(runner.FAULT_ENV, "stop:000-00001")
+def test_a_stopped_worker_times_its_chunk_out_and_the_run_goes_on(sweep, baseline, tmp_path):
     t0 = time.monotonic()
-    res, _ = _run(sweep, tmp_path, workers=2, chunk_size=3, chunk_timeout=3)
+    res, _ = _run(sweep, tmp_path, workers=2, chunk_size=3, chunk_timeout=3,
+                  worker=faulty(stop=["000-00001"]))
     assert time.monotonic() - t0 < 60
     assert res.failed == [("000-00001", "worker timed out after 3 s")] and res.ran == 13
     assert not mp.active_children()  # the stopped worker was killed and reaped
@@ -209,7 +213,6 @@ def test_a_stopped_worker_times_its_chunk_out_and_the_run_goes_on(sweep, baselin
     assert m["chunks"]["000-00001"] | {"state": "error"} == m["chunks"]["000-00001"]
     assert m["chunks"]["000-00001"]["message"] == "worker timed out after 3 s"
 
-    monkeypatch.delenv(runner.FAULT_ENV)
     res, _ = _run(sweep, tmp_path, workers=2)
     assert res.ok and res.ran == 3
     assert_same_results(frames(tmp_path, "t_sweep"), baseline)
@@ -261,3 +264,19 @@ def test_check_of_a_stored_experiment_that_no_longer_loads_names_the_stored_file
     assert line.startswith("error: the experiment stored in the manifest of t_sweep no longer "
                            f"loads: {sweep} (as stored): ")
     assert "bogus" in line and "/tmp/tmp" not in line
+
+
+def test_production_code_has_no_fault_injection():
+    # tests inject faults by passing a failing worker (tests/faults.py) to runner.run; the
+    # package itself reads no fault setting and never kills or stops its own workers
+    package = Path(runner.__file__).parent
+    exits = {"cli.py", "interrupts.py"}  # exit codes 0-2 and 130 after a Ctrl-C: not faults
+    found = []
+    for path in sorted(package.rglob("*.py")):
+        text = path.read_text()
+        for word in (r"\bfault", "SIGSTOP", "VSEXP_TEST"):
+            if re.search(word, text, re.IGNORECASE):
+                found.append(f"{path.name}: {word}")
+        if "os._exit(" in text and path.name not in exits:
+            found.append(f"{path.name}: os._exit")
+    assert found == []

@@ -5,11 +5,13 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import vsexp
 from vsexp.errors import SpecError, VsexpError
 from vsexp.params import PARAMS
+from vsexp.poses import parse_pose
 from vsexp.spec import load_experiment
 from vsexp.sweep import expand
 
@@ -220,9 +222,37 @@ def test_chapter_experiments_load(tmp_path: Path) -> None:
                         'n = 10\npose = "SE3(0,0,3)"\n[initial]\npose = "SE3(0.5, 0.5, 0)"\n',
         "points.toml": '[target]\ntype = "points"\npoints = [[0,0,0], [1,0,0], [0,1,0]]\n',
     }
+    # what each resolves to: the keys it sets (as canonical text), every other key at the
+    # default, the sweep, the episodes, and poses that parse to the poses written
+    default = load_experiment(write(tmp_path, "", "default.toml")).resolved()["base"]
+    sets = {
+        "pbvs.toml": {"controller.type": "pbvs", "controller.motion": "delta",
+                      "initial.pose": "SE3(-2.1,0,-3)*SE3.RPY(0,0,-2.356194490192)"},
+        "ibvs.toml": {"desired.pstar": [[412.0, 412.0], [412.0, 612.0], [612.0, 612.0],
+                                        [612.0, 412.0]]},
+        "rot.toml": {},
+        "ellipse.toml": {"controller.type": "ibvs_ellipse", "target.type": "circle",
+                         "target.n": 10, "target.pose": "SE3(0,0,3)",
+                         "initial.pose": "SE3(0.5,0.5,0)"},
+        "points.toml": {"target.type": "points",
+                        "target.points": [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]},
+    }
+    rot = ["SE3(0,0,-1)*SE3.RPY(0,0,1)", "SE3(0,0,-1)*SE3.RPY(0,0,3.14159265359)"]
+    written = {"pbvs.toml": "SE3(-2.1, 0, -3)*SE3.Rz(5*pi/4)", "ellipse.toml": "SE3(0.5, 0.5, 0)"}
     for name, text in files.items():
         exp = load_experiment(write(tmp_path, text, name))
         assert exp.name == name.removesuffix(".toml")
+        resolved = exp.resolved()
+        assert resolved["base"] == {**default, **sets[name]}, name
+        grid = {"initial.pose": rot} if name == "rot.toml" else {}
+        assert resolved["sweep"] == {"repeats": 1, "grid": grid, "zip": {}, "random": {}}, name
+        episodes = expand(exp)
+        assert len(episodes) == (2 if name == "rot.toml" else 1), name
+        if name in written:
+            np.testing.assert_allclose(parse_pose(resolved["base"]["initial.pose"]),
+                                       parse_pose(written[name]), atol=1e-11)
+    for text, want in zip(rot, ["SE3(0,0,-1)*SE3.Rz(1)", "SE3(0,0,-1)*SE3.Rz(pi)"], strict=True):
+        np.testing.assert_allclose(parse_pose(text), parse_pose(want), atol=1e-11)
 
 
 def test_behind_camera_for_circle_and_points(tmp_path: Path) -> None:

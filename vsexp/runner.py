@@ -16,7 +16,6 @@ from __future__ import annotations
 import contextlib
 import os
 import shlex
-import signal
 import socket
 import subprocess
 import sys
@@ -41,11 +40,6 @@ from vsexp.progress import Progress
 DEFAULT_CHUNK_SIZE = 1024
 DEFAULT_MAX_TRACE_GB = 50.0  # a plan whose traces could exceed this is refused (--max-trace-gb)
 KEY_COLUMNS = ("episode_id", "episode_index", "seed", "group")
-FAULT_ENV = "VSEXP_TEST_FAULT"
-"""Test-only fault injection, a comma-separated list: "kill:<chunk id>" makes the worker running
-that chunk exit at once (as if killed), "raise:<chunk id>" makes that chunk raise, "stop:<chunk
-id>" makes its worker stop itself with SIGSTOP (as if stopped from outside). Read by the parent
-when it builds tasks and carried in the task, so it reaches workers started before."""
 
 WORKERS_PER_CPU = 4
 """--workers may be at most this many times the CPUs available: more only adds processes that
@@ -117,7 +111,6 @@ class ChunkTask:
     frame: pd.DataFrame
     encoded: pd.DataFrame
     schema: pa.Schema
-    fault: str | None = None
 
 
 @dataclass
@@ -338,13 +331,6 @@ def execute_chunk(task: ChunkTask) -> ChunkOutput:
     """
     t0 = time.perf_counter()
     try:
-        faults = (task.fault or "").split(",")
-        if f"kill:{task.chunk_id}" in faults:
-            os._exit(70)
-        if f"stop:{task.chunk_id}" in faults:
-            os.kill(os.getpid(), signal.SIGSTOP)
-        if f"raise:{task.chunk_id}" in faults:
-            raise RuntimeError(f"fault injected by {FAULT_ENV}")
         from vsexp.batch import run_chunk
         from vsexp.sweep import episode_params
 
@@ -402,11 +388,17 @@ def _error_table(task: ChunkTask, message: str) -> pa.Table:
 # --- executors ------------------------------------------------------------------------------------
 
 
+Worker = Callable[[ChunkTask], ChunkOutput]
+"""What a worker process runs for each chunk: `execute_chunk`, or (in tests) a module-level
+wrapper of it that fails on purpose; it reaches the worker processes pickled by reference."""
+
+
 def _local_outputs(tasks: Iterator[ChunkTask], workers: int,
-                   limit: Callable[[str], float | None] | None = None) -> Iterator[ChunkOutput]:
+                   limit: Callable[[str], float | None] | None = None,
+                   worker: Worker = execute_chunk) -> Iterator[ChunkOutput]:
     from vsexp.pool import SupervisedPool, TaskFailed
 
-    with SupervisedPool(workers, execute_chunk) as pool:
+    with SupervisedPool(workers, worker) as pool:
         for cid, out in pool.run(((t.chunk_id, t) for t in tasks), limit):
             yield ChunkOutput(cid, error=out.message) if isinstance(out, TaskFailed) else out
 
@@ -479,12 +471,13 @@ def _dask_timeout() -> float:
     return value
 
 
-def _dask_outputs(tasks: Iterator[ChunkTask], client: Any) -> Iterator[ChunkOutput]:
+def _dask_outputs(tasks: Iterator[ChunkTask], client: Any,
+                  worker: Worker = execute_chunk) -> Iterator[ChunkOutput]:
     """Each chunk's output as it finishes on the cluster of `client`; a chunk whose worker died
     (once more than Dask's `allowed-failures` allow) or whose cluster went away is an error."""
     from distributed import as_completed
 
-    futures = {client.submit(execute_chunk, t, pure=False, key=f"vsexp-{t.chunk_id}-"
+    futures = {client.submit(worker, t, pure=False, key=f"vsexp-{t.chunk_id}-"
                              f"{os.getpid()}-{time.time_ns()}"): t.chunk_id for t in tasks}
     for fut in as_completed(futures):
         try:
@@ -504,13 +497,14 @@ def run(exp: Any, results: str | Path = "results", *, chunk_size: int | None = N
         scheduler: str | None = None, force: bool = False, progress: Progress | None = None,
         say: Callable[[str], None] = lambda s: None,
         chunk_timeout: float | None = None,
-        max_trace_gb: float = DEFAULT_MAX_TRACE_GB) -> RunResult:
+        max_trace_gb: float = DEFAULT_MAX_TRACE_GB, worker: Worker = execute_chunk) -> RunResult:
     """Run the chunks of `exp` not yet stored under `results`, storing each as it finishes.
 
     `workers` processes at most, and no more than there are chunks to run. A chunk still running
     after `chunk_timeout` seconds (default: `default_chunk_timeout`, from its size) is marked
     `error` and its worker killed and replaced (local executor). Ctrl-C stops the run: the
-    manifest then says `interrupted`, and what finished is stored.
+    manifest then says `interrupted`, and what finished is stored. `worker` is what each worker
+    process runs for a chunk (tests pass a wrapper that fails on purpose).
 
     Resumes by default. Refuses if the stored results belong to another version of the
     experiment or another chunk layout (unless `force`, which discards them), or if another run
@@ -571,9 +565,9 @@ def run(exp: Any, results: str | Path = "results", *, chunk_size: int | None = N
                 outputs: Iterator[ChunkOutput] = (o for o in ())
             elif executor == "local":
                 limits = {c.id: chunk_timeout or default_chunk_timeout(plan, c) for c in todo}
-                outputs = _local_outputs(tasks.each(), workers, limits.get)
+                outputs = _local_outputs(tasks.each(), workers, limits.get, worker)
             else:
-                outputs = _dask_outputs(tasks.each(), client)
+                outputs = _dask_outputs(tasks.each(), client, worker)
             with contextlib.closing(outputs):
                 for out in outputs:
                     size = tasks.chunks[out.chunk_id].size
@@ -698,13 +692,12 @@ class _Tasks:
         self.types = st.swept_types(plan.episodes, plan.swept)
         self.schema = st.runs_schema(self.types)
         self.expansion = expansion(plan.exp)
-        self.fault = os.environ.get(FAULT_ENV) or None
 
     def get(self, chunk_id: str) -> ChunkTask:
         rows = self.chunks[chunk_id].rows
         frame = self.expansion.rows(self.plan.episodes["episode_index"].to_numpy()[rows])
         return ChunkTask(chunk_id, self.plan.exp, frame, st.encode_swept(frame, self.types),
-                         self.schema, self.fault)
+                         self.schema)
 
     def each(self) -> Iterator[ChunkTask]:
         for cid in self.chunks:
