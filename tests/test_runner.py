@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import json
-import re
 import multiprocessing as mp
+import re
 import time
 from pathlib import Path
 
