@@ -132,6 +132,23 @@ def test_zero_error_at_goal_and_batch_equals_singles(name):
                                    rtol=1e-9, atol=1e-12)
 
 
+@pytest.mark.parametrize("name", CASES)
+def test_constant_depth_is_the_true_depth_of_a_plane_facing_the_camera(name):
+    # every case's target lies in a plane Z = const of the world: seen from the origin (and
+    # from a camera moved within that plane), a constant depth Z is the truth
+    make, P_w, _ = CASES[name]
+    f = make()
+    Z = P_w[0, 2]
+    assert np.all(P_w[:, 2] == Z)
+    T = np.stack([np.eye(4), se3.trans(0.1, -0.05, 0)])
+    obs = _observe(T, P_w, targets.plane_of(P_w))
+    want, got = f.depth_true(obs), f.depth_constant(np.full((2, 1), Z))
+    if not isinstance(want, list):  # a Stack gives one per feature
+        want, got = [want], [got]
+    for w, g in zip(want, got, strict=True):
+        np.testing.assert_allclose(g, w, rtol=1e-12, atol=1e-15)
+
+
 def test_line_angle_error_wraps():
     f = LineFeature(targets.line_pairs(3))
     a = np.array([[np.pi - 0.01, 0.2, 0, 0, 0, 0]])

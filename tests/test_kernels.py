@@ -33,6 +33,7 @@ def test_compose_exp_is_pose_times_exponential():
     out = np.empty_like(T)
     kernels.compose_exp(T, v, out)
     np.testing.assert_allclose(out, T @ se3.exp(v), rtol=0, atol=1e-14)
+    assert kernels.SMALL_ANGLE == se3.SMALL_ANGLE  # the two switch to the series at one angle
 
 
 def test_solves_match_lstsq_and_pinv():

@@ -309,3 +309,35 @@ def test_hash_leaves_defaults_out_so_new_settings_keep_stored_hashes(tmp_path: P
                                      "[camera]\nwidth = 1024\n", "b.toml"))
     changed = load_experiment(write(tmp_path, "[controller]\ngain = 0.1\nniter = 201\n", "c.toml"))
     assert plain.spec_hash == explicit.spec_hash != changed.spec_hash
+
+
+def test_planar_targets_are_judged_as_the_engine_judges_them(tmp_path: Path) -> None:
+    # one test of planarity (targets.is_planar, tolerance targets.PLANAR_TOL): the spec refuses
+    # exactly the targets whose plane the engine cannot find (targets.planes_of), collinear
+    # ones included, which the spec used to let through to fail in the worker
+    from vsexp import targets
+
+    square = [[0, 0, 0], [0.5, 0, 0], [0.5, 0.5, 0], [0, 0.5, 0]]
+    sets = {
+        "square": square,
+        "far square": [[x + 1000, y + 1000, 3] for x, y, _ in square],
+        "tilted": [[0, 0, 0], [0.5, 0, 0.5], [0.5, 0.5, 0.5], [0, 0.5, 0]],
+        "bent": [[0, 0, 0], [0.5, 0, 0], [0.5, 0.5, 0.1], [0, 0.5, 0]],
+        "collinear": [[0, 0, 0], [0.2, 0, 0], [0.4, 0, 0], [0.6, 0, 0]],
+        "bent by 1e-7 far away": [[x + 1000, y, 3 + 1e-7 * (i == 2)]
+                                  for i, (x, y, _) in enumerate(square)],
+    }
+    verdicts = {}
+    for name, P in sets.items():
+        text = ('[controller]\ntype = "ibvs_lines"\n[target]\ntype = "points"\n'
+                f"points = {json.dumps(P)}\n")
+        try:
+            load_experiment(write(tmp_path, text))
+            verdicts[name] = True
+        except SpecError as e:
+            assert "needs a planar target" in str(e) and "target.points" in str(e)
+            verdicts[name] = False
+        engine = bool(np.isfinite(targets.planes_of(np.array([P], dtype=float))[0, 0]))
+        assert verdicts[name] == engine == targets.is_planar(P), name
+    assert verdicts == {"square": True, "far square": True, "tilted": True, "bent": False,
+                        "collinear": False, "bent by 1e-7 far away": False}

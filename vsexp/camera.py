@@ -19,6 +19,10 @@ from vsexp.control import kernels
 
 Array = NDArray[np.float64]
 
+FLOWFIELD_DEPTH = 2.0
+"""m: the depth of the fronto-parallel plane of points whose flow `CentralCamera.flowfield` draws
+when none is given (Fig. 15.7; `controller.depth` of a flowfield experiment, default 2 m)."""
+
 
 def _col(x: Array) -> Array:
     """Give a per-episode (B,) intrinsic a trailing axis so it broadcasts over points."""
@@ -151,7 +155,8 @@ class CentralCamera:
         J = point_jacobian(uv, inv_z, self.fpix, self.u0, self.v0)
         return J[0] if single else J
 
-    def flowfield(self, v: ArrayLike, n: int = 9, Z: float = 2.0) -> tuple[Array, Array]:
+    def flowfield(self, v: ArrayLike, n: int = 9, Z: float = FLOWFIELD_DEPTH
+                  ) -> tuple[Array, Array]:
         """Image velocities for camera velocity v (6,) at an n × n grid of image points (Fig. 15.7).
 
         The grid spans the image; every point is at depth Z (a fronto-parallel plane). Returns the

@@ -260,10 +260,28 @@ def describe(plan: Plan, discarding: bool = False) -> str:
             + ")")
 
 
+BYTES_PER_CELL = 16
+"""A runs cell's bytes before any part is stored (a float or integer is 8; the ids, pose strings
+and categories more, the compression less): a rough allowance for the plan's estimate."""
+RUN_FIXED_COLUMNS = 16
+"""The runs columns besides the swept ones: 4 keys (`KEY_COLUMNS`) and 12 metrics as the
+estimate counts them (`store.RUN_METRICS`: status, steps, ..., message)."""
+TRACE_KEY_VALUES = 2
+"""8-byte values of a trace row besides its scalars and lists: the episode id's and the step."""
+TRACE_VALUES_PER_POINT = 6
+"""A trace row's list values per target point: u, v, true and estimated depth, and two of s (as
+for points and lines; an ellipse's s is shorter, a photometric one, n², is not bounded by it)."""
+TRACE_ROW_OVERHEAD = 40
+"""Bytes a trace row takes besides its 8-byte values: a rough allowance for its five lists'
+offsets and its share of the episode ids (an estimate, not measured)."""
+
+
 def estimate_bytes(plan: Plan) -> tuple[int, int]:
-    """Rough sizes (runs, traces upper bound) in bytes of the complete stored output."""
+    """Rough sizes (runs, traces upper bound) in bytes of the complete stored output: the runs
+    from the stored parts' bytes per row where there are any, else BYTES_PER_CELL a cell; the
+    traces as every recorded step of every episode at 8 bytes a value."""
     n = len(plan.episodes)
-    runs = n * (16 * (len(plan.swept) + 16))
+    runs = n * (BYTES_PER_CELL * (len(plan.swept) + RUN_FIXED_COLUMNS))
     sizes = [p.stat().st_size for p in (plan.store.root / "runs").glob("*.parquet")]
     stored_rows = sum(c.size for c in plan.chunks if c.id in plan.stored)
     if sizes and stored_rows:
@@ -274,7 +292,8 @@ def estimate_bytes(plan: Plan) -> tuple[int, int]:
     niter = int(_value(plan, "controller.niter", reduce=max))
     steps = niter if history == "full" else -(-niter // max(1, int(float(history))))
     points = _points(plan)
-    per_step = 8 * (2 + len(st.TRACE_SCALARS) + 6 * points) + 40
+    per_step = 8 * (TRACE_KEY_VALUES + len(st.TRACE_SCALARS) + TRACE_VALUES_PER_POINT * points) \
+        + TRACE_ROW_OVERHEAD
     return runs, n * steps * per_step
 
 

@@ -101,10 +101,16 @@ def skew(w: ArrayLike) -> Array:
     return S
 
 
+SMALL_ANGLE = 1e-4
+"""rad: below it the rotation coefficients come from their Taylor series, whose first omitted
+term (θ⁴/120 relative) is below 1e-18 there, while the closed forms lose digits to
+cancellation ((1 - cos θ)/θ² keeps about 8 at θ = 1e-4). `kernels.compose_exp` uses the same."""
+
+
 def _rotation_coefficients(theta: Array) -> tuple[Array, Array, Array]:
     """sin(θ)/θ, (1-cos θ)/θ², (θ - sin θ)/θ³, with Taylor series near θ = 0."""
     theta = np.asarray(theta, dtype=float)
-    small = theta < 1e-4
+    small = theta < SMALL_ANGLE
     t = np.where(small, 1.0, theta)
     sin, cos, t2 = np.sin(t), np.cos(t), t * t
     a, b, c = sin / t, (1.0 - cos) / t2, (t - sin) / (t2 * t)
@@ -152,7 +158,7 @@ def log(T: ArrayLike, w: ArrayLike | None = None) -> Array:
     theta = np.linalg.norm(w, axis=-1)
     a, b, _ = _rotation_coefficients(theta)
     # V^-1 = I - K/2 + (1 - a / (2 b)) / θ² K², with its series 1/12 near zero
-    small = theta < 1e-4
+    small = theta < SMALL_ANGLE
     t = np.where(small, 1.0, theta)
     d = np.where(small, 1 / 12 + theta**2 / 720, (1 - a / (2 * b)) / (t * t))
     K = skew(w)

@@ -49,6 +49,7 @@ from vsexp.errors import Source, SpecError
 from vsexp.laws import depth_problem, points_problem
 from vsexp.params import PARAMS, Param
 from vsexp.poses import POSE_PARTS, format_pose, parse_pose, with_parts
+from vsexp.values import canonical_json, jsonable
 
 if TYPE_CHECKING:
     from vsexp.expect import Expect
@@ -391,27 +392,11 @@ class Experiment:
             "name": self.name,
             "description": self.description,
             "seed": self.seed,
-            "base": {k: _jsonable(canonical(k, v)) for k, v in self.base.items()},
-            "sweep": _jsonable(self.sweep.resolved()),
-            "expect": _jsonable(self.expect.resolved()),
+            "base": {k: jsonable(canonical(k, v)) for k, v in self.base.items()},
+            "sweep": jsonable(self.sweep.resolved()),
+            "expect": jsonable(self.expect.resolved()),
             **({"report": self.report.resolved()} if self.report is not None else {}),
         }
-
-
-def _jsonable(v: Any) -> Any:
-    """Non-finite floats as strings ('inf'), so the result is strict JSON."""
-    if isinstance(v, float) and not math.isfinite(v):
-        return str(v)
-    if isinstance(v, Mapping):
-        return {str(k): _jsonable(x) for k, x in v.items()}
-    if isinstance(v, list | tuple):
-        return [_jsonable(x) for x in v]
-    return v
-
-
-def canonical_json(obj: Any) -> str:
-    """Deterministic JSON text (sorted keys, no spaces) for hashing."""
-    return json.dumps(_jsonable(obj), sort_keys=True, separators=(",", ":"), ensure_ascii=True)
 
 
 def compute_hash(resolved: Mapping[str, Any]) -> str:
@@ -425,7 +410,7 @@ def compute_hash(resolved: Mapping[str, Any]) -> str:
     import vsexp
 
     version = getattr(vsexp, "ENGINE_VERSION", FALLBACK_ENGINE_VERSION)
-    defaults = {k: _jsonable(canonical(k, p.default)) for k, p in PARAMS.items()}
+    defaults = {k: jsonable(canonical(k, p.default)) for k, p in PARAMS.items()}
     base = {k: v for k, v in resolved["base"].items() if defaults.get(k, object()) != v}
     payload = {"seed": resolved["seed"], "base": base, "sweep": resolved["sweep"],
                "engine_version": version}
@@ -610,7 +595,7 @@ def check_combination(params: Mapping[str, Any], src: Source, episode: str = "",
         raise err("target.n", problem, "controller.type", "target.type", "target.points")
     if ctype in ("ibvs_ellipse", "ibvs_lines", "ibvs_photometric") and ttype == "points":
         P = np.asarray(params["target.points"], dtype=float)
-        if np.linalg.svd(P - P.mean(0), compute_uv=False)[-1] > 1e-9 * np.abs(P).max():
+        if not targets.is_planar(P):
             raise err("target.points", f"controller.type = '{ctype}' needs a planar target "
                       "(its interaction matrix uses the target's plane)", "controller.type")
     depth = params["controller.depth"]

@@ -50,8 +50,16 @@ def line_pairs(n_points: int) -> Array:
     return np.stack([i, (i + 1) % n_points], axis=-1)
 
 
-def is_planar(P: ArrayLike, tol: float = 1e-9) -> bool:
-    """Whether points (N, 3), N >= 3 and not all on a line, lie in one plane."""
+PLANAR_TOL = 1e-9
+"""Points lie in one plane when their smallest singular value about the centroid is at most
+PLANAR_TOL times the largest (or times 1 m, for a set smaller than that), and not on one line
+when the middle one exceeds it: far above the round-off of coordinates written to 12 digits
+or moved by a pose, far below any real out-of-plane offset (1 nm in a 1 m target)."""
+
+
+def is_planar(P: ArrayLike, tol: float = PLANAR_TOL) -> bool:
+    """Whether points (N, 3), N >= 3 and not all on a line, lie in one plane (`PLANAR_TOL`); the
+    one test of planarity, which `planes_of` applies per episode."""
     P = np.asarray(P, dtype=float)
     if len(P) < 3:
         return False
@@ -77,7 +85,7 @@ def plane_of(P: ArrayLike) -> Array:
     return np.append(normal, -normal @ centroid)
 
 
-def planes_of(P: ArrayLike, tol: float = 1e-9) -> Array:
+def planes_of(P: ArrayLike, tol: float = PLANAR_TOL) -> Array:
     """The plane (a, b, c, d) of each point set (B, N, 3), as `plane_of` fits it: (B, 4), NaN
     where a set is not planar (`is_planar`) or holds a non-finite point, so that one episode's
     target never decides another's."""

@@ -14,6 +14,11 @@ from vsexp.camera import point_jacobian
 
 Array = NDArray[np.float64]
 
+MIN_FLOW_SQ = 1e-12
+"""The least |a|² (px² m², a = the translational flow of a point per unit inverse depth) from
+which an estimate is taken: below it the step's translation moves the point by less than 1e-6
+px at 1 m, round-off against any commanded motion, and carries no depth information."""
+
 
 def estimate_inverse_depth(uv_prev: Array, uv: Array, v_prev: Array, fpix: Array, u0: Array,
                            v0: Array, inv_z_prev: Array) -> Array:
@@ -34,5 +39,5 @@ def estimate_inverse_depth(uv_prev: Array, uv: Array, v_prev: Array, fpix: Array
     den = a[..., 0] * a[..., 0] + a[..., 1] * a[..., 1]
     with np.errstate(divide="ignore", invalid="ignore"):
         theta = num / den
-    ok = np.isfinite(theta) & (theta > 0) & (den > 1e-12)
+    ok = np.isfinite(theta) & (theta > 0) & (den > MIN_FLOW_SQ)
     return np.where(ok, theta, inv_z_prev)

@@ -24,6 +24,10 @@ import numba
 import numpy as np
 
 _TILE = 256  # episodes per pass: the working set of one tile stays in the L1/L2 caches
+SMALL_ANGLE = 1e-4
+"""`se3.SMALL_ANGLE`, written out (a test pins the two equal): numba freezes a global into the
+compiled code, and its cache is keyed by this file alone, so a value imported from elsewhere
+could change without the cached kernel seeing it."""
 _A3 = numba.float64[:, :, ::1]
 _A2 = numba.float64[:, ::1]
 _A1 = numba.float64[::1]
@@ -260,7 +264,7 @@ def compose_exp(T, twist, out):
             twist[b, 4], twist[b, 5]
         xx, yy, zz = wx * wx, wy * wy, wz * wz
         th = np.sqrt(xx + yy + zz)
-        if th < 1e-4:
+        if th < SMALL_ANGLE:
             t2 = th * th
             a, c1, c2 = 1 - t2 / 6, 0.5 - t2 / 24, 1 / 6 - t2 / 120
         else:

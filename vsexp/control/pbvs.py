@@ -68,8 +68,14 @@ def reprojection_rms(T_c_g: Array, P_g: Array, uv: Array, cam: CentralCamera) ->
     return _reproject(T_c_g, P_g, uv, cam)[2]
 
 
-def refine_pose(T_c_g: Array, P_g: Array, uv: Array, cam: CentralCamera, iters: int = 2
-                ) -> tuple[Array, Array]:
+REFINE_STEPS = 2
+"""Gauss–Newton steps a tracked estimate takes each servo step (`refine_pose`): it starts from
+the previous estimate carried through the commanded motion, close to the solution, where the
+convergence is quadratic; an estimate that two steps leave far off is re-solved (`REFIT_PX`)."""
+
+
+def refine_pose(T_c_g: Array, P_g: Array, uv: Array, cam: CentralCamera,
+                iters: int = REFINE_STEPS) -> tuple[Array, Array]:
     """Gauss–Newton steps on the reprojection error from the estimates T_c_g (B, 4, 4); returns
     the refined estimates and their `reprojection_rms` (B,).
 

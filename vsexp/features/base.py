@@ -58,6 +58,13 @@ def plane_inverse_depth(plane_c: Array) -> Array:
     return -plane_c[..., :3] / plane_c[..., 3:4]
 
 
+def fronto_parallel_plane(Z: Array) -> Array:
+    """(α, β, γ) = (0, 0, 1/Z) of the plane facing the camera at each episode's first depth
+    (B, ...) -> (B, 3): what a plane-based feature assumes under a constant `controller.depth`."""
+    Z = np.asarray(Z, dtype=float).reshape(len(Z), -1)[:, 0]
+    return np.stack([np.zeros_like(Z), np.zeros_like(Z), 1.0 / Z], axis=-1)
+
+
 class Stack:
     """Several features servoed together: vectors and interaction matrices are stacked."""
 

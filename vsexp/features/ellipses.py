@@ -19,11 +19,14 @@ from numpy.typing import NDArray
 
 from vsexp.camera import CentralCamera, point_jacobian
 from vsexp.control.solve import pinv, pinv_apply
-from vsexp.features.base import Observation, plane_inverse_depth
+from vsexp.features.base import Observation, fronto_parallel_plane, plane_inverse_depth
 
 Array = NDArray[np.float64]
 
-_SAMPLES = 8
+CONIC_SAMPLES = 8
+"""Points sampled evenly around the current ellipse for the least-squares solve of Ė
+(`EllipseFeature.interaction`): any 5 distinct points of the conic determine it, and the solve
+is exact for any number (the residual is zero); 8 spread at 45° keep it well conditioned."""
 
 
 def _monomials(xy: Array) -> Array:
@@ -37,7 +40,7 @@ def fit_conic(xy: Array) -> Array:
     return pinv_apply(_monomials(xy), -xy[..., 0] ** 2)[0]
 
 
-def sample_conic(E: Array, n: int = _SAMPLES) -> Array:
+def sample_conic(E: Array, n: int = CONIC_SAMPLES) -> Array:
     """n points (B, n, 2) spread around the ellipse E (B, 5); NaN where E is not an ellipse.
 
     Closed-form, elementwise geometry (centre, axis angle, semi-axes) rather than batched
@@ -79,8 +82,7 @@ class EllipseFeature:
         return plane_inverse_depth(obs.plane_c)
 
     def depth_constant(self, Z: Array) -> Array:
-        Z = np.asarray(Z, dtype=float).reshape(len(Z), -1)[:, 0]
-        return np.stack([np.zeros_like(Z), np.zeros_like(Z), 1.0 / Z], axis=-1)
+        return fronto_parallel_plane(Z)
 
     def interaction(self, s: Array, depth: Array, cam: CentralCamera) -> Array:
         xy = sample_conic(s)  # (B, K, 2)

@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vsexp.camera import CentralCamera
-from vsexp.features.base import Observation, plane_inverse_depth
+from vsexp.features.base import Observation, fronto_parallel_plane, plane_inverse_depth
 
 Array = NDArray[np.float64]
 
@@ -55,9 +55,7 @@ class LineFeature:
         return np.repeat(abg[:, None, :], len(self.pairs), axis=1)
 
     def depth_constant(self, Z: Array) -> Array:
-        Z = np.asarray(Z, dtype=float).reshape(len(Z), -1)[:, :1]
-        abg = np.concatenate([np.zeros((len(Z), 2)), 1.0 / Z], axis=-1)
-        return np.repeat(abg[:, None, :], len(self.pairs), axis=1)
+        return np.repeat(fronto_parallel_plane(Z)[:, None, :], len(self.pairs), axis=1)
 
     def interaction(self, s: Array, depth: Array, cam: CentralCamera) -> Array:
         tr = s.reshape(len(s), -1, 2)

@@ -24,7 +24,7 @@ from numpy.typing import NDArray
 from scipy import ndimage
 
 from vsexp.camera import CentralCamera, point_jacobian
-from vsexp.features.base import Observation, plane_inverse_depth
+from vsexp.features.base import Observation, fronto_parallel_plane, plane_inverse_depth
 
 Array = NDArray[np.float64]
 
@@ -96,8 +96,7 @@ class PhotometricFeature:
         return plane_inverse_depth(obs.plane_c)
 
     def depth_constant(self, Z: Array) -> Array:
-        Z = np.asarray(Z, dtype=float).reshape(len(Z), -1)[:, 0]
-        return np.stack([np.zeros_like(Z), np.zeros_like(Z), 1.0 / Z], axis=-1)
+        return fronto_parallel_plane(Z)
 
     def gradient(self, s: Array, cam: CentralCamera) -> Array:
         """∂I/∂(x, y) in normalised coordinates (B, M, 2), estimated from the image s alone."""

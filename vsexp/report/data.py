@@ -16,6 +16,7 @@ import numpy as np
 import pandas as pd
 
 from vsexp.errors import VsexpError
+from vsexp.values import same_value
 
 EpisodeId = str  # the sweep's readable identity, e.g. "controller.depth=1.0,rep=0"
 
@@ -117,11 +118,11 @@ class Experiment:
     def episode(self, **where: Any) -> EpisodeId:
         """The id of the one episode whose parameters equal `where` (dotted keys spelt `a__b`).
 
-        Values compare numerically (lists element-wise), else as text, so a sweep stored as
-        JSON text or as numbers is found the same way.
+        Values compare as `vsexp.values.same_value` compares them: numerically (lists
+        element-wise), else as canonical JSON.
         """
         found = [ep for ep in self.runs["episode_id"]
-                 if all(_same(self.value(raw.replace("__", "."), ep), want)
+                 if all(same_value(self.value(raw.replace("__", "."), ep), want)
                         for raw, want in where.items())]
         if len(found) != 1:
             raise VsexpError(
@@ -247,17 +248,6 @@ def _isnan(x: Any) -> bool:
         return bool(np.isnan(x))
     except (TypeError, ValueError):
         return False
-
-
-def _same(x: Any, want: Any) -> bool:
-    """Whether a stored parameter value equals `want`: numerically if both are numbers or
-    lists of numbers of one shape, else as text."""
-    try:
-        a = np.asarray(x, dtype=float)
-        b = np.asarray(want, dtype=float)
-    except (TypeError, ValueError):
-        return str(x) == str(want)
-    return a.shape == b.shape and bool(np.allclose(a, b, rtol=1e-9, atol=1e-12))
 
 
 def load(name: str, results: Path) -> Experiment:
