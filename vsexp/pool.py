@@ -168,7 +168,8 @@ def warm_up(preload: tuple[str, ...] = VSEXP_WORKER_MODULES) -> None:
 
 
 class SupervisedPool:
-    """`workers` processes running `fn(payload)`; `fn` must be a module-level function.
+    """`workers` processes running `fn(payload)`; `fn` must pickle by reference (a module-level
+    function, or an instance of a module-level class), importable in the workers.
 
     Processes come from the "forkserver" start method, which forks them from a clean server that
     has already imported `preload`: workers start fast and do not inherit the parent's threads.
