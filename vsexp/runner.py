@@ -16,7 +16,6 @@ from __future__ import annotations
 import contextlib
 import os
 import shlex
-import signal
 import socket
 import subprocess
 import sys
@@ -41,11 +40,6 @@ from vsexp.progress import Progress
 DEFAULT_CHUNK_SIZE = 1024
 DEFAULT_MAX_TRACE_GB = 50.0  # a plan whose traces could exceed this is refused (--max-trace-gb)
 KEY_COLUMNS = ("episode_id", "episode_index", "seed", "group")
-FAULT_ENV = "VSEXP_TEST_FAULT"
-"""Test-only fault injection, a comma-separated list: "kill:<chunk id>" makes the worker running
-that chunk exit at once (as if killed), "raise:<chunk id>" makes that chunk raise, "stop:<chunk
-id>" makes its worker stop itself with SIGSTOP (as if stopped from outside). Read by the parent
-when it builds tasks and carried in the task, so it reaches workers started before."""
 
 WORKERS_PER_CPU = 4
 """--workers may be at most this many times the CPUs available: more only adds processes that
@@ -117,7 +111,6 @@ class ChunkTask:
     frame: pd.DataFrame
     encoded: pd.DataFrame
     schema: pa.Schema
-    fault: str | None = None
 
 
 @dataclass
@@ -267,10 +260,28 @@ def describe(plan: Plan, discarding: bool = False) -> str:
             + ")")
 
 
+BYTES_PER_CELL = 16
+"""A runs cell's bytes before any part is stored (a float or integer is 8; the ids, pose strings
+and categories more, the compression less): a rough allowance for the plan's estimate."""
+RUN_FIXED_COLUMNS = 16
+"""The runs columns besides the swept ones: 4 keys (`KEY_COLUMNS`) and 12 metrics as the
+estimate counts them (`store.RUN_METRICS`: status, steps, ..., message)."""
+TRACE_KEY_VALUES = 2
+"""8-byte values of a trace row besides its scalars and lists: the episode id's and the step."""
+TRACE_VALUES_PER_POINT = 6
+"""A trace row's list values per target point: u, v, true and estimated depth, and two of s (as
+for points and lines; an ellipse's s is shorter, a photometric one, n², is not bounded by it)."""
+TRACE_ROW_OVERHEAD = 40
+"""Bytes a trace row takes besides its 8-byte values: a rough allowance for its five lists'
+offsets and its share of the episode ids (an estimate, not measured)."""
+
+
 def estimate_bytes(plan: Plan) -> tuple[int, int]:
-    """Rough sizes (runs, traces upper bound) in bytes of the complete stored output."""
+    """Rough sizes (runs, traces upper bound) in bytes of the complete stored output: the runs
+    from the stored parts' bytes per row where there are any, else BYTES_PER_CELL a cell; the
+    traces as every recorded step of every episode at 8 bytes a value."""
     n = len(plan.episodes)
-    runs = n * (16 * (len(plan.swept) + 16))
+    runs = n * (BYTES_PER_CELL * (len(plan.swept) + RUN_FIXED_COLUMNS))
     sizes = [p.stat().st_size for p in (plan.store.root / "runs").glob("*.parquet")]
     stored_rows = sum(c.size for c in plan.chunks if c.id in plan.stored)
     if sizes and stored_rows:
@@ -281,7 +292,8 @@ def estimate_bytes(plan: Plan) -> tuple[int, int]:
     niter = int(_value(plan, "controller.niter", reduce=max))
     steps = niter if history == "full" else -(-niter // max(1, int(float(history))))
     points = _points(plan)
-    per_step = 8 * (2 + len(st.TRACE_SCALARS) + 6 * points) + 40
+    per_step = 8 * (TRACE_KEY_VALUES + len(st.TRACE_SCALARS) + TRACE_VALUES_PER_POINT * points) \
+        + TRACE_ROW_OVERHEAD
     return runs, n * steps * per_step
 
 
@@ -338,13 +350,6 @@ def execute_chunk(task: ChunkTask) -> ChunkOutput:
     """
     t0 = time.perf_counter()
     try:
-        faults = (task.fault or "").split(",")
-        if f"kill:{task.chunk_id}" in faults:
-            os._exit(70)
-        if f"stop:{task.chunk_id}" in faults:
-            os.kill(os.getpid(), signal.SIGSTOP)
-        if f"raise:{task.chunk_id}" in faults:
-            raise RuntimeError(f"fault injected by {FAULT_ENV}")
         from vsexp.batch import run_chunk
         from vsexp.sweep import episode_params
 
@@ -402,11 +407,17 @@ def _error_table(task: ChunkTask, message: str) -> pa.Table:
 # --- executors ------------------------------------------------------------------------------------
 
 
+Worker = Callable[[ChunkTask], ChunkOutput]
+"""What a worker process runs for each chunk: `execute_chunk`, or (in tests) a module-level
+wrapper of it that fails on purpose; it reaches the worker processes pickled by reference."""
+
+
 def _local_outputs(tasks: Iterator[ChunkTask], workers: int,
-                   limit: Callable[[str], float | None] | None = None) -> Iterator[ChunkOutput]:
+                   limit: Callable[[str], float | None] | None = None,
+                   worker: Worker = execute_chunk) -> Iterator[ChunkOutput]:
     from vsexp.pool import SupervisedPool, TaskFailed
 
-    with SupervisedPool(workers, execute_chunk) as pool:
+    with SupervisedPool(workers, worker) as pool:
         for cid, out in pool.run(((t.chunk_id, t) for t in tasks), limit):
             yield ChunkOutput(cid, error=out.message) if isinstance(out, TaskFailed) else out
 
@@ -479,12 +490,13 @@ def _dask_timeout() -> float:
     return value
 
 
-def _dask_outputs(tasks: Iterator[ChunkTask], client: Any) -> Iterator[ChunkOutput]:
+def _dask_outputs(tasks: Iterator[ChunkTask], client: Any,
+                  worker: Worker = execute_chunk) -> Iterator[ChunkOutput]:
     """Each chunk's output as it finishes on the cluster of `client`; a chunk whose worker died
     (once more than Dask's `allowed-failures` allow) or whose cluster went away is an error."""
     from distributed import as_completed
 
-    futures = {client.submit(execute_chunk, t, pure=False, key=f"vsexp-{t.chunk_id}-"
+    futures = {client.submit(worker, t, pure=False, key=f"vsexp-{t.chunk_id}-"
                              f"{os.getpid()}-{time.time_ns()}"): t.chunk_id for t in tasks}
     for fut in as_completed(futures):
         try:
@@ -504,13 +516,14 @@ def run(exp: Any, results: str | Path = "results", *, chunk_size: int | None = N
         scheduler: str | None = None, force: bool = False, progress: Progress | None = None,
         say: Callable[[str], None] = lambda s: None,
         chunk_timeout: float | None = None,
-        max_trace_gb: float = DEFAULT_MAX_TRACE_GB) -> RunResult:
+        max_trace_gb: float = DEFAULT_MAX_TRACE_GB, worker: Worker = execute_chunk) -> RunResult:
     """Run the chunks of `exp` not yet stored under `results`, storing each as it finishes.
 
     `workers` processes at most, and no more than there are chunks to run. A chunk still running
     after `chunk_timeout` seconds (default: `default_chunk_timeout`, from its size) is marked
     `error` and its worker killed and replaced (local executor). Ctrl-C stops the run: the
-    manifest then says `interrupted`, and what finished is stored.
+    manifest then says `interrupted`, and what finished is stored. `worker` is what each worker
+    process runs for a chunk (tests pass a wrapper that fails on purpose).
 
     Resumes by default. Refuses if the stored results belong to another version of the
     experiment or another chunk layout (unless `force`, which discards them), or if another run
@@ -571,9 +584,9 @@ def run(exp: Any, results: str | Path = "results", *, chunk_size: int | None = N
                 outputs: Iterator[ChunkOutput] = (o for o in ())
             elif executor == "local":
                 limits = {c.id: chunk_timeout or default_chunk_timeout(plan, c) for c in todo}
-                outputs = _local_outputs(tasks.each(), workers, limits.get)
+                outputs = _local_outputs(tasks.each(), workers, limits.get, worker)
             else:
-                outputs = _dask_outputs(tasks.each(), client)
+                outputs = _dask_outputs(tasks.each(), client, worker)
             with contextlib.closing(outputs):
                 for out in outputs:
                     size = tasks.chunks[out.chunk_id].size
@@ -698,13 +711,12 @@ class _Tasks:
         self.types = st.swept_types(plan.episodes, plan.swept)
         self.schema = st.runs_schema(self.types)
         self.expansion = expansion(plan.exp)
-        self.fault = os.environ.get(FAULT_ENV) or None
 
     def get(self, chunk_id: str) -> ChunkTask:
         rows = self.chunks[chunk_id].rows
         frame = self.expansion.rows(self.plan.episodes["episode_index"].to_numpy()[rows])
         return ChunkTask(chunk_id, self.plan.exp, frame, st.encode_swept(frame, self.types),
-                         self.schema, self.fault)
+                         self.schema)
 
     def each(self) -> Iterator[ChunkTask]:
         for cid in self.chunks:
