@@ -239,6 +239,11 @@ def run(experiment: Path, workers: int | None, executor: str, scheduler: str | N
         from vsexp.progress import Progress
 
         exp = _load(experiment, overrides)
+        if hasattr(exp, "analysis"):  # a camera-model analysis: one table, in this process
+            from vsexp.analysis.study import run_command
+
+            sys.exit(run_command(exp, results, limit, force, executor, scheduler, chunk_size,
+                                 chunk_timeout, click.echo))
         res = runner.run(exp, results, chunk_size=chunk_size, limit=limit,
                          workers=workers or _cpus(), executor=executor, scheduler=scheduler,
                          force=force, progress=Progress(quiet=quiet), say=click.echo,
@@ -319,6 +324,11 @@ def plan(experiment: Path, overrides: tuple[str, ...], results: Path, limit: int
     from vsexp.advice import advise
 
     exp = _load(experiment, overrides)
+    if hasattr(exp, "analysis"):  # a camera-model analysis: its settings and rows
+        from vsexp.analysis.study import plan_text
+
+        click.echo(_printable(plan_text(exp, limit), lines=True))
+        return
     p = runner.make_plan(exp, results, chunk_size, limit, max_trace_gb)
     click.echo(f"experiment {exp.name}: {' '.join(str(exp.description or '').split())}")
     click.echo(f"file {exp.path}  spec hash {exp.spec_hash[:16]}")
@@ -449,6 +459,15 @@ def show(name: str, results: Path, by: tuple[str, ...]) -> None:
     from vsexp.summary import group_columns, summarize
 
     m, runs = _stored(name, results)
+    if m.get("analysis"):  # a camera-model analysis: its summary and its sentences
+        from vsexp.analysis.study import show_text
+
+        if by:
+            raise VsexpError(f"--by: {name} is an analysis table, shown whole; use vsexp query "
+                             "to group it")
+        click.echo(_printable(f"analysis {name} ({m['analysis']}): {m.get('description')}"))
+        click.echo(_printable(show_text(m, runs), lines=True))
+        return
     unknown = [c for c in by if c not in runs.columns]
     if unknown:
         raise VsexpError(f"--by {unknown[0]!r}: no such column (columns: "

@@ -49,7 +49,7 @@ import numpy as np
 import pandas as pd
 
 from vsexp.errors import Source, SpecError, VsexpError
-from vsexp.spec import canonical, canonical_json, check_value, decode_cell, suggest
+from vsexp.spec import KEYS, canonical, canonical_json, check_value, decode_cell, suggest
 from vsexp.sweep import Sweep, id_text
 
 STATUSES = ("converged", "max_iter", "diverged", "behind_camera", "left_image", "singular",
@@ -64,8 +64,8 @@ COMPARE_FIELDS = ("by", "metric", "increasing", "decreasing", "order", "status",
 _PERCENTILE = re.compile(r"^p(100|[1-9]?[0-9])$")
 
 
-def metric_problem(name: str) -> str | None:
-    """Why `name` is not a metric, or None if it is one."""
+def metric_problem(name: str, columns: Sequence[str] = METRIC_COLUMNS) -> str | None:
+    """Why `name` is not a metric over the metric `columns`, or None if it is one."""
     name = SHORTCUTS.get(name, name)
     if name == "count":
         return None
@@ -81,22 +81,24 @@ def metric_problem(name: str) -> str | None:
     if head not in AGGREGATES and not _PERCENTILE.match(head):
         return f"unknown aggregate '{head}'" + suggest(head, AGGREGATES) + \
             "; expected mean, median, min, max, std or pNN"
-    if tail not in METRIC_COLUMNS:
-        return f"unknown metric column '{tail}'" + suggest(tail, METRIC_COLUMNS) + \
-            "; columns: " + ", ".join(METRIC_COLUMNS)
+    if tail not in columns:
+        return f"unknown metric column '{tail}'" + suggest(tail, columns) + \
+            "; columns: " + ", ".join(columns)
     return None
 
 
-def is_metric(name: str) -> bool:
+def is_metric(name: str, columns: Sequence[str] = METRIC_COLUMNS) -> bool:
     """Whether `name` is a metric name (shortcut, count, fraction_status.S or agg.column)."""
-    return metric_problem(name) is None
+    return metric_problem(name, columns) is None
 
 
 # --------------------------------------------------------------------------- parsing
 
 
-def flatten_expect(raw: Mapping[str, Any], src: Source) -> dict[str, Any]:
-    """Normalise [expect] into {"metrics": {name: table}, "compare": [tables]}."""
+def flatten_expect(raw: Mapping[str, Any], src: Source,
+                   columns: Sequence[str] = METRIC_COLUMNS) -> dict[str, Any]:
+    """Normalise [expect] into {"metrics": {name: table}, "compare": [tables]}; `columns`
+    are the metric columns of the table checked (the runs', or an analysis's)."""
     out: dict[str, Any] = {"metrics": {}, "compare": []}
 
     def walk(table: Mapping[str, Any], prefix: str) -> None:
@@ -104,34 +106,36 @@ def flatten_expect(raw: Mapping[str, Any], src: Source) -> dict[str, Any]:
             path = f"{prefix}.{k}" if prefix else str(k)
             if not prefix and k == "compare":
                 out["compare"] = v
-            elif is_metric(path):
+            elif is_metric(path, columns):
                 out["metrics"][path] = v
             elif isinstance(v, Mapping) and not set(v) <= set(BOUND_FIELDS):
                 walk(v, path)
             else:
-                raise src.error(f"expect.{path}", f"{metric_problem(path)}; expected a metric "
-                                "such as converged_fraction, median_steps, "
+                raise src.error(f"expect.{path}", f"{metric_problem(path, columns)}; expected "
+                                "a metric such as converged_fraction, median_steps, "
                                 "fraction_status.<status> or <aggregate>.<column>")
 
     walk(raw, "")
     return out
 
 
-def apply_override(flat: dict[str, Any], key: str, value: Any, src: Source) -> None:
+def apply_override(flat: dict[str, Any], key: str, value: Any, src: Source,
+                   columns: Sequence[str] = METRIC_COLUMNS) -> None:
     """Apply one `--set expect...=value`: a whole metric table, one bound, or the compare list."""
     rest = key.removeprefix("expect.")
     head, _, last = rest.rpartition(".")
     if rest == "compare":
         flat["compare"] = value
-    elif is_metric(rest):
+    elif is_metric(rest, columns):
         flat["metrics"][rest] = value
-    elif last in BOUND_FIELDS and is_metric(head):
+    elif last in BOUND_FIELDS and is_metric(head, columns):
         table = flat["metrics"].setdefault(head, {})
         if not isinstance(table, dict):
             raise SpecError("--set", key, f"expect.{head} is not a table")
         table[last] = value
     else:
-        problem = metric_problem(head) if last in BOUND_FIELDS and head else metric_problem(rest)
+        problem = (metric_problem(head, columns) if last in BOUND_FIELDS and head
+                   else metric_problem(rest, columns))
         raise SpecError("--set", key, f"{problem}; expected expect.<metric>, "
                         "expect.<metric>.<min|max|by|status> or expect.compare")
 
@@ -164,8 +168,8 @@ def _group_key(v: Any, where: str, src: Source, sweep: Sweep) -> str:
 
 def _swept_value(key: str, v: Any, j: int, where: str, src: Source, sweep: Sweep) -> Any:
     """The swept value of `key` that `v` (as written in the file) names."""
-    try:
-        cv = canonical(key, check_value(key, v, src))
+    try:  # a parameter's value as the sweep stores it; an analysis's axes hold plain numbers
+        cv = canonical(key, check_value(key, v, src)) if key in KEYS else v
     except SpecError as e:
         raise src.error(where, f"value {j}: {e.message}") from None
     swept = sweep.values_of(key) or []
@@ -311,7 +315,8 @@ def _parse_check(name: str, table: Any, src: Source, sweep: Sweep, where: str = 
                  _where(table.get("where"), where, src, sweep))
 
 
-def _parse_compare(i: int, table: Any, src: Source, sweep: Sweep) -> Compare:
+def _parse_compare(i: int, table: Any, src: Source, sweep: Sweep,
+                   columns: Sequence[str] = METRIC_COLUMNS) -> Compare:
     where = f"expect.compare[{i}]"
     if not isinstance(table, Mapping):
         raise src.error(where, "expected a table [[expect.compare]] with by, metric and "
@@ -327,8 +332,8 @@ def _parse_compare(i: int, table: Any, src: Source, sweep: Sweep) -> Compare:
                         "increasing (or decreasing)")
     by = _group_key(table["by"], f"{where}.by", src, sweep)
     metric = table["metric"]
-    if not isinstance(metric, str) or not is_metric(metric):
-        problem = metric_problem(metric) if isinstance(metric, str) else f"got {metric!r}"
+    if not isinstance(metric, str) or not is_metric(metric, columns):
+        problem = metric_problem(metric, columns) if isinstance(metric, str) else f"got {metric!r}"
         raise src.error(f"{where}.metric", f"{problem}; expected a metric name")
     directions = [d for d in ("increasing", "decreasing", "order") if d in table]
     if len(directions) != 1:
@@ -345,8 +350,10 @@ def _parse_compare(i: int, table: Any, src: Source, sweep: Sweep) -> Compare:
                    _where(table.get("where"), where, src, sweep))
 
 
-def parse_expect(flat: Mapping[str, Any], src: Source, sweep: Sweep) -> Expect:
-    """Validate a flattened [expect] (`flatten_expect`) against the experiment's sweep."""
+def parse_expect(flat: Mapping[str, Any], src: Source, sweep: Sweep,
+                 columns: Sequence[str] = METRIC_COLUMNS) -> Expect:
+    """Validate a flattened [expect] (`flatten_expect`) against the experiment's sweep (or an
+    analysis's axes: anything with `swept_keys` and `values_of`) and metric `columns`."""
     for n, ts in flat["metrics"].items():
         if isinstance(ts, list) and not ts:
             raise src.error(f"expect.{n}", "empty list; expected a bound such as {min = 0.9} "
@@ -360,7 +367,7 @@ def parse_expect(flat: Mapping[str, Any], src: Source, sweep: Sweep) -> Expect:
         compare = [compare]
     if not isinstance(compare, list):
         raise src.error("expect.compare", "expected [[expect.compare]] tables")
-    compares = tuple(_parse_compare(i, t, src, sweep) for i, t in enumerate(compare))
+    compares = tuple(_parse_compare(i, t, src, sweep, columns) for i, t in enumerate(compare))
     return Expect(checks, compares)
 
 
@@ -468,7 +475,7 @@ def check(expect: Expect, runs: pd.DataFrame) -> list[Outcome]:
             continue
         for values, part in chosen.groupby(list(c.by), sort=True, dropna=False):
             values = values if isinstance(values, tuple) else (values,)
-            label = ",".join(f"{k}={id_text(decode_cell(k, x))}"
+            label = ",".join(f"{k}={id_text(decode_cell(k, x) if k in KEYS else x)}"
                              for k, x in zip(c.by, values, strict=True))
             sub = part[part["status"] == c.status] if c.status else part
             v = metric_value(c.name, sub)

@@ -470,6 +470,10 @@ def load_experiment(path: str | Path, overrides: Sequence[str] = ()) -> Experime
 
     path = Path(path)
     text, raw = _read(path)
+    if "analysis" in raw:  # a camera-model analysis, not a servo sweep: vsexp.analysis
+        from vsexp.analysis.study import load_study
+
+        return load_study(path, text, raw, overrides)
     parsed = [_parse_override(o) for o in overrides]
     src = Source(path, {k for k, _ in parsed})
 

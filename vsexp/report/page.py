@@ -229,10 +229,15 @@ def _experiment_html(results: Path, figures: Path, fmt: str, name: str,
                    f"state: {html.escape(str(manifest.get('state', '?')))}; "
                    f"episodes: {manifest.get('episodes', '?')}</p>")
     runs, _ = store.load(name, results=results)
-    out.append("<h3>Summary</h3>")
-    swept = list(manifest.get("group_by", manifest.get("swept")) or [])
-    out.append(table_html(summary(runs, swept), left=tuple(swept))
-               if not runs.empty else "<p>No episodes stored.</p>")
+    if manifest.get("analysis"):  # a camera-model analysis: its sentences and summary
+        from vsexp.report.analysis import section_html
+
+        out.append(section_html(manifest, runs))
+    else:
+        out.append("<h3>Summary</h3>")
+        swept = list(manifest.get("group_by", manifest.get("swept")) or [])
+        out.append(table_html(summary(runs, swept), left=tuple(swept))
+                   if not runs.empty else "<p>No episodes stored.</p>")
     out.append("<h3>Expectations</h3>")
     out.append(expectations_html(manifest, runs))
     out.append("<details><summary>Experiment file</summary>"

@@ -81,6 +81,9 @@ def plot(name: str, x: tuple[str, ...], y: tuple[str, ...], hue: str | None,
         fmt = suffix
     fmt = fmt or "png"
     exp = data.load(name, results)
+    if exp.manifest.get("analysis"):
+        raise VsexpError(f"{name} is an analysis table, not episodes: `vsexp report {name}` "
+                         "draws its figure, `vsexp query` reads its columns")
     frame = plot_frame(exp.runs, exp.manifest)
     table = {"kind": kind or _default_kind(frame, x, y)}
     for field, value in (("x", x), ("y", y), ("z", z)):

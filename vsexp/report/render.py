@@ -122,9 +122,16 @@ def render_experiment(name: str, out: Path, fmt: str = "png", results: Path = Pa
 
     check_format(fmt)
     exp = data.load(name, Path(results))
-    frame = plot_frame(exp.runs, exp.manifest)
     folder = Path(out) / name
     done = Rendered()
+    if exp.manifest.get("analysis"):  # a camera-model analysis draws its own figure
+        if episodes or where:
+            raise VsexpError(f"{name} is an analysis table, with no episodes to draw")
+        from vsexp.report import analysis
+
+        done.written += analysis.render(exp, folder, fmt)
+        return done
+    frame = plot_frame(exp.runs, exp.manifest)
     if episodes or where:
         known = set(frame["episode_id"])
         for ep in episodes:

@@ -1,0 +1,78 @@
+"""Camera-model analyses: studies computed from the camera model alone, with no servo episode.
+
+An experiment file selects one with an `[analysis]` table (`type = NAME` and its settings);
+`vsexp run` computes its table (one row per configuration) and stores it where a servo
+experiment keeps its runs, so `[expect]`, `vsexp check`, `show`, `query` and `report` read it.
+
+One module per analysis declares an `Analysis`: its settings (with docs and bounds), its output
+columns, a pure, vectorised `compute(settings, seed, rows)` and the figure and sentences the
+report draws from the stored table. `ANALYSES` maps each `type` to its declaration.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+
+@dataclass(frozen=True)
+class Setting:
+    """One setting of an analysis: kind "float", "int", "floats" or "ints" (a list of
+    numbers), its default, meaning and bounds (for every number of a list alike)."""
+
+    name: str
+    kind: str
+    default: Any
+    doc: str
+    minimum: float | None = None
+    maximum: float | None = None
+    exclusive_minimum: bool = False
+    max_length: int = 100
+
+
+@dataclass(frozen=True)
+class Analysis:
+    """An analysis: settings, output columns (name -> meaning), the computation and its report.
+
+    compute(settings, seed, rows): the table's rows `rows` (positions in [0, count(settings)))
+    as a DataFrame with exactly `columns`, the same numbers for a row whatever else is
+    computed beside it. axes: the columns that take a listed setting's values, which `[expect]`
+    may group by (`by`) and restrict to (`where`, `compare`), with the setting they come from.
+    """
+
+    name: str
+    doc: str
+    settings: tuple[Setting, ...]
+    columns: dict[str, str]
+    count: Callable[[dict[str, Any]], int]
+    compute: Callable[[dict[str, Any], int, np.ndarray], pd.DataFrame]
+    figure: Callable[[pd.DataFrame, dict[str, Any]], Any]
+    sentences: Callable[[pd.DataFrame, dict[str, Any]], list[str]]
+    summary: Callable[[pd.DataFrame], pd.DataFrame]
+    axes: dict[str, str] = field(default_factory=dict)
+    check: Callable[[dict[str, Any]], tuple[str, str] | None] = lambda s: None
+
+    def defaults(self) -> dict[str, Any]:
+        return {s.name: s.default for s in self.settings}
+
+
+def camera_settings() -> tuple[Setting, ...]:
+    """The camera every analysis is drawn from: the chapter's default camera by default."""
+    return (
+        Setting("rho", "float", 10e-6, "pixel pitch (m)", minimum=0, exclusive_minimum=True),
+        Setting("width", "int", 1024, "image width (px)", minimum=1, maximum=65536),
+        Setting("height", "int", 1024, "image height (px)", minimum=1, maximum=65536),
+    )
+
+
+def _registry() -> dict[str, Analysis]:
+    from vsexp.analysis import flow_angle, nullspace, pinv_identity
+
+    return {a.name: a for a in (flow_angle.ANALYSIS, nullspace.ANALYSIS, pinv_identity.ANALYSIS)}
+
+
+ANALYSES: dict[str, Analysis] = _registry()
