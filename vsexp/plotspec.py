@@ -38,7 +38,7 @@ from typing import Any
 from vsexp.errors import Source, SpecError
 
 RUN_KINDS = ("line", "band", "bars", "heatmap", "scatter")
-EPISODE_KINDS = ("paths", "pose", "velocity", "condition", "view3d")
+EPISODE_KINDS = ("paths", "pose", "velocity", "condition", "view3d", "flow")  # flow: flowfield
 KINDS = RUN_KINDS + EPISODE_KINDS
 FIELDS = ("kind", "x", "y", "z", "hue", "facet", "where", "title", "name")
 POSE_PARTS = ("x", "y", "z", "roll", "pitch", "yaw")

@@ -70,6 +70,8 @@ def compute(settings: dict[str, Any], seed: int, rows: np.ndarray) -> pd.DataFra
 def figure(table: pd.DataFrame, settings: dict[str, Any]) -> Any:
     """(a) the angles against focal length; (b), (c) the two fields overlaid at the shortest
     and the longest focal length, each normalised to its own longest arrow."""
+    from matplotlib.ticker import NullFormatter
+
     from vsexp.camera import CentralCamera
     from vsexp.report import draw
 
@@ -85,6 +87,9 @@ def figure(table: pd.DataFrame, settings: dict[str, Any]) -> Any:
            label="mean over the points")
     a.set_xscale("log")
     a.set_yscale("log")
+    ticks = [x for x in (2, 5, 10, 20, 50, 100, 200) if t["f_mm"].min() <= x <= t["f_mm"].max()]
+    a.set_xticks(ticks, [f"{x:g}" for x in ticks])
+    a.xaxis.set_minor_formatter(NullFormatter())
     a.set_xlabel("focal length f (mm)")
     a.set_ylabel("angle between the flow fields (deg)")
     a.legend(fontsize=7)
@@ -105,8 +110,8 @@ def figure(table: pd.DataFrame, settings: dict[str, Any]) -> Any:
                       scale_units="xy", scale=1.0, width=0.005, color=color, label=lab,
                       alpha=0.8)
         draw.panel_label(ax, letter)
-    b.legend(fontsize=7, loc="lower left")
-    fig.suptitle("x-translation and y-rotation flow fields become parallel as f grows")
+    fig.suptitle("x-translation (blue) and y-rotation (orange) flow fields become parallel as "
+                 "f grows")
     return fig
 
 

@@ -104,6 +104,8 @@ FLOOR = 1e-18  # zeros drawn on a log axis
 
 def figure(table: pd.DataFrame, settings: dict[str, Any]) -> Any:
     """(a) both residuals against N, every configuration a dot; (b) the ranks against N."""
+    from matplotlib.ticker import MaxNLocator
+
     from vsexp.report import draw
 
     fig = draw.new_figure(9.0, 3.6)
@@ -128,6 +130,9 @@ def figure(table: pd.DataFrame, settings: dict[str, Any]) -> Any:
            label="rank of JJᵀ")
     b.set_xlabel("number of points N")
     b.set_ylabel("rank")
+    b.yaxis.set_major_locator(MaxNLocator(integer=True))
+    b.set_xticks(ns)
+    a.set_xticks(ns)
     b.legend(fontsize=7)
     draw.panel_label(b, "b")
     fig.suptitle("(J⁺)ᵀJ⁺ = (JJᵀ)⁻¹ holds for N ≤ 3; for N > 3 only with the pseudo-inverse")
