@@ -26,7 +26,12 @@ NOT_YET_CLAIMED = {"ex10_photometric"}
 # the Gans et al. tasks, whose ideal and calibration runs are whole at this size
 HOLD_ON_SUBSET = {"ex4a_ibvs_gain", "ex4b_ibvs_vmax", "ex4f_rectangle", "ex4g_unreachable",
                   "ex4h_ibvs_calibration", "ex9a_ellipse", "gans2003_ideal",
-                  "gans2003_calibration"}
+                  "gans2003_calibration",
+                  # flow fields, and the camera-model analyses, whose every row shows the answer
+                  "ex2a_flow_focal", "ex2b_flow_composite", "ex2_flow_ambiguity", "ex3_nullspace",
+                  "ex6_pinv_identity"}
+# camera-model analyses (`vsexp.analysis`): --limit computes that many rows of their table
+ANALYSES = {"ex2_flow_ambiguity", "ex3_nullspace", "ex6_pinv_identity"}
 
 
 @pytest.fixture(scope="module")
@@ -46,7 +51,8 @@ def test_the_studies_exist() -> None:
     for need in ("ex1a_pbvs_params", "ex1c_pbvs_calibration", "ex4a_ibvs_gain", "ex4b_ibvs_vmax",
                  "ex4c_ibvs_noise", "ex4d_ibvs_domain", "ex4f_rectangle", "ex4g_unreachable",
                  "ex4h_ibvs_calibration", "ex4i_second_order", "ex8_lines", "ex9a_ellipse",
-                 "gans2003_ideal"):
+                 "gans2003_ideal", "ex2a_flow_focal", "ex2b_flow_composite",
+                 "ex2_flow_ambiguity", "ex3_nullspace", "ex6_pinv_identity"):
         assert need in names, need
     assert names >= HOLD_ON_SUBSET
 
@@ -70,9 +76,16 @@ def test_each_study_loads_with_claimed_expectations(path: Path) -> None:
 def test_each_study_runs_through_the_cli(runs) -> None:
     for name, (code, output, results) in runs.items():
         assert code in (0, 1), f"{name}: exit {code}\n{output}"
-        assert f"{LIMIT} episodes run, 0 already stored, 0 chunks failed" in output, output
-        assert "expectations hold" in output, f"{name}: no expectations checked\n{output}"
         manifest = json.loads((results / name / "manifest.json").read_text())
+        rows = min(LIMIT, manifest["total_episodes"])  # a study smaller than the limit runs whole
+        if name in ANALYSES:
+            assert manifest["analysis"] and manifest["state"] == "complete", manifest
+            assert f"{rows} configurations computed, 0 already stored" in output, output
+            stored = store.Store(results, name).load_runs()
+            assert len(stored) == rows and stored["episode_index"].is_unique, stored
+        else:
+            assert f"{rows} episodes run, 0 already stored, 0 chunks failed" in output, output
+        assert "expectations hold" in output, f"{name}: no expectations checked\n{output}"
         claims = [c["claim"] for c in manifest["resolved"]["expect"]["checks"]]
         assert name in NOT_YET_CLAIMED or all(claims), f"{name}: the manifest lost a claim"
 
