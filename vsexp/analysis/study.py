@@ -123,8 +123,8 @@ def _settings(analysis: Analysis, given: Mapping[str, Any], src: Source) -> dict
 
 
 def _hash(analysis: str, settings: Mapping[str, Any], seed: int) -> str:
-    """sha256 of what decides the table: the analysis, its settings, the seed and the engine
-    version (the camera model is the engine's)."""
+    """sha256 of what decides the table: the analysis, its settings, the master seed and the
+    engine version (the camera model is the engine's)."""
     import vsexp
     from vsexp.spec import canonical_json
 
