@@ -197,7 +197,8 @@ def sentences(table: pd.DataFrame, settings: dict[str, Any]) -> list[str]:
         f"[{settings['depth_min']:g}, {settings['depth_max']:g}] m) the 4×6 Jacobian has rank "
         + " or ".join(map(str, ranks)) + ", so its null space has "
         + " or ".join(str(6 - r) for r in ranks) + " columns.",
-        "They are two rotations: about the line through the two points, and about the axis "
+        ("They are" if _answered(table) else "The answer's motions do not span them all; "
+         "it names") + " two rotations: about the line through the two points, and about the axis "
         "normal to the plane through the camera centre and both points that passes through the "
         "point diametrically opposite the camera centre on the circle through the centre and "
         "both points (the centre moves on that circle, seeing the points under a constant "
@@ -208,6 +209,15 @@ def sentences(table: pd.DataFrame, settings: dict[str, Any]) -> list[str]:
         f"{table['angle_deg'].median():.2g}°); their rotation axes are at right angles to "
         f"within {np.abs(table['between_deg'] - 90).max():.2g}°.",
     ]
+
+
+ANSWERED = 1e-9  # residuals (of ‖J‖) and principal angles (deg) below this are rounding
+
+
+def _answered(table: pd.DataFrame) -> bool:
+    """Whether the two rotations are the null space in every stored pair, to rounding."""
+    worst = table[["line_residual", "circle_residual", "angle_deg"]].to_numpy().max()
+    return bool((table["rank"] == 4).all() and worst < ANSWERED)
 
 
 def summary(table: pd.DataFrame) -> pd.DataFrame:

@@ -50,6 +50,7 @@ BATCH = 1000  # configurations per vectorised batch: (2N)² matrices stay a few 
 # the rank-defining ones are cond(J)⁻², above 1e-10 for every configuration drawn here (the
 # table's cond_j): 1e-13 lies between
 JJT_RANK_TOL = 1e-13
+INVERSE = 1e-6  # ‖(J⁺)ᵀJ⁺·JJᵀ − I‖ below this: an inverse to rounding (cond(J)² · 1e-16)
 
 
 def _rows(settings: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
@@ -146,16 +147,22 @@ def sentences(table: pd.DataFrame, settings: dict[str, Any]) -> list[str]:
            + f", (J⁺)ᵀJ⁺ equals (JJᵀ)⁺ to a relative residual of at most "
            f"{table['pinv_residual'].max():.2g}."]
     if len(few):
-        out.append(f"For N ≤ 3, JJᵀ has full rank (rank {few['rank_jjt'].min()} to "
-                   f"{few['rank_jjt'].max()}, equal to 2N) and (J⁺)ᵀJ⁺ is its inverse: "
-                   f"‖(J⁺)ᵀJ⁺·JJᵀ − I‖ is at most {few['inverse_residual'].max():.2g}, so the "
-                   "identity holds as printed.")
+        full = bool((few["rank_jjt"] == few["size"]).all())
+        out.append(f"For N ≤ 3, JJᵀ has rank {few['rank_jjt'].min()} to "
+                   f"{few['rank_jjt'].max()}, " + ("its full size 2N in every configuration"
+                                                  if full else "short of 2N somewhere")
+                   + f"; ‖(J⁺)ᵀJ⁺·JJᵀ − I‖ is at most {few['inverse_residual'].max():.2g}, so "
+                   + ("(J⁺)ᵀJ⁺ is its inverse and the identity holds as printed."
+                      if few["inverse_residual"].max() < INVERSE else
+                      "(J⁺)ᵀJ⁺ is not its inverse in every configuration."))
     if len(many):
+        lo, hi = many["inverse_residual"].min(), many["inverse_residual"].max()
+        away = f"{lo:.3g}" if f"{lo:.3g}" == f"{hi:.3g}" else f"{lo:.3g} to {hi:.3g}"
         out.append(f"For N > 3, JJᵀ is {many['size'].min()} × {many['size'].min()} to "
                    f"{many['size'].max()} × {many['size'].max()} but of rank "
                    + " or ".join(map(str, sorted(set(many["rank_jjt"].astype(int)))))
-                   + f": it has no inverse, and (J⁺)ᵀJ⁺·JJᵀ is {many['inverse_residual'].min():.3g}"
-                   f" to {many['inverse_residual'].max():.3g} away from the identity; the "
+                   + f": it has no inverse, and (J⁺)ᵀJ⁺·JJᵀ is {away} away from the "
+                   "identity (a projection, not the identity); the "
                    "printed (JJᵀ)⁻¹ must be read as the pseudo-inverse (JJᵀ)⁺.")
     return out
 

@@ -227,7 +227,8 @@ def _experiment_html(results: Path, figures: Path, fmt: str, name: str,
     if manifest.get("experiment_file"):
         out.append(f"<p>File: <code>{html.escape(str(manifest['experiment_file']))}</code>; "
                    f"state: {html.escape(str(manifest.get('state', '?')))}; "
-                   f"episodes: {manifest.get('episodes', '?')}</p>")
+                   f"{'rows' if manifest.get('analysis') else 'episodes'}: "
+                   f"{manifest.get('episodes', '?')}</p>")
     runs, _ = store.load(name, results=results)
     if manifest.get("analysis"):  # a camera-model analysis: its sentences and summary
         from vsexp.report.analysis import section_html
