@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from vsexp import targets
+from vsexp import subsets, targets
 from vsexp.camera import CentralCamera
 from vsexp.params import DEFAULT_ETERM, DEFAULT_GAIN, defaults
 from vsexp.poses import parse_poses
@@ -40,7 +40,8 @@ def _column(eps: list[dict], key: str, fallback: Any = None) -> np.ndarray:
 def _structure(e: dict) -> tuple:
     d = e["controller.depth"]
     mode = d if isinstance(d, str) else "constant"
-    return (e["controller.type"], e["target.type"], e["target.n"], mode, e["controller.jacobian"],
+    return (e["controller.type"], e["target.type"], e["target.n"], e["target.subset"],
+            e["target.subset_size"], mode, e["controller.jacobian"],
             e["controller.motion"], e["controller.fov"], str(e["record.history"]),
             e["desired.pstar"] is None, e["controller.grid"],
             *(e[k] for k in ("photometric.grid", "photometric.region", "photometric.sigma",
@@ -60,17 +61,20 @@ def _cameras(eps: list[dict]) -> tuple[CentralCamera, CentralCamera]:
     return cam, model
 
 
-def _target_points(eps: list[dict]) -> np.ndarray:
-    """Target points in the goal frame, (B, N, 3)."""
+def _target_points(eps: list[dict], seeds: np.ndarray, cam: CentralCamera,
+                   model: CentralCamera) -> np.ndarray:
+    """The target points the controller uses, in the goal frame, (B, N, 3): the target's, or
+    the `target.subset` of them (`vsexp.subsets`)."""
     e0 = eps[0]
     kind, n = e0["target.type"], e0["target.n"]
     if kind == "grid":
-        return targets.mkgrid(n, 1.0)[None] * _column(eps, "target.side")[:, None, None]
-    if kind == "circle":
-        return targets.circle([0, 0, 0], 1.0, n)[None] * _column(eps, "target.radius")[:, None,
-                                                                                          None]
-    return np.broadcast_to(np.asarray(e0["target.points"], float),
-                           (len(eps), len(e0["target.points"]), 3)).copy()
+        P = targets.mkgrid(n, 1.0)[None] * _column(eps, "target.side")[:, None, None]
+    elif kind == "circle":
+        P = targets.circle([0, 0, 0], 1.0, n)[None] * _column(eps, "target.radius")[:, None, None]
+    else:
+        P = np.broadcast_to(np.asarray(e0["target.points"], float),
+                            (len(eps), len(e0["target.points"]), 3)).copy()
+    return subsets.of_episodes(eps, P, seeds, cam, model)
 
 
 def _depth(eps: list[dict], n_points: int):
@@ -101,7 +105,7 @@ def _run_structure(eps: list[dict], seeds: np.ndarray) -> tuple[pd.DataFrame, pd
     cam, model = _cameras(eps)
     if law == "flowfield":
         return _flowfield(eps, cam)
-    P_g = _target_points(eps)
+    P_g = _target_points(eps, seeds, cam, model)
     eterm = np.array([DEFAULT_ETERM[law] if e["controller.eterm"] is None else
                       e["controller.eterm"] for e in eps], dtype=float)
     posef = None

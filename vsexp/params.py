@@ -33,6 +33,9 @@ from typing import Any
 CONTROLLER_TYPES = ("ibvs", "pbvs", "ibvs_lines", "ibvs_ellipse", "ibvs_photometric", "flowfield")
 SERVO_TYPES = CONTROLLER_TYPES[:-1]  # every law that servoes: all but flowfield
 IBVS_TYPES = tuple(t for t in SERVO_TYPES if t.startswith("ibvs"))
+# target.subset (vsexp.subsets): which of the target's points point IBVS servoes on
+SUBSET_MODES = ("all", "first", "random", "best")
+MAX_BEST_SUBSETS = 5000  # subsets C(N, size) the 'best' search may visit
 
 
 @dataclass(frozen=True)
@@ -95,6 +98,19 @@ PARAMS: dict[str, Param] = {
            used_when={"target.type": ("points",)}),
         _p("target.pose", "pose", "SE3()", "pose of the goal in the world, world-from-goal T_w_g",
            **_SERVO),
+        _p("target.subset", "str", "all",
+           "the target points point IBVS servoes on: 'all', or target.subset_size of them, the "
+           "'first' (in the target's order), a 'random' draw (from the episode's seed) or the "
+           "'best': the subset whose stacked Jacobian at the desired view has the smallest "
+           "condition number (searched over all subsets; exercise 4e). The point metrics "
+           "(final_err_px) are measured on the chosen points",
+           choices=SUBSET_MODES, structural=True, used_by=("ibvs",),
+           used_when={"desired.pstar": (None,)}),
+        _p("target.subset_size", "int", 3,
+           "points in the subset: at most the target's N, and for 'best' at most "
+           f"{MAX_BEST_SUBSETS} subsets C(N, size)", minimum=3, maximum=1000, structural=True,
+           used_by=("ibvs",), used_when={"target.subset": SUBSET_MODES[1:],
+                                         "desired.pstar": (None,)}),
         # --- the control law
         _p("controller.type", "str", "ibvs", "control law and feature type",
            choices=CONTROLLER_TYPES, structural=True),

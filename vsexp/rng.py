@@ -40,3 +40,11 @@ def normal(seeds: ArrayLike, step: int, shape: tuple[int, ...], stream: int = 0)
     u1 = _uniform(seeds, base + 2 * k)
     u2 = _uniform(seeds, base + 2 * k + np.uint64(1))
     return np.sqrt(-2.0 * np.log(u1)) * np.cos(2 * np.pi * u2)
+
+
+def uniform(seeds: ArrayLike, shape: tuple[int, ...], stream: int) -> NDArray:
+    """Uniform deviates in (0, 1), (B, *shape), drawn once per episode from its own `stream`
+    (for choices made before the first step, such as `vsexp.subsets`' random points)."""
+    seeds = np.asarray(seeds, dtype=np.uint64).reshape(-1, *([1] * len(shape)))
+    k = np.arange(int(np.prod(shape)), dtype=np.uint64).reshape(shape)
+    return _uniform(seeds, (np.uint64(stream) << np.uint64(48)) + k)

@@ -49,6 +49,7 @@ from vsexp.errors import Source, SpecError
 from vsexp.laws import depth_problem, points_problem
 from vsexp.params import PARAMS, Param
 from vsexp.poses import POSE_PARTS, format_pose, parse_pose, with_parts
+from vsexp.subsets import subset_problem
 
 if TYPE_CHECKING:
     from vsexp.expect import Expect
@@ -608,6 +609,8 @@ def check_combination(params: Mapping[str, Any], src: Source, episode: str = "",
                       f"{n}, one per target point", "target.n", "target.points", "target.type")
     if problem := points_problem(ctype, n):
         raise err("target.n", problem, "controller.type", "target.type", "target.points")
+    if found := subset_problem(params, n):
+        raise err(*found, "target.subset", "target.n", "target.points", "target.type")
     if ctype in ("ibvs_ellipse", "ibvs_lines", "ibvs_photometric") and ttype == "points":
         P = np.asarray(params["target.points"], dtype=float)
         if np.linalg.svd(P - P.mean(0), compute_uv=False)[-1] > 1e-9 * np.abs(P).max():
