@@ -850,7 +850,8 @@ def _check_draws(exp: Experiment, draws: dict[str, np.ndarray]) -> None:
 
 _COMBINATION_KEYS = ("controller.type", "target.type", "target.n", "target.side",
                      "target.radius", "target.points", "desired.pstar", "desired.pose",
-                     "controller.depth", "controller.gain")
+                     "controller.depth", "controller.gain", "target.subset",
+                     "target.subset_size")
 _TARGET_KEYS = ("target.type", "target.n", "target.side", "target.radius", "target.points")
 _BATCH = 8192  # combinations checked at once: bounds the memory of the checks
 # keys whose numbers all behave alike in check_combination (only 'estimate', a list's length or
