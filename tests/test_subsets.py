@@ -91,7 +91,7 @@ def test_random_is_the_episodes_own_reproducible_draw():
     draws = [tuple(_used_points(_episode(**{"target.subset": "random"}), seed)) for seed in
              range(12)]
     assert all(len(set(d)) == 3 and list(d) == sorted(d) for d in draws)
-    assert len(set(draws)) > 4  # the seed decides
+    assert len(set(draws)) > 4  # each episode's own seed decides
     assert draws == [tuple(_used_points(_episode(**{"target.subset": "random"}), seed))
                      for seed in range(12)]
     # every point equally likely: each is chosen in k/N of many episodes
