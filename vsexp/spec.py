@@ -49,6 +49,7 @@ from vsexp.errors import Source, SpecError
 from vsexp.laws import depth_problem, points_problem
 from vsexp.params import PARAMS, Param
 from vsexp.poses import POSE_PARTS, format_pose, parse_pose, with_parts
+from vsexp.subsets import subset_problem
 from vsexp.values import canonical_json, jsonable
 
 if TYPE_CHECKING:
@@ -597,6 +598,8 @@ def check_combination(params: Mapping[str, Any], src: Source, episode: str = "",
                       f"{n}, one per target point", "target.n", "target.points", "target.type")
     if problem := points_problem(ctype, n):
         raise err("target.n", problem, "controller.type", "target.type", "target.points")
+    if found := subset_problem(params, n):
+        raise err(*found, "target.subset", "target.n", "target.points", "target.type")
     if ctype in ("ibvs_ellipse", "ibvs_lines", "ibvs_photometric") and ttype == "points":
         P = np.asarray(params["target.points"], dtype=float)
         if not targets.is_planar(P):
