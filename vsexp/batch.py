@@ -17,12 +17,10 @@ import pandas as pd
 
 from vsexp import targets
 from vsexp.camera import CentralCamera
+from vsexp.metrics import INT_METRICS, RUN_COLUMNS, fill_values
 from vsexp.params import DEFAULT_ETERM, DEFAULT_GAIN, defaults
 from vsexp.poses import parse_poses
 from vsexp.servo import build, history_frame
-
-RUN_COLUMNS = ("status", "steps", "final_enorm", "final_err_px", "pose_err_t", "pose_err_r",
-               "path_length", "retreat", "min_depth", "max_jcond", "first_left_image")
 
 
 @dataclass
@@ -134,9 +132,8 @@ def _flowfield(eps: list[dict], cam: CentralCamera) -> tuple[pd.DataFrame, pd.Da
         uv, duv = c.flowfield(e["controller.velocity"], n=e["controller.grid"], Z=Z)
         rows.append({"episode": i, "step": 0, "u": uv[:, 0], "v": uv[:, 1],
                      "s": np.concatenate([duv[:, 0], duv[:, 1]])})
-    runs = pd.DataFrame({"status": ["converged"] * len(eps), "steps": 0})
-    for col in RUN_COLUMNS[2:]:
-        runs[col] = -1 if col == "first_left_image" else np.nan
+    runs = pd.DataFrame({"status": ["converged"] * len(eps),
+                         **{name: fill for name, fill in fill_values().items()}})
     traces = pd.DataFrame(rows).reindex(columns=history_frame({}).columns)
     for col in ("z_true", "z_est"):
         traces[col] = [np.full(len(r["u"]), np.nan) for r in rows]
@@ -163,8 +160,8 @@ def run_chunk(episodes: list[dict[str, Any]], seeds: Sequence[int]) -> ChunkResu
     # back to input order: row j of the concatenation is episode order[j]
     runs_df = pd.concat(runs, ignore_index=True).iloc[np.argsort(order, kind="stable")]
     runs_df = runs_df.reset_index(drop=True)
-    runs_df["steps"] = runs_df["steps"].astype(np.int64)
-    runs_df["first_left_image"] = runs_df["first_left_image"].astype(np.int64)
+    for name in INT_METRICS:
+        runs_df[name] = runs_df[name].astype(np.int64)
     if traces:
         traces_df = pd.concat(traces).sort_values(["episode", "step"], kind="stable")
     else:

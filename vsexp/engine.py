@@ -22,12 +22,12 @@ from vsexp.control.depth import estimate_inverse_depth
 from vsexp.control.pbvs import pbvs_motion, solvepnp, track_pose
 from vsexp.control.solve import condition_number, pinv, pinv_apply, rowsum
 from vsexp.features.base import Observation, Stack
+from vsexp.metrics import ENGINE_STATUSES, NAMES, fill_values
 from vsexp.targets import transform_plane
 
 Array = NDArray[np.float64]
 
-STATUSES = ("running", "converged", "max_iter", "diverged", "behind_camera", "left_image",
-            "singular")
+STATUSES = ENGINE_STATUSES
 RUNNING, CONVERGED, MAX_ITER, DIVERGED, BEHIND, LEFT, SINGULAR = range(len(STATUSES))
 
 _NOISE_STREAM = 1  # pixel noise on the target points
@@ -121,28 +121,29 @@ class History:
 
 @dataclass
 class EngineResult:
-    """One summary value per episode (arrays of shape (B,)) plus the recorded history.
+    """The status and every metric of `vsexp.metrics.METRICS` per episode (arrays of shape
+    (B,)), the final camera poses (B, 4, 4) and the recorded history.
 
-    final_enorm is the law's own error norm as the stopping rule saw it at the last step: the
-    measured features (noise included) for IBVS, the estimated remaining motion for PBVS.
-    final_err_px is noise-free, from the true projection of the target points at the final pose
-    (after the last step's motion): the largest distance (px) of a point from its desired image
-    position, so episodes with and without noise compare on the same footing.
+    `metrics` holds one array per metric name, in the declared order; each is also an attribute
+    (`result.steps`, `result.final_err_px`). final_enorm is the law's own error norm as the
+    stopping rule saw it at the last step: the measured features (noise included) for IBVS, the
+    estimated remaining motion for PBVS. final_err_px is noise-free, from the true projection of
+    the target points at the final pose (after the last step's motion): the largest distance (px)
+    of a point from its desired image position, so episodes with and without noise compare on
+    the same footing. The image-path metrics (path_ratio, overshoot, max_excursion) use the
+    same true projection at the start of every step.
     """
 
     status: NDArray[np.int64]
-    steps: NDArray[np.int64]
-    final_enorm: Array
-    final_err_px: Array
+    metrics: dict[str, NDArray]
     pose: Array
-    pose_err_t: Array
-    pose_err_r: Array
-    path_length: Array
-    retreat: Array
-    min_depth: Array
-    max_jcond: Array
-    first_left_image: NDArray[np.int64]
     history: dict[str, NDArray]
+
+    def __getattr__(self, name: str) -> NDArray:
+        metrics = self.__dict__.get("metrics") or {}
+        if name in metrics:
+            return metrics[name]
+        raise AttributeError(name)
 
     @property
     def status_names(self) -> list[str]:
@@ -255,10 +256,8 @@ def _simulate(task: Task, ep: Episodes) -> EngineResult:
     with_plane = task.law == "ibvs" and task.features.uses_plane
     with_image = task.law == "ibvs" and task.features.uses_image
     niter_max = int(ep.niter.max())
-    out = {name: np.full(B, fill, dtype=type(fill)) for name, fill in [
-        ("status", 0), ("steps", 0), ("final_enorm", np.nan), ("final_err_px", np.nan),
-        ("path_length", 0.0), ("retreat", 0.0), ("min_depth", np.inf), ("max_jcond", np.nan),
-        ("first_left_image", -1)]}
+    out = {"status": np.zeros(B, dtype=np.int64),
+           **{name: np.full(B, fill, dtype=type(fill)) for name, fill in fill_values().items()}}
     pose_out = ep.T0.copy()
     history = History()
 
@@ -268,8 +267,10 @@ def _simulate(task: Task, ep: Episodes) -> EngineResult:
     centroid = ep.P_w.mean(axis=1)
     st: dict[str, Array] = {
         "T": ep.T0.copy(), "centroid": centroid, "z0": _depth_along_axis(ep.T0, centroid),
-        **{k: out[k].copy() for k in ("path_length", "retreat", "min_depth", "max_jcond",
-                                      "first_left_image")}}
+        "path_length": np.zeros(B), "retreat": np.zeros(B), "min_depth": np.full(B, np.inf),
+        "max_jcond": np.full(B, np.nan), "first_left_image": np.full(B, -1),
+        **_ImagePath.start(B), **_Jitter.start(B),
+        "depth_err": np.full(B, np.nan)}
     if task.law == "ibvs" and task.jacobian != "current":
         st["L_star"] = task.features.interaction(ep.s_star, desired_depth(task, ep), ep.cam_model)
         if task.jacobian == "second_order":
@@ -288,6 +289,7 @@ def _simulate(task: Task, ep: Episodes) -> EngineResult:
         st["first_left_image"][left & (st["first_left_image"] < 0)] = k
         np.maximum(st["retreat"], _depth_along_axis(T, st["centroid"]) - st["z0"],
                    out=st["retreat"])
+        _ImagePath.step(st, view.uv, w, k)
 
         # the error: features (IBVS) or remaining motion (PBVS)
         if task.law == "ibvs":
@@ -335,6 +337,7 @@ def _simulate(task: Task, ep: Episodes) -> EngineResult:
         end[(end == RUNNING) & singular] = SINGULAR
         moving = end == RUNNING
         v[~moving] = 0.0
+        _Jitter.step(st, v, moving)
 
         # move
         if task.law == "pbvs":
@@ -354,6 +357,7 @@ def _simulate(task: Task, ep: Episodes) -> EngineResult:
         else:
             T_next = T @ se3.delta(v)
         if task.depth == "estimate":
+            st["depth_err"] = np.max(np.abs(1.0 / st["inv_z"] - Z) / Z, axis=-1)
             if "uv_prev" in st:
                 st["inv_z"] = estimate_inverse_depth(st["uv_prev"], obs.uv, st["v_prev"],
                                                      cm.fpix, cm.u0, cm.v0, st["inv_z"])
@@ -374,8 +378,12 @@ def _simulate(task: Task, ep: Episodes) -> EngineResult:
         if np.any(done):
             d = idx[done]
             out["status"][d], out["steps"][d], out["final_enorm"][d] = end[done], k, enorm[done]
-            for name in ("path_length", "retreat", "min_depth", "max_jcond", "first_left_image"):
+            for name in ("path_length", "retreat", "min_depth", "max_jcond", "first_left_image",
+                         "depth_err"):
                 out[name][d] = st[name][done]
+            out["path_ratio"][d], out["overshoot"][d], out["max_excursion"][d] = \
+                _ImagePath.result(st, done)
+            out["vel_jitter_t"][d], out["vel_jitter_r"][d] = _Jitter.result(st, done)
             pose_out[d] = T_next[done]
             keep = ~done
             idx, w = idx[keep], _subset(w, keep)
@@ -386,11 +394,79 @@ def _simulate(task: Task, ep: Episodes) -> EngineResult:
     # the true, noise-free projection at the final pose (after the last step's motion)
     final_uv = _view(ep.cam, pose_out, ep.P_w)[1].uv
     out["final_err_px"] = np.max(_norm(final_uv - ep.uv_star), axis=-1)
-    pose_err_t, pose_err_r = _pose_error(pose_out, ep.T_w_goal)
-    return EngineResult(out["status"], out["steps"], out["final_enorm"], out["final_err_px"],
-                        pose_out, pose_err_t, pose_err_r, out["path_length"], out["retreat"],
-                        out["min_depth"], out["max_jcond"], out["first_left_image"],
+    out["pose_err_t"], out["pose_err_r"] = _pose_error(pose_out, ep.T_w_goal)
+    return EngineResult(out.pop("status"), {name: out[name] for name in NAMES}, pose_out,
                         history.arrays())
+
+
+class _ImagePath:
+    """Running accumulators over the target points' true, noise-free image positions uv (B, N, 2)
+    at the start of every step: their path length, their error's overshoot and their largest
+    distance from the principal point (`vsexp.metrics` defines the three metrics).
+
+    State keys: img_uv0 and img_uv (first and latest positions), img_len (summed path length),
+    img_e0 and img_e00 (initial pixel error, flattened (B, 2N), and its squared norm),
+    img_over (largest negative projection so far), img_exc (largest excursion so far).
+    """
+
+    @staticmethod
+    def start(B: int) -> dict[str, Array]:
+        return {"img_len": np.zeros(B), "img_over": np.zeros(B), "img_exc": np.zeros(B)}
+
+    @staticmethod
+    def step(st: dict[str, Array], uv: Array, w: Episodes, k: int) -> None:
+        B = len(uv)
+        e = (uv - w.uv_star).reshape(B, -1)
+        if k == 0:
+            st["img_uv0"], st["img_e0"] = uv, e
+            st["img_e00"] = _dot(e, e)
+        else:
+            st["img_len"] += rowsum(np.moveaxis(_norm(uv - st["img_uv"]), -1, 0))
+        st["img_uv"] = uv
+        np.maximum(st["img_over"], -_dot(e, st["img_e0"]) / st["img_e00"], out=st["img_over"])
+        pp = np.stack([w.cam.u0, w.cam.v0], axis=-1)[:, None, :]
+        np.maximum(st["img_exc"], np.max(_norm(uv - pp), axis=-1), out=st["img_exc"])
+
+    @staticmethod
+    def result(st: dict[str, Array], rows: NDArray) -> tuple[Array, Array, Array]:
+        """path_ratio, overshoot and max_excursion of the episodes `rows` selects."""
+        chord = rowsum(np.moveaxis(_norm(st["img_uv"][rows] - st["img_uv0"][rows]), -1, 0))
+        ratio = np.where(chord > 0, st["img_len"][rows] / np.where(chord > 0, chord, 1.0),
+                         np.nan)
+        return ratio, st["img_over"][rows], st["img_exc"][rows]
+
+
+class _Jitter:
+    """Running sums of the squared step-to-step change of the commanded velocity (B, 6), split
+    into translation and rotation, over the steps the camera moves (`vsexp.metrics`)."""
+
+    @staticmethod
+    def start(B: int) -> dict[str, Array]:
+        return {"jit_t": np.zeros(B), "jit_r": np.zeros(B), "jit_n": np.zeros(B),
+                "jit_v": np.zeros((B, 6))}
+
+    @staticmethod
+    def step(st: dict[str, Array], v: Array, moving: NDArray) -> None:
+        dv = v - st["jit_v"]
+        counted = moving & (st["jit_n"] > 0)
+        st["jit_t"] += np.where(counted, _dot(dv[:, :3], dv[:, :3]), 0.0)
+        st["jit_r"] += np.where(counted, _dot(dv[:, 3:], dv[:, 3:]), 0.0)
+        st["jit_n"] += moving
+        st["jit_v"] = v.copy()
+
+    @staticmethod
+    def result(st: dict[str, Array], rows: NDArray) -> tuple[Array, Array]:
+        """RMS translational and angular jitter of the episodes `rows` selects (NaN for fewer
+        than two moving steps)."""
+        n = st["jit_n"][rows] - 1
+        safe = np.where(n > 0, n, 1.0)
+        return (np.where(n > 0, np.sqrt(st["jit_t"][rows] / safe), np.nan),
+                np.where(n > 0, np.sqrt(st["jit_r"][rows] / safe), np.nan))
+
+
+def _dot(a: Array, b: Array) -> Array:
+    """Row-wise dot product of (B, m) arrays, summed in a fixed order (see `solve.rowsum`)."""
+    return rowsum(np.moveaxis(a * b, -1, 0))
 
 
 def _depth_for_jacobian(task: Task, ep: Episodes, obs: Observation, inv_z: Array | None):

@@ -49,13 +49,11 @@ import numpy as np
 import pandas as pd
 
 from vsexp.errors import Source, SpecError, VsexpError
+from vsexp.metrics import BY_NAME, NAMES, STATUSES
 from vsexp.spec import canonical, canonical_json, check_value, decode_cell, suggest
 from vsexp.sweep import Sweep, id_text
 
-STATUSES = ("converged", "max_iter", "diverged", "behind_camera", "left_image", "singular",
-            "error")
-METRIC_COLUMNS = ("steps", "final_enorm", "final_err_px", "pose_err_t", "pose_err_r",
-                  "path_length", "retreat", "min_depth", "max_jcond", "first_left_image")
+METRIC_COLUMNS = NAMES
 AGGREGATES = ("mean", "median", "min", "max", "std")
 SHORTCUTS = {"converged_fraction": "fraction_status.converged", "median_steps": "median.steps"}
 BOUND_FIELDS = ("min", "max", "by", "status", "where", "claim")
@@ -518,13 +516,7 @@ def format_outcomes(outcomes: Sequence[Outcome]) -> str:
 
 _AGGREGATE_WORDS = {"mean": "mean", "median": "median", "min": "smallest", "max": "largest",
                     "std": "standard deviation of"}
-_COLUMN_WORDS = {
-    "steps": "steps", "final_enorm": "final feature-error norm",
-    "final_err_px": "final pixel error (px)", "pose_err_t": "final position error (m)",
-    "pose_err_r": "final rotation error (rad)", "path_length": "camera path length (m)",
-    "retreat": "camera retreat (m)", "min_depth": "point depth (m)",
-    "max_jcond": "Jacobian condition number", "first_left_image": "first step out of the image",
-}
+_COLUMN_WORDS = {name: m.words for name, m in BY_NAME.items()}
 
 
 def metric_words(name: str) -> str:

@@ -36,6 +36,8 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 from vsexp.errors import Source, SpecError
+from vsexp.metrics import NAMES as METRICS
+from vsexp.metrics import STATUSES
 
 RUN_KINDS = ("line", "band", "bars", "heatmap", "scatter")
 EPISODE_KINDS = ("paths", "pose", "velocity", "condition", "view3d")
@@ -43,13 +45,6 @@ KINDS = RUN_KINDS + EPISODE_KINDS
 FIELDS = ("kind", "x", "y", "z", "hue", "facet", "where", "title", "name")
 POSE_PARTS = ("x", "y", "z", "roll", "pitch", "yaw")
 MAX_EPISODES = 6
-# The runs table's metric columns and statuses, here because this module must stay light (it is
-# read on every load, and by `vsexp plot --help`); `vsexp.expect` holds the same two lists, and
-# tests/test_plots.py checks that the copies agree with it and with the store's schema.
-METRICS = ("steps", "final_enorm", "final_err_px", "pose_err_t", "pose_err_r", "path_length",
-           "retreat", "min_depth", "max_jcond", "first_left_image")
-STATUSES = ("converged", "max_iter", "diverged", "behind_camera", "left_image", "singular",
-            "error")
 
 
 @dataclass(frozen=True)

@@ -17,6 +17,7 @@ from vsexp import se3, targets
 from vsexp.camera import CentralCamera
 from vsexp.control.pbvs import solvepnp
 from vsexp.engine import STATUSES, EngineResult, Episodes, Task, observe, simulate
+from vsexp.metrics import NAMES
 from vsexp.errors import Source, SpecError, VsexpError
 from vsexp.features import EllipseFeature, LineFeature, PhotometricFeature, PointFeature, Stack
 from vsexp.laws import depth_problem, points_problem
@@ -125,13 +126,9 @@ class Result:
 
     @property
     def summary(self) -> pd.DataFrame:
+        """One row per episode: the status and every metric of `vsexp.metrics`, in order."""
         e = self.engine
-        return pd.DataFrame({
-            "status": e.status_names, "steps": e.steps, "final_enorm": e.final_enorm,
-            "final_err_px": e.final_err_px, "pose_err_t": e.pose_err_t,
-            "pose_err_r": e.pose_err_r, "path_length": e.path_length, "retreat": e.retreat,
-            "min_depth": e.min_depth, "max_jcond": e.max_jcond,
-            "first_left_image": e.first_left_image})
+        return pd.DataFrame({"status": e.status_names, **{n: e.metrics[n] for n in NAMES}})
 
     @cached_property
     def history(self) -> dict[str, Array]:

@@ -42,9 +42,11 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from vsexp.errors import VsexpError
+from vsexp.metrics import METRICS
 
-SCHEMA_VERSION = 2
-"""Version of the runs and traces schemas; bump when adding columns (never remove or retype)."""
+SCHEMA_VERSION = 3
+"""Version of the runs and traces schemas; bump when adding columns (never remove or retype).
+3: the image-path, overshoot, velocity-jitter, excursion and depth-estimate metrics."""
 
 METADATA_KEY = b"vsexp"
 
@@ -57,18 +59,10 @@ RUN_KEYS: list[tuple[str, pa.DataType]] = [
 ]
 RUN_METRICS: list[tuple[str, pa.DataType]] = [
     ("status", pa.string()),
-    ("steps", pa.int64()),
-    ("final_enorm", pa.float64()),
-    ("final_err_px", pa.float64()),
-    ("pose_err_t", pa.float64()),
-    ("pose_err_r", pa.float64()),
-    ("path_length", pa.float64()),
-    ("retreat", pa.float64()),
-    ("min_depth", pa.float64()),
-    ("max_jcond", pa.float64()),
-    ("first_left_image", pa.int64()),
+    *((m.name, pa.from_numpy_dtype(np.dtype(m.dtype))) for m in METRICS),
     ("message", pa.string()),
 ]
+"""The status, every metric of `vsexp.metrics` (in its order) and a failed chunk's message."""
 TRACE_SCALARS = ("enorm", "jcond", "vx", "vy", "vz", "wx", "wy", "wz",
                  "x", "y", "z", "roll", "pitch", "yaw",
                  "est_x", "est_y", "est_z", "est_roll", "est_pitch", "est_yaw")

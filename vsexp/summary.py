@@ -9,7 +9,16 @@ from __future__ import annotations
 
 import pandas as pd
 
-from vsexp.plotspec import STATUSES
+from vsexp.metrics import STATUSES
+
+# the path and smoothness metrics, each (column, metric, aggregate): shown where any episode of
+# the table defines it (depth_err only with the depth estimator, none on a flow field)
+MOTION_COLUMNS = (("path_ratio_med", "path_ratio", "median"),
+                  ("overshoot_med", "overshoot", "median"),
+                  ("jitter_t_med", "vel_jitter_t", "median"),
+                  ("jitter_r_med", "vel_jitter_r", "median"),
+                  ("excursion_max", "max_excursion", "max"),
+                  ("depth_err_med", "depth_err", "median"))
 
 
 def group_columns(runs: pd.DataFrame, keys: list[str]) -> list[str]:
@@ -20,11 +29,14 @@ def group_columns(runs: pd.DataFrame, keys: list[str]) -> list[str]:
 def summarize(runs: pd.DataFrame, by: list[str]) -> pd.DataFrame:
     """Per group: episodes, the fraction of each status that occurs, median and p90 steps,
     median final errors, the largest retreat (m), the smallest depth (m), how many episodes had
-    a feature leave the image, and the episodes that failed with an error.
+    a feature leave the image, the median image path ratio, overshoot and velocity jitters,
+    the largest feature excursion (px), the median depth-estimate error, and the episodes that
+    failed with an error.
 
     A status column, named after the status, holds its fraction; there is one for each status
     present anywhere in `runs` (converged always). `n_left_image` counts the episodes in which a
-    feature left the image (whatever their status). `by` empty gives one row for the table.
+    feature left the image (whatever their status). A motion column (`MOTION_COLUMNS`) is
+    there only where some episode defines its metric. `by` empty gives one row for the table.
     """
     df = runs.copy()
     if "episode_index" in df.columns:  # groups in the sweep's own order, not as sorted text
@@ -50,5 +62,8 @@ def summarize(runs: pd.DataFrame, by: list[str]) -> pd.DataFrame:
     if "min_depth" in df.columns:
         columns["min_depth"] = grouped["min_depth"].min()
     columns["n_left_image"] = grouped["_left"].sum()
+    for name, col, how in MOTION_COLUMNS:
+        if col in df.columns and df[col].notna().any():
+            columns[name] = getattr(grouped[col], how)()
     columns["errors"] = grouped["_error"].sum()
     return pd.DataFrame(columns).reset_index()

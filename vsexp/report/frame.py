@@ -15,22 +15,11 @@ import numpy as np
 import pandas as pd
 
 from vsexp.errors import VsexpError
-from vsexp.plotspec import POSE_PARTS, STATUSES, pose_keys
+from vsexp.metrics import METRICS, STATUSES
+from vsexp.plotspec import POSE_PARTS, pose_keys
 from vsexp.report.data import closed_pi
 
-METRIC_LABELS = {
-    "steps": "steps",
-    "final_enorm": "final feature error (law units)",
-    "final_err_px": "final feature error (px)",
-    "pose_err_t": "final position error (m)",
-    "pose_err_r": "final orientation error (rad)",
-    "path_length": "camera path length (m)",
-    "retreat": "camera retreat (m)",
-    "min_depth": "smallest point depth (m)",
-    "max_jcond": "largest Jacobian condition number",
-    "first_left_image": "first step a point left the image",
-    "status": "fraction of episodes",
-}
+METRIC_LABELS = {**{m.name: m.label for m in METRICS}, "status": "fraction of episodes"}
 UNITS = ("m", "px", "rad", "steps")  # what a parameter's doc may end with, in parentheses
 PART_UNITS = {"x": "m", "y": "m", "z": "m", "roll": "rad", "pitch": "rad", "yaw": "rad"}
 STATUS_COLORS = {"converged": "tab:green", "max_iter": "tab:orange", "diverged": "tab:red",

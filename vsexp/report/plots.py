@@ -17,7 +17,8 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
 from vsexp.errors import VsexpError
-from vsexp.plotspec import EPISODE_KINDS, MAX_EPISODES, STATUSES, Plot
+from vsexp.metrics import LOG_METRICS, STATUSES
+from vsexp.plotspec import EPISODE_KINDS, MAX_EPISODES, Plot
 from vsexp.report import draw
 from vsexp.report.data import EpisodeId, Experiment
 from vsexp.report.frame import STATUS_COLORS, is_numeric, label, order, select
@@ -25,7 +26,6 @@ from vsexp.report.frame import STATUS_COLORS, is_numeric, label, order, select
 PANEL_W, PANEL_H = 3.6, 2.9  # inches: readable at print size
 PALETTE = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown",
            "tab:pink", "tab:gray", "tab:olive", "tab:cyan")
-LOG_METRICS = ("final_enorm", "final_err_px", "pose_err_t", "pose_err_r", "max_jcond")
 EPISODE_TITLES = {"paths": "Image-plane feature paths", "pose": "Camera pose",
                   "velocity": "Camera velocity", "condition": "Jacobian condition number",
                   "view3d": "Camera path in 3-D"}

@@ -1,0 +1,149 @@
+"""vsexp.metrics is the one list of metrics and statuses, and each new metric gives the answer a
+hand-made trajectory has: a straight image path has ratio 1, a known overshoot is measured."""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from vsexp import batch, engine, expect, metrics, plotspec, se3, store, summary
+from vsexp.camera import CentralCamera
+from vsexp.engine import _ImagePath, _Jitter
+from vsexp.params import defaults
+from vsexp.report import frame
+from vsexp.servo import IBVS, PBVS, IBVSLines, IBVSPhotometric
+
+cam = CentralCamera()
+
+
+def test_every_layer_has_exactly_the_declared_columns():
+    names = metrics.NAMES
+    result = IBVS(cam, record="none").run()
+    assert tuple(result.engine.metrics) == names
+    assert tuple(result.summary.columns) == metrics.RUN_COLUMNS
+    assert [n for n, _ in store.RUN_METRICS] == ["status", *names, "message"]
+    assert expect.METRIC_COLUMNS == names
+    assert plotspec.METRICS == names
+    assert tuple(frame.METRIC_LABELS) == (*names, "status")
+    assert summary.STATUSES == expect.STATUSES == plotspec.STATUSES == metrics.STATUSES
+    # the worker's runs table, for a simulated law and for a flow field (every value a fill)
+    e = {**defaults(), "controller.niter": 3}
+    for episode in (e, {**e, "controller.type": "flowfield", "controller.velocity": [0.1] * 6}):
+        runs = batch.run_chunk([episode], [1]).runs
+        assert tuple(runs.columns) == metrics.RUN_COLUMNS
+        assert [str(runs[n].dtype) for n in names] == [m.dtype for m in metrics.METRICS]
+    flow = batch.run_chunk([{**e, "controller.type": "flowfield",
+                             "controller.velocity": [0.1] * 6}], [1]).runs.iloc[0]
+    for m in metrics.METRICS:
+        assert flow[m.name] == m.fill or (math.isnan(m.fill) and math.isnan(flow[m.name]))
+
+
+def test_the_existing_columns_keep_their_stored_order():
+    before = ("steps", "final_enorm", "final_err_px", "pose_err_t", "pose_err_r", "path_length",
+              "retreat", "min_depth", "max_jcond", "first_left_image")
+    assert metrics.NAMES[:len(before)] == before
+    assert store.SCHEMA_VERSION == 3
+
+
+def test_the_engine_statuses_are_the_declared_ones():
+    assert engine.STATUSES == metrics.ENGINE_STATUSES
+    assert engine.STATUSES[engine.RUNNING] == "running"
+    assert metrics.STATUSES == (*engine.STATUSES[1:], "error")
+    codes = [engine.CONVERGED, engine.MAX_ITER, engine.DIVERGED, engine.BEHIND, engine.LEFT,
+             engine.SINGULAR]
+    assert [engine.STATUSES[c] for c in codes] == list(metrics.ENGINE_STATUSES[1:])
+
+
+def _image_metrics(uv: np.ndarray, uv_star: np.ndarray, pp=(512.0, 512.0)):
+    """The image-path accumulators over a hand-made trajectory uv (K, B, N, 2)."""
+    B = uv.shape[1]
+    w = SimpleNamespace(uv_star=uv_star, cam=SimpleNamespace(u0=np.full(B, pp[0]),
+                                                             v0=np.full(B, pp[1])))
+    st = _ImagePath.start(B)
+    with np.errstate(invalid="ignore"):  # as in `engine.simulate`: 0/0 is an undefined metric
+        for k, x in enumerate(uv):
+            _ImagePath.step(st, x, w, k)
+    return _ImagePath.result(st, np.ones(B, dtype=bool))
+
+
+def test_image_path_metrics_on_hand_made_trajectories():
+    star = np.array([[[600.0, 500.0], [400.0, 500.0]]])
+    # both points move straight to their goal, overshoot by 30 % and come back
+    c = np.array([1.0, 0.5, -0.3, 0.1, 0.0])
+    e0 = np.array([[[100.0, 40.0], [-50.0, 10.0]]])
+    uv = star[None] + c[:, None, None, None] * e0[None]
+    ratio, over, exc = _image_metrics(uv, star)
+    assert ratio[0] == pytest.approx((0.5 + 0.8 + 0.4 + 0.1) / 1.0, rel=1e-12)
+    assert over[0] == pytest.approx(0.3, rel=1e-12)
+    far = np.hypot(uv[..., 0] - 512, uv[..., 1] - 512).max()
+    assert exc[0] == far
+    # a straight monotone approach: ratio 1, no overshoot
+    ratio, over, _ = _image_metrics(star[None] + np.array([1.0, 0.6, 0.2, 0.0])[:, None, None,
+                                                                                None] * e0, star)
+    assert ratio[0] == pytest.approx(1.0, rel=1e-12) and over[0] == 0.0
+    # an L-shaped path of legs 30 and 40 px: ratio (30 + 40) / 50
+    one = np.array([[[[0.0, 0.0]]], [[[30.0, 0.0]]], [[[30.0, 40.0]]]])
+    ratio, over, _ = _image_metrics(one, np.array([[[30.0, 40.0]]]))
+    assert ratio[0] == pytest.approx(70 / 50, rel=1e-12) and over[0] == 0.0
+    # no motion and no error: both undefined
+    still = np.repeat(star[None], 3, axis=0)
+    ratio, over, _ = _image_metrics(still, star)
+    assert np.isnan(ratio[0]) and np.isnan(over[0])
+
+
+def test_velocity_jitter_on_a_hand_made_velocity_sequence():
+    v = np.zeros((4, 1, 6))
+    v[:, 0, 0] = [0.1, 0.3, 0.0, 0.4]  # translational changes 0.2, -0.3, 0.4
+    v[:, 0, 5] = [0.0, 0.0, 0.1, 0.1]  # angular changes 0, 0.1, 0
+    st = _Jitter.start(1)
+    for x in v:
+        _Jitter.step(st, x, np.array([True]))
+    _Jitter.step(st, np.zeros((1, 6)), np.array([False]))  # the ending step does not count
+    t, r = _Jitter.result(st, np.array([True]))
+    assert t[0] == pytest.approx(math.sqrt((0.04 + 0.09 + 0.16) / 3), rel=1e-12)
+    assert r[0] == pytest.approx(math.sqrt(0.01 / 3), rel=1e-12)
+    st = _Jitter.start(1)
+    _Jitter.step(st, v[0], np.array([True]))
+    assert np.isnan(_Jitter.result(st, np.array([True]))[0][0])  # one move: no change to measure
+
+
+def test_engine_metrics_on_motions_with_a_known_answer():
+    # along the optical axis towards a centred square the points move radially: straight paths
+    r = IBVS(cam, pose0=se3.trans(0, 0, -2), posef=se3.trans(0, 0, 1), record="none").run()
+    assert r.status == "converged"
+    assert r.summary.path_ratio[0] == pytest.approx(1.0, abs=1e-12)
+    assert r.summary.overshoot[0] == 0.0
+    # PBVS with gain 1.5 from 2 m to 1 m moves 1.5 m at once: the square's image goes from half
+    # its desired size to twice it, so the error passes the goal by twice its initial size
+    over = PBVS(cam, pose0=se3.trans(0, 0, -2), gain=1.5, record="none").run().summary.overshoot
+    assert over[0] == pytest.approx(2.0, rel=1e-12)
+    assert PBVS(cam, pose0=se3.trans(0, 0, -2), gain=0.5, record="none").run(
+        ).summary.overshoot[0] == 0.0
+    # the excursion is the largest distance of any point's true image from the principal point
+    r = IBVS(cam, record="full").run()
+    p = r.history["p"]
+    assert r.summary.max_excursion[0] == pytest.approx(
+        np.hypot(p[..., 0] - cam.pp[0], p[..., 1] - cam.pp[1]).max(), rel=1e-12)
+
+
+def test_jitter_grows_with_noise_and_depth_error_only_with_the_estimator():
+    poses = se3.trans(1, 1, -3) @ se3.rz(0.6) @ se3.exp(
+        np.random.default_rng(3).normal(0, 0.02, (20, 6)))
+    jitter = [np.median(IBVS(cam, pose0=poses, noise=s, eterm=0.0, niter=100, record="none",
+                             seed=np.arange(20, dtype=np.uint64)).run().summary.vel_jitter_t)
+              for s in (0.0, 1.0, 4.0)]
+    assert jitter[0] < jitter[1] < jitter[2]
+    est = IBVS(cam, depth="estimate", record="none").run().summary.depth_err[0]
+    assert 0 <= est < 1e-3
+    assert np.isnan(IBVS(cam, record="none").run().summary.depth_err[0])
+
+
+@pytest.mark.parametrize("ctor", [IBVSLines, IBVSPhotometric])
+def test_the_image_metrics_are_defined_for_every_feature_type(ctor):
+    s = ctor(cam, record="none").run().summary
+    for name in ("path_ratio", "overshoot", "max_excursion", "vel_jitter_t", "vel_jitter_r"):
+        assert np.isfinite(s[name][0]), name
+    assert np.isnan(s.depth_err[0])
