@@ -110,7 +110,7 @@ def test_calibration_error_moves_pbvs_final_pose_but_not_ibvs():
     assert bad.summary.pose_err_t[0] > 10 * good.summary.pose_err_t[0] + 0.05
 
 
-@pytest.mark.parametrize("case, status", [
+STATUS_CASES = [
     ({}, "converged"),
     ({"niter": 5}, "max_iter"),
     ({"pose0": se3.trans(0, 0, -1) @ se3.rz(np.pi)}, "diverged"),
@@ -119,7 +119,16 @@ def test_calibration_error_moves_pbvs_final_pose_but_not_ibvs():
     ({"cond_limit": 50.0}, "singular"),
     ({"P": np.array([[-0.3, 0, 0], [-0.1, 0, 0], [0.1, 0, 0.0], [0.3, 0, 0]]),
       "pstar": [[272, 512], [432, 512], [592, 512], [752, 512]]}, "singular"),
-])
+]
+
+
+def test_the_status_cases_cover_exactly_the_engine_statuses():
+    from vsexp.metrics import ENGINE_STATUSES
+
+    assert {s for _, s in STATUS_CASES} == set(ENGINE_STATUSES) - {"running"}
+
+
+@pytest.mark.parametrize("case, status", STATUS_CASES)
 def test_every_status_on_a_case_built_for_it(case, status):
     case = dict(case)
     ctor = PBVS if case.pop("law", "ibvs") == "pbvs" else IBVS

@@ -51,8 +51,10 @@ def runs_for(exp, steps: dict, status: str = "converged") -> pd.DataFrame:
 
 
 def test_columns_and_statuses_match_the_engine() -> None:
-    assert set(METRIC_COLUMNS) == set(RUN_COLUMNS) - {"status"}
-    assert "converged" in STATUSES and "left_image" in STATUSES
+    from vsexp.engine import STATUSES as ENGINE
+
+    assert RUN_COLUMNS[1:] == METRIC_COLUMNS
+    assert (*ENGINE[1:], "error") == STATUSES
 
 
 def test_metric_names() -> None:

@@ -25,8 +25,8 @@ def test_every_layer_has_exactly_the_declared_columns():
     assert tuple(result.engine.metrics) == names
     assert tuple(result.summary.columns) == metrics.RUN_COLUMNS
     assert [n for n, _ in store.RUN_METRICS] == ["status", *names, "message"]
-    assert expect.METRIC_COLUMNS == names
-    assert plotspec.METRICS == names
+    assert names == expect.METRIC_COLUMNS
+    assert names == plotspec.METRICS
     assert tuple(frame.METRIC_LABELS) == (*names, "status")
     assert summary.STATUSES == expect.STATUSES == plotspec.STATUSES == metrics.STATUSES
     # the worker's runs table, for a simulated law and for a flow field (every value a fill)
@@ -51,7 +51,7 @@ def test_the_existing_columns_keep_their_stored_order():
 def test_the_engine_statuses_are_the_declared_ones():
     assert engine.STATUSES == metrics.ENGINE_STATUSES
     assert engine.STATUSES[engine.RUNNING] == "running"
-    assert metrics.STATUSES == (*engine.STATUSES[1:], "error")
+    assert (*engine.STATUSES[1:], "error") == metrics.STATUSES
     codes = [engine.CONVERGED, engine.MAX_ITER, engine.DIVERGED, engine.BEHIND, engine.LEFT,
              engine.SINGULAR]
     assert [engine.STATUSES[c] for c in codes] == list(metrics.ENGINE_STATUSES[1:])

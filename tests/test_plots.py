@@ -499,13 +499,13 @@ def test_help_imports_no_plotting_or_data_library(args):
 
 
 def test_the_light_column_lists_agree_with_the_runs_table():
-    """plotspec keeps its own metric and status lists (it must not import pandas); they are the
-    ones `vsexp.expect` checks, the batch writes and `vsexp show` reports."""
+    """plotspec takes its metric and status lists from `vsexp.metrics` (light: no pandas); they
+    are the ones `vsexp.expect` checks, the batch writes and `vsexp show` reports."""
     from vsexp import batch, engine, expect, summary
 
     assert plotspec.METRICS == expect.METRIC_COLUMNS == batch.RUN_COLUMNS[1:]
     assert plotspec.STATUSES == expect.STATUSES == summary.STATUSES
-    assert set(plotspec.STATUSES) == {*engine.STATUSES[1:], "error"}
+    assert (*engine.STATUSES[1:], "error") == plotspec.STATUSES
 
 
 def test_report_of_an_experiment_with_nothing_swept_says_why_it_drew_nothing(tmp_path):

@@ -16,13 +16,13 @@ from click.testing import CliRunner
 from vsexp import se3
 from vsexp.cli import main
 from vsexp.errors import SpecError
+from vsexp.metrics import RUN_COLUMNS
 from vsexp.params import PARAMS
 from vsexp.poses import format_pose, parse_pose
 from vsexp.spec import load_experiment
 
 HEAD = 'name = "{name}"\nseed = 3\n[controller]\nniter = 25\n[initial]\npose = "{pose}"\n'
-METRICS = ["status", "steps", "final_enorm", "final_err_px", "pose_err_t", "pose_err_r",
-           "path_length", "retreat", "min_depth", "max_jcond", "first_left_image"]
+METRICS = list(RUN_COLUMNS)
 
 
 def _run(tmp_path: Path, name: str, body: str, *sets: str, pose: str = "SE3(1,1,-3)"):

@@ -17,10 +17,10 @@ from vsexp import se3, targets
 from vsexp.camera import CentralCamera
 from vsexp.control.pbvs import solvepnp
 from vsexp.engine import STATUSES, EngineResult, Episodes, Task, observe, simulate
-from vsexp.metrics import NAMES
 from vsexp.errors import Source, SpecError, VsexpError
 from vsexp.features import EllipseFeature, LineFeature, PhotometricFeature, PointFeature, Stack
 from vsexp.laws import depth_problem, points_problem
+from vsexp.metrics import NAMES
 from vsexp.params import DEFAULT_ETERM, DEFAULT_GAIN
 from vsexp.spec import check_value
 
