@@ -76,29 +76,29 @@ METRICS: tuple[Metric, ...] = (
            "straightness of the target points' image paths: the summed length of their "
            "noise-free image paths over the summed straight-line distances from their first to "
            "their last image positions; 1 for straight paths (IBVS's ideal), NaN where no point "
-           "moved", "image path ratio", "image path length / straight distance"),
+           "moved", "image path ratio", "image path ratio"),
     Metric("overshoot", "float64", "",
            "how far the noise-free pixel error of the target points passes beyond the goal: the "
            "largest negative projection of the error on its initial direction, as a fraction "
            "of the initial error (0 for a monotone approach, gain - 1 for a linear loop with a "
            "gain above one); NaN where the error starts at zero", "overshoot",
-           "overshoot (fraction of initial error)"),
+           "overshoot (fraction)"),
     Metric("vel_jitter_t", "float64", "m/step",
            "RMS of the step-to-step change of the commanded translational velocity, over the "
            "steps the camera moved", "translational velocity jitter (m/step)",
-           "translational velocity jitter (m/step)", log=True),
+           "jitter of v (m/step)", log=True),
     Metric("vel_jitter_r", "float64", "rad/step",
            "RMS of the step-to-step change of the commanded angular velocity, over the steps the "
            "camera moved", "angular velocity jitter (rad/step)",
-           "angular velocity jitter (rad/step)", log=True),
+           "jitter of ω (rad/step)", log=True),
     Metric("max_excursion", "float64", "px",
            "largest distance of any target point's noise-free image from the principal point "
            "over the episode (the feature excursion of Gans, Hutchinson & Corke 2003)",
-           "feature excursion (px)", "largest feature excursion (px)"),
+           "feature excursion (px)", "feature excursion (px)"),
     Metric("depth_err", "float64", "",
            "largest relative error |Z_est - Z| / Z of the online depth estimate (Eq. 15.13) of "
            "the target points at the last step; NaN unless controller.depth = 'estimate'",
-           "relative depth-estimate error", "final depth-estimate error (relative)", log=True),
+           "relative depth-estimate error", "depth estimate error (rel.)", log=True),
 )
 """Every metric of a runs row, in stored column order."""
 
