@@ -147,3 +147,12 @@ def test_the_image_metrics_are_defined_for_every_feature_type(ctor):
     for name in ("path_ratio", "overshoot", "max_excursion", "vel_jitter_t", "vel_jitter_r"):
         assert np.isfinite(s[name][0]), name
     assert np.isnan(s.depth_err[0])
+
+
+def test_the_readme_defines_every_metric():
+    from pathlib import Path
+
+    readme = (Path(__file__).parent.parent / "README.md").read_text()
+    rows = [line for line in readme.splitlines() if line.startswith("| `")]
+    for name in metrics.NAMES:
+        assert any(f"`{name}`" in row.split(" | ")[0] for row in rows), name

@@ -61,8 +61,8 @@ METRICS: tuple[Metric, ...] = (
     Metric("path_length", "float64", "m", "length of the camera centre's path",
            "camera path length (m)", "camera path length (m)"),
     Metric("retreat", "float64", "m",
-           "largest move of the camera away from the target's centroid along its initial optical "
-           "axis", "camera retreat (m)", "camera retreat (m)"),
+           "largest increase of the target centroid's depth along the camera's optical axis over "
+           "its initial depth", "camera retreat (m)", "camera retreat (m)"),
     Metric("min_depth", "float64", "m", "smallest depth of a target point seen along the way",
            "point depth (m)", "smallest point depth (m)"),
     Metric("max_jcond", "float64", "",
