@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 
 from vsexp import rng, se3
 from vsexp.camera import CentralCamera
-from vsexp.control import kernels
+from vsexp.control import kernels, metric_kernels
 from vsexp.control.depth import estimate_inverse_depth
 from vsexp.control.pbvs import pbvs_motion, solvepnp, track_pose
 from vsexp.control.solve import condition_number, pinv, pinv_apply, rowsum
@@ -402,11 +402,12 @@ def _simulate(task: Task, ep: Episodes) -> EngineResult:
 class _ImagePath:
     """Running accumulators over the target points' true, noise-free image positions uv (B, N, 2)
     at the start of every step: their path length, their error's overshoot and their largest
-    distance from the principal point (`vsexp.metrics` defines the three metrics).
+    distance from the principal point (`vsexp.metrics` defines the three metrics; the step is
+    `metric_kernels.image_path_step`).
 
     State keys: img_uv0 and img_uv (first and latest positions), img_len (summed path length),
-    img_e0 and img_e00 (initial pixel error, flattened (B, 2N), and its squared norm),
-    img_over (largest negative projection so far), img_exc (largest excursion so far).
+    img_e0 and img_e00 (initial pixel error (B, N, 2) and its squared norm), img_pp (principal
+    point), img_over (largest negative projection so far), img_exc (largest excursion so far).
     """
 
     @staticmethod
@@ -415,17 +416,17 @@ class _ImagePath:
 
     @staticmethod
     def step(st: dict[str, Array], uv: Array, w: Episodes, k: int) -> None:
-        B = len(uv)
-        e = (uv - w.uv_star).reshape(B, -1)
+        c = kernels.c_array
+        uv = c(uv)
         if k == 0:
-            st["img_uv0"], st["img_e0"] = uv, e
-            st["img_e00"] = _dot(e, e)
-        else:
-            st["img_len"] += rowsum(np.moveaxis(_norm(uv - st["img_uv"]), -1, 0))
+            e0 = uv - w.uv_star
+            st["img_uv0"], st["img_uv"], st["img_e0"] = uv, uv, c(e0)
+            st["img_e00"] = _dot(e0.reshape(len(uv), -1), e0.reshape(len(uv), -1))
+            st["img_u0"], st["img_v0"] = c(w.cam.u0), c(w.cam.v0)
+        metric_kernels.image_path_step(uv, st["img_uv"], c(w.uv_star), st["img_e0"],
+                                       st["img_e00"], st["img_u0"], st["img_v0"], st["img_len"],
+                                       st["img_over"], st["img_exc"])
         st["img_uv"] = uv
-        np.maximum(st["img_over"], -_dot(e, st["img_e0"]) / st["img_e00"], out=st["img_over"])
-        pp = np.stack([w.cam.u0, w.cam.v0], axis=-1)[:, None, :]
-        np.maximum(st["img_exc"], np.max(_norm(uv - pp), axis=-1), out=st["img_exc"])
 
     @staticmethod
     def result(st: dict[str, Array], rows: NDArray) -> tuple[Array, Array, Array]:
@@ -438,7 +439,8 @@ class _ImagePath:
 
 class _Jitter:
     """Running sums of the squared step-to-step change of the commanded velocity (B, 6), split
-    into translation and rotation, over the steps the camera moves (`vsexp.metrics`)."""
+    into translation and rotation, over the steps the camera moves (`vsexp.metrics`; the step is
+    `metric_kernels.jitter_step`)."""
 
     @staticmethod
     def start(B: int) -> dict[str, Array]:
@@ -447,12 +449,9 @@ class _Jitter:
 
     @staticmethod
     def step(st: dict[str, Array], v: Array, moving: NDArray) -> None:
-        dv = v - st["jit_v"]
-        counted = moving & (st["jit_n"] > 0)
-        st["jit_t"] += np.where(counted, _dot(dv[:, :3], dv[:, :3]), 0.0)
-        st["jit_r"] += np.where(counted, _dot(dv[:, 3:], dv[:, 3:]), 0.0)
-        st["jit_n"] += moving
-        st["jit_v"] = v.copy()
+        metric_kernels.jitter_step(kernels.c_array(v), st["jit_v"],
+                                   np.ascontiguousarray(moving, dtype=bool), st["jit_n"],
+                                   st["jit_t"], st["jit_r"])
 
     @staticmethod
     def result(st: dict[str, Array], rows: NDArray) -> tuple[Array, Array]:
