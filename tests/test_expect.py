@@ -385,3 +385,47 @@ def test_an_empty_list_of_bounds_is_refused(tmp_path: Path) -> None:
     with pytest.raises(SpecError, match="empty list") as e:
         load(tmp_path, SWEEP + "[expect]\nconverged_fraction = []\n")
     assert e.value.key == "expect.converged_fraction"
+
+
+def test_fraction_above_a_threshold(tmp_path: Path) -> None:
+    """fraction.<column> counts the rows whose column exceeds `above`: the share of converged
+    episodes at a wrong pose, stated directly rather than bracketed by percentiles."""
+    exp = load(tmp_path, SWEEP + """
+[expect.fraction.retreat]
+above = 0.2
+min = 0.3
+max = 0.4
+status = "converged"
+claim = "a third of the episodes retreat"
+[[expect.compare]]
+by = "controller.depth"
+metric = "fraction.retreat"
+above = 0.2
+increasing = [1.0, 10.0]
+""")
+    runs = runs_for(exp, {"true": 40, "1.0": 60, "10.0": 80})  # retreat 0.3 at depth 10 only
+    runs.loc[runs.index[0], "status"] = "max_iter"  # one depth-true episode not converged
+    (bound, compare) = check(exp.expect, runs)
+    assert bound.value == pytest.approx(8 / 23) and bound.ok
+    assert bound.name == "fraction.retreat>0.2 [status=converged]"
+    assert compare.value == (0.0, 1.0) and compare.ok
+    said = sentences([bound, compare])
+    assert said[0] == ("A third of the episodes retreat: fraction with camera retreat "
+                       "(m) above 0.2 over converged episodes 0.35 (expected in [0.3, 0.4]) — "
+                       "holds.")
+    runs["retreat"] = 0.0
+    assert not check(exp.expect, runs)[0].ok  # other numbers, another verdict
+    assert exp.expect.resolved()["checks"][0]["above"] == 0.2
+    assert metric_value("fraction.retreat", pd.DataFrame({"retreat": [0.1, np.nan, 0.5]}),
+                        above=0.2) == pytest.approx(1 / 3)  # NaN is not above
+
+
+@pytest.mark.parametrize("table, message", [
+    ('"fraction.retreat" = { min = 0.3 }', "expect.fraction.retreat.above: missing"),
+    ('"median.retreat" = { above = 0.2, min = 0.3 }', "only a fraction metric takes"),
+    ('"fraction.retreat" = { above = "x", min = 0.3 }', "expected a number"),
+    ('"fraction.retrat" = { above = 0.2, min = 0.3 }', "did you mean 'retreat'"),
+])
+def test_a_fraction_needs_a_numeric_threshold(tmp_path: Path, table: str, message: str) -> None:
+    with pytest.raises(SpecError, match=message):
+        load(tmp_path, SWEEP + "[expect]\n" + table + "\n")

@@ -15,6 +15,7 @@ Syntax (the `[expect]` table; a metric name may be quoted or written as nested t
         { max = 0.01, where = { "controller.gain" = 2.5 } },
     ]
     "max.pose_err_t" = { max = 0.01, claim = "IBVS ends at the desired pose" }
+    "fraction.pose_err_t" = { above = 0.1, min = 0.3, status = "converged" }  # a share of rows
 
     [[expect.compare]]               # the metric along a swept key's values, in a given order
     by = "controller.depth"
@@ -23,7 +24,9 @@ Syntax (the `[expect]` table; a metric name may be quoted or written as nested t
     # decreasing = [...] for the reverse; `order` is accepted as a synonym of `increasing`
     claim = "an underestimated depth slows convergence"
 
-Aggregates: mean, median, min, max, std and pNN (a percentile, p90 = the 90th). Metric columns:
+Aggregates: mean, median, min, max, std, pNN (a percentile, p90 = the 90th) and fraction (the
+share of the episodes whose column exceeds the bound's `above`, such as the converged episodes
+that end at a wrong pose: NaN cells count as not above). Metric columns:
 `METRIC_COLUMNS`; statuses: `STATUSES`. Bounds are inclusive (`min <= value <= max`). A metric
 over no episodes is NaN and fails. `by` (a key or a list of keys) must name keys swept over a finite
 set of values (grid, zip or a random `choice`); `check` evaluates the metric in each group.
@@ -56,9 +59,10 @@ from vsexp.sweep import Sweep, id_text
 METRIC_COLUMNS = NAMES
 AGGREGATES = ("mean", "median", "min", "max", "std")
 SHORTCUTS = {"converged_fraction": "fraction_status.converged", "median_steps": "median.steps"}
-BOUND_FIELDS = ("min", "max", "by", "status", "where", "claim")
-COMPARE_FIELDS = ("by", "metric", "increasing", "decreasing", "order", "status", "where",
+BOUND_FIELDS = ("min", "max", "above", "by", "status", "where", "claim")
+COMPARE_FIELDS = ("by", "metric", "above", "increasing", "decreasing", "order", "status", "where",
                   "claim")
+FRACTION = "fraction"  # the aggregate that counts the cells above a threshold (`above`)
 _PERCENTILE = re.compile(r"^p(100|[1-9]?[0-9])$")
 
 
@@ -76,9 +80,9 @@ def metric_problem(name: str, columns: Sequence[str] = METRIC_COLUMNS) -> str | 
             return None
         return f"unknown status '{tail}'" + suggest(tail, STATUSES) + "; statuses: " + \
             ", ".join(STATUSES)
-    if head not in AGGREGATES and not _PERCENTILE.match(head):
-        return f"unknown aggregate '{head}'" + suggest(head, AGGREGATES) + \
-            "; expected mean, median, min, max, std or pNN"
+    if head not in (*AGGREGATES, FRACTION) and not _PERCENTILE.match(head):
+        return f"unknown aggregate '{head}'" + suggest(head, (*AGGREGATES, FRACTION)) + \
+            "; expected mean, median, min, max, std, pNN or fraction"
     if tail not in columns:
         return f"unknown metric column '{tail}'" + suggest(tail, columns) + \
             "; columns: " + ", ".join(columns)
@@ -238,6 +242,7 @@ class Check:
     status: str | None = None
     claim: str = ""
     where: tuple[tuple[str, tuple], ...] = ()
+    above: float | None = None
 
     def bound(self) -> str:
         """The bound as text: '>= 0.99', '<= 100' or 'in [a, b]'."""
@@ -257,6 +262,7 @@ class Compare:
     status: str | None = None
     claim: str = ""
     where: tuple[tuple[str, tuple], ...] = ()
+    above: float | None = None
 
 
 @dataclass(frozen=True)
@@ -274,12 +280,31 @@ class Expect:
         return {
             "checks": [{"name": c.name, "min": c.min, "max": c.max, "by": list(c.by),
                         "status": c.status, "where": {k: list(v) for k, v in c.where},
-                        "claim": c.claim} for c in self.checks],
+                        "claim": c.claim, **_above_field(c.above)} for c in self.checks],
             "compare": [{"metric": c.metric, "by": c.by, "values": list(c.values),
                          "increasing": c.increasing, "status": c.status,
-                         "where": {k: list(v) for k, v in c.where}, "claim": c.claim}
+                         "where": {k: list(v) for k, v in c.where}, "claim": c.claim,
+                         **_above_field(c.above)}
                         for c in self.compares],
         }
+
+
+def _above_field(above: float | None) -> dict[str, float]:
+    """`above` in the resolved form only where it is set, so that the resolved form (and the
+    spec hash made from it) of an [expect] without a fraction stays what it was."""
+    return {} if above is None else {"above": above}
+
+
+def _above(name: str, table: Mapping[str, Any], where: str, src: Source) -> float | None:
+    """The threshold of a `fraction` metric: required there, refused elsewhere."""
+    fraction = SHORTCUTS.get(name, name).partition(".")[0] == FRACTION
+    if fraction and "above" not in table:
+        raise src.error(f"{where}.above", f"missing; {name} counts the episodes whose column "
+                        "exceeds a threshold: give it as above = <number>")
+    if not fraction and "above" in table:
+        raise src.error(f"{where}.above", f"only a fraction metric takes a threshold; {name} "
+                        "is not one (write fraction.<column>)")
+    return _number(table["above"], where, src, "above") if fraction else None
 
 
 def _same(a: Any, b: Any) -> bool:
@@ -296,7 +321,7 @@ def _parse_check(name: str, table: Any, src: Source, sweep: Sweep, where: str = 
     for k in table:
         if k not in BOUND_FIELDS:
             raise src.error(f"{where}.{k}", "unknown field" + suggest(k, BOUND_FIELDS)
-                            + "; expected min, max, by, status, where or claim")
+                            + "; expected min, max, above, by, status, where or claim")
     lo = _number(table["min"], where, src, "min") if "min" in table else None
     hi = _number(table["max"], where, src, "max") if "max" in table else None
     if lo is None and hi is None:
@@ -310,7 +335,7 @@ def _parse_check(name: str, table: Any, src: Source, sweep: Sweep, where: str = 
     by = tuple(_group_key(b, f"{where}.by", src, sweep) for b in by)
     return Check(name, lo, hi, by, _status(table.get("status"), f"{where}.status", src),
                  _claim(table.get("claim"), where, src),
-                 _where(table.get("where"), where, src, sweep))
+                 _where(table.get("where"), where, src, sweep), _above(name, table, where, src))
 
 
 def _parse_compare(i: int, table: Any, src: Source, sweep: Sweep,
@@ -322,8 +347,8 @@ def _parse_compare(i: int, table: Any, src: Source, sweep: Sweep,
     for k in table:
         if k not in COMPARE_FIELDS:
             raise src.error(f"{where}.{k}", "unknown field" + suggest(k, COMPARE_FIELDS)
-                            + "; expected by, metric, increasing or decreasing, status, where, "
-                            "claim")
+                            + "; expected by, metric, above, increasing or decreasing, status, "
+                            "where, claim")
     if "by" not in table or "metric" not in table:
         missing = "by" if "by" not in table else "metric"
         raise src.error(f"{where}.{missing}", "missing; a comparison needs by, metric and "
@@ -345,7 +370,8 @@ def _parse_compare(i: int, table: Any, src: Source, sweep: Sweep,
     return Compare(metric, by, tuple(matched), d != "decreasing",
                    _status(table.get("status"), f"{where}.status", src),
                    _claim(table.get("claim"), where, src),
-                   _where(table.get("where"), where, src, sweep))
+                   _where(table.get("where"), where, src, sweep),
+                   _above(metric, table, where, src))
 
 
 def parse_expect(flat: Mapping[str, Any], src: Source, sweep: Sweep,
@@ -397,10 +423,12 @@ class Outcome:
     where: str = ""
     where_keys: tuple[str, ...] = ()
     by: tuple[str, ...] = ()
+    above: float | None = None
 
 
-def metric_value(name: str, runs: pd.DataFrame) -> float:
-    """A metric (module docstring) over the rows of a runs table; NaN over no rows."""
+def metric_value(name: str, runs: pd.DataFrame, above: float | None = None) -> float:
+    """A metric (module docstring) over the rows of a runs table; NaN over no rows. `above`:
+    the threshold of a `fraction` metric."""
     name = SHORTCUTS.get(name, name)
     if name == "count":
         return float(len(runs))
@@ -410,6 +438,8 @@ def metric_value(name: str, runs: pd.DataFrame) -> float:
     if head == "fraction_status":
         return float((runs["status"] == tail).mean())
     x = pd.to_numeric(runs[tail], errors="coerce").astype(float)
+    if head == FRACTION:
+        return float((x > above).mean())
     if _PERCENTILE.match(head):
         return float(x.quantile(int(head[1:]) / 100))
     return float(getattr(x, head)())
@@ -449,6 +479,11 @@ def _restrict(runs: pd.DataFrame, where: Sequence[tuple[str, tuple]]) -> pd.Data
     return runs[keep]
 
 
+def _threshold(above: float | None) -> str:
+    """How a fraction's threshold shows in an outcome's name: 'fraction.pose_err_t>0.1'."""
+    return "" if above is None else f">{above:g}"
+
+
 def _within(c: Check, v: float) -> bool:
     return (not math.isnan(v) and (c.min is None or v >= c.min)
             and (c.max is None or v <= c.max))
@@ -460,15 +495,16 @@ def check(expect: Expect, runs: pd.DataFrame) -> list[Outcome]:
     for i, c in enumerate(expect.checks):
         kept = where_text(c.where)
         tag = {"claim": c.claim, "metric": c.name, "status": c.status, "expectation": i,
-               "where": kept, "where_keys": tuple(k for k, _ in c.where), "by": c.by}
+               "where": kept, "where_keys": tuple(k for k, _ in c.where), "by": c.by,
+               "above": c.above}
         _need(runs, [*(["status"] if c.status else []), *_columns_of(c.name), *c.by,
                      *(k for k, _ in c.where)])
         chosen = _restrict(runs, c.where)
         rows = chosen[chosen["status"] == c.status] if c.status else chosen
-        name = c.name + (f" [status={c.status}]" if c.status else "") + (
+        name = c.name + _threshold(c.above) + (f" [status={c.status}]" if c.status else "") + (
             f" [where {kept}]" if kept else "")
         if not c.by or chosen.empty:  # no episodes to group: one NaN outcome, which fails
-            v = metric_value(c.name, rows)
+            v = metric_value(c.name, rows, c.above)
             out.append(Outcome(name, "", v, c.bound(), _within(c, v), **tag))
             continue
         for values, part in chosen.groupby(list(c.by), sort=True, dropna=False):
@@ -476,7 +512,7 @@ def check(expect: Expect, runs: pd.DataFrame) -> list[Outcome]:
             label = ",".join(f"{k}={id_text(decode_cell(k, x) if k in KEYS else x)}"
                              for k, x in zip(c.by, values, strict=True))
             sub = part[part["status"] == c.status] if c.status else part
-            v = metric_value(c.name, sub)
+            v = metric_value(c.name, sub, c.above)
             out.append(Outcome(name, label, v, c.bound(), _within(c, v), **tag))
     for i, c in enumerate(expect.compares, start=len(expect.checks)):
         _need(runs, [*(["status"] if c.status else []), *_columns_of(c.metric), c.by,
@@ -484,19 +520,19 @@ def check(expect: Expect, runs: pd.DataFrame) -> list[Outcome]:
         rows = _restrict(runs, c.where)
         rows = rows[rows["status"] == c.status] if c.status else rows
         kept = where_text(c.where)
-        vals = tuple(metric_value(c.metric, rows[_matches(c.by, rows[c.by], v)])
+        vals = tuple(metric_value(c.metric, rows[_matches(c.by, rows[c.by], v)], c.above)
                      for v in c.values)
         a = np.array(vals)
         steps = np.diff(a) if c.increasing else -np.diff(a)
         ok = bool(np.all(steps > 0)) and not np.isnan(a).any()
         sign = " < " if c.increasing else " > "
-        name = f"{c.metric} along {c.by}" + (f" [status={c.status}]" if c.status else "") + (
-            f" [where {kept}]" if kept else "")
+        name = f"{c.metric}{_threshold(c.above)} along {c.by}" + (
+            f" [status={c.status}]" if c.status else "") + (f" [where {kept}]" if kept else "")
         out.append(Outcome(name, sign.join(id_text(v) for v in c.values), vals,
                            "increasing" if c.increasing else "decreasing", ok, c.claim,
                            c.metric, c.status, i,
                            tuple(f"{c.by}={id_text(v)}" for v in c.values), kept,
-                           tuple(k for k, _ in c.where), (c.by,)))
+                           tuple(k for k, _ in c.where), (c.by,), c.above))
     return out
 
 
@@ -526,8 +562,9 @@ _AGGREGATE_WORDS = {"mean": "mean", "median": "median", "min": "smallest", "max"
 _COLUMN_WORDS = {name: m.words for name, m in BY_NAME.items()}
 
 
-def metric_words(name: str) -> str:
-    """A metric's name in words: 'converged fraction', 'median steps', '90th percentile of ...'."""
+def metric_words(name: str, above: float | None = None) -> str:
+    """A metric's name in words: 'converged fraction', 'median steps', '90th percentile of ...',
+    'fraction with <column> above <threshold>' (`above`: a fraction metric's threshold)."""
     name = SHORTCUTS.get(name, name)
     if name == "count":
         return "episodes"
@@ -535,6 +572,8 @@ def metric_words(name: str) -> str:
     if head == "fraction_status":
         return "converged fraction" if tail == "converged" else f"fraction ending {tail}"
     column = _COLUMN_WORDS.get(tail, tail)
+    if head == FRACTION:
+        return f"fraction with {column} above {above:g}"
     if tail == "steps" and head in ("min", "max"):
         return "fewest steps" if head == "min" else "most steps"
     if _PERCENTILE.match(head):
@@ -548,7 +587,7 @@ def _measured(v: float, metric: str) -> str:
     """A measured value as a reader wants it: fractions to two places, counts whole, else 3 s.f."""
     if math.isnan(v):
         return "undefined (no episodes)"
-    if SHORTCUTS.get(metric, metric).startswith("fraction_status."):
+    if SHORTCUTS.get(metric, metric).partition(".")[0] in ("fraction_status", FRACTION):
         return f"{v:.2f}"
     if abs(v) < 1e15 and v == int(v):  # inf (a singular Jacobian's condition) is not a count
         return f"{int(v)}"
@@ -562,7 +601,7 @@ def _bound_words(bound: str) -> str:
 def _sentence(group: Sequence[Outcome]) -> str:
     """One expectation's outcomes (one per group, or one comparison) as one sentence."""
     first = group[0]
-    what = metric_words(first.metric or first.name)
+    what = metric_words(first.metric or first.name, first.above)
     if first.status:
         what += f" over {first.status} episodes"
     grouped = bool(first.group) or isinstance(first.value, tuple)
