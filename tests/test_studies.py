@@ -5,6 +5,7 @@ holds on that subset too, its expectations must hold there (`make studies` runs 
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -19,7 +20,7 @@ STUDIES = sorted((ROOT / "experiments" / "exercises").glob("*.toml"))
 LIMIT = 12
 # files another part of the project owns: they must load and carry expectations, and will take
 # claims when their owners add them
-NOT_YET_CLAIMED = {"ex10_photometric"}
+NOT_YET_CLAIMED: set[str] = set()
 # studies whose answer is structural, so it holds on the small subset as on the whole sweep:
 # every start ends at the same compromise (4f, 4g), IBVS ignores the calibration error (4h), the
 # gain's stable range and the diagonal gains (4a), the velocity limit (4b), the ellipse (9a), and
@@ -65,6 +66,18 @@ def test_each_study_loads_with_claimed_expectations(path: Path) -> None:
     if path.stem.startswith("ex"):  # the exercise is cited by number in the description
         number = path.stem.split("_")[0].removeprefix("ex")
         assert f"Exercise {number}" in exp.description
+
+
+def test_a_stated_episode_count_is_the_sweeps_size() -> None:
+    """A description that sizes its sweep ("2808 episodes") says what the sweep runs."""
+    stated = 0
+    for path in STUDIES:
+        exp = load_experiment(path)
+        for n in re.findall(r"\b(\d+) episodes\b", exp.description):
+            assert int(n) == len(exp.sweep), f"{path.stem}: {n} episodes stated, " \
+                f"{len(exp.sweep)} swept"
+            stated += 1
+    assert stated >= 2  # ex4d and ex10 size their sweeps
 
 
 def test_each_study_runs_through_the_cli(runs) -> None:
