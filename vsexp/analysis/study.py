@@ -28,6 +28,7 @@ import pyarrow as pa
 
 from vsexp.analysis import ANALYSES, Analysis, Setting
 from vsexp.errors import Source, SpecError, VsexpError
+from vsexp.values import canonical_json, jsonable
 
 TOP_KEYS = ("name", "description", "seed", "analysis", "expect")
 MAX_ROWS = 1_000_000  # an analysis table larger than this is refused before anything is drawn
@@ -62,11 +63,9 @@ class AnalysisStudy:
     spec_hash: str = ""
 
     def resolved(self) -> dict[str, Any]:
-        from vsexp.spec import _jsonable
-
         return {"name": self.name, "description": self.description, "seed": self.seed,
-                "analysis": {"type": self.analysis.name, **_jsonable(self.settings)},
-                "expect": _jsonable(self.expect.resolved())}
+                "analysis": {"type": self.analysis.name, **jsonable(self.settings)},
+                "expect": jsonable(self.expect.resolved())}
 
     def count(self) -> int:
         return int(self.analysis.count(self.settings))
@@ -126,7 +125,6 @@ def _hash(analysis: str, settings: Mapping[str, Any], seed: int) -> str:
     """sha256 of what decides the table: the analysis, its settings, the master seed and the
     engine version (the camera model is the engine's)."""
     import vsexp
-    from vsexp.spec import canonical_json
 
     payload = {"analysis": analysis, "settings": settings, "seed": seed,
                "engine_version": vsexp.ENGINE_VERSION}
