@@ -113,21 +113,20 @@ def test_fov_ignore_warns_with_the_count_and_what_to_do(tmp_path: Path) -> None:
 
 
 def test_start_view_follows_swept_cameras_and_targets(tmp_path: Path) -> None:
-    """A wider image, a smaller target and a flowfield episode, side by side in one sweep.
+    """A wider image and a smaller target, side by side in one sweep.
 
     f' = 800 px, the camera 1.5 m in front of the target and 0.8 m to its right: the grid's
     left corners at x = -s/2 - 0.8 m project to u = u0 - 800 (s/2 + 0.8) / 1.5, i.e. -48 px
     for s = 0.5 m (outside), 464 px in a 2048-wide image (u0 = 1024), 59 px for s = 0.1 m.
     """
     text = ('[initial]\npose = "SE3(0.8,0,-1.5)"\n[sweep.zip]\n'
-            '"camera.width" = [1024, 2048, 1024, 1024]\n"target.side" = [0.5, 0.5, 0.1, 0.5]\n'
-            '"controller.type" = ["ibvs", "ibvs", "ibvs", "flowfield"]\n')
+            '"camera.width" = [1024, 2048, 1024]\n"target.side" = [0.5, 0.5, 0.1]\n')
     exp = load_experiment(write(tmp_path, text))
     outside, behind = start_view(exp, expand(exp))
-    np.testing.assert_array_equal(outside, [True, False, False, False])  # flowfield: no start
-    np.testing.assert_array_equal(behind, [False] * 4)
+    np.testing.assert_array_equal(outside, [True, False, False])
+    np.testing.assert_array_equal(behind, [False] * 3)
     exp = load_experiment(write(tmp_path, text.replace("0.8,0,-1.5", "0.5,0,-1.5"), "b.toml"))
-    np.testing.assert_array_equal(start_view(exp, expand(exp))[0], [False] * 4)  # u = 112 px
+    np.testing.assert_array_equal(start_view(exp, expand(exp))[0], [False] * 3)  # u = 112 px
 
 
 def test_plan_prints_meanings_and_warnings(tmp_path: Path) -> None:
@@ -142,7 +141,7 @@ def test_plan_prints_meanings_and_warnings(tmp_path: Path) -> None:
     assert "(swept: this base value is not used)" in lines["base.initial.pose"]
     assert "(swept" not in lines["base.controller.eterm"]
     assert "PBVS: norm of the remaining-motion twist" in lines["base.controller.eterm"]
-    assert "(not read here)" in lines["base.controller.velocity"]
+    assert "(not read here)" in lines["base.photometric.grid"]
     assert "(not read here)" not in lines["base.controller.jacobian"]
     assert "uniform in the ball of radius translation (m, world frame)" in \
         lines["sweep.random.initial.pose.dist"]

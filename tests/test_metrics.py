@@ -29,16 +29,11 @@ def test_every_layer_has_exactly_the_declared_columns():
     assert names == plotspec.METRICS
     assert tuple(frame.METRIC_LABELS) == (*names, "status")
     assert summary.STATUSES == expect.STATUSES == plotspec.STATUSES == metrics.STATUSES
-    # the worker's runs table, for a simulated law and for a flow field (every value a fill)
+    # the worker's runs table (a flow field is an analysis now, with a table of its own)
     e = {**defaults(), "controller.niter": 3}
-    for episode in (e, {**e, "controller.type": "flowfield", "controller.velocity": [0.1] * 6}):
-        runs = batch.run_chunk([episode], [1]).runs
-        assert tuple(runs.columns) == metrics.RUN_COLUMNS
-        assert [str(runs[n].dtype) for n in names] == [m.dtype for m in metrics.METRICS]
-    flow = batch.run_chunk([{**e, "controller.type": "flowfield",
-                             "controller.velocity": [0.1] * 6}], [1]).runs.iloc[0]
-    for m in metrics.METRICS:
-        assert flow[m.name] == m.fill or (math.isnan(m.fill) and math.isnan(flow[m.name]))
+    runs = batch.run_chunk([e], [1]).runs
+    assert tuple(runs.columns) == metrics.RUN_COLUMNS
+    assert [str(runs[n].dtype) for n in names] == [m.dtype for m in metrics.METRICS]
 
 
 def test_the_existing_columns_keep_their_stored_order():

@@ -534,17 +534,16 @@ def test_page_parts_by_file_or_exercise_name(name, file, part):
 
 
 def test_report_of_a_sweep_whose_metrics_never_change_draws_its_outcomes(tmp_path):
-    """A flow field sweep: every episode has steps = 0 and no errors or retreat to plot."""
+    """Every episode starts at the goal: steps = 0 and no errors or retreat to plot."""
     toml = tmp_path / "ff.toml"
-    toml.write_text('name = "ff"\ndescription = "Flow fields."\nseed = 1\n'
-                    '[controller]\ntype = "flowfield"\n[sweep.grid]\n"controller.grid" = [5, 9]\n')
+    toml.write_text('name = "ff"\ndescription = "Starts at the goal."\nseed = 1\n'
+                    '[initial]\npose = "SE3(0,0,-1)"\n'
+                    '[sweep.grid]\n"controller.gain" = [0.05, 0.1]\n')
     res = tmp_path / "res"
     assert _cli("run", toml, "--results", res, "--workers", "1", "--quiet").exit_code == 0
     r = _cli("report", "ff", "--results", res)
     assert r.exit_code == 0, r.output
-    assert r.output.strip() == f"wrote {res / 'figures' / 'ff' / 'status_by_controller_grid.png'}"
-    r = _cli("plot", "ff", "--kind", "paths", "--results", res)  # no goal, no paths to draw
-    assert r.exit_code == 2 and "is a flow field, which does not servo" in r.output, r.output
+    assert r.output.strip() == f"wrote {res / 'figures' / 'ff' / 'status_by_controller_gain.png'}"
 
 
 def test_axis_labels_carry_the_parameters_units():

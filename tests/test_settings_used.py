@@ -28,7 +28,6 @@ SETUPS = {
                      "initial.pose": "SE3(0.5,0.4,-1)*SE3.Rz(0.4)"},
     "ibvs_photometric": {"controller.type": "ibvs_photometric", "photometric.grid": 8,
                          "initial.pose": "SE3(0.05,-0.05,-1.1)*SE3.Rz(0.1)"},
-    "flowfield": {"controller.type": "flowfield"},
 }
 # another valid value of every key, different enough to change a result that reads it
 OTHER = {
@@ -41,8 +40,7 @@ OTHER = {
     "controller.depth": 2.0, "controller.depth0": 3.0, "controller.jacobian": "mean",
     "controller.vmax": 0.01, "controller.eterm": 50.0, "controller.niter": 3,
     "controller.motion": "delta", "controller.fov": "fail", "controller.cond_limit": 1.0,
-    "controller.diverge_limit": 0.5, "controller.velocity": [0, 0, 1.0, 0, 0, 0],
-    "controller.grid": 5, "photometric.grid": 6, "photometric.region": 0.3,
+    "controller.diverge_limit": 0.5, "photometric.grid": 6, "photometric.region": 0.3,
     "photometric.sigma": 0.0, "photometric.texture": 3, "initial.pose": "SE3(1,0,-2)",
     "desired.pose": "SE3(0,0,2)", "desired.pstar": [[400, 400], [400, 600], [600, 600],
                                                     [600, 400]],
@@ -91,13 +89,10 @@ def test_a_setting_declared_unread_changes_no_result(setup: str) -> None:
 
 def test_declared_table_matches_the_messages_examples() -> None:
     ibvs, pbvs = {**defaults()}, {**defaults(), "controller.type": "pbvs"}
-    flow = {**defaults(), "controller.type": "flowfield"}
     assert reads("controller.jacobian", ibvs) and not reads("controller.jacobian", pbvs)
     assert not reads("photometric.grid", ibvs)
     assert reads("photometric.grid", {**ibvs, "controller.type": "ibvs_photometric"})
     assert reads("noise.sigma", {**ibvs, "controller.type": "ibvs_photometric"})
-    assert not reads("noise.sigma", flow) and not reads("model.f", flow)
-    assert reads("controller.velocity", flow) and not reads("controller.velocity", ibvs)
     assert not reads("controller.depth0", ibvs)
     assert reads("controller.depth0", {**ibvs, "controller.depth": "estimate"})
     assert not reads("desired.pose", {**ibvs, "desired.pstar": [[0, 0]] * 4})
@@ -109,21 +104,15 @@ def test_declared_table_matches_the_messages_examples() -> None:
      "ibvs_ellipse, ibvs_photometric); remove it"),
     ("[photometric]\ngrid = 16\n", [],
      "photometric.grid: not used by controller.type = 'ibvs' (used by ibvs_photometric)"),
-    ('[controller]\ntype = "flowfield"\n[noise]\nsigma = 1.0\n', [],
-     "noise.sigma: not used by controller.type = 'flowfield'"),
-    ("[controller]\nvelocity = [0, 0, 1, 0, 0, 0]\n", [],
-     "controller.velocity: not used by controller.type = 'ibvs' (used by flowfield)"),
     ("[controller]\ndepth0 = 2.0\n", [],
      "controller.depth0: not used with controller.depth = 'true' (used only with "
      "controller.depth = 'estimate'); remove it"),
-    ('[controller]\ntype = "flowfield"\n[model]\nf = 0.009\n', [],
-     "model.f: not used by controller.type = 'flowfield'"),
     ('[controller]\ntype = "pbvs"\n', ["controller.jacobian=current"],  # even the default
      "--set: controller.jacobian: not used by controller.type = 'pbvs'"),
     ('[controller]\ntype = "pbvs"\n[sweep.grid]\n"controller.cond_limit" = [1e4, 1e8]\n', [],
      "sweep.grid.controller.cond_limit: not used by controller.type = 'pbvs'"),
-    ('[controller]\njacobian = "mean"\n', ['sweep.grid.controller.type=["pbvs", "flowfield"]'],
-     "controller.jacobian: not used by controller.type takes 'pbvs', 'flowfield' here"),
+    ('[controller]\njacobian = "mean"\n', ['sweep.grid.controller.type=["pbvs"]'],
+     "controller.jacobian: not used by controller.type takes 'pbvs' here"),
     ('[desired]\npose = "SE3(0,0,2)"\npstar = [[412, 412], [412, 612], [612, 612], [612, 412]]\n',
      [], "desired.pose: not used with desired.pstar = [[412.0, 412.0]"),
     ('[target]\ntype = "circle"\nn = 4\nside = 0.3\n', [],
@@ -133,9 +122,6 @@ def test_declared_table_matches_the_messages_examples() -> None:
      "'circle')"),
     ('[controller]\ndepth0 = 2.0\n[sweep.grid]\n"controller.depth" = [1.0, 2.0]\n', [],
      "controller.depth0: not used with controller.depth takes 1.0, 2.0 here"),
-    ('[controller]\ntype = "flowfield"\n[sweep.random]\ncount = 3\n'
-     '"initial.pose" = { perturb = "SE3(0,0,-2)", translation = 0.1 }\n', [],
-     "sweep.random.initial.pose: not used by controller.type = 'flowfield'"),
 ])
 def test_unread_setting_is_refused(tmp_path: Path, text: str, overrides: list[str],
                                    message: str) -> None:
@@ -160,7 +146,6 @@ def test_unread_setting_is_refused(tmp_path: Path, text: str, overrides: list[st
     '[controller]\ntype = "pbvs"\nvmax = inf\nmotion = "exp"\n[noise]\nsigma = 0.0\n',
     '[controller]\ntype = "ibvs_photometric"\n[photometric]\ngrid = 16\n[noise]\nsigma = 1.0\n'
     '[initial]\npose = "SE3(0.05,-0.05,-1.1)*SE3.Rz(0.1)"\n',
-    '[controller]\ntype = "flowfield"\ndepth = 3.0\ngrid = 5\n[camera]\nf = 0.004\n',
 ])
 def test_setting_read_by_some_episode_is_accepted(tmp_path: Path, text: str) -> None:
     load_experiment(write(tmp_path, text))

@@ -268,15 +268,6 @@ def test_behind_camera_for_circle_and_points(tmp_path: Path) -> None:
         load_experiment(write(tmp_path, text))
 
 
-def test_flowfield_skips_the_geometry_check(tmp_path: Path) -> None:
-    """A flowfield episode has no start pose: ibvs episodes beside it are checked, it is not."""
-    text = ('[sweep.zip]\n"controller.type" = ["flowfield", "ibvs"]\n'
-            '"initial.pose" = ["SE3(0,0,3)", "SE3(0,0,-3)"]\n')
-    assert len(load_experiment(write(tmp_path, text)).sweep) == 2
-    with pytest.raises(SpecError, match="behind the camera"):
-        load_experiment(write(tmp_path, text.replace("SE3(0,0,-3)", "SE3(0,0,4)")))
-
-
 def test_spec_error_is_picklable() -> None:
     import pickle
 

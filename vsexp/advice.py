@@ -28,7 +28,7 @@ from scipy.stats import chi
 
 from vsexp import targets
 from vsexp.camera import CentralCamera, to_camera
-from vsexp.params import DEFAULT_ETERM, SERVO_TYPES
+from vsexp.params import DEFAULT_ETERM
 from vsexp.poses import parse_pose, parse_poses
 from vsexp.spec import Experiment, n_target_points
 from vsexp.sweep import episode_params
@@ -153,12 +153,10 @@ def _camera(exp: Experiment, table: pd.DataFrame, where: np.ndarray) -> CentralC
 
 def start_view(exp: Experiment, table: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
     """Per row of `table`: whether the episode starts with a target point outside the image
-    (all in front), and whether it starts with one behind the camera; (B,) each, False for
-    flowfield rows. The engine's own test of step 0: Z > 0 and 0 <= u <= W, 0 <= v <= H."""
+    (all in front), and whether it starts with one behind the camera; (B,) each. The engine's
+    own test of step 0: Z > 0 and 0 <= u <= W, 0 <= v <= H."""
     outside, behind = np.zeros(len(table), bool), np.zeros(len(table), bool)
     for params, where in _groups(exp, table):
-        if params["controller.type"] not in SERVO_TYPES:
-            continue
         P_c = to_camera(_poses(exp, table, where, "initial.pose"),
                         _goal_points(exp, table, params, where))
         behind[where] = ~(P_c[..., 2] > 0).all(axis=1)

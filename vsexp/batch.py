@@ -17,7 +17,7 @@ import pandas as pd
 
 from vsexp import subsets, targets
 from vsexp.camera import CentralCamera
-from vsexp.metrics import INT_METRICS, RUN_COLUMNS, fill_values
+from vsexp.metrics import INT_METRICS, RUN_COLUMNS
 from vsexp.params import DEFAULT_ETERM, DEFAULT_GAIN, defaults
 from vsexp.poses import parse_poses
 from vsexp.servo import build, history_frame
@@ -41,7 +41,7 @@ def _structure(e: dict) -> tuple:
     return (e["controller.type"], e["target.type"], e["target.n"], e["target.subset"],
             e["target.subset_size"], mode, e["controller.jacobian"],
             e["controller.motion"], e["controller.fov"], str(e["record.history"]),
-            e["desired.pstar"] is None, e["controller.grid"],
+            e["desired.pstar"] is None,
             *(e[k] for k in ("photometric.grid", "photometric.region", "photometric.sigma",
                              "photometric.texture")))
 
@@ -101,8 +101,6 @@ def _run_structure(eps: list[dict], seeds: np.ndarray) -> tuple[pd.DataFrame, pd
     e0 = eps[0]
     law = e0["controller.type"]
     cam, model = _cameras(eps)
-    if law == "flowfield":
-        return _flowfield(eps, cam)
     P_g = _target_points(eps, seeds, cam, model)
     eterm = np.array([DEFAULT_ETERM[law] if e["controller.eterm"] is None else
                       e["controller.eterm"] for e in eps], dtype=float)
@@ -123,27 +121,6 @@ def _run_structure(eps: list[dict], seeds: np.ndarray) -> tuple[pd.DataFrame, pd
     servo.batched = True
     result = servo.run()
     return result.summary, history_frame(result.engine.history)
-
-
-def _flowfield(eps: list[dict], cam: CentralCamera) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """Fig. 15.7's data: image velocities of a grid of points for each episode's camera velocity."""
-    rows = []
-    for i, e in enumerate(eps):
-        c = CentralCamera(cam.f[i], cam.rho[i], (cam.width[i], cam.height[i]),
-                          (cam.u0[i], cam.v0[i]))
-        depth = e["controller.depth"]
-        Z = 2.0 if isinstance(depth, str) else float(np.mean(depth))
-        uv, duv = c.flowfield(e["controller.velocity"], n=e["controller.grid"], Z=Z)
-        rows.append({"episode": i, "step": 0, "u": uv[:, 0], "v": uv[:, 1],
-                     "s": np.concatenate([duv[:, 0], duv[:, 1]])})
-    runs = pd.DataFrame({"status": ["converged"] * len(eps),
-                         **{name: fill for name, fill in fill_values().items()}})
-    traces = pd.DataFrame(rows).reindex(columns=history_frame({}).columns)
-    for col in ("z_true", "z_est"):
-        traces[col] = [np.full(len(r["u"]), np.nan) for r in rows]
-    for col in traces.columns.difference(["episode", "step", "u", "v", "s", "z_true", "z_est"]):
-        traces[col] = np.nan
-    return runs, traces
 
 
 def run_chunk(episodes: list[dict[str, Any]], seeds: Sequence[int]) -> ChunkResult:

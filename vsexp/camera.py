@@ -21,7 +21,7 @@ Array = NDArray[np.float64]
 
 FLOWFIELD_DEPTH = 2.0
 """m: the depth of the fronto-parallel plane of points whose flow `CentralCamera.flowfield` draws
-when none is given (Fig. 15.7; `controller.depth` of a flowfield experiment, default 2 m)."""
+when none is given (Fig. 15.7; the default `depth` of the flowfield analysis, 2 m)."""
 
 
 def _col(x: Array) -> Array:

@@ -464,7 +464,8 @@ def _matches(key: str, cells: pd.Series, value: Any) -> np.ndarray:
         if not isinstance(value, int | float):
             return np.zeros(len(cells), dtype=bool)
         return np.isclose(cells.to_numpy(dtype=float), float(value), rtol=1e-9, atol=1e-12)
-    decoded = {c: _same(decode_cell(key, c), value) for c in cells.unique()}
+    decoded = {c: _same(decode_cell(key, c) if key in KEYS else c, value)  # analysis: as is
+               for c in cells.unique()}
     return cells.map(decoded).to_numpy(dtype=bool)
 
 

@@ -30,8 +30,11 @@ from typing import Any
 # "gain" (a positive number or a list of six), "history" ("none", "full" or a positive int).
 
 
-CONTROLLER_TYPES = ("ibvs", "pbvs", "ibvs_lines", "ibvs_ellipse", "ibvs_photometric", "flowfield")
-SERVO_TYPES = CONTROLLER_TYPES[:-1]  # every law that servoes: all but flowfield
+CONTROLLER_TYPES = ("ibvs", "pbvs", "ibvs_lines", "ibvs_ellipse", "ibvs_photometric")
+SERVO_TYPES = CONTROLLER_TYPES  # every control law servoes
+# Former controller types that are not control laws, and the [analysis] type that replaces each
+# (`vsexp.analysis`): a file naming one gets one error saying so.
+RETIRED_TYPES = {"flowfield": "flowfield"}
 IBVS_TYPES = tuple(t for t in SERVO_TYPES if t.startswith("ibvs"))
 # target.subset (vsexp.subsets): which of the target's points point IBVS servoes on
 SUBSET_MODES = ("all", "first", "random", "best")
@@ -66,7 +69,7 @@ def _p(*args, **kwargs) -> Param:
     return Param(*args, **kwargs)
 
 
-_SERVO = {"used_by": SERVO_TYPES}  # read by every servoing law, not by flowfield
+_SERVO = {"used_by": SERVO_TYPES}  # read by every servoing law
 _IBVS = {"used_by": IBVS_TYPES}
 
 PARAMS: dict[str, Param] = {
@@ -118,9 +121,8 @@ PARAMS: dict[str, Param] = {
            "gain lambda: a number or six diagonal values; default 0.08 (IBVS), 0.05 (PBVS)",
            **_SERVO),
         _p("controller.depth", "depth", "true",
-           "depth for the Jacobian: 'true', a constant (or one a point), or 'estimate'; "
-           "flowfield: the plane's depth (a constant; default 2 m)",
-           used_by=(*IBVS_TYPES, "flowfield")),
+           "depth for the Jacobian: 'true', a constant (or one a point), or 'estimate'",
+           used_by=IBVS_TYPES),
         _p("controller.depth0", "float", 1.0, "initial depth guess for 'estimate' (m)",
            minimum=0, exclusive_minimum=True, used_by=("ibvs",),
            used_when={"controller.depth": ("estimate",)}),
@@ -145,11 +147,6 @@ PARAMS: dict[str, Param] = {
         _p("controller.diverge_limit", "float", 1e3,
            "distance from the goal (m) beyond which an episode has diverged", minimum=0,
            exclusive_minimum=True, extra={"allow_inf": True}, **_SERVO),
-        _p("controller.velocity", "floats", [1.0, 0, 0, 0, 0, 0],
-           "flowfield: the camera velocity (vx, vy, vz, wx, wy, wz)", length=6,
-           used_by=("flowfield",)),
-        _p("controller.grid", "int", 9, "flowfield: grid points per image side", minimum=2,
-           maximum=1000, structural=True, used_by=("flowfield",)),
         # --- photometric features (controller.type = "ibvs_photometric")
         _p("photometric.grid", "int", 24, "pixels per side of the sampled intensity grid",
            minimum=4, maximum=1000, structural=True, used_by=("ibvs_photometric",)),
@@ -184,9 +181,9 @@ PARAMS: dict[str, Param] = {
 STRUCTURAL_KEYS: tuple[str, ...] = tuple(k for k, p in PARAMS.items() if p.structural)
 
 DEFAULT_GAIN = {"ibvs": 0.08, "ibvs_lines": 0.08, "ibvs_ellipse": 0.08, "ibvs_photometric": 0.3,
-                "pbvs": 0.05, "flowfield": 0.0}
+                "pbvs": 0.05}
 DEFAULT_ETERM = {"ibvs": 0.5, "ibvs_lines": 1e-4, "ibvs_ellipse": 1e-4, "ibvs_photometric": 1e-3,
-                 "pbvs": 1e-3, "flowfield": 0.0}
+                 "pbvs": 1e-3}
 
 
 def defaults() -> dict[str, Any]:

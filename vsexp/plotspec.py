@@ -40,7 +40,7 @@ from vsexp.metrics import NAMES as METRICS
 from vsexp.metrics import STATUSES
 
 RUN_KINDS = ("line", "band", "bars", "heatmap", "scatter")
-EPISODE_KINDS = ("paths", "pose", "velocity", "condition", "view3d", "flow")  # flow: flowfield
+EPISODE_KINDS = ("paths", "pose", "velocity", "condition", "view3d")
 KINDS = RUN_KINDS + EPISODE_KINDS
 FIELDS = ("kind", "x", "y", "z", "hue", "facet", "where", "title", "name")
 POSE_PARTS = ("x", "y", "z", "roll", "pitch", "yaw")

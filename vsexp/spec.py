@@ -47,7 +47,7 @@ import numpy as np
 from vsexp import targets
 from vsexp.errors import Source, SpecError
 from vsexp.laws import depth_problem, points_problem
-from vsexp.params import PARAMS, Param
+from vsexp.params import PARAMS, RETIRED_TYPES, Param
 from vsexp.poses import POSE_PARTS, format_pose, parse_pose, with_parts
 from vsexp.subsets import subset_problem
 from vsexp.values import canonical_json, jsonable
@@ -187,6 +187,8 @@ def check_value(key: str, value: Any, src: Source) -> Any:
         _check_bounds(key, value, src)
         return value
     if kind == "str":
+        if key == "controller.type" and value in RETIRED_TYPES:
+            raise src.error(key, retired_message(value))
         if not isinstance(value, str) or value not in p.choices:
             hint = suggest(value, p.choices) if isinstance(value, str) else ""
             raise src.error(key, f"got {_show(value)}{hint}; expected one of "
@@ -434,6 +436,32 @@ def _check_parts_unswept(given: Mapping[str, Any], sweep: Sweep, src: Source) ->
                             f"effect; sweep {k} beside it instead")
 
 
+def retired_message(kind: str) -> str:
+    """Why a former controller type (`params.RETIRED_TYPES`) is refused, and what replaces it."""
+    return (f"got '{kind}', which is not a control law (it servoes nothing: it is drawn from "
+            f"the camera model alone); write it as the analysis [analysis] type = "
+            f"\"{RETIRED_TYPES[kind]}\" with settings velocity, f, depth and grid (see "
+            "experiments/chapter/flowfield.toml)")
+
+
+def _refuse_retired(raw: Mapping[str, Any], src: Source) -> None:
+    """A file written for a former controller type gets one error naming its replacement,
+    before its other keys (a flow field's velocity and grid) are refused as unknown."""
+    controller = raw.get("controller")
+    sweep = raw.get("sweep") if isinstance(raw.get("sweep"), Mapping) else {}
+    found = [("controller.type", controller.get("type"))] if isinstance(controller, Mapping) \
+        else [("controller.type", raw.get("controller.type"))]
+    for block in ("grid", "zip"):
+        table = sweep.get(block)
+        if isinstance(table, Mapping):
+            values = table.get("controller.type", [])
+            found += [(f"sweep.{block}.controller.type", v)
+                      for v in (values if isinstance(values, list) else [values])]
+    for key, kind in found:
+        if isinstance(kind, str) and kind in RETIRED_TYPES:
+            raise src.error(key, retired_message(kind))
+
+
 def _check_top(raw: Mapping[str, Any], path: Path, src: Source) -> tuple[str, str, int]:
     name = raw.get("name", path.stem)
     if not isinstance(name, str) or not _NAME_RE.match(name):
@@ -462,6 +490,7 @@ def load_experiment(path: str | Path, overrides: Sequence[str] = ()) -> Experime
         return load_study(path, text, raw, overrides)
     parsed = [_parse_override(o) for o in overrides]
     src = Source(path, {k for k, _ in parsed})
+    _refuse_retired(raw, src)
 
     top: dict[str, Any] = {}
     given: dict[str, Any] = {}
@@ -614,7 +643,7 @@ def check_combination(params: Mapping[str, Any], src: Source, episode: str = "",
     gain = params["controller.gain"]
     if isinstance(gain, list) and not any(g > 0 for g in gain):
         raise err("controller.gain", "all six gains are zero; expected at least one > 0")
-    if ctype != "flowfield" and params["desired.pstar"] is None:
+    if params["desired.pstar"] is None:
         desired = parse_pose(params["desired.pose"] or _DEFAULT_DESIRED)
         Z = goal_points(params, desired)[:, 2]
         if np.any(Z <= 0):

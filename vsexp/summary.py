@@ -12,7 +12,7 @@ import pandas as pd
 from vsexp.metrics import STATUSES
 
 # the path and smoothness metrics, each (column, metric, aggregate): shown where any episode of
-# the table defines it (depth_err only with the depth estimator, none on a flow field)
+# the table defines it (depth_err only with the depth estimator)
 MOTION_COLUMNS = (("path_ratio_med", "path_ratio", "median"),
                   ("overshoot_med", "overshoot", "median"),
                   ("jitter_t_med", "vel_jitter_t", "median"),

@@ -964,8 +964,6 @@ def validate_episodes(exp: Experiment) -> None:
 def _check_in_front(ex: Expansion, names: dict[str, str]) -> None:
     """Every goal point in front of the camera at every episode's initial pose."""
     exp = ex.exp
-    if exp.base["controller.type"] == "flowfield" and "controller.type" not in ex.columns:
-        return
     poses = ("initial.pose", "target.pose")
     if any(k in poses or (k in PART_PARAMS and pose_part(k)[0] in poses)
            for k in exp.sweep.random):
@@ -984,8 +982,6 @@ def _check_in_front(ex: Expansion, names: dict[str, str]) -> None:
             G = T_goal[where]
             P = np.einsum("bij,nj->bni", G[:, :3, :3], local) + G[:, None, :3, 3]
             Z = depths_in_camera(P, T_init[where])
-            if "controller.type" in ex.columns:
-                Z[(frame["controller.type"].to_numpy()[where] == "flowfield")] = 1.0
             bad = Z <= 0
             if bad.any():
                 m, pt = np.argwhere(bad)[0]

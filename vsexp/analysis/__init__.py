@@ -22,7 +22,8 @@ import pandas as pd
 @dataclass(frozen=True)
 class Setting:
     """One setting of an analysis: kind "float", "int", "floats" or "ints" (a list of
-    numbers), its default, meaning and bounds (for every number of a list alike)."""
+    numbers) or "vectors" (a list of lists of `length` numbers), its default, meaning and
+    bounds (for every number of a list alike)."""
 
     name: str
     kind: str
@@ -32,6 +33,7 @@ class Setting:
     maximum: float | None = None
     exclusive_minimum: bool = False
     max_length: int = 100
+    length: int | None = None
 
 
 @dataclass(frozen=True)
@@ -41,7 +43,9 @@ class Analysis:
     compute(settings, seed, rows): the table's rows `rows` (positions in [0, count(settings)))
     as a DataFrame with exactly `columns`, the same numbers for a row whatever else is
     computed beside it. axes: the columns that take a listed setting's values, which `[expect]`
-    may group by (`by`) and restrict to (`where`, `compare`), with the setting they come from.
+    may group by (`by`) and restrict to (`where`, `compare`), with the setting they come from;
+    or axis_values(settings), those columns with their values, where a column is not a
+    setting's values as written (a velocity's name).
     """
 
     name: str
@@ -55,6 +59,13 @@ class Analysis:
     summary: Callable[[pd.DataFrame], pd.DataFrame]
     axes: dict[str, str] = field(default_factory=dict)
     check: Callable[[dict[str, Any]], tuple[str, str] | None] = lambda s: None
+    axis_values: Callable[[dict[str, Any]], dict[str, list[Any]]] | None = None
+
+    def axes_of(self, settings: dict[str, Any]) -> dict[str, list[Any]]:
+        """The groupable columns and their distinct values, for `[expect]`."""
+        if self.axis_values is not None:
+            return self.axis_values(settings)
+        return {col: list(dict.fromkeys(settings[s])) for col, s in self.axes.items()}
 
     def defaults(self) -> dict[str, Any]:
         return {s.name: s.default for s in self.settings}
@@ -70,9 +81,10 @@ def camera_settings() -> tuple[Setting, ...]:
 
 
 def _registry() -> dict[str, Analysis]:
-    from vsexp.analysis import flow_angle, nullspace, pinv_identity
+    from vsexp.analysis import flow_angle, flowfield, nullspace, pinv_identity
 
-    return {a.name: a for a in (flow_angle.ANALYSIS, nullspace.ANALYSIS, pinv_identity.ANALYSIS)}
+    return {a.name: a for a in (flow_angle.ANALYSIS, flowfield.ANALYSIS, nullspace.ANALYSIS,
+                                pinv_identity.ANALYSIS)}
 
 
 ANALYSES: dict[str, Analysis] = _registry()

@@ -62,11 +62,11 @@ class AnalysisStudy:
     spec_hash: str = ""
 
     def resolved(self) -> dict[str, Any]:
-        from vsexp.spec import _jsonable
+        from vsexp.values import jsonable
 
         return {"name": self.name, "description": self.description, "seed": self.seed,
-                "analysis": {"type": self.analysis.name, **_jsonable(self.settings)},
-                "expect": _jsonable(self.expect.resolved())}
+                "analysis": {"type": self.analysis.name, **jsonable(self.settings)},
+                "expect": jsonable(self.expect.resolved())}
 
     def count(self) -> int:
         return int(self.analysis.count(self.settings))
@@ -78,6 +78,18 @@ def _number(x: Any) -> bool:
 
 def check_setting(s: Setting, value: Any, key: str, src: Source) -> Any:
     """`value` of setting `s` checked against its kind and bounds; SpecError names `key`."""
+    if s.kind == "vectors":
+        if not isinstance(value, list) or not value or len(value) > s.max_length:
+            raise src.error(key, f"got {value!r}; expected a list of 1 to {s.max_length} "
+                            f"lists of {s.length} numbers")
+        one = Setting(s.name, "floats", None, s.doc, s.minimum, s.maximum, s.exclusive_minimum)
+        out = []
+        for i, x in enumerate(value):
+            if not isinstance(x, list) or len(x) != s.length:
+                raise src.error(key, f"item {i}: got {x!r}; expected a list of {s.length} "
+                                "numbers")
+            out.append(check_setting(one, x, key, src))
+        return out
     want = {"float": "a number", "int": "an integer", "floats": "a list of numbers",
             "ints": "a list of integers"}[s.kind]
     items = value if s.kind in ("floats", "ints") else [value]
@@ -183,7 +195,7 @@ def load_study(path: Path, text: str, raw: dict[str, Any],
     flat = ex.flatten_expect(expect_raw, src, columns=columns)
     for key, value in sets:
         ex.apply_override(flat, key, value, src, columns=columns)
-    axes = Axes({col: list(dict.fromkeys(settings[s])) for col, s in analysis.axes.items()})
+    axes = Axes(analysis.axes_of(settings))
     expect = ex.parse_expect(flat, src, axes, columns=columns)
     for c in (*expect.checks, *expect.compares):
         metric = getattr(c, "name", None) or c.metric
@@ -220,7 +232,7 @@ def _manifest(study: AnalysisStudy, n: int, limit: int | None, chunk: str,
     from vsexp.runner import _git_state, _now, _package_versions
     from vsexp.store import SCHEMA_VERSION
 
-    axes = list(study.analysis.axes)
+    axes = list(study.analysis.axes_of(study.settings))
     now = _now()
     return {
         "schema_version": SCHEMA_VERSION, "name": study.name, "analysis": study.analysis.name,

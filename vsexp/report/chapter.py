@@ -164,27 +164,31 @@ def fig15_8(ibvs: Experiment) -> Figure:
 
 # --- flow fields: Fig. 15.7 a-f ----------------------------------------------------------------
 
-FLOW_PANELS = {
-    "a": ((1, 0, 0, 0, 0, 0), 8e-3, "x-axis translation"),
-    "b": ((0, 0, 0, 0, 1, 0), 8e-3, "y-axis rotation, f = 8 mm"),
-    "c": ((0, 0, 0, 0, 1, 0), 20e-3, "y-axis rotation, f = 20 mm"),
-    "d": ((0, 0, 0, 0, 1, 0), 4e-3, "y-axis rotation, f = 4 mm"),
-    "e": ((0, 0, 1, 0, 0, 0), 8e-3, "z-axis translation"),
-    "f": ((0, 0, 0, 0, 0, 1), 8e-3, "z-axis rotation"),
+FLOW_PANELS = {  # the camera velocity (by `vsexp.analysis.flowfield.motion_name`), f, title
+    "a": ("vx", 8e-3, "x-axis translation"),
+    "b": ("wy", 8e-3, "y-axis rotation, f = 8 mm"),
+    "c": ("wy", 20e-3, "y-axis rotation, f = 20 mm"),
+    "d": ("wy", 4e-3, "y-axis rotation, f = 4 mm"),
+    "e": ("vz", 8e-3, "z-axis translation"),
+    "f": ("wz", 8e-3, "z-axis rotation"),
 }
 
 
 def _flow_figure(flow: Experiment, letter: str) -> Figure:
-    velocity, f, title = FLOW_PANELS[letter]
-    ep = flow.episode(controller__velocity=velocity, camera__f=f)
-    tr = flow.trace(ep)
-    uv = tr.uv[0]
-    m = len(uv)
-    duv = np.stack([tr.s[0, :m], tr.s[0, m: 2 * m]], axis=-1)
-    w, h = flow.image_size(ep)
+    """One panel of Fig. 15.7 from the stored flowfield analysis table (one row a grid point)."""
+    from vsexp.analysis.flowfield import panel
+    from vsexp.analysis.study import stored_settings
+
+    motion, f, title = FLOW_PANELS[letter]
+    rows = flow.runs[(flow.runs["motion"] == motion) & np.isclose(flow.runs["f"], f)] \
+        if "motion" in flow.runs else flow.runs.iloc[:0]
+    if rows.empty or rows["config"].nunique() != 1:
+        raise VsexpError(f"experiment {flow.name!r}: expected one flow field of {motion} at "
+                         f"f = {f * 1e3:g} mm, found {rows['config'].nunique() if len(rows) else 0}"
+                         "; rerun experiments/chapter/flowfield.toml with --force")
     fig = draw.new_figure(PANEL_W + 0.3, PANEL_H + 0.4)
     ax = fig.add_subplot()
-    draw.flow(ax, uv, duv, w, h, title)
+    panel(ax, rows, stored_settings(flow.manifest)[1], title)
     draw.panel_label(ax, letter)
     return fig
 

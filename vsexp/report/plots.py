@@ -28,7 +28,7 @@ PALETTE = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:
            "tab:pink", "tab:gray", "tab:olive", "tab:cyan")
 EPISODE_TITLES = {"paths": "Image-plane feature paths", "pose": "Camera pose",
                   "velocity": "Camera velocity", "condition": "Jacobian condition number",
-                  "view3d": "Camera path in 3-D", "flow": "Image-plane flow fields"}
+                  "view3d": "Camera path in 3-D"}
 MAX_HUES = 12  # more distinct values than this are coloured on a continuous scale
 
 
@@ -210,11 +210,6 @@ def scatter(ax: Axes, df: pd.DataFrame, frame: pd.DataFrame, x: str, y: str,
 
 def episode_panel(sub: Any, kind: str, exp: Experiment, ep: EpisodeId) -> list[Axes]:
     """Draw one chapter panel of an episode on a (sub)figure; return its axes."""
-    if kind == "flow":
-        return [_flow_panel(sub, exp, ep)]
-    if exp.value("controller.type", ep) == "flowfield":
-        raise VsexpError(f"episode {ep} of {exp.name!r} is a flow field, which does not servo: "
-                         f"it has no {kind} panel (the chapter's flow fields: vsexp report 15.7)")
     tr = exp.trace(ep)
     moved = exp.moved(ep, tr)
     if kind == "paths":
@@ -251,27 +246,6 @@ def episode_panel(sub: Any, kind: str, exp: Experiment, ep: EpisodeId) -> list[A
             ax.set_yscale("log")
         return [ax]
     raise VsexpError(f"unknown episode panel {kind!r}")
-
-
-def _flow_panel(sub: Any, exp: Experiment, ep: EpisodeId) -> Axes:
-    """A flow-field episode's image velocities (Fig. 15.7), normalised within the panel; the
-    title gives the longest arrow and the plane's depth, so panels can still be compared."""
-    if exp.value("controller.type", ep) != "flowfield":
-        raise VsexpError(f"episode {ep} of {exp.name!r} servoes: a flow panel draws "
-                         "controller.type = 'flowfield' episodes")
-    tr = exp.trace(ep)
-    uv = tr.uv[0]
-    m = len(uv)
-    duv = np.stack([tr.s[0, :m], tr.s[0, m: 2 * m]], axis=-1)
-    depth = exp.value("controller.depth", ep)
-    Z = 2.0 if isinstance(depth, str) else float(np.mean(depth))  # batch._flowfield's plane
-    ax = sub.add_subplot()
-    w, h = exp.image_size(ep)
-    longest = float(np.nanmax(np.linalg.norm(duv, axis=1)))
-    draw.flow(ax, uv, duv, w, h, f"Z = {Z:g} m, longest arrow {longest:.3g} px/step")
-    cam = exp.camera(ep)
-    draw.principal_point(ax, float(cam.u0), float(cam.v0))
-    return ax
 
 
 def chosen_episodes(frame: pd.DataFrame, where: str | None, cap: int = MAX_EPISODES) -> list[str]:
