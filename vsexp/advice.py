@@ -126,18 +126,10 @@ def noise_floor(exp: Experiment, table: pd.DataFrame) -> list[str]:
 def _goal_points(exp: Experiment, table: pd.DataFrame, params: dict[str, Any],
                  where: np.ndarray) -> np.ndarray:
     """Target points in the world (len(where), N, 3) of episodes sharing a feature layout."""
-    t, n = params["target.type"], int(params["target.n"])
-    if t == "grid":
-        local = targets.mkgrid(n, 1.0)[None] * _numbers(exp, table, where, "target.side")[:, None,
-                                                                                         None]
-    elif t == "circle":
-        local = targets.circle([0, 0, 0], 1.0, n)[None] * _numbers(
-            exp, table, where, "target.radius")[:, None, None]
-    else:
-        local = np.broadcast_to(np.asarray(params["target.points"], float),
-                                (len(where), len(params["target.points"]), 3))
-    G = _poses(exp, table, where, "target.pose")
-    return np.einsum("bij,bnj->bni", G[:, :3, :3], local) + G[:, None, :3, 3]
+    return targets.goal_points(params["target.type"], params["target.n"],
+                               _numbers(exp, table, where, "target.side"),
+                               _numbers(exp, table, where, "target.radius"),
+                               params["target.points"], _poses(exp, table, where, "target.pose"))
 
 
 def _camera(exp: Experiment, table: pd.DataFrame, where: np.ndarray) -> CentralCamera:

@@ -63,7 +63,6 @@ TOP_KEYS = ("name", "description", "seed")
 SECTIONS = tuple(dict.fromkeys(k.split(".", 1)[0] for k in PARAMS))
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,99}$")
 _WORDS = {"depth": ("true", "estimate"), "history": ("none", "full")}
-_DEFAULT_DESIRED = "SE3(0,0,1)"
 _MAX_FILE = 1 << 20  # an experiment file is a page of text; refuse anything absurd
 MAX_DISTANCE = 1e6  # m: the largest |x|, |y|, |z| of a pose (beyond, it is a typo)
 _INT64 = (-(1 << 63), (1 << 63) - 1)  # the range of an int kind: sweep tables store int64
@@ -106,7 +105,7 @@ def apply_parts(values: dict[str, Any]) -> dict[str, Any]:
         pose, i = pose_part(k)
         parts.setdefault(pose, {})[i] = float(values.pop(k))
     for pose, given in parts.items():
-        T = parse_pose(values.get(pose) or _DEFAULT_DESIRED, key=pose)
+        T = parse_pose(values.get(pose) or targets.DESIRED_POSE, key=pose)
         values[pose] = format_pose(with_parts(T, given))
     return values
 
@@ -578,23 +577,6 @@ def n_target_points(params: Mapping[str, Any]) -> int:
     return len(params["target.points"] or ())
 
 
-def goal_points(params: Mapping[str, Any], pose: np.ndarray | None = None) -> np.ndarray:
-    """Goal points (N, 3) placed by `pose` (None: in the goal's own frame), as the engine does:
-    grid and circle centred on the goal frame's origin in its xy-plane, explicit points as given
-    in the goal frame."""
-    t = params["target.type"]
-    if t == "grid":
-        return targets.mkgrid(int(params["target.n"]), float(params["target.side"]), pose)
-    if t == "circle":
-        return targets.circle((0.0, 0.0, 0.0), float(params["target.radius"]),
-                              int(params["target.n"]), pose)
-    P = np.asarray(params["target.points"], dtype=float).reshape(-1, 3)
-    if pose is None:
-        return P
-    T = np.asarray(pose, dtype=float)
-    return P @ T[:3, :3].T + T[:3, 3]
-
-
 def check_combination(params: Mapping[str, Any], src: Source, episode: str = "",
                       keys: Iterable[str] = ()) -> None:
     """Settings that must agree with each other, for one parameter set.
@@ -644,13 +626,13 @@ def check_combination(params: Mapping[str, Any], src: Source, episode: str = "",
     if isinstance(gain, list) and not any(g > 0 for g in gain):
         raise err("controller.gain", "all six gains are zero; expected at least one > 0")
     if params["desired.pstar"] is None:
-        desired = parse_pose(params["desired.pose"] or _DEFAULT_DESIRED)
-        Z = goal_points(params, desired)[:, 2]
+        desired = parse_pose(params["desired.pose"] or targets.DESIRED_POSE)
+        Z = targets.goal_points_of(params, desired)[:, 2]
         if np.any(Z <= 0):
             raise err("desired.pose", f"goal point {int(np.argmax(Z <= 0))} is behind the camera "
                       f"at the desired pose (Z = {Z.min():.3g} m); expected all Z > 0: "
                       "desired.pose is the goal seen from the desired camera (Cd_T_G), not a "
-                      "world-from-camera pose; SE3(0,0,1) puts the goal 1 m ahead",
+                      f"world-from-camera pose; {targets.DESIRED_POSE} puts the goal 1 m ahead",
                       "target.points", "target.side", "target.radius")
 
 

@@ -68,12 +68,11 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from vsexp import se3
+from vsexp import se3, targets
 from vsexp.errors import Source, SpecError
 from vsexp.params import PARAMS, STRUCTURAL_KEYS
 from vsexp.poses import format_poses, parse_pose, parse_poses, with_parts
 from vsexp.spec import (
-    _DEFAULT_DESIRED,
     KEYS,
     MAX_DISTANCE,
     PART_PARAMS,
@@ -85,7 +84,6 @@ from vsexp.spec import (
     decode_cell,
     depths_in_camera,
     flatten,
-    goal_points,
     param,
     pose_part,
     suggest,
@@ -650,7 +648,7 @@ class Expansion:
         for j in reversed(js):
             rep += (rest % self.blocks[j].size) * self.strides[j]
             rest //= self.blocks[j].size
-        base = self.exp.base[pose] or _DEFAULT_DESIRED
+        base = self.exp.base[pose] or targets.DESIRED_POSE
         T = self._swept_matrices(pose, rep) if pose in self.where else parse_pose(base)
         values = {i: self.cells(k, rep).astype(float) for k, i in parts.items()}
         return with_parts(T, values).reshape(-1, 4, 4), inverse.reshape(-1)
@@ -663,7 +661,7 @@ class Expansion:
             return T[inverse]
         if pose in self.where:
             return self._swept_matrices(pose, pos)
-        return np.broadcast_to(parse_pose(self.exp.base[pose] or _DEFAULT_DESIRED),
+        return np.broadcast_to(parse_pose(self.exp.base[pose] or targets.DESIRED_POSE),
                                (len(pos), 4, 4))
 
     def _swept_matrices(self, pose: str, pos: np.ndarray) -> np.ndarray:
@@ -978,9 +976,7 @@ def _check_in_front(ex: Expansion, names: dict[str, str]) -> None:
         groups = frame.groupby(tkeys, sort=False).indices if tkeys else {(): np.arange(len(pos))}
         for where in groups.values():
             params = episode_params(exp, frame.iloc[where[0]])
-            local = goal_points(params)
-            G = T_goal[where]
-            P = np.einsum("bij,nj->bni", G[:, :3, :3], local) + G[:, None, :3, 3]
+            P = targets.goal_points_of(params, T_goal[where])
             Z = depths_in_camera(P, T_init[where])
             bad = Z <= 0
             if bad.any():

@@ -1,10 +1,15 @@
 """Goal geometry: world points of the objects the camera servoes on.
 
 All constructors return points as rows (N, 3) in the world frame. A `pose` places the object
-(its own frame is centred on it, lying in its xy-plane).
+(its own frame is centred on it, lying in its xy-plane). `goal_points` is the one constructor of
+an experiment's target (its `target.*` settings): the engine's batches, the spec's checks, plan's
+warnings and the report's drawings all call it. `is_planar` is the one test of planarity.
 """
 
 from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -12,11 +17,56 @@ from numpy.typing import ArrayLike, NDArray
 Array = NDArray[np.float64]
 
 
-def _place(P: Array, pose: ArrayLike | None) -> Array:
+DESIRED_POSE = "SE3(0,0,1)"
+"""The default `desired.pose`, Cd_T_G: the goal seen from the desired camera, 1 m straight ahead
+(the chapter's `pose_d`). Not a world-from-camera pose: SE3(0,0,-1) would put it behind."""
+
+
+def place(P: Array, pose: ArrayLike | None) -> Array:
+    """Points (..., N, 3) given in an object's frame, in the frame where the object sits at
+    `pose` (4, 4) or (..., 4, 4): R p + t per point; `P` itself for None."""
     if pose is None:
         return P
     T = np.asarray(pose, dtype=float)
-    return P @ T[:3, :3].T + T[:3, 3]
+    return P @ np.swapaxes(T[..., :3, :3], -1, -2) + T[..., None, :3, 3]
+
+
+def goal_points(kind: str, n: int = 2, side: ArrayLike = 0.5, radius: ArrayLike = 0.5,
+                points: ArrayLike | None = None, pose: ArrayLike | None = None) -> Array:
+    """The target's points, as the engine builds them: the one constructor of `target.*`.
+
+    kind "grid": an n × n `mkgrid` of the given side; "circle": n points of a `circle` of the
+    given radius, both centred on the goal frame's origin in its xy-plane; "points": `points`
+    (N, 3) as given in the goal frame. `side` and `radius` may be per episode (B,) and `pose`
+    (the goal's pose, world-from-goal) (4, 4) or (B, 4, 4); None keeps the goal frame. Returns
+    (N, 3), or (B, N, 3) when any of them is batched: the unit shape times the size, so an
+    episode's points are the same bits in any batch.
+    """
+    if kind == "grid":
+        unit, size = mkgrid(int(n), 1.0), side
+    elif kind == "circle":
+        unit, size = circle([0.0, 0.0, 0.0], 1.0, int(n)), radius
+    elif kind == "points":
+        unit, size = np.asarray(points, dtype=float).reshape(-1, 3), None
+    else:
+        raise ValueError(f"target.type = {kind!r}; expected 'grid', 'circle' or 'points'")
+    batch = np.broadcast_shapes(np.shape(side), np.shape(radius),
+                                np.shape(pose)[:-2] if pose is not None else ())
+    if size is None:
+        P = np.broadcast_to(unit, (*batch, *unit.shape)).copy()
+    else:
+        P = np.broadcast_to(unit * np.asarray(size, dtype=float)[..., None, None],
+                            (*batch, *unit.shape)).copy()
+    return place(P, pose)
+
+
+TARGET_KEYS = ("target.type", "target.n", "target.side", "target.radius", "target.points")
+
+
+def goal_points_of(params: Mapping[str, Any], pose: ArrayLike | None = None) -> Array:
+    """`goal_points` of a parameter set (its `target.*` keys; side and radius may be (B,))."""
+    return goal_points(params["target.type"], params["target.n"], params["target.side"],
+                       params["target.radius"], params["target.points"], pose)
 
 
 def mkgrid(n: int, side: float, pose: ArrayLike | None = None) -> Array:
@@ -32,7 +82,7 @@ def mkgrid(n: int, side: float, pose: ArrayLike | None = None) -> Array:
         X, Y = np.meshgrid(c, c, indexing="ij")
         xy = np.stack([X.ravel(), Y.ravel()], axis=-1)
     P = np.column_stack([xy, np.zeros(len(xy))])
-    return _place(P, pose)
+    return place(P, pose)
 
 
 def circle(centre: ArrayLike, radius: float, n: int, pose: ArrayLike | None = None) -> Array:
@@ -41,7 +91,7 @@ def circle(centre: ArrayLike, radius: float, n: int, pose: ArrayLike | None = No
     c = np.asarray(centre, dtype=float)
     P = np.column_stack([c[0] + radius * np.cos(theta), c[1] + radius * np.sin(theta),
                          np.full(n, c[2])])
-    return _place(P, pose)
+    return place(P, pose)
 
 
 def line_pairs(n_points: int) -> Array:
@@ -58,13 +108,10 @@ or moved by a pose, far below any real out-of-plane offset (1 nm in a 1 m target
 
 
 def is_planar(P: ArrayLike, tol: float = PLANAR_TOL) -> bool:
-    """Whether points (N, 3), N >= 3 and not all on a line, lie in one plane (`PLANAR_TOL`); the
-    one test of planarity, which `planes_of` applies per episode."""
-    P = np.asarray(P, dtype=float)
-    if len(P) < 3:
-        return False
-    sv = np.linalg.svd(P - P.mean(axis=0), compute_uv=False)
-    return bool(sv[1] > tol * max(sv[0], 1.0) and sv[2] <= tol * max(sv[0], 1.0))
+    """Whether points (N, 3), N >= 3, finite and not all on a line, lie in one plane
+    (`PLANAR_TOL`): `planes_of` of the one set, so the spec and the engine share one test."""
+    P = np.asarray(P, dtype=float).reshape(-1, 3)
+    return bool(np.isfinite(planes_of(P[None], tol)[0, 0]))
 
 
 def transform_plane(plane: ArrayLike, T: ArrayLike) -> Array:

@@ -170,7 +170,7 @@ def figure(table: pd.DataFrame, settings: dict[str, Any]) -> Any:
     motions = list(dict.fromkeys(configs["motion"]))
     per_row = max(int((configs["motion"] == m).sum()) for m in motions)
     varies = {"f": configs["f"].nunique() > 1, "depth": configs["depth"].nunique() > 1}
-    fig = draw.new_figure(3.3 * per_row + 0.2, 3.3 * len(motions) + 0.5)
+    fig = draw.new_figure(3.4 * per_row + 0.2, 3.7 * len(motions) + 0.5)
     axes = np.atleast_2d(fig.subplots(len(motions), per_row, squeeze=False))
     letters = iter("abcdefghijklmnopqrstuvwxyz" * 4)
     for r, m in enumerate(motions):

@@ -206,16 +206,8 @@ class Experiment:
         """World points (N, 3) of the goal object, from the target parameters."""
         from vsexp import targets
 
-        kind = self.value("target.type", episode)
-        pose = self.pose("target.pose", episode)
-        if kind == "grid":
-            return targets.mkgrid(int(self.value("target.n", episode)),
-                                  float(self.value("target.side", episode)), pose=pose)
-        if kind == "circle":
-            return targets.circle([0.0, 0.0, 0.0], float(self.value("target.radius", episode)),
-                                  int(self.value("target.n", episode)), pose=pose)
-        pts = np.asarray(self.value("target.points", episode), dtype=float)
-        return pts @ pose[:3, :3].T + pose[:3, 3]
+        return targets.goal_points_of({k: self.value(k, episode) for k in targets.TARGET_KEYS},
+                                      self.pose("target.pose", episode))
 
     def pstar(self, episode: EpisodeId | None = None) -> np.ndarray:
         """Desired image points (N, 2): `desired.pstar` if given, else the goal projected from
@@ -228,11 +220,13 @@ class Experiment:
         return np.asarray(uv, dtype=float)
 
     def desired_camera(self, episode: EpisodeId | None = None) -> np.ndarray:
-        """World pose of the camera at the goal: T_w_g @ inv(Cd_T_G), Cd_T_G default SE3(0,0,1)."""
-        from vsexp import se3
+        """World pose of the camera at the goal: T_w_g @ inv(Cd_T_G), Cd_T_G by default
+        `targets.DESIRED_POSE`."""
+        from vsexp import se3, targets
+        from vsexp.poses import parse_pose
 
         cd_t_g = (self.pose("desired.pose", episode) if self.value("desired.pose", episode)
-                  else se3.trans(0, 0, 1))
+                  else np.asarray(parse_pose(targets.DESIRED_POSE), dtype=float))
         return self.pose("target.pose", episode) @ se3.inv(cd_t_g)
 
 
