@@ -266,31 +266,30 @@ def test_a_failing_analysis_expectation_exits_1(tmp_path: Path) -> None:
     assert "FAIL  max.fov_deg along f" in r.output
 
 
-def test_flow_panels_of_a_flowfield_study(tmp_path: Path) -> None:
-    """ex2b's three figures, each selecting flow fields by depth or velocity: a swept depth
-    reaches the engine (the translational flow falls as 1/Z) and the panel titles say it."""
-    r = _invoke("run", EXERCISES / "ex2b_flow_composite.toml", "--results", tmp_path,
-                "--workers", 1, "--quiet")
-    assert r.exit_code == 0, r.output
+def test_a_flowfield_study_runs_checks_and_draws(tmp_path: Path) -> None:
+    """ex2b through the CLI: its table (the translational flow falls as 1/Z), its claims, its
+    figure (one panel per motion and depth) and its page section."""
+    r = _invoke("run", EXERCISES / "ex2b_flow_composite.toml", "--results", tmp_path)
+    assert r.exit_code == 0 and "5 of 5 expectations hold" in r.output, r.output
     from vsexp import store
 
-    runs, traces = store.load("ex2b_flow_composite", tmp_path)
-    speeds = {}
-    for _, t in traces.iterrows():
-        ep = runs.set_index("episode_id").loc[t["episode_id"]]
-        if ep["controller.velocity"].startswith("[1.0, 0.0, 1.0"):
-            speeds[ep["controller.depth"]] = np.abs(np.asarray(t["s"])).max()
+    runs = store.Store(tmp_path, "ex2b_flow_composite").load_runs()
+    t = runs[runs["motion"] == "vx+vz"]
+    speeds = {z: t[t["depth"] == z]["speed"].max() for z in (1.0, 5.0)}
     assert speeds[1.0] == pytest.approx(5 * speeds[5.0])
-    drawn = _invoke("report", "ex2b_flow_composite", "--results", tmp_path)
+    drawn = _invoke("report", "ex2b_flow_composite", "--results", tmp_path, "--index")
     assert drawn.exit_code == 0, drawn.output
-    for stem in ("flow_composite", "flow_depth_rotation", "flow_depth_translation"):
-        assert (tmp_path / "figures" / "ex2b_flow_composite" / f"{stem}.png").is_file()
-    from vsexp.report import data
-    from vsexp.report.plots import episode_panel
+    png = tmp_path / "figures" / "ex2b_flow_composite" / "flowfield.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    from vsexp.analysis.study import stored_settings
+    from vsexp.report import analysis, data
 
     exp = data.load("ex2b_flow_composite", tmp_path)
-    ep = exp.runs["episode_id"].iloc[2]
-    from vsexp.report.draw import new_figure
+    a, settings = stored_settings(exp.manifest)
+    fig = a.figure(analysis.table(exp), settings)
+    panels = [ax for ax in fig.axes if ax.get_visible()]
+    assert len(panels) == 9 and panels[3].get_title().startswith("vx+vz, Z = 1 m")
+    page = (tmp_path / "index.html").read_text()
+    section = page[page.index('id="ex2b_flow_composite"'):]
+    assert "What the table shows" in section and "— holds." in section
 
-    ax = episode_panel(new_figure(3, 3), "flow", exp, ep)[0]
-    assert ax.get_title().startswith(f"Z = {exp.runs['controller.depth'].iloc[2]:g} m")

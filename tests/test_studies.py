@@ -27,11 +27,12 @@ NOT_YET_CLAIMED = {"ex10_photometric"}
 HOLD_ON_SUBSET = {"ex4a_ibvs_gain", "ex4b_ibvs_vmax", "ex4f_rectangle", "ex4g_unreachable",
                   "ex4h_ibvs_calibration", "ex9a_ellipse", "gans2003_ideal",
                   "gans2003_calibration",
-                  # flow fields, and the camera-model analyses, whose every row shows the answer
-                  "ex2a_flow_focal", "ex2b_flow_composite", "ex2_flow_ambiguity", "ex3_nullspace",
-                  "ex6_pinv_identity"}
+                  # the camera-model analyses whose every row shows the answer (a flow field's
+                  # claims are over whole fields: a --limit subset holds a few of its points)
+                  "ex2_flow_ambiguity", "ex3_nullspace", "ex6_pinv_identity"}
 # camera-model analyses (`vsexp.analysis`): --limit computes that many rows of their table
-ANALYSES = {"ex2_flow_ambiguity", "ex3_nullspace", "ex6_pinv_identity"}
+ANALYSES = {"ex2_flow_ambiguity", "ex2a_flow_focal", "ex2b_flow_composite", "ex3_nullspace",
+            "ex6_pinv_identity"}
 
 
 @pytest.fixture(scope="module")
