@@ -234,3 +234,15 @@ def test_the_default_desired_pose_is_one_constant() -> None:
     found = {p.relative_to(ROOT).as_posix() for p in (ROOT / "vsexp").rglob("*.py")
              if pattern.search(p.read_text())}
     assert found <= {"vsexp/targets.py", "vsexp/batch.py", "vsexp/servo.py"}, found
+
+
+def test_the_readme_flowfield_example_runs_and_holds(tmp_path: Path) -> None:
+    import re
+
+    readme = (ROOT / "README.md").read_text()
+    (block,) = [b for b in re.findall(r"```toml\n(.*?)```", readme, flags=re.S)
+                if 'type = "flowfield"' in b]
+    path = tmp_path / "readme_flow.toml"
+    path.write_text(block)
+    r = _invoke("run", path, "--results", tmp_path / "res")
+    assert r.exit_code == 0 and "1 of 1 expectations hold" in r.output, r.output
