@@ -106,7 +106,7 @@ def compare_tables(name: str, kind: str, a: pa.Table, b: pa.Table,
     """Differences between one experiment's `kind` tables in the two folders."""
     out: list[Difference] = []
     keys = KEYS[kind]
-    for col in sorted(set(a.column_names) ^ set(b.column_names) - ignore):
+    for col in sorted((set(a.column_names) ^ set(b.column_names)) - ignore):
         where = "before" if col in a.column_names else "after"
         out.append(Difference(name, kind, col, f"column only {where}"))
 

@@ -104,6 +104,10 @@ def test_rows_lists_experiments_and_nan_sign_of_zero(stored, tmp_path):
     assert compare_results.compare(stored, after, traces=False, ignore=frozenset({"u"}))[2] \
         .startswith("1 experiments, 16 runs rows compared: 2 differences")  # the two above
     assert notes == []
+    # an ignored column that both sides have is ignored on both (not "only before")
+    ignored = compare_results.compare(stored, after, traces=False,
+                                      ignore=frozenset({"group"}))[0]
+    assert not [d for d in ignored if d.column == "group"]
 
     a = pa.array([np.nan, 0.0, 1.0, None])
     assert list(compare_results._differ(a, pa.array([np.nan, -0.0, 1.0, None]))[0]) == [
