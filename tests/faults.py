@@ -39,7 +39,7 @@ class Faulty:
         if task.chunk_id in self.stop:
             os.kill(os.getpid(), signal.SIGSTOP)
         if task.chunk_id in self.raise_:
-            return runner.execute_chunk(dataclasses.replace(task, frame=_Unreadable()))
+            return runner.execute_chunk(dataclasses.replace(task, chunk=_Unreadable()))
         return runner.execute_chunk(task)
 
 
@@ -52,5 +52,5 @@ class _Unreadable:
     """An episode table that raises when the worker reads it, inside `execute_chunk`'s own
     error handling, so the error is caught and reported by production code."""
 
-    def to_dict(self, *args: object, **kwargs: object) -> None:
+    def table(self) -> None:
         raise RuntimeError(MESSAGE)

@@ -108,7 +108,8 @@ def _run_structure(eps: list[dict], seeds: np.ndarray) -> tuple[pd.DataFrame, pd
                       e["controller.eterm"] for e in eps], dtype=float)
     posef = None
     if e0["desired.pstar"] is None:
-        posef = parse_poses([e["desired.pose"] or "SE3(0,0,1)" for e in eps], key="desired.pose")
+        posef = parse_poses(["SE3(0,0,1)" if e["desired.pose"] is None else e["desired.pose"]
+                             for e in eps], key="desired.pose")
     history = e0["record.history"]
     servo = build(
         law, cam, P_g, parse_poses([e["initial.pose"] for e in eps], key="initial.pose"),
@@ -146,8 +147,11 @@ def _flowfield(eps: list[dict], cam: CentralCamera) -> tuple[pd.DataFrame, pd.Da
     return runs, traces
 
 
-def run_chunk(episodes: list[dict[str, Any]], seeds: Sequence[int]) -> ChunkResult:
+def run_chunk(episodes: pd.DataFrame | list[dict[str, Any]],
+              seeds: Sequence[int]) -> ChunkResult:
     """Simulate a chunk of episodes; see the module docstring."""
+    if isinstance(episodes, pd.DataFrame):  # the runner's columns (poses as 4x4 matrices)
+        episodes = episodes.to_dict("records")
     full = [{**defaults(), **e} for e in episodes]
     seeds = np.asarray(seeds, dtype=np.uint64)
     groups: dict[tuple, list[int]] = {}

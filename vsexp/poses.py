@@ -373,7 +373,9 @@ def parse_poses(values: Sequence[Any], *, key: str | None = None) -> Array:
     episode in a random sweep) are read with one pattern and evaluated together, as the same
     product `SE3(x,y,z) * SE3.RPY(r,p,y)` `parse_pose` evaluates: the same matrices, without
     interpreting thousands of expressions one at a time. Anything else, or anything the
-    pattern admits that does not convert to finite numbers, goes through `parse_pose`.
+    pattern admits that does not convert to finite numbers, goes through `parse_pose`. A float
+    (4, 4) ndarray is taken as it is: a matrix the sweep made (`pose_of_parts`, or a pose it
+    parsed), which is how the runner hands a worker its poses.
     """
     out = np.empty((len(values), 4, 4))
     canonical: dict[str, list[int]] = {}
@@ -390,7 +392,9 @@ def parse_poses(values: Sequence[Any], *, key: str | None = None) -> Array:
             out[rows] = Ti
     parsed: dict[str, Array] = {}
     for i, v in enumerate(values):
-        if not (isinstance(v, str) and v in canonical):
+        if isinstance(v, np.ndarray) and v.shape == (4, 4) and v.dtype == float:
+            out[i] = v  # a matrix the sweep made (`pose_of_parts`, a parsed pose): as it is
+        elif not (isinstance(v, str) and v in canonical):
             k = repr(v)
             if k not in parsed:
                 parsed[k] = parse_pose(v, key=key)
@@ -427,8 +431,38 @@ def format_pose(T: ArrayLike) -> str:
 
 def format_poses(T: ArrayLike) -> list[str]:
     """`format_pose` of every pose in a batch (B, 4, 4), converting the angles in one call."""
-    rows = np.round(_xyzrpy(np.asarray(T, dtype=float).reshape(-1, 4, 4)), _DIGITS).tolist()
-    return [_format_row(x) for x in rows]
+    return format_parts(rounded_parts(T))
+
+
+def rounded_parts(T: ArrayLike) -> Array:
+    """(B, 6): the parts x, y, z, roll, pitch, yaw of poses (B, 4, 4) as their canonical text
+    writes them (rounded to _DIGITS decimals, no negative zero): the numbers of `format_poses`
+    without the text. `format_parts` writes them, `pose_of_parts` composes them."""
+    return np.round(_xyzrpy(np.asarray(T, dtype=float).reshape(-1, 4, 4)), _DIGITS) + 0.0
+
+
+def format_parts(x: ArrayLike) -> list[str]:
+    """The canonical text of each row of `rounded_parts` (B, 6): `format_poses` of the poses."""
+    return [_format_row(row) for row in np.asarray(x, dtype=float).reshape(-1, 6).tolist()]
+
+
+def pose_of_parts(x: ArrayLike) -> Array:
+    """(B, 4, 4): the matrices `parse_poses` reads from `format_parts(x)`, bit for bit, made
+    without the text: rows of `rounded_parts` (a decimal read back from its 12-decimal text is
+    the same double), composed the way each form of the text is (SE3(x,y,z)*SE3.RPY(r,p,y) as
+    one product, a pure translation or rotation alone, the identity for SE3()). The runner
+    sends a worker these, and stores the text."""
+    x = np.asarray(x, dtype=float).reshape(-1, 6)
+    moved, turned = (x[:, :3] != 0).any(axis=1), (x[:, 3:] != 0).any(axis=1)
+    out = np.broadcast_to(np.eye(4), (len(x), 4, 4)).copy()
+    for rows, make in (
+            (moved & turned, lambda v: se3.trans(v[:, 0], v[:, 1], v[:, 2])
+             @ se3.rpy(v[:, 3], v[:, 4], v[:, 5])),
+            (moved & ~turned, lambda v: se3.trans(v[:, 0], v[:, 1], v[:, 2])),
+            (~moved & turned, lambda v: se3.rpy(v[:, 3], v[:, 4], v[:, 5]))):
+        if rows.any():
+            out[rows] = make(x[rows])
+    return out
 
 
 def _xyzrpy(T: Array) -> Array:

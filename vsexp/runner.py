@@ -104,13 +104,18 @@ class Plan:
 
 @dataclass
 class ChunkTask:
-    """Everything a worker needs to run one chunk; plain data, picklable."""
+    """Everything a worker needs to run one chunk: its episodes as columns (numpy arrays, poses
+    as matrices; `sweep.EpisodeChunk`), the swept columns the runs table stores, and its schema.
+    Plain data: it pickles as a few buffers, without the experiment."""
 
     chunk_id: str
-    exp: Any
-    frame: pd.DataFrame
-    encoded: pd.DataFrame
+    chunk: Any  # sweep.EpisodeChunk
+    columns: list[str]
     schema: pa.Schema
+
+    def stored(self) -> pd.DataFrame:
+        """The runs table's key and swept columns of this chunk's episodes, as stored."""
+        return self.chunk.stored_frame(self.columns)
 
 
 @dataclass
@@ -351,16 +356,13 @@ def execute_chunk(task: ChunkTask) -> ChunkOutput:
     t0 = time.perf_counter()
     try:
         from vsexp.batch import run_chunk
-        from vsexp.sweep import episode_params
 
-        records = task.frame.to_dict("records")
-        params = [episode_params(task.exp, r) for r in records]
-        seeds = [int(s) for s in task.frame["seed"]]
+        table = task.chunk.table()
         # extreme but valid settings overflow in numpy: the parent reports each warning in one
         # line, rather than the worker printing it with its source line
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", RuntimeWarning)
-            result = run_chunk(params, seeds)
+            result = run_chunk(table, task.chunk.keys["seed"])
         runs = _runs_table(task, result.runs)
         traces = _traces_table(task, result.traces)
     except Exception as e:
@@ -371,9 +373,9 @@ def execute_chunk(task: ChunkTask) -> ChunkOutput:
 
 
 def _runs_table(task: ChunkTask, metrics: pd.DataFrame) -> pa.Table:
-    if len(metrics) != len(task.encoded):
-        raise RuntimeError(f"engine returned {len(metrics)} rows for {len(task.encoded)} episodes")
-    df = task.encoded.reset_index(drop=True)
+    if len(metrics) != len(task.chunk):
+        raise RuntimeError(f"engine returned {len(metrics)} rows for {len(task.chunk)} episodes")
+    df = task.stored()
     metrics = metrics.reset_index(drop=True)
     names = [n for n, _ in st.RUN_METRICS if n != "message"]
     missing = [n for n in names if n not in metrics.columns]
@@ -388,7 +390,7 @@ def _traces_table(task: ChunkTask, traces: pd.DataFrame) -> pa.Table | None:
     if traces is None or len(traces) == 0:
         return None
     schema = st.traces_schema()
-    ids = task.frame["episode_id"].to_numpy(dtype=object)
+    ids = task.chunk.keys["episode_id"]
     df = traces.reset_index(drop=True)
     df["episode_id"] = ids[df["episode"].to_numpy(dtype=np.int64)]
     return pa.Table.from_pandas(df[schema.names], schema=schema, preserve_index=False)
@@ -396,7 +398,7 @@ def _traces_table(task: ChunkTask, traces: pd.DataFrame) -> pa.Table | None:
 
 def _error_table(task: ChunkTask, message: str) -> pa.Table:
     """A runs part for a failed chunk: its episodes with status `error` and the message."""
-    df = task.encoded.reset_index(drop=True)
+    df = task.stored()
     for name, _ in st.RUN_METRICS:
         df[name] = None
     df["status"] = "error"
@@ -711,12 +713,12 @@ class _Tasks:
         self.types = st.swept_types(plan.episodes, plan.swept)
         self.schema = st.runs_schema(self.types)
         self.expansion = expansion(plan.exp)
+        self.index = plan.episodes["episode_index"].to_numpy()
 
     def get(self, chunk_id: str) -> ChunkTask:
         rows = self.chunks[chunk_id].rows
-        frame = self.expansion.rows(self.plan.episodes["episode_index"].to_numpy()[rows])
-        return ChunkTask(chunk_id, self.plan.exp, frame, st.encode_swept(frame, self.types),
-                         self.schema)
+        chunk = self.expansion.chunk(self.index[rows])
+        return ChunkTask(chunk_id, chunk, self.plan.swept, self.schema)
 
     def each(self) -> Iterator[ChunkTask]:
         for cid in self.chunks:

@@ -148,7 +148,8 @@ def of_episodes(eps: list[dict[str, Any]], P_g: Array, seeds: NDArray, cam: Cent
     if mode == "all" or not reads("target.subset", e0):
         return P_g
     T_cd_g = None if mode != "best" else parse_poses(
-        [e["desired.pose"] or "SE3(0,0,1)" for e in eps], key="desired.pose")
+        ["SE3(0,0,1)" if e["desired.pose"] is None else e["desired.pose"] for e in eps],
+        key="desired.pose")
     index = choose(mode, e0["target.subset_size"], P_g, seeds=seeds, cam=cam, model=model,
                    T_cd_g=T_cd_g)
     return take(P_g, index)

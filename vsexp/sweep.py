@@ -70,8 +70,16 @@ import pandas as pd
 
 from vsexp import se3
 from vsexp.errors import Source, SpecError
-from vsexp.params import PARAMS, STRUCTURAL_KEYS
-from vsexp.poses import format_poses, parse_pose, parse_poses, with_parts
+from vsexp.params import PARAMS, STRUCTURAL_KEYS, defaults
+from vsexp.poses import (
+    format_parts,
+    format_poses,
+    parse_pose,
+    parse_poses,
+    pose_of_parts,
+    rounded_parts,
+    with_parts,
+)
 from vsexp.spec import (
     _DEFAULT_DESIRED,
     KEYS,
@@ -542,6 +550,11 @@ def _draw(key: str, d: dict[str, Any], n: int, seed: int) -> np.ndarray:
             return np.exp(rng.uniform(lo, hi, size=n))
     if dist == "choice":
         return _column(key, d["values"])[_choice(key, d, n, seed)]
+    return np.array(format_parts(_perturbed(d, n, rng)), dtype=object)
+
+
+def _perturbed(d: dict[str, Any], n: int, rng: np.random.Generator) -> np.ndarray:
+    """n draws of a `perturb` distribution as `poses.rounded_parts` (n, 6)."""
     T0 = parse_pose(d["perturb"])
     direction = rng.normal(size=(n, 3))
     direction /= np.maximum(np.linalg.norm(direction, axis=1, keepdims=True), 1e-300)
@@ -551,7 +564,7 @@ def _draw(key: str, d: dict[str, Any], n: int, seed: int) -> np.ndarray:
     angle = rng.uniform(0.0, d["rotation"], size=n)
     T = T0 @ se3.angle_axis(angle, axis)
     T[:, :3, 3] = T0[:3, 3] + offset
-    return np.array(format_poses(T), dtype=object)
+    return rounded_parts(T)
 
 
 def _choice(key: str, d: dict[str, Any], n: int, seed: int) -> np.ndarray:
@@ -567,6 +580,78 @@ class _Block:
     size: int
     cells: dict[str, np.ndarray]
     named: bool  # its keys' values appear in episode ids (grid and zip)
+
+
+def _same_value(a: Any, b: Any) -> bool:
+    try:
+        return bool(a == b) and type(a) is type(b)
+    except (TypeError, ValueError):
+        return False
+
+
+@dataclass
+class EpisodeChunk:
+    """Some rows of the episode table as columns: what the runner sends a worker for one chunk.
+
+    Numpy arrays only (they pickle as a few buffers, to a local worker or a Dask one), n rows:
+
+    - keys: `episode_id`, `episode_index`, `seed`, `group` (n,) each;
+    - settings: each swept `vsexp.params` key as the worker runs it: numbers (n,), decoded
+      values (n,) objects, a pose (n, 4, 4) matrices;
+    - constants: the settings no column sweeps that a worker needs (poses as (4, 4) matrices);
+    - stored: the swept columns as the runs table stores them (numbers, text);
+    - parts: each pose built of its swept parts, as `poses.rounded_parts` (n, 6): its matrices
+      (`poses.pose_of_parts`) and its stored text (`poses.format_parts`) are made from these.
+    """
+
+    keys: dict[str, np.ndarray]
+    settings: dict[str, np.ndarray]
+    constants: dict[str, Any]
+    stored: dict[str, np.ndarray]
+    parts: dict[str, np.ndarray]
+
+    def __len__(self) -> int:
+        return len(self.keys["seed"])
+
+    def table(self) -> pd.DataFrame:
+        """One column per setting key present (swept or not the default), one row per episode;
+        a pose key holds a (4, 4) matrix per row: what `batch.run_chunk` takes."""
+        n = len(self)
+        cols: dict[str, Any] = {}
+        for k, v in self.constants.items():
+            cols[k] = _filled(v, n)
+        for k, v in self.settings.items():
+            cols[k] = _per_row(v) if v.ndim == 3 else v
+        for k, x in self.parts.items():
+            cols[k] = _per_row(pose_of_parts(x))
+        return pd.DataFrame(cols, index=pd.RangeIndex(n))
+
+    def stored_frame(self, columns: list[str]) -> pd.DataFrame:
+        """The runs table's key and swept `columns` (in that order) as stored: a pose built of
+        parts as its canonical text."""
+        data: dict[str, Any] = {k: self.keys[k] for k in
+                                ("episode_id", "episode_index", "seed", "group")}
+        for k in columns:
+            data[k] = (np.array(format_parts(self.parts[k]), dtype=object) if k in self.parts
+                       else self.stored[k])
+        return pd.DataFrame(data)
+
+
+def _per_row(M: np.ndarray) -> np.ndarray:
+    """(n,) objects, row i the (4, 4) view M[i] of matrices (n, 4, 4)."""
+    out = np.empty(len(M), dtype=object)
+    for i in range(len(M)):
+        out[i] = M[i]
+    return out
+
+
+def _filled(v: Any, n: int) -> np.ndarray:
+    """A constant as a column of n rows: numbers as numbers, anything else as objects."""
+    if isinstance(v, bool | int | float):
+        return np.full(n, v)
+    out = np.empty(n, dtype=object)
+    out.fill(v)
+    return out
 
 
 class Expansion:
@@ -588,9 +673,15 @@ class Expansion:
             self.blocks.append(_Block("zip", len(next(iter(sw.zip.values()))),
                                       {k: _column(k, v) for k, v in sw.zip.items()}, True))
         self._codes: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        self._matrices: dict[str, np.ndarray] = {}
         if sw.random:
             cells = {}
             for k, d in sw.random.items():
+                if d["dist"] == "perturb":  # the draws' matrices without reading their text
+                    x = _perturbed(d, sw.count, _rng(exp.seed, k))
+                    cells[k] = np.array(format_parts(x), dtype=object)
+                    self._matrices[k] = pose_of_parts(x)
+                    continue
                 cells[k] = _draw(k, d, sw.count, exp.seed)
                 if d["dist"] == "choice":  # codes from the few values, not from the draws
                     values = _column(k, d["values"])
@@ -608,7 +699,7 @@ class Expansion:
         # poses built of their swept parts (and of their own swept values, if swept too)
         self.derived = list(dict.fromkeys(pose_part(k)[0] for k in self.swept
                                           if k in PART_PARAMS))
-        self._matrices: dict[str, np.ndarray] = {}
+        self._codes_cache: dict[str, Any] = {}
         self._group_labels: np.ndarray | None = None
         self._group_codes: np.ndarray | None = None
 
@@ -704,24 +795,28 @@ class Expansion:
         return np.array(labels, dtype=object), codes
 
     def ids(self, pos: np.ndarray) -> np.ndarray:
-        """Episode ids (module docstring) at row positions `pos`."""
+        """Episode ids (module docstring) at row positions `pos`; each piece of text is written
+        once per distinct item among `pos`, not once per episode."""
+        pos = np.asarray(pos, dtype=np.int64)
         pieces: list[tuple[str, np.ndarray]] = []
         for j, b in enumerate(self.blocks):
-            it = self.items(j, pos)
             if b.named:
+                items, inverse = np.unique(self.items(j, pos), return_inverse=True)
                 for k in b.cells:
                     values = self._values(k)
-                    pieces.append((k, np.array([f"{k}={id_text(_plain(values[i]))}"
-                                                for i in it], dtype=object)))
+                    texts = np.array([f"{k}={id_text(_plain(values[i]))}" for i in items],
+                                     dtype=object)
+                    pieces.append((k, texts[inverse.reshape(-1)]))
         out = [p for _, p in sorted(pieces, key=lambda p: p[0])]
         for j, b in enumerate(self.blocks):
             if b.name in ("random", "repeats"):
                 word = "draw" if b.name == "random" else "rep"
-                out.append(np.array([f"{word}={i}" for i in self.items(j, pos)], dtype=object))
-        ids = out[0]
-        for p in out[1:]:
-            ids = ids + "," + p
-        return ids
+                items, inverse = np.unique(self.items(j, pos), return_inverse=True)
+                texts = np.array([f"{word}={i}" for i in items.tolist()], dtype=object)
+                out.append(texts[inverse.reshape(-1)])
+        if len(out) == 1:
+            return out[0]
+        return np.array([",".join(t) for t in zip(*out, strict=True)], dtype=object)
 
     def _values(self, key: str) -> Any:
         sw = self.exp.sweep
@@ -775,6 +870,61 @@ class Expansion:
                 codes = coarse[codes]
             code, _ = pd.factorize(code * max(1, len(values)) + codes)
         return code
+
+    def chunk(self, pos: np.ndarray) -> EpisodeChunk:
+        """Rows `pos` as the columns a worker runs and stores (`EpisodeChunk`): numbers as
+        numbers, text decoded once per distinct value, every pose a matrix, made from the
+        block's parsed values or from its parts, never through text."""
+        pos = np.asarray(pos, dtype=np.int64)
+        labels, codes = self.groups()
+        ids = self.ids(pos)
+        keys = {"episode_id": ids, "episode_index": pos, "seed": self.seeds(ids),
+                "group": labels[codes[pos]]}
+        settings: dict[str, np.ndarray] = {}
+        stored: dict[str, np.ndarray] = {}
+        parts: dict[str, np.ndarray] = {}
+        for k in self.columns:
+            if k in self.derived:
+                T, inverse = self._parts_poses(k, pos)
+                parts[k] = rounded_parts(T)[inverse]
+                continue
+            j = self.where[k]
+            items = self.items(j, pos)
+            stored[k] = self.blocks[j].cells[k][items]
+            if k not in PARAMS:
+                continue  # a pose's part: its pose holds it
+            if param(k).kind == "pose":
+                settings[k] = self._swept_matrices(k, pos)
+            elif stored[k].dtype == object:
+                uniq, inverse = self._categories(k)
+                settings[k] = self._decoded(k, uniq)[inverse[items]]
+            else:
+                settings[k] = stored[k]
+        return EpisodeChunk(keys, settings, self._constants(), stored, parts)
+
+    def _decoded(self, key: str, values: np.ndarray) -> np.ndarray:
+        """`decode_cell` of each of a text column's distinct values, as objects (n,)."""
+        out = np.empty(len(values), dtype=object)
+        for i, v in enumerate(values):
+            out[i] = decode_cell(key, v)
+        return out
+
+    def _constants(self) -> dict[str, Any]:
+        """The settings no column sweeps that a worker needs: those whose value is not the
+        default (a worker fills the defaults), and every pose that is set, as a matrix."""
+        if "constants" not in self._codes_cache:
+            base, default = self.exp.base, defaults()
+            out: dict[str, Any] = {}
+            for k, v in base.items():
+                if k in self.columns or k not in PARAMS:
+                    continue
+                if param(k).kind == "pose":
+                    if v is not None:
+                        out[k] = parse_pose(v, key=k)
+                elif not _same_value(v, default[k]):
+                    out[k] = v
+            self._codes_cache["constants"] = out
+        return self._codes_cache["constants"]
 
     def rows(self, pos: np.ndarray, index: bool = True) -> pd.DataFrame:
         """Full rows at positions `pos`: episode_id, [episode_index,] seed, group, parameters."""
