@@ -92,6 +92,10 @@ class Plan:
     def n_values(self, key: str) -> int:
         """How many distinct values a parameter column takes in this plan (sorting, which is
         much faster than hashing millions of floats)."""
+        if key not in self.episodes:  # a pose built of parts: the plan holds no text of it
+            from vsexp.sweep import expansion
+
+            return expansion(self.exp).n_poses(key, self.episodes["episode_index"].to_numpy())
         col = self.episodes[key]
         if isinstance(col.dtype, pd.CategoricalDtype):
             return int(col.nunique())
@@ -184,7 +188,7 @@ def make_plan(exp: Any, results: str | Path = "results", chunk_size: int | None 
     total = len(ex)
     if total == 0:
         raise VsexpError(f"{exp.path}: the sweep has no episodes")
-    episodes = ex.frame(subset(total, limit))
+    episodes = ex.frame(subset(total, limit), derived_text=False)
     swept = list(exp.sweep.columns())
     store = st.Store(results, exp.name)
     manifest = store.read_manifest()
@@ -710,7 +714,8 @@ class _Tasks:
 
         self.plan = plan
         self.chunks = {c.id: c for c in chunks}
-        self.types = st.swept_types(plan.episodes, plan.swept)
+        present = st.swept_types(plan.episodes, [k for k in plan.swept if k in plan.episodes])
+        self.types = {k: present.get(k, pa.string()) for k in plan.swept}  # parts' poses: text
         self.schema = st.runs_schema(self.types)
         self.expansion = expansion(plan.exp)
         self.index = plan.episodes["episode_index"].to_numpy()

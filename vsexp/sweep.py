@@ -746,6 +746,12 @@ class Expansion:
         values = {i: self.cells(k, rep).astype(float) for k, i in parts.items()}
         return with_parts(T, values).reshape(-1, 4, 4), inverse.reshape(-1)
 
+    def n_poses(self, pose: str, pos: np.ndarray) -> int:
+        """How many distinct poses (as their canonical text tells them apart) a pose built of
+        its parts takes at rows `pos`, counted without writing the text."""
+        T, inverse = self._parts_poses(pose, pos)
+        return len(np.unique(rounded_parts(T)[np.unique(inverse)], axis=0))
+
     def matrices(self, pose: str, pos: np.ndarray) -> np.ndarray:
         """The pose column `pose` at rows `pos` as matrices (len(pos), 4, 4); each block item is
         parsed once."""
@@ -829,16 +835,23 @@ class Expansion:
                                                         digest_size=8).digest(), "little")
                          for i in ids], dtype=np.uint64)
 
-    def frame(self, pos: np.ndarray, categorical: bool = True) -> pd.DataFrame:
-        """The plan's view of rows `pos`: episode_index, group and the parameter columns.
+    def frame(self, pos: np.ndarray, categorical: bool = True, keys: list[str] | None = None,
+              derived_text: bool = True) -> pd.DataFrame:
+        """The plan's view of rows `pos`: episode_index, group and the parameter columns (those
+        of `keys` only, if given).
 
         Text columns are categorical (codes into the block's strings): a plan of millions of
         episodes then holds no per-row Python objects; `categorical=False` gives plain objects.
+        `derived_text=False` leaves out each pose built of its parts that is not swept itself,
+        whose text would be written per distinct combination of parts (a chunk's worker writes
+        it; `EpisodeChunk`).
         """
         labels, codes = self.groups()
         pos = np.asarray(pos, dtype=np.int64)
         data = {"episode_index": pos, "group": _text(labels, codes[pos], categorical)}
-        for k in self.columns:
+        for k in self.columns if keys is None else [k for k in self.columns if k in keys]:
+            if k in self.derived and not derived_text and k not in self.swept:
+                continue
             if k in self.derived:
                 T, inverse = self._parts_poses(k, pos)
                 uniq, codes = np.unique(np.array(format_poses(T), dtype=str), return_inverse=True)
@@ -1124,13 +1137,13 @@ def _check_in_front(ex: Expansion, names: dict[str, str]) -> None:
     keys = [k for k in (*poses, *_TARGET_KEYS, "controller.type") if k in ex.columns]
     tkeys = [k for k in _TARGET_KEYS if k in ex.columns]
     for pos in _combinations(ex, keys):
-        frame = ex.frame(pos)
+        frame = ex.frame(pos, keys=[*tkeys, "controller.type"])
         T_init = ex.matrices("initial.pose", pos)
         T_goal = ex.matrices("target.pose", pos)
         groups = frame.groupby(tkeys, sort=False).indices if tkeys else {(): np.arange(len(pos))}
         for where in groups.values():
-            params = episode_params(exp, frame.iloc[where[0]])
-            local = goal_points(params)
+            first = frame.iloc[where[0]]
+            local = goal_points({**exp.base, **{k: decode_cell(k, first[k]) for k in tkeys}})
             G = T_goal[where]
             P = np.einsum("bij,nj->bni", G[:, :3, :3], local) + G[:, None, :3, 3]
             Z = depths_in_camera(P, T_init[where])
