@@ -741,8 +741,7 @@ class Expansion:
         for j in reversed(js):
             rep += (rest % self.blocks[j].size) * self.strides[j]
             rest //= self.blocks[j].size
-        base = self.exp.base[pose] or _DEFAULT_DESIRED
-        T = self._swept_matrices(pose, rep) if pose in self.where else parse_pose(base)
+        T = self._swept_matrices(pose, rep) if pose in self.where else self._base_matrix(pose)
         values = {i: self.cells(k, rep).astype(float) for k, i in parts.items()}
         return with_parts(T, values).reshape(-1, 4, 4), inverse.reshape(-1)
 
@@ -760,8 +759,14 @@ class Expansion:
             return T[inverse]
         if pose in self.where:
             return self._swept_matrices(pose, pos)
-        return np.broadcast_to(parse_pose(self.exp.base[pose] or _DEFAULT_DESIRED),
-                               (len(pos), 4, 4))
+        return np.broadcast_to(self._base_matrix(pose), (len(pos), 4, 4))
+
+    def _base_matrix(self, pose: str) -> np.ndarray:
+        """A pose's base value (4, 4), parsed once."""
+        key = f"base {pose}"
+        if key not in self._matrices:
+            self._matrices[key] = parse_pose(self.exp.base[pose] or _DEFAULT_DESIRED)
+        return self._matrices[key]
 
     def _swept_matrices(self, pose: str, pos: np.ndarray) -> np.ndarray:
         """A swept pose's own values (before its parts) at rows `pos`, each item parsed once."""
@@ -974,10 +979,11 @@ def expand(exp: Experiment) -> pd.DataFrame:
 
 def episode_params(exp: Experiment, row: Mapping[str, Any]) -> dict[str, Any]:
     """Every PARAMS key for one episode: the base values with the row's parameter columns decoded
-    (a pose whose parts are swept has its own column, the pose built of them)."""
+    (a pose whose parts are swept has its own column, the pose built of them; a plan's rows,
+    which leave that column out, keep its base value)."""
     params = dict(exp.base)
     for k in exp.sweep.columns():
-        if k in PARAMS:
+        if k in PARAMS and k in row:
             params[k] = decode_cell(k, row[k])
     return params
 
