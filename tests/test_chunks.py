@@ -112,7 +112,7 @@ def test_a_chunk_is_made_without_writing_or_reading_pose_text(exp, monkeypatch):
     monkeypatch.setattr(poses, "_parse_string", refused)
     monkeypatch.setattr(poses, "_CANONICAL", None)
     chunk = ex.chunk(np.arange(len(ex)))
-    assert chunk.parts["initial.pose"].shape == (48, 6)
+    assert chunk.rounded_parts("initial.pose").shape == (48, 6)
     assert chunk.settings["target.pose"].shape == (48, 4, 4)
     assert chunk.settings["desired.pose"].dtype == float
     chunk.table()  # the worker's frame too
@@ -124,7 +124,7 @@ def test_the_engine_gives_the_same_results_from_columns_as_from_records(exp):
     pos = np.flatnonzero(table["controller.jacobian"] == "mean")
     chunk = ex.chunk(pos)
     records = [episode_params(exp, table.iloc[r]) for r in pos]
-    a = run_chunk(chunk.table(), chunk.keys["seed"])
+    a = run_chunk(chunk.table(), chunk.seeds())
     b = run_chunk(records, [int(s) for s in table["seed"].iloc[pos]])
     assert_same_results((a.runs, a.traces), (b.runs, b.traces))
 

@@ -366,7 +366,7 @@ def execute_chunk(task: ChunkTask) -> ChunkOutput:
         # line, rather than the worker printing it with its source line
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", RuntimeWarning)
-            result = run_chunk(table, task.chunk.keys["seed"])
+            result = run_chunk(table, task.chunk.seeds())
         runs = _runs_table(task, result.runs)
         traces = _traces_table(task, result.traces)
     except Exception as e:

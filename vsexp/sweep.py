@@ -595,23 +595,41 @@ class EpisodeChunk:
 
     Numpy arrays only (they pickle as a few buffers, to a local worker or a Dask one), n rows:
 
-    - keys: `episode_id`, `episode_index`, `seed`, `group` (n,) each;
+    - keys: `episode_id`, `episode_index`, `group` (n,) each; `seeds` hashes the ids with
+      `master_seed` (in the worker: a hash per episode is no work for the parent);
     - settings: each swept `vsexp.params` key as the worker runs it: numbers (n,), decoded
       values (n,) objects, a pose (n, 4, 4) matrices;
     - constants: the settings no column sweeps that a worker needs (poses as (4, 4) matrices);
     - stored: the swept columns as the runs table stores them (numbers, text);
-    - parts: each pose built of its swept parts, as `poses.rounded_parts` (n, 6): its matrices
-      (`poses.pose_of_parts`) and its stored text (`poses.format_parts`) are made from these.
+    - parts: each pose built of its swept parts: (its base matrices, (4, 4) or (n, 4, 4), and
+      {part index: its column in `stored`}); the worker composes it (`poses.with_parts`), as
+      the plan's checks did, and makes its matrices and its stored text from the same numbers.
     """
 
     keys: dict[str, np.ndarray]
+    master_seed: int
     settings: dict[str, np.ndarray]
     constants: dict[str, Any]
     stored: dict[str, np.ndarray]
-    parts: dict[str, np.ndarray]
+    parts: dict[str, tuple[np.ndarray, dict[int, str]]]
+    _made: dict[str, Any] = field(default_factory=dict, repr=False)
 
     def __len__(self) -> int:
-        return len(self.keys["seed"])
+        return len(self.keys["episode_id"])
+
+    def seeds(self) -> np.ndarray:
+        """Per-episode seeds (n,) uint64 (`episode_seeds`)."""
+        if "seeds" not in self._made:
+            self._made["seeds"] = episode_seeds(self.master_seed, self.keys["episode_id"])
+        return self._made["seeds"]
+
+    def rounded_parts(self, pose: str) -> np.ndarray:
+        """(n, 6): a pose built of its parts, as `poses.rounded_parts`."""
+        if pose not in self._made:
+            base, index = self.parts[pose]
+            T = with_parts(base, {i: self.stored[k].astype(float) for i, k in index.items()})
+            self._made[pose] = rounded_parts(T)
+        return self._made[pose]
 
     def table(self) -> pd.DataFrame:
         """One column per setting key present (swept or not the default), one row per episode;
@@ -622,19 +640,27 @@ class EpisodeChunk:
             cols[k] = _filled(v, n)
         for k, v in self.settings.items():
             cols[k] = _per_row(v) if v.ndim == 3 else v
-        for k, x in self.parts.items():
-            cols[k] = _per_row(pose_of_parts(x))
+        for k in self.parts:
+            cols[k] = _per_row(pose_of_parts(self.rounded_parts(k)))
         return pd.DataFrame(cols, index=pd.RangeIndex(n))
 
     def stored_frame(self, columns: list[str]) -> pd.DataFrame:
         """The runs table's key and swept `columns` (in that order) as stored: a pose built of
         parts as its canonical text."""
-        data: dict[str, Any] = {k: self.keys[k] for k in
-                                ("episode_id", "episode_index", "seed", "group")}
+        data: dict[str, Any] = {"episode_id": self.keys["episode_id"],
+                                "episode_index": self.keys["episode_index"],
+                                "seed": self.seeds(), "group": self.keys["group"]}
         for k in columns:
-            data[k] = (np.array(format_parts(self.parts[k]), dtype=object) if k in self.parts
-                       else self.stored[k])
+            data[k] = (np.array(format_parts(self.rounded_parts(k)), dtype=object)
+                       if k in self.parts else self.stored[k])
         return pd.DataFrame(data)
+
+
+def episode_seeds(master_seed: int, ids: Any) -> np.ndarray:
+    """Per-episode seeds: a hash of the master seed and the episode id."""
+    return np.array([int.from_bytes(hashlib.blake2b(f"{master_seed}|{i}".encode(),
+                                                    digest_size=8).digest(), "little")
+                     for i in ids], dtype=np.uint64)
 
 
 def _per_row(M: np.ndarray) -> np.ndarray:
@@ -835,10 +861,7 @@ class Expansion:
 
     def seeds(self, ids: np.ndarray) -> np.ndarray:
         """Per-episode seeds: a hash of the master seed and the episode id."""
-        seed = self.exp.seed
-        return np.array([int.from_bytes(hashlib.blake2b(f"{seed}|{i}".encode(),
-                                                        digest_size=8).digest(), "little")
-                         for i in ids], dtype=np.uint64)
+        return episode_seeds(self.exp.seed, ids)
 
     def frame(self, pos: np.ndarray, categorical: bool = True, keys: list[str] | None = None,
               derived_text: bool = True) -> pd.DataFrame:
@@ -891,20 +914,20 @@ class Expansion:
 
     def chunk(self, pos: np.ndarray) -> EpisodeChunk:
         """Rows `pos` as the columns a worker runs and stores (`EpisodeChunk`): numbers as
-        numbers, text decoded once per distinct value, every pose a matrix, made from the
-        block's parsed values or from its parts, never through text."""
+        numbers, text decoded once per distinct value, every pose a matrix (each block value
+        parsed once) or, for a pose built of parts, its base and its parts' columns."""
         pos = np.asarray(pos, dtype=np.int64)
         labels, codes = self.groups()
-        ids = self.ids(pos)
-        keys = {"episode_id": ids, "episode_index": pos, "seed": self.seeds(ids),
-                "group": labels[codes[pos]]}
+        keys = {"episode_id": self.ids(pos), "episode_index": pos, "group": labels[codes[pos]]}
         settings: dict[str, np.ndarray] = {}
         stored: dict[str, np.ndarray] = {}
-        parts: dict[str, np.ndarray] = {}
+        parts: dict[str, tuple[np.ndarray, dict[int, str]]] = {}
         for k in self.columns:
             if k in self.derived:
-                T, inverse = self._parts_poses(k, pos)
-                parts[k] = rounded_parts(T)[inverse]
+                base = (self._swept_matrices(k, pos) if k in self.where
+                        else self._base_matrix(k))
+                parts[k] = (base, {pose_part(p)[1]: p for p in self.swept
+                                   if p in PART_PARAMS and pose_part(p)[0] == k})
                 continue
             j = self.where[k]
             items = self.items(j, pos)
@@ -918,7 +941,7 @@ class Expansion:
                 settings[k] = self._decoded(k, uniq)[inverse[items]]
             else:
                 settings[k] = stored[k]
-        return EpisodeChunk(keys, settings, self._constants(), stored, parts)
+        return EpisodeChunk(keys, self.exp.seed, settings, self._constants(), stored, parts)
 
     def _decoded(self, key: str, values: np.ndarray) -> np.ndarray:
         """`decode_cell` of each of a text column's distinct values, as objects (n,)."""
