@@ -34,12 +34,14 @@ test: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check vsexp tests bench
 
-## bench: engine throughput against a plain-loop baseline, the runner's overhead, and the
-## time and memory of planning sweeps of 10^6 and 10^7 episodes
+## bench: engine throughput against a plain-loop baseline, the runner's overhead, the
+## time and memory of planning sweeps of 10^6 and 10^7 episodes, and the parent's cost per
+## episode of planning and preparing chunks
 bench: $(STAMP)
 	$(BIN)/python bench/bench_engine.py
 	@if [ -f bench/bench_runner.py ]; then $(BIN)/python bench/bench_runner.py; fi
 	$(BIN)/python bench/bench_plan.py
+	$(BIN)/python bench/bench_chunks.py
 
 # Run every experiment of folder $(1), resuming what is stored, then rebuild the report; the page
 # is built even if one experiment fails, and the exit code then says so. $(2) names the page.

@@ -51,7 +51,9 @@ The table (`expand`) has columns `episode_id`, `seed`, `group` and one per swept
   swept parts has a column of its own beside theirs: the pose the episode starts from.
 
 The table is never made whole for a run: `Expansion` gives the plan numpy columns (text as codes
-into the few strings of an axis) and one chunk's full rows, ids and seeds, when the chunk is sent.
+into the few strings of an axis; a pose built of parts is left to its parts) and, when a chunk is
+sent, its `EpisodeChunk`: ids and columns, every pose a matrix, made without writing or reading
+pose text (the worker composes a pose built of parts and writes its stored text).
 `validate_episodes` checks each distinct combination of the values a check reads, in batches,
 never each row.
 """
