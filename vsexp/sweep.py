@@ -605,7 +605,9 @@ class EpisodeChunk:
     - stored: the swept columns as the runs table stores them (numbers, text);
     - parts: each pose built of its swept parts: (its base matrices, (4, 4) or (n, 4, 4), and
       {part index: its column in `stored`}); the worker composes it (`poses.with_parts`), as
-      the plan's checks did, and makes its matrices and its stored text from the same numbers.
+      the plan's checks did, and makes its matrices and its stored text from the same numbers;
+    - texts: each random pose's draws as `poses.rounded_parts` (n, 6): its stored text
+      (`poses.format_parts`, as the sweep wrote it), 48 bytes a row instead of a string.
     """
 
     keys: dict[str, np.ndarray]
@@ -614,6 +616,7 @@ class EpisodeChunk:
     constants: dict[str, Any]
     stored: dict[str, np.ndarray]
     parts: dict[str, tuple[np.ndarray, dict[int, str]]]
+    texts: dict[str, np.ndarray] = field(default_factory=dict)
     _made: dict[str, Any] = field(default_factory=dict, repr=False)
 
     def __len__(self) -> int:
@@ -653,8 +656,11 @@ class EpisodeChunk:
                                 "episode_index": self.keys["episode_index"],
                                 "seed": self.seeds(), "group": self.keys["group"]}
         for k in columns:
-            data[k] = (np.array(format_parts(self.rounded_parts(k)), dtype=object)
-                       if k in self.parts else self.stored[k])
+            if k in self.parts or k in self.texts:
+                x = self.rounded_parts(k) if k in self.parts else self.texts[k]
+                data[k] = np.array(format_parts(x), dtype=object)
+            else:
+                data[k] = self.stored[k]
         return pd.DataFrame(data)
 
 
@@ -702,6 +708,7 @@ class Expansion:
                                       {k: _column(k, v) for k, v in sw.zip.items()}, True))
         self._codes: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         self._matrices: dict[str, np.ndarray] = {}
+        self._drawn: dict[str, np.ndarray] = {}  # random poses: their draws' rounded parts
         if sw.random:
             cells = {}
             for k, d in sw.random.items():
@@ -709,6 +716,7 @@ class Expansion:
                     x = _perturbed(d, sw.count, _rng(exp.seed, k))
                     cells[k] = np.array(format_parts(x), dtype=object)
                     self._matrices[k] = pose_of_parts(x)
+                    self._drawn[k] = x
                     continue
                 cells[k] = _draw(k, d, sw.count, exp.seed)
                 if d["dist"] == "choice":  # codes from the few values, not from the draws
@@ -886,6 +894,8 @@ class Expansion:
                 T, inverse = self._parts_poses(k, pos)
                 uniq, codes = np.unique(np.array(format_poses(T), dtype=str), return_inverse=True)
                 data[k] = _text(uniq.astype(object), codes.reshape(-1)[inverse], categorical)
+            elif k in self._drawn:  # a string per draw already: refer to them, uncoded
+                data[k] = pd.Series(self.cells(k, pos), dtype=object)
             elif k in self.where and self.block_of(k).cells[k].dtype == object:
                 j = self.where[k]
                 uniq, inverse = self._categories(k)
@@ -924,6 +934,7 @@ class Expansion:
         settings: dict[str, np.ndarray] = {}
         stored: dict[str, np.ndarray] = {}
         parts: dict[str, tuple[np.ndarray, dict[int, str]]] = {}
+        texts: dict[str, np.ndarray] = {}
         for k in self.columns:
             if k in self.derived:
                 base = (self._swept_matrices(k, pos) if k in self.where
@@ -933,6 +944,10 @@ class Expansion:
                 continue
             j = self.where[k]
             items = self.items(j, pos)
+            if k in self._drawn:  # its text is written from its parts by the worker
+                texts[k] = self._drawn[k][items]
+                settings[k] = self._swept_matrices(k, pos)
+                continue
             stored[k] = self.blocks[j].cells[k][items]
             if k not in PARAMS:
                 continue  # a pose's part: its pose holds it
@@ -943,7 +958,8 @@ class Expansion:
                 settings[k] = self._decoded(k, uniq)[inverse[items]]
             else:
                 settings[k] = stored[k]
-        return EpisodeChunk(keys, self.exp.seed, settings, self._constants(), stored, parts)
+        return EpisodeChunk(keys, self.exp.seed, settings, self._constants(), stored, parts,
+                            texts)
 
     def _decoded(self, key: str, values: np.ndarray) -> np.ndarray:
         """`decode_cell` of each of a text column's distinct values, as objects (n,)."""
