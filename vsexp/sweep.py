@@ -735,7 +735,7 @@ class Expansion:
         # poses built of their swept parts (and of their own swept values, if swept too)
         self.derived = list(dict.fromkeys(pose_part(k)[0] for k in self.swept
                                           if k in PART_PARAMS))
-        self._codes_cache: dict[str, Any] = {}
+        self._memo: dict[str, Any] = {}  # constants, decoded text columns
         self._group_labels: np.ndarray | None = None
         self._group_codes: np.ndarray | None = None
 
@@ -962,16 +962,18 @@ class Expansion:
                             texts)
 
     def _decoded(self, key: str, values: np.ndarray) -> np.ndarray:
-        """`decode_cell` of each of a text column's distinct values, as objects (n,)."""
-        out = np.empty(len(values), dtype=object)
-        for i, v in enumerate(values):
-            out[i] = decode_cell(key, v)
-        return out
+        """`decode_cell` of each of a text column's distinct values, as objects (n,), once."""
+        if f"decoded {key}" not in self._memo:
+            out = np.empty(len(values), dtype=object)
+            for i, v in enumerate(values):
+                out[i] = decode_cell(key, v)
+            self._memo[f"decoded {key}"] = out
+        return self._memo[f"decoded {key}"]
 
     def _constants(self) -> dict[str, Any]:
         """The settings no column sweeps that a worker needs: those whose value is not the
         default (a worker fills the defaults), and every pose that is set, as a matrix."""
-        if "constants" not in self._codes_cache:
+        if "constants" not in self._memo:
             base, default = self.exp.base, defaults()
             out: dict[str, Any] = {}
             for k, v in base.items():
@@ -982,8 +984,8 @@ class Expansion:
                         out[k] = parse_pose(v, key=k)
                 elif not _same_value(v, default[k]):
                     out[k] = v
-            self._codes_cache["constants"] = out
-        return self._codes_cache["constants"]
+            self._memo["constants"] = out
+        return self._memo["constants"]
 
     def rows(self, pos: np.ndarray, index: bool = True) -> pd.DataFrame:
         """Full rows at positions `pos`: episode_id, [episode_index,] seed, group, parameters."""
