@@ -92,6 +92,10 @@ class Plan:
     def n_values(self, key: str) -> int:
         """How many distinct values a parameter column takes in this plan (sorting, which is
         much faster than hashing millions of floats)."""
+        if key not in self.episodes:  # a pose built of parts: the plan holds no text of it
+            from vsexp.sweep import expansion
+
+            return expansion(self.exp).n_poses(key, self.episodes["episode_index"].to_numpy())
         col = self.episodes[key]
         if isinstance(col.dtype, pd.CategoricalDtype):
             return int(col.nunique())
@@ -104,13 +108,18 @@ class Plan:
 
 @dataclass
 class ChunkTask:
-    """Everything a worker needs to run one chunk; plain data, picklable."""
+    """Everything a worker needs to run one chunk: its episodes as columns (numpy arrays, poses
+    as matrices; `sweep.EpisodeChunk`), the swept columns the runs table stores, and its schema.
+    Plain data: it pickles as a few buffers, without the experiment."""
 
     chunk_id: str
-    exp: Any
-    frame: pd.DataFrame
-    encoded: pd.DataFrame
+    chunk: Any  # sweep.EpisodeChunk
+    columns: list[str]
     schema: pa.Schema
+
+    def stored(self) -> pd.DataFrame:
+        """The runs table's key and swept columns of this chunk's episodes, as stored."""
+        return self.chunk.stored_frame(self.columns)
 
 
 @dataclass
@@ -179,7 +188,7 @@ def make_plan(exp: Any, results: str | Path = "results", chunk_size: int | None 
     total = len(ex)
     if total == 0:
         raise VsexpError(f"{exp.path}: the sweep has no episodes")
-    episodes = ex.frame(subset(total, limit))
+    episodes = ex.frame(subset(total, limit), derived_text=False)
     swept = list(exp.sweep.columns())
     store = st.Store(results, exp.name)
     manifest = store.read_manifest()
@@ -351,16 +360,13 @@ def execute_chunk(task: ChunkTask) -> ChunkOutput:
     t0 = time.perf_counter()
     try:
         from vsexp.batch import run_chunk
-        from vsexp.sweep import episode_params
 
-        records = task.frame.to_dict("records")
-        params = [episode_params(task.exp, r) for r in records]
-        seeds = [int(s) for s in task.frame["seed"]]
+        table = task.chunk.table()
         # extreme but valid settings overflow in numpy: the parent reports each warning in one
         # line, rather than the worker printing it with its source line
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", RuntimeWarning)
-            result = run_chunk(params, seeds)
+            result = run_chunk(table, task.chunk.seeds())
         runs = _runs_table(task, result.runs)
         traces = _traces_table(task, result.traces)
     except Exception as e:
@@ -371,9 +377,9 @@ def execute_chunk(task: ChunkTask) -> ChunkOutput:
 
 
 def _runs_table(task: ChunkTask, metrics: pd.DataFrame) -> pa.Table:
-    if len(metrics) != len(task.encoded):
-        raise RuntimeError(f"engine returned {len(metrics)} rows for {len(task.encoded)} episodes")
-    df = task.encoded.reset_index(drop=True)
+    if len(metrics) != len(task.chunk):
+        raise RuntimeError(f"engine returned {len(metrics)} rows for {len(task.chunk)} episodes")
+    df = task.stored()
     metrics = metrics.reset_index(drop=True)
     names = [n for n, _ in st.RUN_METRICS if n != "message"]
     missing = [n for n in names if n not in metrics.columns]
@@ -388,7 +394,7 @@ def _traces_table(task: ChunkTask, traces: pd.DataFrame) -> pa.Table | None:
     if traces is None or len(traces) == 0:
         return None
     schema = st.traces_schema()
-    ids = task.frame["episode_id"].to_numpy(dtype=object)
+    ids = task.chunk.keys["episode_id"]
     df = traces.reset_index(drop=True)
     df["episode_id"] = ids[df["episode"].to_numpy(dtype=np.int64)]
     return pa.Table.from_pandas(df[schema.names], schema=schema, preserve_index=False)
@@ -396,7 +402,7 @@ def _traces_table(task: ChunkTask, traces: pd.DataFrame) -> pa.Table | None:
 
 def _error_table(task: ChunkTask, message: str) -> pa.Table:
     """A runs part for a failed chunk: its episodes with status `error` and the message."""
-    df = task.encoded.reset_index(drop=True)
+    df = task.stored()
     for name, _ in st.RUN_METRICS:
         df[name] = None
     df["status"] = "error"
@@ -708,15 +714,16 @@ class _Tasks:
 
         self.plan = plan
         self.chunks = {c.id: c for c in chunks}
-        self.types = st.swept_types(plan.episodes, plan.swept)
+        present = st.swept_types(plan.episodes, [k for k in plan.swept if k in plan.episodes])
+        self.types = {k: present.get(k, pa.string()) for k in plan.swept}  # parts' poses: text
         self.schema = st.runs_schema(self.types)
         self.expansion = expansion(plan.exp)
+        self.index = plan.episodes["episode_index"].to_numpy()
 
     def get(self, chunk_id: str) -> ChunkTask:
         rows = self.chunks[chunk_id].rows
-        frame = self.expansion.rows(self.plan.episodes["episode_index"].to_numpy()[rows])
-        return ChunkTask(chunk_id, self.plan.exp, frame, st.encode_swept(frame, self.types),
-                         self.schema)
+        chunk = self.expansion.chunk(self.index[rows])
+        return ChunkTask(chunk_id, chunk, self.plan.swept, self.schema)
 
     def each(self) -> Iterator[ChunkTask]:
         for cid in self.chunks:

@@ -51,7 +51,9 @@ The table (`expand`) has columns `episode_id`, `seed`, `group` and one per swept
   swept parts has a column of its own beside theirs: the pose the episode starts from.
 
 The table is never made whole for a run: `Expansion` gives the plan numpy columns (text as codes
-into the few strings of an axis) and one chunk's full rows, ids and seeds, when the chunk is sent.
+into the few strings of an axis; a pose built of parts is left to its parts) and, when a chunk is
+sent, its `EpisodeChunk`: ids and columns, every pose a matrix, made without writing or reading
+pose text (the worker composes a pose built of parts and writes its stored text).
 `validate_episodes` checks each distinct combination of the values a check reads, in batches,
 never each row.
 """
@@ -70,8 +72,16 @@ import pandas as pd
 
 from vsexp import se3, targets
 from vsexp.errors import Source, SpecError
-from vsexp.params import PARAMS, STRUCTURAL_KEYS
-from vsexp.poses import format_poses, parse_pose, parse_poses, with_parts
+from vsexp.params import PARAMS, STRUCTURAL_KEYS, defaults
+from vsexp.poses import (
+    format_parts,
+    format_poses,
+    parse_pose,
+    parse_poses,
+    pose_of_parts,
+    rounded_parts,
+    with_parts,
+)
 from vsexp.spec import (
     KEYS,
     MAX_DISTANCE,
@@ -540,6 +550,11 @@ def _draw(key: str, d: dict[str, Any], n: int, seed: int) -> np.ndarray:
             return np.exp(rng.uniform(lo, hi, size=n))
     if dist == "choice":
         return _column(key, d["values"])[_choice(key, d, n, seed)]
+    return np.array(format_parts(_perturbed(d, n, rng)), dtype=object)
+
+
+def _perturbed(d: dict[str, Any], n: int, rng: np.random.Generator) -> np.ndarray:
+    """n draws of a `perturb` distribution as `poses.rounded_parts` (n, 6)."""
     T0 = parse_pose(d["perturb"])
     direction = rng.normal(size=(n, 3))
     direction /= np.maximum(np.linalg.norm(direction, axis=1, keepdims=True), 1e-300)
@@ -549,7 +564,7 @@ def _draw(key: str, d: dict[str, Any], n: int, seed: int) -> np.ndarray:
     angle = rng.uniform(0.0, d["rotation"], size=n)
     T = T0 @ se3.angle_axis(angle, axis)
     T[:, :3, 3] = T0[:3, 3] + offset
-    return np.array(format_poses(T), dtype=object)
+    return rounded_parts(T)
 
 
 def _choice(key: str, d: dict[str, Any], n: int, seed: int) -> np.ndarray:
@@ -565,6 +580,110 @@ class _Block:
     size: int
     cells: dict[str, np.ndarray]
     named: bool  # its keys' values appear in episode ids (grid and zip)
+
+
+def _same_value(a: Any, b: Any) -> bool:
+    try:
+        return bool(a == b) and type(a) is type(b)
+    except (TypeError, ValueError):
+        return False
+
+
+@dataclass
+class EpisodeChunk:
+    """Some rows of the episode table as columns: what the runner sends a worker for one chunk.
+
+    Numpy arrays only (they pickle as a few buffers, to a local worker or a Dask one), n rows:
+
+    - keys: `episode_id`, `episode_index`, `group` (n,) each; `seeds` hashes the ids with
+      `master_seed` (in the worker: a hash per episode is no work for the parent);
+    - settings: each swept `vsexp.params` key as the worker runs it: numbers (n,), decoded
+      values (n,) objects, a pose (n, 4, 4) matrices;
+    - constants: the settings no column sweeps that a worker needs (poses as (4, 4) matrices);
+    - stored: the swept columns as the runs table stores them (numbers, text);
+    - parts: each pose built of its swept parts: (its base matrices, (4, 4) or (n, 4, 4), and
+      {part index: its column in `stored`}); the worker composes it (`poses.with_parts`), as
+      the plan's checks did, and makes its matrices and its stored text from the same numbers;
+    - texts: each random pose's draws as `poses.rounded_parts` (n, 6): its stored text
+      (`poses.format_parts`, as the sweep wrote it), 48 bytes a row instead of a string.
+    """
+
+    keys: dict[str, np.ndarray]
+    master_seed: int
+    settings: dict[str, np.ndarray]
+    constants: dict[str, Any]
+    stored: dict[str, np.ndarray]
+    parts: dict[str, tuple[np.ndarray, dict[int, str]]]
+    texts: dict[str, np.ndarray] = field(default_factory=dict)
+    _made: dict[str, Any] = field(default_factory=dict, repr=False)
+
+    def __len__(self) -> int:
+        return len(self.keys["episode_id"])
+
+    def seeds(self) -> np.ndarray:
+        """Per-episode seeds (n,) uint64 (`episode_seeds`)."""
+        if "seeds" not in self._made:
+            self._made["seeds"] = episode_seeds(self.master_seed, self.keys["episode_id"])
+        return self._made["seeds"]
+
+    def rounded_parts(self, pose: str) -> np.ndarray:
+        """(n, 6): a pose built of its parts, as `poses.rounded_parts`."""
+        if pose not in self._made:
+            base, index = self.parts[pose]
+            T = with_parts(base, {i: self.stored[k].astype(float) for i, k in index.items()})
+            self._made[pose] = rounded_parts(T)
+        return self._made[pose]
+
+    def table(self) -> pd.DataFrame:
+        """One column per setting key present (swept or not the default), one row per episode;
+        a pose key holds a (4, 4) matrix per row: what `batch.run_chunk` takes."""
+        n = len(self)
+        cols: dict[str, Any] = {}
+        for k, v in self.constants.items():
+            cols[k] = _filled(v, n)
+        for k, v in self.settings.items():
+            cols[k] = _per_row(v) if v.ndim == 3 else v
+        for k in self.parts:
+            cols[k] = _per_row(pose_of_parts(self.rounded_parts(k)))
+        return pd.DataFrame(cols, index=pd.RangeIndex(n))
+
+    def stored_frame(self, columns: list[str]) -> pd.DataFrame:
+        """The runs table's key and swept `columns` (in that order) as stored: a pose built of
+        parts as its canonical text."""
+        data: dict[str, Any] = {"episode_id": self.keys["episode_id"],
+                                "episode_index": self.keys["episode_index"],
+                                "seed": self.seeds(), "group": self.keys["group"]}
+        for k in columns:
+            if k in self.parts or k in self.texts:
+                x = self.rounded_parts(k) if k in self.parts else self.texts[k]
+                data[k] = np.array(format_parts(x), dtype=object)
+            else:
+                data[k] = self.stored[k]
+        return pd.DataFrame(data)
+
+
+def episode_seeds(master_seed: int, ids: Any) -> np.ndarray:
+    """Per-episode seeds: a hash of the master seed and the episode id."""
+    return np.array([int.from_bytes(hashlib.blake2b(f"{master_seed}|{i}".encode(),
+                                                    digest_size=8).digest(), "little")
+                     for i in ids], dtype=np.uint64)
+
+
+def _per_row(M: np.ndarray) -> np.ndarray:
+    """(n,) objects, row i the (4, 4) view M[i] of matrices (n, 4, 4)."""
+    out = np.empty(len(M), dtype=object)
+    for i in range(len(M)):
+        out[i] = M[i]
+    return out
+
+
+def _filled(v: Any, n: int) -> np.ndarray:
+    """A constant as a column of n rows: numbers as numbers, anything else as objects."""
+    if isinstance(v, bool | int | float):
+        return np.full(n, v)
+    out = np.empty(n, dtype=object)
+    out.fill(v)
+    return out
 
 
 class Expansion:
@@ -586,9 +705,17 @@ class Expansion:
             self.blocks.append(_Block("zip", len(next(iter(sw.zip.values()))),
                                       {k: _column(k, v) for k, v in sw.zip.items()}, True))
         self._codes: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        self._matrices: dict[str, np.ndarray] = {}
+        self._drawn: dict[str, np.ndarray] = {}  # random poses: their draws' rounded parts
         if sw.random:
             cells = {}
             for k, d in sw.random.items():
+                if d["dist"] == "perturb":  # the draws' matrices without reading their text
+                    x = _perturbed(d, sw.count, _rng(exp.seed, k))
+                    cells[k] = np.array(format_parts(x), dtype=object)
+                    self._matrices[k] = pose_of_parts(x)
+                    self._drawn[k] = x
+                    continue
                 cells[k] = _draw(k, d, sw.count, exp.seed)
                 if d["dist"] == "choice":  # codes from the few values, not from the draws
                     values = _column(k, d["values"])
@@ -606,7 +733,7 @@ class Expansion:
         # poses built of their swept parts (and of their own swept values, if swept too)
         self.derived = list(dict.fromkeys(pose_part(k)[0] for k in self.swept
                                           if k in PART_PARAMS))
-        self._matrices: dict[str, np.ndarray] = {}
+        self._memo: dict[str, Any] = {}  # constants, decoded text columns
         self._group_labels: np.ndarray | None = None
         self._group_codes: np.ndarray | None = None
 
@@ -648,10 +775,15 @@ class Expansion:
         for j in reversed(js):
             rep += (rest % self.blocks[j].size) * self.strides[j]
             rest //= self.blocks[j].size
-        base = self.exp.base[pose] or targets.DESIRED_POSE
-        T = self._swept_matrices(pose, rep) if pose in self.where else parse_pose(base)
+        T = self._swept_matrices(pose, rep) if pose in self.where else self._base_matrix(pose)
         values = {i: self.cells(k, rep).astype(float) for k, i in parts.items()}
         return with_parts(T, values).reshape(-1, 4, 4), inverse.reshape(-1)
+
+    def n_poses(self, pose: str, pos: np.ndarray) -> int:
+        """How many distinct poses (as their canonical text tells them apart) a pose built of
+        its parts takes at rows `pos`, counted without writing the text."""
+        T, inverse = self._parts_poses(pose, pos)
+        return len(np.unique(rounded_parts(T)[np.unique(inverse)], axis=0))
 
     def matrices(self, pose: str, pos: np.ndarray) -> np.ndarray:
         """The pose column `pose` at rows `pos` as matrices (len(pos), 4, 4); each block item is
@@ -661,8 +793,14 @@ class Expansion:
             return T[inverse]
         if pose in self.where:
             return self._swept_matrices(pose, pos)
-        return np.broadcast_to(parse_pose(self.exp.base[pose] or targets.DESIRED_POSE),
-                               (len(pos), 4, 4))
+        return np.broadcast_to(self._base_matrix(pose), (len(pos), 4, 4))
+
+    def _base_matrix(self, pose: str) -> np.ndarray:
+        """A pose's base value (4, 4), parsed once."""
+        key = f"base {pose}"
+        if key not in self._matrices:
+            self._matrices[key] = parse_pose(self.exp.base[pose] or targets.DESIRED_POSE)
+        return self._matrices[key]
 
     def _swept_matrices(self, pose: str, pos: np.ndarray) -> np.ndarray:
         """A swept pose's own values (before its parts) at rows `pos`, each item parsed once."""
@@ -702,24 +840,28 @@ class Expansion:
         return np.array(labels, dtype=object), codes
 
     def ids(self, pos: np.ndarray) -> np.ndarray:
-        """Episode ids (module docstring) at row positions `pos`."""
+        """Episode ids (module docstring) at row positions `pos`; each piece of text is written
+        once per distinct item among `pos`, not once per episode."""
+        pos = np.asarray(pos, dtype=np.int64)
         pieces: list[tuple[str, np.ndarray]] = []
         for j, b in enumerate(self.blocks):
-            it = self.items(j, pos)
             if b.named:
+                items, inverse = np.unique(self.items(j, pos), return_inverse=True)
                 for k in b.cells:
                     values = self._values(k)
-                    pieces.append((k, np.array([f"{k}={id_text(_plain(values[i]))}"
-                                                for i in it], dtype=object)))
+                    texts = np.array([f"{k}={id_text(_plain(values[i]))}" for i in items],
+                                     dtype=object)
+                    pieces.append((k, texts[inverse.reshape(-1)]))
         out = [p for _, p in sorted(pieces, key=lambda p: p[0])]
         for j, b in enumerate(self.blocks):
             if b.name in ("random", "repeats"):
                 word = "draw" if b.name == "random" else "rep"
-                out.append(np.array([f"{word}={i}" for i in self.items(j, pos)], dtype=object))
-        ids = out[0]
-        for p in out[1:]:
-            ids = ids + "," + p
-        return ids
+                items, inverse = np.unique(self.items(j, pos), return_inverse=True)
+                texts = np.array([f"{word}={i}" for i in items.tolist()], dtype=object)
+                out.append(texts[inverse.reshape(-1)])
+        if len(out) == 1:
+            return out[0]
+        return np.array([",".join(t) for t in zip(*out, strict=True)], dtype=object)
 
     def _values(self, key: str) -> Any:
         sw = self.exp.sweep
@@ -727,25 +869,31 @@ class Expansion:
 
     def seeds(self, ids: np.ndarray) -> np.ndarray:
         """Per-episode seeds: a hash of the master seed and the episode id."""
-        seed = self.exp.seed
-        return np.array([int.from_bytes(hashlib.blake2b(f"{seed}|{i}".encode(),
-                                                        digest_size=8).digest(), "little")
-                         for i in ids], dtype=np.uint64)
+        return episode_seeds(self.exp.seed, ids)
 
-    def frame(self, pos: np.ndarray, categorical: bool = True) -> pd.DataFrame:
-        """The plan's view of rows `pos`: episode_index, group and the parameter columns.
+    def frame(self, pos: np.ndarray, categorical: bool = True, keys: list[str] | None = None,
+              derived_text: bool = True) -> pd.DataFrame:
+        """The plan's view of rows `pos`: episode_index, group and the parameter columns (those
+        of `keys` only, if given).
 
         Text columns are categorical (codes into the block's strings): a plan of millions of
         episodes then holds no per-row Python objects; `categorical=False` gives plain objects.
+        `derived_text=False` leaves out each pose built of its parts that is not swept itself,
+        whose text would be written per distinct combination of parts (a chunk's worker writes
+        it; `EpisodeChunk`).
         """
         labels, codes = self.groups()
         pos = np.asarray(pos, dtype=np.int64)
         data = {"episode_index": pos, "group": _text(labels, codes[pos], categorical)}
-        for k in self.columns:
+        for k in self.columns if keys is None else [k for k in self.columns if k in keys]:
+            if k in self.derived and not derived_text and k not in self.swept:
+                continue
             if k in self.derived:
                 T, inverse = self._parts_poses(k, pos)
                 uniq, codes = np.unique(np.array(format_poses(T), dtype=str), return_inverse=True)
                 data[k] = _text(uniq.astype(object), codes.reshape(-1)[inverse], categorical)
+            elif k in self._drawn:  # a string per draw already: refer to them, uncoded
+                data[k] = pd.Series(self.cells(k, pos), dtype=object)
             elif k in self.where and self.block_of(k).cells[k].dtype == object:
                 j = self.where[k]
                 uniq, inverse = self._categories(k)
@@ -773,6 +921,69 @@ class Expansion:
                 codes = coarse[codes]
             code, _ = pd.factorize(code * max(1, len(values)) + codes)
         return code
+
+    def chunk(self, pos: np.ndarray) -> EpisodeChunk:
+        """Rows `pos` as the columns a worker runs and stores (`EpisodeChunk`): numbers as
+        numbers, text decoded once per distinct value, every pose a matrix (each block value
+        parsed once) or, for a pose built of parts, its base and its parts' columns."""
+        pos = np.asarray(pos, dtype=np.int64)
+        labels, codes = self.groups()
+        keys = {"episode_id": self.ids(pos), "episode_index": pos, "group": labels[codes[pos]]}
+        settings: dict[str, np.ndarray] = {}
+        stored: dict[str, np.ndarray] = {}
+        parts: dict[str, tuple[np.ndarray, dict[int, str]]] = {}
+        texts: dict[str, np.ndarray] = {}
+        for k in self.columns:
+            if k in self.derived:
+                base = (self._swept_matrices(k, pos) if k in self.where
+                        else self._base_matrix(k))
+                parts[k] = (base, {pose_part(p)[1]: p for p in self.swept
+                                   if p in PART_PARAMS and pose_part(p)[0] == k})
+                continue
+            j = self.where[k]
+            items = self.items(j, pos)
+            if k in self._drawn:  # its text is written from its parts by the worker
+                texts[k] = self._drawn[k][items]
+                settings[k] = self._swept_matrices(k, pos)
+                continue
+            stored[k] = self.blocks[j].cells[k][items]
+            if k not in PARAMS:
+                continue  # a pose's part: its pose holds it
+            if param(k).kind == "pose":
+                settings[k] = self._swept_matrices(k, pos)
+            elif stored[k].dtype == object:
+                uniq, inverse = self._categories(k)
+                settings[k] = self._decoded(k, uniq)[inverse[items]]
+            else:
+                settings[k] = stored[k]
+        return EpisodeChunk(keys, self.exp.seed, settings, self._constants(), stored, parts,
+                            texts)
+
+    def _decoded(self, key: str, values: np.ndarray) -> np.ndarray:
+        """`decode_cell` of each of a text column's distinct values, as objects (n,), once."""
+        if f"decoded {key}" not in self._memo:
+            out = np.empty(len(values), dtype=object)
+            for i, v in enumerate(values):
+                out[i] = decode_cell(key, v)
+            self._memo[f"decoded {key}"] = out
+        return self._memo[f"decoded {key}"]
+
+    def _constants(self) -> dict[str, Any]:
+        """The settings no column sweeps that a worker needs: those whose value is not the
+        default (a worker fills the defaults), and every pose that is set, as a matrix."""
+        if "constants" not in self._memo:
+            base, default = self.exp.base, defaults()
+            out: dict[str, Any] = {}
+            for k, v in base.items():
+                if k in self.columns or k not in PARAMS:
+                    continue
+                if param(k).kind == "pose":
+                    if v is not None:
+                        out[k] = parse_pose(v, key=k)
+                elif not _same_value(v, default[k]):
+                    out[k] = v
+            self._memo["constants"] = out
+        return self._memo["constants"]
 
     def rows(self, pos: np.ndarray, index: bool = True) -> pd.DataFrame:
         """Full rows at positions `pos`: episode_id, [episode_index,] seed, group, parameters."""
@@ -809,10 +1020,11 @@ def expand(exp: Experiment) -> pd.DataFrame:
 
 def episode_params(exp: Experiment, row: Mapping[str, Any]) -> dict[str, Any]:
     """Every PARAMS key for one episode: the base values with the row's parameter columns decoded
-    (a pose whose parts are swept has its own column, the pose built of them)."""
+    (a pose whose parts are swept has its own column, the pose built of them; a plan's rows,
+    which leave that column out, keep its base value)."""
     params = dict(exp.base)
     for k in exp.sweep.columns():
-        if k in PARAMS:
+        if k in PARAMS and k in row:
             params[k] = decode_cell(k, row[k])
     return params
 
@@ -970,7 +1182,7 @@ def _check_in_front(ex: Expansion, names: dict[str, str]) -> None:
     keys = [k for k in (*poses, *_TARGET_KEYS, "controller.type") if k in ex.columns]
     tkeys = [k for k in _TARGET_KEYS if k in ex.columns]
     for pos in _combinations(ex, keys):
-        frame = ex.frame(pos)
+        frame = ex.frame(pos, keys=[*tkeys, "controller.type"])
         T_init = ex.matrices("initial.pose", pos)
         T_goal = ex.matrices("target.pose", pos)
         groups = frame.groupby(tkeys, sort=False).indices if tkeys else {(): np.arange(len(pos))}
