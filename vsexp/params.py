@@ -21,49 +21,40 @@ Conventions a user must otherwise guess (also in `vsexp --help` and the README):
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import replace
 from typing import Any
+
+from vsexp.features.registry import FEATURES
+from vsexp.setting import Param
 
 # Value kinds: "float", "int", "str" (one of `choices`), "floats" (list of numbers),
 # "pose" (an SE(3) written as in `vsexp.poses`), "points" (list of [x, y, z] or [u, v] rows),
 # "depth" (the string "true" or "estimate", a positive number, or one positive number a point),
 # "gain" (a positive number or a list of six), "history" ("none", "full" or a positive int).
 
-
-CONTROLLER_TYPES = ("ibvs", "pbvs", "ibvs_lines", "ibvs_ellipse", "ibvs_photometric", "flowfield")
+# the controller types: every registered feature type (IBVS on it), PBVS after the first, and
+# the flow-field study
+IBVS_TYPES: tuple[str, ...] = tuple(FEATURES)
+CONTROLLER_TYPES = (*IBVS_TYPES[:1], "pbvs", *IBVS_TYPES[1:], "flowfield")
 SERVO_TYPES = CONTROLLER_TYPES[:-1]  # every law that servoes: all but flowfield
-IBVS_TYPES = tuple(t for t in SERVO_TYPES if t.startswith("ibvs"))
+# the feature types that servo on the target points' pixels (desired.pstar, target.subset)
+_IMAGE_POINT_TYPES = tuple(n for n, f in FEATURES.items() if f.image_points)
+# the feature types whose depth may be estimated online (controller.depth0)
+_ESTIMATE_TYPES = tuple(n for n, f in FEATURES.items() if "estimate" in f.depth_sources)
 # target.subset (vsexp.subsets): which of the target's points point IBVS servoes on
 SUBSET_MODES = ("all", "first", "random", "best")
 MAX_BEST_SUBSETS = 5000  # subsets C(N, size) the 'best' search may visit
 
 
-@dataclass(frozen=True)
-class Param:
-    """One experiment setting: its kind, default, admissible values and role in batching.
-
-    used_by: the controller types whose episodes read the setting; used_when: other keys and the
-    values they must take for it to be read (None: the key left unset), e.g. controller.depth0
-    only with controller.depth = 'estimate'.
-    """
-
-    key: str
-    kind: str
-    default: Any
-    doc: str
-    choices: tuple[str, ...] = ()
-    structural: bool = False
-    minimum: float | None = None
-    exclusive_minimum: bool = False
-    length: int | None = None
-    extra: dict = field(default_factory=dict)
-    used_by: tuple[str, ...] = CONTROLLER_TYPES
-    used_when: dict[str, tuple[Any, ...]] = field(default_factory=dict)
-    maximum: float | None = None
+def _p(*args, used_by: tuple[str, ...] = CONTROLLER_TYPES, **kwargs) -> Param:
+    return Param(*args, used_by=used_by, **kwargs)
 
 
-def _p(*args, **kwargs) -> Param:
-    return Param(*args, **kwargs)
+def _feature_rows() -> list[Param]:
+    """The rows each feature type adds (`FeatureType.settings`), read by that type alone unless
+    the row says otherwise."""
+    return [p if p.used_by else replace(p, used_by=(name,))
+            for name, f in FEATURES.items() for p in f.settings]
 
 
 _SERVO = {"used_by": SERVO_TYPES}  # read by every servoing law, not by flowfield
@@ -104,12 +95,12 @@ PARAMS: dict[str, Param] = {
            "'best': the subset whose stacked Jacobian at the desired view has the smallest "
            "condition number (searched over all subsets; exercise 4e). The point metrics "
            "(final_err_px) are measured on the chosen points",
-           choices=SUBSET_MODES, structural=True, used_by=("ibvs",),
+           choices=SUBSET_MODES, structural=True, used_by=_IMAGE_POINT_TYPES,
            used_when={"desired.pstar": (None,)}),
         _p("target.subset_size", "int", 3,
            "points in the subset: at most the target's N, and for 'best' at most "
            f"{MAX_BEST_SUBSETS} subsets C(N, size)", minimum=3, maximum=1000, structural=True,
-           used_by=("ibvs",), used_when={"target.subset": SUBSET_MODES[1:],
+           used_by=_IMAGE_POINT_TYPES, used_when={"target.subset": SUBSET_MODES[1:],
                                          "desired.pstar": (None,)}),
         # --- the control law
         _p("controller.type", "str", "ibvs", "control law and feature type",
@@ -122,7 +113,7 @@ PARAMS: dict[str, Param] = {
            "flowfield: the plane's depth (a constant; default 2 m)",
            used_by=(*IBVS_TYPES, "flowfield")),
         _p("controller.depth0", "float", 1.0, "initial depth guess for 'estimate' (m)",
-           minimum=0, exclusive_minimum=True, used_by=("ibvs",),
+           minimum=0, exclusive_minimum=True, used_by=_ESTIMATE_TYPES,
            used_when={"controller.depth": ("estimate",)}),
         _p("controller.jacobian", "str", "current", "where the interaction matrix is evaluated",
            choices=("current", "desired", "second_order", "mean"), structural=True, **_IBVS),
@@ -150,16 +141,8 @@ PARAMS: dict[str, Param] = {
            used_by=("flowfield",)),
         _p("controller.grid", "int", 9, "flowfield: grid points per image side", minimum=2,
            maximum=1000, structural=True, used_by=("flowfield",)),
-        # --- photometric features (controller.type = "ibvs_photometric")
-        _p("photometric.grid", "int", 24, "pixels per side of the sampled intensity grid",
-           minimum=4, maximum=1000, structural=True, used_by=("ibvs_photometric",)),
-        _p("photometric.region", "float", 0.5, "fraction of the image side the grid spans",
-           minimum=0, exclusive_minimum=True, structural=True, used_by=("ibvs_photometric",)),
-        _p("photometric.sigma", "float", 1.0,
-           "derivative-of-Gaussian sigma (grid samples) for image gradients; 0: central "
-           "differences", minimum=0, structural=True, used_by=("ibvs_photometric",)),
-        _p("photometric.texture", "int", 0, "seed of the procedural texture on the target plane",
-           minimum=0, structural=True, used_by=("ibvs_photometric",)),
+        # --- each feature type's own settings (photometric.*: `vsexp.features.photometric`)
+        *_feature_rows(),
         # --- start and goal
         _p("initial.pose", "pose", "SE3(1,1,-3)*SE3.Rz(0.6)",
            "initial camera pose, world-from-camera T_w_c", **_SERVO),
@@ -169,7 +152,7 @@ PARAMS: dict[str, Param] = {
            used_when={"desired.pstar": (None,)}),
         _p("desired.pstar", "points", None,
            "desired image points (N, 2) in pixels, points IBVS only; instead of desired.pose",
-           structural=True, extra={"columns": 2}, used_by=("ibvs",)),
+           structural=True, extra={"columns": 2}, used_by=_IMAGE_POINT_TYPES),
         # --- measurement
         _p("noise.sigma", "float", 0.0,
            "Gaussian measurement noise standard deviation (px; for photometric features, grey "
@@ -183,10 +166,12 @@ PARAMS: dict[str, Param] = {
 
 STRUCTURAL_KEYS: tuple[str, ...] = tuple(k for k, p in PARAMS.items() if p.structural)
 
-DEFAULT_GAIN = {"ibvs": 0.08, "ibvs_lines": 0.08, "ibvs_ellipse": 0.08, "ibvs_photometric": 0.3,
-                "pbvs": 0.05, "flowfield": 0.0}
-DEFAULT_ETERM = {"ibvs": 0.5, "ibvs_lines": 1e-4, "ibvs_ellipse": 1e-4, "ibvs_photometric": 1e-3,
-                 "pbvs": 1e-3, "flowfield": 0.0}
+# the default gain and stop threshold of every controller type: each feature type's own
+# (`FeatureType.default_gain`, `default_eterm`), PBVS's, and none for the flow field
+DEFAULT_GAIN = {**{n: f.default_gain for n, f in FEATURES.items()}, "pbvs": 0.05,
+                "flowfield": 0.0}
+DEFAULT_ETERM = {**{n: f.default_eterm for n, f in FEATURES.items()}, "pbvs": 1e-3,
+                 "flowfield": 0.0}
 
 
 def defaults() -> dict[str, Any]:

@@ -18,10 +18,11 @@ from vsexp.camera import CentralCamera
 from vsexp.control.pbvs import solvepnp
 from vsexp.engine import STATUSES, EngineResult, Episodes, Task, observe, simulate
 from vsexp.errors import Source, SpecError, VsexpError
-from vsexp.features import EllipseFeature, LineFeature, PhotometricFeature, PointFeature, Stack
-from vsexp.laws import depth_problem, points_problem
+from vsexp.features import Stack
+from vsexp.features.registry import feature_type
+from vsexp.laws import PLANE_PROBLEM, depth_problem, points_problem, takes_image_points
 from vsexp.metrics import NAMES
-from vsexp.params import DEFAULT_ETERM, DEFAULT_GAIN
+from vsexp.params import DEFAULT_ETERM, DEFAULT_GAIN, defaults
 from vsexp.spec import check_value
 
 Array = NDArray[np.float64]
@@ -84,7 +85,7 @@ def _check_settings(law: str, N: int, *, gain, depth, depth0, eterm, niter, jaco
     if problem := points_problem(law, N):
         raise ArgumentError("P", "target.points", problem)
     if pstar is not None:
-        if law != "ibvs":
+        if not takes_image_points(law):
             raise ArgumentError("pstar", "desired.pstar", "desired image points need "
                                 f"controller.type = 'ibvs', not '{law}'; give desired.pose "
                                 "instead")
@@ -233,16 +234,15 @@ def _record_every(record: str | int) -> int:
 
 
 def _features(law: str, N: int, photometric: dict | None = None) -> Stack | None:
-    """The stacked features of each IBVS variant (None for PBVS)."""
-    if law == "ibvs_photometric":
-        return Stack([PhotometricFeature(**(photometric or {}))])
-    if law == "ibvs":
-        return Stack([PointFeature(N)])
-    if law == "ibvs_lines":
-        return Stack([LineFeature(targets.line_pairs(N))])
-    if law == "ibvs_ellipse":  # as the chapter's IBVS_e: the ellipse and its first point
-        return Stack([EllipseFeature(N), PointFeature(N, [0], normalized=True)])
-    return None
+    """The stacked features of an IBVS feature type, built by its registry entry from the
+    settings (None for PBVS)."""
+    kind = feature_type(law)
+    if kind is None:
+        return None
+    settings = defaults()
+    names = {"n": "grid", "region": "region", "sigma": "sigma", "texture": "texture"}
+    settings.update({f"photometric.{names[k]}": v for k, v in (photometric or {}).items()})
+    return kind.build(settings, N)
 
 
 def build(law: str, cam: CentralCamera, P_g: ArrayLike, pose0: ArrayLike, *,
@@ -284,8 +284,7 @@ def build(law: str, cam: CentralCamera, P_g: ArrayLike, pose0: ArrayLike, *,
     planes = targets.planes_of(P_g)
     if features is not None and features.uses_plane and \
             np.any(np.isnan(planes[:, 0]) & np.all(np.isfinite(P_g), axis=(1, 2))):
-        raise ArgumentError("P", "target.points", f"controller.type = '{law}' needs a planar "
-                            "target (its interaction matrix uses the target's plane)")
+        raise ArgumentError("P", "target.points", PLANE_PROBLEM.format(law=law))
     plane_w = None if np.all(np.isnan(planes)) else targets.transform_plane(planes, T_w_g)
     depth_mode, depth_values = _depth_setting(depth, B, N, batched)
     task = Task(law="pbvs" if law == "pbvs" else "ibvs", features=features, depth=depth_mode,

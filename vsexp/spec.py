@@ -46,7 +46,7 @@ import numpy as np
 
 from vsexp import targets
 from vsexp.errors import Source, SpecError
-from vsexp.laws import depth_problem, points_problem
+from vsexp.laws import PLANE_PROBLEM, depth_problem, needs_plane, points_problem, takes_image_points
 from vsexp.params import PARAMS, Param
 from vsexp.poses import POSE_PARTS, format_pose, parse_pose, with_parts
 from vsexp.subsets import subset_problem
@@ -590,7 +590,7 @@ def check_combination(params: Mapping[str, Any], src: Source, episode: str = "",
                   "target.type")
     n = n_target_points(params)
     if params["desired.pstar"] is not None:
-        if ctype != "ibvs":
+        if not takes_image_points(ctype):
             raise err("desired.pstar", f"desired image points need controller.type = 'ibvs', "
                       f"not '{ctype}'; give desired.pose instead", "controller.type")
         if len(params["desired.pstar"]) != n:
@@ -600,11 +600,10 @@ def check_combination(params: Mapping[str, Any], src: Source, episode: str = "",
         raise err("target.n", problem, "controller.type", "target.type", "target.points")
     if found := subset_problem(params, n):
         raise err(*found, "target.subset", "target.n", "target.points", "target.type")
-    if ctype in ("ibvs_ellipse", "ibvs_lines", "ibvs_photometric") and ttype == "points":
+    if needs_plane(ctype) and ttype == "points":
         P = np.asarray(params["target.points"], dtype=float)
         if not targets.is_planar(P):
-            raise err("target.points", f"controller.type = '{ctype}' needs a planar target "
-                      "(its interaction matrix uses the target's plane)", "controller.type")
+            raise err("target.points", PLANE_PROBLEM.format(law=ctype), "controller.type")
     depth = params["controller.depth"]
     if problem := depth_problem(ctype, depth):
         raise err("controller.depth", problem, "controller.type")

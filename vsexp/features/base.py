@@ -1,15 +1,20 @@
-"""What every feature type sees, and how several are stacked into one task."""
+"""What every feature type sees, how several are stacked into one task, and the record each
+feature type declares itself with (`FeatureType`, collected by `features.registry`)."""
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass
-from typing import Any, Protocol
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
-from vsexp.camera import CentralCamera
+from vsexp.features.depth import ConstantDepth, TrueDepth
+from vsexp.setting import Param
+
+if TYPE_CHECKING:
+    from vsexp.camera import CentralCamera
 
 Array = NDArray[np.float64]
 
@@ -98,3 +103,34 @@ class Stack:
             return self.features[0].error(s_star, s)
         parts = zip(self.features, self._split(s_star), self._split(s), strict=True)
         return np.concatenate([f.error(a, b) for f, a, b in parts], axis=-1)
+
+
+@dataclass(frozen=True)
+class FeatureType:
+    """One feature type's declaration (see the module docstring).
+
+    name: its `controller.type`; build(settings, n_points): the stacked features
+    (`features.base.Stack`) from resolved settings (a mapping of `vsexp.params` keys) for a
+    target of n_points points; min_points: (the fewest target points, why); needs_plane: its
+    interaction matrix uses the target's plane; depth_sources: `controller.depth` mode -> the
+    depth source class (`features.depth`); settings: the `Param` rows it adds (their
+    `used_by` defaults to this type alone); image_points: its features are the target points'
+    pixels, so `desired.pstar` and `target.subset` apply; rank: its place in listings.
+    """
+
+    name: str
+    build: Callable[[Mapping[str, Any], int], Any]
+    min_points: tuple[int, str]
+    default_gain: float
+    default_eterm: float
+    needs_plane: bool = False
+    depth_sources: Mapping[str, type] = field(
+        default_factory=lambda: {"true": TrueDepth, "constant": ConstantDepth})
+    settings: tuple[Param, ...] = ()
+    image_points: bool = False
+    rank: int = 100
+    doc: str = ""
+
+    def depth_source(self, mode: str):
+        """The depth source object for `controller.depth`'s mode ("true", "constant", ...)."""
+        return self.depth_sources[mode]()

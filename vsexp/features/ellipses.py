@@ -14,12 +14,22 @@ check it against central differences of `measure`.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 from numpy.typing import NDArray
 
-from vsexp.camera import CentralCamera, point_jacobian
-from vsexp.control.solve import pinv, pinv_apply
-from vsexp.features.base import Observation, fronto_parallel_plane, plane_inverse_depth
+from vsexp.features.base import (
+    FeatureType,
+    Observation,
+    Stack,
+    fronto_parallel_plane,
+    plane_inverse_depth,
+)
+from vsexp.features.points import PointFeature
+
+if TYPE_CHECKING:
+    from vsexp.camera import CentralCamera
 
 Array = NDArray[np.float64]
 
@@ -37,6 +47,8 @@ def _monomials(xy: Array) -> Array:
 def fit_conic(xy: Array) -> Array:
     """Least-squares conic E (B, 5) through normalised points (B, n, 2), n >= 5; NaN for an
     episode whose points do not determine one (never an exception)."""
+    from vsexp.control.solve import pinv_apply  # (see `features.points`: imported where used)
+
     return pinv_apply(_monomials(xy), -xy[..., 0] ** 2)[0]
 
 
@@ -85,6 +97,9 @@ class EllipseFeature:
         return fronto_parallel_plane(Z)
 
     def interaction(self, s: Array, depth: Array, cam: CentralCamera) -> Array:
+        from vsexp.camera import point_jacobian
+        from vsexp.control.solve import pinv
+
         xy = sample_conic(s)  # (B, K, 2)
         E1, E2, E3, E4 = (s[:, i, None] for i in range(4))
         x, y = xy[..., 0], xy[..., 1]
@@ -96,3 +111,15 @@ class EllipseFeature:
 
     def error(self, s_star: Array, s: Array) -> Array:
         return s_star - s
+
+
+def _build(settings, n: int) -> Stack:
+    """As the chapter's IBVS_e: the ellipse, and its first point in normalised coordinates."""
+    return Stack([EllipseFeature(n), PointFeature(n, [0], normalized=True)])
+
+
+FEATURE = FeatureType(
+    name="ibvs_ellipse", rank=3, build=_build,
+    min_points=(5, "an ellipse is fitted to at least 5 boundary points"),
+    default_gain=0.08, default_eterm=1e-4, needs_plane=True,
+    doc="the ellipse fitted to the image of a circle, with its first point (Sect. 15.3.2)")

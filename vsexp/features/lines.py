@@ -17,11 +17,22 @@ The tests check it against central differences of `measure`.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 from numpy.typing import NDArray
 
-from vsexp.camera import CentralCamera
-from vsexp.features.base import Observation, fronto_parallel_plane, plane_inverse_depth
+from vsexp import targets
+from vsexp.features.base import (
+    FeatureType,
+    Observation,
+    Stack,
+    fronto_parallel_plane,
+    plane_inverse_depth,
+)
+
+if TYPE_CHECKING:
+    from vsexp.camera import CentralCamera
 
 Array = NDArray[np.float64]
 
@@ -74,3 +85,11 @@ class LineFeature:
         e = s_star - s
         e[:, 0::2] = wrap(e[:, 0::2])
         return e
+
+
+FEATURE = FeatureType(
+    name="ibvs_lines", rank=2,
+    build=lambda settings, n: Stack([LineFeature(targets.line_pairs(n))]),
+    min_points=(3, "three lines, through consecutive target points, fix the pose"),
+    default_gain=0.08, default_eterm=1e-4, needs_plane=True,
+    doc="(θ, ρ) of the lines through consecutive target points (Sect. 15.3.1)")

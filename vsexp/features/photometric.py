@@ -19,12 +19,22 @@ per episode and step (the same draws in any batch).
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 from numpy.typing import NDArray
-from scipy import ndimage
 
-from vsexp.camera import CentralCamera, point_jacobian
-from vsexp.features.base import Observation, fronto_parallel_plane, plane_inverse_depth
+from vsexp.features.base import (
+    FeatureType,
+    Observation,
+    Stack,
+    fronto_parallel_plane,
+    plane_inverse_depth,
+)
+from vsexp.setting import Param
+
+if TYPE_CHECKING:
+    from vsexp.camera import CentralCamera
 
 Array = NDArray[np.float64]
 
@@ -100,6 +110,8 @@ class PhotometricFeature:
 
     def gradient(self, s: Array, cam: CentralCamera) -> Array:
         """∂I/∂(x, y) in normalised coordinates (B, M, 2), estimated from the image s alone."""
+        from scipy import ndimage  # here: loading scipy costs every command's start-up
+
         img = s.reshape(len(s), self.n, self.n)
         if self.sigma > 0:
             g_v = ndimage.gaussian_filter(img, (0, self.sigma, self.sigma), order=(0, 1, 0),
@@ -116,6 +128,8 @@ class PhotometricFeature:
         return np.stack([gx, gy], -1)
 
     def interaction(self, s: Array, depth: Array, cam: CentralCamera) -> Array:
+        from vsexp.camera import point_jacobian
+
         xy = cam.normalized(self.pixels(cam))
         inv_z = (depth[:, None, 0] * xy[..., 0] + depth[:, None, 1] * xy[..., 1]
                  + depth[:, None, 2])
@@ -125,3 +139,30 @@ class PhotometricFeature:
 
     def error(self, s_star: Array, s: Array) -> Array:
         return s_star - s
+
+
+_TYPE = "ibvs_photometric"
+SETTINGS = (
+    Param("photometric.grid", "int", 24, "pixels per side of the sampled intensity grid",
+          minimum=4, maximum=1000, structural=True),
+    Param("photometric.region", "float", 0.5, "fraction of the image side the grid spans",
+          minimum=0, exclusive_minimum=True, structural=True),
+    Param("photometric.sigma", "float", 1.0,
+          "derivative-of-Gaussian sigma (grid samples) for image gradients; 0: central "
+          "differences", minimum=0, structural=True),
+    Param("photometric.texture", "int", 0, "seed of the procedural texture on the target plane",
+          minimum=0, structural=True),
+)
+
+
+def _build(settings, n: int) -> Stack:
+    return Stack([PhotometricFeature(
+        n=settings["photometric.grid"], region=settings["photometric.region"],
+        sigma=settings["photometric.sigma"], texture=settings["photometric.texture"])])
+
+
+FEATURE = FeatureType(
+    name=_TYPE, rank=4, build=_build, settings=SETTINGS,
+    min_points=(1, "the target's plane carries the texture"),
+    default_gain=0.3, default_eterm=1e-3, needs_plane=True,
+    doc="the image intensities at a grid of pixels (Sect. 15.3.3)")

@@ -1,12 +1,22 @@
-"""Point features: the pixel coordinates of target points (Eq. 15.6)."""
+"""Point features: the pixel coordinates of target points (Eq. 15.6), and their depth estimator.
+
+The compiled kernels (`vsexp.camera`, `vsexp.control`) are imported where they are used, not at
+the top: the parameter table reads every feature module's
+declaration, and the commands that only read a file must not wait for numba."""
 
 from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
-from vsexp.camera import CentralCamera, point_jacobian
-from vsexp.features.base import Observation
+from vsexp.features.base import FeatureType, Observation, Stack
+from vsexp.features.depth import Batch, ConstantDepth, TrueDepth
+
+if TYPE_CHECKING:
+    from vsexp.camera import CentralCamera
 
 Array = NDArray[np.float64]
 
@@ -42,6 +52,8 @@ class PointFeature:
         return np.broadcast_to(1.0 / Z, (len(Z), self.n)).copy()
 
     def interaction(self, s: Array, depth: Array, cam: CentralCamera) -> Array:
+        from vsexp.camera import point_jacobian  # (see the module docstring)
+
         uv = s.reshape(len(s), -1, 2)
         if self.normalized:
             return point_jacobian(uv, depth, 1.0, 0.0, 0.0)
@@ -49,3 +61,56 @@ class PointFeature:
 
     def error(self, s_star: Array, s: Array) -> Array:
         return s_star - s
+
+
+@dataclass
+class EstimateState(Batch):
+    """The estimator's per-episode state: 1/Z per point (B, N), and the previous step's pixels
+    (B, N, 2) and velocity (B, 6) (None before the first step)."""
+
+    inv_z: Array
+    uv_prev: Array | None = None
+    v_prev: Array | None = None
+
+
+class EstimatedDepth(TrueDepth):
+    """The online estimate of every point's depth from its own image motion (Eq. 15.13,
+    `control.depth`), starting from `Episodes.depth0` (B,); the goal's Jacobian uses the true
+    depth at the goal. Owned by point features: a stack of one `PointFeature`.
+
+    Known lag, kept as it is: step k's Jacobian uses the estimate from steps k-2 to k-1, since
+    the estimator learns from step k's measurement only after the step's command.
+    """
+
+    name = "estimate"
+
+    def start(self, ep) -> EstimateState:
+        B, N = ep.P_w.shape[:2]
+        return EstimateState(np.broadcast_to(1.0 / ep.depth0[:, None], (B, N)).copy())
+
+    def current(self, features, obs, ep, state: EstimateState) -> list:
+        return [state.inv_z]
+
+    def update(self, state: EstimateState, obs, v, cam) -> None:
+        from vsexp.control.depth import estimate_inverse_depth  # (see the module docstring)
+
+        if state.uv_prev is not None:
+            state.inv_z = estimate_inverse_depth(state.uv_prev, obs.uv, state.v_prev, cam.fpix,
+                                                 cam.u0, cam.v0, state.inv_z)
+        state.uv_prev, state.v_prev = obs.uv, v
+
+    def estimate(self, state: EstimateState) -> Array:
+        return 1.0 / state.inv_z
+
+    def error(self, state: EstimateState, Z: Array) -> Array:
+        return np.max(np.abs(1.0 / state.inv_z - Z) / Z, axis=-1)
+
+
+FEATURE = FeatureType(
+    name="ibvs", rank=0,
+    build=lambda settings, n: Stack([PointFeature(n)]),
+    min_points=(3, "three points fix the pose"),
+    default_gain=0.08, default_eterm=0.5,
+    depth_sources={"true": TrueDepth, "constant": ConstantDepth, "estimate": EstimatedDepth},
+    image_points=True,
+    doc="the pixel coordinates of the target points (Eq. 15.6)")
