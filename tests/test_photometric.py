@@ -18,7 +18,7 @@ START = se3.trans(0.05, -0.03, -1.2) @ se3.rpy(0.05, -0.04, 0.1)
 
 def _column_errors(n: int, sigma: float) -> np.ndarray:
     servo = IBVSPhotometric(cam, grid=n, sigma=sigma, pose0=START)
-    ep, f = servo.episodes, servo.task.features
+    ep, f = servo.episodes, servo.law.features
 
     def measure(T):
         obs = observe(ep, T, 0, False)[0]

@@ -18,10 +18,9 @@ from numpy.typing import NDArray
 from vsexp import rng, se3
 from vsexp.camera import CentralCamera
 from vsexp.control import kernels, metric_kernels
-from vsexp.control.depth import estimate_inverse_depth
-from vsexp.control.pbvs import pbvs_motion, solvepnp, track_pose
-from vsexp.control.solve import condition_number, pinv, pinv_apply, rowsum
-from vsexp.features.base import Observation, Stack
+from vsexp.control.law import Law
+from vsexp.control.solve import norm, rowsum
+from vsexp.features.base import Observation
 from vsexp.metrics import ENGINE_STATUSES, NAMES, fill_values
 from vsexp.targets import transform_plane
 
@@ -35,19 +34,13 @@ _IMAGE_NOISE_STREAM = 2  # noise on what rendering features measure (grey levels
 
 
 @dataclass(frozen=True)
-class Task:
-    """What a batch shares: the control law and the structure of its features.
+class Options:
+    """How a batch moves and what it keeps, whatever its law.
 
-    law: "ibvs" or "pbvs"; features: the stacked IBVS features (None for PBVS);
-    depth: "true", "constant" or "estimate"; jacobian: "current", "desired", "second_order" or
-    "mean"; motion: "exp" or "delta"; fov: "ignore" or "fail"; record_every: 0 for no history,
-    k to keep every k-th step (and each episode's last).
+    motion: "exp" or "delta"; fov: "ignore" or "fail"; record_every: 0 for no history, k to keep
+    every k-th step (and each episode's last).
     """
 
-    law: str = "ibvs"
-    features: Stack | None = None
-    depth: str = "true"
-    jacobian: str = "current"
     motion: str = "exp"
     fov: str = "ignore"
     record_every: int = 0
@@ -220,24 +213,11 @@ def observe(ep: Episodes, T_w_c: Array, k: int, noisy: bool, with_plane: bool = 
     return obs, view
 
 
-def desired_depth(task: Task, ep: Episodes) -> list | None:
-    """Depth information for the Jacobian at the desired features (None when unused)."""
-    if task.law != "ibvs" or task.jacobian == "current":
-        return None
-    if task.depth == "constant":
-        return task.features.depth_constant(ep.depth)
-    known = np.all(np.isfinite(ep.T_w_goal), axis=(1, 2))
-    T_goal = np.where(known[:, None, None], ep.T_w_goal, ep.T0)
-    return task.features.depth_true(observe(ep, T_goal, 0, False)[0])
+_norm = norm
 
-
-def _norm(x: Array) -> Array:
-    """Euclidean norm over the last axis, summed in a fixed order (see `solve.rowsum`)."""
-    return np.sqrt(rowsum(np.moveaxis(x * x, -1, 0)))
-
-
-def simulate(task: Task, ep: Episodes) -> EngineResult:
-    """Run every episode to its end; see the module docstring.
+def simulate(law: Law, ep: Episodes, options: Options = Options()) -> EngineResult:
+    """Run every episode to its end under the control law `law` (`vsexp.control.law`); see the
+    module docstring.
 
     Floating-point overflow and invalid operations are silenced here, for the run alone: an
     episode driven to extreme numbers (a gain of 1e300, noise of 1e300 px) gets non-finite
@@ -245,44 +225,33 @@ def simulate(task: Task, ep: Episodes) -> EngineResult:
     than printing numpy's warnings.
     """
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-        return _simulate(task, ep)
+        return _simulate(law, ep, options)
 
 
-def _simulate(task: Task, ep: Episodes) -> EngineResult:
-    B, N = ep.size, ep.P_w.shape[1]
+def _simulate(law: Law, ep: Episodes, opt: Options) -> EngineResult:
+    B = ep.size
     ep = replace(ep, cam=ep.cam.batch(B), cam_model=ep.cam_model.batch(B))
     noisy = bool(np.any(ep.sigma > 0))
     limit_speed = bool(np.any(np.isfinite(ep.vmax)))
-    with_plane = task.law == "ibvs" and task.features.uses_plane
-    with_image = task.law == "ibvs" and task.features.uses_image
-    niter_max = int(ep.niter.max())
     out = {"status": np.zeros(B, dtype=np.int64),
            **{name: np.full(B, fill, dtype=type(fill)) for name, fill in fill_values().items()}}
     pose_out = ep.T0.copy()
     history = History()
 
-    # the running episodes: their parameters `w` and their state `st`, both indexed afresh only
-    # when some episodes finish
-    idx = np.arange(B)
+    # the running episodes: their numbers `w`, the engine's accumulators `st` and the law's
+    # state, all indexed afresh only when some episodes finish
+    idx, w = np.arange(B), ep
     centroid = ep.P_w.mean(axis=1)
     st: dict[str, Array] = {
         "T": ep.T0.copy(), "centroid": centroid, "z0": _depth_along_axis(ep.T0, centroid),
         "path_length": np.zeros(B), "retreat": np.zeros(B), "min_depth": np.full(B, np.inf),
         "max_jcond": np.full(B, np.nan), "first_left_image": np.full(B, -1),
-        **_ImagePath.start(B), **_Jitter.start(B),
-        "depth_err": np.full(B, np.nan)}
-    if task.law == "ibvs" and task.jacobian != "current":
-        st["L_star"] = task.features.interaction(ep.s_star, desired_depth(task, ep), ep.cam_model)
-        if task.jacobian == "second_order":
-            st["pinv_star"] = pinv(st["L_star"])[0]
-    if task.depth == "estimate":
-        st["inv_z"] = np.broadcast_to(1.0 / ep.depth0[:, None], (B, N)).copy()
-    w = ep
+        **_ImagePath.start(B), **_Jitter.start(B), "depth_err": np.full(B, np.nan)}
+    state = law.start(ep, lambda T: observe(ep, T, 0, False)[0])
 
-    for k in range(niter_max + 1):
+    for k in range(int(ep.niter.max()) + 1):
         T = st["T"]
-        obs, view = observe(w, T, k, noisy, with_plane, with_image)
-        cm = w.cam_model
+        obs, view = observe(w, T, k, noisy, law.uses_plane, law.uses_image)
         Z = obs.P_c[..., 2]
         np.minimum(st["min_depth"], view.zmin, out=st["min_depth"])
         left = ~view.all_visible
@@ -291,42 +260,19 @@ def _simulate(task: Task, ep: Episodes) -> EngineResult:
                    out=st["retreat"])
         _ImagePath.step(st, view.uv, w, k)
 
-        # the error: features (IBVS) or remaining motion (PBVS)
-        if task.law == "ibvs":
-            s = task.features.measure(obs, cm)
-            e = task.features.error(w.s_star, s)
-            enorm = _norm(e)
-        else:
-            # st["T_c_g"] is last step's estimate carried through last step's motion
-            T_c_g = (solvepnp(w.P_g, obs.uv, cm.K) if k == 0 else
-                     track_pose(st["T_c_g"], w.P_g, obs.uv, cm, w.sigma))
-            motion, xi, v_pbvs = pbvs_motion(T_c_g, w.T_cd_g, w.gain[:, 0])
-            enorm = _norm(xi)
-
-        # which episodes end before moving
+        # the law's error, and which episodes end before moving
+        enorm = law.error(state, w, obs, k)
         end = np.where(k >= w.niter, MAX_ITER, RUNNING)
         end[enorm < w.eterm] = CONVERGED
-        if task.fov == "fail":
+        if opt.fov == "fail":
             end[left] = LEFT
         end[~np.isfinite(enorm)] = DIVERGED
         end[view.zmin <= 0] = BEHIND  # (a NaN depth is no evidence: that episode diverged)
 
-        # the commanded velocity
-        record = task.record_every > 0 and (k % task.record_every == 0 or np.any(end))
-        jcond = np.full(len(idx), np.nan)
-        if task.law == "ibvs":
-            depth = _depth_for_jacobian(task, w, obs, st.get("inv_z"))
-            L = task.features.interaction(s, depth, cm) if task.jacobian != "desired" else None
-            v, ratio = _ibvs_velocity(task, L, st.get("L_star"), st.get("pinv_star"), e)
-            v *= w.gain
-            singular = ~(ratio > w.cond_limit ** -2)
-            if record or k == 0:
-                jcond = condition_number(_jacobian_used(task, L, st.get("L_star")))
-                np.fmax(st["max_jcond"], jcond, out=st["max_jcond"])
-                singular |= jcond > w.cond_limit
-        else:
-            v = v_pbvs
-            singular = np.zeros(len(idx), dtype=bool)
+        # the commanded velocity, within the speed limit
+        record = opt.record_every > 0 and (k % opt.record_every == 0 or np.any(end))
+        v, singular, jcond = law.command(state, w, obs, exact=record or k == 0)
+        np.fmax(st["max_jcond"], jcond, out=st["max_jcond"])
         singular |= ~np.isfinite(v).all(axis=1)
         clipped = None
         if limit_speed:
@@ -339,38 +285,21 @@ def _simulate(task: Task, ep: Episodes) -> EngineResult:
         v[~moving] = 0.0
         _Jitter.step(st, v, moving)
 
-        # move
-        if task.law == "pbvs":
-            if task.motion == "exp":
-                D = np.where(moving[:, None, None], motion, np.eye(4))
-                if clipped is not None:  # vmax: the slowed motion where the speed was clipped
-                    slow = clipped & moving
-                    D[slow] = se3.exp(v[slow])
-            else:
-                D = se3.delta(v)
-            T_next = T @ D
-            # the estimate carried through the commanded motion: next step's prediction
-            st["T_c_g"] = se3.inv(D) @ T_c_g
-        elif task.motion == "exp":
+        # move: the law's own motion, or the exponential (or first-order delta) of v
+        D = law.motion(state, v, moving, clipped) if opt.motion == "exp" else se3.delta(v)
+        if D is None:
             T_next = np.empty(T.shape)
             kernels.compose_exp(kernels.c_array(T), kernels.c_array(v), T_next)
         else:
-            T_next = T @ se3.delta(v)
-        if task.depth == "estimate":
-            st["depth_err"] = np.max(np.abs(1.0 / st["inv_z"] - Z) / Z, axis=-1)
-            if "uv_prev" in st:
-                st["inv_z"] = estimate_inverse_depth(st["uv_prev"], obs.uv, st["v_prev"],
-                                                     cm.fpix, cm.u0, cm.v0, st["inv_z"])
-            st["uv_prev"], st["v_prev"] = obs.uv, v
+            T_next = T @ D
+        if (depth_err := law.depth_error(state, Z)) is not None:
+            st["depth_err"] = depth_err
+        law.moved(state, obs, v, D, w.cam_model)
         far = ~(_norm(T_next[:, :3, 3] - st["centroid"]) < w.diverge_limit)
         end[moving & far] = DIVERGED
         if record:
-            z_est = 1.0 / st["inv_z"] if "inv_z" in st else np.full_like(Z, np.nan)
-            # PBVS: the camera pose its estimate implies after the motion, T_w_g · (ᶜT̂_G)⁻¹
-            pose_est = (w.T_w_g @ se3.inv(st["T_c_g"]) if task.law == "pbvs" else
-                        np.full_like(T_next, np.nan))
-            history.add(idx, k, uv=obs.uv, pose=T_next, pose_est=pose_est, vel=v, enorm=enorm,
-                        jcond=jcond, z_true=Z, z_est=z_est, s=s if task.law == "ibvs" else xi)
+            history.add(idx, k, uv=obs.uv, pose=T_next, vel=v, enorm=enorm, jcond=jcond,
+                        z_true=Z, **law.trace(state, w, Z, T_next))
         st["path_length"] += _norm(T_next[:, :3, 3] - T[:, :3, 3])
         st["T"] = T_next
 
@@ -386,7 +315,7 @@ def _simulate(task: Task, ep: Episodes) -> EngineResult:
             out["vel_jitter_t"][d], out["vel_jitter_r"][d] = _Jitter.result(st, done)
             pose_out[d] = T_next[done]
             keep = ~done
-            idx, w = idx[keep], _subset(w, keep)
+            idx, w, state = idx[keep], _subset(w, keep), state.take(keep)
             st = {name: value[keep] for name, value in st.items()}
         if len(idx) == 0:
             break
@@ -466,38 +395,6 @@ class _Jitter:
 def _dot(a: Array, b: Array) -> Array:
     """Row-wise dot product of (B, m) arrays, summed in a fixed order (see `solve.rowsum`)."""
     return rowsum(np.moveaxis(a * b, -1, 0))
-
-
-def _depth_for_jacobian(task: Task, ep: Episodes, obs: Observation, inv_z: Array | None):
-    if task.depth == "true":
-        return task.features.depth_true(obs)
-    if task.depth == "estimate":  # the point-feature estimator: one feature, its 1/Z (B, N)
-        return [inv_z]
-    return task.features.depth_constant(ep.depth)
-
-
-def _jacobian_used(task: Task, L, L_star) -> Array:
-    """The interaction matrix (B, m, 6) the law inverts this step, whose condition number the
-    summary reports: the current or the desired one, the mean of the two for "mean", and the
-    current one for "second_order" (the desired one's pseudo-inverse is fixed for the episode)."""
-    if task.jacobian == "desired":
-        return L_star
-    if task.jacobian == "mean":
-        return 0.5 * (L + L_star)
-    return L
-
-
-def _ibvs_velocity(task: Task, L, L_star, pinv_star, e: Array) -> tuple[Array, Array]:
-    """pinv(J) e for the Jacobian choice, before the gain, and the conditioning indicator."""
-    if task.jacobian == "current":
-        return pinv_apply(L, e)
-    if task.jacobian == "desired":
-        return pinv_apply(L_star, e)
-    if task.jacobian == "mean":
-        return pinv_apply(0.5 * (L + L_star), e)
-    v, ratio = pinv_apply(L, e)
-    v_star = kernels.products(pinv_star.transpose(1, 2, 0), e.T[None])[:, 0].T
-    return 0.5 * (v + v_star), ratio
 
 
 def _pose_error(T: Array, T_goal: Array) -> tuple[Array, Array]:

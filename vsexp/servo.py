@@ -1,6 +1,7 @@
 """A notebook API that reads like the chapter: `IBVS(cam, pose0=..., pstar=...).run()`.
 
-Each constructor assembles a `Task` (structure) and `Episodes` (numbers) for the engine. A pose0
+Each constructor assembles a control law (structure: `vsexp.control.law`) and `Episodes`
+(numbers) for the engine. A pose0
 of shape (B, 4, 4) runs B episodes at once, and every result field gains a leading B axis.
 """
 
@@ -15,8 +16,9 @@ from numpy.typing import ArrayLike, NDArray
 
 from vsexp import se3, targets
 from vsexp.camera import CentralCamera
-from vsexp.control.pbvs import solvepnp
-from vsexp.engine import STATUSES, EngineResult, Episodes, Task, observe, simulate
+from vsexp.control.ibvs import IBVSLaw
+from vsexp.control.pbvs import PBVSLaw, solvepnp
+from vsexp.engine import STATUSES, EngineResult, Episodes, Options, observe, simulate
 from vsexp.errors import Source, SpecError, VsexpError
 from vsexp.features import Stack
 from vsexp.features.registry import feature_type
@@ -206,11 +208,11 @@ def _per_episode(value, B: int, width: int | None = None) -> Array:
 class Servo:
     """A configured set of episodes; `.run()` simulates them."""
 
-    def __init__(self, task: Task, episodes: Episodes, batched: bool):
-        self.task, self.episodes, self.batched = task, episodes, batched
+    def __init__(self, law, episodes: Episodes, options: Options, batched: bool):
+        self.law, self.episodes, self.options, self.batched = law, episodes, options, batched
 
     def run(self) -> Result:
-        return Result(simulate(self.task, self.episodes), self.batched)
+        return Result(simulate(self.law, self.episodes, self.options), self.batched)
 
 
 def _depth_setting(depth, B: int, N: int, batched: bool) -> tuple[str, Array | None]:
@@ -287,8 +289,11 @@ def build(law: str, cam: CentralCamera, P_g: ArrayLike, pose0: ArrayLike, *,
         raise ArgumentError("P", "target.points", PLANE_PROBLEM.format(law=law))
     plane_w = None if np.all(np.isnan(planes)) else targets.transform_plane(planes, T_w_g)
     depth_mode, depth_values = _depth_setting(depth, B, N, batched)
-    task = Task(law="pbvs" if law == "pbvs" else "ibvs", features=features, depth=depth_mode,
-                jacobian=jacobian, motion=motion, fov=fov, record_every=_record_every(record))
+    options = Options(motion=motion, fov=fov, record_every=_record_every(record))
+    if features is None:
+        control = PBVSLaw()
+    else:
+        control = IBVSLaw(features, jacobian, feature_type(law).depth_source(depth_mode))
 
     # the goal: the desired camera pose in the world and the desired view of the target
     if pstar is not None:
@@ -314,7 +319,7 @@ def build(law: str, cam: CentralCamera, P_g: ArrayLike, pose0: ArrayLike, *,
         obs.uv = uv_star  # the desired view is the desired image, as given or projected
         with np.errstate(over="ignore", invalid="ignore"):  # non-finite: the episode's status
             ep.s_star = features.measure(obs, ep.cam_model)
-    return Servo(task, ep, batched)
+    return Servo(control, ep, options, batched)
 
 
 def IBVS(cam: CentralCamera, P: ArrayLike | None = None, pose0: ArrayLike | None = None,

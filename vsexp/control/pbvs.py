@@ -11,12 +11,15 @@ and solved afresh by `solvePnP` wherever the refined pose still explains the poi
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from numpy.typing import NDArray
 
 from vsexp import se3
 from vsexp.camera import CentralCamera, point_jacobian
-from vsexp.control.solve import pinv_apply, rowsum
+from vsexp.control.solve import norm, pinv_apply, rowsum
+from vsexp.features.depth import Batch
 
 Array = NDArray[np.float64]
 
@@ -142,3 +145,57 @@ def pbvs_motion(T_c_g: Array, T_cd_g: Array, gain: Array) -> tuple[Array, Array,
     if np.any(folded):
         w[folded] = se3.rotvec(motion[folded])
     return motion, xi, se3.log(motion, w=w)
+
+
+@dataclass
+class PBVSState(Batch):
+    """Per episode: the estimate of the goal's pose ᶜT_G (B, 4, 4) (after `moved`, carried
+    through the step's motion: the next step's prediction), and this step's motion (B, 4, 4),
+    remaining-motion twist ξ_Δ (B, 6) and velocity (B, 6), set by `error`."""
+
+    T_c_g: Array | None = None
+    motion: Array | None = None
+    xi: Array | None = None
+    v: Array | None = None
+
+
+class PBVSLaw:
+    """PBVS with the pose estimator of this module: `solvepnp` at step 0, then `track_pose`
+    from the estimate carried through each step's motion."""
+
+    uses_plane = uses_image = False
+
+    def start(self, ep, look) -> PBVSState:
+        return PBVSState()
+
+    def error(self, state: PBVSState, ep, obs, k: int) -> Array:
+        cm = ep.cam_model
+        state.T_c_g = (solvepnp(ep.P_g, obs.uv, cm.K) if k == 0 else
+                       track_pose(state.T_c_g, ep.P_g, obs.uv, cm, ep.sigma))
+        state.motion, state.xi, state.v = pbvs_motion(state.T_c_g, ep.T_cd_g, ep.gain[:, 0])
+        return norm(state.xi)
+
+    def command(self, state: PBVSState, ep, obs, exact: bool):
+        B = len(state.v)
+        return state.v, np.zeros(B, dtype=bool), np.full(B, np.nan)
+
+    def motion(self, state: PBVSState, v: Array, moving, clipped) -> Array:
+        """The fractional move itself where the camera moves (the identity elsewhere); with
+        vmax, the slowed motion exp(v) where the speed was clipped."""
+        D = np.where(moving[:, None, None], state.motion, np.eye(4))
+        if clipped is not None:
+            slow = clipped & moving
+            D[slow] = se3.exp(v[slow])
+        return D
+
+    def moved(self, state: PBVSState, obs, v, D, cam) -> None:
+        # the estimate carried through the commanded motion: next step's prediction
+        state.T_c_g = se3.inv(D) @ state.T_c_g
+
+    def depth_error(self, state, Z) -> None:
+        return None
+
+    def trace(self, state: PBVSState, ep, Z: Array, T_next: Array) -> dict[str, Array]:
+        # the camera pose the estimate implies after the motion, T_w_g · (ᶜT̂_G)⁻¹
+        return {"s": state.xi, "z_est": np.full_like(Z, np.nan),
+                "pose_est": ep.T_w_g @ se3.inv(state.T_c_g)}

@@ -79,3 +79,8 @@ def condition_number(J: Array) -> Array:
     sv = np.linalg.svd(np.where(finite[:, None, None], J, 0.0), compute_uv=False)
     with np.errstate(divide="ignore", invalid="ignore"):
         return np.where(finite, sv[:, 0] / sv[:, -1], np.inf)
+
+
+def norm(x: Array) -> Array:
+    """Euclidean norm over the last axis, summed in a fixed order (see `rowsum`)."""
+    return np.sqrt(rowsum(np.moveaxis(x * x, -1, 0)))

@@ -115,7 +115,10 @@ class FeatureType:
     interaction matrix uses the target's plane; depth_sources: `controller.depth` mode -> the
     depth source class (`features.depth`); settings: the `Param` rows it adds (their
     `used_by` defaults to this type alone); image_points: its features are the target points'
-    pixels, so `desired.pstar` and `target.subset` apply; rank: its place in listings.
+    pixels, so `desired.pstar` and `target.subset` apply; rank: its place in listings;
+    fd_tolerance: how far (relative, per column of L) its interaction matrix may be from central
+    differences of its own `measure` at its default settings (`tests/test_contract.py`):
+    round-off for an analytic matrix, more where the matrix is itself an estimate.
     """
 
     name: str
@@ -130,6 +133,7 @@ class FeatureType:
     image_points: bool = False
     rank: int = 100
     doc: str = ""
+    fd_tolerance: float = 1e-6
 
     def depth_source(self, mode: str):
         """The depth source object for `controller.depth`'s mode ("true", "constant", ...)."""

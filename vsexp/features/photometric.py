@@ -165,4 +165,7 @@ FEATURE = FeatureType(
     name=_TYPE, rank=4, build=_build, settings=SETTINGS,
     min_points=(1, "the target's plane carries the texture"),
     default_gain=0.3, default_eterm=1e-3, needs_plane=True,
+    # the gradient is estimated from the 24 x 24 samples themselves: about a third off per column
+    # at the default grid, and closer as the grid is refined (tests/test_photometric.py)
+    fd_tolerance=0.4,
     doc="the image intensities at a grid of pixels (Sect. 15.3.3)")

@@ -1,0 +1,140 @@
+"""Image-based visual servoing as a law object (Eq. 15.11): v = λ J⁺ e for stacked features.
+
+The law holds the features (`features.base.Stack`, from the registry), a Jacobian policy (where
+the interaction matrix is evaluated: `JACOBIANS`) and a depth source (`features.depth`, or the
+point features' estimator). It never names a feature type.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from vsexp.control import kernels
+from vsexp.control.solve import condition_number, norm, pinv, pinv_apply
+from vsexp.features.base import Observation, Stack
+from vsexp.features.depth import Batch
+
+Array = NDArray[np.float64]
+
+
+class Current:
+    """J = L(s, Z): the interaction matrix at the current features (the chapter's default)."""
+
+    name, current, desired = "current", True, False
+
+    def velocity(self, L, L_star, pinv_star, e):
+        return pinv_apply(L, e)
+
+    def used(self, L, L_star):
+        return L
+
+
+class Desired(Current):
+    """J = L(s*, Z*): fixed at the goal for the whole episode."""
+
+    name, current, desired = "desired", False, True
+
+    def velocity(self, L, L_star, pinv_star, e):
+        return pinv_apply(L_star, e)
+
+    def used(self, L, L_star):
+        return L_star
+
+
+class Mean(Current):
+    """J = (L + L*) / 2 (Malis 2004)."""
+
+    name, current, desired = "mean", True, True
+
+    def velocity(self, L, L_star, pinv_star, e):
+        return pinv_apply(0.5 * (L + L_star), e)
+
+    def used(self, L, L_star):
+        return 0.5 * (L + L_star)
+
+
+class SecondOrder(Current):
+    """v = (L⁺ + L*⁺) e / 2 (Eq. 15.12); the condition number reported is the current one's
+    (the desired pseudo-inverse is fixed for the episode)."""
+
+    name, current, desired = "second_order", True, True
+
+    def velocity(self, L, L_star, pinv_star, e):
+        v, ratio = pinv_apply(L, e)
+        v_star = kernels.products(pinv_star.transpose(1, 2, 0), e.T[None])[:, 0].T
+        return 0.5 * (v + v_star), ratio
+
+
+JACOBIANS = {p.name: p for p in (Current, Desired, Mean, SecondOrder)}
+"""`controller.jacobian` -> its policy."""
+
+
+@dataclass
+class IBVSState(Batch):
+    """Per episode: the desired interaction matrix (B, m, 6) and, for second order, its
+    pseudo-inverse (B, 6, m) (None where the policy needs neither); the depth source's state;
+    this step's features s and error e (B, m), set by `error`."""
+
+    L_star: Array | None = None
+    pinv_star: Array | None = None
+    depth: Batch | None = None
+    s: Array | None = None
+    e: Array | None = None
+
+
+class IBVSLaw:
+    """IBVS on `features` with a Jacobian policy (a `JACOBIANS` name) and a depth source."""
+
+    def __init__(self, features: Stack, jacobian: str, depth: Any):
+        self.features, self.policy, self.depth = features, JACOBIANS[jacobian](), depth
+        self.uses_plane, self.uses_image = features.uses_plane, features.uses_image
+
+    def start(self, ep, look: Callable[[Array], Observation]) -> IBVSState:
+        state = IBVSState(depth=self.depth.start(ep))
+        if self.policy.desired:
+            def goal_view():
+                known = np.all(np.isfinite(ep.T_w_goal), axis=(1, 2))
+                return look(np.where(known[:, None, None], ep.T_w_goal, ep.T0))
+            depth = self.depth.desired(self.features, ep, goal_view)
+            state.L_star = self.features.interaction(ep.s_star, depth, ep.cam_model)
+            if isinstance(self.policy, SecondOrder):
+                state.pinv_star = pinv(state.L_star)[0]
+        return state
+
+    def error(self, state: IBVSState, ep, obs: Observation, k: int) -> Array:
+        state.s = self.features.measure(obs, ep.cam_model)
+        state.e = self.features.error(ep.s_star, state.s)
+        return norm(state.e)
+
+    def command(self, state: IBVSState, ep, obs: Observation, exact: bool):
+        L = None
+        if self.policy.current:
+            depth = self.depth.current(self.features, obs, ep, state.depth)
+            L = self.features.interaction(state.s, depth, ep.cam_model)
+        v, ratio = self.policy.velocity(L, state.L_star, state.pinv_star, state.e)
+        v *= ep.gain
+        singular = ~(ratio > ep.cond_limit ** -2)
+        jcond = np.full(len(v), np.nan)
+        if exact:
+            jcond = condition_number(self.policy.used(L, state.L_star))
+            singular |= jcond > ep.cond_limit
+        return v, singular, jcond
+
+    def motion(self, state, v, moving, clipped) -> None:
+        return None
+
+    def moved(self, state: IBVSState, obs: Observation, v: Array, D, cam) -> None:
+        self.depth.update(state.depth, obs, v, cam)
+
+    def depth_error(self, state: IBVSState, Z: Array) -> Array | None:
+        return self.depth.error(state.depth, Z)
+
+    def trace(self, state: IBVSState, ep, Z: Array, T_next: Array) -> dict[str, Array]:
+        z_est = self.depth.estimate(state.depth)
+        return {"s": state.s, "z_est": np.full_like(Z, np.nan) if z_est is None else z_est,
+                "pose_est": np.full_like(T_next, np.nan)}
