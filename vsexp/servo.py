@@ -15,14 +15,17 @@ import pandas as pd
 from numpy.typing import ArrayLike, NDArray
 
 from vsexp import se3, targets
+from vsexp.assembly import assemble
 from vsexp.camera import CentralCamera
-from vsexp.control.ibvs import IBVSLaw
-from vsexp.control.pbvs import PBVSLaw, solvepnp
-from vsexp.engine import STATUSES, EngineResult, Episodes, Options, observe, simulate
+from vsexp.engine import STATUSES, EngineResult, Episodes, Options, simulate
 from vsexp.errors import Source, SpecError, VsexpError
-from vsexp.features import Stack
-from vsexp.features.registry import feature_type
-from vsexp.laws import PLANE_PROBLEM, depth_problem, points_problem, takes_image_points
+from vsexp.laws import (
+    PLANE_PROBLEM,
+    depth_problem,
+    needs_plane,
+    points_problem,
+    takes_image_points,
+)
 from vsexp.metrics import NAMES
 from vsexp.params import DEFAULT_ETERM, DEFAULT_GAIN, defaults
 from vsexp.spec import check_value
@@ -231,22 +234,6 @@ def _depth_setting(depth, B: int, N: int, batched: bool) -> tuple[str, Array | N
     return "constant", np.broadcast_to(d, (B, N)).copy()
 
 
-def _record_every(record: str | int) -> int:
-    return {"none": 0, "full": 1}[record] if isinstance(record, str) else int(record)
-
-
-def _features(law: str, N: int, photometric: dict | None = None) -> Stack | None:
-    """The stacked features of an IBVS feature type, built by its registry entry from the
-    settings (None for PBVS)."""
-    kind = feature_type(law)
-    if kind is None:
-        return None
-    settings = defaults()
-    names = {"n": "grid", "region": "region", "sigma": "sigma", "texture": "texture"}
-    settings.update({f"photometric.{names[k]}": v for k, v in (photometric or {}).items()})
-    return kind.build(settings, N)
-
-
 def build(law: str, cam: CentralCamera, P_g: ArrayLike, pose0: ArrayLike, *,
           target_pose: ArrayLike | None = None, posef: ArrayLike | None = None,
           pstar: ArrayLike | None = None, gain=None, depth=None, depth0=1.0,
@@ -261,11 +248,15 @@ def build(law: str, cam: CentralCamera, P_g: ArrayLike, pose0: ArrayLike, *,
     in the goal frame, placed in the world by target_pose (default identity). posef: desired
     pose of the goal seen from the camera, Cd_T_G (default SE3(0, 0, 1)); pstar instead gives
     the desired image points (point IBVS). Every numeric argument may be per episode (a leading
-    B axis); a 6-vector gain is the diagonal gain of every episode.
+    B axis); a 6-vector gain is the diagonal gain of every episode. model: the controller's
+    camera model, differing from cam in f and the principal point only.
 
-    Raises ArgumentError (a ValueError) for a setting that an experiment file would be refused
-    for, with the spec's message. Whatever it accepts, one episode's numbers decide that episode
-    alone: a non-finite target point ends its own episode (`diverged`), never the batch.
+    The arguments become a table of settings, one row per episode, that
+    `vsexp.assembly.assemble` turns into the engine's law and episodes, as it does for the
+    runner. Raises ArgumentError (a ValueError) for a setting that an experiment file would be
+    refused for, with the spec's message. Whatever it accepts, one episode's numbers decide
+    that episode alone: a non-finite target point ends its own episode (`diverged`), never the
+    batch.
     """
     T0, batched = _batch_poses(pose0)
     B = len(T0)
@@ -277,49 +268,52 @@ def build(law: str, cam: CentralCamera, P_g: ArrayLike, pose0: ArrayLike, *,
                     jacobian=jacobian, vmax=vmax, motion=motion, fov=fov, noise=noise,
                     record=record, cond_limit=cond_limit, diverge_limit=diverge_limit,
                     pstar=pstar)
-    T_w_g = np.broadcast_to(np.eye(4) if target_pose is None else np.asarray(target_pose, float),
-                            (B, 4, 4)).copy()
-    P_w = P_g @ np.swapaxes(T_w_g[:, :3, :3], -1, -2) + T_w_g[:, None, :3, 3]
-    model = cam if model is None else model
-    features = _features(law, N, photometric)
-    # each episode's own plane: a non-finite target ends only its own episode (NaN plane)
     planes = targets.planes_of(P_g)
-    if features is not None and features.uses_plane and \
-            np.any(np.isnan(planes[:, 0]) & np.all(np.isfinite(P_g), axis=(1, 2))):
+    if needs_plane(law) and np.any(np.isnan(planes[:, 0]) & np.all(np.isfinite(P_g), axis=(1, 2))):
         raise ArgumentError("P", "target.points", PLANE_PROBLEM.format(law=law))
-    plane_w = None if np.all(np.isnan(planes)) else targets.transform_plane(planes, T_w_g)
+    cam_b = cam.batch(B)
+    model_b = cam_b if model is None else model.batch(B)
+    if not (np.array_equal(model_b.rho, cam_b.rho) and np.array_equal(model_b.width, cam_b.width)
+            and np.array_equal(model_b.height, cam_b.height)):
+        raise ArgumentError("model", "model.f", "the controller's camera model may differ from "
+                            "the camera in f and the principal point only, not in pixel pitch "
+                            "or resolution")
     depth_mode, depth_values = _depth_setting(depth, B, N, batched)
-    options = Options(motion=motion, fov=fov, record_every=_record_every(record))
-    if features is None:
-        control = PBVSLaw()
-    else:
-        control = IBVSLaw(features, jacobian, feature_type(law).depth_source(depth_mode))
 
-    # the goal: the desired camera pose in the world and the desired view of the target
+    def rows(values) -> list:
+        """One cell per episode: the rows of a (B, ...) array."""
+        return list(values)
+
+    T_w_g = np.broadcast_to(np.eye(4) if target_pose is None else np.asarray(target_pose, float),
+                            (B, 4, 4))
+    settings = {
+        "controller.type": law, "target.type": "points", "target.points": rows(P_g),
+        "target.pose": rows(T_w_g), "initial.pose": rows(T0),
+        "camera.f": cam_b.f, "camera.rho": cam_b.rho, "camera.width": cam_b.width,
+        "camera.height": cam_b.height, "camera.u0": cam_b.u0, "camera.v0": cam_b.v0,
+        "model.f": model_b.f, "model.u0": model_b.u0, "model.v0": model_b.v0,
+        "controller.gain": rows(_per_episode(gain, B, 6)),
+        "controller.depth": depth_mode if depth_values is None else rows(depth_values),
+        "controller.depth0": _per_episode(depth0, B), "controller.eterm": _per_episode(eterm, B),
+        "controller.niter": np.broadcast_to(np.asarray(niter, dtype=np.int64), (B,)),
+        "controller.jacobian": jacobian, "controller.vmax": _per_episode(vmax, B),
+        "controller.motion": motion, "controller.fov": fov,
+        "controller.cond_limit": _per_episode(cond_limit, B),
+        "controller.diverge_limit": _per_episode(diverge_limit, B),
+        "noise.sigma": _per_episode(noise, B), "record.history": record}
     if pstar is not None:
-        uv_star = np.broadcast_to(np.asarray(pstar, dtype=float), (B, N, 2)).copy()
-        T_c_w = solvepnp(P_w, uv_star, np.broadcast_to(cam.K, (B, 3, 3)))
-        T_w_goal, T_cd_g = se3.inv(T_c_w), T_c_w @ T_w_g
+        settings["desired.pstar"] = rows(np.broadcast_to(np.asarray(pstar, float), (B, N, 2)))
     else:
-        T_cd_g = np.broadcast_to(se3.trans(0, 0, 1) if posef is None else
-                                 np.asarray(posef, float), (B, 4, 4)).copy()
-        T_w_goal = T_w_g @ se3.inv(T_cd_g)
-        uv_star = cam.project(P_w, pose=T_w_goal)[0]
-    ep = Episodes(
-        P_w=P_w, P_g=P_g, plane_w=plane_w, T0=T0, cam=cam.batch(B), cam_model=model.batch(B),
-        gain=_per_episode(gain, B, 6), vmax=_per_episode(vmax, B), eterm=_per_episode(eterm, B),
-        niter=np.broadcast_to(np.asarray(niter, dtype=np.int64), (B,)).copy(),
-        sigma=_per_episode(noise, B),
-        seeds=np.broadcast_to(np.asarray(seed, dtype=np.uint64), (B,)).copy(),
-        cond_limit=_per_episode(cond_limit, B), diverge_limit=_per_episode(diverge_limit, B),
-        uv_star=uv_star, T_w_goal=T_w_goal, T_cd_g=T_cd_g, depth=depth_values,
-        depth0=_per_episode(depth0, B), T_w_g=T_w_g)
-    if features is not None:
-        obs = observe(ep, T_w_goal, 0, noisy=False)[0]
-        obs.uv = uv_star  # the desired view is the desired image, as given or projected
-        with np.errstate(over="ignore", invalid="ignore"):  # non-finite: the episode's status
-            ep.s_star = features.measure(obs, ep.cam_model)
-    return Servo(control, ep, options, batched)
+        settings["desired.pose"] = rows(np.broadcast_to(
+            se3.trans(0, 0, 1) if posef is None else np.asarray(posef, float), (B, 4, 4)))
+    names = {"n": "grid", "region": "region", "sigma": "sigma", "texture": "texture"}
+    settings.update({f"photometric.{names[k]}": v for k, v in (photometric or {}).items()})
+    columns = {k: [v] * B for k, v in defaults().items()}
+    columns.update({k: v if isinstance(v, list | np.ndarray) else [v] * B
+                    for k, v in settings.items()})  # per episode, or one value for all
+    table = pd.DataFrame(columns)
+    a = assemble(table, np.broadcast_to(np.asarray(seed, dtype=np.uint64), (B,)))
+    return Servo(a.law, a.episodes, a.options, batched)
 
 
 def IBVS(cam: CentralCamera, P: ArrayLike | None = None, pose0: ArrayLike | None = None,
