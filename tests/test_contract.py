@@ -6,6 +6,8 @@ batch against one-by-one runs and bit identity across batch cuts, NaN safety (a 
 ends alone, the others as without it), and every depth source it declares.
 """
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
@@ -39,12 +41,12 @@ def _same(a, b) -> None:
     np.testing.assert_array_equal(a.pose, b.pose)
 
 
-def _concat(results):
-    class Joined:
-        status = np.concatenate([r.status for r in results])
-        metrics = {n: np.concatenate([r.metrics[n] for r in results]) for n in results[0].metrics}
-        pose = np.concatenate([r.pose for r in results])
-    return Joined
+def _concat(results) -> SimpleNamespace:
+    """Engine results one after the other, as one."""
+    return SimpleNamespace(
+        status=np.concatenate([r.status for r in results]),
+        metrics={n: np.concatenate([r.metrics[n] for r in results]) for n in results[0].metrics},
+        pose=np.concatenate([r.pose for r in results]))
 
 
 @pytest.mark.parametrize("name", FEATURES)

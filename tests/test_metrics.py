@@ -24,7 +24,7 @@ def test_every_layer_has_exactly_the_declared_columns():
     result = IBVS(cam, record="none").run()
     assert tuple(result.engine.metrics) == names
     assert tuple(result.summary.columns) == metrics.RUN_COLUMNS
-    assert [n for n, _ in store.RUN_METRICS] == ["status", *names, "message"]
+    assert [n for n, _ in store.RUN_METRICS] == ["status", *names, "message", *metrics.GOAL_NAMES]
     assert names == expect.METRIC_COLUMNS
     assert names == plotspec.METRICS
     assert tuple(frame.METRIC_LABELS) == (*names, "status")
@@ -45,7 +45,7 @@ def test_the_existing_columns_keep_their_stored_order():
     before = ("steps", "final_enorm", "final_err_px", "pose_err_t", "pose_err_r", "path_length",
               "retreat", "min_depth", "max_jcond", "first_left_image")
     assert metrics.NAMES[:len(before)] == before
-    assert store.SCHEMA_VERSION == 3
+    assert store.SCHEMA_VERSION == 4
 
 
 def test_the_engine_statuses_are_the_declared_ones():

@@ -19,7 +19,7 @@ import pandas as pd
 from vsexp.assembly import assemble, cameras, unset
 from vsexp.camera import CentralCamera
 from vsexp.engine import simulate
-from vsexp.metrics import INT_METRICS, RUN_COLUMNS, fill_values
+from vsexp.metrics import INT_METRICS, RUN_COLUMNS, fill_values, goal_fill
 from vsexp.params import defaults
 from vsexp.servo import Result, history_frame
 
@@ -95,6 +95,9 @@ def run_chunk(episodes: pd.DataFrame | list[dict[str, Any]], seeds: Sequence[int
     runs, order, traces = [], [], []
     for members in groups.values():
         r, t = _run_structure(table.iloc[members].reset_index(drop=True), seeds[members])
+        for name, fill in goal_fill().items():  # rows without a goal (the flow field)
+            if name not in r:
+                r[name] = [fill] * len(r)
         runs.append(r[list(RUN_COLUMNS)].reset_index(drop=True))
         order.extend(members)
         if len(t):

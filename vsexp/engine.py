@@ -115,7 +115,8 @@ class History:
 @dataclass
 class EngineResult:
     """The status and every metric of `vsexp.metrics.METRICS` per episode (arrays of shape
-    (B,)), the final camera poses (B, 4, 4) and the recorded history.
+    (B,)), the final camera poses (B, 4, 4), the recorded history, and the goal: the desired
+    camera poses (B, 4, 4) and desired image points of the target points (B, N, 2).
 
     `metrics` holds one array per metric name, in the declared order; each is also an attribute
     (`result.steps`, `result.final_err_px`). final_enorm is the law's own error norm as the
@@ -131,6 +132,8 @@ class EngineResult:
     metrics: dict[str, NDArray]
     pose: Array
     history: dict[str, NDArray]
+    goal_pose: Array | None = None
+    uv_star: Array | None = None
 
     def __getattr__(self, name: str) -> NDArray:
         metrics = self.__dict__.get("metrics") or {}
@@ -325,7 +328,7 @@ def _simulate(law: Law, ep: Episodes, opt: Options) -> EngineResult:
     out["final_err_px"] = np.max(_norm(final_uv - ep.uv_star), axis=-1)
     out["pose_err_t"], out["pose_err_r"] = _pose_error(pose_out, ep.T_w_goal)
     return EngineResult(out.pop("status"), {name: out[name] for name in NAMES}, pose_out,
-                        history.arrays())
+                        history.arrays(), ep.T_w_goal, ep.uv_star)
 
 
 class _ImagePath:

@@ -105,8 +105,35 @@ METRICS: tuple[Metric, ...] = (
 NAMES = tuple(m.name for m in METRICS)
 """The metric columns, in stored order."""
 BY_NAME = {m.name: m for m in METRICS}
-RUN_COLUMNS = ("status", *NAMES)
-"""What the engine summarises per episode: the status, then every metric."""
+
+
+@dataclass(frozen=True)
+class GoalColumn:
+    """One value of a runs row about the episode's goal, as the engine computed it (so the
+    report need not re-project geometry): dtype "float64" or "list<float64>" (one value per
+    target point)."""
+
+    name: str
+    dtype: str
+    unit: str
+    doc: str
+
+
+_GOAL_POSE = "the desired camera pose T_w_goal (world-from-camera) as SE3(x,y,z)*SE3.RPY(r,p,y)"
+GOAL: tuple[GoalColumn, ...] = (
+    *(GoalColumn(f"goal_{part}", "float64", unit, f"{part} of {_GOAL_POSE}; NaN where unknown")
+      for part, unit in (("x", "m"), ("y", "m"), ("z", "m"), ("roll", "rad"),
+                         ("pitch", "rad"), ("yaw", "rad"))),
+    GoalColumn("star_u", "list<float64>", "px",
+               "desired image u of each target point the law servoes on (given by "
+               "desired.pstar, or projected at the desired pose)"),
+    GoalColumn("star_v", "list<float64>", "px", "desired image v of each target point"),
+)
+"""The goal columns of a runs row, after the metrics (and after `message` in the store)."""
+GOAL_NAMES = tuple(c.name for c in GOAL)
+
+RUN_COLUMNS = ("status", *NAMES, *GOAL_NAMES)
+"""What the engine summarises per episode: the status, every metric, then the goal."""
 INT_METRICS = tuple(m.name for m in METRICS if m.dtype == "int64")
 LOG_METRICS = tuple(m.name for m in METRICS if m.log)
 
@@ -114,3 +141,9 @@ LOG_METRICS = tuple(m.name for m in METRICS if m.log)
 def fill_values() -> dict[str, float | int]:
     """Each metric's value where it is not defined (a row the engine did not simulate)."""
     return {m.name: m.fill for m in METRICS}
+
+
+def goal_fill() -> dict[str, float | None]:
+    """Each goal column's value where there is no goal (a flow-field row): NaN, or None for a
+    list column."""
+    return {c.name: None if c.dtype.startswith("list") else float("nan") for c in GOAL}

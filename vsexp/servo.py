@@ -132,9 +132,14 @@ class Result:
 
     @property
     def summary(self) -> pd.DataFrame:
-        """One row per episode: the status and every metric of `vsexp.metrics`, in order."""
+        """One row per episode: the status, every metric of `vsexp.metrics`, in order, and the
+        goal columns (`metrics.GOAL`)."""
         e = self.engine
-        return pd.DataFrame({"status": e.status_names, **{n: e.metrics[n] for n in NAMES}})
+        goal = se3.to_xyzrpy(e.goal_pose)
+        return pd.DataFrame({"status": e.status_names, **{n: e.metrics[n] for n in NAMES},
+                             **{f"goal_{p}": goal[:, i] for i, p in enumerate(POSE_COLUMNS)},
+                             "star_u": list(e.uv_star[..., 0]),
+                             "star_v": list(e.uv_star[..., 1])})
 
     @cached_property
     def history(self) -> dict[str, Array]:

@@ -42,11 +42,12 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from vsexp.errors import VsexpError
-from vsexp.metrics import METRICS
+from vsexp.metrics import GOAL, METRICS
 
-SCHEMA_VERSION = 3
+SCHEMA_VERSION = 4
 """Version of the runs and traces schemas; bump when adding columns (never remove or retype).
-3: the image-path, overshoot, velocity-jitter, excursion and depth-estimate metrics."""
+3: the image-path, overshoot, velocity-jitter, excursion and depth-estimate metrics.
+4: the goal columns (`metrics.GOAL`): the desired camera pose's parts and image points."""
 
 METADATA_KEY = b"vsexp"
 
@@ -61,8 +62,11 @@ RUN_METRICS: list[tuple[str, pa.DataType]] = [
     ("status", pa.string()),
     *((m.name, pa.from_numpy_dtype(np.dtype(m.dtype))) for m in METRICS),
     ("message", pa.string()),
+    *((c.name, pa.list_(pa.float64()) if c.dtype.startswith("list") else pa.float64())
+      for c in GOAL),
 ]
-"""The status, every metric of `vsexp.metrics` (in its order) and a failed chunk's message."""
+"""The status, every metric of `vsexp.metrics` (in its order), a failed chunk's message, and
+the goal columns (`metrics.GOAL`)."""
 TRACE_SCALARS = ("enorm", "jcond", "vx", "vy", "vz", "wx", "wy", "wz",
                  "x", "y", "z", "roll", "pitch", "yaw",
                  "est_x", "est_y", "est_z", "est_roll", "est_pitch", "est_yaw")
