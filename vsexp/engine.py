@@ -1,10 +1,13 @@
 """The vectorised servo loop: B episodes step in lock-step on arrays with the episode axis first.
 
-Each step measures the target through the true camera (plus each episode's own noise),
-checks the termination conditions, computes the commanded velocity with the controller's camera
-model, and moves the camera. Episodes that finish leave the working set (their final state is
-written out), so the cost of a step follows the episodes still running; nothing branches on one
-episode's values, and no failure raises: it ends that episode with a status.
+Each step observes the target through the true camera (plus each episode's own noise), asks
+the control law (`vsexp.control.law`: IBVS on any registered features, PBVS) for its error and
+commanded velocity, applies the speed limit, moves the camera (the law's own motion or the
+exponential of the velocity), lets the law learn from the step, updates the metrics and the
+statuses, and compacts: episodes that finish leave the working set (their final state is
+written out), so the cost of a step follows the episodes still running. The loop never names a
+law or a feature type; nothing branches on one episode's values, and no failure raises: it ends
+that episode with a status.
 """
 
 from __future__ import annotations

@@ -9,6 +9,10 @@ feature type:
 - `depth_true(obs)` / `depth_constant(Z)`: the 3-D information its interaction matrix needs;
 - `interaction(s, depth, cam)`: L (B, m, 6);
 - `error(s_star, s)`: (B, m), a subtraction unless the geometry needs more (angles wrap).
+
+Each feature type's module declares the type itself in one `FeatureType` record (`FEATURE`),
+which `features.registry` collects: adding a feature type is adding a module (see
+`features.normalized`, a type that lives in its module alone).
 """
 
 from vsexp.features.base import Feature, Observation, Stack
