@@ -23,7 +23,7 @@ def test_every_layer_has_exactly_the_declared_columns():
     names = metrics.NAMES
     result = IBVS(cam, record="none").run()
     assert tuple(result.engine.metrics) == names
-    assert tuple(result.summary.columns) == metrics.RUN_COLUMNS
+    assert tuple(result.summary.columns) == metrics.SUMMARY_COLUMNS
     assert [n for n, _ in store.RUN_METRICS] == ["status", *names, "message", *metrics.GOAL_NAMES]
     assert names == expect.METRIC_COLUMNS
     assert names == plotspec.METRICS
@@ -33,7 +33,7 @@ def test_every_layer_has_exactly_the_declared_columns():
     e = {**defaults(), "controller.niter": 3}
     for episode in (e, {**e, "controller.type": "flowfield", "controller.velocity": [0.1] * 6}):
         runs = batch.run_chunk([episode], [1]).runs
-        assert tuple(runs.columns) == metrics.RUN_COLUMNS
+        assert tuple(runs.columns) == metrics.SUMMARY_COLUMNS
         assert [str(runs[n].dtype) for n in names] == [m.dtype for m in metrics.METRICS]
     flow = batch.run_chunk([{**e, "controller.type": "flowfield",
                              "controller.velocity": [0.1] * 6}], [1]).runs.iloc[0]

@@ -106,7 +106,7 @@ def test_declared_table_matches_the_messages_examples() -> None:
 @pytest.mark.parametrize("text, overrides, message", [
     ('[controller]\ntype = "pbvs"\njacobian = "mean"\n', [],
      "controller.jacobian: not used by controller.type = 'pbvs' (used by ibvs, ibvs_lines, "
-     "ibvs_ellipse, ibvs_photometric); remove it"),
+     "ibvs_ellipse, ibvs_photometric, ibvs_normalized); remove it"),
     ("[photometric]\ngrid = 16\n", [],
      "photometric.grid: not used by controller.type = 'ibvs' (used by ibvs_photometric)"),
     ('[controller]\ntype = "flowfield"\n[noise]\nsigma = 1.0\n', [],

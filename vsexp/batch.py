@@ -19,7 +19,13 @@ import pandas as pd
 from vsexp.assembly import assemble, cameras, unset
 from vsexp.camera import CentralCamera
 from vsexp.engine import simulate
-from vsexp.metrics import INT_METRICS, RUN_COLUMNS, fill_values, goal_fill
+from vsexp.metrics import (
+    INT_METRICS,
+    RUN_COLUMNS,  # noqa: F401  (re-exported: the status and metrics)
+    SUMMARY_COLUMNS,
+    fill_values,
+    goal_fill,
+)
 from vsexp.params import defaults
 from vsexp.servo import Result, history_frame
 
@@ -98,7 +104,7 @@ def run_chunk(episodes: pd.DataFrame | list[dict[str, Any]], seeds: Sequence[int
         for name, fill in goal_fill().items():  # rows without a goal (the flow field)
             if name not in r:
                 r[name] = [fill] * len(r)
-        runs.append(r[list(RUN_COLUMNS)].reset_index(drop=True))
+        runs.append(r[list(SUMMARY_COLUMNS)].reset_index(drop=True))
         order.extend(members)
         if len(t):
             t["episode"] = np.asarray(members)[t["episode"].to_numpy()]

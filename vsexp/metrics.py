@@ -132,8 +132,11 @@ GOAL: tuple[GoalColumn, ...] = (
 """The goal columns of a runs row, after the metrics (and after `message` in the store)."""
 GOAL_NAMES = tuple(c.name for c in GOAL)
 
-RUN_COLUMNS = ("status", *NAMES, *GOAL_NAMES)
-"""What the engine summarises per episode: the status, every metric, then the goal."""
+RUN_COLUMNS = ("status", *NAMES)
+"""What the engine summarises per episode: the status, then every metric."""
+SUMMARY_COLUMNS = (*RUN_COLUMNS, *GOAL_NAMES)
+"""A summary table's columns (`servo.Result.summary`, a worker's runs): the status, every
+metric, then the goal."""
 INT_METRICS = tuple(m.name for m in METRICS if m.dtype == "int64")
 LOG_METRICS = tuple(m.name for m in METRICS if m.log)
 
