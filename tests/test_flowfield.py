@@ -11,7 +11,7 @@ import pytest
 from click.testing import CliRunner
 from runner_helpers import ROOT
 
-from vsexp import batch, targets
+from vsexp import assembly, batch, targets
 from vsexp.analysis.flowfield import motion_name
 from vsexp.analysis.study import table_of
 from vsexp.camera import CentralCamera
@@ -192,7 +192,7 @@ def test_every_caller_builds_the_target_points_as_goal_points(tmp_path: Path,
     cam = CentralCamera()
     P = targets.goal_points_of({**eps[0], key: np.array([e[key] for e in eps])})
     assert P.shape == (3, targets.goal_points_of(eps[0]).shape[0], 3)
-    engine = batch._target_points(eps, np.arange(3, dtype=np.uint64), cam, cam)
+    engine = assembly.target_points(batch._table(eps), np.arange(3, dtype=np.uint64), cam, cam)
     np.testing.assert_array_equal(engine, P)  # the engine's points, bit for bit
     pose = np.array([[0, -1, 0, 0.2], [1, 0, 0, -0.1], [0, 0, 1, 0.5], [0, 0, 0, 1.0]])
     for i, e in enumerate(eps):
@@ -227,13 +227,13 @@ def _target_file(tmp_path: Path, target: dict, key: str, sizes: list) -> Path:
 
 def test_the_default_desired_pose_is_one_constant() -> None:
     """The spec, the sweep, plan and the report read `targets.DESIRED_POSE`; nothing in the
-    package writes the pose out again except the modules others own (batch, servo)."""
+    package writes the pose out again."""
     import re
 
     pattern = re.compile(r'"SE3\(0, ?0, ?1\)"|trans\(0, 0, 1\)')
     found = {p.relative_to(ROOT).as_posix() for p in (ROOT / "vsexp").rglob("*.py")
              if pattern.search(p.read_text())}
-    assert found <= {"vsexp/targets.py", "vsexp/batch.py", "vsexp/servo.py"}, found
+    assert found == {"vsexp/targets.py"}, found
 
 
 def test_the_readme_flowfield_example_runs_and_holds(tmp_path: Path) -> None:

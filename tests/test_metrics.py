@@ -23,8 +23,8 @@ def test_every_layer_has_exactly_the_declared_columns():
     names = metrics.NAMES
     result = IBVS(cam, record="none").run()
     assert tuple(result.engine.metrics) == names
-    assert tuple(result.summary.columns) == metrics.RUN_COLUMNS
-    assert [n for n, _ in store.RUN_METRICS] == ["status", *names, "message"]
+    assert tuple(result.summary.columns) == metrics.SUMMARY_COLUMNS
+    assert [n for n, _ in store.RUN_METRICS] == ["status", *names, "message", *metrics.GOAL_NAMES]
     assert names == expect.METRIC_COLUMNS
     assert names == plotspec.METRICS
     assert tuple(frame.METRIC_LABELS) == (*names, "status")
@@ -32,7 +32,7 @@ def test_every_layer_has_exactly_the_declared_columns():
     # the worker's runs table (a flow field is an analysis now, with a table of its own)
     e = {**defaults(), "controller.niter": 3}
     runs = batch.run_chunk([e], [1]).runs
-    assert tuple(runs.columns) == metrics.RUN_COLUMNS
+    assert tuple(runs.columns) == metrics.SUMMARY_COLUMNS
     assert [str(runs[n].dtype) for n in names] == [m.dtype for m in metrics.METRICS]
 
 
@@ -40,7 +40,7 @@ def test_the_existing_columns_keep_their_stored_order():
     before = ("steps", "final_enorm", "final_err_px", "pose_err_t", "pose_err_r", "path_length",
               "retreat", "min_depth", "max_jcond", "first_left_image")
     assert metrics.NAMES[:len(before)] == before
-    assert store.SCHEMA_VERSION == 3
+    assert store.SCHEMA_VERSION == 4
 
 
 def test_the_engine_statuses_are_the_declared_ones():
