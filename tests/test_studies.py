@@ -22,11 +22,11 @@ LIMIT = 12
 # claims when their owners add them
 NOT_YET_CLAIMED: set[str] = set()
 # studies whose answer is structural, so it holds on the small subset as on the whole sweep:
-# every start ends at the same compromise (4f, 4g), IBVS ignores the calibration error (4h), the
+# every start ends at the same compromise (4f, 4g), the
 # gain's stable range and the diagonal gains (4a), the velocity limit (4b), the ellipse (9a), and
 # the Gans et al. tasks, whose ideal and calibration runs are whole at this size
 HOLD_ON_SUBSET = {"ex4a_ibvs_gain", "ex4b_ibvs_vmax", "ex4f_rectangle", "ex4g_unreachable",
-                  "ex4h_ibvs_calibration", "ex9a_ellipse", "gans2003_ideal",
+                  "ex9a_ellipse", "gans2003_ideal",
                   "gans2003_calibration",
                   # the camera-model analyses whose every row shows the answer (a flow field's
                   # claims are over whole fields: a --limit subset holds a few of its points)
@@ -50,9 +50,9 @@ def runs(tmp_path_factory) -> dict[str, tuple[int, str, Path]]:
 
 def test_the_studies_exist() -> None:
     names = {p.stem for p in STUDIES}
-    for need in ("ex1a_pbvs_params", "ex1c_pbvs_calibration", "ex4a_ibvs_gain", "ex4b_ibvs_vmax",
-                 "ex4c_ibvs_noise", "ex4d_ibvs_domain", "ex4f_rectangle", "ex4g_unreachable",
-                 "ex4h_ibvs_calibration", "ex4i_second_order", "ex8_lines", "ex9a_ellipse",
+    for need in ("ex1a_pbvs_params", "ex4h_ibvs_vs_pbvs_calibration", "ex4a_ibvs_gain",
+                 "ex4b_ibvs_vmax", "ex4c_ibvs_noise", "ex4d_ibvs_domain", "ex4f_rectangle",
+                 "ex4g_unreachable", "ex4i_second_order", "ex8_lines", "ex9a_ellipse",
                  "gans2003_ideal", "ex2a_flow_focal", "ex2b_flow_composite",
                  "ex2_flow_ambiguity", "ex3_nullspace", "ex6_pinv_identity"):
         assert need in names, need
