@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import math
 import os
 import re
 import socket
@@ -43,6 +42,7 @@ import pyarrow.parquet as pq
 
 from vsexp.errors import VsexpError
 from vsexp.metrics import GOAL, METRICS
+from vsexp.values import jsonable, plain
 
 SCHEMA_VERSION = 4
 """Version of the runs and traces schemas; bump when adding columns (never remove or retype).
@@ -128,33 +128,8 @@ def encode_swept(episodes: pd.DataFrame, types: dict[str, pa.DataType]) -> pd.Da
     out = episodes.copy()
     for k, t in types.items():
         if t == pa.string():
-            out[k] = [v if isinstance(v, str) else json.dumps(_plain(v)) for v in out[k]]
+            out[k] = [v if isinstance(v, str) else json.dumps(plain(v)) for v in out[k]]
     return out
-
-
-def _plain(v: Any) -> Any:
-    """`v` with numpy scalars and arrays turned into JSON-able Python values."""
-    if isinstance(v, np.ndarray):
-        return v.tolist()
-    if isinstance(v, np.generic):
-        return v.item()
-    if isinstance(v, list | tuple):
-        return [_plain(x) for x in v]
-    if isinstance(v, dict):
-        return {str(a): _plain(b) for a, b in v.items()}
-    return v
-
-
-def jsonable(v: Any) -> Any:
-    """`v` made safe for `json.dumps` (numpy values, tuples, non-finite floats as strings)."""
-    v = _plain(v)
-    if isinstance(v, float) and not math.isfinite(v):
-        return str(v)
-    if isinstance(v, list):
-        return [jsonable(x) for x in v]
-    if isinstance(v, dict):
-        return {a: jsonable(b) for a, b in v.items()}
-    return v
 
 
 def with_metadata(table: pa.Table, meta: dict[str, Any]) -> pa.Table:

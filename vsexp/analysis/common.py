@@ -53,3 +53,11 @@ def angle(a: Array, b: Array, lines: bool = False) -> Array:
         bn = np.where(np.sum(an * bn, axis=-1, keepdims=True) < 0, -bn, bn)
     return 2 * np.arctan2(np.linalg.norm(an - bn, axis=-1), np.linalg.norm(an + bn, axis=-1))
 
+
+def grid(settings: dict[str, Any]) -> np.ndarray:
+    """The image points (n², 2) of `CentralCamera.flowfield`: n per side, inside the image."""
+    n = settings["grid"]
+    u = np.linspace(0, float(settings["width"]), n + 2)[1:-1]
+    v = np.linspace(0, float(settings["height"]), n + 2)[1:-1]
+    uu, vv = np.meshgrid(u, v)
+    return np.stack([uu.ravel(), vv.ravel()], axis=-1)

@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 
 from vsexp.analysis import Analysis, Setting, camera_settings
-from vsexp.analysis.common import angle, jacobian
+from vsexp.analysis.common import angle, grid, jacobian
 
 SETTINGS = (
     Setting("f", "floats", [2e-3, 3e-3, 4e-3, 6e-3, 8e-3, 12e-3, 16e-3, 20e-3, 30e-3, 50e-3],
@@ -36,15 +36,6 @@ COLUMNS = {
     "max_point_angle_deg": "largest angle between one point's two flow vectors (deg)",
     "mean_point_angle_deg": "mean angle between one point's two flow vectors (deg)",
 }
-
-
-def grid(settings: dict[str, Any]) -> np.ndarray:
-    """The image points (n², 2) of `CentralCamera.flowfield`: n per side, inside the image."""
-    n = settings["grid"]
-    u = np.linspace(0, float(settings["width"]), n + 2)[1:-1]
-    v = np.linspace(0, float(settings["height"]), n + 2)[1:-1]
-    uu, vv = np.meshgrid(u, v)
-    return np.stack([uu.ravel(), vv.ravel()], axis=-1)
 
 
 def compute(settings: dict[str, Any], seed: int, rows: np.ndarray) -> pd.DataFrame:

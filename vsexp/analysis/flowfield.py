@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 
 from vsexp.analysis import Analysis, Setting, camera_settings
-from vsexp.analysis.common import angle, jacobian
+from vsexp.analysis.common import angle, grid, jacobian
 from vsexp.camera import FLOWFIELD_DEPTH
 
 AXES = ("vx", "vy", "vz", "wx", "wy", "wz")
@@ -68,15 +68,6 @@ def motion_name(velocity: list[float]) -> str:
         coefficient = "" if c == 1 else "-" if c == -1 else f"{c:g}"
         parts.append(("+" if parts and c > 0 else "") + coefficient + name)
     return "".join(parts) or "0"
-
-
-def grid(settings: dict[str, Any]) -> np.ndarray:
-    """The image points (n², 2) of `CentralCamera.flowfield`: n per side, inside the image."""
-    n = settings["grid"]
-    u = np.linspace(0, float(settings["width"]), n + 2)[1:-1]
-    v = np.linspace(0, float(settings["height"]), n + 2)[1:-1]
-    uu, vv = np.meshgrid(u, v)
-    return np.stack([uu.ravel(), vv.ravel()], axis=-1)
 
 
 def configurations(settings: dict[str, Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
