@@ -80,6 +80,18 @@ def camera_settings() -> tuple[Setting, ...]:
     )
 
 
+def random_points_settings() -> tuple[Setting, ...]:
+    """The camera and the depth range of the random points an analysis draws in front of it."""
+    return (
+        Setting("f", "float", 8e-3, "focal length (m)", minimum=0, exclusive_minimum=True),
+        *camera_settings(),
+        Setting("depth_min", "float", 0.5, "nearest point depth (m)", minimum=0,
+                exclusive_minimum=True),
+        Setting("depth_max", "float", 5.0, "farthest point depth (m)", minimum=0,
+                exclusive_minimum=True),
+    )
+
+
 def _registry() -> dict[str, Analysis]:
     from vsexp.analysis import flow_angle, flowfield, nullspace, pinv_identity
 

@@ -26,18 +26,13 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from vsexp.analysis import Analysis, Setting, camera_settings
+from vsexp.analysis import Analysis, Setting, random_points_settings
 from vsexp.analysis.common import RANK_TOL, angle, camera, jacobian, random_points
 
 SETTINGS = (
     Setting("pairs", "int", 2000, "random point pairs, one row each", minimum=1,
             maximum=1_000_000),
-    Setting("f", "float", 8e-3, "focal length (m)", minimum=0, exclusive_minimum=True),
-    *camera_settings(),
-    Setting("depth_min", "float", 0.5, "nearest point depth (m)", minimum=0,
-            exclusive_minimum=True),
-    Setting("depth_max", "float", 5.0, "farthest point depth (m)", minimum=0,
-            exclusive_minimum=True),
+    *random_points_settings(),
 )
 
 COLUMNS = {

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from vsexp.analysis import Analysis, Setting, camera_settings
+from vsexp.analysis import Analysis, Setting, random_points_settings
 from vsexp.analysis.common import RANK_TOL, camera, jacobian, random_points
 
 SETTINGS = (
@@ -27,12 +27,7 @@ SETTINGS = (
             maximum=20, max_length=20),
     Setting("configurations", "int", 300, "random configurations for each N", minimum=1,
             maximum=10_000),
-    Setting("f", "float", 8e-3, "focal length (m)", minimum=0, exclusive_minimum=True),
-    *camera_settings(),
-    Setting("depth_min", "float", 0.5, "nearest point depth (m)", minimum=0,
-            exclusive_minimum=True),
-    Setting("depth_max", "float", 5.0, "farthest point depth (m)", minimum=0,
-            exclusive_minimum=True),
+    *random_points_settings(),
 )
 
 COLUMNS = {
