@@ -434,7 +434,7 @@ def test_a_study_section_answers_in_sentences_from_its_stored_numbers(results, t
     stored = store.Store(results, "chaumette_rotation")
     manifest, runs = stored.read_manifest(), stored.load_runs()
     said = expect.sentences(expect.check(page.stored_expect(manifest), runs))
-    assert len(said) == 6 and all(s.endswith("— holds.") for s in said)
+    assert len(said) == 8 and all(s.endswith("— holds.") for s in said)
     assert "<h3>What the stored numbers show</h3>" in section
     for sentence in said:
         assert page.html.escape(sentence) in section
