@@ -23,12 +23,15 @@ Array = NDArray[np.float64]
 
 
 class Current:
-    """J = L(s, Z): the interaction matrix at the current features (the chapter's default)."""
+    """J = L(s, Z): the interaction matrix at the current features (the chapter's default).
+
+    A policy says which matrix the law inverts (`used`); `velocity` is pinv(J) e of that matrix,
+    except where a policy combines two pseudo-inverses (second order)."""
 
     name, current, desired = "current", True, False
 
     def velocity(self, L, L_star, pinv_star, e):
-        return pinv_apply(L, e)
+        return pinv_apply(self.used(L, L_star), e)
 
     def used(self, L, L_star):
         return L
@@ -39,9 +42,6 @@ class Desired(Current):
 
     name, current, desired = "desired", False, True
 
-    def velocity(self, L, L_star, pinv_star, e):
-        return pinv_apply(L_star, e)
-
     def used(self, L, L_star):
         return L_star
 
@@ -50,9 +50,6 @@ class Mean(Current):
     """J = (L + L*) / 2 (Malis 2004)."""
 
     name, current, desired = "mean", True, True
-
-    def velocity(self, L, L_star, pinv_star, e):
-        return pinv_apply(0.5 * (L + L_star), e)
 
     def used(self, L, L_star):
         return 0.5 * (L + L_star)
