@@ -45,9 +45,9 @@ def child(path: Path) -> None:
     """Child mode: time load, plan, chunks and the baseline; print one JSON line."""
     import pickle
 
-    from vsexp import runner
-    from vsexp.spec import load_experiment
-    from vsexp.sweep import expansion
+    from vsexp.config.spec import load_experiment
+    from vsexp.config.sweep import expansion
+    from vsexp.run import runner
 
     t0 = time.perf_counter()
     exp = load_experiment(path)

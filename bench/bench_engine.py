@@ -15,9 +15,9 @@ import time
 
 import numpy as np
 
-from vsexp import se3, targets
-from vsexp.camera import CentralCamera
-from vsexp.servo import IBVS, PBVS, IBVSEllipse, IBVSLines
+from vsexp.geometry import se3, targets
+from vsexp.geometry.camera import CentralCamera
+from vsexp.run.servo import IBVS, PBVS, IBVSEllipse, IBVSLines
 
 cam = CentralCamera()
 START = se3.trans(1, 1, -3) @ se3.rz(0.6)

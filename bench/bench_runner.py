@@ -55,9 +55,9 @@ def _env() -> dict[str, str]:
 
 def engine_part(path: Path, part: int, parts: int) -> None:
     """Child mode: run chunks part, part + parts, ... through the engine; print engine seconds."""
-    from vsexp.batch import run_chunk
-    from vsexp.spec import load_experiment
-    from vsexp.sweep import episode_params, expand
+    from vsexp.config.spec import load_experiment
+    from vsexp.config.sweep import episode_params, expand
+    from vsexp.run.batch import run_chunk
 
     exp = load_experiment(path)
     table = expand(exp)
@@ -109,7 +109,7 @@ def through_cli(path: Path, results: Path, workers: int) -> tuple[float, float]:
 
 def stored_steps(results: Path) -> int:
     sys.path.insert(0, str(ROOT))
-    from vsexp import store
+    from vsexp.store import store
 
     runs, _ = store.load("bench_runner", results=results)
     return int(runs["steps"].sum())

@@ -15,7 +15,7 @@ import signal
 from collections.abc import Iterable
 from dataclasses import dataclass
 
-from vsexp import runner
+from vsexp.run import runner
 
 KILLED_EXIT_CODE = 70
 """The exit code of a worker `kill` ends (any code but 0 would do; 70 is EX_SOFTWARE)."""

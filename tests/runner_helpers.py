@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from vsexp import store
+from vsexp.store import store
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -50,8 +50,8 @@ def write_sweep(folder: Path, name: str = "t_sweep", niter: int = 40, repeats: i
 
 def baseline_frames(sweep: Path, results: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
     """The rows of one uninterrupted run of `sweep` (one worker, one chunk a group)."""
-    from vsexp import runner
-    from vsexp.spec import load_experiment
+    from vsexp.config.spec import load_experiment
+    from vsexp.run import runner
 
     exp = load_experiment(sweep)
     res = runner.run(exp, results, chunk_size=16, workers=1)

@@ -10,11 +10,17 @@ import numpy as np
 from click.testing import CliRunner
 from scipy.stats import chi
 
-from vsexp.advice import advise, noise_floor, start_view, starts_outside_image, stop_probability
-from vsexp.batch import run_chunk
 from vsexp.cli import main
-from vsexp.spec import load_experiment
-from vsexp.sweep import episode_params, expand
+from vsexp.config.advice import (
+    advise,
+    noise_floor,
+    start_view,
+    starts_outside_image,
+    stop_probability,
+)
+from vsexp.config.spec import load_experiment
+from vsexp.config.sweep import episode_params, expand
+from vsexp.run.batch import run_chunk
 
 RANDOM_STARTS = """
 [controller]

@@ -12,12 +12,12 @@ import scipy.linalg
 from click.testing import CliRunner
 from runner_helpers import ROOT
 
-from vsexp import se3
 from vsexp.analysis import ANALYSES
-from vsexp.analysis.study import table_of
-from vsexp.camera import CentralCamera
 from vsexp.cli import main
-from vsexp.spec import load_experiment
+from vsexp.config.spec import load_experiment
+from vsexp.geometry import se3
+from vsexp.geometry.camera import CentralCamera
+from vsexp.run.study import table_of
 
 EXERCISES = ROOT / "experiments" / "exercises"
 
@@ -271,7 +271,7 @@ def test_a_flowfield_study_runs_checks_and_draws(tmp_path: Path) -> None:
     figure (one panel per motion and depth) and its page section."""
     r = _invoke("run", EXERCISES / "ex2b_flow_composite.toml", "--results", tmp_path)
     assert r.exit_code == 0 and "5 of 5 expectations hold" in r.output, r.output
-    from vsexp import store
+    from vsexp.store import store
 
     runs = store.Store(tmp_path, "ex2b_flow_composite").load_runs()
     t = runs[runs["motion"] == "vx+vz"]
@@ -281,7 +281,7 @@ def test_a_flowfield_study_runs_checks_and_draws(tmp_path: Path) -> None:
     assert drawn.exit_code == 0, drawn.output
     png = tmp_path / "figures" / "ex2b_flow_composite" / "flowfield.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    from vsexp.analysis.study import stored_settings
+    from vsexp.config.study import stored_settings
     from vsexp.report import analysis, data
 
     exp = data.load("ex2b_flow_composite", tmp_path)

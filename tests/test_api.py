@@ -6,11 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vsexp import se3, targets
-from vsexp.camera import CentralCamera
-from vsexp.errors import SpecError, VsexpError
-from vsexp.servo import IBVS, PBVS, ArgumentError, IBVSEllipse, IBVSLines, IBVSPhotometric
-from vsexp.spec import load_experiment
+from vsexp.common.errors import SpecError, VsexpError
+from vsexp.config.spec import load_experiment
+from vsexp.geometry import se3, targets
+from vsexp.geometry.camera import CentralCamera
+from vsexp.run.servo import IBVS, PBVS, ArgumentError, IBVSEllipse, IBVSLines, IBVSPhotometric
 
 cam = CentralCamera()
 START = se3.trans(1, 1, -3) @ se3.rz(0.6)

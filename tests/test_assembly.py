@@ -5,12 +5,13 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from vsexp import batch, se3
-from vsexp.camera import CentralCamera
-from vsexp.metrics import GOAL_NAMES, NAMES
-from vsexp.params import defaults
-from vsexp.poses import parse_pose
-from vsexp.servo import IBVS, ArgumentError, IBVSEllipse, IBVSLines
+from vsexp.common.metrics import GOAL_NAMES, NAMES
+from vsexp.config.params import defaults
+from vsexp.config.poses import parse_pose
+from vsexp.geometry import se3
+from vsexp.geometry.camera import CentralCamera
+from vsexp.run import batch
+from vsexp.run.servo import IBVS, ArgumentError, IBVSEllipse, IBVSLines
 
 cam = CentralCamera()
 EPISODES = [{**defaults(), "controller.niter": 40, "initial.pose": p, "noise.sigma": s}

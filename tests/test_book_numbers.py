@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from scipy.linalg import null_space
 
-from vsexp import se3
-from vsexp.camera import CentralCamera
+from vsexp.geometry import se3
+from vsexp.geometry.camera import CentralCamera
 
 cam = CentralCamera()
 P = np.array([[1.0, 1.0, 5.0]])
@@ -71,7 +71,7 @@ def test_flowfield_x_translation_moves_points_left():
 
 def test_top_level_api_and_batched_projection():
     import vsexp
-    from vsexp import targets
+    from vsexp.geometry import targets
 
     c = vsexp.CentralCamera()
     P = targets.mkgrid(2, 0.5)

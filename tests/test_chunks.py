@@ -10,11 +10,14 @@ import numpy as np
 import pytest
 from runner_helpers import assert_same_results, frames
 
-from vsexp import poses, runner, se3
-from vsexp.batch import run_chunk
-from vsexp.params import defaults
-from vsexp.spec import load_experiment, param
-from vsexp.sweep import episode_params, expand, expansion
+from vsexp.config import poses
+from vsexp.config.keys import param
+from vsexp.config.params import defaults
+from vsexp.config.spec import load_experiment
+from vsexp.config.sweep import episode_params, expand, expansion
+from vsexp.geometry import se3
+from vsexp.run import runner
+from vsexp.run.batch import run_chunk
 
 # 48 episodes: pose parts (a pose built of them), a swept pose, a zip mixing a word and a number
 # (a JSON text column), a random pose and a random structural choice (two groups)

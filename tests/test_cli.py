@@ -12,7 +12,7 @@ from click.testing import CliRunner
 from runner_helpers import ROOT
 
 from vsexp.cli import main
-from vsexp.progress import Progress
+from vsexp.run.progress import Progress
 
 SMOKE = sorted((ROOT / "experiments" / "smoke").glob("*.toml"))
 COMMANDS = ["run", "plan", "ls", "show", "query", "check"]

@@ -14,8 +14,8 @@ import pyarrow.parquet as pq
 import pytest
 from runner_helpers import ROOT, write_sweep
 
-from vsexp import runner
-from vsexp.spec import load_experiment
+from vsexp.config.spec import load_experiment
+from vsexp.run import runner
 
 SCRIPT = ROOT / "bench" / "compare_results.py"
 _spec = importlib.util.spec_from_file_location("compare_results", SCRIPT)

@@ -11,11 +11,11 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from vsexp import se3, targets
-from vsexp.camera import CentralCamera
-from vsexp.engine import observe
+from vsexp.control.engine import observe
 from vsexp.features.registry import FEATURES
-from vsexp.servo import build
+from vsexp.geometry import se3, targets
+from vsexp.geometry.camera import CentralCamera
+from vsexp.run.servo import build
 
 cam = CentralCamera()
 # a planar target (the circle of radius 0.3 at Z = 0 of the goal frame, 10 points: enough for

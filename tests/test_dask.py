@@ -13,8 +13,8 @@ import distributed
 from faults import faulty
 from runner_helpers import assert_same_results, frames
 
-from vsexp import runner
-from vsexp.spec import load_experiment
+from vsexp.config.spec import load_experiment
+from vsexp.run import runner
 
 
 def test_dask_local_cluster_stores_the_rows_of_the_local_pool(sweep, baseline, tmp_path):

@@ -25,9 +25,9 @@ import pytest
 from faults import faulty
 from runner_helpers import ROOT, assert_same_results, cli_process, frames, write_sweep
 
-from vsexp import runner
-from vsexp.errors import VsexpError
-from vsexp.spec import load_experiment
+from vsexp.common.errors import VsexpError
+from vsexp.config.spec import load_experiment
+from vsexp.run import runner
 
 DASK = Path(sys.executable).parent / "dask"  # the `dask` command of the environment under test
 START_TIMEOUT = 90  # s, for the scheduler and workers to come up on a loaded machine

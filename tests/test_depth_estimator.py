@@ -4,8 +4,9 @@ cannot start it (docs/errata.md)."""
 
 import numpy as np
 
-from vsexp import CentralCamera, se3
-from vsexp.control.depth import estimate_inverse_depth
+from vsexp import CentralCamera
+from vsexp.features.depth_estimate import estimate_inverse_depth
+from vsexp.geometry import se3
 
 cam = CentralCamera()
 P_W = np.array([[0.3, -0.2, 2.0], [-0.4, 0.1, 3.0], [0.2, 0.5, 4.0], [-0.1, -0.3, 2.5]])
@@ -61,7 +62,7 @@ def test_a_start_at_inverse_depth_zero_cannot_servo():
     import pytest
 
     from vsexp import IBVS
-    from vsexp.errors import VsexpError
+    from vsexp.common.errors import VsexpError
 
     uv, _ = cam.project(P_W, pose=np.eye(4))
     J = cam.visjac_p(np.asarray(uv, dtype=float), np.inf)

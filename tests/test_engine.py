@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from vsexp import se3, targets
-from vsexp.camera import CentralCamera, to_camera
-from vsexp.servo import IBVS, PBVS, IBVSEllipse, IBVSLines
+from vsexp.geometry import se3, targets
+from vsexp.geometry.camera import CentralCamera, to_camera
+from vsexp.run.servo import IBVS, PBVS, IBVSEllipse, IBVSLines
 
 cam = CentralCamera()
 START = se3.trans(1, 1, -3) @ se3.rz(0.6)
@@ -123,7 +123,7 @@ STATUS_CASES = [
 
 
 def test_the_status_cases_cover_exactly_the_engine_statuses():
-    from vsexp.metrics import ENGINE_STATUSES
+    from vsexp.common.metrics import ENGINE_STATUSES
 
     assert {s for _, s in STATUS_CASES} == set(ENGINE_STATUSES) - {"running"}
 
@@ -306,7 +306,7 @@ def test_pbvs_estimated_pose_reaches_the_trace_store(tmp_path):
     from click.testing import CliRunner
 
     from vsexp.cli import main
-    from vsexp.store import load
+    from vsexp.store.store import load
 
     path = tmp_path / "pbvs_est.toml"
     path.write_text('name = "pbvs_est"\n[controller]\ntype = "pbvs"\nniter = 20\n'

@@ -9,9 +9,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from vsexp.batch import RUN_COLUMNS
-from vsexp.errors import SpecError, VsexpError
-from vsexp.expect import (
+from vsexp.common.errors import SpecError, VsexpError
+from vsexp.config.expect import (
     METRIC_COLUMNS,
     STATUSES,
     Check,
@@ -22,8 +21,9 @@ from vsexp.expect import (
     metric_value,
     sentences,
 )
-from vsexp.spec import load_experiment
-from vsexp.sweep import expand
+from vsexp.config.spec import load_experiment
+from vsexp.config.sweep import expand
+from vsexp.run.batch import RUN_COLUMNS
 
 SWEEP = """
 [sweep.grid]
@@ -51,7 +51,7 @@ def runs_for(exp, steps: dict, status: str = "converged") -> pd.DataFrame:
 
 
 def test_columns_and_statuses_match_the_engine() -> None:
-    from vsexp.engine import STATUSES as ENGINE
+    from vsexp.control.engine import STATUSES as ENGINE
 
     assert RUN_COLUMNS[1:] == METRIC_COLUMNS
     assert (*ENGINE[1:], "error") == STATUSES

@@ -11,13 +11,14 @@ import pytest
 from click.testing import CliRunner
 from runner_helpers import ROOT
 
-from vsexp import assembly, batch, targets
 from vsexp.analysis.flowfield import motion_name
-from vsexp.analysis.study import table_of
-from vsexp.camera import CentralCamera
 from vsexp.cli import main
-from vsexp.params import defaults
-from vsexp.spec import load_experiment
+from vsexp.config.params import defaults
+from vsexp.config.spec import load_experiment
+from vsexp.geometry import targets
+from vsexp.geometry.camera import CentralCamera
+from vsexp.run import assembly, batch
+from vsexp.run.study import table_of
 
 CHAPTER = ROOT / "experiments" / "chapter" / "flowfield.toml"
 EXERCISES = ROOT / "experiments" / "exercises"
@@ -181,10 +182,10 @@ def test_every_caller_builds_the_target_points_as_goal_points(tmp_path: Path,
     """The engine's batches, the spec's desired-view check, plan's start-view warnings and the
     report's drawings all get the points of `targets.goal_points`: bit for bit in the engine's
     batch, and from the one function elsewhere."""
-    from vsexp import advice
-    from vsexp.poses import parse_pose
+    from vsexp.config import advice
+    from vsexp.config.poses import parse_pose
+    from vsexp.config.sweep import expand
     from vsexp.report.data import Experiment
-    from vsexp.sweep import expand
 
     sizes = target.get("target.side") or target.get("target.radius") or [None] * 3
     key = "target.side" if "target.side" in target else "target.radius"
@@ -233,7 +234,7 @@ def test_the_default_desired_pose_is_one_constant() -> None:
     pattern = re.compile(r'"SE3\(0, ?0, ?1\)"|trans\(0, 0, 1\)')
     found = {p.relative_to(ROOT).as_posix() for p in (ROOT / "vsexp").rglob("*.py")
              if pattern.search(p.read_text())}
-    assert found == {"vsexp/targets.py"}, found
+    assert found == {"vsexp/geometry/targets.py"}, found
 
 
 def test_the_readme_flowfield_example_runs_and_holds(tmp_path: Path) -> None:

@@ -15,10 +15,10 @@ from runner_helpers import cli_env, write_sweep
 SCRIPT = """
 import json, sys
 from pathlib import Path
-from vsexp import runner
-from vsexp.errors import VsexpError
-from vsexp.progress import Progress
-from vsexp.spec import load_experiment
+from vsexp.run import runner
+from vsexp.common.errors import VsexpError
+from vsexp.run.progress import Progress
+from vsexp.config.spec import load_experiment
 
 class FillTheDisk(Progress):
     def __init__(self, filler):

@@ -12,8 +12,6 @@ import numpy as np
 import pytest
 
 import vsexp.features
-from vsexp import se3, targets
-from vsexp.camera import CentralCamera, to_camera
 from vsexp.features import (
     EllipseFeature,
     LineFeature,
@@ -22,6 +20,8 @@ from vsexp.features import (
     PointFeature,
     Stack,
 )
+from vsexp.geometry import se3, targets
+from vsexp.geometry.camera import CentralCamera, to_camera
 
 cam = CentralCamera()
 rng = np.random.default_rng(7)

@@ -2,11 +2,10 @@
 
 import numpy as np
 
-from vsexp import se3
-from vsexp.camera import CentralCamera, to_camera
-from vsexp.control import kernels
-from vsexp.control.solve import pinv, pinv_apply
-from vsexp.engine import _view
+from vsexp.control.engine import _view
+from vsexp.geometry import kernels, se3
+from vsexp.geometry.camera import CentralCamera, to_camera
+from vsexp.geometry.linalg import pinv, pinv_apply
 
 rng = np.random.default_rng(3)
 

@@ -1,4 +1,4 @@
-"""vsexp.metrics is the one list of metrics and statuses, and each new metric gives the answer a
+"""common.metrics is the one list of metrics and statuses, and each new metric gives the answer a
 hand-made trajectory has: a straight image path has ratio 1, a known overshoot is measured."""
 
 from __future__ import annotations
@@ -9,12 +9,17 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from vsexp import batch, engine, expect, metrics, plotspec, se3, store, summary
-from vsexp.camera import CentralCamera
-from vsexp.engine import _ImagePath, _Jitter
-from vsexp.params import defaults
+from vsexp.common import metrics
+from vsexp.config import expect, plotspec
+from vsexp.config.params import defaults
+from vsexp.control import engine
+from vsexp.control.engine import _ImagePath, _Jitter
+from vsexp.geometry import se3
+from vsexp.geometry.camera import CentralCamera
 from vsexp.report import frame
-from vsexp.servo import IBVS, PBVS, IBVSLines, IBVSPhotometric
+from vsexp.run import batch
+from vsexp.run.servo import IBVS, PBVS, IBVSLines, IBVSPhotometric
+from vsexp.store import store, summary
 
 cam = CentralCamera()
 

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from vsexp import se3
-from vsexp.errors import SpecError
-from vsexp.poses import format_poses, parse_pose, parse_poses
+from vsexp.common.errors import SpecError
+from vsexp.config.poses import format_poses, parse_pose, parse_poses
+from vsexp.geometry import se3
 
 
 def _same_bits(a, b):

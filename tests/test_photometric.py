@@ -6,11 +6,11 @@ from pathlib import Path
 import numpy as np
 from click.testing import CliRunner
 
-from vsexp import se3
-from vsexp.camera import CentralCamera
 from vsexp.cli import main
-from vsexp.engine import observe
-from vsexp.servo import IBVSPhotometric
+from vsexp.control.engine import observe
+from vsexp.geometry import se3
+from vsexp.geometry.camera import CentralCamera
+from vsexp.run.servo import IBVSPhotometric
 
 cam = CentralCamera()
 START = se3.trans(0.05, -0.03, -1.2) @ se3.rpy(0.05, -0.04, 0.1)

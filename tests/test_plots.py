@@ -15,13 +15,14 @@ import pytest
 from click.testing import CliRunner
 from matplotlib.collections import PolyCollection
 
-from vsexp import plotspec, store
 from vsexp.cli import main
-from vsexp.errors import VsexpError
+from vsexp.common.errors import VsexpError
+from vsexp.config import plotspec
 from vsexp.report import data, page, plots
 from vsexp.report.frame import plot_frame, select
 from vsexp.report.plots import draw_plot, episode_figure
 from vsexp.report.render import experiment_plots
+from vsexp.store import store
 
 ROOT = Path(__file__).resolve().parent.parent
 CHAUMETTE = ROOT / "experiments" / "exercises" / "chaumette_rotation.toml"
@@ -203,7 +204,7 @@ def test_random_starts_give_a_convergence_domain(results, tmp_path):
     assert dots == len(runs)
     assert set(_legend_texts(fig)) == set(runs["status"])
     # the parts come from the stored canonical pose strings
-    from vsexp.poses import parse_pose, pose_to_xyzrpy
+    from vsexp.config.poses import parse_pose, pose_to_xyzrpy
 
     _, frame = _loaded(results, "plots_random")
     row = frame.iloc[5]
@@ -426,7 +427,8 @@ def test_a_study_section_answers_in_sentences_from_its_stored_numbers(results, t
     """The Chaumette study's claims come back on the page as sentences whose numbers are the
     stored runs' (`expect.sentences` of the outcomes re-checked there); an experiment without
     claims has no such answer."""
-    from vsexp import expect, store
+    from vsexp.config import expect
+    from vsexp.store import store
 
     html = page.build(results, tmp_path / "figs")
     at = html.index('<h2 id="chaumette_rotation">')
@@ -446,7 +448,7 @@ def test_a_study_section_answers_in_sentences_from_its_stored_numbers(results, t
 def test_readme_report_table_fits_the_readme_experiment(tmp_path):
     import re
 
-    from vsexp.spec import load_experiment
+    from vsexp.config.spec import load_experiment
 
     blocks = re.findall(r"```toml\n(.*?)```", (ROOT / "README.md").read_text(), flags=re.S)
     report = next(b for b in blocks if "[[report.plot]]" in b)
@@ -461,7 +463,7 @@ def test_loading_an_experiment_with_a_report_table_imports_no_matplotlib():
     import subprocess
     import sys
 
-    code = ("import sys; from vsexp.spec import load_experiment; "
+    code = ("import sys; from vsexp.config.spec import load_experiment; "
             f"e = load_experiment({str(CHAUMETTE)!r}); "
             "assert len(e.report.plots) == 5; print('matplotlib' in sys.modules)")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
@@ -499,9 +501,12 @@ def test_help_imports_no_plotting_or_data_library(args):
 
 
 def test_the_light_column_lists_agree_with_the_runs_table():
-    """plotspec takes its metric and status lists from `vsexp.metrics` (light: no pandas); they
-    are the ones `vsexp.expect` checks, the batch writes and `vsexp show` reports."""
-    from vsexp import batch, engine, expect, summary
+    """plotspec takes its metric and status lists from `common.metrics` (light: no pandas); they
+    are the ones `vsexp.config.expect` checks, the batch writes and `vsexp show` reports."""
+    from vsexp.config import expect
+    from vsexp.control import engine
+    from vsexp.run import batch
+    from vsexp.store.store import summary
 
     assert plotspec.METRICS == expect.METRIC_COLUMNS == batch.RUN_COLUMNS[1:]
     assert plotspec.STATUSES == expect.STATUSES == summary.STATUSES

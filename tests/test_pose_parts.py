@@ -13,13 +13,13 @@ import pyarrow.parquet as pq
 import pytest
 from click.testing import CliRunner
 
-from vsexp import se3
 from vsexp.cli import main
-from vsexp.errors import SpecError
-from vsexp.metrics import RUN_COLUMNS
-from vsexp.params import PARAMS
-from vsexp.poses import format_pose, parse_pose
-from vsexp.spec import load_experiment
+from vsexp.common.errors import SpecError
+from vsexp.common.metrics import RUN_COLUMNS
+from vsexp.config.params import PARAMS
+from vsexp.config.poses import format_pose, parse_pose
+from vsexp.config.spec import load_experiment
+from vsexp.geometry import se3
 
 HEAD = 'name = "{name}"\nseed = 3\n[controller]\nniter = 25\n[initial]\npose = "{pose}"\n'
 METRICS = list(RUN_COLUMNS)
@@ -47,7 +47,7 @@ def _load(tmp_path: Path, text: str, sets: tuple[str, ...] = ()):
 
 
 def test_every_pose_setting_has_parts_derived_from_the_schema():
-    from vsexp.spec import PART_PARAMS
+    from vsexp.config.keys import PART_PARAMS
 
     poses = [k for k, p in PARAMS.items() if p.kind == "pose"]
     assert {"initial.pose", "desired.pose", "target.pose"} <= set(poses)
@@ -121,7 +121,7 @@ def test_parts_in_zip_and_random_are_stored_as_columns(tmp_path):
 
 
 def test_a_swept_pose_and_its_swept_parts_combine(tmp_path):
-    from vsexp.sweep import expand
+    from vsexp.config.sweep import expand
 
     exp = _load(tmp_path, '[sweep.grid]\n"initial.pose" = ["SE3(1,1,-3)", '
                 '"SE3(0,1,-3)*SE3.Rz(0.2)"]\n"initial.pose.z" = [-2.0, -2.5]\n')

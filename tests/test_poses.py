@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from vsexp import se3
-from vsexp.errors import SpecError
-from vsexp.poses import format_pose, format_poses, parse_pose, pose_to_xyzrpy
+from vsexp.common.errors import SpecError
+from vsexp.config.poses import format_pose, format_poses, parse_pose, pose_to_xyzrpy
+from vsexp.geometry import se3
 
 RNG = np.random.default_rng(12345)
 

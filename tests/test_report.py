@@ -20,10 +20,11 @@ from click.testing import CliRunner
 from matplotlib.lines import Line2D
 from matplotlib.patches import Rectangle
 
-from vsexp import se3, store
 from vsexp.cli import main
-from vsexp.errors import VsexpError
+from vsexp.common.errors import VsexpError
+from vsexp.geometry import se3
 from vsexp.report import REGISTRY, data, names, page, resolve
+from vsexp.store import store
 
 CHAPTER = Path(__file__).resolve().parent.parent / "experiments" / "chapter"
 TOMLS = sorted(CHAPTER.glob("*.toml"))
@@ -186,7 +187,7 @@ def test_depth_estimator_starts_where_configured_and_tracks(depth0):
     """From any positive start, small or large, the estimate is the configured depth at step 0,
     within 20% of the truth by step 10 and within 3% from step 20 to convergence."""
     from vsexp import IBVS, CentralCamera
-    from vsexp.targets import mkgrid
+    from vsexp.geometry.targets import mkgrid
 
     r = IBVS(CentralCamera(), pose0=se3.trans(1, 1, -3) @ se3.rz(0.6), P=mkgrid(2, 0.5),
              pstar=[[312, 312], [312, 712], [712, 712], [712, 312]], depth="estimate",
@@ -451,7 +452,7 @@ def test_fig15_15_image_plane_and_world_view(loaded):
 def test_line_clipping_stays_inside_the_image():
     from matplotlib.figure import Figure
 
-    from vsexp.report.draw import image_line
+    from vsexp.plot.draw import image_line
 
     ax = Figure().add_subplot()
     image_line(ax, np.array([100.0, 100.0]), np.array([200.0, 150.0]), 1024, 1024, "k")

@@ -15,11 +15,12 @@ from click.testing import CliRunner
 from faults import faulty
 from runner_helpers import assert_same_results, cli_process, frames
 
-from vsexp import runner, store
 from vsexp.cli import main
-from vsexp.errors import VsexpError
-from vsexp.progress import Progress
-from vsexp.spec import load_experiment
+from vsexp.common.errors import VsexpError
+from vsexp.config.spec import load_experiment
+from vsexp.run import runner
+from vsexp.run.progress import Progress
+from vsexp.store import store
 
 
 def _run(path, results, *, workers=1, chunk_size=None, limit=None, force=False,

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from vsexp import se3
+from vsexp.geometry import se3
 
 rng = np.random.default_rng(3)
 

@@ -9,10 +9,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from vsexp.batch import run_chunk
-from vsexp.errors import Source, SpecError
-from vsexp.params import CONTROLLER_TYPES, PARAMS, defaults, reads
-from vsexp.spec import check_value, load_experiment
+from vsexp.common.errors import Source, SpecError
+from vsexp.config.keys import check_value
+from vsexp.config.params import CONTROLLER_TYPES, PARAMS, defaults, reads
+from vsexp.config.spec import load_experiment
+from vsexp.run.batch import run_chunk
 
 EXPERIMENTS = sorted((Path(__file__).parent.parent / "experiments").glob("*/*.toml"))
 

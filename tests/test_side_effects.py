@@ -11,8 +11,8 @@ import time
 
 from runner_helpers import ROOT
 
-from vsexp import runner
-from vsexp.control import kernels
+from vsexp.geometry import kernels
+from vsexp.run import runner
 
 
 def _git(repo, *args: str) -> str:

@@ -198,7 +198,7 @@ def at_spawn(frame, event, arg):
             and "forkserver" in " ".join(map(str, frame.f_locals.get("args", ())))):
         os.kill(os.getpid(), signal.SIGINT)
 
-from vsexp import pool
+from vsexp.run import pool
 sys.setprofile(at_spawn)
 pool.warm_up(())
 sys.setprofile(None)

@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 import vsexp
-from vsexp.errors import SpecError, VsexpError
-from vsexp.params import PARAMS
-from vsexp.poses import parse_pose
-from vsexp.spec import load_experiment
-from vsexp.sweep import expand
+from vsexp.common.errors import SpecError, VsexpError
+from vsexp.config.params import PARAMS
+from vsexp.config.poses import parse_pose
+from vsexp.config.spec import load_experiment
+from vsexp.config.sweep import expand
 
 MALFORMED = Path(__file__).parent / "malformed"
 
@@ -306,7 +306,7 @@ def test_planar_targets_are_judged_as_the_engine_judges_them(tmp_path: Path) -> 
     # one test of planarity (targets.is_planar, tolerance targets.PLANAR_TOL): the spec refuses
     # exactly the targets whose plane the engine cannot find (targets.planes_of), collinear
     # ones included, which the spec used to let through to fail in the worker
-    from vsexp import targets
+    from vsexp.geometry import targets
 
     square = [[0, 0, 0], [0.5, 0, 0], [0.5, 0.5, 0], [0, 0.5, 0]]
     sets = {

@@ -12,8 +12,8 @@ import pandas as pd
 import pyarrow as pa
 import pytest
 
-from vsexp import store as st
-from vsexp.errors import VsexpError
+from vsexp.common.errors import VsexpError
+from vsexp.store import store as st
 
 
 def _runs_table(ids: list[int], swept: dict | None = None) -> pa.Table:

@@ -18,9 +18,9 @@ import pytest
 from click.testing import CliRunner
 from runner_helpers import ROOT, assert_same_results, cli_env, frames, write_sweep
 
-from vsexp import store as st
 from vsexp.cli import main
-from vsexp.errors import VsexpError
+from vsexp.common.errors import VsexpError
+from vsexp.store import store as st
 
 NAME = "t_sweep"
 CHUNKS = 8  # 16 episodes, chunks of 2
@@ -328,8 +328,8 @@ def test_an_unreadable_lock_is_refused_while_young_and_taken_over_when_old(store
 RACE = """\
 import os, sys, time
 from pathlib import Path
-from vsexp import store as st
-from vsexp.errors import VsexpError
+from vsexp.store import store as st
+from vsexp.common.errors import VsexpError
 lock = st.Store(sys.argv[1], "exp").lock()
 time.sleep(max(0.0, float(sys.argv[2]) - time.time()))  # all try at once
 try:
@@ -369,8 +369,8 @@ def test_only_one_of_many_racing_runs_takes_the_lock(tmp_path):
 FULL_DISK = """\
 import resource, signal, sys
 import pyarrow as pa
-from vsexp import store as st
-from vsexp.errors import VsexpError
+from vsexp.store import store as st
+from vsexp.common.errors import VsexpError
 signal.signal(signal.SIGXFSZ, signal.SIG_IGN)   # past the limit, write() fails with EFBIG
 s = st.Store(sys.argv[1], "exp")
 s.write_manifest({"n": 1})

@@ -12,9 +12,10 @@ import pytest
 from click.testing import CliRunner
 from runner_helpers import ROOT
 
-from vsexp import expect, store
 from vsexp.cli import main
-from vsexp.spec import load_experiment
+from vsexp.config import expect
+from vsexp.config.spec import load_experiment
+from vsexp.store import store
 
 STUDIES = sorted((ROOT / "experiments" / "exercises").glob("*.toml"))
 LIMIT = 12

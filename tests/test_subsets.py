@@ -12,11 +12,11 @@ import pandas as pd
 import pytest
 from click.testing import CliRunner
 
-from vsexp import subsets
-from vsexp.batch import run_chunk
 from vsexp.cli import main
-from vsexp.params import defaults
-from vsexp.poses import parse_pose
+from vsexp.config import subsets
+from vsexp.config.params import defaults
+from vsexp.config.poses import parse_pose
+from vsexp.run.batch import run_chunk
 
 # an irregular planar target seen obliquely at the desired pose: no two subsets of three have
 # the same condition number there, so the best one is unique

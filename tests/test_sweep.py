@@ -12,11 +12,11 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from vsexp import se3
-from vsexp.params import PARAMS, STRUCTURAL_KEYS
-from vsexp.poses import parse_pose
-from vsexp.spec import load_experiment
-from vsexp.sweep import episode_params, expand
+from vsexp.config.params import PARAMS, STRUCTURAL_KEYS
+from vsexp.config.poses import parse_pose
+from vsexp.config.spec import load_experiment
+from vsexp.config.sweep import episode_params, expand
+from vsexp.geometry import se3
 
 BRIEF = """
 seed = 11
@@ -274,7 +274,7 @@ count = 100
 def test_random_starts_behind_the_target_are_episodes_not_errors(tmp_path):
     # a wide random spread may put a few starts behind the target: the sweep runs, and those
     # episodes end as behind_camera at step 0 (an explicit pose behind it is still refused)
-    from vsexp.batch import run_chunk
+    from vsexp.run.batch import run_chunk
 
     path = tmp_path / "wide.toml"
     path.write_text('[sweep.random]\ncount = 40\n"initial.pose" = { perturb = "SE3(0,0,-0.1)", '

@@ -14,8 +14,8 @@ from click.testing import CliRunner
 from runner_helpers import cli_env
 
 from vsexp.cli import main
-from vsexp.errors import SpecError
-from vsexp.spec import load_experiment
+from vsexp.common.errors import SpecError
+from vsexp.config.spec import load_experiment
 
 
 def _cli(*args: object):
@@ -195,7 +195,7 @@ def test_a_million_gains_plan_quickly_in_bounded_memory(tmp_path):
 
 
 def test_settings_are_checked_once_per_distinct_combination(tmp_path, monkeypatch):
-    import vsexp.sweep as sweep_mod
+    import vsexp.config.sweep as sweep_mod
 
     calls = []
     real = sweep_mod.check_combination
@@ -209,7 +209,7 @@ def test_settings_are_checked_once_per_distinct_combination(tmp_path, monkeypatc
 
 
 def test_the_plan_holds_no_per_row_python_objects(tmp_path):
-    from vsexp import runner
+    from vsexp.run import runner
 
     exp = _load(tmp_path, '[sweep]\nrepeats = 1000\n[sweep.grid]\n"controller.jacobian" = '
                 '["current", "mean"]\n"controller.depth" = [1.0, "true"]\n'

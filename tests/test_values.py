@@ -1,4 +1,4 @@
-"""vsexp.values: the one JSON-safe conversion (the spec's hash and the store's manifest use it)
+"""common.values: the one JSON-safe conversion (the spec's hash and the store's manifest use it)
 and the one equality of parameter values (the report finds episodes by it)."""
 
 import json
@@ -7,9 +7,10 @@ from types import MappingProxyType
 
 import numpy as np
 
-from vsexp import spec, values
+from vsexp.common import values
+from vsexp.common.values import canonical_json, jsonable, same_value
+from vsexp.config import spec
 from vsexp.report import data
-from vsexp.values import canonical_json, jsonable, same_value
 
 
 def test_jsonable_gives_strict_json_of_numpy_tuples_mappings_and_non_finite_floats():

@@ -23,15 +23,15 @@ ENGINE_VERSION = "4"
 #    must not mix its parts with new ones.
 
 _LAZY = {
-    "CentralCamera": "vsexp.camera",
-    "IBVS": "vsexp.servo",
-    "PBVS": "vsexp.servo",
-    "IBVSLines": "vsexp.servo",
-    "IBVSEllipse": "vsexp.servo",
-    "IBVSPhotometric": "vsexp.servo",
-    "mkgrid": "vsexp.targets",
-    "circle": "vsexp.targets",
-    "load": "vsexp.store",
+    "CentralCamera": "vsexp.geometry.camera",
+    "IBVS": "vsexp.run.servo",
+    "PBVS": "vsexp.run.servo",
+    "IBVSLines": "vsexp.run.servo",
+    "IBVSEllipse": "vsexp.run.servo",
+    "IBVSPhotometric": "vsexp.run.servo",
+    "mkgrid": "vsexp.geometry.targets",
+    "circle": "vsexp.geometry.targets",
+    "load": "vsexp.store.store",
 }
 
 __all__ = ["ENGINE_VERSION", "__version__", *_LAZY]

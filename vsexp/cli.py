@@ -7,7 +7,7 @@ moment from the start of the command to its exit: one line, no traceback).
 
 from __future__ import annotations
 
-from vsexp import interrupts  # first: Ctrl-C while the rest imports is one line, exit 130
+from vsexp.run import interrupts  # first: Ctrl-C while the rest imports is one line, exit 130
 
 # isort: split
 import contextlib
@@ -22,7 +22,7 @@ from typing import Any
 
 import click
 
-from vsexp.errors import VsexpError
+from vsexp.common.errors import VsexpError
 
 
 class _ResultsPath(click.Path):
@@ -53,9 +53,9 @@ CHUNK_SIZE_OPTION = click.option("--chunk-size", type=click.IntRange(min=1), def
 
 # Commands defined in other modules, loaded only when named (the report imports matplotlib):
 # name -> (module, attribute, file that must exist for the command to be offered).
-_PLUGINS = {"report": ("vsexp.report.cli", "report", Path(__file__).parent / "report" / "cli.py"),
-            "plot": ("vsexp.report.plot_cli", "plot",
-                     Path(__file__).parent / "report" / "plot_cli.py")}
+_COMMANDS = Path(__file__).parent / "commands"
+_PLUGINS = {"report": ("vsexp.commands.report", "report", _COMMANDS / "report.py"),
+            "plot": ("vsexp.commands.plot", "plot", _COMMANDS / "plot.py")}
 
 
 def _exit_status(code: Any) -> int:
@@ -168,14 +168,14 @@ def _cpus() -> int:
 
 
 def _load(experiment: Path, overrides: tuple[str, ...]) -> Any:
-    from vsexp.spec import load_experiment
+    from vsexp.config.spec import load_experiment
 
     return load_experiment(experiment, list(overrides))
 
 
 def _expectations(expect: Any, runs: Any) -> bool:
     """Check `expect` against `runs`, print the outcome; True if every expectation holds."""
-    from vsexp.expect import check, format_outcomes
+    from vsexp.config.expect import check, format_outcomes
 
     if not len(expect):
         return True
@@ -232,15 +232,15 @@ def run(experiment: Path, workers: int | None, executor: str, scheduler: str | N
         executor = "dask"
     try:
         if executor == "local":  # the workers' imports then overlap this process's own
-            from vsexp.pool import warm_up
+            from vsexp.run.pool import warm_up
 
             warm_up()
-        from vsexp import runner
-        from vsexp.progress import Progress
+        from vsexp.run import runner
+        from vsexp.run.progress import Progress
 
         exp = _load(experiment, overrides)
         if hasattr(exp, "analysis"):  # a camera-model analysis: one table, in this process
-            from vsexp.analysis.study import run_command
+            from vsexp.run.study import run_command
 
             sys.exit(run_command(exp, results, limit, force, executor, scheduler, chunk_size,
                                  chunk_timeout, click.echo))
@@ -288,7 +288,7 @@ def _meaning(exp: Any, key: str, value: Any) -> str:
     """The comment `plan` writes beside a resolved line: a parameter's doc, marked '(swept:
     ...)' where the sweep sets it instead, '(not read here)' where no episode reads it, or what
     a perturb distribution draws."""
-    from vsexp.params import PARAMS, PERTURB_DOC, reads
+    from vsexp.config.params import PARAMS, PERTURB_DOC, reads
 
     if key.startswith("sweep.random.") and key.endswith(".dist") and value == "perturb":
         return PERTURB_DOC
@@ -320,12 +320,12 @@ noise floor (point IBVS) and how many episodes start with target points outside 
 def plan(experiment: Path, overrides: tuple[str, ...], results: Path, limit: int | None,
          chunk_size: int | None, max_trace_gb: float) -> None:
     """Show what `vsexp run EXPERIMENT` would do, without running anything."""
-    from vsexp import runner
-    from vsexp.advice import advise
+    from vsexp.config.advice import advise
+    from vsexp.run import runner
 
     exp = _load(experiment, overrides)
     if hasattr(exp, "analysis"):  # a camera-model analysis: its settings and rows
-        from vsexp.analysis.study import plan_text
+        from vsexp.run.study import plan_text
 
         click.echo(_printable(plan_text(exp, limit), lines=True))
         return
@@ -373,7 +373,7 @@ def _printable(text: object, lines: bool = False) -> str:
 
 
 def _state(name: str, manifest: dict[str, Any], results: Path) -> str:
-    from vsexp import store
+    from vsexp.store import store
 
     holder = store.Store(results, name).lock().holder()
     if holder is not None:
@@ -400,7 +400,7 @@ Example:
 @RESULTS_OPTION
 def ls(results: Path) -> None:
     """List stored experiments: episodes stored, chunks by state, and the run state."""
-    from vsexp import store
+    from vsexp.store import store
 
     _require_database(results)
     found = store.scan(results)
@@ -430,7 +430,7 @@ def ls(results: Path) -> None:
 
 
 def _stored(name: str, results: Path) -> tuple[dict[str, Any], Any]:
-    from vsexp import store
+    from vsexp.store import store
 
     s = store.Store(results, name)
     manifest = s.read_manifest()
@@ -456,11 +456,11 @@ Examples:
                    "a finite set of values]")
 def show(name: str, results: Path, by: tuple[str, ...]) -> None:
     """Show stored experiment NAME and a summary table per setting of its swept parameters."""
-    from vsexp.summary import group_columns, summarize
+    from vsexp.store.summary import group_columns, summarize
 
     m, runs = _stored(name, results)
     if m.get("analysis"):  # a camera-model analysis: its summary and its sentences
-        from vsexp.analysis.study import show_text
+        from vsexp.run.study import show_text
 
         if by:
             raise VsexpError(f"--by: {name} is an analysis table, shown whole; use vsexp query "
@@ -498,7 +498,7 @@ Example:
 @RESULTS_OPTION
 def check(name: str, results: Path) -> None:
     """Check the [expect] table of stored experiment NAME against its stored results."""
-    from vsexp.runner import stored_experiment
+    from vsexp.run.runner import stored_experiment
 
     m, runs = _stored(name, results)
     exp = stored_experiment(m)
@@ -535,7 +535,7 @@ nothing: no COPY ... TO, read_text, ATTACH or extensions, unless --unsafe.
               help="The full DuckDB engine: it may then read and write any file you can.")
 def query(sql: str, results: Path, fmt: str, unsafe: bool) -> None:
     """Run SQL over the runs and traces of every stored experiment (DuckDB, in place)."""
-    from vsexp.query import query as run_query
+    from vsexp.store.query import query as run_query
 
     _require_database(results)
     df = run_query(sql, results, unsafe=unsafe)

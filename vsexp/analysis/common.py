@@ -1,5 +1,5 @@
 """What the analyses share: the camera from settings, random points seen by it, the stacked
-point Jacobian (Eq. 15.6, `vsexp.camera.point_jacobian`) and a rounding-safe angle."""
+point Jacobian (Eq. 15.6, `vsexp.geometry.camera.point_jacobian`) and a rounding-safe angle."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from vsexp.camera import CentralCamera, point_jacobian
+from vsexp.geometry.camera import CentralCamera, point_jacobian
 
 Array = NDArray[np.float64]
 

@@ -40,7 +40,7 @@ COLUMNS = {
 
 def compute(settings: dict[str, Any], seed: int, rows: np.ndarray) -> pd.DataFrame:
     """One row per focal length of `rows`; see the module docstring. `seed` is unused."""
-    from vsexp.camera import CentralCamera
+    from vsexp.geometry.camera import CentralCamera
 
     f = np.asarray(settings["f"], dtype=float)[rows]
     cam = CentralCamera(f, settings["rho"], (settings["width"], settings["height"])).batch(len(f))
@@ -63,8 +63,8 @@ def figure(table: pd.DataFrame, settings: dict[str, Any]) -> Any:
     and the longest focal length, each normalised to its own longest arrow."""
     from matplotlib.ticker import NullFormatter
 
-    from vsexp.camera import CentralCamera
-    from vsexp.report import draw
+    from vsexp.geometry.camera import CentralCamera
+    from vsexp.plot import draw
 
     fig = draw.new_figure(11.2, 3.7)
     a, b, c = fig.subplots(1, 3)

@@ -1,6 +1,6 @@
 """Sect. 15.2.1, Fig. 15.7 and exercise 2: the optical flow field of a camera velocity.
 
-The image velocity of a point is L·v (Eq. 15.6, `vsexp.camera.point_jacobian`, whose matrix the
+The image velocity of a point is L·v (Eq. 15.6, `geometry.camera.point_jacobian`, whose matrix the
 tests prove against finite differences of the projection), evaluated for every configuration:
 each camera velocity of `velocity`, each focal length of `f` and each depth of `depth` (their
 product, in that order), at an n × n grid of image points spread over the image as in
@@ -19,7 +19,7 @@ import pandas as pd
 
 from vsexp.analysis import Analysis, Setting, camera_settings
 from vsexp.analysis.common import angle, grid, jacobian
-from vsexp.camera import FLOWFIELD_DEPTH
+from vsexp.geometry.camera import FLOWFIELD_DEPTH
 
 AXES = ("vx", "vy", "vz", "wx", "wy", "wz")
 RADIAL_TOL = 1e-6  # deg: a field this close to 0 (90) everywhere radiates (turns); rounding
@@ -88,7 +88,7 @@ def count(settings: dict[str, Any]) -> int:
 def compute(settings: dict[str, Any], seed: int, rows: np.ndarray) -> pd.DataFrame:
     """The rows `rows` of the table (module docstring); `seed` is unused. Each row is one point
     seen by its own camera, so a row's numbers do not depend on which others are computed."""
-    from vsexp.camera import CentralCamera
+    from vsexp.geometry.camera import CentralCamera
 
     velocity, f, depth = configurations(settings)
     m = settings["grid"] ** 2
@@ -134,7 +134,7 @@ def axis_values(settings: dict[str, Any]) -> dict[str, list[Any]]:
 def panel(ax: Any, rows: pd.DataFrame, settings: dict[str, Any], title: str) -> None:
     """One configuration's field (Fig. 15.7's look): arrows normalised within the panel, the
     principal point marked, and the longest arrow's speed in the title."""
-    from vsexp.report import draw
+    from vsexp.plot import draw
 
     uv = rows[["u", "v"]].to_numpy(dtype=float)
     duv = rows[["du", "dv"]].to_numpy(dtype=float)
@@ -154,7 +154,7 @@ def _title(row: pd.Series, varies: dict[str, bool]) -> str:
 def figure(table: pd.DataFrame, settings: dict[str, Any]) -> Any:
     """Every configuration's field: one row of panels per velocity, one panel per focal length
     and depth, lettered in reading order."""
-    from vsexp.report import draw
+    from vsexp.plot import draw
 
     longest = table.groupby("config")["speed"].max().rename("longest")
     configs = table.drop_duplicates("config").set_index("config").join(longest)

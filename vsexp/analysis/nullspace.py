@@ -151,7 +151,7 @@ def figure(table: pd.DataFrame, settings: dict[str, Any]) -> Any:
     """(a) the residuals of the two motions and of the SVD null space, as histograms;
     (b) the largest principal angle against the separation of the points' rays; (c) the two
     motions' axes for the pair of median ray separation."""
-    from vsexp.report import draw
+    from vsexp.plot import draw
 
     fig = draw.new_figure(13.0, 3.9)
     a, b, c = fig.subplots(1, 3)

@@ -102,7 +102,7 @@ def figure(table: pd.DataFrame, settings: dict[str, Any]) -> Any:
     """(a) both residuals against N, every configuration a dot; (b) the ranks against N."""
     from matplotlib.ticker import MaxNLocator
 
-    from vsexp.report import draw
+    from vsexp.plot import draw
 
     fig = draw.new_figure(9.0, 3.6)
     a, b = fig.subplots(1, 2)

@@ -14,10 +14,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from vsexp.control import kernels
-from vsexp.control.solve import condition_number, norm, pinv, pinv_apply
 from vsexp.features.base import Observation, Stack
 from vsexp.features.depth import Batch
+from vsexp.geometry import kernels
+from vsexp.geometry.linalg import condition_number, norm, pinv, pinv_apply
 
 Array = NDArray[np.float64]
 

@@ -1,11 +1,11 @@
-"""Compiled running accumulators of the per-episode metrics (`vsexp.metrics`): one pass per step.
+"""Compiled running accumulators of the per-episode metrics (`common.metrics`): one pass per step.
 
 In numpy the image-path and jitter metrics are some thirty elementwise passes over the episode
 axis per step, which would add about a third to a point-IBVS step; here they are one loop over
 the episodes, each summing its own points and velocity components in a fixed order, so an
 episode's values are the same bits in any batch. A maximum propagates NaN, as `np.maximum`
 does: an episode whose projection is not finite has no defined excursion or overshoot. Compiled
-and cached as `vsexp.control.kernels` compiles its own.
+and cached as `vsexp.geometry.kernels` compiles its own.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import math
 
 import numba
 
-from vsexp.control.kernels import _compile
+from vsexp.geometry.kernels import _compile
 
 _A3 = numba.float64[:, :, ::1]
 _A2 = numba.float64[:, ::1]

@@ -16,10 +16,10 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from vsexp import se3
-from vsexp.camera import CentralCamera, point_jacobian
-from vsexp.control.solve import norm, pinv_apply, rowsum
 from vsexp.features.depth import Batch
+from vsexp.geometry import se3
+from vsexp.geometry.camera import CentralCamera, point_jacobian
+from vsexp.geometry.linalg import norm, pinv_apply, rowsum
 
 Array = NDArray[np.float64]
 

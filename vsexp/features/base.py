@@ -10,11 +10,11 @@ from typing import TYPE_CHECKING, Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from vsexp.common.setting import Param
 from vsexp.features.depth import ConstantDepth, TrueDepth
-from vsexp.setting import Param
 
 if TYPE_CHECKING:
-    from vsexp.camera import CentralCamera
+    from vsexp.geometry.camera import CentralCamera
 
 Array = NDArray[np.float64]
 
@@ -110,7 +110,7 @@ class FeatureType:
     """One feature type's declaration (see the module docstring).
 
     name: its `controller.type`; build(settings, n_points): the stacked features
-    (`features.base.Stack`) from resolved settings (a mapping of `vsexp.params` keys) for a
+    (`features.base.Stack`) from resolved settings (a mapping of `vsexp.config.params` keys) for a
     target of n_points points; min_points: (the fewest target points, why); needs_plane: its
     interaction matrix uses the target's plane; depth_sources: `controller.depth` mode -> the
     depth source class (`features.depth`); settings: the `Param` rows it adds (their

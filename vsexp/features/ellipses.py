@@ -29,7 +29,7 @@ from vsexp.features.base import (
 from vsexp.features.points import PointFeature
 
 if TYPE_CHECKING:
-    from vsexp.camera import CentralCamera
+    from vsexp.geometry.camera import CentralCamera
 
 Array = NDArray[np.float64]
 
@@ -47,7 +47,7 @@ def _monomials(xy: Array) -> Array:
 def fit_conic(xy: Array) -> Array:
     """Least-squares conic E (B, 5) through normalised points (B, n, 2), n >= 5; NaN for an
     episode whose points do not determine one (never an exception)."""
-    from vsexp.control.solve import pinv_apply  # (see `features.points`: imported where used)
+    from vsexp.geometry.linalg import pinv_apply  # (see `features.points`: imported where used)
 
     return pinv_apply(_monomials(xy), -xy[..., 0] ** 2)[0]
 
@@ -97,8 +97,8 @@ class EllipseFeature:
         return fronto_parallel_plane(Z)
 
     def interaction(self, s: Array, depth: Array, cam: CentralCamera) -> Array:
-        from vsexp.camera import point_jacobian
-        from vsexp.control.solve import pinv
+        from vsexp.geometry.camera import point_jacobian
+        from vsexp.geometry.linalg import pinv
 
         xy = sample_conic(s)  # (B, K, 2)
         E1, E2, E3, E4 = (s[:, i, None] for i in range(4))

@@ -22,7 +22,6 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
-from vsexp import targets
 from vsexp.features.base import (
     FeatureType,
     Observation,
@@ -30,9 +29,10 @@ from vsexp.features.base import (
     fronto_parallel_plane,
     plane_inverse_depth,
 )
+from vsexp.geometry import targets
 
 if TYPE_CHECKING:
-    from vsexp.camera import CentralCamera
+    from vsexp.geometry.camera import CentralCamera
 
 Array = NDArray[np.float64]
 

@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
+from vsexp.common.setting import Param
 from vsexp.features.base import (
     FeatureType,
     Observation,
@@ -31,10 +32,9 @@ from vsexp.features.base import (
     fronto_parallel_plane,
     plane_inverse_depth,
 )
-from vsexp.setting import Param
 
 if TYPE_CHECKING:
-    from vsexp.camera import CentralCamera
+    from vsexp.geometry.camera import CentralCamera
 
 Array = NDArray[np.float64]
 
@@ -128,7 +128,7 @@ class PhotometricFeature:
         return np.stack([gx, gy], -1)
 
     def interaction(self, s: Array, depth: Array, cam: CentralCamera) -> Array:
-        from vsexp.camera import point_jacobian
+        from vsexp.geometry.camera import point_jacobian
 
         xy = cam.normalized(self.pixels(cam))
         inv_z = (depth[:, None, 0] * xy[..., 0] + depth[:, None, 1] * xy[..., 1]

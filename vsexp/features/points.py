@@ -1,6 +1,6 @@
 """Point features: the pixel coordinates of target points (Eq. 15.6), and their depth estimator.
 
-The compiled kernels (`vsexp.camera`, `vsexp.control`) are imported where they are used, not at
+The compiled kernels (`geometry.camera`, `control`) are imported where they are used, not at
 the top: the parameter table reads every feature module's
 declaration, and the commands that only read a file must not wait for numba."""
 
@@ -16,7 +16,7 @@ from vsexp.features.base import FeatureType, Observation, Stack
 from vsexp.features.depth import Batch, ConstantDepth, TrueDepth
 
 if TYPE_CHECKING:
-    from vsexp.camera import CentralCamera
+    from vsexp.geometry.camera import CentralCamera
 
 Array = NDArray[np.float64]
 
@@ -52,7 +52,7 @@ class PointFeature:
         return np.broadcast_to(1.0 / Z, (len(Z), self.n)).copy()
 
     def interaction(self, s: Array, depth: Array, cam: CentralCamera) -> Array:
-        from vsexp.camera import point_jacobian  # (see the module docstring)
+        from vsexp.geometry.camera import point_jacobian  # (see the module docstring)
 
         uv = s.reshape(len(s), -1, 2)
         if self.normalized:
@@ -92,7 +92,9 @@ class EstimatedDepth(TrueDepth):
         return [state.inv_z]
 
     def update(self, state: EstimateState, obs, v, cam) -> None:
-        from vsexp.control.depth import estimate_inverse_depth  # (see the module docstring)
+        from vsexp.features.depth_estimate import (
+            estimate_inverse_depth,  # (see the module docstring)
+        )
 
         if state.uv_prev is not None:
             state.inv_z = estimate_inverse_depth(state.uv_prev, obs.uv, state.v_prev, cam.fpix,

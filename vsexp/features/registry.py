@@ -4,8 +4,8 @@ A feature module of this package ends with `FEATURE = FeatureType(...)`, the one
 everything about its type: the `controller.type` users write, the settings it adds to the
 parameter table, the fewest target points it needs, whether it needs a planar target, the
 depth sources it supports, its default gain and stop threshold, and how its (stacked) features
-are built from resolved settings. The parameter table (`vsexp.params`), the validation
-(`vsexp.laws`, `vsexp.spec`, `vsexp.servo`) and the assembly (`vsexp.servo`) ask this registry
+are built from resolved settings. The parameter table (`vsexp.config.params`), the validation
+(`config.laws`, `config.spec`, `run.servo`) and the assembly (`run.servo`) ask this registry
 and never name a type; the contract tests (`tests/test_contract.py`) run over every entry.
 Adding a feature type is adding one module here (and its tests).
 """

@@ -10,8 +10,8 @@ from pathlib import Path
 import matplotlib as mpl
 import pandas as pd
 
-from vsexp.analysis.study import stored_settings
-from vsexp.report import draw
+from vsexp.config.study import stored_settings
+from vsexp.plot import draw
 from vsexp.report.data import Experiment
 
 KEYS = ["episode_index", "episode_id"]  # the store's row keys, not the analysis's columns
@@ -25,7 +25,7 @@ def table(exp: Experiment) -> pd.DataFrame:
 def render(exp: Experiment, folder: Path, fmt: str) -> list[Path]:
     """Draw the analysis's figure into `folder` (`<analysis>.<fmt>`) and list it for the page."""
     from vsexp.report.render import LISTING, save
-    from vsexp.store import write_bytes_atomic
+    from vsexp.store.store import write_bytes_atomic
 
     analysis, settings = stored_settings(exp.manifest)
     with mpl.rc_context(draw.STYLE):

@@ -18,7 +18,7 @@ from itertools import pairwise
 
 import pandas as pd
 
-from vsexp.plotspec import POSE_PARTS, Plot, pose_keys
+from vsexp.config.plotspec import POSE_PARTS, Plot, pose_keys
 from vsexp.report.frame import is_numeric
 
 BAND_METRICS = ("steps", "final_err_px", "pose_err_t", "retreat")

@@ -12,9 +12,9 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure, SubFigure
 
-from vsexp import se3
-from vsexp.errors import VsexpError
-from vsexp.report import draw
+from vsexp.common.errors import VsexpError
+from vsexp.geometry import se3
+from vsexp.plot import draw
 from vsexp.report.data import EpisodeId, Experiment, Trace
 from vsexp.report.registry import register
 
@@ -177,7 +177,7 @@ FLOW_PANELS = {  # the camera velocity (by `vsexp.analysis.flowfield.motion_name
 def _flow_figure(flow: Experiment, letter: str) -> Figure:
     """One panel of Fig. 15.7 from the stored flowfield analysis table (one row a grid point)."""
     from vsexp.analysis.flowfield import panel
-    from vsexp.analysis.study import stored_settings
+    from vsexp.config.study import stored_settings
 
     motion, f, title = FLOW_PANELS[letter]
     rows = flow.runs[(flow.runs["motion"] == motion) & np.isclose(flow.runs["f"], f)] \
@@ -288,7 +288,7 @@ def fig15_13(rot: Experiment) -> Figure:
 @register("fig15_14", "IBVS using line features: the image plane showing the three current "
           "lines (solid) and the desired lines (dashed).", needs=(LINES,))
 def fig15_14(lines: Experiment) -> Figure:
-    from vsexp.targets import line_pairs
+    from vsexp.geometry.targets import line_pairs
 
     ep = lines.only_episode()
     tr = lines.trace(ep)

@@ -1,6 +1,6 @@
 """Stored results as the figure generators need them: one experiment, its episodes, their traces.
 
-This module only reads the result database (through `vsexp.store`) and reshapes it: the long-form
+This module only reads the result database (through `store.store`) and reshapes it: the long-form
 trace rows of one episode become arrays over steps, and an episode's parameters are its swept
 columns over the experiment's resolved spec. It checks that what a figure needs is there and
 complete, and says which command to run when it is not. It never simulates.
@@ -15,8 +15,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from vsexp.errors import VsexpError
-from vsexp.values import same_value
+from vsexp.common.errors import VsexpError
+from vsexp.common.values import same_value
 
 EpisodeId = str  # the sweep's readable identity, e.g. "controller.depth=1.0,rep=0"
 
@@ -103,13 +103,13 @@ class Experiment:
         if episode is not None and key in self.runs.columns:
             row = self.runs.loc[self.runs["episode_id"] == episode]
             if len(row):
-                from vsexp.spec import decode_cell
+                from vsexp.config.keys import decode_cell
 
                 return decode_cell(key, row.iloc[0][key])
         base = self.spec.get("base") or {}
         if key in base:
             return base[key]
-        from vsexp.params import PARAMS
+        from vsexp.config.params import PARAMS
 
         if key in PARAMS:
             return PARAMS[key].default
@@ -118,7 +118,7 @@ class Experiment:
     def episode(self, **where: Any) -> EpisodeId:
         """The id of the one episode whose parameters equal `where` (dotted keys spelt `a__b`).
 
-        Values compare as `vsexp.values.same_value` compares them: numerically (lists
+        Values compare as `vsexp.common.values.same_value` compares them: numerically (lists
         element-wise), else as canonical JSON.
         """
         found = [ep for ep in self.runs["episode_id"]
@@ -152,7 +152,7 @@ class Experiment:
 
     def camera(self, episode: EpisodeId | None = None):
         """The true camera of an episode, rebuilt from its parameters (for drawing only)."""
-        from vsexp.camera import CentralCamera
+        from vsexp.geometry.camera import CentralCamera
 
         w = int(self.value("camera.width", episode))
         h = int(self.value("camera.height", episode))
@@ -181,7 +181,7 @@ class Experiment:
         """Time (T,), camera position (T, 3) and unwrapped roll-pitch-yaw (T, 3) from the
         initial pose at t = 0 on (trace poses are after each step's motion, so step k's pose is
         time k + 1); unwrapped so a yaw crossing ±π reads as the smooth rotation it is."""
-        from vsexp import se3
+        from vsexp.geometry import se3
 
         x0 = se3.to_xyzrpy(self.pose("initial.pose", episode))
         x0[3:] = closed_pi(x0[3:])
@@ -193,7 +193,7 @@ class Experiment:
 
     def pose(self, key: str, episode: EpisodeId | None = None) -> np.ndarray:
         """A pose parameter (initial.pose, target.pose, ...) as a 4 × 4 matrix."""
-        from vsexp.poses import parse_pose
+        from vsexp.config.poses import parse_pose
 
         value = self.value(key, episode)
         if value is None:
@@ -204,7 +204,7 @@ class Experiment:
 
     def target_points(self, episode: EpisodeId | None = None) -> np.ndarray:
         """World points (N, 3) of the goal object, from the target parameters."""
-        from vsexp import targets
+        from vsexp.geometry import targets
 
         return targets.goal_points_of({k: self.value(k, episode) for k in targets.TARGET_KEYS},
                                       self.pose("target.pose", episode))
@@ -222,8 +222,8 @@ class Experiment:
     def desired_camera(self, episode: EpisodeId | None = None) -> np.ndarray:
         """World pose of the camera at the goal: T_w_g @ inv(Cd_T_G), Cd_T_G by default
         `targets.DESIRED_POSE`."""
-        from vsexp import se3, targets
-        from vsexp.poses import parse_pose
+        from vsexp.config.poses import parse_pose
+        from vsexp.geometry import se3, targets
 
         cd_t_g = (self.pose("desired.pose", episode) if self.value("desired.pose", episode)
                   else np.asarray(parse_pose(targets.DESIRED_POSE), dtype=float))
@@ -250,7 +250,7 @@ def load(name: str, results: Path) -> Experiment:
     Missing folder, a run still in progress or chunks that failed are all errors: a figure from
     part of a sweep would look plausible and be wrong.
     """
-    from vsexp import store
+    from vsexp.store import store
 
     st = store.Store(results, name)
     manifest = st.read_manifest()
@@ -259,7 +259,7 @@ def load(name: str, results: Path) -> Experiment:
         if file is not None:
             raise VsexpError(f"no stored results for experiment {name!r} in {results}/: run "
                              f"`vsexp run {file}` first")
-        from vsexp.spec import suggest
+        from vsexp.config.keys import suggest
 
         stored = [n for n, _ in store.list_experiments(results)] if Path(results).is_dir() \
             else []

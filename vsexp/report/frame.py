@@ -14,9 +14,9 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from vsexp.errors import VsexpError
-from vsexp.metrics import METRICS, STATUSES
-from vsexp.plotspec import POSE_PARTS, pose_keys
+from vsexp.common.errors import VsexpError
+from vsexp.common.metrics import METRICS, STATUSES
+from vsexp.config.plotspec import POSE_PARTS, pose_keys
 from vsexp.report.data import closed_pi
 
 METRIC_LABELS = {**{m.name: m.label for m in METRICS}, "status": "fraction of episodes"}
@@ -36,7 +36,7 @@ def label(column: str) -> str:
     head, _, part = column.rpartition(".")
     if part in PART_UNITS and head in pose_keys():
         return f"{column} ({PART_UNITS[part]})"
-    from vsexp.params import PARAMS
+    from vsexp.config.params import PARAMS
 
     p = PARAMS.get(column)
     if p is not None:
@@ -54,8 +54,8 @@ def _parts(values: pd.Series) -> np.ndarray:
     """
     import warnings
 
-    from vsexp import se3
-    from vsexp.poses import parse_poses
+    from vsexp.config.poses import parse_poses
+    from vsexp.geometry import se3
 
     out = np.full((len(values), 6), np.nan)
     present = values.notna().to_numpy()
@@ -143,6 +143,6 @@ def sql_types(frame: pd.DataFrame) -> dict[str, str]:
 
 def columns_of(frame: pd.DataFrame, swept: list[str]) -> list[str]:
     """The columns a plot of this experiment may name (known ones that the frame has)."""
-    from vsexp.plotspec import known_columns
+    from vsexp.config.plotspec import known_columns
 
     return [c for c in known_columns(swept) if c in frame.columns]

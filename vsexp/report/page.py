@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from vsexp.errors import VsexpError
+from vsexp.common.errors import VsexpError
 from vsexp.report import registry
 from vsexp.report.render import LISTING, NOTHING_TO_PLOT, chapter_experiments, read_listing
 
@@ -54,7 +54,7 @@ def _fmt(x: Any) -> str:
 def summary(runs: pd.DataFrame, swept: list[str]) -> pd.DataFrame:
     """`vsexp show`'s summary: one row per setting of the swept parameters (one group-by, so
     every number sits in its own group's row)."""
-    from vsexp.summary import group_columns, summarize
+    from vsexp.store.summary import group_columns, summarize
 
     return summarize(runs, group_columns(runs, swept))
 
@@ -74,7 +74,7 @@ def table_html(df: pd.DataFrame, left: tuple[str, ...] = ()) -> str:
 
 def stored_expect(manifest: dict) -> Any:
     """The [expect] table the stored results were run with (as `vsexp check` judges them)."""
-    from vsexp.runner import stored_experiment
+    from vsexp.run.runner import stored_experiment
 
     expect = stored_experiment(manifest).expect
     return expect if len(expect) else None
@@ -82,7 +82,7 @@ def stored_expect(manifest: dict) -> Any:
 
 def expectations_html(manifest: dict, runs: pd.DataFrame) -> str:
     """The experiment's [expect] table re-checked on the stored runs, each outcome marked."""
-    from vsexp import expect as ex
+    from vsexp.config import expect as ex
 
     try:
         expect = stored_expect(manifest)
@@ -106,8 +106,8 @@ def expectations_html(manifest: dict, runs: pd.DataFrame) -> str:
 
 def answer_html(outcomes: list) -> str:
     """A study's answer: one sentence per expectation, its claim and the stored numbers
-    (`vsexp.expect.sentences`), where the expectations make claims; '' where none does."""
-    from vsexp import expect as ex
+    (`vsexp.config.expect.sentences`), where the expectations make claims; '' where none does."""
+    from vsexp.config import expect as ex
 
     if not any(o.claim for o in outcomes):
         return ""
@@ -168,7 +168,7 @@ def part_of(name: str, manifest: dict | None) -> str:
 def build(results: Path, figures: Path, fmt: str = "png") -> str:
     """The whole page as a string, from every experiment stored under `results`: the chapter's
     experiments first, then the exercise studies, then the user's own, each in its section."""
-    from vsexp import store
+    from vsexp.store import store
 
     stored = dict(store.list_experiments(results)) if Path(results).is_dir() else {}
     names = _order(sorted(set(stored) | chapter_experiments()))
@@ -220,7 +220,7 @@ def _experiment_html(results: Path, figures: Path, fmt: str, name: str,
         out.append(f'<p class="missing">Not run yet: <code>vsexp run '
                    f'experiments/chapter/{html.escape(stem)}.toml</code></p>')
         return "\n".join(out)
-    from vsexp import store
+    from vsexp.store import store
 
     desc = manifest.get("description") or (manifest.get("resolved") or {}).get("description")
     out.append(f'<p class="desc">{html.escape(str(desc or "").strip())}</p>')
@@ -280,7 +280,7 @@ def _plots_html(folder: Path, fmt: str, name: str, page_dir: Path) -> str:
 
 def write(results: Path, figures: Path, fmt: str = "png") -> Path:
     """Write `results/index.html` atomically and return its path."""
-    from vsexp.store import write_bytes_atomic
+    from vsexp.store.store import write_bytes_atomic
 
     target = Path(results) / "index.html"
     write_bytes_atomic(target, build(Path(results), Path(figures), fmt).encode())

@@ -1,7 +1,7 @@
-"""Drawing one `vsexp.plotspec.Plot` from any experiment's runs (and traces) as a figure.
+"""Drawing one `vsexp.config.plotspec.Plot` from any experiment's runs (and traces) as a figure.
 
 Run kinds (line, band, bars, heatmap, scatter) aggregate the runs table; episode kinds (paths,
-pose, velocity, condition, view3d) draw the chapter's panels (`vsexp.report.draw`) for chosen
+pose, velocity, condition, view3d) draw the chapter's panels (`vsexp.plot.draw`) for chosen
 episodes. A figure holds one panel per (x, y) pair and facet value. A hue value keeps its colour
 in every panel of the figure, and the legend sits outside the axes, so it hides no data.
 """
@@ -16,10 +16,10 @@ import pandas as pd
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
-from vsexp.errors import VsexpError
-from vsexp.metrics import LOG_METRICS, STATUSES
-from vsexp.plotspec import EPISODE_KINDS, MAX_EPISODES, Plot
-from vsexp.report import draw
+from vsexp.common.errors import VsexpError
+from vsexp.common.metrics import LOG_METRICS, STATUSES
+from vsexp.config.plotspec import EPISODE_KINDS, MAX_EPISODES, Plot
+from vsexp.plot import draw
 from vsexp.report.data import EpisodeId, Experiment
 from vsexp.report.frame import STATUS_COLORS, is_numeric, label, order, select
 

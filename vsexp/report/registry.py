@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 from matplotlib.figure import Figure
 
-from vsexp.errors import VsexpError
+from vsexp.common.errors import VsexpError
 
 
 @dataclass(frozen=True)

@@ -15,8 +15,9 @@ from pathlib import Path
 
 import matplotlib as mpl
 
-from vsexp.errors import VsexpError
-from vsexp.report import chapter, data, draw  # noqa: F401  (chapter registers its figures)
+from vsexp.common.errors import VsexpError
+from vsexp.plot import draw
+from vsexp.report import data
 from vsexp.report.registry import REGISTRY
 
 FORMATS = ("png", "svg", "pdf")
@@ -92,7 +93,7 @@ def check_format(fmt: str) -> None:
 def experiment_plots(exp: data.Experiment, frame) -> list:
     """The plots of an experiment: its stored [report] table, plus (or else) the automatic
     ones; each checked against the columns the stored runs have."""
-    from vsexp import plotspec
+    from vsexp.config import plotspec
     from vsexp.report import auto
     from vsexp.report.frame import columns_of, sql_types
 
@@ -162,7 +163,7 @@ def render_experiment(name: str, out: Path, fmt: str = "png", results: Path = Pa
             listing.append([p.name, p.title or pl.default_title(p)])
         except VsexpError as e:
             done.failed[f"{name}/{p.name}"] = str(e)
-    from vsexp.store import write_bytes_atomic
+    from vsexp.store.store import write_bytes_atomic
 
     write_bytes_atomic(folder / LISTING, json.dumps(listing, indent=1).encode())
     return done
@@ -185,8 +186,8 @@ def read_listing(folder: Path) -> list[tuple[str, str]]:
 def split_names(requested: list[str], all_: bool, results: Path) -> tuple[list[str], list[str]]:
     """Requested names as (chapter figures, other experiments). A chapter experiment's name
     means its figures; `all_` means every figure and every other stored experiment."""
-    from vsexp import store
     from vsexp.report.registry import for_experiment, names, resolve
+    from vsexp.store import store
 
     chapter_names = chapter_experiments()
     stored = [n for n, m in store.list_experiments(results) if m is not None] \
@@ -204,7 +205,7 @@ def split_names(requested: list[str], all_: bool, results: Path) -> tuple[list[s
             try:
                 figs += [f for f in resolve([raw]) if f not in figs]
             except VsexpError:
-                from vsexp.spec import suggest
+                from vsexp.config.keys import suggest
 
                 raise VsexpError(f"{raw!r} is neither a figure (see --list) nor an experiment "
                                  f"stored in {results}/{suggest(raw, stored)}") from None

@@ -1,0 +1,99 @@
+"""The package's folders are layers, and imports only go down them (README, "How vsexp is built").
+
+Every `import` and `from ... import` of a vsexp module is read from the source, top-level or
+inside a function (a lazy import is still a dependency); only `if TYPE_CHECKING:` blocks, which
+never run, are left out. A module may import its own layer and the layers below it.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+PACKAGE = Path(__file__).resolve().parents[1] / "vsexp"
+# Bottom to top. `cli` is the program's module; the command plugins it loads by name (`report`,
+# `plot`: matplotlib only when they run) sit above it and share its options.
+LAYERS = ("common", "geometry", "plot", "features", "control", "analysis", "store", "config",
+          "run", "report", "cli", "commands")
+
+
+def layer_of(module: str) -> int:
+    """Rank of a dotted module name: its top folder's place in LAYERS; the root package (its
+    version and lazy names) is below everything."""
+    parts = module.split(".")
+    return -1 if len(parts) == 1 else LAYERS.index(parts[1])
+
+
+def _module_name(path: Path) -> str:
+    rel = path.relative_to(PACKAGE.parent).with_suffix("")
+    parts = rel.parts[:-1] if rel.name == "__init__" else rel.parts
+    return ".".join(parts)
+
+
+def _skipped(node: ast.AST) -> bool:
+    return isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test)
+
+
+def imports_of(path: Path) -> list[tuple[int, str]]:
+    """(line, imported vsexp module) of every import that can run in the file at `path`."""
+    module = _module_name(path)
+    package = module if path.name == "__init__.py" else module.rpartition(".")[0]
+    found: list[tuple[int, str]] = []
+
+    def visit(node: ast.AST) -> None:
+        for child in ast.iter_child_nodes(node):
+            if _skipped(child):
+                continue
+            if isinstance(child, ast.Import):
+                found.extend((child.lineno, a.name) for a in child.names)
+            elif isinstance(child, ast.ImportFrom):
+                if child.level:
+                    base = package.split(".")[: len(package.split(".")) - child.level + 1]
+                    name = ".".join([*base, *([child.module] if child.module else [])])
+                else:
+                    name = child.module or ""
+                found.append((child.lineno, name))
+                # `from vsexp.x import y` where y is itself a module depends on y
+                for a in child.names:
+                    sub = f"{name}.{a.name}"
+                    if (PACKAGE.parent / (sub.replace(".", "/") + ".py")).exists() or (
+                            PACKAGE.parent / sub.replace(".", "/")).is_dir():
+                        found.append((child.lineno, sub))
+            visit(child)
+
+    visit(ast.parse(path.read_text(), filename=str(path)))
+    return [(line, name) for line, name in found if name == "vsexp" or name.startswith("vsexp.")]
+
+
+SOURCES = sorted(PACKAGE.rglob("*.py"))
+
+
+def test_every_folder_is_a_layer():
+    folders = {p.name for p in PACKAGE.iterdir() if p.is_dir() and (p / "__init__.py").exists()}
+    assert folders == set(LAYERS) - {"cli"}
+    loose = {p.stem for p in PACKAGE.glob("*.py")} - {"__init__"}
+    assert loose == {"cli"}, "a module outside the layers' folders"
+
+
+@pytest.mark.parametrize("path", SOURCES, ids=lambda p: str(p.relative_to(PACKAGE)))
+def test_imports_go_down(path):
+    here = _module_name(path)
+    upward = [f"line {line}: {name} ({LAYERS[layer_of(name)]})"
+              for line, name in imports_of(path) if layer_of(name) > layer_of(here)]
+    assert not upward, f"{here} ({LAYERS[layer_of(here)]}) imports upward: {upward}"
+
+
+def test_the_check_sees_lazy_imports(tmp_path):
+    """The reader counts an import inside a function and skips a TYPE_CHECKING block (so a
+    module cannot hide an upward dependency by importing late)."""
+    probe = PACKAGE / "geometry" / "_probe_layers.py"
+    probe.write_text("from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n"
+                     "    from vsexp.report import page\n"
+                     "def f():\n    from vsexp.run import runner\n    return runner\n")
+    try:
+        names = [n for _, n in imports_of(probe)]
+    finally:
+        probe.unlink()
+    assert "vsexp.run.runner" in names and "vsexp.report.page" not in names

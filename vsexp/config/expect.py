@@ -1,0 +1,647 @@
+"""Expectations: what an experiment's results must show, checked against its runs table.
+
+Syntax (the `[expect]` table; a metric name may be quoted or written as nested tables)::
+
+    [expect]
+    converged_fraction = { min = 0.99 }             # shortcut for fraction_status.converged
+    median_steps = { max = 100 }                    # shortcut for median.steps
+    "fraction_status.left_image" = { min = 1 }      # fraction of episodes with that status
+    "max.retreat" = { min = 0.1 }                   # <aggregate>.<metric column>
+    "median.final_enorm" = { max = 1, by = "controller.depth" }   # must hold in every group
+    "p90.steps" = { max = 150, status = "converged" }             # only converged episodes
+    count = { min = 10 }                            # number of episodes
+    converged_fraction = [                          # a list: several bounds on one metric
+        { min = 0.99, where = { "controller.gain" = [0.04, 0.08] } },   # only these episodes
+        { max = 0.01, where = { "controller.gain" = 2.5 } },
+    ]
+    "max.pose_err_t" = { max = 0.01, claim = "IBVS ends at the desired pose" }
+    "fraction.pose_err_t" = { above = 0.1, min = 0.3, status = "converged" }  # a share of rows
+
+    [[expect.compare]]               # the metric along a swept key's values, in a given order
+    by = "controller.depth"
+    metric = "median_steps"
+    increasing = ["true", 1.0]       # strictly: median_steps(depth true) < median_steps(depth 1)
+    # decreasing = [...] for the reverse; `order` is accepted as a synonym of `increasing`
+    claim = "an underestimated depth slows convergence"
+
+Aggregates: mean, median, min, max, std, pNN (a percentile, p90 = the 90th) and fraction (the
+share of the episodes whose column exceeds the bound's `above`, such as the converged episodes
+that end at a wrong pose: NaN cells count as not above). Metric columns:
+`METRIC_COLUMNS`; statuses: `STATUSES`. Bounds are inclusive (`min <= value <= max`). A metric
+over no episodes is NaN and fails. `by` (a key or a list of keys) must name keys swept over a finite
+set of values (grid, zip or a random `choice`); `check` evaluates the metric in each group.
+
+`where` (on a bound or a comparison) keeps only the episodes whose swept keys take the listed
+values (a value or a list of values per key; keys swept over a finite set, as for `by`; a list
+always lists values, so a list-valued setting such as a diagonal gain is wrapped: [[...]]).
+`claim` (optional, on a bound or a comparison) says in words what the expectation stands for.
+It may hold no digit: the numbers come from the stored results, never from the prose, so a claim
+cannot go stale when a result changes. `sentences` renders each expectation's outcome as one
+sentence: the claim, the measured value(s) per group, the bound, and whether it holds.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from vsexp.common.errors import Source, SpecError, VsexpError
+from vsexp.common.metrics import BY_NAME, NAMES, STATUSES
+from vsexp.common.values import canonical_json
+from vsexp.config.keys import KEYS, canonical, check_value, decode_cell, suggest
+from vsexp.config.sweep import Sweep, id_text
+
+METRIC_COLUMNS = NAMES
+AGGREGATES = ("mean", "median", "min", "max", "std")
+SHORTCUTS = {"converged_fraction": "fraction_status.converged", "median_steps": "median.steps"}
+BOUND_FIELDS = ("min", "max", "above", "by", "status", "where", "claim")
+COMPARE_FIELDS = ("by", "metric", "above", "increasing", "decreasing", "order", "status", "where",
+                  "claim")
+FRACTION = "fraction"  # the aggregate that counts the cells above a threshold (`above`)
+_PERCENTILE = re.compile(r"^p(100|[1-9]?[0-9])$")
+
+
+def metric_problem(name: str, columns: Sequence[str] = METRIC_COLUMNS) -> str | None:
+    """Why `name` is not a metric over the metric `columns`, or None if it is one."""
+    name = SHORTCUTS.get(name, name)
+    if name == "count":
+        return None
+    head, dot, tail = name.partition(".")
+    if not dot:
+        return "unknown metric" + suggest(name, (*SHORTCUTS, "count", *AGGREGATES,
+                                                 "fraction_status"))
+    if head == "fraction_status":
+        if tail in STATUSES:
+            return None
+        return f"unknown status '{tail}'" + suggest(tail, STATUSES) + "; statuses: " + \
+            ", ".join(STATUSES)
+    if head not in (*AGGREGATES, FRACTION) and not _PERCENTILE.match(head):
+        return f"unknown aggregate '{head}'" + suggest(head, (*AGGREGATES, FRACTION)) + \
+            "; expected mean, median, min, max, std, pNN or fraction"
+    if tail not in columns:
+        return f"unknown metric column '{tail}'" + suggest(tail, columns) + \
+            "; columns: " + ", ".join(columns)
+    return None
+
+
+def is_metric(name: str, columns: Sequence[str] = METRIC_COLUMNS) -> bool:
+    """Whether `name` is a metric name (shortcut, count, fraction_status.S or agg.column)."""
+    return metric_problem(name, columns) is None
+
+
+# --------------------------------------------------------------------------- parsing
+
+
+def flatten_expect(raw: Mapping[str, Any], src: Source,
+                   columns: Sequence[str] = METRIC_COLUMNS) -> dict[str, Any]:
+    """Normalise [expect] into {"metrics": {name: table}, "compare": [tables]}; `columns`
+    are the metric columns of the table checked (the runs', or an analysis's)."""
+    out: dict[str, Any] = {"metrics": {}, "compare": []}
+
+    def walk(table: Mapping[str, Any], prefix: str) -> None:
+        for k, v in table.items():
+            path = f"{prefix}.{k}" if prefix else str(k)
+            if not prefix and k == "compare":
+                out["compare"] = v
+            elif is_metric(path, columns):
+                out["metrics"][path] = v
+            elif isinstance(v, Mapping) and not set(v) <= set(BOUND_FIELDS):
+                walk(v, path)
+            else:
+                raise src.error(f"expect.{path}", f"{metric_problem(path, columns)}; expected "
+                                "a metric such as converged_fraction, median_steps, "
+                                "fraction_status.<status> or <aggregate>.<column>")
+
+    walk(raw, "")
+    return out
+
+
+def apply_override(flat: dict[str, Any], key: str, value: Any, src: Source,
+                   columns: Sequence[str] = METRIC_COLUMNS) -> None:
+    """Apply one `--set expect...=value`: a whole metric table, one bound, or the compare list."""
+    rest = key.removeprefix("expect.")
+    head, _, last = rest.rpartition(".")
+    if rest == "compare":
+        flat["compare"] = value
+    elif is_metric(rest, columns):
+        flat["metrics"][rest] = value
+    elif last in BOUND_FIELDS and is_metric(head, columns):
+        table = flat["metrics"].setdefault(head, {})
+        if not isinstance(table, dict):
+            raise SpecError("--set", key, f"expect.{head} is not a table")
+        table[last] = value
+    else:
+        problem = (metric_problem(head, columns) if last in BOUND_FIELDS and head
+                   else metric_problem(rest, columns))
+        raise SpecError("--set", key, f"{problem}; expected expect.<metric>, "
+                        "expect.<metric>.<min|max|by|status> or expect.compare")
+
+
+def _number(v: Any, where: str, src: Source, field: str) -> float:
+    if not isinstance(v, int | float) or isinstance(v, bool) or math.isnan(v):
+        raise src.error(f"{where}.{field}", f"got {v!r}; expected a number")
+    return float(v)
+
+
+def _status(v: Any, where: str, src: Source) -> str | None:
+    if v is None or v in STATUSES:
+        return v
+    hint = suggest(v, STATUSES) if isinstance(v, str) else ""
+    raise src.error(where, f"status = {v!r}{hint}; expected one of " + ", ".join(STATUSES))
+
+
+def _group_key(v: Any, where: str, src: Source, sweep: Sweep) -> str:
+    if not isinstance(v, str):
+        raise src.error(where, f"by = {v!r}; expected a swept key (a string)")
+    if v not in sweep.swept_keys():
+        swept = ", ".join(sweep.swept_keys()) or "none"
+        raise src.error(where, f"by = '{v}' is not a swept key" + suggest(v, sweep.swept_keys())
+                        + f"; swept keys: {swept}")
+    if sweep.values_of(v) is None:
+        raise src.error(where, f"by = '{v}' is sampled from a continuous distribution; expected "
+                        "a key swept over a grid, a zip or a random choice")
+    return v
+
+
+def _swept_value(key: str, v: Any, j: int, where: str, src: Source, sweep: Sweep) -> Any:
+    """The swept value of `key` that `v` (as written in the file) names."""
+    try:  # a parameter's value as the sweep stores it; an analysis's axes hold plain numbers
+        cv = canonical(key, check_value(key, v, src)) if key in KEYS else v
+    except SpecError as e:
+        raise src.error(where, f"value {j}: {e.message}") from None
+    swept = sweep.values_of(key) or []
+    hit = next((s for s in swept if _same(s, cv)), None)
+    if hit is None:
+        raise src.error(where, f"value {v!r} is not among the swept values of {key}: "
+                        + ", ".join(id_text(s) for s in swept))
+    return hit
+
+
+def _where(v: Any, where: str, src: Source, sweep: Sweep) -> tuple[tuple[str, tuple], ...]:
+    """`where = {key = value or [values]}` as ((key, (swept values...)), ...), keys sorted."""
+    if v is None:
+        return ()
+    if not isinstance(v, Mapping) or not v:
+        raise src.error(f"{where}.where", f"got {v!r}; expected a table of swept keys and their "
+                        'values, such as { "controller.gain" = [0.04, 0.08] }')
+    flat: dict[str, Any] = {}
+
+    def walk(table: Mapping[str, Any], prefix: str) -> None:
+        for k, x in table.items():
+            path = f"{prefix}.{k}" if prefix else str(k)
+            if isinstance(x, Mapping) and path not in sweep.swept_keys():
+                walk(x, path)
+            else:
+                flat[path] = x
+
+    walk(v, "")
+    out = []
+    for key in sorted(flat):
+        here = f"{where}.where.{key}"
+        _group_key(key, here, src, sweep)
+        values = flat[key] if isinstance(flat[key], list) else [flat[key]]
+        if not values:
+            raise src.error(here, "got []; expected a value or a list of values")
+        out.append((key, tuple(_swept_value(key, x, j, here, src, sweep)
+                               for j, x in enumerate(values))))
+    return tuple(out)
+
+
+def where_text(where: Sequence[tuple[str, tuple]]) -> str:
+    """'controller.gain=1' or 'controller.gain=1.5 or 2, noise.sigma=0'."""
+    return ", ".join(f"{k}=" + " or ".join(id_text(x) for x in vs) for k, vs in where)
+
+
+def _claim(v: Any, where: str, src: Source) -> str:
+    """A claim's text: a non-empty string holding no digit (results come from the runs)."""
+    if v is None:
+        return ""
+    if not isinstance(v, str) or not v.strip():
+        raise src.error(f"{where}.claim", f"got {v!r}; expected a sentence in words")
+    number = next((w for w in v.split() if any(ch.isdigit() for ch in w)), None)
+    if number:
+        raise src.error(f"{where}.claim", f"holds the number {number!r}; a claim must "
+                        "not hard-code a result (the sentence states the measured value and the "
+                        "bound itself): say it in words and put the number in min/max")
+    return " ".join(v.split())
+
+
+@dataclass(frozen=True)
+class Check:
+    """One bounded metric, over all episodes or in every group of `by`."""
+
+    name: str
+    min: float | None = None
+    max: float | None = None
+    by: tuple[str, ...] = ()
+    status: str | None = None
+    claim: str = ""
+    where: tuple[tuple[str, tuple], ...] = ()
+    above: float | None = None
+
+    def bound(self) -> str:
+        """The bound as text: '>= 0.99', '<= 100' or 'in [a, b]'."""
+        if self.min is not None and self.max is not None:
+            return f"in [{self.min:g}, {self.max:g}]"
+        return f">= {self.min:g}" if self.min is not None else f"<= {self.max:g}"
+
+
+@dataclass(frozen=True)
+class Compare:
+    """A metric that must rise (or fall) strictly along listed values of a swept key."""
+
+    metric: str
+    by: str
+    values: tuple[Any, ...]
+    increasing: bool = True
+    status: str | None = None
+    claim: str = ""
+    where: tuple[tuple[str, tuple], ...] = ()
+    above: float | None = None
+
+
+@dataclass(frozen=True)
+class Expect:
+    """Parsed [expect]: bounded checks and comparisons. Empty when the file has none."""
+
+    checks: tuple[Check, ...] = ()
+    compares: tuple[Compare, ...] = ()
+
+    def __len__(self) -> int:
+        return len(self.checks) + len(self.compares)
+
+    def resolved(self) -> dict[str, Any]:
+        """JSON-able form."""
+        return {
+            "checks": [{"name": c.name, "min": c.min, "max": c.max, "by": list(c.by),
+                        "status": c.status, "where": {k: list(v) for k, v in c.where},
+                        "claim": c.claim, **_above_field(c.above)} for c in self.checks],
+            "compare": [{"metric": c.metric, "by": c.by, "values": list(c.values),
+                         "increasing": c.increasing, "status": c.status,
+                         "where": {k: list(v) for k, v in c.where}, "claim": c.claim,
+                         **_above_field(c.above)}
+                        for c in self.compares],
+        }
+
+
+def _above_field(above: float | None) -> dict[str, float]:
+    """`above` in the resolved form only where it is set, so that the resolved form (and the
+    spec hash made from it) of an [expect] without a fraction stays what it was."""
+    return {} if above is None else {"above": above}
+
+
+def _above(name: str, table: Mapping[str, Any], where: str, src: Source) -> float | None:
+    """The threshold of a `fraction` metric: required there, refused elsewhere."""
+    fraction = SHORTCUTS.get(name, name).partition(".")[0] == FRACTION
+    if fraction and "above" not in table:
+        raise src.error(f"{where}.above", f"missing; {name} counts the episodes whose column "
+                        "exceeds a threshold: give it as above = <number>")
+    if not fraction and "above" in table:
+        raise src.error(f"{where}.above", f"only a fraction metric takes a threshold; {name} "
+                        "is not one (write fraction.<column>)")
+    return _number(table["above"], where, src, "above") if fraction else None
+
+
+def _same(a: Any, b: Any) -> bool:
+    if isinstance(a, float) and isinstance(b, float):
+        return math.isclose(a, b, rel_tol=1e-9, abs_tol=1e-12)
+    return canonical_json(a) == canonical_json(b)
+
+
+def _parse_check(name: str, table: Any, src: Source, sweep: Sweep, where: str = "") -> Check:
+    where = where or f"expect.{name}"
+    if not isinstance(table, Mapping):
+        raise src.error(where, f"got {table!r}; expected a table such as {{min = 0.9}} or "
+                        "{max = 100}")
+    for k in table:
+        if k not in BOUND_FIELDS:
+            raise src.error(f"{where}.{k}", "unknown field" + suggest(k, BOUND_FIELDS)
+                            + "; expected min, max, above, by, status, where or claim")
+    lo = _number(table["min"], where, src, "min") if "min" in table else None
+    hi = _number(table["max"], where, src, "max") if "max" in table else None
+    if lo is None and hi is None:
+        raise src.error(where, "no bound; expected min and/or max")
+    if lo is not None and hi is not None and lo > hi:
+        raise src.error(where, f"min {lo:g} > max {hi:g}; expected min <= max")
+    by = table.get("by", ())
+    by = (by,) if isinstance(by, str) else by
+    if not isinstance(by, list | tuple):
+        raise src.error(f"{where}.by", f"got {by!r}; expected a swept key or a list of them")
+    by = tuple(_group_key(b, f"{where}.by", src, sweep) for b in by)
+    return Check(name, lo, hi, by, _status(table.get("status"), f"{where}.status", src),
+                 _claim(table.get("claim"), where, src),
+                 _where(table.get("where"), where, src, sweep), _above(name, table, where, src))
+
+
+def _parse_compare(i: int, table: Any, src: Source, sweep: Sweep,
+                   columns: Sequence[str] = METRIC_COLUMNS) -> Compare:
+    where = f"expect.compare[{i}]"
+    if not isinstance(table, Mapping):
+        raise src.error(where, "expected a table [[expect.compare]] with by, metric and "
+                        "increasing (or decreasing)")
+    for k in table:
+        if k not in COMPARE_FIELDS:
+            raise src.error(f"{where}.{k}", "unknown field" + suggest(k, COMPARE_FIELDS)
+                            + "; expected by, metric, above, increasing or decreasing, status, "
+                            "where, claim")
+    if "by" not in table or "metric" not in table:
+        missing = "by" if "by" not in table else "metric"
+        raise src.error(f"{where}.{missing}", "missing; a comparison needs by, metric and "
+                        "increasing (or decreasing)")
+    by = _group_key(table["by"], f"{where}.by", src, sweep)
+    metric = table["metric"]
+    if not isinstance(metric, str) or not is_metric(metric, columns):
+        problem = metric_problem(metric, columns) if isinstance(metric, str) else f"got {metric!r}"
+        raise src.error(f"{where}.metric", f"{problem}; expected a metric name")
+    directions = [d for d in ("increasing", "decreasing", "order") if d in table]
+    if len(directions) != 1:
+        raise src.error(where, "expected exactly one of increasing = [...] or decreasing = [...]")
+    d = directions[0]
+    values = table[d]
+    if not isinstance(values, list) or len(values) < 2:
+        raise src.error(f"{where}.{d}", f"got {values!r}; expected a list of at least two values "
+                        f"of {by}")
+    matched = [_swept_value(by, v, j, f"{where}.{d}", src, sweep) for j, v in enumerate(values)]
+    return Compare(metric, by, tuple(matched), d != "decreasing",
+                   _status(table.get("status"), f"{where}.status", src),
+                   _claim(table.get("claim"), where, src),
+                   _where(table.get("where"), where, src, sweep),
+                   _above(metric, table, where, src))
+
+
+def parse_expect(flat: Mapping[str, Any], src: Source, sweep: Sweep,
+                 columns: Sequence[str] = METRIC_COLUMNS) -> Expect:
+    """Validate a flattened [expect] (`flatten_expect`) against the experiment's sweep (or an
+    analysis's axes: anything with `swept_keys` and `values_of`) and metric `columns`."""
+    for n, ts in flat["metrics"].items():
+        if isinstance(ts, list) and not ts:
+            raise src.error(f"expect.{n}", "empty list; expected a bound such as {min = 0.9} "
+                            "or a list of them")
+    checks = tuple(
+        _parse_check(n, t, src, sweep, f"expect.{n}[{i}]" if isinstance(ts, list) else "")
+        for n, ts in flat["metrics"].items()
+        for i, t in enumerate(ts if isinstance(ts, list) else [ts]))
+    compare = flat["compare"]
+    if isinstance(compare, Mapping):
+        compare = [compare]
+    if not isinstance(compare, list):
+        raise src.error("expect.compare", "expected [[expect.compare]] tables")
+    compares = tuple(_parse_compare(i, t, src, sweep, columns) for i, t in enumerate(compare))
+    return Expect(checks, compares)
+
+
+# --------------------------------------------------------------------------- checking
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """The result of one expectation in one group: the measured value against its bound.
+
+    `expectation` numbers the expectation within its [expect] table (checks, then comparisons),
+    so the outcomes of one expectation's groups can be told apart from the next one's; `metric`
+    and `status` are the expectation's own (`name` adds the filters for display); `labels`
+    name a comparison's values, one `key=value` per entry of `value`; `where` the episodes the
+    expectation was restricted to (`where_text`), empty for all, and `where_keys` their keys;
+    `by` the keys that split a bound into groups.
+    """
+
+    name: str
+    group: str
+    value: float | tuple[float, ...]
+    bound: str
+    ok: bool
+    claim: str = ""
+    metric: str = ""
+    status: str | None = None
+    expectation: int = 0
+    labels: tuple[str, ...] = ()
+    where: str = ""
+    where_keys: tuple[str, ...] = ()
+    by: tuple[str, ...] = ()
+    above: float | None = None
+
+
+def metric_value(name: str, runs: pd.DataFrame, above: float | None = None) -> float:
+    """A metric (module docstring) over the rows of a runs table; NaN over no rows. `above`:
+    the threshold of a `fraction` metric."""
+    name = SHORTCUTS.get(name, name)
+    if name == "count":
+        return float(len(runs))
+    if len(runs) == 0:
+        return math.nan
+    head, _, tail = name.partition(".")
+    if head == "fraction_status":
+        return float((runs["status"] == tail).mean())
+    x = pd.to_numeric(runs[tail], errors="coerce").astype(float)
+    if head == FRACTION:
+        return float((x > above).mean())
+    if _PERCENTILE.match(head):
+        return float(x.quantile(int(head[1:]) / 100))
+    return float(getattr(x, head)())
+
+
+def _need(runs: pd.DataFrame, columns: Sequence[str]) -> None:
+    missing = [c for c in columns if c not in runs.columns]
+    if missing:
+        raise VsexpError(f"expectations need column(s) {', '.join(missing)}, absent from the "
+                         "runs table")
+
+
+def _columns_of(name: str) -> list[str]:
+    name = SHORTCUTS.get(name, name)
+    head, _, tail = name.partition(".")
+    return [] if name == "count" else ["status"] if head == "fraction_status" else [tail]
+
+
+def _matches(key: str, cells: pd.Series, value: Any) -> np.ndarray:
+    """Rows whose stored cell for `key` decodes to `value`."""
+    if pd.api.types.is_numeric_dtype(cells):
+        if not isinstance(value, int | float):
+            return np.zeros(len(cells), dtype=bool)
+        return np.isclose(cells.to_numpy(dtype=float), float(value), rtol=1e-9, atol=1e-12)
+    decoded = {c: _same(decode_cell(key, c) if key in KEYS else c, value)  # analysis: as is
+               for c in cells.unique()}
+    return cells.map(decoded).to_numpy(dtype=bool)
+
+
+def _restrict(runs: pd.DataFrame, where: Sequence[tuple[str, tuple]]) -> pd.DataFrame:
+    """The rows whose every `where` key takes one of its listed values."""
+    keep = np.ones(len(runs), dtype=bool)
+    for key, values in where:
+        hit = np.zeros(len(runs), dtype=bool)
+        for v in values:
+            hit |= _matches(key, runs[key], v)
+        keep &= hit
+    return runs[keep]
+
+
+def _threshold(above: float | None) -> str:
+    """How a fraction's threshold shows in an outcome's name: 'fraction.pose_err_t>0.1'."""
+    return "" if above is None else f">{above:g}"
+
+
+def _within(c: Check, v: float) -> bool:
+    return (not math.isnan(v) and (c.min is None or v >= c.min)
+            and (c.max is None or v <= c.max))
+
+
+def check(expect: Expect, runs: pd.DataFrame) -> list[Outcome]:
+    """Evaluate every expectation on a runs table; one Outcome per check and group."""
+    out: list[Outcome] = []
+    for i, c in enumerate(expect.checks):
+        kept = where_text(c.where)
+        tag = {"claim": c.claim, "metric": c.name, "status": c.status, "expectation": i,
+               "where": kept, "where_keys": tuple(k for k, _ in c.where), "by": c.by,
+               "above": c.above}
+        _need(runs, [*(["status"] if c.status else []), *_columns_of(c.name), *c.by,
+                     *(k for k, _ in c.where)])
+        chosen = _restrict(runs, c.where)
+        rows = chosen[chosen["status"] == c.status] if c.status else chosen
+        name = c.name + _threshold(c.above) + (f" [status={c.status}]" if c.status else "") + (
+            f" [where {kept}]" if kept else "")
+        if not c.by or chosen.empty:  # no episodes to group: one NaN outcome, which fails
+            v = metric_value(c.name, rows, c.above)
+            out.append(Outcome(name, "", v, c.bound(), _within(c, v), **tag))
+            continue
+        for values, part in chosen.groupby(list(c.by), sort=True, dropna=False):
+            values = values if isinstance(values, tuple) else (values,)
+            label = ",".join(f"{k}={id_text(decode_cell(k, x) if k in KEYS else x)}"
+                             for k, x in zip(c.by, values, strict=True))
+            sub = part[part["status"] == c.status] if c.status else part
+            v = metric_value(c.name, sub, c.above)
+            out.append(Outcome(name, label, v, c.bound(), _within(c, v), **tag))
+    for i, c in enumerate(expect.compares, start=len(expect.checks)):
+        _need(runs, [*(["status"] if c.status else []), *_columns_of(c.metric), c.by,
+                     *(k for k, _ in c.where)])
+        rows = _restrict(runs, c.where)
+        rows = rows[rows["status"] == c.status] if c.status else rows
+        kept = where_text(c.where)
+        vals = tuple(metric_value(c.metric, rows[_matches(c.by, rows[c.by], v)], c.above)
+                     for v in c.values)
+        a = np.array(vals)
+        steps = np.diff(a) if c.increasing else -np.diff(a)
+        ok = bool(np.all(steps > 0)) and not np.isnan(a).any()
+        sign = " < " if c.increasing else " > "
+        name = f"{c.metric}{_threshold(c.above)} along {c.by}" + (
+            f" [status={c.status}]" if c.status else "") + (f" [where {kept}]" if kept else "")
+        out.append(Outcome(name, sign.join(id_text(v) for v in c.values), vals,
+                           "increasing" if c.increasing else "decreasing", ok, c.claim,
+                           c.metric, c.status, i,
+                           tuple(f"{c.by}={id_text(v)}" for v in c.values), kept,
+                           tuple(k for k, _ in c.where), (c.by,), c.above))
+    return out
+
+
+def _num(v: float) -> str:
+    return "nan" if math.isnan(v) else f"{v:.4g}"
+
+
+def format_outcomes(outcomes: Sequence[Outcome]) -> str:
+    """Text table of outcomes, one line each, then a summary line."""
+    lines = []
+    for o in outcomes:
+        value = ("(" + ", ".join(_num(v) for v in o.value) + ")" if isinstance(o.value, tuple)
+                 else _num(o.value))
+        where = f" [{o.group}]" if o.group else ""
+        lines.append(f"{'ok  ' if o.ok else 'FAIL'}  {o.name}{where} = {value}  (expected "
+                     f"{o.bound})")
+    failed = sum(not o.ok for o in outcomes)
+    lines.append(f"{len(outcomes) - failed} of {len(outcomes)} expectations hold"
+                 + (f", {failed} failed" if failed else ""))
+    return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- sentences
+
+_AGGREGATE_WORDS = {"mean": "mean", "median": "median", "min": "smallest", "max": "largest",
+                    "std": "standard deviation of"}
+_COLUMN_WORDS = {name: m.words for name, m in BY_NAME.items()}
+
+
+def metric_words(name: str, above: float | None = None) -> str:
+    """A metric's name in words: 'converged fraction', 'median steps', '90th percentile of ...',
+    'fraction with <column> above <threshold>' (`above`: a fraction metric's threshold)."""
+    name = SHORTCUTS.get(name, name)
+    if name == "count":
+        return "episodes"
+    head, _, tail = name.partition(".")
+    if head == "fraction_status":
+        return "converged fraction" if tail == "converged" else f"fraction ending {tail}"
+    column = _COLUMN_WORDS.get(tail, tail)
+    if head == FRACTION:
+        return f"fraction with {column} above {above:g}"
+    if tail == "steps" and head in ("min", "max"):
+        return "fewest steps" if head == "min" else "most steps"
+    if _PERCENTILE.match(head):
+        n = int(head[1:])
+        suffix = "th" if 10 <= n % 100 <= 20 else {1: "st", 2: "nd", 3: "rd"}.get(n % 10, "th")
+        return f"{n}{suffix} percentile of {column}"
+    return f"{_AGGREGATE_WORDS.get(head, head)} {column}"
+
+
+def _measured(v: float, metric: str) -> str:
+    """A measured value as a reader wants it: fractions to two places, counts whole, else 3 s.f."""
+    if math.isnan(v):
+        return "undefined (no episodes)"
+    if SHORTCUTS.get(metric, metric).partition(".")[0] in ("fraction_status", FRACTION):
+        return f"{v:.2f}"
+    if abs(v) < 1e15 and v == int(v):  # inf (a singular Jacobian's condition) is not a count
+        return f"{int(v)}"
+    return f"{v:.3g}"
+
+
+def _bound_words(bound: str) -> str:
+    return bound.replace(">= ", "≥ ").replace("<= ", "≤ ")
+
+
+def _sentence(group: Sequence[Outcome]) -> str:
+    """One expectation's outcomes (one per group, or one comparison) as one sentence."""
+    first = group[0]
+    what = metric_words(first.metric or first.name, first.above)
+    if first.status:
+        what += f" over {first.status} episodes"
+    grouped = bool(first.group) or isinstance(first.value, tuple)
+    if first.where and grouped and not set(first.where_keys) <= set(first.by):
+        what += f" ({first.where})"  # the groups' labels do not already say it
+    if isinstance(first.value, tuple):
+        parts = ", ".join(f"{_measured(v, first.metric)} at {label}"
+                          for v, label in zip(first.value, first.labels, strict=True))
+        expected = f"expected {first.bound} in that order"
+    else:
+        parts = ", ".join(_measured(o.value, first.metric) + (f" at {o.group or o.where}" if
+                                                             o.group or o.where else "")
+                          for o in group)
+        expected = f"expected {_bound_words(first.bound)}" + (" in each group"
+                                                              if len(group) > 1 else "")
+    failed = [o.group for o in group if not o.ok]
+    verdict = "holds" if not failed else "does not hold"
+    if failed and len(group) > 1:
+        verdict += " at " + ", ".join(failed)
+    text = f"{what} {parts} ({expected}) — {verdict}."
+    if first.claim:
+        text = f"{first.claim}: {text}"
+    return text[0].upper() + text[1:]
+
+
+def sentences(outcomes: Sequence[Outcome]) -> list[str]:
+    """One sentence per expectation, from the outcomes `check` returns (in their order).
+
+    Each sentence is the expectation's claim (if it has one), the measured value in every group
+    (or along a comparison's values), the bound, and "holds" or "does not hold" (naming the
+    groups where it fails), e.g. "Current Jacobian fails at π: converged fraction 0.00 at
+    initial.pose.yaw=3.14 (expected ≤ 0.1) — holds." Every number comes from `outcomes`.
+    """
+    groups: list[list[Outcome]] = []
+    for o in outcomes:
+        if groups and groups[-1][0].expectation == o.expectation and \
+                groups[-1][0].name == o.name and not isinstance(o.value, tuple):
+            groups[-1].append(o)
+        else:
+            groups.append([o])
+    return [_sentence(g) for g in groups]

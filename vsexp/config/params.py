@@ -1,0 +1,187 @@
+"""The engine's parameter table: every setting an experiment can fix or sweep.
+
+One declaration serves four readers: `spec` validates a TOML file and `--set` overrides against
+it, `sweep` knows which keys are structural (shared by a batch) and which may differ per episode,
+`batch` fills in defaults before building engine arrays, and `spec.check_unused` refuses a setting
+that no episode reads (`used_by`, `used_when`: read off `batch`, `servo` and `engine`). Keys are
+dotted TOML paths.
+
+Conventions a user must otherwise guess (also in `vsexp --help` and the README):
+
+- A camera pose (`initial.pose`) is world-from-camera, T_w_c; `target.pose` is world-from-goal,
+  T_w_g.
+- `desired.pose` is not a camera pose: it is the goal seen from the desired camera, Cd_T_G, so
+  the default SE3(0,0,1) puts the goal 1 m straight ahead. World-from-camera thinking
+  (SE3(0,0,-1), "the camera 1 m behind the goal") puts the goal behind the camera.
+- `controller.eterm` is in the units of the law's error: pixels for point IBVS (the norm of the
+  measured, noisy, feature error over all 2N coordinates); for PBVS the norm of the
+  remaining-motion twist log(C_T_G · Cd_T_G⁻¹), metres and radians in one 6-vector, not pixels;
+  for lines, ellipses and intensities the norm of their own feature vectors.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from typing import Any
+
+from vsexp.common.setting import Param
+from vsexp.features.registry import FEATURES
+
+# Value kinds: "float", "int", "str" (one of `choices`), "floats" (list of numbers),
+# "pose" (an SE(3) written as in `vsexp.config.poses`), "points" (list of [x, y, z] or [u, v] rows),
+# "depth" (the string "true" or "estimate", a positive number, or one positive number a point),
+# "gain" (a positive number or a list of six), "history" ("none", "full" or a positive int).
+
+# the controller types: every registered feature type (IBVS on it), and PBVS after the first
+IBVS_TYPES: tuple[str, ...] = tuple(FEATURES)
+CONTROLLER_TYPES = (*IBVS_TYPES[:1], "pbvs", *IBVS_TYPES[1:])
+SERVO_TYPES = CONTROLLER_TYPES  # every control law servoes
+# Former controller types that are not control laws, and the [analysis] type that replaces each
+# (`vsexp.analysis`): a file naming one gets one error saying so.
+RETIRED_TYPES = {"flowfield": "flowfield"}
+# the feature types that servo on the target points' pixels (desired.pstar, target.subset)
+_IMAGE_POINT_TYPES = tuple(n for n, f in FEATURES.items() if f.image_points)
+# the feature types whose depth may be estimated online (controller.depth0)
+_ESTIMATE_TYPES = tuple(n for n, f in FEATURES.items() if "estimate" in f.depth_sources)
+# target.subset (vsexp.config.subsets): which of the target's points point IBVS servoes on
+SUBSET_MODES = ("all", "first", "random", "best")
+MAX_BEST_SUBSETS = 5000  # subsets C(N, size) the 'best' search may visit
+
+
+def _p(*args, used_by: tuple[str, ...] = CONTROLLER_TYPES, **kwargs) -> Param:
+    return Param(*args, used_by=used_by, **kwargs)
+
+
+def _feature_rows() -> list[Param]:
+    """The rows each feature type adds (`FeatureType.settings`), read by that type alone unless
+    the row says otherwise."""
+    return [p if p.used_by else replace(p, used_by=(name,))
+            for name, f in FEATURES.items() for p in f.settings]
+
+
+_SERVO = {"used_by": SERVO_TYPES}  # read by every servoing law
+_IBVS = {"used_by": IBVS_TYPES}
+
+PARAMS: dict[str, Param] = {
+    p.key: p
+    for p in [
+        # --- the true camera (what produces the measurements)
+        _p("camera.f", "float", 8e-3, "focal length (m)", minimum=0, exclusive_minimum=True),
+        _p("camera.rho", "float", 10e-6, "pixel pitch (m)", minimum=0, exclusive_minimum=True),
+        _p("camera.width", "int", 1024, "image width (px)", minimum=1, maximum=65536),
+        _p("camera.height", "int", 1024, "image height (px)", minimum=1, maximum=65536),
+        _p("camera.u0", "float", None, "principal point u (px); default image centre"),
+        _p("camera.v0", "float", None, "principal point v (px); default image centre"),
+        # --- the controller's model of the camera (calibration error); None = the true value
+        _p("model.f", "float", None, "controller's focal length (m)", minimum=0,
+           exclusive_minimum=True, **_SERVO),
+        _p("model.u0", "float", None, "controller's principal point u (px)", **_SERVO),
+        _p("model.v0", "float", None, "controller's principal point v (px)", **_SERVO),
+        # --- the goal object
+        _p("target.type", "str", "grid", "goal geometry", choices=("grid", "circle", "points"),
+           structural=True, **_SERVO),
+        _p("target.n", "int", 2, "grid: n x n points; circle: n boundary points", minimum=1,
+           maximum=1000, structural=True, **_SERVO, used_when={"target.type": ("grid", "circle")}),
+        _p("target.side", "float", 0.5, "grid side length (m)", minimum=0,
+           exclusive_minimum=True, **_SERVO, used_when={"target.type": ("grid",)}),
+        _p("target.radius", "float", 0.5, "circle radius (m)", minimum=0, exclusive_minimum=True,
+           **_SERVO, used_when={"target.type": ("circle",)}),
+        _p("target.points", "points", None, "explicit points (N, 3) in the goal frame",
+           structural=True, extra={"columns": 3}, **_SERVO,
+           used_when={"target.type": ("points",)}),
+        _p("target.pose", "pose", "SE3()", "pose of the goal in the world, world-from-goal T_w_g",
+           **_SERVO),
+        _p("target.subset", "str", "all",
+           "the target points point IBVS servoes on: 'all', or target.subset_size of them, the "
+           "'first' (in the target's order), a 'random' draw (from the episode's seed) or the "
+           "'best': the subset whose stacked Jacobian at the desired view has the smallest "
+           "condition number (searched over all subsets; exercise 4e). The point metrics "
+           "(final_err_px) are measured on the chosen points",
+           choices=SUBSET_MODES, structural=True, used_by=_IMAGE_POINT_TYPES,
+           used_when={"desired.pstar": (None,)}),
+        _p("target.subset_size", "int", 3,
+           "points in the subset: at most the target's N, and for 'best' at most "
+           f"{MAX_BEST_SUBSETS} subsets C(N, size)", minimum=3, maximum=1000, structural=True,
+           used_by=_IMAGE_POINT_TYPES, used_when={"target.subset": SUBSET_MODES[1:],
+                                         "desired.pstar": (None,)}),
+        # --- the control law
+        _p("controller.type", "str", "ibvs", "control law and feature type",
+           choices=CONTROLLER_TYPES, structural=True),
+        _p("controller.gain", "gain", None,
+           "gain lambda: a number or six diagonal values; default 0.08 (IBVS), 0.05 (PBVS)",
+           **_SERVO),
+        _p("controller.depth", "depth", "true",
+           "depth for the Jacobian: 'true', a constant (or one a point), or 'estimate'",
+           used_by=IBVS_TYPES),
+        _p("controller.depth0", "float", 1.0, "initial depth guess for 'estimate' (m)",
+           minimum=0, exclusive_minimum=True, used_by=_ESTIMATE_TYPES,
+           used_when={"controller.depth": ("estimate",)}),
+        _p("controller.jacobian", "str", "current", "where the interaction matrix is evaluated",
+           choices=("current", "desired", "second_order", "mean"), structural=True, **_IBVS),
+        _p("controller.vmax", "float", float("inf"), "largest norm of the commanded velocity",
+           minimum=0, exclusive_minimum=True, extra={"allow_inf": True}, **_SERVO),
+        _p("controller.eterm", "float", None,
+           "stop when the measured error norm (noise included) falls below this; default "
+           "0.5 px (point IBVS: pixels), 1e-3 (PBVS: norm of the remaining-motion twist, m and "
+           "rad, not pixels)", minimum=0, **_SERVO),
+        _p("controller.niter", "int", 200, "largest number of steps", minimum=1,
+           maximum=10_000_000, **_SERVO),
+        _p("controller.motion", "str", "exp", "pose update: SE(3) exponential or first-order delta",
+           choices=("exp", "delta"), structural=True, **_SERVO),
+        _p("controller.fov", "str", "ignore",
+           "a target point outside the image: 'ignore' computes on (even from step 0: vsexp "
+           "plan counts such starts), 'fail' ends the episode as left_image",
+           choices=("ignore", "fail"), structural=True, **_SERVO),
+        _p("controller.cond_limit", "float", 1e8, "Jacobian condition number deemed singular",
+           minimum=1, extra={"allow_inf": True}, **_IBVS),
+        _p("controller.diverge_limit", "float", 1e3,
+           "distance from the goal (m) beyond which an episode has diverged", minimum=0,
+           exclusive_minimum=True, extra={"allow_inf": True}, **_SERVO),
+        # --- each feature type's own settings (photometric.*: `vsexp.features.photometric`)
+        *_feature_rows(),
+        # --- start and goal
+        _p("initial.pose", "pose", "SE3(1,1,-3)*SE3.Rz(0.6)",
+           "initial camera pose, world-from-camera T_w_c", **_SERVO),
+        _p("desired.pose", "pose", None,
+           "the goal seen from the desired camera, Cd_T_G (not a world-from-camera pose); "
+           "default SE3(0,0,1): the goal 1 m ahead", **_SERVO,
+           used_when={"desired.pstar": (None,)}),
+        _p("desired.pstar", "points", None,
+           "desired image points (N, 2) in pixels, points IBVS only; instead of desired.pose",
+           structural=True, extra={"columns": 2}, used_by=_IMAGE_POINT_TYPES),
+        # --- measurement
+        _p("noise.sigma", "float", 0.0,
+           "Gaussian measurement noise standard deviation (px; for photometric features, grey "
+           "levels of an 8-bit image)", minimum=0,
+           **_SERVO),
+        # --- what is kept
+        _p("record.history", "history", "none", "per-step history: 'none', 'full' or every k-th",
+           structural=True, **_SERVO),
+    ]
+}
+
+STRUCTURAL_KEYS: tuple[str, ...] = tuple(k for k, p in PARAMS.items() if p.structural)
+
+# the default gain and stop threshold of every controller type: each feature type's own
+# (`FeatureType.default_gain`, `default_eterm`) and PBVS's
+DEFAULT_GAIN = {**{n: f.default_gain for n, f in FEATURES.items()}, "pbvs": 0.05}
+DEFAULT_ETERM = {**{n: f.default_eterm for n, f in FEATURES.items()}, "pbvs": 1e-3}
+
+
+def defaults() -> dict[str, Any]:
+    """Every key with its default value."""
+    return {k: p.default for k, p in PARAMS.items()}
+
+
+def reads(key: str, values: dict[str, Any]) -> bool:
+    """Whether an episode with these parameter values reads `key` (its `used_by`, `used_when`)."""
+    p = PARAMS[key]
+    return values["controller.type"] in p.used_by and all(
+        values[k] in admissible for k, admissible in p.used_when.items())
+
+
+# What `[sweep.random] key = { perturb = POSE, translation = t, rotation = r }` draws, as `vsexp
+# plan` and `vsexp --help` say it (the code is `vsexp.config.sweep`'s `_draw`).
+PERTURB_DOC = ("perturb: the pose's origin moves by an offset uniform in the ball of radius "
+               "translation (m, world frame); the pose then turns about its own origin by an "
+               "angle uniform in [0, rotation] (rad) about an axis uniform on the sphere")

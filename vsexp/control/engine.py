@@ -1,0 +1,409 @@
+"""The vectorised servo loop: B episodes step in lock-step on arrays with the episode axis first.
+
+Each step observes the target through the true camera (plus each episode's own noise), asks
+the control law (`vsexp.control.law`: IBVS on any registered features, PBVS) for its error and
+commanded velocity, applies the speed limit, moves the camera (the law's own motion or the
+exponential of the velocity), lets the law learn from the step, updates the metrics and the
+statuses, and compacts: episodes that finish leave the working set (their final state is
+written out), so the cost of a step follows the episodes still running. The loop never names a
+law or a feature type; nothing branches on one episode's values, and no failure raises: it ends
+that episode with a status.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields, replace
+from typing import NamedTuple
+
+import numpy as np
+from numpy.typing import NDArray
+
+from vsexp.common.metrics import ENGINE_STATUSES, NAMES, fill_values
+from vsexp.control import metric_kernels
+from vsexp.control.law import Law
+from vsexp.features.base import Observation
+from vsexp.geometry import kernels, rng, se3
+from vsexp.geometry.camera import CentralCamera
+from vsexp.geometry.linalg import norm, rowsum
+from vsexp.geometry.targets import transform_plane
+
+Array = NDArray[np.float64]
+
+STATUSES = ENGINE_STATUSES
+RUNNING, CONVERGED, MAX_ITER, DIVERGED, BEHIND, LEFT, SINGULAR = range(len(STATUSES))
+
+_NOISE_STREAM = 1  # pixel noise on the target points
+_IMAGE_NOISE_STREAM = 2  # noise on what rendering features measure (grey levels)
+
+
+@dataclass(frozen=True)
+class Options:
+    """How a batch moves and what it keeps, whatever its law.
+
+    motion: "exp" or "delta"; fov: "ignore" or "fail"; record_every: 0 for no history, k to keep
+    every k-th step (and each episode's last).
+    """
+
+    motion: str = "exp"
+    fov: str = "ignore"
+    record_every: int = 0
+
+
+@dataclass
+class Episodes:
+    """Per-episode numbers, all with the episode axis first (B, ...).
+
+    P_w: target points in the world (B, N, 3); plane_w: their plane (B, 4) or None;
+    T0: initial camera poses T_w_c; cam / cam_model: the true and the controller's cameras;
+    gain (B, 6); depth: constant depths (B, N); depth0: initial guess for estimation (B,);
+    s_star: desired features (IBVS); T_w_goal: the desired camera pose in the world, NaN where
+    unknown; T_cd_g: desired goal pose seen from the camera (PBVS); uv_star: desired target
+    projections (B, N, 2); seeds: uint64 (B,); P_g: target points in the goal's own frame
+    (B, N, 3), the model PBVS estimates the goal's pose from; T_w_g: the goal's pose in the world
+    (B, 4, 4), for features that render it.
+    """
+
+    P_w: Array
+    T0: Array
+    cam: CentralCamera
+    cam_model: CentralCamera
+    gain: Array
+    vmax: Array
+    eterm: Array
+    niter: NDArray[np.int64]
+    sigma: Array
+    seeds: NDArray[np.uint64]
+    cond_limit: Array
+    diverge_limit: Array
+    uv_star: Array
+    T_w_goal: Array
+    plane_w: Array | None = None
+    depth: Array | None = None
+    depth0: Array | None = None
+    s_star: Array | None = None
+    T_cd_g: Array | None = None
+    P_g: Array | None = None
+    T_w_g: Array | None = None
+
+    @property
+    def size(self) -> int:
+        return len(self.T0)
+
+
+@dataclass
+class History:
+    """Recorded steps in long form: row r belongs to episode `episode[r]` at step `step[r]`."""
+
+    episode: list = field(default_factory=list)
+    step: list = field(default_factory=list)
+    columns: dict = field(default_factory=dict)
+
+    def add(self, idx: NDArray, k: int, **values: Array) -> None:
+        self.episode.append(idx)
+        self.step.append(np.full(len(idx), k))
+        for name, value in values.items():
+            self.columns.setdefault(name, []).append(value)
+
+    def arrays(self) -> dict[str, NDArray]:
+        """Rows sorted by (episode, step)."""
+        if not self.episode:
+            return {}
+        ep, st = np.concatenate(self.episode), np.concatenate(self.step)
+        order = np.lexsort((st, ep))
+        out = {"episode": ep[order], "step": st[order]}
+        out.update({k: np.concatenate(v)[order] for k, v in self.columns.items()})
+        return out
+
+
+@dataclass
+class EngineResult:
+    """The status and every metric of `vsexp.common.metrics.METRICS` per episode (arrays of shape
+    (B,)), the final camera poses (B, 4, 4), the recorded history, and the goal: the desired
+    camera poses (B, 4, 4) and desired image points of the target points (B, N, 2).
+
+    `metrics` holds one array per metric name, in the declared order; each is also an attribute
+    (`result.steps`, `result.final_err_px`). final_enorm is the law's own error norm as the
+    stopping rule saw it at the last step: the measured features (noise included) for IBVS, the
+    estimated remaining motion for PBVS. final_err_px is noise-free, from the true projection of
+    the target points at the final pose (after the last step's motion): the largest distance (px)
+    of a point from its desired image position, so episodes with and without noise compare on
+    the same footing. The image-path metrics (path_ratio, overshoot, max_excursion) use the
+    same true projection at the start of every step.
+    """
+
+    status: NDArray[np.int64]
+    metrics: dict[str, NDArray]
+    pose: Array
+    history: dict[str, NDArray]
+    goal_pose: Array | None = None
+    uv_star: Array | None = None
+
+    def __getattr__(self, name: str) -> NDArray:
+        metrics = self.__dict__.get("metrics") or {}
+        if name in metrics:
+            return metrics[name]
+        raise AttributeError(name)
+
+    @property
+    def status_names(self) -> list[str]:
+        return [STATUSES[s] for s in self.status]
+
+
+def _subset(ep: Episodes, keep: NDArray) -> Episodes:
+    """The episodes selected by `keep`, every per-episode array indexed once."""
+    values = {}
+    for f in fields(ep):
+        v = getattr(ep, f.name)
+        if isinstance(v, CentralCamera):
+            v = v.take(keep)
+        elif v is not None:
+            v = v[keep]
+        values[f.name] = v
+    return Episodes(**values)
+
+
+class View(NamedTuple):
+    """What the true camera sees of the target points, noise-free: pixels (B, N, 2), and per
+    episode the smallest depth and whether every point is visible (in front, inside the image)."""
+
+    uv: Array
+    zmin: Array
+    all_visible: NDArray
+
+
+def _view(cam: CentralCamera, T_w_c: Array, X_w: Array) -> tuple[Array, View]:
+    """World points (B, N, 3) seen by batched cameras at poses (B, 4, 4): the camera-frame
+    points and the `View` (`CentralCamera.project`'s arithmetic, in one compiled pass)."""
+    B, N = X_w.shape[:2]
+    P_c, uv = np.empty((B, N, 3)), np.empty((B, N, 2))
+    zmin, all_visible = np.empty(B), np.empty(B, dtype=bool)
+    c = kernels.c_array
+    kernels.view_points(c(T_w_c), c(X_w), c(cam.fpix), c(cam.u0), c(cam.v0), c(cam.width),
+                        c(cam.height), P_c, uv, zmin, all_visible)
+    return P_c, View(uv, zmin, all_visible)
+
+
+def _depth_along_axis(T_w_c: Array, X_w: Array) -> Array:
+    """Z in the camera frame (B,) of one world point per episode (B, 3)."""
+    return np.einsum("bi,bi->b", X_w - T_w_c[:, :3, 3], T_w_c[:, :3, 2])
+
+
+def observe(ep: Episodes, T_w_c: Array, k: int, noisy: bool, with_plane: bool = True,
+            with_image: bool = True) -> tuple[Observation, View]:
+    """What the true camera sees of the target at step k, for every episode of `ep`.
+
+    Returns the observation and the noise-free `View`. With `noisy`, each episode's noise
+    (σ = `ep.sigma`, its own seeded stream) goes on what the features measure: the target
+    points' pixels, or, for a feature that renders the image (`with_image`), its grey levels
+    (`Observation.noise`).
+    """
+    P_c, view = _view(ep.cam, T_w_c, ep.P_w)
+    uv = view.uv
+    with_image &= ep.T_w_g is not None
+    if noisy and not with_image:
+        noise = rng.normal(ep.seeds, k, uv.shape[1:], stream=_NOISE_STREAM)
+        uv = uv + ep.sigma[:, None, None] * noise
+    obs = Observation(uv, P_c, None)
+    with_plane &= ep.plane_w is not None
+    if with_plane or with_image:
+        T_c_w = se3.inv(T_w_c)
+        if with_plane:
+            obs.plane_c = transform_plane(ep.plane_w, T_c_w)
+        if with_image:
+            obs.T_c_g, obs.cam = T_c_w @ ep.T_w_g, ep.cam
+            if noisy:
+                def draw(shape, seeds=ep.seeds, sigma=ep.sigma):
+                    scale = sigma.reshape(-1, *([1] * len(shape)))
+                    return scale * rng.normal(seeds, k, shape, stream=_IMAGE_NOISE_STREAM)
+                obs.noise = draw
+    return obs, view
+
+
+_norm = norm
+
+def simulate(law: Law, ep: Episodes, options: Options = Options()) -> EngineResult:
+    """Run every episode to its end under the control law `law` (`vsexp.control.law`); see the
+    module docstring.
+
+    Floating-point overflow and invalid operations are silenced here, for the run alone: an
+    episode driven to extreme numbers (a gain of 1e300, noise of 1e300 px) gets non-finite
+    values, and those end it with a status (`diverged`, `singular`, `behind_camera`) rather
+    than printing numpy's warnings.
+    """
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        return _simulate(law, ep, options)
+
+
+def _simulate(law: Law, ep: Episodes, opt: Options) -> EngineResult:
+    B = ep.size
+    ep = replace(ep, cam=ep.cam.batch(B), cam_model=ep.cam_model.batch(B))
+    noisy = bool(np.any(ep.sigma > 0))
+    limit_speed = bool(np.any(np.isfinite(ep.vmax)))
+    out = {"status": np.zeros(B, dtype=np.int64),
+           **{name: np.full(B, fill, dtype=type(fill)) for name, fill in fill_values().items()}}
+    pose_out = ep.T0.copy()
+    history = History()
+
+    # the running episodes: their numbers `w`, the engine's accumulators `st` and the law's
+    # state, all indexed afresh only when some episodes finish
+    idx, w = np.arange(B), ep
+    centroid = ep.P_w.mean(axis=1)
+    st: dict[str, Array] = {
+        "T": ep.T0.copy(), "centroid": centroid, "z0": _depth_along_axis(ep.T0, centroid),
+        "path_length": np.zeros(B), "retreat": np.zeros(B), "min_depth": np.full(B, np.inf),
+        "max_jcond": np.full(B, np.nan), "first_left_image": np.full(B, -1),
+        **_ImagePath.start(B), **_Jitter.start(B), "depth_err": np.full(B, np.nan)}
+    state = law.start(ep, lambda T: observe(ep, T, 0, False)[0])
+
+    for k in range(int(ep.niter.max()) + 1):
+        T = st["T"]
+        obs, view = observe(w, T, k, noisy, law.uses_plane, law.uses_image)
+        Z = obs.P_c[..., 2]
+        np.minimum(st["min_depth"], view.zmin, out=st["min_depth"])
+        left = ~view.all_visible
+        st["first_left_image"][left & (st["first_left_image"] < 0)] = k
+        np.maximum(st["retreat"], _depth_along_axis(T, st["centroid"]) - st["z0"],
+                   out=st["retreat"])
+        _ImagePath.step(st, view.uv, w, k)
+
+        # the law's error, and which episodes end before moving
+        enorm = law.error(state, w, obs, k)
+        end = np.where(k >= w.niter, MAX_ITER, RUNNING)
+        end[enorm < w.eterm] = CONVERGED
+        if opt.fov == "fail":
+            end[left] = LEFT
+        end[~np.isfinite(enorm)] = DIVERGED
+        end[view.zmin <= 0] = BEHIND  # (a NaN depth is no evidence: that episode diverged)
+
+        # the commanded velocity, within the speed limit
+        record = opt.record_every > 0 and (k % opt.record_every == 0 or np.any(end))
+        v, singular, jcond = law.command(state, w, obs, exact=record or k == 0)
+        np.fmax(st["max_jcond"], jcond, out=st["max_jcond"])
+        singular |= ~np.isfinite(v).all(axis=1)
+        clipped = None
+        if limit_speed:
+            speed = _norm(v)
+            scale = np.minimum(1.0, w.vmax / np.where(speed > 0, speed, 1.0))
+            v *= scale[:, None]
+            clipped = scale < 1.0
+        end[(end == RUNNING) & singular] = SINGULAR
+        moving = end == RUNNING
+        v[~moving] = 0.0
+        _Jitter.step(st, v, moving)
+
+        # move: the law's own motion, or the exponential (or first-order delta) of v
+        D = law.motion(state, v, moving, clipped) if opt.motion == "exp" else se3.delta(v)
+        if D is None:
+            T_next = np.empty(T.shape)
+            kernels.compose_exp(kernels.c_array(T), kernels.c_array(v), T_next)
+        else:
+            T_next = T @ D
+        if (depth_err := law.depth_error(state, Z)) is not None:
+            st["depth_err"] = depth_err
+        law.moved(state, obs, v, D, w.cam_model)
+        far = ~(_norm(T_next[:, :3, 3] - st["centroid"]) < w.diverge_limit)
+        end[moving & far] = DIVERGED
+        if record:
+            history.add(idx, k, uv=obs.uv, pose=T_next, vel=v, enorm=enorm, jcond=jcond,
+                        z_true=Z, **law.trace(state, w, Z, T_next))
+        st["path_length"] += _norm(T_next[:, :3, 3] - T[:, :3, 3])
+        st["T"] = T_next
+
+        done = end != RUNNING
+        if np.any(done):
+            d = idx[done]
+            out["status"][d], out["steps"][d], out["final_enorm"][d] = end[done], k, enorm[done]
+            for name in ("path_length", "retreat", "min_depth", "max_jcond", "first_left_image",
+                         "depth_err"):
+                out[name][d] = st[name][done]
+            out["path_ratio"][d], out["overshoot"][d], out["max_excursion"][d] = \
+                _ImagePath.result(st, done)
+            out["vel_jitter_t"][d], out["vel_jitter_r"][d] = _Jitter.result(st, done)
+            pose_out[d] = T_next[done]
+            keep = ~done
+            idx, w, state = idx[keep], _subset(w, keep), state.take(keep)
+            st = {name: value[keep] for name, value in st.items()}
+        if len(idx) == 0:
+            break
+
+    # the true, noise-free projection at the final pose (after the last step's motion)
+    final_uv = _view(ep.cam, pose_out, ep.P_w)[1].uv
+    out["final_err_px"] = np.max(_norm(final_uv - ep.uv_star), axis=-1)
+    out["pose_err_t"], out["pose_err_r"] = _pose_error(pose_out, ep.T_w_goal)
+    return EngineResult(out.pop("status"), {name: out[name] for name in NAMES}, pose_out,
+                        history.arrays(), ep.T_w_goal, ep.uv_star)
+
+
+class _ImagePath:
+    """Running accumulators over the target points' true, noise-free image positions uv (B, N, 2)
+    at the start of every step: their path length, their error's overshoot and their largest
+    distance from the principal point (`vsexp.common.metrics` defines the three metrics; the step is
+    `metric_kernels.image_path_step`).
+
+    State keys: img_uv0 and img_uv (first and latest positions), img_len (summed path length),
+    img_e0 and img_e00 (initial pixel error (B, N, 2) and its squared norm), img_pp (principal
+    point), img_over (largest negative projection so far), img_exc (largest excursion so far).
+    """
+
+    @staticmethod
+    def start(B: int) -> dict[str, Array]:
+        return {"img_len": np.zeros(B), "img_over": np.zeros(B), "img_exc": np.zeros(B)}
+
+    @staticmethod
+    def step(st: dict[str, Array], uv: Array, w: Episodes, k: int) -> None:
+        c = kernels.c_array
+        uv = c(uv)
+        if k == 0:
+            e0 = uv - w.uv_star
+            st["img_uv0"], st["img_uv"], st["img_e0"] = uv, uv, c(e0)
+            st["img_e00"] = _dot(e0.reshape(len(uv), -1), e0.reshape(len(uv), -1))
+            st["img_u0"], st["img_v0"] = c(w.cam.u0), c(w.cam.v0)
+        metric_kernels.image_path_step(uv, st["img_uv"], c(w.uv_star), st["img_e0"],
+                                       st["img_e00"], st["img_u0"], st["img_v0"], st["img_len"],
+                                       st["img_over"], st["img_exc"])
+        st["img_uv"] = uv
+
+    @staticmethod
+    def result(st: dict[str, Array], rows: NDArray) -> tuple[Array, Array, Array]:
+        """path_ratio, overshoot and max_excursion of the episodes `rows` selects."""
+        chord = rowsum(np.moveaxis(_norm(st["img_uv"][rows] - st["img_uv0"][rows]), -1, 0))
+        ratio = np.where(chord > 0, st["img_len"][rows] / np.where(chord > 0, chord, 1.0),
+                         np.nan)
+        return ratio, st["img_over"][rows], st["img_exc"][rows]
+
+
+class _Jitter:
+    """Running sums of the squared step-to-step change of the commanded velocity (B, 6), split
+    into translation and rotation, over the steps the camera moves (`common.metrics`; the step is
+    `metric_kernels.jitter_step`)."""
+
+    @staticmethod
+    def start(B: int) -> dict[str, Array]:
+        return {"jit_t": np.zeros(B), "jit_r": np.zeros(B), "jit_n": np.zeros(B),
+                "jit_v": np.zeros((B, 6))}
+
+    @staticmethod
+    def step(st: dict[str, Array], v: Array, moving: NDArray) -> None:
+        metric_kernels.jitter_step(kernels.c_array(v), st["jit_v"],
+                                   np.ascontiguousarray(moving, dtype=bool), st["jit_n"],
+                                   st["jit_t"], st["jit_r"])
+
+    @staticmethod
+    def result(st: dict[str, Array], rows: NDArray) -> tuple[Array, Array]:
+        """RMS translational and angular jitter of the episodes `rows` selects (NaN for fewer
+        than two moving steps)."""
+        n = st["jit_n"][rows] - 1
+        safe = np.where(n > 0, n, 1.0)
+        return (np.where(n > 0, np.sqrt(st["jit_t"][rows] / safe), np.nan),
+                np.where(n > 0, np.sqrt(st["jit_r"][rows] / safe), np.nan))
+
+
+def _dot(a: Array, b: Array) -> Array:
+    """Row-wise dot product of (B, m) arrays, summed in a fixed order (see `solve.rowsum`)."""
+    return rowsum(np.moveaxis(a * b, -1, 0))
+
+
+def _pose_error(T: Array, T_goal: Array) -> tuple[Array, Array]:
+    """Translation (m) and rotation (rad) distance between final and desired camera poses."""
+    dt = np.linalg.norm(T[:, :3, 3] - T_goal[:, :3, 3], axis=1)
+    return dt, se3.rotation_angle(se3.inv(T_goal) @ T)

@@ -1,0 +1,162 @@
+"""The one assembly: a table of resolved settings -> the control law, `Episodes` and `Options`.
+
+Both the runner's worker (`batch.run_chunk`) and the notebook API (`servo.build`, behind
+`IBVS(...)`, `PBVS(...)`, ...) make a table (a `pandas.DataFrame`, one row per episode, one
+column per `vsexp.config.params` key, defaults filled, the structural keys shared by every row) and
+call `assemble`. Values are as the spec resolves them; poses are pose strings or 4 × 4 arrays,
+point lists are lists or arrays, per row; an unset optional value is None (or NaN). The law
+comes from the feature registry (`vsexp.features.registry`); nothing here names a feature type.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from numpy.typing import NDArray
+
+from vsexp.config import subsets
+from vsexp.config.laws import depth_mode
+from vsexp.config.params import DEFAULT_ETERM, DEFAULT_GAIN, reads
+from vsexp.config.poses import parse_poses
+from vsexp.control.engine import Episodes, Options, observe
+from vsexp.control.ibvs import IBVSLaw
+from vsexp.control.pbvs import PBVSLaw, solvepnp
+from vsexp.features.registry import feature_type
+from vsexp.geometry import se3, targets
+from vsexp.geometry.camera import CentralCamera
+
+Array = NDArray[np.float64]
+
+
+@dataclass
+class Assembly:
+    """What the engine runs: `engine.simulate(law, episodes, options)`."""
+
+    law: Any
+    episodes: Episodes
+    options: Options
+
+
+def unset(value: Any) -> bool:
+    """Whether a table cell holds no value: None, or the NaN a float column stores for it."""
+    return value is None or (isinstance(value, float) and np.isnan(value))
+
+
+def _floats(table: pd.DataFrame, key: str, fallback: Any = np.nan) -> Array:
+    return np.array([fallback if unset(v) else v for v in table[key]], dtype=float)
+
+
+def poses(values, key: str) -> Array:
+    """(B, 4, 4) from per-row poses: 4 × 4 arrays as they are, strings through `parse_poses`."""
+    values = list(values)
+    out = np.empty((len(values), 4, 4))
+    text = [i for i, v in enumerate(values) if isinstance(v, str)]
+    for i, v in enumerate(values):
+        if not isinstance(v, str):
+            out[i] = np.asarray(v, dtype=float)
+    if text:
+        out[text] = parse_poses([values[i] for i in text], key=key)
+    return out
+
+
+def cameras(table: pd.DataFrame) -> tuple[CentralCamera, CentralCamera]:
+    """The true camera and the controller's model of it, batched (B,); unset model values are
+    the true camera's, an unset principal point the image centre."""
+    f, rho = _floats(table, "camera.f"), _floats(table, "camera.rho")
+    w, h = _floats(table, "camera.width"), _floats(table, "camera.height")
+    u0, v0 = _floats(table, "camera.u0"), _floats(table, "camera.v0")
+    u0, v0 = np.where(np.isnan(u0), w / 2, u0), np.where(np.isnan(v0), h / 2, v0)
+    cam = CentralCamera(f, rho, (w, h), (u0, v0))
+    mf, mu, mv = (_floats(table, k) for k in ("model.f", "model.u0", "model.v0"))
+    model = CentralCamera(np.where(np.isnan(mf), f, mf), rho, (w, h),
+                          (np.where(np.isnan(mu), u0, mu), np.where(np.isnan(mv), v0, mv)))
+    return cam, model
+
+
+def target_points(table: pd.DataFrame, seeds: NDArray, cam: CentralCamera,
+                  model: CentralCamera) -> Array:
+    """The target points the controller uses, in the goal frame, (B, N, 3): the target's, or
+    the `target.subset` of them (`vsexp.config.subsets`)."""
+    first = table.iloc[0]
+    kind = first["target.type"]
+    if kind == "points":  # each episode's own list
+        P = np.stack([targets.goal_points(kind, points=p) for p in table["target.points"]])
+    else:  # (B,) sizes times the unit shape
+        P = targets.goal_points(kind, first["target.n"], _floats(table, "target.side"),
+                                _floats(table, "target.radius"))
+    mode = first["target.subset"]
+    if mode == "all" or not reads("target.subset", first.to_dict()):
+        return P
+    T_cd_g = None if mode != "best" else poses(
+        [targets.DESIRED_POSE if unset(p) else p for p in table["desired.pose"]], "desired.pose")
+    index = subsets.choose(mode, first["target.subset_size"], P, seeds=seeds, cam=cam,
+                           model=model, T_cd_g=T_cd_g)
+    return subsets.take(P, index)
+
+
+def _gain(table: pd.DataFrame, law: str) -> Array:
+    return np.array([np.broadcast_to(np.asarray(DEFAULT_GAIN[law] if unset(g) else g, float),
+                                     (6,)) for g in table["controller.gain"]])
+
+
+def _record_every(record: Any) -> int:
+    return {"none": 0, "full": 1}[record] if isinstance(record, str) else int(record)
+
+
+def assemble(table: pd.DataFrame, seeds) -> Assembly:
+    """The law, episodes and options of a batch of episodes of one structure (see the module
+    docstring); seeds: each episode's random seed (B,)."""
+    first = table.iloc[0]
+    law, B = first["controller.type"], len(table)
+    seeds = np.broadcast_to(np.asarray(seeds, dtype=np.uint64), (B,)).copy()
+    cam, model = cameras(table)
+    P_g = target_points(table, seeds, cam, model)
+    N = P_g.shape[1]
+    T_w_g = poses(table["target.pose"], "target.pose")
+    P_w = P_g @ np.swapaxes(T_w_g[:, :3, :3], -1, -2) + T_w_g[:, None, :3, 3]
+    # each episode's own plane: a non-finite target ends only its own episode (NaN plane)
+    planes = targets.planes_of(P_g)
+    plane_w = None if np.all(np.isnan(planes)) else targets.transform_plane(planes, T_w_g)
+
+    # the goal: the desired camera pose in the world and the desired view of the target
+    if not unset(first["desired.pstar"]):
+        uv_star = np.stack([np.asarray(p, dtype=float) for p in table["desired.pstar"]])
+        uv_star = np.broadcast_to(uv_star, (B, N, 2)).copy()
+        T_c_w = solvepnp(P_w, uv_star, np.broadcast_to(cam.K, (B, 3, 3)))
+        T_w_goal, T_cd_g = se3.inv(T_c_w), T_c_w @ T_w_g
+    else:
+        T_cd_g = poses([targets.DESIRED_POSE if unset(p) else p for p in table["desired.pose"]],
+                       "desired.pose")
+        T_w_goal = T_w_g @ se3.inv(T_cd_g)
+        uv_star = cam.project(P_w, pose=T_w_goal)[0]
+
+    mode = depth_mode(first["controller.depth"])
+    depth = None if mode != "constant" else np.array(
+        [np.broadcast_to(np.asarray(d, dtype=float), (N,)) for d in table["controller.depth"]])
+    eterm = np.array([DEFAULT_ETERM[law] if unset(x) else x for x in table["controller.eterm"]],
+                     dtype=float)
+    ep = Episodes(
+        P_w=P_w, P_g=P_g, plane_w=plane_w, T0=poses(table["initial.pose"], "initial.pose"),
+        cam=cam.batch(B), cam_model=model.batch(B), gain=_gain(table, law),
+        vmax=_floats(table, "controller.vmax"), eterm=eterm,
+        niter=table["controller.niter"].to_numpy(dtype=np.int64),
+        sigma=_floats(table, "noise.sigma"), seeds=seeds,
+        cond_limit=_floats(table, "controller.cond_limit"),
+        diverge_limit=_floats(table, "controller.diverge_limit"), uv_star=uv_star,
+        T_w_goal=T_w_goal, T_cd_g=T_cd_g, depth=depth,
+        depth0=_floats(table, "controller.depth0"), T_w_g=T_w_g)
+    options = Options(motion=first["controller.motion"], fov=first["controller.fov"],
+                      record_every=_record_every(first["record.history"]))
+    kind = feature_type(law)
+    if kind is None:
+        return Assembly(PBVSLaw(), ep, options)
+    features = kind.build(first.to_dict(), N)
+    obs = observe(ep, T_w_goal, 0, noisy=False)[0]
+    obs.uv = uv_star  # the desired view is the desired image, as given or projected
+    with np.errstate(over="ignore", invalid="ignore"):  # non-finite: the episode's status
+        ep.s_star = features.measure(obs, ep.cam_model)
+    law_object = IBVSLaw(features, first["controller.jacobian"], kind.depth_source(mode))
+    return Assembly(law_object, ep, options)

@@ -1,0 +1,388 @@
+"""A notebook API that reads like the chapter: `IBVS(cam, pose0=..., pstar=...).run()`.
+
+Each constructor assembles a control law (structure: `vsexp.control.law`) and `Episodes`
+(numbers) for the engine. A pose0
+of shape (B, 4, 4) runs B episodes at once, and every result field gains a leading B axis.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+import pandas as pd
+from numpy.typing import ArrayLike, NDArray
+
+from vsexp.common.errors import Source, SpecError, VsexpError
+from vsexp.common.metrics import NAMES
+from vsexp.config.keys import check_value
+from vsexp.config.laws import (
+    PLANE_PROBLEM,
+    depth_problem,
+    needs_plane,
+    points_problem,
+    takes_image_points,
+)
+from vsexp.config.params import DEFAULT_ETERM, DEFAULT_GAIN, defaults
+from vsexp.config.poses import parse_pose
+from vsexp.control.engine import STATUSES, EngineResult, Episodes, Options, simulate
+from vsexp.geometry import se3, targets
+from vsexp.geometry.camera import CentralCamera
+from vsexp.run.assembly import assemble
+
+Array = NDArray[np.float64]
+
+
+class ArgumentError(VsexpError, ValueError):
+    """An argument of the Python API that an experiment file would be refused for: the message
+    names the argument, the experiment key it stands for, and the spec's own words."""
+
+    def __init__(self, argument: str, key: str, message: str):
+        self.argument, self.key, self.message = argument, key, message
+        super().__init__(f"{argument} ({key}): {message}")
+
+
+_API = Source("<api>")
+
+
+def _check_one(argument: str, key: str, value) -> None:
+    """Validate a Python value as the spec validates `key`, or raise ArgumentError."""
+    try:
+        check_value(key, value, _API)
+    except SpecError as e:
+        raise ArgumentError(argument, key, e.message) from None
+
+
+def _check(argument: str, key: str, values: ArrayLike) -> None:
+    """Validate every distinct value of an argument (scalar or per episode) as the spec validates
+    `key`; raise ArgumentError with the spec's message on the first it refuses."""
+    for value in np.unique(np.asarray(values)).tolist():
+        _check_one(argument, key, value)
+
+
+def _check_settings(law: str, N: int, *, gain, depth, depth0, eterm, niter, jacobian, vmax,
+                    motion, fov, noise, record, cond_limit, diverge_limit, pstar) -> None:
+    """Refuse what `vsexp.config.spec` refuses for the same settings, with its messages."""
+    for argument, key, value in [
+            ("niter", "controller.niter", niter), ("noise", "noise.sigma", noise),
+            ("eterm", "controller.eterm", eterm), ("vmax", "controller.vmax", vmax),
+            ("depth0", "controller.depth0", depth0), ("jacobian", "controller.jacobian", jacobian),
+            ("motion", "controller.motion", motion), ("fov", "controller.fov", fov),
+            ("record", "record.history", record), ("cond_limit", "controller.cond_limit",
+                                                    cond_limit),
+            ("diverge_limit", "controller.diverge_limit", diverge_limit)]:
+        _check(argument, key, value)
+    g = np.asarray(gain, dtype=float)
+    if g.shape[-1:] == (6,):  # six diagonal gains (per episode): the spec's list form
+        for row in np.unique(g.reshape(-1, 6), axis=0).tolist():
+            _check_one("gain", "controller.gain", row)
+            if not any(x > 0 for x in row):
+                raise ArgumentError("gain", "controller.gain",
+                                    "all six gains are zero; expected at least one > 0")
+    else:
+        _check("gain", "controller.gain", g)
+    if isinstance(depth, str):
+        _check("depth", "controller.depth", depth)
+    elif depth is not None:
+        _check("depth", "controller.depth", np.asarray(depth, dtype=float))
+    if problem := depth_problem(law, depth):
+        raise ArgumentError("depth", "controller.depth", problem)
+    if problem := points_problem(law, N):
+        raise ArgumentError("P", "target.points", problem)
+    if pstar is not None:
+        if not takes_image_points(law):
+            raise ArgumentError("pstar", "desired.pstar", "desired image points need "
+                                f"controller.type = 'ibvs', not '{law}'; give desired.pose "
+                                "instead")
+        n_star = np.shape(pstar)[-2] if np.ndim(pstar) >= 2 else 0
+        if np.shape(pstar)[-1:] != (2,) or n_star != N:
+            raise ArgumentError("pstar", "desired.pstar", f"{n_star} points given; expected "
+                                f"{N}, one per target point")
+
+
+@dataclass
+class Result:
+    """What `.run()` returns: status, steps, final pose and the per-step history.
+
+    history holds p (K, N, 2) measured at the start of each step, pose (K, 4, 4) after the step's
+    motion, pose_est (K, 4, 4) the camera pose that PBVS's estimate implies after the same motion
+    (NaN for IBVS; `pose_est - pose` is the estimation error), vel (K, 6), enorm (K,), jcond (K,),
+    z_true and z_est (K, N), s (K, m) — each with a leading B axis (and NaN-padded to a common
+    K) when the run was batched.
+    """
+
+    engine: EngineResult
+    batched: bool
+
+    def _pick(self, a):
+        return a if self.batched else a[0]
+
+    @property
+    def status(self):
+        names = np.array(self.engine.status_names)
+        return names if self.batched else str(names[0])
+
+    @property
+    def steps(self):
+        return self._pick(self.engine.steps)
+
+    @property
+    def pose(self):
+        return self._pick(self.engine.pose)
+
+    @property
+    def summary(self) -> pd.DataFrame:
+        """One row per episode: the status, every metric of `common.metrics`, in order, and the
+        goal columns (`metrics.GOAL`)."""
+        e = self.engine
+        goal = se3.to_xyzrpy(e.goal_pose)
+        return pd.DataFrame({"status": e.status_names, **{n: e.metrics[n] for n in NAMES},
+                             **{f"goal_{p}": goal[:, i] for i, p in enumerate(POSE_COLUMNS)},
+                             "star_u": list(e.uv_star[..., 0]),
+                             "star_v": list(e.uv_star[..., 1])})
+
+    @cached_property
+    def history(self) -> dict[str, Array]:
+        h = self.engine.history
+        if not h:
+            return {}
+        B = len(self.engine.steps)
+        rows = {"p": "uv", "pose": "pose", "pose_est": "pose_est", "vel": "vel", "enorm": "enorm",
+                "jcond": "jcond", "z_true": "z_true", "z_est": "z_est", "s": "s"}
+        steps = np.unique(h["step"])
+        pos = np.searchsorted(steps, h["step"])
+        out = {}
+        for name, col in rows.items():
+            a = np.full((B, len(steps), *h[col].shape[1:]), np.nan)
+            a[h["episode"], pos] = h[col]
+            out[name] = a if self.batched else a[0]
+        out["step"] = steps
+        return out
+
+    def to_dataframe(self) -> pd.DataFrame:
+        """The history in long form: one row per (episode, recorded step)."""
+        return history_frame(self.engine.history)
+
+
+POSE_COLUMNS = ("x", "y", "z", "roll", "pitch", "yaw")
+ESTIMATE_COLUMNS = tuple(f"est_{c}" for c in POSE_COLUMNS)
+
+
+def history_frame(h: dict[str, NDArray]) -> pd.DataFrame:
+    """Long-form table of a history: scalars as columns, per-point values as lists.
+
+    x … yaw are the camera pose after the step's motion (world-from-camera, `se3.to_xyzrpy`);
+    est_x … est_yaw, PBVS only (NaN otherwise), are the camera pose that the step's estimate of
+    the goal's pose implies after the same motion, T_w_g · (ᶜT̂_G)⁻¹ · D: in one row,
+    est_x − x … is the pose estimation error of that step.
+    """
+    cols = ["episode", "step", "enorm", "jcond", "vx", "vy", "vz", "wx", "wy", "wz",
+            *POSE_COLUMNS, *ESTIMATE_COLUMNS, "u", "v", "z_true", "z_est", "s"]
+    if not h:
+        return pd.DataFrame({c: [] for c in cols})
+    xyzrpy = se3.to_xyzrpy(h["pose"])
+    data = {"episode": h["episode"], "step": h["step"], "enorm": h["enorm"],
+            "jcond": h["jcond"]}
+    for i, name in enumerate(["vx", "vy", "vz", "wx", "wy", "wz"]):
+        data[name] = h["vel"][:, i]
+    estimate = se3.to_xyzrpy(h["pose_est"])
+    for i, name in enumerate(POSE_COLUMNS):
+        data[name] = xyzrpy[:, i]
+    for i, name in enumerate(ESTIMATE_COLUMNS):
+        data[name] = estimate[:, i]
+    data["u"] = list(h["uv"][..., 0])
+    data["v"] = list(h["uv"][..., 1])
+    for name in ("z_true", "z_est", "s"):
+        data[name] = list(h[name])
+    return pd.DataFrame(data)
+
+
+def _batch_poses(pose0: ArrayLike) -> tuple[Array, bool]:
+    T = np.asarray(pose0, dtype=float)
+    return (T, True) if T.ndim == 3 else (T[None], False)
+
+
+def _per_episode(value, B: int, width: int | None = None) -> Array:
+    """A scalar or (B,) value as (B,); with `width`, a vector of that length (shared) or a
+    (B,) / (B, width) array as (B, width)."""
+    a = np.asarray(value, dtype=float)
+    if width is None:
+        return np.broadcast_to(a, (B,)).copy()
+    if a.ndim == 1 and len(a) != width:
+        a = a[:, None]
+    return np.broadcast_to(a, (B, width)).copy()
+
+
+class Servo:
+    """A configured set of episodes; `.run()` simulates them."""
+
+    def __init__(self, law, episodes: Episodes, options: Options, batched: bool):
+        self.law, self.episodes, self.options, self.batched = law, episodes, options, batched
+
+    def run(self) -> Result:
+        return Result(simulate(self.law, self.episodes, self.options), self.batched)
+
+
+def _depth_setting(depth, B: int, N: int, batched: bool) -> tuple[str, Array | None]:
+    """The depth mode ("true", "estimate", "constant") and, for a constant, depths (B, N).
+
+    A constant may be a scalar, one per point (N,) for a single episode, one per episode (B,)
+    for a batch, or (B, N).
+    """
+    if depth is None or (isinstance(depth, str) and depth == "true"):
+        return "true", None
+    if isinstance(depth, str):
+        return depth, None
+    d = np.asarray(depth, dtype=float)
+    if d.ndim == 1 and batched:
+        d = d[:, None]
+    return "constant", np.broadcast_to(d, (B, N)).copy()
+
+
+def build(law: str, cam: CentralCamera, P_g: ArrayLike, pose0: ArrayLike, *,
+          target_pose: ArrayLike | None = None, posef: ArrayLike | None = None,
+          pstar: ArrayLike | None = None, gain=None, depth=None, depth0=1.0,
+          eterm=None, niter=200, jacobian: str = "current", vmax=np.inf, motion: str = "exp",
+          fov: str = "ignore", noise=0.0, model: CentralCamera | None = None, seed=0,
+          record: str | int = "full", cond_limit=1e8, diverge_limit=1e3,
+          photometric: dict | None = None) -> Servo:
+    """Assemble any controller; the named constructors below fix `law` and the features.
+
+    law: "ibvs", "pbvs", "ibvs_lines", "ibvs_ellipse" or "ibvs_photometric" (photometric: the
+    keyword arguments of `PhotometricFeature`). P_g: target points (N, 3) or (B, N, 3)
+    in the goal frame, placed in the world by target_pose (default identity). posef: desired
+    pose of the goal seen from the camera, Cd_T_G (default SE3(0, 0, 1)); pstar instead gives
+    the desired image points (point IBVS). Every numeric argument may be per episode (a leading
+    B axis); a 6-vector gain is the diagonal gain of every episode. model: the controller's
+    camera model, differing from cam in f and the principal point only.
+
+    The arguments become a table of settings, one row per episode, that
+    `vsexp.run.assembly.assemble` turns into the engine's law and episodes, as it does for the
+    runner. Raises ArgumentError (a ValueError) for a setting that an experiment file would be
+    refused for, with the spec's message. Whatever it accepts, one episode's numbers decide
+    that episode alone: a non-finite target point ends its own episode (`diverged`), never the
+    batch.
+    """
+    T0, batched = _batch_poses(pose0)
+    B = len(T0)
+    P_g = np.broadcast_to(np.asarray(P_g, dtype=float), (B, *np.shape(P_g)[-2:])).copy()
+    N = P_g.shape[1]
+    gain = DEFAULT_GAIN[law] if gain is None else gain
+    eterm = DEFAULT_ETERM[law] if eterm is None else eterm
+    _check_settings(law, N, gain=gain, depth=depth, depth0=depth0, eterm=eterm, niter=niter,
+                    jacobian=jacobian, vmax=vmax, motion=motion, fov=fov, noise=noise,
+                    record=record, cond_limit=cond_limit, diverge_limit=diverge_limit,
+                    pstar=pstar)
+    planes = targets.planes_of(P_g)
+    if needs_plane(law) and np.any(np.isnan(planes[:, 0]) & np.all(np.isfinite(P_g), axis=(1, 2))):
+        raise ArgumentError("P", "target.points", PLANE_PROBLEM.format(law=law))
+    cam_b = cam.batch(B)
+    model_b = cam_b if model is None else model.batch(B)
+    if not (np.array_equal(model_b.rho, cam_b.rho) and np.array_equal(model_b.width, cam_b.width)
+            and np.array_equal(model_b.height, cam_b.height)):
+        raise ArgumentError("model", "model.f", "the controller's camera model may differ from "
+                            "the camera in f and the principal point only, not in pixel pitch "
+                            "or resolution")
+    depth_mode, depth_values = _depth_setting(depth, B, N, batched)
+
+    def rows(values) -> list:
+        """One cell per episode: the rows of a (B, ...) array."""
+        return list(values)
+
+    T_w_g = np.broadcast_to(np.eye(4) if target_pose is None else np.asarray(target_pose, float),
+                            (B, 4, 4))
+    settings = {
+        "controller.type": law, "target.type": "points", "target.points": rows(P_g),
+        "target.pose": rows(T_w_g), "initial.pose": rows(T0),
+        "camera.f": cam_b.f, "camera.rho": cam_b.rho, "camera.width": cam_b.width,
+        "camera.height": cam_b.height, "camera.u0": cam_b.u0, "camera.v0": cam_b.v0,
+        "model.f": model_b.f, "model.u0": model_b.u0, "model.v0": model_b.v0,
+        "controller.gain": rows(_per_episode(gain, B, 6)),
+        "controller.depth": depth_mode if depth_values is None else rows(depth_values),
+        "controller.depth0": _per_episode(depth0, B), "controller.eterm": _per_episode(eterm, B),
+        "controller.niter": np.broadcast_to(np.asarray(niter, dtype=np.int64), (B,)),
+        "controller.jacobian": jacobian, "controller.vmax": _per_episode(vmax, B),
+        "controller.motion": motion, "controller.fov": fov,
+        "controller.cond_limit": _per_episode(cond_limit, B),
+        "controller.diverge_limit": _per_episode(diverge_limit, B),
+        "noise.sigma": _per_episode(noise, B), "record.history": record}
+    if pstar is not None:
+        settings["desired.pstar"] = rows(np.broadcast_to(np.asarray(pstar, float), (B, N, 2)))
+    else:
+        posef = parse_pose(targets.DESIRED_POSE) if posef is None else np.asarray(posef, float)
+        settings["desired.pose"] = rows(np.broadcast_to(posef, (B, 4, 4)))
+    names = {"n": "grid", "region": "region", "sigma": "sigma", "texture": "texture"}
+    settings.update({f"photometric.{names[k]}": v for k, v in (photometric or {}).items()})
+    columns = {k: [v] * B for k, v in defaults().items()}
+    columns.update({k: v if isinstance(v, list | np.ndarray) else [v] * B
+                    for k, v in settings.items()})  # per episode, or one value for all
+    table = pd.DataFrame(columns)
+    a = assemble(table, np.broadcast_to(np.asarray(seed, dtype=np.uint64), (B,)))
+    return Servo(a.law, a.episodes, a.options, batched)
+
+
+def IBVS(cam: CentralCamera, P: ArrayLike | None = None, pose0: ArrayLike | None = None,
+         pstar: ArrayLike | None = None, **options) -> Servo:
+    """Point-feature IBVS (Eq. 15.11). Defaults are the chapter's: the 0.5 m square at Z = 0,
+    pose0 = SE3(1,1,-3)·Rz(0.6), p* the 400 × 400 square about the principal point, gain 0.08,
+    eterm 0.5 px, the true depth (pass depth=3.0 for a constant, or "estimate")."""
+    P = targets.mkgrid(2, 0.5) if P is None else P
+    pose0 = se3.trans(1, 1, -3) @ se3.rz(0.6) if pose0 is None else pose0
+    if pstar is None and options.get("posef") is None:
+        n = np.shape(P)[-2]
+        if n != 4:
+            raise ArgumentError("pstar", "desired.pstar", f"4 points given; expected {n}, one "
+                                "per target point (the default pstar is the chapter's 4-point "
+                                "square: give pstar, or posef for the desired view)")
+        pstar = np.asarray(cam.pp, dtype=float) + 200 * np.array([[-1, -1], [-1, 1], [1, 1],
+                                                                 [1, -1]])
+    return build("ibvs", cam, P, pose0, pstar=pstar, **options)
+
+
+def PBVS(cam: CentralCamera, P: ArrayLike | None = None, pose0: ArrayLike | None = None,
+         posef: ArrayLike | None = None, **options) -> Servo:
+    """PBVS (Sect. 15.1): defaults as the chapter's example, gain 0.05, Cd_T_G = SE3(0, 0, 1)."""
+    P = targets.mkgrid(2, 0.5) if P is None else P
+    pose0 = se3.trans(1, 1, -3) @ se3.rz(0.6) if pose0 is None else pose0
+    return build("pbvs", cam, P, pose0, posef=posef, **options)
+
+
+def IBVSLines(cam: CentralCamera, P: ArrayLike | None = None, pose0: ArrayLike | None = None,
+              posef: ArrayLike | None = None, **options) -> Servo:
+    """IBVS on the lines through consecutive target points (the `IBVS_l` example: three points
+    of a circle of radius 0.5 in the plane Z = 3, so three lines)."""
+    P = targets.circle([0, 0, 0], 0.5, 3) if P is None else P
+    options.setdefault("target_pose", se3.trans(0, 0, 3))
+    pose0 = se3.trans(0.5, 0.4, -1) @ se3.rz(0.4) if pose0 is None else pose0
+    return build("ibvs_lines", cam, P, pose0, posef=posef, **options)
+
+
+def IBVSEllipse(cam: CentralCamera, P: ArrayLike | None = None, pose0: ArrayLike | None = None,
+                posef: ArrayLike | None = None, **options) -> Servo:
+    """IBVS on the ellipse fitted to the image of a circle, stacked with its first point (the
+    `IBVS_e` example: 10 points on a circle of radius 0.5 in the plane Z = 3)."""
+    P = targets.circle([0, 0, 0], 0.5, 10) if P is None else P
+    options.setdefault("target_pose", se3.trans(0, 0, 3))
+    pose0 = se3.trans(0.5, 0.4, -1) @ se3.rz(0.4) if pose0 is None else pose0
+    return build("ibvs_ellipse", cam, P, pose0, posef=posef, **options)
+
+
+def IBVSPhotometric(cam: CentralCamera, P: ArrayLike | None = None,
+                    pose0: ArrayLike | None = None, posef: ArrayLike | None = None, *,
+                    grid: int = 24, region: float = 0.5, sigma: float = 1.0, texture: int = 0,
+                    **options) -> Servo:
+    """Photometric IBVS (Sect. 15.3.3): the intensities of a textured plane at a grid of
+    pixels. The plane is the target's (default the 0.5 m square at Z = 0, whose corners serve
+    the summary metrics); the desired view is from posef (default SE3(0, 0, 1)). `noise` is
+    the standard deviation of the intensities' noise in grey levels of an 8-bit image (the
+    intensities span [0, 1], so σ = 1 is 1/255)."""
+    P = targets.mkgrid(2, 0.5) if P is None else P
+    pose0 = se3.trans(0.05, -0.05, -1.1) @ se3.rz(0.1) if pose0 is None else pose0
+    return build("ibvs_photometric", cam, P, pose0, posef=posef,
+                 photometric={"n": grid, "region": region, "sigma": sigma, "texture": texture},
+                 **options)
+
+
+__all__ = ["IBVS", "PBVS", "STATUSES", "ArgumentError", "IBVSEllipse", "IBVSLines",
+           "IBVSPhotometric", "Result", "Servo", "build"]

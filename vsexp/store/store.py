@@ -1,0 +1,734 @@
+"""The result database on disk: one folder per experiment, Parquet parts, a manifest and a lock.
+
+Layout of `results/<experiment>/`:
+
+- `manifest.json`: what was run (the experiment as written and resolved, hashes, versions, git
+  commit, host, command line, times) and the state of every chunk;
+- `runs/<chunk>.parquet`: one row per episode (episode_id, episode_index (its row in the full
+  sweep table), seed, group, each swept parameter as its own column, the summary metrics, and
+  `message` for episodes whose chunk failed);
+- `traces/<chunk>.parquet`: the per-step history in long form, keyed by episode_id and step;
+- `.lock`: present while a run writes the folder.
+
+Every file is written to a temporary name in its own folder and renamed into place, so a killed run
+leaves either the old file or the new one, never half of one. The Parquet schemas are declared
+here and versioned: a later version may only add columns, so old parts stay readable. This module
+stores and reads; it does not interpret what the numbers mean.
+
+What is read back is not trusted: the manifest is the one truth about what is stored (readers read
+exactly the parts it records), its shape is validated field by field (`MANIFEST`), the store never
+follows a symbolic link inside an experiment folder, and it only ever deletes files named as it
+names them.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import re
+import socket
+import stat
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from vsexp.common.errors import VsexpError
+from vsexp.common.metrics import GOAL, METRICS
+from vsexp.common.values import jsonable, plain
+
+SCHEMA_VERSION = 4
+"""Version of the runs and traces schemas; bump when adding columns (never remove or retype).
+3: the image-path, overshoot, velocity-jitter, excursion and depth-estimate metrics.
+4: the goal columns (`metrics.GOAL`): the desired camera pose's parts and image points."""
+
+METADATA_KEY = b"vsexp"
+
+# Columns every runs part starts with, then the swept parameters, then these metrics.
+RUN_KEYS: list[tuple[str, pa.DataType]] = [
+    ("episode_id", pa.string()),
+    ("episode_index", pa.int64()),
+    ("seed", pa.uint64()),
+    ("group", pa.string()),
+]
+RUN_METRICS: list[tuple[str, pa.DataType]] = [
+    ("status", pa.string()),
+    *((m.name, pa.from_numpy_dtype(np.dtype(m.dtype))) for m in METRICS),
+    ("message", pa.string()),
+    *((c.name, pa.list_(pa.float64()) if c.dtype.startswith("list") else pa.float64())
+      for c in GOAL),
+]
+"""The status, every metric of `vsexp.common.metrics` (in its order), a failed chunk's message, and
+the goal columns (`metrics.GOAL`)."""
+TRACE_SCALARS = ("enorm", "jcond", "vx", "vy", "vz", "wx", "wy", "wz",
+                 "x", "y", "z", "roll", "pitch", "yaw",
+                 "est_x", "est_y", "est_z", "est_roll", "est_pitch", "est_yaw")
+TRACE_LISTS = ("u", "v", "z_true", "z_est", "s")
+
+_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
+CHUNK_ID = re.compile(r"^[0-9]+-[0-9]+$")
+"""How the runner names chunks (`<group>-<chunk>`); parts are `<chunk id>.parquet`."""
+_PART_FILE = re.compile(r"^[0-9]+-[0-9]+\.parquet$")
+_PART_TMP = re.compile(r"^\.[0-9]+-[0-9]+\.parquet\.[0-9]+\.tmp$")
+_MANIFEST_TMP = re.compile(r"^\.manifest\.json\.[0-9]+\.tmp$")
+_LOCK_TMP = re.compile(r"^\.lock\.([0-9]+)\.tmp$")
+KINDS = ("runs", "traces")
+MANIFEST_LIMIT = 64 * 2**20
+"""Largest manifest read (bytes): far above what any sweep writes, far below exhausting memory."""
+LOCK_GRACE = 5.0
+"""Seconds after which an unreadable lock (a run killed while creating it) is judged stale."""
+
+
+def traces_schema() -> pa.Schema:
+    """The declared schema of a traces part."""
+    fields = [pa.field("episode_id", pa.string()), pa.field("step", pa.int64())]
+    fields += [pa.field(c, pa.float64()) for c in TRACE_SCALARS]
+    fields += [pa.field(c, pa.list_(pa.float64())) for c in TRACE_LISTS]
+    return pa.schema(fields)
+
+
+def runs_schema(swept: dict[str, pa.DataType]) -> pa.Schema:
+    """The declared schema of a runs part for an experiment sweeping `swept` (name -> type)."""
+    fields = [pa.field(n, t) for n, t in RUN_KEYS]
+    fields += [pa.field(n, t) for n, t in swept.items()]
+    fields += [pa.field(n, t) for n, t in RUN_METRICS]
+    return pa.schema(fields)
+
+
+def swept_types(episodes: pd.DataFrame, keys: list[str]) -> dict[str, pa.DataType]:
+    """One Arrow type per swept column, decided once from the whole episode table's dtypes.
+
+    Deciding from the whole table (not per chunk) keeps every part of an experiment on one schema.
+    Boolean, integer and float columns keep their kind; anything else (strings, lists, poses) is a
+    string, and `encode_swept` writes non-strings as JSON.
+    """
+    types: dict[str, pa.DataType] = {}
+    for k in keys:
+        col = episodes[k]
+        if pd.api.types.is_bool_dtype(col):
+            types[k] = pa.bool_()
+        elif pd.api.types.is_integer_dtype(col):
+            types[k] = pa.int64()
+        elif pd.api.types.is_float_dtype(col):
+            types[k] = pa.float64()
+        else:
+            types[k] = pa.string()
+    return types
+
+
+def encode_swept(episodes: pd.DataFrame, types: dict[str, pa.DataType]) -> pd.DataFrame:
+    """A copy of `episodes` whose swept columns hold values of their declared types."""
+    out = episodes.copy()
+    for k, t in types.items():
+        if t == pa.string():
+            out[k] = [v if isinstance(v, str) else json.dumps(plain(v)) for v in out[k]]
+    return out
+
+
+def with_metadata(table: pa.Table, meta: dict[str, Any]) -> pa.Table:
+    """`table` carrying vsexp's metadata (schema version and the caller's keys) in its schema."""
+    info = {"schema_version": SCHEMA_VERSION, **meta}
+    return table.replace_schema_metadata({METADATA_KEY: json.dumps(info).encode()})
+
+
+def part_metadata(path: str | Path) -> dict[str, Any]:
+    """The vsexp metadata stored in one Parquet part, validated (`PART_METADATA`); {} if the file
+    is not a readable part or its metadata is not of that shape (the runner then computes the
+    chunk again)."""
+    try:
+        if not _regular(Path(path)):
+            return {}
+        raw = pq.read_schema(path).metadata or {}
+        meta = json.loads(raw.get(METADATA_KEY, b"{}"))
+        PART_METADATA(meta, "")
+    except (OSError, pa.ArrowException, ValueError, RecursionError, _ShapeError):
+        return {}
+    return meta
+
+
+# --- the shape of what is read back ---------------------------------------------------------------
+
+
+class _ShapeError(Exception):
+    """A value read back is not of the shape vsexp writes: where (a dotted path) and what."""
+
+    def __init__(self, where: str, what: str) -> None:
+        self.where, self.what = where, what
+        super().__init__(f"{where or 'the whole file'}: {what}")
+
+
+Shape = Callable[[Any, str], None]
+"""Checks a value found at a dotted path; raises `_ShapeError` if it is not of that shape."""
+
+
+def _got(v: Any) -> str:
+    if isinstance(v, dict):
+        return "an object"
+    if isinstance(v, list):
+        return "a list"
+    text = repr(v)  # repr escapes control characters
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def _kind(expected: str, ok: Callable[[Any], bool]) -> Shape:
+    def check(v: Any, at: str) -> None:
+        if not ok(v):
+            raise _ShapeError(at, f"expected {expected}, got {_got(v)}")
+    return check
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+STR = _kind("a string", lambda v: isinstance(v, str))
+INT = _kind("an integer", _is_int)
+COUNT = _kind("a non-negative integer", lambda v: _is_int(v) and v >= 0)
+POSITIVE = _kind("a positive integer", lambda v: _is_int(v) and v >= 1)
+BOOL = _kind("true or false", lambda v: isinstance(v, bool))
+NUMBER = _kind("a number", lambda v: isinstance(v, int | float) and not isinstance(v, bool))
+VERSION = _kind("a string or an integer", lambda v: isinstance(v, str) or _is_int(v))
+OBJECT = _kind("an object", lambda v: isinstance(v, dict))
+
+
+def _optional(shape: Shape) -> Shape:
+    def check(v: Any, at: str) -> None:
+        if v is not None:
+            shape(v, at)
+    return check
+
+
+def _list_of(shape: Shape) -> Shape:
+    def check(v: Any, at: str) -> None:
+        if not isinstance(v, list):
+            raise _ShapeError(at, f"expected a list, got {_got(v)}")
+        for i, x in enumerate(v):
+            shape(x, f"{at}[{i}]")
+    return check
+
+
+def _map_of(shape: Shape, keys: re.Pattern[str] | None = None) -> Shape:
+    def check(v: Any, at: str) -> None:
+        if not isinstance(v, dict):
+            raise _ShapeError(at, f"expected an object, got {_got(v)}")
+        for k, x in v.items():
+            if keys is not None and not keys.fullmatch(k):
+                raise _ShapeError(at, f"unexpected key {k!r}")
+            shape(x, f"{at}.{k}" if at else k)
+    return check
+
+
+def _record(required: dict[str, Shape], optional: dict[str, Shape] | None = None) -> Shape:
+    """An object with these keys (others are allowed: later versions may add some)."""
+    def check(v: Any, at: str) -> None:
+        if not isinstance(v, dict):
+            raise _ShapeError(at, f"expected an object, got {_got(v)}")
+        for k, shape in required.items():
+            if k not in v:
+                raise _ShapeError(at, f"missing key {k!r}")
+            shape(v[k], f"{at}.{k}" if at else k)
+        for k, shape in (optional or {}).items():
+            if k in v:
+                shape(v[k], f"{at}.{k}" if at else k)
+    return check
+
+
+CHUNK = _record({"state": STR, "episodes": COUNT}, {
+    "group": STR, "first_index": COUNT, "last_index": COUNT, "message": _optional(STR),
+    "detail": _optional(STR), "traces": BOOL, "seconds": NUMBER})
+MANIFEST = _record({
+    "name": STR, "spec_hash": STR, "state": STR, "episodes": COUNT,
+    "layout": _record({"chunk_size": POSITIVE}, {"limit": _optional(POSITIVE)}),
+    "chunks": _map_of(CHUNK, keys=CHUNK_ID),
+}, {
+    "schema_version": INT, "description": _optional(STR), "experiment_file": _optional(STR),
+    "experiment_text": STR, "overrides": _list_of(STR), "resolved": OBJECT, "expect": OBJECT,
+    "engine_version": VERSION, "vsexp_version": _optional(STR), "master_seed": INT,
+    "git": _record({}, {"commit": _optional(STR), "dirty": _optional(BOOL)}),
+    "packages": _map_of(_optional(STR)), "python": STR, "host": STR, "started": _optional(STR),
+    "ended": _optional(STR), "total_episodes": COUNT, "swept": _list_of(STR),
+    "group_by": _list_of(STR), "sessions": _list_of(OBJECT),
+})
+"""Every manifest field the code reads, and its type; `Store.read_manifest` checks it."""
+PART_METADATA = _record({}, {
+    "schema_version": INT, "experiment": STR, "chunk": STR, "spec_hash": STR,
+    "vsexp_version": STR, "engine_version": VERSION, "master_seed": INT})
+"""The vsexp metadata of a Parquet part."""
+
+
+def _why(e: BaseException) -> str:
+    """What went wrong, short: the system's words for an errno (Arrow's included)."""
+    text = " ".join(str(e.strerror if isinstance(e, OSError) and e.strerror else e).split())
+    errno = re.search(r"\[errno (\d+)\]", text)
+    return os.strerror(int(errno[1])) if errno else text or type(e).__name__
+
+
+def _regular(path: Path) -> bool:
+    """Whether `path` is a regular file (FileNotFoundError if it does not exist): a FIFO or a
+    device is never opened, since reading one can block or never end."""
+    return stat.S_ISREG(path.stat().st_mode)
+
+
+def no_link(path: Path) -> Path:
+    """`path`, refused if it is a symbolic link: the store never follows one inside an experiment
+    folder (a link could make it read, write or delete files anywhere)."""
+    if path.is_symlink():
+        raise VsexpError(f"{path}: is a symbolic link (to {os.readlink(path)}); vsexp does not "
+                         "follow links inside an experiment folder: replace it with a real "
+                         "folder or file")
+    return path
+
+
+def experiment_dir(results: str | Path, name: str) -> Path:
+    """The folder of experiment `name` under `results`; refuses names that are not one plain path
+    component."""
+    if not isinstance(name, str) or not _NAME.match(name) or name in (".", ".."):
+        raise VsexpError(f"invalid experiment name {name!r}: use letters, digits, '_', '-' and '.'")
+    return Path(results) / name
+
+
+def _fsync_dir(path: Path) -> None:
+    with contextlib.suppress(OSError):
+        fd = os.open(path, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
+def _tmp_name(final: Path) -> Path:
+    return final.with_name(f".{final.name}.{os.getpid()}.tmp")
+
+
+def _write_atomic(final: Path, write: Callable[[Path], None]) -> None:
+    """Write `final` by `write(temporary)` and a rename; on any failure the temporary file is
+    removed, `final` is left as it was, and an I/O error (a full disk) names `final`."""
+    try:
+        final.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise VsexpError(f"{final.parent}: cannot create the folder ({_why(e)})") from None
+    tmp = _tmp_name(final)
+    try:
+        write(tmp)
+        with open(tmp, "rb") as f:
+            os.fsync(f.fileno())
+        os.replace(tmp, final)
+    except BaseException as e:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        if isinstance(e, OSError | pa.ArrowException):
+            raise VsexpError(f"{final}: could not be written ({_why(e)}); the previous "
+                             "version, if any, is unchanged") from None
+        raise
+    _fsync_dir(final.parent)
+
+
+def write_bytes_atomic(final: Path, data: bytes) -> None:
+    """Write `data` to `final` through a temporary file in the same folder and a rename."""
+    _write_atomic(final, lambda tmp: tmp.write_bytes(data))
+
+
+def write_table_atomic(final: Path, table: pa.Table) -> None:
+    """Write a Parquet file to `final` through a temporary file in the same folder and a rename."""
+    _write_atomic(final, lambda tmp: pq.write_table(table, tmp, compression="zstd"))
+
+
+class Store:
+    """The folder of one experiment: its manifest, its Parquet parts and its lock.
+
+    Every path it opens, lists or deletes goes through `folder`/`part_path`, which refuse symbolic
+    links; readers read exactly the parts the manifest records (`parts`).
+    """
+
+    def __init__(self, results: str | Path, name: str) -> None:
+        self.name = name
+        self.root = experiment_dir(results, name)
+
+    @property
+    def manifest_path(self) -> Path:
+        return self.root / "manifest.json"
+
+    def folder(self, kind: str) -> Path:
+        """The checked folder of `kind` parts ("runs" or "traces"): neither it nor the experiment
+        folder may be a symbolic link."""
+        if kind not in KINDS:
+            raise ValueError(f"kind must be one of {KINDS}, not {kind!r}")
+        no_link(self.root)
+        return no_link(self.root / kind)
+
+    def part_path(self, kind: str, chunk_id: str) -> Path:
+        """Where the `kind` ("runs" or "traces") part of one chunk lives (checked: no links)."""
+        if not CHUNK_ID.fullmatch(chunk_id):
+            raise ValueError(f"not a chunk id: {chunk_id!r}")
+        return no_link(self.folder(kind) / f"{chunk_id}.parquet")
+
+    def exists(self) -> bool:
+        return os.path.lexists(self.manifest_path)
+
+    def read_manifest(self) -> dict[str, Any] | None:
+        """The manifest, validated against `MANIFEST`, or None when the experiment has never been
+        run here. A damaged one is a `VsexpError` naming the file and what is wrong."""
+        path = self.manifest_path
+        no_link(self.root)
+        no_link(path)
+        try:
+            if not _regular(path):
+                raise self._damaged("not a regular file")
+            with open(path, "rb") as f:
+                data = f.read(MANIFEST_LIMIT + 1)
+        except FileNotFoundError:
+            return None
+        except OSError as e:
+            raise self._damaged(f"cannot be read: {_why(e)}") from None
+        if len(data) > MANIFEST_LIMIT:
+            raise self._damaged(f"larger than {MANIFEST_LIMIT // 2**20} MiB")
+        try:
+            manifest = json.loads(data)
+        except RecursionError:
+            raise self._damaged("JSON nested too deeply") from None
+        except ValueError as e:  # JSONDecodeError, UnicodeDecodeError, huge integers
+            raise self._damaged(" ".join(str(e).split())) from None
+        try:
+            MANIFEST(manifest, "")
+        except _ShapeError as e:
+            raise self._damaged(str(e)) from None
+        return manifest
+
+    def _damaged(self, what: str) -> VsexpError:
+        return VsexpError(f"{self.manifest_path}: not a valid manifest ({what}); run the "
+                          "experiment again with --force to recompute it")
+
+    def write_manifest(self, manifest: dict[str, Any]) -> None:
+        """Replace the manifest atomically."""
+        data = json.dumps(jsonable(manifest), indent=2, sort_keys=False).encode() + b"\n"
+        no_link(self.root)
+        write_bytes_atomic(self.manifest_path, data)
+
+    def write_part(self, kind: str, chunk_id: str, table: pa.Table) -> Path:
+        """Store one chunk's part atomically, replacing an older one of the same chunk."""
+        path = self.part_path(kind, chunk_id)
+        write_table_atomic(path, table)
+        return path
+
+    def remove_part(self, kind: str, chunk_id: str) -> None:
+        with contextlib.suppress(FileNotFoundError):
+            self.part_path(kind, chunk_id).unlink()
+
+    def _files(self, kind: str) -> list[Path]:
+        """The entries of one parts folder ([] if there is none)."""
+        folder = self.folder(kind)
+        return sorted(folder.iterdir()) if folder.is_dir() else []
+
+    def part_ids(self, kind: str) -> set[str]:
+        """Chunk ids that have a `kind` part on disk."""
+        return {p.name.removesuffix(".parquet") for p in self._files(kind)
+                if _PART_FILE.fullmatch(p.name)}
+
+    def parts(self, kind: str, manifest: dict[str, Any]) -> list[Path]:
+        """Exactly the `kind` parts `manifest` records, in chunk order: runs of chunks `done` or
+        `error`, traces of chunks `done` with traces. A recorded part that is missing is an
+        error; a part the manifest does not record (a run killed before recording it) is not
+        read."""
+        out = []
+        for cid, chunk in sorted(manifest["chunks"].items()):
+            recorded = (chunk["state"] in ("done", "error") if kind == "runs"
+                        else chunk["state"] == "done" and chunk.get("traces") is True)
+            if not recorded:
+                continue
+            path = self.part_path(kind, cid)
+            if not path.is_file():
+                raise VsexpError(f"{path}: missing, though the manifest records chunk {cid} as "
+                                 f"{chunk['state']}; run the experiment again to recompute it")
+            out.append(path)
+        return out
+
+    def tidy(self, keep: set[str]) -> None:
+        """Remove temporary files left by a killed run and parts of chunks not in `keep` (only
+        files named as vsexp names them)."""
+        for kind in KINDS:
+            for p in self._files(kind):
+                part = _PART_FILE.fullmatch(p.name)
+                if _PART_TMP.fullmatch(p.name) or (part and p.stem not in keep):
+                    p.unlink()
+        self._remove_root_temporaries()
+
+    def _remove_root_temporaries(self) -> None:
+        if not no_link(self.root).is_dir():
+            return
+        for p in self.root.iterdir():
+            lock_tmp = _LOCK_TMP.fullmatch(p.name)
+            if _MANIFEST_TMP.fullmatch(p.name) or (lock_tmp and not _pid_alive(int(lock_tmp[1]))):
+                p.unlink()
+
+    def clear(self) -> None:
+        """Delete every stored part and the manifest (for --force): only files named as vsexp
+        names them; the lock stays."""
+        for kind in KINDS:
+            for p in self._files(kind):
+                if _PART_FILE.fullmatch(p.name) or _PART_TMP.fullmatch(p.name):
+                    p.unlink()
+        self._remove_root_temporaries()
+        with contextlib.suppress(FileNotFoundError):
+            no_link(self.root)
+            self.manifest_path.unlink()
+
+    def lock(self) -> ExperimentLock:
+        no_link(self.root)
+        return ExperimentLock(no_link(self.root / ".lock"))
+
+    def load_runs(self, manifest: dict[str, Any] | None = None) -> pd.DataFrame:
+        """Every episode the manifest (read if not given) records, in sweep-table order."""
+        manifest = self.read_manifest() if manifest is None else manifest
+        if manifest is None:
+            return pd.DataFrame()
+        df = _read_parts(self.parts("runs", manifest))
+        if df.empty:
+            return df
+        return df.sort_values("episode_index", kind="stable", ignore_index=True)
+
+    def load_traces(self, runs: pd.DataFrame | None = None,
+                    manifest: dict[str, Any] | None = None) -> pd.DataFrame:
+        """Every step the manifest (read if not given) records, ordered as the episodes of `runs`
+        (loaded if not given), then step."""
+        manifest = self.read_manifest() if manifest is None else manifest
+        df = _read_parts(self.parts("traces", manifest)) if manifest else pd.DataFrame()
+        if df.empty:
+            return traces_schema().empty_table().to_pandas() if not len(df.columns) else df
+        runs = self.load_runs(manifest) if runs is None else runs
+        position = dict(zip(runs["episode_id"], runs["episode_index"], strict=True))
+        df["_order"] = df["episode_id"].map(position)
+        df = df.sort_values(["_order", "episode_id", "step"], kind="stable", ignore_index=True)
+        return df.drop(columns="_order")
+
+
+def read_part_schema(path: Path) -> pa.Schema:
+    """The schema of one part; an unreadable part is a `VsexpError` naming it."""
+    try:
+        return pq.read_schema(path)
+    except (OSError, pa.ArrowException) as e:
+        raise _unreadable(path, e) from None
+
+
+def _unreadable(path: Path, e: BaseException) -> VsexpError:
+    return VsexpError(f"{path}: not a readable Parquet part ({_why(e)}); "
+                      "run the experiment again to replace it")
+
+
+def _read_parts(files: list[Path]) -> pd.DataFrame:
+    """These parts as one DataFrame (older parts lack newer columns: NaN there)."""
+    if not files:
+        return pd.DataFrame()
+    frames = []
+    for f in files:
+        try:
+            frames.append(pq.read_table(f).to_pandas())
+        except (OSError, pa.ArrowException) as e:
+            raise _unreadable(f, e) from None
+    return pd.concat(frames, ignore_index=True) if len(frames) > 1 else frames[0]
+
+
+def load(name: str, results: str | Path = "results") -> tuple[pd.DataFrame, pd.DataFrame]:
+    """The stored runs (one row per episode) and traces (one row per recorded step) of experiment
+    `name`, as pandas DataFrames in sweep-table order (and step order); for notebooks. Exactly
+    what the manifest records.
+
+    >>> runs, traces = load("ch15_ibvs_depth")     # doctest: +SKIP
+    >>> runs.groupby("controller.depth").steps.median()  # doctest: +SKIP
+    """
+    store = Store(results, name)
+    manifest = store.read_manifest()
+    if manifest is None:
+        raise VsexpError(f"no experiment {name!r} in {results}/ (see `vsexp ls`)")
+    runs = store.load_runs(manifest)
+    return runs, store.load_traces(runs, manifest)
+
+
+def scan(results: str | Path) -> list[tuple[str, dict[str, Any] | None, str | None]]:
+    """(name, manifest, problem) of every experiment folder under `results`, sorted by name:
+    `problem` is None and `manifest` validated, or `manifest` is None and `problem` says in one
+    line why the store cannot be read (a damaged manifest, a symbolic link)."""
+    root = Path(results)
+    if not root.is_dir():
+        return []
+    out: list[tuple[str, dict[str, Any] | None, str | None]] = []
+    for d in sorted(root.iterdir()):
+        if not (d.is_dir() and os.path.lexists(d / "manifest.json")):
+            continue
+        try:
+            out.append((d.name, Store(results, d.name).read_manifest(), None))
+        except VsexpError as e:
+            out.append((d.name, None, str(e)))
+    return out
+
+
+def list_experiments(results: str | Path) -> list[tuple[str, dict[str, Any] | None]]:
+    """(name, manifest) of every experiment folder under `results`, sorted by name (manifest None
+    if it cannot be read; `scan` says why)."""
+    return [(name, manifest) for name, manifest, _ in scan(results)]
+
+
+# --- the lock -------------------------------------------------------------------------------------
+
+
+def _pid_alive(pid: int) -> bool:
+    """True if process `pid` exists on this host and is not a zombie."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    with contextlib.suppress(OSError, IndexError):
+        text = Path(f"/proc/{pid}/stat").read_text()
+        return text[text.rindex(")") + 2] != "Z"
+    return True
+
+
+def _stderr(text: str) -> None:
+    print(text, file=sys.stderr)
+
+
+class ExperimentLock:
+    """An exclusive lock on one experiment folder: a file holding pid, host and start time.
+
+    It is written whole to a temporary file and then hard-linked into place, which fails if a
+    lock exists (O_EXCL semantics), so a lock is never seen half-written. A lock whose process no
+    longer runs on this host is stale and taken over; so is an unreadable one (a kill of an older
+    vsexp mid-write, a damaged file) once it is `LOCK_GRACE` seconds old. A lock held by a live
+    process, or by another host (whose processes cannot be checked), refuses the run.
+    """
+
+    def __init__(self, path: Path, say: Callable[[str], None] = _stderr) -> None:
+        self.path = path
+        self.held = False
+        self.say = say
+
+    def holder(self) -> dict[str, Any] | None:
+        """Who holds the lock ({} if it cannot be read yet), or None if nobody holds it (or only
+        a stale holder)."""
+        info = self._read()
+        if info is None or self._stale(info) is not None:
+            return None
+        return info if isinstance(info, dict) else {}
+
+    def _read(self) -> dict[str, Any] | str | None:
+        """The holder ({pid, host, since}), None if there is no lock, or why it is unreadable."""
+        try:
+            if not _regular(self.path):
+                return "not a regular file"
+            with open(self.path, "rb") as f:
+                data = f.read(4096)
+        except FileNotFoundError:
+            return None
+        except OSError as e:
+            return _why(e)
+        try:
+            info = json.loads(data)
+            _LOCK(info, "")
+        except (ValueError, RecursionError, _ShapeError) as e:
+            return "empty" if not data.strip() else " ".join(str(e).split())[:80]
+        return info
+
+    def _stale(self, info: dict[str, Any] | str) -> str | None:
+        """Why the lock `info` (as `_read` gives it) is stale, or None if it is held."""
+        if isinstance(info, str):
+            try:
+                age = time.time() - self.path.stat().st_mtime
+            except FileNotFoundError:
+                return "it is gone"
+            if age < LOCK_GRACE:
+                return None
+            return f"it is unreadable ({info}) and {age:.0f} s old"
+        if info["host"] != socket.gethostname():
+            return None
+        return None if _pid_alive(info["pid"]) else f"its process {info['pid']} is gone"
+
+    def _refusal(self, info: dict[str, Any] | str) -> VsexpError:
+        if isinstance(info, str):
+            return VsexpError(
+                f"{self.path}: the lock is unreadable ({info}) and under {LOCK_GRACE:.0f} s old, "
+                "so another run may be starting; try again in a few seconds")
+        return VsexpError(
+            f"{self.path.parent.name}: another run (pid {info['pid']} on {info['host']}, since "
+            f"{info.get('since')}) is writing this experiment; wait for it, or delete "
+            f"{self.path} if it is gone")
+
+    def acquire(self) -> None:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        me = {"pid": os.getpid(), "host": socket.gethostname(),
+              "since": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+        tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.tmp")
+        try:
+            with open(tmp, "wb") as f:
+                f.write(json.dumps(me).encode())
+                f.flush()
+                os.fsync(f.fileno())
+        except OSError as e:
+            with contextlib.suppress(OSError):
+                tmp.unlink()
+            raise VsexpError(f"{self.path}: cannot create the lock ({_why(e)})") from None
+        try:
+            for _ in range(3):
+                if self._place(tmp):
+                    self.held = True
+                    return
+                info = self._read()
+                if info is None:
+                    continue
+                why = self._stale(info)
+                if why is None:
+                    raise self._refusal(info)
+                self.say(f"note: taking over the stale lock {self.path}: {why}")
+                try:
+                    self.path.unlink()
+                except FileNotFoundError:
+                    pass
+                except OSError as e:
+                    raise VsexpError(f"{self.path}: cannot remove the stale lock "
+                                     f"({_why(e)})") from None
+        finally:
+            with contextlib.suppress(FileNotFoundError):
+                tmp.unlink()
+        raise VsexpError(f"could not take the lock {self.path}")
+
+    def _place(self, tmp: Path) -> bool:
+        """Put the written lock `tmp` in place unless a lock exists; True if it was placed."""
+        try:
+            os.link(tmp, self.path)
+            return True
+        except FileExistsError:
+            return False
+        except OSError:  # a file system without hard links: exclusive create, then write
+            try:
+                fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+            except FileExistsError:
+                return False
+            with os.fdopen(fd, "wb") as f:
+                f.write(tmp.read_bytes())
+            return True
+
+    def release(self) -> None:
+        if self.held:
+            info = self._read()
+            if isinstance(info, dict) and info["pid"] == os.getpid():
+                with contextlib.suppress(FileNotFoundError):
+                    self.path.unlink()
+            self.held = False
+
+    def __enter__(self) -> ExperimentLock:
+        self.acquire()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.release()
+
+
+_LOCK = _record({"pid": POSITIVE, "host": STR}, {"since": _optional(STR)})
+"""The content of a lock file."""
