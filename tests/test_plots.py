@@ -506,7 +506,7 @@ def test_the_light_column_lists_agree_with_the_runs_table():
     from vsexp.config import expect
     from vsexp.control import engine
     from vsexp.run import batch
-    from vsexp.store.store import summary
+    from vsexp.store import summary
 
     assert plotspec.METRICS == expect.METRIC_COLUMNS == batch.RUN_COLUMNS[1:]
     assert plotspec.STATUSES == expect.STATUSES == summary.STATUSES
