@@ -48,9 +48,9 @@ def test_the_git_state_is_read_without_writing_the_checkouts_index(tmp_path):
 def test_numba_caches_the_kernels_in_the_user_cache_folder_not_in_the_package(tmp_path):
     # the kernels' module in a fresh folder, as an install would be: nothing cached there yet
     # (loaded from its file, as the editable install here would import the checkout's own)
-    source = tmp_path / "site" / "vsexp" / "control" / "kernels.py"
+    source = tmp_path / "site" / "vsexp" / "geometry" / "kernels.py"
     source.parent.mkdir(parents=True)
-    shutil.copy(ROOT / "vsexp" / "control" / "kernels.py", source)
+    shutil.copy(ROOT / "vsexp" / "geometry" / "kernels.py", source)
     env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
     env["XDG_CACHE_HOME"] = str(tmp_path / "xdg")
     load = ("import importlib.util as u, sys; s = u.spec_from_file_location('k', sys.argv[1]); "
