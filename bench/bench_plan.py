@@ -22,14 +22,9 @@ SHAPES = {
 }
 
 
-# The child reports its own peak resident memory (VmHWM: the process image after exec).
-_PEAK = ("import atexit, sys\n"
-         "def peak():\n"
-         "    kb = [l.split()[1] for l in open('/proc/self/status') if l.startswith('VmHWM')]\n"
-         "    sys.stderr.write(f'\\nVmHWM {kb[0]}\\n')\n"
-         "atexit.register(peak)\n"
-         "from vsexp.cli import main\n"
-         "main(sys.argv[1:], prog_name='vsexp')\n")  # args given: exits through atexit
+# The child reports its own peak resident memory: the script the memory test runs, one definition.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from test_sweep_limits import _PEAK  # noqa: E402
 
 
 def plan(path: Path, results: Path) -> tuple[float, float, int]:
