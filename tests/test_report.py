@@ -165,6 +165,32 @@ def _heading(exp: data.Experiment, k: int) -> np.ndarray:
     return (d * g).sum(axis=1) / np.linalg.norm(d, axis=1) / np.linalg.norm(g, axis=1)
 
 
+def test_desired_points_are_the_ones_the_engine_stored(tmp_path):
+    """The report draws the desired image points the engine computed (the runs' star_u,
+    star_v), not a projection of its own: with target.subset the law servoes on 4 of the 9
+    grid points, and the report's desired points are those 4, where their paths end."""
+    path = tmp_path / "subset.toml"
+    path.write_text('name = "subset"\n[target]\nn = 3\nsubset = "first"\nsubset_size = 4\n'
+                    '[record]\nhistory = "full"\n')
+    r = _cli("run", str(path), "--results", str(tmp_path / "res"), "--workers", "1", "--quiet")
+    assert r.exit_code == 0, r.output
+    exp = data.load("subset", tmp_path / "res")
+    ep = exp.only_episode()
+    uv, pstar, row = exp.trace(ep).uv, exp.pstar(ep), exp.run(ep)
+    assert pstar.shape == uv.shape[1:] == (4, 2)
+    np.testing.assert_array_equal(pstar, np.column_stack([row["star_u"], row["star_v"]]))
+    assert row["status"] == "converged" and np.abs(uv[-1] - pstar).max() < 1.0
+    assert exp.target_points(ep).shape == (9, 3)  # the world view draws the whole target
+
+
+def test_desired_points_of_a_table_without_them_say_so(loaded):
+    exp = loaded["ch15_ibvs"]
+    bare = data.Experiment(exp.name, exp.manifest, exp.runs.drop(columns=["star_v"]),
+                           exp.traces)
+    with pytest.raises(VsexpError, match="stores no desired image points \\(star_v\\)"):
+        bare.pstar()
+
+
 def test_depth_estimate_rises_fast_and_features_first_go_astray(loaded):
     """Fig. 15.11: the estimate "was initially zero ... but it has risen rapidly and then
     tracked the actual goal depth", and "the features initially move in the wrong direction";

@@ -1,9 +1,12 @@
 """Generators for the data figures of chapter 15 (Figs. 15.4-15.15), one function a figure.
 
 Each generator takes the loaded experiments it registered for and returns a matplotlib figure
-laid out like the book's: the same panels, lettered (a), (b), ... Data come from stored traces;
-geometry that was never a simulation output (target points, the desired camera, the lines
-through points) is rebuilt from the experiment's resolved parameters, for drawing only.
+laid out like the book's: the same panels, lettered (a), (b), ... Data come from the stored
+runs and traces, the desired image points from the runs' star_u, star_v as the engine computed
+them (`Experiment.pstar`). What the engine does not store is read from the experiment's
+resolved settings, for drawing only: the target's world points (`Experiment.target_points`),
+the camera's image size and principal point, the initial pose, and which points the lines of
+Fig. 15.14 join (`targets.line_pairs`, as the line feature joins them).
 """
 
 from __future__ import annotations

@@ -203,31 +203,28 @@ class Experiment:
         return np.asarray(value, dtype=float).reshape(4, 4)
 
     def target_points(self, episode: EpisodeId | None = None) -> np.ndarray:
-        """World points (N, 3) of the goal object, from the target parameters."""
+        """World points (N, 3) of the goal object, for drawing it in a world view.
+
+        Not stored (the runs hold the goal pose and the desired image, not the object), so
+        built from the target parameters by `targets.goal_points_of`, the engine's own
+        constructor; the whole target, also where `target.subset` servoes on some of it.
+        """
         from vsexp import targets
 
         return targets.goal_points_of({k: self.value(k, episode) for k in targets.TARGET_KEYS},
                                       self.pose("target.pose", episode))
 
     def pstar(self, episode: EpisodeId | None = None) -> np.ndarray:
-        """Desired image points (N, 2): `desired.pstar` if given, else the goal projected from
-        the desired camera pose (Cd_T_G), which is what the controller computed its s* from."""
-        value = self.value("desired.pstar", episode)
-        if value is not None and not (np.isscalar(value) and _isnan(value)):
-            return np.asarray(value, dtype=float).reshape(-1, 2)
-        uv, _ = self.camera(episode).project(self.target_points(episode),
-                                             pose=self.desired_camera(episode))
-        return np.asarray(uv, dtype=float)
-
-    def desired_camera(self, episode: EpisodeId | None = None) -> np.ndarray:
-        """World pose of the camera at the goal: T_w_g @ inv(Cd_T_G), Cd_T_G by default
-        `targets.DESIRED_POSE`."""
-        from vsexp import se3, targets
-        from vsexp.poses import parse_pose
-
-        cd_t_g = (self.pose("desired.pose", episode) if self.value("desired.pose", episode)
-                  else np.asarray(parse_pose(targets.DESIRED_POSE), dtype=float))
-        return self.pose("target.pose", episode) @ se3.inv(cd_t_g)
+        """Desired image points (N, 2) of the points the law servoes on, as the engine stored
+        them (the runs' star_u, star_v: `desired.pstar` if given, else the target projected
+        at the desired pose); `episode` None: the experiment's only episode."""
+        row = self.run(self.only_episode() if episode is None else episode)
+        missing = [c for c in ("star_u", "star_v") if c not in row.index]
+        if missing:
+            raise VsexpError(f"experiment {self.name!r} stores no desired image points "
+                             f"({', '.join(missing)}): rerun it with `vsexp run` (--force)")
+        return np.column_stack([np.asarray(row["star_u"], dtype=float),
+                                np.asarray(row["star_v"], dtype=float)])
 
 
 def closed_pi(angles: np.ndarray) -> np.ndarray:
