@@ -429,3 +429,26 @@ increasing = [1.0, 10.0]
 def test_a_fraction_needs_a_numeric_threshold(tmp_path: Path, table: str, message: str) -> None:
     with pytest.raises(SpecError, match=message):
         load(tmp_path, SWEEP + "[expect]\n" + table + "\n")
+
+
+def test_where_values_compare_as_the_report_compares_them(tmp_path: Path) -> None:
+    """`where` names a swept value as `values.same_value` does, the one equality the report's
+    `Experiment.episode` uses too: 3.0 names an integer axis's 3 (an analysis's axes hold the
+    numbers as computed), a gain vector matches within round-off, a string only itself."""
+    study = load(tmp_path, '[analysis]\ntype = "pinv_identity"\nconfigurations = 2\n[expect]\n'
+                 '"max.rank_j" = { max = 12, where = { n_points = 3.0 } }\n', "a.toml")
+    (c,) = study.expect.checks
+    assert c.where == (("n_points", (3,)),) and type(c.where[0][1][0]) is int
+    runs = pd.DataFrame({"n_points": [3, 3, 4], "rank_j": [6, 6, 8]})
+    (out,) = check(study.expect, runs)
+    assert out.value == 6.0 and out.ok
+    exp = load(tmp_path, '[sweep.grid]\n"controller.gain" = [[0.1, 0.1, 0.1, 0.1, 0.1, 0.1], '
+               '0.2]\n"controller.depth" = ["true", 1.0]\n[expect]\nmedian_steps = { max = 9, '
+               'where = { "controller.gain" = [[0.1, 0.1, 0.1, 0.1, 0.1, 0.10000000000001]] } }\n'
+               '"max.steps" = { max = 9, where = { "controller.depth" = 1 } }\n')
+    a, b = exp.expect.checks
+    assert a.where == (("controller.gain", ([0.1] * 6,)),)
+    assert b.where == (("controller.depth", (1.0,)),)
+    with pytest.raises(SpecError, match=r"not among the swept values of controller\.depth"):
+        load(tmp_path, SWEEP + '[expect]\nmedian_steps = { max = 1, where = { '
+             '"controller.depth" = "estimate" } }\n')

@@ -34,3 +34,10 @@ def test_same_value_compares_numbers_with_a_tolerance_and_the_rest_as_json():
     assert not same_value("0.5", 0.5) and not same_value(True, 1) and not same_value(None, "None")
     assert same_value({"y": 1, "x": [2]}, {"x": (2,), "y": 1})  # key order does not matter
     assert data.same_value is same_value  # the report's episode lookup uses this one
+
+
+def test_same_value_ignores_key_order_and_keeps_booleans_apart_from_numbers():
+    assert same_value({"a": 1.0, "b": [1, 2]}, {"b": [1, 2], "a": 1.0})
+    assert not same_value({"a": 1.0}, {"a": 2.0})
+    assert not same_value(True, 1) and not same_value(False, 0.0) and same_value(True, True)
+    assert same_value("true", "true") and not same_value("true", 1.0)

@@ -53,8 +53,9 @@ import pandas as pd
 
 from vsexp.errors import Source, SpecError, VsexpError
 from vsexp.metrics import BY_NAME, NAMES, STATUSES
-from vsexp.spec import KEYS, canonical, canonical_json, check_value, decode_cell, suggest
+from vsexp.spec import KEYS, canonical, check_value, decode_cell, suggest
 from vsexp.sweep import Sweep, id_text
+from vsexp.values import SAME_ATOL, SAME_RTOL, same_value
 
 METRIC_COLUMNS = NAMES
 AGGREGATES = ("mean", "median", "min", "max", "std")
@@ -175,7 +176,7 @@ def _swept_value(key: str, v: Any, j: int, where: str, src: Source, sweep: Sweep
     except SpecError as e:
         raise src.error(where, f"value {j}: {e.message}") from None
     swept = sweep.values_of(key) or []
-    hit = next((s for s in swept if _same(s, cv)), None)
+    hit = next((s for s in swept if same_value(s, cv)), None)
     if hit is None:
         raise src.error(where, f"value {v!r} is not among the swept values of {key}: "
                         + ", ".join(id_text(s) for s in swept))
@@ -305,12 +306,6 @@ def _above(name: str, table: Mapping[str, Any], where: str, src: Source) -> floa
         raise src.error(f"{where}.above", f"only a fraction metric takes a threshold; {name} "
                         "is not one (write fraction.<column>)")
     return _number(table["above"], where, src, "above") if fraction else None
-
-
-def _same(a: Any, b: Any) -> bool:
-    if isinstance(a, float) and isinstance(b, float):
-        return math.isclose(a, b, rel_tol=1e-9, abs_tol=1e-12)
-    return canonical_json(a) == canonical_json(b)
 
 
 def _parse_check(name: str, table: Any, src: Source, sweep: Sweep, where: str = "") -> Check:
@@ -463,8 +458,9 @@ def _matches(key: str, cells: pd.Series, value: Any) -> np.ndarray:
     if pd.api.types.is_numeric_dtype(cells):
         if not isinstance(value, int | float):
             return np.zeros(len(cells), dtype=bool)
-        return np.isclose(cells.to_numpy(dtype=float), float(value), rtol=1e-9, atol=1e-12)
-    decoded = {c: _same(decode_cell(key, c) if key in KEYS else c, value)  # analysis: as is
+        return np.isclose(cells.to_numpy(dtype=float), float(value), rtol=SAME_RTOL,
+                          atol=SAME_ATOL)
+    decoded = {c: same_value(decode_cell(key, c) if key in KEYS else c, value)  # analysis: as is
                for c in cells.unique()}
     return cells.map(decoded).to_numpy(dtype=bool)
 
