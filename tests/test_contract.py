@@ -103,3 +103,24 @@ def test_every_declared_depth_source_servoes_to_the_goal(name, mode):
     r = _servo(name, depth=DEPTH_VALUES[mode], niter=400).run()
     assert list(r.status) == ["converged"] * len(STARTS)
     assert np.all(r.summary.pose_err_t < 0.01)
+
+
+def test_a_chunk_is_batched_by_every_structural_setting():
+    # every structural setting, each feature type's own among them, splits a chunk into engine
+    # batches: a new type's structural settings are honoured by being registered
+    from vsexp.batch import _structure, run_chunk
+    from vsexp.params import STRUCTURAL_KEYS, defaults
+
+    own = {p.key for f in FEATURES.values() for p in f.settings if p.structural}
+    assert own and own <= set(STRUCTURAL_KEYS)
+    e = defaults()
+    for key in STRUCTURAL_KEYS:
+        assert _structure({**e, key: object()}) != _structure(e), key
+    # target.points is one of them: two point lists of different lengths in one chunk
+    square = targets.mkgrid(2, 0.5).tolist()
+    e4 = {**e, "target.type": "points", "target.points": square}
+    e5 = {**e4, "target.points": [*square, [0.0, 0.0, 0.0]]}
+    runs = run_chunk([e4, e5], [0, 1]).runs
+    assert list(runs.status) == ["converged", "converged"]
+    assert [len(u) for u in runs.star_u] == [4, 5]
+    np.testing.assert_array_equal(runs.final_err_px[1], run_chunk([e5], [1]).runs.final_err_px[0])

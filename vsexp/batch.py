@@ -23,7 +23,7 @@ from vsexp.metrics import (
     RUN_COLUMNS,  # noqa: F401  (re-exported: the status and metrics)
     SUMMARY_COLUMNS,
 )
-from vsexp.params import defaults
+from vsexp.params import STRUCTURAL_KEYS, defaults
 from vsexp.servo import Result, history_frame
 
 
@@ -36,15 +36,15 @@ class ChunkResult:
 
 
 def _structure(e: dict) -> tuple:
-    """What the episodes of one engine batch share (the structural settings, the depth mode)."""
+    """What the episodes of one engine batch share: the depth mode and every structural
+    setting (`params.STRUCTURAL_KEYS`, each feature type's own among them), lists (points) as
+    tuples, an unset value as None."""
+    def key(v: Any) -> Any:
+        return tuple(key(x) for x in v) if isinstance(v, list | tuple | np.ndarray) else v
+
     d = e["controller.depth"]
     mode = d if isinstance(d, str) else "constant"
-    return (e["controller.type"], e["target.type"], e["target.n"], e["target.subset"],
-            e["target.subset_size"], mode, e["controller.jacobian"],
-            e["controller.motion"], e["controller.fov"], str(e["record.history"]),
-            unset(e["desired.pstar"]),
-            *(e[k] for k in ("photometric.grid", "photometric.region", "photometric.sigma",
-                             "photometric.texture")))
+    return (mode, *(None if unset(e[k]) else key(e[k]) for k in STRUCTURAL_KEYS))
 
 
 def _run_structure(table: pd.DataFrame, seeds: np.ndarray) -> tuple[pd.DataFrame, pd.DataFrame]:
