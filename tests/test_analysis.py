@@ -4,6 +4,7 @@ row independence, bad input (one line, exit 2), and the CLI from run to the page
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -293,3 +294,35 @@ def test_a_flowfield_study_runs_checks_and_draws(tmp_path: Path) -> None:
     section = page[page.index('id="ex2b_flow_composite"'):]
     assert "What the table shows" in section and "— holds." in section
 
+
+
+def test_analysis_settings_are_params_checked_as_experiment_keys_are() -> None:
+    """An analysis declares its settings as `Param` rows, and `setting.check_number` passes and
+    refuses what `spec.check_value` does for an experiment key of the same declaration: every
+    float and int key of the parameter table, probed at and around its bounds and with the
+    values no number setting takes (a boolean, text, NaN, infinities, beyond int64)."""
+    from vsexp.errors import Source, SpecError
+    from vsexp.params import PARAMS
+    from vsexp.setting import Param, check_number
+    from vsexp.spec import check_value
+
+    assert all(isinstance(s, Param) for a in ANALYSES.values() for s in a.settings)
+    src = Source("e.toml")
+
+    def outcome(check) -> object:
+        try:
+            value = check()
+        except SpecError:
+            return "refused"
+        return (type(value), value)
+
+    keys = [p for p in PARAMS.values() if p.kind in ("float", "int")]
+    assert {p.kind for p in keys} == {"float", "int"}
+    assert any(p.extra.get("allow_inf") for p in keys)
+    for p in keys:
+        bounds = [b + d for b in (p.minimum, p.maximum) if b is not None
+                  for d in (-1, -1e-9, 0, 1e-9, 1)]
+        for x in [True, "1", 2.5, 3.0, 7, math.nan, math.inf, -math.inf, 2**70, [1.0], *bounds]:
+            want = outcome(lambda: check_value(p.key, x, src))  # noqa: B023
+            got = outcome(lambda: check_number(p, x, p.key, src))  # noqa: B023
+            assert got == want, (p.key, x, got, want)

@@ -4,7 +4,8 @@ An experiment file selects one with an `[analysis]` table (`type = NAME` and its
 `vsexp run` computes its table (one row per configuration) and stores it where a servo
 experiment keeps its runs, so `[expect]`, `vsexp check`, `show`, `query` and `report` read it.
 
-One module per analysis declares an `Analysis`: its settings (with docs and bounds), its output
+One module per analysis declares an `Analysis`: its settings (`vsexp.setting.Param` rows, as the
+experiment keys are, checked by `vsexp.setting.check_setting`), its output
 columns, a pure, vectorised `compute(settings, seed, rows)` and the figure and sentences the
 report draws from the stored table. `ANALYSES` maps each `type` to its declaration.
 """
@@ -18,22 +19,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-
-@dataclass(frozen=True)
-class Setting:
-    """One setting of an analysis: kind "float", "int", "floats" or "ints" (a list of
-    numbers) or "vectors" (a list of lists of `length` numbers), its default, meaning and
-    bounds (for every number of a list alike)."""
-
-    name: str
-    kind: str
-    default: Any
-    doc: str
-    minimum: float | None = None
-    maximum: float | None = None
-    exclusive_minimum: bool = False
-    max_length: int = 100
-    length: int | None = None
+from vsexp.setting import Param
 
 
 @dataclass(frozen=True)
@@ -50,7 +36,7 @@ class Analysis:
 
     name: str
     doc: str
-    settings: tuple[Setting, ...]
+    settings: tuple[Param, ...]
     columns: dict[str, str]
     count: Callable[[dict[str, Any]], int]
     compute: Callable[[dict[str, Any], int, np.ndarray], pd.DataFrame]
@@ -68,26 +54,26 @@ class Analysis:
         return {col: list(dict.fromkeys(settings[s])) for col, s in self.axes.items()}
 
     def defaults(self) -> dict[str, Any]:
-        return {s.name: s.default for s in self.settings}
+        return {s.key: s.default for s in self.settings}
 
 
-def camera_settings() -> tuple[Setting, ...]:
+def camera_settings() -> tuple[Param, ...]:
     """The camera every analysis is drawn from: the chapter's default camera by default."""
     return (
-        Setting("rho", "float", 10e-6, "pixel pitch (m)", minimum=0, exclusive_minimum=True),
-        Setting("width", "int", 1024, "image width (px)", minimum=1, maximum=65536),
-        Setting("height", "int", 1024, "image height (px)", minimum=1, maximum=65536),
+        Param("rho", "float", 10e-6, "pixel pitch (m)", minimum=0, exclusive_minimum=True),
+        Param("width", "int", 1024, "image width (px)", minimum=1, maximum=65536),
+        Param("height", "int", 1024, "image height (px)", minimum=1, maximum=65536),
     )
 
 
-def random_points_settings() -> tuple[Setting, ...]:
+def random_points_settings() -> tuple[Param, ...]:
     """The camera and the depth range of the random points an analysis draws in front of it."""
     return (
-        Setting("f", "float", 8e-3, "focal length (m)", minimum=0, exclusive_minimum=True),
+        Param("f", "float", 8e-3, "focal length (m)", minimum=0, exclusive_minimum=True),
         *camera_settings(),
-        Setting("depth_min", "float", 0.5, "nearest point depth (m)", minimum=0,
+        Param("depth_min", "float", 0.5, "nearest point depth (m)", minimum=0,
                 exclusive_minimum=True),
-        Setting("depth_max", "float", 5.0, "farthest point depth (m)", minimum=0,
+        Param("depth_max", "float", 5.0, "farthest point depth (m)", minimum=0,
                 exclusive_minimum=True),
     )
 

@@ -17,14 +17,15 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from vsexp.analysis import Analysis, Setting, camera_settings
+from vsexp.analysis import Analysis, camera_settings
 from vsexp.analysis.common import angle, grid, jacobian
+from vsexp.setting import Param
 
 SETTINGS = (
-    Setting("f", "floats", [2e-3, 3e-3, 4e-3, 6e-3, 8e-3, 12e-3, 16e-3, 20e-3, 30e-3, 50e-3],
+    Param("f", "floats", [2e-3, 3e-3, 4e-3, 6e-3, 8e-3, 12e-3, 16e-3, 20e-3, 30e-3, 50e-3],
             "focal lengths (m), one row each", minimum=0, exclusive_minimum=True),
     *camera_settings(),
-    Setting("grid", "int", 9, "image points per side of the grid", minimum=2, maximum=200),
+    Param("grid", "int", 9, "image points per side of the grid", minimum=2, maximum=200),
 )
 
 COLUMNS = {

@@ -17,24 +17,25 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from vsexp.analysis import Analysis, Setting, camera_settings
+from vsexp.analysis import Analysis, camera_settings
 from vsexp.analysis.common import angle, grid, jacobian
 from vsexp.camera import FLOWFIELD_DEPTH
+from vsexp.setting import Param
 
 AXES = ("vx", "vy", "vz", "wx", "wy", "wz")
 RADIAL_TOL = 1e-6  # deg: a field this close to 0 (90) everywhere radiates (turns); rounding
 # of the Jacobian's products leaves about 1e-12 deg, a real tangential part far more
 
 SETTINGS = (
-    Setting("velocity", "vectors", [[1.0, 0.0, 0.0, 0.0, 0.0, 0.0]],
+    Param("velocity", "vectors", [[1.0, 0.0, 0.0, 0.0, 0.0, 0.0]],
             "camera velocities (vx, vy, vz, wx, wy, wz), m and rad per unit time, "
             "one configuration each", length=6, max_length=24),
-    Setting("f", "floats", [8e-3], "focal lengths (m), one configuration each", minimum=0,
+    Param("f", "floats", [8e-3], "focal lengths (m), one configuration each", minimum=0,
             exclusive_minimum=True, max_length=24),
     *camera_settings(),
-    Setting("depth", "floats", [FLOWFIELD_DEPTH], "depths of the fronto-parallel plane (m), one "
+    Param("depth", "floats", [FLOWFIELD_DEPTH], "depths of the fronto-parallel plane (m), one "
             "configuration each", minimum=0, exclusive_minimum=True, max_length=24),
-    Setting("grid", "int", 9, "image points per side of the grid", minimum=2, maximum=200),
+    Param("grid", "int", 9, "image points per side of the grid", minimum=2, maximum=200),
 )
 
 COLUMNS = {

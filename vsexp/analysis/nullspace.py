@@ -26,11 +26,12 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from vsexp.analysis import Analysis, Setting, random_points_settings
+from vsexp.analysis import Analysis, random_points_settings
 from vsexp.analysis.common import RANK_TOL, angle, camera, jacobian, random_points
+from vsexp.setting import Param
 
 SETTINGS = (
-    Setting("pairs", "int", 2000, "random point pairs, one row each", minimum=1,
+    Param("pairs", "int", 2000, "random point pairs, one row each", minimum=1,
             maximum=1_000_000),
     *random_points_settings(),
 )

@@ -19,13 +19,14 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from vsexp.analysis import Analysis, Setting, random_points_settings
+from vsexp.analysis import Analysis, random_points_settings
 from vsexp.analysis.common import RANK_TOL, camera, jacobian, random_points
+from vsexp.setting import Param
 
 SETTINGS = (
-    Setting("points", "ints", [1, 2, 3, 4, 5, 6, 8, 10], "numbers of points N", minimum=1,
+    Param("points", "ints", [1, 2, 3, 4, 5, 6, 8, 10], "numbers of points N", minimum=1,
             maximum=20, max_length=20),
-    Setting("configurations", "int", 300, "random configurations for each N", minimum=1,
+    Param("configurations", "int", 300, "random configurations for each N", minimum=1,
             maximum=10_000),
     *random_points_settings(),
 )

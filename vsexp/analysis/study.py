@@ -13,7 +13,6 @@ names the analysis, so the readers (`check`, `show`, `report`) know what they re
 from __future__ import annotations
 
 import hashlib
-import math
 import socket
 import sys
 import time
@@ -26,8 +25,9 @@ import numpy as np
 import pandas as pd
 import pyarrow as pa
 
-from vsexp.analysis import ANALYSES, Analysis, Setting
+from vsexp.analysis import ANALYSES, Analysis
 from vsexp.errors import Source, SpecError, VsexpError
+from vsexp.setting import check_setting
 from vsexp.values import canonical_json, jsonable
 
 TOP_KEYS = ("name", "description", "seed", "analysis", "expect")
@@ -71,53 +71,8 @@ class AnalysisStudy:
         return int(self.analysis.count(self.settings))
 
 
-def _number(x: Any) -> bool:
-    return isinstance(x, int | float) and not isinstance(x, bool)
-
-
-def check_setting(s: Setting, value: Any, key: str, src: Source) -> Any:
-    """`value` of setting `s` checked against its kind and bounds; SpecError names `key`."""
-    if s.kind == "vectors":
-        if not isinstance(value, list) or not value or len(value) > s.max_length:
-            raise src.error(key, f"got {value!r}; expected a list of 1 to {s.max_length} "
-                            f"lists of {s.length} numbers")
-        one = Setting(s.name, "floats", None, s.doc, s.minimum, s.maximum, s.exclusive_minimum)
-        out = []
-        for i, x in enumerate(value):
-            if not isinstance(x, list) or len(x) != s.length:
-                raise src.error(key, f"item {i}: got {x!r}; expected a list of {s.length} "
-                                "numbers")
-            out.append(check_setting(one, x, key, src))
-        return out
-    want = {"float": "a number", "int": "an integer", "floats": "a list of numbers",
-            "ints": "a list of integers"}[s.kind]
-    items = value if s.kind in ("floats", "ints") else [value]
-    if s.kind in ("floats", "ints") and (not isinstance(value, list) or not value
-                                          or len(value) > s.max_length):
-        raise src.error(key, f"got {value!r}; expected {want} (1 to {s.max_length} of them)")
-    out = []
-    for x in items:
-        if s.kind in ("int", "ints") and isinstance(x, float) and x.is_integer():
-            x = int(x)
-        ok = isinstance(x, int) and not isinstance(x, bool) if s.kind in ("int", "ints") \
-            else _number(x) and math.isfinite(x)
-        if not ok:
-            raise src.error(key, f"got {value!r}; expected {want}")
-        bounds = []
-        if s.minimum is not None:
-            bounds.append(f"> {s.minimum:g}" if s.exclusive_minimum else f">= {s.minimum:g}")
-        if s.maximum is not None:
-            bounds.append(f"<= {s.maximum:g}")
-        low = s.minimum is not None and (x <= s.minimum if s.exclusive_minimum
-                                         else x < s.minimum)
-        if low or (s.maximum is not None and x > s.maximum):
-            raise src.error(key, f"got {x!r}; expected {' and '.join(bounds)}")
-        out.append(x if s.kind in ("int", "ints") else float(x))
-    return out if s.kind in ("floats", "ints") else out[0]
-
-
 def _settings(analysis: Analysis, given: Mapping[str, Any], src: Source) -> dict[str, Any]:
-    declared = {s.name: s for s in analysis.settings}
+    declared = {s.key: s for s in analysis.settings}
     values = analysis.defaults()
     for k, v in given.items():
         key = f"analysis.{k}"
@@ -342,7 +297,7 @@ def plan_text(study: AnalysisStudy, limit: int | None) -> str:
              f"file {study.path}  spec hash {study.spec_hash[:16]}",
              f"analysis {a.name}: {' '.join(a.doc.split())}", "settings:"]
     for s in a.settings:
-        lines.append(f"  analysis.{s.name} = {study.settings[s.name]}  # {s.doc}")
+        lines.append(f"  analysis.{s.key} = {study.settings[s.key]}  # {s.doc}")
     total = study.count()
     n = len(subset(total, limit))
     lines.append(f"rows {n}" + (f" (of {total}, --limit {limit})" if n < total else "")
