@@ -70,7 +70,7 @@ def _circle_point(P1: np.ndarray, P2: np.ndarray) -> np.ndarray:
 
 
 def test_nullspace_is_the_two_rotations_by_the_interaction_matrix_and_the_projection() -> None:
-    """J from `visjac_p` (proven by finite differences in test_interaction) annihilates the two
+    """J from `visjac_p` (proven by finite differences in test_contract) annihilates the two
     motions built here independently; moving the camera along either, through the real
     projection, leaves both image points where they are; the computed principal angle agrees
     with scipy's."""

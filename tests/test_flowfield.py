@@ -41,7 +41,7 @@ def _composite(tmp_path: Path) -> Path:
 def test_flow_is_the_image_jacobian_times_the_velocity(tmp_path: Path) -> None:
     """Every row: (du, dv) = L v with L the point Jacobian (Eq. 15.6) of that pixel at that
     depth (`CentralCamera.visjac_p`; L itself is proven against finite differences of the
-    projection in test_interaction), and the derived columns from (du, dv)."""
+    projection in test_contract), and the derived columns from (du, dv)."""
     study = load_experiment(_composite(tmp_path))
     table = table_of(study)
     assert len(table) == 2 * 2 * 2 * 25 == study.count()

@@ -14,10 +14,14 @@ from vsexp.servo import IBVSPhotometric
 
 cam = CentralCamera()
 START = se3.trans(0.05, -0.03, -1.2) @ se3.rpy(0.05, -0.04, 0.1)
+WIDE = se3.trans(0, 0, -1.2) @ se3.exp(np.random.default_rng(7).normal(
+    scale=[0.1, 0.1, 0.2, 0.15, 0.15, 0.6], size=(6, 6)))
 
 
-def _column_errors(n: int, sigma: float) -> np.ndarray:
-    servo = IBVSPhotometric(cam, grid=n, sigma=sigma, pose0=START)
+def _column_errors(n: int, sigma: float, poses=START) -> np.ndarray:
+    """Per episode and velocity component (B, 6) or (6,) for one pose: how far the interaction
+    matrix's column is from central differences of the measured image, relative to its size."""
+    servo = IBVSPhotometric(cam, grid=n, sigma=sigma, pose0=poses)
     ep, f = servo.episodes, servo.law.features
 
     def measure(T):
@@ -32,7 +36,8 @@ def _column_errors(n: int, sigma: float) -> np.ndarray:
         d = np.zeros(6)
         d[j] = h
         fd[..., j] = (measure(ep.T0 @ se3.exp(d))[0] - measure(ep.T0 @ se3.exp(-d))[0]) / (2 * h)
-    return (np.linalg.norm(L - fd, axis=1) / np.linalg.norm(fd, axis=1))[0]
+    out = np.linalg.norm(L - fd, axis=1) / np.linalg.norm(fd, axis=1)
+    return out if np.ndim(poses) == 3 else out[0]
 
 
 def test_interaction_tends_to_central_differences_as_the_image_is_sampled_finer():
@@ -41,6 +46,12 @@ def test_interaction_tends_to_central_differences_as_the_image_is_sampled_finer(
     coarse, fine = _column_errors(48, 0.0), _column_errors(96, 0.0)
     assert np.all(coarse < 0.06) and np.all(fine < 0.02)
     assert np.all(fine < coarse / 2.5)
+
+
+def test_interaction_is_within_two_percent_at_192_samples_from_wide_starts():
+    # tests/test_contract.py holds the default grid to its declared tolerance near the goal;
+    # finely sampled, the matrix is close from wide starts too (up to 0.3 m, 1.5 rad off)
+    assert np.all(_column_errors(192, 0.0, WIDE) < 0.02)
 
 
 def test_zero_error_at_goal_and_convergence_from_a_small_offset():
