@@ -6,11 +6,13 @@ from pathlib import Path
 import numpy as np
 from click.testing import CliRunner
 
-from vsexp import se3
+from vsexp import se3, store
 from vsexp.camera import CentralCamera
 from vsexp.cli import main
 from vsexp.engine import observe
+from vsexp.expect import check
 from vsexp.servo import IBVSPhotometric
+from vsexp.spec import load_experiment
 
 cam = CentralCamera()
 START = se3.trans(0.05, -0.03, -1.2) @ se3.rpy(0.05, -0.04, 0.1)
@@ -83,8 +85,15 @@ def test_exercise_10_experiment_runs_through_the_cli(tmp_path):
     path = Path(__file__).parent.parent / "experiments" / "exercises" / "ex10_photometric.toml"
     result = CliRunner().invoke(main, ["run", str(path), "--limit", "24",
                                        "--results", str(tmp_path), "--workers", "1", "--quiet"])
-    assert result.exit_code in (0, 1), result.output
-    assert "24 episodes run" in result.output and "expectations hold" in result.output
+    assert "24 episodes run" in result.output, result.output
+    # the verdict printed and the exit code are those of the stored subset's expectations
+    exp = load_experiment(path)
+    runs = store.Store(tmp_path, exp.name).load_runs()
+    assert len(runs) == 24
+    outcomes = check(exp.expect, runs)
+    held = sum(o.ok for o in outcomes)
+    assert f"{held} of {len(outcomes)} expectations hold" in result.output, result.output
+    assert result.exit_code == (0 if held == len(outcomes) else 1), result.output
 
 
 def test_noise_goes_on_the_grey_levels_seeded_per_episode():

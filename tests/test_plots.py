@@ -183,7 +183,11 @@ def test_status_bars_stack_to_one_per_value(results):
         heights[round(bar.get_x() + bar.get_width() / 2)] += bar.get_height()
     np.testing.assert_allclose(heights, 1.0)
     assert ax.get_ylim() == (0.0, 1.0) and ax.get_ylabel() == "fraction of episodes"
-    assert set(_legend_texts(fig)) <= set(plotspec.STATUSES)
+    # one legend entry per status the episodes ended with, in the statuses' order
+    runs = store.load("plots_grid", results=results)[0]
+    present = set(runs["status"])
+    assert len(present) >= 2, present  # else the stacking shows nothing
+    assert _legend_texts(fig) == [s for s in plotspec.STATUSES if s in present]
 
 
 def test_random_starts_give_a_convergence_domain(results, tmp_path):

@@ -594,7 +594,6 @@ def test_limited_runs_are_refused(tmp_path):
     res = tmp_path / "res"
     r = _cli("run", str(CHAPTER / "ibvs_depth.toml"), "--results", str(res), "--workers", "1",
              "--quiet", "--limit", "1")
-    assert r.exit_code in (0, 1), r.output  # a comparison needs both depths: it may fail
     # --limit 1 keeps episode 0 (depth 1) alone: both comparisons along the depth fail
     assert r.exit_code == 1, r.output
     assert "1 of 3 expectations hold, 2 failed" in r.output
