@@ -4,6 +4,7 @@ row independence, bad input (one line, exit 2), and the CLI from run to the page
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -69,7 +70,7 @@ def _circle_point(P1: np.ndarray, P2: np.ndarray) -> np.ndarray:
 
 
 def test_nullspace_is_the_two_rotations_by_the_interaction_matrix_and_the_projection() -> None:
-    """J from `visjac_p` (proven by finite differences in test_interaction) annihilates the two
+    """J from `visjac_p` (proven by finite differences in test_contract) annihilates the two
     motions built here independently; moving the camera along either, through the real
     projection, leaves both image points where they are; the computed principal angle agrees
     with scipy's."""
@@ -281,8 +282,8 @@ def test_a_flowfield_study_runs_checks_and_draws(tmp_path: Path) -> None:
     assert drawn.exit_code == 0, drawn.output
     png = tmp_path / "figures" / "ex2b_flow_composite" / "flowfield.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    from vsexp.config.study import stored_settings
     from vsexp.report import analysis, data
+    from vsexp.run.study import stored_settings
 
     exp = data.load("ex2b_flow_composite", tmp_path)
     a, settings = stored_settings(exp.manifest)
@@ -293,3 +294,35 @@ def test_a_flowfield_study_runs_checks_and_draws(tmp_path: Path) -> None:
     section = page[page.index('id="ex2b_flow_composite"'):]
     assert "What the table shows" in section and "— holds." in section
 
+
+
+def test_analysis_settings_are_params_checked_as_experiment_keys_are() -> None:
+    """An analysis declares its settings as `Param` rows, and `setting.check_number` passes and
+    refuses what `spec.check_value` does for an experiment key of the same declaration: every
+    float and int key of the parameter table, probed at and around its bounds and with the
+    values no number setting takes (a boolean, text, NaN, infinities, beyond int64)."""
+    from vsexp.common.errors import Source, SpecError
+    from vsexp.common.setting import Param, check_number
+    from vsexp.config.keys import check_value
+    from vsexp.config.params import PARAMS
+
+    assert all(isinstance(s, Param) for a in ANALYSES.values() for s in a.settings)
+    src = Source("e.toml")
+
+    def outcome(check) -> object:
+        try:
+            value = check()
+        except SpecError:
+            return "refused"
+        return (type(value), value)
+
+    keys = [p for p in PARAMS.values() if p.kind in ("float", "int")]
+    assert {p.kind for p in keys} == {"float", "int"}
+    assert any(p.extra.get("allow_inf") for p in keys)
+    for p in keys:
+        bounds = [b + d for b in (p.minimum, p.maximum) if b is not None
+                  for d in (-1, -1e-9, 0, 1e-9, 1)]
+        for x in [True, "1", 2.5, 3.0, 7, math.nan, math.inf, -math.inf, 2**70, [1.0], *bounds]:
+            want = outcome(lambda: check_value(p.key, x, src))  # noqa: B023
+            got = outcome(lambda: check_number(p, x, p.key, src))  # noqa: B023
+            assert got == want, (p.key, x, got, want)

@@ -147,7 +147,7 @@ def plan_text(study: AnalysisStudy, limit: int | None) -> str:
              f"file {study.path}  spec hash {study.spec_hash[:16]}",
              f"analysis {a.name}: {' '.join(a.doc.split())}", "settings:"]
     for s in a.settings:
-        lines.append(f"  analysis.{s.name} = {study.settings[s.name]}  # {s.doc}")
+        lines.append(f"  analysis.{s.key} = {study.settings[s.key]}  # {s.doc}")
     total = study.count()
     n = len(subset(total, limit))
     lines.append(f"rows {n}" + (f" (of {total}, --limit {limit})" if n < total else "")
