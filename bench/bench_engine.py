@@ -4,7 +4,9 @@ Run by `make bench`. Throughput is reported as absolute numbers and as ratios ag
 baseline measured in the same run (the machines are shared and noisy): the baseline is the same
 point-IBVS law (4 points, true depth, current Jacobian, no history) written as a plain Python
 loop over one episode with numpy 2-vectors and `np.linalg.pinv`, the way a first textbook
-implementation reads.
+implementation reads. It uses only the public API (`vsexp.IBVS`, ...), so it measures whatever
+the tree has; bench/bench_trees.py compares trees. The table is also written as Markdown to
+`bench/out/engine.md`.
 """
 
 from __future__ import annotations
@@ -12,20 +14,20 @@ from __future__ import annotations
 import argparse
 import resource
 import time
+from pathlib import Path
 
 import numpy as np
+from bench_trees import markdown, se3_exp, start_poses, trans_rz
 
-from vsexp import se3, targets
-from vsexp.camera import CentralCamera
-from vsexp.servo import IBVS, PBVS, IBVSEllipse, IBVSLines
+import vsexp
+from vsexp import IBVS, PBVS, IBVSEllipse, IBVSLines
 
-cam = CentralCamera()
-START = se3.trans(1, 1, -3) @ se3.rz(0.6)
+cam = vsexp.CentralCamera()
+OUT = Path(__file__).resolve().parent / "out"
 
 
-def _poses(B: int, seed: int = 0) -> np.ndarray:
-    rng = np.random.default_rng(seed)
-    return START @ se3.exp(rng.normal(scale=[0.2, 0.2, 0.2, 0.05, 0.05, 0.2], size=(B, 6)))
+def _poses(B: int) -> np.ndarray:
+    return start_poses("IBVS", B)
 
 
 def baseline(n_episodes: int = 5, niter: int = 200) -> tuple[float, int]:
@@ -48,7 +50,7 @@ def baseline(n_episodes: int = 5, niter: int = 200) -> tuple[float, int]:
                 rows.append([-fp / Z, 0, u / Z, u * v / fp, -(fp**2 + u**2) / fp, v])
                 rows.append([0, -fp / Z, v / Z, (fp**2 + v**2) / fp, -u * v / fp, -u])
             vel = 0.08 * np.linalg.pinv(np.array(rows)) @ e
-            T = T @ se3.exp(vel)
+            T = T @ se3_exp(vel)
             total += 1
     return time.perf_counter() - t0, total
 
@@ -61,27 +63,27 @@ def measure(make, B: int, repeat: int) -> tuple[float, int]:
         t0 = time.perf_counter()
         r = servo.run()
         best = min(best, time.perf_counter() - t0)
-    return best, int(r.engine.steps.sum())
+    return best, int(np.sum(r.steps))
 
 
 LAWS = {
     "ibvs": lambda B: IBVS(cam, pose0=_poses(B), record="none"),
     "pbvs": lambda B: PBVS(cam, pose0=_poses(B), record="none"),
-    "lines": lambda B: IBVSLines(cam, pose0=se3.trans(0.5, 0.4, -1) @ se3.rz(0.4)
-                                 @ se3.exp(np.random.default_rng(1).normal(scale=0.05,
-                                                                           size=(B, 6))),
-                                 record="none"),
-    "ellipse": lambda B: IBVSEllipse(cam, pose0=se3.trans(0.5, 0.4, -1) @ se3.rz(0.4)
-                                     @ se3.exp(np.random.default_rng(1).normal(scale=0.05,
-                                                                               size=(B, 6))),
-                                     record="none"),
+    "lines": lambda B: IBVSLines(cam, pose0=_near(B), record="none"),
+    "ellipse": lambda B: IBVSEllipse(cam, pose0=_near(B), record="none"),
 }
+
+
+def _near(B: int) -> np.ndarray:
+    """The lines' and ellipse's default start, perturbed per episode."""
+    d = np.random.default_rng(1).normal(scale=0.05, size=(B, 6))
+    return trans_rz(0.5, 0.4, -1, 0.4) @ se3_exp(d)
 
 
 def points(n: int):
     """Point IBVS on an n × n grid of the chapter's 0.5 m square, goal 1 m in front."""
-    return lambda B: IBVS(cam, P=targets.mkgrid(n, 0.5), pose0=_poses(B),
-                          posef=se3.trans(0, 0, 1), record="none")
+    return lambda B: IBVS(cam, P=vsexp.mkgrid(n, 0.5), pose0=_poses(B),
+                          posef=trans_rz(0, 0, 1, 0), record="none")
 
 
 def main() -> None:
@@ -93,22 +95,30 @@ def main() -> None:
 
     t, n = baseline()
     base = n / t
-    print(f"baseline: plain one-episode loop, point IBVS: {base:,.0f} episode-steps/s")
+    header = ["law", "B", "episode-steps/s", "x baseline", "us/ep-step"]
+    rows = []
+
+    def row(law: str, B: int, t: float, n: int) -> None:
+        rows.append([law, str(B), f"{n / t:,.0f}", f"{n / t / base:.1f}", f"{1e6 * t / n:.3f}"])
+        print(f"{law:10} {B:>6} {n / t:>16,.0f} {n / t / base:>11.1f} {1e6 * t / n:>11.3f}",
+              flush=True)
+
+    title = f"baseline: plain one-episode loop, point IBVS: {base:,.0f} episode-steps/s"
+    print(title)
     print(f"{'law':10} {'B':>6} {'episode-steps/s':>16} {'x baseline':>11} {'us/ep-step':>11}")
     for B in sizes:
-        t, n = measure(LAWS["ibvs"], B, repeat)
-        print(f"{'ibvs':10} {B:>6} {n / t:>16,.0f} {n / t / base:>11.1f} {1e6 * t / n:>11.3f}")
-    for law in ("pbvs", "lines", "ellipse"):
-        B = 256 if args.quick else 1024
-        t, n = measure(LAWS[law], B, repeat)
-        print(f"{law:10} {B:>6} {n / t:>16,.0f} {n / t / base:>11.1f} {1e6 * t / n:>11.3f}")
+        row("ibvs", B, *measure(LAWS["ibvs"], B, repeat))
     B = 256 if args.quick else 1024
-    for n in (2, 4, 8):  # cost against the number of features (2 per point)
-        t, r = measure(points(n), B, repeat)
-        print(f"{f'ibvs {n * n}pt':10} {B:>6} {r / t:>16,.0f} {r / t / base:>11.1f} "
-              f"{1e6 * t / r:>11.3f}")
+    for law in ("pbvs", "lines", "ellipse"):
+        row(law, B, *measure(LAWS[law], B, repeat))
+    for k in (2, 4, 8):  # cost against the number of features (2 per point)
+        row(f"ibvs {k * k}pt", B, *measure(points(k), B, repeat))
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"peak resident memory: {peak:,.0f} MiB")
+    OUT.mkdir(exist_ok=True)
+    (OUT / "engine.md").write_text(f"<!-- make bench: bench/bench_engine.py -->\n\n{title}; "
+                                   f"peak resident memory {peak:,.0f} MiB\n\n"
+                                   f"{markdown(header, rows)}\n")
 
 
 if __name__ == "__main__":
