@@ -37,8 +37,16 @@ lint: $(STAMP)
 ## bench: engine throughput against a plain-loop baseline, the runner's overhead, the
 ## time and memory of planning sweeps of 10^6 and 10^7 episodes, and the parent's cost per
 ## episode of planning and preparing chunks
+## bench_trees.py: the engine of the reference commits against this tree, and ViSP's vpServo
+## (Debian's libvisp-vs-dev, installed where root and apt-get can); tables also in bench/out/*.md
 bench: $(STAMP)
+	@dpkg -s libvisp-vs-dev >/dev/null 2>&1 || { [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null && \
+		echo "installing libvisp-vs-dev (the ViSP baseline of bench/bench_trees.py)" && \
+		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq \
+			--no-install-recommends libvisp-vs-dev g++ >/dev/null; } || \
+		echo "ViSP is not installed and cannot be here: bench/bench_trees.py skips its baseline"
 	$(BIN)/python bench/bench_engine.py
+	$(BIN)/python bench/bench_trees.py
 	@if [ -f bench/bench_runner.py ]; then $(BIN)/python bench/bench_runner.py; fi
 	$(BIN)/python bench/bench_plan.py
 	$(BIN)/python bench/bench_chunks.py

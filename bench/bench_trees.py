@@ -7,10 +7,11 @@ clone) is named and its section skipped. Each round starts one fresh worker proc
 (PYTHONPATH set to the tree, the same interpreter), all on one core (the parent pins itself with
 `os.sched_setaffinity` and its children inherit it), and sends every case to each tree in turn,
 the trees' order alternating from case to case and round to round, so that the machine's load
-drifts over all trees alike. A worker runs a case once to warm up (numba compiles what it has
-not cached), then times `Servo.run()` alone, `repeat` times, each at least `MIN_TIME` seconds of
-runs (a single episode is run many times). The tables give the median episode-steps per second
-over every timed measurement; the interpreter's start and imports are not timed. The runs are
+drifts over all trees alike (with `--repeat`, several measurements per round, each tree's in
+turn). A worker runs a case once to warm up (numba compiles what it has not cached), then times
+`Servo.run()` alone, over as many runs as take `MIN_TIME` seconds (a single episode is run many
+times) per measurement. The tables give the median episode-steps per second
+over every measurement; the interpreter's start and imports are not timed. The runs are
 timed by the worker's CPU time (`--clock cpu`, the default: the machine is shared, and time
 spent waiting for the core while another process has it is not the engine's) or by the wall
 clock (`--clock wall`); the engine is single-threaded (its thread pools are set to one thread),
@@ -129,8 +130,9 @@ def start_poses(law: str, B: int) -> np.ndarray:
     return T0 @ se3_exp(rng.normal(scale=scale, size=(B, 6)))
 
 
-def measure(case: Case, B: int, repeat: int) -> list[list[float]]:
-    """Warm up, then `repeat` measurements of `run()` alone: [wall s, CPU s, steps, runs]."""
+def measure(case: Case, B: int, warm_up: bool) -> list:
+    """One measurement of `run()` alone, [wall s, CPU s, steps, runs]: as many runs as take
+    `MIN_TIME`, after a warm-up run (whatever numba compiles on first call) if asked for."""
     import vsexp
 
     cam = vsexp.CentralCamera()
@@ -139,31 +141,32 @@ def measure(case: Case, B: int, repeat: int) -> list[list[float]]:
     def servo(n: int):
         return make(cam, pose0=start_poses(case.law, n), record="none", **case.options)
 
-    servo(min(B, WARMUP_B)).run()  # warm-up: whatever numba compiles on first call
-    out = []
-    for _ in range(repeat):
-        wall, cpu, steps, k = 0.0, 0.0, 0, 0
-        while wall < MIN_TIME:
-            s = servo(B)
-            t0, c0 = time.perf_counter(), time.process_time()
-            r = s.run()
-            wall, cpu = wall + time.perf_counter() - t0, cpu + time.process_time() - c0
-            steps, k = steps + int(np.sum(r.steps)), k + 1
-        out.append([wall, cpu, steps, k])
-    return out
+    if warm_up:
+        servo(min(B, WARMUP_B)).run()
+    wall, cpu, steps, k = 0.0, 0.0, 0, 0
+    while wall < MIN_TIME:
+        s = servo(B)
+        t0, c0 = time.perf_counter(), time.process_time()
+        r = s.run()
+        wall, cpu = wall + time.perf_counter() - t0, cpu + time.process_time() - c0
+        steps, k = steps + int(np.sum(r.steps)), k + 1
+    return [wall, cpu, steps, k]
 
 
 def serve() -> None:
     """The worker: name the vsexp it imported, then answer one request a line on stdin,
-    {"case", "B", "repeat"}, with {"runs": [[wall s, CPU s, steps, runs], ...]} on stdout."""
+    {"case", "B"}, with one measurement {"run": [wall s, CPU s, steps, runs]} on stdout; the
+    first request for a case warms it up."""
     import vsexp
 
     by_name = {c.name: c for c in CASES}
+    warm: set[str] = set()
     print(json.dumps({"vsexp": str(Path(vsexp.__file__).resolve().parent.parent)}), flush=True)
     for line in sys.stdin:
         q = json.loads(line)
-        runs = measure(by_name[q["case"]], q["B"], q["repeat"])
-        print(json.dumps({"runs": runs}), flush=True)
+        run = measure(by_name[q["case"]], q["B"], q["case"] not in warm)
+        warm.add(q["case"])
+        print(json.dumps({"run": run}), flush=True)
 
 
 # ---------------------------------------------------------------- the parent
@@ -175,9 +178,9 @@ def resolve(rev: str) -> str | None:
     return p.stdout.strip() if p.returncode == 0 else None
 
 
-def extract(sha: str) -> Path:
-    """The tree of commit `sha` in bench/out/trees/<sha> (extracted once, then reused)."""
-    dest = OUT / "trees" / sha
+def extract(sha: str, out: Path) -> Path:
+    """The tree of commit `sha` in <out>/trees/<sha> (extracted once, then reused)."""
+    dest = out / "trees" / sha
     if (dest / "vsexp" / "__init__.py").exists():
         return dest
     dest.parent.mkdir(parents=True, exist_ok=True)
@@ -222,10 +225,10 @@ class Worker:
             raise RuntimeError(f"the worker for {self.name} ({self.tree}) ended: {err}")
         return json.loads(line)
 
-    def run(self, case: Case, B: int, repeat: int) -> list[list]:
-        self.proc.stdin.write(json.dumps({"case": case.name, "B": B, "repeat": repeat}) + "\n")
+    def run(self, case: Case, B: int) -> list:
+        self.proc.stdin.write(json.dumps({"case": case.name, "B": B}) + "\n")
         self.proc.stdin.flush()
-        return self._reply()["runs"]
+        return self._reply()["run"]
 
     def close(self) -> None:
         self.proc.stdin.close()
@@ -265,6 +268,8 @@ def tree_table(label: str, cases: list[Case], med: dict, steps: dict, old: str,
         ratio = n / o
         if ref == REDESIGN_BASE:
             target, met = "≥ 0.95×", ratio >= 0.95
+        elif ref != SPEED_BASE:
+            target, met = "—", None
         elif c.name == "ibvs B=1":
             target, met = f"≥ {B1_TARGET:,.0f}/s", n >= B1_TARGET
         elif c.speed_target is not None:
@@ -281,8 +286,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--refs", nargs="*", default=[REDESIGN_BASE, SPEED_BASE],
                     help="reference commits to compare the working tree with")
-    ap.add_argument("--rounds", type=int, default=3, help="fresh subprocesses per case and tree")
-    ap.add_argument("--repeat", type=int, default=2, help="timed runs per subprocess")
+    ap.add_argument("--rounds", type=int, default=3,
+                    help="rounds, each with a fresh worker per tree (default 3)")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="measurements per case, tree and round, trees interleaved (default 1)")
+    ap.add_argument("--out", type=Path, default=OUT,
+                    help="where the trees are extracted and trees.md is written (bench/out)")
     ap.add_argument("--quick", action="store_true", help="smaller batches, one round")
     ap.add_argument("--cases", nargs="*", help="only these cases (names as in the table)")
     ap.add_argument("--no-visp", action="store_true", help="skip the ViSP baseline")
@@ -310,7 +319,7 @@ def main() -> None:
             print(msg)
             sections.append(f"*{msg}*")
             continue
-        trees[ref] = extract(sha)
+        trees[ref] = extract(sha, args.out)
     names = [*trees, "new"]
     trees["new"] = REPO
     t_start = time.perf_counter()
@@ -325,12 +334,13 @@ def main() -> None:
     for r in range(rounds):
         workers = {name: Worker(name, trees[name]) for name in names}
         for i, c in enumerate(cases):
-            order = names if (r + i) % 2 == 0 else names[::-1]
-            for name in order:
-                got = workers[name].run(c, B[c.name], args.repeat)
-                runs.setdefault((name, c.name), []).extend(
-                    n / (cpu if args.clock == "cpu" else wall) for wall, cpu, n, _ in got)
-                steps.setdefault((name, c.name), set()).update(n // k for *_, n, k in got)
+            for j in range(args.repeat):
+                order = names if (r + i + j) % 2 == 0 else names[::-1]
+                for name in order:
+                    wall, cpu, n, k = workers[name].run(c, B[c.name])
+                    runs.setdefault((name, c.name), []).append(
+                        n / (cpu if args.clock == "cpu" else wall))
+                    steps.setdefault((name, c.name), set()).add(n // k)
         for w in workers.values():
             w.close()
         if visp_skip is None:
@@ -355,13 +365,13 @@ def main() -> None:
     if CASES[0] in cases:
         sections.append(visp_section(visp_skip, visp_runs, n_visp, med["new", CASES[0].name],
                                      steps["new", CASES[0].name], B[CASES[0].name]))
-    OUT.mkdir(exist_ok=True)
-    md = OUT / "trees.md"
+    args.out.mkdir(parents=True, exist_ok=True)
+    md = args.out / "trees.md"
     md.write_text(f"<!-- make bench: bench/bench_trees.py -->\n\nEpisode-steps per second "
                   f"by {args.clock} time on one core, median of {rounds} round(s) × "
                   f"{args.repeat} measurements per case and tree, trees interleaved.\n\n"
                   + "\n\n".join(sections) + "\n")
-    print(f"\nwritten: {md.relative_to(REPO)} ({time.perf_counter() - t_start:.0f} s)")
+    print(f"\nwritten: {md} ({time.perf_counter() - t_start:.0f} s)")
 
 
 def visp_section(skip: str | None, runs: list[tuple[float, int, str]], n_visp: int, new: float,
