@@ -10,8 +10,9 @@ the trees' order alternating from case to case and round to round, so that the m
 drifts over all trees alike (with `--repeat`, several measurements per round, each tree's in
 turn). A worker runs a case once to warm up (numba compiles what it has not cached), then times
 `Servo.run()` alone, over as many runs as take `MIN_TIME` seconds (a single episode is run many
-times) per measurement. The tables give the median episode-steps per second
-over every measurement; the interpreter's start and imports are not timed. The runs are
+times) per measurement. The tables give the median episode-steps per second over every
+measurement, and the range of the ratios of the measurements taken side by side (what the
+machine's noise does to one); the interpreter's start and imports are not timed. The runs are
 timed by the worker's CPU time (`--clock cpu`, the default: the machine is shared, and time
 spent waiting for the core while another process has it is not the engine's) or by the wall
 clock (`--clock wall`); the engine is single-threaded (its thread pools are set to one thread),
@@ -258,14 +259,17 @@ def plain(header: list[str], rows: list[list[str]]) -> str:
     return "\n".join([fmt(header), *(fmt(r) for r in rows)])
 
 
-def tree_table(label: str, cases: list[Case], med: dict, steps: dict, old: str,
+def tree_table(label: str, cases: list[Case], runs: dict, steps: dict, old: str,
                new: str, ref: str, B: dict) -> tuple[list[str], list[list[str]]]:
-    """Rows: case, B, old and new episode-steps/s, ratio, the issue's target, met."""
-    header = ["case", "B", f"{label} steps/s", "new steps/s", "ratio", "target", "met"]
+    """Rows: case, B, old and new median episode-steps/s, their ratio, the range of the ratios
+    of the measurements taken side by side (how far the machine's noise moves one), the issue's
+    target, met."""
+    header = ["case", "B", f"{label} steps/s", "new steps/s", "ratio", "range", "target", "met"]
     rows = []
     for c in cases:
-        o, n = med[old, c.name], med[new, c.name]
+        o, n = statistics.median(runs[old, c.name]), statistics.median(runs[new, c.name])
         ratio = n / o
+        pairs = [b / a for a, b in zip(runs[old, c.name], runs[new, c.name], strict=True)]
         if ref == REDESIGN_BASE:
             target, met = "≥ 0.95×", ratio >= 0.95
         elif ref != SPEED_BASE:
@@ -277,7 +281,8 @@ def tree_table(label: str, cases: list[Case], med: dict, steps: dict, old: str,
         else:
             target, met = "—", None
         note = "" if steps[old, c.name] == steps[new, c.name] else " (steps differ)"
-        rows.append([c.name + note, str(B[c.name]), _fmt(o), _fmt(n), f"{ratio:.2f}", target,
+        rows.append([c.name + note, str(B[c.name]), _fmt(o), _fmt(n), f"{ratio:.2f}",
+                     f"{min(pairs):.2f}–{max(pairs):.2f}", target,
                      "—" if met is None else ("yes" if met else "NO")])
     return header, rows
 
@@ -354,7 +359,7 @@ def main() -> None:
               flush=True)
     med = {k: statistics.median(v) for k, v in runs.items()}
     for ref in names[:-1]:
-        header, rows = tree_table(ref, cases, med, steps, ref, "new", ref, B)
+        header, rows = tree_table(ref, cases, runs, steps, ref, "new", ref, B)
         issue = ("issue 12: the redesign keeps ≥ 0.95× the throughput before it"
                  if ref == REDESIGN_BASE else
                  "issue 13: the speed targets against the tree before the speed work"

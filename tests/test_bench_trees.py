@@ -50,5 +50,7 @@ def test_reference_tree_against_working_tree_and_a_missing_commit_skipped(tmp_pa
     assert len(rows) == 1, p.stdout  # one table (HEAD's), no "(steps differ)" in its row
     old, new, ratio = (float(x.replace(",", "")) for x in rows[0][3:6])
     assert old > 0 and new > 0 and abs(ratio - new / old) < 0.011  # shown rounded
+    low, high = (float(x) for x in rows[0][6].split("–"))
+    assert low <= high
     md = (tmp_path / "trees.md").read_text()
     assert "not in this repository" in md and "| ibvs B=1 | 1 |" in md
