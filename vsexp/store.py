@@ -24,6 +24,7 @@ names them.
 from __future__ import annotations
 
 import contextlib
+import functools
 import json
 import os
 import re
@@ -33,16 +34,15 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
-
-import numpy as np
-import pandas as pd
-import pyarrow as pa
-import pyarrow.parquet as pq
+from typing import TYPE_CHECKING, Any
 
 from vsexp.errors import VsexpError
 from vsexp.metrics import GOAL, METRICS
 from vsexp.values import jsonable, plain
+
+if TYPE_CHECKING:  # imported where used: `vsexp ls` reads manifests alone, without them
+    import pandas as pd
+    import pyarrow as pa
 
 SCHEMA_VERSION = 4
 """Version of the runs and traces schemas; bump when adding columns (never remove or retype).
@@ -51,22 +51,32 @@ SCHEMA_VERSION = 4
 
 METADATA_KEY = b"vsexp"
 
-# Columns every runs part starts with, then the swept parameters, then these metrics.
-RUN_KEYS: list[tuple[str, pa.DataType]] = [
-    ("episode_id", pa.string()),
-    ("episode_index", pa.int64()),
-    ("seed", pa.uint64()),
-    ("group", pa.string()),
-]
-RUN_METRICS: list[tuple[str, pa.DataType]] = [
-    ("status", pa.string()),
-    *((m.name, pa.from_numpy_dtype(np.dtype(m.dtype))) for m in METRICS),
-    ("message", pa.string()),
-    *((c.name, pa.list_(pa.float64()) if c.dtype.startswith("list") else pa.float64())
-      for c in GOAL),
-]
-"""The status, every metric of `vsexp.metrics` (in its order), a failed chunk's message, and
-the goal columns (`metrics.GOAL`)."""
+@functools.cache
+def _run_columns() -> tuple[list[tuple[str, pa.DataType]], list[tuple[str, pa.DataType]]]:
+    """(RUN_KEYS, RUN_METRICS), built on first use. RUN_KEYS: the columns every runs part
+    starts with, then come the swept parameters, then RUN_METRICS: the status, every metric of
+    `vsexp.metrics` (in its order), a failed chunk's message, and the goal columns
+    (`metrics.GOAL`)."""
+    import numpy as np
+    import pyarrow as pa
+
+    keys = [("episode_id", pa.string()), ("episode_index", pa.int64()),
+            ("seed", pa.uint64()), ("group", pa.string())]
+    metrics = [
+        ("status", pa.string()),
+        *((m.name, pa.from_numpy_dtype(np.dtype(m.dtype))) for m in METRICS),
+        ("message", pa.string()),
+        *((c.name, pa.list_(pa.float64()) if c.dtype.startswith("list") else pa.float64())
+          for c in GOAL),
+    ]
+    return keys, metrics
+
+
+def __getattr__(name: str) -> Any:
+    if name in ("RUN_KEYS", "RUN_METRICS"):
+        return _run_columns()[name == "RUN_METRICS"]
+    raise AttributeError(f"module 'vsexp.store' has no attribute {name!r}")
+
 TRACE_SCALARS = ("enorm", "jcond", "vx", "vy", "vz", "wx", "wy", "wz",
                  "x", "y", "z", "roll", "pitch", "yaw",
                  "est_x", "est_y", "est_z", "est_roll", "est_pitch", "est_yaw")
@@ -88,6 +98,8 @@ LOCK_GRACE = 5.0
 
 def traces_schema() -> pa.Schema:
     """The declared schema of a traces part."""
+    import pyarrow as pa
+
     fields = [pa.field("episode_id", pa.string()), pa.field("step", pa.int64())]
     fields += [pa.field(c, pa.float64()) for c in TRACE_SCALARS]
     fields += [pa.field(c, pa.list_(pa.float64())) for c in TRACE_LISTS]
@@ -96,9 +108,12 @@ def traces_schema() -> pa.Schema:
 
 def runs_schema(swept: dict[str, pa.DataType]) -> pa.Schema:
     """The declared schema of a runs part for an experiment sweeping `swept` (name -> type)."""
-    fields = [pa.field(n, t) for n, t in RUN_KEYS]
+    import pyarrow as pa
+
+    keys, metrics = _run_columns()
+    fields = [pa.field(n, t) for n, t in keys]
     fields += [pa.field(n, t) for n, t in swept.items()]
-    fields += [pa.field(n, t) for n, t in RUN_METRICS]
+    fields += [pa.field(n, t) for n, t in metrics]
     return pa.schema(fields)
 
 
@@ -109,6 +124,9 @@ def swept_types(episodes: pd.DataFrame, keys: list[str]) -> dict[str, pa.DataTyp
     Boolean, integer and float columns keep their kind; anything else (strings, lists, poses) is a
     string, and `encode_swept` writes non-strings as JSON.
     """
+    import pandas as pd
+    import pyarrow as pa
+
     types: dict[str, pa.DataType] = {}
     for k in keys:
         col = episodes[k]
@@ -125,6 +143,8 @@ def swept_types(episodes: pd.DataFrame, keys: list[str]) -> dict[str, pa.DataTyp
 
 def encode_swept(episodes: pd.DataFrame, types: dict[str, pa.DataType]) -> pd.DataFrame:
     """A copy of `episodes` whose swept columns hold values of their declared types."""
+    import pyarrow as pa
+
     out = episodes.copy()
     for k, t in types.items():
         if t == pa.string():
@@ -142,6 +162,9 @@ def part_metadata(path: str | Path) -> dict[str, Any]:
     """The vsexp metadata stored in one Parquet part, validated (`PART_METADATA`); {} if the file
     is not a readable part or its metadata is not of that shape (the runner then computes the
     chunk again)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
     try:
         if not _regular(Path(path)):
             return {}
@@ -323,7 +346,8 @@ def _write_atomic(final: Path, write: Callable[[Path], None]) -> None:
     except BaseException as e:
         with contextlib.suppress(OSError):
             tmp.unlink()
-        if isinstance(e, OSError | pa.ArrowException):
+        arrow = sys.modules.get("pyarrow")  # not imported: no Arrow error can have been raised
+        if isinstance(e, OSError) or (arrow is not None and isinstance(e, arrow.ArrowException)):
             raise VsexpError(f"{final}: could not be written ({_why(e)}); the previous "
                              "version, if any, is unchanged") from None
         raise
@@ -337,6 +361,8 @@ def write_bytes_atomic(final: Path, data: bytes) -> None:
 
 def write_table_atomic(final: Path, table: pa.Table) -> None:
     """Write a Parquet file to `final` through a temporary file in the same folder and a rename."""
+    import pyarrow.parquet as pq
+
     _write_atomic(final, lambda tmp: pq.write_table(table, tmp, compression="zstd"))
 
 
@@ -485,6 +511,8 @@ class Store:
 
     def load_runs(self, manifest: dict[str, Any] | None = None) -> pd.DataFrame:
         """Every episode the manifest (read if not given) records, in sweep-table order."""
+        import pandas as pd
+
         manifest = self.read_manifest() if manifest is None else manifest
         if manifest is None:
             return pd.DataFrame()
@@ -497,6 +525,8 @@ class Store:
                     manifest: dict[str, Any] | None = None) -> pd.DataFrame:
         """Every step the manifest (read if not given) records, ordered as the episodes of `runs`
         (loaded if not given), then step."""
+        import pandas as pd
+
         manifest = self.read_manifest() if manifest is None else manifest
         df = _read_parts(self.parts("traces", manifest)) if manifest else pd.DataFrame()
         if df.empty:
@@ -510,6 +540,9 @@ class Store:
 
 def read_part_schema(path: Path) -> pa.Schema:
     """The schema of one part; an unreadable part is a `VsexpError` naming it."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
     try:
         return pq.read_schema(path)
     except (OSError, pa.ArrowException) as e:
@@ -523,6 +556,10 @@ def _unreadable(path: Path, e: BaseException) -> VsexpError:
 
 def _read_parts(files: list[Path]) -> pd.DataFrame:
     """These parts as one DataFrame (older parts lack newer columns: NaN there)."""
+    import pandas as pd
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
     if not files:
         return pd.DataFrame()
     frames = []

@@ -5,10 +5,12 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 from collections.abc import Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import numpy as np
+if TYPE_CHECKING:
+    import numpy as np
 
 SAME_RTOL = 1e-9
 SAME_ATOL = 1e-12
@@ -20,9 +22,10 @@ below any difference between two settings a user would sweep."""
 def plain(v: Any) -> Any:
     """`v` with numpy scalars and arrays turned into Python values, tuples into lists and
     mapping keys into strings."""
-    if isinstance(v, np.ndarray):
+    np = sys.modules.get("numpy")  # not imported yet: `v` holds no numpy value (`ls` needs none)
+    if np is not None and isinstance(v, np.ndarray):
         return v.tolist()
-    if isinstance(v, np.generic):
+    if np is not None and isinstance(v, np.generic):
         return v.item()
     if isinstance(v, list | tuple):
         return [plain(x) for x in v]
@@ -45,6 +48,8 @@ def jsonable(v: Any) -> Any:
 
 def _numbers(v: Any) -> np.ndarray | None:
     """`v` as a float array if it is a number or a (nested) list of numbers, else None."""
+    import numpy as np
+
     v = plain(v)
     flat = [v]
     while any(isinstance(x, list) for x in flat):
@@ -61,6 +66,8 @@ def same_value(a: Any, b: Any) -> bool:
     """Whether two parameter values are the same: numerically (`SAME_RTOL`, `SAME_ATOL`) if both
     are numbers or lists of numbers of one shape (1 and 1.0 alike), else as canonical JSON
     (sorted keys), so a value read back from the store equals the value written."""
+    import numpy as np
+
     x, y = _numbers(a), _numbers(b)
     if x is not None and y is not None:
         return x.shape == y.shape and bool(np.allclose(x, y, rtol=SAME_RTOL, atol=SAME_ATOL))
