@@ -15,8 +15,6 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from vsexp.control import kernels
-
 Array = NDArray[np.float64]
 
 FLOWFIELD_DEPTH = 2.0
@@ -187,6 +185,8 @@ def point_jacobian(uv: Array, inv_z: Array, fpix: ArrayLike, u0: ArrayLike,
     transposed view of a (6, 2N, B) buffer) because the solver reduces over rows per column pair:
     the layout is an implementation detail, the shape and values are the contract.
     """
+    from vsexp.control import kernels  # here: `vsexp run`'s parent and `plan` need no numba
+
     uv = kernels.c_array(uv)
     B, N = uv.shape[0], uv.shape[1]
 
