@@ -42,6 +42,7 @@ bench: $(STAMP)
 	@if [ -f bench/bench_runner.py ]; then $(BIN)/python bench/bench_runner.py; fi
 	$(BIN)/python bench/bench_plan.py
 	$(BIN)/python bench/bench_chunks.py
+	$(BIN)/python bench/bench_cli.py
 
 # Run every experiment of folder $(1), resuming what is stored, then rebuild the report; the page
 # is built even if one experiment fails, and the exit code then says so. $(2) names the page.

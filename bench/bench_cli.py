@@ -1,0 +1,114 @@
+"""The command line's start-up: each command against the import it cannot do without.
+
+Every command and its baseline run in fresh processes, interleaved (command, baseline, command,
+...) so that both see the same load; each figure is the median wall time of `--reps` runs.
+Targets (issue 13), each a ratio measured in this run:
+
+- `vsexp --help` and `vsexp ls`: at most 2.5x `python -c "import click"`;
+- `vsexp show NAME` and `vsexp check NAME`: at most 1.5x `python -c "import pyarrow.parquet"`;
+- `vsexp run` of a two-episode experiment: at most 2x `python -c "import numpy, numba"`, with
+  numba's on-disk cache warm (the first run ever compiles; its cost is printed as "cold run",
+  measured once with an empty `NUMBA_CACHE_DIR`, and has no target).
+
+Everything lives in a temporary folder made here: the experiment file, the result databases
+(a two-episode experiment stored once for `show` and `check`), the cold run's numba cache.
+Usage: `python bench/bench_cli.py [--reps 7] [--no-cold]`. The vsexp measured is the one
+`python` imports (`PYTHONPATH=/some/tree` measures another tree with the same interpreter).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+EXPERIMENT = """name = "bench_two"
+description = "Two episodes of point IBVS (Fig. 15.8 start, perturbed): the CLI benchmark."
+seed = 1
+
+[controller]
+type = "ibvs"
+gain = 0.08
+
+[sweep.random]
+count = 2
+"initial.pose" = { perturb = "SE3(1,1,-3)*SE3.Rz(0.6)", translation = 0.2, rotation = 0.1 }
+
+[expect]
+converged_fraction = { min = 1.0 }
+"""
+NAME = "bench_two"
+# The console script's own code: `vsexp` as installed, with the modules `python` finds.
+VSEXP = [sys.executable, "-c", "import sys; sys.argv[0] = 'vsexp'; "
+         "from vsexp.cli import main; sys.exit(main())"]
+BASELINES = {"click": "import click", "pyarrow.parquet": "import pyarrow.parquet",
+             "numpy, numba": "import numpy, numba"}
+
+
+def timed(argv: list[str], env: dict[str, str] | None = None) -> float:
+    """Wall seconds of one process running `argv`; a failure stops the benchmark."""
+    t0 = time.perf_counter()
+    r = subprocess.run(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                       env=env)
+    seconds = time.perf_counter() - t0
+    if r.returncode != 0:
+        sys.exit(f"bench_cli: {' '.join(argv[3:]) or argv} failed ({r.returncode}):\n{r.stderr}")
+    return seconds
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
+    parser.add_argument("--reps", type=int, default=7, help="runs of each command (median)")
+    parser.add_argument("--no-cold", action="store_true", help="skip the cold-cache run")
+    args = parser.parse_args()
+    import vsexp
+
+    print(f"vsexp from {Path(vsexp.__file__).parent}, python {sys.executable}")
+    with tempfile.TemporaryDirectory(prefix="vsexp_bench_cli_") as tmp:
+        root = Path(tmp)
+        toml = root / "two.toml"
+        toml.write_text(EXPERIMENT)
+        stored, scratch = root / "stored", root / "scratch"
+        run = [*VSEXP, "run", str(toml), "--quiet", "--force"]
+        cold = None
+        if not args.no_cold:  # numba compiles every kernel into an empty cache
+            env = {**os.environ, "NUMBA_CACHE_DIR": str(root / "numba_cold")}
+            cold = timed([*run, "--results", str(root / "cold")], env)
+        timed([*run, "--results", str(stored)])  # stores show/check's experiment; warms numba
+        rows = [  # (command shown, argv, baseline, target ratio)
+            ("vsexp --help", [*VSEXP, "--help"], "click", 2.5),
+            ("vsexp ls", [*VSEXP, "ls", "--results", str(stored)], "click", 2.5),
+            (f"vsexp show {NAME}", [*VSEXP, "show", NAME, "--results", str(stored)],
+             "pyarrow.parquet", 1.5),
+            (f"vsexp check {NAME}", [*VSEXP, "check", NAME, "--results", str(stored)],
+             "pyarrow.parquet", 1.5),
+            ("vsexp run (2 episodes)", [*run, "--results", str(scratch)], "numpy, numba", 2.0),
+        ]
+        times: dict[str, list[float]] = {label: [] for label, *_ in rows}
+        base_times: dict[str, list[float]] = {b: [] for b in BASELINES}
+        for _ in range(args.reps):
+            for label, argv, base, _target in rows:
+                times[label].append(timed(argv))
+                base_times[base].append(timed([sys.executable, "-c", BASELINES[base]]))
+    header = ("command", "median s", "baseline", "baseline s", "ratio", "target", "met")
+    table = []
+    for label, _argv, base, target in rows:
+        t, b = statistics.median(times[label]), statistics.median(base_times[base])
+        table.append((label, f"{t:.3f}", f"python -c 'import {BASELINES[base][7:]}'",
+                      f"{b:.3f}", f"{t / b:.2f}", f"<= {target}",
+                      "yes" if t / b <= target else "no"))
+    widths = [max(len(r[i]) for r in [header, *table]) for i in range(len(header))]
+    print(f"CLI start-up, median of {args.reps} interleaved runs each")
+    for r in [header, *table]:
+        print("  ".join(x.ljust(w) for x, w in zip(r, widths, strict=True)).rstrip())
+    if cold is not None:
+        print(f"cold run (empty numba cache, compiles every kernel): {cold:.1f} s, once")
+
+
+if __name__ == "__main__":
+    main()
