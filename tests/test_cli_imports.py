@@ -1,0 +1,91 @@
+"""What each command imports, checked without timing: a command loads a heavy library only when
+it needs it (issue 13, `bench/bench_cli.py` measures the time). Each command runs in a fresh
+process, which then lists the heavy modules it holds."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+HEAVY = ("matplotlib", "pandas", "numpy", "pyarrow", "scipy", "numba", "duckdb", "cv2", "dask",
+         "distributed", "vsexp.control.kernels", "vsexp.engine")
+# The command-line program, then the heavy modules it holds, as JSON, into the file argv[1].
+CHILD = f"""
+import json, sys
+from vsexp.cli import main
+out = sys.argv.pop(1)
+try:
+    main(sys.argv[1:], prog_name="vsexp")
+except SystemExit as e:
+    code = e.code
+held = sorted(m for m in {HEAVY!r} if m in sys.modules)
+open(out, "w").write(json.dumps({{"code": code, "held": held}}))
+"""
+
+EXPERIMENT = """name = "two"
+seed = 1
+[controller]
+type = "ibvs"
+[sweep.random]
+count = 2
+"initial.pose" = { perturb = "SE3(1,1,-3)*SE3.Rz(0.6)", translation = 0.2, rotation = 0.1 }
+[expect]
+converged_fraction = { min = 1.0 }
+"""
+
+
+def _held(tmp: Path, *args: str) -> tuple[set[str], str]:
+    """(heavy modules held after `vsexp ARGS` in a fresh process, its standard output)."""
+    out = tmp / "held.json"
+    r = subprocess.run([sys.executable, "-c", CHILD, str(out), *map(str, args)],
+                       capture_output=True, text=True, timeout=600)
+    report = json.loads(out.read_text())
+    assert report["code"] in (0, None), r.stdout + r.stderr
+    return set(report["held"]), r.stdout
+
+
+@pytest.fixture(scope="module")
+def stored(tmp_path_factory) -> tuple[Path, Path, set[str]]:
+    """(the experiment file, a result database holding it, run once for real, and the heavy
+    modules that run's own process held)."""
+    root = tmp_path_factory.mktemp("imports")
+    toml = root / "two.toml"
+    toml.write_text(EXPERIMENT)
+    held, _ = _held(root, "run", toml, "--results", root / "results", "--workers", "1", "-q")
+    return toml, root / "results", held
+
+
+def test_run_leaves_the_engine_and_numba_to_its_worker(stored):
+    # the parent plans, checks and stores; the engine and its kernels run in the worker
+    assert not stored[2] & {"numba", "vsexp.control.kernels", "vsexp.engine", "matplotlib",
+                            "duckdb", "cv2", "dask", "distributed"}, stored[2]
+
+
+def test_help_lists_the_plugins_and_imports_nothing_heavy(tmp_path):
+    held, text = _held(tmp_path, "--help")
+    assert "report" in text and "plot" in text
+    assert not held, held  # not even numpy: listing a plugin reads its click command alone
+    for plugin in ("report", "plot"):
+        held, text = _held(tmp_path, plugin, "--help")
+        assert "--results" in text and not held & {"matplotlib", "pandas", "duckdb"}, held
+
+
+def test_ls_reads_manifests_alone(stored, tmp_path):
+    held, text = _held(tmp_path, "ls", "--results", stored[1])
+    assert "two" in text and "2/2" in text
+    assert not held, held
+
+
+def test_plan_show_and_check_load_no_engine_and_no_plotting(stored, tmp_path):
+    toml, results, _ = stored
+    for args, says in ((["plan", toml, "--results", results], "episodes 2"),
+                       (["show", "two", "--results", results], "experiment two"),
+                       (["check", "two", "--results", results], "1 of 1 expectations hold")):
+        held, text = _held(tmp_path, *args)
+        assert says in text, text
+        assert not held & {"numba", "vsexp.control.kernels", "vsexp.engine", "matplotlib",
+                           "duckdb", "cv2", "dask", "distributed"}, (args, held)
