@@ -13,7 +13,8 @@ Targets (issue 13), each a ratio measured in this run:
 Everything lives in a temporary folder made here: the experiment file, the result databases
 (a two-episode experiment stored once for `show` and `check`), the cold run's numba cache.
 Usage: `python bench/bench_cli.py [--reps 7] [--no-cold]`. The vsexp measured is the one
-`python` imports (`PYTHONPATH=/some/tree` measures another tree with the same interpreter).
+`python` imports (`PYTHONPATH=/some/tree` measures another tree with the same interpreter);
+every process starts in the temporary folder, so a vsexp in the current folder is not used.
 """
 
 from __future__ import annotations
@@ -50,11 +51,11 @@ BASELINES = {"click": "import click", "pyarrow.parquet": "import pyarrow.parquet
              "numpy, numba": "import numpy, numba"}
 
 
-def timed(argv: list[str], env: dict[str, str] | None = None) -> float:
-    """Wall seconds of one process running `argv`; a failure stops the benchmark."""
+def timed(argv: list[str], cwd: Path, env: dict[str, str] | None = None) -> float:
+    """Wall seconds of one process running `argv` in `cwd`; a failure stops the benchmark."""
     t0 = time.perf_counter()
     r = subprocess.run(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                       env=env)
+                       cwd=cwd, env=env)
     seconds = time.perf_counter() - t0
     if r.returncode != 0:
         sys.exit(f"bench_cli: {' '.join(argv[3:]) or argv} failed ({r.returncode}):\n{r.stderr}")
@@ -66,9 +67,9 @@ def main() -> None:
     parser.add_argument("--reps", type=int, default=7, help="runs of each command (median)")
     parser.add_argument("--no-cold", action="store_true", help="skip the cold-cache run")
     args = parser.parse_args()
-    import vsexp
-
-    print(f"vsexp from {Path(vsexp.__file__).parent}, python {sys.executable}")
+    where = subprocess.run([sys.executable, "-c", "import vsexp; print(vsexp.__file__)"],
+                           capture_output=True, text=True, cwd=tempfile.gettempdir()).stdout
+    print(f"vsexp from {Path(where.strip()).parent}, python {sys.executable}")
     with tempfile.TemporaryDirectory(prefix="vsexp_bench_cli_") as tmp:
         root = Path(tmp)
         toml = root / "two.toml"
@@ -78,8 +79,8 @@ def main() -> None:
         cold = None
         if not args.no_cold:  # numba compiles every kernel into an empty cache
             env = {**os.environ, "NUMBA_CACHE_DIR": str(root / "numba_cold")}
-            cold = timed([*run, "--results", str(root / "cold")], env)
-        timed([*run, "--results", str(stored)])  # stores show/check's experiment; warms numba
+            cold = timed([*run, "--results", str(root / "cold")], root, env)
+        timed([*run, "--results", str(stored)], root)  # stores show/check's experiment; warms numba
         rows = [  # (command shown, argv, baseline, target ratio)
             ("vsexp --help", [*VSEXP, "--help"], "click", 2.5),
             ("vsexp ls", [*VSEXP, "ls", "--results", str(stored)], "click", 2.5),
@@ -93,8 +94,8 @@ def main() -> None:
         base_times: dict[str, list[float]] = {b: [] for b in BASELINES}
         for _ in range(args.reps):
             for label, argv, base, _target in rows:
-                times[label].append(timed(argv))
-                base_times[base].append(timed([sys.executable, "-c", BASELINES[base]]))
+                times[label].append(timed(argv, root))
+                base_times[base].append(timed([sys.executable, "-c", BASELINES[base]], root))
     header = ("command", "median s", "baseline", "baseline s", "ratio", "target", "met")
     table = []
     for label, _argv, base, target in rows:
