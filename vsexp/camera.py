@@ -10,12 +10,15 @@ length or principal point, and the kernels broadcast one camera per episode.
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass
+from importlib import import_module
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 Array = NDArray[np.float64]
+_KERNELS = "vsexp.control.kernels"
 
 FLOWFIELD_DEPTH = 2.0
 """m: the depth of the fronto-parallel plane of points whose flow `CentralCamera.flowfield` draws
@@ -185,8 +188,8 @@ def point_jacobian(uv: Array, inv_z: Array, fpix: ArrayLike, u0: ArrayLike,
     transposed view of a (6, 2N, B) buffer) because the solver reduces over rows per column pair:
     the layout is an implementation detail, the shape and values are the contract.
     """
-    from vsexp.control import kernels  # here: `vsexp run`'s parent and `plan` need no numba
-
+    # imported on first use (`vsexp run`'s parent and `plan` load no numba); a dict look-up after
+    kernels = sys.modules.get(_KERNELS) or import_module(_KERNELS)
     uv = kernels.c_array(uv)
     B, N = uv.shape[0], uv.shape[1]
 
