@@ -17,8 +17,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vsexp import se3
-from vsexp.camera import CentralCamera, point_jacobian
-from vsexp.control.solve import norm, pinv_apply, rowsum
+from vsexp.camera import CentralCamera
+from vsexp.control import kernels, pose_kernels
+from vsexp.control.solve import norm
 from vsexp.features.depth import Batch
 
 Array = NDArray[np.float64]
@@ -47,34 +48,23 @@ def solvepnp(P_g: Array, uv: Array, K: Array) -> Array:
         except cv2.error:
             continue
         if ok:
-            T[i] = se3.from_rt(cv2.Rodrigues(rvec)[0], tvec[:, 0])
+            T[i, :3, :3], T[i, :3, 3], T[i, 3] = cv2.Rodrigues(rvec)[0], tvec[:, 0], \
+                (0.0, 0.0, 0.0, 1.0)
     return T
-
-
-def _reproject(T_c_g: Array, P_g: Array, uv: Array, cam: CentralCamera
-               ) -> tuple[Array, Array, Array]:
-    """The goal points in the estimated camera frames (B, N, 3), their projections (B, N, 2), and
-    the reprojection RMS (B,) of `reprojection_rms`."""
-    P_c = P_g @ np.swapaxes(T_c_g[:, :3, :3], -1, -2) + T_c_g[:, None, :3, 3]
-    with np.errstate(divide="ignore", invalid="ignore"):  # behind or at the camera: NaN below
-        uv_hat = cam.project_camera(P_c)[0]
-    d = uv - uv_hat
-    sq = rowsum(np.moveaxis((d * d).reshape(len(d), -1), -1, 0))  # fixed summation order
-    rms = np.where(np.all(P_c[..., 2] > 0, axis=-1), np.sqrt(sq / d[0].size), np.nan)
-    return P_c, uv_hat, rms
-
-
-def reprojection_rms(T_c_g: Array, P_g: Array, uv: Array, cam: CentralCamera) -> Array:
-    """RMS over the 2N image coordinates (px, (B,)) of uv (B, N, 2) minus the projection of the
-    goal points P_g (B, N, 3) at the estimates T_c_g (B, 4, 4); NaN where the pose is not finite
-    or a point falls behind the estimated camera."""
-    return _reproject(T_c_g, P_g, uv, cam)[2]
 
 
 REFINE_STEPS = 2
 """Gauss–Newton steps a tracked estimate takes each servo step (`refine_pose`): it starts from
 the previous estimate carried through the commanded motion, close to the solution, where the
 convergence is quadratic; an estimate that two steps leave far off is re-solved (`REFIT_PX`)."""
+
+
+def _intrinsics(cam: CentralCamera, B: int) -> tuple[Array, Array, Array]:
+    """fpix, u0, v0 of a camera (scalar or batched) as the kernels take them: (B,) each."""
+    def per_episode(x: Array) -> Array:
+        return kernels.c_array(x if np.ndim(x) else np.full(B, x, dtype=float))
+
+    return per_episode(cam.fpix), per_episode(cam.u0), per_episode(cam.v0)
 
 
 def refine_pose(T_c_g: Array, P_g: Array, uv: Array, cam: CentralCamera,
@@ -85,14 +75,20 @@ def refine_pose(T_c_g: Array, P_g: Array, uv: Array, cam: CentralCamera,
     Moving the camera by δ changes the predicted projections by J δ (Eq. 15.6), and the camera
     moving by δ maps the goal pose to exp(-δ) T_c_g. From a prediction through the commanded
     motion the start is close, and two steps reach round-off (convergence is quadratic).
+    Compiled: `pose_kernels.refine_poses`, one pass per episode.
     """
-    P_c, uv_hat, rms = _reproject(T_c_g, P_g, uv, cam)
-    for _ in range(iters):
-        J = point_jacobian(uv_hat, 1.0 / P_c[..., 2], cam.fpix, cam.u0, cam.v0)
-        delta, _ = pinv_apply(J, (uv - uv_hat).reshape(len(uv), -1))
-        T_c_g = se3.exp(-delta) @ T_c_g
-        P_c, uv_hat, rms = _reproject(T_c_g, P_g, uv, cam)
-    return T_c_g, rms
+    c = kernels.c_array
+    B = len(T_c_g)
+    out, rms = np.empty((B, 4, 4)), np.empty(B)
+    pose_kernels.refine_poses(c(T_c_g), c(P_g), c(uv), *_intrinsics(cam, B), iters, out, rms)
+    return out, rms
+
+
+def reprojection_rms(T_c_g: Array, P_g: Array, uv: Array, cam: CentralCamera) -> Array:
+    """RMS over the 2N image coordinates (px, (B,)) of uv (B, N, 2) minus the projection of the
+    goal points P_g (B, N, 3) at the estimates T_c_g (B, 4, 4); NaN where the pose is not finite
+    or a point falls behind the estimated camera."""
+    return refine_pose(T_c_g, P_g, uv, cam, iters=0)[1]
 
 
 def refit_threshold(sigma: Array) -> Array:
@@ -136,15 +132,13 @@ def pbvs_motion(T_c_g: Array, T_cd_g: Array, gain: Array) -> tuple[Array, Array,
     gain (B,) is the fraction λ of the remaining motion taken this step: the motion turns by
     λ times ξ_Δ's rotation vector, which both twists reuse instead of converting again (where
     that turn exceeds π, λ > 1, the motion's own rotation vector is the folded one, converted).
+    Compiled: `pose_kernels.fractional_moves`.
     """
-    T_delta = T_c_g @ se3.inv(T_cd_g)
-    xi = se3.log(T_delta)
-    motion = se3.interp(T_delta, gain, w=xi[:, 3:])
-    w = gain[:, None] * xi[:, 3:]
-    folded = gain * np.sqrt(np.sum(xi[:, 3:] ** 2, axis=1)) > np.pi
-    if np.any(folded):
-        w[folded] = se3.rotvec(motion[folded])
-    return motion, xi, se3.log(motion, w=w)
+    c = kernels.c_array
+    B = len(T_c_g)
+    motion, xi, v = np.empty((B, 4, 4)), np.empty((B, 6)), np.empty((B, 6))
+    pose_kernels.fractional_moves(c(T_c_g), c(T_cd_g), c(gain), motion, xi, v)
+    return motion, xi, v
 
 
 @dataclass
@@ -190,7 +184,10 @@ class PBVSLaw:
 
     def moved(self, state: PBVSState, obs, v, D, cam) -> None:
         # the estimate carried through the commanded motion: next step's prediction
-        state.T_c_g = se3.inv(D) @ state.T_c_g
+        c = kernels.c_array
+        T = np.empty(state.T_c_g.shape)
+        pose_kernels.carry(c(D), c(state.T_c_g), T)
+        state.T_c_g = T
 
     def depth_error(self, state, Z) -> None:
         return None
