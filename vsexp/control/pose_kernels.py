@@ -2,8 +2,8 @@
 
 Per servo step, PBVS refines each episode's pose estimate by Gauss–Newton on the reprojection
 error and converts the remaining motion to twists; in numpy that is dozens of passes over the
-batch and scipy's rotation conversions. Here each episode runs its whole sequence while its
-numbers sit in registers, the episode axis first (B, ...). The arithmetic is that of the numpy
+batch and scipy's rotation conversions. Here each episode runs its whole sequence in one go,
+its few numbers in cache, the episode axis first (B, ...). The arithmetic is that of the numpy
 formulas they replace (`se3.exp`, `se3.log`, `se3.interp`, `se3.rotvec`, `camera.point_jacobian`,
 `solve.pinv_apply`), in a fixed order for every episode, so an episode's result never depends on
 the batch it runs in. They follow the conventions of `vsexp.control.kernels` (signatures,
