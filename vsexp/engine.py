@@ -24,6 +24,7 @@ from vsexp.control import kernels, metric_kernels
 from vsexp.control.law import Law
 from vsexp.control.solve import norm, rowsum
 from vsexp.features.base import Observation
+from vsexp.features.depth import Batch
 from vsexp.metrics import ENGINE_STATUSES, NAMES, fill_values
 from vsexp.targets import transform_plane
 
@@ -41,12 +42,15 @@ class Options:
     """How a batch moves and what it keeps, whatever its law.
 
     motion: "exp" or "delta"; fov: "ignore" or "fail"; record_every: 0 for no history, k to keep
-    every k-th step (and each episode's last).
+    every k-th step (and each episode's last); fused: see below.
     """
 
     motion: str = "exp"
     fov: str = "ignore"
     record_every: int = 0
+    fused: bool = True
+    """Run the law's compiled steps where it offers them (`Law.fused`); False: the generic
+    step always (the tests compare the two)."""
 
 
 @dataclass
@@ -221,6 +225,49 @@ def observe(ep: Episodes, T_w_c: Array, k: int, noisy: bool, with_plane: bool = 
 
 _norm = norm
 
+
+@dataclass
+class Tracks(Batch):
+    """The engine's running numbers per episode (B, ...), compacted with the episodes: the
+    camera pose T (B, 4, 4), the target centroid (B, 3) and its initial depth z0 along the
+    optical axis, and the metrics' accumulators (`vsexp.metrics`): path_length, retreat,
+    min_depth, max_jcond, first_left_image, depth_err; the image path's (`_ImagePath`) and the
+    velocity jitter's (`_Jitter`). A fused stepper (`Law.fused`) updates them in place."""
+
+    T: Array
+    centroid: Array
+    z0: Array
+    path_length: Array
+    retreat: Array
+    min_depth: Array
+    max_jcond: Array
+    first_left_image: NDArray[np.int64]
+    depth_err: Array
+    img_len: Array
+    img_over: Array
+    img_exc: Array
+    jit_t: Array
+    jit_r: Array
+    jit_n: Array
+    jit_v: Array
+    img_uv0: Array | None = None
+    img_uv: Array | None = None
+    img_e0: Array | None = None
+    img_e00: Array | None = None
+    img_u0: Array | None = None
+    img_v0: Array | None = None
+
+    @classmethod
+    def start(cls, ep: Episodes) -> Tracks:
+        B, centroid = ep.size, ep.P_w.mean(axis=1)
+        return cls(T=ep.T0.copy(), centroid=centroid, z0=_depth_along_axis(ep.T0, centroid),
+                   path_length=np.zeros(B), retreat=np.zeros(B), min_depth=np.full(B, np.inf),
+                   max_jcond=np.full(B, np.nan), first_left_image=np.full(B, -1),
+                   depth_err=np.full(B, np.nan), img_len=np.zeros(B), img_over=np.zeros(B),
+                   img_exc=np.zeros(B), jit_t=np.zeros(B), jit_r=np.zeros(B),
+                   jit_n=np.zeros(B), jit_v=np.zeros((B, 6)))
+
+
 def simulate(law: Law, ep: Episodes, options: Options = Options()) -> EngineResult:
     """Run every episode to its end under the control law `law` (`vsexp.control.law`); see the
     module docstring.
@@ -234,104 +281,122 @@ def simulate(law: Law, ep: Episodes, options: Options = Options()) -> EngineResu
         return _simulate(law, ep, options)
 
 
+class _Loop(NamedTuple):
+    """What every step of one batch shares: the law, the options and the batch's flags."""
+
+    law: Law
+    opt: Options
+    noisy: bool
+    limit_speed: bool
+    history: History
+
+
 def _simulate(law: Law, ep: Episodes, opt: Options) -> EngineResult:
     B = ep.size
     ep = replace(ep, cam=ep.cam.batch(B), cam_model=ep.cam_model.batch(B))
-    noisy = bool(np.any(ep.sigma > 0))
-    limit_speed = bool(np.any(np.isfinite(ep.vmax)))
+    loop = _Loop(law, opt, bool(np.any(ep.sigma > 0)), bool(np.any(np.isfinite(ep.vmax))),
+                 History())
     out = {"status": np.zeros(B, dtype=np.int64),
            **{name: np.full(B, fill, dtype=type(fill)) for name, fill in fill_values().items()}}
     pose_out = ep.T0.copy()
-    history = History()
+    # compiled steps where the law offers them: every step after the first (which computes the
+    # exact condition number) when no history is kept
+    offer = getattr(law, "fused", None)
+    stepper = offer(ep, opt) if offer is not None and opt.fused and opt.record_every == 0 \
+        else None
 
-    # the running episodes: their numbers `w`, the engine's accumulators `st` and the law's
-    # state, all indexed afresh only when some episodes finish
-    idx, w = np.arange(B), ep
-    centroid = ep.P_w.mean(axis=1)
-    st: dict[str, Array] = {
-        "T": ep.T0.copy(), "centroid": centroid, "z0": _depth_along_axis(ep.T0, centroid),
-        "path_length": np.zeros(B), "retreat": np.zeros(B), "min_depth": np.full(B, np.inf),
-        "max_jcond": np.full(B, np.nan), "first_left_image": np.full(B, -1),
-        **_ImagePath.start(B), **_Jitter.start(B), "depth_err": np.full(B, np.nan)}
+    # the running episodes: their numbers `w`, the engine's tracks `tr` and the law's state,
+    # all indexed afresh only when some episodes finish
+    idx, w, tr = np.arange(B), ep, Tracks.start(ep)
     state = law.start(ep, lambda T: observe(ep, T, 0, False)[0])
-
-    for k in range(int(ep.niter.max()) + 1):
-        T = st["T"]
-        obs, view = observe(w, T, k, noisy, law.uses_plane, law.uses_image)
-        Z = obs.P_c[..., 2]
-        np.minimum(st["min_depth"], view.zmin, out=st["min_depth"])
-        left = ~view.all_visible
-        st["first_left_image"][left & (st["first_left_image"] < 0)] = k
-        np.maximum(st["retreat"], _depth_along_axis(T, st["centroid"]) - st["z0"],
-                   out=st["retreat"])
-        _ImagePath.step(st, view.uv, w, k)
-
-        # the law's error, and which episodes end before moving
-        enorm = law.error(state, w, obs, k)
-        end = np.where(k >= w.niter, MAX_ITER, RUNNING)
-        end[enorm < w.eterm] = CONVERGED
-        if opt.fov == "fail":
-            end[left] = LEFT
-        end[~np.isfinite(enorm)] = DIVERGED
-        end[view.zmin <= 0] = BEHIND  # (a NaN depth is no evidence: that episode diverged)
-
-        # the commanded velocity, within the speed limit
-        record = opt.record_every > 0 and (k % opt.record_every == 0 or np.any(end))
-        v, singular, jcond = law.command(state, w, obs, exact=record or k == 0)
-        np.fmax(st["max_jcond"], jcond, out=st["max_jcond"])
-        singular |= ~np.isfinite(v).all(axis=1)
-        clipped = None
-        if limit_speed:
-            speed = _norm(v)
-            scale = np.minimum(1.0, w.vmax / np.where(speed > 0, speed, 1.0))
-            v *= scale[:, None]
-            clipped = scale < 1.0
-        end[(end == RUNNING) & singular] = SINGULAR
-        moving = end == RUNNING
-        v[~moving] = 0.0
-        _Jitter.step(st, v, moving)
-
-        # move: the law's own motion, or the exponential (or first-order delta) of v
-        D = law.motion(state, v, moving, clipped) if opt.motion == "exp" else se3.delta(v)
-        if D is None:
-            T_next = np.empty(T.shape)
-            kernels.compose_exp(kernels.c_array(T), kernels.c_array(v), T_next)
+    k, k_end = 0, int(ep.niter.max()) + 1
+    while k < k_end and len(idx):
+        if stepper is not None and k > 0:
+            end, steps, enorm = stepper(k, k_end, w, tr, state, loop.noisy, loop.limit_speed)
+            k = k_end
         else:
-            T_next = T @ D
-        if (depth_err := law.depth_error(state, Z)) is not None:
-            st["depth_err"] = depth_err
-        law.moved(state, obs, v, D, w.cam_model)
-        far = ~(_norm(T_next[:, :3, 3] - st["centroid"]) < w.diverge_limit)
-        end[moving & far] = DIVERGED
-        if record:
-            history.add(idx, k, uv=obs.uv, pose=T_next, vel=v, enorm=enorm, jcond=jcond,
-                        z_true=Z, **law.trace(state, w, Z, T_next))
-        st["path_length"] += _norm(T_next[:, :3, 3] - T[:, :3, 3])
-        st["T"] = T_next
-
+            end, enorm = _step(loop, state, w, tr, idx, k)
+            steps, k = np.full(len(idx), k), k + 1
         done = end != RUNNING
         if np.any(done):
             d = idx[done]
-            out["status"][d], out["steps"][d], out["final_enorm"][d] = end[done], k, enorm[done]
+            out["status"][d], out["steps"][d], out["final_enorm"][d] = end[done], steps[done], \
+                enorm[done]
             for name in ("path_length", "retreat", "min_depth", "max_jcond", "first_left_image",
                          "depth_err"):
-                out[name][d] = st[name][done]
+                out[name][d] = getattr(tr, name)[done]
             out["path_ratio"][d], out["overshoot"][d], out["max_excursion"][d] = \
-                _ImagePath.result(st, done)
-            out["vel_jitter_t"][d], out["vel_jitter_r"][d] = _Jitter.result(st, done)
-            pose_out[d] = T_next[done]
+                _ImagePath.result(tr, done)
+            out["vel_jitter_t"][d], out["vel_jitter_r"][d] = _Jitter.result(tr, done)
+            pose_out[d] = tr.T[done]
             keep = ~done
-            idx, w, state = idx[keep], _subset(w, keep), state.take(keep)
-            st = {name: value[keep] for name, value in st.items()}
-        if len(idx) == 0:
-            break
+            idx, w, state, tr = idx[keep], _subset(w, keep), state.take(keep), tr.take(keep)
 
     # the true, noise-free projection at the final pose (after the last step's motion)
     final_uv = _view(ep.cam, pose_out, ep.P_w)[1].uv
     out["final_err_px"] = np.max(_norm(final_uv - ep.uv_star), axis=-1)
     out["pose_err_t"], out["pose_err_r"] = _pose_error(pose_out, ep.T_w_goal)
     return EngineResult(out.pop("status"), {name: out[name] for name in NAMES}, pose_out,
-                        history.arrays(), ep.T_w_goal, ep.uv_star)
+                        loop.history.arrays(), ep.T_w_goal, ep.uv_star)
+
+
+def _step(loop: _Loop, state, w: Episodes, tr: Tracks, idx: NDArray, k: int
+          ) -> tuple[NDArray, Array]:
+    """The generic step k of the running episodes, in place on `tr` and the law's state:
+    returns each episode's status after it (RUNNING where it goes on) and its error norm."""
+    law, opt = loop.law, loop.opt
+    T = tr.T
+    obs, view = observe(w, T, k, loop.noisy, law.uses_plane, law.uses_image)
+    Z = obs.P_c[..., 2]
+    np.minimum(tr.min_depth, view.zmin, out=tr.min_depth)
+    left = ~view.all_visible
+    tr.first_left_image[left & (tr.first_left_image < 0)] = k
+    np.maximum(tr.retreat, _depth_along_axis(T, tr.centroid) - tr.z0, out=tr.retreat)
+    _ImagePath.step(tr, view.uv, w, k)
+
+    # the law's error, and which episodes end before moving
+    enorm = law.error(state, w, obs, k)
+    end = np.where(k >= w.niter, MAX_ITER, RUNNING)
+    end[enorm < w.eterm] = CONVERGED
+    if opt.fov == "fail":
+        end[left] = LEFT
+    end[~np.isfinite(enorm)] = DIVERGED
+    end[view.zmin <= 0] = BEHIND  # (a NaN depth is no evidence: that episode diverged)
+
+    # the commanded velocity, within the speed limit
+    record = opt.record_every > 0 and (k % opt.record_every == 0 or np.any(end))
+    v, singular, jcond = law.command(state, w, obs, exact=record or k == 0)
+    np.fmax(tr.max_jcond, jcond, out=tr.max_jcond)
+    singular |= ~np.isfinite(v).all(axis=1)
+    clipped = None
+    if loop.limit_speed:
+        speed = _norm(v)
+        scale = np.minimum(1.0, w.vmax / np.where(speed > 0, speed, 1.0))
+        v *= scale[:, None]
+        clipped = scale < 1.0
+    end[(end == RUNNING) & singular] = SINGULAR
+    moving = end == RUNNING
+    v[~moving] = 0.0
+    _Jitter.step(tr, v, moving)
+
+    # move: the law's own motion, or the exponential (or first-order delta) of v
+    D = law.motion(state, v, moving, clipped) if opt.motion == "exp" else se3.delta(v)
+    if D is None:
+        T_next = np.empty(T.shape)
+        kernels.compose_exp(kernels.c_array(T), kernels.c_array(v), T_next)
+    else:
+        T_next = T @ D
+    if (depth_err := law.depth_error(state, Z)) is not None:
+        tr.depth_err = depth_err
+    law.moved(state, obs, v, D, w.cam_model)
+    far = ~(_norm(T_next[:, :3, 3] - tr.centroid) < w.diverge_limit)
+    end[moving & far] = DIVERGED
+    if record:
+        loop.history.add(idx, k, uv=obs.uv, pose=T_next, vel=v, enorm=enorm, jcond=jcond,
+                         z_true=Z, **law.trace(state, w, Z, T_next))
+    tr.path_length += _norm(T_next[:, :3, 3] - T[:, :3, 3])
+    tr.T = T_next
+    return end, enorm
 
 
 class _ImagePath:
@@ -340,36 +405,33 @@ class _ImagePath:
     distance from the principal point (`vsexp.metrics` defines the three metrics; the step is
     `metric_kernels.image_path_step`).
 
-    State keys: img_uv0 and img_uv (first and latest positions), img_len (summed path length),
-    img_e0 and img_e00 (initial pixel error (B, N, 2) and its squared norm), img_pp (principal
-    point), img_over (largest negative projection so far), img_exc (largest excursion so far).
+    Tracks: img_uv0 and img_uv (first and latest positions), img_len (summed path length),
+    img_e0 and img_e00 (initial pixel error (B, N, 2) and its squared norm), img_u0 and img_v0
+    (principal point), img_over (largest negative projection so far), img_exc (largest
+    excursion so far).
     """
 
     @staticmethod
-    def start(B: int) -> dict[str, Array]:
-        return {"img_len": np.zeros(B), "img_over": np.zeros(B), "img_exc": np.zeros(B)}
-
-    @staticmethod
-    def step(st: dict[str, Array], uv: Array, w: Episodes, k: int) -> None:
+    def step(tr: Tracks, uv: Array, w: Episodes, k: int) -> None:
         c = kernels.c_array
         uv = c(uv)
         if k == 0:
             e0 = uv - w.uv_star
-            st["img_uv0"], st["img_uv"], st["img_e0"] = uv, uv, c(e0)
-            st["img_e00"] = _dot(e0.reshape(len(uv), -1), e0.reshape(len(uv), -1))
-            st["img_u0"], st["img_v0"] = c(w.cam.u0), c(w.cam.v0)
-        metric_kernels.image_path_step(uv, st["img_uv"], c(w.uv_star), st["img_e0"],
-                                       st["img_e00"], st["img_u0"], st["img_v0"], st["img_len"],
-                                       st["img_over"], st["img_exc"])
-        st["img_uv"] = uv
+            tr.img_uv0, tr.img_uv, tr.img_e0 = uv, uv, c(e0)
+            tr.img_e00 = _dot(e0.reshape(len(uv), -1), e0.reshape(len(uv), -1))
+            tr.img_u0, tr.img_v0 = c(w.cam.u0), c(w.cam.v0)
+        metric_kernels.image_path_step(uv, tr.img_uv, c(w.uv_star), tr.img_e0, tr.img_e00,
+                                       tr.img_u0, tr.img_v0, tr.img_len, tr.img_over,
+                                       tr.img_exc)
+        tr.img_uv = uv
 
     @staticmethod
-    def result(st: dict[str, Array], rows: NDArray) -> tuple[Array, Array, Array]:
+    def result(tr: Tracks, rows: NDArray) -> tuple[Array, Array, Array]:
         """path_ratio, overshoot and max_excursion of the episodes `rows` selects."""
-        chord = rowsum(np.moveaxis(_norm(st["img_uv"][rows] - st["img_uv0"][rows]), -1, 0))
-        ratio = np.where(chord > 0, st["img_len"][rows] / np.where(chord > 0, chord, 1.0),
+        chord = rowsum(np.moveaxis(_norm(tr.img_uv[rows] - tr.img_uv0[rows]), -1, 0))
+        ratio = np.where(chord > 0, tr.img_len[rows] / np.where(chord > 0, chord, 1.0),
                          np.nan)
-        return ratio, st["img_over"][rows], st["img_exc"][rows]
+        return ratio, tr.img_over[rows], tr.img_exc[rows]
 
 
 class _Jitter:
@@ -378,24 +440,19 @@ class _Jitter:
     `metric_kernels.jitter_step`)."""
 
     @staticmethod
-    def start(B: int) -> dict[str, Array]:
-        return {"jit_t": np.zeros(B), "jit_r": np.zeros(B), "jit_n": np.zeros(B),
-                "jit_v": np.zeros((B, 6))}
+    def step(tr: Tracks, v: Array, moving: NDArray) -> None:
+        metric_kernels.jitter_step(kernels.c_array(v), tr.jit_v,
+                                   np.ascontiguousarray(moving, dtype=bool), tr.jit_n,
+                                   tr.jit_t, tr.jit_r)
 
     @staticmethod
-    def step(st: dict[str, Array], v: Array, moving: NDArray) -> None:
-        metric_kernels.jitter_step(kernels.c_array(v), st["jit_v"],
-                                   np.ascontiguousarray(moving, dtype=bool), st["jit_n"],
-                                   st["jit_t"], st["jit_r"])
-
-    @staticmethod
-    def result(st: dict[str, Array], rows: NDArray) -> tuple[Array, Array]:
+    def result(tr: Tracks, rows: NDArray) -> tuple[Array, Array]:
         """RMS translational and angular jitter of the episodes `rows` selects (NaN for fewer
         than two moving steps)."""
-        n = st["jit_n"][rows] - 1
+        n = tr.jit_n[rows] - 1
         safe = np.where(n > 0, n, 1.0)
-        return (np.where(n > 0, np.sqrt(st["jit_t"][rows] / safe), np.nan),
-                np.where(n > 0, np.sqrt(st["jit_r"][rows] / safe), np.nan))
+        return (np.where(n > 0, np.sqrt(tr.jit_t[rows] / safe), np.nan),
+                np.where(n > 0, np.sqrt(tr.jit_r[rows] / safe), np.nan))
 
 
 def _dot(a: Array, b: Array) -> Array:

@@ -29,6 +29,7 @@ class Current:
     except where a policy combines two pseudo-inverses (second order)."""
 
     name, current, desired = "current", True, False
+    kernel_code = 0  # its code in the fused steps (`control.fused.CURRENT`, ...)
 
     def velocity(self, L, L_star, pinv_star, e):
         return pinv_apply(self.used(L, L_star), e)
@@ -41,6 +42,7 @@ class Desired(Current):
     """J = L(s*, Z*): fixed at the goal for the whole episode."""
 
     name, current, desired = "desired", False, True
+    kernel_code = 1
 
     def used(self, L, L_star):
         return L_star
@@ -50,6 +52,7 @@ class Mean(Current):
     """J = (L + L*) / 2 (Malis 2004)."""
 
     name, current, desired = "mean", True, True
+    kernel_code = 2
 
     def used(self, L, L_star):
         return 0.5 * (L + L_star)
@@ -60,6 +63,7 @@ class SecondOrder(Current):
     (the desired pseudo-inverse is fixed for the episode)."""
 
     name, current, desired = "second_order", True, True
+    kernel_code = 3
 
     def velocity(self, L, L_star, pinv_star, e):
         v, ratio = pinv_apply(L, e)
@@ -121,6 +125,13 @@ class IBVSLaw:
             jcond = condition_number(self.policy.used(L, state.L_star))
             singular |= jcond > ep.cond_limit
         return v, singular, jcond
+
+    def fused(self, ep, options):
+        """The compiled steps its features offer for its policy and depth source
+        (`vsexp.control.fused`), or None: the engine's generic step."""
+        kernel = self.features.fused()
+        return None if kernel is None else kernel.stepper(self.features, self.policy,
+                                                          self.depth, ep, options)
 
     def motion(self, state, v, moving, clipped) -> None:
         return None

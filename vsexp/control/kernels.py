@@ -210,29 +210,37 @@ def products(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
     return out
 
 
+@numba.njit(**_OPTS)
+def view_one(T_w_c, P_w, fpix, u0, v0, width, height, P_c, uv):
+    """One episode of `view_points`: points P_w (N, 3) from the camera at T_w_c (4, 4) into
+    P_c (N, 3) and uv (N, 2); returns (the smallest depth, whether every point is visible).
+    The fused steps (`vsexp.control.fused`) call it too."""
+    zmin, visible = np.inf, True  # a NaN depth makes zmin NaN (as numpy's min would)
+    for n in range(P_w.shape[0]):
+        d0 = P_w[n, 0] - T_w_c[0, 3]
+        d1 = P_w[n, 1] - T_w_c[1, 3]
+        d2 = P_w[n, 2] - T_w_c[2, 3]
+        for j in range(3):  # (X - t) @ R
+            P_c[n, j] = d0 * T_w_c[0, j] + d1 * T_w_c[1, j] + d2 * T_w_c[2, j]
+        Z = P_c[n, 2]
+        u = P_c[n, 0] / Z * fpix + u0
+        v = P_c[n, 1] / Z * fpix + v0
+        uv[n, 0], uv[n, 1] = u, v
+        visible &= Z > 0 and u >= 0 and u <= width and v >= 0 and v <= height
+        if not zmin <= Z and zmin == zmin:
+            zmin = Z
+    return zmin, visible
+
+
 @_compile(numba.void(_A3, _A3, _A1, _A1, _A1, _A1, _A1, _A3, _A3, _A1, numba.boolean[::1]))
 def view_points(T_w_c, P_w, fpix, u0, v0, width, height, P_c, uv, zmin, all_visible):
     """Points P_w (B, N, 3) seen from camera poses T_w_c (B, 4, 4) through each episode's
     pinhole camera: P_c (B, N, 3) in the camera frame, pixels uv (B, N, 2), and per episode the
     smallest depth and whether every point is visible (in front of the camera and inside
     [0, W] × [0, H]). The arithmetic of `CentralCamera.project`."""
-    B, N, _ = P_w.shape
-    for b in range(B):  # a NaN depth makes zmin NaN (as numpy's min would)
-        zmin[b] = np.inf
-        all_visible[b] = True
-        for n in range(N):
-            d0 = P_w[b, n, 0] - T_w_c[b, 0, 3]
-            d1 = P_w[b, n, 1] - T_w_c[b, 1, 3]
-            d2 = P_w[b, n, 2] - T_w_c[b, 2, 3]
-            for j in range(3):  # (X - t) @ R
-                P_c[b, n, j] = d0 * T_w_c[b, 0, j] + d1 * T_w_c[b, 1, j] + d2 * T_w_c[b, 2, j]
-            Z = P_c[b, n, 2]
-            u = P_c[b, n, 0] / Z * fpix[b] + u0[b]
-            v = P_c[b, n, 1] / Z * fpix[b] + v0[b]
-            uv[b, n, 0], uv[b, n, 1] = u, v
-            all_visible[b] &= Z > 0 and u >= 0 and u <= width[b] and v >= 0 and v <= height[b]
-            if not zmin[b] <= Z and zmin[b] == zmin[b]:
-                zmin[b] = Z
+    for b in range(P_w.shape[0]):
+        zmin[b], all_visible[b] = view_one(T_w_c[b], P_w[b], fpix[b], u0[b], v0[b], width[b],
+                                           height[b], P_c[b], uv[b])
 
 
 @_compile(numba.void(_A3, _A2, _A1, _A1, _A1, numba.float64[:, :, :, ::1]))
@@ -253,34 +261,39 @@ def point_jacobian(uv, inv_z, fpix, u0, v0, out):
             out[5, n, 0, b], out[5, n, 1, b] = v, -u
 
 
+@numba.njit(**_OPTS)
+def compose_exp_one(T, twist, out, D):
+    """One episode of `compose_exp`: out (4, 4) = T @ exp(twist); D (3, 4) is scratch. The
+    fused steps (`vsexp.control.fused`) call it too."""
+    vx, vy, vz, wx, wy, wz = twist[0], twist[1], twist[2], twist[3], twist[4], twist[5]
+    xx, yy, zz = wx * wx, wy * wy, wz * wz
+    th = np.sqrt(xx + yy + zz)
+    if th < SMALL_ANGLE:
+        t2 = th * th
+        a, c1, c2 = 1 - t2 / 6, 0.5 - t2 / 24, 1 / 6 - t2 / 120
+    else:
+        s, co, t2 = np.sin(th), np.cos(th), th * th
+        a, c1, c2 = s / th, (1.0 - co) / t2, (th - s) / (t2 * th)
+    xy, xz, yz = c1 * wx * wy, c1 * wx * wz, c1 * wy * wz
+    ax, ay, az = a * wx, a * wy, a * wz
+    px, py, pz = wy * vz - wz * vy, wz * vx - wx * vz, wx * vy - wy * vx
+    qx, qy, qz = wy * pz - wz * py, wz * px - wx * pz, wx * py - wy * px
+    D[0, 0], D[0, 1], D[0, 2] = 1.0 - c1 * (yy + zz), xy - az, xz + ay
+    D[1, 0], D[1, 1], D[1, 2] = xy + az, 1.0 - c1 * (xx + zz), yz - ax
+    D[2, 0], D[2, 1], D[2, 2] = xz - ay, yz + ax, 1.0 - c1 * (xx + yy)
+    D[0, 3], D[1, 3], D[2, 3] = vx + c1 * px + c2 * qx, vy + c1 * py + c2 * qy, \
+        vz + c1 * pz + c2 * qz
+    for i in range(3):
+        for j in range(4):
+            out[i, j] = T[i, 0] * D[0, j] + T[i, 1] * D[1, j] + T[i, 2] * D[2, j]
+        out[i, 3] += T[i, 3]
+    out[3, 0], out[3, 1], out[3, 2], out[3, 3] = 0.0, 0.0, 0.0, 1.0
+
+
 @_compile(numba.void(_A3, _A2, _A3))
 def compose_exp(T, twist, out):
     """out = T @ exp(twist) per episode: T (B, 4, 4), twist (B, 6) = (v, ω); the formulas of
     `se3.exp` (Rodrigues, and the left Jacobian applied to v) fused with the product."""
-    B = T.shape[0]
     D = np.empty((3, 4))
-    for b in range(B):
-        vx, vy, vz, wx, wy, wz = twist[b, 0], twist[b, 1], twist[b, 2], twist[b, 3], \
-            twist[b, 4], twist[b, 5]
-        xx, yy, zz = wx * wx, wy * wy, wz * wz
-        th = np.sqrt(xx + yy + zz)
-        if th < SMALL_ANGLE:
-            t2 = th * th
-            a, c1, c2 = 1 - t2 / 6, 0.5 - t2 / 24, 1 / 6 - t2 / 120
-        else:
-            s, co, t2 = np.sin(th), np.cos(th), th * th
-            a, c1, c2 = s / th, (1.0 - co) / t2, (th - s) / (t2 * th)
-        xy, xz, yz = c1 * wx * wy, c1 * wx * wz, c1 * wy * wz
-        ax, ay, az = a * wx, a * wy, a * wz
-        px, py, pz = wy * vz - wz * vy, wz * vx - wx * vz, wx * vy - wy * vx
-        qx, qy, qz = wy * pz - wz * py, wz * px - wx * pz, wx * py - wy * px
-        D[0, 0], D[0, 1], D[0, 2] = 1.0 - c1 * (yy + zz), xy - az, xz + ay
-        D[1, 0], D[1, 1], D[1, 2] = xy + az, 1.0 - c1 * (xx + zz), yz - ax
-        D[2, 0], D[2, 1], D[2, 2] = xz - ay, yz + ax, 1.0 - c1 * (xx + yy)
-        D[0, 3], D[1, 3], D[2, 3] = vx + c1 * px + c2 * qx, vy + c1 * py + c2 * qy, \
-            vz + c1 * pz + c2 * qz
-        for i in range(3):
-            for j in range(4):
-                out[b, i, j] = T[b, i, 0] * D[0, j] + T[b, i, 1] * D[1, j] + T[b, i, 2] * D[2, j]
-            out[b, i, 3] += T[b, i, 3]
-        out[b, 3, 0], out[b, 3, 1], out[b, 3, 2], out[b, 3, 3] = 0.0, 0.0, 0.0, 1.0
+    for b in range(T.shape[0]):
+        compose_exp_one(T[b], twist[b], out[b], D)

@@ -29,6 +29,20 @@ def _max_nan(current, x):
     return x if x > current else current
 
 
+@numba.njit(nogil=True, boundscheck=False, error_model="numpy")
+def image_path_one(uv, uv_prev, uv_star, e0, e00, u0, v0, length, over, excursion):
+    """One episode of `image_path_step` on its own arrays (N, 2) and numbers: returns the new
+    (length, over, excursion). The fused steps (`vsexp.control.fused`) call it too."""
+    step, dot, far = 0.0, 0.0, 0.0
+    for i in range(uv.shape[0]):
+        du, dv = uv[i, 0] - uv_prev[i, 0], uv[i, 1] - uv_prev[i, 1]
+        step += math.sqrt(du * du + dv * dv)
+        dot += (uv[i, 0] - uv_star[i, 0]) * e0[i, 0] + (uv[i, 1] - uv_star[i, 1]) * e0[i, 1]
+        pu, pv = uv[i, 0] - u0, uv[i, 1] - v0
+        far = _max_nan(far, pu * pu + pv * pv)  # squared: sqrt is monotone, taken once
+    return length + step, _max_nan(over, -dot / e00), _max_nan(excursion, math.sqrt(far))
+
+
 @_compile(numba.void(_A3, _A3, _A3, _A3, _A1, _A1, _A1, _A1, _A1, _A1))
 def image_path_step(uv, uv_prev, uv_star, e0, e00, u0, v0, length, over, excursion):
     """One step of the image-path accumulators, in place, per episode b.
@@ -39,19 +53,28 @@ def image_path_step(uv, uv_prev, uv_star, e0, e00, u0, v0, length, over, excursi
     image path length Σ_i |uv_i - uv_prev_i| to `length`, raises `over` to -<e, e0> / e00 and
     `excursion` to max_i |uv_i - (u0, v0)|.
     """
-    B, N = uv.shape[0], uv.shape[1]
-    for b in range(B):
-        step, dot, far = 0.0, 0.0, 0.0
-        for i in range(N):
-            du, dv = uv[b, i, 0] - uv_prev[b, i, 0], uv[b, i, 1] - uv_prev[b, i, 1]
-            step += math.sqrt(du * du + dv * dv)
-            dot += (uv[b, i, 0] - uv_star[b, i, 0]) * e0[b, i, 0] + \
-                (uv[b, i, 1] - uv_star[b, i, 1]) * e0[b, i, 1]
-            pu, pv = uv[b, i, 0] - u0[b], uv[b, i, 1] - v0[b]
-            far = _max_nan(far, pu * pu + pv * pv)  # squared: sqrt is monotone, taken once
-        length[b] += step
-        over[b] = _max_nan(over[b], -dot / e00[b])
-        excursion[b] = _max_nan(excursion[b], math.sqrt(far))
+    for b in range(uv.shape[0]):
+        length[b], over[b], excursion[b] = image_path_one(
+            uv[b], uv_prev[b], uv_star[b], e0[b], e00[b], u0[b], v0[b], length[b], over[b],
+            excursion[b])
+
+
+@numba.njit(nogil=True, boundscheck=False, error_model="numpy")
+def jitter_one(v, v_prev, moves, sum_t, sum_r):
+    """One moving step of one episode of `jitter_step`: v, v_prev (6,); returns the new
+    (moves, sum_t, sum_r) and keeps v in v_prev. The fused steps call it too."""
+    if moves > 0:
+        t, r = 0.0, 0.0
+        for j in range(3):
+            d = v[j] - v_prev[j]
+            t += d * d
+            d = v[j + 3] - v_prev[j + 3]
+            r += d * d
+        sum_t += t
+        sum_r += r
+    for j in range(6):
+        v_prev[j] = v[j]
+    return moves + 1.0, sum_t, sum_r
 
 
 @_compile(numba.void(_A2, _A2, numba.boolean[::1], _A1, _A1, _A1))
@@ -59,18 +82,7 @@ def jitter_step(v, v_prev, moving, moves, sum_t, sum_r):
     """One step of the velocity-jitter sums, in place: for each moving episode b after its first
     move, adds |Δv|² of the translation (v[:3]) to sum_t and of the rotation (v[3:]) to sum_r;
     counts the move in `moves` and keeps v as v_prev."""
-    B = v.shape[0]
-    for b in range(B):
+    for b in range(v.shape[0]):
         if moving[b]:
-            if moves[b] > 0:
-                t, r = 0.0, 0.0
-                for j in range(3):
-                    d = v[b, j] - v_prev[b, j]
-                    t += d * d
-                    d = v[b, j + 3] - v_prev[b, j + 3]
-                    r += d * d
-                sum_t[b] += t
-                sum_r[b] += r
-            moves[b] += 1.0
-            for j in range(6):
-                v_prev[b, j] = v[b, j]
+            moves[b], sum_t[b], sum_r[b] = jitter_one(v[b], v_prev[b], moves[b], sum_t[b],
+                                                      sum_r[b])

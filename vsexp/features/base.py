@@ -98,6 +98,12 @@ class Stack:
         parts = zip(self.features, self._split(s), depth, strict=True)
         return np.concatenate([f.interaction(si, d, cam) for f, si, d in parts], axis=-2)
 
+    def fused(self) -> Any:
+        """The compiled steps its one feature offers (its `fused()`, `vsexp.control.fused`),
+        or None: several features, or a feature without them."""
+        offer = getattr(self.features[0], "fused", None) if len(self.features) == 1 else None
+        return None if offer is None else offer()
+
     def error(self, s_star: Array, s: Array) -> Array:
         if len(self.features) == 1:
             return self.features[0].error(s_star, s)

@@ -62,6 +62,15 @@ class PointFeature:
     def error(self, s_star: Array, s: Array) -> Array:
         return s_star - s
 
+    def fused(self):
+        """Its compiled IBVS steps (`vsexp.control.fused.POINT_STEPS`): for pixels of every
+        target point; None (the generic step) in normalised units or for a subset."""
+        if self.normalized or not isinstance(self.index, slice):
+            return None
+        from vsexp.control.fused import POINT_STEPS  # (see the module docstring)
+
+        return POINT_STEPS
+
 
 @dataclass
 class EstimateState(Batch):
