@@ -231,8 +231,9 @@ class Tracks(Batch):
     """The engine's running numbers per episode (B, ...), compacted with the episodes: the
     camera pose T (B, 4, 4), the target centroid (B, 3) and its initial depth z0 along the
     optical axis, and the metrics' accumulators (`vsexp.metrics`): path_length, retreat,
-    min_depth, max_jcond, first_left_image, depth_err; the image path's (`_ImagePath`) and the
-    velocity jitter's (`_Jitter`). A fused stepper (`Law.fused`) updates them in place."""
+    min_depth, max_jcond, first_left_image, depth_err; the image path's (`image`, see
+    `_ImagePath`) and the velocity jitter's (`jitter`, see `_Jitter`). A fused stepper
+    (`Law.fused`) updates them in place."""
 
     T: Array
     centroid: Array
@@ -243,19 +244,8 @@ class Tracks(Batch):
     max_jcond: Array
     first_left_image: NDArray[np.int64]
     depth_err: Array
-    img_len: Array
-    img_over: Array
-    img_exc: Array
-    jit_t: Array
-    jit_r: Array
-    jit_n: Array
-    jit_v: Array
-    img_uv0: Array | None = None
-    img_uv: Array | None = None
-    img_e0: Array | None = None
-    img_e00: Array | None = None
-    img_u0: Array | None = None
-    img_v0: Array | None = None
+    image: ImageTracks
+    jitter: JitterTracks
 
     @classmethod
     def start(cls, ep: Episodes) -> Tracks:
@@ -263,9 +253,8 @@ class Tracks(Batch):
         return cls(T=ep.T0.copy(), centroid=centroid, z0=_depth_along_axis(ep.T0, centroid),
                    path_length=np.zeros(B), retreat=np.zeros(B), min_depth=np.full(B, np.inf),
                    max_jcond=np.full(B, np.nan), first_left_image=np.full(B, -1),
-                   depth_err=np.full(B, np.nan), img_len=np.zeros(B), img_over=np.zeros(B),
-                   img_exc=np.zeros(B), jit_t=np.zeros(B), jit_r=np.zeros(B),
-                   jit_n=np.zeros(B), jit_v=np.zeros((B, 6)))
+                   depth_err=np.full(B, np.nan), image=_ImagePath.start(B),
+                   jitter=_Jitter.start(B))
 
 
 def simulate(law: Law, ep: Episodes, options: Options = Options()) -> EngineResult:
@@ -326,8 +315,8 @@ def _simulate(law: Law, ep: Episodes, opt: Options) -> EngineResult:
                          "depth_err"):
                 out[name][d] = getattr(tr, name)[done]
             out["path_ratio"][d], out["overshoot"][d], out["max_excursion"][d] = \
-                _ImagePath.result(tr, done)
-            out["vel_jitter_t"][d], out["vel_jitter_r"][d] = _Jitter.result(tr, done)
+                _ImagePath.result(tr.image, done)
+            out["vel_jitter_t"][d], out["vel_jitter_r"][d] = _Jitter.result(tr.jitter, done)
             pose_out[d] = tr.T[done]
             keep = ~done
             idx, w, state, tr = idx[keep], _subset(w, keep), state.take(keep), tr.take(keep)
@@ -352,7 +341,7 @@ def _step(loop: _Loop, state, w: Episodes, tr: Tracks, idx: NDArray, k: int
     left = ~view.all_visible
     tr.first_left_image[left & (tr.first_left_image < 0)] = k
     np.maximum(tr.retreat, _depth_along_axis(T, tr.centroid) - tr.z0, out=tr.retreat)
-    _ImagePath.step(tr, view.uv, w, k)
+    _ImagePath.step(tr.image, view.uv, w, k)
 
     # the law's error, and which episodes end before moving
     enorm = law.error(state, w, obs, k)
@@ -377,7 +366,7 @@ def _step(loop: _Loop, state, w: Episodes, tr: Tracks, idx: NDArray, k: int
     end[(end == RUNNING) & singular] = SINGULAR
     moving = end == RUNNING
     v[~moving] = 0.0
-    _Jitter.step(tr, v, moving)
+    _Jitter.step(tr.jitter, v, moving)
 
     # move: the law's own motion, or the exponential (or first-order delta) of v
     D = law.motion(state, v, moving, clipped) if opt.motion == "exp" else se3.delta(v)
@@ -399,39 +388,67 @@ def _step(loop: _Loop, state, w: Episodes, tr: Tracks, idx: NDArray, k: int
     return end, enorm
 
 
+@dataclass
+class ImageTracks(Batch):
+    """The image path's accumulators (B, ...): uv0 and uv, the first and latest positions
+    (N, 2); length, the summed path length; e0 and e00, the initial pixel error (N, 2) and its
+    squared norm; u0 and v0, the principal point; over, the largest negative projection so far;
+    exc, the largest excursion so far (the first-step fields are set at step 0)."""
+
+    length: Array
+    over: Array
+    exc: Array
+    uv0: Array | None = None
+    uv: Array | None = None
+    e0: Array | None = None
+    e00: Array | None = None
+    u0: Array | None = None
+    v0: Array | None = None
+
+
+@dataclass
+class JitterTracks(Batch):
+    """The velocity jitter's sums (B,) of squared changes, translational and angular, the
+    moves counted, and the previous velocity v_prev (B, 6)."""
+
+    sum_t: Array
+    sum_r: Array
+    moves: Array
+    v_prev: Array
+
+
 class _ImagePath:
     """Running accumulators over the target points' true, noise-free image positions uv (B, N, 2)
     at the start of every step: their path length, their error's overshoot and their largest
     distance from the principal point (`vsexp.metrics` defines the three metrics; the step is
     `metric_kernels.image_path_step`).
 
-    Tracks: img_uv0 and img_uv (first and latest positions), img_len (summed path length),
-    img_e0 and img_e00 (initial pixel error (B, N, 2) and its squared norm), img_u0 and img_v0
-    (principal point), img_over (largest negative projection so far), img_exc (largest
-    excursion so far).
+    The state is an `ImageTracks`.
     """
 
     @staticmethod
-    def step(tr: Tracks, uv: Array, w: Episodes, k: int) -> None:
+    def start(B: int) -> ImageTracks:
+        return ImageTracks(np.zeros(B), np.zeros(B), np.zeros(B))
+
+    @staticmethod
+    def step(st: ImageTracks, uv: Array, w: Episodes, k: int) -> None:
         c = kernels.c_array
         uv = c(uv)
         if k == 0:
             e0 = uv - w.uv_star
-            tr.img_uv0, tr.img_uv, tr.img_e0 = uv, uv, c(e0)
-            tr.img_e00 = _dot(e0.reshape(len(uv), -1), e0.reshape(len(uv), -1))
-            tr.img_u0, tr.img_v0 = c(w.cam.u0), c(w.cam.v0)
-        metric_kernels.image_path_step(uv, tr.img_uv, c(w.uv_star), tr.img_e0, tr.img_e00,
-                                       tr.img_u0, tr.img_v0, tr.img_len, tr.img_over,
-                                       tr.img_exc)
-        tr.img_uv = uv
+            st.uv0, st.uv, st.e0 = uv, uv, c(e0)
+            st.e00 = _dot(e0.reshape(len(uv), -1), e0.reshape(len(uv), -1))
+            st.u0, st.v0 = c(w.cam.u0), c(w.cam.v0)
+        metric_kernels.image_path_step(uv, st.uv, c(w.uv_star), st.e0, st.e00, st.u0, st.v0,
+                                       st.length, st.over, st.exc)
+        st.uv = uv
 
     @staticmethod
-    def result(tr: Tracks, rows: NDArray) -> tuple[Array, Array, Array]:
+    def result(st: ImageTracks, rows: NDArray) -> tuple[Array, Array, Array]:
         """path_ratio, overshoot and max_excursion of the episodes `rows` selects."""
-        chord = rowsum(np.moveaxis(_norm(tr.img_uv[rows] - tr.img_uv0[rows]), -1, 0))
-        ratio = np.where(chord > 0, tr.img_len[rows] / np.where(chord > 0, chord, 1.0),
-                         np.nan)
-        return ratio, tr.img_over[rows], tr.img_exc[rows]
+        chord = rowsum(np.moveaxis(_norm(st.uv[rows] - st.uv0[rows]), -1, 0))
+        ratio = np.where(chord > 0, st.length[rows] / np.where(chord > 0, chord, 1.0), np.nan)
+        return ratio, st.over[rows], st.exc[rows]
 
 
 class _Jitter:
@@ -440,19 +457,23 @@ class _Jitter:
     `metric_kernels.jitter_step`)."""
 
     @staticmethod
-    def step(tr: Tracks, v: Array, moving: NDArray) -> None:
-        metric_kernels.jitter_step(kernels.c_array(v), tr.jit_v,
-                                   np.ascontiguousarray(moving, dtype=bool), tr.jit_n,
-                                   tr.jit_t, tr.jit_r)
+    def start(B: int) -> JitterTracks:
+        return JitterTracks(np.zeros(B), np.zeros(B), np.zeros(B), np.zeros((B, 6)))
 
     @staticmethod
-    def result(tr: Tracks, rows: NDArray) -> tuple[Array, Array]:
+    def step(st: JitterTracks, v: Array, moving: NDArray) -> None:
+        metric_kernels.jitter_step(kernels.c_array(v), st.v_prev,
+                                   np.ascontiguousarray(moving, dtype=bool), st.moves, st.sum_t,
+                                   st.sum_r)
+
+    @staticmethod
+    def result(st: JitterTracks, rows: NDArray) -> tuple[Array, Array]:
         """RMS translational and angular jitter of the episodes `rows` selects (NaN for fewer
         than two moving steps)."""
-        n = tr.jit_n[rows] - 1
+        n = st.moves[rows] - 1
         safe = np.where(n > 0, n, 1.0)
-        return (np.where(n > 0, np.sqrt(tr.jit_t[rows] / safe), np.nan),
-                np.where(n > 0, np.sqrt(tr.jit_r[rows] / safe), np.nan))
+        return (np.where(n > 0, np.sqrt(st.sum_t[rows] / safe), np.nan),
+                np.where(n > 0, np.sqrt(st.sum_r[rows] / safe), np.nan))
 
 
 def _dot(a: Array, b: Array) -> Array:

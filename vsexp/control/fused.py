@@ -222,7 +222,7 @@ def point_ibvs_steps(k0, k1, policy, depth, noisy, limit_speed, fov_fail, delta,
     initial squared pixel error; inv_z_fixed (B, N): a constant depth's 1/Z; L_star (B, 2N, 6),
     pinv_star (B, 6, 2N): the desired Jacobian and pseudo-inverse; inv_z, uv_prev, v_prev: the
     estimator's state; img_uv (B, N, 2), jit_v (B, 6) and the (B,) accumulators of
-    `engine.Tracks`. Out: each episode's status (RUNNING if
+    `engine.Tracks` (its `image` and `jitter` parts). Out: each episode's status (RUNNING if
     it runs past k1), the step it ended at and its error norm there.
     """
     B, N = P_w.shape[0], P_w.shape[1]
@@ -368,7 +368,7 @@ class PointSteps:
                          model.u0, model.v0], axis=1)
         num = np.concatenate([np.stack([ep.vmax, ep.eterm, ep.sigma, ep.cond_limit ** -2,
                                         ep.diverge_limit], axis=1), tracks.centroid,
-                              np.stack([tracks.z0, tracks.img_e00], axis=1)], axis=1)
+                              np.stack([tracks.z0, tracks.image.e00], axis=1)], axis=1)
         dummy2, dummy3 = np.zeros((1, 1)), np.zeros((1, 1, 1))
         fixed = c(self.features.depth_constant(ep.depth)[0]) if self.depth == CONSTANT \
             else dummy2
@@ -376,10 +376,12 @@ class PointSteps:
         if est is not None:
             est.inv_z, est.uv_prev, est.v_prev = own(est.inv_z), own(est.uv_prev), \
                 own(est.v_prev)
-        t = tracks
-        for name in ("T", "path_length", "retreat", "min_depth", "img_len", "img_over",
-                     "img_exc", "img_uv", "jit_v", "jit_t", "jit_r", "jit_n", "depth_err"):
-            setattr(t, name, own(getattr(t, name)))
+        t, im, jt = tracks, tracks.image, tracks.jitter
+        for part, names in ((t, ("T", "path_length", "retreat", "min_depth", "depth_err")),
+                            (im, ("length", "over", "exc", "uv")),
+                            (jt, ("v_prev", "sum_t", "sum_r", "moves"))):
+            for name in names:
+                setattr(part, name, own(getattr(part, name)))
         t.first_left_image = np.array(t.first_left_image, dtype=np.int64, order="C")
         end, step, enorm = np.empty(B, dtype=np.int64), np.empty(B, dtype=np.int64), \
             np.empty(B)
@@ -391,9 +393,9 @@ class PointSteps:
             dummy3 if state.L_star is None else c(state.L_star),
             dummy3 if state.pinv_star is None else c(state.pinv_star),
             dummy2 if est is None else est.inv_z, dummy3 if est is None else est.uv_prev,
-            dummy2 if est is None else est.v_prev, t.img_uv, c(t.img_e0),
-            t.path_length, t.retreat, t.min_depth, t.first_left_image, t.img_len, t.img_over,
-            t.img_exc, t.jit_v, t.jit_t, t.jit_r, t.jit_n, t.depth_err, end, step, enorm)
+            dummy2 if est is None else est.v_prev, im.uv, c(im.e0),
+            t.path_length, t.retreat, t.min_depth, t.first_left_image, im.length, im.over,
+            im.exc, jt.v_prev, jt.sum_t, jt.sum_r, jt.moves, t.depth_err, end, step, enorm)
         return end, step, enorm
 
 
