@@ -8,6 +8,11 @@ statuses, and compacts: episodes that finish leave the working set (their final 
 written out), so the cost of a step follows the episodes still running. The loop never names a
 law or a feature type; nothing branches on one episode's values, and no failure raises: it ends
 that episode with a status.
+
+Where the law offers compiled steps (`Law.fused`: point IBVS, through its feature) and no
+history is kept, every step after the first runs there instead, each episode to its end in one
+compiled call: the same step, fused while the episode's numbers are in cache (equal to the
+generic step to rounding, `tests/test_fused.py`; `Options.fused = False` keeps the generic).
 """
 
 from __future__ import annotations

@@ -284,15 +284,12 @@ def point_ibvs_steps(k0, k1, policy, depth, noisy, limit_speed, fov_fail, delta,
                     iz[n] = 1.0 / P_c[n, 2] if depth == TRUE else \
                         inv_z_fixed[b, n] if depth == CONSTANT else inv_z[b, n]
                 _point_rows(s, iz, mf, mu, mv, J)
-            if policy == DESIRED:
-                M[:, :] = L_star[b]
-            elif policy == MEAN:
+            if policy == MEAN:
                 for q in range(m):
                     for j in range(6):
                         M[q, j] = 0.5 * (J[q, j] + L_star[b, q, j])
-            else:
-                M[:, :] = J
-            ratio = _solve_normal(M, e, G, v)
+            ratio = _solve_normal(L_star[b] if policy == DESIRED else M if policy == MEAN
+                                  else J, e, G, v)
             if policy == SECOND_ORDER:
                 for i in range(6):
                     o = 0.0

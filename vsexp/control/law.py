@@ -17,6 +17,13 @@ Each step the engine calls, in order:
   summary and the history keep of the law's beliefs (its features `s`, depths `z_est`, pose
   estimate `pose_est`).
 
+Optionally, `fused(ep, options) -> stepper | None`: compiled steps for these episodes (see
+`vsexp.control.fused`), which the engine runs instead of its generic step where it may (no
+history kept, after step 0): stepper(k0, k1, ep, tracks, state, noisy, limit_speed) runs steps
+k0 .. k1-1 of every episode to its end, in place on the engine's `Tracks` and the law's state,
+and returns each episode's status, last step and error norm. None, or no such method: the
+generic step, always.
+
 `start(ep, look)` gives the law's state, a `Batch` of per-episode arrays that the engine
 compacts when episodes finish (`state.take(keep)`); look(T) is the noise-free `Observation`
 at camera poses T (B, 4, 4). `uses_plane` and `uses_image` say what the observation must hold.
