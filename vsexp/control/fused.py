@@ -11,7 +11,8 @@ It enters through the feature seam: `PointFeature.fused()` offers `POINT_STEPS`;
 (`control.ibvs.IBVSLaw.fused`) asks it for a stepper for its Jacobian policy and depth source,
 and the engine runs the steps it may hand over (summary-only recording, after step 0) through
 that stepper, without naming a law or a feature. Policies and depth sources the kernel does
-not know get None, and so the generic step.
+not know get None, and so the generic step. `control.ibvs` imports this module, so a worker
+forked from a process that imported the law starts with the kernel loaded.
 
 Twins, pinned by `tests/test_fused.py` (the fused path against the generic one in the same
 run): the projection, the pose update and the metric accumulators are the very functions the

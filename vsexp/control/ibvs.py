@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from vsexp.control import kernels
+from vsexp.control import fused, kernels
 from vsexp.control.solve import condition_number, norm, pinv, pinv_apply
 from vsexp.features.base import Observation, Stack
 from vsexp.features.depth import Batch
@@ -29,7 +29,7 @@ class Current:
     except where a policy combines two pseudo-inverses (second order)."""
 
     name, current, desired = "current", True, False
-    kernel_code = 0  # its code in the fused steps (`control.fused.CURRENT`, ...)
+    kernel_code = fused.CURRENT  # its code in the fused steps
 
     def velocity(self, L, L_star, pinv_star, e):
         return pinv_apply(self.used(L, L_star), e)
@@ -42,7 +42,7 @@ class Desired(Current):
     """J = L(s*, Z*): fixed at the goal for the whole episode."""
 
     name, current, desired = "desired", False, True
-    kernel_code = 1
+    kernel_code = fused.DESIRED
 
     def used(self, L, L_star):
         return L_star
@@ -52,7 +52,7 @@ class Mean(Current):
     """J = (L + L*) / 2 (Malis 2004)."""
 
     name, current, desired = "mean", True, True
-    kernel_code = 2
+    kernel_code = fused.MEAN
 
     def used(self, L, L_star):
         return 0.5 * (L + L_star)
@@ -63,7 +63,7 @@ class SecondOrder(Current):
     (the desired pseudo-inverse is fixed for the episode)."""
 
     name, current, desired = "second_order", True, True
-    kernel_code = 3
+    kernel_code = fused.SECOND_ORDER
 
     def velocity(self, L, L_star, pinv_star, e):
         v, ratio = pinv_apply(L, e)
