@@ -62,6 +62,15 @@ class PointFeature:
     def error(self, s_star: Array, s: Array) -> Array:
         return s_star - s
 
+    def fused(self) -> str | None:
+        """The name of the compiled IBVS steps that serve it (`control.fused.KERNELS`; the
+        control layer holds them, since they fuse the law with the feature): "points" for
+        pixels of every target point; None (the generic step) in normalised units or for a
+        subset."""
+        if self.normalized or not isinstance(self.index, slice):
+            return None
+        return "points"
+
 
 @dataclass
 class EstimateState(Batch):
