@@ -13,7 +13,7 @@ __version__ = "0.1.0"
 # Bump when a change alters the numbers the engine produces for a given spec, or changes a
 # setting's default (spec hashes leave defaults out): stored results with another engine
 # version are not mixed with new ones.
-ENGINE_VERSION = "4"
+ENGINE_VERSION = "5"
 # 3: PBVS carries its pose estimate through each step's motion (any gain in (0, 1] converges);
 #    photometric noise on grey levels; per-episode target planes; final_err_px at the final pose;
 #    max_jcond of the matrix the law inverts (the mean one for jacobian = "mean"); a PnP refit
@@ -21,6 +21,11 @@ ENGINE_VERSION = "4"
 # 4: new metrics (path_ratio, overshoot, vel_jitter_t/r, max_excursion, depth_err); the others
 #    are bit-identical to version 3's, but a version-3 store lacks these columns, so a resume
 #    must not mix its parts with new ones.
+# 5: compiled steps: point IBVS runs its steps after the first in one compiled loop per
+#    episode (control/fused.py) and PBVS refines and moves its estimate in compiled kernels
+#    (control/pose_kernels.py). Statuses and steps are unchanged; with pixel noise, delta
+#    motion or PBVS, values agree with version 4 to rounding (tests/test_fused.py,
+#    tests/test_pbvs_kernels.py state the tolerances), so the two are not mixed.
 
 _LAZY = {
     "CentralCamera": "vsexp.geometry.camera",
