@@ -23,9 +23,10 @@ ENGINE_VERSION = "5"
 #    must not mix its parts with new ones.
 # 5: compiled steps: point IBVS runs its steps after the first in one compiled loop per
 #    episode (control/fused.py) and PBVS refines and moves its estimate in compiled kernels
-#    (control/pose_kernels.py). Statuses and steps are unchanged; with pixel noise, delta
-#    motion or PBVS, values agree with version 4 to rounding (tests/test_fused.py,
-#    tests/test_pbvs_kernels.py state the tolerances), so the two are not mixed.
+#    (control/pose_kernels.py). With pixel noise, delta motion or PBVS, values agree with
+#    version 4 to rounding (tests/test_fused.py, tests/test_pbvs_kernels.py state the
+#    tolerances), not bit for bit, so the two are not mixed; a PBVS episode re-solved by PnP
+#    under very large noise (30 px and more) can take another path.
 
 _LAZY = {
     "CentralCamera": "vsexp.geometry.camera",
