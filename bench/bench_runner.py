@@ -1,19 +1,28 @@
-"""Runner benchmark: what running a sweep through `vsexp run` costs on top of the engine itself.
+"""Runner benchmark: `vsexp run` against the engine alone, each a whole process, in one run.
 
-A 10,000-episode point-IBVS sweep (random starts around the chapter's, 4 points, true depth, 200
-steps each since eterm = 0, summary only) is run, all in this one invocation:
+The sweep: N point-IBVS episodes from random starts around the chapter's (4 points, true depth,
+eterm = 0 so every episode takes exactly 200 steps), summary only. Four kinds of process, each
+timed from its start to its exit (Python, imports, loading, the episodes, everything):
 
-1. by the engine alone: `batch.run_chunk` on the same episodes in the same 1024-episode chunks, in
-   one plain process, timing only the engine calls;
-2. by the engine alone in two plain processes at once, each on half the chunks: the most any
-   two-worker runner could reach on this machine;
-3. end to end through the CLI (`python -m vsexp.cli run ... --force --quiet`, a fresh process:
-   start-up, planning, worker pool, Parquet parts, manifest, [expect]) on 1 and on 2 workers.
+- engine, 1 process: a plain Python process that loads the experiment, builds its episodes
+  batch by batch through the sweep's columns and the same assembly the workers use
+  (`sweep.expansion(exp).chunk`, `assembly.assemble`) and calls `engine.simulate` on each batch
+  of ENGINE_BATCH episodes: no plan, no pool, no store;
+- engine, 2 processes: two such processes at once, one on each half of the episodes (the
+  machine's own two-process speed-up, p1 / p2);
+- `vsexp run` on 1 worker and on 2 workers (`python -m vsexp.cli run ... --force --quiet`:
+  planning, the advice, the pool, the Parquet parts, the manifest), default chunk size.
 
-It prints throughput in episode-steps per second and the ratios; the machine is shared, so only
-ratios measured in the same run mean anything: the four kinds run in interleaved rounds and the
-best of each is kept. Usage: `python bench/bench_runner.py [--episodes N] [--repeats R]`; the
-folder `bench/out/` holds the experiment file and the results.
+Targets (issue 13): 1 worker within 10 % of the engine's whole process (c1 / p1 at most 1.10);
+2 workers reach at least 90 % of the machine's two-process speed-up, i.e. the runner's speed-up
+over the engine's one process, p1 / c2, is at least 0.9 x p1 / p2 (ratio p2 / c2 >= 0.90).
+
+The machine is shared, so only ratios measured in the same run mean anything: the kinds run in
+interleaved rounds and the best of each is kept. The issue's sweep is 100,000 episodes x 200
+steps (`--episodes 100000`, the default); every kind's time grows linearly with N, while the
+fixed start-ups (imports, the pool) do not, so a smaller N is a harder test of the runner.
+Usage: `python bench/bench_runner.py [--episodes N] [--repeats R]`; `bench/out/` holds the
+experiment file and the results.
 """
 
 from __future__ import annotations
@@ -28,8 +37,10 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
-CHUNK = 1024
 NITER = 200
+ENGINE_BATCH = 8192
+"""Episodes per engine call in the plain engine process: where the engine's cost per
+episode-step has flattened (README, Performance)."""
 
 EXPERIMENT = """\
 name = "bench_runner"
@@ -53,47 +64,58 @@ def _env() -> dict[str, str]:
     return env
 
 
-def engine_part(path: Path, part: int, parts: int) -> None:
-    """Child mode: run chunks part, part + parts, ... through the engine; print engine seconds."""
-    from vsexp.batch import run_chunk
-    from vsexp.spec import load_experiment
-    from vsexp.sweep import episode_params, expand
+ENGINE_PROCESS = """\
+import sys, time
+t0 = time.perf_counter()
+import numpy as np
+from vsexp.assembly import assemble
+from vsexp.engine import simulate
+from vsexp.params import defaults
+from vsexp.spec import load_experiment
+from vsexp.sweep import expansion
 
-    exp = load_experiment(path)
-    table = expand(exp)
-    records = table.to_dict("records")
-    seeds = [int(s) for s in table["seed"]]
-    starts = list(range(0, len(records), CHUNK))[part::parts]
-    chunks = [([episode_params(exp, r) for r in records[s:s + CHUNK]], seeds[s:s + CHUNK])
-              for s in starts]
-    steps = 0
+path, part, parts, batch = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
+t1 = time.perf_counter()
+exp = load_experiment(path)
+ex = expansion(exp)
+n = len(ex)
+lo, hi = n * part // parts, n * (part + 1) // parts
+steps, engine = 0, 0.0
+for start in range(lo, hi, batch):
+    chunk = ex.chunk(np.arange(start, min(hi, start + batch)))
+    table = chunk.table()
+    for key, value in defaults().items():
+        if key not in table:
+            table[key] = [value] * len(table)
+    a = assemble(table, chunk.seeds())
+    t = time.perf_counter()
+    steps += int(simulate(a.law, a.episodes, a.options).steps.sum())
+    engine += time.perf_counter() - t
+print(f"{t1 - t0:.6f} {engine:.6f} {steps}")
+"""
+
+
+def engine_alone(path: Path, parts: int) -> tuple[float, float, float, int]:
+    """`parts` plain engine processes at once, each on its share of the episodes: the wall
+    seconds from their start to the last one's exit, the slowest one's imports and engine
+    seconds, and the episode-steps."""
     t0 = time.perf_counter()
-    for params, sd in chunks:
-        steps += int(run_chunk(params, sd).runs["steps"].sum())
-    print(f"{time.perf_counter() - t0:.6f} {steps}")
-
-
-def engine_alone(path: Path, parts: int) -> tuple[float, float, int]:
-    """`parts` plain engine processes at once: the engine seconds (the slowest process), the wall
-    seconds from their start to their exit (Python, imports, loading the experiment, building
-    the episodes and the engine: what running the engine without vsexp run costs), and the
-    episode-steps."""
-    t0 = time.perf_counter()
-    procs = [subprocess.Popen([sys.executable, __file__, "--engine-part", f"{i}/{parts}",
-                               str(path)], stdout=subprocess.PIPE, text=True, env=_env())
-             for i in range(parts)]
+    procs = [subprocess.Popen([sys.executable, "-c", ENGINE_PROCESS, str(path), str(i),
+                               str(parts), str(ENGINE_BATCH)], stdout=subprocess.PIPE,
+                              text=True, env=_env()) for i in range(parts)]
     outs = [p.communicate()[0].split() for p in procs]
     wall = time.perf_counter() - t0
     if any(p.returncode for p in procs):
         raise SystemExit("an engine process failed")
-    return max(float(o[0]) for o in outs), wall, sum(int(o[1]) for o in outs)
+    return (wall, max(float(o[0]) for o in outs), max(float(o[1]) for o in outs),
+            sum(int(o[2]) for o in outs))
 
 
-def through_cli(path: Path, results: Path, workers: int) -> tuple[float, float]:
-    """Wall seconds of one fresh `vsexp run` process, from its start to its exit, and the sum of
-    its chunks' seconds inside the workers (engine plus the worker's own table building)."""
+def through_cli(path: Path, results: Path, workers: int) -> tuple[float, dict]:
+    """Wall seconds of one fresh `vsexp run` process, from its start to its exit, and its
+    manifest."""
     cmd = [sys.executable, "-m", "vsexp.cli", "run", str(path), "--results", str(results),
-           "--workers", str(workers), "--chunk-size", str(CHUNK), "--force", "--quiet"]
+           "--workers", str(workers), "--force", "--quiet"]
     # output to a file, not a pipe: the time is the command's, until its process exits (the
     # fork server winding down after it would hold a pipe open a little longer)
     with open(path.parent / "cli.log", "w+") as log:
@@ -103,8 +125,7 @@ def through_cli(path: Path, results: Path, workers: int) -> tuple[float, float]:
         log.seek(0)
         if done.returncode:
             raise SystemExit(f"vsexp run failed:\n{log.read()}")
-    manifest = json.loads((results / "bench_runner" / "manifest.json").read_text())
-    return seconds, sum(c["seconds"] for c in manifest["chunks"].values())
+    return seconds, json.loads((results / "bench_runner" / "manifest.json").read_text())
 
 
 def stored_steps(results: Path) -> int:
@@ -115,66 +136,67 @@ def stored_steps(results: Path) -> int:
     return int(runs["steps"].sum())
 
 
-def main() -> None:
+def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--episodes", type=int, default=10_000)
-    ap.add_argument("--repeats", type=int, default=3, help="best of R for every measurement")
-    ap.add_argument("--engine-part", default=None, help=argparse.SUPPRESS)
-    ap.add_argument("experiment", nargs="?", help=argparse.SUPPRESS)
+    ap.add_argument("--episodes", type=int, default=100_000)
+    ap.add_argument("--repeats", type=int, default=2, help="best of R for every measurement")
     args = ap.parse_args()
-    if args.engine_part:
-        part, parts = (int(x) for x in args.engine_part.split("/"))
-        engine_part(Path(args.experiment), part, parts)
-        return
 
     out = HERE / "out"
     out.mkdir(exist_ok=True)
     path = out / "bench_runner.toml"
     path.write_text(EXPERIMENT.format(episodes=args.episodes, niter=NITER))
     results = out / "results"
-    samples: dict[str, list[float]] = {"engine1": [], "engine2": [], "cli1": [], "cli2": [],
-                                       "process1": [], "process2": []}
-    in_workers: list[float] = []
+    kinds = ("p1", "p2", "c1", "c2")
+    samples: dict[str, list[float]] = {k: [] for k in kinds}
+    detail: dict[str, list[tuple[float, ...]]] = {"p1": [], "c1": [], "c2": []}
     steps = 0
     for _ in range(args.repeats):  # interleaved rounds: a burst of load hits every kind alike
         for parts in (1, 2):
-            seconds, wall, steps = engine_alone(path, parts)
-            samples[f"engine{parts}"].append(seconds)
-            samples[f"process{parts}"].append(wall)
-            wall, chunks = through_cli(path, results, parts)
-            samples[f"cli{parts}"].append(wall)
+            wall, imports, engine, steps = engine_alone(path, parts)
+            samples[f"p{parts}"].append(wall)
             if parts == 1:
-                in_workers.append(chunks)
-    assert stored_steps(results) == steps, "the CLI stored other results than the engine ran"
+                detail["p1"].append((wall, imports, engine))
+            wall, manifest = through_cli(path, results, parts)
+            samples[f"c{parts}"].append(wall)
+            chunks = manifest["chunks"].values()
+            detail[f"c{parts}"].append((wall, sum(c.get("seconds", 0) for c in chunks),
+                                        max(c.get("peak_mib", 0) or 0 for c in chunks),
+                                        len(manifest["chunks"])))
+    if stored_steps(results) != steps:
+        raise SystemExit("the CLI stored other results than the engine ran")
     best = {k: min(v) for k, v in samples.items()}
     spread = max(max(v) / min(v) for v in samples.values())
+    p1, p2, c1, c2 = (best[k] for k in kinds)
+    machine, runner = p1 / p2, p1 / c2
+    rows = [
+        ("vsexp run, 1 worker (s)", c1, p1, c1 / p1, "<= 1.10", c1 / p1 <= 1.10),
+        ("2-process speed-up: vsexp run, 2 workers", runner, machine, runner / machine,
+         ">= 0.90", runner / machine >= 0.90),
+        ("vsexp run, 2 workers (s)", c2, p2, c2 / p2, "", None),
+        ("2 workers / 1 worker (runner's own scaling)", c1 / c2, machine, c1 / c2 / machine,
+         "", None),
+    ]
+    print(f"runner benchmark: {args.episodes:,} point-IBVS episodes x {NITER} steps "
+          f"({steps:,} episode-steps), summary only; best of {args.repeats} (slowest/fastest "
+          f"of a kind up to {spread:.2f}x), {os.cpu_count()} CPUs; baselines: the engine alone "
+          f"as whole processes (batches of {ENGINE_BATCH})")
+    print(f"| {'measure':<42} | {'value':>8} | {'baseline':>8} | {'ratio':>6} | {'target':>7} "
+          "| met |")
+    print(f"| {'-' * 42} | {'-' * 8}: | {'-' * 8}: | {'-' * 6}: | {'-' * 7} | --- |")
+    for name, value, base, ratio, target, met in rows:
+        print(f"| {name:<42} | {value:>8.2f} | {base:>8.2f} | {ratio:>6.3f} | {target:>7} | "
+              f"{'' if met is None else 'yes' if met else 'NO':<3} |")
+    wall, imports, engine = min(detail["p1"])
+    print(f"engine process, 1: {wall:.2f} s = {imports:.2f} s imports + {engine:.2f} s in "
+          f"simulate + {wall - imports - engine:.2f} s loading and building the episodes; "
+          f"{steps / engine / 1e6:.3f} M episode-steps/s in simulate")
+    for k, label in (("c1", "1 worker"), ("c2", "2 workers")):
+        wall, inside, peak, n = min(detail[k])
+        print(f"vsexp run, {label}: {wall:.2f} s, {n} chunks, {inside:.2f} s inside the workers' "
+              f"chunks, peak worker memory {peak:.0f} MiB")
+    return 0 if all(r[-1] for r in rows if r[-1] is not None) else 1
 
-    e1, e2, c1, c2 = best["engine1"], best["engine2"], best["cli1"], best["cli2"]
-    p1, p2 = best["process1"], best["process2"]
-    rate = steps / 1e6
-    print(f"runner benchmark: {args.episodes} point-IBVS episodes, {steps:,} episode-steps, "
-          f"chunks of {CHUNK}, best of {args.repeats} (slowest/fastest of a kind up to "
-          f"{spread:.2f}x), {os.cpu_count()} CPUs")
-    print(f"  engine alone, 1 process      {e1:7.2f} s  {rate / e1:6.3f} M episode-steps/s; the "
-          f"whole process {p1:.2f} s (its start-up: {p1 - e1:.2f} s)")
-    print(f"  engine alone, 2 processes    {e2:7.2f} s  {rate / e2:6.3f} M episode-steps/s  "
-          f"(machine's 2-process speed-up {e1 / e2:.2f}x); whole processes {p2:.2f} s")
-    w1 = min(in_workers)
-    print(f"  vsexp run, 1 worker          {c1:7.2f} s  {rate / c1:6.3f} M episode-steps/s")
-    print(f"    runner cost: {c1 / e1 - 1:+.1%} of engine time, {c1 / p1 - 1:+.1%} of the "
-          f"engine's whole process")
-    print(f"    inside the worker {w1:.2f} s ({w1 / e1 - 1:+.1%} of engine time); the rest, "
-          f"{c1 - w1:.2f} s, is start-up (Python, imports, loading and expanding the sweep, "
-          "the worker's start), storing and shutdown")
-    print(f"  vsexp run, 2 workers         {c2:7.2f} s  {rate / c2:6.3f} M episode-steps/s")
-    print(f"    runner cost: {c2 / e2 - 1:+.1%} of 2-process engine time, {c2 / p2 - 1:+.1%} of "
-          "the engine's whole processes")
-    print(f"  2 workers / 1 worker         {c1 / c2:7.2f}x throughput (target >= 1.7; the "
-          f"machine's ceiling here {e1 / e2:.2f}x, {p1 / p2:.2f}x for whole processes)")
-    for label, base1, base2 in (("engine time", e1, e2), ("whole engine processes", p1, p2)):
-        print(f"  target runner cost < 15% of {label}: 1 worker "
-              f"{'met' if c1 / base1 - 1 < 0.15 else 'MISSED'}, 2 workers "
-              f"{'met' if c2 / base2 - 1 < 0.15 else 'MISSED'}")
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -24,17 +24,31 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-from scipy.stats import chi
 
 from vsexp import targets
-from vsexp.camera import CentralCamera, to_camera
 from vsexp.params import DEFAULT_ETERM
-from vsexp.poses import parse_pose, parse_poses
+from vsexp.poses import parse_pose
 from vsexp.spec import Experiment, n_target_points
-from vsexp.sweep import episode_params
+from vsexp.sweep import episode_params, expansion
 
 FLOOR_QUANTILE = 0.05  # eterm below σ·chi.ppf(FLOOR_QUANTILE, m): a step at the goal rarely stops
 SAFE_QUANTILE = 0.95  # the eterm suggested instead: a step at the goal stops with 95 % chance
+
+
+def _chi_cdf(x: np.ndarray, m: int) -> np.ndarray:
+    """scipy.stats.chi.cdf(x, m): P(chi_m < x), the regularised lower incomplete gamma
+    P(m/2, x²/2). From scipy.special, which a run's parent imports in milliseconds, where
+    scipy.stats takes seconds."""
+    from scipy.special import gammainc
+
+    return gammainc(m / 2, np.square(x) / 2)
+
+
+def _chi_ppf(q: float, m: int) -> float:
+    """scipy.stats.chi.ppf(q, m): the q quantile of chi_m, sqrt(2 P⁻¹(m/2, q))."""
+    from scipy.special import gammaincinv
+
+    return float(np.sqrt(2 * gammaincinv(m / 2, q)))
 
 
 BATCH = 1 << 16
@@ -62,10 +76,20 @@ def _numbers(exp: Experiment, table: pd.DataFrame, where: np.ndarray, key: str,
 
 
 def _poses(exp: Experiment, table: pd.DataFrame, where: np.ndarray, key: str) -> np.ndarray:
-    """Per-episode pose matrices (len(where), 4, 4) of a pose key."""
-    if key in exp.sweep.swept_keys():
-        return parse_poses(table[key].iloc[where].tolist(), key=key)
+    """Per-episode pose matrices (len(where), 4, 4) of a pose key: swept poses (listed, drawn
+    at random or built of their swept parts) from the sweep's own numbers (`Expansion.matrices`,
+    each distinct value composed once), never from a pose's text."""
+    if key in exp.sweep.columns():
+        return expansion(exp).matrices(key, _positions(table)[where])
     return np.broadcast_to(parse_pose(exp.base[key], key=key), (len(where), 4, 4))
+
+
+def _positions(table: pd.DataFrame) -> np.ndarray:
+    """Each row's position in the experiment's episode table: a plan's `episode_index`, or, for
+    the whole table (`sweep.expand`, which has none), the row numbers."""
+    if "episode_index" in table:
+        return table["episode_index"].to_numpy()
+    return np.arange(len(table))
 
 
 def _column(exp: Experiment, table: pd.DataFrame, key: str) -> np.ndarray:
@@ -84,7 +108,7 @@ def stop_probability(sigma: np.ndarray, eterm: np.ndarray, m: int,
     """At the goal, with pixel noise sigma (B,) on m coordinates: the probability that one
     measurement's error norm sigma*chi_m falls below eterm (B,), and that one of the niter + 1
     measurements an episode makes (steps 0 to niter) does, if it sat at the goal throughout."""
-    p_step = chi.cdf(eterm / sigma, m)
+    p_step = _chi_cdf(eterm / sigma, m)
     return p_step, -np.expm1((np.asarray(niter) + 1) * np.log1p(-p_step))
 
 
@@ -99,7 +123,7 @@ def noise_floor(exp: Experiment, table: pd.DataFrame) -> list[str]:
         eterm = _numbers(exp, table, where, "controller.eterm", DEFAULT_ETERM["ibvs"])
         niter = _numbers(exp, table, where, "controller.niter")
         # eterm = 0 is a deliberate fixed niter: nothing to warn about
-        low = (sigma > 0) & (eterm > 0) & (eterm < sigma * chi.ppf(FLOOR_QUANTILE, m))
+        low = (sigma > 0) & (eterm > 0) & (eterm < sigma * _chi_ppf(FLOOR_QUANTILE, m))
         if not low.any():
             continue
         affected += int(low.sum())
@@ -108,14 +132,14 @@ def noise_floor(exp: Experiment, table: pd.DataFrame) -> list[str]:
         i = int(np.argmin(p_stop))
         if worst is None or p_stop[i] < worst[-1]:
             worst = (sigma[i], m, eterm[i], int(niter[i]), p_step[i], p_stop[i])
-        suggest = max(suggest, float(np.max(sigma)) * chi.ppf(SAFE_QUANTILE, m))
+        suggest = max(suggest, float(np.max(sigma)) * _chi_ppf(SAFE_QUANTILE, m))
     if worst is None:
         return []
     sigma, m, eterm, niter, p_step, p_stop = worst
     return [f"controller.eterm is below the noise floor in {_count(affected, len(table))}: at "
             "the goal the measured error norm is sigma*chi_m over m = 2N noisy pixel coordinates"
             f" (mean about sigma*sqrt(m)); e.g. noise.sigma = {sigma:g} px, m = {m}: its 5% "
-            f"quantile, {sigma * chi.ppf(FLOOR_QUANTILE, m):.3g} px, is above eterm = {eterm:g} "
+            f"quantile, {sigma * _chi_ppf(FLOOR_QUANTILE, m):.3g} px, is above eterm = {eterm:g} "
             f"px, so a step at the goal stops with probability {p_step:.2g}, and an episode "
             f"within its {niter} steps with at most {p_stop:.2g}: its stopping step and final "
             f"error are set by the noise. Raise controller.eterm to {suggest:.3g} px "
@@ -132,15 +156,24 @@ def _goal_points(exp: Experiment, table: pd.DataFrame, params: dict[str, Any],
                                params["target.points"], _poses(exp, table, where, "target.pose"))
 
 
-def _camera(exp: Experiment, table: pd.DataFrame, where: np.ndarray) -> CentralCamera:
-    """The true cameras (batched) of some episodes."""
-    def num(key: str, fallback: Any = np.nan) -> np.ndarray:
-        return _numbers(exp, table, where, key, fallback)
+def visible_at_start(exp: Experiment, table: pd.DataFrame, where: np.ndarray,
+                     P_c: np.ndarray) -> np.ndarray:
+    """Whether each point (len(where), N) in the camera frame projects into the image of the
+    episode's true camera: Z > 0 and 0 <= u <= W, 0 <= v <= H, with u = f/rho * X/Z + u0 (an
+    unset principal point the image centre), as `camera.CentralCamera.project_camera` tests it
+    (`tests/test_advice.py` checks they agree). Written out here so that planning never imports
+    the engine's compiled kernels, which the camera module loads."""
+    def num(key: str) -> np.ndarray:
+        return _numbers(exp, table, where, key)[:, None]
 
     w, h = num("camera.width"), num("camera.height")
     u0, v0 = num("camera.u0"), num("camera.v0")
-    return CentralCamera(num("camera.f"), num("camera.rho"), (w, h),
-                         (np.where(np.isnan(u0), w / 2, u0), np.where(np.isnan(v0), h / 2, v0)))
+    u0, v0 = np.where(np.isnan(u0), w / 2, u0), np.where(np.isnan(v0), h / 2, v0)
+    fpix = num("camera.f") / num("camera.rho")
+    Z = P_c[..., 2]
+    u = P_c[..., 0] / Z * fpix + u0
+    v = P_c[..., 1] / Z * fpix + v0
+    return (Z > 0) & (u >= 0) & (u <= w) & (v >= 0) & (v <= h)
 
 
 def start_view(exp: Experiment, table: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
@@ -149,11 +182,12 @@ def start_view(exp: Experiment, table: pd.DataFrame) -> tuple[np.ndarray, np.nda
     own test of step 0: Z > 0 and 0 <= u <= W, 0 <= v <= H."""
     outside, behind = np.zeros(len(table), bool), np.zeros(len(table), bool)
     for params, where in _groups(exp, table):
-        P_c = to_camera(_poses(exp, table, where, "initial.pose"),
-                        _goal_points(exp, table, params, where))
+        T_w_c = _poses(exp, table, where, "initial.pose")
+        P_w = _goal_points(exp, table, params, where)
+        P_c = (P_w - T_w_c[..., None, :3, 3]) @ T_w_c[..., :3, :3]  # camera.to_camera
         behind[where] = ~(P_c[..., 2] > 0).all(axis=1)
         with np.errstate(divide="ignore", invalid="ignore"):  # points at Z = 0: counted behind
-            visible = _camera(exp, table, where).project_camera(P_c)[1]
+            visible = visible_at_start(exp, table, where, P_c)
         outside[where] = ~visible.all(axis=1) & ~behind[where]
     return outside, behind
 
@@ -163,8 +197,6 @@ def _episode_id(exp: Experiment, table: pd.DataFrame, row: int) -> str:
     table makes ids a chunk at a time)."""
     if "episode_id" in table:
         return str(table["episode_id"].iloc[row])
-    from vsexp.sweep import expansion
-
     return str(expansion(exp).ids(table["episode_index"].to_numpy()[[row]])[0])
 
 

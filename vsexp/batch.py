@@ -64,14 +64,77 @@ def _table(episodes: pd.DataFrame | list[dict[str, Any]]) -> pd.DataFrame:
     return table
 
 
+class _ReadRow(dict):
+    """One row as a dict that notes which keys are read (`_structures`)."""
+
+    def __init__(self, row: dict) -> None:
+        super().__init__(row)
+        self.read: set[str] = set()
+
+    def __getitem__(self, key: str) -> Any:
+        self.read.add(key)
+        return super().__getitem__(key)
+
+    def get(self, key: str, default: Any = None) -> Any:
+        self.read.add(key)
+        return super().get(key, default)
+
+
+def _hashable(v: Any) -> Any:
+    """A cell as a dict key that tells values apart as `_structure` may (arrays by content)."""
+    if isinstance(v, np.ndarray):
+        return ("array", v.dtype.str, v.shape, v.tobytes())
+    if isinstance(v, list | tuple | dict):
+        return ("repr", repr(v))
+    if isinstance(v, float) and v != v:
+        return ("nan",)
+    return v
+
+
+def _cell_codes(column: pd.Series) -> np.ndarray:
+    """A code per row (B,), equal where the cells are equal: numbers at numpy speed, a column
+    filling one object into every row (a constant, a default) without looking at each cell."""
+    if column.dtype != object:  # numbers, or pandas' own strings
+        return pd.factorize(column, use_na_sentinel=False)[0]
+    values = column.to_numpy()
+    first = values[0]
+    if all(v is first for v in values):
+        return np.zeros(len(values), dtype=np.int64)
+    seen: dict[Any, int] = {}
+    return np.array([seen.setdefault(_hashable(v), len(seen)) for v in values], dtype=np.int64)
+
+
+def _structures(table: pd.DataFrame) -> dict[tuple, list[int]]:
+    """Row positions of each distinct `_structure` (in order of first appearance, rows in table
+    order), calling `_structure` once per distinct combination of the cells it reads, not once
+    per row: the keys it reads are noted, and rows are told apart by those cells alone until
+    no call reads a key more."""
+    code = np.zeros(len(table), dtype=np.int64)
+    keys: list[str] = []
+    while True:
+        _, first, inverse = np.unique(code, return_index=True, return_inverse=True)
+        inverse = inverse.reshape(-1)
+        read: set[str] = set()
+        found: dict[tuple, list[int]] = {}
+        for c in np.argsort(first, kind="stable"):  # combinations in order of first row
+            row = _ReadRow(table.iloc[[int(first[c])]].to_dict("records")[0])
+            found.setdefault(_structure(row), []).append(int(c))
+            read |= row.read
+        new = sorted(read.difference(keys))
+        if not new:
+            break
+        for k in new:
+            keys.append(k)
+            code = pd.factorize(code * (len(table) + 1) + _cell_codes(table[k]))[0]
+    return {s: np.flatnonzero(np.isin(inverse, cs)).tolist() for s, cs in found.items()}
+
+
 def run_chunk(episodes: pd.DataFrame | list[dict[str, Any]], seeds: Sequence[int]
               ) -> ChunkResult:
     """Simulate a chunk of episodes; see the module docstring."""
     table = _table(episodes)
     seeds = np.asarray(seeds, dtype=np.uint64)
-    groups: dict[tuple, list[int]] = {}
-    for i, e in enumerate(table.to_dict("records")):
-        groups.setdefault(_structure(e), []).append(i)
+    groups = _structures(table)
     runs, order, traces = [], [], []
     for members in groups.values():
         r, t = _run_structure(table.iloc[members].reset_index(drop=True), seeds[members])

@@ -15,6 +15,8 @@ the engine prints no traceback there.
 from __future__ import annotations
 
 import contextlib
+import gc
+import itertools
 import multiprocessing as mp
 import os
 import signal
@@ -43,6 +45,9 @@ def _worker_main(conn: Connection, fn: Callable[[Any], Any]) -> None:
     """Run tasks from `conn` until told to stop or the parent goes away."""
     # Ctrl-C reaches the whole process group; the parent decides what to stop.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # what the fork server imported lives as long as the worker: the collector need not walk
+    # it (a full collection of those objects cost the first chunk about half a second)
+    gc.freeze()
     parent = os.getppid()
     while True:
         try:
@@ -186,51 +191,52 @@ class SupervisedPool:
             limit: Callable[[Any], float | None] | None = None) -> Iterator[tuple[Any, Any]]:
         """Yield (key, result) for every (key, payload) of `tasks` as each finishes, in any order.
 
-        `tasks` is consumed lazily, one task each time a worker is free. A task whose worker dies,
-        or is still busy `limit(key)` seconds after the task was sent (None: no limit), yields a
-        `TaskFailed` result; the worker is killed if need be and replaced, and the rest go on.
+        `tasks` is consumed lazily: one task is made ahead, while the workers compute, and a
+        worker that finishes is given it before its result is yielded (and stored by the
+        caller), so no worker waits for the parent. A task whose worker dies, or is still busy
+        `limit(key)` seconds after the task was sent (None: no limit), yields a `TaskFailed`
+        result; the worker is killed if need be and replaced, and the rest go on.
         """
         pending = iter(tasks)
-        exhausted = False
+        ahead: list[tuple[Any, Any]] = []  # the next task, made before a worker asks for it
         busy: dict[Connection, _Worker] = {}
 
+        def make_ahead() -> None:
+            if not ahead:
+                ahead.extend(itertools.islice(pending, 1))
+
         def feed(w: _Worker) -> None:
-            nonlocal exhausted
-            if exhausted:
-                return
-            try:
-                key, payload = next(pending)
-            except StopIteration:
-                exhausted = True
-                return
-            busy[w.conn] = w
-            w.give(key, payload, limit(key) if limit is not None else None)
+            make_ahead()
+            if ahead:
+                key, payload = ahead.pop()
+                busy[w.conn] = w
+                w.give(key, payload, limit(key) if limit is not None else None)
 
         for w in self._workers:
             feed(w)
+        make_ahead()
         while busy:
             sentinels = {w.proc.sentinel: w for w in busy.values()}
             first = min(w.deadline for w in busy.values())
             ready = wait([*busy, *sentinels],
                          None if first == float("inf") else max(0.0, first - time.monotonic()))
-            done: list[_Worker] = []
+            finished: list[tuple[_Worker, Any, Any]] = []
             for obj in ready:
                 w = busy.get(obj) if isinstance(obj, Connection) else sentinels.get(obj)
-                if w is None or w in done:
+                if w is None or any(w is f[0] for f in finished):
                     continue
                 try:
                     if w.conn.poll():
                         _, result = w.conn.recv()
-                        done.append(w)
-                        yield w.key, result
+                        finished.append((w, w.key, result))
                         continue
                 except (EOFError, OSError):
                     pass
                 w.proc.join(timeout=5)
-                done.append(w)
-                yield w.key, TaskFailed(_describe_exit(w.proc.exitcode))
+                finished.append((w, w.key, TaskFailed(_describe_exit(w.proc.exitcode))))
             now = time.monotonic()
-            for w in [w for w in busy.values() if w.deadline <= now and w not in done]:
+            for w in [w for w in busy.values() if w.deadline <= now
+                      and not any(w is f[0] for f in finished)]:
                 try:
                     if w.conn.poll():  # it answered just in time: the next wait picks it up
                         continue
@@ -238,15 +244,18 @@ class SupervisedPool:
                     continue
                 w.proc.kill()  # SIGKILL ends a stopped process too
                 w.proc.join()
-                done.append(w)
-                yield w.key, TaskFailed(f"worker timed out after {_seconds(w.limit)} s")
-            for w in done:
+                finished.append((w, w.key, TaskFailed(f"worker timed out after "
+                                                      f"{_seconds(w.limit)} s")))
+            for w, _, _ in finished:
                 del busy[w.conn]
                 if not w.proc.is_alive():
                     w.conn.close()
                     i = self._workers.index(w)
                     w = self._workers[i] = _Worker(self._ctx, self._fn)
                 feed(w)
+            for _, key, result in finished:
+                yield key, result
+            make_ahead()
 
     def close(self) -> None:
         for w in self._workers:

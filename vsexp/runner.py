@@ -37,7 +37,22 @@ from vsexp import store as st
 from vsexp.errors import VsexpError
 from vsexp.progress import Progress
 
-DEFAULT_CHUNK_SIZE = 1024
+MAX_CHUNK_SIZE = 8192
+"""The default chunk's most episodes: where the engine's cost per episode-step has flattened
+(README, Performance), so the chunk's fixed costs (its tables, the engine's per-step Python)
+are spread over many episodes."""
+MIN_CHUNK_SIZE = 256
+"""The default chunk's fewest episodes (unless memory needs fewer): a small sweep is one chunk."""
+CHUNKS_MULTIPLE = 4
+"""A default layout cuts the sweep into a multiple of this many chunks of nearly equal size, so
+1, 2 or 4 workers finish together (the layout may not depend on the number of workers)."""
+CHUNK_MEMORY_BYTES = 64 * 2**20
+"""What the default chunk's arrays may take (`chunk_bytes_per_episode`); the worker holds a few
+copies of them (the engine's arrays, the long-form traces, Arrow, the pickle sent back), so
+this keeps a worker's peak well under 1 GiB however large the sweep."""
+ENGINE_VALUES_PER_FEATURE = 40
+"""Arrays of one value per feature and episode the engine holds at once (features, errors, the
+interaction matrix's six columns and its products): a rough allowance."""
 DEFAULT_MAX_TRACE_GB = 50.0  # a plan whose traces could exceed this is refused (--max-trace-gb)
 KEY_COLUMNS = ("episode_id", "episode_index", "seed", "group")
 
@@ -84,6 +99,9 @@ class Plan:
     conflict: str | None
     stored: set[str] = field(default_factory=set)
     failed: set[str] = field(default_factory=set)
+    step_bounds: dict[str, tuple[int, float]] = field(default_factory=dict)
+    """Per group: (its most steps, a bound on one episode-step's seconds); `default_chunk_timeout`
+    fills it, once per group rather than once per chunk."""
 
     @property
     def groups(self) -> int:
@@ -134,6 +152,8 @@ class ChunkOutput:
     detail: str | None = None
     warnings: list[str] = field(default_factory=list)
     """numpy's warnings while the engine ran, one line each, once per distinct text."""
+    peak_mib: float | None = None
+    """The worker process's peak resident memory so far (MiB; None where not known)."""
 
 
 @dataclass
@@ -193,10 +213,11 @@ def make_plan(exp: Any, results: str | Path = "results", chunk_size: int | None 
     store = st.Store(results, exp.name)
     manifest = store.read_manifest()
     stored_layout = (manifest or {}).get("layout", {})
+    plan = Plan(exp, store, episodes, total, swept, [], 0, limit, manifest, None)
     if chunk_size is None:
-        chunk_size = int(stored_layout.get("chunk_size", DEFAULT_CHUNK_SIZE))
-    chunks = make_chunks(episodes, chunk_size)
-    plan = Plan(exp, store, episodes, total, swept, chunks, chunk_size, limit, manifest, None)
+        chunk_size = int(stored_layout.get("chunk_size") or default_chunk_size(plan))
+    plan.chunk_size = chunk_size
+    plan.chunks = make_chunks(episodes, chunk_size)
     _check_traces(plan, max_trace_gb)
     if manifest is None:
         return plan
@@ -209,6 +230,47 @@ def make_plan(exp: Any, results: str | Path = "results", chunk_size: int | None 
             elif info.get("state") == "error":
                 plan.failed.add(cid)
     return plan
+
+
+def default_chunk_size(plan: Plan) -> int:
+    """The chunk size of a new layout: the plan's episodes cut into a multiple of CHUNKS_MULTIPLE
+    chunks of nearly equal size, at most MAX_CHUNK_SIZE and at least MIN_CHUNK_SIZE each, and
+    never more episodes than CHUNK_MEMORY_BYTES holds (`chunk_bytes_per_episode`)."""
+    n = len(plan.episodes)
+    pieces = CHUNKS_MULTIPLE * -(-n // (CHUNKS_MULTIPLE * MAX_CHUNK_SIZE))
+    size = max(MIN_CHUNK_SIZE, -(-n // pieces))
+    return max(1, min(size, CHUNK_MEMORY_BYTES // chunk_bytes_per_episode(plan)))
+
+
+def chunk_bytes_per_episode(plan: Plan) -> int:
+    """A rough bound on one episode's share of a chunk's arrays in a worker: the engine's
+    (ENGINE_VALUES_PER_FEATURE x 8 bytes a feature value) plus its recorded history (every
+    recorded step as `estimate_bytes` counts it, plus its feature values, which that leaves out
+    for intensities)."""
+    values = _feature_values(plan, plan.episodes)
+    engine = ENGINE_VALUES_PER_FEATURE * 8 * values
+    n = max(1, len(plan.episodes))
+    return int(engine + estimate_bytes(plan)[1] / n + 8 * values * _recorded_steps(plan))
+
+
+def _recorded_steps(plan: Plan) -> int:
+    history = str(_value(plan, "record.history"))
+    if history == "none":
+        return 0
+    niter = int(_value(plan, "controller.niter", reduce=max))
+    return niter if history == "full" else -(-niter // max(1, int(float(history))))
+
+
+def _feature_values(plan: Plan, rows: pd.DataFrame) -> int:
+    """The most feature values an episode of `rows` measures: two a target point, or the
+    photometric grid's n x n intensities."""
+    from vsexp.spec import n_target_points
+
+    keys = ("target.type", "target.n", "target.points")
+    values = 2 * n_target_points({k: _value(plan, k, max, rows) for k in keys})
+    if "ibvs_photometric" in _value(plan, "controller.type", list, rows):
+        values = max(values, int(_value(plan, "photometric.grid", max, rows)) ** 2)
+    return values
 
 
 def _check_traces(plan: Plan, max_trace_gb: float) -> None:
@@ -295,11 +357,9 @@ def estimate_bytes(plan: Plan) -> tuple[int, int]:
     stored_rows = sum(c.size for c in plan.chunks if c.id in plan.stored)
     if sizes and stored_rows:
         runs = int(sum(sizes) / stored_rows * n)
-    history = str(_value(plan, "record.history"))
-    if history == "none":
+    steps = _recorded_steps(plan)
+    if steps == 0:
         return runs, 0
-    niter = int(_value(plan, "controller.niter", reduce=max))
-    steps = niter if history == "full" else -(-niter // max(1, int(float(history))))
     points = _points(plan)
     per_step = 8 * (TRACE_KEY_VALUES + len(st.TRACE_SCALARS) + TRACE_VALUES_PER_POINT * points) \
         + TRACE_ROW_OVERHEAD
@@ -373,7 +433,20 @@ def execute_chunk(task: ChunkTask) -> ChunkOutput:
         return ChunkOutput(task.chunk_id, seconds=time.perf_counter() - t0,
                            error=f"{type(e).__name__}: {e}", detail=traceback.format_exc())
     said = list(dict.fromkeys(f"{w.category.__name__}: {w.message}" for w in caught))
-    return ChunkOutput(task.chunk_id, runs, traces, time.perf_counter() - t0, warnings=said)
+    return ChunkOutput(task.chunk_id, runs, traces, time.perf_counter() - t0, warnings=said,
+                       peak_mib=peak_rss_mib())
+
+
+def peak_rss_mib() -> float | None:
+    """This process's peak resident memory in MiB (Linux's VmHWM), None where unknown."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return round(int(line.split()[1]) / 1024, 1)
+    except OSError:
+        pass
+    return None
 
 
 def _runs_table(task: ChunkTask, metrics: pd.DataFrame) -> pa.Table:
@@ -589,8 +662,10 @@ def run(exp: Any, results: str | Path = "results", *, chunk_size: int | None = N
             if not todo:
                 outputs: Iterator[ChunkOutput] = (o for o in ())
             elif executor == "local":
-                limits = {c.id: chunk_timeout or default_chunk_timeout(plan, c) for c in todo}
-                outputs = _local_outputs(tasks.each(), workers, limits.get, worker)
+                def limit(cid: str) -> float:  # asked as each chunk is sent
+                    return chunk_timeout or default_chunk_timeout(plan, tasks.chunks[cid])
+
+                outputs = _local_outputs(tasks.each(), workers, limit, worker)
             else:
                 outputs = _dask_outputs(tasks.each(), client, worker)
             with contextlib.closing(outputs):
@@ -669,19 +744,16 @@ def max_workers() -> int:
 
 
 def default_chunk_timeout(plan: Plan, chunk: Chunk) -> float:
-    """A generous time limit in seconds for one chunk: its episodes x the most steps any of them
-    may take x a bound on one episode-step (which grows with the feature values), at least
-    CHUNK_TIMEOUT_FLOOR_S."""
-    from vsexp.spec import n_target_points
-
-    rows = plan.episodes.iloc[chunk.rows]
-    niter = int(_value(plan, "controller.niter", max, rows))
-    keys = ("target.type", "target.n", "target.points")
-    points = n_target_points({k: _value(plan, k, rows=rows) for k in keys})
-    feature_values = 2 * points
-    if "ibvs_photometric" in _value(plan, "controller.type", list, rows):
-        feature_values = max(feature_values, int(_value(plan, "photometric.grid", max, rows)) ** 2)
-    step = STEP_BOUND_S + STEP_BOUND_PER_VALUE_S * feature_values
+    """A generous time limit in seconds for one chunk: its episodes x the most steps any episode
+    of its group may take x a bound on one episode-step (which grows with the feature values),
+    at least CHUNK_TIMEOUT_FLOOR_S. Worked out once per group (`Plan.step_bounds`)."""
+    if chunk.group not in plan.step_bounds:
+        rows = plan.episodes.iloc[np.flatnonzero(
+            plan.episodes["group"].to_numpy() == chunk.group)]
+        niter = int(_value(plan, "controller.niter", max, rows))
+        step = STEP_BOUND_S + STEP_BOUND_PER_VALUE_S * _feature_values(plan, rows)
+        plan.step_bounds[chunk.group] = (niter, step)
+    niter, step = plan.step_bounds[chunk.group]
     return max(CHUNK_TIMEOUT_FLOOR_S, chunk.size * niter * step)
 
 
@@ -697,7 +769,7 @@ def _store_output(store: st.Store, plan: Plan, entry: dict[str, Any], tasks: _Ta
         else:
             store.remove_part("traces", out.chunk_id)
         entry.update(state="done", message=None, traces=out.traces is not None,
-                     seconds=round(out.seconds, 3))
+                     seconds=round(out.seconds, 3), peak_mib=out.peak_mib)
     else:
         table = _error_table(tasks.get(out.chunk_id), out.error)
         store.write_part("runs", out.chunk_id, st.with_metadata(table, meta))

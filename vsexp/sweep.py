@@ -105,6 +105,9 @@ DISTRIBUTIONS = ("uniform", "normal", "loguniform", "choice", "perturb")
 _MAX_EPISODES = 10_000_000
 _INLINE = 10_000  # a range with more values is resolved (and hashed) as written, not expanded
 _NUMERIC_KINDS = ("float", "depth", "gain")  # kinds a continuous distribution may draw
+_POSE_BATCH = 1 << 16
+"""Random poses composed at once: their matrices are temporary, 128 bytes a draw, so a sweep
+of 10^7 draws never holds them all."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -562,9 +565,13 @@ def _perturbed(d: dict[str, Any], n: int, rng: np.random.Generator) -> np.ndarra
     axis = rng.normal(size=(n, 3))
     axis /= np.maximum(np.linalg.norm(axis, axis=1, keepdims=True), 1e-300)
     angle = rng.uniform(0.0, d["rotation"], size=n)
-    T = T0 @ se3.angle_axis(angle, axis)
-    T[:, :3, 3] = T0[:3, 3] + offset
-    return rounded_parts(T)
+    out = np.empty((n, 6))
+    for start in range(0, n, _POSE_BATCH):  # each row alone: the same numbers in any batch
+        rows = slice(start, start + _POSE_BATCH)
+        T = T0 @ se3.angle_axis(angle[rows], axis[rows])
+        T[:, :3, 3] = T0[:3, 3] + offset[rows]
+        out[rows] = rounded_parts(T)
+    return out
 
 
 def _choice(key: str, d: dict[str, Any], n: int, seed: int) -> np.ndarray:
@@ -706,15 +713,14 @@ class Expansion:
                                       {k: _column(k, v) for k, v in sw.zip.items()}, True))
         self._codes: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         self._matrices: dict[str, np.ndarray] = {}
-        self._drawn: dict[str, np.ndarray] = {}  # random poses: their draws' rounded parts
+        # random poses: their draws' rounded parts (count, 6), 48 bytes a draw; the text and
+        # the matrices are made for the rows asked for, a chunk at a time
+        self._drawn: dict[str, np.ndarray] = {}
         if sw.random:
             cells = {}
             for k, d in sw.random.items():
-                if d["dist"] == "perturb":  # the draws' matrices without reading their text
-                    x = _perturbed(d, sw.count, _rng(exp.seed, k))
-                    cells[k] = np.array(format_parts(x), dtype=object)
-                    self._matrices[k] = pose_of_parts(x)
-                    self._drawn[k] = x
+                if d["dist"] == "perturb":  # numbers only: no text, no matrices of every draw
+                    cells[k] = self._drawn[k] = _perturbed(d, sw.count, _rng(exp.seed, k))
                     continue
                 cells[k] = _draw(k, d, sw.count, exp.seed)
                 if d["dist"] == "choice":  # codes from the few values, not from the draws
@@ -781,7 +787,9 @@ class Expansion:
 
     def n_poses(self, pose: str, pos: np.ndarray) -> int:
         """How many distinct poses (as their canonical text tells them apart) a pose built of
-        its parts takes at rows `pos`, counted without writing the text."""
+        its parts, or drawn at random, takes at rows `pos`, counted without writing the text."""
+        if pose in self._drawn and pose not in self.derived:
+            return len(np.unique(self._drawn[pose][self.items(self.where[pose], pos)], axis=0))
         T, inverse = self._parts_poses(pose, pos)
         return len(np.unique(rounded_parts(T)[np.unique(inverse)], axis=0))
 
@@ -805,6 +813,8 @@ class Expansion:
     def _swept_matrices(self, pose: str, pos: np.ndarray) -> np.ndarray:
         """A swept pose's own values (before its parts) at rows `pos`, each item parsed once."""
         j = self.where[pose]
+        if pose in self._drawn:  # composed from the draws' parts, as their text reads back
+            return pose_of_parts(self._drawn[pose][self.items(j, pos)])
         if pose not in self._matrices:
             self._matrices[pose] = parse_poses(self.blocks[j].cells[pose], key=pose)
         return self._matrices[pose][self.items(j, pos)]
@@ -879,8 +889,9 @@ class Expansion:
         Text columns are categorical (codes into the block's strings): a plan of millions of
         episodes then holds no per-row Python objects; `categorical=False` gives plain objects.
         `derived_text=False` leaves out each pose built of its parts that is not swept itself,
-        whose text would be written per distinct combination of parts (a chunk's worker writes
-        it; `EpisodeChunk`).
+        and each pose drawn at random, whose text would be written per distinct combination of
+        parts or per draw (a chunk's worker writes it; `EpisodeChunk`): a plan then holds no
+        per-episode string.
         """
         labels, codes = self.groups()
         pos = np.asarray(pos, dtype=np.int64)
@@ -892,8 +903,10 @@ class Expansion:
                 T, inverse = self._parts_poses(k, pos)
                 uniq, codes = np.unique(np.array(format_poses(T), dtype=str), return_inverse=True)
                 data[k] = _text(uniq.astype(object), codes.reshape(-1)[inverse], categorical)
-            elif k in self._drawn:  # a string per draw already: refer to them, uncoded
-                data[k] = pd.Series(self.cells(k, pos), dtype=object)
+            elif k in self._drawn:  # a string per draw, written here: not in a plan
+                if derived_text:
+                    text = format_parts(self._drawn[k][self.items(self.where[k], pos)])
+                    data[k] = pd.Series(text, dtype=object)
             elif k in self.where and self.block_of(k).cells[k].dtype == object:
                 j = self.where[k]
                 uniq, inverse = self._categories(k)
