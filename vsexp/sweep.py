@@ -917,6 +917,9 @@ class Expansion:
 
     def _categories(self, key: str) -> tuple[np.ndarray, np.ndarray]:
         """(distinct values, code of each item) of a column's block cells."""
+        if key not in self._codes and key in self._drawn:  # rows of parts: their texts
+            uniq, codes = np.unique(self._drawn[key], axis=0, return_inverse=True)
+            self._codes[key] = (np.array(format_parts(uniq), dtype=object), codes.reshape(-1))
         if key not in self._codes:
             codes, uniq = pd.factorize(self.block_of(key).cells[key])
             self._codes[key] = (np.asarray(uniq), codes)
