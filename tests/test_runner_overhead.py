@@ -49,10 +49,10 @@ def test_a_finished_worker_gets_its_next_task_before_its_result_is_stored():
         handed = []
         for key, started in pool.run(tasks()):
             handed.append((key, started, time.time()))
-            time.sleep(1.0)  # storing the result
+            time.sleep(2.0)  # storing the result
     assert [k for k, _, _ in handed] == [0, 1, 2]
     for (_, _, yielded), (_, started, _) in itertools.pairwise(handed):
-        assert started < yielded + 0.5  # began while the caller still held the last result
+        assert started < yielded + 1.5  # began while the caller still held the last result
     assert made[2] < handed[1][2]  # task 2 was made before task 1's result was handed over
 
 
