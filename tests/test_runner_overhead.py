@@ -151,7 +151,7 @@ def test_planning_imports_no_compiled_kernels_and_no_scipy_stats(tmp_path):
     """The parent plans and advises without numba (the workers' import) or scipy.stats."""
     path = tmp_path / "exp.toml"
     path.write_text('name = "light"\n[noise]\nsigma = 1.0\n' + RANDOM_POSES.format(n=100))
-    code = ("import sys\nfrom vsexp import runner\nfrom vsexp.config.advice import advise\n"
+    code = ("import sys\nfrom vsexp.run import runner\nfrom vsexp.config.advice import advise\n"
             "from vsexp.config.spec import load_experiment\n"
             f"exp = load_experiment({str(path)!r})\n"
             f"plan = runner.make_plan(exp, {str(tmp_path / 'r')!r})\n"
