@@ -91,6 +91,8 @@ def test_a_stated_episode_count_is_the_sweeps_size() -> None:
 def test_each_study_runs_through_the_cli(runs) -> None:
     for name, (code, output, results) in runs.items():
         assert code in (0, 1), f"{name}: exit {code}\n{output}"
+        # exit 1 means an expectation failed on the subset, and then the output says which
+        assert (code == 1) == ("FAIL" in output), f"{name}: exit {code}\n{output}"
         manifest = json.loads((results / name / "manifest.json").read_text())
         rows = min(LIMIT, manifest["total_episodes"])  # a study smaller than the limit runs whole
         if name in ANALYSES:

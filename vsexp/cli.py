@@ -48,7 +48,8 @@ SET_OPTION = click.option("--set", "overrides", metavar="KEY=VALUE", multiple=Tr
 LIMIT_OPTION = click.option("--limit", type=click.IntRange(min=1), default=None,
                             help="Only N episodes, spread evenly over the sweep (deterministic).")
 CHUNK_SIZE_OPTION = click.option("--chunk-size", type=click.IntRange(min=1), default=None,
-                                 help="Episodes per engine batch  [default: as stored, else 1024]")
+                                 help="Episodes per engine batch  [default: as stored, else equal "
+                                 "chunks of at most 8192, bounded by memory]")
 
 
 # Commands defined in other modules, loaded only when named (the report imports matplotlib):
