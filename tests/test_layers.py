@@ -97,3 +97,22 @@ def test_the_check_sees_lazy_imports(tmp_path):
     finally:
         probe.unlink()
     assert "vsexp.run.runner" in names and "vsexp.report.page" not in names
+
+
+def test_the_report_knows_every_chapter_figure_in_a_fresh_process():
+    """Importing what `vsexp report` imports registers all the chapter's figures: counted here
+    from the `@register` decorators of `report/chapter.py` and its Fig. 15.7 panels, not from
+    the registry itself (an import left out by a refactor once drew no chapter figure)."""
+    import re
+    import subprocess
+    import sys
+
+    from vsexp.report.chapter import FLOW_PANELS
+
+    source = (PACKAGE / "report" / "chapter.py").read_text()
+    decorated = len(re.findall(r"^@register\(", source, re.M)) + len(FLOW_PANELS)
+    code = ("from vsexp.report import page, render\n"
+            "from vsexp.report.registry import REGISTRY\nprint(len(REGISTRY))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         cwd=PACKAGE.parent, check=True)
+    assert decorated >= 16 and int(out.stdout) == decorated

@@ -180,7 +180,7 @@ FLOW_PANELS = {  # the camera velocity (by `vsexp.analysis.flowfield.motion_name
 def _flow_figure(flow: Experiment, letter: str) -> Figure:
     """One panel of Fig. 15.7 from the stored flowfield analysis table (one row a grid point)."""
     from vsexp.analysis.flowfield import panel
-    from vsexp.run.study import stored_settings
+    from vsexp.config.study import stored_settings
 
     motion, f, title = FLOW_PANELS[letter]
     rows = flow.runs[(flow.runs["motion"] == motion) & np.isclose(flow.runs["f"], f)] \

@@ -17,7 +17,7 @@ import matplotlib as mpl
 
 from vsexp.common.errors import VsexpError
 from vsexp.plot import draw
-from vsexp.report import data
+from vsexp.report import chapter, data  # noqa: F401  (chapter registers its figures)
 from vsexp.report.registry import REGISTRY
 
 FORMATS = ("png", "svg", "pdf")
