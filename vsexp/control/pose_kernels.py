@@ -5,9 +5,12 @@ error and converts the remaining motion to twists; in numpy that is dozens of pa
 batch and scipy's rotation conversions. Here each episode runs its whole sequence in one go,
 its few numbers in cache, the episode axis first (B, ...). The arithmetic is that of the numpy
 formulas they replace (`se3.exp`, `se3.log`, `se3.interp`, `se3.rotvec`, `camera.point_jacobian`,
-`solve.pinv_apply`), in a fixed order for every episode, so an episode's result never depends on
-the batch it runs in. They follow the conventions of `vsexp.geometry.kernels` (signatures,
-compiled at import, cached on disk, nogil, no fast-math).
+`linalg.pinv_apply`), in a fixed order for every episode, so an episode's result never depends
+on the batch it runs in. They are twins of those formulas, not their one implementation (the
+numpy ones serve the batched API and the generic step, and `kernels.compose_exp_one` has its own
+series near zero): `tests/test_pbvs_kernels.py` pins them to the numpy code within 1e-12. They
+follow the conventions of `vsexp.geometry.kernels` (signatures, compiled at import, cached on
+disk, nogil, no fast-math).
 """
 
 from __future__ import annotations
