@@ -35,6 +35,10 @@ class ChunkResult:
     traces: pd.DataFrame
 
 
+STRUCTURE_KEYS = ("controller.depth", *STRUCTURAL_KEYS)
+"""The cells `_structure` reads: the depth setting and every structural setting."""
+
+
 def _structure(e: dict) -> tuple:
     """What the episodes of one engine batch share: the depth mode and every structural
     setting (`params.STRUCTURAL_KEYS`, each feature type's own among them), lists (points) as
@@ -64,22 +68,6 @@ def _table(episodes: pd.DataFrame | list[dict[str, Any]]) -> pd.DataFrame:
     return table
 
 
-class _ReadRow(dict):
-    """One row as a dict that notes which keys are read (`_structures`)."""
-
-    def __init__(self, row: dict) -> None:
-        super().__init__(row)
-        self.read: set[str] = set()
-
-    def __getitem__(self, key: str) -> Any:
-        self.read.add(key)
-        return super().__getitem__(key)
-
-    def get(self, key: str, default: Any = None) -> Any:
-        self.read.add(key)
-        return super().get(key, default)
-
-
 def _hashable(v: Any) -> Any:
     """A cell as a dict key that tells values apart as `_structure` may (arrays by content)."""
     if isinstance(v, np.ndarray):
@@ -106,26 +94,17 @@ def _cell_codes(column: pd.Series) -> np.ndarray:
 
 def _structures(table: pd.DataFrame) -> dict[tuple, list[int]]:
     """Row positions of each distinct `_structure` (in order of first appearance, rows in table
-    order), calling `_structure` once per distinct combination of the cells it reads, not once
-    per row: the keys it reads are noted, and rows are told apart by those cells alone until
-    no call reads a key more."""
+    order), calling `_structure` once per distinct combination of the cells it reads
+    (`STRUCTURE_KEYS`), not once per row."""
     code = np.zeros(len(table), dtype=np.int64)
-    keys: list[str] = []
-    while True:
-        _, first, inverse = np.unique(code, return_index=True, return_inverse=True)
-        inverse = inverse.reshape(-1)
-        read: set[str] = set()
-        found: dict[tuple, list[int]] = {}
-        for c in np.argsort(first, kind="stable"):  # combinations in order of first row
-            row = _ReadRow(table.iloc[[int(first[c])]].to_dict("records")[0])
-            found.setdefault(_structure(row), []).append(int(c))
-            read |= row.read
-        new = sorted(read.difference(keys))
-        if not new:
-            break
-        for k in new:
-            keys.append(k)
-            code = pd.factorize(code * (len(table) + 1) + _cell_codes(table[k]))[0]
+    for k in STRUCTURE_KEYS:
+        code = pd.factorize(code * (len(table) + 1) + _cell_codes(table[k]))[0]
+    _, first, inverse = np.unique(code, return_index=True, return_inverse=True)
+    found: dict[tuple, list[int]] = {}
+    for c in np.argsort(first, kind="stable"):  # combinations in order of first row
+        row = table.iloc[[int(first[c])]].to_dict("records")[0]
+        found.setdefault(_structure(row), []).append(int(c))
+    inverse = inverse.reshape(-1)
     return {s: np.flatnonzero(np.isin(inverse, cs)).tolist() for s, cs in found.items()}
 
 
