@@ -19,8 +19,10 @@ from vsexp.analysis import ANALYSES, Analysis
 from vsexp.common.errors import Source, SpecError
 from vsexp.common.setting import check_setting
 from vsexp.common.values import canonical_json, jsonable
+from vsexp.config import keys
+from vsexp.config.keys import check_top, parse_override, suggest
 
-TOP_KEYS = ("name", "description", "seed", "analysis", "expect")
+TOP_KEYS = (*keys.TOP_KEYS, "analysis", "expect")  # an experiment's top keys, and these
 MAX_ROWS = 1_000_000  # an analysis table larger than this is refused before anything is drawn
 
 
@@ -68,8 +70,6 @@ def _settings(analysis: Analysis, given: Mapping[str, Any], src: Source) -> dict
     for k, v in given.items():
         key = f"analysis.{k}"
         if k not in declared:
-            from vsexp.config.keys import suggest
-
             raise src.error(key, "unknown setting" + suggest(k, declared) + f" of analysis "
                             f"'{analysis.name}'; expected one of " + ", ".join(declared))
         values[k] = check_setting(declared[k], v, key, src)
@@ -94,7 +94,6 @@ def load_study(path: Path, text: str, raw: dict[str, Any],
     """Validate an analysis experiment (`raw`, the TOML of `path`) with its `--set` overrides;
     raise SpecError on the first mistake."""
     from vsexp.config import expect as ex
-    from vsexp.config.keys import check_top, parse_override, suggest
 
     parsed = [parse_override(o) for o in overrides]
     src = Source(path, {k for k, _ in parsed})
@@ -112,10 +111,10 @@ def load_study(path: Path, text: str, raw: dict[str, Any],
     expect_raw = raw.get("expect", {})
     if not isinstance(expect_raw, Mapping):
         raise src.error("expect", f"got {expect_raw!r}; expected a table [expect]")
-    top = {k: raw[k] for k in ("name", "description", "seed") if k in raw}
+    top = {k: raw[k] for k in keys.TOP_KEYS if k in raw}
     sets: list[tuple[str, Any]] = []
     for key, value in parsed:
-        if key in ("name", "description", "seed"):
+        if key in keys.TOP_KEYS:
             top[key] = value
         elif key.startswith("analysis."):
             table[key.removeprefix("analysis.")] = value
