@@ -34,10 +34,10 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from vsexp.control.metric_kernels import _max_nan, image_path_one, jitter_one
+from vsexp.control.metric_kernels import _max_nan
 from vsexp.features.depth import ConstantDepth, TrueDepth
 from vsexp.features.points import EstimatedDepth
-from vsexp.geometry.kernels import _compile, c_array, compose_exp_one, view_one
+from vsexp.geometry.kernels import SMALL_ANGLE, _compile, c_array
 
 # the engine's status codes (`metrics.ENGINE_STATUSES`), written out: numba freezes globals
 # into the cached code, keyed by this file alone (a test pins them equal)
@@ -88,115 +88,509 @@ def _normal(seed, base, q):
     return math.sqrt(-2.0 * math.log(u1)) * math.cos(2 * math.pi * u2)
 
 
+LANES = 64
+"""Episodes stepped side by side in one call: every statement of the step is a loop over the
+lanes (the lane axis last, contiguous), which LLVM compiles to SIMD instructions; an episode
+that ends hands its lane to the next one waiting."""
+
+# lane constants: rows of `consts` (C, LANES)
+_FP, _U0, _V0, _WIDTH, _HEIGHT, _MF, _MU, _MV = range(8)
+_VMAX, _ETERM, _SIGMA, _RATIO, _FAR, _CX, _CY, _CZ, _Z0, _E00 = range(8, 18)
+_GAIN = 18  # .. 23
+_N_CONSTS = 24
+# lane accumulators: rows of `accs` (A, LANES)
+_PATH, _RETREAT, _MINZ, _ILEN, _IOVER, _IEXC, _JT, _JR, _JN, _DERR = range(10)
+_N_ACCS = 10
+
+
 @numba.njit(**_OPTS)
-def _solve_normal(M, e, G, x):
-    """`solve.pinv_apply` for one tall episode: x (n,) = (Mᵀ M)⁻¹ Mᵀ e for M (m, n), e (m,),
-    by LDLᵀ in `kernels.solve_normal`'s order of operations; G (n, n) is scratch. Returns the
-    conditioning ratio (smallest pivot over largest diagonal entry)."""
-    m, n = M.shape
+def _solve_normal(M, e, G, x, ratio):
+    """`solve.pinv_apply` for each lane's tall system: x (n, W) = (Mᵀ M)⁻¹ Mᵀ e for M (m, n, W),
+    e (m, W), by LDLᵀ in `kernels.solve_normal`'s order of operations; G (n, n, W) is scratch.
+    ratio (W): the conditioning ratio (smallest pivot over largest diagonal entry)."""
+    m, n, W = M.shape
     for i in range(n):
         for j in range(i + 1):
-            g = 0.0
+            g = G[i, j]
+            for c in range(W):
+                g[c] = 0.0
             for q in range(m):
-                g += M[q, i] * M[q, j]
-            G[i, j] = g
-        r = 0.0
+                a, b = M[q, i], M[q, j]
+                for c in range(W):
+                    g[c] += a[c] * b[c]
+        r = x[i]
+        for c in range(W):
+            r[c] = 0.0
         for q in range(m):
-            r += M[q, i] * e[q]
-        x[i] = r
-    scale = G[0, 0]
+            a, eq = M[q, i], e[q]
+            for c in range(W):
+                r[c] += a[c] * eq[c]
+    for c in range(W):
+        ratio[c] = G[0, 0, c]  # the scale, until the pivots are known
     for i in range(1, n):
-        if not scale >= G[i, i] and scale == scale:
-            scale = G[i, i]
-    lo = np.inf
+        for c in range(W):
+            scale, g = ratio[c], G[i, i, c]
+            ratio[c] = g if not scale >= g and scale == scale else scale
+    lo = np.empty(W)
+    lo[:] = np.inf
     for j in range(n):
         d = G[j, j]
         for q in range(j):
-            d -= G[j, q] * G[j, q] * G[q, q]
-        if not lo <= d and lo == lo:
-            lo = d
-        if not d > 0.0:
-            d = np.nan
-        G[j, j] = d
+            for c in range(W):
+                d[c] -= G[j, q, c] * G[j, q, c] * G[q, q, c]
+        for c in range(W):
+            dc = d[c]
+            lo[c] = dc if not lo[c] <= dc and lo[c] == lo[c] else lo[c]
+            d[c] = dc if dc > 0.0 else np.nan
         for i in range(j + 1, n):
             gij = G[i, j]
             for q in range(j):
-                gij -= G[i, q] * G[q, q] * G[j, q]
-            G[i, j] = gij / d
-    ratio = lo / scale if scale > 0.0 else np.nan
+                for c in range(W):
+                    gij[c] -= G[i, q, c] * G[q, q, c] * G[j, q, c]
+            for c in range(W):
+                gij[c] /= d[c]
+    for c in range(W):
+        scale = ratio[c]
+        ratio[c] = lo[c] / scale if scale > 0.0 else np.nan
     for i in range(n):
         for q in range(i):
-            x[i] -= G[i, q] * x[q]
+            for c in range(W):
+                x[i, c] -= G[i, q, c] * x[q, c]
     for i in range(n):
-        x[i] /= G[i, i]
+        for c in range(W):
+            x[i, c] /= G[i, i, c]
     for i in range(n - 1, -1, -1):
         for q in range(i + 1, n):
-            x[i] -= G[q, i] * x[q]
-    return ratio
+            for c in range(W):
+                x[i, c] -= G[q, i, c] * x[q, c]
 
 
 @numba.njit(**_OPTS)
 def _point_rows(s, inv_z, fp, u0, v0, J):
-    """`kernels.point_jacobian` for one episode: pixels s (2N,) as (u1, v1, ...), inverse depths
-    (N,) -> J (2N, 6)."""
+    """`kernels.point_jacobian` for each lane: pixels s (2N, W) as (u1, v1, ...), inverse depths
+    (N, W), the model camera's f', u0, v0 (W,) -> J (2N, 6, W)."""
     for n in range(inv_z.shape[0]):
-        iz = inv_z[n]
-        u, v = s[2 * n] - u0, s[2 * n + 1] - v0
-        uvf = u * v / fp
         r, t = J[2 * n], J[2 * n + 1]
-        r[0], t[0] = -fp * iz, 0.0
-        r[1], t[1] = 0.0, -fp * iz
-        r[2], t[2] = u * iz, v * iz
-        r[3], t[3] = uvf, fp + v * v / fp
-        r[4], t[4] = -(fp + u * u / fp), -uvf
-        r[5], t[5] = v, -u
+        for c in range(inv_z.shape[1]):
+            iz, f = inv_z[n, c], fp[c]
+            u, v = s[2 * n, c] - u0[c], s[2 * n + 1, c] - v0[c]
+            uvf = u * v / f
+            r[0, c], t[0, c] = -f * iz, 0.0
+            r[1, c], t[1, c] = 0.0, -f * iz
+            r[2, c], t[2, c] = u * iz, v * iz
+            r[3, c], t[3, c] = uvf, f + v * v / f
+            r[4, c], t[4, c] = -(f + u * u / f), -uvf
+            r[5, c], t[5, c] = v, -u
 
 
 @numba.njit(**_OPTS)
 def _estimate(uv_prev, s, v, fp, u0, v0, inv_z):
-    """`control.depth.estimate_inverse_depth` for one episode, in place on inv_z (N,): pixels
-    uv_prev (N, 2) and s (2N,) at steps k-1 and k, velocity v (6,) between them."""
+    """`control.depth.estimate_inverse_depth` for each lane, in place on inv_z (N, W): pixels
+    uv_prev (N, 2, W) and s (2N, W) at steps k-1 and k, velocity v (6, W) between them, the
+    model camera's f', u0, v0 (W,)."""
     for n in range(inv_z.shape[0]):
-        up, vp = uv_prev[n, 0] - u0, uv_prev[n, 1] - v0
-        uvf = up * vp / fp
-        a_u = -fp * 1.0 * v[0] + 0.0 * v[1] + up * 1.0 * v[2]
-        a_v = 0.0 * v[0] + -fp * 1.0 * v[1] + vp * 1.0 * v[2]
-        b_u = (s[2 * n] - uv_prev[n, 0]) - (uvf * v[3] + -(fp + up * up / fp) * v[4] + vp * v[5])
-        b_v = (s[2 * n + 1] - uv_prev[n, 1]) - ((fp + vp * vp / fp) * v[3] + -uvf * v[4]
-                                                + -up * v[5])
-        num = a_u * b_u + a_v * b_v
-        den = a_u * a_u + a_v * a_v
-        theta = num / den
-        if math.isfinite(theta) and theta > 0 and den > MIN_FLOW_SQ:
-            inv_z[n] = theta
+        for c in range(inv_z.shape[1]):
+            f = fp[c]
+            up, vp = uv_prev[n, 0, c] - u0[c], uv_prev[n, 1, c] - v0[c]
+            uvf = up * vp / f
+            a_u = -f * 1.0 * v[0, c] + 0.0 * v[1, c] + up * 1.0 * v[2, c]
+            a_v = 0.0 * v[0, c] + -f * 1.0 * v[1, c] + vp * 1.0 * v[2, c]
+            b_u = (s[2 * n, c] - uv_prev[n, 0, c]) - (uvf * v[3, c] + -(f + up * up / f) * v[4, c]
+                                                      + vp * v[5, c])
+            b_v = (s[2 * n + 1, c] - uv_prev[n, 1, c]) - ((f + vp * vp / f) * v[3, c]
+                                                          + -uvf * v[4, c] + -up * v[5, c])
+            num = a_u * b_u + a_v * b_v
+            den = a_u * a_u + a_v * a_v
+            theta = num / den
+            keep = math.isfinite(theta) and theta > 0 and den > MIN_FLOW_SQ
+            inv_z[n, c] = theta if keep else inv_z[n, c]
 
 
 @numba.njit(**_OPTS)
 def _compose_delta(T, v, out):
-    """out = T @ se3.delta(v): the first-order update trnorm(I + [skew(ω) v; 0 1])."""
-    wx, wy, wz = v[3], v[4], v[5]
-    o0, o1, o2 = -wz, 1.0, wx  # the columns o and a of I + skew(ω)
-    a0, a1, a2 = wy, -wx, 1.0
-    n0, n1, n2 = o1 * a2 - o2 * a1, o2 * a0 - o0 * a2, o0 * a1 - o1 * a0
-    o0, o1, o2 = a1 * n2 - a2 * n1, a2 * n0 - a0 * n2, a0 * n1 - a1 * n0
-    nn = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
-    no = math.sqrt(o0 * o0 + o1 * o1 + o2 * o2)
-    na = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
-    D = np.empty((4, 4))
-    D[0, 0], D[1, 0], D[2, 0], D[3, 0] = n0 / nn, n1 / nn, n2 / nn, 0.0
-    D[0, 1], D[1, 1], D[2, 1], D[3, 1] = o0 / no, o1 / no, o2 / no, 0.0
-    D[0, 2], D[1, 2], D[2, 2], D[3, 2] = a0 / na, a1 / na, a2 / na, 0.0
-    D[0, 3], D[1, 3], D[2, 3], D[3, 3] = v[0], v[1], v[2], 1.0
+    """out = T @ se3.delta(v) per lane: the first-order update trnorm(I + [skew(ω) v; 0 1]);
+    T, out (4, 4, W), v (6, W)."""
+    for c in range(T.shape[2]):
+        wx, wy, wz = v[3, c], v[4, c], v[5, c]
+        o0, o1, o2 = -wz, 1.0, wx  # the columns o and a of I + skew(ω)
+        a0, a1, a2 = wy, -wx, 1.0
+        n0, n1, n2 = o1 * a2 - o2 * a1, o2 * a0 - o0 * a2, o0 * a1 - o1 * a0
+        o0, o1, o2 = a1 * n2 - a2 * n1, a2 * n0 - a0 * n2, a0 * n1 - a1 * n0
+        nn = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+        no = math.sqrt(o0 * o0 + o1 * o1 + o2 * o2)
+        na = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+        d00, d10, d20, d30 = n0 / nn, n1 / nn, n2 / nn, 0.0
+        d01, d11, d21, d31 = o0 / no, o1 / no, o2 / no, 0.0
+        d02, d12, d22, d32 = a0 / na, a1 / na, a2 / na, 0.0
+        d03, d13, d23, d33 = v[0, c], v[1, c], v[2, c], 1.0
+        for i in range(4):
+            t0, t1, t2, t3 = T[i, 0, c], T[i, 1, c], T[i, 2, c], T[i, 3, c]
+            out[i, 0, c] = t0 * d00 + t1 * d10 + t2 * d20 + t3 * d30
+            out[i, 1, c] = t0 * d01 + t1 * d11 + t2 * d21 + t3 * d31
+            out[i, 2, c] = t0 * d02 + t1 * d12 + t2 * d22 + t3 * d32
+            out[i, 3, c] = t0 * d03 + t1 * d13 + t2 * d23 + t3 * d33
+
+
+@numba.njit(**_OPTS)
+def _compose_exp(T, v, out, sin_th, cos_th):
+    """out = T @ exp(v) per lane, the arithmetic of `kernels.compose_exp_one`; T, out (4, 4, W),
+    v (6, W); sin_th, cos_th (W,) scratch (libm's sin and cos are the loop's only calls)."""
+    W = T.shape[2]
+    for c in range(W):
+        th = math.sqrt(v[3, c] * v[3, c] + v[4, c] * v[4, c] + v[5, c] * v[5, c])
+        sin_th[c], cos_th[c] = math.sin(th), math.cos(th)
+    for c in range(W):
+        vx, vy, vz, wx, wy, wz = v[0, c], v[1, c], v[2, c], v[3, c], v[4, c], v[5, c]
+        xx, yy, zz = wx * wx, wy * wy, wz * wz
+        th = math.sqrt(xx + yy + zz)
+        t2 = th * th
+        if th < SMALL_ANGLE:
+            a, c1, c2 = 1 - t2 / 6, 0.5 - t2 / 24, 1 / 6 - t2 / 120
+        else:
+            s, co = sin_th[c], cos_th[c]
+            a, c1, c2 = s / th, (1.0 - co) / t2, (th - s) / (t2 * th)
+        xy, xz, yz = c1 * wx * wy, c1 * wx * wz, c1 * wy * wz
+        ax, ay, az = a * wx, a * wy, a * wz
+        px, py, pz = wy * vz - wz * vy, wz * vx - wx * vz, wx * vy - wy * vx
+        qx, qy, qz = wy * pz - wz * py, wz * px - wx * pz, wx * py - wy * px
+        d00, d01, d02 = 1.0 - c1 * (yy + zz), xy - az, xz + ay
+        d10, d11, d12 = xy + az, 1.0 - c1 * (xx + zz), yz - ax
+        d20, d21, d22 = xz - ay, yz + ax, 1.0 - c1 * (xx + yy)
+        d03, d13, d23 = vx + c1 * px + c2 * qx, vy + c1 * py + c2 * qy, vz + c1 * pz + c2 * qz
+        for i in range(3):
+            t0, t1, t2_, t3 = T[i, 0, c], T[i, 1, c], T[i, 2, c], T[i, 3, c]
+            out[i, 0, c] = t0 * d00 + t1 * d10 + t2_ * d20
+            out[i, 1, c] = t0 * d01 + t1 * d11 + t2_ * d21
+            out[i, 2, c] = t0 * d02 + t1 * d12 + t2_ * d22
+            out[i, 3, c] = t0 * d03 + t1 * d13 + t2_ * d23 + t3
+        out[3, 0, c], out[3, 1, c], out[3, 2, c], out[3, 3, c] = 0.0, 0.0, 0.0, 1.0
+
+
+@numba.njit(**_OPTS)
+def _load(c, b, T, P_w, cams, s_star, uv_star, gain, num, niter, seeds, inv_z_fixed,
+          L_star, pinv_star, inv_z, uv_prev, v_prev, img_uv, img_e0, path_length, retreat,
+          min_depth,
+          first_left, img_len, img_over, img_exc, jit_v, jit_t, jit_r, jit_n, depth_err,
+          policy, depth,
+          Tl, Pw, consts, sst, ust, e0l, seed, nit, izf, Ls, Ps, izl, uvp, vpl, iuv, accs, jvl,
+          fl):
+    """Episode b's numbers into lane c of the lane arrays (the kernel's arguments, then the
+    lanes' own, as `point_ibvs_steps` names them)."""
+    N = P_w.shape[1]
     for i in range(4):
         for j in range(4):
-            out[i, j] = T[i, 0] * D[0, j] + T[i, 1] * D[1, j] + T[i, 2] * D[2, j] \
-                + T[i, 3] * D[3, j]
+            Tl[i, j, c] = T[b, i, j]
+    for n in range(N):
+        for j in range(3):
+            Pw[n, j, c] = P_w[b, n, j]
+        for j in range(2):
+            ust[n, j, c], e0l[n, j, c], iuv[n, j, c] = uv_star[b, n, j], img_e0[b, n, j], \
+                img_uv[b, n, j]
+    for q in range(2 * N):
+        sst[q, c] = s_star[b, q]
+    for j in range(8):
+        consts[j, c] = cams[b, j]
+    for j in range(10):
+        consts[_VMAX + j, c] = num[b, j]
+    for j in range(6):
+        consts[_GAIN + j, c] = gain[b, j]
+        jvl[j, c] = jit_v[b, j]
+    seed[c], nit[c] = seeds[b], niter[b]
+    if depth == CONSTANT:
+        for n in range(N):
+            izf[n, c] = inv_z_fixed[b, n]
+    if depth == ESTIMATE:
+        for n in range(N):
+            izl[n, c] = inv_z[b, n]
+            uvp[n, 0, c], uvp[n, 1, c] = uv_prev[b, n, 0], uv_prev[b, n, 1]
+        for j in range(6):
+            vpl[j, c] = v_prev[b, j]
+    if policy in (DESIRED, MEAN):
+        for q in range(2 * N):
+            for j in range(6):
+                Ls[q, j, c] = L_star[b, q, j]
+    if policy == SECOND_ORDER:
+        for j in range(6):
+            for q in range(2 * N):
+                Ps[j, q, c] = pinv_star[b, j, q]
+    accs[_PATH, c], accs[_RETREAT, c], accs[_MINZ, c] = path_length[b], retreat[b], min_depth[b]
+    accs[_ILEN, c], accs[_IOVER, c], accs[_IEXC, c] = img_len[b], img_over[b], img_exc[b]
+    accs[_JT, c], accs[_JR, c], accs[_JN, c] = jit_t[b], jit_r[b], jit_n[b]
+    accs[_DERR, c] = depth_err[b]
+    fl[c] = first_left[b]
+
+
+@numba.njit(**_OPTS)
+def _store(c, b, T, inv_z, uv_prev, v_prev, img_uv, path_length, retreat, min_depth,
+           first_left, img_len, img_over, img_exc, jit_v, jit_t, jit_r, jit_n, depth_err, depth,
+           Tl, izl, uvp, vpl, iuv, accs, jvl, fl):
+    """Lane c's state back into episode b's arrays (the reverse of `_load`)."""
+    N = iuv.shape[0]
+    for i in range(4):
+        for j in range(4):
+            T[b, i, j] = Tl[i, j, c]
+    for n in range(N):
+        img_uv[b, n, 0], img_uv[b, n, 1] = iuv[n, 0, c], iuv[n, 1, c]
+    for j in range(6):
+        jit_v[b, j] = jvl[j, c]
+    if depth == ESTIMATE:
+        for n in range(N):
+            inv_z[b, n] = izl[n, c]
+            uv_prev[b, n, 0], uv_prev[b, n, 1] = uvp[n, 0, c], uvp[n, 1, c]
+        for j in range(6):
+            v_prev[b, j] = vpl[j, c]
+        depth_err[b] = accs[_DERR, c]
+    path_length[b], retreat[b], min_depth[b] = accs[_PATH, c], accs[_RETREAT, c], accs[_MINZ, c]
+    img_len[b], img_over[b], img_exc[b] = accs[_ILEN, c], accs[_IOVER, c], accs[_IEXC, c]
+    jit_t[b], jit_r[b], jit_n[b] = accs[_JT, c], accs[_JR, c], accs[_JN, c]
+    first_left[b] = fl[c]
 
 
 _A3 = numba.float64[:, :, ::1]
 _A2 = numba.float64[:, ::1]
 _A1 = numba.float64[::1]
 _I1 = numba.int64[::1]
+
+
+@numba.njit(inline="always", **_OPTS)
+def _lane_steps(W, k0, k1, flags, T, P_w, cams, s_star, uv_star, gain, num, niter, seeds,
+                inv_z_fixed, L_star, pinv_star, inv_z, uv_prev, v_prev, img_uv, img_e0, jit_v,
+                tracks, end_out, step_out, enorm_out):
+    """`point_ibvs_steps` on W lanes (inlined there twice: with W = `LANES`, a constant, LLVM
+    unrolls and vectorises each lane loop without a remainder)."""
+    policy, depth, noisy, limit_speed, fov_fail, delta = flags
+    path_length, retreat, min_depth, first_left, img_len, img_over, img_exc, jit_t, jit_r, \
+        jit_n, depth_err = tracks
+    B, N = P_w.shape[0], P_w.shape[1]
+    m = 2 * N
+    end_out[:], step_out[:], enorm_out[:] = RUNNING, k1, np.nan
+    if k0 >= k1 or B == 0:
+        return
+    # each lane's episode (-1: none), its step, and its numbers (see `_load`)
+    lane, kk, fl = np.full(W, -1, np.int64), np.zeros(W, np.int64), np.zeros(W, np.int64)
+    nit = np.zeros(W, np.int64)
+    seed = np.zeros(W, np.uint64)
+    Tl, Tn = np.zeros((4, 4, W)), np.zeros((4, 4, W))
+    consts, accs = np.zeros((_N_CONSTS, W)), np.zeros((_N_ACCS, W))
+    Pw, ust, e0l, iuv = np.zeros((N, 3, W)), np.zeros((N, 2, W)), np.zeros((N, 2, W)), \
+        np.zeros((N, 2, W))
+    sst, izf, izl, uvp = np.zeros((m, W)), np.zeros((N, W)), np.zeros((N, W)), \
+        np.zeros((N, 2, W))
+    vpl, jvl = np.zeros((6, W)), np.zeros((6, W))
+    Ls, Ps = np.zeros((m, 6, W)), np.zeros((6, m, W))
+    # the step's scratch
+    P_c, uv, s, e, iz = np.zeros((N, 3, W)), np.zeros((N, 2, W)), np.zeros((m, W)), \
+        np.zeros((m, W)), np.zeros((N, W))
+    J, M, G, v = np.zeros((m, 6, W)), np.zeros((m, 6, W)), np.zeros((6, 6, W)), np.zeros((6, W))
+    zmin, visible, end, enorm = np.zeros(W), np.zeros(W, np.bool_), np.zeros(W, np.int64), \
+        np.zeros(W)
+    ratio, moving, t1, t2 = np.zeros(W), np.zeros(W, np.bool_), np.zeros(W), np.zeros(W)
+    A = J if policy in (CURRENT, SECOND_ORDER) else Ls if policy == DESIRED else M
+    nxt, active = 0, 0
+    for c in range(W):  # the lanes no episode fills compute on a copy of the first
+        b = nxt if nxt < B else 0
+        _load(c, b, T, P_w, cams, s_star, uv_star, gain, num, niter, seeds, inv_z_fixed,
+              L_star, pinv_star, inv_z, uv_prev, v_prev, img_uv, img_e0, path_length, retreat,
+              min_depth, first_left, img_len, img_over, img_exc, jit_v, jit_t, jit_r, jit_n,
+              depth_err, policy, depth,
+              Tl, Pw, consts, sst, ust, e0l, seed, nit, izf, Ls, Ps, izl, uvp, vpl, iuv, accs,
+              jvl, fl)
+        if nxt < B:
+            lane[c], kk[c], nxt, active = nxt, k0, nxt + 1, active + 1
+    fp, u0, v0, width, height = consts[_FP], consts[_U0], consts[_V0], consts[_WIDTH], \
+        consts[_HEIGHT]
+    mf, mu, mv = consts[_MF], consts[_MU], consts[_MV]
+    while active > 0:
+        # observe: the true view (`kernels.view_one`), then what the features measure
+        for c in range(W):
+            zmin[c], visible[c] = np.inf, True
+        for n in range(N):
+            for c in range(W):
+                d0 = Pw[n, 0, c] - Tl[0, 3, c]
+                d1 = Pw[n, 1, c] - Tl[1, 3, c]
+                d2 = Pw[n, 2, c] - Tl[2, 3, c]
+                x = d0 * Tl[0, 0, c] + d1 * Tl[1, 0, c] + d2 * Tl[2, 0, c]
+                y = d0 * Tl[0, 1, c] + d1 * Tl[1, 1, c] + d2 * Tl[2, 1, c]
+                Z = d0 * Tl[0, 2, c] + d1 * Tl[1, 2, c] + d2 * Tl[2, 2, c]
+                P_c[n, 0, c], P_c[n, 1, c], P_c[n, 2, c] = x, y, Z
+                u = x / Z * fp[c] + u0[c]
+                vv = y / Z * fp[c] + v0[c]
+                uv[n, 0, c], uv[n, 1, c] = u, vv
+                visible[c] &= Z > 0 and u >= 0 and u <= width[c] and vv >= 0 \
+                    and vv <= height[c]
+                zm = zmin[c]
+                zmin[c] = Z if not zm <= Z and zm == zm else zm
+        if noisy:
+            for c in range(W):
+                base = (np.uint64(_NOISE_STREAM) << np.uint64(48)) \
+                    + np.uint64(kk[c]) * np.uint64(2 * m + 1)
+                sigma = consts[_SIGMA, c]
+                for q in range(m):
+                    s[q, c] = uv[q // 2, q % 2, c] + sigma * _normal(seed[c], base, np.uint64(q))
+        else:
+            for n in range(N):
+                for c in range(W):
+                    s[2 * n, c], s[2 * n + 1, c] = uv[n, 0, c], uv[n, 1, c]
+        for c in range(W):
+            accs[_MINZ, c] = _min_nan(accs[_MINZ, c], zmin[c])
+            fl[c] = kk[c] if not visible[c] and fl[c] < 0 else fl[c]
+            along = (consts[_CX, c] - Tl[0, 3, c]) * Tl[0, 2, c] \
+                + (consts[_CY, c] - Tl[1, 3, c]) * Tl[1, 2, c] \
+                + (consts[_CZ, c] - Tl[2, 3, c]) * Tl[2, 2, c]
+            accs[_RETREAT, c] = _max_nan(accs[_RETREAT, c], along - consts[_Z0, c])
+        # the image path (`metric_kernels.image_path_one`): t1 its step, t2 <e, e0>, ratio far
+        for c in range(W):
+            t1[c], t2[c], ratio[c] = 0.0, 0.0, 0.0
+        for n in range(N):
+            for c in range(W):
+                du, dv = uv[n, 0, c] - iuv[n, 0, c], uv[n, 1, c] - iuv[n, 1, c]
+                t1[c] += math.sqrt(du * du + dv * dv)
+                t2[c] += (uv[n, 0, c] - ust[n, 0, c]) * e0l[n, 0, c] \
+                    + (uv[n, 1, c] - ust[n, 1, c]) * e0l[n, 1, c]
+                pu, pv = uv[n, 0, c] - u0[c], uv[n, 1, c] - v0[c]
+                ratio[c] = _max_nan(ratio[c], pu * pu + pv * pv)
+                iuv[n, 0, c], iuv[n, 1, c] = uv[n, 0, c], uv[n, 1, c]
+        for c in range(W):
+            accs[_ILEN, c] = accs[_ILEN, c] + t1[c]
+            accs[_IOVER, c] = _max_nan(accs[_IOVER, c], -t2[c] / consts[_E00, c])
+            accs[_IEXC, c] = _max_nan(accs[_IEXC, c], math.sqrt(ratio[c]))
+
+        # the error and the tests before moving
+        for q in range(m):
+            for c in range(W):
+                e[q, c] = sst[q, c] - s[q, c]
+        for c in range(W):
+            enorm[c] = e[0, c] * e[0, c]
+        for q in range(1, m):
+            for c in range(W):
+                enorm[c] += e[q, c] * e[q, c]
+        for c in range(W):
+            en = math.sqrt(enorm[c])
+            code = MAX_ITER if kk[c] >= nit[c] else RUNNING
+            code = CONVERGED if en < consts[_ETERM, c] else code
+            code = LEFT if fov_fail and not visible[c] else code
+            code = DIVERGED if not math.isfinite(en) else code
+            code = BEHIND if zmin[c] <= 0 else code
+            enorm[c], end[c] = en, code
+
+        # the command: v = gain * pinv(J) e for the policy's J
+        if policy != DESIRED:
+            for n in range(N):
+                for c in range(W):
+                    iz[n, c] = 1.0 / P_c[n, 2, c] if depth == TRUE else \
+                        izf[n, c] if depth == CONSTANT else izl[n, c]
+            _point_rows(s, iz, mf, mu, mv, J)
+        if policy == MEAN:
+            for q in range(m):
+                for j in range(6):
+                    for c in range(W):
+                        M[q, j, c] = 0.5 * (J[q, j, c] + Ls[q, j, c])
+        _solve_normal(A, e, G, v, ratio)
+        if policy == SECOND_ORDER:
+            for i in range(6):
+                for c in range(W):
+                    t1[c] = 0.0
+                for q in range(m):
+                    for c in range(W):
+                        t1[c] += Ps[i, q, c] * e[q, c]
+                for c in range(W):
+                    v[i, c] = 0.5 * (v[i, c] + t1[c])
+        for c in range(W):
+            moving[c] = not ratio[c] > consts[_RATIO, c]  # singular, for now
+        for j in range(6):
+            for c in range(W):
+                v[j, c] *= consts[_GAIN + j, c]
+                moving[c] |= not math.isfinite(v[j, c])
+        if limit_speed:
+            for c in range(W):
+                t1[c] = v[0, c] * v[0, c]
+            for j in range(1, 6):
+                for c in range(W):
+                    t1[c] += v[j, c] * v[j, c]
+            for c in range(W):
+                speed = math.sqrt(t1[c])
+                t1[c] = _min_nan(1.0, consts[_VMAX, c] / (speed if speed > 0 else 1.0))
+            for j in range(6):
+                for c in range(W):
+                    v[j, c] *= t1[c]
+        # the jitter sums (`metric_kernels.jitter_one`) of a moving step, else no motion
+        for c in range(W):
+            code = SINGULAR if end[c] == RUNNING and moving[c] else end[c]
+            end[c] = code
+            moving[c] = code == RUNNING
+            t1[c], t2[c] = 0.0, 0.0
+        for j in range(3):
+            for c in range(W):
+                d = v[j, c] - jvl[j, c]
+                t1[c] += d * d
+                d = v[j + 3, c] - jvl[j + 3, c]
+                t2[c] += d * d
+        for c in range(W):
+            go = moving[c]
+            later = go and accs[_JN, c] > 0
+            accs[_JT, c] = accs[_JT, c] + t1[c] if later else accs[_JT, c]
+            accs[_JR, c] = accs[_JR, c] + t2[c] if later else accs[_JR, c]
+            accs[_JN, c] = accs[_JN, c] + 1.0 if go else accs[_JN, c]
+        for j in range(6):
+            for c in range(W):
+                go = moving[c]
+                jvl[j, c] = v[j, c] if go else jvl[j, c]
+                v[j, c] = v[j, c] if go else 0.0
+
+        # move, learn, and the tests after the motion
+        if delta:
+            _compose_delta(Tl, v, Tn)
+        else:
+            _compose_exp(Tl, v, Tn, t1, t2)
+        if depth == ESTIMATE:
+            for n in range(N):
+                for c in range(W):
+                    Z = P_c[n, 2, c]
+                    rel = abs(1.0 / izl[n, c] - Z) / Z
+                    accs[_DERR, c] = rel if n == 0 else _max_nan(accs[_DERR, c], rel)
+            _estimate(uvp, s, vpl, mf, mu, mv, izl)
+            for n in range(N):
+                for c in range(W):
+                    uvp[n, 0, c], uvp[n, 1, c] = s[2 * n, c], s[2 * n + 1, c]
+            for j in range(6):
+                for c in range(W):
+                    vpl[j, c] = v[j, c]
+        for c in range(W):
+            dx = Tn[0, 3, c] - consts[_CX, c]
+            dy = Tn[1, 3, c] - consts[_CY, c]
+            dz = Tn[2, 3, c] - consts[_CZ, c]
+            far = not math.sqrt(dx * dx + dy * dy + dz * dz) < consts[_FAR, c]
+            end[c] = DIVERGED if moving[c] and far else end[c]
+            dx, dy, dz = Tn[0, 3, c] - Tl[0, 3, c], Tn[1, 3, c] - Tl[1, 3, c], \
+                Tn[2, 3, c] - Tl[2, 3, c]
+            accs[_PATH, c] += math.sqrt(dx * dx + dy * dy + dz * dz)
+        Tl, Tn = Tn, Tl
+
+        # episodes that ended (or reached k1) hand their lane to the next one waiting
+        for c in range(W):
+            b = lane[c]
+            if b < 0:
+                continue
+            done = end[c] != RUNNING
+            if done:
+                end_out[b], step_out[b], enorm_out[b] = end[c], kk[c], enorm[c]
+            if not done and kk[c] + 1 < k1:
+                kk[c] += 1
+                continue
+            _store(c, b, T, inv_z, uv_prev, v_prev, img_uv, path_length, retreat, min_depth,
+                   first_left, img_len, img_over, img_exc, jit_v, jit_t, jit_r, jit_n,
+                   depth_err, depth, Tl, izl, uvp, vpl, iuv, accs, jvl, fl)
+            lane[c] = -1
+            active -= 1
+            if nxt < B:
+                _load(c, nxt, T, P_w, cams, s_star, uv_star, gain, num, niter, seeds,
+                      inv_z_fixed, L_star, pinv_star, inv_z, uv_prev, v_prev, img_uv, img_e0,
+                      path_length,
+                      retreat, min_depth, first_left, img_len, img_over, img_exc, jit_v, jit_t,
+                      jit_r, jit_n, depth_err, policy, depth,
+                      Tl, Pw, consts, sst, ust, e0l, seed, nit, izf, Ls, Ps, izl, uvp, vpl,
+                      iuv, accs, jvl, fl)
+                lane[c], kk[c], nxt, active = nxt, k0, nxt + 1, active + 1
 
 
 @_compile(numba.void(
@@ -213,7 +607,8 @@ def point_ibvs_steps(k0, k1, policy, depth, noisy, limit_speed, fov_fail, delta,
                      jit_v, jit_t, jit_r, jit_n, depth_err,
                      end_out, step_out, enorm_out):
     """Steps k0 .. k1-1 of point IBVS for every episode b, each to its end (see the module
-    docstring); in place on the pose T (B, 4, 4), the estimator's state and the accumulators.
+    docstring), `LANES` episodes side by side; in place on the pose T (B, 4, 4), the
+    estimator's state and the accumulators.
 
     policy, depth: `CURRENT`.., `TRUE`..; noisy, limit_speed: the engine's batch flags; fov_fail:
     `controller.fov = "fail"`; delta: first-order motion. P_w (B, N, 3); cams (B, 8): the true
@@ -226,123 +621,19 @@ def point_ibvs_steps(k0, k1, policy, depth, noisy, limit_speed, fov_fail, delta,
     `engine.Tracks` (its `image` and `jitter` parts). Out: each episode's status (RUNNING if
     it runs past k1), the step it ended at and its error norm there.
     """
-    B, N = P_w.shape[0], P_w.shape[1]
-    m = 2 * N
-    P_c, uv = np.empty((N, 3)), np.empty((N, 2))
-    s, e, iz = np.empty(m), np.empty(m), np.empty(N)
-    J, M, G = np.empty((m, 6)), np.empty((m, 6)), np.empty((6, 6))
-    v, Tn, D = np.empty(6), np.empty((4, 4)), np.empty((3, 4))
-    for b in range(B):
-        fp, u0, v0, width, height = cams[b, 0], cams[b, 1], cams[b, 2], cams[b, 3], cams[b, 4]
-        mf, mu, mv = cams[b, 5], cams[b, 6], cams[b, 7]
-        vmax, eterm, sigma, ratio_limit, far_limit = num[b, 0], num[b, 1], num[b, 2], \
-            num[b, 3], num[b, 4]
-        cx, cy, cz, z0, e00 = num[b, 5], num[b, 6], num[b, 7], num[b, 8], num[b, 9]
-        Tb = T[b]
-        end_out[b], step_out[b], enorm_out[b] = RUNNING, k1, np.nan
-        for k in range(k0, k1):
-            # observe: the true view, then what the features measure (noise included)
-            zmin, visible = view_one(Tb, P_w[b], fp, u0, v0, width, height, P_c, uv)
-            if noisy:
-                base = (np.uint64(_NOISE_STREAM) << np.uint64(48)) \
-                    + np.uint64(k) * np.uint64(2 * m + 1)
-                for q in range(m):
-                    s[q] = uv[q // 2, q % 2] + sigma * _normal(seeds[b], base, np.uint64(q))
-            else:
-                for q in range(m):
-                    s[q] = uv[q // 2, q % 2]
-            min_depth[b] = _min_nan(min_depth[b], zmin)
-            if not visible and first_left[b] < 0:
-                first_left[b] = k
-            along = (cx - Tb[0, 3]) * Tb[0, 2] + (cy - Tb[1, 3]) * Tb[1, 2] \
-                + (cz - Tb[2, 3]) * Tb[2, 2]
-            retreat[b] = _max_nan(retreat[b], along - z0)
-            img_len[b], img_over[b], img_exc[b] = image_path_one(
-                uv, img_uv[b], uv_star[b], img_e0[b], e00, u0, v0, img_len[b], img_over[b],
-                img_exc[b])
-            img_uv[b, :, :] = uv
-
-            # the error and the tests before moving
-            for q in range(m):
-                e[q] = s_star[b, q] - s[q]
-            acc = e[0] * e[0]
-            for q in range(1, m):
-                acc += e[q] * e[q]
-            enorm = math.sqrt(acc)
-            end = MAX_ITER if k >= niter[b] else RUNNING
-            if enorm < eterm:
-                end = CONVERGED
-            if fov_fail and not visible:
-                end = LEFT
-            if not math.isfinite(enorm):
-                end = DIVERGED
-            if zmin <= 0:
-                end = BEHIND
-
-            # the command: v = gain * pinv(J) e for the policy's J
-            if policy != DESIRED:
-                for n in range(N):
-                    iz[n] = 1.0 / P_c[n, 2] if depth == TRUE else \
-                        inv_z_fixed[b, n] if depth == CONSTANT else inv_z[b, n]
-                _point_rows(s, iz, mf, mu, mv, J)
-            if policy == MEAN:
-                for q in range(m):
-                    for j in range(6):
-                        M[q, j] = 0.5 * (J[q, j] + L_star[b, q, j])
-            ratio = _solve_normal(L_star[b] if policy == DESIRED else M if policy == MEAN
-                                  else J, e, G, v)
-            if policy == SECOND_ORDER:
-                for i in range(6):
-                    o = 0.0
-                    for q in range(m):
-                        o += pinv_star[b, i, q] * e[q]
-                    v[i] = 0.5 * (v[i] + o)
-            singular = not ratio > ratio_limit
-            for j in range(6):
-                v[j] *= gain[b, j]
-                singular |= not math.isfinite(v[j])
-            if limit_speed:
-                acc = v[0] * v[0]
-                for j in range(1, 6):
-                    acc += v[j] * v[j]
-                speed = math.sqrt(acc)
-                scale = _min_nan(1.0, vmax / (speed if speed > 0 else 1.0))
-                for j in range(6):
-                    v[j] *= scale
-            if end == RUNNING and singular:
-                end = SINGULAR
-            moving = end == RUNNING
-            if moving:
-                jit_n[b], jit_t[b], jit_r[b] = jitter_one(v, jit_v[b], jit_n[b], jit_t[b],
-                                                          jit_r[b])
-            else:
-                v[:] = 0.0
-
-            # move, learn, and the tests after the motion
-            if delta:
-                _compose_delta(Tb, v, Tn)
-            else:
-                compose_exp_one(Tb, v, Tn, D)
-            if depth == ESTIMATE:
-                worst = 0.0
-                for n in range(N):
-                    Z = P_c[n, 2]
-                    rel = abs(1.0 / inv_z[b, n] - Z) / Z
-                    worst = rel if n == 0 else _max_nan(worst, rel)
-                depth_err[b] = worst
-                _estimate(uv_prev[b], s, v_prev[b], mf, mu, mv, inv_z[b])
-                for q in range(m):
-                    uv_prev[b, q // 2, q % 2] = s[q]
-                v_prev[b, :] = v
-            dx, dy, dz = Tn[0, 3] - cx, Tn[1, 3] - cy, Tn[2, 3] - cz
-            if moving and not math.sqrt(dx * dx + dy * dy + dz * dz) < far_limit:
-                end = DIVERGED
-            dx, dy, dz = Tn[0, 3] - Tb[0, 3], Tn[1, 3] - Tb[1, 3], Tn[2, 3] - Tb[2, 3]
-            path_length[b] += math.sqrt(dx * dx + dy * dy + dz * dz)
-            Tb[:, :] = Tn
-            if end != RUNNING:
-                end_out[b], step_out[b], enorm_out[b] = end, k, enorm
-                break
+    flags = (policy, depth, noisy, limit_speed, fov_fail, delta)
+    tracks = (path_length, retreat, min_depth, first_left, img_len, img_over, img_exc, jit_t,
+              jit_r, jit_n, depth_err)
+    if P_w.shape[0] >= LANES:  # the lane count a constant of the compiled loops
+        _lane_steps(
+            LANES, k0, k1, flags, T, P_w, cams, s_star, uv_star,
+            gain, num, niter, seeds, inv_z_fixed, L_star, pinv_star, inv_z, uv_prev, v_prev,
+            img_uv, img_e0, jit_v, tracks, end_out, step_out, enorm_out)
+    else:
+        _lane_steps(
+            P_w.shape[0], k0, k1, flags, T, P_w, cams, s_star, uv_star,
+            gain, num, niter, seeds, inv_z_fixed, L_star, pinv_star, inv_z, uv_prev, v_prev,
+            img_uv, img_e0, jit_v, tracks, end_out, step_out, enorm_out)
 
 
 @dataclass(frozen=True)
