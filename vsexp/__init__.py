@@ -13,7 +13,7 @@ __version__ = "0.1.0"
 # Bump when a change alters the numbers the engine produces for a given spec, or changes a
 # setting's default (spec hashes leave defaults out): stored results with another engine
 # version are not mixed with new ones.
-ENGINE_VERSION = "5"
+ENGINE_VERSION = "6"
 # 3: PBVS carries its pose estimate through each step's motion (any gain in (0, 1] converges);
 #    photometric noise on grey levels; per-episode target planes; final_err_px at the final pose;
 #    max_jcond of the matrix the law inverts (the mean one for jacobian = "mean"); a PnP refit
@@ -27,6 +27,9 @@ ENGINE_VERSION = "5"
 #    version 4 to rounding (tests/test_fused.py, tests/test_pbvs_kernels.py state the
 #    tolerances), not bit for bit, so the two are not mixed; a PBVS episode re-solved by PnP
 #    under very large noise (30 px and more) can take another path.
+# 6: the exact condition number at step 0 (max_jcond, and the step-0 cond_limit test) from
+#    one-sided Jacobi (geometry/jacobi.py) instead of LAPACK's SVD: equal to rounding (rtol
+#    1e-13 + 1e-15 cond, tests/test_jacobi.py); every other value is version 5's, bit for bit.
 
 _LAZY = {
     "CentralCamera": "vsexp.geometry.camera",

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from vsexp.geometry import kernels
+from vsexp.geometry import jacobi, kernels
 
 Array = NDArray[np.float64]
 
@@ -74,11 +74,14 @@ def pinv(J: Array) -> tuple[Array, Array]:
 
 
 def condition_number(J: Array) -> Array:
-    """Exact 2-norm condition number of each J (B, m, 6) from its singular values."""
-    finite = np.all(np.isfinite(J), axis=(-2, -1))
-    sv = np.linalg.svd(np.where(finite[:, None, None], J, 0.0), compute_uv=False)
+    """Exact 2-norm condition number of each J (B, m, n) from its singular values (one-sided
+    Jacobi, `jacobi.singular_values`, on the shorter side); inf where J is not finite."""
+    rows = np.ascontiguousarray((J if J.shape[-2] >= J.shape[-1] else J.transpose(0, 2, 1))
+                                .transpose(2, 1, 0), dtype=np.float64)  # (min(m, n), ., B)
+    sv = np.empty((J.shape[0], rows.shape[0]))
+    jacobi.singular_values(rows, sv)
     with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(finite, sv[:, 0] / sv[:, -1], np.inf)
+        return np.where(np.isfinite(sv[:, 0]), sv[:, 0] / sv[:, -1], np.inf)
 
 
 def norm(x: Array) -> Array:
