@@ -83,6 +83,22 @@ def test_fused_steps_equal_the_generic_step(case):
         np.testing.assert_array_equal(fast.pose, slow.pose)
 
 
+@pytest.mark.parametrize("case", ["current_true", "mean_estimate", "second_order_true"])
+def test_lanes_refilled_many_times_equal_the_generic_step(case):
+    # more episodes than lanes: the kernel's constant-width loops, each lane refilled as its
+    # episodes end (the cases above, with 24 episodes, run on fewer lanes than `LANES`)
+    B = 3 * fused.LANES + 5
+    servo = IBVS(cam, pose0=_poses(B, seed=4), seed=np.arange(B, dtype=np.uint64),
+                 record="none", **CASES[case])
+    fast, slow = _both(servo)
+    np.testing.assert_array_equal(fast.status, slow.status)
+    np.testing.assert_array_equal(fast.steps, slow.steps)
+    assert len(set(fast.steps)) > 10  # episodes of many lengths: lanes refilled at many steps
+    for name in fast.metrics:
+        np.testing.assert_array_equal(fast.metrics[name], slow.metrics[name], err_msg=name)
+    np.testing.assert_array_equal(fast.pose, slow.pose)
+
+
 def test_fused_steps_are_bit_identical_across_batch_cuts():
     B = 70
     poses, seeds = _poses(B, seed=3), np.arange(B, dtype=np.uint64) + 5

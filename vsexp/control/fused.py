@@ -1,11 +1,15 @@
-"""Fused steps of point IBVS: many steps of one episode per compiled call, all in cache.
+"""Fused steps of point IBVS: many steps of many episodes per compiled call, all in cache.
 
 The engine's generic step (`control.engine`) makes some hundred passes over batch-length arrays
 per step (observe, the law's error and command, the speed limit, the motion, the metrics, the
-statuses), and at B = 1 each pass is a Python call. Here one compiled loop runs each episode,
+statuses), and at B = 1 each pass is a Python call. Here one compiled call runs every episode,
 for as many steps as the engine asks, to its end: projection, interaction matrix (Eq. 15.6),
 normal equations and their LDLᵀ solve, speed limit, pose update, metric accumulators and
-termination tests, with the episode's few hundred bytes of state in registers and L1.
+termination tests. `LANES` episodes step side by side, their numbers in lane arrays (the lane
+axis last, some 60 kB in all, in L1 and L2), and every statement is a loop over the lanes with
+no branch but selects, which LLVM compiles to SIMD instructions: four or eight episodes per
+instruction instead of one. An episode that ends writes its state back and hands its lane to
+the next one waiting, so lanes stay full however long each episode runs.
 
 It enters through the feature seam: `PointFeature.fused()` names "points" (`KERNELS`); the IBVS law
 (`control.ibvs.IBVSLaw.fused`) asks it for a stepper for its Jacobian policy and depth source,
@@ -15,15 +19,16 @@ not know get None, and so the generic step. `control.ibvs` imports this module, 
 forked from a process that imported the law starts with the kernel loaded.
 
 Twins, pinned by `tests/test_fused.py` (the fused path against the generic one in the same
-run): the projection, the pose update and the metric accumulators are the very functions the
-generic kernels call (`kernels.view_one`, `kernels.compose_exp_one`,
-`metric_kernels.image_path_one`, `metric_kernels.jitter_one`); the rest restates, operation for
-operation, numpy code of the generic step: `rng.normal`, `kernels.point_jacobian`,
-`solve.pinv_apply` (`kernels.solve_normal`'s sums and `_ldl_tile`), `control.depth`'s
-estimator, `se3.delta`, and the engine's tests. Each episode's arithmetic is its own, so results
-are bit-identical across batch cuts; against the generic step they agree to rounding (the
-transcendental functions of the noise and numpy's summation in `@` and in sums over more than
-`solve._LONG` terms may differ in the last bits).
+run): the lane loops restate, operation for operation and in the same order, the generic
+kernels (`kernels.view_one`, `kernels.compose_exp_one`, `metric_kernels.image_path_one`,
+`metric_kernels.jitter_one`) and numpy code of the generic step: `rng.normal`,
+`kernels.point_jacobian`, `solve.pinv_apply` (`kernels.solve_normal`'s sums and `_ldl_tile`),
+`control.depth`'s estimator, `se3.delta`, and the engine's tests. No lane reads another's
+numbers and no operation is reordered for the vector units (no fast-math, no fused multiply-add),
+so results are bit-identical across batch cuts and lane positions; against the generic step
+they are the same bits without noise and with the exponential motion, and agree to rounding
+otherwise (the transcendental functions of the noise and numpy's summation in `@` and in sums
+over more than `solve._LONG` terms may differ in the last bits).
 """
 
 from __future__ import annotations
@@ -269,11 +274,9 @@ def _compose_exp(T, v, out, sin_th, cos_th):
 @numba.njit(**_OPTS)
 def _load(c, b, T, P_w, cams, s_star, uv_star, gain, num, niter, seeds, inv_z_fixed,
           L_star, pinv_star, inv_z, uv_prev, v_prev, img_uv, img_e0, path_length, retreat,
-          min_depth,
-          first_left, img_len, img_over, img_exc, jit_v, jit_t, jit_r, jit_n, depth_err,
-          policy, depth,
-          Tl, Pw, consts, sst, ust, e0l, seed, nit, izf, Ls, Ps, izl, uvp, vpl, iuv, accs, jvl,
-          fl):
+          min_depth, first_left, img_len, img_over, img_exc, jit_v, jit_t, jit_r, jit_n,
+          depth_err, policy, depth, Tl, Pw, consts, sst, ust, e0l, seed, nit, izf, Ls, Ps, izl,
+          uvp, vpl, iuv, accs, jvl, fl):
     """Episode b's numbers into lane c of the lane arrays (the kernel's arguments, then the
     lanes' own, as `point_ibvs_steps` names them)."""
     N = P_w.shape[1]
