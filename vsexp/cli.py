@@ -431,6 +431,8 @@ def ls(results: Path) -> None:
 
 
 def _stored(name: str, results: Path) -> tuple[dict[str, Any], Any]:
+    """(manifest, runs) of stored experiment NAME: the runs as numpy columns
+    (`vsexp.store.columns.Columns`), read without pandas."""
     from vsexp.store import store
 
     s = store.Store(results, name)
@@ -442,7 +444,7 @@ def _stored(name: str, results: Path) -> tuple[dict[str, Any], Any]:
         close = difflib.get_close_matches(name, names, n=1)
         hint = f"; did you mean {close[0]!r}?" if close else " (see `vsexp ls`)"
         raise VsexpError(f"no experiment {name!r} in {results}/{hint}")
-    return manifest, s.load_runs(manifest)
+    return manifest, s.read_runs(manifest)
 
 
 @main.command(epilog="""\b
@@ -457,7 +459,7 @@ Examples:
                    "a finite set of values]")
 def show(name: str, results: Path, by: tuple[str, ...]) -> None:
     """Show stored experiment NAME and a summary table per setting of its swept parameters."""
-    from vsexp.store.summary import group_columns, summarize
+    from vsexp.store.summary import group_columns, summary_columns, table_text
 
     m, runs = _stored(name, results)
     if m.get("analysis"):  # a camera-model analysis: its summary and its sentences
@@ -467,7 +469,7 @@ def show(name: str, results: Path, by: tuple[str, ...]) -> None:
             raise VsexpError(f"--by: {name} is an analysis table, shown whole; use vsexp query "
                              "to group it")
         click.echo(_printable(f"analysis {name} ({m['analysis']}): {m.get('description')}"))
-        click.echo(_printable(show_text(m, runs), lines=True))
+        click.echo(_printable(show_text(m, runs.to_pandas()), lines=True))
         return
     unknown = [c for c in by if c not in runs.columns]
     if unknown:
@@ -488,7 +490,7 @@ def show(name: str, results: Path, by: tuple[str, ...]) -> None:
         click.echo("no episodes stored yet")
         return
     cols = list(by) if by else group_columns(runs, m.get("group_by", m.get("swept", [])))
-    click.echo(_printable(summarize(runs, cols).to_string(index=False), lines=True))
+    click.echo(_printable(table_text(summary_columns(runs, cols)), lines=True))
 
 
 @main.command(epilog="""\b
@@ -498,18 +500,20 @@ Example:
 @click.argument("name")
 @RESULTS_OPTION
 def check(name: str, results: Path) -> None:
-    """Check the [expect] table of stored experiment NAME against its stored results."""
-    from vsexp.run.runner import stored_experiment
+    """Check the [expect] table of stored experiment NAME against its stored results (the
+    expectations its manifest records, as the experiment was run with them)."""
+    from vsexp.config.expect import from_resolved
+    from vsexp.store.store import Store
 
     m, runs = _stored(name, results)
-    exp = stored_experiment(m)
-    if not len(exp.expect):
+    expect = from_resolved(m.get("expect"), str(Store(results, name).manifest_path))
+    if not len(expect):
         click.echo(f"{name}: no [expect] table")
         return
     if m["state"] != "complete":
         click.echo(f"note: {name} is {_state(name, m, results)}; checking the {len(runs)} "
                    "episodes stored")
-    if not _expectations(exp.expect, runs):
+    if not _expectations(expect, runs):
         sys.exit(1)
 
 

@@ -46,16 +46,18 @@ import math
 import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
 
 from vsexp.common.errors import Source, SpecError, VsexpError
 from vsexp.common.metrics import BY_NAME, NAMES, STATUSES
 from vsexp.common.values import SAME_ATOL, SAME_RTOL, same_value
-from vsexp.config.keys import KEYS, canonical, check_value, decode_cell, suggest
-from vsexp.config.sweep import Sweep, id_text
+from vsexp.config.keys import KEYS, canonical, check_value, decode_cell, id_text, suggest
+from vsexp.store.columns import group_rows, is_missing
+
+if TYPE_CHECKING:
+    from vsexp.config.sweep import Sweep
 
 METRIC_COLUMNS = NAMES
 AGGREGATES = ("mean", "median", "min", "max", "std")
@@ -390,6 +392,107 @@ def parse_expect(flat: Mapping[str, Any], src: Source, sweep: Sweep,
     return Expect(checks, compares)
 
 
+# --------------------------------------------------------------------------- stored form
+
+
+class _MalformedError(Exception):
+    """A stored [expect] form that `from_resolved` cannot read: where, and what is wrong."""
+
+    def __init__(self, at: str, what: str) -> None:
+        super().__init__(f"{at}: {what}")
+
+
+def _stored_number(v: Any, at: str, optional: bool = True) -> float | None:
+    """A bound as `resolved` wrote it: a number, None, or a non-finite one as text ('inf')."""
+    if v is None and optional:
+        return None
+    if isinstance(v, str) and v in ("inf", "-inf"):
+        return float(v)
+    if not isinstance(v, int | float) or isinstance(v, bool) or math.isnan(v):
+        raise _MalformedError(at, f"got {v!r}; expected a number"
+                              + (" or null" if optional else ""))
+    return float(v)
+
+
+def _stored_text(v: Any, at: str, allowed: Sequence[str] | None = None) -> str:
+    if not isinstance(v, str) or (allowed is not None and v not in allowed):
+        expected = "a string" if allowed is None else "one of " + ", ".join(allowed)
+        raise _MalformedError(at, f"got {v!r}; expected {expected}")
+    return v
+
+
+def _stored_metric(v: Any, at: str) -> str:
+    """A metric name (its column is checked against the table by `check`)."""
+    name = _stored_text(v, at)
+    problem = metric_problem(name, (SHORTCUTS.get(name, name).partition(".")[2],))
+    if problem:
+        raise _MalformedError(at, f"{problem}; expected a metric name")
+    return name
+
+
+def _stored_where(v: Any, at: str) -> tuple[tuple[str, tuple], ...]:
+    if not isinstance(v, dict) or not all(isinstance(x, list) and x for x in v.values()):
+        raise _MalformedError(at, f"got {v!r}; expected an object of non-empty lists")
+    return tuple((k, tuple(v[k])) for k in sorted(v))
+
+
+def _stored_fields(table: Any, at: str, required: Sequence[str]) -> dict[str, Any]:
+    if not isinstance(table, dict):
+        raise _MalformedError(at, f"got {table!r}; expected an object")
+    missing = [k for k in required if k not in table]
+    if missing:
+        raise _MalformedError(at, f"missing key {missing[0]!r}")
+    return table
+
+
+def _stored_status(v: Any, at: str) -> str | None:
+    return None if v is None else _stored_text(v, at, STATUSES)
+
+
+def from_resolved(data: Any, where: str) -> Expect:
+    """The `Expect` whose `Expect.resolved` form is `data`: the expectations a manifest records,
+    as the experiment was run with them (its file and every --set applied). What is read back is
+    not trusted: a malformed form is a `VsexpError` naming `where` and the key."""
+    try:
+        table = _stored_fields(data, "expect", ("checks", "compare"))
+        if not isinstance(table["checks"], list) or not isinstance(table["compare"], list):
+            raise _MalformedError("expect", "expected lists 'checks' and 'compare'")
+        checks = []
+        for i, c in enumerate(table["checks"]):
+            at = f"expect.checks[{i}]"
+            c = _stored_fields(c, at, ("name", "min", "max", "by", "status", "where", "claim"))
+            if not isinstance(c["by"], list) or not all(isinstance(b, str) for b in c["by"]):
+                raise _MalformedError(f"{at}.by", f"got {c['by']!r}; expected a list of strings")
+            if c["min"] is None and c["max"] is None:
+                raise _MalformedError(at, "no bound; expected min and/or max")
+            checks.append(Check(
+                _stored_metric(c["name"], f"{at}.name"), _stored_number(c["min"], f"{at}.min"),
+                _stored_number(c["max"], f"{at}.max"), tuple(c["by"]),
+                _stored_status(c["status"], f"{at}.status"),
+                _stored_text(c["claim"], f"{at}.claim"), _stored_where(c["where"], f"{at}.where"),
+                _stored_number(c.get("above"), f"{at}.above")))
+        compares = []
+        for i, c in enumerate(table["compare"]):
+            at = f"expect.compare[{i}]"
+            c = _stored_fields(c, at, ("metric", "by", "values", "increasing", "status", "where",
+                                       "claim"))
+            if not isinstance(c["values"], list) or len(c["values"]) < 2:
+                raise _MalformedError(f"{at}.values", f"got {c['values']!r}; expected a list "
+                                      "of at least two values")
+            if not isinstance(c["increasing"], bool):
+                raise _MalformedError(f"{at}.increasing", f"got {c['increasing']!r}; "
+                                      "expected true or false")
+            compares.append(Compare(
+                _stored_metric(c["metric"], f"{at}.metric"), _stored_text(c["by"], f"{at}.by"),
+                tuple(c["values"]), c["increasing"], _stored_status(c["status"], f"{at}.status"),
+                _stored_text(c["claim"], f"{at}.claim"), _stored_where(c["where"], f"{at}.where"),
+                _stored_number(c.get("above"), f"{at}.above")))
+    except _MalformedError as e:
+        raise VsexpError(f"{where}: not a valid manifest ({e}); run the experiment again with "
+                         "--force to recompute it") from None
+    return Expect(tuple(checks), tuple(compares))
+
+
 # --------------------------------------------------------------------------- checking
 
 
@@ -421,26 +524,87 @@ class Outcome:
     above: float | None = None
 
 
-def metric_value(name: str, runs: pd.DataFrame, above: float | None = None) -> float:
+class _Rows:
+    """Some rows (`index`) of a runs table (`vsexp.store.columns.Columns`, a DataFrame, any
+    table whose `runs[name]` is a column): each column read once as a numpy array."""
+
+    def __init__(self, runs: Any, index: np.ndarray | None = None,
+                 cache: dict[str, np.ndarray] | None = None) -> None:
+        self.runs = runs
+        self.index = np.arange(len(runs)) if index is None else index
+        self._cache = {} if cache is None else cache
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        if name not in self._cache:
+            self._cache[name] = np.asarray(self.runs[name])
+        return self._cache[name][self.index]
+
+    def take(self, keep: np.ndarray) -> _Rows:
+        """The rows where the boolean `keep` (one per row here) holds."""
+        return _Rows(self.runs, self.index[keep], self._cache)
+
+
+def _numeric(x: np.ndarray) -> np.ndarray:
+    """A column as floats; a cell that is not a number (or numeric text) is NaN (as pandas'
+    `to_numeric(errors="coerce")`)."""
+    if x.dtype.kind in "biuf":
+        return x.astype(float)
+
+    def number(c: Any) -> float:
+        if is_missing(c) or isinstance(c, bool):
+            return math.nan
+        try:
+            return float(c)
+        except (TypeError, ValueError):
+            return math.nan
+
+    return np.array([number(c) for c in x.tolist()], dtype=float)
+
+
+def _aggregate(head: str, x: np.ndarray) -> float:
+    """mean, median, min, max, std or pNN of the non-NaN values of `x` (NaN over none), each
+    computed as pandas' Series method does."""
+    valid = ~np.isnan(x)
+    count = int(valid.sum())
+    if count == 0 or (head == "std" and count < 2):
+        return math.nan
+    if _PERCENTILE.match(head):
+        return float(np.quantile(x[valid], int(head[1:]) / 100))
+    if head == "median":
+        return float(np.nanmedian(x[valid]))
+    if head in ("min", "max"):
+        return float(getattr(x[valid], head)())
+    filled = np.where(valid, x, 0.0)
+    mean = filled.sum() / count
+    if head == "mean":
+        return float(mean)
+    square = np.where(valid, (mean - filled) ** 2, 0.0)  # two passes, as pandas' nanvar
+    return float(np.sqrt(square.sum() / (count - 1)))
+
+
+def metric_value(name: str, runs: Any, above: float | None = None) -> float:
     """A metric (module docstring) over the rows of a runs table; NaN over no rows. `above`:
     the threshold of a `fraction` metric."""
+    rows = runs if isinstance(runs, _Rows) else _Rows(runs)
     name = SHORTCUTS.get(name, name)
     if name == "count":
-        return float(len(runs))
-    if len(runs) == 0:
+        return float(len(rows))
+    if len(rows) == 0:
         return math.nan
     head, _, tail = name.partition(".")
     if head == "fraction_status":
-        return float((runs["status"] == tail).mean())
-    x = pd.to_numeric(runs[tail], errors="coerce").astype(float)
+        return float((rows["status"] == tail).mean())
+    x = _numeric(rows[tail])
     if head == FRACTION:
-        return float((x > above).mean())
-    if _PERCENTILE.match(head):
-        return float(x.quantile(int(head[1:]) / 100))
-    return float(getattr(x, head)())
+        with np.errstate(invalid="ignore"):
+            return float((x > above).mean())
+    return _aggregate(head, x)
 
 
-def _need(runs: pd.DataFrame, columns: Sequence[str]) -> None:
+def _need(runs: Any, columns: Sequence[str]) -> None:
     missing = [c for c in columns if c not in runs.columns]
     if missing:
         raise VsexpError(f"expectations need column(s) {', '.join(missing)}, absent from the "
@@ -453,27 +617,31 @@ def _columns_of(name: str) -> list[str]:
     return [] if name == "count" else ["status"] if head == "fraction_status" else [tail]
 
 
-def _matches(key: str, cells: pd.Series, value: Any) -> np.ndarray:
+def _matches(key: str, cells: np.ndarray, value: Any) -> np.ndarray:
     """Rows whose stored cell for `key` decodes to `value`."""
-    if pd.api.types.is_numeric_dtype(cells):
+    if cells.dtype.kind in "biufc":
         if not isinstance(value, int | float):
             return np.zeros(len(cells), dtype=bool)
-        return np.isclose(cells.to_numpy(dtype=float), float(value), rtol=SAME_RTOL,
-                          atol=SAME_ATOL)
-    decoded = {c: same_value(decode_cell(key, c) if key in KEYS else c, value)  # analysis: as is
-               for c in cells.unique()}
-    return cells.map(decoded).to_numpy(dtype=bool)
+        return np.isclose(cells.astype(float), float(value), rtol=SAME_RTOL, atol=SAME_ATOL)
+    decoded: dict[Any, bool] = {}
+
+    def same(c: Any) -> bool:
+        if c not in decoded:  # analysis: its cells as they are
+            decoded[c] = same_value(decode_cell(key, c) if key in KEYS else c, value)
+        return decoded[c]
+
+    return np.array([same(c) for c in cells.tolist()], dtype=bool)
 
 
-def _restrict(runs: pd.DataFrame, where: Sequence[tuple[str, tuple]]) -> pd.DataFrame:
+def _restrict(rows: _Rows, where: Sequence[tuple[str, tuple]]) -> _Rows:
     """The rows whose every `where` key takes one of its listed values."""
-    keep = np.ones(len(runs), dtype=bool)
+    keep = np.ones(len(rows), dtype=bool)
     for key, values in where:
-        hit = np.zeros(len(runs), dtype=bool)
+        hit = np.zeros(len(rows), dtype=bool)
         for v in values:
-            hit |= _matches(key, runs[key], v)
+            hit |= _matches(key, rows[key], v)
         keep &= hit
-    return runs[keep]
+    return rows.take(keep)
 
 
 def _threshold(above: float | None) -> str:
@@ -486,8 +654,10 @@ def _within(c: Check, v: float) -> bool:
             and (c.max is None or v <= c.max))
 
 
-def check(expect: Expect, runs: pd.DataFrame) -> list[Outcome]:
-    """Evaluate every expectation on a runs table; one Outcome per check and group."""
+def check(expect: Expect, runs: Any) -> list[Outcome]:
+    """Evaluate every expectation on a runs table (`vsexp.store.columns.Columns` or a
+    DataFrame); one Outcome per check and group (groups sorted by value, missing last)."""
+    table = _Rows(runs)
     out: list[Outcome] = []
     for i, c in enumerate(expect.checks):
         kept = where_text(c.where)
@@ -496,28 +666,29 @@ def check(expect: Expect, runs: pd.DataFrame) -> list[Outcome]:
                "above": c.above}
         _need(runs, [*(["status"] if c.status else []), *_columns_of(c.name), *c.by,
                      *(k for k, _ in c.where)])
-        chosen = _restrict(runs, c.where)
-        rows = chosen[chosen["status"] == c.status] if c.status else chosen
+        chosen = _restrict(table, c.where)
+        rows = chosen.take(chosen["status"] == c.status) if c.status else chosen
         name = c.name + _threshold(c.above) + (f" [status={c.status}]" if c.status else "") + (
             f" [where {kept}]" if kept else "")
-        if not c.by or chosen.empty:  # no episodes to group: one NaN outcome, which fails
+        if not c.by or not len(chosen):  # no episodes to group: one NaN outcome, which fails
             v = metric_value(c.name, rows, c.above)
             out.append(Outcome(name, "", v, c.bound(), _within(c, v), **tag))
             continue
-        for values, part in chosen.groupby(list(c.by), sort=True, dropna=False):
-            values = values if isinstance(values, tuple) else (values,)
+        codes, keys = group_rows([chosen[k] for k in c.by], sort=True)
+        for g, values in enumerate(keys):
+            part = chosen.take(codes == g)
             label = ",".join(f"{k}={id_text(decode_cell(k, x) if k in KEYS else x)}"
                              for k, x in zip(c.by, values, strict=True))
-            sub = part[part["status"] == c.status] if c.status else part
+            sub = part.take(part["status"] == c.status) if c.status else part
             v = metric_value(c.name, sub, c.above)
             out.append(Outcome(name, label, v, c.bound(), _within(c, v), **tag))
     for i, c in enumerate(expect.compares, start=len(expect.checks)):
         _need(runs, [*(["status"] if c.status else []), *_columns_of(c.metric), c.by,
                      *(k for k, _ in c.where)])
-        rows = _restrict(runs, c.where)
-        rows = rows[rows["status"] == c.status] if c.status else rows
+        rows = _restrict(table, c.where)
+        rows = rows.take(rows["status"] == c.status) if c.status else rows
         kept = where_text(c.where)
-        vals = tuple(metric_value(c.metric, rows[_matches(c.by, rows[c.by], v)], c.above)
+        vals = tuple(metric_value(c.metric, rows.take(_matches(c.by, rows[c.by], v)), c.above)
                      for v in c.values)
         a = np.array(vals)
         steps = np.diff(a) if c.increasing else -np.diff(a)

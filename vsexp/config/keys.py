@@ -243,6 +243,15 @@ def canonical(key: str, value: Any) -> Any:
     return value
 
 
+def id_text(v: Any) -> str:
+    """A value as written in an episode id: numbers to 12 significant digits, lists as JSON."""
+    if isinstance(v, float):
+        return format(v, ".12g")
+    if isinstance(v, list):
+        return json.dumps(v, separators=(",", ":"))
+    return str(v)
+
+
 def decode_cell(key: str, cell: Any) -> Any:
     """Inverse of `vsexp.config.sweep`'s cell encoding: the parameter value stored in a table cell.
 

@@ -3,14 +3,19 @@
 Poses are homogeneous matrices of shape (..., 4, 4); twists are (..., 6) ordered (v, ω) =
 (vx, vy, vz, wx, wy, wz). Compose with `@`. Functions validate nothing: they sit on the hot path,
 and the boundary (`poses`, `spec`) checks what users write. Rotation conversions go through
-`scipy.spatial.transform.Rotation`.
+`scipy.spatial.transform.Rotation`, imported where a conversion first runs: scipy's import costs
+more than a command such as `vsexp check` takes without it.
 """
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.spatial.transform import Rotation
+
+if TYPE_CHECKING:
+    from scipy.spatial.transform import Rotation
 
 Array = NDArray[np.float64]
 
@@ -19,6 +24,8 @@ def _from_matrix(R: Array) -> Rotation:
     """scipy Rotation of matrices (M, 3, 3); a non-finite matrix (a failed episode) becomes
     the identity here, and callers put NaN back with `_finite`, so one bad episode never stops
     the batch (scipy's SVD raises on NaN)."""
+    from scipy.spatial.transform import Rotation
+
     finite = np.all(np.isfinite(R), axis=(-2, -1))
     return Rotation.from_matrix(np.where(finite[:, None, None], R, np.eye(3)))
 
@@ -47,6 +54,8 @@ def trans(x: ArrayLike = 0.0, y: ArrayLike = 0.0, z: ArrayLike = 0.0) -> Array:
 
 
 def _rot(axis: str, theta: ArrayLike) -> Array:
+    from scipy.spatial.transform import Rotation
+
     theta = np.asarray(theta, dtype=float)
     R = Rotation.from_euler(axis, theta.reshape(-1)).as_matrix().reshape(*theta.shape, 3, 3)
     return from_rt(R, np.zeros(3))
@@ -69,6 +78,8 @@ def rz(theta: ArrayLike) -> Array:
 
 def rpy(roll: ArrayLike, pitch: ArrayLike, yaw: ArrayLike) -> Array:
     """Roll-pitch-yaw rotation R = Rz(yaw) Ry(pitch) Rx(roll), the toolbox's default order."""
+    from scipy.spatial.transform import Rotation
+
     r, p, y = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in (roll, pitch, yaw)))
     angles = np.stack([y, p, r], -1).reshape(-1, 3)
     R = Rotation.from_euler("ZYX", angles).as_matrix().reshape(*r.shape, 3, 3)
@@ -77,6 +88,8 @@ def rpy(roll: ArrayLike, pitch: ArrayLike, yaw: ArrayLike) -> Array:
 
 def angle_axis(theta: ArrayLike, axis: ArrayLike) -> Array:
     """Rotation by theta (rad) about a (not necessarily unit) axis (..., 3)."""
+    from scipy.spatial.transform import Rotation
+
     axis = np.asarray(axis, dtype=float)
     axis = axis / np.linalg.norm(axis, axis=-1, keepdims=True)
     rv = np.asarray(theta, dtype=float)[..., None] * axis

@@ -74,9 +74,9 @@ def table_html(df: pd.DataFrame, left: tuple[str, ...] = ()) -> str:
 
 def stored_expect(manifest: dict) -> Any:
     """The [expect] table the stored results were run with (as `vsexp check` judges them)."""
-    from vsexp.run.runner import stored_experiment
+    from vsexp.config.expect import from_resolved
 
-    expect = stored_experiment(manifest).expect
+    expect = from_resolved(manifest.get("expect"), f"the manifest of {manifest.get('name')}")
     return expect if len(expect) else None
 
 

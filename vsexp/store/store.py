@@ -44,6 +44,8 @@ if TYPE_CHECKING:  # imported where used: `vsexp ls` reads manifests alone, with
     import pandas as pd
     import pyarrow as pa
 
+    from vsexp.store.columns import Columns
+
 SCHEMA_VERSION = 4
 """Version of the runs and traces schemas; bump when adding columns (never remove or retype).
 3: the image-path, overshoot, velocity-jitter, excursion and depth-estimate metrics.
@@ -509,17 +511,27 @@ class Store:
         no_link(self.root)
         return ExperimentLock(no_link(self.root / ".lock"))
 
-    def load_runs(self, manifest: dict[str, Any] | None = None) -> pd.DataFrame:
-        """Every episode the manifest (read if not given) records, in sweep-table order."""
-        import pandas as pd
+    def read_runs(self, manifest: dict[str, Any] | None = None) -> Columns:
+        """Every episode the manifest (read if not given) records, in sweep-table order, as
+        numpy columns read without pandas (`vsexp show` and `check`; `load_runs` is the same
+        table as a DataFrame). Older parts lack newer columns: NaN (or None) there."""
+        from vsexp.store.columns import Columns
 
         manifest = self.read_manifest() if manifest is None else manifest
-        if manifest is None:
-            return pd.DataFrame()
-        df = _read_parts(self.parts("runs", manifest))
-        if df.empty:
-            return df
-        return df.sort_values("episode_index", kind="stable", ignore_index=True)
+        files = self.parts("runs", manifest) if manifest is not None else []
+        if not files:
+            return Columns()
+        import numpy as np
+        import pyarrow as pa
+
+        table = pa.concat_tables([_read_part(f) for f in files], promote_options="permissive")
+        index = Columns(table.select(["episode_index"]))["episode_index"]
+        return Columns(table, np.argsort(index, kind="stable"))
+
+    def load_runs(self, manifest: dict[str, Any] | None = None) -> pd.DataFrame:
+        """Every episode the manifest (read if not given) records, in sweep-table order, as a
+        pandas DataFrame (`read_runs`)."""
+        return self.read_runs(manifest).to_pandas()
 
     def load_traces(self, runs: pd.DataFrame | None = None,
                     manifest: dict[str, Any] | None = None) -> pd.DataFrame:
@@ -554,20 +566,26 @@ def _unreadable(path: Path, e: BaseException) -> VsexpError:
                       "run the experiment again to replace it")
 
 
-def _read_parts(files: list[Path]) -> pd.DataFrame:
-    """These parts as one DataFrame (older parts lack newer columns: NaN there)."""
-    import pandas as pd
+def _read_part(path: Path) -> pa.Table:
+    """One Parquet part; an unreadable one is a `VsexpError` naming it. (`pq.ParquetFile`, not
+    `pq.read_table`: that one imports pyarrow's dataset layer and pandas.)"""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
+    try:
+        with pq.ParquetFile(path) as f:
+            return f.read()
+    except (OSError, pa.ArrowException) as e:
+        raise _unreadable(path, e) from None
+
+
+def _read_parts(files: list[Path]) -> pd.DataFrame:
+    """These parts as one DataFrame (older parts lack newer columns: NaN there)."""
+    import pandas as pd
+
     if not files:
         return pd.DataFrame()
-    frames = []
-    for f in files:
-        try:
-            frames.append(pq.read_table(f).to_pandas())
-        except (OSError, pa.ArrowException) as e:
-            raise _unreadable(f, e) from None
+    frames = [_read_part(f).to_pandas() for f in files]
     return pd.concat(frames, ignore_index=True) if len(frames) > 1 else frames[0]
 
 

@@ -1,15 +1,26 @@
 """Summary tables of stored runs: how each setting of the swept parameters fared.
 
-Used by `vsexp show` and the HTML page; plain pandas on the runs table, one row per combination
-of the grouping columns, in the sweep's own order. Every column comes from one group-by, so a
-row's numbers always belong to that row's group.
+One table, one implementation (`summary_columns`), on plain numpy columns, so that `vsexp show`
+needs no pandas: one row per combination of the grouping columns, in the sweep's own order,
+every number of a row computed over that row's group. `summarize` is the same table as a pandas
+DataFrame (for the HTML page); `table_text` prints it exactly as pandas'
+`DataFrame.to_string(index=False)` does (the text `vsexp show` has always printed).
 """
 
 from __future__ import annotations
 
-import pandas as pd
+import math
+import re
+from collections.abc import Mapping
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
 
 from vsexp.common.metrics import STATUSES
+from vsexp.store.columns import factorize, group_rows
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 # the path and smoothness metrics, each (column, metric, aggregate): shown where any episode of
 # the table defines it (depth_err only with the depth estimator)
@@ -21,49 +32,192 @@ MOTION_COLUMNS = (("path_ratio_med", "path_ratio", "median"),
                   ("depth_err_med", "depth_err", "median"))
 
 
-def group_columns(runs: pd.DataFrame, keys: list[str]) -> list[str]:
-    """The columns of `keys` (swept over finite sets of values) that vary in `runs`."""
-    return [c for c in keys if c in runs.columns and runs[c].nunique(dropna=False) > 1]
+def group_columns(runs: Any, keys: list[str]) -> list[str]:
+    """The columns of `keys` (swept over finite sets of values) that vary in `runs` (a table of
+    columns: `vsexp.store.columns.Columns` or a DataFrame)."""
+    return [c for c in keys if c in runs.columns and len(factorize(np.asarray(runs[c]))[1]) > 1]
 
 
-def summarize(runs: pd.DataFrame, by: list[str]) -> pd.DataFrame:
+def _sorted_groups(x: np.ndarray, codes: np.ndarray, groups: int
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(values sorted by group then value, each group's start in them, its count of non-NaN
+    values): the order the group-wise median and quantile read."""
+    order = np.lexsort((x, codes))
+    start = np.concatenate([[0], np.cumsum(np.bincount(codes, minlength=groups))[:-1]])
+    count = np.bincount(codes[~np.isnan(x)], minlength=groups)
+    return x[order], start, count
+
+
+def _median(x: np.ndarray, codes: np.ndarray, groups: int) -> np.ndarray:
+    """Per group, the median of the non-NaN values (NaN for none), as pandas computes it: the
+    middle value, or the mean of the two middle ones."""
+    v, start, count = _sorted_groups(x, codes, groups)
+    out = np.full(groups, np.nan)
+    for g in np.flatnonzero(count):
+        s, n = start[g], count[g]
+        out[g] = v[s + n // 2] if n % 2 else (v[s + n // 2] + v[s + n // 2 - 1]) / 2
+    return out
+
+
+def _quantile(x: np.ndarray, codes: np.ndarray, groups: int, q: float) -> np.ndarray:
+    """Per group, the q-quantile of the non-NaN values, interpolated linearly between the two
+    neighbouring order statistics as pandas' group-by computes it (NaN for none)."""
+    v, start, count = _sorted_groups(x, codes, groups)
+    out = np.full(groups, np.nan)
+    for g in np.flatnonzero(count):
+        s, n = start[g], count[g]
+        at = q * float(n - 1)
+        i, frac = int(at), at % 1
+        out[g] = v[s + i] if frac == 0.0 else v[s + i] + (v[s + i + 1] - v[s + i]) * frac
+    return out
+
+
+def _extreme(x: np.ndarray, codes: np.ndarray, groups: int, how: str) -> np.ndarray:
+    """Per group, the largest (`how` = 'max') or smallest non-NaN value (NaN for none)."""
+    out = np.full(groups, -np.inf if how == "max" else np.inf)
+    (np.fmax if how == "max" else np.fmin).at(out, codes, x)
+    seen = np.bincount(codes[~np.isnan(x)], minlength=groups) > 0
+    return np.where(seen, out, np.nan)
+
+
+def _floats(runs: Any, name: str, order: np.ndarray) -> np.ndarray:
+    return np.asarray(runs[name], dtype=float)[order]
+
+
+def summary_columns(runs: Any, by: list[str]) -> dict[str, np.ndarray]:
     """Per group: episodes, the fraction of each status that occurs, median and p90 steps,
     median final errors, the largest retreat (m), the smallest depth (m), how many episodes had
     a feature leave the image, the median image path ratio, overshoot and velocity jitters,
     the largest feature excursion (px), the median depth-estimate error, and the episodes that
-    failed with an error.
+    failed with an error; as columns by name, in table order, the grouping columns first.
 
-    A status column, named after the status, holds its fraction; there is one for each status
-    present anywhere in `runs` (converged always). `n_left_image` counts the episodes in which a
-    feature left the image (whatever their status). A motion column (`MOTION_COLUMNS`) is
-    there only where some episode defines its metric. `by` empty gives one row for the table.
+    `runs` is a table of columns (`vsexp.store.columns.Columns`, or a DataFrame). A status
+    column, named after the status, holds its fraction; there is one for each status present
+    anywhere in `runs` (converged always). `n_left_image` counts the episodes in which a feature
+    left the image (whatever their status). A motion column (`MOTION_COLUMNS`) is there only
+    where some episode defines its metric. `by` empty gives one row for the table, labelled
+    `episodes` = 'all'. Groups come in the sweep's order (of `episode_index`).
     """
-    df = runs.copy()
-    if "episode_index" in df.columns:  # groups in the sweep's own order, not as sorted text
-        df = df.sort_values("episode_index", kind="stable")
-    present = set(df["status"]) if "status" in df.columns else set()
+    n = len(runs)
+    order = (np.argsort(np.asarray(runs["episode_index"]), kind="stable")
+             if "episode_index" in runs.columns else np.arange(n))
+    status = np.asarray(runs["status"], dtype=object)[order] if "status" in runs.columns else None
+    present = set(status.tolist()) if status is not None else set()
     statuses = [s for s in STATUSES if s == "converged" or s in present]
+    out: dict[str, np.ndarray] = {}
+    if by:
+        keys = [np.asarray(runs[c])[order] for c in by]
+        codes, values = group_rows(keys)
+        for j, (c, x) in enumerate(zip(by, keys, strict=True)):
+            column = [v[j] for v in values]
+            out[c] = (np.array(column, dtype=x.dtype) if x.dtype.kind in "biuf"
+                      else np.array([*column, None], dtype=object)[:-1])
+    else:
+        codes = np.zeros(n, dtype=np.intp)
+        out["episodes"] = np.array(["all"], dtype=object)
+    groups = len(next(iter(out.values())))
+    size = np.bincount(codes, minlength=groups)
+    out["n"] = size.astype(np.int64)
     for s in statuses:
-        df[f"_frac_{s}"] = (df["status"] == s).astype(float)
-    df["_error"] = (df["status"] == "error").astype(int)
-    df["_left"] = (df["first_left_image"] >= 0).astype(int) if "first_left_image" in df else 0
-    keys = by if by else [pd.Series("all", index=df.index, name="episodes")]
-    grouped = df.groupby(keys, sort=False, dropna=False)
-    columns: dict[str, pd.Series] = {"n": grouped.size()}
-    for s in statuses:
-        columns[s] = grouped[f"_frac_{s}"].mean().round(3)
-    columns["steps_med"] = grouped["steps"].median()
-    columns["steps_p90"] = grouped["steps"].quantile(0.9)
+        hits = np.bincount(codes, weights=(status == s).astype(float), minlength=groups)
+        out[s] = np.round(hits / size, 3)
+    steps = _floats(runs, "steps", order)
+    out["steps_med"] = _median(steps, codes, groups)
+    out["steps_p90"] = _quantile(steps, codes, groups, 0.9)
     for name, col in (("err_px_med", "final_err_px"), ("pose_t_med", "pose_err_t"),
                       ("pose_r_med", "pose_err_r")):
-        columns[name] = grouped[col].median()
-    if "retreat" in df.columns:
-        columns["retreat_max"] = grouped["retreat"].max()
-    if "min_depth" in df.columns:
-        columns["min_depth"] = grouped["min_depth"].min()
-    columns["n_left_image"] = grouped["_left"].sum()
+        out[name] = _median(_floats(runs, col, order), codes, groups)
+    if "retreat" in runs.columns:
+        out["retreat_max"] = _extreme(_floats(runs, "retreat", order), codes, groups, "max")
+    if "min_depth" in runs.columns:
+        out["min_depth"] = _extreme(_floats(runs, "min_depth", order), codes, groups, "min")
+    left = (_floats(runs, "first_left_image", order) >= 0 if "first_left_image" in runs.columns
+            else np.zeros(n, dtype=bool))
+    out["n_left_image"] = np.bincount(codes, weights=left, minlength=groups).astype(np.int64)
     for name, col, how in MOTION_COLUMNS:
-        if col in df.columns and df[col].notna().any():
-            columns[name] = getattr(grouped[col], how)()
-    columns["errors"] = grouped["_error"].sum()
-    return pd.DataFrame(columns).reset_index()
+        if col in runs.columns:
+            x = _floats(runs, col, order)
+            if not np.isnan(x).all():
+                out[name] = (_median(x, codes, groups) if how == "median"
+                             else _extreme(x, codes, groups, how))
+    error = status == "error" if status is not None else np.zeros(n, dtype=bool)
+    out["errors"] = np.bincount(codes, weights=error, minlength=groups).astype(np.int64)
+    return out
+
+
+def summarize(runs: Any, by: list[str]) -> pd.DataFrame:
+    """`summary_columns` as a pandas DataFrame (the HTML page's table)."""
+    import pandas as pd
+
+    return pd.DataFrame(summary_columns(runs, by))
+
+
+# --------------------------------------------------------------------------- text
+
+PRECISION = 6
+"""Digits after the point, as pandas' `display.precision` (its default)."""
+_DECIMAL = re.compile(r"^\s*[+-]?[0-9]+\.[0-9]*$")
+
+
+def _trim_zeros(cells: list[str]) -> list[str]:
+    """Trailing zeros trimmed equally from every decimal number of a column, one kept after the
+    point (pandas' fixed-width float columns)."""
+    number = [_DECIMAL.match(x) is not None for x in cells]
+    if not any(number):
+        return cells
+    while all(x.endswith("0") for x, is_num in zip(cells, number, strict=True) if is_num):
+        cells = [x[:-1] if is_num else x for x, is_num in zip(cells, number, strict=True)]
+    return [x + "0" if is_num and x.endswith(".") else x
+            for x, is_num in zip(cells, number, strict=True)]
+
+
+def _float_cells(x: np.ndarray) -> list[str]:
+    """A float column's cells: fixed point with PRECISION digits, trimmed; scientific where a
+    value would show as 0, or where a long cell holds a value above 1e6."""
+    def cells(spec: str) -> list[str]:
+        return _trim_zeros(["NaN" if math.isnan(v) else format(v, spec) for v in x.tolist()])
+
+    out = cells(f".{PRECISION}f")
+    size = np.abs(x)
+    with np.errstate(invalid="ignore"):
+        large, small = (size > 1e6).any(), ((size < 10.0 ** -PRECISION) & (size > 0)).any()
+    if small or (max(map(len, out), default=0) > PRECISION + 6 and large):
+        out = cells(f".{PRECISION}e")
+    return out
+
+
+def _text(v: Any) -> str:
+    """A cell of a column of Python values: missing as None or NaN, a float to PRECISION places
+    (leading space, zeros trimmed), anything else as text with tabs and line ends escaped."""
+    if v is None:
+        return "None"
+    if isinstance(v, float | np.floating):
+        if math.isnan(v):
+            return "NaN"
+        s = f"{v: .{PRECISION}f}".rstrip("0")
+        return s + "0" if s.endswith(".") else s
+    return str(v).replace("\t", r"\t").replace("\r", r"\r").replace("\n", r"\n")
+
+
+def _cells(x: np.ndarray) -> list[str]:
+    if x.dtype.kind == "f":
+        return _float_cells(x)
+    if x.dtype.kind in "iu":
+        return [f"{v:d}" for v in x.tolist()]
+    if x.dtype.kind == "b":
+        return [str(v) for v in x.tolist()]
+    return [_text(v) for v in x.tolist()]
+
+
+def table_text(columns: Mapping[str, np.ndarray]) -> str:
+    """Columns (of one length, at least one row) as pandas' `DataFrame.to_string(index=False)`
+    prints them: each column right-aligned to its widest cell or header (a numeric column's
+    header after one space), columns one space apart."""
+    blocks = []
+    for name, x in columns.items():
+        x = np.asarray(x)
+        header = (" " if x.dtype.kind in "biufc" else "") + _text(str(name))
+        cells = _cells(x)
+        width = max(len(header), *map(len, cells))
+        blocks.append([s.rjust(width) for s in [header, *cells]])
+    return "\n".join(" ".join(row) for row in zip(*blocks, strict=True))

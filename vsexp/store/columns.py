@@ -1,0 +1,169 @@
+"""A stored table as numpy columns, read from Arrow without pandas.
+
+`vsexp show` and `vsexp check` read the runs table and print within a small multiple of
+pyarrow's own import; pandas costs more than that to import (and so does pyarrow's own
+`to_numpy`, which imports pandas). `Columns` converts each column from its Arrow buffers the
+first time it is read, to what `pa.Table.to_pandas` would hold: integers with nulls as float64
+with NaN, text as an object array with NaN for a null, booleans with nulls as an object array
+with None, lists as arrays (None for a null); `to_pandas` is the pandas frame itself.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+if TYPE_CHECKING:
+    import pandas as pd
+    import pyarrow as pa
+
+
+def _bits(buffer: Any, offset: int, n: int) -> np.ndarray:
+    """n booleans of an Arrow bitmap (least significant bit first) from bit `offset`."""
+    raw = np.frombuffer(buffer, dtype=np.uint8)
+    return np.unpackbits(raw, bitorder="little")[offset:offset + n].astype(bool)
+
+
+def _chunk_to_numpy(chunk: pa.Array) -> np.ndarray:
+    """One Arrow array as numpy, as `to_pandas` converts it (module docstring)."""
+    import pyarrow as pa
+
+    t, n = chunk.type, len(chunk)
+    valid = None if chunk.null_count == 0 else _bits(chunk.buffers()[0], chunk.offset, n)
+    if pa.types.is_integer(t) or pa.types.is_floating(t):
+        dtype = np.dtype(t.to_pandas_dtype())
+        data = np.frombuffer(chunk.buffers()[1], dtype=dtype)[chunk.offset:chunk.offset + n]
+        if valid is None:
+            return data.copy()
+        return np.where(valid, data, np.nan).astype(np.float64 if dtype.kind in "iu" else dtype)
+    if pa.types.is_boolean(t):
+        data = _bits(chunk.buffers()[1], chunk.offset, n)
+        if valid is None:
+            return data
+        return np.array([bool(x) if v else None for x, v in zip(data, valid, strict=True)],
+                        dtype=object)
+    cells = chunk.to_pylist()
+    out = np.empty(n, dtype=object)
+    if pa.types.is_string(t) or pa.types.is_large_string(t):
+        out[:] = [np.nan if c is None else c for c in cells]
+    elif pa.types.is_list(t) or pa.types.is_large_list(t):
+        item = np.dtype(t.value_type.to_pandas_dtype())
+        out[:] = [None if c is None else np.array(c, dtype=item) for c in cells]
+    else:  # the null type (a column no part ever filled), and anything else as Python values
+        out[:] = cells
+    return out
+
+
+def to_numpy(column: pa.ChunkedArray) -> np.ndarray:
+    """A chunked Arrow column as one numpy array (module docstring)."""
+    if column.num_chunks == 0:
+        import pyarrow as pa
+
+        return _chunk_to_numpy(pa.array([], type=column.type))
+    parts = [_chunk_to_numpy(c) for c in column.chunks]
+    return parts[0] if len(parts) == 1 else np.concatenate(parts)
+
+
+class Columns:
+    """A table's columns by name, each a numpy array (`to_numpy`), rows in `order` (indices
+    into the Arrow table, all rows in stored order if None). Read-only; converted on first use."""
+
+    def __init__(self, table: pa.Table | None = None, order: np.ndarray | None = None) -> None:
+        self._table = table
+        self._order = order
+        self._cache: dict[str, np.ndarray] = {}
+
+    @property
+    def columns(self) -> list[str]:
+        return [] if self._table is None else list(self._table.column_names)
+
+    @property
+    def empty(self) -> bool:
+        return len(self) == 0
+
+    def __len__(self) -> int:
+        return 0 if self._table is None else self._table.num_rows
+
+    def __contains__(self, name: object) -> bool:
+        return name in self.columns
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self.columns)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        if name not in self._cache:
+            if name not in self.columns:
+                raise KeyError(name)
+            x = to_numpy(self._table.column(name))
+            x = x if self._order is None else x[self._order]
+            x.flags.writeable = False
+            self._cache[name] = x
+        return self._cache[name]
+
+    def to_pandas(self) -> pd.DataFrame:
+        """The same table as a pandas DataFrame (Arrow's own conversion), rows in `order`."""
+        import pandas as pd
+
+        if self._table is None:
+            return pd.DataFrame()
+        df = self._table.to_pandas()
+        if self._order is not None:
+            df = df.take(self._order).reset_index(drop=True)
+        return df
+
+
+def is_missing(x: Any) -> bool:
+    """Whether a cell is missing as pandas counts it: None or a float NaN."""
+    return x is None or (isinstance(x, float) and x != x)
+
+
+def factorize(x: np.ndarray, sort: bool = False) -> tuple[np.ndarray, list[Any]]:
+    """(codes, values): each row's group number and each group's value, as pandas' group-by
+    with dropna=False forms them: a missing cell (NaN, None) is a group of its own; groups in
+    order of first appearance, or sorted (missing last) if `sort`."""
+    x = np.asarray(x)
+    if x.dtype.kind in "biuf":
+        values, first, codes = np.unique(x, return_index=True, return_inverse=True)
+        codes = codes.reshape(-1)
+        if not sort:
+            rank = np.empty(len(first), dtype=np.intp)
+            rank[np.argsort(first, kind="stable")] = np.arange(len(first))
+            codes, values = rank[codes], values[np.argsort(first, kind="stable")]
+        return codes, values.tolist()
+    seen: dict[Any, int] = {}
+    keys: list[Any] = []
+    codes = np.empty(len(x), dtype=np.intp)
+    missing = object()
+    for i, cell in enumerate(x.tolist()):
+        key = missing if is_missing(cell) else cell
+        code = seen.get(key)
+        if code is None:
+            code = seen[key] = len(keys)
+            keys.append(key)
+        codes[i] = code
+    if sort:
+        order = sorted(range(len(keys)), key=lambda k: (keys[k] is missing, keys[k] is missing
+                                                       or keys[k]))
+        rank = np.empty(len(keys), dtype=np.intp)
+        rank[order] = np.arange(len(keys))
+        codes, keys = rank[codes], [keys[k] for k in order]
+    nan = next((c for c in x.tolist() if is_missing(c)), None)
+    return codes, [nan if k is missing else k for k in keys]
+
+
+def group_rows(columns: list[np.ndarray], sort: bool = False) -> tuple[np.ndarray, list[tuple]]:
+    """(codes, keys) of the groups of rows that agree on every column (`factorize` each, then
+    their combinations): `keys[g]` is group g's tuple of values, one per column."""
+    n = len(columns[0]) if columns else 0
+    combined = np.zeros(n, dtype=np.int64)
+    per_column = []
+    for x in columns:
+        codes, values = factorize(x, sort)
+        combined = factorize(combined * max(len(values), 1) + codes, sort)[0]
+        per_column.append((codes, values))
+    first = np.full(int(combined.max()) + 1 if n else 0, n, dtype=np.int64)
+    np.minimum.at(first, combined, np.arange(n))
+    keys = [tuple(values[c[i]] for c, values in per_column) for i in first.tolist()]
+    return combined, keys
