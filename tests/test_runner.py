@@ -252,17 +252,17 @@ def test_numpy_warnings_of_extreme_values_are_one_line_each(sweep, tmp_path):
     assert len(notes) == len(set(notes)) <= 1
 
 
-def test_check_of_a_stored_experiment_that_no_longer_loads_names_the_stored_file(sweep,
-                                                                                tmp_path):
+def test_a_stored_experiment_that_no_longer_loads_names_the_stored_file(sweep, tmp_path):
+    # (`vsexp check` reads the expectations the manifest records, not the file text:
+    # tests/test_cli_startup.py)
     _run(sweep, tmp_path, chunk_size=16)
     s = store.Store(tmp_path, "t_sweep")
     m = s.read_manifest()
     m["experiment_text"] += "\n[camera]\nbogus = 1\n"
-    s.write_manifest(m)
-    r = CliRunner().invoke(main, ["check", "t_sweep", "--results", str(tmp_path)])
-    assert r.exit_code == 2
-    line, = r.output.strip().splitlines()
-    assert line.startswith("error: the experiment stored in the manifest of t_sweep no longer "
+    with pytest.raises(VsexpError) as e:
+        runner.stored_experiment(m)
+    line, = str(e.value).strip().splitlines()
+    assert line.startswith("the experiment stored in the manifest of t_sweep no longer "
                            f"loads: {sweep} (as stored): ")
     assert "bogus" in line and "/tmp/tmp" not in line
 

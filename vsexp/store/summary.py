@@ -52,24 +52,23 @@ def _median(x: np.ndarray, codes: np.ndarray, groups: int) -> np.ndarray:
     """Per group, the median of the non-NaN values (NaN for none), as pandas computes it: the
     middle value, or the mean of the two middle ones."""
     v, start, count = _sorted_groups(x, codes, groups)
-    out = np.full(groups, np.nan)
-    for g in np.flatnonzero(count):
-        s, n = start[g], count[g]
-        out[g] = v[s + n // 2] if n % 2 else (v[s + n // 2] + v[s + n // 2 - 1]) / 2
-    return out
+    some = count > 0
+    mid = start + count // 2
+    upper = v[np.where(some, mid, 0)]
+    lower = v[np.where(some, mid - 1 + count % 2, 0)]  # the middle one again for an odd count
+    return np.where(some, np.where(count % 2 == 1, upper, (upper + lower) / 2), np.nan)
 
 
 def _quantile(x: np.ndarray, codes: np.ndarray, groups: int, q: float) -> np.ndarray:
     """Per group, the q-quantile of the non-NaN values, interpolated linearly between the two
     neighbouring order statistics as pandas' group-by computes it (NaN for none)."""
     v, start, count = _sorted_groups(x, codes, groups)
-    out = np.full(groups, np.nan)
-    for g in np.flatnonzero(count):
-        s, n = start[g], count[g]
-        at = q * float(n - 1)
-        i, frac = int(at), at % 1
-        out[g] = v[s + i] if frac == 0.0 else v[s + i] + (v[s + i + 1] - v[s + i]) * frac
-    return out
+    some = count > 0
+    at = q * np.maximum(count - 1, 0).astype(float)
+    i, frac = at.astype(np.int64), np.remainder(at, 1.0)
+    low = v[np.where(some, start + i, 0)]
+    high = v[np.where(some & (frac != 0.0), start + i + 1, 0)]
+    return np.where(some, np.where(frac == 0.0, low, low + (high - low) * frac), np.nan)
 
 
 def _extreme(x: np.ndarray, codes: np.ndarray, groups: int, how: str) -> np.ndarray:
