@@ -53,7 +53,6 @@ import numpy as np
 from vsexp.common.errors import Source, SpecError, VsexpError
 from vsexp.common.metrics import BY_NAME, NAMES, STATUSES
 from vsexp.common.values import SAME_ATOL, SAME_RTOL, same_value
-from vsexp.config.keys import KEYS, canonical, check_value, decode_cell, id_text, suggest
 from vsexp.store.columns import group_rows, is_missing
 
 if TYPE_CHECKING:
@@ -69,6 +68,15 @@ FRACTION = "fraction"  # the aggregate that counts the cells above a threshold (
 _PERCENTILE = re.compile(r"^p(100|[1-9]?[0-9])$")
 
 
+def _suggest(word: str, candidates: Sequence[str]) -> str:
+    """A did-you-mean for an error message (`keys.suggest`). `vsexp.config.keys` loads the
+    parameters and the feature registry: imported where a message, a parameter value or a group
+    label needs it, so that checking ungrouped expectations (`vsexp check`) does without it."""
+    from vsexp.config.keys import suggest
+
+    return suggest(word, candidates)
+
+
 def metric_problem(name: str, columns: Sequence[str] = METRIC_COLUMNS) -> str | None:
     """Why `name` is not a metric over the metric `columns`, or None if it is one."""
     name = SHORTCUTS.get(name, name)
@@ -76,18 +84,18 @@ def metric_problem(name: str, columns: Sequence[str] = METRIC_COLUMNS) -> str | 
         return None
     head, dot, tail = name.partition(".")
     if not dot:
-        return "unknown metric" + suggest(name, (*SHORTCUTS, "count", *AGGREGATES,
+        return "unknown metric" + _suggest(name, (*SHORTCUTS, "count", *AGGREGATES,
                                                  "fraction_status"))
     if head == "fraction_status":
         if tail in STATUSES:
             return None
-        return f"unknown status '{tail}'" + suggest(tail, STATUSES) + "; statuses: " + \
+        return f"unknown status '{tail}'" + _suggest(tail, STATUSES) + "; statuses: " + \
             ", ".join(STATUSES)
     if head not in (*AGGREGATES, FRACTION) and not _PERCENTILE.match(head):
-        return f"unknown aggregate '{head}'" + suggest(head, (*AGGREGATES, FRACTION)) + \
+        return f"unknown aggregate '{head}'" + _suggest(head, (*AGGREGATES, FRACTION)) + \
             "; expected mean, median, min, max, std, pNN or fraction"
     if tail not in columns:
-        return f"unknown metric column '{tail}'" + suggest(tail, columns) + \
+        return f"unknown metric column '{tail}'" + _suggest(tail, columns) + \
             "; columns: " + ", ".join(columns)
     return None
 
@@ -154,7 +162,7 @@ def _number(v: Any, where: str, src: Source, field: str) -> float:
 def _status(v: Any, where: str, src: Source) -> str | None:
     if v is None or v in STATUSES:
         return v
-    hint = suggest(v, STATUSES) if isinstance(v, str) else ""
+    hint = _suggest(v, STATUSES) if isinstance(v, str) else ""
     raise src.error(where, f"status = {v!r}{hint}; expected one of " + ", ".join(STATUSES))
 
 
@@ -163,7 +171,7 @@ def _group_key(v: Any, where: str, src: Source, sweep: Sweep) -> str:
         raise src.error(where, f"by = {v!r}; expected a swept key (a string)")
     if v not in sweep.swept_keys():
         swept = ", ".join(sweep.swept_keys()) or "none"
-        raise src.error(where, f"by = '{v}' is not a swept key" + suggest(v, sweep.swept_keys())
+        raise src.error(where, f"by = '{v}' is not a swept key" + _suggest(v, sweep.swept_keys())
                         + f"; swept keys: {swept}")
     if sweep.values_of(v) is None:
         raise src.error(where, f"by = '{v}' is sampled from a continuous distribution; expected "
@@ -173,6 +181,8 @@ def _group_key(v: Any, where: str, src: Source, sweep: Sweep) -> str:
 
 def _swept_value(key: str, v: Any, j: int, where: str, src: Source, sweep: Sweep) -> Any:
     """The swept value of `key` that `v` (as written in the file) names."""
+    from vsexp.config.keys import KEYS, canonical, check_value, id_text
+
     try:  # a parameter's value as the sweep stores it; an analysis's axes hold plain numbers
         cv = canonical(key, check_value(key, v, src)) if key in KEYS else v
     except SpecError as e:
@@ -217,6 +227,10 @@ def _where(v: Any, where: str, src: Source, sweep: Sweep) -> tuple[tuple[str, tu
 
 def where_text(where: Sequence[tuple[str, tuple]]) -> str:
     """'controller.gain=1' or 'controller.gain=1.5 or 2, noise.sigma=0'."""
+    if not where:
+        return ""
+    from vsexp.config.keys import id_text
+
     return ", ".join(f"{k}=" + " or ".join(id_text(x) for x in vs) for k, vs in where)
 
 
@@ -317,7 +331,7 @@ def _parse_check(name: str, table: Any, src: Source, sweep: Sweep, where: str = 
                         "{max = 100}")
     for k in table:
         if k not in BOUND_FIELDS:
-            raise src.error(f"{where}.{k}", "unknown field" + suggest(k, BOUND_FIELDS)
+            raise src.error(f"{where}.{k}", "unknown field" + _suggest(k, BOUND_FIELDS)
                             + "; expected min, max, above, by, status, where or claim")
     lo = _number(table["min"], where, src, "min") if "min" in table else None
     hi = _number(table["max"], where, src, "max") if "max" in table else None
@@ -343,7 +357,7 @@ def _parse_compare(i: int, table: Any, src: Source, sweep: Sweep,
                         "increasing (or decreasing)")
     for k in table:
         if k not in COMPARE_FIELDS:
-            raise src.error(f"{where}.{k}", "unknown field" + suggest(k, COMPARE_FIELDS)
+            raise src.error(f"{where}.{k}", "unknown field" + _suggest(k, COMPARE_FIELDS)
                             + "; expected by, metric, above, increasing or decreasing, status, "
                             "where, claim")
     if "by" not in table or "metric" not in table:
@@ -623,6 +637,8 @@ def _matches(key: str, cells: np.ndarray, value: Any) -> np.ndarray:
         if not isinstance(value, int | float):
             return np.zeros(len(cells), dtype=bool)
         return np.isclose(cells.astype(float), float(value), rtol=SAME_RTOL, atol=SAME_ATOL)
+    from vsexp.config.keys import KEYS, decode_cell
+
     decoded: dict[Any, bool] = {}
 
     def same(c: Any) -> bool:
@@ -674,6 +690,8 @@ def check(expect: Expect, runs: Any) -> list[Outcome]:
             v = metric_value(c.name, rows, c.above)
             out.append(Outcome(name, "", v, c.bound(), _within(c, v), **tag))
             continue
+        from vsexp.config.keys import KEYS, decode_cell, id_text
+
         codes, keys = group_rows([chosen[k] for k in c.by], sort=True)
         for g, values in enumerate(keys):
             part = chosen.take(codes == g)
@@ -683,6 +701,8 @@ def check(expect: Expect, runs: Any) -> list[Outcome]:
             v = metric_value(c.name, sub, c.above)
             out.append(Outcome(name, label, v, c.bound(), _within(c, v), **tag))
     for i, c in enumerate(expect.compares, start=len(expect.checks)):
+        from vsexp.config.keys import id_text
+
         _need(runs, [*(["status"] if c.status else []), *_columns_of(c.metric), c.by,
                      *(k for k, _ in c.where)])
         rows = _restrict(table, c.where)
