@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -71,11 +72,11 @@ def _fresh(tmp: Path, *args: str) -> tuple[int, list[str], str]:
 
 @pytest.fixture(scope="module")
 def stored(tmp_path_factory) -> Path:
-    """A result database holding EXPERIMENT, run for real (4 episodes, 2 groups)."""
+    """A result database holding EXPERIMENT, run for real (4 episodes, 2 groups, 2 parts)."""
     root = tmp_path_factory.mktemp("startup")
     (root / "startup.toml").write_text(EXPERIMENT)
     r = CliRunner().invoke(main, ["run", str(root / "startup.toml"), "--results",
-                                  str(root / "results"), "-w", "1", "-q"])
+                                  str(root / "results"), "-w", "1", "-q", "--chunk-size", "2"])
     assert r.exit_code == 0, r.output
     return root / "results"
 
@@ -235,3 +236,20 @@ def test_metric_values_equal_pandas_series_methods(seed):
         got = metric_value(f"{head}.pose_err_t", runs)
         assert got == expected or (math.isnan(got) and math.isnan(expected)), head
     assert metric_value("fraction.pose_err_t", runs, 0.1) == float((s > 0.1).mean())
+
+
+def test_parts_whose_columns_do_not_fit_together_are_one_line_exit_2(stored, tmp_path):
+    copy = tmp_path / "results"
+    shutil.copytree(stored, copy)
+    s = store.Store(copy, "startup")
+    parts = s.parts("runs", s.read_manifest())
+    assert len(parts) == 2
+    table = store._read_part(parts[1])
+    at = table.column_names.index("initial.pose")
+    s.write_part("runs", parts[1].stem, table.set_column(  # a pose stored as a list of numbers
+        at, "initial.pose", pa.array([[1.0]] * len(table), pa.list_(pa.float64()))))
+    for command in ("show", "check"):
+        r = CliRunner().invoke(main, [command, "startup", "--results", str(copy)])
+        assert r.exit_code == 2, r.output
+        line, = r.output.strip().splitlines()
+        assert line.startswith(f"error: {s.folder('runs')}: parts that do not fit together (")

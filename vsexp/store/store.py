@@ -524,7 +524,12 @@ class Store:
         import numpy as np
         import pyarrow as pa
 
-        table = pa.concat_tables([_read_part(f) for f in files], promote_options="permissive")
+        try:
+            table = pa.concat_tables([_read_part(f) for f in files],
+                                     promote_options="permissive")
+        except pa.ArrowException as e:  # a column stored with two types no cast reconciles
+            raise VsexpError(f"{self.folder('runs')}: parts that do not fit together "
+                             f"({_why(e)}); run the experiment again with --force") from None
         index = Columns(table.select(["episode_index"]))["episode_index"]
         return Columns(table, np.argsort(index, kind="stable"))
 
