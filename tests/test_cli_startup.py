@@ -253,3 +253,15 @@ def test_parts_whose_columns_do_not_fit_together_are_one_line_exit_2(stored, tmp
         assert r.exit_code == 2, r.output
         line, = r.output.strip().splitlines()
         assert line.startswith(f"error: {s.folder('runs')}: parts that do not fit together (")
+
+
+EXPERIMENTS = sorted((Path(__file__).parent.parent / "experiments").glob("**/*.toml"))
+
+
+@pytest.mark.parametrize("path", EXPERIMENTS, ids=lambda p: p.stem)
+def test_the_recorded_expectations_read_back_as_parsed(path):
+    # what `vsexp check` reads (the manifest's JSON) is the [expect] the file parses to
+    from vsexp.config.spec import load_experiment
+
+    expect = load_experiment(path, []).expect
+    assert from_resolved(json.loads(json.dumps(expect.resolved())), str(path)) == expect
