@@ -27,9 +27,10 @@ ENGINE_VERSION = "6"
 #    version 4 to rounding (tests/test_fused.py, tests/test_pbvs_kernels.py state the
 #    tolerances), not bit for bit, so the two are not mixed; a PBVS episode re-solved by PnP
 #    under very large noise (30 px and more) can take another path.
-# 6: the exact condition number at step 0 (max_jcond, and the step-0 cond_limit test) from
-#    one-sided Jacobi (geometry/jacobi.py) instead of LAPACK's SVD: equal to rounding (rtol
-#    1e-13 + 1e-15 cond, tests/test_jacobi.py); every other value is version 5's, bit for bit.
+# 6: the exact condition number (max_jcond and recorded jcond, and the step-0 cond_limit test)
+#    of matrices up to 32 rows from one-sided Jacobi (geometry/jacobi.py) instead of LAPACK's
+#    SVD: equal to rounding (rtol 1e-13 + 1e-15 cond, tests/test_jacobi.py); every other value
+#    is version 5's, bit for bit.
 
 _LAZY = {
     "CentralCamera": "vsexp.geometry.camera",

@@ -41,7 +41,10 @@ is exact for any number (the residual is zero); 8 spread at 45° keep it well co
 
 def _monomials(xy: Array) -> Array:
     x, y = xy[..., 0], xy[..., 1]
-    return np.stack([y * y, -2 * x * y, 2 * x, 2 * y, np.ones_like(x)], axis=-1)
+    out = np.empty((*x.shape, 5))  # (written in place: np.stack costs more than the rows)
+    out[..., 0], out[..., 1], out[..., 2], out[..., 3], out[..., 4] = \
+        y * y, -2 * x * y, 2 * x, 2 * y, 1.0
+    return out
 
 
 def fit_conic(xy: Array) -> Array:
@@ -72,7 +75,8 @@ def sample_conic(E: Array, n: int = CONIC_SAMPLES) -> Array:
     ra, rb = np.sqrt(np.abs(k) / lam_a), np.sqrt(np.abs(k) / lam_b)
     psi = np.arange(n) * 2 * np.pi / n
     a, b = ra * np.cos(psi), rb * np.sin(psi)  # (B, n)
-    points = np.stack([cx + a * c - b * s, cy + a * s + b * c], axis=-1)
+    points = np.empty((*a.shape, 2))
+    points[..., 0], points[..., 1] = cx + a * c - b * s, cy + a * s + b * c
     return np.where(ok[:, None, None], points, np.nan)
 
 
@@ -103,7 +107,8 @@ class EllipseFeature:
         xy = sample_conic(s)  # (B, K, 2)
         E1, E2, E3, E4 = (s[:, i, None] for i in range(4))
         x, y = xy[..., 0], xy[..., 1]
-        grad = np.stack([2 * (x - E2 * y + E3), 2 * (E1 * y - E2 * x + E4)], -1)  # (B, K, 2)
+        grad = np.empty((*x.shape, 2))  # (B, K, 2)
+        grad[..., 0], grad[..., 1] = 2 * (x - E2 * y + E3), 2 * (E1 * y - E2 * x + E4)
         inv_z = depth[:, None, 0] * x + depth[:, None, 1] * y + depth[:, None, 2]
         Lx = point_jacobian(xy, inv_z, 1.0, 0.0, 0.0).reshape(*x.shape, 2, 6)
         rhs = -np.einsum("bki,bkij->bkj", grad, Lx)  # (B, K, 6)

@@ -57,7 +57,9 @@ class LineFeature:
         d = p2 - p1
         theta = np.arctan2(d[..., 0], -d[..., 1])
         rho = p1[..., 0] * np.cos(theta) + p1[..., 1] * np.sin(theta)
-        return np.stack([theta, rho], axis=-1).reshape(len(xy), -1)
+        s = np.empty((*theta.shape, 2))
+        s[..., 0], s[..., 1] = theta, rho
+        return s.reshape(len(xy), -1)
 
     def depth_true(self, obs: Observation) -> Array:
         if obs.plane_c is None:
@@ -75,10 +77,12 @@ class LineFeature:
         al, be, ga = depth[..., 0], depth[..., 1], depth[..., 2]
         lt = be * c - al * sn
         lr = al * rho * c + be * rho * sn + ga
-        z = np.zeros_like(theta)
-        row_t = [lt * c, lt * sn, -lt * rho, -rho * c, -rho * sn, z - 1]
-        row_r = [-lr * c, -lr * sn, lr * rho, (1 + rho**2) * sn, -(1 + rho**2) * c, z]
-        L = np.stack([np.stack(row_t, -1), np.stack(row_r, -1)], axis=-2)
+        L = np.empty((*theta.shape, 2, 6))  # rows (θ, ρ) of each line, written in place
+        t, r = L[..., 0, :], L[..., 1, :]
+        t[..., 0], t[..., 1], t[..., 2] = lt * c, lt * sn, -lt * rho
+        t[..., 3], t[..., 4], t[..., 5] = -rho * c, -rho * sn, -1.0
+        r[..., 0], r[..., 1], r[..., 2] = -lr * c, -lr * sn, lr * rho
+        r[..., 3], r[..., 4], r[..., 5] = (1 + rho**2) * sn, -(1 + rho**2) * c, 0.0
         return L.reshape(len(s), -1, 6)
 
     def error(self, s_star: Array, s: Array) -> Array:

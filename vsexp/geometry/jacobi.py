@@ -1,14 +1,15 @@
 """Singular values of many small matrices by one-sided Jacobi, compiled.
 
 The exact condition number of each episode's interaction matrix at step 0 (`linalg.
-condition_number`) was numpy's batched SVD, one LAPACK call per episode: at B = 8192 point-IBVS
-episodes a sixth of the whole run. One-sided (Hestenes) Jacobi rotates pairs of columns until
-they are orthogonal; the singular values are then the columns' norms (Demmel & Veselić, "Jacobi's
-method is more accurate than QR", SIAM J. Matrix Anal. Appl. 13(4), 1992: it finds even the
-smallest singular value to high relative accuracy, where bidiagonalisation is accurate only
-relative to the largest). Each episode's arithmetic is its own, so its values are the same bits
-in any batch; against LAPACK they agree to rounding (`tests/test_jacobi.py`: to 1e-13 of the
-largest value, and the condition number to rtol 1e-13 + 1e-15 cond).
+condition_number`, for matrices up to `linalg.JACOBI_ROWS` rows) was numpy's batched SVD, one
+LAPACK call per episode: at B = 8192 point-IBVS episodes a sixth of the whole run. One-sided
+(Hestenes) Jacobi rotates pairs of columns until they are orthogonal; the singular values are
+then the columns' norms (Demmel & Veselić, "Jacobi's method is more accurate than QR", SIAM J.
+Matrix Anal. Appl. 13(4), 1992: it finds even the smallest singular value to high relative
+accuracy, where bidiagonalisation is accurate only relative to the largest). Each episode's
+arithmetic is its own, so its values are the same bits in any batch; against LAPACK they agree
+to rounding (`tests/test_jacobi.py`: to 1e-13 of the largest value, and the condition number to
+rtol 1e-13 + 1e-15 cond).
 """
 
 from __future__ import annotations
@@ -27,9 +28,9 @@ MAX_SWEEPS = 60
 
 
 LANES = 64
-"""Episodes rotated side by side: each statement is a loop over them (SIMD). A lane whose
-columns are already orthogonal gets the rotation c = 1, s = 0, which leaves its numbers as they
-are, bit for bit, so its values do not depend on the episodes beside it."""
+"""Episodes rotated side by side (fewer in a smaller batch): each statement is a loop over them
+(SIMD). A lane whose columns are already orthogonal gets the rotation c = 1, s = 0, which leaves
+its numbers as they are, bit for bit, so its values do not depend on the episodes beside it."""
 
 
 @_compile(numba.void(numba.float64[:, :, ::1], numba.float64[:, ::1]))
@@ -38,10 +39,10 @@ def singular_values(A, out):
     episode axis last: `linalg._columns` of J), into out (B, n), largest first. A matrix that is
     not finite gives NaN values."""
     n, m, B = A.shape
-    W = LANES
+    W = min(LANES, B)
     X, a, g = np.empty((n, m, W)), np.empty((n, W)), np.empty(W)
     t, c, s = np.empty(W), np.empty(W), np.empty(W)
-    bad = np.empty(W, np.bool_)
+    bad, sv = np.empty(W, np.bool_), np.empty(n)
     for b0 in range(0, B, W):
         w = min(W, B - b0)
         bad[:] = False
@@ -99,7 +100,7 @@ def singular_values(A, out):
                 sq = 0.0
                 for k in range(m):
                     sq += X[i, k, q] * X[i, k, q]
-                g[i] = math.sqrt(sq)
-            v = np.sort(g[:n])
+                sv[i] = math.sqrt(sq)
+            v = np.sort(sv)
             for i in range(n):
                 out[b0 + q, i] = np.nan if bad[q] else v[n - 1 - i]

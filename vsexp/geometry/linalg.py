@@ -73,15 +73,25 @@ def pinv(J: Array) -> tuple[Array, Array]:
     return kernels.products(C, Y.transpose(1, 0, 2)).transpose(2, 0, 1), ratio  # Jᵀ Y
 
 
+JACOBI_ROWS = 32
+"""condition_number's method by the matrix's longer side, never by the batch (an episode's value
+must not depend on its neighbours): up to this many, one-sided Jacobi on 64 episodes side by
+side; longer (photometric features), LAPACK, whose one call per episode is then the cheaper."""
+
+
 def condition_number(J: Array) -> Array:
-    """Exact 2-norm condition number of each J (B, m, n) from its singular values (one-sided
-    Jacobi, `jacobi.singular_values`, on the shorter side); inf where J is not finite."""
-    rows = np.ascontiguousarray((J if J.shape[-2] >= J.shape[-1] else J.transpose(0, 2, 1))
-                                .transpose(2, 1, 0), dtype=np.float64)  # (min(m, n), ., B)
-    sv = np.empty((J.shape[0], rows.shape[0]))
-    jacobi.singular_values(rows, sv)
+    """Exact 2-norm condition number of each J (B, m, n) from its singular values; inf where J
+    is not finite. Both methods (`JACOBI_ROWS`) agree to rounding (`tests/test_jacobi.py`)."""
+    finite = np.all(np.isfinite(J), axis=(-2, -1))
+    if max(J.shape[-2:]) > JACOBI_ROWS:
+        sv = np.linalg.svd(np.where(finite[:, None, None], J, 0.0), compute_uv=False)
+    else:
+        rows = np.ascontiguousarray((J if J.shape[-2] >= J.shape[-1] else J.transpose(0, 2, 1))
+                                    .transpose(2, 1, 0), dtype=np.float64)  # (min(m, n), ., B)
+        sv = np.empty((J.shape[0], rows.shape[0]))
+        jacobi.singular_values(rows, sv)
     with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(np.isfinite(sv[:, 0]), sv[:, 0] / sv[:, -1], np.inf)
+        return np.where(finite, sv[:, 0] / sv[:, -1], np.inf)
 
 
 def norm(x: Array) -> Array:

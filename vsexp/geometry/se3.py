@@ -39,7 +39,8 @@ def from_rt(R: ArrayLike, t: ArrayLike) -> Array:
     """Pose from rotation (..., 3, 3) and translation (..., 3)."""
     R = np.asarray(R, dtype=float)
     t = np.asarray(t, dtype=float)
-    shape = np.broadcast_shapes(R.shape[:-2], t.shape[:-1])
+    shape = R.shape[:-2] if R.shape[:-2] == t.shape[:-1] else \
+        np.broadcast_shapes(R.shape[:-2], t.shape[:-1])  # (numpy's is slow on a step's path)
     T = np.zeros((*shape, 4, 4))
     T[..., :3, :3] = R
     T[..., :3, 3] = t
