@@ -32,7 +32,7 @@ def _max_nan(current, x):
 @numba.njit(nogil=True, boundscheck=False, error_model="numpy")
 def image_path_one(uv, uv_prev, uv_star, e0, e00, u0, v0, length, over, excursion):
     """One episode of `image_path_step` on its own arrays (N, 2) and numbers: returns the new
-    (length, over, excursion). The fused steps (`vsexp.control.fused`) call it too."""
+    (length, over, excursion). The fused steps (`vsexp.control.fused`) restate it per lane."""
     step, dot, far = 0.0, 0.0, 0.0
     for i in range(uv.shape[0]):
         du, dv = uv[i, 0] - uv_prev[i, 0], uv[i, 1] - uv_prev[i, 1]
@@ -62,7 +62,7 @@ def image_path_step(uv, uv_prev, uv_star, e0, e00, u0, v0, length, over, excursi
 @numba.njit(nogil=True, boundscheck=False, error_model="numpy")
 def jitter_one(v, v_prev, moves, sum_t, sum_r):
     """One moving step of one episode of `jitter_step`: v, v_prev (6,); returns the new
-    (moves, sum_t, sum_r) and keeps v in v_prev. The fused steps call it too."""
+    (moves, sum_t, sum_r) and keeps v in v_prev. The fused steps restate it per lane."""
     if moves > 0:
         t, r = 0.0, 0.0
         for j in range(3):
