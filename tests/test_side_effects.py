@@ -54,7 +54,8 @@ def test_numba_caches_the_kernels_in_the_user_cache_folder_not_in_the_package(tm
     env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
     env["XDG_CACHE_HOME"] = str(tmp_path / "xdg")
     load = ("import importlib.util as u, sys; s = u.spec_from_file_location('k', sys.argv[1]); "
-            "m = u.module_from_spec(s); s.loader.exec_module(m); print(m.cross_sums.py_func)")
+            "m = u.module_from_spec(s); s.loader.exec_module(m); m.load_kernels(); "
+            "print(m.cross_sums.py_func)")
     out = subprocess.run([sys.executable, "-c", load, str(source)], env=env,
                          capture_output=True, text=True, timeout=600)
     assert out.returncode == 0 and "cross_sums" in out.stdout, out.stderr

@@ -1,4 +1,4 @@
-"""Compiled kernels for the servo loop's hot path (numba, compiled on import).
+"""Compiled kernels for the servo loop's hot path (numba, compiled on first call).
 
 The velocity solve, the projection of the target points, the point Jacobian and the pose
 update. numpy pays for every elementwise pass through memory: the normal equations of a batch
@@ -8,8 +8,9 @@ the compiler vectorises across episodes. Every episode's arithmetic is the same 
 operations whatever else shares its batch (sums run in a fixed order, no fast-math
 reassociation), which keeps results identical for any batch, chunk size or worker count.
 
-Signatures are given so that compilation happens at import, cached on disk after the first
-time: a worker forked from an importing process starts with the kernels ready. The cache lives
+Each kernel has one signature, compiled on its first call (`_compile`) and cached on disk after
+the first time; the fork server loads them all (`load_kernels`), so its workers start with the
+kernels ready. The cache lives
 in the user's cache folder, `$XDG_CACHE_HOME/vsexp/numba` (`~/.cache/vsexp/numba`), or in
 `NUMBA_CACHE_DIR` where that is set; never inside the installed package. Every process that
 imports this module (the fork server, Dask workers) chooses it the same way, before compiling.
@@ -19,6 +20,7 @@ from __future__ import annotations
 
 import os
 import tempfile
+import threading
 
 import numba
 import numpy as np
@@ -58,14 +60,51 @@ _CACHE = _cache_dir() is not None
 
 
 def _compile(signature):
-    """numba.njit with `signature`, cached on disk in `_cache_dir()`; compiled afresh each time
-    where no cache location is writable (a read-only install without a writable home)."""
+    """numba.njit with `signature`, cached on disk in `_cache_dir()` (compiled afresh each time
+    where no cache location is writable: a read-only install without a writable home).
+
+    Compiled, or loaded from the cache, on the kernel's first call rather than at import: a run
+    pays only for the kernels it calls. The compiled code and its cache entry are those of
+    `numba.njit(signature)` (the same signature, compiled by the same call); after it, no other
+    signature is compiled (arguments of other types are refused, as with an eager signature).
+    `load_kernels` compiles every kernel declared so far at once (the fork server does)."""
     def wrap(fn):
         try:
-            return numba.njit(signature, cache=_CACHE, **_OPTS)(fn)
+            kernel = numba.njit(cache=_CACHE, **_OPTS)(fn)
         except RuntimeError:  # numba: "cannot cache function ...: no locator available"
-            return numba.njit(signature, cache=False, **_OPTS)(fn)
+            kernel = numba.njit(cache=False, **_OPTS)(fn)
+        lock = threading.Lock()
+
+        def declare() -> None:
+            with lock:
+                if kernel._can_compile:
+                    kernel.compile(signature)
+                    kernel.disable_compile()
+
+        def compile_for_args(*args, **kws):  # the dispatcher's hook for an unmatched call
+            declare()
+            return kernel  # what the dispatcher then calls: the new code, or a TypeError
+
+        def get_call_template(args, kws):  # the same, for a call from compiled code
+            declare()
+            return type(kernel).get_call_template(kernel, args, kws)
+
+        kernel._compile_for_args = compile_for_args
+        kernel.get_call_template = get_call_template
+        _DECLARED.append(declare)
+        return kernel
     return wrap
+
+
+_DECLARED: list = []
+"""Each `_compile` kernel's `declare`: compiles it with its signature unless done."""
+
+
+def load_kernels() -> None:
+    """Compile (or load from the cache) every kernel declared so far in the modules imported,
+    as importing them did before they were lazy: a process forked afterwards has them ready."""
+    for declare in _DECLARED:
+        declare()
 
 
 @_compile(numba.void(_A3, _A3, _A3))

@@ -28,8 +28,9 @@ from multiprocessing.connection import Connection, wait
 from typing import Any
 
 _POLL_S = 1.0
-VSEXP_WORKER_MODULES = ("vsexp.run.runner", "vsexp.run.batch")
-"""What vsexp's workers import; the fork server imports it once so every worker starts warm."""
+VSEXP_WORKER_MODULES = ("vsexp.run.preload",)
+"""What vsexp's workers need (`vsexp.run.preload`: their modules and compiled kernels); the fork
+server loads it once so every worker starts warm."""
 # One engine process a core: BLAS thread pools in each worker would only fight over the cores.
 _WORKER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
