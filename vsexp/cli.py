@@ -202,7 +202,8 @@ Running again resumes: chunks already stored are skipped, failed ones rerun.
 """)
 @EXPERIMENT_ARGUMENT
 @click.option("--workers", "-w", type=click.IntRange(min=1), default=None,
-              help="Worker processes  [default: the CPUs available]")
+              help="Worker processes  [default: the CPUs available; none for a run of one "
+                   "small chunk, which runs in this process]")
 @click.option("--executor", type=click.Choice(["local", "dask"]), default="local",
               show_default=True, help="Local process pool, or Dask distributed.")
 @click.option("--scheduler", metavar="ADDRESS", default=None,
@@ -226,13 +227,17 @@ def run(experiment: Path, workers: int | None, executor: str, scheduler: str | N
     """Run EXPERIMENT (a TOML file), store its results, then check its [expect] table.
 
     --workers is at most 4 x the CPUs available, and no more workers start than there are
-    chunks to run. Ctrl-C stops the run (exit 130): what finished is stored, the manifest says
-    `interrupted`, and running again resumes.
+    chunks to run. Without --workers and --chunk-timeout, a run of one small chunk (a generous
+    bound on its time of at most 30 s) runs in this process, starting no worker. Ctrl-C stops
+    the run (exit 130): what finished is stored, the manifest says `interrupted`, and running
+    again resumes.
     """
     if scheduler:
         executor = "dask"
     try:
-        if executor == "local":  # the workers' imports then overlap this process's own
+        # workers certain (else the run chooses: `runner.runs_here`): their fork server starts
+        # now, and its imports overlap this process's own
+        if executor == "local" and (workers or chunk_timeout):
             from vsexp.run.pool import warm_up
 
             warm_up()
@@ -246,7 +251,7 @@ def run(experiment: Path, workers: int | None, executor: str, scheduler: str | N
             sys.exit(run_command(exp, results, limit, force, executor, scheduler, chunk_size,
                                  chunk_timeout, click.echo))
         res = runner.run(exp, results, chunk_size=chunk_size, limit=limit,
-                         workers=workers or _cpus(), executor=executor, scheduler=scheduler,
+                         workers=workers, executor=executor, scheduler=scheduler,
                          force=force, progress=Progress(quiet=quiet), say=click.echo,
                          chunk_timeout=chunk_timeout, max_trace_gb=max_trace_gb)
         click.echo(f"{exp.name}: {res.ran} episodes run, {res.skipped} already stored, "

@@ -591,14 +591,17 @@ def _dask_outputs(tasks: Iterator[ChunkTask], client: Any,
 
 
 def run(exp: Any, results: str | Path = "results", *, chunk_size: int | None = None,
-        limit: int | None = None, workers: int = 1, executor: str = "local",
+        limit: int | None = None, workers: int | None = 1, executor: str = "local",
         scheduler: str | None = None, force: bool = False, progress: Progress | None = None,
         say: Callable[[str], None] = lambda s: None,
         chunk_timeout: float | None = None,
         max_trace_gb: float = DEFAULT_MAX_TRACE_GB, worker: Worker = execute_chunk) -> RunResult:
     """Run the chunks of `exp` not yet stored under `results`, storing each as it finishes.
 
-    `workers` processes at most, and no more than there are chunks to run. A chunk still running
+    `workers` processes at most, and no more than there are chunks to run. `workers=None` (the
+    command line without --workers) lets the run choose: a run small enough (`runs_here`) runs
+    its one chunk in this process, through the same `worker` call a worker process makes;
+    any other, on as many workers as there are CPUs. A chunk still running
     after `chunk_timeout` seconds (default: `default_chunk_timeout`, from its size) is marked
     `error` and its worker killed and replaced (local executor). Ctrl-C stops the run: the
     manifest then says `interrupted`, and what finished is stored. `worker` is what each worker
@@ -613,15 +616,21 @@ def run(exp: Any, results: str | Path = "results", *, chunk_size: int | None = N
     if executor not in ("local", "dask"):
         raise VsexpError(f"--executor must be 'local' or 'dask' (got {executor!r})")
     most = max_workers()
-    if not 1 <= workers <= most:
+    if workers is not None and not 1 <= workers <= most:
         raise VsexpError(f"--workers must be between 1 and {most} ({WORKERS_PER_CPU} x the "
                          f"{most // WORKERS_PER_CPU} CPUs available) (got {workers})")
     if chunk_timeout is not None and not 0 < chunk_timeout < float("inf"):
         raise VsexpError(f"--chunk-timeout must be a positive number of seconds "
                          f"(got {chunk_timeout})")
     t0 = time.perf_counter()
+    if executor == "local" and workers is None and not _may_run_here(exp, limit, chunk_timeout):
+        from vsexp.run.pool import warm_up
+
+        warm_up()  # a pool is certain: its fork server's imports overlap the planning
     store = st.Store(results, exp.name)
-    dask = _dask_client(workers, scheduler) if executor == "dask" else contextlib.nullcontext()
+    cpus = most // WORKERS_PER_CPU
+    dask = (_dask_client(workers or cpus, scheduler) if executor == "dask"
+            else contextlib.nullcontext())
     with dask as client, store.lock():  # connect first: an unreachable scheduler writes nothing
         discarding = force and store.exists()
         if force:  # before planning, so even an unreadable manifest can be started afresh
@@ -641,7 +650,8 @@ def run(exp: Any, results: str | Path = "results", *, chunk_size: int | None = N
         store.tidy(keep=plan.stored)
         for c in todo:
             manifest["chunks"][c.id].update(state="pending", message=None)
-        workers = min(workers, len(todo))
+        here = workers is None and runs_here(plan, todo, executor, chunk_timeout)
+        workers = 0 if here else min(workers or cpus, len(todo))
         session = {"command": shlex.join(sys.argv), "host": socket.gethostname(),
                    "pid": os.getpid(), "executor": executor, "workers": workers,
                    "started": _now(), "ended": None, "ran": 0, "failed": 0}
@@ -661,6 +671,8 @@ def run(exp: Any, results: str | Path = "results", *, chunk_size: int | None = N
             tasks = _Tasks(plan, todo)
             if not todo:
                 outputs: Iterator[ChunkOutput] = (o for o in ())
+            elif here:
+                outputs = (worker(task) for task in tasks.each())
             elif executor == "local":
                 def limit(cid: str) -> float:  # asked as each chunk is sent
                     return chunk_timeout or default_chunk_timeout(plan, tasks.chunks[cid])
@@ -743,10 +755,41 @@ def max_workers() -> int:
     return WORKERS_PER_CPU * cpus
 
 
+IN_PROCESS_BOUND_S = 30.0
+"""A run whose one chunk to compute has a time bound (`chunk_bound`) of at most this many seconds
+runs in this process when the caller left the workers to the run (`runs_here`); its real time
+is a small part of the bound (a few seconds at most)."""
+
+
+def runs_here(plan: Plan, todo: Sequence[Chunk], executor: str,
+              chunk_timeout: float | None) -> bool:
+    """Whether a run that left the number of workers to vsexp runs in this process: a local run
+    without --chunk-timeout (a time limit needs a process to kill) that has one chunk to compute,
+    bounded by IN_PROCESS_BOUND_S. Starting a worker (its process, and its imports besides this
+    process's own) would then cost more than the chunk itself."""
+    return (executor == "local" and chunk_timeout is None and len(todo) == 1
+            and chunk_bound(plan, todo[0]) <= IN_PROCESS_BOUND_S)
+
+
+def _may_run_here(exp: Any, limit: int | None, chunk_timeout: float | None) -> bool:
+    """Whether `runs_here` could hold for a run of `exp`, told before planning: not if its
+    episodes, at one step each, exceed the bound already."""
+    from vsexp.config.sweep import expansion
+
+    n = min(len(expansion(exp)), limit or len(expansion(exp)))
+    return chunk_timeout is None and n * STEP_BOUND_S <= IN_PROCESS_BOUND_S
+
+
 def default_chunk_timeout(plan: Plan, chunk: Chunk) -> float:
-    """A generous time limit in seconds for one chunk: its episodes x the most steps any episode
-    of its group may take x a bound on one episode-step (which grows with the feature values),
-    at least CHUNK_TIMEOUT_FLOOR_S. Worked out once per group (`Plan.step_bounds`)."""
+    """A generous time limit in seconds for one chunk: its `chunk_bound`, at least
+    CHUNK_TIMEOUT_FLOOR_S."""
+    return max(CHUNK_TIMEOUT_FLOOR_S, chunk_bound(plan, chunk))
+
+
+def chunk_bound(plan: Plan, chunk: Chunk) -> float:
+    """A generous bound in seconds on one chunk's time: its episodes x the most steps any episode
+    of its group may take x a bound on one episode-step (which grows with the feature values).
+    Worked out once per group (`Plan.step_bounds`)."""
     if chunk.group not in plan.step_bounds:
         rows = plan.episodes.iloc[np.flatnonzero(
             plan.episodes["group"].to_numpy() == chunk.group)]
@@ -754,7 +797,7 @@ def default_chunk_timeout(plan: Plan, chunk: Chunk) -> float:
         step = STEP_BOUND_S + STEP_BOUND_PER_VALUE_S * _feature_values(plan, rows)
         plan.step_bounds[chunk.group] = (niter, step)
     niter, step = plan.step_bounds[chunk.group]
-    return max(CHUNK_TIMEOUT_FLOOR_S, chunk.size * niter * step)
+    return chunk.size * niter * step
 
 
 def _store_output(store: st.Store, plan: Plan, entry: dict[str, Any], tasks: _Tasks,
