@@ -1,0 +1,260 @@
+"""A run's start-up: compiled kernels load on first call, and a run of one small chunk runs in
+the `vsexp` process itself, through the same worker call, with the same results, store, error
+handling and Ctrl-C as on a worker (real engine, real subprocesses, real Parquet)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import faults
+import pytest
+from faults import faulty
+from runner_helpers import ROOT, assert_same_results, cli_env, frames
+
+from vsexp.config.spec import load_experiment
+from vsexp.run import runner
+from vsexp.store import store
+
+SMALL = """\
+name = "t_here"
+description = "a run small enough for the vsexp process itself"
+seed = 3
+
+[controller]
+type = "ibvs"
+niter = {niter}
+eterm = {eterm}
+
+[noise]
+sigma = 0.3
+
+[record]
+history = {history}
+
+[sweep.random]
+count = {count}
+"initial.pose" = {{ perturb = "SE3(1,1,-3)*SE3.Rz(0.6)", translation = 0.2, rotation = 0.1 }}
+"""
+INTERRUPTED = "interrupted: what finished is stored; run again to resume"
+
+
+def _small(folder: Path, count: int = 6, niter: int = 400, eterm: float = 2.0,
+           history: str = "3") -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / "t_here.toml"
+    path.write_text(SMALL.format(count=count, niter=niter, eterm=eterm, history=history))
+    return path
+
+
+def _manifest(results: Path) -> dict:
+    return json.loads((results / "t_here" / "manifest.json").read_text())
+
+
+def _children(pid: int) -> list[int]:
+    """Live (not zombie) child processes of `pid`."""
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            text = stat.read_text()
+        except OSError:
+            continue
+        fields = text[text.rindex(")") + 2:].split()
+        if int(fields[1]) == pid and fields[0] != "Z":
+            out.append(int(stat.parent.name))
+    return out
+
+
+# --- compiled kernels ----------------------------------------------------------------------------
+
+# In a fresh cache: the kernel compiled as `numba.njit(signature)` compiles it (the eager
+# decorator, what importing the module did before), then a fresh process calls the module's own
+# (lazy) kernel.
+EAGER = """
+import numba, sys
+from vsexp.geometry import kernels as k
+sig = numba.void(k._A3, k._A3, k._A3)
+numba.njit(sig, cache=True, **k._OPTS)(k.cross_sums.py_func)
+"""
+LAZY = """
+import json, numpy as np, sys
+from pathlib import Path
+from vsexp.geometry import kernels as k
+from vsexp.control import fused, metric_kernels, pose_kernels
+cache = Path(sys.argv[1])
+before = sorted(p.name for p in cache.rglob("*.nb[ic]"))
+declared = {name: len(f.signatures) for name, f in [
+    ("cross_sums", k.cross_sums), ("view_points", k.view_points),
+    ("point_ibvs_steps", fused.point_ibvs_steps), ("refine_poses", pose_kernels.refine_poses),
+    ("jitter_step", metric_kernels.jitter_step)]}
+X = np.arange(24.0).reshape(2, 3, 4)
+got = k.products(X, X)
+hits = [str(s) for s in k.cross_sums.stats.cache_hits]
+misses = [str(s) for s in k.cross_sums.stats.cache_misses]
+try:
+    k.cross_sums(X.astype(np.float32), X, got)
+    refused = False
+except TypeError:
+    refused = True
+print(json.dumps({"before": before, "after": sorted(p.name for p in cache.rglob("*.nb[ic]")),
+                  "declared": declared, "hits": hits, "misses": misses, "refused": refused,
+                  "signatures": len(k.cross_sums.signatures),
+                  "right": bool((got == np.einsum("ikb,jkb->ijb", X, X)).all())}))
+"""
+
+
+def test_kernels_compile_on_first_call_into_the_cache_entry_of_their_eager_signature(tmp_path):
+    env = cli_env(NUMBA_CACHE_DIR=str(tmp_path / "numba"))
+    for code in (EAGER, LAZY):
+        out = subprocess.run([sys.executable, "-c", code, str(tmp_path / "numba")], env=env,
+                             capture_output=True, text=True, timeout=600, cwd=tmp_path)
+        assert out.returncode == 0, out.stderr
+    got = json.loads(out.stdout)
+    # importing compiled nothing, not even the kernels of the laws' modules
+    assert got["declared"] == dict.fromkeys(got["declared"], 0)
+    # the first call loaded the entry the eager signature wrote, and wrote nothing new
+    assert got["hits"] and not got["misses"] and got["after"] == got["before"], got
+    assert got["right"] and got["refused"] and got["signatures"] == 1
+
+
+# --- a run in this process -----------------------------------------------------------------------
+
+
+def test_a_small_run_runs_here_with_the_results_and_store_of_a_worker(tmp_path):
+    exp = load_experiment(_small(tmp_path))
+    here = runner.run(exp, tmp_path / "here", workers=None)
+    worker = runner.run(exp, tmp_path / "worker", workers=1)
+    assert here.ok and worker.ok and here.ran == worker.ran == 6
+    m_here, m_worker = _manifest(tmp_path / "here"), _manifest(tmp_path / "worker")
+    assert m_here["sessions"][-1]["workers"] == 0 and m_worker["sessions"][-1]["workers"] == 1
+    # bit for bit the same rows, traces included, in the same parts and chunk layout
+    runs, traces = frames(tmp_path / "here", "t_here")
+    assert len(traces) and not runs["status"].eq("error").any()
+    assert_same_results((runs, traces), frames(tmp_path / "worker", "t_here"))
+
+    def layout(results: Path) -> list[str]:
+        return sorted(str(p.relative_to(results)) for p in results.rglob("*") if p.is_file())
+
+    assert layout(tmp_path / "here") == layout(tmp_path / "worker")
+    volatile = ("seconds", "peak_mib")
+    for m in (m_here, m_worker):
+        for c in m["chunks"].values():
+            for k in volatile:
+                c.pop(k)
+    assert m_here["chunks"] == m_worker["chunks"] and m_here["state"] == "complete"
+
+
+def test_a_failing_chunk_here_is_an_error_chunk_as_on_a_worker(tmp_path):
+    exp = load_experiment(_small(tmp_path))
+    got = {}
+    for name, workers in (("here", None), ("worker", 1)):
+        res = runner.run(exp, tmp_path / name, workers=workers,
+                         worker=faulty(raise_=["000-00000"]))
+        assert res.failed == [("000-00000", f"RuntimeError: {faults.MESSAGE}")]
+        m = _manifest(tmp_path / name)
+        assert m["state"] == "failed" and m["sessions"][-1]["workers"] == (workers or 0)
+        assert "Traceback" in m["chunks"]["000-00000"].pop("detail")
+        got[name] = frames(tmp_path / name, "t_here")[0], m["chunks"]
+    assert got["here"][0]["status"].eq("error").all()
+    assert_same_results((got["here"][0],), (got["worker"][0],))
+    assert got["here"][1] == got["worker"][1]
+
+
+def test_which_runs_run_here(tmp_path):
+    """Here: the workers left to vsexp, no time limit, one chunk to compute, its bound small;
+    anything else starts workers (the CLI passes workers=None only without --workers)."""
+    exp = load_experiment(_small(tmp_path))
+    plan = runner.make_plan(exp, tmp_path)
+    assert len(plan.todo()) == 1 and runner.runs_here(plan, plan.todo(), "local", None)
+    assert not runner.runs_here(plan, plan.todo(), "dask", None)
+    assert not runner.runs_here(plan, plan.todo(), "local", 60.0)
+    two = runner.make_plan(exp, tmp_path, chunk_size=3)
+    assert not runner.runs_here(two, two.todo(), "local", None)
+    assert runner.runs_here(two, two.todo()[:1], "local", None)  # resuming one small chunk
+    # 6 episodes x 1000 steps x 5 ms: a bound of 30.5 s, over the limit
+    long = runner.make_plan(load_experiment(_small(tmp_path / "long", niter=1000)), tmp_path)
+    assert runner.chunk_bound(long, long.chunks[0]) > runner.IN_PROCESS_BOUND_S
+    assert not runner.runs_here(long, long.todo(), "local", None)
+    for kw, workers in (({"workers": 1}, 1), ({"workers": None, "chunk_timeout": 60.0}, 1),
+                        ({"workers": None, "chunk_size": 3}, 2)):
+        res = runner.run(exp, tmp_path / "r", force=True, **kw)
+        assert res.ok and _manifest(tmp_path / "r")["sessions"][-1]["workers"] == workers
+
+
+# --- the command line, in real processes ---------------------------------------------------------
+
+# `vsexp run` as the program runs it, then what this process holds: its live child processes
+# (none: no fork server, no resource tracker, no worker) and which kernels were compiled.
+CLI_HERE = """
+import json, os, sys
+from pathlib import Path
+from vsexp.cli import main
+try:
+    main(sys.argv[1:], standalone_mode=False)
+except SystemExit as e:
+    assert not e.code, e.code
+from vsexp.control import fused, pose_kernels
+children = []
+for stat in Path("/proc").glob("[0-9]*/stat"):
+    fields = stat.read_text().rsplit(")", 1)[1].split()
+    if int(fields[1]) == os.getpid() and fields[0] != "Z":
+        children.append(stat.parent.name)
+print(json.dumps({"children": children,
+                  "fused": len(fused.point_ibvs_steps.signatures),
+                  "pbvs": len(pose_kernels.refine_poses.signatures)}))
+"""
+
+
+def test_a_two_episode_run_starts_no_process_and_loads_only_the_kernels_it_calls(tmp_path):
+    path = _small(tmp_path, count=2, history="'none'")
+    args = ["run", str(path), "--results", str(tmp_path / "results"), "--quiet"]
+    out = subprocess.run([sys.executable, "-c", CLI_HERE, *args], env=cli_env(), cwd=tmp_path,
+                         capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stdout + out.stderr
+    got = json.loads(out.stdout.strip().splitlines()[-1])
+    assert got == {"children": [], "fused": 1, "pbvs": 0}, out.stdout
+    assert _manifest(tmp_path / "results")["sessions"][-1]["workers"] == 0
+    # with --workers, the same run goes to a worker
+    out = subprocess.run([sys.executable, "-m", "vsexp.cli", *args, "--force", "-w", "1"],
+                         env=cli_env(), cwd=tmp_path, capture_output=True, text=True,
+                         timeout=600)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert _manifest(tmp_path / "results")["sessions"][-1]["workers"] == 1
+
+
+@pytest.mark.parametrize("group", [True, False], ids=["group", "parent"])
+def test_ctrl_c_while_the_chunk_runs_here(tmp_path, group):
+    # one episode of 4000 steps, every step recorded (the generic step): about a second here,
+    # within the bound (4000 x 5 ms = 20 s)
+    path = _small(tmp_path, count=1, niter=4000, eterm=0.0, history="'full'")
+    results = tmp_path / "results"
+    manifest = results / "t_here" / "manifest.json"
+    for _ in range(5):  # until a Ctrl-C lands before the run ends (a loaded machine)
+        proc = subprocess.Popen([sys.executable, "-m", "vsexp.cli", "run", str(path),
+                                 "--results", str(results), "--force", "-q"], env=cli_env(),
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                start_new_session=True, cwd=ROOT)
+        deadline = time.monotonic() + 120
+        while not (manifest.exists() and '"running"' in manifest.read_text()):
+            assert proc.poll() is None, proc.communicate()[0]
+            assert time.monotonic() < deadline, "the run did not start"
+            time.sleep(0.005)
+        assert _children(proc.pid) == []  # the chunk runs in the process itself
+        (os.killpg(proc.pid, signal.SIGINT) if group else proc.send_signal(signal.SIGINT))
+        out = proc.communicate(timeout=60)[0]
+        if proc.returncode == 0:  # it had already finished: try again
+            continue
+        assert proc.returncode == 130, out
+        lines = out.strip().splitlines()
+        assert lines[-1] == INTERRUPTED and "Traceback" not in out, out
+        m = _manifest(results)
+        assert m["state"] == "interrupted" and m["sessions"][-1]["ended"]
+        assert m["chunks"]["000-00000"]["state"] == "pending"
+        assert not store.Store(results, "t_here").part_ids("runs")
+        return
+    pytest.fail("no Ctrl-C landed before the run ended")
