@@ -125,8 +125,15 @@ def test_kernels_compile_on_first_call_into_the_cache_entry_of_their_eager_signa
 # --- a run in this process -----------------------------------------------------------------------
 
 
-def test_a_small_run_runs_here_with_the_results_and_store_of_a_worker(tmp_path):
-    exp = load_experiment(_small(tmp_path))
+LAWS = {"points": [], "pbvs": ["controller.type=pbvs", "controller.eterm=0.001"],
+        "lines": ["target.type=circle", "target.n=3", "target.radius=0.5",
+                  "target.pose=SE3(0,0,3)", "desired.pose=SE3(0,0,1)",
+                  "controller.type=ibvs_lines", "controller.eterm=0.001"]}
+
+
+@pytest.mark.parametrize("law", LAWS)
+def test_a_small_run_runs_here_with_the_results_and_store_of_a_worker(tmp_path, law):
+    exp = load_experiment(_small(tmp_path), LAWS[law])
     here = runner.run(exp, tmp_path / "here", workers=None)
     worker = runner.run(exp, tmp_path / "worker", workers=1)
     assert here.ok and worker.ok and here.ran == worker.ran == 6

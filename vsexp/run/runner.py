@@ -9,6 +9,12 @@ Each episode draws from its own seed, so stored rows do not depend on how episod
 which worker ran them, or where a run was interrupted and resumed. A failure in one chunk (an
 exception, its worker process dying, or its worker still busy when the chunk's time limit passes)
 marks that chunk's episodes `error` and the others go on.
+
+A run that leaves the number of workers to vsexp (the command line without --workers and
+--chunk-timeout) and has a single small chunk to compute (`runs_here`) runs it in this process
+instead, through the very call a worker makes (`execute_chunk`), so its rows, parts, manifest and
+error handling are a worker's; its session records 0 workers. It gives up what only a separate
+process gives: a time limit, and surviving a crash of the engine.
 """
 
 from __future__ import annotations
@@ -600,8 +606,9 @@ def run(exp: Any, results: str | Path = "results", *, chunk_size: int | None = N
 
     `workers` processes at most, and no more than there are chunks to run. `workers=None` (the
     command line without --workers) lets the run choose: a run small enough (`runs_here`) runs
-    its one chunk in this process, through the same `worker` call a worker process makes;
-    any other, on as many workers as there are CPUs. A chunk still running
+    its one chunk in this process, through the same `worker` call a worker process makes (its
+    session then records 0 workers); any other, on as many workers as there are CPUs. A chunk
+    still running
     after `chunk_timeout` seconds (default: `default_chunk_timeout`, from its size) is marked
     `error` and its worker killed and replaced (local executor). Ctrl-C stops the run: the
     manifest then says `interrupted`, and what finished is stored. `worker` is what each worker
@@ -626,7 +633,7 @@ def run(exp: Any, results: str | Path = "results", *, chunk_size: int | None = N
     if executor == "local" and workers is None and not _may_run_here(exp, limit, chunk_timeout):
         from vsexp.run.pool import warm_up
 
-        warm_up()  # a pool is certain: its fork server's imports overlap the planning
+        warm_up()  # a pool all but certain: its fork server's imports overlap the planning
     store = st.Store(results, exp.name)
     cpus = most // WORKERS_PER_CPU
     dask = (_dask_client(workers or cpus, scheduler) if executor == "dask"
