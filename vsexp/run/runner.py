@@ -608,9 +608,8 @@ def run(exp: Any, results: str | Path = "results", *, chunk_size: int | None = N
     command line without --workers) lets the run choose: a run small enough (`runs_here`) runs
     its one chunk in this process, through the same `worker` call a worker process makes (its
     session then records 0 workers); any other, on as many workers as there are CPUs. A chunk
-    still running
-    after `chunk_timeout` seconds (default: `default_chunk_timeout`, from its size) is marked
-    `error` and its worker killed and replaced (local executor). Ctrl-C stops the run: the
+    still running after `chunk_timeout` seconds (default: `default_chunk_timeout`, from its
+    size) is marked `error` and its worker killed and replaced (local executor). Ctrl-C stops the run: the
     manifest then says `interrupted`, and what finished is stored. `worker` is what each worker
     process runs for a chunk (tests pass a wrapper that fails on purpose).
 
