@@ -134,8 +134,9 @@ LAWS = {"points": [], "pbvs": ["controller.type=pbvs", "controller.eterm=0.001"]
 @pytest.mark.parametrize("law", LAWS)
 def test_a_small_run_runs_here_with_the_results_and_store_of_a_worker(tmp_path, law):
     exp = load_experiment(_small(tmp_path), LAWS[law])
-    here = runner.run(exp, tmp_path / "here", workers=None)
-    worker = runner.run(exp, tmp_path / "worker", workers=1)
+    # two chunks, one after the other here
+    here = runner.run(exp, tmp_path / "here", workers=None, chunk_size=3)
+    worker = runner.run(exp, tmp_path / "worker", workers=1, chunk_size=3)
     assert here.ok and worker.ok and here.ran == worker.ran == 6
     m_here, m_worker = _manifest(tmp_path / "here"), _manifest(tmp_path / "worker")
     assert m_here["sessions"][-1]["workers"] == 0 and m_worker["sessions"][-1]["workers"] == 1
@@ -173,24 +174,32 @@ def test_a_failing_chunk_here_is_an_error_chunk_as_on_a_worker(tmp_path):
 
 
 def test_which_runs_run_here(tmp_path):
-    """Here: the workers left to vsexp, no time limit, one chunk to compute, its bound small;
-    anything else starts workers (the CLI passes workers=None only without --workers)."""
+    """Here: the workers left to vsexp, no time limit, chunks to compute whose bounds add up to
+    little; anything else starts workers (the CLI passes workers=None only without
+    --workers)."""
     exp = load_experiment(_small(tmp_path))
     plan = runner.make_plan(exp, tmp_path)
     assert len(plan.todo()) == 1 and runner.runs_here(plan, plan.todo(), "local", None)
     assert not runner.runs_here(plan, plan.todo(), "dask", None)
     assert not runner.runs_here(plan, plan.todo(), "local", 60.0)
-    two = runner.make_plan(exp, tmp_path, chunk_size=3)
-    assert not runner.runs_here(two, two.todo(), "local", None)
-    assert runner.runs_here(two, two.todo()[:1], "local", None)  # resuming one small chunk
-    # 6 episodes x 1000 steps x 5 ms: a bound of 30.5 s, over the limit
-    long = runner.make_plan(load_experiment(_small(tmp_path / "long", niter=1000)), tmp_path)
-    assert runner.chunk_bound(long, long.chunks[0]) > runner.IN_PROCESS_BOUND_S
-    assert not runner.runs_here(long, long.todo(), "local", None)
+    assert not runner.runs_here(plan, [], "local", None)
+    # 7 episodes x 1000 steps x 5 ms: a bound of 35.6 s, over the limit, in one chunk or three
+    long = load_experiment(_small(tmp_path / "long", count=7, niter=1000))
+    for size in (None, 3):
+        p = runner.make_plan(long, tmp_path, chunk_size=size)
+        assert sum(runner.chunk_bound(p, c) for c in p.todo()) > runner.IN_PROCESS_BOUND_S
+        assert not runner.runs_here(p, p.todo(), "local", None)
+    assert runner.runs_here(p, p.todo()[:1], "local", None)  # resuming: 3 episodes are left
+    # told before planning: the long run starts its fork server early, the small one not
+    assert not runner._may_run_here(long, None, None) and runner._may_run_here(long, 3, None)
+    assert runner._may_run_here(exp, None, None) and not runner._may_run_here(exp, None, 60.0)
     for kw, workers in (({"workers": 1}, 1), ({"workers": None, "chunk_timeout": 60.0}, 1),
-                        ({"workers": None, "chunk_size": 3}, 2)):
+                        ({"workers": None, "chunk_size": 3}, 0), ({"workers": 2}, 1)):
         res = runner.run(exp, tmp_path / "r", force=True, **kw)
         assert res.ok and _manifest(tmp_path / "r")["sessions"][-1]["workers"] == workers
+    res = runner.run(long, tmp_path / "long_r", workers=None, chunk_size=3)
+    assert res.ok and _manifest(tmp_path / "long_r")["sessions"][-1]["workers"] == min(
+        3, runner.max_workers() // runner.WORKERS_PER_CPU)
 
 
 # --- the command line, in real processes ---------------------------------------------------------

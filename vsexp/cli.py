@@ -202,8 +202,8 @@ Running again resumes: chunks already stored are skipped, failed ones rerun.
 """)
 @EXPERIMENT_ARGUMENT
 @click.option("--workers", "-w", type=click.IntRange(min=1), default=None,
-              help="Worker processes  [default: the CPUs available; none for a run of one "
-                   "small chunk, which runs in this process]")
+              help="Worker processes  [default: the CPUs available; none for a run with "
+                   "little to compute, which runs in this process]")
 @click.option("--executor", type=click.Choice(["local", "dask"]), default="local",
               show_default=True, help="Local process pool, or Dask distributed.")
 @click.option("--scheduler", metavar="ADDRESS", default=None,
@@ -227,10 +227,10 @@ def run(experiment: Path, workers: int | None, executor: str, scheduler: str | N
     """Run EXPERIMENT (a TOML file), store its results, then check its [expect] table.
 
     --workers is at most 4 x the CPUs available, and no more workers start than there are
-    chunks to run. Without --workers and --chunk-timeout, a run of one small chunk (a generous
-    bound on its time of at most 30 s) runs in this process, starting no worker. Ctrl-C stops
-    the run (exit 130): what finished is stored, the manifest says `interrupted`, and running
-    again resumes.
+    chunks to run. Without --workers and --chunk-timeout, a run with little to compute (a
+    generous bound on its time of at most 30 s) runs in this process, starting no worker.
+    Ctrl-C stops the run (exit 130): what finished is stored, the manifest says `interrupted`,
+    and running again resumes.
     """
     if scheduler:
         executor = "dask"

@@ -11,10 +11,11 @@ exception, its worker process dying, or its worker still busy when the chunk's t
 marks that chunk's episodes `error` and the others go on.
 
 A run that leaves the number of workers to vsexp (the command line without --workers and
---chunk-timeout) and has a single small chunk to compute (`runs_here`) runs it in this process
-instead, through the very call a worker makes (`execute_chunk`), so its rows, parts, manifest and
-error handling are a worker's; its session records 0 workers. It gives up what only a separate
-process gives: a time limit, and surviving a crash of the engine.
+--chunk-timeout) and has little to compute (`runs_here`: chunks bounded by 30 s together) runs
+them in this process instead, one after the other, through the very call a worker makes
+(`execute_chunk`), so its rows, parts, manifest and error handling are a worker's; its session
+records 0 workers. It gives up what only a separate process gives: a time limit, and surviving
+a crash of the engine.
 """
 
 from __future__ import annotations
@@ -606,12 +607,12 @@ def run(exp: Any, results: str | Path = "results", *, chunk_size: int | None = N
 
     `workers` processes at most, and no more than there are chunks to run. `workers=None` (the
     command line without --workers) lets the run choose: a run small enough (`runs_here`) runs
-    its one chunk in this process, through the same `worker` call a worker process makes (its
+    its chunks in this process, through the same `worker` call a worker process makes (its
     session then records 0 workers); any other, on as many workers as there are CPUs. A chunk
     still running after `chunk_timeout` seconds (default: `default_chunk_timeout`, from its
-    size) is marked `error` and its worker killed and replaced (local executor). Ctrl-C stops the run: the
-    manifest then says `interrupted`, and what finished is stored. `worker` is what each worker
-    process runs for a chunk (tests pass a wrapper that fails on purpose).
+    size) is marked `error` and its worker killed and replaced (local executor). Ctrl-C stops
+    the run: the manifest then says `interrupted`, and what finished is stored. `worker` is what
+    each worker process runs for a chunk (tests pass a wrapper that fails on purpose).
 
     Resumes by default. Refuses if the stored results belong to another version of the
     experiment or another chunk layout (unless `force`, which discards them), or if another run
@@ -762,28 +763,29 @@ def max_workers() -> int:
 
 
 IN_PROCESS_BOUND_S = 30.0
-"""A run whose one chunk to compute has a time bound (`chunk_bound`) of at most this many seconds
-runs in this process when the caller left the workers to the run (`runs_here`); its real time
-is a small part of the bound (a few seconds at most)."""
+"""A run whose chunks to compute have time bounds (`chunk_bound`) adding up to at most this many
+seconds runs in this process when the caller left the workers to the run (`runs_here`); its
+real time is a small part of the bound (a second or two for point features)."""
 
 
 def runs_here(plan: Plan, todo: Sequence[Chunk], executor: str,
               chunk_timeout: float | None) -> bool:
     """Whether a run that left the number of workers to vsexp runs in this process: a local run
-    without --chunk-timeout (a time limit needs a process to kill) that has one chunk to compute,
-    bounded by IN_PROCESS_BOUND_S. Starting a worker (its process, and its imports besides this
-    process's own) would then cost more than the chunk itself."""
-    return (executor == "local" and chunk_timeout is None and len(todo) == 1
-            and chunk_bound(plan, todo[0]) <= IN_PROCESS_BOUND_S)
+    without --chunk-timeout (a time limit needs a process to kill) whose chunks to compute are
+    bounded by IN_PROCESS_BOUND_S together. Starting workers (their processes, and their imports
+    besides this process's own) would then cost more than the chunks themselves."""
+    return (executor == "local" and chunk_timeout is None and bool(todo)
+            and sum(chunk_bound(plan, c) for c in todo) <= IN_PROCESS_BOUND_S)
 
 
 def _may_run_here(exp: Any, limit: int | None, chunk_timeout: float | None) -> bool:
-    """Whether `runs_here` could hold for a run of `exp`, told before planning: not if its
-    episodes, at one step each, exceed the bound already."""
-    from vsexp.config.sweep import expansion
-
-    n = min(len(expansion(exp)), limit or len(expansion(exp)))
-    return chunk_timeout is None and n * STEP_BOUND_S <= IN_PROCESS_BOUND_S
+    """Whether `runs_here` could hold for a new run of `exp`, told before planning: not where
+    its episodes at their fewest steps (`controller.niter`) exceed the bound already."""
+    key = "controller.niter"
+    values = exp.sweep.values_of(key) if key in exp.sweep.columns() else [exp.base[key]]
+    n = min(len(exp.sweep), limit or len(exp.sweep))
+    steps = min(int(v) for v in values) if values else 1
+    return chunk_timeout is None and n * steps * STEP_BOUND_S <= IN_PROCESS_BOUND_S
 
 
 def default_chunk_timeout(plan: Plan, chunk: Chunk) -> float:
