@@ -122,6 +122,28 @@ def test_kernels_compile_on_first_call_into_the_cache_entry_of_their_eager_signa
     assert got["right"] and got["refused"] and got["signatures"] == 1
 
 
+def kernels_in_this_process(_: object) -> dict:
+    """Run in a worker: how many signatures a few kernels have, and the collector's state."""
+    import gc
+
+    from vsexp.control import fused, pose_kernels
+    from vsexp.geometry import kernels
+
+    return {"cross_sums": len(kernels.cross_sums.signatures),
+            "point_ibvs_steps": len(fused.point_ibvs_steps.signatures),
+            "refine_poses": len(pose_kernels.refine_poses.signatures),
+            "collecting": gc.isenabled(), "frozen": gc.get_freeze_count() > 100_000}
+
+
+def test_workers_start_with_every_kernel_loaded_by_their_fork_server():
+    from vsexp.run.pool import SupervisedPool
+
+    with SupervisedPool(1, kernels_in_this_process) as pool:
+        [(_, got)] = list(pool.run([("k", None)]))
+    assert got == {"cross_sums": 1, "point_ibvs_steps": 1, "refine_poses": 1,
+                   "collecting": True, "frozen": True}
+
+
 # --- a run in this process -----------------------------------------------------------------------
 
 

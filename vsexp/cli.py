@@ -189,6 +189,9 @@ def _expectations(expect: Any, runs: Any) -> bool:
 
 # --- run ------------------------------------------------------------------------------------------
 
+RUN_GC_THRESHOLDS = (50_000, 20, 20)
+"""The collector's thresholds in `vsexp run` (Python's defaults: 700, 10, 10)."""
+
 
 @main.command(epilog="""\b
 Examples:
@@ -234,6 +237,13 @@ def run(experiment: Path, workers: int | None, executor: str, scheduler: str | N
     """
     if scheduler:
         executor = "dask"
+    import gc
+
+    # the start-up makes about a million objects that live as long as the process (numpy, pandas,
+    # numba's registries): the default thresholds walk them again and again, finding nothing
+    # (a tenth of a small run's time); cycles are rare here, so collect far less often
+    thresholds = gc.get_threshold()
+    gc.set_threshold(*RUN_GC_THRESHOLDS)
     try:
         # workers certain (else the run chooses: `runner.runs_here`): their fork server starts
         # now, and its imports overlap this process's own
@@ -262,6 +272,8 @@ def run(experiment: Path, workers: int | None, executor: str, scheduler: str | N
     except KeyboardInterrupt:
         click.echo("interrupted: what finished is stored; run again to resume", err=True)
         sys.exit(130)
+    finally:
+        gc.set_threshold(*thresholds)
     if res.failed or not met:
         sys.exit(1)
 

@@ -2,11 +2,22 @@
 modules (`runner`, `batch`: the engine and every law's feature code) and every compiled kernel
 they declare, loaded from numba's disk cache (`kernels.load_kernels`; a process that runs a
 chunk itself loads only the kernels it calls). Imported by the fork server alone
-(`pool.VSEXP_WORKER_MODULES`)."""
+(`pool.VSEXP_WORKER_MODULES`).
+
+The collector is off meanwhile: these imports make about a million objects that live as long as
+the server and its workers, and collecting them again and again finds nothing (a tenth of the
+time); they are then frozen (`gc.freeze`), so no later collection walks them either."""
 
 from __future__ import annotations
 
-from vsexp.geometry import kernels
-from vsexp.run import batch, runner  # noqa: F401  (imported for the workers)
+import gc
 
-kernels.load_kernels()
+gc.disable()
+try:
+    from vsexp.geometry import kernels
+    from vsexp.run import batch, runner  # noqa: F401  (imported for the workers)
+
+    kernels.load_kernels()
+finally:
+    gc.freeze()
+    gc.enable()
