@@ -101,10 +101,18 @@ try:
     refused = False
 except TypeError:
     refused = True
-print(json.dumps({"before": before, "after": sorted(p.name for p in cache.rglob("*.nb[ic]")),
-                  "declared": declared, "hits": hits, "misses": misses, "refused": refused,
+after = sorted(p.name for p in cache.rglob("*.nb[ic]"))
+import numba  # a kernel's first call from compiled code compiles its signature too
+@numba.njit
+def caller(T, v, out):
+    k.compose_exp(T, v, out)
+T, out = np.tile(np.eye(4), (2, 1, 1)), np.empty((2, 4, 4))
+caller(T, np.zeros((2, 6)), out)
+print(json.dumps({"before": before, "after": after, "declared": declared, "hits": hits,
+                  "misses": misses, "refused": refused,
                   "signatures": len(k.cross_sums.signatures),
-                  "right": bool((got == np.einsum("ikb,jkb->ijb", X, X)).all())}))
+                  "right": bool((got == np.einsum("ikb,jkb->ijb", X, X)).all()),
+                  "from_compiled": [len(k.compose_exp.signatures), bool((out == T).all())]}))
 """
 
 
@@ -120,6 +128,16 @@ def test_kernels_compile_on_first_call_into_the_cache_entry_of_their_eager_signa
     # the first call loaded the entry the eager signature wrote, and wrote nothing new
     assert got["hits"] and not got["misses"] and got["after"] == got["before"], got
     assert got["right"] and got["refused"] and got["signatures"] == 1
+    assert got["from_compiled"] == [1, True]
+
+
+def test_without_the_jit_the_kernels_are_python_and_load_kernels_does_nothing(tmp_path):
+    code = ("import numpy as np; import vsexp.run.preload; from vsexp.geometry import kernels;"
+            "X = np.arange(24.0).reshape(2, 3, 4); print(kernels.products(X, X)[1, 0, 3])")
+    out = subprocess.run([sys.executable, "-c", code], env=cli_env(NUMBA_DISABLE_JIT="1"),
+                         capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    assert out.returncode == 0 and out.stdout.split() == [str(3.0 * 15 + 7 * 19 + 11 * 23)], \
+        out.stderr
 
 
 def kernels_in_this_process(_: object) -> dict:

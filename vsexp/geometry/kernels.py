@@ -21,9 +21,11 @@ from __future__ import annotations
 import os
 import tempfile
 import threading
+from collections.abc import Callable
 
 import numba
 import numpy as np
+from numba.core.dispatcher import Dispatcher
 
 _TILE = 256  # episodes per pass: the working set of one tile stays in the L1/L2 caches
 SMALL_ANGLE = 1e-4
@@ -73,6 +75,8 @@ def _compile(signature):
             kernel = numba.njit(cache=_CACHE, **_OPTS)(fn)
         except RuntimeError:  # numba: "cannot cache function ...: no locator available"
             kernel = numba.njit(cache=False, **_OPTS)(fn)
+        if not isinstance(kernel, Dispatcher):  # NUMBA_DISABLE_JIT=1: the Python function
+            return kernel
         lock = threading.Lock()
 
         def declare() -> None:
@@ -96,7 +100,7 @@ def _compile(signature):
     return wrap
 
 
-_DECLARED: list = []
+_DECLARED: list[Callable[[], None]] = []
 """Each `_compile` kernel's `declare`: compiles it with its signature unless done."""
 
 
