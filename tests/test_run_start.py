@@ -262,18 +262,21 @@ for stat in Path("/proc").glob("[0-9]*/stat"):
         children.append(stat.parent.name)
 print(json.dumps({"children": children,
                   "fused": len(fused.point_ibvs_steps.signatures),
-                  "pbvs": len(pose_kernels.refine_poses.signatures)}))
+                  "pbvs": len(pose_kernels.refine_poses.signatures),
+                  "blas_threads": os.environ.get("OPENBLAS_NUM_THREADS")}))
 """
 
 
 def test_a_two_episode_run_starts_no_process_and_loads_only_the_kernels_it_calls(tmp_path):
     path = _small(tmp_path, count=2, history="'none'")
     args = ["run", str(path), "--results", str(tmp_path / "results"), "--quiet"]
-    out = subprocess.run([sys.executable, "-c", CLI_HERE, *args], env=cli_env(), cwd=tmp_path,
+    env = {k: v for k, v in cli_env().items() if not k.endswith("_NUM_THREADS")}
+    out = subprocess.run([sys.executable, "-c", CLI_HERE, *args], env=env, cwd=tmp_path,
                          capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stdout + out.stderr
     got = json.loads(out.stdout.strip().splitlines()[-1])
-    assert got == {"children": [], "fused": 1, "pbvs": 0}, out.stdout
+    # one BLAS thread, as in a worker (numpy was imported after the run set it)
+    assert got == {"children": [], "fused": 1, "pbvs": 0, "blas_threads": "1"}, out.stdout
     assert _manifest(tmp_path / "results")["sessions"][-1]["workers"] == 0
     # with --workers, the same run goes to a worker
     out = subprocess.run([sys.executable, "-m", "vsexp.cli", *args, "--force", "-w", "1"],

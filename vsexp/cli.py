@@ -244,6 +244,10 @@ def run(experiment: Path, workers: int | None, executor: str, scheduler: str | N
     # (a tenth of a small run's time); cycles are rare here, so collect far less often
     thresholds = gc.get_threshold()
     gc.set_threshold(*RUN_GC_THRESHOLDS)
+    if "numpy" not in sys.modules:  # a chunk run in this process computes as in a worker
+        from vsexp.run.threads import single_threaded
+
+        single_threaded()
     try:
         # workers certain (else the run chooses: `runner.runs_here`): their fork server starts
         # now, and its imports overlap this process's own

@@ -27,12 +27,12 @@ from dataclasses import dataclass
 from multiprocessing.connection import Connection, wait
 from typing import Any
 
+from vsexp.run.threads import WORKER_ENV, engine_env
+
 _POLL_S = 1.0
 VSEXP_WORKER_MODULES = ("vsexp.run.preload",)
 """What vsexp's workers need (`vsexp.run.preload`: their modules and compiled kernels); the fork
 server loads it once so every worker starts warm."""
-# One engine process a core: BLAS thread pools in each worker would only fight over the cores.
-_WORKER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
 @dataclass
@@ -159,8 +159,8 @@ def warm_up(preload: tuple[str, ...] = VSEXP_WORKER_MODULES) -> None:
         return
     # first, and outside `_sigint_ignored`: starting it unblocks SIGINT, which would then be lost
     resource_tracker.ensure_running()
-    saved = {k: os.environ.get(k) for k in _WORKER_ENV}
-    os.environ.update({k: os.environ.get(k) or v for k, v in _WORKER_ENV.items()})
+    saved = {k: os.environ.get(k) for k in WORKER_ENV}
+    os.environ.update(engine_env())  # one BLAS thread a worker
     try:
         with _sigint_ignored():
             forkserver.ensure_running()
