@@ -10,10 +10,10 @@ reassociation), which keeps results identical for any batch, chunk size or worke
 
 Each kernel has one signature, compiled on its first call (`_compile`) and cached on disk after
 the first time; the fork server loads them all (`load_kernels`), so its workers start with the
-kernels ready. The cache lives
-in the user's cache folder, `$XDG_CACHE_HOME/vsexp/numba` (`~/.cache/vsexp/numba`), or in
-`NUMBA_CACHE_DIR` where that is set; never inside the installed package. Every process that
-imports this module (the fork server, Dask workers) chooses it the same way, before compiling.
+kernels ready. The cache lives in the user's cache folder, `$XDG_CACHE_HOME/vsexp/numba`
+(`~/.cache/vsexp/numba`), or in `NUMBA_CACHE_DIR` where that is set; never inside the installed
+package. Every process that imports this module (the fork server, Dask workers) chooses it the
+same way, before compiling.
 """
 
 from __future__ import annotations
