@@ -9,6 +9,13 @@ Each episode draws from its own seed, so stored rows do not depend on how episod
 which worker ran them, or where a run was interrupted and resumed. A failure in one chunk (an
 exception, its worker process dying, or its worker still busy when the chunk's time limit passes)
 marks that chunk's episodes `error` and the others go on.
+
+A run that leaves the number of workers to vsexp (the command line without --workers and
+--chunk-timeout) and has little to compute (`runs_here`: chunks bounded by 30 s together) runs
+them in this process instead, one after the other, through the very call a worker makes
+(`execute_chunk`), so its rows, parts, manifest and error handling are a worker's; its session
+records 0 workers. It gives up what only a separate process gives: a time limit, and surviving
+a crash of the engine.
 """
 
 from __future__ import annotations
@@ -591,18 +598,21 @@ def _dask_outputs(tasks: Iterator[ChunkTask], client: Any,
 
 
 def run(exp: Any, results: str | Path = "results", *, chunk_size: int | None = None,
-        limit: int | None = None, workers: int = 1, executor: str = "local",
+        limit: int | None = None, workers: int | None = 1, executor: str = "local",
         scheduler: str | None = None, force: bool = False, progress: Progress | None = None,
         say: Callable[[str], None] = lambda s: None,
         chunk_timeout: float | None = None,
         max_trace_gb: float = DEFAULT_MAX_TRACE_GB, worker: Worker = execute_chunk) -> RunResult:
     """Run the chunks of `exp` not yet stored under `results`, storing each as it finishes.
 
-    `workers` processes at most, and no more than there are chunks to run. A chunk still running
-    after `chunk_timeout` seconds (default: `default_chunk_timeout`, from its size) is marked
-    `error` and its worker killed and replaced (local executor). Ctrl-C stops the run: the
-    manifest then says `interrupted`, and what finished is stored. `worker` is what each worker
-    process runs for a chunk (tests pass a wrapper that fails on purpose).
+    `workers` processes at most, and no more than there are chunks to run. `workers=None` (the
+    command line without --workers) lets the run choose: a run small enough (`runs_here`) runs
+    its chunks in this process, through the same `worker` call a worker process makes (its
+    session then records 0 workers); any other, on as many workers as there are CPUs. A chunk
+    still running after `chunk_timeout` seconds (default: `default_chunk_timeout`, from its
+    size) is marked `error` and its worker killed and replaced (local executor). Ctrl-C stops
+    the run: the manifest then says `interrupted`, and what finished is stored. `worker` is what
+    each worker process runs for a chunk (tests pass a wrapper that fails on purpose).
 
     Resumes by default. Refuses if the stored results belong to another version of the
     experiment or another chunk layout (unless `force`, which discards them), or if another run
@@ -613,15 +623,21 @@ def run(exp: Any, results: str | Path = "results", *, chunk_size: int | None = N
     if executor not in ("local", "dask"):
         raise VsexpError(f"--executor must be 'local' or 'dask' (got {executor!r})")
     most = max_workers()
-    if not 1 <= workers <= most:
+    if workers is not None and not 1 <= workers <= most:
         raise VsexpError(f"--workers must be between 1 and {most} ({WORKERS_PER_CPU} x the "
                          f"{most // WORKERS_PER_CPU} CPUs available) (got {workers})")
     if chunk_timeout is not None and not 0 < chunk_timeout < float("inf"):
         raise VsexpError(f"--chunk-timeout must be a positive number of seconds "
                          f"(got {chunk_timeout})")
     t0 = time.perf_counter()
+    if executor == "local" and workers is None and not _may_run_here(exp, limit, chunk_timeout):
+        from vsexp.run.pool import warm_up
+
+        warm_up()  # a pool all but certain: its fork server's imports overlap the planning
     store = st.Store(results, exp.name)
-    dask = _dask_client(workers, scheduler) if executor == "dask" else contextlib.nullcontext()
+    cpus = most // WORKERS_PER_CPU
+    dask = (_dask_client(workers or cpus, scheduler) if executor == "dask"
+            else contextlib.nullcontext())
     with dask as client, store.lock():  # connect first: an unreachable scheduler writes nothing
         discarding = force and store.exists()
         if force:  # before planning, so even an unreadable manifest can be started afresh
@@ -641,7 +657,8 @@ def run(exp: Any, results: str | Path = "results", *, chunk_size: int | None = N
         store.tidy(keep=plan.stored)
         for c in todo:
             manifest["chunks"][c.id].update(state="pending", message=None)
-        workers = min(workers, len(todo))
+        here = workers is None and runs_here(plan, todo, executor, chunk_timeout)
+        workers = 0 if here else min(workers or cpus, len(todo))
         session = {"command": shlex.join(sys.argv), "host": socket.gethostname(),
                    "pid": os.getpid(), "executor": executor, "workers": workers,
                    "started": _now(), "ended": None, "ran": 0, "failed": 0}
@@ -661,6 +678,8 @@ def run(exp: Any, results: str | Path = "results", *, chunk_size: int | None = N
             tasks = _Tasks(plan, todo)
             if not todo:
                 outputs: Iterator[ChunkOutput] = (o for o in ())
+            elif here:
+                outputs = (worker(task) for task in tasks.each())
             elif executor == "local":
                 def limit(cid: str) -> float:  # asked as each chunk is sent
                     return chunk_timeout or default_chunk_timeout(plan, tasks.chunks[cid])
@@ -743,10 +762,42 @@ def max_workers() -> int:
     return WORKERS_PER_CPU * cpus
 
 
+IN_PROCESS_BOUND_S = 30.0
+"""A run whose chunks to compute have time bounds (`chunk_bound`) adding up to at most this many
+seconds runs in this process when the caller left the workers to the run (`runs_here`); its
+real time is a small part of the bound (a second or two for point features)."""
+
+
+def runs_here(plan: Plan, todo: Sequence[Chunk], executor: str,
+              chunk_timeout: float | None) -> bool:
+    """Whether a run that left the number of workers to vsexp runs in this process: a local run
+    without --chunk-timeout (a time limit needs a process to kill) whose chunks to compute are
+    bounded by IN_PROCESS_BOUND_S together. Starting workers (their processes, and their imports
+    besides this process's own) would then cost more than the chunks themselves."""
+    return (executor == "local" and chunk_timeout is None and bool(todo)
+            and sum(chunk_bound(plan, c) for c in todo) <= IN_PROCESS_BOUND_S)
+
+
+def _may_run_here(exp: Any, limit: int | None, chunk_timeout: float | None) -> bool:
+    """Whether `runs_here` could hold for a new run of `exp`, told before planning: not where
+    its episodes at their fewest steps (`controller.niter`) exceed the bound already."""
+    key = "controller.niter"
+    values = exp.sweep.values_of(key) if key in exp.sweep.columns() else [exp.base[key]]
+    n = min(len(exp.sweep), limit or len(exp.sweep))
+    steps = min(int(v) for v in values) if values else 1
+    return chunk_timeout is None and n * steps * STEP_BOUND_S <= IN_PROCESS_BOUND_S
+
+
 def default_chunk_timeout(plan: Plan, chunk: Chunk) -> float:
-    """A generous time limit in seconds for one chunk: its episodes x the most steps any episode
-    of its group may take x a bound on one episode-step (which grows with the feature values),
-    at least CHUNK_TIMEOUT_FLOOR_S. Worked out once per group (`Plan.step_bounds`)."""
+    """A generous time limit in seconds for one chunk: its `chunk_bound`, at least
+    CHUNK_TIMEOUT_FLOOR_S."""
+    return max(CHUNK_TIMEOUT_FLOOR_S, chunk_bound(plan, chunk))
+
+
+def chunk_bound(plan: Plan, chunk: Chunk) -> float:
+    """A generous bound in seconds on one chunk's time: its episodes x the most steps any episode
+    of its group may take x a bound on one episode-step (which grows with the feature values).
+    Worked out once per group (`Plan.step_bounds`)."""
     if chunk.group not in plan.step_bounds:
         rows = plan.episodes.iloc[np.flatnonzero(
             plan.episodes["group"].to_numpy() == chunk.group)]
@@ -754,7 +805,7 @@ def default_chunk_timeout(plan: Plan, chunk: Chunk) -> float:
         step = STEP_BOUND_S + STEP_BOUND_PER_VALUE_S * _feature_values(plan, rows)
         plan.step_bounds[chunk.group] = (niter, step)
     niter, step = plan.step_bounds[chunk.group]
-    return max(CHUNK_TIMEOUT_FLOOR_S, chunk.size * niter * step)
+    return chunk.size * niter * step
 
 
 def _store_output(store: st.Store, plan: Plan, entry: dict[str, Any], tasks: _Tasks,
