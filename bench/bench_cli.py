@@ -8,7 +8,9 @@ Targets (issue 13), each a ratio measured in this run:
 - `vsexp show NAME` and `vsexp check NAME`: at most 1.5x `python -c "import pyarrow.parquet"`;
 - `vsexp run` of a two-episode experiment: at most 2x `python -c "import numpy, numba"`, with
   numba's on-disk cache warm (the first run ever compiles; its cost is printed as "cold run",
-  measured once with an empty `NUMBA_CACHE_DIR`, and has no target).
+  measured once with an empty `NUMBA_CACHE_DIR`, and has no target). It is also shown against
+  the floor of any numba program: those imports and the first call of one kernel from its disk
+  cache (no target).
 
 Everything lives in a temporary folder made here: the experiment file, the result databases
 (a two-episode experiment stored once for `show` and `check`), the cold run's numba cache.
@@ -48,7 +50,22 @@ NAME = "bench_two"
 VSEXP = [sys.executable, "-c", "import sys; sys.argv[0] = 'vsexp'; "
          "from vsexp.cli import main; sys.exit(main())"]
 BASELINES = {"click": "import click", "pyarrow.parquet": "import pyarrow.parquet",
-             "numpy, numba": "import numpy, numba"}
+             "numpy, numba": "import numpy, numba",
+             "floor": "import sys; sys.path.insert(0, '.'); import floor_kernel"}
+SHOWN = {"floor": "numpy, numba, one cached kernel's first call"}
+# The floor of any run: numba's first call of a kernel loaded from its disk cache starts numba's
+# CPU target (LLVM, and scipy.linalg for its BLAS check), about as long again as the imports.
+FLOOR_KERNEL = """import numba
+import numpy as np
+
+
+@numba.njit(numba.void(numba.float64[::1]), cache=True)
+def one(x):
+    x[0] += 1.0
+
+
+one(np.zeros(1))
+"""
 
 
 def timed(argv: list[str], cwd: Path, env: dict[str, str] | None = None) -> float:
@@ -74,6 +91,8 @@ def main() -> None:
         root = Path(tmp)
         toml = root / "two.toml"
         toml.write_text(EXPERIMENT)
+        (root / "floor_kernel.py").write_text(FLOOR_KERNEL)
+        timed([sys.executable, "-c", BASELINES["floor"]], root)  # compiles it into its cache
         stored, scratch = root / "stored", root / "scratch"
         run = [*VSEXP, "run", str(toml), "--quiet", "--force"]
         cold = None
@@ -89,20 +108,23 @@ def main() -> None:
             (f"vsexp check {NAME}", [*VSEXP, "check", NAME, "--results", str(stored)],
              "pyarrow.parquet", 1.5),
             ("vsexp run (2 episodes)", [*run, "--results", str(scratch)], "numpy, numba", 2.0),
+            ("vsexp run (2 episodes)", [*run, "--results", str(scratch)], "floor", None),
         ]
-        times: dict[str, list[float]] = {label: [] for label, *_ in rows}
+        times: dict[str, list[float]] = {label: [] for label, *_ in rows}  # (run: both rows)
         base_times: dict[str, list[float]] = {b: [] for b in BASELINES}
         for _ in range(args.reps):
             for label, argv, base, _target in rows:
-                times[label].append(timed(argv, root))
+                if base != "floor":  # the run's second row reuses its times
+                    times[label].append(timed(argv, root))
                 base_times[base].append(timed([sys.executable, "-c", BASELINES[base]], root))
     header = ("command", "median s", "baseline", "baseline s", "ratio", "target", "met")
     table = []
     for label, _argv, base, target in rows:
         t, b = statistics.median(times[label]), statistics.median(base_times[base])
-        table.append((label, f"{t:.3f}", f"python -c 'import {BASELINES[base][7:]}'",
-                      f"{b:.3f}", f"{t / b:.2f}", f"<= {target}",
-                      "yes" if t / b <= target else "no"))
+        shown = SHOWN.get(base, f"python -c 'import {BASELINES[base][7:]}'")
+        table.append((label, f"{t:.3f}", shown, f"{b:.3f}", f"{t / b:.2f}",
+                      "—" if target is None else f"<= {target}",
+                      "—" if target is None else "yes" if t / b <= target else "no"))
     widths = [max(len(r[i]) for r in [header, *table]) for i in range(len(header))]
     print(f"CLI start-up, median of {args.reps} interleaved runs each")
     for r in [header, *table]:
