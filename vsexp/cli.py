@@ -161,13 +161,6 @@ def main() -> None:
     """Visual-servo experiments: run TOML sweeps in parallel into a Parquet result database."""
 
 
-def _cpus() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:
-        return os.cpu_count() or 1
-
-
 def _load(experiment: Path, overrides: tuple[str, ...]) -> Any:
     from vsexp.config.spec import load_experiment
 
