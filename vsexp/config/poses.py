@@ -31,13 +31,16 @@ import math
 import re
 import warnings
 from collections.abc import Callable, Mapping, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from vsexp.common.errors import SpecError
 from vsexp.geometry import se3
+
+if TYPE_CHECKING:
+    import pyarrow as pa
 
 Array = NDArray[np.float64]
 
@@ -443,7 +446,69 @@ def rounded_parts(T: ArrayLike) -> Array:
 
 def format_parts(x: ArrayLike) -> list[str]:
     """The canonical text of each row of `rounded_parts` (B, 6): `format_poses` of the poses."""
-    return [_format_row(row) for row in np.asarray(x, dtype=float).reshape(-1, 6).tolist()]
+    return parts_text(x).to_pylist()
+
+
+def parts_text(x: ArrayLike) -> pa.StringArray:
+    """`format_parts(x)` as an Arrow string array (B,), written by array operations: no Python
+    string per pose (what a runs table stores for a random pose, a chunk at a time)."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    x = np.asarray(x, dtype=float).reshape(-1, 6)
+    words = _numbers_text(x.reshape(-1))  # part i of row r at 6 r + i
+    zero = pc.equal(words, "0").to_numpy(zero_copy_only=False).reshape(-1, 6)
+    part = [words.take(pa.array(np.arange(i, len(words), 6))) for i in range(6)]
+    moved, turned = ~zero[:, :3].all(axis=1), ~zero[:, 3:].all(axis=1)
+    t = pc.binary_join_element_wise("SE3(", pc.binary_join_element_wise(*part[:3], ","), ")", "")
+    r = pc.binary_join_element_wise("SE3.RPY(", pc.binary_join_element_wise(*part[3:], ","), ")",
+                                    "")
+    text = pc.binary_join_element_wise(pc.if_else(pa.array(moved), t, ""),
+                                       pc.if_else(pa.array(moved & turned), "*", ""),
+                                       pc.if_else(pa.array(turned), r, ""), "")
+    return pc.if_else(pa.array(moved | turned), text, "SE3()")
+
+
+_EXACT = 1e3
+"""Numbers below this magnitude are written from their product with 1e12 (`_numbers_text`):
+that product is below 2^50, so it is rounded by at most 1/16 of a unit; larger ones (a
+translation over a kilometre) `_num` writes."""
+
+
+def _numbers_text(v: Array) -> pa.StringArray:
+    """`_num` of each number (n,), as an Arrow string array, written from N = rint(v 1e12)
+    where |v| < `_EXACT` and the computed product is within 1/4 of N: the exact product is then
+    within 1/4 + 1/16 < 1/2 of N, so N is what rounding v to 12 decimals gives, and the text is
+    its sign, N // 10^12 and the fraction's digits without trailing zeros (no '-0'). Every
+    number of `rounded_parts` is such (it is within 1e-13 of a 12-decimal number); any other
+    number `_num` writes itself."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    with np.errstate(invalid="ignore", over="ignore"):
+        scaled = v * 10.0**_DIGITS
+        n = np.rint(scaled)
+        exact = (np.abs(v) < _EXACT) & (np.abs(scaled - n) <= 0.25)
+    whole, fraction = np.divmod(np.abs(np.where(exact, n, 0.0)).astype(np.int64), 10**_DIGITS)
+    digits = np.full(len(v), _DIGITS, dtype=np.int64)
+    kept = fraction.copy()
+    for _ in range(_DIGITS - 1):  # drop the fraction's trailing zeros
+        zero = (kept % 10 == 0) & (kept != 0)
+        if not zero.any():
+            break
+        kept[zero] //= 10
+        digits[zero] -= 1
+    # the digits with their leading zeros: a leading 1 added, then cut off
+    decimals = pc.utf8_slice_codeunits(pc.cast(pa.array(kept + 10**digits), pa.string()), 1)
+    has = pa.array(fraction != 0)
+    text = pc.binary_join_element_wise(
+        pc.if_else(pa.array(n < 0), "-", ""), pc.cast(pa.array(whole), pa.string()),
+        pc.if_else(has, ".", ""), pc.if_else(has, decimals, ""), "")
+    if not exact.all():
+        other = ~exact
+        text = pc.replace_with_mask(text, pa.array(other),
+                                    pa.array([_num(x) for x in v[other].tolist()], pa.string()))
+    return text
 
 
 def pose_of_parts(x: ArrayLike) -> Array:

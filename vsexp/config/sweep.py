@@ -93,6 +93,7 @@ from vsexp.config.poses import (
     format_poses,
     parse_pose,
     parse_poses,
+    parts_text,
     pose_of_parts,
     rounded_parts,
     with_parts,
@@ -660,14 +661,14 @@ class EpisodeChunk:
 
     def stored_frame(self, columns: list[str]) -> pd.DataFrame:
         """The runs table's key and swept `columns` (in that order) as stored: a pose built of
-        parts as its canonical text."""
+        parts or drawn at random as its canonical text (an Arrow-backed column)."""
         data: dict[str, Any] = {"episode_id": self.keys["episode_id"],
                                 "episode_index": self.keys["episode_index"],
                                 "seed": self.seeds(), "group": self.keys["group"]}
         for k in columns:
             if k in self.parts or k in self.texts:
                 x = self.rounded_parts(k) if k in self.parts else self.texts[k]
-                data[k] = np.array(format_parts(x), dtype=object)
+                data[k] = pd.arrays.ArrowExtensionArray(parts_text(x))  # no str per row
             else:
                 data[k] = self.stored[k]
         return pd.DataFrame(data)
