@@ -74,3 +74,43 @@ def test_the_point_depth_estimator_is_refused_for_other_features(api):
     # the registry says which depth sources a feature supports: refused, never run
     with pytest.raises(ArgumentError, match=r"controller\.depth"):
         api(cam, depth="estimate")
+
+
+def _fields(a) -> dict[str, np.ndarray]:
+    ep = a.episodes
+    out = {k: v for k, v in vars(ep).items() if isinstance(v, np.ndarray)}
+    for name in ("cam", "cam_model"):
+        out |= {f"{name}.{k}": v for k, v in vars(getattr(ep, name)).items()
+                if isinstance(v, np.ndarray)}
+    return out
+
+
+@pytest.mark.parametrize("law", ["ibvs", "pbvs"])
+def test_a_batch_assembles_row_for_row_as_each_row_alone(law):
+    """Columns of mixed cells (numbers, None, NaN, per-axis gains, pose strings, matrices, unset
+    poses), converted a column at a time: each row's values are those the row gets alone (where
+    every column holds one object, converted once)."""
+    from vsexp.run.assembly import assemble
+
+    T = parse_pose("SE3(0.2,0,-2)*SE3.Rz(0.2)")
+    cells = {
+        "controller.gain": [None, 0.1, float("nan"), [0.1, 0.1, 0.2, 0.05, 0.05, 0.05], 0.2, None],
+        "controller.eterm": [None, 1e-3, float("nan"), 0.2, None, 0.0],
+        "controller.vmax": [None, 0.5, float("nan"), 1.0, 2, None],
+        "noise.sigma": [0.0, 0.5, 1, 0.0, 0.25, 0.0],
+        "camera.u0": [None, 500.0, float("nan"), 512, None, 400.0],
+        "initial.pose": ["SE3(1,1,-3)*SE3.Rz(0.6)", T, "SE3(0,0.3,-2.5)", T.tolist(),
+                         "SE3(1,1,-3)*SE3.RPY(0,0,0.6)", T],
+        "desired.pose": [None, "SE3(0,0,1.2)", None, se3.trans(0.1, 0, 1), float("nan"),
+                         "SE3(0,0,1)"],
+    }
+    rows = [{**defaults(), "controller.type": law, **{k: v[i] for k, v in cells.items()}}
+            for i in range(6)]
+    seeds = np.arange(6, dtype=np.uint64) + 11
+    whole = _fields(assemble(batch._table(rows), seeds))
+    assert whole["gain"].shape == (6, 6) and not np.isnan(whole["eterm"]).any()
+    for i in range(6):
+        alone = _fields(assemble(batch._table(rows[i:i + 1]), seeds[i:i + 1]))
+        assert alone.keys() == whole.keys()
+        for k, v in alone.items():
+            np.testing.assert_array_equal(whole[k][i:i + 1], v, err_msg=f"row {i}: {k}")

@@ -46,17 +46,39 @@ def unset(value: Any) -> bool:
 
 
 def _floats(table: pd.DataFrame, key: str, fallback: Any = np.nan) -> Array:
-    return np.array([fallback if unset(v) else v for v in table[key]], dtype=float)
+    """A number column (B,) as floats, an unset cell (None or NaN) as `fallback`: one array
+    conversion (numpy reads None as NaN), not a test per cell."""
+    x = np.array(table[key].to_numpy(), dtype=float)
+    if not unset(fallback):
+        x[np.isnan(x)] = fallback
+    return x
 
 
-def poses(values, key: str) -> Array:
-    """(B, 4, 4) from per-row poses: 4 × 4 arrays as they are, strings through `parse_poses`."""
+def _one_object(cells: Any) -> bool:
+    """Whether every cell is the first cell's object: a column a constant or a default fills,
+    whose value is then converted once for every row."""
+    first = cells[0]
+    return all(c is first for c in cells)
+
+
+def poses(values, key: str, default: str | None = None) -> Array:
+    """(B, 4, 4) from per-row poses: 4 × 4 arrays as they are, strings through `parse_poses`,
+    an unset cell as the pose `default` (when given); a column of one object converted once."""
     values = list(values)
+    if values and _one_object(values):
+        one = _poses([values[0]], key, default)
+        return np.broadcast_to(one, (len(values), 4, 4)).copy()
+    return _poses(values, key, default)
+
+
+def _poses(values: list[Any], key: str, default: str | None) -> Array:
+    if default is not None:
+        values = [default if unset(v) else v for v in values]
     out = np.empty((len(values), 4, 4))
     text = [i for i, v in enumerate(values) if isinstance(v, str)]
-    for i, v in enumerate(values):
-        if not isinstance(v, str):
-            out[i] = np.asarray(v, dtype=float)
+    if len(text) < len(values):
+        matrices = [i for i, v in enumerate(values) if not isinstance(v, str)]
+        out[matrices] = np.array([values[i] for i in matrices], dtype=float)
     if text:
         out[text] = parse_poses([values[i] for i in text], key=key)
     return out
@@ -90,16 +112,25 @@ def target_points(table: pd.DataFrame, seeds: NDArray, cam: CentralCamera,
     mode = first["target.subset"]
     if mode == "all" or not reads("target.subset", first.to_dict()):
         return P
-    T_cd_g = None if mode != "best" else poses(
-        [targets.DESIRED_POSE if unset(p) else p for p in table["desired.pose"]], "desired.pose")
+    T_cd_g = None if mode != "best" else poses(table["desired.pose"], "desired.pose",
+                                               targets.DESIRED_POSE)
     index = subsets.choose(mode, first["target.subset_size"], P, seeds=seeds, cam=cam,
                            model=model, T_cd_g=T_cd_g)
     return subsets.take(P, index)
 
 
 def _gain(table: pd.DataFrame, law: str) -> Array:
-    return np.array([np.broadcast_to(np.asarray(DEFAULT_GAIN[law] if unset(g) else g, float),
-                                     (6,)) for g in table["controller.gain"]])
+    """(B, 6): each row's gain, a number or one per velocity component; unset: the law's."""
+    cells = table["controller.gain"].to_numpy()
+    if cells.dtype != object:  # a number per row
+        return np.repeat(_floats(table, "controller.gain", DEFAULT_GAIN[law])[:, None], 6, axis=1)
+    if _one_object(cells):
+        return np.array(np.broadcast_to(_gain_of(cells[0], law), (len(cells), 6)))
+    return np.array([_gain_of(g, law) for g in cells])
+
+
+def _gain_of(g: Any, law: str) -> Array:
+    return np.broadcast_to(np.asarray(DEFAULT_GAIN[law] if unset(g) else g, float), (6,))
 
 
 def _record_every(record: Any) -> int:
@@ -128,16 +159,14 @@ def assemble(table: pd.DataFrame, seeds) -> Assembly:
         T_c_w = solvepnp(P_w, uv_star, np.broadcast_to(cam.K, (B, 3, 3)))
         T_w_goal, T_cd_g = se3.inv(T_c_w), T_c_w @ T_w_g
     else:
-        T_cd_g = poses([targets.DESIRED_POSE if unset(p) else p for p in table["desired.pose"]],
-                       "desired.pose")
+        T_cd_g = poses(table["desired.pose"], "desired.pose", targets.DESIRED_POSE)
         T_w_goal = T_w_g @ se3.inv(T_cd_g)
         uv_star = cam.project(P_w, pose=T_w_goal)[0]
 
     mode = depth_mode(first["controller.depth"])
     depth = None if mode != "constant" else np.array(
         [np.broadcast_to(np.asarray(d, dtype=float), (N,)) for d in table["controller.depth"]])
-    eterm = np.array([DEFAULT_ETERM[law] if unset(x) else x for x in table["controller.eterm"]],
-                     dtype=float)
+    eterm = _floats(table, "controller.eterm", DEFAULT_ETERM[law])
     ep = Episodes(
         P_w=P_w, P_g=P_g, plane_w=plane_w, T0=poses(table["initial.pose"], "initial.pose"),
         cam=cam.batch(B), cam_model=model.batch(B), gain=_gain(table, law),
