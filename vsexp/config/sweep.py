@@ -61,6 +61,7 @@ never each row.
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import json
 import math
@@ -562,21 +563,84 @@ def _draw(key: str, d: dict[str, Any], n: int, seed: int) -> np.ndarray:
 
 
 def _perturbed(d: dict[str, Any], n: int, rng: np.random.Generator) -> np.ndarray:
-    """n draws of a `perturb` distribution as `poses.rounded_parts` (n, 6)."""
+    """n draws of a `perturb` distribution as `poses.rounded_parts` (n, 6).
+
+    The stream holds four blocks, each of all n draws (3n normals of the offset's direction, n
+    uniforms of its radius, 3n normals of the rotation's axis, n uniforms of its angle); they
+    are made `_POSE_BATCH` rows at a time, from a copy of the stream at each block's start (a
+    numpy Generator's draws in pieces are its draws at once), so no array of every draw is made
+    but the result."""
     T0 = parse_pose(d["perturb"])
-    direction = rng.normal(size=(n, 3))
-    direction /= np.maximum(np.linalg.norm(direction, axis=1, keepdims=True), 1e-300)
-    offset = direction * (d["translation"] * np.cbrt(rng.uniform(size=(n, 1))))
-    axis = rng.normal(size=(n, 3))
-    axis /= np.maximum(np.linalg.norm(axis, axis=1, keepdims=True), 1e-300)
-    angle = rng.uniform(0.0, d["rotation"], size=n)
+    blocks: list[Callable[[np.random.Generator, int], np.ndarray]] = [
+        lambda g, m: g.normal(size=(m, 3)), lambda g, m: g.uniform(size=(m, 1)),
+        lambda g, m: g.normal(size=(m, 3)), lambda g, m: g.uniform(0.0, d["rotation"], size=m)]
+    streams = []
+    for i, draw in enumerate(blocks):  # each block's start: the stream past the blocks before
+        streams.append(copy.deepcopy(rng) if i < len(blocks) - 1 else rng)
+        if i < len(blocks) - 1:
+            for start in range(0, n, _POSE_BATCH):
+                draw(rng, min(_POSE_BATCH, n - start))
     out = np.empty((n, 6))
     for start in range(0, n, _POSE_BATCH):  # each row alone: the same numbers in any batch
-        rows = slice(start, start + _POSE_BATCH)
-        T = T0 @ se3.angle_axis(angle[rows], axis[rows])
-        T[:, :3, 3] = T0[:3, 3] + offset[rows]
-        out[rows] = rounded_parts(T)
+        direction, radius, axis, angle = (draw(g, min(_POSE_BATCH, n - start))
+                                          for draw, g in zip(blocks, streams, strict=True))
+        direction /= np.maximum(np.linalg.norm(direction, axis=1, keepdims=True), 1e-300)
+        offset = direction * (d["translation"] * np.cbrt(radius))
+        axis /= np.maximum(np.linalg.norm(axis, axis=1, keepdims=True), 1e-300)
+        T = T0 @ se3.angle_axis(angle, axis)
+        T[:, :3, 3] = T0[:3, 3] + offset
+        out[start:start + _POSE_BATCH] = rounded_parts(T)
     return out
+
+
+_MIX = np.uint64(0x9E3779B97F4A7C15)  # odd 64-bit constants of a multiplicative hash
+_AVALANCHE = np.uint64(0xBF58476D1CE4E5B9)
+_PAIRS = 1 << 16  # rows hashed, or compared, at once
+
+
+def distinct_rows(x: np.ndarray) -> int:
+    """How many distinct rows (by their bits) an array (n, k) of floats has, exactly, in about
+    two n-long integer arrays of extra memory (np.unique(x, axis=0) copies and sorts the rows
+    themselves): each row hashed to 64 bits and the distinct hashes counted; the rows whose hash
+    repeats are ordered by it, neighbours of one hash compared, and a run of one hash holding
+    different rows (a collision) counted by np.unique of its rows alone."""
+    n = len(x)
+    if n == 0:
+        return 0
+    bits = np.ascontiguousarray(x, dtype=np.float64).view(np.uint64).reshape(n, -1)
+    h = np.empty(n, dtype=np.uint64)
+    for start in range(0, n, _PAIRS):
+        h[start:start + _PAIRS] = _row_hashes(bits[start:start + _PAIRS])
+    s = np.sort(h)
+    repeated = np.unique(s[1:][s[1:] == s[:-1]])
+    count = n - int(np.count_nonzero(s[1:] == s[:-1]))
+    del s
+    if not len(repeated):
+        return count
+    rows = np.flatnonzero(np.isin(h, repeated))
+    rows = rows[np.argsort(h[rows], kind="stable")]
+    h = h[rows]
+    same = np.flatnonzero(h[1:] == h[:-1])  # rows[i] and rows[i + 1] share a hash
+    differ = []
+    for start in range(0, len(same), _PAIRS):
+        i = same[start:start + _PAIRS]
+        unequal = (bits[rows[i]] != bits[rows[i + 1]]).any(axis=1)
+        differ.extend(i[unequal].tolist())
+    for value in np.unique(h[differ]):  # a collision: count its run's rows exactly
+        run = rows[np.flatnonzero(h == value)]
+        count += len(np.unique(bits[run], axis=0)) - 1
+    return count
+
+
+def _row_hashes(bits: np.ndarray) -> np.ndarray:
+    """A 64-bit hash (m,) of each row of bits (m, k)."""
+    h = np.zeros(len(bits), dtype=np.uint64)
+    for j in range(bits.shape[1]):
+        h ^= bits[:, j]
+        h *= _MIX
+        h ^= h >> np.uint64(29)
+    h *= _AVALANCHE
+    return h ^ (h >> np.uint64(32))
 
 
 def _choice(key: str, d: dict[str, Any], n: int, seed: int) -> np.ndarray:
@@ -794,7 +858,10 @@ class Expansion:
         """How many distinct poses (as their canonical text tells them apart) a pose built of
         its parts, or drawn at random, takes at rows `pos`, counted without writing the text."""
         if pose in self._drawn and pose not in self.derived:
-            return len(np.unique(self._drawn[pose][self.items(self.where[pose], pos)], axis=0))
+            drawn = self._drawn[pose]
+            if len(pos) == self.n:  # every row: every draw
+                return distinct_rows(drawn)
+            return distinct_rows(drawn[np.unique(self.items(self.where[pose], pos))])
         T, inverse = self._parts_poses(pose, pos)
         return len(np.unique(rounded_parts(T)[np.unique(inverse)], axis=0))
 

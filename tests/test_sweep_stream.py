@@ -1,0 +1,74 @@
+"""A random sweep's draws are made a batch at a time, and are the stream's draws made at once,
+bit for bit; a plan counts the distinct poses of millions of draws in bounded memory."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vsexp.config import sweep
+from vsexp.config.poses import parse_pose, rounded_parts
+from vsexp.geometry import se3
+
+PERTURB = {"dist": "perturb", "perturb": "SE3(1,1,-3)*SE3.RPY(0,0,0.6)", "translation": 0.2,
+           "rotation": 0.1}
+
+
+def _at_once(d: dict, n: int, rng: np.random.Generator) -> np.ndarray:
+    """The draws as the sweep made them before it drew in batches: every block at once."""
+    T0 = parse_pose(d["perturb"])
+    direction = rng.normal(size=(n, 3))
+    direction /= np.maximum(np.linalg.norm(direction, axis=1, keepdims=True), 1e-300)
+    offset = direction * (d["translation"] * np.cbrt(rng.uniform(size=(n, 1))))
+    axis = rng.normal(size=(n, 3))
+    axis /= np.maximum(np.linalg.norm(axis, axis=1, keepdims=True), 1e-300)
+    angle = rng.uniform(0.0, d["rotation"], size=n)
+    T = T0 @ se3.angle_axis(angle, axis)
+    T[:, :3, 3] = T0[:3, 3] + offset
+    return rounded_parts(T)
+
+
+def _bits(x: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(x).view(np.uint64)
+
+
+@pytest.mark.parametrize(("n", "batch"), [(1, 7), (3517, 1000), (70_000, sweep._POSE_BATCH),
+                                          (4000, 4000)])
+def test_perturbed_draws_in_batches_are_the_draws_at_once(n, batch, monkeypatch):
+    monkeypatch.setattr(sweep, "_POSE_BATCH", batch)
+    got = sweep._perturbed(PERTURB, n, sweep._rng(7, "initial.pose"))
+    want = _at_once(PERTURB, n, sweep._rng(7, "initial.pose"))
+    assert got.shape == (n, 6)
+    assert (_bits(got) == _bits(want)).all()
+
+
+def test_distinct_rows_counts_as_np_unique_does_even_where_hashes_collide(monkeypatch):
+    rng = np.random.default_rng(3)
+    x = np.round(rng.normal(size=(5000, 6)), 1)
+    x[::3] = x[0]  # many copies of one row
+    x[1::7, 2] = 0.0
+    for rows in (x, x[:1], x[:0], np.zeros((40, 6)), rng.normal(size=(3000, 6))):
+        assert sweep.distinct_rows(rows) == len(np.unique(rows, axis=0))
+    # every row hashed alike: the count comes from comparing the rows themselves
+    monkeypatch.setattr(sweep, "_MIX", np.uint64(0))
+    monkeypatch.setattr(sweep, "_PAIRS", 100)
+    for rows in (x, np.zeros((40, 6))):
+        assert sweep.distinct_rows(rows) == len(np.unique(rows, axis=0))
+
+
+@pytest.mark.parametrize(("spread", "distinct"), [("translation = 0.2, rotation = 0.1", 3000),
+                                                  ("translation = 0, rotation = 0", 1)])
+def test_a_plan_counts_the_distinct_random_poses_as_their_text_does(tmp_path, spread, distinct):
+    from vsexp.config.spec import load_experiment
+    from vsexp.config.sweep import expand
+    from vsexp.run import runner
+
+    path = tmp_path / "e.toml"
+    path.write_text('name = "e"\n[sweep]\nrepeats = 2\n[sweep.random]\ncount = 3000\n'
+                    f'"initial.pose" = {{ perturb = "SE3(1,1,-3)*SE3.Rz(0.6)", {spread} }}\n')
+    exp = load_experiment(path)
+    plan = runner.make_plan(exp, tmp_path / "r")
+    assert plan.n_values("initial.pose") == expand(exp)["initial.pose"].nunique() == distinct
+    half = runner.make_plan(exp, tmp_path / "r", limit=1000)  # a subset of the draws
+    texts = expand(exp)["initial.pose"].iloc[half.episodes["episode_index"]]
+    assert half.n_values("initial.pose") == texts.nunique()
