@@ -456,10 +456,11 @@ def parts_text(x: ArrayLike) -> pa.StringArray:
     import pyarrow.compute as pc
 
     x = np.asarray(x, dtype=float).reshape(-1, 6)
-    words = _numbers_text(x.reshape(-1))  # part i of row r at 6 r + i
-    zero = pc.equal(words, "0").to_numpy(zero_copy_only=False).reshape(-1, 6)
-    part = [words.take(pa.array(np.arange(i, len(words), 6))) for i in range(6)]
-    moved, turned = ~zero[:, :3].all(axis=1), ~zero[:, 3:].all(axis=1)
+    n = len(x)
+    words = _numbers_text(x.T.reshape(-1))  # part i of row r at i n + r
+    zero = pc.equal(words, "0").to_numpy(zero_copy_only=False).reshape(6, n)
+    part = [words.slice(i * n, n) for i in range(6)]
+    moved, turned = ~zero[:3].all(axis=0), ~zero[3:].all(axis=0)
     t = pc.binary_join_element_wise("SE3(", pc.binary_join_element_wise(*part[:3], ","), ")", "")
     r = pc.binary_join_element_wise("SE3.RPY(", pc.binary_join_element_wise(*part[3:], ","), ")",
                                     "")
