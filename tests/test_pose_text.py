@@ -35,7 +35,7 @@ def test_numbers_are_written_as_the_per_number_formatter_writes_them():
         assert got == _old_numbers(values)
 
 
-def test_pose_rows_are_written_as_format_row_writes_them():
+def test_pose_rows_are_written_as_format_row_writes_them(monkeypatch):
     rng = np.random.default_rng(14)
     n = 30_000
     x = np.column_stack([rng.uniform(-40, 40, (n, 3)), rng.uniform(-3.2, 3.2, (n, 3))])
@@ -54,6 +54,9 @@ def test_pose_rows_are_written_as_format_row_writes_them():
         want = [poses._format_row(row) for row in parts.tolist()]
         assert poses.parts_text(parts).to_pylist() == want
         assert poses.format_parts(parts) == want
+        monkeypatch.setattr(poses, "_TEXT_BATCH", 999)  # a long list: written in pieces
+        assert poses.format_parts(parts) == want
+        monkeypatch.undo()
     assert {t[:5] for t in want} >= {"SE3()", "SE3.R", "SE3(0", "SE3(-"}
 
 

@@ -446,7 +446,12 @@ def rounded_parts(T: ArrayLike) -> Array:
 
 def format_parts(x: ArrayLike) -> list[str]:
     """The canonical text of each row of `rounded_parts` (B, 6): `format_poses` of the poses."""
-    return parts_text(x).to_pylist()
+    x = np.asarray(x, dtype=float).reshape(-1, 6)
+    return [t for start in range(0, len(x), _TEXT_BATCH)
+            for t in parts_text(x[start:start + _TEXT_BATCH]).to_pylist()]
+
+
+_TEXT_BATCH = 1 << 16  # rows written at once: bounds the Arrow arrays of a long list's text
 
 
 def parts_text(x: ArrayLike) -> pa.StringArray:
