@@ -84,6 +84,7 @@ from vsexp.config.keys import (
     decode_cell,
     depths_in_camera,
     flatten,
+    id_text,
     param,
     pose_part,
     suggest,
@@ -514,15 +515,6 @@ def _plain(v: Any) -> Any:
 
 
 # --------------------------------------------------------------------------- expansion
-
-
-def id_text(v: Any) -> str:
-    """A value as written in an episode id: numbers to 12 significant digits, lists as JSON."""
-    if isinstance(v, float):
-        return format(v, ".12g")
-    if isinstance(v, list):
-        return json.dumps(v, separators=(",", ":"))
-    return str(v)
 
 
 def _column(key: str, values: Any) -> np.ndarray:
