@@ -61,10 +61,15 @@ def _groups(exp: Experiment, table: pd.DataFrame) -> Iterator[tuple[dict[str, An
     """(parameters of the group's first episode, row positions) for each structural group (the
     table's `group` column, `vsexp.config.sweep`), in batches of at most `BATCH` rows: its episodes
     share the controller type, the fov rule and the target's layout."""
-    for where in table.groupby("group", sort=False, observed=True).indices.values():
+    groups = table["group"]
+    codes = groups.cat.codes.to_numpy() if isinstance(groups.dtype, pd.CategoricalDtype) \
+        else pd.factorize(groups)[0]  # (a group index of every row would hold 8 bytes a row)
+    found, first = np.unique(codes, return_index=True)
+    for code in found[np.argsort(first)]:  # in order of first appearance
+        where = np.flatnonzero(codes == code)
         params = episode_params(exp, table.iloc[where[0]])
         for start in range(0, len(where), BATCH):
-            yield params, np.asarray(where[start:start + BATCH])
+            yield params, where[start:start + BATCH]
 
 
 def _numbers(exp: Experiment, table: pd.DataFrame, where: np.ndarray, key: str,
@@ -93,11 +98,12 @@ def _positions(table: pd.DataFrame) -> np.ndarray:
     return np.arange(len(table))
 
 
-def _column(exp: Experiment, table: pd.DataFrame, key: str) -> np.ndarray:
-    """Per-row cells (B,) of a key: the swept column, or the base value repeated."""
+def _equals(exp: Experiment, table: pd.DataFrame, key: str, value: Any) -> np.ndarray:
+    """Per row (B,): whether a key's cell is `value` (the swept column, compared as it is
+    stored, categorical or not; else the base value, broadcast without a per-row cell)."""
     if key in exp.sweep.swept_keys():
-        return table[key].to_numpy()
-    return np.full(len(table), exp.base[key], dtype=object)
+        return (table[key] == value).to_numpy(dtype=bool)
+    return np.broadcast_to(np.asarray(exp.base[key] == value), (len(table),))
 
 
 def _count(n: int, total: int) -> str:
@@ -205,16 +211,15 @@ def starts_outside_image(exp: Experiment, table: pd.DataFrame) -> list[str]:
     """Warnings for episodes that start with a target point outside the image or behind the
     camera (module docstring); a random start may do either without any other notice."""
     outside, behind = start_view(exp, table)
-    fov = _column(exp, table, "controller.fov")
     n, notes = len(table), []
-    ignored = outside & (fov == "ignore")
+    ignored = outside & _equals(exp, table, "controller.fov", "ignore")
     if ignored.any():
         first = _episode_id(exp, table, int(np.argmax(ignored)))
         notes.append(f"{_count(int(ignored.sum()), n)} start with a target point outside the "
                      f"image (first: {first}) and controller.fov = 'ignore': they servo on points "
                      "no real camera would see; set controller.fov = 'fail' to end them as "
                      "left_image, or move the start poses")
-    failed = outside & (fov == "fail")
+    failed = outside & _equals(exp, table, "controller.fov", "fail")
     if failed.any():
         notes.append(f"{_count(int(failed.sum()), n)} start with a target point outside the "
                      "image and controller.fov = 'fail': they end at step 0 as left_image")
