@@ -83,3 +83,48 @@ def cli_process(args: list[str], **extra: str) -> subprocess.Popen:
     """Start `vsexp ARGS` in a subprocess."""
     return subprocess.Popen([sys.executable, "-m", "vsexp.cli", *args], env=cli_env(**extra),
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+# `vsexp ARGS` in a fresh interpreter (argv: the report file, then ARGS); it writes its exit code
+# and which of `modules` (formatted in) it then holds, as JSON, into the report file
+_CLI_CHILD = """
+import json, sys
+from vsexp.cli import main
+out = sys.argv.pop(1)
+code = None
+try:
+    main(sys.argv[1:], prog_name="vsexp")
+except SystemExit as e:
+    code = e.code
+held = sorted(m for m in {modules!r} if m in sys.modules)
+open(out, "w").write(json.dumps({{"code": code, "held": held}}))
+"""
+
+
+def cli_in_fresh_process(tmp: Path, modules: tuple[str, ...], *args: object
+                         ) -> tuple[int | None, list[str], subprocess.CompletedProcess]:
+    """(exit code, the `modules` held at the end, the process) of `vsexp ARGS` run in a fresh
+    interpreter: what a command imports, seen from outside."""
+    import json
+
+    out = tmp / "held.json"
+    r = subprocess.run([sys.executable, "-c", _CLI_CHILD.format(modules=modules), str(out),
+                        *map(str, args)], capture_output=True, text=True, timeout=600)
+    report = json.loads(out.read_text())
+    return report["code"], report["held"], r
+
+
+def live_processes(field: int, value: int) -> list[tuple[int, str]]:
+    """(pid, command line) of every live (not zombie) process whose /proc stat field `field`
+    (counted after the command name: 1 the parent's pid, 3 the session) is `value`."""
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            text = stat.read_text()
+            cmd = (stat.parent / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+        except OSError:
+            continue
+        fields = text[text.rindex(")") + 2:].split()
+        if int(fields[field]) == value and fields[0] != "Z":
+            found.append((int(stat.parent.name), cmd))
+    return found

@@ -4,27 +4,13 @@ process, which then lists the heavy modules it holds."""
 
 from __future__ import annotations
 
-import json
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from runner_helpers import cli_in_fresh_process
 
 HEAVY = ("matplotlib", "pandas", "numpy", "pyarrow", "scipy", "numba", "duckdb", "cv2", "dask",
          "distributed", "vsexp.geometry.kernels", "vsexp.control.engine")
-# The command-line program, then the heavy modules it holds, as JSON, into the file argv[1].
-CHILD = f"""
-import json, sys
-from vsexp.cli import main
-out = sys.argv.pop(1)
-try:
-    main(sys.argv[1:], prog_name="vsexp")
-except SystemExit as e:
-    code = e.code
-held = sorted(m for m in {HEAVY!r} if m in sys.modules)
-open(out, "w").write(json.dumps({{"code": code, "held": held}}))
-"""
 
 EXPERIMENT = """name = "two"
 seed = 1
@@ -40,12 +26,9 @@ converged_fraction = { min = 1.0 }
 
 def _held(tmp: Path, *args: str) -> tuple[set[str], str]:
     """(heavy modules held after `vsexp ARGS` in a fresh process, its standard output)."""
-    out = tmp / "held.json"
-    r = subprocess.run([sys.executable, "-c", CHILD, str(out), *map(str, args)],
-                       capture_output=True, text=True, timeout=600)
-    report = json.loads(out.read_text())
-    assert report["code"] in (0, None), r.stdout + r.stderr
-    return set(report["held"]), r.stdout
+    code, held, r = cli_in_fresh_process(tmp, HEAVY, *args)
+    assert code in (0, None), r.stdout + r.stderr
+    return set(held), r.stdout
 
 
 @pytest.fixture(scope="module")

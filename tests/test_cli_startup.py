@@ -10,8 +10,6 @@ from __future__ import annotations
 import json
 import math
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +17,7 @@ import pandas as pd
 import pyarrow as pa
 import pytest
 from click.testing import CliRunner
+from runner_helpers import cli_in_fresh_process
 
 from vsexp.cli import main
 from vsexp.common.metrics import STATUSES
@@ -29,17 +28,6 @@ from vsexp.store.columns import Columns
 from vsexp.store.summary import MOTION_COLUMNS, summarize, summary_columns, table_text
 
 SLOW = ("pandas", "scipy", "scipy.spatial", "matplotlib", "numba", "duckdb")
-CHILD = f"""
-import json, sys
-from vsexp.cli import main
-out = sys.argv.pop(1)
-try:
-    main(sys.argv[1:], prog_name="vsexp")
-except SystemExit as e:
-    code = e.code
-open(out, "w").write(json.dumps({{"code": code,
-                                  "held": sorted(m for m in {SLOW!r} if m in sys.modules)}}))
-"""
 
 EXPERIMENT = """name = "startup"
 seed = 1
@@ -63,11 +51,8 @@ decreasing = [0.08, 0.12]
 
 def _fresh(tmp: Path, *args: str) -> tuple[int, list[str], str]:
     """(exit code, slow modules held, standard output) of `vsexp ARGS` in a fresh process."""
-    out = tmp / "held.json"
-    r = subprocess.run([sys.executable, "-c", CHILD, str(out), *map(str, args)],
-                       capture_output=True, text=True, timeout=600)
-    report = json.loads(out.read_text())
-    return report["code"] or 0, report["held"], r.stdout
+    code, held, r = cli_in_fresh_process(tmp, SLOW, *args)
+    return code or 0, held, r.stdout
 
 
 @pytest.fixture(scope="module")

@@ -15,7 +15,7 @@ from pathlib import Path
 import faults
 import pytest
 from faults import faulty
-from runner_helpers import ROOT, assert_same_results, cli_env, frames
+from runner_helpers import ROOT, assert_same_results, cli_env, frames, live_processes
 
 from vsexp.config.spec import load_experiment
 from vsexp.run import runner
@@ -58,16 +58,7 @@ def _manifest(results: Path) -> dict:
 
 def _children(pid: int) -> list[int]:
     """Live (not zombie) child processes of `pid`."""
-    out = []
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            text = stat.read_text()
-        except OSError:
-            continue
-        fields = text[text.rindex(")") + 2:].split()
-        if int(fields[1]) == pid and fields[0] != "Z":
-            out.append(int(stat.parent.name))
-    return out
+    return [child for child, _ in live_processes(1, pid)]
 
 
 # --- compiled kernels ----------------------------------------------------------------------------

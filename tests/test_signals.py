@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 import pytest
-from runner_helpers import cli_env, write_sweep
+from runner_helpers import cli_env, live_processes, write_sweep
 
 N_CHUNKS = 16
 INTERRUPTED = "interrupted: what finished is stored; run again to resume"
@@ -41,29 +41,11 @@ def _done(path: Path) -> int:
 
 def _session(sid: int) -> list[int]:
     """Processes of session `sid` still alive (not zombies)."""
-    pids = []
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            text = stat.read_text()
-        except OSError:
-            continue
-        fields = text[text.rindex(")") + 2:].split()
-        if int(fields[3]) == sid and fields[0] != "Z":
-            pids.append(int(stat.parent.name))
-    return pids
+    return [pid for pid, _ in live_processes(3, sid)]
 
 
 def _children(pid: int) -> list[tuple[int, str]]:
-    out = []
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            text = stat.read_text()
-            cmd = (stat.parent / "cmdline").read_bytes().replace(b"\0", b" ").decode()
-        except OSError:
-            continue
-        if int(text[text.rindex(")") + 2:].split()[1]) == pid:
-            out.append((int(stat.parent.name), cmd))
-    return out
+    return live_processes(1, pid)
 
 
 def _wait_for(what, proc: subprocess.Popen, timeout: float = 120.0) -> None:
