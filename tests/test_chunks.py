@@ -117,8 +117,12 @@ def test_a_chunk_is_made_without_writing_or_reading_pose_text(exp, monkeypatch):
     chunk = ex.chunk(np.arange(len(ex)))
     assert chunk.rounded_parts("initial.pose").shape == (48, 6)
     assert chunk.settings["target.pose"].shape == (48, 4, 4)
-    assert chunk.settings["desired.pose"].dtype == float
-    chunk.table()  # the worker's frame too
+    # a drawn pose travels as its parts (48 bytes a row); the worker composes its matrices
+    assert "desired.pose" not in chunk.settings
+    assert chunk.texts["desired.pose"].shape == (48, 6)
+    frame = chunk.table()  # the worker's frame too
+    drawn = np.stack(frame["desired.pose"].to_list())
+    assert (_bits(drawn) == _bits(poses.pose_of_parts(chunk.texts["desired.pose"]))).all()
 
 
 def test_the_engine_gives_the_same_results_from_columns_as_from_records(exp):

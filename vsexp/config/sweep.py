@@ -672,8 +672,10 @@ class EpisodeChunk:
     - parts: each pose built of its swept parts: (its base matrices, (4, 4) or (n, 4, 4), and
       {part index: its column in `stored`}); the worker composes it (`poses.with_parts`), as
       the plan's checks did, and makes its matrices and its stored text from the same numbers;
-    - texts: each random pose's draws as `poses.rounded_parts` (n, 6): its stored text
-      (`poses.format_parts`, as the sweep wrote it), 48 bytes a row instead of a string.
+    - texts: each random pose's draws as `poses.rounded_parts` (n, 6), 48 bytes a row: the
+      worker composes its matrices (`poses.pose_of_parts`, as `Expansion` would) and writes its
+      stored text (`poses.format_parts`, as the sweep wrote it), so the parent, which serves
+      every worker, does neither.
     """
 
     keys: dict[str, np.ndarray]
@@ -713,6 +715,8 @@ class EpisodeChunk:
             cols[k] = _per_row(v) if v.ndim == 3 else v
         for k in self.parts:
             cols[k] = _per_row(pose_of_parts(self.rounded_parts(k)))
+        for k, drawn in self.texts.items():  # composed here, in the worker, not by the parent
+            cols[k] = _per_row(pose_of_parts(drawn))
         return pd.DataFrame(cols, index=pd.RangeIndex(n))
 
     def stored_frame(self, columns: list[str]) -> pd.DataFrame:
@@ -1022,9 +1026,8 @@ class Expansion:
                 continue
             j = self.where[k]
             items = self.items(j, pos)
-            if k in self._drawn:  # its text is written from its parts by the worker
+            if k in self._drawn:  # its matrices and its text: made from its parts by the worker
                 texts[k] = self._drawn[k][items]
-                settings[k] = self._swept_matrices(k, pos)
                 continue
             stored[k] = self.blocks[j].cells[k][items]
             if k not in PARAMS:
