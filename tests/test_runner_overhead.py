@@ -144,7 +144,8 @@ def test_a_random_pose_chunk_is_the_one_its_text_reads_back(tmp_path):
     ex = expansion(load_experiment(path))
     pos = np.arange(7, 29)
     text = ex.rows(pos)["initial.pose"].tolist()
-    assert np.array_equal(ex.chunk(pos).settings["initial.pose"], parse_poses(text))
+    frame = ex.chunk(pos).table()  # the worker's frame: the matrices composed from the parts
+    assert np.array_equal(np.stack(frame["initial.pose"].to_list()), parse_poses(text))
 
 
 def test_planning_imports_no_compiled_kernels_and_no_scipy_stats(tmp_path):
