@@ -39,10 +39,9 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from vsexp.control.metric_kernels import _max_nan
 from vsexp.features.depth import ConstantDepth, TrueDepth
 from vsexp.features.points import EstimatedDepth
-from vsexp.geometry.kernels import SMALL_ANGLE, _compile, c_array
+from vsexp.geometry.kernels import _compile, c_array
 
 # the engine's status codes (`metrics.ENGINE_STATUSES`), written out: numba freezes globals
 # into the cached code, keyed by this file alone (a test pins them equal)
@@ -53,6 +52,9 @@ TRUE, CONSTANT, ESTIMATE = range(3)
 """Depth sources, by class in `DEPTHS`."""
 DEPTHS = {TrueDepth: TRUE, ConstantDepth: CONSTANT, EstimatedDepth: ESTIMATE}
 MIN_FLOW_SQ = 1e-12
+SMALL_ANGLE = 1e-4
+"""`se3.SMALL_ANGLE` (where the exponential switches to its series), written out for the reason
+above: imported, a change in `kernels` would leave this file's cached code with the old one."""
 """`control.depth.MIN_FLOW_SQ`, written out (pinned by a test), for the reason above."""
 _NOISE_STREAM = 1
 """`engine._NOISE_STREAM`: the stream of the pixel noise on the target points (pinned)."""
@@ -61,6 +63,15 @@ _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
 _M1 = np.uint64(0xBF58476D1CE4E5B9)
 _M2 = np.uint64(0x94D049BB133111EB)
 _OPTS = {"nogil": True, "boundscheck": False, "error_model": "numpy"}
+
+
+@numba.njit(**_OPTS)
+def _max_nan(current, x):
+    """max(current, x) with NaN winning, as np.maximum (`metric_kernels._max_nan`, written out
+    here as the constants are: numba's cache of this file would not see a change there)."""
+    if current != current or x != x:
+        return np.nan
+    return x if x > current else current
 
 
 @numba.njit(**_OPTS)
@@ -387,7 +398,9 @@ def _lane_steps(W, k0, k1, flags, T, P_w, cams, s_star, uv_star, gain, num, nite
     J, M, G, v = np.zeros((m, 6, W)), np.zeros((m, 6, W)), np.zeros((6, 6, W)), np.zeros((6, W))
     zmin, visible, end, enorm = np.zeros(W), np.zeros(W, np.bool_), np.zeros(W, np.int64), \
         np.zeros(W)
-    ratio, moving, t1, t2 = np.zeros(W), np.zeros(W, np.bool_), np.zeros(W), np.zeros(W)
+    ratio, moving, singular = np.zeros(W), np.zeros(W, np.bool_), np.zeros(W, np.bool_)
+    step, dot, far = np.zeros(W), np.zeros(W), np.zeros(W)  # the image path's sums
+    t1, t2 = np.zeros(W), np.zeros(W)  # scratch: second-order sums, speed, jitter, sin and cos
     A = J if policy in (CURRENT, SECOND_ORDER) else Ls if policy == DESIRED else M
     nxt, active = 0, 0
     for c in range(W):  # the lanes no episode fills compute on a copy of the first
@@ -441,22 +454,22 @@ def _lane_steps(W, k0, k1, flags, T, P_w, cams, s_star, uv_star, gain, num, nite
                 + (consts[_CY, c] - Tl[1, 3, c]) * Tl[1, 2, c] \
                 + (consts[_CZ, c] - Tl[2, 3, c]) * Tl[2, 2, c]
             accs[_RETREAT, c] = _max_nan(accs[_RETREAT, c], along - consts[_Z0, c])
-        # the image path (`metric_kernels.image_path_one`): t1 its step, t2 <e, e0>, ratio far
+        # the image path (`metric_kernels.image_path_one`): its step, <e, e0>, the farthest
         for c in range(W):
-            t1[c], t2[c], ratio[c] = 0.0, 0.0, 0.0
+            step[c], dot[c], far[c] = 0.0, 0.0, 0.0
         for n in range(N):
             for c in range(W):
                 du, dv = uv[n, 0, c] - iuv[n, 0, c], uv[n, 1, c] - iuv[n, 1, c]
-                t1[c] += math.sqrt(du * du + dv * dv)
-                t2[c] += (uv[n, 0, c] - ust[n, 0, c]) * e0l[n, 0, c] \
+                step[c] += math.sqrt(du * du + dv * dv)
+                dot[c] += (uv[n, 0, c] - ust[n, 0, c]) * e0l[n, 0, c] \
                     + (uv[n, 1, c] - ust[n, 1, c]) * e0l[n, 1, c]
                 pu, pv = uv[n, 0, c] - u0[c], uv[n, 1, c] - v0[c]
-                ratio[c] = _max_nan(ratio[c], pu * pu + pv * pv)
+                far[c] = _max_nan(far[c], pu * pu + pv * pv)
                 iuv[n, 0, c], iuv[n, 1, c] = uv[n, 0, c], uv[n, 1, c]
         for c in range(W):
-            accs[_ILEN, c] = accs[_ILEN, c] + t1[c]
-            accs[_IOVER, c] = _max_nan(accs[_IOVER, c], -t2[c] / consts[_E00, c])
-            accs[_IEXC, c] = _max_nan(accs[_IEXC, c], math.sqrt(ratio[c]))
+            accs[_ILEN, c] = accs[_ILEN, c] + step[c]
+            accs[_IOVER, c] = _max_nan(accs[_IOVER, c], -dot[c] / consts[_E00, c])
+            accs[_IEXC, c] = _max_nan(accs[_IEXC, c], math.sqrt(far[c]))
 
         # the error and the tests before moving
         for q in range(m):
@@ -499,11 +512,11 @@ def _lane_steps(W, k0, k1, flags, T, P_w, cams, s_star, uv_star, gain, num, nite
                 for c in range(W):
                     v[i, c] = 0.5 * (v[i, c] + t1[c])
         for c in range(W):
-            moving[c] = not ratio[c] > consts[_RATIO, c]  # singular, for now
+            singular[c] = not ratio[c] > consts[_RATIO, c]
         for j in range(6):
             for c in range(W):
                 v[j, c] *= consts[_GAIN + j, c]
-                moving[c] |= not math.isfinite(v[j, c])
+                singular[c] |= not math.isfinite(v[j, c])
         if limit_speed:
             for c in range(W):
                 t1[c] = v[0, c] * v[0, c]
@@ -518,7 +531,7 @@ def _lane_steps(W, k0, k1, flags, T, P_w, cams, s_star, uv_star, gain, num, nite
                     v[j, c] *= t1[c]
         # the jitter sums (`metric_kernels.jitter_one`) of a moving step, else no motion
         for c in range(W):
-            code = SINGULAR if end[c] == RUNNING and moving[c] else end[c]
+            code = SINGULAR if end[c] == RUNNING and singular[c] else end[c]
             end[c] = code
             moving[c] = code == RUNNING
             t1[c], t2[c] = 0.0, 0.0
@@ -562,8 +575,8 @@ def _lane_steps(W, k0, k1, flags, T, P_w, cams, s_star, uv_star, gain, num, nite
             dx = Tn[0, 3, c] - consts[_CX, c]
             dy = Tn[1, 3, c] - consts[_CY, c]
             dz = Tn[2, 3, c] - consts[_CZ, c]
-            far = not math.sqrt(dx * dx + dy * dy + dz * dz) < consts[_FAR, c]
-            end[c] = DIVERGED if moving[c] and far else end[c]
+            astray = not math.sqrt(dx * dx + dy * dy + dz * dz) < consts[_FAR, c]
+            end[c] = DIVERGED if moving[c] and astray else end[c]
             dx, dy, dz = Tn[0, 3, c] - Tl[0, 3, c], Tn[1, 3, c] - Tl[1, 3, c], \
                 Tn[2, 3, c] - Tl[2, 3, c]
             accs[_PATH, c] += math.sqrt(dx * dx + dy * dy + dz * dz)

@@ -6,9 +6,11 @@ batch and scipy's rotation conversions. Here each episode runs its whole sequenc
 its few numbers in cache, the episode axis first (B, ...). The arithmetic is that of the numpy
 formulas they replace (`se3.exp`, `se3.log`, `se3.interp`, `se3.rotvec`, `camera.point_jacobian`,
 `linalg.pinv_apply`), in a fixed order for every episode, so an episode's result never depends
-on the batch it runs in. They are twins of those formulas, not their one implementation (the
-numpy ones serve the batched API and the generic step, and `kernels.compose_exp_one` has its own
-series near zero): `tests/test_pbvs_kernels.py` pins them to the numpy code within 1e-12. They
+on the batch it runs in. They are twins of those formulas, not their one implementation: the
+numpy ones serve the batched API and the generic step, and `kernels.compose_exp_one`, the same
+exponential, is not called from here because numba keys a kernel's disk cache by its own file
+alone (a change there would leave this file's cached code stale). `tests/test_pbvs_kernels.py`
+pins them to the numpy code within 1e-12. They
 follow the conventions of `vsexp.geometry.kernels` (signatures, compiled at import, cached on
 disk, nogil, no fast-math).
 """

@@ -257,7 +257,7 @@ def products(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
 def view_one(T_w_c, P_w, fpix, u0, v0, width, height, P_c, uv):
     """One episode of `view_points`: points P_w (N, 3) from the camera at T_w_c (4, 4) into
     P_c (N, 3) and uv (N, 2); returns (the smallest depth, whether every point is visible).
-    The fused steps (`vsexp.control.fused`) call it too."""
+    The fused steps (`vsexp.control.fused`) restate it per lane."""
     zmin, visible = np.inf, True  # a NaN depth makes zmin NaN (as numpy's min would)
     for n in range(P_w.shape[0]):
         d0 = P_w[n, 0] - T_w_c[0, 3]
@@ -307,7 +307,7 @@ def point_jacobian(uv, inv_z, fpix, u0, v0, out):
 @numba.njit(**_OPTS)
 def compose_exp_one(T, twist, out, D):
     """One episode of `compose_exp`: out (4, 4) = T @ exp(twist); D (3, 4) is scratch. The
-    fused steps (`vsexp.control.fused`) call it too."""
+    fused steps (`vsexp.control.fused`) restate it per lane."""
     vx, vy, vz, wx, wy, wz = twist[0], twist[1], twist[2], twist[3], twist[4], twist[5]
     xx, yy, zz = wx * wx, wy * wy, wz * wz
     th = np.sqrt(xx + yy + zz)
