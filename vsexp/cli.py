@@ -265,7 +265,7 @@ def run(experiment: Path, workers: int | None, executor: str, scheduler: str | N
                    f"{len(res.failed)} chunks failed, {res.seconds:.1f} s -> {res.store.root}")
         for cid, msg in res.failed:
             click.echo(f"  chunk {cid}: {msg}")
-        met = not len(exp.expect) or _expectations(exp.expect, res.store.load_runs())
+        met = not len(exp.expect) or _expectations(exp.expect, res.store.read_runs())
     except KeyboardInterrupt:
         click.echo("interrupted: what finished is stored; run again to resume", err=True)
         sys.exit(130)
