@@ -153,6 +153,28 @@ def test_workers_start_with_every_kernel_loaded_by_their_fork_server():
                    "collecting": True, "frozen": True}
 
 
+def imports_of_a_chunk(task: runner.ChunkTask) -> tuple[str | None, list[str]]:
+    """Run in a worker: one chunk, and the modules imported while it ran."""
+    before = set(sys.modules)
+    out = runner.execute_chunk(task)
+    return out.error, sorted(set(sys.modules) - before)
+
+
+def test_a_workers_first_chunk_imports_nothing_heavy(tmp_path):
+    """scipy's rotations and pyarrow's pandas conversion are imported on first use; the fork
+    server has imported them, so no worker pays for them in its first chunk (0.2 s each)."""
+    from vsexp.run.pool import SupervisedPool
+
+    plan = runner.make_plan(load_experiment(_small(tmp_path)), tmp_path / "results", 3)
+    tasks = runner._Tasks(plan, plan.todo())
+    with SupervisedPool(1, imports_of_a_chunk) as pool:
+        [(_, (error, imported))] = list(pool.run([("first", tasks.get(plan.todo()[0].id))]))
+    assert error is None
+    heavy = [m for m in imported if m.split(".")[0] in ("scipy", "numba", "vsexp")
+             or m == "pyarrow.pandas_compat"]
+    assert heavy == [], imported
+
+
 # --- a run in this process -----------------------------------------------------------------------
 
 

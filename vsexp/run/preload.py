@@ -1,7 +1,9 @@
 """What the fork server loads once, so that every worker forked from it starts warm: the worker's
-modules (`runner`, `batch`: the engine and every law's feature code) and every compiled kernel
-they declare, loaded from numba's disk cache (`kernels.load_kernels`; a process that runs a
-chunk itself loads only the kernels it calls). Imported by the fork server alone
+modules (`runner`, `batch`: the engine and every law's feature code), the modules they import
+only on first use (scipy's rotations, which `se3` imports where a pose is first converted, and
+pyarrow's pandas conversion), so that no worker pays those imports in its first chunk, and every
+compiled kernel they declare, loaded from numba's disk cache (`kernels.load_kernels`; a process
+that runs a chunk itself loads only the kernels it calls). Imported by the fork server alone
 (`pool.VSEXP_WORKER_MODULES`).
 
 The collector is off meanwhile: these imports make about a million objects that live as long as
@@ -14,6 +16,9 @@ import gc
 
 gc.disable()
 try:
+    import pyarrow.pandas_compat  # noqa: F401  (the workers' tables: `runner._runs_table`)
+    import scipy.spatial.transform  # noqa: F401  (the workers' poses: `se3`)
+
     from vsexp.geometry import kernels
     from vsexp.run import batch, runner  # noqa: F401  (imported for the workers)
 
