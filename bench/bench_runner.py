@@ -139,7 +139,7 @@ def stored_steps(results: Path) -> int:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--episodes", type=int, default=100_000)
-    ap.add_argument("--repeats", type=int, default=2, help="best of R for every measurement")
+    ap.add_argument("--repeats", type=int, default=3, help="best of R for every measurement")
     args = ap.parse_args()
 
     out = HERE / "out"
