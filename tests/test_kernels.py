@@ -106,3 +106,33 @@ def test_kernels_are_bit_identical_across_their_tile_boundary():
         np.testing.assert_array_equal(P_c1[0], P_c[b])
         np.testing.assert_array_equal(view1.uv[0], view.uv[b])
         np.testing.assert_array_equal(pinv(J[b:b + 1])[0][0], Jp[b])
+
+
+def _angles(n: int) -> np.ndarray:
+    """(yaw, pitch, roll) rows: uniform over turns, tiny, large, and edge values (signed zeros,
+    gimbal lock, a half turn)."""
+    rng = np.random.default_rng(5)
+    edges = [[0, 0, 0], [-0.0, 0, 0], [0, -0.0, 0], [0, 0, -0.0], [-0.0, -0.0, -0.0],
+             [np.pi, 0, 0], [0, np.pi / 2, 0], [0.3, -np.pi / 2, -0.2], [1e-300, 0, -1e-300],
+             [0, 0, -0.5], [0, -0.5, 0], [-0.5, 0, 0], [1e6, -1e6, 3e5]]
+    return np.concatenate([rng.uniform(-np.pi, np.pi, (n, 3)), rng.normal(scale=1e-4, size=(n, 3)),
+                           rng.uniform(-100, 100, (n, 3)), edges])
+
+
+def test_rpy_matrices_are_scipys_bit_for_bit():
+    from scipy.spatial.transform import Rotation
+
+    angles = _angles(100_000)
+    out = np.empty((len(angles), 3, 3))
+    kernels.rpy_matrices(angles, out)
+    expected = Rotation.from_euler("ZYX", angles).as_matrix()
+    assert np.array_equal(out.view(np.uint64), expected.view(np.uint64))
+
+
+def test_rpy_is_the_same_bits_composed_by_scipy_or_by_the_kernel(monkeypatch):
+    roll, pitch, yaw = _angles(1000).T[::-1]
+    by_scipy = se3.rpy(roll, pitch, yaw)
+    monkeypatch.setattr(se3, "COMPILED_RPY_FROM", 1)
+    by_kernel = se3.rpy(roll, pitch, yaw)
+    assert np.array_equal(by_scipy.view(np.uint64), by_kernel.view(np.uint64))
+    assert np.array_equal(se3.rpy(0.1, 0.2, 0.3), se3.rpy([0.1], [0.2], [0.3])[0])

@@ -30,7 +30,7 @@ from vsexp.config.params import DEFAULT_ETERM
 from vsexp.config.poses import parse_pose
 from vsexp.config.spec import Experiment
 from vsexp.config.sweep import episode_params, expansion
-from vsexp.geometry import targets
+from vsexp.geometry import se3, targets
 
 FLOOR_QUANTILE = 0.05  # eterm below σ·chi.ppf(FLOOR_QUANTILE, m): a step at the goal rarely stops
 SAFE_QUANTILE = 0.95  # the eterm suggested instead: a step at the goal stops with 95 % chance
@@ -52,9 +52,10 @@ def _chi_ppf(q: float, m: int) -> float:
     return float(np.sqrt(2 * gammaincinv(m / 2, q)))
 
 
-BATCH = 1 << 16
+BATCH = se3.COMPILED_RPY_FROM
 """Episodes per array pass: a plan of 10^7 episodes then holds a few batches' poses and points
-at a time, never all of them."""
+at a time, never all of them; a batch of random starts is then one that `se3.rpy` composes by
+its compiled kernel rather than by scipy."""
 
 
 def _groups(exp: Experiment, table: pd.DataFrame) -> Iterator[tuple[dict[str, Any], np.ndarray]]:
@@ -168,8 +169,9 @@ def visible_at_start(exp: Experiment, table: pd.DataFrame, where: np.ndarray,
     """Whether each point (len(where), N) in the camera frame projects into the image of the
     episode's true camera: Z > 0 and 0 <= u <= W, 0 <= v <= H, with u = f/rho * X/Z + u0 (an
     unset principal point the image centre), as `camera.CentralCamera.project_camera` tests it
-    (`tests/test_advice.py` checks they agree). Written out here so that planning never imports
-    the engine's compiled kernels, which the camera module loads."""
+    (`tests/test_advice.py` checks they agree). Written out here so that planning does not
+    import the camera module, which loads the engine's compiled kernels (a plan starts numba only
+    to compose a batch of `BATCH` random starts, `se3.rpy`)."""
     def num(key: str) -> np.ndarray:
         return _numbers(exp, table, where, key)[:, None]
 

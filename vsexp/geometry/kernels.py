@@ -340,3 +340,40 @@ def compose_exp(T, twist, out):
     D = np.empty((3, 4))
     for b in range(T.shape[0]):
         compose_exp_one(T[b], twist[b], out[b], D)
+
+
+@_compile(numba.void(_A2, _A3))
+def rpy_matrices(angles, out):
+    """out (n, 3, 3): the rotations Rz(yaw) Ry(pitch) Rx(roll) of angles (n, 3) = (yaw, pitch,
+    roll), as scipy's `Rotation.from_euler("ZYX", angles).as_matrix()` computes them, operation
+    for operation (its Cython backend: the elementary quaternions (sin and cos of half angles,
+    from the same C library), their products in its order, zero terms included, and its
+    quaternion-to-matrix formula), so the bits are scipy's (`tests/test_kernels.py`) at about a
+    tenth of its time. `se3.rpy` calls it for large batches."""
+    for i in range(angles.shape[0]):
+        # p = the yaw's quaternion (x, y, z, w), q = the pitch's: r = p q, as scipy composes
+        half = angles[i, 0] / 2
+        p0, p1, p2, p3 = 0.0, 0.0, np.sin(half), np.cos(half)
+        half = angles[i, 1] / 2
+        q0, q1, q2, q3 = 0.0, np.sin(half), 0.0, np.cos(half)
+        r0 = p3 * q0 + q3 * p0 + p1 * q2 - p2 * q1
+        r1 = p3 * q1 + q3 * p1 + p2 * q0 - p0 * q2
+        r2 = p3 * q2 + q3 * p2 + p0 * q1 - p1 * q0
+        r3 = p3 * q3 - p0 * q0 - p1 * q1 - p2 * q2
+        half = angles[i, 2] / 2  # then r times the roll's quaternion
+        q0, q1, q2, q3 = np.sin(half), 0.0, 0.0, np.cos(half)
+        x = r3 * q0 + q3 * r0 + r1 * q2 - r2 * q1
+        y = r3 * q1 + q3 * r1 + r2 * q0 - r0 * q2
+        z = r3 * q2 + q3 * r2 + r0 * q1 - r1 * q0
+        w = r3 * q3 - r0 * q0 - r1 * q1 - r2 * q2
+        x2, y2, z2, w2 = x * x, y * y, z * z, w * w
+        xy, zw, xz, yw, yz, xw = x * y, z * w, x * z, y * w, y * z, x * w
+        out[i, 0, 0] = x2 - y2 - z2 + w2
+        out[i, 1, 0] = 2 * (xy + zw)
+        out[i, 2, 0] = 2 * (xz - yw)
+        out[i, 0, 1] = 2 * (xy - zw)
+        out[i, 1, 1] = - x2 + y2 - z2 + w2
+        out[i, 2, 1] = 2 * (yz + xw)
+        out[i, 0, 2] = 2 * (xz + yw)
+        out[i, 1, 2] = 2 * (yz - xw)
+        out[i, 2, 2] = - x2 - y2 + z2 + w2

@@ -4,7 +4,8 @@ Poses are homogeneous matrices of shape (..., 4, 4); twists are (..., 6) ordered
 (vx, vy, vz, wx, wy, wz). Compose with `@`. Functions validate nothing: they sit on the hot path,
 and the boundary (`poses`, `spec`) checks what users write. Rotation conversions go through
 `scipy.spatial.transform.Rotation`, imported where a conversion first runs: scipy's import costs
-more than a command such as `vsexp check` takes without it.
+more than a command such as `vsexp check` takes without it. A large batch of roll-pitch-yaw
+rotations is composed by scipy's own arithmetic compiled (`rpy`, `COMPILED_RPY_FROM`).
 """
 
 from __future__ import annotations
@@ -77,14 +78,27 @@ def rz(theta: ArrayLike) -> Array:
     return _rot("z", theta)
 
 
+COMPILED_RPY_FROM = 1 << 17
+"""Rotations in one `rpy` call from which they are composed by `kernels.rpy_matrices`, scipy's
+arithmetic compiled (the same bits), rather than by scipy (1.5 µs a rotation): where that
+saves more than numba's start-up, about 0.4 s the first time a process calls a kernel (a plan
+of 10^7 random starts composes them all for its advice)."""
+
+
 def rpy(roll: ArrayLike, pitch: ArrayLike, yaw: ArrayLike) -> Array:
     """Roll-pitch-yaw rotation R = Rz(yaw) Ry(pitch) Rx(roll), the toolbox's default order."""
-    from scipy.spatial.transform import Rotation
-
     r, p, y = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in (roll, pitch, yaw)))
     angles = np.stack([y, p, r], -1).reshape(-1, 3)
-    R = Rotation.from_euler("ZYX", angles).as_matrix().reshape(*r.shape, 3, 3)
-    return from_rt(R, np.zeros(3))
+    if len(angles) >= COMPILED_RPY_FROM:
+        from vsexp.geometry import kernels
+
+        R = np.empty((len(angles), 3, 3))
+        kernels.rpy_matrices(angles, R)
+    else:
+        from scipy.spatial.transform import Rotation
+
+        R = Rotation.from_euler("ZYX", angles).as_matrix()
+    return from_rt(R.reshape(*r.shape, 3, 3), np.zeros(3))
 
 
 def angle_axis(theta: ArrayLike, axis: ArrayLike) -> Array:
