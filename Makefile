@@ -34,7 +34,8 @@ test: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check vsexp tests bench
 
-## bench: engine throughput against a plain-loop baseline, the runner's overhead, the
+## bench: every script runs (the exit code says whether any target was missed): engine
+## throughput against a plain-loop baseline, the runner's overhead, the
 ## time and memory of planning sweeps of 10^6 and 10^7 episodes, and the parent's cost per
 ## episode of planning and preparing chunks
 ## bench_trees.py: the engine of the reference commits against this tree, and ViSP's vpServo
@@ -45,12 +46,12 @@ bench: $(STAMP)
 		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq \
 			--no-install-recommends libvisp-vs-dev g++ >/dev/null; } || \
 		echo "ViSP is not installed and cannot be here: bench/bench_trees.py skips its baseline"
-	$(BIN)/python bench/bench_engine.py
-	$(BIN)/python bench/bench_trees.py
-	@if [ -f bench/bench_runner.py ]; then $(BIN)/python bench/bench_runner.py; fi
-	$(BIN)/python bench/bench_plan.py
-	$(BIN)/python bench/bench_chunks.py
-	$(BIN)/python bench/bench_cli.py
+	@status=0; \
+	for script in engine trees runner plan chunks cli; do \
+		echo "$(BIN)/python bench/bench_$$script.py"; \
+		$(BIN)/python bench/bench_$$script.py || { echo "bench_$$script: failed, or missed a target"; status=1; }; \
+	done; \
+	exit $$status
 
 # Run every experiment of folder $(1), resuming what is stored, then rebuild the report; the page
 # is built even if one experiment fails, and the exit code then says so. $(2) names the page.
