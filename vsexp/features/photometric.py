@@ -56,8 +56,14 @@ class Texture:
         self.amp = 0.5 * amp / amp.sum()
 
     def __call__(self, X: Array, Y: Array) -> Array:
-        arg = X[..., None] * self.k[:, 0] + Y[..., None] * self.k[:, 1] + self.phase
-        return 0.5 + np.sum(self.amp * np.cos(arg), axis=-1)
+        # in place: the same operations in the same order as 0.5 + Σ amp cos(X k_x + Y k_y + φ),
+        # without four more (..., 6) temporaries, each a fresh block of memory to fault in
+        arg = X[..., None] * self.k[:, 0]
+        arg += Y[..., None] * self.k[:, 1]
+        arg += self.phase
+        np.cos(arg, out=arg)
+        arg *= self.amp
+        return 0.5 + np.sum(arg, axis=-1)
 
 
 GREY_LEVEL = 1.0 / 255.0
@@ -135,7 +141,9 @@ class PhotometricFeature:
                  + depth[:, None, 2])
         Lx = point_jacobian(xy, inv_z, 1.0, 0.0, 0.0).reshape(*xy.shape[:-1], 2, 6)
         g = self.gradient(s, cam)
-        return -(g[..., 0, None] * Lx[..., 0, :] + g[..., 1, None] * Lx[..., 1, :])
+        L = g[..., 0, None] * Lx[..., 0, :]  # -(gx Lx + gy Ly), in place
+        L += g[..., 1, None] * Lx[..., 1, :]
+        return np.negative(L, out=L)
 
     def error(self, s_star: Array, s: Array) -> Array:
         return s_star - s
