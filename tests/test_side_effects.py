@@ -62,7 +62,7 @@ def test_numba_caches_the_kernels_in_the_user_cache_folder_not_in_the_package(tm
     assert not list((tmp_path / "site").rglob("*.nb[ic]")), "numba wrote into the package"
     cached = {p.name.split("-")[0] for p in (tmp_path / "xdg" / "vsexp" / "numba").rglob("*.nbi")}
     assert cached == {"kernels.cross_sums", "kernels.solve_normal", "kernels.view_points",
-                      "kernels.point_jacobian", "kernels.compose_exp"}
+                      "kernels.point_jacobian", "kernels.compose_exp", "kernels.rpy_matrices"}
 
 
 def test_the_cache_folder_follows_numba_cache_dir_and_is_none_where_nothing_is_writable(
