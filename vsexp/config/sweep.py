@@ -719,19 +719,26 @@ class EpisodeChunk:
             cols[k] = _per_row(pose_of_parts(drawn))
         return pd.DataFrame(cols, index=pd.RangeIndex(n))
 
-    def stored_frame(self, columns: list[str]) -> pd.DataFrame:
-        """The runs table's key and swept `columns` (in that order) as stored: a pose built of
-        parts or drawn at random as its canonical text (an Arrow-backed column)."""
+    def stored_columns(self, columns: list[str]) -> dict[str, Any]:
+        """The runs table's key and swept `columns` (in that order) as stored, a column each (a
+        numpy array; a pose built of parts or drawn at random as its canonical text, an Arrow
+        string array, written without a str per row)."""
         data: dict[str, Any] = {"episode_id": self.keys["episode_id"],
                                 "episode_index": self.keys["episode_index"],
                                 "seed": self.seeds(), "group": self.keys["group"]}
         for k in columns:
             if k in self.parts or k in self.texts:
-                x = self.rounded_parts(k) if k in self.parts else self.texts[k]
-                data[k] = pd.arrays.ArrowExtensionArray(parts_text(x))  # no str per row
+                data[k] = parts_text(self.rounded_parts(k) if k in self.parts else self.texts[k])
             else:
                 data[k] = self.stored[k]
-        return pd.DataFrame(data)
+        return data
+
+    def stored_frame(self, columns: list[str]) -> pd.DataFrame:
+        """`stored_columns` as a frame (the text columns Arrow-backed)."""
+        import pyarrow as pa
+
+        return pd.DataFrame({k: pd.arrays.ArrowExtensionArray(v) if isinstance(v, pa.Array)
+                             else v for k, v in self.stored_columns(columns).items()})
 
 
 def episode_seeds(master_seed: int, ids: Any) -> np.ndarray:

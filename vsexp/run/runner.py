@@ -146,6 +146,21 @@ class ChunkTask:
         """The runs table's key and swept columns of this chunk's episodes, as stored."""
         return self.chunk.stored_frame(self.columns)
 
+    def runs_table(self, columns: dict[str, Any]) -> pa.Table:
+        """The chunk's runs part: its key and swept columns (`stored`), then every other column
+        of the schema from `columns` (name -> len(chunk) values), a name it lacks null.
+        Converted as `pa.Table.from_pandas` converts a frame (pandas' nulls, NaN and None, are
+        Arrow nulls), without building one."""
+        stored = self.chunk.stored_columns(self.columns)
+        n = len(self.chunk)
+        arrays = []
+        for f in self.schema:
+            values = stored.get(f.name, columns.get(f.name))
+            arrays.append(pa.nulls(n, f.type) if values is None else
+                          values.cast(f.type) if isinstance(values, pa.Array) else
+                          pa.array(values, type=f.type, from_pandas=True))
+        return pa.Table.from_arrays(arrays, schema=self.schema)
+
 
 @dataclass
 class ChunkOutput:
@@ -459,15 +474,11 @@ def peak_rss_mib() -> float | None:
 def _runs_table(task: ChunkTask, metrics: pd.DataFrame) -> pa.Table:
     if len(metrics) != len(task.chunk):
         raise RuntimeError(f"engine returned {len(metrics)} rows for {len(task.chunk)} episodes")
-    df = task.stored()
-    metrics = metrics.reset_index(drop=True)
     names = [n for n, _ in st.RUN_METRICS if n != "message"]
     missing = [n for n in names if n not in metrics.columns]
     if missing:
         raise RuntimeError(f"engine summary lacks columns {missing}")
-    df = pd.concat([df, metrics[names]], axis=1)
-    df["message"] = None
-    return pa.Table.from_pandas(df[task.schema.names], schema=task.schema, preserve_index=False)
+    return task.runs_table({n: metrics[n].to_numpy() for n in names})
 
 
 def _traces_table(task: ChunkTask, traces: pd.DataFrame) -> pa.Table | None:
