@@ -98,10 +98,11 @@ def test_a_chunk_holds_what_the_sweep_defines_with_poses_as_parsed_matrices(exp)
                 assert (_bits(got[k].iloc[i]) == _bits(poses.parse_pose(v))).all(), k
             else:
                 assert got[k].iloc[i] == v, k
-    stored = chunk.stored_frame(exp.sweep.columns())
+    stored = chunk.stored_columns(exp.sweep.columns())
     for k in ("episode_id", "episode_index", "seed", "group", *exp.sweep.columns()):
         want = table.index[pos].tolist() if k == "episode_index" else table[k].iloc[pos].tolist()
-        assert stored[k].tolist() == want, k
+        column = stored[k]  # numpy, or Arrow for a pose's text
+        assert (column.to_pylist() if hasattr(column, "to_pylist") else column.tolist()) == want, k
 
 
 def test_a_chunk_is_made_without_writing_or_reading_pose_text(exp, monkeypatch):

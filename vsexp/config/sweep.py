@@ -733,13 +733,6 @@ class EpisodeChunk:
                 data[k] = self.stored[k]
         return data
 
-    def stored_frame(self, columns: list[str]) -> pd.DataFrame:
-        """`stored_columns` as a frame (the text columns Arrow-backed)."""
-        import pyarrow as pa
-
-        return pd.DataFrame({k: pd.arrays.ArrowExtensionArray(v) if isinstance(v, pa.Array)
-                             else v for k, v in self.stored_columns(columns).items()})
-
 
 def episode_seeds(master_seed: int, ids: Any) -> np.ndarray:
     """Per-episode seeds: a hash of the master seed and the episode id."""

@@ -142,13 +142,10 @@ class ChunkTask:
     columns: list[str]
     schema: pa.Schema
 
-    def stored(self) -> pd.DataFrame:
-        """The runs table's key and swept columns of this chunk's episodes, as stored."""
-        return self.chunk.stored_frame(self.columns)
-
     def runs_table(self, columns: dict[str, Any]) -> pa.Table:
-        """The chunk's runs part: its key and swept columns (`stored`), then every other column
-        of the schema from `columns` (name -> len(chunk) values), a name it lacks null.
+        """The chunk's runs part: its key and swept columns as stored
+        (`EpisodeChunk.stored_columns`), then every other column of the schema from `columns`
+        (name -> len(chunk) values), a name it lacks null.
         Converted as `pa.Table.from_pandas` converts a frame (pandas' nulls, NaN and None, are
         Arrow nulls), without building one."""
         stored = self.chunk.stored_columns(self.columns)
@@ -492,13 +489,11 @@ def _traces_table(task: ChunkTask, traces: pd.DataFrame) -> pa.Table | None:
 
 
 def _error_table(task: ChunkTask, message: str) -> pa.Table:
-    """A runs part for a failed chunk: its episodes with status `error` and the message."""
-    df = task.stored()
-    for name, _ in st.RUN_METRICS:
-        df[name] = None
-    df["status"] = "error"
-    df["message"] = message
-    return pa.Table.from_pandas(df[task.schema.names], schema=task.schema, preserve_index=False)
+    """A runs part for a failed chunk: its episodes with status `error` and the message (every
+    metric null)."""
+    n = len(task.chunk)
+    return task.runs_table({"status": np.full(n, "error", dtype=object),
+                            "message": np.full(n, message, dtype=object)})
 
 
 # --- executors ------------------------------------------------------------------------------------
