@@ -47,6 +47,11 @@ _LAZY = {
 __all__ = ["ENGINE_VERSION", "__version__", *_LAZY]
 
 
+def __dir__() -> list[str]:
+    """The public names, the lazy ones included, so a notebook completes `vsexp.IBVS`."""
+    return sorted(__all__)
+
+
 def __getattr__(name: str) -> Any:
     if name in _LAZY:
         return getattr(import_module(_LAZY[name]), name)

@@ -70,7 +70,7 @@ def plot(name: str, x: tuple[str, ...], y: tuple[str, ...], hue: str | None,
     from vsexp.plot import draw
     from vsexp.report import data
     from vsexp.report.frame import columns_of, plot_frame, sql_types
-    from vsexp.report.plots import draw_plot
+    from vsexp.report.plots import draw_plot, size_problem
     from vsexp.report.render import FORMATS, save
 
     if out is not None:
@@ -100,6 +100,9 @@ def plot(name: str, x: tuple[str, ...], y: tuple[str, ...], hue: str | None,
     except SpecError as e:
         option = (e.key or "").rsplit(".", 1)[-1]
         raise VsexpError(f"--{option}: {' '.join(e.message.split())}") from None
+    problem = size_problem(p, frame, where="--where")
+    if problem:
+        raise VsexpError(f"--{problem[0]}: {problem[1]}")
     path = out if out is not None else (results / "plots" / name
                                         / f"{_stem(p.kind, p.x, p.y)}.{fmt}")
     with mpl.rc_context(draw.STYLE):

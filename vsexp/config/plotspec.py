@@ -16,16 +16,25 @@ Syntax (in the experiment file)::
     where = "steps < 100"          # SQL condition over the runs (DuckDB); quote dotted names
     title = "Rotation about the optical axis"
     name = "rotation_band"         # file stem  [default: plotN_KIND]
+    zoom = true                    # paths: close up on the final and desired points
+
+    [report.labels."initial.pose"] # names for a column's values, in ticks and legends
+    "SE3(0,0,-2)" = "retreat"      # (a pose matches any spelling of the same pose)
 
 Kinds: `line` (medians), `band` (medians and their 10-90 % band) and `bars` (medians; with
 y = "status", the fraction of each status) against x, one line or bar per hue value; `heatmap`
-(z over two swept keys x and y); `scatter` (one dot per episode); the episode kinds draw the
-chapter's panels for up to `MAX_EPISODES` episodes chosen by `where` (their traces are needed:
-`[record] history`). `x` and `y` may both be lists of one length, zipped into panels.
+(z over two swept keys x and y); `scatter` (one dot per episode; with a status as hue,
+`converged`, one dot per distinct point coloured by that status's fraction); the episode kinds
+draw the chapter's panels for up to `MAX_EPISODES` episodes chosen by `where` (their traces
+are needed: `[record] history`). `x` and `y` may both be lists of one length, zipped into panels.
 
-Columns known before running (`known_columns`): the swept keys, the six parts of every pose
+Columns known before running (`known_columns`): the swept keys, `episode_index` (the
+episode's place in the sweep: `where = "episode_index = 0"` picks the first), the six parts of
+every pose
 setting (`initial.pose.x`, ... `initial.pose.yaw`: metres and radians, roll-pitch-yaw as
-`SE3.RPY`), the run metrics and `status`. A plot naming any other column is a `SpecError`.
+`SE3.RPY`), a `[sweep.zip]` group as one column (`zip_column`: its keys joined by " & ", its
+values "ibvs, current"), the run metrics and `status`. A plot naming any other column is a
+`SpecError`.
 This module imports no matplotlib: it is read whenever an experiment is loaded.
 """
 
@@ -42,7 +51,7 @@ from vsexp.common.metrics import STATUSES
 RUN_KINDS = ("line", "band", "bars", "heatmap", "scatter")
 EPISODE_KINDS = ("paths", "pose", "velocity", "condition", "view3d")
 KINDS = RUN_KINDS + EPISODE_KINDS
-FIELDS = ("kind", "x", "y", "z", "hue", "facet", "where", "title", "name")
+FIELDS = ("kind", "x", "y", "z", "hue", "facet", "where", "title", "name", "zoom")
 POSE_PARTS = ("x", "y", "z", "roll", "pitch", "yaw")
 MAX_EPISODES = 6
 
@@ -60,6 +69,7 @@ class Plot:
     where: str | None = None
     title: str | None = None
     name: str | None = None
+    zoom: bool = False
 
     def panels(self) -> list[tuple[str | None, str | None]]:
         """The (x, y) pairs of the panels: lists zipped, a single name broadcast."""
@@ -71,18 +81,40 @@ class Plot:
 
     def resolved(self) -> dict[str, Any]:
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self).items()
-                if v not in (None, ())}
+                if v not in (None, ()) and not (k == "zoom" and v is False)}
 
 
 @dataclass(frozen=True)
 class Report:
-    """The parsed `[report]` table: the plots, and whether the automatic figures are drawn too."""
+    """The parsed `[report]` table: the plots, whether the automatic figures are drawn too, and
+    names for the values of some columns (column -> {value as written: name})."""
 
     plots: tuple[Plot, ...] = ()
     auto: bool = True
+    labels: Mapping[str, Mapping[str, str]] | None = None
 
     def resolved(self) -> dict[str, Any]:
-        return {"auto": self.auto, "plot": [p.resolved() for p in self.plots]}
+        out: dict[str, Any] = {"auto": self.auto, "plot": [p.resolved() for p in self.plots]}
+        if self.labels:
+            out["labels"] = {k: dict(v) for k, v in self.labels.items()}
+        return out
+
+
+ZIP_JOIN = " & "
+
+
+def zip_column(keys: Iterable[str]) -> str:
+    """The one column of a `[sweep.zip]` group: its keys joined, `a & b`."""
+    return ZIP_JOIN.join(keys)
+
+
+def zip_groups(sweep_table: Any) -> list[tuple[str, ...]]:
+    """The keys of the `[sweep.zip]` group (as a resolved or parsed sweep holds it), if it pairs
+    two or more keys; a lone zipped key is an axis as it is."""
+    zipped = sweep_table.get("zip") if isinstance(sweep_table, Mapping) else \
+        getattr(sweep_table, "zip", None)
+    keys = tuple(zipped or ())
+    return [keys] if len(keys) > 1 else []
 
 
 def pose_keys() -> list[str]:
@@ -101,7 +133,7 @@ def known_columns(swept: Iterable[str], base: Mapping[str, Any] | None = None) -
     swept = list(swept)
     poses = [k for k in pose_keys() if base is None or k in swept or base.get(k) is not None]
     parts = [f"{k}.{p}" for k in poses for p in POSE_PARTS]
-    return list(dict.fromkeys([*swept, *parts, *METRICS, "status"]))
+    return list(dict.fromkeys([*swept, *parts, *METRICS, "status", "episode_index"]))
 
 
 def _unknown(column: str, known: list[str]) -> str:
@@ -160,11 +192,15 @@ def parse_plot(table: Any, where: str, src: Source | None = None) -> Plot:
     if kind == "bars" and not ys:
         ys = ("status",)
     hue = table.get("hue", "status" if kind == "scatter" else None)
+    zoom = table.get("zoom", False)
+    if not isinstance(zoom, bool) or (zoom and kind != "paths"):
+        raise _error(src, f"{where}.zoom", f"got {zoom!r}; expected true or false, and true "
+                     "only for kind = 'paths'")
     name = table.get("name")
     if name is not None and not name.replace("_", "").replace("-", "").isalnum():
         raise _error(src, f"{where}.name", f"got {name!r}; expected letters, digits, '_', '-'")
     return Plot(kind=kind, x=xs, y=ys, z=z, hue=hue, facet=table.get("facet"),
-                where=table.get("where"), title=table.get("title"), name=name)
+                where=table.get("where"), title=table.get("title"), name=name, zoom=zoom)
 
 
 def check_columns(plot: Plot, columns: Iterable[str], where: str, src: Source | None = None,
@@ -178,7 +214,8 @@ def check_columns(plot: Plot, columns: Iterable[str], where: str, src: Source | 
     known = list(columns)
     named = [("x", c) for c in plot.x] + [("y", c) for c in plot.y if c != "status"]
     named += [("z", c) for c in plot.z if c not in STATUSES]
-    named += [(f, getattr(plot, f)) for f in ("hue", "facet") if getattr(plot, f)]
+    named += [(f, getattr(plot, f)) for f in ("hue", "facet") if getattr(plot, f)
+              and not (f == "hue" and plot.kind == "scatter" and getattr(plot, f) in STATUSES)]
     for field, c in named:
         if c not in known:
             raise _error(src, f"{where}.{field}", _unknown(c, known))
@@ -248,11 +285,11 @@ def parse_report(raw: Any, src: Source, sweep: Any,
     if not isinstance(raw, Mapping):
         raise src.error("report", f"got {raw!r}; expected a table [report] with [[report.plot]]")
     for k in raw:
-        if k not in ("plot", "auto"):
+        if k not in ("plot", "auto", "labels"):
             from vsexp.config.keys import suggest
 
             raise src.error(f"report.{k}", f"unknown key{suggest(str(k), ('plot', 'auto'))}; "
-                            "expected plot (an array of tables [[report.plot]]) or auto")
+                            "expected plot (an array of tables [[report.plot]]), auto or labels")
     plots_raw = raw.get("plot", [])
     if isinstance(plots_raw, Mapping):
         plots_raw = [plots_raw]
@@ -262,8 +299,10 @@ def parse_report(raw: Any, src: Source, sweep: Any,
     auto = raw.get("auto", not plots_raw)
     if not isinstance(auto, bool):
         raise src.error("report.auto", f"got {auto!r}; expected true or false")
-    columns = known_columns(sweep.swept_keys(), base)
-    types = sweep_types(sweep)
+    groups = [zip_column(g) for g in zip_groups(sweep)]
+    columns = [*known_columns(sweep.swept_keys(), base), *groups]
+    types = {**sweep_types(sweep), **dict.fromkeys(groups, "VARCHAR")}
+    labels = _labels(raw.get("labels"), src, columns)
     plots: list[Plot] = []
     for i, t in enumerate(plots_raw):
         where = f"report.plot[{i}]"
@@ -274,7 +313,25 @@ def parse_report(raw: Any, src: Source, sweep: Any,
             raise src.error(f"{where}.name", f"got {p.name!r}, the name of report.plot[{twin}]; "
                             "expected a name of its own")
         plots.append(p)
-    return Report(tuple(plots), auto)
+    return Report(tuple(plots), auto, labels)
+
+
+def _labels(raw: Any, src: Source, columns: list[str]) -> dict[str, dict[str, str]] | None:
+    """`[report.labels]`: {column: {value: name}}, every column known, every name a string."""
+    if raw is None:
+        return None
+    if not isinstance(raw, Mapping):
+        raise src.error("report.labels", f"got {raw!r}; expected a table of columns, each a "
+                        "table of value = \"name\"")
+    out = {}
+    for column, table in raw.items():
+        key = f"report.labels.{column}"
+        if column not in columns:
+            raise src.error(key, _unknown(str(column), columns))
+        if not isinstance(table, Mapping) or not all(isinstance(v, str) for v in table.values()):
+            raise src.error(key, f"got {table!r}; expected a table of value = \"name\"")
+        out[str(column)] = {str(k): v for k, v in table.items()}
+    return out
 
 
 def from_resolved(resolved: Any) -> Report | None:
@@ -283,4 +340,6 @@ def from_resolved(resolved: Any) -> Report | None:
         return None
     r = resolved["report"]
     plots = tuple(parse_plot(p, f"report.plot[{i}]") for i, p in enumerate(r.get("plot", [])))
-    return Report(plots, bool(r.get("auto", not plots)))
+    labels = r.get("labels")
+    return Report(plots, bool(r.get("auto", not plots)),
+                  labels if isinstance(labels, Mapping) else None)

@@ -36,6 +36,11 @@ RPY_LABELS = ("roll", "pitch", "yaw")
 POINT_COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple",
                 "tab:brown", "tab:pink", "tab:gray", "tab:olive", "tab:cyan")
 STEP_LABEL = "time (steps)"
+# Lines that may coincide (x = y, roll = pitch = 0) differ in style and width as well as in
+# colour, the wider drawn first, so a line hidden under another still shows at its edges.
+TRACE_STYLES = (("-", 2.6), ("--", 1.8), (":", 1.5))
+VEL_STYLES = (("-", 2.6), ("--", 1.8), (":", 1.5), ("-.", 2.2), ((0, (5, 1.5, 1, 1.5, 1, 1.5)),
+                                                                1.6), ((0, (1, 1)), 1.3))
 
 
 def point_color(i: int) -> str:
@@ -75,12 +80,16 @@ def image_plane(ax: Axes, width: int, height: int, title: str | None = None,
         ax.set_title(title)
 
 
-def image_legend(ax: Axes) -> None:
-    """Legend of an image-plane panel, below the axes so it never hides a feature."""
+def image_legend(ax: Axes, extra: Sequence = ()) -> None:
+    """Legend of an image-plane panel, below the axes so it never hides a feature; `extra`:
+    proxy artists (with labels) for entries that stand for several drawn lines."""
     handles, labels = ax.get_legend_handles_labels()
+    handles = [*handles, *extra]
+    labels = [*labels, *(h.get_label() for h in extra)]
+    wide = max((len(t) for t in labels), default=0) > 16  # long entries: two columns fit
     ax.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, -0.17),
-              ncol=min(3, max(1, len(labels))), frameon=False, handlelength=1.6,
-              columnspacing=1.0)
+              ncol=min(2 if wide else 3, max(1, len(labels))), frameon=False,
+              handlelength=1.6, columnspacing=1.0)
 
 
 def feature_paths(ax: Axes, uv: np.ndarray, pstar: np.ndarray | None = None,
@@ -106,11 +115,29 @@ def initial_markers(ax: Axes, uv0: np.ndarray, label: str = "initial") -> None:
             linestyle="none", label=label, zorder=4)
 
 
-def desired_markers(ax: Axes, pstar: np.ndarray, label: str = "desired") -> None:
-    """Mark desired feature positions (N, 2) with hollow stars."""
+def desired_markers(ax: Axes, pstar: np.ndarray, label: str = "desired",
+                    colored: bool = False) -> None:
+    """Mark desired feature positions (N, 2) with hollow stars; `colored`: each star in its
+    point's colour (the colour of its path), so which point should end where is visible."""
     pstar = np.asarray(pstar, dtype=float).reshape(-1, 2)
-    ax.plot(pstar[:, 0], pstar[:, 1], "*", ms=11, mfc="none", mec="black", mew=1.0,
-            linestyle="none", label=label, zorder=4)
+    if not colored:
+        ax.plot(pstar[:, 0], pstar[:, 1], "*", ms=11, mfc="none", mec="black", mew=1.0,
+                linestyle="none", label=label, zorder=4)
+        return
+    for i, (u, v) in enumerate(pstar):
+        ax.plot([u], [v], "*", ms=12, mfc="none", mec=point_color(i), mew=1.6,
+                linestyle="none", zorder=4)
+    ax.plot([], [], "*", ms=11, mfc="none", mec="black", mew=1.0, linestyle="none",
+            label=f"{label} (point's colour)")
+
+
+def point_order_outline(ax: Axes, uv: np.ndarray, color: str = "0.35",
+                        label: str | None = "desired, in point order") -> None:
+    """The closed outline through points (N, 2) in their index order, dashed: a desired view
+    whose points are swapped draws a crossed polygon, where `polygon` would hide the swap."""
+    uv = np.asarray(uv, dtype=float).reshape(-1, 2)
+    loop = uv[np.r_[np.arange(len(uv)), 0]]
+    ax.plot(loop[:, 0], loop[:, 1], "--", color=color, lw=1.0, label=label, zorder=1.5)
 
 
 def polygon(ax: Axes, uv: np.ndarray, color: str, label: str | None = None,
@@ -162,8 +189,9 @@ def image_line(ax: Axes, p1: np.ndarray, p2: np.ndarray, width: int, height: int
 def velocity(ax: Axes, t: np.ndarray, vel: np.ndarray) -> None:
     """Plot the six spatial-velocity components (K, 6) against time, one legend entry each."""
     vel = np.asarray(vel, dtype=float)
-    for j in range(6):
-        ax.plot(t, vel[:, j], "-" if j < 3 else "--", color=POINT_COLORS[j], label=VEL_LABELS[j])
+    for j, (style, lw) in enumerate(VEL_STYLES):
+        ax.plot(t, vel[:, j], linestyle=style, lw=lw, color=POINT_COLORS[j],
+                label=VEL_LABELS[j])
     ax.set_xlabel(STEP_LABEL)
     ax.set_ylabel("velocity (m/step, rad/step)")
     ax.legend(loc="best", ncol=2)
@@ -172,9 +200,11 @@ def velocity(ax: Axes, t: np.ndarray, vel: np.ndarray) -> None:
 def camera_pose(ax_pos: Axes, ax_rot: Axes, t: np.ndarray, xyz: np.ndarray,
                 rpy: np.ndarray) -> None:
     """Plot camera position (K, 3) and roll-pitch-yaw angles (K, 3) on two stacked axes."""
-    for j in range(3):
-        ax_pos.plot(t, xyz[:, j], color=POINT_COLORS[j], label=POS_LABELS[j])
-        ax_rot.plot(t, rpy[:, j], color=POINT_COLORS[j], label=RPY_LABELS[j])
+    for j, (style, lw) in enumerate(TRACE_STYLES):
+        ax_pos.plot(t, xyz[:, j], linestyle=style, lw=lw, color=POINT_COLORS[j],
+                    label=POS_LABELS[j])
+        ax_rot.plot(t, rpy[:, j], linestyle=style, lw=lw, color=POINT_COLORS[j],
+                    label=RPY_LABELS[j])
     ax_pos.set_ylabel("position (m)")
     ax_rot.set_ylabel("orientation (rad)")
     ax_rot.set_xlabel(STEP_LABEL)
@@ -303,9 +333,10 @@ def world_view(ax: Axes, points: np.ndarray, xyz: np.ndarray, rpy: np.ndarray,
     ax.set_xlim(mid[0] - half, mid[0] + half)
     ax.set_ylim(mid[1] - half, mid[1] + half)
     ax.set_zlim(mid[2] - half, mid[2] + half)
-    # The cameras look along +z at the target: draw z increasing downward so they look down.
-    ax.invert_zaxis()
+    # z up, as the world frame is drawn in the book; zoomed out a little so the axis labels
+    # stay inside the panel and overprint no neighbour.
     ax.view_init(elev=22, azim=-55)
+    ax.set_box_aspect((1, 1, 1), zoom=0.88)
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.02), ncol=2, frameon=False,
               fontsize=7)
 

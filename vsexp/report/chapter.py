@@ -17,7 +17,7 @@ from matplotlib.figure import Figure, SubFigure
 
 from vsexp.common.errors import VsexpError
 from vsexp.geometry import se3
-from vsexp.plot import draw
+from vsexp.plot import draw, episode
 from vsexp.report.data import EpisodeId, Experiment, Trace
 from vsexp.report.registry import register
 
@@ -84,13 +84,14 @@ def fig15_4(pbvs: Experiment) -> Figure:
     tr = pbvs.trace(ep)
     k = _snap(tr)
     _, xyz, rpy = pbvs.pose_series(ep, tr)
-    fig = draw.new_figure(2 * PANEL_W + 0.4, PANEL_H + 0.4)
-    ax3 = fig.add_subplot(1, 2, 1, projection="3d")
+    fig = draw.new_figure(2 * PANEL_W + 1.6, PANEL_H + 1.2)
+    grid = fig.add_gridspec(1, 2, width_ratios=(1.45, 1))  # the 3-D view larger
+    ax3 = fig.add_subplot(grid[0], projection="3d")
     # xyz[k] is the pose at time k (index 0 is the initial pose): where step k's image is taken.
     draw.world_view(ax3, pbvs.target_points(ep), xyz, rpy, min(k, len(xyz) - 1),
                     pbvs.half_fov(ep))
     draw.panel_label(ax3, "a")
-    ax = fig.add_subplot(1, 2, 2)
+    ax = fig.add_subplot(grid[1])
     w, h = pbvs.image_size(ep)
     draw.image_plane(ax, w, h, f"camera view at step {k}")
     for i in range(tr.uv.shape[1]):
@@ -246,6 +247,9 @@ def fig15_11(est: Experiment) -> Figure:
                textcoords="offset points", fontsize=7.5, va="bottom",
                arrowprops={"arrowstyle": "->", "lw": 0.8})
     b.set_title("depth of each point")
+    # the estimator's first steps (0.1 m to 3.5 m in three) take a tenth of a linear axis
+    b.set_xscale("symlog", linthresh=1, linscale=0.6)
+    b.set_xlabel(f"{draw.STEP_LABEL}, logarithmic from 1")
     draw.panel_label(b, "b")
     return fig
 
@@ -291,8 +295,6 @@ def fig15_13(rot: Experiment) -> Figure:
 @register("fig15_14", "IBVS using line features: the image plane showing the three current "
           "lines (solid) and the desired lines (dashed).", needs=(LINES,))
 def fig15_14(lines: Experiment) -> Figure:
-    from vsexp.geometry.targets import line_pairs
-
     ep = lines.only_episode()
     tr = lines.trace(ep)
     k = _snap(tr)
@@ -301,16 +303,7 @@ def fig15_14(lines: Experiment) -> Figure:
     fig = draw.new_figure(PANEL_W + 0.6, PANEL_H + 0.6)
     ax = fig.add_subplot()
     draw.image_plane(ax, w, h, f"current lines at step {k}")
-    pairs = line_pairs(tr.uv.shape[1])
-    for j, (i0, i1) in enumerate(pairs):
-        c = draw.point_color(j)
-        draw.image_line(ax, tr.uv[0, i0], tr.uv[0, i1], w, h, "0.7", "-",
-                        "initial lines" if j == 0 else None)
-        draw.image_line(ax, tr.uv[k, i0], tr.uv[k, i1], w, h, c, "-",
-                        "current lines" if j == 0 else None)
-        draw.image_line(ax, pstar[i0], pstar[i1], w, h, c, "--",
-                        "desired lines" if j == 0 else None)
-    draw.image_legend(ax)
+    draw.image_legend(ax, episode.lines_panel(ax, tr.uv, pstar, (w, h), k))
     return fig
 
 
@@ -323,8 +316,9 @@ def fig15_15(ell: Experiment) -> Figure:
     k = _snap(tr)
     w, h = ell.image_size(ep)
     pstar = ell.pstar(ep)
-    fig = draw.new_figure(2 * PANEL_W + 0.4, PANEL_H + 0.4)
-    ax = fig.add_subplot(1, 2, 1)
+    fig = draw.new_figure(2 * PANEL_W + 1.6, PANEL_H + 1.2)
+    grid = fig.add_gridspec(1, 2, width_ratios=(1, 1.45))  # the 3-D view larger
+    ax = fig.add_subplot(grid[0])
     draw.image_plane(ax, w, h, f"image plane at step {k}")
     draw.polygon(ax, tr.uv[0], "0.7", label="initial points", lw=1.0)
     draw.polygon(ax, tr.uv[k], "tab:blue", label="current points")
@@ -335,7 +329,7 @@ def fig15_15(ell: Experiment) -> Figure:
             label="demanded (*)")
     draw.panel_label(ax, "a")
     draw.image_legend(ax)
-    ax3 = fig.add_subplot(1, 2, 2, projection="3d")
+    ax3 = fig.add_subplot(grid[1], projection="3d")
     _, xyz, rpy = ell.pose_series(ep, tr)
     draw.world_view(ax3, ell.target_points(ep), xyz, rpy, min(k, len(xyz) - 1),
                     ell.half_fov(ep))

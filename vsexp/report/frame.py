@@ -1,7 +1,8 @@
 """The runs table as plots read it: pose parts as columns, values in sweep order, SQL filters.
 
 `plot_frame` adds the six parts of every pose setting (`initial.pose.yaw`, ...) decomposed from
-the stored canonical pose strings where the runs table has no such column; `select` applies a
+the stored canonical pose strings where the runs table has no such column, and one column per
+`[sweep.zip]` group (`controller.type & controller.jacobian`: "ibvs, current"); `select` applies a
 user's SQL condition with DuckDB confined to the one DataFrame (in memory, no file or network
 access); `label` gives each column an axis label with its unit.
 """
@@ -16,12 +17,13 @@ import pandas as pd
 
 from vsexp.common.errors import VsexpError
 from vsexp.common.metrics import METRICS, STATUSES
-from vsexp.config.plotspec import POSE_PARTS, pose_keys
+from vsexp.config.plotspec import POSE_PARTS, pose_keys, zip_column, zip_groups
 from vsexp.report.data import closed_pi
 
 METRIC_LABELS = {**{m.name: m.label for m in METRICS}, "status": "fraction of episodes"}
 UNITS = ("m", "px", "rad", "steps")  # what a parameter's doc may end with, in parentheses
 PART_UNITS = {"x": "m", "y": "m", "z": "m", "roll": "rad", "pitch": "rad", "yaw": "rad"}
+FOCAL_KEYS = ("camera.f", "model.f")  # stored in metres, drawn in millimetres (`in_mm`)
 STATUS_COLORS = {"converged": "tab:green", "max_iter": "tab:orange", "diverged": "tab:red",
                  "behind_camera": "tab:purple", "left_image": "tab:blue",
                  "singular": "tab:brown", "error": "tab:gray"}
@@ -33,6 +35,8 @@ def label(column: str) -> str:
         return METRIC_LABELS[column]
     if column in STATUSES:
         return f"fraction {column}"
+    if column in FOCAL_KEYS:
+        return f"{column} (mm)"
     head, _, part = column.rpartition(".")
     if part in PART_UNITS and head in pose_keys():
         return f"{column} ({PART_UNITS[part]})"
@@ -90,7 +94,25 @@ def plot_frame(runs: pd.DataFrame, manifest: dict) -> pd.DataFrame:
         for j, c in enumerate(wanted):
             if c not in df.columns:
                 df[c] = parts[:, j]
+    for keys in zip_groups((manifest.get("resolved") or {}).get("sweep")):
+        if all(k in df.columns for k in keys):
+            df[zip_column(keys)] = [", ".join(_text(k, v) for k, v in zip(keys, row, strict=True))
+                                    for row in zip(*(df[k] for k in keys), strict=True)]
     return df
+
+
+def _text(key: str, v: Any) -> str:
+    """A zipped value as its group's column writes it: focal lengths in mm."""
+    if key in FOCAL_KEYS and isinstance(v, int | float | np.number):
+        return f"{float(v) * 1e3:.6g} mm"
+    return f"{v:.6g}" if isinstance(v, float | np.floating) else str(v)
+
+
+def in_mm(frame: pd.DataFrame) -> pd.DataFrame:
+    """`frame` with its focal-length columns (metres, as stored) in millimetres, for drawing:
+    ticks of 6.4, 8 and 9.6 rather than 0.0064, 0.008 and 0.0096."""
+    cols = {c: frame[c] * 1e3 for c in FOCAL_KEYS if c in frame and is_numeric(frame, c)}
+    return frame.assign(**cols) if cols else frame
 
 
 def order(frame: pd.DataFrame, column: str) -> list[Any]:
@@ -145,4 +167,5 @@ def columns_of(frame: pd.DataFrame, swept: list[str]) -> list[str]:
     """The columns a plot of this experiment may name (known ones that the frame has)."""
     from vsexp.config.plotspec import known_columns
 
-    return [c for c in known_columns(swept) if c in frame.columns]
+    groups = [c for c in frame.columns if " & " in str(c)]
+    return [c for c in [*known_columns(swept), *groups] if c in frame.columns]

@@ -19,9 +19,9 @@ from matplotlib.figure import Figure
 from vsexp.common.errors import VsexpError
 from vsexp.common.metrics import LOG_METRICS, STATUSES
 from vsexp.config.plotspec import EPISODE_KINDS, MAX_EPISODES, Plot
-from vsexp.plot import draw
+from vsexp.plot import draw, episode
 from vsexp.report.data import EpisodeId, Experiment
-from vsexp.report.frame import STATUS_COLORS, is_numeric, label, order, select
+from vsexp.report.frame import STATUS_COLORS, in_mm, is_numeric, label, order, select
 
 PANEL_W, PANEL_H = 3.6, 2.9  # inches: readable at print size
 PALETTE = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown",
@@ -30,6 +30,10 @@ EPISODE_TITLES = {"paths": "Image-plane feature paths", "pose": "Camera pose",
                   "velocity": "Camera velocity", "condition": "Jacobian condition number",
                   "view3d": "Camera path in 3-D"}
 MAX_HUES = 12  # more distinct values than this are coloured on a continuous scale
+MAX_PANELS = 24  # a figure draws at most this many panels (facet values times panels)
+MAX_HUE_VALUES = 20  # and at most this many colours (numbers beyond: a scatter's colour scale)
+FRACTION_CMAP = "RdYlGn"  # a fraction from 0 (red) to 1 (green)
+TITLE_SIZE = 10.8  # points: the figure title's font size (STYLE's 9 pt, "large")
 
 
 def text(v: Any) -> str:
@@ -102,8 +106,10 @@ def _mark_unconverged(ax: Axes, g: pd.DataFrame, x: str, keys: list[Any], xs: np
 
 
 def lines(ax: Axes, df: pd.DataFrame, frame: pd.DataFrame, x: str, y: str, hue: str | None,
-          band: bool) -> None:
-    """Median of y per x value, one line per hue value; `band` shades the 10-90 % range."""
+          band: bool, fixed_length: bool = False) -> None:
+    """Median of y per x value, one line per hue value; `band` shades the 10-90 % range.
+    Medians over episodes that did not all converge are hollow, unless `fixed_length`: runs of
+    a fixed number of steps (eterm = 0), which never converge by design."""
     pos, numeric = _positions(frame, x)
     cmap = colors(frame, hue)
     drawn, mixed = [], False
@@ -116,7 +122,8 @@ def lines(ax: Axes, df: pd.DataFrame, frame: pd.DataFrame, x: str, y: str, hue: 
         ax.plot(xs, q[:, 1], "-o", ms=3.5, color=color, label=None if v is None else text(v))
         if band:
             ax.fill_between(xs, q[:, 0], q[:, 2], color=color, alpha=0.18, lw=0)
-        mixed |= _mark_unconverged(ax, g, x, keys, xs, q[:, 1], color)
+        if not fixed_length:
+            mixed |= _mark_unconverged(ax, g, x, keys, xs, q[:, 1], color)
         drawn.append(q)
     if mixed:  # one legend entry says what the hollow markers mean
         ax.scatter([], [], s=40, facecolors="white", edgecolors="0.3", linewidths=1.4,
@@ -168,20 +175,29 @@ def cell_value(df: pd.DataFrame, z: str) -> float:
     return float(df[z].median())
 
 
-def heatmap(ax: Axes, df: pd.DataFrame, frame: pd.DataFrame, x: str, y: str, z: str) -> None:
-    """z over the grid of x (columns) and y (rows) values, each cell written in it."""
+def heatmap_grid(df: pd.DataFrame, frame: pd.DataFrame, x: str, y: str, z: str) -> np.ndarray:
+    """The cells (len(y values), len(x values)) of z over x and y."""
+    return np.array([[cell_value(df[(df[x] == a) & (df[y] == b)], z) for a in order(frame, x)]
+                     for b in order(frame, y)])
+
+
+def heatmap(ax: Axes, df: pd.DataFrame, frame: pd.DataFrame, x: str, y: str, z: str,
+            scale: tuple[float, float] | None = None) -> None:
+    """z over the grid of x (columns) and y (rows) values, each cell written in it; `scale`
+    the colour range, shared by the facets of a figure (a fraction: 0 to 1)."""
     xs, ys = order(frame, x), order(frame, y)
-    grid = np.array([[cell_value(df[(df[x] == a) & (df[y] == b)], z) for a in xs] for b in ys])
+    grid = heatmap_grid(df, frame, x, y, z)
     fraction = z in STATUSES
-    im = ax.imshow(grid, origin="lower", aspect="auto", cmap="viridis",
-                   vmin=0 if fraction else None, vmax=1 if fraction else None)
+    lo, hi = (0.0, 1.0) if fraction else scale if scale is not None else (None, None)
+    im = ax.imshow(grid, origin="lower", aspect="auto", cmap="viridis", vmin=lo, vmax=hi)
     _ticks(ax, range(len(xs)), xs)
     _ticks(ax, range(len(ys)), ys, axis="y")
     ax.set_xlabel(label(x))
     ax.set_ylabel(label(y))
     ax.grid(False)
     finite = grid[np.isfinite(grid)]
-    mid = (finite.min() + finite.max()) / 2 if len(finite) else 0
+    mid = (lo + hi) / 2 if lo is not None and hi is not None else \
+        (finite.min() + finite.max()) / 2 if len(finite) else 0
     size = 7 if len(xs) <= 6 else 6
     for (r, c), v in np.ndenumerate(grid):
         cell = ("–" if not np.isfinite(v) else "0" if abs(v) < 1e-9
@@ -192,60 +208,52 @@ def heatmap(ax: Axes, df: pd.DataFrame, frame: pd.DataFrame, x: str, y: str, z: 
 
 
 def scatter(ax: Axes, df: pd.DataFrame, frame: pd.DataFrame, x: str, y: str,
-            hue: str | None) -> None:
-    """One dot per episode; coloured by category, or on a colour scale for many numbers."""
-    if hue is not None and is_numeric(frame, hue) and frame[hue].nunique() > MAX_HUES:
-        sc = ax.scatter(df[x], df[y], c=df[hue], s=10, cmap="viridis")
-        ax.figure.colorbar(sc, ax=ax, label=label(hue))
+            hue: str | None, scale: tuple[float, float] | None = None) -> Any:
+    """One dot per episode; coloured by category, or on a colour scale `scale` (shared by every
+    panel of the figure) for many numbers. A status as hue (`converged`) colours each distinct
+    start, the (x, y) point, by the fraction of its episodes that ended so: no start's other
+    settings hide it under one another's dot. Returns the colour-scale artist, if any."""
+    sc = None
+    if hue in STATUSES and hue != "status":
+        cells = df.assign(_hit=(df["status"] == hue).astype(float))
+        cells = cells.groupby([df[x].round(12), df[y].round(12)], sort=False)["_hit"].mean()
+        xy = np.array(cells.index.tolist(), dtype=float).reshape(-1, 2)
+        mix = np.random.default_rng(0).permutation(len(xy))  # no value always drawn on top
+        sc = ax.scatter(xy[mix, 0], xy[mix, 1], c=cells.to_numpy()[mix], s=12, alpha=0.75,
+                        cmap=FRACTION_CMAP, vmin=0, vmax=1, linewidths=0)
+    elif hue is not None and is_numeric(frame, hue) and frame[hue].nunique() > MAX_HUES:
+        lo, hi = scale if scale is not None else (None, None)
+        sc = ax.scatter(df[x], df[y], c=df[hue], s=10, cmap="viridis", vmin=lo, vmax=hi)
     else:
         cmap = colors(frame, hue)
         for v, g in _groups(df, frame, hue):
-            ax.scatter(g[x], g[y], s=10, color=cmap.get(v, "tab:blue"),
+            ax.scatter(g[x], g[y], s=10, alpha=0.6, color=cmap.get(v, "tab:blue"),
                        label=None if v is None else text(v))
     ax.set_xlabel(label(x))
     ax.set_ylabel(label(y))
+    ax.locator_params(nbins=5)  # small angles' tick labels (-0.015) would run together
+    return sc
 
 
 # --- episodes --------------------------------------------------------------------------------
 
+def episode_view(exp: Experiment, ep: EpisodeId) -> episode.EpisodeView:
+    """An episode's stored trace and settings as the chapter's panels draw them."""
+    tr = exp.trace(ep)
+    t, xyz, rpy = exp.pose_series(ep, tr)
+    return episode.EpisodeView(
+        law=str(exp.value("controller.type", ep)), step=tr.step, uv=tr.uv, vel=tr.vel,
+        enorm=tr.enorm, jcond=tr.jcond, z_true=tr.z_true, z_est=tr.z_est,
+        moved=exp.moved(ep, tr), t=t, xyz=xyz, rpy=rpy, size=exp.image_size(ep),
+        pstar=exp.pstar(ep), points=exp.target_points(ep), half_fov=exp.half_fov(ep))
+
+
 def episode_panel(sub: Any, kind: str, exp: Experiment, ep: EpisodeId) -> list[Axes]:
     """Draw one chapter panel of an episode on a (sub)figure; return its axes."""
-    tr = exp.trace(ep)
-    moved = exp.moved(ep, tr)
-    if kind == "paths":
-        ax = sub.add_subplot()
-        w, h = exp.image_size(ep)
-        pstar = exp.pstar(ep)
-        draw.image_plane(ax, w, h, extent=np.vstack([tr.uv.reshape(-1, 2), pstar]))
-        draw.feature_paths(ax, tr.uv, pstar)
-        draw.image_legend(ax)
-        return [ax]
-    if kind == "velocity":
-        ax = sub.add_subplot()
-        draw.velocity(ax, tr.step[moved], tr.vel[moved])
-        return [ax]
-    if kind == "condition":
-        ax = sub.add_subplot()
-        draw.condition(ax, tr.step, tr.jcond)
-        return [ax]
-    t, xyz, rpy = exp.pose_series(ep, tr)
-    if kind == "pose":
-        a, b = sub.subplots(2, 1, sharex=True)
-        draw.camera_pose(a, b, t, xyz, rpy)
-        return [a, b]
-    if kind == "view3d":
-        ax = sub.add_subplot(projection="3d")
-        draw.world_view(ax, exp.target_points(ep), xyz, rpy, len(t) - 1, exp.half_fov(ep))
-        return [ax]
-    if kind == "error":
-        ax = sub.add_subplot()
-        ax.plot(tr.step, tr.enorm, color="tab:blue", label="feature error norm")
-        ax.set_xlabel(draw.STEP_LABEL)
-        ax.set_ylabel("feature error norm (law units)")
-        if np.nanmin(tr.enorm) > 0:
-            ax.set_yscale("log")
-        return [ax]
-    raise VsexpError(f"unknown episode panel {kind!r}")
+    try:
+        return episode.panel(sub, kind, episode_view(exp, ep))
+    except ValueError as e:
+        raise VsexpError(f"{exp.name}: {e}") from None
 
 
 def chosen_episodes(frame: pd.DataFrame, where: str | None, cap: int = MAX_EPISODES) -> list[str]:
@@ -275,50 +283,205 @@ def _grid(n: int) -> tuple[int, int]:
     return math.ceil(n / cols), cols
 
 
+def size_problem(plot: Plot, frame: pd.DataFrame, where: str = "where") -> tuple[str, str] | None:
+    """(field, why) when the plot would draw more than `MAX_PANELS` panels or `MAX_HUE_VALUES`
+    colours, else None: counted from the column's distinct values, before anything is drawn
+    (3,000 facets of a random pose would take gigabytes). `where`: how the advice names the
+    filter (the command's --where)."""
+    advice = (f"choose some with {where} (\"{{c}}\" IN (...)), or bin the column: plot a "
+              "number (a pose part such as initial.pose.x, a metric) on an axis or, in a "
+              "scatter, on its colour scale")
+    if plot.facet and plot.kind not in EPISODE_KINDS:
+        n = frame[plot.facet].nunique(dropna=False)
+        per = len(plot.panels()) * (len(plot.z) if plot.kind == "heatmap" else 1)
+        if n * per > MAX_PANELS:
+            return "facet", (f"{plot.facet!r} has {n} values, {n * per} panels; expected at "
+                             f"most {MAX_PANELS}: " + advice.format(c=plot.facet))
+    hue = plot.hue
+    if hue and hue != "status" and hue not in STATUSES and hue in frame:
+        n = frame[hue].nunique(dropna=False)
+        scaled = plot.kind == "scatter" and is_numeric(frame, hue)
+        if n > MAX_HUE_VALUES and not scaled:
+            return "hue", (f"{hue!r} has {n} values; expected at most {MAX_HUE_VALUES} "
+                           "colours: " + advice.format(c=hue))
+    return None
+
+
+def value_names(exp: Experiment | None) -> dict[str, dict[str, str]]:
+    """The `[report.labels]` of an experiment: column -> {stored value: name}."""
+    if exp is None:
+        return {}
+    from vsexp.config.plotspec import from_resolved
+
+    report = from_resolved(exp.spec)
+    return dict(report.labels or {}) if report is not None else {}
+
+
+def named(frame: pd.DataFrame, names: dict[str, dict[str, str]]) -> pd.DataFrame:
+    """`frame` with each labelled column's values replaced by their names (sweep order kept);
+    a pose matches its name's pose numerically, so any spelling of it does."""
+    out = frame
+    for column, table in names.items():
+        if column not in frame:
+            continue
+        lookup = {v: _name_of(v, table, column) for v in frame[column].drop_duplicates()}
+        out = out.assign(**{column: frame[column].map(lookup)})
+    return out
+
+
+def _name_of(value: Any, table: dict[str, str], column: str) -> Any:
+    if str(value) in table:
+        return table[str(value)]
+    from vsexp.config.plotspec import pose_keys
+
+    if column in pose_keys() and isinstance(value, str):
+        from vsexp.config.poses import parse_pose
+
+        try:
+            pose = parse_pose(value)
+            for text_, name in table.items():
+                if np.allclose(parse_pose(text_), pose, atol=1e-9):
+                    return name
+        except (VsexpError, ValueError):  # an unparsable text keeps its value
+            return value
+    return value
+
+
+def pooled(plot: Plot, df: pd.DataFrame, exp: Experiment | None) -> list[str]:
+    """The swept axes that vary among the plotted runs but that the plot neither draws (x, y),
+    colours (hue) nor facets: its medians and fractions pool over them."""
+    if exp is None:
+        return []
+    from vsexp.report.auto import axes
+
+    drawn = {*plot.x, *plot.y, *plot.z, plot.hue, plot.facet}
+    drawn |= {c.rpartition(".")[0] for c in drawn if c}  # a pose part draws its pose
+    out = []
+    for a in axes(df, exp.manifest):
+        members = a.split(" & ")
+        if not any(m in drawn or a in drawn for m in members) and df[a].nunique() > 1:
+            out.append(a)
+    return out
+
+
+def fixed_length(df: pd.DataFrame, exp: Experiment | None) -> bool:
+    """Whether every plotted run has eterm = 0: a fixed number of steps, never `converged`."""
+    if "controller.eterm" in df:
+        return bool((df["controller.eterm"] == 0).all())
+    if exp is None:
+        return False
+    try:
+        return float(exp.value("controller.eterm")) == 0.0
+    except (VsexpError, TypeError, ValueError):
+        return False
+
+
+def wrap(title: str, fig: Figure, size: float = TITLE_SIZE) -> str:
+    """`title` broken into lines that fit the figure's width (so it never runs into the
+    legend, which sits in the figure's right margin); existing line breaks kept."""
+    import textwrap
+
+    n = max(24, int(fig.get_figwidth() * 72 / (0.55 * size)))
+    return "\n".join(line for part in title.split("\n")
+                     for line in textwrap.wrap(part, n, break_on_hyphens=False) or [""])
+
+
+def full_title(plot: Plot, df: pd.DataFrame, exp: Experiment | None) -> str:
+    """The plot's title, then what the plotted runs are: the `where` filter, pooled axes."""
+    title = plot.title or default_title(plot)
+    notes = []
+    if plot.where:
+        notes.append(f"where {' '.join(plot.where.split())}")
+    over = pooled(plot, df, exp)
+    if over and plot.kind == "scatter" and plot.hue in STATUSES and plot.hue != "status":
+        notes.append(f"a start's fraction is over every {', '.join(over)}")
+    elif over and plot.kind == "scatter":
+        notes.append(f"dots of every {', '.join(over)} overlaid")
+    elif over:
+        notes.append(f"pooled over {', '.join(over)}")
+    return title + ("\n(" + "; ".join(notes) + ")" if notes else "")
+
+
+def _shared_scale(plot: Plot, df: pd.DataFrame, frame: pd.DataFrame, z: str | None,
+                  facets: list[Any]) -> tuple[float, float] | None:
+    """One colour range for every facet of a figure: a heatmap's z cells over all facets, or
+    a scatter's numeric hue over all plotted runs."""
+    if plot.kind == "heatmap" and z is not None and z not in STATUSES:
+        x, y = plot.x[0], plot.y[0]
+        cells = np.concatenate([heatmap_grid(df if f is None else df[df[plot.facet] == f],
+                                             frame, x, y, z).ravel() for f in facets])
+        cells = cells[np.isfinite(cells)]
+        return (float(cells.min()), float(cells.max())) if len(cells) else None
+    if plot.kind == "scatter" and plot.hue in df and is_numeric(df, plot.hue):
+        v = df[plot.hue].to_numpy(dtype=float)
+        v = v[np.isfinite(v)]
+        return (float(v.min()), float(v.max())) if len(v) else None
+    return None
+
+
 def draw_plot(plot: Plot, frame: pd.DataFrame, exp: Experiment | None = None) -> Figure:
     """The figure of one plot over `frame` (a `frame.plot_frame`); episode kinds need `exp`."""
+    problem = size_problem(plot, frame)
+    if problem:
+        raise VsexpError(f"plot {plot.name or plot.kind}: {problem[0]} {problem[1]}")
     df = select(frame, plot.where)
     if df.empty:
         raise VsexpError(f"plot {plot.name or plot.kind}: no episode satisfies {plot.where!r}")
     if plot.kind in EPISODE_KINDS:
         return _episodes_figure(plot, df, exp)
-    facets = order(frame, plot.facet) if plot.facet else [None]
+    names = value_names(exp)
+    title = full_title(plot, df, exp)
+    # the plotted runs decide the categories (none that `where` removed) and the colours
+    frame = df = in_mm(named(df, names))
+    facets = order(df, plot.facet) if plot.facet else [None]
     panels = [(x, y, z, f) for f in facets for (x, y) in plot.panels()
               for z in (plot.z if plot.kind == "heatmap" else (None,))]
     rows, cols = _grid(len(panels))
     wide = max(1.0, len(order(frame, plot.x[0])) / 6) if plot.kind == "heatmap" else 1.0
-    fig = draw.new_figure(PANEL_W * wide * cols + (1.3 if plot.hue or plot.y == ("status",) else 0),
-                          PANEL_H * rows + 0.5)
+    fraction_dots = plot.kind == "scatter" and plot.hue in STATUSES and plot.hue != "status"
+    legend = 0.7 if plot.hue or plot.y == ("status",) else 0  # a legend row below the panels
+    colorbar = 0.9 if plot.kind == "scatter" and plot.hue not in (None, "status") else 0
+    fig = draw.new_figure(PANEL_W * wide * cols + colorbar, PANEL_H * rows + 0.8 + legend)
     axes = fig.subplots(rows, cols, squeeze=False).ravel()
     for ax in axes[len(panels):]:
         ax.set_visible(False)
+    scales = {z: _shared_scale(plot, df, frame, z, facets) for z in (*plot.z, None)}
+    flat = fixed_length(df, exp)
+    colour_scale = None
     for ax, (x, y, z, f) in zip(axes, panels, strict=False):
         part = df if f is None else df[df[plot.facet] == f]
         if plot.kind in ("line", "band"):
-            lines(ax, part, frame, x, y, plot.hue, plot.kind == "band")
+            lines(ax, part, frame, x, y, plot.hue, plot.kind == "band", flat)
         elif plot.kind == "bars":
             bars(ax, part, frame, x, y, plot.hue)
         elif plot.kind == "heatmap":
-            heatmap(ax, part, frame, x, y, z)
+            heatmap(ax, part, frame, x, y, z, scales.get(z))
         else:
-            scatter(ax, part, frame, x, y, plot.hue)
+            colour_scale = scatter(ax, part, frame, x, y, plot.hue, scales[None]) or colour_scale
         if f is not None:
             ax.set_title(f"{plot.facet} = {text(f)}")
+    if colour_scale is not None:  # one scale for every panel, beside them all
+        used = axes[: len(panels)]
+        fig.colorbar(colour_scale, ax=list(used),
+                     label=(f"fraction {plot.hue} per start" if fraction_dots
+                            else label(plot.hue)))
     _legend(fig, axes[: len(panels)], plot)
-    fig.suptitle(plot.title or default_title(plot))
+    fig.suptitle(wrap(title, fig), fontsize=TITLE_SIZE)
     return fig
 
 
 def _legend(fig: Figure, axes: Any, plot: Plot) -> None:
-    """One legend for the figure, outside the panels on the right (hue values agree)."""
+    """One legend for the figure (hue values agree across panels), below the panels: it never
+    meets the title above them nor hides data."""
     seen: dict[str, Any] = {}
     for ax in axes:
         for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
             seen.setdefault(lab, h)
     if seen:
         title = plot.hue if plot.kind != "bars" or plot.y != ("status",) else "status"
-        fig.legend(list(seen.values()), list(seen), loc="outside right upper", title=title,
-                   frameon=False)
+        per_row = max(1, int(fig.get_figwidth() * 72 / (7.5 * 0.6 * max(map(len, seen)) + 40)))
+        fig.legend(list(seen.values()), list(seen), loc="outside lower center", title=title,
+                   ncol=min(len(seen), per_row), frameon=False)
 
 
 def default_title(plot: Plot) -> str:
@@ -332,30 +495,66 @@ def default_title(plot: Plot) -> str:
 
 
 def _episodes_figure(plot: Plot, df: pd.DataFrame, exp: Experiment | None) -> Figure:
+    """The chapter's panel of kind `plot.kind` for each chosen episode, on shared axes (the
+    same limits in every panel, so the episodes compare at a glance); a panel whose law was
+    singular from the start says so, as it has nothing to draw."""
     if exp is None:
         raise VsexpError(f"a {plot.kind} plot needs the experiment's traces")
     eps = chosen_episodes(df, None)
     rows, cols = _grid(len(eps))
     tall = 1.6 if plot.kind == "pose" else 1.2 if plot.kind in ("paths", "view3d") else 1.0
-    fig = draw.new_figure(PANEL_W * cols, PANEL_H * tall * rows + 0.4)
+    one = 1.45 if len(eps) == 1 else 1.0  # a lone panel drawn larger, its legend fits
+    fig = draw.new_figure(PANEL_W * cols * one, PANEL_H * tall * rows * one + 0.6)
     subs = np.atleast_1d(fig.subfigures(rows, cols, squeeze=False)).ravel()
+    drawn = []
     for sub, ep in zip(subs, eps, strict=False):
-        episode_panel(sub, plot.kind, exp, ep)
+        try:
+            axes = episode.panel(sub, plot.kind, episode_view(exp, ep), zoom=plot.zoom)
+        except ValueError as e:
+            raise VsexpError(f"{exp.name}: {e}") from None
+        run = exp.run(ep)
+        if run["status"] == "singular" and int(run["steps"]) == 0:
+            axes[0].text(0.5, 0.5, "singular at the start:\nthe law commands no motion",
+                         transform=axes[0].transAxes, ha="center", va="center", fontsize=8,
+                         bbox={"boxstyle": "round", "fc": "white", "ec": "0.6"}, zorder=6)
         sub.suptitle(_short(ep), fontsize=8)
-    fig.suptitle(plot.title or default_title(plot))
+        drawn.append(axes)
+    if len(drawn) > 1 and not plot.zoom:
+        share_limits(drawn)
+    title = plot.title or default_title(plot)
+    if plot.where:
+        title += f"\n(where {' '.join(plot.where.split())})"
+    fig.suptitle(wrap(title, fig), fontsize=TITLE_SIZE)
     return fig
 
 
-EPISODE_PANELS = ("paths", "velocity", "pose", "condition", "view3d", "error")
+def share_limits(panels: list[list[Axes]]) -> None:
+    """Give the i-th axes of every panel one set of limits, the union of theirs (an inverted
+    axis, v down in an image, stays inverted; a 3-D view shares z too)."""
+    for group in zip(*panels, strict=True):
+        for axis in ("x", "y", "z"):
+            if axis == "z" and group[0].name != "3d":
+                continue
+            lims = [getattr(ax, f"get_{axis}lim")() for ax in group]
+            lo = min(min(a, b) for a, b in lims)
+            hi = max(max(a, b) for a, b in lims)
+            for ax, (a, b) in zip(group, lims, strict=True):
+                getattr(ax, f"set_{axis}lim")((hi, lo) if a > b else (lo, hi))
 
 
 def episode_figure(exp: Experiment, ep: EpisodeId) -> Figure:
     """The chapter's panels for one episode: feature paths, velocity, camera pose, Jacobian
-    condition, a 3-D view of the camera path and the feature error norm."""
-    fig = draw.new_figure(3 * PANEL_W, 2 * PANEL_H * 1.35)
-    subs = fig.subfigures(2, 3).ravel()
-    for sub, kind in zip(subs, EPISODE_PANELS, strict=True):
-        episode_panel(sub, kind, exp, ep)
-    status = exp.run(ep)["status"]
-    fig.suptitle(f"{exp.name}: {_short(ep, 120)} ({status}, {int(exp.run(ep)['steps'])} steps)")
+    condition (not for PBVS, which inverts no Jacobian), a 3-D view of the camera path and the
+    error norm in the law's unit; three panels a row."""
+    view = episode_view(exp, ep)
+    kinds = episode.panels_of(view)
+    rows = math.ceil(len(kinds) / 3)
+    fig = draw.new_figure(3 * PANEL_W + 0.3, rows * PANEL_H * 1.45 + 0.5)
+    subs = fig.subfigures(rows, 3, wspace=0.04, hspace=0.04).ravel()
+    for sub, kind in zip(subs, kinds, strict=False):
+        episode.panel(sub, kind, view)
+        sub.suptitle(episode.TITLES[kind], fontsize=9)
+    run = exp.run(ep)
+    fig.suptitle(wrap(f"{exp.name}: {_short(ep, 200)} ({run['status']}, {int(run['steps'])} "
+                      "steps)", fig))
     return fig

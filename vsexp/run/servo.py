@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
@@ -30,6 +31,9 @@ from vsexp.control.engine import STATUSES, EngineResult, Episodes, Options, simu
 from vsexp.geometry import se3, targets
 from vsexp.geometry.camera import CentralCamera
 from vsexp.run.assembly import assemble
+
+if TYPE_CHECKING:  # matplotlib loads only when a plot method runs
+    from vsexp.plot.episode import EpisodeView
 
 Array = NDArray[np.float64]
 
@@ -114,6 +118,8 @@ class Result:
 
     engine: EngineResult
     batched: bool
+    episodes: Episodes | None = None  # what was run: initial poses, target, camera (plots)
+    law: str = ""  # controller.type: "ibvs", "pbvs", "ibvs_lines", ...
 
     def _pick(self, a):
         return a if self.batched else a[0]
@@ -163,6 +169,101 @@ class Result:
     def to_dataframe(self) -> pd.DataFrame:
         """The history in long form: one row per (episode, recorded step)."""
         return history_frame(self.engine.history)
+
+    # --- the book's plots: the report's episode panels (`vsexp.plot.episode`) ----------------
+
+    def view(self, episode: int = 0) -> EpisodeView:
+        """One episode's history as the chapter's panels draw it (episode: its index in the
+        batch). A run without history (record="none") has nothing to draw."""
+        from vsexp.plot.episode import EpisodeView
+
+        h = self.engine.history
+        mine = np.flatnonzero(h["episode"] == episode) if h else np.zeros(0, dtype=int)
+        if self.episodes is None or not len(mine):
+            raise VsexpError(f"episode {episode} has no recorded history to plot: run with "
+                             "record='full' (or a step interval)")
+        ep = self.episodes
+        steps = int(self.engine.steps[episode])
+        step = np.asarray(h["step"])[mine]
+        moved = step < steps
+        x0 = se3.to_xyzrpy(ep.T0[episode])
+        xyzrpy = se3.to_xyzrpy(np.asarray(h["pose"])[mine][moved])
+        rpy = np.vstack([x0[3:], xyzrpy[:, 3:]])
+        rpy[0] = np.where(rpy[0] <= -np.pi + 1e-9, rpy[0] + 2 * np.pi, rpy[0])  # +pi, not -pi
+        cam = ep.cam.take(np.array([episode]))
+        w, hgt = int(np.ravel(cam.width)[0]), int(np.ravel(cam.height)[0])
+        fpix = float(np.ravel(cam.fpix)[0])
+        return EpisodeView(
+            law=self.law, step=step, uv=np.asarray(h["uv"])[mine],
+            vel=np.asarray(h["vel"])[mine], enorm=np.asarray(h["enorm"])[mine],
+            jcond=np.asarray(h["jcond"])[mine], z_true=np.asarray(h["z_true"])[mine],
+            z_est=np.asarray(h["z_est"])[mine], moved=moved, t=np.r_[0, step[moved] + 1],
+            xyz=np.vstack([x0[:3], xyzrpy[:, :3]]), rpy=np.unwrap(rpy, axis=0),
+            size=(w, hgt), pstar=np.asarray(self.engine.uv_star[episode]),
+            points=np.asarray(ep.P_w[episode]), half_fov=(w / 2 / fpix, hgt / 2 / fpix))
+
+    def _plot(self, kind: str, episode: int, fig):
+        from vsexp.plot import draw
+        from vsexp.plot.episode import TITLES, panel
+
+        if fig is None:
+            tall = 1.5 if kind == "pose" else 1.2 if kind in ("paths", "view3d") else 1.0
+            fig = draw.new_figure(4.2, 3.2 * tall)
+        import matplotlib as mpl
+
+        with mpl.rc_context(draw.STYLE):
+            panel(fig, kind, self.view(episode))
+        fig.suptitle(TITLES[kind], fontsize=9)
+        return fig
+
+    def plot_p(self, episode: int = 0, fig=None):
+        """Image-plane feature paths, ○ initial and ☆ desired (the book's `plot_p`); for line
+        features the initial, final and desired lines. Returns the matplotlib figure (or draws
+        on `fig`, a Figure or SubFigure)."""
+        return self._plot("paths", episode, fig)
+
+    def plot_vel(self, episode: int = 0, fig=None):
+        """The six commanded velocity components against time (`plot_vel`)."""
+        return self._plot("velocity", episode, fig)
+
+    def plot_camera(self, episode: int = 0, fig=None):
+        """Camera position over roll-pitch-yaw against time (`plot_camera`)."""
+        return self._plot("pose", episode, fig)
+
+    def plot_jcond(self, episode: int = 0, fig=None):
+        """The image Jacobian's condition number against time (`plot_jcond`); PBVS inverts no
+        Jacobian, so it has none: ValueError."""
+        if self.law == "pbvs":
+            from vsexp.plot.episode import NO_JACOBIAN
+
+            raise ValueError(f"{NO_JACOBIAN}; plot_error shows its remaining motion")
+        return self._plot("condition", episode, fig)
+
+    def plot_error(self, episode: int = 0, fig=None):
+        """The law's error norm against time, in the law's unit (PBVS: the remaining-motion
+        twist; lines: θ and ρ), on a log scale."""
+        return self._plot("error", episode, fig)
+
+    def plot_world(self, episode: int = 0, fig=None):
+        """The camera's path in 3-D, with the target and the cameras at start and end."""
+        return self._plot("view3d", episode, fig)
+
+    def plot_all(self, episode: int = 0):
+        """Every panel that applies to the law, as the report's episode figure draws them."""
+        from vsexp.plot import draw
+        from vsexp.plot.episode import TITLES, panel, panels_of
+
+        view = self.view(episode)
+        kinds = panels_of(view)
+        rows = -(-len(kinds) // 3)
+        fig = draw.new_figure(11.1, rows * 4.2 + 0.3)
+        import matplotlib as mpl
+
+        with mpl.rc_context(draw.STYLE):
+            for sub, kind in zip(fig.subfigures(rows, 3).ravel(), kinds, strict=False):
+                panel(sub, kind, view)
+                sub.suptitle(TITLES[kind], fontsize=9)
+        return fig
 
 
 POSE_COLUMNS = ("x", "y", "z", "roll", "pitch", "yaw")
@@ -217,11 +318,14 @@ def _per_episode(value, B: int, width: int | None = None) -> Array:
 class Servo:
     """A configured set of episodes; `.run()` simulates them."""
 
-    def __init__(self, law, episodes: Episodes, options: Options, batched: bool):
+    def __init__(self, law, episodes: Episodes, options: Options, batched: bool,
+                 kind: str = ""):
         self.law, self.episodes, self.options, self.batched = law, episodes, options, batched
+        self.kind = kind  # controller.type, for the plots
 
     def run(self) -> Result:
-        return Result(simulate(self.law, self.episodes, self.options), self.batched)
+        return Result(simulate(self.law, self.episodes, self.options), self.batched,
+                      self.episodes, self.kind)
 
 
 def _depth_setting(depth, B: int, N: int, batched: bool) -> tuple[str, Array | None]:
@@ -319,7 +423,7 @@ def build(law: str, cam: CentralCamera, P_g: ArrayLike, pose0: ArrayLike, *,
                     for k, v in settings.items()})  # per episode, or one value for all
     table = pd.DataFrame(columns)
     a = assemble(table, np.broadcast_to(np.asarray(seed, dtype=np.uint64), (B,)))
-    return Servo(a.law, a.episodes, a.options, batched)
+    return Servo(a.law, a.episodes, a.options, batched, law)
 
 
 def IBVS(cam: CentralCamera, P: ArrayLike | None = None, pose0: ArrayLike | None = None,
