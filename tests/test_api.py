@@ -106,3 +106,110 @@ def test_each_episode_servoes_on_its_own_target_plane():
                       record="none").run().summary
     alone = IBVSLines(cam, P=P_g[1], pose0=LINES_START, record="none").run().summary
     assert batch.iloc[[1]].reset_index(drop=True).equals(alone)
+
+
+# --- the notebook: names and the book's plot methods ------------------------------------------
+
+def test_dir_lists_the_lazy_names_a_notebook_completes():
+    import vsexp
+
+    names = dir(vsexp)
+    assert {"IBVS", "PBVS", "IBVSLines", "IBVSEllipse", "CentralCamera", "load",
+            "ENGINE_VERSION"} <= set(names)
+    assert "import_module" not in names and "Any" not in names
+    assert all(hasattr(vsexp, n) for n in names)
+
+
+def _lines(fig, ylabel: str):
+    (ax,) = [a for a in fig.get_axes() if a.get_ylabel() == ylabel]
+    return [ln for ln in ax.lines if len(ln.get_xdata())]
+
+
+def test_ibvs_plot_methods_draw_the_history():
+    r = IBVS(cam).run()
+    h = r.history
+    moved = h["step"] < r.steps
+    fig = r.plot_p()
+    (img,) = fig.get_axes()
+    assert img.get_xlabel() == "u (pixels)" and img.get_ylim()[0] > img.get_ylim()[1]
+    paths = [ln for ln in img.lines if ln.get_linestyle() == "-" and len(ln.get_xdata()) > 1]
+    for i, ln in enumerate(paths):
+        np.testing.assert_array_equal(ln.get_xdata(), h["p"][:, i, 0])
+        np.testing.assert_array_equal(ln.get_ydata(), h["p"][:, i, 1])
+    stars = [ln for ln in img.lines if ln.get_marker() == "*" and len(ln.get_xdata())]
+    assert [ln.get_markeredgecolor() for ln in stars] == [ln.get_color() for ln in paths]
+    vel = _lines(r.plot_vel(), "velocity (m/step, rad/step)")
+    assert len(vel) == 6
+    for j, ln in enumerate(vel):
+        np.testing.assert_array_equal(ln.get_ydata(), h["vel"][moved, j])
+    # coinciding components stay apart: no two share both dash pattern and width
+    assert len({(ln.get_linestyle(), ln.get_linewidth()) for ln in vel}) == 6
+    (jc,) = _lines(r.plot_jcond(), "Jacobian condition number")
+    np.testing.assert_array_equal(jc.get_ydata(), h["jcond"])
+    pos = _lines(r.plot_camera(), "position (m)")
+    np.testing.assert_allclose(pos[2].get_ydata()[[0, -1]], [-3, r.pose[2, 3]])
+    (err,) = _lines(r.plot_error(), "error norm (px)")
+    np.testing.assert_array_equal(err.get_ydata(), h["enorm"])
+    assert r.plot_world().get_axes()[0].name == "3d"
+    assert len(r.plot_all().subfigs) == 6
+
+
+def test_plot_methods_draw_what_the_reports_episode_panels_draw(tmp_path):
+    """The chapter's IBVS run, stored by the CLI, and the same run in the notebook: the
+    report's episode figure and Result.plot_all are one drawing of the same numbers."""
+    from pathlib import Path
+
+    from click.testing import CliRunner
+
+    from vsexp.cli import main
+    from vsexp.report import data
+    from vsexp.report.plots import episode_figure
+
+    toml = Path(__file__).resolve().parent.parent / "experiments" / "chapter" / "ibvs.toml"
+    r = CliRunner().invoke(main, ["run", str(toml), "--results", str(tmp_path), "--workers",
+                                  "1", "--quiet"], catch_exceptions=False)
+    assert r.exit_code == 0, r.output
+    exp = data.load("ch15_ibvs", tmp_path)
+    stored = episode_figure(exp, exp.only_episode())
+    mine = IBVS(cam, motion="delta").run().plot_all()
+
+    def drawn(fig):
+        return [(ax.get_xlabel(), ax.get_ylabel(), [np.c_[ln.get_xdata(), ln.get_ydata()]
+                                                    for ln in ax.lines if ax.name != "3d"])
+                for ax in fig.get_axes()]
+
+    a, b = drawn(stored), drawn(mine)
+    assert [x[:2] for x in a] == [x[:2] for x in b]
+    for (_, _, la), (_, _, lb) in zip(a, b, strict=True):
+        assert len(la) == len(lb)
+        for p, q in zip(la, lb, strict=True):
+            np.testing.assert_allclose(p, q, rtol=1e-9, atol=1e-9)
+
+
+def test_pbvs_has_no_condition_number_and_names_its_error_unit():
+    r = PBVS(cam).run()
+    with pytest.raises(ValueError, match="PBVS inverts no image Jacobian"):
+        r.plot_jcond()
+    fig = r.plot_all()
+    labels = [ax.get_ylabel() for ax in fig.get_axes()]
+    assert "Jacobian condition number" not in labels and len(fig.subfigs) == 6
+    assert sum(bool(s.get_axes()) for s in fig.subfigs) == 5
+    assert "error norm (twist of the remaining motion, m and rad)" in labels
+
+
+def test_line_features_plot_their_lines_with_a_legend_per_line():
+    r = IBVSLines(cam).run()
+    (ax,) = r.plot_p().get_axes()
+    leg = ax.get_legend()
+    entries = dict(zip([t.get_text() for t in leg.get_texts()], leg.legend_handles,
+                       strict=True))
+    drawn = {ln.get_color() for ln in ax.lines}
+    for j in range(3):
+        assert entries[f"line {j + 1}"].get_color() in drawn  # each colour is a drawn line's
+    assert {"current lines", "desired lines"} <= set(entries) or "final lines" in entries
+
+
+def test_a_run_without_history_has_nothing_to_plot():
+    r = IBVS(cam, record="none").run()
+    with pytest.raises(VsexpError, match="no recorded history"):
+        r.plot_p()
