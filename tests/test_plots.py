@@ -68,15 +68,85 @@ count = 24
 """
 
 
+DOMAIN = """
+name = "plots_domain"
+description = "Random starts, each run at two gains: the domain colours a start by its fraction."
+seed = 9
+
+[controller]
+type = "ibvs"
+niter = 40
+
+[sweep.grid]
+"controller.gain" = [0.02, 0.3]
+
+[sweep.random]
+count = 30
+"initial.pose" = { perturb = "SE3(0.2,0.2,-2)*SE3.Rz(0.3)", translation = 0.3, rotation = 0.3 }
+"""
+
+ZIPPED = """
+name = "plots_zip"
+description = "Two tasks by name; a law and its gain zipped into one axis; fixed length."
+seed = 10
+
+[controller]
+type = "ibvs"
+niter = 30
+eterm = 0.0
+
+[record]
+history = "full"
+
+[sweep.grid]
+"initial.pose" = ["SE3(0.3,0.2,-2.5)*SE3.Rz(0.4)", "SE3(0,0,-2)"]
+"noise.sigma" = [0.0, 1.0]
+
+[sweep.zip]
+"controller.jacobian" = ["current", "desired", "current"]
+"controller.gain" = [0.05, 0.05, 0.2]
+
+[report]
+auto = true
+
+[report.labels."initial.pose"]
+"SE3(0.3,0.2,-2.5)*SE3.Rz(0.4)" = "general motion"
+"SE3(0,0,-2)*SE3.Rz(0)" = "retreat"
+
+[[report.plot]]
+name = "steps"
+kind = "bars"
+x = "initial.pose"
+y = "final_err_px"
+hue = "controller.jacobian & controller.gain"
+"""
+
+PBVS_ONE = """
+name = "plots_pbvs"
+description = "One PBVS episode with its history."
+seed = 11
+
+[controller]
+type = "pbvs"
+
+[initial]
+pose = "SE3(0.3,0.2,-2.5)*SE3.Rz(0.4)"
+
+[record]
+history = "full"
+"""
+
+
 def _cli(*args: object):
     return CliRunner().invoke(main, [str(a) for a in args], catch_exceptions=False)
 
 
 @pytest.fixture(scope="module")
 def results(tmp_path_factory) -> Path:
-    """The grid, the random starts and the Chaumette study, run into one result database."""
+    """The grid, the random starts (alone and at two gains), a zipped sweep, one PBVS episode
+    and the Chaumette study, run into one result database."""
     root = tmp_path_factory.mktemp("plots")
-    for text in (GRID, RANDOM):
+    for text in (GRID, RANDOM, DOMAIN, ZIPPED, PBVS_ONE):
         name = text.split('"')[1]
         toml = root / f"{name}.toml"
         toml.write_text(text)
@@ -205,8 +275,9 @@ def test_random_starts_give_a_convergence_domain(results, tmp_path):
         ("initial.pose.roll (rad)", "initial.pose.pitch (rad)"),
         ("initial.pose.pitch (rad)", "initial.pose.yaw (rad)")]
     dots = sum(len(c.get_offsets()) for c in axes[0].collections)
-    assert dots == len(runs)
-    assert set(_legend_texts(fig)) == set(runs["status"])
+    assert dots == len(runs)  # each start run once: one dot each
+    bar = [a for a in fig.get_axes() if a.get_label() == "<colorbar>"]
+    assert [a.get_ylabel() for a in bar] == ["fraction converged per start"]
     # the parts come from the stored canonical pose strings
     from vsexp.config.poses import parse_pose, pose_to_xyzrpy
 
@@ -224,7 +295,8 @@ def test_report_table_of_the_chaumette_study(results, tmp_path):
              "--format", "svg")
     assert r.exit_code == 0, r.output
     listing = json.loads((tmp_path / "chaumette_rotation" / "figures.json").read_text())
-    assert [n for n, _ in listing] == ["outcome", "metrics", "heatmap", "paths_pi", "view3d_3pi4"]
+    assert [n for n, _ in listing] == ["outcome", "metrics", "min_depth", "heatmap", "paths_pi",
+                                       "view3d_3pi4"]
     assert (tmp_path / "chaumette_rotation" / "heatmap.svg").read_text().lstrip()\
         .startswith("<?xml")
     plots = _plots(results, "chaumette_rotation")
@@ -289,11 +361,11 @@ def test_report_table_is_stored_in_the_manifest(results):
     m = json.loads((results / "chaumette_rotation" / "manifest.json").read_text())
     stored = m["resolved"]["report"]
     assert stored["auto"] is False
-    assert stored["plot"][2] == {"kind": "heatmap", "x": ["initial.pose.yaw"],
+    assert stored["plot"][3] == {"kind": "heatmap", "x": ["initial.pose.yaw"],
                                  "y": ["controller.jacobian"], "z": ["converged", "retreat"],
                                  "title": "Converged fraction and retreat (m) over rotation "
                                           "and Jacobian", "name": "heatmap"}
-    assert plotspec.from_resolved(m["resolved"]).plots[2].z == ("converged", "retreat")
+    assert plotspec.from_resolved(m["resolved"]).plots[3].z == ("converged", "retreat")
 
 
 # --- vsexp plot ----------------------------------------------------------------------------------
@@ -374,7 +446,7 @@ def test_report_episode_draws_the_chapters_panels(results, tmp_path):
     labels = [ax.get_ylabel() for ax in fig.get_axes()]
     assert labels == ["v (pixels)", "velocity (m/step, rad/step)", "position (m)",
                       "orientation (rad)", "Jacobian condition number", "y (m)",
-                      "feature error norm (law units)"]
+                      "error norm (px)"]
     assert any(ax.name == "3d" for ax in fig.get_axes())
     tr = exp.trace(ep)
     vel_ax = fig.get_axes()[1]
@@ -420,7 +492,7 @@ def test_page_has_a_section_per_experiment_in_order(results, tmp_path):
     assert at["ch15_pbvs"] < at["chaumette_rotation"] < at["plots_grid"] < at["plots_random"]
     assert html.index('id="part-exercises"') < at["chaumette_rotation"]
     assert html.index('id="part-own"') < at["plots_grid"]
-    grid = html[at["plots_grid"]:at["plots_random"]]
+    grid = html[at["plots_grid"]:html.index('<h2 id="', at["plots_grid"] + 1)]
     assert "Gain (in unsorted order)" in grid and "<h3>Expectations</h3>" in grid
     assert grid.count("data:image/png;base64,") == 4
     assert grid.count('<div class="tbl"><table>') == 1
@@ -469,7 +541,7 @@ def test_loading_an_experiment_with_a_report_table_imports_no_matplotlib():
 
     code = ("import sys; from vsexp.config.spec import load_experiment; "
             f"e = load_experiment({str(CHAUMETTE)!r}); "
-            "assert len(e.report.plots) == 5; print('matplotlib' in sys.modules)")
+            "assert len(e.report.plots) == 6; print('matplotlib' in sys.modules)")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           check=True)
     assert done.stdout.strip() == "False"
@@ -560,6 +632,193 @@ def test_axis_labels_carry_the_parameters_units():
     from vsexp.report.frame import label
 
     assert label("noise.sigma") == "noise.sigma (px)"  # "(px; for photometric features, ...)"
-    assert label("camera.f") == "camera.f (m)"
+    assert label("camera.f") == "camera.f (mm)"  # stored in metres, drawn in millimetres
     assert label("initial.pose.yaw") == "initial.pose.yaw (rad)"
     assert label("controller.gain") == "controller.gain"  # no unit
+
+
+# --- what every figure says about its runs (issues 20 and 21) ------------------------------------
+
+def _overlap(a, b) -> bool:
+    return a.x0 < b.x1 and b.x0 < a.x1 and a.y0 < b.y1 and b.y0 < a.y1
+
+
+def test_domain_colours_each_start_by_its_converged_fraction(results):
+    """Random starts each run at two gains: one dot per start, coloured by the fraction of its
+    two episodes that converged, on one 0-1 scale for every panel, not two dots on top of
+    each other whose last drawn hides the first."""
+    p, fig = _plots(results, "plots_domain")["domain_initial_pose"]
+    _, frame = _loaded(results, "plots_domain")
+    assert len(frame) == 60 and frame["status"].nunique() > 1
+    axes = _visible(fig)
+    assert len(axes) == len(p.panels()) == 4
+    for ax, (x, y) in zip(axes, p.panels(), strict=True):
+        (dots,) = ax.collections
+        assert len(dots.get_offsets()) == 30  # the starts, not the episodes
+        assert dots.get_clim() == (0.0, 1.0)
+        want = (frame.assign(c=frame["status"] == "converged")
+                .groupby([frame[x].round(12), frame[y].round(12)])["c"].mean())
+        got = dict(zip(map(tuple, np.round(dots.get_offsets(), 12)), dots.get_array(),
+                       strict=True))
+        assert got == pytest.approx({k: float(v) for k, v in want.items()})
+    bars = [a for a in fig.get_axes() if a.get_label() == "<colorbar>"]
+    assert len(bars) == 1 and bars[0].get_ylabel() == "fraction converged per start"
+    assert "a start's fraction is over every controller.gain" in fig._suptitle.get_text()
+
+
+def test_a_facet_or_hue_of_too_many_values_is_refused_in_one_line(results, tmp_path):
+    """`--facet initial.pose` over thousands of random poses took 4.4 GB and crashed; now any
+    facet over more than MAX_PANELS panels, and any hue over MAX_HUE_VALUES colours, is one
+    line, exit 2, before drawing, naming --where and binning."""
+    out = tmp_path / "f.png"
+    r = _cli("plot", "plots_domain", "--x", "controller.gain", "--y", "steps", "--facet",
+             "initial.pose", "--results", results, "--out", out)
+    assert r.exit_code == 2 and len(r.output.strip().splitlines()) == 1, r.output
+    assert ("--facet: 'initial.pose' has 30 values, 30 panels; expected at most "
+            f"{plots.MAX_PANELS}: choose some with --where") in r.output
+    assert "bin the column" in r.output and not out.exists()
+    r = _cli("plot", "plots_domain", "--x", "controller.gain", "--y", "steps", "--kind", "bars",
+             "--hue", "initial.pose", "--results", results, "--out", out)
+    assert r.exit_code == 2 and len(r.output.strip().splitlines()) == 1, r.output
+    assert f"--hue: 'initial.pose' has 30 values; expected at most {plots.MAX_HUE_VALUES}" \
+        in r.output and not out.exists()
+    # many numbers as a scatter's hue are a colour scale, not colours: drawn
+    r = _cli("plot", "plots_domain", "--x", "initial.pose.x", "--y", "initial.pose.y", "--kind",
+             "scatter", "--hue", "initial.pose.yaw", "--results", results, "--out", out)
+    assert r.exit_code == 0 and out.exists(), r.output
+    exp, frame = _loaded(results, "plots_domain")
+    p = plotspec.parse_plot({"kind": "band", "x": "controller.gain", "y": "steps",
+                             "facet": "initial.pose"}, "report.plot[0]")
+    with pytest.raises(VsexpError, match=r"facet 'initial\.pose' has 30 values"):
+        draw_plot(p, frame, exp)
+
+
+def test_titles_name_the_filter_and_the_pooled_axes_and_clear_the_legend(results):
+    plotted = _plots(results, "plots_grid")
+    _, fig = plotted["status_by_controller_gain"]
+    assert "pooled over controller.jacobian" in fig._suptitle.get_text()
+    _, fig = plotted["heatmap_controller_gain_controller_jacobian"]
+    assert "pooled" not in fig._suptitle.get_text()  # both axes drawn; repeats are no axis
+    exp, frame = _loaded(results, "plots_grid")
+    where = "\"controller.gain\" > 0.05"
+    p = plotspec.parse_plot({"kind": "band", "x": "controller.gain", "y": "steps",
+                             "hue": "controller.jacobian", "where": where,
+                             "title": "A title long enough to run across the whole figure and "
+                                      "into a legend beside it, were it not wrapped"}, "plot")
+    fig = draw_plot(p, frame, exp)
+    title = fig._suptitle
+    assert f"(where {where})" in title.get_text() and "\n" in title.get_text()
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    box = title.get_window_extent(renderer)
+    assert box.x0 >= 0 and box.x1 <= fig.bbox.width
+    (legend,) = fig.legends
+    assert not _overlap(box, legend.get_window_extent(renderer))
+    for ax in _visible(fig):
+        assert not _overlap(box, ax.get_window_extent(renderer))
+
+
+def test_a_zip_group_is_one_axis_and_values_have_names(results):
+    plotted = _plots(results, "plots_zip")
+    group = "controller.jacobian & controller.gain"
+    assert "status_by_controller_jacobian___controller_gain" in plotted
+    for p, _ in plotted.values():  # no partner of the zip is drawn as an axis of its own
+        assert not {"controller.jacobian", "controller.gain"} & {*p.x, *p.y, p.hue, p.facet}
+    p, fig = plotted["steps"]
+    (ax,) = _visible(fig)
+    # [report.labels]: the tasks by name, the second matched though spelt differently
+    assert [t.get_text() for t in ax.get_xticklabels()] == ["general motion", "retreat"]
+    assert _legend_texts(fig) == ["current, 0.05", "desired, 0.05", "current, 0.2"]
+    assert fig.legends[0].get_title().get_text() == group
+    assert "pooled over noise.sigma" in fig._suptitle.get_text()
+    # fixed-length runs (eterm = 0) never converge: no "not all converged" marker
+    p, fig = plotted["metrics_by_noise_sigma"]
+    assert p.hue == "initial.pose" and p.facet == group
+    assert plots.UNCONVERGED not in _legend_texts(fig)
+    assert len(_visible(fig)) == 3 * len(p.y)  # one row of panels per zipped pair
+
+
+def test_facets_share_one_colour_scale(results):
+    exp, frame = _loaded(results, "plots_zip")
+    p = plotspec.parse_plot({"kind": "heatmap", "x": "noise.sigma", "y": "initial.pose",
+                             "z": "final_err_px", "facet": "controller.jacobian & "
+                             "controller.gain"}, "plot")
+    fig = draw_plot(p, frame, exp)
+    images = [ax.images[0] for ax in _visible(fig)]
+    assert len(images) == 3
+    cells = np.concatenate([np.asarray(im.get_array()).ravel() for im in images])
+    assert {im.get_clim() for im in images} == {(cells.min(), cells.max())}
+    p = plotspec.parse_plot({"kind": "scatter", "x": "initial.pose.x", "y": "initial.pose.y",
+                             "hue": "initial.pose.yaw", "facet": "controller.gain"}, "plot")
+    exp, frame = _loaded(results, "plots_domain")
+    fig = draw_plot(p, frame, exp)
+    clims = {ax.collections[0].get_clim() for ax in _visible(fig)}
+    yaw = frame["initial.pose.yaw"]
+    assert clims == {(yaw.min(), yaw.max())}
+    assert len([a for a in fig.get_axes() if a.get_label() == "<colorbar>"]) == 1
+
+
+def test_pbvs_episode_panels_leave_out_the_condition_number(results):
+    exp, _ = _loaded(results, "plots_pbvs")
+    fig = episode_figure(exp, exp.only_episode())
+    labels = [ax.get_ylabel() for ax in fig.get_axes()]
+    assert "Jacobian condition number" not in labels
+    assert "error norm (twist of the remaining motion, m and rad)" in labels
+    titles = [s._suptitle.get_text() for s in fig.subfigs if s._suptitle]
+    assert titles == ["image-plane feature paths", "camera velocity", "camera pose",
+                      "camera path in 3-D", "error norm"]
+    fig.canvas.draw()  # no axes, labels included, runs into another's
+    renderer = fig.canvas.get_renderer()
+    boxes = [ax.get_tightbbox(renderer) for ax in fig.get_axes()]
+    for i, a in enumerate(boxes):
+        for b in boxes[i + 1:]:
+            assert not _overlap(a, b)
+
+
+def test_image_panels_colour_each_star_like_its_point(results):
+    exp, frame = _loaded(results, "plots_grid")
+    p = plotspec.parse_plot({"kind": "paths", "where": "episode_index = 0"}, "plot")
+    fig = draw_plot(p, frame, exp)
+    (ax,) = fig.get_axes()  # one episode: one panel
+    pstar = exp.pstar(frame["episode_id"].iloc[0])
+    paths = [ln for ln in ax.lines if ln.get_linestyle() == "-" and len(ln.get_xdata()) > 1]
+    stars = [ln for ln in ax.lines if ln.get_marker() == "*" and len(ln.get_xdata())]
+    assert [s.get_markeredgecolor() for s in stars] == [ln.get_color() for ln in paths]
+    (outline,) = [ln for ln in ax.lines if ln.get_label() == "desired, in point order"]
+    np.testing.assert_allclose(np.c_[outline.get_xdata(), outline.get_ydata()],
+                               pstar[[0, 1, 2, 3, 0]])  # in point order: a swap crosses
+    zoomed = draw_plot(plotspec.parse_plot({"kind": "paths", "where": "episode_index = 0",
+                                            "zoom": True}, "plot"), frame, exp)
+    (zax,) = zoomed.get_axes()
+    final = np.array([[ln.get_xdata()[-1], ln.get_ydata()[-1]] for ln in paths])
+    pts = np.vstack([final, pstar])
+    lo, hi = sorted(zax.get_xlim())
+    assert lo <= pts[:, 0].min() and pts[:, 0].max() <= hi and hi - lo < 1024
+
+
+def test_episode_panels_of_a_singular_law_say_why_they_are_empty_and_share_axes(results):
+    _, fig = _plots(results, "chaumette_rotation")["paths_pi"]
+    axes = [sub.get_axes()[0] for sub in fig.subfigs]
+    assert len({ax.get_xlim() for ax in axes}) == 1 and len({ax.get_ylim() for ax in axes}) == 1
+    runs = _loaded(results, "chaumette_rotation")[1]
+    pi = runs[runs["initial.pose.yaw"] > 3.1].sort_values("controller.jacobian")
+    for ax, (_, run) in zip(axes, pi.iterrows(), strict=True):
+        notes = [t.get_text() for t in ax.texts if "singular" in t.get_text()]
+        assert bool(notes) == (run["status"] == "singular" and run["steps"] == 0)
+    assert any(t.get_text().startswith("singular at the start") for ax in axes for t in ax.texts)
+    _, fig = _plots(results, "chaumette_rotation")["min_depth"]
+    (ax,) = _visible(fig)
+    assert ax.get_ylabel().startswith("smallest point depth (m)")
+    desired = next(ln for ln in ax.lines if ln.get_label() == "desired")
+    assert desired.get_ydata()[-1] < 0 < desired.get_ydata()[0]  # the dive through the target
+
+
+def test_focal_lengths_are_drawn_in_millimetres():
+    import pandas as pd
+
+    from vsexp.report.frame import in_mm, label
+
+    assert label("camera.f") == "camera.f (mm)" and label("model.f") == "model.f (mm)"
+    frame = pd.DataFrame({"model.f": [0.0064, 0.008], "steps": [1, 2]})
+    assert in_mm(frame)["model.f"].tolist() == pytest.approx([6.4, 8.0])
+    assert frame["model.f"].tolist() == [0.0064, 0.008]  # the stored frame is left as it is

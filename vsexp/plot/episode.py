@@ -18,7 +18,7 @@ from vsexp.plot import draw
 PANELS = ("paths", "velocity", "pose", "condition", "view3d", "error")
 TITLES = {"paths": "image-plane feature paths", "velocity": "camera velocity",
           "pose": "camera pose", "condition": "Jacobian condition number",
-          "view3d": "camera path in 3-D", "error": "feature error norm"}
+          "view3d": "camera path in 3-D", "error": "error norm"}
 ERROR_UNITS = {  # the unit of each law's error norm, the quantity eterm is compared with
     "ibvs": "px",
     "ibvs_normalized": "normalised image coordinates",
