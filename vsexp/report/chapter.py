@@ -84,8 +84,8 @@ def fig15_4(pbvs: Experiment) -> Figure:
     tr = pbvs.trace(ep)
     k = _snap(tr)
     _, xyz, rpy = pbvs.pose_series(ep, tr)
-    fig = draw.new_figure(2 * PANEL_W + 1.6, PANEL_H + 1.2)
-    grid = fig.add_gridspec(1, 2, width_ratios=(1.45, 1))  # the 3-D view larger
+    fig = draw.new_figure(2 * PANEL_W + 2.2, 1.45 * PANEL_H + 0.8)
+    grid = fig.add_gridspec(1, 2, width_ratios=(1.8, 1))  # the 3-D view larger
     ax3 = fig.add_subplot(grid[0], projection="3d")
     # xyz[k] is the pose at time k (index 0 is the initial pose): where step k's image is taken.
     draw.world_view(ax3, pbvs.target_points(ep), xyz, rpy, min(k, len(xyz) - 1),
@@ -316,8 +316,8 @@ def fig15_15(ell: Experiment) -> Figure:
     k = _snap(tr)
     w, h = ell.image_size(ep)
     pstar = ell.pstar(ep)
-    fig = draw.new_figure(2 * PANEL_W + 1.6, PANEL_H + 1.2)
-    grid = fig.add_gridspec(1, 2, width_ratios=(1, 1.45))  # the 3-D view larger
+    fig = draw.new_figure(2 * PANEL_W + 2.2, 1.45 * PANEL_H + 0.8)
+    grid = fig.add_gridspec(1, 2, width_ratios=(1, 1.8))  # the 3-D view larger
     ax = fig.add_subplot(grid[0])
     draw.image_plane(ax, w, h, f"image plane at step {k}")
     draw.polygon(ax, tr.uv[0], "0.7", label="initial points", lw=1.0)
