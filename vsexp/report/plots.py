@@ -288,22 +288,25 @@ def size_problem(plot: Plot, frame: pd.DataFrame, where: str = "where") -> tuple
     colours, else None: counted from the column's distinct values, before anything is drawn
     (3,000 facets of a random pose would take gigabytes). `where`: how the advice names the
     filter (the command's --where)."""
-    advice = (f"choose some with {where} (\"{{c}}\" IN (...)), or bin the column: plot a "
-              "number (a pose part such as initial.pose.x, a metric) on an axis or, in a "
-              "scatter, on its colour scale")
+    def advice(c: str) -> str:
+        what = "it" if is_numeric(frame, c) else "a number (a pose part such as " \
+            "initial.pose.x, a metric)"
+        return (f"choose some with {where} (\"{c}\" IN (...)), or bin the column: draw {what} "
+                "on an axis or a scatter's colour scale, not a panel or colour per value")
+
     if plot.facet and plot.kind not in EPISODE_KINDS:
         n = frame[plot.facet].nunique(dropna=False)
         per = len(plot.panels()) * (len(plot.z) if plot.kind == "heatmap" else 1)
         if n * per > MAX_PANELS:
             return "facet", (f"{plot.facet!r} has {n} values, {n * per} panels; expected at "
-                             f"most {MAX_PANELS}: " + advice.format(c=plot.facet))
+                             f"most {MAX_PANELS}: " + advice(plot.facet))
     hue = plot.hue
     if hue and hue != "status" and hue not in STATUSES and hue in frame:
         n = frame[hue].nunique(dropna=False)
         scaled = plot.kind == "scatter" and is_numeric(frame, hue)
         if n > MAX_HUE_VALUES and not scaled:
             return "hue", (f"{hue!r} has {n} values; expected at most {MAX_HUE_VALUES} "
-                           "colours: " + advice.format(c=hue))
+                           "colours: " + advice(hue))
     return None
 
 
