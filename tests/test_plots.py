@@ -822,3 +822,14 @@ def test_focal_lengths_are_drawn_in_millimetres():
     frame = pd.DataFrame({"model.f": [0.0064, 0.008], "steps": [1, 2]})
     assert in_mm(frame)["model.f"].tolist() == pytest.approx([6.4, 8.0])
     assert frame["model.f"].tolist() == [0.0064, 0.008]  # the stored frame is left as it is
+
+
+def test_facets_share_their_axes(results):
+    exp, frame = _loaded(results, "plots_zip")
+    p = plotspec.parse_plot({"kind": "line", "x": "noise.sigma", "y": "final_err_px",
+                             "facet": "controller.jacobian & controller.gain"}, "plot")
+    axes = _visible(draw_plot(p, frame, exp))
+    assert len(axes) == 3
+    assert len({ax.get_ylim() for ax in axes}) == 1 and len({ax.get_xlim() for ax in axes}) == 1
+    tops = [max(ln.get_ydata().max() for ln in ax.lines) for ax in axes]
+    assert all(t <= axes[0].get_ylim()[1] for t in tops)

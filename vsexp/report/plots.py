@@ -463,6 +463,10 @@ def draw_plot(plot: Plot, frame: pd.DataFrame, exp: Experiment | None = None) ->
             colour_scale = scatter(ax, part, frame, x, y, plot.hue, scales[None]) or colour_scale
         if f is not None:
             ax.set_title(f"{plot.facet} = {text(f)}")
+    if plot.facet and plot.kind != "heatmap":  # facets compare on the same axes
+        for pair in plot.panels():
+            share_limits([[ax] for ax, (x, y, _, _) in zip(axes, panels, strict=False)
+                          if (x, y) == pair])
     if colour_scale is not None:  # one scale for every panel, beside them all
         used = axes[: len(panels)]
         fig.colorbar(colour_scale, ax=list(used),
@@ -552,7 +556,7 @@ def episode_figure(exp: Experiment, ep: EpisodeId) -> Figure:
     view = episode_view(exp, ep)
     kinds = episode.panels_of(view)
     rows = math.ceil(len(kinds) / 3)
-    fig = draw.new_figure(3 * PANEL_W + 0.3, rows * PANEL_H * 1.45 + 0.5)
+    fig = draw.new_figure(3 * PANEL_W + 0.3, rows * PANEL_H * 1.5 + 0.8)
     subs = fig.subfigures(rows, 3, wspace=0.04, hspace=0.04).ravel()
     for sub, kind in zip(subs, kinds, strict=False):
         episode.panel(sub, kind, view)
