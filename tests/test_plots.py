@@ -833,3 +833,29 @@ def test_facets_share_their_axes(results):
     assert len({ax.get_ylim() for ax in axes}) == 1 and len({ax.get_xlim() for ax in axes}) == 1
     tops = [max(ln.get_ydata().max() for ln in ax.lines) for ax in axes]
     assert all(t <= axes[0].get_ylim()[1] for t in tops)
+
+
+def test_an_infinite_value_off_a_number_axis_is_named_in_the_title(tmp_path):
+    import pandas as pd
+
+    frame = pd.DataFrame({"controller.vmax": [0.1, 0.1, np.inf, np.inf],
+                          "steps": [30, 32, 12, 14], "status": ["converged"] * 4,
+                          "episode_id": list("abcd")})
+    p = plotspec.parse_plot({"kind": "band", "x": "controller.vmax", "y": "steps"}, "plot")
+    fig = draw_plot(p, frame)
+    title = " ".join(fig._suptitle.get_text().split())  # wrapped to the figure's width
+    assert "controller.vmax = inf (2 episodes) lies off this axis" in title
+    p = plotspec.parse_plot({"kind": "bars", "x": "controller.vmax", "y": "steps"}, "plot")
+    assert "off this axis" not in draw_plot(p, frame)._suptitle.get_text()  # a category
+
+
+def test_every_episode_panel_keeps_its_labels_to_itself(results):
+    exp, frame = _loaded(results, "plots_grid")
+    fig = episode_figure(exp, frame["episode_id"].iloc[0])
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    boxes = [ax.get_tightbbox(renderer) for ax in fig.get_axes()]
+    assert len(boxes) == 7  # six panels, the pose panel two axes
+    for i, a in enumerate(boxes):
+        for b in boxes[i + 1:]:
+            assert not _overlap(a, b)

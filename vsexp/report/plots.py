@@ -395,6 +395,11 @@ def full_title(plot: Plot, df: pd.DataFrame, exp: Experiment | None) -> str:
     notes = []
     if plot.where:
         notes.append(f"where {' '.join(plot.where.split())}")
+    if plot.kind in ("line", "band", "scatter"):  # a number axis cannot place an infinity
+        for x in dict.fromkeys((*plot.x, *plot.y)):
+            if x in df and is_numeric(df, x) and np.isinf(df[x].to_numpy(dtype=float)).any():
+                n = int(np.isinf(df[x].to_numpy(dtype=float)).sum())
+                notes.append(f"{x} = inf ({n} episodes) lies off this axis")
     over = pooled(plot, df, exp)
     if over and plot.kind == "scatter" and plot.hue in STATUSES and plot.hue != "status":
         notes.append(f"a start's fraction is over every {', '.join(over)}")
