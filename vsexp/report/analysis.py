@@ -4,7 +4,6 @@ whose sentences the analysis makes from the stored table (every number from the 
 from __future__ import annotations
 
 import html
-import json
 from pathlib import Path
 
 import matplotlib as mpl
@@ -12,7 +11,9 @@ import pandas as pd
 
 from vsexp.config.study import stored_settings
 from vsexp.plot import draw
+from vsexp.report.blocks import folded_table
 from vsexp.report.data import Experiment
+from vsexp.report.files import save, write_listing
 
 KEYS = ["episode_index", "episode_id"]  # the store's row keys, not the analysis's columns
 
@@ -24,22 +25,17 @@ def table(exp: Experiment) -> pd.DataFrame:
 
 def render(exp: Experiment, folder: Path, fmt: str) -> list[Path]:
     """Draw the analysis's figure into `folder` (`<analysis>.<fmt>`) and list it for the page."""
-    from vsexp.report.render import LISTING, save
-    from vsexp.store.store import write_bytes_atomic
-
     analysis, settings = stored_settings(exp.manifest)
     with mpl.rc_context(draw.STYLE):
         fig = analysis.figure(table(exp), settings)
         title = fig._suptitle.get_text() if fig._suptitle is not None else analysis.name
         path = save(fig, Path(folder) / f"{analysis.name}.{fmt}", fmt)
-    write_bytes_atomic(Path(folder) / LISTING, json.dumps([[analysis.name, title]]).encode())
+    write_listing(Path(folder), [[analysis.name, title]])
     return [path]
 
 
 def section_html(manifest: dict, runs: pd.DataFrame) -> str:
     """The answer in sentences from the stored numbers, and the table's summary."""
-    from vsexp.report.page import table_html
-
     analysis, settings = stored_settings(manifest)
     data = runs.drop(columns=[k for k in KEYS if k in runs.columns])
     if data.empty:
@@ -50,4 +46,4 @@ def section_html(manifest: dict, runs: pd.DataFrame) -> str:
             f"({len(data)} configurations, no servo episodes): "
             f"{html.escape(' '.join(analysis.doc.split()))}</p>"
             f'<h3>What the table shows</h3><ul class="answer">{said}</ul>'
-            "<h3>Summary</h3>" + table_html(summary, left=(str(summary.columns[0]),)))
+            "<h3>Summary</h3>" + folded_table(summary, left=(str(summary.columns[0]),)))

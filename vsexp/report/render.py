@@ -8,8 +8,6 @@ chosen from its sweep's shape) to `out/<experiment>/<plot>.<fmt>`.
 
 from __future__ import annotations
 
-import json
-import os
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -17,10 +15,12 @@ import matplotlib as mpl
 
 from vsexp.common.errors import VsexpError
 from vsexp.plot import draw
-from vsexp.report import chapter, data  # noqa: F401  (chapter registers its figures)
+from vsexp.report import analysis, chapter, data  # noqa: F401  (chapter registers its figures)
+from vsexp.report.files import FORMATS, LISTING, read_listing, save, write_listing
 from vsexp.report.registry import REGISTRY
 
-FORMATS = ("png", "svg", "pdf")
+__all__ = ["FORMATS", "LISTING", "Rendered", "read_listing", "render", "render_experiment",
+           "save", "split_names", "unstored_figures"]
 
 
 @dataclass
@@ -71,18 +71,16 @@ def render(names: list[str], out: Path, fmt: str = "png",
     return done
 
 
-def save(fig, path: Path, fmt: str) -> Path:
-    """Write a figure atomically (a reader never sees half a file) and return its path."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    fig.savefig(tmp, format=fmt, metadata=_metadata(fmt))
-    os.replace(tmp, path)
-    return path
-
-
 def chapter_experiments() -> set[str]:
     """The experiments the chapter's registered figures are drawn from."""
     return {n for spec in REGISTRY.values() for n in spec.needs}
+
+
+def unstored_figures(figures: list[str], results: Path) -> list[str]:
+    """The chapter figures some of whose experiments have no folder under `results` at all (not
+    run there; an incomplete or broken one is an error `render` reports)."""
+    return [f for f in figures
+            if any(not (Path(results) / n).is_dir() for n in REGISTRY[f].needs)]
 
 
 def check_format(fmt: str) -> None:
@@ -128,8 +126,6 @@ def render_experiment(name: str, out: Path, fmt: str = "png", results: Path = Pa
     if exp.manifest.get("analysis"):  # a camera-model analysis draws its own figure
         if episodes or where:
             raise VsexpError(f"{name} is an analysis table, with no episodes to draw")
-        from vsexp.report import analysis
-
         done.written += analysis.render(exp, folder, fmt)
         return done
     frame = plot_frame(exp.runs, exp.manifest)
@@ -151,7 +147,7 @@ def render_experiment(name: str, out: Path, fmt: str = "png", results: Path = Pa
     if not plots:
         done.notes.append(f"{name}: {NOTHING_TO_PLOT}")
     if (folder / LISTING).is_file():  # the plots drawn last time (episode figures stay)
-        for stem, _ in read_listing(folder):
+        for stem, _ in read_listing(folder):  # plain names inside the folder only
             for f in FORMATS:
                 (folder / f"{stem}.{f}").unlink(missing_ok=True)
     listing = []
@@ -163,24 +159,8 @@ def render_experiment(name: str, out: Path, fmt: str = "png", results: Path = Pa
             listing.append([p.name, p.title or pl.default_title(p)])
         except VsexpError as e:
             done.failed[f"{name}/{p.name}"] = str(e)
-    from vsexp.store.store import write_bytes_atomic
-
-    write_bytes_atomic(folder / LISTING, json.dumps(listing, indent=1).encode())
+    write_listing(folder, listing)
     return done
-
-
-LISTING = "figures.json"  # [[stem, title], ...] of the plots drawn into a folder, in order
-
-
-def read_listing(folder: Path) -> list[tuple[str, str]]:
-    """The (stem, title) pairs `render_experiment` wrote, else the folder's figures by name."""
-    try:
-        return [(str(a), str(b)) for a, b in json.loads((folder / LISTING).read_text())]
-    except (OSError, ValueError, TypeError):
-        if not folder.is_dir():
-            return []
-        return [(p.stem, p.stem) for p in sorted(folder.iterdir())
-                if p.suffix.lstrip(".") in FORMATS]
 
 
 def split_names(requested: list[str], all_: bool, results: Path) -> tuple[list[str], list[str]]:
@@ -210,12 +190,3 @@ def split_names(requested: list[str], all_: bool, results: Path) -> tuple[list[s
                 raise VsexpError(f"{raw!r} is neither a figure (see --list) nor an experiment "
                                  f"stored in {results}/{suggest(raw, stored)}") from None
     return figs, exps
-
-
-def _metadata(fmt: str) -> dict | None:
-    """File metadata without dates, so the same results give byte-identical figures."""
-    if fmt == "png":
-        return {"Software": None}
-    if fmt == "svg":
-        return {"Date": None}
-    return {"CreationDate": None}

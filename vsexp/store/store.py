@@ -85,6 +85,7 @@ TRACE_SCALARS = ("enorm", "jcond", "vx", "vy", "vz", "wx", "wy", "wz",
 TRACE_LISTS = ("u", "v", "z_true", "z_est", "s")
 
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
+RESERVED = frozenset({"figures", "plots", "index.html"})  # what `report` and `plot` write there
 CHUNK_ID = re.compile(r"^[0-9]+-[0-9]+$")
 """How the runner names chunks (`<group>-<chunk>`); parts are `<chunk id>.parquet`."""
 _PART_FILE = re.compile(r"^[0-9]+-[0-9]+\.parquet$")
@@ -316,6 +317,9 @@ def experiment_dir(results: str | Path, name: str) -> Path:
     component."""
     if not isinstance(name, str) or not _NAME.match(name) or name in (".", ".."):
         raise VsexpError(f"invalid experiment name {name!r}: use letters, digits, '_', '-' and '.'")
+    if name.lower() in RESERVED:
+        raise VsexpError(f"invalid experiment name {name!r}: {', '.join(sorted(RESERVED))} are "
+                         "reserved for the page and the figures beside the experiments")
     return Path(results) / name
 
 
