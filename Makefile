@@ -53,11 +53,15 @@ bench: $(STAMP)
 	done; \
 	exit $$status
 
-# Run every experiment of folder $(1), resuming what is stored, then rebuild the report; the page
-# is built even if one experiment fails, and the exit code then says so. $(2) names the page.
+# Run every experiment of the folders $(1), in order, resuming what is stored, then rebuild the
+# report; the page is built even if one experiment fails. The exit code is non-zero if a run
+# failed or any expectation on the page (every stored experiment's, re-checked) fails: the page
+# says at the top how many hold. $(2) names the page.
+CHAPTER ?= experiments/chapter
+EXERCISES ?= experiments/exercises
 define run_folder
 	@status=0; \
-	for f in $(1)/*.toml; do \
+	for f in $(addsuffix /*.toml,$(1)); do \
 		$(BIN)/vsexp run "$$f" --results $(RESULTS) --workers 2 --quiet || { echo "FAILED: $$f"; status=1; }; \
 	done; \
 	$(BIN)/vsexp report --all --results $(RESULTS) || status=1; \
@@ -67,12 +71,12 @@ endef
 
 ## figures: run every chapter experiment and rebuild the report
 figures: $(STAMP)
-	$(call run_folder,experiments/chapter,The chapter's figures)
+	$(call run_folder,$(CHAPTER),The chapter's figures)
 
 ## studies: the chapter's experiments first (they share the page, which needs them), then every
-## exercise study, and rebuild the report
-studies: figures
-	$(call run_folder,experiments/exercises,The studies)
+## exercise study, and rebuild the report once
+studies: $(STAMP)
+	$(call run_folder,$(CHAPTER) $(EXERCISES),The studies)
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache

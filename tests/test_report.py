@@ -501,10 +501,12 @@ def test_report_all_writes_every_figure_and_the_page(results, tmp_path):
     assert f"wrote {results / 'index.html'}" in r.output
     for n in NEEDED:
         assert f'<h2 id="{n}">' in index
-    assert index.count("data:image/png;base64,") == len(names())
+    srcs = re.findall(r'<img [^>]*src="([^"]+)"', index)  # files beside the page, relative
+    assert len(srcs) == len(names()) and "data:" not in index
+    assert all((results / s).resolve() == (out / Path(s).name).resolve() for s in srcs)
     assert "FAILED" not in index and "Could not check" not in index
     assert "expectations hold" in index and "Experiment file" in index
-    assert "<h2>Figures</h2>" in index and "not drawn" not in index
+    assert "The chapter's 16 figures</summary>" in index and "not drawn" not in index
     assert not re.search(r"(src|href)=[\"']https?:", index)  # no network
 
 
@@ -541,12 +543,23 @@ def test_missing_results_name_a_file_that_exists_from_any_folder(tmp_path, monke
     monkeypatch.chdir(elsewhere)
     r = _cli("report", "15.13", "--results", str(tmp_path / "r"), "--out", str(tmp_path / "f"))
     assert r.exit_code == 2
-    suggested = re.search(r"`vsexp run (\S+)`", r.output).group(1)
+    suggested = re.search(r"`vsexp run (\S+) --results ", r.output).group(1)
     assert Path(suggested).is_absolute() and Path(suggested).is_file()
     assert Path(suggested) == CHAPTER / "ibvs_rotation.toml"
     monkeypatch.chdir(CHAPTER.parent)  # from experiments/: relative to it
     r = _cli("report", "15.13", "--results", str(tmp_path / "r"), "--out", str(tmp_path / "f"))
-    assert "`vsexp run chapter/ibvs_rotation.toml`" in r.output
+    assert f"`vsexp run chapter/ibvs_rotation.toml --results {tmp_path / 'r'}`" in r.output
+
+
+def test_a_suggested_run_keeps_the_results_folder(tmp_path, monkeypatch):
+    """`vsexp report 15.10 --results X` without the chapter experiment: the command it suggests
+    stores into X (a bare `vsexp run FILE` would store into ./results, and the report would
+    still not find it); the default folder is not spelt out."""
+    r = _cli("report", "15.10", "--results", str(tmp_path / "X"))
+    assert r.exit_code == 2
+    assert re.search(rf"`vsexp run \S+ibvs_depth.toml --results {tmp_path / 'X'}`", r.output)
+    monkeypatch.chdir(tmp_path)  # the default folder, ./results, holds nothing here
+    assert re.search(r"`vsexp run \S+ibvs_depth.toml`", _cli("report", "15.10").output)
 
 
 def test_incomplete_results_name_a_file_that_exists_from_here(results, tmp_path, monkeypatch):
@@ -562,7 +575,7 @@ def test_incomplete_results_name_a_file_that_exists_from_here(results, tmp_path,
     monkeypatch.chdir(tmp_path)
     r = _cli("report", "fig15_8", "--results", str(copy), "--out", str(tmp_path / "f"))
     assert r.exit_code == 2
-    suggested = re.search(r"rerun `vsexp run (\S+)`", r.output).group(1)
+    suggested = re.search(r"rerun `vsexp run (\S+) --results ", r.output).group(1)
     assert Path(suggested) == CHAPTER / "ibvs.toml"
 
 
@@ -612,7 +625,9 @@ def test_report_needs_a_name_or_all(tmp_path):
 
 def test_page_marks_missing_experiments(tmp_path):
     html = page.build(tmp_path, tmp_path / "figures")
-    assert "Not run yet: <code>vsexp run experiments/chapter/pbvs.toml</code>" in html
+    assert "10 of the chapter's 10 experiments are not stored here" in html
+    assert f"<code>vsexp run experiments/chapter/pbvs.toml --results {tmp_path}</code>" in html
+    assert "<h2 " not in html  # one line, not a section per missing experiment
 
 
 DEPTH_SWEEP = """

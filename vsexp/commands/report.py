@@ -19,6 +19,7 @@ Examples:
   vsexp report 15.5 fig15_8          two figures
   vsexp report 15.7 --format svg     all six panels of Fig. 15.7 as SVG
   vsexp report my_sweep              the figures of any stored experiment
+  vsexp report my_a my_b --index     their figures, and a page that starts with them
   vsexp report my_sweep --episode "controller.gain=0.1,rep=0"
   vsexp report my_sweep --where "status = 'max_iter'"   the chapter's panels per episode
 """
@@ -45,10 +46,20 @@ def report(names: tuple[str, ...], all_: bool, fmt: str, out: Path | None, resul
     name for its figures: its [report] table, else chosen from its sweep) from stored results.
 
     Figures are drawn only from what `vsexp run` stored; a figure whose experiment is missing
-    or incomplete is reported with the command that produces it, and the exit code is 2.
+    or incomplete is reported with the command that produces it, and the exit code is 2
+    (with --all, chapter figures whose experiments are not stored at all are skipped, with a
+    note). Writing the page re-checks every stored experiment's expectations: the page and the
+    terminal say how many hold, and the exit code is 1 if any fails. The page starts with the
+    experiments named here.
     """
     from vsexp.report import page, registry
-    from vsexp.report.render import Rendered, render, render_experiment, split_names
+    from vsexp.report.render import (
+        Rendered,
+        render,
+        render_experiment,
+        split_names,
+        unstored_figures,
+    )
 
     if list_:
         for n in registry.names():
@@ -63,7 +74,12 @@ def report(names: tuple[str, ...], all_: bool, fmt: str, out: Path | None, resul
     else:
         chosen, experiments = split_names(list(names), all_, results)
     out = out if out is not None else results / "figures"
+    skipped = unstored_figures(chosen, results) if all_ else []
+    chosen = [f for f in chosen if f not in skipped]
     done = render(chosen, out, fmt, results) if chosen else Rendered()
+    if skipped:
+        done.notes.append(f"{len(skipped)} chapter figures not drawn: their experiments are not "
+                          f"stored in {results}/ (`make figures` runs them)")
     for name in experiments:
         try:
             one = render_experiment(name, out, fmt, results, episodes, where)
@@ -78,8 +94,12 @@ def report(names: tuple[str, ...], all_: bool, fmt: str, out: Path | None, resul
         click.echo(f"wrote {path}")
     for note in done.notes:
         click.echo(note)
+    built = None
     if index if index is not None else all_:
-        click.echo(f"wrote {page.write(results, out, fmt)}")
+        built = page.write(results, out, fmt, first=tuple(names))
+        click.echo(f"wrote {built.path}")
+        click.echo(f"{built.held} of {built.total} expectations on the page hold"
+                   + (f"; failed in {', '.join(built.failing)}" if built.failing else ""))
     if done.failed:
         by_reason: dict[str, list[str]] = {}
         for n, why in done.failed.items():
@@ -88,3 +108,5 @@ def report(names: tuple[str, ...], all_: bool, fmt: str, out: Path | None, resul
         total = len(done.written) + len(done.failed)
         raise VsexpError(f"{len(done.failed)} of {total} figures not drawn:\n"
                          + "\n".join(lines))
+    if built is not None and built.failing:
+        raise SystemExit(1)

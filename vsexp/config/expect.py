@@ -660,6 +660,13 @@ def _restrict(rows: _Rows, where: Sequence[tuple[str, tuple]]) -> _Rows:
     return rows.take(keep)
 
 
+def where_mask(where: Sequence[tuple[str, tuple]], runs: Any) -> np.ndarray:
+    """Boolean (rows,) of the runs an expectation's `where` keeps (all for an empty one)."""
+    keep = np.zeros(len(runs), dtype=bool)
+    keep[_restrict(_Rows(runs), where).index] = True
+    return keep
+
+
 def _threshold(above: float | None) -> str:
     """How a fraction's threshold shows in an outcome's name: 'fraction.pose_err_t>0.1'."""
     return "" if above is None else f">{above:g}"
@@ -786,33 +793,101 @@ def _bound_words(bound: str) -> str:
     return bound.replace(">= ", "≥ ").replace("<= ", "≤ ")
 
 
-def _sentence(group: Sequence[Outcome]) -> str:
-    """One expectation's outcomes (one per group, or one comparison) as one sentence."""
-    first = group[0]
+LISTED = 4
+"""Groups a sentence names one by one; over more it states the range and the exceptions, and the
+page folds the full list (`answers`)."""
+
+
+def _label(o: Outcome) -> str:
+    return o.group or o.where
+
+
+def _over(group: Sequence[Outcome], labels: Sequence[str], values: Sequence[float],
+          metric: str, of: str) -> str:
+    """Many groups' values in a phrase: one value in each, or the smallest and the largest with
+    where they are, and how many groups hold no episodes."""
+    shown = [(v, lab) for v, lab in zip(values, labels, strict=True) if not math.isnan(v)]
+    empty = len(values) - len(shown)
+    n = len(values)
+    if not shown:
+        return f"undefined (no episodes) in each of the {n} groups{of}"
+    texts = {_measured(v, metric) for v, _ in shown}
+    if len(texts) == 1:
+        text = f"{texts.pop()} in {'each' if not empty else len(shown)} of the {n} groups{of}"
+    else:
+        lo = min(shown, key=lambda t: t[0])
+        hi = max(shown, key=lambda t: t[0])
+        text = (f"from {_measured(lo[0], metric)} at {lo[1]} to {_measured(hi[0], metric)} at "
+                f"{hi[1]} over {n} groups{of}")
+    if empty:
+        text += f", undefined (no episodes) in {empty}"
+    return text
+
+
+def _verdict(labels: Sequence[str], ok: Sequence[bool]) -> str:
+    """'holds', 'holds in all 24', 'does not hold at a, b' or 'does not hold in 7 of 24 groups
+    (at a, b, c, d and 3 more)'."""
+    failed = [lab for lab, good in zip(labels, ok, strict=True) if not good]
+    n = len(labels)
+    if not failed:
+        return "holds" if n <= LISTED else f"holds in all {n}"
+    if n == 1:
+        return "does not hold"
+    if len(failed) <= LISTED:
+        return "does not hold at " + ", ".join(failed)
+    if len(failed) == n:
+        return f"does not hold in any of the {n} groups"
+    return (f"does not hold in {len(failed)} of {n} groups (at {', '.join(failed[:LISTED])} "
+            f"and {len(failed) - LISTED} more)")
+
+
+def _what(first: Outcome, grouped: bool) -> str:
     what = metric_words(first.metric or first.name, first.above)
     if first.status:
         what += f" over {first.status} episodes"
-    grouped = bool(first.group) or isinstance(first.value, tuple)
     if first.where and grouped and not set(first.where_keys) <= set(first.by):
         what += f" ({first.where})"  # the groups' labels do not already say it
+    return what
+
+
+def _finish(claim: str, text: str) -> str:
+    text = f"{claim}: {text}" if claim else text
+    return text[0].upper() + text[1:]
+
+
+def _sentence(group: Sequence[Outcome]) -> str:
+    """One expectation's outcomes (one per group, or one comparison) as one sentence; over more
+    than LISTED groups, the range of the values and the groups where it fails."""
+    first = group[0]
+    grouped = bool(first.group) or isinstance(first.value, tuple)
+    what = _what(first, grouped)
     if isinstance(first.value, tuple):
         parts = ", ".join(f"{_measured(v, first.metric)} at {label}"
                           for v, label in zip(first.value, first.labels, strict=True))
         expected = f"expected {first.bound} in that order"
+    elif len(group) > LISTED:
+        of = f" of {', '.join(first.by)}" if first.by else ""
+        parts = _over(group, [_label(o) for o in group], [float(o.value) for o in group],
+                      first.metric, of)
+        expected = f"expected {_bound_words(first.bound)} in each group"
     else:
-        parts = ", ".join(_measured(o.value, first.metric) + (f" at {o.group or o.where}" if
-                                                             o.group or o.where else "")
-                          for o in group)
+        parts = ", ".join(_measured(o.value, first.metric) + (f" at {_label(o)}" if _label(o)
+                                                             else "") for o in group)
         expected = f"expected {_bound_words(first.bound)}" + (" in each group"
                                                               if len(group) > 1 else "")
-    failed = [o.group for o in group if not o.ok]
-    verdict = "holds" if not failed else "does not hold"
-    if failed and len(group) > 1:
-        verdict += " at " + ", ".join(failed)
-    text = f"{what} {parts} ({expected}) — {verdict}."
-    if first.claim:
-        text = f"{first.claim}: {text}"
-    return text[0].upper() + text[1:]
+    verdict = _verdict([o.group for o in group], [o.ok for o in group])
+    return _finish(first.claim, f"{what} {parts} ({expected}) — {verdict}.")
+
+
+def _by_expectation(outcomes: Sequence[Outcome]) -> list[list[Outcome]]:
+    groups: list[list[Outcome]] = []
+    for o in outcomes:
+        if groups and groups[-1][0].expectation == o.expectation and \
+                groups[-1][0].name == o.name and not isinstance(o.value, tuple):
+            groups[-1].append(o)
+        else:
+            groups.append([o])
+    return groups
 
 
 def sentences(outcomes: Sequence[Outcome]) -> list[str]:
@@ -821,13 +896,63 @@ def sentences(outcomes: Sequence[Outcome]) -> list[str]:
     Each sentence is the expectation's claim (if it has one), the measured value in every group
     (or along a comparison's values), the bound, and "holds" or "does not hold" (naming the
     groups where it fails), e.g. "Current Jacobian fails at π: converged fraction 0.00 at
-    initial.pose.yaw=3.14 (expected ≤ 0.1) — holds." Every number comes from `outcomes`.
+    initial.pose.yaw=3.14 (expected ≤ 0.1) — holds." Over more than LISTED groups it states
+    the smallest and largest value, where, and the groups where it fails. Every number comes
+    from `outcomes`.
     """
-    groups: list[list[Outcome]] = []
-    for o in outcomes:
-        if groups and groups[-1][0].expectation == o.expectation and \
-                groups[-1][0].name == o.name and not isinstance(o.value, tuple):
-            groups[-1].append(o)
+    return [_sentence(g) for g in _by_expectation(outcomes)]
+
+
+@dataclass(frozen=True)
+class Answer:
+    """One point of a study's answer: a sentence that summarises, and the full list it
+    summarises (one line per group or per expectation; empty where the sentence says all)."""
+
+    sentence: str
+    details: tuple[str, ...]
+    outcomes: tuple[Outcome, ...]
+
+
+def _detail(o: Outcome) -> str:
+    return (f"{_measured(float(o.value), o.metric)} at {_label(o) or 'all episodes'} "
+            f"(expected {_bound_words(o.bound)}) — {'holds' if o.ok else 'does not hold'}")
+
+
+def answers(outcomes: Sequence[Outcome]) -> list[Answer]:
+    """The answer of a study as the page states it: consecutive expectations with one claim and
+    one metric (a bound per swept value, say) become one summarising sentence whose details are
+    their own sentences; an expectation over more than LISTED groups is summarised by
+    `sentences` and detailed group by group."""
+    runs: list[list[list[Outcome]]] = []
+    for g in _by_expectation(outcomes):
+        o = g[0]
+        prev = runs[-1][-1][0] if runs else None
+        if (prev is not None and o.claim and prev.claim == o.claim and prev.metric == o.metric
+                and prev.status == o.status and not isinstance(o.value, tuple)
+                and not isinstance(prev.value, tuple)):
+            runs[-1].append(g)
         else:
-            groups.append([o])
-    return [_sentence(g) for g in groups]
+            runs.append([g])
+    out = []
+    for run in runs:
+        flat = [o for g in run for o in g]
+        if len(run) == 1:
+            g = run[0]
+            details = tuple(_detail(o) for o in g) if len(g) > LISTED else ()
+            out.append(Answer(_sentence(g), details, tuple(g)))
+            continue
+        first = flat[0]
+        bounds = {o.bound for o in flat}
+        expected = (f"expected {_bound_words(first.bound)} in each" if len(bounds) == 1
+                    else "each within its own bound")
+        labels = [_label(o) for o in flat]
+        values = [float(o.value) for o in flat]
+        if len(flat) > LISTED:
+            parts = _over(flat, labels, values, first.metric, "")
+        else:
+            parts = ", ".join(f"{_measured(v, first.metric)} at {lab}"
+                              for v, lab in zip(values, labels, strict=True))
+        verdict = _verdict(labels, [o.ok for o in flat])
+        text = _finish(first.claim, f"{_what(first, False)} {parts} ({expected}) — {verdict}.")
+        out.append(Answer(text, tuple(_sentence(g) for g in run), tuple(flat)))
+    return out

@@ -249,20 +249,21 @@ def load(name: str, results: Path) -> Experiment:
     """
     from vsexp.store import store
 
+    also = results_option(results)
     st = store.Store(results, name)
     manifest = st.read_manifest()
     if manifest is None:
         file = experiment_file(name)
         if file is not None:
             raise VsexpError(f"no stored results for experiment {name!r} in {results}/: run "
-                             f"`vsexp run {file}` first")
+                             f"`vsexp run {file}{also}` first")
         from vsexp.config.keys import suggest
 
         stored = [n for n, _ in store.list_experiments(results)] if Path(results).is_dir() \
             else []
         raise VsexpError(f"no stored results for experiment {name!r} in {results}/"
                          f"{suggest(name, stored)}: run its experiment file with `vsexp run "
-                         "FILE.toml` first (`vsexp ls` lists what is stored)")
+                         f"FILE.toml{also}` first (`vsexp ls{also}` lists what is stored)")
     where = experiment_file(name, manifest.get("experiment_file")) or "its experiment file"
     states = chunk_states(manifest)
     bad = [s for s in states if s != "done"]
@@ -272,15 +273,22 @@ def load(name: str, results: Path) -> Experiment:
         why = f"; failed with: {'; '.join(errors)}" if errors else ""
         raise VsexpError(
             f"results for experiment {name!r} are incomplete ({len(bad)} of {len(states)} chunks "
-            f"not done{why}): rerun `vsexp run {where}` to finish them")
+            f"not done{why}): rerun `vsexp run {where}{also}` to finish them")
     if manifest.get("layout", {}).get("limit"):
         raise VsexpError(f"results for experiment {name!r} are a --limit subset: rerun "
-                         f"`vsexp run {where}` without --limit (add --force)")
+                         f"`vsexp run {where}{also}` without --limit (add --force)")
     runs, traces = store.load(name, results=results)
     if runs.empty or ("status" in runs.columns and (runs["status"] == "error").any()):
         raise VsexpError(f"experiment {name!r} has no episodes or episodes that failed with an "
                          f"error; rerun it with `vsexp run` to retry them")
     return Experiment(name, manifest, runs, traces)
+
+
+def results_option(results: Path) -> str:
+    """' --results X' for a command suggested to the user, '' for the default folder."""
+    import shlex
+
+    return "" if Path(results) == Path("results") else f" --results {shlex.quote(str(results))}"
 
 
 def experiment_file(name: str, recorded: str | None = None) -> str | None:

@@ -1,28 +1,35 @@
-"""`results/index.html`: one self-contained page over every stored experiment and its figures.
+"""`results/index.html`: one page over every stored experiment, its answer and its figures.
 
-Per experiment: its description, the experiment file as written, a summary table computed from
-the result database, its expectations re-checked against the stored runs, and the figures drawn
-from it, embedded as base64 so the page opens anywhere without a network or the folder beside it.
+At the top, how many of the page's expectations hold. Per experiment, answer first: its
+description (reflowed), its expectations re-checked against the stored runs as summarising
+sentences (`answer`), the summary table computed from the result database (long tables folded),
+the figures drawn from it and the experiment file as written. Figures are files beside the page,
+referenced relatively (so the page stays small and opens from disk with its folder), and only
+regular image files inside the figures folder are referenced (`files.image_file`).
 """
 
 from __future__ import annotations
 
-import base64
 import html
 import json
 import os
 import re
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from urllib.parse import quote
 
-import numpy as np
 import pandas as pd
 
 from vsexp.common.errors import VsexpError
 from vsexp.report import registry
-from vsexp.report.render import LISTING, NOTHING_TO_PLOT, chapter_experiments, read_listing
+from vsexp.report.answer import expectations, stored_expect
+from vsexp.report.blocks import folded_table, prose_html, table_html
+from vsexp.report.data import experiment_file, results_option
+from vsexp.report.files import LISTING, image_file, read_listing, write_bytes
+from vsexp.report.render import NOTHING_TO_PLOT, chapter_experiments
 
-MIME = {"png": "image/png", "svg": "image/svg+xml", "pdf": "application/pdf"}
+__all__ = ["Page", "build", "build_page", "part_of", "stored_expect", "summary", "table_html",
+           "write"]
 
 CSS = """
 body{font-family:system-ui,-apple-system,Segoe UI,Helvetica,Arial,sans-serif;margin:0 auto;
@@ -37,18 +44,11 @@ padding:.25em .55em;text-align:right} th{background:#f0f2f5} td.l,th.l{text-alig
 .missing{color:#8a5a00} figure{margin:1em 0} figure img{max-width:100%;border:1px solid #eee}
 figcaption{font-size:.88em;color:#444;margin-top:.3em} nav a{margin-right:.8em}
 details summary{cursor:pointer;color:#245;margin:.4em 0}
-.desc{white-space:pre-wrap}
+ul.answer>li{margin:.35em 0} p.note{margin:.2em 0 .2em 0;color:#444;font-size:.93em}
+p.desc{max-width:50em} p.tally{font-size:1.1em;padding:.4em .7em;background:#f6f8fa;
+border-left:4px solid #245}
 h1.part{font-size:1.45em;margin-top:2em;color:#245;border-bottom:3px solid #245}
 """
-
-
-def _fmt(x: Any) -> str:
-    """A table cell: numbers to 4 significant digits, NaN as a dash, text escaped."""
-    if isinstance(x, float | np.floating):
-        if not np.isfinite(x):
-            return "–" if np.isnan(x) else str(x)
-        return f"{x:.4g}"
-    return html.escape(str(x))
 
 
 def summary(runs: pd.DataFrame, swept: list[str]) -> pd.DataFrame:
@@ -57,62 +57,6 @@ def summary(runs: pd.DataFrame, swept: list[str]) -> pd.DataFrame:
     from vsexp.store.summary import group_columns, summarize
 
     return summarize(runs, group_columns(runs, swept))
-
-
-def table_html(df: pd.DataFrame, left: tuple[str, ...] = ()) -> str:
-    """A DataFrame as a plain HTML table, text columns left-aligned."""
-    head = "".join(f'<th class="{"l" if c in left else ""}">{html.escape(str(c))}</th>'
-                   for c in df.columns)
-    body = []
-    for _, r in df.iterrows():
-        cells = "".join(f'<td class="{"l" if c in left else ""}">{_fmt(r[c])}</td>'
-                        for c in df.columns)
-        body.append(f"<tr>{cells}</tr>")
-    return (f'<div class="tbl"><table><thead><tr>{head}</tr></thead>'
-            f"<tbody>{''.join(body)}</tbody></table></div>")
-
-
-def stored_expect(manifest: dict) -> Any:
-    """The [expect] table the stored results were run with (as `vsexp check` judges them)."""
-    from vsexp.config.expect import from_resolved
-
-    expect = from_resolved(manifest.get("expect"), f"the manifest of {manifest.get('name')}")
-    return expect if len(expect) else None
-
-
-def expectations_html(manifest: dict, runs: pd.DataFrame) -> str:
-    """The experiment's [expect] table re-checked on the stored runs, each outcome marked."""
-    from vsexp.config import expect as ex
-
-    try:
-        expect = stored_expect(manifest)
-        if expect is None:
-            return "<p>No expectations.</p>"
-        outcomes = ex.check(expect, runs)
-    except (VsexpError, KeyError, TypeError, ValueError) as e:
-        return f'<p class="fail">Could not check expectations: {html.escape(str(e))}</p>'
-    items = []
-    for o in outcomes:
-        line = ex.format_outcomes([o]).splitlines()[0]
-        text = line.split(None, 1)[1] if " " in line else line
-        mark = '<span class="pass">held</span>' if o.ok else '<span class="fail">FAILED</span>'
-        items.append(f"<li>{mark} — <code>{html.escape(text)}</code></li>")
-    held = sum(o.ok for o in outcomes)
-    cls = "pass" if held == len(outcomes) else "fail"
-    return (answer_html(outcomes)
-            + f'<p class="{cls}">{held} of {len(outcomes)} expectations hold.</p>'
-            f"<ul>{''.join(items)}</ul>")
-
-
-def answer_html(outcomes: list) -> str:
-    """A study's answer: one sentence per expectation, its claim and the stored numbers
-    (`vsexp.config.expect.sentences`), where the expectations make claims; '' where none does."""
-    from vsexp.config import expect as ex
-
-    if not any(o.claim for o in outcomes):
-        return ""
-    said = "".join(f"<li>{html.escape(s)}</li>" for s in ex.sentences(outcomes))
-    return f'<h3>What the stored numbers show</h3><ul class="answer">{said}</ul>'
 
 
 def source_text(manifest: dict) -> str:
@@ -125,16 +69,19 @@ def source_text(manifest: dict) -> str:
 
 def figure_html(path: Path, caption: str, anchor: str | None = None,
                 page_dir: Path | None = None) -> str:
-    """One figure embedded as base64 (PNG, SVG) or linked (PDF, relative to `page_dir`, the
-    page's folder), with its caption; `anchor` is its element id (default: the file's stem)."""
-    fmt = path.suffix.lstrip(".")
-    if fmt == "pdf":
-        href = os.path.relpath(path, page_dir) if page_dir is not None else path.name
+    """One figure, referenced relative to `page_dir` (the page's folder): an image (PNG, SVG)
+    or a link (PDF), with its caption; `anchor` is its element id (default: the file's stem).
+    A file that is not a regular image inside its folder (a link, a planted file) is refused."""
+    title = path.stem.replace("fig15_", "Fig. 15.")
+    if not image_file(path):
+        return (f'<p class="missing">{html.escape(title)}: {html.escape(path.name)} is not a '
+                "regular image file inside the figures folder; not shown</p>")
+    href = quote(os.path.relpath(path, page_dir) if page_dir is not None else path.name,
+                 safe="/")
+    if path.suffix == ".pdf":
         body = f'<a href="{html.escape(href)}">{html.escape(path.name)}</a>'
     else:
-        data = base64.b64encode(path.read_bytes()).decode()
-        body = f'<img alt="{html.escape(path.stem)}" src="data:{MIME[fmt]};base64,{data}">'
-    title = path.stem.replace("fig15_", "Fig. 15.")
+        body = f'<img alt="{html.escape(path.stem)}" src="{html.escape(href)}" loading="lazy">'
     return (f'<figure id="{html.escape(anchor or path.stem)}">{body}<figcaption>'
             f"<b>{html.escape(title)}</b> {html.escape(caption)}</figcaption></figure>")
 
@@ -165,35 +112,93 @@ def part_of(name: str, manifest: dict | None) -> str:
     return "own"
 
 
-def build(results: Path, figures: Path, fmt: str = "png") -> str:
-    """The whole page as a string, from every experiment stored under `results`: the chapter's
-    experiments first, then the exercise studies, then the user's own, each in its section."""
+@dataclass
+class Page:
+    """The page as built: its HTML, and how many of its expectations hold (and where not)."""
+
+    html: str
+    held: int = 0
+    total: int = 0
+    failing: list[str] = field(default_factory=list)  # experiments with a failed expectation
+    incomplete: list[str] = field(default_factory=list)  # not counted: still running, failed
+    path: Path | None = None
+
+
+def run_command(name: str, results: Path) -> str:
+    """The command that stores a chapter experiment into `results`."""
+    return f"vsexp run {experiment_file(name)}{results_option(results)}"
+
+
+def build_page(results: Path, figures: Path, fmt: str = "png",
+               first: tuple[str, ...] = ()) -> Page:
+    """The whole page from every experiment stored under `results`: the experiments named in
+    `first` (a user's own, say) at the top, then the chapter's, the exercise studies and the
+    user's other experiments, each in its section. Chapter experiments that are not stored
+    are one line, not a section each."""
     from vsexp.store import store
 
-    stored = dict(store.list_experiments(results)) if Path(results).is_dir() else {}
-    names = _order(sorted(set(stored) | chapter_experiments()))
-    groups = {key: [n for n in names if part_of(n, stored.get(n)) == key] for key, _ in PARTS}
-    nav = "".join(f"<p><b>{title}:</b> " + " ".join(
-        f'<a href="#{html.escape(n)}">{html.escape(n)}</a>' for n in groups[key]) + "</p>"
-        for key, title in PARTS if groups[key])
-    parts = [f"<!doctype html><html lang='en'><head><meta charset='utf-8'>"
-             f"<title>vsexp: stored experiments</title><style>{CSS}</style></head><body>",
-             "<h1>vsexp: the chapter's figures and every stored experiment</h1>",
-             "<p>Every figure below was drawn by <code>vsexp report</code> from the Parquet "
-             "results of the experiment beside it; nothing here was re-simulated.</p>",
-             f"<nav>{nav}</nav>", _overview(figures, fmt, stored)]
-    shown: set[str] = set()  # a figure drawn from two experiments is embedded once
-    for key, title in PARTS:
-        if not groups[key]:
+    results, figures = Path(results), Path(figures)
+    stored = {n: m for n, m in store.list_experiments(results) if m is not None} \
+        if results.is_dir() else {}
+    names = _order(sorted(stored))
+    lead = [n for n in dict.fromkeys(first) if n in stored]
+    groups = [("first", "Your experiments" if lead else "", lead)]
+    groups += [(key, title, [n for n in names if n not in lead and part_of(n, stored[n]) == key])
+               for key, title in PARTS]
+    missing = _order(sorted(chapter_experiments() - set(stored)))
+    sections, out = [], Page("")
+    shown: set[str] = set()  # a figure drawn from two experiments is shown once
+    for key, title, members in groups:
+        if not members:
             continue
-        parts.append(f'<h1 class="part" id="part-{key}">{html.escape(title)}</h1>')
-        for name in groups[key]:
-            parts.append(_experiment_html(results, figures, fmt, name, stored.get(name), shown))
-    parts.append("</body></html>")
-    return "\n".join(parts)
+        sections.append(f'<h1 class="part" id="part-{key}">{html.escape(title)}</h1>')
+        if key == "chapter":
+            sections.append(_overview(figures, fmt, stored, results))
+        for name in members:
+            text, held, total = _experiment_html(results, figures, fmt, name, stored[name],
+                                                 shown)
+            sections.append(text)
+            if stored[name].get("state") != "complete":
+                out.incomplete.append(name)
+                continue
+            out.held, out.total = out.held + held, out.total + total
+            if held < total:
+                out.failing.append(name)
+    nav = "".join(f"<p><b>{title}:</b> " + " ".join(
+        f'<a href="#{html.escape(n)}">{html.escape(n)}</a>' for n in members) + "</p>"
+        for _, title, members in groups if members and title)
+    cls = "pass" if out.held == out.total else "fail"
+    tally = (f'<p class="tally"><span class="{cls}">{out.held} of {out.total} expectations '
+             f"hold</span> over {len(stored) - len(out.incomplete)} complete experiments"
+             + _links("; failed in ", out.failing)
+             + _links("; not counted, as their results are incomplete: ", out.incomplete)
+             + ".</p>")
+    absent = (f'<p class="missing">{len(missing)} of the chapter\'s {len(chapter_experiments())}'
+              " experiments are not stored here, so their figures are not drawn (<code>make "
+              "figures</code> runs them all): " + ", ".join(
+                  f"<code>{html.escape(run_command(n, results))}</code>" for n in missing)
+              + "</p>") if missing else ""
+    top = [f"<!doctype html><html lang='en'><head><meta charset='utf-8'>"
+           f"<title>vsexp: stored experiments</title><style>{CSS}</style></head><body>",
+           "<h1>vsexp: stored experiments, their answers and figures</h1>", tally,
+           "<p>Every figure below was drawn by <code>vsexp report</code> from the Parquet "
+           "results of the experiment beside it, and every number of an answer comes from "
+           "them; nothing here was re-simulated.</p>", f"<nav>{nav}</nav>"]
+    out.html = "\n".join([*top, *sections, absent, "</body></html>"])
+    return out
 
 
-def _overview(figures: Path, fmt: str, stored: dict) -> str:
+def _links(lead: str, names: list[str]) -> str:
+    return lead + ", ".join(f'<a href="#{html.escape(n)}">{html.escape(n)}</a>'
+                            for n in names) if names else ""
+
+
+def build(results: Path, figures: Path, fmt: str = "png", first: tuple[str, ...] = ()) -> str:
+    """The page's HTML (`build_page`)."""
+    return build_page(results, figures, fmt, first).html
+
+
+def _overview(figures: Path, fmt: str, stored: dict, results: Path) -> str:
     """A table of every chapter figure: what it shows, the experiment(s) it comes from, and
     whether it has been drawn."""
     rows = []
@@ -207,70 +212,88 @@ def _overview(figures: Path, fmt: str, stored: dict) -> str:
         title = fig.replace("fig15_", "Fig. 15.")
         rows.append(f'<tr><td class="l">{title}</td><td class="l">{html.escape(spec.caption)}'
                     f'</td><td class="l">{links}</td><td class="l">{state}</td></tr>')
-    return ("<h2>Figures</h2><div class='tbl'><table><thead><tr><th class='l'>figure</th>"
-            "<th class='l'>shows</th><th class='l'>experiment</th><th class='l'>state</th></tr>"
-            "</thead><tbody>" + "".join(rows) + "</tbody></table></div>")
+    table = ("<div class='tbl'><table><thead><tr><th class='l'>figure</th>"
+             "<th class='l'>shows</th><th class='l'>experiment</th><th class='l'>state</th>"
+             "</tr></thead><tbody>" + "".join(rows) + "</tbody></table></div>")
+    return f"<details><summary>The chapter's {len(rows)} figures</summary>{table}</details>"
 
 
-def _experiment_html(results: Path, figures: Path, fmt: str, name: str,
-                     manifest: dict | None, shown: set[str]) -> str:
-    out = [f'<h2 id="{html.escape(name)}">{html.escape(name)}</h2>']
-    if manifest is None:
-        stem = name.removeprefix("ch15_")
-        out.append(f'<p class="missing">Not run yet: <code>vsexp run '
-                   f'experiments/chapter/{html.escape(stem)}.toml</code></p>')
-        return "\n".join(out)
+def _experiment_html(results: Path, figures: Path, fmt: str, name: str, manifest: dict,
+                     shown: set[str]) -> tuple[str, int, int]:
+    """One experiment's section, and (held, total) of its expectations."""
     from vsexp.store import store
 
+    out = [f'<h2 id="{html.escape(name)}">{html.escape(name)}</h2>']
     desc = manifest.get("description") or (manifest.get("resolved") or {}).get("description")
-    out.append(f'<p class="desc">{html.escape(str(desc or "").strip())}</p>')
+    out.append(prose_html(str(desc or "")))
     if manifest.get("experiment_file"):
         out.append(f"<p>File: <code>{html.escape(str(manifest['experiment_file']))}</code>; "
                    f"state: {html.escape(str(manifest.get('state', '?')))}; "
                    f"{'rows' if manifest.get('analysis') else 'episodes'}: "
                    f"{manifest.get('episodes', '?')}</p>")
-    runs, _ = store.load(name, results=results)
+    try:
+        runs, _ = store.load(name, results=results)
+    except VsexpError as e:
+        out.append(f'<p class="fail">Could not read its results: {html.escape(str(e))}</p>')
+        return "\n".join(out), 0, 1
+    checked = expectations(manifest, runs)
+    if manifest.get("state") != "complete":
+        out.append(f'<p class="missing">Its results are incomplete (state '
+                   f"{html.escape(str(manifest.get('state')))}): what follows is over the "
+                   f"{len(runs):,} rows stored so far, and not counted at the top; finish it "
+                   f"with <code>{html.escape(_rerun(name, manifest, results))}</code></p>")
+    more = f"vsexp show {name}{results_option(results)}"
     if manifest.get("analysis"):  # a camera-model analysis: its sentences and summary
         from vsexp.report.analysis import section_html
 
         out.append(section_html(manifest, runs))
+        out.append(checked.html)
     else:
+        out.append(checked.html)
         out.append("<h3>Summary</h3>")
         swept = list(manifest.get("group_by", manifest.get("swept")) or [])
-        out.append(table_html(summary(runs, swept), left=tuple(swept))
+        out.append(folded_table(summary(runs, swept), left=tuple(swept), more=more)
                    if not runs.empty else "<p>No episodes stored.</p>")
-    out.append("<h3>Expectations</h3>")
-    out.append(expectations_html(manifest, runs))
+    figs = registry.for_experiment(name)
+    out.append(_chapter_figures_html(figs, figures, fmt, results, shown) if figs
+               else _plots_html(figures / name, fmt, name, results))
     out.append("<details><summary>Experiment file</summary>"
                f"<pre>{html.escape(source_text(manifest))}</pre></details>")
-    figs = registry.for_experiment(name)
-    if not figs:
-        out.append(_plots_html(figures / name, fmt, name, results))
-        return "\n".join(out)
-    out.append("<h3>Figures</h3>")
+    return "\n".join(out), checked.held, checked.total
+
+
+def _rerun(name: str, manifest: dict, results: Path) -> str:
+    where = experiment_file(name, manifest.get("experiment_file")) or "FILE.toml"
+    return f"vsexp run {where}{results_option(results)}"
+
+
+def _chapter_figures_html(figs: list[str], figures: Path, fmt: str, results: Path,
+                          shown: set[str]) -> str:
+    out = ["<h3>Figures</h3>"]
     for fig in figs:
         path = figures / f"{fig}.{fmt}"
-        if path.exists():
-            if fig in shown:
-                out.append(f'<p>{fig.replace("fig15_", "Fig. 15.")}: see <a href="#{fig}">'
-                           "above</a>.</p>")
-            else:
-                out.append(figure_html(path, registry.REGISTRY[fig].caption,
-                                       page_dir=results))
-                shown.add(fig)
-        else:
+        if not path.exists():
             out.append(f'<p class="missing">{fig}: not drawn yet (<code>vsexp report '
                        f"{fig}</code>)</p>")
+        elif fig in shown:
+            out.append(f'<p>{fig.replace("fig15_", "Fig. 15.")}: see <a href="#{fig}">'
+                       "above</a>.</p>")
+        else:
+            out.append(figure_html(path, registry.REGISTRY[fig].caption, page_dir=results))
+            shown.add(fig)
     return "\n".join(out)
 
 
 def _plots_html(folder: Path, fmt: str, name: str, page_dir: Path) -> str:
     """The figures `vsexp report NAME` drew into `folder`, in the order of its listing."""
-    drawn = read_listing(folder)
+    try:
+        drawn = read_listing(folder)
+    except VsexpError as e:
+        return f'<h3>Figures</h3><p class="fail">{html.escape(str(e))}</p>'
     if not drawn and (folder / LISTING).is_file():  # drawn, and there was nothing to plot
         return f'<h3>Figures</h3><p class="missing">{html.escape(NOTHING_TO_PLOT)}</p>'
     listed = [(folder / f"{stem}.{fmt}", title) for stem, title in drawn]
-    listed = [(p, t) for p, t in listed if p.exists()]
+    listed = [(p, t) for p, t in listed if p.exists() or p.is_symlink()]
     if not listed:
         return (f'<h3>Figures</h3><p class="missing">No figures drawn yet (<code>vsexp report '
                 f"{html.escape(name)}</code>)</p>")
@@ -278,10 +301,8 @@ def _plots_html(folder: Path, fmt: str, name: str, page_dir: Path) -> str:
                                      for p, t in listed)
 
 
-def write(results: Path, figures: Path, fmt: str = "png") -> Path:
-    """Write `results/index.html` atomically and return its path."""
-    from vsexp.store.store import write_bytes_atomic
-
-    target = Path(results) / "index.html"
-    write_bytes_atomic(target, build(Path(results), Path(figures), fmt).encode())
-    return target
+def write(results: Path, figures: Path, fmt: str = "png", first: tuple[str, ...] = ()) -> Page:
+    """Write `results/index.html` atomically; the built page, with its path."""
+    built = build_page(Path(results), Path(figures), fmt, first)
+    built.path = write_bytes(Path(results) / "index.html", built.html.encode())
+    return built

@@ -1,0 +1,149 @@
+"""A study's answer on the page: its expectations re-checked on the stored runs, summarised.
+
+Each point is a sentence from `vsexp.config.expect.answers` (the range over groups and the
+exceptions, the full list folded beneath). A convergence or domain answer (a status fraction)
+also states, from the stored `first_left_image` and `retreat` columns, how many starts had a
+target point outside the image at the start, how many lost one on the way, what the answer is
+where `controller.fov = "ignore"` let those episodes compute on and leaving the image counted as
+failure instead, and which camera retreats no robot could make.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import html
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from vsexp.common.errors import VsexpError
+from vsexp.config import expect as ex
+
+REACH = 3.0  # m: a retreat beyond this along the optical axis is beyond any arm's reach
+
+
+def stored_expect(manifest: dict) -> Any:
+    """The [expect] table the stored results were run with (as `vsexp check` judges them)."""
+    found = ex.from_resolved(manifest.get("expect"), f"the manifest of {manifest.get('name')}")
+    return found if len(found) else None
+
+
+def _share(k: int, n: int) -> str:
+    """'22,724 (45%)': a count and its share of `n` (never rounded to 0% or 100% unless so)."""
+    pct = 100 * k / n if n else 0.0
+    text = "<1" if 0 < pct < 1 else ">99" if 99 < pct < 100 else f"{pct:.0f}"
+    return f"{k:,} ({text}%)"
+
+
+def _rows(expect: Any, outcomes: tuple[ex.Outcome, ...], runs: pd.DataFrame) -> pd.DataFrame:
+    """The stored rows the outcomes' expectations were checked over (their `where`)."""
+    specs = (*expect.checks, *expect.compares)
+    keep = np.zeros(len(runs), dtype=bool)
+    for i in dict.fromkeys(o.expectation for o in outcomes):
+        keep |= ex.where_mask(specs[i].where, runs)
+    return runs[keep]
+
+
+def _fov(manifest: dict, rows: pd.DataFrame) -> set[str]:
+    if "controller.fov" in rows.columns:
+        return {str(v) for v in rows["controller.fov"].unique()}
+    base = (manifest.get("resolved") or {}).get("base") or {}
+    return {str(base.get("controller.fov", "ignore"))}
+
+
+def image_notes(manifest: dict, expect: Any, answer: ex.Answer, runs: pd.DataFrame) -> list[str]:
+    """What a convergence answer's starts did with the image and the camera's depth, in
+    sentences from the stored columns; [] for another answer or where the columns are absent."""
+    first = answer.outcomes[0]
+    metric = ex.SHORTCUTS.get(first.metric, first.metric)
+    if not metric.startswith("fraction_status.") or "first_left_image" not in runs.columns:
+        return []
+    rows = _rows(expect, answer.outcomes, runs)
+    n = len(rows)
+    if not n:
+        return []
+    left = np.asarray(rows["first_left_image"], dtype=float)
+    start, way = int((left == 0).sum()), int((left > 0).sum())
+    if start or way:
+        notes = [f"Of these {n:,} starts, {_share(start, n)} had a target point outside the "
+                 f"image at the start, and {_share(way, n)} lost one from the image on the way."]
+    else:
+        notes = [f"None of these {n:,} starts had a target point outside the image, at the start "
+                 "or on the way."]
+    fov = _fov(manifest, rows)
+    if (start or way) and "ignore" in fov:
+        strict = runs.copy()
+        out = (strict["status"] == "converged") & (np.asarray(strict["first_left_image"]) >= 0)
+        strict.loc[out, "status"] = "left_image"
+        try:
+            again = ex.check(expect, strict)
+        except (VsexpError, KeyError, TypeError, ValueError):
+            again = []
+        mine = [dataclasses.replace(o, claim="") for o in again if o.expectation in
+                {p.expectation for p in answer.outcomes}]
+        if mine:
+            said = " ".join(a.sentence[0].lower() + a.sentence[1:] for a in ex.answers(mine))
+            notes.append('With controller.fov = "ignore" those episodes computed on; counting '
+                         f"a point leaving the image as failure instead: {said}")
+    if "retreat" in rows.columns:
+        retreat = np.asarray(rows["retreat"], dtype=float)
+        far = int((retreat > REACH).sum())
+        if far:
+            notes.append(f"{_share(far, n)} of them retreat the camera more than {REACH:g} m "
+                         f"along its axis (the largest {np.nanmax(retreat):.3g} m): retreats no "
+                         "robot arm could make, which the simulated camera is free to.")
+    return notes
+
+
+@dataclasses.dataclass(frozen=True)
+class Checked:
+    """An experiment's expectations on the page: the HTML, and how many hold of how many."""
+
+    html: str
+    held: int
+    total: int
+
+
+def expectations(manifest: dict, runs: pd.DataFrame) -> Checked:
+    """The answer (summarised sentences, image notes, full lists folded) and the verdict of
+    every expectation, re-checked on the stored runs."""
+    try:
+        expect = stored_expect(manifest)
+        if expect is None:
+            return Checked("<p>No expectations.</p>", 0, 0)
+        outcomes = ex.check(expect, runs)
+    except (VsexpError, KeyError, TypeError, ValueError) as e:
+        return Checked(f'<p class="fail">Could not check expectations: {html.escape(str(e))}'
+                       "</p>", 0, 1)
+    held = sum(o.ok for o in outcomes)
+    cls = "pass" if held == len(outcomes) else "fail"
+    tally = f'<p class="{cls}">{held} of {len(outcomes)} expectations hold.</p>'
+    points = []
+    for a in ex.answers(outcomes):
+        good = all(o.ok for o in a.outcomes)
+        body = ("" if good else _mark(False) + " ") + html.escape(a.sentence)
+        body += "".join(f'<p class="note">{html.escape(t)}</p>'
+                        for t in image_notes(manifest, expect, a, runs))
+        if a.details:
+            body += (f"<details><summary>all {len(a.details)}</summary><ul>"
+                     + "".join(f"<li>{html.escape(d)}</li>" for d in a.details)
+                     + "</ul></details>")
+        points.append(f"<li>{body}</li>")
+    title = ("What the stored numbers show" if any(o.claim for o in outcomes)
+             else "Expectations")
+    checks = "".join(f"<li>{_mark(o.ok)} — <code>{html.escape(_line(o))}</code></li>"
+                     for o in outcomes)
+    return Checked(f'<h3>{title}</h3>{tally}<ul class="answer">{"".join(points)}</ul>'
+                   f"<details><summary>Each expectation as checked ({len(outcomes)})</summary>"
+                   f"<ul>{checks}</ul></details>", held, len(outcomes))
+
+
+def _mark(ok: bool) -> str:
+    return '<span class="pass">held</span>' if ok else '<span class="fail">FAILED</span>'
+
+
+def _line(o: ex.Outcome) -> str:
+    """An outcome as `vsexp check` prints it, without its ok/FAIL column."""
+    line = ex.format_outcomes([o]).splitlines()[0]
+    return line.split(None, 1)[1] if " " in line else line
