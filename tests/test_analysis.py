@@ -255,7 +255,7 @@ def test_run_check_show_report_and_page(tmp_path: Path) -> None:
     section = page[page.index('id="ex3_nullspace"'):]
     assert "What the table shows" in section and "has rank 4" in section
     assert "The two-point Jacobian has rank four in every pair" in section  # a claim, verdict
-    assert "— holds." in section and "data:image/png;base64" in section
+    assert "— holds" in section and '<img alt="nullspace" src="figures/' in section
     assert "FAILED" not in section
 
 

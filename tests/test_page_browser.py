@@ -1,7 +1,8 @@
-"""`results/index.html` in a real browser: headless Chromium loads the page offline, and a probe
-script on the page writes what it found into the DOM (`--dump-dom`): every image decoded
-(naturalWidth > 0), and no table cut off (it fits its box, or its box scrolls, and the box lies
-inside the page).
+"""`results/index.html` in a real browser: headless Chromium loads the page offline from disk, and
+a probe script on the page writes what it found into the DOM (`--dump-dom`): every image decoded
+(naturalWidth > 0) from its file beside the page, no table cut off (it fits its box, or its box
+scrolls, and the box lies inside the page), the tally of expectations above the first section,
+the named experiments first, each answer above its summary table, and the folds closed.
 
 Chromium comes from the Debian packages; `make test` installs it where it is missing.
 """
@@ -34,10 +35,26 @@ window.addEventListener("load", () => {
     if (!fits) wide.push(t.rows[0].cells[0].textContent);
     if (!(fits || scrolls) || !inside) clipped.push(t.rows[0].textContent.slice(0, 80));
   }
+  const top = el => el ? el.getBoundingClientRect().top + window.scrollY : null;
+  const sections = [...document.querySelectorAll("h2[id]")].map(h => h.id);
+  const order = [];
+  for (const h of document.querySelectorAll("h2[id]")) {
+    let answer = null, table = null;
+    for (let e = h.nextElementSibling; e && e.tagName !== "H2"; e = e.nextElementSibling) {
+      if (e.tagName === "H3" && !answer && /What the|Expectations/.test(e.textContent)) answer = e;
+      if (e.tagName === "H3" && !table && e.textContent === "Summary") table = e;
+    }
+    order.push([h.id, top(answer), top(table)]);
+  }
+  const tally = document.querySelector("p.tally");
   const out = document.createElement("pre");
   out.id = "probe";
   out.textContent = JSON.stringify({images: imgs.length, broken, wide, clipped,
-                                    tables: document.querySelectorAll("table").length});
+    tables: document.querySelectorAll("table").length, sections, order,
+    tally: tally ? tally.textContent : null, tallyTop: top(tally),
+    firstSection: top(document.querySelector("h2[id]")),
+    details: document.querySelectorAll("details").length,
+    open: document.querySelectorAll("details[open]").length});
   document.body.appendChild(out);
 });
 </script>"""
@@ -62,8 +79,9 @@ def chromium() -> str:
 
 
 def probe(page: Path, tmp: Path, width: int = 1000) -> dict:
-    """Load `page` with the probe in headless Chromium, offline; return the probe's findings."""
-    probed = tmp / "probed.html"
+    """Load `page` with the probe in headless Chromium, offline, from disk beside its figures;
+    return the probe's findings."""
+    probed = page.with_name("probed.html")
     probed.write_text(page.read_text().replace("</body>", PROBE + "</body>"))
     cmd = [chromium(), "--headless", "--no-sandbox", "--disable-gpu",
            "--disable-background-networking", "--disable-component-update", "--disable-sync",
@@ -99,3 +117,11 @@ def test_page_in_chromium_loads_every_figure_and_clips_no_table(tmp_path):
     assert found["images"] == n_figures and found["broken"] == []
     assert found["wide"], "no table is wider than its box: the test would prove nothing"
     assert found["clipped"] == []
+    assert "data:" not in html  # the figures load from their files, relative to the page
+    assert found["sections"] == ["ch15_ibvs_rotation", "chaumette_rotation", "my_gains"]
+    held, total = re.search(r"(\d+) of (\d+) expectations on the page hold", r.output).groups()
+    assert held == total and found["tally"].startswith(f"{held} of {total} expectations hold")
+    assert found["tallyTop"] < found["firstSection"]
+    for name, answer, table in found["order"]:
+        assert answer is not None and table is not None and answer < table, name
+    assert found["details"] >= 6 and found["open"] == 0

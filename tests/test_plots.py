@@ -415,14 +415,14 @@ def test_page_has_a_section_per_experiment_in_order(results, tmp_path):
     for name in ("plots_grid", "plots_random", "chaumette_rotation"):
         assert _cli("report", name, "--results", results, "--out", figs).exit_code == 0
     html = page.build(results, figs)
-    at = {n: html.index(f'<h2 id="{n}">') for n in ("ch15_pbvs", "chaumette_rotation",
-                                                    "plots_grid", "plots_random")}
-    assert at["ch15_pbvs"] < at["chaumette_rotation"] < at["plots_grid"] < at["plots_random"]
+    at = {n: html.index(f'<h2 id="{n}">') for n in ("chaumette_rotation", "plots_grid",
+                                                    "plots_random")}
+    assert at["chaumette_rotation"] < at["plots_grid"] < at["plots_random"]
     assert html.index('id="part-exercises"') < at["chaumette_rotation"]
     assert html.index('id="part-own"') < at["plots_grid"]
     grid = html[at["plots_grid"]:at["plots_random"]]
     assert "Gain (in unsorted order)" in grid and "<h3>Expectations</h3>" in grid
-    assert grid.count("data:image/png;base64,") == 4
+    assert grid.count('<img alt="') == 4  # figures are files beside the page
     assert grid.count('<div class="tbl"><table>') == 1
     assert 'id="plots_grid-heatmap_controller_gain_controller_jacobian"' in grid
 

@@ -687,3 +687,146 @@ def test_page_links_pdf_figures_relative_to_itself(tmp_path):
     html = (res / "index.html").read_text()
     href = re.search(r'<a href="([^"]+\.pdf)">', html).group(1)
     assert (res / href).is_file() and href == "figures/fig15_13.pdf"
+
+
+DOMAIN = '''
+name = "domain_small"
+description = """A small convergence domain: rotations about the optical axis,
+hard-wrapped as a TOML file is,
+and starts off to the side.
+
+- a first point of a list
+  that wraps onto a second line
+- a second point
+"""
+[controller]
+type = "ibvs"
+gain = 0.1
+eterm = 0.5
+niter = 150
+[initial]
+pose = "SE3(0,0,-1.5)"
+[sweep.grid]
+"initial.pose.yaw" = [0.0, 0.5, 1.0, 1.5, 3.1416]
+"initial.pose.x" = [0.0, 0.9]
+[expect]
+"max.steps" = { max = 150 }
+[expect.converged_fraction]
+min = 0.5
+by = ["initial.pose.yaw", "initial.pose.x"]
+claim = "Most starts converge at every rotation"
+'''
+
+
+@pytest.fixture(scope="module")
+def domain(tmp_path_factory) -> Path:
+    """Ten starts (five rotations, centred and 0.9 m aside, where the target's far corners
+    start outside the image), run and reported with --index."""
+    root = tmp_path_factory.mktemp("domain")
+    toml = root / "domain_small.toml"
+    toml.write_text(DOMAIN)
+    res = root / "results"
+    r = _cli("run", str(toml), "--results", str(res), "--workers", "1", "--quiet")
+    assert r.exit_code == 1, r.output  # at a half turn IBVS diverges: that bound fails
+    r = _cli("report", "domain_small", "--index", "--results", str(res))
+    assert r.exit_code == 1, r.output  # the page's expectation fails, and the exit code says so
+    assert "9 of 11 expectations on the page hold; failed in domain_small" in r.output
+    return res
+
+
+def test_page_starts_with_the_named_experiment_and_its_answer(domain):
+    html = (domain / "index.html").read_text()
+    at = {key: html.index(key) for key in (
+        '<p class="tally">', "<nav>", '<h2 id="domain_small">',
+        "<h3>What the stored numbers show</h3>", "<h3>Summary</h3>", "<h3>Figures</h3>",
+        "<summary>Experiment file</summary>")}
+    assert list(at.values()) == sorted(at.values()), at  # tally, the section, answer first
+    assert re.search(r'<span class="fail">9 of 11 expectations hold</span> over 1 complete', html)
+    assert "The experiments you asked for" in html[:at['<h2 id="domain_small">']]
+    assert "The chapter's 16 figures" not in html and html.count("<h2 ") == 1  # no chapter rows
+    assert "10 of the chapter's 10 experiments are not stored here" in html
+    assert len(html) < 60_000 and "data:" not in html  # figures are files beside it
+    for src in re.findall(r'<img [^>]*src="([^"]+)"', html):
+        assert (domain / src).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_a_description_is_reflowed_keeping_paragraphs_and_lists(domain):
+    html = (domain / "index.html").read_text()
+    assert ('<p class="desc">A small convergence domain: rotations about the optical axis, '
+            "hard-wrapped as a TOML file is, and starts off to the side.</p>") in html
+    assert ('<ul class="desc"><li>a first point of a list that wraps onto a second line</li>'
+            "<li>a second point</li></ul>") in html
+
+
+def test_an_answer_over_many_groups_states_range_and_exceptions(domain):
+    """Ten groups: the sentence gives the smallest and largest value and the two groups where
+    the bound fails, not ten values; the ten are folded beneath it."""
+    html = (domain / "index.html").read_text()
+    runs, _ = store.load("domain_small", results=domain)
+    start = html.index('<ul class="answer">')
+    said = html[start:html.index("<details>", start)]  # the sentence and notes, not the fold
+    half = "initial.pose.yaw=3.1416"
+    assert (f"converged fraction from 0.00 at {half},initial.pose.x=0 to 1.00 at "
+            "initial.pose.yaw=0,initial.pose.x=0 over 10 groups of initial.pose.yaw, "
+            "initial.pose.x (expected ≥ 0.5 in each group) — does not hold at "
+            f"{half},initial.pose.x=0, {half},initial.pose.x=0.9.") in said
+    assert "<summary>all 10</summary>" in html
+    assert said.count(" at initial.pose.yaw=0.5") == 0  # the full list is in the fold only
+    assert html.count("at initial.pose.yaw=0.5,initial.pose.x=0.9 (expected ≥ 0.5) — holds") \
+        == 1
+    assert (runs["status"] != "converged").sum() == 2  # the two half turns, as it says
+
+
+def test_a_convergence_answer_states_the_image_and_the_retreat(domain):
+    """From the stored first_left_image and retreat: how many starts had a point outside the
+    image at the start or lost one on the way, the answer with leaving the image counted as
+    failure (fov = "ignore" computed on), and the retreats no robot could make."""
+    html = (domain / "index.html").read_text()
+    runs, _ = store.load("domain_small", results=domain)
+    at_start = int((runs["first_left_image"] == 0).sum())
+    on_way = int((runs["first_left_image"] > 0).sum())
+    far = runs["retreat"] > 3
+    assert (at_start, on_way, int(far.sum())) == (5, 0, 2)  # the test tells the cases apart
+    assert (f"Of these 10 starts, {at_start} (50%) had a target point outside the image at the "
+            f"start, and {on_way} (0%) lost one from the image on the way.") in html
+    strict = ("counting a point leaving the image as failure instead: converged fraction from "
+              "0.00 at initial.pose.yaw=0,initial.pose.x=0.9 to 1.00 at initial.pose.yaw=0,"
+              "initial.pose.x=0 over 10 groups of initial.pose.yaw, initial.pose.x (expected "
+              "≥ 0.5 in each group) — does not hold in 6 of 10 groups (at ")
+    assert strict in html
+    largest = f"{runs['retreat'].max():.3g}"
+    assert float(largest) > 10
+    assert (f"2 (20%) of them retreat the camera more than 3 m along its axis (the largest "
+            f"{largest} m): retreats no robot arm could make") in html
+    assert html.count("Of these 10 starts") == 1  # max.steps is no convergence answer
+
+
+def test_report_modules_import_no_circle():
+    """No module of vsexp.report imports, at the top or inside a function, one that imports it
+    back through any chain (analysis, page and render once did, hidden in functions)."""
+    import ast
+
+    folder = Path(__file__).resolve().parent.parent / "vsexp" / "report"
+    graph: dict[str, set[str]] = {}
+    for path in folder.glob("*.py"):
+        found = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module:
+                if node.module.startswith("vsexp.report."):
+                    found.add(node.module.rsplit(".", 1)[1])
+                elif node.module == "vsexp.report":
+                    found |= {a.name for a in node.names if (folder / f"{a.name}.py").exists()}
+        graph[path.stem] = found - {path.stem}
+
+    def reach(start: str) -> set[str]:
+        seen, todo = set(), [start]
+        while todo:
+            for nxt in graph.get(todo.pop(), ()):
+                if nxt not in seen:
+                    seen.add(nxt)
+                    todo.append(nxt)
+        return seen
+
+    assert {"page", "render", "analysis"} <= set(graph)
+    circles = sorted(m for m in graph if m != "__init__" and m in reach(m))
+    assert circles == [], {m: sorted(graph[m]) for m in circles}

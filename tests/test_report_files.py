@@ -190,3 +190,20 @@ def test_names_the_store_uses_are_not_experiment_names(tmp_path, name):
     r = _cli("run", toml, "--results", tmp_path / "res", "--workers", "1", "--quiet")
     assert r.exit_code == 2 and "reserved" in r.output and len(r.output.splitlines()) == 1
     assert not (tmp_path / "res" / name).exists()
+
+
+def test_a_linked_experiment_figures_folder_is_refused(res, tmp_path):
+    """`figures/NAME` planted as a link to a folder elsewhere whose listing names its files:
+    nothing there is deleted or written."""
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    (elsewhere / "precious.png").write_bytes(SECRET)
+    (elsewhere / files.LISTING).write_text(json.dumps([["precious", "kept"]]))
+    import shutil
+
+    shutil.rmtree(_folder(res))
+    _folder(res).symlink_to(elsewhere)
+    r = _cli("report", "my_gains", "--results", res)
+    assert r.exit_code == 2 and "is a symbolic link" in r.output, r.output
+    assert (elsewhere / "precious.png").read_bytes() == SECRET
+    assert sorted(p.name for p in elsewhere.iterdir()) == [files.LISTING, "precious.png"]

@@ -122,6 +122,6 @@ def test_each_study_answers_in_sentences_from_its_stored_numbers(runs) -> None:
         assert len(said) == len(exp.expect), path.stem
         claims = [c.claim for c in (*exp.expect.checks, *exp.expect.compares)]
         for sentence, claim in zip(said, claims, strict=True):
-            assert sentence.endswith(("— holds.", "does not hold.")) or " — does not hold at " \
-                in sentence, sentence
+            assert re.search(r" — (holds|holds in all \d+|does not hold)\.$", sentence) or \
+                re.search(r" — does not hold (at|in \d+ of|in any of) ", sentence), sentence
             assert not claim or sentence.startswith(claim[0].upper() + claim[1:] + ": ")

@@ -73,7 +73,10 @@ def report(names: tuple[str, ...], all_: bool, fmt: str, out: Path | None, resul
         chosen, experiments = [], list(names)
     else:
         chosen, experiments = split_names(list(names), all_, results)
-    out = out if out is not None else results / "figures"
+    if out is None:  # the results folder's own: never a link out of it
+        from vsexp.report.files import no_link_folder
+
+        out = no_link_folder(results / "figures")
     skipped = unstored_figures(chosen, results) if all_ else []
     chosen = [f for f in chosen if f not in skipped]
     done = render(chosen, out, fmt, results) if chosen else Rendered()

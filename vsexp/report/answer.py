@@ -111,11 +111,12 @@ def expectations(manifest: dict, runs: pd.DataFrame) -> Checked:
     try:
         expect = stored_expect(manifest)
         if expect is None:
-            return Checked("<p>No expectations.</p>", 0, 0)
+            return Checked("<h3>Expectations</h3><p>No expectations (its file has no [expect] "
+                           "table).</p>", 0, 0)
         outcomes = ex.check(expect, runs)
     except (VsexpError, KeyError, TypeError, ValueError) as e:
-        return Checked(f'<p class="fail">Could not check expectations: {html.escape(str(e))}'
-                       "</p>", 0, 1)
+        return Checked(f'<h3>Expectations</h3><p class="fail">Could not check expectations: '
+                       f"{html.escape(str(e))}</p>", 0, 1)
     held = sum(o.ok for o in outcomes)
     cls = "pass" if held == len(outcomes) else "fail"
     tally = f'<p class="{cls}">{held} of {len(outcomes)} expectations hold.</p>'

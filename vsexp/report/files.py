@@ -34,10 +34,13 @@ def is_plain_name(stem: object) -> bool:
             and not any(c in stem for c in "/\\\0") and Path(stem).name == stem)
 
 
-def _no_link_folder(folder: Path) -> None:
+def no_link_folder(folder: Path) -> Path:
+    """`folder`, refused if it is a symbolic link (writing or deleting in it would reach
+    outside the results folder)."""
     if folder.is_symlink():
         raise VsexpError(f"{folder}: is a symbolic link (to {os.readlink(folder)}); vsexp "
                          "writes figures only into real folders: replace it with a folder")
+    return folder
 
 
 def write_atomic(final: Path, write: Callable[[IO[bytes]], None]) -> Path:
@@ -45,7 +48,7 @@ def write_atomic(final: Path, write: Callable[[IO[bytes]], None]) -> Path:
     place; the temporary file is removed on any failure, and `final` is left as it was."""
     folder = final.parent
     folder.mkdir(parents=True, exist_ok=True)
-    _no_link_folder(folder)
+    no_link_folder(folder)
     tmp = folder / f".{final.name}.{os.getpid()}.{secrets.token_hex(6)}.tmp"
     flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0)
     try:
@@ -95,9 +98,9 @@ def read_listing(folder: Path) -> list[tuple[str, str]]:
     """The (stem, title) pairs of the figures drawn into `folder`, from its listing, else its
     figure files by name; a listing entry that is not a plain name inside the folder (a path,
     '..', an absolute path) is refused, since the listing decides what is deleted and shown."""
-    path = folder / LISTING
+    path = no_link_folder(folder) / LISTING
     if not path.is_file() or path.is_symlink():
-        if not folder.is_dir() or folder.is_symlink():
+        if not folder.is_dir():
             return []
         return [(p.stem, p.stem) for p in sorted(folder.iterdir())
                 if p.suffix.lstrip(".") in FORMATS and is_plain_name(p.stem)]

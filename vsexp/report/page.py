@@ -142,7 +142,7 @@ def build_page(results: Path, figures: Path, fmt: str = "png",
         if results.is_dir() else {}
     names = _order(sorted(stored))
     lead = [n for n in dict.fromkeys(first) if n in stored]
-    groups = [("first", "Your experiments" if lead else "", lead)]
+    groups = [("first", "The experiments you asked for" if lead else "", lead)]
     groups += [(key, title, [n for n in names if n not in lead and part_of(n, stored[n]) == key])
                for key, title in PARTS]
     missing = _order(sorted(chapter_experiments() - set(stored)))

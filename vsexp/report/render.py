@@ -16,7 +16,7 @@ import matplotlib as mpl
 from vsexp.common.errors import VsexpError
 from vsexp.plot import draw
 from vsexp.report import analysis, chapter, data  # noqa: F401  (chapter registers its figures)
-from vsexp.report.files import FORMATS, LISTING, read_listing, save, write_listing
+from vsexp.report.files import FORMATS, LISTING, no_link_folder, read_listing, save, write_listing
 from vsexp.report.registry import REGISTRY
 
 __all__ = ["FORMATS", "LISTING", "Rendered", "read_listing", "render", "render_experiment",
@@ -121,7 +121,7 @@ def render_experiment(name: str, out: Path, fmt: str = "png", results: Path = Pa
 
     check_format(fmt)
     exp = data.load(name, Path(results))
-    folder = Path(out) / name
+    folder = no_link_folder(Path(out) / name)
     done = Rendered()
     if exp.manifest.get("analysis"):  # a camera-model analysis draws its own figure
         if episodes or where:
