@@ -782,6 +782,8 @@ def _measured(v: float, metric: str) -> str:
     """A measured value as a reader wants it: fractions to two places, counts whole, else 3 s.f."""
     if math.isnan(v):
         return "undefined (no episodes)"
+    if v == -1 and metric.endswith(".first_left_image"):
+        return "-1 (no point left the image)"
     if SHORTCUTS.get(metric, metric).partition(".")[0] in ("fraction_status", FRACTION):
         return f"{v:.2f}"
     if abs(v) < 1e15 and v == int(v):  # inf (a singular Jacobian's condition) is not a count

@@ -69,10 +69,11 @@ def image_notes(manifest: dict, expect: Any, answer: ex.Answer, runs: pd.DataFra
         notes = [f"Of these {n:,} starts, {_share(start, n)} had a target point outside the "
                  f"image at the start, and {_share(way, n)} lost one from the image on the way."]
     else:
-        notes = [f"None of these {n:,} starts had a target point outside the image, at the start "
-                 "or on the way."]
+        notes = [("The one start" if n == 1 else f"None of these {n:,} starts") + " had "
+                 + ("no" if n == 1 else "a") + " target point outside the image, at the start or "
+                 "on the way."]
     fov = _fov(manifest, rows)
-    if (start or way) and "ignore" in fov:
+    if (start or way) and "ignore" in fov and metric == "fraction_status.converged":
         strict = runs.copy()
         out = (strict["status"] == "converged") & (np.asarray(strict["first_left_image"]) >= 0)
         strict.loc[out, "status"] = "left_image"
@@ -120,12 +121,13 @@ def expectations(manifest: dict, runs: pd.DataFrame) -> Checked:
     held = sum(o.ok for o in outcomes)
     cls = "pass" if held == len(outcomes) else "fail"
     tally = f'<p class="{cls}">{held} of {len(outcomes)} expectations hold.</p>'
-    points = []
+    points, said = [], set()
     for a in ex.answers(outcomes):
         good = all(o.ok for o in a.outcomes)
         body = ("" if good else _mark(False) + " ") + html.escape(a.sentence)
-        body += "".join(f'<p class="note">{html.escape(t)}</p>'
-                        for t in image_notes(manifest, expect, a, runs))
+        notes = image_notes(manifest, expect, a, runs)
+        body += "".join(f'<p class="note">{html.escape(t)}</p>' for t in notes if t not in said)
+        said.update(notes)  # the same starts' numbers are stated once per section
         if a.details:
             body += (f"<details><summary>all {len(a.details)}</summary><ul>"
                      + "".join(f"<li>{html.escape(d)}</li>" for d in a.details)
