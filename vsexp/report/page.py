@@ -168,8 +168,9 @@ def build_page(results: Path, figures: Path, fmt: str = "png",
         f'<a href="#{html.escape(n)}">{html.escape(n)}</a>' for n in members) + "</p>"
         for _, title, members in groups if members and title)
     cls = "pass" if out.held == out.total else "fail"
+    complete = len(stored) - len(out.incomplete)
     tally = (f'<p class="tally"><span class="{cls}">{out.held} of {out.total} expectations '
-             f"hold</span> over {len(stored) - len(out.incomplete)} complete experiments"
+             f"hold</span> over {complete} complete experiment{'' if complete == 1 else 's'}"
              + _links("; failed in ", out.failing)
              + _links("; not counted, as their results are incomplete: ", out.incomplete)
              + ".</p>")
