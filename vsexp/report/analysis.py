@@ -34,16 +34,17 @@ def render(exp: Experiment, folder: Path, fmt: str) -> list[Path]:
     return [path]
 
 
-def section_html(manifest: dict, runs: pd.DataFrame) -> str:
-    """The answer in sentences from the stored numbers, and the table's summary."""
+def section_html(manifest: dict, runs: pd.DataFrame) -> tuple[str, str]:
+    """The answer in sentences from the stored numbers, and the table's summary: (answer,
+    summary), which the page places around the expectations' verdicts."""
     analysis, settings = stored_settings(manifest)
     data = runs.drop(columns=[k for k in KEYS if k in runs.columns])
     if data.empty:
-        return "<p>No rows stored.</p>"
+        return "<p>No rows stored.</p>", ""
     said = "".join(f"<li>{html.escape(s)}</li>" for s in analysis.sentences(data, settings))
     summary = analysis.summary(data)
     return (f"<p>Analysis <code>{html.escape(analysis.name)}</code> of the camera model "
             f"({len(data)} configurations, no servo episodes): "
             f"{html.escape(' '.join(analysis.doc.split()))}</p>"
-            f'<h3>What the table shows</h3><ul class="answer">{said}</ul>'
+            f'<h3>What the table shows</h3><ul class="answer">{said}</ul>',
             "<h3>Summary</h3>" + folded_table(summary, left=(str(summary.columns[0]),)))

@@ -247,8 +247,8 @@ def _experiment_html(results: Path, figures: Path, fmt: str, name: str, manifest
     if manifest.get("analysis"):  # a camera-model analysis: its sentences and summary
         from vsexp.report.analysis import section_html
 
-        out.append(section_html(manifest, runs))
-        out.append(checked.html)
+        answer, table = section_html(manifest, runs)
+        out += [answer, checked.html, table]
     else:
         out.append(checked.html)
         out.append("<h3>Summary</h3>")
