@@ -742,7 +742,7 @@ def test_page_starts_with_the_named_experiment_and_its_answer(domain):
         "<summary>Experiment file</summary>")}
     assert list(at.values()) == sorted(at.values()), at  # tally, the section, answer first
     assert re.search(r'<span class="fail">9 of 11 expectations hold</span> over 1 complete '
-                     r"experiment\.", html)
+                     r"experiment; failed in", html)
     assert "The experiments you asked for" in html[:at['<h2 id="domain_small">']]
     assert "The chapter's 16 figures" not in html and html.count("<h2 ") == 1  # no chapter rows
     assert "10 of the chapter's 10 experiments are not stored here" in html
