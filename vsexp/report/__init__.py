@@ -1,7 +1,9 @@
 """Figures and the HTML page drawn from stored results (`vsexp report`).
 
 `render` draws registered figures (see `registry` and `chapter`) from the result database and
-writes one file each; `page.write` builds `results/index.html`. Nothing here simulates. Figures
+writes one file each; `page.write` builds `results/index.html` from `answer` (the expectations'
+summarised sentences) and `blocks` (tables, folds, prose); `files` writes and reads every figure,
+listing and page without following links or leaving its folder. Nothing here simulates. Figures
 are plain `matplotlib.figure.Figure` objects on the Agg canvas: no pyplot, no global backend.
 
 Importing the package is cheap (the command-line plugins `cli` and `plot_cli` live here, and

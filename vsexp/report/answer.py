@@ -11,7 +11,9 @@ failure instead, and which camera retreats no robot could make.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import html
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -52,9 +54,23 @@ def _fov(manifest: dict, rows: pd.DataFrame) -> set[str]:
     return {str(base.get("controller.fov", "ignore"))}
 
 
-def image_notes(manifest: dict, expect: Any, answer: ex.Answer, runs: pd.DataFrame) -> list[str]:
+def strict_outcomes(expect: Any, runs: pd.DataFrame) -> list[ex.Outcome]:
+    """Every expectation re-checked with a converged episode in which a point left the image
+    (`first_left_image` >= 0) counted as ending left_image instead."""
+    strict = runs.copy()
+    out = (strict["status"] == "converged") & (np.asarray(strict["first_left_image"]) >= 0)
+    strict.loc[out, "status"] = "left_image"
+    try:
+        return ex.check(expect, strict)
+    except (VsexpError, KeyError, TypeError, ValueError):
+        return []
+
+
+def image_notes(manifest: dict, expect: Any, answer: ex.Answer, runs: pd.DataFrame,
+                strict: Callable[[], list[ex.Outcome]] | None = None) -> list[str]:
     """What a convergence answer's starts did with the image and the camera's depth, in
-    sentences from the stored columns; [] for another answer or where the columns are absent."""
+    sentences from the stored columns; [] for another answer or where the columns are absent.
+    `strict`: `strict_outcomes` of the experiment (computed once per page section)."""
     first = answer.outcomes[0]
     metric = ex.SHORTCUTS.get(first.metric, first.metric)
     if not metric.startswith("fraction_status.") or "first_left_image" not in runs.columns:
@@ -74,13 +90,7 @@ def image_notes(manifest: dict, expect: Any, answer: ex.Answer, runs: pd.DataFra
                  "on the way."]
     fov = _fov(manifest, rows)
     if (start or way) and "ignore" in fov and metric == "fraction_status.converged":
-        strict = runs.copy()
-        out = (strict["status"] == "converged") & (np.asarray(strict["first_left_image"]) >= 0)
-        strict.loc[out, "status"] = "left_image"
-        try:
-            again = ex.check(expect, strict)
-        except (VsexpError, KeyError, TypeError, ValueError):
-            again = []
+        again = strict() if strict is not None else strict_outcomes(expect, runs)
         mine = [dataclasses.replace(o, claim="") for o in again if o.expectation in
                 {p.expectation for p in answer.outcomes}]
         if mine:
@@ -122,10 +132,11 @@ def expectations(manifest: dict, runs: pd.DataFrame) -> Checked:
     cls = "pass" if held == len(outcomes) else "fail"
     tally = f'<p class="{cls}">{held} of {len(outcomes)} expectations hold.</p>'
     points, said = [], set()
+    strict = functools.cache(lambda: strict_outcomes(expect, runs))
     for a in ex.answers(outcomes):
         good = all(o.ok for o in a.outcomes)
         body = ("" if good else _mark(False) + " ") + html.escape(a.sentence)
-        notes = image_notes(manifest, expect, a, runs)
+        notes = image_notes(manifest, expect, a, runs, strict)
         body += "".join(f'<p class="note">{html.escape(t)}</p>' for t in notes if t not in said)
         said.update(notes)  # the same starts' numbers are stated once per section
         if a.details:
