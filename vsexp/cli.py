@@ -56,7 +56,8 @@ CHUNK_SIZE_OPTION = click.option("--chunk-size", type=click.IntRange(min=1), def
 # name -> (module, attribute, file that must exist for the command to be offered).
 _COMMANDS = Path(__file__).parent / "commands"
 _PLUGINS = {"report": ("vsexp.commands.report", "report", _COMMANDS / "report.py"),
-            "plot": ("vsexp.commands.plot", "plot", _COMMANDS / "plot.py")}
+            "plot": ("vsexp.commands.plot", "plot", _COMMANDS / "plot.py"),
+            "keys": ("vsexp.commands.keys", "keys", _COMMANDS / "keys.py")}
 
 
 def _exit_status(code: Any) -> int:

@@ -160,6 +160,9 @@ PARAMS: dict[str, Param] = {
     ]
 }
 
+NUMERIC_KINDS = ("float", "depth", "gain")
+"""The kinds a continuous [sweep.random] distribution (uniform, normal, loguniform) may draw."""
+
 STRUCTURAL_KEYS: tuple[str, ...] = tuple(k for k, p in PARAMS.items() if p.structural)
 
 # the default gain and stop threshold of every controller type: each feature type's own
@@ -185,3 +188,22 @@ def reads(key: str, values: dict[str, Any]) -> bool:
 PERTURB_DOC = ("perturb: the pose's origin moves by an offset uniform in the ball of radius "
                "translation (m, world frame); the pose then turns about its own origin by an "
                "angle uniform in [0, rotation] (rad) about an axis uniform on the sphere")
+
+
+# The unit of every key's value ("" where it has none), as `vsexp keys` and the README's table
+# show it: tests/test_keys.py requires an entry for every key, so a key added above needs one.
+UNITS: dict[str, str] = {
+    "camera.f": "m", "camera.rho": "m", "camera.width": "px", "camera.height": "px",
+    "camera.u0": "px", "camera.v0": "px", "model.f": "m", "model.u0": "px", "model.v0": "px",
+    "target.type": "", "target.n": "points", "target.side": "m", "target.radius": "m",
+    "target.points": "m", "target.pose": "m, rad", "target.subset": "",
+    "target.subset_size": "points", "controller.type": "", "controller.gain": "1/step",
+    "controller.depth": "m", "controller.depth0": "m", "controller.jacobian": "",
+    "controller.vmax": "m/step, rad/step", "controller.eterm": "the law's error (px: point IBVS)",
+    "controller.niter": "steps", "controller.motion": "", "controller.fov": "",
+    "controller.cond_limit": "", "controller.diverge_limit": "m",
+    "photometric.grid": "samples", "photometric.region": "of the image side",
+    "photometric.sigma": "grid samples", "photometric.texture": "",
+    "initial.pose": "m, rad", "desired.pose": "m, rad", "desired.pstar": "px",
+    "noise.sigma": "px (photometric: grey levels)", "record.history": "steps",
+}

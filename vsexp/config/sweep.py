@@ -89,7 +89,7 @@ from vsexp.config.keys import (
     pose_part,
     suggest,
 )
-from vsexp.config.params import PARAMS, STRUCTURAL_KEYS, defaults
+from vsexp.config.params import NUMERIC_KINDS, PARAMS, STRUCTURAL_KEYS, defaults
 from vsexp.config.poses import (
     format_parts,
     format_poses,
@@ -111,7 +111,6 @@ RANGES = ("linspace", "logspace")
 DISTRIBUTIONS = ("uniform", "normal", "loguniform", "choice", "perturb")
 _MAX_EPISODES = 10_000_000
 _INLINE = 10_000  # a range with more values is resolved (and hashed) as written, not expanded
-_NUMERIC_KINDS = ("float", "depth", "gain")  # kinds a continuous distribution may draw
 _POSE_BATCH = 1 << 16
 """Random poses composed at once: their matrices are temporary, 128 bytes a draw, so a sweep
 of 10^7 draws never holds them all."""
@@ -414,7 +413,7 @@ def _distribution(key: str, spec: Any, src: Source, where: str) -> dict[str, Any
             raise src.error(where, f"perturb can draw poses {reach:.3g} m from the origin; "
                             f"expected every pose within {MAX_DISTANCE:g} m: reduce translation")
         return {"dist": "perturb", "perturb": centre, **spreads}
-    if kind not in _NUMERIC_KINDS:
+    if kind not in NUMERIC_KINDS:
         raise src.error(where, f"{dist} draws real numbers; '{key}' is a {kind}: use choice")
     a, b = _pair(spec[dist], where, src, {
         "uniform": "uniform = [low, high]", "normal": "normal = [mean, std]",
