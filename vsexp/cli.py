@@ -68,8 +68,45 @@ def _exit_status(code: Any) -> int:
     return 1
 
 
+class _TerminalText:
+    """A text stream that passes on what is written with its control characters removed
+    (`_printable`, newlines and tabs kept): every command's output goes through one, so text
+    quoted from an untrusted file or store (a description, a message, a name) never reaches
+    the terminal as an escape sequence. vsexp's own progress line is the one exception: a write
+    may begin with a carriage return and end with erase-to-end-of-line (`run.progress`)."""
+
+    _OWN_START, _OWN_END = "\r", "\x1b[K"
+
+    def __init__(self, stream: Any) -> None:
+        self._stream = stream
+
+    def write(self, text: str) -> int:
+        start = self._OWN_START if text.startswith(self._OWN_START) else ""
+        end = self._OWN_END if text.endswith(self._OWN_END) else ""
+        inner = text[len(start):len(text) - len(end)]
+        self._stream.write(start + _printable(inner, lines=True) + end)
+        return len(text)
+
+    def __getattr__(self, name: str) -> Any:  # flush, isatty, fileno, encoding, ...
+        if name == "buffer":  # bytes would bypass the filter: none are written
+            raise AttributeError(name)
+        return getattr(self._stream, name)
+
+
+@contextlib.contextmanager
+def _terminal_safe() -> Any:
+    """sys.stdout and sys.stderr as `_TerminalText` for the duration."""
+    saved = sys.stdout, sys.stderr
+    sys.stdout, sys.stderr = _TerminalText(sys.stdout), _TerminalText(sys.stderr)
+    try:
+        yield
+    finally:
+        sys.stdout, sys.stderr = saved
+
+
 class _Main(click.Group):
-    """The command group: the one place that turns a `VsexpError` (or an OSError from the file
+    """The command group: the one place all output passes through (`_terminal_safe`), the one
+    place that turns a `VsexpError` (or an OSError from the file
     system) into a one-line message and exit 2, and Ctrl-C into one line and exit 130; and the
     loader of commands kept in other modules (`_PLUGINS`)."""
 
@@ -95,6 +132,10 @@ class _Main(click.Group):
         os._exit(status)
 
     def invoke(self, ctx: click.Context) -> Any:
+        with _terminal_safe():
+            return self._invoke(ctx)
+
+    def _invoke(self, ctx: click.Context) -> Any:
         try:
             return super().invoke(ctx)
         except KeyboardInterrupt:
@@ -214,8 +255,9 @@ Running again resumes: chunks already stored are skipped, failed ones rerun.
 @click.option("--chunk-timeout", type=click.FloatRange(min=0, min_open=True, max=1e9),
               default=None, metavar="SECONDS",
               help="Mark a chunk `error` when its worker is still busy after SECONDS (stopped or "
-                   "hung), kill that worker and go on (local executor)  [default: the chunk's "
-                   "episodes x its niter x 5 ms (more for many features), at least 300 s]")
+                   "hung) and go on: a local worker is killed and replaced, a Dask task "
+                   "cancelled  [default: the chunk's episodes x its niter x 5 ms (more for "
+                   "many features), at least 300 s]")
 @click.option("--quiet", "-q", is_flag=True, help="No progress display.")
 @MAX_TRACE_OPTION
 def run(experiment: Path, workers: int | None, executor: str, scheduler: str | None,
@@ -337,6 +379,7 @@ def plan(experiment: Path, overrides: tuple[str, ...], results: Path, limit: int
          chunk_size: int | None, max_trace_gb: float) -> None:
     """Show what `vsexp run EXPERIMENT` would do, without running anything."""
     from vsexp.config.advice import advise
+    from vsexp.config.sweep import part_notes
     from vsexp.run import runner
 
     exp = _load(experiment, overrides)
@@ -356,6 +399,8 @@ def plan(experiment: Path, overrides: tuple[str, ...], results: Path, limit: int
         click.echo(f"{text.ljust(width)}  # {doc}" if doc else text)
     for k in p.swept:
         click.echo(f"swept {k}: {p.n_values(k)} values")
+    for note in part_notes(exp.sweep):
+        click.echo(f"note: {note}")
     click.echo(f"episodes {len(p.episodes)}" + (f" (of {p.total_episodes}, --limit {limit})"
                                                  if len(p.episodes) < p.total_episodes else ""))
     click.echo(f"groups {p.groups}, chunks {len(p.chunks)} of at most {p.chunk_size} episodes")

@@ -12,6 +12,10 @@ episode at a time:
   steps is then at most 1 − (1 − p)^niter (at most: that counts every step as spent at the goal).
   Its stopping step, and its final error, are set by the noise rather than the law. Lines,
   ellipses, intensities and PBVS's twist are not in the units of σ: no closed form, no warning.
+- `degenerate_goal_image`: the target's image at the desired view (desired.pose through the true
+  camera) spans less than a pixel, or more than `GOAL_IMAGE_TIMES` times the image's larger side:
+  the focal length in pixels is within `keys.FOCAL_PX` (else the file is refused), but this
+  target at this distance still makes a degenerate image, whose pixel thresholds mean nothing.
 - `starts_outside_image`: target points outside the image (or behind the camera) at an episode's
   initial pose, projected through the true camera; with `controller.fov = "ignore"` such an
   episode servoes on points no real camera would see.
@@ -231,6 +235,62 @@ def starts_outside_image(exp: Experiment, table: pd.DataFrame) -> list[str]:
     return notes
 
 
+GOAL_IMAGE_TIMES = 100
+"""A goal image more than this many times the image's larger side is degenerate."""
+
+
+def goal_image_span(exp: Experiment, table: pd.DataFrame) -> np.ndarray:
+    """Per row (B,): the larger side (px) of the box around the target's image at the desired
+    view (Cd_T_G through the true camera), NaN where desired.pstar gives the goal in pixels."""
+    span = np.full(len(table), np.nan)
+    for params, where in _groups(exp, table):
+        if params["desired.pstar"] is not None:
+            continue
+        desired = _poses_or_default(exp, table, where, "desired.pose")
+        P_c = targets.goal_points(params["target.type"], params["target.n"],
+                                  _numbers(exp, table, where, "target.side"),
+                                  _numbers(exp, table, where, "target.radius"),
+                                  params["target.points"], desired)
+        fpix = (_numbers(exp, table, where, "camera.f")
+                / _numbers(exp, table, where, "camera.rho"))[:, None]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            uv = P_c[..., :2] / P_c[..., 2:3] * fpix[..., None]
+        span[where] = np.ptp(uv, axis=1).max(axis=1)
+    return span
+
+
+def _poses_or_default(exp: Experiment, table: pd.DataFrame, where: np.ndarray,
+                      key: str) -> np.ndarray:
+    """`_poses`, with an unset desired.pose its default, the goal 1 m ahead."""
+    if key not in exp.sweep.columns() and exp.base[key] is None:
+        return np.broadcast_to(parse_pose(targets.DESIRED_POSE), (len(where), 4, 4))
+    return _poses(exp, table, where, key)
+
+
+def degenerate_goal_image(exp: Experiment, table: pd.DataFrame) -> list[str]:
+    """Warnings for episodes whose goal image is smaller than a pixel or far larger than the
+    image (module docstring)."""
+    span = goal_image_span(exp, table)
+    side = np.maximum(_numbers(exp, table, np.arange(len(table)), "camera.width"),
+                      _numbers(exp, table, np.arange(len(table)), "camera.height"))
+    notes = []
+    small, large = span < 1, span > GOAL_IMAGE_TIMES * side
+    if small.any():
+        i = int(np.argmax(small))
+        notes.append(f"{_count(int(small.sum()), len(table))} see the target at the desired view "
+                     f"smaller than a pixel (first: {_episode_id(exp, table, i)}, "
+                     f"{span[i]:.3g} px across): its pixel errors, and eterm in pixels, mean "
+                     "nothing; a longer camera.f, a smaller camera.rho or a nearer goal")
+    if large.any():
+        i = int(np.argmax(large))
+        notes.append(f"{_count(int(large.sum()), len(table))} see the target at the desired view "
+                     f"more than {GOAL_IMAGE_TIMES} times larger than the image (first: "
+                     f"{_episode_id(exp, table, i)}, {span[i]:.3g} px across): no camera "
+                     "would see the goal; a shorter camera.f or a farther goal")
+    return notes
+
+
 def advise(exp: Experiment, table: pd.DataFrame) -> list[str]:
     """Every warning for the episodes of `table` (rows of `vsexp.config.sweep.expand(exp)`)."""
-    return [*noise_floor(exp, table), *starts_outside_image(exp, table)]
+    return [*noise_floor(exp, table), *degenerate_goal_image(exp, table),
+            *starts_outside_image(exp, table)]

@@ -300,10 +300,12 @@ def parse_override(text: str) -> tuple[str, Any]:
                         "controller.gain=0.1")
     raw = raw.strip()
     try:
-        parsed = tomllib.loads(f"v = {raw}")
+        parsed = parse_toml(f"v = {raw}", "the value")
         value = parsed["v"] if list(parsed) == ["v"] else raw
     except tomllib.TOMLDecodeError:
         value = raw
+    except ValueError as e:
+        raise SpecError("--set", key, str(e)) from None
     return key, value
 
 
@@ -403,3 +405,72 @@ def retired_message(kind: str) -> str:
             f"the camera model alone); write it as the analysis [analysis] type = "
             f"\"{RETIRED_TYPES[kind]}\" with settings velocity, f, depth and grid (see "
             "experiments/chapter/flowfield.toml)")
+
+
+FOCAL_PX = (1.0, 1e8)
+"""The focal lengths in pixels (camera.f or model.f over camera.rho) a servo can mean. Below one
+pixel everything within 45 degrees of the optical axis images within a pixel of the principal
+point, so every target is smaller than a pixel at any distance and an error of a pixel is the
+whole image; above 1e8 pixels a 1 mm feature 1 m away spans 1e5 pixels, more than the largest
+image (65,536 pixels a side) by orders of magnitude. The default camera: 8e-3 / 10e-6 = 800."""
+
+
+def check_focal_scale(values: Mapping[str, tuple[float, float] | None], src: Source,
+                      blame: Mapping[str, str]) -> None:
+    """Refuse a camera whose focal length in pixels can leave FOCAL_PX: `values` holds the
+    (smallest, largest) value each of camera.f, model.f and camera.rho takes over the sweep
+    (None: model.f unset, the true camera's), `blame` the key a message names for each (its
+    sweep block where it is swept)."""
+    rho_lo, rho_hi = values["camera.rho"]
+    for f_key in ("camera.f", "model.f"):
+        if values[f_key] is None:
+            continue
+        f_lo, f_hi = values[f_key]
+        for f, rho, bad in ((f_lo, rho_hi, f_lo / rho_hi < FOCAL_PX[0]),
+                            (f_hi, rho_lo, f_hi / rho_lo > FOCAL_PX[1])):
+            if not bad:
+                continue
+            ratio = f / rho
+            culprit = f_key if abs(math.log10(f / 8e-3)) >= abs(math.log10(rho / 10e-6)) \
+                else "camera.rho"
+            what = (f"everything within 45 degrees of the optical axis images within {ratio:.3g}"
+                    " px of the principal point: no target spans a pixel" if ratio < 1 else
+                    f"a 1 mm feature 1 m away would span {ratio * 1e-3:.3g} px")
+            raise src.error(blame.get(culprit, culprit),
+                            f"{f_key} / camera.rho = {f:g} m / {rho:g} m = {ratio:.3g} px: "
+                            f"{what}; expected a focal length of {FOCAL_PX[0]:g} to "
+                            f"{FOCAL_PX[1]:g} pixels (the default 8e-3 m / 10e-6 m = 800 px)")
+
+
+MAX_NESTING = 32
+"""The deepest a file or a `--set` value may nest tables and lists (the deepest meaningful, an
+[expect] `where` of diagonal gains, is 6): deeper input is refused before any recursive code
+(the TOML parser's own recursion, JSON, the checks) reads it."""
+
+
+def nesting_depth(value: Any, limit: int = MAX_NESTING) -> int:
+    """How deep `value` nests dicts and lists (a scalar 0), counted without recursion and
+    stopping past `limit`."""
+    deepest, stack = 0, [(value, 0)]
+    while stack:
+        v, d = stack.pop()
+        if isinstance(v, dict | list):
+            d += 1
+            deepest = max(deepest, d)
+            if deepest > limit:
+                return deepest
+            stack.extend((x, d) for x in (v.values() if isinstance(v, dict) else v))
+    return deepest
+
+
+def parse_toml(text: str, what: str) -> dict[str, Any]:
+    """`tomllib.loads(text)`, refusing input nested deeper than MAX_NESTING (ValueError naming
+    `what`) whether the parser's recursion or the result shows it; TOMLDecodeError as tomllib."""
+    try:
+        parsed = tomllib.loads(text)
+    except RecursionError:
+        parsed = None
+    if parsed is None or nesting_depth(parsed) > MAX_NESTING:
+        raise ValueError(f"{what} nests lists or tables more than {MAX_NESTING} deep; expected "
+                         f"at most {MAX_NESTING} levels")
+    return parsed

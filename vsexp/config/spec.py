@@ -56,6 +56,7 @@ from vsexp.config.keys import (
     decode_cell,
     flatten,
     parse_override,
+    parse_toml,
     pose_part,
     retired_message,
     suggest,
@@ -106,9 +107,11 @@ def _read(path: Path) -> tuple[str, dict[str, Any]]:
     except UnicodeDecodeError:
         raise SpecError(path, None, "not UTF-8 text; expected a TOML file") from None
     try:
-        return text, tomllib.loads(text)
+        return text, parse_toml(text, "the file")
     except tomllib.TOMLDecodeError as e:
         raise SpecError(path, None, f"TOML syntax error: {e}") from None
+    except ValueError as e:  # nested too deep for the checks' recursion
+        raise SpecError(path, None, str(e)) from None
 
 
 # --------------------------------------------------------------------------- the experiment

@@ -80,6 +80,7 @@ from vsexp.config.keys import (
     PART_PARAMS,
     canonical,
     check_combination,
+    check_focal_scale,
     check_value,
     decode_cell,
     depths_in_camera,
@@ -91,6 +92,7 @@ from vsexp.config.keys import (
 )
 from vsexp.config.params import NUMERIC_KINDS, PARAMS, STRUCTURAL_KEYS, defaults
 from vsexp.config.poses import (
+    POSE_PARTS,
     format_parts,
     format_poses,
     parse_pose,
@@ -164,6 +166,29 @@ class Sweep:
         random = {"count": self.count, **self.random} if self.random else {}
         return {"repeats": self.repeats, "grid": axes(self.grid), "zip": axes(self.zip),
                 "random": random}
+
+
+def part_notes(sweep: Sweep) -> list[str]:
+    """What `vsexp plan` says where a swept pose part meets a swept pose: the part replaces that
+    part of each of the pose's values (of each draw, for `perturb`), the pose written as x, y,
+    z, roll, pitch, yaw (`poses.with_parts`); the pose's other parts are kept."""
+    swept = sweep.swept_keys()
+    notes = []
+    for pose in dict.fromkeys(pose_part(k)[0] for k in swept if k in PART_PARAMS):
+        if pose not in swept:
+            continue
+        parts = [k.rpartition(".")[2] for k in swept if k in PART_PARAMS and
+                 pose_part(k)[0] == pose]
+        drawn = sweep.random.get(pose, {}).get("dist") == "perturb"
+        each = f"each {pose} the perturbation draws" if drawn else f"each swept {pose}"
+        kept = [p for p in POSE_PARTS if p not in parts]
+        notes.append(f"{', '.join(f'{pose}.{p}' for p in parts)} replace"
+                     f"{'s' if len(parts) == 1 else ''} that part of {each}, written as "
+                     f"SE3(x,y,z)*SE3.RPY(roll,pitch,yaw): "
+                     + ("the draw's own " if drawn else "its own ") + ", ".join(parts)
+                     + " " + ("is" if len(parts) == 1 else "are") + " discarded"
+                     + (f", its {', '.join(kept)} kept" if kept else ""))
+    return notes
 
 
 def _as_list(values: Any) -> list[Any]:
@@ -1251,6 +1276,22 @@ def validate_episodes(exp: Experiment) -> None:
                     key = "sweep." + names[key.removeprefix("sweep.")]
                 raise exp.source.error(key, e.message) from None
     _check_in_front(ex, names)
+    _check_focal(ex, names)
+
+
+def _check_focal(ex: Expansion, names: dict[str, str]) -> None:
+    """The focal length in pixels within `keys.FOCAL_PX` for every value the sweep gives
+    camera.f, model.f and camera.rho (over their product: their extremes may meet)."""
+    exp = ex.exp
+    spans: dict[str, tuple[float, float] | None] = {}
+    for key in ("camera.f", "model.f", "camera.rho"):
+        if key in ex.swept:
+            x = np.asarray(ex.block_of(key).cells[key], dtype=float)
+            x = x[np.isfinite(x)]
+            spans[key] = (float(x.min()), float(x.max())) if len(x) else None
+        else:
+            spans[key] = None if exp.base[key] is None else (exp.base[key], exp.base[key])
+    check_focal_scale(spans, exp.source, {k: f"sweep.{n}" for k, n in names.items()})
 
 
 def _check_in_front(ex: Expansion, names: dict[str, str]) -> None:
