@@ -21,6 +21,7 @@ a crash of the engine.
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import shlex
 import socket
@@ -582,22 +583,49 @@ def _dask_timeout() -> float:
     return value
 
 
-def _dask_outputs(tasks: Iterator[ChunkTask], client: Any,
-                  worker: Worker = execute_chunk) -> Iterator[ChunkOutput]:
+def _dask_outputs(tasks: Iterator[ChunkTask], client: Any, worker: Worker = execute_chunk,
+                  limit: Callable[[str], float] | None = None) -> Iterator[ChunkOutput]:
     """Each chunk's output as it finishes on the cluster of `client`; a chunk whose worker died
-    (once more than Dask's `allowed-failures` allow) or whose cluster went away is an error."""
-    from distributed import as_completed
+    (once more than Dask's `allowed-failures` allow) or whose cluster went away is an error, and
+    so is one still unfinished `limit(chunk id)` seconds after it was sent (a stopped or hung
+    worker): it is cancelled. At most as many chunks are out as the cluster has threads, so a
+    chunk's clock runs from about when it starts."""
+    from distributed import wait
 
-    futures = {client.submit(worker, t, pure=False, key=f"vsexp-{t.chunk_id}-"
-                             f"{os.getpid()}-{time.time_ns()}"): t.chunk_id for t in tasks}
-    for fut in as_completed(futures):
+    todo, out = iter(tasks), {}  # future -> (chunk id, deadline)
+
+    def send() -> None:
+        slots = max(1, sum(client.nthreads().values()))
+        while len(out) < slots and (t := next(todo, None)) is not None:
+            fut = client.submit(worker, t, pure=False, key=f"vsexp-{t.chunk_id}-"
+                                f"{os.getpid()}-{time.time_ns()}")
+            out[fut] = (t.chunk_id, time.monotonic() + limit(t.chunk_id) if limit else math.inf)
+
+    send()
+    while out:
+        soonest = min(deadline for _, deadline in out.values())
+        wait_s = None if soonest == math.inf else max(0.0, soonest - time.monotonic())
         try:
-            yield fut.result()
-        except Exception as e:  # a worker died or the cluster went away: one line, then detail
-            text = str(e).strip()
-            yield ChunkOutput(futures[fut], error=f"{type(e).__name__}: {text.splitlines()[0]}"
-                              if text else type(e).__name__, detail=text or None)
-        fut.release()
+            done = wait(list(out), timeout=wait_s, return_when="FIRST_COMPLETED").done
+        except TimeoutError:
+            done = set()
+        for fut in done:
+            cid, _ = out.pop(fut)
+            try:
+                yield fut.result()
+            except Exception as e:  # a worker died or the cluster went away: one line, detail
+                text = str(e).strip()
+                yield ChunkOutput(cid, error=f"{type(e).__name__}: {text.splitlines()[0]}"
+                                  if text else type(e).__name__, detail=text or None)
+            fut.release()
+        now = time.monotonic()
+        for fut, (cid, deadline) in list(out.items()):
+            if deadline <= now and not fut.done():
+                del out[fut]
+                fut.cancel()
+                yield ChunkOutput(cid, error=f"worker timed out after {limit(cid):g} s (its "
+                                  "Dask worker stopped or hung); the chunk was cancelled")
+        send()
 
 
 # --- the run --------------------------------------------------------------------------------------
@@ -616,7 +644,8 @@ def run(exp: Any, results: str | Path = "results", *, chunk_size: int | None = N
     its chunks in this process, through the same `worker` call a worker process makes (its
     session then records 0 workers); any other, on as many workers as there are CPUs. A chunk
     still running after `chunk_timeout` seconds (default: `default_chunk_timeout`, from its
-    size) is marked `error` and its worker killed and replaced (local executor). Ctrl-C stops
+    size) is marked `error`: locally its worker is killed and replaced, on Dask its task is
+    cancelled. Ctrl-C stops
     the run: the manifest then says `interrupted`, and what finished is stored. `worker` is what
     each worker process runs for a chunk (tests pass a wrapper that fails on purpose).
 
@@ -692,7 +721,9 @@ def run(exp: Any, results: str | Path = "results", *, chunk_size: int | None = N
 
                 outputs = _local_outputs(tasks.each(), workers, limit, worker)
             else:
-                outputs = _dask_outputs(tasks.each(), client, worker)
+                outputs = _dask_outputs(tasks.each(), client, worker,
+                                        lambda cid: chunk_timeout or default_chunk_timeout(
+                                            plan, tasks.chunks[cid]))
             with contextlib.closing(outputs):
                 for out in outputs:
                     size = tasks.chunks[out.chunk_id].size
