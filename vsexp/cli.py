@@ -175,9 +175,10 @@ Examples:
   vsexp ls
   vsexp show smoke_ibvs_nominal
   vsexp query "SELECT experiment, status, count(*) FROM runs GROUP BY ALL"
+  vsexp keys controller.
 
 \b
-Conventions (`vsexp plan FILE` shows every setting with its meaning):
+Conventions (`vsexp keys` lists every setting; `vsexp plan FILE` shows each with its meaning):
   units       metres, radians, pixels; one step is one unit of time
   poses       initial.pose is the camera, world-from-camera (T_w_c); target.pose is
               the goal, world-from-goal (T_w_g)

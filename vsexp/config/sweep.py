@@ -31,9 +31,11 @@ repeats, at most 10,000,000 episodes, counted from the sizes as written (a range
 number) before any value is made. A key may be swept by one block only. A part of a pose
 (`initial.pose.x` ... `.yaw`) is a float key: each episode's pose is its base value (or its own
 swept value) written as x, y, z, roll, pitch, yaw with the swept parts replaced
-(`poses.with_parts`). `perturb` moves the pose's origin by an offset drawn
-uniformly in a ball of radius `translation` (m, world frame) and rotates it about its own origin by
-an angle drawn uniformly in [0, rotation] (rad) about an axis drawn uniformly on the sphere. Each
+(`poses.with_parts`): with the pose drawn by `perturb`, a swept part replaces that part of
+each draw, whose other parts are kept (`part_notes`, which `vsexp plan` prints). `perturb`
+moves the pose's origin by an offset drawn uniformly in a ball of radius `translation` (m, world
+frame) and rotates it about its own origin by an angle drawn uniformly in [0, rotation] (rad)
+about an axis drawn uniformly on the sphere. Each
 random key draws from its own stream (master seed and key name), so adding a key leaves the others'
 draws unchanged; every draw is checked against the key's bounds.
 
