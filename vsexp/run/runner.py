@@ -594,14 +594,19 @@ def _dask_outputs(tasks: Iterator[ChunkTask], client: Any, worker: Worker = exec
 
     todo, out = iter(tasks), {}  # future -> (chunk id, deadline)
 
-    def send() -> None:
-        slots = max(1, sum(client.nthreads().values()))
+    def send() -> str | None:
+        """Send chunks up to the cluster's threads; why not, if the cluster is gone."""
+        try:
+            slots = max(1, sum(client.nthreads().values()))
+        except Exception as e:
+            return _one_line(e)
         while len(out) < slots and (t := next(todo, None)) is not None:
             fut = client.submit(worker, t, pure=False, key=f"vsexp-{t.chunk_id}-"
                                 f"{os.getpid()}-{time.time_ns()}")
             out[fut] = (t.chunk_id, time.monotonic() + limit(t.chunk_id) if limit else math.inf)
+        return None
 
-    send()
+    lost = send()
     while out:
         soonest = min(deadline for _, deadline in out.values())
         wait_s = None if soonest == math.inf else max(0.0, soonest - time.monotonic())
@@ -609,14 +614,15 @@ def _dask_outputs(tasks: Iterator[ChunkTask], client: Any, worker: Worker = exec
             done = wait(list(out), timeout=wait_s, return_when="FIRST_COMPLETED").done
         except TimeoutError:
             done = set()
+        except Exception:  # the cluster went away: each future out holds why
+            done = set(out)
         for fut in done:
             cid, _ = out.pop(fut)
             try:
                 yield fut.result()
             except Exception as e:  # a worker died or the cluster went away: one line, detail
                 text = str(e).strip()
-                yield ChunkOutput(cid, error=f"{type(e).__name__}: {text.splitlines()[0]}"
-                                  if text else type(e).__name__, detail=text or None)
+                yield ChunkOutput(cid, error=_one_line(e), detail=text or None)
             fut.release()
         now = time.monotonic()
         for fut, (cid, deadline) in list(out.items()):
@@ -625,7 +631,15 @@ def _dask_outputs(tasks: Iterator[ChunkTask], client: Any, worker: Worker = exec
                 fut.cancel()
                 yield ChunkOutput(cid, error=f"worker timed out after {limit(cid):g} s (its "
                                   "Dask worker stopped or hung); the chunk was cancelled")
-        send()
+        lost = lost or send()
+    for t in todo if lost else ():  # never sent: the cluster had gone
+        yield ChunkOutput(t.chunk_id, error=f"not sent: the Dask cluster went away ({lost})")
+
+
+def _one_line(e: BaseException) -> str:
+    """An exception as one line: its type and its message's first line."""
+    text = str(e).strip()
+    return f"{type(e).__name__}: {text.splitlines()[0]}" if text else type(e).__name__
 
 
 # --- the run --------------------------------------------------------------------------------------
