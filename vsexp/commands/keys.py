@@ -42,7 +42,7 @@ _UNSET = {"camera.u0": "image centre", "camera.v0": "image centre", "model.f": "
           "model.u0": "camera.u0", "model.v0": "camera.v0"}
 
 _KIND_BOUNDS = {
-    "pose": "x, y, z within 1e+06 m of the origin",
+    "pose": "x, y and z each within ±1e+06 m",
     "points": "[x, y, z] rows",
     "depth": "'true', 'estimate', > 0, or one > 0 per target point",
     "gain": "> 0, or six >= 0",
