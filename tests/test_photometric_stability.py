@@ -1,9 +1,10 @@
-"""Why photometric IBVS with a wide gradient kernel fails (ex10_photometric, ex10b_photometric_
-kernel): the local stability of the desired pose, from the interaction matrix the law uses and
-central differences of the rendered image (the true one, up to the differencing). The linearised
-loop moves the velocity by v <- (I - lambda L_hat^+ L) v; the goal is stable where every
-eigenvalue of lambda L_hat^+ L lies inside the unit circle about one. `ex10b` checks by running
-the loop from next to the goal what this computes at it."""
+"""Why photometric IBVS with a wide gradient kernel fails (ex10_photometric and
+ex10_photometric_kernel): the local stability of the desired pose, from the interaction matrix
+the law uses and central differences of the rendered image (the true one, up to the
+differencing). The linearised loop moves the velocity by v <- (I - lambda L_hat^+ L) v; the goal
+is stable where every eigenvalue of lambda L_hat^+ L lies inside the unit circle about one.
+`ex10_photometric_kernel` checks by running the loop from next to the goal what this computes
+at it."""
 
 from __future__ import annotations
 
