@@ -31,9 +31,11 @@ repeats, at most 10,000,000 episodes, counted from the sizes as written (a range
 number) before any value is made. A key may be swept by one block only. A part of a pose
 (`initial.pose.x` ... `.yaw`) is a float key: each episode's pose is its base value (or its own
 swept value) written as x, y, z, roll, pitch, yaw with the swept parts replaced
-(`poses.with_parts`). `perturb` moves the pose's origin by an offset drawn
-uniformly in a ball of radius `translation` (m, world frame) and rotates it about its own origin by
-an angle drawn uniformly in [0, rotation] (rad) about an axis drawn uniformly on the sphere. Each
+(`poses.with_parts`): with the pose drawn by `perturb`, a swept part replaces that part of
+each draw, whose other parts are kept (`part_notes`, which `vsexp plan` prints). `perturb`
+moves the pose's origin by an offset drawn uniformly in a ball of radius `translation` (m, world
+frame) and rotates it about its own origin by an angle drawn uniformly in [0, rotation] (rad)
+about an axis drawn uniformly on the sphere. Each
 random key draws from its own stream (master seed and key name), so adding a key leaves the others'
 draws unchanged; every draw is checked against the key's bounds.
 
@@ -80,6 +82,7 @@ from vsexp.config.keys import (
     PART_PARAMS,
     canonical,
     check_combination,
+    check_focal_scale,
     check_value,
     decode_cell,
     depths_in_camera,
@@ -89,8 +92,9 @@ from vsexp.config.keys import (
     pose_part,
     suggest,
 )
-from vsexp.config.params import PARAMS, STRUCTURAL_KEYS, defaults
+from vsexp.config.params import NUMERIC_KINDS, PARAMS, STRUCTURAL_KEYS, defaults
 from vsexp.config.poses import (
+    POSE_PARTS,
     format_parts,
     format_poses,
     parse_pose,
@@ -111,7 +115,6 @@ RANGES = ("linspace", "logspace")
 DISTRIBUTIONS = ("uniform", "normal", "loguniform", "choice", "perturb")
 _MAX_EPISODES = 10_000_000
 _INLINE = 10_000  # a range with more values is resolved (and hashed) as written, not expanded
-_NUMERIC_KINDS = ("float", "depth", "gain")  # kinds a continuous distribution may draw
 _POSE_BATCH = 1 << 16
 """Random poses composed at once: their matrices are temporary, 128 bytes a draw, so a sweep
 of 10^7 draws never holds them all."""
@@ -165,6 +168,29 @@ class Sweep:
         random = {"count": self.count, **self.random} if self.random else {}
         return {"repeats": self.repeats, "grid": axes(self.grid), "zip": axes(self.zip),
                 "random": random}
+
+
+def part_notes(sweep: Sweep) -> list[str]:
+    """What `vsexp plan` says where a swept pose part meets a swept pose: the part replaces that
+    part of each of the pose's values (of each draw, for `perturb`), the pose written as x, y,
+    z, roll, pitch, yaw (`poses.with_parts`); the pose's other parts are kept."""
+    swept = sweep.swept_keys()
+    notes = []
+    for pose in dict.fromkeys(pose_part(k)[0] for k in swept if k in PART_PARAMS):
+        if pose not in swept:
+            continue
+        parts = [k.rpartition(".")[2] for k in swept if k in PART_PARAMS and
+                 pose_part(k)[0] == pose]
+        drawn = sweep.random.get(pose, {}).get("dist") == "perturb"
+        each = f"each {pose} the perturbation draws" if drawn else f"each swept {pose}"
+        kept = [p for p in POSE_PARTS if p not in parts]
+        notes.append(f"{', '.join(f'{pose}.{p}' for p in parts)} replace"
+                     f"{'s' if len(parts) == 1 else ''} that part of {each}, written as "
+                     f"SE3(x,y,z)*SE3.RPY(roll,pitch,yaw): "
+                     + ("the draw's own " if drawn else "its own ") + ", ".join(parts)
+                     + " " + ("is" if len(parts) == 1 else "are") + " discarded"
+                     + (f", its {', '.join(kept)} kept" if kept else ""))
+    return notes
 
 
 def _as_list(values: Any) -> list[Any]:
@@ -414,7 +440,7 @@ def _distribution(key: str, spec: Any, src: Source, where: str) -> dict[str, Any
             raise src.error(where, f"perturb can draw poses {reach:.3g} m from the origin; "
                             f"expected every pose within {MAX_DISTANCE:g} m: reduce translation")
         return {"dist": "perturb", "perturb": centre, **spreads}
-    if kind not in _NUMERIC_KINDS:
+    if kind not in NUMERIC_KINDS:
         raise src.error(where, f"{dist} draws real numbers; '{key}' is a {kind}: use choice")
     a, b = _pair(spec[dist], where, src, {
         "uniform": "uniform = [low, high]", "normal": "normal = [mean, std]",
@@ -1252,6 +1278,22 @@ def validate_episodes(exp: Experiment) -> None:
                     key = "sweep." + names[key.removeprefix("sweep.")]
                 raise exp.source.error(key, e.message) from None
     _check_in_front(ex, names)
+    _check_focal(ex, names)
+
+
+def _check_focal(ex: Expansion, names: dict[str, str]) -> None:
+    """The focal length in pixels within `keys.FOCAL_PX` for every value the sweep gives
+    camera.f, model.f and camera.rho (over their product: their extremes may meet)."""
+    exp = ex.exp
+    spans: dict[str, tuple[float, float] | None] = {}
+    for key in ("camera.f", "model.f", "camera.rho"):
+        if key in ex.swept:
+            x = np.asarray(ex.block_of(key).cells[key], dtype=float)
+            x = x[np.isfinite(x)]
+            spans[key] = (float(x.min()), float(x.max())) if len(x) else None
+        else:
+            spans[key] = None if exp.base[key] is None else (exp.base[key], exp.base[key])
+    check_focal_scale(spans, exp.source, {k: f"sweep.{n}" for k, n in names.items()})
 
 
 def _check_in_front(ex: Expansion, names: dict[str, str]) -> None:
