@@ -101,7 +101,7 @@ def main() -> None:
         stored, scratch = root / "stored", root / "scratch"
         run = [*VSEXP, "run", str(toml), "--quiet", "--force"]
         cold = None
-        if not args.no_cold:  # numba compiles every kernel into an empty cache
+        if not args.no_cold:  # an empty numba cache (see bench_first_run.py)
             env = {**os.environ, "NUMBA_CACHE_DIR": str(root / "numba_cold")}
             cold = timed([*run, "--results", str(root / "cold")], root, env)
         timed([*run, "--results", str(stored)], root)  # stores show/check's experiment; warms numba
@@ -137,7 +137,7 @@ def main() -> None:
     floor, imports = (statistics.median(base_times[b]) for b in ("floor", "numpy, numba"))
     print(f"the floor is {floor / imports:.2f}x the imports alone: numba starts on its first call")
     if cold is not None:
-        print(f"cold run (empty numba cache, compiles every kernel): {cold:.1f} s, once")
+        print(f"cold run (empty numba cache): {cold:.1f} s, once")
 
 
 if __name__ == "__main__":

@@ -1,6 +1,7 @@
-"""A run's start-up: compiled kernels load on first call, and a run of one small chunk runs in
-the `vsexp` process itself, through the same worker call, with the same results, store, error
-handling and Ctrl-C as on a worker (real engine, real subprocesses, real Parquet)."""
+"""A run's start-up: kernels compile (or load) when a call pays for it, and a run of one small
+chunk runs in the `vsexp` process itself, through the same worker call, with the same results,
+store, error handling and Ctrl-C as on a worker (real engine, real subprocesses, real
+Parquet)."""
 
 from __future__ import annotations
 
@@ -13,11 +14,13 @@ import time
 from pathlib import Path
 
 import faults
+import numpy as np
 import pytest
 from faults import faulty
 from runner_helpers import ROOT, assert_same_results, cli_env, frames, live_processes
 
 from vsexp.config.spec import load_experiment
+from vsexp.geometry import kernels
 from vsexp.run import runner
 from vsexp.store import store
 
@@ -83,12 +86,15 @@ declared = {name: len(f.signatures) for name, f in [
     ("cross_sums", k.cross_sums), ("view_points", k.view_points),
     ("point_ibvs_steps", fused.point_ibvs_steps), ("refine_poses", pose_kernels.refine_poses),
     ("jitter_step", metric_kernels.jitter_step)]}
+from vsexp.geometry import jit
 X = np.arange(24.0).reshape(2, 3, 4)
-got = k.products(X, X)
+with jit.forced("compiled"):  # a call this small would run interpreted
+    got = k.products(X, X)
 hits = [str(s) for s in k.cross_sums.stats.cache_hits]
 misses = [str(s) for s in k.cross_sums.stats.cache_misses]
 try:
-    k.cross_sums(X.astype(np.float32), X, got)
+    with jit.forced("compiled"):
+        k.cross_sums(X.astype(np.float32), X, got)
     refused = False
 except TypeError:
     refused = True
@@ -132,25 +138,28 @@ def test_without_the_jit_the_kernels_are_python_and_load_kernels_does_nothing(tm
 
 
 def kernels_in_this_process(_: object) -> dict:
-    """Run in a worker: how many signatures a few kernels have, and the collector's state."""
+    """Run in a worker: which kernels are compiled (or loaded) in it, and the collector's
+    state."""
     import gc
 
-    from vsexp.control import fused, pose_kernels
-    from vsexp.geometry import kernels
+    from vsexp.geometry import jit
 
-    return {"cross_sums": len(kernels.cross_sums.signatures),
-            "point_ibvs_steps": len(fused.point_ibvs_steps.signatures),
-            "refine_poses": len(pose_kernels.refine_poses.signatures),
+    return {"compiled": sorted(k.name for k in jit.KERNELS if k.signatures),
             "collecting": gc.isenabled(), "frozen": gc.get_freeze_count() > 100_000}
 
 
-def test_workers_start_with_every_kernel_loaded_by_their_fork_server():
+def test_workers_start_with_the_cached_kernels_loaded_by_their_fork_server():
+    """The fork server loads every kernel numba's cache holds (and compiles none:
+    `test_tiers.test_the_fork_server_loads_what_the_cache_holds_and_compiles_nothing`)."""
+    from vsexp.geometry import jit
     from vsexp.run.pool import SupervisedPool
 
+    with jit.forced("compiled"):  # in the cache (compiled once per machine)
+        kernels.compose_exp(np.tile(np.eye(4), (2, 1, 1)), np.zeros((2, 6)), np.empty((2, 4, 4)))
     with SupervisedPool(1, kernels_in_this_process) as pool:
         [(_, got)] = list(pool.run([("k", None)]))
-    assert got == {"cross_sums": 1, "point_ibvs_steps": 1, "refine_poses": 1,
-                   "collecting": True, "frozen": True}
+    assert "kernels.compose_exp" in got.pop("compiled")
+    assert got == {"collecting": True, "frozen": True}
 
 
 def imports_of_a_chunk(task: runner.ChunkTask) -> tuple[str | None, list[str]]:
@@ -267,20 +276,19 @@ try:
     main(sys.argv[1:], standalone_mode=False)
 except SystemExit as e:
     assert not e.code, e.code
-from vsexp.control import fused, pose_kernels
+from vsexp.geometry import jit
 children = []
 for stat in Path("/proc").glob("[0-9]*/stat"):
     fields = stat.read_text().rsplit(")", 1)[1].split()
     if int(fields[1]) == os.getpid() and fields[0] != "Z":
         children.append(stat.parent.name)
 print(json.dumps({"children": children,
-                  "fused": len(fused.point_ibvs_steps.signatures),
-                  "pbvs": len(pose_kernels.refine_poses.signatures),
+                  "compiled": [k.name for k in jit.KERNELS if k.signatures],
                   "blas_threads": os.environ.get("OPENBLAS_NUM_THREADS")}))
 """
 
 
-def test_a_two_episode_run_starts_no_process_and_loads_only_the_kernels_it_calls(tmp_path):
+def test_a_two_episode_run_starts_no_process_and_compiles_no_kernel(tmp_path):
     path = _small(tmp_path, count=2, history="'none'")
     args = ["run", str(path), "--results", str(tmp_path / "results"), "--quiet"]
     env = {k: v for k, v in cli_env().items() if not k.endswith("_NUM_THREADS")}
@@ -289,7 +297,8 @@ def test_a_two_episode_run_starts_no_process_and_loads_only_the_kernels_it_calls
     assert out.returncode == 0, out.stdout + out.stderr
     got = json.loads(out.stdout.strip().splitlines()[-1])
     # one BLAS thread, as in a worker (numpy was imported after the run set it)
-    assert got == {"children": [], "fused": 1, "pbvs": 0, "blas_threads": "1"}, out.stdout
+    # its kernels ran interpreted: none compiled, nor loaded from the cache (`test_tiers`)
+    assert got == {"children": [], "compiled": [], "blas_threads": "1"}, out.stdout
     assert _manifest(tmp_path / "results")["sessions"][-1]["workers"] == 0
     # with --workers, the same run goes to a worker
     out = subprocess.run([sys.executable, "-m", "vsexp.cli", *args, "--force", "-w", "1"],

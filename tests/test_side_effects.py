@@ -11,7 +11,7 @@ import time
 
 from runner_helpers import ROOT
 
-from vsexp.geometry import kernels
+from vsexp.geometry import jit
 from vsexp.run import runner
 
 
@@ -54,7 +54,8 @@ def test_numba_caches_the_kernels_in_the_user_cache_folder_not_in_the_package(tm
     env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
     env["XDG_CACHE_HOME"] = str(tmp_path / "xdg")
     load = ("import importlib.util as u, sys; s = u.spec_from_file_location('k', sys.argv[1]); "
-            "m = u.module_from_spec(s); s.loader.exec_module(m); m.load_kernels(); "
+            "m = u.module_from_spec(s); s.loader.exec_module(m); "
+            "from vsexp.geometry import jit; [k.declare() for k in jit.KERNELS]; "
             "print(m.cross_sums.py_func)")
     out = subprocess.run([sys.executable, "-c", load, str(source)], env=env,
                          capture_output=True, text=True, timeout=600)
@@ -70,14 +71,14 @@ def test_the_cache_folder_follows_numba_cache_dir_and_is_none_where_nothing_is_w
     import numba
 
     monkeypatch.setattr(numba.config, "CACHE_DIR", str(tmp_path / "mine"))
-    assert kernels._cache_dir() == str(tmp_path / "mine") and (tmp_path / "mine").is_dir()
+    assert jit.cache_dir() == str(tmp_path / "mine") and (tmp_path / "mine").is_dir()
 
     monkeypatch.setattr(numba.config, "CACHE_DIR", "")
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
     user = str(tmp_path / "xdg" / "vsexp" / "numba")
-    assert kernels._cache_dir() == user and vars(numba.config)["CACHE_DIR"] == user
+    assert jit.cache_dir() == user and vars(numba.config)["CACHE_DIR"] == user
 
     monkeypatch.setattr(numba.config, "CACHE_DIR", "")
     (tmp_path / "a_file").write_text("")  # a cache "folder" under a file cannot be made
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "a_file"))
-    assert kernels._cache_dir() is None
+    assert jit.cache_dir() is None

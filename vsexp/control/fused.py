@@ -16,7 +16,9 @@ It enters through the feature seam: `PointFeature.fused()` names "points" (`KERN
 and the engine runs the steps it may hand over (summary-only recording, after step 0) through
 that stepper, without naming a law or a feature. Policies and depth sources the kernel does
 not know get None, and so the generic step. `control.ibvs` imports this module, so a worker
-forked from a process that imported the law starts with the kernel loaded.
+forked from a process that imported the law starts with the kernel loaded where numba's cache
+holds it. A batch too small to pay for compiling runs this kernel's source interpreted on as
+many lanes as episodes (`_interpreted_lanes`), the same bits (`vsexp.geometry.jit`).
 
 Twins, pinned by `tests/test_fused.py` (the fused path against the generic one in the same
 run): the lane loops restate, operation for operation and in the same order, the generic
@@ -41,7 +43,7 @@ import numpy as np
 
 from vsexp.features.depth import ConstantDepth, TrueDepth
 from vsexp.features.points import EstimatedDepth
-from vsexp.geometry.kernels import _compile, c_array
+from vsexp.geometry.kernels import _OP_S, _compile, c_array
 
 # the engine's status codes (`metrics.ENGINE_STATUSES`), written out: numba freezes globals
 # into the cached code, keyed by this file alone (a test pins them equal)
@@ -367,11 +369,25 @@ _I1 = numba.int64[::1]
 
 
 @numba.njit(inline="always", **_OPTS)
+def _lane_count(B):
+    """The lanes of the compiled loops for B episodes: `LANES`, a constant, so that LLVM unrolls
+    and vectorises each lane loop without a remainder (in a batch of fewer, the idle lanes
+    compute a copy of the first episode: about a microsecond a step). Interpreted, the kernel
+    takes `_interpreted_lanes` instead: the lanes are independent, so their count changes no
+    episode's numbers, and an interpreted idle lane would cost what a busy one does."""
+    return LANES
+
+
+def _interpreted_lanes(B):
+    """`_lane_count` of the interpreted kernel: as many lanes as episodes, up to `LANES`."""
+    return min(B, LANES)
+
+
+@numba.njit(inline="always", **_OPTS)
 def _lane_steps(W, k0, k1, flags, T, P_w, cams, s_star, uv_star, gain, num, niter, seeds,
                 inv_z_fixed, L_star, pinv_star, inv_z, uv_prev, v_prev, img_uv, img_e0, jit_v,
                 tracks, end_out, step_out, enorm_out):
-    """`point_ibvs_steps` on W lanes (inlined there twice: with W = `LANES`, a constant, LLVM
-    unrolls and vectorises each lane loop without a remainder)."""
+    """`point_ibvs_steps` on W lanes (inlined there, W = `_lane_count`)."""
     policy, depth, noisy, limit_speed, fov_fail, delta = flags
     path_length, retreat, min_depth, first_left, img_len, img_over, img_exc, jit_t, jit_r, \
         jit_n, depth_err = tracks
@@ -615,7 +631,9 @@ def _lane_steps(W, k0, k1, flags, T, P_w, cams, s_star, uv_star, gain, num, nite
     _A3, _A3, _A2, _A2, _A3, _A2, _A2, _I1, numba.uint64[::1],
     _A2, _A3, _A3, _A2, _A3, _A2, _A3, _A3,
     _A1, _A1, _A1, _I1, _A1, _A1, _A1, _A2, _A1, _A1, _A1, _A1,
-    _I1, _I1, _A1))
+    _I1, _I1, _A1), compile_s=26, twin={"_lane_count": _interpreted_lanes},
+    interpreted_s=lambda k0, k1, policy, depth, noisy, limit, fov, delta, T, P_w, *rest:
+    _OP_S * 100 * P_w.shape[0] * P_w.shape[1] * max(0, k1 - k0))
 def point_ibvs_steps(k0, k1, policy, depth, noisy, limit_speed, fov_fail, delta,
                      T, P_w, cams, s_star, uv_star, gain, num, niter, seeds,
                      inv_z_fixed, L_star, pinv_star, inv_z, uv_prev, v_prev, img_uv, img_e0,
@@ -640,16 +658,10 @@ def point_ibvs_steps(k0, k1, policy, depth, noisy, limit_speed, fov_fail, delta,
     flags = (policy, depth, noisy, limit_speed, fov_fail, delta)
     tracks = (path_length, retreat, min_depth, first_left, img_len, img_over, img_exc, jit_t,
               jit_r, jit_n, depth_err)
-    if P_w.shape[0] >= LANES:  # the lane count a constant of the compiled loops
-        _lane_steps(
-            LANES, k0, k1, flags, T, P_w, cams, s_star, uv_star,
-            gain, num, niter, seeds, inv_z_fixed, L_star, pinv_star, inv_z, uv_prev, v_prev,
-            img_uv, img_e0, jit_v, tracks, end_out, step_out, enorm_out)
-    else:
-        _lane_steps(
-            P_w.shape[0], k0, k1, flags, T, P_w, cams, s_star, uv_star,
-            gain, num, niter, seeds, inv_z_fixed, L_star, pinv_star, inv_z, uv_prev, v_prev,
-            img_uv, img_e0, jit_v, tracks, end_out, step_out, enorm_out)
+    _lane_steps(
+        _lane_count(P_w.shape[0]), k0, k1, flags, T, P_w, cams, s_star, uv_star,
+        gain, num, niter, seeds, inv_z_fixed, L_star, pinv_star, inv_z, uv_prev, v_prev,
+        img_uv, img_e0, jit_v, tracks, end_out, step_out, enorm_out)
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,7 @@ import math
 
 import numba
 
-from vsexp.geometry.kernels import _compile
+from vsexp.geometry.kernels import _OP_S, _compile
 
 _A3 = numba.float64[:, :, ::1]
 _A2 = numba.float64[:, ::1]
@@ -43,7 +43,8 @@ def image_path_one(uv, uv_prev, uv_star, e0, e00, u0, v0, length, over, excursio
     return length + step, _max_nan(over, -dot / e00), _max_nan(excursion, math.sqrt(far))
 
 
-@_compile(numba.void(_A3, _A3, _A3, _A3, _A1, _A1, _A1, _A1, _A1, _A1))
+@_compile(numba.void(_A3, _A3, _A3, _A3, _A1, _A1, _A1, _A1, _A1, _A1), compile_s=1,
+          interpreted_s=lambda uv, *rest: _OP_S * 15 * uv.shape[0] * uv.shape[1])
 def image_path_step(uv, uv_prev, uv_star, e0, e00, u0, v0, length, over, excursion):
     """One step of the image-path accumulators, in place, per episode b.
 
@@ -77,7 +78,8 @@ def jitter_one(v, v_prev, moves, sum_t, sum_r):
     return moves + 1.0, sum_t, sum_r
 
 
-@_compile(numba.void(_A2, _A2, numba.boolean[::1], _A1, _A1, _A1))
+@_compile(numba.void(_A2, _A2, numba.boolean[::1], _A1, _A1, _A1), compile_s=1,
+          interpreted_s=lambda v, *rest: _OP_S * 15 * v.shape[0])
 def jitter_step(v, v_prev, moving, moves, sum_t, sum_r):
     """One step of the velocity-jitter sums, in place: for each moving episode b after its first
     move, adds |Δv|² of the translation (v[:3]) to sum_t and of the rotation (v[3:]) to sum_r;

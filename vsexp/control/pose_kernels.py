@@ -11,8 +11,8 @@ numpy ones serve the batched API and the generic step, and `kernels.compose_exp_
 exponential, is not called from here because numba keys a kernel's disk cache by its own file
 alone (a change there would leave this file's cached code stale). `tests/test_pbvs_kernels.py`
 pins them to the numpy code within 1e-12. They
-follow the conventions of `vsexp.geometry.kernels` (signatures, compiled at import, cached on
-disk, nogil, no fast-math).
+follow the conventions of `vsexp.geometry.kernels` (one signature each, interpreted until a call
+pays for compiling, `vsexp.geometry.jit`; cached on disk, nogil, no fast-math).
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from vsexp.geometry.kernels import _OPTS, _compile
+from vsexp.geometry.kernels import _OP_S, _OPTS, _compile
 
 SMALL_ANGLE = 1e-4
 """`se3.SMALL_ANGLE`, written out (a test pins the two equal): numba freezes a global into the
@@ -203,7 +203,9 @@ def _gauss_newton_step(P_c, uv_hat, uv, fp, u0, v0, G, r):
             r[i] -= G[q, i] * r[q]
 
 
-@_compile(numba.void(_A3, _A3, _A3, _A1, _A1, _A1, numba.int64, _A3, _A1))
+@_compile(numba.void(_A3, _A3, _A3, _A1, _A1, _A1, numba.int64, _A3, _A1), compile_s=4,
+          interpreted_s=lambda T, P_g, uv, f, u0, v0, iters, out, rms:
+          _OP_S * 80 * P_g.shape[0] * P_g.shape[1] * (iters + 1))
 def refine_poses(T_c_g, P_g, uv, fpix, u0, v0, iters, out, rms):
     """`iters` Gauss–Newton steps on the reprojection error from the estimates T_c_g (B, 4, 4)
     of the goal points P_g (B, N, 3) seen at uv (B, N, 2) through pinhole cameras (fpix, u0, v0
@@ -234,7 +236,8 @@ def refine_poses(T_c_g, P_g, uv, fpix, u0, v0, iters, out, rms):
         rms[b] = res
 
 
-@_compile(numba.void(_A3, _A3, _A1, _A3, _A2, _A2))
+@_compile(numba.void(_A3, _A3, _A1, _A3, _A2, _A2), compile_s=2,
+          interpreted_s=lambda T, *rest: _OP_S * 200 * T.shape[0])
 def fractional_moves(T_c_g, T_cd_g, gain, motion, xi, vel):
     """PBVS's step for estimates T_c_g and desired goal poses T_cd_g (B, 4, 4), gains λ (B,):
     the remaining motion T_Δ = ᶜT_G · (ᶜ*T_G)⁻¹ as its twist ξ_Δ = log T_Δ into xi (B, 6), the
@@ -268,7 +271,8 @@ def fractional_moves(T_c_g, T_cd_g, gain, motion, xi, vel):
         _log(M, wm, vel[b])
 
 
-@_compile(numba.void(_A3, _A3, _A3))
+@_compile(numba.void(_A3, _A3, _A3), compile_s=1,
+          interpreted_s=lambda D, T, out: _OP_S * 30 * T.shape[0])
 def carry(D, T, out):
     """out = D⁻¹ · T per episode for rigid motions D and poses T (B, 4, 4): an estimate of the
     goal's pose carried through the camera's motion D."""

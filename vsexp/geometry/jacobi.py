@@ -19,7 +19,7 @@ import math
 import numba
 import numpy as np
 
-from vsexp.geometry.kernels import _compile
+from vsexp.geometry.kernels import _OP_S, _compile
 
 ORTHOGONAL = 1e-15
 """A pair of columns counts as orthogonal when |cᵢ·cⱼ| ≤ ORTHOGONAL ‖cᵢ‖ ‖cⱼ‖."""
@@ -33,7 +33,8 @@ LANES = 64
 its numbers as they are, bit for bit, so its values do not depend on the episodes beside it."""
 
 
-@_compile(numba.void(numba.float64[:, :, ::1], numba.float64[:, ::1]))
+@_compile(numba.void(numba.float64[:, :, ::1], numba.float64[:, ::1]), compile_s=4,
+          interpreted_s=lambda A, out: _OP_S * 8 * A.size * A.shape[0])
 def singular_values(A, out):
     """The singular values of each matrix A[:, :, b] (n, m), n ≤ m, given by its n rows (the
     episode axis last: `linalg._columns` of J), into out (B, n), largest first. A matrix that is

@@ -1,4 +1,4 @@
-"""Compiled kernels for the servo loop's hot path (numba, compiled on first call).
+"""Compiled kernels for the servo loop's hot path (numba, compiled when a call pays for it).
 
 The velocity solve, the projection of the target points, the point Jacobian and the pose
 update. numpy pays for every elementwise pass through memory: the normal equations of a batch
@@ -8,24 +8,20 @@ the compiler vectorises across episodes. Every episode's arithmetic is the same 
 operations whatever else shares its batch (sums run in a fixed order, no fast-math
 reassociation), which keeps results identical for any batch, chunk size or worker count.
 
-Each kernel has one signature, compiled on its first call (`_compile`) and cached on disk after
-the first time; the fork server loads them all (`load_kernels`), so its workers start with the
-kernels ready. The cache lives in the user's cache folder, `$XDG_CACHE_HOME/vsexp/numba`
-(`~/.cache/vsexp/numba`), or in `NUMBA_CACHE_DIR` where that is set; never inside the installed
-package. Every process that imports this module (the fork server, Dask workers) chooses it the
-same way, before compiling.
+Each kernel has one signature and starts interpreted: a call too small to pay for compiling
+runs the kernel's own Python source on the same numbers, bit for bit, and a larger one compiles
+it (once per machine, said on stderr) or loads it from numba's disk cache (`vsexp.geometry.jit`,
+which also says where that cache is); each kernel estimates a call's interpreted time in units
+of `_OP_S`.
 """
 
 from __future__ import annotations
 
-import os
-import tempfile
-import threading
-from collections.abc import Callable
-
 import numba
 import numpy as np
-from numba.core.dispatcher import Dispatcher
+
+from vsexp.geometry.jit import OPTIONS as _OPTS
+from vsexp.geometry.jit import kernel as _compile
 
 _TILE = 256  # episodes per pass: the working set of one tile stays in the L1/L2 caches
 SMALL_ANGLE = 1e-4
@@ -35,83 +31,13 @@ could change without the cached kernel seeing it."""
 _A3 = numba.float64[:, :, ::1]
 _A2 = numba.float64[:, ::1]
 _A1 = numba.float64[::1]
-_OPTS = {"nogil": True, "boundscheck": False, "error_model": "numpy"}
+_OP_S = 1e-6
+"""About how long the interpreter takes for one scalar operation of a kernel's source (an array
+element read or written, one arithmetic operation): the unit of the estimates below."""
 
 
-def _cache_dir() -> str | None:
-    """The folder numba caches the kernels in, made ready for it: `NUMBA_CACHE_DIR` if set, else
-    the user's cache folder; None where that cannot be written (then nothing is cached, rather
-    than numba's fallback into the package's own `__pycache__`)."""
-    path = numba.config.CACHE_DIR
-    if not path:
-        base = os.environ.get("XDG_CACHE_HOME", "")
-        if not os.path.isabs(base):  # the XDG rule: a relative value is ignored
-            base = os.path.join(os.path.expanduser("~"), ".cache")
-        path = os.path.join(base, "vsexp", "numba")
-    try:
-        os.makedirs(path, exist_ok=True)
-        with tempfile.TemporaryFile(dir=path):
-            pass
-    except OSError:
-        return None
-    numba.config.CACHE_DIR = path  # read by numba's cache locator when each kernel compiles
-    return path
-
-
-_CACHE = _cache_dir() is not None
-
-
-def _compile(signature):
-    """numba.njit with `signature`, cached on disk in `_cache_dir()` (compiled afresh each time
-    where no cache location is writable: a read-only install without a writable home).
-
-    Compiled, or loaded from the cache, on the kernel's first call rather than at import: a run
-    pays only for the kernels it calls. The compiled code and its cache entry are those of
-    `numba.njit(signature)` (the same signature, compiled by the same call); after it, no other
-    signature is compiled (arguments of other types are refused, as with an eager signature).
-    `load_kernels` compiles every kernel declared so far at once (the fork server does)."""
-    def wrap(fn):
-        try:
-            kernel = numba.njit(cache=_CACHE, **_OPTS)(fn)
-        except RuntimeError:  # numba: "cannot cache function ...: no locator available"
-            kernel = numba.njit(cache=False, **_OPTS)(fn)
-        if not isinstance(kernel, Dispatcher):  # NUMBA_DISABLE_JIT=1: the Python function
-            return kernel
-        lock = threading.Lock()
-
-        def declare() -> None:
-            with lock:
-                if kernel._can_compile:
-                    kernel.compile(signature)
-                    kernel.disable_compile()
-
-        def compile_for_args(*args, **kws):  # the dispatcher's hook for an unmatched call
-            declare()
-            return kernel  # what the dispatcher then calls: the new code, or a TypeError
-
-        def get_call_template(args, kws):  # the same, for a call from compiled code
-            declare()
-            return type(kernel).get_call_template(kernel, args, kws)
-
-        kernel._compile_for_args = compile_for_args
-        kernel.get_call_template = get_call_template
-        _DECLARED.append(declare)
-        return kernel
-    return wrap
-
-
-_DECLARED: list[Callable[[], None]] = []
-"""Each `_compile` kernel's `declare`: compiles it with its signature unless done."""
-
-
-def load_kernels() -> None:
-    """Compile (or load from the cache) every kernel declared so far in the modules imported,
-    as importing them did before they were lazy: a process forked afterwards has them ready."""
-    for declare in _DECLARED:
-        declare()
-
-
-@_compile(numba.void(_A3, _A3, _A3))
+@_compile(numba.void(_A3, _A3, _A3), compile_s=1,
+          interpreted_s=lambda X, Y, out: _OP_S * X.size * Y.shape[0])
 def cross_sums(X, Y, out):
     """out[i, j] = Σ_k X[i, k] Y[j, k] over the episode axis (last); X (n, m, B), Y (p, m, B)."""
     n, m, B = X.shape
@@ -186,7 +112,9 @@ def _ldl_tile(G, R, X, ratio):
                     x[b] -= gqi[b] * xq[b]
 
 
-@_compile(numba.void(_A3, _A3, numba.boolean, _A3, _A1))
+@_compile(numba.void(_A3, _A3, numba.boolean, _A3, _A1), compile_s=7,
+          interpreted_s=lambda C, R, rhs, X, ratio: _OP_S * C.shape[2] * C.shape[0] * (
+              C.shape[0] * C.shape[1] + X.shape[1] * (C.shape[1] + C.shape[0])))
 def solve_normal(C, R, rhs_of_rows, X, ratio):
     """Solve (C Cᵀ) X = R' per episode by LDLᵀ, tile by tile with the tile's system in cache.
 
@@ -275,7 +203,8 @@ def view_one(T_w_c, P_w, fpix, u0, v0, width, height, P_c, uv):
     return zmin, visible
 
 
-@_compile(numba.void(_A3, _A3, _A1, _A1, _A1, _A1, _A1, _A3, _A3, _A1, numba.boolean[::1]))
+@_compile(numba.void(_A3, _A3, _A1, _A1, _A1, _A1, _A1, _A3, _A3, _A1, numba.boolean[::1]),
+          compile_s=1, interpreted_s=lambda T, P_w, *rest: _OP_S * 20 * P_w.shape[0] * P_w.shape[1])
 def view_points(T_w_c, P_w, fpix, u0, v0, width, height, P_c, uv, zmin, all_visible):
     """Points P_w (B, N, 3) seen from camera poses T_w_c (B, 4, 4) through each episode's
     pinhole camera: P_c (B, N, 3) in the camera frame, pixels uv (B, N, 2), and per episode the
@@ -286,7 +215,8 @@ def view_points(T_w_c, P_w, fpix, u0, v0, width, height, P_c, uv, zmin, all_visi
                                            height[b], P_c[b], uv[b])
 
 
-@_compile(numba.void(_A3, _A2, _A1, _A1, _A1, numba.float64[:, :, :, ::1]))
+@_compile(numba.void(_A3, _A2, _A1, _A1, _A1, numba.float64[:, :, :, ::1]), compile_s=1,
+          interpreted_s=lambda uv, *rest: _OP_S * 10 * uv.shape[0] * uv.shape[1])
 def point_jacobian(uv, inv_z, fpix, u0, v0, out):
     """Eq. 15.6 for pixels uv (B, N, 2) and inverse depths (B, N) into out (6, N, 2, B): column c
     of the rows (u_n, v_n) of each episode, the episode axis last (see `camera.point_jacobian`)."""
@@ -333,7 +263,8 @@ def compose_exp_one(T, twist, out, D):
     out[3, 0], out[3, 1], out[3, 2], out[3, 3] = 0.0, 0.0, 0.0, 1.0
 
 
-@_compile(numba.void(_A3, _A2, _A3))
+@_compile(numba.void(_A3, _A2, _A3), compile_s=1,
+          interpreted_s=lambda T, twist, out: _OP_S * 50 * T.shape[0])
 def compose_exp(T, twist, out):
     """out = T @ exp(twist) per episode: T (B, 4, 4), twist (B, 6) = (v, ω); the formulas of
     `se3.exp` (Rodrigues, and the left Jacobian applied to v) fused with the product."""
@@ -342,7 +273,8 @@ def compose_exp(T, twist, out):
         compose_exp_one(T[b], twist[b], out[b], D)
 
 
-@_compile(numba.void(_A2, _A3))
+@_compile(numba.void(_A2, _A3), compile_s=1,
+          interpreted_s=lambda angles, out: _OP_S * 40 * angles.shape[0])
 def rpy_matrices(angles, out):
     """out (n, 3, 3): the rotations Rz(yaw) Ry(pitch) Rx(roll) of angles (n, 3) = (yaw, pitch,
     roll), as scipy's `Rotation.from_euler("ZYX", angles).as_matrix()` computes them, operation

@@ -2,9 +2,9 @@
 modules (`runner`, `batch`: the engine and every law's feature code), the modules they import
 only on first use (scipy's rotations, which `se3` imports where a pose is first converted, and
 pyarrow's pandas conversion), so that no worker pays those imports in its first chunk, and every
-compiled kernel they declare, loaded from numba's disk cache (`kernels.load_kernels`; a process
-that runs a chunk itself loads only the kernels it calls). Imported by the fork server alone
-(`pool.VSEXP_WORKER_MODULES`).
+compiled kernel they declare that numba's disk cache holds (`jit.load_cached_kernels`: it
+compiles none; a worker compiles a kernel only when a call pays for it, `vsexp.geometry.jit`).
+Imported by the fork server alone (`pool.VSEXP_WORKER_MODULES`).
 
 The collector is off meanwhile: these imports make about a million objects that live as long as
 the server and its workers, and collecting them again and again finds nothing (a tenth of the
@@ -19,10 +19,10 @@ try:
     import pyarrow.pandas_compat  # noqa: F401  (the workers' tables: `runner._runs_table`)
     import scipy.spatial.transform  # noqa: F401  (the workers' poses: `se3`)
 
-    from vsexp.geometry import kernels
+    from vsexp.geometry import jit
     from vsexp.run import batch, runner  # noqa: F401  (imported for the workers)
 
-    kernels.load_kernels()
+    jit.load_cached_kernels()
 finally:
     gc.freeze()
     gc.enable()
