@@ -87,6 +87,9 @@ def test_a_corrupted_cache_entry_is_named_moved_aside_and_compiled_afresh(
         out.stderr
     assert f"moved aside to {bad.name}.corrupt" in said[0]
     assert Path(f"{bad}.corrupt").read_bytes() == bytes(data)
+    if here:  # compiled afresh, and said so at once, --quiet as it is (it explains a pause)
+        assert f"vsexp: compiling kernels.compose_exp for this machine (once, about 1 s; " \
+               f"cached in {cache})" in out.stderr.splitlines(), out.stderr
     assert_same_results(frames(results, "t_cache"), frames(reference, "t_cache"))
 
     # the next run finds nothing to repair

@@ -3,14 +3,14 @@
 A kernel (`kernel(signature, ...)`, used by `geometry.kernels` and the modules of compiled
 steps) is a numba dispatcher with one signature that starts as its own Python source, run by
 the interpreter on the same numbers: a call small enough (its estimated interpreted time within
-the kernel's budget, `BUDGET_S` a process) runs interpreted, so a small run compiles nothing
-and never starts numba's compiler; a larger call compiles the kernel (or loads it from the disk
-cache) and every later call runs compiled. The two are the same arithmetic, operation for
-operation: IEEE double operations in the source's order (the kernels use no fast-math, no
-fused multiply-add and no reassociation), and every transcendental function the C library's,
-which numba's compiled code calls too (`_MATH`, `_NUMPY`); numpy's semantics for what Python's
-would raise on (a division by zero, `math.sqrt(-1)`, `math.log(0)`, `math.sin(inf)`) give the
-compiled code's NaN and inf. So which one runs never changes a result
+what is left of `BUDGET_S`, the process's interpreted time) runs interpreted, so a small run
+compiles nothing and never starts numba's compiler; a larger call compiles the kernel (or loads
+it from the disk cache) and every later call runs compiled. The two are the same arithmetic,
+operation for operation: IEEE double operations in the source's order (the kernels use no
+fast-math, no fused multiply-add and no reassociation), and every transcendental function the
+C library's, which numba's compiled code calls too (`_MATH`, `_NUMPY`); numpy's semantics for
+what Python's would raise on (a division by zero, `math.sqrt(-1)`, `math.log(0)`,
+`math.sin(inf)`) give the compiled code's NaN and inf. So which one runs never changes a result
 (`tests/test_tiers.py` compares them bit for bit, kernel by kernel and whole runs).
 
 Compiling says so at once on stderr (`notice`): which kernel, about how long, that it happens
@@ -45,8 +45,12 @@ from numba.core.registry import CPUDispatcher
 OPTIONS = {"nogil": True, "boundscheck": False, "error_model": "numpy"}
 """numba's options for every kernel (and the helpers they call): no fast-math."""
 BUDGET_S = 2.0
-"""Seconds a kernel may run interpreted in one process before it compiles: a call whose
-estimate would take it past this compiles the kernel instead."""
+"""CPU seconds the kernels of one process may run interpreted, all together: a call whose
+estimate would take them past this compiles its kernel instead (or loads it from the cache), and
+so does every later first call. A small run stays within it and compiles nothing; a long one
+compiles what it calls once, and later runs load it."""
+_spent_s = 0.0
+"""CPU seconds interpreted so far in this process (the machine's load does not count)."""
 
 
 def cache_dir() -> str | None:
@@ -166,7 +170,6 @@ class Kernel(CPUDispatcher):
                 self.enable_caching()
         self.signature, self.interpreted_s, self.compile_s = signature, interpreted_s, compile_s
         self.twin = twin or {}
-        self.spent_s = 0.0  # CPU seconds interpreted so far in this process (load does not count)
         self._declaring = threading.Lock()
 
     @property
@@ -175,19 +178,21 @@ class Kernel(CPUDispatcher):
 
     def __call__(self, *args: Any) -> Any:
         if _FORCED == "python" or (_FORCED is None and self._interprets(args)):
+            global _spent_s
             t = time.thread_time()
             try:
                 with np.errstate(all="ignore"):
                     return python_twin(self)(*args)
             finally:
-                self.spent_s += time.thread_time() - t
+                _spent_s += time.thread_time() - t
         return super().__call__(*args)  # compiled; an unmatched call reaches _compile_for_args
 
     def _interprets(self, args: tuple) -> bool:
         """Whether this call runs interpreted: the kernel is not compiled (nor loaded) in this
-        process yet, and the call's estimate keeps its interpreted time within `BUDGET_S`."""
+        process yet, and the call's estimate keeps the process's interpreted time within
+        `BUDGET_S`."""
         return not self.signatures and self.interpreted_s is not None \
-            and self.spent_s + self.interpreted_s(*args) <= BUDGET_S
+            and _spent_s + self.interpreted_s(*args) <= BUDGET_S
 
     def _compile_for_args(self, *args: Any, **kws: Any) -> Any:
         """numba's hook for a call no compiled code matches: compile, then call again."""
