@@ -38,6 +38,7 @@ from typing import Any
 
 import numba
 import numpy as np
+from numba.core.caching import NullCache
 from numba.core.compiler_lock import global_compiler_lock
 from numba.core.dispatcher import Dispatcher
 from numba.core.registry import CPUDispatcher
@@ -221,7 +222,7 @@ class Kernel(CPUDispatcher):
         cannot be read is moved aside (`_move_aside`). Whether it is loaded now."""
         if self.signatures:
             return True
-        if self._cache is None or isinstance(self._cache, numba.core.caching.NullCache):
+        if isinstance(self._cache, NullCache):  # not cached: no writable cache folder
             return False
         with global_compiler_lock:
             try:
