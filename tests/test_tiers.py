@@ -103,7 +103,8 @@ def _same_bits(a: np.ndarray, b: np.ndarray) -> bool:
 BY_NAME = {k.name: k for k in jit.KERNELS}
 
 
-@pytest.mark.parametrize("name", sorted(set(BY_NAME) - {"fused.point_ibvs_steps"}))
+@pytest.mark.parametrize("name", sorted(set(BY_NAME) - {"fused.point_ibvs_steps",
+                                                      "fused.point_ibvs_steps_few"}))
 def test_each_kernel_interpreted_gives_its_compiled_bits(name):
     k = BY_NAME[name]
     for seed in range(3):
@@ -119,17 +120,22 @@ def test_each_kernel_interpreted_gives_its_compiled_bits(name):
                 assert _same_bits(p, c), (name, seed, i)
 
 
-SERVOS = [*(f"points_{case}" for case in CASES), "points_history", "pbvs", "pbvs_delta",
-          "lines", "ellipse"]
+SERVOS = [*(f"points_{case}" for case in CASES), "points_lanes", "points_history", "pbvs",
+          "pbvs_delta", "lines", "ellipse"]
 
 
 def _servo(case: str):
     """Episodes of every law: point IBVS in every case of the fused steps' contract (summary
-    only: the fused steps), with a history (the generic step), PBVS, lines, an ellipse."""
+    only: the fused steps, on fewer lanes than `LANES` and on all of them), with a history
+    (the generic step), PBVS, lines, an ellipse."""
     B = 24
-    if case.startswith("points_") and case != "points_history":
+    if case.startswith("points_") and case not in ("points_history", "points_lanes"):
         return IBVS(cam, pose0=_poses(B), seed=np.arange(B, dtype=np.uint64), record="none",
                     **CASES[case.removeprefix("points_")])
+    if case == "points_lanes":  # more episodes than lanes: the constant-width kernel
+        B = fused.LANES + 5
+        return IBVS(cam, pose0=_poses(B, seed=2), seed=np.arange(B, dtype=np.uint64),
+                    record="none", noise=0.4, depth="estimate", jacobian="mean", vmax=0.08)
     if case == "points_history":
         return IBVS(cam, pose0=_poses(B), seed=np.arange(B, dtype=np.uint64), noise=0.4,
                     depth="estimate", record=3)

@@ -17,8 +17,8 @@ and the engine runs the steps it may hand over (summary-only recording, after st
 that stepper, without naming a law or a feature. Policies and depth sources the kernel does
 not know get None, and so the generic step. `control.ibvs` imports this module, so a worker
 forked from a process that imported the law starts with the kernel loaded where numba's cache
-holds it. A batch too small to pay for compiling runs this kernel's source interpreted on as
-many lanes as episodes (`_interpreted_lanes`), the same bits (`vsexp.geometry.jit`).
+holds it. A batch too small to pay for compiling runs the kernel's source interpreted, the same
+bits (`vsexp.geometry.jit`).
 
 Twins, pinned by `tests/test_fused.py` (the fused path against the generic one in the same
 run): the lane loops restate, operation for operation and in the same order, the generic
@@ -369,25 +369,12 @@ _I1 = numba.int64[::1]
 
 
 @numba.njit(inline="always", **_OPTS)
-def _lane_count(B):
-    """The lanes of the compiled loops for B episodes: `LANES`, a constant, so that LLVM unrolls
-    and vectorises each lane loop without a remainder (in a batch of fewer, the idle lanes
-    compute a copy of the first episode: about a microsecond a step). Interpreted, the kernel
-    takes `_interpreted_lanes` instead: the lanes are independent, so their count changes no
-    episode's numbers, and an interpreted idle lane would cost what a busy one does."""
-    return LANES
-
-
-def _interpreted_lanes(B):
-    """`_lane_count` of the interpreted kernel: as many lanes as episodes, up to `LANES`."""
-    return min(B, LANES)
-
-
-@numba.njit(inline="always", **_OPTS)
 def _lane_steps(W, k0, k1, flags, T, P_w, cams, s_star, uv_star, gain, num, niter, seeds,
                 inv_z_fixed, L_star, pinv_star, inv_z, uv_prev, v_prev, img_uv, img_e0, jit_v,
                 tracks, end_out, step_out, enorm_out):
-    """`point_ibvs_steps` on W lanes (inlined there, W = `_lane_count`)."""
+    """`point_ibvs_steps` on W lanes (inlined there with W = `LANES`, a constant, so that LLVM
+    unrolls and vectorises each lane loop without a remainder; and in `point_ibvs_steps_few`
+    with W = B < LANES)."""
     policy, depth, noisy, limit_speed, fov_fail, delta = flags
     path_length, retreat, min_depth, first_left, img_len, img_over, img_exc, jit_t, jit_r, \
         jit_n, depth_err = tracks
@@ -625,15 +612,21 @@ def _lane_steps(W, k0, k1, flags, T, P_w, cams, s_star, uv_star, gain, num, nite
                 lane[c], kk[c], nxt, active = nxt, k0, nxt + 1, active + 1
 
 
-@_compile(numba.void(
+_STEPS_SIGNATURE = numba.void(
     numba.int64, numba.int64, numba.int64, numba.int64, numba.boolean, numba.boolean,
     numba.boolean, numba.boolean,
     _A3, _A3, _A2, _A2, _A3, _A2, _A2, _I1, numba.uint64[::1],
     _A2, _A3, _A3, _A2, _A3, _A2, _A3, _A3,
     _A1, _A1, _A1, _I1, _A1, _A1, _A1, _A2, _A1, _A1, _A1, _A1,
-    _I1, _I1, _A1), compile_s=26, twin={"_lane_count": _interpreted_lanes},
-    interpreted_s=lambda k0, k1, policy, depth, noisy, limit, fov, delta, T, P_w, *rest:
-    _OP_S * 100 * P_w.shape[0] * P_w.shape[1] * max(0, k1 - k0))
+    _I1, _I1, _A1)
+
+
+def _interpreted_s(k0, k1, policy, depth, noisy, limit, fov, delta, T, P_w, *rest) -> float:
+    """The interpreted steps' time: at most k1 - k0 steps of each episode's points."""
+    return _OP_S * 100 * P_w.shape[0] * P_w.shape[1] * max(0, k1 - k0)
+
+
+@_compile(_STEPS_SIGNATURE, compile_s=26, interpreted_s=_interpreted_s)
 def point_ibvs_steps(k0, k1, policy, depth, noisy, limit_speed, fov_fail, delta,
                      T, P_w, cams, s_star, uv_star, gain, num, niter, seeds,
                      inv_z_fixed, L_star, pinv_star, inv_z, uv_prev, v_prev, img_uv, img_e0,
@@ -659,7 +652,27 @@ def point_ibvs_steps(k0, k1, policy, depth, noisy, limit_speed, fov_fail, delta,
     tracks = (path_length, retreat, min_depth, first_left, img_len, img_over, img_exc, jit_t,
               jit_r, jit_n, depth_err)
     _lane_steps(
-        _lane_count(P_w.shape[0]), k0, k1, flags, T, P_w, cams, s_star, uv_star,
+        LANES, k0, k1, flags, T, P_w, cams, s_star, uv_star,
+        gain, num, niter, seeds, inv_z_fixed, L_star, pinv_star, inv_z, uv_prev, v_prev,
+        img_uv, img_e0, jit_v, tracks, end_out, step_out, enorm_out)
+
+
+@_compile(_STEPS_SIGNATURE, compile_s=15, interpreted_s=_interpreted_s)
+def point_ibvs_steps_few(k0, k1, policy, depth, noisy, limit_speed, fov_fail, delta,
+                         T, P_w, cams, s_star, uv_star, gain, num, niter, seeds,
+                         inv_z_fixed, L_star, pinv_star, inv_z, uv_prev, v_prev, img_uv,
+                         img_e0, path_length, retreat, min_depth, first_left, img_len,
+                         img_over, img_exc, jit_v, jit_t, jit_r, jit_n, depth_err,
+                         end_out, step_out, enorm_out):
+    """`point_ibvs_steps` for a batch of fewer than `LANES` episodes, on as many lanes: its own
+    kernel, so that a run of large batches compiles only the constant-width one (26 s, against
+    40 s for both) and a batch of one episode does not step 64 lanes. The lanes are
+    independent: their count changes no episode's numbers (`tests/test_fused.py`)."""
+    flags = (policy, depth, noisy, limit_speed, fov_fail, delta)
+    tracks = (path_length, retreat, min_depth, first_left, img_len, img_over, img_exc, jit_t,
+              jit_r, jit_n, depth_err)
+    _lane_steps(
+        P_w.shape[0], k0, k1, flags, T, P_w, cams, s_star, uv_star,
         gain, num, niter, seeds, inv_z_fixed, L_star, pinv_star, inv_z, uv_prev, v_prev,
         img_uv, img_e0, jit_v, tracks, end_out, step_out, enorm_out)
 
@@ -702,7 +715,8 @@ class PointSteps:
         t.first_left_image = np.array(t.first_left_image, dtype=np.int64, order="C")
         end, step, enorm = np.empty(B, dtype=np.int64), np.empty(B, dtype=np.int64), \
             np.empty(B)
-        point_ibvs_steps(
+        steps = point_ibvs_steps if B >= LANES else point_ibvs_steps_few
+        steps(
             k0, k1, self.policy, self.depth, noisy, limit_speed, self.fov_fail, self.delta,
             t.T, c(ep.P_w), cams, c(ep.s_star), c(ep.uv_star), c(ep.gain), num,
             np.array(ep.niter, dtype=np.int64, order="C"),

@@ -133,8 +133,7 @@ _TWINS: dict[Callable, Callable] = {}
 
 def python_twin(fn: Callable) -> Callable:
     """The Python function of a kernel (or numba helper) `fn`, calling the twins of the helpers
-    it calls and seeing `_MATH` and `_NUMPY` (and the kernel's own `twin` names, where it has
-    any): the same source, run by the interpreter."""
+    it calls and seeing `_MATH` and `_NUMPY`: the same source, run by the interpreter."""
     py = getattr(fn, "py_func", fn)
     if py not in _TWINS:
         scope = dict(py.__globals__)
@@ -145,7 +144,6 @@ def python_twin(fn: Callable) -> Callable:
             if isinstance(value, Dispatcher):
                 scope[name] = python_twin(value)
         scope["math"], scope["np"] = _MATH, _NUMPY
-        scope.update(getattr(fn, "twin", {}))
     return _TWINS[py]
 
 
@@ -156,21 +154,18 @@ class Kernel(CPUDispatcher):
     """A numba dispatcher of one signature that compiles only when a call pays for it.
 
     `interpreted_s(*args)` estimates a call's interpreted time (None: always compiled);
-    `compile_s` is about how long compiling takes on an idle core (said in the notice); `twin`
-    names globals the interpreted source sees in place of the module's (where interpreting
-    the same steps differently, on fewer lanes say, is cheaper and gives the same bits). The
+    `compile_s` is about how long compiling takes on an idle core (said in the notice). The
     compiled code and its cache entry are those of `numba.njit(signature)`; after it, no other
     signature is compiled (arguments of other types are refused, as with an eager signature).
     """
 
     def __init__(self, fn: Callable, signature: Any, interpreted_s: Callable[..., float] | None,
-                 compile_s: float, twin: dict[str, Any] | None = None) -> None:
+                 compile_s: float) -> None:
         super().__init__(py_func=fn, locals={}, targetoptions={"nopython": True, **OPTIONS})
         if _CACHE is not None:
             with contextlib.suppress(RuntimeError):  # "no locator available": not cached
                 self.enable_caching()
         self.signature, self.interpreted_s, self.compile_s = signature, interpreted_s, compile_s
-        self.twin = twin or {}
         self._declaring = threading.Lock()
 
     @property
@@ -303,14 +298,13 @@ KERNELS: list[Kernel] = []
 
 
 def kernel(signature: Any, interpreted_s: Callable[..., float] | None = None,
-           compile_s: float = 1.0, twin: dict[str, Any] | None = None
-           ) -> Callable[[Callable], Any]:
+           compile_s: float = 1.0) -> Callable[[Callable], Any]:
     """Decorate a kernel: a `Kernel` of `signature` (the Python function itself under
     `NUMBA_DISABLE_JIT=1`, as with numba.njit). See `Kernel` for the two estimates."""
     def wrap(fn: Callable) -> Any:
         if numba.config.DISABLE_JIT:
             return fn
-        k = Kernel(fn, signature, interpreted_s, compile_s, twin)
+        k = Kernel(fn, signature, interpreted_s, compile_s)
         KERNELS.append(k)
         return k
     return wrap
