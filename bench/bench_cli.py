@@ -7,8 +7,10 @@ Targets (issue 13), each a ratio measured in this run:
 - `vsexp --help` and `vsexp ls`: at most 2.5x `python -c "import click"`;
 - `vsexp show NAME` and `vsexp check NAME`: at most 1.5x `python -c "import pyarrow.parquet"`;
 - `vsexp run` of a two-episode experiment: at most 2x the floor of any numba program, with
-  numba's on-disk cache warm (the first run ever compiles; its cost is printed as "cold run",
-  measured once with an empty `NUMBA_CACHE_DIR`, and has no target). The issue states this
+  numba's on-disk cache warm (its run with an empty `NUMBA_CACHE_DIR` is printed as "cold run",
+  measured once, without a target here: `bench_first_run.py` holds the first run to 3x the
+  warm one). A run this small compiles nothing and its kernels run interpreted
+  (`vsexp.geometry.jit`), so it no longer starts numba at all. The issue states this
   target against `python -c "import numpy, numba"`, which does not start numba: the first call
   of any kernel, even one loaded from the disk cache, starts numba's CPU target (LLVM, and
   scipy.linalg for its BLAS check), and that floor alone (those imports and the first call of a
