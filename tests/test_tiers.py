@@ -15,6 +15,7 @@ import os
 import subprocess
 import sys
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -260,3 +261,39 @@ def test_the_fork_server_loads_what_the_cache_holds_and_compiles_nothing(tmp_pat
     assert json.loads(out.stdout.splitlines()[-1]) == ["pose_kernels.carry"]
     assert sorted(p.name.split("-")[0] for p in (tmp_path / "numba").rglob("*.nbi")) == \
         ["pose_kernels.carry"]
+
+
+WAITER = """
+import numpy as np
+from vsexp.control import pose_kernels
+from vsexp.geometry import jit
+with jit.forced("compiled"):
+    pose_kernels.carry(np.tile(np.eye(4), (2, 1, 1)), np.tile(np.eye(4), (2, 1, 1)),
+                       np.empty((2, 4, 4)))
+"""
+
+
+def test_a_process_needing_a_kernel_another_is_compiling_waits_for_it(tmp_path):
+    """Another process holds the kernel's lock file (as it does while compiling): this one says
+    so at once and waits, then goes on once the lock is free."""
+    import fcntl
+
+    k = pose_kernels.carry
+    where = tmp_path / "numba" / Path(k._cache._cache_path).relative_to(jit._CACHE)
+    where.mkdir(parents=True)
+    with open(where / f"{k.py_func.__qualname__}.lock", "w") as held:
+        fcntl.flock(held, fcntl.LOCK_EX)
+        proc = subprocess.Popen([sys.executable, "-c", WAITER], cwd=tmp_path, text=True,
+                                env=cli_env(NUMBA_CACHE_DIR=str(tmp_path / "numba")),
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        try:
+            said = proc.stderr.readline()
+            assert said == "vsexp: waiting for another process compiling pose_kernels.carry " \
+                           "(about 1 s)\n", said
+            assert proc.poll() is None  # still waiting
+        except BaseException:
+            proc.kill()
+            raise
+    _, err = proc.communicate(timeout=600)
+    assert proc.returncode == 0, err
+    assert list(where.glob("pose_kernels.carry-*.nbi"))  # compiled: nothing was cached meanwhile
