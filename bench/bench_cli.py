@@ -7,8 +7,10 @@ Targets (issue 13), each a ratio measured in this run:
 - `vsexp --help` and `vsexp ls`: at most 2.5x `python -c "import click"`;
 - `vsexp show NAME` and `vsexp check NAME`: at most 1.5x `python -c "import pyarrow.parquet"`;
 - `vsexp run` of a two-episode experiment: at most 2x the floor of any numba program, with
-  numba's on-disk cache warm (the first run ever compiles; its cost is printed as "cold run",
-  measured once with an empty `NUMBA_CACHE_DIR`, and has no target). The issue states this
+  numba's on-disk cache warm (its run with an empty `NUMBA_CACHE_DIR` is printed as "cold run",
+  measured once, without a target here: `bench_first_run.py` holds the first run to 3x the
+  warm one). A run this small compiles nothing and its kernels run interpreted
+  (`vsexp.geometry.jit`), so it no longer starts numba at all. The issue states this
   target against `python -c "import numpy, numba"`, which does not start numba: the first call
   of any kernel, even one loaded from the disk cache, starts numba's CPU target (LLVM, and
   scipy.linalg for its BLAS check), and that floor alone (those imports and the first call of a
@@ -101,7 +103,7 @@ def main() -> None:
         stored, scratch = root / "stored", root / "scratch"
         run = [*VSEXP, "run", str(toml), "--quiet", "--force"]
         cold = None
-        if not args.no_cold:  # numba compiles every kernel into an empty cache
+        if not args.no_cold:  # an empty numba cache (see bench_first_run.py)
             env = {**os.environ, "NUMBA_CACHE_DIR": str(root / "numba_cold")}
             cold = timed([*run, "--results", str(root / "cold")], root, env)
         timed([*run, "--results", str(stored)], root)  # stores show/check's experiment; warms numba
@@ -137,7 +139,7 @@ def main() -> None:
     floor, imports = (statistics.median(base_times[b]) for b in ("floor", "numpy, numba"))
     print(f"the floor is {floor / imports:.2f}x the imports alone: numba starts on its first call")
     if cold is not None:
-        print(f"cold run (empty numba cache, compiles every kernel): {cold:.1f} s, once")
+        print(f"cold run (empty numba cache): {cold:.1f} s, once")
 
 
 if __name__ == "__main__":
