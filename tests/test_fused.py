@@ -169,9 +169,9 @@ def test_a_kept_history_runs_the_generic_step_and_agrees_with_the_summary_only_r
     generic = IBVS(cam, pose0=poses, record="none", noise=0.2)
     slow = simulate(generic.law, generic.episodes, replace(generic.options, fused=False))
     np.testing.assert_array_equal(full.engine.steps, none.engine.steps)
-    for name in none.engine.metrics:
-        if name != "max_jcond":  # exact at every recorded step with a history
-            np.testing.assert_allclose(none.engine.metrics[name], slow.metrics[name],
-                                       rtol=TOL, atol=TOL)
-            np.testing.assert_allclose(none.engine.metrics[name], full.engine.metrics[name],
-                                       rtol=TOL, atol=TOL)
+    np.testing.assert_array_equal(full.engine.status, none.engine.status)
+    for name in none.engine.metrics:  # max_jcond too: exact at step 0 alone, history or not
+        np.testing.assert_allclose(none.engine.metrics[name], slow.metrics[name],
+                                   rtol=TOL, atol=TOL)
+        np.testing.assert_allclose(none.engine.metrics[name], full.engine.metrics[name],
+                                   rtol=TOL, atol=TOL)

@@ -66,8 +66,9 @@ METRICS: tuple[Metric, ...] = (
     Metric("min_depth", "float64", "m", "smallest depth of a target point seen along the way",
            "point depth (m)", "smallest point depth (m)"),
     Metric("max_jcond", "float64", "",
-           "largest condition number of the Jacobian the law inverts (exact at step 0 and at "
-           "every recorded step)", "Jacobian condition number",
+           "condition number of the Jacobian the law inverts, exact at step 0 (later steps "
+           "are tested against cond_limit by the solve's pivot ratio, whatever is recorded)",
+           "Jacobian condition number",
            "largest Jacobian condition number", log=True),
     Metric("first_left_image", "int64", "steps",
            "first step at which a target point was outside the image, -1 if none was",

@@ -357,9 +357,9 @@ def _step(loop: _Loop, state, w: Episodes, tr: Tracks, idx: NDArray, k: int
     end[~np.isfinite(enorm)] = DIVERGED
     end[view.zmin <= 0] = BEHIND  # (a NaN depth is no evidence: that episode diverged)
 
-    # the commanded velocity, within the speed limit
-    record = opt.record_every > 0 and (k % opt.record_every == 0 or np.any(end))
-    v, singular, jcond = law.command(state, w, obs, exact=record or k == 0)
+    # the commanded velocity, within the speed limit; the exact condition number (max_jcond,
+    # and the cond_limit test besides the solve's own) at step 0 alone, as the compiled steps
+    v, singular, jcond = law.command(state, w, obs, exact=k == 0)
     np.fmax(tr.max_jcond, jcond, out=tr.max_jcond)
     singular |= ~np.isfinite(v).all(axis=1)
     clipped = None
@@ -385,12 +385,27 @@ def _step(loop: _Loop, state, w: Episodes, tr: Tracks, idx: NDArray, k: int
     law.moved(state, obs, v, D, w.cam_model)
     far = ~(_norm(T_next[:, :3, 3] - tr.centroid) < w.diverge_limit)
     end[moving & far] = DIVERGED
-    if record:
-        loop.history.add(idx, k, uv=obs.uv, pose=T_next, vel=v, enorm=enorm, jcond=jcond,
-                         z_true=Z, **law.trace(state, w, Z, T_next))
+    if opt.record_every > 0:
+        _record(loop, state, w, idx, k, end, obs, T_next, v, enorm, jcond, Z)
     tr.path_length += _norm(T_next[:, :3, 3] - T[:, :3, 3])
     tr.T = T_next
     return end, enorm
+
+
+def _record(loop: _Loop, state, w: Episodes, idx: NDArray, k: int, end: NDArray, obs: Observation,
+            T_next: Array, v: Array, enorm: Array, jcond: Array, Z: Array) -> None:
+    """Step k's history rows: of each episode at every `record_every`-th step and at its own
+    last one (`end` after every test), decided per episode. The trace's jcond is exact (the
+    law's `condition`, or step 0's), and feeds no metric or status."""
+    rows = (end != RUNNING) | (k % loop.opt.record_every == 0)
+    if not np.any(rows):
+        return
+    if k > 0:
+        jcond = np.full(len(rows), np.nan)
+        jcond[rows] = loop.law.condition(state, rows)
+    values = dict(uv=obs.uv, pose=T_next, vel=v, enorm=enorm, jcond=jcond, z_true=Z,
+                  **loop.law.trace(state, w, Z, T_next))
+    loop.history.add(idx[rows], k, **{name: x[rows] for name, x in values.items()})
 
 
 @dataclass

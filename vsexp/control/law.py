@@ -8,11 +8,15 @@ Each step the engine calls, in order:
   with `controller.eterm`;
 - `command(state, ep, obs, exact) -> (v (B, 6), singular (B,), jcond (B,))`: the velocity
   before the speed limit, which episodes the law cannot command, and the condition number of
-  the Jacobian it inverts (NaN where not computed; `exact` asks for it);
+  the Jacobian it inverts (NaN where not computed; `exact` asks for it, at step 0: it then
+  also ends an episode above `controller.cond_limit` as singular);
 - `motion(state, v, moving, clipped) -> D (B, 4, 4) | None`: the law's own camera motion for
   `controller.motion = "exp"` (None: the exponential of v);
 - `moved(state, obs, v, D, cam)`: learn from the step (an estimate carried through the
   motion D, which is None when the exponential of v was applied);
+- `condition(state, rows) -> (n,)`: the exact condition number of the matrix this step's
+  command inverted, for the episodes the mask `rows` selects (the history's jcond; NaN for a
+  law that inverts none). It feeds no metric or status, so a recorded step is any other step;
 - `depth_error(state, Z) -> (B,) | None`, `trace(state, ep, Z, T_next) -> dict`: what the
   summary and the history keep of the law's beliefs (its features `s`, depths `z_est`, pose
   estimate `pose_est`).
@@ -55,6 +59,8 @@ class Law(Protocol):
 
     def command(self, state: Batch, ep: Any, obs: Observation, exact: bool
                 ) -> tuple[Array, NDArray, Array]: ...
+
+    def condition(self, state: Batch, rows: NDArray) -> Array: ...
 
     def motion(self, state: Batch, v: Array, moving: NDArray, clipped: NDArray | None
                ) -> Array | None: ...

@@ -173,6 +173,9 @@ class PBVSLaw:
         B = len(state.v)
         return state.v, np.zeros(B, dtype=bool), np.full(B, np.nan)
 
+    def condition(self, state: PBVSState, rows) -> Array:
+        return np.full(int(np.count_nonzero(rows)), np.nan)
+
     def motion(self, state: PBVSState, v: Array, moving, clipped) -> Array:
         """The fractional move itself where the camera moves (the identity elsewhere); with
         vmax, the slowed motion exp(v) where the speed was clipped."""
