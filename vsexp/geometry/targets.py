@@ -141,7 +141,11 @@ def planes_of(P: ArrayLike, tol: float = PLANAR_TOL) -> Array:
     finite = np.all(np.isfinite(P), axis=(1, 2))
     Q = np.where(finite[:, None, None], P, 0.0)  # a stand-in for the SVD, masked below
     centroid = Q.mean(axis=1)
-    _, sv, Vt = np.linalg.svd(Q - centroid[:, None], full_matrices=True)
+    # the thin SVD: U is (B, N, 3), not (B, N, N) (40,000 points would ask for 12 GiB);
+    # for N >= 3 its Vt is the full one (3, 3), the same bits
+    _, sv, Vt = np.linalg.svd(Q - centroid[:, None], full_matrices=False)
+    if N < 3:  # fewer than three points: no plane (ok is False); the normal's shape kept
+        Vt = np.concatenate([Vt, np.zeros((B, 3 - N, 3))], axis=1)
     sv = np.concatenate([sv, np.zeros((B, 3 - sv.shape[1]))], axis=1)  # N < 3: zeros
     scale = tol * np.maximum(sv[:, 0], 1.0)
     ok = finite & (N >= 3) & (sv[:, 1] > scale) & (sv[:, 2] <= scale)
