@@ -13,7 +13,7 @@ __version__ = "0.1.0"
 # Bump when a change alters the numbers the engine produces for a given spec, or changes a
 # setting's default (spec hashes leave defaults out): stored results with another engine
 # version are not mixed with new ones.
-ENGINE_VERSION = "6"
+ENGINE_VERSION = "7"
 # 3: PBVS carries its pose estimate through each step's motion (any gain in (0, 1] converges);
 #    photometric noise on grey levels; per-episode target planes; final_err_px at the final pose;
 #    max_jcond of the matrix the law inverts (the mean one for jacobian = "mean"); a PnP refit
@@ -31,6 +31,10 @@ ENGINE_VERSION = "6"
 #    of matrices up to 32 rows from one-sided Jacobi (geometry/jacobi.py) instead of LAPACK's
 #    SVD: equal to rounding (rtol 1e-13 + 1e-15 cond, tests/test_jacobi.py); every other value
 #    is version 5's, bit for bit.
+# 7: with a history kept, an episode's recorded steps are its own (every k-th and its own last,
+#    not another episode's), and max_jcond and the cond_limit test use the exact condition
+#    number at step 0 alone, as without a history (they took it at every recorded step too);
+#    without a history every value is version 6's, bit for bit.
 
 _LAZY = {
     "CentralCamera": "vsexp.geometry.camera",
