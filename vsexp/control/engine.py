@@ -99,28 +99,46 @@ class Episodes:
         return len(self.T0)
 
 
+HISTORY_BLOCK_ROWS = 4096
+"""Rows a `History` gathers step by step before joining them into one block of arrays: a long
+history then holds its values once, in few arrays, not a dozen small arrays (and their
+headers) a step."""
+
+
 @dataclass
 class History:
-    """Recorded steps in long form: row r belongs to episode `episode[r]` at step `step[r]`."""
+    """Recorded steps in long form: row r belongs to episode `episode[r]` at step `step[r]`.
 
-    episode: list = field(default_factory=list)
-    step: list = field(default_factory=list)
+    Each step's rows are kept as given until HISTORY_BLOCK_ROWS are pending, then joined into a
+    block (one array per column), so memory follows the values recorded."""
+
     columns: dict = field(default_factory=dict)
+    pending: int = 0
+    blocks: list = field(default_factory=list)
 
     def add(self, idx: NDArray, k: int, **values: Array) -> None:
-        self.episode.append(idx)
-        self.step.append(np.full(len(idx), k))
-        for name, value in values.items():
+        for name, value in (("episode", idx), ("step", np.full(len(idx), k)), *values.items()):
             self.columns.setdefault(name, []).append(value)
+        self.pending += len(idx)
+        if self.pending >= HISTORY_BLOCK_ROWS:
+            self._join()
+
+    def _join(self) -> None:
+        if self.pending:
+            self.blocks.append({name: np.concatenate(v) for name, v in self.columns.items()})
+        self.columns, self.pending = {}, 0
 
     def arrays(self) -> dict[str, NDArray]:
-        """Rows sorted by (episode, step)."""
-        if not self.episode:
+        """Rows sorted by (episode, step); the blocks are released column by column."""
+        self._join()
+        if not self.blocks:
             return {}
-        ep, st = np.concatenate(self.episode), np.concatenate(self.step)
+        blocks, self.blocks = self.blocks, []
+        ep, st = (np.concatenate([b.pop(name) for b in blocks]) for name in ("episode", "step"))
         order = np.lexsort((st, ep))
         out = {"episode": ep[order], "step": st[order]}
-        out.update({k: np.concatenate(v)[order] for k, v in self.columns.items()})
+        for name in list(blocks[0]):
+            out[name] = np.concatenate([b.pop(name) for b in blocks])[order]
         return out
 
 

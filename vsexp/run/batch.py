@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+import pyarrow as pa
 
 from vsexp.common.metrics import (
     INT_METRICS,
@@ -23,16 +24,56 @@ from vsexp.common.metrics import (
 )
 from vsexp.config.params import STRUCTURAL_KEYS, defaults
 from vsexp.control.engine import simulate
+from vsexp.geometry import se3
 from vsexp.run.assembly import assemble, unset
-from vsexp.run.servo import Result, history_frame
+from vsexp.run.servo import ESTIMATE_COLUMNS, POSE_COLUMNS, Result, history_frame
 
 
 @dataclass
 class ChunkResult:
-    """runs: one row per episode (input order); traces: the history, `episode` = input position."""
+    """runs: one row per episode (input order); trace_table: the history as Arrow columns
+    (`history_table`), `episode` = input position, sorted by (episode, step)."""
 
     runs: pd.DataFrame
-    traces: pd.DataFrame
+    trace_table: pa.Table
+
+    @property
+    def traces(self) -> pd.DataFrame:
+        """The history as `servo.history_frame` lays it out (per-point values as arrays)."""
+        return self.trace_table.to_pandas()
+
+
+def history_table(h: dict[str, np.ndarray]) -> pa.Table:
+    """An engine history (`EngineResult.history`, long form) as the columns of
+    `servo.history_frame`, built as Arrow arrays: a list column is one values buffer and its
+    offsets, not an object per row (a long history's rows would cost more than its values)."""
+    names = history_frame({}).columns
+    if not h:
+        return pa.table({n: pa.array([], pa.list_(pa.float64()) if n in _LISTS else
+                                     pa.int64() if n in ("episode", "step") else pa.float64())
+                         for n in names})
+    xyzrpy, est = se3.to_xyzrpy(h["pose"]), se3.to_xyzrpy(h["pose_est"])
+    columns = {"episode": h["episode"].astype(np.int64), "step": h["step"].astype(np.int64),
+               "enorm": h["enorm"], "jcond": h["jcond"]}
+    columns.update({n: h["vel"][:, i] for i, n in enumerate(["vx", "vy", "vz", "wx", "wy", "wz"])})
+    columns.update({n: xyzrpy[:, i] for i, n in enumerate(POSE_COLUMNS)})
+    columns.update({n: est[:, i] for i, n in enumerate(ESTIMATE_COLUMNS)})
+    lists = {"u": h["uv"][..., 0], "v": h["uv"][..., 1], "z_true": h["z_true"],
+             "z_est": h["z_est"], "s": h["s"]}
+    arrays = [pa.array(np.ascontiguousarray(columns[n], dtype=columns[n].dtype))
+              if n not in lists else _list_array(lists[n]) for n in names]
+    return pa.Table.from_arrays(arrays, names=list(names))
+
+
+_LISTS = ("u", "v", "z_true", "z_est", "s")
+
+
+def _list_array(x: np.ndarray) -> pa.Array:
+    """Rows of x (R, m) as an Arrow list<double> column of R lists of m values."""
+    rows, m = x.shape[0], int(np.prod(x.shape[1:], dtype=np.int64))
+    offsets = pa.array(np.arange(rows + 1, dtype=np.int64) * m, pa.int64())
+    values = pa.array(np.ascontiguousarray(x, dtype=np.float64).reshape(-1))
+    return pa.LargeListArray.from_arrays(offsets, values).cast(pa.list_(pa.float64()))
 
 
 STRUCTURE_KEYS = ("controller.depth", *STRUCTURAL_KEYS)
@@ -51,10 +92,10 @@ def _structure(e: dict) -> tuple:
     return (mode, *(None if unset(e[k]) else key(e[k]) for k in STRUCTURAL_KEYS))
 
 
-def _run_structure(table: pd.DataFrame, seeds: np.ndarray) -> tuple[pd.DataFrame, pd.DataFrame]:
+def _run_structure(table: pd.DataFrame, seeds: np.ndarray) -> tuple[pd.DataFrame, pa.Table]:
     a = assemble(table, seeds)
     result = Result(simulate(a.law, a.episodes, a.options), batched=True)
-    return result.summary, history_frame(result.engine.history)
+    return result.summary, history_table(result.engine.history)
 
 
 def _table(episodes: pd.DataFrame | list[dict[str, Any]]) -> pd.DataFrame:
@@ -120,15 +161,14 @@ def run_chunk(episodes: pd.DataFrame | list[dict[str, Any]], seeds: Sequence[int
         runs.append(r[list(SUMMARY_COLUMNS)].reset_index(drop=True))
         order.extend(members)
         if len(t):
-            t["episode"] = np.asarray(members)[t["episode"].to_numpy()]
-            traces.append(t)
+            positions = np.asarray(members, dtype=np.int64)[t["episode"].to_numpy()]
+            traces.append(t.set_column(0, "episode", pa.array(positions)))
     # back to input order: row j of the concatenation is episode order[j]
     runs_df = pd.concat(runs, ignore_index=True).iloc[np.argsort(order, kind="stable")]
     runs_df = runs_df.reset_index(drop=True)
     for name in INT_METRICS:
         runs_df[name] = runs_df[name].astype(np.int64)
-    if traces:
-        traces_df = pd.concat(traces).sort_values(["episode", "step"], kind="stable")
-    else:
-        traces_df = history_frame({})
-    return ChunkResult(runs_df, traces_df.reset_index(drop=True))
+    trace_table = pa.concat_tables(traces) if traces else history_table({})
+    if len(traces) > 1:  # one structure's rows are in order already (members increase)
+        trace_table = trace_table.sort_by([("episode", "ascending"), ("step", "ascending")])
+    return ChunkResult(runs_df, trace_table)

@@ -61,6 +61,15 @@ ENGINE_VALUES_PER_FEATURE = 40
 """Arrays of one value per feature and episode the engine holds at once (features, errors, the
 interaction matrix's six columns and its products): a rough allowance."""
 DEFAULT_MAX_TRACE_GB = 50.0  # a plan whose traces could exceed this is refused (--max-trace-gb)
+WORKER_BASE_BYTES = 512 * 2**20
+"""A worker's resident memory before its chunk's own arrays: the interpreter, numpy, pandas,
+Arrow, the compiled kernels (about 250-400 MiB measured; `tests/test_worker_memory.py`)."""
+WORKER_COPIES = 3
+"""Copies of a chunk's arrays a worker holds at its peak (`chunk_bytes_per_episode` counts one):
+the engine's history (its poses as matrices, more than the stored row), the Arrow table built
+from it, and the pickle of that table sent back to the runner."""
+MAX_WORKER_BYTES = 8 * 2**30
+"""A plan whose largest chunk's worker could exceed this (`worker_peak_bytes`) is refused."""
 KEY_COLUMNS = ("episode_id", "episode_index", "seed", "group")
 
 WORKERS_PER_CPU = 4
@@ -238,6 +247,7 @@ def make_plan(exp: Any, results: str | Path = "results", chunk_size: int | None 
     plan.chunk_size = chunk_size
     plan.chunks = make_chunks(episodes, chunk_size)
     _check_traces(plan, max_trace_gb)
+    _check_worker_memory(plan)
     if manifest is None:
         return plan
     plan.conflict = _conflict(manifest, plan)
@@ -299,6 +309,27 @@ def _check_traces(plan: Plan, max_trace_gb: float) -> None:
                          f"{traces / 1e9:,.0f} GB, more than the limit of {max_trace_gb:g} GB; "
                          "record fewer steps ([record] history = k, or 'none'), run a --limit "
                          "subset, or raise the limit with --max-trace-gb")
+
+
+def worker_peak_bytes(plan: Plan) -> int:
+    """A bound on the peak resident memory of the worker that runs the plan's largest chunk:
+    WORKER_BASE_BYTES plus WORKER_COPIES of its arrays (`chunk_bytes_per_episode`, traces
+    included). A real worker stays under it (`tests/test_worker_memory.py` measures one)."""
+    largest = max((c.size for c in plan.chunks), default=0)
+    return WORKER_BASE_BYTES + WORKER_COPIES * largest * chunk_bytes_per_episode(plan)
+
+
+def _check_worker_memory(plan: Plan) -> None:
+    need = worker_peak_bytes(plan)
+    if need <= MAX_WORKER_BYTES:
+        return
+    largest = max(c.size for c in plan.chunks)
+    fewer = ("" if largest == 1 else
+             f", a smaller --chunk-size (its chunks hold {largest} episodes)")
+    raise VsexpError(f"{plan.exp.path}: a chunk of this run could need {need / 2**30:,.1f} GiB "
+                     f"in its worker, more than the limit of {MAX_WORKER_BYTES / 2**30:g} GiB; "
+                     f"record fewer steps ([record] history = k, or 'none'){fewer}, or fewer "
+                     "steps (controller.niter) or feature values")
 
 
 def _part_ok(plan: Plan, chunk_id: str, kind: str) -> bool:
@@ -447,7 +478,8 @@ def execute_chunk(task: ChunkTask) -> ChunkOutput:
             warnings.simplefilter("always", RuntimeWarning)
             result = run_chunk(table, task.chunk.seeds())
         runs = _runs_table(task, result.runs)
-        traces = _traces_table(task, result.traces)
+        traces = _traces_table(task, result.trace_table)
+        del result
     except Exception as e:
         return ChunkOutput(task.chunk_id, seconds=time.perf_counter() - t0,
                            error=f"{type(e).__name__}: {e}", detail=traceback.format_exc())
@@ -478,14 +510,18 @@ def _runs_table(task: ChunkTask, metrics: pd.DataFrame) -> pa.Table:
     return task.runs_table({n: metrics[n].to_numpy() for n in names})
 
 
-def _traces_table(task: ChunkTask, traces: pd.DataFrame) -> pa.Table | None:
+def _traces_table(task: ChunkTask, traces: pa.Table) -> pa.Table | None:
+    """The chunk's traces part: `batch.history_table`'s columns, `episode` (a position in the
+    chunk) replaced by the episode's id; Arrow to Arrow, no per-row objects."""
     if traces is None or len(traces) == 0:
         return None
     schema = st.traces_schema()
-    ids = task.chunk.keys["episode_id"]
-    df = traces.reset_index(drop=True)
-    df["episode_id"] = ids[df["episode"].to_numpy(dtype=np.int64)]
-    return pa.Table.from_pandas(df[schema.names], schema=schema, preserve_index=False)
+    ids = np.asarray(task.chunk.keys["episode_id"])
+    episode = traces["episode"].to_numpy()
+    traces = traces.append_column("episode_id", pa.array(ids[episode], pa.string()))
+    return pa.Table.from_arrays([traces[n].cast(f.type) for n, f in zip(schema.names, schema,
+                                                                         strict=True)],
+                                schema=schema)
 
 
 def _error_table(task: ChunkTask, message: str) -> pa.Table:

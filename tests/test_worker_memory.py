@@ -1,0 +1,117 @@
+"""A worker's memory is bounded by the plan: a long recorded history costs a real worker process
+about what the plan counts for it (not ten times as much), the plan's bound holds, and a run
+whose chunk would not fit is refused in one line (exit 2) before anything is stored."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+from runner_helpers import cli_env
+
+from vsexp.config.spec import load_experiment
+from vsexp.run import runner
+
+LONG = """\
+name = "long_history"
+description = "one noisy episode that never converges, every step recorded"
+seed = 1
+
+[controller]
+type = "ibvs"
+eterm = 0.0
+niter = {niter}
+
+[noise]
+sigma = 1.0
+
+[record]
+history = "full"
+"""
+
+
+def _write(folder, niter: int):
+    path = folder / f"long_{niter}.toml"
+    path.write_text(LONG.format(niter=niter))
+    return path
+
+
+def _worker_peak(path, results) -> tuple[float, runner.Plan]:
+    """The peak resident memory (bytes) of the one worker process that ran the experiment, as
+    it measured itself (VmHWM), and the plan it ran."""
+    exp = load_experiment(path)
+    res = runner.run(exp, results, workers=1)
+    assert res.ok
+    (chunk,) = res.store.read_manifest()["chunks"].values()
+    return chunk["peak_mib"] * 2**20, runner.make_plan(exp, results)
+
+
+def test_a_long_history_costs_its_worker_what_the_plan_counts(tmp_path):
+    short, long_ = 1_000, 24_000
+    peak_short, plan_short = _worker_peak(_write(tmp_path, short), tmp_path / "short")
+    peak_long, plan_long = _worker_peak(_write(tmp_path, long_), tmp_path / "long")
+    counted = runner.chunk_bytes_per_episode(plan_long) - runner.chunk_bytes_per_episode(
+        plan_short)
+    grew = peak_long - peak_short
+    assert counted > 10e6  # the 23,000 more rows the plan counts (some 470 bytes a row)
+    # the history's real cost in the worker, within the copies the plan allows for it
+    assert grew <= runner.WORKER_COPIES * counted, (grew / 2**20, counted / 2**20)
+    assert peak_long <= runner.worker_peak_bytes(plan_long)
+    assert peak_short <= runner.WORKER_BASE_BYTES
+
+
+def test_a_chunk_that_would_not_fit_its_worker_is_refused_in_one_line(tmp_path):
+    path = _write(tmp_path, 10_000_000)  # 10^7 steps, every one recorded: some 14 GiB
+    results = tmp_path / "res"
+    for command in ("run", "plan"):
+        done = subprocess.run([sys.executable, "-m", "vsexp.cli", command, str(path),
+                               "--results", str(results)], capture_output=True, text=True,
+                              env=cli_env(), timeout=120)
+        assert done.returncode == 2, done.stderr
+        lines = done.stderr.strip().splitlines()
+        assert len(lines) == 1 and "in its worker" in lines[0] and "GiB" in lines[0], lines
+        assert "Traceback" not in done.stderr
+    assert not list((results / "long_history").glob("*/*.parquet"))
+    assert not (results / "long_history" / "manifest.json").exists()
+    # what fits is planned: the same episode recording every 100th step
+    exp = load_experiment(path, ["record.history=100"])
+    assert runner.worker_peak_bytes(runner.make_plan(exp, tmp_path / "ok")) \
+        <= runner.MAX_WORKER_BYTES
+
+
+PLANE_FIT = """
+import resource, sys
+import numpy as np
+from vsexp.geometry import targets
+P = targets.goal_points("grid", int(sys.argv[1]), np.array([0.5]))
+before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+if sys.argv[2] == "fit":
+    plane = targets.planes_of(P)
+    assert np.allclose(np.abs(plane[0]), [0, 0, 1, 0], atol=1e-12), plane
+print((resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before) * 1024, P.nbytes)
+"""
+
+
+def test_a_large_target_fits_its_plane_in_memory_of_its_points():
+    """target.n = 1000 is a million grid points: the plane fit (a thin SVD) needs memory of the
+    order of the points (24 MB of them), not an N x N matrix (7.3 TiB), measured in a process
+    of its own."""
+    done = subprocess.run([sys.executable, "-c", PLANE_FIT, "1000", "fit"], capture_output=True,
+                          text=True, env=cli_env(), timeout=120)
+    assert done.returncode == 0, done.stderr
+    grew, points = (int(x) for x in done.stdout.split())
+    assert grew < 8 * points, (grew / 2**20, points / 2**20)
+
+
+def test_a_large_target_runs_in_a_worker_within_the_plan_and_is_counted(tmp_path):
+    """target.n = 200 (40,000 points): the plan counts them (a chunk of a few episodes), and a
+    real worker runs one within the plan's bound."""
+    path = _write(tmp_path, 3)
+    exp = load_experiment(path, ["target.n=200", "record.history='none'"])
+    plan = runner.make_plan(exp, tmp_path / "res")
+    assert runner.chunk_bytes_per_episode(plan) >= runner.ENGINE_VALUES_PER_FEATURE * 8 * 80_000
+    assert plan.chunk_size == runner.CHUNK_MEMORY_BYTES // runner.chunk_bytes_per_episode(plan)
+    res = runner.run(exp, tmp_path / "res", workers=1)
+    assert res.ok
+    (chunk,) = res.store.read_manifest()["chunks"].values()
+    assert chunk["peak_mib"] * 2**20 <= runner.worker_peak_bytes(plan) < 2 * 2**30
