@@ -60,7 +60,9 @@ def history_table(h: dict[str, np.ndarray]) -> pa.Table:
     columns.update({n: est[:, i] for i, n in enumerate(ESTIMATE_COLUMNS)})
     lists = {"u": h["uv"][..., 0], "v": h["uv"][..., 1], "z_true": h["z_true"],
              "z_est": h["z_est"], "s": h["s"]}
-    arrays = [pa.array(np.ascontiguousarray(columns[n], dtype=columns[n].dtype))
+    # NaN (a value that does not exist: jcond of PBVS, z_est without an estimate) is null, as
+    # `pa.Table.from_pandas` stores it, in the lists' values too
+    arrays = [pa.array(np.ascontiguousarray(columns[n]), from_pandas=True)
               if n not in lists else _list_array(lists[n]) for n in names]
     return pa.Table.from_arrays(arrays, names=list(names))
 
@@ -69,10 +71,10 @@ _LISTS = ("u", "v", "z_true", "z_est", "s")
 
 
 def _list_array(x: np.ndarray) -> pa.Array:
-    """Rows of x (R, m) as an Arrow list<double> column of R lists of m values."""
+    """Rows of x (R, m) as an Arrow list<double> column of R lists of m values (NaN null)."""
     rows, m = x.shape[0], int(np.prod(x.shape[1:], dtype=np.int64))
     offsets = pa.array(np.arange(rows + 1, dtype=np.int64) * m, pa.int64())
-    values = pa.array(np.ascontiguousarray(x, dtype=np.float64).reshape(-1))
+    values = pa.array(np.ascontiguousarray(x, dtype=np.float64).reshape(-1), from_pandas=True)
     return pa.LargeListArray.from_arrays(offsets, values).cast(pa.list_(pa.float64()))
 
 
