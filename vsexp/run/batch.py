@@ -46,25 +46,31 @@ class ChunkResult:
 def history_table(h: dict[str, np.ndarray]) -> pa.Table:
     """An engine history (`EngineResult.history`, long form) as the columns of
     `servo.history_frame`, built as Arrow arrays: a list column is one values buffer and its
-    offsets, not an object per row (a long history's rows would cost more than its values)."""
+    offsets, not an object per row (a long history's rows would cost more than its values).
+    Consumes h: each of its arrays is released once converted, so the two are never whole at
+    once."""
     names = history_frame({}).columns
     if not h:
         return pa.table({n: pa.array([], pa.list_(pa.float64()) if n in _LISTS else
                                      pa.int64() if n in ("episode", "step") else pa.float64())
                          for n in names})
-    xyzrpy, est = se3.to_xyzrpy(h["pose"]), se3.to_xyzrpy(h["pose_est"])
-    columns = {"episode": h["episode"].astype(np.int64), "step": h["step"].astype(np.int64),
-               "enorm": h["enorm"], "jcond": h["jcond"]}
-    columns.update({n: h["vel"][:, i] for i, n in enumerate(["vx", "vy", "vz", "wx", "wy", "wz"])})
-    columns.update({n: xyzrpy[:, i] for i, n in enumerate(POSE_COLUMNS)})
-    columns.update({n: est[:, i] for i, n in enumerate(ESTIMATE_COLUMNS)})
-    lists = {"u": h["uv"][..., 0], "v": h["uv"][..., 1], "z_true": h["z_true"],
-             "z_est": h["z_est"], "s": h["s"]}
     # NaN (a value that does not exist: jcond of PBVS, z_est without an estimate) is null, as
     # `pa.Table.from_pandas` stores it, in the lists' values too
-    arrays = [pa.array(np.ascontiguousarray(columns[n]), from_pandas=True)
-              if n not in lists else _list_array(lists[n]) for n in names]
-    return pa.Table.from_arrays(arrays, names=list(names))
+    def scalars(x: np.ndarray) -> pa.Array:
+        return pa.array(np.ascontiguousarray(x), from_pandas=True)
+
+    out = {n: scalars(h.pop(n).astype(np.int64)) for n in ("episode", "step")}
+    out.update({n: scalars(h.pop(n)) for n in ("enorm", "jcond")})
+    vel = h.pop("vel")
+    out.update({n: scalars(vel[:, i]) for i, n in enumerate(["vx", "vy", "vz", "wx", "wy", "wz"])})
+    for key, columns in (("pose", POSE_COLUMNS), ("pose_est", ESTIMATE_COLUMNS)):
+        xyzrpy = se3.to_xyzrpy(h.pop(key))
+        out.update({n: scalars(xyzrpy[:, i]) for i, n in enumerate(columns)})
+    uv = h.pop("uv")
+    out.update(u=_list_array(uv[..., 0]), v=_list_array(uv[..., 1]))
+    del uv
+    out.update({n: _list_array(h.pop(n)) for n in ("z_true", "z_est", "s")})
+    return pa.Table.from_arrays([out[n] for n in names], names=list(names))
 
 
 _LISTS = ("u", "v", "z_true", "z_est", "s")
