@@ -229,8 +229,9 @@ def test_a_big_range_is_resolved_as_written(tmp_path):
 
 
 def test_a_plan_whose_traces_exceed_the_limit_is_refused(tmp_path):
-    path = _write(tmp_path, '[controller]\nniter = 10000000\n[record]\nhistory = "full"\n'
-                  "[sweep]\nrepeats = 100\n")
+    # 200 episodes of 10^6 recorded steps: 82 GB of traces, each chunk's worker within bounds
+    path = _write(tmp_path, '[controller]\nniter = 1000000\n[record]\nhistory = "full"\n'
+                  "[sweep]\nrepeats = 200\n")
     r = _cli("plan", path, "--results", tmp_path / "r")
     assert r.exit_code == 2 and "more than the limit of 50 GB" in r.output, r.output
     assert "--max-trace-gb" in r.output
