@@ -99,28 +99,46 @@ class Episodes:
         return len(self.T0)
 
 
+HISTORY_BLOCK_ROWS = 4096
+"""Rows a `History` gathers step by step before joining them into one block of arrays: a long
+history then holds its values once, in few arrays, not a dozen small arrays (and their
+headers) a step."""
+
+
 @dataclass
 class History:
-    """Recorded steps in long form: row r belongs to episode `episode[r]` at step `step[r]`."""
+    """Recorded steps in long form: row r belongs to episode `episode[r]` at step `step[r]`.
 
-    episode: list = field(default_factory=list)
-    step: list = field(default_factory=list)
+    Each step's rows are kept as given until HISTORY_BLOCK_ROWS are pending, then joined into a
+    block (one array per column), so memory follows the values recorded."""
+
     columns: dict = field(default_factory=dict)
+    pending: int = 0
+    blocks: list = field(default_factory=list)
 
     def add(self, idx: NDArray, k: int, **values: Array) -> None:
-        self.episode.append(idx)
-        self.step.append(np.full(len(idx), k))
-        for name, value in values.items():
+        for name, value in (("episode", idx), ("step", np.full(len(idx), k)), *values.items()):
             self.columns.setdefault(name, []).append(value)
+        self.pending += len(idx)
+        if self.pending >= HISTORY_BLOCK_ROWS:
+            self._join()
+
+    def _join(self) -> None:
+        if self.pending:
+            self.blocks.append({name: np.concatenate(v) for name, v in self.columns.items()})
+        self.columns, self.pending = {}, 0
 
     def arrays(self) -> dict[str, NDArray]:
-        """Rows sorted by (episode, step)."""
-        if not self.episode:
+        """Rows sorted by (episode, step); the blocks are released column by column."""
+        self._join()
+        if not self.blocks:
             return {}
-        ep, st = np.concatenate(self.episode), np.concatenate(self.step)
+        blocks, self.blocks = self.blocks, []
+        ep, st = (np.concatenate([b.pop(name) for b in blocks]) for name in ("episode", "step"))
         order = np.lexsort((st, ep))
         out = {"episode": ep[order], "step": st[order]}
-        out.update({k: np.concatenate(v)[order] for k, v in self.columns.items()})
+        for name in list(blocks[0]):
+            out[name] = np.concatenate([b.pop(name) for b in blocks])[order]
         return out
 
 
@@ -357,9 +375,9 @@ def _step(loop: _Loop, state, w: Episodes, tr: Tracks, idx: NDArray, k: int
     end[~np.isfinite(enorm)] = DIVERGED
     end[view.zmin <= 0] = BEHIND  # (a NaN depth is no evidence: that episode diverged)
 
-    # the commanded velocity, within the speed limit
-    record = opt.record_every > 0 and (k % opt.record_every == 0 or np.any(end))
-    v, singular, jcond = law.command(state, w, obs, exact=record or k == 0)
+    # the commanded velocity, within the speed limit; the exact condition number (max_jcond,
+    # and the cond_limit test besides the solve's own) at step 0 alone, as the compiled steps
+    v, singular, jcond = law.command(state, w, obs, exact=k == 0)
     np.fmax(tr.max_jcond, jcond, out=tr.max_jcond)
     singular |= ~np.isfinite(v).all(axis=1)
     clipped = None
@@ -385,12 +403,27 @@ def _step(loop: _Loop, state, w: Episodes, tr: Tracks, idx: NDArray, k: int
     law.moved(state, obs, v, D, w.cam_model)
     far = ~(_norm(T_next[:, :3, 3] - tr.centroid) < w.diverge_limit)
     end[moving & far] = DIVERGED
-    if record:
-        loop.history.add(idx, k, uv=obs.uv, pose=T_next, vel=v, enorm=enorm, jcond=jcond,
-                         z_true=Z, **law.trace(state, w, Z, T_next))
+    if opt.record_every > 0:
+        _record(loop, state, w, idx, k, end, obs, T_next, v, enorm, jcond, Z)
     tr.path_length += _norm(T_next[:, :3, 3] - T[:, :3, 3])
     tr.T = T_next
     return end, enorm
+
+
+def _record(loop: _Loop, state, w: Episodes, idx: NDArray, k: int, end: NDArray, obs: Observation,
+            T_next: Array, v: Array, enorm: Array, jcond: Array, Z: Array) -> None:
+    """Step k's history rows: of each episode at every `record_every`-th step and at its own
+    last one (`end` after every test), decided per episode. The trace's jcond is exact (the
+    law's `condition`, or step 0's), and feeds no metric or status."""
+    rows = (end != RUNNING) | (k % loop.opt.record_every == 0)
+    if not np.any(rows):
+        return
+    if k > 0:
+        jcond = np.full(len(rows), np.nan)
+        jcond[rows] = loop.law.condition(state, rows)
+    values = dict(uv=obs.uv, pose=T_next, vel=v, enorm=enorm, jcond=jcond, z_true=Z,
+                  **loop.law.trace(state, w, Z, T_next))
+    loop.history.add(idx[rows], k, **{name: x[rows] for name, x in values.items()})
 
 
 @dataclass
