@@ -46,6 +46,21 @@ def jsonable(v: Any) -> Any:
     return v
 
 
+NON_FINITE = {"inf": math.inf, "-inf": -math.inf, "nan": math.nan}
+"""How `jsonable` writes the non-finite floats, and the floats they stand for."""
+
+
+def from_jsonable(v: Any) -> Any:
+    """The inverse of `jsonable` for a parameter value: 'inf', '-inf' and 'nan' (in lists too)
+    back to floats. No setting takes those texts as a string, so where a value stands for a
+    setting, the text is always the float."""
+    if isinstance(v, str):
+        return NON_FINITE.get(v, v)
+    if isinstance(v, list):
+        return [from_jsonable(x) for x in v]
+    return v
+
+
 def _numbers(v: Any) -> np.ndarray | None:
     """`v` as a float array if it is a number or a (nested) list of numbers, else None."""
     import numpy as np

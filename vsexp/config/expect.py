@@ -52,7 +52,7 @@ import numpy as np
 
 from vsexp.common.errors import Source, SpecError, VsexpError
 from vsexp.common.metrics import BY_NAME, NAMES, STATUSES
-from vsexp.common.values import SAME_ATOL, SAME_RTOL, same_value
+from vsexp.common.values import canonical_json, from_jsonable, same_value
 from vsexp.store.columns import group_rows, is_missing
 
 if TYPE_CHECKING:
@@ -187,8 +187,9 @@ def _swept_value(key: str, v: Any, j: int, where: str, src: Source, sweep: Sweep
         cv = canonical(key, check_value(key, v, src)) if key in KEYS else v
     except SpecError as e:
         raise src.error(where, f"value {j}: {e.message}") from None
-    swept = sweep.values_of(key) or []
-    hit = next((s for s in swept if same_value(s, cv)), None)
+    swept = sweep.values_of(key) or []  # the very value first: 1e-300 is not 0, though close
+    hit = next((s for s in swept if canonical_json(s) == canonical_json(cv)), None)
+    hit = next((s for s in swept if same_value(s, cv)), None) if hit is None else hit
     if hit is None:
         raise src.error(where, f"value {v!r} is not among the swept values of {key}: "
                         + ", ".join(id_text(s) for s in swept))
@@ -447,7 +448,7 @@ def _stored_metric(v: Any, at: str) -> str:
 def _stored_where(v: Any, at: str) -> tuple[tuple[str, tuple], ...]:
     if not isinstance(v, dict) or not all(isinstance(x, list) and x for x in v.values()):
         raise _MalformedError(at, f"got {v!r}; expected an object of non-empty lists")
-    return tuple((k, tuple(v[k])) for k in sorted(v))
+    return tuple((k, tuple(from_jsonable(x) for x in v[k])) for k in sorted(v))
 
 
 def _stored_fields(table: Any, at: str, required: Sequence[str]) -> dict[str, Any]:
@@ -498,7 +499,8 @@ def from_resolved(data: Any, where: str) -> Expect:
                                       "expected true or false")
             compares.append(Compare(
                 _stored_metric(c["metric"], f"{at}.metric"), _stored_text(c["by"], f"{at}.by"),
-                tuple(c["values"]), c["increasing"], _stored_status(c["status"], f"{at}.status"),
+                tuple(from_jsonable(x) for x in c["values"]), c["increasing"],
+                _stored_status(c["status"], f"{at}.status"),
                 _stored_text(c["claim"], f"{at}.claim"), _stored_where(c["where"], f"{at}.where"),
                 _stored_number(c.get("above"), f"{at}.above")))
     except _MalformedError as e:
@@ -632,11 +634,13 @@ def _columns_of(name: str) -> list[str]:
 
 
 def _matches(key: str, cells: np.ndarray, value: Any) -> np.ndarray:
-    """Rows whose stored cell for `key` decodes to `value`."""
+    """Rows whose stored cell for `key` decodes to `value`. A number matches exactly: `value` is
+    the swept value itself (`_swept_value` found it), and Parquet and the manifest's JSON keep
+    every float exact, so two swept values however close (0 and 1e-300) stay apart."""
     if cells.dtype.kind in "biufc":
         if not isinstance(value, int | float):
             return np.zeros(len(cells), dtype=bool)
-        return np.isclose(cells.astype(float), float(value), rtol=SAME_RTOL, atol=SAME_ATOL)
+        return cells.astype(float) == float(value)
     from vsexp.config.keys import KEYS, decode_cell
 
     decoded: dict[Any, bool] = {}
