@@ -303,7 +303,7 @@ def test_part_metadata_of_the_wrong_shape_means_the_chunk_is_computed_again(stor
 
 # --- 7. locks -------------------------------------------------------------------------------------
 
-UNREADABLE_LOCKS = {"a list": "[1, 2]", "a string": '"x"', "empty": "", "garbage": "{\"pid\": 1",
+UNREADABLE_LOCKS = {"a list": "[1, 2]", "a string": '"x"', "garbage": "{\"pid\": 1",
                     "pid not a number": json.dumps({"pid": "1", "host": socket.gethostname()})}
 
 
@@ -322,6 +322,17 @@ def test_an_unreadable_lock_is_refused_while_young_and_taken_over_when_old(store
     r = _cli(*_run_args(stored, copy))
     assert r.exit_code == 0, r.output
     assert f"note: taking over the stale lock {lock}: it is unreadable" in r.output
+    assert not lock.exists()
+
+
+def test_an_empty_lock_file_names_nobody_and_is_taken(stored, copy):
+    """A lock file no process has locked and that names nobody (a taker killed between creating
+    and writing it) does not hold a run back."""
+    lock = copy / NAME / ".lock"
+    lock.write_text("")
+    assert "running" not in _cli("ls", "--results", copy).output
+    r = _cli(*_run_args(stored, copy))
+    assert r.exit_code == 0 and "stale lock" not in r.output, r.output
     assert not lock.exists()
 
 

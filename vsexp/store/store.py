@@ -655,38 +655,68 @@ def _stderr(text: str) -> None:
     print(text, file=sys.stderr)
 
 
-class ExperimentLock:
-    """An exclusive lock on one experiment folder: a file holding pid, host and start time.
+_HELD: set[str] = set()
+"""The lock files this process holds: a POSIX lock is the process's, so asking again here (or
+opening and closing the file, which drops the lock) must not go through the file."""
 
-    It is written whole to a temporary file and then hard-linked into place, which fails if a
-    lock exists (O_EXCL semantics), so a lock is never seen half-written. A lock whose process no
-    longer runs on this host is stale and taken over; so is an unreadable one (a kill of an older
-    vsexp mid-write, a damaged file) once it is `LOCK_GRACE` seconds old. A lock held by a live
-    process, or by another host (whose processes cannot be checked), refuses the run.
+
+class ExperimentLock:
+    """An exclusive lock on one experiment folder: a POSIX record lock (`fcntl.lockf`) on the
+    file `.lock`, which also holds pid, host and start time for those who ask who writes.
+
+    The kernel arbitrates: of any number of processes that take the lock at once, one gets it,
+    and it is released when its process ends however it ends (a kill included), so a stale lock
+    is taken over atomically, by taking it; nobody ever removes a lock file another process may
+    hold (the holder removes its own, while holding it, and a taker checks that the file it
+    locked is still the one in place). A POSIX lock is not inherited by forked workers, so a
+    killed run's orphans do not keep it. A lock file without a POSIX lock still refuses the run
+    when it names a live process on this host (an older vsexp, which locked by the file alone)
+    or another host (whose processes cannot be checked), or is unreadable (not empty) and
+    younger than `LOCK_GRACE` seconds; an empty one names nobody and is taken.
     """
 
     def __init__(self, path: Path, say: Callable[[str], None] = _stderr) -> None:
         self.path = path
         self.held = False
         self.say = say
+        self._fd: int | None = None
 
     def holder(self) -> dict[str, Any] | None:
         """Who holds the lock ({} if it cannot be read yet), or None if nobody holds it (or only
         a stale holder)."""
-        info = self._read()
-        if info is None or self._stale(info) is not None:
+        import fcntl
+
+        if str(self.path) in _HELD:
+            return self._me()
+        try:
+            fd = os.open(self.path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC)
+        except FileNotFoundError:
+            return None
+        except OSError as e:
+            return {} if self._stale(_why(e)) is None else None
+        try:
+            info = self._content(fd)
+            try:
+                fcntl.lockf(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+            except OSError:  # a live process holds it
+                return info if isinstance(info, dict) else {}
+        finally:
+            os.close(fd)
+        if info == "empty" or self._stale(info) is not None:
             return None
         return info if isinstance(info, dict) else {}
 
-    def _read(self) -> dict[str, Any] | str | None:
-        """The holder ({pid, host, since}), None if there is no lock, or why it is unreadable."""
+    def _me(self) -> dict[str, Any]:
+        return {"pid": os.getpid(), "host": socket.gethostname(),
+                "since": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+
+    def _content(self, fd: int) -> dict[str, Any] | str | None:
+        """The holder written in the open lock file ({pid, host, since}), or why it cannot be
+        read ('empty' for an empty file)."""
         try:
-            if not _regular(self.path):
+            if not stat.S_ISREG(os.fstat(fd).st_mode):
                 return "not a regular file"
-            with open(self.path, "rb") as f:
-                data = f.read(4096)
-        except FileNotFoundError:
-            return None
+            data = os.pread(fd, 4096, 0)
         except OSError as e:
             return _why(e)
         try:
@@ -697,7 +727,8 @@ class ExperimentLock:
         return info
 
     def _stale(self, info: dict[str, Any] | str) -> str | None:
-        """Why the lock `info` (as `_read` gives it) is stale, or None if it is held."""
+        """Why the lock file's content `info` (not locked by any process) is stale, or None if
+        it still stands for a holder."""
         if isinstance(info, str):
             try:
                 age = time.time() - self.path.stat().st_mtime
@@ -711,76 +742,76 @@ class ExperimentLock:
         return None if _pid_alive(info["pid"]) else f"its process {info['pid']} is gone"
 
     def _refusal(self, info: dict[str, Any] | str) -> VsexpError:
-        if isinstance(info, str):
+        if isinstance(info, str) or not info:
+            what = f"unreadable ({info})" if info else "being written"
             return VsexpError(
-                f"{self.path}: the lock is unreadable ({info}) and under {LOCK_GRACE:.0f} s old, "
-                "so another run may be starting; try again in a few seconds")
+                f"{self.path}: the lock is {what} and under {LOCK_GRACE:.0f} s old, so another "
+                "run may be starting; try again in a few seconds")
         return VsexpError(
             f"{self.path.parent.name}: another run (pid {info['pid']} on {info['host']}, since "
             f"{info.get('since')}) is writing this experiment; wait for it, or delete "
             f"{self.path} if it is gone")
 
     def acquire(self) -> None:
+        import fcntl
+
+        if str(self.path) in _HELD:
+            raise self._refusal(self._me())
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        me = {"pid": os.getpid(), "host": socket.gethostname(),
-              "since": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
-        tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.tmp")
-        try:
-            with open(tmp, "wb") as f:
-                f.write(json.dumps(me).encode())
-                f.flush()
-                os.fsync(f.fileno())
-        except OSError as e:
-            with contextlib.suppress(OSError):
-                tmp.unlink()
-            raise VsexpError(f"{self.path}: cannot create the lock ({_why(e)})") from None
-        try:
-            for _ in range(3):
-                if self._place(tmp):
-                    self.held = True
-                    return
-                info = self._read()
-                if info is None:
-                    continue
-                why = self._stale(info)
-                if why is None:
-                    raise self._refusal(info)
-                self.say(f"note: taking over the stale lock {self.path}: {why}")
+        for _ in range(100):  # each round: the file in place, locked, or its holder refuses
+            try:
+                fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_NONBLOCK
+                             | os.O_CLOEXEC, 0o644)
+            except OSError as e:
+                raise VsexpError(f"{self.path}: cannot open the lock ({_why(e)})") from None
+            try:
                 try:
-                    self.path.unlink()
+                    fcntl.lockf(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                except OSError:
+                    info = self._content(fd)
+                    raise self._refusal(info if isinstance(info, dict) else "") from None
+                try:  # the file locked must be the one in place: its holder may have removed it
+                    same = os.path.samestat(os.fstat(fd), os.stat(self.path, follow_symlinks=False))
                 except FileNotFoundError:
-                    pass
-                except OSError as e:
-                    raise VsexpError(f"{self.path}: cannot remove the stale lock "
-                                     f"({_why(e)})") from None
-        finally:
-            with contextlib.suppress(FileNotFoundError):
-                tmp.unlink()
+                    same = False
+                if not same:
+                    continue
+                self._take(fd)
+                self._fd, fd = fd, None
+                _HELD.add(str(self.path))
+                self.held = True
+                return
+            finally:
+                if fd is not None:
+                    os.close(fd)
         raise VsexpError(f"could not take the lock {self.path}")
 
-    def _place(self, tmp: Path) -> bool:
-        """Put the written lock `tmp` in place unless a lock exists; True if it was placed."""
+    def _take(self, fd: int) -> None:
+        """Write this process into the lock file `fd`, which it has locked, unless the file
+        still stands for another holder (`_stale`)."""
+        info = self._content(fd)
+        if info != "empty":  # an empty file names nobody: created just now, by a taker
+            why = self._stale(info)
+            if why is None:
+                raise self._refusal(info)
+            self.say(f"note: taking over the stale lock {self.path}: {why}")
+        data = json.dumps(self._me()).encode()
         try:
-            os.link(tmp, self.path)
-            return True
-        except FileExistsError:
-            return False
-        except OSError:  # a file system without hard links: exclusive create, then write
-            try:
-                fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
-            except FileExistsError:
-                return False
-            with os.fdopen(fd, "wb") as f:
-                f.write(tmp.read_bytes())
-            return True
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, data, 0)
+            os.fsync(fd)
+        except OSError as e:
+            raise VsexpError(f"{self.path}: cannot write the lock ({_why(e)})") from None
 
     def release(self) -> None:
-        if self.held:
-            info = self._read()
-            if isinstance(info, dict) and info["pid"] == os.getpid():
-                with contextlib.suppress(FileNotFoundError):
-                    self.path.unlink()
-            self.held = False
+        """Remove the lock file while still holding it, then drop the lock."""
+        if self.held and self._fd is not None:
+            with contextlib.suppress(FileNotFoundError):
+                self.path.unlink()
+            _HELD.discard(str(self.path))
+            os.close(self._fd)
+            self._fd = None
+        self.held = False
 
     def __enter__(self) -> ExperimentLock:
         self.acquire()
