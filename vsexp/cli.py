@@ -552,12 +552,21 @@ nothing: no COPY ... TO, read_text, ATTACH or extensions, unless --unsafe.
               show_default=True, help="Output format.")
 @click.option("--unsafe", is_flag=True,
               help="The full DuckDB engine: it may then read and write any file you can.")
-def query(sql: str, results: Path, fmt: str, unsafe: bool) -> None:
-    """Run SQL over the runs and traces of every stored experiment (DuckDB, in place)."""
+@click.option("--timeout", type=click.FloatRange(min=0, min_open=True), default=300.0,
+              show_default=True, metavar="SECONDS", help="Stop the query after SECONDS.")
+@click.option("--memory-gb", type=click.FloatRange(min=0.01), default=2.0, show_default=True,
+              metavar="GB",
+              help="The memory the query may hold (DuckDB's memory_limit); beyond it, it fails.")
+def query(sql: str, results: Path, fmt: str, unsafe: bool, timeout: float,
+          memory_gb: float) -> None:
+    """Run SQL over the runs and traces of every stored experiment (DuckDB, in place).
+
+    Ctrl-C stops a running query at once (exit 130); so do --timeout and --memory-gb (exit 2).
+    """
     from vsexp.store.query import query as run_query
 
     _require_database(results)
-    df = run_query(sql, results, unsafe=unsafe)
+    df = run_query(sql, results, unsafe=unsafe, timeout=timeout, memory_gb=memory_gb)
     if fmt == "csv":
         click.echo(df.to_csv(index=False), nl=False)
     elif fmt == "json":

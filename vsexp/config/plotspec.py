@@ -214,12 +214,18 @@ def where_problem(condition: str, columns: list[str], types: Mapping[str, str]) 
 
     cols = ", ".join(f'CAST(NULL AS {sql_type(c)}) AS "{c.replace(chr(34), chr(34) * 2)}"'
                      for c in columns)
-    con = duckdb.connect(":memory:", config={"enable_external_access": False})
+    from vsexp.common.errors import VsexpError
+    from vsexp.store.query import bounds, run_bounded
+
+    con = duckdb.connect(":memory:", config={"enable_external_access": False, **bounds()})
     try:
         con.execute(f"CREATE TABLE runs AS SELECT {cols} LIMIT 0")
-        con.execute(f"SELECT * FROM runs WHERE ({condition})").fetchall()
+        run_bounded(con, f"SELECT * FROM runs WHERE ({condition})", lambda r: r.fetchall(),
+                    timeout=10)  # over no rows: only a subquery of its own can take long
     except duckdb.Error as e:
         return " ".join(str(e).split())
+    except VsexpError:
+        return "it ran for more than 10 s over no rows (a subquery of its own that large)"
     finally:
         con.close()
     return None

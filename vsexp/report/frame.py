@@ -120,10 +120,13 @@ def select(frame: pd.DataFrame, where: str | None) -> pd.DataFrame:
     scalar = [c for c in frame.columns if frame[c].dtype != object  # only text can hold lists
               or not frame[c].map(lambda v: isinstance(v, list | tuple | np.ndarray)).any()]
     view = frame[scalar].assign(_row=np.arange(len(frame)))
-    con = duckdb.connect(":memory:", config={"enable_external_access": False})
+    from vsexp.store.query import bounds, run_bounded
+
+    con = duckdb.connect(":memory:", config={"enable_external_access": False, **bounds()})
     try:
         con.register("runs", view)
-        rows = con.execute(f"SELECT _row FROM runs WHERE ({where})").fetchnumpy()["_row"]
+        rows = run_bounded(con, f"SELECT _row FROM runs WHERE ({where})",
+                           lambda r: r.fetchnumpy())["_row"]  # Ctrl-C stops it
     except duckdb.Error as e:
         raise VsexpError(f"--where {where!r}: {' '.join(str(e).split())}") from None
     finally:

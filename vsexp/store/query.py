@@ -14,6 +14,9 @@ which are read-only. `unsafe=True` (`vsexp query --unsafe`) opens the full engin
 
 from __future__ import annotations
 
+import threading
+import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -29,7 +32,57 @@ CONFINED = {
     "python_enable_replacements": False,
     "lock_configuration": True,
 }
-"""DuckDB settings of a confined connection (`lock_configuration` last: nothing changes after)."""
+"""DuckDB settings of a confined connection (`lock_configuration` last, once the progress bar is
+off: nothing changes after)."""
+TIMEOUT = 300.0
+"""Seconds a query may run by default (`vsexp query --timeout`)."""
+MEMORY_GB = 2.0
+"""GB of memory a query may hold by default (`vsexp query --memory-gb`): DuckDB's memory_limit,
+beyond which a query fails ("Out of Memory Error") instead of exhausting the machine."""
+THREADS = 2
+"""DuckDB's threads: the machine's cores are shared."""
+
+
+def bounds(memory_gb: float = MEMORY_GB) -> dict[str, Any]:
+    """DuckDB settings that bound a query's memory and threads."""
+    return {"memory_limit": f"{memory_gb * 1000:.0f}MB", "threads": THREADS}
+
+
+def run_bounded(con: Any, sql: str, fetch: Callable[[Any], Any],
+                timeout: float = TIMEOUT) -> Any:
+    """`fetch(con.execute(sql))`, interrupted (`con.interrupt()`) on Ctrl-C or after `timeout`
+    seconds. DuckDB runs it in a thread while this one waits: a signal handler runs in the main
+    thread only, between Python instructions, never during a call into DuckDB. Ctrl-C re-raises
+    KeyboardInterrupt once DuckDB has stopped; the timeout is a `VsexpError`."""
+    box: dict[str, Any] = {}
+    done = threading.Event()  # not Thread.join: a Ctrl-C inside join leaves it thinking "ended"
+
+    def work() -> None:
+        try:
+            box["result"] = fetch(con.execute(sql))
+        except BaseException as e:  # handed to the waiting thread
+            box["error"] = e
+        finally:
+            done.set()
+
+    def stop() -> None:
+        while not done.wait(0.05):  # DuckDB looks for an interrupt between its tasks
+            con.interrupt()
+
+    threading.Thread(target=work, name="vsexp-query", daemon=True).start()
+    deadline = time.monotonic() + timeout
+    try:
+        while not done.wait(0.05):
+            if time.monotonic() > deadline:
+                stop()
+                raise VsexpError(f"query stopped after {timeout:g} s (the time limit; "
+                                 "vsexp query --timeout SECONDS sets it)")
+    except KeyboardInterrupt:
+        stop()
+        raise
+    if "error" in box:
+        raise box["error"]
+    return box["result"]
 
 
 def _sql_str(s: str) -> str:
@@ -59,13 +112,18 @@ def _datasets(results: str | Path, kind: str) -> list[tuple[str, Any]]:
     return out
 
 
-def connect(results: str | Path = "results", unsafe: bool = False) -> Any:
+def connect(results: str | Path = "results", unsafe: bool = False,
+            memory_gb: float = MEMORY_GB) -> Any:
     """An in-memory DuckDB connection with the views `runs` and `traces` over `results`, confined
-    (see the module's docstring) unless `unsafe`."""
+    (see the module's docstring) unless `unsafe`, and bounded (`bounds`)."""
     import duckdb
     import pyarrow as pa
 
-    con = duckdb.connect(":memory:", config={} if unsafe else dict(CONFINED))
+    confined = {} if unsafe else {k: v for k, v in CONFINED.items() if k != "lock_configuration"}
+    con = duckdb.connect(":memory:", config={**bounds(memory_gb), **confined})
+    con.execute("SET enable_progress_bar = false")  # DuckDB draws it on stdout, in the output
+    if not unsafe:
+        con.execute("SET lock_configuration = true")
     empty = {"runs": st.runs_schema({}), "traces": st.traces_schema()}
     for kind, schema in empty.items():
         selects = []
@@ -80,17 +138,19 @@ def connect(results: str | Path = "results", unsafe: bool = False) -> Any:
     return con
 
 
-def query(sql: str, results: str | Path = "results", unsafe: bool = False) -> pd.DataFrame:
-    """The result of one SQL statement over the `runs` and `traces` views, as a DataFrame."""
+def query(sql: str, results: str | Path = "results", unsafe: bool = False,
+          timeout: float = TIMEOUT, memory_gb: float = MEMORY_GB) -> pd.DataFrame:
+    """The result of one SQL statement over the `runs` and `traces` views, as a DataFrame; at
+    most `timeout` seconds and `memory_gb` GB, and Ctrl-C stops it (`run_bounded`)."""
     import duckdb
 
     try:
-        con = connect(results, unsafe)
+        con = connect(results, unsafe, memory_gb)
     except duckdb.Error as e:
         raise VsexpError(f"{results}: the stored parts cannot be opened: "
                          f"{' '.join(str(e).split())}") from None
     try:
-        return con.execute(sql).df()
+        return run_bounded(con, sql, lambda r: r.df(), timeout)
     except duckdb.Error as e:
         msg = " ".join(str(e).split())
         if isinstance(e, duckdb.PermissionException) and not unsafe:
