@@ -48,8 +48,10 @@ def test_part_written_atomically_with_metadata(tmp_path):
 
 def test_load_sorts_parts_and_reads_older_parts_with_fewer_columns(tmp_path):
     s = st.Store(tmp_path, "exp")
-    s.write_part("runs", "000-00001", _runs_table([2, 3], {"controller.gain": [0.1, 0.2]}))
-    s.write_part("runs", "000-00000", _runs_table([0, 1]))  # an older part: no swept column
+    s.write_part("runs", "000-00001", st.with_metadata(
+        _runs_table([2, 3], {"controller.gain": [0.1, 0.2]}), {"chunk": "000-00001"}))
+    s.write_part("runs", "000-00000",  # an older part: no swept column
+                 st.with_metadata(_runs_table([0, 1]), {"chunk": "000-00000"}))
     s.write_manifest(_manifest({"000-00000": 2, "000-00001": 2}))
     runs, traces = st.load("exp", results=tmp_path)
     assert list(runs["episode_index"]) == [0, 1, 2, 3]

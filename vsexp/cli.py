@@ -423,7 +423,15 @@ def ls(results: Path) -> None:
         click.echo(f"no experiments in {results}/")
         return
     rows = []
+    problems = [p for _, _, p in found if p is not None]
     for name, m, _ in found:
+        try:  # every recorded part is the one recorded (its footer: chunk id, rows, schema)
+            for kind in store.KINDS:
+                if m is not None:
+                    store.Store(results, name).parts(kind, m)
+        except VsexpError as e:
+            problems.append(str(e))
+            m = None
         if m is None:
             rows.append((_printable(name), "?", "?", "damaged", ""))
             continue
@@ -437,7 +445,6 @@ def ls(results: Path) -> None:
     widths = [max(len(str(r[i])) for r in [header, *rows]) for i in range(len(header))]
     for r in [header, *rows]:
         click.echo("  ".join(str(x).ljust(w) for x, w in zip(r, widths, strict=True)).rstrip())
-    problems = [p for _, _, p in found if p is not None]
     for p in problems:  # a damaged store: one line each, naming the file, and exit 2
         click.echo(f"error: {_printable(p)}", err=True)
     if problems:

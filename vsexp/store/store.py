@@ -474,6 +474,10 @@ class Store:
             if not path.is_file():
                 raise VsexpError(f"{path}: missing, though the manifest records chunk {cid} as "
                                  f"{chunk['state']}; run the experiment again to recompute it")
+            problem = part_problem(path, kind, cid, chunk, manifest)
+            if problem:
+                raise VsexpError(f"{path}: {problem}; it is not the part the manifest records: "
+                                 "run the experiment again with --force to recompute it")
             out.append(path)
         return out
 
@@ -553,6 +557,42 @@ class Store:
         df["_order"] = df["episode_id"].map(position)
         df = df.sort_values(["_order", "episode_id", "step"], kind="stable", ignore_index=True)
         return df.drop(columns="_order")
+
+
+_TEXT = ("string", "large_string")
+REQUIRED = {"runs": {"episode_id": _TEXT, "episode_index": ("int64",)},
+            "traces": {"episode_id": _TEXT, "step": ("int64",)}}
+"""The columns every part of a kind holds, and their Arrow types: what readers key rows by."""
+
+
+def part_problem(path: Path, kind: str, chunk_id: str, chunk: dict[str, Any],
+                 manifest: dict[str, Any]) -> str | None:
+    """Why the `kind` part at `path` is not the one the manifest records for chunk `chunk_id`
+    (its entry `chunk`), or None: its footer alone is read (metadata, row count, schema), as the
+    runner checks a part before it resumes. A runs part holds one row per episode of its chunk;
+    both kinds name their chunk and the experiment's spec hash, and hold the key columns."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    try:
+        with pq.ParquetFile(path) as f:
+            rows, schema = f.metadata.num_rows, f.schema_arrow
+    except (OSError, pa.ArrowException) as e:
+        raise _unreadable(path, e) from None
+    meta = part_metadata(path)
+    if meta.get("chunk") != chunk_id:
+        return (f"it holds chunk {_got(meta.get('chunk'))}, not {chunk_id}" if meta.get("chunk")
+                else "it carries no vsexp chunk id")
+    if "spec_hash" in meta and meta["spec_hash"] != manifest["spec_hash"]:
+        return f"it was made by another version of the experiment (spec hash {meta['spec_hash']})"
+    for name, kind_of in REQUIRED[kind].items():
+        if name not in schema.names:
+            return f"it has no {name} column"
+        if str(schema.field(name).type) not in kind_of:
+            return f"its {name} column is {schema.field(name).type}, not {kind_of[0]}"
+    if kind == "runs" and rows != chunk["episodes"]:
+        return f"it holds {rows:,} rows, and its chunk {chunk['episodes']:,} episodes"
+    return None
 
 
 def read_part_schema(path: Path) -> pa.Schema:
@@ -767,8 +807,13 @@ class ExperimentLock:
             try:
                 try:
                     fcntl.lockf(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                except OSError:
+                except OSError:  # held: say by whom, once the holder has written it
                     info = self._content(fd)
+                    for _ in range(40):
+                        if isinstance(info, dict):
+                            break
+                        time.sleep(0.025)
+                        info = self._content(fd)
                     raise self._refusal(info if isinstance(info, dict) else "") from None
                 try:  # the file locked must be the one in place: its holder may have removed it
                     same = os.path.samestat(os.fstat(fd), os.stat(self.path, follow_symlinks=False))
