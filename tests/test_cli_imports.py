@@ -57,10 +57,10 @@ def test_help_lists_the_plugins_and_imports_nothing_heavy(tmp_path):
         assert "--results" in text and not held & {"matplotlib", "pandas", "duckdb"}, held
 
 
-def test_ls_reads_manifests_alone(stored, tmp_path):
+def test_ls_reads_manifests_and_part_footers_alone(stored, tmp_path):
     held, text = _held(tmp_path, "ls", "--results", stored[1])
     assert "two" in text and "2/2" in text
-    assert not held, held
+    assert held <= {"numpy", "pyarrow"}, held  # pyarrow (and its numpy) read the parts' footers
 
 
 def test_plan_show_and_check_load_no_engine_and_no_plotting(stored, tmp_path):

@@ -117,7 +117,9 @@ def test_check_prints_the_outcomes_of_the_experiment_as_run(stored, tmp_path):
     runs = store.Store(stored, "startup").load_runs()
     expected = format_outcomes(check(stored_experiment(m).expect, runs))  # the file, reparsed
     code, _, text = _fresh(tmp_path, "check", "startup", "--results", stored)
-    assert code == 0 and text.strip() == expected
+    source = (f"expectations of {m['experiment_file']} (recorded in "
+              f"{store.Store(stored, 'startup').manifest_path} by its last run):")
+    assert code == 0 and text.strip() == f"{source}\n{expected}"
     assert "[controller.gain=0.12]" in text and "along controller.gain" in text
     assert from_resolved(m["expect"], "here") == stored_experiment(m).expect
 

@@ -167,14 +167,15 @@ def _load(experiment: Path, overrides: tuple[str, ...]) -> Any:
     return load_experiment(experiment, list(overrides))
 
 
-def _expectations(expect: Any, runs: Any) -> bool:
-    """Check `expect` against `runs`, print the outcome; True if every expectation holds."""
+def _expectations(expect: Any, runs: Any, source: str) -> bool:
+    """Check `expect` against `runs`, print the outcome after the line naming its `source` (the
+    file the [expect] table was read from); True if every expectation holds."""
     from vsexp.config.expect import check, format_outcomes
 
     if not len(expect):
         return True
     outcomes = check(expect, runs)
-    text = _printable(format_outcomes(outcomes), lines=True)
+    text = _printable(f"expectations of {source}:\n{format_outcomes(outcomes)}", lines=True)
     if text:
         click.echo(text)
     return all(o.ok for o in outcomes)
@@ -265,7 +266,8 @@ def run(experiment: Path, workers: int | None, executor: str, scheduler: str | N
                    f"{len(res.failed)} chunks failed, {res.seconds:.1f} s -> {res.store.root}")
         for cid, msg in res.failed:
             click.echo(f"  chunk {cid}: {msg}")
-        met = not len(exp.expect) or _expectations(exp.expect, res.store.read_runs())
+        met = not len(exp.expect) or _expectations(exp.expect, res.store.read_runs(),
+                                                   _source(str(exp.path), exp.overrides))
     except KeyboardInterrupt:
         click.echo("interrupted: what finished is stored; run again to resume", err=True)
         sys.exit(130)
@@ -514,6 +516,24 @@ def show(name: str, results: Path, by: tuple[str, ...]) -> None:
     click.echo(_printable(table_text(summary_columns(runs, cols)), lines=True))
 
 
+def _source(file: str | None, overrides: Any) -> str:
+    """Where an [expect] table was read: the file, and any --set of the run."""
+    sets = " ".join(f"--set {x}" for x in overrides or ())
+    return f"{file}" + (f" with {sets}" if sets else "")
+
+
+def _edited_since(m: dict[str, Any]) -> str | None:
+    """The experiment file the manifest names, if it now differs from the text its last run
+    recorded (an [expect] edited since: `vsexp run` records it, computing nothing again)."""
+    file = m.get("experiment_file")
+    try:
+        edited = file is not None and Path(file).read_text(encoding="utf-8") != \
+            m.get("experiment_text")
+    except (OSError, UnicodeError):  # moved or gone: the recorded table is all there is
+        return None
+    return file if edited else None
+
+
 @main.command(epilog="""\b
 Example:
   vsexp check smoke_ibvs_nominal      exit 1 if an expectation fails
@@ -521,20 +541,31 @@ Example:
 @click.argument("name")
 @RESULTS_OPTION
 def check(name: str, results: Path) -> None:
-    """Check the [expect] table of stored experiment NAME against its stored results (the
-    expectations its manifest records, as the experiment was run with them)."""
+    """Check the [expect] table of stored experiment NAME against its stored results: the table
+    its manifest records, as the last `vsexp run` of it read it (from its file and --set), the
+    one source `run`, `check` and the page judge by. A file edited since is named (`vsexp run`
+    records its [expect] without computing anything again)."""
     from vsexp.config.expect import from_resolved
     from vsexp.store.store import Store
 
     m, runs = _stored(name, results)
-    expect = from_resolved(m.get("expect"), str(Store(results, name).manifest_path))
+    manifest_path = Store(results, name).manifest_path
+    expect = from_resolved(m.get("expect"), str(manifest_path))
+    edited = _edited_since(m)
+    if edited:
+        click.echo(_printable(f"note: {edited} has changed since the last run of {name}; this "
+                              f"checks the [expect] that run recorded: `vsexp run {edited}` "
+                              "records the file's (nothing is computed again when only "
+                              "[expect], the description or [report] changed)"))
     if not len(expect):
         click.echo(f"{name}: no [expect] table")
         return
     if m["state"] != "complete":
         click.echo(f"note: {name} is {_state(name, m, results)}; checking the {len(runs)} "
                    "episodes stored")
-    if not _expectations(expect, runs):
+    source = f"{_source(m.get('experiment_file'), m.get('overrides'))} (recorded in " \
+        f"{manifest_path} by its last run)"
+    if not _expectations(expect, runs, source):
         sys.exit(1)
 
 

@@ -1,0 +1,71 @@
+"""`vsexp run` and `vsexp check` judge by one [expect] table, and each says which file it used.
+
+Editing [expect] (or the description, or [report]) changes no stored number, so it reruns
+nothing; before, `run` then judged by the edited file (FAIL, exit 1) while `check` judged by the
+table recorded at the first run (ok, exit 0), and the manifest kept the old description.
+"""
+
+from __future__ import annotations
+
+import os
+
+from click.testing import CliRunner
+from runner_helpers import write_sweep
+
+from vsexp.cli import main
+from vsexp.store import store as st
+
+NAME = "t_source"
+
+
+def _cli(*args: object):
+    return CliRunner().invoke(main, [str(a) for a in args])
+
+
+def test_run_and_check_agree_after_an_expect_edit_and_name_the_file(tmp_path):
+    path = write_sweep(tmp_path, NAME, niter=10, repeats=1)
+    text = path.read_text()
+    path.write_text(text + '\n[expect]\nmedian_steps = { max = 1000 }\n')
+    results = tmp_path / "res"
+    first = _cli("run", path, "--results", results, "--quiet", "--workers", "1")
+    assert first.exit_code == 0, first.output
+    assert f"expectations of {path}:" in first.output
+
+    # edited: a bound the stored runs miss, a new description, a [report] table
+    path.write_text(text.replace('description = "runner test sweep"',
+                                 'description = "edited after the run"')
+                    + '\n[expect]\nmedian_steps = { max = 1 }\n\n[report]\nauto = true\n')
+    stale = _cli("check", NAME, "--results", results)
+    manifest = st.Store(results, NAME).manifest_path
+    assert f"note: {path} has changed since the last run of {NAME}" in stale.output
+    assert stale.exit_code == 0 and "ok    median_steps" in stale.output  # the recorded table
+    assert (f"expectations of {path} (recorded in {manifest} by its last run):"
+            in stale.output)
+
+    run = _cli("run", path, "--results", results, "--quiet")
+    assert "nothing to do" in run.output and run.exit_code == 1, run.output
+    check = _cli("check", NAME, "--results", results)
+    assert check.exit_code == 1 and "has changed" not in check.output, check.output
+
+    def verdicts(out: str) -> list[str]:
+        return [x for x in out.splitlines() if x.startswith(("ok  ", "FAIL"))]
+
+    assert verdicts(run.output) == verdicts(check.output) == [
+        "FAIL  median_steps = 10  (expected <= 1)"]
+    m = st.Store(results, NAME).read_manifest()
+    assert m["description"] == "edited after the run"
+    assert m["resolved"]["report"]["auto"] is True
+    assert m["experiment_text"] == path.read_text()
+
+
+def test_check_names_the_set_options_of_the_run(tmp_path):
+    path = write_sweep(tmp_path, NAME, niter=10, repeats=1)
+    results = tmp_path / "res"
+    run = _cli("run", path, "--results", results, "--quiet", "--set",
+               "expect.median_steps.max=1000")
+    assert run.exit_code == 0, run.output
+    os.remove(path)  # gone: the recorded table is all there is
+    check = _cli("check", NAME, "--results", results)
+    assert check.exit_code == 0, check.output
+    assert (f"expectations of {path} with --set expect.median_steps.max=1000 (recorded in "
+            f"{st.Store(results, NAME).manifest_path} by its last run):") in check.output
