@@ -134,6 +134,9 @@ class Experiment:
     expect: Expect
     seed: int
     spec_hash: str = ""
+    # the hash as vsexp made it before it hashed base poses bit for bit (`compute_hash`): the
+    # same as spec_hash unless a base pose holds digits its canonical text rounds away
+    legacy_hash: str = ""
     overrides: tuple[str, ...] = ()
     source: Source = field(default_factory=lambda: Source("<spec>"))
     # the expanded sweep, computed once (validation, planning and running all need it)
@@ -153,13 +156,37 @@ class Experiment:
         }
 
 
-def compute_hash(resolved: Mapping[str, Any]) -> str:
-    """sha256 of what decides the results: seed, base values, sweep and the engine version.
+def exact_poses(base: Mapping[str, Any]) -> dict[str, str]:
+    """The base poses whose canonical text (`canonical`: 12 decimals) is not, bit for bit, the
+    pose the engine receives (it parses the text as written): key -> the float64 bytes of that
+    (4, 4) matrix, little-endian, in hex. Swept poses are canonical already (the engine reads
+    the sweep's text), and so are poses given by parts."""
+    import numpy as np
+
+    from vsexp.config.keys import param
+    from vsexp.config.poses import parse_pose
+
+    out = {}
+    for k, v in base.items():
+        if v is None or param(k).kind != "pose":
+            continue
+        T = np.asarray(parse_pose(v, key=k), dtype="<f8")
+        if T.tobytes() != np.asarray(parse_pose(canonical(k, v), key=k), dtype="<f8").tobytes():
+            out[k] = T.tobytes().hex()
+    return out
+
+
+def compute_hash(resolved: Mapping[str, Any], exact: Mapping[str, str] | None = None) -> str:
+    """sha256 of what decides the results: seed, base values, sweep and the engine version, and
+    `exact` (`exact_poses`): the bits of each base pose its canonical text does not give, so
+    that SE3.Rz(0.6) and SE3.Rz(0.6000000000001) are two experiments (without `exact`, the hash
+    of older versions: both alike, though the engine computes different numbers).
 
     Name, description and [expect] are left out: editing them changes no stored number, so it
     must not force a rerun. Base values equal to their defaults are left out too, so a release
     that adds a setting keeps every stored experiment's hash; a release that changes a default
-    bumps `vsexp.ENGINE_VERSION` instead.
+    bumps `vsexp.ENGINE_VERSION` instead. `exact` is in the payload only where it is not empty,
+    so every experiment whose poses round-trip keeps the hash older versions gave it.
     """
     import vsexp
 
@@ -167,7 +194,7 @@ def compute_hash(resolved: Mapping[str, Any]) -> str:
     defaults = {k: jsonable(canonical(k, p.default)) for k, p in PARAMS.items()}
     base = {k: v for k, v in resolved["base"].items() if defaults.get(k, object()) != v}
     payload = {"seed": resolved["seed"], "base": base, "sweep": resolved["sweep"],
-               "engine_version": version}
+               "engine_version": version, **({"exact": dict(exact)} if exact else {})}
     return hashlib.sha256(canonical_json(payload).encode()).hexdigest()
 
 
@@ -284,7 +311,9 @@ def load_experiment(path: str | Path, overrides: Sequence[str] = ()) -> Experime
     exp = Experiment(name=name, description=description, path=path, text=text, base=base,
                      sweep=sweep, expect=expect, seed=seed, overrides=tuple(overrides), source=src,
                      report=report)
-    object.__setattr__(exp, "spec_hash", compute_hash(exp.resolved()))
+    resolved = exp.resolved()
+    object.__setattr__(exp, "spec_hash", compute_hash(resolved, exact_poses(base)))
+    object.__setattr__(exp, "legacy_hash", compute_hash(resolved))
     sweep_mod.validate_episodes(exp)
     check_unused(exp, given)
     return exp

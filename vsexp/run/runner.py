@@ -311,6 +311,11 @@ def _part_ok(plan: Plan, chunk_id: str, kind: str) -> bool:
 def _conflict(manifest: dict[str, Any], plan: Plan) -> str | None:
     """Why stored results cannot be resumed by this plan, or None if they can."""
     if manifest.get("spec_hash") != plan.exp.spec_hash:
+        if (manifest.get("spec_hash") == plan.exp.legacy_hash  # see spec.compute_hash
+                and manifest.get("experiment_text") == plan.exp.text):
+            return ("results were stored by an older vsexp, whose spec hash rounded the base "
+                    "poses to 12 decimals; this experiment's base pose holds digits beyond "
+                    "them, and is hashed bit for bit now")
         if manifest.get("engine_version") != vsexp.ENGINE_VERSION:
             return (f"results were made by engine version {manifest.get('engine_version')}, "
                     f"this is version {vsexp.ENGINE_VERSION}")
