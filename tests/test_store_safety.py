@@ -461,6 +461,10 @@ def test_a_fifo_in_place_of_a_stored_file_is_never_opened(stored, copy):
     r = _cli("plan", stored[0], "--results", copy)
     assert r.exit_code == 0 and "stored 7 of 8 chunks" in r.output, r.output
     _one_error_line(_cli("show", NAME, "--results", copy), str(part))
+    r = _cli("ls", "--results", copy)  # ls checks every recorded part too
+    assert r.exit_code == 2 and "damaged" in r.output and str(part) in r.output, r.output
+    part.unlink()
+    shutil.copyfile(stored[1] / NAME / "runs" / part.name, part)
     lock = copy / NAME / ".lock"
     os.mkfifo(lock)
     assert "running" in _cli("ls", "--results", copy).output

@@ -572,6 +572,15 @@ def check(name: str, results: Path) -> None:
 # --- query ----------------------------------------------------------------------------------------
 
 
+def _pose_parts(texts: list[Any]) -> Any:
+    """(n, 6) parts of stored pose texts, decomposed as plots decompose them."""
+    import pandas as pd
+
+    from vsexp.report.frame import decompose_poses
+
+    return decompose_poses(pd.Series(texts, dtype=object))
+
+
 @main.command(epilog="""\b
 Views: runs (one row per episode) and traces (one row per recorded step), both
 with an `experiment` column; quote dotted parameter names: "controller.depth".
@@ -601,10 +610,14 @@ def query(sql: str, results: Path, fmt: str, unsafe: bool, timeout: float,
 
     Ctrl-C stops a running query at once (exit 130); so do --timeout and --memory-gb (exit 2).
     """
+    from vsexp.config.plotspec import POSE_PARTS, pose_keys
+    from vsexp.store.query import PoseParts
     from vsexp.store.query import query as run_query
 
     _require_database(results)
-    df = run_query(sql, results, unsafe=unsafe, timeout=timeout, memory_gb=memory_gb)
+    poses = PoseParts(tuple(pose_keys()), POSE_PARTS, _pose_parts)
+    df = run_query(sql, results, unsafe=unsafe, timeout=timeout, memory_gb=memory_gb,
+                   poses=poses)
     if fmt == "csv":
         click.echo(df.to_csv(index=False), nl=False)
     elif fmt == "json":

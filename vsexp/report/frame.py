@@ -67,6 +67,9 @@ def _parts(values: pd.Series) -> np.ndarray:
     return out
 
 
+decompose_poses = _parts  # `vsexp query` shows the pose parts as columns, as plots do
+
+
 def plot_frame(runs: pd.DataFrame, manifest: dict) -> pd.DataFrame:
     """`runs` in sweep order with `<pose key>.<part>` columns for every pose setting.
 

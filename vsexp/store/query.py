@@ -17,6 +17,7 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -89,9 +90,10 @@ def _sql_str(s: str) -> str:
     return "'" + s.replace("'", "''") + "'"
 
 
-def _datasets(results: str | Path, kind: str) -> list[tuple[str, Any]]:
-    """(experiment, Arrow dataset of exactly the `kind` parts its manifest records) for every
-    experiment under `results` that has any; a damaged store or part is a `VsexpError`."""
+def _datasets(results: str | Path, kind: str) -> list[tuple[str, dict[str, Any], Any]]:
+    """(experiment, manifest, Arrow dataset of exactly the `kind` parts its manifest records)
+    for every experiment under `results` that has any; a damaged store or part is a
+    `VsexpError`."""
     import pyarrow as pa
     import pyarrow.dataset as ds
 
@@ -108,44 +110,121 @@ def _datasets(results: str | Path, kind: str) -> list[tuple[str, Any]]:
         except pa.ArrowException as e:
             raise VsexpError(f"{files[0].parents[1]}: its {kind} parts do not share one schema "
                              f"({' '.join(str(e).split())})") from None
-        out.append((name, ds.dataset([str(f) for f in files], schema=schema, format="parquet")))
+        out.append((name, manifest,
+                    ds.dataset([str(f) for f in files], schema=schema, format="parquet")))
     return out
 
 
+@dataclass(frozen=True)
+class PoseParts:
+    """How the views show each pose setting's parts as columns (`initial.pose.yaw`), as plots
+    do: `keys` the pose settings, `names` their parts in order, and `decompose` the function
+    plots decompose stored pose texts with ((n,) texts -> (n, len(names)) floats, NaN for a
+    missing one). Given by the caller: the store knows no pose."""
+
+    keys: tuple[str, ...]
+    names: tuple[str, ...]
+    decompose: Callable[[list[Any]], Any]
+
+
+def _quote(name: str) -> str:
+    return '"' + name.replace('"', '""') + '"'
+
+
+def _pose_columns(manifest: dict[str, Any], columns: list[str], poses: PoseParts
+                  ) -> list[tuple[str, str]]:
+    """(column, SQL expression) of the parts of every pose setting a runs part lacks: decomposed
+    from its swept pose column in the query (`_pose_parts`, nothing stored), or the constant
+    parts of the experiment's base value."""
+    import numpy as np
+
+    base = (manifest.get("resolved") or {}).get("base") or {}
+    out = []
+    for key in poses.keys:
+        wanted = [f"{key}.{p}" for p in poses.names]
+        if key in columns:
+            out += [(c, f"_pose_parts({_quote(key)})[{j + 1}]")
+                    for j, c in enumerate(wanted) if c not in columns]
+        elif isinstance(base.get(key), str):
+            parts = np.asarray(poses.decompose([base[key]]), dtype=float)[0]
+            out += [(c, f"CAST({float(v)!r} AS DOUBLE)")
+                    for v, c in zip(parts.tolist(), wanted, strict=True) if c not in columns]
+    return out
+
+
+def _register_pose_parts(con: Any, poses: PoseParts) -> None:
+    """The SQL function `_pose_parts(text) -> DOUBLE[]` (`PoseParts.decompose`), vectorised
+    over Arrow arrays."""
+    import duckdb
+    import numpy as np
+    import pyarrow as pa
+
+    def parts(texts: Any) -> Any:  # DuckDB evaluates the annotations: module names only
+        values = np.asarray(poses.decompose(texts.to_pylist()), dtype=float)
+        return pa.array(list(values), type=pa.list_(pa.float64()))
+
+    con.create_function("_pose_parts", parts, [duckdb.sqltype("VARCHAR")],
+                        duckdb.list_type(duckdb.sqltype("DOUBLE")), type="arrow")
+
+
 def connect(results: str | Path = "results", unsafe: bool = False,
-            memory_gb: float = MEMORY_GB) -> Any:
+            memory_gb: float = MEMORY_GB, poses: PoseParts | None = None) -> Any:
     """An in-memory DuckDB connection with the views `runs` and `traces` over `results`, confined
-    (see the module's docstring) unless `unsafe`, and bounded (`bounds`)."""
+    (see the module's docstring) unless `unsafe`, and bounded (`bounds`).
+
+    With `poses`, `runs` has the parts of every pose setting as columns, and `traces` every
+    episode's swept settings and pose parts beside its steps (joined from `runs` in the view,
+    so no query needs the join, and nothing is copied)."""
     import duckdb
     import pyarrow as pa
 
     confined = {} if unsafe else {k: v for k, v in CONFINED.items() if k != "lock_configuration"}
     con = duckdb.connect(":memory:", config={**bounds(memory_gb), **confined})
     con.execute("SET enable_progress_bar = false")  # DuckDB draws it on stdout, in the output
+    if poses is not None:
+        _register_pose_parts(con, poses)
     if not unsafe:
         con.execute("SET lock_configuration = true")
     empty = {"runs": st.runs_schema({}), "traces": st.traces_schema()}
+    settings: dict[str, None] = {}  # the traces view's columns from runs, in order
     for kind, schema in empty.items():
         selects = []
-        for i, (name, dataset) in enumerate(_datasets(results, kind)):
+        for i, (name, manifest, dataset) in enumerate(_datasets(results, kind)):
             con.register(f"_{kind}_{i}", dataset)
-            selects.append(f"SELECT {_sql_str(name)} AS experiment, * FROM _{kind}_{i}")
+            names = dataset.schema.names
+            extra = (_pose_columns(manifest, names, poses)
+                     if kind == "runs" and poses is not None else [])
+            if kind == "runs":  # its swept settings and pose parts, for the traces view
+                parts = poses.keys if poses is not None else ()
+                settings.update(dict.fromkeys(c for c in names if c in
+                                              (manifest.get("swept") or [])
+                                              or c.rpartition(".")[0] in parts))
+                settings.update(dict.fromkeys(c for c, _ in extra))
+            selects.append(f"SELECT {_sql_str(name)} AS experiment, *"
+                           + "".join(f", {x} AS {_quote(c)}" for c, x in extra)
+                           + f" FROM _{kind}_{i}")
         if not selects:  # no parts yet: an empty view with the declared columns
             table = pa.schema([pa.field("experiment", pa.string()), *schema]).empty_table()
             con.register(f"_{kind}_empty", table)
             selects = [f"SELECT * FROM _{kind}_empty"]
-        con.execute(f"CREATE VIEW {kind} AS {' UNION ALL BY NAME '.join(selects)}")
+        union = " UNION ALL BY NAME ".join(selects)
+        if kind == "traces" and settings:
+            joined = ", ".join(f"r.{_quote(c)}" for c in settings)
+            union = (f"SELECT t.*, {joined} FROM ({union}) t LEFT JOIN runs r "
+                     "ON t.experiment = r.experiment AND t.episode_id = r.episode_id")
+        con.execute(f"CREATE VIEW {kind} AS {union}")
     return con
 
 
 def query(sql: str, results: str | Path = "results", unsafe: bool = False,
-          timeout: float = TIMEOUT, memory_gb: float = MEMORY_GB) -> pd.DataFrame:
+          timeout: float = TIMEOUT, memory_gb: float = MEMORY_GB,
+          poses: PoseParts | None = None) -> pd.DataFrame:
     """The result of one SQL statement over the `runs` and `traces` views, as a DataFrame; at
     most `timeout` seconds and `memory_gb` GB, and Ctrl-C stops it (`run_bounded`)."""
     import duckdb
 
     try:
-        con = connect(results, unsafe, memory_gb)
+        con = connect(results, unsafe, memory_gb, poses)
     except duckdb.Error as e:
         raise VsexpError(f"{results}: the stored parts cannot be opened: "
                          f"{' '.join(str(e).split())}") from None
