@@ -453,13 +453,11 @@ def ls(results: Path) -> None:
         sys.exit(2)
 
 
-def _stored(name: str, results: Path) -> tuple[dict[str, Any], Any]:
-    """(manifest, runs) of stored experiment NAME: the runs as numpy columns
-    (`vsexp.store.columns.Columns`), read without pandas."""
+def _manifest(name: str, results: Path) -> dict[str, Any]:
+    """The manifest of stored experiment NAME (one line, with a did-you-mean, if none)."""
     from vsexp.store import store
 
-    s = store.Store(results, name)
-    manifest = s.read_manifest()
+    manifest = store.Store(results, name).read_manifest()
     if manifest is None:
         import difflib
 
@@ -467,7 +465,7 @@ def _stored(name: str, results: Path) -> tuple[dict[str, Any], Any]:
         close = difflib.get_close_matches(name, names, n=1)
         hint = f"; did you mean {close[0]!r}?" if close else " (see `vsexp ls`)"
         raise VsexpError(f"no experiment {name!r} in {results}/{hint}")
-    return manifest, s.read_runs(manifest)
+    return manifest
 
 
 @main.command(epilog="""\b
@@ -482,22 +480,27 @@ Examples:
                    "a finite set of values]")
 def show(name: str, results: Path, by: tuple[str, ...]) -> None:
     """Show stored experiment NAME and a summary table per setting of its swept parameters."""
-    from vsexp.store.summary import group_columns, summary_columns, table_text
+    from vsexp.store.store import Store
+    from vsexp.store.summary import INPUTS, group_columns, summary_columns, table_text
 
-    m, runs = _stored(name, results)
+    m = _manifest(name, results)
     if m.get("analysis"):  # a camera-model analysis: its summary and its sentences
         from vsexp.run.study import show_text
 
         if by:
             raise VsexpError(f"--by: {name} is an analysis table, shown whole; use vsexp query "
                              "to group it")
+        runs = Store(results, name).read_runs(m)
         click.echo(_printable(f"analysis {name} ({m['analysis']}): {m.get('description')}"))
         click.echo(_printable(show_text(m, runs.to_pandas()), lines=True))
         return
-    unknown = [c for c in by if c not in runs.columns]
+    names = Store(results, name).run_columns(m)
+    unknown = [c for c in by if c not in names]
     if unknown:
         raise VsexpError(f"--by {unknown[0]!r}: no such column (columns: "
-                         f"{', '.join(map(str, runs.columns))})")
+                         f"{', '.join(map(str, names))})")
+    keys = list(by) if by else list(m.get("group_by", m.get("swept", [])))
+    runs = Store(results, name).read_runs(m, [*INPUTS, *keys])  # what the summary reads
     description = " ".join(_printable(m.get("description") or "").split())
     click.echo(f"experiment {name}: {description}")
     git = m.get("git") or {}
@@ -512,7 +515,7 @@ def show(name: str, results: Path, by: tuple[str, ...]) -> None:
     if runs.empty:
         click.echo("no episodes stored yet")
         return
-    cols = list(by) if by else group_columns(runs, m.get("group_by", m.get("swept", [])))
+    cols = list(by) if by else group_columns(runs, keys)
     click.echo(_printable(table_text(summary_columns(runs, cols)), lines=True))
 
 
@@ -545,10 +548,10 @@ def check(name: str, results: Path) -> None:
     its manifest records, as the last `vsexp run` of it read it (from its file and --set), the
     one source `run`, `check` and the page judge by. A file edited since is named (`vsexp run`
     records its [expect] without computing anything again)."""
-    from vsexp.config.expect import from_resolved
+    from vsexp.config.expect import columns_needed, from_resolved
     from vsexp.store.store import Store
 
-    m, runs = _stored(name, results)
+    m = _manifest(name, results)
     manifest_path = Store(results, name).manifest_path
     expect = from_resolved(m.get("expect"), str(manifest_path))
     edited = _edited_since(m)
@@ -557,9 +560,11 @@ def check(name: str, results: Path) -> None:
                               f"checks the [expect] that run recorded: `vsexp run {edited}` "
                               "records the file's (nothing is computed again when only "
                               "[expect], the description or [report] changed)"))
+    Store(results, name).parts("runs", m)  # the recorded parts, checked (their footers)
     if not len(expect):
         click.echo(f"{name}: no [expect] table")
         return
+    runs = Store(results, name).read_runs(m, columns_needed(expect))  # only what it judges
     if m["state"] != "complete":
         click.echo(f"note: {name} is {_state(name, m, results)}; checking the {len(runs)} "
                    "episodes stored")

@@ -46,6 +46,9 @@ def label(column: str) -> str:
     return column
 
 
+_POSE_BATCH = 1 << 16  # pose texts decomposed at once
+
+
 def _parts(values: pd.Series) -> np.ndarray:
     """(n, 6) translation and roll-pitch-yaw of pose strings, NaN where a value is missing.
 
@@ -58,11 +61,12 @@ def _parts(values: pd.Series) -> np.ndarray:
     from vsexp.geometry import se3
 
     out = np.full((len(values), 6), np.nan)
-    present = values.notna().to_numpy()
-    if present.any():
+    present = np.flatnonzero(values.notna().to_numpy())
+    for start in range(0, len(present), _POSE_BATCH):  # in batches: bounded temporaries
+        rows = present[start:start + _POSE_BATCH]
         with warnings.catch_warnings():  # gimbal lock: scipy picks roll = 0, the same matrix
             warnings.filterwarnings("ignore", "Gimbal lock", UserWarning)
-            out[present] = se3.to_xyzrpy(parse_poses(values[present].tolist()))
+            out[rows] = se3.to_xyzrpy(parse_poses(values.iloc[rows].tolist()))
     out[:, [3, 5]] = closed_pi(out[:, [3, 5]])  # roll and yaw in (-pi, pi]
     return out
 
@@ -76,9 +80,10 @@ def plot_frame(runs: pd.DataFrame, manifest: dict) -> pd.DataFrame:
     Stored part columns are kept; the others come from the swept pose column, else from the
     experiment's base value (a constant).
     """
-    df = runs.copy()
-    if "episode_index" in df.columns:
-        df = df.sort_values("episode_index", kind="stable").reset_index(drop=True)
+    df = runs.copy(deep=False)  # columns are added to the copy, never written in place
+    if "episode_index" in df.columns and not df["episode_index"].is_monotonic_increasing:
+        df = df.sort_values("episode_index", kind="stable")
+    df = df.reset_index(drop=True)
     base = (manifest.get("resolved") or {}).get("base") or {}
     for key in pose_keys():
         wanted = [f"{key}.{p}" for p in POSE_PARTS]

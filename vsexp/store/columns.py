@@ -102,13 +102,20 @@ class Columns:
             self._cache[name] = x
         return self._cache[name]
 
-    def to_pandas(self) -> pd.DataFrame:
-        """The same table as a pandas DataFrame (Arrow's own conversion), rows in `order`."""
+    def to_pandas(self, consume: bool = False) -> pd.DataFrame:
+        """The same table as a pandas DataFrame (Arrow's own conversion), rows in `order`.
+        `consume`: free each Arrow column once converted (these columns are then empty)."""
         import pandas as pd
 
         if self._table is None:
             return pd.DataFrame()
-        df = self._table.to_pandas()
+        table = self._table
+        if consume:
+            self._table, self._cache = None, {}
+            df = table.to_pandas(split_blocks=True, self_destruct=True)
+            del table
+        else:
+            df = table.to_pandas()
         if self._order is not None:
             df = df.take(self._order).reset_index(drop=True)
         return df

@@ -32,7 +32,7 @@ import socket
 import stat
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -479,7 +479,21 @@ class Store:
                 raise VsexpError(f"{path}: {problem}; it is not the part the manifest records: "
                                  "run the experiment again with --force to recompute it")
             out.append(path)
+        self._fit_together(kind, out)
         return out
+
+    def _fit_together(self, kind: str, files: list[Path]) -> None:
+        """Refuse parts whose columns no cast reconciles (a column stored with two types),
+        from their footers, before any reader reads only some of their columns."""
+        if len(files) < 2:
+            return
+        import pyarrow as pa
+
+        try:
+            pa.unify_schemas([read_part_schema(f) for f in files], promote_options="permissive")
+        except pa.ArrowException as e:
+            raise VsexpError(f"{self.folder(kind)}: parts that do not fit together "
+                             f"({_why(e)}); run the experiment again with --force") from None
 
     def tidy(self, keep: set[str]) -> None:
         """Remove temporary files left by a killed run and parts of chunks not in `keep` (only
@@ -515,10 +529,21 @@ class Store:
         no_link(self.root)
         return ExperimentLock(no_link(self.root / ".lock"))
 
-    def read_runs(self, manifest: dict[str, Any] | None = None) -> Columns:
+    def run_columns(self, manifest: dict[str, Any]) -> list[str]:
+        """The names of the runs table's columns (every recorded part's, from their footers,
+        in order of first appearance), read without its data."""
+        names: dict[str, None] = {}
+        for f in self.parts("runs", manifest):
+            names.update(dict.fromkeys(read_part_schema(f).names))
+        return list(names)
+
+    def read_runs(self, manifest: dict[str, Any] | None = None,
+                  columns: Sequence[str] | None = None) -> Columns:
         """Every episode the manifest (read if not given) records, in sweep-table order, as
         numpy columns read without pandas (`vsexp show` and `check`; `load_runs` is the same
-        table as a DataFrame). Older parts lack newer columns: NaN (or None) there."""
+        table as a DataFrame). Older parts lack newer columns: NaN (or None) there. `columns`:
+        only these (those some part has, and `episode_index`), so that a reader of a store of
+        10^6 runs holds what it needs, not every metric."""
         from vsexp.store.columns import Columns
 
         manifest = self.read_manifest() if manifest is None else manifest
@@ -528,19 +553,23 @@ class Store:
         import numpy as np
         import pyarrow as pa
 
+        wanted = None if columns is None else ["episode_index", *columns]
         try:
-            table = pa.concat_tables([_read_part(f) for f in files],
+            table = pa.concat_tables([_read_part(f, wanted) for f in files],
                                      promote_options="permissive")
         except pa.ArrowException as e:  # a column stored with two types no cast reconciles
             raise VsexpError(f"{self.folder('runs')}: parts that do not fit together "
                              f"({_why(e)}); run the experiment again with --force") from None
         index = Columns(table.select(["episode_index"]))["episode_index"]
-        return Columns(table, np.argsort(index, kind="stable"))
+        order = np.argsort(index, kind="stable")
+        in_order = bool(np.all(order == np.arange(len(order))))  # the parts' own order, mostly
+        return Columns(table, None if in_order else order)
 
     def load_runs(self, manifest: dict[str, Any] | None = None) -> pd.DataFrame:
         """Every episode the manifest (read if not given) records, in sweep-table order, as a
-        pandas DataFrame (`read_runs`)."""
-        return self.read_runs(manifest).to_pandas()
+        pandas DataFrame (`read_runs`), converted column by column, each Arrow column freed
+        once converted (the peak is about the frame, not the frame and the table)."""
+        return self.read_runs(manifest).to_pandas(consume=True)
 
     def load_traces(self, runs: pd.DataFrame | None = None,
                     manifest: dict[str, Any] | None = None) -> pd.DataFrame:
@@ -611,15 +640,19 @@ def _unreadable(path: Path, e: BaseException) -> VsexpError:
                       "run the experiment again to replace it")
 
 
-def _read_part(path: Path) -> pa.Table:
-    """One Parquet part; an unreadable one is a `VsexpError` naming it. (`pq.ParquetFile`, not
-    `pq.read_table`: that one imports pyarrow's dataset layer and pandas.)"""
+def _read_part(path: Path, columns: Sequence[str] | None = None) -> pa.Table:
+    """One Parquet part (only `columns`, those it has, if given); an unreadable one is a
+    `VsexpError` naming it. (`pq.ParquetFile`, not `pq.read_table`: that one imports pyarrow's
+    dataset layer and pandas.)"""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
     try:
         with pq.ParquetFile(path) as f:
-            return f.read()
+            if columns is None:
+                return f.read()
+            names = f.schema_arrow.names
+            return f.read(columns=[c for c in dict.fromkeys(columns) if c in names])
     except (OSError, pa.ArrowException) as e:
         raise _unreadable(path, e) from None
 

@@ -32,6 +32,12 @@ MOTION_COLUMNS = (("path_ratio_med", "path_ratio", "median"),
                   ("depth_err_med", "depth_err", "median"))
 
 
+INPUTS = ("episode_index", "status", "steps", "final_err_px", "pose_err_t", "pose_err_r",
+          "retreat", "min_depth", "first_left_image", *(c for _, c, _ in MOTION_COLUMNS))
+"""The runs columns `summary_columns` reads, besides the grouping ones: all `vsexp show`
+reads of a store."""
+
+
 def group_columns(runs: Any, keys: list[str]) -> list[str]:
     """The columns of `keys` (swept over finite sets of values) that vary in `runs` (a table of
     columns: `vsexp.store.columns.Columns` or a DataFrame)."""

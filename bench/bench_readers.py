@@ -1,0 +1,164 @@
+"""Readers of an enormous store: the peak resident memory of each reading command.
+
+A synthetic store of n runs (10^6 and 10^7) is written in the store's own format (the runs
+schema, a manifest recording every chunk, each part's metadata), faster than simulating: two
+swept settings (a gain of 10 values and one random pose text per episode), every metric, the
+goal's list columns, an [expect] table grouped by the gain. Then each reader runs in its own
+process, which is measured from outside (`wait4`: its peak RSS): `vsexp ls`, `show`, `check`,
+`check` of an experiment without [expect], `query` (a group-by over every run, and over a pose
+part), and the read functions the report and plot use (`report.data.load`, then
+`report.frame.plot_frame`).
+Targets (issue 21, item 20): every reader under 1 GB at 10^6 runs and under 2 GB at 10^7.
+Usage: `python bench/bench_readers.py [--sizes 1000000 10000000]`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+SIZES = (1_000_000, 10_000_000)
+TARGET_MB = {1_000_000: 1000, 10_000_000: 2000}
+CHUNK = 65_536
+NAME, BARE = "big", "big_bare"
+
+LOAD = ("import sys\nfrom pathlib import Path\nfrom vsexp.report import data, frame\n"
+        "exp = data.load(sys.argv[1], Path(sys.argv[2]))\n"
+        "print(len(frame.plot_frame(exp.runs, exp.manifest)))\n")
+
+
+def write_store(results: Path, name: str, n: int, expect: bool) -> None:
+    """A store of `n` runs in the store's format, written a chunk at a time."""
+    import numpy as np
+    import pyarrow as pa
+
+    from vsexp.store import store as st
+
+    s = st.Store(results, name)
+    swept = {"controller.gain": pa.float64(), "initial.pose": pa.string()}
+    schema = st.runs_schema(swept)
+    rng = np.random.default_rng(0)
+    chunks = {}
+    for c, start in enumerate(range(0, n, CHUNK)):
+        m = min(CHUNK, n - start)
+        cid = f"000-{c:05d}"
+        index = np.arange(start, start + m)
+        xyz = rng.normal(size=(m, 3)).round(12)
+        poses = [f"SE3({x!r},{y!r},{z!r})*SE3.RPY(0,0,0.6)" for x, y, z in xyz.tolist()]
+        columns = {"episode_id": pa.array([f"draw={i}" for i in index.tolist()]),
+                   "episode_index": pa.array(index), "seed": pa.array(index.astype(np.uint64)),
+                   "group": pa.array(["0"] * m), "controller.gain": pa.array(
+                       0.01 + 0.01 * (index % 10)), "initial.pose": pa.array(poses),
+                   "status": pa.array(np.where(index % 7 == 0, "max_iter", "converged"))}
+        stars = pa.array([[312.0, 312.0, 712.0, 712.0]] * m, pa.list_(pa.float64()))
+        for f in schema:
+            if f.name in columns:
+                continue
+            if pa.types.is_list(f.type):
+                columns[f.name] = stars
+            elif pa.types.is_string(f.type):
+                columns[f.name] = pa.nulls(m, pa.string())
+            elif pa.types.is_integer(f.type):
+                columns[f.name] = pa.array(rng.integers(0, 200, m), f.type)
+            else:
+                columns[f.name] = pa.array(rng.random(m), f.type)
+        table = pa.Table.from_pydict(columns, schema=schema)
+        s.write_part("runs", cid, st.with_metadata(table, {"chunk": cid, "spec_hash": "bench"}))
+        chunks[cid] = {"state": "done", "episodes": m, "group": "0", "first_index": start,
+                       "last_index": start + m - 1, "traces": False}
+    checks = [{"name": "converged_fraction", "min": 0.5, "max": None, "by": ["controller.gain"],
+               "status": None, "where": {}, "claim": ""},
+              {"name": "median.steps", "min": None, "max": 1000.0, "by": [], "status": None,
+               "where": {"controller.gain": [0.05]}, "claim": ""}] if expect else []
+    s.write_manifest({
+        "schema_version": st.SCHEMA_VERSION, "name": name, "spec_hash": "bench",
+        "state": "complete", "episodes": n, "total_episodes": n,
+        "layout": {"chunk_size": CHUNK, "limit": None}, "chunks": chunks,
+        "swept": list(swept), "group_by": ["controller.gain"],
+        "resolved": {"base": {"initial.pose": "SE3(1,1,-3)*SE3.RPY(0,0,0.6)"}},
+        "expect": {"checks": checks, "compare": []}})
+
+
+def bare(results: Path) -> None:
+    """The same store without [expect], its parts hard links to the first one's."""
+    from vsexp.store import store as st
+
+    m = st.Store(results, NAME).read_manifest()
+    s = st.Store(results, BARE)
+    (s.root / "runs").mkdir(parents=True)
+    for part in (results / NAME / "runs").iterdir():
+        os.link(part, s.root / "runs" / part.name)
+    s.write_manifest({**m, "name": BARE, "expect": {"checks": [], "compare": []}})
+
+
+def peak(args: list[str]) -> tuple[float, float, int]:
+    """(seconds, peak RSS in MB, exit code) of one process, measured from outside."""
+    t0 = time.perf_counter()
+    proc = subprocess.Popen([sys.executable, *args], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    _, status, usage = os.wait4(proc.pid, 0)
+    err = proc.stderr.read().decode()
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    if proc.returncode:
+        print(err.strip()[-500:], file=sys.stderr)
+    return time.perf_counter() - t0, usage.ru_maxrss / 1000, proc.returncode
+
+
+def readers(results: Path) -> dict[str, list[str]]:
+    cli = ["-m", "vsexp.cli"]
+    where = ["--results", str(results)]
+    return {
+        "ls": [*cli, "ls", *where],
+        "show": [*cli, "show", NAME, *where],
+        "check": [*cli, "check", NAME, *where],
+        "check (no [expect])": [*cli, "check", BARE, *where],
+        "query group-by": [*cli, "query", 'SELECT "controller.gain", count(*), median(steps) '
+                           "FROM runs GROUP BY 1", *where],
+        "query pose part": [*cli, "query", 'SELECT round("initial.pose.x"), count(*) FROM runs '
+                            f"WHERE experiment = '{NAME}' GROUP BY 1", *where],
+        "report/plot read": ["-c", LOAD, NAME, str(results)],
+    }
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sizes", type=int, nargs="+", default=list(SIZES))
+    args = ap.parse_args()
+    print("readers benchmark: peak RSS of each reading command on a synthetic store")
+    print(f"{'reader':<22} {'runs':>12} {'time':>8} {'peak RSS':>10} {'target':>8}")
+    ok = True
+    rows = []
+    for n in args.sizes:
+        with tempfile.TemporaryDirectory() as tmp:
+            results = Path(tmp)
+            t0 = time.perf_counter()
+            write_store(results, NAME, n, expect=True)
+            bare(results)
+            print(f"(store of {n:,} runs written in {time.perf_counter() - t0:.0f} s)")
+            target = TARGET_MB.get(n, 2000)
+            for reader, cmd in readers(results).items():
+                seconds, mb, code = peak(cmd)
+                met = code == 0 and mb < target
+                ok &= met
+                rows.append({"reader": reader, "runs": n, "seconds": round(seconds, 2),
+                             "peak_mb": round(mb), "target_mb": target, "ok": met})
+                print(f"{reader:<22} {n:>12,} {seconds:>7.1f}s {mb:>7.0f} MB {target:>5} MB"
+                      + ("" if met else "  MISSED" + (f" (exit {code})" if code else "")),
+                      flush=True)
+    out = ROOT / "bench" / "out"
+    out.mkdir(exist_ok=True)
+    (out / "readers.json").write_text(json.dumps(rows, indent=1) + "\n")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
