@@ -36,8 +36,9 @@ lint: $(STAMP)
 
 ## bench: every script runs (the exit code says whether any target was missed): engine
 ## throughput against a plain-loop baseline, the runner's overhead, the
-## time and memory of planning sweeps of 10^6 and 10^7 episodes, and the parent's cost per
-## episode of planning and preparing chunks
+## time and memory of planning sweeps of 10^6 and 10^7 episodes, the parent's cost per
+## episode of planning and preparing chunks, and the peak memory of every reader of a store of
+## 10^6 and 10^7 runs (bench_readers.py)
 ## bench_trees.py: the engine of the reference commits against this tree, and ViSP's vpServo
 ## (Debian's libvisp-vs-dev, installed where root and apt-get can); tables also in bench/out/*.md
 bench: $(STAMP)
@@ -47,7 +48,7 @@ bench: $(STAMP)
 			--no-install-recommends libvisp-vs-dev g++ >/dev/null; } || \
 		echo "ViSP is not installed and cannot be here: bench/bench_trees.py skips its baseline"
 	@status=0; \
-	for script in engine trees runner plan chunks cli; do \
+	for script in engine trees runner plan chunks cli readers; do \
 		echo "$(BIN)/python bench/bench_$$script.py"; \
 		$(BIN)/python bench/bench_$$script.py || { echo "bench_$$script: failed, or missed a target"; status=1; }; \
 	done; \

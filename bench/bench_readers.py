@@ -31,6 +31,8 @@ TARGET_MB = {1_000_000: 1000, 10_000_000: 2000}
 CHUNK = 65_536
 NAME, BARE = "big", "big_bare"
 
+WHOLE = ("report/plot read",)  # readers that load the whole runs table as pandas
+WHOLE_UP_TO = 1_000_000  # above this, they are not run: they would hold several GB
 LOAD = ("import sys\nfrom pathlib import Path\nfrom vsexp.report import data, frame\n"
         "exp = data.load(sys.argv[1], Path(sys.argv[2]))\n"
         "print(len(frame.plot_frame(exp.runs, exp.manifest)))\n")
@@ -146,6 +148,11 @@ def main() -> int:
             print(f"(store of {n:,} runs written in {time.perf_counter() - t0:.0f} s)")
             target = TARGET_MB.get(n, 2000)
             for reader, cmd in readers(results).items():
+                if reader in WHOLE and n > WHOLE_UP_TO:
+                    ok = False
+                    print(f"{reader:<22} {n:>12,}  not run: it reads every column (about "
+                          f"{n // WHOLE_UP_TO} x its peak at {WHOLE_UP_TO:,}); MISSED")
+                    continue
                 seconds, mb, code = peak(cmd)
                 met = code == 0 and mb < target
                 ok &= met

@@ -481,7 +481,7 @@ Examples:
 def show(name: str, results: Path, by: tuple[str, ...]) -> None:
     """Show stored experiment NAME and a summary table per setting of its swept parameters."""
     from vsexp.store.store import Store
-    from vsexp.store.summary import INPUTS, group_columns, summary_columns, table_text
+    from vsexp.store.summary import group_columns, summary_columns, table_text
 
     m = _manifest(name, results)
     if m.get("analysis"):  # a camera-model analysis: its summary and its sentences
@@ -500,7 +500,7 @@ def show(name: str, results: Path, by: tuple[str, ...]) -> None:
         raise VsexpError(f"--by {unknown[0]!r}: no such column (columns: "
                          f"{', '.join(map(str, names))})")
     keys = list(by) if by else list(m.get("group_by", m.get("swept", [])))
-    runs = Store(results, name).read_runs(m, [*INPUTS, *keys])  # what the summary reads
+    runs = Store(results, name).scan_runs(m)  # each column read when the summary reads it
     description = " ".join(_printable(m.get("description") or "").split())
     click.echo(f"experiment {name}: {description}")
     git = m.get("git") or {}

@@ -56,13 +56,15 @@ def _chunk_to_numpy(chunk: pa.Array) -> np.ndarray:
     return out
 
 
-def to_numpy(column: pa.ChunkedArray) -> np.ndarray:
-    """A chunked Arrow column as one numpy array (module docstring)."""
-    if column.num_chunks == 0:
+def to_numpy(column: pa.ChunkedArray | list[pa.Array]) -> np.ndarray:
+    """A chunked Arrow column (or its chunks, at least one) as one numpy array (module
+    docstring)."""
+    chunks = column if isinstance(column, list) else column.chunks
+    if not chunks:
         import pyarrow as pa
 
         return _chunk_to_numpy(pa.array([], type=column.type))
-    parts = [_chunk_to_numpy(c) for c in column.chunks]
+    parts = [_chunk_to_numpy(c) for c in chunks]
     return parts[0] if len(parts) == 1 else np.concatenate(parts)
 
 
@@ -119,6 +121,38 @@ class Columns:
         if self._order is not None:
             df = df.take(self._order).reset_index(drop=True)
         return df
+
+
+class PartColumns(Columns):
+    """A table's columns read from its Parquet parts one at a time, when asked for, and not
+    kept (the caller keeps what it needs): a reader of 10^7 runs holds one column at a time.
+    `read(name)` gives one column over every part (a chunked Arrow array), `names` and `rows`
+    come from the parts' footers, `order` as for `Columns`."""
+
+    def __init__(self, read: Any, names: list[str], rows: int,
+                 order: np.ndarray | None = None) -> None:
+        super().__init__(None, order)
+        self._read, self._names, self._rows = read, names, rows
+
+    @property
+    def columns(self) -> list[str]:
+        return list(self._names)
+
+    def __len__(self) -> int:
+        return self._rows
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        if name not in self._names:
+            raise KeyError(name)
+        x = to_numpy(self._read(name))
+        x = x if self._order is None else x[self._order]
+        x.flags.writeable = False
+        return x
+
+    def to_pandas(self, consume: bool = False) -> pd.DataFrame:
+        import pandas as pd
+
+        return pd.DataFrame({c: self[c] for c in self._names})
 
 
 def is_missing(x: Any) -> bool:

@@ -565,6 +565,37 @@ class Store:
         in_order = bool(np.all(order == np.arange(len(order))))  # the parts' own order, mostly
         return Columns(table, None if in_order else order)
 
+    def scan_runs(self, manifest: dict[str, Any]) -> Columns:
+        """The runs the manifest records, in sweep-table order, as columns read from the parts
+        one at a time when used and not kept (`columns.PartColumns`): what `vsexp show` reads
+        a store of 10^7 runs by."""
+        import numpy as np
+        import pyarrow as pa
+
+        from vsexp.store.columns import Columns, PartColumns, to_numpy
+
+        files = self.parts("runs", manifest)
+        if not files:
+            return Columns()
+        schemas = [read_part_schema(f) for f in files]
+        unified = pa.unify_schemas(schemas, promote_options="permissive")
+        rows = [pq_rows(f) for f in files]
+
+        def read(name: str) -> list[pa.Array]:  # no pa.chunked_array nor cast: both import pandas
+            t = unified.field(name).type
+            out = []
+            for f, schema, n in zip(files, schemas, rows, strict=True):
+                chunks = _read_part(f, [name]).column(0).chunks if name in schema.names else []
+                if any(c.type != t for c in chunks):
+                    chunks = [c.cast(t) for c in chunks]  # an older part's type, promoted
+                out += chunks or [pa.nulls(n, t)]
+            return out
+
+        index = to_numpy(read("episode_index"))
+        order = np.argsort(index, kind="stable")
+        in_order = bool(np.all(order == np.arange(len(order))))
+        return PartColumns(read, unified.names, int(sum(rows)), None if in_order else order)
+
     def load_runs(self, manifest: dict[str, Any] | None = None) -> pd.DataFrame:
         """Every episode the manifest (read if not given) records, in sweep-table order, as a
         pandas DataFrame (`read_runs`), converted column by column, each Arrow column freed
@@ -622,6 +653,18 @@ def part_problem(path: Path, kind: str, chunk_id: str, chunk: dict[str, Any],
     if kind == "runs" and rows != chunk["episodes"]:
         return f"it holds {rows:,} rows, and its chunk {chunk['episodes']:,} episodes"
     return None
+
+
+def pq_rows(path: Path) -> int:
+    """The row count of one part, from its footer."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    try:
+        with pq.ParquetFile(path) as f:
+            return f.metadata.num_rows
+    except (OSError, pa.ArrowException) as e:
+        raise _unreadable(path, e) from None
 
 
 def read_part_schema(path: Path) -> pa.Schema:

@@ -32,12 +32,6 @@ MOTION_COLUMNS = (("path_ratio_med", "path_ratio", "median"),
                   ("depth_err_med", "depth_err", "median"))
 
 
-INPUTS = ("episode_index", "status", "steps", "final_err_px", "pose_err_t", "pose_err_r",
-          "retreat", "min_depth", "first_left_image", *(c for _, c, _ in MOTION_COLUMNS))
-"""The runs columns `summary_columns` reads, besides the grouping ones: all `vsexp show`
-reads of a store."""
-
-
 def group_columns(runs: Any, keys: list[str]) -> list[str]:
     """The columns of `keys` (swept over finite sets of values) that vary in `runs` (a table of
     columns: `vsexp.store.columns.Columns` or a DataFrame)."""
@@ -48,7 +42,8 @@ def _sorted_groups(x: np.ndarray, codes: np.ndarray, groups: int
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(values sorted by group then value, each group's start in them, its count of non-NaN
     values): the order the group-wise median and quantile read."""
-    order = np.lexsort((x, codes))
+    by_value = np.argsort(x, kind="stable")  # then by group: lexsort's order, 5x faster
+    order = by_value[np.argsort(codes[by_value], kind="stable")]
     start = np.concatenate([[0], np.cumsum(np.bincount(codes, minlength=groups))[:-1]])
     count = np.bincount(codes[~np.isnan(x)], minlength=groups)
     return x[order], start, count
