@@ -589,6 +589,8 @@ def _pose_parts(texts: list[Any]) -> Any:
 @main.command(epilog="""\b
 Views: runs (one row per episode) and traces (one row per recorded step), both
 with an `experiment` column; quote dotted parameter names: "controller.depth".
+As in plots, runs has each pose setting's parts ("initial.pose.yaw"), and traces
+each episode's swept settings and pose parts beside its steps (no join needed).
 Examples:
   vsexp query "SELECT experiment, status, count(*) AS n FROM runs GROUP BY ALL"
   vsexp query "SELECT \\"controller.depth\\", median(steps) FROM runs GROUP BY 1" --format csv

@@ -4,7 +4,9 @@ Two views span every experiment under a results folder: `runs` (one row per epis
 (one row per recorded step), each with an `experiment` column first. They hold exactly the parts
 each experiment's manifest records (a part the manifest does not list is not read, and nothing is
 globbed); the Parquet parts are read where they lie, through Arrow datasets, and nothing is copied
-or imported.
+or imported. Given how to decompose a pose (`PoseParts`), `runs` also has every pose
+setting's parts as columns, and `traces` every episode's swept settings and pose parts, both
+computed in the view.
 
 By default DuckDB is confined: it may not touch the file system at all (no COPY ... TO, no
 read_text or read_parquet of other files, no ATTACH, no extensions), and the configuration is
