@@ -44,16 +44,36 @@ def _chunk_to_numpy(chunk: pa.Array) -> np.ndarray:
             return data
         return np.array([bool(x) if v else None for x, v in zip(data, valid, strict=True)],
                         dtype=object)
-    cells = chunk.to_pylist()
     out = np.empty(n, dtype=object)
     if pa.types.is_string(t) or pa.types.is_large_string(t):
-        out[:] = [np.nan if c is None else c for c in cells]
-    elif pa.types.is_list(t) or pa.types.is_large_list(t):
+        _texts(chunk, out)
+        return out
+    cells = chunk.to_pylist()
+    if pa.types.is_list(t) or pa.types.is_large_list(t):
         item = np.dtype(t.value_type.to_pandas_dtype())
         out[:] = [None if c is None else np.array(c, dtype=item) for c in cells]
     else:  # the null type (a column no part ever filled), and anything else as Python values
         out[:] = cells
     return out
+
+
+_TEXT_BATCH = 1 << 16  # text cells made Python strings at once
+_SHARED = 4096  # distinct texts beyond which a column's cells are no longer shared
+
+
+def _texts(chunk: pa.Array, out: np.ndarray) -> None:
+    """A text column's cells into `out` (NaN for a null), in batches; while the column has few
+    distinct texts (a status, a group), equal cells share one string object, so 10^7 rows of
+    a status hold 10^7 pointers and a handful of strings, not 10^7 strings."""
+    import math
+
+    seen: dict[str | None, str | None] | None = {None: None}
+    for start in range(0, len(chunk), _TEXT_BATCH):
+        cells = chunk.slice(start, _TEXT_BATCH).to_pylist()
+        if seen is not None:
+            cells = [seen.setdefault(c, c) for c in cells]
+            seen = seen if len(seen) <= _SHARED else None
+        out[start:start + len(cells)] = [math.nan if c is None else c for c in cells]
 
 
 def to_numpy(column: pa.ChunkedArray | list[pa.Array]) -> np.ndarray:
