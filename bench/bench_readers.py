@@ -9,7 +9,7 @@ process, which is measured from outside (`wait4`: its peak RSS): `vsexp ls`, `sh
 part), and the read functions the report and plot use (`report.data.load`, then
 `report.frame.plot_frame`).
 Targets (issue 21, item 20): every reader under 1 GB at 10^6 runs and under 2 GB at 10^7.
-Usage: `python bench/bench_readers.py [--sizes 1000000 10000000]`.
+Usage: `python bench/bench_readers.py [--sizes 1000000 10000000] [--only show check]`.
 """
 
 from __future__ import annotations
@@ -134,6 +134,8 @@ def readers(results: Path) -> dict[str, list[str]]:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", type=int, nargs="+", default=list(SIZES))
+    ap.add_argument("--only", nargs="+", metavar="READER", default=None,
+                    help="Only these readers (their names as printed, such as show).")
     args = ap.parse_args()
     print("readers benchmark: peak RSS of each reading command on a synthetic store")
     print(f"{'reader':<22} {'runs':>12} {'time':>8} {'peak RSS':>10} {'target':>8}")
@@ -148,6 +150,8 @@ def main() -> int:
             print(f"(store of {n:,} runs written in {time.perf_counter() - t0:.0f} s)")
             target = TARGET_MB.get(n, 2000)
             for reader, cmd in readers(results).items():
+                if args.only and reader not in args.only:
+                    continue
                 if reader in WHOLE and n > WHOLE_UP_TO:
                     ok = False
                     print(f"{reader:<22} {n:>12,}  not run: it reads every column (about "
