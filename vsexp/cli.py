@@ -548,7 +548,7 @@ def check(name: str, results: Path) -> None:
     its manifest records, as the last `vsexp run` of it read it (from its file and --set), the
     one source `run`, `check` and the page judge by. A file edited since is named (`vsexp run`
     records its [expect] without computing anything again)."""
-    from vsexp.config.expect import columns_needed, from_resolved
+    from vsexp.config.expect import from_resolved
     from vsexp.store.store import Store
 
     m = _manifest(name, results)
@@ -564,7 +564,7 @@ def check(name: str, results: Path) -> None:
     if not len(expect):
         click.echo(f"{name}: no [expect] table")
         return
-    runs = Store(results, name).read_runs(m, columns_needed(expect))  # only what it judges
+    runs = Store(results, name).scan_runs(m)  # a column read when an expectation needs it
     if m["state"] != "complete":
         click.echo(f"note: {name} is {_state(name, m, results)}; checking the {len(runs)} "
                    "episodes stored")

@@ -627,19 +627,6 @@ def _need(runs: Any, columns: Sequence[str]) -> None:
                          "runs table")
 
 
-def columns_needed(expect: Expect) -> list[str]:
-    """The runs columns `check` reads for `expect`: its metrics', statuses', groups' and
-    filters' (a reader of a store of 10^6 runs reads these alone)."""
-    out: dict[str, None] = {}
-    for c in expect.checks:
-        out.update(dict.fromkeys([*(["status"] if c.status else []), *_columns_of(c.name),
-                                  *c.by, *(k for k, _ in c.where)]))
-    for c in expect.compares:
-        out.update(dict.fromkeys([*(["status"] if c.status else []), *_columns_of(c.metric),
-                                  c.by, *(k for k, _ in c.where)]))
-    return list(out)
-
-
 def _columns_of(name: str) -> list[str]:
     name = SHORTCUTS.get(name, name)
     head, _, tail = name.partition(".")

@@ -537,13 +537,11 @@ class Store:
             names.update(dict.fromkeys(read_part_schema(f).names))
         return list(names)
 
-    def read_runs(self, manifest: dict[str, Any] | None = None,
-                  columns: Sequence[str] | None = None) -> Columns:
+    def read_runs(self, manifest: dict[str, Any] | None = None) -> Columns:
         """Every episode the manifest (read if not given) records, in sweep-table order, as
-        numpy columns read without pandas (`vsexp show` and `check`; `load_runs` is the same
-        table as a DataFrame). Older parts lack newer columns: NaN (or None) there. `columns`:
-        only these (those some part has, and `episode_index`), so that a reader of a store of
-        10^6 runs holds what it needs, not every metric."""
+        numpy columns read without pandas (`load_runs` is the same table as a DataFrame; `vsexp
+        show` and `check` read a column at a time instead: `scan_runs`). Older parts lack newer
+        columns: NaN (or None) there."""
         from vsexp.store.columns import Columns
 
         manifest = self.read_manifest() if manifest is None else manifest
@@ -553,9 +551,8 @@ class Store:
         import numpy as np
         import pyarrow as pa
 
-        wanted = None if columns is None else ["episode_index", *columns]
         try:
-            table = pa.concat_tables([_read_part(f, wanted) for f in files],
+            table = pa.concat_tables([_read_part(f) for f in files],
                                      promote_options="permissive")
         except pa.ArrowException as e:  # a column stored with two types no cast reconciles
             raise VsexpError(f"{self.folder('runs')}: parts that do not fit together "
