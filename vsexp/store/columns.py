@@ -76,6 +76,36 @@ def _texts(chunk: pa.Array, out: np.ndarray) -> None:
         out[start:start + len(cells)] = [math.nan if c is None else c for c in cells]
 
 
+def _shared_lists(column: pa.ChunkedArray) -> np.ndarray:
+    """A list column as `to_pandas` converts it (an object array of float arrays, None for a
+    null), in batches; while it has few distinct lists, equal cells share one read-only array
+    (a desired image, the same in every episode of a study, is held once, not 10^6 times)."""
+    out = np.empty(len(column), dtype=object)
+    item = np.dtype(column.type.value_type.to_pandas_dtype())
+    seen: dict[tuple | None, np.ndarray | None] | None = {None: None}
+    at = 0
+    for chunk in column.chunks:
+        for start in range(0, len(chunk), _TEXT_BATCH):
+            cells = chunk.slice(start, _TEXT_BATCH).to_pylist()
+            arrays = []
+            for c in cells:
+                key = None if c is None else tuple(c)
+                if seen is not None and key in seen:
+                    arrays.append(seen[key])
+                    continue
+                a = None if c is None else np.array(c, dtype=item)
+                if seen is not None:
+                    if a is not None:
+                        a.flags.writeable = False
+                    seen[key] = a
+                    seen = seen if len(seen) <= _SHARED else None
+                arrays.append(a)
+            for a in arrays:  # one by one: a slice assignment would stack equal-length arrays
+                out[at] = a
+                at += 1
+    return out
+
+
 def to_numpy(column: pa.ChunkedArray | list[pa.Array]) -> np.ndarray:
     """A chunked Arrow column (or its chunks, at least one) as one numpy array (module
     docstring)."""
@@ -133,9 +163,18 @@ class Columns:
             return pd.DataFrame()
         table = self._table
         if consume:
+            import pyarrow as pa
+
             self._table, self._cache = None, {}
+            names = table.column_names
+            lists = {f.name: table.column(f.name) for f in table.schema
+                     if pa.types.is_list(f.type) or pa.types.is_large_list(f.type)}
+            table = table.drop_columns(list(lists))
             df = table.to_pandas(split_blocks=True, self_destruct=True)
             del table
+            for name, column in lists.items():  # the goal's points: the same in most rows
+                df[name] = _shared_lists(column)
+            df = df[names]
         else:
             df = table.to_pandas()
         if self._order is not None:
