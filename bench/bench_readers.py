@@ -4,7 +4,7 @@ A synthetic store of n runs (10^6 and 10^7) is written in the store's own format
 schema, a manifest recording every chunk, each part's metadata), faster than simulating: two
 swept settings (a gain of 10 values and one random pose text per episode), every metric, the
 goal's list columns, an [expect] table grouped by the gain. Then each reader runs in its own
-process, which is measured from outside (`wait4`: its peak RSS): `vsexp ls`, `show`, `check`,
+process, which reports its own peak RSS (VmHWM): `vsexp ls`, `show`, `check`,
 `check` of an experiment without [expect], `query` (a group-by over every run, and over a pose
 part), and the read functions the report and plot use (`report.data.load`, then
 `report.frame.plot_frame`).
@@ -33,7 +33,15 @@ NAME, BARE = "big", "big_bare"
 
 WHOLE = ("report/plot read",)  # readers that load the whole runs table as pandas
 WHOLE_UP_TO = 1_000_000  # above this, they are not run: they would hold several GB
-LOAD = ("import sys\nfrom pathlib import Path\nfrom vsexp.report import data, frame\n"
+# Each reader reports its own peak (VmHWM, reset at exec: `wait4`'s maxrss would carry over
+# this process's own peak at the fork).
+HWM = ("import atexit, sys\n"
+       "def peak():\n"
+       "    kb = [l.split()[1] for l in open('/proc/self/status') if l.startswith('VmHWM')]\n"
+       "    sys.stderr.write(f'\\nVmHWM {kb[0]}\\n')\n"
+       "atexit.register(peak)\n")
+CLI = HWM + "from vsexp.cli import main\nmain(sys.argv[1:], prog_name='vsexp')\n"
+LOAD = HWM + ("import sys\nfrom pathlib import Path\nfrom vsexp.report import data, frame\n"
         "exp = data.load(sys.argv[1], Path(sys.argv[2]))\n"
         "print(len(frame.plot_frame(exp.runs, exp.manifest)))\n")
 
@@ -103,20 +111,19 @@ def bare(results: Path) -> None:
 
 
 def peak(args: list[str]) -> tuple[float, float, int]:
-    """(seconds, peak RSS in MB, exit code) of one process, measured from outside."""
+    """(seconds, peak RSS in MB, exit code) of one reader's process (its own VmHWM)."""
     t0 = time.perf_counter()
-    proc = subprocess.Popen([sys.executable, *args], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, env={**os.environ, "PYTHONPATH": str(ROOT)})
-    _, status, usage = os.wait4(proc.pid, 0)
-    err = proc.stderr.read().decode()
-    proc.returncode = os.waitstatus_to_exitcode(status)
-    if proc.returncode:
+    r = subprocess.run([sys.executable, *args], stdout=subprocess.DEVNULL,
+                       stderr=subprocess.PIPE, text=True,
+                       env={**os.environ, "PYTHONPATH": str(ROOT)})
+    err, _, kb = r.stderr.rpartition("VmHWM ")
+    if r.returncode:
         print(err.strip()[-500:], file=sys.stderr)
-    return time.perf_counter() - t0, usage.ru_maxrss / 1000, proc.returncode
+    return time.perf_counter() - t0, int(kb.split()[0]) * 1.024 / 1000, r.returncode
 
 
 def readers(results: Path) -> dict[str, list[str]]:
-    cli = ["-m", "vsexp.cli"]
+    cli = ["-c", CLI]
     where = ["--results", str(results)]
     return {
         "ls": [*cli, "ls", *where],
