@@ -303,7 +303,7 @@ def test_part_metadata_of_the_wrong_shape_means_the_chunk_is_computed_again(stor
 
 # --- 7. locks -------------------------------------------------------------------------------------
 
-UNREADABLE_LOCKS = {"a list": "[1, 2]", "a string": '"x"', "empty": "", "garbage": "{\"pid\": 1",
+UNREADABLE_LOCKS = {"a list": "[1, 2]", "a string": '"x"', "garbage": "{\"pid\": 1",
                     "pid not a number": json.dumps({"pid": "1", "host": socket.gethostname()})}
 
 
@@ -322,6 +322,17 @@ def test_an_unreadable_lock_is_refused_while_young_and_taken_over_when_old(store
     r = _cli(*_run_args(stored, copy))
     assert r.exit_code == 0, r.output
     assert f"note: taking over the stale lock {lock}: it is unreadable" in r.output
+    assert not lock.exists()
+
+
+def test_an_empty_lock_file_names_nobody_and_is_taken(stored, copy):
+    """A lock file no process has locked and that names nobody (a taker killed between creating
+    and writing it) does not hold a run back."""
+    lock = copy / NAME / ".lock"
+    lock.write_text("")
+    assert "running" not in _cli("ls", "--results", copy).output
+    r = _cli(*_run_args(stored, copy))
+    assert r.exit_code == 0 and "stale lock" not in r.output, r.output
     assert not lock.exists()
 
 
@@ -450,6 +461,10 @@ def test_a_fifo_in_place_of_a_stored_file_is_never_opened(stored, copy):
     r = _cli("plan", stored[0], "--results", copy)
     assert r.exit_code == 0 and "stored 7 of 8 chunks" in r.output, r.output
     _one_error_line(_cli("show", NAME, "--results", copy), str(part))
+    r = _cli("ls", "--results", copy)  # ls checks every recorded part too
+    assert r.exit_code == 2 and "damaged" in r.output and str(part) in r.output, r.output
+    part.unlink()
+    shutil.copyfile(stored[1] / NAME / "runs" / part.name, part)
     lock = copy / NAME / ".lock"
     os.mkfifo(lock)
     assert "running" in _cli("ls", "--results", copy).output

@@ -210,14 +210,15 @@ def _load(experiment: Path, overrides: tuple[str, ...]) -> Any:
     return load_experiment(experiment, list(overrides))
 
 
-def _expectations(expect: Any, runs: Any) -> bool:
-    """Check `expect` against `runs`, print the outcome; True if every expectation holds."""
+def _expectations(expect: Any, runs: Any, source: str) -> bool:
+    """Check `expect` against `runs`, print the outcome after the line naming its `source` (the
+    file the [expect] table was read from); True if every expectation holds."""
     from vsexp.config.expect import check, format_outcomes
 
     if not len(expect):
         return True
     outcomes = check(expect, runs)
-    text = _printable(format_outcomes(outcomes), lines=True)
+    text = _printable(f"expectations of {source}:\n{format_outcomes(outcomes)}", lines=True)
     if text:
         click.echo(text)
     return all(o.ok for o in outcomes)
@@ -309,7 +310,8 @@ def run(experiment: Path, workers: int | None, executor: str, scheduler: str | N
                    f"{len(res.failed)} chunks failed, {res.seconds:.1f} s -> {res.store.root}")
         for cid, msg in res.failed:
             click.echo(f"  chunk {cid}: {msg}")
-        met = not len(exp.expect) or _expectations(exp.expect, res.store.read_runs())
+        met = not len(exp.expect) or _expectations(exp.expect, res.store.read_runs(),
+                                                   _source(str(exp.path), exp.overrides))
     except KeyboardInterrupt:
         click.echo("interrupted: what finished is stored; run again to resume", err=True)
         sys.exit(130)
@@ -470,7 +472,15 @@ def ls(results: Path) -> None:
         click.echo(f"no experiments in {results}/")
         return
     rows = []
+    problems = [p for _, _, p in found if p is not None]
     for name, m, _ in found:
+        try:  # every recorded part is the one recorded (its footer: chunk id, rows, schema)
+            for kind in store.KINDS:
+                if m is not None:
+                    store.Store(results, name).parts(kind, m)
+        except VsexpError as e:
+            problems.append(str(e))
+            m = None
         if m is None:
             rows.append((_printable(name), "?", "?", "damaged", ""))
             continue
@@ -484,20 +494,17 @@ def ls(results: Path) -> None:
     widths = [max(len(str(r[i])) for r in [header, *rows]) for i in range(len(header))]
     for r in [header, *rows]:
         click.echo("  ".join(str(x).ljust(w) for x, w in zip(r, widths, strict=True)).rstrip())
-    problems = [p for _, _, p in found if p is not None]
     for p in problems:  # a damaged store: one line each, naming the file, and exit 2
         click.echo(f"error: {_printable(p)}", err=True)
     if problems:
         sys.exit(2)
 
 
-def _stored(name: str, results: Path) -> tuple[dict[str, Any], Any]:
-    """(manifest, runs) of stored experiment NAME: the runs as numpy columns
-    (`vsexp.store.columns.Columns`), read without pandas."""
+def _manifest(name: str, results: Path) -> dict[str, Any]:
+    """The manifest of stored experiment NAME (one line, with a did-you-mean, if none)."""
     from vsexp.store import store
 
-    s = store.Store(results, name)
-    manifest = s.read_manifest()
+    manifest = store.Store(results, name).read_manifest()
     if manifest is None:
         import difflib
 
@@ -505,7 +512,7 @@ def _stored(name: str, results: Path) -> tuple[dict[str, Any], Any]:
         close = difflib.get_close_matches(name, names, n=1)
         hint = f"; did you mean {close[0]!r}?" if close else " (see `vsexp ls`)"
         raise VsexpError(f"no experiment {name!r} in {results}/{hint}")
-    return manifest, s.read_runs(manifest)
+    return manifest
 
 
 @main.command(epilog="""\b
@@ -520,22 +527,27 @@ Examples:
                    "a finite set of values]")
 def show(name: str, results: Path, by: tuple[str, ...]) -> None:
     """Show stored experiment NAME and a summary table per setting of its swept parameters."""
+    from vsexp.store.store import Store
     from vsexp.store.summary import group_columns, summary_columns, table_text
 
-    m, runs = _stored(name, results)
+    m = _manifest(name, results)
     if m.get("analysis"):  # a camera-model analysis: its summary and its sentences
         from vsexp.run.study import show_text
 
         if by:
             raise VsexpError(f"--by: {name} is an analysis table, shown whole; use vsexp query "
                              "to group it")
+        runs = Store(results, name).read_runs(m)
         click.echo(_printable(f"analysis {name} ({m['analysis']}): {m.get('description')}"))
         click.echo(_printable(show_text(m, runs.to_pandas()), lines=True))
         return
-    unknown = [c for c in by if c not in runs.columns]
+    names = Store(results, name).run_columns(m)
+    unknown = [c for c in by if c not in names]
     if unknown:
         raise VsexpError(f"--by {unknown[0]!r}: no such column (columns: "
-                         f"{', '.join(map(str, runs.columns))})")
+                         f"{', '.join(map(str, names))})")
+    keys = list(by) if by else list(m.get("group_by", m.get("swept", [])))
+    runs = Store(results, name).scan_runs(m)  # each column read when the summary reads it
     description = " ".join(_printable(m.get("description") or "").split())
     click.echo(f"experiment {name}: {description}")
     git = m.get("git") or {}
@@ -550,8 +562,26 @@ def show(name: str, results: Path, by: tuple[str, ...]) -> None:
     if runs.empty:
         click.echo("no episodes stored yet")
         return
-    cols = list(by) if by else group_columns(runs, m.get("group_by", m.get("swept", [])))
+    cols = list(by) if by else group_columns(runs, keys)
     click.echo(_printable(table_text(summary_columns(runs, cols)), lines=True))
+
+
+def _source(file: str | None, overrides: Any) -> str:
+    """Where an [expect] table was read: the file, and any --set of the run."""
+    sets = " ".join(f"--set {x}" for x in overrides or ())
+    return f"{file}" + (f" with {sets}" if sets else "")
+
+
+def _edited_since(m: dict[str, Any]) -> str | None:
+    """The experiment file the manifest names, if it now differs from the text its last run
+    recorded (an [expect] edited since: `vsexp run` records it, computing nothing again)."""
+    file = m.get("experiment_file")
+    try:
+        edited = file is not None and Path(file).read_text(encoding="utf-8") != \
+            m.get("experiment_text")
+    except (OSError, UnicodeError):  # moved or gone: the recorded table is all there is
+        return None
+    return file if edited else None
 
 
 @main.command(epilog="""\b
@@ -561,29 +591,53 @@ Example:
 @click.argument("name")
 @RESULTS_OPTION
 def check(name: str, results: Path) -> None:
-    """Check the [expect] table of stored experiment NAME against its stored results (the
-    expectations its manifest records, as the experiment was run with them)."""
+    """Check the [expect] table of stored experiment NAME against its stored results: the table
+    its manifest records, as the last `vsexp run` of it read it (from its file and --set), the
+    one source `run`, `check` and the page judge by. A file edited since is named (`vsexp run`
+    records its [expect] without computing anything again)."""
     from vsexp.config.expect import from_resolved
     from vsexp.store.store import Store
 
-    m, runs = _stored(name, results)
-    expect = from_resolved(m.get("expect"), str(Store(results, name).manifest_path))
+    m = _manifest(name, results)
+    manifest_path = Store(results, name).manifest_path
+    expect = from_resolved(m.get("expect"), str(manifest_path))
+    edited = _edited_since(m)
+    if edited:
+        click.echo(_printable(f"note: {edited} has changed since the last run of {name}; this "
+                              f"checks the [expect] that run recorded: `vsexp run {edited}` "
+                              "records the file's (nothing is computed again when only "
+                              "[expect], the description or [report] changed)"))
+    Store(results, name).parts("runs", m)  # the recorded parts, checked (their footers)
     if not len(expect):
         click.echo(f"{name}: no [expect] table")
         return
+    runs = Store(results, name).scan_runs(m)  # a column read when an expectation needs it
     if m["state"] != "complete":
         click.echo(f"note: {name} is {_state(name, m, results)}; checking the {len(runs)} "
                    "episodes stored")
-    if not _expectations(expect, runs):
+    source = f"{_source(m.get('experiment_file'), m.get('overrides'))} (recorded in " \
+        f"{manifest_path} by its last run)"
+    if not _expectations(expect, runs, source):
         sys.exit(1)
 
 
 # --- query ----------------------------------------------------------------------------------------
 
 
+def _pose_parts(texts: list[Any]) -> Any:
+    """(n, 6) parts of stored pose texts, decomposed as plots decompose them."""
+    import pandas as pd
+
+    from vsexp.report.frame import decompose_poses
+
+    return decompose_poses(pd.Series(texts, dtype=object))
+
+
 @main.command(epilog="""\b
 Views: runs (one row per episode) and traces (one row per recorded step), both
 with an `experiment` column; quote dotted parameter names: "controller.depth".
+As in plots, runs has each pose setting's parts ("initial.pose.yaw"), and traces
+each episode's swept settings and pose parts beside its steps (no join needed).
 Examples:
   vsexp query "SELECT experiment, status, count(*) AS n FROM runs GROUP BY ALL"
   vsexp query "SELECT \\"controller.depth\\", median(steps) FROM runs GROUP BY 1" --format csv
@@ -599,12 +653,25 @@ nothing: no COPY ... TO, read_text, ATTACH or extensions, unless --unsafe.
               show_default=True, help="Output format.")
 @click.option("--unsafe", is_flag=True,
               help="The full DuckDB engine: it may then read and write any file you can.")
-def query(sql: str, results: Path, fmt: str, unsafe: bool) -> None:
-    """Run SQL over the runs and traces of every stored experiment (DuckDB, in place)."""
+@click.option("--timeout", type=click.FloatRange(min=0, min_open=True), default=300.0,
+              show_default=True, metavar="SECONDS", help="Stop the query after SECONDS.")
+@click.option("--memory-gb", type=click.FloatRange(min=0.01), default=2.0, show_default=True,
+              metavar="GB",
+              help="The memory the query may hold (DuckDB's memory_limit); beyond it, it fails.")
+def query(sql: str, results: Path, fmt: str, unsafe: bool, timeout: float,
+          memory_gb: float) -> None:
+    """Run SQL over the runs and traces of every stored experiment (DuckDB, in place).
+
+    Ctrl-C stops a running query at once (exit 130); so do --timeout and --memory-gb (exit 2).
+    """
+    from vsexp.config.plotspec import POSE_PARTS, pose_keys
+    from vsexp.store.query import PoseParts
     from vsexp.store.query import query as run_query
 
     _require_database(results)
-    df = run_query(sql, results, unsafe=unsafe)
+    poses = PoseParts(tuple(pose_keys()), POSE_PARTS, _pose_parts)
+    df = run_query(sql, results, unsafe=unsafe, timeout=timeout, memory_gb=memory_gb,
+                   poses=poses)
     if fmt == "csv":
         click.echo(df.to_csv(index=False), nl=False)
     elif fmt == "json":

@@ -343,6 +343,11 @@ def _part_ok(plan: Plan, chunk_id: str, kind: str) -> bool:
 def _conflict(manifest: dict[str, Any], plan: Plan) -> str | None:
     """Why stored results cannot be resumed by this plan, or None if they can."""
     if manifest.get("spec_hash") != plan.exp.spec_hash:
+        if (manifest.get("spec_hash") == plan.exp.legacy_hash  # see spec.compute_hash
+                and manifest.get("experiment_text") == plan.exp.text):
+            return ("results were stored by an older vsexp, whose spec hash rounded the base "
+                    "poses to 12 decimals; this experiment's base pose holds digits beyond "
+                    "them, and is hashed bit for bit now")
         if manifest.get("engine_version") != vsexp.ENGINE_VERSION:
             return (f"results were made by engine version {manifest.get('engine_version')}, "
                     f"this is version {vsexp.ENGINE_VERSION}")
@@ -737,6 +742,7 @@ def run(exp: Any, results: str | Path = "results", *, chunk_size: int | None = N
             for warning in advise(exp, plan.episodes):
                 say(f"warning: {warning}")
         manifest = plan.manifest or _new_manifest(plan)
+        manifest.update(_as_written(plan))  # an edited [expect], description or [report]
         say(describe(plan, discarding))
         todo = plan.todo()
         store.tidy(keep=plan.stored)
@@ -946,17 +952,23 @@ def _part_meta(plan: Plan, chunk_id: str) -> dict[str, Any]:
             "engine_version": vsexp.ENGINE_VERSION, "master_seed": plan.exp.seed}
 
 
+def _as_written(plan: Plan) -> dict[str, Any]:
+    """The manifest's record of the experiment as this run reads it: what may change without
+    changing the spec hash ([expect], the description, [report], --set of those) is recorded
+    again by every run, resumed or not, so that `vsexp check` and the page judge by the same
+    [expect] as the last `vsexp run` did."""
+    exp = plan.exp
+    return {"description": exp.description, "experiment_file": str(exp.path),
+            "experiment_text": exp.text, "overrides": list(exp.overrides),
+            "resolved": exp.resolved(), "expect": exp.expect.resolved()}
+
+
 def _new_manifest(plan: Plan) -> dict[str, Any]:
     exp = plan.exp
     return {
         "schema_version": st.SCHEMA_VERSION,
         "name": exp.name,
-        "description": exp.description,
-        "experiment_file": str(exp.path),
-        "experiment_text": exp.text,
-        "overrides": list(exp.overrides),
-        "resolved": exp.resolved(),
-        "expect": exp.expect.resolved(),
+        **_as_written(plan),
         "spec_hash": exp.spec_hash,
         "engine_version": vsexp.ENGINE_VERSION,
         "vsexp_version": vsexp.__version__,

@@ -44,11 +44,12 @@ def _chunk_to_numpy(chunk: pa.Array) -> np.ndarray:
             return data
         return np.array([bool(x) if v else None for x, v in zip(data, valid, strict=True)],
                         dtype=object)
-    cells = chunk.to_pylist()
     out = np.empty(n, dtype=object)
     if pa.types.is_string(t) or pa.types.is_large_string(t):
-        out[:] = [np.nan if c is None else c for c in cells]
-    elif pa.types.is_list(t) or pa.types.is_large_list(t):
+        _texts(chunk, out)
+        return out
+    cells = chunk.to_pylist()
+    if pa.types.is_list(t) or pa.types.is_large_list(t):
         item = np.dtype(t.value_type.to_pandas_dtype())
         out[:] = [None if c is None else np.array(c, dtype=item) for c in cells]
     else:  # the null type (a column no part ever filled), and anything else as Python values
@@ -56,13 +57,64 @@ def _chunk_to_numpy(chunk: pa.Array) -> np.ndarray:
     return out
 
 
-def to_numpy(column: pa.ChunkedArray) -> np.ndarray:
-    """A chunked Arrow column as one numpy array (module docstring)."""
-    if column.num_chunks == 0:
+_TEXT_BATCH = 1 << 16  # text cells made Python strings at once
+_SHARED = 4096  # distinct texts beyond which a column's cells are no longer shared
+
+
+def _texts(chunk: pa.Array, out: np.ndarray) -> None:
+    """A text column's cells into `out` (NaN for a null), in batches; while the column has few
+    distinct texts (a status, a group), equal cells share one string object, so 10^7 rows of
+    a status hold 10^7 pointers and a handful of strings, not 10^7 strings."""
+    import math
+
+    seen: dict[str | None, str | None] | None = {None: None}
+    for start in range(0, len(chunk), _TEXT_BATCH):
+        cells = chunk.slice(start, _TEXT_BATCH).to_pylist()
+        if seen is not None:
+            cells = [seen.setdefault(c, c) for c in cells]
+            seen = seen if len(seen) <= _SHARED else None
+        out[start:start + len(cells)] = [math.nan if c is None else c for c in cells]
+
+
+def _shared_lists(column: pa.ChunkedArray) -> np.ndarray:
+    """A list column as `to_pandas` converts it (an object array of float arrays, None for a
+    null), in batches; while it has few distinct lists, equal cells share one read-only array
+    (a desired image, the same in every episode of a study, is held once, not 10^6 times)."""
+    out = np.empty(len(column), dtype=object)
+    item = np.dtype(column.type.value_type.to_pandas_dtype())
+    seen: dict[tuple | None, np.ndarray | None] | None = {None: None}
+    at = 0
+    for chunk in column.chunks:
+        for start in range(0, len(chunk), _TEXT_BATCH):
+            cells = chunk.slice(start, _TEXT_BATCH).to_pylist()
+            arrays = []
+            for c in cells:
+                key = None if c is None else tuple(c)
+                if seen is not None and key in seen:
+                    arrays.append(seen[key])
+                    continue
+                a = None if c is None else np.array(c, dtype=item)
+                if seen is not None:
+                    if a is not None:
+                        a.flags.writeable = False
+                    seen[key] = a
+                    seen = seen if len(seen) <= _SHARED else None
+                arrays.append(a)
+            for a in arrays:  # one by one: a slice assignment would stack equal-length arrays
+                out[at] = a
+                at += 1
+    return out
+
+
+def to_numpy(column: pa.ChunkedArray | list[pa.Array]) -> np.ndarray:
+    """A chunked Arrow column (or its chunks, at least one) as one numpy array (module
+    docstring)."""
+    chunks = column if isinstance(column, list) else column.chunks
+    if not chunks:
         import pyarrow as pa
 
         return _chunk_to_numpy(pa.array([], type=column.type))
-    parts = [_chunk_to_numpy(c) for c in column.chunks]
+    parts = [_chunk_to_numpy(c) for c in chunks]
     return parts[0] if len(parts) == 1 else np.concatenate(parts)
 
 
@@ -102,16 +154,64 @@ class Columns:
             self._cache[name] = x
         return self._cache[name]
 
-    def to_pandas(self) -> pd.DataFrame:
-        """The same table as a pandas DataFrame (Arrow's own conversion), rows in `order`."""
+    def to_pandas(self, consume: bool = False) -> pd.DataFrame:
+        """The same table as a pandas DataFrame (Arrow's own conversion), rows in `order`.
+        `consume`: free each Arrow column once converted (these columns are then empty)."""
         import pandas as pd
 
         if self._table is None:
             return pd.DataFrame()
-        df = self._table.to_pandas()
+        table = self._table
+        if consume:
+            import pyarrow as pa
+
+            self._table, self._cache = None, {}
+            names = table.column_names
+            lists = {f.name: table.column(f.name) for f in table.schema
+                     if pa.types.is_list(f.type) or pa.types.is_large_list(f.type)}
+            table = table.drop_columns(list(lists))
+            df = table.to_pandas(split_blocks=True, self_destruct=True)
+            del table
+            for name, column in lists.items():  # the goal's points: the same in most rows
+                df[name] = _shared_lists(column)
+            df = df[names]
+        else:
+            df = table.to_pandas()
         if self._order is not None:
             df = df.take(self._order).reset_index(drop=True)
         return df
+
+
+class PartColumns(Columns):
+    """A table's columns read from its Parquet parts one at a time, when asked for, and not
+    kept (the caller keeps what it needs): a reader of 10^7 runs holds one column at a time.
+    `read(name)` gives one column over every part (a chunked Arrow array), `names` and `rows`
+    come from the parts' footers, `order` as for `Columns`."""
+
+    def __init__(self, read: Any, names: list[str], rows: int,
+                 order: np.ndarray | None = None) -> None:
+        super().__init__(None, order)
+        self._read, self._names, self._rows = read, names, rows
+
+    @property
+    def columns(self) -> list[str]:
+        return list(self._names)
+
+    def __len__(self) -> int:
+        return self._rows
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        if name not in self._names:
+            raise KeyError(name)
+        x = to_numpy(self._read(name))
+        x = x if self._order is None else x[self._order]
+        x.flags.writeable = False
+        return x
+
+    def to_pandas(self, consume: bool = False) -> pd.DataFrame:
+        import pandas as pd
+
+        return pd.DataFrame({c: self[c] for c in self._names})
 
 
 def is_missing(x: Any) -> bool:

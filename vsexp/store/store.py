@@ -32,7 +32,7 @@ import socket
 import stat
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -478,8 +478,26 @@ class Store:
             if not path.is_file():
                 raise VsexpError(f"{path}: missing, though the manifest records chunk {cid} as "
                                  f"{chunk['state']}; run the experiment again to recompute it")
+            problem = part_problem(path, kind, cid, chunk, manifest)
+            if problem:
+                raise VsexpError(f"{path}: {problem}; it is not the part the manifest records: "
+                                 "run the experiment again with --force to recompute it")
             out.append(path)
+        self._fit_together(kind, out)
         return out
+
+    def _fit_together(self, kind: str, files: list[Path]) -> None:
+        """Refuse parts whose columns no cast reconciles (a column stored with two types),
+        from their footers, before any reader reads only some of their columns."""
+        if len(files) < 2:
+            return
+        import pyarrow as pa
+
+        try:
+            pa.unify_schemas([read_part_schema(f) for f in files], promote_options="permissive")
+        except pa.ArrowException as e:
+            raise VsexpError(f"{self.folder(kind)}: parts that do not fit together "
+                             f"({_why(e)}); run the experiment again with --force") from None
 
     def tidy(self, keep: set[str]) -> None:
         """Remove temporary files left by a killed run and parts of chunks not in `keep` (only
@@ -515,10 +533,19 @@ class Store:
         no_link(self.root)
         return ExperimentLock(no_link(self.root / ".lock"))
 
+    def run_columns(self, manifest: dict[str, Any]) -> list[str]:
+        """The names of the runs table's columns (every recorded part's, from their footers,
+        in order of first appearance), read without its data."""
+        names: dict[str, None] = {}
+        for f in self.parts("runs", manifest):
+            names.update(dict.fromkeys(read_part_schema(f).names))
+        return list(names)
+
     def read_runs(self, manifest: dict[str, Any] | None = None) -> Columns:
         """Every episode the manifest (read if not given) records, in sweep-table order, as
-        numpy columns read without pandas (`vsexp show` and `check`; `load_runs` is the same
-        table as a DataFrame). Older parts lack newer columns: NaN (or None) there."""
+        numpy columns read without pandas (`load_runs` is the same table as a DataFrame; `vsexp
+        show` and `check` read a column at a time instead: `scan_runs`). Older parts lack newer
+        columns: NaN (or None) there."""
         from vsexp.store.columns import Columns
 
         manifest = self.read_manifest() if manifest is None else manifest
@@ -535,12 +562,46 @@ class Store:
             raise VsexpError(f"{self.folder('runs')}: parts that do not fit together "
                              f"({_why(e)}); run the experiment again with --force") from None
         index = Columns(table.select(["episode_index"]))["episode_index"]
-        return Columns(table, np.argsort(index, kind="stable"))
+        order = np.argsort(index, kind="stable")
+        in_order = bool(np.all(order == np.arange(len(order))))  # the parts' own order, mostly
+        return Columns(table, None if in_order else order)
+
+    def scan_runs(self, manifest: dict[str, Any]) -> Columns:
+        """The runs the manifest records, in sweep-table order, as columns read from the parts
+        one at a time when used and not kept (`columns.PartColumns`): what `vsexp show` reads
+        a store of 10^7 runs by."""
+        import numpy as np
+        import pyarrow as pa
+
+        from vsexp.store.columns import Columns, PartColumns, to_numpy
+
+        files = self.parts("runs", manifest)
+        if not files:
+            return Columns()
+        schemas = [read_part_schema(f) for f in files]
+        unified = pa.unify_schemas(schemas, promote_options="permissive")
+        rows = [pq_rows(f) for f in files]
+
+        def read(name: str) -> list[pa.Array]:  # no pa.chunked_array nor cast: both import pandas
+            t = unified.field(name).type
+            out = []
+            for f, schema, n in zip(files, schemas, rows, strict=True):
+                chunks = _read_part(f, [name]).column(0).chunks if name in schema.names else []
+                if any(c.type != t for c in chunks):
+                    chunks = [c.cast(t) for c in chunks]  # an older part's type, promoted
+                out += chunks or [pa.nulls(n, t)]
+            return out
+
+        index = to_numpy(read("episode_index"))
+        order = np.argsort(index, kind="stable")
+        in_order = bool(np.all(order == np.arange(len(order))))
+        return PartColumns(read, unified.names, int(sum(rows)), None if in_order else order)
 
     def load_runs(self, manifest: dict[str, Any] | None = None) -> pd.DataFrame:
         """Every episode the manifest (read if not given) records, in sweep-table order, as a
-        pandas DataFrame (`read_runs`)."""
-        return self.read_runs(manifest).to_pandas()
+        pandas DataFrame (`read_runs`), converted column by column, each Arrow column freed
+        once converted (the peak is about the frame, not the frame and the table)."""
+        return self.read_runs(manifest).to_pandas(consume=True)
 
     def load_traces(self, runs: pd.DataFrame | None = None,
                     manifest: dict[str, Any] | None = None) -> pd.DataFrame:
@@ -559,6 +620,54 @@ class Store:
         return df.drop(columns="_order")
 
 
+_TEXT = ("string", "large_string")
+REQUIRED = {"runs": {"episode_id": _TEXT, "episode_index": ("int64",)},
+            "traces": {"episode_id": _TEXT, "step": ("int64",)}}
+"""The columns every part of a kind holds, and their Arrow types: what readers key rows by."""
+
+
+def part_problem(path: Path, kind: str, chunk_id: str, chunk: dict[str, Any],
+                 manifest: dict[str, Any]) -> str | None:
+    """Why the `kind` part at `path` is not the one the manifest records for chunk `chunk_id`
+    (its entry `chunk`), or None: its footer alone is read (metadata, row count, schema), as the
+    runner checks a part before it resumes. A runs part holds one row per episode of its chunk;
+    both kinds name their chunk and the experiment's spec hash, and hold the key columns."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    try:
+        with pq.ParquetFile(path) as f:
+            rows, schema = f.metadata.num_rows, f.schema_arrow
+    except (OSError, pa.ArrowException) as e:
+        raise _unreadable(path, e) from None
+    meta = part_metadata(path)
+    if meta.get("chunk") != chunk_id:
+        return (f"it holds chunk {_got(meta.get('chunk'))}, not {chunk_id}" if meta.get("chunk")
+                else "it carries no vsexp chunk id")
+    if "spec_hash" in meta and meta["spec_hash"] != manifest["spec_hash"]:
+        return f"it was made by another version of the experiment (spec hash {meta['spec_hash']})"
+    for name, kind_of in REQUIRED[kind].items():
+        if name not in schema.names:
+            return f"it has no {name} column"
+        if str(schema.field(name).type) not in kind_of:
+            return f"its {name} column is {schema.field(name).type}, not {kind_of[0]}"
+    if kind == "runs" and rows != chunk["episodes"]:
+        return f"it holds {rows:,} rows, and its chunk {chunk['episodes']:,} episodes"
+    return None
+
+
+def pq_rows(path: Path) -> int:
+    """The row count of one part, from its footer."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    try:
+        with pq.ParquetFile(path) as f:
+            return f.metadata.num_rows
+    except (OSError, pa.ArrowException) as e:
+        raise _unreadable(path, e) from None
+
+
 def read_part_schema(path: Path) -> pa.Schema:
     """The schema of one part; an unreadable part is a `VsexpError` naming it."""
     import pyarrow as pa
@@ -575,15 +684,19 @@ def _unreadable(path: Path, e: BaseException) -> VsexpError:
                       "run the experiment again to replace it")
 
 
-def _read_part(path: Path) -> pa.Table:
-    """One Parquet part; an unreadable one is a `VsexpError` naming it. (`pq.ParquetFile`, not
-    `pq.read_table`: that one imports pyarrow's dataset layer and pandas.)"""
+def _read_part(path: Path, columns: Sequence[str] | None = None) -> pa.Table:
+    """One Parquet part (only `columns`, those it has, if given); an unreadable one is a
+    `VsexpError` naming it. (`pq.ParquetFile`, not `pq.read_table`: that one imports pyarrow's
+    dataset layer and pandas.)"""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
     try:
         with pq.ParquetFile(path) as f:
-            return f.read()
+            if columns is None:
+                return f.read()
+            names = f.schema_arrow.names
+            return f.read(columns=[c for c in dict.fromkeys(columns) if c in names])
     except (OSError, pa.ArrowException) as e:
         raise _unreadable(path, e) from None
 
@@ -659,38 +772,68 @@ def _stderr(text: str) -> None:
     print(text, file=sys.stderr)
 
 
-class ExperimentLock:
-    """An exclusive lock on one experiment folder: a file holding pid, host and start time.
+_HELD: set[str] = set()
+"""The lock files this process holds: a POSIX lock is the process's, so asking again here (or
+opening and closing the file, which drops the lock) must not go through the file."""
 
-    It is written whole to a temporary file and then hard-linked into place, which fails if a
-    lock exists (O_EXCL semantics), so a lock is never seen half-written. A lock whose process no
-    longer runs on this host is stale and taken over; so is an unreadable one (a kill of an older
-    vsexp mid-write, a damaged file) once it is `LOCK_GRACE` seconds old. A lock held by a live
-    process, or by another host (whose processes cannot be checked), refuses the run.
+
+class ExperimentLock:
+    """An exclusive lock on one experiment folder: a POSIX record lock (`fcntl.lockf`) on the
+    file `.lock`, which also holds pid, host and start time for those who ask who writes.
+
+    The kernel arbitrates: of any number of processes that take the lock at once, one gets it,
+    and it is released when its process ends however it ends (a kill included), so a stale lock
+    is taken over atomically, by taking it; nobody ever removes a lock file another process may
+    hold (the holder removes its own, while holding it, and a taker checks that the file it
+    locked is still the one in place). A POSIX lock is not inherited by forked workers, so a
+    killed run's orphans do not keep it. A lock file without a POSIX lock still refuses the run
+    when it names a live process on this host (an older vsexp, which locked by the file alone)
+    or another host (whose processes cannot be checked), or is unreadable (not empty) and
+    younger than `LOCK_GRACE` seconds; an empty one names nobody and is taken.
     """
 
     def __init__(self, path: Path, say: Callable[[str], None] = _stderr) -> None:
         self.path = path
         self.held = False
         self.say = say
+        self._fd: int | None = None
 
     def holder(self) -> dict[str, Any] | None:
         """Who holds the lock ({} if it cannot be read yet), or None if nobody holds it (or only
         a stale holder)."""
-        info = self._read()
-        if info is None or self._stale(info) is not None:
+        import fcntl
+
+        if str(self.path) in _HELD:
+            return self._me()
+        try:
+            fd = os.open(self.path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC)
+        except FileNotFoundError:
+            return None
+        except OSError as e:
+            return {} if self._stale(_why(e)) is None else None
+        try:
+            info = self._content(fd)
+            try:
+                fcntl.lockf(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+            except OSError:  # a live process holds it
+                return info if isinstance(info, dict) else {}
+        finally:
+            os.close(fd)
+        if info == "empty" or self._stale(info) is not None:
             return None
         return info if isinstance(info, dict) else {}
 
-    def _read(self) -> dict[str, Any] | str | None:
-        """The holder ({pid, host, since}), None if there is no lock, or why it is unreadable."""
+    def _me(self) -> dict[str, Any]:
+        return {"pid": os.getpid(), "host": socket.gethostname(),
+                "since": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+
+    def _content(self, fd: int) -> dict[str, Any] | str | None:
+        """The holder written in the open lock file ({pid, host, since}), or why it cannot be
+        read ('empty' for an empty file)."""
         try:
-            if not _regular(self.path):
+            if not stat.S_ISREG(os.fstat(fd).st_mode):
                 return "not a regular file"
-            with open(self.path, "rb") as f:
-                data = f.read(4096)
-        except FileNotFoundError:
-            return None
+            data = os.pread(fd, 4096, 0)
         except OSError as e:
             return _why(e)
         try:
@@ -701,7 +844,8 @@ class ExperimentLock:
         return info
 
     def _stale(self, info: dict[str, Any] | str) -> str | None:
-        """Why the lock `info` (as `_read` gives it) is stale, or None if it is held."""
+        """Why the lock file's content `info` (not locked by any process) is stale, or None if
+        it still stands for a holder."""
         if isinstance(info, str):
             try:
                 age = time.time() - self.path.stat().st_mtime
@@ -715,76 +859,81 @@ class ExperimentLock:
         return None if _pid_alive(info["pid"]) else f"its process {info['pid']} is gone"
 
     def _refusal(self, info: dict[str, Any] | str) -> VsexpError:
-        if isinstance(info, str):
+        if isinstance(info, str) or not info:
+            what = f"unreadable ({info})" if info else "being written"
             return VsexpError(
-                f"{self.path}: the lock is unreadable ({info}) and under {LOCK_GRACE:.0f} s old, "
-                "so another run may be starting; try again in a few seconds")
+                f"{self.path}: the lock is {what} and under {LOCK_GRACE:.0f} s old, so another "
+                "run may be starting; try again in a few seconds")
         return VsexpError(
             f"{self.path.parent.name}: another run (pid {info['pid']} on {info['host']}, since "
             f"{info.get('since')}) is writing this experiment; wait for it, or delete "
             f"{self.path} if it is gone")
 
     def acquire(self) -> None:
+        import fcntl
+
+        if str(self.path) in _HELD:
+            raise self._refusal(self._me())
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        me = {"pid": os.getpid(), "host": socket.gethostname(),
-              "since": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
-        tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.tmp")
-        try:
-            with open(tmp, "wb") as f:
-                f.write(json.dumps(me).encode())
-                f.flush()
-                os.fsync(f.fileno())
-        except OSError as e:
-            with contextlib.suppress(OSError):
-                tmp.unlink()
-            raise VsexpError(f"{self.path}: cannot create the lock ({_why(e)})") from None
-        try:
-            for _ in range(3):
-                if self._place(tmp):
-                    self.held = True
-                    return
-                info = self._read()
-                if info is None:
-                    continue
-                why = self._stale(info)
-                if why is None:
-                    raise self._refusal(info)
-                self.say(f"note: taking over the stale lock {self.path}: {why}")
+        for _ in range(100):  # each round: the file in place, locked, or its holder refuses
+            try:
+                fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_NONBLOCK
+                             | os.O_CLOEXEC, 0o644)
+            except OSError as e:
+                raise VsexpError(f"{self.path}: cannot open the lock ({_why(e)})") from None
+            try:
                 try:
-                    self.path.unlink()
+                    fcntl.lockf(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                except OSError:  # held: say by whom, once the holder has written it
+                    info = self._content(fd)
+                    for _ in range(40):
+                        if isinstance(info, dict):
+                            break
+                        time.sleep(0.025)
+                        info = self._content(fd)
+                    raise self._refusal(info if isinstance(info, dict) else "") from None
+                try:  # the file locked must be the one in place: its holder may have removed it
+                    same = os.path.samestat(os.fstat(fd), os.stat(self.path, follow_symlinks=False))
                 except FileNotFoundError:
-                    pass
-                except OSError as e:
-                    raise VsexpError(f"{self.path}: cannot remove the stale lock "
-                                     f"({_why(e)})") from None
-        finally:
-            with contextlib.suppress(FileNotFoundError):
-                tmp.unlink()
+                    same = False
+                if not same:
+                    continue
+                self._take(fd)
+                self._fd, fd = fd, None
+                _HELD.add(str(self.path))
+                self.held = True
+                return
+            finally:
+                if fd is not None:
+                    os.close(fd)
         raise VsexpError(f"could not take the lock {self.path}")
 
-    def _place(self, tmp: Path) -> bool:
-        """Put the written lock `tmp` in place unless a lock exists; True if it was placed."""
+    def _take(self, fd: int) -> None:
+        """Write this process into the lock file `fd`, which it has locked, unless the file
+        still stands for another holder (`_stale`)."""
+        info = self._content(fd)
+        if info != "empty":  # an empty file names nobody: created just now, by a taker
+            why = self._stale(info)
+            if why is None:
+                raise self._refusal(info)
+            self.say(f"note: taking over the stale lock {self.path}: {why}")
+        data = json.dumps(self._me()).encode()
         try:
-            os.link(tmp, self.path)
-            return True
-        except FileExistsError:
-            return False
-        except OSError:  # a file system without hard links: exclusive create, then write
-            try:
-                fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
-            except FileExistsError:
-                return False
-            with os.fdopen(fd, "wb") as f:
-                f.write(tmp.read_bytes())
-            return True
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, data, 0)
+            os.fsync(fd)
+        except OSError as e:
+            raise VsexpError(f"{self.path}: cannot write the lock ({_why(e)})") from None
 
     def release(self) -> None:
-        if self.held:
-            info = self._read()
-            if isinstance(info, dict) and info["pid"] == os.getpid():
-                with contextlib.suppress(FileNotFoundError):
-                    self.path.unlink()
-            self.held = False
+        """Remove the lock file while still holding it, then drop the lock."""
+        if self.held and self._fd is not None:
+            with contextlib.suppress(FileNotFoundError):
+                self.path.unlink()
+            _HELD.discard(str(self.path))
+            os.close(self._fd)
+            self._fd = None
+        self.held = False
 
     def __enter__(self) -> ExperimentLock:
         self.acquire()

@@ -42,7 +42,8 @@ def _sorted_groups(x: np.ndarray, codes: np.ndarray, groups: int
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(values sorted by group then value, each group's start in them, its count of non-NaN
     values): the order the group-wise median and quantile read."""
-    order = np.lexsort((x, codes))
+    by_value = np.argsort(x, kind="stable")  # then by group: lexsort's order, 5x faster
+    order = by_value[np.argsort(codes[by_value], kind="stable")]
     start = np.concatenate([[0], np.cumsum(np.bincount(codes, minlength=groups))[:-1]])
     count = np.bincount(codes[~np.isnan(x)], minlength=groups)
     return x[order], start, count
