@@ -95,14 +95,16 @@ def test_run_and_check_find_the_same_groups(stored):
 
 def test_the_page_rechecks_the_same_groups(stored):
     from vsexp.config import expect as ex
-    from vsexp.report import data, page
+    from vsexp.report import answer, data, page
 
     results, run = stored
     exp = data.load("rt_values", results)
     outcomes = ex.check(page.stored_expect(exp.manifest), exp.runs)
     lines = [ex.format_outcomes([o]).splitlines()[0] for o in outcomes]
     assert lines == _verdicts(run.stdout)
-    assert page.expectations_html(exp.manifest, exp.runs).count("FAILED") == 1
+    on_page = answer.expectations(exp.manifest, exp.runs)
+    assert (on_page.held, on_page.total) == (len(outcomes) - 1, len(outcomes))
+    assert "count along controller.vmax [0.5 &lt; inf] = (2, 2)" in on_page.html
 
 
 def _sql(v: object) -> str:
