@@ -73,6 +73,26 @@ def test_plan_shows_episodes_chunks_stored_and_size(results):
     assert "cannot be resumed" in r.output and "--force" in r.output
 
 
+def test_plan_prints_the_worker_memory_bound(results):
+    from vsexp.config.spec import load_experiment
+    from vsexp.run import runner
+
+    path = ROOT / "experiments" / "smoke" / "ibvs_depth.toml"
+    needs = []
+    for history, chunk in (("none", "6"), ("full", "6"), ("full", "2")):
+        r = _invoke("plan", path, "--results", results, "--set", f"record.history={history}",
+                    "--chunk-size", chunk)
+        assert r.exit_code == 0, r.output
+        exp = load_experiment(path, [f"record.history={history}"])
+        need = runner.worker_peak_bytes(runner.make_plan(exp, results, int(chunk)))
+        line = next(ln for ln in r.output.splitlines() if ln.startswith("worker memory"))
+        assert line == (f"worker memory at most {need / 2**20:,.0f} MiB (its largest chunk, "
+                        f"{min(6, int(chunk))} episodes; the limit is "
+                        f"{runner.MAX_WORKER_BYTES / 2**30:g} GiB)"), line
+        needs.append(need)
+    assert needs[0] < needs[2] < needs[1]  # histories count, and fewer episodes a chunk less
+
+
 def test_ls_lists_experiments_with_counts_and_state(results, tmp_path):
     r = _invoke("ls", "--results", results)
     assert r.exit_code == 0

@@ -418,6 +418,10 @@ def plan(experiment: Path, overrides: tuple[str, ...], results: Path, limit: int
     runs_b, traces_b = runner.estimate_bytes(p)
     click.echo(f"output about {_size(runs_b)} of runs"
                + (f", at most {_size(traces_b)} of traces" if traces_b else ", no traces"))
+    largest = max((c.size for c in p.chunks), default=0)
+    click.echo(f"worker memory at most {runner.worker_peak_bytes(p) / 2**20:,.0f} MiB (its "
+               f"largest chunk, {largest} episodes; the limit is "
+               f"{runner.MAX_WORKER_BYTES / 2**30:g} GiB)")
     for warning in advise(exp, p.episodes):
         click.echo(f"warning: {warning}")
 
