@@ -6,8 +6,9 @@ swept settings (a gain of 10 values and one random pose text per episode), every
 goal's list columns, an [expect] table grouped by the gain. Then each reader runs in its own
 process, which reports its own peak RSS (VmHWM): `vsexp ls`, `show`, `check`,
 `check` of an experiment without [expect], `query` (a group-by over every run, and over a pose
-part), and the read functions the report and plot use (`report.data.load`, then
-`report.frame.plot_frame`).
+part), `vsexp plot` (a band of steps by the gain), `vsexp report NAME` (its automatic
+figures: status bars and metric bands by the gain, the convergence domain of its random poses)
+and `vsexp report --all` (both experiments' figures, then the page).
 Targets (issue 21, item 20): every reader under 1 GB at 10^6 runs and under 2 GB at 10^7.
 Usage: `python bench/bench_readers.py [--sizes 1000000 10000000] [--only show check]`.
 """
@@ -31,8 +32,6 @@ TARGET_MB = {1_000_000: 1000, 10_000_000: 2000}
 CHUNK = 65_536
 NAME, BARE = "big", "big_bare"
 
-WHOLE = ("report/plot read",)  # readers that load the whole runs table as pandas
-WHOLE_UP_TO = 1_000_000  # above this, they are not run: they would hold several GB
 # Each reader reports its own peak (VmHWM, reset at exec: `wait4`'s maxrss would carry over
 # this process's own peak at the fork).
 HWM = ("import atexit, sys\n"
@@ -41,9 +40,6 @@ HWM = ("import atexit, sys\n"
        "    sys.stderr.write(f'\\nVmHWM {kb[0]}\\n')\n"
        "atexit.register(peak)\n")
 CLI = HWM + "from vsexp.cli import main\nmain(sys.argv[1:], prog_name='vsexp')\n"
-LOAD = HWM + ("import sys\nfrom pathlib import Path\nfrom vsexp.report import data, frame\n"
-        "exp = data.load(sys.argv[1], Path(sys.argv[2]))\n"
-        "print(len(frame.plot_frame(exp.runs, exp.manifest)))\n")
 
 
 def write_store(results: Path, name: str, n: int, expect: bool) -> None:
@@ -134,7 +130,10 @@ def readers(results: Path) -> dict[str, list[str]]:
                            "FROM runs GROUP BY 1", *where],
         "query pose part": [*cli, "query", 'SELECT round("initial.pose.x"), count(*) FROM runs '
                             f"WHERE experiment = '{NAME}' GROUP BY 1", *where],
-        "report/plot read": ["-c", LOAD, NAME, str(results)],
+        "plot": [*cli, "plot", NAME, "--x", "controller.gain", "--y", "steps", "--out",
+                 str(results / "plot.png"), *where],
+        "report NAME": [*cli, "report", NAME, "--no-index", *where],
+        "report --all": [*cli, "report", "--all", *where],
     }
 
 
@@ -158,11 +157,6 @@ def main() -> int:
             target = TARGET_MB.get(n, 2000)
             for reader, cmd in readers(results).items():
                 if args.only and reader not in args.only:
-                    continue
-                if reader in WHOLE and n > WHOLE_UP_TO:
-                    ok = False
-                    print(f"{reader:<22} {n:>12,}  not run: it reads every column (about "
-                          f"{n // WHOLE_UP_TO} x its peak at {WHOLE_UP_TO:,}); MISSED")
                     continue
                 seconds, mb, code = peak(cmd)
                 met = code == 0 and mb < target

@@ -69,7 +69,7 @@ def plot(name: str, x: tuple[str, ...], y: tuple[str, ...], hue: str | None,
     from vsexp.config import plotspec
     from vsexp.plot import draw
     from vsexp.report import data
-    from vsexp.report.frame import columns_of, plot_frame, sql_types
+    from vsexp.report.frame import columns_of, plot_frame, schema_frame, sql_types
     from vsexp.report.plots import draw_plot, size_problem
     from vsexp.report.render import FORMATS, save
 
@@ -81,12 +81,12 @@ def plot(name: str, x: tuple[str, ...], y: tuple[str, ...], hue: str | None,
             raise VsexpError(f"--out: got {str(out)!r}; expected a file name ending in {wanted}")
         fmt = suffix
     fmt = fmt or "png"
-    exp = data.load(name, results)
-    if exp.manifest.get("analysis"):
+    manifest = data.checked_manifest(name, results)
+    if manifest.get("analysis"):
         raise VsexpError(f"{name} is an analysis table, not episodes: `vsexp report {name}` "
                          "draws its figure, `vsexp query` reads its columns")
-    frame = plot_frame(exp.runs, exp.manifest)
-    table = {"kind": kind or _default_kind(frame, x, y)}
+    schema = schema_frame(name, results, manifest)  # the columns, without their rows
+    table = {"kind": kind or _default_kind(schema, x, y)}
     for field, value in (("x", x), ("y", y), ("z", z)):
         if value:
             table[field] = list(value)
@@ -95,11 +95,15 @@ def plot(name: str, x: tuple[str, ...], y: tuple[str, ...], hue: str | None,
             table[field] = value
     try:
         p = plotspec.parse_plot(table, "plot")
-        plotspec.check_columns(p, columns_of(frame, list(exp.manifest.get("swept") or [])),
-                               "plot", types=sql_types(frame))
+        plotspec.check_columns(p, columns_of(schema, list(manifest.get("swept") or [])),
+                               "plot", types=sql_types(schema))
     except SpecError as e:
         option = (e.key or "").rsplit(".", 1)[-1]
         raise VsexpError(f"--{option}: {' '.join(e.message.split())}") from None
+    lean = None if p.kind in plotspec.EPISODE_KINDS else data.needed(  # only what it draws
+        manifest, data.plot_columns(p), p.where or "", schema.columns)
+    exp = data.load(name, results, lean)
+    frame = plot_frame(exp.runs, exp.manifest, lean)
     problem = size_problem(p, frame, where="--where")
     if problem:
         raise VsexpError(f"--{problem[0]}: {problem[1]}")

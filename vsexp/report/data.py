@@ -8,6 +8,7 @@ complete, and says which command to run when it is not. It never simulates.
 
 from __future__ import annotations
 
+from collections.abc import Collection, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -87,7 +88,7 @@ class Experiment:
     name: str
     manifest: dict
     runs: pd.DataFrame
-    traces: pd.DataFrame
+    traces: pd.DataFrame | None  # None: read without them (`load`'s columns)
 
     @property
     def spec(self) -> dict:
@@ -143,6 +144,8 @@ class Experiment:
 
     def trace(self, episode: EpisodeId) -> Trace:
         """The recorded history of an episode; an error if it was not recorded."""
+        if self.traces is None:
+            raise VsexpError(f"experiment {self.name!r}: its traces were not read")
         rows = self.traces.loc[self.traces["episode_id"] == episode]
         if rows.empty:
             raise VsexpError(
@@ -234,6 +237,48 @@ def closed_pi(angles: np.ndarray) -> np.ndarray:
     return np.where(a <= -np.pi + 1e-9, a + 2 * np.pi, a)
 
 
+_POSE_BATCH = 1 << 16  # pose texts decomposed at once
+
+
+def pose_parts(values: pd.Series) -> np.ndarray:
+    """(n, 6) translation and roll-pitch-yaw of pose strings, NaN where a value is missing.
+
+    Decomposed as one batch: `poses.parse_poses` reads the canonical strings of a random sweep
+    (one per episode) together, 25 times faster than one `parse_pose` each.
+    """
+    import warnings
+
+    from vsexp.config.poses import parse_poses
+    from vsexp.geometry import se3
+
+    out = np.full((len(values), 6), np.nan)
+    present = np.flatnonzero(values.notna().to_numpy())
+    for start in range(0, len(present), _POSE_BATCH):  # in batches: bounded temporaries
+        rows = present[start:start + _POSE_BATCH]
+        with warnings.catch_warnings():  # gimbal lock: scipy picks roll = 0, the same matrix
+            warnings.filterwarnings("ignore", "Gimbal lock", UserWarning)
+            out[rows] = se3.to_xyzrpy(parse_poses(values.iloc[rows].tolist()))
+    out[:, [3, 5]] = closed_pi(out[:, [3, 5]])  # roll and yaw in (-pi, pi]
+    return out
+
+
+def arrow_parts(column: Any) -> np.ndarray:
+    """`pose_parts` of a pose text column read as Arrow (a chunked array), in its own row order:
+    its texts made Python strings a batch at a time and dropped, so the parts of 10^7 random
+    poses cost their (n, 6) floats, not 10^7 strings as well."""
+    out = np.full((len(column), 6), np.nan)
+    at = 0
+    for chunk in column.chunks:
+        for start in range(0, len(chunk), _POSE_BATCH):
+            cells = chunk.slice(start, _POSE_BATCH).to_pylist()
+            rows = [i for i, c in enumerate(cells) if c is not None]
+            if rows:
+                out[at + np.asarray(rows)] = pose_parts(pd.Series([cells[i] for i in rows],
+                                                              dtype=object))
+            at += len(cells)
+    return out
+
+
 def _isnan(x: Any) -> bool:
     try:
         return bool(np.isnan(x))
@@ -241,12 +286,81 @@ def _isnan(x: Any) -> bool:
         return False
 
 
-def load(name: str, results: Path) -> Experiment:
+def load(name: str, results: Path, columns: Collection[str] | None = None) -> Experiment:
     """Load one stored experiment, or fail saying how to produce it.
 
     Missing folder, a run still in progress or chunks that failed are all errors: a figure from
-    part of a sweep would look plausible and be wrong.
+    part of a sweep would look plausible and be wrong. `columns` (from `needed`): only these runs
+    columns, and no traces; a `<pose key>.<part>` named there whose pose is not read itself is
+    decomposed from the stored texts as they are read (`arrow_parts`), and the stored
+    columns left unread are listed in `runs.attrs["unread"]`.
     """
+    manifest = checked_manifest(name, results)
+    from vsexp.store import store
+
+    if columns is None:
+        runs, traces = store.load(name, results=results)
+    else:
+        runs, traces = lean_runs(store.Store(results, name), manifest, columns), None
+    if runs.empty or ("status" in runs.columns and (runs["status"] == "error").any()):
+        raise VsexpError(f"experiment {name!r} has no episodes or episodes that failed with an "
+                         f"error; rerun it with `vsexp run` to retry them")
+    return Experiment(name, manifest, runs, traces)
+
+
+KEYS = ("episode_index", "group", "status")
+"""The runs columns every lean read holds: the sweep's order, its groups, the outcome."""
+
+
+def needed(manifest: dict, names: Iterable[str], text: str = "",
+           columns: Iterable[str] = ()) -> set[str]:
+    """The runs columns (and pose part or zip columns) a reader of `manifest`'s runs reads
+    for the columns `names` and an SQL or [expect] `text`: those of `columns` (the stored
+    ones, pose parts and zip columns: a `frame.schema_frame`'s) whose name occurs in `text`, `KEYS`,
+    the finite swept keys (the axes, groups and pooled axes a figure's title names) and every
+    `[sweep.zip]` group's keys and column."""
+    from vsexp.config.plotspec import zip_column, zip_groups
+
+    want = {*KEYS, *(manifest.get("group_by", manifest.get("swept")) or []), *names}
+    for keys in zip_groups((manifest.get("resolved") or {}).get("sweep")):
+        want.update([*keys, zip_column(keys)])
+    want.update(c for c in columns if c in text)
+    return want
+
+
+def lean_runs(st: Any, manifest: dict, columns: Collection[str]) -> pd.DataFrame:
+    """The stored runs columns among `columns` (every one whose name occurs in `columns`,
+    as `needed` gives them), as `Store.load_runs`; a pose part of a pose not read itself
+    from its texts, read and decomposed in batches (`arrow_parts`)."""
+    from vsexp.config.plotspec import POSE_PARTS, pose_keys
+    stored = st.run_columns(manifest)
+    read = [c for c in stored if c in columns]
+    parts_only = [k for k in pose_keys() if k in stored and k not in columns
+                  and any(f"{k}.{p}" in columns and f"{k}.{p}" not in stored
+                          for p in POSE_PARTS)]
+    cols = st.read_runs(manifest, [*read, *parts_only])
+    parts = {}
+    for key in parts_only:
+        column, order = cols.pop_arrow(key)
+        got = arrow_parts(column)
+        parts[key] = got if order is None else got[order]
+    runs = cols.to_pandas(consume=True)
+    for key, got in parts.items():
+        for j, p in enumerate(POSE_PARTS):
+            if f"{key}.{p}" not in runs.columns:
+                runs[f"{key}.{p}"] = got[:, j]
+    runs.attrs["unread"] = [c for c in stored if c not in runs.columns]
+    return runs
+
+
+def plot_columns(plot: Any) -> list[str]:
+    """The columns a run plot (`plotspec.Plot`) names: x, y, z, hue and facet."""
+    return [c for c in (*plot.x, *plot.y, *plot.z, plot.hue, plot.facet) if c]
+
+
+def checked_manifest(name: str, results: Path) -> dict:
+    """The manifest of stored experiment `name`, complete and not a --limit subset, or the
+    error saying how to produce it (`load`)."""
     from vsexp.store import store
 
     also = results_option(results)
@@ -277,11 +391,7 @@ def load(name: str, results: Path) -> Experiment:
     if manifest.get("layout", {}).get("limit"):
         raise VsexpError(f"results for experiment {name!r} are a --limit subset: rerun "
                          f"`vsexp run {where}{also}` without --limit (add --force)")
-    runs, traces = store.load(name, results=results)
-    if runs.empty or ("status" in runs.columns and (runs["status"] == "error").any()):
-        raise VsexpError(f"experiment {name!r} has no episodes or episodes that failed with an "
-                         f"error; rerun it with `vsexp run` to retry them")
-    return Experiment(name, manifest, runs, traces)
+    return manifest
 
 
 def results_option(results: Path) -> str:

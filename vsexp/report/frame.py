@@ -10,6 +10,7 @@ access); `label` gives each column an axis label with its unit.
 from __future__ import annotations
 
 import re
+from collections.abc import Collection
 from typing import Any
 
 import numpy as np
@@ -18,7 +19,7 @@ import pandas as pd
 from vsexp.common.errors import VsexpError
 from vsexp.common.metrics import METRICS, STATUSES
 from vsexp.config.plotspec import POSE_PARTS, pose_keys, zip_column, zip_groups
-from vsexp.report.data import closed_pi
+from vsexp.report.data import pose_parts
 
 METRIC_LABELS = {**{m.name: m.label for m in METRICS}, "status": "fraction of episodes"}
 UNITS = ("m", "px", "rad", "steps")  # what a parameter's doc may end with, in parentheses
@@ -50,63 +51,59 @@ def label(column: str) -> str:
     return column
 
 
-_POSE_BATCH = 1 << 16  # pose texts decomposed at once
+decompose_poses = pose_parts  # `vsexp query` shows the pose parts as columns, as plots do
 
 
-def _parts(values: pd.Series) -> np.ndarray:
-    """(n, 6) translation and roll-pitch-yaw of pose strings, NaN where a value is missing.
-
-    Decomposed as one batch: `poses.parse_poses` reads the canonical strings of a random sweep
-    (one per episode) together, 25 times faster than one `parse_pose` each.
-    """
-    import warnings
-
-    from vsexp.config.poses import parse_poses
-    from vsexp.geometry import se3
-
-    out = np.full((len(values), 6), np.nan)
-    present = np.flatnonzero(values.notna().to_numpy())
-    for start in range(0, len(present), _POSE_BATCH):  # in batches: bounded temporaries
-        rows = present[start:start + _POSE_BATCH]
-        with warnings.catch_warnings():  # gimbal lock: scipy picks roll = 0, the same matrix
-            warnings.filterwarnings("ignore", "Gimbal lock", UserWarning)
-            out[rows] = se3.to_xyzrpy(parse_poses(values.iloc[rows].tolist()))
-    out[:, [3, 5]] = closed_pi(out[:, [3, 5]])  # roll and yaw in (-pi, pi]
-    return out
-
-
-decompose_poses = _parts  # `vsexp query` shows the pose parts as columns, as plots do
-
-
-def plot_frame(runs: pd.DataFrame, manifest: dict) -> pd.DataFrame:
+def plot_frame(runs: pd.DataFrame, manifest: dict,
+               wanted: Collection[str] | None = None) -> pd.DataFrame:
     """`runs` in sweep order with `<pose key>.<part>` columns for every pose setting.
 
     Stored part columns are kept; the others come from the swept pose column, else from the
-    experiment's base value (a constant).
+    experiment's base value (a constant), unless `runs` was read without that stored column
+    (`data.load`'s columns). `wanted`: only these pose part and zip columns are added (None:
+    every one), so a lean read stays lean.
     """
     df = runs.copy(deep=False)  # columns are added to the copy, never written in place
     if "episode_index" in df.columns and not df["episode_index"].is_monotonic_increasing:
         df = df.sort_values("episode_index", kind="stable")
     df = df.reset_index(drop=True)
     base = (manifest.get("resolved") or {}).get("base") or {}
+    unread = set(runs.attrs.get("unread", ()))
     for key in pose_keys():
-        wanted = [f"{key}.{p}" for p in POSE_PARTS]
-        if all(c in df.columns for c in wanted):
+        parts_of = [f"{key}.{p}" for p in POSE_PARTS]
+        add = [c for c in parts_of if c not in df.columns and (wanted is None or c in wanted)]
+        if not add or key in unread:
             continue
         if key in df.columns:
-            parts = _parts(df[key])
+            parts = pose_parts(df[key])
         elif base.get(key) is not None:
-            parts = np.tile(_parts(pd.Series([base[key]]))[0], (len(df), 1))
+            parts = np.tile(pose_parts(pd.Series([base[key]]))[0], (len(df), 1))
         else:
             continue
-        for j, c in enumerate(wanted):
-            if c not in df.columns:
+        for j, c in enumerate(parts_of):
+            if c in add:
                 df[c] = parts[:, j]
     for keys in zip_groups((manifest.get("resolved") or {}).get("sweep")):
+        if wanted is not None and zip_column(keys) not in wanted:
+            continue
         if all(k in df.columns for k in keys):
             df[zip_column(keys)] = [", ".join(_text(k, v) for k, v in zip(keys, row, strict=True))
                                     for row in zip(*(df[k] for k in keys), strict=True)]
     return df
+
+
+def schema_frame(name: str, results: Any, manifest: dict) -> pd.DataFrame:
+    """The plot frame (`frame.plot_frame`) of no rows, with every stored runs column's type,
+    read from the parts' footers: the columns a plot may name and the types its `where` binds
+    against, whatever a lean read (`load`'s columns) holds."""
+    import pyarrow as pa
+
+    from vsexp.store import store
+
+    files = store.Store(results, name).parts("runs", manifest)
+    schema = pa.unify_schemas([store.read_part_schema(f) for f in files],
+                              promote_options="permissive").remove_metadata()
+    return plot_frame(schema.empty_table().to_pandas(), manifest)
 
 
 def _text(key: str, v: Any) -> str:

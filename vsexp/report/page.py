@@ -24,9 +24,10 @@ from vsexp.common.errors import VsexpError
 from vsexp.report import registry
 from vsexp.report.answer import expectations, stored_expect
 from vsexp.report.blocks import folded_table, prose_html, table_html
-from vsexp.report.data import experiment_file, results_option
+from vsexp.report.data import experiment_file, lean_runs, needed, results_option
 from vsexp.report.files import LISTING, image_file, read_listing, write_bytes
 from vsexp.report.render import NOTHING_TO_PLOT, chapter_experiments
+from vsexp.store.summary import MOTION_COLUMNS
 
 __all__ = ["Page", "build", "build_page", "part_of", "stored_expect", "summary", "table_html",
            "write"]
@@ -233,7 +234,9 @@ def _experiment_html(results: Path, figures: Path, fmt: str, name: str, manifest
                    f"{'rows' if manifest.get('analysis') else 'episodes'}: "
                    f"{manifest.get('episodes', '?')}</p>")
     try:
-        runs, _ = store.load(name, results=results)
+        st = store.Store(results, name)
+        runs = (st.load_runs(manifest) if manifest.get("analysis")
+                else lean_runs(st, manifest, section_columns(manifest, st.run_columns(manifest))))
     except VsexpError as e:
         out.append(f'<p class="fail">Could not read its results: {html.escape(str(e))}</p>')
         return "\n".join(out), 0, 1
@@ -261,6 +264,20 @@ def _experiment_html(results: Path, figures: Path, fmt: str, name: str, manifest
     out.append("<details><summary>Experiment file</summary>"
                f"<pre>{html.escape(source_text(manifest))}</pre></details>")
     return "\n".join(out), checked.held, checked.total
+
+
+SECTION_COLUMNS = ("steps", "final_err_px", "pose_err_t", "pose_err_r", "retreat", "min_depth",
+                   "first_left_image", "controller.fov",
+                   *(column for _, column, _ in MOTION_COLUMNS))
+"""The runs columns a section reads besides its expectations': the summary's inputs
+(`store.summary.summary_columns`) and those of the answer's image notes (`answer`)."""
+
+
+def section_columns(manifest: dict, stored: list[str]) -> set[str]:
+    """The runs columns an experiment's section reads: `SECTION_COLUMNS`, the keys and finite
+    swept keys (`data.needed`), and every stored column its recorded [expect] names."""
+    text = json.dumps(manifest.get("expect") or {})
+    return needed(manifest, SECTION_COLUMNS, text, stored)
 
 
 def _rerun(name: str, manifest: dict, results: Path) -> str:

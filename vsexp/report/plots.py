@@ -215,9 +215,10 @@ def scatter(ax: Axes, df: pd.DataFrame, frame: pd.DataFrame, x: str, y: str,
     settings hide it under one another's dot. Returns the colour-scale artist, if any."""
     sc = None
     if hue in STATUSES and hue != "status":
-        cells = df.assign(_hit=(df["status"] == hue).astype(float))
-        cells = cells.groupby([df[x].round(12), df[y].round(12)], sort=False)["_hit"].mean()
-        xy = np.array(cells.index.tolist(), dtype=float).reshape(-1, 2)
+        hit = (df["status"] == hue).astype(float)  # a column, not a copy of the runs
+        cells = hit.groupby([df[x].round(12), df[y].round(12)], sort=False).mean()
+        xy = np.column_stack([cells.index.get_level_values(i).to_numpy(dtype=float)
+                              for i in (0, 1)])  # no tuple per start
         mix = np.random.default_rng(0).permutation(len(xy))  # no value always drawn on top
         sc = ax.scatter(xy[mix, 0], xy[mix, 1], c=cells.to_numpy()[mix], s=12, alpha=0.75,
                         cmap=FRACTION_CMAP, vmin=0, vmax=1, linewidths=0)

@@ -88,9 +88,29 @@ def check_format(fmt: str) -> None:
         raise VsexpError(f"unknown figure format {fmt!r}: expected one of {', '.join(FORMATS)}")
 
 
-def experiment_plots(exp: data.Experiment, frame) -> list:
+def figure_columns(manifest: dict, schema) -> set[str] | None:
+    """The runs columns an experiment's figures read (`data.needed`: its [report] plots', and
+    the automatic ones': the band metrics, every swept pose's parts), or None for every column
+    and the traces (an episode plot draws whole runs and their histories)."""
+    from vsexp.config import plotspec
+    from vsexp.report import auto
+
+    report = plotspec.from_resolved(manifest.get("resolved") or {})
+    plots = list(report.plots) if report is not None else []
+    if any(p.kind in plotspec.EPISODE_KINDS for p in plots):
+        return None
+    names = [*auto.BAND_METRICS, *(report.labels or {} if report is not None else {})]
+    names += [f"{k}.{p}" for k in manifest.get("swept") or [] if k in plotspec.pose_keys()
+              for p in plotspec.POSE_PARTS]
+    for p in plots:
+        names += data.plot_columns(p)
+    return data.needed(manifest, names, " ".join(p.where or "" for p in plots), schema.columns)
+
+
+def experiment_plots(exp: data.Experiment, frame, schema=None) -> list:
     """The plots of an experiment: its stored [report] table, plus (or else) the automatic
-    ones; each checked against the columns the stored runs have."""
+    ones; each checked against the columns the stored runs have (those of `schema`, the
+    frame's columns without its rows, if `frame` was read with only some: `frame.schema_frame`)."""
     from vsexp.config import plotspec
     from vsexp.report import auto
     from vsexp.report.frame import columns_of, sql_types
@@ -99,11 +119,12 @@ def experiment_plots(exp: data.Experiment, frame) -> list:
     plots = list(report.plots) if report is not None else []
     if report is None or report.auto:
         plots += auto.choose(frame, exp.manifest)
-    columns = columns_of(frame, list(exp.manifest.get("swept") or []))
+    schema = frame if schema is None else schema
+    columns = columns_of(schema, list(exp.manifest.get("swept") or []))
     named = []
     for i, p in enumerate(plots):
         plotspec.check_columns(p, columns, f"{exp.name}: report.plot[{i}]",
-                               types=sql_types(frame))
+                               types=sql_types(schema))
         named.append(p if p.name else replace(p, name=f"plot{i + 1}_{p.kind}"))
     return named
 
@@ -117,10 +138,14 @@ def render_experiment(name: str, out: Path, fmt: str = "png", results: Path = Pa
     format), so a renamed or dropped plot leaves no stale file; `--episode` figures stay.
     """
     from vsexp.report import plots as pl
-    from vsexp.report.frame import plot_frame
+    from vsexp.report.frame import plot_frame, schema_frame
 
     check_format(fmt)
-    exp = data.load(name, Path(results))
+    manifest = data.checked_manifest(name, Path(results))
+    schema = None if manifest.get("analysis") or episodes or where else schema_frame(
+        name, Path(results), manifest)
+    lean = None if schema is None else figure_columns(manifest, schema)
+    exp = data.load(name, Path(results), lean)
     folder = no_link_folder(Path(out) / name)
     done = Rendered()
     if exp.manifest.get("analysis"):  # a camera-model analysis draws its own figure
@@ -128,7 +153,7 @@ def render_experiment(name: str, out: Path, fmt: str = "png", results: Path = Pa
             raise VsexpError(f"{name} is an analysis table, with no episodes to draw")
         done.written += analysis.render(exp, folder, fmt)
         return done
-    frame = plot_frame(exp.runs, exp.manifest)
+    frame = plot_frame(exp.runs, exp.manifest, lean)
     if episodes or where:
         known = set(frame["episode_id"])
         for ep in episodes:
@@ -143,7 +168,7 @@ def render_experiment(name: str, out: Path, fmt: str = "png", results: Path = Pa
                 stem = "episode_" + "".join(c if c.isalnum() or c in "=.-" else "_" for c in ep)
                 done.written.append(save(fig, folder / f"{stem[:120]}.{fmt}", fmt))
         return done
-    plots = experiment_plots(exp, frame)
+    plots = experiment_plots(exp, frame, schema)
     if not plots:
         done.notes.append(f"{name}: {NOTHING_TO_PLOT}")
     if (folder / LISTING).is_file():  # the plots drawn last time (episode figures stay)

@@ -154,6 +154,14 @@ class Columns:
             self._cache[name] = x
         return self._cache[name]
 
+    def pop_arrow(self, name: str) -> tuple[pa.ChunkedArray, np.ndarray | None]:
+        """Column `name` as stored (Arrow, in the table's own row order) and `order`, taken
+        out of these columns: for a caller that converts it its own way, a batch at a time."""
+        column = self._table.column(name)
+        self._table = self._table.drop_columns([name])
+        self._cache.pop(name, None)
+        return column, self._order
+
     def to_pandas(self, consume: bool = False) -> pd.DataFrame:
         """The same table as a pandas DataFrame (Arrow's own conversion), rows in `order`.
         `consume`: free each Arrow column once converted (these columns are then empty)."""

@@ -541,11 +541,13 @@ class Store:
             names.update(dict.fromkeys(read_part_schema(f).names))
         return list(names)
 
-    def read_runs(self, manifest: dict[str, Any] | None = None) -> Columns:
+    def read_runs(self, manifest: dict[str, Any] | None = None,
+                  columns: Sequence[str] | None = None) -> Columns:
         """Every episode the manifest (read if not given) records, in sweep-table order, as
         numpy columns read without pandas (`load_runs` is the same table as a DataFrame; `vsexp
         show` and `check` read a column at a time instead: `scan_runs`). Older parts lack newer
-        columns: NaN (or None) there."""
+        columns: NaN (or None) there. `columns`: only these (those stored) and episode_index,
+        which orders the rows."""
         from vsexp.store.columns import Columns
 
         manifest = self.read_manifest() if manifest is None else manifest
@@ -556,7 +558,8 @@ class Store:
         import pyarrow as pa
 
         try:
-            table = pa.concat_tables([_read_part(f) for f in files],
+            wanted = None if columns is None else ["episode_index", *columns]
+            table = pa.concat_tables([_read_part(f, wanted) for f in files],
                                      promote_options="permissive")
         except pa.ArrowException as e:  # a column stored with two types no cast reconciles
             raise VsexpError(f"{self.folder('runs')}: parts that do not fit together "
@@ -597,11 +600,13 @@ class Store:
         in_order = bool(np.all(order == np.arange(len(order))))
         return PartColumns(read, unified.names, int(sum(rows)), None if in_order else order)
 
-    def load_runs(self, manifest: dict[str, Any] | None = None) -> pd.DataFrame:
+    def load_runs(self, manifest: dict[str, Any] | None = None,
+                  columns: Sequence[str] | None = None) -> pd.DataFrame:
         """Every episode the manifest (read if not given) records, in sweep-table order, as a
-        pandas DataFrame (`read_runs`), converted column by column, each Arrow column freed
-        once converted (the peak is about the frame, not the frame and the table)."""
-        return self.read_runs(manifest).to_pandas(consume=True)
+        pandas DataFrame (`read_runs`; only `columns` and episode_index if given), converted
+        column by column, each Arrow column freed once converted (the peak is about the frame,
+        not the frame and the table)."""
+        return self.read_runs(manifest, columns).to_pandas(consume=True)
 
     def load_traces(self, runs: pd.DataFrame | None = None,
                     manifest: dict[str, Any] | None = None) -> pd.DataFrame:
@@ -695,8 +700,8 @@ def _read_part(path: Path, columns: Sequence[str] | None = None) -> pa.Table:
         with pq.ParquetFile(path) as f:
             if columns is None:
                 return f.read()
-            names = f.schema_arrow.names
-            return f.read(columns=[c for c in dict.fromkeys(columns) if c in names])
+            wanted = set(columns)
+            return f.read(columns=[c for c in f.schema_arrow.names if c in wanted])
     except (OSError, pa.ArrowException) as e:
         raise _unreadable(path, e) from None
 
