@@ -19,7 +19,7 @@ from vsexp.cli import main
 from vsexp.common.errors import VsexpError
 from vsexp.config import plotspec
 from vsexp.report import data, page, plots
-from vsexp.report.frame import plot_frame, select
+from vsexp.report.frame import plot_frame, schema_frame, select
 from vsexp.report.plots import draw_plot, episode_figure
 from vsexp.report.render import experiment_plots
 from vsexp.store import store
@@ -859,3 +859,46 @@ def test_every_episode_panel_keeps_its_labels_to_itself(results):
     for i, a in enumerate(boxes):
         for b in boxes[i + 1:]:
             assert not _overlap(a, b)
+
+
+@pytest.mark.parametrize("name", ["plots_grid", "plots_domain", "plots_zip", "plots_random"])
+def test_figures_from_the_columns_they_need_are_those_from_every_column(results, name, tmp_path,
+                                                                         monkeypatch):
+    from vsexp.report import render
+
+    lean = render.render_experiment(name, tmp_path / "lean", results=results)
+    exp = data.load(name, results, render.figure_columns(
+        data.checked_manifest(name, results),
+        schema_frame(name, results, data.checked_manifest(name, results))))
+    assert exp.traces is None and "episode_id" in exp.runs.attrs["unread"]
+    assert "star_u" not in exp.runs and "message" not in exp.runs
+    monkeypatch.setattr(render, "figure_columns", lambda *_: None)  # every column, as before
+    full = render.render_experiment(name, tmp_path / "full", results=results)
+    assert lean.written and not lean.failed and not full.failed
+    assert [p.name for p in lean.written] == [p.name for p in full.written]
+    for a, b in zip(lean.written, full.written, strict=True):
+        assert a.read_bytes() == b.read_bytes(), a.name
+
+
+def test_plot_reads_a_where_column_it_does_not_draw(results, tmp_path):
+    exp, frame = _loaded(results, "plots_random")
+    cut = float(frame["final_enorm"].median())
+    p = plotspec.parse_plot({"kind": "scatter", "x": "initial.pose.x", "y": "initial.pose.y",
+                             "where": f"final_enorm < {cut!r} AND \"initial.pose.yaw\" > -9"},
+                            "plot")
+    out = tmp_path / "p.png"
+    r = _cli("plot", "plots_random", "--kind", "scatter", "--x", "initial.pose.x", "--y",
+             "initial.pose.y", "--where", p.where, "--results", results, "--out", out)
+    assert r.exit_code == 0, r.output
+    import matplotlib as mpl
+
+    from vsexp.plot import draw
+    from vsexp.report.render import save
+
+    with mpl.rc_context(draw.STYLE):
+        full = save(draw_plot(p, frame, exp), tmp_path / "full.png", "png")
+    assert out.read_bytes() == full.read_bytes()
+    lean = data.load("plots_random", results, data.needed(
+        exp.manifest, data.plot_columns(p), p.where, plot_frame(exp.runs, exp.manifest).columns))
+    assert {"final_enorm", "initial.pose.yaw"} <= set(lean.runs.columns)
+    assert "initial.pose" not in lean.runs and "steps" not in lean.runs  # parts only

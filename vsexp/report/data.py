@@ -8,6 +8,7 @@ complete, and says which command to run when it is not. It never simulates.
 
 from __future__ import annotations
 
+import re
 from collections.abc import Collection, Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -316,7 +317,7 @@ def needed(manifest: dict, names: Iterable[str], text: str = "",
            columns: Iterable[str] = ()) -> set[str]:
     """The runs columns (and pose part or zip columns) a reader of `manifest`'s runs reads
     for the columns `names` and an SQL or [expect] `text`: those of `columns` (the stored
-    ones, pose parts and zip columns: a `frame.schema_frame`'s) whose name occurs in `text`, `KEYS`,
+    ones, pose parts and zip columns: a `frame.schema_frame`'s) named in `text`, `KEYS`,
     the finite swept keys (the axes, groups and pooled axes a figure's title names) and every
     `[sweep.zip]` group's keys and column."""
     from vsexp.config.plotspec import zip_column, zip_groups
@@ -324,7 +325,8 @@ def needed(manifest: dict, names: Iterable[str], text: str = "",
     want = {*KEYS, *(manifest.get("group_by", manifest.get("swept")) or []), *names}
     for keys in zip_groups((manifest.get("resolved") or {}).get("sweep")):
         want.update([*keys, zip_column(keys)])
-    want.update(c for c in columns if c in text)
+    want.update(c for c in columns if c in text  # a name, not a prefix of a longer one
+                and re.search(rf"(?<!\w){re.escape(c)}(?!\w|\.\w)", text))
     return want
 
 
