@@ -69,3 +69,31 @@ def test_check_names_the_set_options_of_the_run(tmp_path):
     assert check.exit_code == 0, check.output
     assert (f"expectations of {path} with --set expect.median_steps.max=1000 (recorded in "
             f"{st.Store(results, NAME).manifest_path} by its last run):") in check.output
+
+
+def test_an_analysis_run_records_an_edited_expect_and_description(tmp_path):
+    """The analysis runner records [expect] and the description again through the servo
+    runner's function (`runner._as_written`): its stored table unchanged, run and check agree."""
+    from runner_helpers import ROOT
+
+    shipped = (ROOT / "experiments" / "exercises" / "ex6_pinv_identity.toml").read_text()
+    text = shipped.replace("configurations = 300", "configurations = 5")
+    path = tmp_path / "pinv.toml"
+    path.write_text(text)
+    results = tmp_path / "res"
+    first = _cli("run", path, "--results", results)
+    assert first.exit_code == 0, first.output
+    assert _cli("check", "ex6_pinv_identity", "--results", results).exit_code == 0
+    edited = (text.replace("max.rank_jjt\" = { max = 6,", "max.rank_jjt\" = { max = 5,")
+              .replace('description = """Exercise 6', 'description = """Edited: exercise 6'))
+    assert edited.count("max = 5,") == 1 and edited != text
+    path.write_text(edited)
+    stored = st.Store(results, "ex6_pinv_identity")
+    parts = {p.name: p.stat().st_mtime_ns for p in stored.folder("runs").iterdir()}
+    run = _cli("run", path, "--results", results)
+    assert run.exit_code == 1, run.output
+    check = _cli("check", "ex6_pinv_identity", "--results", results)
+    assert check.exit_code == 1 and "has changed" not in check.output, check.output
+    m = stored.read_manifest()
+    assert m["description"].startswith("Edited: exercise 6") and m["experiment_text"] == edited
+    assert {p.name: p.stat().st_mtime_ns for p in stored.folder("runs").iterdir()} == parts

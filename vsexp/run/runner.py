@@ -742,7 +742,7 @@ def run(exp: Any, results: str | Path = "results", *, chunk_size: int | None = N
             for warning in advise(exp, plan.episodes):
                 say(f"warning: {warning}")
         manifest = plan.manifest or _new_manifest(plan)
-        manifest.update(_as_written(plan))  # an edited [expect], description or [report]
+        manifest.update(_as_written(plan.exp))  # an edited [expect], description or [report]
         say(describe(plan, discarding))
         todo = plan.todo()
         store.tidy(keep=plan.stored)
@@ -952,12 +952,11 @@ def _part_meta(plan: Plan, chunk_id: str) -> dict[str, Any]:
             "engine_version": vsexp.ENGINE_VERSION, "master_seed": plan.exp.seed}
 
 
-def _as_written(plan: Plan) -> dict[str, Any]:
-    """The manifest's record of the experiment as this run reads it: what may change without
-    changing the spec hash ([expect], the description, [report], --set of those) is recorded
-    again by every run, resumed or not, so that `vsexp check` and the page judge by the same
-    [expect] as the last `vsexp run` did."""
-    exp = plan.exp
+def _as_written(exp: Any) -> dict[str, Any]:
+    """The manifest's record of experiment `exp` (a servo experiment or an analysis study) as
+    this run reads it: what may change without changing the spec hash ([expect], the
+    description, [report], --set of those) is recorded again by every run, resumed or not, so
+    that `vsexp check` and the page judge by the same [expect] as the last `vsexp run` did."""
     return {"description": exp.description, "experiment_file": str(exp.path),
             "experiment_text": exp.text, "overrides": list(exp.overrides),
             "resolved": exp.resolved(), "expect": exp.expect.resolved()}
@@ -968,7 +967,7 @@ def _new_manifest(plan: Plan) -> dict[str, Any]:
     return {
         "schema_version": st.SCHEMA_VERSION,
         "name": exp.name,
-        **_as_written(plan),
+        **_as_written(exp),
         "spec_hash": exp.spec_hash,
         "engine_version": vsexp.ENGINE_VERSION,
         "vsexp_version": vsexp.__version__,

@@ -43,17 +43,15 @@ def table_of(study: AnalysisStudy, limit: int | None = None) -> pd.DataFrame:
 def _manifest(study: AnalysisStudy, n: int, limit: int | None, chunk: str,
               seconds: float) -> dict[str, Any]:
     import vsexp
-    from vsexp.run.runner import _git_state, _now, _package_versions
+    from vsexp.run.runner import _as_written, _git_state, _now, _package_versions
     from vsexp.store.store import SCHEMA_VERSION
 
     axes = list(study.analysis.axes_of(study.settings))
     now = _now()
     return {
         "schema_version": SCHEMA_VERSION, "name": study.name, "analysis": study.analysis.name,
-        "description": study.description, "experiment_file": str(study.path),
-        "experiment_text": study.text, "overrides": list(study.overrides),
-        "resolved": study.resolved(), "expect": study.expect.resolved(),
-        "spec_hash": study.spec_hash, "engine_version": vsexp.ENGINE_VERSION,
+        **_as_written(study), "spec_hash": study.spec_hash,
+        "engine_version": vsexp.ENGINE_VERSION,
         "vsexp_version": vsexp.__version__, "master_seed": study.seed, "git": _git_state(),
         "packages": _package_versions(), "python": sys.version.split()[0],
         "host": socket.gethostname(), "started": now, "ended": now, "state": "complete",
@@ -83,7 +81,12 @@ def run(study: AnalysisStudy, results: str | Path, limit: int | None = None,
         if old is not None:
             same = (old.get("spec_hash") == study.spec_hash
                     and old["layout"].get("limit") == limit)
-            if same and old.get("state") == "complete":
+            if same and old.get("state") == "complete":  # an edited [expect] is recorded
+                from vsexp.run.runner import _as_written
+
+                written = _as_written(study)
+                if any(old.get(k) != v for k, v in written.items()):
+                    store.write_manifest({**old, **written})
                 return 0, int(old["episodes"]), time.perf_counter() - t0, store
             if not same:
                 raise VsexpError(f"{store.root}: stored results belong to another version of "
