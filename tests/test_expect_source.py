@@ -1,4 +1,5 @@
-"""`vsexp run` and `vsexp check` judge by one [expect] table, and each says which file it used.
+"""`vsexp run`, `vsexp check` and the page judge by one [expect] table, and each says which file it
+used.
 
 Editing [expect] (or the description, or [report]) changes no stored number, so it reruns
 nothing; before, `run` then judged by the edited file (FAIL, exit 1) while `check` judged by the
@@ -13,6 +14,7 @@ from click.testing import CliRunner
 from runner_helpers import write_sweep
 
 from vsexp.cli import main
+from vsexp.report import page
 from vsexp.store import store as st
 
 NAME = "t_source"
@@ -30,6 +32,10 @@ def test_run_and_check_agree_after_an_expect_edit_and_name_the_file(tmp_path):
     first = _cli("run", path, "--results", results, "--quiet", "--workers", "1")
     assert first.exit_code == 0, first.output
     assert f"expectations of {path}:" in first.output
+    html = page.build(results, results / "figures")  # the page names the same source
+    assert (f"Expectations of <code>{path}</code>, as its last run recorded them in <code>"
+            f"{st.Store(results, NAME).manifest_path}</code>.") in html
+    assert "has changed since" not in html
 
     # edited: a bound the stored runs miss, a new description, a [report] table
     path.write_text(text.replace('description = "runner test sweep"',
@@ -37,6 +43,8 @@ def test_run_and_check_agree_after_an_expect_edit_and_name_the_file(tmp_path):
                     + '\n[expect]\nmedian_steps = { max = 1 }\n\n[report]\nauto = true\n')
     stale = _cli("check", NAME, "--results", results)
     manifest = st.Store(results, NAME).manifest_path
+    note = f"The file has changed since: <code>vsexp run {path}</code> records its [expect]"
+    assert note in page.build(results, results / "figures")
     assert f"note: {path} has changed since the last run of {NAME}" in stale.output
     assert stale.exit_code == 0 and "ok    median_steps" in stale.output  # the recorded table
     assert (f"expectations of {path} (recorded in {manifest} by its last run):"
@@ -46,6 +54,7 @@ def test_run_and_check_agree_after_an_expect_edit_and_name_the_file(tmp_path):
     assert "nothing to do" in run.output and run.exit_code == 1, run.output
     check = _cli("check", NAME, "--results", results)
     assert check.exit_code == 1 and "has changed" not in check.output, check.output
+    assert "has changed since" not in page.build(results, results / "figures")
 
     def verdicts(out: str) -> list[str]:
         return [x for x in out.splitlines() if x.startswith(("ok  ", "FAIL"))]
@@ -64,6 +73,8 @@ def test_check_names_the_set_options_of_the_run(tmp_path):
     run = _cli("run", path, "--results", results, "--quiet", "--set",
                "expect.median_steps.max=1000")
     assert run.exit_code == 0, run.output
+    assert (f"Expectations of <code>{path} with --set expect.median_steps.max=1000</code>"
+            in page.build(results, results / "figures"))
     os.remove(path)  # gone: the recorded table is all there is
     check = _cli("check", NAME, "--results", results)
     assert check.exit_code == 0, check.output

@@ -310,8 +310,10 @@ def run(experiment: Path, workers: int | None, executor: str, scheduler: str | N
                    f"{len(res.failed)} chunks failed, {res.seconds:.1f} s -> {res.store.root}")
         for cid, msg in res.failed:
             click.echo(f"  chunk {cid}: {msg}")
+        from vsexp.config.expect import expect_source
+
         met = not len(exp.expect) or _expectations(exp.expect, res.store.read_runs(),
-                                                   _source(str(exp.path), exp.overrides))
+                                                   expect_source(str(exp.path), exp.overrides))
     except KeyboardInterrupt:
         click.echo("interrupted: what finished is stored; run again to resume", err=True)
         sys.exit(130)
@@ -570,24 +572,6 @@ def show(name: str, results: Path, by: tuple[str, ...]) -> None:
     click.echo(_printable(table_text(summary_columns(runs, cols)), lines=True))
 
 
-def _source(file: str | None, overrides: Any) -> str:
-    """Where an [expect] table was read: the file, and any --set of the run."""
-    sets = " ".join(f"--set {x}" for x in overrides or ())
-    return f"{file}" + (f" with {sets}" if sets else "")
-
-
-def _edited_since(m: dict[str, Any]) -> str | None:
-    """The experiment file the manifest names, if it now differs from the text its last run
-    recorded (an [expect] edited since: `vsexp run` records it, computing nothing again)."""
-    file = m.get("experiment_file")
-    try:
-        edited = file is not None and Path(file).read_text(encoding="utf-8") != \
-            m.get("experiment_text")
-    except (OSError, UnicodeError):  # moved or gone: the recorded table is all there is
-        return None
-    return file if edited else None
-
-
 @main.command(epilog="""\b
 Example:
   vsexp check smoke_ibvs_nominal      exit 1 if an expectation fails
@@ -599,13 +583,13 @@ def check(name: str, results: Path) -> None:
     its manifest records, as the last `vsexp run` of it read it (from its file and --set), the
     one source `run`, `check` and the page judge by. A file edited since is named (`vsexp run`
     records its [expect] without computing anything again)."""
-    from vsexp.config.expect import from_resolved
+    from vsexp.config.expect import edited_since, expect_source, from_resolved
     from vsexp.store.store import Store
 
     m = _manifest(name, results)
     manifest_path = Store(results, name).manifest_path
     expect = from_resolved(m.get("expect"), str(manifest_path))
-    edited = _edited_since(m)
+    edited = edited_since(m)
     if edited:
         click.echo(_printable(f"note: {edited} has changed since the last run of {name}; this "
                               f"checks the [expect] that run recorded: `vsexp run {edited}` "
@@ -619,7 +603,7 @@ def check(name: str, results: Path) -> None:
     if m["state"] != "complete":
         click.echo(f"note: {name} is {_state(name, m, results)}; checking the {len(runs)} "
                    "episodes stored")
-    source = f"{_source(m.get('experiment_file'), m.get('overrides'))} (recorded in " \
+    source = f"{expect_source(m.get('experiment_file'), m.get('overrides'))} (recorded in " \
         f"{manifest_path} by its last run)"
     if not _expectations(expect, runs, source):
         sys.exit(1)

@@ -962,3 +962,23 @@ def answers(outcomes: Sequence[Outcome]) -> list[Answer]:
         text = _finish(first.claim, f"{_what(first, False)} {parts} ({expected}) — {verdict}.")
         out.append(Answer(text, tuple(_sentence(g) for g in run), tuple(flat)))
     return out
+
+
+def expect_source(file: str | None, overrides: Any) -> str:
+    """Where an [expect] table was read: the file, and any --set of the run."""
+    sets = " ".join(f"--set {x}" for x in overrides or ())
+    return f"{file}" + (f" with {sets}" if sets else "")
+
+
+def edited_since(manifest: Mapping[str, Any]) -> str | None:
+    """The experiment file a manifest names, if it now differs from the text its last run
+    recorded (an [expect] edited since: `vsexp run` records it, computing nothing again)."""
+    from pathlib import Path
+
+    file = manifest.get("experiment_file")
+    try:
+        edited = file is not None and Path(file).read_text(encoding="utf-8") != \
+            manifest.get("experiment_text")
+    except (OSError, UnicodeError):  # moved or gone: the recorded table is all there is
+        return None
+    return file if edited else None

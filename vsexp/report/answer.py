@@ -116,9 +116,24 @@ class Checked:
     total: int
 
 
-def expectations(manifest: dict, runs: pd.DataFrame) -> Checked:
+def source_html(manifest: dict, recorded: str) -> str:
+    """The line under a section's verdict header: which file (and --set) its [expect] came
+    from, as `vsexp check` names it, recorded in the manifest at `recorded` by the last run;
+    and a note when that file has changed since (`expect.edited_since`)."""
+    source = ex.expect_source(manifest.get("experiment_file"), manifest.get("overrides"))
+    line = (f"Expectations of <code>{html.escape(source)}</code>, as its last run recorded "
+            f"them in <code>{html.escape(recorded)}</code>.")
+    edited = ex.edited_since(manifest)
+    if edited:
+        line += (f" The file has changed since: <code>vsexp run {html.escape(edited)}</code> "
+                 "records its [expect] (computing nothing again).")
+    return f'<p class="note">{line}</p>'
+
+
+def expectations(manifest: dict, runs: pd.DataFrame, recorded: str = "manifest.json") -> Checked:
     """The answer (summarised sentences, image notes, full lists folded) and the verdict of
-    every expectation, re-checked on the stored runs."""
+    every expectation, re-checked on the stored runs, under the line naming where the
+    [expect] came from (`source_html`; `recorded`: the manifest's path)."""
     try:
         expect = stored_expect(manifest)
         if expect is None:
@@ -148,7 +163,8 @@ def expectations(manifest: dict, runs: pd.DataFrame) -> Checked:
              else "Expectations")
     checks = "".join(f"<li>{_mark(o.ok)} — <code>{html.escape(_line(o))}</code></li>"
                      for o in outcomes)
-    return Checked(f'<h3>{title}</h3>{tally}<ul class="answer">{"".join(points)}</ul>'
+    return Checked(f'<h3>{title}</h3>{source_html(manifest, recorded)}{tally}'
+                   f'<ul class="answer">{"".join(points)}</ul>'
                    f"<details><summary>Each expectation as checked ({len(outcomes)})</summary>"
                    f"<ul>{checks}</ul></details>", held, len(outcomes))
 

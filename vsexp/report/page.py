@@ -240,7 +240,7 @@ def _experiment_html(results: Path, figures: Path, fmt: str, name: str, manifest
     except VsexpError as e:
         out.append(f'<p class="fail">Could not read its results: {html.escape(str(e))}</p>')
         return "\n".join(out), 0, 1
-    checked = expectations(manifest, runs)
+    checked = expectations(manifest, runs, str(store.Store(results, name).manifest_path))
     if manifest.get("state") != "complete":
         out.append(f'<p class="missing">Its results are incomplete (state '
                    f"{html.escape(str(manifest.get('state')))}): what follows is over the "
