@@ -9,7 +9,7 @@ complete, and says which command to run when it is not. It never simulates.
 from __future__ import annotations
 
 import re
-from collections.abc import Collection, Iterable
+from collections.abc import Collection, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -263,19 +263,23 @@ def pose_parts(values: pd.Series) -> np.ndarray:
     return out
 
 
-def arrow_parts(column: Any) -> np.ndarray:
-    """`pose_parts` of a pose text column read as Arrow (a chunked array), in its own row order:
-    its texts made Python strings a batch at a time and dropped, so the parts of 10^7 random
-    poses cost their (n, 6) floats, not 10^7 strings as well."""
-    out = np.full((len(column), 6), np.nan)
+def arrow_parts(chunks: Iterable[Any], n: int, parts: Sequence[str]) -> dict[str, np.ndarray]:
+    """The parts `parts` (of `POSE_PARTS`) of `n` pose texts read as Arrow arrays `chunks`
+    (in their row order), as `pose_parts` decomposes them, each an (n,) float array: the texts
+    made Python strings a batch at a time and dropped, so the parts of 10^7 random poses cost
+    their floats, not 10^7 strings as well."""
+    from vsexp.config.plotspec import POSE_PARTS
+
+    out = {p: np.full(n, np.nan) for p in parts}
     at = 0
-    for chunk in column.chunks:
+    for chunk in chunks:
         for start in range(0, len(chunk), _POSE_BATCH):
             cells = chunk.slice(start, _POSE_BATCH).to_pylist()
             rows = [i for i, c in enumerate(cells) if c is not None]
             if rows:
-                out[at + np.asarray(rows)] = pose_parts(pd.Series([cells[i] for i in rows],
-                                                              dtype=object))
+                got = pose_parts(pd.Series([cells[i] for i in rows], dtype=object))
+                for p in parts:
+                    out[p][at + np.asarray(rows)] = got[:, POSE_PARTS.index(p)]
             at += len(cells)
     return out
 
@@ -335,22 +339,22 @@ def lean_runs(st: Any, manifest: dict, columns: Collection[str]) -> pd.DataFrame
     as `needed` gives them), as `Store.load_runs`; a pose part of a pose not read itself
     from its texts, read and decomposed in batches (`arrow_parts`)."""
     from vsexp.config.plotspec import POSE_PARTS, pose_keys
+
     stored = st.run_columns(manifest)
     read = [c for c in stored if c in columns]
-    parts_only = [k for k in pose_keys() if k in stored and k not in columns
-                  and any(f"{k}.{p}" in columns and f"{k}.{p}" not in stored
-                          for p in POSE_PARTS)]
-    cols = st.read_runs(manifest, [*read, *parts_only])
-    parts = {}
-    for key in parts_only:
-        column, order = cols.pop_arrow(key)
-        got = arrow_parts(column)
-        parts[key] = got if order is None else got[order]
+    parts_only = {k: [p for p in POSE_PARTS if f"{k}.{p}" in columns and f"{k}.{p}" not in stored]
+                  for k in pose_keys() if k in stored and k not in columns}
+    cols = st.read_runs(manifest, read)
+    order, n = cols.order, len(cols)
     runs = cols.to_pandas(consume=True)
-    for key, got in parts.items():
-        for j, p in enumerate(POSE_PARTS):
-            if f"{key}.{p}" not in runs.columns:
-                runs[f"{key}.{p}"] = got[:, j]
+    for key, parts in parts_only.items():
+        if not parts:
+            continue
+        got = arrow_parts(st.column_chunks(manifest, key), n, parts)  # a part at a time
+        for p in parts:
+            x = got.pop(p)
+            runs[f"{key}.{p}"] = x if order is None else x[order]
+            del x
     runs.attrs["unread"] = [c for c in stored if c not in runs.columns]
     return runs
 

@@ -132,6 +132,11 @@ class Columns:
         return [] if self._table is None else list(self._table.column_names)
 
     @property
+    def order(self) -> np.ndarray | None:
+        """The stored rows' indices in table order (None: stored in order)."""
+        return self._order
+
+    @property
     def empty(self) -> bool:
         return len(self) == 0
 
@@ -153,14 +158,6 @@ class Columns:
             x.flags.writeable = False
             self._cache[name] = x
         return self._cache[name]
-
-    def pop_arrow(self, name: str) -> tuple[pa.ChunkedArray, np.ndarray | None]:
-        """Column `name` as stored (Arrow, in the table's own row order) and `order`, taken
-        out of these columns: for a caller that converts it its own way, a batch at a time."""
-        column = self._table.column(name)
-        self._table = self._table.drop_columns([name])
-        self._cache.pop(name, None)
-        return column, self._order
 
     def to_pandas(self, consume: bool = False) -> pd.DataFrame:
         """The same table as a pandas DataFrame (Arrow's own conversion), rows in `order`.

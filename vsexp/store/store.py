@@ -32,7 +32,7 @@ import socket
 import stat
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -599,6 +599,18 @@ class Store:
         order = np.argsort(index, kind="stable")
         in_order = bool(np.all(order == np.arange(len(order))))
         return PartColumns(read, unified.names, int(sum(rows)), None if in_order else order)
+
+    def column_chunks(self, manifest: dict[str, Any], name: str) -> Iterator[pa.Array]:
+        """Runs column `name` in the parts' row order (`read_runs` before its `order`), read
+        a part at a time and not kept: an older part without it gives nulls."""
+        import pyarrow as pa
+
+        for f in self.parts("runs", manifest):
+            table = _read_part(f, [name])
+            if table.num_columns:
+                yield from table.column(0).chunks
+            else:
+                yield pa.nulls(pq_rows(f), pa.string())
 
     def load_runs(self, manifest: dict[str, Any] | None = None,
                   columns: Sequence[str] | None = None) -> pd.DataFrame:
