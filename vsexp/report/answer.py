@@ -39,12 +39,17 @@ def _share(k: int, n: int) -> str:
 
 
 def _rows(expect: Any, outcomes: tuple[ex.Outcome, ...], runs: pd.DataFrame) -> pd.DataFrame:
-    """The stored rows the outcomes' expectations were checked over (their `where`)."""
+    """The stored rows the outcomes' expectations were checked over (their `where`), with the
+    columns the image notes read (`NOTE_COLUMNS`, those stored): not a copy of every column."""
     specs = (*expect.checks, *expect.compares)
     keep = np.zeros(len(runs), dtype=bool)
     for i in dict.fromkeys(o.expectation for o in outcomes):
         keep |= ex.where_mask(specs[i].where, runs)
-    return runs[keep]
+    return runs.loc[keep, [c for c in NOTE_COLUMNS if c in runs.columns]]
+
+
+NOTE_COLUMNS = ("first_left_image", "retreat", "controller.fov")
+"""The runs columns an answer's image notes read."""
 
 
 def _fov(manifest: dict, rows: pd.DataFrame) -> set[str]:
@@ -57,9 +62,10 @@ def _fov(manifest: dict, rows: pd.DataFrame) -> set[str]:
 def strict_outcomes(expect: Any, runs: pd.DataFrame) -> list[ex.Outcome]:
     """Every expectation re-checked with a converged episode in which a point left the image
     (`first_left_image` >= 0) counted as ending left_image instead."""
-    strict = runs.copy()
-    out = (strict["status"] == "converged") & (np.asarray(strict["first_left_image"]) >= 0)
-    strict.loc[out, "status"] = "left_image"
+    status = runs["status"].to_numpy()
+    out = (status == "converged") & (np.asarray(runs["first_left_image"]) >= 0)
+    strict = runs.copy(deep=False)  # the runs shared, a new status column (not every column)
+    strict["status"] = np.where(out, "left_image", status).astype(object)
     try:
         return ex.check(expect, strict)
     except (VsexpError, KeyError, TypeError, ValueError):
