@@ -39,12 +39,17 @@ def _share(k: int, n: int) -> str:
 
 
 def _rows(expect: Any, outcomes: tuple[ex.Outcome, ...], runs: pd.DataFrame) -> pd.DataFrame:
-    """The stored rows the outcomes' expectations were checked over (their `where`)."""
+    """The stored rows the outcomes' expectations were checked over (their `where`), with the
+    columns the image notes read (`NOTE_COLUMNS`, those stored): not a copy of every column."""
     specs = (*expect.checks, *expect.compares)
     keep = np.zeros(len(runs), dtype=bool)
     for i in dict.fromkeys(o.expectation for o in outcomes):
         keep |= ex.where_mask(specs[i].where, runs)
-    return runs[keep]
+    return runs.loc[keep, [c for c in NOTE_COLUMNS if c in runs.columns]]
+
+
+NOTE_COLUMNS = ("first_left_image", "retreat", "controller.fov")
+"""The runs columns an answer's image notes read."""
 
 
 def _fov(manifest: dict, rows: pd.DataFrame) -> set[str]:
@@ -57,9 +62,10 @@ def _fov(manifest: dict, rows: pd.DataFrame) -> set[str]:
 def strict_outcomes(expect: Any, runs: pd.DataFrame) -> list[ex.Outcome]:
     """Every expectation re-checked with a converged episode in which a point left the image
     (`first_left_image` >= 0) counted as ending left_image instead."""
-    strict = runs.copy()
-    out = (strict["status"] == "converged") & (np.asarray(strict["first_left_image"]) >= 0)
-    strict.loc[out, "status"] = "left_image"
+    status = runs["status"].to_numpy()
+    out = (status == "converged") & (np.asarray(runs["first_left_image"]) >= 0)
+    strict = runs.copy(deep=False)  # the runs shared, a new status column (not every column)
+    strict["status"] = np.where(out, "left_image", status).astype(object)
     try:
         return ex.check(expect, strict)
     except (VsexpError, KeyError, TypeError, ValueError):
@@ -116,9 +122,24 @@ class Checked:
     total: int
 
 
-def expectations(manifest: dict, runs: pd.DataFrame) -> Checked:
+def source_html(manifest: dict, recorded: str) -> str:
+    """The line under a section's verdict header: which file (and --set) its [expect] came
+    from, as `vsexp check` names it, recorded in the manifest at `recorded` by the last run;
+    and a note when that file has changed since (`expect.edited_since`)."""
+    source = ex.expect_source(manifest.get("experiment_file"), manifest.get("overrides"))
+    line = (f"Expectations of <code>{html.escape(source)}</code>, as its last run recorded "
+            f"them in <code>{html.escape(recorded)}</code>.")
+    edited = ex.edited_since(manifest)
+    if edited:
+        line += (f" The file has changed since: <code>vsexp run {html.escape(edited)}</code> "
+                 "records its [expect] (computing nothing again).")
+    return f'<p class="note">{line}</p>'
+
+
+def expectations(manifest: dict, runs: pd.DataFrame, recorded: str = "manifest.json") -> Checked:
     """The answer (summarised sentences, image notes, full lists folded) and the verdict of
-    every expectation, re-checked on the stored runs."""
+    every expectation, re-checked on the stored runs, under the line naming where the
+    [expect] came from (`source_html`; `recorded`: the manifest's path)."""
     try:
         expect = stored_expect(manifest)
         if expect is None:
@@ -148,7 +169,8 @@ def expectations(manifest: dict, runs: pd.DataFrame) -> Checked:
              else "Expectations")
     checks = "".join(f"<li>{_mark(o.ok)} — <code>{html.escape(_line(o))}</code></li>"
                      for o in outcomes)
-    return Checked(f'<h3>{title}</h3>{tally}<ul class="answer">{"".join(points)}</ul>'
+    return Checked(f'<h3>{title}</h3>{source_html(manifest, recorded)}{tally}'
+                   f'<ul class="answer">{"".join(points)}</ul>'
                    f"<details><summary>Each expectation as checked ({len(outcomes)})</summary>"
                    f"<ul>{checks}</ul></details>", held, len(outcomes))
 

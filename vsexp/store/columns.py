@@ -132,6 +132,11 @@ class Columns:
         return [] if self._table is None else list(self._table.column_names)
 
     @property
+    def order(self) -> np.ndarray | None:
+        """The stored rows' indices in table order (None: stored in order)."""
+        return self._order
+
+    @property
     def empty(self) -> bool:
         return len(self) == 0
 
