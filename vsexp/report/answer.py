@@ -38,14 +38,54 @@ def _share(k: int, n: int) -> str:
     return f"{k:,} ({text}%)"
 
 
-def _rows(expect: Any, outcomes: tuple[ex.Outcome, ...], runs: pd.DataFrame) -> pd.DataFrame:
+class Cells:
+    """A runs frame's columns as numpy arrays, each converted once and shared by every
+    re-check of a section (`ex.check` reads `columns`, `len` and `cells[name]`). A text column
+    stored as Arrow strings is converted as `vsexp check` reads it (`columns.to_numpy`): equal
+    cells share one string, so 10^7 statuses are 10^7 pointers, not 10^7 new strings.
+    `replaced`: columns given instead of the frame's (the strict re-check's status)."""
+
+    def __init__(self, runs: pd.DataFrame, replaced: dict[str, np.ndarray] | None = None,
+                 cache: dict[str, np.ndarray] | None = None) -> None:
+        self.runs, self.columns = runs, runs.columns
+        self._replaced = replaced or {}
+        self._cache = {} if cache is None else cache
+
+    def __len__(self) -> int:
+        return len(self.runs)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        if name in self._replaced:
+            return self._replaced[name]
+        if name not in self._cache:
+            column = self.runs[name]
+            if isinstance(column.dtype, pd.StringDtype) and column.dtype.storage == "pyarrow":
+                import pyarrow as pa
+
+                from vsexp.store.columns import to_numpy
+
+                self._cache[name] = to_numpy([pa.array(column.array)])
+            else:
+                self._cache[name] = np.asarray(column)
+        return self._cache[name]
+
+    def replacing(self, name: str, x: np.ndarray) -> Cells:
+        """The same columns with `name` replaced by `x` (the cache shared)."""
+        return Cells(self.runs, {**self._replaced, name: x}, self._cache)
+
+
+def _cells(runs: pd.DataFrame | Cells) -> Cells:
+    return runs if isinstance(runs, Cells) else Cells(runs)
+
+
+def _rows(expect: Any, outcomes: tuple[ex.Outcome, ...], cells: Cells) -> pd.DataFrame:
     """The stored rows the outcomes' expectations were checked over (their `where`), with the
     columns the image notes read (`NOTE_COLUMNS`, those stored): not a copy of every column."""
     specs = (*expect.checks, *expect.compares)
-    keep = np.zeros(len(runs), dtype=bool)
+    keep = np.zeros(len(cells), dtype=bool)
     for i in dict.fromkeys(o.expectation for o in outcomes):
-        keep |= ex.where_mask(specs[i].where, runs)
-    return runs.loc[keep, [c for c in NOTE_COLUMNS if c in runs.columns]]
+        keep |= ex.where_mask(specs[i].where, cells)
+    return cells.runs.loc[keep, [c for c in NOTE_COLUMNS if c in cells.columns]]
 
 
 NOTE_COLUMNS = ("first_left_image", "retreat", "controller.fov")
@@ -59,20 +99,20 @@ def _fov(manifest: dict, rows: pd.DataFrame) -> set[str]:
     return {str(base.get("controller.fov", "ignore"))}
 
 
-def strict_outcomes(expect: Any, runs: pd.DataFrame) -> list[ex.Outcome]:
+def strict_outcomes(expect: Any, runs: pd.DataFrame | Cells) -> list[ex.Outcome]:
     """Every expectation re-checked with a converged episode in which a point left the image
     (`first_left_image` >= 0) counted as ending left_image instead."""
-    status = runs["status"].to_numpy()
-    out = (status == "converged") & (np.asarray(runs["first_left_image"]) >= 0)
-    strict = runs.copy(deep=False)  # the runs shared, a new status column (not every column)
-    strict["status"] = np.where(out, "left_image", status).astype(object)
+    cells = _cells(runs)
+    status = cells["status"]
+    out = (status == "converged") & (np.asarray(cells["first_left_image"]) >= 0)
+    strict = cells.replacing("status", np.where(out, "left_image", status).astype(object))
     try:
         return ex.check(expect, strict)
     except (VsexpError, KeyError, TypeError, ValueError):
         return []
 
 
-def image_notes(manifest: dict, expect: Any, answer: ex.Answer, runs: pd.DataFrame,
+def image_notes(manifest: dict, expect: Any, answer: ex.Answer, runs: pd.DataFrame | Cells,
                 strict: Callable[[], list[ex.Outcome]] | None = None) -> list[str]:
     """What a convergence answer's starts did with the image and the camera's depth, in
     sentences from the stored columns; [] for another answer or where the columns are absent.
@@ -81,7 +121,7 @@ def image_notes(manifest: dict, expect: Any, answer: ex.Answer, runs: pd.DataFra
     metric = ex.SHORTCUTS.get(first.metric, first.metric)
     if not metric.startswith("fraction_status.") or "first_left_image" not in runs.columns:
         return []
-    rows = _rows(expect, answer.outcomes, runs)
+    rows = _rows(expect, answer.outcomes, _cells(runs))
     n = len(rows)
     if not n:
         return []
@@ -145,7 +185,8 @@ def expectations(manifest: dict, runs: pd.DataFrame, recorded: str = "manifest.j
         if expect is None:
             return Checked("<h3>Expectations</h3><p>No expectations (its file has no [expect] "
                            "table).</p>", 0, 0)
-        outcomes = ex.check(expect, runs)
+        cells = Cells(runs)  # each column converted once for every re-check below
+        outcomes = ex.check(expect, cells)
     except (VsexpError, KeyError, TypeError, ValueError) as e:
         return Checked(f'<h3>Expectations</h3><p class="fail">Could not check expectations: '
                        f"{html.escape(str(e))}</p>", 0, 1)
@@ -153,11 +194,11 @@ def expectations(manifest: dict, runs: pd.DataFrame, recorded: str = "manifest.j
     cls = "pass" if held == len(outcomes) else "fail"
     tally = f'<p class="{cls}">{held} of {len(outcomes)} expectations hold.</p>'
     points, said = [], set()
-    strict = functools.cache(lambda: strict_outcomes(expect, runs))
+    strict = functools.cache(lambda: strict_outcomes(expect, cells))
     for a in ex.answers(outcomes):
         good = all(o.ok for o in a.outcomes)
         body = ("" if good else _mark(False) + " ") + html.escape(a.sentence)
-        notes = image_notes(manifest, expect, a, runs, strict)
+        notes = image_notes(manifest, expect, a, cells, strict)
         body += "".join(f'<p class="note">{html.escape(t)}</p>' for t in notes if t not in said)
         said.update(notes)  # the same starts' numbers are stated once per section
         if a.details:

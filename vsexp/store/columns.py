@@ -264,9 +264,11 @@ def group_rows(columns: list[np.ndarray], sort: bool = False) -> tuple[np.ndarra
     n = len(columns[0]) if columns else 0
     combined = np.zeros(n, dtype=np.int64)
     per_column = []
-    for x in columns:
+    for j, x in enumerate(columns):
         codes, values = factorize(x, sort)
-        combined = factorize(combined * max(len(values), 1) + codes, sort)[0]
+        # the first column's codes are already its groups (dense, in factorize's order)
+        combined = codes if j == 0 else factorize(combined * max(len(values), 1) + codes,
+                                                  sort)[0]
         per_column.append((codes, values))
     first = np.full(int(combined.max()) + 1 if n else 0, n, dtype=np.int64)
     np.minimum.at(first, combined, np.arange(n))
