@@ -126,6 +126,22 @@ def _manifest(results: Path, name: str) -> dict:
         return {"chunks": {}}
 
 
+def _wait_for_w0(proc, cluster, names: dict, results: Path, name: str, stored: int
+                 ) -> tuple[list[str], list[str]]:
+    """Poll a running `vsexp run` on `cluster` until at least `stored` chunks of experiment
+    `name` are stored and worker w0 holds one: (the stored chunks, the chunks w0 holds)."""
+    deadline = time.monotonic() + RUN_TIMEOUT
+    while True:
+        assert proc.poll() is None, proc.communicate()[0]
+        assert time.monotonic() < deadline, "the run did not get going"
+        done = [c for c, e in _manifest(results, name)["chunks"].items() if e["state"] == "done"]
+        on_w0 = [_chunk_of(k) for a, keys in cluster.client.processing().items()
+                 for k in keys if names.get(a) == "w0" and _chunk_of(k)]
+        if len(done) >= stored and on_w0:
+            return done, on_w0
+        time.sleep(0.02)
+
+
 def _tree(folder: Path) -> dict[str, bytes]:
     return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*"))
             if p.is_file()}
@@ -192,17 +208,8 @@ def test_worker_sigkilled_mid_chunk_then_resume_gives_the_uninterrupted_rows(
         proc = cli_process([*args, "--scheduler", cluster.address])
         try:
             with distributed.get_task_stream(client=cluster.client) as stream:
-                deadline = time.monotonic() + RUN_TIMEOUT
-                while True:  # until 2 chunks are stored and w0 is in the middle of one
-                    assert proc.poll() is None, proc.communicate()[0]
-                    assert time.monotonic() < deadline, "the run did not get going"
-                    done = [c for c, e in _manifest(results, "t_kill")["chunks"].items()
-                            if e["state"] == "done"]
-                    on_w0 = [_chunk_of(k) for a, keys in cluster.client.processing().items()
-                             for k in keys if names.get(a) == "w0" and _chunk_of(k)]
-                    if len(done) >= 2 and on_w0:
-                        break
-                    time.sleep(0.02)
+                # until 2 chunks are stored and w0 is in the middle of one
+                done, on_w0 = _wait_for_w0(proc, cluster, names, results, "t_kill", 2)
                 _kill(cluster.workers["w0"])
                 out = proc.communicate(timeout=RUN_TIMEOUT)[0]
         finally:

@@ -10,7 +10,7 @@ import signal
 import time
 
 from runner_helpers import assert_same_results, cli_process, frames, write_sweep
-from test_dask_scheduler import RUN_TIMEOUT, _chunk_of, _manifest, _run, dask_cluster
+from test_dask_scheduler import RUN_TIMEOUT, _manifest, _run, _wait_for_w0, dask_cluster
 
 from vsexp.config.spec import load_experiment
 from vsexp.run import runner
@@ -30,17 +30,7 @@ def test_a_sigstopped_dask_worker_times_its_chunks_out_and_the_run_ends(tmp_path
                             cluster.address])
         stopped = False
         try:
-            deadline = time.monotonic() + RUN_TIMEOUT
-            while True:  # until a chunk is stored and w0 holds one
-                assert proc.poll() is None, proc.communicate()[0]
-                assert time.monotonic() < deadline, "the run did not get going"
-                done = [c for c, e in _manifest(results, "t_stop")["chunks"].items()
-                        if e["state"] == "done"]
-                on_w0 = [_chunk_of(k) for a, keys in cluster.client.processing().items()
-                         for k in keys if names.get(a) == "w0" and _chunk_of(k)]
-                if done and on_w0:
-                    break
-                time.sleep(0.02)
+            _wait_for_w0(proc, cluster, names, results, "t_stop", 1)  # a chunk stored, w0 busy
             os.killpg(cluster.workers["w0"].pid, signal.SIGSTOP)
             stopped = True
             t0 = time.monotonic()

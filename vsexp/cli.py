@@ -616,9 +616,9 @@ def _pose_parts(texts: list[Any]) -> Any:
     """(n, 6) parts of stored pose texts, decomposed as plots decompose them."""
     import pandas as pd
 
-    from vsexp.report.frame import decompose_poses
+    from vsexp.report.data import pose_parts
 
-    return decompose_poses(pd.Series(texts, dtype=object))
+    return pose_parts(pd.Series(texts, dtype=object))
 
 
 @main.command(epilog="""\b

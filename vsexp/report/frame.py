@@ -51,8 +51,6 @@ def label(column: str) -> str:
     return column
 
 
-decompose_poses = pose_parts  # `vsexp query` shows the pose parts as columns, as plots do
-
 
 def plot_frame(runs: pd.DataFrame, manifest: dict,
                wanted: Collection[str] | None = None) -> pd.DataFrame:
