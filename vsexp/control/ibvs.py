@@ -80,15 +80,15 @@ JACOBIANS = {p.name: p for p in (Current, Desired, Mean, SecondOrder)}
 class IBVSState(Batch):
     """Per episode: the desired interaction matrix (B, m, 6) and, for second order, its
     pseudo-inverse (B, 6, m) (None where the policy needs neither); the depth source's state;
-    this step's features s and error e (B, m), set by `error`, and the matrix J (B, m, 6) its
-    command inverted (for `condition`)."""
+    this step's features s and error e (B, m), set by `error`, and interaction matrix L
+    (B, m, 6; None where the policy needs none), set by `command` (for `condition`)."""
 
     L_star: Array | None = None
     pinv_star: Array | None = None
     depth: Batch | None = None
     s: Array | None = None
     e: Array | None = None
-    J: Array | None = None
+    L: Array | None = None
 
 
 class IBVSLaw:
@@ -123,15 +123,16 @@ class IBVSLaw:
         v, ratio = self.policy.velocity(L, state.L_star, state.pinv_star, state.e)
         v *= ep.gain
         singular = ~(ratio > ep.cond_limit ** -2)
-        state.J = self.policy.used(L, state.L_star)
+        state.L = L
         jcond = np.full(len(v), np.nan)
         if exact:
-            jcond = condition_number(state.J)
+            jcond = condition_number(self.policy.used(L, state.L_star))
             singular |= jcond > ep.cond_limit
         return v, singular, jcond
 
     def condition(self, state: IBVSState, rows: NDArray) -> Array:
-        return condition_number(state.J[rows])
+        L, L_star = (None if M is None else M[rows] for M in (state.L, state.L_star))
+        return condition_number(self.policy.used(L, L_star))
 
     def fused(self, ep, options):
         """The compiled steps its features offer for its policy and depth source
