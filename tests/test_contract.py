@@ -62,8 +62,8 @@ def _concat(results) -> SimpleNamespace:
 
 
 def _measure(servo, T):
-    """What the features of `servo` measure from camera poses T (B, 4, 4), and the
-    observation."""
+    """What the features of `servo` measure from camera poses T (B, 4, 4) (their
+    `Measurement`), and the observation."""
     ep, features = servo.episodes, servo.law.features
     obs = observe(ep, T, 0, False)[0]
     return features.measure(obs, ep.cam_model), obs
@@ -109,8 +109,9 @@ from wide starts too)."""
 def test_interaction_matrix_is_the_central_difference_of_its_own_measure(name, starts):
     servo = _servo(name, STARTS if starts == "near" else WIDE)
     ep, features = servo.episodes, servo.law.features
-    s, obs = _measure(servo, ep.T0)
-    L = features.interaction(s, features.depth_true(obs), ep.cam_model)
+    meas, obs = _measure(servo, ep.T0)
+    s = meas.s
+    L = features.interaction(meas, features.depth_true(obs), ep.cam_model)
     assert s.shape == (len(ep.T0), features.size) and L.shape == (len(ep.T0), features.size, 6)
     assert np.all(np.isfinite(s)) and np.all(np.isfinite(L))
     h = 1e-6
@@ -118,8 +119,8 @@ def test_interaction_matrix_is_the_central_difference_of_its_own_measure(name, s
     for j in range(6):
         d = np.zeros(6)
         d[j] = h
-        plus = _measure(servo, ep.T0 @ se3.exp(d))[0]
-        minus = _measure(servo, ep.T0 @ se3.exp(-d))[0]
+        plus = _measure(servo, ep.T0 @ se3.exp(d))[0].s
+        minus = _measure(servo, ep.T0 @ se3.exp(-d))[0].s
         fd[..., j] = features.error(plus, minus) / (2 * h)  # error: angles wrap
     scale = np.linalg.norm(fd, axis=1) if FEATURES[name].fd_tolerance > 1e-3 else \
         np.abs(fd).max(axis=(1, 2))[:, None]
@@ -130,15 +131,16 @@ def test_interaction_matrix_is_the_central_difference_of_its_own_measure(name, s
 def test_zero_error_at_itself_and_a_batch_measures_as_its_episodes(name):
     servo = _servo(name, WIDE)
     features, cam_model = servo.law.features, servo.episodes.cam_model
-    s, obs = _measure(servo, WIDE)
+    meas, obs = _measure(servo, WIDE)
+    s = meas.s
     np.testing.assert_array_equal(features.error(s, s), 0)
-    L = features.interaction(s, features.depth_true(obs), cam_model)
+    L = features.interaction(meas, features.depth_true(obs), cam_model)
     for i in range(len(WIDE)):
         one = _servo(name, WIDE[i:i + 1])
-        s1, o1 = _measure(one, WIDE[i:i + 1])
-        np.testing.assert_allclose(s1, s[i:i + 1], rtol=1e-12, atol=1e-14)
+        m1, o1 = _measure(one, WIDE[i:i + 1])
+        np.testing.assert_allclose(m1.s, s[i:i + 1], rtol=1e-12, atol=1e-14)
         np.testing.assert_allclose(
-            one.law.features.interaction(s1, one.law.features.depth_true(o1),
+            one.law.features.interaction(m1, one.law.features.depth_true(o1),
                                          one.episodes.cam_model),
             L[i:i + 1], rtol=1e-9, atol=1e-12)
 

@@ -15,6 +15,7 @@ import pytest
 
 from vsexp.control import engine, fused, ibvs
 from vsexp.control.engine import simulate
+from vsexp.control.law import compiled_stepper
 from vsexp.geometry import se3
 from vsexp.geometry.camera import CentralCamera
 from vsexp.run.servo import IBVS, PBVS, IBVSEllipse, IBVSLines, IBVSPhotometric, build
@@ -67,7 +68,7 @@ def _both(servo):
 def test_fused_steps_equal_the_generic_step(case):
     servo = IBVS(cam, pose0=_poses(24), seed=np.arange(24, dtype=np.uint64), record="none",
                  **CASES[case])
-    assert servo.law.fused(servo.episodes, servo.options) is not None  # the fast path is taken
+    assert compiled_stepper(servo.law, servo.episodes, servo.options) is not None  # fast path
     fast, slow = _both(servo)
     np.testing.assert_array_equal(fast.status, slow.status)
     np.testing.assert_array_equal(fast.steps, slow.steps)
@@ -116,11 +117,9 @@ def test_fused_steps_are_bit_identical_across_batch_cuts():
 
 
 def test_every_policy_and_depth_source_of_point_ibvs_has_a_kernel_code():
-    assert {p.kernel_code for p in ibvs.JACOBIANS.values()} == \
-        {fused.CURRENT, fused.DESIRED, fused.MEAN, fused.SECOND_ORDER}
-    assert {p.name: p.kernel_code for p in ibvs.JACOBIANS.values()} == {
-        "current": fused.CURRENT, "desired": fused.DESIRED, "mean": fused.MEAN,
-        "second_order": fused.SECOND_ORDER}
+    assert set(fused.POLICIES) == set(ibvs.JACOBIANS)
+    assert sorted(fused.POLICIES.values()) == \
+        [fused.CURRENT, fused.DESIRED, fused.MEAN, fused.SECOND_ORDER]
     from vsexp.features.points import FEATURE
 
     assert set(FEATURE.depth_sources.values()) == set(fused.DEPTHS)
@@ -154,12 +153,12 @@ def test_laws_and_features_without_a_kernel_keep_the_generic_step():
                   build("ibvs_normalized", cam, np.array([[-0.25, -0.25, 0], [-0.25, 0.25, 0],
                                                           [0.25, 0.25, 0], [0.25, -0.25, 0]]),
                         _poses(B), record="none")):
-        assert servo.law.fused(servo.episodes, servo.options) is None
+        assert compiled_stepper(servo.law, servo.episodes, servo.options) is None
         fast, slow = _both(servo)
         np.testing.assert_array_equal(fast.status, slow.status)
         for name in fast.metrics:
             np.testing.assert_array_equal(fast.metrics[name], slow.metrics[name])
-    assert getattr(PBVS(cam).law, "fused", None) is None
+    assert compiled_stepper(PBVS(cam).law, None, None) is None
 
 
 def test_a_kept_history_runs_the_generic_step_and_agrees_with_the_summary_only_run():

@@ -31,14 +31,15 @@ def _column_errors(n: int, sigma: float, poses=START) -> np.ndarray:
         obs = observe(ep, T, 0, False)[0]
         return f.measure(obs, ep.cam_model), obs
 
-    s, obs = measure(ep.T0)
-    L = f.interaction(s, f.depth_true(obs), ep.cam_model)
+    meas, obs = measure(ep.T0)
+    L = f.interaction(meas, f.depth_true(obs), ep.cam_model)
     fd = np.empty_like(L)
     h = 1e-6
     for j in range(6):
         d = np.zeros(6)
         d[j] = h
-        fd[..., j] = (measure(ep.T0 @ se3.exp(d))[0] - measure(ep.T0 @ se3.exp(-d))[0]) / (2 * h)
+        plus, minus = measure(ep.T0 @ se3.exp(d))[0].s, measure(ep.T0 @ se3.exp(-d))[0].s
+        fd[..., j] = (plus - minus) / (2 * h)
     out = np.linalg.norm(L - fd, axis=1) / np.linalg.norm(fd, axis=1)
     return out if np.ndim(poses) == 3 else out[0]
 

@@ -38,15 +38,15 @@ def spectral_radius(n: int, sigma: float, depth: float | str, pad: int = 0) -> f
         obs = observe(ep, T, 0, False)[0]
         return f.measure(obs, ep.cam_model), obs
 
-    s, obs = measure(ep.T0)
+    meas, obs = measure(ep.T0)
     Z = f.depth_true(obs) if depth == "true" else f.depth_constant(np.array([depth], float))
-    L_hat = f.interaction(s, Z, ep.cam_model)[0][inner]
+    L_hat = f.interaction(meas, Z, ep.cam_model)[0][inner]
     L = np.empty_like(L_hat)
     h = 1e-6
     for j in range(6):
         d = np.zeros(6)
         d[j] = h
-        L[:, j] = ((measure(ep.T0 @ se3.exp(d))[0] - measure(ep.T0 @ se3.exp(-d))[0])[0]
+        L[:, j] = ((measure(ep.T0 @ se3.exp(d))[0].s - measure(ep.T0 @ se3.exp(-d))[0].s)[0]
                    / (2 * h))[inner]
     mu = np.linalg.eigvals(np.linalg.pinv(L_hat) @ L)
     return float(np.max(np.abs(1 - GAIN * mu)))

@@ -24,6 +24,7 @@ from test_fused import CASES, START, _poses, cam
 
 from vsexp.control import fused, metric_kernels, pose_kernels  # noqa: F401  (their kernels)
 from vsexp.control.engine import simulate
+from vsexp.control.law import compiled_stepper
 from vsexp.geometry import jacobi, jit, kernels, se3  # noqa: F401
 from vsexp.run.servo import IBVS, PBVS, IBVSEllipse, IBVSLines
 
@@ -165,7 +166,7 @@ def test_whole_episodes_interpreted_give_their_compiled_bits(case):
         assert _same_bits(np.asarray(py.metrics[name]), np.asarray(comp.metrics[name])), name
     assert _same_bits(py.pose, comp.pose)
     if case.startswith("points_") and case != "points_history":
-        assert servo.law.fused(servo.episodes, servo.options) is not None
+        assert compiled_stepper(servo.law, servo.episodes, servo.options) is not None
         generic = replace(servo.options, fused=False)
         with jit.forced("python"):
             a = simulate(servo.law, servo.episodes, generic)

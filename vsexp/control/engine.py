@@ -9,10 +9,11 @@ written out), so the cost of a step follows the episodes still running. The loop
 law or a feature type; nothing branches on one episode's values, and no failure raises: it ends
 that episode with a status.
 
-Where the law offers compiled steps (`Law.fused`: point IBVS, through its feature) and no
-history is kept, every step after the first runs there instead, each episode to its end in one
-compiled call: the same step, fused while the episode's numbers are in cache (equal to the
-generic step to rounding, `tests/test_fused.py`; `Options.fused = False` keeps the generic).
+Where compiled steps are registered for the law's (law, feature) pair (`Law.compiled`, bound
+by the assembly from `LawType.compiled`: point IBVS) and no history is kept, every step after
+the first runs there instead, each episode to its end in one compiled call: the same step,
+fused while the episode's numbers are in cache (equal to the generic step to the law's
+`compiled_tolerance`, `tests/test_fused.py`; `Options.fused = False` keeps the generic).
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from numpy.typing import NDArray
 
 from vsexp.common.metrics import ENGINE_STATUSES, NAMES, fill_values
 from vsexp.control import metric_kernels
-from vsexp.control.law import Law
+from vsexp.control.law import Law, compiled_stepper
 from vsexp.features.base import Observation
 from vsexp.features.depth import Batch
 from vsexp.geometry import kernels, rng, se3
@@ -54,7 +55,7 @@ class Options:
     fov: str = "ignore"
     record_every: int = 0
     fused: bool = True
-    """Run the law's compiled steps where it offers them (`Law.fused`); False: the generic
+    """Run the compiled steps registered for the law (`Law.compiled`); False: the generic
     step always (the tests compare the two)."""
 
 
@@ -65,11 +66,11 @@ class Episodes:
     P_w: target points in the world (B, N, 3); plane_w: their plane (B, 4) or None;
     T0: initial camera poses T_w_c; cam / cam_model: the true and the controller's cameras;
     gain (B, 6); depth: constant depths (B, N); depth0: initial guess for estimation (B,);
-    s_star: desired features (IBVS); T_w_goal: the desired camera pose in the world, NaN where
-    unknown; T_cd_g: desired goal pose seen from the camera (PBVS); uv_star: desired target
-    projections (B, N, 2); seeds: uint64 (B,); P_g: target points in the goal's own frame
-    (B, N, 3), the model PBVS estimates the goal's pose from; T_w_g: the goal's pose in the world
-    (B, 4, 4), for features that render it.
+    s_star: the desired measurement (a `features.base.Measurement`, IBVS); T_w_goal: the
+    desired camera pose in the world, NaN where unknown; T_cd_g: desired goal pose seen from
+    the camera (PBVS); uv_star: desired target projections (B, N, 2); seeds: uint64 (B,);
+    P_g: target points in the goal's own frame (B, N, 3), the model PBVS estimates the goal's
+    pose from; T_w_g: the goal's pose in the world (B, 4, 4), for features that render it.
     """
 
     P_w: Array
@@ -89,7 +90,7 @@ class Episodes:
     plane_w: Array | None = None
     depth: Array | None = None
     depth0: Array | None = None
-    s_star: Array | None = None
+    s_star: Batch | None = None
     T_cd_g: Array | None = None
     P_g: Array | None = None
     T_w_g: Array | None = None
@@ -181,7 +182,7 @@ def _subset(ep: Episodes, keep: NDArray) -> Episodes:
     values = {}
     for f in fields(ep):
         v = getattr(ep, f.name)
-        if isinstance(v, CentralCamera):
+        if isinstance(v, CentralCamera | Batch):
             v = v.take(keep)
         elif v is not None:
             v = v[keep]
@@ -256,7 +257,7 @@ class Tracks(Batch):
     optical axis, and the metrics' accumulators (`vsexp.common.metrics`): path_length, retreat,
     min_depth, max_jcond, first_left_image, depth_err; the image path's (`image`, see
     `_ImagePath`) and the velocity jitter's (`jitter`, see `_Jitter`). A fused stepper
-    (`Law.fused`) updates them in place."""
+    (`Law.compiled`) updates them in place."""
 
     T: Array
     centroid: Array
@@ -311,11 +312,9 @@ def _simulate(law: Law, ep: Episodes, opt: Options) -> EngineResult:
     out = {"status": np.zeros(B, dtype=np.int64),
            **{name: np.full(B, fill, dtype=type(fill)) for name, fill in fill_values().items()}}
     pose_out = ep.T0.copy()
-    # compiled steps where the law offers them: every step after the first (which computes the
-    # exact condition number) when no history is kept
-    offer = getattr(law, "fused", None)
-    stepper = offer(ep, opt) if offer is not None and opt.fused and opt.record_every == 0 \
-        else None
+    # compiled steps where they are registered for the law: every step after the first (which
+    # computes the exact condition number) when no history is kept
+    stepper = compiled_stepper(law, ep, opt) if opt.fused and opt.record_every == 0 else None
 
     # the running episodes: their numbers `w`, the engine's tracks `tr` and the law's state,
     # all indexed afresh only when some episodes finish

@@ -11,14 +11,15 @@ no branch but selects, which LLVM compiles to SIMD instructions: four or eight e
 instruction instead of one. An episode that ends writes its state back and hands its lane to
 the next one waiting, so lanes stay full however long each episode runs.
 
-It enters through the feature seam: `PointFeature.fused()` names "points" (`KERNELS`); the IBVS law
-(`control.ibvs.IBVSLaw.fused`) asks it for a stepper for its Jacobian policy and depth source,
-and the engine runs the steps it may hand over (summary-only recording, after step 0) through
-that stepper, without naming a law or a feature. Policies and depth sources the kernel does
-not know get None, and so the generic step. `control.ibvs` imports this module, so a worker
-forked from a process that imported the law starts with the kernel loaded where numba's cache
-holds it. A batch too small to pay for compiling runs the kernel's source interpreted, the same
-bits (`vsexp.geometry.jit`).
+It enters by explicit registration: the IBVS law type registers `POINT_STEPS` for the point
+feature alone (`control.ibvs.LAW.compiled`, keyed by the feature type's name), the assembly
+binds it to a law of exactly that (law, feature) pair (`Law.compiled`), and the engine asks it
+(`control.law.compiled_stepper`) for a stepper for the law's Jacobian policy and depth source,
+and runs the steps it may hand over (summary-only recording, after step 0) through that
+stepper, without naming a law or a feature. Policies and depth sources the kernel does not
+know get None, and so the generic step; so does any other law, a subclass of IBVS too. A
+batch too small to pay for compiling runs the kernel's source interpreted, the same bits
+(`vsexp.geometry.jit`).
 
 Twins, pinned by `tests/test_fused.py` (the fused path against the generic one in the same
 run): the lane loops restate, operation for operation and in the same order, the generic
@@ -49,7 +50,9 @@ from vsexp.geometry.kernels import _OP_S, _compile, c_array
 # into the cached code, keyed by this file alone (a test pins them equal)
 RUNNING, CONVERGED, MAX_ITER, DIVERGED, BEHIND, LEFT, SINGULAR = range(7)
 CURRENT, DESIRED, MEAN, SECOND_ORDER = range(4)
-"""Jacobian policies (`control.ibvs.JACOBIANS`; each policy class names its `kernel_code`)."""
+"""Jacobian policies, by their names in `POLICIES`."""
+POLICIES = {"current": CURRENT, "desired": DESIRED, "mean": MEAN, "second_order": SECOND_ORDER}
+"""The kernel's code of each Jacobian policy it knows (`control.ibvs.JACOBIANS`, by name)."""
 TRUE, CONSTANT, ESTIMATE = range(3)
 """Depth sources, by class in `DEPTHS`."""
 DEPTHS = {TrueDepth: TRUE, ConstantDepth: CONSTANT, EstimatedDepth: ESTIMATE}
@@ -718,7 +721,7 @@ class PointSteps:
         steps = point_ibvs_steps if B >= LANES else point_ibvs_steps_few
         steps(
             k0, k1, self.policy, self.depth, noisy, limit_speed, self.fov_fail, self.delta,
-            t.T, c(ep.P_w), cams, c(ep.s_star), c(ep.uv_star), c(ep.gain), num,
+            t.T, c(ep.P_w), cams, c(ep.s_star.s), c(ep.uv_star), c(ep.gain), num,
             np.array(ep.niter, dtype=np.int64, order="C"),
             np.ascontiguousarray(ep.seeds, dtype=np.uint64), fixed,
             dummy3 if state.L_star is None else c(state.L_star),
@@ -737,19 +740,17 @@ def _owned(x: np.ndarray) -> np.ndarray:
 
 
 class PointKernel:
-    """What `PointFeature.fused` names: the compiled steps for a law's policy and depth
-    source, or None where the kernel has no code for one of them (the generic step then)."""
+    """The compiled steps the IBVS law type registers for the point feature
+    (`control.law.CompiledSteps`): a stepper for a law's policy and depth source, or None
+    where the kernel has no code for one of them (the generic step then)."""
 
-    def stepper(self, features, policy, depth_source, ep, options) -> PointSteps | None:
-        code, depth = getattr(policy, "kernel_code", None), DEPTHS.get(type(depth_source))
+    def stepper(self, law, ep, options) -> PointSteps | None:
+        code, depth = POLICIES.get(law.policy.name), DEPTHS.get(type(law.depth))
         if code is None or depth is None or options.motion not in ("exp", "delta") \
                 or 2 * ep.P_w.shape[1] < 6:  # the wide (fewer than three points) solve: generic
             return None
-        return PointSteps(features, code, depth, options.motion == "delta",
+        return PointSteps(law.features, code, depth, options.motion == "delta",
                           options.fov == "fail")
 
 
 POINT_STEPS = PointKernel()
-# The compiled steps by the name a feature's `fused()` gives: a feature names the steps that
-# serve it, and the law looks them up here, so the features layer never imports the laws.
-KERNELS = {"points": POINT_STEPS}

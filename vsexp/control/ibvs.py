@@ -2,7 +2,11 @@
 
 The law holds the features (`features.base.Stack`, from the registry), a Jacobian policy (where
 the interaction matrix is evaluated: `JACOBIANS`) and a depth source (`features.depth`, or the
-point features' estimator). It never names a feature type.
+point features' estimator). It never names a feature type. Its declaration (`LAW`) registers
+the compiled point-IBVS steps (`control.fused`) for the point feature alone.
+
+The solves are imported where they are used, not at the top: the parameter table reads every
+law module's declaration, and the commands that only read a file must not wait for numba.
 """
 
 from __future__ import annotations
@@ -14,11 +18,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from vsexp.control import fused
-from vsexp.features.base import Observation, Stack
+from vsexp.control.law import LawType
+from vsexp.features.base import Measurement, Observation, Setup, Stack
 from vsexp.features.depth import Batch
-from vsexp.geometry import kernels
-from vsexp.geometry.linalg import condition_number, norm, pinv, pinv_apply
 
 Array = NDArray[np.float64]
 
@@ -30,9 +32,10 @@ class Current:
     except where a policy combines two pseudo-inverses (second order)."""
 
     name, current, desired = "current", True, False
-    kernel_code = fused.CURRENT  # its code in the fused steps
 
     def velocity(self, L, L_star, pinv_star, e):
+        from vsexp.geometry.linalg import pinv_apply
+
         return pinv_apply(self.used(L, L_star), e)
 
     def used(self, L, L_star):
@@ -43,7 +46,6 @@ class Desired(Current):
     """J = L(s*, Z*): fixed at the goal for the whole episode."""
 
     name, current, desired = "desired", False, True
-    kernel_code = fused.DESIRED
 
     def used(self, L, L_star):
         return L_star
@@ -53,7 +55,6 @@ class Mean(Current):
     """J = (L + L*) / 2 (Malis 2004)."""
 
     name, current, desired = "mean", True, True
-    kernel_code = fused.MEAN
 
     def used(self, L, L_star):
         return 0.5 * (L + L_star)
@@ -64,9 +65,11 @@ class SecondOrder(Current):
     (the desired pseudo-inverse is fixed for the episode)."""
 
     name, current, desired = "second_order", True, True
-    kernel_code = fused.SECOND_ORDER
 
     def velocity(self, L, L_star, pinv_star, e):
+        from vsexp.geometry import kernels
+        from vsexp.geometry.linalg import pinv_apply
+
         v, ratio = pinv_apply(L, e)
         v_star = kernels.products(pinv_star.transpose(1, 2, 0), e.T[None])[:, 0].T
         return 0.5 * (v + v_star), ratio
@@ -80,19 +83,22 @@ JACOBIANS = {p.name: p for p in (Current, Desired, Mean, SecondOrder)}
 class IBVSState(Batch):
     """Per episode: the desired interaction matrix (B, m, 6) and, for second order, its
     pseudo-inverse (B, 6, m) (None where the policy needs neither); the depth source's state;
-    this step's features s and error e (B, m), set by `error`, and interaction matrix L
-    (B, m, 6; None where the policy needs none), set by `command` (for `condition`)."""
+    this step's measurement (its features s, (B, m)) and error e (B, m), set by `error`, and
+    interaction matrix L (B, m, 6; None where the policy needs none), set by `command` (for
+    `condition`)."""
 
     L_star: Array | None = None
     pinv_star: Array | None = None
     depth: Batch | None = None
-    s: Array | None = None
+    meas: Measurement | None = None
     e: Array | None = None
     L: Array | None = None
 
 
 class IBVSLaw:
     """IBVS on `features` with a Jacobian policy (a `JACOBIANS` name) and a depth source."""
+
+    compiled = None  # set by the assembly from the registration (`control.law`)
 
     def __init__(self, features: Stack, jacobian: str, depth: Any):
         self.features, self.policy, self.depth = features, JACOBIANS[jacobian](), depth
@@ -107,19 +113,25 @@ class IBVSLaw:
             depth = self.depth.desired(self.features, ep, goal_view)
             state.L_star = self.features.interaction(ep.s_star, depth, ep.cam_model)
             if isinstance(self.policy, SecondOrder):
+                from vsexp.geometry.linalg import pinv
+
                 state.pinv_star = pinv(state.L_star)[0]
         return state
 
     def error(self, state: IBVSState, ep, obs: Observation, k: int) -> Array:
-        state.s = self.features.measure(obs, ep.cam_model)
-        state.e = self.features.error(ep.s_star, state.s)
+        from vsexp.geometry.linalg import norm
+
+        state.meas = self.features.measure(obs, ep.cam_model)
+        state.e = self.features.error(ep.s_star.s, state.meas.s)
         return norm(state.e)
 
     def command(self, state: IBVSState, ep, obs: Observation, exact: bool):
+        from vsexp.geometry.linalg import condition_number
+
         L = None
         if self.policy.current:
             depth = self.depth.current(self.features, obs, ep, state.depth)
-            L = self.features.interaction(state.s, depth, ep.cam_model)
+            L = self.features.interaction(state.meas, depth, ep.cam_model)
         v, ratio = self.policy.velocity(L, state.L_star, state.pinv_star, state.e)
         v *= ep.gain
         singular = ~(ratio > ep.cond_limit ** -2)
@@ -131,16 +143,10 @@ class IBVSLaw:
         return v, singular, jcond
 
     def condition(self, state: IBVSState, rows: NDArray) -> Array:
+        from vsexp.geometry.linalg import condition_number
+
         L, L_star = (None if M is None else M[rows] for M in (state.L, state.L_star))
         return condition_number(self.policy.used(L, L_star))
-
-    def fused(self, ep, options):
-        """The compiled steps its features offer for its policy and depth source
-        (`vsexp.control.fused`), or None: the engine's generic step."""
-        name = self.features.fused()
-        kernel = None if name is None else fused.KERNELS.get(name)
-        return None if kernel is None else kernel.stepper(self.features, self.policy,
-                                                          self.depth, ep, options)
 
     def motion(self, state, v, moving, clipped) -> None:
         return None
@@ -153,5 +159,27 @@ class IBVSLaw:
 
     def trace(self, state: IBVSState, ep, Z: Array, T_next: Array) -> dict[str, Array]:
         z_est = self.depth.estimate(state.depth)
-        return {"s": state.s, "z_est": np.full_like(Z, np.nan) if z_est is None else z_est,
+        return {"s": state.meas.s, "z_est": np.full_like(Z, np.nan) if z_est is None else z_est,
                 "pose_est": np.full_like(T_next, np.nan)}
+
+
+def _build(setup: Setup) -> IBVSLaw:
+    return IBVSLaw(setup.features, setup.settings["controller.jacobian"],
+                   setup.feature.depth_source(setup.depth_mode))
+
+
+def _point_steps():
+    """The compiled point-IBVS steps (`control.fused`), imported when first asked."""
+    from vsexp.control.fused import POINT_STEPS
+
+    return POINT_STEPS
+
+
+LAW = LawType(
+    name="ibvs", rank=0, build=_build, jacobians=JACOBIANS,
+    # the fused steps serve the point feature (every target point, in pixels) alone
+    compiled={"ibvs": _point_steps},
+    # the same bits without noise and with the exponential motion; rounding otherwise
+    # (libm's log and cos against numpy's, numpy's `@`: tests/test_fused.py)
+    compiled_tolerance=1e-9,
+    doc="image-based visual servoing, v = λ J⁺ e on the stacked features (Eq. 15.11)")

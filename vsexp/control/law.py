@@ -21,12 +21,20 @@ Each step the engine calls, in order:
   summary and the history keep of the law's beliefs (its features `s`, depths `z_est`, pose
   estimate `pose_est`).
 
-Optionally, `fused(ep, options) -> stepper | None`: compiled steps for these episodes (see
-`vsexp.control.fused`), which the engine runs instead of its generic step where it may (no
-history kept, after step 0): stepper(k0, k1, ep, tracks, state, noisy, limit_speed) runs steps
-k0 .. k1-1 of every episode to its end, in place on the engine's `Tracks` and the law's state,
-and returns each episode's status, last step and error norm. None, or no such method: the
-generic step, always.
+Compiled steps are never a law's own method (a subclass would inherit them and run its
+parent's physics): a `LawType` registers them for exactly the feature types they serve
+(`LawType.compiled`), and the assembly hands the one registered for the batch's (law, feature)
+pair to the law as its `compiled` attribute (None: the generic step, always). The engine asks
+it, through `compiled_stepper`, for a stepper for these episodes, which it runs instead of
+its generic step where it may (no history kept, after step 0): stepper(k0, k1, ep, tracks,
+state, noisy, limit_speed) runs steps k0 .. k1-1 of every episode to its end, in place on the
+engine's `Tracks` and the law's state, and returns each episode's status, last step and error
+norm.
+
+Each law type is one module of this package ending with `LAW = LawType(...)` (collected by
+`control.registry`): its name (`controller.law`), settings, per-episode parameters, the
+features it accepts, its defaults and Jacobian policies, its compiled steps and how it is
+built.
 
 `start(ep, look)` gives the law's state, a `Batch` of per-episode arrays that the engine
 compacts when episodes finish (`state.take(keep)`); look(T) is the noise-free `Observation`
@@ -35,13 +43,15 @@ at camera poses T (B, 4, 4). `uses_plane` and `uses_image` say what the observat
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
-from vsexp.features.base import Observation
+from vsexp.common.setting import Param
+from vsexp.features.base import Observation, Setup
 from vsexp.features.depth import Batch
 
 Array = NDArray[np.float64]
@@ -52,6 +62,7 @@ class Law(Protocol):
 
     uses_plane: bool
     uses_image: bool
+    compiled: Any  # the compiled steps registered for its (law, feature) pair, or None
 
     def start(self, ep: Any, look: Callable[[Array], Observation]) -> Batch: ...
 
@@ -71,3 +82,65 @@ class Law(Protocol):
     def depth_error(self, state: Batch, Z: Array) -> Array | None: ...
 
     def trace(self, state: Batch, ep: Any, Z: Array, T_next: Array) -> dict[str, Array]: ...
+
+
+class CompiledSteps(Protocol):
+    """Compiled steps registered for a (law, feature) pair (`LawType.compiled`): a stepper for
+    a law's structure and these episodes, or None where they have no code for it (a Jacobian
+    policy, depth source or motion they do not know: the generic step then)."""
+
+    def stepper(self, law: Any, ep: Any, options: Any) -> Callable | None: ...
+
+
+def compiled_stepper(law: Law, ep: Any, options: Any) -> Callable | None:
+    """The stepper of the compiled steps the assembly bound to `law` (`Law.compiled`), or None."""
+    steps = getattr(law, "compiled", None)
+    return None if steps is None else steps.stepper(law, ep, options)
+
+
+def no_params(setup: Setup) -> None:
+    """The per-episode parameters of a law that has none of its own."""
+    return None
+
+
+@dataclass(frozen=True)
+class LawType:
+    """One control law's declaration (see the module docstring).
+
+    name: its `controller.law`; build(setup): the law object for a batch (`features.base.Setup`:
+    the table, its features, ...), whose `compiled` the assembly then sets; params(setup): its
+    per-episode parameters, a `Batch` (`Episodes.law_params`) or None; features: it servoes on
+    any registered feature type (`controller.type`), or, False, on none (its features are its
+    own, as PBVS's estimated pose); settings: the `Param` rows it adds (their `used_by`
+    defaults to this law alone); default_gain, default_eterm: its own defaults, or None for
+    the feature type's; min_points: (the fewest target points, why), or None for the feature
+    type's; depth_modes: the `controller.depth` modes it takes, or None for the feature type's
+    depth sources; jacobians: `controller.jacobian` -> the policy class it offers (the setting's
+    choices are the union over the laws); compiled: feature type name -> a function giving the
+    compiled steps (`CompiledSteps`) registered for exactly that pair (imported when first
+    asked: the parameter table reads every law module's declaration, and the commands that
+    only read a file must not wait for numba); compiled_tolerance: how far (rtol and atol, in
+    each metric's own units) its results with compiled steps may be from the generic step's:
+    the same bits where both do the same IEEE operations, rounding where libm and numpy differ
+    (noise, first-order motion); rank: its place in listings.
+    """
+
+    name: str
+    build: Callable[[Setup], Law]
+    params: Callable[[Setup], Batch | None] = no_params
+    features: bool = True
+    settings: tuple[Param, ...] = ()
+    default_gain: float | None = None
+    default_eterm: float | None = None
+    min_points: tuple[int, str] | None = None
+    depth_modes: tuple[str, ...] | None = None
+    jacobians: Mapping[str, type] = field(default_factory=dict)
+    compiled: Mapping[str, Callable[[], CompiledSteps]] = field(default_factory=dict)
+    compiled_tolerance: float = 0.0
+    rank: int = 100
+    doc: str = ""
+
+    def compiled_steps(self, feature: str | None) -> CompiledSteps | None:
+        """The compiled steps registered for this law with the feature type `feature`, or None."""
+        load = self.compiled.get(feature) if feature is not None else None
+        return None if load is None else load()

@@ -7,20 +7,26 @@ track: the previous estimate is carried through the step's own commanded camera 
 and solved afresh by `solvePnP` wherever the refined pose still explains the points poorly (see
 `refit_threshold`). The camera then moves a fraction λ ∈ (0, 1] of the remaining motion
 ξ_Δ = ᶜξ_G ⊖ ᶜ*ξ_G, by SE(3) interpolation; λ = 1 arrives in one step.
+
+The compiled kernels are imported where they are used, not at the top: the parameter table
+reads every law module's declaration (`LAW`), and the commands that only read a file must not
+wait for numba.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
-from vsexp.control import pose_kernels
+from vsexp.control.law import LawType
 from vsexp.features.depth import Batch
-from vsexp.geometry import kernels, se3
-from vsexp.geometry.camera import CentralCamera
-from vsexp.geometry.linalg import norm
+from vsexp.geometry import se3
+
+if TYPE_CHECKING:
+    from vsexp.geometry.camera import CentralCamera
 
 Array = NDArray[np.float64]
 
@@ -61,6 +67,8 @@ convergence is quadratic; an estimate that two steps leave far off is re-solved 
 
 def _intrinsics(cam: CentralCamera, B: int) -> tuple[Array, Array, Array]:
     """fpix, u0, v0 of a camera (scalar or batched) as the kernels take them: (B,) each."""
+    from vsexp.geometry import kernels
+
     def per_episode(x: Array) -> Array:
         return kernels.c_array(x if np.ndim(x) else np.full(B, x, dtype=float))
 
@@ -77,6 +85,9 @@ def refine_pose(T_c_g: Array, P_g: Array, uv: Array, cam: CentralCamera,
     motion the start is close, and two steps reach round-off (convergence is quadratic).
     Compiled: `pose_kernels.refine_poses`, one pass per episode.
     """
+    from vsexp.control import pose_kernels
+    from vsexp.geometry import kernels
+
     c = kernels.c_array
     B = len(T_c_g)
     out, rms = np.empty((B, 4, 4)), np.empty(B)
@@ -134,6 +145,9 @@ def pbvs_motion(T_c_g: Array, T_cd_g: Array, gain: Array) -> tuple[Array, Array,
     that turn exceeds π, λ > 1, the motion's own rotation vector is the folded one, converted).
     Compiled: `pose_kernels.fractional_moves`.
     """
+    from vsexp.control import pose_kernels
+    from vsexp.geometry import kernels
+
     c = kernels.c_array
     B = len(T_c_g)
     motion, xi, v = np.empty((B, 4, 4)), np.empty((B, 6)), np.empty((B, 6))
@@ -158,11 +172,14 @@ class PBVSLaw:
     from the estimate carried through each step's motion."""
 
     uses_plane = uses_image = False
+    compiled = None  # no compiled steps are registered for it
 
     def start(self, ep, look) -> PBVSState:
         return PBVSState()
 
     def error(self, state: PBVSState, ep, obs, k: int) -> Array:
+        from vsexp.geometry.linalg import norm
+
         cm = ep.cam_model
         state.T_c_g = (solvepnp(ep.P_g, obs.uv, cm.K) if k == 0 else
                        track_pose(state.T_c_g, ep.P_g, obs.uv, cm, ep.sigma))
@@ -187,6 +204,9 @@ class PBVSLaw:
 
     def moved(self, state: PBVSState, obs, v, D, cam) -> None:
         # the estimate carried through the commanded motion: next step's prediction
+        from vsexp.control import pose_kernels
+        from vsexp.geometry import kernels
+
         c = kernels.c_array
         T = np.empty(state.T_c_g.shape)
         pose_kernels.carry(c(D), c(state.T_c_g), T)
@@ -199,3 +219,14 @@ class PBVSLaw:
         # the camera pose the estimate implies after the motion, T_w_g · (ᶜT̂_G)⁻¹
         return {"s": state.xi, "z_est": np.full_like(Z, np.nan),
                 "pose_est": ep.T_w_g @ se3.inv(state.T_c_g)}
+
+
+LAW = LawType(
+    name="pbvs", rank=1, build=lambda setup: PBVSLaw(), features=False,
+    default_gain=0.05, default_eterm=1e-3,
+    min_points=(4, "pose estimation needs 4"),
+    # it reads no depth; any mode but 'estimate' is accepted (and ignored), as a constant may
+    # be swept over every law
+    depth_modes=("true", "constant"),
+    doc="position-based visual servoing: the fractional move towards the estimated goal pose "
+        "(Sect. 15.1)")

@@ -5,9 +5,11 @@ Every feature offers the same small contract, so the control laws and the engine
 feature type:
 
 - `size`: the length m of its feature vector;
-- `measure(obs, cam)`: s (B, m) from an `Observation` and the controller's camera model;
+- `measure(obs, cam)`: its `Measurement` (`features.base`), a `Batch` holding s (B, m) and
+  whatever else its interaction matrix needs, from an `Observation` and the controller's
+  camera model;
 - `depth_true(obs)` / `depth_constant(Z)`: the 3-D information its interaction matrix needs;
-- `interaction(s, depth, cam)`: L (B, m, 6);
+- `interaction(meas, depth, cam)`: L (B, m, 6) from that measurement;
 - `error(s_star, s)`: (B, m), a subtraction unless the geometry needs more (angles wrap).
 
 Each feature type's module declares the type itself in one `FeatureType` record (`FEATURE`),
@@ -15,11 +17,11 @@ which `features.registry` collects: adding a feature type is adding a module (se
 `features.normalized`, a type that lives in its module alone).
 """
 
-from vsexp.features.base import Feature, Observation, Stack
+from vsexp.features.base import Feature, Measurement, Observation, Stack
 from vsexp.features.ellipses import EllipseFeature
 from vsexp.features.lines import LineFeature
 from vsexp.features.photometric import PhotometricFeature
 from vsexp.features.points import PointFeature
 
-__all__ = ["EllipseFeature", "Feature", "LineFeature", "Observation", "PhotometricFeature",
-           "PointFeature", "Stack"]
+__all__ = ["EllipseFeature", "Feature", "LineFeature", "Measurement", "Observation",
+           "PhotometricFeature", "PointFeature", "Stack"]

@@ -1,5 +1,10 @@
-"""What every feature type sees, how several are stacked into one task, and the record each
-feature type declares itself with (`FeatureType`, collected by `features.registry`)."""
+"""What every feature type sees and measures, how several are stacked into one task, and the
+record each feature type declares itself with (`FeatureType`, collected by `features.registry`).
+
+A feature owns its measurement: `measure` returns a `Measurement`, a `Batch` holding the
+feature vector `s` (B, m) and whatever the feature's interaction matrix needs later (a feature
+that keeps more subclasses it); `interaction` receives that record. It compacts with the
+episodes, so no state hides on the feature object."""
 
 from __future__ import annotations
 
@@ -11,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vsexp.common.setting import Param
-from vsexp.features.depth import ConstantDepth, TrueDepth
+from vsexp.features.depth import Batch, ConstantDepth, TrueDepth
 
 if TYPE_CHECKING:
     from vsexp.geometry.camera import CentralCamera
@@ -42,18 +47,35 @@ class Observation:
     noise: Callable[[tuple[int, ...]], Array] | None = None
 
 
+@dataclass
+class Measurement(Batch):
+    """What a feature measured: its feature vector s (B, m). A feature whose interaction
+    matrix needs more than s (the points behind a region's moments, say) subclasses it with
+    those fields, per episode (episode axis first), so they compact with the episodes."""
+
+    s: Array
+
+
+@dataclass
+class StackMeasurement(Measurement):
+    """A `Stack`'s measurement: the parts' feature vectors concatenated (s, (B, Σm)) and each
+    feature's own record (`parts`, in the stack's order)."""
+
+    parts: tuple[Measurement, ...] = ()
+
+
 class Feature(Protocol):
     """The contract of a feature type (see `vsexp.features`)."""
 
     size: int
 
-    def measure(self, obs: Observation, cam: CentralCamera) -> Array: ...
+    def measure(self, obs: Observation, cam: CentralCamera) -> Measurement: ...
 
     def depth_true(self, obs: Observation) -> Any: ...
 
     def depth_constant(self, Z: Array) -> Any: ...
 
-    def interaction(self, s: Array, depth: Any, cam: CentralCamera) -> Array: ...
+    def interaction(self, meas: Measurement, depth: Any, cam: CentralCamera) -> Array: ...
 
     def error(self, s_star: Array, s: Array) -> Array: ...
 
@@ -71,7 +93,8 @@ def fronto_parallel_plane(Z: Array) -> Array:
 
 
 class Stack:
-    """Several features servoed together: vectors and interaction matrices are stacked."""
+    """Several features servoed together: vectors and interaction matrices are stacked; its
+    measurement is a `StackMeasurement` of the parts'."""
 
     def __init__(self, features: list[Feature]):
         self.features = features
@@ -83,8 +106,9 @@ class Stack:
     def _split(self, s: Array) -> list[Array]:
         return np.split(s, np.cumsum(self.sizes)[:-1], axis=-1)
 
-    def measure(self, obs: Observation, cam: CentralCamera) -> Array:
-        return np.concatenate([f.measure(obs, cam) for f in self.features], axis=-1)
+    def measure(self, obs: Observation, cam: CentralCamera) -> StackMeasurement:
+        parts = tuple(f.measure(obs, cam) for f in self.features)
+        return StackMeasurement(np.concatenate([m.s for m in parts], axis=-1), parts)
 
     def depth_true(self, obs: Observation) -> list:
         return [f.depth_true(obs) for f in self.features]
@@ -92,23 +116,43 @@ class Stack:
     def depth_constant(self, Z: Array) -> list:
         return [f.depth_constant(Z) for f in self.features]
 
-    def interaction(self, s: Array, depth: list, cam: CentralCamera) -> Array:
+    def interaction(self, meas: StackMeasurement, depth: list, cam: CentralCamera) -> Array:
         if len(self.features) == 1:  # keep the feature's memory layout (see point_jacobian)
-            return self.features[0].interaction(s, depth[0], cam)
-        parts = zip(self.features, self._split(s), depth, strict=True)
-        return np.concatenate([f.interaction(si, d, cam) for f, si, d in parts], axis=-2)
-
-    def fused(self) -> Any:
-        """The name of the compiled steps its one feature offers (its `fused()`, a key of
-        `control.fused.KERNELS`), or None: several features, or a feature without them."""
-        offer = getattr(self.features[0], "fused", None) if len(self.features) == 1 else None
-        return None if offer is None else offer()
+            return self.features[0].interaction(meas.parts[0], depth[0], cam)
+        parts = zip(self.features, meas.parts, depth, strict=True)
+        return np.concatenate([f.interaction(m, d, cam) for f, m, d in parts], axis=-2)
 
     def error(self, s_star: Array, s: Array) -> Array:
         if len(self.features) == 1:
             return self.features[0].error(s_star, s)
         parts = zip(self.features, self._split(s_star), self._split(s), strict=True)
         return np.concatenate([f.error(a, b) for f, a, b in parts], axis=-1)
+
+
+@dataclass(frozen=True)
+class Setup:
+    """What the assembly knows of a batch when a law type (`control.law.LawType`) and a
+    feature type build their objects and per-episode parameters.
+
+    table: the batch's resolved settings (a `pandas.DataFrame`, one row per episode, one column
+    per `vsexp.config.params` key); settings: its first row (the structural keys); episodes:
+    the engine's `Episodes`, without the law's and features' parameters yet; P_g: the target
+    points in the goal's frame (B, N, 3); T_cd_g: the goal seen from the desired camera
+    (B, 4, 4); feature, features: the feature type (`controller.type`) and its built `Stack`,
+    None for a law that takes no features; goal_view: the noise-free `Observation` at the
+    desired pose, its uv the desired image (None without features); depth_mode: the mode of
+    `controller.depth` ("true", "constant", "estimate").
+    """
+
+    table: Any
+    settings: Mapping[str, Any]
+    episodes: Any
+    P_g: Array
+    T_cd_g: Array
+    feature: FeatureType | None = None
+    features: Stack | None = None
+    goal_view: Observation | None = None
+    depth_mode: str = "true"
 
 
 @dataclass(frozen=True)

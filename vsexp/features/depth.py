@@ -26,15 +26,22 @@ Array = NDArray[np.float64]
 @dataclass
 class Batch:
     """Per-episode arrays (episode axis first); `take` keeps the rows `keep` of every array
-    field (and of nested `Batch` fields), so compaction never names a field."""
+    field (and of nested `Batch` fields, alone or in a tuple), so compaction never names a
+    field."""
 
     def take(self, keep: NDArray) -> Batch:
-        values = {}
-        for f in fields(self):
-            v = getattr(self, f.name)
-            values[f.name] = (v.take(keep) if isinstance(v, Batch) else
-                              v[keep] if isinstance(v, np.ndarray) else v)
-        return type(self)(**values)
+        return type(self)(**{f.name: _take(getattr(self, f.name), keep) for f in fields(self)})
+
+
+def _take(v: Any, keep: NDArray) -> Any:
+    """The rows `keep` of a field: of an array, a `Batch` or a tuple of them; else v itself."""
+    if isinstance(v, Batch):
+        return v.take(keep)
+    if isinstance(v, np.ndarray):
+        return v[keep]
+    if isinstance(v, tuple):
+        return tuple(_take(x, keep) for x in v)
+    return v
 
 
 class TrueDepth:

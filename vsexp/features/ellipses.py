@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 
 from vsexp.features.base import (
     FeatureType,
+    Measurement,
     Observation,
     Stack,
     fronto_parallel_plane,
@@ -89,8 +90,8 @@ class EllipseFeature:
     def __init__(self, n_points: int, index: list[int] | None = None):
         self.index = np.arange(n_points) if index is None else np.asarray(index)
 
-    def measure(self, obs: Observation, cam: CentralCamera) -> Array:
-        return fit_conic(cam.normalized(obs.uv[:, self.index]))
+    def measure(self, obs: Observation, cam: CentralCamera) -> Measurement:
+        return Measurement(fit_conic(cam.normalized(obs.uv[:, self.index])))
 
     def depth_true(self, obs: Observation) -> Array:
         if obs.plane_c is None:
@@ -100,10 +101,11 @@ class EllipseFeature:
     def depth_constant(self, Z: Array) -> Array:
         return fronto_parallel_plane(Z)
 
-    def interaction(self, s: Array, depth: Array, cam: CentralCamera) -> Array:
+    def interaction(self, meas: Measurement, depth: Array, cam: CentralCamera) -> Array:
         from vsexp.geometry.camera import point_jacobian
         from vsexp.geometry.linalg import pinv
 
+        s = meas.s
         xy = sample_conic(s)  # (B, K, 2)
         E1, E2, E3, E4 = (s[:, i, None] for i in range(4))
         x, y = xy[..., 0], xy[..., 1]

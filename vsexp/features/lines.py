@@ -24,6 +24,7 @@ from numpy.typing import NDArray
 
 from vsexp.features.base import (
     FeatureType,
+    Measurement,
     Observation,
     Stack,
     fronto_parallel_plane,
@@ -51,7 +52,7 @@ class LineFeature:
         self.pairs = np.asarray(pairs)
         self.size = 2 * len(self.pairs)
 
-    def measure(self, obs: Observation, cam: CentralCamera) -> Array:
+    def measure(self, obs: Observation, cam: CentralCamera) -> Measurement:
         xy = cam.normalized(obs.uv)
         p1, p2 = xy[:, self.pairs[:, 0]], xy[:, self.pairs[:, 1]]
         d = p2 - p1
@@ -59,7 +60,7 @@ class LineFeature:
         rho = p1[..., 0] * np.cos(theta) + p1[..., 1] * np.sin(theta)
         s = np.empty((*theta.shape, 2))
         s[..., 0], s[..., 1] = theta, rho
-        return s.reshape(len(xy), -1)
+        return Measurement(s.reshape(len(xy), -1))
 
     def depth_true(self, obs: Observation) -> Array:
         if obs.plane_c is None:
@@ -70,7 +71,8 @@ class LineFeature:
     def depth_constant(self, Z: Array) -> Array:
         return np.repeat(fronto_parallel_plane(Z)[:, None, :], len(self.pairs), axis=1)
 
-    def interaction(self, s: Array, depth: Array, cam: CentralCamera) -> Array:
+    def interaction(self, meas: Measurement, depth: Array, cam: CentralCamera) -> Array:
+        s = meas.s
         tr = s.reshape(len(s), -1, 2)
         theta, rho = tr[..., 0], tr[..., 1]
         c, sn = np.cos(theta), np.sin(theta)

@@ -27,6 +27,7 @@ from numpy.typing import NDArray
 from vsexp.common.setting import Param
 from vsexp.features.base import (
     FeatureType,
+    Measurement,
     Observation,
     Stack,
     fronto_parallel_plane,
@@ -91,7 +92,7 @@ class PhotometricFeature:
         u, v = np.broadcast_arrays(u, v)
         return np.stack([u, v], -1).reshape(*u.shape[:-2], -1, 2)
 
-    def measure(self, obs: Observation, cam: CentralCamera) -> Array:
+    def measure(self, obs: Observation, cam: CentralCamera) -> Measurement:
         """Render the plane through the true camera `obs.cam` (not the controller's model), plus
         `obs.noise` in grey levels."""
         xy = obs.cam.normalized(self.pixels(obs.cam))  # (B, M, 2)
@@ -106,7 +107,7 @@ class PhotometricFeature:
         image = self.texture(P_g[..., 0], P_g[..., 1])
         if obs.noise is not None:
             image = image + GREY_LEVEL * obs.noise(image.shape[1:])
-        return np.where(lam > 0, image, np.nan)
+        return Measurement(np.where(lam > 0, image, np.nan))
 
     def depth_true(self, obs: Observation) -> Array:
         return plane_inverse_depth(obs.plane_c)
@@ -133,9 +134,10 @@ class PhotometricFeature:
         gy = g_v.reshape(len(s), -1) * (fp / step_v)[..., None]
         return np.stack([gx, gy], -1)
 
-    def interaction(self, s: Array, depth: Array, cam: CentralCamera) -> Array:
+    def interaction(self, meas: Measurement, depth: Array, cam: CentralCamera) -> Array:
         from vsexp.geometry.camera import point_jacobian
 
+        s = meas.s
         xy = cam.normalized(self.pixels(cam))
         inv_z = (depth[:, None, 0] * xy[..., 0] + depth[:, None, 1] * xy[..., 1]
                  + depth[:, None, 2])

@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
-from vsexp.features.base import FeatureType, Observation, Stack
+from vsexp.features.base import FeatureType, Measurement, Observation, Stack
 from vsexp.features.depth import Batch, ConstantDepth, TrueDepth
 
 if TYPE_CHECKING:
@@ -37,11 +37,11 @@ class PointFeature:
         self.n = n
         self.normalized = normalized
 
-    def measure(self, obs: Observation, cam: CentralCamera) -> Array:
+    def measure(self, obs: Observation, cam: CentralCamera) -> Measurement:
         uv = obs.uv[:, self.index]
         if self.normalized:
             uv = cam.normalized(uv)
-        return uv.reshape(len(uv), -1)
+        return Measurement(uv.reshape(len(uv), -1))
 
     def depth_true(self, obs: Observation) -> Array:
         return 1.0 / obs.P_c[:, self.index, 2]
@@ -51,9 +51,10 @@ class PointFeature:
         Z = Z[:, None] if Z.ndim == 1 else Z[:, self.index]
         return np.broadcast_to(1.0 / Z, (len(Z), self.n)).copy()
 
-    def interaction(self, s: Array, depth: Array, cam: CentralCamera) -> Array:
+    def interaction(self, meas: Measurement, depth: Array, cam: CentralCamera) -> Array:
         from vsexp.geometry.camera import point_jacobian  # (see the module docstring)
 
+        s = meas.s
         uv = s.reshape(len(s), -1, 2)
         if self.normalized:
             return point_jacobian(uv, depth, 1.0, 0.0, 0.0)
@@ -61,15 +62,6 @@ class PointFeature:
 
     def error(self, s_star: Array, s: Array) -> Array:
         return s_star - s
-
-    def fused(self) -> str | None:
-        """The name of the compiled IBVS steps that serve it (`control.fused.KERNELS`; the
-        control layer holds them, since they fuse the law with the feature): "points" for
-        pixels of every target point; None (the generic step) in normalised units or for a
-        subset."""
-        if self.normalized or not isinstance(self.index, slice):
-            return None
-        return "points"
 
 
 @dataclass

@@ -5,7 +5,9 @@ Both the runner's worker (`batch.run_chunk`) and the notebook API (`servo.build`
 column per `vsexp.config.params` key, defaults filled, the structural keys shared by every row) and
 call `assemble`. Values are as the spec resolves them; poses are pose strings or 4 × 4 arrays,
 point lists are lists or arrays, per row; an unset optional value is None (or NaN). The law
-comes from the feature registry (`vsexp.features.registry`); nothing here names a feature type.
+comes from the law registry (`vsexp.control.registry`) and its features from the feature
+registry (`vsexp.features.registry`); the compiled steps registered for that (law, feature)
+pair, if any, are bound to the law here. Nothing here names a law or a feature type.
 """
 
 from __future__ import annotations
@@ -22,9 +24,9 @@ from vsexp.config.laws import depth_mode
 from vsexp.config.params import DEFAULT_ETERM, DEFAULT_GAIN, reads
 from vsexp.config.poses import parse_poses
 from vsexp.control.engine import Episodes, Options, observe
-from vsexp.control.ibvs import IBVSLaw
-from vsexp.control.pbvs import PBVSLaw, solvepnp
-from vsexp.features.registry import feature_type
+from vsexp.control.pbvs import solvepnp
+from vsexp.control.registry import resolve
+from vsexp.features.base import Setup
 from vsexp.geometry import se3, targets
 from vsexp.geometry.camera import CentralCamera
 
@@ -179,13 +181,17 @@ def assemble(table: pd.DataFrame, seeds) -> Assembly:
         depth0=_floats(table, "controller.depth0"), T_w_g=T_w_g)
     options = Options(motion=first["controller.motion"], fov=first["controller.fov"],
                       record_every=_record_every(first["record.history"]))
-    kind = feature_type(law)
-    if kind is None:
-        return Assembly(PBVSLaw(), ep, options)
-    features = kind.build(first.to_dict(), N)
-    obs = observe(ep, T_w_goal, 0, noisy=False)[0]
-    obs.uv = uv_star  # the desired view is the desired image, as given or projected
-    with np.errstate(over="ignore", invalid="ignore"):  # non-finite: the episode's status
-        ep.s_star = features.measure(obs, ep.cam_model)
-    law_object = IBVSLaw(features, first["controller.jacobian"], kind.depth_source(mode))
-    return Assembly(law_object, ep, options)
+    settings = first.to_dict()
+    law_kind, kind = resolve(settings.get("controller.law"), settings["controller.type"])
+    features = goal_view = None
+    if kind is not None:
+        features = kind.build(settings, N)
+        goal_view = observe(ep, T_w_goal, 0, noisy=False)[0]
+        goal_view.uv = uv_star  # the desired view is the desired image, as given or projected
+        with np.errstate(over="ignore", invalid="ignore"):  # non-finite: the episode's status
+            ep.s_star = features.measure(goal_view, ep.cam_model)
+    setup = Setup(table, settings, ep, P_g, T_cd_g, kind, features, goal_view, mode)
+    law = law_kind.build(setup)
+    # the compiled steps registered for exactly this (law, feature) pair, or none
+    law.compiled = law_kind.compiled_steps(None if kind is None else kind.name)
+    return Assembly(law, ep, options)

@@ -19,9 +19,11 @@ try:
     import pyarrow.pandas_compat  # noqa: F401  (the workers' tables: `runner._runs_table`)
     import scipy.spatial.transform  # noqa: F401  (the workers' poses: `se3`)
 
+    from vsexp.control import registry
     from vsexp.geometry import jit
     from vsexp.run import batch, runner  # noqa: F401  (imported for the workers)
 
+    registry.import_all()  # the laws' compiled code, which they import where they use it
     jit.load_cached_kernels()
 finally:
     gc.freeze()
