@@ -77,12 +77,18 @@ def test_the_point_depth_estimator_is_refused_for_other_features(api):
 
 
 def _fields(a) -> dict[str, np.ndarray]:
-    ep = a.episodes
-    out = {k: v for k, v in vars(ep).items() if isinstance(v, np.ndarray)}
-    for name in ("cam", "cam_model"):
-        out |= {f"{name}.{k}": v for k, v in vars(getattr(ep, name)).items()
-                if isinstance(v, np.ndarray)}
-    return out
+    """Every array of the episodes, of their cameras and of the law's and feature type's
+    parameter batches (nested, by dotted name)."""
+    def arrays(obj, prefix: str = "") -> dict[str, np.ndarray]:
+        out = {}
+        for k, v in vars(obj).items():
+            if isinstance(v, np.ndarray):
+                out[prefix + k] = v
+            elif hasattr(v, "__dict__") and not callable(v):
+                out |= arrays(v, f"{prefix}{k}.")
+        return out
+
+    return arrays(a.episodes)
 
 
 @pytest.mark.parametrize("law", ["ibvs", "pbvs"])

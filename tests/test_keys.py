@@ -60,8 +60,9 @@ def test_a_prefix_filters_and_text_shows_each_meaning():
     assert listed == [k for k in PARAMS if k.startswith("controller.")]
     assert PARAMS["controller.niter"].doc in text
     code, text = _keys("contrller")
-    assert code == 2 and text.strip().splitlines() == [
-        "error: no setting starts with 'contrller' (did you mean 'controller.fov'?)"]
+    assert code == 2 and len(text.strip().splitlines()) == 1  # the nearest key, whichever it is
+    assert text.startswith("error: no setting starts with 'contrller' (did you mean "
+                           "'controller.")
 
 
 def test_keys_starts_without_the_heavy_libraries(tmp_path):

@@ -74,10 +74,10 @@ class ReferenceLaw(pbvs.PBVSLaw):
     """PBVSLaw with the reference's tracking, fractional move and carried estimate."""
 
     def error(self, state, ep, obs, k):
-        cm = ep.cam_model
-        state.T_c_g = (pbvs.solvepnp(ep.P_g, obs.uv, cm.K) if k == 0 else
-                       ref_track(state.T_c_g, ep.P_g, obs.uv, cm, ep.sigma))
-        state.motion, state.xi, state.v = ref_motion(state.T_c_g, ep.T_cd_g, ep.gain[:, 0])
+        cm, p = ep.cam_model, ep.law_params
+        state.T_c_g = (pbvs.solvepnp(p.P_g, obs.uv, cm.K) if k == 0 else
+                       ref_track(state.T_c_g, p.P_g, obs.uv, cm, ep.sigma))
+        state.motion, state.xi, state.v = ref_motion(state.T_c_g, p.T_cd_g, ep.gain[:, 0])
         return np.sqrt(rowsum(np.moveaxis(state.xi**2, -1, 0)))
 
     def moved(self, state, obs, v, D, cam):

@@ -93,6 +93,9 @@ def _read_by(p: Param, every: tuple[str, ...]) -> str:
 
     who = ("every law" if set(p.used_by) == set(every)
            else "every IBVS law" if set(p.used_by) == set(IBVS_TYPES) else ", ".join(p.used_by))
+    if p.laws:  # a law's own setting (`LawType.settings`), or one only some laws read
+        who = " or ".join(p.laws) + " (controller.law)" + (
+            "" if set(p.used_by) >= set(IBVS_TYPES) else f" on {who}")
     conditions = [f"{k} = " + " or ".join("unset" if v is None else str(v) for v in values)
                   for k, values in p.used_when.items()]
     return who + (f" (when {'; '.join(conditions)})" if conditions else "")

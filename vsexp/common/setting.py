@@ -23,7 +23,10 @@ class Param:
     """One setting: its kind, default, admissible values and role in batching.
 
     used_by: the controller types whose episodes read the setting (None: every type, filled in
-    by `vsexp.config.params`); used_when: other keys and the values they must take for it to be read
+    by `vsexp.config.params`): the feature types (`controller.type`), and the laws that take
+    no features by their own names ("pbvs"); laws: the control laws (`controller.law`) whose
+    episodes read it (empty: every law whose controller types read it); used_when: other keys
+    and the values they must take for it to be read
     (None: the key left unset), e.g. controller.depth0 only with controller.depth = 'estimate'.
     An analysis's settings (kinds "float", "int", "floats", "ints", "vectors") use key, kind,
     default, doc, the bounds (for every number of a list alike), length (of each vector) and
@@ -41,6 +44,7 @@ class Param:
     length: int | None = None
     extra: dict = field(default_factory=dict)
     used_by: tuple[str, ...] = ()
+    laws: tuple[str, ...] = ()
     used_when: dict[str, tuple[Any, ...]] = field(default_factory=dict)
     maximum: float | None = None
     max_length: int = 100

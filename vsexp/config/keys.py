@@ -25,6 +25,8 @@ from vsexp.common.errors import Source, SpecError
 from vsexp.config.laws import (
     PLANE_PROBLEM,
     depth_problem,
+    jacobian_problem,
+    law_problem,
     needs_plane,
     points_problem,
     takes_image_points,
@@ -350,6 +352,11 @@ def check_combination(params: Mapping[str, Any], src: Source, episode: str = "",
         return src.error(f"sweep.{culprit}" if culprit in swept else culprit, message + at)
 
     ctype, ttype = params["controller.type"], params["target.type"]
+    choice = params.get("controller.law", "auto")
+    if problem := law_problem(ctype, choice):
+        raise err("controller.law", problem, "controller.type")
+    if problem := jacobian_problem(ctype, params.get("controller.jacobian"), choice):
+        raise err("controller.jacobian", problem, "controller.law", "controller.type")
     if ttype == "points" and params["target.points"] is None:
         raise err("target.points", "target.type = 'points' needs target.points, a list of "
                   "[x, y, z] rows", "target.type")
@@ -358,22 +365,22 @@ def check_combination(params: Mapping[str, Any], src: Source, episode: str = "",
                   "target.type")
     n = n_target_points(params)
     if params["desired.pstar"] is not None:
-        if not takes_image_points(ctype):
+        if not takes_image_points(ctype, choice):
             raise err("desired.pstar", f"desired image points need controller.type = 'ibvs', "
                       f"not '{ctype}'; give desired.pose instead", "controller.type")
         if len(params["desired.pstar"]) != n:
             raise err("desired.pstar", f"{len(params['desired.pstar'])} points given; expected "
                       f"{n}, one per target point", "target.n", "target.points", "target.type")
-    if problem := points_problem(ctype, n):
+    if problem := points_problem(ctype, n, choice):
         raise err("target.n", problem, "controller.type", "target.type", "target.points")
     if found := subset_problem(params, n):
         raise err(*found, "target.subset", "target.n", "target.points", "target.type")
-    if needs_plane(ctype) and ttype == "points":
+    if needs_plane(ctype, choice) and ttype == "points":
         P = np.asarray(params["target.points"], dtype=float)
         if not targets.is_planar(P):
             raise err("target.points", PLANE_PROBLEM.format(law=ctype), "controller.type")
     depth = params["controller.depth"]
-    if problem := depth_problem(ctype, depth):
+    if problem := depth_problem(ctype, depth, choice):
         raise err("controller.depth", problem, "controller.type")
     if isinstance(depth, list) and len(depth) != n:
         raise err("controller.depth", f"{len(depth)} depths given; expected {n}, one per target "

@@ -1,29 +1,49 @@
 """Rules of the control laws that both the experiment spec and the Python API apply.
 
 One function per rule, returning the problem in words (or None), so that a TOML file and a
-notebook call are refused alike and with the same message. The rules of an IBVS feature type
-are its own declaration (`vsexp.features.registry`); PBVS's are `control.pbvs`'s.
+notebook call are refused alike and with the same message. Every rule is read off the two
+registries: a law's own declaration (`vsexp.control.registry`, `LawType`) where it states one,
+else its feature type's (`vsexp.features.registry`, `FeatureType`). `law` is always the
+episode's `controller.type` (the feature type, or "pbvs") and `choice` its `controller.law`
+("auto": the law the type implies).
 """
 
 from __future__ import annotations
 
 from typing import Any
 
+from vsexp.control.registry import AUTO, LAWS, implied_law
 from vsexp.features.registry import feature_type
 
-# the fewest target points of the laws that servo on no image feature
-_LAW_MIN_POINTS = {"pbvs": (4, "pose estimation needs 4")}
-# the depth modes of the laws without image features: PBVS reads no depth; any but 'estimate'
-# is accepted (and ignored), as a constant may be swept over every law
-_LAW_DEPTHS = {"pbvs": ("true", "constant")}
+
+def _pair(law: str, choice: str | None):
+    """The law type and feature type (None for a law that takes none) of an episode, or
+    (None, None) for a pair `law_problem` refuses."""
+    name = implied_law(law) if choice in (None, AUTO) else choice
+    kind = LAWS.get(name)
+    if kind is None:
+        return None, None
+    feature = feature_type(law) if kind.features else None
+    return (kind, feature) if feature is not None or not kind.features else (None, None)
 
 
-def depth_modes(law: str) -> tuple[str, ...] | None:
+def law_problem(law: str, choice: str | None = AUTO) -> str | None:
+    """Why `controller.law = choice` cannot run `controller.type = law`, or None: a law that
+    servoes on image features needs a feature type."""
+    kind = LAWS.get(implied_law(law) if choice in (None, AUTO) else choice)
+    if kind is not None and kind.features and feature_type(law) is None:
+        return (f"controller.law = '{kind.name}' servoes on image features; controller.type = "
+                f"'{law}' names none (give a feature type, e.g. 'ibvs')")
+    return None
+
+
+def depth_modes(law: str, choice: str | None = AUTO) -> tuple[str, ...] | None:
     """The `controller.depth` modes the law takes ("true", "constant", "estimate"), or None for
     a law that takes any."""
-    if (f := feature_type(law)) is not None:
-        return tuple(f.depth_sources)
-    return _LAW_DEPTHS.get(law)
+    kind, feature = _pair(law, choice)
+    if kind is not None and kind.depth_modes is not None:
+        return kind.depth_modes
+    return None if feature is None else tuple(feature.depth_sources)
 
 
 def depth_mode(depth: Any) -> str:
@@ -31,11 +51,11 @@ def depth_mode(depth: Any) -> str:
     return depth if isinstance(depth, str) else "constant"
 
 
-def depth_problem(law: str, depth: Any) -> str | None:
+def depth_problem(law: str, depth: Any, choice: str | None = AUTO) -> str | None:
     """Why `depth` (controller.depth) cannot serve the control law `law` (controller.type), or
     None when it can: each feature type declares the depth sources it supports, and the
     estimator (depth = 'estimate') is the point features' alone."""
-    modes = depth_modes(law)
+    modes = depth_modes(law, choice)
     if depth is None or modes is None or depth_mode(depth) in modes:
         return None
     if depth_mode(depth) == "estimate":
@@ -45,33 +65,44 @@ def depth_problem(law: str, depth: Any) -> str | None:
             + ", ".join(f"'{m}'" for m in modes))
 
 
-def min_points(law: str) -> tuple[int, str] | None:
+def min_points(law: str, choice: str | None = AUTO) -> tuple[int, str] | None:
     """The fewest target points the law works with and why, or None (no limit)."""
-    if (f := feature_type(law)) is not None:
-        return f.min_points
-    return _LAW_MIN_POINTS.get(law)
+    kind, feature = _pair(law, choice)
+    if kind is not None and kind.min_points is not None:
+        return kind.min_points
+    return None if feature is None else feature.min_points
 
 
-def points_problem(law: str, n: int) -> str | None:
+def points_problem(law: str, n: int, choice: str | None = AUTO) -> str | None:
     """Why a target of `n` points is too small for the control law `law`, or None."""
-    least = min_points(law)
+    least = min_points(law, choice)
     if least is not None and n < least[0]:
         return (f"controller.type = '{law}' needs at least {least[0]} target points "
                 f"({least[1]}); the target has {n}")
     return None
 
 
-def needs_plane(law: str) -> bool:
+def needs_plane(law: str, choice: str | None = AUTO) -> bool:
     """Whether the law's features need a planar target (their interaction matrix uses it)."""
-    f = feature_type(law)
-    return f is not None and f.needs_plane
+    feature = _pair(law, choice)[1]
+    return feature is not None and feature.needs_plane
 
 
 PLANE_PROBLEM = ("controller.type = '{law}' needs a planar target (its interaction matrix uses "
                  "the target's plane)")
 
 
-def takes_image_points(law: str) -> bool:
+def takes_image_points(law: str, choice: str | None = AUTO) -> bool:
     """Whether the law servoes on the target points' pixels (desired.pstar applies)."""
-    f = feature_type(law)
-    return f is not None and f.image_points
+    feature = _pair(law, choice)[1]
+    return feature is not None and feature.image_points
+
+
+def jacobian_problem(law: str, jacobian: str | None, choice: str | None = AUTO) -> str | None:
+    """Why `controller.jacobian` is not a policy of the episode's law, or None (a law without
+    policies reads no controller.jacobian: `check_unused` refuses it there)."""
+    kind = LAWS.get(implied_law(law) if choice in (None, AUTO) else choice)
+    if kind is None or not kind.jacobians or jacobian is None or jacobian in kind.jacobians:
+        return None
+    return (f"controller.jacobian = '{jacobian}' is not a Jacobian policy of controller.law = "
+            f"'{kind.name}'; it takes " + ", ".join(f"'{p}'" for p in kind.jacobians))

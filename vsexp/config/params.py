@@ -25,6 +25,7 @@ from dataclasses import replace
 from typing import Any
 
 from vsexp.common.setting import Param
+from vsexp.control.registry import AUTO, LAWS, implied_law, resolve
 from vsexp.features.registry import FEATURES
 
 # Value kinds: "float", "int", "str" (one of `choices`), "floats" (list of numbers),
@@ -32,10 +33,20 @@ from vsexp.features.registry import FEATURES
 # "depth" (the string "true" or "estimate", a positive number, or one positive number a point),
 # "gain" (a positive number or a list of six), "history" ("none", "full" or a positive int).
 
-# the controller types: every registered feature type (IBVS on it), and PBVS after the first
+# the controller types: every registered feature type (`vsexp.features.registry`), and each law
+# that takes no features (`vsexp.control.registry`: "pbvs", which implies that law) after the
+# first
 IBVS_TYPES: tuple[str, ...] = tuple(FEATURES)
-CONTROLLER_TYPES = (*IBVS_TYPES[:1], "pbvs", *IBVS_TYPES[1:])
+_FEATURELESS = tuple(name for name, law in LAWS.items() if not law.features)
+CONTROLLER_TYPES = (*IBVS_TYPES[:1], *_FEATURELESS, *IBVS_TYPES[1:])
 SERVO_TYPES = CONTROLLER_TYPES  # every control law servoes
+# the laws (`controller.law`): every registered law; "auto" (the default) is the law that
+# controller.type implies (`control.registry.resolve`), so that every file written before
+# there was a controller.law keeps its meaning and its spec hash
+LAW_CHOICES = (AUTO, *LAWS)
+# the laws with Jacobian policies, and the policies they offer (controller.jacobian's choices)
+_POLICY_LAWS = tuple(name for name, law in LAWS.items() if law.jacobians)
+JACOBIAN_CHOICES = tuple(dict.fromkeys(p for law in LAWS.values() for p in law.jacobians))
 # Former controller types that are not control laws, and the [analysis] type that replaces each
 # (`vsexp.analysis`): a file naming one gets one error saying so.
 RETIRED_TYPES = {"flowfield": "flowfield"}
@@ -57,6 +68,14 @@ def _feature_rows() -> list[Param]:
     the row says otherwise."""
     return [p if p.used_by else replace(p, used_by=(name,))
             for name, f in FEATURES.items() for p in f.settings]
+
+
+def _law_rows() -> list[Param]:
+    """The rows each law adds (`LawType.settings`), read by that law alone (with every feature
+    type it takes) unless the row says otherwise."""
+    return [replace(p, used_by=p.used_by or (IBVS_TYPES if law.features else (name,)),
+                    laws=p.laws or (name,))
+            for name, law in LAWS.items() for p in law.settings]
 
 
 _SERVO = {"used_by": SERVO_TYPES}  # read by every servoing law
@@ -105,7 +124,8 @@ PARAMS: dict[str, Param] = {
            used_by=_IMAGE_POINT_TYPES, used_when={"target.subset": SUBSET_MODES[1:],
                                          "desired.pstar": (None,)}),
         # --- the control law
-        _p("controller.type", "str", "ibvs", "control law and feature type",
+        _p("controller.type", "str", "ibvs",
+           "the feature type the law servoes on ('pbvs': position-based, no image features)",
            choices=CONTROLLER_TYPES, structural=True),
         _p("controller.gain", "gain", None,
            "gain lambda: a number or six diagonal values; default 0.08 (IBVS), 0.05 (PBVS)",
@@ -117,7 +137,7 @@ PARAMS: dict[str, Param] = {
            minimum=0, exclusive_minimum=True, used_by=_ESTIMATE_TYPES,
            used_when={"controller.depth": ("estimate",)}),
         _p("controller.jacobian", "str", "current", "where the interaction matrix is evaluated",
-           choices=("current", "desired", "second_order", "mean"), structural=True, **_IBVS),
+           choices=JACOBIAN_CHOICES, structural=True, **_IBVS, laws=_POLICY_LAWS),
         _p("controller.vmax", "float", float("inf"), "largest norm of the commanded velocity",
            minimum=0, exclusive_minimum=True, extra={"allow_inf": True}, **_SERVO),
         _p("controller.eterm", "float", None,
@@ -137,6 +157,15 @@ PARAMS: dict[str, Param] = {
         _p("controller.diverge_limit", "float", 1e3,
            "distance from the goal (m) beyond which an episode has diverged", minimum=0,
            exclusive_minimum=True, extra={"allow_inf": True}, **_SERVO),
+        # controller.law after the rows older files list first (their messages list them)
+        _p("controller.law", "str", AUTO,
+           "the control law: " + ", ".join(f"'{n}'" for n in LAWS) + "; 'auto': the law "
+           "controller.type implies (" + "".join(f"'{n}' for controller.type = '{n}', "
+                                                 for n in _FEATURELESS)
+           + f"else '{implied_law(IBVS_TYPES[0])}')",
+           choices=LAW_CHOICES, structural=True),
+        # --- each law's own settings (`vsexp.control.registry`)
+        *_law_rows(),
         # --- each feature type's own settings (photometric.*: `vsexp.features.photometric`)
         *_feature_rows(),
         # --- start and goal
@@ -165,10 +194,24 @@ NUMERIC_KINDS = ("float", "depth", "gain")
 
 STRUCTURAL_KEYS: tuple[str, ...] = tuple(k for k, p in PARAMS.items() if p.structural)
 
-# the default gain and stop threshold of every controller type: each feature type's own
-# (`FeatureType.default_gain`, `default_eterm`) and PBVS's
-DEFAULT_GAIN = {**{n: f.default_gain for n, f in FEATURES.items()}, "pbvs": 0.05}
-DEFAULT_ETERM = {**{n: f.default_eterm for n, f in FEATURES.items()}, "pbvs": 1e-3}
+
+
+def default_gain(controller_type: str, law: str | None = AUTO) -> float:
+    """The default gain of a (controller.type, controller.law): the law's own
+    (`LawType.default_gain`), else the feature type's."""
+    lt, ft = resolve(law, controller_type)
+    return lt.default_gain if lt.default_gain is not None else ft.default_gain
+
+
+def default_eterm(controller_type: str, law: str | None = AUTO) -> float:
+    """The default stop threshold of a (controller.type, controller.law), as `default_gain`."""
+    lt, ft = resolve(law, controller_type)
+    return lt.default_eterm if lt.default_eterm is not None else ft.default_eterm
+
+
+# the default gain and stop threshold of every controller type under the law it implies
+DEFAULT_GAIN = {n: default_gain(n) for n in (*IBVS_TYPES, *_FEATURELESS)}
+DEFAULT_ETERM = {n: default_eterm(n) for n in (*IBVS_TYPES, *_FEATURELESS)}
 
 
 def defaults() -> dict[str, Any]:
@@ -176,10 +219,25 @@ def defaults() -> dict[str, Any]:
     return {k: p.default for k, p in PARAMS.items()}
 
 
+def reader(controller_type: str, law: str | None = AUTO) -> tuple[str, str]:
+    """Who reads an episode's settings: (its law's name, its controller type as `used_by`
+    names it: the feature type, or a law that takes no features by its own name)."""
+    lt, ft = resolve(law, controller_type)
+    return lt.name, (ft.name if ft is not None else lt.name)
+
+
+def read_by(p: Param, controller_type: str, law: str | None = AUTO) -> bool:
+    """Whether an episode of this controller type and law reads the setting `p` (its
+    `used_by` and `laws`; not `used_when`)."""
+    law_name, kind = reader(controller_type, law)
+    return kind in p.used_by and (not p.laws or law_name in p.laws)
+
+
 def reads(key: str, values: dict[str, Any]) -> bool:
-    """Whether an episode with these parameter values reads `key` (its `used_by`, `used_when`)."""
+    """Whether an episode with these parameter values reads `key` (its `used_by`, `laws`,
+    `used_when`)."""
     p = PARAMS[key]
-    return values["controller.type"] in p.used_by and all(
+    return read_by(p, values["controller.type"], values.get("controller.law", AUTO)) and all(
         values[k] in admissible for k, admissible in p.used_when.items())
 
 
@@ -197,7 +255,8 @@ UNITS: dict[str, str] = {
     "camera.u0": "px", "camera.v0": "px", "model.f": "m", "model.u0": "px", "model.v0": "px",
     "target.type": "", "target.n": "points", "target.side": "m", "target.radius": "m",
     "target.points": "m", "target.pose": "m, rad", "target.subset": "",
-    "target.subset_size": "points", "controller.type": "", "controller.gain": "1/step",
+    "target.subset_size": "points", "controller.law": "", "controller.type": "",
+    "controller.gain": "1/step",
     "controller.depth": "m", "controller.depth0": "m", "controller.jacobian": "",
     "controller.vmax": "m/step, rad/step", "controller.eterm": "the law's error (px: point IBVS)",
     "controller.niter": "steps", "controller.motion": "", "controller.fov": "",
@@ -206,4 +265,7 @@ UNITS: dict[str, str] = {
     "photometric.sigma": "grid samples", "photometric.texture": "",
     "initial.pose": "m, rad", "desired.pose": "m, rad", "desired.pstar": "px",
     "noise.sigma": "px (photometric: grey levels)", "record.history": "steps",
+    # a law's or feature type's own rows give theirs as extra["unit"]
+    **{p.key: p.extra["unit"] for law in LAWS.values() for p in law.settings
+       if "unit" in p.extra},
 }

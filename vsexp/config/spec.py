@@ -61,7 +61,7 @@ from vsexp.config.keys import (
     retired_message,
     suggest,
 )
-from vsexp.config.params import PARAMS, RETIRED_TYPES
+from vsexp.config.params import PARAMS, RETIRED_TYPES, reader
 from vsexp.config.sweep import Sweep
 
 # Used for spec_hash when the package does not define vsexp.ENGINE_VERSION.
@@ -363,6 +363,20 @@ def _combinations(exp: Experiment, keys: list[str]) -> Any:
     return table
 
 
+def _readers(p: Any, types: Any, laws: Any) -> tuple[Any, Any]:
+    """Per episode (pandas Series of controller.type and controller.law): whether its controller
+    type reads the setting `p` (`used_by`), and whether its law does too (`laws`; see
+    `params.reader`), decided once per distinct pair."""
+    import pandas as pd
+
+    pairs = list(zip(types, laws, strict=True))
+    who = {pair: reader(*pair) for pair in set(pairs)}
+    by_type = pd.Series([who[pair][1] in p.used_by for pair in pairs], index=types.index)
+    by_law = pd.Series([not p.laws or who[pair][0] in p.laws for pair in pairs],
+                       index=types.index)
+    return by_type, by_type & by_law
+
+
 def check_unused(exp: Experiment, given: Iterable[str]) -> None:
     """Refuse a setting the experiment gives (in the file, by --set or as a swept key) that no
     episode reads, by its `PARAMS` entry's `used_by` and `used_when` (`vsexp.config.params`).
@@ -375,7 +389,8 @@ def check_unused(exp: Experiment, given: Iterable[str]) -> None:
 
     sw = exp.sweep
     block = {k: b for b in ("grid", "zip", "random") for k in getattr(sw, b)}
-    rule_keys = {"controller.type", *(c for p in PARAMS.values() for c in p.used_when)}
+    rule_keys = {"controller.law", "controller.type",
+                 *(c for p in PARAMS.values() for c in p.used_when)}
     varying = sorted(k for k in rule_keys if k in block)
     table = _combinations(exp, varying) if varying else pd.DataFrame(index=[0])
 
@@ -394,12 +409,17 @@ def check_unused(exp: Experiment, given: Iterable[str]) -> None:
         part = pose_part(key)  # a pose's part is read where its pose is
         p = PARAMS[part[0] if part else key]
         name = f"sweep.{block[key]}.{key}" if key in block else key
-        typed = column("controller.type").isin(p.used_by)
-        if not typed.any():
+        by_type, typed = _readers(p, column("controller.type"), column("controller.law"))
+        if not by_type.any():
             types = values("controller.type", everywhere)
             raise exp.source.error(
                 name, f"not used by {_where('controller.type', types, 'controller.type' in block)}"
                 f" (used by {', '.join(p.used_by)}); remove it")
+        if not typed.any():
+            chosen = values("controller.law", everywhere)
+            raise exp.source.error(
+                name, f"not used by {_where('controller.law', chosen, 'controller.law' in block)}"
+                f" (used by controller.law = {' or '.join(repr(n) for n in p.laws)}); remove it")
         reads = typed.copy()
         for cond, admissible in p.used_when.items():
             ok = column(cond).isin(admissible)

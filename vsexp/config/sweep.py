@@ -1167,9 +1167,10 @@ def _check_draws(exp: Experiment, draws: dict[str, np.ndarray]) -> None:
                 f"{x[bad][0]:g}); expected every draw {want}: narrow the distribution")
 
 
-_COMBINATION_KEYS = ("controller.type", "target.type", "target.n", "target.side",
+_COMBINATION_KEYS = ("controller.law", "controller.type", "target.type", "target.n", "target.side",
                      "target.radius", "target.points", "desired.pstar", "desired.pose",
-                     "controller.depth", "controller.gain", "target.subset",
+                     "controller.depth", "controller.gain", "controller.jacobian",
+                     "target.subset",
                      "target.subset_size")
 _TARGET_KEYS = ("target.type", "target.n", "target.side", "target.radius", "target.points")
 _BATCH = 8192  # combinations checked at once: bounds the memory of the checks

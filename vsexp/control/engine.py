@@ -61,16 +61,18 @@ class Options:
 
 @dataclass
 class Episodes:
-    """Per-episode numbers, all with the episode axis first (B, ...).
+    """Per-episode numbers, all with the episode axis first (B, ...): what every episode has,
+    and the parameters its law type and feature type build (`Batch`es the engine compacts
+    without naming their fields).
 
     P_w: target points in the world (B, N, 3); plane_w: their plane (B, 4) or None;
     T0: initial camera poses T_w_c; cam / cam_model: the true and the controller's cameras;
-    gain (B, 6); depth: constant depths (B, N); depth0: initial guess for estimation (B,);
-    s_star: the desired measurement (a `features.base.Measurement`, IBVS); T_w_goal: the
-    desired camera pose in the world, NaN where unknown; T_cd_g: desired goal pose seen from
-    the camera (PBVS); uv_star: desired target projections (B, N, 2); seeds: uint64 (B,);
-    P_g: target points in the goal's own frame (B, N, 3), the model PBVS estimates the goal's
-    pose from; T_w_g: the goal's pose in the world (B, 4, 4), for features that render it.
+    gain (B, 6); T_w_goal: the desired camera pose in the world, NaN where unknown; uv_star:
+    desired target projections (B, N, 2); seeds: uint64 (B,); T_w_g: the target's pose in the
+    world (B, 4, 4) (what a rendering feature's observation needs); law_params: the law
+    type's (`LawType.params`: PBVS's desired pose and target model, ...), feature_params: the
+    feature type's (`FeatureType.params`: the desired measurement, the depth settings), or
+    None.
     """
 
     P_w: Array
@@ -88,12 +90,9 @@ class Episodes:
     uv_star: Array
     T_w_goal: Array
     plane_w: Array | None = None
-    depth: Array | None = None
-    depth0: Array | None = None
-    s_star: Batch | None = None
-    T_cd_g: Array | None = None
-    P_g: Array | None = None
     T_w_g: Array | None = None
+    law_params: Batch | None = None
+    feature_params: Batch | None = None
 
     @property
     def size(self) -> int:

@@ -703,7 +703,8 @@ class PointSteps:
                                         ep.diverge_limit], axis=1), tracks.centroid,
                               np.stack([tracks.z0, tracks.image.e00], axis=1)], axis=1)
         dummy2, dummy3 = np.zeros((1, 1)), np.zeros((1, 1, 1))
-        fixed = c(self.features.depth_constant(ep.depth)[0]) if self.depth == CONSTANT \
+        fp = ep.feature_params
+        fixed = c(self.features.depth_constant(fp.depth)[0]) if self.depth == CONSTANT \
             else dummy2
         est = state.depth if self.depth == ESTIMATE else None
         if est is not None:
@@ -721,7 +722,7 @@ class PointSteps:
         steps = point_ibvs_steps if B >= LANES else point_ibvs_steps_few
         steps(
             k0, k1, self.policy, self.depth, noisy, limit_speed, self.fov_fail, self.delta,
-            t.T, c(ep.P_w), cams, c(ep.s_star.s), c(ep.uv_star), c(ep.gain), num,
+            t.T, c(ep.P_w), cams, c(fp.s_star.s), c(ep.uv_star), c(ep.gain), num,
             np.array(ep.niter, dtype=np.int64, order="C"),
             np.ascontiguousarray(ep.seeds, dtype=np.uint64), fixed,
             dummy3 if state.L_star is None else c(state.L_star),

@@ -75,7 +75,7 @@ class SecondOrder(Current):
         return 0.5 * (v + v_star), ratio
 
 
-JACOBIANS = {p.name: p for p in (Current, Desired, Mean, SecondOrder)}
+JACOBIANS = {p.name: p for p in (Current, Desired, SecondOrder, Mean)}
 """`controller.jacobian` -> its policy."""
 
 
@@ -111,7 +111,8 @@ class IBVSLaw:
                 known = np.all(np.isfinite(ep.T_w_goal), axis=(1, 2))
                 return look(np.where(known[:, None, None], ep.T_w_goal, ep.T0))
             depth = self.depth.desired(self.features, ep, goal_view)
-            state.L_star = self.features.interaction(ep.s_star, depth, ep.cam_model)
+            state.L_star = self.features.interaction(ep.feature_params.s_star, depth,
+                                                     ep.cam_model)
             if isinstance(self.policy, SecondOrder):
                 from vsexp.geometry.linalg import pinv
 
@@ -122,7 +123,7 @@ class IBVSLaw:
         from vsexp.geometry.linalg import norm
 
         state.meas = self.features.measure(obs, ep.cam_model)
-        state.e = self.features.error(ep.s_star.s, state.meas.s)
+        state.e = self.features.error(ep.feature_params.s_star.s, state.meas.s)
         return norm(state.e)
 
     def command(self, state: IBVSState, ep, obs: Observation, exact: bool):

@@ -22,6 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vsexp.control.law import LawType
+from vsexp.features.base import Setup
 from vsexp.features.depth import Batch
 from vsexp.geometry import se3
 
@@ -156,6 +157,20 @@ def pbvs_motion(T_c_g: Array, T_cd_g: Array, gain: Array) -> tuple[Array, Array,
 
 
 @dataclass
+class PBVSParams(Batch):
+    """PBVS's per-episode parameters (`Episodes.law_params`): the desired goal pose seen from
+    the camera ᶜ*T_G (B, 4, 4) and the target points in the goal's own frame (B, N, 3), the
+    model it estimates the goal's pose from."""
+
+    T_cd_g: Array
+    P_g: Array
+
+
+def pbvs_params(setup: Setup) -> PBVSParams:
+    return PBVSParams(setup.T_cd_g, setup.P_g)
+
+
+@dataclass
 class PBVSState(Batch):
     """Per episode: the estimate of the goal's pose ᶜT_G (B, 4, 4) (after `moved`, carried
     through the step's motion: the next step's prediction), and this step's motion (B, 4, 4),
@@ -180,10 +195,10 @@ class PBVSLaw:
     def error(self, state: PBVSState, ep, obs, k: int) -> Array:
         from vsexp.geometry.linalg import norm
 
-        cm = ep.cam_model
-        state.T_c_g = (solvepnp(ep.P_g, obs.uv, cm.K) if k == 0 else
-                       track_pose(state.T_c_g, ep.P_g, obs.uv, cm, ep.sigma))
-        state.motion, state.xi, state.v = pbvs_motion(state.T_c_g, ep.T_cd_g, ep.gain[:, 0])
+        cm, p = ep.cam_model, ep.law_params
+        state.T_c_g = (solvepnp(p.P_g, obs.uv, cm.K) if k == 0 else
+                       track_pose(state.T_c_g, p.P_g, obs.uv, cm, ep.sigma))
+        state.motion, state.xi, state.v = pbvs_motion(state.T_c_g, p.T_cd_g, ep.gain[:, 0])
         return norm(state.xi)
 
     def command(self, state: PBVSState, ep, obs, exact: bool):
@@ -222,7 +237,7 @@ class PBVSLaw:
 
 
 LAW = LawType(
-    name="pbvs", rank=1, build=lambda setup: PBVSLaw(), features=False,
+    name="pbvs", rank=1, build=lambda setup: PBVSLaw(), params=pbvs_params, features=False,
     default_gain=0.05, default_eterm=1e-3,
     min_points=(4, "pose estimation needs 4"),
     # it reads no depth; any mode but 'estimate' is accepted (and ignored), as a constant may

@@ -155,6 +155,30 @@ class Setup:
     depth_mode: str = "true"
 
 
+@dataclass
+class FeatureParams(Batch):
+    """A feature type's per-episode parameters (`Episodes.feature_params`), by default
+    (`feature_params`): the desired measurement `s_star` (its `Measurement` at the goal), the
+    constant depths of `controller.depth` (B, N) (None unless constant) and the depth
+    estimator's initial guess `controller.depth0` (B,)."""
+
+    s_star: Measurement
+    depth: Array | None = None
+    depth0: Array | None = None
+
+
+def feature_params(setup: Setup) -> FeatureParams:
+    """The default `FeatureType.params`: the features measured in the desired view, and the
+    depth settings their depth sources read."""
+    table, N = setup.table, setup.P_g.shape[1]
+    with np.errstate(over="ignore", invalid="ignore"):  # non-finite: the episode's status
+        s_star = setup.features.measure(setup.goal_view, setup.episodes.cam_model)
+    depth = None if setup.depth_mode != "constant" else np.array(
+        [np.broadcast_to(np.asarray(d, dtype=float), (N,)) for d in table["controller.depth"]])
+    depth0 = np.array(table["controller.depth0"].to_numpy(), dtype=float)
+    return FeatureParams(s_star, depth, depth0)
+
+
 @dataclass(frozen=True)
 class FeatureType:
     """One feature type's declaration (see the module docstring).
@@ -168,7 +192,9 @@ class FeatureType:
     pixels, so `desired.pstar` and `target.subset` apply; rank: its place in listings;
     fd_tolerance: how far (relative, per column of L) its interaction matrix may be from central
     differences of its own `measure` at its default settings (`tests/test_contract.py`):
-    round-off for an analytic matrix, more where the matrix is itself an estimate.
+    round-off for an analytic matrix, more where the matrix is itself an estimate;
+    params(setup): its per-episode parameters (`Episodes.feature_params`, a `Batch`; by
+    default `FeatureParams`).
     """
 
     name: str
@@ -184,6 +210,7 @@ class FeatureType:
     rank: int = 100
     doc: str = ""
     fd_tolerance: float = 1e-6
+    params: Callable[[Setup], Batch] = feature_params
 
     def depth_source(self, mode: str):
         """The depth source object for `controller.depth`'s mode ("true", "constant", ...)."""

@@ -69,12 +69,13 @@ class TrueDepth:
 
 
 class ConstantDepth(TrueDepth):
-    """A constant depth per point and episode (`Episodes.depth`, (B, N)), now and at the goal."""
+    """A constant depth per point and episode (`FeatureParams.depth`, (B, N)), now and at the
+    goal."""
 
     name = "constant"
 
     def current(self, features, obs, ep, state) -> Any:
-        return features.depth_constant(ep.depth)
+        return features.depth_constant(ep.feature_params.depth)
 
     def desired(self, features, ep, observe_goal) -> Any:
-        return features.depth_constant(ep.depth)
+        return features.depth_constant(ep.feature_params.depth)

@@ -76,7 +76,7 @@ class EstimateState(Batch):
 
 class EstimatedDepth(TrueDepth):
     """The online estimate of every point's depth from its own image motion (Eq. 15.13,
-    `control.depth`), starting from `Episodes.depth0` (B,); the goal's Jacobian uses the true
+    `control.depth`), starting from `FeatureParams.depth0` (B,); the goal's Jacobian uses the true
     depth at the goal. Owned by point features: a stack of one `PointFeature`.
 
     Known lag, kept as it is: step k's Jacobian uses the estimate from steps k-2 to k-1, since
@@ -87,7 +87,8 @@ class EstimatedDepth(TrueDepth):
 
     def start(self, ep) -> EstimateState:
         B, N = ep.P_w.shape[:2]
-        return EstimateState(np.broadcast_to(1.0 / ep.depth0[:, None], (B, N)).copy())
+        depth0 = ep.feature_params.depth0
+        return EstimateState(np.broadcast_to(1.0 / depth0[:, None], (B, N)).copy())
 
     def current(self, features, obs, ep, state: EstimateState) -> list:
         return [state.inv_z]

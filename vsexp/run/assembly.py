@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 
 from vsexp.config import subsets
 from vsexp.config.laws import depth_mode
-from vsexp.config.params import DEFAULT_ETERM, DEFAULT_GAIN, reads
+from vsexp.config.params import default_eterm, default_gain, reads
 from vsexp.config.poses import parse_poses
 from vsexp.control.engine import Episodes, Options, observe
 from vsexp.control.pbvs import solvepnp
@@ -121,18 +121,19 @@ def target_points(table: pd.DataFrame, seeds: NDArray, cam: CentralCamera,
     return subsets.take(P, index)
 
 
-def _gain(table: pd.DataFrame, law: str) -> Array:
-    """(B, 6): each row's gain, a number or one per velocity component; unset: the law's."""
+def _gain(table: pd.DataFrame, fallback: float) -> Array:
+    """(B, 6): each row's gain, a number or one per velocity component; unset: `fallback`,
+    the law's default."""
     cells = table["controller.gain"].to_numpy()
     if cells.dtype != object:  # a number per row
-        return np.repeat(_floats(table, "controller.gain", DEFAULT_GAIN[law])[:, None], 6, axis=1)
+        return np.repeat(_floats(table, "controller.gain", fallback)[:, None], 6, axis=1)
     if _one_object(cells):
-        return np.array(np.broadcast_to(_gain_of(cells[0], law), (len(cells), 6)))
-    return np.array([_gain_of(g, law) for g in cells])
+        return np.array(np.broadcast_to(_gain_of(cells[0], fallback), (len(cells), 6)))
+    return np.array([_gain_of(g, fallback) for g in cells])
 
 
-def _gain_of(g: Any, law: str) -> Array:
-    return np.broadcast_to(np.asarray(DEFAULT_GAIN[law] if unset(g) else g, float), (6,))
+def _gain_of(g: Any, fallback: float) -> Array:
+    return np.broadcast_to(np.asarray(fallback if unset(g) else g, float), (6,))
 
 
 def _record_every(record: Any) -> int:
@@ -143,7 +144,8 @@ def assemble(table: pd.DataFrame, seeds) -> Assembly:
     """The law, episodes and options of a batch of episodes of one structure (see the module
     docstring); seeds: each episode's random seed (B,)."""
     first = table.iloc[0]
-    law, B = first["controller.type"], len(table)
+    settings, B = first.to_dict(), len(table)
+    ctype, choice = settings["controller.type"], settings.get("controller.law")
     seeds = np.broadcast_to(np.asarray(seeds, dtype=np.uint64), (B,)).copy()
     cam, model = cameras(table)
     P_g = target_points(table, seeds, cam, model)
@@ -166,31 +168,29 @@ def assemble(table: pd.DataFrame, seeds) -> Assembly:
         uv_star = cam.project(P_w, pose=T_w_goal)[0]
 
     mode = depth_mode(first["controller.depth"])
-    depth = None if mode != "constant" else np.array(
-        [np.broadcast_to(np.asarray(d, dtype=float), (N,)) for d in table["controller.depth"]])
-    eterm = _floats(table, "controller.eterm", DEFAULT_ETERM[law])
     ep = Episodes(
-        P_w=P_w, P_g=P_g, plane_w=plane_w, T0=poses(table["initial.pose"], "initial.pose"),
-        cam=cam.batch(B), cam_model=model.batch(B), gain=_gain(table, law),
-        vmax=_floats(table, "controller.vmax"), eterm=eterm,
+        P_w=P_w, plane_w=plane_w, T0=poses(table["initial.pose"], "initial.pose"),
+        cam=cam.batch(B), cam_model=model.batch(B),
+        gain=_gain(table, default_gain(ctype, choice)),
+        vmax=_floats(table, "controller.vmax"),
+        eterm=_floats(table, "controller.eterm", default_eterm(ctype, choice)),
         niter=table["controller.niter"].to_numpy(dtype=np.int64),
         sigma=_floats(table, "noise.sigma"), seeds=seeds,
         cond_limit=_floats(table, "controller.cond_limit"),
         diverge_limit=_floats(table, "controller.diverge_limit"), uv_star=uv_star,
-        T_w_goal=T_w_goal, T_cd_g=T_cd_g, depth=depth,
-        depth0=_floats(table, "controller.depth0"), T_w_g=T_w_g)
+        T_w_goal=T_w_goal, T_w_g=T_w_g)
     options = Options(motion=first["controller.motion"], fov=first["controller.fov"],
                       record_every=_record_every(first["record.history"]))
-    settings = first.to_dict()
-    law_kind, kind = resolve(settings.get("controller.law"), settings["controller.type"])
+    law_kind, kind = resolve(choice, ctype)
     features = goal_view = None
     if kind is not None:
         features = kind.build(settings, N)
         goal_view = observe(ep, T_w_goal, 0, noisy=False)[0]
         goal_view.uv = uv_star  # the desired view is the desired image, as given or projected
-        with np.errstate(over="ignore", invalid="ignore"):  # non-finite: the episode's status
-            ep.s_star = features.measure(goal_view, ep.cam_model)
     setup = Setup(table, settings, ep, P_g, T_cd_g, kind, features, goal_view, mode)
+    if kind is not None:
+        ep.feature_params = kind.params(setup)
+    ep.law_params = law_kind.params(setup)
     law = law_kind.build(setup)
     # the compiled steps registered for exactly this (law, feature) pair, or none
     law.compiled = law_kind.compiled_steps(None if kind is None else kind.name)

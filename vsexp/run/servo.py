@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
@@ -21,13 +21,16 @@ from vsexp.config.keys import check_value
 from vsexp.config.laws import (
     PLANE_PROBLEM,
     depth_problem,
+    jacobian_problem,
+    law_problem,
     needs_plane,
     points_problem,
     takes_image_points,
 )
-from vsexp.config.params import DEFAULT_ETERM, DEFAULT_GAIN, defaults
+from vsexp.config.params import PARAMS, default_eterm, default_gain, defaults
 from vsexp.config.poses import parse_pose
 from vsexp.control.engine import STATUSES, EngineResult, Episodes, Options, simulate
+from vsexp.control.registry import AUTO
 from vsexp.geometry import se3, targets
 from vsexp.geometry.camera import CentralCamera
 from vsexp.run.assembly import assemble
@@ -66,8 +69,17 @@ def _check(argument: str, key: str, values: ArrayLike) -> None:
 
 
 def _check_settings(law: str, N: int, *, gain, depth, depth0, eterm, niter, jacobian, vmax,
-                    motion, fov, noise, record, cond_limit, diverge_limit, pstar) -> None:
+                    motion, fov, noise, record, cond_limit, diverge_limit, pstar,
+                    extra: dict[str, Any]) -> None:
     """Refuse what `vsexp.config.spec` refuses for the same settings, with its messages."""
+    for key, value in extra.items():
+        if key not in PARAMS:
+            raise ArgumentError("settings", key, "not a setting (see `vsexp keys`)")
+        for one in (value if isinstance(value, list | np.ndarray) else [value]):
+            _check_one("settings", key, one.item() if isinstance(one, np.generic) else one)
+    choice = extra.get("controller.law", AUTO)
+    if problem := law_problem(law, choice):
+        raise ArgumentError("settings", "controller.law", problem)
     for argument, key, value in [
             ("niter", "controller.niter", niter), ("noise", "noise.sigma", noise),
             ("eterm", "controller.eterm", eterm), ("vmax", "controller.vmax", vmax),
@@ -77,6 +89,8 @@ def _check_settings(law: str, N: int, *, gain, depth, depth0, eterm, niter, jaco
                                                     cond_limit),
             ("diverge_limit", "controller.diverge_limit", diverge_limit)]:
         _check(argument, key, value)
+    if problem := jacobian_problem(law, jacobian, choice):
+        raise ArgumentError("jacobian", "controller.jacobian", problem)
     g = np.asarray(gain, dtype=float)
     if g.shape[-1:] == (6,):  # six diagonal gains (per episode): the spec's list form
         for row in np.unique(g.reshape(-1, 6), axis=0).tolist():
@@ -90,12 +104,12 @@ def _check_settings(law: str, N: int, *, gain, depth, depth0, eterm, niter, jaco
         _check("depth", "controller.depth", depth)
     elif depth is not None:
         _check("depth", "controller.depth", np.asarray(depth, dtype=float))
-    if problem := depth_problem(law, depth):
+    if problem := depth_problem(law, depth, choice):
         raise ArgumentError("depth", "controller.depth", problem)
-    if problem := points_problem(law, N):
+    if problem := points_problem(law, N, choice):
         raise ArgumentError("P", "target.points", problem)
     if pstar is not None:
-        if not takes_image_points(law):
+        if not takes_image_points(law, choice):
             raise ArgumentError("pstar", "desired.pstar", "desired image points need "
                                 f"controller.type = 'ibvs', not '{law}'; give desired.pose "
                                 "instead")
@@ -350,11 +364,15 @@ def build(law: str, cam: CentralCamera, P_g: ArrayLike, pose0: ArrayLike, *,
           eterm=None, niter=200, jacobian: str = "current", vmax=np.inf, motion: str = "exp",
           fov: str = "ignore", noise=0.0, model: CentralCamera | None = None, seed=0,
           record: str | int = "full", cond_limit=1e8, diverge_limit=1e3,
-          photometric: dict | None = None) -> Servo:
+          photometric: dict | None = None, settings: dict[str, Any] | None = None) -> Servo:
     """Assemble any controller; the named constructors below fix `law` and the features.
 
-    law: "ibvs", "pbvs", "ibvs_lines", "ibvs_ellipse" or "ibvs_photometric" (photometric: the
-    keyword arguments of `PhotometricFeature`). P_g: target points (N, 3) or (B, N, 3)
+    law: the controller type, "ibvs", "pbvs", "ibvs_lines", "ibvs_ellipse" or
+    "ibvs_photometric" (photometric: the keyword arguments of `PhotometricFeature`), or any
+    registered feature type. settings: any other keys of the parameter table (`vsexp keys`),
+    each a value or a list of one per episode, checked as an experiment file's: the law
+    (`{"controller.law": "lm", "controller.mu": 0.1}`) and a law's or feature type's own
+    settings, which this signature need not know. P_g: target points (N, 3) or (B, N, 3)
     in the goal frame, placed in the world by target_pose (default identity). posef: desired
     pose of the goal seen from the camera, Cd_T_G (default SE3(0, 0, 1)); pstar instead gives
     the desired image points (point IBVS). Every numeric argument may be per episode (a leading
@@ -372,14 +390,17 @@ def build(law: str, cam: CentralCamera, P_g: ArrayLike, pose0: ArrayLike, *,
     B = len(T0)
     P_g = np.broadcast_to(np.asarray(P_g, dtype=float), (B, *np.shape(P_g)[-2:])).copy()
     N = P_g.shape[1]
-    gain = DEFAULT_GAIN[law] if gain is None else gain
-    eterm = DEFAULT_ETERM[law] if eterm is None else eterm
+    extra = dict(settings or {})
+    choice = extra.get("controller.law", AUTO)
+    gain = default_gain(law, choice) if gain is None else gain
+    eterm = default_eterm(law, choice) if eterm is None else eterm
     _check_settings(law, N, gain=gain, depth=depth, depth0=depth0, eterm=eterm, niter=niter,
                     jacobian=jacobian, vmax=vmax, motion=motion, fov=fov, noise=noise,
                     record=record, cond_limit=cond_limit, diverge_limit=diverge_limit,
-                    pstar=pstar)
+                    pstar=pstar, extra=extra)
     planes = targets.planes_of(P_g)
-    if needs_plane(law) and np.any(np.isnan(planes[:, 0]) & np.all(np.isfinite(P_g), axis=(1, 2))):
+    flat = np.isnan(planes[:, 0]) & np.all(np.isfinite(P_g), axis=(1, 2))
+    if needs_plane(law, choice) and np.any(flat):
         raise ArgumentError("P", "target.points", PLANE_PROBLEM.format(law=law))
     cam_b = cam.batch(B)
     model_b = cam_b if model is None else model.batch(B)
@@ -396,7 +417,7 @@ def build(law: str, cam: CentralCamera, P_g: ArrayLike, pose0: ArrayLike, *,
 
     T_w_g = np.broadcast_to(np.eye(4) if target_pose is None else np.asarray(target_pose, float),
                             (B, 4, 4))
-    settings = {
+    values = {
         "controller.type": law, "target.type": "points", "target.points": rows(P_g),
         "target.pose": rows(T_w_g), "initial.pose": rows(T0),
         "camera.f": cam_b.f, "camera.rho": cam_b.rho, "camera.width": cam_b.width,
@@ -412,15 +433,16 @@ def build(law: str, cam: CentralCamera, P_g: ArrayLike, pose0: ArrayLike, *,
         "controller.diverge_limit": _per_episode(diverge_limit, B),
         "noise.sigma": _per_episode(noise, B), "record.history": record}
     if pstar is not None:
-        settings["desired.pstar"] = rows(np.broadcast_to(np.asarray(pstar, float), (B, N, 2)))
+        values["desired.pstar"] = rows(np.broadcast_to(np.asarray(pstar, float), (B, N, 2)))
     else:
         posef = parse_pose(targets.DESIRED_POSE) if posef is None else np.asarray(posef, float)
-        settings["desired.pose"] = rows(np.broadcast_to(posef, (B, 4, 4)))
+        values["desired.pose"] = rows(np.broadcast_to(posef, (B, 4, 4)))
     names = {"n": "grid", "region": "region", "sigma": "sigma", "texture": "texture"}
-    settings.update({f"photometric.{names[k]}": v for k, v in (photometric or {}).items()})
+    values.update({f"photometric.{names[k]}": v for k, v in (photometric or {}).items()})
+    values.update(extra)
     columns = {k: [v] * B for k, v in defaults().items()}
     columns.update({k: v if isinstance(v, list | np.ndarray) else [v] * B
-                    for k, v in settings.items()})  # per episode, or one value for all
+                    for k, v in values.items()})  # per episode, or one value for all
     table = pd.DataFrame(columns)
     a = assemble(table, np.broadcast_to(np.asarray(seed, dtype=np.uint64), (B,)))
     return Servo(a.law, a.episodes, a.options, batched, law)

@@ -1,0 +1,151 @@
+"""The law registry (`vsexp.control.registry`) and the contract every registered law keeps.
+
+Built from the registries, not from lists of names: every law (`LAWS`) over every feature type
+it accepts runs the same episodes with and without its compiled steps and with and without a
+kept history, and must give the same results (bit for bit, or to the `compiled_tolerance` its
+`LawType` declares where compiled steps serve it). Compiled steps serve exactly the (law,
+feature) pairs registered for them, never a subclass or another feature. The parameter table's
+law settings, `controller.jacobian`'s choices and the rules come from the declarations, and
+every stored experiment keeps the spec hash it had before `controller.law` existed.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vsexp.config.params import JACOBIAN_CHOICES, LAW_CHOICES, PARAMS, read_by
+from vsexp.config.spec import load_experiment
+from vsexp.control.engine import simulate
+from vsexp.control.law import LawType, compiled_stepper
+from vsexp.control.registry import AUTO, LAWS, implied_law, resolve
+from vsexp.features.registry import FEATURES
+from vsexp.geometry import se3, targets
+from vsexp.geometry.camera import CentralCamera
+from vsexp.run.servo import build
+
+ROOT = Path(__file__).resolve().parents[1]
+cam = CentralCamera()
+# a planar target with enough points for every feature type (the circle of radius 0.3 at Z = 0,
+# 10 points) and starts near the desired view 1 m in front of it, one far enough to run long
+TARGET = targets.circle([0, 0, 0], 0.3, 10)
+STARTS = np.stack([se3.trans(0.05, -0.03, -1.2) @ se3.rpy(0.05, -0.04, 0.1),
+                   se3.trans(-0.04, 0.02, -1.1) @ se3.rpy(-0.03, 0.02, -0.08),
+                   se3.trans(0.12, 0.1, -1.4) @ se3.rpy(0.1, 0.05, 0.3)])
+PAIRS = [(law, feature) for law, kind in LAWS.items()
+         for feature in (FEATURES if kind.features else ("pbvs",))]
+
+
+def _servo(law: str, feature: str, record: str, **options):
+    options.setdefault("niter", 40)
+    return build(feature, cam, TARGET, STARTS, seed=np.arange(len(STARTS)), record=record,
+                 settings={"controller.law": law}, **options)
+
+
+def _compare(a, b, tol: float) -> None:
+    """Two engine results: statuses and step counts equal; metrics and poses bit for bit when
+    tol is 0, else within rtol = atol = tol (NaN equals NaN)."""
+    assert list(a.status) == list(b.status)
+    np.testing.assert_array_equal(a.steps, b.steps)
+    for name in a.metrics:
+        if tol == 0:
+            np.testing.assert_array_equal(a.metrics[name], b.metrics[name], err_msg=name)
+        else:
+            np.testing.assert_allclose(a.metrics[name], b.metrics[name], rtol=tol, atol=tol,
+                                       err_msg=name)
+    if tol == 0:
+        np.testing.assert_array_equal(a.pose, b.pose)
+    else:
+        np.testing.assert_allclose(a.pose, b.pose, rtol=0, atol=tol)
+
+
+@pytest.mark.parametrize("noise", [0.0, 0.4])
+@pytest.mark.parametrize("law,feature", PAIRS)
+def test_every_law_gives_the_same_episodes_with_and_without_compiled_steps_and_history(
+        law, feature, noise):
+    kind = LAWS[law]
+    summary_only = _servo(law, feature, "none", noise=noise)
+    kept = _servo(law, feature, "full", noise=noise)
+    registered = kind.compiled_steps(feature) is not None
+    # compiled steps are offered exactly where registered for this (law, feature) pair
+    stepper = compiled_stepper(summary_only.law, summary_only.episodes, summary_only.options)
+    assert (stepper is not None) == registered
+    generic = replace(summary_only.options, fused=False)
+    fast = simulate(summary_only.law, summary_only.episodes, summary_only.options)
+    slow = simulate(summary_only.law, summary_only.episodes, generic)
+    with_history = simulate(kept.law, kept.episodes, kept.options)
+    with_history_generic = simulate(kept.law, kept.episodes, replace(kept.options, fused=False))
+    assert len(with_history.history["step"]) > 0
+    # the same bits wherever no compiled steps ran; the law's declared tolerance where they did
+    # (the same bits without noise, as the fused steps promise)
+    _compare(slow, with_history, 0.0)
+    _compare(with_history, with_history_generic, 0.0)
+    _compare(fast, slow, kind.compiled_tolerance if registered and noise else 0.0)
+
+
+def test_compiled_steps_are_registered_for_accepted_features_alone():
+    for law in LAWS.values():
+        assert isinstance(law, LawType)
+        assert set(law.compiled) <= (set(FEATURES) if law.features else set())
+        assert 0 <= law.compiled_tolerance < 1e-6
+
+
+@pytest.mark.parametrize("law", [n for n, k in LAWS.items() if k.features])
+def test_a_law_is_served_by_no_compiled_steps_but_its_own(law):
+    # the trap of issue 22: a law subclassing IBVSLaw inherited its fused steps and ran IBVS
+    # after step 0 without a history; now the assembly binds only the law type's registration
+    for feature in FEATURES:
+        servo = _servo(law, feature, "none")
+        assert (servo.law.compiled is None) == (feature not in LAWS[law].compiled)
+
+
+def test_controller_law_auto_is_the_law_controller_type_implies():
+    assert LAW_CHOICES[0] == AUTO == PARAMS["controller.law"].default
+    assert set(LAW_CHOICES[1:]) == set(LAWS)
+    for name, kind in LAWS.items():
+        if not kind.features:  # "pbvs" names its law, as before controller.law
+            assert implied_law(name) == name and resolve(AUTO, name) == (kind, None)
+    for feature in FEATURES:
+        law, ftype = resolve(AUTO, feature)
+        assert law.features and ftype is FEATURES[feature]
+        assert law.name == implied_law(feature) == "ibvs"
+
+
+def test_the_table_takes_the_laws_settings_and_policies_from_their_declarations():
+    for name, law in LAWS.items():
+        kind = next(iter(FEATURES)) if law.features else name
+        for p in law.settings:
+            row = PARAMS[p.key]
+            assert row.laws == (name,)
+            assert {other for other in LAWS if read_by(row, kind, other)} == {name}
+    assert set(JACOBIAN_CHOICES) == {p for law in LAWS.values() for p in law.jacobians}
+    assert PARAMS["controller.jacobian"].choices == JACOBIAN_CHOICES
+    assert set(PARAMS["controller.jacobian"].laws) == {n for n, k in LAWS.items() if k.jacobians}
+
+
+def test_a_law_without_features_refuses_a_policy_and_a_law_with_them_needs_a_feature(tmp_path):
+    from vsexp.common.errors import SpecError
+
+    featureless = next(n for n, k in LAWS.items() if not k.features)
+    featured = next(n for n, k in LAWS.items() if k.features)
+    bad = tmp_path / "bad.toml"
+    bad.write_text(f'name = "bad"\n[controller]\nlaw = "{featured}"\ntype = "{featureless}"\n')
+    with pytest.raises(SpecError, match=r"controller\.law"):
+        load_experiment(bad)
+    ok = tmp_path / "ok.toml"
+    ok.write_text(f'name = "ok"\n[controller]\nlaw = "{featureless}"\n')
+    assert load_experiment(ok).base["controller.law"] == featureless
+
+
+def test_every_stored_experiment_keeps_its_spec_hash():
+    # computed with the code before controller.law existed (commit a58e5c2): a new setting whose
+    # default keeps every file's meaning leaves the hash alone (`spec.compute_hash`), so the
+    # stored results of these files stay theirs
+    before = json.loads((Path(__file__).parent / "experiment_hashes.json").read_text())
+    assert len(before) >= 30
+    for path, spec_hash in before.items():
+        assert load_experiment(ROOT / path).spec_hash == spec_hash, path

@@ -1,0 +1,165 @@
+"""The Levenberg–Marquardt-damped IBVS law (`vsexp.control.lm`), added through the law registry
+alone: chosen by `controller.law = "lm"`, μ the per-episode `controller.mu`.
+
+μ = 0 is IBVS to the last bit (the same solve), per episode in a batch of mixed μ; the same
+episodes give the same results with a history kept and without; the step is the damped normal
+equations' solution, and the condition number reported is that of the matrix inverted."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from vsexp.common.errors import SpecError
+from vsexp.config.spec import load_experiment
+from vsexp.control.engine import observe, simulate
+from vsexp.control.lm import LMLaw, damped
+from vsexp.geometry import se3
+from vsexp.geometry.camera import CentralCamera
+from vsexp.run.batch import run_chunk
+from vsexp.run.servo import IBVS, ArgumentError, IBVSLines
+
+cam = CentralCamera()
+START = se3.trans(1, 1, -3) @ se3.rz(0.6)
+
+
+def _poses(B: int, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    return START @ se3.exp(rng.normal(scale=[0.2, 0.2, 0.2, 0.05, 0.05, 0.2], size=(B, 6)))
+
+
+def _lm(mu, **options):
+    return {**options, "settings": {"controller.law": "lm", "controller.mu": mu}}
+
+
+def _generic(servo):
+    """The engine result of a servo's episodes on the generic step (what IBVS computes without
+    its compiled steps, the reference for bits)."""
+    return simulate(servo.law, servo.episodes, replace(servo.options, fused=False))
+
+
+def _same(a, b) -> None:
+    assert list(a.status) == list(b.status)
+    for name in a.metrics:
+        np.testing.assert_array_equal(a.metrics[name], b.metrics[name], err_msg=name)
+    np.testing.assert_array_equal(a.pose, b.pose)
+
+
+CASES = {
+    "current_true": {},
+    "current_noise": {"noise": 0.5},
+    "desired_constant": {"jacobian": "desired", "depth": 2.5},
+    "mean_estimate": {"jacobian": "mean", "depth": "estimate", "depth0": 1.5},
+    "vmax_delta": {"vmax": 0.05, "motion": "delta"},
+}
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_mu_zero_is_ibvs_bit_for_bit_with_its_history(case):
+    poses = _poses(8)
+    lm = IBVS(cam, pose0=poses, seed=np.arange(8), record="full", **_lm(0.0, **CASES[case]))
+    ibvs = IBVS(cam, pose0=poses, seed=np.arange(8), record="full", **CASES[case])
+    assert isinstance(lm.law, LMLaw) and not isinstance(ibvs.law, LMLaw)
+    a, b = simulate(lm.law, lm.episodes, lm.options), _generic(ibvs)
+    _same(a, b)
+    for name in a.history:  # every recorded step: features, velocity, jcond, estimates
+        np.testing.assert_array_equal(a.history[name], b.history[name], err_msg=name)
+
+
+def test_mu_zero_episodes_of_a_mixed_batch_are_ibvs_and_the_others_are_damped():
+    B = 6
+    poses, seeds = _poses(B, seed=2), np.arange(B)
+    mu = np.array([0.0, 0.1, 0.0, 1.0, 0.0, 0.02])
+    lm = IBVS(cam, pose0=poses, seed=seeds, noise=0.3, record="none",
+              settings={"controller.law": "lm", "controller.mu": list(mu)}).run().engine
+    ibvs = _generic(IBVS(cam, pose0=poses, seed=seeds, noise=0.3, record="none"))
+    plain = mu == 0
+    for name in lm.metrics:
+        np.testing.assert_array_equal(lm.metrics[name][plain], ibvs.metrics[name][plain])
+    assert np.all(lm.steps[~plain] != ibvs.steps[~plain])  # damping slows the approach
+    for i in np.flatnonzero(~plain):  # each damped episode is itself alone
+        one = IBVS(cam, pose0=poses[i], seed=seeds[i], noise=0.3, record="none",
+                   **_lm(mu[i])).run().engine
+        for name in lm.metrics:
+            np.testing.assert_array_equal(lm.metrics[name][i:i + 1], one.metrics[name])
+
+
+@pytest.mark.parametrize("mu", [0.01, 1.0])
+@pytest.mark.parametrize("options", [{}, {"noise": 0.4, "depth": "estimate"},
+                                     {"jacobian": "mean", "vmax": 0.04}])
+def test_the_same_episodes_with_a_history_and_without(mu, options):
+    poses = _poses(5, seed=1)
+    full = IBVS(cam, pose0=poses, seed=np.arange(5), record="full", niter=300,
+                **_lm(mu, **options)).run().engine
+    none = IBVS(cam, pose0=poses, seed=np.arange(5), record="none", niter=300,
+                **_lm(mu, **options)).run().engine
+    every3 = IBVS(cam, pose0=poses, seed=np.arange(5), record=3, niter=300,
+                  **_lm(mu, **options)).run().engine
+    _same(full, none)
+    _same(every3, none)
+    last = np.flatnonzero(np.diff(np.r_[full.history["episode"], -1]) != 0)
+    np.testing.assert_array_equal(full.history["step"][last], full.steps)
+
+
+def test_damping_changes_the_episodes_as_the_issue_measured():
+    # the chapter's start with μ = 1: slower than IBVS (89 steps, 2.52 m) and the same with a
+    # history as without (issue 22 saw 89 steps without, max_iter with: the inherited trap)
+    runs = [IBVS(cam, record=r, niter=400, **_lm(1.0)).run().engine for r in ("none", "full")]
+    _same(*runs)
+    ibvs = IBVS(cam, record="none").run().engine
+    assert ibvs.steps[0] == 89 and runs[0].steps[0] > ibvs.steps[0]
+    assert runs[0].path_length[0] > ibvs.path_length[0]
+
+
+def test_the_step_is_the_damped_normal_equations_solution_and_its_condition_number():
+    B, mu, gain = 4, np.array([0.0, 0.05, 0.5, 3.0]), 0.1
+    servo = IBVS(cam, pose0=_poses(B, seed=5), gain=gain, record="none",
+                 settings={"controller.law": "lm", "controller.mu": list(mu)})
+    law, ep = servo.law, servo.episodes
+    state = law.start(ep, lambda T: observe(ep, T, 0, False)[0])
+    obs = observe(ep, ep.T0, 0, False)[0]
+    law.error(state, ep, obs, 0)
+    v, singular, jcond = law.command(state, ep, obs, exact=True)
+    L, e = state.L, state.e
+    for b in range(B):
+        H = L[b].T @ L[b]
+        A = H + mu[b] * np.diag(np.diag(H))
+        np.testing.assert_allclose(v[b], gain * np.linalg.solve(A, L[b].T @ e[b]), rtol=1e-9)
+        # the matrix inverted is A = JᵀJ, J = [L; D]: cond(J) = √cond(A) (IBVS's cond(L) at 0)
+        np.testing.assert_allclose(jcond[b], np.sqrt(np.linalg.cond(A)), rtol=1e-8)
+        np.testing.assert_allclose(damped(L[b:b + 1], mu[b:b + 1])[0].T
+                                   @ damped(L[b:b + 1], mu[b:b + 1])[0], A, rtol=1e-12)
+    assert not singular.any()
+    np.testing.assert_array_equal(law.condition(state, np.ones(B, bool)), jcond)
+
+
+def test_it_serves_another_feature_type_through_the_registry():
+    r = IBVSLines(cam, record="none", niter=400, **_lm(0.1)).run()
+    assert r.status == "converged"
+
+
+def test_chosen_from_an_experiment_file_and_refused_where_it_cannot_run(tmp_path):
+    spec = tmp_path / "lm.toml"
+    spec.write_text('name = "lm"\n[controller]\nlaw = "lm"\nmu = 0.2\ntype = "ibvs"\n'
+                    '[sweep.grid]\n"controller.mu" = [0.0, 0.2]\n')
+    exp = load_experiment(spec)
+    assert exp.base["controller.law"] == "lm"
+    row = {**exp.base, "controller.mu": 0.2}
+    runs = run_chunk([row, {**exp.base, "controller.mu": 0.0},
+                      {**exp.base, "controller.law": "ibvs"}], [0, 0, 0]).runs
+    alone = IBVS(cam, pose0=START, seed=0, record="none", pstar=None,
+                 posef=se3.trans(0, 0, 1), **_lm(0.2)).run().summary
+    assert runs.steps[0] == alone.steps[0]
+    assert runs.steps[1] == runs.steps[2]  # μ = 0 is IBVS
+    for text, key in [('mu = 0.1\n', "controller.mu"),  # IBVS reads no μ
+                      ('law = "lm"\nmu = -1.0\n', "controller.mu"),
+                      ('law = "lm"\njacobian = "second_order"\n', "controller.jacobian")]:
+        bad = tmp_path / "bad.toml"
+        bad.write_text(f'name = "bad"\n[controller]\n{text}')
+        with pytest.raises(SpecError) as err:
+            load_experiment(bad)
+        assert err.value.key == key, err.value
+    with pytest.raises(ArgumentError, match=r"controller\.mu"):
+        IBVS(cam, **_lm(-0.5))
