@@ -141,11 +141,17 @@ def test_a_law_without_features_refuses_a_policy_and_a_law_with_them_needs_a_fea
     assert load_experiment(ok).base["controller.law"] == featureless
 
 
-def test_every_stored_experiment_keeps_its_spec_hash():
+def test_every_stored_experiment_keeps_its_spec_hash_and_group_labels():
     # computed with the code before controller.law existed (commit a58e5c2): a new setting whose
-    # default keeps every file's meaning leaves the hash alone (`spec.compute_hash`), so the
-    # stored results of these files stay theirs
+    # default keeps every file's meaning leaves the hash alone (`spec.compute_hash`), and a new
+    # structural setting at its default stays out of the group labels (`params.labelled`), so
+    # the stored results of these files stay theirs, resumable and comparable row for row
+    from vsexp.config.sweep import expansion
+
     before = json.loads((Path(__file__).parent / "experiment_hashes.json").read_text())
     assert len(before) >= 30
-    for path, spec_hash in before.items():
-        assert load_experiment(ROOT / path).spec_hash == spec_hash, path
+    for path, known in before.items():
+        exp = load_experiment(ROOT / path)
+        assert exp.spec_hash == known["spec_hash"], path
+        if "groups" in known:  # an analysis has none
+            assert sorted(set(expansion(exp).groups()[0])) == known["groups"], path

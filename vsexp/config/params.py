@@ -194,6 +194,25 @@ NUMERIC_KINDS = ("float", "depth", "gain")
 
 STRUCTURAL_KEYS: tuple[str, ...] = tuple(k for k, p in PARAMS.items() if p.structural)
 
+GROUP_LABEL_KEYS = ("target.type", "target.n", "target.points", "target.subset",
+                    "target.subset_size", "controller.type", "controller.jacobian",
+                    "controller.motion", "controller.fov", "photometric.grid",
+                    "photometric.region", "photometric.sigma", "photometric.texture",
+                    "desired.pstar", "record.history")
+"""The structural keys whose values every stored group label holds, whatever they are (the
+`group` column: a digest of a group's structural values, `sweep`; engine 7, before the laws
+declared their own settings). A structural key added since (controller.law, a new law's or
+feature type's own) enters a label only where it differs from its default, as
+`spec.compute_hash` leaves out default base values: every stored experiment's groups keep
+their labels, and a new type's structural setting changes none."""
+
+
+def labelled(key: str, value: Any) -> bool:
+    """Whether a structural key's (canonical) value enters its group's label."""
+    from vsexp.config.keys import canonical
+
+    return key in GROUP_LABEL_KEYS or value != canonical(key, PARAMS[key].default)
+
 
 
 def default_gain(controller_type: str, law: str | None = AUTO) -> float:

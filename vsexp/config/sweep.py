@@ -92,7 +92,7 @@ from vsexp.config.keys import (
     pose_part,
     suggest,
 )
-from vsexp.config.params import NUMERIC_KINDS, PARAMS, STRUCTURAL_KEYS, defaults
+from vsexp.config.params import NUMERIC_KINDS, PARAMS, STRUCTURAL_KEYS, defaults, labelled
 from vsexp.config.poses import (
     POSE_PARTS,
     format_parts,
@@ -925,6 +925,7 @@ class Expansion:
 
         def digest(values: dict[str, Any]) -> str:
             payload = {k: canonical(k, values.get(k, exp.base[k])) for k in STRUCTURAL_KEYS}
+            payload = {k: v for k, v in payload.items() if labelled(k, v)}  # (params.labelled)
             return hashlib.sha256(canonical_json(payload).encode()).hexdigest()[:10]
 
         if not swept:
