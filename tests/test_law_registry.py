@@ -139,6 +139,14 @@ def test_a_law_without_features_refuses_a_policy_and_a_law_with_them_needs_a_fea
     ok = tmp_path / "ok.toml"
     ok.write_text(f'name = "ok"\n[controller]\nlaw = "{featureless}"\n')
     assert load_experiment(ok).base["controller.law"] == featureless
+    # chosen by name, it reads no policy and no desired image points, and says so by its name
+    for extra, key in [('jacobian = "mean"\n', "controller.jacobian"),
+                       ('[desired]\npstar = [[312, 312], [312, 712], [712, 712], [712, 312]]\n',
+                        "desired.pstar")]:
+        bad.write_text(f'name = "bad"\n[controller]\nlaw = "{featureless}"\n{extra}')
+        with pytest.raises(SpecError) as err:
+            load_experiment(bad)
+        assert err.value.key == key and f"controller.law = '{featureless}'" in err.value.message
 
 
 def test_every_stored_experiment_keeps_its_spec_hash_and_group_labels():

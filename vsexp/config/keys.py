@@ -25,11 +25,11 @@ from vsexp.common.errors import Source, SpecError
 from vsexp.config.laws import (
     PLANE_PROBLEM,
     depth_problem,
+    image_points_problem,
     jacobian_problem,
     law_problem,
     needs_plane,
     points_problem,
-    takes_image_points,
 )
 from vsexp.config.params import PARAMS, RETIRED_TYPES, Param
 from vsexp.config.poses import POSE_PARTS, format_pose, parse_pose, with_parts
@@ -365,9 +365,8 @@ def check_combination(params: Mapping[str, Any], src: Source, episode: str = "",
                   "target.type")
     n = n_target_points(params)
     if params["desired.pstar"] is not None:
-        if not takes_image_points(ctype, choice):
-            raise err("desired.pstar", f"desired image points need controller.type = 'ibvs', "
-                      f"not '{ctype}'; give desired.pose instead", "controller.type")
+        if problem := image_points_problem(ctype, choice):
+            raise err("desired.pstar", problem, "controller.type", "controller.law")
         if len(params["desired.pstar"]) != n:
             raise err("desired.pstar", f"{len(params['desired.pstar'])} points given; expected "
                       f"{n}, one per target point", "target.n", "target.points", "target.type")

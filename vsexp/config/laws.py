@@ -106,3 +106,19 @@ def jacobian_problem(law: str, jacobian: str | None, choice: str | None = AUTO) 
         return None
     return (f"controller.jacobian = '{jacobian}' is not a Jacobian policy of controller.law = "
             f"'{kind.name}'; it takes " + ", ".join(f"'{p}'" for p in kind.jacobians))
+
+
+def image_points_problem(law: str, choice: str | None = AUTO) -> str | None:
+    """Why `desired.pstar` (desired image points) cannot serve the episode, or None: its
+    features must be the target points' pixels."""
+    if takes_image_points(law, choice):
+        return None
+    kind = None if choice in (None, AUTO) else LAWS.get(choice)
+    if kind is not None and not kind.features:  # a law chosen by name that takes no features
+        return (f"desired image points need a law that servoes on image points, not "
+                f"controller.law = '{kind.name}'; give desired.pose instead")
+    from vsexp.features.registry import FEATURES
+
+    takes = " or ".join(f"'{n}'" for n, f in FEATURES.items() if f.image_points)
+    return (f"desired image points need controller.type = {takes}, not '{law}'; give "
+            "desired.pose instead")

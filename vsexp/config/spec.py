@@ -412,9 +412,12 @@ def check_unused(exp: Experiment, given: Iterable[str]) -> None:
         by_type, typed = _readers(p, column("controller.type"), column("controller.law"))
         if not by_type.any():
             types = values("controller.type", everywhere)
+            laws = values("controller.law", everywhere)
+            under = "" if laws == ["auto"] else \
+                f" with {_where('controller.law', laws, 'controller.law' in block)}"
             raise exp.source.error(
                 name, f"not used by {_where('controller.type', types, 'controller.type' in block)}"
-                f" (used by {', '.join(p.used_by)}); remove it")
+                f"{under} (used by {', '.join(p.used_by)}); remove it")
         if not typed.any():
             chosen = values("controller.law", everywhere)
             raise exp.source.error(

@@ -21,13 +21,13 @@ from vsexp.config.keys import check_value
 from vsexp.config.laws import (
     PLANE_PROBLEM,
     depth_problem,
+    image_points_problem,
     jacobian_problem,
     law_problem,
     needs_plane,
     points_problem,
-    takes_image_points,
 )
-from vsexp.config.params import PARAMS, default_eterm, default_gain, defaults
+from vsexp.config.params import PARAMS, default_eterm, default_gain, defaults, reader
 from vsexp.config.poses import parse_pose
 from vsexp.control.engine import STATUSES, EngineResult, Episodes, Options, simulate
 from vsexp.control.registry import AUTO
@@ -109,10 +109,8 @@ def _check_settings(law: str, N: int, *, gain, depth, depth0, eterm, niter, jaco
     if problem := points_problem(law, N, choice):
         raise ArgumentError("P", "target.points", problem)
     if pstar is not None:
-        if not takes_image_points(law, choice):
-            raise ArgumentError("pstar", "desired.pstar", "desired image points need "
-                                f"controller.type = 'ibvs', not '{law}'; give desired.pose "
-                                "instead")
+        if problem := image_points_problem(law, choice):
+            raise ArgumentError("pstar", "desired.pstar", problem)
         n_star = np.shape(pstar)[-2] if np.ndim(pstar) >= 2 else 0
         if np.shape(pstar)[-1:] != (2,) or n_star != N:
             raise ArgumentError("pstar", "desired.pstar", f"{n_star} points given; expected "
@@ -445,7 +443,8 @@ def build(law: str, cam: CentralCamera, P_g: ArrayLike, pose0: ArrayLike, *,
                     for k, v in values.items()})  # per episode, or one value for all
     table = pd.DataFrame(columns)
     a = assemble(table, np.broadcast_to(np.asarray(seed, dtype=np.uint64), (B,)))
-    return Servo(a.law, a.episodes, a.options, batched, law)
+    # the plots' kind: the feature type, or a law that takes none by its name ("pbvs")
+    return Servo(a.law, a.episodes, a.options, batched, reader(law, choice)[1])
 
 
 def IBVS(cam: CentralCamera, P: ArrayLike | None = None, pose0: ArrayLike | None = None,
