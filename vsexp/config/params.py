@@ -285,6 +285,6 @@ UNITS: dict[str, str] = {
     "initial.pose": "m, rad", "desired.pose": "m, rad", "desired.pstar": "px",
     "noise.sigma": "px (photometric: grey levels)", "record.history": "steps",
     # a law's or feature type's own rows give theirs as extra["unit"]
-    **{p.key: p.extra["unit"] for law in LAWS.values() for p in law.settings
-       if "unit" in p.extra},
+    **{p.key: p.extra["unit"] for kind in (*LAWS.values(), *FEATURES.values())
+       for p in kind.settings if "unit" in p.extra},
 }
