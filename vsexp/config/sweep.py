@@ -92,7 +92,7 @@ from vsexp.config.keys import (
     pose_part,
     suggest,
 )
-from vsexp.config.params import NUMERIC_KINDS, PARAMS, STRUCTURAL_KEYS, defaults
+from vsexp.config.params import NUMERIC_KINDS, PARAMS, STRUCTURAL_KEYS, defaults, labelled
 from vsexp.config.poses import (
     POSE_PARTS,
     format_parts,
@@ -925,6 +925,7 @@ class Expansion:
 
         def digest(values: dict[str, Any]) -> str:
             payload = {k: canonical(k, values.get(k, exp.base[k])) for k in STRUCTURAL_KEYS}
+            payload = {k: v for k, v in payload.items() if labelled(k, v)}  # (params.labelled)
             return hashlib.sha256(canonical_json(payload).encode()).hexdigest()[:10]
 
         if not swept:
@@ -1167,9 +1168,10 @@ def _check_draws(exp: Experiment, draws: dict[str, np.ndarray]) -> None:
                 f"{x[bad][0]:g}); expected every draw {want}: narrow the distribution")
 
 
-_COMBINATION_KEYS = ("controller.type", "target.type", "target.n", "target.side",
+_COMBINATION_KEYS = ("controller.law", "controller.type", "target.type", "target.n", "target.side",
                      "target.radius", "target.points", "desired.pstar", "desired.pose",
-                     "controller.depth", "controller.gain", "target.subset",
+                     "controller.depth", "controller.gain", "controller.jacobian",
+                     "target.subset",
                      "target.subset_size")
 _TARGET_KEYS = ("target.type", "target.n", "target.side", "target.radius", "target.points")
 _BATCH = 8192  # combinations checked at once: bounds the memory of the checks
