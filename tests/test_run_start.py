@@ -66,14 +66,11 @@ def _children(pid: int) -> list[int]:
 
 # --- compiled kernels ----------------------------------------------------------------------------
 
-# In a fresh cache: the kernel compiled as `numba.njit(signature)` compiles it (the eager
-# decorator, what importing the module did before), then a fresh process calls the module's own
-# (lazy) kernel.
+# In a fresh cache: one process compiles the kernel for its signature (`declare`, what the
+# fork server's parent does for the kernels it needs), then a fresh process calls it.
 EAGER = """
-import numba, sys
 from vsexp.geometry import kernels as k
-sig = numba.void(k._A3, k._A3, k._A3)
-numba.njit(sig, cache=True, **k._OPTS)(k.cross_sums.py_func)
+k.cross_sums.declare()
 """
 LAZY = """
 import json, numpy as np, sys
@@ -122,7 +119,7 @@ def test_kernels_compile_on_first_call_into_the_cache_entry_of_their_eager_signa
     got = json.loads(out.stdout)
     # importing compiled nothing, not even the kernels of the laws' modules
     assert got["declared"] == dict.fromkeys(got["declared"], 0)
-    # the first call loaded the entry the eager signature wrote, and wrote nothing new
+    # the first call loaded the entry the other process wrote, and wrote nothing new
     assert got["hits"] and not got["misses"] and got["after"] == got["before"], got
     assert got["right"] and got["refused"] and got["signatures"] == 1
     assert got["from_compiled"] == [1, True]

@@ -20,25 +20,41 @@ in the user's cache folder, `$XDG_CACHE_HOME/vsexp/numba` (`~/.cache/vsexp/numba
 `NUMBA_CACHE_DIR` where that is set; never inside the installed package. An entry that cannot
 be read (a truncated or overwritten `.nbi` index or `.nbc` data file) is named on stderr in one
 line, moved aside (`<name>.corrupt`) and compiled afresh.
+
+numba keys a cached kernel by its own source file alone, so a kernel calling a helper (or reading
+a constant) of another file would load stale code after that file changed. Here every kernel's
+entry is keyed instead by `sources_hash()`: the hash of every kernel source file of the package
+(`kernel_sources`: each module that imports numba, and each package module those import from).
+A change in any of them makes every cached kernel stale, and each compiles afresh at its next
+use, so one shared primitive (`kernels.exp_rows`, `rng.mix`, `kernels.ldl_solve`) can serve
+kernels in several files.
 """
 
 from __future__ import annotations
 
 import contextlib
 import fcntl
+import functools
+import hashlib
 import math
 import os
+import re
 import sys
 import tempfile
 import threading
 import time
 import types
 from collections.abc import Callable, Iterator
-from typing import Any
+from typing import Any, ClassVar
 
 import numba
 import numpy as np
-from numba.core.caching import NullCache
+from numba.core.caching import (
+    CompileResultCacheImpl,
+    FunctionCache,
+    NullCache,
+    UserProvidedCacheLocator,
+)
 from numba.core.compiler_lock import global_compiler_lock
 from numba.core.dispatcher import Dispatcher
 from numba.core.registry import CPUDispatcher
@@ -75,6 +91,80 @@ def cache_dir() -> str | None:
 
 
 _CACHE = cache_dir()
+_PACKAGE = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+"""The folder of the `vsexp` package."""
+_NUMBA_IMPORT = re.compile(rb"^\s*(?:import|from) numba\b", re.M)
+_PACKAGE_IMPORT = re.compile(rb"^\s*(?:from (vsexp(?:\.\w+)*) import (\([^)]*\)|.*)"
+                             rb"|import (vsexp(?:\.\w+)+))", re.M)
+
+
+def _module_file(root: str, dotted: str) -> str | None:
+    """The source file of package module `dotted` (vsexp.a.b) under root, if there is one."""
+    base = os.path.join(root, *dotted.split(".")[1:])
+    for path in (base + ".py", os.path.join(base, "__init__.py")):
+        if os.path.isfile(path):
+            return path
+    return None
+
+
+def kernel_sources(root: str = _PACKAGE) -> list[str]:
+    """The kernel source files of the package at root (its folder): every module that imports
+    numba, and every package module such a module imports from (whose names, frozen into the
+    compiled code, the kernels may read: status codes, constants, the shared primitives);
+    sorted paths."""
+    found: set[str] = set()
+    for folder, _, names in os.walk(root):
+        for name in names:
+            if not name.endswith(".py"):
+                continue
+            path = os.path.join(folder, name)
+            with open(path, "rb") as f:
+                text = f.read()
+            if not _NUMBA_IMPORT.search(text):
+                continue
+            found.add(path)
+            for m in _PACKAGE_IMPORT.finditer(text):
+                module = (m.group(1) or m.group(3)).decode()
+                found.update(p for p in [_module_file(root, module)] if p)
+                for item in re.findall(rb"\w+", m.group(2) or b""):
+                    found.update(p for p in [_module_file(root, f"{module}.{item.decode()}")]
+                                 if p)
+    return sorted(found)
+
+
+def sources_hash(root: str = _PACKAGE) -> str:
+    """SHA-256 over the kernel source files of the package at root, their paths (relative) and
+    contents: what every cached kernel is keyed by."""
+    h = hashlib.sha256()
+    for path in kernel_sources(root):
+        with open(path, "rb") as f:
+            h.update(os.path.relpath(path, root).encode() + b"\0" + f.read() + b"\0")
+    return h.hexdigest()
+
+
+class _SourcesLocator(UserProvidedCacheLocator):
+    """numba's locator for `NUMBA_CACHE_DIR` (set by `cache_dir`), its entries stamped with
+    `sources_hash()` instead of the defining file's own hash: an entry whose stamp differs is
+    stale, and numba then compiles and overwrites it."""
+
+    def get_source_stamp(self) -> str:
+        return _stamp()
+
+
+@functools.cache
+def _stamp() -> str:
+    """`sources_hash()` of the package this process runs, computed once."""
+    return sources_hash()
+
+
+class _SourcesCacheImpl(CompileResultCacheImpl):
+    _locator_classes: ClassVar = [_SourcesLocator]
+
+
+class _SourcesCache(FunctionCache):
+    """numba's function cache, located and stamped by `_SourcesLocator`."""
+
+    _impl_class = _SourcesCacheImpl
 
 
 def notice(text: str) -> None:
@@ -167,6 +257,10 @@ class Kernel(CPUDispatcher):
                 self.enable_caching()
         self.signature, self.interpreted_s, self.compile_s = signature, interpreted_s, compile_s
         self._declaring = threading.Lock()
+
+    def enable_caching(self) -> None:
+        """numba's disk cache, its entries keyed by every kernel source file (`_SourcesCache`)."""
+        self._cache = _SourcesCache(self.py_func)
 
     @property
     def name(self) -> str:
