@@ -135,12 +135,7 @@ def test_constants_written_out_in_the_kernel_are_the_sources_values():
     assert codes == (engine.RUNNING, engine.CONVERGED, engine.MAX_ITER, engine.DIVERGED,
                      engine.BEHIND, engine.LEFT, engine.SINGULAR)
     assert len(codes) == len(ENGINE_STATUSES)
-    assert fused.MIN_FLOW_SQ == depth.MIN_FLOW_SQ
-    assert fused.SMALL_ANGLE == se3.SMALL_ANGLE
-    from vsexp.control.metric_kernels import _max_nan
-
-    for a, b in ((1.0, 2.0), (2.0, 1.0), (np.nan, 1.0), (1.0, np.nan), (-0.0, 0.0)):
-        assert np.array_equal(fused._max_nan(a, b), _max_nan(a, b), equal_nan=True), (a, b)
+    assert fused.MIN_FLOW_SQ is depth.MIN_FLOW_SQ
     assert fused._NOISE_STREAM == engine._NOISE_STREAM
 
 

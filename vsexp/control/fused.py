@@ -41,9 +41,21 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from vsexp.control.metric_kernels import _max_nan, _min_nan
 from vsexp.features.depth import ConstantDepth, TrueDepth
+from vsexp.features.depth_estimate import MIN_FLOW_SQ
 from vsexp.features.points import EstimatedDepth
-from vsexp.geometry.kernels import _OP_S, _compile, c_array
+from vsexp.geometry import rng
+from vsexp.geometry.kernels import (
+    _OP_S,
+    _OPTS,
+    _compile,
+    c_array,
+    exp_rows,
+    ldl_solve,
+    point_rows,
+    rotation_angle,
+)
 
 # the engine's status codes (`metrics.ENGINE_STATUSES`), written out: numba freezes globals
 # into the cached code, keyed by this file alone (a test pins them equal)
@@ -53,48 +65,17 @@ CURRENT, DESIRED, MEAN, SECOND_ORDER = range(4)
 TRUE, CONSTANT, ESTIMATE = range(3)
 """Depth sources, by class in `DEPTHS`."""
 DEPTHS = {TrueDepth: TRUE, ConstantDepth: CONSTANT, EstimatedDepth: ESTIMATE}
-MIN_FLOW_SQ = 1e-12
-SMALL_ANGLE = 1e-4
-"""`se3.SMALL_ANGLE` (where the exponential switches to its series), written out for the reason
-above: imported, a change in `kernels` would leave this file's cached code with the old one."""
-"""`control.depth.MIN_FLOW_SQ`, written out (pinned by a test), for the reason above."""
 _NOISE_STREAM = 1
 """`engine._NOISE_STREAM`: the stream of the pixel noise on the target points (pinned)."""
 
-_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
-_M1 = np.uint64(0xBF58476D1CE4E5B9)
-_M2 = np.uint64(0x94D049BB133111EB)
-_OPTS = {"nogil": True, "boundscheck": False, "error_model": "numpy"}
-
-
-@numba.njit(**_OPTS)
-def _max_nan(current, x):
-    """max(current, x) with NaN winning, as np.maximum (`metric_kernels._max_nan`, written out
-    here as the constants are: numba's cache of this file would not see a change there)."""
-    if current != current or x != x:
-        return np.nan
-    return x if x > current else current
-
-
-@numba.njit(**_OPTS)
-def _min_nan(current, x):
-    """min(current, x) with NaN winning, as np.minimum."""
-    if current != current or x != x:
-        return np.nan
-    return x if x < current else current
-
-
-@numba.njit(**_OPTS)
-def _mix(x):
-    x = (x ^ (x >> np.uint64(30))) * _M1
-    x = (x ^ (x >> np.uint64(27))) * _M2
-    return x ^ (x >> np.uint64(31))
+_mix = numba.njit(inline="always", **_OPTS)(rng.mix)
+"""SplitMix64's finaliser, `rng.mix` itself compiled (numpy runs the same function on arrays)."""
 
 
 @numba.njit(**_OPTS)
 def _uniform(seed, counter):
     """`rng._uniform` for one (seed, counter)."""
-    x = _mix(_mix(seed + _GOLDEN) ^ (counter * _GOLDEN + _GOLDEN))
+    x = _mix(_mix(seed + rng.GOLDEN) ^ (counter * rng.GOLDEN + rng.GOLDEN))
     return (np.float64(x >> np.uint64(11)) + 0.5) * (1.0 / 2**53)
 
 
@@ -124,8 +105,9 @@ _N_ACCS = 10
 @numba.njit(**_OPTS)
 def _solve_normal(M, e, G, x, ratio):
     """`solve.pinv_apply` for each lane's tall system: x (n, W) = (Mᵀ M)⁻¹ Mᵀ e for M (m, n, W),
-    e (m, W), by LDLᵀ in `kernels.solve_normal`'s order of operations; G (n, n, W) is scratch.
-    ratio (W): the conditioning ratio (smallest pivot over largest diagonal entry)."""
+    e (m, W): the normal equations summed in `kernels.solve_normal`'s order, solved by
+    `kernels.ldl_solve`; G (n, n, W) is scratch. ratio (W): the conditioning ratio (smallest
+    pivot over largest diagonal entry)."""
     m, n, W = M.shape
     for i in range(n):
         for j in range(i + 1):
@@ -143,62 +125,20 @@ def _solve_normal(M, e, G, x, ratio):
             a, eq = M[q, i], e[q]
             for c in range(W):
                 r[c] += a[c] * eq[c]
-    for c in range(W):
-        ratio[c] = G[0, 0, c]  # the scale, until the pivots are known
-    for i in range(1, n):
-        for c in range(W):
-            scale, g = ratio[c], G[i, i, c]
-            ratio[c] = g if not scale >= g and scale == scale else scale
-    lo = np.empty(W)
-    lo[:] = np.inf
-    for j in range(n):
-        d = G[j, j]
-        for q in range(j):
-            for c in range(W):
-                d[c] -= G[j, q, c] * G[j, q, c] * G[q, q, c]
-        for c in range(W):
-            dc = d[c]
-            lo[c] = dc if not lo[c] <= dc and lo[c] == lo[c] else lo[c]
-            d[c] = dc if dc > 0.0 else np.nan
-        for i in range(j + 1, n):
-            gij = G[i, j]
-            for q in range(j):
-                for c in range(W):
-                    gij[c] -= G[i, q, c] * G[q, q, c] * G[j, q, c]
-            for c in range(W):
-                gij[c] /= d[c]
-    for c in range(W):
-        scale = ratio[c]
-        ratio[c] = lo[c] / scale if scale > 0.0 else np.nan
-    for i in range(n):
-        for q in range(i):
-            for c in range(W):
-                x[i, c] -= G[i, q, c] * x[q, c]
-    for i in range(n):
-        for c in range(W):
-            x[i, c] /= G[i, i, c]
-    for i in range(n - 1, -1, -1):
-        for q in range(i + 1, n):
-            for c in range(W):
-                x[i, c] -= G[q, i, c] * x[q, c]
+    x3 = x.reshape((n, 1, W))
+    ldl_solve(G, x3, x3, ratio)
 
 
 @numba.njit(**_OPTS)
 def _point_rows(s, inv_z, fp, u0, v0, J):
-    """`kernels.point_jacobian` for each lane: pixels s (2N, W) as (u1, v1, ...), inverse depths
-    (N, W), the model camera's f', u0, v0 (W,) -> J (2N, 6, W)."""
+    """`kernels.point_jacobian` for each lane (its `point_rows`): pixels s (2N, W) as
+    (u1, v1, ...), inverse depths (N, W), the model camera's f', u0, v0 (W,) -> J (2N, 6, W)."""
     for n in range(inv_z.shape[0]):
         r, t = J[2 * n], J[2 * n + 1]
         for c in range(inv_z.shape[1]):
-            iz, f = inv_z[n, c], fp[c]
-            u, v = s[2 * n, c] - u0[c], s[2 * n + 1, c] - v0[c]
-            uvf = u * v / f
-            r[0, c], t[0, c] = -f * iz, 0.0
-            r[1, c], t[1, c] = 0.0, -f * iz
-            r[2, c], t[2, c] = u * iz, v * iz
-            r[3, c], t[3, c] = uvf, f + v * v / f
-            r[4, c], t[4, c] = -(f + u * u / f), -uvf
-            r[5, c], t[5, c] = v, -u
+            (r[0, c], r[1, c], r[2, c], r[3, c], r[4, c], r[5, c],
+             t[0, c], t[1, c], t[2, c], t[3, c], t[4, c], t[5, c]) = point_rows(
+                s[2 * n, c] - u0[c], s[2 * n + 1, c] - v0[c], inv_z[n, c], fp[c])
 
 
 @numba.njit(**_OPTS)
@@ -251,36 +191,22 @@ def _compose_delta(T, v, out):
 
 @numba.njit(**_OPTS)
 def _compose_exp(T, v, out, sin_th, cos_th):
-    """out = T @ exp(v) per lane, the arithmetic of `kernels.compose_exp_one`; T, out (4, 4, W),
-    v (6, W); sin_th, cos_th (W,) scratch (libm's sin and cos are the loop's only calls)."""
+    """out = T @ exp(v) per lane (`kernels.exp_rows`, with the product of
+    `kernels.compose_exp_one`); T, out (4, 4, W), v (6, W); sin_th, cos_th (W,) scratch: libm's
+    sin and cos, the loop's only calls, in a loop of their own."""
     W = T.shape[2]
     for c in range(W):
-        th = math.sqrt(v[3, c] * v[3, c] + v[4, c] * v[4, c] + v[5, c] * v[5, c])
+        th = rotation_angle(v[3, c], v[4, c], v[5, c])
         sin_th[c], cos_th[c] = math.sin(th), math.cos(th)
     for c in range(W):
-        vx, vy, vz, wx, wy, wz = v[0, c], v[1, c], v[2, c], v[3, c], v[4, c], v[5, c]
-        xx, yy, zz = wx * wx, wy * wy, wz * wz
-        th = math.sqrt(xx + yy + zz)
-        t2 = th * th
-        if th < SMALL_ANGLE:
-            a, c1, c2 = 1 - t2 / 6, 0.5 - t2 / 24, 1 / 6 - t2 / 120
-        else:
-            s, co = sin_th[c], cos_th[c]
-            a, c1, c2 = s / th, (1.0 - co) / t2, (th - s) / (t2 * th)
-        xy, xz, yz = c1 * wx * wy, c1 * wx * wz, c1 * wy * wz
-        ax, ay, az = a * wx, a * wy, a * wz
-        px, py, pz = wy * vz - wz * vy, wz * vx - wx * vz, wx * vy - wy * vx
-        qx, qy, qz = wy * pz - wz * py, wz * px - wx * pz, wx * py - wy * px
-        d00, d01, d02 = 1.0 - c1 * (yy + zz), xy - az, xz + ay
-        d10, d11, d12 = xy + az, 1.0 - c1 * (xx + zz), yz - ax
-        d20, d21, d22 = xz - ay, yz + ax, 1.0 - c1 * (xx + yy)
-        d03, d13, d23 = vx + c1 * px + c2 * qx, vy + c1 * py + c2 * qy, vz + c1 * pz + c2 * qz
+        d00, d01, d02, d03, d10, d11, d12, d13, d20, d21, d22, d23 = exp_rows(
+            v[0, c], v[1, c], v[2, c], v[3, c], v[4, c], v[5, c], sin_th[c], cos_th[c])
         for i in range(3):
-            t0, t1, t2_, t3 = T[i, 0, c], T[i, 1, c], T[i, 2, c], T[i, 3, c]
-            out[i, 0, c] = t0 * d00 + t1 * d10 + t2_ * d20
-            out[i, 1, c] = t0 * d01 + t1 * d11 + t2_ * d21
-            out[i, 2, c] = t0 * d02 + t1 * d12 + t2_ * d22
-            out[i, 3, c] = t0 * d03 + t1 * d13 + t2_ * d23 + t3
+            t0, t1, t2, t3 = T[i, 0, c], T[i, 1, c], T[i, 2, c], T[i, 3, c]
+            out[i, 0, c] = t0 * d00 + t1 * d10 + t2 * d20
+            out[i, 1, c] = t0 * d01 + t1 * d11 + t2 * d21
+            out[i, 2, c] = t0 * d02 + t1 * d12 + t2 * d22
+            out[i, 3, c] = t0 * d03 + t1 * d13 + t2 * d23 + t3
         out[3, 0, c], out[3, 1, c], out[3, 2, c], out[3, 3, c] = 0.0, 0.0, 0.0, 1.0
 
 

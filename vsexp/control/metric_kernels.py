@@ -29,6 +29,14 @@ def _max_nan(current, x):
     return x if x > current else current
 
 
+@numba.njit(inline="always")
+def _min_nan(current, x):
+    """min(current, x) with NaN winning, as np.minimum."""
+    if current != current or x != x:
+        return math.nan
+    return x if x < current else current
+
+
 @numba.njit(nogil=True, boundscheck=False, error_model="numpy")
 def image_path_one(uv, uv_prev, uv_star, e0, e00, u0, v0, length, over, excursion):
     """One episode of `image_path_step` on its own arrays (N, 2) and numbers: returns the new

@@ -6,11 +6,10 @@ batch and scipy's rotation conversions. Here each episode runs its whole sequenc
 its few numbers in cache, the episode axis first (B, ...). The arithmetic is that of the numpy
 formulas they replace (`se3.exp`, `se3.log`, `se3.interp`, `se3.rotvec`, `camera.point_jacobian`,
 `linalg.pinv_apply`), in a fixed order for every episode, so an episode's result never depends
-on the batch it runs in. They are twins of those formulas, not their one implementation: the
-numpy ones serve the batched API and the generic step, and `kernels.compose_exp_one`, the same
-exponential, is not called from here because numba keys a kernel's disk cache by its own file
-alone (a change there would leave this file's cached code stale). `tests/test_pbvs_kernels.py`
-pins them to the numpy code within 1e-12. They
+on the batch it runs in. The numpy ones serve the batched API and the generic step; the compiled
+SE(3) exponential and point Jacobian are the shared primitives of `vsexp.geometry.kernels`
+(`exp_into`, `point_rows`), the kernels' cache keyed by every kernel source file
+(`vsexp.geometry.jit`). `tests/test_pbvs_kernels.py` pins them to the numpy code within 1e-12. They
 follow the conventions of `vsexp.geometry.kernels` (one signature each, interpreted until a call
 pays for compiling, `vsexp.geometry.jit`; cached on disk, nogil, no fast-math).
 """
@@ -20,40 +19,20 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from vsexp.geometry.kernels import _OP_S, _OPTS, _compile
+from vsexp.geometry.kernels import (
+    _OP_S,
+    _OPTS,
+    SMALL_ANGLE,
+    _compile,
+    exp_into,
+    point_rows,
+    rotation_coefficients,
+    sin_cos,
+)
 
-SMALL_ANGLE = 1e-4
-"""`se3.SMALL_ANGLE`, written out (a test pins the two equal): numba freezes a global into the
-compiled code, and its cache is keyed by this file alone."""
 _A3 = numba.float64[:, :, ::1]
 _A2 = numba.float64[:, ::1]
 _A1 = numba.float64[::1]
-
-
-@numba.njit(**_OPTS)
-def _coefficients(th):
-    """sin(θ)/θ, (1 - cos θ)/θ², (θ - sin θ)/θ³ with their series below SMALL_ANGLE
-    (`se3._rotation_coefficients`)."""
-    if th < SMALL_ANGLE:
-        t2 = th * th
-        return 1 - t2 / 6, 0.5 - t2 / 24, 1 / 6 - t2 / 120
-    s, c, t2 = np.sin(th), np.cos(th), th * th
-    return s / th, (1.0 - c) / t2, (th - s) / (t2 * th)
-
-
-@numba.njit(**_OPTS)
-def _exp(vx, vy, vz, wx, wy, wz, D):
-    """D[:3, :4] = the top rows of the SE(3) exponential of the twist (v, ω) (`se3.exp`)."""
-    xx, yy, zz = wx * wx, wy * wy, wz * wz
-    a, b, c = _coefficients(np.sqrt(xx + yy + zz))
-    xy, xz, yz = b * wx * wy, b * wx * wz, b * wy * wz
-    ax, ay, az = a * wx, a * wy, a * wz
-    px, py, pz = wy * vz - wz * vy, wz * vx - wx * vz, wx * vy - wy * vx
-    qx, qy, qz = wy * pz - wz * py, wz * px - wx * pz, wx * py - wy * px
-    D[0, 0], D[0, 1], D[0, 2] = 1.0 - b * (yy + zz), xy - az, xz + ay
-    D[1, 0], D[1, 1], D[1, 2] = xy + az, 1.0 - b * (xx + zz), yz - ax
-    D[2, 0], D[2, 1], D[2, 2] = xz - ay, yz + ax, 1.0 - b * (xx + yy)
-    D[0, 3], D[1, 3], D[2, 3] = vx + b * px + c * qx, vy + b * py + c * qy, vz + b * pz + c * qz
 
 
 @numba.njit(**_OPTS)
@@ -108,7 +87,8 @@ def _log(T, w, out):
     (`se3.log`): v = V⁻¹ t, V⁻¹ = I - K/2 + d K², K = [ω]×."""
     wx, wy, wz = w[0], w[1], w[2]
     th = np.sqrt(wx * wx + wy * wy + wz * wz)
-    a, b, _ = _coefficients(th)
+    s, c = sin_cos(th)
+    a, b, _ = rotation_coefficients(th, s, c)
     d = 1 / 12 + th * th / 720 if th < SMALL_ANGLE else (1 - a / (2 * b)) / (th * th)
     # K² = w wᵀ - |w|² I, entry by entry
     xx, yy, zz, xy, xz, yz = wx * wx, wy * wy, wz * wz, wx * wy, wx * wz, wy * wz
@@ -176,11 +156,10 @@ def _gauss_newton_step(P_c, uv_hat, uv, fp, u0, v0, G, r):
     G[:, :] = 0.0
     r[:] = 0.0
     for n in range(N):
-        iz = 1.0 / P_c[n, 2]
-        u, v = uv_hat[n, 0] - u0, uv_hat[n, 1] - v0
-        uvf = u * v / fp
-        _add_row(G, r, 0, -fp * iz, u * iz, uvf, -(fp + u * u / fp), v, uv[n, 0] - uv_hat[n, 0])
-        _add_row(G, r, 1, -fp * iz, v * iz, fp + v * v / fp, -uvf, -u, uv[n, 1] - uv_hat[n, 1])
+        a0, _, a2, a3, a4, a5, _, b1, b2, b3, b4, b5 = point_rows(
+            uv_hat[n, 0] - u0, uv_hat[n, 1] - v0, 1.0 / P_c[n, 2], fp)
+        _add_row(G, r, 0, a0, a2, a3, a4, a5, uv[n, 0] - uv_hat[n, 0])
+        _add_row(G, r, 1, b1, b2, b3, b4, b5, uv[n, 1] - uv_hat[n, 1])
     for j in range(6):
         d = G[j, j]
         for q in range(j):
@@ -224,7 +203,7 @@ def refine_poses(T_c_g, P_g, uv, fpix, u0, v0, iters, out, rms):
         res = _reproject(T, P_g[b], uv[b], fp, cu, cv, P_c, uv_hat)
         for _ in range(iters):
             _gauss_newton_step(P_c, uv_hat, uv[b], fp, cu, cv, G, r)
-            _exp(-r[0], -r[1], -r[2], -r[3], -r[4], -r[5], D)
+            exp_into(-r[0], -r[1], -r[2], -r[3], -r[4], -r[5], D)
             for j in range(4):  # T ← exp(-δ) T (the bottom row of both is 0 0 0 1)
                 c0, c1, c2 = T[0, j], T[1, j], T[2, j]
                 for i in range(3):
@@ -262,7 +241,7 @@ def fractional_moves(T_c_g, T_cd_g, gain, motion, xi, vel):
         _log(Td, w, xi[b])
         s = gain[b]
         M = motion[b]
-        _exp(0.0, 0.0, 0.0, s * w[0], s * w[1], s * w[2], M)
+        exp_into(0.0, 0.0, 0.0, s * w[0], s * w[1], s * w[2], M)
         M[0, 3], M[1, 3], M[2, 3] = s * Td[0, 3], s * Td[1, 3], s * Td[2, 3]
         M[3, 0], M[3, 1], M[3, 2], M[3, 3] = 0.0, 0.0, 0.0, 1.0
         wm[0], wm[1], wm[2] = s * w[0], s * w[1], s * w[2]

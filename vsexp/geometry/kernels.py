@@ -13,6 +13,11 @@ runs the kernel's own Python source on the same numbers, bit for bit, and a larg
 it (once per machine, said on stderr) or loads it from numba's disk cache (`vsexp.geometry.jit`,
 which also says where that cache is); each kernel estimates a call's interpreted time in units
 of `_OP_S`.
+
+The compiled primitives that kernels in several files share live here, one definition each:
+the SE(3) exponential (`exp_rows`), the point Jacobian's rows (`point_rows`) and the LDLᵀ solve
+(`ldl_solve`); numba inlines them into their callers, and the kernels' disk cache is keyed by
+every kernel source file (`vsexp.geometry.jit`), so a change here recompiles those callers.
 """
 
 from __future__ import annotations
@@ -22,12 +27,9 @@ import numpy as np
 
 from vsexp.geometry.jit import OPTIONS as _OPTS
 from vsexp.geometry.jit import kernel as _compile
+from vsexp.geometry.se3 import SMALL_ANGLE
 
 _TILE = 256  # episodes per pass: the working set of one tile stays in the L1/L2 caches
-SMALL_ANGLE = 1e-4
-"""`se3.SMALL_ANGLE`, written out (a test pins the two equal): numba freezes a global into the
-compiled code, and its cache is keyed by this file alone, so a value imported from elsewhere
-could change without the cached kernel seeing it."""
 _A3 = numba.float64[:, :, ::1]
 _A2 = numba.float64[:, ::1]
 _A1 = numba.float64[::1]
@@ -55,10 +57,11 @@ def cross_sums(X, Y, out):
 
 
 @numba.njit(**_OPTS)
-def _ldl_tile(G, R, X, ratio):
-    """Solve G X = R by LDLᵀ for the nb episodes of one tile: G (n, n, nb) (lower triangle read,
-    overwritten by the factors), R and X (n, k, nb); ratio (nb,) receives the smallest pivot over
-    the largest diagonal entry (≤ 0 or NaN: singular, and that episode's X is NaN)."""
+def ldl_solve(G, R, X, ratio):
+    """Solve G X = R by LDLᵀ for the nb episodes of one tile (or lanes of the fused steps): G
+    (n, n, nb) (lower triangle read, overwritten by the factors), R and X (n, k, nb) (X may be
+    R itself: solved in place); ratio (nb,) receives the smallest pivot over the largest
+    diagonal entry (≤ 0 or NaN: singular, and that episode's X is NaN)."""
     n, k, nb = R.shape
     # NaN-propagating extremes (numba's min and max, like Python's, skip a NaN argument)
     scale = np.empty(nb)
@@ -120,7 +123,7 @@ def solve_normal(C, R, rhs_of_rows, X, ratio):
 
     C (n, m, B) holds the rows of the system. With `rhs_of_rows`, R (k, m, B) and the right-hand
     sides are R' = C Rᵀ (the normal equations' Jᵀ e); otherwise R (n, k, B) is R' itself.
-    X (n, k, B) receives the solutions, ratio (B,) the conditioning indicator of `_ldl_tile`.
+    X (n, k, B) receives the solutions, ratio (B,) the conditioning indicator of `ldl_solve`.
     """
     n, m, B = C.shape
     k = X.shape[1]
@@ -147,7 +150,7 @@ def solve_normal(C, R, rhs_of_rows, X, ratio):
                             r[b] += x[b] * y[b]
                 else:
                     r[:] = R[i, c, b0:b1]
-        _ldl_tile(G, Rt, Xt, rt)
+        ldl_solve(G, Rt, Xt, rt)
         X[:, :, b0:b1] = Xt
         ratio[b0:b1] = rt
 
@@ -164,7 +167,7 @@ def normal_solve(C: np.ndarray, R: np.ndarray, rhs_of_rows: bool = False
                  ) -> tuple[np.ndarray, np.ndarray]:
     """Solve (C Cᵀ) X = R' per episode: C (n, m, B) rows of the system; R' = R (n, k, B), or
     with `rhs_of_rows` R' = C Rᵀ for R (k, m, B). Returns X (n, k, B) and the conditioning
-    ratio (B,) (see `_ldl_tile`)."""
+    ratio (B,) (see `ldl_solve`)."""
     C, R = c_array(C), c_array(R)
     n, _, B = C.shape
     X = np.empty((n, R.shape[0] if rhs_of_rows else R.shape[1], B))
@@ -179,6 +182,66 @@ def products(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
     out = np.empty((X.shape[0], Y.shape[0], X.shape[2]))
     cross_sums(X, Y, out)
     return out
+
+
+@numba.njit(inline="always", **_OPTS)
+def rotation_angle(wx, wy, wz):
+    """|ω|, the angle of the rotation part of a twist (the argument of `exp_rows`' sine)."""
+    return np.sqrt(wx * wx + wy * wy + wz * wz)
+
+
+@numba.njit(inline="always", **_OPTS)
+def sin_cos(th):
+    """sin θ and cos θ where `rotation_coefficients` reads them (θ ≥ `SMALL_ANGLE`), else 0, 1."""
+    return (np.sin(th), np.cos(th)) if not th < SMALL_ANGLE else (0.0, 1.0)
+
+
+@numba.njit(inline="always", **_OPTS)
+def rotation_coefficients(th, s, co):
+    """sin θ/θ, (1 - cos θ)/θ², (θ - sin θ)/θ³ of the angle th, from its sine s and cosine co,
+    and their Taylor series below `SMALL_ANGLE` (`se3._rotation_coefficients`)."""
+    t2 = th * th
+    if th < SMALL_ANGLE:
+        return 1 - t2 / 6, 0.5 - t2 / 24, 1 / 6 - t2 / 120
+    return s / th, (1.0 - co) / t2, (th - s) / (t2 * th)
+
+
+@numba.njit(inline="always", **_OPTS)
+def exp_rows(vx, vy, vz, wx, wy, wz, s, co):
+    """The top three rows of the SE(3) exponential of the twist (v, ω) (`se3.exp`, the one
+    compiled definition): R = I + a K + b K² (Rodrigues, K = [ω]×), t = v + b ω × v + c ω × (ω × v),
+    with a, b, c = sin θ/θ, (1 - cos θ)/θ², (θ - sin θ)/θ³ and their series below `SMALL_ANGLE`;
+    s, co: sin θ and cos θ of θ = `rotation_angle(ω)` (read only at or above `SMALL_ANGLE`; a
+    caller on many lanes computes them in a loop of their own). Returns the 12 entries
+    (d00, d01, d02, d03, d10, .., d23) row by row."""
+    xx, yy, zz = wx * wx, wy * wy, wz * wz
+    a, b, c = rotation_coefficients(np.sqrt(xx + yy + zz), s, co)
+    xy, xz, yz = b * wx * wy, b * wx * wz, b * wy * wz
+    ax, ay, az = a * wx, a * wy, a * wz
+    px, py, pz = wy * vz - wz * vy, wz * vx - wx * vz, wx * vy - wy * vx
+    qx, qy, qz = wy * pz - wz * py, wz * px - wx * pz, wx * py - wy * px
+    return (1.0 - b * (yy + zz), xy - az, xz + ay, vx + b * px + c * qx,
+            xy + az, 1.0 - b * (xx + zz), yz - ax, vy + b * py + c * qy,
+            xz - ay, yz + ax, 1.0 - b * (xx + yy), vz + b * pz + c * qz)
+
+
+@numba.njit(inline="always", **_OPTS)
+def exp_into(vx, vy, vz, wx, wy, wz, D):
+    """D[:3, :4] = `exp_rows` of the twist (v, ω), its sine and cosine computed here (only where
+    they are read)."""
+    s, co = sin_cos(rotation_angle(wx, wy, wz))
+    (D[0, 0], D[0, 1], D[0, 2], D[0, 3], D[1, 0], D[1, 1], D[1, 2], D[1, 3],
+     D[2, 0], D[2, 1], D[2, 2], D[2, 3]) = exp_rows(vx, vy, vz, wx, wy, wz, s, co)
+
+
+@numba.njit(inline="always", **_OPTS)
+def point_rows(u, v, iz, f):
+    """The two rows of the point Jacobian (Eq. 15.6, the one compiled definition) at pixel
+    (u, v) relative to the principal point, inverse depth iz and focal length f (px): the u
+    row's six entries, then the v row's."""
+    uvf = u * v / f
+    return (-f * iz, 0.0, u * iz, uvf, -(f + u * u / f), v,
+            0.0, -f * iz, v * iz, f + v * v / f, -uvf, -u)
 
 
 @numba.njit(**_OPTS)
@@ -223,39 +286,18 @@ def point_jacobian(uv, inv_z, fpix, u0, v0, out):
     B, N, _ = uv.shape
     for n in range(N):
         for b in range(B):
-            fp, iz = fpix[b], inv_z[b, n]
-            u, v = uv[b, n, 0] - u0[b], uv[b, n, 1] - v0[b]
-            uvf = u * v / fp
-            out[0, n, 0, b], out[0, n, 1, b] = -fp * iz, 0.0
-            out[1, n, 0, b], out[1, n, 1, b] = 0.0, -fp * iz
-            out[2, n, 0, b], out[2, n, 1, b] = u * iz, v * iz
-            out[3, n, 0, b], out[3, n, 1, b] = uvf, fp + v * v / fp
-            out[4, n, 0, b], out[4, n, 1, b] = -(fp + u * u / fp), -uvf
-            out[5, n, 0, b], out[5, n, 1, b] = v, -u
+            (out[0, n, 0, b], out[1, n, 0, b], out[2, n, 0, b], out[3, n, 0, b], out[4, n, 0, b],
+             out[5, n, 0, b], out[0, n, 1, b], out[1, n, 1, b], out[2, n, 1, b], out[3, n, 1, b],
+             out[4, n, 1, b], out[5, n, 1, b]) = point_rows(uv[b, n, 0] - u0[b],
+                                                            uv[b, n, 1] - v0[b], inv_z[b, n],
+                                                            fpix[b])
 
 
 @numba.njit(**_OPTS)
 def compose_exp_one(T, twist, out, D):
     """One episode of `compose_exp`: out (4, 4) = T @ exp(twist); D (3, 4) is scratch. The
-    fused steps (`vsexp.control.fused`) restate it per lane."""
-    vx, vy, vz, wx, wy, wz = twist[0], twist[1], twist[2], twist[3], twist[4], twist[5]
-    xx, yy, zz = wx * wx, wy * wy, wz * wz
-    th = np.sqrt(xx + yy + zz)
-    if th < SMALL_ANGLE:
-        t2 = th * th
-        a, c1, c2 = 1 - t2 / 6, 0.5 - t2 / 24, 1 / 6 - t2 / 120
-    else:
-        s, co, t2 = np.sin(th), np.cos(th), th * th
-        a, c1, c2 = s / th, (1.0 - co) / t2, (th - s) / (t2 * th)
-    xy, xz, yz = c1 * wx * wy, c1 * wx * wz, c1 * wy * wz
-    ax, ay, az = a * wx, a * wy, a * wz
-    px, py, pz = wy * vz - wz * vy, wz * vx - wx * vz, wx * vy - wy * vx
-    qx, qy, qz = wy * pz - wz * py, wz * px - wx * pz, wx * py - wy * px
-    D[0, 0], D[0, 1], D[0, 2] = 1.0 - c1 * (yy + zz), xy - az, xz + ay
-    D[1, 0], D[1, 1], D[1, 2] = xy + az, 1.0 - c1 * (xx + zz), yz - ax
-    D[2, 0], D[2, 1], D[2, 2] = xz - ay, yz + ax, 1.0 - c1 * (xx + yy)
-    D[0, 3], D[1, 3], D[2, 3] = vx + c1 * px + c2 * qx, vy + c1 * py + c2 * qy, \
-        vz + c1 * pz + c2 * qz
+    fused steps (`vsexp.control.fused`) step it per lane."""
+    exp_into(twist[0], twist[1], twist[2], twist[3], twist[4], twist[5], D)
     for i in range(3):
         for j in range(4):
             out[i, j] = T[i, 0] * D[0, j] + T[i, 1] * D[1, j] + T[i, 2] * D[2, j]

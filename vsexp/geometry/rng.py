@@ -10,21 +10,26 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
-_M1 = np.uint64(0xBF58476D1CE4E5B9)
-_M2 = np.uint64(0x94D049BB133111EB)
+GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+"""SplitMix64's increment (2⁶⁴ over the golden ratio, odd)."""
+M1 = np.uint64(0xBF58476D1CE4E5B9)
+M2 = np.uint64(0x94D049BB133111EB)
+"""SplitMix64's two multipliers."""
 
 
-def _mix(x: NDArray[np.uint64]) -> NDArray[np.uint64]:
-    x = (x ^ (x >> np.uint64(30))) * _M1
-    x = (x ^ (x >> np.uint64(27))) * _M2
+def mix(x: NDArray[np.uint64]) -> NDArray[np.uint64]:
+    """SplitMix64's finaliser of x (uint64, an array or a scalar): the one definition, run by
+    numpy here and compiled by numba in the fused steps (`control.fused`), which is why this
+    module imports no numba (a plan loads it without)."""
+    x = (x ^ (x >> np.uint64(30))) * M1
+    x = (x ^ (x >> np.uint64(27))) * M2
     return x ^ (x >> np.uint64(31))
 
 
 def _uniform(seeds: NDArray[np.uint64], counter: NDArray[np.uint64]) -> NDArray[np.float64]:
     """Uniform deviates in (0, 1), one per (seed, counter) pair (broadcast)."""
     with np.errstate(over="ignore"):
-        x = _mix(_mix(seeds + _GOLDEN) ^ (counter * _GOLDEN + _GOLDEN))
+        x = mix(mix(seeds + GOLDEN) ^ (counter * GOLDEN + GOLDEN))
     return ((x >> np.uint64(11)).astype(np.float64) + 0.5) * (1.0 / 2**53)
 
 
