@@ -33,7 +33,7 @@ def test_every_layer_has_exactly_the_declared_columns():
     assert names == expect.METRIC_COLUMNS
     assert names == plotspec.METRICS
     assert tuple(frame.METRIC_LABELS) == (*names, "status")
-    assert summary.STATUSES == expect.STATUSES == plotspec.STATUSES == metrics.STATUSES
+    assert expect.STATUSES == plotspec.STATUSES == metrics.STATUSES == metrics.stored_statuses()
     # the worker's runs table (a flow field is an analysis now, with a table of its own)
     e = {**defaults(), "controller.niter": 3}
     runs = batch.run_chunk([e], [1]).runs
@@ -156,3 +156,85 @@ def test_the_readme_defines_every_metric():
     rows = [line for line in readme.splitlines() if line.startswith("| `")]
     for name in metrics.NAMES:
         assert any(f"`{name}`" in row.split(" | ")[0] for row in rows), name
+
+
+# --------------------------------------------------------------------------- the records
+
+
+def test_status_codes_come_from_the_records_and_count_from_running():
+    assert [metrics.CODES[s] for s in metrics.ENGINE_STATUSES] == list(range(len(metrics.CODES)))
+    assert metrics.ENGINE_STATUSES[0] == "running"
+    from vsexp.control import fused
+
+    by_name = {"running": engine.RUNNING, "converged": engine.CONVERGED,
+               "max_iter": engine.MAX_ITER, "diverged": engine.DIVERGED,
+               "behind_camera": engine.BEHIND, "left_image": engine.LEFT,
+               "singular": engine.SINGULAR}
+    assert by_name == metrics.CODES
+    lanes = (fused.RUNNING, fused.CONVERGED, fused.MAX_ITER, fused.DIVERGED, fused.BEHIND,
+             fused.LEFT, fused.SINGULAR)
+    assert lanes == tuple(by_name.values())
+    assert all(s.colour for s in metrics.STATUS_RECORDS)
+    assert engine._TRACKED == ("path_length", "retreat", "min_depth", "max_jcond",
+                               "first_left_image", "depth_err")
+    assert all(m.accumulator for m in metrics.METRICS)
+
+
+def _runs(statuses: list[str], extra: dict | None = None):
+    import pandas as pd
+
+    n = len(statuses)
+    g = np.random.default_rng(5)
+    table = {"episode_index": np.arange(n), "controller.gain": np.repeat([0.1, 0.2], n // 2),
+             "status": statuses}
+    for m in metrics.METRICS:
+        table[m.name] = g.integers(0, 9, n) if m.dtype == "int64" else g.random(n)
+    return pd.DataFrame({**table, **(extra or {})})
+
+
+def test_a_new_status_and_metric_record_reach_the_summary_and_the_plots(monkeypatch):
+    """A record added (here, in the test) is all it takes: the summary grows its status and
+    metric columns, and the report colours the status, with no list to extend elsewhere."""
+    import matplotlib.pyplot as plt
+
+    from vsexp.report import plots
+
+    monkeypatch.setattr(metrics, "STATUS_RECORDS", (
+        *metrics.STATUS_RECORDS, metrics.Status("stalled", 7, "tab:pink", "a test's status")))
+    settle = metrics.Metric("settle", "float64", "steps", "steps to settle", "settling steps",
+                            "settling (steps)", accumulator="first",
+                            summary=(metrics.SummaryColumn("settle_max", "max"),))
+    monkeypatch.setattr(metrics, "METRICS", (*metrics.METRICS, settle))
+    runs = _runs(["converged", "stalled", "stalled", "max_iter", "stalled", "converged"],
+                 {"settle": [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]})
+    cols = summary.summary_columns(runs, ["controller.gain"])
+    assert list(cols)[:5] == ["controller.gain", "n", "converged", "max_iter", "stalled"]
+    assert cols["stalled"].tolist() == [round(2 / 3, 3), round(1 / 3, 3)]
+    assert cols["settle_max"].tolist() == [3.0, 6.0]
+    assert list(cols)[-2:] == ["settle_max", "errors"]
+    assert frame.STATUS_COLORS["stalled"] == "tab:pink"
+    assert plots.colors(runs, "status")["stalled"] == "tab:pink"
+    fig, ax = plt.subplots()
+    try:
+        plots.bars(ax, runs, runs, "controller.gain", "status", None)
+    finally:
+        plt.close(fig)
+
+
+def test_a_status_no_record_declares_is_summarised_and_coloured_not_refused():
+    runs = _runs(["converged", "from_elsewhere", "converged", "converged"])
+    cols = summary.summary_columns(runs, [])
+    assert cols["from_elsewhere"].tolist() == [0.25]
+    assert list(cols).index("from_elsewhere") > list(cols).index("converged")
+    assert frame.STATUS_COLORS["from_elsewhere"] == metrics.UNKNOWN_COLOUR
+
+
+def test_the_summary_columns_are_the_records_in_their_order():
+    cols = summary.summary_columns(_runs(["converged", "max_iter"] * 2), [])
+    declared = [c.column for m in metrics.METRICS for c in m.summary]
+    assert [c for c in cols if c in declared] == declared
+    assert list(cols) == ["episodes", "n", "converged", "max_iter", *declared, "errors"]
+    assert summary.MOTION_COLUMNS == (
+        ("path_ratio_med", "path_ratio", "median"), ("overshoot_med", "overshoot", "median"),
+        ("jitter_t_med", "vel_jitter_t", "median"), ("jitter_r_med", "vel_jitter_r", "median"),
+        ("excursion_max", "max_excursion", "max"), ("depth_err_med", "depth_err", "median"))

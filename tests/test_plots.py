@@ -585,7 +585,7 @@ def test_the_light_column_lists_agree_with_the_runs_table():
     from vsexp.store import summary
 
     assert plotspec.METRICS == expect.METRIC_COLUMNS == batch.RUN_COLUMNS[1:]
-    assert plotspec.STATUSES == expect.STATUSES == summary.STATUSES
+    assert plotspec.STATUSES == expect.STATUSES == summary.metrics.stored_statuses()
     assert (*engine.STATUSES[1:], "error") == plotspec.STATUSES
 
 

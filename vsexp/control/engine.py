@@ -23,7 +23,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from vsexp.common.metrics import ENGINE_STATUSES, NAMES, fill_values
+from vsexp.common.metrics import CODES, ENGINE_STATUSES, METRICS, NAMES, fill_values
 from vsexp.control import metric_kernels
 from vsexp.control.law import Law
 from vsexp.features.base import Observation
@@ -36,7 +36,10 @@ from vsexp.geometry.targets import transform_plane
 Array = NDArray[np.float64]
 
 STATUSES = ENGINE_STATUSES
-RUNNING, CONVERGED, MAX_ITER, DIVERGED, BEHIND, LEFT, SINGULAR = range(len(STATUSES))
+RUNNING, CONVERGED, MAX_ITER, DIVERGED, BEHIND, LEFT, SINGULAR = (CODES[s] for s in (
+    "running", "converged", "max_iter", "diverged", "behind_camera", "left_image", "singular"))
+_TRACKED = tuple(m.name for m in METRICS if m.tracked)
+"""The metrics whose accumulators `Tracks` keeps under their names, copied out as episodes end."""
 
 _NOISE_STREAM = 1  # pixel noise on the target points
 _IMAGE_NOISE_STREAM = 2  # noise on what rendering features measure (grey levels)
@@ -334,8 +337,7 @@ def _simulate(law: Law, ep: Episodes, opt: Options) -> EngineResult:
             d = idx[done]
             out["status"][d], out["steps"][d], out["final_enorm"][d] = end[done], steps[done], \
                 enorm[done]
-            for name in ("path_length", "retreat", "min_depth", "max_jcond", "first_left_image",
-                         "depth_err"):
+            for name in _TRACKED:
                 out[name][d] = getattr(tr, name)[done]
             out["path_ratio"][d], out["overshoot"][d], out["max_excursion"][d] = \
                 _ImagePath.result(tr.image, done)

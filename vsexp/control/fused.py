@@ -41,6 +41,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from vsexp.common.metrics import CODES
 from vsexp.control.metric_kernels import _max_nan, _min_nan
 from vsexp.features.depth import ConstantDepth, TrueDepth
 from vsexp.features.depth_estimate import MIN_FLOW_SQ
@@ -57,9 +58,9 @@ from vsexp.geometry.kernels import (
     rotation_angle,
 )
 
-# the engine's status codes (`metrics.ENGINE_STATUSES`), written out: numba freezes globals
-# into the cached code, keyed by this file alone (a test pins them equal)
-RUNNING, CONVERGED, MAX_ITER, DIVERGED, BEHIND, LEFT, SINGULAR = range(7)
+RUNNING, CONVERGED, MAX_ITER, DIVERGED, BEHIND, LEFT, SINGULAR = (CODES[s] for s in (
+    "running", "converged", "max_iter", "diverged", "behind_camera", "left_image", "singular"))
+"""The statuses the lanes test for, their codes from the records (`metrics.STATUS_RECORDS`)."""
 CURRENT, DESIRED, MEAN, SECOND_ORDER = range(4)
 """Jacobian policies (`control.ibvs.JACOBIANS`; each policy class names its `kernel_code`)."""
 TRUE, CONSTANT, ESTIMATE = range(3)

@@ -10,12 +10,13 @@ access); `label` gives each column an axis label with its unit.
 from __future__ import annotations
 
 import re
-from collections.abc import Collection
+from collections.abc import Collection, Iterator, Mapping
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
+from vsexp.common import metrics
 from vsexp.common.errors import VsexpError
 from vsexp.common.metrics import METRICS, STATUSES
 from vsexp.config.plotspec import POSE_PARTS, pose_keys, zip_column, zip_groups
@@ -25,9 +26,24 @@ METRIC_LABELS = {**{m.name: m.label for m in METRICS}, "status": "fraction of ep
 UNITS = ("m", "px", "rad", "steps")  # what a parameter's doc may end with, in parentheses
 PART_UNITS = {"x": "m", "y": "m", "z": "m", "roll": "rad", "pitch": "rad", "yaw": "rad"}
 FOCAL_KEYS = ("camera.f", "model.f")  # stored in metres, drawn in millimetres (`in_mm`)
-STATUS_COLORS = {"converged": "tab:green", "max_iter": "tab:orange", "diverged": "tab:red",
-                 "behind_camera": "tab:purple", "left_image": "tab:blue",
-                 "singular": "tab:brown", "error": "tab:gray"}
+
+
+class _StatusColours(Mapping[str, str]):
+    """Each stored status's colour, read from its record (`metrics.STATUS_RECORDS`) at each
+    look-up, so a new record reaches the plots; a status no record declares (written by another
+    version) gets `metrics.UNKNOWN_COLOUR`, never a KeyError."""
+
+    def __getitem__(self, status: str) -> str:
+        return metrics.status_colour(status)
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(metrics.stored_statuses())
+
+    def __len__(self) -> int:
+        return len(metrics.stored_statuses())
+
+
+STATUS_COLORS: Mapping[str, str] = _StatusColours()
 
 
 def label(column: str) -> str:

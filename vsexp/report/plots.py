@@ -48,7 +48,7 @@ def colors(frame: pd.DataFrame, hue: str | None) -> dict[Any, str]:
     if hue is None:
         return {}
     if hue == "status":
-        return {s: STATUS_COLORS[s] for s in STATUSES}
+        return dict(STATUS_COLORS)
     return {v: PALETTE[i % len(PALETTE)] for i, v in enumerate(order(frame, hue))}
 
 

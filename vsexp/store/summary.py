@@ -16,20 +16,21 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from vsexp.common.metrics import STATUSES
+from vsexp.common import metrics
 from vsexp.store.columns import factorize, group_rows
 
 if TYPE_CHECKING:
     import pandas as pd
 
-# the path and smoothness metrics, each (column, metric, aggregate): shown where any episode of
-# the table defines it (depth_err only with the depth estimator)
-MOTION_COLUMNS = (("path_ratio_med", "path_ratio", "median"),
-                  ("overshoot_med", "overshoot", "median"),
-                  ("jitter_t_med", "vel_jitter_t", "median"),
-                  ("jitter_r_med", "vel_jitter_r", "median"),
-                  ("excursion_max", "max_excursion", "max"),
-                  ("depth_err_med", "depth_err", "median"))
+
+def _motion_columns() -> tuple[tuple[str, str, str], ...]:
+    """(column, metric, aggregate) of the summary columns shown where some episode defines
+    their metric (the path and smoothness metrics; depth_err only with the depth estimator)."""
+    return tuple((c.column, m.name, c.aggregate) for m in metrics.METRICS for c in m.summary
+                 if c.shown == "defined")
+
+
+MOTION_COLUMNS = _motion_columns()
 
 
 def group_columns(runs: Any, keys: list[str]) -> list[str]:
@@ -96,14 +97,19 @@ def summary_columns(runs: Any, by: list[str]) -> dict[str, np.ndarray]:
     anywhere in `runs` (converged always). `n_left_image` counts the episodes in which a feature
     left the image (whatever their status). A motion column (`MOTION_COLUMNS`) is there only
     where some episode defines its metric. `by` empty gives one row for the table, labelled
-    `episodes` = 'all'. Groups come in the sweep's order (of `episode_index`).
+    `episodes` = 'all'. Groups come in the sweep's order (of `episode_index`). The metric
+    columns, their aggregates and when each is shown come from the metrics' records
+    (`metrics.Metric.summary`), the status columns from `metrics.STATUS_RECORDS` (a stored
+    status no record declares comes after them).
     """
     n = len(runs)
     order = (np.argsort(np.asarray(runs["episode_index"]), kind="stable")
              if "episode_index" in runs.columns else np.arange(n))
     status = np.asarray(runs["status"], dtype=object)[order] if "status" in runs.columns else None
     present = set(status.tolist()) if status is not None else set()
-    statuses = [s for s in STATUSES if s == "converged" or s in present]
+    known = metrics.stored_statuses()
+    statuses = [s for s in known if s == "converged" or s in present] + \
+        sorted(str(s) for s in present - {*known, None})  # one no record declares: last
     out: dict[str, np.ndarray] = {}
     if by:
         keys = [np.asarray(runs[c])[order] for c in by]
@@ -121,28 +127,32 @@ def summary_columns(runs: Any, by: list[str]) -> dict[str, np.ndarray]:
     for s in statuses:
         hits = np.bincount(codes, weights=(status == s).astype(float), minlength=groups)
         out[s] = np.round(hits / size, 3)
-    steps = _floats(runs, "steps", order)
-    out["steps_med"] = _median(steps, codes, groups)
-    out["steps_p90"] = _quantile(steps, codes, groups, 0.9)
-    for name, col in (("err_px_med", "final_err_px"), ("pose_t_med", "pose_err_t"),
-                      ("pose_r_med", "pose_err_r")):
-        out[name] = _median(_floats(runs, col, order), codes, groups)
-    if "retreat" in runs.columns:
-        out["retreat_max"] = _extreme(_floats(runs, "retreat", order), codes, groups, "max")
-    if "min_depth" in runs.columns:
-        out["min_depth"] = _extreme(_floats(runs, "min_depth", order), codes, groups, "min")
-    left = (_floats(runs, "first_left_image", order) >= 0 if "first_left_image" in runs.columns
-            else np.zeros(n, dtype=bool))
-    out["n_left_image"] = np.bincount(codes, weights=left, minlength=groups).astype(np.int64)
-    for name, col, how in MOTION_COLUMNS:
-        if col in runs.columns:
-            x = _floats(runs, col, order)
-            if not np.isnan(x).all():
-                out[name] = (_median(x, codes, groups) if how == "median"
-                             else _extreme(x, codes, groups, how))
-    error = status == "error" if status is not None else np.zeros(n, dtype=bool)
+    for m in metrics.METRICS:
+        for c in m.summary:
+            stored = m.name in runs.columns
+            if c.aggregate == "count_set":  # a missing column: none set
+                hit = _floats(runs, m.name, order) >= 0 if stored else np.zeros(n, dtype=bool)
+                out[c.column] = np.bincount(codes, weights=hit, minlength=groups) \
+                    .astype(np.int64)
+                continue
+            if c.shown != "always" and not stored:
+                continue
+            x = _floats(runs, m.name, order)
+            if c.shown == "defined" and np.isnan(x).all():
+                continue
+            out[c.column] = _AGGREGATES[c.aggregate](x, codes, groups)
+    error = status == metrics.ERROR if status is not None else np.zeros(n, dtype=bool)
     out["errors"] = np.bincount(codes, weights=error, minlength=groups).astype(np.int64)
     return out
+
+
+_AGGREGATES = {
+    "median": _median,
+    "p90": lambda x, codes, groups: _quantile(x, codes, groups, 0.9),
+    "max": lambda x, codes, groups: _extreme(x, codes, groups, "max"),
+    "min": lambda x, codes, groups: _extreme(x, codes, groups, "min"),
+}
+"""A summary column's aggregate over a group's values (`metrics.SummaryColumn`)."""
 
 
 def summarize(runs: Any, by: list[str]) -> pd.DataFrame:
