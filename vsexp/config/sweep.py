@@ -104,7 +104,7 @@ from vsexp.config.poses import (
     rounded_parts,
     with_parts,
 )
-from vsexp.geometry import se3, targets
+from vsexp.geometry import rng, se3, targets
 
 if TYPE_CHECKING:
     from vsexp.config.spec import Experiment
@@ -611,8 +611,7 @@ def _perturbed(d: dict[str, Any], n: int, rng: np.random.Generator) -> np.ndarra
     return out
 
 
-_MIX = np.uint64(0x9E3779B97F4A7C15)  # odd 64-bit constants of a multiplicative hash
-_AVALANCHE = np.uint64(0xBF58476D1CE4E5B9)
+_MIX, _AVALANCHE = rng.GOLDEN, rng.M1  # odd 64-bit constants: SplitMix64's (`geometry.rng`)
 _PAIRS = 1 << 16  # rows hashed, or compared, at once
 
 
