@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numba
 import numpy as np
@@ -211,82 +212,145 @@ def _compose_exp(T, v, out, sin_th, cos_th):
         out[3, 0, c], out[3, 1, c], out[3, 2, c], out[3, 3, c] = 0.0, 0.0, 0.0, 1.0
 
 
+class _Episodes(NamedTuple):
+    """The episodes' arrays as `point_ibvs_steps` takes them (B, ...; see its docstring), in
+    place for the pose, the estimator's state and the accumulators."""
+
+    T: object
+    P_w: object
+    cams: object
+    s_star: object
+    uv_star: object
+    gain: object
+    num: object
+    niter: object
+    seeds: object
+    inv_z_fixed: object
+    L_star: object
+    pinv_star: object
+    inv_z: object
+    uv_prev: object
+    v_prev: object
+    img_uv: object
+    img_e0: object
+    path_length: object
+    retreat: object
+    min_depth: object
+    first_left: object
+    img_len: object
+    img_over: object
+    img_exc: object
+    jit_v: object
+    jit_t: object
+    jit_r: object
+    jit_n: object
+    depth_err: object
+
+
+class _Lanes(NamedTuple):
+    """One episode's numbers per lane, the lane axis last (W): its targets P_w (N, 3, W), the
+    constants (`_N_CONSTS`, W: the camera's and the options' numbers, rows `_FP` ..), desired
+    pixels s_star (2N, W) and uv_star (N, 2, W), the initial error e0 (N, 2, W), seed and
+    niter (W), a constant depth's 1/Z (N, W), the desired Jacobian and pseudo-inverse
+    (2N, 6, W), (6, 2N, W), the estimator's 1/Z, previous pixels and velocity, the image path's
+    last pixels (N, 2, W), the accumulators (`_N_ACCS`, W: rows `_PATH` ..), the jitter's last
+    velocity (6, W) and the first step out of the image (W). The pose is kept apart (it
+    alternates between two arrays from step to step)."""
+
+    P_w: object
+    consts: object
+    s_star: object
+    uv_star: object
+    e0: object
+    seed: object
+    niter: object
+    inv_z_fixed: object
+    L_star: object
+    pinv_star: object
+    inv_z: object
+    uv_prev: object
+    v_prev: object
+    img_uv: object
+    accs: object
+    jit_v: object
+    first_left: object
+
+
 @numba.njit(**_OPTS)
-def _load(c, b, T, P_w, cams, s_star, uv_star, gain, num, niter, seeds, inv_z_fixed,
-          L_star, pinv_star, inv_z, uv_prev, v_prev, img_uv, img_e0, path_length, retreat,
-          min_depth, first_left, img_len, img_over, img_exc, jit_v, jit_t, jit_r, jit_n,
-          depth_err, policy, depth, Tl, Pw, consts, sst, ust, e0l, seed, nit, izf, Ls, Ps, izl,
-          uvp, vpl, iuv, accs, jvl, fl):
-    """Episode b's numbers into lane c of the lane arrays (the kernel's arguments, then the
-    lanes' own, as `point_ibvs_steps` names them)."""
-    N = P_w.shape[1]
+def _load(c, b, ep, ln, Tl, policy, depth):
+    """Episode b's numbers (`_Episodes` ep) into lane c of the lanes (`_Lanes` ln, pose Tl)."""
+    N = ep.P_w.shape[1]
     for i in range(4):
         for j in range(4):
-            Tl[i, j, c] = T[b, i, j]
+            Tl[i, j, c] = ep.T[b, i, j]
     for n in range(N):
         for j in range(3):
-            Pw[n, j, c] = P_w[b, n, j]
+            ln.P_w[n, j, c] = ep.P_w[b, n, j]
         for j in range(2):
-            ust[n, j, c], e0l[n, j, c], iuv[n, j, c] = uv_star[b, n, j], img_e0[b, n, j], \
-                img_uv[b, n, j]
+            ln.uv_star[n, j, c], ln.e0[n, j, c], ln.img_uv[n, j, c] = ep.uv_star[b, n, j], \
+                ep.img_e0[b, n, j], ep.img_uv[b, n, j]
     for q in range(2 * N):
-        sst[q, c] = s_star[b, q]
+        ln.s_star[q, c] = ep.s_star[b, q]
     for j in range(8):
-        consts[j, c] = cams[b, j]
+        ln.consts[j, c] = ep.cams[b, j]
     for j in range(10):
-        consts[_VMAX + j, c] = num[b, j]
+        ln.consts[_VMAX + j, c] = ep.num[b, j]
     for j in range(6):
-        consts[_GAIN + j, c] = gain[b, j]
-        jvl[j, c] = jit_v[b, j]
-    seed[c], nit[c] = seeds[b], niter[b]
+        ln.consts[_GAIN + j, c] = ep.gain[b, j]
+        ln.jit_v[j, c] = ep.jit_v[b, j]
+    ln.seed[c], ln.niter[c] = ep.seeds[b], ep.niter[b]
     if depth == CONSTANT:
         for n in range(N):
-            izf[n, c] = inv_z_fixed[b, n]
+            ln.inv_z_fixed[n, c] = ep.inv_z_fixed[b, n]
     if depth == ESTIMATE:
         for n in range(N):
-            izl[n, c] = inv_z[b, n]
-            uvp[n, 0, c], uvp[n, 1, c] = uv_prev[b, n, 0], uv_prev[b, n, 1]
+            ln.inv_z[n, c] = ep.inv_z[b, n]
+            ln.uv_prev[n, 0, c], ln.uv_prev[n, 1, c] = ep.uv_prev[b, n, 0], ep.uv_prev[b, n, 1]
         for j in range(6):
-            vpl[j, c] = v_prev[b, j]
+            ln.v_prev[j, c] = ep.v_prev[b, j]
     if policy in (DESIRED, MEAN):
         for q in range(2 * N):
             for j in range(6):
-                Ls[q, j, c] = L_star[b, q, j]
+                ln.L_star[q, j, c] = ep.L_star[b, q, j]
     if policy == SECOND_ORDER:
         for j in range(6):
             for q in range(2 * N):
-                Ps[j, q, c] = pinv_star[b, j, q]
-    accs[_PATH, c], accs[_RETREAT, c], accs[_MINZ, c] = path_length[b], retreat[b], min_depth[b]
-    accs[_ILEN, c], accs[_IOVER, c], accs[_IEXC, c] = img_len[b], img_over[b], img_exc[b]
-    accs[_JT, c], accs[_JR, c], accs[_JN, c] = jit_t[b], jit_r[b], jit_n[b]
-    accs[_DERR, c] = depth_err[b]
-    fl[c] = first_left[b]
+                ln.pinv_star[j, q, c] = ep.pinv_star[b, j, q]
+    accs = ln.accs
+    accs[_PATH, c], accs[_RETREAT, c], accs[_MINZ, c] = ep.path_length[b], ep.retreat[b], \
+        ep.min_depth[b]
+    accs[_ILEN, c], accs[_IOVER, c], accs[_IEXC, c] = ep.img_len[b], ep.img_over[b], \
+        ep.img_exc[b]
+    accs[_JT, c], accs[_JR, c], accs[_JN, c] = ep.jit_t[b], ep.jit_r[b], ep.jit_n[b]
+    accs[_DERR, c] = ep.depth_err[b]
+    ln.first_left[c] = ep.first_left[b]
 
 
 @numba.njit(**_OPTS)
-def _store(c, b, T, inv_z, uv_prev, v_prev, img_uv, path_length, retreat, min_depth,
-           first_left, img_len, img_over, img_exc, jit_v, jit_t, jit_r, jit_n, depth_err, depth,
-           Tl, izl, uvp, vpl, iuv, accs, jvl, fl):
+def _store(c, b, ep, ln, Tl, depth):
     """Lane c's state back into episode b's arrays (the reverse of `_load`)."""
-    N = iuv.shape[0]
+    N = ln.img_uv.shape[0]
     for i in range(4):
         for j in range(4):
-            T[b, i, j] = Tl[i, j, c]
+            ep.T[b, i, j] = Tl[i, j, c]
     for n in range(N):
-        img_uv[b, n, 0], img_uv[b, n, 1] = iuv[n, 0, c], iuv[n, 1, c]
+        ep.img_uv[b, n, 0], ep.img_uv[b, n, 1] = ln.img_uv[n, 0, c], ln.img_uv[n, 1, c]
     for j in range(6):
-        jit_v[b, j] = jvl[j, c]
+        ep.jit_v[b, j] = ln.jit_v[j, c]
+    accs = ln.accs
     if depth == ESTIMATE:
         for n in range(N):
-            inv_z[b, n] = izl[n, c]
-            uv_prev[b, n, 0], uv_prev[b, n, 1] = uvp[n, 0, c], uvp[n, 1, c]
+            ep.inv_z[b, n] = ln.inv_z[n, c]
+            ep.uv_prev[b, n, 0], ep.uv_prev[b, n, 1] = ln.uv_prev[n, 0, c], ln.uv_prev[n, 1, c]
         for j in range(6):
-            v_prev[b, j] = vpl[j, c]
-        depth_err[b] = accs[_DERR, c]
-    path_length[b], retreat[b], min_depth[b] = accs[_PATH, c], accs[_RETREAT, c], accs[_MINZ, c]
-    img_len[b], img_over[b], img_exc[b] = accs[_ILEN, c], accs[_IOVER, c], accs[_IEXC, c]
-    jit_t[b], jit_r[b], jit_n[b] = accs[_JT, c], accs[_JR, c], accs[_JN, c]
-    first_left[b] = fl[c]
+            ep.v_prev[b, j] = ln.v_prev[j, c]
+        ep.depth_err[b] = accs[_DERR, c]
+    ep.path_length[b], ep.retreat[b], ep.min_depth[b] = accs[_PATH, c], accs[_RETREAT, c], \
+        accs[_MINZ, c]
+    ep.img_len[b], ep.img_over[b], ep.img_exc[b] = accs[_ILEN, c], accs[_IOVER, c], \
+        accs[_IEXC, c]
+    ep.jit_t[b], ep.jit_r[b], ep.jit_n[b] = accs[_JT, c], accs[_JR, c], accs[_JN, c]
+    ep.first_left[b] = ln.first_left[c]
 
 
 _A3 = numba.float64[:, :, ::1]
@@ -296,32 +360,27 @@ _I1 = numba.int64[::1]
 
 
 @numba.njit(inline="always", **_OPTS)
-def _lane_steps(W, k0, k1, flags, T, P_w, cams, s_star, uv_star, gain, num, niter, seeds,
-                inv_z_fixed, L_star, pinv_star, inv_z, uv_prev, v_prev, img_uv, img_e0, jit_v,
-                tracks, end_out, step_out, enorm_out):
+def _lane_steps(W, k0, k1, flags, ep, end_out, step_out, enorm_out):
     """`point_ibvs_steps` on W lanes (inlined there with W = `LANES`, a constant, so that LLVM
     unrolls and vectorises each lane loop without a remainder; and in `point_ibvs_steps_few`
-    with W = B < LANES)."""
+    with W = B < LANES): flags its (policy, depth, noisy, limit_speed, fov_fail, delta), ep
+    its arrays (`_Episodes`)."""
     policy, depth, noisy, limit_speed, fov_fail, delta = flags
-    path_length, retreat, min_depth, first_left, img_len, img_over, img_exc, jit_t, jit_r, \
-        jit_n, depth_err = tracks
-    B, N = P_w.shape[0], P_w.shape[1]
+    B, N = ep.P_w.shape[0], ep.P_w.shape[1]
     m = 2 * N
     end_out[:], step_out[:], enorm_out[:] = RUNNING, k1, np.nan
     if k0 >= k1 or B == 0:
         return
-    # each lane's episode (-1: none), its step, and its numbers (see `_load`)
-    lane, kk, fl = np.full(W, -1, np.int64), np.zeros(W, np.int64), np.zeros(W, np.int64)
-    nit = np.zeros(W, np.int64)
-    seed = np.zeros(W, np.uint64)
+    # each lane's episode (-1: none), its step, and its numbers (`_Lanes`, see `_load`)
+    lane, kk = np.full(W, -1, np.int64), np.zeros(W, np.int64)
     Tl, Tn = np.zeros((4, 4, W)), np.zeros((4, 4, W))
-    consts, accs = np.zeros((_N_CONSTS, W)), np.zeros((_N_ACCS, W))
-    Pw, ust, e0l, iuv = np.zeros((N, 3, W)), np.zeros((N, 2, W)), np.zeros((N, 2, W)), \
-        np.zeros((N, 2, W))
-    sst, izf, izl, uvp = np.zeros((m, W)), np.zeros((N, W)), np.zeros((N, W)), \
-        np.zeros((N, 2, W))
-    vpl, jvl = np.zeros((6, W)), np.zeros((6, W))
-    Ls, Ps = np.zeros((m, 6, W)), np.zeros((6, m, W))
+    ln = _Lanes(np.zeros((N, 3, W)), np.zeros((_N_CONSTS, W)), np.zeros((m, W)),
+                np.zeros((N, 2, W)), np.zeros((N, 2, W)), np.zeros(W, np.uint64),
+                np.zeros(W, np.int64), np.zeros((N, W)), np.zeros((m, 6, W)),
+                np.zeros((6, m, W)), np.zeros((N, W)), np.zeros((N, 2, W)), np.zeros((6, W)),
+                np.zeros((N, 2, W)), np.zeros((_N_ACCS, W)), np.zeros((6, W)),
+                np.zeros(W, np.int64))
+    Pw, consts, sst, ust, e0l, seed, nit, izf, Ls, Ps, izl, uvp, vpl, iuv, accs, jvl, fl = ln
     # the step's scratch
     P_c, uv, s, e, iz = np.zeros((N, 3, W)), np.zeros((N, 2, W)), np.zeros((m, W)), \
         np.zeros((m, W)), np.zeros((N, W))
@@ -335,12 +394,7 @@ def _lane_steps(W, k0, k1, flags, T, P_w, cams, s_star, uv_star, gain, num, nite
     nxt, active = 0, 0
     for c in range(W):  # the lanes no episode fills compute on a copy of the first
         b = nxt if nxt < B else 0
-        _load(c, b, T, P_w, cams, s_star, uv_star, gain, num, niter, seeds, inv_z_fixed,
-              L_star, pinv_star, inv_z, uv_prev, v_prev, img_uv, img_e0, path_length, retreat,
-              min_depth, first_left, img_len, img_over, img_exc, jit_v, jit_t, jit_r, jit_n,
-              depth_err, policy, depth,
-              Tl, Pw, consts, sst, ust, e0l, seed, nit, izf, Ls, Ps, izl, uvp, vpl, iuv, accs,
-              jvl, fl)
+        _load(c, b, ep, ln, Tl, policy, depth)
         if nxt < B:
             lane[c], kk[c], nxt, active = nxt, k0, nxt + 1, active + 1
     fp, u0, v0, width, height = consts[_FP], consts[_U0], consts[_V0], consts[_WIDTH], \
@@ -523,19 +577,11 @@ def _lane_steps(W, k0, k1, flags, T, P_w, cams, s_star, uv_star, gain, num, nite
             if not done and kk[c] + 1 < k1:
                 kk[c] += 1
                 continue
-            _store(c, b, T, inv_z, uv_prev, v_prev, img_uv, path_length, retreat, min_depth,
-                   first_left, img_len, img_over, img_exc, jit_v, jit_t, jit_r, jit_n,
-                   depth_err, depth, Tl, izl, uvp, vpl, iuv, accs, jvl, fl)
+            _store(c, b, ep, ln, Tl, depth)
             lane[c] = -1
             active -= 1
             if nxt < B:
-                _load(c, nxt, T, P_w, cams, s_star, uv_star, gain, num, niter, seeds,
-                      inv_z_fixed, L_star, pinv_star, inv_z, uv_prev, v_prev, img_uv, img_e0,
-                      path_length,
-                      retreat, min_depth, first_left, img_len, img_over, img_exc, jit_v, jit_t,
-                      jit_r, jit_n, depth_err, policy, depth,
-                      Tl, Pw, consts, sst, ust, e0l, seed, nit, izf, Ls, Ps, izl, uvp, vpl,
-                      iuv, accs, jvl, fl)
+                _load(c, nxt, ep, ln, Tl, policy, depth)
                 lane[c], kk[c], nxt, active = nxt, k0, nxt + 1, active + 1
 
 
@@ -575,13 +621,12 @@ def point_ibvs_steps(k0, k1, policy, depth, noisy, limit_speed, fov_fail, delta,
     `engine.Tracks` (its `image` and `jitter` parts). Out: each episode's status (RUNNING if
     it runs past k1), the step it ended at and its error norm there.
     """
-    flags = (policy, depth, noisy, limit_speed, fov_fail, delta)
-    tracks = (path_length, retreat, min_depth, first_left, img_len, img_over, img_exc, jit_t,
-              jit_r, jit_n, depth_err)
-    _lane_steps(
-        LANES, k0, k1, flags, T, P_w, cams, s_star, uv_star,
-        gain, num, niter, seeds, inv_z_fixed, L_star, pinv_star, inv_z, uv_prev, v_prev,
-        img_uv, img_e0, jit_v, tracks, end_out, step_out, enorm_out)
+    ep = _Episodes(T, P_w, cams, s_star, uv_star, gain, num, niter, seeds, inv_z_fixed, L_star,
+                   pinv_star, inv_z, uv_prev, v_prev, img_uv, img_e0, path_length, retreat,
+                   min_depth, first_left, img_len, img_over, img_exc, jit_v, jit_t, jit_r,
+                   jit_n, depth_err)
+    _lane_steps(LANES, k0, k1, (policy, depth, noisy, limit_speed, fov_fail, delta), ep,
+                end_out, step_out, enorm_out)
 
 
 @_compile(_STEPS_SIGNATURE, compile_s=15, interpreted_s=_interpreted_s)
@@ -595,13 +640,12 @@ def point_ibvs_steps_few(k0, k1, policy, depth, noisy, limit_speed, fov_fail, de
     kernel, so that a run of large batches compiles only the constant-width one (26 s, against
     40 s for both) and a batch of one episode does not step 64 lanes. The lanes are
     independent: their count changes no episode's numbers (`tests/test_fused.py`)."""
-    flags = (policy, depth, noisy, limit_speed, fov_fail, delta)
-    tracks = (path_length, retreat, min_depth, first_left, img_len, img_over, img_exc, jit_t,
-              jit_r, jit_n, depth_err)
-    _lane_steps(
-        P_w.shape[0], k0, k1, flags, T, P_w, cams, s_star, uv_star,
-        gain, num, niter, seeds, inv_z_fixed, L_star, pinv_star, inv_z, uv_prev, v_prev,
-        img_uv, img_e0, jit_v, tracks, end_out, step_out, enorm_out)
+    ep = _Episodes(T, P_w, cams, s_star, uv_star, gain, num, niter, seeds, inv_z_fixed, L_star,
+                   pinv_star, inv_z, uv_prev, v_prev, img_uv, img_e0, path_length, retreat,
+                   min_depth, first_left, img_len, img_over, img_exc, jit_v, jit_t, jit_r,
+                   jit_n, depth_err)
+    _lane_steps(P_w.shape[0], k0, k1, (policy, depth, noisy, limit_speed, fov_fail, delta), ep,
+                end_out, step_out, enorm_out)
 
 
 @dataclass(frozen=True)
