@@ -20,12 +20,17 @@ forked from a process that imported the law starts with the kernel loaded where 
 holds it. A batch too small to pay for compiling runs the kernel's source interpreted, the same
 bits (`vsexp.geometry.jit`).
 
-Twins, pinned by `tests/test_fused.py` (the fused path against the generic one in the same
-run): the lane loops restate, operation for operation and in the same order, the generic
-kernels (`kernels.view_one`, `kernels.compose_exp_one`, `metric_kernels.image_path_one`,
-`metric_kernels.jitter_one`) and numpy code of the generic step: `rng.normal`,
-`kernels.point_jacobian`, `solve.pinv_apply` (`kernels.solve_normal`'s sums and `_ldl_tile`),
-`control.depth`'s estimator, `se3.delta`, and the engine's tests. No lane reads another's
+The compiled primitives are the generic kernels' own (`vsexp.geometry.kernels`): the SE(3)
+exponential (`exp_rows`), the point Jacobian's rows (`point_rows`), the LDLᵀ solve
+(`ldl_solve`), SplitMix64 (`rng.mix`) and the NaN-winning extremes (`metric_kernels`); numba's
+cache of this file is keyed by every kernel source file (`vsexp.geometry.jit`), so a change
+there recompiles this one. Twins, pinned by `tests/test_fused.py` (the fused path against the
+generic one in the same run): the lane loops restate per lane, operation for operation and in
+the same order, `kernels.view_one`, `metric_kernels.image_path_one`,
+`metric_kernels.jitter_one`, `rng.normal`'s deviates, the normal equations' sums of
+`kernels.solve_normal`, the depth estimator (`features.depth_estimate`), `se3.delta`, and the
+engine's tests. The lanes' numbers are one record (`_Lanes`), the episodes' arrays another
+(`_Episodes`). No lane reads another's
 numbers and no operation is reordered for the vector units (no fast-math, no fused multiply-add),
 so results are bit-identical across batch cuts and lane positions; against the generic step
 they are the same bits without noise and with the exponential motion, and agree to rounding

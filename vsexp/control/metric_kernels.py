@@ -40,7 +40,8 @@ def _min_nan(current, x):
 @numba.njit(nogil=True, boundscheck=False, error_model="numpy")
 def image_path_one(uv, uv_prev, uv_star, e0, e00, u0, v0, length, over, excursion):
     """One episode of `image_path_step` on its own arrays (N, 2) and numbers: returns the new
-    (length, over, excursion). The fused steps (`vsexp.control.fused`) restate it per lane."""
+    (length, over, excursion). The fused steps (`vsexp.control.fused`) restate it per lane
+(their lane loops vectorise across episodes)."""
     step, dot, far = 0.0, 0.0, 0.0
     for i in range(uv.shape[0]):
         du, dv = uv[i, 0] - uv_prev[i, 0], uv[i, 1] - uv_prev[i, 1]
