@@ -252,15 +252,22 @@ class Kernel(CPUDispatcher):
     def __init__(self, fn: Callable, signature: Any, interpreted_s: Callable[..., float] | None,
                  compile_s: float) -> None:
         super().__init__(py_func=fn, locals={}, targetoptions={"nopython": True, **OPTIONS})
-        if _CACHE is not None:
-            with contextlib.suppress(RuntimeError):  # "no locator available": not cached
-                self.enable_caching()
+        self._cache_pending = _CACHE is not None  # enabled when first needed (`_use_cache`)
         self.signature, self.interpreted_s, self.compile_s = signature, interpreted_s, compile_s
         self._declaring = threading.Lock()
 
     def enable_caching(self) -> None:
         """numba's disk cache, its entries keyed by every kernel source file (`_SourcesCache`)."""
         self._cache = _SourcesCache(self.py_func)
+
+    def _use_cache(self) -> None:
+        """Enable the disk cache the first time it is needed (loading or compiling), so that a
+        process that only imports the kernels, or runs them interpreted, never hashes the
+        kernel sources (`sources_hash`, some 30 ms)."""
+        if self._cache_pending:
+            self._cache_pending = False
+            with contextlib.suppress(RuntimeError):  # "no locator available": not cached
+                self.enable_caching()
 
     @property
     def name(self) -> str:
@@ -311,6 +318,7 @@ class Kernel(CPUDispatcher):
         cannot be read is moved aside (`_move_aside`). Whether it is loaded now."""
         if self.signatures:
             return True
+        self._use_cache()
         if isinstance(self._cache, NullCache):  # not cached: no writable cache folder
             return False
         with global_compiler_lock:
