@@ -70,6 +70,7 @@ def test_a_corrupted_cache_entry_is_named_moved_aside_and_compiled_afresh(
     toml, reference, session = warm
     cache = tmp_path / "numba"
     shutil.copytree(session, cache, ignore=shutil.ignore_patterns("*.lock", "*.corrupt"))
+    kernels.compose_exp._use_cache()  # enabled lazily: where its entry is
     index = cache / Path(kernels.compose_exp._cache._cache_file._index_path).relative_to(session)
     bad = index if suffix == ".nbi" else max(
         index.parent.glob(f"{index.name.removesuffix('.nbi')}.*.nbc"),
