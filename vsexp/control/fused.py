@@ -133,7 +133,7 @@ def _solve_normal(M, e, G, x, ratio):
             for c in range(W):
                 r[c] += a[c] * eq[c]
     x3 = x.reshape((n, 1, W))
-    ldl_solve(G, x3, x3, ratio)
+    ldl_solve(G, x3, x3, ratio, np.empty(W))
 
 
 @numba.njit(**_OPTS)

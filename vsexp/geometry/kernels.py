@@ -57,15 +57,16 @@ def cross_sums(X, Y, out):
 
 
 @numba.njit(**_OPTS)
-def ldl_solve(G, R, X, ratio):
-    """Solve G X = R by LDLᵀ for the nb episodes of one tile (or lanes of the fused steps): G
-    (n, n, nb) (lower triangle read, overwritten by the factors), R and X (n, k, nb) (X may be
-    R itself: solved in place); ratio (nb,) receives the smallest pivot over the largest
-    diagonal entry (≤ 0 or NaN: singular, and that episode's X is NaN)."""
+def ldl_solve(G, R, X, ratio, lo):
+    """Solve G X = R by LDLᵀ for the nb episodes of one tile (or lanes of the fused steps, or
+    one episode of the pose refinement): G (n, n, nb) (lower triangle read, overwritten by the
+    factors), R and X (n, k, nb) (X may be R itself: solved in place); ratio (nb,) receives the
+    smallest pivot over the largest diagonal entry (≤ 0 or NaN: singular, and that episode's X
+    is NaN); lo (nb,) is scratch."""
     n, k, nb = R.shape
-    # NaN-propagating extremes (numba's min and max, like Python's, skip a NaN argument)
-    scale = np.empty(nb)
-    lo = np.empty(nb)
+    # NaN-propagating extremes (numba's min and max, like Python's, skip a NaN argument); ratio
+    # holds the scale, the largest diagonal entry, until the pivots are known
+    scale = ratio
     scale[:] = G[0, 0]
     for i in range(1, n):
         g = G[i, i]
@@ -93,7 +94,7 @@ def ldl_solve(G, R, X, ratio):
             for b in range(nb):
                 gij[b] /= d[b]
     for b in range(nb):
-        ratio[b] = lo[b] / scale[b] if scale[b] > 0.0 else np.nan  # NaN stays NaN
+        ratio[b] = lo[b] / scale[b] if scale[b] > 0.0 else np.nan  # NaN stays NaN (ratio is scale)
     # forward (L y = R), diagonal, backward (Lᵀ x = y), one right-hand side at a time
     for c in range(k):
         for i in range(n):
@@ -130,8 +131,8 @@ def solve_normal(C, R, rhs_of_rows, X, ratio):
     for b0 in range(0, B, _TILE):
         b1 = min(B, b0 + _TILE)
         nb = b1 - b0
-        G, Rt, Xt, rt = np.empty((n, n, nb)), np.empty((n, k, nb)), np.empty((n, k, nb)), \
-            np.empty(nb)
+        G, Rt, Xt, rt, lo = np.empty((n, n, nb)), np.empty((n, k, nb)), np.empty((n, k, nb)), \
+            np.empty(nb), np.empty(nb)
         for i in range(n):
             for j in range(i + 1):
                 g = G[i, j]
@@ -150,7 +151,7 @@ def solve_normal(C, R, rhs_of_rows, X, ratio):
                             r[b] += x[b] * y[b]
                 else:
                     r[:] = R[i, c, b0:b1]
-        ldl_solve(G, Rt, Xt, rt)
+        ldl_solve(G, Rt, Xt, rt, lo)
         X[:, :, b0:b1] = Xt
         ratio[b0:b1] = rt
 
