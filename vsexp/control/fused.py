@@ -21,12 +21,17 @@ know get None, and so the generic step; so does any other law, a subclass of IBV
 batch too small to pay for compiling runs the kernel's source interpreted, the same bits
 (`vsexp.geometry.jit`).
 
-Twins, pinned by `tests/test_fused.py` (the fused path against the generic one in the same
-run): the lane loops restate, operation for operation and in the same order, the generic
-kernels (`kernels.view_one`, `kernels.compose_exp_one`, `metric_kernels.image_path_one`,
-`metric_kernels.jitter_one`) and numpy code of the generic step: `rng.normal`,
-`kernels.point_jacobian`, `solve.pinv_apply` (`kernels.solve_normal`'s sums and `_ldl_tile`),
-`control.depth`'s estimator, `se3.delta`, and the engine's tests. No lane reads another's
+The compiled primitives are the generic kernels' own (`vsexp.geometry.kernels`): the SE(3)
+exponential (`exp_rows`), the point Jacobian's rows (`point_rows`), the LDLᵀ solve
+(`ldl_solve`), SplitMix64 (`rng.mix`) and the NaN-winning extremes (`metric_kernels`); numba's
+cache of this file is keyed by every kernel source file (`vsexp.geometry.jit`), so a change
+there recompiles this one. Twins, pinned by `tests/test_fused.py` (the fused path against the
+generic one in the same run): the lane loops restate per lane, operation for operation and in
+the same order, `kernels.view_one`, `metric_kernels.image_path_one`,
+`metric_kernels.jitter_one`, `rng.normal`'s deviates, the normal equations' sums of
+`kernels.solve_normal`, the depth estimator (`features.depth_estimate`), `se3.delta`, and the
+engine's tests. The lanes' numbers are one record (`_Lanes`), the episodes' arrays another
+(`_Episodes`). No lane reads another's
 numbers and no operation is reordered for the vector units (no fast-math, no fused multiply-add),
 so results are bit-identical across batch cuts and lane positions; against the generic step
 they are the same bits without noise and with the exponential motion, and agree to rounding
@@ -38,17 +43,31 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numba
 import numpy as np
 
+from vsexp.common.metrics import CODES
+from vsexp.control.metric_kernels import _max_nan, _min_nan
 from vsexp.features.depth import ConstantDepth, TrueDepth
+from vsexp.features.depth_estimate import MIN_FLOW_SQ
 from vsexp.features.points import EstimatedDepth
-from vsexp.geometry.kernels import _OP_S, _compile, c_array
+from vsexp.geometry import rng
+from vsexp.geometry.kernels import (
+    _OP_S,
+    _OPTS,
+    _compile,
+    c_array,
+    exp_rows,
+    ldl_solve,
+    point_rows,
+    rotation_angle,
+)
 
-# the engine's status codes (`metrics.ENGINE_STATUSES`), written out: numba freezes globals
-# into the cached code, keyed by this file alone (a test pins them equal)
-RUNNING, CONVERGED, MAX_ITER, DIVERGED, BEHIND, LEFT, SINGULAR = range(7)
+RUNNING, CONVERGED, MAX_ITER, DIVERGED, BEHIND, LEFT, SINGULAR = (CODES[s] for s in (
+    "running", "converged", "max_iter", "diverged", "behind_camera", "left_image", "singular"))
+"""The statuses the lanes test for, their codes from the records (`metrics.STATUS_RECORDS`)."""
 CURRENT, DESIRED, MEAN, SECOND_ORDER = range(4)
 """Jacobian policies, by their names in `POLICIES`."""
 POLICIES = {"current": CURRENT, "desired": DESIRED, "mean": MEAN, "second_order": SECOND_ORDER}
@@ -56,48 +75,17 @@ POLICIES = {"current": CURRENT, "desired": DESIRED, "mean": MEAN, "second_order"
 TRUE, CONSTANT, ESTIMATE = range(3)
 """Depth sources, by class in `DEPTHS`."""
 DEPTHS = {TrueDepth: TRUE, ConstantDepth: CONSTANT, EstimatedDepth: ESTIMATE}
-MIN_FLOW_SQ = 1e-12
-SMALL_ANGLE = 1e-4
-"""`se3.SMALL_ANGLE` (where the exponential switches to its series), written out for the reason
-above: imported, a change in `kernels` would leave this file's cached code with the old one."""
-"""`control.depth.MIN_FLOW_SQ`, written out (pinned by a test), for the reason above."""
 _NOISE_STREAM = 1
 """`engine._NOISE_STREAM`: the stream of the pixel noise on the target points (pinned)."""
 
-_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
-_M1 = np.uint64(0xBF58476D1CE4E5B9)
-_M2 = np.uint64(0x94D049BB133111EB)
-_OPTS = {"nogil": True, "boundscheck": False, "error_model": "numpy"}
-
-
-@numba.njit(**_OPTS)
-def _max_nan(current, x):
-    """max(current, x) with NaN winning, as np.maximum (`metric_kernels._max_nan`, written out
-    here as the constants are: numba's cache of this file would not see a change there)."""
-    if current != current or x != x:
-        return np.nan
-    return x if x > current else current
-
-
-@numba.njit(**_OPTS)
-def _min_nan(current, x):
-    """min(current, x) with NaN winning, as np.minimum."""
-    if current != current or x != x:
-        return np.nan
-    return x if x < current else current
-
-
-@numba.njit(**_OPTS)
-def _mix(x):
-    x = (x ^ (x >> np.uint64(30))) * _M1
-    x = (x ^ (x >> np.uint64(27))) * _M2
-    return x ^ (x >> np.uint64(31))
+_mix = numba.njit(inline="always", **_OPTS)(rng.mix)
+"""SplitMix64's finaliser, `rng.mix` itself compiled (numpy runs the same function on arrays)."""
 
 
 @numba.njit(**_OPTS)
 def _uniform(seed, counter):
     """`rng._uniform` for one (seed, counter)."""
-    x = _mix(_mix(seed + _GOLDEN) ^ (counter * _GOLDEN + _GOLDEN))
+    x = _mix(_mix(seed + rng.GOLDEN) ^ (counter * rng.GOLDEN + rng.GOLDEN))
     return (np.float64(x >> np.uint64(11)) + 0.5) * (1.0 / 2**53)
 
 
@@ -127,8 +115,9 @@ _N_ACCS = 10
 @numba.njit(**_OPTS)
 def _solve_normal(M, e, G, x, ratio):
     """`solve.pinv_apply` for each lane's tall system: x (n, W) = (Mᵀ M)⁻¹ Mᵀ e for M (m, n, W),
-    e (m, W), by LDLᵀ in `kernels.solve_normal`'s order of operations; G (n, n, W) is scratch.
-    ratio (W): the conditioning ratio (smallest pivot over largest diagonal entry)."""
+    e (m, W): the normal equations summed in `kernels.solve_normal`'s order, solved by
+    `kernels.ldl_solve`; G (n, n, W) is scratch. ratio (W): the conditioning ratio (smallest
+    pivot over largest diagonal entry)."""
     m, n, W = M.shape
     for i in range(n):
         for j in range(i + 1):
@@ -146,62 +135,20 @@ def _solve_normal(M, e, G, x, ratio):
             a, eq = M[q, i], e[q]
             for c in range(W):
                 r[c] += a[c] * eq[c]
-    for c in range(W):
-        ratio[c] = G[0, 0, c]  # the scale, until the pivots are known
-    for i in range(1, n):
-        for c in range(W):
-            scale, g = ratio[c], G[i, i, c]
-            ratio[c] = g if not scale >= g and scale == scale else scale
-    lo = np.empty(W)
-    lo[:] = np.inf
-    for j in range(n):
-        d = G[j, j]
-        for q in range(j):
-            for c in range(W):
-                d[c] -= G[j, q, c] * G[j, q, c] * G[q, q, c]
-        for c in range(W):
-            dc = d[c]
-            lo[c] = dc if not lo[c] <= dc and lo[c] == lo[c] else lo[c]
-            d[c] = dc if dc > 0.0 else np.nan
-        for i in range(j + 1, n):
-            gij = G[i, j]
-            for q in range(j):
-                for c in range(W):
-                    gij[c] -= G[i, q, c] * G[q, q, c] * G[j, q, c]
-            for c in range(W):
-                gij[c] /= d[c]
-    for c in range(W):
-        scale = ratio[c]
-        ratio[c] = lo[c] / scale if scale > 0.0 else np.nan
-    for i in range(n):
-        for q in range(i):
-            for c in range(W):
-                x[i, c] -= G[i, q, c] * x[q, c]
-    for i in range(n):
-        for c in range(W):
-            x[i, c] /= G[i, i, c]
-    for i in range(n - 1, -1, -1):
-        for q in range(i + 1, n):
-            for c in range(W):
-                x[i, c] -= G[q, i, c] * x[q, c]
+    x3 = x.reshape((n, 1, W))
+    ldl_solve(G, x3, x3, ratio, np.empty(W))
 
 
 @numba.njit(**_OPTS)
 def _point_rows(s, inv_z, fp, u0, v0, J):
-    """`kernels.point_jacobian` for each lane: pixels s (2N, W) as (u1, v1, ...), inverse depths
-    (N, W), the model camera's f', u0, v0 (W,) -> J (2N, 6, W)."""
+    """`kernels.point_jacobian` for each lane (its `point_rows`): pixels s (2N, W) as
+    (u1, v1, ...), inverse depths (N, W), the model camera's f', u0, v0 (W,) -> J (2N, 6, W)."""
     for n in range(inv_z.shape[0]):
         r, t = J[2 * n], J[2 * n + 1]
         for c in range(inv_z.shape[1]):
-            iz, f = inv_z[n, c], fp[c]
-            u, v = s[2 * n, c] - u0[c], s[2 * n + 1, c] - v0[c]
-            uvf = u * v / f
-            r[0, c], t[0, c] = -f * iz, 0.0
-            r[1, c], t[1, c] = 0.0, -f * iz
-            r[2, c], t[2, c] = u * iz, v * iz
-            r[3, c], t[3, c] = uvf, f + v * v / f
-            r[4, c], t[4, c] = -(f + u * u / f), -uvf
-            r[5, c], t[5, c] = v, -u
+            (r[0, c], r[1, c], r[2, c], r[3, c], r[4, c], r[5, c],
+             t[0, c], t[1, c], t[2, c], t[3, c], t[4, c], t[5, c]) = point_rows(
+                s[2 * n, c] - u0[c], s[2 * n + 1, c] - v0[c], inv_z[n, c], fp[c])
 
 
 @numba.njit(**_OPTS)
@@ -254,115 +201,164 @@ def _compose_delta(T, v, out):
 
 @numba.njit(**_OPTS)
 def _compose_exp(T, v, out, sin_th, cos_th):
-    """out = T @ exp(v) per lane, the arithmetic of `kernels.compose_exp_one`; T, out (4, 4, W),
-    v (6, W); sin_th, cos_th (W,) scratch (libm's sin and cos are the loop's only calls)."""
+    """out = T @ exp(v) per lane (`kernels.exp_rows`, with the product of
+    `kernels.compose_exp_one`); T, out (4, 4, W), v (6, W); sin_th, cos_th (W,) scratch: libm's
+    sin and cos, the loop's only calls, in a loop of their own."""
     W = T.shape[2]
     for c in range(W):
-        th = math.sqrt(v[3, c] * v[3, c] + v[4, c] * v[4, c] + v[5, c] * v[5, c])
+        th = rotation_angle(v[3, c], v[4, c], v[5, c])
         sin_th[c], cos_th[c] = math.sin(th), math.cos(th)
     for c in range(W):
-        vx, vy, vz, wx, wy, wz = v[0, c], v[1, c], v[2, c], v[3, c], v[4, c], v[5, c]
-        xx, yy, zz = wx * wx, wy * wy, wz * wz
-        th = math.sqrt(xx + yy + zz)
-        t2 = th * th
-        if th < SMALL_ANGLE:
-            a, c1, c2 = 1 - t2 / 6, 0.5 - t2 / 24, 1 / 6 - t2 / 120
-        else:
-            s, co = sin_th[c], cos_th[c]
-            a, c1, c2 = s / th, (1.0 - co) / t2, (th - s) / (t2 * th)
-        xy, xz, yz = c1 * wx * wy, c1 * wx * wz, c1 * wy * wz
-        ax, ay, az = a * wx, a * wy, a * wz
-        px, py, pz = wy * vz - wz * vy, wz * vx - wx * vz, wx * vy - wy * vx
-        qx, qy, qz = wy * pz - wz * py, wz * px - wx * pz, wx * py - wy * px
-        d00, d01, d02 = 1.0 - c1 * (yy + zz), xy - az, xz + ay
-        d10, d11, d12 = xy + az, 1.0 - c1 * (xx + zz), yz - ax
-        d20, d21, d22 = xz - ay, yz + ax, 1.0 - c1 * (xx + yy)
-        d03, d13, d23 = vx + c1 * px + c2 * qx, vy + c1 * py + c2 * qy, vz + c1 * pz + c2 * qz
+        d00, d01, d02, d03, d10, d11, d12, d13, d20, d21, d22, d23 = exp_rows(
+            v[0, c], v[1, c], v[2, c], v[3, c], v[4, c], v[5, c], sin_th[c], cos_th[c])
         for i in range(3):
-            t0, t1, t2_, t3 = T[i, 0, c], T[i, 1, c], T[i, 2, c], T[i, 3, c]
-            out[i, 0, c] = t0 * d00 + t1 * d10 + t2_ * d20
-            out[i, 1, c] = t0 * d01 + t1 * d11 + t2_ * d21
-            out[i, 2, c] = t0 * d02 + t1 * d12 + t2_ * d22
-            out[i, 3, c] = t0 * d03 + t1 * d13 + t2_ * d23 + t3
+            t0, t1, t2, t3 = T[i, 0, c], T[i, 1, c], T[i, 2, c], T[i, 3, c]
+            out[i, 0, c] = t0 * d00 + t1 * d10 + t2 * d20
+            out[i, 1, c] = t0 * d01 + t1 * d11 + t2 * d21
+            out[i, 2, c] = t0 * d02 + t1 * d12 + t2 * d22
+            out[i, 3, c] = t0 * d03 + t1 * d13 + t2 * d23 + t3
         out[3, 0, c], out[3, 1, c], out[3, 2, c], out[3, 3, c] = 0.0, 0.0, 0.0, 1.0
 
 
+class _Episodes(NamedTuple):
+    """The episodes' arrays as `point_ibvs_steps` takes them (B, ...; see its docstring), in
+    place for the pose, the estimator's state and the accumulators."""
+
+    T: object
+    P_w: object
+    cams: object
+    s_star: object
+    uv_star: object
+    gain: object
+    num: object
+    niter: object
+    seeds: object
+    inv_z_fixed: object
+    L_star: object
+    pinv_star: object
+    inv_z: object
+    uv_prev: object
+    v_prev: object
+    img_uv: object
+    img_e0: object
+    path_length: object
+    retreat: object
+    min_depth: object
+    first_left: object
+    img_len: object
+    img_over: object
+    img_exc: object
+    jit_v: object
+    jit_t: object
+    jit_r: object
+    jit_n: object
+    depth_err: object
+
+
+class _Lanes(NamedTuple):
+    """One episode's numbers per lane, the lane axis last (W): its targets P_w (N, 3, W), the
+    constants (`_N_CONSTS`, W: the camera's and the options' numbers, rows `_FP` ..), desired
+    pixels s_star (2N, W) and uv_star (N, 2, W), the initial error e0 (N, 2, W), seed and
+    niter (W), a constant depth's 1/Z (N, W), the desired Jacobian and pseudo-inverse
+    (2N, 6, W), (6, 2N, W), the estimator's 1/Z, previous pixels and velocity, the image path's
+    last pixels (N, 2, W), the accumulators (`_N_ACCS`, W: rows `_PATH` ..), the jitter's last
+    velocity (6, W) and the first step out of the image (W). The pose is kept apart (it
+    alternates between two arrays from step to step)."""
+
+    P_w: object
+    consts: object
+    s_star: object
+    uv_star: object
+    e0: object
+    seed: object
+    niter: object
+    inv_z_fixed: object
+    L_star: object
+    pinv_star: object
+    inv_z: object
+    uv_prev: object
+    v_prev: object
+    img_uv: object
+    accs: object
+    jit_v: object
+    first_left: object
+
+
 @numba.njit(**_OPTS)
-def _load(c, b, T, P_w, cams, s_star, uv_star, gain, num, niter, seeds, inv_z_fixed,
-          L_star, pinv_star, inv_z, uv_prev, v_prev, img_uv, img_e0, path_length, retreat,
-          min_depth, first_left, img_len, img_over, img_exc, jit_v, jit_t, jit_r, jit_n,
-          depth_err, policy, depth, Tl, Pw, consts, sst, ust, e0l, seed, nit, izf, Ls, Ps, izl,
-          uvp, vpl, iuv, accs, jvl, fl):
-    """Episode b's numbers into lane c of the lane arrays (the kernel's arguments, then the
-    lanes' own, as `point_ibvs_steps` names them)."""
-    N = P_w.shape[1]
+def _load(c, b, ep, ln, Tl, policy, depth):
+    """Episode b's numbers (`_Episodes` ep) into lane c of the lanes (`_Lanes` ln, pose Tl)."""
+    N = ep.P_w.shape[1]
     for i in range(4):
         for j in range(4):
-            Tl[i, j, c] = T[b, i, j]
+            Tl[i, j, c] = ep.T[b, i, j]
     for n in range(N):
         for j in range(3):
-            Pw[n, j, c] = P_w[b, n, j]
+            ln.P_w[n, j, c] = ep.P_w[b, n, j]
         for j in range(2):
-            ust[n, j, c], e0l[n, j, c], iuv[n, j, c] = uv_star[b, n, j], img_e0[b, n, j], \
-                img_uv[b, n, j]
+            ln.uv_star[n, j, c], ln.e0[n, j, c], ln.img_uv[n, j, c] = ep.uv_star[b, n, j], \
+                ep.img_e0[b, n, j], ep.img_uv[b, n, j]
     for q in range(2 * N):
-        sst[q, c] = s_star[b, q]
+        ln.s_star[q, c] = ep.s_star[b, q]
     for j in range(8):
-        consts[j, c] = cams[b, j]
+        ln.consts[j, c] = ep.cams[b, j]
     for j in range(10):
-        consts[_VMAX + j, c] = num[b, j]
+        ln.consts[_VMAX + j, c] = ep.num[b, j]
     for j in range(6):
-        consts[_GAIN + j, c] = gain[b, j]
-        jvl[j, c] = jit_v[b, j]
-    seed[c], nit[c] = seeds[b], niter[b]
+        ln.consts[_GAIN + j, c] = ep.gain[b, j]
+        ln.jit_v[j, c] = ep.jit_v[b, j]
+    ln.seed[c], ln.niter[c] = ep.seeds[b], ep.niter[b]
     if depth == CONSTANT:
         for n in range(N):
-            izf[n, c] = inv_z_fixed[b, n]
+            ln.inv_z_fixed[n, c] = ep.inv_z_fixed[b, n]
     if depth == ESTIMATE:
         for n in range(N):
-            izl[n, c] = inv_z[b, n]
-            uvp[n, 0, c], uvp[n, 1, c] = uv_prev[b, n, 0], uv_prev[b, n, 1]
+            ln.inv_z[n, c] = ep.inv_z[b, n]
+            ln.uv_prev[n, 0, c], ln.uv_prev[n, 1, c] = ep.uv_prev[b, n, 0], ep.uv_prev[b, n, 1]
         for j in range(6):
-            vpl[j, c] = v_prev[b, j]
+            ln.v_prev[j, c] = ep.v_prev[b, j]
     if policy in (DESIRED, MEAN):
         for q in range(2 * N):
             for j in range(6):
-                Ls[q, j, c] = L_star[b, q, j]
+                ln.L_star[q, j, c] = ep.L_star[b, q, j]
     if policy == SECOND_ORDER:
         for j in range(6):
             for q in range(2 * N):
-                Ps[j, q, c] = pinv_star[b, j, q]
-    accs[_PATH, c], accs[_RETREAT, c], accs[_MINZ, c] = path_length[b], retreat[b], min_depth[b]
-    accs[_ILEN, c], accs[_IOVER, c], accs[_IEXC, c] = img_len[b], img_over[b], img_exc[b]
-    accs[_JT, c], accs[_JR, c], accs[_JN, c] = jit_t[b], jit_r[b], jit_n[b]
-    accs[_DERR, c] = depth_err[b]
-    fl[c] = first_left[b]
+                ln.pinv_star[j, q, c] = ep.pinv_star[b, j, q]
+    accs = ln.accs
+    accs[_PATH, c], accs[_RETREAT, c], accs[_MINZ, c] = ep.path_length[b], ep.retreat[b], \
+        ep.min_depth[b]
+    accs[_ILEN, c], accs[_IOVER, c], accs[_IEXC, c] = ep.img_len[b], ep.img_over[b], \
+        ep.img_exc[b]
+    accs[_JT, c], accs[_JR, c], accs[_JN, c] = ep.jit_t[b], ep.jit_r[b], ep.jit_n[b]
+    accs[_DERR, c] = ep.depth_err[b]
+    ln.first_left[c] = ep.first_left[b]
 
 
 @numba.njit(**_OPTS)
-def _store(c, b, T, inv_z, uv_prev, v_prev, img_uv, path_length, retreat, min_depth,
-           first_left, img_len, img_over, img_exc, jit_v, jit_t, jit_r, jit_n, depth_err, depth,
-           Tl, izl, uvp, vpl, iuv, accs, jvl, fl):
+def _store(c, b, ep, ln, Tl, depth):
     """Lane c's state back into episode b's arrays (the reverse of `_load`)."""
-    N = iuv.shape[0]
+    N = ln.img_uv.shape[0]
     for i in range(4):
         for j in range(4):
-            T[b, i, j] = Tl[i, j, c]
+            ep.T[b, i, j] = Tl[i, j, c]
     for n in range(N):
-        img_uv[b, n, 0], img_uv[b, n, 1] = iuv[n, 0, c], iuv[n, 1, c]
+        ep.img_uv[b, n, 0], ep.img_uv[b, n, 1] = ln.img_uv[n, 0, c], ln.img_uv[n, 1, c]
     for j in range(6):
-        jit_v[b, j] = jvl[j, c]
+        ep.jit_v[b, j] = ln.jit_v[j, c]
+    accs = ln.accs
     if depth == ESTIMATE:
         for n in range(N):
-            inv_z[b, n] = izl[n, c]
-            uv_prev[b, n, 0], uv_prev[b, n, 1] = uvp[n, 0, c], uvp[n, 1, c]
+            ep.inv_z[b, n] = ln.inv_z[n, c]
+            ep.uv_prev[b, n, 0], ep.uv_prev[b, n, 1] = ln.uv_prev[n, 0, c], ln.uv_prev[n, 1, c]
         for j in range(6):
-            v_prev[b, j] = vpl[j, c]
-        depth_err[b] = accs[_DERR, c]
-    path_length[b], retreat[b], min_depth[b] = accs[_PATH, c], accs[_RETREAT, c], accs[_MINZ, c]
-    img_len[b], img_over[b], img_exc[b] = accs[_ILEN, c], accs[_IOVER, c], accs[_IEXC, c]
-    jit_t[b], jit_r[b], jit_n[b] = accs[_JT, c], accs[_JR, c], accs[_JN, c]
-    first_left[b] = fl[c]
+            ep.v_prev[b, j] = ln.v_prev[j, c]
+        ep.depth_err[b] = accs[_DERR, c]
+    ep.path_length[b], ep.retreat[b], ep.min_depth[b] = accs[_PATH, c], accs[_RETREAT, c], \
+        accs[_MINZ, c]
+    ep.img_len[b], ep.img_over[b], ep.img_exc[b] = accs[_ILEN, c], accs[_IOVER, c], \
+        accs[_IEXC, c]
+    ep.jit_t[b], ep.jit_r[b], ep.jit_n[b] = accs[_JT, c], accs[_JR, c], accs[_JN, c]
+    ep.first_left[b] = ln.first_left[c]
 
 
 _A3 = numba.float64[:, :, ::1]
@@ -372,32 +368,27 @@ _I1 = numba.int64[::1]
 
 
 @numba.njit(inline="always", **_OPTS)
-def _lane_steps(W, k0, k1, flags, T, P_w, cams, s_star, uv_star, gain, num, niter, seeds,
-                inv_z_fixed, L_star, pinv_star, inv_z, uv_prev, v_prev, img_uv, img_e0, jit_v,
-                tracks, end_out, step_out, enorm_out):
+def _lane_steps(W, k0, k1, flags, ep, end_out, step_out, enorm_out):
     """`point_ibvs_steps` on W lanes (inlined there with W = `LANES`, a constant, so that LLVM
     unrolls and vectorises each lane loop without a remainder; and in `point_ibvs_steps_few`
-    with W = B < LANES)."""
+    with W = B < LANES): flags its (policy, depth, noisy, limit_speed, fov_fail, delta), ep
+    its arrays (`_Episodes`)."""
     policy, depth, noisy, limit_speed, fov_fail, delta = flags
-    path_length, retreat, min_depth, first_left, img_len, img_over, img_exc, jit_t, jit_r, \
-        jit_n, depth_err = tracks
-    B, N = P_w.shape[0], P_w.shape[1]
+    B, N = ep.P_w.shape[0], ep.P_w.shape[1]
     m = 2 * N
     end_out[:], step_out[:], enorm_out[:] = RUNNING, k1, np.nan
     if k0 >= k1 or B == 0:
         return
-    # each lane's episode (-1: none), its step, and its numbers (see `_load`)
-    lane, kk, fl = np.full(W, -1, np.int64), np.zeros(W, np.int64), np.zeros(W, np.int64)
-    nit = np.zeros(W, np.int64)
-    seed = np.zeros(W, np.uint64)
+    # each lane's episode (-1: none), its step, and its numbers (`_Lanes`, see `_load`)
+    lane, kk = np.full(W, -1, np.int64), np.zeros(W, np.int64)
     Tl, Tn = np.zeros((4, 4, W)), np.zeros((4, 4, W))
-    consts, accs = np.zeros((_N_CONSTS, W)), np.zeros((_N_ACCS, W))
-    Pw, ust, e0l, iuv = np.zeros((N, 3, W)), np.zeros((N, 2, W)), np.zeros((N, 2, W)), \
-        np.zeros((N, 2, W))
-    sst, izf, izl, uvp = np.zeros((m, W)), np.zeros((N, W)), np.zeros((N, W)), \
-        np.zeros((N, 2, W))
-    vpl, jvl = np.zeros((6, W)), np.zeros((6, W))
-    Ls, Ps = np.zeros((m, 6, W)), np.zeros((6, m, W))
+    ln = _Lanes(np.zeros((N, 3, W)), np.zeros((_N_CONSTS, W)), np.zeros((m, W)),
+                np.zeros((N, 2, W)), np.zeros((N, 2, W)), np.zeros(W, np.uint64),
+                np.zeros(W, np.int64), np.zeros((N, W)), np.zeros((m, 6, W)),
+                np.zeros((6, m, W)), np.zeros((N, W)), np.zeros((N, 2, W)), np.zeros((6, W)),
+                np.zeros((N, 2, W)), np.zeros((_N_ACCS, W)), np.zeros((6, W)),
+                np.zeros(W, np.int64))
+    Pw, consts, sst, ust, e0l, seed, nit, izf, Ls, Ps, izl, uvp, vpl, iuv, accs, jvl, fl = ln
     # the step's scratch
     P_c, uv, s, e, iz = np.zeros((N, 3, W)), np.zeros((N, 2, W)), np.zeros((m, W)), \
         np.zeros((m, W)), np.zeros((N, W))
@@ -411,12 +402,7 @@ def _lane_steps(W, k0, k1, flags, T, P_w, cams, s_star, uv_star, gain, num, nite
     nxt, active = 0, 0
     for c in range(W):  # the lanes no episode fills compute on a copy of the first
         b = nxt if nxt < B else 0
-        _load(c, b, T, P_w, cams, s_star, uv_star, gain, num, niter, seeds, inv_z_fixed,
-              L_star, pinv_star, inv_z, uv_prev, v_prev, img_uv, img_e0, path_length, retreat,
-              min_depth, first_left, img_len, img_over, img_exc, jit_v, jit_t, jit_r, jit_n,
-              depth_err, policy, depth,
-              Tl, Pw, consts, sst, ust, e0l, seed, nit, izf, Ls, Ps, izl, uvp, vpl, iuv, accs,
-              jvl, fl)
+        _load(c, b, ep, ln, Tl, policy, depth)
         if nxt < B:
             lane[c], kk[c], nxt, active = nxt, k0, nxt + 1, active + 1
     fp, u0, v0, width, height = consts[_FP], consts[_U0], consts[_V0], consts[_WIDTH], \
@@ -599,19 +585,11 @@ def _lane_steps(W, k0, k1, flags, T, P_w, cams, s_star, uv_star, gain, num, nite
             if not done and kk[c] + 1 < k1:
                 kk[c] += 1
                 continue
-            _store(c, b, T, inv_z, uv_prev, v_prev, img_uv, path_length, retreat, min_depth,
-                   first_left, img_len, img_over, img_exc, jit_v, jit_t, jit_r, jit_n,
-                   depth_err, depth, Tl, izl, uvp, vpl, iuv, accs, jvl, fl)
+            _store(c, b, ep, ln, Tl, depth)
             lane[c] = -1
             active -= 1
             if nxt < B:
-                _load(c, nxt, T, P_w, cams, s_star, uv_star, gain, num, niter, seeds,
-                      inv_z_fixed, L_star, pinv_star, inv_z, uv_prev, v_prev, img_uv, img_e0,
-                      path_length,
-                      retreat, min_depth, first_left, img_len, img_over, img_exc, jit_v, jit_t,
-                      jit_r, jit_n, depth_err, policy, depth,
-                      Tl, Pw, consts, sst, ust, e0l, seed, nit, izf, Ls, Ps, izl, uvp, vpl,
-                      iuv, accs, jvl, fl)
+                _load(c, nxt, ep, ln, Tl, policy, depth)
                 lane[c], kk[c], nxt, active = nxt, k0, nxt + 1, active + 1
 
 
@@ -651,13 +629,12 @@ def point_ibvs_steps(k0, k1, policy, depth, noisy, limit_speed, fov_fail, delta,
     `engine.Tracks` (its `image` and `jitter` parts). Out: each episode's status (RUNNING if
     it runs past k1), the step it ended at and its error norm there.
     """
-    flags = (policy, depth, noisy, limit_speed, fov_fail, delta)
-    tracks = (path_length, retreat, min_depth, first_left, img_len, img_over, img_exc, jit_t,
-              jit_r, jit_n, depth_err)
-    _lane_steps(
-        LANES, k0, k1, flags, T, P_w, cams, s_star, uv_star,
-        gain, num, niter, seeds, inv_z_fixed, L_star, pinv_star, inv_z, uv_prev, v_prev,
-        img_uv, img_e0, jit_v, tracks, end_out, step_out, enorm_out)
+    ep = _Episodes(T, P_w, cams, s_star, uv_star, gain, num, niter, seeds, inv_z_fixed, L_star,
+                   pinv_star, inv_z, uv_prev, v_prev, img_uv, img_e0, path_length, retreat,
+                   min_depth, first_left, img_len, img_over, img_exc, jit_v, jit_t, jit_r,
+                   jit_n, depth_err)
+    _lane_steps(LANES, k0, k1, (policy, depth, noisy, limit_speed, fov_fail, delta), ep,
+                end_out, step_out, enorm_out)
 
 
 @_compile(_STEPS_SIGNATURE, compile_s=15, interpreted_s=_interpreted_s)
@@ -671,13 +648,12 @@ def point_ibvs_steps_few(k0, k1, policy, depth, noisy, limit_speed, fov_fail, de
     kernel, so that a run of large batches compiles only the constant-width one (26 s, against
     40 s for both) and a batch of one episode does not step 64 lanes. The lanes are
     independent: their count changes no episode's numbers (`tests/test_fused.py`)."""
-    flags = (policy, depth, noisy, limit_speed, fov_fail, delta)
-    tracks = (path_length, retreat, min_depth, first_left, img_len, img_over, img_exc, jit_t,
-              jit_r, jit_n, depth_err)
-    _lane_steps(
-        P_w.shape[0], k0, k1, flags, T, P_w, cams, s_star, uv_star,
-        gain, num, niter, seeds, inv_z_fixed, L_star, pinv_star, inv_z, uv_prev, v_prev,
-        img_uv, img_e0, jit_v, tracks, end_out, step_out, enorm_out)
+    ep = _Episodes(T, P_w, cams, s_star, uv_star, gain, num, niter, seeds, inv_z_fixed, L_star,
+                   pinv_star, inv_z, uv_prev, v_prev, img_uv, img_e0, path_length, retreat,
+                   min_depth, first_left, img_len, img_over, img_exc, jit_v, jit_t, jit_r,
+                   jit_n, depth_err)
+    _lane_steps(P_w.shape[0], k0, k1, (policy, depth, noisy, limit_speed, fov_fail, delta), ep,
+                end_out, step_out, enorm_out)
 
 
 @dataclass(frozen=True)
