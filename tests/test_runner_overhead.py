@@ -71,10 +71,10 @@ def test_structures_are_told_apart_without_a_call_per_row(monkeypatch):
     table = _chunk_table(300)
     expected: dict[tuple, list[int]] = {}
     for i, e in enumerate(table.to_dict("records")):
-        expected.setdefault(batch._structure(e), []).append(i)
+        expected.setdefault(batch.batch_structure(e), []).append(i)
     calls = []
-    real = batch._structure
-    monkeypatch.setattr(batch, "_structure", lambda e: calls.append(1) or real(e))
+    real = batch.batch_structure
+    monkeypatch.setattr(batch, "batch_structure", lambda e: calls.append(1) or real(e))
     assert batch._structures(table) == expected
     assert len(expected) == 2 and len(calls) <= 2 * len(expected)
 

@@ -104,6 +104,7 @@ from vsexp.config.poses import (
     rounded_parts,
     with_parts,
 )
+from vsexp.config.structure import group_digest
 from vsexp.geometry import se3, targets
 
 if TYPE_CHECKING:
@@ -924,8 +925,7 @@ class Expansion:
         swept = [k for k in STRUCTURAL_KEYS if k in self.where]
 
         def digest(values: dict[str, Any]) -> str:
-            payload = {k: canonical(k, values.get(k, exp.base[k])) for k in STRUCTURAL_KEYS}
-            return hashlib.sha256(canonical_json(payload).encode()).hexdigest()[:10]
+            return group_digest({k: values.get(k, exp.base[k]) for k in STRUCTURAL_KEYS})
 
         if not swept:
             return np.array([digest({})], dtype=object), np.zeros(self.n, dtype=np.int64)

@@ -2,9 +2,9 @@
 
 `run_chunk` is what a worker process runs: the runner hands it episodes (a DataFrame, one
 column per `config.params` key, or a list of dicts of them) and their seeds; it runs the engine
-once per distinct structure (depth mode, feature layout), each assembled by
-`vsexp.run.assembly.assemble` from its rows, and returns one summary row per episode, in input
-order, plus the recorded history in long form.
+once per distinct structure (`config.structure.batch_structure`: depth mode, feature layout),
+each assembled by `vsexp.run.assembly.assemble` from its rows, and returns one summary row per
+episode, in input order, plus the recorded history in long form.
 """
 
 from __future__ import annotations
@@ -22,10 +22,11 @@ from vsexp.common.metrics import (
     RUN_COLUMNS,  # noqa: F401  (re-exported: the status and metrics)
     SUMMARY_COLUMNS,
 )
-from vsexp.config.params import STRUCTURAL_KEYS, defaults
+from vsexp.config.params import defaults
+from vsexp.config.structure import STRUCTURE_KEYS, batch_structure
 from vsexp.control.engine import simulate
 from vsexp.geometry import se3
-from vsexp.run.assembly import assemble, unset
+from vsexp.run.assembly import assemble
 from vsexp.run.servo import ESTIMATE_COLUMNS, POSE_COLUMNS, Result, history_frame
 
 
@@ -84,20 +85,7 @@ def _list_array(x: np.ndarray) -> pa.Array:
     return pa.LargeListArray.from_arrays(offsets, values).cast(pa.list_(pa.float64()))
 
 
-STRUCTURE_KEYS = ("controller.depth", *STRUCTURAL_KEYS)
-"""The cells `_structure` reads: the depth setting and every structural setting."""
-
-
-def _structure(e: dict) -> tuple:
-    """What the episodes of one engine batch share: the depth mode and every structural
-    setting (`params.STRUCTURAL_KEYS`, each feature type's own among them), lists (points) as
-    tuples, an unset value as None."""
-    def key(v: Any) -> Any:
-        return tuple(key(x) for x in v) if isinstance(v, list | tuple | np.ndarray) else v
-
-    d = e["controller.depth"]
-    mode = d if isinstance(d, str) else "constant"
-    return (mode, *(None if unset(e[k]) else key(e[k]) for k in STRUCTURAL_KEYS))
+_structure = batch_structure  # the name tests/test_contract.py imports
 
 
 def _run_structure(table: pd.DataFrame, seeds: np.ndarray) -> tuple[pd.DataFrame, pa.Table]:
@@ -118,7 +106,8 @@ def _table(episodes: pd.DataFrame | list[dict[str, Any]]) -> pd.DataFrame:
 
 
 def _hashable(v: Any) -> Any:
-    """A cell as a dict key that tells values apart as `_structure` may (arrays by content)."""
+    """A cell as a dict key that tells values apart as `batch_structure` may (arrays by
+    content)."""
     if isinstance(v, np.ndarray):
         return ("array", v.dtype.str, v.shape, v.tobytes())
     if isinstance(v, list | tuple | dict):
@@ -142,8 +131,8 @@ def _cell_codes(column: pd.Series) -> np.ndarray:
 
 
 def _structures(table: pd.DataFrame) -> dict[tuple, list[int]]:
-    """Row positions of each distinct `_structure` (in order of first appearance, rows in table
-    order), calling `_structure` once per distinct combination of the cells it reads
+    """Row positions of each distinct `batch_structure` (in order of first appearance, rows in
+    table order), calling it once per distinct combination of the cells it reads
     (`STRUCTURE_KEYS`), not once per row."""
     code = np.zeros(len(table), dtype=np.int64)
     for k in STRUCTURE_KEYS:
@@ -152,7 +141,7 @@ def _structures(table: pd.DataFrame) -> dict[tuple, list[int]]:
     found: dict[tuple, list[int]] = {}
     for c in np.argsort(first, kind="stable"):  # combinations in order of first row
         row = table.iloc[[int(first[c])]].to_dict("records")[0]
-        found.setdefault(_structure(row), []).append(int(c))
+        found.setdefault(batch_structure(row), []).append(int(c))
     inverse = inverse.reshape(-1)
     return {s: np.flatnonzero(np.isin(inverse, cs)).tolist() for s, cs in found.items()}
 

@@ -1,0 +1,56 @@
+"""Batch structure: what the episodes of one engine batch must share, defined once.
+
+An engine batch runs episodes that agree on every structural setting (`params.STRUCTURAL_KEYS`:
+the feature type, the target's layout, each feature type's own structural keys) and on the mode
+of `controller.depth` (a number, "true" or "estimate": its value may differ per episode, its
+mode may not). Two readers use it:
+
+- the sweep's stored `group` column (`group_digest`): a short hash of the structural values,
+  the depth mode left out (it was never in it, and the stored groups keep their values);
+- the worker (`run.batch`), which runs a chunk once per distinct `batch_structure`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from vsexp.common.values import canonical_json
+from vsexp.config.keys import canonical
+from vsexp.config.params import STRUCTURAL_KEYS
+
+STRUCTURE_KEYS: tuple[str, ...] = ("controller.depth", *STRUCTURAL_KEYS)
+"""The settings `batch_structure` reads: the depth setting and every structural setting."""
+
+
+def depth_mode(depth: Any) -> str:
+    """The mode of a `controller.depth` value: its word ("true", "estimate"), or "constant"."""
+    return depth if isinstance(depth, str) else "constant"
+
+
+def _unset(value: Any) -> bool:
+    """Whether a table cell holds no value: None, or the NaN a float column stores for it."""
+    return value is None or (isinstance(value, float) and np.isnan(value))
+
+
+def _key(v: Any) -> Any:
+    """A cell as a hashable value: lists (points) and arrays as tuples."""
+    return tuple(_key(x) for x in v) if isinstance(v, list | tuple | np.ndarray) else v
+
+
+def batch_structure(e: Mapping[str, Any]) -> tuple:
+    """What the episodes of one engine batch share, from one episode's settings `e` (every key
+    of `STRUCTURE_KEYS`): the depth mode and every structural value, lists as tuples, an unset
+    value as None."""
+    return (depth_mode(e["controller.depth"]),
+            *(None if _unset(e[k]) else _key(e[k]) for k in STRUCTURAL_KEYS))
+
+
+def group_digest(values: Mapping[str, Any]) -> str:
+    """The stored `group` of episodes whose structural settings are `values` (every key of
+    `STRUCTURAL_KEYS`): 10 hex digits of the SHA-256 of their canonical JSON."""
+    payload = {k: canonical(k, values[k]) for k in STRUCTURAL_KEYS}
+    return hashlib.sha256(canonical_json(payload).encode()).hexdigest()[:10]
