@@ -115,3 +115,30 @@ def test_a_large_target_runs_in_a_worker_within_the_plan_and_is_counted(tmp_path
     assert res.ok
     (chunk,) = res.store.read_manifest()["chunks"].values()
     assert chunk["peak_mib"] * 2**20 <= runner.worker_peak_bytes(plan) < 2 * 2**30
+
+
+def test_the_chunk_size_follows_what_the_feature_type_says_it_measures(tmp_path, monkeypatch):
+    """The runner asks the feature type how many values an episode measures
+    (`FeatureType.values_per_episode`) and names no feature: a point feature declaring a
+    million values a step (built here, not registered by the product) gets smaller chunks."""
+    import dataclasses
+
+    from vsexp.features import registry
+
+    path = tmp_path / "many.toml"
+    path.write_text('name = "many"\n[controller]\ntype = "ibvs"\n[sweep]\nrepeats = 5000\n')
+    exp = load_experiment(path)
+    plain = runner.make_plan(exp, tmp_path / "res")
+    seen = []
+
+    def n_values(settings, n_points):
+        seen.append((settings["controller.gain"], n_points))
+        return 20_000
+
+    big = dataclasses.replace(registry.FEATURES["ibvs"], n_values=n_values)
+    monkeypatch.setitem(registry.FEATURES, "ibvs", big)
+    heavy = runner.make_plan(exp, tmp_path / "res")
+    assert seen and seen[0][1] == 4  # asked with the plan's settings and its target's 4 points
+    per = runner.chunk_bytes_per_episode(heavy)
+    assert per >= runner.ENGINE_VALUES_PER_FEATURE * 8 * 20_000
+    assert 1 < heavy.chunk_size == runner.CHUNK_MEMORY_BYTES // per < plain.chunk_size

@@ -144,3 +144,13 @@ class FeatureType:
     def depth_source(self, mode: str):
         """The depth source object for `controller.depth`'s mode ("true", "constant", ...)."""
         return self.depth_sources[mode]()
+
+    # the runner's memory bound asks the type how many values an episode's feature vector holds
+    n_values: Callable[[Mapping[str, Any], int], int] | None = None
+    """n_values(settings, n_points): the length of s for resolved settings (each key's largest
+    value over the episodes considered) and a target of n_points points; None: two a point."""
+
+    def values_per_episode(self, settings: Mapping[str, Any], n_points: int) -> int:
+        """How many feature values an episode measures a step (`n_values`; by default two a
+        target point)."""
+        return 2 * n_points if self.n_values is None else self.n_values(settings, n_points)

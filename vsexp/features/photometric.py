@@ -176,4 +176,5 @@ FEATURE = FeatureType(
     # the gradient is estimated from the 24 x 24 samples themselves: about a third off per column
     # at the default grid, and closer as the grid is refined (tests/test_photometric.py)
     fd_tolerance=0.4,
-    doc="the image intensities at a grid of pixels (Sect. 15.3.3)")
+    doc="the image intensities at a grid of pixels (Sect. 15.3.3)",
+    n_values=lambda settings, n_points: int(settings["photometric.grid"]) ** 2)

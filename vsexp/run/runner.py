@@ -30,7 +30,7 @@ import sys
 import time
 import traceback
 import warnings
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
@@ -292,15 +292,38 @@ def _recorded_steps(plan: Plan) -> int:
 
 
 def _feature_values(plan: Plan, rows: pd.DataFrame) -> int:
-    """The most feature values an episode of `rows` measures: two a target point, or the
-    photometric grid's n x n intensities."""
+    """The most values an episode of `rows` keeps a step: two a target point (the image points
+    the engine tracks for every feature type), or more where its feature type measures more
+    (`FeatureType.values_per_episode`, given each setting's largest value over `rows`)."""
     from vsexp.config.keys import n_target_points
+    from vsexp.features.registry import feature_type
 
     keys = ("target.type", "target.n", "target.points")
-    values = 2 * n_target_points({k: _value(plan, k, max, rows) for k in keys})
-    if "ibvs_photometric" in _value(plan, "controller.type", list, rows):
-        values = max(values, int(_value(plan, "photometric.grid", max, rows)) ** 2)
+    n_points = n_target_points({k: _value(plan, k, max, rows) for k in keys})
+    values = 2 * n_points
+    largest = _Largest(plan, rows)
+    types = _value(plan, "controller.type", list, rows)  # a list if swept, else the base value
+    for name in [types] if isinstance(types, str) else types:
+        ft = feature_type(name)
+        if ft is not None:
+            values = max(values, ft.values_per_episode(largest, n_points))
     return values
+
+
+class _Largest(Mapping):
+    """Each setting's largest value over `rows` of the plan, read when asked for."""
+
+    def __init__(self, plan: Plan, rows: pd.DataFrame) -> None:
+        self._plan, self._rows = plan, rows
+
+    def __getitem__(self, key: str) -> Any:
+        return _value(self._plan, key, max, self._rows)
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._plan.exp.base)
+
+    def __len__(self) -> int:
+        return len(self._plan.exp.base)
 
 
 def _check_traces(plan: Plan, max_trace_gb: float) -> None:
