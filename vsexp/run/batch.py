@@ -25,64 +25,22 @@ from vsexp.common.metrics import (
 from vsexp.config.params import defaults
 from vsexp.config.structure import STRUCTURE_KEYS, batch_structure
 from vsexp.control.engine import simulate
-from vsexp.geometry import se3
 from vsexp.run.assembly import assemble
-from vsexp.run.servo import ESTIMATE_COLUMNS, POSE_COLUMNS, Result, history_frame
+from vsexp.run.tables import history_table, summary_frame
 
 
 @dataclass
 class ChunkResult:
     """runs: one row per episode (input order); trace_table: the history as Arrow columns
-    (`history_table`), `episode` = input position, sorted by (episode, step)."""
+    (`tables.history_table`), `episode` = input position, sorted by (episode, step)."""
 
     runs: pd.DataFrame
     trace_table: pa.Table
 
     @property
     def traces(self) -> pd.DataFrame:
-        """The history as `servo.history_frame` lays it out (per-point values as arrays)."""
+        """The history as `tables.history_frame` lays it out (per-point values as arrays)."""
         return self.trace_table.to_pandas()
-
-
-def history_table(h: dict[str, np.ndarray]) -> pa.Table:
-    """An engine history (`EngineResult.history`, long form) as the columns of
-    `servo.history_frame`, built as Arrow arrays: a list column is one values buffer and its
-    offsets, not an object per row (a long history's rows would cost more than its values).
-    Consumes h: each of its arrays is released once converted, so the two are never whole at
-    once."""
-    names = history_frame({}).columns
-    if not h:
-        return pa.table({n: pa.array([], pa.list_(pa.float64()) if n in _LISTS else
-                                     pa.int64() if n in ("episode", "step") else pa.float64())
-                         for n in names})
-    # NaN (a value that does not exist: jcond of PBVS, z_est without an estimate) is null, as
-    # `pa.Table.from_pandas` stores it, in the lists' values too
-    def scalars(x: np.ndarray) -> pa.Array:
-        return pa.array(np.ascontiguousarray(x), from_pandas=True)
-
-    out = {n: scalars(h.pop(n).astype(np.int64)) for n in ("episode", "step")}
-    out.update({n: scalars(h.pop(n)) for n in ("enorm", "jcond")})
-    vel = h.pop("vel")
-    out.update({n: scalars(vel[:, i]) for i, n in enumerate(["vx", "vy", "vz", "wx", "wy", "wz"])})
-    for key, columns in (("pose", POSE_COLUMNS), ("pose_est", ESTIMATE_COLUMNS)):
-        xyzrpy = se3.to_xyzrpy(h.pop(key))
-        out.update({n: scalars(xyzrpy[:, i]) for i, n in enumerate(columns)})
-    uv = h.pop("uv")
-    out.update(u=_list_array(uv[..., 0]), v=_list_array(uv[..., 1]))
-    del uv
-    out.update({n: _list_array(h.pop(n)) for n in ("z_true", "z_est", "s")})
-    return pa.Table.from_arrays([out[n] for n in names], names=list(names))
-
-
-_LISTS = ("u", "v", "z_true", "z_est", "s")
-
-
-def _list_array(x: np.ndarray) -> pa.Array:
-    """Rows of x (R, m) as an Arrow list<double> column of R lists of m values (NaN null)."""
-    rows, m = x.shape[0], int(np.prod(x.shape[1:], dtype=np.int64))
-    offsets = pa.array(np.arange(rows + 1, dtype=np.int64) * m, pa.int64())
-    values = pa.array(np.ascontiguousarray(x, dtype=np.float64).reshape(-1), from_pandas=True)
-    return pa.LargeListArray.from_arrays(offsets, values).cast(pa.list_(pa.float64()))
 
 
 _structure = batch_structure  # the name tests/test_contract.py imports
@@ -90,8 +48,8 @@ _structure = batch_structure  # the name tests/test_contract.py imports
 
 def _run_structure(table: pd.DataFrame, seeds: np.ndarray) -> tuple[pd.DataFrame, pa.Table]:
     a = assemble(table, seeds)
-    result = Result(simulate(a.law, a.episodes, a.options), batched=True)
-    return result.summary, history_table(result.engine.history)
+    engine = simulate(a.law, a.episodes, a.options)
+    return summary_frame(engine), history_table(engine.history)
 
 
 def _table(episodes: pd.DataFrame | list[dict[str, Any]]) -> pd.DataFrame:

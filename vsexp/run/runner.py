@@ -540,7 +540,7 @@ def _runs_table(task: ChunkTask, metrics: pd.DataFrame) -> pa.Table:
 
 
 def _traces_table(task: ChunkTask, traces: pa.Table) -> pa.Table | None:
-    """The chunk's traces part: `batch.history_table`'s columns, `episode` (a position in the
+    """The chunk's traces part: `tables.history_table`'s columns, `episode` (a position in the
     chunk) replaced by the episode's id; Arrow to Arrow, no per-row objects."""
     if traces is None or len(traces) == 0:
         return None

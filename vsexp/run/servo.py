@@ -16,7 +16,6 @@ import pandas as pd
 from numpy.typing import ArrayLike, NDArray
 
 from vsexp.common.errors import Source, SpecError, VsexpError
-from vsexp.common.metrics import NAMES
 from vsexp.config.keys import check_value
 from vsexp.config.laws import (
     PLANE_PROBLEM,
@@ -31,6 +30,7 @@ from vsexp.control.engine import STATUSES, EngineResult, Episodes, Options, simu
 from vsexp.geometry import se3, targets
 from vsexp.geometry.camera import CentralCamera
 from vsexp.run.assembly import assemble
+from vsexp.run.tables import POSE_COLUMNS, history_frame, summary_frame  # noqa: F401 (POSE_COLUMNS: re-exported)
 
 if TYPE_CHECKING:  # matplotlib loads only when a plot method runs
     from vsexp.plot.episode import EpisodeView
@@ -141,12 +141,7 @@ class Result:
     def summary(self) -> pd.DataFrame:
         """One row per episode: the status, every metric of `common.metrics`, in order, and the
         goal columns (`metrics.GOAL`)."""
-        e = self.engine
-        goal = se3.to_xyzrpy(e.goal_pose)
-        return pd.DataFrame({"status": e.status_names, **{n: e.metrics[n] for n in NAMES},
-                             **{f"goal_{p}": goal[:, i] for i, p in enumerate(POSE_COLUMNS)},
-                             "star_u": list(e.uv_star[..., 0]),
-                             "star_v": list(e.uv_star[..., 1])})
+        return summary_frame(self.engine)
 
     @cached_property
     def history(self) -> dict[str, Array]:
@@ -264,39 +259,6 @@ class Result:
                 panel(sub, kind, view)
                 sub.suptitle(TITLES[kind], fontsize=9)
         return fig
-
-
-POSE_COLUMNS = ("x", "y", "z", "roll", "pitch", "yaw")
-ESTIMATE_COLUMNS = tuple(f"est_{c}" for c in POSE_COLUMNS)
-
-
-def history_frame(h: dict[str, NDArray]) -> pd.DataFrame:
-    """Long-form table of a history: scalars as columns, per-point values as lists.
-
-    x … yaw are the camera pose after the step's motion (world-from-camera, `se3.to_xyzrpy`);
-    est_x … est_yaw, PBVS only (NaN otherwise), are the camera pose that the step's estimate of
-    the goal's pose implies after the same motion, T_w_g · (ᶜT̂_G)⁻¹ · D: in one row,
-    est_x − x … is the pose estimation error of that step.
-    """
-    cols = ["episode", "step", "enorm", "jcond", "vx", "vy", "vz", "wx", "wy", "wz",
-            *POSE_COLUMNS, *ESTIMATE_COLUMNS, "u", "v", "z_true", "z_est", "s"]
-    if not h:
-        return pd.DataFrame({c: [] for c in cols})
-    xyzrpy = se3.to_xyzrpy(h["pose"])
-    data = {"episode": h["episode"], "step": h["step"], "enorm": h["enorm"],
-            "jcond": h["jcond"]}
-    for i, name in enumerate(["vx", "vy", "vz", "wx", "wy", "wz"]):
-        data[name] = h["vel"][:, i]
-    estimate = se3.to_xyzrpy(h["pose_est"])
-    for i, name in enumerate(POSE_COLUMNS):
-        data[name] = xyzrpy[:, i]
-    for i, name in enumerate(ESTIMATE_COLUMNS):
-        data[name] = estimate[:, i]
-    data["u"] = list(h["uv"][..., 0])
-    data["v"] = list(h["uv"][..., 1])
-    for name in ("z_true", "z_est", "s"):
-        data[name] = list(h[name])
-    return pd.DataFrame(data)
 
 
 def _batch_poses(pose0: ArrayLike) -> tuple[Array, bool]:
