@@ -11,7 +11,7 @@ from pathlib import Path
 
 import click
 
-from vsexp.cli import RESULTS_OPTION
+from vsexp.commands.options import RESULTS_OPTION
 from vsexp.common.errors import SpecError, VsexpError
 from vsexp.config.plotspec import KINDS
 
