@@ -16,6 +16,7 @@ Usage: `python bench/bench_readers.py [--sizes 1000000 10000000] [--only show ch
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import subprocess
@@ -48,6 +49,7 @@ def write_store(results: Path, name: str, n: int, expect: bool) -> None:
     import pyarrow as pa
 
     from vsexp.store import store as st
+    from vsexp.store.manifest import Manifest
 
     s = st.Store(results, name)
     swept = {"controller.gain": pa.float64(), "initial.pose": pa.string()}
@@ -85,13 +87,13 @@ def write_store(results: Path, name: str, n: int, expect: bool) -> None:
                "status": None, "where": {}, "claim": ""},
               {"name": "median.steps", "min": None, "max": 1000.0, "by": [], "status": None,
                "where": {"controller.gain": [0.05]}, "claim": ""}] if expect else []
-    s.write_manifest({
+    s.write_manifest(Manifest.from_json({
         "schema_version": st.SCHEMA_VERSION, "name": name, "spec_hash": "bench",
         "state": "complete", "episodes": n, "total_episodes": n,
         "layout": {"chunk_size": CHUNK, "limit": None}, "chunks": chunks,
         "swept": list(swept), "group_by": ["controller.gain"],
         "resolved": {"base": {"initial.pose": "SE3(1,1,-3)*SE3.RPY(0,0,0.6)"}},
-        "expect": {"checks": checks, "compare": []}})
+        "expect": {"checks": checks, "compare": []}}))
 
 
 def bare(results: Path) -> None:
@@ -103,7 +105,7 @@ def bare(results: Path) -> None:
     (s.root / "runs").mkdir(parents=True)
     for part in (results / NAME / "runs").iterdir():
         os.link(part, s.root / "runs" / part.name)
-    s.write_manifest({**m, "name": BARE, "expect": {"checks": [], "compare": []}})
+    s.write_manifest(dataclasses.replace(m, name=BARE, expect={"checks": [], "compare": []}))
 
 
 def peak(args: list[str]) -> tuple[float, float, int]:

@@ -151,7 +151,7 @@ def in_process(files, tmp_path_factory, monkeypatch_module):
             limit = LIMIT_ALONE if size == 1 else None
             out[key, size] = _run(path, results, chunk_size=size, workers=None, limit=limit)
             manifest = runner.st.Store(results, load_experiment(path).name).read_manifest()
-            assert manifest["sessions"][-1]["workers"] == 0
+            assert manifest.sessions[-1]["workers"] == 0
     return out
 
 

@@ -117,11 +117,11 @@ def test_check_prints_the_outcomes_of_the_experiment_as_run(stored, tmp_path):
     runs = store.Store(stored, "startup").load_runs()
     expected = format_outcomes(check(stored_experiment(m).expect, runs))  # the file, reparsed
     code, _, text = _fresh(tmp_path, "check", "startup", "--results", stored)
-    source = (f"expectations of {m['experiment_file']} (recorded in "
+    source = (f"expectations of {m.experiment_file} (recorded in "
               f"{store.Store(stored, 'startup').manifest_path} by its last run):")
     assert code == 0 and text.strip() == f"{source}\n{expected}"
     assert "[controller.gain=0.12]" in text and "along controller.gain" in text
-    assert from_resolved(m["expect"], "here") == stored_experiment(m).expect
+    assert from_resolved(m.expect, "here") == stored_experiment(m).expect
 
 
 def test_check_judges_by_the_expectations_recorded_not_the_file_text(stored, tmp_path):
@@ -133,12 +133,12 @@ def test_check_judges_by_the_expectations_recorded_not_the_file_text(stored, tmp
         for p in src.folder(kind).glob("*.parquet"):
             (copy / "startup" / kind / p.name).write_bytes(p.read_bytes())
     m = src.read_manifest()
-    m["experiment_text"] += "\n[camera]\nbogus = 1\n"  # a file a later vsexp no longer loads
+    m.experiment_text += "\n[camera]\nbogus = 1\n"  # a file a later vsexp no longer loads
     s = store.Store(copy, "startup")
     s.write_manifest(m)
     r = CliRunner().invoke(main, ["check", "startup", "--results", str(copy)])
     assert r.exit_code == 0 and "5 of 5 expectations hold" in r.output, r.output
-    m["expect"]["checks"][1]["max"] = "lots"
+    m.expect["checks"][1]["max"] = "lots"
     s.write_manifest(m)
     r = CliRunner().invoke(main, ["check", "startup", "--results", str(copy)])
     assert r.exit_code == 2

@@ -29,7 +29,7 @@ def test_dask_local_cluster_stores_the_rows_of_the_local_pool(sweep, baseline, t
     assert not [w for w in caught if "already in use" in str(w.message)]
     assert res.ok and res.ran == 16
     assert_same_results(frames(tmp_path, "t_sweep"), baseline)
-    session = res.store.read_manifest()["sessions"][-1]
+    session = res.store.read_manifest().sessions[-1]
     assert session["executor"] == "dask" and session["workers"] == 2
 
 
@@ -47,7 +47,7 @@ def test_dask_exception_and_killed_worker_isolated_then_resumed_by_the_local_poo
         failed = dict(res.failed)
         assert "fault injected" in failed["001-00001"]
         assert "KilledWorker" in failed["000-00000"]
-        sizes = {c: e["episodes"] for c, e in res.store.read_manifest()["chunks"].items()}
+        sizes = {c: e.episodes for c, e in res.store.read_manifest().chunks.items()}
         assert len(failed) < 6 and res.ran == 16 - sum(sizes[c] for c in failed)
     finally:
         cluster.close()

@@ -62,9 +62,9 @@ def test_run_and_check_agree_after_an_expect_edit_and_name_the_file(tmp_path):
     assert verdicts(run.output) == verdicts(check.output) == [
         "FAIL  median_steps = 10  (expected <= 1)"]
     m = st.Store(results, NAME).read_manifest()
-    assert m["description"] == "edited after the run"
-    assert m["resolved"]["report"]["auto"] is True
-    assert m["experiment_text"] == path.read_text()
+    assert m.description == "edited after the run"
+    assert m.resolved["report"]["auto"] is True
+    assert m.experiment_text == path.read_text()
 
 
 def test_check_names_the_set_options_of_the_run(tmp_path):
@@ -106,5 +106,5 @@ def test_an_analysis_run_records_an_edited_expect_and_description(tmp_path):
     check = _cli("check", "ex6_pinv_identity", "--results", results)
     assert check.exit_code == 1 and "has changed" not in check.output, check.output
     m = stored.read_manifest()
-    assert m["description"].startswith("Edited: exercise 6") and m["experiment_text"] == edited
+    assert m.description.startswith("Edited: exercise 6") and m.experiment_text == edited
     assert {p.name: p.stat().st_mtime_ns for p in stored.folder("runs").iterdir()} == parts

@@ -205,7 +205,11 @@ def test_every_caller_builds_the_target_points_as_goal_points(tmp_path: Path,
     world = advice._goal_points(exp, table, dict(exp.base), np.arange(len(table)))
     np.testing.assert_allclose(world, targets.place(P[: len(table)], T_w_g), rtol=0, atol=1e-12)
     runs = table.assign(status="converged")
-    report = Experiment("t", {"resolved": exp.resolved()}, runs, runs.iloc[:0])
+    from vsexp.store.manifest import Layout, Manifest, RunState
+
+    manifest = Manifest("t", exp.spec_hash, RunState.COMPLETE, len(runs), Layout(len(runs)), {},
+                        resolved=exp.resolved())
+    report = Experiment("t", manifest, runs, runs.iloc[:0])
     for r, ep in enumerate(runs["episode_id"]):
         np.testing.assert_allclose(report.target_points(ep), targets.place(P[r], T_w_g),
                                    rtol=0, atol=1e-12)

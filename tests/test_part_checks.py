@@ -78,5 +78,5 @@ def test_the_recorded_parts_pass(stored):
         assert r.exit_code == 0, r.output
     assert r.output.split() == ["n", "ids", "8", "8"]
     m = st.Store(stored, NAME).read_manifest()
-    assert all(st.part_problem(p, "runs", p.stem, m["chunks"][p.stem], m) is None
+    assert all(st.part_problem(p, "runs", p.stem, m.chunks[p.stem], m) is None
                for p in st.Store(stored, NAME).parts("runs", m))

@@ -611,7 +611,10 @@ def test_report_of_an_experiment_with_nothing_swept_says_why_it_drew_nothing(tmp
     ("explore_gains", "explore.toml", "own"), ("example", None, "own"),
     ("ch15_ibvs", None, "chapter")])
 def test_page_parts_by_file_or_exercise_name(name, file, part):
-    assert page.part_of(name, {"experiment_file": file}) == part
+    from vsexp.store.manifest import Layout, Manifest, RunState
+
+    manifest = Manifest(name, "h", RunState.COMPLETE, 0, Layout(1), {}, experiment_file=file)
+    assert page.part_of(name, manifest) == part
 
 
 def test_report_of_a_sweep_whose_metrics_never_change_draws_its_outcomes(tmp_path):

@@ -81,9 +81,9 @@ def test_an_exception_marks_its_chunk_and_a_rerun_retries_only_it(sweep, baselin
     assert len(bad) == 3 and bad["message"].str.contains("fault injected").all()
     assert bad["steps"].isna().all()
     m = store.Store(tmp_path, "t_sweep").read_manifest()
-    assert m["state"] == "failed" and m["chunks"]["000-00001"]["state"] == "error"
-    assert m["chunks"]["000-00001"]["message"] == f"RuntimeError: {faults.MESSAGE}"
-    assert "Traceback" in m["chunks"]["000-00001"]["detail"]
+    assert m.state == "failed" and m.chunks["000-00001"].state == "error"
+    assert m.chunks["000-00001"].message == f"RuntimeError: {faults.MESSAGE}"
+    assert "Traceback" in m.chunks["000-00001"].detail
 
     res, said = _run(sweep, tmp_path, workers=2)
     assert res.ok and res.ran == 3 and res.skipped == 13
@@ -122,7 +122,7 @@ def test_a_changed_spec_is_refused_unless_forced(sweep, tmp_path):
     res, said = _run(sweep, tmp_path, overrides=["noise.sigma=0.1"], force=True, chunk_size=8)
     assert res.ok and res.ran == 16 and said[0].startswith("--force: discarded stored results; 16")
     s = store.Store(tmp_path, "t_sweep")
-    assert s.read_manifest()["spec_hash"] == load_experiment(sweep, ["noise.sigma=0.1"]).spec_hash
+    assert s.read_manifest().spec_hash == load_experiment(sweep, ["noise.sigma=0.1"]).spec_hash
     assert s.part_ids("runs") == s.part_ids("traces") == {"000-00000", "001-00000"}
 
 
@@ -160,7 +160,7 @@ def test_an_edited_manifest_is_not_trusted(sweep, tmp_path):
     _run(sweep, tmp_path, workers=1, chunk_size=8)
     s = store.Store(tmp_path, "t_sweep")
     m = s.read_manifest()
-    del m["chunks"]["000-00000"]
+    del m.chunks["000-00000"]
     s.write_manifest(m)
     with pytest.raises(VsexpError, match="chunks do not match"):
         _run(sweep, tmp_path)
@@ -185,7 +185,7 @@ def test_no_more_workers_start_than_there_are_chunks_to_run(sweep, tmp_path):
     assert res.ok and res.ran == 16
     assert len(counted.workers) == 2  # two chunks: two workers, not three
     m = store.Store(tmp_path, "t_sweep").read_manifest()
-    assert m["sessions"][-1]["workers"] == 2
+    assert m.sessions[-1]["workers"] == 2
 
 
 def test_a_worker_count_above_the_limit_is_refused_in_one_line(sweep, tmp_path):
@@ -210,9 +210,9 @@ def test_a_stopped_worker_times_its_chunk_out_and_the_run_goes_on(sweep, baselin
     assert res.failed == [("000-00001", "worker timed out after 3 s")] and res.ran == 13
     assert not mp.active_children()  # the stopped worker was killed and reaped
     m = store.Store(tmp_path, "t_sweep").read_manifest()
-    assert m["state"] == "failed"
-    assert m["chunks"]["000-00001"] | {"state": "error"} == m["chunks"]["000-00001"]
-    assert m["chunks"]["000-00001"]["message"] == "worker timed out after 3 s"
+    assert m.state == "failed"
+    assert m.chunks["000-00001"].state == "error"
+    assert m.chunks["000-00001"].message == "worker timed out after 3 s"
 
     res, _ = _run(sweep, tmp_path, workers=2)
     assert res.ok and res.ran == 3
@@ -258,7 +258,7 @@ def test_a_stored_experiment_that_no_longer_loads_names_the_stored_file(sweep, t
     _run(sweep, tmp_path, chunk_size=16)
     s = store.Store(tmp_path, "t_sweep")
     m = s.read_manifest()
-    m["experiment_text"] += "\n[camera]\nbogus = 1\n"
+    m.experiment_text += "\n[camera]\nbogus = 1\n"
     with pytest.raises(VsexpError) as e:
         runner.stored_experiment(m)
     line, = str(e.value).strip().splitlines()

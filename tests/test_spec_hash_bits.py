@@ -69,9 +69,9 @@ def test_a_store_of_an_older_version_with_such_a_pose_is_refused_with_the_reason
     s = st.Store(results, "t_bits")
     m = s.read_manifest()
     legacy = load_experiment(path).legacy_hash
-    m["spec_hash"] = legacy  # as an older version wrote the manifest and its parts
+    m.spec_hash = legacy  # as an older version wrote the manifest and its parts
     s.write_manifest(m)
-    for part in (s.part_path("runs", cid) for cid in m["chunks"]):
+    for part in (s.part_path("runs", cid) for cid in m.chunks):
         table = pq.read_table(part)
         meta = {**st.part_metadata(part), "spec_hash": legacy}
         meta.pop("schema_version")

@@ -14,6 +14,7 @@ import pytest
 
 from vsexp.common.errors import VsexpError
 from vsexp.store import store as st
+from vsexp.store.manifest import Manifest
 
 
 def _runs_table(ids: list[int], swept: dict | None = None) -> pa.Table:
@@ -29,12 +30,17 @@ def _runs_table(ids: list[int], swept: dict | None = None) -> pa.Table:
     return pa.Table.from_pandas(df[schema.names], schema=schema, preserve_index=False)
 
 
-def _manifest(chunks: dict[str, int], state: str = "done") -> dict:
-    """The smallest valid manifest recording these chunks (id -> episodes), all in `state`."""
+def _manifest_json(chunks: dict[str, int], state: str = "done") -> dict:
+    """The smallest valid manifest document recording these chunks (id -> episodes), all in
+    `state`."""
     return {"name": "exp", "spec_hash": "h", "state": "complete", "episodes": sum(chunks.values()),
             "layout": {"chunk_size": 2, "limit": None},
             "chunks": {c: {"state": state, "episodes": n, "traces": False}
                        for c, n in chunks.items()}}
+
+
+def _manifest(chunks: dict[str, int], state: str = "done") -> Manifest:
+    return Manifest.from_json(_manifest_json(chunks, state))
 
 
 def test_part_written_atomically_with_metadata(tmp_path):
@@ -82,8 +88,11 @@ def test_swept_types_are_decided_over_the_whole_table():
 
 def test_manifest_is_strict_json_and_replaced_atomically(tmp_path):
     s = st.Store(tmp_path, "exp")
-    s.write_manifest({"vmax": float("inf"), "n": np.int64(3), "t": (1, 2)})
-    assert json.loads(s.manifest_path.read_text()) == {"vmax": "inf", "n": 3, "t": [1, 2]}
+    m = _manifest({"000-00000": 1})
+    m.extra.update(vmax=float("inf"), n=np.int64(3), t=(1, 2))
+    s.write_manifest(m)
+    written = json.loads(s.manifest_path.read_text())
+    assert {k: written[k] for k in ("vmax", "n", "t")} == {"vmax": "inf", "n": 3, "t": [1, 2]}
     s.manifest_path.write_text("{broken")
     with pytest.raises(VsexpError, match="not a valid manifest"):
         s.read_manifest()

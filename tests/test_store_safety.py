@@ -383,10 +383,14 @@ import pyarrow as pa
 from vsexp.store import store as st
 from vsexp.common.errors import VsexpError
 signal.signal(signal.SIGXFSZ, signal.SIG_IGN)   # past the limit, write() fails with EFBIG
+from vsexp.store.manifest import Manifest
 s = st.Store(sys.argv[1], "exp")
-s.write_manifest({"n": 1})
+small = {"name": "exp", "spec_hash": "h", "state": "complete", "episodes": 0,
+         "layout": {"chunk_size": 1}, "chunks": {}}
+s.write_manifest(Manifest.from_json(small))
 resource.setrlimit(resource.RLIMIT_FSIZE, (4096, resource.RLIM_INFINITY))
-for what, write in (("manifest", lambda: s.write_manifest({"n": "x" * 100_000})),
+long = Manifest.from_json({**small, "description": "x" * 100_000})
+for what, write in (("manifest", lambda: s.write_manifest(long)),
                     ("part", lambda: s.write_part("runs", "000-00000",
                                                   pa.table({"a": list(range(100_000))})))):
     try:
@@ -407,7 +411,7 @@ def test_a_full_disk_names_the_file_and_leaves_no_temporary_file(tmp_path):
         "previous version, if any, is unchanged",
         f"part {folder / 'runs' / '000-00000.parquet'}: could not be written (File too large); "
         "the previous version, if any, is unchanged"], out
-    assert json.loads((folder / "manifest.json").read_text()) == {"n": 1}
+    assert "description" not in json.loads((folder / "manifest.json").read_text())
     assert sorted(p.name for p in folder.rglob("*")) == ["manifest.json", "runs"]
 
 

@@ -42,8 +42,8 @@ def _worker_peak(path, results) -> tuple[float, runner.Plan]:
     exp = load_experiment(path)
     res = runner.run(exp, results, workers=1)
     assert res.ok
-    (chunk,) = res.store.read_manifest()["chunks"].values()
-    return chunk["peak_mib"] * 2**20, runner.make_plan(exp, results)
+    (chunk,) = res.store.read_manifest().chunks.values()
+    return chunk.peak_mib * 2**20, runner.make_plan(exp, results)
 
 
 def test_a_long_history_costs_its_worker_what_the_plan_counts(tmp_path):
@@ -113,8 +113,8 @@ def test_a_large_target_runs_in_a_worker_within_the_plan_and_is_counted(tmp_path
     assert plan.chunk_size == runner.CHUNK_MEMORY_BYTES // runner.chunk_bytes_per_episode(plan)
     res = runner.run(exp, tmp_path / "res", workers=1)
     assert res.ok
-    (chunk,) = res.store.read_manifest()["chunks"].values()
-    assert chunk["peak_mib"] * 2**20 <= runner.worker_peak_bytes(plan) < 2 * 2**30
+    (chunk,) = res.store.read_manifest().chunks.values()
+    assert chunk.peak_mib * 2**20 <= runner.worker_peak_bytes(plan) < 2 * 2**30
 
 
 def test_the_chunk_size_follows_what_the_feature_type_says_it_measures(tmp_path, monkeypatch):

@@ -18,7 +18,7 @@ import signal
 import sys
 import threading
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import click
 
@@ -31,6 +31,9 @@ from vsexp.commands.options import (
     SET_OPTION,
 )
 from vsexp.common.errors import VsexpError
+
+if TYPE_CHECKING:
+    from vsexp.store.manifest import Manifest
 
 # Commands defined in other modules, loaded only when named (the report imports matplotlib):
 # name -> (module, attribute, file that must exist for the command to be offered).
@@ -395,7 +398,7 @@ def plan(experiment: Path, overrides: tuple[str, ...], results: Path, limit: int
     else:
         click.echo(f"stored {len(p.stored)} of {len(p.chunks)} chunks, failed {len(p.failed)}")
         for cid in sorted(p.failed):
-            click.echo(f"  failed {cid}: {_printable(p.manifest['chunks'][cid].get('message'))}")
+            click.echo(f"  failed {cid}: {_printable(p.manifest.chunks[cid].message)}")
         click.echo(f"run would do: {runner.describe(p)}")
     runs_b, traces_b = runner.estimate_bytes(p)
     click.echo(f"output about {_size(runs_b)} of runs"
@@ -422,17 +425,17 @@ def _printable(text: object, lines: bool = False) -> str:
     return _CONTROL.sub("", s)
 
 
-def _state(name: str, manifest: dict[str, Any], results: Path) -> str:
+def _state(name: str, manifest: Manifest, results: Path) -> str:
     from vsexp.store import store
 
     holder = store.Store(results, name).lock().holder()
     if holder is not None:
         return f"running (pid {holder['pid']})" if holder else "running"
-    state = _printable(manifest.get("state", "?"))
+    state = _printable(manifest.state)
     state = "interrupted" if state == "running" else state  # its run died without finishing
-    limit = (manifest.get("layout") or {}).get("limit")
+    limit = manifest.limit
     if limit is not None:  # a --limit subset: say so, it is not the whole sweep
-        state += f" (--limit {limit} of {manifest.get('total_episodes', '?')})"
+        state += f" (--limit {limit} of {manifest.total_episodes or '?'})"
     return state
 
 
@@ -470,12 +473,14 @@ def ls(results: Path) -> None:
         if m is None:
             rows.append((_printable(name), "?", "?", "damaged", ""))
             continue
-        chunks = m["chunks"].values()
-        done = sum(c["episodes"] for c in chunks if c["state"] == "done")
-        n_err = sum(1 for c in chunks if c["state"] == "error")
-        rows.append((name, f"{done}/{m['episodes']}",
+        chunks = m.chunks.values()
+        from vsexp.store.manifest import ChunkState
+
+        done = sum(c.episodes for c in chunks if c.state is ChunkState.DONE)
+        n_err = sum(1 for c in chunks if c.state is ChunkState.ERROR)
+        rows.append((name, f"{done}/{m.episodes}",
                      f"{len(chunks)}" + (f" ({n_err} failed)" if n_err else ""),
-                     _state(name, m, results), _printable(m.get("ended") or "")))
+                     _state(name, m, results), _printable(m.ended or "")))
     header = ("experiment", "episodes", "chunks", "state", "ended")
     widths = [max(len(str(r[i])) for r in [header, *rows]) for i in range(len(header))]
     for r in [header, *rows]:
@@ -486,7 +491,7 @@ def ls(results: Path) -> None:
         sys.exit(2)
 
 
-def _manifest(name: str, results: Path) -> dict[str, Any]:
+def _manifest(name: str, results: Path) -> Manifest:
     """The manifest of stored experiment NAME (one line, with a did-you-mean, if none)."""
     from vsexp.store import store
 
@@ -517,14 +522,14 @@ def show(name: str, results: Path, by: tuple[str, ...]) -> None:
     from vsexp.store.summary import group_columns, summary_columns, table_text
 
     m = _manifest(name, results)
-    if m.get("analysis"):  # a camera-model analysis: its summary and its sentences
+    if m.analysis:  # a camera-model analysis: its summary and its sentences
         from vsexp.run.study import show_text
 
         if by:
             raise VsexpError(f"--by: {name} is an analysis table, shown whole; use vsexp query "
                              "to group it")
         runs = Store(results, name).read_runs(m)
-        click.echo(_printable(f"analysis {name} ({m['analysis']}): {m.get('description')}"))
+        click.echo(_printable(f"analysis {name} ({m.analysis}): {m.description}"))
         click.echo(_printable(show_text(m, runs.to_pandas()), lines=True))
         return
     names = Store(results, name).run_columns(m)
@@ -532,19 +537,19 @@ def show(name: str, results: Path, by: tuple[str, ...]) -> None:
     if unknown:
         raise VsexpError(f"--by {unknown[0]!r}: no such column (columns: "
                          f"{', '.join(map(str, names))})")
-    keys = list(by) if by else list(m.get("group_by", m.get("swept", [])))
+    keys = list(by) if by else m.group_keys
     runs = Store(results, name).scan_runs(m)  # each column read when the summary reads it
-    description = " ".join(_printable(m.get("description") or "").split())
+    description = " ".join(_printable(m.description or "").split())
     click.echo(f"experiment {name}: {description}")
-    git = m.get("git") or {}
+    git = m.git or {}
     click.echo(_printable(
-        f"file {m.get('experiment_file')}  spec hash {str(m.get('spec_hash'))[:16]}  "
-        f"vsexp {m.get('vsexp_version')}  engine {m.get('engine_version')}  "
+        f"file {m.experiment_file}  spec hash {str(m.spec_hash)[:16]}  "
+        f"vsexp {m.vsexp_version}  engine {m.engine_version}  "
         f"git {str(git.get('commit'))[:10]}{' (dirty)' if git.get('dirty') else ''}"))
-    if m.get("overrides"):
-        click.echo(_printable("run with " + " ".join(f"--set {x}" for x in m["overrides"])))
-    click.echo(f"state {_state(name, m, results)}  started {_printable(m.get('started'))}  "
-               f"ended {_printable(m.get('ended'))}  episodes {len(runs)}/{m['episodes']}")
+    if m.overrides:
+        click.echo(_printable("run with " + " ".join(f"--set {x}" for x in m.overrides)))
+    click.echo(f"state {_state(name, m, results)}  started {_printable(m.started)}  "
+               f"ended {_printable(m.ended)}  episodes {len(runs)}/{m.episodes}")
     if runs.empty:
         click.echo("no episodes stored yet")
         return
@@ -568,7 +573,7 @@ def check(name: str, results: Path) -> None:
 
     m = _manifest(name, results)
     manifest_path = Store(results, name).manifest_path
-    expect = from_resolved(m.get("expect"), str(manifest_path))
+    expect = from_resolved(m.expect, str(manifest_path))
     edited = edited_since(m)
     if edited:
         click.echo(_printable(f"note: {edited} has changed since the last run of {name}; this "
@@ -580,10 +585,10 @@ def check(name: str, results: Path) -> None:
         click.echo(f"{name}: no [expect] table")
         return
     runs = Store(results, name).scan_runs(m)  # a column read when an expectation needs it
-    if m["state"] != "complete":
+    if not m.complete:
         click.echo(f"note: {name} is {_state(name, m, results)}; checking the {len(runs)} "
                    "episodes stored")
-    source = f"{expect_source(m.get('experiment_file'), m.get('overrides'))} (recorded in " \
+    source = f"{expect_source(m.experiment_file, m.overrides)} (recorded in " \
         f"{manifest_path} by its last run)"
     if not _expectations(expect, runs, source):
         sys.exit(1)

@@ -82,7 +82,7 @@ def plot(name: str, x: tuple[str, ...], y: tuple[str, ...], hue: str | None,
         fmt = suffix
     fmt = fmt or "png"
     manifest = data.checked_manifest(name, results)
-    if manifest.get("analysis"):
+    if manifest.analysis:
         raise VsexpError(f"{name} is an analysis table, not episodes: `vsexp report {name}` "
                          "draws its figure, `vsexp query` reads its columns")
     schema = schema_frame(name, results, manifest)  # the columns, without their rows
@@ -95,7 +95,7 @@ def plot(name: str, x: tuple[str, ...], y: tuple[str, ...], hue: str | None,
             table[field] = value
     try:
         p = plotspec.parse_plot(table, "plot")
-        plotspec.check_columns(p, columns_of(schema, list(manifest.get("swept") or [])),
+        plotspec.check_columns(p, columns_of(schema, list(manifest.swept or [])),
                                "plot", types=sql_types(schema))
     except SpecError as e:
         option = (e.key or "").rsplit(".", 1)[-1]

@@ -57,6 +57,7 @@ from vsexp.store.columns import group_rows, is_missing
 
 if TYPE_CHECKING:
     from vsexp.config.sweep import Sweep
+    from vsexp.store.manifest import Manifest
 
 METRIC_COLUMNS = NAMES
 AGGREGATES = ("mean", "median", "min", "max", "std")
@@ -970,15 +971,15 @@ def expect_source(file: str | None, overrides: Any) -> str:
     return f"{file}" + (f" with {sets}" if sets else "")
 
 
-def edited_since(manifest: Mapping[str, Any]) -> str | None:
+def edited_since(manifest: Manifest) -> str | None:
     """The experiment file a manifest names, if it now differs from the text its last run
     recorded (an [expect] edited since: `vsexp run` records it, computing nothing again)."""
     from pathlib import Path
 
-    file = manifest.get("experiment_file")
+    file = manifest.experiment_file
     try:
         edited = file is not None and Path(file).read_text(encoding="utf-8") != \
-            manifest.get("experiment_text")
+            manifest.experiment_text
     except (OSError, UnicodeError):  # moved or gone: the recorded table is all there is
         return None
     return file if edited else None

@@ -21,6 +21,7 @@ from vsexp.common.setting import check_setting
 from vsexp.common.values import canonical_json, jsonable
 from vsexp.config import keys
 from vsexp.config.keys import check_top, parse_override, suggest
+from vsexp.store.manifest import Manifest
 
 TOP_KEYS = (*keys.TOP_KEYS, "analysis", "expect")  # an experiment's top keys, and these
 MAX_ROWS = 1_000_000  # an analysis table larger than this is refused before anything is drawn
@@ -151,12 +152,12 @@ def load_study(path: Path, text: str, raw: dict[str, Any],
     return study
 
 
-def is_analysis(manifest: Mapping[str, Any] | None) -> bool:
+def is_analysis(manifest: Manifest | None) -> bool:
     """Whether a stored manifest is an analysis's."""
-    return bool(manifest) and manifest.get("analysis") in ANALYSES
+    return bool(manifest) and manifest.analysis in ANALYSES
 
 
-def stored_settings(manifest: Mapping[str, Any]) -> tuple[Analysis, dict[str, Any]]:
+def stored_settings(manifest: Manifest) -> tuple[Analysis, dict[str, Any]]:
     """The analysis and settings a stored table was computed with."""
-    resolved = dict(manifest["resolved"]["analysis"])
+    resolved = dict(manifest.resolved["analysis"])
     return ANALYSES[resolved.pop("type")], resolved

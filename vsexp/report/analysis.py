@@ -14,6 +14,7 @@ from vsexp.plot import draw
 from vsexp.report.blocks import folded_table
 from vsexp.report.data import Experiment
 from vsexp.report.files import save, write_listing
+from vsexp.store.manifest import Manifest
 
 KEYS = ["episode_index", "episode_id"]  # the store's row keys, not the analysis's columns
 
@@ -34,7 +35,7 @@ def render(exp: Experiment, folder: Path, fmt: str) -> list[Path]:
     return [path]
 
 
-def section_html(manifest: dict, runs: pd.DataFrame) -> tuple[str, str]:
+def section_html(manifest: Manifest, runs: pd.DataFrame) -> tuple[str, str]:
     """The answer in sentences from the stored numbers, and the table's summary: (answer,
     summary), which the page places around the expectations' verdicts."""
     analysis, settings = stored_settings(manifest)

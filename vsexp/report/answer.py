@@ -21,13 +21,14 @@ import pandas as pd
 
 from vsexp.common.errors import VsexpError
 from vsexp.config import expect as ex
+from vsexp.store.manifest import Manifest
 
 REACH = 3.0  # m: a retreat beyond this along the optical axis is beyond any arm's reach
 
 
-def stored_expect(manifest: dict) -> Any:
+def stored_expect(manifest: Manifest) -> Any:
     """The [expect] table the stored results were run with (as `vsexp check` judges them)."""
-    found = ex.from_resolved(manifest.get("expect"), f"the manifest of {manifest.get('name')}")
+    found = ex.from_resolved(manifest.expect, f"the manifest of {manifest.name}")
     return found if len(found) else None
 
 
@@ -92,10 +93,10 @@ NOTE_COLUMNS = ("first_left_image", "retreat", "controller.fov")
 """The runs columns an answer's image notes read."""
 
 
-def _fov(manifest: dict, rows: pd.DataFrame) -> set[str]:
+def _fov(manifest: Manifest, rows: pd.DataFrame) -> set[str]:
     if "controller.fov" in rows.columns:
         return {str(v) for v in rows["controller.fov"].unique()}
-    base = (manifest.get("resolved") or {}).get("base") or {}
+    base = (manifest.resolved or {}).get("base") or {}
     return {str(base.get("controller.fov", "ignore"))}
 
 
@@ -112,7 +113,7 @@ def strict_outcomes(expect: Any, runs: pd.DataFrame | Cells) -> list[ex.Outcome]
         return []
 
 
-def image_notes(manifest: dict, expect: Any, answer: ex.Answer, runs: pd.DataFrame | Cells,
+def image_notes(manifest: Manifest, expect: Any, answer: ex.Answer, runs: pd.DataFrame | Cells,
                 strict: Callable[[], list[ex.Outcome]] | None = None) -> list[str]:
     """What a convergence answer's starts did with the image and the camera's depth, in
     sentences from the stored columns; [] for another answer or where the columns are absent.
@@ -162,11 +163,11 @@ class Checked:
     total: int
 
 
-def source_html(manifest: dict, recorded: str) -> str:
+def source_html(manifest: Manifest, recorded: str) -> str:
     """The line under a section's verdict header: which file (and --set) its [expect] came
     from, as `vsexp check` names it, recorded in the manifest at `recorded` by the last run;
     and a note when that file has changed since (`expect.edited_since`)."""
-    source = ex.expect_source(manifest.get("experiment_file"), manifest.get("overrides"))
+    source = ex.expect_source(manifest.experiment_file, manifest.overrides)
     line = (f"Expectations of <code>{html.escape(source)}</code>, as its last run recorded "
             f"them in <code>{html.escape(recorded)}</code>.")
     edited = ex.edited_since(manifest)
@@ -176,7 +177,8 @@ def source_html(manifest: dict, recorded: str) -> str:
     return f'<p class="note">{line}</p>'
 
 
-def expectations(manifest: dict, runs: pd.DataFrame, recorded: str = "manifest.json") -> Checked:
+def expectations(manifest: Manifest, runs: pd.DataFrame,
+                 recorded: str = "manifest.json") -> Checked:
     """The answer (summarised sentences, image notes, full lists folded) and the verdict of
     every expectation, re-checked on the stored runs, under the line naming where the
     [expect] came from (`source_html`; `recorded`: the manifest's path)."""

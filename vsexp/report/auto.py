@@ -26,6 +26,7 @@ import pandas as pd
 
 from vsexp.config.plotspec import POSE_PARTS, Plot, pose_keys, zip_column, zip_groups
 from vsexp.report.frame import is_numeric
+from vsexp.store.manifest import Manifest
 
 BAND_METRICS = ("steps", "final_err_px", "pose_err_t", "retreat")
 MAX_HUE_VALUES = 10
@@ -37,11 +38,11 @@ def _varying_parts(frame: pd.DataFrame, key: str) -> list[str]:
     return [c for c in cols if c in frame and frame[c].round(9).nunique() > 1]
 
 
-def axes(frame: pd.DataFrame, manifest: dict) -> list[str]:
+def axes(frame: pd.DataFrame, manifest: Manifest) -> list[str]:
     """The finite swept axes that vary, a pose replaced by its one varying part and a zip
     group's keys by its one column."""
-    finite = list(manifest.get("group_by", manifest.get("swept", [])))
-    for keys in zip_groups((manifest.get("resolved") or {}).get("sweep")):
+    finite = manifest.group_keys
+    for keys in zip_groups((manifest.resolved or {}).get("sweep")):
         column = zip_column(keys)
         if column in frame and any(k in finite for k in keys):
             at = min(finite.index(k) for k in keys if k in finite)
@@ -77,7 +78,7 @@ def _name(text: str) -> str:
     return "".join(c if c.isalnum() else "_" for c in text).strip("_")
 
 
-def choose(frame: pd.DataFrame, manifest: dict) -> list[Plot]:
+def choose(frame: pd.DataFrame, manifest: Manifest) -> list[Plot]:
     """The plots for this experiment's sweep shape, each with a file name."""
     ax = axes(frame, manifest)
     plots = [Plot("bars", x=(a,), y=("status",), name=f"status_by_{_name(a)}",
@@ -103,8 +104,8 @@ def choose(frame: pd.DataFrame, manifest: dict) -> list[Plot]:
                           name=f"heatmap_{_name(x)}_{_name(y)}",
                           title=f"Converged fraction and median steps over {x} and {y}"
                           + (f", one pair of panels per {facet}" if facet else "")))
-    swept = manifest.get("swept", [])
-    finite = set(manifest.get("group_by", swept))
+    swept = manifest.swept or []
+    finite = set(manifest.group_keys)
     for k in swept:
         if k in finite or k not in pose_keys():
             continue

@@ -19,6 +19,7 @@ import pandas as pd
 
 from vsexp.common.errors import VsexpError
 from vsexp.common.values import same_value
+from vsexp.store.manifest import Manifest
 
 EpisodeId = str  # the sweep's readable identity, e.g. "controller.depth=1.0,rep=0"
 
@@ -87,18 +88,18 @@ class Experiment:
     """One stored experiment: its manifest, one row per episode, and the per-step traces."""
 
     name: str
-    manifest: dict
+    manifest: Manifest
     runs: pd.DataFrame
     traces: pd.DataFrame | None  # None: read without them (`load`'s columns)
 
     @property
     def spec(self) -> dict:
         """The resolved experiment (nested tables, defaults filled in)."""
-        return self.manifest.get("resolved") or {}
+        return self.manifest.resolved or {}
 
     @property
     def description(self) -> str:
-        return str(self.manifest.get("description") or self.spec.get("description", "")).strip()
+        return str(self.manifest.description or self.spec.get("description", "")).strip()
 
     def value(self, key: str, episode: EpisodeId | None = None) -> Any:
         """Parameter `key` (dotted) of an episode: its swept column, else the resolved base."""
@@ -317,7 +318,7 @@ KEYS = ("episode_index", "group", "status")
 """The runs columns every lean read holds: the sweep's order, its groups, the outcome."""
 
 
-def needed(manifest: dict, names: Iterable[str], text: str = "",
+def needed(manifest: Manifest, names: Iterable[str], text: str = "",
            columns: Iterable[str] = ()) -> set[str]:
     """The runs columns (and pose part or zip columns) a reader of `manifest`'s runs reads
     for the columns `names` and an SQL or [expect] `text`: those of `columns` (the stored
@@ -326,15 +327,15 @@ def needed(manifest: dict, names: Iterable[str], text: str = "",
     `[sweep.zip]` group's keys and column."""
     from vsexp.config.plotspec import zip_column, zip_groups
 
-    want = {*KEYS, *(manifest.get("group_by", manifest.get("swept")) or []), *names}
-    for keys in zip_groups((manifest.get("resolved") or {}).get("sweep")):
+    want = {*KEYS, *manifest.group_keys, *names}
+    for keys in zip_groups((manifest.resolved or {}).get("sweep")):
         want.update([*keys, zip_column(keys)])
     want.update(c for c in columns if c in text  # a name, not a prefix of a longer one
                 and re.search(rf"(?<!\w){re.escape(c)}(?!\w|\.\w)", text))
     return want
 
 
-def lean_runs(st: Any, manifest: dict, columns: Collection[str]) -> pd.DataFrame:
+def lean_runs(st: Any, manifest: Manifest, columns: Collection[str]) -> pd.DataFrame:
     """The stored runs columns among `columns` (every one whose name occurs in `columns`,
     as `needed` gives them), as `Store.load_runs`; a pose part of a pose not read itself
     from its texts, read and decomposed in batches (`arrow_parts`)."""
@@ -364,7 +365,7 @@ def plot_columns(plot: Any) -> list[str]:
     return [c for c in (*plot.x, *plot.y, *plot.z, plot.hue, plot.facet) if c]
 
 
-def checked_manifest(name: str, results: Path) -> dict:
+def checked_manifest(name: str, results: Path) -> Manifest:
     """The manifest of stored experiment `name`, complete and not a --limit subset, or the
     error saying how to produce it (`load`)."""
     from vsexp.store import store
@@ -384,17 +385,17 @@ def checked_manifest(name: str, results: Path) -> dict:
         raise VsexpError(f"no stored results for experiment {name!r} in {results}/"
                          f"{suggest(name, stored)}: run its experiment file with `vsexp run "
                          f"FILE.toml{also}` first (`vsexp ls{also}` lists what is stored)")
-    where = experiment_file(name, manifest.get("experiment_file")) or "its experiment file"
-    states = chunk_states(manifest)
+    where = experiment_file(name, manifest.experiment_file) or "its experiment file"
+    states = manifest.chunk_states()
     bad = [s for s in states if s != "done"]
     if not states or bad:
-        errors = sorted({str(c.get("message")) for c in (manifest.get("chunks") or {}).values()
-                         if isinstance(c, dict) and c.get("state") == "error"})
+        errors = sorted({str(c.message) for c in manifest.chunks.values()
+                         if c.state == "error"})
         why = f"; failed with: {'; '.join(errors)}" if errors else ""
         raise VsexpError(
             f"results for experiment {name!r} are incomplete ({len(bad)} of {len(states)} chunks "
             f"not done{why}): rerun `vsexp run {where}{also}` to finish them")
-    if manifest.get("layout", {}).get("limit"):
+    if manifest.limit:
         raise VsexpError(f"results for experiment {name!r} are a --limit subset: rerun "
                          f"`vsexp run {where}{also}` without --limit (add --force)")
     return manifest
@@ -430,10 +431,3 @@ def experiment_file(name: str, recorded: str | None = None) -> str | None:
         return str(shipped.relative_to(Path.cwd().resolve()))
     except ValueError:
         return str(shipped)
-
-
-def chunk_states(manifest: dict) -> list[str]:
-    """The state of every chunk recorded in a manifest ("done", "failed", ...)."""
-    chunks = manifest.get("chunks") or {}
-    items = chunks.values() if isinstance(chunks, dict) else chunks
-    return [str(c.get("state") if isinstance(c, dict) else c) for c in items]

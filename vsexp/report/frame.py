@@ -20,6 +20,7 @@ from vsexp.common.errors import VsexpError
 from vsexp.common.metrics import METRICS, STATUSES
 from vsexp.config.plotspec import POSE_PARTS, pose_keys, zip_column, zip_groups
 from vsexp.report.data import pose_parts
+from vsexp.store.manifest import Manifest
 
 METRIC_LABELS = {**{m.name: m.label for m in METRICS}, "status": "fraction of episodes"}
 UNITS = ("m", "px", "rad", "steps")  # what a parameter's doc may end with, in parentheses
@@ -52,7 +53,7 @@ def label(column: str) -> str:
 
 
 
-def plot_frame(runs: pd.DataFrame, manifest: dict,
+def plot_frame(runs: pd.DataFrame, manifest: Manifest,
                wanted: Collection[str] | None = None) -> pd.DataFrame:
     """`runs` in sweep order with `<pose key>.<part>` columns for every pose setting.
 
@@ -65,7 +66,7 @@ def plot_frame(runs: pd.DataFrame, manifest: dict,
     if "episode_index" in df.columns and not df["episode_index"].is_monotonic_increasing:
         df = df.sort_values("episode_index", kind="stable")
     df = df.reset_index(drop=True)
-    base = (manifest.get("resolved") or {}).get("base") or {}
+    base = (manifest.resolved or {}).get("base") or {}
     unread = set(runs.attrs.get("unread", ()))
     for key in pose_keys():
         parts_of = [f"{key}.{p}" for p in POSE_PARTS]
@@ -81,7 +82,7 @@ def plot_frame(runs: pd.DataFrame, manifest: dict,
         for j, c in enumerate(parts_of):
             if c in add:
                 df[c] = parts[:, j]
-    for keys in zip_groups((manifest.get("resolved") or {}).get("sweep")):
+    for keys in zip_groups((manifest.resolved or {}).get("sweep")):
         if wanted is not None and zip_column(keys) not in wanted:
             continue
         if all(k in df.columns for k in keys):
@@ -90,7 +91,7 @@ def plot_frame(runs: pd.DataFrame, manifest: dict,
     return df
 
 
-def schema_frame(name: str, results: Any, manifest: dict) -> pd.DataFrame:
+def schema_frame(name: str, results: Any, manifest: Manifest) -> pd.DataFrame:
     """The plot frame (`frame.plot_frame`) of no rows, with every stored runs column's type,
     read from the parts' footers: the columns a plot may name and the types its `where` binds
     against, whatever a lean read (`load`'s columns) holds."""

@@ -27,6 +27,7 @@ from vsexp.report.blocks import folded_table, prose_html, table_html
 from vsexp.report.data import experiment_file, lean_runs, needed, results_option
 from vsexp.report.files import LISTING, image_file, read_listing, write_bytes
 from vsexp.report.render import NOTHING_TO_PLOT, chapter_experiments
+from vsexp.store.manifest import Manifest
 from vsexp.store.summary import MOTION_COLUMNS
 
 __all__ = ["Page", "build", "build_page", "part_of", "stored_expect", "summary", "table_html",
@@ -60,12 +61,12 @@ def summary(runs: pd.DataFrame, swept: list[str]) -> pd.DataFrame:
     return summarize(runs, group_columns(runs, swept))
 
 
-def source_text(manifest: dict) -> str:
+def source_text(manifest: Manifest) -> str:
     """The experiment file as written, from the manifest (falls back to the resolved spec)."""
-    text = manifest.get("experiment_text")
+    text = manifest.experiment_text
     if isinstance(text, str) and text.strip():
         return text
-    return json.dumps(manifest.get("resolved", {}), indent=2)
+    return json.dumps(manifest.resolved or {}, indent=2)
 
 
 def figure_html(path: Path, caption: str, anchor: str | None = None,
@@ -101,13 +102,13 @@ PARTS = (("chapter", "The chapter's experiments"), ("exercises", "Exercise studi
          ("own", "Your experiments"))
 
 
-def part_of(name: str, manifest: dict | None) -> str:
+def part_of(name: str, manifest: Manifest | None) -> str:
     """Which part of the page an experiment belongs to: the chapter's (a registered figure
     needs it), an exercise study (its file lies under experiments/exercises/, or its name is
     `ex_...` or `exN_...`, as the shipped ones are), or the user's own (`explore_gains` too)."""
     if name in chapter_experiments() or name.startswith("ch15_"):
         return "chapter"
-    where = str((manifest or {}).get("experiment_file") or "").replace("\\", "/")
+    where = str((manifest.experiment_file if manifest else None) or "").replace("\\", "/")
     if "experiments/exercises/" in where or EXERCISE_NAME.match(name):
         return "exercises"
     return "own"
@@ -159,7 +160,7 @@ def build_page(results: Path, figures: Path, fmt: str = "png",
             text, held, total = _experiment_html(results, figures, fmt, name, stored[name],
                                                  shown)
             sections.append(text)
-            if stored[name].get("state") != "complete":
+            if not stored[name].complete:
                 out.incomplete.append(name)
                 continue
             out.held, out.total = out.held + held, out.total + total
@@ -220,34 +221,34 @@ def _overview(figures: Path, fmt: str, stored: dict, results: Path) -> str:
     return f"<details><summary>The chapter's {len(rows)} figures</summary>{table}</details>"
 
 
-def _experiment_html(results: Path, figures: Path, fmt: str, name: str, manifest: dict,
+def _experiment_html(results: Path, figures: Path, fmt: str, name: str, manifest: Manifest,
                      shown: set[str]) -> tuple[str, int, int]:
     """One experiment's section, and (held, total) of its expectations."""
     from vsexp.store import store
 
     out = [f'<h2 id="{html.escape(name)}">{html.escape(name)}</h2>']
-    desc = manifest.get("description") or (manifest.get("resolved") or {}).get("description")
+    desc = manifest.description or (manifest.resolved or {}).get("description")
     out.append(prose_html(str(desc or "")))
-    if manifest.get("experiment_file"):
-        out.append(f"<p>File: <code>{html.escape(str(manifest['experiment_file']))}</code>; "
-                   f"state: {html.escape(str(manifest.get('state', '?')))}; "
-                   f"{'rows' if manifest.get('analysis') else 'episodes'}: "
-                   f"{manifest.get('episodes', '?')}</p>")
+    if manifest.experiment_file:
+        out.append(f"<p>File: <code>{html.escape(str(manifest.experiment_file))}</code>; "
+                   f"state: {html.escape(manifest.state)}; "
+                   f"{'rows' if manifest.analysis else 'episodes'}: "
+                   f"{manifest.episodes}</p>")
     try:
         st = store.Store(results, name)
-        runs = (st.load_runs(manifest) if manifest.get("analysis")
+        runs = (st.load_runs(manifest) if manifest.analysis
                 else lean_runs(st, manifest, section_columns(manifest, st.run_columns(manifest))))
     except VsexpError as e:
         out.append(f'<p class="fail">Could not read its results: {html.escape(str(e))}</p>')
         return "\n".join(out), 0, 1
     checked = expectations(manifest, runs, str(store.Store(results, name).manifest_path))
-    if manifest.get("state") != "complete":
+    if not manifest.complete:
         out.append(f'<p class="missing">Its results are incomplete (state '
-                   f"{html.escape(str(manifest.get('state')))}): what follows is over the "
+                   f"{html.escape(str(manifest.state))}): what follows is over the "
                    f"{len(runs):,} rows stored so far, and not counted at the top; finish it "
                    f"with <code>{html.escape(_rerun(name, manifest, results))}</code></p>")
     more = f"vsexp show {name}{results_option(results)}"
-    if manifest.get("analysis"):  # a camera-model analysis: its sentences and summary
+    if manifest.analysis:  # a camera-model analysis: its sentences and summary
         from vsexp.report.analysis import section_html
 
         answer, table = section_html(manifest, runs)
@@ -255,7 +256,7 @@ def _experiment_html(results: Path, figures: Path, fmt: str, name: str, manifest
     else:
         out.append(checked.html)
         out.append("<h3>Summary</h3>")
-        swept = list(manifest.get("group_by", manifest.get("swept")) or [])
+        swept = manifest.group_keys
         out.append(folded_table(summary(runs, swept), left=tuple(swept), more=more)
                    if not runs.empty else "<p>No episodes stored.</p>")
     figs = registry.for_experiment(name)
@@ -273,15 +274,15 @@ SECTION_COLUMNS = ("steps", "final_err_px", "pose_err_t", "pose_err_r", "retreat
 (`store.summary.summary_columns`) and those of the answer's image notes (`answer`)."""
 
 
-def section_columns(manifest: dict, stored: list[str]) -> set[str]:
+def section_columns(manifest: Manifest, stored: list[str]) -> set[str]:
     """The runs columns an experiment's section reads: `SECTION_COLUMNS`, the keys and finite
     swept keys (`data.needed`), and every stored column its recorded [expect] names."""
-    text = json.dumps(manifest.get("expect") or {})
+    text = json.dumps(manifest.expect or {})
     return needed(manifest, SECTION_COLUMNS, text, stored)
 
 
-def _rerun(name: str, manifest: dict, results: Path) -> str:
-    where = experiment_file(name, manifest.get("experiment_file")) or "FILE.toml"
+def _rerun(name: str, manifest: Manifest, results: Path) -> str:
+    where = experiment_file(name, manifest.experiment_file) or "FILE.toml"
     return f"vsexp run {where}{results_option(results)}"
 
 

@@ -18,6 +18,7 @@ from vsexp.plot import draw
 from vsexp.report import analysis, chapter, data  # noqa: F401  (chapter registers its figures)
 from vsexp.report.files import FORMATS, LISTING, no_link_folder, read_listing, save, write_listing
 from vsexp.report.registry import REGISTRY
+from vsexp.store.manifest import Manifest
 
 __all__ = ["FORMATS", "LISTING", "Rendered", "read_listing", "render", "render_experiment",
            "save", "split_names", "unstored_figures"]
@@ -88,19 +89,19 @@ def check_format(fmt: str) -> None:
         raise VsexpError(f"unknown figure format {fmt!r}: expected one of {', '.join(FORMATS)}")
 
 
-def figure_columns(manifest: dict, schema) -> set[str] | None:
+def figure_columns(manifest: Manifest, schema) -> set[str] | None:
     """The runs columns an experiment's figures read (`data.needed`: its [report] plots', and
     the automatic ones': the band metrics, every swept pose's parts), or None for every column
     and the traces (an episode plot draws whole runs and their histories)."""
     from vsexp.config import plotspec
     from vsexp.report import auto
 
-    report = plotspec.from_resolved(manifest.get("resolved") or {})
+    report = plotspec.from_resolved(manifest.resolved or {})
     plots = list(report.plots) if report is not None else []
     if any(p.kind in plotspec.EPISODE_KINDS for p in plots):
         return None
     names = [*auto.BAND_METRICS, *(report.labels or {} if report is not None else {})]
-    names += [f"{k}.{p}" for k in manifest.get("swept") or [] if k in plotspec.pose_keys()
+    names += [f"{k}.{p}" for k in manifest.swept or [] if k in plotspec.pose_keys()
               for p in plotspec.POSE_PARTS]
     for p in plots:
         names += data.plot_columns(p)
@@ -120,7 +121,7 @@ def experiment_plots(exp: data.Experiment, frame, schema=None) -> list:
     if report is None or report.auto:
         plots += auto.choose(frame, exp.manifest)
     schema = frame if schema is None else schema
-    columns = columns_of(schema, list(exp.manifest.get("swept") or []))
+    columns = columns_of(schema, list(exp.manifest.swept or []))
     named = []
     for i, p in enumerate(plots):
         plotspec.check_columns(p, columns, f"{exp.name}: report.plot[{i}]",
@@ -142,13 +143,13 @@ def render_experiment(name: str, out: Path, fmt: str = "png", results: Path = Pa
 
     check_format(fmt)
     manifest = data.checked_manifest(name, Path(results))
-    schema = None if manifest.get("analysis") or episodes or where else schema_frame(
+    schema = None if manifest.analysis or episodes or where else schema_frame(
         name, Path(results), manifest)
     lean = None if schema is None else figure_columns(manifest, schema)
     exp = data.load(name, Path(results), lean)
     folder = no_link_folder(Path(out) / name)
     done = Rendered()
-    if exp.manifest.get("analysis"):  # a camera-model analysis draws its own figure
+    if exp.manifest.analysis:  # a camera-model analysis draws its own figure
         if episodes or where:
             raise VsexpError(f"{name} is an analysis table, with no episodes to draw")
         done.written += analysis.render(exp, folder, fmt)

@@ -44,6 +44,7 @@ import vsexp
 from vsexp.common.errors import VsexpError
 from vsexp.run.progress import Progress
 from vsexp.store import store as st
+from vsexp.store.manifest import ChunkRecord, ChunkState, Layout, Manifest, RunState
 
 MAX_CHUNK_SIZE = 8192
 """The default chunk's most episodes: where the engine's cost per episode-step has flattened
@@ -112,7 +113,7 @@ class Plan:
     chunks: list[Chunk]
     chunk_size: int
     limit: int | None
-    manifest: dict[str, Any] | None
+    manifest: Manifest | None
     conflict: str | None
     stored: set[str] = field(default_factory=set)
     failed: set[str] = field(default_factory=set)
@@ -241,10 +242,9 @@ def make_plan(exp: Any, results: str | Path = "results", chunk_size: int | None 
     swept = list(exp.sweep.columns())
     store = st.Store(results, exp.name)
     manifest = store.read_manifest()
-    stored_layout = (manifest or {}).get("layout", {})
     plan = Plan(exp, store, episodes, total, swept, [], 0, limit, manifest, None)
     if chunk_size is None:
-        chunk_size = int(stored_layout.get("chunk_size") or default_chunk_size(plan))
+        chunk_size = manifest.layout.chunk_size if manifest else default_chunk_size(plan)
     plan.chunk_size = chunk_size
     plan.chunks = make_chunks(episodes, chunk_size)
     _check_traces(plan, max_trace_gb)
@@ -253,11 +253,11 @@ def make_plan(exp: Any, results: str | Path = "results", chunk_size: int | None 
         return plan
     plan.conflict = _conflict(manifest, plan)
     if plan.conflict is None:
-        for cid, info in manifest["chunks"].items():
-            if info.get("state") == "done" and _part_ok(plan, cid, "runs") and (
-                    not info.get("traces") or _part_ok(plan, cid, "traces")):
+        for cid, info in manifest.chunks.items():
+            if info.state is ChunkState.DONE and _part_ok(plan, cid, "runs") and (
+                    not info.traces or _part_ok(plan, cid, "traces")):
                 plan.stored.add(cid)
-            elif info.get("state") == "error":
+            elif info.state is ChunkState.ERROR:
                 plan.failed.add(cid)
     return plan
 
@@ -363,33 +363,32 @@ def _part_ok(plan: Plan, chunk_id: str, kind: str) -> bool:
     return meta.get("chunk") == chunk_id and meta.get("spec_hash") == plan.exp.spec_hash
 
 
-def _conflict(manifest: dict[str, Any], plan: Plan) -> str | None:
+def _conflict(manifest: Manifest, plan: Plan) -> str | None:
     """Why stored results cannot be resumed by this plan, or None if they can."""
-    if manifest.get("spec_hash") != plan.exp.spec_hash:
-        if (manifest.get("spec_hash") == plan.exp.legacy_hash  # see spec.compute_hash
-                and manifest.get("experiment_text") == plan.exp.text):
+    if manifest.spec_hash != plan.exp.spec_hash:
+        if (manifest.spec_hash == plan.exp.legacy_hash  # see spec.compute_hash
+                and manifest.experiment_text == plan.exp.text):
             return ("results were stored by an older vsexp, whose spec hash rounded the base "
                     "poses to 12 decimals; this experiment's base pose holds digits beyond "
                     "them, and is hashed bit for bit now")
-        if manifest.get("engine_version") != vsexp.ENGINE_VERSION:
-            return (f"results were made by engine version {manifest.get('engine_version')}, "
+        if manifest.engine_version != vsexp.ENGINE_VERSION:
+            return (f"results were made by engine version {manifest.engine_version}, "
                     f"this is version {vsexp.ENGINE_VERSION}")
-        stored = manifest.get("overrides") or []
+        stored = manifest.overrides or []
         if list(stored) != list(plan.exp.overrides):
             return (f"the experiment changed since its results were stored: they were run "
                     f"with {_overrides(stored)}, this run has {_overrides(plan.exp.overrides)}")
         return (f"the experiment changed since its results were stored (spec hash "
-                f"{str(manifest.get('spec_hash'))[:12]} -> {plan.exp.spec_hash[:12]})")
-    layout = manifest.get("layout", {})
-    if layout.get("chunk_size") != plan.chunk_size or layout.get("limit") != plan.limit:
+                f"{str(manifest.spec_hash)[:12]} -> {plan.exp.spec_hash[:12]})")
+    layout = manifest.layout
+    if layout.chunk_size != plan.chunk_size or layout.limit != plan.limit:
         def limit(n: object) -> str:
             return "no --limit" if n is None else f"--limit {n}"
 
-        return (f"results were stored with --chunk-size {layout.get('chunk_size')} and "
-                f"{limit(layout.get('limit'))}, this run asks for --chunk-size {plan.chunk_size} "
+        return (f"results were stored with --chunk-size {layout.chunk_size} and "
+                f"{limit(layout.limit)}, this run asks for --chunk-size {plan.chunk_size} "
                 f"and {limit(plan.limit)}")
-    chunks = manifest.get("chunks")
-    if not isinstance(chunks, dict) or set(chunks) != {c.id for c in plan.chunks}:
+    if set(manifest.chunks) != {c.id for c in plan.chunks}:
         return "the manifest's chunks do not match the experiment's (was it edited?)"
     return None
 
@@ -464,23 +463,23 @@ def _points(plan: Plan) -> int:
     return n_target_points({k: _value(plan, k, reduce=max) for k in keys})
 
 
-def stored_experiment(manifest: dict[str, Any]) -> Any:
+def stored_experiment(manifest: Manifest) -> Any:
     """The experiment a manifest was run from, rebuilt from the file text and overrides it keeps
     (so `vsexp check` judges stored results by the expectations they were run with)."""
     import tempfile
 
     from vsexp.config.spec import load_experiment
 
-    name = Path(str(manifest.get("experiment_file") or "experiment.toml")).name
+    name = Path(str(manifest.experiment_file or "experiment.toml")).name
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / name
-        path.write_text(str(manifest.get("experiment_text", "")))
+        path.write_text(manifest.experiment_text or "")
         try:
-            return load_experiment(path, manifest.get("overrides", []))
+            return load_experiment(path, manifest.overrides or [])
         except VsexpError as e:
             # the message names the temporary copy, gone once this returns: name the stored one
-            where = f"{manifest.get('experiment_file') or name} (as stored)"
-            raise VsexpError(f"the experiment stored in the manifest of {manifest.get('name')} "
+            where = f"{manifest.experiment_file or name} (as stored)"
+            raise VsexpError(f"the experiment stored in the manifest of {manifest.name} "
                              f"no longer loads: {str(e).replace(str(path), where)}") from None
 
 
@@ -765,20 +764,19 @@ def run(exp: Any, results: str | Path = "results", *, chunk_size: int | None = N
             for warning in advise(exp, plan.episodes):
                 say(f"warning: {warning}")
         manifest = plan.manifest or _new_manifest(plan)
-        manifest.update(_as_written(plan.exp))  # an edited [expect], description or [report]
+        manifest.record(_as_written(plan.exp))  # an edited [expect], description or [report]
         say(describe(plan, discarding))
         todo = plan.todo()
         store.tidy(keep=plan.stored)
         for c in todo:
-            manifest["chunks"][c.id].update(state="pending", message=None)
+            manifest.chunks[c.id].state, manifest.chunks[c.id].message = ChunkState.PENDING, None
         here = workers is None and runs_here(plan, todo, executor, chunk_timeout)
         workers = 0 if here else min(workers or cpus, len(todo))
         session = {"command": shlex.join(sys.argv), "host": socket.gethostname(),
                    "pid": os.getpid(), "executor": executor, "workers": workers,
                    "started": _now(), "ended": None, "ran": 0, "failed": 0}
-        manifest.setdefault("sessions", []).append(session)
-        manifest["state"] = "running"
-        manifest.pop("message", None)
+        manifest.sessions = [*(manifest.sessions or []), session]
+        manifest.state, manifest.message = RunState.RUNNING, None
 
         failed: list[tuple[str, str]] = []
         ran = 0
@@ -806,7 +804,7 @@ def run(exp: Any, results: str | Path = "results", *, chunk_size: int | None = N
             with contextlib.closing(outputs):
                 for out in outputs:
                     size = tasks.chunks[out.chunk_id].size
-                    _store_output(store, plan, manifest["chunks"][out.chunk_id], tasks, out)
+                    _store_output(store, plan, manifest.chunks[out.chunk_id], tasks, out)
                     if out.error is None:
                         ran += size
                     else:
@@ -826,23 +824,24 @@ def run(exp: Any, results: str | Path = "results", *, chunk_size: int | None = N
         finally:
             if progress is not None:
                 progress.close()
-            states = [e["state"] for e in manifest["chunks"].values()]
+            states = manifest.chunk_states()
             if isinstance(stopped_by, KeyboardInterrupt):
-                manifest["state"] = "interrupted"
+                manifest.state = RunState.INTERRUPTED
             elif stopped_by is not None:
-                manifest["state"] = "failed"
-                manifest["message"] = f"the run stopped: {type(stopped_by).__name__}: {stopped_by}"
+                manifest.state = RunState.FAILED
+                manifest.message = f"the run stopped: {type(stopped_by).__name__}: {stopped_by}"
             else:
-                manifest["state"] = ("complete" if all(s == "done" for s in states) else
-                                     "failed" if "error" in states else "partial")
-            session["ended"] = manifest["ended"] = _now()
+                manifest.state = (RunState.COMPLETE if all(s is ChunkState.DONE for s in states)
+                                  else RunState.FAILED if ChunkState.ERROR in states
+                                  else RunState.PARTIAL)
+            session["ended"] = manifest.ended = _now()
             # on a full disk, the error that stopped the run is the one to report
             with contextlib.suppress(*((OSError, VsexpError) if stopped_by is not None else ())):
                 _write_last_manifest(store, manifest)
     return RunResult(store, len(plan.episodes), skipped, ran, failed, time.perf_counter() - t0)
 
 
-def _write_last_manifest(store: st.Store, manifest: dict[str, Any]) -> None:
+def _write_last_manifest(store: st.Store, manifest: Manifest) -> None:
     """Write the manifest that ends a run. Where that fails (a full disk), the manifest on disk,
     which says `running`, is made to say `failed` in place: overwriting the same bytes needs no
     new space. The write's error is raised either way."""
@@ -924,7 +923,7 @@ def chunk_bound(plan: Plan, chunk: Chunk) -> float:
     return chunk.size * niter * step
 
 
-def _store_output(store: st.Store, plan: Plan, entry: dict[str, Any], tasks: _Tasks,
+def _store_output(store: st.Store, plan: Plan, entry: ChunkRecord, tasks: _Tasks,
                   out: ChunkOutput) -> None:
     """Write one chunk's parts (or, for a failed chunk, its episodes marked `error`) and update
     its manifest entry; the caller then writes the manifest."""
@@ -935,13 +934,14 @@ def _store_output(store: st.Store, plan: Plan, entry: dict[str, Any], tasks: _Ta
             store.write_part("traces", out.chunk_id, st.with_metadata(out.traces, meta))
         else:
             store.remove_part("traces", out.chunk_id)
-        entry.update(state="done", message=None, traces=out.traces is not None,
-                     seconds=round(out.seconds, 3), peak_mib=out.peak_mib)
+        entry.state, entry.message, entry.traces = ChunkState.DONE, None, out.traces is not None
+        entry.seconds, entry.peak_mib = round(out.seconds, 3), out.peak_mib
     else:
         table = _error_table(tasks.get(out.chunk_id), out.error)
         store.write_part("runs", out.chunk_id, st.with_metadata(table, meta))
         store.remove_part("traces", out.chunk_id)
-        entry.update(state="error", message=out.error, detail=out.detail, traces=False)
+        entry.state, entry.message, entry.detail = ChunkState.ERROR, out.error, out.detail
+        entry.traces = False
 
 
 class _Tasks:
@@ -985,35 +985,35 @@ def _as_written(exp: Any) -> dict[str, Any]:
             "resolved": exp.resolved(), "expect": exp.expect.resolved()}
 
 
-def _new_manifest(plan: Plan) -> dict[str, Any]:
+def _new_manifest(plan: Plan) -> Manifest:
     exp = plan.exp
-    return {
-        "schema_version": st.SCHEMA_VERSION,
-        "name": exp.name,
+    return Manifest(
+        schema_version=st.SCHEMA_VERSION,
+        name=exp.name,
         **_as_written(exp),
-        "spec_hash": exp.spec_hash,
-        "engine_version": vsexp.ENGINE_VERSION,
-        "vsexp_version": vsexp.__version__,
-        "master_seed": exp.seed,
-        "git": _git_state(),
-        "packages": _package_versions(),
-        "python": sys.version.split()[0],
-        "host": socket.gethostname(),
-        "started": _now(),
-        "ended": None,
-        "state": "running",
-        "episodes": len(plan.episodes),
-        "total_episodes": plan.total_episodes,
-        "swept": plan.swept,
+        spec_hash=exp.spec_hash,
+        engine_version=vsexp.ENGINE_VERSION,
+        vsexp_version=vsexp.__version__,
+        master_seed=exp.seed,
+        git=_git_state(),
+        packages=_package_versions(),
+        python=sys.version.split()[0],
+        host=socket.gethostname(),
+        started=_now(),
+        ended=None,
+        state=RunState.RUNNING,
+        episodes=len(plan.episodes),
+        total_episodes=plan.total_episodes,
+        swept=plan.swept,
         # swept keys with a finite set of values (grid, zip, choice): what summaries group by
-        "group_by": [k for k in plan.swept if exp.sweep.values_of(k) is not None],
-        "layout": {"chunk_size": plan.chunk_size, "limit": plan.limit},
-        "chunks": {c.id: {"group": c.group, "episodes": c.size,
-                          "first_index": int(plan.episodes["episode_index"].iloc[c.rows[0]]),
-                          "last_index": int(plan.episodes["episode_index"].iloc[c.rows[-1]]),
-                          "state": "pending", "message": None}
-                   for c in plan.chunks},
-    }
+        group_by=[k for k in plan.swept if exp.sweep.values_of(k) is not None],
+        layout=Layout(plan.chunk_size, plan.limit),
+        chunks={c.id: ChunkRecord(
+            group=c.group, episodes=c.size,
+            first_index=int(plan.episodes["episode_index"].iloc[c.rows[0]]),
+            last_index=int(plan.episodes["episode_index"].iloc[c.rows[-1]]),
+            state=ChunkState.PENDING) for c in plan.chunks},
+    )
 
 
 def _now() -> str:

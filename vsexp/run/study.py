@@ -11,7 +11,6 @@ from __future__ import annotations
 import socket
 import sys
 import time
-from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +20,7 @@ import pyarrow as pa
 
 from vsexp.common.errors import VsexpError
 from vsexp.config.study import AnalysisStudy, stored_settings
+from vsexp.store.manifest import ChunkRecord, ChunkState, Layout, Manifest, RunState
 
 # --------------------------------------------------------------------------- computing, storing
 
@@ -41,26 +41,26 @@ def table_of(study: AnalysisStudy, limit: int | None = None) -> pd.DataFrame:
 
 
 def _manifest(study: AnalysisStudy, n: int, limit: int | None, chunk: str,
-              seconds: float) -> dict[str, Any]:
+              seconds: float) -> Manifest:
     import vsexp
     from vsexp.run.runner import _as_written, _git_state, _now, _package_versions
     from vsexp.store.store import SCHEMA_VERSION
 
     axes = list(study.analysis.axes_of(study.settings))
     now = _now()
-    return {
-        "schema_version": SCHEMA_VERSION, "name": study.name, "analysis": study.analysis.name,
-        **_as_written(study), "spec_hash": study.spec_hash,
-        "engine_version": vsexp.ENGINE_VERSION,
-        "vsexp_version": vsexp.__version__, "master_seed": study.seed, "git": _git_state(),
-        "packages": _package_versions(), "python": sys.version.split()[0],
-        "host": socket.gethostname(), "started": now, "ended": now, "state": "complete",
-        "episodes": n, "total_episodes": study.count(), "swept": axes, "group_by": axes,
-        "layout": {"chunk_size": max(n, 1), "limit": limit},
-        "chunks": {chunk: {"group": "analysis", "episodes": n, "first_index": 0,
-                           "last_index": max(n - 1, 0), "state": "done", "message": None,
-                           "traces": False, "seconds": seconds}},
-    }
+    return Manifest(
+        schema_version=SCHEMA_VERSION, name=study.name, analysis=study.analysis.name,
+        **_as_written(study), spec_hash=study.spec_hash,
+        engine_version=vsexp.ENGINE_VERSION,
+        vsexp_version=vsexp.__version__, master_seed=study.seed, git=_git_state(),
+        packages=_package_versions(), python=sys.version.split()[0],
+        host=socket.gethostname(), started=now, ended=now, state=RunState.COMPLETE,
+        episodes=n, total_episodes=study.count(), swept=axes, group_by=axes,
+        layout=Layout(max(n, 1), limit),
+        chunks={chunk: ChunkRecord(group="analysis", episodes=n, first_index=0,
+                                   last_index=max(n - 1, 0), state=ChunkState.DONE,
+                                   traces=False, seconds=seconds)},
+    )
 
 
 def run(study: AnalysisStudy, results: str | Path, limit: int | None = None,
@@ -79,15 +79,14 @@ def run(study: AnalysisStudy, results: str | Path, limit: int | None = None,
             store.clear()
         old = store.read_manifest()
         if old is not None:
-            same = (old.get("spec_hash") == study.spec_hash
-                    and old["layout"].get("limit") == limit)
-            if same and old.get("state") == "complete":  # an edited [expect] is recorded
+            same = (old.spec_hash == study.spec_hash
+                    and old.limit == limit)
+            if same and old.complete:  # an edited [expect] is recorded
                 from vsexp.run.runner import _as_written
 
-                written = _as_written(study)
-                if any(old.get(k) != v for k, v in written.items()):
-                    store.write_manifest({**old, **written})
-                return 0, int(old["episodes"]), time.perf_counter() - t0, store
+                if old.record(_as_written(study)):
+                    store.write_manifest(old)
+                return 0, int(old.episodes), time.perf_counter() - t0, store
             if not same:
                 raise VsexpError(f"{store.root}: stored results belong to another version of "
                                  "this experiment (or another --limit); rerun with --force to "
@@ -108,7 +107,7 @@ def run(study: AnalysisStudy, results: str | Path, limit: int | None = None,
     return n, 0, seconds, store
 
 
-def show_text(manifest: Mapping[str, Any], table: pd.DataFrame) -> str:
+def show_text(manifest: Manifest, table: pd.DataFrame) -> str:
     """`vsexp show` of an analysis: its summary table and its sentences."""
     analysis, settings = stored_settings(manifest)
     if table.empty:

@@ -27,6 +27,7 @@ import pandas as pd
 
 from vsexp.common.errors import VsexpError
 from vsexp.store import store as st
+from vsexp.store.manifest import Manifest
 
 CONFINED = {
     "enable_external_access": False,
@@ -133,14 +134,14 @@ def _quote(name: str) -> str:
     return '"' + name.replace('"', '""') + '"'
 
 
-def _pose_columns(manifest: dict[str, Any], columns: list[str], poses: PoseParts
+def _pose_columns(manifest: Manifest, columns: list[str], poses: PoseParts
                   ) -> list[tuple[str, str]]:
     """(column, SQL expression) of the parts of every pose setting a runs part lacks: decomposed
     from its swept pose column in the query (`_pose_parts`, nothing stored), or the constant
     parts of the experiment's base value."""
     import numpy as np
 
-    base = (manifest.get("resolved") or {}).get("base") or {}
+    base = (manifest.resolved or {}).get("base") or {}
     out = []
     for key in poses.keys:
         wanted = [f"{key}.{p}" for p in poses.names]
@@ -199,7 +200,7 @@ def connect(results: str | Path = "results", unsafe: bool = False,
             if kind == "runs":  # its swept settings and pose parts, for the traces view
                 parts = poses.keys if poses is not None else ()
                 settings.update(dict.fromkeys(c for c in names if c in
-                                              (manifest.get("swept") or [])
+                                              (manifest.swept or [])
                                               or c.rpartition(".")[0] in parts))
                 settings.update(dict.fromkeys(c for c, _ in extra))
             selects.append(f"SELECT {_sql_str(name)} AS experiment, *"

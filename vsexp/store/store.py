@@ -2,8 +2,9 @@
 
 Layout of `results/<experiment>/`:
 
-- `manifest.json`: what was run (the experiment as written and resolved, hashes, versions, git
-  commit, host, command line, times) and the state of every chunk;
+- `manifest.json` (`store.manifest.Manifest`): what was run (the experiment as written and
+  resolved, hashes, versions, git commit, host, command line, times) and the state of every
+  chunk;
 - `runs/<chunk>.parquet`: one row per episode (episode_id, episode_index (its row in the full
   sweep table), seed, group, each swept parameter as its own column, the summary metrics, and
   `message` for episodes whose chunk failed);
@@ -16,9 +17,9 @@ here and versioned: a later version may only add columns, so old parts stay read
 stores and reads; it does not interpret what the numbers mean.
 
 What is read back is not trusted: the manifest is the one truth about what is stored (readers read
-exactly the parts it records), its shape is validated field by field (`MANIFEST`), the store never
-follows a symbolic link inside an experiment folder, and it only ever deletes files named as it
-names them.
+exactly the parts it records), its shape is validated field by field (`manifest.MANIFEST`), the
+store never follows a symbolic link inside an experiment folder, and it only ever deletes files
+named as it names them.
 """
 
 from __future__ import annotations
@@ -39,6 +40,8 @@ from typing import TYPE_CHECKING, Any
 from vsexp.common.errors import VsexpError
 from vsexp.common.metrics import GOAL, METRICS
 from vsexp.common.values import jsonable, plain
+from vsexp.store.manifest import CHUNK_ID, ChunkState, Manifest
+from vsexp.store.shapes import INT, POSITIVE, STR, VERSION, ShapeError, got, optional, record
 
 if TYPE_CHECKING:  # imported where used: `vsexp ls` reads manifests alone, without them
     import pandas as pd
@@ -86,8 +89,6 @@ TRACE_LISTS = ("u", "v", "z_true", "z_est", "s")
 
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 RESERVED = frozenset({"figures", "plots", "index.html"})  # what `report` and `plot` write there
-CHUNK_ID = re.compile(r"^[0-9]+-[0-9]+$")
-"""How the runner names chunks (`<group>-<chunk>`); parts are `<chunk id>.parquet`."""
 _PART_FILE = re.compile(r"^[0-9]+-[0-9]+\.parquet$")
 _PART_TMP = re.compile(r"^\.[0-9]+-[0-9]+\.parquet\.[0-9]+\.tmp$")
 _MANIFEST_TMP = re.compile(r"^\.manifest\.json\.[0-9]+\.tmp$")
@@ -174,116 +175,12 @@ def part_metadata(path: str | Path) -> dict[str, Any]:
         raw = pq.read_schema(path).metadata or {}
         meta = json.loads(raw.get(METADATA_KEY, b"{}"))
         PART_METADATA(meta, "")
-    except (OSError, pa.ArrowException, ValueError, RecursionError, _ShapeError):
+    except (OSError, pa.ArrowException, ValueError, RecursionError, ShapeError):
         return {}
     return meta
 
 
-# --- the shape of what is read back ---------------------------------------------------------------
-
-
-class _ShapeError(Exception):
-    """A value read back is not of the shape vsexp writes: where (a dotted path) and what."""
-
-    def __init__(self, where: str, what: str) -> None:
-        self.where, self.what = where, what
-        super().__init__(f"{where or 'the whole file'}: {what}")
-
-
-Shape = Callable[[Any, str], None]
-"""Checks a value found at a dotted path; raises `_ShapeError` if it is not of that shape."""
-
-
-def _got(v: Any) -> str:
-    if isinstance(v, dict):
-        return "an object"
-    if isinstance(v, list):
-        return "a list"
-    text = repr(v)  # repr escapes control characters
-    return text if len(text) <= 40 else text[:37] + "..."
-
-
-def _kind(expected: str, ok: Callable[[Any], bool]) -> Shape:
-    def check(v: Any, at: str) -> None:
-        if not ok(v):
-            raise _ShapeError(at, f"expected {expected}, got {_got(v)}")
-    return check
-
-
-def _is_int(v: Any) -> bool:
-    return isinstance(v, int) and not isinstance(v, bool)
-
-
-STR = _kind("a string", lambda v: isinstance(v, str))
-INT = _kind("an integer", _is_int)
-COUNT = _kind("a non-negative integer", lambda v: _is_int(v) and v >= 0)
-POSITIVE = _kind("a positive integer", lambda v: _is_int(v) and v >= 1)
-BOOL = _kind("true or false", lambda v: isinstance(v, bool))
-NUMBER = _kind("a number", lambda v: isinstance(v, int | float) and not isinstance(v, bool))
-VERSION = _kind("a string or an integer", lambda v: isinstance(v, str) or _is_int(v))
-OBJECT = _kind("an object", lambda v: isinstance(v, dict))
-
-
-def _optional(shape: Shape) -> Shape:
-    def check(v: Any, at: str) -> None:
-        if v is not None:
-            shape(v, at)
-    return check
-
-
-def _list_of(shape: Shape) -> Shape:
-    def check(v: Any, at: str) -> None:
-        if not isinstance(v, list):
-            raise _ShapeError(at, f"expected a list, got {_got(v)}")
-        for i, x in enumerate(v):
-            shape(x, f"{at}[{i}]")
-    return check
-
-
-def _map_of(shape: Shape, keys: re.Pattern[str] | None = None) -> Shape:
-    def check(v: Any, at: str) -> None:
-        if not isinstance(v, dict):
-            raise _ShapeError(at, f"expected an object, got {_got(v)}")
-        for k, x in v.items():
-            if keys is not None and not keys.fullmatch(k):
-                raise _ShapeError(at, f"unexpected key {k!r}")
-            shape(x, f"{at}.{k}" if at else k)
-    return check
-
-
-def _record(required: dict[str, Shape], optional: dict[str, Shape] | None = None) -> Shape:
-    """An object with these keys (others are allowed: later versions may add some)."""
-    def check(v: Any, at: str) -> None:
-        if not isinstance(v, dict):
-            raise _ShapeError(at, f"expected an object, got {_got(v)}")
-        for k, shape in required.items():
-            if k not in v:
-                raise _ShapeError(at, f"missing key {k!r}")
-            shape(v[k], f"{at}.{k}" if at else k)
-        for k, shape in (optional or {}).items():
-            if k in v:
-                shape(v[k], f"{at}.{k}" if at else k)
-    return check
-
-
-CHUNK = _record({"state": STR, "episodes": COUNT}, {
-    "group": STR, "first_index": COUNT, "last_index": COUNT, "message": _optional(STR),
-    "detail": _optional(STR), "traces": BOOL, "seconds": NUMBER})
-MANIFEST = _record({
-    "name": STR, "spec_hash": STR, "state": STR, "episodes": COUNT,
-    "layout": _record({"chunk_size": POSITIVE}, {"limit": _optional(POSITIVE)}),
-    "chunks": _map_of(CHUNK, keys=CHUNK_ID),
-}, {
-    "schema_version": INT, "description": _optional(STR), "experiment_file": _optional(STR),
-    "experiment_text": STR, "overrides": _list_of(STR), "resolved": OBJECT, "expect": OBJECT,
-    "engine_version": VERSION, "vsexp_version": _optional(STR), "master_seed": INT,
-    "git": _record({}, {"commit": _optional(STR), "dirty": _optional(BOOL)}),
-    "packages": _map_of(_optional(STR)), "python": STR, "host": STR, "started": _optional(STR),
-    "ended": _optional(STR), "total_episodes": COUNT, "swept": _list_of(STR),
-    "group_by": _list_of(STR), "sessions": _list_of(OBJECT),
-})
-"""Every manifest field the code reads, and its type; `Store.read_manifest` checks it."""
-PART_METADATA = _record({}, {
+PART_METADATA = record({}, {
     "schema_version": INT, "experiment": STR, "chunk": STR, "spec_hash": STR,
     "vsexp_version": STR, "engine_version": VERSION, "master_seed": INT})
 """The vsexp metadata of a Parquet part."""
@@ -404,9 +301,10 @@ class Store:
     def exists(self) -> bool:
         return os.path.lexists(self.manifest_path)
 
-    def read_manifest(self) -> dict[str, Any] | None:
-        """The manifest, validated against `MANIFEST`, or None when the experiment has never been
-        run here. A damaged one is a `VsexpError` naming the file and what is wrong."""
+    def read_manifest(self) -> Manifest | None:
+        """The manifest (`Manifest.from_json`: checked field by field), or None when the
+        experiment has never been run here. A damaged one is a `VsexpError` naming the file and
+        what is wrong."""
         path = self.manifest_path
         no_link(self.root)
         no_link(path)
@@ -428,18 +326,18 @@ class Store:
         except ValueError as e:  # JSONDecodeError, UnicodeDecodeError, huge integers
             raise self._damaged(" ".join(str(e).split())) from None
         try:
-            MANIFEST(manifest, "")
-        except _ShapeError as e:
+            return Manifest.from_json(manifest)
+        except ShapeError as e:
             raise self._damaged(str(e)) from None
-        return manifest
 
     def _damaged(self, what: str) -> VsexpError:
         return VsexpError(f"{self.manifest_path}: not a valid manifest ({what}); run the "
                           "experiment again with --force to recompute it")
 
-    def write_manifest(self, manifest: dict[str, Any]) -> None:
-        """Replace the manifest atomically."""
-        data = json.dumps(jsonable(manifest), indent=2, sort_keys=False).encode() + b"\n"
+    def write_manifest(self, manifest: Manifest) -> None:
+        """Replace the manifest atomically (`Manifest.to_json`, indented by 2: the runner's
+        `_mark_failed_in_place` relies on it)."""
+        data = json.dumps(jsonable(manifest.to_json()), indent=2, sort_keys=False).encode() + b"\n"
         no_link(self.root)
         write_bytes_atomic(self.manifest_path, data)
 
@@ -463,21 +361,21 @@ class Store:
         return {p.name.removesuffix(".parquet") for p in self._files(kind)
                 if _PART_FILE.fullmatch(p.name)}
 
-    def parts(self, kind: str, manifest: dict[str, Any]) -> list[Path]:
+    def parts(self, kind: str, manifest: Manifest) -> list[Path]:
         """Exactly the `kind` parts `manifest` records, in chunk order: runs of chunks `done` or
         `error`, traces of chunks `done` with traces. A recorded part that is missing is an
         error; a part the manifest does not record (a run killed before recording it) is not
         read."""
         out = []
-        for cid, chunk in sorted(manifest["chunks"].items()):
-            recorded = (chunk["state"] in ("done", "error") if kind == "runs"
-                        else chunk["state"] == "done" and chunk.get("traces") is True)
+        for cid, chunk in sorted(manifest.chunks.items()):
+            recorded = (chunk.state in (ChunkState.DONE, ChunkState.ERROR) if kind == "runs"
+                        else chunk.state is ChunkState.DONE and chunk.traces is True)
             if not recorded:
                 continue
             path = self.part_path(kind, cid)
             if not path.is_file():
                 raise VsexpError(f"{path}: missing, though the manifest records chunk {cid} as "
-                                 f"{chunk['state']}; run the experiment again to recompute it")
+                                 f"{chunk.state}; run the experiment again to recompute it")
             problem = part_problem(path, kind, cid, chunk, manifest)
             if problem:
                 raise VsexpError(f"{path}: {problem}; it is not the part the manifest records: "
@@ -533,7 +431,7 @@ class Store:
         no_link(self.root)
         return ExperimentLock(no_link(self.root / ".lock"))
 
-    def run_columns(self, manifest: dict[str, Any]) -> list[str]:
+    def run_columns(self, manifest: Manifest) -> list[str]:
         """The names of the runs table's columns (every recorded part's, from their footers,
         in order of first appearance), read without its data."""
         names: dict[str, None] = {}
@@ -541,7 +439,7 @@ class Store:
             names.update(dict.fromkeys(read_part_schema(f).names))
         return list(names)
 
-    def read_runs(self, manifest: dict[str, Any] | None = None,
+    def read_runs(self, manifest: Manifest | None = None,
                   columns: Sequence[str] | None = None) -> Columns:
         """Every episode the manifest (read if not given) records, in sweep-table order, as
         numpy columns read without pandas (`load_runs` is the same table as a DataFrame; `vsexp
@@ -569,7 +467,7 @@ class Store:
         in_order = bool(np.all(order == np.arange(len(order))))  # the parts' own order, mostly
         return Columns(table, None if in_order else order)
 
-    def scan_runs(self, manifest: dict[str, Any]) -> Columns:
+    def scan_runs(self, manifest: Manifest) -> Columns:
         """The runs the manifest records, in sweep-table order, as columns read from the parts
         one at a time when used and not kept (`columns.PartColumns`): what `vsexp show` reads
         a store of 10^7 runs by."""
@@ -600,7 +498,7 @@ class Store:
         in_order = bool(np.all(order == np.arange(len(order))))
         return PartColumns(read, unified.names, int(sum(rows)), None if in_order else order)
 
-    def column_chunks(self, manifest: dict[str, Any], name: str) -> Iterator[pa.Array]:
+    def column_chunks(self, manifest: Manifest, name: str) -> Iterator[pa.Array]:
         """Runs column `name` in the parts' row order (`read_runs` before its `order`), read
         a part at a time and not kept: an older part without it gives nulls."""
         import pyarrow as pa
@@ -612,7 +510,7 @@ class Store:
             else:
                 yield pa.nulls(pq_rows(f), pa.string())
 
-    def load_runs(self, manifest: dict[str, Any] | None = None,
+    def load_runs(self, manifest: Manifest | None = None,
                   columns: Sequence[str] | None = None) -> pd.DataFrame:
         """Every episode the manifest (read if not given) records, in sweep-table order, as a
         pandas DataFrame (`read_runs`; only `columns` and episode_index if given), converted
@@ -621,7 +519,7 @@ class Store:
         return self.read_runs(manifest, columns).to_pandas(consume=True)
 
     def load_traces(self, runs: pd.DataFrame | None = None,
-                    manifest: dict[str, Any] | None = None) -> pd.DataFrame:
+                    manifest: Manifest | None = None) -> pd.DataFrame:
         """Every step the manifest (read if not given) records, ordered as the episodes of `runs`
         (loaded if not given), then step."""
         import pandas as pd
@@ -644,7 +542,7 @@ REQUIRED = {"runs": {"episode_id": _TEXT, "episode_index": ("int64",)},
 
 
 def part_problem(path: Path, kind: str, chunk_id: str, chunk: dict[str, Any],
-                 manifest: dict[str, Any]) -> str | None:
+                 manifest: Manifest) -> str | None:
     """Why the `kind` part at `path` is not the one the manifest records for chunk `chunk_id`
     (its entry `chunk`), or None: its footer alone is read (metadata, row count, schema), as the
     runner checks a part before it resumes. A runs part holds one row per episode of its chunk;
@@ -659,17 +557,17 @@ def part_problem(path: Path, kind: str, chunk_id: str, chunk: dict[str, Any],
         raise _unreadable(path, e) from None
     meta = part_metadata(path)
     if meta.get("chunk") != chunk_id:
-        return (f"it holds chunk {_got(meta.get('chunk'))}, not {chunk_id}" if meta.get("chunk")
+        return (f"it holds chunk {got(meta.get('chunk'))}, not {chunk_id}" if meta.get("chunk")
                 else "it carries no vsexp chunk id")
-    if "spec_hash" in meta and meta["spec_hash"] != manifest["spec_hash"]:
+    if "spec_hash" in meta and meta["spec_hash"] != manifest.spec_hash:
         return f"it was made by another version of the experiment (spec hash {meta['spec_hash']})"
     for name, kind_of in REQUIRED[kind].items():
         if name not in schema.names:
             return f"it has no {name} column"
         if str(schema.field(name).type) not in kind_of:
             return f"its {name} column is {schema.field(name).type}, not {kind_of[0]}"
-    if kind == "runs" and rows != chunk["episodes"]:
-        return f"it holds {rows:,} rows, and its chunk {chunk['episodes']:,} episodes"
+    if kind == "runs" and rows != chunk.episodes:
+        return f"it holds {rows:,} rows, and its chunk {chunk.episodes:,} episodes"
     return None
 
 
@@ -856,7 +754,7 @@ class ExperimentLock:
         try:
             info = json.loads(data)
             _LOCK(info, "")
-        except (ValueError, RecursionError, _ShapeError) as e:
+        except (ValueError, RecursionError, ShapeError) as e:
             return "empty" if not data.strip() else " ".join(str(e).split())[:80]
         return info
 
@@ -960,5 +858,5 @@ class ExperimentLock:
         self.release()
 
 
-_LOCK = _record({"pid": POSITIVE, "host": STR}, {"since": _optional(STR)})
+_LOCK = record({"pid": POSITIVE, "host": STR}, {"since": optional(STR)})
 """The content of a lock file."""
