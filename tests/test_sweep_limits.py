@@ -195,11 +195,11 @@ def test_a_million_gains_plan_quickly_in_bounded_memory(tmp_path):
 
 
 def test_settings_are_checked_once_per_distinct_combination(tmp_path, monkeypatch):
-    import vsexp.config.sweep as sweep_mod
+    from vsexp.config.sweep import checks
 
     calls = []
-    real = sweep_mod.check_combination
-    monkeypatch.setattr(sweep_mod, "check_combination", lambda *a, **k: (calls.append(1),
+    real = checks.check_combination
+    monkeypatch.setattr(checks, "check_combination", lambda *a, **k: (calls.append(1),
                                                                           real(*a, **k)))
     exp = _load(tmp_path, '[sweep]\nrepeats = 10\n[sweep.grid]\n"controller.gain" = '
                 '{ linspace = [0.01, 0.2, 100000] }\n"controller.depth" = [1.0, 2.0, "true"]\n'

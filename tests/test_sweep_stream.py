@@ -8,6 +8,8 @@ import pytest
 
 from vsexp.config import sweep
 from vsexp.config.poses import parse_pose, rounded_parts
+from vsexp.config.sweep import draws
+from vsexp.config.sweep import rows as row_hashes
 from vsexp.geometry import se3
 
 PERTURB = {"dist": "perturb", "perturb": "SE3(1,1,-3)*SE3.RPY(0,0,0.6)", "translation": 0.2,
@@ -32,12 +34,12 @@ def _bits(x: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(x).view(np.uint64)
 
 
-@pytest.mark.parametrize(("n", "batch"), [(1, 7), (3517, 1000), (70_000, sweep._POSE_BATCH),
+@pytest.mark.parametrize(("n", "batch"), [(1, 7), (3517, 1000), (70_000, draws._POSE_BATCH),
                                           (4000, 4000)])
 def test_perturbed_draws_in_batches_are_the_draws_at_once(n, batch, monkeypatch):
-    monkeypatch.setattr(sweep, "_POSE_BATCH", batch)
-    got = sweep._perturbed(PERTURB, n, sweep._rng(7, "initial.pose"))
-    want = _at_once(PERTURB, n, sweep._rng(7, "initial.pose"))
+    monkeypatch.setattr(draws, "_POSE_BATCH", batch)
+    got = draws._perturbed(PERTURB, n, draws._rng(7, "initial.pose"))
+    want = _at_once(PERTURB, n, draws._rng(7, "initial.pose"))
     assert got.shape == (n, 6)
     assert (_bits(got) == _bits(want)).all()
 
@@ -50,8 +52,8 @@ def test_distinct_rows_counts_as_np_unique_does_even_where_hashes_collide(monkey
     for rows in (x, x[:1], x[:0], np.zeros((40, 6)), rng.normal(size=(3000, 6))):
         assert sweep.distinct_rows(rows) == len(np.unique(rows, axis=0))
     # every row hashed alike: the count comes from comparing the rows themselves
-    monkeypatch.setattr(sweep, "_MIX", np.uint64(0))
-    monkeypatch.setattr(sweep, "_PAIRS", 100)
+    monkeypatch.setattr(row_hashes, "_MIX", np.uint64(0))
+    monkeypatch.setattr(row_hashes, "_PAIRS", 100)
     for rows in (x, np.zeros((40, 6))):
         assert sweep.distinct_rows(rows) == len(np.unique(rows, axis=0))
 

@@ -184,7 +184,7 @@ def reads(key: str, values: dict[str, Any]) -> bool:
 
 
 # What `[sweep.random] key = { perturb = POSE, translation = t, rotation = r }` draws, as `vsexp
-# plan` and `vsexp --help` say it (the code is `vsexp.config.sweep`'s `_draw`).
+# plan` and `vsexp --help` say it (the code is `vsexp.config.sweep.draws._draw`).
 PERTURB_DOC = ("perturb: the pose's origin moves by an offset uniform in the ball of radius "
                "translation (m, world frame); the pose then turns about its own origin by an "
                "angle uniform in [0, rotation] (rad) about an axis uniform on the sphere")
