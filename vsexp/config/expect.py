@@ -314,101 +314,121 @@ def _above_field(above: float | None) -> dict[str, float]:
     return {} if above is None else {"above": above}
 
 
-def _above(name: str, table: Mapping[str, Any], where: str, src: Source) -> float | None:
-    """The threshold of a `fraction` metric: required there, refused elsewhere."""
-    fraction = SHORTCUTS.get(name, name).partition(".")[0] == FRACTION
-    if fraction and "above" not in table:
-        raise src.error(f"{where}.above", f"missing; {name} counts the episodes whose column "
-                        "exceeds a threshold: give it as above = <number>")
-    if not fraction and "above" in table:
-        raise src.error(f"{where}.above", f"only a fraction metric takes a threshold; {name} "
-                        "is not one (write fraction.<column>)")
-    return _number(table["above"], where, src, "above") if fraction else None
+# --------------------------------------------------------------------------- the one parser
+#
+# An [expect] comes in two forms of one schema: as the experiment file writes it (`_Written`:
+# a table per metric, checked against the sweep, errors a `SpecError` naming the file's key) and
+# as a manifest records it (`_Stored`: `Expect.resolved`, not trusted, errors naming the
+# manifest). `_read` reads either into an `Expect` through the same record readers
+# (`_read_check`, `_read_compare`); a form supplies only how it spells and checks each field.
 
 
-def _parse_check(name: str, table: Any, src: Source, sweep: Sweep, where: str = "") -> Check:
-    where = where or f"expect.{name}"
-    if not isinstance(table, Mapping):
-        raise src.error(where, f"got {table!r}; expected a table such as {{min = 0.9}} or "
-                        "{max = 100}")
-    for k in table:
-        if k not in BOUND_FIELDS:
-            raise src.error(f"{where}.{k}", "unknown field" + _suggest(k, BOUND_FIELDS)
-                            + "; expected min, max, above, by, status, where or claim")
-    lo = _number(table["min"], where, src, "min") if "min" in table else None
-    hi = _number(table["max"], where, src, "max") if "max" in table else None
-    if lo is None and hi is None:
-        raise src.error(where, "no bound; expected min and/or max")
-    if lo is not None and hi is not None and lo > hi:
-        raise src.error(where, f"min {lo:g} > max {hi:g}; expected min <= max")
-    by = table.get("by", ())
-    by = (by,) if isinstance(by, str) else by
-    if not isinstance(by, list | tuple):
-        raise src.error(f"{where}.by", f"got {by!r}; expected a swept key or a list of them")
-    by = tuple(_group_key(b, f"{where}.by", src, sweep) for b in by)
-    return Check(name, lo, hi, by, _status(table.get("status"), f"{where}.status", src),
-                 _claim(table.get("claim"), where, src),
-                 _where(table.get("where"), where, src, sweep), _above(name, table, where, src))
+class _Written:
+    """[expect] as written in an experiment file (flattened by `flatten_expect`), checked
+    against the sweep (or an analysis's axes) and metric `columns`."""
 
+    def __init__(self, flat: Mapping[str, Any], src: Source, sweep: Sweep,
+                 columns: Sequence[str]) -> None:
+        self.flat, self.src, self.sweep, self.columns = flat, src, sweep, columns
 
-def _parse_compare(i: int, table: Any, src: Source, sweep: Sweep,
-                   columns: Sequence[str] = METRIC_COLUMNS) -> Compare:
-    where = f"expect.compare[{i}]"
-    if not isinstance(table, Mapping):
-        raise src.error(where, "expected a table [[expect.compare]] with by, metric and "
-                        "increasing (or decreasing)")
-    for k in table:
-        if k not in COMPARE_FIELDS:
-            raise src.error(f"{where}.{k}", "unknown field" + _suggest(k, COMPARE_FIELDS)
-                            + "; expected by, metric, above, increasing or decreasing, status, "
-                            "where, claim")
-    if "by" not in table or "metric" not in table:
-        missing = "by" if "by" not in table else "metric"
-        raise src.error(f"{where}.{missing}", "missing; a comparison needs by, metric and "
-                        "increasing (or decreasing)")
-    by = _group_key(table["by"], f"{where}.by", src, sweep)
-    metric = table["metric"]
-    if not isinstance(metric, str) or not is_metric(metric, columns):
-        problem = metric_problem(metric, columns) if isinstance(metric, str) else f"got {metric!r}"
-        raise src.error(f"{where}.metric", f"{problem}; expected a metric name")
-    directions = [d for d in ("increasing", "decreasing", "order") if d in table]
-    if len(directions) != 1:
-        raise src.error(where, "expected exactly one of increasing = [...] or decreasing = [...]")
-    d = directions[0]
-    values = table[d]
-    if not isinstance(values, list) or len(values) < 2:
-        raise src.error(f"{where}.{d}", f"got {values!r}; expected a list of at least two values "
-                        f"of {by}")
-    matched = [_swept_value(by, v, j, f"{where}.{d}", src, sweep) for j, v in enumerate(values)]
-    return Compare(metric, by, tuple(matched), d != "decreasing",
-                   _status(table.get("status"), f"{where}.status", src),
-                   _claim(table.get("claim"), where, src),
-                   _where(table.get("where"), where, src, sweep),
-                   _above(metric, table, where, src))
+    def fail(self, at: str, what: str) -> Exception:
+        return self.src.error(at, what)
 
+    def checks(self) -> list[tuple[str, Any, str]]:
+        """(metric name, its table, where) of every bound, in the file's order."""
+        for n, ts in self.flat["metrics"].items():
+            if isinstance(ts, list) and not ts:
+                raise self.fail(f"expect.{n}", "empty list; expected a bound such as "
+                                "{min = 0.9} or a list of them")
+        return [(n, t, f"expect.{n}[{i}]" if isinstance(ts, list) else f"expect.{n}")
+                for n, ts in self.flat["metrics"].items()
+                for i, t in enumerate(ts if isinstance(ts, list) else [ts])]
 
-def parse_expect(flat: Mapping[str, Any], src: Source, sweep: Sweep,
-                 columns: Sequence[str] = METRIC_COLUMNS) -> Expect:
-    """Validate a flattened [expect] (`flatten_expect`) against the experiment's sweep (or an
-    analysis's axes: anything with `swept_keys` and `values_of`) and metric `columns`."""
-    for n, ts in flat["metrics"].items():
-        if isinstance(ts, list) and not ts:
-            raise src.error(f"expect.{n}", "empty list; expected a bound such as {min = 0.9} "
-                            "or a list of them")
-    checks = tuple(
-        _parse_check(n, t, src, sweep, f"expect.{n}[{i}]" if isinstance(ts, list) else "")
-        for n, ts in flat["metrics"].items()
-        for i, t in enumerate(ts if isinstance(ts, list) else [ts]))
-    compare = flat["compare"]
-    if isinstance(compare, Mapping):
-        compare = [compare]
-    if not isinstance(compare, list):
-        raise src.error("expect.compare", "expected [[expect.compare]] tables")
-    compares = tuple(_parse_compare(i, t, src, sweep, columns) for i, t in enumerate(compare))
-    return Expect(checks, compares)
+    def compares(self) -> list[tuple[Any, str]]:
+        compare = self.flat["compare"]
+        if isinstance(compare, Mapping):
+            compare = [compare]
+        if not isinstance(compare, list):
+            raise self.fail("expect.compare", "expected [[expect.compare]] tables")
+        return [(t, f"expect.compare[{i}]") for i, t in enumerate(compare)]
 
+    def check_fields(self, table: Any, at: str) -> None:
+        if not isinstance(table, Mapping):
+            raise self.fail(at, f"got {table!r}; expected a table such as {{min = 0.9}} or "
+                            "{max = 100}")
+        for k in table:
+            if k not in BOUND_FIELDS:
+                raise self.fail(f"{at}.{k}", "unknown field" + _suggest(k, BOUND_FIELDS)
+                                + "; expected min, max, above, by, status, where or claim")
 
-# --------------------------------------------------------------------------- stored form
+    def compare_fields(self, table: Any, at: str) -> None:
+        if not isinstance(table, Mapping):
+            raise self.fail(at, "expected a table [[expect.compare]] with by, metric and "
+                            "increasing (or decreasing)")
+        for k in table:
+            if k not in COMPARE_FIELDS:
+                raise self.fail(f"{at}.{k}", "unknown field" + _suggest(k, COMPARE_FIELDS)
+                                + "; expected by, metric, above, increasing or decreasing, "
+                                "status, where, claim")
+        if "by" not in table or "metric" not in table:
+            missing = "by" if "by" not in table else "metric"
+            raise self.fail(f"{at}.{missing}", "missing; a comparison needs by, metric and "
+                            "increasing (or decreasing)")
+
+    def number(self, table: Mapping[str, Any], field: str, at: str) -> float | None:
+        return _number(table[field], at, self.src, field) if field in table else None
+
+    def group_keys(self, table: Mapping[str, Any], at: str) -> tuple[str, ...]:
+        by = table.get("by", ())
+        by = (by,) if isinstance(by, str) else by
+        if not isinstance(by, list | tuple):
+            raise self.fail(f"{at}.by", f"got {by!r}; expected a swept key or a list of them")
+        return tuple(_group_key(b, f"{at}.by", self.src, self.sweep) for b in by)
+
+    def group_key(self, table: Mapping[str, Any], at: str) -> str:
+        return _group_key(table["by"], f"{at}.by", self.src, self.sweep)
+
+    def metric(self, table: Mapping[str, Any], at: str) -> str:
+        metric = table["metric"]
+        if not isinstance(metric, str) or not is_metric(metric, self.columns):
+            problem = (metric_problem(metric, self.columns) if isinstance(metric, str)
+                       else f"got {metric!r}")
+            raise self.fail(f"{at}.metric", f"{problem}; expected a metric name")
+        return metric
+
+    def order(self, table: Mapping[str, Any], at: str, by: str) -> tuple[tuple[Any, ...], bool]:
+        """The compared values of `by`, matched to its swept values, and whether increasing."""
+        directions = [d for d in ("increasing", "decreasing", "order") if d in table]
+        if len(directions) != 1:
+            raise self.fail(at, "expected exactly one of increasing = [...] or "
+                            "decreasing = [...]")
+        d = directions[0]
+        values = table[d]
+        if not isinstance(values, list) or len(values) < 2:
+            raise self.fail(f"{at}.{d}", f"got {values!r}; expected a list of at least two "
+                            f"values of {by}")
+        return tuple(_swept_value(by, v, j, f"{at}.{d}", self.src, self.sweep)
+                     for j, v in enumerate(values)), d != "decreasing"
+
+    def status(self, table: Mapping[str, Any], at: str) -> str | None:
+        return _status(table.get("status"), f"{at}.status", self.src)
+
+    def claim(self, table: Mapping[str, Any], at: str) -> str:
+        return _claim(table.get("claim"), at, self.src)
+
+    def where(self, table: Mapping[str, Any], at: str) -> tuple[tuple[str, tuple], ...]:
+        return _where(table.get("where"), at, self.src, self.sweep)
+
+    def above(self, name: str, table: Mapping[str, Any], at: str) -> float | None:
+        """The threshold of a `fraction` metric: required there, refused elsewhere."""
+        fraction = SHORTCUTS.get(name, name).partition(".")[0] == FRACTION
+        if fraction and "above" not in table:
+            raise self.fail(f"{at}.above", f"missing; {name} counts the episodes whose column "
+                            "exceeds a threshold: give it as above = <number>")
+        if not fraction and "above" in table:
+            raise self.fail(f"{at}.above", f"only a fraction metric takes a threshold; {name} "
+                            "is not one (write fraction.<column>)")
+        return _number(table["above"], at, self.src, "above") if fraction else None
 
 
 class _MalformedError(Exception):
@@ -418,51 +438,151 @@ class _MalformedError(Exception):
         super().__init__(f"{at}: {what}")
 
 
-def _stored_number(v: Any, at: str, optional: bool = True) -> float | None:
-    """A bound as `resolved` wrote it: a number, None, or a non-finite one as text ('inf')."""
-    if v is None and optional:
-        return None
-    if isinstance(v, str) and v in ("inf", "-inf"):
+class _Stored:
+    """[expect] as a manifest records it (`Expect.resolved`): every field present, values as
+    JSON keeps them (a non-finite bound as text), keys and values not checked against a sweep
+    (the run checked them), nothing trusted."""
+
+    CHECK = ("name", "min", "max", "by", "status", "where", "claim")
+    COMPARE = ("metric", "by", "values", "increasing", "status", "where", "claim")
+
+    def __init__(self, data: Any) -> None:
+        self.data = data
+
+    def fail(self, at: str, what: str) -> Exception:
+        return _MalformedError(at, what)
+
+    def _lists(self) -> dict[str, Any]:
+        table = self._fields(self.data, "expect", ("checks", "compare"))
+        if not isinstance(table["checks"], list) or not isinstance(table["compare"], list):
+            raise self.fail("expect", "expected lists 'checks' and 'compare'")
+        return table
+
+    def checks(self) -> list[tuple[str, Any, str]]:
+        out = []
+        for i, c in enumerate(self._lists()["checks"]):
+            at = f"expect.checks[{i}]"
+            c = self._fields(c, at, self.CHECK)
+            out.append((self._metric(c["name"], f"{at}.name"), c, at))
+        return out
+
+    def compares(self) -> list[tuple[Any, str]]:
+        return [(c, f"expect.compare[{i}]") for i, c in enumerate(self._lists()["compare"])]
+
+    def _fields(self, table: Any, at: str, required: Sequence[str]) -> dict[str, Any]:
+        if not isinstance(table, dict):
+            raise self.fail(at, f"got {table!r}; expected an object")
+        missing = [k for k in required if k not in table]
+        if missing:
+            raise self.fail(at, f"missing key {missing[0]!r}")
+        return table
+
+    def check_fields(self, table: Any, at: str) -> None:
+        pass  # read with the check's name (`checks`)
+
+    def compare_fields(self, table: Any, at: str) -> None:
+        self._fields(table, at, self.COMPARE)
+
+    def number(self, table: Mapping[str, Any], field: str, at: str) -> float | None:
+        """A bound as `resolved` wrote it: a number, None, or a non-finite one as text."""
+        v = table.get(field)
+        if v is None:
+            return None
+        if isinstance(v, str) and v in ("inf", "-inf"):
+            return float(v)
+        if not isinstance(v, int | float) or isinstance(v, bool) or math.isnan(v):
+            raise self.fail(f"{at}.{field}", f"got {v!r}; expected a number or null")
         return float(v)
-    if not isinstance(v, int | float) or isinstance(v, bool) or math.isnan(v):
-        raise _MalformedError(at, f"got {v!r}; expected a number"
-                              + (" or null" if optional else ""))
-    return float(v)
+
+    def _text(self, v: Any, at: str, allowed: Sequence[str] | None = None) -> str:
+        if not isinstance(v, str) or (allowed is not None and v not in allowed):
+            expected = "a string" if allowed is None else "one of " + ", ".join(allowed)
+            raise self.fail(at, f"got {v!r}; expected {expected}")
+        return v
+
+    def _metric(self, v: Any, at: str) -> str:
+        """A metric name (its column is checked against the table by `check`)."""
+        name = self._text(v, at)
+        problem = metric_problem(name, (SHORTCUTS.get(name, name).partition(".")[2],))
+        if problem:
+            raise self.fail(at, f"{problem}; expected a metric name")
+        return name
+
+    def group_keys(self, table: Mapping[str, Any], at: str) -> tuple[str, ...]:
+        by = table["by"]
+        if not isinstance(by, list) or not all(isinstance(b, str) for b in by):
+            raise self.fail(f"{at}.by", f"got {by!r}; expected a list of strings")
+        return tuple(by)
+
+    def group_key(self, table: Mapping[str, Any], at: str) -> str:
+        return self._text(table["by"], f"{at}.by")
+
+    def metric(self, table: Mapping[str, Any], at: str) -> str:
+        return self._metric(table["metric"], f"{at}.metric")
+
+    def order(self, table: Mapping[str, Any], at: str, by: str) -> tuple[tuple[Any, ...], bool]:
+        values, increasing = table["values"], table["increasing"]
+        if not isinstance(values, list) or len(values) < 2:
+            raise self.fail(f"{at}.values", f"got {values!r}; expected a list of at least two "
+                            "values")
+        if not isinstance(increasing, bool):
+            raise self.fail(f"{at}.increasing", f"got {increasing!r}; expected true or false")
+        return tuple(from_jsonable(x) for x in values), increasing
+
+    def status(self, table: Mapping[str, Any], at: str) -> str | None:
+        v = table["status"]
+        return None if v is None else self._text(v, f"{at}.status", STATUSES)
+
+    def claim(self, table: Mapping[str, Any], at: str) -> str:
+        return self._text(table["claim"], f"{at}.claim")
+
+    def where(self, table: Mapping[str, Any], at: str) -> tuple[tuple[str, tuple], ...]:
+        v = table["where"]
+        if not isinstance(v, dict) or not all(isinstance(x, list) and x for x in v.values()):
+            raise self.fail(f"{at}.where", f"got {v!r}; expected an object of non-empty lists")
+        return tuple((k, tuple(from_jsonable(x) for x in v[k])) for k in sorted(v))
+
+    def above(self, name: str, table: Mapping[str, Any], at: str) -> float | None:
+        return self.number(table, "above", at)
 
 
-def _stored_text(v: Any, at: str, allowed: Sequence[str] | None = None) -> str:
-    if not isinstance(v, str) or (allowed is not None and v not in allowed):
-        expected = "a string" if allowed is None else "one of " + ", ".join(allowed)
-        raise _MalformedError(at, f"got {v!r}; expected {expected}")
-    return v
+_Form = _Written | _Stored
 
 
-def _stored_metric(v: Any, at: str) -> str:
-    """A metric name (its column is checked against the table by `check`)."""
-    name = _stored_text(v, at)
-    problem = metric_problem(name, (SHORTCUTS.get(name, name).partition(".")[2],))
-    if problem:
-        raise _MalformedError(at, f"{problem}; expected a metric name")
-    return name
+def _read_check(name: str, table: Any, at: str, form: _Form) -> Check:
+    """One bound on metric `name` (its table at `at`), in either form."""
+    form.check_fields(table, at)
+    lo, hi = form.number(table, "min", at), form.number(table, "max", at)
+    if lo is None and hi is None:
+        raise form.fail(at, "no bound; expected min and/or max")
+    if lo is not None and hi is not None and lo > hi:
+        raise form.fail(at, f"min {lo:g} > max {hi:g}; expected min <= max")
+    by = form.group_keys(table, at)
+    return Check(name, lo, hi, by, form.status(table, at), form.claim(table, at),
+                 form.where(table, at), form.above(name, table, at))
 
 
-def _stored_where(v: Any, at: str) -> tuple[tuple[str, tuple], ...]:
-    if not isinstance(v, dict) or not all(isinstance(x, list) and x for x in v.values()):
-        raise _MalformedError(at, f"got {v!r}; expected an object of non-empty lists")
-    return tuple((k, tuple(from_jsonable(x) for x in v[k])) for k in sorted(v))
+def _read_compare(table: Any, at: str, form: _Form) -> Compare:
+    """One comparison (its table at `at`), in either form."""
+    form.compare_fields(table, at)
+    by = form.group_key(table, at)
+    metric = form.metric(table, at)
+    values, increasing = form.order(table, at, by)
+    return Compare(metric, by, values, increasing, form.status(table, at),
+                   form.claim(table, at), form.where(table, at),
+                   form.above(metric, table, at))
 
 
-def _stored_fields(table: Any, at: str, required: Sequence[str]) -> dict[str, Any]:
-    if not isinstance(table, dict):
-        raise _MalformedError(at, f"got {table!r}; expected an object")
-    missing = [k for k in required if k not in table]
-    if missing:
-        raise _MalformedError(at, f"missing key {missing[0]!r}")
-    return table
+def _read(form: _Form) -> Expect:
+    checks = tuple(_read_check(name, table, at, form) for name, table, at in form.checks())
+    return Expect(checks, tuple(_read_compare(t, at, form) for t, at in form.compares()))
 
 
-def _stored_status(v: Any, at: str) -> str | None:
-    return None if v is None else _stored_text(v, at, STATUSES)
+def parse_expect(flat: Mapping[str, Any], src: Source, sweep: Sweep,
+                 columns: Sequence[str] = METRIC_COLUMNS) -> Expect:
+    """Validate a flattened [expect] (`flatten_expect`) against the experiment's sweep (or an
+    analysis's axes: anything with `swept_keys` and `values_of`) and metric `columns`."""
+    return _read(_Written(flat, src, sweep, columns))
 
 
 def from_resolved(data: Any, where: str) -> Expect:
@@ -470,44 +590,10 @@ def from_resolved(data: Any, where: str) -> Expect:
     as the experiment was run with them (its file and every --set applied). What is read back is
     not trusted: a malformed form is a `VsexpError` naming `where` and the key."""
     try:
-        table = _stored_fields(data, "expect", ("checks", "compare"))
-        if not isinstance(table["checks"], list) or not isinstance(table["compare"], list):
-            raise _MalformedError("expect", "expected lists 'checks' and 'compare'")
-        checks = []
-        for i, c in enumerate(table["checks"]):
-            at = f"expect.checks[{i}]"
-            c = _stored_fields(c, at, ("name", "min", "max", "by", "status", "where", "claim"))
-            if not isinstance(c["by"], list) or not all(isinstance(b, str) for b in c["by"]):
-                raise _MalformedError(f"{at}.by", f"got {c['by']!r}; expected a list of strings")
-            if c["min"] is None and c["max"] is None:
-                raise _MalformedError(at, "no bound; expected min and/or max")
-            checks.append(Check(
-                _stored_metric(c["name"], f"{at}.name"), _stored_number(c["min"], f"{at}.min"),
-                _stored_number(c["max"], f"{at}.max"), tuple(c["by"]),
-                _stored_status(c["status"], f"{at}.status"),
-                _stored_text(c["claim"], f"{at}.claim"), _stored_where(c["where"], f"{at}.where"),
-                _stored_number(c.get("above"), f"{at}.above")))
-        compares = []
-        for i, c in enumerate(table["compare"]):
-            at = f"expect.compare[{i}]"
-            c = _stored_fields(c, at, ("metric", "by", "values", "increasing", "status", "where",
-                                       "claim"))
-            if not isinstance(c["values"], list) or len(c["values"]) < 2:
-                raise _MalformedError(f"{at}.values", f"got {c['values']!r}; expected a list "
-                                      "of at least two values")
-            if not isinstance(c["increasing"], bool):
-                raise _MalformedError(f"{at}.increasing", f"got {c['increasing']!r}; "
-                                      "expected true or false")
-            compares.append(Compare(
-                _stored_metric(c["metric"], f"{at}.metric"), _stored_text(c["by"], f"{at}.by"),
-                tuple(from_jsonable(x) for x in c["values"]), c["increasing"],
-                _stored_status(c["status"], f"{at}.status"),
-                _stored_text(c["claim"], f"{at}.claim"), _stored_where(c["where"], f"{at}.where"),
-                _stored_number(c.get("above"), f"{at}.above")))
+        return _read(_Stored(data))
     except _MalformedError as e:
         raise VsexpError(f"{where}: not a valid manifest ({e}); run the experiment again with "
                          "--force to recompute it") from None
-    return Expect(tuple(checks), tuple(compares))
 
 
 # --------------------------------------------------------------------------- checking
