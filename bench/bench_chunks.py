@@ -48,13 +48,14 @@ def child(path: Path) -> None:
     from vsexp.config.spec import load_experiment
     from vsexp.config.sweep import expansion
     from vsexp.run import runner
+    from vsexp.run.runner import execute
 
     t0 = time.perf_counter()
     exp = load_experiment(path)
     t1 = time.perf_counter()
     plan = runner.make_plan(exp, path.parent / "results")
     t2 = time.perf_counter()
-    tasks = runner._Tasks(plan, plan.todo())
+    tasks = execute._Tasks(plan, plan.todo())
     sent = 0
     for task in tasks.each():
         sent += len(pickle.dumps(task, protocol=pickle.HIGHEST_PROTOCOL))

@@ -26,6 +26,8 @@ from vsexp.control.ibvs import JACOBIANS
 from vsexp.features.registry import FEATURES
 from vsexp.geometry import se3
 from vsexp.run import runner
+from vsexp.run.runner import timing
+from vsexp.store.store import Store
 
 
 def law_cases() -> list[tuple[str, str, object]]:
@@ -142,7 +144,7 @@ def _same(a, b, what: str) -> None:
 @pytest.fixture(scope="module")
 def in_process(files, tmp_path_factory, monkeypatch_module):
     """Every experiment at every chunk size, in this process (the session records 0 workers)."""
-    monkeypatch_module.setattr(runner, "IN_PROCESS_BOUND_S", float("inf"))
+    monkeypatch_module.setattr(timing, "IN_PROCESS_BOUND_S", float("inf"))
     out = {}
     for key, path in files.items():
         for size in (1, 7, 37, None):
@@ -150,7 +152,7 @@ def in_process(files, tmp_path_factory, monkeypatch_module):
             # chunks of one: an evenly spread subset (a chunk's fixed costs, times hundreds)
             limit = LIMIT_ALONE if size == 1 else None
             out[key, size] = _run(path, results, chunk_size=size, workers=None, limit=limit)
-            manifest = runner.st.Store(results, load_experiment(path).name).read_manifest()
+            manifest = Store(results, load_experiment(path).name).read_manifest()
             assert manifest.sessions[-1]["workers"] == 0
     return out
 

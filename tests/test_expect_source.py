@@ -84,7 +84,8 @@ def test_check_names_the_set_options_of_the_run(tmp_path):
 
 def test_an_analysis_run_records_an_edited_expect_and_description(tmp_path):
     """The analysis runner records [expect] and the description again through the servo
-    runner's function (`runner._as_written`): its stored table unchanged, run and check agree."""
+    runner's function (`runner.record._as_written`): its stored table unchanged, run and check
+    agree."""
     from runner_helpers import ROOT
 
     shipped = (ROOT / "experiments" / "exercises" / "ex6_pinv_identity.toml").read_text()

@@ -117,3 +117,25 @@ def test_the_report_knows_every_chapter_figure_in_a_fresh_process():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          cwd=PACKAGE.parent, check=True)
     assert decorated >= 16 and int(out.stdout) == decorated
+
+
+SPLIT = ("config/sweep", "config/expect", "run/runner")
+"""Packages split into modules whose `__init__` re-exports the modules' names."""
+
+
+@pytest.mark.parametrize("path", [p for p in SOURCES if p.name != "__init__.py"
+                                  and str(p.parent.relative_to(PACKAGE)) in SPLIT],
+                         ids=lambda p: str(p.relative_to(PACKAGE)))
+def test_a_split_module_never_imports_its_own_package(path):
+    """A split package (`SPLIT`) is entered from outside through its `__init__`, which
+    re-exports its modules' names; its own modules import each other, never a name of the
+    `__init__` (a cycle, as it imports them)."""
+    package = _module_name(path).rpartition(".")[0]
+    own = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom) and node.module == package:
+            own += [f"line {node.lineno}: {a.name}" for a in node.names
+                    if not (path.parent / f"{a.name}.py").exists()]
+        elif isinstance(node, ast.Import):
+            own += [f"line {node.lineno}" for a in node.names if a.name == package]
+    assert not own, f"{path.relative_to(PACKAGE)} imports its own package {package}: {own}"

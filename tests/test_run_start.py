@@ -22,6 +22,7 @@ from runner_helpers import ROOT, assert_same_results, cli_env, frames, live_proc
 from vsexp.config.spec import load_experiment
 from vsexp.geometry import kernels
 from vsexp.run import runner
+from vsexp.run.runner import execute, timing
 from vsexp.store import store
 
 SMALL = """\
@@ -175,7 +176,7 @@ def test_a_workers_first_chunk_imports_nothing_heavy(tmp_path):
     from vsexp.run.pool import SupervisedPool
 
     plan = runner.make_plan(load_experiment(_small(tmp_path)), tmp_path / "results", 3)
-    tasks = runner._Tasks(plan, plan.todo())
+    tasks = execute._Tasks(plan, plan.todo())
     with SupervisedPool(1, imports_of_a_chunk) as pool:
         [(_, (error, imported))] = list(pool.run([("first", tasks.get(plan.todo()[0].id))]))
     assert error is None
@@ -253,8 +254,8 @@ def test_which_runs_run_here(tmp_path):
         assert not runner.runs_here(p, p.todo(), "local", None)
     assert runner.runs_here(p, p.todo()[:1], "local", None)  # resuming: 3 episodes are left
     # told before planning: the long run starts its fork server early, the small one not
-    assert not runner._may_run_here(long, None, None) and runner._may_run_here(long, 3, None)
-    assert runner._may_run_here(exp, None, None) and not runner._may_run_here(exp, None, 60.0)
+    assert not timing._may_run_here(long, None, None) and timing._may_run_here(long, 3, None)
+    assert timing._may_run_here(exp, None, None) and not timing._may_run_here(exp, None, 60.0)
     for kw, workers in (({"workers": 1}, 1), ({"workers": None, "chunk_timeout": 60.0}, 1),
                         ({"workers": None, "chunk_size": 3}, 0), ({"workers": 2}, 1)):
         res = runner.run(exp, tmp_path / "r", force=True, **kw)

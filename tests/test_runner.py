@@ -270,7 +270,7 @@ def test_a_stored_experiment_that_no_longer_loads_names_the_stored_file(sweep, t
 def test_production_code_has_no_fault_injection():
     # tests inject faults by passing a failing worker (tests/faults.py) to runner.run; the
     # package itself reads no fault setting and never kills or stops its own workers
-    package = Path(runner.__file__).parent
+    package = Path(runner.__file__).parents[1]  # vsexp/run
     exits = {"cli.py", "interrupts.py"}  # exit codes 0-2 and 130 after a Ctrl-C: not faults
     found = []
     for path in sorted(package.rglob("*.py")):

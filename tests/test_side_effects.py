@@ -12,7 +12,7 @@ import time
 from runner_helpers import ROOT
 
 from vsexp.geometry import jit
-from vsexp.run import runner
+from vsexp.run.runner import record
 
 
 def _git(repo, *args: str) -> str:
@@ -33,7 +33,7 @@ def test_the_git_state_is_read_without_writing_the_checkouts_index(tmp_path):
     os.utime(repo / "a.py", (later, later))
     index = repo / ".git" / "index"
     before = index.stat()
-    assert runner._git_state(repo) == {"commit": _git(repo, "rev-parse", "HEAD"), "dirty": False}
+    assert record._git_state(repo) == {"commit": _git(repo, "rev-parse", "HEAD"), "dirty": False}
     after = index.stat()
     assert (after.st_ino, after.st_mtime_ns) == (before.st_ino, before.st_mtime_ns)
 
@@ -41,7 +41,7 @@ def test_the_git_state_is_read_without_writing_the_checkouts_index(tmp_path):
     (repo / "a.py").write_text("x = 2\n")
     lock = repo / ".git" / "index.lock"
     lock.write_text("held")
-    assert runner._git_state(repo)["dirty"] is True
+    assert record._git_state(repo)["dirty"] is True
     assert lock.read_text() == "held"
 
 

@@ -16,7 +16,7 @@ import gc
 
 gc.disable()
 try:
-    import pyarrow.pandas_compat  # noqa: F401  (the workers' tables: `runner._runs_table`)
+    import pyarrow.pandas_compat  # noqa: F401  (the workers' tables: `runner.worker._runs_table`)
     import scipy.spatial.transform  # noqa: F401  (the workers' poses: `se3`)
 
     from vsexp.geometry import jit

@@ -43,7 +43,7 @@ def table_of(study: AnalysisStudy, limit: int | None = None) -> pd.DataFrame:
 def _manifest(study: AnalysisStudy, n: int, limit: int | None, chunk: str,
               seconds: float) -> Manifest:
     import vsexp
-    from vsexp.run.runner import _as_written, _git_state, _now, _package_versions
+    from vsexp.run.runner.record import _as_written, _git_state, _now, _package_versions
     from vsexp.store.store import SCHEMA_VERSION
 
     axes = list(study.analysis.axes_of(study.settings))
@@ -82,7 +82,7 @@ def run(study: AnalysisStudy, results: str | Path, limit: int | None = None,
             same = (old.spec_hash == study.spec_hash
                     and old.limit == limit)
             if same and old.complete:  # an edited [expect] is recorded
-                from vsexp.run.runner import _as_written
+                from vsexp.run.runner.record import _as_written
 
                 if old.record(_as_written(study)):
                     store.write_manifest(old)
