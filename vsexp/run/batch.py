@@ -2,9 +2,9 @@
 
 `run_chunk` is what a worker process runs: the runner hands it episodes (a DataFrame, one
 column per `config.params` key, or a list of dicts of them) and their seeds; it runs the engine
-once per distinct structure (depth mode, feature layout), each assembled by
-`vsexp.run.assembly.assemble` from its rows, and returns one summary row per episode, in input
-order, plus the recorded history in long form.
+once per distinct structure (`config.structure.batch_structure`: depth mode, feature layout),
+each assembled by `vsexp.run.assembly.assemble` from its rows, and returns one summary row per
+episode, in input order, plus the recorded history in long form.
 """
 
 from __future__ import annotations
@@ -22,88 +22,34 @@ from vsexp.common.metrics import (
     RUN_COLUMNS,  # noqa: F401  (re-exported: the status and metrics)
     SUMMARY_COLUMNS,
 )
-from vsexp.config.params import STRUCTURAL_KEYS, defaults
+from vsexp.config.params import defaults
+from vsexp.config.structure import STRUCTURE_KEYS, batch_structure
 from vsexp.control.engine import simulate
-from vsexp.geometry import se3
-from vsexp.run.assembly import assemble, unset
-from vsexp.run.servo import ESTIMATE_COLUMNS, POSE_COLUMNS, Result, history_frame
+from vsexp.run.assembly import assemble
+from vsexp.run.tables import history_table, summary_frame
 
 
 @dataclass
 class ChunkResult:
     """runs: one row per episode (input order); trace_table: the history as Arrow columns
-    (`history_table`), `episode` = input position, sorted by (episode, step)."""
+    (`tables.history_table`), `episode` = input position, sorted by (episode, step)."""
 
     runs: pd.DataFrame
     trace_table: pa.Table
 
     @property
     def traces(self) -> pd.DataFrame:
-        """The history as `servo.history_frame` lays it out (per-point values as arrays)."""
+        """The history as `tables.history_frame` lays it out (per-point values as arrays)."""
         return self.trace_table.to_pandas()
 
 
-def history_table(h: dict[str, np.ndarray]) -> pa.Table:
-    """An engine history (`EngineResult.history`, long form) as the columns of
-    `servo.history_frame`, built as Arrow arrays: a list column is one values buffer and its
-    offsets, not an object per row (a long history's rows would cost more than its values).
-    Consumes h: each of its arrays is released once converted, so the two are never whole at
-    once."""
-    names = history_frame({}).columns
-    if not h:
-        return pa.table({n: pa.array([], pa.list_(pa.float64()) if n in _LISTS else
-                                     pa.int64() if n in ("episode", "step") else pa.float64())
-                         for n in names})
-    # NaN (a value that does not exist: jcond of PBVS, z_est without an estimate) is null, as
-    # `pa.Table.from_pandas` stores it, in the lists' values too
-    def scalars(x: np.ndarray) -> pa.Array:
-        return pa.array(np.ascontiguousarray(x), from_pandas=True)
-
-    out = {n: scalars(h.pop(n).astype(np.int64)) for n in ("episode", "step")}
-    out.update({n: scalars(h.pop(n)) for n in ("enorm", "jcond")})
-    vel = h.pop("vel")
-    out.update({n: scalars(vel[:, i]) for i, n in enumerate(["vx", "vy", "vz", "wx", "wy", "wz"])})
-    for key, columns in (("pose", POSE_COLUMNS), ("pose_est", ESTIMATE_COLUMNS)):
-        xyzrpy = se3.to_xyzrpy(h.pop(key))
-        out.update({n: scalars(xyzrpy[:, i]) for i, n in enumerate(columns)})
-    uv = h.pop("uv")
-    out.update(u=_list_array(uv[..., 0]), v=_list_array(uv[..., 1]))
-    del uv
-    out.update({n: _list_array(h.pop(n)) for n in ("z_true", "z_est", "s")})
-    return pa.Table.from_arrays([out[n] for n in names], names=list(names))
-
-
-_LISTS = ("u", "v", "z_true", "z_est", "s")
-
-
-def _list_array(x: np.ndarray) -> pa.Array:
-    """Rows of x (R, m) as an Arrow list<double> column of R lists of m values (NaN null)."""
-    rows, m = x.shape[0], int(np.prod(x.shape[1:], dtype=np.int64))
-    offsets = pa.array(np.arange(rows + 1, dtype=np.int64) * m, pa.int64())
-    values = pa.array(np.ascontiguousarray(x, dtype=np.float64).reshape(-1), from_pandas=True)
-    return pa.LargeListArray.from_arrays(offsets, values).cast(pa.list_(pa.float64()))
-
-
-STRUCTURE_KEYS = ("controller.depth", *STRUCTURAL_KEYS)
-"""The cells `_structure` reads: the depth setting and every structural setting."""
-
-
-def _structure(e: dict) -> tuple:
-    """What the episodes of one engine batch share: the depth mode and every structural
-    setting (`params.STRUCTURAL_KEYS`, each feature type's own among them), lists (points) as
-    tuples, an unset value as None."""
-    def key(v: Any) -> Any:
-        return tuple(key(x) for x in v) if isinstance(v, list | tuple | np.ndarray) else v
-
-    d = e["controller.depth"]
-    mode = d if isinstance(d, str) else "constant"
-    return (mode, *(None if unset(e[k]) else key(e[k]) for k in STRUCTURAL_KEYS))
+_structure = batch_structure  # the name tests/test_contract.py imports
 
 
 def _run_structure(table: pd.DataFrame, seeds: np.ndarray) -> tuple[pd.DataFrame, pa.Table]:
     a = assemble(table, seeds)
-    result = Result(simulate(a.law, a.episodes, a.options), batched=True)
-    return result.summary, history_table(result.engine.history)
+    engine = simulate(a.law, a.episodes, a.options)
+    return summary_frame(engine), history_table(engine.history)
 
 
 def _table(episodes: pd.DataFrame | list[dict[str, Any]]) -> pd.DataFrame:
@@ -118,7 +64,8 @@ def _table(episodes: pd.DataFrame | list[dict[str, Any]]) -> pd.DataFrame:
 
 
 def _hashable(v: Any) -> Any:
-    """A cell as a dict key that tells values apart as `_structure` may (arrays by content)."""
+    """A cell as a dict key that tells values apart as `batch_structure` may (arrays by
+    content)."""
     if isinstance(v, np.ndarray):
         return ("array", v.dtype.str, v.shape, v.tobytes())
     if isinstance(v, list | tuple | dict):
@@ -142,8 +89,8 @@ def _cell_codes(column: pd.Series) -> np.ndarray:
 
 
 def _structures(table: pd.DataFrame) -> dict[tuple, list[int]]:
-    """Row positions of each distinct `_structure` (in order of first appearance, rows in table
-    order), calling `_structure` once per distinct combination of the cells it reads
+    """Row positions of each distinct `batch_structure` (in order of first appearance, rows in
+    table order), calling it once per distinct combination of the cells it reads
     (`STRUCTURE_KEYS`), not once per row."""
     code = np.zeros(len(table), dtype=np.int64)
     for k in STRUCTURE_KEYS:
@@ -152,7 +99,7 @@ def _structures(table: pd.DataFrame) -> dict[tuple, list[int]]:
     found: dict[tuple, list[int]] = {}
     for c in np.argsort(first, kind="stable"):  # combinations in order of first row
         row = table.iloc[[int(first[c])]].to_dict("records")[0]
-        found.setdefault(_structure(row), []).append(int(c))
+        found.setdefault(batch_structure(row), []).append(int(c))
     inverse = inverse.reshape(-1)
     return {s: np.flatnonzero(np.isin(inverse, cs)).tolist() for s, cs in found.items()}
 
