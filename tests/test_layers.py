@@ -13,10 +13,11 @@ from pathlib import Path
 import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "vsexp"
-# Bottom to top. `cli` is the program's module; the command plugins it loads by name (`report`,
-# `plot`: matplotlib only when they run) sit above it and share its options.
+# Bottom to top (`testing`: the importable contract, which builds servos to check). `cli` is
+# the program's module; the command plugins it loads by name (`report`, `plot`: matplotlib only
+# when they run) sit above it and share its options.
 LAYERS = ("common", "geometry", "plot", "features", "control", "analysis", "store", "config",
-          "run", "report", "cli", "commands")
+          "run", "testing", "report", "cli", "commands")
 
 
 def layer_of(module: str) -> int:

@@ -125,6 +125,11 @@ class FeatureType:
     fd_tolerance: how far (relative, per column of L) its interaction matrix may be from central
     differences of its own `measure` at its default settings (`tests/test_contract.py`):
     round-off for an analytic matrix, more where the matrix is itself an estimate.
+    Capability tags, which the contract (`vsexp.testing`) reads: axes, the velocity components
+    its features control (the rank of its interaction matrix at the goal, and the directions
+    the contract moves the start along); target, the target it is servoed on there: a name of
+    `vsexp.testing.TARGETS` ("circle": planar and symmetric; "asymmetric": planar, no
+    symmetry) or a function n -> goal-frame points (N >= n, 3), given its fewest points.
     """
 
     name: str
@@ -140,6 +145,9 @@ class FeatureType:
     rank: int = 100
     doc: str = ""
     fd_tolerance: float = 1e-6
+    # capability tags (vsexp.testing)
+    axes: tuple[str, ...] = ("vx", "vy", "vz", "wx", "wy", "wz")
+    target: str | Callable[[int], Any] = "circle"
 
     def depth_source(self, mode: str):
         """The depth source object for `controller.depth`'s mode ("true", "constant", ...)."""

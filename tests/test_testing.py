@@ -1,0 +1,115 @@
+"""`vsexp.testing`, the importable contract, can fail: a feature type defined here, outside
+the registry, with a wrong interaction-matrix column fails the named checks and only those; a
+type that controls four axes on an asymmetric target passes every check its tags call for,
+and fails the rank check when it claims six; an unregistered copy of a registered type is
+servoed exactly as the assembly servoes the type."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from vsexp.features import PointFeature, Stack
+from vsexp.features.base import FeatureType
+from vsexp.features.registry import FEATURES
+from vsexp.testing import AXES, TARGETS, check_feature, feature_checks
+from vsexp.testing.scene import NEAR, same, servo, target_of
+
+
+class WrongVz(PointFeature):
+    """Point features whose interaction matrix has its vz column 5 % too large."""
+
+    def interaction(self, s, depth, cam):
+        L = np.array(super().interaction(s, depth, cam))
+        L[..., 2] *= 1.05
+        return L
+
+    def fused(self):  # no compiled steps: the generic step uses the wrong matrix
+        return None
+
+
+BROKEN = FeatureType(name="wrong_vz", build=lambda settings, n: Stack([WrongVz(n)]),
+                     min_points=(3, "three points"), default_gain=0.08, default_eterm=0.5)
+# two of the target's points: they fix the translation and the turn about the optical axis
+TWO_POINTS = FeatureType(name="two_points",
+                         build=lambda settings, n: Stack([PointFeature(n, index=[0, 4])]),
+                         min_points=(5, "points 0 and 4"), default_gain=0.08, default_eterm=0.5,
+                         axes=("vx", "vy", "vz", "wz"), target="asymmetric")
+
+
+def _failures(kind: FeatureType) -> dict[str, str]:
+    failed = {}
+    for check in feature_checks(kind):
+        try:
+            check()
+        except AssertionError as e:
+            failed[check.name] = str(e)
+    return failed
+
+
+def test_a_wrong_interaction_column_fails_the_matrix_checks_and_only_them():
+    failed = _failures(BROKEN)
+    assert set(failed) == {"interaction_matrix_near", "interaction_matrix_wide"}
+    for name, message in failed.items():
+        assert message.startswith(f"wrong_vz: check {name} failed: L differs from the central "
+                                  "differences by "), message
+        assert "in column vz" in message, message
+    with pytest.raises(AssertionError, match="wrong_vz: check interaction_matrix_near failed"):
+        check_feature(BROKEN)
+
+
+def test_the_same_feature_with_its_own_matrix_passes():
+    right = replace(BROKEN, name="right_vz",
+                    build=lambda settings, n: Stack([PointFeature(n, normalized=False)]))
+    assert "interaction_matrix_wide" in check_feature(right)
+
+
+def test_a_feature_of_four_axes_on_an_asymmetric_target_passes_its_checks():
+    names = check_feature(TWO_POINTS)
+    assert {"rank_on_its_axes", "converges_with_depth_true",
+            "converges_with_depth_constant", "interaction_matrix_wide"} <= set(names)
+    # its starts moved along its four axes only, and it ends at the goal on those
+    r = servo(TWO_POINTS, NEAR, niter=400).run()
+    assert list(r.status) == ["converged"] * 3
+
+
+def test_claiming_axes_it_does_not_control_fails_the_rank_check():
+    for axes in (AXES, ("vx", "vy", "vz"), ("vx", "vy", "vz", "wx", "wz")):
+        failed = _failures(replace(TWO_POINTS, axes=axes))
+        assert "rank_on_its_axes" in failed, axes
+        assert failed["rank_on_its_axes"].startswith("two_points: check rank_on_its_axes "
+                                                     "failed: L")
+
+
+def test_a_bad_declaration_fails_the_declaration_check():
+    for bad in (replace(TWO_POINTS, axes=("vz", "vx")), replace(TWO_POINTS, target="ring"),
+                replace(TWO_POINTS, min_points=(12, "more than the target has"),
+                        target=lambda n: TARGETS["asymmetric"](7)[:7]),
+                replace(TWO_POINTS, needs_plane=True,
+                        target=lambda n: TARGETS["asymmetric"](n) + [0, 0, 0.01] * np.arange(
+                            max(n, 7))[:, None] ** 2)):
+        with pytest.raises(AssertionError, match="two_points: check declaration failed"):
+            next(iter(feature_checks(bad)))()
+
+
+def test_the_asymmetric_target_has_no_symmetry():
+    P = target_of(TWO_POINTS)[:, :2]
+    assert len(P) >= 7 and np.all(TARGETS["asymmetric"](9)[:, 2] == 0)
+    d = P - P.mean(axis=0)
+    mu20, mu02, mu11 = (d[:, 0] ** 2).mean(), (d[:, 1] ** 2).mean(), (d[:, 0] * d[:, 1]).mean()
+    mu30, mu03 = (d[:, 0] ** 3).mean(), (d[:, 1] ** 3).mean()
+    # an orientation is defined (unequal principal moments) and no half-turn maps it onto itself
+    assert np.hypot(mu20 - mu02, 2 * mu11) > 0.05 * (mu20 + mu02)
+    assert np.hypot(mu30, mu03) > 1e-4
+
+
+@pytest.mark.parametrize("name", FEATURES)
+def test_an_unregistered_copy_is_servoed_as_the_registered_type(name):
+    kind = FEATURES[name]
+    copy = replace(kind)
+    assert FEATURES.get(copy.name) is not copy  # so the copy takes the unregistered path
+    for depth in kind.depth_sources:
+        same(servo(copy, NEAR, depth=depth).run().engine,
+             servo(kind, NEAR, depth=depth).run().engine, f"depth {depth}: ")
