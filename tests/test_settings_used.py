@@ -4,34 +4,67 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
 import pytest
 
 from vsexp.common.errors import Source, SpecError
+from vsexp.common.setting import Param, check_number
 from vsexp.config.keys import check_value
 from vsexp.config.params import CONTROLLER_TYPES, PARAMS, defaults, reads
 from vsexp.config.spec import load_experiment
+from vsexp.features.base import FeatureType
+from vsexp.features.registry import FEATURES
 from vsexp.run.batch import run_chunk
+from vsexp.testing.scene import CAM, NEAR, T_GOAL, target_of
 
 EXPERIMENTS = sorted((Path(__file__).parent.parent / "experiments").glob("*/*.toml"))
 
-# one working episode per controller type (and point IBVS with desired image points), short
-SETUPS = {
-    "ibvs": {},
-    "ibvs_pstar": {"desired.pstar": [[412, 412], [412, 612], [612, 612], [612, 412]]},
-    "pbvs": {"controller.type": "pbvs"},
-    "ibvs_lines": {"controller.type": "ibvs_lines", "target.type": "circle", "target.n": 3,
-                   "target.pose": "SE3(0,0,3)", "initial.pose": "SE3(0.5,0.4,-1)*SE3.Rz(0.4)"},
-    "ibvs_ellipse": {"controller.type": "ibvs_ellipse", "target.type": "circle", "target.n": 10,
-                     "target.pose": "SE3(0,0,3)",
-                     "initial.pose": "SE3(0.5,0.4,-1)*SE3.Rz(0.4)"},
-    "ibvs_photometric": {"controller.type": "ibvs_photometric", "photometric.grid": 8,
-                         "initial.pose": "SE3(0.05,-0.05,-1.1)*SE3.Rz(0.1)"},
-}
-# another valid value of every key, different enough to change a result that reads it
-OTHER = {
+
+def setups(features: dict[str, FeatureType] = FEATURES) -> dict[str, dict]:
+    """One short working episode per controller type, from the registries: the defaults; each
+    feature type on the target the contract gives it (`vsexp.testing`), from a near start, and
+    with desired image points where it servoes on the target points' pixels; each law without
+    image features (those of CONTROLLER_TYPES that are no feature type)."""
+    out: dict[str, dict] = {"defaults": {}}
+    for name, kind in features.items():
+        P = target_of(kind)
+        own = {"controller.type": name, "target.type": "points", "target.points": P.tolist(),
+               "initial.pose": NEAR[0]}
+        out[name] = own
+        if kind.image_points:
+            pstar = CAM.project(P, pose=T_GOAL)[0]
+            out[f"{name}_pstar"] = {**own, "desired.pstar": pstar.tolist()}
+    out.update({law: {"controller.type": law} for law in CONTROLLER_TYPES
+                if law not in features})
+    return out
+
+
+def other_value(p: Param) -> Any:
+    """A valid value of a setting other than its default: another choice, or a number within
+    its bounds (the first of a few candidates `check_number` accepts); None for a kind this
+    cannot make (OTHER names those)."""
+    if p.choices:
+        return next((c for c in p.choices if c != p.default), None)
+    if p.kind not in ("int", "float"):
+        return None
+    d = 1 if p.default is None else p.default
+    for x in (2 * d, d + 1, d / 2, d - 1, 1, 0.5):
+        x = int(x) if p.kind == "int" else float(x)
+        try:
+            check_number(p, x, p.key, Source("test"))
+        except SpecError:
+            continue
+        if x != p.default:
+            return x
+    return None
+
+
+# another valid value of every core key, different enough to change a result that reads it;
+# the rows each type adds (`FeatureType.settings`) get one from `other_value`
+CORE_OTHER = {
     "camera.f": 9e-3, "camera.rho": 11e-6, "camera.width": 1000, "camera.height": 1000,
     "camera.u0": 500.0, "camera.v0": 520.0, "model.f": 9e-3, "model.u0": 520.0,
     "model.v0": 500.0, "target.type": "circle", "target.n": 3, "target.side": 0.6,
@@ -41,12 +74,22 @@ OTHER = {
     "controller.depth": 2.0, "controller.depth0": 3.0, "controller.jacobian": "mean",
     "controller.vmax": 0.01, "controller.eterm": 50.0, "controller.niter": 3,
     "controller.motion": "delta", "controller.fov": "fail", "controller.cond_limit": 1.0,
-    "controller.diverge_limit": 0.5, "photometric.grid": 6, "photometric.region": 0.3,
-    "photometric.sigma": 0.0, "photometric.texture": 3, "initial.pose": "SE3(1,0,-2)",
+    "controller.diverge_limit": 0.5, "initial.pose": "SE3(1,0,-2)",
     "desired.pose": "SE3(0,0,2)", "desired.pstar": [[400, 400], [400, 600], [600, 600],
                                                     [600, 400]],
     "noise.sigma": 2.0, "record.history": "full",
 }
+
+
+def other_values(params: dict[str, Param]) -> dict[str, Any]:
+    """Another valid value of every key of `params` that has one: CORE_OTHER's, else
+    `other_value`'s."""
+    out = {k: CORE_OTHER[k] if k in CORE_OTHER else other_value(p) for k, p in params.items()}
+    return {k: v for k, v in out.items() if v is not None}
+
+
+SETUPS = setups()
+OTHER = other_values(PARAMS)
 
 
 def write(tmp_path: Path, text: str, name: str = "exp.toml") -> Path:
@@ -71,7 +114,12 @@ def test_every_key_declares_who_reads_it() -> None:
             for v in admissible:  # each admissible value is one the condition key can take
                 assert (v is None and PARAMS[cond].default is None) or \
                     check_value(cond, v, src) == v, (key, cond, v)
-    assert set(OTHER) == set(PARAMS)  # the test below can change every key
+    assert set(OTHER) == set(PARAMS), f"no other value for {set(PARAMS) - set(OTHER)}: " \
+        "add it to CORE_OTHER"  # the test below can change every key
+    for key, value in OTHER.items():  # valid, and not the default
+        default = PARAMS[key].default
+        assert default is None or check_value(key, value, src) != check_value(key, default, src), \
+            key
 
 
 @pytest.mark.parametrize("setup", SETUPS, ids=list(SETUPS))
@@ -101,8 +149,8 @@ def test_declared_table_matches_the_messages_examples() -> None:
 
 @pytest.mark.parametrize("text, overrides, message", [
     ('[controller]\ntype = "pbvs"\njacobian = "mean"\n', [],
-     "controller.jacobian: not used by controller.type = 'pbvs' (used by ibvs, ibvs_lines, "
-     "ibvs_ellipse, ibvs_photometric, ibvs_normalized); remove it"),
+     f"controller.jacobian: not used by controller.type = 'pbvs' (used by {', '.join(FEATURES)}"
+     "); remove it"),
     ("[photometric]\ngrid = 16\n", [],
      "photometric.grid: not used by controller.type = 'ibvs' (used by ibvs_photometric)"),
     ("[controller]\ndepth0 = 2.0\n", [],
@@ -156,3 +204,25 @@ def test_setting_read_by_some_episode_is_accepted(tmp_path: Path, text: str) -> 
                                                    EXPERIMENTS])
 def test_every_shipped_experiment_sets_only_what_it_reads(path: Path) -> None:
     load_experiment(path)
+
+
+def test_a_new_feature_type_gets_a_setup_and_its_settings_other_values(monkeypatch) -> None:
+    """The helpers above are built from the registry: a type registered now (with a setting of
+    its own, on the asymmetric target, servoing on the target's pixels) gets its setups, and
+    its setting a valid other value, with no edit here."""
+    from vsexp.features import PointFeature, Stack
+
+    level = Param("extra.level", "int", 3, "a level", minimum=1, maximum=9, structural=True)
+    extra = FeatureType(name="ibvs_extra", build=lambda settings, n: Stack([PointFeature(n)]),
+                        min_points=(5, "five"), default_gain=0.1, default_eterm=0.5,
+                        settings=(level,), image_points=True, target="asymmetric")
+    monkeypatch.setitem(FEATURES, "ibvs_extra", extra)
+    found = setups()
+    assert set(found) == set(SETUPS) | {"ibvs_extra", "ibvs_extra_pstar"}
+    P = np.array(found["ibvs_extra"]["target.points"])
+    assert len(P) >= 5 and found["ibvs_extra"]["controller.type"] == "ibvs_extra"
+    assert np.shape(found["ibvs_extra_pstar"]["desired.pstar"]) == (len(P), 2)
+    rows = {**PARAMS, level.key: level}
+    assert other_values(rows) == {**OTHER, "extra.level": 6}
+    # and a kind it cannot make is left to CORE_OTHER, so the coverage test names the key
+    assert other_value(Param("extra.pose", "pose", "SE3()", "a pose")) is None

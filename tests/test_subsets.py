@@ -16,6 +16,7 @@ from vsexp.cli import main
 from vsexp.config import subsets
 from vsexp.config.params import defaults
 from vsexp.config.poses import parse_pose
+from vsexp.features.registry import FEATURES
 from vsexp.run.batch import run_chunk
 
 # an irregular planar target seen obliquely at the desired pose: no two subsets of three have
@@ -150,7 +151,8 @@ BAD = [
      "expected at most 5000"),
     ('[target]\ntype = "circle"\nn = 3\nsubset = "first"\npose = "SE3(0,0,3)"\n[controller]\n'
      'type = "ibvs_lines"\n',
-     "target.subset: not used by controller.type = 'ibvs_lines' (used by ibvs)"),
+     "target.subset: not used by controller.type = 'ibvs_lines' (used by "
+     f"{', '.join(n for n, f in FEATURES.items() if f.image_points)})"),
     ('[target]\nsubset = "first"\n[desired]\n'
      'pstar = [[412, 412], [412, 612], [612, 612], [612, 412]]\n',
      "target.subset: not used with desired.pstar = [[412.0, 412.0]"),
