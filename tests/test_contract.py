@@ -1,11 +1,12 @@
 """The contract every registered feature type and control law keeps, from the registries.
 
-One test per check of `vsexp.testing` (`feature_checks`) for every entry of
-`vsexp.features.registry.FEATURES`, so a feature type gets them by being registered, with the
-checks its capability tags call for; and the servo checks of `vsexp.testing.episodes` for
-PBVS. Beside them, what holds of the registry as a whole: every feature class is built by a
-registered type (none escapes the contract), and every structural setting, each type's own
-among them, splits a chunk into engine batches.
+One test per check of `vsexp.testing` for every entry of `vsexp.features.registry.FEATURES`
+(`feature_checks`) and of `vsexp.control.registry.LAWS` (`law_checks`: each law with the
+feature types and Jacobian policies of its variants), so a feature type or a law gets them by
+being registered, with the checks its capability tags call for. Beside them, what holds of the
+registry as a whole: every feature class is built by a registered type (none escapes the
+contract), and every structural setting, each type's own among them, splits a chunk into
+engine batches.
 """
 
 import importlib
@@ -17,12 +18,11 @@ import pytest
 
 import vsexp.features
 from vsexp.config.params import defaults
+from vsexp.control.registry import LAWS
 from vsexp.features import EllipseFeature, LineFeature, PhotometricFeature, PointFeature, Stack
 from vsexp.features.registry import FEATURES
 from vsexp.geometry import se3, targets
-from vsexp.run.servo import build
-from vsexp.testing import episodes, feature_checks
-from vsexp.testing.scene import CAM, NEAR, circle
+from vsexp.testing import feature_checks, law_checks
 
 FEATURE_CHECKS = [c for kind in FEATURES.values() for c in feature_checks(kind)]
 
@@ -33,14 +33,12 @@ def test_feature_type_keeps_the_contract(check):
     check()
 
 
-def _pbvs(starts, niter=60, record="none"):
-    return build("pbvs", CAM, circle(4), starts, seed=np.arange(len(starts)), niter=niter,
-                 record=record)
+LAW_CHECKS = [c for law in LAWS.values() for c in law_checks(law)]
 
 
-@pytest.mark.parametrize("name", episodes.CHECKS)
-def test_pbvs_keeps_the_servo_contract(name):
-    episodes.CHECKS[name](_pbvs, NEAR)
+@pytest.mark.parametrize("check", LAW_CHECKS, ids=[f"{c.subject}-{c.name}" for c in LAW_CHECKS])
+def test_law_keeps_the_contract(check):
+    check()
 
 
 def feature_classes() -> set[type]:

@@ -1,8 +1,9 @@
 """`vsexp.testing`, the importable contract, can fail: a feature type defined here, outside
 the registry, with a wrong interaction-matrix column fails the named checks and only those; a
 type that controls four axes on an asymmetric target passes every check its tags call for,
-and fails the rank check when it claims six; an unregistered copy of a registered type is
-servoed exactly as the assembly servoes the type."""
+and fails the rank check when it claims six; a law with other physics than the compiled steps
+registered for it fails the checks that compare them, and passes without them; an
+unregistered copy of a registered type or law is servoed exactly as the assembly servoes it."""
 
 from __future__ import annotations
 
@@ -11,10 +12,12 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from vsexp.control.ibvs import IBVSLaw
+from vsexp.control.registry import LAWS
 from vsexp.features import PointFeature, Stack
 from vsexp.features.base import FeatureType
 from vsexp.features.registry import FEATURES
-from vsexp.testing import AXES, TARGETS, check_feature, feature_checks
+from vsexp.testing import AXES, TARGETS, check_feature, check_law, feature_checks, law_checks
 from vsexp.testing.scene import NEAR, same, servo, target_of
 
 
@@ -26,8 +29,6 @@ class WrongVz(PointFeature):
         L[..., 2] *= 1.05
         return L
 
-    def fused(self):  # no compiled steps: the generic step uses the wrong matrix
-        return None
 
 
 BROKEN = FeatureType(name="wrong_vz", build=lambda settings, n: Stack([WrongVz(n)]),
@@ -39,9 +40,9 @@ TWO_POINTS = FeatureType(name="two_points",
                          axes=("vx", "vy", "vz", "wz"), target="asymmetric")
 
 
-def _failures(kind: FeatureType) -> dict[str, str]:
+def _failures(checks) -> dict[str, str]:
     failed = {}
-    for check in feature_checks(kind):
+    for check in checks:
         try:
             check()
         except AssertionError as e:
@@ -50,7 +51,7 @@ def _failures(kind: FeatureType) -> dict[str, str]:
 
 
 def test_a_wrong_interaction_column_fails_the_matrix_checks_and_only_them():
-    failed = _failures(BROKEN)
+    failed = _failures(feature_checks(BROKEN))
     assert set(failed) == {"interaction_matrix_near", "interaction_matrix_wide"}
     for name, message in failed.items():
         assert message.startswith(f"wrong_vz: check {name} failed: L differs from the central "
@@ -77,7 +78,7 @@ def test_a_feature_of_four_axes_on_an_asymmetric_target_passes_its_checks():
 
 def test_claiming_axes_it_does_not_control_fails_the_rank_check():
     for axes in (AXES, ("vx", "vy", "vz"), ("vx", "vy", "vz", "wx", "wz")):
-        failed = _failures(replace(TWO_POINTS, axes=axes))
+        failed = _failures(feature_checks(replace(TWO_POINTS, axes=axes)))
         assert "rank_on_its_axes" in failed, axes
         assert failed["rank_on_its_axes"].startswith("two_points: check rank_on_its_axes "
                                                      "failed: L")
@@ -113,3 +114,50 @@ def test_an_unregistered_copy_is_servoed_as_the_registered_type(name):
     for depth in kind.depth_sources:
         same(servo(copy, NEAR, depth=depth).run().engine,
              servo(kind, NEAR, depth=depth).run().engine, f"depth {depth}: ")
+
+
+class HalfSpeed(IBVSLaw):
+    """IBVS at half the commanded speed: other physics than point IBVS's compiled steps."""
+
+    def command(self, state, ep, obs, exact):
+        v, singular, jcond = super().command(state, ep, obs, exact)
+        return 0.5 * v, singular, jcond
+
+
+def _half_speed(setup):
+    return HalfSpeed(setup.features, setup.settings["controller.jacobian"],
+                     setup.feature.depth_source(setup.depth_mode))
+
+
+def test_a_law_registered_with_compiled_steps_of_other_physics_fails_their_checks():
+    # the trap of a law that took its parent's compiled steps: without a history every step
+    # after step 0 runs the parent's physics; the contract compares the two and names it
+    trap = replace(LAWS["ibvs"], name="half_speed", build=_half_speed)
+    assert trap.compiled  # point IBVS's compiled steps, registered for the point features
+    failed = _failures(law_checks(trap))
+    pairs = [f"ibvs-{j}" for j in trap.jacobians]
+    assert set(failed) == {f"{check}[{pair}]" for pair in pairs for check in
+                           ("history_changes_nothing", "compiled_steps_change_nothing")}
+    assert all(m.startswith("half_speed: check ") for m in failed.values())
+    assert "compiled against generic step: " in \
+        failed["compiled_steps_change_nothing[ibvs-current]"]
+    # without them it keeps the whole contract
+    assert "compiled_steps_change_nothing[ibvs-mean]" in check_law(replace(trap, compiled={}))
+
+
+def test_a_law_declaring_what_does_not_exist_fails_its_declaration():
+    ibvs = LAWS["ibvs"]
+    for bad in (replace(ibvs, compiled={"no_such_type": ibvs.compiled["ibvs"]}),
+                replace(ibvs, jacobians={}), replace(ibvs, compiled_tolerance=-1.0),
+                replace(ibvs, depth_modes=("sonar",)), replace(ibvs, axes=("wz", "vz"))):
+        with pytest.raises(AssertionError, match="ibvs: check declaration failed"):
+            next(iter(law_checks(bad)))()
+
+
+@pytest.mark.parametrize("name", LAWS)
+def test_an_unregistered_copy_of_a_law_is_servoed_as_the_registered_law(name):
+    law = LAWS[name]
+    kind = FEATURES["ibvs"] if law.features else None
+    for jacobian in list(law.jacobians) or ["current"]:
+        same(servo(kind, NEAR, law=replace(law), jacobian=jacobian).run().engine,
+             servo(kind, NEAR, law=law, jacobian=jacobian).run().engine, f"{jacobian}: ")

@@ -123,6 +123,9 @@ class LawType:
     each metric's own units) its results with compiled steps may be from the generic step's:
     the same bits where both do the same IEEE operations, rounding where libm and numpy differ
     (noise, first-order motion); rank: its place in listings.
+    Capability tags, which the contract (`vsexp.testing`) reads: axes, the velocity components
+    it controls (its convergence check moves the start along them and the feature's); target,
+    the target it is checked on when it takes no features (as `FeatureType.target`).
     """
 
     name: str
@@ -139,6 +142,9 @@ class LawType:
     compiled_tolerance: float = 0.0
     rank: int = 100
     doc: str = ""
+    # capability tags (vsexp.testing)
+    axes: tuple[str, ...] = ("vx", "vy", "vz", "wx", "wy", "wz")
+    target: str | Callable[[int], Any] = "circle"
 
     def compiled_steps(self, feature: str | None) -> CompiledSteps | None:
         """The compiled steps registered for this law with the feature type `feature`, or None."""

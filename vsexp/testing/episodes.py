@@ -3,7 +3,9 @@ own (the same in any batch, beside a NaN episode, with a history or without, wit
 compiled steps or the generic step).
 
 Each takes `make(starts, **options) -> run.servo.Servo`, the servo of the subject for camera
-poses (B, 4, 4) with `record` and `niter` options, seeded 0 .. B-1.
+poses (B, 4, 4) with `record` and `niter` options, seeded 0 .. B-1, and the starts; the two that
+compare a law's compiled steps with its generic step take the tolerance the law declares
+(`LawType.compiled_tolerance`; 0: bit for bit).
 """
 
 from __future__ import annotations
@@ -47,23 +49,24 @@ def nan_episode_ends_alone(make: Make, starts: np.ndarray) -> None:
                                   err_msg="statuses of the other episodes")
 
 
-def history_changes_nothing(make: Make, starts: np.ndarray) -> None:
+def history_changes_nothing(make: Make, starts: np.ndarray, tolerance: float = 0.0) -> None:
     """Keeping every step's history gives the same statuses, metrics and final poses as keeping
-    none, bit for bit (a kept history runs the generic step; none, the compiled steps where
-    they serve)."""
+    none (a kept history runs the generic step; none, the compiled steps where they serve)."""
     same(make(starts, record="full").run().engine, make(starts, record="none").run().engine,
-         "history full against none: ")
+         "history full against none: ", tolerance)
 
 
-def compiled_steps_change_nothing(make: Make, starts: np.ndarray) -> None:
-    """The engine's generic step gives what the compiled steps give (where the law has any),
-    bit for bit, noise-free."""
+def compiled_steps_change_nothing(make: Make, starts: np.ndarray,
+                                  tolerance: float = 0.0) -> None:
+    """The engine's generic step gives what the compiled steps give (where the law has any)."""
     fast = make(starts).run().engine
     generic = make(starts)
     slow = simulate(generic.law, generic.episodes, replace(generic.options, fused=False))
-    same(fast, slow, "compiled against generic step: ")
+    same(fast, slow, "compiled against generic step: ", tolerance)
 
 
+COMPARE_STEPS = ("history_changes_nothing", "compiled_steps_change_nothing")
+"""The checks that compare compiled steps with the generic step (they take a tolerance)."""
 CHECKS = {f.__name__: f for f in (batch_is_its_episodes_and_any_cut, nan_episode_ends_alone,
                                    history_changes_nothing, compiled_steps_change_nothing)}
 """Every servo check by name."""

@@ -25,6 +25,7 @@ from vsexp.testing.scene import (
     NEAR,
     TARGETS,
     WIDE,
+    implied,
     measure,
     servo,
     starts_on,
@@ -163,8 +164,9 @@ def feature_checks(kind: FeatureType) -> Iterator[Check]:
         yield check("constant_depth_of_a_facing_plane", constant_depth_of_a_facing_plane, kind)
     yield check("rank_on_its_axes", rank_on_its_axes, kind)
     make = partial(servo, kind)
+    tolerance = (implied(kind, None).compiled_tolerance,)  # of the law it implies
     for name, fn in episodes.CHECKS.items():
-        yield check(name, fn, make, NEAR)
+        yield check(name, fn, make, NEAR, *(tolerance if name in episodes.COMPARE_STEPS else ()))
     for mode in kind.depth_sources:
         yield check(f"converges_with_depth_{mode}", converges, kind, mode)
 

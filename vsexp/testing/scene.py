@@ -2,10 +2,11 @@
 and the servo of a feature type, registered or not.
 
 The goal is 1 m in front of the desired camera (`desired.pose` SE3(0,0,1)); the target lies in
-the goal's plane Z = 0 and the goal is the world's origin. `servo` builds episodes through the
-real assembly (`run.servo.build`) for a registered type, and for a type the registry does not
-hold (a user's own, or a deliberately broken one in a test) assembles the same episodes and
-puts its features in the IBVS law as `run.assembly.assemble` does.
+the goal's plane Z = 0 and the goal is the world's origin. `servo` builds the episodes of a law
+and a feature type through the real assembly (`run.servo.build`) where the registries hold
+both, and for a pair they do not (a type of the user's own, a deliberately broken one in a
+test) assembles the same episodes and builds the law and features as `run.assembly.assemble`
+does.
 """
 
 from __future__ import annotations
@@ -15,12 +16,14 @@ from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
+import pandas as pd
 from numpy.typing import NDArray
 
 from vsexp.config.params import defaults
 from vsexp.control.engine import observe
-from vsexp.control.ibvs import IBVSLaw
-from vsexp.features.base import FeatureType
+from vsexp.control.law import LawType
+from vsexp.control.registry import LAWS, implied_law
+from vsexp.features.base import FeatureType, Setup
 from vsexp.features.registry import FEATURES
 from vsexp.geometry import se3, targets
 from vsexp.geometry.camera import CentralCamera
@@ -66,11 +69,13 @@ DEPTH_VALUES = {"true": "true", "constant": 1.1, "estimate": "estimate"}
 """The `controller.depth` value the contract gives each depth source."""
 
 
-def target_of(kind: FeatureType) -> Array:
-    """The goal-frame points (N, 3) the contract servoes `kind` on: its `target` tag (a name of
-    `TARGETS`, or a function of the fewest points), with at least its fewest points."""
+def target_of(kind: FeatureType | LawType, law: LawType | None = None) -> Array:
+    """The goal-frame points (N, 3) the contract servoes on: the `target` tag of `kind` (a
+    name of `TARGETS`, or a function of the fewest points), with at least the fewest points of
+    `kind` and of `law`."""
     make = TARGETS[kind.target] if isinstance(kind.target, str) else kind.target
-    return np.asarray(make(kind.min_points[0]), dtype=float)
+    least = [x.min_points[0] for x in (kind, law) if x is not None and x.min_points]
+    return np.asarray(make(max(least, default=1)), dtype=float)
 
 
 def starts_on(axes: tuple[str, ...]) -> Array:
@@ -83,30 +88,68 @@ def starts_on(axes: tuple[str, ...]) -> Array:
     return T_GOAL @ se3.exp(se3.log(se3.inv(T_GOAL) @ NEAR) * mask)
 
 
-def settings_of(kind: FeatureType) -> dict[str, Any]:
-    """Resolved settings for `kind`: every key's default, its own rows' defaults among them."""
-    return {**defaults(), **{p.key: p.default for p in kind.settings}}
+def settings_of(*kinds: FeatureType | LawType | None) -> dict[str, Any]:
+    """Resolved settings: every key's default, the own rows' defaults of `kinds` among them."""
+    own = [p for kind in kinds if kind is not None for p in kind.settings]
+    return {**defaults(), **{p.key: p.default for p in own}}
 
 
-def servo(kind: FeatureType, starts: Array, *, depth: str = "true", niter: int = 60,
-          record: str | int = "none", jacobian: str = "current") -> Servo:
-    """IBVS on `kind`'s features for the starts (B, 4, 4), on its target, seeds 0 .. B-1, its
-    default gain and stop threshold; depth: one of its depth sources (`DEPTH_VALUES`)."""
-    target, seeds = target_of(kind), np.arange(len(starts))
-    options = {"niter": niter, "record": record, "jacobian": jacobian, "seed": seeds}
-    if FEATURES.get(kind.name) is kind:  # the assembly every run goes through
-        return build(kind.name, CAM, target, starts, depth=DEPTH_VALUES[depth], **options)
-    # the same episodes (PBVS's assembly: no features), then the IBVS law on kind's features
-    carrier = build("pbvs", CAM, target, starts, gain=kind.default_gain,
-                    eterm=kind.default_eterm,
+def implied(kind: FeatureType | None, law: LawType | None) -> LawType:
+    """The law of a servo: `law`, or the law `kind`'s `controller.type` implies (IBVS)."""
+    return law if law is not None else LAWS[implied_law(kind.name)]
+
+
+def _assembled(kind: FeatureType | None, law: LawType) -> bool:
+    """Whether the assembly builds this pair from the registries' names: both registered (the
+    feature type None for a law without features), and the law the one the feature type's
+    `controller.type` implies."""
+    if LAWS.get(law.name) is not law:
+        return False
+    if kind is None:
+        return not law.features
+    return law.features and FEATURES.get(kind.name) is kind and implied(kind, None) is law
+
+
+def servo(kind: FeatureType | None, starts: Array, *, law: LawType | None = None,
+          depth: str = "true", niter: int = 60, record: str | int = "none",
+          jacobian: str = "current") -> Servo:
+    """The servo of `law` (default: the one `kind` implies) on `kind`'s features (None for a
+    law without features) for the starts (B, 4, 4), on the target `target_of` gives, seeds
+    0 .. B-1, the default gain and stop threshold; depth: a depth source (`DEPTH_VALUES`).
+
+    A registered pair goes through the assembly every run goes through (`run.servo.build`); any
+    other (a type of the user's own, a law `controller.type` does not imply) through the same
+    episodes (PBVS's assembly: no features) with the law and features built as
+    `run.assembly.assemble` builds them, the compiled steps those registered for the pair."""
+    law = implied(kind, law)
+    target = target_of(kind if law.features else law, law)
+    B = len(starts)
+    options = {"niter": niter, "record": record, "jacobian": jacobian, "seed": np.arange(B)}
+    if _assembled(kind, law):
+        return build(kind.name if law.features else law.name, CAM, target, starts,
+                     depth=DEPTH_VALUES[depth], **options)
+    def default(name):  # the law's own default, else the feature type's
+        value = getattr(law, name)
+        return value if value is not None or kind is None else getattr(kind, name)
+
+    carrier = build("pbvs", CAM, target, starts, gain=default("default_gain"),
+                    eterm=default("default_eterm"),
                     depth=DEPTH_VALUES[depth] if depth == "constant" else None, **options)
     ep = carrier.episodes
-    features = kind.build(settings_of(kind), len(target))
-    obs = observe(ep, ep.T_w_goal, 0, noisy=False)[0]
-    obs.uv = ep.uv_star
-    ep.s_star = features.measure(obs, ep.cam_model)
-    law = IBVSLaw(features, jacobian, kind.depth_source(depth))
-    return Servo(law, ep, carrier.options, True, kind.name)
+    settings = {**settings_of(kind, law), "controller.type": kind.name if kind else law.name,
+                "controller.jacobian": jacobian, "controller.depth": DEPTH_VALUES[depth]}
+    features = goal_view = None
+    if kind is not None and law.features:
+        features = kind.build(settings, len(target))
+        goal_view = observe(ep, ep.T_w_goal, 0, noisy=False)[0]
+        goal_view.uv = ep.uv_star
+        ep.s_star = features.measure(goal_view, ep.cam_model)
+    table = pd.DataFrame({k: [v] * B for k, v in settings.items()})
+    setup = Setup(table, settings, ep, np.broadcast_to(target, (B, *target.shape)).copy(),
+                  ep.T_cd_g, kind if features is not None else None, features, goal_view, depth)
+    built = law.build(setup)
+    built.compiled = law.compiled_steps(kind.name if features is not None else None)
+    return Servo(built, ep, carrier.options, True, settings["controller.type"])
 
 
 def measure(servo: Servo, T: Array) -> tuple[Any, Any]:
@@ -122,13 +165,21 @@ def vector(measured: Any) -> Array:
     return getattr(measured, "s", measured)
 
 
-def same(a, b, what: str = "") -> None:
-    """Two engine results, status, metric by metric and pose by pose, bit for bit (NaN equals
-    NaN)."""
+def same(a, b, what: str = "", tolerance: float = 0.0) -> None:
+    """Two engine results: statuses and steps equal, every metric and final pose bit for bit
+    (NaN equals NaN), or, with a tolerance, within it (rtol and atol, in its own units)."""
     assert list(a.status) == list(b.status), f"{what}statuses {list(a.status)} != {list(b.status)}"
     for name in a.metrics:
-        np.testing.assert_array_equal(a.metrics[name], b.metrics[name], err_msg=what + name)
-    np.testing.assert_array_equal(a.pose, b.pose, err_msg=what + "final pose")
+        if tolerance and name != "steps":
+            np.testing.assert_allclose(a.metrics[name], b.metrics[name], rtol=tolerance,
+                                       atol=tolerance, err_msg=what + name)
+        else:
+            np.testing.assert_array_equal(a.metrics[name], b.metrics[name], err_msg=what + name)
+    if tolerance:
+        np.testing.assert_allclose(a.pose, b.pose, rtol=0, atol=tolerance,
+                                   err_msg=what + "final pose")
+    else:
+        np.testing.assert_array_equal(a.pose, b.pose, err_msg=what + "final pose")
 
 
 def concat(results) -> SimpleNamespace:

@@ -1,0 +1,98 @@
+"""The contract of a control law (`control.law.LawType`), check by check.
+
+A law is checked with features: for each of its variants, a (feature type, Jacobian policy)
+pair (`variants`), it keeps the servo checks of `vsexp.testing.episodes` (its compiled steps
+and a kept history compared with the generic step to the tolerance it declares) and converges
+from near starts moved along its axes. A law without features is checked on its own target.
+Its declaration is checked first: its settings' defaults are admissible values of their own
+rows, its compiled steps are registered for feature types that exist, its tags are well formed.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from functools import partial
+
+import numpy as np
+
+from vsexp.common.errors import Source, SpecError
+from vsexp.common.setting import check_number
+from vsexp.control.law import LawType
+from vsexp.features.base import FeatureType
+from vsexp.features.registry import FEATURES
+from vsexp.testing import episodes
+from vsexp.testing.checks import Check, run_all
+from vsexp.testing.scene import AXES, NEAR, TARGETS, servo, starts_on
+
+DEPTH_MODES = ("true", "constant", "estimate")
+
+
+def declaration(law: LawType, features: dict[str, FeatureType]) -> None:
+    """Its settings' defaults are admissible, its Jacobian policies and compiled steps name
+    what exists, its tolerance and tags are well formed."""
+    for p in law.settings:
+        assert p.doc, f"setting {p.key} has no doc"
+        if p.kind in ("int", "float") and p.default is not None:
+            try:
+                check_number(p, p.default, p.key, Source(law.name))
+            except SpecError as e:
+                raise AssertionError(f"setting {p.key}: its default {e.message}") from None
+        assert not p.choices or p.default in p.choices, f"setting {p.key}: default not a choice"
+    assert not law.features or law.jacobians, "it takes features but offers no Jacobian policy"
+    unknown = set(law.compiled) - set(features)
+    assert not unknown, f"compiled steps for feature types that are not registered: {unknown}"
+    assert law.features or not law.compiled, "compiled steps for features it does not take"
+    assert 0 <= law.compiled_tolerance < 1e-3, f"compiled_tolerance {law.compiled_tolerance}"
+    assert law.depth_modes is None or set(law.depth_modes) <= set(DEPTH_MODES), \
+        f"depth modes {law.depth_modes}"
+    assert law.axes and list(law.axes) == [a for a in AXES if a in law.axes], \
+        f"axes {law.axes!r}: expected distinct names of {AXES}, in that order"
+    assert (isinstance(law.target, str) and law.target in TARGETS) or callable(law.target), \
+        f"target {law.target!r}: expected a name of {list(TARGETS)} or a function"
+
+
+def variants(law: LawType, features: dict[str, FeatureType]
+             ) -> list[tuple[FeatureType | None, str]]:
+    """The (feature type, Jacobian policy) pairs a law is checked with: every feature type
+    with its first policy, and every policy with each feature type its compiled steps serve
+    (the first feature type where none); (None, its first policy or "current") without
+    features."""
+    policies = list(law.jacobians) or ["current"]
+    if not law.features:
+        return [(None, policies[0])]
+    served = [features[n] for n in law.compiled if n in features] or list(features.values())[:1]
+    pairs = [(f, policies[0]) for f in features.values()]
+    pairs += [(f, j) for f in served for j in policies[1:]]
+    return pairs
+
+
+def converges(law: LawType, kind: FeatureType | None, jacobian: str) -> None:
+    """From the near starts moved along the axes the law and its features control, every
+    episode converges within 400 steps; on all six axes, within 1 cm of the goal."""
+    axes = tuple(a for a in law.axes if kind is None or a in kind.axes)
+    r = servo(kind, starts_on(axes), law=law, jacobian=jacobian, niter=400).run()
+    assert list(r.status) == ["converged"] * len(r.status), f"statuses {list(r.status)}"
+    if axes == AXES:
+        err = r.summary.pose_err_t.to_numpy()
+        assert np.all(err < 0.01), f"final position errors {err} m; expected < 0.01 m"
+
+
+def law_checks(law: LawType, features: dict[str, FeatureType] | None = None
+               ) -> Iterator[Check]:
+    """Every check of the contract for `law`, with the feature types of `features` (default:
+    the registry's), in order (generate_only)."""
+    features = FEATURES if features is None else features
+    yield Check(law.name, "declaration", partial(declaration, law, features))
+    for kind, jacobian in variants(law, features):
+        tag = jacobian if kind is None else f"{kind.name}-{jacobian}"
+        make = partial(servo, kind, law=law, jacobian=jacobian)
+        for name, fn in episodes.CHECKS.items():
+            extra = (law.compiled_tolerance,) if name in episodes.COMPARE_STEPS else ()
+            yield Check(law.name, f"{name}[{tag}]", partial(fn, make, NEAR, *extra))
+        yield Check(law.name, f"converges[{tag}]", partial(converges, law, kind, jacobian))
+
+
+def check_law(law: LawType, features: dict[str, FeatureType] | None = None) -> list[str]:
+    """Run every check of `law_checks(law, features)`; raise AssertionError naming the first
+    that fails. Returns the names of the checks passed."""
+    return run_all(law_checks(law, features))
