@@ -4,8 +4,9 @@ LocalCluster; and the same statuses, steps and metrics with a history kept (the 
 and without (the compiled steps where the law has them).
 
 The laws come from the registries (every feature type with every Jacobian policy and depth
-source it declares, and PBVS); the starts are wide and the condition limits varied, so episodes
-end converged, singular and behind the camera at different steps beside each other.
+source it declares, and every law without features); the starts are wide and the condition
+limits varied, so episodes end converged, singular and behind the camera at different steps
+beside each other.
 """
 
 from __future__ import annotations
@@ -20,9 +21,9 @@ from runner_helpers import frames
 
 from vsexp import IBVS, CentralCamera
 from vsexp.common.metrics import NAMES
-from vsexp.config.laws import depth_modes
+from vsexp.config.params import PARAMS
 from vsexp.config.spec import load_experiment
-from vsexp.control.ibvs import JACOBIANS
+from vsexp.control import registry
 from vsexp.features.registry import FEATURES
 from vsexp.geometry import se3
 from vsexp.run import runner
@@ -30,18 +31,23 @@ from vsexp.run import runner
 
 def law_cases() -> list[tuple[str, str, object]]:
     """(controller.type, controller.jacobian, controller.depth) of every law the assembly
-    builds: each feature type with every Jacobian policy (true depth) and every depth source it
-    declares (current Jacobian); point IBVS, whose compiled steps have code for each pair, with
-    every pair; PBVS with each depth mode it takes."""
+    builds, from the registries: each feature type under the law it implies, with every Jacobian
+    policy of the law (true depth) and every depth source it declares (the first policy), and
+    with every pair where the law's compiled steps serve it (point IBVS: they have code for
+    each); each law without features with each depth mode it takes."""
     def depth(mode: str) -> object:
         return 1.0 if mode == "constant" else mode
 
     cases = []
     for name, kind in FEATURES.items():
-        pairs = {(j, d) for j in JACOBIANS for d in kind.depth_sources} if name == "ibvs" else \
-            {(j, "true") for j in JACOBIANS} | {("current", d) for d in kind.depth_sources}
+        law = registry.LAWS[registry.implied_law(name)]
+        policies = list(law.jacobians)
+        pairs = {(j, d) for j in policies for d in kind.depth_sources} if name in law.compiled \
+            else {(j, "true") for j in policies} | {(policies[0], d) for d in kind.depth_sources}
         cases += [(name, j, depth(d)) for j, d in sorted(pairs)]
-    return cases + [("pbvs", "current", depth(d)) for d in depth_modes("pbvs")]
+    unread = PARAMS["controller.jacobian"].default  # a law without features reads none
+    return cases + [(law.name, unread, depth(d)) for law in registry.LAWS.values()
+                    if not law.features for d in law.depth_modes]
 
 
 def _toml(value: object) -> str:
