@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -15,6 +16,8 @@ from vsexp.common.setting import Param, check_number
 from vsexp.config.keys import check_value
 from vsexp.config.params import CONTROLLER_TYPES, PARAMS, defaults, reads
 from vsexp.config.spec import load_experiment
+from vsexp.control.law import LawType
+from vsexp.control.registry import LAWS, implied_law
 from vsexp.features.base import FeatureType
 from vsexp.features.registry import FEATURES
 from vsexp.run.batch import run_chunk
@@ -23,11 +26,13 @@ from vsexp.testing.scene import CAM, NEAR, T_GOAL, target_of
 EXPERIMENTS = sorted((Path(__file__).parent.parent / "experiments").glob("*/*.toml"))
 
 
-def setups(features: dict[str, FeatureType] = FEATURES) -> dict[str, dict]:
-    """One short working episode per controller type, from the registries: the defaults; each
-    feature type on the target the contract gives it (`vsexp.testing`), from a near start, and
-    with desired image points where it servoes on the target points' pixels; each law without
-    image features (those of CONTROLLER_TYPES that are no feature type)."""
+def setups(features: dict[str, FeatureType] = FEATURES,
+           laws: dict[str, LawType] = LAWS) -> dict[str, dict]:
+    """One short working episode per controller type and law, from the registries: the
+    defaults; each feature type on the target the contract gives it (`vsexp.testing`), from a
+    near start, and with desired image points where it servoes on the target points' pixels;
+    each law without features; each law with features that no `controller.type` implies, on
+    the first feature type (`controller.law`)."""
     out: dict[str, dict] = {"defaults": {}}
     for name, kind in features.items():
         P = target_of(kind)
@@ -37,8 +42,12 @@ def setups(features: dict[str, FeatureType] = FEATURES) -> dict[str, dict]:
         if kind.image_points:
             pstar = CAM.project(P, pose=T_GOAL)[0]
             out[f"{name}_pstar"] = {**own, "desired.pstar": pstar.tolist()}
-    out.update({law: {"controller.type": law} for law in CONTROLLER_TYPES
-                if law not in features})
+    first = next(iter(features))
+    for name, law in laws.items():
+        if not law.features:
+            out[name] = {"controller.type": name}
+        elif law is not laws[implied_law(first)]:
+            out[f"{name}_{first}"] = {**out[first], "controller.law": name}
     return out
 
 
@@ -207,9 +216,9 @@ def test_every_shipped_experiment_sets_only_what_it_reads(path: Path) -> None:
 
 
 def test_a_new_feature_type_gets_a_setup_and_its_settings_other_values(monkeypatch) -> None:
-    """The helpers above are built from the registry: a type registered now (with a setting of
-    its own, on the asymmetric target, servoing on the target's pixels) gets its setups, and
-    its setting a valid other value, with no edit here."""
+    """The helpers above are built from the registries: a type registered now (with a setting
+    of its own, on the asymmetric target, servoing on the target's pixels) gets its setups, and
+    its setting a valid other value, and so does a law, with no edit here."""
     from vsexp.features import PointFeature, Stack
 
     level = Param("extra.level", "int", 3, "a level", minimum=1, maximum=9, structural=True)
@@ -224,5 +233,12 @@ def test_a_new_feature_type_gets_a_setup_and_its_settings_other_values(monkeypat
     assert np.shape(found["ibvs_extra_pstar"]["desired.pstar"]) == (len(P), 2)
     rows = {**PARAMS, level.key: level}
     assert other_values(rows) == {**OTHER, "extra.level": 6}
+    # a law registered now: one without features runs alone, one with them on the first type
+    monkeypatch.setitem(LAWS, "pose_law", replace(LAWS["pbvs"], name="pose_law"))
+    monkeypatch.setitem(LAWS, "feature_law", replace(LAWS["ibvs"], name="feature_law"))
+    found = setups()
+    assert found["pose_law"] == {"controller.type": "pose_law"}
+    first = next(iter(FEATURES))
+    assert found[f"feature_law_{first}"] == {**found[first], "controller.law": "feature_law"}
     # and a kind it cannot make is left to CORE_OTHER, so the coverage test names the key
     assert other_value(Param("extra.pose", "pose", "SE3()", "a pose")) is None
