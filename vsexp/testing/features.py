@@ -30,7 +30,6 @@ from vsexp.testing.scene import (
     servo,
     starts_on,
     target_of,
-    vector,
 )
 
 ANALYTIC = 1e-3
@@ -71,7 +70,7 @@ def interaction_matrix(kind: FeatureType, starts: np.ndarray) -> None:
     column: of the largest difference of the episode (analytic), or of the column's norm."""
     s_servo = servo(kind, starts)
     features, measured, L = _interaction(s_servo, starts)
-    s = vector(measured)
+    s = measured.s
     B = len(starts)
     assert s.shape == (B, features.size), f"s of shape {s.shape}; expected {(B, features.size)}"
     assert L.shape == (B, features.size, 6), f"L of shape {L.shape}"
@@ -81,8 +80,8 @@ def interaction_matrix(kind: FeatureType, starts: np.ndarray) -> None:
     for j in range(6):
         d = np.zeros(6)
         d[j] = h
-        plus = vector(measure(s_servo, starts @ se3.exp(d))[0])
-        minus = vector(measure(s_servo, starts @ se3.exp(-d))[0])
+        plus = measure(s_servo, starts @ se3.exp(d))[0].s
+        minus = measure(s_servo, starts @ se3.exp(-d))[0].s
         fd[..., j] = features.error(plus, minus) / (2 * h)
     scale = np.linalg.norm(fd, axis=1) if kind.fd_tolerance > ANALYTIC else \
         np.abs(fd).max(axis=(1, 2))[:, None]
@@ -95,7 +94,7 @@ def interaction_matrix(kind: FeatureType, starts: np.ndarray) -> None:
 
 def zero_error_at_itself(kind: FeatureType) -> None:
     """error(s, s) is exactly zero."""
-    s = vector(measure(servo(kind, WIDE), WIDE)[0])
+    s = measure(servo(kind, WIDE), WIDE)[0].s
     e = servo(kind, WIDE[:1]).law.features.error(s, s)
     assert np.all(e == 0), f"error(s, s) = {e[e != 0][:4]} ..., not zero"
 
@@ -103,10 +102,10 @@ def zero_error_at_itself(kind: FeatureType) -> None:
 def batch_measures_as_its_episodes(kind: FeatureType) -> None:
     """s and L of a batch are each episode's alone (to rounding: 1e-12 and 1e-9 relative)."""
     _, measured, L = _interaction(servo(kind, WIDE), WIDE)
-    s = vector(measured)
+    s = measured.s
     for i in range(len(WIDE)):
         _, m1, L1 = _interaction(servo(kind, WIDE[i:i + 1]), WIDE[i:i + 1])
-        np.testing.assert_allclose(vector(m1), s[i:i + 1], rtol=1e-12, atol=1e-14,
+        np.testing.assert_allclose(m1.s, s[i:i + 1], rtol=1e-12, atol=1e-14,
                                    err_msg=f"s of episode {i} alone")
         np.testing.assert_allclose(L1, L[i:i + 1], rtol=1e-9, atol=1e-12,
                                    err_msg=f"L of episode {i} alone")

@@ -119,21 +119,23 @@ def servo(kind: FeatureType | None, starts: Array, *, law: LawType | None = None
 
     A registered pair goes through the assembly every run goes through (`run.servo.build`); any
     other (a type of the user's own, a law `controller.type` does not imply) through the same
-    episodes (PBVS's assembly: no features) with the law and features built as
-    `run.assembly.assemble` builds them, the compiled steps those registered for the pair."""
+    episodes (the assembly of the first law without features, PBVS) with the law and features
+    built as `run.assembly.assemble` builds them, the compiled steps those registered for the
+    pair."""
     law = implied(kind, law)
     target = target_of(kind if law.features else law, law)
     B = len(starts)
-    options = {"niter": niter, "record": record, "jacobian": jacobian, "seed": np.arange(B)}
+    options = {"niter": niter, "record": record, "seed": np.arange(B)}
     if _assembled(kind, law):
         return build(kind.name if law.features else law.name, CAM, target, starts,
-                     depth=DEPTH_VALUES[depth], **options)
+                     depth=DEPTH_VALUES[depth], jacobian=jacobian, **options)
+
     def default(name):  # the law's own default, else the feature type's
         value = getattr(law, name)
         return value if value is not None or kind is None else getattr(kind, name)
 
-    carrier = build("pbvs", CAM, target, starts, gain=default("default_gain"),
-                    eterm=default("default_eterm"),
+    carrier = build(next(n for n, other in LAWS.items() if not other.features), CAM, target,
+                    starts, gain=default("default_gain"), eterm=default("default_eterm"),
                     depth=DEPTH_VALUES[depth] if depth == "constant" else None, **options)
     ep = carrier.episodes
     settings = {**settings_of(kind, law), "controller.type": kind.name if kind else law.name,
@@ -158,11 +160,6 @@ def measure(servo: Servo, T: Array) -> tuple[Any, Any]:
     ep, features = servo.episodes, servo.law.features
     obs = observe(ep, T, 0, False)[0]
     return features.measure(obs, ep.cam_model), obs
-
-
-def vector(measured: Any) -> Array:
-    """The feature vector s (B, m) of what a feature measured."""
-    return getattr(measured, "s", measured)
 
 
 def same(a, b, what: str = "", tolerance: float = 0.0) -> None:
