@@ -139,7 +139,7 @@ def test_a_law_registered_with_compiled_steps_of_other_physics_fails_their_check
     assert set(failed) == {f"{check}[{pair}]" for pair in pairs for check in
                            ("history_changes_nothing", "compiled_steps_change_nothing")}
     assert all(m.startswith("half_speed: check ") for m in failed.values())
-    assert "compiled against generic step: " in \
+    assert "compiled against generic step, noise 0.0: " in \
         failed["compiled_steps_change_nothing[ibvs-current]"]
     # without them it keeps the whole contract
     assert "compiled_steps_change_nothing[ibvs-mean]" in check_law(replace(trap, compiled={}))

@@ -49,20 +49,30 @@ def nan_episode_ends_alone(make: Make, starts: np.ndarray) -> None:
                                   err_msg="statuses of the other episodes")
 
 
+NOISE = 0.5
+"""The measurement noise (`noise.sigma`) of the second run of the comparing checks: the noisy
+arithmetic (libm's against numpy's) is where compiled steps may round differently."""
+
+
 def history_changes_nothing(make: Make, starts: np.ndarray, tolerance: float = 0.0) -> None:
     """Keeping every step's history gives the same statuses, metrics and final poses as keeping
-    none (a kept history runs the generic step; none, the compiled steps where they serve)."""
-    same(make(starts, record="full").run().engine, make(starts, record="none").run().engine,
-         "history full against none: ", tolerance)
+    none (a kept history runs the generic step; none, the compiled steps where they serve),
+    noise-free and with noise."""
+    for noise in (0.0, NOISE):
+        same(make(starts, record="full", noise=noise).run().engine,
+             make(starts, record="none", noise=noise).run().engine,
+             f"history full against none, noise {noise}: ", tolerance)
 
 
 def compiled_steps_change_nothing(make: Make, starts: np.ndarray,
                                   tolerance: float = 0.0) -> None:
-    """The engine's generic step gives what the compiled steps give (where the law has any)."""
-    fast = make(starts).run().engine
-    generic = make(starts)
-    slow = simulate(generic.law, generic.episodes, replace(generic.options, fused=False))
-    same(fast, slow, "compiled against generic step: ", tolerance)
+    """The engine's generic step gives what the compiled steps give (where the law has any),
+    noise-free and with noise."""
+    for noise in (0.0, NOISE):
+        fast = make(starts, noise=noise).run().engine
+        generic = make(starts, noise=noise)
+        slow = simulate(generic.law, generic.episodes, replace(generic.options, fused=False))
+        same(fast, slow, f"compiled against generic step, noise {noise}: ", tolerance)
 
 
 COMPARE_STEPS = ("history_changes_nothing", "compiled_steps_change_nothing")

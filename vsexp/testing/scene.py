@@ -112,10 +112,11 @@ def _assembled(kind: FeatureType | None, law: LawType) -> bool:
 
 def servo(kind: FeatureType | None, starts: Array, *, law: LawType | None = None,
           depth: str = "true", niter: int = 60, record: str | int = "none",
-          jacobian: str = "current") -> Servo:
+          jacobian: str = "current", noise: float = 0.0) -> Servo:
     """The servo of `law` (default: the one `kind` implies) on `kind`'s features (None for a
     law without features) for the starts (B, 4, 4), on the target `target_of` gives, seeds
-    0 .. B-1, the default gain and stop threshold; depth: a depth source (`DEPTH_VALUES`).
+    0 .. B-1, the default gain and stop threshold; depth: a depth source (`DEPTH_VALUES`);
+    noise: `noise.sigma`.
 
     A registered pair goes through the assembly every run goes through (`run.servo.build`); any
     other (a type of the user's own, a law `controller.type` does not imply) through the same
@@ -125,7 +126,7 @@ def servo(kind: FeatureType | None, starts: Array, *, law: LawType | None = None
     law = implied(kind, law)
     target = target_of(kind if law.features else law, law)
     B = len(starts)
-    options = {"niter": niter, "record": record, "seed": np.arange(B)}
+    options = {"niter": niter, "record": record, "seed": np.arange(B), "noise": noise}
     if _assembled(kind, law):
         return build(kind.name if law.features else law.name, CAM, target, starts,
                      depth=DEPTH_VALUES[depth], jacobian=jacobian, **options)
