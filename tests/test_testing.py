@@ -17,7 +17,8 @@ from vsexp.control.registry import LAWS
 from vsexp.features import PointFeature, Stack
 from vsexp.features.base import FeatureType
 from vsexp.features.registry import FEATURES
-from vsexp.testing import AXES, TARGETS, check_feature, check_law, feature_checks, law_checks
+from vsexp.testing import AXES, TARGETS, check_feature, feature_checks, law_checks
+from vsexp.testing.episodes import COMPARE_STEPS
 from vsexp.testing.scene import NEAR, same, servo, target_of
 
 
@@ -135,14 +136,21 @@ def test_a_law_registered_with_compiled_steps_of_other_physics_fails_their_check
     trap = replace(LAWS["ibvs"], name="half_speed", build=_half_speed)
     assert trap.compiled  # point IBVS's compiled steps, registered for the point features
     failed = _failures(law_checks(trap))
-    pairs = [f"ibvs-{j}" for j in trap.jacobians]
-    assert set(failed) == {f"{check}[{pair}]" for pair in pairs for check in
-                           ("history_changes_nothing", "compiled_steps_change_nothing")}
+    # every variant on the point features, each policy and depth source: both comparing checks
+    def compares_on_points(name: str) -> bool:
+        check, _, variant = name.partition("[")
+        return check in COMPARE_STEPS and variant.startswith("ibvs-")
+
+    comparing = {c.name for c in law_checks(trap) if compares_on_points(c.name)}
+    assert len(comparing) == 2 * len(trap.jacobians) * len(FEATURES["ibvs"].depth_sources)
+    assert set(failed) == comparing
     assert all(m.startswith("half_speed: check ") for m in failed.values())
     assert "compiled against generic step, noise 0.0: " in \
         failed["compiled_steps_change_nothing[ibvs-current]"]
-    # without them it keeps the whole contract
-    assert "compiled_steps_change_nothing[ibvs-mean]" in check_law(replace(trap, compiled={}))
+    # without them it keeps those checks (and the rest of the contract, which it kept before)
+    for check in law_checks(replace(trap, compiled={})):
+        if compares_on_points(check.name):
+            check()
 
 
 def test_a_law_declaring_what_does_not_exist_fails_its_declaration():

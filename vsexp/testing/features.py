@@ -159,7 +159,11 @@ def feature_checks(kind: FeatureType) -> Iterator[Check]:
         yield check("interaction_matrix_wide", interaction_matrix, kind, WIDE)
     yield check("zero_error_at_itself", zero_error_at_itself, kind)
     yield check("batch_measures_as_its_episodes", batch_measures_as_its_episodes, kind)
-    if targets.is_planar(target_of(kind)):
+    try:
+        planar = targets.is_planar(target_of(kind))
+    except Exception:  # a bad target tag: the declaration check names it, this one fails too
+        planar = True
+    if planar:
         yield check("constant_depth_of_a_facing_plane", constant_depth_of_a_facing_plane, kind)
     yield check("rank_on_its_axes", rank_on_its_axes, kind)
     make = partial(servo, kind)

@@ -1,11 +1,12 @@
 """The contract of a control law (`control.law.LawType`), check by check.
 
-A law is checked with features: for each of its variants, a (feature type, Jacobian policy)
-pair (`variants`), it keeps the servo checks of `vsexp.testing.episodes` (its compiled steps
-and a kept history compared with the generic step to the tolerance it declares) and converges
-from near starts moved along its axes. A law without features is checked on its own target.
-Its declaration is checked first: its settings' defaults are admissible values of their own
-rows, its compiled steps are registered for feature types that exist, its tags are well formed.
+A law is checked with features: for each of its variants, a (feature type, Jacobian policy,
+depth source) triple (`variants`), it keeps the servo checks of `vsexp.testing.episodes` (its
+compiled steps and a kept history compared with the generic step to the tolerance it
+declares) and converges from near starts moved along its axes. A law without features is
+checked on its own target. Its declaration is checked first: its settings' defaults are
+admissible values of their own rows, its compiled steps are registered for feature types that
+exist, its tags are well formed.
 """
 
 from __future__ import annotations
@@ -52,25 +53,26 @@ def declaration(law: LawType, features: dict[str, FeatureType]) -> None:
 
 
 def variants(law: LawType, features: dict[str, FeatureType]
-             ) -> list[tuple[FeatureType | None, str]]:
-    """The (feature type, Jacobian policy) pairs a law is checked with: every feature type
-    with its first policy, and every policy with each feature type its compiled steps serve
-    (the first feature type where none); (None, its first policy or "current") without
-    features."""
+             ) -> list[tuple[FeatureType | None, str, str]]:
+    """The (feature type, Jacobian policy, depth source) triples a law is checked with: every
+    feature type with its first policy and the true depth; every policy with every depth
+    source of each feature type its compiled steps serve (of the first feature type where they
+    serve none); (None, its first policy or "current", "true") without features."""
     policies = list(law.jacobians) or ["current"]
     if not law.features:
-        return [(None, policies[0])]
+        return [(None, policies[0], "true")]
     served = [features[n] for n in law.compiled if n in features] or list(features.values())[:1]
-    pairs = [(f, policies[0]) for f in features.values()]
-    pairs += [(f, j) for f in served for j in policies[1:]]
-    return pairs
+    out = [(f, policies[0], "true") for f in features.values()]
+    out += [(f, j, d) for f in served for j in policies for d in f.depth_sources
+            if (j, d) != (policies[0], "true")]
+    return out
 
 
-def converges(law: LawType, kind: FeatureType | None, jacobian: str) -> None:
+def converges(law: LawType, kind: FeatureType | None, jacobian: str, depth: str) -> None:
     """From the near starts moved along the axes the law and its features control, every
     episode converges within 400 steps; on all six axes, within 1 cm of the goal."""
     axes = tuple(a for a in law.axes if kind is None or a in kind.axes)
-    r = servo(kind, starts_on(axes), law=law, jacobian=jacobian, niter=400).run()
+    r = servo(kind, starts_on(axes), law=law, jacobian=jacobian, depth=depth, niter=400).run()
     assert list(r.status) == ["converged"] * len(r.status), f"statuses {list(r.status)}"
     if axes == AXES:
         err = r.summary.pose_err_t.to_numpy()
@@ -83,13 +85,15 @@ def law_checks(law: LawType, features: dict[str, FeatureType] | None = None
     the registry's), in order (generate_only)."""
     features = FEATURES if features is None else features
     yield Check(law.name, "declaration", partial(declaration, law, features))
-    for kind, jacobian in variants(law, features):
-        tag = jacobian if kind is None else f"{kind.name}-{jacobian}"
-        make = partial(servo, kind, law=law, jacobian=jacobian)
+    for kind, jacobian, depth in variants(law, features):
+        tag = "-".join([*([kind.name] if kind else []), jacobian,
+                        *([f"depth_{depth}"] if depth != "true" else [])])
+        make = partial(servo, kind, law=law, jacobian=jacobian, depth=depth)
         for name, fn in episodes.CHECKS.items():
             extra = (law.compiled_tolerance,) if name in episodes.COMPARE_STEPS else ()
             yield Check(law.name, f"{name}[{tag}]", partial(fn, make, NEAR, *extra))
-        yield Check(law.name, f"converges[{tag}]", partial(converges, law, kind, jacobian))
+        yield Check(law.name, f"converges[{tag}]",
+                    partial(converges, law, kind, jacobian, depth))
 
 
 def check_law(law: LawType, features: dict[str, FeatureType] | None = None) -> list[str]:
