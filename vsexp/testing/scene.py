@@ -101,13 +101,10 @@ def implied(kind: FeatureType | None, law: LawType | None) -> LawType:
 
 def _assembled(kind: FeatureType | None, law: LawType) -> bool:
     """Whether the assembly builds this pair from the registries' names: both registered (the
-    feature type None for a law without features), and the law the one the feature type's
-    `controller.type` implies."""
+    feature type None for a law without features)."""
     if LAWS.get(law.name) is not law:
         return False
-    if kind is None:
-        return not law.features
-    return law.features and FEATURES.get(kind.name) is kind and implied(kind, None) is law
+    return not law.features if kind is None else law.features and FEATURES.get(kind.name) is kind
 
 
 def servo(kind: FeatureType | None, starts: Array, *, law: LawType | None = None,
@@ -115,21 +112,24 @@ def servo(kind: FeatureType | None, starts: Array, *, law: LawType | None = None
           jacobian: str = "current", noise: float = 0.0) -> Servo:
     """The servo of `law` (default: the one `kind` implies) on `kind`'s features (None for a
     law without features) for the starts (B, 4, 4), on the target `target_of` gives, seeds
-    0 .. B-1, the default gain and stop threshold; depth: a depth source (`DEPTH_VALUES`);
-    noise: `noise.sigma`.
+    0 .. B-1, the default gain and stop threshold and settings; depth: a depth source
+    (`DEPTH_VALUES`); noise: `noise.sigma`.
 
-    A registered pair goes through the assembly every run goes through (`run.servo.build`); any
-    other (a type of the user's own, a law `controller.type` does not imply) through the same
-    episodes (the assembly of the first law without features, PBVS) with the law and features
-    built as `run.assembly.assemble` builds them, the compiled steps those registered for the
-    pair."""
+    A registered pair goes through the assembly every run goes through (`run.servo.build`, its
+    `controller.type` and `controller.law`); any other (a type or law of the user's own)
+    through the same episodes (the assembly of the first law without features, PBVS) with the
+    law, the features and their per-episode parameters built as `run.assembly.assemble` builds
+    them, the compiled steps those registered for the pair."""
     law = implied(kind, law)
     target = target_of(kind if law.features else law, law)
     B = len(starts)
+    ctype = kind.name if law.features else law.name
     options = {"niter": niter, "record": record, "seed": np.arange(B), "noise": noise}
     if _assembled(kind, law):
-        return build(kind.name if law.features else law.name, CAM, target, starts,
-                     depth=DEPTH_VALUES[depth], jacobian=jacobian, **options)
+        chosen = None if kind is None or law is implied(kind, None) else \
+            {"controller.law": law.name}
+        return build(ctype, CAM, target, starts, depth=DEPTH_VALUES[depth], jacobian=jacobian,
+                     settings=chosen, **options)
 
     def default(name):  # the law's own default, else the feature type's
         value = getattr(law, name)
@@ -139,20 +139,23 @@ def servo(kind: FeatureType | None, starts: Array, *, law: LawType | None = None
                     starts, gain=default("default_gain"), eterm=default("default_eterm"),
                     depth=DEPTH_VALUES[depth] if depth == "constant" else None, **options)
     ep = carrier.episodes
-    settings = {**settings_of(kind, law), "controller.type": kind.name if kind else law.name,
+    settings = {**settings_of(kind, law), "controller.type": ctype,
                 "controller.jacobian": jacobian, "controller.depth": DEPTH_VALUES[depth]}
+    table = pd.DataFrame({k: [v] * B for k, v in settings.items()})
+    P_g = np.broadcast_to(target, (B, *target.shape)).copy()
+    T_cd_g = se3.inv(ep.T_w_goal) @ ep.T_w_g
     features = goal_view = None
-    if kind is not None and law.features:
+    if law.features:
         features = kind.build(settings, len(target))
         goal_view = observe(ep, ep.T_w_goal, 0, noisy=False)[0]
         goal_view.uv = ep.uv_star
-        ep.s_star = features.measure(goal_view, ep.cam_model)
-    table = pd.DataFrame({k: [v] * B for k, v in settings.items()})
-    setup = Setup(table, settings, ep, np.broadcast_to(target, (B, *target.shape)).copy(),
-                  ep.T_cd_g, kind if features is not None else None, features, goal_view, depth)
+    setup = Setup(table, settings, ep, P_g, T_cd_g, kind if law.features else None, features,
+                  goal_view, depth)
+    ep.feature_params = kind.params(setup) if law.features else None
+    ep.law_params = law.params(setup)
     built = law.build(setup)
-    built.compiled = law.compiled_steps(kind.name if features is not None else None)
-    return Servo(built, ep, carrier.options, True, settings["controller.type"])
+    built.compiled = law.compiled_steps(kind.name if law.features else None)
+    return Servo(built, ep, carrier.options, True, ctype)
 
 
 def measure(servo: Servo, T: Array) -> tuple[Any, Any]:
