@@ -29,12 +29,13 @@ from vsexp.geometry import se3
 from vsexp.run import runner
 
 
-def law_cases() -> list[tuple[str, str, object]]:
-    """(controller.type, controller.jacobian, controller.depth) of every law the assembly
-    builds, from the registries: each feature type under the law it implies, with every Jacobian
-    policy of the law (true depth) and every depth source it declares (the first policy), and
-    with every pair where the law's compiled steps serve it (point IBVS: they have code for
-    each); each law without features with each depth mode it takes."""
+def law_cases() -> list[tuple[str, str, str, object]]:
+    """(controller.law, controller.type, controller.jacobian, controller.depth) of every law the
+    assembly builds, from the registries: each feature type under the law it implies ('auto'),
+    with every Jacobian policy of the law (true depth) and every depth source it declares (the
+    first policy), and with every pair where the law's compiled steps serve it (point IBVS:
+    they have code for each); each law without features with each depth mode it takes; each
+    other law on features with every feature type (its first policy, true depth)."""
     def depth(mode: str) -> object:
         return 1.0 if mode == "constant" else mode
 
@@ -44,10 +45,15 @@ def law_cases() -> list[tuple[str, str, object]]:
         policies = list(law.jacobians)
         pairs = {(j, d) for j in policies for d in kind.depth_sources} if name in law.compiled \
             else {(j, "true") for j in policies} | {(policies[0], d) for d in kind.depth_sources}
-        cases += [(name, j, depth(d)) for j, d in sorted(pairs)]
+        cases += [(registry.AUTO, name, j, depth(d)) for j, d in sorted(pairs)]
     unread = PARAMS["controller.jacobian"].default  # a law without features reads none
-    return cases + [(law.name, unread, depth(d)) for law in registry.LAWS.values()
-                    if not law.features for d in law.depth_modes]
+    implied = {registry.implied_law(name) for name in FEATURES}
+    for law in registry.LAWS.values():
+        if not law.features:
+            cases += [(registry.AUTO, law.name, unread, depth(d)) for d in law.depth_modes]
+        elif law.name not in implied:
+            cases += [(law.name, name, next(iter(law.jacobians)), "true") for name in FEATURES]
+    return cases
 
 
 def _toml(value: object) -> str:
@@ -75,6 +81,7 @@ grid = 10
 history = {history}
 
 [sweep.zip]
+"controller.law" = [{laws}]
 "controller.type" = [{types}]
 "controller.jacobian" = [{jacobians}]
 "controller.depth" = [{depths}]
@@ -120,9 +127,10 @@ def files(tmp_path_factory):
         for name, text in (("laws", LAWS), ("points", POINTS)):
             path = folder / f"{name}_{history.strip(chr(39))}.toml"
             path.write_text(text.format(
-                history=history, types=", ".join(_toml(c[0]) for c in cases),
-                jacobians=", ".join(_toml(c[1]) for c in cases),
-                depths=", ".join(_toml(c[2]) for c in cases)))
+                history=history, laws=", ".join(_toml(c[0]) for c in cases),
+                types=", ".join(_toml(c[1]) for c in cases),
+                jacobians=", ".join(_toml(c[2]) for c in cases),
+                depths=", ".join(_toml(c[3]) for c in cases)))
             out[name, history] = path
     return out
 
@@ -175,8 +183,8 @@ def test_the_starts_end_in_every_way_at_different_steps(in_process):
         assert len(steps[status]) > 1, (status, steps)
     # every law ran, and a batch holds episodes that end at different steps
     laws = in_process[("laws", "5"), None][0]
-    assert laws.groupby(["controller.type", "controller.jacobian", "controller.depth"]).ngroups \
-        == len(law_cases())
+    assert laws.groupby(["controller.law", "controller.type", "controller.jacobian",
+                         "controller.depth"]).ngroups == len(law_cases())
     points = in_process[("points", "5"), None][0]
     assert points["steps"].nunique() > 5 and points["status"].nunique() >= 2
 

@@ -29,7 +29,7 @@ DEPTH_MODES = ("true", "constant", "estimate")
 MAX_STEPS = 5000
 """The steps a law's convergence check allows: a bound, not a rate (rates are the studies' and
 the benchmarks'). A damped law slows where the features observe weakly: LM (mu = 0.01) on the
-ellipse of a circle seen head-on, whose matrix is singular at the goal, takes 1200 to 2000
+ellipse of a circle seen head-on, whose matrix is singular at the goal, takes 1174 to 1961
 steps from the near starts where IBVS takes fewer than 400."""
 
 
