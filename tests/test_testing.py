@@ -169,3 +169,14 @@ def test_an_unregistered_copy_of_a_law_is_servoed_as_the_registered_law(name):
     for jacobian in list(law.jacobians) or ["current"]:
         same(servo(kind, NEAR, law=replace(law), jacobian=jacobian).run().engine,
              servo(kind, NEAR, law=law, jacobian=jacobian).run().engine, f"{jacobian}: ")
+
+
+def test_a_new_feature_type_gets_the_law_checks_of_every_law_on_features():
+    # the law contract takes its feature types from the registry: one more (here passed in, as
+    # registering it would) is checked under every law that servoes on features
+    registry = {**FEATURES, "two_points": TWO_POINTS}
+    for law in LAWS.values():
+        mine = [c for c in law_checks(law, registry) if "[two_points-" in c.name]
+        assert len(mine) == (5 if law.features else 0), law.name
+        for check in mine:
+            check()

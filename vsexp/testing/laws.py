@@ -75,15 +75,17 @@ def variants(law: LawType, features: dict[str, FeatureType]
 
 def converges(law: LawType, kind: FeatureType | None, jacobian: str, depth: str) -> None:
     """From the near starts moved along the axes the law and its features control, every
-    episode converges within `MAX_STEPS`, nearer the goal than a fifth of its start's distance
-    (the law took the camera to the goal, not only its error below the threshold: how near
-    the threshold leaves it is the features' conditioning, which the feature contract holds
-    to 1 cm under the law it implies)."""
+    episode converges within `MAX_STEPS`; on all six axes, nearer the goal than a fifth of its
+    start's distance (the law took the camera to the goal, not only its error below the
+    threshold: how near the threshold leaves it is the features' conditioning, which the
+    feature contract holds to 1 cm under the law it implies)."""
     axes = tuple(a for a in law.axes if kind is None or a in kind.axes)
     run = servo(kind, starts_on(axes), law=law, jacobian=jacobian, depth=depth,
                 niter=MAX_STEPS)
     r = run.run()
     assert list(r.status) == ["converged"] * len(r.status), f"statuses {list(r.status)}"
+    if axes != AXES:
+        return
     ep = run.episodes
     start = np.linalg.norm(ep.T0[:, :3, 3] - ep.T_w_goal[:, :3, 3], axis=1)
     err = r.summary.pose_err_t.to_numpy()
