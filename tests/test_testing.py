@@ -2,8 +2,9 @@
 the registry, with a wrong interaction-matrix column fails the named checks and only those; a
 type that controls four axes on an asymmetric target passes every check its tags call for,
 and fails the rank check when it claims six; a law with other physics than the compiled steps
-registered for it fails the checks that compare them, and passes without them; an
-unregistered copy of a registered type or law is servoed exactly as the assembly servoes it."""
+registered for it fails the checks that compare them, and passes without them; a new feature
+type gets every law's checks; an unregistered copy of a registered type or law is servoed
+exactly as the assembly servoes it."""
 
 from __future__ import annotations
 
@@ -25,11 +26,10 @@ from vsexp.testing.scene import NEAR, same, servo, target_of
 class WrongVz(PointFeature):
     """Point features whose interaction matrix has its vz column 5 % too large."""
 
-    def interaction(self, s, depth, cam):
-        L = np.array(super().interaction(s, depth, cam))
+    def interaction(self, meas, depth, cam):
+        L = np.array(super().interaction(meas, depth, cam))
         L[..., 2] *= 1.05
         return L
-
 
 
 BROKEN = FeatureType(name="wrong_vz", build=lambda settings, n: Stack([WrongVz(n)]),
