@@ -2,9 +2,9 @@
 the registry, with a wrong interaction-matrix column fails the named checks and only those; a
 type that controls four axes on an asymmetric target passes every check its tags call for,
 and fails the rank check when it claims six; a law with other physics than the compiled steps
-registered for it fails the checks that compare them, and passes without them; a new feature
-type gets every law's checks; an unregistered copy of a registered type or law is servoed
-exactly as the assembly servoes it."""
+registered for it fails the checks that compare them, and passes without them; a feature with
+one fault each fails the check for it; a new feature type gets every law's checks; an
+unregistered copy of a registered type or law is servoed exactly as the assembly servoes it."""
 
 from __future__ import annotations
 
@@ -60,6 +60,58 @@ def test_a_wrong_interaction_column_fails_the_matrix_checks_and_only_them():
         assert "in column vz" in message, message
     with pytest.raises(AssertionError, match="wrong_vz: check interaction_matrix_near failed"):
         check_feature(BROKEN)
+
+
+class BatchBound(PointFeature):
+    """Pixels shifted by a millionth of a pixel per episode in the batch: not its own."""
+
+    def measure(self, obs, cam):
+        meas = super().measure(obs, cam)
+        meas.s = meas.s + 1e-6 * len(meas.s)
+        return meas
+
+
+class Offset(PointFeature):
+    """An error that is not zero at the goal (a rounding-sized offset)."""
+
+    def error(self, s_star, s):
+        return s_star - s + 1e-12
+
+
+class FarPlane(PointFeature):
+    """A constant depth 1 % farther than asked."""
+
+    def depth_constant(self, Z):
+        return super().depth_constant(1.01 * np.asarray(Z, dtype=float))
+
+
+class Backwards(PointFeature):
+    """The pixels' error the wrong way round: the law drives away from the goal."""
+
+    def error(self, s_star, s):
+        return s - s_star
+
+
+class NanLeak(PointFeature):
+    """Pixels plus nothing times the batch's sum: one NaN episode poisons the others."""
+
+    def measure(self, obs, cam):
+        meas = super().measure(obs, cam)
+        meas.s = meas.s + 0.0 * np.sum(meas.s)
+        return meas
+
+
+@pytest.mark.parametrize("cls, check", [
+    (BatchBound, "batch_measures_as_its_episodes"),
+    (BatchBound, "batch_is_its_episodes_and_any_cut"), (Offset, "zero_error_at_itself"),
+    (FarPlane, "constant_depth_of_a_facing_plane"), (NanLeak, "nan_episode_ends_alone"),
+    (Backwards, "converges_with_depth_true")])
+def test_each_check_fails_for_the_fault_it_is_for(cls, check):
+    kind = replace(BROKEN, name=cls.__name__.lower(),
+                   build=lambda settings, n: Stack([cls(n)]))
+    [found] = [c for c in feature_checks(kind) if c.name == check]
+    with pytest.raises(AssertionError, match=f"{kind.name}: check {check} failed"):
+        found()
 
 
 def test_the_same_feature_with_its_own_matrix_passes():
