@@ -3,7 +3,8 @@ the registry, with a wrong interaction-matrix column fails the named checks and 
 type that controls four axes on an asymmetric target passes every check its tags call for,
 and fails the rank check when it claims six; a law with other physics than the compiled steps
 registered for it fails the checks that compare them, and passes without them; a feature with
-one fault each fails the check for it; a new feature type gets every law's checks; an
+one fault each fails the check for it, and so does a law that runs from the goal or to
+another; a new feature type gets every law's checks; an
 unregistered copy of a registered type or law is servoed exactly as the assembly servoes it."""
 
 from __future__ import annotations
@@ -203,6 +204,39 @@ def test_a_law_registered_with_compiled_steps_of_other_physics_fails_their_check
     for check in law_checks(replace(trap, compiled={})):
         if compares_on_points(check.name):
             check()
+
+
+class Reverse(IBVSLaw):
+    """IBVS commanding the opposite velocity: it runs from the goal."""
+
+    def command(self, state, ep, obs, exact):
+        v, singular, jcond = super().command(state, ep, obs, exact)
+        return -v, singular, jcond
+
+
+class ElsewhereGoal(IBVSLaw):
+    """IBVS towards the desired pixels moved 200 px along u: it converges, somewhere else."""
+
+    def error(self, state, ep, obs, k):
+        from vsexp.geometry.linalg import norm
+
+        state.meas = self.features.measure(obs, ep.cam_model)
+        goal = ep.feature_params.s_star.s.copy()
+        goal[:, 0::2] += 200.0
+        state.e = self.features.error(goal, state.meas.s)
+        return norm(state.e)
+
+
+@pytest.mark.parametrize("cls", [Reverse, ElsewhereGoal])
+def test_a_law_that_does_not_reach_the_goal_fails_its_convergence_check(cls):
+    def build(setup):
+        return cls(setup.features, setup.settings["controller.jacobian"],
+                   setup.feature.depth_source(setup.depth_mode))
+
+    law = replace(LAWS["ibvs"], name=cls.__name__.lower(), build=build, compiled={})
+    [check] = [c for c in law_checks(law) if c.name == "converges[ibvs-current]"]
+    with pytest.raises(AssertionError, match=f"{law.name}: check converges.ibvs-current. failed"):
+        check()
 
 
 def test_a_law_declaring_what_does_not_exist_fails_its_declaration():
