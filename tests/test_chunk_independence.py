@@ -4,8 +4,9 @@ LocalCluster; and the same statuses, steps and metrics with a history kept (the 
 and without (the compiled steps where the law has them).
 
 The laws come from the registries (every feature type with every Jacobian policy and depth
-source it declares, and PBVS); the starts are wide and the condition limits varied, so episodes
-end converged, singular and behind the camera at different steps beside each other.
+source it declares, and every law without features); the starts are wide and the condition
+limits varied, so episodes end converged, singular and behind the camera at different steps
+beside each other.
 """
 
 from __future__ import annotations
@@ -20,9 +21,9 @@ from runner_helpers import frames
 
 from vsexp import IBVS, CentralCamera
 from vsexp.common.metrics import NAMES
-from vsexp.config.laws import depth_modes
+from vsexp.config.params import PARAMS
 from vsexp.config.spec import load_experiment
-from vsexp.control.ibvs import JACOBIANS
+from vsexp.control import registry
 from vsexp.features.registry import FEATURES
 from vsexp.geometry import se3
 from vsexp.run import runner
@@ -30,20 +31,31 @@ from vsexp.run.runner import timing
 from vsexp.store.store import Store
 
 
-def law_cases() -> list[tuple[str, str, object]]:
-    """(controller.type, controller.jacobian, controller.depth) of every law the assembly
-    builds: each feature type with every Jacobian policy (true depth) and every depth source it
-    declares (current Jacobian); point IBVS, whose compiled steps have code for each pair, with
-    every pair; PBVS with each depth mode it takes."""
+def law_cases() -> list[tuple[str, str, str, object]]:
+    """(controller.law, controller.type, controller.jacobian, controller.depth) of every law the
+    assembly builds, from the registries: each feature type under the law it implies ('auto'),
+    with every Jacobian policy of the law (true depth) and every depth source it declares (the
+    first policy), and with every pair where the law's compiled steps serve it (point IBVS:
+    they have code for each); each law without features with each depth mode it takes; each
+    other law on features with every feature type (its first policy, true depth)."""
     def depth(mode: str) -> object:
         return 1.0 if mode == "constant" else mode
 
     cases = []
     for name, kind in FEATURES.items():
-        pairs = {(j, d) for j in JACOBIANS for d in kind.depth_sources} if name == "ibvs" else \
-            {(j, "true") for j in JACOBIANS} | {("current", d) for d in kind.depth_sources}
-        cases += [(name, j, depth(d)) for j, d in sorted(pairs)]
-    return cases + [("pbvs", "current", depth(d)) for d in depth_modes("pbvs")]
+        law = registry.LAWS[registry.implied_law(name)]
+        policies = list(law.jacobians)
+        pairs = {(j, d) for j in policies for d in kind.depth_sources} if name in law.compiled \
+            else {(j, "true") for j in policies} | {(policies[0], d) for d in kind.depth_sources}
+        cases += [(registry.AUTO, name, j, depth(d)) for j, d in sorted(pairs)]
+    unread = PARAMS["controller.jacobian"].default  # a law without features reads none
+    implied = {registry.implied_law(name) for name in FEATURES}
+    for law in registry.LAWS.values():
+        if not law.features:
+            cases += [(registry.AUTO, law.name, unread, depth(d)) for d in law.depth_modes]
+        elif law.name not in implied:
+            cases += [(law.name, name, next(iter(law.jacobians)), "true") for name in FEATURES]
+    return cases
 
 
 def _toml(value: object) -> str:
@@ -71,6 +83,7 @@ grid = 10
 history = {history}
 
 [sweep.zip]
+"controller.law" = [{laws}]
 "controller.type" = [{types}]
 "controller.jacobian" = [{jacobians}]
 "controller.depth" = [{depths}]
@@ -116,9 +129,10 @@ def files(tmp_path_factory):
         for name, text in (("laws", LAWS), ("points", POINTS)):
             path = folder / f"{name}_{history.strip(chr(39))}.toml"
             path.write_text(text.format(
-                history=history, types=", ".join(_toml(c[0]) for c in cases),
-                jacobians=", ".join(_toml(c[1]) for c in cases),
-                depths=", ".join(_toml(c[2]) for c in cases)))
+                history=history, laws=", ".join(_toml(c[0]) for c in cases),
+                types=", ".join(_toml(c[1]) for c in cases),
+                jacobians=", ".join(_toml(c[2]) for c in cases),
+                depths=", ".join(_toml(c[3]) for c in cases)))
             out[name, history] = path
     return out
 
@@ -171,8 +185,8 @@ def test_the_starts_end_in_every_way_at_different_steps(in_process):
         assert len(steps[status]) > 1, (status, steps)
     # every law ran, and a batch holds episodes that end at different steps
     laws = in_process[("laws", "5"), None][0]
-    assert laws.groupby(["controller.type", "controller.jacobian", "controller.depth"]).ngroups \
-        == len(law_cases())
+    assert laws.groupby(["controller.law", "controller.type", "controller.jacobian",
+                         "controller.depth"]).ngroups == len(law_cases())
     points = in_process[("points", "5"), None][0]
     assert points["steps"].nunique() > 5 and points["status"].nunique() >= 2
 

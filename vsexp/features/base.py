@@ -195,6 +195,11 @@ class FeatureType:
     round-off for an analytic matrix, more where the matrix is itself an estimate;
     params(setup): its per-episode parameters (`Episodes.feature_params`, a `Batch`; by
     default `FeatureParams`).
+    Capability tags, which the contract (`vsexp.testing`) reads: axes, the velocity components
+    its features control (the rank of its interaction matrix near the goal, and the directions
+    the contract moves the start along); target, the target it is servoed on there: a name of
+    `vsexp.testing.TARGETS` ("circle": planar and symmetric; "asymmetric": planar, no
+    symmetry) or a function n -> goal-frame points (N >= n, 3), given its fewest points.
     """
 
     name: str
@@ -211,6 +216,9 @@ class FeatureType:
     doc: str = ""
     fd_tolerance: float = 1e-6
     params: Callable[[Setup], Batch] = feature_params
+    # capability tags (vsexp.testing)
+    axes: tuple[str, ...] = ("vx", "vy", "vz", "wx", "wy", "wz")
+    target: str | Callable[[int], Any] = "circle"
 
     def depth_source(self, mode: str):
         """The depth source object for `controller.depth`'s mode ("true", "constant", ...)."""
