@@ -1,10 +1,20 @@
 """Image-moment features (vsexp.features.moments): the interaction matrix against central
 differences of its own measurement, row by row; the invariants' invariance to rotation about the
 optical axis and to scale; α's wrap; the goal's matrix full rank for a non-symmetric target and
-decoupled when the camera faces it; a symmetric target's degeneracy."""
+decoupled when the camera faces it; a symmetric target's degeneracy. Then the servo checks of
+tests/test_contract.py on a non-symmetric target (the contract's is a centrally symmetric circle,
+on which the moments' matrix is singular): a batch is its episodes and any cut of it, bit for
+bit; a NaN episode ends alone; every depth source servoes to the goal; and the study runs."""
+
+from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
+from click.testing import CliRunner
 
+from vsexp.cli import main
+from vsexp.config.expect import check
+from vsexp.config.spec import load_experiment
 from vsexp.features.base import Observation
 from vsexp.features.moments import (
     ALPHA,
@@ -15,6 +25,8 @@ from vsexp.features.moments import (
 )
 from vsexp.geometry import se3
 from vsexp.geometry.camera import CentralCamera, to_camera
+from vsexp.run.servo import build
+from vsexp.store import store
 
 cam = CentralCamera()
 # a planar target with no symmetry (metres, in the goal frame): six points
@@ -139,3 +151,102 @@ def test_a_symmetric_target_has_no_orientation_and_flat_invariants():
         L = _goal_matrix(square)
     assert np.all(np.isnan(L[ALPHA]))
     np.testing.assert_allclose(L[3:5], 0, atol=1e-12)
+
+
+# the near starts of tests/test_contract.py, 1 m in front of the target, and wider ones
+NEAR = np.stack([se3.trans(0.05, -0.03, -1.2) @ se3.rpy(0.05, -0.04, 0.1),
+                 se3.trans(-0.04, 0.02, -1.1) @ se3.rpy(-0.03, 0.02, -0.08),
+                 se3.trans(0.02, 0.05, -1.25) @ se3.rpy(0.02, 0.03, 0.05)])
+APART = np.stack([se3.trans(0.2, -0.1, -1.5) @ se3.rpy(0.2, -0.15, 0.8),
+                  se3.trans(-0.15, 0.1, -0.8) @ se3.rpy(-0.1, 0.2, -1.0),
+                  se3.trans(0.0, 0.0, -1.0) @ se3.rz(1.5)])
+
+
+def _servo(starts, **options):
+    options.setdefault("niter", 300)
+    options.setdefault("record", "none")
+    return build("moments", cam, TARGET, starts, seed=np.arange(len(starts)), **options)
+
+
+def _same(a, b) -> None:
+    assert list(a.status) == list(b.status)
+    for name in a.metrics:
+        np.testing.assert_array_equal(a.metrics[name], b.metrics[name], err_msg=name)
+    np.testing.assert_array_equal(a.pose, b.pose)
+
+
+def _concat(results) -> SimpleNamespace:
+    return SimpleNamespace(
+        status=np.concatenate([r.status for r in results]),
+        metrics={n: np.concatenate([r.metrics[n] for r in results]) for n in results[0].metrics},
+        pose=np.concatenate([r.pose for r in results]))
+
+
+def test_every_depth_source_servoes_to_the_goal():
+    # from the near starts with either source, and from the starts apart with the true depth
+    # (with the constant 1.1 m, the first of those, 1.5 m away, ends at the half-turn twin of
+    # the test below: the approximate matrix turns it past a quarter turn on the way)
+    for depth, starts in (("true", np.concatenate([NEAR, APART])), (1.1, NEAR)):
+        r = _servo(starts, depth=depth).run()
+        assert list(r.status) == ["converged"] * len(starts), depth
+        assert np.all(r.summary.pose_err_t < 1e-3) and np.all(r.summary.pose_err_r < 1e-3)
+
+
+def test_no_retreat_for_a_rotation_about_the_optical_axis_below_a_quarter_turn():
+    yaw = np.array([0.4, 0.8, 1.2, 1.5])
+    r = _servo(se3.trans(0, 0, -1.0) @ np.stack([se3.rz(a) for a in yaw])).run()
+    assert list(r.status) == ["converged"] * len(yaw)
+    assert np.all(r.summary.retreat < 1e-9)  # round-off: the camera never backs away
+    assert np.all(r.summary.pose_err_r < 1e-3)
+
+
+def test_a_batch_is_its_episodes_one_by_one_and_any_cut_of_it_and_with_history():
+    starts = np.concatenate([NEAR, APART])
+    whole = _servo(starts).run().engine
+    _same(whole, _concat([_servo(starts[i:i + 1]).run().engine for i in range(len(starts))]))
+    _same(whole, _concat([_servo(starts[:2]).run().engine, _servo(starts[2:]).run().engine]))
+    _same(whole, _servo(starts, record="full").run().engine)
+
+
+def test_a_nan_episode_ends_alone():
+    starts = np.concatenate([NEAR, APART])
+    broken = starts.copy()
+    broken[1, 0, 3] = np.nan
+    r = _servo(broken).run().engine
+    assert r.status_names[1] != "converged"
+    clean = _servo(starts).run().engine
+    keep = [i for i in range(len(starts)) if i != 1]
+    for name in r.metrics:
+        np.testing.assert_array_equal(r.metrics[name][keep], clean.metrics[name][keep])
+
+
+def test_the_measurement_keeps_its_points_and_compacts_with_the_episodes():
+    f = MomentFeature(len(TARGET))
+    meas = f.measure(_observe(WIDE), cam)
+    kept = meas.take(np.array([4, 1]))
+    np.testing.assert_array_equal(kept.s, meas.s[[4, 1]])
+    np.testing.assert_array_equal(kept.xy, meas.xy[[4, 1]])
+    np.testing.assert_array_equal(kept.scale, meas.scale[[4, 1]])
+
+
+def test_the_study_runs_through_the_cli_and_its_expectations_hold(tmp_path):
+    path = Path(__file__).parent.parent / "experiments" / "exercises" / "moments_rotation.toml"
+    result = CliRunner().invoke(main, ["run", str(path), "--results", str(tmp_path),
+                                       "--workers", "1", "--quiet"])
+    exp = load_experiment(path)
+    runs = store.Store(tmp_path, exp.name).load_runs()
+    outcomes = check(exp.expect, runs)
+    assert outcomes and all(o.ok for o in outcomes), [o for o in outcomes if not o.ok]
+    assert result.exit_code == 0, result.output
+
+
+def test_past_a_quarter_turn_it_converges_to_the_half_turn_twin():
+    # α is defined modulo π: from a rotation about the optical axis past π/2 the wrapped error
+    # turns the camera the other way, to the goal turned by π, shifted so that the centroid
+    # (off the axis here) matches: the moments of this target cannot tell the two apart in α
+    yaw = np.array([1.8, 2.6, 3.1])
+    r = _servo(se3.trans(0, 0, -1.0) @ np.stack([se3.rz(a) for a in yaw])).run()
+    assert list(r.status) == ["converged"] * len(yaw)
+    np.testing.assert_allclose(r.summary.pose_err_r, np.pi, atol=1e-3)
+    centroid_offset = 2 * np.abs(TARGET[:, 1].mean())  # the centroid's image, turned by π
+    np.testing.assert_allclose(r.summary.pose_err_t, centroid_offset, rtol=0.01)

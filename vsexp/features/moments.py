@@ -37,8 +37,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
-from vsexp.features.base import Observation
-from vsexp.features.depth import Batch
+from vsexp.features.base import FeatureType, Measurement, Observation, Stack
 
 if TYPE_CHECKING:
     from vsexp.geometry.camera import CentralCamera
@@ -138,15 +137,21 @@ def interaction_matrix(xy: Array, inv_z: Array, scale: Array) -> Array:
 
     B, N = xy.shape[:2]
     Lp = point_jacobian(xy, inv_z, 1.0, 0.0, 0.0)  # (B, 2N, 6): rows x1, y1, x2, y2, ...
-    return np.einsum("bik,bkj->bij", gradient(xy, scale).reshape(B, 6, 2 * N), Lp)
+    G = gradient(xy, scale).reshape(B, 6, 2 * N)
+    # summed coordinate by coordinate, in one order whatever the batch: a contraction over
+    # point_jacobian's transposed layout rounds differently with the batch size
+    L = np.zeros((B, 6, 6))
+    for k in range(2 * N):
+        L += G[:, :, k, None] * Lp[:, None, k, :]
+    return L
 
 
 @dataclass
-class MomentMeasurement(Batch):
+class MomentMeasurement(Measurement):
     """What `MomentFeature.measure` keeps: s (B, 6), the normalised points behind it xy
-    (B, N, 2), and a_n's constant sqrt(A) (B,), for the interaction matrix."""
+    (B, N, 2), and a_n's constant sqrt(A) (B,), for the interaction matrix; it compacts with
+    the episodes (`Batch.take`), so no state hides on the feature."""
 
-    s: Array
     xy: Array
     scale: Array
 
@@ -185,3 +190,15 @@ class MomentFeature:
         e = s_star - s
         e[:, ALPHA] = wrap_half_turn(e[:, ALPHA])
         return e
+
+
+FEATURE = FeatureType(
+    name="moments", rank=6,
+    build=lambda settings, n: Stack([MomentFeature(n)]),
+    min_points=(3, "three points in general position give six independent moments "
+                   "(a symmetric target gives no orientation and flat invariants)"),
+    # the chapter's IBVS gain; the threshold in the features' own units (x_n, y_n, a_n in
+    # metres at a facing view, r1, r2 ratios, alpha in radians)
+    default_gain=0.08, default_eterm=1e-4,
+    doc="image moments of the target points: centroid, spread, two third-order invariants and "
+        "orientation (Chaumette 2004; Tahri & Chaumette 2005)")
