@@ -7,15 +7,22 @@ centred moments μ_pq = Σ_k (x_k - x_g)^p (y_k - y_g)^q, the six features are
 - the normalised spread a_n = Z* sqrt(a* / a), where a = μ20 + μ02 stands in for the area of a
   region (Tahri & Chaumette 2005, discrete points);
 - two invariants to translation, rotation about the optical axis and scale, from third-order
-  moments: r1 = I_2 / a³ and r2 = I_3 / a³, with Hu's third-order rotation invariants
-  I_2 = (μ30 - 3μ12)² + (3μ21 - μ03)² and I_3 = (μ30 + μ12)² + (μ21 + μ03)² (the invariants of
-  Chaumette 2004, Sect. V), made scale-invariant for discrete points, whose μ_pq grow as the
-  (p + q)-th power of the image scale, by a³ as Tahri & Chaumette 2005 do;
-- the orientation α = ½ atan2(2μ11, μ20 - μ02), defined modulo π: the error wraps it.
+  moments: r1 = I_2 / a³ and r2 = I_3 / a³, with the third-order rotation invariants (Hu's, as
+  Chaumette 2004 writes them) I_2 = (μ30 - 3μ12)² + (3μ21 - μ03)² and
+  I_3 = (μ30 + μ12)² + (μ21 + μ03)², made scale-invariant for discrete points, whose μ_pq grow
+  as the (p + q)-th power of the image scale, by a³ (a: Tahri & Chaumette 2005's stand-in for
+  the area). This pair is this module's choice among those ratios; the tests pin its
+  invariance;
+- the orientation α = ½ atan2(2μ11, μ20 - μ02), defined modulo π: the error wraps it, and a
+  goal turned by a half turn about the optical axis is a twin the moments cannot tell apart
+  (but for the centroid), which they reach from a start turned past a quarter turn.
 
 They decouple the axes near a fronto-parallel goal: x_n, y_n, a_n behave as the target's
 centroid X, Y, Z; r1, r2 change with rotations about x and y; α with rotation about the optical
-axis (where point IBVS retreats, Sect. 15.2.3).
+axis (where point IBVS retreats, Sect. 15.2.4). They need a target without symmetry: a centrally
+symmetric one (a square, a regular polygon of an even number of points) has odd centred moments
+that vanish to first order, so r1, r2 do not move and L is singular, and μ20 = μ02, μ11 = 0 leave
+α undefined for a square or a regular polygon.
 
 a_n's constant Z* sqrt(a*) is sqrt(A), A = Σ_k |P_k - P̄|² the target's own spread (m², the
 same in every frame): a_n is then the depth Z of any view facing the target, and exactly
