@@ -202,8 +202,8 @@ class MomentFeature:
 FEATURE = FeatureType(
     name="moments", rank=6,
     build=lambda settings, n: Stack([MomentFeature(n)]),
-    min_points=(3, "three points in general position give six independent moments "
-                   "(a symmetric target gives no orientation and flat invariants)"),
+    min_points=(3, "three points in general position give six independent moments; a "
+                   "symmetric target does not"),
     # the chapter's IBVS gain; the threshold in the features' own units (x_n, y_n, a_n in
     # metres at a facing view, r1, r2 ratios, alpha in radians)
     default_gain=0.08, default_eterm=1e-4,
