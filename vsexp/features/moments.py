@@ -63,8 +63,8 @@ def wrap_half_turn(angle: Array) -> Array:
 
 
 def _centred(xy: Array) -> tuple[Array, Array, list[list[Array]]]:
-    """The centroid (B,) x 2 and the centred moments mu[p][q] (B,) for p + q <= 3 of points
-    (B, N, 2), and the centred coordinates' powers (for the gradient)."""
+    """The centroid x_g, y_g (B,) and the centred moments mu[p][q] (B,), p + q <= 3, of points
+    (B, N, 2)."""
     x, y = xy[..., 0], xy[..., 1]
     xg, yg = x.mean(axis=-1), y.mean(axis=-1)
     dx, dy = x - xg[:, None], y - yg[:, None]
