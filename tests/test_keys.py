@@ -24,14 +24,16 @@ def _keys(*args: str) -> tuple[int, str]:
     return r.exit_code, r.output
 
 
-def test_the_readme_table_is_the_command_output():
-    code, table = _keys("--format", "markdown")
+def test_the_readme_excerpt_is_the_command_output():
+    """The README shows one prefix's table as an example (not the whole list: that would make
+    every new law or feature type edit the README), and it must be what the command prints."""
+    found = re.search(r"<!-- vsexp keys (\S+) --format markdown -->\n(.*?)\n"
+                      r"<!-- end of vsexp keys -->", README.read_text(), flags=re.S)
+    assert found, "the README has no generated keys excerpt"
+    code, table = _keys(found.group(1), "--format", "markdown")
     assert code == 0
-    found = re.search(r"<!-- vsexp keys --format markdown -->\n(.*?)\n<!-- end of vsexp keys -->",
-                      README.read_text(), flags=re.S)
-    assert found, "the README has no generated keys table"
-    assert found.group(1) == table.rstrip("\n"), "README's table is stale: paste `vsexp keys " \
-        "--format markdown` between its markers"
+    assert found.group(2) == table.rstrip("\n"), "README's excerpt is stale: paste `vsexp keys " \
+        f"{found.group(1)} --format markdown` between its markers"
 
 
 def test_every_key_is_listed_once_with_a_unit_entry_and_its_bounds():

@@ -207,5 +207,6 @@ FEATURE = FeatureType(
     # the chapter's IBVS gain; the threshold in the features' own units (x_n, y_n, a_n in
     # metres at a facing view, r1, r2 ratios, alpha in radians)
     default_gain=0.08, default_eterm=1e-4,
+    target="asymmetric",  # a symmetric target leaves alpha undefined and the invariants flat
     doc="image moments of the target points: centroid, spread, two third-order invariants and "
         "orientation (Chaumette 2004; Tahri & Chaumette 2005)")
