@@ -10,18 +10,22 @@ part), `vsexp plot` (a band of steps by the gain), `vsexp report NAME` (its auto
 figures: status bars and metric bands by the gain, the convergence domain of its random poses)
 and `vsexp report --all` (both experiments' figures, then the page).
 Targets (issue 21, item 20): every reader under 1 GB at 10^6 runs and under 2 GB at 10^7.
-Usage: `python bench/bench_readers.py [--sizes 1000000 10000000] [--only show check]`.
+Usage: `python bench/bench_readers.py [--sizes 1000000 10000000] [--only show check]
+[--store DIR]` (`--store`: keep each size's store in DIR/<n>, and reuse it when there, as the
+10^7 store takes minutes to write).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -137,23 +141,52 @@ def readers(results: Path) -> dict[str, list[str]]:
     }
 
 
+WRITTEN = ".bench-store-written"  # beside a kept store's experiments once it is whole
+
+
+@contextlib.contextmanager
+def store_of(n: int, keep: Path | None) -> Iterator[Path]:
+    """A results folder holding both experiments of n runs: a new temporary one, or `keep/<n>`
+    (written there unless a whole one already is, then kept for the next run)."""
+    if keep is None:
+        with tempfile.TemporaryDirectory() as tmp:
+            yield _written(Path(tmp), n)
+        return
+    results = keep / str(n)
+    if not (results / WRITTEN).is_file():
+        import shutil
+
+        shutil.rmtree(results, ignore_errors=True)
+        results.mkdir(parents=True)
+        _written(results, n)
+        (results / WRITTEN).write_text(f"{n}\n")
+    else:
+        print(f"(store of {n:,} runs reused from {results})")
+    yield results
+
+
+def _written(results: Path, n: int) -> Path:
+    t0 = time.perf_counter()
+    write_store(results, NAME, n, expect=True)
+    bare(results)
+    print(f"(store of {n:,} runs written in {time.perf_counter() - t0:.0f} s)")
+    return results
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", type=int, nargs="+", default=list(SIZES))
     ap.add_argument("--only", nargs="+", metavar="READER", default=None,
                     help="Only these readers (their names as printed, such as show).")
+    ap.add_argument("--store", type=Path, default=None, metavar="DIR",
+                    help="Keep each size's store in DIR/<n> and reuse it when there.")
     args = ap.parse_args()
     print("readers benchmark: peak RSS of each reading command on a synthetic store")
     print(f"{'reader':<22} {'runs':>12} {'time':>8} {'peak RSS':>10} {'target':>8}")
     ok = True
     rows = []
     for n in args.sizes:
-        with tempfile.TemporaryDirectory() as tmp:
-            results = Path(tmp)
-            t0 = time.perf_counter()
-            write_store(results, NAME, n, expect=True)
-            bare(results)
-            print(f"(store of {n:,} runs written in {time.perf_counter() - t0:.0f} s)")
+        with store_of(n, args.store) as results:
             target = TARGET_MB.get(n, 2000)
             for reader, cmd in readers(results).items():
                 if args.only and reader not in args.only:
