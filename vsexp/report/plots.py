@@ -9,12 +9,15 @@ in every panel of the figure, and the legend sits outside the axes, so it hides 
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
 import pandas as pd
 from matplotlib.axes import Axes
+from matplotlib.collections import PathCollection
 from matplotlib.figure import Figure
+from matplotlib.transforms import Bbox
 
 from vsexp.common.errors import VsexpError
 from vsexp.common.metrics import LOG_METRICS, STATUSES
@@ -22,6 +25,7 @@ from vsexp.config.plotspec import EPISODE_KINDS, MAX_EPISODES, Plot
 from vsexp.plot import draw, episode
 from vsexp.report.data import EpisodeId, Experiment
 from vsexp.report.frame import STATUS_COLORS, in_mm, is_numeric, label, order, select
+from vsexp.report.groups import Groups, groups
 
 PANEL_W, PANEL_H = 3.6, 2.9  # inches: readable at print size
 PALETTE = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown",
@@ -91,18 +95,22 @@ def _log_if_wide(ax: Axes, y: str, values: np.ndarray) -> None:
 UNCONVERGED = "not all converged"
 
 
-def _mark_unconverged(ax: Axes, g: pd.DataFrame, x: str, keys: list[Any], xs: np.ndarray,
+def _mark_unconverged(ax: Axes, g: pd.DataFrame, by: Groups, at: list[int], xs: np.ndarray,
                       med: np.ndarray, color: str) -> bool:
-    """Hollow markers on the medians (len(keys),) whose episodes did not all converge, so that a
-    diverged or singular episode's steps or error do not read as a good result; True if any."""
+    """Hollow markers on the medians (len(at),) of the groups `at` of `by` (g's rows by x)
+    whose episodes did not all converge, so that a diverged or singular episode's steps or
+    error do not read as a good result; True if any."""
     if "status" not in g:
         return False
-    done = g["status"].eq("converged").groupby(g[x], sort=False).mean()
-    some = np.array([done.get(k, 1.0) < 1.0 for k in keys], dtype=bool)
+    failed = by.sum(~g["status"].eq("converged").to_numpy(dtype=bool, na_value=False))
+    some = failed[at] > 0 if at else np.zeros(0, dtype=bool)
     if some.any():
         ax.scatter(xs[some], med[some], s=40, facecolors="white", edgecolors=color,
                    linewidths=1.4, zorder=3)
     return bool(some.any())
+
+
+QUANTILES = (0.1, 0.5, 0.9)  # a band's lower edge, its line (the median) and its upper edge
 
 
 def lines(ax: Axes, df: pd.DataFrame, frame: pd.DataFrame, x: str, y: str, hue: str | None,
@@ -114,16 +122,18 @@ def lines(ax: Axes, df: pd.DataFrame, frame: pd.DataFrame, x: str, y: str, hue: 
     cmap = colors(frame, hue)
     drawn, mixed = [], False
     for v, g in _groups(df, frame, hue):
-        stats = g.groupby(x, sort=False)[y].quantile([0.1, 0.5, 0.9]).unstack()
-        keys = [k for k in pos if k in stats.index]
+        by = groups([g[x]])  # pandas' groupby(x) and its quantiles, in a few bytes a row
+        number = by.lookup()
+        keys = [k for k in pos if k in number]
+        at = [number[k] for k in keys]
         xs = np.array([pos[k] for k in keys])
-        q = stats.loc[keys].to_numpy(dtype=float)
+        q = by.quantiles(g[y].to_numpy(dtype=float, na_value=np.nan), QUANTILES)[at]
         color = cmap.get(v, "tab:blue")
         ax.plot(xs, q[:, 1], "-o", ms=3.5, color=color, label=None if v is None else text(v))
         if band:
             ax.fill_between(xs, q[:, 0], q[:, 2], color=color, alpha=0.18, lw=0)
         if not fixed_length:
-            mixed |= _mark_unconverged(ax, g, x, keys, xs, q[:, 1], color)
+            mixed |= _mark_unconverged(ax, g, by, at, xs, q[:, 1], color)
         drawn.append(q)
     if mixed:  # one legend entry says what the hollow markers mean
         ax.scatter([], [], s=40, facecolors="white", edgecolors="0.3", linewidths=1.4,
@@ -215,13 +225,12 @@ def scatter(ax: Axes, df: pd.DataFrame, frame: pd.DataFrame, x: str, y: str,
     settings hide it under one another's dot. Returns the colour-scale artist, if any."""
     sc = None
     if hue in STATUSES and hue != "status":
-        hit = (df["status"] == hue).astype(float)  # a column, not a copy of the runs
-        cells = hit.groupby([df[x].round(12), df[y].round(12)], sort=False).mean()
-        xy = np.column_stack([cells.index.get_level_values(i).to_numpy(dtype=float)
-                              for i in (0, 1)])  # no tuple per start
+        xy, fraction = start_fractions(df, x, y, hue)
         mix = np.random.default_rng(0).permutation(len(xy))  # no value always drawn on top
-        sc = ax.scatter(xy[mix, 0], xy[mix, 1], c=cells.to_numpy()[mix], s=12, alpha=0.75,
-                        cmap=FRACTION_CMAP, vmin=0, vmax=1, linewidths=0)
+        xy, fraction = xy[mix], fraction[mix]
+        del mix
+        sc = ChunkedDots.scatter(ax, xy, fraction, s=12, alpha=0.75, cmap=FRACTION_CMAP,
+                                 vmin=0, vmax=1, linewidths=0)
     elif hue is not None and is_numeric(frame, hue) and frame[hue].nunique() > MAX_HUES:
         lo, hi = scale if scale is not None else (None, None)
         sc = ax.scatter(df[x], df[y], c=df[hue], s=10, cmap="viridis", vmin=lo, vmax=hi)
@@ -234,6 +243,65 @@ def scatter(ax: Axes, df: pd.DataFrame, frame: pd.DataFrame, x: str, y: str,
     ax.set_ylabel(label(y))
     ax.locator_params(nbins=5)  # small angles' tick labels (-0.015) would run together
     return sc
+
+
+def start_fractions(df: pd.DataFrame, x: str, y: str, status: str
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """The distinct starts (x, y), rounded to 12 decimals, (g, 2), and the fraction of each
+    one's episodes that ended `status` (g,): pandas' `groupby([x, y], sort=False).mean()` of
+    the hits, its groups in the order of their first episode (`groups.groups`)."""
+    by = groups([df[x].round(12), df[y].round(12)])
+    fraction = by.mean(df["status"].eq(status).to_numpy(dtype=bool, na_value=False))
+    xy = np.empty((len(by), 2))
+    for j, key in enumerate(by.keys):
+        xy[:, j] = key
+    return xy, fraction
+
+
+class ChunkedDots(PathCollection):
+    """A scatter's dots with their colour values, drawn `CHUNK` at a time in their order:
+    the same pixels as `Axes.scatter` of them all, which holds their offsets, masks and
+    (n, 4) colours at once (some 100 bytes a dot: a gigabyte for 10^7 starts). Made by
+    `scatter`; its data limits are every dot's."""
+
+    CHUNK = 1 << 16
+    _xy: np.ndarray  # (n, 2) every dot
+    _values: np.ndarray  # (n,) their colour values, no NaN
+
+    @classmethod
+    def scatter(cls, ax: Axes, xy: np.ndarray, values: np.ndarray, **kw: Any) -> ChunkedDots:
+        """`ax.scatter(xy[:, 0], xy[:, 1], c=values, **kw)` (a norm with vmin and vmax: the
+        first chunk's values do not scale it), drawn a chunk at a time: the collection
+        scatter makes of the first chunk, with every dot behind it."""
+        first = ax.scatter(xy[:cls.CHUNK, 0], xy[:cls.CHUNK, 1], c=values[:cls.CHUNK], **kw)
+        first.__class__ = cls  # the same collection, its draw and data limits over every dot
+        first._xy, first._values = xy, values
+        ax.relim()  # the data limits of every dot, not of the first chunk
+        return first
+
+    def _chunks(self) -> Iterator[None]:
+        """Set the offsets and values to each chunk in turn (restored after the last)."""
+        kept = self._offsets, self._A
+        try:
+            for start in range(0, len(self._xy), self.CHUNK):
+                self._offsets = self._xy[start:start + self.CHUNK]
+                self._A = np.ma.masked_invalid(self._values[start:start + self.CHUNK])
+                yield
+        finally:
+            self._offsets, self._A = kept
+
+    def get_datalim(self, transData: Any) -> Bbox:
+        box = Bbox.null()
+        for _ in self._chunks():
+            part = super().get_datalim(transData)
+            if np.isfinite(part.get_points()).all():
+                box.update_from_data_xy(np.vstack([part.get_points(), [part.minpos]]),
+                                        ignore=False)
+        return box
+
+    def draw(self, renderer: Any) -> None:
+        for _ in self._chunks():
+            super().draw(renderer)
 
 
 # --- episodes --------------------------------------------------------------------------------
