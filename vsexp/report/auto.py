@@ -22,6 +22,7 @@ from __future__ import annotations
 
 from itertools import pairwise
 
+import numpy as np
 import pandas as pd
 
 from vsexp.config.plotspec import POSE_PARTS, Plot, pose_keys, zip_column, zip_groups
@@ -32,9 +33,21 @@ MAX_HUE_VALUES = 10
 MAX_FACET_PANELS = 12  # a third axis is faceted when its panels stay this few, else pooled
 
 
+def varies(column: pd.Series) -> bool:
+    """Whether a column holds more than one distinct value, missing ones aside (`nunique() >
+    1`); a number column compared with its first value, not hashed (the table of 10^7 distinct
+    floats `nunique` builds costs hundreds of megabytes)."""
+    if not (isinstance(column.dtype, np.dtype) and column.dtype.kind in "biuf"):
+        return column.nunique() > 1
+    x = column.to_numpy()
+    if x.dtype.kind == "f":
+        x = x[~np.isnan(x)]
+    return bool(len(x)) and bool((x != x[0]).any())
+
+
 def _varying_parts(frame: pd.DataFrame, key: str) -> list[str]:
     cols = [f"{key}.{p}" for p in POSE_PARTS]
-    return [c for c in cols if c in frame and frame[c].round(9).nunique() > 1]
+    return [c for c in cols if c in frame and varies(frame[c].round(9))]
 
 
 def axes(frame: pd.DataFrame, manifest: dict) -> list[str]:
@@ -49,7 +62,7 @@ def axes(frame: pd.DataFrame, manifest: dict) -> list[str]:
             finite.insert(at, column)
     out = []
     for k in finite:
-        if k not in frame or frame[k].nunique() < 2:
+        if k not in frame or not varies(frame[k]):
             continue
         if k in pose_keys():
             parts = _varying_parts(frame, k)
@@ -87,7 +100,7 @@ def choose(frame: pd.DataFrame, manifest: dict) -> list[Plot]:
             continue
         others = [b for b in ax if b != a and frame[b].nunique() <= MAX_HUE_VALUES]
         hue = others[0] if others else None
-        ys = tuple(m for m in BAND_METRICS if m in frame and frame[m].nunique() > 1)
+        ys = tuple(m for m in BAND_METRICS if m in frame and varies(frame[m]))
         if not ys:
             continue
         facet = _facet([b for b in others if b != hue], frame, len(ys))
