@@ -802,6 +802,26 @@ def test_a_convergence_answer_states_the_image_and_the_retreat(domain):
     assert html.count("Of these 10 starts") == 1  # max.steps is no convergence answer
 
 
+def test_the_page_reads_a_sweeps_runs_a_column_at_a_time(domain, monkeypatch):
+    """The page's re-check and summary read the runs as `vsexp check` does: each part a
+    column at a time, when a column is first needed (not 17 columns into a DataFrame, which at
+    10^7 runs peaked above 2 GB), and give the same section."""
+    before = (domain / "index.html").read_text()
+    reads: list[tuple[str, tuple[str, ...] | None]] = []
+    read_part = store._read_part
+
+    def recording(path, columns=None):
+        reads.append((Path(path).parent.name, None if columns is None else tuple(columns)))
+        return read_part(path, columns)
+
+    monkeypatch.setattr(store, "_read_part", recording)
+    built = page.build(domain, domain / "figures", first=("domain_small",))
+    runs = [columns for kind, columns in reads if kind == "runs"]
+    assert runs and all(columns is not None and len(columns) == 1 for columns in runs), runs
+    assert {c for (c,) in runs} >= {"status", "first_left_image", "retreat", "steps"}
+    assert built == before  # the same page as `vsexp report --index` wrote
+
+
 def test_report_modules_import_no_circle():
     """No module of vsexp.report imports, at the top or inside a function, one that imports it
     back through any chain (analysis, page and render once did, hidden in functions)."""

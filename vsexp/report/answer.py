@@ -39,13 +39,15 @@ def _share(k: int, n: int) -> str:
 
 
 class Cells:
-    """A runs frame's columns as numpy arrays, each converted once and shared by every
-    re-check of a section (`ex.check` reads `columns`, `len` and `cells[name]`). A text column
-    stored as Arrow strings is converted as `vsexp check` reads it (`columns.to_numpy`): equal
-    cells share one string, so 10^7 statuses are 10^7 pointers, not 10^7 new strings.
-    `replaced`: columns given instead of the frame's (the strict re-check's status)."""
+    """A runs table's columns as numpy arrays, each converted once and shared by every
+    re-check of a section (`ex.check` reads `columns`, `len` and `cells[name]`). The table is
+    the store's columns (`Store.scan_runs`: each read from the parts when first asked for, as
+    `vsexp check` reads them) or a DataFrame; a DataFrame's text column stored as Arrow
+    strings is converted as `vsexp check` reads it (`columns.to_numpy`): equal cells share one
+    string, so 10^7 statuses are 10^7 pointers, not 10^7 new strings. `replaced`: columns
+    given instead of the table's (the strict re-check's status)."""
 
-    def __init__(self, runs: pd.DataFrame, replaced: dict[str, np.ndarray] | None = None,
+    def __init__(self, runs: Any, replaced: dict[str, np.ndarray] | None = None,
                  cache: dict[str, np.ndarray] | None = None) -> None:
         self.runs, self.columns = runs, runs.columns
         self._replaced = replaced or {}
@@ -59,7 +61,8 @@ class Cells:
             return self._replaced[name]
         if name not in self._cache:
             column = self.runs[name]
-            if isinstance(column.dtype, pd.StringDtype) and column.dtype.storage == "pyarrow":
+            if isinstance(column, pd.Series) and isinstance(column.dtype, pd.StringDtype) \
+                    and column.dtype.storage == "pyarrow":
                 import pyarrow as pa
 
                 from vsexp.store.columns import to_numpy
@@ -74,32 +77,35 @@ class Cells:
         return Cells(self.runs, {**self._replaced, name: x}, self._cache)
 
 
-def _cells(runs: pd.DataFrame | Cells) -> Cells:
+def _cells(runs: Any) -> Cells:
     return runs if isinstance(runs, Cells) else Cells(runs)
 
 
-def _rows(expect: Any, outcomes: tuple[ex.Outcome, ...], cells: Cells) -> pd.DataFrame:
-    """The stored rows the outcomes' expectations were checked over (their `where`), with the
-    columns the image notes read (`NOTE_COLUMNS`, those stored): not a copy of every column."""
+def _rows(expect: Any, outcomes: tuple[ex.Outcome, ...], cells: Cells
+          ) -> tuple[int, dict[str, np.ndarray]]:
+    """How many stored rows the outcomes' expectations were checked over (their `where`),
+    and those rows of the columns the image notes read (`NOTE_COLUMNS`, those stored)."""
     specs = (*expect.checks, *expect.compares)
     keep = np.zeros(len(cells), dtype=bool)
     for i in dict.fromkeys(o.expectation for o in outcomes):
         keep |= ex.where_mask(specs[i].where, cells)
-    return cells.runs.loc[keep, [c for c in NOTE_COLUMNS if c in cells.columns]]
+    every = bool(keep.all())
+    return int(keep.sum()), {c: cells[c] if every else cells[c][keep]
+                             for c in NOTE_COLUMNS if c in cells.columns}
 
 
 NOTE_COLUMNS = ("first_left_image", "retreat", "controller.fov")
 """The runs columns an answer's image notes read."""
 
 
-def _fov(manifest: dict, rows: pd.DataFrame) -> set[str]:
-    if "controller.fov" in rows.columns:
-        return {str(v) for v in rows["controller.fov"].unique()}
+def _fov(manifest: dict, rows: dict[str, np.ndarray]) -> set[str]:
+    if "controller.fov" in rows:
+        return {str(v) for v in pd.unique(rows["controller.fov"])}
     base = (manifest.get("resolved") or {}).get("base") or {}
     return {str(base.get("controller.fov", "ignore"))}
 
 
-def strict_outcomes(expect: Any, runs: pd.DataFrame | Cells) -> list[ex.Outcome]:
+def strict_outcomes(expect: Any, runs: Any) -> list[ex.Outcome]:
     """Every expectation re-checked with a converged episode in which a point left the image
     (`first_left_image` >= 0) counted as ending left_image instead."""
     cells = _cells(runs)
@@ -112,7 +118,7 @@ def strict_outcomes(expect: Any, runs: pd.DataFrame | Cells) -> list[ex.Outcome]
         return []
 
 
-def image_notes(manifest: dict, expect: Any, answer: ex.Answer, runs: pd.DataFrame | Cells,
+def image_notes(manifest: dict, expect: Any, answer: ex.Answer, runs: Any,
                 strict: Callable[[], list[ex.Outcome]] | None = None) -> list[str]:
     """What a convergence answer's starts did with the image and the camera's depth, in
     sentences from the stored columns; [] for another answer or where the columns are absent.
@@ -121,8 +127,7 @@ def image_notes(manifest: dict, expect: Any, answer: ex.Answer, runs: pd.DataFra
     metric = ex.SHORTCUTS.get(first.metric, first.metric)
     if not metric.startswith("fraction_status.") or "first_left_image" not in runs.columns:
         return []
-    rows = _rows(expect, answer.outcomes, _cells(runs))
-    n = len(rows)
+    n, rows = _rows(expect, answer.outcomes, _cells(runs))
     if not n:
         return []
     left = np.asarray(rows["first_left_image"], dtype=float)
@@ -143,7 +148,7 @@ def image_notes(manifest: dict, expect: Any, answer: ex.Answer, runs: pd.DataFra
             said = " ".join(a.sentence[0].lower() + a.sentence[1:] for a in ex.answers(mine))
             notes.append('With controller.fov = "ignore" those episodes computed on; counting '
                          f"a point leaving the image as failure instead: {said}")
-    if "retreat" in rows.columns:
+    if "retreat" in rows:
         retreat = np.asarray(rows["retreat"], dtype=float)
         far = int((retreat > REACH).sum())
         if far:
@@ -176,10 +181,11 @@ def source_html(manifest: dict, recorded: str) -> str:
     return f'<p class="note">{line}</p>'
 
 
-def expectations(manifest: dict, runs: pd.DataFrame, recorded: str = "manifest.json") -> Checked:
+def expectations(manifest: dict, runs: Any, recorded: str = "manifest.json") -> Checked:
     """The answer (summarised sentences, image notes, full lists folded) and the verdict of
-    every expectation, re-checked on the stored runs, under the line naming where the
-    [expect] came from (`source_html`; `recorded`: the manifest's path)."""
+    every expectation, re-checked on the stored runs (a DataFrame, or the store's columns:
+    `Store.scan_runs`), under the line naming where the [expect] came from (`source_html`;
+    `recorded`: the manifest's path)."""
     try:
         expect = stored_expect(manifest)
         if expect is None:

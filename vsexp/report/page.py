@@ -16,18 +16,18 @@ import os
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 from urllib.parse import quote
 
 import pandas as pd
 
 from vsexp.common.errors import VsexpError
 from vsexp.report import registry
-from vsexp.report.answer import expectations, stored_expect
+from vsexp.report.answer import Checked, expectations, stored_expect
 from vsexp.report.blocks import folded_table, prose_html, table_html
-from vsexp.report.data import experiment_file, lean_runs, needed, results_option
+from vsexp.report.data import experiment_file, results_option
 from vsexp.report.files import LISTING, image_file, read_listing, write_bytes
 from vsexp.report.render import NOTHING_TO_PLOT, chapter_experiments
-from vsexp.store.summary import MOTION_COLUMNS
 
 __all__ = ["Page", "build", "build_page", "part_of", "stored_expect", "summary", "table_html",
            "write"]
@@ -52,9 +52,10 @@ h1.part{font-size:1.45em;margin-top:2em;color:#245;border-bottom:3px solid #245}
 """
 
 
-def summary(runs: pd.DataFrame, swept: list[str]) -> pd.DataFrame:
+def summary(runs: Any, swept: list[str]) -> pd.DataFrame:
     """`vsexp show`'s summary: one row per setting of the swept parameters (one group-by, so
-    every number sits in its own group's row)."""
+    every number sits in its own group's row); `runs` a DataFrame or the store's columns
+    (`Store.scan_runs`)."""
     from vsexp.store.summary import group_columns, summarize
 
     return summarize(runs, group_columns(runs, swept))
@@ -223,8 +224,6 @@ def _overview(figures: Path, fmt: str, stored: dict, results: Path) -> str:
 def _experiment_html(results: Path, figures: Path, fmt: str, name: str, manifest: dict,
                      shown: set[str]) -> tuple[str, int, int]:
     """One experiment's section, and (held, total) of its expectations."""
-    from vsexp.store import store
-
     out = [f'<h2 id="{html.escape(name)}">{html.escape(name)}</h2>']
     desc = manifest.get("description") or (manifest.get("resolved") or {}).get("description")
     out.append(prose_html(str(desc or "")))
@@ -233,31 +232,17 @@ def _experiment_html(results: Path, figures: Path, fmt: str, name: str, manifest
                    f"state: {html.escape(str(manifest.get('state', '?')))}; "
                    f"{'rows' if manifest.get('analysis') else 'episodes'}: "
                    f"{manifest.get('episodes', '?')}</p>")
-    try:
-        st = store.Store(results, name)
-        runs = (st.load_runs(manifest) if manifest.get("analysis")
-                else lean_runs(st, manifest, section_columns(manifest, st.run_columns(manifest))))
+    try:  # a part's column is read when the re-check or the summary first needs it
+        body, rows, checked = _answer_html(results, name, manifest)
     except VsexpError as e:
         out.append(f'<p class="fail">Could not read its results: {html.escape(str(e))}</p>')
         return "\n".join(out), 0, 1
-    checked = expectations(manifest, runs, str(store.Store(results, name).manifest_path))
     if manifest.get("state") != "complete":
         out.append(f'<p class="missing">Its results are incomplete (state '
                    f"{html.escape(str(manifest.get('state')))}): what follows is over the "
-                   f"{len(runs):,} rows stored so far, and not counted at the top; finish it "
+                   f"{rows:,} rows stored so far, and not counted at the top; finish it "
                    f"with <code>{html.escape(_rerun(name, manifest, results))}</code></p>")
-    more = f"vsexp show {name}{results_option(results)}"
-    if manifest.get("analysis"):  # a camera-model analysis: its sentences and summary
-        from vsexp.report.analysis import section_html
-
-        answer, table = section_html(manifest, runs)
-        out += [answer, checked.html, table]
-    else:
-        out.append(checked.html)
-        out.append("<h3>Summary</h3>")
-        swept = list(manifest.get("group_by", manifest.get("swept")) or [])
-        out.append(folded_table(summary(runs, swept), left=tuple(swept), more=more)
-                   if not runs.empty else "<p>No episodes stored.</p>")
+    out += body
     figs = registry.for_experiment(name)
     out.append(_chapter_figures_html(figs, figures, fmt, results, shown) if figs
                else _plots_html(figures / name, fmt, name, results))
@@ -266,18 +251,27 @@ def _experiment_html(results: Path, figures: Path, fmt: str, name: str, manifest
     return "\n".join(out), checked.held, checked.total
 
 
-SECTION_COLUMNS = ("steps", "final_err_px", "pose_err_t", "pose_err_r", "retreat", "min_depth",
-                   "first_left_image", "controller.fov",
-                   *(column for _, column, _ in MOTION_COLUMNS))
-"""The runs columns a section reads besides its expectations': the summary's inputs
-(`store.summary.summary_columns`) and those of the answer's image notes (`answer`)."""
+def _answer_html(results: Path, name: str, manifest: dict) -> tuple[list[str], int, Checked]:
+    """A section's answer (its re-checked expectations) and summary table, the number of
+    stored rows, and the verdict. An analysis table is small and read whole; a sweep's runs
+    are read as `vsexp check` and `show` read them, a column at a time from the parts when
+    the re-check or the summary reads it, and not kept (`Store.scan_runs`): a section of 10^7
+    runs holds the few columns one expectation reads, not 17 columns as a DataFrame."""
+    from vsexp.store import store
 
+    st = store.Store(results, name)
+    runs = st.load_runs(manifest) if manifest.get("analysis") else st.scan_runs(manifest)
+    checked = expectations(manifest, runs, str(st.manifest_path))
+    if manifest.get("analysis"):  # a camera-model analysis: its sentences and summary
+        from vsexp.report.analysis import section_html
 
-def section_columns(manifest: dict, stored: list[str]) -> set[str]:
-    """The runs columns an experiment's section reads: `SECTION_COLUMNS`, the keys and finite
-    swept keys (`data.needed`), and every stored column its recorded [expect] names."""
-    text = json.dumps(manifest.get("expect") or {})
-    return needed(manifest, SECTION_COLUMNS, text, stored)
+        answer, table = section_html(manifest, runs)
+        return [answer, checked.html, table], len(runs), checked
+    swept = list(manifest.get("group_by", manifest.get("swept")) or [])
+    more = f"vsexp show {name}{results_option(results)}"
+    table = (folded_table(summary(runs, swept), left=tuple(swept), more=more)
+             if not runs.empty else "<p>No episodes stored.</p>")
+    return [checked.html, "<h3>Summary</h3>", table], len(runs), checked
 
 
 def _rerun(name: str, manifest: dict, results: Path) -> str:
