@@ -22,27 +22,15 @@ from __future__ import annotations
 
 from itertools import pairwise
 
-import numpy as np
 import pandas as pd
 
 from vsexp.config.plotspec import POSE_PARTS, Plot, pose_keys, zip_column, zip_groups
+from vsexp.report.data import varies
 from vsexp.report.frame import is_numeric
 
 BAND_METRICS = ("steps", "final_err_px", "pose_err_t", "retreat")
 MAX_HUE_VALUES = 10
 MAX_FACET_PANELS = 12  # a third axis is faceted when its panels stay this few, else pooled
-
-
-def varies(column: pd.Series) -> bool:
-    """Whether a column holds more than one distinct value, missing ones aside (`nunique() >
-    1`); a number column compared with its first value, not hashed (the table of 10^7 distinct
-    floats `nunique` builds costs hundreds of megabytes)."""
-    if not (isinstance(column.dtype, np.dtype) and column.dtype.kind in "biuf"):
-        return column.nunique() > 1
-    x = column.to_numpy()
-    if x.dtype.kind == "f":
-        x = x[~np.isnan(x)]
-    return bool(len(x)) and bool((x != x[0]).any())
 
 
 def _varying_parts(frame: pd.DataFrame, key: str) -> list[str]:

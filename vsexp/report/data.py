@@ -291,14 +291,16 @@ def _isnan(x: Any) -> bool:
         return False
 
 
-def load(name: str, results: Path, columns: Collection[str] | None = None) -> Experiment:
+def load(name: str, results: Path, columns: Collection[str] | None = None,
+         optional: Collection[str] = ()) -> Experiment:
     """Load one stored experiment, or fail saying how to produce it.
 
     Missing folder, a run still in progress or chunks that failed are all errors: a figure from
     part of a sweep would look plausible and be wrong. `columns` (from `needed`): only these runs
     columns, and no traces; a `<pose key>.<part>` named there whose pose is not read itself is
-    decomposed from the stored texts as they are read (`arrow_parts`), and the stored
-    columns left unread are listed in `runs.attrs["unread"]`.
+    decomposed from the stored texts as they are read (`arrow_parts`), those of `optional`
+    that do not vary left out (`lean_runs`), and the stored columns left unread are listed in
+    `runs.attrs["unread"]`.
     """
     manifest = checked_manifest(name, results)
     from vsexp.store import store
@@ -306,7 +308,7 @@ def load(name: str, results: Path, columns: Collection[str] | None = None) -> Ex
     if columns is None:
         runs, traces = store.load(name, results=results)
     else:
-        runs, traces = lean_runs(store.Store(results, name), manifest, columns), None
+        runs, traces = lean_runs(store.Store(results, name), manifest, columns, optional), None
     if runs.empty or ("status" in runs.columns and (runs["status"] == "error").any()):
         raise VsexpError(f"experiment {name!r} has no episodes or episodes that failed with an "
                          f"error; rerun it with `vsexp run` to retry them")
@@ -334,29 +336,57 @@ def needed(manifest: dict, names: Iterable[str], text: str = "",
     return want
 
 
-def lean_runs(st: Any, manifest: dict, columns: Collection[str]) -> pd.DataFrame:
+def lean_runs(st: Any, manifest: dict, columns: Collection[str],
+              optional: Collection[str] = ()) -> pd.DataFrame:
     """The stored runs columns among `columns` (every one whose name occurs in `columns`,
     as `needed` gives them), as `Store.load_runs`; a pose part of a pose not read itself
-    from its texts, read and decomposed in batches (`arrow_parts`)."""
+    from its texts, read and decomposed in batches (`arrow_parts`), first: those of
+    `optional` (parts read only to find which vary) that do not vary (`varies`, rounded to 9
+    decimals as `auto` reads them) are left out before the other columns are read, so the
+    read holds them neither at once with the rest nor after (8 bytes a run each)."""
     from vsexp.config.plotspec import POSE_PARTS, pose_keys
+    from vsexp.store.store import pq_rows
 
     stored = st.run_columns(manifest)
     read = [c for c in stored if c in columns]
     parts_only = {k: [p for p in POSE_PARTS if f"{k}.{p}" in columns and f"{k}.{p}" not in stored]
                   for k in pose_keys() if k in stored and k not in columns}
-    cols = st.read_runs(manifest, read)
-    order, n = cols.order, len(cols)
-    runs = cols.to_pandas(consume=True)
+    n = sum(pq_rows(f) for f in st.parts("runs", manifest))
+    decomposed: dict[str, np.ndarray] = {}
     for key, parts in parts_only.items():
         if not parts:
             continue
         got = arrow_parts(st.column_chunks(manifest, key), n, parts)  # a part at a time
         for p in parts:
             x = got.pop(p)
-            runs[f"{key}.{p}"] = x if order is None else x[order]
-            del x
+            if f"{key}.{p}" in optional and not varies(pd.Series(x).round(9)):
+                del x
+                continue
+            decomposed[f"{key}.{p}"] = x
+    cols = st.read_runs(manifest, read)
+    order = cols.order
+    runs = cols.to_pandas(consume=True)
+    import pyarrow as pa
+
+    pa.default_memory_pool().release_unused()  # the read's freed buffers, back to the system
+    for c in list(decomposed):
+        x = decomposed.pop(c)
+        runs[c] = x if order is None else x[order]
+        del x
     runs.attrs["unread"] = [c for c in stored if c not in runs.columns]
     return runs
+
+
+def varies(column: pd.Series) -> bool:
+    """Whether a column holds more than one distinct value, missing ones aside (`nunique() >
+    1`); a number column compared with its first value, not hashed (the table of 10^7 distinct
+    floats `nunique` builds costs hundreds of megabytes)."""
+    if not (isinstance(column.dtype, np.dtype) and column.dtype.kind in "biuf"):
+        return column.nunique() > 1
+    x = column.to_numpy()
+    if x.dtype.kind == "f":
+        x = x[~np.isnan(x)]
+    return bool(len(x)) and bool((x != x[0]).any())
 
 
 def plot_columns(plot: Any) -> list[str]:

@@ -61,7 +61,7 @@ class Groups:
     def mean(self, x: np.ndarray) -> np.ndarray:
         """(g,) per group, the mean of boolean or 0/1 `x` (n,), a sum over a count as pandas'
         `mean` divides them (exact: no rounding in a sum of ones)."""
-        return self.sum(np.asarray(x, dtype=np.int64)) / self.sizes()
+        return self.sum(x) / self.sizes()
 
     def quantiles(self, x: np.ndarray, qs: Sequence[float]) -> np.ndarray:
         """(g, len(qs)) per group, the qs-quantiles of the non-NaN values of `x` (n,), NaN for a
@@ -105,21 +105,19 @@ def groups(columns: Sequence[np.ndarray | pd.Series]) -> Groups:
     kept = None if present.all() else np.flatnonzero(present)
     del present
     order = np.lexsort([x if kept is None else x[kept] for x in reversed(sortable)])
-    rows = order if kept is None else kept[order]  # stable: each group's rows ascending
+    rows = _index(order if kept is None else kept[order])  # stable: a group's rows ascending
     del order, kept
-    starts = _starts(sortable, rows)
-    bounds = np.append(starts, len(rows))
-    first = rows[starts]  # each group's first row
-    del starts
-    appearance = np.argsort(first, kind="stable")
+    bounds = _index(np.flatnonzero(np.append(_new_groups(sortable, rows), True)))
+    first = rows[bounds[:-1]]  # each group's first row
+    appearance = _index(np.argsort(first, kind="stable"))
     first = first[appearance]
     keys = tuple(_first_seen(x, x[first]) if names is None else names[x[first].astype(np.intp)]
                  for x, names in zip(sortable, named, strict=True))
     return Groups(rows, bounds, appearance, keys)
 
 
-def _starts(sortable: list[np.ndarray], rows: np.ndarray) -> np.ndarray:
-    """Where each group begins in `rows` (the keys sorted): where any key changes."""
+def _new_groups(sortable: list[np.ndarray], rows: np.ndarray) -> np.ndarray:
+    """(m,) whether each of `rows` (the keys sorted) begins a group: where any key changes."""
     new = np.zeros(len(rows), dtype=bool)
     new[:1] = True
     for start in range(1, len(rows), _CHUNK):
@@ -127,7 +125,12 @@ def _starts(sortable: list[np.ndarray], rows: np.ndarray) -> np.ndarray:
         for x in sortable:
             cells = x[at]
             new[start:start + len(cells) - 1] |= cells[1:] != cells[:-1]
-    return np.flatnonzero(new)
+    return new
+
+
+def _index(a: np.ndarray) -> np.ndarray:
+    """Row or group numbers as int32 where they fit (half the bytes of numpy's int64)."""
+    return a.astype(np.int32) if not len(a) or a.max() < 2**31 - 1 else a
 
 
 def _first_seen(column: np.ndarray, values: np.ndarray) -> np.ndarray:

@@ -88,10 +88,11 @@ def check_format(fmt: str) -> None:
         raise VsexpError(f"unknown figure format {fmt!r}: expected one of {', '.join(FORMATS)}")
 
 
-def figure_columns(manifest: dict, schema) -> set[str] | None:
+def figure_columns(manifest: dict, schema, parts: bool = True) -> set[str] | None:
     """The runs columns an experiment's figures read (`data.needed`: its [report] plots', and
-    the automatic ones': the band metrics, every swept pose's parts), or None for every column
-    and the traces (an episode plot draws whole runs and their histories)."""
+    the automatic ones': the band metrics, every swept pose's parts, unless not `parts`), or
+    None for every column and the traces (an episode plot draws whole runs and their
+    histories)."""
     from vsexp.config import plotspec
     from vsexp.report import auto
 
@@ -100,8 +101,8 @@ def figure_columns(manifest: dict, schema) -> set[str] | None:
     if any(p.kind in plotspec.EPISODE_KINDS for p in plots):
         return None
     names = [*auto.BAND_METRICS, *(report.labels or {} if report is not None else {})]
-    names += [f"{k}.{p}" for k in manifest.get("swept") or [] if k in plotspec.pose_keys()
-              for p in plotspec.POSE_PARTS]
+    names += [f"{k}.{p}" for k in manifest.get("swept") or [] if parts
+              and k in plotspec.pose_keys() for p in plotspec.POSE_PARTS]
     for p in plots:
         names += data.plot_columns(p)
     return data.needed(manifest, names, " ".join(p.where or "" for p in plots), schema.columns)
@@ -145,7 +146,9 @@ def render_experiment(name: str, out: Path, fmt: str = "png", results: Path = Pa
     schema = None if manifest.get("analysis") or episodes or where else schema_frame(
         name, Path(results), manifest)
     lean = None if schema is None else figure_columns(manifest, schema)
-    exp = data.load(name, Path(results), lean)
+    # a swept pose's parts that only the automatic figures read, to find which vary
+    probe = () if lean is None else lean - figure_columns(manifest, schema, parts=False)
+    exp = data.load(name, Path(results), lean, optional=probe)
     folder = no_link_folder(Path(out) / name)
     done = Rendered()
     if exp.manifest.get("analysis"):  # a camera-model analysis draws its own figure
