@@ -102,8 +102,8 @@ def _png(chunked: bool, n: int) -> bytes:
         fig = draw.new_figure(7.2, 3.2)
         axes = fig.subplots(1, 2).ravel()
         for ax in axes:
-            sc = (plots.ChunkedDots.scatter(ax, xy, v, **kw) if chunked
-                  else ax.scatter(xy[:, 0], xy[:, 1], c=v, **kw))
+            sc = (plots.ChunkedDots.scatter(ax, lambda: (xy, v), (xy[:, 0], xy[:, 1]), **kw)
+                  if chunked else ax.scatter(xy[:, 0], xy[:, 1], c=v, **kw))
             ax.locator_params(nbins=5)
         fig.colorbar(sc, ax=list(axes))
         out = io.BytesIO()
@@ -112,7 +112,8 @@ def _png(chunked: bool, n: int) -> bytes:
 
 
 def test_dots_drawn_in_chunks_are_the_scatter_of_them_all(monkeypatch):
-    """Ten chunks of dots, drawn one after another, give the PNG of one scatter of every
-    dot, byte for byte: the same data limits, colours and order of drawing."""
+    """Ten chunks of dots, made when the figure is drawn and drawn one after another, give
+    the PNG of one scatter of every dot, byte for byte: the same data limits (from the
+    columns, before any dot is made), colours and order of drawing."""
     monkeypatch.setattr(plots.ChunkedDots, "CHUNK", 500)
     assert _png(True, 5000) == _png(False, 5000)

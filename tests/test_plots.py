@@ -20,7 +20,7 @@ from vsexp.common.errors import VsexpError
 from vsexp.config import plotspec
 from vsexp.report import data, page, plots
 from vsexp.report.frame import plot_frame, schema_frame, select
-from vsexp.report.plots import draw_plot, episode_figure
+from vsexp.report.plots import ChunkedDots, draw_plot, episode_figure
 from vsexp.report.render import experiment_plots
 from vsexp.store import store
 
@@ -274,7 +274,8 @@ def test_random_starts_give_a_convergence_domain(results, tmp_path):
         ("initial.pose.x (m)", "initial.pose.y (m)"), ("initial.pose.y (m)", "initial.pose.z (m)"),
         ("initial.pose.roll (rad)", "initial.pose.pitch (rad)"),
         ("initial.pose.pitch (rad)", "initial.pose.yaw (rad)")]
-    dots = sum(len(c.get_offsets()) for c in axes[0].collections)
+    dots = sum(len(c.dots()[0]) if isinstance(c, ChunkedDots)
+               else len(c.get_offsets()) for c in axes[0].collections)
     assert dots == len(runs)  # each start run once: one dot each
     bar = [a for a in fig.get_axes() if a.get_label() == "<colorbar>"]
     assert [a.get_ylabel() for a in bar] == ["fraction converged per start"]
@@ -654,12 +655,12 @@ def test_domain_colours_each_start_by_its_converged_fraction(results):
     assert len(axes) == len(p.panels()) == 4
     for ax, (x, y) in zip(axes, p.panels(), strict=True):
         (dots,) = ax.collections
-        assert len(dots.get_offsets()) == 30  # the starts, not the episodes
+        xy, fraction = dots.dots()  # made when drawn (plots.ChunkedDots)
+        assert len(xy) == 30  # the starts, not the episodes
         assert dots.get_clim() == (0.0, 1.0)
         want = (frame.assign(c=frame["status"] == "converged")
                 .groupby([frame[x].round(12), frame[y].round(12)])["c"].mean())
-        got = dict(zip(map(tuple, np.round(dots.get_offsets(), 12)), dots.get_array(),
-                       strict=True))
+        got = dict(zip(map(tuple, np.round(xy, 12)), fraction, strict=True))
         assert got == pytest.approx({k: float(v) for k, v in want.items()})
     bars = [a for a in fig.get_axes() if a.get_label() == "<colorbar>"]
     assert len(bars) == 1 and bars[0].get_ylabel() == "fraction converged per start"

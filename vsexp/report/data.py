@@ -340,19 +340,20 @@ def lean_runs(st: Any, manifest: dict, columns: Collection[str],
               optional: Collection[str] = ()) -> pd.DataFrame:
     """The stored runs columns among `columns` (every one whose name occurs in `columns`,
     as `needed` gives them), as `Store.load_runs`; a pose part of a pose not read itself
-    from its texts, read and decomposed in batches (`arrow_parts`), first: those of
-    `optional` (parts read only to find which vary) that do not vary (`varies`, rounded to 9
-    decimals as `auto` reads them) are left out before the other columns are read, so the
-    read holds them neither at once with the rest nor after (8 bytes a run each)."""
+    from its texts, read and decomposed in batches (`arrow_parts`): those of `optional`
+    (parts read only to find which vary) that do not vary (`varies`, rounded to 9 decimals as
+    `auto` reads them) are left out at once, so the figures never hold them (8 bytes a run
+    each)."""
     from vsexp.config.plotspec import POSE_PARTS, pose_keys
-    from vsexp.store.store import pq_rows
 
     stored = st.run_columns(manifest)
     read = [c for c in stored if c in columns]
     parts_only = {k: [p for p in POSE_PARTS if f"{k}.{p}" in columns and f"{k}.{p}" not in stored]
                   for k in pose_keys() if k in stored and k not in columns}
-    n = sum(pq_rows(f) for f in st.parts("runs", manifest))
-    decomposed: dict[str, np.ndarray] = {}
+    cols = st.read_runs(manifest, read)
+    order, n = cols.order, len(cols)
+    runs = cols.to_pandas(consume=True)
+    del cols
     for key, parts in parts_only.items():
         if not parts:
             continue
@@ -360,19 +361,10 @@ def lean_runs(st: Any, manifest: dict, columns: Collection[str],
         for p in parts:
             x = got.pop(p)
             if f"{key}.{p}" in optional and not varies(pd.Series(x).round(9)):
-                del x
+                del x  # left out: the figures read it no further
                 continue
-            decomposed[f"{key}.{p}"] = x
-    cols = st.read_runs(manifest, read)
-    order = cols.order
-    runs = cols.to_pandas(consume=True)
-    import pyarrow as pa
-
-    pa.default_memory_pool().release_unused()  # the read's freed buffers, back to the system
-    for c in list(decomposed):
-        x = decomposed.pop(c)
-        runs[c] = x if order is None else x[order]
-        del x
+            runs[f"{key}.{p}"] = x if order is None else x[order]
+            del x
     runs.attrs["unread"] = [c for c in stored if c not in runs.columns]
     return runs
 

@@ -9,7 +9,7 @@ in every panel of the figure, and the legend sits outside the axes, so it hides 
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -225,12 +225,13 @@ def scatter(ax: Axes, df: pd.DataFrame, frame: pd.DataFrame, x: str, y: str,
     settings hide it under one another's dot. Returns the colour-scale artist, if any."""
     sc = None
     if hue in STATUSES and hue != "status":
-        xy, fraction = start_fractions(df, x, y, hue)
-        mix = np.random.default_rng(0).permutation(len(xy))  # no value always drawn on top
-        xy, fraction = xy[mix], fraction[mix]
-        del mix
-        sc = ChunkedDots.scatter(ax, xy, fraction, s=12, alpha=0.75, cmap=FRACTION_CMAP,
-                                 vmin=0, vmax=1, linewidths=0)
+        def dots() -> tuple[np.ndarray, np.ndarray]:  # when the panel is drawn, then dropped
+            xy, fraction = start_fractions(df, x, y, hue)
+            mix = np.random.default_rng(0).permutation(len(xy))  # no value always on top
+            return xy[mix], fraction[mix]
+
+        sc = ChunkedDots.scatter(ax, dots, (df[x].round(12), df[y].round(12)), s=12,
+                                 alpha=0.75, cmap=FRACTION_CMAP, vmin=0, vmax=1, linewidths=0)
     elif hue is not None and is_numeric(frame, hue) and frame[hue].nunique() > MAX_HUES:
         lo, hi = scale if scale is not None else (None, None)
         sc = ax.scatter(df[x], df[y], c=df[hue], s=10, cmap="viridis", vmin=lo, vmax=hi)
@@ -259,49 +260,65 @@ def start_fractions(df: pd.DataFrame, x: str, y: str, status: str
 
 
 class ChunkedDots(PathCollection):
-    """A scatter's dots with their colour values, drawn `CHUNK` at a time in their order:
-    the same pixels as `Axes.scatter` of them all, which holds their offsets, masks and
-    (n, 4) colours at once (some 100 bytes a dot: a gigabyte for 10^7 starts). Made by
-    `scatter`; its data limits are every dot's."""
+    """A scatter's dots with their colour values, made when the figure is drawn and drawn
+    `CHUNK` at a time in their order, then dropped: the same pixels as `Axes.scatter` of them
+    all, which holds their offsets, masks and (n, 4) colours at once (some 100 bytes a dot:
+    a gigabyte for 10^7 starts), and one panel's dots held at a time. Made by `scatter`."""
 
     CHUNK = 1 << 16
-    _xy: np.ndarray  # (n, 2) every dot
-    _values: np.ndarray  # (n,) their colour values, no NaN
+    _dots: Callable[[], tuple[np.ndarray, np.ndarray]]  # () -> (n, 2) dots, (n,) values
+    _box: Bbox  # the dots' data limits
 
     @classmethod
-    def scatter(cls, ax: Axes, xy: np.ndarray, values: np.ndarray, **kw: Any) -> ChunkedDots:
-        """`ax.scatter(xy[:, 0], xy[:, 1], c=values, **kw)` (a norm with vmin and vmax: the
-        first chunk's values do not scale it), drawn a chunk at a time: the collection
-        scatter makes of the first chunk, with every dot behind it."""
-        first = ax.scatter(xy[:cls.CHUNK, 0], xy[:cls.CHUNK, 1], c=values[:cls.CHUNK], **kw)
-        first.__class__ = cls  # the same collection, its draw and data limits over every dot
-        first._xy, first._values = xy, values
-        ax.relim()  # the data limits of every dot, not of the first chunk
-        return first
+    def scatter(cls, ax: Axes, dots: Callable[[], tuple[np.ndarray, np.ndarray]],
+                where: tuple[Any, Any], **kw: Any) -> ChunkedDots:
+        """`ax.scatter` of the dots `dots()` gives ((n, 2) positions, (n,) colour values, no
+        NaN), with a norm that has vmin and vmax (no dot scales it); `where` (x, y): the
+        columns the dots are the distinct pairs of (NaN, where either is, in none), which give
+        the data limits without making the dots."""
+        empty = np.zeros(0)
+        made = ax.scatter(empty, empty, c=empty, **kw)
+        made.__class__ = cls  # the same collection, its draw and data limits the dots'
+        made._dots, made._box = dots, made._limits(*where, ax.transData)
+        ax.relim()
+        return made
 
-    def _chunks(self) -> Iterator[None]:
-        """Set the offsets and values to each chunk in turn (restored after the last)."""
-        kept = self._offsets, self._A
+    def _limits(self, x: Any, y: Any, transData: Any) -> Bbox:
+        """The data limits of the points (x, y), as matplotlib's of a scatter of them."""
+        box, kept = Bbox.null(), self._offsets
+        x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
         try:
-            for start in range(0, len(self._xy), self.CHUNK):
-                self._offsets = self._xy[start:start + self.CHUNK]
-                self._A = np.ma.masked_invalid(self._values[start:start + self.CHUNK])
-                yield
+            for start in range(0, len(x), self.CHUNK):
+                self._offsets = np.column_stack([x[start:start + self.CHUNK],
+                                                 y[start:start + self.CHUNK]])
+                part = super().get_datalim(transData)
+                if np.isfinite(part.get_points()).all():
+                    box.update_from_data_xy(np.vstack([part.get_points(), [part.minpos]]),
+                                            ignore=False)
         finally:
-            self._offsets, self._A = kept
-
-    def get_datalim(self, transData: Any) -> Bbox:
-        box = Bbox.null()
-        for _ in self._chunks():
-            part = super().get_datalim(transData)
-            if np.isfinite(part.get_points()).all():
-                box.update_from_data_xy(np.vstack([part.get_points(), [part.minpos]]),
-                                        ignore=False)
+            self._offsets = kept
         return box
 
+    def dots(self) -> tuple[np.ndarray, np.ndarray]:
+        """The (n, 2) dots and their (n,) colour values, made anew (as `draw` makes them)."""
+        return self._dots()
+
+    def get_datalim(self, transData: Any) -> Bbox:
+        if transData is self.axes.transData:
+            return self._box.frozen()
+        corners = (self.axes.transData - transData).transform(self._box.get_points())
+        return Bbox(corners)
+
     def draw(self, renderer: Any) -> None:
-        for _ in self._chunks():
-            super().draw(renderer)
+        xy, values = self.dots()
+        kept = self._offsets, self._A
+        try:
+            for start in range(0, len(xy), self.CHUNK):
+                self._offsets = xy[start:start + self.CHUNK]
+                self._A = np.ma.masked_invalid(values[start:start + self.CHUNK])
+                super().draw(renderer)
+        finally:
+            self._offsets, self._A = kept
 
 
 # --- episodes --------------------------------------------------------------------------------
