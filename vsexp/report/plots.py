@@ -226,9 +226,7 @@ def scatter(ax: Axes, df: pd.DataFrame, frame: pd.DataFrame, x: str, y: str,
     sc = None
     if hue in STATUSES and hue != "status":
         def dots() -> tuple[np.ndarray, np.ndarray]:  # when the panel is drawn, then dropped
-            xy, fraction = start_fractions(df, x, y, hue)
-            mix = np.random.default_rng(0).permutation(len(xy))  # no value always on top
-            return xy[mix], fraction[mix]
+            return start_fractions(df, x, y, hue, shuffled=True)
 
         sc = ChunkedDots.scatter(ax, dots, (df[x].round(12), df[y].round(12)), s=12,
                                  alpha=0.75, cmap=FRACTION_CMAP, vmin=0, vmax=1, linewidths=0)
@@ -246,17 +244,22 @@ def scatter(ax: Axes, df: pd.DataFrame, frame: pd.DataFrame, x: str, y: str,
     return sc
 
 
-def start_fractions(df: pd.DataFrame, x: str, y: str, status: str
+def start_fractions(df: pd.DataFrame, x: str, y: str, status: str, shuffled: bool = False
                     ) -> tuple[np.ndarray, np.ndarray]:
     """The distinct starts (x, y), rounded to 12 decimals, (g, 2), and the fraction of each
     one's episodes that ended `status` (g,): pandas' `groupby([x, y], sort=False).mean()` of
-    the hits, its groups in the order of their first episode (`groups.groups`)."""
+    the hits, its groups in the order of their first episode (`groups.groups`), or with
+    `shuffled` in the order the domain draws them (a fixed permutation of that order, so no
+    value is always drawn on top)."""
     by = groups([df[x].round(12), df[y].round(12)])
     fraction = by.mean(df["status"].eq(status).to_numpy(dtype=bool, na_value=False))
-    xy = np.empty((len(by), 2))
-    for j, key in enumerate(by.keys):
-        xy[:, j] = key
-    return xy, fraction
+    keys = by.keys
+    del by  # its row numbers, before the dots are made
+    mix = np.random.default_rng(0).permutation(len(fraction)) if shuffled else slice(None)
+    xy = np.empty((len(fraction), 2))
+    for j, key in enumerate(keys):
+        xy[:, j] = key[mix]
+    return xy, fraction[mix]
 
 
 class ChunkedDots(PathCollection):

@@ -187,7 +187,13 @@ def render_experiment(name: str, out: Path, fmt: str = "png", results: Path = Pa
             listing.append([p.name, p.title or pl.default_title(p)])
         except VsexpError as e:
             done.failed[f"{name}/{p.name}"] = str(e)
+        fig = None
     write_listing(folder, listing)
+    import gc
+
+    # a drawn figure's reference cycles hold the runs it read (a domain's dots are made from
+    # them when drawn): freed now, not after the next experiment's runs are loaded too
+    gc.collect()
     return done
 
 
