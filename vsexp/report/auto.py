@@ -25,6 +25,7 @@ from itertools import pairwise
 import pandas as pd
 
 from vsexp.config.plotspec import POSE_PARTS, Plot, pose_keys, zip_column, zip_groups
+from vsexp.report.data import varies
 from vsexp.report.frame import is_numeric
 from vsexp.store.manifest import Manifest
 
@@ -35,7 +36,7 @@ MAX_FACET_PANELS = 12  # a third axis is faceted when its panels stay this few, 
 
 def _varying_parts(frame: pd.DataFrame, key: str) -> list[str]:
     cols = [f"{key}.{p}" for p in POSE_PARTS]
-    return [c for c in cols if c in frame and frame[c].round(9).nunique() > 1]
+    return [c for c in cols if c in frame and varies(frame[c].round(9))]
 
 
 def axes(frame: pd.DataFrame, manifest: Manifest) -> list[str]:
@@ -50,7 +51,7 @@ def axes(frame: pd.DataFrame, manifest: Manifest) -> list[str]:
             finite.insert(at, column)
     out = []
     for k in finite:
-        if k not in frame or frame[k].nunique() < 2:
+        if k not in frame or not varies(frame[k]):
             continue
         if k in pose_keys():
             parts = _varying_parts(frame, k)
@@ -88,7 +89,7 @@ def choose(frame: pd.DataFrame, manifest: Manifest) -> list[Plot]:
             continue
         others = [b for b in ax if b != a and frame[b].nunique() <= MAX_HUE_VALUES]
         hue = others[0] if others else None
-        ys = tuple(m for m in BAND_METRICS if m in frame and frame[m].nunique() > 1)
+        ys = tuple(m for m in BAND_METRICS if m in frame and varies(frame[m]))
         if not ys:
             continue
         facet = _facet([b for b in others if b != hue], frame, len(ys))
