@@ -119,8 +119,7 @@ def test_each_shared_primitive_is_the_one_its_callers_call():
         assert kernels.exp_rows.py_func in _called(k), k.name
     for k in (kernels.point_jacobian, pose_kernels.refine_poses, fused.point_ibvs_steps):
         assert kernels.point_rows.py_func in _called(k), k.name
-    for k in (kernels.solve_normal, pose_kernels.refine_poses, fused.point_ibvs_steps,
-              fused.point_ibvs_steps_few):
+    for k in (kernels.solve_normal, fused.point_ibvs_steps, fused.point_ibvs_steps_few):
         assert kernels.ldl_solve.py_func in _called(k), k.name
     assert fused._mix.py_func is rng.mix  # SplitMix64: numpy's function, compiled
     for k in (fused.point_ibvs_steps, metric_kernels.image_path_step):

@@ -136,7 +136,7 @@ def _solve_normal(M, e, G, x, ratio):
             for c in range(W):
                 r[c] += a[c] * eq[c]
     x3 = x.reshape((n, 1, W))
-    ldl_solve(G, x3, x3, ratio, np.empty(W))
+    ldl_solve(G, x3, x3, ratio)
 
 
 @numba.njit(**_OPTS)

@@ -25,7 +25,6 @@ from vsexp.geometry.kernels import (
     SMALL_ANGLE,
     _compile,
     exp_into,
-    ldl_solve,
     point_rows,
     rotation_coefficients,
     sin_cos,
@@ -148,11 +147,11 @@ def _add_row(G, r, k, ak, a2, a3, a4, a5, e):
 
 
 @numba.njit(**_OPTS)
-def _gauss_newton_step(P_c, uv_hat, uv, fp, u0, v0, G, r, ratio, lo):
+def _gauss_newton_step(P_c, uv_hat, uv, fp, u0, v0, G, r):
     """The step δ (r (6,)) that moves the camera to reduce the reprojection error: the normal
     equations (JᵀJ) δ = Jᵀ e of the point Jacobian J (Eq. 15.6) and e = uv - uv_hat, summed
-    row by row (u1, v1, u2, ...) and solved by `kernels.ldl_solve` (NaN where singular); ratio,
-    lo (1,) scratch."""
+    row by row (u1, v1, u2, ...) and solved by LDLᵀ with the arithmetic of
+    `kernels.solve_normal` (NaN where singular)."""
     N = P_c.shape[0]
     G[:, :] = 0.0
     r[:] = 0.0
@@ -161,7 +160,26 @@ def _gauss_newton_step(P_c, uv_hat, uv, fp, u0, v0, G, r, ratio, lo):
             uv_hat[n, 0] - u0, uv_hat[n, 1] - v0, 1.0 / P_c[n, 2], fp)
         _add_row(G, r, 0, a0, a2, a3, a4, a5, uv[n, 0] - uv_hat[n, 0])
         _add_row(G, r, 1, b1, b2, b3, b4, b5, uv[n, 1] - uv_hat[n, 1])
-    ldl_solve(G.reshape((6, 6, 1)), r.reshape((6, 1, 1)), r.reshape((6, 1, 1)), ratio, lo)
+    for j in range(6):
+        d = G[j, j]
+        for q in range(j):
+            d -= G[j, q] * G[j, q] * G[q, q]
+        if not d > 0.0:
+            d = np.nan
+        G[j, j] = d
+        for i in range(j + 1, 6):
+            g = G[i, j]
+            for q in range(j):
+                g -= G[i, q] * G[q, q] * G[j, q]
+            G[i, j] = g / d
+    for i in range(6):
+        for q in range(i):
+            r[i] -= G[i, q] * r[q]
+    for i in range(6):
+        r[i] /= G[i, i]
+    for i in range(5, -1, -1):
+        for q in range(i + 1, 6):
+            r[i] -= G[q, i] * r[q]
 
 
 @_compile(numba.void(_A3, _A3, _A3, _A1, _A1, _A1, numba.int64, _A3, _A1), compile_s=4,
@@ -178,13 +196,13 @@ def refine_poses(T_c_g, P_g, uv, fpix, u0, v0, iters, out, rms):
     B, N, _ = P_g.shape
     P_c, uv_hat = np.empty((N, 3)), np.empty((N, 2))
     T, D = np.empty((4, 4)), np.empty((3, 4))
-    G, r, ratio, lo = np.empty((6, 6)), np.empty(6), np.empty(1), np.empty(1)
+    G, r = np.empty((6, 6)), np.empty(6)
     for b in range(B):
         fp, cu, cv = fpix[b], u0[b], v0[b]
         T[:, :] = T_c_g[b]
         res = _reproject(T, P_g[b], uv[b], fp, cu, cv, P_c, uv_hat)
         for _ in range(iters):
-            _gauss_newton_step(P_c, uv_hat, uv[b], fp, cu, cv, G, r, ratio, lo)
+            _gauss_newton_step(P_c, uv_hat, uv[b], fp, cu, cv, G, r)
             exp_into(-r[0], -r[1], -r[2], -r[3], -r[4], -r[5], D)
             for j in range(4):  # T ← exp(-δ) T (the bottom row of both is 0 0 0 1)
                 c0, c1, c2 = T[0, j], T[1, j], T[2, j]

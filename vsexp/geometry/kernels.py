@@ -57,16 +57,15 @@ def cross_sums(X, Y, out):
 
 
 @numba.njit(**_OPTS)
-def ldl_solve(G, R, X, ratio, lo):
-    """Solve G X = R by LDLᵀ for the nb episodes of one tile (or lanes of the fused steps, or
-    one episode of the pose refinement): G (n, n, nb) (lower triangle read, overwritten by the
-    factors), R and X (n, k, nb) (X may be R itself: solved in place); ratio (nb,) receives the
-    smallest pivot over the largest diagonal entry (≤ 0 or NaN: singular, and that episode's X
-    is NaN); lo (nb,) is scratch."""
+def ldl_solve(G, R, X, ratio):
+    """Solve G X = R by LDLᵀ for the nb episodes of one tile (or lanes of the fused steps): G
+    (n, n, nb) (lower triangle read, overwritten by the factors), R and X (n, k, nb) (X may be
+    R itself: solved in place); ratio (nb,) receives the smallest pivot over the largest
+    diagonal entry (≤ 0 or NaN: singular, and that episode's X is NaN)."""
     n, k, nb = R.shape
-    # NaN-propagating extremes (numba's min and max, like Python's, skip a NaN argument); ratio
-    # holds the scale, the largest diagonal entry, until the pivots are known
-    scale = ratio
+    # NaN-propagating extremes (numba's min and max, like Python's, skip a NaN argument)
+    scale = np.empty(nb)
+    lo = np.empty(nb)
     scale[:] = G[0, 0]
     for i in range(1, n):
         g = G[i, i]
@@ -94,7 +93,7 @@ def ldl_solve(G, R, X, ratio, lo):
             for b in range(nb):
                 gij[b] /= d[b]
     for b in range(nb):
-        ratio[b] = lo[b] / scale[b] if scale[b] > 0.0 else np.nan  # NaN stays NaN (ratio is scale)
+        ratio[b] = lo[b] / scale[b] if scale[b] > 0.0 else np.nan  # NaN stays NaN
     # forward (L y = R), diagonal, backward (Lᵀ x = y), one right-hand side at a time
     for c in range(k):
         for i in range(n):
@@ -131,8 +130,8 @@ def solve_normal(C, R, rhs_of_rows, X, ratio):
     for b0 in range(0, B, _TILE):
         b1 = min(B, b0 + _TILE)
         nb = b1 - b0
-        G, Rt, Xt, rt, lo = np.empty((n, n, nb)), np.empty((n, k, nb)), np.empty((n, k, nb)), \
-            np.empty(nb), np.empty(nb)
+        G, Rt, Xt, rt = np.empty((n, n, nb)), np.empty((n, k, nb)), np.empty((n, k, nb)), \
+            np.empty(nb)
         for i in range(n):
             for j in range(i + 1):
                 g = G[i, j]
@@ -151,7 +150,7 @@ def solve_normal(C, R, rhs_of_rows, X, ratio):
                             r[b] += x[b] * y[b]
                 else:
                     r[:] = R[i, c, b0:b1]
-        ldl_solve(G, Rt, Xt, rt, lo)
+        ldl_solve(G, Rt, Xt, rt)
         X[:, :, b0:b1] = Xt
         ratio[b0:b1] = rt
 
