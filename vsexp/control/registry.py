@@ -14,6 +14,7 @@ from __future__ import annotations
 import importlib
 import pkgutil
 
+from vsexp.common.discover import discover
 from vsexp.control.law import LawType
 from vsexp.features.base import FeatureType
 from vsexp.features.registry import feature_type
@@ -26,15 +27,8 @@ _NOT_LAWS = {"engine", "fused", "law", "registry"}
 def _discover() -> dict[str, LawType]:
     import vsexp.control as package
 
-    found = []
-    for info in pkgutil.iter_modules(package.__path__):
-        if info.name in _NOT_LAWS or info.name.endswith("_kernels"):
-            continue
-        module = importlib.import_module(f"{package.__name__}.{info.name}")
-        if isinstance(getattr(module, "LAW", None), LawType):
-            found.append(module.LAW)
-    found.sort(key=lambda law: (law.rank, law.name))
-    return {law.name: law for law in found}
+    return discover(package, "LAW", LawType,
+                    lambda name: name in _NOT_LAWS or name.endswith("_kernels"))
 
 
 LAWS: dict[str, LawType] = _discover()

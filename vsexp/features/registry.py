@@ -12,9 +12,7 @@ Adding a feature type is adding one module here (and its tests).
 
 from __future__ import annotations
 
-import importlib
-import pkgutil
-
+from vsexp.common.discover import discover
 from vsexp.features.base import FeatureType
 
 # modules of this package that hold no feature type
@@ -24,15 +22,7 @@ _NOT_FEATURES = {"base", "depth", "registry"}
 def _discover() -> dict[str, FeatureType]:
     import vsexp.features as package
 
-    found = []
-    for info in pkgutil.iter_modules(package.__path__):
-        if info.name in _NOT_FEATURES:
-            continue
-        module = importlib.import_module(f"{package.__name__}.{info.name}")
-        if isinstance(getattr(module, "FEATURE", None), FeatureType):
-            found.append(module.FEATURE)
-    found.sort(key=lambda f: (f.rank, f.name))
-    return {f.name: f for f in found}
+    return discover(package, "FEATURE", FeatureType, lambda name: name in _NOT_FEATURES)
 
 
 FEATURES: dict[str, FeatureType] = _discover()
