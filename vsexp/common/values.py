@@ -19,6 +19,11 @@ the round-off of a value that went through text, a sweep's arithmetic or a Parqu
 below any difference between two settings a user would sweep."""
 
 
+def unset(value: Any) -> bool:
+    """Whether a table cell holds no value: None, or the NaN a float column stores for it."""
+    return value is None or (isinstance(value, float) and math.isnan(value))
+
+
 def plain(v: Any) -> Any:
     """`v` with numpy scalars and arrays turned into Python values, tuples into lists and
     mapping keys into strings."""

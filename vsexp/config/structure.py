@@ -18,22 +18,13 @@ from typing import Any
 
 import numpy as np
 
-from vsexp.common.values import canonical_json
+from vsexp.common.values import canonical_json, unset
 from vsexp.config.keys import canonical
+from vsexp.config.laws import depth_mode
 from vsexp.config.params import STRUCTURAL_KEYS, labelled
 
 STRUCTURE_KEYS: tuple[str, ...] = ("controller.depth", *STRUCTURAL_KEYS)
 """The settings `batch_structure` reads: the depth setting and every structural setting."""
-
-
-def depth_mode(depth: Any) -> str:
-    """The mode of a `controller.depth` value: its word ("true", "estimate"), or "constant"."""
-    return depth if isinstance(depth, str) else "constant"
-
-
-def _unset(value: Any) -> bool:
-    """Whether a table cell holds no value: None, or the NaN a float column stores for it."""
-    return value is None or (isinstance(value, float) and np.isnan(value))
 
 
 def _key(v: Any) -> Any:
@@ -46,7 +37,7 @@ def batch_structure(e: Mapping[str, Any]) -> tuple:
     of `STRUCTURE_KEYS`): the depth mode and every structural value, lists as tuples, an unset
     value as None."""
     return (depth_mode(e["controller.depth"]),
-            *(None if _unset(e[k]) else _key(e[k]) for k in STRUCTURAL_KEYS))
+            *(None if unset(e[k]) else _key(e[k]) for k in STRUCTURAL_KEYS))
 
 
 def group_digest(values: Mapping[str, Any]) -> str:

@@ -19,6 +19,7 @@ import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
 
+from vsexp.common.values import unset
 from vsexp.config import subsets
 from vsexp.config.laws import depth_mode
 from vsexp.config.params import default_eterm, default_gain, reads
@@ -40,11 +41,6 @@ class Assembly:
     law: Any
     episodes: Episodes
     options: Options
-
-
-def unset(value: Any) -> bool:
-    """Whether a table cell holds no value: None, or the NaN a float column stores for it."""
-    return value is None or (isinstance(value, float) and np.isnan(value))
 
 
 def _floats(table: pd.DataFrame, key: str, fallback: Any = np.nan) -> Array:
