@@ -25,9 +25,10 @@ from vsexp.config.laws import depth_mode
 from vsexp.config.params import default_eterm, default_gain, reads
 from vsexp.config.poses import parse_poses
 from vsexp.control.engine import Episodes, Options, observe
+from vsexp.control.law import LawType
 from vsexp.control.pbvs import solvepnp
 from vsexp.control.registry import resolve
-from vsexp.features.base import Setup
+from vsexp.features.base import FeatureType, Setup
 from vsexp.geometry import se3, targets
 from vsexp.geometry.camera import CentralCamera
 
@@ -178,11 +179,26 @@ def assemble(table: pd.DataFrame, seeds) -> Assembly:
     options = Options(motion=first["controller.motion"], fov=first["controller.fov"],
                       record_every=_record_every(first["record.history"]))
     law_kind, kind = resolve(choice, ctype)
+    law = build_law(law_kind, kind, table, settings, ep, P_g, T_cd_g, mode)
+    return Assembly(law, ep, options)
+
+
+def build_law(law_kind: LawType, kind: FeatureType | None, table: pd.DataFrame,
+              settings: dict[str, Any], ep: Episodes, P_g: Array, T_cd_g: Array,
+              mode: str) -> Any:
+    """The law object of `law_kind` on the features of `kind` (None: a law without features)
+    for the episodes `ep`, which gain the per-episode parameters of both types
+    (`feature_params`, `law_params`), with the compiled steps registered for exactly that pair
+    bound to it. The types need not be registered: `vsexp.testing` builds a user's own so.
+
+    table, settings: the batch's settings and its first row's; P_g (B, N, 3), T_cd_g
+    (B, 4, 4): the target in the goal's frame and the goal seen from the desired camera;
+    mode: `controller.depth`'s mode."""
     features = goal_view = None
     if kind is not None:
-        features = kind.build(settings, N)
-        goal_view = observe(ep, T_w_goal, 0, noisy=False)[0]
-        goal_view.uv = uv_star  # the desired view is the desired image, as given or projected
+        features = kind.build(settings, P_g.shape[1])
+        goal_view = observe(ep, ep.T_w_goal, 0, noisy=False)[0]
+        goal_view.uv = ep.uv_star  # the desired view is the desired image, given or projected
     setup = Setup(table, settings, ep, P_g, T_cd_g, kind, features, goal_view, mode)
     if kind is not None:
         ep.feature_params = kind.params(setup)
@@ -190,4 +206,4 @@ def assemble(table: pd.DataFrame, seeds) -> Assembly:
     law = law_kind.build(setup)
     # the compiled steps registered for exactly this (law, feature) pair, or none
     law.compiled = law_kind.compiled_steps(None if kind is None else kind.name)
-    return Assembly(law, ep, options)
+    return law

@@ -5,8 +5,8 @@ The goal is 1 m in front of the desired camera (`desired.pose` SE3(0,0,1)); the 
 the goal's plane Z = 0 and the goal is the world's origin. `servo` builds the episodes of a law
 and a feature type through the real assembly (`run.servo.build`) where the registries hold
 both, and for a pair they do not (a type of the user's own, a deliberately broken one in a
-test) assembles the same episodes and builds the law and features as `run.assembly.assemble`
-does.
+test) assembles the same episodes and builds the law and features with the assembly's own
+`run.assembly.build_law`.
 """
 
 from __future__ import annotations
@@ -23,10 +23,11 @@ from vsexp.config.params import defaults
 from vsexp.control.engine import observe
 from vsexp.control.law import LawType
 from vsexp.control.registry import LAWS, implied_law
-from vsexp.features.base import FeatureType, Setup
+from vsexp.features.base import FeatureType
 from vsexp.features.registry import FEATURES
 from vsexp.geometry import se3, targets
 from vsexp.geometry.camera import CentralCamera
+from vsexp.run.assembly import build_law
 from vsexp.run.servo import Servo, build
 
 Array = NDArray[np.float64]
@@ -144,17 +145,8 @@ def servo(kind: FeatureType | None, starts: Array, *, law: LawType | None = None
     table = pd.DataFrame({k: [v] * B for k, v in settings.items()})
     P_g = np.broadcast_to(target, (B, *target.shape)).copy()
     T_cd_g = se3.inv(ep.T_w_goal) @ ep.T_w_g
-    features = goal_view = None
-    if law.features:
-        features = kind.build(settings, len(target))
-        goal_view = observe(ep, ep.T_w_goal, 0, noisy=False)[0]
-        goal_view.uv = ep.uv_star
-    setup = Setup(table, settings, ep, P_g, T_cd_g, kind if law.features else None, features,
-                  goal_view, depth)
-    ep.feature_params = kind.params(setup) if law.features else None
-    ep.law_params = law.params(setup)
-    built = law.build(setup)
-    built.compiled = law.compiled_steps(kind.name if law.features else None)
+    built = build_law(law, kind if law.features else None, table, settings, ep, P_g, T_cd_g,
+                      depth)
     return Servo(built, ep, carrier.options, True, ctype)
 
 
