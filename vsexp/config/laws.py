@@ -12,15 +12,14 @@ from __future__ import annotations
 
 from typing import Any
 
-from vsexp.control.registry import AUTO, LAWS, implied_law
+from vsexp.control.registry import AUTO, LAWS, law_name
 from vsexp.features.registry import feature_type
 
 
 def _pair(law: str, choice: str | None):
     """The law type and feature type (None for a law that takes none) of an episode, or
     (None, None) for a pair `law_problem` refuses."""
-    name = implied_law(law) if choice in (None, AUTO) else choice
-    kind = LAWS.get(name)
+    kind = LAWS.get(law_name(choice, law))
     if kind is None:
         return None, None
     feature = feature_type(law) if kind.features else None
@@ -30,7 +29,7 @@ def _pair(law: str, choice: str | None):
 def law_problem(law: str, choice: str | None = AUTO) -> str | None:
     """Why `controller.law = choice` cannot run `controller.type = law`, or None: a law that
     servoes on image features needs a feature type."""
-    kind = LAWS.get(implied_law(law) if choice in (None, AUTO) else choice)
+    kind = LAWS.get(law_name(choice, law))
     if kind is not None and kind.features and feature_type(law) is None:
         return (f"controller.law = '{kind.name}' servoes on image features; controller.type = "
                 f"'{law}' names none (give a feature type, e.g. 'ibvs')")
@@ -101,7 +100,7 @@ def takes_image_points(law: str, choice: str | None = AUTO) -> bool:
 def jacobian_problem(law: str, jacobian: str | None, choice: str | None = AUTO) -> str | None:
     """Why `controller.jacobian` is not a policy of the episode's law, or None (a law without
     policies reads no controller.jacobian: `check_unused` refuses it there)."""
-    kind = LAWS.get(implied_law(law) if choice in (None, AUTO) else choice)
+    kind = LAWS.get(law_name(choice, law))
     if kind is None or not kind.jacobians or jacobian is None or jacobian in kind.jacobians:
         return None
     return (f"controller.jacobian = '{jacobian}' is not a Jacobian policy of controller.law = "

@@ -53,12 +53,17 @@ def implied_law(controller_type: str) -> str:
     return next(law.name for law in LAWS.values() if law.features)
 
 
+def law_name(law: str | None, controller_type: str) -> str:
+    """The `controller.law` an episode runs: `law`, or, left at "auto" (or unset), the law its
+    `controller.type` implies (`implied_law`)."""
+    return implied_law(controller_type) if law in (None, AUTO) else law
+
+
 def resolve(law: str | None, controller_type: str) -> tuple[LawType, FeatureType | None]:
     """The law type and feature type of an episode's `controller.law` and `controller.type`:
     the feature type is None for a law that takes no features. Unknown names raise KeyError
     (the spec refuses them first)."""
-    name = implied_law(controller_type) if law in (None, AUTO) else law
-    kind = LAWS[name]
+    kind = LAWS[law_name(law, controller_type)]
     return kind, (feature_type(controller_type) if kind.features else None)
 
 
