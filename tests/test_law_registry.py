@@ -41,9 +41,12 @@ PAIRS = [(law, feature) for law, kind in LAWS.items()
 
 
 def _servo(law: str, feature: str, record: str, **options):
+    """The pair's episodes from STARTS, with the settings the feature type's contract runs it
+    with (a smaller rendered image, say)."""
     options.setdefault("niter", 40)
+    extra = FEATURES[feature].contract_settings if feature in FEATURES else {}
     return build(feature, cam, TARGET, STARTS, seed=np.arange(len(STARTS)), record=record,
-                 settings={"controller.law": law}, **options)
+                 settings={"controller.law": law, **extra}, **options)
 
 
 def _compare(a, b, tol: float) -> None:

@@ -30,14 +30,15 @@ def setups(features: dict[str, FeatureType] = FEATURES,
            laws: dict[str, LawType] = LAWS) -> dict[str, dict]:
     """One short working episode per controller type and law, from the registries: the
     defaults; each feature type on the target the contract gives it (`vsexp.testing`), from a
-    near start, and with desired image points where it servoes on the target points' pixels;
+    near start, with the settings its contract runs it with (a smaller rendered image, say), and
+    with desired image points where it servoes on the target points' pixels;
     each law without features; each law with features that no `controller.type` implies, on
     the first feature type (`controller.law`)."""
     out: dict[str, dict] = {"defaults": {}}
     for name, kind in features.items():
         P = target_of(kind)
         own = {"controller.type": name, "target.type": "points", "target.points": P.tolist(),
-               "initial.pose": NEAR[0]}
+               "initial.pose": NEAR[0], **kind.contract_settings}
         out[name] = own
         if kind.image_points:
             pstar = CAM.project(P, pose=T_GOAL)[0]

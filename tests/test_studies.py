@@ -45,7 +45,7 @@ def runs(tmp_path_factory) -> dict[str, tuple[int, str, Path]]:
     done = {}
     for path in STUDIES:
         r = CliRunner().invoke(main, ["run", str(path), "--results", str(out), "--limit",
-                                      str(LIMIT), "--workers", "1", "--quiet"])
+                                      str(LIMIT), "--quiet"])
         done[path.stem] = (r.exit_code, r.output, out)
     return done
 

@@ -189,7 +189,11 @@ def test_a_law_registered_with_compiled_steps_of_other_physics_fails_their_check
     # after step 0 runs the parent's physics; the contract compares the two and names it
     trap = replace(LAWS["ibvs"], name="half_speed", build=_half_speed)
     assert trap.compiled  # point IBVS's compiled steps, registered for the point features
-    failed = _failures(law_checks(trap))
+    # the checks on the features those steps serve (on any other the trap is a law of its own
+    # without compiled steps, whose checks it keeps: test_contract runs those for every law)
+    served = [c for c in law_checks(trap)
+              if c.name.partition("[")[2].split("-")[0] in {"", *trap.compiled}]
+    failed = _failures(served)
     # every variant on the point features, each policy and depth source: both comparing checks
     def compares_on_points(name: str) -> bool:
         check, _, variant = name.partition("[")

@@ -194,10 +194,10 @@ FEATURE = FeatureType(
     min_points=(3, "three points fix the pose"),
     default_gain=0.08, default_eterm=0.5, needs_plane=True,
     # the centroid of a disc's image is not its centre's image (perspective): L against the
-    # central differences of its own measurement, measured 0.5 % at the contract's near starts
-    # (512 x 512 rendered, discs of 0.03 m: 10 px radius)
+    # central differences of its own measurement, measured 0.76 % at the contract's near starts
+    # (256 x 256 rendered, discs of 0.03 m: 5 px radius; 0.47 % at 512 x 512)
     fd_tolerance=0.02,
-    contract_settings={"render.width": 512, "render.height": 512},
+    contract_settings={"render.width": 256, "render.height": 256},
     doc="the centroids of dark discs extracted from the rendered image, matched to the target "
         "points (threshold, connected components, assignment within a gate)",
     params=_params)

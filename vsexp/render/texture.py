@@ -101,14 +101,19 @@ def read_file(path: str) -> Array:
     return np.ascontiguousarray(img, dtype=np.float64) / scale
 
 
+@functools.lru_cache(maxsize=4)
 def procedural(seed: int, width: float, height: float, texels: int) -> Array:
-    """`Texture(seed)` sampled at the texel centres, `texels` across."""
+    """`Texture(seed)` sampled at the texel centres, `texels` across, read-only: computed once
+    per process for its arguments (a 1024-texel raster is six million cosines, which every
+    chunk of a sweep would otherwise pay again; `make_texture` hands out copies)."""
     cols = int(texels)
     rows = max(1, round(cols * height / width))
     X = (np.arange(cols) + 0.5) * (width / cols) - 0.5 * width
     Y = (np.arange(rows) + 0.5) * (height / rows) - 0.5 * height
     XX, YY = np.meshgrid(X, Y)
-    return np.ascontiguousarray(Texture(seed)(XX, YY))
+    raster = np.ascontiguousarray(Texture(seed)(XX, YY))
+    raster.setflags(write=False)
+    return raster
 
 
 def make_texture(source: str, width: float, *, height: float | None = None, seed: int = 0,
@@ -118,7 +123,7 @@ def make_texture(source: str, width: float, *, height: float | None = None, seed
     """
     if source == "procedural":
         h = width if height is None else height
-        return PlaneTexture(procedural(seed, width, h, texels), width, h)
+        return PlaneTexture(procedural(seed, width, h, texels).copy(), width, h)
     if source in PHOTOS:
         img = _photo(source)
     elif source == "file":
