@@ -25,7 +25,8 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 ## test: lint, then the whole suite (engine, store, runner with real workers, Dask, report,
-## the page in headless Chromium, which is installed from the Debian packages where missing)
+## the page in headless Chromium, which is installed from the Debian packages where missing),
+## in two processes (pytest-xdist), each test file whole in one of them
 test: $(STAMP)
 	$(BIN)/ruff check vsexp tests bench
 	@command -v chromium >/dev/null || command -v chromium-browser >/dev/null || \
@@ -39,7 +40,7 @@ test: $(STAMP)
 		echo "  tests/test_page_browser.py fails without it"; \
 	fi
 	@$(VISP_IMAGES)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile
 
 lint: $(STAMP)
 	$(BIN)/ruff check vsexp tests bench
