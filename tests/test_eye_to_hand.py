@@ -107,6 +107,37 @@ def test_with_a_perfect_camera_model_the_end_effector_reaches_the_desired_relati
     np.testing.assert_allclose(T_w_e, T_w_ed, atol=1e-8)
 
 
+def test_ibvs_with_a_constant_depth_inverts_the_matrix_at_that_depth_and_converges():
+    """controller.depth = a number, as for eye-in-hand IBVS: the law's matrix is L_eth with
+    every end-effector point at that depth (central differences at the true depths differ),
+    and the end-effector still reaches the desired relative pose (the camera ~4 m away)."""
+    from vsexp.control.eye_to_hand import eye_to_hand_jacobian
+
+    servo = _servo("ibvs", depth=3.0)
+    law, ep = servo.law, servo.episodes
+    state = law.start(ep, lambda T: observe(ep, T, 0, False)[0])
+    obs = observe(ep, ep.T0, 0, False)[0]
+    law.error(state, ep, obs, 0)
+    law.command(state, ep, obs, exact=True)
+    p = ep.law_params
+    N = p.P_e.shape[1]
+    at_3m = law.features.depth_constant(np.full(len(STARTS), 3.0))
+    L_p = law.features.interaction(state.meas, at_3m, ep.cam_model)
+    T_c_e = se3.inv(p.T_w_c) @ p.T_w_c @ se3.inv(ep.T0)
+    np.testing.assert_array_equal(state.L, eye_to_hand_jacobian(L_p, T_c_e))
+    true = _servo("ibvs")
+    t_state = true.law.start(true.episodes, lambda T: observe(true.episodes, T, 0, False)[0])
+    true.law.error(t_state, true.episodes, obs, 0)
+    true.law.command(t_state, true.episodes, obs, exact=True)
+    assert not np.allclose(state.L, t_state.L, rtol=1e-2)  # the depths the true law reads
+    r = _servo("ibvs", depth=3.0, niter=3000, eterm=1e-9).run()
+    assert list(r.status) == ["converged"] * len(STARTS)
+    assert r.summary.pose_err_t.max() < 1e-8 and r.summary.pose_err_r.max() < 1e-7
+    # one depth per end-effector point and episode
+    per_point = _servo("ibvs", depth=np.full((len(STARTS), N), 3.0), niter=50).run().engine
+    same(_servo("ibvs", depth=3.0, niter=50).run().engine, per_point, "a list of one depth: ")
+
+
 @pytest.mark.parametrize("which", LAWS)
 def test_a_wrong_focal_length_moves_where_the_end_effector_stops(which):
     r = _servo(which, niter=3000, eterm=1e-6 if which == "ibvs" else 1e-7,
@@ -157,6 +188,8 @@ def test_bad_input_gets_one_message_each(tmp_path):
     _refused(tmp_path, law + '[eyetohand]\npoints = [[0,0,0],[0.1,0,0],[0,0.1,0],[0,0,0.1]]\n',
              "eyetohand.points", "planar or at least 6")
     _refused(tmp_path, law + 'motion = "delta"\n', "controller.motion", "exponential")
+    _refused(tmp_path, law + 'depth = [3.0, 3.0, 3.0, 3.0, 3.0]\n', "controller.depth",
+             "one per end-effector point")
     _refused(tmp_path, law + '[loop]\nlatency = 1\n', "controller.law", "ideal loop")
     _refused(tmp_path, '[controller]\ntype = "eye_to_hand_pbvs"\n[robot]\narm = "panda"\n',
              "robot.arm", "not used")

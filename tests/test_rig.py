@@ -186,6 +186,34 @@ def test_a_point_behind_a_rig_camera_ends_the_episode_as_behind_camera():
     assert r.summary.steps.tolist() == [0]
 
 
+def test_a_point_leaving_one_rig_cameras_image_ends_the_episode_as_left_image():
+    """controller.fov = "fail": the rig's second camera (0.4 m to the side) loses a target
+    point on the way in, by its own image size (rig.width, rig.height), while the reference
+    camera sees them all; the episode ends as left_image at that step, as for one camera. With
+    "ignore", or that camera's image 76 px wider, it converges."""
+    def run(fov, width, record="none"):
+        return servo(T0, fov=fov, record=record, niter=200, settings={
+            "rig.layout": "mounts", "rig.mounts": [[[0, 0, 0, 0, 0, 0], [0.4, 0, 0, 0, 0, 0]]],
+            "rig.width": [[1024, width]], "rig.height": [[1024, 1024]]})
+
+    free = run("ignore", 1024, "full")
+    r = free.run()
+    assert r.summary.status.tolist() == ["converged"]
+    p, T, first = free.episodes.law_params, T0, None
+    for k, v in enumerate(np.asarray(r.engine.history["vel"])):  # the path, step by step
+        P = (free.episodes.P_w[0] - T[:3, 3]) @ T[:3, :3]
+        assert np.all(np.abs(cam.project(P, pose=np.eye(4))[0] - 512) < 512)  # the reference
+        uv = rig.project(rig.to_camera(P[None], p.mounts[:, 1]), p.fpix[:, 1], p.u0[:, 1],
+                         p.v0[:, 1])[0]
+        if first is None and not np.all((uv >= 0) & (uv <= [p.width[0, 1], p.height[0, 1]])):
+            first = k
+        T = T @ se3.exp(v)
+    assert first is not None and 0 < first < r.summary.steps.iloc[0]
+    failed = run("fail", 1024).run().summary
+    assert failed.status.tolist() == ["left_image"] and failed.steps.tolist() == [first]
+    assert run("fail", 1100).run().summary.status.tolist() == ["converged"]
+
+
 HEADER = """name = "bad_rig"
 [controller]
 law = "rig"

@@ -423,7 +423,7 @@ def check_combination(params: Mapping[str, Any], src: Source, episode: str = "",
     depth = params["controller.depth"]
     if problem := depth_problem(ctype, depth, choice):
         raise err("controller.depth", problem, "controller.type")
-    if isinstance(depth, list) and len(depth) != n:
+    if isinstance(depth, list) and len(depth) != n and not is_eye_to_hand(params):
         raise err("controller.depth", f"{len(depth)} depths given; expected {n}, one per target "
                   "point", "target.n", "target.points", "target.type")
     if found := loop_problem(params):

@@ -31,8 +31,12 @@ its own frame is −Ad(ᶜT_E) ν_e and the points' image velocity
 
 with L_p the points' interaction matrix (Eq. 15.6, 2N × 6). The law is ν_e = λ L_eth⁺ (p* − p).
 ᶜT_E is the controller's: the robot's kinematics (T_w_e, exact) seen through its model of the
-camera's pose, T̂_w_c = T_w_c · `eyetohand.camera_error`, so ᶜT̂_E = E⁻¹ · ᶜT_E. Its depths are
-the true depths of the end-effector's points (`controller.depth` = "true").
+camera's pose, T̂_w_c = T_w_c · `eyetohand.camera_error`, so ᶜT̂_E = E⁻¹ · ᶜT_E. Its depths
+are the true depths of the end-effector's points in the fixed camera (`controller.depth` =
+"true"), or a constant (a number: every end-effector point at that depth; a list: one per
+point of `eyetohand.points`), as for eye-in-hand IBVS: the chapter's approximation (Sect.
+15.2.3), here of the camera-to-end-effector distance, a few metres for a camera across the
+workspace.
 `tests/test_eye_to_hand.py` proves L_eth by central differences of the real projection.
 
 The desired image p* is the goal object's image turned into where the end-effector's points
@@ -62,7 +66,7 @@ from numpy.typing import NDArray
 
 from vsexp.common.setting import Param
 from vsexp.control.ibvs import Current, IBVSLaw, IBVSState
-from vsexp.control.law import LawType
+from vsexp.control.law import LawType, singularity
 from vsexp.features.base import Observation, Setup
 from vsexp.features.depth import Batch
 from vsexp.geometry import se3
@@ -247,7 +251,7 @@ class EyeToHandLaw(IBVSLaw):
         return norm(state.e)
 
     def command(self, state: EyeToHandState, ep, obs: Observation, exact: bool):
-        from vsexp.geometry.linalg import condition_number, pinv_apply
+        from vsexp.geometry.linalg import pinv_apply
 
         depth = self.depth.current(self.features, obs, ep, state.depth)
         L = self.features.interaction(state.meas, depth, ep.cam_model)
@@ -257,11 +261,7 @@ class EyeToHandLaw(IBVSLaw):
         v, ratio = pinv_apply(J, state.e)
         v *= ep.gain
         state.L = J
-        singular = ~(ratio > ep.cond_limit ** -2)
-        jcond = np.full(len(v), np.nan)
-        if exact:
-            jcond = condition_number(J)
-            singular |= jcond > ep.cond_limit
+        singular, jcond = singularity(ratio, ep.cond_limit, exact, J)
         return v, singular, jcond
 
     def condition(self, state: EyeToHandState, rows: NDArray) -> Array:
@@ -285,6 +285,17 @@ class EyeToHandLaw(IBVSLaw):
 def is_eye_to_hand(settings: dict[str, Any]) -> bool:
     """Whether an episode with these settings runs an end-point open-loop law."""
     return settings.get("controller.law") in LAWS or settings.get("controller.type") in LAWS
+
+
+def depth_points(settings: dict[str, Any], n_target: int) -> int:
+    """How many points a constant `controller.depth` of these settings (the Python API's,
+    `run.servo`: per-episode lists) gives one depth each: the end-effector's points where an
+    end-point open-loop law runs, else the target's `n_target`."""
+    if not is_eye_to_hand(settings):
+        return n_target
+    points = settings.get("eyetohand.points")
+    return len(SQUARE) if points is None else len(np.asarray(points[0], dtype=float).reshape(
+        -1, 3))
 
 
 def _pose(x: Any, default: str, parse_pose: Callable[[str], Array]) -> Array:
@@ -332,6 +343,10 @@ def eye_to_hand_problem(settings: dict[str, Any],
     if len(P_e) < 6 and not targets.is_planar(P_e):
         return "eyetohand.points", (f"{len(P_e)} points off one plane; the pose estimate "
                                     "(OpenCV's iterative PnP) needs them planar or at least 6")
+    depth = settings.get("controller.depth")
+    if isinstance(depth, list) and len(depth) != len(P_e):
+        return "controller.depth", (f"{len(depth)} depths given; expected one number, or "
+                                    f"{len(P_e)}, one per end-effector point (eyetohand.points)")
     T_w_c = _pose(settings.get("eyetohand.camera"), SETTINGS[0].default, parse_pose)
     T_w_o = _pose(settings.get("target.pose"), "SE3()", parse_pose)
     T_e_g = _pose(settings.get("desired.pose"), targets.DESIRED_POSE, parse_pose)
@@ -363,8 +378,8 @@ LAW = LawType(
     name="eye_to_hand", rank=9, build=_build, params=_params, settings=SETTINGS,
     feature_types=("ibvs",), jacobians={"current": Current}, frame=frame,
     min_points=(4, "the end-effector's and the goal's poses need 4 points each"),
-    # the true depths of the end-effector's points (a constant per point would be theirs, not
-    # the target's the spec sizes it by)
-    depth_modes=("true",),
+    # the end-effector's points' depths in the fixed camera: true, or a constant (one number,
+    # or one per end-effector point: `eye_to_hand_problem`)
+    depth_modes=("true", "constant"),
     doc="end-point open-loop IBVS: a fixed camera servoes the end-effector's points onto where "
         "the goal's image puts them, L_eth = -L_p Ad(C_T_E) (exercise 7c)")

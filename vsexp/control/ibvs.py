@@ -19,7 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vsexp.control import trajectory as traj
-from vsexp.control.law import LawType, commanded_axes
+from vsexp.control.law import LawType, commanded_axes, singularity
 from vsexp.features.base import Measurement, Observation, Setup, Stack
 from vsexp.features.depth import Batch
 
@@ -170,8 +170,6 @@ class IBVSLaw:
         return now if goal is None else goal if now is None else now | goal
 
     def command(self, state: IBVSState, ep, obs: Observation, exact: bool):
-        from vsexp.geometry.linalg import condition_number
-
         L = None
         if self.policy.current:
             depth = self.depth.current(self.features, obs, ep, state.depth)
@@ -183,12 +181,9 @@ class IBVSLaw:
             v_ff = self.widen(self.policy.velocity(L, state.L_star, state.pinv_star,
                                                    state.ds)[0])
             v += np.where(ep.gain > 0, v_ff, 0.0)
-        singular = ~(ratio > ep.cond_limit ** -2)
         state.L = L
-        jcond = np.full(len(v), np.nan)
-        if exact:
-            jcond = condition_number(self.policy.used(L, state.L_star))
-            singular |= jcond > ep.cond_limit
+        singular, jcond = singularity(ratio, ep.cond_limit, exact,
+                                      lambda: self.policy.used(L, state.L_star))
         return v, singular, jcond
 
     def condition(self, state: IBVSState, rows: NDArray) -> Array:

@@ -129,6 +129,23 @@ def commanded_axes(settings: Mapping[str, Any]) -> NDArray | None:
     return np.array([AXES.index(a) for a in AXES if a in names])
 
 
+def singularity(ratio: Array, cond_limit: Array, exact: bool,
+                J: Array | Callable[[], Array]) -> tuple[NDArray, Array]:
+    """A law's `singular` and `jcond` (B,) for `command`, from the conditioning indicator
+    `ratio` (B,) of its solve (`geometry.linalg.pinv_apply`): singular where the indicator is
+    not above cond_limit⁻² (NaN included); with `exact` (step 0) also where the exact condition
+    number of the inverted matrix J (B, m, n), or of what J() gives (computed then alone),
+    exceeds cond_limit (B,), and jcond is that number (NaN otherwise)."""
+    from vsexp.geometry.linalg import condition_number
+
+    singular = ~(ratio > cond_limit ** -2)
+    jcond = np.full(len(ratio), np.nan)
+    if exact:
+        jcond = condition_number(J() if callable(J) else J)
+        singular |= jcond > cond_limit
+    return singular, jcond
+
+
 def no_params(setup: Setup) -> None:
     """The per-episode parameters of a law that has none of its own."""
     return None

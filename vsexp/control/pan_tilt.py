@@ -41,7 +41,7 @@ from numpy.typing import NDArray
 from vsexp.common.metrics import CODES
 from vsexp.common.setting import Param
 from vsexp.control.ibvs import Current, IBVSLaw, IBVSState
-from vsexp.control.law import LawType
+from vsexp.control.law import LawType, singularity
 from vsexp.features.base import Observation, Setup
 from vsexp.features.depth import Batch
 
@@ -152,7 +152,7 @@ class PanTiltLaw(IBVSLaw):
         return PanTiltState(**vars(state), q=p.q0.copy(), T_w_b=ep.T0 @ se3.inv(T_b_c), p=p)
 
     def command(self, state: PanTiltState, ep, obs: Observation, exact: bool):
-        from vsexp.geometry.linalg import condition_number, pinv_apply
+        from vsexp.geometry.linalg import pinv_apply
 
         depth = self.depth.current(self.features, obs, ep, state.depth)
         L = self.features.interaction(state.meas, depth, ep.cam_model)
@@ -162,11 +162,7 @@ class PanTiltLaw(IBVSLaw):
         qdot *= ep.gain[:, :1]
         v = twist_of(G, qdot)
         state.L, state.qdot, state.nu = J, qdot, v.copy()
-        singular = ~(ratio > ep.cond_limit ** -2)
-        jcond = np.full(len(v), np.nan)
-        if exact:
-            jcond = condition_number(J)
-            singular |= jcond > ep.cond_limit
+        singular, jcond = singularity(ratio, ep.cond_limit, exact, J)
         return v, singular, jcond
 
     def halted(self, state: PanTiltState, v: Array) -> NDArray:

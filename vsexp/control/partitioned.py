@@ -42,7 +42,7 @@ from numpy.typing import NDArray
 
 from vsexp.common.setting import Param
 from vsexp.control.ibvs import Current, IBVSLaw, IBVSState
-from vsexp.control.law import LawType
+from vsexp.control.law import LawType, singularity
 from vsexp.features.base import Observation, Setup
 from vsexp.features.depth import Batch
 
@@ -161,7 +161,7 @@ class PartitionedLaw(IBVSLaw):
         super().__init__(features, Current.name, depth)
 
     def command(self, state: IBVSState, ep, obs: Observation, exact: bool):
-        from vsexp.geometry.linalg import condition_number, pinv_apply
+        from vsexp.geometry.linalg import pinv_apply
 
         p, cam = ep.law_params, ep.cam_model
         log_sigma, theta = z_features(cam.normalized(obs.uv), p.pair, p.order)
@@ -175,12 +175,8 @@ class PartitionedLaw(IBVSLaw):
         v = np.empty((len(L), 6))
         v[:, XY] = ep.gain[:, XY] * v_xy - coupling
         v[:, 2], v[:, 5] = vz, wz
-        singular = ~(ratio > ep.cond_limit ** -2)
         state.L = L_xy
-        jcond = np.full(len(v), np.nan)
-        if exact:
-            jcond = condition_number(L_xy)
-            singular |= jcond > ep.cond_limit
+        singular, jcond = singularity(ratio, ep.cond_limit, exact, L_xy)
         return v, singular, jcond
 
     def condition(self, state: IBVSState, rows: NDArray) -> Array:

@@ -19,8 +19,15 @@ principal-point offset. The desired features of every camera are its view from t
 rig pose (`desired.pose`). Each step each camera sees the target with its own pixel noise
 (σ = `noise.sigma`, stream `NOISE_STREAM` of the episode's seed, independent of the reference
 camera's), and the episode ends as `behind_camera` where a target point is behind one of the
-rig's cameras (`halted`); `controller.fov = "fail"` and the history's pixels are the reference
-camera's. The stop threshold is on the norm of the whole stacked error.
+rig's cameras, and, with `controller.fov = "fail"`, as `left_image` where a target point's true
+(noise-free) pixel is outside one camera's own image, [0, width] × [0, height] of that camera
+(`rig.width`, `rig.height`), as the engine tests its one camera (`halted`: after the command,
+so an episode that meets its stopping rule, or whose solve is singular, at that step ends as
+such, where one camera's `left_image` would take precedence). The reference camera's own
+view is the engine's: with `controller.fov = "fail"` it ends an episode too where it loses a
+point (for a stereo pair, parallel or verged inward, it sees whatever both cameras see), and
+the metric first_left_image and the history's pixels are its. The stop threshold is on the
+norm of the whole stacked error.
 
 The depth (`controller.depth`): "true", a constant (the same depth in every camera), or
 "stereo": each point's depth in each camera from the least-squares triangulation of its
@@ -40,13 +47,13 @@ from numpy.typing import NDArray
 from vsexp.common.metrics import CODES
 from vsexp.common.setting import Param
 from vsexp.control.ibvs import Current, IBVSLaw, IBVSState
-from vsexp.control.law import LawType, commanded_axes
+from vsexp.control.law import LawType, commanded_axes, singularity
 from vsexp.features.base import Measurement, Observation, Setup
 from vsexp.features.depth import Batch
 from vsexp.geometry import rig
 
 Array = NDArray[np.float64]
-BEHIND = CODES["behind_camera"]
+BEHIND, LEFT = CODES["behind_camera"], CODES["left_image"]
 NOISE_STREAM = 3
 """The rig cameras' pixel noise: one draw (C, N, 2) a step from this stream of each episode's
 seed (the engine's reference camera draws from 1)."""
@@ -133,30 +140,42 @@ def camera_views(p: RigParams, obs: Observation, noise: Array | None = None
     """What each of the rig's cameras sees of the target, from the observation `obs` in the
     rig frame (its true points P_c and plane): per camera an `Observation` of its pixels
     (B, N, 2), plus noise[:, c] (B, N, 2) where given, its points and plane."""
+    return _views(p, obs, noise)[0]
+
+
+def _views(p: RigParams, obs: Observation, noise: Array | None
+           ) -> tuple[list[Observation], NDArray]:
+    """`camera_views`, and per episode (B,) whether every target point is inside every
+    camera's image [0, width] × [0, height], noise-free (the engine's test of its camera)."""
     from vsexp.geometry import se3
     from vsexp.geometry.targets import transform_plane
 
-    out = []
+    out, inside = [], np.ones(len(obs.P_c), dtype=bool)
     for c in range(p.cameras):
         mount = p.mounts[:, c]
         P = rig.to_camera(obs.P_c, mount)
         uv = rig.project(P, p.fpix[:, c], p.u0[:, c], p.v0[:, c])
+        with np.errstate(invalid="ignore"):  # (a NaN pixel is outside: its episode diverged)
+            inside &= np.all((uv[..., 0] >= 0) & (uv[..., 0] <= p.width[:, c, None])
+                             & (uv[..., 1] >= 0) & (uv[..., 1] <= p.height[:, c, None]), axis=-1)
         if noise is not None:
             uv = uv + noise[:, c]
         plane = None if obs.plane_c is None else transform_plane(obs.plane_c, se3.inv(mount))
         out.append(Observation(uv, P, plane))
-    return out
+    return out, inside
 
 
 @dataclass
 class RigState(IBVSState):
     """IBVS's state, and this step's: each camera's view (`views`) and measurement (`parts`),
-    the smallest depth of a target point in any camera zmin (B,), and the triangulated depths
-    in the rig frame z_est (B, N) (None unless stereo)."""
+    the smallest depth of a target point in any camera zmin (B,), whether every camera sees
+    every point inside its image (B,), and the triangulated depths in the rig frame z_est
+    (B, N) (None unless stereo)."""
 
     views: tuple = ()
     parts: tuple = ()
     zmin: Array | None = None
+    inside: NDArray | None = None
     z_est: Array | None = None
 
 
@@ -164,11 +183,13 @@ class RigLaw(IBVSLaw):
     """IBVS of a camera rig (see the module docstring); `features` is the feature stack each
     camera observes."""
 
-    def __init__(self, features, depth_mode: str, axes: NDArray | None = None):
+    def __init__(self, features, depth_mode: str, axes: NDArray | None = None,
+                 fov: str = "ignore"):
         from vsexp.features.depth import TrueDepth
 
         super().__init__(features, "current", TrueDepth(), axes)
         self.mode = depth_mode
+        self.fov = fov  # `controller.fov`: "fail" ends an episode as a camera loses a point
 
     def start(self, ep, look) -> RigState:
         return RigState()
@@ -182,7 +203,7 @@ class RigLaw(IBVSLaw):
         if np.any(ep.sigma > 0):
             noise = ep.sigma[:, None, None, None] * rng.normal(
                 ep.seeds, k, (p.cameras, obs.P_c.shape[1], 2), stream=NOISE_STREAM)
-        views = camera_views(p, obs, noise)
+        views, state.inside = _views(p, obs, noise)
         parts = tuple(self.features.measure(v, p.camera(c, model=True))
                       for c, v in enumerate(views))
         s = np.concatenate([m.s for m in parts], axis=-1)
@@ -213,23 +234,21 @@ class RigLaw(IBVSLaw):
             for c, (m, d) in enumerate(zip(state.parts, depth, strict=True))], axis=-2)
 
     def command(self, state: RigState, ep, obs: Observation, exact: bool):
-        from vsexp.geometry.linalg import condition_number, pinv_apply
+        from vsexp.geometry.linalg import pinv_apply
 
         L = self.columns(self.interaction(state, ep))
         v, ratio = pinv_apply(L, state.e)
         v = self.widen(v)
         v *= ep.gain
         state.L = L
-        singular = ~(ratio > ep.cond_limit ** -2)
-        jcond = np.full(len(v), np.nan)
-        if exact:
-            jcond = condition_number(L)
-            singular |= jcond > ep.cond_limit
+        singular, jcond = singularity(ratio, ep.cond_limit, exact, L)
         return v, singular, jcond
 
     def halted(self, state: RigState, v: Array) -> NDArray:
-        """`behind_camera` where a target point is behind one of the rig's cameras."""
-        return np.where(state.zmin <= 0, BEHIND, 0)
+        """`behind_camera` where a target point is behind one of the rig's cameras, else, with
+        `controller.fov = "fail"`, `left_image` where one is outside a camera's image."""
+        left = ~state.inside if self.fov == "fail" else False
+        return np.where(state.zmin <= 0, BEHIND, np.where(left, LEFT, 0))
 
     def moved(self, state, obs, v, D, cam) -> None:
         return None
@@ -252,7 +271,8 @@ def _error(features, s_star: tuple, parts: tuple) -> Array:
 
 
 def _build(setup: Setup) -> RigLaw:
-    return RigLaw(setup.features, setup.depth_mode, commanded_axes(setup.settings))
+    return RigLaw(setup.features, setup.depth_mode, commanded_axes(setup.settings),
+                  setup.settings.get("controller.fov") or "ignore")
 
 
 def mounts_of(table, B: int) -> Array:

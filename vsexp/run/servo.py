@@ -32,7 +32,7 @@ from vsexp.config.rig import rig_problem
 from vsexp.control import diagram
 from vsexp.control.arm_law import arm_problem
 from vsexp.control.engine import STATUSES, EngineResult, Episodes, Options, simulate
-from vsexp.control.eye_to_hand import eye_to_hand_problem
+from vsexp.control.eye_to_hand import depth_points, eye_to_hand_problem
 from vsexp.control.goal_motion import goal_problem
 from vsexp.control.loop import loop_problem
 from vsexp.control.registry import AUTO
@@ -398,7 +398,9 @@ def build(law: str, cam: CentralCamera, P_g: ArrayLike, pose0: ArrayLike, *,
         raise ArgumentError("model", "model.f", "the controller's camera model may differ from "
                             "the camera in f and the principal point only, not in pixel pitch "
                             "or resolution")
-    depth_mode, depth_values = _depth_setting(depth, B, N, batched)
+    # (a constant depth is one per point the law's camera sees: the end-effector's, eye-to-hand)
+    depth_mode, depth_values = _depth_setting(
+        depth, B, depth_points({"controller.type": law, **extra}, N), batched)
 
     def rows(values) -> list:
         """One cell per episode: the rows of a (B, ...) array."""
