@@ -32,7 +32,9 @@ HOLD_ON_SUBSET = {"ex4a_ibvs_gain", "ex4b_ibvs_vmax", "ex4f_rectangle", "ex4g_un
                   # claims are over whole fields: a --limit subset holds a few of its points)
                   "ex2_flow_ambiguity", "ex3_nullspace", "ex6_pinv_identity",
                   # the block diagram's episodes are the engine's on any subset (1b)
-                  "ex1b_block_diagram"}
+                  "ex1b_block_diagram",
+                  # every start of the fixed camera's laws ends alike (7a, 7c)
+                  "ex7a_eye_to_hand_pbvs", "ex7c_eye_to_hand_ibvs"}
 # camera-model analyses (`vsexp.analysis`): --limit computes that many rows of their table
 ANALYSES = {"ex2_flow_ambiguity", "ex2a_flow_focal", "ex2b_flow_composite", "ex3_nullspace",
             "ex6_pinv_identity"}
@@ -56,7 +58,9 @@ def test_the_studies_exist() -> None:
                  "ex4b_ibvs_vmax", "ex4c_ibvs_noise", "ex4d_ibvs_domain", "ex4f_rectangle",
                  "ex4g_unreachable", "ex4i_second_order", "ex8_lines", "ex9a_ellipse",
                  "gans2003_ideal", "ex2a_flow_focal", "ex2b_flow_composite",
-                 "ex2_flow_ambiguity", "ex3_nullspace", "ex6_pinv_identity"):
+                 "ex2_flow_ambiguity", "ex3_nullspace", "ex6_pinv_identity",
+                 "ex7a_eye_to_hand_pbvs", "ex7b_eye_to_hand_pbvs_calibration",
+                 "ex7c_eye_to_hand_ibvs", "ex7d_eye_to_hand_ibvs_calibration"):
         assert need in names, need
     assert names >= HOLD_ON_SUBSET
 
