@@ -21,7 +21,7 @@ import pytest
 from vsexp.config.params import JACOBIAN_CHOICES, LAW_CHOICES, PARAMS, read_by
 from vsexp.config.spec import load_experiment
 from vsexp.control.engine import simulate
-from vsexp.control.law import LawType, compiled_stepper
+from vsexp.control.law import LawType, compiled_stepper, singularity
 from vsexp.control.registry import AUTO, LAWS, implied_law, resolve
 from vsexp.features.registry import FEATURES
 from vsexp.geometry import se3, targets
@@ -165,3 +165,18 @@ def test_every_stored_experiment_keeps_its_spec_hash_and_group_labels():
         assert exp.spec_hash == known["spec_hash"], path
         if "groups" in known:  # an analysis has none
             assert sorted(set(expansion(exp).groups()[0])) == known["groups"], path
+
+
+def test_the_singularity_rule_every_law_applies_after_its_solve():
+    """`law.singularity`: singular where the solve's indicator is not above cond_limit⁻² (NaN
+    too); at step 0 (exact) also above cond_limit by the exact condition number, which is
+    then jcond, and the matrix (or the function giving it) is read then alone."""
+    limit = np.full(4, 1e3)
+    ratio = np.array([1e-2, 1e-7, np.nan, 1e-2])
+    J = np.stack([np.diag([1.0, 2.0]), np.eye(2), np.eye(2), np.diag([1.0, 1e4])])
+    singular, jcond = singularity(ratio, limit, False, lambda: pytest.fail("read"))
+    assert singular.tolist() == [False, True, True, False] and np.isnan(jcond).all()
+    singular, jcond = singularity(ratio, limit, True, lambda: J)
+    assert singular.tolist() == [False, True, True, True]
+    np.testing.assert_allclose(jcond, [2.0, 1.0, 1.0, 1e4], rtol=1e-12)
+    np.testing.assert_array_equal(singularity(ratio, limit, True, J)[1], jcond)
