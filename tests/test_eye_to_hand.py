@@ -3,8 +3,9 @@
 the fixed camera's motion in the end-effector's frame; the eye-to-hand interaction matrix
 proven by central differences of the real projection of the end-effector's points moved by
 their own twist; with a perfect camera model both laws bring the end-effector to the desired
-relative pose; a batch is its episodes, bit for bit, for any cut (noise included); the settings
-refused where no episode reads them, and each bad input with one message."""
+relative pose, IBVS also with a constant depth (its matrix at that depth); a batch is its
+episodes, bit for bit, for any cut (noise included); the settings refused where no episode
+reads them, and each bad input with one message."""
 
 from __future__ import annotations
 

@@ -2,8 +2,9 @@
 the stacked interaction matrix after each camera's adjoint, proven by central differences
 through the real projection; a stereo episode is two monocular feature sets stacked by hand; a
 one-camera rig at the identity is monocular IBVS; stereo triangulation recovers the true
-depths; a batch of different rigs and noise is its episodes, bit for bit, in any cut; each bad
-input one message."""
+depths; a batch of different rigs and noise is its episodes, bit for bit, in any cut; a point
+behind one camera ends the episode as behind_camera, and one leaving a camera's own image as
+left_image (controller.fov = "fail"); each bad input one message."""
 
 from __future__ import annotations
 
