@@ -25,9 +25,9 @@ rig's cameras, and, with `controller.fov = "fail"`, as `left_image` where a targ
 so an episode that meets its stopping rule, or whose solve is singular, at that step ends as
 such, where one camera's `left_image` would take precedence). The reference camera's own
 view is the engine's: with `controller.fov = "fail"` it ends an episode too where it loses a
-point (for a stereo pair, parallel or verged inward, it sees whatever both cameras see), and
-the metric first_left_image and the history's pixels are its. The stop threshold is on the
-norm of the whole stacked error.
+point (a parallel stereo pair's reference camera sees whatever both cameras see; for another
+rig, camera.* sizes it), and the metric first_left_image and the history's pixels are its.
+The stop threshold is on the norm of the whole stacked error.
 
 The depth (`controller.depth`): "true", a constant (the same depth in every camera), or
 "stereo": each point's depth in each camera from the least-squares triangulation of its
