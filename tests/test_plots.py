@@ -202,8 +202,8 @@ def test_band_plot_draws_the_stored_medians_one_line_per_hue(results):
     axes = _visible(fig)
     assert runs["retreat"].nunique() == 1  # no episode retreats: a flat panel would say nothing
     assert [ax.get_ylabel() for ax in axes] == [
-        "steps (median, 10–90 %)", "final feature error (px) (median, 10–90 %)",
-        "final position error (m) (median, 10–90 %)"]
+        "steps (median, 10–90 %)", "final feature error (px)\n(median, 10–90 %)",
+        "final position error (m)\n(median, 10–90 %)"]  # long ones on two lines (the title's)
     unconverged = runs.groupby(["controller.jacobian", "controller.gain"])["status"].apply(
         lambda s: (s != "converged").any())
     assert unconverged.any()  # some medians include episodes that did not converge ...

@@ -152,9 +152,21 @@ def lines(ax: Axes, df: pd.DataFrame, frame: pd.DataFrame, x: str, y: str, hue: 
                    label=UNCONVERGED)
     _categories(ax, pos, numeric)
     ax.set_xlabel(label(x))
-    ax.set_ylabel(label(y) + (" (median, 10–90 %)" if band else " (median)"))
+    ax.set_ylabel(_ylabel(label(y), "median, 10–90 %" if band else "median"))
     if drawn:
         _log_if_wide(ax, y, np.concatenate([d.ravel() for d in drawn]))
+
+
+YLABEL_CHARS = 34
+"""The most characters a y label takes on one line: a rotated label longer than its panel is
+tall runs above it, into the figure's title."""
+
+
+def _ylabel(name: str, statistic: str) -> str:
+    """A y label naming the statistic drawn, on a line of its own where the whole would be
+    longer than `YLABEL_CHARS`."""
+    whole = f"{name} ({statistic})"
+    return whole if len(whole) <= YLABEL_CHARS else f"{name}\n({statistic})"
 
 
 def bars(ax: Axes, df: pd.DataFrame, frame: pd.DataFrame, x: str, y: str,
@@ -185,7 +197,7 @@ def bars(ax: Axes, df: pd.DataFrame, frame: pd.DataFrame, x: str, y: str,
             ax.bar(at - 0.4 + width * (i + 0.5), h, width, color=cmap.get(v, "tab:blue"),
                    label=None if v is None else text(v))
             heights.append(h)
-        ax.set_ylabel(label(y) + " (median)")
+        ax.set_ylabel(_ylabel(label(y), "median"))
         if heights:  # medians over decades (a pose error of micrometres beside one of metres)
             _log_if_wide(ax, y, np.concatenate(heights))
     _ticks(ax, at, values)
