@@ -67,17 +67,29 @@ def test_damped_least_squares(name):
 
 @pytest.mark.parametrize("name", sorted(ARMS))
 def test_a_step_in_joint_space_is_the_free_flying_cameras_motion(name):
-    """Undamped, the joints integrated over a step move the camera by exp(ν), to the
-    Runge-Kutta error: about 1e-10 (below 1e-9) for a step's twist of a few hundredths (m,
-    rad) with `SUBSTEPS` = 4, falling with the fourth power of the substep."""
+    """The flow q̇ = J_c⁺ ν by Runge-Kutta steps moves the camera by exp(ν), falling with the
+    fourth power of the substep: about 1e-10 for a step's twist of a few hundredths (m, rad)
+    with 4 substeps. The engine's undamped step (`integrate`: one Runge-Kutta step and one
+    Newton correction) puts the camera at exp(ν) to about 1e-13 (1e-12 asserted), and its
+    joints within 1e-6 rad of the exact flow (64 substeps): to 1e-12 on the six-joint Puma,
+    whose joints the camera's pose fixes, and about 1e-7 on the Panda (its self-motion)."""
     arm, q, T_f_c = _setup(name)
     nu = rng.uniform(-0.03, 0.03, (B, 6))
+    z = np.zeros(B)
     err = []
-    for s in (1, al.SUBSTEPS, 4 * al.SUBSTEPS):
-        q_next = al.integrate(arm, q, T_f_c, nu, np.zeros(B), s)
+    for s in (1, 4, 16):
+        q_next = al.flow(arm, q, T_f_c, nu, z, s)
         err.append(np.abs(al.camera_motion(arm, q, q_next, T_f_c) - se3.exp(nu)).max())
     assert err[1] < 1e-9 and err[2] < 1e-11
     assert err[1] < err[0] / 100 and err[2] < err[1] / 100  # 4⁴ = 256: fourth order
+    q_next = al.integrate(arm, q, T_f_c, nu, z)
+    assert np.abs(al.camera_motion(arm, q, q_next, T_f_c) - se3.exp(nu)).max() < 1e-12
+    off = np.abs(q_next - al.flow(arm, q, T_f_c, nu, z, 64)).max()
+    assert off < (1e-6 if arm.n > 6 else 1e-11)
+    # damped, the step is the flow's, by `SUBSTEPS` Runge-Kutta steps
+    lam = np.full(B, 0.1)
+    np.testing.assert_array_equal(al.integrate(arm, q, T_f_c, nu, lam),
+                                  al.flow(arm, q, T_f_c, nu, lam, al.SUBSTEPS))
 
 
 # --- the arm in the loop (`vsexp.control.arm_law`, robot.*)
@@ -331,13 +343,21 @@ def test_the_compiled_arm_step_is_the_numpy_chain(name):
     damping = np.r_[np.zeros(B // 2), np.full(B - B // 2, 0.1)]
     lo, hi = np.full(arm.n, -10.0), np.full(arm.n, 10.0)
     q_next, over, J = np.empty((B, arm.n)), np.empty(B, dtype=bool), np.empty((B, 6, arm.n))
-    manip, D = np.empty(B), np.empty((B, 4, 4))
+    manip, cond2, D = np.empty(B), np.empty((B, 2)), np.empty((B, 4, 4))
     arm_kernels.arm_step(arm.links, arm.offset, q, np.ascontiguousarray(T_f_c), nu, damping,
                          np.full((B, arm.n), np.inf), lo, hi, np.zeros(B, dtype=bool),
-                         al.SUBSTEPS, q_next, over, J, manip, D)
+                         al.SUBSTEPS, q_next, over, J, manip, cond2, D)
     np.testing.assert_allclose(J, al.camera_jacobian(arm, q, T_f_c)[1], rtol=0, atol=1e-13)
     ref = al.integrate(arm, q, T_f_c, nu, damping)
     np.testing.assert_allclose(q_next, ref, rtol=0, atol=1e-12)
     np.testing.assert_allclose(D, al.camera_motion(arm, q, ref, T_f_c), rtol=0, atol=1e-12)
     np.testing.assert_allclose(manip, manipulability(J), rtol=1e-10)
+    # the bounds on cond(J_c)²: max diag(J Jᵀ) max diag((J Jᵀ)⁻¹) ≤ cond² ≤ tr(J Jᵀ) tr((J Jᵀ)⁻¹)
+    cond = np.linalg.cond(J)
+    A = J @ np.swapaxes(J, -1, -2)
+    Ai = np.linalg.inv(A)
+    tr = np.trace(A, axis1=1, axis2=2) * np.trace(Ai, axis1=1, axis2=2)
+    diag = np.diagonal(A, axis1=1, axis2=2).max(1) * np.diagonal(Ai, axis1=1, axis2=2).max(1)
+    np.testing.assert_allclose(cond2, np.stack([diag, tr], axis=1), rtol=1e-9)
+    assert np.all((cond2[:, 0] <= cond ** 2 * (1 + 1e-9)) & (cond ** 2 <= cond2[:, 1]))
     assert not over.any()

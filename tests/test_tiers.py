@@ -108,9 +108,11 @@ def _arguments(name: str, rng: np.random.Generator, B: int = 37) -> tuple:
         T_f_c = np.ascontiguousarray(se3.trans(0, 0, 0.05)[None].repeat(B, axis=0))
         nu = f(rng, (B, 6), 0.05)
         dq_max = np.where(rng.random((B, 7)) < 0.5, np.inf, 0.01)
-        return (PANDA.links, PANDA.offset, q, T_f_c, nu, np.abs(f(rng, (B,), 0.05)), dq_max,
+        damping = np.abs(f(rng, (B,), 0.05))
+        damping[rng.random(B) < 0.5] = 0.0  # undamped: a Runge-Kutta step and a Newton one
+        return (PANDA.links, PANDA.offset, q, T_f_c, nu, damping, dq_max,
                 PANDA.qlim[0].copy(), PANDA.qlim[1].copy(), rng.random(B) < 0.5, 2,
-                out(B, 7), np.zeros(B, bool), out(B, 6, 7), out(B), out(B, 4, 4))
+                out(B, 7), np.zeros(B, bool), out(B, 6, 7), out(B), out(B, 2), out(B, 4, 4))
     if name == "warp.warp":
         Hinv = np.ascontiguousarray(np.linalg.inv(_homographies(rng, B)))
         top, left = (int(x) for x in rng.integers(0, 4, size=2))

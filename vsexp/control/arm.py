@@ -15,10 +15,12 @@ applies it: T ← T exp(ν)) becomes the joint rates
     q̇ = J_cᵀ (J_c J_cᵀ + λ² I)⁻¹ ν
 
 with λ = `robot.damping` (λ = 0: the pseudo-inverse, J_c⁻¹ for six joints). Over a step the
-joints follow q̇(t) = J_c(q(t))⁺_λ ν, integrated by `SUBSTEPS` classical Runge-Kutta steps;
-with λ = 0 and the arm away from singularities this is the free-flying camera's motion
-exp(ν), to the integration's error (`tests/test_arm_loop.py` states it), and with λ > 0 the
-camera lags where the arm is near a singularity. The camera's pose after the step is
+joints follow q̇(t) = J_c(q(t))⁺_λ ν (`flow`). With λ = 0 and the arm away from singularities
+this flow moves the camera by the free-flying camera's motion exp(ν) exactly, so `integrate`
+takes one Runge-Kutta step of it and one Newton correction onto that pose (its errors against
+the exact flow stated there and in `tests/test_arm_loop.py`); with λ > 0 the camera lags
+where the arm is near a singularity, and the flow is integrated by `SUBSTEPS` classical
+Runge-Kutta steps. The camera's pose after the step is
 ᴮT_C(q_next), its motion ᴮT_C(q)⁻¹ ᴮT_C(q_next).
 """
 
@@ -34,7 +36,7 @@ from vsexp.geometry.arm_models import Arm
 Array = NDArray[np.float64]
 
 SUBSTEPS = 4
-"""Runge-Kutta steps per control step of the joint integration."""
+"""Runge-Kutta steps per control step of the damped arm's joint integration (`integrate`)."""
 
 
 def camera_pose(arm: Arm, q: Array, T_f_c: Array) -> Array:
@@ -64,8 +66,8 @@ def joint_rates(arm: Arm, q: Array, T_f_c: Array, nu: Array, damping: Array) -> 
     return resolve(camera_jacobian(arm, q, T_f_c)[1], nu, damping)
 
 
-def integrate(arm: Arm, q: Array, T_f_c: Array, nu: Array, damping: Array,
-              substeps: int = SUBSTEPS) -> Array:
+def flow(arm: Arm, q: Array, T_f_c: Array, nu: Array, damping: Array,
+         substeps: int = SUBSTEPS) -> Array:
     """The joints (B, n) after one step of the constant camera twist ν (B, 6): q̇ = J_c⁺_λ ν
     from q (B, n) over unit time, by `substeps` classical Runge-Kutta steps."""
     h = 1.0 / substeps
@@ -80,6 +82,44 @@ def integrate(arm: Arm, q: Array, T_f_c: Array, nu: Array, damping: Array,
         k4 = f(q + h * k3)
         q = q + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
     return q
+
+
+def residual(T: Array, target: Array) -> Array:
+    """The first-order twist (B, 6) of T⁻¹ target (B, 4, 4 rigid each): (Rᵀ (p* - p), the
+    vee of the skew part of Rᵀ R*), the log's to second order in its size."""
+    Rt = np.swapaxes(T[:, :3, :3], -1, -2)
+    R = Rt @ target[:, :3, :3]
+    w = 0.5 * np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0],
+                        R[:, 1, 0] - R[:, 0, 1]], axis=1)
+    return np.concatenate([(Rt @ (target[:, :3, 3] - T[:, :3, 3])[..., None])[..., 0], w],
+                          axis=1)
+
+
+def integrate(arm: Arm, q: Array, T_f_c: Array, nu: Array, damping: Array,
+              substeps: int = SUBSTEPS) -> Array:
+    """The joints (B, n) after one step of the constant camera twist ν (B, 6) from q (B, n):
+    the step the engine takes (`arm_kernels.arm_step`, the module docstring).
+
+    Damped (λ > 0): `flow` with `substeps` Runge-Kutta steps. Undamped: one Runge-Kutta step
+    of the flow, then one Newton correction q ← q + J_c(q)⁺ e, e = `residual` of the camera's
+    pose ᴮT_C(q) against ᴮT_C(q_0) exp(ν), where the exact flow takes it (5 chain evaluations
+    and solves, against 16 for four substeps). The camera then ends at exp(ν) to about 1e-13
+    for twists of a few hundredths (m, rad); the joints are the exact flow's to the one step's
+    error (fifth order in ν: about 1e-6 rad at |ν| ≤ 0.03, 3e-4 at 0.1), an error the Newton
+    step leaves only in the redundant Panda's self-motion (along the joints that keep the
+    camera still): a six-joint arm's joints are the flow's to the camera's error
+    (`tests/test_arm_loop.py`)."""
+    out = np.array(q, dtype=float)
+    free = damping == 0.0
+    if not np.all(free):
+        out[~free] = flow(arm, q[~free], T_f_c[~free], nu[~free], damping[~free], substeps)
+    if np.any(free):
+        zero = np.zeros(int(free.sum()))
+        q1 = flow(arm, q[free], T_f_c[free], nu[free], zero, 1)
+        target = camera_pose(arm, q[free], T_f_c[free]) @ se3.exp(nu[free])
+        T, J = camera_jacobian(arm, q1, T_f_c[free])
+        out[free] = q1 + resolve(J, residual(T, target), zero)
+    return out
 
 
 def camera_motion(arm: Arm, q: Array, q_next: Array, T_f_c: Array) -> Array:

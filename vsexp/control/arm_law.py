@@ -51,6 +51,9 @@ METRICS = ("joint_path", "min_manipulability", "max_joint_speed")
 """The arm's own metrics (`common.metrics`), NaN for an episode without an arm."""
 NO_ARM = "none"
 ARM_CHOICES = (NO_ARM, *ARMS)
+_BOUNDED, _MARGIN = 1e8, 1e-6
+"""The bounds on cond(J_c)² decide the singularity test up to cond² = 1e8, off the limit by
+more than a relative 1e-6 (their rounding there is some eps · cond², far below it)."""
 
 
 @dataclass
@@ -130,14 +133,24 @@ class ArmLaw:
         B = len(v)
         state.q_next, over = np.empty((B, arm.n)), np.empty(B, dtype=bool)
         J, manip, state.D = np.empty((B, 6, arm.n)), np.empty(B), np.empty((B, 4, 4))
+        cond2 = np.empty((B, 2))
         c = np.ascontiguousarray
         kernels.arm_step(c(arm.links), c(arm.offset), c(state.q, dtype=float), c(p.T_f_c),
                          c(v, dtype=float), c(p.damping, dtype=float), c(p.dq_max),
                          c(arm.qlim[0]), c(arm.qlim[1]), c(p.clamp, dtype=bool),
-                         chain.SUBSTEPS, state.q_next, over, J, manip, state.D)
+                         chain.SUBSTEPS, state.q_next, over, J, manip, cond2, state.D)
         np.fmin(state.min_manip, manip, out=state.min_manip)
-        cond = condition_number(J)  # (compiled for J's 6 rows)
-        bad = ~(cond <= self._cond_limit) | ~np.all(np.isfinite(state.q_next), axis=1)
+        # cond(J_c) > cond_limit: decided by the bounds on cond² (`arm_kernels.cond_bounds`)
+        # where they lie on one side of the limit by more than their rounding (cond² at most
+        # `_BOUNDED`: J Jᵀ's eigenvalues are then good to far better than `_MARGIN`), by the
+        # exact condition number (singular values of J_c) elsewhere, or where they are NaN
+        limit2 = self._cond_limit * self._cond_limit
+        lo, hi = cond2[:, 0], cond2[:, 1]
+        bad = (lo <= _BOUNDED) & (lo * (1.0 - _MARGIN) > limit2)
+        unsure = ~bad & ~((hi <= _BOUNDED) & (hi * (1.0 + _MARGIN) <= limit2))
+        if np.any(unsure):
+            bad[unsure] = ~(condition_number(J[unsure]) <= self._cond_limit[unsure])
+        bad |= ~np.all(np.isfinite(state.q_next), axis=1)
         code = np.where((code == 0) & ~state.reached, UNREACHABLE, code)
         code = np.where((code == 0) & bad, ARM_SINGULAR, code)  # (its joint step meaningless)
         return np.where((code == 0) & over & ~p.clamp, JOINT_LIMIT, code)
