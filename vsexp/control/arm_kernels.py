@@ -29,53 +29,77 @@ _OP_S = 1e-6  # the interpreter's time per scalar operation (`geometry.kernels._
 
 
 @numba.njit(**_OPTS)
-def chain(links, offset, q, T_f_c, F, M, zp, T_b_c, J):
-    """ᴮT_C(q) into T_b_c (4, 4) and the camera Jacobian J_c(q) into J (6, n) for one q (n,),
-    T_f_c (4, 4); F, M (4, 4) and zp (n, 6) scratch (`control.arm.camera_jacobian`)."""
+def chain(links, offset, q, T_f_c, zp, T_b_c, J, jacobian=True):
+    """ᴮT_C(q) into T_b_c (4, 4) and, where `jacobian`, the camera Jacobian J_c(q) into J (6, n)
+    for one q (n,), T_f_c (4, 4); zp (n, 6) scratch (`control.arm.camera_jacobian`). The
+    flange's frame F is kept in scalars (its rows 0-2: LLVM keeps them in registers), and the
+    products skip the constant last rows [0, 0, 0, 1] of F and Rz(θ) P (exact: a product by 0
+    or 1 adds nothing or itself)."""
     n = q.shape[0]
-    for r in range(4):
-        for c in range(4):
-            F[r, c] = links[0, r, c]
+    P = links[0]
+    f00, f01, f02, f03 = P[0, 0], P[0, 1], P[0, 2], P[0, 3]
+    f10, f11, f12, f13 = P[1, 0], P[1, 1], P[1, 2], P[1, 3]
+    f20, f21, f22, f23 = P[2, 0], P[2, 1], P[2, 2], P[2, 3]
     for i in range(n):
-        for r in range(3):  # joint i's axis and a point on it
-            zp[i, r] = F[r, 2]
-            zp[i, 3 + r] = F[r, 3]
+        if jacobian:  # joint i's axis and a point on it
+            zp[i, 0], zp[i, 1], zp[i, 2] = f02, f12, f22
+            zp[i, 3], zp[i, 4], zp[i, 5] = f03, f13, f23
         th = q[i] + offset[i]
         c_, s_ = math.cos(th), math.sin(th)
         P = links[i + 1]
-        for c in range(4):  # M = Rz(θ) P, then F ← F M
-            M[0, c] = c_ * P[0, c] - s_ * P[1, c]
-            M[1, c] = s_ * P[0, c] + c_ * P[1, c]
-            M[2, c] = P[2, c]
-            M[3, c] = P[3, c]
-        for r in range(3):
-            f0, f1, f2, f3 = F[r, 0], F[r, 1], F[r, 2], F[r, 3]
-            for c in range(4):
-                F[r, c] = f0 * M[0, c] + f1 * M[1, c] + f2 * M[2, c] + f3 * M[3, c]
-    for r in range(3):  # the camera: F T_f_c
-        for c in range(4):
-            T_b_c[r, c] = F[r, 0] * T_f_c[0, c] + F[r, 1] * T_f_c[1, c] \
-                + F[r, 2] * T_f_c[2, c] + F[r, 3] * T_f_c[3, c]
+        # M = Rz(θ) P: rows 0 and 1 turned, row 2 P's own
+        m00, m01 = c_ * P[0, 0] - s_ * P[1, 0], c_ * P[0, 1] - s_ * P[1, 1]
+        m02, m03 = c_ * P[0, 2] - s_ * P[1, 2], c_ * P[0, 3] - s_ * P[1, 3]
+        m10, m11 = s_ * P[0, 0] + c_ * P[1, 0], s_ * P[0, 1] + c_ * P[1, 1]
+        m12, m13 = s_ * P[0, 2] + c_ * P[1, 2], s_ * P[0, 3] + c_ * P[1, 3]
+        m20, m21, m22, m23 = P[2, 0], P[2, 1], P[2, 2], P[2, 3]
+        # F ← F M
+        f00, f01, f02, f03 = (f00 * m00 + f01 * m10 + f02 * m20,
+                              f00 * m01 + f01 * m11 + f02 * m21,
+                              f00 * m02 + f01 * m12 + f02 * m22,
+                              f00 * m03 + f01 * m13 + f02 * m23 + f03)
+        f10, f11, f12, f13 = (f10 * m00 + f11 * m10 + f12 * m20,
+                              f10 * m01 + f11 * m11 + f12 * m21,
+                              f10 * m02 + f11 * m12 + f12 * m22,
+                              f10 * m03 + f11 * m13 + f12 * m23 + f13)
+        f20, f21, f22, f23 = (f20 * m00 + f21 * m10 + f22 * m20,
+                              f20 * m01 + f21 * m11 + f22 * m21,
+                              f20 * m02 + f21 * m12 + f22 * m22,
+                              f20 * m03 + f21 * m13 + f22 * m23 + f23)
+    for c in range(4):  # the camera: F T_f_c
+        t0, t1, t2, t3 = T_f_c[0, c], T_f_c[1, c], T_f_c[2, c], T_f_c[3, c]
+        T_b_c[0, c] = f00 * t0 + f01 * t1 + f02 * t2 + f03 * t3
+        T_b_c[1, c] = f10 * t0 + f11 * t1 + f12 * t2 + f13 * t3
+        T_b_c[2, c] = f20 * t0 + f21 * t1 + f22 * t2 + f23 * t3
     T_b_c[3, 0] = T_b_c[3, 1] = T_b_c[3, 2] = 0.0
     T_b_c[3, 3] = 1.0
-    rx, ry, rz = T_b_c[0, 3] - F[0, 3], T_b_c[1, 3] - F[1, 3], T_b_c[2, 3] - F[2, 3]
+    if not jacobian:
+        return
+    rx, ry, rz = T_b_c[0, 3] - f03, T_b_c[1, 3] - f13, T_b_c[2, 3] - f23
+    r00, r01, r02 = T_b_c[0, 0], T_b_c[0, 1], T_b_c[0, 2]
+    r10, r11, r12 = T_b_c[1, 0], T_b_c[1, 1], T_b_c[1, 2]
+    r20, r21, r22 = T_b_c[2, 0], T_b_c[2, 1], T_b_c[2, 2]
     for i in range(n):
         zx, zy, zz = zp[i, 0], zp[i, 1], zp[i, 2]
-        dx, dy, dz = F[0, 3] - zp[i, 3], F[1, 3] - zp[i, 4], F[2, 3] - zp[i, 5]
+        dx, dy, dz = f03 - zp[i, 3], f13 - zp[i, 4], f23 - zp[i, 5]
         # the flange's velocity z × (p_n - p_i), carried to the camera: v - r × z
         vx = zy * dz - zz * dy - (ry * zz - rz * zy)
         vy = zz * dx - zx * dz - (rz * zx - rx * zz)
         vz = zx * dy - zy * dx - (rx * zy - ry * zx)
-        for r in range(3):  # into the camera frame: Rᵀ
-            J[r, i] = T_b_c[0, r] * vx + T_b_c[1, r] * vy + T_b_c[2, r] * vz
-            J[3 + r, i] = T_b_c[0, r] * zx + T_b_c[1, r] * zy + T_b_c[2, r] * zz
+        # into the camera frame: Rᵀ
+        J[0, i] = r00 * vx + r10 * vy + r20 * vz
+        J[1, i] = r01 * vx + r11 * vy + r21 * vz
+        J[2, i] = r02 * vx + r12 * vy + r22 * vz
+        J[3, i] = r00 * zx + r10 * zy + r20 * zz
+        J[4, i] = r01 * zx + r11 * zy + r21 * zz
+        J[5, i] = r02 * zx + r12 * zy + r22 * zz
 
 
 @numba.njit(**_OPTS)
-def cholesky(J, lam, A):
-    """The Cholesky factor L of J Jᵀ + λ² I (J (6, n)) into A's lower triangle (6, 6); the
-    product of L's diagonal returned (sqrt det: the manipulability where λ = 0), 0 where a
-    pivot is not positive (and that factor NaN)."""
+def cholesky(J, lam, A, rd):
+    """The Cholesky factor L of J Jᵀ + λ² I (J (6, n)) into A's lower triangle (6, 6) and the
+    reciprocals of its diagonal into rd (6,); the product of L's diagonal returned (sqrt det:
+    the manipulability where λ = 0), 0 where a pivot is not positive (and that factor NaN)."""
     n = J.shape[1]
     for r in range(6):
         for c in range(r + 1):
@@ -94,29 +118,31 @@ def cholesky(J, lam, A):
             d = math.nan
         d = math.sqrt(d)
         A[j, j] = d
+        rd[j] = 1.0 / d
         prod *= d
         for i in range(j + 1, 6):
             s = A[i, j]
             for k in range(j):
                 s -= A[i, k] * A[j, k]
-            A[i, j] = s / d
+            A[i, j] = s * rd[j]
     return prod
 
 
 @numba.njit(**_OPTS)
-def apply(J, A, nu, x, out):
+def apply(J, A, rd, nu, x, out):
     """q̇ = Jᵀ (L Lᵀ)⁻¹ ν into out (n,) for the Cholesky factor L of J Jᵀ + λ² I in A's lower
-    triangle (`cholesky`); x (6,) scratch (`control.arm.resolve`)."""
+    triangle and its diagonal's reciprocals rd (`cholesky`); x (6,) scratch
+    (`control.arm.resolve`)."""
     for i in range(6):  # L y = ν, then Lᵀ x = y
         s = nu[i]
         for k in range(i):
             s -= A[i, k] * x[k]
-        x[i] = s / A[i, i]
+        x[i] = s * rd[i]
     for i in range(5, -1, -1):
         s = x[i]
         for k in range(i + 1, 6):
             s -= A[k, i] * x[k]
-        x[i] = s / A[i, i]
+        x[i] = s * rd[i]
     for j in range(J.shape[1]):
         s = 0.0
         for i in range(6):
@@ -125,28 +151,27 @@ def apply(J, A, nu, x, out):
 
 
 @numba.njit(**_OPTS)
-def rates(links, offset, q, T_f_c, nu, lam, F, M, zp, T, J, A, x, out):
+def rates(links, offset, q, T_f_c, nu, lam, zp, T, J, A, rd, x, out):
     """q̇ = J_cᵀ (J_c J_cᵀ + λ² I)⁻¹ ν into out (n,) at q (n,) (`control.arm.resolve`)."""
-    chain(links, offset, q, T_f_c, F, M, zp, T, J)
-    cholesky(J, lam, A)
-    apply(J, A, nu, x, out)
+    chain(links, offset, q, T_f_c, zp, T, J)
+    cholesky(J, lam, A, rd)
+    apply(J, A, rd, nu, x, out)
 
 
 @numba.njit(**_OPTS)
-def cond_bounds(A, Li):
+def cond_bounds(A, rd, Li):
     """Bounds (lo, hi) on cond(J)² = λ_max / λ_min of J Jᵀ from its Cholesky factor L (A's
-    lower triangle, λ = 0): max diag(J Jᵀ) · max diag((J Jᵀ)⁻¹) ≤ cond² ≤ tr(J Jᵀ) tr((J Jᵀ)⁻¹)
-    (`control.arm_law.halted`: the exact condition number only where they straddle the limit);
-    Li (6, 6) scratch for L⁻¹. NaN where a pivot was not positive."""
+    lower triangle and rd its diagonal's reciprocals, λ = 0): max diag(J Jᵀ) max diag((J Jᵀ)⁻¹)
+    ≤ cond² ≤ tr(J Jᵀ) tr((J Jᵀ)⁻¹) (`control.arm_law.halted`: the exact condition number only
+    where they straddle the limit); Li (6, 6) scratch for L⁻¹. NaN where a pivot was not
+    positive."""
     for j in range(6):  # L⁻¹, column by column
-        for i in range(6):
-            Li[i, j] = 0.0
-        Li[j, j] = 1.0 / A[j, j]
+        Li[j, j] = rd[j]
         for i in range(j + 1, 6):
             s = 0.0
             for k in range(j, i):
                 s -= A[i, k] * Li[k, j]
-            Li[i, j] = s / A[i, i]
+            Li[i, j] = s * rd[i]
     tr, tri, dmax, dimax = 0.0, 0.0, 0.0, 0.0
     for i in range(6):
         d = 0.0  # (L Lᵀ)_ii
@@ -181,41 +206,42 @@ def arm_step(links, offset, q, T_f_c, nu, damping, dq_max, lo, hi, clamp, subste
     (B, n), then held within [lo, hi] (n,) where `clamp` (B,); whether it left them (B,); the
     camera's motion D = ᴮT_C(q)⁻¹ ᴮT_C(q_next) (B, 4, 4)."""
     B, n = q.shape
-    F, M, T0, T1 = np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4))
-    zp, Jk, A, x = np.empty((n, 6)), np.empty((6, n)), np.empty((6, 6)), np.empty(6)
+    T0, T1, Tt, E = np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4))
+    zp, Jk, A, Li = np.empty((n, 6)), np.empty((6, n)), np.empty((6, 6)), np.empty((6, 6))
+    x, rd, e = np.empty(6), np.empty(6), np.empty(6)
     k1, k2, k3, k4 = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
-    qc, qs, e, Tt, Li = np.empty(n), np.empty(n), np.empty(6), np.empty((4, 4)), np.empty((6, 6))
+    qc, qs = np.empty(n), np.empty(n)
     for b in range(B):
-        chain(links, offset, q[b], T_f_c[b], F, M, zp, T0, J[b])
-        manip[b] = cholesky(J[b], 0.0, A)
-        cond2[b, 0], cond2[b, 1] = cond_bounds(A, Li)
+        chain(links, offset, q[b], T_f_c[b], zp, T0, J[b])
+        manip[b] = cholesky(J[b], 0.0, A, rd)
+        cond2[b, 0], cond2[b, 1] = cond_bounds(A, rd, Li)
         lam = damping[b]
         for i in range(n):
             qc[i] = q[b, i]
         if lam == 0.0:  # one Runge-Kutta step (k1 from the factor at q), a Newton correction
-            apply(J[b], A, nu[b], x, k1)
-            _rk4(links, offset, qc, T_f_c[b], nu[b], 0.0, 1.0, F, M, zp, T1, Jk, A, x,
+            apply(J[b], A, rd, nu[b], x, k1)
+            _rk4(links, offset, qc, T_f_c[b], nu[b], 0.0, 1.0, zp, T1, Jk, A, rd, x,
                  k1, k2, k3, k4, qs)
-            chain(links, offset, qc, T_f_c[b], F, M, zp, T1, Jk)
-            exp_into(nu[b, 0], nu[b, 1], nu[b, 2], nu[b, 3], nu[b, 4], nu[b, 5], M)
+            chain(links, offset, qc, T_f_c[b], zp, T1, Jk)
+            exp_into(nu[b, 0], nu[b, 1], nu[b, 2], nu[b, 3], nu[b, 4], nu[b, 5], E)
             for r in range(3):  # the target T0 exp(ν)
                 for c in range(4):
-                    Tt[r, c] = T0[r, 0] * M[0, c] + T0[r, 1] * M[1, c] + T0[r, 2] * M[2, c]
+                    Tt[r, c] = T0[r, 0] * E[0, c] + T0[r, 1] * E[1, c] + T0[r, 2] * E[2, c]
                 Tt[r, 3] += T0[r, 3]
-            _residual(T1, Tt, M, e)
-            cholesky(Jk, 0.0, A)
-            apply(Jk, A, e, x, k2)
+            _residual(T1, Tt, E, e)
+            cholesky(Jk, 0.0, A, rd)
+            apply(Jk, A, rd, e, x, k2)
             for i in range(n):
                 qc[i] += k2[i]
         else:
             h = 1.0 / substeps
             for j in range(substeps):
                 if j == 0:
-                    cholesky(J[b], lam, A)
-                    apply(J[b], A, nu[b], x, k1)
+                    cholesky(J[b], lam, A, rd)
+                    apply(J[b], A, rd, nu[b], x, k1)
                 else:
-                    rates(links, offset, qc, T_f_c[b], nu[b], lam, F, M, zp, T1, Jk, A, x, k1)
-                _rk4(links, offset, qc, T_f_c[b], nu[b], lam, h, F, M, zp, T1, Jk, A, x,
+                    rates(links, offset, qc, T_f_c[b], nu[b], lam, zp, T1, Jk, A, rd, x, k1)
+                _rk4(links, offset, qc, T_f_c[b], nu[b], lam, h, zp, T1, Jk, A, rd, x,
                      k1, k2, k3, k4, qs)
         worst = 0.0  # the largest |Δq_i| / dq_max_i (NaN-propagating)
         for i in range(n):
@@ -232,7 +258,7 @@ def arm_step(links, offset, q, T_f_c, nu, damping, dq_max, lo, hi, clamp, subste
                     v = lo[i] if v < lo[i] else hi[i]
             q_next[b, i] = v
         over[b] = out
-        chain(links, offset, q_next[b], T_f_c[b], F, M, zp, T1, Jk)
+        chain(links, offset, q_next[b], T_f_c[b], zp, T1, Jk, False)
         for r in range(3):  # D = T0⁻¹ T1, T0 rigid: [R0ᵀ R1, R0ᵀ (p1 - p0)]
             for c in range(3):
                 D[b, r, c] = T0[0, r] * T1[0, c] + T0[1, r] * T1[1, c] + T0[2, r] * T1[2, c]
@@ -243,19 +269,19 @@ def arm_step(links, offset, q, T_f_c, nu, damping, dq_max, lo, hi, clamp, subste
 
 
 @numba.njit(**_OPTS)
-def _rk4(links, offset, qc, T_f_c, nu, lam, h, F, M, zp, T, J, A, x, k1, k2, k3, k4, qs):
+def _rk4(links, offset, qc, T_f_c, nu, lam, h, zp, T, J, A, rd, x, k1, k2, k3, k4, qs):
     """One classical Runge-Kutta step of length h of q̇ = J_c⁺_λ ν, in place on qc (n,), k1
     the rates at qc (`control.arm.flow`)."""
     n = qc.shape[0]
     for i in range(n):
         qs[i] = qc[i] + 0.5 * h * k1[i]
-    rates(links, offset, qs, T_f_c, nu, lam, F, M, zp, T, J, A, x, k2)
+    rates(links, offset, qs, T_f_c, nu, lam, zp, T, J, A, rd, x, k2)
     for i in range(n):
         qs[i] = qc[i] + 0.5 * h * k2[i]
-    rates(links, offset, qs, T_f_c, nu, lam, F, M, zp, T, J, A, x, k3)
+    rates(links, offset, qs, T_f_c, nu, lam, zp, T, J, A, rd, x, k3)
     for i in range(n):
         qs[i] = qc[i] + h * k3[i]
-    rates(links, offset, qs, T_f_c, nu, lam, F, M, zp, T, J, A, x, k4)
+    rates(links, offset, qs, T_f_c, nu, lam, zp, T, J, A, rd, x, k4)
     for i in range(n):
         qc[i] = qc[i] + (h / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
 
