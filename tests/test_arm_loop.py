@@ -69,10 +69,14 @@ def test_damped_least_squares(name):
 def test_a_step_in_joint_space_is_the_free_flying_cameras_motion(name):
     """The flow q̇ = J_c⁺ ν by Runge-Kutta steps moves the camera by exp(ν), falling with the
     fourth power of the substep: about 1e-10 for a step's twist of a few hundredths (m, rad)
-    with 4 substeps. The engine's undamped step (`integrate`: one Runge-Kutta step and one
-    Newton correction) puts the camera at exp(ν) to about 1e-13 (1e-12 asserted), and its
-    joints within 1e-6 rad of the exact flow (64 substeps): to 1e-12 on the six-joint Puma,
-    whose joints the camera's pose fixes, and about 1e-7 on the Panda (its self-motion)."""
+    with 4 substeps. The engine's undamped step (`integrate`: a Runge-Kutta step per
+    `NU_STEP` of |ν| and one Newton correction) puts the camera at exp(ν) to about 1e-13
+    (1e-12 asserted), and its joints within 1e-6 rad of the exact flow (256 substeps), also
+    for twists of a tenth (1e-5 asserted, about 6e-6 measured, as four fixed substeps): to
+    1e-12 on the six-joint Puma, whose joints the camera's pose fixes, and some 1e-7 on the
+    Panda (its self-motion) for the small twists."""
+    from vsexp.control.arm_kernels import NU_STEP
+
     arm, q, T_f_c = _setup(name)
     nu = rng.uniform(-0.03, 0.03, (B, 6))
     z = np.zeros(B)
@@ -82,10 +86,13 @@ def test_a_step_in_joint_space_is_the_free_flying_cameras_motion(name):
         err.append(np.abs(al.camera_motion(arm, q, q_next, T_f_c) - se3.exp(nu)).max())
     assert err[1] < 1e-9 and err[2] < 1e-11
     assert err[1] < err[0] / 100 and err[2] < err[1] / 100  # 4⁴ = 256: fourth order
-    q_next = al.integrate(arm, q, T_f_c, nu, z)
-    assert np.abs(al.camera_motion(arm, q, q_next, T_f_c) - se3.exp(nu)).max() < 1e-12
-    off = np.abs(q_next - al.flow(arm, q, T_f_c, nu, z, 64)).max()
-    assert off < (1e-6 if arm.n > 6 else 1e-11)
+    for scale, tol in ((1.0, 1e-6), (10 / 3, 1e-5)):
+        big = scale * nu
+        q_next = al.integrate(arm, q, T_f_c, big, z)
+        assert np.abs(al.camera_motion(arm, q, q_next, T_f_c) - se3.exp(big)).max() < 1e-11
+        off = np.abs(q_next - al.flow(arm, q, T_f_c, big, z, 256)).max()
+        assert off < (tol if arm.n > 6 else 1e-9)
+    assert np.linalg.norm(10 / 3 * nu, axis=1).max() > 2 * NU_STEP  # (several substeps)
     # damped, the step is the flow's, by `SUBSTEPS` Runge-Kutta steps
     lam = np.full(B, 0.1)
     np.testing.assert_array_equal(al.integrate(arm, q, T_f_c, nu, lam),

@@ -165,3 +165,26 @@ def test_every_stored_experiment_keeps_its_spec_hash_and_group_labels():
         assert exp.spec_hash == known["spec_hash"], path
         if "groups" in known:  # an analysis has none
             assert sorted(set(expansion(exp).groups()[0])) == known["groups"], path
+
+
+@pytest.mark.parametrize("noise", [0.0, 0.4])
+@pytest.mark.parametrize("arm", ["panda", "puma560"])
+def test_an_arm_gives_the_same_episodes_with_and_without_history(arm, noise):
+    """`robot.arm` wraps the law (`control.arm_law`): its step is the generic one with the arm's
+    compiled step inside (no fused steps offered, as they apply a free-flying camera's motion),
+    and a batch is the same bits with and without a kept history and `Options.fused`."""
+    settings = {"robot.arm": arm}
+    summary_only = build("ibvs", cam, TARGET, STARTS, seed=np.arange(len(STARTS)),
+                         record="none", niter=40, noise=noise, settings=settings)
+    kept = build("ibvs", cam, TARGET, STARTS, seed=np.arange(len(STARTS)), record="full",
+                 niter=40, noise=noise, settings=settings)
+    assert compiled_stepper(summary_only.law, summary_only.episodes,
+                            summary_only.options) is None
+    fast = simulate(summary_only.law, summary_only.episodes, summary_only.options)
+    slow = simulate(summary_only.law, summary_only.episodes,
+                    replace(summary_only.options, fused=False))
+    with_history = simulate(kept.law, kept.episodes, kept.options)
+    assert len(with_history.history["step"]) > 0 and np.all(np.isfinite(fast.metrics[
+        "joint_path"]))
+    _compare(fast, slow, 0.0)
+    _compare(slow, with_history, 0.0)

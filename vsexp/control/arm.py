@@ -100,25 +100,32 @@ def integrate(arm: Arm, q: Array, T_f_c: Array, nu: Array, damping: Array,
     """The joints (B, n) after one step of the constant camera twist ν (B, 6) from q (B, n):
     the step the engine takes (`arm_kernels.arm_step`, the module docstring).
 
-    Damped (λ > 0): `flow` with `substeps` Runge-Kutta steps. Undamped: one Runge-Kutta step
-    of the flow, then one Newton correction q ← q + J_c(q)⁺ e, e = `residual` of the camera's
-    pose ᴮT_C(q) against ᴮT_C(q_0) exp(ν), where the exact flow takes it (5 chain evaluations
-    and solves, against 16 for four substeps). The camera then ends at exp(ν) to about 1e-13
-    for twists of a few hundredths (m, rad); the joints are the exact flow's to the one step's
-    error (fifth order in ν: about 1e-6 rad at |ν| ≤ 0.03, 3e-4 at 0.1), an error the Newton
-    step leaves only in the redundant Panda's self-motion (along the joints that keep the
-    camera still): a six-joint arm's joints are the flow's to the camera's error
-    (`tests/test_arm_loop.py`)."""
+    Damped (λ > 0): `flow` with `substeps` Runge-Kutta steps. Undamped: `flow` with one
+    Runge-Kutta step per `arm_kernels.NU_STEP` of |ν| (`free_substeps`: one for the small
+    twists of a converging episode), then one Newton correction q ← q + J_c(q)⁺ e, e =
+    `residual` of the camera's pose ᴮT_C(q) against ᴮT_C(q_0) exp(ν), where the exact flow
+    takes it (5 chain evaluations and solves for a small twist, against 18 for four
+    substeps). The camera then ends at exp(ν) to about 1e-13; the joints are the exact flow's
+    to the Runge-Kutta steps' error, about 1e-6 rad at most (fifth order in the substep's
+    twist), an error the Newton step leaves only in the redundant Panda's self-motion (the
+    joint motion that keeps the camera still): a six-joint arm's joints are the flow's to the
+    camera's error (`tests/test_arm_loop.py`)."""
+    from vsexp.control.arm_kernels import MAX_SUBSTEPS, NU_STEP
+
     out = np.array(q, dtype=float)
     free = damping == 0.0
     if not np.all(free):
         out[~free] = flow(arm, q[~free], T_f_c[~free], nu[~free], damping[~free], substeps)
-    if np.any(free):
-        zero = np.zeros(int(free.sum()))
-        q1 = flow(arm, q[free], T_f_c[free], nu[free], zero, 1)
-        target = camera_pose(arm, q[free], T_f_c[free]) @ se3.exp(nu[free])
-        T, J = camera_jacobian(arm, q1, T_f_c[free])
-        out[free] = q1 + resolve(J, residual(T, target), zero)
+    norm = np.sqrt(sum(nu[:, i] * nu[:, i] for i in range(6)))  # (the kernel's order)
+    # `free_substeps`: the least k >= 1 with k NU_STEP >= |ν| (1 for NaN), at most MAX_SUBSTEPS
+    steps = 1 + np.sum(np.arange(1, MAX_SUBSTEPS) * NU_STEP < norm[:, None], axis=1)
+    for s in np.unique(steps[free]):  # (the groups of one substep count, not the episodes)
+        rows = free & (steps == s)
+        zero = np.zeros(int(rows.sum()))
+        q1 = flow(arm, q[rows], T_f_c[rows], nu[rows], zero, int(s))
+        target = camera_pose(arm, q[rows], T_f_c[rows]) @ se3.exp(nu[rows])
+        T, J = camera_jacobian(arm, q1, T_f_c[rows])
+        out[rows] = q1 + resolve(J, residual(T, target), zero)
     return out
 
 

@@ -200,11 +200,11 @@ def arm_step(links, offset, q, T_f_c, nu, damping, dq_max, lo, hi, clamp, subste
     """One control step of every episode's arm (B episodes, n joints): the camera Jacobian J
     (B, 6, n) at q (B, n), its manipulability (B,) and bounds on its squared condition number
     cond2 (B, 2: `cond_bounds`); the joints q_next (B, n) after the camera twist ν (B, 6) over
-    unit time (`control.arm.integrate`: undamped, one classical Runge-Kutta step of q̇ = J_c⁺ ν
-    and one Newton correction onto the camera pose ᴮT_C(q) exp(ν); damped, λ = damping (B,),
-    `substeps` Runge-Kutta steps), the whole step scaled to the joint step limits dq_max
-    (B, n), then held within [lo, hi] (n,) where `clamp` (B,); whether it left them (B,); the
-    camera's motion D = ᴮT_C(q)⁻¹ ᴮT_C(q_next) (B, 4, 4)."""
+    unit time (`control.arm.integrate`: undamped, `free_substeps` classical Runge-Kutta steps of
+    q̇ = J_c⁺ ν and one Newton correction onto the camera pose ᴮT_C(q) exp(ν); damped,
+    λ = damping (B,), `substeps` Runge-Kutta steps), the whole step scaled to the joint step
+    limits dq_max (B, n), then held within [lo, hi] (n,) where `clamp` (B,); whether it left
+    them (B,); the camera's motion D = ᴮT_C(q)⁻¹ ᴮT_C(q_next) (B, 4, 4)."""
     B, n = q.shape
     T0, T1, Tt, E = np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4))
     zp, Jk, A, Li = np.empty((n, 6)), np.empty((6, n)), np.empty((6, 6)), np.empty((6, 6))
@@ -218,13 +218,22 @@ def arm_step(links, offset, q, T_f_c, nu, damping, dq_max, lo, hi, clamp, subste
         lam = damping[b]
         for i in range(n):
             qc[i] = q[b, i]
-        if lam == 0.0:  # one Runge-Kutta step (k1 from the factor at q), a Newton correction
-            apply(J[b], A, rd, nu[b], x, k1)
-            _rk4(links, offset, qc, T_f_c[b], nu[b], 0.0, 1.0, zp, T1, Jk, A, rd, x,
+        undamped = lam == 0.0
+        steps = free_substeps(nu[b]) if undamped else substeps
+        h = 1.0 / steps
+        for j in range(steps):  # Runge-Kutta steps, k1 of the first from the factor at q
+            if j == 0:
+                if not undamped:
+                    cholesky(J[b], lam, A, rd)
+                apply(J[b], A, rd, nu[b], x, k1)
+            else:
+                rates(links, offset, qc, T_f_c[b], nu[b], lam, zp, T1, Jk, A, rd, x, k1)
+            _rk4(links, offset, qc, T_f_c[b], nu[b], lam, h, zp, T1, Jk, A, rd, x,
                  k1, k2, k3, k4, qs)
+        if undamped:  # a Newton correction onto the camera pose T0 exp(ν)
             chain(links, offset, qc, T_f_c[b], zp, T1, Jk)
             exp_into(nu[b, 0], nu[b, 1], nu[b, 2], nu[b, 3], nu[b, 4], nu[b, 5], E)
-            for r in range(3):  # the target T0 exp(ν)
+            for r in range(3):
                 for c in range(4):
                     Tt[r, c] = T0[r, 0] * E[0, c] + T0[r, 1] * E[1, c] + T0[r, 2] * E[2, c]
                 Tt[r, 3] += T0[r, 3]
@@ -233,16 +242,6 @@ def arm_step(links, offset, q, T_f_c, nu, damping, dq_max, lo, hi, clamp, subste
             apply(Jk, A, rd, e, x, k2)
             for i in range(n):
                 qc[i] += k2[i]
-        else:
-            h = 1.0 / substeps
-            for j in range(substeps):
-                if j == 0:
-                    cholesky(J[b], lam, A, rd)
-                    apply(J[b], A, rd, nu[b], x, k1)
-                else:
-                    rates(links, offset, qc, T_f_c[b], nu[b], lam, zp, T1, Jk, A, rd, x, k1)
-                _rk4(links, offset, qc, T_f_c[b], nu[b], lam, h, zp, T1, Jk, A, rd, x,
-                     k1, k2, k3, k4, qs)
         worst = 0.0  # the largest |Δq_i| / dq_max_i (NaN-propagating)
         for i in range(n):
             r = abs(qc[i] - q[b, i]) / dq_max[b, i]
@@ -266,6 +265,24 @@ def arm_step(links, offset, q, T_f_c, nu, damping, dq_max, lo, hi, clamp, subste
                 + T0[2, r] * (T1[2, 3] - T0[2, 3])
         D[b, 3, 0] = D[b, 3, 1] = D[b, 3, 2] = 0.0
         D[b, 3, 3] = 1.0
+
+
+NU_STEP = 0.05
+"""The undamped step's Runge-Kutta steps: one per NU_STEP of the twist's norm |ν| (m and rad
+per step; `control.arm.integrate`), at most `MAX_SUBSTEPS`."""
+MAX_SUBSTEPS = 64
+
+
+@numba.njit(**_OPTS)
+def free_substeps(nu):
+    """The number of Runge-Kutta steps of the undamped step of the twist ν (6,): ⌈|ν| /
+    NU_STEP⌉, at least 1 (also for a NaN twist), at most `MAX_SUBSTEPS`."""
+    nn = math.sqrt(nu[0] * nu[0] + nu[1] * nu[1] + nu[2] * nu[2] + nu[3] * nu[3]
+                   + nu[4] * nu[4] + nu[5] * nu[5])
+    k = 1
+    while k < MAX_SUBSTEPS and k * NU_STEP < nn:  # (False for a NaN twist)
+        k += 1
+    return k
 
 
 @numba.njit(**_OPTS)
