@@ -206,10 +206,24 @@ ROBOTS = {
 }
 
 
+def measure_cpu(make, B: int) -> tuple[float, int]:
+    """`measure` once, in the process's CPU seconds rather than wall seconds (the shared
+    machine's other jobs take wall time from a pinned process, not CPU time)."""
+    servo = make(B)
+    t0 = time.process_time()
+    r = servo.run()
+    return time.process_time() - t0, int(np.sum(r.steps))
+
+
 def robots_against_free(sizes: list[int], repeat: int, row) -> list[str]:
     """The Panda loop and the pan/tilt head against free-flying point IBVS at each B, measured
-    in turn in this run on one core (interleaved, best of `repeat`): adds their rows and
-    returns the ratio lines, the last the Panda's at the largest B with its verdict."""
+    in turn in this run on one core, in CPU seconds (interleaved, best of `repeat`): adds their
+    rows and returns the ratio lines, the last the Panda's at the largest B with its verdict.
+    Where a Panda step's time goes (B = 8192, one core of the loaded 2-core machine,
+    2026-12-25): 6-7.5 us in all, some 60 % of it the arm's compiled step (`arm_kernels.arm_step`:
+    5 camera-chain evaluations with their Jacobians, 4 Cholesky solves and a last chain for a
+    small twist), the rest the generic engine step of point IBVS around it; free-flying point
+    IBVS runs the fused lanes (`control.fused`) at about 0.22 us."""
     import os
 
     cpus = os.sched_getaffinity(0)
@@ -220,7 +234,7 @@ def robots_against_free(sizes: list[int], repeat: int, row) -> list[str]:
             best = {name: (np.inf, 0) for name in ROBOTS}
             for _ in range(repeat):
                 for name, make in ROBOTS.items():
-                    best[name] = min(best[name], measure(make, B, 1))
+                    best[name] = min(best[name], measure_cpu(make, B))
             for name, (t, n) in best.items():
                 row(f"{name} 1cpu", B, t, n)
             rates = {name: n / t for name, (t, n) in best.items()}

@@ -17,7 +17,8 @@ applies it: T ← T exp(ν)) becomes the joint rates
 with λ = `robot.damping` (λ = 0: the pseudo-inverse, J_c⁻¹ for six joints). Over a step the
 joints follow q̇(t) = J_c(q(t))⁺_λ ν (`flow`). With λ = 0 and the arm away from singularities
 this flow moves the camera by the free-flying camera's motion exp(ν) exactly, so `integrate`
-takes one Runge-Kutta step of it and one Newton correction onto that pose (its errors against
+takes a Runge-Kutta step of it per `arm_kernels.NU_STEP` of |ν| (one for a small twist) and one
+Newton correction onto that pose (its errors against
 the exact flow stated there and in `tests/test_arm_loop.py`); with λ > 0 the camera lags
 where the arm is near a singularity, and the flow is integrated by `SUBSTEPS` classical
 Runge-Kutta steps. The camera's pose after the step is

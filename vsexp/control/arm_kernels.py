@@ -8,6 +8,12 @@ functions stay the reference the tests hold it to (to rounding: the order of the
 loops'); each episode's numbers are the same whatever shares its batch. The numpy path calls a
 dozen small batched products per Jacobian, and the integration needs 4 per substep: compiled,
 one episode's whole step stays in registers and the L1 cache.
+
+A step's cost is its camera-chain evaluations (7 joints: some 0.25 us each with the Jacobian, a
+sine and cosine per joint) and Cholesky solves (some 0.15 us): the undamped step of a small
+twist makes 5 and 4 (at q, three Runge-Kutta stages, the Newton correction) and a last chain
+without its Jacobian, against 18 and 16 for four fixed Runge-Kutta substeps; the singularity
+test reads bounds on cond² from the factor at q (`cond_bounds`) instead of singular values.
 """
 
 from __future__ import annotations
