@@ -377,7 +377,8 @@ def _meaning(exp: Any, key: str, value: Any) -> str:
         return ""
     if name in exp.sweep.swept_keys():
         return f"(swept: this base value is not used) {PARAMS[name].doc}"
-    rule_keys = ("controller.law", "controller.type", *PARAMS[name].used_when)  # check_unused
+    rule_keys = ("controller.law", "controller.type", *PARAMS[name].used_when,  # check_unused
+                 *(c for w in PARAMS[name].used_when_by.values() for c in w))
     if not any(k in exp.sweep.swept_keys() for k in rule_keys) and not reads(name, exp.base):
         return f"(not read here) {PARAMS[name].doc}"
     return PARAMS[name].doc

@@ -27,7 +27,10 @@ class Param:
     no features by their own names ("pbvs"); laws: the control laws (`controller.law`) whose
     episodes read it (empty: every law whose controller types read it); used_when: other keys
     and the values they must take for it to be read
-    (None: the key left unset), e.g. controller.depth0 only with controller.depth = 'estimate'.
+    (None: the key left unset), e.g. controller.depth0 only with controller.depth = 'estimate';
+    used_when_by: such conditions for one controller type's episodes alone, {type: {key:
+    values}} (the image formation's rows: moments_region reads them only with region.source =
+    'image', the image feature types always).
     An analysis's settings (kinds "float", "int", "floats", "ints", "vectors") use key, kind,
     default, doc, the bounds (for every number of a list alike), length (of each vector) and
     max_length (the most items of a list).
@@ -48,6 +51,7 @@ class Param:
     used_when: dict[str, tuple[Any, ...]] = field(default_factory=dict)
     maximum: float | None = None
     max_length: int = 100
+    used_when_by: dict[str, dict[str, tuple[Any, ...]]] = field(default_factory=dict)
 
 
 def _is_number(x: Any) -> bool:

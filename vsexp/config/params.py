@@ -386,10 +386,11 @@ def read_by(p: Param, controller_type: str, law: str | None = AUTO) -> bool:
 
 def reads(key: str, values: dict[str, Any]) -> bool:
     """Whether an episode with these parameter values reads `key` (its `used_by`, `laws`,
-    `used_when`)."""
+    `used_when`, `used_when_by`)."""
     p = PARAMS[key]
+    own = p.used_when_by.get(values["controller.type"], {})
     return read_by(p, values["controller.type"], values.get("controller.law", AUTO)) and all(
-        values[k] in admissible for k, admissible in p.used_when.items())
+        values[k] in admissible for k, admissible in (*p.used_when.items(), *own.items()))
 
 
 # What `[sweep.random] key = { perturb = POSE, translation = t, rotation = r }` draws, as `vsexp

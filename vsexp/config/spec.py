@@ -428,7 +428,8 @@ def check_unused(exp: Experiment, given: Iterable[str]) -> None:
     sw = exp.sweep
     block = {k: b for b in ("grid", "zip", "random") for k in getattr(sw, b)}
     rule_keys = {"controller.law", "controller.type",
-                 *(c for p in PARAMS.values() for c in p.used_when)}
+                 *(c for p in PARAMS.values() for c in p.used_when),
+                 *(c for p in PARAMS.values() for w in p.used_when_by.values() for c in w)}
     varying = sorted(k for k in rule_keys if k in block)
     table = _combinations(exp, varying) if varying else pd.DataFrame(index=[0])
 
@@ -469,6 +470,15 @@ def check_unused(exp: Experiment, given: Iterable[str]) -> None:
                     name, f"not used with {_where(cond, values(cond, typed), cond in block)} "
                     f"(used only with {_needs(cond, admissible)}); remove it")
             reads &= ok
+        for kind, conds in p.used_when_by.items():  # conditions of one type's episodes alone
+            of_kind = column("controller.type") == kind
+            for cond, admissible in conds.items():
+                before = reads & of_kind
+                reads &= ~of_kind | column(cond).isin(admissible)
+                if before.any() and not reads.any():
+                    raise exp.source.error(
+                        name, f"not used with {_where(cond, values(cond, before), cond in block)}"
+                        f" (used by {kind} only with {_needs(cond, admissible)}); remove it")
         if not reads.any():
             needs = " and ".join(_needs(c, a) for c, a in p.used_when.items())
             raise exp.source.error(name, f"no episode reads it (used only by {', '.join(p.used_by)}"

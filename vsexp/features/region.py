@@ -7,6 +7,20 @@ moments are exact functions of the vertices' normalised coordinates (Green's the
 with these to quantisation (`tests/test_region.py`). From the raw moments m_pq, the area
 a = m00, the centroid x_g = m10 / a, y_g = m01 / a and the central moments μ_pq.
 
+From the image (region.source = "image"), the rendered region goes through the textured
+renderer's image formation (`render.formation`: illumination gain and offset, an occluding
+patch, defocus blur, noise, saturation and 8-bit quantisation; the region is 255 grey levels on
+0), and the moments are those of the formed grey image, intensity-weighted, as `cv2.moments`
+of it: that keeps the antialiased edge's sub-pixel information (binary pixels cost ten times
+the error, `tests/test_region.py`), a blur keeps the area and the centroid (its kernel is
+normalised and symmetric) and adds its σ² to the normalised second moments, and noise, zero
+mean, averages out over the pixels. What it does not survive is an illumination change: a gain
+scales every moment (the area, so a_n, reads a depth off by 1 / sqrt(gain)) and an offset adds
+the whole image's moments. `region.threshold` measures the binary region above a grey level
+instead, on which a gain or an offset that keeps the threshold between the two levels has no
+effect, at the cost of the antialiasing. The desired moments are measured the same way, at the
+desired view.
+
 The equivalent ellipse (exercise 9c, Eq. 15.15). The ellipse with the region's area, centroid
 and second moments has the inertia matrix J = [[μ20, μ11], [μ11, μ02]] / a (the normalised
 moments n_pq = μ_pq / a): a solid ellipse of semi-axes (A, B) has n20 = A² / 4 along its
@@ -244,15 +258,19 @@ class RegionFeature:
     source "polygon", of its projected vertices (their noise: `noise.sigma` px on each); or
     "image", of its rendered region (`render.polygon`, at the true camera's resolution,
     `samples` × `samples` points a pixel; noise: `noise.sigma` grey levels on each pixel, of
-    255 between outside and inside)."""
+    255 between outside and inside), formed by `formation` (`render.formation.Formation`;
+    None: none), its moments those of the grey image or, with a `threshold` (grey levels), of
+    the binary region above it."""
 
     uses_plane = True  # its depth information is the plane of the region, 1/Z = Ax + By + C
 
     def __init__(self, n_points: int, names: tuple[str, ...] = SETS["six"],
-                 source: str = "polygon", samples: int = 4, tile: int = 16):
+                 source: str = "polygon", samples: int = 4, tile: int = 16,
+                 formation=None, threshold: float | None = None):
         self.n, self.names = n_points, tuple(names)
         self.size = len(self.names)
         self.source, self.samples, self.tile = source, samples, tile
+        self.formation, self.threshold = formation, threshold
         self.uses_image = source == "image"  # it renders what the true camera sees
 
     def _rendered(self, obs: Observation, cam: CentralCamera) -> Array:
@@ -267,9 +285,11 @@ class RegionFeature:
         K = np.broadcast_to(intrinsics(c.fpix, c.u0, c.v0), (B, 3, 3))
         width, height = (int(np.max(np.asarray(x))) for x in (c.width, c.height))
         V = _to_goal(obs.P_c, obs.T_c_g)[..., :2]
-        img = render_polygon(K, obs.T_c_g, V, width, height, self.samples, self.tile)
-        if obs.noise is not None:
-            img += obs.noise((height, width)) * GREY_LEVEL
+        noise = None if obs.noise is None else obs.noise((height, width)) * GREY_LEVEL
+        img = render_polygon(K, obs.T_c_g, V, width, height, self.samples, self.tile,
+                             self.formation, noise)
+        if self.threshold is not None:
+            img = (img > self.threshold * GREY_LEVEL).astype(np.float64)
         return image_moments(img, ORDER, cam.fpix, cam.u0, cam.v0)
 
     def measure(self, obs: Observation, cam: CentralCamera) -> RegionMeasurement:
@@ -320,7 +340,8 @@ SOURCE = Param(
     "region.source", "str", "polygon",
     "what the region's moments are measured from: 'polygon', the projected vertices (Green's "
     "theorem, exact; noise.sigma in px on each vertex), or 'image', the region rendered at the "
-    "camera's resolution (noise.sigma in grey levels on each pixel)",
+    "camera's resolution and formed as the render.* settings say (noise.sigma in grey levels "
+    "on each pixel)",
     choices=("polygon", "image"), structural=True, extra={"unit": ""})
 SAMPLES = Param(
     "region.samples", "int", 4,
@@ -329,10 +350,36 @@ SAMPLES = Param(
     extra={"unit": "per axis"})
 
 
+THRESHOLD = Param(
+    "region.threshold", "float", None,
+    "grey level above which a pixel of the formed image is in the region (its moments those of "
+    "that binary region: an illumination offset or gain cancels, blur rounds the corners, the "
+    "antialiasing is lost); unset: the moments of the grey image itself (blur keeps its area "
+    "and centroid, an illumination change scales or offsets its moments)", minimum=0,
+    maximum=255, structural=True, used_when={"region.source": ("image",)},
+    extra={"unit": "grey levels"})
+
+
+def _formation(settings):
+    """The image formation (`render.formation.Formation`) of resolved settings."""
+    from vsexp.render.formation import Formation
+
+    occluder = settings.get("render.occluder")
+    return Formation(
+        gain=settings.get("render.gain", 1.0), offset=settings.get("render.offset", 0.0),
+        occluder=None if occluder is None else tuple(occluder),
+        occluder_level=settings.get("render.occluder_level", 0.0),
+        blur=settings.get("render.blur", 0.0), levels=settings.get("render.levels", "float"))
+
+
 def _build(settings, n: int) -> Stack:
+    threshold = settings.get("region.threshold")
     return Stack([RegionFeature(n, SETS[settings.get("region.features", "six")],
                                 settings.get("region.source", "polygon"),
-                                int(settings.get("region.samples", 4)))])
+                                int(settings.get("region.samples", 4)),
+                                formation=_formation(settings),
+                                threshold=None if threshold is None or threshold != threshold
+                                else float(threshold))])
 
 
 def target_problem(P: Array) -> str | None:
@@ -361,7 +408,8 @@ def polygon(n: int) -> Array:
 
 
 FEATURE = FeatureType(
-    name="moments_region", rank=7, build=_build, settings=(FEATURES_SETTING, SOURCE, SAMPLES),
+    name="moments_region", rank=7, build=_build,
+    settings=(FEATURES_SETTING, SOURCE, SAMPLES, THRESHOLD),
     min_points=(3, "a polygon has at least three vertices; without symmetry for r1, r2, alpha"),
     default_gain=0.08, default_eterm=1e-4, needs_plane=True,
     target=polygon, target_problem=target_problem,

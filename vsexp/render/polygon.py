@@ -9,6 +9,11 @@ it ((u + (i + ½)/S - ½, ...)) that fall inside: its coverage, the antialiased 
 1, outside 0 (and a pixel whose ray misses the plane's front is outside), so the image's
 intensity moments are the region's moments in pixels (`cv2.moments`; `geometry.polygon` gives
 them analytically from the projected vertices, the two agreeing to quantisation).
+
+Image formation (`render.formation`, the textured renderer's, in its order): the region is the
+lit target (1, 255 grey levels) on a dark plane (0): illumination gain and offset, an occluding
+patch, defocus blur, the sensor's noise, saturation and 8-bit quantisation, each image formed
+as its tile is drawn. The default formation changes no pixel, so the region is as it was.
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vsexp.geometry.jit import kernel
+from vsexp.render.formation import Formation
 
 Array = NDArray[np.float64]
 
@@ -64,11 +70,13 @@ def polygon_image(Hinv, V, S, out):
 
 
 def render_polygon(K: Array, T_c_g: Array, vertices: Array, width: int, height: int,
-                   samples: int = 1, tile: int = 16) -> Array:
-    """Images (B, height, width) in [0, 1] of the polygons `vertices` (B, N, 2) (goal-frame
-    (X, Y) on its plane Z = 0, in order) seen by cameras K (B, 3, 3) at poses T_c_g (B, 4, 4):
-    1 inside, 0 outside, the coverage of S × S = samples² points a pixel at the edge;
-    `tile` episodes at a time."""
+                   samples: int = 1, tile: int = 16, formation: Formation | None = None,
+                   noise: Array | None = None) -> Array:
+    """Images (B, height, width) of the polygons `vertices` (B, N, 2) (goal-frame (X, Y) on
+    its plane Z = 0, in order) seen by cameras K (B, 3, 3) at poses T_c_g (B, 4, 4): 1 inside,
+    0 outside, the coverage of S × S = samples² points a pixel at the edge; then formed by
+    `formation` (None: none) with `noise` (B, height, width) in intensity units (1 / 255 a grey
+    level; None: none) added before saturation; `tile` episodes at a time."""
     from vsexp.render.renderer import _inverse3, homographies
 
     Hinv = _inverse3(homographies(np.asarray(K, float), np.asarray(T_c_g, float), np.eye(3)))
@@ -81,6 +89,8 @@ def render_polygon(K: Array, T_c_g: Array, vertices: Array, width: int, height: 
     for b0 in range(0, B, step):
         rows = slice(b0, min(B, b0 + step))
         polygon_image(Hinv[rows], V[rows], max(1, int(samples)), out[rows])
+        if formation is not None or noise is not None:
+            (formation or Formation()).apply(out[rows], None if noise is None else noise[rows])
     return out
 
 

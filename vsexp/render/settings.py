@@ -16,12 +16,17 @@ IMAGE_TYPES = ("ibvs_luminance", "ibvs_discs")
 """The feature types that read the rows of the image's size and formation (`image=True`); the
 texture's rows are the luminance feature's alone (the disc target, `features.discs`, draws
 its own)."""
+REGION_FORMATION = {"moments_region": {"region.source": ("image",)}}
+"""Who else reads the formation's rows (`formation=True`): the region moments
+(`features.region`), where they measure the rendered region (`render.polygon`)."""
 
 
 def _r(key: str, kind: str, default, doc: str, unit: str = "", when: dict | None = None,
-       image: bool = False, **kwargs) -> Param:
+       image: bool = False, formation: bool = False, **kwargs) -> Param:
     return Param(key, kind, default, doc, structural=True, used_when=when or {},
-                 used_by=IMAGE_TYPES if image else (),
+                 used_by=(*IMAGE_TYPES, *REGION_FORMATION) if formation else
+                 IMAGE_TYPES if image else (),
+                 used_when_by=REGION_FORMATION if formation else {},
                  extra={"unit": unit, **kwargs.pop("extra", {})}, **kwargs)
 
 
@@ -54,19 +59,19 @@ RENDER_SETTINGS = (
     _r("render.background", "float", 0.0, "intensity off the texture", unit="grey levels",
        minimum=-1e6, maximum=1e6),
     _r("render.gain", "float", 1.0, "illumination gain on the target (I -> gain I + offset)",
-       minimum=0, image=True),
+       minimum=0, formation=True),
     _r("render.offset", "float", 0.0, "illumination offset on the target", unit="grey levels",
-       minimum=-1e6, maximum=1e6, image=True),
+       minimum=-1e6, maximum=1e6, formation=True),
     _r("render.blur", "float", 0.0, "defocus: Gaussian blur sigma; 0: none", unit="px",
-       minimum=0, maximum=100, image=True),
+       minimum=0, maximum=100, formation=True),
     _r("render.levels", "str", "float",
        "'float': intensities as formed; 'clip': saturated to [0, 255] grey levels; '8bit': "
-       "saturated and quantised to 256 levels", choices=LEVELS, image=True),
+       "saturated and quantised to 256 levels", choices=LEVELS, formation=True),
     _r("render.occluder", "floats", None,
        "occluding patch [u, v, width, height] (px of the rendered image: its left-top corner "
-       "and size), in front of the target; unset: none", unit="px", length=4, image=True),
+       "and size), in front of the target; unset: none", unit="px", length=4, formation=True),
     _r("render.occluder_level", "float", 0.0, "the occluder's intensity", unit="grey levels",
-       minimum=-1e6, maximum=1e6, image=True),
+       minimum=-1e6, maximum=1e6, formation=True),
     _r("render.desired", "str", "same",
        "how the desired image is formed: 'same' as the current ones; 'reference' without the "
        "illumination change (gain, offset), the occluder and the blur (taken before they "
