@@ -94,7 +94,10 @@ def _read_by(p: Param, every: tuple[str, ...]) -> str:
     from vsexp.config.params import IBVS_TYPES
 
     who = ("every law" if set(p.used_by) == set(every)
-           else "every IBVS law" if set(p.used_by) == set(IBVS_TYPES) else ", ".join(p.used_by))
+           else "every IBVS law" if set(p.used_by) == set(IBVS_TYPES) else ", ".join(
+               t + (" (when " + "; ".join(f"{k} = " + " or ".join(map(str, v))
+                                         for k, v in p.used_when_by[t].items()) + ")"
+                    if t in p.used_when_by else "") for t in p.used_by))
     if p.laws:  # a law's own setting (`LawType.settings`), or one only some laws read
         who = " or ".join(p.laws) + " (controller.law)" + (
             "" if set(p.used_by) >= set(IBVS_TYPES) else f" on {who}")
