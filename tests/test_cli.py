@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import io
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -52,6 +53,40 @@ def test_run_progress_is_plain_lines_off_a_terminal(tmp_path):
     assert "6/6 episodes (100%)" in r.output and "\r" not in r.output
     r = _invoke("run", SMOKE[0], "--results", tmp_path, "--force", "--quiet")
     assert "episodes (100%)" not in r.output
+
+
+def test_run_final_line_states_the_episode_steps_it_ran_per_second(tmp_path):
+    from vsexp.store.store import Store
+
+    r = _invoke("run", SMOKE[0], "--results", tmp_path, "-w", 1)
+    assert r.exit_code == 0, r.output
+    final = next(line for line in r.output.splitlines() if " episodes run, " in line)
+    m = re.search(r", ([0-9.]+) s, ([0-9,]+) episode-steps \(([0-9.]+)( [kMG])? "
+                  r"episode-steps/s\) -> ", final)
+    assert m, final
+    stored = Store(tmp_path, final.split(":")[0]).read_runs()
+    steps = int(m[2].replace(",", ""))
+    assert steps == int(stored["steps"].sum()) > 0  # the stored steps, every episode's
+    rate = float(m[3]) * {None: 1, " k": 1e3, " M": 1e6, " G": 1e9}[m[4]]
+    seconds = float(m[1])  # printed to 0.1 s, the rate to 3 figures
+    assert abs(steps / rate - seconds) <= 0.05 + 0.01 * seconds, final
+    r = _invoke("run", SMOKE[0], "--results", tmp_path)
+    assert "0 episodes run, 6 already stored" in r.output and " 0 episode-steps (0 " in r.output
+
+
+def test_progress_rate_and_time_left_leave_out_each_workers_first_chunk():
+    """Two workers' first chunks take 10 s (start-up, compiling), later ones 1 s: the rate is
+    the steady one, not the one from the start (400 episodes in 12.1 s, 33/s)."""
+    now = [0.0]
+    out = io.StringIO()
+    p = Progress(out, tty=False, every_s=0.0, clock=lambda: now[0])
+    p.start(1000, lanes=2)
+    for t in (10.0, 10.1, 11.1, 12.1):
+        now[0] = t
+        p.advance(100)
+    lines = out.getvalue().splitlines()
+    assert "~" in lines[1] and "~" not in lines[2]  # from the start until both have reported
+    assert "400/1000 episodes (40%)  100 episodes/s" in lines[3] and "left 0:06" in lines[3]
 
 
 def test_failed_expectation_exits_1_with_the_numbers(results):

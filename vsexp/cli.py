@@ -298,7 +298,9 @@ def run(experiment: Path, workers: int | None, executor: str, scheduler: str | N
                          force=force, progress=Progress(quiet=quiet), say=click.echo,
                          chunk_timeout=chunk_timeout, max_trace_gb=max_trace_gb)
         click.echo(f"{exp.name}: {res.ran} episodes run, {res.skipped} already stored, "
-                   f"{len(res.failed)} chunks failed, {res.seconds:.1f} s -> {res.store.root}")
+                   f"{len(res.failed)} chunks failed, {res.seconds:.1f} s, {res.steps:,} "
+                   f"episode-steps ({_per_second(res.steps_per_s)} episode-steps/s) -> "
+                   f"{res.store.root}")
         for cid, msg in res.failed:
             click.echo(f"  chunk {cid}: {msg}")
         from vsexp.config.expect import expect_source
@@ -320,6 +322,14 @@ def run(experiment: Path, workers: int | None, executor: str, scheduler: str | N
         gc.set_threshold(*thresholds)
     if res.failed or not met:
         sys.exit(1)
+
+
+def _per_second(rate: float) -> str:
+    """A rate in three significant figures: 812, 52.3 k, 6.21 M."""
+    for scale, unit in ((1e9, " G"), (1e6, " M"), (1e3, " k")):
+        if rate >= 0.9995 * scale:  # 999.7 is "1 k", never "1e+03"
+            return f"{rate / scale:.3g}{unit}"
+    return f"{rate:.3g}"
 
 
 def _indented(text: str) -> None:

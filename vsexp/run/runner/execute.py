@@ -51,6 +51,13 @@ class RunResult:
     ran: int
     failed: list[tuple[str, str]]
     seconds: float
+    steps: int = 0
+    """Episode-steps run: the stored `steps` of the episodes this run ran."""
+
+    @property
+    def steps_per_s(self) -> float:
+        """Episode-steps per second of the run's wall time (planning and start-up included)."""
+        return self.steps / self.seconds if self.seconds > 0 else 0.0
 
     @property
     def ok(self) -> bool:
@@ -128,14 +135,14 @@ def run(exp: Any, results: str | Path = "results", *, chunk_size: int | None = N
         manifest.state, manifest.message = RunState.RUNNING, None
 
         failed: list[tuple[str, str]] = []
-        ran = 0
+        ran = steps = 0
         skipped = len(plan.episodes) - sum(c.size for c in todo)
         warned: set[str] = set()
         stopped_by: BaseException | None = None
         try:
             store.write_manifest(manifest)
             if progress is not None:
-                progress.start(len(plan.episodes), skipped)
+                progress.start(len(plan.episodes), skipped, lanes=max(workers, 1))
             tasks = _Tasks(plan, todo)
             if not todo:
                 outputs: Iterator[ChunkOutput] = (o for o in ())
@@ -156,6 +163,7 @@ def run(exp: Any, results: str | Path = "results", *, chunk_size: int | None = N
                     _store_output(store, plan, manifest.chunks[out.chunk_id], tasks, out)
                     if out.error is None:
                         ran += size
+                        steps += _steps(out.runs)
                     else:
                         failed.append((out.chunk_id, out.error))
                         say(f"chunk {out.chunk_id} failed ({size} episodes): {out.error}")
@@ -187,7 +195,16 @@ def run(exp: Any, results: str | Path = "results", *, chunk_size: int | None = N
             # on a full disk, the error that stopped the run is the one to report
             with contextlib.suppress(*((OSError, VsexpError) if stopped_by is not None else ())):
                 _write_last_manifest(store, manifest)
-    return RunResult(store, len(plan.episodes), skipped, ran, failed, time.perf_counter() - t0)
+    return RunResult(store, len(plan.episodes), skipped, ran, failed, time.perf_counter() - t0,
+                     steps)
+
+
+def _steps(runs: pa.Table) -> int:
+    """The episode-steps a chunk's runs table records (its `steps` column summed)."""
+    import pyarrow.compute as pc
+
+    total = pc.sum(runs["steps"]).as_py()
+    return int(total or 0)
 
 
 def _store_output(store: st.Store, plan: Plan, entry: ChunkRecord, tasks: _Tasks,
