@@ -65,6 +65,7 @@ class Progress:
         rate, steady = self.rate()
         left = (self.total - self.done) / rate if rate > 0 else float("nan")
         pct = 100.0 * self.done / self.total if self.total else 100.0
+        steady = steady or self.done >= self.total  # at the end, the rate from the start is it
         eta = ("" if steady else "~") + _clock(left) if left == left else "?"
         return (f"{self.done}/{self.total} episodes ({pct:.0f}%)  {'' if steady else '~'}"
                 f"{rate:,.0f} episodes/s  elapsed {_clock(elapsed)}  left {eta}")
