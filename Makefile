@@ -55,7 +55,8 @@ lint: $(STAMP)
 ## (Debian's libvisp-vs-dev, installed where root and apt-get can); bench_photometric.py:
 ## photometric servoing at 320 x 240 and rendered-disc servoing, at B = 1 and the fastest batch
 ## size, on one core, against ViSP's photometric example (libvisp-robot-dev); tables also in
-## bench/out/*.md
+## bench/out/*.md. Every case with a target goes to one table, bench/out/summary.md, and the
+## README's performance table is made from it (bench/results.py)
 bench: $(STAMP)
 	@$(VISP_IMAGES)
 	@dpkg -s libvisp-vs-dev >/dev/null 2>&1 || { [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null && \
@@ -68,11 +69,12 @@ bench: $(STAMP)
 		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq \
 			--no-install-recommends libvisp-robot-dev libvisp-vs-dev g++ >/dev/null; } || \
 		echo "ViSP's robot module is not installed and cannot be here: bench/bench_photometric.py skips its anchor"
-	@status=0; \
+	@status=0; $(BIN)/python bench/results.py reset; \
 	for script in engine trees runner plan chunks cli first_run readers photometric; do \
 		echo "$(BIN)/python bench/bench_$$script.py"; \
 		$(BIN)/python bench/bench_$$script.py || { echo "bench_$$script: failed, or missed a target"; status=1; }; \
 	done; \
+	$(BIN)/python bench/results.py write || status=1; \
 	exit $$status
 
 # Run every experiment of the folders $(1), in order, resuming what is stored, then rebuild the

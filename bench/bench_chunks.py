@@ -28,6 +28,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from results import record  # bench/ is the script's folder: on the path
+
 ROOT = Path(__file__).resolve().parents[1]
 TARGET_US = 5.0
 BASELINE_CHUNKS = 40  # chunks timed the baseline way: enough for a per-episode figure
@@ -106,6 +108,8 @@ def main() -> int:
             r = measure(text)
             parent = r["plan"] + r["chunks"]
             ok &= parent <= TARGET_US
+            record("bench_chunks", f"parent's plan + chunks, {n:,} episodes, {shape}",
+                   f"{parent:.2f} us/episode", f"<= {TARGET_US:g} us", parent <= TARGET_US)
             print(f"{shape:<16} {n:>10,} {r['load']:>7.2f} {r['plan']:>7.2f} {r['chunks']:>7.2f} "
                   f"{r['rows']:>7.2f} {r['chunks'] / r['rows']:>6.2f} {parent:>11.2f} "
                   f"{r['bytes']:>5.0f} B {r['peak_mib']:>5.0f} MiB")

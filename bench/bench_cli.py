@@ -37,6 +37,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from results import record  # bench/ is the script's folder: on the path
+
 EXPERIMENT = """name = "bench_two"
 description = "Two episodes of point IBVS (Fig. 15.8 start, perturbed): the CLI benchmark."
 seed = 1
@@ -132,6 +134,9 @@ def main() -> None:
         table.append((label, f"{t:.3f}", shown, f"{b:.3f}", f"{t / b:.2f}",
                       "—" if target is None else f"<= {target}",
                       "—" if target is None else "yes" if t / b <= target else "no"))
+    for label, t, shown, _b, ratio, target, met in table:
+        record("bench_cli", f"`{label}` start-up against {shown}", f"{t} s, {ratio}x",
+               "" if target == "—" else f"{target}x", None if met == "—" else met == "yes")
     widths = [max(len(r[i]) for r in [header, *table]) for i in range(len(header))]
     print(f"CLI start-up, median of {args.reps} interleaved runs each")
     for r in [header, *table]:

@@ -140,6 +140,10 @@ def main() -> None:
                f"ideal loop's throughput, {to_pbvs:.2f} x PBVS's (target >= "
                f"{LATENCY_TARGET:.2f}: {verdict})")
     print(latency)
+    from results import record  # bench/results.py: the table of every case
+
+    record("bench_engine", f"latency loop against PBVS, B = {B}", f"{to_pbvs:.2f}x",
+           f">= {LATENCY_TARGET:.2f}x", verdict == "met")
     missed = ekf_against_pbvs(1024, repeat, row) or verdict != "met"
     arm_lines = robots_against_free([1, 256 if args.quick else 8192], repeat, row)
     missed = missed or arm_lines[-1].endswith("MISSED")

@@ -25,6 +25,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from results import record  # bench/ is the script's folder: on the path
+
 ROOT = Path(__file__).resolve().parents[1]
 EXPERIMENT = ROOT / "experiments" / "smoke" / "ibvs_depth.toml"
 VSEXP = [sys.executable, "-c", "import sys; sys.argv[0] = 'vsexp'; "
@@ -81,6 +83,8 @@ def main() -> None:
     print(f"  empty numba cache: {cold:.2f} s wall, {cpu['cold']:.2f} s CPU")
     print(f"  warm numba cache:  {warm_s:.2f} s wall, {cpu['warm']:.2f} s CPU")
     print(f"  ratio {ratio:.2f} (target <= {TARGET:g}): {'met' if ratio <= TARGET else 'MISSED'}")
+    record("bench_first_run", "first run, empty numba cache / warm", f"{ratio:.2f}x",
+           f"<= {TARGET:g}x", ratio <= TARGET)
     if said:
         print("  the runs said: " + " | ".join(sorted(said)))
     if compiled is not None:

@@ -177,6 +177,10 @@ def main() -> int:
                                       TARGET_ONE)] if 1 in sizes else [])):
             ok = got >= target
             status |= not ok
+            from results import record  # bench/results.py: the table of every case
+
+            record("bench_photometric", f"photometric at {what} against ViSP's example",
+                   f"{got:.1f}x its passes/s", f">= {target:g}x", ok)
             lines.append(f"photometric at {what}: {got:.1f} x ViSP's passes per second "
                          f"(target {target:g} x): {'met' if ok else 'MISSED'}")
     else:

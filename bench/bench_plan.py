@@ -20,6 +20,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from results import record  # bench/ is the script's folder: on the path
+
 SIZES = (1_000_000, 10_000_000)
 SHAPES = {
     "linspace of n gains": '[sweep.grid]\n"controller.gain" = {{ linspace = [0.01, 0.2, {n}] }}\n',
@@ -69,6 +71,10 @@ def main() -> int:
                 seconds, mib, code = run(n)
                 ok &= code == 0 and (n < 10_000_000 or (seconds < 30 and mib < 2048))
                 per = (mib - base) * 2**20 / n
+                if n >= 10_000_000:
+                    record("bench_plan", f"planning 10^7 episodes, {shape}",
+                           f"{seconds:.1f} s, {mib:.0f} MiB", "< 30 s, < 2 GB",
+                           code == 0 and seconds < 30 and mib < 2048)
                 print(f"{shape:<26} {n:>12,} {seconds:>7.1f}s {mib:>7.0f} MiB {per:>9.0f} B"
                       + ("" if code == 0 else f"  exit {code}"))
     print("target for 10^7 episodes (under 30 s, under 2 GB):", "met" if ok else "NOT met")

@@ -29,6 +29,8 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
+from results import record  # bench/ is the script's folder: on the path
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
@@ -196,6 +198,8 @@ def main() -> int:
                 seconds, mb, code = peak(cmd)
                 met = code == 0 and mb < target
                 ok &= met
+                record("bench_readers", f"reader `{reader}`, {n:,} runs", f"{mb:.0f} MB peak",
+                       f"< {target} MB", met)
                 rows.append({"reader": reader, "runs": n, "seconds": round(seconds, 2),
                              "peak_mb": round(mb), "target_mb": target, "ok": met})
                 print(f"{reader:<22} {n:>12,} {seconds:>7.1f}s {mb:>7.0f} MB {target:>5} MB"

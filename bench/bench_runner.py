@@ -17,6 +17,13 @@ Targets (issue 13): 1 worker within 10 % of the engine's whole process (c1 / p1 
 2 workers reach at least 90 % of the machine's two-process speed-up, i.e. the runner's speed-up
 over the engine's one process, p1 / c2, is at least 0.9 x p1 / p2 (ratio p2 / c2 >= 0.90).
 
+A worker's overhead per chunk (issue 27): one chunk of OVERHEAD_CHUNK episodes, point IBVS and
+PBVS, run by `execute_chunk` in a plain process as a worker runs it (warm: a chunk first), CPU
+time (`time.process_time`, so other processes' load counts less); the compiled steps' time is
+measured around the engine's compiled stepper, the overhead is everything else the chunk costs
+(assembling the episodes, the generic step 0, the summary, the Arrow tables). Target: overhead
+at most 15 % of the compiled steps' time.
+
 The machine is shared, so only ratios measured in the same run mean anything: the kinds run in
 interleaved rounds and the best of each is kept. The issue's sweep is 100,000 episodes x 200
 steps (`--episodes 100000`, the default); every kind's time grows linearly with N, while the
@@ -34,6 +41,8 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+
+from results import record  # bench/ is the script's folder: on the path
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
@@ -56,6 +65,71 @@ niter = {niter}
 count = {episodes}
 "initial.pose" = {{ perturb = "SE3(1,1,-3)*SE3.Rz(0.6)", translation = 0.2, rotation = 0.1 }}
 """
+
+
+OVERHEAD_CHUNK = 8192
+OVERHEAD_TARGET = 0.15
+OVERHEAD_LAWS = ("ibvs", "pbvs")
+
+OVERHEAD_PROCESS = """\
+import json, sys, time
+from vsexp.run.threads import single_threaded
+single_threaded()
+import vsexp.control.engine as engine
+from vsexp.config.spec import load_experiment
+from vsexp.run import runner
+from vsexp.run.runner.execute import _Tasks
+from vsexp.run.runner.worker import execute_chunk
+
+stepped = [0.0]
+made = engine.compiled_stepper
+def timed_stepper(*args, **kw):  # the compiled steps, timed around the stepper the engine calls
+    stepper = made(*args, **kw)
+    if stepper is None:
+        return None
+    def timed(*a):
+        t = time.process_time()
+        try:
+            return stepper(*a)
+        finally:
+            stepped[0] += time.process_time() - t
+    return timed
+engine.compiled_stepper = timed_stepper
+
+path, size, repeats = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
+plan = runner.make_plan(load_experiment(path), sys.argv[4], size, None, 1.0)
+chunks = plan.todo()
+tasks = _Tasks(plan, chunks)
+assert execute_chunk(tasks.get(chunks[1].id)).error is None  # warm: loaded, first calls made
+best = None
+for _ in range(repeats):
+    stepped[0] = 0.0
+    t = time.process_time()
+    out = execute_chunk(tasks.get(chunks[0].id))
+    total = time.process_time() - t
+    assert out.error is None, out.error
+    if stepped[0] <= 0:
+        raise SystemExit("the chunk ran no compiled steps")
+    if best is None or total - stepped[0] < best[0] - best[1]:
+        best = (total, stepped[0])
+print(json.dumps({"total": best[0], "steps": best[1]}))
+"""
+
+
+def chunk_overhead(law: str, out: Path, repeats: int) -> tuple[float, float]:
+    """(CPU seconds of one warm chunk of OVERHEAD_CHUNK episodes in `execute_chunk`, of its
+    compiled steps), the least overhead of `repeats`, in a fresh process."""
+    path = out / f"bench_overhead_{law}.toml"
+    path.write_text(EXPERIMENT.format(episodes=2 * OVERHEAD_CHUNK, niter=NITER)
+                    .replace('type = "ibvs"', f'type = "{law}"')
+                    .replace('name = "bench_runner"', f'name = "bench_overhead_{law}"'))
+    done = subprocess.run([sys.executable, "-c", OVERHEAD_PROCESS, str(path),
+                           str(OVERHEAD_CHUNK), str(repeats), str(out / "results")],
+                          env=_env(), capture_output=True, text=True)
+    if done.returncode:
+        raise SystemExit(f"the overhead process failed:\n{done.stderr}")
+    r = json.loads(done.stdout.splitlines()[-1])
+    return r["total"], r["steps"]
 
 
 def _env() -> dict[str, str]:
@@ -140,10 +214,23 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--episodes", type=int, default=100_000)
     ap.add_argument("--repeats", type=int, default=3, help="best of R for every measurement")
+    ap.add_argument("--overhead-only", action="store_true",
+                    help="only the worker's overhead per chunk (no sweeps)")
     args = ap.parse_args()
 
     out = HERE / "out"
     out.mkdir(exist_ok=True)
+    overhead = []
+    for law in OVERHEAD_LAWS:
+        total, steps = chunk_overhead(law, out, args.repeats)
+        label = "point IBVS" if law == "ibvs" else law.upper()
+        overhead.append((f"worker overhead per chunk, {label} (s)", total - steps, steps,
+                         (total - steps) / steps, f"<= {OVERHEAD_TARGET:.2f}",
+                         (total - steps) / steps <= OVERHEAD_TARGET))
+    if args.overhead_only:
+        return _table(overhead, f"worker overhead: one warm chunk of {OVERHEAD_CHUNK:,} "
+                      f"episodes x {NITER} steps in one process, CPU seconds, least of "
+                      f"{args.repeats}; baseline: the chunk's compiled steps")
     path = out / "bench_runner.toml"
     path.write_text(EXPERIMENT.format(episodes=args.episodes, niter=NITER))
     results = out / "results"
@@ -177,16 +264,13 @@ def main() -> int:
         ("2 workers / 1 worker (runner's own scaling)", c1 / c2, machine, c1 / c2 / machine,
          "", None),
     ]
-    print(f"runner benchmark: {args.episodes:,} point-IBVS episodes x {NITER} steps "
-          f"({steps:,} episode-steps), summary only; best of {args.repeats} (slowest/fastest "
-          f"of a kind up to {spread:.2f}x), {os.cpu_count()} CPUs; baselines: the engine alone "
-          f"as whole processes (batches of {ENGINE_BATCH})")
-    print(f"| {'measure':<42} | {'value':>8} | {'baseline':>8} | {'ratio':>6} | {'target':>7} "
-          "| met |")
-    print(f"| {'-' * 42} | {'-' * 8}: | {'-' * 8}: | {'-' * 6}: | {'-' * 7} | --- |")
-    for name, value, base, ratio, target, met in rows:
-        print(f"| {name:<42} | {value:>8.2f} | {base:>8.2f} | {ratio:>6.3f} | {target:>7} | "
-              f"{'' if met is None else 'yes' if met else 'NO':<3} |")
+    status = _table(rows + overhead,
+                    f"runner benchmark: {args.episodes:,} point-IBVS episodes x {NITER} steps "
+                    f"({steps:,} episode-steps), summary only; best of {args.repeats} "
+                    f"(slowest/fastest of a kind up to {spread:.2f}x), {os.cpu_count()} CPUs; "
+                    f"baselines: the engine alone as whole processes (batches of "
+                    f"{ENGINE_BATCH}); the worker's overhead per chunk of {OVERHEAD_CHUNK:,} "
+                    "in CPU seconds against its compiled steps")
     wall, imports, engine = min(detail["p1"])
     print(f"engine process, 1: {wall:.2f} s = {imports:.2f} s imports + {engine:.2f} s in "
           f"simulate + {wall - imports - engine:.2f} s loading and building the episodes; "
@@ -195,6 +279,22 @@ def main() -> int:
         wall, inside, peak, n = min(detail[k])
         print(f"vsexp run, {label}: {wall:.2f} s, {n} chunks, {inside:.2f} s inside the workers' "
               f"chunks, peak worker memory {peak:.0f} MiB")
+    return status
+
+
+def _table(rows: list[tuple], title: str) -> int:
+    """Print `title` and the rows (measure, value, baseline, ratio, target, met) as Markdown;
+    0 if every row with a target met it, else 1."""
+    print(title)
+    print(f"| {'measure':<42} | {'value':>8} | {'baseline':>8} | {'ratio':>6} | {'target':>7} "
+          "| met |")
+    print(f"| {'-' * 42} | {'-' * 8}: | {'-' * 8}: | {'-' * 6}: | {'-' * 7} | --- |")
+    for name, value, base, ratio, target, met in rows:
+        print(f"| {name:<42} | {value:>8.2f} | {base:>8.2f} | {ratio:>6.3f} | {target:>7} | "
+              f"{'' if met is None else 'yes' if met else 'NO':<3} |")
+        if met is not None:
+            record("bench_runner", name.replace(" (s)", ""),
+                   f"{ratio:.3f} ({value:.2f} against {base:.2f})", target, met)
     return 0 if all(r[-1] for r in rows if r[-1] is not None) else 1
 
 

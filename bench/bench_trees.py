@@ -46,6 +46,8 @@ from pathlib import Path
 import numpy as np
 import visp_baseline  # bench/visp_baseline.py, beside this file
 
+from results import record  # bench/results.py: the table of every case
+
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
 OUT = HERE / "out"
@@ -281,6 +283,9 @@ def tree_table(label: str, cases: list[Case], runs: dict, steps: dict, old: str,
         else:
             target, met = "—", None
         note = "" if steps[old, c.name] == steps[new, c.name] else " (steps differ)"
+        if met is not None:
+            record("bench_trees", f"{c.name}{note} against {label}",
+                   f"{_fmt(n)} episode-steps/s, {ratio:.2f}x", target, met)
         rows.append([c.name + note, str(B[c.name]), _fmt(o), _fmt(n), f"{ratio:.2f}",
                      f"{min(pairs):.2f}–{max(pairs):.2f}", target,
                      "—" if met is None else ("yes" if met else "NO")])
@@ -394,6 +399,9 @@ def visp_section(skip: str | None, runs: list[tuple[float, int, str]], n_visp: i
     rows = [[CASES[0].name, _fmt(rate), _fmt(new), f"{ratio:.1f}", f"≥ {VISP_TARGET:g}×",
              "yes" if ratio >= VISP_TARGET else "NO",
              f"{runs[0][1] / n_visp:.1f}, {min(new_steps) / B:.1f}"]]
+    record("bench_trees", f"{CASES[0].name} against ViSP's vpServo",
+           f"{_fmt(new)} episode-steps/s, {ratio:.1f}x", f"≥ {VISP_TARGET:g}×",
+           ratio >= VISP_TARGET)
     title = (f"Working tree against ViSP {runs[0][2]}'s vpServo "
              f"(C++, {n_visp} episodes one after another, {len(runs)} run(s), median)")
     print(f"\n{title}\n{plain(header, rows)}")
