@@ -79,6 +79,46 @@ def test_structures_are_told_apart_without_a_call_per_row(monkeypatch):
     assert len(expected) == 2 and len(calls) <= 2 * len(expected)
 
 
+def test_a_column_of_one_object_is_told_from_one_of_equal_objects():
+    """`_one_object` compares the cells' addresses: one object filled in (a default, a
+    constant) is one code at once; equal objects that are not one are coded by content."""
+    pose = np.eye(4)
+    column = np.empty(7, dtype=object)
+    column.fill(pose)
+    assert batch._one_object(column) and batch._one_object(column[::3])  # a strided view too
+    column[4] = pose.copy()  # equal, not the same object
+    assert not batch._one_object(column) and batch._one_object(column[:4])
+    assert batch._cell_codes(pd.Series(column)).tolist() == [0] * 7
+    column[5] = pose + 1
+    assert batch._cell_codes(pd.Series(column)).tolist() == [0, 0, 0, 0, 0, 1, 0]
+
+
+def test_a_row_is_the_records_row_whatever_the_columns_kinds():
+    numbers = pd.DataFrame({"a": [1, 2], "b": [0.5, 1.5], "c": [True, False]})
+    mixed = numbers.assign(d=["x", "y"], e=[np.eye(4), None])
+    for table in (numbers, mixed):
+        for i in range(2):
+            row, records = batch._row(table, i), table.iloc[[i]].to_dict("records")[0]
+            assert list(row) == list(records)
+            assert [type(v) for v in row.values()] == [type(v) for v in records.values()]
+            assert all(x is y or x == y for x, y in zip(row.values(), records.values(),
+                                                         strict=True) if x is not None
+                       and not isinstance(x, np.ndarray))
+
+
+@pytest.mark.parametrize("n", [0, 1, 7])
+def test_the_defaults_a_chunk_lacks_are_the_columns_a_value_per_row_makes(n):
+    from vsexp.config.params import defaults
+
+    table = pd.DataFrame({"controller.gain": np.linspace(0.1, 0.2, n)})
+    per_row = pd.DataFrame({k: [v] * n for k, v in defaults().items() if k not in table})
+    filled = batch._table(table)
+    pd.testing.assert_frame_equal(filled, pd.concat([table, per_row], axis=1))
+    for k, v in defaults().items():  # every cell the default's own object: one code at once
+        if n and filled[k].dtype == object:
+            assert batch._one_object(filled[k].to_numpy()) and filled[k].iloc[0] is v
+
+
 def _plan(tmp_path: Path, body: str, **kw) -> runner.Plan:
     path = tmp_path / "exp.toml"
     path.write_text('name = "overhead"\n' + body)

@@ -56,11 +56,17 @@ def _table(episodes: pd.DataFrame | list[dict[str, Any]]) -> pd.DataFrame:
     hold only some keys; a list of dicts is converted)."""
     table = pd.DataFrame(list(episodes)) if not isinstance(episodes, pd.DataFrame) else episodes
     table = table.reset_index(drop=True)
-    # the missing columns in one step (inserting a hundred one by one costs a chunk ~0.1 s)
-    missing = {key: [value] * len(table) for key, value in defaults().items()
-               if key not in table}
-    return pd.concat([table, pd.DataFrame(missing, index=table.index)], axis=1) if missing \
-        else table
+    # the missing columns in one step (inserting a hundred one by one costs a chunk ~0.1 s), each
+    # typed from its one value and repeated: the columns a list of the value per row would make
+    # (pandas infers the type of every cell of such a list: ~0.1 s a chunk), every cell the
+    # value's own object
+    missing = {key: [value] for key, value in defaults().items() if key not in table}
+    if not missing:
+        return table
+    filled = pd.DataFrame(missing).iloc[np.zeros(len(table), dtype=np.intp)] if len(table) \
+        else pd.DataFrame({key: [] for key in missing})  # no rows: no value to type a column
+    filled.index = table.index
+    return pd.concat([table, filled], axis=1)
 
 
 def _hashable(v: Any) -> Any:
@@ -81,11 +87,31 @@ def _cell_codes(column: pd.Series) -> np.ndarray:
     if column.dtype != object:  # numbers, or pandas' own strings
         return pd.factorize(column, use_na_sentinel=False)[0]
     values = column.to_numpy()
-    first = values[0]
-    if all(v is first for v in values):
+    if _one_object(values):
         return np.zeros(len(values), dtype=np.int64)
     seen: dict[Any, int] = {}
     return np.array([seen.setdefault(_hashable(v), len(seen)) for v in values], dtype=np.int64)
+
+
+def _one_object(values: np.ndarray) -> bool:
+    """Whether every cell of an object array (n,) is the same object: its cells' addresses
+    compared at numpy speed (a Python loop over the cells cost a chunk of 8192 ~0.3 s)."""
+    import ctypes
+
+    if len(values) == 0:
+        return True
+    values = np.ascontiguousarray(values)  # a copy holds the same objects, so their addresses
+    addresses = np.frombuffer((ctypes.c_size_t * len(values)).from_address(values.ctypes.data),
+                              dtype=np.uintp)
+    return bool(np.all(addresses == addresses[0]))
+
+
+def _row(table: pd.DataFrame, i: int) -> dict[str, Any]:
+    """Row i as `to_dict("records")` makes it (numbers as Python's), 30x faster where the table
+    mixes kinds of columns (a chunk's always does: its cross-section holds each cell as it is);
+    a table of numbers alone (whose cross-section would make its integers floats) the slow way."""
+    cells = table.iloc[i]
+    return cells.to_dict() if cells.dtype == object else table.iloc[[i]].to_dict("records")[0]
 
 
 def _structures(table: pd.DataFrame) -> dict[tuple, list[int]]:
@@ -98,7 +124,7 @@ def _structures(table: pd.DataFrame) -> dict[tuple, list[int]]:
     _, first, inverse = np.unique(code, return_index=True, return_inverse=True)
     found: dict[tuple, list[int]] = {}
     for c in np.argsort(first, kind="stable"):  # combinations in order of first row
-        row = table.iloc[[int(first[c])]].to_dict("records")[0]
+        row = _row(table, int(first[c]))
         found.setdefault(batch_structure(row), []).append(int(c))
     inverse = inverse.reshape(-1)
     return {s: np.flatnonzero(np.isin(inverse, cs)).tolist() for s, cs in found.items()}
