@@ -20,8 +20,10 @@ over the engine's one process, p1 / c2, is at least 0.9 x p1 / p2 (ratio p2 / c2
 A worker's overhead per chunk (issue 27): one chunk of OVERHEAD_CHUNK episodes, point IBVS and
 PBVS, run by `execute_chunk` in a plain process as a worker runs it (warm: a chunk first), CPU
 time (`time.process_time`, so other processes' load counts less); the compiled steps' time is
-measured around the engine's compiled stepper, the overhead is everything else the chunk costs
-(assembling the episodes, the generic step 0, the summary, the Arrow tables). Target: overhead
+measured around the engine's compiled stepper (point IBVS) or, for a law that has none (PBVS:
+every step is the generic one, numpy around compiled kernels), around its steps after the
+first; the overhead is everything else the chunk costs (assembling the episodes, the generic
+step 0 with its exact condition number, the summary, the Arrow tables). Target: overhead
 at most 15 % of the compiled steps' time.
 
 The machine is shared, so only ratios measured in the same run mean anything: the kinds run in
@@ -95,6 +97,15 @@ def timed_stepper(*args, **kw):  # the compiled steps, timed around the stepper 
             stepped[0] += time.process_time() - t
     return timed
 engine.compiled_stepper = timed_stepper
+generic = engine._step
+def timed_step(loop, state, w, tr, idx, k):  # a law without compiled steps (PBVS): its steps
+    t = time.process_time()                  # after the first, each a call of generic kernels
+    try:
+        return generic(loop, state, w, tr, idx, k)
+    finally:
+        if k > 0:
+            stepped[0] += time.process_time() - t
+engine._step = timed_step
 
 path, size, repeats = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
 plan = runner.make_plan(load_experiment(path), sys.argv[4], size, None, 1.0)
