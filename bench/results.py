@@ -66,22 +66,24 @@ def summary_table(cases: list[dict], script: bool = True) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _held(cases: list[dict]) -> str:
+    held = [c for c in cases if c["met"] is not None]
+    return f"{sum(c['met'] for c in held)} of {len(held)} targets met"
+
+
 def summary_page(cases: list[dict], when: str) -> str:
     """bench/out/summary.md: every case, and how many targets were met."""
-    held = [c for c in cases if c["met"] is not None]
-    met = sum(c["met"] for c in held)
-    return (f"# make bench, {when}\n\n{met} of {len(held)} targets met.\n\n"
-            + summary_table(cases))
+    return f"# make bench, {when}\n\n{_held(cases)}.\n\n" + summary_table(cases)
 
 
-def readme_with_table(readme: str, cases: list[dict]) -> str:
-    """`readme` with the text between its markers replaced by the cases' short table (no
-    script column)."""
+def readme_with_table(readme: str, cases: list[dict], when: str) -> str:
+    """`readme` with the text between its markers replaced by a line saying when (`when`) and
+    how many targets were met, and the cases' short table (no script column)."""
     start, end = readme.find(BEGIN), readme.find(END)
     if start < 0 or end < start:
         raise SystemExit(f"the README lacks the bench table's markers:\n{BEGIN}\n{END}")
-    return (readme[:start + len(BEGIN)] + "\n\n" + summary_table(cases, script=False) + "\n"
-            + readme[end:])
+    return (readme[:start + len(BEGIN)] + f"\n\nFrom `make bench`, {when} ({_held(cases)}):\n\n"
+            + summary_table(cases, script=False) + "\n" + readme[end:])
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -96,8 +98,9 @@ def main(argv: list[str] | None = None) -> int:
     if not cases:
         print(f"no cases recorded in {CASES}: nothing written", file=sys.stderr)
         return 1
-    SUMMARY.write_text(summary_page(cases, time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())))
-    args.readme.write_text(readme_with_table(args.readme.read_text(), cases))
+    when = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+    SUMMARY.write_text(summary_page(cases, when))
+    args.readme.write_text(readme_with_table(args.readme.read_text(), cases, when))
     print(f"{SUMMARY}: {len(cases)} cases; {args.readme}: its bench table")
     return 0
 

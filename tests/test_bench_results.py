@@ -55,13 +55,14 @@ def test_the_readme_table_is_the_one_made_from_the_summary_cases(tmp_path, monke
     monkeypatch.setattr(results, "CASES", cases_file)
     monkeypatch.setattr(results, "SUMMARY", tmp_path / "summary.md")
     assert results.main(["write", "--readme", str(readme)]) == 0
-    assert readme.read_text() == (f"# x\n\n## Performance\n\nintro\n\n{results.BEGIN}\n\n"
-                                  f"{TABLE}\n{results.END}\n\nafter\n")
+    text = readme.read_text()
+    when = text.split("From `make bench`, ")[1].split(" (")[0]  # the minute it was written
+    assert text == (f"# x\n\n## Performance\n\nintro\n\n{results.BEGIN}\n\nFrom `make bench`, "
+                    f"{when} (1 of 2 targets met):\n\n{TABLE}\n{results.END}\n\nafter\n")
     assert (tmp_path / "summary.md").read_text().endswith(
         results.summary_table(results.read(cases_file)))
     once = readme.read_text()  # written again from the same cases: the same README
-    assert results.main(["write", "--readme", str(readme)]) == 0
-    assert readme.read_text() == once
+    assert results.readme_with_table(once, results.read(cases_file), when) == once
     monkeypatch.setattr(results, "CASES", tmp_path / "missing.jsonl")
     assert results.main(["write", "--readme", str(readme)]) == 1  # nothing recorded: untouched
     assert readme.read_text() == once
@@ -74,7 +75,8 @@ def test_the_real_readme_has_one_bench_table_in_its_performance_section():
     assert performance < text.index(results.BEGIN) < text.index(results.END) < text.index(
         "\n## ", performance + 1)
     made = results.readme_with_table(text, [dict(zip(("script", "case", "figure", "target",
-                                                      "met"), c, strict=True)) for c in CASES])
+                                                      "met"), c, strict=True)) for c in CASES],
+                                     "2026-12-25 10:00 UTC")
     before, after = text.split(results.BEGIN)[0], text.split(results.END)[1]
-    assert made.startswith(before + results.BEGIN + "\n\n" + TABLE) and made.endswith(
-        results.END + after)
+    assert made == (f"{before}{results.BEGIN}\n\nFrom `make bench`, 2026-12-25 10:00 UTC (1 of 2 "
+                    f"targets met):\n\n{TABLE}\n{results.END}{after}")
