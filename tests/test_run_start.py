@@ -149,11 +149,16 @@ def kernels_in_this_process(_: object) -> dict:
 def test_workers_start_with_the_cached_kernels_loaded_by_their_fork_server():
     """The fork server loads every kernel numba's cache holds (and compiles none:
     `test_tiers.test_the_fork_server_loads_what_the_cache_holds_and_compiles_nothing`)."""
+    from multiprocessing import forkserver
+
     from vsexp.geometry import jit
     from vsexp.run.pool import SupervisedPool
 
     with jit.forced("compiled"):  # in the cache (compiled once per machine)
         kernels.compose_exp(np.tile(np.eye(4), (2, 1, 1)), np.zeros((2, 6)), np.empty((2, 4, 4)))
+    # a fork server an earlier test of this process started may predate that cache entry (on
+    # an empty cache, where another test process compiles it): the pool starts a fresh one
+    forkserver._forkserver._stop()
     with SupervisedPool(1, kernels_in_this_process) as pool:
         [(_, got)] = list(pool.run([("k", None)]))
     assert "kernels.compose_exp" in got.pop("compiled")
