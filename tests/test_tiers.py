@@ -120,9 +120,9 @@ def _arguments(name: str, rng: np.random.Generator, B: int = 37) -> tuple:
         x = np.concatenate([f(rng, (B * 8,)) * 0.7 + 0.5, np.arange(-2, 258) / 255.0,
                             (np.arange(0, 255) + 0.5) / 255.0])
         return x, bool(rng.integers(2))
-    if name == "lm_kernels.operator_product":  # a long sum (pairwise) and a short one
-        m = int(rng.choice([7, 300]))
-        return f(rng, (B, 6, m)), f(rng, (B, m)), out(B, 6)
+    if name == "lm_kernels.operator_product":  # a long sum (pairwise) and a short one,
+        m = int(rng.choice([7, 300]))  # of episodes sharing operators (one unused)
+        return f(rng, (4, 6, m)), rng.integers(0, 3, B), f(rng, (B, m)), out(B, 6)
     if name == "discs.disc_image":
         Hinv = np.ascontiguousarray(np.linalg.inv(_homographies(rng, B)))
         C = rng.normal(scale=0.1, size=(B, 4, 2))

@@ -74,9 +74,11 @@ class LMState(IBVSState):
     mu_late: Array | None = None
     mu_from: Array | None = None
     k: int = 0
-    M: Array | None = None  # the damped operator of a constant Jacobian (`damped_operator`)
+    M: Operators | None = None  # the damped operators of a constant Jacobian (`damped_operator`)
+    M_group: NDArray | None = None  # each episode's operator in M (B,)
     M_mu: Array | None = None  # the μ it was formed with (B,)
     M_ratio: Array | None = None  # its conditioning indicator (B,)
+    J_code: NDArray | None = None  # equal for episodes of the same constant Jacobian (B,)
     C: Array | None = None  # the condition number of a constant Jacobian's damped matrix (B,)
     C_mu: Array | None = None  # the μ each was computed for (NaN: none yet)
 
@@ -119,16 +121,66 @@ def damped_operator(J: Array, mu: Array) -> tuple[Array, Array]:
     return np.ascontiguousarray(X.transpose(2, 0, 1)), ratio
 
 
-def operator_apply(M: Array, e: Array) -> Array:
-    """M e (B, 6) for M (B, 6, m), e (B, m), summed in an order that depends on m alone
+def operator_apply(M: Array, e: Array, group: NDArray | None = None) -> Array:
+    """M[group] e (B, 6) for the operators M (U, 6, m), each episode's group (B,) (None: M is
+    (B, 6, m), the episodes' own), e (B, m), summed in an order that depends on m alone
     (`linalg.rowsum`'s, by the compiled `lm_kernels.operator_product`), so an episode's step
-    does not depend on its batch."""
+    does not depend on its batch, nor on which episodes share its operator."""
     from vsexp.control.lm_kernels import operator_product
 
-    out = np.empty(M.shape[:2])
+    if group is None:
+        group = np.arange(len(M))
+    out = np.empty((len(e), M.shape[1]))
     operator_product(np.ascontiguousarray(M, dtype=np.float64),
+                     np.ascontiguousarray(group, dtype=np.int64),
                      np.ascontiguousarray(e, dtype=np.float64), out)
     return out
+
+
+def same_rows(J: Array) -> NDArray:
+    """A code per episode (B,) for J (B, ...), equal where two episodes' J are the same bits
+    (episodes with one desired image): a fingerprint of each (a dot product with fixed weights)
+    groups candidates, which are then compared bit for bit, so codes never join two different
+    matrices (a fingerprint that tells equal ones apart only loses the sharing)."""
+    B = len(J)
+    flat = np.ascontiguousarray(J).reshape(B, -1)
+    if B < 2 or flat.shape[1] == 0:
+        return np.arange(B) if flat.shape[1] else np.zeros(B, dtype=np.int64)
+    weights = np.random.default_rng(0).random(flat.shape[1])
+    with np.errstate(all="ignore"):
+        fingerprint = np.ascontiguousarray(flat @ weights)
+    _, code = np.unique(fingerprint.view(np.int64), return_inverse=True)
+    code = code.reshape(-1).astype(np.int64)
+    bits = flat.view(np.int64)
+    counts = np.bincount(code)
+    fresh = len(counts)
+    for c in np.flatnonzero(counts > 1):
+        members = np.flatnonzero(code == c)
+        for lo in range(1, len(members), 64):  # (a bounded temporary)
+            some = members[lo:lo + 64]
+            other = some[~(bits[some] == bits[members[0]]).all(axis=1)]
+            code[other] = np.arange(fresh, fresh + len(other))  # each apart (unshared)
+            fresh += len(other)
+    return code
+
+
+def shared_groups(code: NDArray, mu: Array) -> tuple[NDArray, NDArray]:
+    """(first, group): an episode per distinct (code, μ) pair (U,), and each episode's pair
+    (B,) in [0, U)."""
+    _, mu_code = np.unique(mu, return_inverse=True)
+    key = code.astype(np.int64) * (int(mu_code.max(initial=0)) + 1) + mu_code.reshape(-1)
+    _, first, group = np.unique(key, return_index=True, return_inverse=True)
+    return first, group.reshape(-1).astype(np.int64)
+
+
+@dataclass(frozen=True)
+class Operators:
+    """The distinct damped operators M (U, 6, m) of a batch and their conditioning indicators
+    (U,): not a per-episode array, so compaction keeps it whole (`LMState.M_group` is each
+    episode's)."""
+
+    M: Array
+    ratio: Array
 
 
 def damped_condition(J: Array, mu: Array) -> Array:
@@ -173,15 +225,18 @@ class LMLaw(IBVSLaw):
             # ViSP's example forms (μ diag H + H)⁻¹ once (the same solve as `damped_apply`, not
             # its bits); the choice is each episode's own (its μ), never its batch's
             if state.M is None or not np.array_equal(state.M_mu, state.mu):
-                state.M, state.M_ratio = damped_operator(J, np.where(state.mu > 0, state.mu, 1.0))
+                mu = np.where(state.mu > 0, state.mu, 1.0)
+                first, state.M_group = shared_groups(self._codes(state), mu)
+                state.M = Operators(*damped_operator(J[first], mu[first]))
+                state.M_ratio = state.M.ratio[state.M_group]
                 state.M_mu = state.mu.copy()
             on = state.mu > 0
             ratio = state.M_ratio.copy()
-            if on.all():  # (no copy of M)
-                v = operator_apply(state.M, state.e)
+            if on.all():
+                v = operator_apply(state.M.M, state.e, state.M_group)
             else:
                 v = np.empty((len(J), J.shape[-1]))
-                v[on] = operator_apply(state.M[on], state.e[on])
+                v[on] = operator_apply(state.M.M, state.e[on], state.M_group[on])
                 v[~on], ratio[~on] = damped_apply(J[~on], state.e[~on], state.mu[~on])
         else:
             v, ratio = damped_apply(J, state.e, state.mu)
@@ -205,10 +260,20 @@ class LMLaw(IBVSLaw):
         if state.C is None:
             state.C, state.C_mu = np.full(len(state.mu), np.nan), np.full(len(state.mu), np.nan)
         need = rows & ~(state.C_mu == state.mu)
-        if need.any():
-            state.C[need] = damped_condition(state.L_star[need], state.mu[need])
+        if need.any():  # once for each distinct matrix and damping (`same_rows`)
+            rows_needed = np.flatnonzero(need)
+            first, group = shared_groups(self._codes(state)[need], state.mu[need])
+            state.C[need] = damped_condition(state.L_star[rows_needed[first]],
+                                             state.mu[rows_needed[first]])[group]
             state.C_mu[need] = state.mu[need]
         return state.C[rows]
+
+    @staticmethod
+    def _codes(state: LMState) -> NDArray:
+        """`same_rows` of the constant Jacobian, computed once (compaction keeps its rows)."""
+        if state.J_code is None:
+            state.J_code = same_rows(state.L_star)
+        return state.J_code
 
 
 def _build(setup: Setup) -> LMLaw:

@@ -21,6 +21,7 @@ import numpy as np
 from vsexp.geometry.jit import OPTIONS, kernel
 
 _OP_S = 1e-6  # interpreted seconds per scalar operation (as `geometry.kernels`)
+_U = numba.uint64  # unsigned texel indices (`_bilinear`)
 _MARGIN = 1e-6
 """Texels a row's two end pixels must lie inside the texture's interior by for the whole row to
 take the interior loop (`_interior_row`): along a row the texel position is a projective
@@ -43,6 +44,29 @@ def _inside(a, X, Y, Z, u, tw, th):
     return x >= _MARGIN and y >= _MARGIN and x < tw - 1 - _MARGIN and y < th - 1 - _MARGIN
 
 
+@numba.njit(inline="always", **OPTIONS)
+def _blend(t00, t01, t10, t11, fx, fy):
+    """The bilinear value at fractions (fx, fy) between the four texels t_rc (the one home of
+    the interpolation's arithmetic: every path of the warp blends here)."""
+    top = t00 + fx * (t01 - t00)
+    bottom = t10 + fx * (t11 - t10)
+    return top + fy * (bottom - top)
+
+
+@numba.njit(inline="always", **OPTIONS)
+def _bilinear(tex, x, y):
+    """The texture at texel (x, y) whose four neighbours all exist (0 <= x < w - 1, and y so):
+    no tests. The indices are unsigned (`_U`; x, y >= 0): numba then
+    reads the texels without the test of a negative index."""
+    j = int(x)
+    i = int(y)
+    fx = x - j
+    fy = y - i
+    r, c = _U(i), _U(j)  # (from the signed: a float's conversion to unsigned is slow)
+    return _blend(tex[r, c], tex[r, c + _U(1)], tex[r + _U(1), c], tex[r + _U(1), c + _U(1)],
+                  fx, fy)
+
+
 @numba.njit(**OPTIONS)
 def _interior_row(tex, a00, a10, a20, X, Y, Z, col0, row, xs, ys):
     """One row every pixel of which is inside (`_MARGIN`): the per-pixel loop's interior
@@ -56,19 +80,7 @@ def _interior_row(tex, a00, a10, a20, X, Y, Z, col0, row, xs, ys):
         xs[c] = (a00 * u + X) * rz
         ys[c] = (a10 * u + Y) * rz
     for c in range(W):
-        x = xs[c]
-        y = ys[c]
-        j = int(x)
-        i = int(y)
-        fx = x - j
-        fy = y - i
-        t00 = tex[i, j]
-        t01 = tex[i, j + 1]
-        t10 = tex[i + 1, j]
-        t11 = tex[i + 1, j + 1]
-        top = t00 + fx * (t01 - t00)
-        bottom = t10 + fx * (t11 - t10)
-        row[c] = top + fy * (bottom - top)
+        row[c] = _bilinear(tex, xs[c], ys[c])
 
 
 @kernel(numba.void(numba.float64[:, ::1], numba.float64[:, :, ::1], numba.boolean,
@@ -122,25 +134,15 @@ def warp(tex, Hinv, nearest, background, row0, col0, out):
                         out[b, r, c] = background
                     continue
                 if x >= 0.0 and y >= 0.0 and x < tw - 1 and y < th - 1:  # inside: no tests
-                    j = int(x)
-                    i = int(y)
-                    fx = x - j
-                    fy = y - i
-                    t00 = tex[i, j]
-                    t01 = tex[i, j + 1]
-                    t10 = tex[i + 1, j]
-                    t11 = tex[i + 1, j + 1]
-                else:
-                    x0 = math.floor(x)
-                    y0 = math.floor(y)
-                    fx = x - x0
-                    fy = y - y0
-                    j = int(x0)
-                    i = int(y0)
-                    t00 = tex[i, j] if i >= 0 and j >= 0 else background
-                    t01 = tex[i, j + 1] if i >= 0 and j + 1 < tw else background
-                    t10 = tex[i + 1, j] if i + 1 < th and j >= 0 else background
-                    t11 = tex[i + 1, j + 1] if i + 1 < th and j + 1 < tw else background
-                top = t00 + fx * (t01 - t00)
-                bottom = t10 + fx * (t11 - t10)
-                out[b, r, c] = top + fy * (bottom - top)
+                    out[b, r, c] = _bilinear(tex, x, y)
+                    continue
+                x0 = math.floor(x)
+                y0 = math.floor(y)
+                j = int(x0)
+                i = int(y0)
+                out[b, r, c] = _blend(
+                    tex[i, j] if i >= 0 and j >= 0 else background,
+                    tex[i, j + 1] if i >= 0 and j + 1 < tw else background,
+                    tex[i + 1, j] if i + 1 < th and j >= 0 else background,
+                    tex[i + 1, j + 1] if i + 1 < th and j + 1 < tw else background,
+                    x - x0, y - y0)
