@@ -26,11 +26,11 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import shutil
 import subprocess
 import sys
 from pathlib import Path
 
+import visp_baseline  # bench/visp_baseline.py, beside this file: the one build of ViSP programs
 from bench_trees import markdown, plain
 
 HERE = Path(__file__).resolve().parent
@@ -40,7 +40,8 @@ SOURCE = HERE / "visp_photometric.cpp"
 BINARY = OUT / "visp_photometric"
 KLIMT = Path("/usr/share/visp-images-data/ViSP-images/Klimt/Klimt.pgm")
 MODULES = ["-lvisp_vs", "-lvisp_visual_features", "-lvisp_robot", "-lvisp_core"]
-INCLUDE = "/usr/include/x86_64-linux-gnu"  # Debian's ViSP headers (no pkg-config file)
+MISSING = ("ViSP's development files are not installed (Debian: apt-get install libvisp-vs-dev "
+           "libvisp-robot-dev)")
 SIZES = (1, 4, 8, 16, 64)
 DISC_SIZES = (1, 4, 16)
 TARGET_FAST, TARGET_ONE = 10.0, 3.0
@@ -55,6 +56,7 @@ DISCS = {"controller.type": "ibvs_discs", "target.type": "circle", "target.n": 1
 CHILD = r"""
 import json, os, resource, sys, time
 import numpy as np
+import vsexp.run.preload  # noqa: F401  (as a worker starts: its modules, the cached kernels)
 case, B, toml = sys.argv[1], int(sys.argv[2]), sys.argv[3]
 from vsexp.run.batch import run_chunk
 if case == "photometric":
@@ -95,38 +97,17 @@ def measure(case: str, B: int, arg: str) -> dict:
     return json.loads(p.stdout.strip().splitlines()[-1])
 
 
-def build() -> str | None:
-    """Compile the anchor if it is missing or older than its source; None when it is ready,
-    else why it cannot be."""
-    if BINARY.exists() and BINARY.stat().st_mtime >= SOURCE.stat().st_mtime:
-        return None
-    cxx = shutil.which("c++") or shutil.which("g++")
-    if cxx is None:
-        return "no C++ compiler (c++ or g++) on PATH"
-    BINARY.parent.mkdir(parents=True, exist_ok=True)
-    p = subprocess.run([cxx, "-O2", "-std=c++17", f"-I{INCLUDE}", str(SOURCE), "-o",
-                        str(BINARY), *MODULES], capture_output=True, text=True)
-    if p.returncode != 0:
-        if "visp3/" in p.stderr and "No such file" in p.stderr:
-            return ("ViSP's development files are not installed (Debian: apt-get install "
-                    "libvisp-vs-dev libvisp-robot-dev)")
-        return f"building {SOURCE.name} against ViSP failed: {p.stderr.strip()[-300:]}"
-    return None
-
-
 def visp(repeats: int) -> dict | str:
     """ViSP's example `repeats` times on the pinned core: its CPU and wall seconds a pass, its
     passes and final pose error, or why it cannot run."""
     if not KLIMT.exists():
         return f"{KLIMT} is missing (Debian: apt-get install visp-images-data)"
-    if (why := build()) is not None:
+    if (why := visp_baseline.build(SOURCE, BINARY, MODULES, MISSING)) is not None:
         return why
-    core = _core()
-    p = subprocess.run([str(BINARY)], input=f"{KLIMT} 400 {repeats}\n", capture_output=True,
-                       text=True, preexec_fn=lambda: os.sched_setaffinity(0, {core}))
-    if p.returncode != 0:
-        return f"{BINARY.name} failed (exit {p.returncode}): {p.stderr.strip()[-300:]}"
-    passes, wall, cpu, render, err_t, err_r, version = p.stdout.split()
+    out = visp_baseline.run(BINARY, f"{KLIMT} 400 {repeats}\n", _core())
+    if isinstance(out, str):
+        return out
+    passes, wall, cpu, render, err_t, err_r, version = out
     n = int(passes) * repeats
     return {"passes": int(passes), "cpu_ms": 1e3 * float(cpu) / n,
             "wall_ms": 1e3 * float(wall) / n, "render_ms": 1e3 * float(render) / n,

@@ -15,10 +15,10 @@ import pytest
 from vsexp.common.errors import SpecError
 from vsexp.config.spec import load_experiment
 from vsexp.control.engine import observe, simulate
-from vsexp.control.lm import LMLaw, damped, operator_apply
+from vsexp.control.lm import LMLaw, damped, operator_apply, same_rows, shared_groups
 from vsexp.geometry import se3
 from vsexp.geometry.camera import CentralCamera
-from vsexp.geometry.linalg import rowsum
+from vsexp.geometry.linalg import norm, rowsum
 from vsexp.run.batch import run_chunk
 from vsexp.run.servo import IBVS, ArgumentError, IBVSLines
 
@@ -179,6 +179,46 @@ def test_the_constant_operators_product_has_the_bits_of_rowsum_for_any_batch(m):
     v = operator_apply(M, e)
     np.testing.assert_array_equal(v, rowsum(np.moveaxis(M * e[:, None, :], 2, 0)))
     np.testing.assert_array_equal(v[2:3], operator_apply(M[2:3], e[2:3]))
+
+
+@pytest.mark.parametrize("m", [7, 300, 66000])
+def test_episodes_sharing_an_operator_get_the_bits_of_their_own(m):
+    """M[group] e with operators shared by several episodes (`operator_product` goes through
+    each operator's episodes together) is each episode's product with its own copy."""
+    rng = np.random.default_rng(m)
+    M, e = rng.normal(size=(3, 6, m)), rng.normal(size=(6, m))
+    group = np.array([2, 0, 2, 1, 0, 2])
+    np.testing.assert_array_equal(operator_apply(M, e, group), operator_apply(M[group], e))
+
+
+def test_same_rows_joins_only_the_same_bits_and_groups_by_damping():
+    """Equal matrices share a code; one differing in a single element, in the sign of a zero,
+    or holding a NaN where another holds a number never does; (code, μ) pairs group."""
+    rng = np.random.default_rng(1)
+    J = rng.normal(size=(7, 40, 6))
+    J[2] = J[0]
+    J[3] = J[0]
+    J[3, 5, 1] = np.nextafter(J[3, 5, 1], np.inf)
+    J[4], J[5] = J[0], J[0]
+    J[4, 0, 0], J[5, 0, 0] = 0.0, -0.0
+    J[6] = J[4]
+    J[6, 1, 1] = np.nan
+    code = same_rows(J)
+    assert code[0] == code[2]
+    assert len({code[0], code[1], code[3], code[4], code[5], code[6]}) == 6
+    first, group = shared_groups(code, np.array([0.1, 0.1, 0.2, 0.1, 0.1, 0.1, 0.1]))
+    assert group[0] != group[2] and len(first) == 7  # the damping tells 0 and 2 apart
+    first, group = shared_groups(code, np.full(7, 0.1))
+    assert group[0] == group[2] and len(first) == 6 and np.all(code[first][group] == code)
+
+
+@pytest.mark.parametrize("m", [33, 128, 129, 1000, 66000, 65999])
+def test_a_long_norm_has_the_bits_of_rowsum_of_its_squares(m):
+    """linalg.norm of long rows (compiled, `pairwise.row_sum_squares`) is numpy's sum of the
+    squares, bit for bit, for one row, a batch and more axes."""
+    x = np.random.default_rng(m).normal(size=(3, 2, m))
+    np.testing.assert_array_equal(norm(x), np.sqrt(rowsum(np.moveaxis(x * x, -1, 0))))
+    np.testing.assert_array_equal(norm(x[0, 0]), np.sqrt(np.sum(x[0, 0] * x[0, 0])))
 
 
 def test_a_constant_photometric_jacobian_gives_each_episode_its_bits_in_any_batch():

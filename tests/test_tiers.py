@@ -123,6 +123,8 @@ def _arguments(name: str, rng: np.random.Generator, B: int = 37) -> tuple:
     if name == "lm_kernels.operator_product":  # a long sum (pairwise) and a short one,
         m = int(rng.choice([7, 300]))  # of episodes sharing operators (one unused)
         return f(rng, (4, 6, m)), rng.integers(0, 3, B), f(rng, (B, m)), out(B, 6)
+    if name == "pairwise.row_sum_squares":  # a long sum (pairwise) and a leaf's
+        return f(rng, (B, int(rng.choice([9, 300, 1000])))), out(B)
     if name == "discs.disc_image":
         Hinv = np.ascontiguousarray(np.linalg.inv(_homographies(rng, B)))
         C = rng.normal(scale=0.1, size=(B, 4, 2))

@@ -115,6 +115,8 @@ class Stack:
                           for f, p in zip(self.features, obs.prior.parts, strict=True))
         else:
             parts = tuple(f.measure(obs, cam) for f in self.features)
+        if len(parts) == 1:  # one feature's own s (a whole image's: no copy of it a step)
+            return StackMeasurement(parts[0].s, parts)
         return StackMeasurement(np.concatenate([m.s for m in parts], axis=-1), parts)
 
     def depth_true(self, obs: Observation) -> list:

@@ -95,5 +95,15 @@ def condition_number(J: Array) -> Array:
 
 
 def norm(x: Array) -> Array:
-    """Euclidean norm over the last axis, summed in a fixed order (see `rowsum`)."""
+    """Euclidean norm over the last axis, summed in a fixed order (see `rowsum`); a long one
+    (photometric features) by the compiled `pairwise.row_sum_squares`, the same bits without the
+    temporary of the squares."""
+    m = x.shape[-1] if x.ndim else 0
+    if m > _LONG and x.dtype == np.float64:
+        from vsexp.geometry.pairwise import row_sum_squares
+
+        flat = np.ascontiguousarray(x).reshape(-1, m)
+        out = np.empty(len(flat))
+        row_sum_squares(flat, out)
+        return np.sqrt(out).reshape(x.shape[:-1])
     return np.sqrt(rowsum(np.moveaxis(x * x, -1, 0)))
