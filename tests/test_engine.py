@@ -407,3 +407,26 @@ def test_pbvs_tracking_keeps_a_finite_estimate_over_a_failed_refit():
     np.testing.assert_array_equal(out[case], refined[case])
     kept = pbvs.reprojection_rms(out, P_g, uv, cam)
     assert np.all(np.isfinite(kept[np.isfinite(residual) | np.isfinite(fresh)]))
+
+
+def test_history_sorts_blocks_and_pending_rows_by_episode_then_step(monkeypatch):
+    """`History.arrays` puts every row (joined blocks and rows still pending, of any shape) at
+    its (episode, step) place, each column as recorded."""
+    from vsexp.control import engine
+
+    monkeypatch.setattr(engine, "HISTORY_BLOCK_ROWS", 5)
+    rng = np.random.default_rng(3)
+    h, rows = engine.History(), []
+    for k in range(7):
+        idx = np.sort(rng.choice(6, size=int(rng.integers(1, 5)), replace=False))
+        s, n = rng.normal(size=(len(idx), 3, 2)), rng.integers(0, 9, len(idx))
+        h.add(idx, k, s=s, n=n)
+        rows += [(i, k, s[j], n[j]) for j, i in enumerate(idx)]
+    assert h.blocks and h.pending  # both kinds of rows
+    out = h.arrays()
+    rows.sort(key=lambda r: (r[0], r[1]))
+    np.testing.assert_array_equal(out["episode"], [r[0] for r in rows])
+    np.testing.assert_array_equal(out["step"], [r[1] for r in rows])
+    np.testing.assert_array_equal(out["s"], np.stack([r[2] for r in rows]))
+    np.testing.assert_array_equal(out["n"], [r[3] for r in rows])
+    assert out["n"].dtype == np.int64 and h.arrays() == {}

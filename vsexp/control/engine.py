@@ -150,16 +150,29 @@ class History:
         self.columns, self.pending = {}, 0
 
     def arrays(self) -> dict[str, NDArray]:
-        """Rows sorted by (episode, step); the blocks are released column by column."""
-        self._join()
-        if not self.blocks:
+        """Rows sorted by (episode, step); the blocks are released column by column, each row
+        copied once, straight to its sorted place (a whole image a row is a large history)."""
+        parts: dict[str, list] = {}
+        for block in [*self.blocks, {n: v for n, v in self.columns.items()}]:
+            for name, v in block.items():
+                parts.setdefault(name, []).extend(v if isinstance(v, list) else [v])
+        self.columns, self.pending, self.blocks = {}, 0, []
+        if not parts:
             return {}
-        blocks, self.blocks = self.blocks, []
-        ep, st = (np.concatenate([b.pop(name) for b in blocks]) for name in ("episode", "step"))
+        ep, st = (np.concatenate(parts.pop(name)) for name in ("episode", "step"))
         order = np.lexsort((st, ep))
+        where = np.empty_like(order)
+        where[order] = np.arange(len(order))
         out = {"episode": ep[order], "step": st[order]}
-        for name in list(blocks[0]):
-            out[name] = np.concatenate([b.pop(name) for b in blocks])[order]
+        for name in list(parts):
+            chunks = parts.pop(name)
+            column = np.empty((len(order), *chunks[0].shape[1:]), np.result_type(*chunks))
+            r = 0
+            while chunks:
+                chunk = chunks.pop(0)
+                column[where[r:r + len(chunk)]] = chunk
+                r += len(chunk)
+            out[name] = column
         return out
 
 
