@@ -65,25 +65,70 @@ def blobs(img: Array, threshold: float | None = 0.5, ring: int = RING
 
     t = threshold_of(img, threshold)
     mask = (img < t).astype(np.uint8)
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
-    if n <= 1:
+    rows = np.flatnonzero(mask.any(axis=1))
+    if not len(rows):
         return np.empty((0, 2)), np.empty(0), np.empty(0, bool)
+    cols = np.flatnonzero(mask.any(axis=0))
+    # the components of the box of the dark pixels alone, from an even row and column (the
+    # labelling scans 2 x 2 blocks: the whole image's blocks, in its order, so the same labels)
+    r0, c0 = rows[0] - rows[0] % 2, cols[0] - cols[0] % 2
+    n, box, stats, _ = cv2.connectedComponentsWithStats(
+        np.ascontiguousarray(mask[r0:rows[-1] + 1, c0:cols[-1] + 1]), connectivity=8)
     H, W = img.shape
-    if ring > 0:  # labels grown into the ring (blobs farther apart than 2 ring px stay apart)
-        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * ring + 1, 2 * ring + 1))
-        labels = cv2.dilate(labels.astype(np.float32), k).astype(np.int64)
-    lab = labels.reshape(-1)
-    level = float(np.median(img))
-    w = np.clip(level - FLOOR - img.reshape(-1), 0.0, None)
-    v, u = np.divmod(np.arange(lab.size), W)
-    sw = np.bincount(lab, w, n)[1:]
-    cu = np.bincount(lab, w * u, n)[1:] / np.where(sw > 0, sw, 1)
-    cv = np.bincount(lab, w * v, n)[1:] / np.where(sw > 0, sw, 1)
-    s = stats[1:]
+    labels = np.zeros((H, W), box.dtype)
+    labels[r0:rows[-1] + 1, c0:cols[-1] + 1] = box
+    s = stats[1:].copy()
+    s[:, cv2.CC_STAT_LEFT] += c0
+    s[:, cv2.CC_STAT_TOP] += r0
     x0, y0 = s[:, cv2.CC_STAT_LEFT], s[:, cv2.CC_STAT_TOP]
-    border = (x0 <= ring) | (y0 <= ring) | (x0 + s[:, cv2.CC_STAT_WIDTH] >= W - ring) | \
-        (y0 + s[:, cv2.CC_STAT_HEIGHT] >= H - ring)
+    x1, y1 = x0 + s[:, cv2.CC_STAT_WIDTH], y0 + s[:, cv2.CC_STAT_HEIGHT]
+    level = _median(img)
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * ring + 1, 2 * ring + 1)) \
+        if ring > 0 else None
+    sw, cu, cv = np.zeros(n - 1), np.zeros(n - 1), np.zeros(n - 1)
+    for i in range(n - 1):
+        # blob i grown by the ring lies in its box grown by the ring: its sums there are its
+        # sums over the image (np.bincount adds a bin's terms in the pixels' order)
+        top, bottom = max(0, y0[i] - ring), min(H, y1[i] + ring)
+        left, right = max(0, x0[i] - ring), min(W, x1[i] + ring)
+        lab = _grown(labels, k, ring, top, bottom, left, right)
+        w = np.clip(level - FLOOR - img[top:bottom, left:right], 0.0, None)
+        v, u = np.mgrid[top:bottom, left:right]
+        sw[i] = np.bincount(lab.reshape(-1), w.reshape(-1), n)[i + 1]
+        cu[i] = np.bincount(lab.reshape(-1), (w * u).reshape(-1), n)[i + 1]
+        cv[i] = np.bincount(lab.reshape(-1), (w * v).reshape(-1), n)[i + 1]
+    cu, cv = cu / np.where(sw > 0, sw, 1), cv / np.where(sw > 0, sw, 1)
+    border = (x0 <= ring) | (y0 <= ring) | (x1 >= W - ring) | (y1 >= H - ring)
     return np.stack([cu, cv], axis=-1), s[:, cv2.CC_STAT_AREA].astype(float), border
+
+
+def _grown(labels: NDArray, k: NDArray | None, ring: int, top: int, bottom: int, left: int,
+           right: int) -> NDArray:
+    """The labels grown into the ring (each pixel the largest label within the ring's ellipse:
+    blobs farther apart than 2 ring px stay apart) in the window [top, bottom) × [left, right),
+    as `cv2.dilate` of the whole image gives them there: it dilates the window with the ring
+    around it (the image's own edge where the window reaches it)."""
+    import cv2
+
+    if k is None:
+        return labels[top:bottom, left:right].astype(np.int64)
+    H, W = labels.shape
+    t, b = max(0, top - ring), min(H, bottom + ring)
+    lt, rt = max(0, left - ring), min(W, right + ring)
+    grown = cv2.dilate(labels[t:b, lt:rt].astype(np.float32), k)
+    return grown[top - t:bottom - t, left - lt:right - lt].astype(np.int64)
+
+
+def _median(img: Array) -> float:
+    """np.median of the image, without sorting it where more than half of it is one value
+    (the plane's, away from the discs: then both middle values are that value) and none is
+    NaN (numpy's median is NaN then)."""
+    v = img.reshape(-1)
+    if v.size > 2:
+        for c in (v[0], v[-1], v[v.size // 2]):
+            if np.count_nonzero(v == c) > v.size // 2 + 1 and not np.isnan(v).any():
+                return float(c)
+    return float(np.median(img))
 
 
 def match(pred: Array, centroids: Array, areas: Array, border: NDArray, gate: float) -> Array:

@@ -21,7 +21,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from vsexp.geometry.jit import kernel
+from vsexp.geometry.jit import OPTIONS, kernel
 from vsexp.render.formation import Formation
 
 Array = NDArray[np.float64]
@@ -37,6 +37,75 @@ _SQRT2 = math.sqrt(2.0)
 _OP_S = 1e-6
 
 
+TILE = 16
+"""Pixels a side of the squares `disc_image` tests whole: a square whose every pixel lies farther
+than `_FAR_Z` edge spreads outside every disc is the plane's value, without a pixel's sums."""
+_FAR_Z = 6.5
+"""The erf argument beyond which a tile is plain: erf(z) is exactly 1 from z = 6 (the C
+library's, which both the compiled and the interpreted kernel call), the half unit covering the
+bound's own rounding (a part in 1e15 of a pixel's footprint)."""
+
+
+@numba.njit(**OPTIONS)
+def _pixel(a, C, r, edge, light, dark, u, v):
+    """The disc target's intensity at pixel (u, v) (see `disc_image`)."""
+    N = C.shape[0]
+    xh = a[0, 0] * u + a[0, 1] * v + a[0, 2]
+    yh = a[1, 0] * u + a[1, 1] * v + a[1, 2]
+    zh = a[2, 0] * u + a[2, 1] * v + a[2, 2]
+    if not zh > 0.0:
+        return light
+    x = xh / zh
+    y = yh / zh
+    # the footprint: the plane map's Jacobian at the pixel
+    xu = (a[0, 0] - x * a[2, 0]) / zh
+    yu = (a[1, 0] - y * a[2, 0]) / zh
+    xv = (a[0, 1] - x * a[2, 1]) / zh
+    yv = (a[1, 1] - y * a[2, 1]) / zh
+    rho = math.sqrt(abs(xu * yv - xv * yu))
+    dmin = 1e300
+    for n in range(N):
+        dx = x - C[n, 0]
+        dy = y - C[n, 1]
+        d = math.sqrt(dx * dx + dy * dy)
+        if d < dmin:
+            dmin = d
+    f = 0.5 * (1.0 + math.erf((dmin - r) / (_SQRT2 * edge * rho))) if rho > 0.0 else 1.0
+    return dark + (light - dark) * f
+
+
+@numba.njit(**OPTIONS)
+def _plain(a, C, r, edge, u0, u1, v0, v1):
+    """Whether every pixel of the square [u0, u1] × [v0, v1] is the plane's value: the plane
+    is in front at its corners (so at all of it: 1/Z is affine in the pixel), and every disc's
+    centre lies farther from the corners' bounding box on the plane than r + `_FAR_Z` edge
+    spreads of the largest footprint there (ρ² = |det Hinv| / zh³ is largest at the corner of
+    the least zh)."""
+    zmin, xmin, xmax, ymin, ymax = 1e300, 1e300, -1e300, 1e300, -1e300
+    for k in range(4):
+        u = u0 if k % 2 == 0 else u1
+        v = v0 if k < 2 else v1
+        zh = a[2, 0] * u + a[2, 1] * v + a[2, 2]
+        if not zh > 0.0:
+            return False
+        x = (a[0, 0] * u + a[0, 1] * v + a[0, 2]) / zh
+        y = (a[1, 0] * u + a[1, 1] * v + a[1, 2]) / zh
+        zmin, xmin, xmax = min(zmin, zh), min(xmin, x), max(xmax, x)
+        ymin, ymax = min(ymin, y), max(ymax, y)
+    det = a[0, 0] * (a[1, 1] * a[2, 2] - a[1, 2] * a[2, 1]) \
+        - a[0, 1] * (a[1, 0] * a[2, 2] - a[1, 2] * a[2, 0]) \
+        + a[0, 2] * (a[1, 0] * a[2, 1] - a[1, 1] * a[2, 0])
+    reach = r + _FAR_Z * _SQRT2 * edge * math.sqrt(abs(det) / (zmin * zmin * zmin))
+    if not reach < 1e300:  # (NaN or overflow)
+        return False
+    for n in range(C.shape[0]):
+        dx = max(xmin - C[n, 0], 0.0, C[n, 0] - xmax)
+        dy = max(ymin - C[n, 1], 0.0, C[n, 1] - ymax)
+        if not dx * dx + dy * dy > reach * reach:
+            return False
+    return True
+
+
 @kernel(numba.void(numba.float64[:, :, ::1], numba.float64[:, :, ::1], numba.float64,
                    numba.float64, numba.float64, numba.float64, numba.float64[:, :, ::1]),
         compile_s=2,
@@ -44,37 +113,24 @@ _OP_S = 1e-6
 def disc_image(Hinv, C, r, edge, light, dark, out):
     """out[b, v, u]: the disc target's intensity at pixel (u, v) of episode b. Hinv (B, 3, 3):
     pixel -> plane point (X, Y, 1), homogeneous; C (B, N, 2): the disc centres (X, Y) on the
-    plane (m); r: their radius (m); edge: the edge's Gaussian σ (px); out (B, H, W)."""
+    plane (m); r: their radius (m); edge: the edge's Gaussian σ (px); out (B, H, W). Square by
+    square (`TILE`): one far from every disc (`_plain`) is filled with the plane's value, the
+    value its every pixel has (erf exactly 1), the others pixel by pixel (`_pixel`)."""
     B, H, W = out.shape
-    N = C.shape[1]
+    fill = dark + (light - dark) * 1.0  # (`_pixel`'s arithmetic at f = 1)
     for b in range(B):
         a = Hinv[b]
-        for v in range(H):
-            for u in range(W):
-                xh = a[0, 0] * u + a[0, 1] * v + a[0, 2]
-                yh = a[1, 0] * u + a[1, 1] * v + a[1, 2]
-                zh = a[2, 0] * u + a[2, 1] * v + a[2, 2]
-                if not zh > 0.0:
-                    out[b, v, u] = light
+        c = C[b]
+        for v0 in range(0, H, TILE):
+            v1 = min(H, v0 + TILE) - 1
+            for u0 in range(0, W, TILE):
+                u1 = min(W, u0 + TILE) - 1
+                if _plain(a, c, r, edge, float(u0), float(u1), float(v0), float(v1)):
+                    out[b, v0:v1 + 1, u0:u1 + 1] = fill
                     continue
-                x = xh / zh
-                y = yh / zh
-                # the footprint: the plane map's Jacobian at the pixel
-                xu = (a[0, 0] - x * a[2, 0]) / zh
-                yu = (a[1, 0] - y * a[2, 0]) / zh
-                xv = (a[0, 1] - x * a[2, 1]) / zh
-                yv = (a[1, 1] - y * a[2, 1]) / zh
-                rho = math.sqrt(abs(xu * yv - xv * yu))
-                dmin = 1e300
-                for n in range(N):
-                    dx = x - C[b, n, 0]
-                    dy = y - C[b, n, 1]
-                    d = math.sqrt(dx * dx + dy * dy)
-                    if d < dmin:
-                        dmin = d
-                f = 0.5 * (1.0 + math.erf((dmin - r) / (_SQRT2 * edge * rho))) \
-                    if rho > 0.0 else 1.0
-                out[b, v, u] = dark + (light - dark) * f
+                for v in range(v0, v1 + 1):
+                    for u in range(u0, u1 + 1):
+                        out[b, v, u] = _pixel(a, c, r, edge, light, dark, u, v)
 
 
 def render_discs(K: Array, T_c_g: Array, centres: Array, radius: float, width: int,
