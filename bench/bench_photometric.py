@@ -5,11 +5,13 @@ and `DISC_SIZES`), with each run's peak memory, against ViSP's own photometric e
 anchor, `visp_photometric.cpp`) measured in the same run.
 
 Run by `make bench`. Each measurement is a fresh process pinned to one core (its thread pools
-set to one thread), which runs the batch once to warm up (numba compiles or loads what it
-needs), then times `run.batch.run_chunk` on B copies of the episode (the worker's own call: the
-engine, its tables), and reports its CPU and wall seconds, the passes its episodes took and its
-peak resident memory (VmHWM, warm-up included). Rates are passes per CPU second (the machine is
-shared: time waiting for the core is not the program's); the wall clock is printed beside them.
+set to one thread), which starts as a worker does (`run.preload`: its modules and every kernel
+the numba cache holds, so that no small call runs interpreted), runs the batch once to warm up
+(numba compiles or loads what it needs), then times `run.batch.run_chunk` on B copies of the
+episode (the worker's own call: the engine, its tables), and reports its CPU and wall seconds,
+the passes its episodes took and its peak resident memory (VmHWM, warm-up included). Rates are
+passes per CPU second (the machine is shared: time waiting for the core is not the program's);
+the wall clock is printed beside them.
 ViSP's example is built against the installed ViSP (Debian's libvisp-vs-dev and
 libvisp-robot-dev, which `make bench` installs where it can) and run on the same core; where
 it cannot be built the reason is printed and the ratios are left out. Where ViSP's Klimt image

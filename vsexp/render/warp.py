@@ -8,7 +8,8 @@ proof, `tests/test_render.py`) would see steps, not the texture's slope. Measure
 320 × 240 (a 512 × 512 float64 texture): this kernel about 1.9 ms an image at B = 1 and B = 64,
 OpenCV 3.0 ms in float64 (0.6 ms in float32, quantised as said). A row whose every pixel is
 inside the texture (`_interior_row`) takes a two-pass loop of the same arithmetic: about twice
-as fast again (0.44 -> 0.22 ms for ViSP's 300 × 220 region, best of 15 on a shared core).
+as fast again (0.44 -> 0.22 ms for ViSP's 300 × 220 region, best of 15 on a shared core);
+unsigned texel indices (`_bilinear`) a sixth faster again (0.25 -> 0.21 ms, best of 150).
 """
 
 from __future__ import annotations
