@@ -245,7 +245,7 @@ def test_plan_counts_the_variation_episodes(study):
     assert r.exit_code == 0, r.output
     # six variations over the 3 noiseless starts, one over all 6 episodes
     assert "across: 7 variations, 24 episodes (0 to run)" in r.output
-    assert f"  {_name(0.3, where=False)}: controller.gain = 0.3, 6 episodes in 1 chunks" \
+    assert f"  {_name(0.3, where=False)}: controller.gain = 0.3, 6 episodes in 1 chunk," \
         in r.output
 
 

@@ -480,7 +480,7 @@ def _plan_variations(exp: Any, results: Path, chunk_size: int | None, limit: int
         state = (f"stored results cannot be resumed: {_printable(p.conflict)}" if p.conflict
                  else f"stored {len(p.stored)} of {len(p.chunks)} chunks")
         lines.append(f"  {v.name}: {v.variation.label()}, {len(p.episodes)} episodes in "
-                     f"{len(p.chunks)} chunks, {state}")
+                     f"{len(p.chunks)} chunk{'s' if len(p.chunks) != 1 else ''}, {state}")
     click.echo(f"across: {len(planned)} variation{'s' if len(planned) != 1 else ''}, "
                f"{episodes} episodes ({todo} to run)")
     for line in lines:
