@@ -128,11 +128,21 @@ def write(tmp_path: Path, text: str, name: str = "exp.toml") -> Path:
     return p
 
 
-def _results(params: dict) -> pd.DataFrame:
-    """The episode's summary row and its full trace in one table, every value as its bytes."""
-    out = run_chunk([params], [7])
-    both = pd.concat([out.runs, out.traces], keys=["runs", "traces"])
-    return both.map(lambda x: np.asarray(x).tobytes() if not isinstance(x, str) else x)
+def _results(episodes: list[dict]) -> list[pd.DataFrame]:
+    """Each episode's summary row and its full trace in one table, every value as its bytes.
+    The episodes run as one chunk, each with seed 7: an episode's results are its own, whatever
+    shares its chunk (tests/test_chunk_independence.py), so a setup's hundred variants cost an
+    engine batch per structure, not a chunk each."""
+    out = run_chunk(episodes, [7] * len(episodes))
+    traces = out.traces
+    tables = []
+    for i in range(len(episodes)):
+        mine = traces[traces["episode"] == i].assign(episode=0).reset_index(drop=True)
+        both = pd.concat([out.runs.iloc[[i]].reset_index(drop=True), mine],
+                         keys=["runs", "traces"])
+        tables.append(both.map(lambda x: np.asarray(x).tobytes() if not isinstance(x, str)
+                               else x))
+    return tables
 
 
 def test_every_key_declares_who_reads_it() -> None:
@@ -156,14 +166,15 @@ def test_every_key_declares_who_reads_it() -> None:
 def test_a_setting_declared_unread_changes_no_result(setup: str) -> None:
     """Run the real engine with each unread key changed: the results are identical."""
     base = {**defaults(), "controller.niter": 4, "record.history": "full", **SETUPS[setup]}
-    reference = _results(base)
+    [reference] = _results([base])
     # desired.pstar outside point IBVS never reaches the engine: check_combination refuses it
     unread = [k for k in PARAMS if not reads(k, base) and k not in ("controller.type",
                                                                    "desired.pstar")]
     assert unread  # every setup leaves some keys unread
-    for key in unread:
-        changed = _results({**base, key: OTHER[key]})
-        pd.testing.assert_frame_equal(changed, reference, obj=f"{setup} with {key} changed")
+    changed = _results([{**base, key: OTHER[key]} for key in unread])
+    for key, got in zip(unread, changed, strict=True):
+        if not got.equals(reference):  # (the quick test first; this names what differs)
+            pd.testing.assert_frame_equal(got, reference, obj=f"{setup} with {key} changed")
 
 
 def test_declared_table_matches_the_messages_examples() -> None:
