@@ -39,6 +39,17 @@ def _servo(which: str, starts=STARTS, **options):
     return build(ctype, cam, GOAL, starts, settings=settings, **options)
 
 
+def _first_step(servo):
+    """The servo's law started on its episodes and taken through step 0's error and command,
+    noise-free (its matrix formed): the law, the episodes and the law's state."""
+    law, ep = servo.law, servo.episodes
+    state = law.start(ep, lambda T: observe(ep, T, 0, False)[0])
+    obs = observe(ep, ep.T0, 0, False)[0]
+    law.error(state, ep, obs, 0)
+    law.command(state, ep, obs, exact=True)
+    return law, ep, state
+
+
 def test_the_adjoint_carries_a_twist_from_frame_to_frame():
     X = se3.trans(0.3, -0.2, 0.5) @ se3.rpy(0.4, -0.3, 1.1)
     xi = np.array([0.1, -0.2, 0.3, 0.2, 0.1, -0.3])
@@ -61,12 +72,7 @@ def test_the_eye_to_hand_interaction_matrix_through_the_real_projection(error):
     """L_eth = -L_p Ad(C_T_E) by central differences of the fixed camera's projection of the
     end-effector's points as the end-effector moves by exp(±h e_i) in its own frame: with an
     extrinsics error the law's matrix is that of the camera where its model puts it."""
-    servo = _servo("ibvs", settings={"eyetohand.camera_error": error})
-    law, ep = servo.law, servo.episodes
-    state = law.start(ep, lambda T: observe(ep, T, 0, False)[0])
-    obs = observe(ep, ep.T0, 0, False)[0]
-    law.error(state, ep, obs, 0)
-    law.command(state, ep, obs, exact=True)
+    _, ep, state = _first_step(_servo("ibvs", settings={"eyetohand.camera_error": error}))
     p = ep.law_params
     for b in range(len(STARTS)):
         T_w_e = p.T_w_c[b] @ se3.inv(ep.T0[b])
@@ -114,22 +120,14 @@ def test_ibvs_with_a_constant_depth_inverts_the_matrix_at_that_depth_and_converg
     and the end-effector still reaches the desired relative pose (the camera ~4 m away)."""
     from vsexp.control.eye_to_hand import eye_to_hand_jacobian
 
-    servo = _servo("ibvs", depth=3.0)
-    law, ep = servo.law, servo.episodes
-    state = law.start(ep, lambda T: observe(ep, T, 0, False)[0])
-    obs = observe(ep, ep.T0, 0, False)[0]
-    law.error(state, ep, obs, 0)
-    law.command(state, ep, obs, exact=True)
+    law, ep, state = _first_step(_servo("ibvs", depth=3.0))
     p = ep.law_params
     N = p.P_e.shape[1]
     at_3m = law.features.depth_constant(np.full(len(STARTS), 3.0))
     L_p = law.features.interaction(state.meas, at_3m, ep.cam_model)
     T_c_e = se3.inv(p.T_w_c) @ p.T_w_c @ se3.inv(ep.T0)
     np.testing.assert_array_equal(state.L, eye_to_hand_jacobian(L_p, T_c_e))
-    true = _servo("ibvs")
-    t_state = true.law.start(true.episodes, lambda T: observe(true.episodes, T, 0, False)[0])
-    true.law.error(t_state, true.episodes, obs, 0)
-    true.law.command(t_state, true.episodes, obs, exact=True)
+    t_state = _first_step(_servo("ibvs"))[2]
     assert not np.allclose(state.L, t_state.L, rtol=1e-2)  # the depths the true law reads
     r = _servo("ibvs", depth=3.0, niter=3000, eterm=1e-9).run()
     assert list(r.status) == ["converged"] * len(STARTS)
