@@ -106,7 +106,8 @@ def test_each_study_runs_through_the_cli(runs) -> None:
             stored = store.Store(results, name).load_runs()
             assert len(stored) == rows and stored["episode_index"].is_unique, stored
         else:
-            assert f"{rows} episodes run, 0 already stored, 0 chunks failed" in output, output
+            episodes = f"{rows} episode" + ("s" if rows != 1 else "")
+            assert f"{episodes} run, 0 already stored, 0 chunks failed" in output, output
         assert "expectations hold" in output, f"{name}: no expectations checked\n{output}"
         claims = [c["claim"] for c in manifest["resolved"]["expect"]["checks"]]
         assert name in NOT_YET_CLAIMED or all(claims), f"{name}: the manifest lost a claim"

@@ -297,8 +297,10 @@ def run(experiment: Path, workers: int | None, executor: str, scheduler: str | N
                          workers=workers, executor=executor, scheduler=scheduler,
                          force=force, progress=Progress(quiet=quiet), say=click.echo,
                          chunk_timeout=chunk_timeout, max_trace_gb=max_trace_gb)
-        click.echo(f"{exp.name}: {res.ran} episodes run, {res.skipped} already stored, "
-                   f"{len(res.failed)} chunks failed, {res.seconds:.1f} s, {res.steps:,} "
+        click.echo(f"{exp.name}: {res.ran} episode{'s' if res.ran != 1 else ''} run, "
+                   f"{res.skipped} already stored, {len(res.failed)} "
+                   f"chunk{'s' if len(res.failed) != 1 else ''} failed, {res.seconds:.1f} s, "
+                   f"{res.steps:,} "
                    f"episode-steps ({_per_second(res.steps_per_s)} episode-steps/s) -> "
                    f"{res.store.root}")
         for cid, msg in res.failed:
