@@ -9,6 +9,7 @@ checked against the numbers stored for the variation it names.
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -201,7 +202,7 @@ def test_a_second_check_runs_nothing_new(study):
     sessions = {n: len(m.sessions or []) for n, m in list_experiments(results)}
     again = _invoke("check", "t_across", "--results", results)
     assert again.exit_code == 0, again.output
-    assert "episodes run" not in again.output
+    assert not re.search(r"\d+ episodes? run", again.output)
     assert again.output.count(": stored, complete") == 7
     assert {n: len(m.sessions or []) for n, m in list_experiments(results)} == sessions
 

@@ -131,8 +131,9 @@ def run_all(exp: Any, results: str | Path, run_one: RunOne, *, force: bool = Fal
         say(f"  {p.name}: {p.variation.label()}")
         try:
             res = run_one(p.experiment)
-            say(f"    {res.ran} episodes run, {res.skipped} already stored, "
-                f"{len(res.failed)} chunks failed, {res.seconds:.1f} s")
+            say(f"    {res.ran} episode{'s' if res.ran != 1 else ''} run, {res.skipped} "
+                f"already stored, {len(res.failed)} chunk{'s' if len(res.failed) != 1 else ''} "
+                f"failed, {res.seconds:.1f} s")
         except VsexpError as e:
             problems[p.name] = f"its run stopped: {e}"
             say(f"    could not be run: {e}")
