@@ -31,6 +31,7 @@ from vsexp.commands.options import (
     SET_OPTION,
 )
 from vsexp.common.errors import VsexpError
+from vsexp.common.values import counted
 
 if TYPE_CHECKING:
     from vsexp.store.manifest import Manifest
@@ -297,9 +298,8 @@ def run(experiment: Path, workers: int | None, executor: str, scheduler: str | N
                          workers=workers, executor=executor, scheduler=scheduler,
                          force=force, progress=Progress(quiet=quiet), say=click.echo,
                          chunk_timeout=chunk_timeout, max_trace_gb=max_trace_gb)
-        click.echo(f"{exp.name}: {res.ran} episode{'s' if res.ran != 1 else ''} run, "
-                   f"{res.skipped} already stored, {len(res.failed)} "
-                   f"chunk{'s' if len(res.failed) != 1 else ''} failed, {res.seconds:.1f} s, "
+        click.echo(f"{exp.name}: {counted(res.ran, 'episode')} run, {res.skipped} already "
+                   f"stored, {counted(len(res.failed), 'chunk')} failed, {res.seconds:.1f} s, "
                    f"{res.steps:,} "
                    f"episode-steps ({_per_second(res.steps_per_s)} episode-steps/s) -> "
                    f"{res.store.root}")
@@ -482,7 +482,7 @@ def _plan_variations(exp: Any, results: Path, chunk_size: int | None, limit: int
         state = (f"stored results cannot be resumed: {_printable(p.conflict)}" if p.conflict
                  else f"stored {len(p.stored)} of {len(p.chunks)} chunks")
         lines.append(f"  {v.name}: {v.variation.label()}, {len(p.episodes)} episodes in "
-                     f"{len(p.chunks)} chunk{'s' if len(p.chunks) != 1 else ''}, {state}")
+                     f"{counted(len(p.chunks), 'chunk')}, {state}")
     click.echo(f"across: {len(planned)} variation{'s' if len(planned) != 1 else ''}, "
                f"{episodes} episodes ({todo} to run)")
     for line in lines:

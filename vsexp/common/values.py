@@ -97,3 +97,8 @@ def same_value(a: Any, b: Any) -> bool:
 def canonical_json(obj: Any) -> str:
     """Deterministic JSON text (sorted keys, no spaces) for hashing."""
     return json.dumps(jsonable(obj), sort_keys=True, separators=(",", ":"), ensure_ascii=True)
+
+
+def counted(n: int, noun: str) -> str:
+    """'1 chunk', '6 chunks': a count and its noun, plural but for one."""
+    return f"{n} {noun}" + ("" if n == 1 else "s")

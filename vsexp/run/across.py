@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from vsexp.common.errors import VsexpError
-from vsexp.common.values import jsonable
+from vsexp.common.values import counted, jsonable
 from vsexp.config.expect import across as ac
 from vsexp.store.store import Store, list_experiments
 
@@ -131,9 +131,8 @@ def run_all(exp: Any, results: str | Path, run_one: RunOne, *, force: bool = Fal
         say(f"  {p.name}: {p.variation.label()}")
         try:
             res = run_one(p.experiment)
-            say(f"    {res.ran} episode{'s' if res.ran != 1 else ''} run, {res.skipped} "
-                f"already stored, {len(res.failed)} chunk{'s' if len(res.failed) != 1 else ''} "
-                f"failed, {res.seconds:.1f} s")
+            say(f"    {counted(res.ran, 'episode')} run, {res.skipped} already stored, "
+                f"{counted(len(res.failed), 'chunk')} failed, {res.seconds:.1f} s")
         except VsexpError as e:
             problems[p.name] = f"its run stopped: {e}"
             say(f"    could not be run: {e}")

@@ -10,6 +10,7 @@ from typing import Any
 
 import vsexp
 from vsexp.common.errors import VsexpError
+from vsexp.common.values import counted
 from vsexp.run.runner.chunks import Plan, make_chunks, subset
 from vsexp.run.runner.memory import (
     DEFAULT_MAX_TRACE_GB,
@@ -92,19 +93,14 @@ def _conflict(manifest: Manifest, plan: Plan) -> str | None:
     return None
 
 
-def _count(n: int, noun: str) -> str:
-    """'1 chunk', '6 chunks'."""
-    return f"{n} {noun}" + ("" if n == 1 else "s")
-
-
 def describe(plan: Plan, discarding: bool = False) -> str:
     """One sentence saying what a run of `plan` will do (`discarding`: --force removed results)."""
     todo = plan.todo()
     n_todo = sum(c.size for c in todo)
     if plan.manifest is None:
         head = "--force: discarded stored results; " if discarding else "new run: "
-        return (f"{head}{_count(len(plan.episodes), 'episode')} in "
-                f"{_count(len(plan.chunks), 'chunk')} ({_count(plan.groups, 'group')})")
+        return (f"{head}{counted(len(plan.episodes), 'episode')} in "
+                f"{counted(len(plan.chunks), 'chunk')} ({counted(plan.groups, 'group')})")
     if not todo:
         return f"nothing to do: all {len(plan.chunks)} chunks are stored"
     rerun = len([c for c in todo if c.id in plan.failed])
