@@ -47,7 +47,7 @@ from numpy.typing import NDArray
 
 from vsexp.common.setting import Param
 from vsexp.control.ibvs import Current, Desired, IBVSLaw, IBVSState
-from vsexp.control.law import LawType
+from vsexp.control.law import LawType, singularity
 from vsexp.features.base import Observation, Setup
 from vsexp.features.depth import Batch
 from vsexp.geometry import rng
@@ -150,15 +150,11 @@ class BroydenLaw(IBVSLaw):
         return enorm
 
     def command(self, state: BroydenState, ep, obs: Observation, exact: bool):
-        from vsexp.geometry.linalg import condition_number, pinv_apply
+        from vsexp.geometry.linalg import pinv_apply
 
         v, ratio = pinv_apply(state.L, state.e)
         v *= ep.gain
-        singular = ~(ratio > ep.cond_limit ** -2)
-        jcond = np.full(len(v), np.nan)
-        if exact:
-            jcond = condition_number(state.L)
-            singular |= jcond > ep.cond_limit
+        singular, jcond = singularity(ratio, ep.cond_limit, exact, state.L)
         return v, singular, jcond
 
     def condition(self, state: BroydenState, rows: NDArray) -> Array:
