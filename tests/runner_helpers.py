@@ -64,6 +64,18 @@ def frames(results: Path, name: str) -> tuple[pd.DataFrame, pd.DataFrame]:
     return store.load(name, results=results)
 
 
+def manifest_as_read(path: Path) -> dict | None:
+    """The manifest at `path` (a `manifest.json`) as readers see it, its journal's chunks applied
+    (`Store.read_manifest`), as a JSON document; None while there is none (or it is damaged)."""
+    from vsexp.common.errors import VsexpError
+
+    try:
+        m = store.Store(path.parents[1], path.parent.name).read_manifest()
+    except VsexpError:
+        return None
+    return None if m is None else m.to_json()
+
+
 def assert_same_results(a: tuple[pd.DataFrame, pd.DataFrame],
                         b: tuple[pd.DataFrame, pd.DataFrame]) -> None:
     """Exactly the same rows and values (runs and traces)."""

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import contextlib
 import importlib.util
-import json
 import os
 import re
 import signal
@@ -23,7 +22,14 @@ import distributed
 import psutil
 import pytest
 from faults import faulty
-from runner_helpers import ROOT, assert_same_results, cli_process, frames, write_sweep
+from runner_helpers import (
+    ROOT,
+    assert_same_results,
+    cli_process,
+    frames,
+    manifest_as_read,
+    write_sweep,
+)
 
 from vsexp.common.errors import VsexpError
 from vsexp.config.spec import load_experiment
@@ -120,10 +126,7 @@ def _chunk_of(key: object) -> str | None:
 
 
 def _manifest(results: Path, name: str) -> dict:
-    try:
-        return json.loads((results / name / "manifest.json").read_text())
-    except (FileNotFoundError, json.JSONDecodeError):
-        return {"chunks": {}}
+    return manifest_as_read(results / name / "manifest.json") or {"chunks": {}}
 
 
 def _wait_for_w0(proc, cluster, names: dict, results: Path, name: str, stored: int

@@ -43,7 +43,8 @@ if __name__ == "__main__":  # worker processes import this module
                    progress=FillTheDisk(results / "filler"))
     except VsexpError as e:  # the store names the file it could not write
         print("stopped by", "ENOSPC" if "No space left on device" in str(e) else e)
-    print(json.dumps(json.loads((results / exp.name / "manifest.json").read_text())))
+    from vsexp.store import store  # the manifest as readers see it: its journal applied
+    print(json.dumps(store.Store(results, exp.name).read_manifest().to_json()))
     (results / "filler").unlink()
     res = runner.run(exp, results, workers=1)
     print(res.ok, res.skipped, res.ran)

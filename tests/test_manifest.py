@@ -52,6 +52,7 @@ def test_a_manifest_written_back_is_the_same_document_with_its_version(tmp_path)
     m = s.read_manifest()
     s.write_manifest(m)
     written = json.loads(s.manifest_path.read_text())
+    assert isinstance(written.pop("journal"), str)  # the token of its journal's lines
     assert written == {"manifest_version": MANIFEST_VERSION, **document}
     assert list(written) == ["manifest_version", *document]  # the order the runner writes
     again = s.read_manifest()
@@ -69,8 +70,9 @@ def test_fields_a_later_version_adds_are_kept(tmp_path):
     assert m.extra == {"annotations": {"by": "a later vsexp"}}
     assert m.chunks["000-00000"].extra == {"gpu": "none"} and m.layout.extra == {"order": "sweep"}
     s.write_manifest(m)
-    assert json.loads(s.manifest_path.read_text()) == {**document,
-                                                       "manifest_version": MANIFEST_VERSION}
+    written = json.loads(s.manifest_path.read_text())
+    assert written.pop("journal") == m.journal
+    assert written == {**document, "manifest_version": MANIFEST_VERSION}
 
 
 @pytest.mark.parametrize("change, what", [

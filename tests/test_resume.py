@@ -3,12 +3,17 @@ run; while it runs, a second run of the same experiment is refused."""
 
 from __future__ import annotations
 
-import json
 import signal
 import time
 
 from click.testing import CliRunner
-from runner_helpers import assert_same_results, cli_process, frames, write_sweep
+from runner_helpers import (
+    assert_same_results,
+    cli_process,
+    frames,
+    manifest_as_read,
+    write_sweep,
+)
 
 from vsexp.cli import main
 
@@ -16,9 +21,9 @@ N_CHUNKS = 16
 
 
 def _done(manifest_path) -> tuple[int, str]:
-    try:
-        m = json.loads(manifest_path.read_text())
-    except FileNotFoundError:
+    """(chunks done, the run's state) as a reader sees them: the manifest and its journal."""
+    m = manifest_as_read(manifest_path)
+    if m is None:
         return 0, ""
     return sum(c["state"] == "done" for c in m["chunks"].values()), m["state"]
 

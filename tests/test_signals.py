@@ -4,7 +4,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
 import signal
@@ -14,7 +13,7 @@ import time
 from pathlib import Path
 
 import pytest
-from runner_helpers import cli_env, live_processes, write_sweep
+from runner_helpers import cli_env, live_processes, manifest_as_read, write_sweep
 
 N_CHUNKS = 16
 INTERRUPTED = "interrupted: what finished is stored; run again to resume"
@@ -28,10 +27,7 @@ def _start(args: list[str]) -> subprocess.Popen:
 
 
 def _manifest(path: Path) -> dict | None:
-    try:
-        return json.loads(path.read_text())
-    except (FileNotFoundError, json.JSONDecodeError):
-        return None
+    return manifest_as_read(path)  # its journal's chunks applied, as a reader sees them
 
 
 def _done(path: Path) -> int:

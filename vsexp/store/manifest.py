@@ -4,8 +4,10 @@ and `Manifest.to_json` writes one; `Store.read_manifest` and `Store.write_manife
 callers that touch the file, and every other module reads the fields of a `Manifest`.
 
 Versions (`manifest_version`, `MANIFEST_VERSION`): 1, the manifests written before the field
-existed (a manifest without it is version 1); 2, the same fields, with `manifest_version`. A
-manifest of a later version than this code knows is refused (written by a newer vsexp).
+existed (a manifest without it is version 1); 2, the same fields, with `manifest_version`; 3,
+`journal`: the token of the lines of the journal `chunks.jsonl` that continue the manifest's
+chunk records (`Store.record_chunk`), which a reader of version 2 would not apply. A manifest
+of a later version than this code knows is refused (written by a newer vsexp).
 Fields a later version adds are kept (`extra`) and written back as they were read.
 """
 
@@ -32,7 +34,7 @@ from vsexp.store.shapes import (
     record,
 )
 
-MANIFEST_VERSION = 2
+MANIFEST_VERSION = 3
 """The version this code writes (module docstring)."""
 
 CHUNK_ID = re.compile(r"^[0-9]+-[0-9]+$")
@@ -77,6 +79,7 @@ MANIFEST = record({
     "packages": map_of(optional(STR)), "python": STR, "host": STR, "started": optional(STR),
     "ended": optional(STR), "message": optional(STR), "total_episodes": COUNT,
     "swept": list_of(STR), "group_by": list_of(STR), "sessions": list_of(OBJECT),
+    "journal": optional(STR),
 })
 """The shape of every manifest field the code reads; `Manifest.from_json` checks it."""
 
@@ -85,7 +88,7 @@ _ORDER = ("manifest_version", "schema_version", "name", "analysis", "description
           "experiment_file", "experiment_text", "overrides", "resolved", "expect", "spec_hash",
           "engine_version", "vsexp_version", "master_seed", "git", "packages", "python", "host",
           "started", "ended", "state", "message", "episodes", "total_episodes", "swept",
-          "group_by", "layout", "chunks", "sessions")
+          "group_by", "layout", "journal", "chunks", "sessions")
 """The order of a manifest's keys in the file (as vsexp has always written them); what a later
 version added comes after them."""
 
@@ -196,6 +199,8 @@ class Manifest:
     swept: list[str] | None = None
     group_by: list[str] | None = None
     sessions: list[dict[str, Any]] | None = None
+    journal: str | None = None
+    """The token the journal's lines of this manifest bear (`Store.record_chunk`)."""
     extra: dict[str, Any] = field(default_factory=dict)
 
     @classmethod

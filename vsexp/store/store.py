@@ -5,6 +5,10 @@ Layout of `results/<experiment>/`:
 - `manifest.json` (`store.manifest.Manifest`): what was run (the experiment as written and
   resolved, hashes, versions, git commit, host, command line, times) and the state of every
   chunk;
+- `chunks.jsonl`: the manifest's journal while a run writes: one line per chunk stored since
+  the manifest was last written whole (a run writes it whole when it starts and ends), so
+  recording a chunk costs the same however many are recorded; readers apply it
+  (`Store.read_manifest`);
 - `runs/<chunk>.parquet`: one row per episode (episode_id, episode_index (its row in the full
   sweep table), seed, group, each swept parameter as its own column, the summary metrics, and
   `message` for episodes whose chunk failed);
@@ -40,8 +44,18 @@ from typing import TYPE_CHECKING, Any
 from vsexp.common.errors import VsexpError
 from vsexp.common.metrics import GOAL, METRICS
 from vsexp.common.values import jsonable, plain
-from vsexp.store.manifest import CHUNK_ID, ChunkState, Manifest
-from vsexp.store.shapes import INT, POSITIVE, STR, VERSION, ShapeError, got, optional, record
+from vsexp.store.manifest import CHUNK, CHUNK_ID, ChunkRecord, ChunkState, Manifest
+from vsexp.store.shapes import (
+    INT,
+    OBJECT,
+    POSITIVE,
+    STR,
+    VERSION,
+    ShapeError,
+    got,
+    optional,
+    record,
+)
 
 if TYPE_CHECKING:  # imported where used: `vsexp ls` reads manifests alone, without them
     import pandas as pd
@@ -101,6 +115,9 @@ _PART_TMP = re.compile(r"^\.[0-9]+-[0-9]+\.parquet\.[0-9]+\.tmp$")
 _MANIFEST_TMP = re.compile(r"^\.manifest\.json\.[0-9]+\.tmp$")
 _LOCK_TMP = re.compile(r"^\.lock\.([0-9]+)\.tmp$")
 KINDS = ("runs", "traces")
+JOURNAL = "chunks.jsonl"
+"""The manifest's journal: one JSON line per chunk recorded since the manifest was last
+written whole (`Store.record_chunk`), each bearing that manifest's `journal` token."""
 MANIFEST_LIMIT = 64 * 2**20
 """Largest manifest read (bytes): far above what any sweep writes, far below exhausting memory."""
 LOCK_GRACE = 5.0
@@ -187,6 +204,10 @@ def part_metadata(path: str | Path) -> dict[str, Any]:
         return {}
     return meta
 
+
+_JOURNAL_LINE = record({"journal": STR, "chunk": STR, "entry": CHUNK},
+                       {"session": OBJECT})
+"""One line of the journal (`Store.record_chunk`)."""
 
 PART_METADATA = record({}, {
     "schema_version": INT, "experiment": STR, "chunk": STR, "spec_hash": STR,
@@ -334,7 +355,7 @@ class Store:
         except ValueError as e:  # JSONDecodeError, UnicodeDecodeError, huge integers
             raise self._damaged(" ".join(str(e).split())) from None
         try:
-            return Manifest.from_json(manifest)
+            return self._replay(Manifest.from_json(manifest))
         except ShapeError as e:
             raise self._damaged(str(e)) from None
 
@@ -344,10 +365,83 @@ class Store:
 
     def write_manifest(self, manifest: Manifest) -> None:
         """Replace the manifest atomically (`Manifest.to_json`, indented by 2: the runner's
-        `_mark_failed_in_place` relies on it)."""
+        `_mark_failed_in_place` relies on it), under a new journal token: the journal's lines
+        are in it now, so the journal is removed (a line left by a kill between the two bears
+        the old token, and no reader applies it)."""
+        manifest.journal = f"{os.getpid()}-{time.time_ns()}"
         data = json.dumps(jsonable(manifest.to_json()), indent=2, sort_keys=False).encode() + b"\n"
         no_link(self.root)
         write_bytes_atomic(self.manifest_path, data)
+        with contextlib.suppress(FileNotFoundError):
+            no_link(self.journal_path).unlink()
+
+    @property
+    def journal_path(self) -> Path:
+        return self.root / JOURNAL
+
+    def record_chunk(self, manifest: Manifest, chunk_id: str) -> int:
+        """Record one chunk's entry (and the last session's counts) by appending one line to
+        the journal, flushed to disk: a run's cost per chunk that does not grow with the chunks
+        already recorded, where rewriting the manifest grew with all of them. The bytes written.
+
+        The manifest must have been written (`write_manifest`) by this process first: the line
+        bears its journal token. A kill mid-line leaves a torn last line, which readers skip (the
+        chunk is then computed again, as when a kill falls before the manifest's rewrite)."""
+        if manifest.journal is None:
+            raise ValueError("record_chunk before write_manifest: the manifest has no journal")
+        line = {"journal": manifest.journal, "chunk": chunk_id,
+                "entry": manifest.chunks[chunk_id].to_json()}
+        if manifest.sessions:
+            line["session"] = {k: manifest.sessions[-1].get(k) for k in ("ran", "failed")}
+        data = json.dumps(jsonable(line), separators=(",", ":")).encode() + b"\n"
+        no_link(self.root)
+        path = no_link(self.journal_path)
+        try:
+            fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_NOFOLLOW
+                         | os.O_CLOEXEC, 0o644)
+            try:
+                if not stat.S_ISREG(os.fstat(fd).st_mode):
+                    raise OSError(0, "not a regular file")
+                os.write(fd, data)
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+        except OSError as e:
+            raise VsexpError(f"{path}: could not be written ({_why(e)}); the chunk's part is "
+                             "stored but not recorded: a resumed run computes it again") from None
+        return len(data)
+
+    def _replay(self, manifest: Manifest) -> Manifest:
+        """`manifest` with the journal's lines of its token applied, in order (a line of another
+        token, a torn last line or a line naming no chunk of the manifest is not applied)."""
+        if manifest.journal is None:
+            return manifest
+        path = no_link(self.journal_path)
+        try:
+            if not _regular(path):
+                raise self._damaged(f"its journal {JOURNAL} is not a regular file")
+            with open(path, "rb") as f:
+                data = f.read(MANIFEST_LIMIT + 1)
+        except FileNotFoundError:
+            return manifest
+        except OSError as e:
+            raise self._damaged(f"its journal {JOURNAL} cannot be read: {_why(e)}") from None
+        if len(data) > MANIFEST_LIMIT:
+            raise self._damaged(f"its journal {JOURNAL} is larger than "
+                                f"{MANIFEST_LIMIT // 2**20} MiB")
+        for raw in data.split(b"\n"):
+            try:
+                line = json.loads(raw)
+                _JOURNAL_LINE(line, JOURNAL)
+                if line["journal"] != manifest.journal or line["chunk"] not in manifest.chunks:
+                    continue
+                entry = ChunkRecord.from_json(line["entry"], f"{JOURNAL}.{line['chunk']}")
+            except (ValueError, RecursionError, ShapeError):
+                continue  # a torn line (a kill mid-append), or another's: not applied
+            manifest.chunks[line["chunk"]] = entry
+            if manifest.sessions and "session" in line:
+                manifest.sessions[-1].update(line["session"])
+        return manifest
 
     def write_part(self, kind: str, chunk_id: str, table: pa.Table) -> Path:
         """Store one chunk's part atomically, replacing an older one of the same chunk."""
@@ -434,6 +528,8 @@ class Store:
         with contextlib.suppress(FileNotFoundError):
             no_link(self.root)
             self.manifest_path.unlink()
+        with contextlib.suppress(FileNotFoundError):
+            no_link(self.journal_path).unlink()
 
     def lock(self) -> ExperimentLock:
         no_link(self.root)

@@ -172,7 +172,7 @@ def run(exp: Any, results: str | Path = "results", *, chunk_size: int | None = N
                             warned.add(w)
                             say(f"note: numpy warned in chunk {out.chunk_id}: {w}")
                     session.update(ran=ran, failed=len(failed))
-                    store.write_manifest(manifest)
+                    store.record_chunk(manifest, out.chunk_id)  # one line, not the manifest
                     if progress is not None:
                         progress.advance(size)
         except BaseException as e:
