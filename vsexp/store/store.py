@@ -398,7 +398,7 @@ class Store:
         path = no_link(self.journal_path)
         try:
             fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_NOFOLLOW
-                         | os.O_CLOEXEC, 0o644)
+                         | os.O_NONBLOCK | os.O_CLOEXEC, 0o644)  # a FIFO: refused, not waited on
             try:
                 if not stat.S_ISREG(os.fstat(fd).st_mode):
                     raise OSError(0, "not a regular file")
