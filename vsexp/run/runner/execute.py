@@ -36,7 +36,14 @@ from vsexp.run.runner.timing import (
     max_workers,
     runs_here,
 )
-from vsexp.run.runner.worker import ChunkOutput, ChunkTask, Worker, _error_table, execute_chunk
+from vsexp.run.runner.worker import (
+    ChunkOutput,
+    ChunkTask,
+    Worker,
+    _error_table,
+    execute_chunk,
+    store_parts,
+)
 from vsexp.store import store as st
 from vsexp.store.manifest import ChunkRecord, ChunkState, RunState
 
@@ -143,7 +150,7 @@ def run(exp: Any, results: str | Path = "results", *, chunk_size: int | None = N
             store.write_manifest(manifest)
             if progress is not None:
                 progress.start(len(plan.episodes), skipped, lanes=max(workers, 1))
-            tasks = _Tasks(plan, todo)
+            tasks = _Tasks(plan, todo, stores=executor == "local")  # Dask returns the tables
             if not todo:
                 outputs: Iterator[ChunkOutput] = (o for o in ())
             elif here:
@@ -159,11 +166,13 @@ def run(exp: Any, results: str | Path = "results", *, chunk_size: int | None = N
                                             plan, tasks.chunks[cid]))
             with contextlib.closing(outputs):
                 for out in outputs:
+                    if out.stop is not None:  # the worker could not store it (a full disk)
+                        raise VsexpError(out.stop)
                     size = tasks.chunks[out.chunk_id].size
                     _store_output(store, plan, manifest.chunks[out.chunk_id], tasks, out)
                     if out.error is None:
                         ran += size
-                        steps += _steps(out.runs)
+                        steps += out.steps
                     else:
                         failed.append((out.chunk_id, out.error))
                         say(f"chunk {out.chunk_id} failed ({size} episodes): {out.error}")
@@ -199,26 +208,17 @@ def run(exp: Any, results: str | Path = "results", *, chunk_size: int | None = N
                      steps)
 
 
-def _steps(runs: pa.Table) -> int:
-    """The episode-steps a chunk's runs table records (its `steps` column summed)."""
-    import pyarrow.compute as pc
-
-    total = pc.sum(runs["steps"]).as_py()
-    return int(total or 0)
-
-
 def _store_output(store: st.Store, plan: Plan, entry: ChunkRecord, tasks: _Tasks,
                   out: ChunkOutput) -> None:
-    """Write one chunk's parts (or, for a failed chunk, its episodes marked `error`) and update
-    its manifest entry; the caller then writes the manifest."""
+    """Write one chunk's parts (unless its worker stored them: `ChunkTask.store`), or for a
+    failed chunk its episodes marked `error`, and update its manifest entry; the caller then
+    records it (`Store.record_chunk`)."""
     meta = _part_meta(plan, out.chunk_id)
     if out.error is None:
-        store.write_part("runs", out.chunk_id, st.with_metadata(out.runs, meta))
-        if out.traces is not None:
-            store.write_part("traces", out.chunk_id, st.with_metadata(out.traces, meta))
-        else:
-            store.remove_part("traces", out.chunk_id)
-        entry.state, entry.message, entry.traces = ChunkState.DONE, None, out.traces is not None
+        if not out.stored:
+            store_parts(store, out.chunk_id, out.runs, out.traces, meta)
+        traces = out.traces_stored if out.stored else out.traces is not None
+        entry.state, entry.message, entry.traces = ChunkState.DONE, None, traces
         entry.seconds, entry.peak_mib = round(out.seconds, 3), out.peak_mib
     else:
         table = _error_table(tasks.get(out.chunk_id), out.error)
@@ -232,10 +232,13 @@ class _Tasks:
     """Builds each chunk's task when an executor asks for it (so a pool starts work at once);
     a chunk's rows (ids, seeds, parameters) are made only then."""
 
-    def __init__(self, plan: Plan, chunks: Sequence[Chunk]) -> None:
+    def __init__(self, plan: Plan, chunks: Sequence[Chunk], stores: bool = False) -> None:
+        """`stores`: each task tells its worker to store its parts (`ChunkTask.store`)."""
         from vsexp.config.sweep import expansion
 
         self.plan = plan
+        self.store = ((os.path.abspath(plan.store.root.parent), plan.store.name) if stores
+                      else None)  # absolute: a worker may not share this cwd
         self.chunks = {c.id: c for c in chunks}
         present = st.swept_types(plan.episodes, [k for k in plan.swept if k in plan.episodes])
         self.types = {k: present.get(k, pa.string()) for k in plan.swept}  # parts' poses: text
@@ -246,7 +249,8 @@ class _Tasks:
     def get(self, chunk_id: str) -> ChunkTask:
         rows = self.chunks[chunk_id].rows
         chunk = self.expansion.chunk(self.index[rows])
-        return ChunkTask(chunk_id, chunk, self.plan.swept, self.schema)
+        meta = _part_meta(self.plan, chunk_id) if self.store else None
+        return ChunkTask(chunk_id, chunk, self.plan.swept, self.schema, self.store, meta)
 
     def each(self) -> Iterator[ChunkTask]:
         for cid in self.chunks:

@@ -1,5 +1,6 @@
 """What a worker runs for one chunk (`execute_chunk`): the engine over its episodes, its runs
-and traces as Arrow tables, its peak memory; and a failed chunk's rows."""
+and traces as Arrow tables (stored by the worker itself where the task says where), its peak
+memory; and a failed chunk's rows."""
 
 from __future__ import annotations
 
@@ -27,6 +28,14 @@ class ChunkTask:
     chunk: Any  # sweep.EpisodeChunk
     columns: list[str]
     schema: pa.Schema
+    store: tuple[str, str] | None = None
+    """(results folder, experiment name) where the worker stores the chunk's parts itself, each
+    written atomically, and returns only what the parent records: the parent then neither
+    receives nor writes the tables (for local workers, which are killed before the parent
+    stores a timed-out chunk's error rows, and for chunks run in the parent). None: the tables
+    are returned (Dask: a cancelled task may still be running)."""
+    meta: dict[str, Any] | None = None
+    """The parts' vsexp metadata (`store.with_metadata`), where the worker stores them."""
 
     def runs_table(self, columns: dict[str, Any]) -> pa.Table:
         """The chunk's runs part: its key and swept columns as stored
@@ -59,6 +68,15 @@ class ChunkOutput:
     """numpy's warnings while the engine ran, one line each, once per distinct text."""
     peak_mib: float | None = None
     """The worker process's peak resident memory so far (MiB; None where not known)."""
+    steps: int = 0
+    """The episode-steps the runs table records (its `steps` summed)."""
+    stored: bool = False
+    """Whether the worker stored the parts itself (`ChunkTask.store`): runs and traces are None."""
+    traces_stored: bool = False
+    """Whether it stored a traces part (where `stored`)."""
+    stop: str | None = None
+    """Why the worker could not store the parts (a full disk): the run stops, as when the parent
+    cannot write (the chunk is not recorded, so a resumed run computes it again)."""
 
 
 def execute_chunk(task: ChunkTask) -> ChunkOutput:
@@ -79,12 +97,43 @@ def execute_chunk(task: ChunkTask) -> ChunkOutput:
         runs = _runs_table(task, result.runs)
         traces = _traces_table(task, result.trace_table)
         del result
+        steps = _steps(runs)
     except Exception as e:
         return ChunkOutput(task.chunk_id, seconds=time.perf_counter() - t0,
                            error=f"{type(e).__name__}: {e}", detail=traceback.format_exc())
+    seconds = time.perf_counter() - t0
     said = list(dict.fromkeys(f"{w.category.__name__}: {w.message}" for w in caught))
-    return ChunkOutput(task.chunk_id, runs, traces, time.perf_counter() - t0, warnings=said,
-                       peak_mib=peak_rss_mib())
+    if task.store is None:
+        return ChunkOutput(task.chunk_id, runs, traces, seconds, warnings=said,
+                           peak_mib=peak_rss_mib(), steps=steps)
+    from vsexp.common.errors import VsexpError
+
+    try:
+        store_parts(st.Store(*task.store), task.chunk_id, runs, traces, task.meta or {})
+    except VsexpError as e:
+        return ChunkOutput(task.chunk_id, seconds=seconds, stop=str(e))
+    return ChunkOutput(task.chunk_id, None, None, seconds, warnings=said,
+                       peak_mib=peak_rss_mib(), steps=steps, stored=True,
+                       traces_stored=traces is not None)
+
+
+def store_parts(store: st.Store, chunk_id: str, runs: pa.Table, traces: pa.Table | None,
+                meta: dict[str, Any]) -> None:
+    """Write one finished chunk's runs part and its traces part (or remove a stale one where it
+    has none), each atomically; the caller records the chunk in the manifest afterwards."""
+    store.write_part("runs", chunk_id, st.with_metadata(runs, meta))
+    if traces is not None:
+        store.write_part("traces", chunk_id, st.with_metadata(traces, meta))
+    else:
+        store.remove_part("traces", chunk_id)
+
+
+def _steps(runs: pa.Table) -> int:
+    """The episode-steps a chunk's runs table records (its `steps` column summed)."""
+    import pyarrow.compute as pc
+
+    total = pc.sum(runs["steps"]).as_py()
+    return int(total or 0)
 
 
 def peak_rss_mib() -> float | None:
