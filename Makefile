@@ -56,7 +56,9 @@ lint: $(STAMP)
 ## photometric servoing at 320 x 240 and rendered-disc servoing, at B = 1 and the fastest batch
 ## size, on one core, against ViSP's photometric example (libvisp-robot-dev); tables also in
 ## bench/out/*.md. Every case with a target goes to one table, bench/out/summary.md, and the
-## README's performance table is made from it (bench/results.py)
+## README's performance table is made from it (bench/results.py); bench_scale.py: the 10^6-episode
+## sweep on 2 workers against the engine on one core, 10^5 and 10^7 (linear cost, the parent's
+## memory)
 bench: $(STAMP)
 	@$(VISP_IMAGES)
 	@dpkg -s libvisp-vs-dev >/dev/null 2>&1 || { [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null && \
@@ -70,7 +72,7 @@ bench: $(STAMP)
 			--no-install-recommends libvisp-robot-dev libvisp-vs-dev g++ >/dev/null; } || \
 		echo "ViSP's robot module is not installed and cannot be here: bench/bench_photometric.py skips its anchor"
 	@status=0; $(BIN)/python bench/results.py reset; \
-	for script in engine trees runner plan chunks cli first_run readers photometric; do \
+	for script in engine trees runner plan chunks cli first_run readers photometric scale; do \
 		echo "$(BIN)/python bench/bench_$$script.py"; \
 		$(BIN)/python bench/bench_$$script.py || { echo "bench_$$script: failed, or missed a target"; status=1; }; \
 	done; \
