@@ -9,6 +9,7 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+import pandas as pd
 
 from vsexp.run.runner.chunks import Chunk, Plan, _value
 from vsexp.run.runner.memory import _feature_values
@@ -71,10 +72,23 @@ def chunk_bound(plan: Plan, chunk: Chunk) -> float:
     of its group may take x a bound on one episode-step (which grows with the feature values).
     Worked out once per group (`Plan.step_bounds`)."""
     if chunk.group not in plan.step_bounds:
-        rows = plan.episodes.iloc[np.flatnonzero(
-            plan.episodes["group"].to_numpy() == chunk.group)]
+        rows = _group_rows(plan, chunk.group)
         niter = int(_value(plan, "controller.niter", max, rows))
         step = STEP_BOUND_S + STEP_BOUND_PER_VALUE_S * _feature_values(plan, rows)
         plan.step_bounds[chunk.group] = (niter, step)
     niter, step = plan.step_bounds[chunk.group]
     return chunk.size * niter * step
+
+
+def _group_rows(plan: Plan, group: str) -> pd.DataFrame:
+    """The plan's episodes of one structural group: compared by the categorical's codes (not a
+    text per row: 10^7 of them held 650 MB), and the table itself, not a copy, when the group
+    is every episode."""
+    groups = plan.episodes["group"]
+    if isinstance(groups.dtype, pd.CategoricalDtype):
+        cats = groups.cat.categories
+        mask = (groups.cat.codes.to_numpy() == cats.get_loc(group) if group in cats
+                else np.zeros(len(groups), bool))
+    else:
+        mask = groups.to_numpy() == group
+    return plan.episodes if mask.all() else plan.episodes.iloc[np.flatnonzero(mask)]
