@@ -151,3 +151,39 @@ def test_a_journal_that_is_a_link_or_not_a_file_is_refused(tmp_path):
         s.read_manifest()
     with pytest.raises(VsexpError, match="could not be written"):
         s.record_chunk(m, "000-00000")
+
+
+def test_parts_a_worker_stores_are_the_parts_the_parent_writes(tmp_path):
+    """`vsexp run -w 2`: each worker stores its chunk's parts itself and the parent records them;
+    they hold the bytes the parent writes from the tables a worker returns (as for Dask), and
+    the manifest records every chunk's traces."""
+    from click.testing import CliRunner
+
+    from vsexp.cli import main
+    from vsexp.run.runner.execute import _Tasks
+    from vsexp.run.runner.record import _part_meta
+    from vsexp.run.runner.worker import execute_chunk, store_parts
+
+    path = write_sweep(tmp_path, name="t_parts", niter=12, repeats=3)
+    results = tmp_path / "cli"
+    r = CliRunner().invoke(main, ["run", str(path), "--results", str(results), "-w", "2", "-q",
+                                  "--chunk-size", "2"])
+    assert r.exit_code == 0 and "12 episodes run" in r.output, r.output
+    store = st.Store(results, "t_parts")
+    m = store.read_manifest()
+    assert m.sessions[-1]["workers"] == 2 and m.sessions[-1]["ran"] == 12
+    assert all(c.state is ChunkState.DONE and c.traces for c in m.chunks.values())
+    assert not store.journal_path.exists()
+
+    exp = load_experiment(path)
+    plan = runner.make_plan(exp, tmp_path / "parent", chunk_size=2)
+    tasks = _Tasks(plan, plan.todo())  # as the Dask executor sends them: tables come back
+    assert {c.id for c in plan.todo()} == set(m.chunks)
+    for chunk in plan.todo():
+        out = execute_chunk(tasks.get(chunk.id))
+        assert out.error is None and not out.stored
+        assert out.steps == sum(out.runs["steps"].to_pylist()) > 0
+        store_parts(plan.store, chunk.id, out.runs, out.traces, _part_meta(plan, chunk.id))
+        for kind in st.KINDS:
+            mine = plan.store.part_path(kind, chunk.id).read_bytes()
+            assert mine == store.part_path(kind, chunk.id).read_bytes(), (kind, chunk.id)
