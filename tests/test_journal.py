@@ -153,10 +153,12 @@ def test_a_journal_that_is_a_link_or_not_a_file_is_refused(tmp_path):
         s.record_chunk(m, "000-00000")
 
 
-def test_parts_a_worker_stores_are_the_parts_the_parent_writes(tmp_path):
-    """`vsexp run -w 2`: each worker stores its chunk's parts itself and the parent records them;
-    they hold the bytes the parent writes from the tables a worker returns (as for Dask), and
-    the manifest records every chunk's traces."""
+@pytest.mark.parametrize("history", ["none", "4"])
+def test_parts_a_worker_stores_are_the_parts_the_parent_writes(tmp_path, history):
+    """`vsexp run -w 2`: each worker stores a summary-only chunk's runs part itself and the
+    parent records it (a chunk with a history comes back to the parent, which writes both
+    parts); the parts hold the bytes the parent writes from the tables a worker returns (as for
+    Dask), and the manifest records whether each chunk has traces."""
     from click.testing import CliRunner
 
     from vsexp.cli import main
@@ -165,6 +167,8 @@ def test_parts_a_worker_stores_are_the_parts_the_parent_writes(tmp_path):
     from vsexp.run.runner.worker import execute_chunk, store_parts
 
     path = write_sweep(tmp_path, name="t_parts", niter=12, repeats=3)
+    path.write_text(path.read_text().replace("history = 4", f"history = {history}"
+                                             if history != "none" else 'history = "none"'))
     results = tmp_path / "cli"
     r = CliRunner().invoke(main, ["run", str(path), "--results", str(results), "-w", "2", "-q",
                                   "--chunk-size", "2"])
@@ -172,18 +176,24 @@ def test_parts_a_worker_stores_are_the_parts_the_parent_writes(tmp_path):
     store = st.Store(results, "t_parts")
     m = store.read_manifest()
     assert m.sessions[-1]["workers"] == 2 and m.sessions[-1]["ran"] == 12
-    assert all(c.state is ChunkState.DONE and c.traces for c in m.chunks.values())
+    assert all(c.state is ChunkState.DONE and c.traces is (history != "none")
+               for c in m.chunks.values())
     assert not store.journal_path.exists()
 
     exp = load_experiment(path)
     plan = runner.make_plan(exp, tmp_path / "parent", chunk_size=2)
     tasks = _Tasks(plan, plan.todo())  # as the Dask executor sends them: tables come back
     assert {c.id for c in plan.todo()} == set(m.chunks)
+    first = plan.todo()[0].id  # as a local worker is sent it: it stores a summary-only chunk
+    out = execute_chunk(_Tasks(plan, plan.todo(), stores=True).get(first))
+    assert out.stored is (history == "none") and (out.runs is None) is out.stored
+    assert plan.store.part_path("runs", first).exists() is out.stored
     for chunk in plan.todo():
         out = execute_chunk(tasks.get(chunk.id))
         assert out.error is None and not out.stored
         assert out.steps == sum(out.runs["steps"].to_pylist()) > 0
+        assert (out.traces is not None) is (history != "none")
         store_parts(plan.store, chunk.id, out.runs, out.traces, _part_meta(plan, chunk.id))
-        for kind in st.KINDS:
+        for kind in st.KINDS[:1 if history == "none" else 2]:
             mine = plan.store.part_path(kind, chunk.id).read_bytes()
             assert mine == store.part_path(kind, chunk.id).read_bytes(), (kind, chunk.id)

@@ -29,11 +29,14 @@ class ChunkTask:
     columns: list[str]
     schema: pa.Schema
     store: tuple[str, str] | None = None
-    """(results folder, experiment name) where the worker stores the chunk's parts itself, each
-    written atomically, and returns only what the parent records: the parent then neither
-    receives nor writes the tables (for local workers, which are killed before the parent
-    stores a timed-out chunk's error rows, and for chunks run in the parent). None: the tables
-    are returned (Dask: a cancelled task may still be running)."""
+    """(results folder, experiment name) where the worker stores a summary-only chunk's runs
+    part itself, written atomically, and returns only what the parent records: the parent then
+    neither receives nor writes the table (for local workers, which are killed before the
+    parent stores a timed-out chunk's error rows, and for chunks run in the parent). A chunk
+    with a history returns its tables, as for None: writing a traces part would add about
+    1.5 copies of the history to the worker's peak, beyond what the plan counts for it
+    (`memory.WORKER_COPIES`). None: the tables are returned (Dask: a cancelled task may still
+    be running)."""
     meta: dict[str, Any] | None = None
     """The parts' vsexp metadata (`store.with_metadata`), where the worker stores them."""
 
@@ -103,7 +106,7 @@ def execute_chunk(task: ChunkTask) -> ChunkOutput:
                            error=f"{type(e).__name__}: {e}", detail=traceback.format_exc())
     seconds = time.perf_counter() - t0
     said = list(dict.fromkeys(f"{w.category.__name__}: {w.message}" for w in caught))
-    if task.store is None:
+    if task.store is None or traces is not None:  # a history: the parent writes it (below)
         return ChunkOutput(task.chunk_id, runs, traces, seconds, warnings=said,
                            peak_mib=peak_rss_mib(), steps=steps)
     from vsexp.common.errors import VsexpError
