@@ -1,6 +1,6 @@
 """What a worker runs for one chunk (`execute_chunk`): the engine over its episodes, its runs
-and traces as Arrow tables (stored by the worker itself where the task says where), its peak
-memory; and a failed chunk's rows."""
+and traces as Arrow tables (a summary-only chunk's stored by the worker itself where the task
+says where), its peak memory; and a failed chunk's rows."""
 
 from __future__ import annotations
 
