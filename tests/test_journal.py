@@ -197,3 +197,22 @@ def test_parts_a_worker_stores_are_the_parts_the_parent_writes(tmp_path, history
         for kind in st.KINDS[:1 if history == "none" else 2]:
             mine = plan.store.part_path(kind, chunk.id).read_bytes()
             assert mine == store.part_path(kind, chunk.id).read_bytes(), (kind, chunk.id)
+
+
+def test_a_part_its_worker_cannot_store_stops_the_run_and_records_nothing_of_it(tmp_path):
+    """As when the parent cannot write a part (a full disk): the run stops with the store's one
+    line, the manifest says failed, and the chunk is not recorded, so a resume computes it."""
+    path = write_sweep(tmp_path, name="t_stop", niter=5, repeats=1)
+    path.write_text(path.read_text().replace("history = 4", 'history = "none"'))
+    exp = load_experiment(path)
+    folder = tmp_path / "results" / "t_stop"
+    folder.mkdir(parents=True)
+    (folder / "runs").write_text("in the way")  # its parts' folder cannot be made
+    with pytest.raises(VsexpError, match=r"runs: cannot create the folder"):
+        runner.run(exp, tmp_path / "results", workers=None)  # small: in this process
+    m = st.Store(tmp_path / "results", "t_stop").read_manifest()
+    assert m.state is RunState.FAILED and "cannot create the folder" in m.message
+    assert all(c.state is ChunkState.PENDING for c in m.chunks.values())
+    (folder / "runs").unlink()
+    res = runner.run(exp, tmp_path / "results", workers=None)
+    assert res.ok and res.ran == 4 and res.skipped == 0
