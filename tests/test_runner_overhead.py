@@ -108,10 +108,14 @@ def test_a_row_is_the_records_row_whatever_the_columns_kinds():
 
 @pytest.mark.parametrize("n", [0, 1, 7])
 def test_the_defaults_a_chunk_lacks_are_the_columns_a_value_per_row_makes(n):
+    """... a number's column as a list of it per row makes it, any other value's a column of
+    that object (text too: not converted to pandas' Arrow text, cell by cell)."""
     from vsexp.config.params import defaults
 
     table = pd.DataFrame({"controller.gain": np.linspace(0.1, 0.2, n)})
-    per_row = pd.DataFrame({k: [v] * n for k, v in defaults().items() if k not in table})
+    per_row = pd.DataFrame({k: [v] * n if not n or isinstance(v, int | float) else
+                            pd.Series([v] * n, dtype=object)
+                            for k, v in defaults().items() if k not in table})
     filled = batch._table(table)
     pd.testing.assert_frame_equal(filled, pd.concat([table, per_row], axis=1))
     for k, v in defaults().items():  # every cell the default's own object: one code at once

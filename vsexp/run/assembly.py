@@ -68,21 +68,47 @@ def _floats(table: pd.DataFrame, key: str, fallback: Any = np.nan) -> Array:
 def _one_object(cells: Any) -> bool:
     """Whether every cell is the first cell's object: a column a constant or a default fills,
     whose value is then converted once for every row."""
-    first = cells[0]
-    return all(c is first for c in cells)
+    from vsexp.run.batch import _one_object as same_object  # addresses compared by numpy
+
+    if isinstance(cells, np.ndarray) and cells.dtype == object:
+        return same_object(cells)
+    return all(c is cells[0] for c in cells)
+
+
+def distinct(*arrays: NDArray) -> tuple[NDArray, NDArray]:
+    """(first, inverse): the row positions of the distinct rows of `arrays` (each (B, ...),
+    compared bit for bit, together) and each row's index into them, so that a per-episode
+    computation made once per distinct row, `f(x[first])[inverse]`, is `f(x)`, bit for bit
+    where f treats each row alone (a batch's episodes mostly share their target, camera and
+    goal: one plane fit or PnP solve instead of B)."""
+    B = len(arrays[0])
+    rows = np.concatenate([np.ascontiguousarray(a).reshape(B, -1).view(np.uint8)
+                           .reshape(B, -1) for a in arrays], axis=1)
+    if B == 0 or (rows == rows[0]).all():
+        return np.zeros(min(B, 1), dtype=np.intp), np.zeros(B, dtype=np.intp)
+    _, first, inverse = np.unique(np.ascontiguousarray(rows).view(
+        np.dtype((np.void, rows.shape[1]))).reshape(-1), return_index=True, return_inverse=True)
+    return first, inverse.reshape(-1)
 
 
 def poses(values, key: str, default: str | None = None) -> Array:
     """(B, 4, 4) from per-row poses: 4 × 4 arrays as they are, strings through `parse_poses`,
     an unset cell as the pose `default` (when given); a column of one object converted once."""
-    values = list(values)
-    if values and _one_object(values):
-        one = _poses([values[0]], key, default)
-        return np.broadcast_to(one, (len(values), 4, 4)).copy()
-    return _poses(values, key, default)
+    cells = values.to_numpy() if isinstance(values, pd.Series) else list(values)
+    if len(cells) and _one_object(cells):
+        one = _poses([cells[0]], key, default)
+        return np.broadcast_to(one, (len(cells), 4, 4)).copy()
+    return _poses(list(cells), key, default)
 
 
 def _poses(values: list[Any], key: str, default: str | None) -> Array:
+    if values and isinstance(values[0], np.ndarray):  # matrices (the notebook's): one copy
+        try:
+            out = np.array(values, dtype=float)
+        except (TypeError, ValueError):  # a text or an unset cell among them
+            out = None
+        if out is not None and out.shape == (len(values), 4, 4):
+            return out
     if default is not None:
         values = [default if unset(v) else v for v in values]
     out = np.empty((len(values), 4, 4))
@@ -115,8 +141,15 @@ def target_points(table: pd.DataFrame, seeds: NDArray, cam: CentralCamera,
     the `target.subset` of them (`vsexp.config.subsets`)."""
     first = table.iloc[0]
     kind = first["target.type"]
-    if kind == "points":  # each episode's own list
-        P = np.stack([targets.goal_points(kind, points=p) for p in table["target.points"]])
+    if kind == "points":  # each episode's own list: its rows as goal_points makes them
+        cells = table["target.points"].to_numpy()
+        if _one_object(cells):
+            one = targets.goal_points(kind, points=cells[0])
+            P = np.broadcast_to(one, (len(cells), *one.shape)).copy()
+        else:
+            P = _stacked(cells, 3)
+            if P is None:
+                P = np.stack([targets.goal_points(kind, points=p) for p in cells])
     else:  # (B,) sizes times the unit shape
         P = targets.goal_points(kind, first["target.n"], _floats(table, "target.side"),
                                 _floats(table, "target.radius"))
@@ -138,7 +171,22 @@ def _gain(table: pd.DataFrame, fallback: float) -> Array:
         return np.repeat(_floats(table, "controller.gain", fallback)[:, None], 6, axis=1)
     if _one_object(cells):
         return np.array(np.broadcast_to(_gain_of(cells[0], fallback), (len(cells), 6)))
-    return np.array([_gain_of(g, fallback) for g in cells])
+    rows = _stacked(cells, 6)  # every cell six numbers (the notebook's per-episode gains)
+    return rows.reshape(len(cells), 6) if rows is not None and rows.shape[1] == 1 else \
+        np.array([_gain_of(g, fallback) for g in cells])
+
+
+def _stacked(cells: NDArray, width: int) -> Array | None:
+    """Object cells (B,) each an array or list of rows of `width` numbers, all of one shape, as
+    one float array (B, n, width) in one conversion; None where they are not (an unset cell,
+    a scalar, shapes that differ): the caller converts them one by one."""
+    try:
+        x = np.array(cells.tolist(), dtype=float)
+    except (TypeError, ValueError):
+        return None
+    if x.ndim == 2 and x.shape[1] == width:
+        return x[:, None, :]
+    return x if x.ndim == 3 and x.shape[2] == width else None
 
 
 def _gain_of(g: Any, fallback: float) -> Array:
@@ -162,14 +210,21 @@ def assemble(table: pd.DataFrame, seeds) -> Assembly:
     T_w_g = poses(table["target.pose"], "target.pose")
     P_w = P_g @ np.swapaxes(T_w_g[:, :3, :3], -1, -2) + T_w_g[:, None, :3, 3]
     # each episode's own plane: a non-finite target ends only its own episode (NaN plane)
-    planes = targets.planes_of(P_g)
+    first_P, again = distinct(P_g)  # one fit per distinct target
+    planes = targets.planes_of(P_g[first_P])[again]
     plane_w = None if np.all(np.isnan(planes)) else targets.transform_plane(planes, T_w_g)
 
     # the goal: the desired camera pose in the world and the desired view of the target
     if not unset(first["desired.pstar"]):
-        uv_star = np.stack([np.asarray(p, dtype=float) for p in table["desired.pstar"]])
+        cells = table["desired.pstar"].to_numpy()
+        uv_star = _stacked(cells, 2) if not _one_object(cells) else None
+        if uv_star is None:  # one object, or cells of other shapes (broadcast below)
+            uv_star = np.stack([np.asarray(p, dtype=float) for p in cells[:1 if _one_object(
+                cells) else B]])
         uv_star = np.broadcast_to(uv_star, (B, N, 2)).copy()
-        T_c_w = solvepnp(P_w, uv_star, np.broadcast_to(cam.K, (B, 3, 3)))
+        K = np.broadcast_to(cam.K, (B, 3, 3))
+        first_s, again = distinct(P_w, uv_star, K)  # one solve per distinct problem
+        T_c_w = solvepnp(P_w[first_s], uv_star[first_s], K[first_s])[again]
         T_w_goal, T_cd_g = se3.inv(T_c_w), T_c_w @ T_w_g
     else:
         T_cd_g = poses(table["desired.pose"], "desired.pose", targets.DESIRED_POSE)

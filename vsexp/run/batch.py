@@ -57,16 +57,34 @@ def _table(episodes: pd.DataFrame | list[dict[str, Any]]) -> pd.DataFrame:
     table = pd.DataFrame(list(episodes)) if not isinstance(episodes, pd.DataFrame) else episodes
     table = table.reset_index(drop=True)
     # the missing columns in one step (inserting a hundred one by one costs a chunk ~0.1 s), each
-    # typed from its one value and repeated: the columns a list of the value per row would make
-    # (pandas infers the type of every cell of such a list: ~0.1 s a chunk), every cell the
-    # value's own object
-    missing = {key: [value] for key, value in defaults().items() if key not in table}
+    # the value repeated, taken from one row of the defaults made once: a number's column typed
+    # as a list of it per row would make it, any other value's a column of objects, every cell
+    # the value's own object (pandas' text columns would convert every cell to Arrow text)
+    given = set(table.columns)  # (a set: `in` a frame of text columns costs ~50 us)
+    missing = [i for i, key in enumerate(_defaults_row().columns) if key not in given]
     if not missing:
         return table
-    filled = pd.DataFrame(missing).iloc[np.zeros(len(table), dtype=np.intp)] if len(table) \
-        else pd.DataFrame({key: [] for key in missing})  # no rows: no value to type a column
+    filled = _defaults_row().iloc[np.zeros(len(table), dtype=np.intp), missing] if len(table) \
+        else pd.DataFrame({key: [] for key in _defaults_row().columns[missing]})  # no value
     filled.index = table.index
     return pd.concat([table, filled], axis=1)
+
+
+def _defaults_row() -> pd.DataFrame:
+    """One row of every `config.params` default (made once a process; read-only)."""
+    global _DEFAULTS_ROW
+    if _DEFAULTS_ROW is None:
+        _DEFAULTS_ROW = pd.DataFrame({key: [value] if _is_number(value) else
+                                      pd.Series([value], dtype=object)
+                                      for key, value in defaults().items()})
+    return _DEFAULTS_ROW
+
+
+_DEFAULTS_ROW: pd.DataFrame | None = None
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, bool | int | float | np.number)
 
 
 def _hashable(v: Any) -> Any:

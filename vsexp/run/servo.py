@@ -39,7 +39,8 @@ from vsexp.control.registry import AUTO
 from vsexp.control.simulator import simulator_problem
 from vsexp.geometry import se3, targets
 from vsexp.geometry.camera import CentralCamera
-from vsexp.run.assembly import assemble
+from vsexp.run.assembly import assemble, distinct
+from vsexp.run.batch import _table
 from vsexp.run.tables import POSE_COLUMNS, history_frame, summary_frame  # noqa: F401 (POSE_COLUMNS: re-exported)
 
 if TYPE_CHECKING:  # matplotlib loads only when a plot method runs
@@ -331,6 +332,17 @@ class Servo:
                       self.episodes, self.kind)
 
 
+def _one_value(v: Any, B: int) -> list | np.ndarray:
+    """A setting's one value as a column of B rows: a number repeated as numbers, any other
+    value as B references to it (as `[v] * B` would make them, without its cells' types
+    inferred one by one)."""
+    if isinstance(v, bool | int | float | np.number) or v is None:
+        return [v] * B
+    out = np.empty(B, dtype=object)
+    out.fill(v)
+    return out
+
+
 def _depth_setting(depth, B: int, N: int, batched: bool) -> tuple[str, Array | None]:
     """The depth mode ("true", "estimate", "constant") and, for a constant, depths (B, N).
 
@@ -387,7 +399,8 @@ def build(law: str, cam: CentralCamera, P_g: ArrayLike, pose0: ArrayLike, *,
                     jacobian=jacobian, vmax=vmax, motion=motion, fov=fov, noise=noise,
                     record=record, cond_limit=cond_limit, diverge_limit=diverge_limit,
                     pstar=pstar, extra=extra)
-    planes = targets.planes_of(P_g)
+    first, again = distinct(P_g)  # one plane fit per distinct target
+    planes = targets.planes_of(P_g[first])[again]
     flat = np.isnan(planes[:, 0]) & np.all(np.isfinite(P_g), axis=(1, 2))
     if needs_plane(law, choice) and np.any(flat):
         raise ArgumentError("P", "target.points", PLANE_PROBLEM.format(law=law))
@@ -431,10 +444,13 @@ def build(law: str, cam: CentralCamera, P_g: ArrayLike, pose0: ArrayLike, *,
     names = {"n": "grid", "region": "region", "sigma": "sigma", "texture": "texture"}
     values.update({f"photometric.{names[k]}": v for k, v in (photometric or {}).items()})
     values.update(extra)
-    columns = {k: [v] * B for k, v in defaults().items()}
-    columns.update({k: v if isinstance(v, list | np.ndarray) else [v] * B
-                    for k, v in values.items()})  # per episode, or one value for all
-    table = pd.DataFrame(columns)
+    # per episode, or one value for all (a column of that one object); the defaults as the
+    # runner's worker fills them (`batch._table`), in the parameter table's order
+    table = _table(pd.DataFrame({k: v if isinstance(v, list | np.ndarray) else
+                                 _one_value(v, B) for k, v in values.items()}))
+    given = set(table.columns)
+    table = table[[*(k for k in defaults() if k in given), *(k for k in values
+                                                              if k not in PARAMS)]]
     a = assemble(table, np.broadcast_to(np.asarray(seed, dtype=np.uint64), (B,)))
     # the plots' kind: the feature type, or a law that takes none by its name ("pbvs")
     return Servo(a.law, a.episodes, a.options, batched, reader(law, choice)[1], a.simulator)
