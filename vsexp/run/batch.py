@@ -103,6 +103,10 @@ def _cell_codes(column: pd.Series) -> np.ndarray:
     """A code per row (B,), equal where the cells are equal: numbers at numpy speed, a column
     filling one object into every row (a constant, a default) without looking at each cell."""
     if column.dtype != object:  # numbers, or pandas' own strings
+        x = column.to_numpy()
+        if x.dtype.kind in "biuf" and len(x) and ((x == x[0]).all() or (
+                x[0] != x[0] and np.isnan(x).all())):  # one number (or NaN) in every row
+            return np.zeros(len(x), dtype=np.int64)
         return pd.factorize(column, use_na_sentinel=False)[0]
     values = column.to_numpy()
     if _one_object(values):
@@ -138,7 +142,9 @@ def _structures(table: pd.DataFrame) -> dict[tuple, list[int]]:
     (`STRUCTURE_KEYS`), not once per row."""
     code = np.zeros(len(table), dtype=np.int64)
     for k in STRUCTURE_KEYS:
-        code = pd.factorize(code * (len(table) + 1) + _cell_codes(table[k]))[0]
+        codes = _cell_codes(table[k])
+        if codes.any():  # (a column of one value leaves the codes as they are)
+            code = pd.factorize(code * (len(table) + 1) + codes)[0]
     _, first, inverse = np.unique(code, return_index=True, return_inverse=True)
     found: dict[tuple, list[int]] = {}
     for c in np.argsort(first, kind="stable"):  # combinations in order of first row

@@ -22,7 +22,10 @@ if TYPE_CHECKING:
 def summary_frame(e: EngineResult) -> pd.DataFrame:
     """One row per episode: the status, every metric of `common.metrics`, in order, and the
     goal columns (`metrics.GOAL`)."""
-    goal = se3.to_xyzrpy(e.goal_pose)
+    from vsexp.run.assembly import distinct
+
+    first, again = distinct(e.goal_pose)  # each distinct goal converted once (mostly one)
+    goal = se3.to_xyzrpy(e.goal_pose[first])[again]
     return pd.DataFrame({"status": e.status_names, **{n: e.metrics[n] for n in NAMES},
                          **{f"goal_{p}": goal[:, i] for i, p in enumerate(POSE_COLUMNS)},
                          "star_u": list(e.uv_star[..., 0]),

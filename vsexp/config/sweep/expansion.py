@@ -109,8 +109,10 @@ class EpisodeChunk:
         a pose key holds a (4, 4) matrix per row: what `batch.run_chunk` takes."""
         n = len(self)
         cols: dict[str, Any] = {}
-        for k, v in self.constants.items():
+        for k, v in self.constants.items():  # (text as objects: not converted cell by cell)
             cols[k] = _filled(v, n)
+            if cols[k].dtype == object:
+                cols[k] = pd.Series(cols[k], dtype=object, copy=False)
         for k, v in self.settings.items():
             cols[k] = _per_row(v) if v.ndim == 3 else v
         for k in self.parts:
@@ -136,9 +138,10 @@ class EpisodeChunk:
 
 def episode_seeds(master_seed: int, ids: Any) -> np.ndarray:
     """Per-episode seeds: a hash of the master seed and the episode id."""
-    return np.array([int.from_bytes(hashlib.blake2b(f"{master_seed}|{i}".encode(),
-                                                    digest_size=8).digest(), "little")
-                     for i in ids], dtype=np.uint64)
+    prefix = f"{master_seed}|".encode()
+    digests = b"".join([hashlib.blake2b(prefix + str(i).encode(), digest_size=8).digest()
+                        for i in ids])  # each the 8 bytes of a little-endian integer
+    return np.frombuffer(digests, dtype="<u8").astype(np.uint64)
 
 
 def _per_row(M: np.ndarray) -> np.ndarray:
