@@ -517,20 +517,21 @@ def _numbers_text(v: Array) -> pa.StringArray:
     return text
 
 
-def pose_of_parts(x: ArrayLike) -> Array:
+def pose_of_parts(x: ArrayLike, rpy: Callable[..., Array] = se3.rpy) -> Array:
     """(B, 4, 4): the matrices `parse_poses` reads from `format_parts(x)`, bit for bit, made
     without the text: rows of `rounded_parts` (a decimal read back from its 12-decimal text is
     the same double), composed the way each form of the text is (SE3(x,y,z)*SE3.RPY(r,p,y) as
     one product, a pure translation or rotation alone, the identity for SE3()). The runner
-    sends a worker these, and stores the text."""
+    sends a worker these, and stores the text. rpy: `se3.rpy`, or its compiled twin (the
+    same bits)."""
     x = np.asarray(x, dtype=float).reshape(-1, 6)
     moved, turned = (x[:, :3] != 0).any(axis=1), (x[:, 3:] != 0).any(axis=1)
     out = np.broadcast_to(np.eye(4), (len(x), 4, 4)).copy()
     for rows, make in (
             (moved & turned, lambda v: se3.trans(v[:, 0], v[:, 1], v[:, 2])
-             @ se3.rpy(v[:, 3], v[:, 4], v[:, 5])),
+             @ rpy(v[:, 3], v[:, 4], v[:, 5])),
             (moved & ~turned, lambda v: se3.trans(v[:, 0], v[:, 1], v[:, 2])),
-            (~moved & turned, lambda v: se3.rpy(v[:, 3], v[:, 4], v[:, 5]))):
+            (~moved & turned, lambda v: rpy(v[:, 3], v[:, 4], v[:, 5]))):
         if rows.any():
             out[rows] = make(x[rows])
     return out

@@ -271,9 +271,14 @@ def arm_law(law: Any, name: str, table: pd.DataFrame) -> Any:
 def sampled_loop(table: pd.DataFrame) -> LoopParams | None:
     """The episodes' sampled loop (`control.loop`), or None where every one's is ideal (the
     runner's batches are all one or the other: `config.structure`)."""
+    from vsexp.run.batch import _cell_codes
+
     keys = ("loop.latency", "robot.tau", "robot.wn")
-    if all(is_ideal(dict(zip(keys, row, strict=True))) for row in
-           table[list(keys)].drop_duplicates().itertuples(index=False)):
+    if all(not _cell_codes(table[k]).any() for k in keys):  # one value each: one row to ask
+        rows = [tuple(table[k].iloc[0] for k in keys)]
+    else:
+        rows = table[list(keys)].drop_duplicates().itertuples(index=False)
+    if all(is_ideal(dict(zip(keys, row, strict=True))) for row in rows):
         return None
     return loop_params(table["loop.latency"].to_numpy(dtype=np.int64),
                        *(_floats(table, k) for k in ("loop.period", "robot.tau", "robot.wn",

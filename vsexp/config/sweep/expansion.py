@@ -34,7 +34,7 @@ from vsexp.config.structure import group_digest
 from vsexp.config.sweep.draws import _choice, _column, _draw, _perturbed, _rng
 from vsexp.config.sweep.parse import _plain
 from vsexp.config.sweep.rows import distinct_rows
-from vsexp.geometry import targets
+from vsexp.geometry import se3, targets
 
 if TYPE_CHECKING:
     from vsexp.config.spec import Experiment
@@ -116,9 +116,9 @@ class EpisodeChunk:
         for k, v in self.settings.items():
             cols[k] = _per_row(v) if v.ndim == 3 else v
         for k in self.parts:
-            cols[k] = _per_row(pose_of_parts(self.rounded_parts(k)))
+            cols[k] = _per_row(pose_of_parts(self.rounded_parts(k), rpy=_rpy))
         for k, drawn in self.texts.items():  # composed here, in the worker, not by the parent
-            cols[k] = _per_row(pose_of_parts(drawn))
+            cols[k] = _per_row(pose_of_parts(drawn, rpy=_rpy))
         return pd.DataFrame(cols, index=pd.RangeIndex(n))
 
     def stored_columns(self, columns: list[str]) -> dict[str, Any]:
@@ -146,10 +146,26 @@ def episode_seeds(master_seed: int, ids: Any) -> np.ndarray:
 
 def _per_row(M: np.ndarray) -> np.ndarray:
     """(n,) objects, row i the (4, 4) view M[i] of matrices (n, 4, 4)."""
-    out = np.empty(len(M), dtype=object)
-    for i in range(len(M)):
-        out[i] = M[i]
-    return out
+    return np.fromiter(M, dtype=object, count=len(M))  # (numpy makes the views: no loop here)
+
+
+COMPILED_RPY_FROM = 2048
+"""Rotations of a chunk's poses from which a worker composes them by the compiled
+`kernels.rpy_matrices` (scipy's arithmetic, the same bits: `se3.rpy`), loaded from the cache
+(compiled once a machine, about 1 s, the first time a chunk this large runs): scipy takes
+1.5 us a rotation, some 12 ms of a chunk of 8192, the kernel a tenth of that."""
+
+
+def _rpy(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+    """`se3.rpy` of (n,) angles, by the compiled kernel for a large chunk."""
+    if len(roll) < COMPILED_RPY_FROM:
+        return se3.rpy(roll, pitch, yaw)
+    from vsexp.geometry import kernels
+
+    kernels.rpy_matrices.declare()  # loaded (or compiled once), never run interpreted
+    R = np.empty((len(roll), 3, 3))
+    kernels.rpy_matrices(np.stack([yaw, pitch, roll], -1), R)
+    return se3.from_rt(R, np.zeros(3))
 
 
 def _filled(v: Any, n: int) -> np.ndarray:
