@@ -160,6 +160,10 @@ def run_chunk(episodes: pd.DataFrame | list[dict[str, Any]], seeds: Sequence[int
     table = _table(episodes)
     seeds = np.asarray(seeds, dtype=np.uint64)
     groups = _structures(table)
+    if len(groups) == 1:  # one structure (a sweep's chunk mostly): the rows as they are
+        r, t = _run_structure(table, seeds)
+        return ChunkResult(_int_metrics(r[list(SUMMARY_COLUMNS)]),
+                           t if len(t) else history_table({}))
     runs, order, traces = [], [], []
     for members in groups.values():
         r, t = _run_structure(table.iloc[members].reset_index(drop=True), seeds[members])
@@ -170,10 +174,15 @@ def run_chunk(episodes: pd.DataFrame | list[dict[str, Any]], seeds: Sequence[int
             traces.append(t.set_column(0, "episode", pa.array(positions)))
     # back to input order: row j of the concatenation is episode order[j]
     runs_df = pd.concat(runs, ignore_index=True).iloc[np.argsort(order, kind="stable")]
-    runs_df = runs_df.reset_index(drop=True)
-    for name in INT_METRICS:
-        runs_df[name] = runs_df[name].astype(np.int64)
+    runs_df = _int_metrics(runs_df.reset_index(drop=True))
     trace_table = pa.concat_tables(traces) if traces else history_table({})
     if len(traces) > 1:  # one structure's rows are in order already (members increase)
         trace_table = trace_table.sort_by([("episode", "ascending"), ("step", "ascending")])
     return ChunkResult(runs_df, trace_table)
+
+
+def _int_metrics(runs: pd.DataFrame) -> pd.DataFrame:
+    """The summary with its integer metrics (`INT_METRICS`) as int64."""
+    for name in INT_METRICS:
+        runs[name] = runs[name].astype(np.int64)
+    return runs

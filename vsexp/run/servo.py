@@ -26,7 +26,7 @@ from vsexp.config.laws import (
     needs_plane,
     points_problem,
 )
-from vsexp.config.params import PARAMS, default_eterm, default_gain, defaults, reader
+from vsexp.config.params import PARAMS, default_eterm, default_gain, reader
 from vsexp.config.poses import parse_pose
 from vsexp.config.rig import rig_problem
 from vsexp.control import diagram
@@ -332,7 +332,7 @@ class Servo:
                       self.episodes, self.kind)
 
 
-def _one_value(v: Any, B: int) -> list | np.ndarray:
+def _one_value(v: Any, B: int) -> list | pd.Series:
     """A setting's one value as a column of B rows: a number repeated as numbers, any other
     value as B references to it (as `[v] * B` would make them, without its cells' types
     inferred one by one)."""
@@ -340,7 +340,7 @@ def _one_value(v: Any, B: int) -> list | np.ndarray:
         return [v] * B
     out = np.empty(B, dtype=object)
     out.fill(v)
-    return out
+    return pd.Series(out, dtype=object, copy=False)  # (text as objects, not pandas' text)
 
 
 def _depth_setting(depth, B: int, N: int, batched: bool) -> tuple[str, Array | None]:
@@ -415,8 +415,13 @@ def build(law: str, cam: CentralCamera, P_g: ArrayLike, pose0: ArrayLike, *,
     depth_mode, depth_values = _depth_setting(
         depth, B, depth_points({"controller.type": law, **extra}, N), batched)
 
-    def rows(values) -> list:
-        """One cell per episode: the rows of a (B, ...) array."""
+    def rows(values) -> list | np.ndarray:
+        """One cell per episode: the rows of a (B, ...) array, or, where every row is the same
+        (one value given for all), one copy of it in every cell, as the runner's constants
+        reach the assembly (which then converts it once)."""
+        values = np.asarray(values)
+        if len(values) > 1 and len(distinct(values)[0]) == 1:
+            return _one_value(values[0].copy(), len(values))
         return list(values)
 
     T_w_g = np.broadcast_to(np.eye(4) if target_pose is None else np.asarray(target_pose, float),
@@ -445,12 +450,9 @@ def build(law: str, cam: CentralCamera, P_g: ArrayLike, pose0: ArrayLike, *,
     values.update({f"photometric.{names[k]}": v for k, v in (photometric or {}).items()})
     values.update(extra)
     # per episode, or one value for all (a column of that one object); the defaults as the
-    # runner's worker fills them (`batch._table`), in the parameter table's order
-    table = _table(pd.DataFrame({k: v if isinstance(v, list | np.ndarray) else
+    # runner's worker fills them (`batch._table`)
+    table = _table(pd.DataFrame({k: v if isinstance(v, list | np.ndarray | pd.Series) else
                                  _one_value(v, B) for k, v in values.items()}))
-    given = set(table.columns)
-    table = table[[*(k for k in defaults() if k in given), *(k for k in values
-                                                              if k not in PARAMS)]]
     a = assemble(table, np.broadcast_to(np.asarray(seed, dtype=np.uint64), (B,)))
     # the plots' kind: the feature type, or a law that takes none by its name ("pbvs")
     return Servo(a.law, a.episodes, a.options, batched, reader(law, choice)[1], a.simulator)
