@@ -70,7 +70,7 @@ bench: $(STAMP)
 			--no-install-recommends libvisp-robot-dev libvisp-vs-dev g++ >/dev/null; } || \
 		echo "ViSP's robot module is not installed and cannot be here: bench/bench_photometric.py skips its anchor"
 	@status=0; $(BIN)/python bench/results.py reset; \
-	for script in engine trees runner plan chunks cli first_run readers photometric; do \
+	for script in engine trees runner plan chunks cli first_run readers photometric notebook; do \
 		echo "$(BIN)/python bench/bench_$$script.py"; \
 		$(BIN)/python bench/bench_$$script.py || { echo "bench_$$script: failed, or missed a target"; status=1; }; \
 	done; \

@@ -82,13 +82,23 @@ def distinct(*arrays: NDArray) -> tuple[NDArray, NDArray]:
     where f treats each row alone (a batch's episodes mostly share their target, camera and
     goal: one plane fit or PnP solve instead of B)."""
     B = len(arrays[0])
-    rows = np.concatenate([np.ascontiguousarray(a).reshape(B, -1).view(np.uint8)
-                           .reshape(B, -1) for a in arrays], axis=1)
-    if B == 0 or (rows == rows[0]).all():
+    if all_same(*arrays):
         return np.zeros(min(B, 1), dtype=np.intp), np.zeros(B, dtype=np.intp)
+    rows = np.concatenate([_bytes(a) for a in arrays], axis=1)
     _, first, inverse = np.unique(np.ascontiguousarray(rows).view(
         np.dtype((np.void, rows.shape[1]))).reshape(-1), return_index=True, return_inverse=True)
     return first, inverse.reshape(-1)
+
+
+def all_same(*arrays: NDArray) -> bool:
+    """Whether every row of `arrays` (each (B, ...)) is the first, bit for bit (B = 0: yes)."""
+    return all(len(a) == 0 or a.strides[0] == 0 or bool((_bytes(a) == _bytes(a[:1])).all())
+               for a in arrays)  # (a zero stride: every row is the same memory)
+
+
+def _bytes(a: NDArray) -> NDArray:
+    """Each row of a (B, ...) as its bytes (B, k)."""
+    return np.ascontiguousarray(a).reshape(len(a), -1).view(np.uint8).reshape(len(a), -1)
 
 
 def poses(values, key: str, default: str | None = None) -> Array:

@@ -39,7 +39,7 @@ from vsexp.control.registry import AUTO
 from vsexp.control.simulator import simulator_problem
 from vsexp.geometry import se3, targets
 from vsexp.geometry.camera import CentralCamera
-from vsexp.run.assembly import assemble, distinct
+from vsexp.run.assembly import all_same, assemble, distinct
 from vsexp.run.batch import _table
 from vsexp.run.tables import POSE_COLUMNS, history_frame, summary_frame  # noqa: F401 (POSE_COLUMNS: re-exported)
 
@@ -420,7 +420,7 @@ def build(law: str, cam: CentralCamera, P_g: ArrayLike, pose0: ArrayLike, *,
         (one value given for all), one copy of it in every cell, as the runner's constants
         reach the assembly (which then converts it once)."""
         values = np.asarray(values)
-        if len(values) > 1 and len(distinct(values)[0]) == 1:
+        if len(values) > 1 and all_same(values):
             return _one_value(values[0].copy(), len(values))
         return list(values)
 
