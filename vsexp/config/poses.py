@@ -496,16 +496,10 @@ def _numbers_text(v: Array) -> pa.StringArray:
         n = np.rint(scaled)
         exact = (np.abs(v) < _EXACT) & (np.abs(scaled - n) <= 0.25)
     whole, fraction = np.divmod(np.abs(np.where(exact, n, 0.0)).astype(np.int64), 10**_DIGITS)
-    digits = np.full(len(v), _DIGITS, dtype=np.int64)
-    kept = fraction.copy()
-    for _ in range(_DIGITS - 1):  # drop the fraction's trailing zeros
-        zero = (kept % 10 == 0) & (kept != 0)
-        if not zero.any():
-            break
-        kept[zero] //= 10
-        digits[zero] -= 1
-    # the digits with their leading zeros: a leading 1 added, then cut off
-    decimals = pc.utf8_slice_codeunits(pc.cast(pa.array(kept + 10**digits), pa.string()), 1)
+    # the fraction's digits with their leading zeros (a leading 1 added, then cut off), its
+    # trailing zeros dropped
+    decimals = pc.utf8_rtrim(pc.utf8_slice_codeunits(
+        pc.cast(pa.array(fraction + 10**_DIGITS), pa.string()), 1), characters="0")
     has = pa.array(fraction != 0)
     text = pc.binary_join_element_wise(
         pc.if_else(pa.array(n < 0), "-", ""), pc.cast(pa.array(whole), pa.string()),
