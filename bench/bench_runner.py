@@ -23,8 +23,10 @@ time (`time.process_time`, so other processes' load counts less); the compiled s
 measured around the engine's compiled stepper (point IBVS) or, for a law that has none (PBVS:
 every step is the generic one, numpy around compiled kernels), around its steps after the
 first; the overhead is everything else the chunk costs (assembling the episodes, the generic
-step 0 with its exact condition number, the summary, the Arrow tables). Target: overhead
-at most 15 % of the compiled steps' time.
+step 0 with its exact condition number, the summary, the Arrow tables), printed part by part
+(what bounds it: the chunk's table and seeds, the defaults filled, the structures, the
+assembly, step 0, the summary, the runs and traces tables, and the rest: the engine's own
+bookkeeping and the worker's). Target: overhead at most 15 % of the compiled steps' time.
 
 The machine is shared, so only ratios measured in the same run mean anything: the kinds run in
 interleaved rounds and the best of each is kept. The issue's sweep is 100,000 episodes x 200
@@ -98,6 +100,7 @@ def timed_stepper(*args, **kw):  # the compiled steps, timed around the stepper 
     return timed
 engine.compiled_stepper = timed_stepper
 generic = engine._step
+parts = {}
 def timed_step(loop, state, w, tr, idx, k):  # a law without compiled steps (PBVS): its steps
     t = time.process_time()                  # after the first, each a call of generic kernels
     try:
@@ -105,7 +108,27 @@ def timed_step(loop, state, w, tr, idx, k):  # a law without compiled steps (PBV
     finally:
         if k > 0:
             stepped[0] += time.process_time() - t
+        else:
+            parts["step 0"] = parts.get("step 0", 0.0) + time.process_time() - t
 engine._step = timed_step
+
+def timed(owner, name, part):  # the overhead's parts, each timed where the worker calls it
+    f = getattr(owner, name)
+    def g(*a, **kw):
+        t = time.process_time()
+        try:
+            return f(*a, **kw)
+        finally:
+            parts[part] = parts.get(part, 0.0) + time.process_time() - t
+    setattr(owner, name, g)
+import vsexp.config.sweep.expansion
+from vsexp.run import batch
+from vsexp.run.runner import worker
+chunk_type = sys.modules["vsexp.config.sweep.expansion"].EpisodeChunk
+timed(chunk_type, "table", "chunk table"); timed(chunk_type, "seeds", "seeds")
+timed(batch, "_table", "defaults"); timed(batch, "_structures", "structures")
+timed(batch, "assemble", "assembly"); timed(batch, "summary_frame", "summary")
+timed(worker, "_runs_table", "runs table"); timed(batch, "history_table", "traces")
 
 path, size, repeats = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
 plan = runner.make_plan(load_experiment(path), sys.argv[4], size, None, 1.0)
@@ -115,6 +138,7 @@ assert execute_chunk(tasks.get(chunks[1].id)).error is None  # warm: loaded, fir
 best = None
 for _ in range(repeats):
     stepped[0] = 0.0
+    parts.clear()
     t = time.process_time()
     out = execute_chunk(tasks.get(chunks[0].id))
     total = time.process_time() - t
@@ -122,14 +146,15 @@ for _ in range(repeats):
     if stepped[0] <= 0:
         raise SystemExit("the chunk ran no compiled steps")
     if best is None or total - stepped[0] < best[0] - best[1]:
-        best = (total, stepped[0])
-print(json.dumps({"total": best[0], "steps": best[1]}))
+        best = (total, stepped[0], dict(parts))
+print(json.dumps({"total": best[0], "steps": best[1], "parts": best[2]}))
 """
 
 
-def chunk_overhead(law: str, out: Path, repeats: int) -> tuple[float, float]:
+def chunk_overhead(law: str, out: Path, repeats: int) -> tuple[float, float, dict]:
     """(CPU seconds of one warm chunk of OVERHEAD_CHUNK episodes in `execute_chunk`, of its
-    compiled steps), the least overhead of `repeats`, in a fresh process."""
+    compiled steps, of each part of its overhead), the least overhead of `repeats`, in a fresh
+    process."""
     path = out / f"bench_overhead_{law}.toml"
     path.write_text(EXPERIMENT.format(episodes=2 * OVERHEAD_CHUNK, niter=NITER)
                     .replace('type = "ibvs"', f'type = "{law}"')
@@ -140,7 +165,7 @@ def chunk_overhead(law: str, out: Path, repeats: int) -> tuple[float, float]:
     if done.returncode:
         raise SystemExit(f"the overhead process failed:\n{done.stderr}")
     r = json.loads(done.stdout.splitlines()[-1])
-    return r["total"], r["steps"]
+    return r["total"], r["steps"], r["parts"]
 
 
 def _env() -> dict[str, str]:
@@ -231,17 +256,22 @@ def main() -> int:
 
     out = HERE / "out"
     out.mkdir(exist_ok=True)
-    overhead = []
+    overhead, where = [], []
     for law in OVERHEAD_LAWS:
-        total, steps = chunk_overhead(law, out, args.repeats)
+        total, steps, parts = chunk_overhead(law, out, args.repeats)
         label = "point IBVS" if law == "ibvs" else law.upper()
         overhead.append((f"worker overhead per chunk, {label} (s)", total - steps, steps,
                          (total - steps) / steps, f"<= {OVERHEAD_TARGET:.2f}",
                          (total - steps) / steps <= OVERHEAD_TARGET))
+        parts["rest"] = total - steps - sum(parts.values())  # the engine's own, the worker's
+        where.append(f"{label}, the overhead's {total - steps:.3f} s: " + ", ".join(
+            f"{k} {v:.3f}" for k, v in sorted(parts.items(), key=lambda kv: -kv[1])))
     if args.overhead_only:
-        return _table(overhead, f"worker overhead: one warm chunk of {OVERHEAD_CHUNK:,} "
-                      f"episodes x {NITER} steps in one process, CPU seconds, least of "
-                      f"{args.repeats}; baseline: the chunk's compiled steps")
+        status = _table(overhead, f"worker overhead: one warm chunk of {OVERHEAD_CHUNK:,} "
+                        f"episodes x {NITER} steps in one process, CPU seconds, least of "
+                        f"{args.repeats}; baseline: the chunk's compiled steps")
+        print("\n".join(where))
+        return status
     path = out / "bench_runner.toml"
     path.write_text(EXPERIMENT.format(episodes=args.episodes, niter=NITER))
     results = out / "results"
@@ -282,6 +312,7 @@ def main() -> int:
                     f"baselines: the engine alone as whole processes (batches of "
                     f"{ENGINE_BATCH}); the worker's overhead per chunk of {OVERHEAD_CHUNK:,} "
                     "in CPU seconds against its compiled steps")
+    print("\n".join(where))
     wall, imports, engine = min(detail["p1"])
     print(f"engine process, 1: {wall:.2f} s = {imports:.2f} s imports + {engine:.2f} s in "
           f"simulate + {wall - imports - engine:.2f} s loading and building the episodes; "

@@ -227,10 +227,10 @@ def assemble(table: pd.DataFrame, seeds) -> Assembly:
     # the goal: the desired camera pose in the world and the desired view of the target
     if not unset(first["desired.pstar"]):
         cells = table["desired.pstar"].to_numpy()
-        uv_star = _stacked(cells, 2) if not _one_object(cells) else None
-        if uv_star is None:  # one object, or cells of other shapes (broadcast below)
-            uv_star = np.stack([np.asarray(p, dtype=float) for p in cells[:1 if _one_object(
-                cells) else B]])
+        one = _one_object(cells)  # one object: converted once (broadcast below)
+        uv_star = None if one else _stacked(cells, 2)
+        if uv_star is None:
+            uv_star = np.stack([np.asarray(p, dtype=float) for p in (cells[:1] if one else cells)])
         uv_star = np.broadcast_to(uv_star, (B, N, 2)).copy()
         K = np.broadcast_to(cam.K, (B, 3, 3))
         first_s, again = distinct(P_w, uv_star, K)  # one solve per distinct problem

@@ -415,7 +415,7 @@ def build(law: str, cam: CentralCamera, P_g: ArrayLike, pose0: ArrayLike, *,
     depth_mode, depth_values = _depth_setting(
         depth, B, depth_points({"controller.type": law, **extra}, N), batched)
 
-    def rows(values) -> list | np.ndarray:
+    def rows(values) -> list | pd.Series:
         """One cell per episode: the rows of a (B, ...) array, or, where every row is the same
         (one value given for all), one copy of it in every cell, as the runner's constants
         reach the assembly (which then converts it once)."""
