@@ -9,7 +9,7 @@ episode, in input order, plus the recorded history in long form.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -64,10 +64,23 @@ def _table(episodes: pd.DataFrame | list[dict[str, Any]]) -> pd.DataFrame:
     missing = [i for i, key in enumerate(_defaults_row().columns) if key not in given]
     if not missing:
         return table
-    filled = _defaults_row().iloc[np.zeros(len(table), dtype=np.intp), missing] if len(table) \
-        else pd.DataFrame({key: [] for key in _defaults_row().columns[missing]})  # no value
-    filled.index = table.index
-    return pd.concat([table, filled], axis=1)
+    return pd.concat([table, _filled(len(table), tuple(missing))], axis=1)
+
+
+def _filled(n: int, missing: tuple[int, ...]) -> pd.DataFrame:
+    """The defaults `missing` (positions in `_defaults_row`) repeated in n rows, the last such
+    block kept: a run's chunks mostly lack the same defaults in as many rows (pandas copies on
+    write: a chunk's changes to its table never reach the block)."""
+    global _FILLED
+    if _FILLED is None or _FILLED[0] != (n, missing):
+        block = _defaults_row().iloc[np.zeros(n, dtype=np.intp), list(missing)] if n else \
+            pd.DataFrame({key: [] for key in _defaults_row().columns[list(missing)]})  # no value
+        block.index = pd.RangeIndex(n)
+        _FILLED = ((n, missing), block)
+    return _FILLED[1]
+
+
+_FILLED: tuple[tuple, pd.DataFrame] | None = None
 
 
 def _defaults_row() -> pd.DataFrame:
@@ -136,12 +149,15 @@ def _row(table: pd.DataFrame, i: int) -> dict[str, Any]:
     return cells.to_dict() if cells.dtype == object else table.iloc[[i]].to_dict("records")[0]
 
 
-def _structures(table: pd.DataFrame) -> dict[tuple, list[int]]:
+def _structures(table: pd.DataFrame, constant: Collection[str] = ()) -> dict[tuple, list[int]]:
     """Row positions of each distinct `batch_structure` (in order of first appearance, rows in
     table order), calling it once per distinct combination of the cells it reads
-    (`STRUCTURE_KEYS`), not once per row."""
+    (`STRUCTURE_KEYS`), not once per row; `constant`: keys known to hold one value in every row
+    (the defaults `_table` filled), not looked at."""
     code = np.zeros(len(table), dtype=np.int64)
     for k in STRUCTURE_KEYS:
+        if k in constant:
+            continue
         codes = _cell_codes(table[k])
         if codes.any():  # (a column of one value leaves the codes as they are)
             code = pd.factorize(code * (len(table) + 1) + codes)[0]
@@ -157,9 +173,10 @@ def _structures(table: pd.DataFrame) -> dict[tuple, list[int]]:
 def run_chunk(episodes: pd.DataFrame | list[dict[str, Any]], seeds: Sequence[int]
               ) -> ChunkResult:
     """Simulate a chunk of episodes; see the module docstring."""
+    given = set(episodes.columns) if isinstance(episodes, pd.DataFrame) else None
     table = _table(episodes)
     seeds = np.asarray(seeds, dtype=np.uint64)
-    groups = _structures(table)
+    groups = _structures(table, () if given is None else set(table.columns) - given)
     if len(groups) == 1:  # one structure (a sweep's chunk mostly): the rows as they are
         r, t = _run_structure(table, seeds)
         return ChunkResult(_int_metrics(r[list(SUMMARY_COLUMNS)]),

@@ -34,6 +34,10 @@ def summary_frame(e: EngineResult) -> pd.DataFrame:
 
 POSE_COLUMNS = ("x", "y", "z", "roll", "pitch", "yaw")
 ESTIMATE_COLUMNS = tuple(f"est_{c}" for c in POSE_COLUMNS)
+_HISTORY_COLUMNS = ("episode", "step", "enorm", "jcond", "vx", "vy", "vz", "wx", "wy", "wz",
+                    *POSE_COLUMNS, *ESTIMATE_COLUMNS, "u", "v", "z_true", "z_est", "s", "frame",
+                    "frame_goal")
+"""The history's columns, in order (`history_frame`, `history_table`)."""
 
 
 def history_frame(h: dict[str, NDArray]) -> pd.DataFrame:
@@ -44,11 +48,8 @@ def history_frame(h: dict[str, NDArray]) -> pd.DataFrame:
     the goal's pose implies after the same motion, T_w_g · (ᶜT̂_G)⁻¹ · D: in one row,
     est_x − x … is the pose estimation error of that step.
     """
-    cols = ["episode", "step", "enorm", "jcond", "vx", "vy", "vz", "wx", "wy", "wz",
-            *POSE_COLUMNS, *ESTIMATE_COLUMNS, "u", "v", "z_true", "z_est", "s", "frame",
-            "frame_goal"]
     if not h:
-        return pd.DataFrame({c: [] for c in cols})
+        return pd.DataFrame({c: [] for c in _HISTORY_COLUMNS})
     xyzrpy = se3.to_xyzrpy(h["pose"])
     data = {"episode": h["episode"], "step": h["step"], "enorm": h["enorm"],
             "jcond": h["jcond"]}
@@ -75,7 +76,7 @@ def history_table(h: dict[str, np.ndarray]) -> pa.Table:
     offsets, not an object per row (a long history's rows would cost more than its values).
     Consumes h: each of its arrays is released once converted, so the two are never whole at
     once."""
-    names = history_frame({}).columns
+    names = _HISTORY_COLUMNS
     if not h:
         return pa.table({n: pa.array([], pa.list_(pa.float64()) if n in _LISTS else
                                      pa.binary() if n in ("frame", "frame_goal") else
