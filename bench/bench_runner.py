@@ -18,7 +18,8 @@ Targets (issue 13): 1 worker within 10 % of the engine's whole process (c1 / p1 
 over the engine's one process, p1 / c2, is at least 0.9 x p1 / p2 (ratio p2 / c2 >= 0.90).
 
 A worker's overhead per chunk (issue 27): one chunk of OVERHEAD_CHUNK episodes, point IBVS and
-PBVS, run by `execute_chunk` in a plain process as a worker runs it (warm: a chunk first), CPU
+PBVS, run by `execute_chunk` in a plain process as a worker runs it (started as the fork server
+starts its workers, `run.preload`: the cached kernels loaded; warm: a chunk first), CPU
 time (`time.process_time`, so other processes' load counts less); the compiled steps' time is
 measured around the engine's compiled stepper (point IBVS) or, for a law that has none (PBVS:
 every step is the generic one, numpy around compiled kernels), around its steps after the
@@ -79,6 +80,7 @@ OVERHEAD_PROCESS = """\
 import json, sys, time
 from vsexp.run.threads import single_threaded
 single_threaded()
+import vsexp.run.preload  # as the workers' fork server starts: every cached kernel loaded
 import vsexp.control.engine as engine
 from vsexp.config.spec import load_experiment
 from vsexp.run import runner
