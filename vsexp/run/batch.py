@@ -9,7 +9,7 @@ episode, in input order, plus the recorded history in long form.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -57,16 +57,47 @@ def _table(episodes: pd.DataFrame | list[dict[str, Any]]) -> pd.DataFrame:
     table = pd.DataFrame(list(episodes)) if not isinstance(episodes, pd.DataFrame) else episodes
     table = table.reset_index(drop=True)
     # the missing columns in one step (inserting a hundred one by one costs a chunk ~0.1 s), each
-    # typed from its one value and repeated: the columns a list of the value per row would make
-    # (pandas infers the type of every cell of such a list: ~0.1 s a chunk), every cell the
-    # value's own object
-    missing = {key: [value] for key, value in defaults().items() if key not in table}
+    # the value repeated, taken from one row of the defaults made once: a number's column typed
+    # as a list of it per row would make it, any other value's a column of objects, every cell
+    # the value's own object (pandas' text columns would convert every cell to Arrow text)
+    given = set(table.columns)  # (a set: `in` a frame of text columns costs ~50 us)
+    missing = [i for i, key in enumerate(_defaults_row().columns) if key not in given]
     if not missing:
         return table
-    filled = pd.DataFrame(missing).iloc[np.zeros(len(table), dtype=np.intp)] if len(table) \
-        else pd.DataFrame({key: [] for key in missing})  # no rows: no value to type a column
-    filled.index = table.index
-    return pd.concat([table, filled], axis=1)
+    return pd.concat([table, _filled(len(table), tuple(missing))], axis=1)
+
+
+def _filled(n: int, missing: tuple[int, ...]) -> pd.DataFrame:
+    """The defaults `missing` (positions in `_defaults_row`) repeated in n rows, the last such
+    block kept: a run's chunks mostly lack the same defaults in as many rows (pandas copies on
+    write: a chunk's changes to its table never reach the block)."""
+    global _FILLED
+    if _FILLED is None or _FILLED[0] != (n, missing):
+        block = _defaults_row().iloc[np.zeros(n, dtype=np.intp), list(missing)] if n else \
+            pd.DataFrame({key: [] for key in _defaults_row().columns[list(missing)]})  # no value
+        block.index = pd.RangeIndex(n)
+        _FILLED = ((n, missing), block)
+    return _FILLED[1]
+
+
+_FILLED: tuple[tuple, pd.DataFrame] | None = None
+
+
+def _defaults_row() -> pd.DataFrame:
+    """One row of every `config.params` default (made once a process; read-only)."""
+    global _DEFAULTS_ROW
+    if _DEFAULTS_ROW is None:
+        _DEFAULTS_ROW = pd.DataFrame({key: [value] if _is_number(value) else
+                                      pd.Series([value], dtype=object)
+                                      for key, value in defaults().items()})
+    return _DEFAULTS_ROW
+
+
+_DEFAULTS_ROW: pd.DataFrame | None = None
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, bool | int | float | np.number)
 
 
 def _hashable(v: Any) -> Any:
@@ -85,6 +116,10 @@ def _cell_codes(column: pd.Series) -> np.ndarray:
     """A code per row (B,), equal where the cells are equal: numbers at numpy speed, a column
     filling one object into every row (a constant, a default) without looking at each cell."""
     if column.dtype != object:  # numbers, or pandas' own strings
+        x = column.to_numpy()
+        if x.dtype.kind in "biuf" and len(x) and ((x == x[0]).all() or (
+                x[0] != x[0] and np.isnan(x).all())):  # one number (or NaN) in every row
+            return np.zeros(len(x), dtype=np.int64)
         return pd.factorize(column, use_na_sentinel=False)[0]
     values = column.to_numpy()
     if _one_object(values):
@@ -114,13 +149,18 @@ def _row(table: pd.DataFrame, i: int) -> dict[str, Any]:
     return cells.to_dict() if cells.dtype == object else table.iloc[[i]].to_dict("records")[0]
 
 
-def _structures(table: pd.DataFrame) -> dict[tuple, list[int]]:
+def _structures(table: pd.DataFrame, constant: Collection[str] = ()) -> dict[tuple, list[int]]:
     """Row positions of each distinct `batch_structure` (in order of first appearance, rows in
     table order), calling it once per distinct combination of the cells it reads
-    (`STRUCTURE_KEYS`), not once per row."""
+    (`STRUCTURE_KEYS`), not once per row; `constant`: keys known to hold one value in every row
+    (the defaults `_table` filled), not looked at."""
     code = np.zeros(len(table), dtype=np.int64)
     for k in STRUCTURE_KEYS:
-        code = pd.factorize(code * (len(table) + 1) + _cell_codes(table[k]))[0]
+        if k in constant:
+            continue
+        codes = _cell_codes(table[k])
+        if codes.any():  # (a column of one value leaves the codes as they are)
+            code = pd.factorize(code * (len(table) + 1) + codes)[0]
     _, first, inverse = np.unique(code, return_index=True, return_inverse=True)
     found: dict[tuple, list[int]] = {}
     for c in np.argsort(first, kind="stable"):  # combinations in order of first row
@@ -133,9 +173,14 @@ def _structures(table: pd.DataFrame) -> dict[tuple, list[int]]:
 def run_chunk(episodes: pd.DataFrame | list[dict[str, Any]], seeds: Sequence[int]
               ) -> ChunkResult:
     """Simulate a chunk of episodes; see the module docstring."""
+    given = set(episodes.columns) if isinstance(episodes, pd.DataFrame) else None
     table = _table(episodes)
     seeds = np.asarray(seeds, dtype=np.uint64)
-    groups = _structures(table)
+    groups = _structures(table, () if given is None else set(table.columns) - given)
+    if len(groups) == 1:  # one structure (a sweep's chunk mostly): the rows as they are
+        r, t = _run_structure(table, seeds)
+        return ChunkResult(_int_metrics(r[list(SUMMARY_COLUMNS)]),
+                           t if len(t) else history_table({}))
     runs, order, traces = [], [], []
     for members in groups.values():
         r, t = _run_structure(table.iloc[members].reset_index(drop=True), seeds[members])
@@ -146,10 +191,15 @@ def run_chunk(episodes: pd.DataFrame | list[dict[str, Any]], seeds: Sequence[int
             traces.append(t.set_column(0, "episode", pa.array(positions)))
     # back to input order: row j of the concatenation is episode order[j]
     runs_df = pd.concat(runs, ignore_index=True).iloc[np.argsort(order, kind="stable")]
-    runs_df = runs_df.reset_index(drop=True)
-    for name in INT_METRICS:
-        runs_df[name] = runs_df[name].astype(np.int64)
+    runs_df = _int_metrics(runs_df.reset_index(drop=True))
     trace_table = pa.concat_tables(traces) if traces else history_table({})
     if len(traces) > 1:  # one structure's rows are in order already (members increase)
         trace_table = trace_table.sort_by([("episode", "ascending"), ("step", "ascending")])
     return ChunkResult(runs_df, trace_table)
+
+
+def _int_metrics(runs: pd.DataFrame) -> pd.DataFrame:
+    """The summary with its integer metrics (`INT_METRICS`) as int64."""
+    for name in INT_METRICS:
+        runs[name] = runs[name].astype(np.int64)
+    return runs

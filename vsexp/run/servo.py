@@ -26,7 +26,7 @@ from vsexp.config.laws import (
     needs_plane,
     points_problem,
 )
-from vsexp.config.params import PARAMS, default_eterm, default_gain, defaults, reader
+from vsexp.config.params import PARAMS, default_eterm, default_gain, reader
 from vsexp.config.poses import parse_pose
 from vsexp.config.rig import rig_problem
 from vsexp.control import diagram
@@ -39,7 +39,8 @@ from vsexp.control.registry import AUTO
 from vsexp.control.simulator import simulator_problem
 from vsexp.geometry import se3, targets
 from vsexp.geometry.camera import CentralCamera
-from vsexp.run.assembly import assemble
+from vsexp.run.assembly import all_same, assemble, distinct
+from vsexp.run.batch import _table
 from vsexp.run.tables import POSE_COLUMNS, history_frame, summary_frame  # noqa: F401 (POSE_COLUMNS: re-exported)
 
 if TYPE_CHECKING:  # matplotlib loads only when a plot method runs
@@ -331,6 +332,17 @@ class Servo:
                       self.episodes, self.kind)
 
 
+def _one_value(v: Any, B: int) -> list | pd.Series:
+    """A setting's one value as a column of B rows: a number repeated as numbers, any other
+    value as B references to it (as `[v] * B` would make them, without its cells' types
+    inferred one by one)."""
+    if isinstance(v, bool | int | float | np.number) or v is None:
+        return [v] * B
+    out = np.empty(B, dtype=object)
+    out.fill(v)
+    return pd.Series(out, dtype=object, copy=False)  # (text as objects, not pandas' text)
+
+
 def _depth_setting(depth, B: int, N: int, batched: bool) -> tuple[str, Array | None]:
     """The depth mode ("true", "estimate", "constant") and, for a constant, depths (B, N).
 
@@ -387,7 +399,8 @@ def build(law: str, cam: CentralCamera, P_g: ArrayLike, pose0: ArrayLike, *,
                     jacobian=jacobian, vmax=vmax, motion=motion, fov=fov, noise=noise,
                     record=record, cond_limit=cond_limit, diverge_limit=diverge_limit,
                     pstar=pstar, extra=extra)
-    planes = targets.planes_of(P_g)
+    first, again = distinct(P_g)  # one plane fit per distinct target
+    planes = targets.planes_of(P_g[first])[again]
     flat = np.isnan(planes[:, 0]) & np.all(np.isfinite(P_g), axis=(1, 2))
     if needs_plane(law, choice) and np.any(flat):
         raise ArgumentError("P", "target.points", PLANE_PROBLEM.format(law=law))
@@ -402,8 +415,13 @@ def build(law: str, cam: CentralCamera, P_g: ArrayLike, pose0: ArrayLike, *,
     depth_mode, depth_values = _depth_setting(
         depth, B, depth_points({"controller.type": law, **extra}, N), batched)
 
-    def rows(values) -> list:
-        """One cell per episode: the rows of a (B, ...) array."""
+    def rows(values) -> list | pd.Series:
+        """One cell per episode: the rows of a (B, ...) array, or, where every row is the same
+        (one value given for all), one copy of it in every cell, as the runner's constants
+        reach the assembly (which then converts it once)."""
+        values = np.asarray(values)
+        if len(values) > 1 and all_same(values):
+            return _one_value(values[0].copy(), len(values))
         return list(values)
 
     T_w_g = np.broadcast_to(np.eye(4) if target_pose is None else np.asarray(target_pose, float),
@@ -431,10 +449,10 @@ def build(law: str, cam: CentralCamera, P_g: ArrayLike, pose0: ArrayLike, *,
     names = {"n": "grid", "region": "region", "sigma": "sigma", "texture": "texture"}
     values.update({f"photometric.{names[k]}": v for k, v in (photometric or {}).items()})
     values.update(extra)
-    columns = {k: [v] * B for k, v in defaults().items()}
-    columns.update({k: v if isinstance(v, list | np.ndarray) else [v] * B
-                    for k, v in values.items()})  # per episode, or one value for all
-    table = pd.DataFrame(columns)
+    # per episode, or one value for all (a column of that one object); the defaults as the
+    # runner's worker fills them (`batch._table`)
+    table = _table(pd.DataFrame({k: v if isinstance(v, list | np.ndarray | pd.Series) else
+                                 _one_value(v, B) for k, v in values.items()}))
     a = assemble(table, np.broadcast_to(np.asarray(seed, dtype=np.uint64), (B,)))
     # the plots' kind: the feature type, or a law that takes none by its name ("pbvs")
     return Servo(a.law, a.episodes, a.options, batched, reader(law, choice)[1], a.simulator)
