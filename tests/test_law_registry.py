@@ -188,21 +188,24 @@ def test_the_singularity_rule_every_law_applies_after_its_solve():
 @pytest.mark.parametrize("noise", [0.0, 0.4])
 @pytest.mark.parametrize("arm", ["panda", "puma560"])
 def test_an_arm_gives_the_same_episodes_with_and_without_history(arm, noise):
-    """`robot.arm` wraps the law (`control.arm_law`): its step is the generic one with the arm's
-    compiled step inside (no fused steps offered, as they apply a free-flying camera's motion),
-    and a batch is the same bits with and without a kept history and `Options.fused`."""
+    """`robot.arm` wraps the law (`control.arm_law`): its generic step has the arm's compiled
+    step inside, and over point IBVS the arm's fused steps (`control.fused_arm`) are offered
+    and agree with it to their tolerance (the same statuses and steps); a batch is the same
+    bits with and without a kept history."""
+    from vsexp.control.fused_arm import ARM_TOLERANCE
+
     settings = {"robot.arm": arm}
     summary_only = build("ibvs", cam, TARGET, STARTS, seed=np.arange(len(STARTS)),
                          record="none", niter=40, noise=noise, settings=settings)
     kept = build("ibvs", cam, TARGET, STARTS, seed=np.arange(len(STARTS)), record="full",
                  niter=40, noise=noise, settings=settings)
     assert compiled_stepper(summary_only.law, summary_only.episodes,
-                            summary_only.options) is None
+                            summary_only.options) is not None
     fast = simulate(summary_only.law, summary_only.episodes, summary_only.options)
     slow = simulate(summary_only.law, summary_only.episodes,
                     replace(summary_only.options, fused=False))
     with_history = simulate(kept.law, kept.episodes, kept.options)
     assert len(with_history.history["step"]) > 0 and np.all(np.isfinite(fast.metrics[
         "joint_path"]))
-    _compare(fast, slow, 0.0)
+    _compare(fast, slow, ARM_TOLERANCE)
     _compare(slow, with_history, 0.0)

@@ -212,65 +212,82 @@ def arm_step(links, offset, q, T_f_c, nu, damping, dq_max, lo, hi, clamp, subste
     limits dq_max (B, n), then held within [lo, hi] (n,) where `clamp` (B,); whether it left
     them (B,); the camera's motion D = ᴮT_C(q)⁻¹ ᴮT_C(q_next) (B, 4, 4)."""
     B, n = q.shape
-    T0, T1, Tt, E = np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4))
-    zp, Jk, A, Li = np.empty((n, 6)), np.empty((6, n)), np.empty((6, 6)), np.empty((6, 6))
-    x, rd, e = np.empty(6), np.empty(6), np.empty(6)
-    k1, k2, k3, k4 = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
-    qc, qs = np.empty(n), np.empty(n)
+    S = scratch(n)
     for b in range(B):
-        chain(links, offset, q[b], T_f_c[b], zp, T0, J[b])
-        manip[b] = cholesky(J[b], 0.0, A, rd)
-        cond2[b, 0], cond2[b, 1] = cond_bounds(A, rd, Li)
-        lam = damping[b]
+        over[b], manip[b], cond2[b, 0], cond2[b, 1] = step_one(
+            links, offset, q[b], T_f_c[b], nu[b], damping[b], dq_max[b], lo, hi, clamp[b],
+            substeps, q_next[b], J[b], D[b], S)
+
+
+@numba.njit(**_OPTS)
+def scratch(n):
+    """`step_one`'s scratch arrays for an arm of n joints: T0, T1, Tt, E (4, 4), zp (n, 6),
+    Jk (6, n), A, Li (6, 6), x, rd, e (6,), k1 .. k4, qc, qs (n,)."""
+    return (np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4)),
+            np.empty((n, 6)), np.empty((6, n)), np.empty((6, 6)), np.empty((6, 6)),
+            np.empty(6), np.empty(6), np.empty(6), np.empty(n), np.empty(n), np.empty(n),
+            np.empty(n), np.empty(n), np.empty(n))
+
+
+@numba.njit(**_OPTS)
+def step_one(links, offset, qb, T_f_c, nu, lam, dq_max, lo, hi, clamp, substeps, q_next, Jb,
+             Db, S):
+    """`arm_step` for one episode: q_next (n,), J_c (6, n) and D (4, 4) written, returns
+    (whether it left the limits, its manipulability, the bounds on cond²); S its scratch
+    (`scratch`)."""
+    T0, T1, Tt, E, zp, Jk, A, Li, x, rd, e, k1, k2, k3, k4, qc, qs = S
+    n = qb.shape[0]
+    chain(links, offset, qb, T_f_c, zp, T0, Jb)
+    manip = cholesky(Jb, 0.0, A, rd)
+    c_lo, c_hi = cond_bounds(A, rd, Li)
+    for i in range(n):
+        qc[i] = qb[i]
+    undamped = lam == 0.0
+    steps = free_substeps(nu) if undamped else substeps
+    h = 1.0 / steps
+    for j in range(steps):  # Runge-Kutta steps, k1 of the first from the factor at q
+        if j == 0:
+            if not undamped:
+                cholesky(Jb, lam, A, rd)
+            apply(Jb, A, rd, nu, x, k1)
+        else:
+            rates(links, offset, qc, T_f_c, nu, lam, zp, T1, Jk, A, rd, x, k1)
+        _rk4(links, offset, qc, T_f_c, nu, lam, h, zp, T1, Jk, A, rd, x, k1, k2, k3, k4, qs)
+    if undamped:  # a Newton correction onto the camera pose T0 exp(ν)
+        chain(links, offset, qc, T_f_c, zp, T1, Jk)
+        exp_into(nu[0], nu[1], nu[2], nu[3], nu[4], nu[5], E)
+        for r in range(3):
+            for c in range(4):
+                Tt[r, c] = T0[r, 0] * E[0, c] + T0[r, 1] * E[1, c] + T0[r, 2] * E[2, c]
+            Tt[r, 3] += T0[r, 3]
+        _residual(T1, Tt, E, e)
+        cholesky(Jk, 0.0, A, rd)
+        apply(Jk, A, rd, e, x, k2)
         for i in range(n):
-            qc[i] = q[b, i]
-        undamped = lam == 0.0
-        steps = free_substeps(nu[b]) if undamped else substeps
-        h = 1.0 / steps
-        for j in range(steps):  # Runge-Kutta steps, k1 of the first from the factor at q
-            if j == 0:
-                if not undamped:
-                    cholesky(J[b], lam, A, rd)
-                apply(J[b], A, rd, nu[b], x, k1)
-            else:
-                rates(links, offset, qc, T_f_c[b], nu[b], lam, zp, T1, Jk, A, rd, x, k1)
-            _rk4(links, offset, qc, T_f_c[b], nu[b], lam, h, zp, T1, Jk, A, rd, x,
-                 k1, k2, k3, k4, qs)
-        if undamped:  # a Newton correction onto the camera pose T0 exp(ν)
-            chain(links, offset, qc, T_f_c[b], zp, T1, Jk)
-            exp_into(nu[b, 0], nu[b, 1], nu[b, 2], nu[b, 3], nu[b, 4], nu[b, 5], E)
-            for r in range(3):
-                for c in range(4):
-                    Tt[r, c] = T0[r, 0] * E[0, c] + T0[r, 1] * E[1, c] + T0[r, 2] * E[2, c]
-                Tt[r, 3] += T0[r, 3]
-            _residual(T1, Tt, E, e)
-            cholesky(Jk, 0.0, A, rd)
-            apply(Jk, A, rd, e, x, k2)
-            for i in range(n):
-                qc[i] += k2[i]
-        worst = 0.0  # the largest |Δq_i| / dq_max_i (NaN-propagating)
-        for i in range(n):
-            r = abs(qc[i] - q[b, i]) / dq_max[b, i]
-            if not worst >= r:
-                worst = r
-        scale = 1.0 / worst if worst > 1.0 else (1.0 if worst == worst else math.nan)
-        out = False
-        for i in range(n):
-            v = q[b, i] + scale * (qc[i] - q[b, i])
-            if v < lo[i] or v > hi[i]:
-                out = True
-                if clamp[b]:
-                    v = lo[i] if v < lo[i] else hi[i]
-            q_next[b, i] = v
-        over[b] = out
-        chain(links, offset, q_next[b], T_f_c[b], zp, T1, Jk, False)
-        for r in range(3):  # D = T0⁻¹ T1, T0 rigid: [R0ᵀ R1, R0ᵀ (p1 - p0)]
-            for c in range(3):
-                D[b, r, c] = T0[0, r] * T1[0, c] + T0[1, r] * T1[1, c] + T0[2, r] * T1[2, c]
-            D[b, r, 3] = T0[0, r] * (T1[0, 3] - T0[0, 3]) + T0[1, r] * (T1[1, 3] - T0[1, 3]) \
-                + T0[2, r] * (T1[2, 3] - T0[2, 3])
-        D[b, 3, 0] = D[b, 3, 1] = D[b, 3, 2] = 0.0
-        D[b, 3, 3] = 1.0
+            qc[i] += k2[i]
+    worst = 0.0  # the largest |Δq_i| / dq_max_i (NaN-propagating)
+    for i in range(n):
+        r = abs(qc[i] - qb[i]) / dq_max[i]
+        if not worst >= r:
+            worst = r
+    scale = 1.0 / worst if worst > 1.0 else (1.0 if worst == worst else math.nan)
+    out = False
+    for i in range(n):
+        v = qb[i] + scale * (qc[i] - qb[i])
+        if v < lo[i] or v > hi[i]:
+            out = True
+            if clamp:
+                v = lo[i] if v < lo[i] else hi[i]
+        q_next[i] = v
+    chain(links, offset, q_next, T_f_c, zp, T1, Jk, False)
+    for r in range(3):  # D = T0⁻¹ T1, T0 rigid: [R0ᵀ R1, R0ᵀ (p1 - p0)]
+        for c in range(3):
+            Db[r, c] = T0[0, r] * T1[0, c] + T0[1, r] * T1[1, c] + T0[2, r] * T1[2, c]
+        Db[r, 3] = T0[0, r] * (T1[0, 3] - T0[0, 3]) + T0[1, r] * (T1[1, 3] - T0[1, 3]) \
+            + T0[2, r] * (T1[2, 3] - T0[2, 3])
+    Db[3, 0] = Db[3, 1] = Db[3, 2] = 0.0
+    Db[3, 3] = 1.0
+    return out, manip, c_lo, c_hi
 
 
 NU_STEP = 0.05

@@ -25,7 +25,8 @@ The arm's metrics (`own_metrics`): the joint path Σ|Δq| (rad, Euclidean over t
 the smallest Yoshikawa manipulability sqrt(det(J_c J_cᵀ)) at the configurations of the steps
 (the camera Jacobian's equals the flange's J0's: the two differ by a twist transformation of
 determinant 1), and the largest joint speed max|Δq_i| / T (rad/s).
-The wrapper runs on the generic step (compiled steps apply the command themselves).
+Over point IBVS the steps after the first run fused (`control.fused_arm`: the same step
+compiled, lanes of episodes side by side); any other inner law runs on the generic step.
 """
 
 from __future__ import annotations
@@ -253,6 +254,13 @@ def arm_params(arm: Arm, q0: list, T_f_c: Array, damping: Array, limits: list,
 
 
 def with_arm(law: Any, arm: Arm, p: ArmParams) -> ArmLaw:
-    """`law` with `arm` between it and the camera."""
-    return ArmLaw(law, arm, p)
+    """`law` with `arm` between it and the camera; where `law` has compiled steps, the arm's
+    fused steps are bound to it (`control.fused_arm.ARM_STEPS`: a stepper where they serve
+    the inner law, point IBVS, the generic step otherwise)."""
+    out = ArmLaw(law, arm, p)
+    if getattr(law, "compiled", None) is not None:  # (numba is loaded for those already)
+        from vsexp.control.fused_arm import ARM_STEPS
+
+        out.compiled = ARM_STEPS
+    return out
 

@@ -20,9 +20,10 @@ from vsexp.features.base import FeatureType
 from vsexp.features.registry import feature_type
 
 # modules of this package that hold no law: the engine, the protocol, this registry, the
-# compiled code (which the law modules import where they use it, not at their top) and the
+# compiled code (which the law modules import where they use it, not at their top; the arm
+# law's fused steps too) and the
 # block diagram (which imports the engine)
-_NOT_LAWS = {"engine", "fused", "law", "registry", "diagram"}
+_NOT_LAWS = {"engine", "fused", "fused_arm", "law", "registry", "diagram"}
 
 
 def _discover() -> dict[str, LawType]:
