@@ -120,7 +120,10 @@ def integrate(arm: Arm, q: Array, T_f_c: Array, nu: Array, damping: Array,
     norm = np.sqrt(sum(nu[:, i] * nu[:, i] for i in range(6)))  # (the kernel's order)
     # `free_substeps`: the least k >= 1 with k NU_STEP >= |ν| (1 for NaN), at most MAX_SUBSTEPS
     steps = 1 + np.sum(np.arange(1, MAX_SUBSTEPS) * NU_STEP < norm[:, None], axis=1)
-    for s in np.unique(steps[free]):  # (the groups of one substep count, not the episodes)
+    fast = free & (steps == 1)
+    if np.any(fast):
+        out[fast] = newton(arm, q[fast], T_f_c[fast], nu[fast])
+    for s in np.unique(steps[free & ~fast]):  # (the groups of one substep count)
         rows = free & (steps == s)
         zero = np.zeros(int(rows.sum()))
         q1 = flow(arm, q[rows], T_f_c[rows], nu[rows], zero, int(s))
@@ -128,6 +131,28 @@ def integrate(arm: Arm, q: Array, T_f_c: Array, nu: Array, damping: Array,
         T, J = camera_jacobian(arm, q1, T_f_c[rows])
         out[rows] = q1 + resolve(J, residual(T, target), zero)
     return out
+
+
+def newton(arm: Arm, q: Array, T_f_c: Array, nu: Array) -> Array:
+    """The undamped step of a small twist ν (B, 6) from q (B, n) (`arm_kernels.lanes_step`'s
+    fast step): the predictor q + J_c(q)⁺ ν, then Newton corrections q ← q + J_c(q)⁺ e onto
+    ᴮT_C(q_0) exp(ν) (e the `residual`) while e's largest component exceeds
+    `arm_kernels.NEWTON_TOL`, at most `arm_kernels.NEWTON_MAX` of them."""
+    from vsexp.control.arm_kernels import NEWTON_MAX, NEWTON_TOL
+
+    zero = np.zeros(len(q))
+    T0, J = camera_jacobian(arm, q, T_f_c)
+    target = T0 @ se3.exp(nu)
+    qc = q + resolve(J, nu, zero)
+    active = np.ones(len(q), dtype=bool)
+    for it in range(NEWTON_MAX + 1):
+        T, J = camera_jacobian(arm, qc, T_f_c)
+        e = residual(T, target)
+        active &= (np.abs(e).max(axis=1) > NEWTON_TOL) & (it < NEWTON_MAX)
+        if not np.any(active):
+            break
+        qc[active] += resolve(J[active], e[active], zero[active])
+    return qc
 
 
 def camera_motion(arm: Arm, q: Array, q_next: Array, T_f_c: Array) -> Array:

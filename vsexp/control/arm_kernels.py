@@ -25,7 +25,7 @@ import numpy as np
 
 from vsexp.geometry.jit import OPTIONS as _OPTS
 from vsexp.geometry.jit import kernel as _compile
-from vsexp.geometry.kernels import exp_into
+from vsexp.geometry.kernels import exp_into, exp_rows, rotation_angle, sin_cos
 
 _A3 = numba.float64[:, :, ::1]
 _A2 = numba.float64[:, ::1]
@@ -212,11 +212,37 @@ def arm_step(links, offset, q, T_f_c, nu, damping, dq_max, lo, hi, clamp, subste
     limits dq_max (B, n), then held within [lo, hi] (n,) where `clamp` (B,); whether it left
     them (B,); the camera's motion D = ᴮT_C(q)⁻¹ ᴮT_C(q_next) (B, 4, 4)."""
     B, n = q.shape
-    S = scratch(n)
-    for b in range(B):
-        over[b], manip[b], cond2[b, 0], cond2[b, 1] = step_one(
-            links, offset, q[b], T_f_c[b], nu[b], damping[b], dq_max[b], lo, hi, clamp[b],
-            substeps, q_next[b], J[b], D[b], S)
+    W = min(B, LANES)
+    L = lane_scratch(n, W)
+    ql, dql, qnl, Tl, Dl = np.empty((n, W)), np.empty((n, W)), np.empty((n, W)), \
+        np.empty((4, 4, W)), np.empty((4, 4, W))
+    nul, laml, cll, ml, lol, hil = np.empty((6, W)), np.empty(W), np.empty(W), np.empty(W), \
+        np.empty(W), np.empty(W)
+    Jl, ovl = np.empty((6, n, W)), np.zeros(W, np.bool_)
+    for b0 in range(0, B, W):  # groups of W episodes on the lanes (the last padded by its first)
+        w = min(W, B - b0)
+        for c in range(W):
+            b = b0 + c if c < w else b0
+            for i in range(n):
+                ql[i, c], dql[i, c] = q[b, i], dq_max[b, i]
+            for j in range(6):
+                nul[j, c] = nu[b, j]
+            for r in range(4):
+                for col in range(4):
+                    Tl[r, col, c] = T_f_c[b, r, col]
+            laml[c], cll[c] = damping[b], 1.0 if clamp[b] else 0.0
+        lanes_step(links, offset, lo, hi, substeps, ql, Tl, nul, laml, dql, cll, qnl, Jl, ml,
+                   lol, hil, Dl, ovl, L)
+        for c in range(w):
+            b = b0 + c
+            for i in range(n):
+                q_next[b, i] = qnl[i, c]
+                for j in range(6):
+                    J[b, j, i] = Jl[j, i, c]
+            for r in range(4):
+                for col in range(4):
+                    D[b, r, col] = Dl[r, col, c]
+            manip[b], cond2[b, 0], cond2[b, 1], over[b] = ml[c], lol[c], hil[c], ovl[c]
 
 
 @numba.njit(**_OPTS)
@@ -338,3 +364,373 @@ def _residual(T1, Tt, M, e):
     e[3] = 0.5 * (M[2, 1] - M[1, 2])
     e[4] = 0.5 * (M[0, 2] - M[2, 0])
     e[5] = 0.5 * (M[1, 0] - M[0, 1])
+
+
+# --- the arm's step on lanes of episodes (the lane axis last): the undamped step of a small
+# twist by a predictor and Newton corrections, the joints' sines and cosines by angle addition
+
+LANES = 64
+"""Episodes stepped side by side by `lanes_step` (every statement a loop over the lanes, which
+LLVM compiles to SIMD instructions); `arm_step` runs its batch in groups of as many."""
+NEWTON_TOL = 1e-13
+"""The fast step's Newton corrections stop once the camera's remaining motion against
+ᴮT_C(q) exp(ν) (`_residual`, its largest component, m and rad) is at most this."""
+NEWTON_MAX = 3
+"""The fast step's largest number of Newton corrections (3 bring a twist of `NU_STEP` from
+the predictor's some 1e-2 to the rounding floor, some 4e-16)."""
+DELTA_MAX = 0.25
+"""Joint increments (rad) within a step up to this get their sine and cosine by the series of
+`small_sin_cos` and angle addition; larger ones by the C library's."""
+_S3, _S5, _S7, _S9, _S11, _S13, _S15 = (
+    (-1.0) ** k / math.factorial(2 * k + 1) for k in range(1, 8))
+_C2, _C4, _C6, _C8, _C10, _C12, _C14, _C16 = (
+    (-1.0) ** k / math.factorial(2 * k) for k in range(1, 9))
+
+
+@numba.njit(inline="always", **_OPTS)
+def small_sin_cos(d):
+    """sin d and cos d for |d| ≤ `DELTA_MAX` by their Taylor series through d¹⁵ and d¹⁶ (Horner;
+    the first term left out is below 1e-24 there: exact to rounding)."""
+    x = d * d
+    s = d + d * x * (_S3 + x * (_S5 + x * (_S7 + x * (_S9 + x * (_S11 + x * (_S13
+                                                                          + x * _S15))))))
+    c = 1.0 + x * (_C2 + x * (_C4 + x * (_C6 + x * (_C8 + x * (_C10 + x * (_C12 + x * (
+        _C14 + x * _C16)))))))
+    return s, c
+
+
+@numba.njit(**_OPTS)
+def sin_cos_lanes(q, offset, C, S):
+    """C, S (n, W) = cos and sin of q (n, W) + offset (n,), the C library's."""
+    n, W = q.shape
+    for i in range(n):
+        for c in range(W):
+            th = q[i, c] + offset[i]
+            C[i, c], S[i, c] = math.cos(th), math.sin(th)
+
+
+@numba.njit(**_OPTS)
+def sin_cos_from(C0, S0, q0, q, offset, C, S):
+    """C, S (n, W) of the joints q (n, W) from those at q0 (C0, S0): cos(θ0 + δ) =
+    cos θ0 cos δ - sin θ0 sin δ and sin(θ0 + δ) = sin θ0 cos δ + cos θ0 sin δ, δ = q - q0,
+    with `small_sin_cos`; the C library's of q + offset where |δ| > `DELTA_MAX` (or NaN)."""
+    n, W = q.shape
+    far = False
+    for i in range(n):
+        for c in range(W):
+            d = q[i, c] - q0[i, c]
+            sd, cd = small_sin_cos(d)
+            C[i, c] = C0[i, c] * cd - S0[i, c] * sd
+            S[i, c] = S0[i, c] * cd + C0[i, c] * sd
+            far = far or not abs(d) <= DELTA_MAX
+    if far:
+        for i in range(n):
+            for c in range(W):
+                if not abs(q[i, c] - q0[i, c]) <= DELTA_MAX:
+                    th = q[i, c] + offset[i]
+                    C[i, c], S[i, c] = math.cos(th), math.sin(th)
+
+
+@numba.njit(**_OPTS)
+def chain_lanes(links, C, S, T_f_c, F, Z, T, J, jacobian):
+    """`chain` on W lanes: ᴮT_C into T (4, 4, W) and, where `jacobian`, J_c into J (6, n, W),
+    from the joints' cosines and sines C, S (n, W) (`sin_cos_lanes`, `sin_cos_from`) and
+    T_f_c (4, 4, W); F (12, W) (the flange frame's rows 0-2) and Z (n, 6, W) scratch. The
+    same operations as `chain`, lane by lane."""
+    n, W = C.shape
+    P = links[0]
+    for c in range(W):
+        F[0, c], F[1, c], F[2, c], F[3, c] = P[0, 0], P[0, 1], P[0, 2], P[0, 3]
+        F[4, c], F[5, c], F[6, c], F[7, c] = P[1, 0], P[1, 1], P[1, 2], P[1, 3]
+        F[8, c], F[9, c], F[10, c], F[11, c] = P[2, 0], P[2, 1], P[2, 2], P[2, 3]
+    for i in range(n):
+        if jacobian:
+            for c in range(W):
+                Z[i, 0, c], Z[i, 1, c], Z[i, 2, c] = F[2, c], F[6, c], F[10, c]
+                Z[i, 3, c], Z[i, 4, c], Z[i, 5, c] = F[3, c], F[7, c], F[11, c]
+        P = links[i + 1]
+        p00, p01, p02, p03 = P[0, 0], P[0, 1], P[0, 2], P[0, 3]
+        p10, p11, p12, p13 = P[1, 0], P[1, 1], P[1, 2], P[1, 3]
+        m20, m21, m22, m23 = P[2, 0], P[2, 1], P[2, 2], P[2, 3]
+        for c in range(W):
+            c_, s_ = C[i, c], S[i, c]
+            m00, m01 = c_ * p00 - s_ * p10, c_ * p01 - s_ * p11
+            m02, m03 = c_ * p02 - s_ * p12, c_ * p03 - s_ * p13
+            m10, m11 = s_ * p00 + c_ * p10, s_ * p01 + c_ * p11
+            m12, m13 = s_ * p02 + c_ * p12, s_ * p03 + c_ * p13
+            for r in range(3):
+                f0, f1, f2, f3 = F[4 * r, c], F[4 * r + 1, c], F[4 * r + 2, c], F[4 * r + 3, c]
+                F[4 * r, c] = f0 * m00 + f1 * m10 + f2 * m20
+                F[4 * r + 1, c] = f0 * m01 + f1 * m11 + f2 * m21
+                F[4 * r + 2, c] = f0 * m02 + f1 * m12 + f2 * m22
+                F[4 * r + 3, c] = f0 * m03 + f1 * m13 + f2 * m23 + f3
+    for c in range(W):
+        for col in range(4):  # the camera: F T_f_c
+            t0, t1, t2, t3 = T_f_c[0, col, c], T_f_c[1, col, c], T_f_c[2, col, c], \
+                T_f_c[3, col, c]
+            for r in range(3):
+                T[r, col, c] = F[4 * r, c] * t0 + F[4 * r + 1, c] * t1 \
+                    + F[4 * r + 2, c] * t2 + F[4 * r + 3, c] * t3
+        T[3, 0, c], T[3, 1, c], T[3, 2, c], T[3, 3, c] = 0.0, 0.0, 0.0, 1.0
+    if not jacobian:
+        return
+    for i in range(n):
+        for c in range(W):
+            f03, f13, f23 = F[3, c], F[7, c], F[11, c]
+            rx, ry, rz = T[0, 3, c] - f03, T[1, 3, c] - f13, T[2, 3, c] - f23
+            zx, zy, zz = Z[i, 0, c], Z[i, 1, c], Z[i, 2, c]
+            dx, dy, dz = f03 - Z[i, 3, c], f13 - Z[i, 4, c], f23 - Z[i, 5, c]
+            vx = zy * dz - zz * dy - (ry * zz - rz * zy)
+            vy = zz * dx - zx * dz - (rz * zx - rx * zz)
+            vz = zx * dy - zy * dx - (rx * zy - ry * zx)
+            J[0, i, c] = T[0, 0, c] * vx + T[1, 0, c] * vy + T[2, 0, c] * vz
+            J[1, i, c] = T[0, 1, c] * vx + T[1, 1, c] * vy + T[2, 1, c] * vz
+            J[2, i, c] = T[0, 2, c] * vx + T[1, 2, c] * vy + T[2, 2, c] * vz
+            J[3, i, c] = T[0, 0, c] * zx + T[1, 0, c] * zy + T[2, 0, c] * zz
+            J[4, i, c] = T[0, 1, c] * zx + T[1, 1, c] * zy + T[2, 1, c] * zz
+            J[5, i, c] = T[0, 2, c] * zx + T[1, 2, c] * zy + T[2, 2, c] * zz
+
+
+@numba.njit(**_OPTS)
+def cholesky_lanes(J, A, rd, prod, t):
+    """`cholesky` (λ = 0) on W lanes: J (6, n, W), the factor into A (6, 6, W), the diagonal's
+    reciprocals into rd (6, W), the product of the diagonal (NaN where a pivot is not
+    positive) into prod (W); t (W) scratch."""
+    n, W = J.shape[1], J.shape[2]
+    for r in range(6):
+        for col in range(r + 1):
+            for c in range(W):
+                t[c] = 0.0
+            for k in range(n):
+                for c in range(W):
+                    t[c] += J[r, k, c] * J[col, k, c]
+            for c in range(W):
+                A[r, col, c] = t[c]
+    for c in range(W):
+        prod[c] = 1.0
+    for j in range(6):
+        for c in range(W):
+            t[c] = A[j, j, c]
+        for k in range(j):
+            for c in range(W):
+                t[c] -= A[j, k, c] * A[j, k, c]
+        for c in range(W):
+            d = t[c]
+            p = prod[c] if d > 0.0 else 0.0
+            d = math.sqrt(d if d > 0.0 else math.nan)
+            A[j, j, c] = d
+            rd[j, c] = 1.0 / d
+            prod[c] = p * d
+        for i in range(j + 1, 6):
+            for c in range(W):
+                t[c] = A[i, j, c]
+            for k in range(j):
+                for c in range(W):
+                    t[c] -= A[i, k, c] * A[j, k, c]
+            for c in range(W):
+                A[i, j, c] = t[c] * rd[j, c]
+
+
+@numba.njit(**_OPTS)
+def apply_lanes(J, A, rd, nu, x, out):
+    """`apply` on W lanes: q̇ = Jᵀ (L Lᵀ)⁻¹ ν into out (n, W) for ν (6, W); x (6, W) scratch."""
+    n, W = J.shape[1], J.shape[2]
+    for i in range(6):
+        for c in range(W):
+            x[i, c] = nu[i, c]
+        for k in range(i):
+            for c in range(W):
+                x[i, c] -= A[i, k, c] * x[k, c]
+        for c in range(W):
+            x[i, c] = x[i, c] * rd[i, c]
+    for i in range(5, -1, -1):
+        for k in range(i + 1, 6):
+            for c in range(W):
+                x[i, c] -= A[k, i, c] * x[k, c]
+        for c in range(W):
+            x[i, c] = x[i, c] * rd[i, c]
+    for j in range(n):
+        for c in range(W):
+            out[j, c] = 0.0
+        for i in range(6):
+            for c in range(W):
+                out[j, c] += J[i, j, c] * x[i, c]
+
+
+@numba.njit(**_OPTS)
+def cond_bounds_lanes(A, rd, Li, lo, hi, t):
+    """`cond_bounds` on W lanes into lo, hi (W); Li (6, 6, W), t (W) scratch."""
+    W = A.shape[2]
+    for j in range(6):
+        for c in range(W):
+            Li[j, j, c] = rd[j, c]
+        for i in range(j + 1, 6):
+            for c in range(W):
+                t[c] = 0.0
+            for k in range(j, i):
+                for c in range(W):
+                    t[c] -= A[i, k, c] * Li[k, j, c]
+            for c in range(W):
+                Li[i, j, c] = t[c] * rd[i, c]
+    for c in range(W):
+        tr, tri, dmax, dimax = 0.0, 0.0, 0.0, 0.0
+        for i in range(6):
+            d = 0.0
+            for k in range(i + 1):
+                d += A[i, k, c] * A[i, k, c]
+            di = 0.0
+            for k in range(i, 6):
+                di += Li[k, i, c] * Li[k, i, c]
+            tr += d
+            tri += di
+            dmax = d if d > dmax else dmax
+            dimax = di if di > dimax else dimax
+        lo[c], hi[c] = dmax * dimax, tr * tri
+
+
+@numba.njit(**_OPTS)
+def lane_scratch(n, W):
+    """`lanes_step`'s scratch for W lanes of an arm of n joints."""
+    return (np.empty((n, W)), np.empty((n, W)), np.empty((n, W)), np.empty((n, W)),
+            np.empty((12, W)), np.empty((n, 6, W)), np.empty((4, 4, W)), np.empty((4, 4, W)),
+            np.empty((4, 4, W)), np.empty((6, n, W)), np.empty((6, 6, W)),
+            np.empty((6, 6, W)), np.empty((6, W)), np.empty((6, W)), np.empty((6, W)),
+            np.empty((n, W)), np.empty((n, W)), np.empty(W), np.empty(W), np.empty(W),
+            np.empty(W), np.zeros(W, np.bool_), np.zeros(W, np.bool_),
+            scratch(n), np.empty(n), np.empty(n), np.empty((4, 4)), np.empty(6), np.empty(n),
+            np.empty((6, n)), np.empty((4, 4)))
+
+
+@numba.njit(**_OPTS)
+def lanes_step(links, offset, lo, hi, substeps, q, T_f_c, nu, damping, dq_max, clamp,
+               q_next, J, manip, c_lo, c_hi, D, over, L):
+    """`arm_step` on W lanes (the lane axis last: q, dq_max, q_next (n, W), T_f_c, D (4, 4, W),
+    nu (6, W), damping, clamp (as 0 or 1), manip, c_lo, c_hi, over (W), J (6, n, W)); L its
+    scratch (`lane_scratch`).
+
+    A lane whose step is undamped and its twist small (`free_substeps` 1: |ν| ≤ `NU_STEP`)
+    takes the fast step: the camera chain and J_c at q, the predictor q₁ = q + J_c(q)⁺ ν (the
+    Jacobian the singularity test needs anyway), then Newton corrections q ← q + J_c(q)⁺ e
+    onto the camera pose ᴮT_C(q) exp(ν) until e (`_residual`) is at most `NEWTON_TOL` (at most
+    `NEWTON_MAX`); the joints' sines and cosines within the step by angle addition from those
+    at q (`sin_cos_from`). The camera then ends at exp(ν) to the tolerance; the six-joint
+    Puma's joints are the exact flow's to that error, the redundant Panda's differ from the
+    flow's by its self-motion (the joint motion that keeps the camera still), O(|ν|²):
+    `tests/test_arm_loop.py`. Every other lane takes `step_one` (Runge-Kutta steps)."""
+    (C0, S0, C, S, F, Z, T0, T1, Tt, J1, A, Li, rd, x, e, k, qc, t, t2, sn, cs, active,
+     moved, S1, qb, qnb, Tfb, nub, dqb, Jb, Db) = L
+    n, W = q.shape
+    sin_cos_lanes(q, offset, C0, S0)
+    chain_lanes(links, C0, S0, T_f_c, F, Z, T0, J, True)
+    cholesky_lanes(J, A, rd, manip, t)
+    cond_bounds_lanes(A, rd, Li, c_lo, c_hi, t)
+    apply_lanes(J, A, rd, nu, x, k)
+    for c in range(W):  # the target ᴮT_C(q) exp(ν) (`exp_into`'s sine and cosine)
+        sn[c], cs[c] = sin_cos(rotation_angle(nu[3, c], nu[4, c], nu[5, c]))
+        active[c] = damping[c] == 0.0 and free_substeps(nu[:, c]) == 1
+    for c in range(W):
+        e00, e01, e02, e03, e10, e11, e12, e13, e20, e21, e22, e23 = exp_rows(
+            nu[0, c], nu[1, c], nu[2, c], nu[3, c], nu[4, c], nu[5, c], sn[c], cs[c])
+        for r in range(3):
+            a0, a1, a2 = T0[r, 0, c], T0[r, 1, c], T0[r, 2, c]
+            Tt[r, 0, c] = a0 * e00 + a1 * e10 + a2 * e20
+            Tt[r, 1, c] = a0 * e01 + a1 * e11 + a2 * e21
+            Tt[r, 2, c] = a0 * e02 + a1 * e12 + a2 * e22
+            Tt[r, 3, c] = a0 * e03 + a1 * e13 + a2 * e23 + T0[r, 3, c]
+    for i in range(n):
+        for c in range(W):
+            qc[i, c] = q[i, c] + k[i, c]
+    for it in range(NEWTON_MAX + 1):
+        sin_cos_from(C0, S0, q, qc, offset, C, S)
+        chain_lanes(links, C, S, T_f_c, F, Z, T1, J1, True)
+        go = False
+        for c in range(W):
+            _residual_lane(T1, Tt, e, c)
+            en = 0.0
+            for j in range(6):
+                a = abs(e[j, c])
+                en = a if not en >= a else en
+            act = active[c] and en > NEWTON_TOL and it < NEWTON_MAX
+            active[c] = act
+            go = go or act
+        if not go:
+            break
+        cholesky_lanes(J1, A, rd, t2, t)
+        apply_lanes(J1, A, rd, e, x, k)
+        for i in range(n):
+            for c in range(W):
+                qc[i, c] = qc[i, c] + k[i, c] if active[c] else qc[i, c]
+    # the joint speed limits scale the whole step, the joint limits stop or clamp it
+    off = False
+    for c in range(W):
+        worst = 0.0
+        for i in range(n):
+            r = abs(qc[i, c] - q[i, c]) / dq_max[i, c]
+            if not worst >= r:
+                worst = r
+        scale = 1.0 / worst if worst > 1.0 else (1.0 if worst == worst else math.nan)
+        out, moved[c] = False, scale != 1.0
+        for i in range(n):
+            v = qc[i, c] if scale == 1.0 else q[i, c] + scale * (qc[i, c] - q[i, c])
+            if v < lo[i] or v > hi[i]:
+                out = True
+                if clamp[c] != 0.0:
+                    v = lo[i] if v < lo[i] else hi[i]
+                    moved[c] = True
+            q_next[i, c] = v
+        over[c] = out
+        off = off or moved[c]
+    if off:  # the camera where the joints were moved off qc: the chain at q_next
+        sin_cos_from(C0, S0, q, q_next, offset, C, S)
+        chain_lanes(links, C, S, T_f_c, F, Z, Tt, J1, False)
+        for c in range(W):
+            if moved[c]:
+                for r in range(3):
+                    for col in range(4):
+                        T1[r, col, c] = Tt[r, col, c]
+    for c in range(W):  # D = T0⁻¹ T1, T0 rigid: [R0ᵀ R1, R0ᵀ (p1 - p0)]
+        for r in range(3):
+            for col in range(3):
+                D[r, col, c] = T0[0, r, c] * T1[0, col, c] + T0[1, r, c] * T1[1, col, c] \
+                    + T0[2, r, c] * T1[2, col, c]
+            D[r, 3, c] = T0[0, r, c] * (T1[0, 3, c] - T0[0, 3, c]) \
+                + T0[1, r, c] * (T1[1, 3, c] - T0[1, 3, c]) \
+                + T0[2, r, c] * (T1[2, 3, c] - T0[2, 3, c])
+        D[3, 0, c], D[3, 1, c], D[3, 2, c], D[3, 3, c] = 0.0, 0.0, 0.0, 1.0
+    for c in range(W):  # the other lanes: the Runge-Kutta step, one episode at a time
+        if damping[c] == 0.0 and free_substeps(nu[:, c]) == 1:
+            continue
+        for i in range(n):
+            qb[i], dqb[i] = q[i, c], dq_max[i, c]
+        for j in range(6):
+            nub[j] = nu[j, c]
+        for r in range(4):
+            for col in range(4):
+                Tfb[r, col] = T_f_c[r, col, c]
+        over[c], manip[c], c_lo[c], c_hi[c] = step_one(
+            links, offset, qb, Tfb, nub, damping[c], dqb, lo, hi, clamp[c] != 0.0, substeps,
+            qnb, Jb, Db, S1)
+        for i in range(n):
+            q_next[i, c] = qnb[i]
+            for j in range(6):
+                J[j, i, c] = Jb[j, i]
+        for r in range(4):
+            for col in range(4):
+                D[r, col, c] = Db[r, col]
+
+
+@numba.njit(inline="always", **_OPTS)
+def _residual_lane(T1, Tt, e, c):
+    """`_residual` of lane c of T1, Tt (4, 4, W) into e[:, c]."""
+    for r in range(3):
+        e[r, c] = T1[0, r, c] * (Tt[0, 3, c] - T1[0, 3, c]) \
+            + T1[1, r, c] * (Tt[1, 3, c] - T1[1, 3, c]) + T1[2, r, c] * (Tt[2, 3, c] - T1[2, 3, c])
+    m21 = T1[0, 2, c] * Tt[0, 1, c] + T1[1, 2, c] * Tt[1, 1, c] + T1[2, 2, c] * Tt[2, 1, c]
+    m12 = T1[0, 1, c] * Tt[0, 2, c] + T1[1, 1, c] * Tt[1, 2, c] + T1[2, 1, c] * Tt[2, 2, c]
+    m02 = T1[0, 0, c] * Tt[0, 2, c] + T1[1, 0, c] * Tt[1, 2, c] + T1[2, 0, c] * Tt[2, 2, c]
+    m20 = T1[0, 2, c] * Tt[0, 0, c] + T1[1, 2, c] * Tt[1, 0, c] + T1[2, 2, c] * Tt[2, 0, c]
+    m10 = T1[0, 1, c] * Tt[0, 0, c] + T1[1, 1, c] * Tt[1, 0, c] + T1[2, 1, c] * Tt[2, 0, c]
+    m01 = T1[0, 0, c] * Tt[0, 1, c] + T1[1, 0, c] * Tt[1, 1, c] + T1[2, 0, c] * Tt[2, 1, c]
+    e[3, c] = 0.5 * (m21 - m12)
+    e[4, c] = 0.5 * (m02 - m20)
+    e[5, c] = 0.5 * (m10 - m01)

@@ -212,11 +212,12 @@ def _lane_steps(W, k0, k1, flags, ep, arm, ae, end_out, step_out, enorm_out):
     al = _ArmLanes(np.zeros((nj, W)), np.zeros((4, 4, W)), np.zeros((_N_ARM, W)),
                    np.zeros((nj, W)))
     aq, aTfc, anum, adq = al
-    # the arm step's scratch: one episode's (`arm_kernels.scratch`), its joints, twist, Jacobian
-    S = arm_kernels.scratch(nj)
-    qb, qnb, qn = np.zeros(nj), np.zeros(nj), np.zeros((nj, W))
-    nub, dqb = np.zeros(6), np.zeros(nj)
-    Jb, Db, Tfb, D = np.zeros((6, nj)), np.zeros((4, 4)), np.zeros((4, 4)), np.zeros((4, 4, W))
+    # the arm step's (`arm_kernels.lanes_step`): its scratch, the joints after the step, J_c,
+    # the manipulability, the bounds on cond², the camera's motion, whether it left the limits
+    LS = arm_kernels.lane_scratch(nj, W)
+    qn, Jl, D = np.zeros((nj, W)), np.zeros((6, nj, W)), np.zeros((4, 4, W))
+    ml, clo, chi, over = np.zeros(W), np.zeros(W), np.zeros(W), np.zeros(W, np.bool_)
+    Jb = np.zeros((6, nj))
     rows, sv = np.zeros((6, nj, 1)), np.zeros((1, 6))  # J_c's rows, its singular values
     # the step's scratch
     P_c, uv, s, e, iz = np.zeros((N, 3, W)), np.zeros((N, 2, W)), np.zeros((m, W)), \
@@ -355,28 +356,21 @@ def _lane_steps(W, k0, k1, flags, ep, arm, ae, end_out, step_out, enorm_out):
             end[c] = SINGULAR if end[c] == RUNNING and singular[c] else end[c]
         # the arm's step (`control.arm_law.ArmLaw.halted`): its joints after the twist, the
         # camera's motion, and the arm's own end of an episode
+        arm_kernels.lanes_step(arm.links, arm.offset, arm.lo, arm.hi, arm.substeps, aq, aTfc,
+                               v, anum[_DAMP], adq, anum[_CLAMP], qn, Jl, ml, clo, chi, D,
+                               over, LS)
         for c in range(W):
-            for i in range(nj):
-                qb[i], dqb[i] = aq[i, c], adq[i, c]
-            for j in range(6):
-                nub[j] = v[j, c]
-            for i in range(4):
-                for j in range(4):
-                    Tfb[i, j] = aTfc[i, j, c]
-            out, manip, c_lo, c_hi = arm_kernels.step_one(
-                arm.links, arm.offset, qb, Tfb, nub, anum[_DAMP, c], dqb, arm.lo, arm.hi,
-                anum[_CLAMP, c] != 0.0, arm.substeps, qnb, Jb, Db, S)
-            for i in range(4):
-                for j in range(4):
-                    D[i, j, c] = Db[i, j]
+            manip, c_lo, c_hi, out = ml[c], clo[c], chi[c], over[c]
             anum[_MANIP, c] = _fmin(anum[_MANIP, c], manip)
             limit2 = anum[_LIMIT, c] * anum[_LIMIT, c]
             bad = c_lo <= BOUNDED and c_lo * (1.0 - MARGIN) > limit2
             if not bad and not (c_hi <= BOUNDED and c_hi * (1.0 + MARGIN) <= limit2):
+                for j in range(6):
+                    for i in range(nj):
+                        Jb[j, i] = Jl[j, i, c]
                 bad = not _cond(Jb, rows, sv) <= anum[_LIMIT, c]
             for i in range(nj):
-                qn[i, c] = qnb[i]
-                bad = bad or not math.isfinite(qnb[i])
+                bad = bad or not math.isfinite(qn[i, c])
             code = 0
             code = UNREACHABLE if anum[_REACHED, c] == 0.0 else code
             code = ARM_SINGULAR if code == 0 and bad else code
