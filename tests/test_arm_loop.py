@@ -69,12 +69,15 @@ def test_damped_least_squares(name):
 def test_a_step_in_joint_space_is_the_free_flying_cameras_motion(name):
     """The flow q̇ = J_c⁺ ν by Runge-Kutta steps moves the camera by exp(ν), falling with the
     fourth power of the substep: about 1e-10 for a step's twist of a few hundredths (m, rad)
-    with 4 substeps. The engine's undamped step (`integrate`: a Runge-Kutta step per
+    with 4 substeps. The engine's undamped step (`integrate`: for |ν| ≤ `NU_STEP` the
+    predictor q + J_c⁺ ν and Newton corrections, `newton`; above it a Runge-Kutta step per
     `NU_STEP` of |ν| and one Newton correction) puts the camera at exp(ν) to about 1e-13
-    (1e-12 asserted), and its joints within 1e-6 rad of the exact flow (256 substeps), also
-    for twists of a tenth (1e-5 asserted, about 6e-6 measured, as four fixed substeps): to
-    1e-12 on the six-joint Puma, whose joints the camera's pose fixes, and some 1e-7 on the
-    Panda (its self-motion) for the small twists."""
+    (1e-11 asserted). The six-joint Puma's joints, which the camera's pose fixes, are the exact
+    flow's (256 substeps) to 1e-9. The redundant Panda's differ from the flow's by its
+    self-motion, the joint motion that keeps the camera still: some 3e-3 rad for twists of
+    0.05 (the predictor's second-order error, which the minimum-norm corrections leave in the
+    null space: O(|ν|²)), up to 1e-5 for twists of a tenth (the Runge-Kutta path); the camera
+    does not see it (|J_c Δq| is second order in Δq)."""
     from vsexp.control.arm_kernels import NU_STEP
 
     arm, q, T_f_c = _setup(name)
@@ -90,8 +93,17 @@ def test_a_step_in_joint_space_is_the_free_flying_cameras_motion(name):
         big = scale * nu
         q_next = al.integrate(arm, q, T_f_c, big, z)
         assert np.abs(al.camera_motion(arm, q, q_next, T_f_c) - se3.exp(big)).max() < 1e-11
-        off = np.abs(q_next - al.flow(arm, q, T_f_c, big, z, 256)).max()
-        assert off < (tol if arm.n > 6 else 1e-9)
+        q_flow = al.flow(arm, q, T_f_c, big, z, 256)
+        off = np.abs(q_next - q_flow).max()
+        fast = np.linalg.norm(big, axis=1) <= NU_STEP
+        if arm.n == 6:
+            assert off < 1e-9
+        else:  # the Panda: its self-motion, unseen by the camera
+            assert np.max(np.abs(q_next - q_flow)[~fast], initial=0.0) < tol
+            assert np.max(np.abs(q_next - q_flow)[fast], initial=0.0) < 1e-2
+            J = al.camera_jacobian(arm, q_flow, T_f_c)[1]
+            seen = (J @ (q_next - q_flow)[..., None])[..., 0]
+            assert np.abs(seen).max() < 1e-4
     assert np.linalg.norm(10 / 3 * nu, axis=1).max() > 2 * NU_STEP  # (several substeps)
     # damped, the step is the flow's, by `SUBSTEPS` Runge-Kutta steps
     lam = np.full(B, 0.1)

@@ -171,7 +171,8 @@ BY_NAME = {k.name: k for k in jit.KERNELS}
 
 
 @pytest.mark.parametrize("name", sorted(set(BY_NAME) - {"fused.point_ibvs_steps",
-                                                      "fused.point_ibvs_steps_few"}))
+                                                      "fused.point_ibvs_steps_few",
+                                                      "fused_arm.arm_ibvs_steps"}))
 def test_each_kernel_interpreted_gives_its_compiled_bits(name):
     k = BY_NAME[name]
     for seed in range(3):
@@ -188,7 +189,7 @@ def test_each_kernel_interpreted_gives_its_compiled_bits(name):
 
 
 SERVOS = [*(f"points_{case}" for case in CASES), "points_lanes", "points_history", "pbvs",
-          "pbvs_delta", "ekf_pbvs", "lines", "ellipse"]
+          "pbvs_delta", "ekf_pbvs", "lines", "ellipse", "panda"]
 
 
 def _servo(case: str):
@@ -207,6 +208,12 @@ def _servo(case: str):
         return IBVS(cam, pose0=_poses(B), seed=np.arange(B, dtype=np.uint64), noise=0.4,
                     depth="estimate", record=3)
     poses = START @ se3.exp(np.random.default_rng(1).normal(scale=0.1, size=(8, 6)))
+    if case == "panda":  # the arm's fused steps (`control.fused_arm`), damped and clamped too
+        return IBVS(cam, pose0=se3.trans(0, 0, -1) @ se3.exp(np.random.default_rng(1).normal(
+            scale=0.08, size=(4, 6))), seed=np.arange(4, dtype=np.uint64), record="none",
+            noise=0.3, niter=30, settings={"robot.arm": "panda",
+                                           "robot.damping": [0.0, 0.0, 0.05, 0.0],
+                                           "robot.limits": ["stop", "clamp", "stop", "stop"]})
     if case.startswith("pbvs") or case == "ekf_pbvs":
         return PBVS(cam, pose0=poses, seed=np.arange(8, dtype=np.uint64), noise=0.3,
                     motion="delta" if case == "pbvs_delta" else "exp",
@@ -231,6 +238,8 @@ def test_whole_episodes_interpreted_give_their_compiled_bits(case):
     for name in comp.metrics:
         assert _same_bits(np.asarray(py.metrics[name]), np.asarray(comp.metrics[name])), name
     assert _same_bits(py.pose, comp.pose)
+    if case == "panda":
+        assert compiled_stepper(servo.law, servo.episodes, servo.options) is not None
     if case.startswith("points_") and case != "points_history":
         assert compiled_stepper(servo.law, servo.episodes, servo.options) is not None
         generic = replace(servo.options, fused=False)

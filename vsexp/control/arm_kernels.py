@@ -413,16 +413,19 @@ def sin_cos_lanes(q, offset, C, S):
 def sin_cos_from(C0, S0, q0, q, offset, C, S):
     """C, S (n, W) of the joints q (n, W) from those at q0 (C0, S0): cos(θ0 + δ) =
     cos θ0 cos δ - sin θ0 sin δ and sin(θ0 + δ) = sin θ0 cos δ + cos θ0 sin δ, δ = q - q0,
-    with `small_sin_cos`; the C library's of q + offset where |δ| > `DELTA_MAX` (or NaN)."""
+    with `small_sin_cos`; the C library's of q + offset where |δ| > `DELTA_MAX` (or NaN).
+    (Each lane loop reads rows, 1-d views, so that LLVM vectorises it.)"""
     n, W = q.shape
-    far = False
+    far = 0
     for i in range(n):
+        c0, s0, q0i, qi, ci, si = C0[i], S0[i], q0[i], q[i], C[i], S[i]
         for c in range(W):
-            d = q[i, c] - q0[i, c]
+            d = qi[c] - q0i[c]
             sd, cd = small_sin_cos(d)
-            C[i, c] = C0[i, c] * cd - S0[i, c] * sd
-            S[i, c] = S0[i, c] * cd + C0[i, c] * sd
-            far = far or not abs(d) <= DELTA_MAX
+            ci[c] = c0[c] * cd - s0[c] * sd
+            si[c] = s0[c] * cd + c0[c] * sd
+        for c in range(W):
+            far += 0 if abs(qi[c] - q0i[c]) <= DELTA_MAX else 1
     if far:
         for i in range(n):
             for c in range(W):
@@ -436,99 +439,122 @@ def chain_lanes(links, C, S, T_f_c, F, Z, T, J, jacobian):
     """`chain` on W lanes: ᴮT_C into T (4, 4, W) and, where `jacobian`, J_c into J (6, n, W),
     from the joints' cosines and sines C, S (n, W) (`sin_cos_lanes`, `sin_cos_from`) and
     T_f_c (4, 4, W); F (12, W) (the flange frame's rows 0-2) and Z (n, 6, W) scratch. The
-    same operations as `chain`, lane by lane."""
+    same operations as `chain`, lane by lane (on rows, 1-d views: vectorised)."""
     n, W = C.shape
     P = links[0]
-    for c in range(W):
-        F[0, c], F[1, c], F[2, c], F[3, c] = P[0, 0], P[0, 1], P[0, 2], P[0, 3]
-        F[4, c], F[5, c], F[6, c], F[7, c] = P[1, 0], P[1, 1], P[1, 2], P[1, 3]
-        F[8, c], F[9, c], F[10, c], F[11, c] = P[2, 0], P[2, 1], P[2, 2], P[2, 3]
+    F0, F1, F2, F3, F4, F5, F6, F7, F8, F9, F10, F11 = (F[0], F[1], F[2], F[3], F[4], F[5],
+                                                        F[6], F[7], F[8], F[9], F[10], F[11])
+    for r in range(3):
+        for col in range(4):
+            Fr = F[4 * r + col]
+            for c in range(W):
+                Fr[c] = P[r, col]
     for i in range(n):
         if jacobian:
+            z0, z1, z2, z3, z4, z5 = Z[i, 0], Z[i, 1], Z[i, 2], Z[i, 3], Z[i, 4], Z[i, 5]
             for c in range(W):
-                Z[i, 0, c], Z[i, 1, c], Z[i, 2, c] = F[2, c], F[6, c], F[10, c]
-                Z[i, 3, c], Z[i, 4, c], Z[i, 5, c] = F[3, c], F[7, c], F[11, c]
+                z0[c], z1[c], z2[c] = F2[c], F6[c], F10[c]
+                z3[c], z4[c], z5[c] = F3[c], F7[c], F11[c]
         P = links[i + 1]
         p00, p01, p02, p03 = P[0, 0], P[0, 1], P[0, 2], P[0, 3]
         p10, p11, p12, p13 = P[1, 0], P[1, 1], P[1, 2], P[1, 3]
         m20, m21, m22, m23 = P[2, 0], P[2, 1], P[2, 2], P[2, 3]
+        Ci, Si = C[i], S[i]
         for c in range(W):
-            c_, s_ = C[i, c], S[i, c]
+            c_, s_ = Ci[c], Si[c]
             m00, m01 = c_ * p00 - s_ * p10, c_ * p01 - s_ * p11
             m02, m03 = c_ * p02 - s_ * p12, c_ * p03 - s_ * p13
             m10, m11 = s_ * p00 + c_ * p10, s_ * p01 + c_ * p11
             m12, m13 = s_ * p02 + c_ * p12, s_ * p03 + c_ * p13
-            for r in range(3):
-                f0, f1, f2, f3 = F[4 * r, c], F[4 * r + 1, c], F[4 * r + 2, c], F[4 * r + 3, c]
-                F[4 * r, c] = f0 * m00 + f1 * m10 + f2 * m20
-                F[4 * r + 1, c] = f0 * m01 + f1 * m11 + f2 * m21
-                F[4 * r + 2, c] = f0 * m02 + f1 * m12 + f2 * m22
-                F[4 * r + 3, c] = f0 * m03 + f1 * m13 + f2 * m23 + f3
-    for c in range(W):
-        for col in range(4):  # the camera: F T_f_c
-            t0, t1, t2, t3 = T_f_c[0, col, c], T_f_c[1, col, c], T_f_c[2, col, c], \
-                T_f_c[3, col, c]
-            for r in range(3):
-                T[r, col, c] = F[4 * r, c] * t0 + F[4 * r + 1, c] * t1 \
-                    + F[4 * r + 2, c] * t2 + F[4 * r + 3, c] * t3
-        T[3, 0, c], T[3, 1, c], T[3, 2, c], T[3, 3, c] = 0.0, 0.0, 0.0, 1.0
+            f0, f1, f2, f3 = F0[c], F1[c], F2[c], F3[c]
+            F0[c] = f0 * m00 + f1 * m10 + f2 * m20
+            F1[c] = f0 * m01 + f1 * m11 + f2 * m21
+            F2[c] = f0 * m02 + f1 * m12 + f2 * m22
+            F3[c] = f0 * m03 + f1 * m13 + f2 * m23 + f3
+            f0, f1, f2, f3 = F4[c], F5[c], F6[c], F7[c]
+            F4[c] = f0 * m00 + f1 * m10 + f2 * m20
+            F5[c] = f0 * m01 + f1 * m11 + f2 * m21
+            F6[c] = f0 * m02 + f1 * m12 + f2 * m22
+            F7[c] = f0 * m03 + f1 * m13 + f2 * m23 + f3
+            f0, f1, f2, f3 = F8[c], F9[c], F10[c], F11[c]
+            F8[c] = f0 * m00 + f1 * m10 + f2 * m20
+            F9[c] = f0 * m01 + f1 * m11 + f2 * m21
+            F10[c] = f0 * m02 + f1 * m12 + f2 * m22
+            F11[c] = f0 * m03 + f1 * m13 + f2 * m23 + f3
+    for col in range(4):  # the camera: F T_f_c
+        t0, t1, t2, t3 = T_f_c[0, col], T_f_c[1, col], T_f_c[2, col], T_f_c[3, col]
+        o0, o1, o2 = T[0, col], T[1, col], T[2, col]
+        for c in range(W):
+            a0, a1, a2, a3 = t0[c], t1[c], t2[c], t3[c]
+            o0[c] = F0[c] * a0 + F1[c] * a1 + F2[c] * a2 + F3[c] * a3
+            o1[c] = F4[c] * a0 + F5[c] * a1 + F6[c] * a2 + F7[c] * a3
+            o2[c] = F8[c] * a0 + F9[c] * a1 + F10[c] * a2 + F11[c] * a3
+    for col in range(4):
+        o = T[3, col]
+        for c in range(W):
+            o[c] = 1.0 if col == 3 else 0.0
     if not jacobian:
         return
+    r00, r01, r02, px = T[0, 0], T[0, 1], T[0, 2], T[0, 3]
+    r10, r11, r12, py = T[1, 0], T[1, 1], T[1, 2], T[1, 3]
+    r20, r21, r22, pz = T[2, 0], T[2, 1], T[2, 2], T[2, 3]
     for i in range(n):
+        z0, z1, z2, z3, z4, z5 = Z[i, 0], Z[i, 1], Z[i, 2], Z[i, 3], Z[i, 4], Z[i, 5]
+        j0, j1, j2, j3, j4, j5 = J[0, i], J[1, i], J[2, i], J[3, i], J[4, i], J[5, i]
         for c in range(W):
-            f03, f13, f23 = F[3, c], F[7, c], F[11, c]
-            rx, ry, rz = T[0, 3, c] - f03, T[1, 3, c] - f13, T[2, 3, c] - f23
-            zx, zy, zz = Z[i, 0, c], Z[i, 1, c], Z[i, 2, c]
-            dx, dy, dz = f03 - Z[i, 3, c], f13 - Z[i, 4, c], f23 - Z[i, 5, c]
+            f03, f13, f23 = F3[c], F7[c], F11[c]
+            rx, ry, rz = px[c] - f03, py[c] - f13, pz[c] - f23
+            zx, zy, zz = z0[c], z1[c], z2[c]
+            dx, dy, dz = f03 - z3[c], f13 - z4[c], f23 - z5[c]
             vx = zy * dz - zz * dy - (ry * zz - rz * zy)
             vy = zz * dx - zx * dz - (rz * zx - rx * zz)
             vz = zx * dy - zy * dx - (rx * zy - ry * zx)
-            J[0, i, c] = T[0, 0, c] * vx + T[1, 0, c] * vy + T[2, 0, c] * vz
-            J[1, i, c] = T[0, 1, c] * vx + T[1, 1, c] * vy + T[2, 1, c] * vz
-            J[2, i, c] = T[0, 2, c] * vx + T[1, 2, c] * vy + T[2, 2, c] * vz
-            J[3, i, c] = T[0, 0, c] * zx + T[1, 0, c] * zy + T[2, 0, c] * zz
-            J[4, i, c] = T[0, 1, c] * zx + T[1, 1, c] * zy + T[2, 1, c] * zz
-            J[5, i, c] = T[0, 2, c] * zx + T[1, 2, c] * zy + T[2, 2, c] * zz
+            j0[c] = r00[c] * vx + r10[c] * vy + r20[c] * vz
+            j1[c] = r01[c] * vx + r11[c] * vy + r21[c] * vz
+            j2[c] = r02[c] * vx + r12[c] * vy + r22[c] * vz
+            j3[c] = r00[c] * zx + r10[c] * zy + r20[c] * zz
+            j4[c] = r01[c] * zx + r11[c] * zy + r21[c] * zz
+            j5[c] = r02[c] * zx + r12[c] * zy + r22[c] * zz
 
 
 @numba.njit(**_OPTS)
 def cholesky_lanes(J, A, rd, prod, t):
     """`cholesky` (λ = 0) on W lanes: J (6, n, W), the factor into A (6, 6, W), the diagonal's
     reciprocals into rd (6, W), the product of the diagonal (NaN where a pivot is not
-    positive) into prod (W); t (W) scratch."""
+    positive) into prod (W); t (W) scratch (unused)."""
     n, W = J.shape[1], J.shape[2]
     for r in range(6):
         for col in range(r + 1):
+            a = A[r, col]
             for c in range(W):
-                t[c] = 0.0
+                a[c] = 0.0
             for k in range(n):
+                x, y = J[r, k], J[col, k]
                 for c in range(W):
-                    t[c] += J[r, k, c] * J[col, k, c]
-            for c in range(W):
-                A[r, col, c] = t[c]
+                    a[c] += x[c] * y[c]
     for c in range(W):
         prod[c] = 1.0
     for j in range(6):
-        for c in range(W):
-            t[c] = A[j, j, c]
+        ajj, rdj = A[j, j], rd[j]
         for k in range(j):
+            a = A[j, k]
             for c in range(W):
-                t[c] -= A[j, k, c] * A[j, k, c]
+                ajj[c] -= a[c] * a[c]
         for c in range(W):
-            d = t[c]
+            d = ajj[c]
             p = prod[c] if d > 0.0 else 0.0
             d = math.sqrt(d if d > 0.0 else math.nan)
-            A[j, j, c] = d
-            rd[j, c] = 1.0 / d
+            ajj[c] = d
+            rdj[c] = 1.0 / d
             prod[c] = p * d
         for i in range(j + 1, 6):
-            for c in range(W):
-                t[c] = A[i, j, c]
+            aij = A[i, j]
             for k in range(j):
+                x, y = A[i, k], A[j, k]
                 for c in range(W):
-                    t[c] -= A[i, k, c] * A[j, k, c]
+                    aij[c] -= x[c] * y[c]
             for c in range(W):
-                A[i, j, c] = t[c] * rd[j, c]
+                aij[c] = aij[c] * rdj[c]
 
 
 @numba.njit(**_OPTS)
@@ -536,56 +562,72 @@ def apply_lanes(J, A, rd, nu, x, out):
     """`apply` on W lanes: q̇ = Jᵀ (L Lᵀ)⁻¹ ν into out (n, W) for ν (6, W); x (6, W) scratch."""
     n, W = J.shape[1], J.shape[2]
     for i in range(6):
+        xi, ni, ri = x[i], nu[i], rd[i]
         for c in range(W):
-            x[i, c] = nu[i, c]
+            xi[c] = ni[c]
         for k in range(i):
+            a, xk = A[i, k], x[k]
             for c in range(W):
-                x[i, c] -= A[i, k, c] * x[k, c]
+                xi[c] -= a[c] * xk[c]
         for c in range(W):
-            x[i, c] = x[i, c] * rd[i, c]
+            xi[c] = xi[c] * ri[c]
     for i in range(5, -1, -1):
+        xi, ri = x[i], rd[i]
         for k in range(i + 1, 6):
+            a, xk = A[k, i], x[k]
             for c in range(W):
-                x[i, c] -= A[k, i, c] * x[k, c]
+                xi[c] -= a[c] * xk[c]
         for c in range(W):
-            x[i, c] = x[i, c] * rd[i, c]
+            xi[c] = xi[c] * ri[c]
     for j in range(n):
+        o = out[j]
         for c in range(W):
-            out[j, c] = 0.0
+            o[c] = 0.0
         for i in range(6):
+            a, xi = J[i, j], x[i]
             for c in range(W):
-                out[j, c] += J[i, j, c] * x[i, c]
+                o[c] += a[c] * xi[c]
 
 
 @numba.njit(**_OPTS)
-def cond_bounds_lanes(A, rd, Li, lo, hi, t):
-    """`cond_bounds` on W lanes into lo, hi (W); Li (6, 6, W), t (W) scratch."""
+def cond_bounds_lanes(A, rd, Li, lo, hi, U):
+    """`cond_bounds` on W lanes into lo, hi (W); Li (6, 6, W), U (6, W) scratch."""
     W = A.shape[2]
     for j in range(6):
+        lj, rj = Li[j, j], rd[j]
         for c in range(W):
-            Li[j, j, c] = rd[j, c]
+            lj[c] = rj[c]
         for i in range(j + 1, 6):
+            lij, ri = Li[i, j], rd[i]
             for c in range(W):
-                t[c] = 0.0
+                lij[c] = 0.0
             for k in range(j, i):
+                a, lk = A[i, k], Li[k, j]
                 for c in range(W):
-                    t[c] -= A[i, k, c] * Li[k, j, c]
+                    lij[c] -= a[c] * lk[c]
             for c in range(W):
-                Li[i, j, c] = t[c] * rd[i, c]
+                lij[c] = lij[c] * ri[c]
+    tr, tri, dmax, dimax, d, di = U[0], U[1], U[2], U[3], U[4], U[5]
     for c in range(W):
-        tr, tri, dmax, dimax = 0.0, 0.0, 0.0, 0.0
-        for i in range(6):
-            d = 0.0
-            for k in range(i + 1):
-                d += A[i, k, c] * A[i, k, c]
-            di = 0.0
-            for k in range(i, 6):
-                di += Li[k, i, c] * Li[k, i, c]
-            tr += d
-            tri += di
-            dmax = d if d > dmax else dmax
-            dimax = di if di > dimax else dimax
-        lo[c], hi[c] = dmax * dimax, tr * tri
+        tr[c], tri[c], dmax[c], dimax[c] = 0.0, 0.0, 0.0, 0.0
+    for i in range(6):
+        for c in range(W):
+            d[c], di[c] = 0.0, 0.0
+        for k in range(i + 1):
+            a = A[i, k]
+            for c in range(W):
+                d[c] += a[c] * a[c]
+        for k in range(i, 6):
+            a = Li[k, i]
+            for c in range(W):
+                di[c] += a[c] * a[c]
+        for c in range(W):
+            tr[c] += d[c]
+            tri[c] += di[c]
+            dmax[c] = d[c] if d[c] > dmax[c] else dmax[c]
+            dimax[c] = di[c] if di[c] > dimax[c] else dimax[c]
+    for c in range(W):
+        lo[c], hi[c] = dmax[c] * dimax[c], tr[c] * tri[c]
 
 
 @numba.njit(**_OPTS)
@@ -596,7 +638,7 @@ def lane_scratch(n, W):
             np.empty((4, 4, W)), np.empty((6, n, W)), np.empty((6, 6, W)),
             np.empty((6, 6, W)), np.empty((6, W)), np.empty((6, W)), np.empty((6, W)),
             np.empty((n, W)), np.empty((n, W)), np.empty(W), np.empty(W), np.empty(W),
-            np.empty(W), np.zeros(W, np.bool_), np.zeros(W, np.bool_),
+            np.empty(W), np.zeros(W, np.bool_), np.zeros(W, np.bool_), np.empty((6, W)),
             scratch(n), np.empty(n), np.empty(n), np.empty((4, 4)), np.empty(6), np.empty(n),
             np.empty((6, n)), np.empty((4, 4)))
 
@@ -618,12 +660,12 @@ def lanes_step(links, offset, lo, hi, substeps, q, T_f_c, nu, damping, dq_max, c
     flow's by its self-motion (the joint motion that keeps the camera still), O(|ν|²):
     `tests/test_arm_loop.py`. Every other lane takes `step_one` (Runge-Kutta steps)."""
     (C0, S0, C, S, F, Z, T0, T1, Tt, J1, A, Li, rd, x, e, k, qc, t, t2, sn, cs, active,
-     moved, S1, qb, qnb, Tfb, nub, dqb, Jb, Db) = L
+     moved, U, S1, qb, qnb, Tfb, nub, dqb, Jb, Db) = L
     n, W = q.shape
     sin_cos_lanes(q, offset, C0, S0)
     chain_lanes(links, C0, S0, T_f_c, F, Z, T0, J, True)
     cholesky_lanes(J, A, rd, manip, t)
-    cond_bounds_lanes(A, rd, Li, c_lo, c_hi, t)
+    cond_bounds_lanes(A, rd, Li, c_lo, c_hi, U)
     apply_lanes(J, A, rd, nu, x, k)
     for c in range(W):  # the target ᴮT_C(q) exp(ν) (`exp_into`'s sine and cosine)
         sn[c], cs[c] = sin_cos(rotation_angle(nu[3, c], nu[4, c], nu[5, c]))

@@ -159,6 +159,12 @@ class ArmLaw:
     def motion(self, state: ArmState, v, moving, clipped) -> Array:
         return np.where(moving[:, None, None], state.D, np.eye(4))
 
+    def compose(self, T: Array, D: Array) -> Array:
+        """T D (B, 4, 4), each entry Σ_k T_ik D_kj summed left to right (`control.law`: the
+        product `control.fused_arm` writes out, to the bit)."""
+        return (T[:, :, 0, None] * D[:, None, 0, :] + T[:, :, 1, None] * D[:, None, 1, :]
+                + T[:, :, 2, None] * D[:, None, 2, :] + T[:, :, 3, None] * D[:, None, 3, :])
+
     def moved(self, state: ArmState, obs, v, D, cam) -> None:
         moving = np.any(v != 0, axis=1)
         dq = np.where(moving[:, None], state.q_next - state.q, 0.0)

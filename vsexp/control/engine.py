@@ -479,8 +479,8 @@ def _step(loop: _Loop, state, w: Episodes, tr: Tracks, idx: NDArray, k: int
     if D is None:
         T_next = np.empty(T.shape)
         kernels.compose_exp(kernels.c_array(T), kernels.c_array(u), T_next)
-    else:
-        T_next = T @ D
+    else:  # a law's own product (the arm's: its fused steps' order of operations), or numpy's
+        T_next = T @ D if (compose := getattr(law, "compose", None)) is None else compose(T, D)
     if (depth_err := law.depth_error(state, Z)) is not None:
         tr.depth_err = depth_err
     law.moved(state, obs, u, D, w.cam_model)

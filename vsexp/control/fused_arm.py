@@ -400,13 +400,17 @@ def _lane_steps(W, k0, k1, flags, ep, arm, ae, end_out, step_out, enorm_out):
                 v[j, c] = v[j, c] if go else 0.0
 
         # move, learn, and the tests after the motion
-        for c in range(W):  # T ← T D where moving (the law's motion), T itself otherwise
+        for c in range(W):  # T ← T D, D the arm's motion where moving, else I (`ArmLaw.motion`)
             go = moving[c]
             for i in range(4):
-                t0, t1_, t2_, t3 = Tl[i, 0, c], Tl[i, 1, c], Tl[i, 2, c], Tl[i, 3, c]
                 for j in range(4):
-                    Tn[i, j, c] = t0 * D[0, j, c] + t1_ * D[1, j, c] + t2_ * D[2, j, c] \
-                        + t3 * D[3, j, c] if go else Tl[i, j, c]
+                    D[i, j, c] = D[i, j, c] if go else (1.0 if i == j else 0.0)
+        for i in range(4):  # (`ArmLaw.compose`: each entry summed left to right)
+            for j in range(4):
+                out_ij, d0, d1, d2, d3 = Tn[i, j], D[0, j], D[1, j], D[2, j], D[3, j]
+                t0, t1_, t2_, t3 = Tl[i, 0], Tl[i, 1], Tl[i, 2], Tl[i, 3]
+                for c in range(W):
+                    out_ij[c] = t0[c] * d0[c] + t1_[c] * d1[c] + t2_[c] * d2[c] + t3[c] * d3[c]
         # the arm learns (`ArmLaw.moved`): where the step moved, its joint step and metrics
         for c in range(W):
             went = False

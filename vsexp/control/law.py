@@ -17,6 +17,9 @@ Each step the engine calls, in order:
   `features.discs`); None: none;
 - `motion(state, v, moving, clipped) -> D (B, 4, 4) | None`: the law's own camera motion for
   `controller.motion = "exp"` (None: the exponential of v);
+- optionally, `compose(T, D) -> (B, 4, 4)`: the camera's pose after the law's motion D, T D
+  in the law's own order of operations (numpy's `@` otherwise; the arm's is the one its
+  fused steps write out, so that the two agree to the bit: `control.fused_arm`);
 - `moved(state, obs, v, D, cam)`: learn from the step (an estimate carried through the
   motion D, which is None when the exponential of v was applied);
 - `condition(state, rows) -> (n,)`: the exact condition number of the matrix this step's
