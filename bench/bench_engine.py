@@ -127,6 +127,11 @@ def main() -> None:
         row("ibvs", B, *measure(LAWS["ibvs"], B, repeat))
     for B in (1, 256) if args.quick else (1, 8192):  # the stereo pair (issue 25)
         row("stereo", B, *measure(LAWS["stereo"], B, repeat))
+        from results import record  # bench/results.py: the table of every case
+
+        record("bench_engine", f"stereo pair IBVS, B = {B}",
+               f"{rate['stereo', B]:,.0f} episode-steps/s ({rate['stereo', B] / base:.1f} x "
+               "the plain loop)")
     B = 256 if args.quick else 1024
     for law in ("pbvs", "lines", "ellipse"):
         row(law, B, *measure(LAWS[law], B, repeat))
@@ -223,12 +228,17 @@ def robots_against_free(sizes: list[int], repeat: int, row) -> list[str]:
     """The Panda loop and the pan/tilt head against free-flying point IBVS at each B, measured
     in turn in this run on one core, in CPU seconds (interleaved, best of `repeat`): adds their
     rows and returns the ratio lines, the last the Panda's at the largest B with its verdict.
+    Each ratio is recorded (bench/results.py), the Panda's at the largest B with its target.
     Where a Panda step's time goes (B = 8192, one core of the loaded 2-core machine,
-    2026-12-25): 6-7.5 us in all, some 60 % of it the arm's compiled step (`arm_kernels.arm_step`:
-    5 camera-chain evaluations with their Jacobians, 4 Cholesky solves and a last chain for a
-    small twist), the rest the generic engine step of point IBVS around it; free-flying point
-    IBVS runs the fused lanes (`control.fused`) at about 0.22 us."""
+    2026-12-25), on the fused lanes (`control.fused_arm`) since: some 1.4 us in all, against
+    0.21 us for free-flying point IBVS (`control.fused`): the arm's step on the lanes
+    (`arm_kernels.lanes_step`) about 0.75 us (the C library's sine and cosine of 7 joints 0.1,
+    4 camera chains with their Jacobians 0.36, 3 Cholesky factors and solves 0.2, the
+    condition bounds 0.03), the inverse kinematics of the starts (`arm.solve`, numpy) some
+    0.4 us per episode-step of these 68-step episodes, the point-IBVS lanes the rest."""
     import os
+
+    from results import record  # bench/results.py: the table of every case
 
     cpus = os.sched_getaffinity(0)
     os.sched_setaffinity(0, {max(cpus)})
@@ -246,10 +256,14 @@ def robots_against_free(sizes: list[int], repeat: int, row) -> list[str]:
                 ratio = rates[name] / rates["free"]
                 line = (f"{name} / free-flying point IBVS episode-steps per second at B = {B}, "
                         f"one core: {ratio:.3f}")
-                if name == "panda" and sizes[-1] == B:
+                held = name == "panda" and sizes[-1] == B
+                if held:
                     line += (f" (target >= {ARM_TARGET:.2f}: "
                              f"{'met' if ratio >= ARM_TARGET else 'MISSED'})")
                 print(line, flush=True)
+                record("bench_engine", f"{name} / free-flying point IBVS, B = {B}, one core",
+                       f"{ratio:.3f}x", f">= {ARM_TARGET:.2f}x" if held else "",
+                       ratio >= ARM_TARGET if held else None)
                 lines.append(line)
     finally:
         os.sched_setaffinity(0, cpus)

@@ -207,5 +207,5 @@ def test_an_arm_gives_the_same_episodes_with_and_without_history(arm, noise):
     with_history = simulate(kept.law, kept.episodes, kept.options)
     assert len(with_history.history["step"]) > 0 and np.all(np.isfinite(fast.metrics[
         "joint_path"]))
-    _compare(fast, slow, ARM_TOLERANCE)
+    _compare(fast, slow, ARM_TOLERANCE if noise else 0.0)
     _compare(slow, with_history, 0.0)

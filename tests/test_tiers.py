@@ -113,6 +113,13 @@ def _arguments(name: str, rng: np.random.Generator, B: int = 37) -> tuple:
         return (PANDA.links, PANDA.offset, q, T_f_c, nu, damping, dq_max,
                 PANDA.qlim[0].copy(), PANDA.qlim[1].copy(), rng.random(B) < 0.5, 2,
                 out(B, 7), np.zeros(B, bool), out(B, 6, 7), out(B), out(B, 2), out(B, 4, 4))
+    if name == "arm_kernels.camera_chain":  # the episode axis last
+        from vsexp.geometry.arm_models import PANDA
+
+        q = np.ascontiguousarray((PANDA.qn + f(rng, (B, 7), 0.3)).T)
+        T_f_c = np.ascontiguousarray(_poses_of(rng, B).transpose(1, 2, 0))
+        return (PANDA.links, PANDA.offset, q, T_f_c, out(4, 4, B), out(6, 7, B),
+                bool(rng.integers(2)))
     if name == "warp.warp":
         Hinv = np.ascontiguousarray(np.linalg.inv(_homographies(rng, B)))
         top, left = (int(x) for x in rng.integers(0, 4, size=2))

@@ -180,18 +180,18 @@ def solve(arm: Arm, T_b_c: Array, T_f_c: Array, q: Array,
     out either way round). The redundant Panda's solution is the one the iteration reaches
     from q (the minimum-norm step of each iteration): not necessarily the nearest."""
     q = np.array(q, dtype=float)
-    e = error_at(arm, q, T_f_c, T_b_c)
+    e = error_at(arm, q, T_f_c, T_b_c, compiled_chain)
     r = np.linalg.norm(e, axis=1)
     for _ in range(iterations):
         rows = np.flatnonzero(r > tol)
         if not len(rows):
             break
-        J = camera_jacobian(arm, q[rows], T_f_c[rows])[1]
+        J = compiled_chain(arm, q[rows], T_f_c[rows], True)[1]
         dq = resolve(J, e[rows], np.minimum(0.1, r[rows]))
         s = np.ones(len(rows))
         for _ in range(9):  # halve each step while it does not reduce the error
             x = q[rows] + s[:, None] * dq
-            e_new = error_at(arm, x, T_f_c[rows], T_b_c[rows])
+            e_new = error_at(arm, x, T_f_c[rows], T_b_c[rows], compiled_chain)
             r_new = np.linalg.norm(e_new, axis=1)
             worse = ~(r_new < r[rows])
             if not np.any(worse):
@@ -208,6 +208,21 @@ def solve(arm: Arm, T_b_c: Array, T_f_c: Array, q: Array,
     return q, (r <= tol) & np.all((lo <= q) & (q <= hi), axis=1)
 
 
-def error_at(arm: Arm, q: Array, T_f_c: Array, T_b_c: Array) -> Array:
-    """The remaining camera motion log(ᴮT_C(q)⁻¹ T_b_c) (B, 6) (the camera frame)."""
-    return se3.log(se3.inv(camera_pose(arm, q, T_f_c)) @ T_b_c)
+def error_at(arm: Arm, q: Array, T_f_c: Array, T_b_c: Array, chain=None) -> Array:
+    """The remaining camera motion log(ᴮT_C(q)⁻¹ T_b_c) (B, 6) (the camera frame); ᴮT_C by
+    `chain` (`compiled_chain`) where given, else by numpy (`camera_pose`)."""
+    T = camera_pose(arm, q, T_f_c) if chain is None else chain(arm, q, T_f_c, False)[0]
+    return se3.log(se3.inv(T) @ T_b_c)
+
+
+def compiled_chain(arm: Arm, q: Array, T_f_c: Array, jacobian: bool) -> tuple[Array, Array]:
+    """ᴮT_C(q) (B, 4, 4) and, where `jacobian`, J_c(q) (B, 6, n) by the compiled chain
+    (`arm_kernels.camera_chain`: `camera_jacobian`'s numbers to rounding, each episode's its
+    own whatever shares the batch), for the inverse kinematics."""
+    from vsexp.control.arm_kernels import camera_chain
+
+    B = len(q)
+    T, J = np.empty((4, 4, B)), np.empty((6, arm.n, B) if jacobian else (6, arm.n, 1))
+    camera_chain(arm.links, arm.offset, np.ascontiguousarray(q.T, dtype=float),
+                 np.ascontiguousarray(T_f_c.transpose(1, 2, 0), dtype=float), T, J, jacobian)
+    return T.transpose(2, 0, 1), J.transpose(2, 0, 1)

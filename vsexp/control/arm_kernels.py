@@ -776,3 +776,19 @@ def _residual_lane(T1, Tt, e, c):
     e[3, c] = 0.5 * (m21 - m12)
     e[4, c] = 0.5 * (m02 - m20)
     e[5, c] = 0.5 * (m10 - m01)
+
+
+def _camera_chain_s(links, offset, q, T_f_c, T, J, jacobian) -> float:
+    return _OP_S * q.shape[1] * (400 * q.shape[0] + 200)
+
+
+@_compile(numba.void(_A3, _A1, _A2, _A3, _A3, _A3, numba.boolean), compile_s=3,
+          interpreted_s=_camera_chain_s)
+def camera_chain(links, offset, q, T_f_c, T, J, jacobian):
+    """ᴮT_C into T (4, 4, B) and, where `jacobian`, J_c into J (6, n, B) of the joints q (n, B)
+    and T_f_c (4, 4, B), the episode axis last (B lanes of `chain_lanes`): the inverse
+    kinematics' chain (`control.arm.solve`)."""
+    n, B = q.shape
+    C, S, F, Z = np.empty((n, B)), np.empty((n, B)), np.empty((12, B)), np.empty((n, 6, B))
+    sin_cos_lanes(q, offset, C, S)
+    chain_lanes(links, C, S, T_f_c, F, Z, T, J, jacobian)
