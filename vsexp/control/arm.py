@@ -17,11 +17,12 @@ applies it: T ← T exp(ν)) becomes the joint rates
 with λ = `robot.damping` (λ = 0: the pseudo-inverse, J_c⁻¹ for six joints). Over a step the
 joints follow q̇(t) = J_c(q(t))⁺_λ ν (`flow`). With λ = 0 and the arm away from singularities
 this flow moves the camera by the free-flying camera's motion exp(ν) exactly, so `integrate`
-takes a Runge-Kutta step of it per `arm_kernels.NU_STEP` of |ν| (one for a small twist) and one
-Newton correction onto that pose (its errors against
-the exact flow stated there and in `tests/test_arm_loop.py`); with λ > 0 the camera lags
-where the arm is near a singularity, and the flow is integrated by `SUBSTEPS` classical
-Runge-Kutta steps. The camera's pose after the step is
+puts the camera there: for a small twist (|ν| ≤ `arm_kernels.NU_STEP`) by the predictor
+q + J_c(q)⁺ ν and Newton corrections onto that pose (`newton`), for a larger one by a
+Runge-Kutta step of the flow per `arm_kernels.NU_STEP` of |ν| and one Newton correction (their
+errors against the exact flow stated there and in `tests/test_arm_loop.py`); with λ > 0 the
+camera lags where the arm is near a singularity, and the flow is integrated by `SUBSTEPS`
+classical Runge-Kutta steps. The camera's pose after the step is
 ᴮT_C(q_next), its motion ᴮT_C(q)⁻¹ ᴮT_C(q_next).
 """
 
@@ -101,16 +102,17 @@ def integrate(arm: Arm, q: Array, T_f_c: Array, nu: Array, damping: Array,
     """The joints (B, n) after one step of the constant camera twist ν (B, 6) from q (B, n):
     the step the engine takes (`arm_kernels.arm_step`, the module docstring).
 
-    Damped (λ > 0): `flow` with `substeps` Runge-Kutta steps. Undamped: `flow` with one
-    Runge-Kutta step per `arm_kernels.NU_STEP` of |ν| (`free_substeps`: one for the small
-    twists of a converging episode), then one Newton correction q ← q + J_c(q)⁺ e, e =
-    `residual` of the camera's pose ᴮT_C(q) against ᴮT_C(q_0) exp(ν), where the exact flow
-    takes it (5 chain evaluations and solves for a small twist, against 18 for four
-    substeps). The camera then ends at exp(ν) to about 1e-13; the joints are the exact flow's
-    to the Runge-Kutta steps' error, about 1e-6 rad at most (fifth order in the substep's
-    twist), an error the Newton step leaves only in the redundant Panda's self-motion (the
-    joint motion that keeps the camera still): a six-joint arm's joints are the flow's to the
-    camera's error (`tests/test_arm_loop.py`)."""
+    Damped (λ > 0): `flow` with `substeps` Runge-Kutta steps. Undamped, a small twist
+    (|ν| ≤ `arm_kernels.NU_STEP`, a converging episode's): `newton`, the predictor and Newton
+    corrections onto ᴮT_C(q_0) exp(ν), where the exact flow takes the camera. A larger one:
+    `flow` with one Runge-Kutta step per `arm_kernels.NU_STEP` of |ν| (`free_substeps`), then
+    one Newton correction q ← q + J_c(q)⁺ e, e = `residual` of the camera's pose ᴮT_C(q)
+    against ᴮT_C(q_0) exp(ν). The camera then ends at exp(ν) to about 1e-13; a six-joint arm's
+    joints are the flow's to the camera's error. The redundant Panda's differ from the flow's
+    in its self-motion (the joint motion that keeps the camera still), which the corrections
+    leave alone: by the predictor's second-order error for a small twist (some 3e-3 rad at
+    |ν| = 0.05, falling with |ν|²), by the Runge-Kutta steps' (about 1e-6 rad) for a larger one
+    (`tests/test_arm_loop.py`)."""
     from vsexp.control.arm_kernels import MAX_SUBSTEPS, NU_STEP
 
     out = np.array(q, dtype=float)

@@ -1,19 +1,25 @@
-"""The arm's step compiled (`control.arm_law`): one pass per episode over the camera chain, the
-damped least-squares resolution and the Runge-Kutta integration of `control.arm`, the joint
-speed scaling, the joint limits and the camera's motion.
+"""The arm's step compiled (`control.arm_law`): the camera chain, the damped least-squares
+resolution and the integration of `control.arm`, the joint speed scaling, the joint limits and
+the camera's motion, on lanes of episodes.
 
-The arithmetic is that of `control.arm` and `geometry.arm_kinematics` written out per episode
-(scalar loops over the joints; the 6 × 6 system J Jᵀ + λ² I solved by Cholesky), so the numpy
-functions stay the reference the tests hold it to (to rounding: the order of the sums is the
-loops'); each episode's numbers are the same whatever shares its batch. The numpy path calls a
-dozen small batched products per Jacobian, and the integration needs 4 per substep: compiled,
-one episode's whole step stays in registers and the L1 cache.
+The arithmetic is that of `control.arm` and `geometry.arm_kinematics` written out per episode,
+so the numpy functions stay the reference the tests hold it to (to rounding: the order of the
+sums is the loops'); each episode's numbers are the same whatever shares its batch. `arm_step`
+(the generic step's) and the fused steps (`control.fused_arm`) both run `lanes_step`: `LANES`
+episodes side by side, the lane axis last, every statement a loop over the lanes on rows (1-d
+views) that LLVM compiles to SIMD instructions, so the two agree to the bit.
 
-A step's cost is its camera-chain evaluations (7 joints: some 0.25 us each with the Jacobian, a
-sine and cosine per joint) and Cholesky solves (some 0.15 us): the undamped step of a small
-twist makes 5 and 4 (at q, three Runge-Kutta stages, the Newton correction) and a last chain
-without its Jacobian, against 18 and 16 for four fixed Runge-Kutta substeps; the singularity
-test reads bounds on cond² from the factor at q (`cond_bounds`) instead of singular values.
+A step's cost is its camera-chain evaluations and Cholesky solves. The undamped step of a
+small twist (|ν| ≤ `NU_STEP`, a converging episode's) takes the predictor q + J_c(q)⁺ ν from
+the Jacobian the singularity test needs anyway and Newton corrections onto ᴮT_C(q) exp(ν):
+4 chains and 3 solves for twists of 1e-3 to 5e-2, with the joints' sines and cosines within
+the step by angle addition from the C library's at q (`sin_cos_from`), against 6 chains and 5
+solves of one Runge-Kutta step and a Newton correction, which a damped step or a large twist
+still takes (`step_one`, one episode at a time). Measured per lane (B = 8192, one core of the
+loaded machine, 2026-12-25): the sines and cosines at q 0.1 us, a chain with its Jacobian
+0.09 us (0.02 without), a factor 0.045 us, a solve 0.02 us, the condition bounds 0.027 us:
+some 0.75 us a step, against 6 us one episode at a time before. The singularity test reads
+bounds on cond² from the factor at q (`cond_bounds`) instead of singular values.
 """
 
 from __future__ import annotations
@@ -210,7 +216,9 @@ def arm_step(links, offset, q, T_f_c, nu, damping, dq_max, lo, hi, clamp, subste
     q̇ = J_c⁺ ν and one Newton correction onto the camera pose ᴮT_C(q) exp(ν); damped,
     λ = damping (B,), `substeps` Runge-Kutta steps), the whole step scaled to the joint step
     limits dq_max (B, n), then held within [lo, hi] (n,) where `clamp` (B,); whether it left
-    them (B,); the camera's motion D = ᴮT_C(q)⁻¹ ᴮT_C(q_next) (B, 4, 4)."""
+    them (B,); the camera's motion D = ᴮT_C(q)⁻¹ ᴮT_C(q_next) (B, 4, 4). The batch runs in
+    groups of `LANES` on the lanes of `lanes_step` (the undamped step of a small twist there
+    by a predictor and Newton corrections: see it)."""
     B, n = q.shape
     W = min(B, LANES)
     L = lane_scratch(n, W)
