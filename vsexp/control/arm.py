@@ -227,4 +227,6 @@ def compiled_chain(arm: Arm, q: Array, T_f_c: Array, jacobian: bool) -> tuple[Ar
     T, J = np.empty((4, 4, B)), np.empty((6, arm.n, B) if jacobian else (6, arm.n, 1))
     camera_chain(arm.links, arm.offset, np.ascontiguousarray(q.T, dtype=float),
                  np.ascontiguousarray(T_f_c.transpose(1, 2, 0), dtype=float), T, J, jacobian)
-    return T.transpose(2, 0, 1), J.transpose(2, 0, 1)
+    # (C-contiguous, as numpy's own chain gives them: numpy's `@` sums a strided batch in
+    # another order than a contiguous one, which would make an episode's bits its batch's)
+    return np.ascontiguousarray(T.transpose(2, 0, 1)), np.ascontiguousarray(J.transpose(2, 0, 1))
