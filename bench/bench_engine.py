@@ -230,12 +230,13 @@ def robots_against_free(sizes: list[int], repeat: int, row) -> list[str]:
     rows and returns the ratio lines, the last the Panda's at the largest B with its verdict.
     Each ratio is recorded (bench/results.py), the Panda's at the largest B with its target.
     Where a Panda step's time goes (B = 8192, one core of the loaded 2-core machine,
-    2026-12-25), on the fused lanes (`control.fused_arm`) since: some 1.4 us in all, against
-    0.21 us for free-flying point IBVS (`control.fused`): the arm's step on the lanes
-    (`arm_kernels.lanes_step`) about 0.75 us (the C library's sine and cosine of 7 joints 0.1,
-    4 camera chains with their Jacobians 0.36, 3 Cholesky factors and solves 0.2, the
-    condition bounds 0.03), the inverse kinematics of the starts (`arm.solve`, numpy) some
-    0.4 us per episode-step of these 68-step episodes, the point-IBVS lanes the rest."""
+    2026-12-25), on the fused lanes (`control.fused_arm`) since: some 0.93 us in all (4.2 us
+    before), against 0.15 us for free-flying point IBVS (`control.fused`): the arm's step on
+    the lanes (`arm_kernels.lanes_step`) about 0.75 us (the C library's sine and cosine of 7
+    joints 0.1, 4 camera chains with their Jacobians 0.36, of which the Jacobians 0.28, 3
+    Cholesky factors and solves 0.2, the condition bounds 0.03), the inverse kinematics of the
+    starts (`arm.solve` on the compiled chain) some 0.1 us per episode-step of these 68-step
+    episodes, the point-IBVS lanes the rest."""
     import os
 
     from results import record  # bench/results.py: the table of every case
