@@ -19,9 +19,14 @@ It enters through the law seam: `arm_law.with_arm` binds `ARM_STEPS` to the arm 
 the point-IBVS ones (`fused.POINT_STEPS`) and would serve it (`fused.PointKernel.stepper`: a
 policy, depth source and motion the lanes know); None otherwise (the generic step). No lane
 reads another's numbers, so results are bit-identical across batch cuts and lane positions;
-against the generic step they are the same bits, but for T ← T D (numpy's `@` against the
-written-out product: rounding, `ARM_TOLERANCE`) and the noise's transcendental functions (as
-`control.fused`).
+against the generic step they are the same bits without noise (T ← T D is `ArmLaw.compose`'s
+product in both), and with noise agree to rounding (libm's log and cos against numpy's, as in
+`control.fused`: `ARM_TOLERANCE`), which an episode clamped at a joint limit, its step not
+smooth in the joints, may carry further (`tests/test_fused_arm.py`).
+
+Measured (B = 8192, one core of the loaded 2-core machine, CPU time, 2026-12-25): 0.93 us an
+episode-step against free-flying point IBVS's 0.15 us (0.16x; 4.2 us and 0.036x on the generic
+step), of which the arm's step on the lanes (`arm_kernels.lanes_step`) is some 0.75 us.
 """
 
 from __future__ import annotations
@@ -105,8 +110,9 @@ JOINT_LIMIT, ARM_SINGULAR, UNREACHABLE = (CODES[s] for s in ("joint_limit", "arm
 BOUNDED, MARGIN = 1e8, 1e-6
 """`arm_law._BOUNDED`, `arm_law._MARGIN` (pinned by tests/test_fused_arm.py)."""
 ARM_TOLERANCE = 1e-9
-"""How far (rtol and atol) the fused arm steps' results may be from the generic step's: the
-camera pose's T ← T D written out against numpy's `@` (rounding, carried by the closed loop)."""
+"""How far (rtol and atol) the fused arm steps' results may be from the generic step's with
+noise: the deviates' libm log and cos against numpy's (rounding, carried by the closed loop);
+without noise they are the same bits."""
 
 # per-episode arm numbers: columns of `anum` (B, _N_ARM), rows of the lanes' (_N_ARM, W)
 _DAMP, _CLAMP, _REACHED, _LIMIT, _MANIP, _PATH_Q, _MAX_DQ = range(7)
