@@ -113,6 +113,13 @@ def _arguments(name: str, rng: np.random.Generator, B: int = 37) -> tuple:
         return (PANDA.links, PANDA.offset, q, T_f_c, nu, damping, dq_max,
                 PANDA.qlim[0].copy(), PANDA.qlim[1].copy(), rng.random(B) < 0.5, 2,
                 out(B, 7), np.zeros(B, bool), out(B, 6, 7), out(B), out(B, 2), out(B, 4, 4))
+    if name == "arm_kernels.camera_chain":  # the episode axis last
+        from vsexp.geometry.arm_models import PANDA
+
+        q = np.ascontiguousarray((PANDA.qn + f(rng, (B, 7), 0.3)).T)
+        T_f_c = np.ascontiguousarray(_poses_of(rng, B).transpose(1, 2, 0))
+        return (PANDA.links, PANDA.offset, q, T_f_c, out(4, 4, B), out(6, 7, B),
+                bool(rng.integers(2)))
     if name == "warp.warp":
         Hinv = np.ascontiguousarray(np.linalg.inv(_homographies(rng, B)))
         top, left = (int(x) for x in rng.integers(0, 4, size=2))
@@ -171,7 +178,8 @@ BY_NAME = {k.name: k for k in jit.KERNELS}
 
 
 @pytest.mark.parametrize("name", sorted(set(BY_NAME) - {"fused.point_ibvs_steps",
-                                                      "fused.point_ibvs_steps_few"}))
+                                                      "fused.point_ibvs_steps_few",
+                                                      "fused_arm.arm_ibvs_steps"}))
 def test_each_kernel_interpreted_gives_its_compiled_bits(name):
     k = BY_NAME[name]
     for seed in range(3):
@@ -188,7 +196,7 @@ def test_each_kernel_interpreted_gives_its_compiled_bits(name):
 
 
 SERVOS = [*(f"points_{case}" for case in CASES), "points_lanes", "points_history", "pbvs",
-          "pbvs_delta", "ekf_pbvs", "lines", "ellipse"]
+          "pbvs_delta", "ekf_pbvs", "lines", "ellipse", "panda"]
 
 
 def _servo(case: str):
@@ -207,6 +215,12 @@ def _servo(case: str):
         return IBVS(cam, pose0=_poses(B), seed=np.arange(B, dtype=np.uint64), noise=0.4,
                     depth="estimate", record=3)
     poses = START @ se3.exp(np.random.default_rng(1).normal(scale=0.1, size=(8, 6)))
+    if case == "panda":  # the arm's fused steps (`control.fused_arm`), damped and clamped too
+        return IBVS(cam, pose0=se3.trans(0, 0, -1) @ se3.exp(np.random.default_rng(1).normal(
+            scale=0.08, size=(4, 6))), seed=np.arange(4, dtype=np.uint64), record="none",
+            noise=0.3, niter=30, settings={"robot.arm": "panda",
+                                           "robot.damping": [0.0, 0.0, 0.05, 0.0],
+                                           "robot.limits": ["stop", "clamp", "stop", "stop"]})
     if case.startswith("pbvs") or case == "ekf_pbvs":
         return PBVS(cam, pose0=poses, seed=np.arange(8, dtype=np.uint64), noise=0.3,
                     motion="delta" if case == "pbvs_delta" else "exp",
@@ -231,6 +245,8 @@ def test_whole_episodes_interpreted_give_their_compiled_bits(case):
     for name in comp.metrics:
         assert _same_bits(np.asarray(py.metrics[name]), np.asarray(comp.metrics[name])), name
     assert _same_bits(py.pose, comp.pose)
+    if case == "panda":
+        assert compiled_stepper(servo.law, servo.episodes, servo.options) is not None
     if case.startswith("points_") and case != "points_history":
         assert compiled_stepper(servo.law, servo.episodes, servo.options) is not None
         generic = replace(servo.options, fused=False)

@@ -17,11 +17,12 @@ applies it: T ← T exp(ν)) becomes the joint rates
 with λ = `robot.damping` (λ = 0: the pseudo-inverse, J_c⁻¹ for six joints). Over a step the
 joints follow q̇(t) = J_c(q(t))⁺_λ ν (`flow`). With λ = 0 and the arm away from singularities
 this flow moves the camera by the free-flying camera's motion exp(ν) exactly, so `integrate`
-takes a Runge-Kutta step of it per `arm_kernels.NU_STEP` of |ν| (one for a small twist) and one
-Newton correction onto that pose (its errors against
-the exact flow stated there and in `tests/test_arm_loop.py`); with λ > 0 the camera lags
-where the arm is near a singularity, and the flow is integrated by `SUBSTEPS` classical
-Runge-Kutta steps. The camera's pose after the step is
+puts the camera there: for a small twist (|ν| ≤ `arm_kernels.NU_STEP`) by the predictor
+q + J_c(q)⁺ ν and Newton corrections onto that pose (`newton`), for a larger one by a
+Runge-Kutta step of the flow per `arm_kernels.NU_STEP` of |ν| and one Newton correction (their
+errors against the exact flow stated there and in `tests/test_arm_loop.py`); with λ > 0 the
+camera lags where the arm is near a singularity, and the flow is integrated by `SUBSTEPS`
+classical Runge-Kutta steps. The camera's pose after the step is
 ᴮT_C(q_next), its motion ᴮT_C(q)⁻¹ ᴮT_C(q_next).
 """
 
@@ -101,16 +102,17 @@ def integrate(arm: Arm, q: Array, T_f_c: Array, nu: Array, damping: Array,
     """The joints (B, n) after one step of the constant camera twist ν (B, 6) from q (B, n):
     the step the engine takes (`arm_kernels.arm_step`, the module docstring).
 
-    Damped (λ > 0): `flow` with `substeps` Runge-Kutta steps. Undamped: `flow` with one
-    Runge-Kutta step per `arm_kernels.NU_STEP` of |ν| (`free_substeps`: one for the small
-    twists of a converging episode), then one Newton correction q ← q + J_c(q)⁺ e, e =
-    `residual` of the camera's pose ᴮT_C(q) against ᴮT_C(q_0) exp(ν), where the exact flow
-    takes it (5 chain evaluations and solves for a small twist, against 18 for four
-    substeps). The camera then ends at exp(ν) to about 1e-13; the joints are the exact flow's
-    to the Runge-Kutta steps' error, about 1e-6 rad at most (fifth order in the substep's
-    twist), an error the Newton step leaves only in the redundant Panda's self-motion (the
-    joint motion that keeps the camera still): a six-joint arm's joints are the flow's to the
-    camera's error (`tests/test_arm_loop.py`)."""
+    Damped (λ > 0): `flow` with `substeps` Runge-Kutta steps. Undamped, a small twist
+    (|ν| ≤ `arm_kernels.NU_STEP`, a converging episode's): `newton`, the predictor and Newton
+    corrections onto ᴮT_C(q_0) exp(ν), where the exact flow takes the camera. A larger one:
+    `flow` with one Runge-Kutta step per `arm_kernels.NU_STEP` of |ν| (`free_substeps`), then
+    one Newton correction q ← q + J_c(q)⁺ e, e = `residual` of the camera's pose ᴮT_C(q)
+    against ᴮT_C(q_0) exp(ν). The camera then ends at exp(ν) to about 1e-13; a six-joint arm's
+    joints are the flow's to the camera's error. The redundant Panda's differ from the flow's
+    in its self-motion (the joint motion that keeps the camera still), which the corrections
+    leave alone: by the predictor's second-order error for a small twist (some 3e-3 rad at
+    |ν| = 0.05, falling with |ν|²), by the Runge-Kutta steps' (about 1e-6 rad) for a larger one
+    (`tests/test_arm_loop.py`)."""
     from vsexp.control.arm_kernels import MAX_SUBSTEPS, NU_STEP
 
     out = np.array(q, dtype=float)
@@ -120,7 +122,10 @@ def integrate(arm: Arm, q: Array, T_f_c: Array, nu: Array, damping: Array,
     norm = np.sqrt(sum(nu[:, i] * nu[:, i] for i in range(6)))  # (the kernel's order)
     # `free_substeps`: the least k >= 1 with k NU_STEP >= |ν| (1 for NaN), at most MAX_SUBSTEPS
     steps = 1 + np.sum(np.arange(1, MAX_SUBSTEPS) * NU_STEP < norm[:, None], axis=1)
-    for s in np.unique(steps[free]):  # (the groups of one substep count, not the episodes)
+    fast = free & (steps == 1)
+    if np.any(fast):
+        out[fast] = newton(arm, q[fast], T_f_c[fast], nu[fast])
+    for s in np.unique(steps[free & ~fast]):  # (the groups of one substep count)
         rows = free & (steps == s)
         zero = np.zeros(int(rows.sum()))
         q1 = flow(arm, q[rows], T_f_c[rows], nu[rows], zero, int(s))
@@ -128,6 +133,28 @@ def integrate(arm: Arm, q: Array, T_f_c: Array, nu: Array, damping: Array,
         T, J = camera_jacobian(arm, q1, T_f_c[rows])
         out[rows] = q1 + resolve(J, residual(T, target), zero)
     return out
+
+
+def newton(arm: Arm, q: Array, T_f_c: Array, nu: Array) -> Array:
+    """The undamped step of a small twist ν (B, 6) from q (B, n) (`arm_kernels.lanes_step`'s
+    fast step): the predictor q + J_c(q)⁺ ν, then Newton corrections q ← q + J_c(q)⁺ e onto
+    ᴮT_C(q_0) exp(ν) (e the `residual`) while e's largest component exceeds
+    `arm_kernels.NEWTON_TOL`, at most `arm_kernels.NEWTON_MAX` of them."""
+    from vsexp.control.arm_kernels import NEWTON_MAX, NEWTON_TOL
+
+    zero = np.zeros(len(q))
+    T0, J = camera_jacobian(arm, q, T_f_c)
+    target = T0 @ se3.exp(nu)
+    qc = q + resolve(J, nu, zero)
+    active = np.ones(len(q), dtype=bool)
+    for it in range(NEWTON_MAX + 1):
+        T, J = camera_jacobian(arm, qc, T_f_c)
+        e = residual(T, target)
+        active &= (np.abs(e).max(axis=1) > NEWTON_TOL) & (it < NEWTON_MAX)
+        if not np.any(active):
+            break
+        qc[active] += resolve(J[active], e[active], zero[active])
+    return qc
 
 
 def camera_motion(arm: Arm, q: Array, q_next: Array, T_f_c: Array) -> Array:
@@ -155,18 +182,18 @@ def solve(arm: Arm, T_b_c: Array, T_f_c: Array, q: Array,
     out either way round). The redundant Panda's solution is the one the iteration reaches
     from q (the minimum-norm step of each iteration): not necessarily the nearest."""
     q = np.array(q, dtype=float)
-    e = error_at(arm, q, T_f_c, T_b_c)
+    e = error_at(arm, q, T_f_c, T_b_c, compiled_chain)
     r = np.linalg.norm(e, axis=1)
     for _ in range(iterations):
         rows = np.flatnonzero(r > tol)
         if not len(rows):
             break
-        J = camera_jacobian(arm, q[rows], T_f_c[rows])[1]
+        J = compiled_chain(arm, q[rows], T_f_c[rows], True)[1]
         dq = resolve(J, e[rows], np.minimum(0.1, r[rows]))
         s = np.ones(len(rows))
         for _ in range(9):  # halve each step while it does not reduce the error
             x = q[rows] + s[:, None] * dq
-            e_new = error_at(arm, x, T_f_c[rows], T_b_c[rows])
+            e_new = error_at(arm, x, T_f_c[rows], T_b_c[rows], compiled_chain)
             r_new = np.linalg.norm(e_new, axis=1)
             worse = ~(r_new < r[rows])
             if not np.any(worse):
@@ -183,6 +210,23 @@ def solve(arm: Arm, T_b_c: Array, T_f_c: Array, q: Array,
     return q, (r <= tol) & np.all((lo <= q) & (q <= hi), axis=1)
 
 
-def error_at(arm: Arm, q: Array, T_f_c: Array, T_b_c: Array) -> Array:
-    """The remaining camera motion log(ᴮT_C(q)⁻¹ T_b_c) (B, 6) (the camera frame)."""
-    return se3.log(se3.inv(camera_pose(arm, q, T_f_c)) @ T_b_c)
+def error_at(arm: Arm, q: Array, T_f_c: Array, T_b_c: Array, chain=None) -> Array:
+    """The remaining camera motion log(ᴮT_C(q)⁻¹ T_b_c) (B, 6) (the camera frame); ᴮT_C by
+    `chain` (`compiled_chain`) where given, else by numpy (`camera_pose`)."""
+    T = camera_pose(arm, q, T_f_c) if chain is None else chain(arm, q, T_f_c, False)[0]
+    return se3.log(se3.inv(T) @ T_b_c)
+
+
+def compiled_chain(arm: Arm, q: Array, T_f_c: Array, jacobian: bool) -> tuple[Array, Array]:
+    """ᴮT_C(q) (B, 4, 4) and, where `jacobian`, J_c(q) (B, 6, n) by the compiled chain
+    (`arm_kernels.camera_chain`: `camera_jacobian`'s numbers to rounding, each episode's its
+    own whatever shares the batch), for the inverse kinematics."""
+    from vsexp.control.arm_kernels import camera_chain
+
+    B = len(q)
+    T, J = np.empty((4, 4, B)), np.empty((6, arm.n, B) if jacobian else (6, arm.n, 1))
+    camera_chain(arm.links, arm.offset, np.ascontiguousarray(q.T, dtype=float),
+                 np.ascontiguousarray(T_f_c.transpose(1, 2, 0), dtype=float), T, J, jacobian)
+    # (C-contiguous, as numpy's own chain gives them: numpy's `@` sums a strided batch in
+    # another order than a contiguous one, which would make an episode's bits its batch's)
+    return np.ascontiguousarray(T.transpose(2, 0, 1)), np.ascontiguousarray(J.transpose(2, 0, 1))
