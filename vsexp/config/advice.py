@@ -59,23 +59,68 @@ def _chi_ppf(q: float, m: int) -> float:
 
 BATCH = se3.COMPILED_RPY_FROM
 """Episodes per array pass: a plan of 10^7 episodes then holds a few batches' poses and points
-at a time, never all of them; a batch of random starts is then one that `se3.rpy` composes by
-its compiled kernel rather than by scipy."""
+at a time, never all of them (nor any array of every episode's points); a batch of random
+starts is then one that `se3.rpy` composes by its compiled kernel rather than by scipy. Tests set
+it small to check that the warnings do not depend on it."""
 
 
-def _groups(exp: Experiment, table: pd.DataFrame) -> Iterator[tuple[dict[str, Any], np.ndarray]]:
-    """(parameters of the group's first episode, row positions) for each structural group (the
-    table's `group` column, `vsexp.config.sweep`), in batches of at most `BATCH` rows: its episodes
-    share the controller type, the fov rule and the target's layout."""
+def _codes(table: pd.DataFrame) -> np.ndarray:
+    """Each row's structural group as a small integer (B,): the plan's categorical codes, one
+    byte a row (a pandas group index of every row would hold 8)."""
     groups = table["group"]
-    codes = groups.cat.codes.to_numpy() if isinstance(groups.dtype, pd.CategoricalDtype) \
-        else pd.factorize(groups)[0]  # (a group index of every row would hold 8 bytes a row)
-    found, first = np.unique(codes, return_index=True)
-    for code in found[np.argsort(first)]:  # in order of first appearance
-        where = np.flatnonzero(codes == code)
-        params = episode_params(exp, table.iloc[where[0]])
-        for start in range(0, len(where), BATCH):
-            yield params, where[start:start + BATCH]
+    if isinstance(groups.dtype, pd.CategoricalDtype):
+        return groups.cat.codes.to_numpy()
+    return pd.factorize(groups)[0]
+
+
+def _group_list(codes: np.ndarray) -> list[tuple[int, int, int]]:
+    """(code, first row, rows) of each group, in order of first appearance, read `BATCH` rows
+    at a time (no sort, nor index, of every row)."""
+    first: dict[int, int] = {}
+    count: dict[int, int] = {}
+    for start in range(0, len(codes), BATCH):
+        block = codes[start:start + BATCH]
+        for code, k in zip(*np.unique(block, return_counts=True), strict=True):
+            code = int(code)
+            if code not in first:
+                first[code] = start + int(np.argmax(block == code))
+            count[code] = count.get(code, 0) + int(k)
+    return sorted(((c, first[c], count[c]) for c in first), key=lambda g: g[1])
+
+
+def _batches(codes: np.ndarray, code: int, first: int) -> Iterator[np.ndarray]:
+    """A group's row positions in order, in batches of `BATCH` (the last one shorter), gathered
+    from `BATCH` rows of `codes` at a time."""
+    pending: list[np.ndarray] = []
+    size = 0
+    for start in range(first, len(codes), BATCH):
+        rows = start + np.flatnonzero(codes[start:start + BATCH] == code)
+        pending.append(rows)
+        size += len(rows)
+        while size >= BATCH:
+            rows = np.concatenate(pending)
+            yield rows[:BATCH]
+            pending, size = [rows[BATCH:]], size - BATCH
+    if size:
+        yield np.concatenate(pending)
+
+
+def _groups(exp: Experiment, table: pd.DataFrame, reads: tuple[str, ...] | None = None
+            ) -> Iterator[tuple[dict[str, Any], np.ndarray, int]]:
+    """(parameters of the group's first episode, row positions, weight) for each structural group
+    (the table's `group` column, `vsexp.config.sweep`), in batches of at most `BATCH` rows: its
+    episodes share the controller type, the fov rule and the target's layout. Where none of the
+    keys `reads` is swept, every episode of the group gives the same answer: its first row alone,
+    with the group's size as its weight; else each row, of weight 1."""
+    codes = _codes(table)
+    swept = set(exp.sweep.columns())
+    for code, first, count in _group_list(codes):
+        params = episode_params(exp, table.iloc[first])
+        if reads is not None and swept.isdisjoint(reads):
+            yield params, np.array([first]), count
+            continue
+        for where in _batches(codes, code, first):
+            yield params, where, 1
 
 
 def _numbers(exp: Experiment, table: pd.DataFrame, where: np.ndarray, key: str,
@@ -125,10 +170,13 @@ def stop_probability(sigma: np.ndarray, eterm: np.ndarray, m: int,
     return p_step, -np.expm1((np.asarray(niter) + 1) * np.log1p(-p_step))
 
 
+_NOISE_READS = ("noise.sigma", "controller.eterm", "controller.niter")
+
+
 def noise_floor(exp: Experiment, table: pd.DataFrame) -> list[str]:
     """Warnings for point-IBVS episodes whose eterm is below the noise floor (module docstring)."""
     affected, worst, suggest = 0, None, 0.0
-    for params, where in _groups(exp, table):
+    for params, where, weight in _groups(exp, table, _NOISE_READS):
         # the point features' pixels, under any law that servoes on them (not PBVS's twist,
         # nor 2.5-D servoing's error, chosen by controller.law beside controller.type "ibvs")
         if reader(params["controller.type"], params.get("controller.law", AUTO))[1] != "ibvs":
@@ -141,7 +189,7 @@ def noise_floor(exp: Experiment, table: pd.DataFrame) -> list[str]:
         low = (sigma > 0) & (eterm > 0) & (eterm < sigma * _chi_ppf(FLOOR_QUANTILE, m))
         if not low.any():
             continue
-        affected += int(low.sum())
+        affected += int(low.sum()) * weight
         sigma, eterm, niter = sigma[low], eterm[low], niter[low]
         p_step, p_stop = stop_probability(sigma, eterm, m, niter)
         i = int(np.argmin(p_stop))
@@ -179,8 +227,10 @@ def visible_at_start(exp: Experiment, table: pd.DataFrame, where: np.ndarray,
     (`tests/test_advice.py` checks they agree). Written out here so that planning does not
     import the camera module, which loads the engine's compiled kernels (a plan starts numba only
     to compose a batch of `BATCH` random starts, `se3.rpy`)."""
-    def num(key: str) -> np.ndarray:
-        return _numbers(exp, table, where, key)[:, None]
+    swept = exp.sweep.swept_keys()
+
+    def num(key: str) -> np.ndarray:  # (len(where), 1), or (1, 1) where the key is not swept
+        return _numbers(exp, table, where if key in swept else where[:1], key)[:, None]
 
     w, h = num("camera.width"), num("camera.height")
     u0, v0 = num("camera.u0"), num("camera.v0")
@@ -192,14 +242,22 @@ def visible_at_start(exp: Experiment, table: pd.DataFrame, where: np.ndarray,
     return (Z > 0) & (u >= 0) & (u <= w) & (v >= 0) & (v <= h)
 
 
+_TARGET_READS = ("target.side", "target.radius", "target.pose")
+
+
 def start_view(exp: Experiment, table: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
     """Per row of `table`: whether the episode starts with a target point outside the image
     (all in front), and whether it starts with one behind the camera; (B,) each. The engine's
     own test of step 0: Z > 0 and 0 <= u <= W, 0 <= v <= H."""
     outside, behind = np.zeros(len(table), bool), np.zeros(len(table), bool)
-    for params, where in _groups(exp, table):
+    fixed = set(exp.sweep.columns()).isdisjoint(_TARGET_READS)
+    group, P_w = None, None
+    for params, where, _ in _groups(exp, table):
         T_w_c = _poses(exp, table, where, "initial.pose")
-        P_w = _goal_points(exp, table, params, where)
+        if not fixed:
+            P_w = _goal_points(exp, table, params, where)
+        elif params is not group:  # the same points for every episode of the group: once
+            group, P_w = params, _goal_points(exp, table, params, where[:1])[0]
         P_c = (P_w - T_w_c[..., None, :3, 3]) @ T_w_c[..., :3, :3]  # camera.to_camera
         behind[where] = ~(P_c[..., 2] > 0).all(axis=1)
         with np.errstate(divide="ignore", invalid="ignore"):  # points at Z = 0: counted behind
@@ -249,11 +307,17 @@ GOAL_IMAGE_TIMES = 100
 """A goal image more than this many times the image's larger side is degenerate."""
 
 
-def goal_image_span(exp: Experiment, table: pd.DataFrame) -> np.ndarray:
-    """Per row (B,): the larger side (px) of the box around the target's image at the desired
-    view (Cd_T_G through the true camera), NaN where desired.pstar gives the goal in pixels."""
-    span = np.full(len(table), np.nan)
-    for params, where in _groups(exp, table):
+_GOAL_READS = ("desired.pose", "target.side", "target.radius", "camera.f", "camera.rho",
+               "camera.width", "camera.height")
+
+
+def _goal_spans(exp: Experiment, table: pd.DataFrame
+                ) -> Iterator[tuple[np.ndarray, int, np.ndarray, np.ndarray]]:
+    """(row positions, weight, span, image side) for each batch of `_groups` whose goal is a
+    pose (not desired.pstar in pixels): the larger side (px) of the box around the target's image
+    at the desired view (Cd_T_G through the true camera) and the image's larger side, each
+    (len(where),). A group whose goal image nothing swept changes is its first row alone."""
+    for params, where, weight in _groups(exp, table, _GOAL_READS):
         if params["desired.pstar"] is not None:
             continue
         desired = _poses_or_default(exp, table, where, "desired.pose")
@@ -265,7 +329,21 @@ def goal_image_span(exp: Experiment, table: pd.DataFrame) -> np.ndarray:
                 / _numbers(exp, table, where, "camera.rho"))[:, None]
         with np.errstate(divide="ignore", invalid="ignore"):
             uv = P_c[..., :2] / P_c[..., 2:3] * fpix[..., None]
-        span[where] = np.ptp(uv, axis=1).max(axis=1)
+        side = np.maximum(_numbers(exp, table, where, "camera.width"),
+                          _numbers(exp, table, where, "camera.height"))
+        yield where, weight, np.ptp(uv, axis=1).max(axis=1), side
+
+
+def goal_image_span(exp: Experiment, table: pd.DataFrame) -> np.ndarray:
+    """Per row (B,): the larger side (px) of the box around the target's image at the desired
+    view (Cd_T_G through the true camera), NaN where desired.pstar gives the goal in pixels."""
+    span = np.full(len(table), np.nan)
+    codes = _codes(table)
+    for where, weight, s, _ in _goal_spans(exp, table):
+        if weight == 1:
+            span[where] = s
+        else:  # the group's every row
+            span[codes == codes[where[0]]] = s[0]
     return span
 
 
@@ -280,22 +358,26 @@ def _poses_or_default(exp: Experiment, table: pd.DataFrame, where: np.ndarray,
 def degenerate_goal_image(exp: Experiment, table: pd.DataFrame) -> list[str]:
     """Warnings for episodes whose goal image is smaller than a pixel or far larger than the
     image (module docstring)."""
-    span = goal_image_span(exp, table)
-    side = np.maximum(_numbers(exp, table, np.arange(len(table)), "camera.width"),
-                      _numbers(exp, table, np.arange(len(table)), "camera.height"))
+    counts, first = {"small": 0, "large": 0}, {}
+    for where, weight, span, side in _goal_spans(exp, table):
+        for kind, hit in (("small", span < 1), ("large", span > GOAL_IMAGE_TIMES * side)):
+            if hit.any():
+                counts[kind] += int(hit.sum()) * weight
+                i = int(np.argmax(hit))
+                if kind not in first or where[i] < first[kind][0]:
+                    first[kind] = (int(where[i]), float(span[i]))
     notes = []
-    small, large = span < 1, span > GOAL_IMAGE_TIMES * side
-    if small.any():
-        i = int(np.argmax(small))
-        notes.append(f"{_count(int(small.sum()), len(table))} see the target at the desired view "
+    if counts["small"]:
+        i, span = first["small"]
+        notes.append(f"{_count(counts['small'], len(table))} see the target at the desired view "
                      f"smaller than a pixel (first: {_episode_id(exp, table, i)}, "
-                     f"{span[i]:.3g} px across): its pixel errors, and eterm in pixels, mean "
+                     f"{span:.3g} px across): its pixel errors, and eterm in pixels, mean "
                      "nothing; a longer camera.f, a smaller camera.rho or a nearer goal")
-    if large.any():
-        i = int(np.argmax(large))
-        notes.append(f"{_count(int(large.sum()), len(table))} see the target at the desired view "
+    if counts["large"]:
+        i, span = first["large"]
+        notes.append(f"{_count(counts['large'], len(table))} see the target at the desired view "
                      f"more than {GOAL_IMAGE_TIMES} times larger than the image (first: "
-                     f"{_episode_id(exp, table, i)}, {span[i]:.3g} px across): no camera "
+                     f"{_episode_id(exp, table, i)}, {span:.3g} px across): no camera "
                      "would see the goal; a shorter camera.f or a farther goal")
     return notes
 
