@@ -149,12 +149,13 @@ def _positions(table: pd.DataFrame) -> np.ndarray:
     return np.arange(len(table))
 
 
-def _equals(exp: Experiment, table: pd.DataFrame, key: str, value: Any) -> np.ndarray:
-    """Per row (B,): whether a key's cell is `value` (the swept column, compared as it is
-    stored, categorical or not; else the base value, broadcast without a per-row cell)."""
+def _equals_at(exp: Experiment, table: pd.DataFrame, where: np.ndarray, key: str,
+              value: Any) -> np.ndarray:
+    """At rows `where` (len(where),): whether a key's cell is `value` (the swept column,
+    compared as it is stored, categorical or not; else the base value, broadcast)."""
     if key in exp.sweep.swept_keys():
-        return (table[key] == value).to_numpy(dtype=bool)
-    return np.broadcast_to(np.asarray(exp.base[key] == value), (len(table),))
+        return (table[key].iloc[where] == value).to_numpy(dtype=bool)
+    return np.broadcast_to(np.asarray(exp.base[key] == value), (len(where),))
 
 
 def _count(n: int, total: int) -> str:
@@ -245,11 +246,10 @@ def visible_at_start(exp: Experiment, table: pd.DataFrame, where: np.ndarray,
 _TARGET_READS = ("target.side", "target.radius", "target.pose")
 
 
-def start_view(exp: Experiment, table: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
-    """Per row of `table`: whether the episode starts with a target point outside the image
-    (all in front), and whether it starts with one behind the camera; (B,) each. The engine's
-    own test of step 0: Z > 0 and 0 <= u <= W, 0 <= v <= H."""
-    outside, behind = np.zeros(len(table), bool), np.zeros(len(table), bool)
+def _start_views(exp: Experiment, table: pd.DataFrame
+                 ) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """(row positions, outside, behind) for each batch of `_groups`, each (len(where),): what
+    `start_view` says of those rows, a batch at a time."""
     fixed = set(exp.sweep.columns()).isdisjoint(_TARGET_READS)
     group, P_w = None, None
     for params, where, _ in _groups(exp, table):
@@ -259,18 +259,28 @@ def start_view(exp: Experiment, table: pd.DataFrame) -> tuple[np.ndarray, np.nda
         elif params is not group:  # the same points for every episode of the group: once
             group, P_w = params, _goal_points(exp, table, params, where[:1])[0]
         P_c = (P_w - T_w_c[..., None, :3, 3]) @ T_w_c[..., :3, :3]  # camera.to_camera
-        behind[where] = ~(P_c[..., 2] > 0).all(axis=1)
+        behind = ~(P_c[..., 2] > 0).all(axis=1)
         with np.errstate(divide="ignore", invalid="ignore"):  # points at Z = 0: counted behind
             visible = visible_at_start(exp, table, where, P_c)
-        outside[where] = ~visible.all(axis=1) & ~behind[where]
-    # a law whose camera is not at initial.pose (`LawType.frame`: a camera fixed in the world)
-    # checks its own view when it is given (`control.eye_to_hand.eye_to_hand_problem`)
-    own = np.zeros(len(table), bool)
-    for name, law in LAWS.items():
-        if law.frame is not None:
-            own |= _equals(exp, table, "controller.law", name) | _equals(
-                exp, table, "controller.type", name)
-    return outside & ~own, behind & ~own
+        outside = ~visible.all(axis=1) & ~behind
+        # a law whose camera is not at initial.pose (`LawType.frame`: a camera fixed in the
+        # world) checks its own view when it is given (`control.eye_to_hand.eye_to_hand_problem`)
+        own = np.zeros(len(where), bool)
+        for name, law in LAWS.items():
+            if law.frame is not None:
+                own |= _equals_at(exp, table, where, "controller.law", name) | _equals_at(
+                    exp, table, where, "controller.type", name)
+        yield where, outside & ~own, behind & ~own
+
+
+def start_view(exp: Experiment, table: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
+    """Per row of `table`: whether the episode starts with a target point outside the image
+    (all in front), and whether it starts with one behind the camera; (B,) each. The engine's
+    own test of step 0: Z > 0 and 0 <= u <= W, 0 <= v <= H."""
+    outside, behind = np.zeros(len(table), bool), np.zeros(len(table), bool)
+    for where, out, back in _start_views(exp, table):
+        outside[where], behind[where] = out, back
+    return outside, behind
 
 
 def _episode_id(exp: Experiment, table: pd.DataFrame, row: int) -> str:
@@ -284,21 +294,26 @@ def _episode_id(exp: Experiment, table: pd.DataFrame, row: int) -> str:
 def starts_outside_image(exp: Experiment, table: pd.DataFrame) -> list[str]:
     """Warnings for episodes that start with a target point outside the image or behind the
     camera (module docstring); a random start may do either without any other notice."""
-    outside, behind = start_view(exp, table)
+    counts, first = {"ignore": 0, "fail": 0, "behind": 0}, len(table)
+    for where, outside, behind in _start_views(exp, table):
+        ignored = outside & _equals_at(exp, table, where, "controller.fov", "ignore")
+        if ignored.any():
+            counts["ignore"] += int(ignored.sum())
+            first = min(first, int(where[np.argmax(ignored)]))
+        counts["fail"] += int((outside & _equals_at(exp, table, where, "controller.fov",
+                                                    "fail")).sum())
+        counts["behind"] += int(behind.sum())
     n, notes = len(table), []
-    ignored = outside & _equals(exp, table, "controller.fov", "ignore")
-    if ignored.any():
-        first = _episode_id(exp, table, int(np.argmax(ignored)))
-        notes.append(f"{_count(int(ignored.sum()), n)} start with a target point outside the "
-                     f"image (first: {first}) and controller.fov = 'ignore': they servo on points "
-                     "no real camera would see; set controller.fov = 'fail' to end them as "
-                     "left_image, or move the start poses")
-    failed = outside & _equals(exp, table, "controller.fov", "fail")
-    if failed.any():
-        notes.append(f"{_count(int(failed.sum()), n)} start with a target point outside the "
+    if counts["ignore"]:
+        notes.append(f"{_count(counts['ignore'], n)} start with a target point outside the "
+                     f"image (first: {_episode_id(exp, table, first)}) and controller.fov = "
+                     "'ignore': they servo on points no real camera would see; set "
+                     "controller.fov = 'fail' to end them as left_image, or move the start poses")
+    if counts["fail"]:
+        notes.append(f"{_count(counts['fail'], n)} start with a target point outside the "
                      "image and controller.fov = 'fail': they end at step 0 as left_image")
-    if behind.any():
-        notes.append(f"{_count(int(behind.sum()), n)} start with a target point behind the "
+    if counts["behind"]:
+        notes.append(f"{_count(counts['behind'], n)} start with a target point behind the "
                      "camera: they end at step 0 as behind_camera")
     return notes
 
