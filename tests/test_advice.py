@@ -174,3 +174,58 @@ def test_the_world_from_camera_guess_for_desired_pose_says_what_it_is(tmp_path: 
     assert result.exit_code == 2
     assert "desired.pose is the goal seen from the desired camera (Cd_T_G), not a " \
         "world-from-camera pose; SE3(0,0,1) puts the goal 1 m ahead" in result.output
+
+
+BLOCKS = """
+[controller]
+niter = 5
+eterm = 0.05
+[sweep]
+repeats = 3
+[sweep.grid]
+"controller.fov" = ["ignore", "fail"]
+"camera.f" = [8e-3, 1.5e-5, 10.0]
+"noise.sigma" = [0.0, 0.5]
+[sweep.random]
+count = 20
+"initial.pose" = { perturb = "SE3(1,1,-3)*SE3.Rz(0.6)", translation = 1.5, rotation = 2.0 }
+"""
+
+
+def test_the_warnings_do_not_depend_on_the_batch_size(tmp_path: Path, monkeypatch) -> None:
+    """A sweep of two structural groups (controller.fov) with every warning, its rows of both
+    groups interleaved: advise() says the same, to the letter, whether the table is read 3 rows
+    at a time (groups gathered across many blocks, batches split mid-group) or at once, for the
+    whole table and for a plan's categorical one; the same per-row start views too."""
+    from vsexp.config import advice
+    from vsexp.run import runner
+
+    exp = load_experiment(write(tmp_path, BLOCKS))
+    tables = [expand(exp), runner.make_plan(exp, tmp_path / "results", None, None, 1.0).episodes]
+    assert len(tables[1]) == len(tables[0]) == 720
+    once = [advise(exp, t) for t in tables]
+    views = [start_view(exp, t) for t in tables]
+    monkeypatch.setattr(advice, "BATCH", 3)
+    assert [advise(exp, t) for t in tables] == once
+    for t, (outside, behind) in zip(tables, views, strict=True):
+        small = start_view(exp, t)
+        np.testing.assert_array_equal(small[0], outside)
+        np.testing.assert_array_equal(small[1], behind)
+    # every warning is there, so that each path is compared
+    assert once[0] == once[1] and len(once[0]) == 6, once[0]
+    for words in ("noise floor in 360 of 720", "smaller than a pixel", "more than 100 times",
+                  "controller.fov = 'ignore'", "controller.fov = 'fail'", "behind the camera"):
+        assert any(words in w for w in once[0]), words
+    # nothing the goal image or the noise floor reads is swept: each group's first row answers
+    # for all of its rows
+    fixed = BLOCKS.replace('"camera.f" = [8e-3, 1.5e-5, 10.0]\n"noise.sigma" = [0.0, 0.5]\n',
+                           "").replace("[sweep]", "[camera]\nf = 1.5e-5\n[noise]\nsigma = 0.5\n"
+                                                  "[sweep]")
+    exp = load_experiment(write(tmp_path, fixed, "fixed.toml"))
+    table = runner.make_plan(exp, tmp_path / "results", None, None, 1.0).episodes
+    small = advise(exp, table)
+    monkeypatch.setattr(advice, "BATCH", 1 << 17)
+    assert advise(exp, table) == small
+    assert small[0].startswith("controller.eterm is below the noise floor in 120 of 120")
+    assert small[1].startswith("120 of 120 episodes see the target at the desired view smaller"
+                               " than a pixel (first: controller.fov=ignore,draw=0,rep=0")
