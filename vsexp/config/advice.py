@@ -1,8 +1,10 @@
 """Warnings about an experiment that loads but may not measure what it seems to.
 
-`vsexp plan` prints them (`advise`); nothing here refuses anything. Each is computed over the
-episode table at once, grouped by the structural settings (a handful of groups), never one
-episode at a time:
+`vsexp plan` and `vsexp run` print them (`advise`); nothing here refuses anything. Each is
+computed over the episode table by array passes, per structural group (a handful) and `BATCH`
+rows at a time, never one episode at a time: no temporary holds every episode's points or poses
+(at 10^7 random starts the advice peaks at about 120 MiB, that of one batch), and a group whose
+goal image or noise floor no swept key changes is answered by its first row:
 
 - `noise_floor`: point IBVS stops when the norm of the measured feature error falls below
   `controller.eterm`. At the goal that error is the pixel noise alone: m = 2N coordinates, each
