@@ -359,7 +359,8 @@ def _simulate(law: Law, ep: Episodes, opt: Options) -> EngineResult:
            **{name: np.full(B, fill, dtype=type(fill)) for name, fill in fill_values().items()}}
     pose_out = ep.T0.copy()
     # compiled steps where they are registered for the law: every step after the first (which
-    # computes the exact condition number) when no history is kept, and the loop is ideal
+    # computes the exact condition number; the first too where the stepper's `step0` says it
+    # computes it, the same number) when no history is kept, and the loop is ideal
     # (they apply the command itself: a latency or a robot runs on the generic step), and the
     # goal is static (they know no goal motion)
     stepper = compiled_stepper(law, ep, opt) if opt.fused and opt.record_every == 0 \
@@ -371,7 +372,7 @@ def _simulate(law: Law, ep: Episodes, opt: Options) -> EngineResult:
     state = law.start(ep, lambda T: observe(ep, T, 0, False)[0])
     k, k_end = 0, int(ep.niter.max()) + 1
     while k < k_end and len(idx):
-        if stepper is not None and k > 0:
+        if stepper is not None and (k > 0 or getattr(stepper, "step0", False)):
             end, steps, enorm = stepper(k, k_end, w, tr, state, loop.noisy, loop.limit_speed)
             k = k_end
         else:

@@ -54,6 +54,7 @@ from vsexp.features.depth import ConstantDepth, TrueDepth
 from vsexp.features.depth_estimate import MIN_FLOW_SQ
 from vsexp.features.points import EstimatedDepth
 from vsexp.geometry import rng
+from vsexp.geometry.jacobi import MAX_SWEEPS, ORTHOGONAL
 from vsexp.geometry.kernels import (
     _OP_S,
     _OPTS,
@@ -64,6 +65,7 @@ from vsexp.geometry.kernels import (
     point_rows,
     rotation_angle,
 )
+from vsexp.geometry.linalg import JACOBI_ROWS
 
 RUNNING, CONVERGED, MAX_ITER, DIVERGED, BEHIND, LEFT, SINGULAR = (CODES[s] for s in (
     "running", "converged", "max_iter", "diverged", "behind_camera", "left_image", "singular"))
@@ -109,7 +111,8 @@ _FP, _U0, _V0, _WIDTH, _HEIGHT, _MF, _MU, _MV = range(8)
 _VMAX, _ETERM, _SIGMA, _RATIO, _FAR, _CX, _CY, _CZ, _Z0, _E00 = range(8, 18)
 _GAIN = 18  # .. 23
 _SEG = 24  # .. 29: the camera's initial and desired positions (path_deviation's segment)
-_N_CONSTS = 30
+_CLIM = 30  # cond_limit (the exact condition number's test at step 0)
+_N_CONSTS = 31
 # lane accumulators: rows of `accs` (A, LANES)
 _PATH, _RETREAT, _MINZ, _ILEN, _IOVER, _IEXC, _JT, _JR, _JN, _DERR, _DEV = range(11)
 _N_ACCS = 11
@@ -140,6 +143,73 @@ def _solve_normal(M, e, G, x, ratio):
                 r[c] += a[c] * eq[c]
     x3 = x.reshape((n, 1, W))
     ldl_solve(G, x3, x3, ratio)
+
+
+@numba.njit(**_OPTS)
+def _exact_cond(A, X, a, g, t, cs, sn, bad, sv, jc):
+    """`linalg.condition_number` of each lane's matrix A (m, n, W), m ≥ n, into jc (W): the
+    one-sided Jacobi of `jacobi.singular_values` restated on the lanes, operation for operation
+    (a lane whose columns are orthogonal rotates by c = 1, s = 0, its numbers unchanged, so
+    each lane's values are its own), then the largest singular value over the smallest; inf
+    where A is not finite. X (n, m, W), a (n, W), g, t, cs, sn, bad (W), sv (n,): scratch."""
+    m, n, W = A.shape
+    for q in range(W):
+        bad[q] = False
+    for i in range(n):
+        for k in range(m):
+            for q in range(W):
+                x = A[k, i, q]
+                bad[q] |= not math.isfinite(x)
+                X[i, k, q] = x
+    for q in range(W):
+        if bad[q]:
+            for i in range(n):
+                for k in range(m):
+                    X[i, k, q] = 0.0
+    for _ in range(MAX_SWEEPS):
+        for i in range(n):
+            for q in range(W):
+                a[i, q] = 0.0
+            for k in range(m):
+                for q in range(W):
+                    a[i, q] += X[i, k, q] * X[i, k, q]
+        rotated = False
+        for i in range(n - 1):
+            for j in range(i + 1, n):
+                for q in range(W):
+                    g[q] = 0.0
+                for k in range(m):
+                    for q in range(W):
+                        g[q] += X[i, k, q] * X[j, k, q]
+                for q in range(W):
+                    gq, ai, aj = g[q], a[i, q], a[j, q]
+                    turn = abs(gq) > ORTHOGONAL * math.sqrt(ai * aj)
+                    zeta = (aj - ai) / (2.0 * gq) if turn else 0.0
+                    big = abs(zeta) > 1e150
+                    tq = 0.5 / zeta if big else math.copysign(1.0, zeta) / (
+                        abs(zeta) + math.sqrt(1.0 + zeta * zeta))
+                    tq = tq if turn else 0.0
+                    cq = 1.0 / math.sqrt(1.0 + tq * tq)
+                    t[q], cs[q], sn[q] = tq, cq, cq * tq
+                    rotated |= turn
+                for k in range(m):
+                    for q in range(W):
+                        x, y = X[i, k, q], X[j, k, q]
+                        X[i, k, q] = cs[q] * x - sn[q] * y
+                        X[j, k, q] = sn[q] * x + cs[q] * y
+                for q in range(W):
+                    a[i, q] -= t[q] * g[q]
+                    a[j, q] += t[q] * g[q]
+        if not rotated:
+            break
+    for q in range(W):
+        for i in range(n):
+            sq = 0.0
+            for k in range(m):
+                sq += X[i, k, q] * X[i, k, q]
+            sv[i] = math.sqrt(sq)
+        v = np.sort(sv)
+        jc[q] = np.inf if bad[q] else v[n - 1] / v[0]
 
 
 @numba.njit(**_OPTS)
@@ -257,6 +327,9 @@ class _Episodes(NamedTuple):
     jit_n: object
     depth_err: object
     path_dev: object
+    todo: object
+    uv0: object
+    jcond: object
 
 
 class _Lanes(NamedTuple):
@@ -309,6 +382,7 @@ def _load(c, b, ep, ln, Tl, policy, depth):
         ln.consts[_VMAX + j, c] = ep.num[b, j]
     for j in range(6):
         ln.consts[_SEG + j, c] = ep.num[b, 10 + j]
+    ln.consts[_CLIM, c] = ep.num[b, 16]
     for j in range(6):
         ln.consts[_GAIN + j, c] = ep.gain[b, j]
         ln.jit_v[j, c] = ep.jit_v[b, j]
@@ -341,9 +415,16 @@ def _load(c, b, ep, ln, Tl, policy, depth):
 
 
 @numba.njit(**_OPTS)
-def _store(c, b, ep, ln, Tl, depth):
-    """Lane c's state back into episode b's arrays (the reverse of `_load`)."""
+def _store(c, b, ep, ln, Tl, depth, first, jc):
+    """Lane c's state back into episode b's arrays (the reverse of `_load`); after step 0
+    (`first`) also its image path's start (the pixels, the initial error and its squared norm)
+    and the exact condition number jc[c]."""
     N = ln.img_uv.shape[0]
+    if first:
+        for n in range(N):
+            for j in range(2):
+                ep.uv0[b, n, j], ep.img_e0[b, n, j] = ln.img_uv[n, j, c], ln.e0[n, j, c]
+        ep.num[b, 9], ep.jcond[b] = ln.consts[_E00, c], jc[c]
     for i in range(4):
         for j in range(4):
             ep.T[b, i, j] = Tl[i, j, c]
@@ -392,12 +473,14 @@ _I1 = numba.int64[::1]
 def _lane_steps(W, k0, k1, flags, ep, end_out, step_out, enorm_out):
     """`point_ibvs_steps` on W lanes (inlined there with W = `LANES`, a constant, so that LLVM
     unrolls and vectorises each lane loop without a remainder; and in `point_ibvs_steps_few`
-    with W = B < LANES): flags its (policy, depth, noisy, limit_speed, fov_fail, delta), ep
-    its arrays (`_Episodes`)."""
-    policy, depth, noisy, limit_speed, fov_fail, delta = flags
-    B, N = ep.P_w.shape[0], ep.P_w.shape[1]
+    with W = B < LANES): flags its (policy, depth, noisy, limit_speed, fov_fail, delta,
+    first), ep its arrays (`_Episodes`); the episodes `ep.todo` run."""
+    policy, depth, noisy, limit_speed, fov_fail, delta, first = flags
+    B, N = ep.todo.shape[0], ep.P_w.shape[1]
     m = 2 * N
-    end_out[:], step_out[:], enorm_out[:] = RUNNING, k1, np.nan
+    for i in range(B):
+        b = ep.todo[i]
+        end_out[b], step_out[b], enorm_out[b] = RUNNING, k1, np.nan
     if k0 >= k1 or B == 0:
         return
     # each lane's episode (-1: none), its step, and its numbers (`_Lanes`, see `_load`)
@@ -419,13 +502,17 @@ def _lane_steps(W, k0, k1, flags, ep, end_out, step_out, enorm_out):
     ratio, moving, singular = np.zeros(W), np.zeros(W, np.bool_), np.zeros(W, np.bool_)
     step, dot, far = np.zeros(W), np.zeros(W), np.zeros(W)  # the image path's sums
     t1, t2 = np.zeros(W), np.zeros(W)  # scratch: second-order sums, speed, jitter, sin and cos
+    # step 0's exact condition number (`_exact_cond`) and its scratch
+    jc, jX, ja = np.full(W, np.nan), np.zeros((6, m, W)), np.zeros((6, W))
+    jg, jt, jcs, jsn, jbad, jsv = np.zeros(W), np.zeros(W), np.zeros(W), np.zeros(W), \
+        np.zeros(W, np.bool_), np.zeros(6)
     A = J if policy in (CURRENT, SECOND_ORDER) else Ls if policy == DESIRED else M
     nxt, active = 0, 0
     for c in range(W):  # the lanes no episode fills compute on a copy of the first
-        b = nxt if nxt < B else 0
+        b = ep.todo[nxt] if nxt < B else ep.todo[0]
         _load(c, b, ep, ln, Tl, policy, depth)
         if nxt < B:
-            lane[c], kk[c], nxt, active = nxt, k0, nxt + 1, active + 1
+            lane[c], kk[c], nxt, active = b, k0, nxt + 1, active + 1
     fp, u0, v0, width, height = consts[_FP], consts[_U0], consts[_V0], consts[_WIDTH], \
         consts[_HEIGHT]
     mf, mu, mv = consts[_MF], consts[_MU], consts[_MV]
@@ -467,6 +554,17 @@ def _lane_steps(W, k0, k1, flags, ep, end_out, step_out, enorm_out):
                 + (consts[_CY, c] - Tl[1, 3, c]) * Tl[1, 2, c] \
                 + (consts[_CZ, c] - Tl[2, 3, c]) * Tl[2, 2, c]
             accs[_RETREAT, c] = _max_nan(accs[_RETREAT, c], along - consts[_Z0, c])
+        if first:  # step 0: the image path's start (`engine._ImagePath.step` at k = 0)
+            for c in range(W):
+                t1[c] = 0.0
+            for n in range(N):
+                for j in range(2):
+                    for c in range(W):
+                        d = uv[n, j, c] - ust[n, j, c]
+                        e0l[n, j, c], iuv[n, j, c] = d, uv[n, j, c]
+                        t1[c] = t1[c] + d * d
+            for c in range(W):
+                consts[_E00, c] = t1[c]
         # the image path (`metric_kernels.image_path_one`): its step, <e, e0>, the farthest
         for c in range(W):
             step[c], dot[c], far[c] = 0.0, 0.0, 0.0
@@ -526,6 +624,10 @@ def _lane_steps(W, k0, k1, flags, ep, end_out, step_out, enorm_out):
                     v[i, c] = 0.5 * (v[i, c] + t1[c])
         for c in range(W):
             singular[c] = not ratio[c] > consts[_RATIO, c]
+        if first:  # step 0: the exact condition number's test too (`law.singularity`)
+            _exact_cond(A, jX, ja, jg, jt, jcs, jsn, jbad, jsv, jc)
+            for c in range(W):
+                singular[c] |= jc[c] > consts[_CLIM, c]
         for j in range(6):
             for c in range(W):
                 v[j, c] *= consts[_GAIN + j, c]
@@ -607,66 +709,73 @@ def _lane_steps(W, k0, k1, flags, ep, end_out, step_out, enorm_out):
             if not done and kk[c] + 1 < k1:
                 kk[c] += 1
                 continue
-            _store(c, b, ep, ln, Tl, depth)
+            _store(c, b, ep, ln, Tl, depth, first, jc)
             lane[c] = -1
             active -= 1
             if nxt < B:
-                _load(c, nxt, ep, ln, Tl, policy, depth)
-                lane[c], kk[c], nxt, active = nxt, k0, nxt + 1, active + 1
+                b = ep.todo[nxt]
+                _load(c, b, ep, ln, Tl, policy, depth)
+                lane[c], kk[c], nxt, active = b, k0, nxt + 1, active + 1
 
 
 _STEPS_SIGNATURE = numba.void(
     numba.int64, numba.int64, numba.int64, numba.int64, numba.boolean, numba.boolean,
-    numba.boolean, numba.boolean,
+    numba.boolean, numba.boolean, numba.boolean,
     _A3, _A3, _A2, _A2, _A3, _A2, _A2, _I1, numba.uint64[::1],
     _A2, _A3, _A3, _A2, _A3, _A2, _A3, _A3,
     _A1, _A1, _A1, _I1, _A1, _A1, _A1, _A2, _A1, _A1, _A1, _A1, _A1,
-    _I1, _I1, _A1)
+    _I1, _I1, _A1, _I1, _A3, _A1)
 
 
-def _interpreted_s(k0, k1, policy, depth, noisy, limit, fov, delta, T, P_w, *rest) -> float:
-    """The interpreted steps' time: at most k1 - k0 steps of each episode's points."""
-    return _OP_S * 100 * P_w.shape[0] * P_w.shape[1] * max(0, k1 - k0)
+def _interpreted_s(k0, k1, policy, depth, noisy, limit, fov, delta, first, T, P_w, *rest
+                   ) -> float:
+    """The interpreted steps' time: at most k1 - k0 steps of each episode's points (and step
+    0's Jacobi sweeps)."""
+    return _OP_S * 100 * P_w.shape[0] * P_w.shape[1] * (max(0, k1 - k0) + 20 * first)
 
 
 @_compile(_STEPS_SIGNATURE, compile_s=26, interpreted_s=_interpreted_s)
-def point_ibvs_steps(k0, k1, policy, depth, noisy, limit_speed, fov_fail, delta,
+def point_ibvs_steps(k0, k1, policy, depth, noisy, limit_speed, fov_fail, delta, first,
                      T, P_w, cams, s_star, uv_star, gain, num, niter, seeds,
                      inv_z_fixed, L_star, pinv_star, inv_z, uv_prev, v_prev, img_uv, img_e0,
                      path_length, retreat, min_depth, first_left, img_len, img_over, img_exc,
                      jit_v, jit_t, jit_r, jit_n, depth_err, path_dev,
-                     end_out, step_out, enorm_out):
+                     end_out, step_out, enorm_out, todo, uv0, jcond):
     """Steps k0 .. k1-1 of point IBVS for every episode b, each to its end (see the module
     docstring), `LANES` episodes side by side; in place on the pose T (B, 4, 4), the
     estimator's state and the accumulators.
 
     policy, depth: `CURRENT`.., `TRUE`..; noisy, limit_speed: the engine's batch flags; fov_fail:
-    `controller.fov = "fail"`; delta: first-order motion. P_w (B, N, 3); cams (B, 8): the true
+    `controller.fov = "fail"`; delta: first-order motion; first: k0 = 0, k1 = 1, step 0 with
+    its exact condition number and the image path's start. P_w (B, N, 3); cams (B, 8): the true
     camera's f', u0, v0, width, height and the model's f', u0, v0; s_star (B, 2N); uv_star,
-    img_e0 (B, N, 2): desired and initial-error pixels; gain (B, 6); num (B, 16): vmax, eterm,
+    img_e0 (B, N, 2): desired and initial-error pixels; gain (B, 6); num (B, 17): vmax, eterm,
     sigma, cond_limit⁻², diverge_limit, the target centroid (3), its initial depth z0, the
-    initial squared pixel error, and path_deviation's segment (the camera's initial and desired
-    positions, 6); inv_z_fixed (B, N): a constant depth's 1/Z; L_star (B, 2N, 6),
+    initial squared pixel error, path_deviation's segment (the camera's initial and desired
+    positions, 6) and cond_limit; inv_z_fixed (B, N): a constant depth's 1/Z; L_star (B, 2N, 6),
     pinv_star (B, 6, 2N): the desired Jacobian and pseudo-inverse; inv_z, uv_prev, v_prev: the
     estimator's state; img_uv (B, N, 2), jit_v (B, 6) and the (B,) accumulators of
     `engine.Tracks` (its `image` and `jitter` parts). Out: each episode's status (RUNNING if
-    it runs past k1), the step it ended at and its error norm there.
+    it runs past k1), the step it ended at and its error norm there. todo: the episodes that
+    run (the others' numbers are left as they are); with `first`, uv0 (B, N, 2), img_e0 and
+    num's initial squared error are written (the image path's start) and jcond (B,), the
+    exact condition number of the matrix step 0 inverted (`linalg.condition_number`).
     """
     ep = _Episodes(T, P_w, cams, s_star, uv_star, gain, num, niter, seeds, inv_z_fixed, L_star,
                    pinv_star, inv_z, uv_prev, v_prev, img_uv, img_e0, path_length, retreat,
                    min_depth, first_left, img_len, img_over, img_exc, jit_v, jit_t, jit_r,
-                   jit_n, depth_err, path_dev)
-    _lane_steps(LANES, k0, k1, (policy, depth, noisy, limit_speed, fov_fail, delta), ep,
+                   jit_n, depth_err, path_dev, todo, uv0, jcond)
+    _lane_steps(LANES, k0, k1, (policy, depth, noisy, limit_speed, fov_fail, delta, first), ep,
                 end_out, step_out, enorm_out)
 
 
 @_compile(_STEPS_SIGNATURE, compile_s=15, interpreted_s=_interpreted_s)
 def point_ibvs_steps_few(k0, k1, policy, depth, noisy, limit_speed, fov_fail, delta,
-                         T, P_w, cams, s_star, uv_star, gain, num, niter, seeds,
+                         first, T, P_w, cams, s_star, uv_star, gain, num, niter, seeds,
                          inv_z_fixed, L_star, pinv_star, inv_z, uv_prev, v_prev, img_uv,
                          img_e0, path_length, retreat, min_depth, first_left, img_len,
                          img_over, img_exc, jit_v, jit_t, jit_r, jit_n, depth_err, path_dev,
-                         end_out, step_out, enorm_out):
+                         end_out, step_out, enorm_out, todo, uv0, jcond):
     """`point_ibvs_steps` for a batch of fewer than `LANES` episodes, on as many lanes: its own
     kernel, so that a run of large batches compiles only the constant-width one (26 s, against
     40 s for both) and a batch of one episode does not step 64 lanes. The lanes are
@@ -674,8 +783,9 @@ def point_ibvs_steps_few(k0, k1, policy, depth, noisy, limit_speed, fov_fail, de
     ep = _Episodes(T, P_w, cams, s_star, uv_star, gain, num, niter, seeds, inv_z_fixed, L_star,
                    pinv_star, inv_z, uv_prev, v_prev, img_uv, img_e0, path_length, retreat,
                    min_depth, first_left, img_len, img_over, img_exc, jit_v, jit_t, jit_r,
-                   jit_n, depth_err, path_dev)
-    _lane_steps(P_w.shape[0], k0, k1, (policy, depth, noisy, limit_speed, fov_fail, delta), ep,
+                   jit_n, depth_err, path_dev, todo, uv0, jcond)
+    _lane_steps(P_w.shape[0], k0, k1, (policy, depth, noisy, limit_speed, fov_fail, delta,
+                                       first), ep,
                 end_out, step_out, enorm_out)
 
 
@@ -691,17 +801,29 @@ class PointSteps:
     depth: int
     delta: bool
     fov_fail: bool
+    step0: bool = False
+    """Whether it runs step 0 too (`engine.simulate` then hands it every step): its exact
+    condition number compiled (`_exact_cond`, `jacobi.singular_values`' own arithmetic), for
+    matrices of at most `linalg.JACOBI_ROWS` rows (beyond them the generic step's LAPACK) and
+    a depth source with no step-0 rule of its own (the estimator learns from step 0's motion:
+    the generic step 0 for it)."""
 
     def __call__(self, k0: int, k1: int, ep, tracks, state, noisy: bool, limit_speed: bool):
-        B = ep.size
+        B, N = ep.size, ep.P_w.shape[1]
         c, own = c_array, _owned
         cam, model = ep.cam, ep.cam_model
+        t, im, jt = tracks, tracks.image, tracks.jitter
+        first = k0 == 0
+        if first:  # the image path's start and the exact condition number: the kernel's
+            im.uv, im.e0, im.e00 = np.zeros((B, N, 2)), np.zeros((B, N, 2)), np.zeros(B)
+            im.uv0, im.u0, im.v0 = np.zeros((B, N, 2)), c(cam.u0), c(cam.v0)
+            t.max_jcond = np.full(B, np.nan)
         cams = np.stack([cam.fpix, cam.u0, cam.v0, cam.width, cam.height, model.fpix,
                          model.u0, model.v0], axis=1)
         num = np.concatenate([np.stack([ep.vmax, ep.eterm, ep.sigma, ep.cond_limit ** -2,
                                         ep.diverge_limit], axis=1), tracks.centroid,
-                              np.stack([tracks.z0, tracks.image.e00], axis=1),
-                              tracks.segment.reshape(B, 6)], axis=1)
+                              np.stack([tracks.z0, im.e00], axis=1),
+                              tracks.segment.reshape(B, 6), ep.cond_limit[:, None]], axis=1)
         dummy2, dummy3 = np.zeros((1, 1)), np.zeros((1, 1, 1))
         fp = ep.feature_params
         fixed = c(self.features.depth_constant(fp.depth)[0]) if self.depth == CONSTANT \
@@ -710,7 +832,6 @@ class PointSteps:
         if est is not None:
             est.inv_z, est.uv_prev, est.v_prev = own(est.inv_z), own(est.uv_prev), \
                 own(est.v_prev)
-        t, im, jt = tracks, tracks.image, tracks.jitter
         for part, names in ((t, ("T", "path_length", "retreat", "min_depth", "depth_err",
                                  "path_deviation")),
                             (im, ("length", "over", "exc", "uv")),
@@ -721,18 +842,25 @@ class PointSteps:
         end, step, enorm = np.empty(B, dtype=np.int64), np.empty(B, dtype=np.int64), \
             np.empty(B)
         steps = point_ibvs_steps if B >= LANES else point_ibvs_steps_few
-        steps(
-            k0, k1, self.policy, self.depth, noisy, limit_speed, self.fov_fail, self.delta,
-            t.T, c(ep.P_w), cams, c(fp.s_star.s), c(ep.uv_star), c(ep.gain), num,
-            np.array(ep.niter, dtype=np.int64, order="C"),
-            np.ascontiguousarray(ep.seeds, dtype=np.uint64), fixed,
-            dummy3 if state.L_star is None else c(state.L_star),
-            dummy3 if state.pinv_star is None else c(state.pinv_star),
-            dummy2 if est is None else est.inv_z, dummy3 if est is None else est.uv_prev,
-            dummy2 if est is None else est.v_prev, im.uv, c(im.e0),
-            t.path_length, t.retreat, t.min_depth, t.first_left_image, im.length, im.over,
-            im.exc, jt.v_prev, jt.sum_t, jt.sum_r, jt.moves, t.depth_err, t.path_deviation, end,
-            step, enorm)
+        uv0, jcond = (im.uv0, t.max_jcond) if first else (np.zeros((1, 1, 1)), np.zeros(1))
+        args = (t.T, c(ep.P_w), cams, c(fp.s_star.s), c(ep.uv_star), c(ep.gain), num,
+                np.array(ep.niter, dtype=np.int64, order="C"),
+                np.ascontiguousarray(ep.seeds, dtype=np.uint64), fixed,
+                dummy3 if state.L_star is None else c(state.L_star),
+                dummy3 if state.pinv_star is None else c(state.pinv_star),
+                dummy2 if est is None else est.inv_z, dummy3 if est is None else est.uv_prev,
+                dummy2 if est is None else est.v_prev, im.uv, im.e0 if first else c(im.e0),
+                t.path_length, t.retreat, t.min_depth, t.first_left_image, im.length,
+                im.over, im.exc, jt.v_prev, jt.sum_t, jt.sum_r, jt.moves, t.depth_err,
+                t.path_deviation, end, step, enorm)
+        flags = (self.policy, self.depth, noisy, limit_speed, self.fov_fail, self.delta)
+        todo = np.arange(B)
+        if first:  # step 0 of every episode side by side, then the others from step 1 on
+            steps(0, 1, *flags, True, *args, todo, uv0, jcond)
+            k0, todo = 1, np.flatnonzero(end == RUNNING)
+        steps(k0, k1, *flags, False, *args, todo, uv0, jcond)
+        if first:
+            im.e00 = num[:, 9].copy()
         return end, step, enorm
 
 
@@ -758,7 +886,8 @@ class PointKernel:
             # axes (`controller.axes`): the generic step
             return None
         return PointSteps(law.features, code, depth, options.motion == "delta",
-                          options.fov == "fail")
+                          options.fov == "fail",
+                          step0=depth != ESTIMATE and 2 * ep.P_w.shape[1] <= JACOBI_ROWS)
 
 
 POINT_STEPS = PointKernel()
