@@ -310,6 +310,9 @@ class Tracks(Batch):
     jitter: JitterTracks
     loop: sampled.LoopState | None = None
     goal: goal_motion.GoalTracks | None = None
+    final_err_px: Array | None = None
+    """The final pixel error (B,) where a fused stepper computed it as its episodes ended (the
+    same arithmetic as the engine's last view), else None."""
 
     @classmethod
     def start(cls, ep: Episodes) -> Tracks:
@@ -358,6 +361,7 @@ def _simulate(law: Law, ep: Episodes, opt: Options) -> EngineResult:
     out = {"status": np.zeros(B, dtype=np.int64),
            **{name: np.full(B, fill, dtype=type(fill)) for name, fill in fill_values().items()}}
     pose_out = ep.T0.copy()
+    final_err, known = np.full(B, np.nan), np.zeros(B, dtype=bool)  # a stepper's final_err_px
     # compiled steps where they are registered for the law: every step after the first (which
     # computes the exact condition number; the first too where the stepper's `step0` says it
     # computes it, the same number) when no history is kept, and the loop is ideal
@@ -395,12 +399,17 @@ def _simulate(law: Law, ep: Episodes, opt: Options) -> EngineResult:
                 for name, values in own(state).items():
                     out[name][d] = values[done]
             pose_out[d] = tr.T[done]
+            if tr.final_err_px is not None:
+                final_err[d], known[d] = tr.final_err_px[done], True
             keep = ~done
             idx, w, state, tr = idx[keep], _subset(w, keep), state.take(keep), tr.take(keep)
 
-    # the true, noise-free projection at the final pose (after the last step's motion)
-    final_uv = _view(ep.cam, pose_out, ep.P_w)[1].uv
-    out["final_err_px"] = np.max(_norm(final_uv - ep.uv_star), axis=-1)
+    # the true, noise-free projection at the final pose (after the last step's motion), unless
+    # the compiled steps computed it for every episode
+    if not known.all():
+        final_uv = _view(ep.cam, pose_out, ep.P_w)[1].uv
+        final_err = np.max(_norm(final_uv - ep.uv_star), axis=-1)
+    out["final_err_px"] = final_err
     # the controlled frame's error: the camera's, or a law's own (`LawType.frame`: the
     # end-effector a fixed camera sees)
     controlled = getattr(law, "controlled_pose", None)

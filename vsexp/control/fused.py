@@ -330,6 +330,7 @@ class _Episodes(NamedTuple):
     todo: object
     uv0: object
     jcond: object
+    final_err: object
 
 
 class _Lanes(NamedTuple):
@@ -418,8 +419,23 @@ def _load(c, b, ep, ln, Tl, policy, depth):
 def _store(c, b, ep, ln, Tl, depth, first, jc):
     """Lane c's state back into episode b's arrays (the reverse of `_load`); after step 0
     (`first`) also its image path's start (the pixels, the initial error and its squared norm)
-    and the exact condition number jc[c]."""
+    and the exact condition number jc[c]; and the final pixel error at the pose Tl (the
+    engine's `final_err_px`: the true view's arithmetic, `kernels.view_one`, and the largest
+    distance of a point from its desired pixel, NaN winning)."""
     N = ln.img_uv.shape[0]
+    consts, err = ln.consts, 0.0
+    for n in range(N):
+        d0 = ln.P_w[n, 0, c] - Tl[0, 3, c]
+        d1 = ln.P_w[n, 1, c] - Tl[1, 3, c]
+        d2 = ln.P_w[n, 2, c] - Tl[2, 3, c]
+        x = d0 * Tl[0, 0, c] + d1 * Tl[1, 0, c] + d2 * Tl[2, 0, c]
+        y = d0 * Tl[0, 1, c] + d1 * Tl[1, 1, c] + d2 * Tl[2, 1, c]
+        Z = d0 * Tl[0, 2, c] + d1 * Tl[1, 2, c] + d2 * Tl[2, 2, c]
+        du = (x / Z * consts[_FP, c] + consts[_U0, c]) - ln.uv_star[n, 0, c]
+        dv = (y / Z * consts[_FP, c] + consts[_V0, c]) - ln.uv_star[n, 1, c]
+        d = math.sqrt(du * du + dv * dv)
+        err = d if n == 0 else _max_nan(err, d)
+    ep.final_err[b] = err
     if first:
         for n in range(N):
             for j in range(2):
@@ -724,7 +740,7 @@ _STEPS_SIGNATURE = numba.void(
     _A3, _A3, _A2, _A2, _A3, _A2, _A2, _I1, numba.uint64[::1],
     _A2, _A3, _A3, _A2, _A3, _A2, _A3, _A3,
     _A1, _A1, _A1, _I1, _A1, _A1, _A1, _A2, _A1, _A1, _A1, _A1, _A1,
-    _I1, _I1, _A1, _I1, _A3, _A1)
+    _I1, _I1, _A1, _I1, _A3, _A1, _A1)
 
 
 def _interpreted_s(k0, k1, policy, depth, noisy, limit, fov, delta, first, T, P_w, *rest
@@ -740,7 +756,7 @@ def point_ibvs_steps(k0, k1, policy, depth, noisy, limit_speed, fov_fail, delta,
                      inv_z_fixed, L_star, pinv_star, inv_z, uv_prev, v_prev, img_uv, img_e0,
                      path_length, retreat, min_depth, first_left, img_len, img_over, img_exc,
                      jit_v, jit_t, jit_r, jit_n, depth_err, path_dev,
-                     end_out, step_out, enorm_out, todo, uv0, jcond):
+                     end_out, step_out, enorm_out, todo, uv0, jcond, final_err):
     """Steps k0 .. k1-1 of point IBVS for every episode b, each to its end (see the module
     docstring), `LANES` episodes side by side; in place on the pose T (B, 4, 4), the
     estimator's state and the accumulators.
@@ -759,12 +775,13 @@ def point_ibvs_steps(k0, k1, policy, depth, noisy, limit_speed, fov_fail, delta,
     it runs past k1), the step it ended at and its error norm there. todo: the episodes that
     run (the others' numbers are left as they are); with `first`, uv0 (B, N, 2), img_e0 and
     num's initial squared error are written (the image path's start) and jcond (B,), the
-    exact condition number of the matrix step 0 inverted (`linalg.condition_number`).
+    exact condition number of the matrix step 0 inverted (`linalg.condition_number`);
+    final_err (B,): each episode's final pixel error (the engine's `final_err_px`).
     """
     ep = _Episodes(T, P_w, cams, s_star, uv_star, gain, num, niter, seeds, inv_z_fixed, L_star,
                    pinv_star, inv_z, uv_prev, v_prev, img_uv, img_e0, path_length, retreat,
                    min_depth, first_left, img_len, img_over, img_exc, jit_v, jit_t, jit_r,
-                   jit_n, depth_err, path_dev, todo, uv0, jcond)
+                   jit_n, depth_err, path_dev, todo, uv0, jcond, final_err)
     _lane_steps(LANES, k0, k1, (policy, depth, noisy, limit_speed, fov_fail, delta, first), ep,
                 end_out, step_out, enorm_out)
 
@@ -775,7 +792,7 @@ def point_ibvs_steps_few(k0, k1, policy, depth, noisy, limit_speed, fov_fail, de
                          inv_z_fixed, L_star, pinv_star, inv_z, uv_prev, v_prev, img_uv,
                          img_e0, path_length, retreat, min_depth, first_left, img_len,
                          img_over, img_exc, jit_v, jit_t, jit_r, jit_n, depth_err, path_dev,
-                         end_out, step_out, enorm_out, todo, uv0, jcond):
+                         end_out, step_out, enorm_out, todo, uv0, jcond, final_err):
     """`point_ibvs_steps` for a batch of fewer than `LANES` episodes, on as many lanes: its own
     kernel, so that a run of large batches compiles only the constant-width one (26 s, against
     40 s for both) and a batch of one episode does not step 64 lanes. The lanes are
@@ -783,7 +800,7 @@ def point_ibvs_steps_few(k0, k1, policy, depth, noisy, limit_speed, fov_fail, de
     ep = _Episodes(T, P_w, cams, s_star, uv_star, gain, num, niter, seeds, inv_z_fixed, L_star,
                    pinv_star, inv_z, uv_prev, v_prev, img_uv, img_e0, path_length, retreat,
                    min_depth, first_left, img_len, img_over, img_exc, jit_v, jit_t, jit_r,
-                   jit_n, depth_err, path_dev, todo, uv0, jcond)
+                   jit_n, depth_err, path_dev, todo, uv0, jcond, final_err)
     _lane_steps(P_w.shape[0], k0, k1, (policy, depth, noisy, limit_speed, fov_fail, delta,
                                        first), ep,
                 end_out, step_out, enorm_out)
@@ -814,6 +831,7 @@ class PointSteps:
         cam, model = ep.cam, ep.cam_model
         t, im, jt = tracks, tracks.image, tracks.jitter
         first = k0 == 0
+        t.final_err_px = np.full(B, np.nan)
         if first:  # the image path's start and the exact condition number: the kernel's
             im.uv, im.e0, im.e00 = np.zeros((B, N, 2)), np.zeros((B, N, 2)), np.zeros(B)
             im.uv0, im.u0, im.v0 = np.zeros((B, N, 2)), c(cam.u0), c(cam.v0)
@@ -856,9 +874,9 @@ class PointSteps:
         flags = (self.policy, self.depth, noisy, limit_speed, self.fov_fail, self.delta)
         todo = np.arange(B)
         if first:  # step 0 of every episode side by side, then the others from step 1 on
-            steps(0, 1, *flags, True, *args, todo, uv0, jcond)
+            steps(0, 1, *flags, True, *args, todo, uv0, jcond, t.final_err_px)
             k0, todo = 1, np.flatnonzero(end == RUNNING)
-        steps(k0, k1, *flags, False, *args, todo, uv0, jcond)
+        steps(k0, k1, *flags, False, *args, todo, uv0, jcond, t.final_err_px)
         if first:
             im.e00 = num[:, 9].copy()
         return end, step, enorm
