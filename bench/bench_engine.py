@@ -10,19 +10,29 @@ the tree has; bench/bench_trees.py compares trees. The table is also written as 
 its target (`EKF_TARGET`: the exit code is 1 where it is missed). The camera on a Panda arm and
 on the pan/tilt head are reported at B = 1 and B = 8192 on one core as ratios to free-flying
 point IBVS from the same starts, the Panda's at B = 8192 with its target (`ARM_TARGET`).
+The engine against today's (`TODAY`, issue 27): point IBVS at B = 8192 (`TODAY_TARGET`) and
+the other laws (no slower), each tree in a worker process of its own on one core, measured in
+turn in this run (`against_today`). Every case is also recorded to the bench table
+(`bench/results.py`).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import resource
+import statistics
+import subprocess
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
-from bench_trees import markdown, se3_exp, start_poses, trans_rz
+from bench_trees import child_env, extract, markdown, resolve, se3_exp, start_poses, trans_rz
 
 import vsexp
+from results import record  # bench/results.py: the table of every case
 from vsexp import IBVS, PBVS, IBVSEllipse, IBVSLines
 
 cam = vsexp.CentralCamera()
@@ -104,7 +114,17 @@ def points(n: int):
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--quick", action="store_true", help="smaller sizes, for a smoke run")
+    ap.add_argument("--today-only", action="store_true",
+                    help="only the comparison with today's engine (`TODAY`)")
+    ap.add_argument("--rounds", type=int, default=5,
+                    help="rounds of the comparison with today's engine (default 5)")
+    ap.add_argument("--serve", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.serve:
+        serve()
+        return
+    if args.today_only:
+        raise SystemExit(int(against_today(2 if args.quick else args.rounds, args.quick)[0]))
     sizes = [1, 64, 1024] if args.quick else [1, 64, 1024, 8192]
     repeat = 1 if args.quick else 3
 
@@ -114,11 +134,14 @@ def main() -> None:
     rows = []
     rate: dict[tuple[str, int], float] = {}
 
-    def row(law: str, B: int, t: float, n: int) -> None:
+    def row(law: str, B: int, t: float, n: int, keep: bool = True) -> None:
         rate[law, B] = n / t
         rows.append([law, str(B), f"{n / t:,.0f}", f"{n / t / base:.1f}", f"{1e6 * t / n:.3f}"])
         print(f"{law:10} {B:>6} {n / t:>16,.0f} {n / t / base:>11.1f} {1e6 * t / n:>11.3f}",
               flush=True)
+        if keep:  # (the arm's rows are recorded by its own lines)
+            record("bench_engine", f"{law}, B = {B}",
+                   f"{n / t:,.0f} episode-steps/s ({n / t / base:.1f}x the plain loop)")
 
     title = f"baseline: plain one-episode loop, point IBVS: {base:,.0f} episode-steps/s"
     print(title)
@@ -140,20 +163,21 @@ def main() -> None:
                f"ideal loop's throughput, {to_pbvs:.2f} x PBVS's (target >= "
                f"{LATENCY_TARGET:.2f}: {verdict})")
     print(latency)
-    from results import record  # bench/results.py: the table of every case
-
     record("bench_engine", f"latency loop against PBVS, B = {B}", f"{to_pbvs:.2f}x",
            f">= {LATENCY_TARGET:.2f}x", verdict == "met")
     missed = ekf_against_pbvs(1024, repeat, row) or verdict != "met"
-    arm_lines = robots_against_free([1, 256 if args.quick else 8192], repeat, row)
+    arm_lines = robots_against_free([1, 256 if args.quick else 8192], repeat,
+                                    lambda *a: row(*a, keep=False))
     missed = missed or arm_lines[-1].endswith("MISSED")
+    today_missed, today = against_today(2 if args.quick else args.rounds, args.quick)
+    missed = missed or today_missed
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"peak resident memory: {peak:,.0f} MiB")
     OUT.mkdir(exist_ok=True)
     (OUT / "engine.md").write_text(f"<!-- make bench: bench/bench_engine.py -->\n\n{title}; "
                                    f"peak resident memory {peak:,.0f} MiB\n\n"
                                    f"{markdown(header, rows)}\n\n{latency}\n\n"
-                                   + "\n".join(arm_lines) + "\n")
+                                   + "\n".join(arm_lines) + f"\n\n{today}\n")
     if missed:
         raise SystemExit(1)
 
@@ -184,6 +208,8 @@ def ekf_against_pbvs(B: int, repeat: int, row) -> bool:
     missed = ratio < EKF_TARGET
     print(f"ekf_pbvs / pbvs episode-steps per second at B = {B}, one core: {ratio:.2f} "
           f"(target >= {EKF_TARGET:.2f}){': MISSED' if missed else ''}", flush=True)
+    record("bench_engine", f"EKF-PBVS against PBVS, B = {B}, one core", f"{ratio:.2f}x",
+           f">= {EKF_TARGET:.2f}x", not missed)
     return missed
 
 
@@ -254,6 +280,134 @@ def robots_against_free(sizes: list[int], repeat: int, row) -> list[str]:
     finally:
         os.sched_setaffinity(0, cpus)
     return lines
+
+
+
+# ------------------------------------------------- the engine against today's (issue 27)
+
+TODAY = "593daf4"
+"""The commit whose engine issue 27's ratios are against ("today": before step 0 ran in the
+fused kernel)."""
+TODAY_TARGET = 1.3
+"""Point IBVS at B = 8192: episode-steps per second at least this many times today's."""
+NO_SLOWER = 0.97
+"""Every other law: at least this fraction of today's rate ("no slower", less the spread of a
+same-run ratio on the shared machine: some 3 %)."""
+TODAY_CASES = {
+    # name: (constructor, B, keyword arguments, target); random starts (`start_poses`)
+    "point IBVS eterm 0": ("IBVS", 8192, {"eterm": 0.0, "niter": 200}, TODAY_TARGET),
+    "point IBVS": ("IBVS", 8192, {"niter": 200}, TODAY_TARGET),
+    "PBVS": ("PBVS", 1024, {}, NO_SLOWER),
+    "lines": ("IBVSLines", 1024, {}, NO_SLOWER),
+    "ellipse": ("IBVSEllipse", 1024, {}, NO_SLOWER),
+}
+
+
+def serve() -> None:
+    """A worker: name the vsexp it imported, then answer one case name a line on stdin with
+    [CPU s, episode-steps] of one `Servo.run()` (the build not timed), the first request for a
+    case run once before, untimed. Every kernel compiles (or loads from the cache) at its first
+    call (`jit.BUDGET_S = 0`: the steady state of a long sweep, not a first run's interpreted
+    tier), in both trees alike."""
+    import vsexp.geometry.jit as jit
+
+    jit.BUDGET_S = 0.0
+    warm: set[str] = set()
+    print(json.dumps(str(Path(vsexp.__file__).resolve().parent.parent)), flush=True)
+    for line in sys.stdin:
+        name = json.loads(line)
+        law, B, kw, _ = TODAY_CASES[name]
+        make = getattr(vsexp, law)
+        poses = start_poses("IBVS" if law in ("IBVS", "PBVS") else law, B)
+        if name not in warm:
+            make(cam, pose0=poses, record="none", **kw).run()
+            warm.add(name)
+        servo = make(cam, pose0=poses, record="none", **kw)
+        t0 = time.process_time()
+        r = servo.run()
+        print(json.dumps([time.process_time() - t0, int(np.sum(r.steps))]), flush=True)
+
+
+class _Tree:
+    """A worker process (`serve`) whose `import vsexp` finds `tree`, its numba cache its own."""
+
+    def __init__(self, tree: Path, cache: str | None):
+        env = child_env(tree)
+        if cache is not None:
+            env["NUMBA_CACHE_DIR"] = cache
+        self.proc = subprocess.Popen([sys.executable, str(Path(__file__).resolve()), "--serve"],
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+                                     env=env, cwd=str(tree))
+        where = Path(json.loads(self.proc.stdout.readline()))
+        if where != tree.resolve():
+            raise RuntimeError(f"the worker imported vsexp from {where}, not {tree}")
+
+    def run(self, name: str) -> tuple[float, int]:
+        self.proc.stdin.write(json.dumps(name) + "\n")
+        self.proc.stdin.flush()
+        line = self.proc.stdout.readline()
+        if not line:
+            raise RuntimeError("the worker ended")
+        t, n = json.loads(line)
+        return t, n
+
+    def close(self) -> None:
+        self.proc.stdin.close()
+        self.proc.wait()
+
+
+def against_today(rounds: int, quick: bool) -> tuple[bool, str]:
+    """Each case of `TODAY_CASES` in today's tree (`TODAY`, extracted by `bench_trees.extract`)
+    and in this one, one worker process each, both pinned to one core (this process's last),
+    in CPU seconds, the trees' order alternating from round to round: records each case's
+    ratio of the median rates with its target, and returns (whether any missed, the Markdown
+    table). A repository without the commit (a shallow clone) records the case as skipped."""
+    from bench_trees import REPO
+
+    sha = resolve(TODAY)
+    if sha is None:
+        msg = f"today's engine ({TODAY}) is not in this repository: its comparison is skipped"
+        print(msg)
+        record("bench_engine", f"point IBVS, B = 8192, against {TODAY}", "skipped: " + msg,
+               f">= {TODAY_TARGET:g}x", None)
+        return False, f"*{msg}*"
+    old = extract(sha, OUT)
+    cpus = os.sched_getaffinity(0)
+    os.sched_setaffinity(0, {max(cpus)})
+    names = list(TODAY_CASES)[:1] if quick else list(TODAY_CASES)
+    rates: dict[tuple[str, str], list[float]] = {}
+    try:
+        trees = {"today": _Tree(old, str(old / ".numba")), "new": _Tree(REPO, None)}
+        for r in range(rounds):
+            for i, name in enumerate(names):
+                order = ["today", "new"] if (r + i) % 2 == 0 else ["new", "today"]
+                for tree in order:
+                    t, n = trees[tree].run(name)
+                    rates.setdefault((tree, name), []).append(n / t)
+                    print(f"  round {r + 1}, {name}, {tree}: {n / t:,.0f} episode-steps/s",
+                          flush=True)
+        for w in trees.values():
+            w.close()
+    finally:
+        os.sched_setaffinity(0, cpus)
+    header = ["case", "B", f"{TODAY} steps/s", "new steps/s", "ratio", "range", "target", "met"]
+    rows, missed = [], False
+    for name in names:
+        B, target = TODAY_CASES[name][1], TODAY_CASES[name][3]
+        o, n = (statistics.median(rates[tree, name]) for tree in ("today", "new"))
+        pairs = [b / a for a, b in zip(rates["today", name], rates["new", name], strict=True)]
+        met = n / o >= target
+        missed |= not met
+        record("bench_engine", f"{name}, B = {B}, against {TODAY} (one core, CPU time)",
+               f"{n:,.0f} episode-steps/s, {n / o:.2f}x", f">= {target:g}x", met)
+        rows.append([name, str(B), f"{o:,.0f}", f"{n:,.0f}", f"{n / o:.2f}",
+                     f"{min(pairs):.2f}–{max(pairs):.2f}", f">= {target:g}x",
+                     "yes" if met else "NO"])
+        print(f"{name} (B = {B}) against {TODAY}: {n / o:.2f}x (target >= {target:g}x)"
+              f"{'' if met else ': MISSED'}", flush=True)
+    title = (f"The engine against {TODAY}'s (issue 27): median episode-steps/s of {rounds} "
+             f"rounds, each tree in its own process on one core, CPU time")
+    return missed, f"### {title}\n\n{markdown(header, rows)}"
 
 
 if __name__ == "__main__":
