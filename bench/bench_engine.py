@@ -119,9 +119,13 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=5,
                     help="rounds of the comparison with today's engine (default 5)")
     ap.add_argument("--serve", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--first-runs", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.serve:
         serve()
+        return
+    if args.first_runs:
+        first_runs(args.first_runs)
         return
     if args.today_only:
         raise SystemExit(int(against_today(2 if args.quick else args.rounds, args.quick)[0]))
@@ -293,6 +297,8 @@ TODAY_TARGET = 1.3
 NO_SLOWER = 0.97
 """Every other law: at least this fraction of today's rate ("no slower", less the spread of a
 same-run ratio on the shared machine: some 3 %)."""
+FRESH = "fresh process, "
+"""The prefix of the first-run cases' names (`first_runs`)."""
 TODAY_CASES = {
     # name: (constructor, B, keyword arguments, target); random starts (`start_poses`)
     "point IBVS eterm 0": ("IBVS", 8192, {"eterm": 0.0, "niter": 200}, TODAY_TARGET),
@@ -326,6 +332,43 @@ def serve() -> None:
         t0 = time.process_time()
         r = servo.run()
         print(json.dumps([time.process_time() - t0, int(np.sum(r.steps))]), flush=True)
+
+
+FIRST_RUNS = 4
+"""Runs of a fresh process timed for the first-run comparison (`first_runs`)."""
+
+
+def first_runs(name: str) -> None:
+    """A fresh process's first `FIRST_RUNS` runs of a case, with the kernels' default tiers
+    (`jit.BUDGET_S`: a call small enough runs interpreted, until the process has spent the
+    budget; the numba cache is warm): prints the vsexp it imported, then [CPU s of every
+    run(), episode-steps of one] (what a notebook, or a sweep's worker at its first chunks,
+    sees)."""
+    law, B, kw, _ = TODAY_CASES[name]
+    make = getattr(vsexp, law)
+    poses = start_poses("IBVS" if law in ("IBVS", "PBVS") else law, B)
+    print(json.dumps(str(Path(vsexp.__file__).resolve().parent.parent)), flush=True)
+    total, n = 0.0, 0
+    for _ in range(FIRST_RUNS):
+        servo = make(cam, pose0=poses, record="none", **kw)
+        t0 = time.process_time()
+        r = servo.run()
+        total, n = total + time.process_time() - t0, int(np.sum(r.steps))
+    print(json.dumps([total, n * FIRST_RUNS]), flush=True)
+
+
+def _first_runs_in(tree: Path, cache: str | None, name: str) -> tuple[float, int]:
+    """`first_runs` of case `name` in a fresh process whose vsexp is `tree`'s."""
+    env = child_env(tree)
+    if cache is not None:
+        env["NUMBA_CACHE_DIR"] = cache
+    out = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--first-runs", name],
+                         env=env, cwd=str(tree), capture_output=True, text=True, check=True)
+    where, result = out.stdout.splitlines()[:2]
+    if Path(json.loads(where)) != tree.resolve():
+        raise RuntimeError(f"the process imported vsexp from {where}, not {tree}")
+    t, n = json.loads(result)
+    return t, n
 
 
 class _Tree:
@@ -388,12 +431,22 @@ def against_today(rounds: int, quick: bool) -> tuple[bool, str]:
                           flush=True)
         for w in trees.values():
             w.close()
+        first = [n for n in names if n.startswith("point IBVS")]
+        caches = {"today": (old, str(old / ".numba")), "new": (REPO, None)}
+        for r in range(max(2, rounds // 2)):  # a fresh process per measurement: fewer rounds
+            for i, name in enumerate(first):
+                for tree in (["today", "new"] if (r + i) % 2 == 0 else ["new", "today"]):
+                    t, n = _first_runs_in(*caches[tree], name)
+                    rates.setdefault((tree, FRESH + name), []).append(n / t)
+                    print(f"  round {r + 1}, {FRESH}{name}, {tree}: {n / t:,.0f} "
+                          f"episode-steps/s", flush=True)
+        names = names + [FRESH + n for n in first]
     finally:
         os.sched_setaffinity(0, cpus)
     header = ["case", "B", f"{TODAY} steps/s", "new steps/s", "ratio", "range", "target", "met"]
     rows, missed = [], False
     for name in names:
-        B, target = TODAY_CASES[name][1], TODAY_CASES[name][3]
+        B, target = (TODAY_CASES[name.removeprefix(FRESH)][i] for i in (1, 3))
         o, n = (statistics.median(rates[tree, name]) for tree in ("today", "new"))
         pairs = [b / a for a, b in zip(rates["today", name], rates["new", name], strict=True)]
         met = n / o >= target
@@ -406,7 +459,12 @@ def against_today(rounds: int, quick: bool) -> tuple[bool, str]:
         print(f"{name} (B = {B}) against {TODAY}: {n / o:.2f}x (target >= {target:g}x)"
               f"{'' if met else ': MISSED'}", flush=True)
     title = (f"The engine against {TODAY}'s (issue 27): median episode-steps/s of {rounds} "
-             f"rounds, each tree in its own process on one core, CPU time")
+             f"rounds, each tree in its own process on one core, CPU time of `run()`; every "
+             f"kernel compiled (loaded from the cache) at its first call, after a warm-up run "
+             f"(the steady state of a long sweep), and, '{FRESH}...', the first "
+             f"{FIRST_RUNS} runs of a fresh process with the kernels' default tiers (a "
+             f"notebook's, or a sweep worker's first chunks: today's generic step 0 runs its "
+             f"kernels interpreted until the process has spent `jit.BUDGET_S`)")
     return missed, f"### {title}\n\n{markdown(header, rows)}"
 
 

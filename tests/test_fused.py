@@ -175,3 +175,39 @@ def test_a_kept_history_runs_the_generic_step_and_agrees_with_the_summary_only_r
                                    rtol=TOL, atol=TOL)
         np.testing.assert_allclose(none.engine.metrics[name], full.engine.metrics[name],
                                    rtol=TOL, atol=TOL)
+
+
+def test_step_0_runs_in_the_kernel_with_the_generic_exact_condition_number():
+    # step 0 on all lanes (more episodes than lanes): the exact condition number
+    # (max_jcond, and cond_limit ending episodes as singular at step 0 itself), the image
+    # path's start and the final pixel error, the generic step's bits
+    B = fused.LANES + 9
+    servo = IBVS(cam, pose0=_poses(B, seed=6), seed=np.arange(B, dtype=np.uint64),
+                 record="none", cond_limit=np.linspace(20.0, 200.0, B))
+    stepper = compiled_stepper(servo.law, servo.episodes, servo.options)
+    assert stepper.step0
+    fast, slow = _both(servo)
+    singular_at_0 = (fast.steps == 0) & (fast.status == engine.SINGULAR)
+    assert 0 < singular_at_0.sum() < B - 10  # some end at step 0 on the exact number alone
+    np.testing.assert_array_equal(fast.status, slow.status)
+    np.testing.assert_array_equal(fast.steps, slow.steps)
+    for name in fast.metrics:
+        np.testing.assert_array_equal(fast.metrics[name], slow.metrics[name], err_msg=name)
+    assert np.isfinite(fast.max_jcond).all()
+    np.testing.assert_array_equal(fast.pose, slow.pose)
+
+
+def test_step_0_stays_generic_where_the_kernel_has_no_rule_for_it():
+    # the estimator learns from step 0's motion, and beyond `linalg.JACOBI_ROWS` rows the
+    # generic step's exact condition number is LAPACK's: step 0 on the generic step then
+    def step0(servo):
+        return compiled_stepper(servo.law, servo.episodes, servo.options).step0
+
+    from vsexp.geometry.targets import mkgrid
+
+    assert not step0(IBVS(cam, pose0=_poses(4), record="none", depth="estimate"))
+    assert step0(IBVS(cam, pose0=_poses(4), record="none", depth=2.0))
+    assert not step0(IBVS(cam, P=mkgrid(5, 0.5), pose0=_poses(4), posef=se3.trans(0, 0, -1),
+                          record="none"))
+    assert step0(IBVS(cam, P=mkgrid(4, 0.5), pose0=_poses(4), posef=se3.trans(0, 0, -1),
+                      record="none"))
