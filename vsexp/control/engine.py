@@ -20,7 +20,8 @@ errors of the last `goal.window` steps. The camera's path length is its own moti
 
 Where compiled steps are registered for the law's (law, feature) pair (`Law.compiled`, bound
 by the assembly from `LawType.compiled`: point IBVS) and no history is kept, every step after
-the first runs there instead, each episode to its end in one compiled call: the same step,
+the first (and the first too, where the stepper computes its exact condition number: its
+`step0`) runs there instead, each episode to its end in one compiled call: the same step,
 fused while the episode's numbers are in cache (equal to the generic step to the law's
 `compiled_tolerance`, `tests/test_fused.py`; `Options.fused = False` keeps the generic). They
 know neither a sampled loop nor a moving goal: those run on the generic step.

@@ -15,11 +15,18 @@ It enters by explicit registration: the IBVS law type registers `POINT_STEPS` fo
 feature alone (`control.ibvs.LAW.compiled`, keyed by the feature type's name), the assembly
 binds it to a law of exactly that (law, feature) pair (`Law.compiled`), and the engine asks it
 (`control.law.compiled_stepper`) for a stepper for the law's Jacobian policy and depth source,
-and runs the steps it may hand over (summary-only recording, after step 0) through that
-stepper, without naming a law or a feature. Policies and depth sources the kernel does not
-know get None, and so the generic step; so does any other law, a subclass of IBVS too. A
-batch too small to pay for compiling runs the kernel's source interpreted, the same bits
-(`vsexp.geometry.jit`).
+and runs the steps it may hand over (summary-only recording) through that stepper, without
+naming a law or a feature. Policies and depth sources the kernel does not know get None, and
+so the generic step; so does any other law, a subclass of IBVS too. A batch too small to pay
+for compiling runs the kernel's source interpreted, the same bits (`vsexp.geometry.jit`).
+
+Step 0 runs here too (`PointSteps.step0`) for a true or constant depth and at most
+`linalg.JACOBI_ROWS` feature rows: every episode's step 0 side by side first (with the exact
+condition number of the matrix it inverts, `_exact_cond`: `jacobi.singular_values`' sweeps
+restated on the lanes, and the image path's start), then the episodes it did not end from
+step 1 on; each ending episode's final pixel error is computed as it ends. So a run is one
+compiled call from its first step to its last: no generic step 0 (whose kernels a fresh
+process runs interpreted until it has spent `jit.BUDGET_S`) and no last view of the batch.
 
 The compiled primitives are the generic kernels' own (`vsexp.geometry.kernels`): the SE(3)
 exponential (`exp_rows`), the point Jacobian's rows (`point_rows`), the LDLᵀ solve
