@@ -153,12 +153,13 @@ def _solve_normal(M, e, G, x, ratio):
 
 
 @numba.njit(**_OPTS)
-def _exact_cond(A, X, a, g, t, cs, sn, bad, sv, jc):
+def _exact_cond(A, X, a, g, t, cs, sn, bad, jc):
     """`linalg.condition_number` of each lane's matrix A (m, n, W), m ≥ n, into jc (W): the
     one-sided Jacobi of `jacobi.singular_values` restated on the lanes, operation for operation
     (a lane whose columns are orthogonal rotates by c = 1, s = 0, its numbers unchanged, so
     each lane's values are its own), then the largest singular value over the smallest; inf
-    where A is not finite. X (n, m, W), a (n, W), g, t, cs, sn, bad (W), sv (n,): scratch."""
+    where A is not finite. X (n, m, W), a (n, W), g, t, cs, sn, bad (W): scratch. A pair of
+    columns no lane turns is not rotated (its rotation would change no number)."""
     m, n, W = A.shape
     for q in range(W):
         bad[q] = False
@@ -183,6 +184,7 @@ def _exact_cond(A, X, a, g, t, cs, sn, bad, sv, jc):
         rotated = False
         for i in range(n - 1):
             for j in range(i + 1, n):
+                turned = False
                 for q in range(W):
                     g[q] = 0.0
                 for k in range(m):
@@ -198,7 +200,10 @@ def _exact_cond(A, X, a, g, t, cs, sn, bad, sv, jc):
                     tq = tq if turn else 0.0
                     cq = 1.0 / math.sqrt(1.0 + tq * tq)
                     t[q], cs[q], sn[q] = tq, cq, cq * tq
-                    rotated |= turn
+                    turned |= turn
+                if not turned:  # every lane's rotation is c = 1, s = 0: no number changes
+                    continue
+                rotated = True
                 for k in range(m):
                     for q in range(W):
                         x, y = X[i, k, q], X[j, k, q]
@@ -209,14 +214,27 @@ def _exact_cond(A, X, a, g, t, cs, sn, bad, sv, jc):
                     a[j, q] += t[q] * g[q]
         if not rotated:
             break
+    # the singular values (a's rows, reused) and the largest over the smallest: np.sort's
+    # v[n - 1] / v[0], NaN where any is NaN (sorted last), without sorting
+    for i in range(n):
+        for q in range(W):
+            a[i, q] = 0.0
+        for k in range(m):
+            for q in range(W):
+                a[i, q] += X[i, k, q] * X[i, k, q]
+        for q in range(W):
+            a[i, q] = math.sqrt(a[i, q])
     for q in range(W):
-        for i in range(n):
-            sq = 0.0
-            for k in range(m):
-                sq += X[i, k, q] * X[i, k, q]
-            sv[i] = math.sqrt(sq)
-        v = np.sort(sv)
-        jc[q] = np.inf if bad[q] else v[n - 1] / v[0]
+        g[q], t[q], cs[q] = a[0, q], a[0, q], 0.0  # largest, smallest, NaN seen
+    for i in range(n):
+        for q in range(W):
+            x = a[i, q]
+            cs[q] = cs[q] + 1.0 if x != x else cs[q]
+            g[q] = x if x > g[q] else g[q]
+            t[q] = x if x < t[q] else t[q]
+    for q in range(W):
+        ratio = g[q] / t[q] if cs[q] == 0.0 else np.nan
+        jc[q] = np.inf if bad[q] else ratio
 
 
 @numba.njit(**_OPTS)
@@ -527,8 +545,8 @@ def _lane_steps(W, k0, k1, flags, ep, end_out, step_out, enorm_out):
     t1, t2 = np.zeros(W), np.zeros(W)  # scratch: second-order sums, speed, jitter, sin and cos
     # step 0's exact condition number (`_exact_cond`) and its scratch
     jc, jX, ja = np.full(W, np.nan), np.zeros((6, m, W)), np.zeros((6, W))
-    jg, jt, jcs, jsn, jbad, jsv = np.zeros(W), np.zeros(W), np.zeros(W), np.zeros(W), \
-        np.zeros(W, np.bool_), np.zeros(6)
+    jg, jt, jcs, jsn, jbad = np.zeros(W), np.zeros(W), np.zeros(W), np.zeros(W), \
+        np.zeros(W, np.bool_)
     A = J if policy in (CURRENT, SECOND_ORDER) else Ls if policy == DESIRED else M
     nxt, active = 0, 0
     for c in range(W):  # the lanes no episode fills compute on a copy of the first
@@ -648,7 +666,7 @@ def _lane_steps(W, k0, k1, flags, ep, end_out, step_out, enorm_out):
         for c in range(W):
             singular[c] = not ratio[c] > consts[_RATIO, c]
         if first:  # step 0: the exact condition number's test too (`law.singularity`)
-            _exact_cond(A, jX, ja, jg, jt, jcs, jsn, jbad, jsv, jc)
+            _exact_cond(A, jX, ja, jg, jt, jcs, jsn, jbad, jc)
             for c in range(W):
                 singular[c] |= jc[c] > consts[_CLIM, c]
         for j in range(6):
