@@ -240,13 +240,37 @@ def _exact_cond(A, X, a, g, t, cs, sn, bad, jc):
 @numba.njit(**_OPTS)
 def _point_rows(s, inv_z, fp, u0, v0, J):
     """`kernels.point_jacobian` for each lane (its `point_rows`): pixels s (2N, W) as
-    (u1, v1, ...), inverse depths (N, W), the model camera's f', u0, v0 (W,) -> J (2N, 6, W)."""
-    for n in range(inv_z.shape[0]):
-        r, t = J[2 * n], J[2 * n + 1]
-        for c in range(inv_z.shape[1]):
-            (r[0, c], r[1, c], r[2, c], r[3, c], r[4, c], r[5, c],
-             t[0, c], t[1, c], t[2, c], t[3, c], t[4, c], t[5, c]) = point_rows(
-                s[2 * n, c] - u0[c], s[2 * n + 1, c] - v0[c], inv_z[n, c], fp[c])
+    (u1, v1, ...), inverse depths (N, W), the model camera's f', u0, v0 (W,) -> J (2N, 6, W).
+    One loop over the lanes per entry (`point_rows` inlined, the entry's own arithmetic kept):
+    a loop storing into one array alone is one LLVM vectorises (twelve stores in one loop it
+    ran one lane at a time, with scalar divides)."""
+    N, W = inv_z.shape
+    for n in range(N):
+        su, sv, izn, r, t = s[2 * n], s[2 * n + 1], inv_z[n], J[2 * n], J[2 * n + 1]
+        for c in range(W):
+            r[0, c] = point_rows(su[c] - u0[c], sv[c] - v0[c], izn[c], fp[c])[0]
+        for c in range(W):
+            r[1, c] = point_rows(su[c] - u0[c], sv[c] - v0[c], izn[c], fp[c])[1]
+        for c in range(W):
+            r[2, c] = point_rows(su[c] - u0[c], sv[c] - v0[c], izn[c], fp[c])[2]
+        for c in range(W):
+            r[3, c] = point_rows(su[c] - u0[c], sv[c] - v0[c], izn[c], fp[c])[3]
+        for c in range(W):
+            r[4, c] = point_rows(su[c] - u0[c], sv[c] - v0[c], izn[c], fp[c])[4]
+        for c in range(W):
+            r[5, c] = point_rows(su[c] - u0[c], sv[c] - v0[c], izn[c], fp[c])[5]
+        for c in range(W):
+            t[0, c] = point_rows(su[c] - u0[c], sv[c] - v0[c], izn[c], fp[c])[6]
+        for c in range(W):
+            t[1, c] = point_rows(su[c] - u0[c], sv[c] - v0[c], izn[c], fp[c])[7]
+        for c in range(W):
+            t[2, c] = point_rows(su[c] - u0[c], sv[c] - v0[c], izn[c], fp[c])[8]
+        for c in range(W):
+            t[3, c] = point_rows(su[c] - u0[c], sv[c] - v0[c], izn[c], fp[c])[9]
+        for c in range(W):
+            t[4, c] = point_rows(su[c] - u0[c], sv[c] - v0[c], izn[c], fp[c])[10]
+        for c in range(W):
+            t[5, c] = point_rows(su[c] - u0[c], sv[c] - v0[c], izn[c], fp[c])[11]
 
 
 @numba.njit(**_OPTS)
