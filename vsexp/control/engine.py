@@ -20,7 +20,8 @@ errors of the last `goal.window` steps. The camera's path length is its own moti
 
 Where compiled steps are registered for the law's (law, feature) pair (`Law.compiled`, bound
 by the assembly from `LawType.compiled`: point IBVS) and no history is kept, every step after
-the first runs there instead, each episode to its end in one compiled call: the same step,
+the first (and the first too, where the stepper computes its exact condition number: its
+`step0`) runs there instead, each episode to its end in one compiled call: the same step,
 fused while the episode's numbers are in cache (equal to the generic step to the law's
 `compiled_tolerance`, `tests/test_fused.py`; `Options.fused = False` keeps the generic). They
 know neither a sampled loop nor a moving goal: those run on the generic step.
@@ -310,6 +311,9 @@ class Tracks(Batch):
     jitter: JitterTracks
     loop: sampled.LoopState | None = None
     goal: goal_motion.GoalTracks | None = None
+    final_err_px: Array | None = None
+    """The final pixel error (B,) where a fused stepper computed it as its episodes ended (the
+    same arithmetic as the engine's last view), else None."""
 
     @classmethod
     def start(cls, ep: Episodes) -> Tracks:
@@ -358,8 +362,10 @@ def _simulate(law: Law, ep: Episodes, opt: Options) -> EngineResult:
     out = {"status": np.zeros(B, dtype=np.int64),
            **{name: np.full(B, fill, dtype=type(fill)) for name, fill in fill_values().items()}}
     pose_out = ep.T0.copy()
+    final_err, known = np.full(B, np.nan), np.zeros(B, dtype=bool)  # a stepper's final_err_px
     # compiled steps where they are registered for the law: every step after the first (which
-    # computes the exact condition number) when no history is kept, and the loop is ideal
+    # computes the exact condition number; the first too where the stepper's `step0` says it
+    # computes it, the same number) when no history is kept, and the loop is ideal
     # (they apply the command itself: a latency or a robot runs on the generic step), and the
     # goal is static (they know no goal motion)
     stepper = compiled_stepper(law, ep, opt) if opt.fused and opt.record_every == 0 \
@@ -371,7 +377,7 @@ def _simulate(law: Law, ep: Episodes, opt: Options) -> EngineResult:
     state = law.start(ep, lambda T: observe(ep, T, 0, False)[0])
     k, k_end = 0, int(ep.niter.max()) + 1
     while k < k_end and len(idx):
-        if stepper is not None and k > 0:
+        if stepper is not None and (k > 0 or getattr(stepper, "step0", False)):
             end, steps, enorm = stepper(k, k_end, w, tr, state, loop.noisy, loop.limit_speed)
             k = k_end
         else:
@@ -394,12 +400,17 @@ def _simulate(law: Law, ep: Episodes, opt: Options) -> EngineResult:
                 for name, values in own(state).items():
                     out[name][d] = values[done]
             pose_out[d] = tr.T[done]
+            if tr.final_err_px is not None:
+                final_err[d], known[d] = tr.final_err_px[done], True
             keep = ~done
             idx, w, state, tr = idx[keep], _subset(w, keep), state.take(keep), tr.take(keep)
 
-    # the true, noise-free projection at the final pose (after the last step's motion)
-    final_uv = _view(ep.cam, pose_out, ep.P_w)[1].uv
-    out["final_err_px"] = np.max(_norm(final_uv - ep.uv_star), axis=-1)
+    # the true, noise-free projection at the final pose (after the last step's motion), unless
+    # the compiled steps computed it for every episode
+    if not known.all():
+        final_uv = _view(ep.cam, pose_out, ep.P_w)[1].uv
+        final_err = np.max(_norm(final_uv - ep.uv_star), axis=-1)
+    out["final_err_px"] = final_err
     # the controlled frame's error: the camera's, or a law's own (`LawType.frame`: the
     # end-effector a fixed camera sees)
     controlled = getattr(law, "controlled_pose", None)
