@@ -466,7 +466,7 @@ def _lane_steps(W, k0, k1, flags, ep, arm, ae, end_out, step_out, enorm_out):
             if not done and kk[c] + 1 < k1:
                 kk[c] += 1
                 continue
-            _store(c, b, ep, ln, Tl, depth)
+            _store(c, b, ep, ln, Tl, depth, False, Tl[0, 0])  # step 0 is the generic's
             _arm_store(c, b, ae, al)
             lane[c] = -1
             active -= 1
@@ -514,7 +514,8 @@ def arm_ibvs_steps(k0, k1, policy, depth, noisy, limit_speed, fov_fail,
     ep = _Episodes(T, P_w, cams, s_star, uv_star, gain, num, niter, seeds, inv_z_fixed, L_star,
                    pinv_star, inv_z, uv_prev, v_prev, img_uv, img_e0, path_length, retreat,
                    min_depth, first_left, img_len, img_over, img_exc, jit_v, jit_t, jit_r,
-                   jit_n, depth_err, path_dev)
+                   jit_n, depth_err, path_dev, np.arange(P_w.shape[0]), np.zeros((1, 1, 1)),
+                   np.zeros(1), np.empty(P_w.shape[0]))  # no step 0 here: its outputs unused
     _lane_steps(min(P_w.shape[0], LANES), k0, k1, (policy, depth, noisy, limit_speed, fov_fail),
                 ep, _Arm(links, offset, lo, hi, substeps), _ArmEpisodes(q, T_f_c, arm_num, dq_max),
                 end_out, step_out, enorm_out)
@@ -542,7 +543,7 @@ class ArmSteps:
         num = np.concatenate([np.stack([ep.vmax, ep.eterm, ep.sigma, ep.cond_limit ** -2,
                                         ep.diverge_limit], axis=1), tracks.centroid,
                               np.stack([tracks.z0, tracks.image.e00], axis=1),
-                              tracks.segment.reshape(B, 6)], axis=1)
+                              tracks.segment.reshape(B, 6), ep.cond_limit[:, None]], axis=1)
         dummy2, dummy3 = np.zeros((1, 1)), np.zeros((1, 1, 1))
         fp, inner = ep.feature_params, state.inner
         fixed = c(pt.features.depth_constant(fp.depth)[0]) if pt.depth == CONSTANT else dummy2
