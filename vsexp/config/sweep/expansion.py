@@ -31,7 +31,7 @@ from vsexp.config.poses import (
     with_parts,
 )
 from vsexp.config.structure import group_digest
-from vsexp.config.sweep.draws import _choice, _column, _draw, _perturbed, _rng
+from vsexp.config.sweep.draws import Draws, _choice, _column, _draw, _rng, distinct_codes
 from vsexp.config.sweep.parse import _plain
 from vsexp.config.sweep.rows import distinct_rows
 from vsexp.geometry import se3, targets
@@ -197,14 +197,14 @@ class Expansion:
                                       {k: _column(k, v) for k, v in sw.zip.items()}, True))
         self._codes: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         self._matrices: dict[str, np.ndarray] = {}
-        # random poses: their draws' rounded parts (count, 6), 48 bytes a draw; the text and
-        # the matrices are made for the rows asked for, a chunk at a time
-        self._drawn: dict[str, np.ndarray] = {}
+        # random poses: their draws' rounded parts, read like a (count, 6) array but made for
+        # the rows asked for (`draws.Draws`), as are their text and matrices, a chunk at a time
+        self._drawn: dict[str, Draws] = {}
         if sw.random:
             cells = {}
             for k, d in sw.random.items():
                 if d["dist"] == "perturb":  # numbers only: no text, no matrices of every draw
-                    cells[k] = self._drawn[k] = _perturbed(d, sw.count, _rng(exp.seed, k))
+                    cells[k] = self._drawn[k] = Draws(d, sw.count, _rng(exp.seed, k))
                     continue
                 cells[k] = _draw(k, d, sw.count, exp.seed)
                 if d["dist"] == "choice":  # codes from the few values, not from the draws
@@ -276,7 +276,7 @@ class Expansion:
             drawn = self._drawn[pose]
             if len(pos) == self.n:  # every row: every draw
                 return distinct_rows(drawn)
-            return distinct_rows(drawn[np.unique(self.items(self.where[pose], pos))])
+            return distinct_rows(drawn.take(np.unique(self.items(self.where[pose], pos))))
         T, inverse = self._parts_poses(pose, pos)
         return len(np.unique(rounded_parts(T)[np.unique(inverse)], axis=0))
 
@@ -404,8 +404,7 @@ class Expansion:
     def _categories(self, key: str) -> tuple[np.ndarray, np.ndarray]:
         """(distinct values, code of each item) of a column's block cells."""
         if key not in self._codes and key in self._drawn:  # rows of parts: their texts
-            uniq, codes = np.unique(self._drawn[key], axis=0, return_inverse=True)
-            self._codes[key] = (np.array(format_parts(uniq), dtype=object), codes.reshape(-1))
+            self._codes[key] = distinct_codes(self._drawn[key])
         if key not in self._codes:
             codes, uniq = pd.factorize(self.block_of(key).cells[key])
             self._codes[key] = (np.asarray(uniq), codes)
