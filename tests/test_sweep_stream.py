@@ -147,3 +147,26 @@ def test_a_sweeps_random_poses_are_the_same_whatever_rows_a_piece_holds(tmp_path
     assert list(chunk.stored_columns(["initial.pose"])["initial.pose"].to_pylist()) == list(
         want["initial.pose"].iloc[pos])
     assert ex.n_poses("initial.pose", pos) == want["initial.pose"].iloc[pos].nunique()
+
+
+def test_a_plan_holds_its_rows_and_groups_in_few_bytes_a_row(tmp_path):
+    from vsexp.config.spec import load_experiment
+    from vsexp.config.sweep import expansion
+    from vsexp.run import runner
+
+    path = tmp_path / "e.toml"
+    path.write_text('name = "e"\n[sweep]\n"controller.type" = ["ibvs", "pbvs"]\n'
+                    '[sweep.random]\ncount = 500\n"initial.pose" = { perturb = '
+                    '"SE3(1,1,-3)*SE3.Rz(0.6)", translation = 0.2, rotation = 0.1 }\n')
+    exp = load_experiment(path)
+    plan = runner.make_plan(exp, tmp_path / "r", chunk_size=300)
+    assert all(c.rows.dtype == np.int32 for c in plan.chunks)
+    rows = np.concatenate([c.rows for c in plan.chunks])
+    assert sorted(rows.tolist()) == list(range(1000))
+    labels, codes = expansion(exp).groups()
+    assert len(labels) == 2 and codes.dtype == np.int8
+    assert list(plan.episodes["group"]) == list(labels[codes])
+    one = tmp_path / "one.toml"
+    one.write_text(path.read_text().replace('"controller.type" = ["ibvs", "pbvs"]\n', ""))
+    labels, codes = expansion(load_experiment(one)).groups()
+    assert len(codes) == 500 and (codes == 0).all() and codes.strides == (0,)

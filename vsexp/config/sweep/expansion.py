@@ -307,7 +307,8 @@ class Expansion:
         return self._matrices[pose][self.items(j, pos)]
 
     def groups(self) -> tuple[np.ndarray, np.ndarray]:
-        """(labels, codes): the structural group of every row as codes into labels."""
+        """(labels, codes): the structural group of every row as codes into labels (n,),
+        read-only, in the smallest integers that hold them."""
         if self._group_codes is None:
             self._group_labels, self._group_codes = self._groups()
         return self._group_labels, self._group_codes
@@ -319,8 +320,9 @@ class Expansion:
         def digest(values: dict[str, Any]) -> str:
             return group_digest({k: values.get(k, exp.base[k]) for k in STRUCTURAL_KEYS})
 
-        if not swept:
-            return np.array([digest({})], dtype=object), np.zeros(self.n, dtype=np.int64)
+        if not swept:  # one group: a code of every row that holds no memory (read, not written)
+            return (np.array([digest({})], dtype=object),
+                    np.broadcast_to(np.zeros(1, dtype=np.int64), (self.n,)))
         js = sorted({self.where[k] for k in swept})
         code = np.zeros(self.n, dtype=np.int64)
         for j in js:  # per block: items with the same structural values share a code
@@ -333,7 +335,8 @@ class Expansion:
         for r in first_rows:
             values = {k: decode_cell(k, self.cells(k, np.array([r]))[0]) for k in swept}
             labels.append(digest(values))
-        return np.array(labels, dtype=object), codes
+        # codes in the smallest integers that hold them: a byte a row for a few groups, not 8
+        return np.array(labels, dtype=object), codes.astype(np.min_scalar_type(-len(labels)))
 
     def ids(self, pos: np.ndarray) -> np.ndarray:
         """Episode ids (module docstring) at row positions `pos`; each piece of text is written

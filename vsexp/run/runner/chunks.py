@@ -97,6 +97,8 @@ def make_chunks(episodes: pd.DataFrame, chunk_size: int) -> list[Chunk]:
     chunks = []
     for gi, g in enumerate(uniques):
         rows = np.flatnonzero(codes == gi)
+        if len(episodes) <= np.iinfo(np.int32).max:  # positions: 4 bytes a row, not 8
+            rows = rows.astype(np.int32)
         for k, start in enumerate(range(0, len(rows), chunk_size)):
             chunks.append(Chunk(f"{gi:03d}-{k:05d}", str(g), rows[start:start + chunk_size]))
     return chunks
