@@ -67,7 +67,7 @@ def _draw(key: str, d: dict[str, Any], n: int, seed: int) -> np.ndarray:
 
 def _perturbed(d: dict[str, Any], n: int, rng: np.random.Generator) -> np.ndarray:
     """n draws of a `perturb` distribution as `poses.rounded_parts` (n, 6), all at once (the
-    sweep keeps them as `Draws`, made a block at a time)."""
+    sweep keeps them as `Draws`, made a piece at a time)."""
     return Draws(d, n, rng)[np.arange(n)]
 
 
@@ -78,8 +78,8 @@ class Draws:
 
     The stream holds four blocks, each of all n draws (3n normals of the offset's direction, n
     uniforms of its radius, 3n normals of the rotation's axis, n uniforms of its angle). One
-    pass through the stream keeps a copy of it at the start of each block's every `_POSE_BATCH`
-    rows (a numpy Generator's draws in pieces are its draws at once); rows are then made, a
+    pass through the stream keeps a copy of it at the start of every `_POSE_BATCH` rows of each
+    block (a numpy Generator's draws in pieces are its draws at once); rows are then made, a
     piece at a time, from those copies, the same numbers whichever rows are asked for (each
     piece composed alone, as `_perturbed` composes it). The last `_CACHED` pieces made are
     kept: a run's chunks, in row order, make each piece once."""

@@ -42,7 +42,8 @@ if TYPE_CHECKING:
 
 @dataclass
 class _Block:
-    """One factor of the sweep's product: `size` items, and per key one cell per item."""
+    """One factor of the sweep's product: `size` items, and per key one cell per item (a
+    random pose's: `draws.Draws`, read like an array (size, 6))."""
 
     name: str  # "grid", "zip", "random" or "repeats"
     size: int
