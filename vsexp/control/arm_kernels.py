@@ -443,10 +443,11 @@ def sin_cos_from(C0, S0, q0, q, offset, C, S):
 
 
 @numba.njit(**_OPTS)
-def chain_lanes(links, C, S, T_f_c, F, Z, T, J, jacobian):
+def chain_lanes(links, C, S, T_f_c, F, Z, T, J, jacobian, axes=False):
     """`chain` on W lanes: ᴮT_C into T (4, 4, W) and, where `jacobian`, J_c into J (6, n, W),
     from the joints' cosines and sines C, S (n, W) (`sin_cos_lanes`, `sin_cos_from`) and
-    T_f_c (4, 4, W); F (12, W) (the flange frame's rows 0-2) and Z (n, 6, W) scratch. The
+    T_f_c (4, 4, W); F (12, W) (the flange frame's rows 0-2) and Z (n, 6, W) scratch, Z
+    written also where `axes` (for `jacobian_lanes` later, if a Newton correction needs it). The
     same operations as `chain`, lane by lane (on rows, 1-d views: vectorised)."""
     n, W = C.shape
     P = links[0]
@@ -458,7 +459,7 @@ def chain_lanes(links, C, S, T_f_c, F, Z, T, J, jacobian):
             for c in range(W):
                 Fr[c] = P[r, col]
     for i in range(n):
-        if jacobian:
+        if jacobian or axes:
             z0, z1, z2, z3, z4, z5 = Z[i, 0], Z[i, 1], Z[i, 2], Z[i, 3], Z[i, 4], Z[i, 5]
             for c in range(W):
                 z0[c], z1[c], z2[c] = F2[c], F6[c], F10[c]
@@ -501,8 +502,17 @@ def chain_lanes(links, C, S, T_f_c, F, Z, T, J, jacobian):
         o = T[3, col]
         for c in range(W):
             o[c] = 1.0 if col == 3 else 0.0
-    if not jacobian:
-        return
+    if jacobian:
+        jacobian_lanes(F, Z, T, J)
+
+
+@numba.njit(**_OPTS)
+def jacobian_lanes(F, Z, T, J):
+    """`chain_lanes`' Jacobian J_c (6, n, W) from what its chain left: the flange frame F
+    (12, W), the joints' axes and points Z (n, 6, W) and the camera pose T (4, 4, W) (so a
+    chain evaluated without it, its Z kept, gets it later only where it is needed)."""
+    n, W = Z.shape[0], Z.shape[2]
+    F3, F7, F11 = F[3], F[7], F[11]
     r00, r01, r02, px = T[0, 0], T[0, 1], T[0, 2], T[0, 3]
     r10, r11, r12, py = T[1, 0], T[1, 1], T[1, 2], T[1, 3]
     r20, r21, r22, pz = T[2, 0], T[2, 1], T[2, 2], T[2, 3]
@@ -692,7 +702,7 @@ def lanes_step(links, offset, lo, hi, substeps, q, T_f_c, nu, damping, dq_max, c
             qc[i, c] = q[i, c] + k[i, c]
     for it in range(NEWTON_MAX + 1):
         sin_cos_from(C0, S0, q, qc, offset, C, S)
-        chain_lanes(links, C, S, T_f_c, F, Z, T1, J1, True)
+        chain_lanes(links, C, S, T_f_c, F, Z, T1, J1, False, True)
         go = False
         for c in range(W):
             _residual_lane(T1, Tt, e, c)
@@ -705,6 +715,7 @@ def lanes_step(links, offset, lo, hi, substeps, q, T_f_c, nu, damping, dq_max, c
             go = go or act
         if not go:
             break
+        jacobian_lanes(F, Z, T1, J1)  # only where a correction follows
         cholesky_lanes(J1, A, rd, t2, t)
         apply_lanes(J1, A, rd, e, x, k)
         for i in range(n):
