@@ -510,8 +510,13 @@ def chain_lanes(links, C, S, T_f_c, F, Z, T, J, jacobian, axes=False):
 def jacobian_lanes(F, Z, T, J):
     """`chain_lanes`' Jacobian J_c (6, n, W) from what its chain left: the flange frame F
     (12, W), the joints' axes and points Z (n, 6, W) and the camera pose T (4, 4, W) (so a
-    chain evaluated without it, its Z kept, gets it later only where it is needed)."""
+    chain evaluated without it, its Z kept, gets it later only where it is needed). `chain`'s
+    operations, one output row per lane loop: a loop storing one row and loading at most 8
+    others is one LLVM vectorises (its runtime overlap checks within LLVM's default limit of
+    8; the six rows in one loop were not vectorised, 'too many memory checks needed')."""
     n, W = Z.shape[0], Z.shape[2]
+    V = np.empty((3, W))
+    vx_, vy_, vz_ = V[0], V[1], V[2]
     F3, F7, F11 = F[3], F[7], F[11]
     r00, r01, r02, px = T[0, 0], T[0, 1], T[0, 2], T[0, 3]
     r10, r11, r12, py = T[1, 0], T[1, 1], T[1, 2], T[1, 3]
@@ -519,20 +524,32 @@ def jacobian_lanes(F, Z, T, J):
     for i in range(n):
         z0, z1, z2, z3, z4, z5 = Z[i, 0], Z[i, 1], Z[i, 2], Z[i, 3], Z[i, 4], Z[i, 5]
         j0, j1, j2, j3, j4, j5 = J[0, i], J[1, i], J[2, i], J[3, i], J[4, i], J[5, i]
+        # the flange's velocity z × (p_n - p_i), carried to the camera: v - r × z
         for c in range(W):
-            f03, f13, f23 = F3[c], F7[c], F11[c]
-            rx, ry, rz = px[c] - f03, py[c] - f13, pz[c] - f23
-            zx, zy, zz = z0[c], z1[c], z2[c]
-            dx, dy, dz = f03 - z3[c], f13 - z4[c], f23 - z5[c]
-            vx = zy * dz - zz * dy - (ry * zz - rz * zy)
-            vy = zz * dx - zx * dz - (rz * zx - rx * zz)
-            vz = zx * dy - zy * dx - (rx * zy - ry * zx)
-            j0[c] = r00[c] * vx + r10[c] * vy + r20[c] * vz
-            j1[c] = r01[c] * vx + r11[c] * vy + r21[c] * vz
-            j2[c] = r02[c] * vx + r12[c] * vy + r22[c] * vz
-            j3[c] = r00[c] * zx + r10[c] * zy + r20[c] * zz
-            j4[c] = r01[c] * zx + r11[c] * zy + r21[c] * zz
-            j5[c] = r02[c] * zx + r12[c] * zy + r22[c] * zz
+            zy, zz, f13, f23 = z1[c], z2[c], F7[c], F11[c]
+            vx_[c] = zy * (f23 - z5[c]) - zz * (f13 - z4[c]) \
+                - ((py[c] - f13) * zz - (pz[c] - f23) * zy)
+        for c in range(W):
+            zx, zz, f03, f23 = z0[c], z2[c], F3[c], F11[c]
+            vy_[c] = zz * (f03 - z3[c]) - zx * (f23 - z5[c]) \
+                - ((pz[c] - f23) * zx - (px[c] - f03) * zz)
+        for c in range(W):
+            zx, zy, f03, f13 = z0[c], z1[c], F3[c], F7[c]
+            vz_[c] = zx * (f13 - z4[c]) - zy * (f03 - z3[c]) \
+                - ((px[c] - f03) * zy - (py[c] - f13) * zx)
+        # into the camera frame: Rᵀ
+        for c in range(W):
+            j0[c] = r00[c] * vx_[c] + r10[c] * vy_[c] + r20[c] * vz_[c]
+        for c in range(W):
+            j1[c] = r01[c] * vx_[c] + r11[c] * vy_[c] + r21[c] * vz_[c]
+        for c in range(W):
+            j2[c] = r02[c] * vx_[c] + r12[c] * vy_[c] + r22[c] * vz_[c]
+        for c in range(W):
+            j3[c] = r00[c] * z0[c] + r10[c] * z1[c] + r20[c] * z2[c]
+        for c in range(W):
+            j4[c] = r01[c] * z0[c] + r11[c] * z1[c] + r21[c] * z2[c]
+        for c in range(W):
+            j5[c] = r02[c] * z0[c] + r12[c] * z1[c] + r22[c] * z2[c]
 
 
 @numba.njit(**_OPTS)
