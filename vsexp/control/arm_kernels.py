@@ -12,14 +12,16 @@ views) that LLVM compiles to SIMD instructions, so the two agree to the bit.
 A step's cost is its camera-chain evaluations and Cholesky solves. The undamped step of a
 small twist (|ν| ≤ `NU_STEP`, a converging episode's) takes the predictor q + J_c(q)⁺ ν from
 the Jacobian the singularity test needs anyway and Newton corrections onto ᴮT_C(q) exp(ν):
-4 chains and 3 solves for twists of 1e-3 to 5e-2, with the joints' sines and cosines within
-the step by angle addition from the C library's at q (`sin_cos_from`), against 6 chains and 5
-solves of one Runge-Kutta step and a Newton correction, which a damped step or a large twist
-still takes (`step_one`, one episode at a time). Measured per lane (B = 8192, one core of the
-loaded machine, 2026-12-25): the sines and cosines at q 0.1 us, a chain with its Jacobian
-0.09 us (0.02 without), a factor 0.045 us, a solve 0.02 us, the condition bounds 0.027 us:
-some 0.75 us a step, against 6 us one episode at a time before. The singularity test reads
-bounds on cond² from the factor at q (`cond_bounds`) instead of singular values.
+4 chains (3 with the Jacobian) and 3 solves for twists of 1e-3 to 5e-2, with the joints'
+sines and cosines within the step by angle addition from the C library's at q
+(`sin_cos_from`), against 6 chains and 5 solves of one Runge-Kutta step and a Newton
+correction, which a damped step or a large twist still takes (`step_one`, one episode at a
+time). Measured per lane (B = 8192, one core of the loaded machine, 2026-12-25): the sines
+and cosines at q 0.08 us, a chain 0.03-0.04 us, its Jacobian 0.03 us (`jacobian_lanes`,
+vectorised; none on the Newton loop's last evaluation), a factor 0.045 us, a solve 0.02 us,
+the condition bounds 0.02 us: some 0.6 us a step, against 6 us one episode at a time before.
+The singularity test reads bounds on cond² from the factor at q (`cond_bounds`) instead of
+singular values.
 """
 
 from __future__ import annotations
