@@ -231,12 +231,13 @@ def robots_against_free(sizes: list[int], repeat: int, row) -> list[str]:
     Each ratio is recorded (bench/results.py), the Panda's at the largest B with its target.
     Where a Panda step's time goes (B = 8192, one core of the loaded 2-core machine,
     2026-12-25), on the fused lanes (`control.fused_arm`) with the Jacobian's lane loops
-    vectorised: some 1.08 us in all (0.19x; 1.18 us and 0.16x in one run before, 4.2 us on the
-    generic step), against 0.20 us for free-flying point IBVS (`control.fused`) in that run: the
-    arm's step on the lanes (`arm_kernels.lanes_step`) about 0.6 us per lane (the C library's
-    sine and cosine of 7 joints 0.08, 4 camera chains 0.03-0.04 each, 3 Jacobians 0.03 each, 3
-    Cholesky factors 0.045 and solves 0.02 each, the condition bounds 0.02), the inverse
-    kinematics of the starts (`arm.solve` on the compiled chain) some 0.1 us per episode-step
+    vectorised: some 1.1 us in all (0.17-0.19x over runs; 1.2-1.5 us and 0.15-0.17x in runs
+    interleaved with those before, 4.2 us on the generic step), against 0.2 us for
+    free-flying point IBVS (`control.fused`) in the same runs: the arm's step on the lanes
+    (`arm_kernels.lanes_step`) about 0.6 us per lane (the C library's sine and cosine of 7
+    joints 0.08, 4 camera chains 0.03-0.04 each, 3 Jacobians 0.03 each, 3 Cholesky factors
+    0.045 and solves 0.02 each, the condition bounds 0.02), the inverse kinematics of the
+    starts (`arm.solve` on the compiled chain) some 0.1 us per episode-step
     of these 68-step episodes, the point-IBVS lanes the rest."""
     import os
 

@@ -24,10 +24,10 @@ product in both), and with noise agree to rounding (libm's log and cos against n
 `control.fused`: `ARM_TOLERANCE`), which an episode clamped at a joint limit, its step not
 smooth in the joints, may carry further (`tests/test_fused_arm.py`).
 
-Measured (B = 8192, one core of the loaded 2-core machine, CPU time, 2026-12-25): 1.08 us an
-episode-step against free-flying point IBVS's 0.20 us in the same run (0.19x; 0.16x before the
-Jacobian's lane loops were vectorised, 0.036x on the generic step), of which the arm's step on
-the lanes (`arm_kernels.lanes_step`) is some 0.6 us.
+Measured (B = 8192, one core of the loaded 2-core machine, CPU time, 2026-12-25): 1.1-1.2 us
+an episode-step against free-flying point IBVS's 0.2 us in the same run (0.17-0.19x over
+runs; 0.15-0.17x before the Jacobian's lane loops were vectorised, 0.036x on the generic
+step), of which the arm's step on the lanes (`arm_kernels.lanes_step`) is some 0.6 us.
 """
 
 from __future__ import annotations
