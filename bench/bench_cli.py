@@ -16,7 +16,7 @@ Targets (issue 13), each a ratio measured in this run:
   scipy.linalg for its BLAS check), and that floor alone (those imports and the first call of a
   one-line cached kernel) takes more than 2x the imports (2.1-2.6x here), so no numba program
   meets 2x of them.
-  The run is held to the issue's 2x against that floor instead (vsexp's own start-up no longer
+  The run is held to a 2x target against that floor instead (vsexp's own start-up no longer
   than what no numba program avoids), and is still shown against the imports (no target).
 
 Everything lives in a temporary folder made here: the experiment file, the result databases

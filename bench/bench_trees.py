@@ -264,7 +264,7 @@ def plain(header: list[str], rows: list[list[str]]) -> str:
 def tree_table(label: str, cases: list[Case], runs: dict, steps: dict, old: str,
                new: str, ref: str, B: dict) -> tuple[list[str], list[list[str]]]:
     """Rows: case, B, old and new median episode-steps/s, their ratio, the range of the ratios
-    of the measurements taken side by side (how far the machine's noise moves one), the issue's
+    of the measurements taken side by side (how far the machine's noise moves one), its
     target, met."""
     header = ["case", "B", f"{label} steps/s", "new steps/s", "ratio", "range", "target", "met"]
     rows = []
