@@ -31,6 +31,9 @@ sigma = 0.3
 count = 6
 "initial.pose" = { perturb = "SE3(1,1,-3)*SE3.Rz(0.6)", translation = 0.2, rotation = 0.1 }
 """
+KERNEL = kernels.view_points
+"""A kernel every run of it calls, in workers and in this process (the fused steps do the rest:
+their step 0 and final view included)."""
 # `vsexp run` in this process with every kernel compiled (or loaded): a call of a small run
 # would otherwise run interpreted and never read the cache
 COMPILED_HERE = """
@@ -70,8 +73,8 @@ def test_a_corrupted_cache_entry_is_named_moved_aside_and_compiled_afresh(
     toml, reference, session = warm
     cache = tmp_path / "numba"
     shutil.copytree(session, cache, ignore=shutil.ignore_patterns("*.lock", "*.corrupt"))
-    kernels.compose_exp._use_cache()  # enabled lazily: where its entry is
-    index = cache / Path(kernels.compose_exp._cache._cache_file._index_path).relative_to(session)
+    KERNEL._use_cache()  # enabled lazily: where its entry is
+    index = cache / Path(KERNEL._cache._cache_file._index_path).relative_to(session)
     bad = index if suffix == ".nbi" else max(
         index.parent.glob(f"{index.name.removesuffix('.nbi')}.*.nbc"),
         key=lambda p: p.stat().st_mtime)  # the entry of this source (older ones are stale)
@@ -89,7 +92,7 @@ def test_a_corrupted_cache_entry_is_named_moved_aside_and_compiled_afresh(
     assert f"moved aside to {bad.name}.corrupt" in said[0]
     assert Path(f"{bad}.corrupt").read_bytes() == bytes(data)
     if here:  # compiled afresh, and said so at once, --quiet as it is (it explains a pause)
-        assert f"vsexp: compiling kernels.compose_exp for this machine (once, about 1 s; " \
+        assert f"vsexp: compiling kernels.view_points for this machine (once, about 1 s; " \
                f"cached in {cache})" in out.stderr.splitlines(), out.stderr
     assert_same_results(frames(results, "t_cache"), frames(reference, "t_cache"))
 
