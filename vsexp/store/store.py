@@ -342,20 +342,10 @@ class Store:
         """The manifest (`Manifest.from_json`: checked field by field), or None when the
         experiment has never been run here. A damaged one is a `VsexpError` naming the file and
         what is wrong."""
-        path = self.manifest_path
         no_link(self.root)
-        no_link(path)
-        try:
-            if not _regular(path):
-                raise self._damaged("not a regular file")
-            with open(path, "rb") as f:
-                data = f.read(MANIFEST_LIMIT + 1)
-        except FileNotFoundError:
+        data = self._read_bounded(no_link(self.manifest_path), "", "")
+        if data is None:
             return None
-        except OSError as e:
-            raise self._damaged(f"cannot be read: {_why(e)}") from None
-        if len(data) > MANIFEST_LIMIT:
-            raise self._damaged(f"larger than {MANIFEST_LIMIT // 2**20} MiB")
         try:
             manifest = json.loads(data)
         except RecursionError:
@@ -366,6 +356,23 @@ class Store:
             return self._replay(Manifest.from_json(manifest))
         except ShapeError as e:
             raise self._damaged(str(e)) from None
+
+    def _read_bounded(self, path: Path, subject: str, is_: str) -> bytes | None:
+        """The bytes of the manifest's file `path` (itself, or its journal: `subject` and `is_`
+        name it in the messages), None where it does not exist; a `_damaged` error where it is
+        not a regular file, cannot be read or is larger than MANIFEST_LIMIT."""
+        try:
+            if not _regular(path):
+                raise self._damaged(f"{subject}{is_}not a regular file")
+            with open(path, "rb") as f:
+                data = f.read(MANIFEST_LIMIT + 1)
+        except FileNotFoundError:
+            return None
+        except OSError as e:
+            raise self._damaged(f"{subject}cannot be read: {_why(e)}") from None
+        if len(data) > MANIFEST_LIMIT:
+            raise self._damaged(f"{subject}{is_}larger than {MANIFEST_LIMIT // 2**20} MiB")
+        return data
 
     def _damaged(self, what: str) -> VsexpError:
         return VsexpError(f"{self.manifest_path}: not a valid manifest ({what}); run the "
@@ -424,19 +431,9 @@ class Store:
         token, a torn last line or a line naming no chunk of the manifest is not applied)."""
         if manifest.journal is None:
             return manifest
-        path = no_link(self.journal_path)
-        try:
-            if not _regular(path):
-                raise self._damaged(f"its journal {JOURNAL} is not a regular file")
-            with open(path, "rb") as f:
-                data = f.read(MANIFEST_LIMIT + 1)
-        except FileNotFoundError:
+        data = self._read_bounded(no_link(self.journal_path), f"its journal {JOURNAL} ", "is ")
+        if data is None:
             return manifest
-        except OSError as e:
-            raise self._damaged(f"its journal {JOURNAL} cannot be read: {_why(e)}") from None
-        if len(data) > MANIFEST_LIMIT:
-            raise self._damaged(f"its journal {JOURNAL} is larger than "
-                                f"{MANIFEST_LIMIT // 2**20} MiB")
         for raw in data.split(b"\n"):
             try:
                 line = json.loads(raw)
