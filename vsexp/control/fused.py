@@ -152,6 +152,19 @@ def _solve_normal(M, e, G, x, ratio):
     ldl_solve(G, x3, x3, ratio)
 
 
+@numba.njit(inline="always", **_OPTS)
+def _column_sq(X, a):
+    """Each lane's squared column norms of X (n, m, W) into a (n, W), summed in k's order (the
+    Jacobi sweeps' a_i and, after them, the singular values' squares)."""
+    n, m, W = X.shape
+    for i in range(n):
+        for q in range(W):
+            a[i, q] = 0.0
+        for k in range(m):
+            for q in range(W):
+                a[i, q] += X[i, k, q] * X[i, k, q]
+
+
 @numba.njit(**_OPTS)
 def _exact_cond(A, X, a, g, t, cs, sn, bad, jc):
     """`linalg.condition_number` of each lane's matrix A (m, n, W), m ≥ n, into jc (W): the
@@ -175,12 +188,7 @@ def _exact_cond(A, X, a, g, t, cs, sn, bad, jc):
                 for k in range(m):
                     X[i, k, q] = 0.0
     for _ in range(MAX_SWEEPS):
-        for i in range(n):
-            for q in range(W):
-                a[i, q] = 0.0
-            for k in range(m):
-                for q in range(W):
-                    a[i, q] += X[i, k, q] * X[i, k, q]
+        _column_sq(X, a)
         rotated = False
         for i in range(n - 1):
             for j in range(i + 1, n):
@@ -216,12 +224,8 @@ def _exact_cond(A, X, a, g, t, cs, sn, bad, jc):
             break
     # the singular values (a's rows, reused) and the largest over the smallest: np.sort's
     # v[n - 1] / v[0], NaN where any is NaN (sorted last), without sorting
+    _column_sq(X, a)
     for i in range(n):
-        for q in range(W):
-            a[i, q] = 0.0
-        for k in range(m):
-            for q in range(W):
-                a[i, q] += X[i, k, q] * X[i, k, q]
         for q in range(W):
             a[i, q] = math.sqrt(a[i, q])
     for q in range(W):
